@@ -1,0 +1,34 @@
+# The README's two commands: `make demo` and `make test`. Each makes its own virtual
+# environment (.venv) and installs the package into it first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test regenerate bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/twsbgen derive examples/paper_sim.toml --out out/demo/model
+	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/anpd_gains.toml \
+		--case 1 --compare pd,npd,anpd --out out/demo/case1
+	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/anpd_gains.toml \
+		--case 2 --compare pd,npd,anpd --out out/demo/case2
+	@echo "demo results are in out/demo/ (model/model.md, case1/comparison.md, case2/comparison.md)"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+regenerate: $(STAMP)
+	$(BIN)/python -m twsbgen.regenerate
+
+bench: $(STAMP)
+	for b in benchmarks/*_bench.py; do $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,61 @@
+"""Shared fixtures. Tools a test needs may be missing on a user's machine (the test then skips
+with the reason), but in CI (CI=true) a missing tool is a failure."""
+
+import os
+import shutil
+from functools import lru_cache
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+
+def require_tool(name):
+    """The path of command ``name``; skip (fail in CI) when it is not installed."""
+    path = shutil.which(name)
+    if path is None:
+        message = f"{name} is not installed (apt-get install the packages listed in .ci/run)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return path
+
+
+@lru_cache(maxsize=None)
+def _model(name):
+    from twsbgen.model import derive
+    from twsbgen.spec import load_robot
+    return derive(load_robot(EXAMPLES / f"{name}.toml"))
+
+
+@pytest.fixture(scope="session")
+def paper_model():
+    return _model("paper_sim")
+
+
+@pytest.fixture(scope="session")
+def reaction_model():
+    return _model("reaction_torque")
+
+
+@pytest.fixture(scope="session")
+def model_of():
+    return _model
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """Run `twsbgen ARGS...` in-process: returns (exit status, stdout, stderr)."""
+    from twsbgen.cli import main
+
+    def run(*args):
+        try:
+            main([str(a) for a in args])
+            status = 0
+        except SystemExit as exc:
+            status = exc.code if isinstance(exc.code, int) else 1
+        captured = capsys.readouterr()
+        return status, captured.out, captured.err
+    return run

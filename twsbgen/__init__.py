@@ -1,0 +1,26 @@
+"""twsbgen: from the physics of a two-wheeled self-balancing robot to a verified controller.
+
+The Python API is the pipeline; the CLI is a thin shell over it::
+
+    from twsbgen import load_robot, derive
+    model = derive(load_robot("examples/paper_sim.toml"))
+    model.mass_matrix          # M(q), sympy.Matrix
+    from twsbgen.numeric import NumericModel
+    NumericModel(model).dynamics   # CasADi x' = f(x, u, xi, p)
+"""
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # Lazy, so that `twsbgen --help` does not import SymPy.
+    if name == "load_robot":
+        from .spec import load_robot
+        return load_robot
+    if name == "load_controller":
+        from .spec import load_controller
+        return load_controller
+    if name == "derive":
+        from .model import derive
+        return derive
+    raise AttributeError(name)

@@ -1,0 +1,195 @@
+"""PD, NPD and ANPD in the cascade of the paper's Fig. 2, as SymPy expressions.
+
+This is the one source of every controller target: CasADi (simulation, tuning), C (firmware)
+and the Python reference all print the same :class:`ControlLaw`. docs/controller.md derives it.
+
+Cascade (ERRATA 9):
+    x = R (phi_left + phi_right) / 2,  v = R (phi_left_dot + phi_right_dot) / 2
+    e1 = sx (x_ref - x),  e1' = sx (v_ref - v)                    position error, in its units
+    pitch_ref = clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa     (rad)
+    e2 = sa (pitch_ref - pitch),  e2' = -sa pitch_rate            pitch error, in its units
+    u = -so (P(e2; kp2, c1, delta1) + D(e2'; kd2, c2, delta2))    common wheel command
+    torque_left = u/2 + ff_left,  torque_right = u/2 + ff_right
+P and D are k e (PD), k |e|^c sign(e) (NPD) or k fal(e, c, delta) (ANPD). ff is ANPD's model
+compensation B+ (M(q) q''_d + C(q, q') q'_d + G(q) - Q(q, q', 0)), zero for PD and NPD.
+The minus sign on u: a forward wheel torque pitches the body backwards, so a forward lean
+(pitch > pitch_ref) needs a forward torque.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from .errors import SpecError
+from .model import Model
+from .spec import ControllerSpec
+
+MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
+REFERENCE = ("position", "velocity", "acceleration")
+# Tunable parameters of the law, in the order of the params struct (before the model's).
+CONTROL_PARAMETERS = ("kp1", "kd1", "kp2", "kd2", "delta1", "delta2", "pitch_ref_limit",
+                      "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
+
+
+@dataclass
+class ControlLaw:
+    """A control law ready to print: a straight-line program over named inputs.
+
+    measurement, reference: input symbols (the C struct field names);
+    parameters: (symbol, value) in params-struct order: control parameters, then the model
+        parameters the law uses (SI);
+    derived: (symbol, expression of parameters), computed once at init (e.g. k delta^(c-1));
+    steps: (symbol, expression) assignments in order; each uses inputs, parameters, derived
+        symbols and earlier steps. torque_left, torque_right (robot input units, before the
+        guards) and pitch_ref (rad) are among them;
+    c1, c2: the exponents as exact numbers, specialised at generation time.
+    """
+    law: str
+    measurement: list
+    reference: list
+    parameters: list
+    derived: list
+    steps: list
+    c1: sp.Rational
+    c2: sp.Rational
+
+    @property
+    def parameter_symbols(self):
+        return [s for s, _ in self.parameters]
+
+    @property
+    def parameter_values(self):
+        return [v for _, v in self.parameters]
+
+    def output(self, name):
+        """The symbol assigned to output ``name`` (torque_left, torque_right, pitch_ref)."""
+        return next(s for s, _ in self.steps if s.name == name)
+
+    def evaluate(self, measurement, reference, parameters=None):
+        """Evaluate the law once in exact-ish SymPy floats (for tests): returns {step name: float}."""
+        values = dict(zip(self.measurement, measurement))
+        values.update(zip(self.reference, reference))
+        values.update(zip(self.parameter_symbols, parameters or self.parameter_values))
+        for s, e in self.derived + self.steps:
+            values[s] = sp.N(e.subs(values), 30)
+        return {s.name: float(values[s]) for s, _ in self.steps}
+
+
+def exact(value):
+    """A float from a description as the exact rational it was written as (0.5 -> 1/2)."""
+    return sp.Rational(repr(float(value)))
+
+
+def _power_term(e, c):
+    """|e|^c sign(e), written e |e|^(c-1) so that c = 1/2 prints as e / sqrt(|e|)."""
+    return e if c == 1 else e * sp.Abs(e) ** (c - 1)
+
+
+def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
+    """The symbolic control law of ``controller`` on ``model``."""
+    spec = model.spec
+    roles = spec.roles
+    need = ("left_wheel", "right_wheel", "pitch", "wheel_radius")
+    missing = [r for r in need if r not in roles]
+    if missing:
+        raise SpecError(spec.path, "roles", f"the controller needs roles {', '.join(missing)}")
+    if len(spec.coordinates) != 3 or len(spec.inputs) != 2:
+        raise SpecError(spec.path, "coordinates",
+                        "the cascade controls two wheels and a pitch: 3 coordinates and 2 inputs")
+
+    m = sp.symbols(" ".join(MEASUREMENT), real=True)
+    r = sp.symbols(" ".join(REFERENCE), real=True)
+    phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
+    x_ref, v_ref, a_ref = r
+    P = {name: sp.Symbol(name, positive=True) for name in CONTROL_PARAMETERS}
+    c1, c2 = exact(controller.c1), exact(controller.c2)
+    R = spec.symbols[roles["wheel_radius"]]
+    derived, steps = [], []
+
+    def let(name, expr):
+        sym = sp.Symbol(name, real=True)
+        steps.append((sym, expr))
+        return sym
+
+    def term(e, gain, c, delta):
+        k = P[gain]
+        if controller.law == "pd":
+            return k * e
+        if controller.law == "npd":
+            return k * _power_term(e, c)
+        # ANPD: Han's fal, k |e|^(c-1) e above delta, k delta^(c-1) e inside the band.
+        band = sp.Symbol(f"{gain}_band", positive=True)
+        derived.append((band, k * P[delta] ** (c - 1)))
+        return sp.Piecewise((k * _power_term(e, c), sp.Abs(e) > P[delta]), (band * e, True))
+
+    sx, sa, so = P["position_scale"], P["angle_scale"], P["output_scale"]
+    x = let("x", R * (phi_l + phi_r) / 2)
+    v = let("v", R * (phi_l_dot + phi_r_dot) / 2)
+    e1 = let("e1", sx * (x_ref - x))
+    e1_dot = let("e1_dot", sx * (v_ref - v))
+    outer = let("outer", term(e1, "kp1", c1, "delta1") + term(e1_dot, "kd1", c2, "delta2"))
+    limit = P["pitch_ref_limit"]
+    pitch_ref = let("pitch_ref", sp.Min(sp.Max(outer / sa, -limit), limit))
+    e2 = let("e2", sa * (pitch_ref - pitch))
+    e2_dot = let("e2_dot", -sa * pitch_rate)
+    u = let("u", -so * (term(e2, "kp2", c1, "delta1") + term(e2_dot, "kd2", c2, "delta2")))
+    if controller.law == "anpd":
+        ff = _compensation(model, m, r)
+        let("torque_left", u / 2 + let("ff_left", ff[0]))
+        let("torque_right", u / 2 + let("ff_right", ff[1]))
+    else:
+        let("torque_left", u / 2)
+        let("torque_right", u / 2)
+
+    values = {"kp1": controller.kp1, "kd1": controller.kd1, "kp2": controller.kp2,
+              "kd2": controller.kd2, "delta1": controller.delta1, "delta2": controller.delta2,
+              "pitch_ref_limit": controller.pitch_ref_limit, "torque_limit": controller.torque_limit,
+              "fall_limit": controller.fall_limit, "position_scale": controller.position_scale,
+              "angle_scale": controller.angle_scale, "output_scale": controller.output_scale}
+    parameters = [(P[k], float(values[k])) for k in CONTROL_PARAMETERS]
+    used = set().union(*(e.free_symbols for _, e in steps))
+    parameters += [(spec.symbols[p.name], p.value) for p in spec.parameters
+                   if spec.symbols[p.name] in used]
+    return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2)
+
+
+def _compensation(model: Model, m, r):
+    """ANPD's model terms J q''_d + F q'_d + G (eq. 24) mapped onto the two inputs.
+
+    q_d puts both wheels at x_ref / R and the pitch at pitch_ref; the pitch reference is held
+    between samples, so its rate and acceleration are taken as zero. The torque vector is mapped
+    onto the inputs with the pseudo-inverse of the input matrix B (least squares: with
+    tau = [Ml, Mr, 0] the pitch row, which no motor drives, drops out).
+    """
+    spec = model.spec
+    if model.input_matrix is None:
+        raise SpecError(spec.path, "generalized_forces.inputs",
+                        "ANPD's model compensation needs inputs that enter linearly")
+    roles = spec.roles
+    R = spec.symbols[roles["wheel_radius"]]
+    phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
+    x_ref, v_ref, a_ref = r
+    index = {c.name: i for i, c in enumerate(spec.coordinates)}
+    slots = [index[roles["left_wheel"]], index[roles["right_wheel"]], index[roles["pitch"]]]
+    measured = {}
+    for s, value in zip(spec.q, _ordered(slots, [phi_l, phi_r, pitch])):
+        measured[s] = value
+    for s, value in zip(spec.qd, _ordered(slots, [phi_l_dot, phi_r_dot, pitch_rate])):
+        measured[s] = value
+    qd_des = sp.Matrix(_ordered(slots, [v_ref / R, v_ref / R, 0]))
+    qdd_des = sp.Matrix(_ordered(slots, [a_ref / R, a_ref / R, 0]))
+    tau = model.mass_matrix * qdd_des + model.coriolis_matrix * qd_des + model.gravity_vector
+    drift = model.generalized_forces.subs({u: 0 for u in spec.u})
+    B = model.input_matrix
+    pinv = (B.T * B).inv() * B.T
+    ff = (pinv * (tau - drift)).subs(measured)
+    return [sp.simplify(ff[0]), sp.simplify(ff[1])]
+
+
+def _ordered(slots, values):
+    out = [None] * 3
+    for slot, value in zip(slots, values):
+        out[slot] = value
+    return out

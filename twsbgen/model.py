@@ -1,0 +1,191 @@
+"""Euler-Lagrange derivation of a robot description and its structural properties.
+
+The model is  M(q) q'' + C(q, q') q' + G(q) = Q(q, q', u) + B_xi(q) xi  with
+
+- M (n x n, kg m^2 for angles) the mass matrix, the Hessian of T in q',
+- C (n x n) the Coriolis matrix in Christoffel form, so that M' - 2C is skew-symmetric,
+- G (n) the gravity vector dV/dq (N m),
+- Q (n) the generalized forces of the inputs, B = dQ/du the input matrix where Q is linear in u,
+- B_xi = dQ_xi/dxi the disturbance matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from .errors import SpecError
+from .spec import RobotSpec
+
+
+@dataclass
+class Check:
+    """One structural check: what was checked, whether it holds, and how it was shown."""
+    name: str
+    holds: bool
+    method: str
+    detail: str = ""
+
+
+@dataclass
+class Model:
+    """The derived Lagrangian model of one robot. All matrices are sympy.Matrix, parameters symbolic."""
+    spec: RobotSpec
+    mass_matrix: sp.Matrix          # M(q), n x n
+    coriolis_matrix: sp.Matrix      # C(q, q'), n x n
+    gravity_vector: sp.Matrix       # G(q), n x 1
+    generalized_forces: sp.Matrix   # Q(q, q', u), n x 1
+    input_matrix: sp.Matrix | None  # dQ/du, n x m, None if Q is not linear in u
+    disturbance_forces: sp.Matrix   # Q_xi(q, q', xi), n x 1
+    disturbance_matrix: sp.Matrix   # dQ_xi/dxi, n x k
+    checks: list[Check] = field(default_factory=list)
+
+    @property
+    def name(self):
+        return self.spec.name
+
+    @property
+    def q(self):
+        return sp.Matrix(self.spec.q)
+
+    @property
+    def qd(self):
+        return sp.Matrix(self.spec.qd)
+
+    def bias(self):
+        """C(q, q') q' + G(q): the velocity and gravity terms on the left-hand side."""
+        return self.coriolis_matrix * self.qd + self.gravity_vector
+
+    def check(self, name):
+        return next(c for c in self.checks if c.name == name)
+
+
+def _is_zero(expr):
+    expr = sp.simplify(expr)
+    return expr == 0
+
+
+def derive(spec: RobotSpec, checks=True) -> Model:
+    """Derive M, C, G, Q, B, B_xi from the energies of ``spec`` and run the structural checks.
+
+    Raises SpecError when the energy is not of the form the Christoffel construction needs
+    (T quadratic and homogeneous in the velocities, V free of velocities) or when M is singular.
+    """
+    q, qd = spec.q, spec.qd
+    n = len(q)
+    T, V = sp.expand(spec.kinetic), sp.expand(spec.potential)
+    path = spec.path
+
+    if set(qd) & V.free_symbols:
+        raise SpecError(path, "energy.potential", "potential energy must not depend on velocities")
+    M = sp.Matrix(n, n, lambda i, j: sp.simplify(sp.diff(T, qd[i], qd[j])))
+    # T must equal 1/2 q'^T M q' exactly, else Christoffel symbols miss terms.
+    residual = sp.simplify(T - (sp.Matrix(qd).T * M * sp.Matrix(qd))[0] / 2)
+    if residual != 0:
+        raise SpecError(path, "energy.kinetic",
+                        "kinetic energy must be a homogeneous quadratic form in the velocities "
+                        f"(left over: {residual})")
+    if set(qd) & M.free_symbols:
+        raise SpecError(path, "energy.kinetic", "the mass matrix depends on velocities")
+
+    C = sp.zeros(n, n)
+    for k in range(n):
+        for j in range(n):
+            C[k, j] = sp.simplify(sum(
+                (sp.diff(M[k, j], q[i]) + sp.diff(M[k, i], q[j]) - sp.diff(M[i, j], q[k])) * qd[i]
+                for i in range(n)) / 2)
+    G = sp.Matrix([sp.simplify(sp.diff(V, qi)) for qi in q])
+
+    Q = sp.Matrix(spec.input_forces)
+    u = spec.u
+    B = Q.jacobian(u) if u else sp.zeros(n, 0)
+    linear = all(_is_zero(sp.diff(B[i, j], uk)) for i in range(n) for j in range(len(u)) for uk in u)
+    Qxi = sp.Matrix(spec.disturbance_forces)
+    xi = spec.xi
+    Bxi = Qxi.jacobian(xi) if xi else sp.zeros(n, 0)
+
+    model = Model(spec, M, C, G, Q, B.applyfunc(sp.simplify) if linear else None, Qxi,
+                  Bxi.applyfunc(sp.simplify))
+    _require_regular(model)
+    if checks:
+        model.checks = structural_checks(model)
+    return model
+
+
+def _nominal(spec):
+    return {spec.symbols[p.name]: p.value for p in spec.parameters}
+
+
+def _sample_configurations(spec, count=256, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-np.pi, np.pi, size=(count, len(spec.coordinates)))
+
+
+def _require_regular(model):
+    """A singular M (at the nominal parameters, any configuration) has no forward dynamics."""
+    spec = model.spec
+    det = sp.simplify(model.mass_matrix.det())
+    if det == 0:
+        raise SpecError(spec.path, "energy.kinetic", "the mass matrix is singular (det M = 0)")
+    f = sp.lambdify(spec.q, det.subs(_nominal(spec)), "numpy")
+    values = np.array([f(*row) for row in _sample_configurations(spec, 64)], dtype=float)
+    scale = max(1.0, float(np.max(np.abs(values))))
+    if np.any(np.abs(values) <= 1e-12 * scale):
+        raise SpecError(spec.path, "energy.kinetic",
+                        "the mass matrix is singular at the nominal parameters")
+
+
+def structural_checks(model: Model) -> list[Check]:
+    """M symmetric, M positive definite, M' - 2C skew-symmetric, q = 0 an equilibrium."""
+    spec, M, C = model.spec, model.mass_matrix, model.coriolis_matrix
+    q, qd = spec.q, spec.qd
+    n = len(q)
+    out = [Check("mass matrix symmetric", bool(_is_zero_matrix(M - M.T)), "symbolic")]
+
+    # Positive definiteness: leading principal minors positive, for positive parameters.
+    minors = [sp.simplify(M[:k, :k].det()) for k in range(1, n + 1)]
+    proved = all(m.is_positive for m in minors)
+    if proved:
+        out.append(Check("mass matrix positive definite", True,
+                         "symbolic: leading principal minors positive for positive parameters"))
+    else:
+        f = sp.lambdify(q, M.subs(_nominal(spec)), "numpy")
+        samples = _sample_configurations(spec, 1000)
+        least = min(float(np.linalg.eigvalsh(np.array(f(*row), dtype=float)).min()) for row in samples)
+        out.append(Check("mass matrix positive definite", least > 0,
+                         "numeric: 1000 configurations in [-pi, pi]^n at the nominal parameters",
+                         f"smallest eigenvalue {least:.6g}"))
+
+    Mdot = sp.zeros(n, n)
+    for i in range(n):
+        Mdot += sp.diff(M, q[i]) * qd[i]
+    N = Mdot - 2 * C
+    out.append(Check("M' - 2C skew-symmetric", bool(_is_zero_matrix(N + N.T)), "symbolic identity"))
+
+    at_rest = {**{s: 0 for s in q}, **{s: 0 for s in qd}, **{s: 0 for s in spec.u}}
+    residual = (model.gravity_vector - model.generalized_forces).subs(at_rest)
+    upright = _is_zero_matrix(residual)
+    out.append(Check("upright equilibrium (q = 0, q' = 0, u = 0)", bool(upright), "symbolic",
+                     "" if upright else f"G(0) - Q(0) = {list(residual)}"))
+    return out
+
+
+def _is_zero_matrix(mat):
+    return all(_is_zero(e) for e in mat)
+
+
+def lagrange_residual(model: Model):
+    """d/dt dL/dq' - dL/dq - (M q'' + C q' + G), as a check of the construction (should be 0)."""
+    spec = model.spec
+    q, qd = spec.q, spec.qd
+    qdd = sp.symbols(" ".join(f"{s}_ddot" for s in q), real=True, seq=True)
+    L = spec.kinetic - spec.potential
+    el = []
+    for i in range(len(q)):
+        dLdqd = sp.diff(L, qd[i])
+        ddt = sum(sp.diff(dLdqd, q[j]) * qd[j] + sp.diff(dLdqd, qd[j]) * qdd[j] for j in range(len(q)))
+        el.append(ddt - sp.diff(L, q[i]))
+    lhs = model.mass_matrix * sp.Matrix(qdd) + model.bias()
+    return (sp.Matrix(el) - lhs).applyfunc(sp.simplify)

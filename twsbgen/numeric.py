@@ -1,0 +1,196 @@
+"""CasADi evaluators built from a derived Model.
+
+State x = [q, q'] (2n), input u (m), disturbance xi (k), parameters p (in the order of the
+robot description's parameters, SI). The functions are:
+
+- ``dynamics(x, u, xi, p) -> x'``: forward dynamics, q'' = M^-1 (Q + B_xi xi - C q' - G);
+- ``rk4(x, u, xi, p, dt) -> x+``: one fixed-step classical Runge-Kutta step of ``dynamics``;
+- ``jacobians(x, u, xi, p) -> (A, B)``: d x'/dx and d x'/du, for linearisation;
+- ``energy(x, p) -> T + V``;
+- :meth:`NumericModel.batch` maps a function over many columns (``Function.map``, threaded).
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from .model import Model
+
+_UNARY = {
+    sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp, sp.log: ca.log,
+    sp.Abs: ca.fabs, sp.sign: ca.sign,
+}
+
+
+def to_casadi(expr, env):
+    """Translate a SymPy expression into CasADi, with ``env`` mapping each Symbol to an SX/MX."""
+    if isinstance(expr, sp.Symbol):
+        return env[expr]
+    if expr.is_Number:
+        return float(expr)
+    if expr is sp.pi:
+        return float(np.pi)
+    if isinstance(expr, sp.Add):
+        out = 0
+        for a in expr.args:
+            out = out + to_casadi(a, env)
+        return out
+    if isinstance(expr, sp.Mul):
+        out = 1
+        for a in expr.args:
+            out = out * to_casadi(a, env)
+        return out
+    if isinstance(expr, sp.Pow):
+        base, exponent = expr.args
+        b = to_casadi(base, env)
+        if exponent.is_Integer:
+            return ca.constpow(b, int(exponent))
+        if exponent == sp.Rational(1, 2):
+            return ca.sqrt(b)
+        return b ** to_casadi(exponent, env)
+    if expr.func in _UNARY:
+        return _UNARY[expr.func](to_casadi(expr.args[0], env))
+    if isinstance(expr, sp.Piecewise):
+        out = None
+        for value, cond in reversed(expr.args):
+            v = to_casadi(value, env)
+            out = v if out is None else ca.if_else(to_casadi(cond, env), v, out)
+        return out
+    if isinstance(expr, (sp.StrictGreaterThan, sp.GreaterThan, sp.StrictLessThan, sp.LessThan)):
+        a, b = (to_casadi(x, env) for x in expr.args)
+        return {sp.StrictGreaterThan: a > b, sp.GreaterThan: a >= b,
+                sp.StrictLessThan: a < b, sp.LessThan: a <= b}[type(expr)]
+    if expr is sp.true:
+        return 1
+    if isinstance(expr, sp.Min):
+        return _fold(ca.fmin, expr.args, env)
+    if isinstance(expr, sp.Max):
+        return _fold(ca.fmax, expr.args, env)
+    raise NotImplementedError(f"no CasADi translation for {expr.func.__name__}: {expr}")
+
+
+def _fold(op, args, env):
+    out = to_casadi(args[0], env)
+    for a in args[1:]:
+        out = op(out, to_casadi(a, env))
+    return out
+
+
+def casadi_matrix(mat, env):
+    rows, cols = mat.shape
+    return ca.vertcat(*[ca.horzcat(*[to_casadi(mat[i, j], env) for j in range(cols)])
+                        for i in range(rows)]) if rows and cols else ca.SX(rows, cols)
+
+
+class NumericModel:
+    """Fast numeric functions of a Model (CasADi SX graphs, optionally JIT-compiled to C).
+
+    Parameters
+    ----------
+    model : Model
+    compile : bool
+        JIT-compile the batch functions with the system C compiler. Single calls stay interpreted:
+        compiling pays off only when a function is called many times or over many columns.
+    """
+
+    def __init__(self, model: Model, compile: bool = False):
+        self.model = model
+        spec = model.spec
+        self.n, self.m, self.k = len(spec.q), len(spec.u), len(spec.xi)
+        self.compile = compile
+        self.parameter_names = [p.name for p in spec.parameters]
+        self.p0 = np.array([p.value for p in spec.parameters])
+        self.x = ca.SX.sym("x", 2 * self.n)
+        self.u = ca.SX.sym("u", self.m)
+        self.xi = ca.SX.sym("xi", self.k)
+        self.p = ca.SX.sym("p", len(self.p0))
+        env = {}
+        for i, s in enumerate(spec.q + spec.qd):
+            env[s] = self.x[i]
+        for i, s in enumerate(spec.u):
+            env[s] = self.u[i]
+        for i, s in enumerate(spec.xi):
+            env[s] = self.xi[i]
+        for i, s in enumerate(spec.p):
+            env[s] = self.p[i]
+        self.env = env
+        M = casadi_matrix(model.mass_matrix, env)
+        rhs = (casadi_matrix(model.generalized_forces, env)
+               + casadi_matrix(model.disturbance_forces, env)
+               - casadi_matrix(model.coriolis_matrix, env) @ self.x[self.n:]
+               - casadi_matrix(model.gravity_vector, env))
+        qdd = ca.solve(M, rhs)
+        self.xdot = ca.vertcat(self.x[self.n:], qdd)
+        self.dynamics = ca.Function("dynamics", [self.x, self.u, self.xi, self.p], [self.xdot],
+                                    ["x", "u", "xi", "p"], ["xdot"])
+        self.mass = ca.Function("mass_matrix", [self.x, self.p], [M])
+        kinetic = to_casadi(sp.expand(spec.kinetic), env)
+        potential = to_casadi(sp.expand(spec.potential), env)
+        self.energy = ca.Function("energy", [self.x, self.p], [kinetic + potential])
+
+    @cached_property
+    def rk4(self):
+        """One RK4 step of length dt with u, xi held constant: (x, u, xi, p, dt) -> x+."""
+        dt = ca.SX.sym("dt")
+        f = self.dynamics
+        x, u, xi, p = self.x, self.u, self.xi, self.p
+        k1 = f(x, u, xi, p)
+        k2 = f(x + dt / 2 * k1, u, xi, p)
+        k3 = f(x + dt / 2 * k2, u, xi, p)
+        k4 = f(x + dt * k3, u, xi, p)
+        return ca.Function("rk4", [x, u, xi, p, dt], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+                           ["x", "u", "xi", "p", "dt"], ["x_next"])
+
+    @cached_property
+    def jacobians(self):
+        """(x, u, xi, p) -> (A = d x'/dx, B = d x'/du)."""
+        return ca.Function("jacobians", [self.x, self.u, self.xi, self.p],
+                           [ca.jacobian(self.xdot, self.x), ca.jacobian(self.xdot, self.u)],
+                           ["x", "u", "xi", "p"], ["A", "B"])
+
+    def batch(self, function: ca.Function, count: int, threads: int = 2) -> ca.Function:
+        """``function`` mapped over ``count`` columns of each input, on ``threads`` threads.
+
+        Inputs that are the same for every column may be passed as a single column.
+        Compiled with the system C compiler when this NumericModel was made with compile=True.
+        """
+        base = jit(function) if self.compile else function
+        return base.map(count, "thread", threads) if threads > 1 else base.map(count)
+
+    def forward_dynamics(self, x, u=None, xi=None, p=None):
+        """x' for one state (numpy, shape (2n,)) or many (shape (N, 2n)); returns the same shape."""
+        x = np.asarray(x, dtype=float)
+        single = x.ndim == 1
+        X = np.atleast_2d(x)
+        N = X.shape[0]
+        U = np.zeros((N, self.m)) if u is None else np.broadcast_to(np.asarray(u, float), (N, self.m))
+        XI = np.zeros((N, self.k)) if xi is None else np.broadcast_to(np.asarray(xi, float), (N, self.k))
+        P = self.p0 if p is None else np.asarray(p, float)
+        P = np.broadcast_to(P, (N, len(self.p0)))
+        if single:
+            out = self.dynamics(X[0], U[0], XI[0], P[0])
+            return np.asarray(out).ravel()
+        out = self.batch(self.dynamics, N)(X.T, U.T, XI.T, P.T)
+        return np.asarray(out).T
+
+
+_JIT_CACHE = {}
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
+               "jit_options": {"flags": ["-O2"], "verbose": False}}
+
+
+def jit(function: ca.Function) -> ca.Function:
+    """``function`` (an SX Function) compiled to C by the system compiler at -O2 and loaded back.
+
+    Cached per process by the function's serialised form, so a graph is compiled once.
+    """
+    key = function.serialize()
+    if key not in _JIT_CACHE:
+        args = function.sx_in()
+        _JIT_CACHE[key] = ca.Function(function.name(), args, function.call(args),
+                                      function.name_in(), function.name_out(), JIT_OPTIONS)
+    return _JIT_CACHE[key]

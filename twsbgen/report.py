@@ -1,0 +1,133 @@
+"""Reports of a derived model: model.json (machine-readable) and model.md (for a person)."""
+
+from __future__ import annotations
+
+import json
+
+import sympy as sp
+
+from .errors import SpecError
+from .model import Model
+from .outputs import header_lines
+from .spec import parse_expression
+
+MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)
+    "mass_matrix": ("mass_matrix", "M(q)"),
+    "coriolis_matrix": ("coriolis_matrix", "C(q, \\dot q)"),
+    "gravity_vector": ("gravity_vector", "G(q)"),
+    "input_matrix": ("input_matrix", "B"),
+    "disturbance_matrix": ("disturbance_matrix", "B_\\xi"),
+}
+
+
+def _rows(mat):
+    if mat is None:
+        return None
+    if mat.shape[1] == 1 and mat.shape[0] and mat is not None:
+        return [str(e) for e in mat]
+    return [[str(e) for e in mat.row(i)] for i in range(mat.shape[0])]
+
+
+def model_dict(model: Model) -> dict:
+    """The content of model.json: names, parameter values and matrices as expression strings.
+
+    Every expression parses with ``sympy.sympify`` given the listed names as symbols.
+    """
+    spec = model.spec
+    out = {
+        "name": spec.name,
+        "coordinates": [c.name for c in spec.coordinates],
+        "velocities": [c.name + "_dot" for c in spec.coordinates],
+        "inputs": [i.name for i in spec.inputs],
+        "disturbances": [d.name for d in spec.disturbances],
+        "parameters": {p.name: p.value for p in spec.parameters},
+        "mass_matrix": _rows(model.mass_matrix),
+        "coriolis_matrix": _rows(model.coriolis_matrix),
+        "gravity_vector": [str(e) for e in model.gravity_vector],
+        "input_matrix": _rows(model.input_matrix) if model.input_matrix is not None else None,
+        "generalized_forces": [str(e) for e in model.generalized_forces],
+        "disturbance_matrix": _rows(model.disturbance_matrix),
+        "disturbance_forces": [str(e) for e in model.disturbance_forces],
+        "outputs": {k: str(v) for k, v in spec.outputs.items()},
+        "checks": [{"name": c.name, "holds": c.holds, "method": c.method, "detail": c.detail}
+                   for c in model.checks],
+        "generator": header_lines("model", [(spec.path.name, spec.digest)]),
+    }
+    return out
+
+
+def model_json(model: Model) -> str:
+    return json.dumps(model_dict(model), indent=2) + "\n"
+
+
+def compare_with_reference(model: Model):
+    """Entries where the derived matrices differ from the description's [reference] equations.
+
+    Returns a list of (matrix key, "row,col" 1-based, printed, derived, note).
+    """
+    spec = model.spec
+    ref = spec.reference
+    if not ref:
+        return []
+    scope = dict(spec.symbols)
+    scope.update(spec.definitions)
+    found = []
+    for key, (attr, _) in MATRICES.items():
+        if key not in ref:
+            continue
+        derived = getattr(model, attr)
+        printed = ref[key]
+        if derived is None:
+            continue
+        if printed and not isinstance(printed[0], list):
+            printed = [[e] for e in printed]
+        if len(printed) != derived.shape[0] or any(len(r) != derived.shape[1] for r in printed):
+            raise SpecError(spec.path, f"reference.{key}",
+                            f"shape does not match the derived {derived.shape[0]}x{derived.shape[1]}")
+        for i, row in enumerate(printed):
+            for j, text in enumerate(row):
+                p = parse_expression(text, scope, spec.path, f"reference.{key}[{i + 1},{j + 1}]")
+                if sp.simplify(derived[i, j] - p) != 0:
+                    where = f"{i + 1},{j + 1}" if derived.shape[1] > 1 else f"{i + 1}"
+                    note = ref.get("notes", {}).get(f"{key}[{where}]", "no note in the description")
+                    found.append((key, where, p, derived[i, j], note))
+    return found
+
+
+def model_markdown(model: Model) -> str:
+    spec = model.spec
+    L = sp.latex
+    lines = [f"<!-- {line} -->" for line in header_lines("model report", [(spec.path.name, spec.digest)])]
+    lines += [f"# Model of `{spec.name}`", "", spec.description, "",
+              "Euler-Lagrange equations, with C in the Christoffel form:", "",
+              "$$M(q)\\,\\ddot q + C(q, \\dot q)\\,\\dot q + G(q) = Q(q, \\dot q, u) + B_\\xi\\,\\xi$$", "",
+              f"- coordinates $q = [{', '.join(L(s) for s in spec.q)}]^T$",
+              f"- inputs $u = [{', '.join(L(s) for s in spec.u)}]^T$",
+              f"- disturbances $\\xi = [{', '.join(L(s) for s in spec.xi)}]^T$", "",
+              "## Parameters", "", "| name | value | unit | description |", "|---|---|---|---|"]
+    lines += [f"| {p.name} | {p.value:g} | {p.unit} | {p.description} |" for p in spec.parameters]
+    lines += ["", "## Matrices", ""]
+    for key, (attr, symbol) in MATRICES.items():
+        mat = getattr(model, attr)
+        if mat is None:
+            lines += [f"$${symbol}$$: the generalized forces are not linear in the inputs;",
+                      f"$$Q = {L(model.generalized_forces)}$$", ""]
+            continue
+        lines += [f"$${symbol} = {L(mat)}$$", ""]
+    lines += [f"$$Q(q, \\dot q, u) = {L(model.generalized_forces)}$$", ""]
+    lines += ["## Structural checks", "", "| check | holds | how |", "|---|---|---|"]
+    for c in model.checks:
+        detail = f" ({c.detail})" if c.detail else ""
+        lines.append(f"| {c.name} | {'yes' if c.holds else '**no**'} | {c.method}{detail} |")
+    diffs = compare_with_reference(model)
+    if spec.reference:
+        source = spec.reference.get("source", "the reference equations")
+        lines += ["", f"## Differences from {source}", ""]
+        lines += [f"- {r}" for r in spec.reference.get("remarks", [])]
+        lines.append("")
+        if not diffs:
+            lines.append("None: the derived matrices equal the printed ones.")
+        else:
+            lines += ["| matrix | entry | printed | derived | why |", "|---|---|---|---|---|"]
+            lines += [f"| {k} | {w} | ${L(p)}$ | ${L(d)}$ | {note} |" for k, w, p, d, note in diffs]
+    return "\n".join(lines) + "\n"

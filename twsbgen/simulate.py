@@ -1,0 +1,361 @@
+"""Closed-loop simulation of a control law on the derived plant, the paper's scenarios and metrics.
+
+One control period is one CasADi function: measure (with noise), run the law, apply the guards
+(fall cut-off, torque clamp), then integrate the plant with fixed-step RK4 substeps while the
+command is held. ``mapaccum`` chains the periods into a whole run and ``map`` runs many runs
+at once on threads, so a GA generation or a robustness chunk is one call.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .controllers import ControlLaw, build_law
+from .errors import TwsbError
+from .model import Model
+from .numeric import NumericModel, jit, to_casadi
+from .spec import ControllerSpec
+from .trajectory import jerk_limited_reference, step_reference
+
+CASES = ("1", "2", "noise")
+SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
+SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A simulation scenario. Times in s, angles in rad, distances in m.
+
+    case "1": no external force; "2": the pitch pulse of ERRATA 6,
+    xi3(t) = pulse_amplitude exp(-(t - pulse_centre)^2 / pulse_width^3) (N m on the pitch).
+    The paper prints the amplitude as 23 pi / 180 "rad/s"; as a torque of 0.40 N m it would need
+    ~33 m/s^2 of wheel acceleration on the Sec. 4.1 robot. By default (pulse_amplitude None) it is
+    read as an angle: the amplitude is the gravity torque on the pitch at ``pulse_angle`` (23 deg),
+    |G_pitch(23 deg)|, which scales with the robot. A number gives the amplitude in N m;
+    "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles.
+    reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
+    """
+    case: str = "1"
+    duration: float = 10.0
+    initial_tilt: float = 0.0
+    reference: str = "profile"
+    distance: float = 0.5
+    start: float = 0.0
+    v_max: float = 0.5
+    a_max: float = 0.1
+    j_max: float = 0.4
+    pulse_amplitude: float | None = None
+    pulse_angle: float = 23 * math.pi / 180
+    pulse_centre: float = 3.0
+    pulse_width: float = 0.5
+    noise_pitch: float = 0.002
+    noise_wheel: float = 0.002
+    seed: int = 0
+
+    def validate(self):
+        if self.case not in CASES:
+            raise TwsbError(f"unknown case '{self.case}' (choose {', '.join(CASES)})")
+        if self.reference not in ("profile", "step", "none"):
+            raise TwsbError(f"unknown reference '{self.reference}' (profile, step, none)")
+        if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
+            raise TwsbError("scenario pulse_amplitude is not finite")
+        for name in ("duration", "initial_tilt", "distance", "pulse_angle", "noise_pitch",
+                     "noise_wheel", "pulse_width"):
+            if not math.isfinite(getattr(self, name)):
+                raise TwsbError(f"scenario {name} is not finite")
+        if self.duration <= 0:
+            raise TwsbError("scenario duration must be positive")
+        if min(self.noise_pitch, self.noise_wheel) < 0 or self.pulse_width <= 0:
+            raise TwsbError("noise levels must be >= 0 and the pulse width > 0")
+        return self
+
+
+@dataclass
+class Result:
+    """One closed-loop run, sampled at the control period (arrays of length N)."""
+    t: np.ndarray
+    x: np.ndarray
+    x_ref: np.ndarray
+    pitch: np.ndarray
+    pitch_ref: np.ndarray
+    torque_left: np.ndarray
+    torque_right: np.ndarray
+    disturbance: np.ndarray
+    fallen: np.ndarray          # bool per sample: the motors are cut
+    period: float
+    fall_limit: float
+    metrics: dict = field(default_factory=dict)
+
+    COLUMNS = ("t", "x", "x_ref", "pitch", "pitch_ref", "torque_left", "torque_right", "disturbance")
+
+    def csv(self):
+        rows = [",".join(self.COLUMNS)]
+        data = np.column_stack([getattr(self, c) for c in self.COLUMNS])
+        rows += [",".join(f"{v:.9g}" for v in row) for row in data]
+        return "\n".join(rows) + "\n"
+
+
+def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit):
+    """The Table 2 figures and more, for one run.
+
+    Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
+    mse, rmse, mae over the samples; settling_time: the first time after which
+    |pitch| <= 0.02 rad and |x_ref - x| <= 0.02 m to the end (None if never);
+    control_effort: sum of (torque_left^2 + torque_right^2) * period; fallen, fall_time:
+    whether and when |pitch| first exceeded fall_limit.
+    """
+    def errors(e):
+        return {"mse": float(np.mean(e ** 2)), "rmse": float(np.sqrt(np.mean(e ** 2))),
+                "mae": float(np.mean(np.abs(e)))}
+    e_pos, e_ang = x_ref - x, -pitch
+    outside = (np.abs(pitch) > SETTLE_PITCH) | (np.abs(e_pos) > SETTLE_POSITION)
+    if not outside.any():
+        settling = float(t[0])
+    elif outside[-1]:
+        settling = None
+    else:
+        settling = float(t[np.nonzero(outside)[0][-1] + 1])
+    fell = np.nonzero(np.abs(pitch) > fall_limit)[0]
+    return {
+        "position": errors(e_pos), "angle": errors(e_ang),
+        "max_abs_pitch": float(np.max(np.abs(pitch))),
+        "settling_time": settling,
+        "control_effort": float(np.sum(torque_left ** 2 + torque_right ** 2) * period),
+        "fallen": bool(fell.size), "fall_time": float(t[fell[0]]) if fell.size else None,
+    }
+
+
+class ClosedLoop:
+    """A control law closed around the plant, compiled once and run on many scenarios.
+
+    Parameters
+    ----------
+    model : Model
+    controller : ControllerSpec
+        law, gains, limits, control period and integration step.
+    compile : bool
+        JIT-compile the per-period function with the system C compiler (worth it for batches).
+    """
+
+    def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False):
+        self.model, self.controller = model, controller
+        self.law: ControlLaw = build_law(model, controller)
+        self.numeric = NumericModel(model)
+        self.compile = compile
+        self.substeps = controller.substeps
+        self.dt = controller.integration_step
+        spec = model.spec
+        index = {c.name: i for i, c in enumerate(spec.coordinates)}
+        roles = spec.roles
+        self.slots = [index[roles["left_wheel"]], index[roles["right_wheel"]], index[roles["pitch"]]]
+        self.control_names = [s.name for s in self.law.parameter_symbols]
+
+    # -- the per-period function ---------------------------------------------------------
+
+    @cached_property
+    def period_function(self) -> ca.Function:
+        """(carry, reference, xi, noise, control parameters, plant parameters) -> (carry+, y).
+
+        carry = [x (2n), fallen]; reference = [position, velocity, acceleration];
+        xi = disturbance at each substep (k * substeps); noise added to the 6 measurements;
+        y = [position, pitch, pitch_ref, torque_left, torque_right, fallen] at the period's start.
+        """
+        nm, law = self.numeric, self.law
+        n = nm.n
+        carry = ca.SX.sym("carry", 2 * n + 1)
+        ref = ca.SX.sym("ref", 3)
+        xi = ca.SX.sym("xi", nm.k * self.substeps)
+        noise = ca.SX.sym("noise", 6)
+        cp = ca.SX.sym("cp", len(law.parameters))
+        p = ca.SX.sym("p", len(nm.p0))
+        x, fallen = carry[:2 * n], carry[2 * n]
+        il, ir, ia = self.slots
+        measured = [x[il], x[ir], x[n + il], x[n + ir], x[ia], x[n + ia]]
+        measured = [measured[i] + noise[i] for i in range(6)]
+        env = dict(zip(law.measurement, measured))
+        env.update(zip(law.reference, [ref[i] for i in range(3)]))
+        env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
+        for s, e in law.derived + law.steps:
+            env[s] = to_casadi(e, env)
+        P = dict(zip(self.control_names, [cp[i] for i in range(cp.numel())]))
+        cut = ca.fmax(fallen, ca.fabs(measured[4]) > P["fall_limit"])
+        limit = P["torque_limit"]
+
+        def guard(torque):
+            return ca.if_else(cut, 0, ca.fmin(ca.fmax(torque, -limit), limit))
+        u = ca.vertcat(guard(env[law.output("torque_left")]), guard(env[law.output("torque_right")]))
+        step = nm.rk4
+        xk = x
+        for s in range(self.substeps):
+            xk = step(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
+        y = ca.vertcat(self._position(x, p), x[ia], env[law.output("pitch_ref")],
+                       u[0], u[1], cut)
+        f = ca.Function("period", [carry, ref, xi, noise, cp, p], [ca.vertcat(xk, cut), y],
+                        ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
+        return jit(f) if self.compile else f
+
+    def _position(self, x, p):
+        spec = self.model.spec
+        R = p[[q.name for q in spec.parameters].index(spec.roles["wheel_radius"])]
+        il, ir, _ = self.slots
+        return R * (x[il] + x[ir]) / 2
+
+    def run_function(self, steps: int) -> ca.Function:
+        """The whole run of ``steps`` periods: (carry0, ref 3xN, xi, noise 6xN, cp, p) -> y 6xN.
+
+        cp and p are single columns, the same for every period (repeated inside).
+        """
+        f = self.period_function
+        accum = f.mapaccum("periods", steps)
+        args = [ca.MX.sym(name, f.size1_in(i), 1 if name in ("carry", "cp", "p") else steps)
+                for i, name in enumerate(f.name_in())]
+        carry, ref, xi, noise, cp, p = args
+        _, y = accum(carry, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
+        return ca.Function("run", args, [y], f.name_in(), ["y"])
+
+    # -- scenario inputs -----------------------------------------------------------------
+
+    def inputs(self, scenario: Scenario):
+        """Time grid and the per-period inputs of ``scenario``: t, ref (3xN), xi, noise (6xN)."""
+        scenario.validate()
+        c = self.controller
+        steps = int(round(scenario.duration / c.period))
+        t = np.arange(steps) * c.period
+        if scenario.reference == "profile":
+            ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
+                                         scenario.j_max, scenario.start)
+        elif scenario.reference == "step":
+            ref = step_reference(t, scenario.distance, scenario.start)
+        else:
+            ref = (np.zeros(steps),) * 3
+        ref = np.vstack(ref)
+        k = self.numeric.k
+        sub_t = (t[:, None] + (np.arange(self.substeps) + 0.5) * self.dt).ravel()
+        xi = np.zeros((k * self.substeps, steps))
+        if scenario.case == "2":
+            if k == 0:
+                raise TwsbError("case 2 needs a disturbance input in the robot description")
+            pulse = self.pulse_amplitude(scenario) * np.exp(
+                -(sub_t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+            pitch_slot = self._disturbance_slot()
+            xi[pitch_slot::k, :] = pulse.reshape(steps, self.substeps).T
+        noise = np.zeros((6, steps))
+        if scenario.case == "noise":
+            rng = np.random.default_rng(scenario.seed)
+            sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
+            noise = rng.standard_normal((6, steps)) * sigma[:, None]
+        return t, ref, xi, noise
+
+    def pulse_amplitude(self, scenario: Scenario) -> float:
+        """Case 2's pulse amplitude (N m): as given, or the gravity torque at pulse_angle."""
+        if scenario.pulse_amplitude is not None:
+            return scenario.pulse_amplitude
+        spec = self.model.spec
+        at = {spec.q[self.slots[2]]: scenario.pulse_angle}
+        at.update({spec.symbols[p.name]: p.value for p in spec.parameters})
+        return abs(float(self.model.gravity_vector[self.slots[2]].subs(at)))
+
+    def _disturbance_slot(self):
+        """The disturbance that acts on the pitch coordinate (Case 2's pulse goes there)."""
+        Bxi = self.model.disturbance_matrix
+        pitch_row = self.slots[2]
+        for j in range(Bxi.shape[1]):
+            if Bxi[pitch_row, j] != 0:
+                return j
+        raise TwsbError("no disturbance of the robot description acts on the pitch")
+
+    def initial_carry(self, scenario: Scenario):
+        x0 = np.zeros(2 * self.numeric.n + 1)
+        x0[self.slots[2]] = scenario.initial_tilt
+        return x0
+
+    def control_parameters(self, **overrides):
+        """The law's parameter vector, with named entries (e.g. kp1=...) replaced."""
+        values = dict(zip(self.control_names, self.law.parameter_values))
+        for key, value in overrides.items():
+            if key not in values:
+                raise TwsbError(f"unknown control parameter '{key}'")
+            values[key] = value
+        return np.array([values[k] for k in self.control_names], dtype=float)
+
+    # -- running -------------------------------------------------------------------------
+
+    def simulate(self, scenario: Scenario = Scenario(), cp=None, p=None) -> Result:
+        """One run of ``scenario``; cp and p default to the controller's and robot's values."""
+        t, ref, xi, noise = self.inputs(scenario)
+        cp = self.control_parameters() if cp is None else np.asarray(cp, float)
+        p = self.numeric.p0 if p is None else np.asarray(p, float)
+        y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
+        return self._result(t, ref, xi, y)
+
+    def _result(self, t, ref, xi, y):
+        c = self.controller
+        k = self.numeric.k
+        disturbance = xi[self._disturbance_slot()::k][0] if k and xi.any() else np.zeros(len(t))
+        res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
+                     torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
+                     period=c.period, fall_limit=c.fall_limit)
+        res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
+                              c.period, c.fall_limit)
+        return res
+
+    def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
+              trajectories: bool = False):
+        """Run ``scenario`` for many control-parameter sets (rows of cp_sets) and/or plant
+        parameter sets (rows of p_sets) in one CasADi call, on ``threads`` threads.
+
+        Returns a dict of metric arrays (keys as in :func:`metrics`, nested keys joined with
+        '.', e.g. 'position.mse'), plus 'objective' (sum of squared errors); with
+        trajectories=True also the list of Results.
+        """
+        t, ref, xi, noise = self.inputs(scenario)
+        cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
+        p_sets = np.atleast_2d(self.numeric.p0 if p_sets is None else p_sets)
+        count = max(len(cp_sets), len(p_sets))
+        if len(cp_sets) not in (1, count) or len(p_sets) not in (1, count):
+            raise TwsbError("cp_sets and p_sets must have the same number of rows, or one")
+        run = self.run_function(len(t))
+        mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
+        Y = np.asarray(mapped(self.initial_carry(scenario), ref, xi, noise, cp_sets.T, p_sets.T))
+        steps = len(t)
+        results = [self._result(t, ref, xi, Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
+        out = flatten_metrics([r.metrics for r in results])
+        out["objective"] = np.array([objective(r) for r in results])
+        if trajectories:
+            out["results"] = results
+        return out
+
+
+def objective(result: Result, kind: str = "squared"):
+    """The GA objective of the paper: sum over samples of E1(i) + E2(i).
+
+    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute ("absolute").
+    """
+    e1, e2 = result.x_ref - result.x, result.pitch
+    if kind == "absolute":
+        return float(np.sum(np.abs(e1)) + np.sum(np.abs(e2)))
+    return float(np.sum(e1 ** 2) + np.sum(e2 ** 2))
+
+
+def flatten_metrics(rows):
+    """A list of metric dicts -> dict of arrays; None becomes NaN."""
+    out = {}
+    for key, value in rows[0].items():
+        if isinstance(value, dict):
+            for sub in value:
+                out[f"{key}.{sub}"] = np.array([r[key][sub] for r in rows], dtype=float)
+        else:
+            out[key] = np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
+    return out
+
+
+def closed_loop(model: Model, controller: ControllerSpec, law: str | None = None, compile=False):
+    """A ClosedLoop, with the controller's law optionally replaced (pd, npd, anpd)."""
+    if law is not None:
+        controller = replace(controller, law=law)
+    return ClosedLoop(model, controller, compile=compile)
