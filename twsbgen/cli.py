@@ -6,32 +6,42 @@ is fast. A user error (TwsbError) prints one line on stderr and exits with statu
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import sys
-from pathlib import Path
 
 import click
 
 from .errors import TwsbError
 
-ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
+# Command name -> "module:function". Loaded on use, so each command's imports stay its own.
+COMMANDS = {
+    "derive": "twsbgen.commands.derive:derive",
+    "simulate": "twsbgen.commands.simulate:simulate",
+    "tune": "twsbgen.commands.tune:tune",
+    "emit-c": "twsbgen.commands.emit:emit_c",
+    "emit-py": "twsbgen.commands.emit:emit_py",
+    "analyze": "twsbgen.commands.analyze:analyze",
+    "robustness": "twsbgen.commands.robustness:robustness",
+}
 
 
-def _controller_option(required=True):
-    return click.option("--controller", "controller", required=required,
-                        type=click.Path(dir_okay=False, path_type=Path),
-                        help="Controller description (TOML): law, gains, limits. See docs/controller.md.")
+class LazyGroup(click.Group):
+    """A click group whose subcommands live in their own modules (click's lazy-loading recipe)."""
+
+    def list_commands(self, ctx):
+        # Only the commands whose module is installed (a partial checkout still has a help).
+        return [name for name, target in COMMANDS.items()
+                if importlib.util.find_spec(target.split(":")[0]) is not None]
+
+    def get_command(self, ctx, name):
+        if name not in self.list_commands(ctx):
+            return None
+        module, attr = COMMANDS[name].split(":")
+        return getattr(importlib.import_module(module), attr)
 
 
-def _out_option(help_text="Output folder (default: out/<robot name>/)."):
-    return click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
-                        default=None, help=help_text)
-
-
-def _default_out(out, spec, suffix=""):
-    return out if out is not None else Path("out") / (spec.name + suffix)
-
-
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show a traceback on errors.")
 @click.version_option(package_name="twsbgen")
 @click.pass_context
@@ -45,33 +55,6 @@ def cli(ctx, debug):
     Run `twsbgen COMMAND --help` for each step. Docs: docs/robot-spec.md, docs/controller.md.
     """
     ctx.obj = {"debug": debug}
-
-
-@cli.command()
-@ROBOT
-@_out_option()
-def derive(robot, out):
-    """Derive the Euler-Lagrange model of ROBOT.toml with SymPy.
-
-    Writes OUT/model.json (M, C, G, B, B_xi as expression strings) and OUT/model.md
-    (the equations in LaTeX, structural checks, differences from the [reference] equations).
-    """
-    from .model import derive as derive_model
-    from .outputs import output_dir
-    from .report import model_json, model_markdown
-    from .spec import load_robot
-
-    spec = load_robot(robot)
-    model = derive_model(spec)
-    markdown = model_markdown(model)
-    out = _default_out(out, spec)
-    with output_dir(out) as tmp:
-        (tmp / "model.json").write_text(model_json(model))
-        (tmp / "model.md").write_text(markdown)
-    for c in model.checks:
-        mark = "ok  " if c.holds else "FAIL"
-        click.echo(f"  [{mark}] {c.name}: {c.method}" + (f" ({c.detail})" if c.detail else ""))
-    click.echo(f"wrote {out / 'model.json'} and {out / 'model.md'}")
 
 
 def main(argv=None):
