@@ -140,9 +140,15 @@ class ClosedLoop:
         law, gains, limits, control period and integration step.
     compile : bool
         JIT-compile the per-period function with the system C compiler (worth it for batches).
+    measurement_delay, actuation_delay : int
+        Whole control periods between sampling and the law, and between the law and the motors.
     """
 
-    def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False):
+    def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False,
+                 measurement_delay: int = 0, actuation_delay: int = 0):
+        if min(measurement_delay, actuation_delay) < 0:
+            raise TwsbError("delays must be whole numbers of control periods >= 0")
+        self.measurement_delay, self.actuation_delay = int(measurement_delay), int(actuation_delay)
         self.model, self.controller = model, controller
         self.law: ControlLaw = build_law(model, controller)
         self.numeric = NumericModel(model)
@@ -161,13 +167,17 @@ class ClosedLoop:
     def period_function(self) -> ca.Function:
         """(carry, reference, xi, noise, control parameters, plant parameters) -> (carry+, y).
 
-        carry = [x (2n), fallen]; reference = [position, velocity, acceleration];
+        carry = [x (2n), fallen, the last measurement_delay measurements (6 each, oldest first),
+        the last actuation_delay commands (2 each, oldest first)];
+        reference = [position, velocity, acceleration];
         xi = disturbance at each substep (k * substeps); noise added to the 6 measurements;
-        y = [position, pitch, pitch_ref, torque_left, torque_right, fallen] at the period's start.
+        y = [position, pitch, pitch_ref, torque_left, torque_right, fallen] at the period's start,
+        with the torques as applied to the motors.
         """
         nm, law = self.numeric, self.law
         n = nm.n
-        carry = ca.SX.sym("carry", 2 * n + 1)
+        dm, da = self.measurement_delay, self.actuation_delay
+        carry = ca.SX.sym("carry", 2 * n + 1 + 6 * dm + 2 * da)
         ref = ca.SX.sym("ref", 3)
         xi = ca.SX.sym("xi", nm.k * self.substeps)
         noise = ca.SX.sym("noise", 6)
@@ -176,7 +186,14 @@ class ClosedLoop:
         x, fallen = carry[:2 * n], carry[2 * n]
         il, ir, ia = self.slots
         measured = [x[il], x[ir], x[n + il], x[n + ir], x[ia], x[n + ia]]
-        measured = [measured[i] + noise[i] for i in range(6)]
+        sampled = ca.vertcat(*[measured[i] + noise[i] for i in range(6)])
+        mbuf = carry[2 * n + 1:2 * n + 1 + 6 * dm]
+        cbuf = carry[2 * n + 1 + 6 * dm:]
+        if dm:  # the law sees the sample taken dm periods ago
+            measured, mbuf = mbuf[:6], ca.vertcat(mbuf[6:], sampled)
+        else:
+            measured = sampled
+        measured = [measured[i] for i in range(6)]
         env = dict(zip(law.measurement, measured))
         env.update(zip(law.reference, [ref[i] for i in range(3)]))
         env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
@@ -189,13 +206,15 @@ class ClosedLoop:
         def guard(torque):
             return ca.if_else(cut, 0, ca.fmin(ca.fmax(torque, -limit), limit))
         u = ca.vertcat(guard(env[law.output("torque_left")]), guard(env[law.output("torque_right")]))
+        if da:  # the motors get the command computed da periods ago
+            u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
         step = nm.rk4
         xk = x
         for s in range(self.substeps):
             xk = step(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
         y = ca.vertcat(self._position(x, p), x[ia], env[law.output("pitch_ref")],
                        u[0], u[1], cut)
-        f = ca.Function("period", [carry, ref, xi, noise, cp, p], [ca.vertcat(xk, cut), y],
+        f = ca.Function("period", [carry, ref, xi, noise, cp, p], [ca.vertcat(xk, cut, mbuf, cbuf), y],
                         ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
         return jit(f) if self.compile else f
 
@@ -270,9 +289,14 @@ class ClosedLoop:
         raise TwsbError("no disturbance of the robot description acts on the pitch")
 
     def initial_carry(self, scenario: Scenario):
-        x0 = np.zeros(2 * self.numeric.n + 1)
+        """[x0, not fallen, delayed measurements of x0, zero delayed commands]."""
+        n = self.numeric.n
+        x0 = np.zeros(2 * n)
         x0[self.slots[2]] = scenario.initial_tilt
-        return x0
+        il, ir, ia = self.slots
+        sample = x0[[il, ir, n + il, n + ir, ia, n + ia]]
+        return np.concatenate([x0, [0.0], np.tile(sample, self.measurement_delay),
+                               np.zeros(2 * self.actuation_delay)])
 
     def control_parameters(self, **overrides):
         """The law's parameter vector, with named entries (e.g. kp1=...) replaced."""
@@ -305,25 +329,34 @@ class ClosedLoop:
         return res
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
-              trajectories: bool = False):
+              trajectories: bool = False, noise_sets=None, xi_scales=None):
         """Run ``scenario`` for many control-parameter sets (rows of cp_sets) and/or plant
         parameter sets (rows of p_sets) in one CasADi call, on ``threads`` threads.
 
-        Returns a dict of metric arrays (keys as in :func:`metrics`, nested keys joined with
-        '.', e.g. 'position.mse'), plus 'objective' (sum of squared errors); with
-        trajectories=True also the list of Results.
+        noise_sets (B x 6 x N) replaces the scenario's measurement noise run by run;
+        xi_scales (B) scales its disturbance run by run. Returns a dict of metric arrays (keys as
+        in :func:`metrics`, nested keys joined with '.', e.g. 'position.mse'), plus 'objective'
+        (sum of squared errors); with trajectories=True also the list of Results.
         """
         t, ref, xi, noise = self.inputs(scenario)
         cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
         p_sets = np.atleast_2d(self.numeric.p0 if p_sets is None else p_sets)
-        count = max(len(cp_sets), len(p_sets))
-        if len(cp_sets) not in (1, count) or len(p_sets) not in (1, count):
-            raise TwsbError("cp_sets and p_sets must have the same number of rows, or one")
-        run = self.run_function(len(t))
-        mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
-        Y = np.asarray(mapped(self.initial_carry(scenario), ref, xi, noise, cp_sets.T, p_sets.T))
+        count = max(len(cp_sets), len(p_sets),
+                    len(noise_sets) if noise_sets is not None else 1,
+                    len(xi_scales) if xi_scales is not None else 1)
+        for rows in (cp_sets, p_sets, noise_sets, xi_scales):
+            if rows is not None and len(rows) not in (1, count):
+                raise TwsbError("the per-run inputs of a batch must have the same number of rows, or one")
         steps = len(t)
-        results = [self._result(t, ref, xi, Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
+        # Per-run inputs are laid side by side (N columns each), as Function.map expects.
+        noise_in = noise if noise_sets is None else np.hstack(
+            [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])
+        xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
+        xi_in = xi if xi_scales is None else np.hstack(xis)
+        run = self.run_function(steps)
+        mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
+        Y = np.asarray(mapped(self.initial_carry(scenario), ref, xi_in, noise_in, cp_sets.T, p_sets.T))
+        results = [self._result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r) for r in results])
         if trajectories:
