@@ -117,8 +117,8 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
         k = P[gain]
         if controller.law == "pd":
             return k * e
-        if controller.law == "npd":
-            return k * _power_term(e, c)
+        if controller.law == "npd":  # ref. [16]: k |e|^c sign(e), zero at e = 0 even for c < 1
+            return k * sp.sign(e) * sp.Abs(e) ** c
         # ANPD: Han's fal, k |e|^(c-1) e above delta, k delta^(c-1) e inside the band.
         band = sp.Symbol(f"{gain}_band", positive=True)
         derived.append((band, k * P[delta] ** (c - 1)))

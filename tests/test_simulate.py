@@ -1,0 +1,218 @@
+"""Issue 3: the control laws in closed loop, scenarios, metrics, batch API and `twsbgen simulate`."""
+
+import csv
+import json
+
+import control
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES
+from twsbgen.analysis import upright_linearisation
+from twsbgen.controllers import build_law
+from twsbgen.simulate import ClosedLoop, Scenario, metrics
+from twsbgen.spec import load_controller
+from twsbgen.trajectory import jerk_limited_reference
+
+ANPD = EXAMPLES / "anpd_gains.toml"
+
+
+@pytest.fixture(scope="module")
+def anpd_loop(paper_model):
+    return ClosedLoop(paper_model, load_controller(ANPD))
+
+
+@pytest.mark.parametrize("case", ["1", "2"])
+def test_anpd_gains_balance_paper_robot(anpd_loop, case):
+    r = anpd_loop.simulate(Scenario(case=case))
+    assert not r.metrics["fallen"]
+    last_second = r.t > r.t[-1] - 1.0
+    assert np.max(np.abs(r.pitch[last_second])) < 0.02
+    assert abs(r.x[-1] - 0.5) < 0.02
+    if case == "2":
+        assert r.disturbance.max() > 0.04 and r.metrics["max_abs_pitch"] > 0.1  # the push was felt
+
+
+@pytest.mark.parametrize("gains", ["paper_ga_gains.toml", "paper_untuned_gains.toml"])
+def test_published_gains_read_in_si_do_not_balance(paper_model, gains):
+    """docs/controller.md: in SI the published gains neither fall nor settle (a limit cycle held
+    up only by the torque clamp)."""
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / gains))
+    for case in ("1", "2"):
+        m = loop.simulate(Scenario(case=case)).metrics
+        assert not m["fallen"] and m["settling_time"] is None
+        assert m["angle"]["rmse"] > 0.1
+
+
+def _law_torque(law, meas, ref=(0.0, 0.0, 0.0)):
+    return law.evaluate(meas, ref)["torque_left"]
+
+
+def test_anpd_inside_band_is_pd_with_band_gains(paper_model):
+    anpd = load_controller(ANPD)
+    band = {k: getattr(anpd, k) * d ** (c - 1) for k, d, c in (
+        ("kp1", anpd.delta1, anpd.c1), ("kd1", anpd.delta2, anpd.c2),
+        ("kp2", anpd.delta1, anpd.c1), ("kd2", anpd.delta2, anpd.c2))}
+    anpd_law = build_law(paper_model, anpd)
+    pd_law = build_law(paper_model, anpd.replace(law="pd", **band))
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        # small errors: |e1|, |e1'| < delta through the wheels, |e2|, |e2'| < delta through the pitch
+        meas = rng.uniform(-1, 1, 6) * np.array([0.5, 0.5, 0.5, 0.5, 0.02, 0.05])
+        a, b = _law_torque(anpd_law, meas), _law_torque(pd_law, meas)
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-15)
+
+
+def test_fal_is_continuous_at_delta(paper_model):
+    c = load_controller(ANPD)
+    law = build_law(paper_model, c)
+    R = paper_model.spec.parameter_values["R"]
+    for eps in (1e-9, -1e-9):
+        # position error e1 = -R*phi at the wheels: put it at delta1 (+-eps)
+        phi = -(c.delta1 + eps) / R
+        outer = law.evaluate([phi, phi, 0, 0, 0, 0], [0, 0, 0])["outer"]
+        assert outer == pytest.approx(c.kp1 * c.delta1 ** c.c1, rel=1e-6)
+
+
+def test_upright_at_rest_gives_zero_torque(paper_model):
+    for law in ("pd", "npd", "anpd"):
+        loop = ClosedLoop(paper_model, load_controller(ANPD, law=law))
+        r = loop.simulate(Scenario(reference="none", duration=1.0))
+        assert np.all(r.torque_left == 0) and np.all(r.pitch == 0) and np.all(r.x == 0)
+
+
+def test_mirrored_tilt_mirrors_trajectory(anpd_loop):
+    plus = anpd_loop.simulate(Scenario(reference="none", initial_tilt=0.1))
+    minus = anpd_loop.simulate(Scenario(reference="none", initial_tilt=-0.1))
+    np.testing.assert_allclose(minus.pitch, -plus.pitch, atol=1e-12)
+    np.testing.assert_allclose(minus.x, -plus.x, atol=1e-12)
+    np.testing.assert_allclose(minus.torque_left, -plus.torque_left, atol=1e-12)
+
+
+def test_metrics_match_hand_computation():
+    t = np.arange(4) * 0.5
+    x_ref = np.array([1.0, 1.0, 1.0, 1.0])
+    x = np.array([0.0, 0.5, 1.0, 1.0])
+    pitch = np.array([0.1, -0.1, 0.0, 0.0])
+    tau = np.array([1.0, 2.0, 0.0, 0.0])
+    m = metrics(t, x, x_ref, pitch, tau, -tau, 0.5, 0.8)
+    assert m["position"]["mse"] == pytest.approx((1 + 0.25) / 4)
+    assert m["position"]["rmse"] == pytest.approx(np.sqrt(1.25 / 4))
+    assert m["position"]["mae"] == pytest.approx(1.5 / 4)
+    assert m["angle"]["mse"] == pytest.approx(0.02 / 4)
+    assert m["angle"]["mae"] == pytest.approx(0.2 / 4)
+    assert m["max_abs_pitch"] == pytest.approx(0.1)
+    assert m["settling_time"] == pytest.approx(1.0)
+    assert m["control_effort"] == pytest.approx((2 * 1 + 2 * 4) * 0.5)
+    assert m["fallen"] is False and m["fall_time"] is None
+    fell = metrics(t, x, x_ref, np.array([0, 0.5, 0.9, 2.0]), tau, tau, 0.5, 0.8)
+    assert fell["fallen"] is True and fell["fall_time"] == pytest.approx(1.0)
+    assert fell["settling_time"] is None
+
+
+def test_batch_equals_single_runs(paper_model):
+    loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
+    rng = np.random.default_rng(4)
+    cp = np.tile(loop.control_parameters(), (5, 1))
+    cp[:, :4] *= rng.uniform(0.6, 1.4, (5, 4))
+    p = np.tile(loop.numeric.p0, (5, 1)) * rng.uniform(0.9, 1.1, (5, len(loop.numeric.p0)))
+    for scenario in (Scenario(case="2"), Scenario(case="noise", seed=7)):
+        out = loop.batch(scenario, cp, p, trajectories=True)
+        for i in range(5):
+            single = loop.simulate(scenario, cp[i], p[i])
+            np.testing.assert_allclose(out["results"][i].pitch, single.pitch, rtol=0, atol=1e-12)
+            assert out["position.mse"][i] == pytest.approx(single.metrics["position"]["mse"], rel=1e-12)
+            assert bool(out["fallen"][i]) == single.metrics["fallen"]
+
+
+def test_pd_small_tilt_follows_python_control_linearisation(paper_model):
+    controller = load_controller(ANPD, law="pd")
+    loop = ClosedLoop(paper_model, controller)
+    r = loop.simulate(Scenario(reference="none", initial_tilt=0.005, duration=3.0))
+    A, B = upright_linearisation(paper_model)
+    sysd = control.c2d(control.ss(A, B, np.eye(6), 0), controller.period)
+    # the PD cascade as a state feedback on the full state (SI units, pitch_ref clamp inactive)
+    R = paper_model.spec.parameter_values["R"]
+    kp1, kd1, kp2, kd2 = (controller.kp1, controller.kd1, controller.kp2, controller.kd2)
+    k = np.array([kp2 * kp1 * R / 2, kp2 * kp1 * R / 2, kp2, kp2 * kd1 * R / 2, kp2 * kd1 * R / 2, kd2])
+    K = np.vstack([k, k]) / 2
+    closed = control.ss(sysd.A + sysd.B @ K, np.zeros((6, 1)), np.eye(6), 0, controller.period)
+    x0 = np.array([0, 0, 0.005, 0, 0, 0])
+    lin = control.initial_response(closed, T=r.t, X0=x0).outputs
+    assert np.max(np.abs(lin[2] - r.pitch)) < 0.02 * 0.005
+    assert np.max(np.abs(R * (lin[0] + lin[1]) / 2 - r.x)) < 0.02 * np.max(np.abs(r.x))
+
+
+def test_jerk_limited_profile_respects_limits():
+    t = np.arange(0, 20, 0.001)
+    for distance in (0.5, -2.0, 4.0):
+        pos, vel, acc = jerk_limited_reference(t, distance, 0.5, 0.1, 0.4)
+        assert pos[-1] == distance and vel[-1] == 0 and acc[-1] == 0
+        assert np.max(np.abs(vel)) <= 0.5 + 1e-9
+        assert np.max(np.abs(acc)) <= 0.1 + 1e-9
+        assert np.max(np.abs(np.diff(acc))) / 0.001 <= 0.4 + 1e-6
+        np.testing.assert_allclose(np.diff(pos) / 0.001, (vel[1:] + vel[:-1]) / 2, atol=1e-6)
+    pos, vel, _ = jerk_limited_reference(np.arange(0, 40, 0.01), 10.0, 0.5, 0.1, 0.4)
+    assert np.max(vel) == pytest.approx(0.5)   # long move: cruises at v_max
+
+
+def test_simulate_cli_writes_outputs(tmp_path, run_cli):
+    status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
+                               "--case", "2", "--out", tmp_path)
+    assert status == 0, err
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("position", "angle", "max_abs_pitch", "settling_time", "control_effort", "fallen", "fall_time"):
+        assert key in m
+    assert set(m["position"]) == {"mse", "rmse", "mae"} and m["fallen"] is False
+    rows = list(csv.reader((tmp_path / "trajectory.csv").open()))
+    assert rows[0] == ["t", "x", "x_ref", "pitch", "pitch_ref", "torque_left", "torque_right", "disturbance"]
+    assert len(rows) == 1001
+    for png in ("position.png", "angle.png", "control.png", "disturbance.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+
+
+def test_simulate_cli_compare(tmp_path, run_cli):
+    status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
+                               "--case", "1", "--compare", "pd,npd,anpd", "--out", tmp_path)
+    assert status == 0, err
+    table = (tmp_path / "comparison.md").read_text()
+    assert "| PD |" in table and "| NPD [16] |" in table and "| ANPD |" in table
+    for law in ("pd", "npd", "anpd"):
+        assert (tmp_path / law / "metrics.json").exists()
+
+
+BAD_CONTROLLERS = {
+    "unknown_law": ('law = "anpd"', 'law = "lqr"', "law", "unknown law 'lqr'"),
+    "negative_gain": ("kp2 = 1.6324", "kp2 = -1.6324", "kp2", "must not be negative"),
+    "zero_delta": ("delta1 = 0.1", "delta1 = 0.0", "delta1", "must be a positive number"),
+    "class_k": ("c1 = 0.5", "c1 = -0.5", "c1", "class-K condition of eq. (37)"),
+    "period_zero": ("period = 0.01", "period = 0.0", "period", "must be a positive number"),
+    "period_fraction": ("period = 0.01", "period = 0.0105", "period", "not a whole number of integration steps"),
+    "nan": ("kd1 = 0.9989", "kd1 = nan", "kd1", "not finite"),
+    "unknown_key": ("fall_limit = 0.8", "fall_limit = 0.8\nfal_limit = 0.8", "fal_limit", "unknown key"),
+    "bad_unit": ("fall_limit = 0.8", "fall_limit = 0.8\n[units]\nangle = \"grad\"", "units.angle", "unknown unit"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CONTROLLERS))
+def test_bad_controller_exits_2(case, tmp_path, run_cli):
+    old, new, key, problem = BAD_CONTROLLERS[case]
+    text = ANPD.read_text()
+    assert old in text
+    gains = tmp_path / "gains.toml"
+    gains.write_text(text.replace(old, new, 1))
+    out = tmp_path / "out"
+    status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", gains, "--out", out)
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"{gains}: {key}: " in lines[0] and problem in lines[0], err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_bad_scenario_and_law_options(tmp_path, run_cli):
+    for args, problem in ((["--initial-tilt", "nan"], "not finite"), (["--law", "lqr"], "Invalid value"),
+                          (["--compare", "pd,foo"], "unknown law 'foo'"), (["--dt", "0.003"], "whole number")):
+        status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
+                                 "--out", tmp_path / "o", *args)
+        assert status == 2 and problem in err, (args, err)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

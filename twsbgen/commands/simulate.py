@@ -1,0 +1,53 @@
+"""`twsbgen simulate`."""
+
+from __future__ import annotations
+
+import click
+
+from . import ROBOT, controller_option, default_out, out_option
+
+LAW = click.Choice(["pd", "npd", "anpd"])
+
+
+@click.command()
+@ROBOT
+@controller_option()
+@click.option("--law", type=LAW, default=None, help="Override the controller file's law.")
+@click.option("--case", "case", type=click.Choice(["1", "2", "noise"]), default="1", show_default=True,
+              help="1: no external force; 2: the pitch pulse at 3 s (ERRATA 6); noise: case 1 "
+                   "with seeded Gaussian noise on the measured pitch and wheel angles.")
+@click.option("--compare", default=None, metavar="LAWS",
+              help="Run several laws on the same scenario, e.g. pd,npd,anpd; writes comparison.md.")
+@click.option("--duration", type=float, default=10.0, show_default=True, help="Simulated time (s).")
+@click.option("--initial-tilt", type=float, default=0.0, show_default=True, help="Initial pitch (rad).")
+@click.option("--reference", type=click.Choice(["profile", "step", "none"]), default="profile",
+              show_default=True, help="Position reference: the jerk-limited move of Sec. 4.2, a step, or hold 0.")
+@click.option("--distance", type=float, default=0.5, show_default=True, help="Length of the move (m).")
+@click.option("--pulse-amplitude", type=float, default=None,
+              help="Case 2 pulse amplitude (N m); default: the gravity torque on the pitch at 23 deg.")
+@click.option("--noise-pitch", type=float, default=0.002, show_default=True, help="Noise s.d. on pitch (rad).")
+@click.option("--noise-wheel", type=float, default=0.002, show_default=True, help="Noise s.d. on wheel angles (rad).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise.")
+@click.option("--dt", "integration_step", type=float, default=None,
+              help="Plant RK4 step (s); the control period must be a whole number of them.")
+@out_option("Output folder (default: out/<robot name>/simulate/).")
+def simulate(robot, controller, law, case, compare, duration, initial_tilt, reference, distance,
+             pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, out):
+    """Simulate ROBOT.toml in closed loop with the controller of --controller.
+
+    \b
+    Writes OUT/metrics.json (position and angle mse/rmse/mae as in Table 2, max |pitch|,
+    settling time, control effort, fallen, fall time), OUT/trajectory.csv
+    (t, x, x_ref, pitch, pitch_ref, torque_left, torque_right, disturbance) and plots like
+    Figs. 3-6. With --compare, one subfolder per law plus OUT/comparison.md and overlaid plots.
+    """
+    from pathlib import Path
+
+    from ..runs import simulate_to_folder
+
+    simulate_to_folder(robot=Path(robot), controller=Path(controller), law=law, case=case,
+                       compare=compare, duration=duration, initial_tilt=initial_tilt,
+                       reference=reference, distance=distance, pulse_amplitude=pulse_amplitude,
+                       noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
+                       integration_step=integration_step, out=out, echo=click.echo,
+                       default_out=default_out)
