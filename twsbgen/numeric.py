@@ -156,10 +156,12 @@ class NumericModel:
         """``function`` mapped over ``count`` columns of each input, on ``threads`` threads.
 
         Inputs that are the same for every column may be passed as a single column.
-        Compiled with the system C compiler when this NumericModel was made with compile=True.
+        With compile=True the whole map (its loop included) is compiled with the system C
+        compiler and runs serially: that beats CasADi's threaded map of an interpreted function.
         """
-        base = jit(function) if self.compile else function
-        return base.map(count, "thread", threads) if threads > 1 else base.map(count)
+        if self.compile:
+            return jit(function.map(count))
+        return function.map(count, "thread", threads) if threads > 1 else function.map(count)
 
     def forward_dynamics(self, x, u=None, xi=None, p=None):
         """x' for one state (numpy, shape (2n,)) or many (shape (N, 2n)); returns the same shape."""
@@ -184,13 +186,13 @@ JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
 
 
 def jit(function: ca.Function) -> ca.Function:
-    """``function`` (an SX Function) compiled to C by the system compiler at -O2 and loaded back.
+    """``function`` compiled to C by the system compiler at -O2 and loaded back.
 
     Cached per process by the function's serialised form, so a graph is compiled once.
     """
     key = function.serialize()
     if key not in _JIT_CACHE:
-        args = function.sx_in()
+        args = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
         _JIT_CACHE[key] = ca.Function(function.name(), args, function.call(args),
                                       function.name_in(), function.name_out(), JIT_OPTIONS)
     return _JIT_CACHE[key]
