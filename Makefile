@@ -19,7 +19,9 @@ demo: $(STAMP)
 		--case 1 --compare pd,npd,anpd --out out/demo/case1
 	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/anpd_gains.toml \
 		--case 2 --compare pd,npd,anpd --out out/demo/case2
-	@echo "demo results are in out/demo/ (model/model.md, case1/comparison.md, case2/comparison.md)"
+	$(BIN)/twsbgen analyze examples/paper_sim.toml --controller examples/anpd_gains.toml \
+		--out out/demo/analysis
+	@echo "demo results are in out/demo/: model/model.md, case1/comparison.md, case2/comparison.md, analysis/analysis.md"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -1,0 +1,456 @@
+"""Issue 6: linearised stability, margins, LQR baseline, Lyapunov conditions and `twsbgen analyze`."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.signal
+import sympy as sp
+
+from conftest import EXAMPLES
+from twsbgen import analysis as an
+from twsbgen.numeric import NumericModel
+from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.spec import load_controller
+
+GAINS = EXAMPLES / "anpd_gains.toml"
+
+
+@pytest.fixture(scope="module")
+def controller():
+    return load_controller(GAINS)
+
+
+@pytest.fixture(scope="module")
+def lin(paper_model, controller):
+    return an.linear_model(paper_model, controller.period)
+
+
+@pytest.fixture(scope="module")
+def result(paper_model, controller):
+    return an.analyse(paper_model, controller, duration=4.0, locus_points=21)
+
+
+def _independent_linearisation(model, h=1e-6):
+    """A, B by central differences of the SymPy forward dynamics M^-1 (Q - C q' - G), lambdified
+    with numpy: no CasADi involved."""
+    spec = model.spec
+    values = {spec.symbols[p.name]: p.value for p in spec.parameters}
+    M = sp.lambdify(spec.q, model.mass_matrix.subs(values), "numpy")
+    rhs = (model.generalized_forces - model.coriolis_matrix * sp.Matrix(spec.qd)
+           - model.gravity_vector).subs(values)
+    F = sp.lambdify([spec.q, spec.qd, spec.u], rhs, "numpy")
+    n, m = len(spec.q), len(spec.u)
+
+    def f(x, u):
+        q, qd = x[:n], x[n:]
+        qdd = np.linalg.solve(np.array(M(*q), float), np.array(F(q, qd, u), float).ravel())
+        return np.concatenate([qd, qdd])
+
+    A = np.zeros((2 * n, 2 * n))
+    B = np.zeros((2 * n, m))
+    x0, u0 = np.zeros(2 * n), np.zeros(m)
+    for i in range(2 * n):
+        dx = np.zeros(2 * n)
+        dx[i] = h
+        A[:, i] = (f(x0 + dx, u0) - f(x0 - dx, u0)) / (2 * h)
+    for j in range(m):
+        du = np.zeros(m)
+        du[j] = h
+        B[:, j] = (f(x0, u0 + du) - f(x0, u0 - du)) / (2 * h)
+    return A, B
+
+
+def _sorted(p):
+    return np.array(sorted(np.asarray(p, complex), key=lambda z: (round(z.real, 6), round(z.imag, 6))))
+
+
+# --- linearisation ---------------------------------------------------------------------------
+
+def test_open_loop_poles_equal_an_independent_linearisation(paper_model, lin):
+    A_ind, B_ind = _independent_linearisation(paper_model)
+    np.testing.assert_allclose(lin.A, A_ind, atol=1e-6)
+    np.testing.assert_allclose(lin.B, B_ind, atol=1e-6)
+    np.testing.assert_allclose(_sorted(np.linalg.eigvals(lin.A)), _sorted(np.linalg.eigvals(A_ind)),
+                               atol=1e-6)
+    # The pendulum pair +-sqrt(a33) is there, the rest are the free integrators.
+    poles = _sorted(np.linalg.eigvals(lin.A))
+    assert poles[-1].real == pytest.approx(math.sqrt(A_ind[5, 2]), rel=1e-9)
+    assert np.sum(np.abs(poles) < 1e-9) == 4
+
+
+def test_exact_jacobians_agree_with_python_control_linearize(lin):
+    err_A, err_B = lin.finite_difference_error
+    assert err_A < 1e-5 and err_B < 1e-5
+    assert lin.reduction_residual < 1e-12
+
+
+def test_discrete_matrices_equal_scipy_zero_order_hold(lin):
+    for A, B, Ad, Bd in ((lin.A, lin.B, lin.Ad, lin.Bd), (lin.Ar, lin.Br, lin.Ard, lin.Brd)):
+        C, D = np.eye(len(A)), np.zeros((len(A), B.shape[1]))
+        Ad_s, Bd_s, *_ = scipy.signal.cont2discrete((A, B, C, D), lin.period, method="zoh")
+        np.testing.assert_allclose(Ad, Ad_s, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Bd, Bd_s, rtol=1e-12, atol=1e-14)
+        # and the definition: expm of [[A, B], [0, 0]] T
+        n, m = B.shape
+        E = scipy.linalg.expm(np.block([[A, B], [np.zeros((m, n + m))]]) * lin.period)
+        np.testing.assert_allclose(Ad, E[:n, :n], atol=1e-12)
+        np.testing.assert_allclose(Bd, E[:n, n:], atol=1e-12)
+
+
+def test_state_space_objects(lin):
+    full = lin.state_space()
+    assert full.state_labels == lin.state_names and full.input_labels == ["Ml", "Mr"]
+    sampled = lin.state_space(reduced=True, discrete=True)
+    assert sampled.dt == lin.period and sampled.state_labels == list(an.REDUCED_STATES)
+    np.testing.assert_array_equal(sampled.A, lin.Ard)
+    np.testing.assert_array_equal(sampled.B, lin.Brd)
+
+
+def test_the_common_command_leaves_the_differential_mode_uncontrollable(lin):
+    ctrb = an.controllability(lin)
+    assert ctrb["full"]["rank"] == 6 and ctrb["full"]["uncontrollable"] == []
+    assert ctrb["common"]["rank"] == 4
+    assert ctrb["common"]["uncontrollable"] == ["phi1 - phi2", "phi1_dot - phi2_dot"]
+    assert ctrb["reduced"]["rank"] == 4
+
+
+def test_controllability_survives_widely_spread_modes(model_of):
+    """The voltage-driven robot has modes from 0 to -290 1/s: the explicit controllability matrix
+    spans 15 decades there, the Krylov basis does not. Cross-checked by the PBH test."""
+    lin = an.linear_model(model_of("experiment"), 0.001)
+    ctrb = an.controllability(lin)
+    assert (ctrb["full"]["rank"], ctrb["common"]["rank"], ctrb["reduced"]["rank"]) == (6, 4, 4)
+    for lam in np.linalg.eigvals(lin.A):
+        pbh = np.hstack([lam * np.eye(6) - lin.A, lin.B])
+        assert np.linalg.matrix_rank(pbh, tol=1e-9 * np.linalg.norm(pbh, 2)) == 6
+    assert ctrb["common"]["uncontrollable"] == ["phi1 - phi2", "phi1_dot - phi2_dot"]
+
+
+def test_no_upright_equilibrium_is_a_clear_error(tmp_path, run_cli):
+    text = (EXAMPLES / "paper_sim.toml").read_text()
+    tilted = text.replace('V  = "2*M*g*R + Mc*g*(h*cos(alpha) + R)"',
+                          'V  = "2*M*g*R + Mc*g*(h*cos(alpha - 0.1) + R)"')
+    assert tilted != text
+    robot = tmp_path / "tilted.toml"
+    robot.write_text(tilted)
+    out = tmp_path / "out"
+    status, stdout, stderr = run_cli("analyze", robot, "--controller", GAINS, "--out", out)
+    assert status == 2
+    assert stderr.count("\n") == 1 and "not an equilibrium" in stderr and "tilted.toml" in stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+# --- closed loops --------------------------------------------------------------------------
+
+def _pd_gain(c):
+    """The cascade's linear form written by hand: u = so (kp2 kp1 sx x + kp2 kd1 sx v + kp2 sa pitch
+    + kd2 sa pitch_rate) (controllers.py's module docstring)."""
+    so, sx, sa = c.output_scale, c.position_scale, c.angle_scale
+    return so * np.array([[c.kp2 * c.kp1 * sx, c.kp2 * c.kd1 * sx, c.kp2 * sa, c.kd2 * sa]])
+
+
+def test_pd_closed_loop_poles_equal_eig_of_a_minus_bk(result, lin, controller):
+    K = _pd_gain(controller)        # u = K z, i.e. A - B (-K)
+    np.testing.assert_allclose(result.feedback["pd"].K, K, rtol=1e-12)
+    np.testing.assert_allclose(_sorted(result.poles["closed_loop"]["pd"]),
+                               _sorted(np.linalg.eigvals(lin.Ar + lin.Br @ K)), atol=1e-9)
+    np.testing.assert_allclose(_sorted(result.poles["discrete"]["closed_loop"]["pd"]),
+                               _sorted(np.linalg.eigvals(lin.Ard + lin.Brd @ K)), atol=1e-12)
+    # On the full state each wheel gets half; the heading keeps its double pole at 0.
+    K_full = 0.5 * np.vstack([K, K]) @ lin.T
+    full = _sorted(np.linalg.eigvals(lin.A + lin.B @ K_full))
+    np.testing.assert_allclose(_sorted(result.poles["closed_loop_full"]["pd"]), full, atol=1e-6)
+
+
+def test_linear_form_respects_units_and_output_scale(tmp_path, paper_model, lin):
+    path = tmp_path / "units.toml"
+    path.write_text(GAINS.read_text().replace('law = "anpd"', 'law = "pd"')
+                    + '\n[units]\nposition = "cm"\nangle = "deg"\noutput = 0.25\n')
+    c = load_controller(path)
+    assert (c.position_scale, c.angle_scale, c.output_scale) == (100.0, 180 / math.pi, 0.25)
+    fb = an.linear_feedback(lin, an.LawJacobian(paper_model, c))
+    np.testing.assert_allclose(fb.K, _pd_gain(c), rtol=1e-12)
+    np.testing.assert_allclose(fb.K, fb.inner + fb.inner_ref * fb.outer, rtol=1e-12)
+    assert fb.differential == 0 and fb.residual < 1e-12
+
+
+def test_anpd_band_linearisation_is_pd_with_band_gains(result, paper_model, lin, controller):
+    band = an.band_gains(controller)
+    for key, (_, cexp, delta) in an.CHANNELS.items():
+        expected = getattr(controller, key) * getattr(controller, delta) ** (getattr(controller, cexp) - 1)
+        assert band[key] == pytest.approx(expected)
+    pd_band = an.linear_feedback(lin, an.LawJacobian(paper_model, controller.replace(law="pd", **band)))
+    anpd = result.feedback["anpd_band"]
+    np.testing.assert_allclose(anpd.K_full, pd_band.K_full, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(anpd.K, _pd_gain(controller.replace(**band)), rtol=1e-12)
+    assert result.band_check < 1e-12
+    # ... and not with the raw gains k (the band changes them: a test that can fail).
+    assert np.max(np.abs(result.feedback["pd"].K - anpd.K)) > 0.1
+
+
+def test_lqr_gain_solves_the_riccati_equation_and_sets_the_poles(result, lin):
+    d = result.lqr
+    P = scipy.linalg.solve_continuous_are(lin.Ar, lin.Br, d.Q, d.R)
+    np.testing.assert_allclose(d.P, P, rtol=1e-8)
+    np.testing.assert_allclose(d.K, np.linalg.solve(d.R, lin.Br.T @ P), rtol=1e-8)
+    care, gain = d.riccati_residual
+    assert care < 1e-8 and gain < 1e-10
+    np.testing.assert_allclose(_sorted(result.poles["closed_loop"]["lqr"]),
+                               _sorted(np.linalg.eigvals(lin.Ar - lin.Br @ d.K)), atol=1e-9)
+    np.testing.assert_allclose(_sorted(result.poles["discrete"]["closed_loop"]["lqr"]),
+                               _sorted(np.linalg.eigvals(lin.Ard - lin.Brd @ d.K)), atol=1e-12)
+
+
+def test_lqr_with_the_integral_of_position(lin):
+    d = an.lqr_design(lin, (100, 1, 10, 0.1, 50), 10, integral=True)
+    assert d.states[-1] == "int_x" and d.K.shape == (1, 5)
+    P = scipy.linalg.solve_continuous_are(d.A, d.B, d.Q, d.R)
+    np.testing.assert_allclose(d.K, np.linalg.solve(d.R, d.B.T @ P), rtol=1e-8)
+    assert an.is_stable(np.linalg.eigvals(d.A - d.B @ d.K))
+    assert an.is_stable(np.linalg.eigvals(d.Ad - d.Bd @ d.K), discrete=True)
+    with pytest.raises(an.TwsbError, match="expected 5 values"):
+        an.lqr_design(lin, (1, 2, 3), 1, integral=True)
+
+
+def test_linear_forms_predict_the_simulated_loops_for_small_tilts(paper_model, lin, controller, result):
+    """The derived K, its sign and the sampled closed loop are what ClosedLoop actually runs."""
+    tilt = 1e-4
+    scenario = Scenario(case="1", duration=1.0, reference="none", initial_tilt=tilt)
+    loops = {"anpd_band": (ClosedLoop(paper_model, controller),
+                           lin.Ard + lin.Brd @ result.feedback["anpd_band"].K),
+             "lqr": (an.state_feedback_loop(paper_model, controller, result.lqr.K),
+                     lin.Ard - lin.Brd @ result.lqr.K)}
+    for name, (loop, Acl) in loops.items():
+        res = loop.simulate(scenario)
+        z = np.array([0.0, 0.0, tilt, 0.0])
+        predicted = []
+        for _ in range(len(res.t)):
+            predicted.append(z[2])
+            z = Acl @ z
+        np.testing.assert_allclose(res.pitch, predicted, atol=2e-3 * tilt, err_msg=name)
+
+
+# --- margins -------------------------------------------------------------------------------
+
+def test_gain_range_is_the_edge_of_stability(result, lin):
+    for L in an.cascade_loops(lin, result.feedback["anpd_band"], discrete=True):
+        k_min, k_max = an.gain_range(L)
+        assert L.stable_with_gain(1.0)
+        if k_min > 0:
+            assert L.stable_with_gain(k_min * 1.001) and not L.stable_with_gain(k_min * 0.999)
+        if math.isfinite(k_max):
+            assert L.stable_with_gain(k_max * 0.999) and not L.stable_with_gain(k_max * 1.001)
+
+
+def test_margins_cross_check_each_other(result):
+    for name, loops in result.margins.items():
+        for m in loops:
+            assert m["nyquist"]["Z"] == 0, (name, m["loop"])
+            fr, rng = m["frequency"], m["gain_range"]
+            # the eigenvalue range and the grid's phase crossovers give the same gain margins
+            assert an._num(fr["gm_low"]) == pytest.approx(an._num(rng["k_min"]), rel=1e-3, abs=1e-9)
+            assert an._num(fr["gm_high"]) == pytest.approx(an._num(rng["k_max"]), rel=1e-3)
+            # the disk margin is conservative: its gains and phase are inside the loop's margins
+            # (to the resolution of its frequency grid, 4000 points)
+            lo, hi = (an._num(v) for v in m["disk"]["gain_interval"])
+            assert lo >= an._num(rng["k_min"]) * (1 - 1e-3) and hi <= an._num(rng["k_max"]) * (1 + 1e-3)
+            assert an._num(m["disk"]["pm_deg"]) <= an._num(fr["pm_deg"]) * (1 + 1e-3)
+
+
+def test_lqr_has_the_textbook_margins_at_the_plant_input(result):
+    cont = next(m for m in result.margins["lqr"] if not m["discrete"])
+    assert an._num(cont["frequency"]["pm_deg"]) >= 60
+    assert an._num(cont["gain_range"]["k_min"]) <= 0.5 and cont["gain_range"]["k_max"] == "inf"
+
+
+# --- the ANPD locus ------------------------------------------------------------------------
+
+def test_locus_starts_at_the_band_loop(result):
+    band = _sorted(result.poles["closed_loop"]["anpd_band"])
+    for name, sweep in result.locus.items():
+        np.testing.assert_allclose(_sorted(sweep["poles"][0]), band, atol=1e-9, err_msg=name)
+        if name != "joint":
+            _, cexp, delta = an.CHANNELS[name]
+            k, c, d = (getattr(result.controller, x) for x in (name, cexp, delta))
+            np.testing.assert_allclose(sweep["gains"], k * sweep["magnitudes"] ** (c - 1))
+            assert sweep["magnitudes"][0] == d
+            assert sweep["magnitudes"][-1] == pytest.approx(max(d, result.max_errors[sweep["error"]]))
+
+
+# --- Lyapunov ------------------------------------------------------------------------------
+
+def test_class_k_conditions_hold_for_the_given_numbers_and_can_fail():
+    checks = an.class_k_conditions(0.5, 0.1, 0.1714)
+    assert len(checks) == 8 and all(h for _, h, _ in checks)
+    failing = dict((s, h) for s, h, _ in an.class_k_conditions(-0.5, 0.1, 0.1714))
+    assert not failing["c strictly increasing on |e| > delta1"]
+    assert not failing["c(|e|) -> oo as |e| -> oo (class K-infinity)"]
+
+
+@pytest.mark.parametrize("law", ["pd", "npd", "anpd"])
+def test_potential_is_the_integral_of_the_gain(law):
+    import casadi as ca
+    from scipy.integrate import quad
+    k, c, delta = 1.7, 0.5, 0.1
+    e = ca.SX.sym("e")
+    P = ca.Function("P", [e], [an.potential_closed_form(e, k, c, delta, law)])
+
+    def gain(mu):
+        a = abs(mu)
+        if law == "pd":
+            return k
+        if law == "npd" or a > delta:
+            return k * a ** (c - 1)
+        return k * delta ** (c - 1)
+    for value in (-0.7, -0.1, -0.03, 0.05, 0.1, 0.25, 2.0):
+        expected, _ = quad(lambda mu: gain(mu) * mu, 0, value, points=[delta, -delta] if law == "anpd" else None)
+        assert float(P(value)) == pytest.approx(expected, rel=1e-9, abs=1e-14)
+
+
+def test_v_dot_is_the_derivative_of_v_along_the_flow(paper_model, controller):
+    nm = NumericModel(paper_model)
+    f = an.lyapunov_function(paper_model, controller, nm)
+    loop = ClosedLoop(paper_model, controller)
+    res, X, ref, xi_t = an.simulate_states(loop, Scenario(case="2", duration=4.0))
+    h = 1e-6
+    for i in (50, 150, 290, 310, 350):
+        x, u = X[i], np.array([res.torque_left[i], res.torque_right[i]])
+        r = np.array([ref[0][i], ref[1][i], res.pitch_ref[i]])
+        V, Vdot, _, _ = (float(v) for v in f(x, r, ref[2][i], u, xi_t[i], nm.p0))
+        rdot = np.array([ref[1][i], ref[2][i], 0.0])
+        forward = nm.rk4(x, u, xi_t[i], nm.p0, h)
+        backward = nm.rk4(x, u, xi_t[i], nm.p0, -h)
+        V_f = float(f(forward, r + h * rdot, ref[2][i], u, xi_t[i], nm.p0)[0])
+        V_b = float(f(backward, r - h * rdot, ref[2][i], u, xi_t[i], nm.p0)[0])
+        assert Vdot == pytest.approx((V_f - V_b) / (2 * h), rel=1e-5, abs=1e-10)
+    # the simulated state is the state the Result reports
+    np.testing.assert_allclose(X[:, 2], res.pitch, rtol=0, atol=0)
+
+
+def test_lyapunov_summary_counts_and_times():
+    t = np.arange(10) * 0.1
+    trace = {"V": np.array([0, 1, 2, 2, 1, 0, 0, 1, 0, 0.0]),
+             "Vdot": np.array([1, 1, 0, -1, -1, 0, 1, -1, 0, 0.0])}
+    s = an.lyapunov_summary(trace, t, 0.1, np.zeros(10, bool))
+    assert s["positive"] == 3 and s["share_positive"] == pytest.approx(0.3)
+    assert s["intervals"] == [(0.0, pytest.approx(0.2)), (pytest.approx(0.6), pytest.approx(0.7))]
+    fallen = np.zeros(10, bool)
+    fallen[6:] = True
+    assert an.lyapunov_summary(trace, t, 0.1, fallen)["positive"] == 2
+
+
+def test_the_paper_argument_fails_on_the_simulated_robot(result):
+    """V' > 0 on part of both runs: reported, since (39) assumes full actuation (ERRATA 9)."""
+    for case in ("1", "2"):
+        s = result.lyapunov[case]["summary"]
+        assert 0 < s["share_positive"] < 1
+        assert s["V0"] == pytest.approx(0, abs=1e-15)
+
+
+# --- the command ---------------------------------------------------------------------------
+
+def test_cli_writes_linear_poles_and_report(tmp_path, run_cli):
+    out = tmp_path / "an"
+    status, stdout, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--controller", GAINS,
+                                     "--duration", "3", "--out", out)
+    assert status == 0, stderr
+    for name in ("analysis.md", "analysis.html", "analysis.json", "linear.json", "poles.json",
+                 "poles.png", "simulations.png", "lyapunov.png"):
+        assert (out / name).is_file(), name
+    linear = json.loads((out / "linear.json").read_text())
+    assert linear["state_names"] == ["phi1", "phi2", "alpha", "phi1_dot", "phi2_dot", "alpha_dot"]
+    assert linear["input_names"] == ["Ml", "Mr"]
+    A, B = np.array(linear["A"]), np.array(linear["B"])
+    Ad, Bd = np.array(linear["Ad"]), np.array(linear["Bd"])
+    Ad_s, Bd_s, *_ = scipy.signal.cont2discrete((A, B, np.eye(6), np.zeros((6, 2))), 0.01, method="zoh")
+    np.testing.assert_allclose(Ad, Ad_s, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(Bd, Bd_s, rtol=1e-8, atol=1e-10)
+    poles = json.loads((out / "poles.json").read_text())
+    assert set(poles["closed_loop"]) == {"pd", "anpd_band", "lqr"}
+    assert set(poles["discrete"]["closed_loop"]) == {"pd", "anpd_band", "lqr"}
+    assert all(len(p) == 2 for p in poles["open_loop"])
+    # The PD poles in the file are those of A - B K with K from the gains and linear.json.
+    c = load_controller(GAINS)
+    K = _pd_gain(c)
+    red = linear["reduced"]
+    expected = _sorted(np.linalg.eigvals(np.array(red["A"]) + np.array(red["B"]) @ K))
+    got = _sorted([complex(*p) for p in poles["closed_loop"]["pd"]])
+    np.testing.assert_allclose(got, expected, rtol=1e-8)
+    report = (out / "analysis.md").read_text()
+    assert "stability, not asymptotic stability" in report and "ERRATA 10" in report
+    assert "full actuation" in report and "ERRATA 9" in report
+    assert "not controllable by the common command" in report
+    assert "<strong class=\"bad\">" in (out / "analysis.html").read_text()   # the V' > 0 finding
+
+
+def test_unstable_gains_are_a_finding_and_fail_require_stable(tmp_path, run_cli):
+    gains = tmp_path / "weak.toml"
+    gains.write_text('law = "pd"\nkp1 = 0.5\nkd1 = 0.3\nkp2 = 0.1\nkd2 = 0.05\nc1 = 1.0\nc2 = 1.0\n'
+                     'period = 0.01\n')
+    robot = EXAMPLES / "paper_sim.toml"
+    out = tmp_path / "report"
+    status, stdout, stderr = run_cli("analyze", robot, "--controller", gains, "--duration", "1",
+                                     "--out", out)
+    assert status == 0 and "UNSTABLE" in stdout
+    report = (out / "analysis.md").read_text()
+    assert "$\\color{red}{\\textbf{UNSTABLE}}$" in report
+    assert json.loads((out / "poles.json").read_text())["stable"]["pd"]["continuous"] is False
+    status, stdout, stderr = run_cli("analyze", robot, "--controller", gains, "--duration", "1",
+                                     "--require-stable", "--out", tmp_path / "again")
+    assert status == 1
+    assert "not stable" in stderr
+    assert (tmp_path / "again" / "analysis.md").is_file()     # the report is still written
+    # The example ANPD gains are stable: --require-stable passes.
+    status, _, stderr = run_cli("analyze", robot, "--controller", GAINS, "--duration", "1",
+                                "--require-stable", "--out", tmp_path / "good")
+    assert status == 0, stderr
+
+
+def test_lqr_only_and_weight_options(tmp_path, run_cli):
+    weights = tmp_path / "w.toml"
+    weights.write_text("q = [10, 1, 100, 1, 5]\nr = 1\nintegral = true\n")
+    out = tmp_path / "lqr"
+    status, _, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--lqr-weights", weights,
+                                "--lqr-r", "2", "--duration", "1", "--require-stable", "--out", out)
+    assert status == 0, stderr
+    poles = json.loads((out / "poles.json").read_text())
+    assert poles["closed_loop"]["pd"] is None and len(poles["closed_loop"]["lqr"]) == 5
+    data = json.loads((out / "analysis.json").read_text())
+    assert data["lqr"]["weights"] == {"q": [10.0, 1.0, 100.0, 1.0, 5.0], "r": 2.0, "integral": True}
+    status, _, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--lqr-q", "1,x,3,4",
+                                "--out", tmp_path / "bad")
+    assert status == 2 and "--lqr-q" in stderr
+    status, _, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--lqr-q", "1,2,3",
+                                "--out", tmp_path / "bad")
+    assert status == 2 and "expected 4 values" in stderr
+
+
+def _numbers_close(a, b, path=""):
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            if k != "generator":
+                _numbers_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _numbers_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-9), path
+    else:
+        assert a == b, path
+
+
+def test_committed_example_report_is_fresh(result):
+    """docs/example-analysis/ holds the numbers of the current code. To update it, run
+    twsbgen analyze examples/paper_sim.toml --controller examples/anpd_gains.toml --out docs/example-analysis"""
+    folder = EXAMPLES.parent / "docs" / "example-analysis"
+    for name, fresh in (("linear.json", an.linear_dict(result)), ("poles.json", an.poles_dict(result))):
+        committed = json.loads((folder / name).read_text())
+        _numbers_close(json.loads(an.to_json(fresh)), committed, name)
+    for name in ("analysis.md", "analysis.html", "analysis.json", "poles.png", "simulations.png",
+                 "lyapunov.png"):
+        assert (folder / name).is_file(), name

@@ -1,0 +1,95 @@
+"""`twsbgen analyze`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from . import ROBOT, controller_option, default_out, out_option
+
+
+@click.command()
+@ROBOT
+@controller_option(required=False)
+@click.option("--lqr-q", "lqr_q", default=None, metavar="q1,q2,q3,q4[,qi]",
+              help="LQR state weights on [x, v, pitch, pitch_rate] (a 5th on the integral of x with "
+                   "--lqr-integral; default 100,1,10,0.1).")
+@click.option("--lqr-r", "lqr_r", type=float, default=None,
+              help="LQR weight on the common wheel command (default 10).")
+@click.option("--lqr-integral/--no-lqr-integral", "lqr_integral", default=None,
+              help="Add the integral of the position error as an LQR state.")
+@click.option("--lqr-weights", "lqr_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TOML file with q = [...], r = ..., integral = true|false (the options above override it).")
+@click.option("--duration", type=float, default=10.0, show_default=True,
+              help="Length (s) of the Case 1 and Case 2 simulations.")
+@click.option("--require-stable", is_flag=True,
+              help="Exit with status 1 when the controller's own closed loop (the LQR's without "
+                   "--controller) is not stable at upright.")
+@out_option("Output folder (default: out/<robot name>-analysis/).")
+def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable, out):
+    """Linearised stability and Lyapunov-condition report for ROBOT.toml.
+
+    Linearises at upright (exact CasADi Jacobians, cross-checked by finite differences), reports
+    controllability, the poles of PD, ANPD inside its band, the ANPD locus beyond it and an LQR
+    baseline (continuous and at the control period), their margins, simulated metrics of cases
+    1 and 2, and the Lyapunov conditions of Theorem 1. Writes OUT/analysis.md (+ .html, .json,
+    PNGs), OUT/linear.json and OUT/poles.json. Unstable gains are a finding (shown in red);
+    with --require-stable they give exit status 1. See docs/analysis.md.
+    """
+    import math
+    import shlex
+    import sys
+    import warnings
+
+    from ..analysis import analyse, load_lqr_weights, parse_weights, write_report
+    from ..errors import TwsbError
+    from ..model import derive
+    from ..outputs import output_dir
+    from ..spec import load_controller, load_robot
+
+    if not (math.isfinite(duration) and duration > 0):
+        raise TwsbError(f"--duration must be a positive number of seconds, got {duration}")
+    spec = load_robot(robot)
+    gains = load_controller(controller) if controller is not None else None
+    weights = load_lqr_weights(lqr_file, parse_weights(lqr_q) if lqr_q is not None else None,
+                               lqr_r, lqr_integral)
+    model = derive(spec)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = analyse(model, gains, weights, duration)
+    out = default_out(out, spec, "-analysis")
+    command = ["twsbgen", "analyze", str(robot)]
+    if controller is not None:
+        command += ["--controller", str(controller)]
+    if lqr_file is not None:
+        command += ["--lqr-weights", str(lqr_file)]
+    if lqr_q is not None:
+        command += ["--lqr-q", lqr_q]
+    if lqr_r is not None:
+        command += ["--lqr-r", f"{lqr_r:g}"]
+    if lqr_integral is not None:
+        command.append("--lqr-integral" if lqr_integral else "--no-lqr-integral")
+    if duration != 10.0:
+        command += ["--duration", f"{duration:g}"]
+    command += ["--out", str(out)]
+    with output_dir(out) as tmp:
+        write_report(result, tmp, shlex.join(command))
+
+    for name, s in result.stable.items():
+        if s is None:
+            continue
+        verdict = "stable" if s["continuous"] and s["discrete"] else "UNSTABLE"
+        click.echo(f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
+                   f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
+    for case, v in result.lyapunov.items():
+        click.echo(f"  Lyapunov (34), case {case}: V' > 0 on {100 * v['summary']['share_positive']:.1f} % "
+                   "of the samples")
+    click.echo(f"wrote {out / 'analysis.md'}, {out / 'linear.json'} and {out / 'poles.json'}")
+    if require_stable and not result.own_stable:
+        which = (f"the {result.controller.law} controller's closed loop ({result.own})"
+                 if result.has_controller else "the LQR closed loop")
+        click.echo(f"twsbgen: {which} is not stable at upright", err=True)
+        # SystemExit, not click's Exit: the CLI runs click with standalone_mode=False, where an
+        # Exit is turned into a return value and the status would be lost.
+        sys.exit(1)
