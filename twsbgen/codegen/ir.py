@@ -1,0 +1,283 @@
+"""The controller program both printers print: a ControlLaw validated, CSE'd and scheduled.
+
+A :class:`Program` is two straight-line lists of float assignments:
+
+- ``init`` (run by twsb_controller_init): CSE temporaries and the law's ``derived`` values
+  (the ANPD band gains k delta^(c-1)), functions of the parameters only;
+- ``body`` (run by twsb_controller_step once the input guards pass): CSE temporaries and the
+  law's steps, ending with torque_left and torque_right (before the output guards).
+
+Everything a printer needs is decided here, once, so the C and the Python reference cannot
+drift apart: the order of the assignments, the temporaries, the expression trees.
+Validation comes first and names the offending step (SymForce's and PyDy's lesson): a name
+that is not a C identifier or is a keyword, two things with one name, a symbol that is not an
+input, parameter or earlier step, a function or number float32 code cannot hold.
+"""
+
+from __future__ import annotations
+
+import keyword
+import re
+from dataclasses import dataclass, field
+
+import sympy as sp
+from sympy.logic.boolalg import Boolean, BooleanFalse, BooleanTrue
+
+from ..controllers import ControlLaw
+from .printers import FUNCTIONS, MAX_PRODUCT_POWER, EmitError
+
+OUTPUTS = ("torque_left", "torque_right")
+C_KEYWORDS = frozenset("""
+    auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef
+    union unsigned void volatile while _Bool _Complex _Imaginary
+    bool true false NULL NAN INFINITY HUGE_VAL HUGE_VALF errno isfinite isnan isinf signbit
+    fpclassify math_errhandling
+""".split())
+# Local names of the printed step functions (C and Python).
+RESERVED_LOCALS = frozenset({"c", "p", "m", "r", "d", "out", "status", "np", "f32", "self",
+                             "math", "left", "right"})
+IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+
+ALLOWED_NODES = (sp.Symbol, sp.Add, sp.Mul, sp.Pow, sp.Piecewise, sp.Min, sp.Max, sp.sign,
+                 sp.StrictLessThan, sp.LessThan, sp.StrictGreaterThan, sp.GreaterThan,
+                 sp.And, sp.Or, sp.Not, BooleanTrue, BooleanFalse)
+ALLOWED_FUNCTIONS = frozenset(FUNCTIONS)
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """``symbol = expr``; ``named`` for the law's own steps and derived values, else a CSE temporary."""
+    symbol: sp.Symbol
+    expr: sp.Expr
+    named: bool
+
+    @property
+    def name(self):
+        return self.symbol.name
+
+
+@dataclass
+class Program:
+    """A control law ready to print.
+
+    measurement, reference: input symbols in struct-field order;
+    parameters: (symbol, value) in params-struct order (SI; see ControlLaw);
+    derived: the symbols set by init and kept in the controller struct;
+    init, body: the assignment lists (see the module docstring);
+    outputs: {"torque_left": symbol, "torque_right": symbol} among the body's assignments;
+    pitch, fall_limit, torque_limit: the symbols the guards use;
+    c1, c2: the exponents specialised into the code (exact).
+    """
+    law: str
+    measurement: list
+    reference: list
+    parameters: list
+    derived: list
+    init: list
+    body: list
+    outputs: dict
+    pitch: sp.Symbol
+    fall_limit: sp.Symbol
+    torque_limit: sp.Symbol
+    c1: sp.Rational
+    c2: sp.Rational
+    functions: set = field(default_factory=set)
+
+    @property
+    def parameter_names(self):
+        return [s.name for s, _ in self.parameters]
+
+
+def build_program(law: ControlLaw) -> Program:
+    """Validate ``law`` and turn it into a :class:`Program`. Raises EmitError (a TwsbError)."""
+    _check_names(law)
+    inputs = set(law.measurement) | set(law.reference)
+    params = set(law.parameter_symbols)
+    for s, e in law.derived:
+        _check_expr(e, params, f"derived value '{s.name}' (computed at init from parameters)")
+    known = inputs | params | {s for s, _ in law.derived}
+    for s, e in law.steps:
+        _check_expr(e, known, f"step '{s.name}'")
+        known.add(s)
+    names = {s.name: s for s, _ in law.steps}
+    missing = [o for o in OUTPUTS if o not in names]
+    if missing:
+        raise EmitError(f"the law has no step named {', '.join(missing)}")
+    by_name = {s.name: s for s in law.parameter_symbols}
+    for needed in ("fall_limit", "torque_limit"):
+        if needed not in by_name:
+            raise EmitError(f"the law has no parameter '{needed}', which the guards need")
+
+    taken = {s.name for s in inputs | params} | {s.name for s, _ in law.derived + law.steps}
+    temps = _temporaries(taken)
+    init = _lower([Assignment(s, e, True) for s, e in law.derived], temps, keep=None)
+    outputs = {o: names[o] for o in OUTPUTS}
+    body = _lower([Assignment(s, e, True) for s, e in law.steps], temps,
+                  keep=set(outputs.values()))
+    functions = set()
+    for a in init + body:
+        functions |= {type(f).__name__ for f in a.expr.atoms(sp.Function)}
+    return Program(law=law.law, measurement=list(law.measurement), reference=list(law.reference),
+                   parameters=list(law.parameters), derived=[s for s, _ in law.derived],
+                   init=init, body=body, outputs=outputs, pitch=law.measurement[4],
+                   fall_limit=by_name["fall_limit"], torque_limit=by_name["torque_limit"],
+                   c1=law.c1, c2=law.c2, functions=functions)
+
+
+# -- validation ------------------------------------------------------------------------
+
+def _check_names(law: ControlLaw):
+    seen = {}
+    groups = [("measurement", law.measurement), ("reference", law.reference),
+              ("parameter", law.parameter_symbols), ("derived value", [s for s, _ in law.derived]),
+              ("step", [s for s, _ in law.steps])]
+    for kind, symbols in groups:
+        for s in symbols:
+            name = s.name
+            if not IDENTIFIER.match(name):
+                raise EmitError(f"{kind} name '{name}' is not a C identifier "
+                                "(letters, digits and _, starting with a letter)")
+            if name in C_KEYWORDS or keyword.iskeyword(name):
+                raise EmitError(f"{kind} name '{name}' is a C or Python keyword; rename it")
+            if name.startswith("twsb_") or name.startswith("TWSB_"):
+                raise EmitError(f"{kind} name '{name}': the twsb_ prefix is the generator's")
+            if kind in ("step",) and name in RESERVED_LOCALS:
+                raise EmitError(f"step name '{name}' is a local name of the generated code")
+            if name in seen and seen[name][1] != s:
+                raise EmitError(f"the {seen[name][0]} '{name}' and the law's {kind} '{name}' "
+                                "share a name; rename the robot parameter")
+            seen[name] = (kind, s)
+
+
+def _check_expr(expr, known, where):
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, sp.Symbol):
+            if node not in known:
+                raise EmitError(f"{where} uses '{node}', which is neither an input, a parameter "
+                                "nor an earlier step")
+        elif isinstance(node, sp.NumberSymbol):
+            continue
+        elif isinstance(node, sp.Number):
+            if not (node.is_real and node.is_finite):
+                raise EmitError(f"{where} contains the number {node}, which float code cannot hold")
+        elif isinstance(node, sp.Function) and type(node).__name__ in ALLOWED_FUNCTIONS:
+            continue
+        elif isinstance(node, sp.Piecewise):
+            if node.args[-1].cond is not sp.true:
+                raise EmitError(f"{where} has a Piecewise without a default branch")
+        elif isinstance(node, ALLOWED_NODES) or type(node).__name__ == "ExprCondPair":
+            continue
+        elif node.is_number and node.is_real and node.is_finite:
+            continue   # a constant such as sin(1): printed as one literal
+        else:
+            raise EmitError(f"{where}: the generator cannot emit {type(node).__name__} "
+                            f"('{node}'); supported: + - * /, powers, "
+                            f"{', '.join(sorted(ALLOWED_FUNCTIONS))}, sign, Min, Max, Piecewise")
+
+
+# -- lowering: CSE, atomic Min/Max arguments, scheduling, dead code -------------------------
+
+def _temporaries(taken):
+    i = 0
+    while True:
+        name = f"t{i}"
+        i += 1
+        if name not in taken:
+            yield sp.Symbol(name, real=True)
+
+
+def _lower(assignments, temps, keep):
+    """CSE over ``assignments`` (in order), then schedule each temporary just before its first
+    user. ``keep``: symbols that must survive dead-code removal (None: keep every named one)."""
+    if not assignments:
+        return []
+    replacements, reduced = sp.cse([a.expr for a in assignments], symbols=temps)
+    replacements, reduced = _inline_booleans(replacements, reduced)
+    temp_list = []   # (symbol, expr) in dependency order
+    for t, e in replacements:
+        extra, e = _atomize(e, temps)
+        temp_list += [(x.symbol, x.expr) for x in extra] + [(t, e)]
+    temp_exprs = dict(temp_list)
+    emitted, flat = set(), []
+    for a, e in zip(assignments, reduced):
+        extra, e = _atomize(e, temps)
+        stack = list(e.free_symbols.union(*(x.expr.free_symbols for x in extra)))
+        wanted = set()
+        while stack:
+            s = stack.pop()
+            if s in temp_exprs and s not in emitted and s not in wanted:
+                wanted.add(s)
+                stack += list(temp_exprs[s].free_symbols)
+        for s, te in temp_list:
+            if s in wanted:
+                flat.append(Assignment(s, te, False))
+                emitted.add(s)
+        flat += extra
+        flat.append(Assignment(a.symbol, e, True))
+    return _live(flat, keep)
+
+
+def _inline_booleans(replacements, reduced):
+    """Temporaries must be floats: substitute any boolean one (a shared condition) back."""
+    booleans = {t: e for t, e in replacements if isinstance(e, Boolean)}
+    if not booleans:
+        return replacements, reduced
+
+    def back(expr):
+        previous = None
+        while previous != expr:
+            previous, expr = expr, expr.xreplace(booleans)
+        return expr
+    kept = [(t, back(e)) for t, e in replacements if t not in booleans]
+    return kept, [back(e) for e in reduced]
+
+
+def _atomize(expr, temps):
+    """Give repeated operands their own temporaries, so that printing does not repeat work:
+    the non-trivial arguments of Min/Max (printed as ternaries, Max(a, b) -> a > b ? a : b)
+    and the non-symbol base of a power printed as a product (|e|^(3/2) -> t*sqrtf(t)).
+    Returns (new assignments, new expr)."""
+    extra = []
+
+    def trivial(a):
+        return a.is_Symbol or a.is_Number or (a.is_Mul and len(a.args) == 2
+                                              and a.args[0] == -1 and a.args[1].is_Symbol)
+
+    def temporary(a):
+        t = next(temps)
+        extra.append(Assignment(t, a, False))
+        return t
+
+    def visit(e):
+        if not e.args or e.is_number:
+            return e
+        args = [visit(a) for a in e.args]
+        if isinstance(e, (sp.Min, sp.Max)):
+            return type(e)(*[a if trivial(a) else temporary(a) for a in args], evaluate=False)
+        if isinstance(e, sp.Pow) and _repeats_base(e.exp) and not args[0].is_Symbol:
+            return sp.Pow(temporary(args[0]), args[1], evaluate=False)
+        return e.func(*args) if args != list(e.args) else e
+    new = visit(expr)
+    return extra, new
+
+
+def _repeats_base(exponent):
+    """True if the printers write base**exponent with the base more than once."""
+    if not exponent.is_Rational or exponent.q not in (1, 2):
+        return False
+    whole = abs(int(exponent.p)) // int(exponent.q)
+    return whole + (exponent.q == 2) > 1 and whole <= MAX_PRODUCT_POWER
+
+
+def _live(assignments, keep):
+    """Drop assignments nothing needs (keep=None: only temporaries can be dropped)."""
+    if keep is None:
+        keep = {a.symbol for a in assignments if a.named}
+    live = set(keep)
+    out = []
+    for a in reversed(assignments):
+        if a.symbol in live:
+            out.append(a)
+            live |= a.expr.free_symbols
+    return out[::-1]

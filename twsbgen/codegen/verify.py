@@ -1,0 +1,324 @@
+"""Run the generated controller three ways, on the same input vectors, to compare them:
+
+- :class:`HostController`: twsb_controller.c built with the system gcc (the host board's flags:
+  -std=c99 -Wall -Wextra -Wconversion -Wdouble-promotion -Werror -ffp-contract=off) as a
+  shared library, called through ctypes;
+- :func:`load_reference`: the generated Python reference (numpy float32);
+- :func:`run_qemu`: the qemu board's firmware in qemu-system-arm (Cortex-M4F, semihosting),
+  which also counts the instructions of each step.
+
+A vector is one row of 10 numbers: ``reset`` (1: twsb_controller_init before this step), the
+six measurement fields and the three reference fields, in struct order (rad, rad/s, m, m/s,
+m/s^2). Every function takes and returns numpy arrays: outputs are (N, 2) torques and (N,)
+status bits. :func:`closed_loop` runs the host controller in the loop with the CasADi plant
+(software in the loop).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import subprocess
+import types
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import TwsbError
+
+MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
+REFERENCE = ("position", "velocity", "acceleration")
+HOST_CFLAGS = ["-std=c99", "-O2", "-fPIC", "-Wall", "-Wextra", "-Wconversion",
+               "-Wdouble-promotion", "-Werror", "-ffp-contract=off"]
+STATUS_SATURATED, STATUS_FALLEN, STATUS_INVALID_INPUT = 1, 2, 4
+
+
+class _Measurement(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_float) for name in MEASUREMENT]
+
+
+class _Reference(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_float) for name in REFERENCE]
+
+
+class _Command(ctypes.Structure):
+    _fields_ = [("torque_left", ctypes.c_float), ("torque_right", ctypes.c_float),
+                ("status", ctypes.c_uint32)]
+
+
+def _run(command, cwd=None, timeout=600):
+    proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise TwsbError(f"{' '.join(map(str, command))} failed ({proc.returncode}):\n"
+                        f"{proc.stdout}{proc.stderr}")
+    return proc
+
+
+def write_files(files: dict, folder) -> Path:
+    """Write {name: text} into ``folder`` (created); returns the folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    return folder
+
+
+class HostController:
+    """twsb_controller.c of ``folder`` compiled with gcc into a shared library, via ctypes.
+
+    parameter_names: the twsb_params_t fields in order (Program.parameter_names), so that
+    :meth:`run` can pass parameters other than twsb_default_params.
+    """
+
+    def __init__(self, folder, parameter_names, cc="gcc", extra_flags=()):
+        folder = Path(folder)
+        self.library_path = folder / "libtwsb_controller_test.so"
+        _run([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "twsb_controller.c"),
+              "-lm", "-o", str(self.library_path)])
+        self.lib = ctypes.CDLL(str(self.library_path))
+        self.lib.twsb_controller_init.restype = None
+        self.lib.twsb_controller_step.restype = None
+        self.parameter_names = list(parameter_names)
+        self._Params = type("twsb_params_t", (ctypes.Structure,),
+                            {"_fields_": [(n, ctypes.c_float) for n in self.parameter_names]})
+        self.default_params = self._Params.in_dll(self.lib, "twsb_default_params")
+        self.state = ctypes.create_string_buffer(4096)   # > sizeof(twsb_controller_t)
+
+    def params(self, values: dict | None = None):
+        """A twsb_params_t: the defaults with ``values`` (name -> number) replaced."""
+        p = self._Params()
+        ctypes.memmove(ctypes.byref(p), ctypes.byref(self.default_params), ctypes.sizeof(p))
+        for name, value in (values or {}).items():
+            setattr(p, name, value)
+        return p
+
+    def init(self, params=None):
+        p = self.default_params if params is None else params
+        self.lib.twsb_controller_init(self.state, ctypes.byref(p))
+
+    def step(self, measurement, reference):
+        """One step with 6 + 3 numbers; returns (torque_left, torque_right, status)."""
+        m, r, out = _Measurement(*measurement), _Reference(*reference), _Command()
+        self.lib.twsb_controller_step(self.state, ctypes.byref(m), ctypes.byref(r),
+                                      ctypes.byref(out))
+        return out.torque_left, out.torque_right, out.status
+
+    def run(self, vectors, params=None):
+        """Vectors (N, 10) -> torques (N, 2), status (N,); init before the first and on reset."""
+        vectors = np.asarray(vectors, dtype=np.float64)
+        torques, status = np.zeros((len(vectors), 2)), np.zeros(len(vectors), dtype=np.int64)
+        p = self.params(params) if isinstance(params, dict) else params
+        self.init(p)
+        for i, row in enumerate(vectors):
+            if row[0]:
+                self.init(p)
+            left, right, st = self.step(row[1:7], row[7:10])
+            torques[i], status[i] = (left, right), st
+        return torques, status
+
+
+def load_reference(source: str) -> types.ModuleType:
+    """The generated twsb_controller_ref.py (its text) as a module."""
+    module = types.ModuleType("twsb_controller_ref")
+    exec(compile(source, "twsb_controller_ref.py", "exec"), module.__dict__)
+    return module
+
+
+def run_reference(module, vectors, params=None):
+    """The Python reference on vectors (N, 10) -> torques (N, 2), status (N,)."""
+    values = dict(module.DEFAULT_PARAMS, **(params or {}))
+    controller = module.Controller(values)
+    torques, status = np.zeros((len(vectors), 2)), np.zeros(len(vectors), dtype=np.int64)
+    for i, row in enumerate(np.asarray(vectors, dtype=np.float64)):
+        if row[0]:
+            controller.init(values)
+        out = controller.step(dict(zip(MEASUREMENT, row[1:7])), dict(zip(REFERENCE, row[7:10])))
+        torques[i] = out["torque_left"], out["torque_right"]
+        status[i] = out["status"]
+    return torques, status
+
+
+def write_vectors(path, vectors):
+    """vectors.txt for the qemu board: reset and 9 numbers a line, %.9g (float32 round trip)."""
+    lines = ["# reset phi_left phi_right phi_left_dot phi_right_dot pitch pitch_rate "
+             "position velocity acceleration"]
+    for row in np.asarray(vectors, dtype=np.float64):
+        lines.append(" ".join([str(int(row[0]))] + [_g9(v) for v in row[1:]]))
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _g9(value):
+    if math.isnan(value):
+        return "nan"
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return format(float(np.float32(value)), ".9g")
+
+
+def build_qemu(folder, make="make"):
+    """Build twsb_qemu.elf in a folder written by emit-c --board qemu."""
+    _run([make, "-s", "-C", str(folder)])
+    return Path(folder) / "twsb_qemu.elf"
+
+
+def run_qemu(folder, vectors, work=None, make="make", timeout=600):
+    """Run the qemu board's firmware on ``vectors``: torques (N, 2), status (N,),
+    instructions (N,) executed by each twsb_controller_step (call overhead subtracted)."""
+    folder = Path(folder)
+    work = Path(work) if work is not None else folder / "run"
+    work.mkdir(parents=True, exist_ok=True)
+    write_vectors(work / "vectors.txt", vectors)
+    build_qemu(folder, make)
+    proc = _run([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={work.resolve()}"],
+                timeout=timeout)
+    rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
+    if len(rows) != len(vectors):
+        raise TwsbError(f"qemu printed {len(rows)} results for {len(vectors)} vectors:\n"
+                        f"{proc.stderr}")
+    # %.9g names a float32 exactly: round the parsed doubles back to it.
+    torques = np.array([[float(r[0]), float(r[1])] for r in rows]).astype(np.float32).astype(float)
+    status = np.array([int(r[2]) for r in rows], dtype=np.int64)
+    instructions = np.array([int(r[3]) for r in rows], dtype=np.int64)
+    return torques, status, instructions
+
+
+def tool(name):
+    """Path of an external tool, or a TwsbError naming the Debian package that has it."""
+    path = shutil.which(name)
+    if path is None:
+        raise TwsbError(f"{name} is not installed (see .ci/run for the packages)")
+    return path
+
+
+# -- input vectors ------------------------------------------------------------------------
+
+def random_vectors(count, seed, params, reset_probability=0.3, fall_probability=0.01):
+    """``count`` random vectors around the operating region of ``params`` (name -> value).
+
+    Errors land inside and outside the ANPD bands (log-uniform magnitudes from 1e-4 to a few
+    times the band), the pitch reference and the torques saturate sometimes, a few pitches
+    are past fall_limit (then FALLEN holds until the next reset). Values are float32.
+    """
+    rng = np.random.default_rng(seed)
+    radius = float(params.get("R", 0.05))
+    fall = float(params["fall_limit"])
+
+    def signed(scale, n):
+        magnitude = scale * 10.0 ** rng.uniform(-4, 0.5, n)
+        return np.where(rng.random(n) < 0.5, -1.0, 1.0) * magnitude
+    n = count
+    x = signed(0.5, n)                      # robot position, m
+    xr = x + signed(0.3, n)                 # position error across the band
+    v, vr = signed(0.5, n), signed(0.5, n)
+    split = rng.uniform(-1, 1, n)
+    phi_sum = 2 * x / radius
+    phi_dot_sum = 2 * v / radius
+    pitch = signed(0.3, n)
+    tilted = rng.random(n) < fall_probability
+    pitch[tilted] = np.where(rng.random(tilted.sum()) < 0.5, -1, 1) * rng.uniform(fall, 1.5 * fall,
+                                                                                   tilted.sum())
+    rows = np.column_stack([
+        (rng.random(n) < reset_probability).astype(float),
+        phi_sum / 2 + split, phi_sum / 2 - split,
+        phi_dot_sum / 2 + 3 * split, phi_dot_sum / 2 - 3 * split,
+        pitch, signed(2.0, n), xr, vr, signed(2.0, n)])
+    zero = rng.random((n, 9)) < 0.02                 # exact zeros now and then
+    rows[:, 1:][zero] = 0.0
+    return _float32(rows)
+
+
+def edge_vectors(params):
+    """Edge cases: errors exactly at and next to delta, zero, +-1e30, NaN, +-Inf in every
+    field, pitch at and past the fall limit (latched, then with a NaN, then reset)."""
+    f = np.float32
+    d1, d2, fall = f(params.get("delta1", 0.1)), f(params.get("delta2", 0.1)), f(params["fall_limit"])
+    sa = f(params.get("angle_scale", 1.0))
+    sx = f(params.get("position_scale", 1.0))
+    up, down = (lambda v: np.nextafter(f(v), f(np.inf))), (lambda v: np.nextafter(f(v), f(-np.inf)))
+    rows = []
+
+    def row(reset=1, **fields):
+        values = dict.fromkeys(MEASUREMENT + REFERENCE, 0.0)
+        values.update(fields)
+        rows.append([reset] + [values[k] for k in MEASUREMENT + REFERENCE])
+    row()                                           # rest
+    for k in (1, -1):
+        for e in (d1 / sx, up(d1 / sx), down(d1 / sx)):
+            row(position=k * e)                     # e1 at delta1
+        for e in (d2 / sx, up(d2 / sx), down(d2 / sx)):
+            row(velocity=k * e)                     # e1' at delta2
+        for e in (d1 / sa, up(d1 / sa), down(d1 / sa)):
+            row(pitch=k * e)                        # e2 at delta1
+        for e in (d2 / sa, up(d2 / sa), down(d2 / sa)):
+            row(pitch_rate=k * e)                   # e2' at delta2
+    for name in MEASUREMENT + REFERENCE:
+        for value in (1e30, -1e30, np.nan, np.inf, -np.inf, 1e-45, -0.0, 3.4e38):
+            row(**{name: value})
+    row(pitch=fall)                                 # at the limit: not fallen
+    row(pitch=-fall)
+    row(pitch=up(fall))                             # past it: FALLEN, latched
+    row(reset=0)                                    # still FALLEN at rest
+    row(reset=0, pitch_rate=np.nan)                 # INVALID_INPUT | FALLEN
+    row(reset=0, pitch=0.01)                        # still FALLEN
+    row(pitch=0.01)                                 # reset: runs again
+    row(pitch=-up(fall))
+    row(reset=0)
+    row(position=1e30, velocity=-1e30)              # pitch reference clamps
+    row(phi_left=1e30, phi_right=1e30)              # x overflows to inf -> INVALID_INPUT
+    row(acceleration=1e30)                          # compensation overflows
+    row(acceleration=3e37, pitch_rate=3e37)
+    return _float32(np.array(rows, dtype=np.float64))
+
+
+def _float32(rows):
+    rows = np.asarray(rows, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        rows[:, 1:] = rows[:, 1:].astype(np.float32).astype(np.float64)
+    return rows
+
+
+def agree(a_torques, a_status, b_torques, b_status, tolerance=1e-5):
+    """Indices where two runs disagree: |difference| > tolerance (1 + |torque|) or status differs."""
+    bad = np.abs(a_torques - b_torques) > tolerance * (1 + np.abs(b_torques))
+    return np.nonzero(bad.any(axis=1) | (a_status != b_status))[0]
+
+
+# -- software in the loop -----------------------------------------------------------------
+
+def closed_loop(host: HostController, loop, scenario):
+    """The host-compiled controller driving the CasADi plant of ``loop`` (a ClosedLoop) through
+    ``scenario``, as ClosedLoop.simulate does: the same reference, disturbance (loop.inputs),
+    substeps of NumericModel.rk4 with the command held, noise added to the measurement.
+
+    Returns a dict of arrays sampled at the period start: t, x (m), pitch (rad),
+    torque_left, torque_right, status.
+    """
+    if getattr(loop, "measurement_delay", 0) or getattr(loop, "actuation_delay", 0):
+        raise TwsbError("closed_loop: measurement and actuation delays are not modelled here")
+    t, ref, xi, noise = loop.inputs(scenario)
+    nm = loop.numeric
+    n, k = nm.n, nm.k
+    p = nm.p0
+    il, ir, ia = loop.slots
+    spec = loop.model.spec
+    radius = p[[q.name for q in spec.parameters].index(spec.roles["wheel_radius"])]
+    rk4 = nm.rk4
+    state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
+    out = {key: np.zeros(len(t)) for key in ("x", "pitch", "torque_left", "torque_right")}
+    out["status"] = np.zeros(len(t), dtype=np.int64)
+    host.init()
+    for i in range(len(t)):
+        measured = np.array([state[il], state[ir], state[n + il], state[n + ir], state[ia],
+                             state[n + ia]]) + noise[:, i]
+        left, right, status = host.step(measured, ref[:, i])
+        out["x"][i] = radius * (state[il] + state[ir]) / 2
+        out["pitch"][i] = state[ia]
+        out["torque_left"][i], out["torque_right"][i], out["status"][i] = left, right, status
+        u = np.array([left, right])
+        for s in range(loop.substeps):
+            state = np.asarray(rk4(state, u, xi[s * k:(s + 1) * k, i], p, loop.dt)).ravel()
+    out["t"] = t
+    return out
+
