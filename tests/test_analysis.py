@@ -11,6 +11,7 @@ import sympy as sp
 
 from conftest import EXAMPLES
 from twsbgen import analysis as an
+from twsbgen import analysis_report as ar
 from twsbgen.numeric import NumericModel
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller
@@ -448,9 +449,9 @@ def test_committed_example_report_is_fresh(result):
     """docs/example-analysis/ holds the numbers of the current code. To update it, run
     twsbgen analyze examples/paper_sim.toml --controller examples/anpd_gains.toml --out docs/example-analysis"""
     folder = EXAMPLES.parent / "docs" / "example-analysis"
-    for name, fresh in (("linear.json", an.linear_dict(result)), ("poles.json", an.poles_dict(result))):
+    for name, fresh in (("linear.json", ar.linear_dict(result)), ("poles.json", ar.poles_dict(result))):
         committed = json.loads((folder / name).read_text())
-        _numbers_close(json.loads(an.to_json(fresh)), committed, name)
+        _numbers_close(json.loads(ar.to_json(fresh)), committed, name)
     for name in ("analysis.md", "analysis.html", "analysis.json", "poles.png", "simulations.png",
                  "lyapunov.png"):
         assert (folder / name).is_file(), name

@@ -11,6 +11,8 @@ Sign conventions: a law's linear form is written u = K x (torques, robot input u
 of python-control is written u = -K z. Continuous poles are in rad/s; discrete poles are the
 eigenvalues of the sampled loop at the control period (zero-order hold, the command computed at
 the sample and held, as simulate.ClosedLoop runs it).
+
+The files `twsbgen analyze` writes (JSON, Markdown, HTML, PNG) are made by twsbgen.analysis_report.
 """
 
 from __future__ import annotations
@@ -50,12 +52,17 @@ def upright_linearisation(model: Model, numeric: NumericModel | None = None):
     return np.asarray(A), np.asarray(B)
 
 
+def _slots(spec):
+    """Indices in q of the coordinates with the roles left_wheel, right_wheel and pitch."""
+    index = {c.name: i for i, c in enumerate(spec.coordinates)}
+    return tuple(index[spec.roles[r]] for r in ("left_wheel", "right_wheel", "pitch"))
+
+
 def reduction(model: Model):
     """T (4 x 2n) with z = T x = [x, v, pitch, pitch_rate], and S (m x 1) splitting the common command."""
     spec = model.spec
     n = len(spec.coordinates)
-    index = {c.name: i for i, c in enumerate(spec.coordinates)}
-    il, ir, ia = (index[spec.roles[r]] for r in ("left_wheel", "right_wheel", "pitch"))
+    il, ir, ia = _slots(spec)
     R = spec.parameter_values[spec.roles["wheel_radius"]]
     T = np.zeros((4, 2 * n))
     T[0, il] = T[0, ir] = R / 2
@@ -79,13 +86,13 @@ def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1
     feedback cannot be written as the cascade (a gain of the wrong sign).
     """
     import control
-    Ar, Br = reduced_linearisation(model)
-    sysd = control.c2d(control.ss(Ar, Br, np.eye(4), np.zeros((4, 1))), period)
-    K, _, _ = control.dlqr(sysd.A, sysd.B, np.diag(q), np.atleast_2d(r))
+    Ad, Bd = discretise(*reduced_linearisation(model), period)
+    K, _, _ = control.dlqr(Ad, Bd, np.diag(q), np.atleast_2d(r))
     k = -np.asarray(K).ravel()
-    if k[2] <= 0 or min(k) < 0:
+    gains = cascade_form(k)
+    if gains is None:
         raise TwsbError(f"the LQR feedback {k.round(4).tolist()} has no cascade form with positive gains")
-    return {"kp1": k[0] / k[2], "kd1": k[1] / k[2], "kp2": k[2], "kd2": k[3]}
+    return gains
 
 
 def anpd_gains_from_linear(linear: dict, c1: float, c2: float, delta1: float, delta2: float):
@@ -191,8 +198,7 @@ def linear_model(model: Model, period: float, numeric: NumericModel | None = Non
     Ad, Bd = discretise(A, B, period)
     Ard, Brd = discretise(Ar, Br, period)
     A_fd, B_fd = finite_difference_linearisation(nm)
-    index = {c.name: i for i, c in enumerate(spec.coordinates)}
-    slots = tuple(index[spec.roles[r]] for r in ("left_wheel", "right_wheel", "pitch"))
+    slots = _slots(spec)
     names = [c.name for c in spec.coordinates]
     return Linearisation(model, period, names + [s + "_dot" for s in names],
                          [i.name for i in spec.inputs], A, B, Ad, Bd, T, S, Ar, Br, Ard, Brd,
@@ -620,18 +626,15 @@ def gain_range(loop: Loop, low=1e-4, high=GAIN_LIMIT, points=241):
                 outside = mid
         return inside
 
-    grid_up = np.logspace(0, math.log10(high), points)
-    grid_down = np.logspace(0, math.log10(low), points)
-    k_max = math.inf
-    for prev, k in zip(grid_up[:-1], grid_up[1:]):
-        if not loop.stable_with_gain(k):
-            k_max = edge(prev, k)
-            break
-    k_min = 0.0
-    for prev, k in zip(grid_down[:-1], grid_down[1:]):
-        if not loop.stable_with_gain(k):
-            k_min = edge(prev, k)
-            break
+    def boundary(grid, never):
+        """The stability edge between the first unstable gain of ``grid`` and the one before."""
+        for prev, k in zip(grid[:-1], grid[1:]):
+            if not loop.stable_with_gain(k):
+                return edge(prev, k)
+        return never
+
+    k_max = boundary(np.logspace(0, math.log10(high), points), math.inf)
+    k_min = boundary(np.logspace(0, math.log10(low), points), 0.0)
     return k_min, k_max
 
 
@@ -686,20 +689,23 @@ def frequency_margins(loop: Loop, points=6000):
         omega[-1] = top * (1 - 1e-12)
     H = frequency_response(loop, omega)
 
+    def at(w):
+        return frequency_response(loop, np.array([w]))[0]
+
     def mag(w):
-        return abs(frequency_response(loop, np.array([w]))[0]) - 1
+        return abs(at(w)) - 1
 
     def imag(w):
-        return frequency_response(loop, np.array([w]))[0].imag
+        return at(w).imag
 
     gain_cross = []
     for w in _crossings(mag, omega, np.abs(H) - 1):
-        phase = math.degrees(np.angle(frequency_response(loop, np.array([w]))[0]))
+        phase = math.degrees(np.angle(at(w)))
         lag = (phase + 180) % 360
         gain_cross.append((w, lag, (360 - lag) % 360))
     phase_cross = []
     for w in _crossings(imag, omega, H.imag):
-        value = frequency_response(loop, np.array([w]))[0]
+        value = at(w)
         if value.real < 0:
             phase_cross.append((w, -1 / value.real))
     # End points where L is real: omega = 0 (when L(0) is finite) and, discrete, the Nyquist frequency.
@@ -848,23 +854,23 @@ def anpd_locus(lin: Linearisation, jac: LawJacobian, controller, max_errors: dic
     the effective gains and the continuous and sampled poles (lists of complex arrays).
     """
     c = controller
+    band = band_gains(c)
 
     def band_cp(effective):
-        over = {}
-        for gain, (_, cexp, delta) in CHANNELS.items():
-            k_eff = effective.get(gain, getattr(c, gain) * getattr(c, delta) ** (getattr(c, cexp) - 1))
-            over[gain] = k_eff * getattr(c, delta) ** (1 - getattr(c, cexp))
-        return jac.cp(**over)
+        return jac.cp(**anpd_gains_from_linear({**band, **effective}, c.c1, c.c2, c.delta1, c.delta2))
 
     def poles_for(effective):
         fb = linear_feedback(lin, jac, band_cp(effective))
         Ac, Acd = closed_loop_matrices(lin, fb)
         return np.linalg.eigvals(Ac), np.linalg.eigvals(Acd)
 
-    sweeps = {}
+    ranges = {}                     # gain -> (error, delta, c, k, largest |error|)
     for gain, (error, cexp, delta) in CHANNELS.items():
-        d, cx, k = getattr(c, delta), getattr(c, cexp), getattr(c, gain)
+        d = getattr(c, delta)
         top = max(d, float(max_errors.get(error, d)))
+        ranges[gain] = (error, d, getattr(c, cexp), getattr(c, gain), top)
+    sweeps = {}
+    for gain, (error, d, cx, k, top) in ranges.items():
         mags = np.geomspace(d, top, points) if top > d else np.array([d])
         gains = k * mags ** (cx - 1)
         poles = [poles_for({gain: g}) for g in gains]
@@ -873,11 +879,7 @@ def anpd_locus(lin: Linearisation, jac: LawJacobian, controller, max_errors: dic
     frac = np.linspace(0, 1, points)
     joint_gains, joint_poles = [], []
     for f in frac:
-        eff = {}
-        for gain, (error, cexp, delta) in CHANNELS.items():
-            d, cx, k = getattr(c, delta), getattr(c, cexp), getattr(c, gain)
-            top = max(d, float(max_errors.get(error, d)))
-            eff[gain] = k * (d * (top / d) ** f) ** (cx - 1)
+        eff = {gain: k * (d * (top / d) ** f) ** (cx - 1) for gain, (_, d, cx, k, top) in ranges.items()}
         joint_gains.append(eff)
         joint_poles.append(poles_for(eff))
     sweeps["joint"] = {"error": "all", "magnitudes": frac, "gains": joint_gains,
@@ -1085,8 +1087,7 @@ def lyapunov_function(model: Model, controller, numeric: NumericModel | None = N
     nm = numeric or NumericModel(model)
     spec = model.spec
     n = nm.n
-    index = {c.name: i for i, c in enumerate(spec.coordinates)}
-    il, ir, ia = (index[spec.roles[r]] for r in ("left_wheel", "right_wheel", "pitch"))
+    il, ir, ia = _slots(spec)
     x, u, xi, p = nm.x, nm.u, nm.xi, nm.p
     r = ca.SX.sym("r", 3)
     a_ref = ca.SX.sym("a_ref")
@@ -1401,787 +1402,3 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
     return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
                     margins, simulations, metrics, max_errors, locus, class_k, lyap, duration)
-
-
-# --- reports: poles.json, linear.json, analysis.json, analysis.md / .html and plots -------------
-
-LABELS = {"pd": "PD", "anpd_band": "ANPD (band)", "lqr": "LQR", "npd": "NPD", "anpd": "ANPD"}
-PLOTS = ("poles.png", "simulations.png", "lyapunov.png")
-
-
-def _matrix(M):
-    return [[_clean(v) for v in row] for row in np.atleast_2d(M)]
-
-
-def _header(a: Analysis, kind):
-    from .outputs import header_lines
-    inputs = [(a.model.spec.path.name, a.model.spec.digest)]
-    if a.has_controller:
-        inputs.append((a.controller.path.name, a.controller.digest))
-    return header_lines(kind, inputs)
-
-
-def linear_dict(a: Analysis) -> dict:
-    """linear.json: the upright linearisation, full and reduced, continuous and at the period."""
-    lin = a.lin
-    fd_A, fd_B = lin.finite_difference_error
-    return {
-        "generator": _header(a, "upright linearisation"),
-        "robot": a.model.spec.name, "period": lin.period,
-        "equilibrium": {"x": [0.0] * len(lin.state_names), "u": [0.0] * len(lin.input_names)},
-        "state_names": lin.state_names, "input_names": lin.input_names,
-        "A": _matrix(lin.A), "B": _matrix(lin.B), "Ad": _matrix(lin.Ad), "Bd": _matrix(lin.Bd),
-        "reduced": {"state_names": list(REDUCED_STATES), "state_units": list(REDUCED_UNITS),
-                    "input_names": [COMMON_INPUT],
-                    "note": "z = T x; each wheel gets half of u_common (u = S u_common)",
-                    "T": _matrix(lin.T), "S": _matrix(lin.S),
-                    "A": _matrix(lin.Ar), "B": _matrix(lin.Br),
-                    "Ad": _matrix(lin.Ard), "Bd": _matrix(lin.Brd)},
-        "finite_difference_check": {"method": "python-control linearize, forward differences, eps 1e-6",
-                                    "max_abs_error_A": _clean(fd_A), "max_abs_error_B": _clean(fd_B)},
-    }
-
-
-def poles_dict(a: Analysis) -> dict:
-    """poles.json: open- and closed-loop poles as [re, im], continuous and under "discrete"."""
-    P = a.poles
-
-    def group(d):
-        return {k: (None if v is None else pole_list(v)) for k, v in d.items()}
-    return {
-        "generator": _header(a, "poles"),
-        "robot": a.model.spec.name, "period": a.lin.period,
-        "closed_loop_state": "z = [x, v, pitch, pitch_rate] (+ int_x for an integral LQR), "
-                             "common wheel command; closed_loop_full adds the differential "
-                             "(heading) mode on the full state",
-        "open_loop": pole_list(P["open_loop"]), "open_loop_reduced": pole_list(P["open_loop_reduced"]),
-        "closed_loop": group(P["closed_loop"]), "closed_loop_full": group(P["closed_loop_full"]),
-        "discrete": {"period": a.lin.period,
-                     "open_loop": pole_list(P["discrete"]["open_loop"]),
-                     "open_loop_reduced": pole_list(P["discrete"]["open_loop_reduced"]),
-                     "closed_loop": group(P["discrete"]["closed_loop"]),
-                     "closed_loop_full": group(P["discrete"]["closed_loop_full"])},
-        "stable": a.stable,
-    }
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return _finite(v)
-    return v
-
-
-def analysis_dict(a: Analysis) -> dict:
-    """analysis.json: gains, margins, metrics, locus and Lyapunov results (everything but trajectories)."""
-    fb = {}
-    for name, f in a.feedback.items():
-        if f is not None:
-            fb[name] = {"gains": f.gains, "K": f.K, "K_full": f.K_full, "outer": f.outer,
-                        "inner": f.inner, "inner_ref": f.inner_ref, "cascade_si": f.cascade,
-                        "acts_on_differential_mode": f.differential, "residual": f.residual}
-    care, gain = a.lqr.riccati_residual
-    locus = None
-    if a.locus is not None:
-        locus = {}
-        for name, s in a.locus.items():
-            worst = [float(np.max(p.real)) for p in s["poles"]]
-            radius = [float(np.max(np.abs(q))) for q in s["discrete_poles"]]
-            first = s["first_unstable"]
-            locus[name] = {
-                "error": s["error"],
-                "from": s["magnitudes"][0], "to": s["magnitudes"][-1],
-                "max_real_part": max(worst), "max_spectral_radius": max(radius),
-                "first_unstable_at": None if first is None else s["magnitudes"][first],
-                "gains": s["gains"] if name != "joint" else None}
-    return _jsonable({
-        "generator": _header(a, "analysis"),
-        "robot": a.model.spec.name,
-        "controller": a.controller.path.name if a.has_controller else None,
-        "law": a.controller.law if a.has_controller else None,
-        "period": a.lin.period,
-        "linearisation": {"finite_difference_error": a.lin.finite_difference_error,
-                          "reduction_residual": a.lin.reduction_residual},
-        "controllability": a.controllability,
-        "feedback": fb,
-        "anpd_band_equals_pd_with_band_gains": a.band_check,
-        "lqr": {"weights": {"q": list(a.weights.q), "r": a.weights.r, "integral": a.weights.integral},
-                "states": a.lqr.states, "K": a.lqr.K, "convention": "u_common = -K z",
-                "riccati_residual": care, "gain_residual": gain, "cascade_si": a.lqr.cascade},
-        "stable": a.stable, "own_loop": a.own, "own_loop_stable": a.own_stable,
-        "unstable": a.unstable,
-        "margins": a.margins,
-        "metrics": a.metrics,
-        "scenario_duration": a.duration,
-        "max_errors": a.max_errors,
-        "anpd_locus": locus,
-        "structural_checks": [{"name": c.name, "holds": c.holds, "method": c.method,
-                               "detail": c.detail} for c in a.model.checks],
-        "class_k": [{"statement": s, "holds": h, "how": how} for s, h, how in a.class_k],
-        "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
-    })
-
-
-def to_json(d) -> str:
-    import json
-    return json.dumps(_jsonable(d), indent=2) + "\n"
-
-
-class Doc:
-    """A report as a list of blocks, printed as Markdown or as standalone HTML.
-
-    Inline text may use **bold**, `code` and bad(...) (a finding shown in red: in Markdown as
-    GitHub math, $\\color{red}{\\textbf{...}}$, so keep it to plain words and digits).
-    """
-    RED = "\x00red:"
-
-    def __init__(self):
-        self.blocks = []
-
-    def h(self, level, text):
-        self.blocks.append(("h", level, text))
-
-    def p(self, text):
-        self.blocks.append(("p", text))
-
-    def ul(self, items):
-        self.blocks.append(("ul", list(items)))
-
-    def table(self, header, rows):
-        self.blocks.append(("table", list(header), [list(r) for r in rows]))
-
-    def img(self, path, alt):
-        self.blocks.append(("img", path, alt))
-
-    def comment(self, text):
-        self.blocks.append(("comment", text))
-
-    @classmethod
-    def bad(cls, text):
-        import re
-        if not re.fullmatch(r"[A-Za-z0-9 .,'()-]*", text):
-            raise ValueError(f"red text must be plain words for GitHub math: {text!r}")
-        return f"{cls.RED}{text}\x00"
-
-    @classmethod
-    def _inline_md(cls, text):
-        import re
-        return re.sub("\x00red:(.*?)\x00",
-                      lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$",
-                      str(text))
-
-    @classmethod
-    def _inline_html(cls, text):
-        import html
-        import re
-        s = html.escape(str(text), quote=False)
-        s = re.sub("\x00red:(.*?)\x00", r'<strong class="bad">\1</strong>', s)
-        s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-        s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
-        return s
-
-    def markdown(self):
-        out = []
-        for b in self.blocks:
-            kind = b[0]
-            if kind == "h":
-                out += ["#" * b[1] + " " + self._inline_md(b[2]), ""]
-            elif kind == "p":
-                out += [self._inline_md(b[1]), ""]
-            elif kind == "ul":
-                out += ["- " + self._inline_md(i) for i in b[1]] + [""]
-            elif kind == "table":
-                def cell(c):  # a literal | inside a cell would split it (|e|, |z|)
-                    return self._inline_md(c).replace("|", "\\|")
-                out.append("| " + " | ".join(cell(c) for c in b[1]) + " |")
-                out.append("|" + "---|" * len(b[1]))
-                out += ["| " + " | ".join(cell(c) for c in r) + " |" for r in b[2]]
-                out.append("")
-            elif kind == "img":
-                out += [f"![{b[2]}]({b[1]})", ""]
-            elif kind == "comment":
-                out.append(f"<!-- {b[1]} -->")
-        return "\n".join(out).rstrip("\n") + "\n"
-
-    def html(self, title):
-        import html
-        out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
-               f"<title>{html.escape(title)}</title>",
-               "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em;"
-               "line-height:1.4}table{border-collapse:collapse;margin:0.5em 0}"
-               "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
-               "th{background:#eee}.bad{color:#c00}img{max-width:100%}"
-               "code{background:#f4f4f4;padding:0 2px}</style>", "</head>", "<body>"]
-        for b in self.blocks:
-            kind = b[0]
-            if kind == "h":
-                out.append(f"<h{b[1]}>{self._inline_html(b[2])}</h{b[1]}>")
-            elif kind == "p":
-                out.append(f"<p>{self._inline_html(b[1])}</p>")
-            elif kind == "ul":
-                out.append("<ul>" + "".join(f"<li>{self._inline_html(i)}</li>" for i in b[1]) + "</ul>")
-            elif kind == "table":
-                out.append("<table><tr>" + "".join(f"<th>{self._inline_html(c)}</th>" for c in b[1])
-                           + "</tr>")
-                out += ["<tr>" + "".join(f"<td>{self._inline_html(c)}</td>" for c in r) + "</tr>"
-                        for r in b[2]]
-                out.append("</table>")
-            elif kind == "img":
-                out.append(f'<p><img src="{html.escape(b[1])}" alt="{html.escape(b[2])}"></p>')
-            elif kind == "comment":
-                out.append(f"<!-- {html.escape(b[1])} -->")
-        out += ["</body>", "</html>"]
-        return "\n".join(out) + "\n"
-
-
-def _g(v, digits=4):
-    """A number for a table: 4 significant digits, inf, or a dash for None."""
-    if v is None:
-        return "-"
-    if isinstance(v, str):
-        return "∞" if v == "inf" else ("-∞" if v == "-inf" else v)
-    v = float(v)
-    if math.isnan(v):
-        return "-"
-    if math.isinf(v):
-        return "∞" if v > 0 else "-∞"
-    text = f"{v:.{digits}g}"
-    return "0" if float(text) == 0 else text
-
-
-def _pole_text(p, digits=5):
-    re, im = _clean(p.real, digits), _clean(abs(p.imag), digits)
-    if im == 0:
-        return f"{re:.{digits}g}"
-    return f"{re:.{digits}g} ± {im:.{digits}g}j"
-
-
-def _pole_rows(poles, period=None):
-    """Rows (pole, [|z|], wn, zeta) with each conjugate pair once."""
-    rows = []
-    for r in pole_table(poles, period):
-        if r["im"] < -1e-12:
-            continue
-        row = [_pole_text(complex(r["re"], r["im"]))]
-        if period is not None:
-            row.append(_g(r["magnitude"], 6))
-        row += [_g(r["wn"]), _g(r["zeta"])]
-        rows.append(row)
-    return rows
-
-
-def _verdict(stable):
-    return "stable" if stable else Doc.bad("UNSTABLE")
-
-
-def _matrix_table(doc, M, rows, cols):
-    doc.table([""] + list(cols), [[f"**{r}**"] + [_g(v, 5) for v in row]
-                                  for r, row in zip(rows, np.atleast_2d(M))])
-
-
-def _interval_text(intervals, limit=8):
-    if not intervals:
-        return "never"
-    parts = [f"{a:.2f}-{b:.2f} s" for a, b in intervals[:limit]]
-    if len(intervals) > limit:
-        parts.append(f"and {len(intervals) - limit} more")
-    return ", ".join(parts)
-
-
-def analysis_doc(a: Analysis, command: str = "") -> Doc:
-    """The report: linearisation, controllability, poles, margins, metrics, Lyapunov conditions."""
-    doc = Doc()
-    spec, c, lin = a.model.spec, a.controller, a.lin
-    for line in _header(a, "analysis report"):
-        doc.comment(line)
-    title = f"Stability analysis of `{spec.name}`" + (f" with `{c.path.name}`" if a.has_controller else "")
-    doc.h(1, title)
-    if command:
-        doc.p(f"Made by `{command}`. Sign convention: a law's linear form is u = K x; "
-              f"the LQR is u = -K z. Control period T = {_g(lin.period)} s.")
-
-    # -- summary
-    doc.h(2, "Summary")
-    items = []
-    for name in LAWS:
-        s = a.stable[name]
-        if s is None:
-            continue
-        cp = a.poles["closed_loop"][name]
-        dp = a.poles["discrete"]["closed_loop"][name]
-        items.append(f"**{LABELS[name]}** closed loop at upright: continuous {_verdict(s['continuous'])} "
-                     f"(max Re s = {_g(stability_figure(cp))} 1/s), sampled at T {_verdict(s['discrete'])} "
-                     f"(max |z| = {_g(stability_figure(dp, True), 6)})")
-    if a.has_controller:
-        own = a.own
-        items.append(f"The controller's law is **{c.law}**; its own loop is **{LABELS[own]}** "
-                     f"(`--require-stable` checks it): " + _verdict(a.own_stable) + ".")
-    if a.locus is not None:
-        bad = [k for k, s in a.locus.items() if s["first_unstable"] is not None]
-        if bad:
-            items.append("ANPD beyond its band: the effective-gain linearisation is "
-                         + Doc.bad("unstable") + " for large errors in "
-                         + ", ".join(f"{k} ({_locus_onset(a.locus[k])})" for k in bad)
-                         + " (a describing-gain argument, not a proof; see the locus below).")
-        else:
-            items.append("ANPD beyond its band: every effective-gain linearisation up to the "
-                         "largest simulated errors is stable.")
-    ctr = a.controllability
-    items.append(f"Controllability: rank {ctr['full']['rank']}/{ctr['full']['states']} with both wheel "
-                 f"inputs, {ctr['common']['rank']}/{ctr['common']['states']} with the common command, "
-                 f"{ctr['reduced']['rank']}/{ctr['reduced']['states']} on the reduced state. "
-                 "The heading (differential wheel mode) is not controlled by any of these laws.")
-    if a.lyapunov:
-        shares = " and ".join(f"{100 * v['summary']['share_positive']:.1f} % (case {k})"
-                              for k, v in a.lyapunov.items())
-        fell = [k for k in a.lyapunov if a.metrics[k]["anpd"]["fallen"]]
-        note = (f" (samples before the fall in case {', '.join(fell)})" if fell else "")
-        if any(v["summary"]["positive"] for v in a.lyapunov.values()):
-            items.append(f"Lyapunov function (34) along the simulated ANPD loops: V' > 0 on {shares} of "
-                         f"the samples{note}, so (41) does " + Doc.bad("not hold") + " on this robot "
-                         "(it assumes the fully actuated closed loop (39); ERRATA 9).")
-        else:
-            items.append(f"Lyapunov function (34) along the simulated ANPD loops: V' ≤ 0 at every "
-                         f"sample{note}; consistent with (41) on these runs, although (39) is not this "
-                         "robot's closed loop.")
-    doc.ul(items)
-
-    # -- linearisation
-    doc.h(2, "Linearisation at upright")
-    fd_A, fd_B = lin.finite_difference_error
-    doc.p(f"x' = A x + B u at x = 0, u = 0, ξ = 0 from the exact CasADi Jacobians of the derived "
-          f"model; state x = [{', '.join(lin.state_names)}], input u = [{', '.join(lin.input_names)}]. "
-          f"Cross-check against python-control's finite-difference `linearize` (forward differences, "
-          f"step 1e-6): max |A - A_fd| = {_g(fd_A, 3)}, max |B - B_fd| = {_g(fd_B, 3)}.")
-    doc.p("A =")
-    _matrix_table(doc, lin.A, lin.state_names, lin.state_names)
-    doc.p("B =")
-    _matrix_table(doc, lin.B, lin.state_names, lin.input_names)
-    doc.p(f"The laws act on the **reduced state** z = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s), "
-          f"z = T x, with one **common command** u_c (N m in all; each wheel gets u_c / 2). The closed "
-          f"loops below are analysed on z; the reduced model is exact for this robot "
-          f"(invariance residual {_g(lin.reduction_residual, 3)}).")
-    doc.p("Ar =")
-    _matrix_table(doc, lin.Ar, REDUCED_STATES, REDUCED_STATES)
-    doc.p("Br =")
-    _matrix_table(doc, lin.Br, REDUCED_STATES, [COMMON_INPUT])
-    doc.p(f"Zero-order hold at T = {_g(lin.period)} s (python-control `c2d`): Ad, Bd are in "
-          "linear.json.")
-
-    # -- controllability
-    doc.h(2, "Controllability")
-    rows = []
-    for key, label in (("full", "(A, B), both wheel torques"), ("common", "(A, B S), common command"),
-                       ("reduced", "(Ar, Br), reduced state")):
-        info = ctr[key]
-        rows.append([label, f"{info['rank']} / {info['states']}",
-                     ", ".join(f"`{d}`" for d in info["uncontrollable"]) or "none"])
-    doc.table(["pair", "rank", "uncontrollable directions"], rows)
-    doc.p("Plainly: the differential wheel mode (phi_l - phi_r and its rate, i.e. the heading) is "
-          "**not controllable by the common command**, and the cascade sends the same command to both "
-          "wheels, so the **heading is not controlled at all**: it keeps a double pole at s = 0 "
-          "(z = 1) in every closed loop below (`closed_loop_full` in poles.json). Balancing and "
-          "position are analysed on the reduced state, which is controllable.")
-
-    # -- poles
-    doc.h(2, "Poles")
-    doc.img("poles.png", "pole map: open loop, PD, ANPD band, LQR and the ANPD locus")
-    doc.h(3, "Open loop")
-    doc.table(["pole (1/s)", "wn (rad/s)", "ζ"], _pole_rows(a.poles["open_loop"]))
-    doc.p("Sampled at T (z-plane; wn and ζ from s = ln z / T):")
-    doc.table(["pole", "|z|", "wn (rad/s)", "ζ"], _pole_rows(a.poles["discrete"]["open_loop"], lin.period))
-    for name in LAWS:
-        if a.stable[name] is None:
-            continue
-        doc.h(3, f"{LABELS[name]} closed loop")
-        doc.p(_law_text(a, name))
-        s = a.stable[name]
-        doc.p(f"Continuous: {_verdict(s['continuous'])}.")
-        doc.table(["pole (1/s)", "wn (rad/s)", "ζ"], _pole_rows(a.poles["closed_loop"][name]))
-        doc.p(f"At T = {_g(lin.period)} s (zero-order hold, the command computed at each sample): "
-              f"{_verdict(s['discrete'])}.")
-        doc.table(["pole", "|z|", "wn (rad/s)", "ζ"],
-                  _pole_rows(a.poles["discrete"]["closed_loop"][name], lin.period))
-
-    # -- locus
-    if a.locus is not None:
-        doc.h(3, "ANPD beyond its band: the locus of effective gains")
-        doc.p("Outside |e| > δ the ANPD gains are k |e|^(c-1). Holding each channel's gain at "
-              "k |e|^(c-1) and linearising gives the locus on the pole map as |e| sweeps from δ to the "
-              f"largest error of the ANPD runs of cases 1 and 2 ({_g(a.duration)} s each); the other "
-              "channels stay at their band gains, and \"joint\" moves all four together. This is a "
-              "frozen-gain (describing-gain) picture, not a stability proof for the nonlinear loop.")
-        rows = []
-        for name, sweep in a.locus.items():
-            first = sweep["first_unstable"]
-            worst = max(float(np.max(p.real)) for p in sweep["poles"])
-            radius = max(float(np.max(np.abs(q))) for q in sweep["discrete_poles"])
-            if name == "joint":
-                span = "all channels, δ to max"
-                gains = "-"
-            else:
-                span = f"|{sweep['error']}| {_g(sweep['magnitudes'][0])} to {_g(sweep['magnitudes'][-1])}"
-                gains = f"{_g(sweep['gains'][0])} to {_g(sweep['gains'][-1])}"
-            rows.append([name, span, gains, _g(worst), _g(radius, 6),
-                         "stable throughout" if first is None else
-                         Doc.bad("unstable") + " " + _locus_onset(sweep)])
-        doc.table(["sweep", "error range", "effective gain", "max Re s", "max |z|", "verdict"], rows)
-
-    # -- margins
-    doc.h(2, "Margins")
-    doc.p("Each loop is broken at one point with the others closed (L in the negative-feedback "
-          "convention). Four methods: python-control `stability_margins` (SISO); the crossings on a "
-          "dense frequency grid; the exact stable range of the loop gain from the eigenvalues of "
-          "A - k B C; python-control `disk_margins` (balanced), and the Nyquist count "
-          "Z = N + P (0 when the closed loop is stable). A gain margin below 1 (negative dB) is a "
-          "lower margin: these loops are open-loop unstable, so lowering the gain destabilises them. "
-          "Phase margins are the smallest lag or lead that puts L on -1. Values that "
-          "`stability_margins` reports but no other method finds are flagged spurious.")
-    rows = []
-    for name in ("pd", "anpd_band", "lqr"):
-        for m in a.margins.get(name, []):
-            fr, rng, dk, ny, sm = m["frequency"], m["gain_range"], m["disk"], m["nyquist"], m["stability_margins"]
-            gain = "nominal unstable" if rng is None else f"{_g(rng['low_db'], 3)} / {_g(rng['high_db'], 3)} dB"
-            pm = f"{_g(fr['pm_deg'], 3)}° {fr['pm_side'] or ''}".strip()
-            spur = "; ".join(f"{s['kind']} {_g(s['value'], 3)} at {_g(s['omega'], 3)} rad/s"
-                             for s in m["spurious"]) or "none"
-            rows.append([LABELS[name], m["loop"], "T" if m["discrete"] else "cont.", gain, pm,
-                         f"{_g(dk['alpha'], 3)}: {_g(dk['gain_interval'][0], 3)}-{_g(dk['gain_interval'][1], 3)}, "
-                         f"±{_g(dk['pm_deg'], 3)}°",
-                         f"{ny['Z']}" if ny["Z"] == 0 else Doc.bad(str(ny["Z"])),
-                         f"{_g(sm['gm'], 4)} / {_g(sm['pm_deg'], 3)}°", spur])
-    doc.table(["law", "loop", "time", "gain margin (eigenvalues, low / high)", "phase margin (grid)",
-               "disk: α, gains, phase", "Nyquist Z", "stability_margins gm / pm", "spurious"], rows)
-    doc.p("Break points: **plant input** = the common command (all feedback passes there); **pitch "
-          "loop** = the inner feedback torque, position loop closed; **position loop** = the pitch "
-          "reference, pitch loop closed.")
-
-    # -- simulations
-    doc.h(2, "Simulated metrics")
-    doc.p(f"Cases 1 and 2 of the paper ({_g(a.duration)} s, the jerk-limited 0.5 m move; case 2 adds "
-          "the pitch pulse of ERRATA 6) on the nonlinear plant with the same guards (fall cut-off, "
-          "torque clamp) and RK4 substeps. LQR is full-state feedback u_c = -K (z - z_ref) on the "
-          "measured state; PD, NPD and ANPD use the controller's gains.")
-    doc.img("simulations.png", "position and pitch of each law in cases 1 and 2")
-    rows = []
-    for case, per_law in a.metrics.items():
-        for law, m in per_law.items():
-            rows.append([case, LABELS[law], _g(m["position"]["rmse"]), _g(m["position"]["mae"]),
-                         _g(m["angle"]["rmse"]), _g(m["angle"]["mae"]), _g(m["max_abs_pitch"]),
-                         _g(m["settling_time"]), _g(m["control_effort"]),
-                         Doc.bad("fell") if m["fallen"] else "no"])
-    doc.table(["case", "law", "position RMSE (m)", "position MAE (m)", "angle RMSE (rad)",
-               "angle MAE (rad)", "max |pitch| (rad)", "settling (s)", "effort (N² m² s)", "fallen"], rows)
-
-    # -- Lyapunov
-    doc.h(2, "Lyapunov conditions of Theorem 1")
-    doc.p("Checked, not assumed. Symbolic conditions first (SymPy, for the given numbers), then the "
-          "Lyapunov function (34) along the simulated closed loops.")
-    rows = [[ch.name, "yes" if ch.holds else Doc.bad("no"), ch.method + (f" ({ch.detail})" if ch.detail else "")]
-            for ch in a.model.checks if ch.name != "upright equilibrium (q = 0, q' = 0, u = 0)"]
-    rows += [[s, "yes" if h else Doc.bad("no"), how] for s, h, how in a.class_k]
-    doc.table(["condition", "holds", "how"], rows)
-    if a.has_controller:
-        doc.p(f"The class-K function of eq. (37) is checked as c(|e|) = φ |e|^c1 for |e| > δ1 and "
-              f"φ δ1^(c1-1) |e| inside, with c1 = {_g(c.c1)}, δ1 = {_g(c.delta1)} and φ = k_p1 / 2 = "
-              f"{_g(c.kp1 / 2)} (any 0 < φ < k_p1 will do). As printed, (37) writes φ e |e|^(c1-1), "
-              "which is odd in e and negative for e < 0, so it is not a function of |e|; and Lemma 1 "
-              "asks g(λ) ≥ c(|λ|) for every λ, which no odd g can meet for λ < 0. What the integral "
-              "needs, and what is checked, is sign(λ) g(λ) ≥ c(|λ|).")
-    if a.lyapunov:
-        doc.p("V(e, e') = ½ e'ᵀ M(q) e' + ∫₀^e μᵀ K_p(μ) dμ (eq. 34) with J_e = M(q) the mass matrix, "
-              "e = q_d - q (wheels at x_ref / R, pitch at the law's pitch reference), e' = q_d' - q' "
-              "(the pitch reference held between samples, as the law holds it), and the integral "
-              "term (35) in closed form for the fal gains over the two controlled channels: the "
-              "position error (k_p1) and the pitch error (k_p2). V' is its exact derivative along "
-              "the plant's flow with the applied (guarded) torque and the disturbance. The "
-              "differential wheel error has no potential term, so V is only positive semi-definite "
-              "in e, and the kinetic (J) and controller (gain × error²) terms have different units.")
-        doc.img("lyapunov.png", "V and V' along the ANPD runs of cases 1 and 2")
-        rows = []
-        for case, v in a.lyapunov.items():
-            s = v["summary"]
-            share = f"{100 * s['share_positive']:.1f} %"
-            rows.append([case, s["samples"], share if s["positive"] == 0 else share + " " + Doc.bad("(violates 41)"),
-                         f"{100 * s['share_rising']:.1f} %", _g(s["V_max"]), _g(s["Vdot_max"]),
-                         _interval_text(s["intervals"])])
-        doc.table(["case", "samples", "V' > 0", "V rising between samples", "max V", "max V'",
-                   "when V' > 0"], rows)
-    doc.h(3, "What holds and what does not")
-    items = [_structure_text(a),
-             "Eq. (41) gives V' ≤ 0 only (negative **semi**-definite: V' = 0 whenever e' = 0, "
-             "whatever e). That is **stability, not asymptotic stability**: Theorem 1's claim of "
-             "asymptotic stability needs an extra argument such as LaSalle's invariance principle "
-             "(ERRATA 10).",
-             _actuation_text(a)]
-    if a.lyapunov:
-        share = ", ".join(f"case {k}: {100 * v['summary']['share_positive']:.1f} %"
-                          for k, v in a.lyapunov.items())
-        where = []
-        for k, v in a.lyapunov.items():
-            s = v["summary"]
-            parts = []
-            if s["while_accelerating"] is not None:
-                parts.append(f"{100 * s['while_accelerating']:.0f} % while the reference accelerates")
-            if s["while_disturbed"] is not None:
-                parts.append(f"{100 * s['while_disturbed']:.0f} % during the pulse")
-            if parts:
-                where.append(f"case {k}: " + ", ".join(parts))
-        if any(v["summary"]["positive"] for v in a.lyapunov.values()):
-            items.append("Consequently V' > 0 on a share of the simulated samples (" + share + "): "
-                         + Doc.bad("the Lyapunov argument of Theorem 1 does not hold for this robot")
-                         + "." + (" Of those samples, " + "; ".join(where) + "." if where else ""))
-        else:
-            items.append("Along the simulated runs V' ≤ 0 at every sample (" + share + "): no "
-                         "counter-example here, but that is evidence on two runs, not a proof.")
-    if a.has_controller and a.stable["anpd_band"] is not None:
-        s = a.stable["anpd_band"]
-        items.append("What does hold is local: inside the threshold band ANPD is exactly linear, so "
-                     "Lyapunov's indirect method applies to the upright equilibrium; its linearisation "
-                     "(the ANPD band loop above) is "
-                     + ("asymptotically stable, so upright is locally exponentially stable for the "
-                        "balancing and position states (not the heading)" if s["continuous"] and s["discrete"]
-                        else Doc.bad("not asymptotically stable")) + ".")
-    doc.ul(items)
-    return doc
-
-
-def _structure_text(a: Analysis):
-    """What the symbolic checks show, from their outcomes."""
-    checks = {c.name: c.holds for c in a.model.checks}
-    spd = checks.get("mass matrix symmetric") and checks.get("mass matrix positive definite")
-    skew = checks.get("M' - 2C skew-symmetric")
-    text = ("M(q) is symmetric positive definite" if spd else
-            "M(q) is " + Doc.bad("not shown symmetric positive definite")) + " and M' - 2C is " + (
-        "skew-symmetric" if skew else Doc.bad("not skew-symmetric")) + \
-        " (the structural properties the proof of Theorem 1 uses)"
-    if not a.class_k:
-        return text + "; without a controller the class-K conditions of eq. (37) are not checked."
-    if all(h for _, h, _ in a.class_k):
-        return text + ("; the class-K conditions of eq. (37) hold for the given c1 and δ1, so the "
-                       "potential term of (34) is positive definite and radially unbounded.")
-    return text + "; the class-K conditions of eq. (37) " + Doc.bad("fail") + " for the given c1 and δ1."
-
-
-def _actuation_text(a: Analysis):
-    """Why (39) is not the robot's closed loop, from the model's input matrix and gravity."""
-    import sympy as sp
-    model, lin = a.model, a.lin
-    n, m = len(model.spec.q), len(model.spec.u)
-    ia = lin.slots[2]
-    B = model.input_matrix
-    if B is None:
-        rank, pitch_row_zero = np.linalg.matrix_rank(lin.B[n:]), bool(np.allclose(lin.B[n + ia], 0))
-    else:
-        rank, pitch_row_zero = B.rank(), all(sp.simplify(v) == 0 for v in B.row(ia))
-    gravity = sp.simplify(model.gravity_vector[ia]) != 0
-    text = ("The closed loop (39) is the computed-torque law (24) applied to every coordinate, i.e. it "
-            f"assumes **full actuation**. This robot has {m} inputs for {n} coordinates (input matrix "
-            f"rank {rank})")
-    if rank >= n:
-        return text + ", so (24) can be applied; the cascade it actually runs still differs from (24)."
-    if pitch_row_zero:
-        text += ("; τ3 = 0 (ERRATA 9): no motor acts on the pitch, so the pitch row of (24)"
-                 + (", which carries the gravity torque G_pitch(q)," if gravity else "")
-                 + " cannot be applied")
-    else:
-        text += ("; the motors act on the pitch only through their reaction torque, tied to the wheel "
-                 "torques, so the pitch row of (24) cannot be applied independently (ERRATA 9)")
-    return text + (". So (39)-(41) are not the robot's closed loop: the cascade of Fig. 2 that it "
-                   "runs moves the pitch reference, saturates it and clamps the torque.")
-
-
-def _locus_onset(sweep):
-    first = sweep["first_unstable"]
-    if first == 0:
-        return "already at the band (δ)"
-    if sweep["error"] == "all":
-        return f"from {100 * sweep['magnitudes'][first]:.0f} % of each error range"
-    return f"from |{sweep['error']}| = {_g(sweep['magnitudes'][first])}"
-
-
-def _law_text(a: Analysis, name):
-    lin = a.lin
-    if name == "lqr":
-        d, w = a.lqr, a.weights
-        care, gain = d.riccati_residual
-        txt = (f"Continuous LQR (python-control `lqr`) on [{', '.join(d.states)}], Q = diag({', '.join(_g(v) for v in np.diag(d.Q))}), "
-               f"R = {_g(w.r)}: u_c = -K z with K = [{', '.join(_g(v, 5) for v in d.K.ravel())}]. "
-               f"Riccati residual {_g(care, 2)}, |K - R⁻¹BᵀP| = {_g(gain, 2)}.")
-        cas = d.cascade
-        if cas:
-            txt += " As cascade PD gains (SI): " + ", ".join(f"{k} = {_g(v)}" for k, v in cas.items()) + "."
-        return txt
-    fb = a.feedback[name]
-    g = fb.gains
-    txt = (f"Linear form from differentiating the {'PD' if name == 'pd' else 'ANPD'} law (CasADi) at upright: "
-           f"u_c = K z with K = [{', '.join(_g(v, 5) for v in fb.K.ravel())}] "
-           f"(= kp2·kp1, kp2·kd1, kp2, kd2 in SI when the units are SI); pitch_ref = "
-           f"[{', '.join(_g(v, 5) for v in fb.outer.ravel())}] z.")
-    if name == "pd":
-        txt += " Gains: " + ", ".join(f"{k} = {_g(v)}" for k, v in g.items()) + "."
-    else:
-        bg = band_gains(a.controller)
-        txt += (" Inside its band ANPD is exactly linear with gains k δ^(c-1): "
-                + ", ".join(f"{k} = {_g(v)}" for k, v in bg.items())
-                + f"; its linearisation equals PD's with those gains (max |ΔK| = {_g(a.band_check, 2)})"
-                + (" (ANPD's model compensation adds nothing at upright)." if a.band_check < 1e-9 else
-                   " (the difference is ANPD's model compensation)."))
-    if fb.differential > 1e-12:
-        txt += f" It acts on the differential mode too (|d(τl - τr)/dx| = {_g(fb.differential, 3)})."
-    return txt
-
-
-def _figure(width, height):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height), dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path):
-    fig.savefig(path, format="png", metadata={"Software": None})
-
-
-COLOURS = {"open_loop": "0.45", "pd": "tab:blue", "anpd_band": "tab:orange", "lqr": "tab:green",
-           "npd": "tab:purple", "anpd": "tab:orange",
-           "kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
-MARKERS = {"open_loop": "x", "pd": "o", "anpd_band": "s", "lqr": "^"}
-
-
-def _tracked(pole_sets):
-    """Poles of a sweep (list of arrays) reordered so that column j follows one branch."""
-    from scipy.optimize import linear_sum_assignment
-    out = [np.asarray(pole_sets[0], complex)]
-    for poles in pole_sets[1:]:
-        poles = np.asarray(poles, complex)
-        cost = np.abs(out[-1][:, None] - poles[None, :])
-        _, order = linear_sum_assignment(cost)
-        out.append(poles[order])
-    return np.array(out)
-
-
-def plot_poles(a: Analysis, path):
-    """poles.png: s-plane (left) and z-plane near z = 1 (right): open loop, closed loops, ANPD locus."""
-    fig = _figure(11, 5)
-    ax_s, ax_z = fig.subplots(1, 2)
-    sets = {"open_loop": (a.poles["open_loop_reduced"], a.poles["discrete"]["open_loop_reduced"])}
-    for name in LAWS:
-        if a.poles["closed_loop"][name] is not None:
-            sets[name] = (a.poles["closed_loop"][name], a.poles["discrete"]["closed_loop"][name])
-    markers_s = np.concatenate([v[0] for v in sets.values()])
-    markers_z = np.concatenate([v[1] for v in sets.values()])
-    shown_s, shown_z = markers_s, markers_z
-    if a.locus is not None:
-        for name, sweep in a.locus.items():
-            ps, pz = _tracked(sweep["poles"]), _tracked(sweep["discrete_poles"])
-            label = f"locus {name}" + ("" if name == "joint" else f" (|{sweep['error']}|)")
-            for j in range(ps.shape[1]):
-                ax_s.plot(ps[:, j].real, ps[:, j].imag, "-", color=COLOURS[name], lw=1, alpha=0.8,
-                          label=label if j == 0 else None)
-                ax_z.plot(pz[:, j].real, pz[:, j].imag, "-", color=COLOURS[name], lw=1, alpha=0.8)
-            ax_s.plot(ps[-1].real, ps[-1].imag, ".", color=COLOURS[name], ms=5)
-            ax_z.plot(pz[-1].real, pz[-1].imag, ".", color=COLOURS[name], ms=5)
-            shown_s = np.concatenate([shown_s, ps.ravel()])
-            shown_z = np.concatenate([shown_z, pz.ravel()])
-    for name, (ps, pz) in sets.items():
-        label = "open loop (reduced)" if name == "open_loop" else LABELS[name]
-        ax_s.plot(ps.real, ps.imag, MARKERS[name], color=COLOURS[name], ms=8, mfc="none", mew=1.6, label=label)
-        ax_z.plot(pz.real, pz.imag, MARKERS[name], color=COLOURS[name], ms=8, mfc="none", mew=1.6)
-    # s-plane window: everything but far-left poles (listed in the title instead).
-    left = max(-30.0, float(np.min(shown_s.real)))
-    re_hi = max(2.0, float(np.max(shown_s.real)))
-    im = max(2.0, float(np.max(np.abs(shown_s[shown_s.real >= left].imag))))
-    ax_s.set_xlim(left * 1.05 - 0.5, re_hi * 1.05 + 0.5)
-    off = sorted({_pole_text(p, 4) for p in markers_s if p.real < ax_s.get_xlim()[0]})
-    ax_s.set_ylim(-1.1 * im, 1.1 * im)
-    ax_s.axvline(0, color="0.6", lw=0.8)
-    ax_s.axhline(0, color="0.85", lw=0.8)
-    ax_s.set_xlabel("Re s (1/s)")
-    ax_s.set_ylabel("Im s (rad/s)")
-    ax_s.set_title("continuous" + (f" (off chart: {', '.join(off[:3])})" if off else ""), fontsize=9)
-    ax_s.legend(fontsize=7, loc="best")
-    theta = np.linspace(0, 2 * np.pi, 400)
-    ax_z.plot(np.cos(theta), np.sin(theta), color="0.6", lw=0.8)
-    near = shown_z[np.abs(shown_z - 1) < 0.5]
-    span = max(0.05, float(np.max(np.abs(near - 1)))) * 1.15 if near.size else 0.5
-    ax_z.set_xlim(1 - span, 1 + span)
-    ax_z.set_ylim(-span, span)
-    ax_z.set_aspect("equal")
-    ax_z.set_xlabel("Re z")
-    ax_z.set_ylabel("Im z")
-    far = sorted({_pole_text(p, 4) for p in markers_z if abs(p - 1) >= span})
-    ax_z.set_title(f"sampled at T = {_g(a.lin.period)} s, near z = 1"
-                   + (f" (off chart: {', '.join(far[:3])})" if far else ""), fontsize=9)
-    fig.suptitle(f"{a.model.spec.name}: poles on z = [x, v, pitch, pitch_rate]", fontsize=10)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def plot_simulations(a: Analysis, path):
-    """simulations.png: position and pitch of every law in cases 1 and 2."""
-    fig = _figure(11, 6.5)
-    axes = fig.subplots(2, 2, sharex=True)
-    for row, case in enumerate(a.simulations):
-        for law, res in a.simulations[case].items():
-            axes[row, 0].plot(res.t, res.x, color=COLOURS[law], lw=1.2, label=LABELS[law])
-            axes[row, 1].plot(res.t, res.pitch, color=COLOURS[law], lw=1.2, label=LABELS[law])
-        any_res = next(iter(a.simulations[case].values()))
-        axes[row, 0].plot(any_res.t, any_res.x_ref, "k--", lw=0.8, label="reference")
-        axes[row, 0].set_ylabel(f"case {case}: position (m)")
-        axes[row, 1].set_ylabel(f"case {case}: pitch (rad)")
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def plot_lyapunov(a: Analysis, path):
-    """lyapunov.png: V and V' along the ANPD runs, V' > 0 shaded."""
-    fig = _figure(11, 6.5)
-    axes = fig.subplots(len(a.lyapunov), 2, sharex=True, squeeze=False)
-    for row, (case, v) in enumerate(a.lyapunov.items()):
-        t = a.simulations[case]["anpd"].t
-        tr, s = v["trace"], v["summary"]
-        axes[row, 0].plot(t, tr["V"], color="tab:orange", lw=1.2, label="V")
-        axes[row, 0].plot(t, tr["kinetic"], color="0.5", lw=0.8, label="½ e'ᵀ M e'")
-        axes[row, 0].plot(t, tr["potential"], color="tab:blue", lw=0.8, label="∫ μᵀ K_p(μ) dμ")
-        axes[row, 1].plot(t, tr["Vdot"], color="tab:orange", lw=1.0)
-        axes[row, 1].axhline(0, color="0.6", lw=0.8)
-        for ax in axes[row]:
-            for start, end in s["intervals"]:
-                ax.axvspan(start, end, color="tab:red", alpha=0.15, lw=0)
-        axes[row, 0].set_ylabel(f"case {case}: V")
-        axes[row, 1].set_ylabel(f"case {case}: V' (red: V' > 0)")
-    axes[0, 0].legend(fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def write_report(a: Analysis, folder, command=""):
-    """Write analysis.md, analysis.html, analysis.json, linear.json, poles.json and the PNGs."""
-    from pathlib import Path
-    folder = Path(folder)
-    doc = analysis_doc(a, command)
-    (folder / "linear.json").write_text(to_json(linear_dict(a)))
-    (folder / "poles.json").write_text(to_json(poles_dict(a)))
-    (folder / "analysis.json").write_text(to_json(analysis_dict(a)))
-    (folder / "analysis.md").write_text(doc.markdown())
-    (folder / "analysis.html").write_text(doc.html(f"twsbgen analysis: {a.model.spec.name}"))
-    plot_poles(a, folder / "poles.png")
-    plot_simulations(a, folder / "simulations.png")
-    if a.lyapunov:
-        plot_lyapunov(a, folder / "lyapunov.png")
