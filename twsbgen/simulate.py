@@ -9,6 +9,7 @@ at once on threads, so a GA generation or a robustness chunk is one call.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -165,6 +166,12 @@ class ClosedLoop:
 
     @cached_property
     def period_function(self) -> ca.Function:
+        """:attr:`period_graph`, JIT-compiled when compile=True."""
+        f = self.period_graph
+        return jit(f) if self.compile else f
+
+    @cached_property
+    def period_graph(self) -> ca.Function:
         """(carry, reference, xi, noise, control parameters, plant parameters) -> (carry+, y).
 
         carry = [x (2n), fallen, the last measurement_delay measurements (6 each, oldest first),
@@ -214,9 +221,11 @@ class ClosedLoop:
             xk = step(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
         y = ca.vertcat(self._position(x, p), x[ia], env[law.output("pitch_ref")],
                        u[0], u[1], cut)
-        f = ca.Function("period", [carry, ref, xi, noise, cp, p], [ca.vertcat(xk, cut, mbuf, cbuf), y],
-                        ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
-        return jit(f) if self.compile else f
+        # cse merges the repeated nodes SymPy's expressions give (cos(alpha) 4 times per
+        # dynamics call, parameter products per stage): the same values, 40% fewer operations.
+        return ca.Function("period", [carry, ref, xi, noise, cp, p],
+                           ca.cse([ca.vertcat(xk, cut, mbuf, cbuf), y]),
+                           ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
 
     def _position(self, x, p):
         spec = self.model.spec
@@ -227,15 +236,52 @@ class ClosedLoop:
     def run_function(self, steps: int) -> ca.Function:
         """The whole run of ``steps`` periods: (carry0, ref 3xN, xi, noise 6xN, cp, p) -> y 6xN.
 
-        cp and p are single columns, the same for every period (repeated inside).
+        cp and p are single columns, the same for every period (repeated inside). With
+        compile=True the whole run, the loop over the periods included, is JIT-compiled into one
+        C function, so no period pays a call through CasADi's virtual machine. Cached per steps.
         """
-        f = self.period_function
-        accum = f.mapaccum("periods", steps)
-        args = [ca.MX.sym(name, f.size1_in(i), 1 if name in ("carry", "cp", "p") else steps)
-                for i, name in enumerate(f.name_in())]
-        carry, ref, xi, noise, cp, p = args
-        _, y = accum(carry, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
-        return ca.Function("run", args, [y], f.name_in(), ["y"])
+        cache = self.__dict__.setdefault("_run_functions", {})
+        if steps not in cache:
+            f = self.period_graph
+            accum = f.mapaccum("periods", steps)
+            args = [ca.MX.sym(name, f.size1_in(i), 1 if name in ("carry", "cp", "p") else steps)
+                    for i, name in enumerate(f.name_in())]
+            carry, ref, xi, noise, cp, p = args
+            _, y = accum(carry, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
+            run = ca.Function("run", args, [y], f.name_in(), ["y"])
+            cache[steps] = jit(run) if self.compile else run
+        return cache[steps]
+
+    def batch_call(self, steps: int, count: int, threads: int, inputs):
+        """run_function(steps) mapped over ``count`` runs on ``threads`` threads, called on
+        ``inputs`` = (carry0, ref, xi, noise, cp, p) as numpy arrays: each either one run's
+        columns (shared by all runs, broadcast inside CasADi) or ``count`` runs side by side.
+        Returns y (6 x steps*count). The mapped function is cached per input shapes and called
+        through a CasADi FunctionBuffer (numpy in and out, no conversion to DM); one buffer
+        per thread.
+        """
+        inputs = [np.asarray(a, float).reshape(a.shape[0], -1) if np.ndim(a) == 2
+                  else np.asarray(a, float).reshape(-1, 1) for a in inputs]
+        key = (steps, count, threads, tuple(a.shape for a in inputs))
+        cache = self.__dict__.setdefault("_batch_functions", {})
+        if key not in cache:
+            run = self.run_function(steps)
+            mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
+            args = [ca.MX.sym(name, *a.shape) for name, a in zip(run.name_in(), inputs)]
+            cache[key] = (ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]), {})
+        f, buffers = cache[key]
+        thread = threading.get_ident()
+        if thread not in buffers:
+            buffer, trigger = f.buffer()
+            out = np.zeros(f.nnz_out(0))
+            buffer.set_res(0, memoryview(out))
+            buffers[thread] = (buffer, trigger, out)
+        buffer, trigger, out = buffers[thread]
+        keep = [np.ascontiguousarray(a.ravel(order="F")) for a in inputs]
+        for i, a in enumerate(keep):
+            buffer.set_arg(i, memoryview(a))
+        trigger()
+        return out.reshape((f.size1_out(0), f.size2_out(0)), order="F").copy()
 
     # -- scenario inputs -----------------------------------------------------------------
 
@@ -353,9 +399,8 @@ class ClosedLoop:
             [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])
         xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
         xi_in = xi if xi_scales is None else np.hstack(xis)
-        run = self.run_function(steps)
-        mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
-        Y = np.asarray(mapped(self.initial_carry(scenario), ref, xi_in, noise_in, cp_sets.T, p_sets.T))
+        Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
+                                                   noise_in, cp_sets.T, p_sets.T))
         results = [self._result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r) for r in results])

@@ -1,0 +1,339 @@
+"""GA tuning (issue 4): the GA never loses the starting gains, the tuned gains balance the robot,
+the same seed gives the same files, the CLI runs end to end and rejects bad input."""
+
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES
+
+from twsbgen.errors import TwsbError
+from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.spec import load_controller
+from twsbgen import tune as T
+
+ROBOT = EXAMPLES / "paper_sim.toml"
+GAINS = EXAMPLES / "anpd_gains.toml"
+SMALL = ("--generations", "3", "--population", "6")
+
+
+@pytest.fixture(scope="module")
+def anpd():
+    return load_controller(GAINS)
+
+
+@pytest.fixture(scope="module")
+def small_run(paper_model, anpd):
+    return T.tune(paper_model, anpd, T.GAConfig(generations=3, population=6, seed=3))
+
+
+def objective_of(model, controller, cases=("1", "2")):
+    """J of one controller by single runs (not the GA's batch), and whether any case fell."""
+    loop = ClosedLoop(model, controller)
+    results = [loop.simulate(Scenario(case=c)) for c in cases]
+    from twsbgen.simulate import objective
+    return sum(objective(r) for r in results), [r.metrics["fallen"] for r in results]
+
+
+# -- the GA ----------------------------------------------------------------------------------
+
+def test_small_run_improves_and_never_gets_worse(small_run):
+    r = small_run
+    assert r.generations == 3 and len(r.history) == 4
+    assert r.best_objective <= r.initial_objective
+    best = [h[1] for h in r.history]
+    assert all(b2 <= b1 for b1, b2 in zip(best, best[1:])), "elitism: the best never gets worse"
+    assert best[0] <= r.initial_objective and best[-1] == r.best_objective
+    assert all(m >= b for _, b, m in r.history)
+    # (6 initial + 3 generations x 6 children) gain sets x 2 cases
+    assert r.evaluations == (6 + 3 * 6) * 2
+    for g, (lo, hi) in T.TABLE1_BOUNDS.items():
+        assert lo <= r.gains[g] <= hi
+
+
+def test_reported_objectives_match_single_runs(paper_model, anpd, small_run):
+    """The GA's J (batched, compiled) is the J of ordinary single runs of the same gains."""
+    J0, fell0 = objective_of(paper_model, anpd)
+    assert small_run.initial_objective == pytest.approx(J0, rel=1e-12)
+    J1, fell1 = objective_of(paper_model, small_run.controller)
+    assert not any(fell1)
+    assert small_run.best_objective == pytest.approx(J1, rel=1e-12)
+
+
+def test_starting_gains_survive_when_they_are_the_optimum(paper_model, anpd):
+    """An evaluator whose minimum is the starting gains: elitism must return exactly them."""
+    loop = ClosedLoop(paper_model, anpd)
+    start = np.array([anpd.kp1, anpd.kd1, anpd.kp2, anpd.kd2])
+    cols = [loop.control_names.index(g) for g in T.GENES]
+    seen = []
+
+    def distance(cp_sets):
+        seen.append(cp_sets.shape)
+        return np.sum((cp_sets[:, cols] - start) ** 2, axis=1)
+    r = T.tune(paper_model, anpd, T.GAConfig(generations=5, population=4, seed=1),
+               evaluator=distance, closed_loop=loop)
+    assert r.best_objective == 0.0 and r.initial_objective == 0.0
+    assert r.gains == dict(zip(T.GENES, start.tolist()))
+    assert seen[0] == (4, len(loop.control_names))       # the whole population in one call
+    assert all(shape == (4, len(loop.control_names)) for shape in seen[1:])
+    assert r.evaluations == 4 + 5 * 4                     # runs_per_set defaults to 1
+
+
+def test_crossover_and_mutation_semantics(paper_model, anpd):
+    """mutation 0: children only by crossover of two parents; crossover 0 and mutation 0:
+    children are copies (never re-evaluated), as DEAP's varOr does."""
+    loop = ClosedLoop(paper_model, anpd)
+    calls = []
+
+    def count(cp_sets):
+        calls.append(len(cp_sets))
+        return np.sum(cp_sets[:, :4], axis=1)
+    T.tune(paper_model, anpd, T.GAConfig(generations=3, population=5, crossover=0.0,
+                                         mutation=0.0), evaluator=count, closed_loop=loop)
+    assert calls == [5]                                   # copies keep their fitness
+    calls.clear()
+    T.tune(paper_model, anpd, T.GAConfig(generations=3, population=5, crossover=1.0,
+                                         mutation=0.0), evaluator=count, closed_loop=loop)
+    assert calls == [5, 5, 5, 5]
+
+
+def test_fixed_gene_and_bound_override(paper_model, anpd):
+    loop = ClosedLoop(paper_model, anpd)
+    bounds = T.bounds_with([T.parse_bound("kd2=2.7205:2.7205"), T.parse_bound("kp1=0:0.5")])
+    r = T.tune(paper_model, anpd, T.GAConfig(generations=4, population=6, bounds=bounds),
+               evaluator=lambda cp: np.sum(cp[:, :4] ** 2, axis=1), closed_loop=loop)
+    assert r.gains["kd2"] == 2.7205
+    assert 0 <= r.gains["kp1"] <= 0.5
+
+
+def test_same_seed_same_result_other_seed_differs(paper_model, anpd):
+    loop = ClosedLoop(paper_model, anpd)
+    f = lambda cp: np.sum((cp[:, :4] - [1, 2, 3, 4]) ** 2, axis=1)   # noqa: E731
+    runs = [T.tune(paper_model, anpd, T.GAConfig(generations=6, population=6, seed=s),
+                   evaluator=f, closed_loop=loop) for s in (7, 7, 8)]
+    assert T.history_csv(runs[0]) == T.history_csv(runs[1])
+    assert T.gains_toml(runs[0]) == T.gains_toml(runs[1])
+    assert T.history_csv(runs[0]) != T.history_csv(runs[2])
+
+
+def test_global_random_state_is_restored(paper_model, anpd):
+    import random
+    random.seed(123)
+    expected = random.random()
+    random.seed(123)
+    T.tune(paper_model, anpd, T.GAConfig(generations=2, population=3),
+           evaluator=lambda cp: cp[:, 0], closed_loop=ClosedLoop(paper_model, anpd))
+    assert random.random() == expected
+
+
+def test_progress_bar_shows_best(paper_model, anpd, capsys):
+    T.tune(paper_model, anpd, T.GAConfig(generations=2, population=3), progress=True,
+           evaluator=lambda cp: 1 + cp[:, 0], closed_loop=ClosedLoop(paper_model, anpd))
+    err = capsys.readouterr().err
+    assert "best J" in err and "2/2" in err
+
+
+def test_interrupt_keeps_the_best_so_far(paper_model, anpd):
+    calls = []
+
+    def evaluator(cp_sets):
+        calls.append(1)
+        if len(calls) == 4:          # during generation 3
+            raise KeyboardInterrupt
+        return np.sum((cp_sets[:, :4] - [1, 2, 3, 4]) ** 2, axis=1)
+    r = T.tune(paper_model, anpd, T.GAConfig(generations=50, population=5), evaluator=evaluator,
+               closed_loop=ClosedLoop(paper_model, anpd))
+    assert r.interrupted and r.generations == 2 and len(r.history) == 3
+    assert r.best_objective == r.history[-1][1] <= r.initial_objective
+
+
+def test_interrupt_during_generation_zero_propagates(paper_model, anpd):
+    def evaluator(cp_sets):
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        T.tune(paper_model, anpd, T.GAConfig(generations=5, population=3), evaluator=evaluator,
+               closed_loop=ClosedLoop(paper_model, anpd))
+
+
+# -- the objective ---------------------------------------------------------------------------
+
+def test_fall_penalty_orders_runs():
+    samples = 2000
+    P = T.fall_penalty(samples)
+    J = np.array([[0.1, 0.1, 0.1, 0.1, 5e9, np.nan],
+                  [0.2, 0.2, 0.2, 0.2, 0.0, 0.0]])
+    fallen = np.array([[False, True, True, True, False, False],
+                       [False, False, False, True, False, False]])
+    fraction = np.array([[1.0, 0.2, 0.9, 0.9, 1.0, 1.0],
+                         [1.0, 1.0, 1.0, 0.9, 1.0, 1.0]])
+    out = T.penalised_objective(J, fallen, fraction, samples)
+    assert out[0] == pytest.approx(0.3)
+    assert out[0] < P <= out[4] < out[2] < out[1]       # any fall is worse than no fall
+    assert out[2] < out[3]                               # falling in fewer cases is better
+    assert out[1] > out[2]                               # falling later is better
+    assert out[4] == P                                   # a huge non-falling J is capped at P
+    assert out[5] == P * 2                               # NaN: a fall at t = 0
+
+
+def test_case_evaluator_penalises_falls(paper_model, anpd):
+    loop = ClosedLoop(paper_model, anpd, compile=True)
+    ev = T.CaseEvaluator(loop, ("1", "2"))
+    good = loop.control_parameters()
+    bad = loop.control_parameters(kp2=0.0, kd2=0.0)     # no pitch loop: falls
+    J = ev(np.vstack([good, bad]))
+    assert J[0] < T.fall_penalty(sum(ev.steps)) < J[1]
+    details = ev.details(bad)
+    assert details["1"]["fallen"] and details["1"]["fall_time"] > 0
+    absolute = T.CaseEvaluator(loop, ("1",), "absolute")(good[None, :])
+    from twsbgen.simulate import objective
+    assert absolute[0] == pytest.approx(objective(loop.simulate(Scenario(case="1")), "absolute"))
+
+
+# -- the committed result ----------------------------------------------------------------------
+
+def test_committed_tuned_gains_balance_and_beat_the_start(paper_model, anpd):
+    tuned = load_controller(EXAMPLES / "tuned_gains.toml")
+    for key in ("law", "c1", "c2", "delta1", "delta2", "period", "integration_step",
+                "torque_limit", "pitch_ref_limit", "fall_limit"):
+        assert getattr(tuned, key) == getattr(anpd, key)
+    J_tuned, fell = objective_of(paper_model, tuned)
+    assert fell == [False, False], "the tuned ANPD must not fall in cases 1 and 2"
+    J_start, _ = objective_of(paper_model, anpd)
+    assert J_tuned < J_start
+
+
+# -- the CLI ---------------------------------------------------------------------------------
+
+def test_cli_small_run_end_to_end(run_cli, tmp_path):
+    out = tmp_path / "tune"
+    status, stdout, stderr = run_cli("tune", ROBOT, "--controller", GAINS, *SMALL, "--out", out)
+    assert status == 0, stderr
+    assert "tuned gains" in stdout
+    for name in ("gains.toml", "history.csv", "summary.json", "convergence.png"):
+        assert (out / name).is_file()
+    tuned = load_controller(out / "gains.toml")
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("initial_objective", "best_objective", "generations", "evaluations",
+                "wall_seconds", "simulation_seconds", "ga_seconds"):
+        assert key in summary
+    assert summary["generations"] == 3 and summary["evaluations"] == 48
+    assert summary["best_objective"] <= summary["initial_objective"]
+    assert {k: getattr(tuned, k) for k in T.GENES} == summary["best_gains"]
+    rows = (out / "history.csv").read_text().splitlines()
+    assert rows[0] == "generation,best_objective,mean_objective" and len(rows) == 5
+    assert float(rows[-1].split(",")[1]) == summary["best_objective"]
+    assert (out / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in out.iterdir() if p.name.startswith(".twsbgen-")]
+
+
+def test_cli_same_seed_gives_identical_files(run_cli, tmp_path):
+    outs = []
+    for i, seed in enumerate(("5", "5", "6")):
+        out = tmp_path / f"run{i}"
+        status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, *SMALL, "--case", "1",
+                                 "--seed", seed, "--out", out)
+        assert status == 0, err
+        outs.append(out)
+    for name in ("gains.toml", "history.csv"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes()
+    assert (outs[0] / "history.csv").read_bytes() != (outs[2] / "history.csv").read_bytes()
+    s0, s1 = (json.loads((o / "summary.json").read_text()) for o in outs[:2])
+    timings = {"wall_seconds", "setup_seconds", "simulation_seconds", "ga_seconds"}
+    assert {k: v for k, v in s0.items() if k not in timings} == \
+        {k: v for k, v in s1.items() if k not in timings}
+
+
+def test_cli_absolute_objective_and_single_case(run_cli, tmp_path):
+    out = tmp_path / "abs"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "1",
+                             "--population", "3", "--case", "2", "--objective", "absolute",
+                             "--out", out)
+    assert status == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["settings"]["cases"] == ["2"] and s["settings"]["objective"] == "absolute"
+    assert s["evaluations"] == 6
+    assert list(s["cases"]["initial"]) == ["2"]
+
+
+def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
+    original = T.CaseEvaluator.__call__
+    calls = []
+
+    def interrupted(self, cp_sets):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return original(self, cp_sets)
+    monkeypatch.setattr(T.CaseEvaluator, "__call__", interrupted)
+    out = tmp_path / "int"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
+                             "--population", "4", "--case", "1", "--out", out)
+    assert status == 130
+    assert "interrupted after generation 1 of 20" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and s["generations"] == 1
+    assert load_controller(out / "gains.toml").kp1 == s["best_gains"]["kp1"]
+    assert len((out / "history.csv").read_text().splitlines()) == 3
+
+
+def test_cli_robust_hook_is_wired(run_cli, tmp_path, monkeypatch):
+    """--robust calls twsbgen.robustness.robust_evaluator with the documented arguments."""
+    received = {}
+
+    def robust_evaluator(model, controller, campaign_path, samples, seed, cases, objective):
+        received.update(samples=samples, seed=seed, cases=cases, objective=objective,
+                        campaign=campaign_path, law=controller.law, model=model)
+
+        def evaluate(cp_sets):
+            return np.sum(cp_sets[:, :4], axis=1)
+        evaluate.runs_per_set = samples * len(cases)
+        return evaluate
+    module = types.ModuleType("twsbgen.robustness")
+    module.robust_evaluator = robust_evaluator
+    monkeypatch.setitem(sys.modules, "twsbgen.robustness", module)
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text("# test\n")
+    out = tmp_path / "robust"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "2",
+                             "--population", "3", "--robust", campaign, "--robust-samples", "4",
+                             "--seed", "9", "--out", out)
+    assert status == 0, err
+    assert received["samples"] == 4 and received["seed"] == 9
+    assert received["cases"] == ("1", "2") and received["objective"] == "squared"
+    assert received["campaign"] == campaign and received["law"] == "anpd"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["evaluations"] == (3 + 2 * 3) * 4 * 2
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--bound", "kp1=50:10"), "lower 50.0 > upper 10.0"),
+    (("--bound", "kp1=-1:10"), "must not be negative"),
+    (("--bound", "kq1=0:10"), "unknown gene 'kq1'"),
+    (("--bound", "kp1=0-10"), "NAME=LOWER:UPPER"),
+    (("--bound", "kp1=a:10"), "must be numbers"),
+    (("--bound", "kp1=1:10"), "outside its bounds"),
+    (("--population", "1"), "population must be at least 2"),
+    (("--crossover", "1.5"), "crossover probability must be in [0, 1]"),
+    (("--mutation", "-0.1"), "mutation probability must be in [0, 1]"),
+    (("--crossover", "0.5", "--mutation", "0.8"), "must not exceed 1"),
+    (("--generations", "0"), "generations must be at least 1"),
+    (("--mutation", "nan"), "mutation probability must be in [0, 1]"),
+])
+def test_cli_bad_input_exits_2_with_one_line(run_cli, tmp_path, args, message):
+    out = tmp_path / "bad"
+    status, stdout, stderr = run_cli("tune", ROBOT, "--controller", GAINS, *args, "--out", out)
+    assert status == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], stderr
+    assert not out.exists()
+
+
+def test_config_validation_api():
+    with pytest.raises(TwsbError, match="objective"):
+        T.GAConfig(objective="cubic").validate()
+    with pytest.raises(TwsbError, match="bounds are needed"):
+        T.GAConfig(bounds={"kp1": (0, 1)}).validate()
+    assert T.GAConfig().validate().bounds == T.TABLE1_BOUNDS

@@ -1,0 +1,98 @@
+"""`twsbgen tune`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from . import ROBOT, controller_option, default_out, out_option
+
+
+@click.command()
+@ROBOT
+@controller_option()
+@click.option("--generations", type=int, default=200, show_default=True,
+              help="Generations (Table 1: 200).")
+@click.option("--population", type=int, default=20, show_default=True,
+              help="Individuals per generation, mu = lambda (Table 1: 20).")
+@click.option("--crossover", type=float, default=0.2, show_default=True,
+              help="Probability that a child comes from crossover (Table 1: 0.2).")
+@click.option("--mutation", type=float, default=0.8, show_default=True,
+              help="Probability that a child comes from mutation (Table 1: 0.8); "
+                   "crossover + mutation <= 1, the rest are copies.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the GA: the same seed gives the same gains.toml and history.csv.")
+@click.option("--case", "case", type=click.Choice(["1", "2", "both"]), default="both",
+              show_default=True, help="Scenario(s) of the objective: 1 (no force), 2 (pitch pulse).")
+@click.option("--objective", type=click.Choice(["squared", "absolute"]), default="squared",
+              show_default=True, help="E1, E2 squared or absolute in J = sum E1(i) + E2(i).")
+@click.option("--bound", "bounds", multiple=True, metavar="GENE=LO:HI",
+              help="Override a Table 1 bound, e.g. --bound kp1=0:50 (repeatable; LO = HI fixes a gain).")
+@click.option("--robust", "robust", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Robust tuning: minimise the objective over a parameter campaign (CAMPAIGN.toml, "
+                   "see `twsbgen robustness`).")
+@click.option("--robust-samples", type=int, default=16, show_default=True,
+              help="Plant parameter samples per gain set with --robust.")
+@click.option("--threads", type=int, default=2, show_default=True,
+              help="Threads of the batched simulation.")
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar on stderr (default: when stderr is a terminal).")
+@out_option("Output folder (default: out/<robot name>-tune/).")
+def tune(robot, controller, generations, population, crossover, mutation, seed, case,
+         objective, bounds, robust, robust_samples, threads, progress, out):
+    """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
+
+    DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
+    crossover and polynomial mutation, Table 1's bounds; J = sum over samples of E1 + E2
+    (position and pitch errors) over the chosen cases, a fall penalised so it never wins.
+    Writes OUT/gains.toml (loadable by simulate and emit-c), OUT/history.csv, OUT/summary.json
+    and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
+    See docs/tuning.md.
+    """
+    import sys
+
+    from ..errors import TwsbError
+    from ..model import derive
+    from ..spec import load_controller, load_robot
+    from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound, tune as run_tune, write_outputs
+
+    config = GAConfig(generations=generations, population=population, crossover=crossover,
+                      mutation=mutation, seed=seed,
+                      bounds=bounds_with(parse_bound(b) for b in bounds),
+                      cases=CASE_CHOICES[case], objective=objective).validate()
+    if threads < 1:
+        raise TwsbError(f"threads must be at least 1, got {threads}")
+    if robust is not None and robust_samples < 1:
+        raise TwsbError(f"--robust-samples must be at least 1, got {robust_samples}")
+    spec = load_robot(robot)
+    gains = load_controller(controller)
+    model = derive(spec)
+    evaluator = None
+    if robust is not None:
+        try:
+            from ..robustness import robust_evaluator
+        except ImportError:
+            raise TwsbError("--robust needs twsbgen.robustness (robustness campaigns, issue 7), "
+                            "which is not installed") from None
+        evaluator = robust_evaluator(model, gains, robust, samples=robust_samples, seed=seed,
+                                     cases=config.cases, objective=objective)
+    if progress is None:
+        progress = sys.stderr.isatty()
+    result = run_tune(model, gains, config, evaluator=evaluator, threads=threads, progress=progress)
+    if robust is not None:
+        result.robust = f"{robust.name} --robust-samples {robust_samples}"
+    out = default_out(out, spec, "-tune")
+    write_outputs(result, out, spec)
+    g = result.gains
+    click.echo(f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
+               f"kd2 {g['kd2']:.6g}")
+    click.echo(f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
+               f"after {result.generations} generations, {result.evaluations} simulations, "
+               f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
+               f"GA {result.ga_seconds:.1f} s)")
+    click.echo(f"wrote {out / 'gains.toml'}, history.csv, summary.json, convergence.png")
+    if result.interrupted:
+        click.echo(f"twsbgen: interrupted after generation {result.generations} of "
+                   f"{generations}; best so far written to {out}", err=True)
+        sys.exit(130)   # (ctx.exit's code is dropped by cli.main in non-standalone mode)

@@ -1,0 +1,526 @@
+"""Genetic-algorithm tuning of the four cascade gains, as in the paper's Sec. 3.3 and Table 1.
+
+The GA is DEAP's (mu + lambda) evolution with ``varOr`` variation: each child is made either by
+crossover (probability ``crossover``, Table 1: 0.2) or by mutation (``mutation``, 0.8), never both,
+which is what Table 1's two coefficients summing to 1 mean (MATLAB ga's CrossoverFraction, DEAP's
+varOr). The generation loop is DEAP's ``eaMuPlusLambda`` written out (see :func:`tune`) so that a
+generation's children are simulated in one batched call and so that an interrupt can keep the
+best so far. docs/tuning.md explains the mapping and the operator choice.
+
+Genes: kp1, kd1, kp2, kd2 (the controller's units), real-valued, each in its own closed bounds
+(Table 1 by default). Operators: DEAP's bounded simulated binary crossover and bounded polynomial
+mutation (Deb's NSGA-II operators), which never leave the bounds. Children's genes are rounded to
+:data:`SIGNIFICANT` significant digits, so the gains written to gains.toml are exactly the gains
+that were simulated.
+
+Objective (minimised): J = sum over the samples of E1(i) + E2(i), E1 the position error (m) and E2
+the pitch error (rad), squared or absolute (:func:`twsbgen.simulate.objective`), summed over the
+cases. A run that falls is penalised (:func:`penalised_objective`) so that it never beats a run that
+does not fall.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import TwsbError
+
+GENES = ("kp1", "kd1", "kp2", "kd2")
+# Table 1 of the paper.
+TABLE1_BOUNDS = {"kp1": (0.0, 100.0), "kd1": (0.0, 200.0), "kp2": (0.0, 30.0), "kd2": (0.0, 30.0)}
+TABLE1 = {"generations": 200, "population": 20, "crossover": 0.2, "mutation": 0.8}
+CASE_CHOICES = {"1": ("1",), "2": ("2",), "both": ("1", "2")}
+OBJECTIVES = ("squared", "absolute")
+# Genes of the children are rounded to this many significant digits (exact TOML round trip).
+SIGNIFICANT = 6
+# Distribution indices of the bounded operators (Deb's usual values) and the per-gene mutation
+# probability of a child chosen for mutation. docs/tuning.md gives the reasons.
+CROSSOVER_ETA = 15.0
+MUTATION_ETA = 20.0
+GENE_MUTATION_PROBABILITY = 0.5
+# A fall costs FALL_PENALTY_PER_SAMPLE per simulated sample (summed over the cases): see
+# penalised_objective.
+FALL_PENALTY_PER_SAMPLE = 1e3
+
+
+# -- configuration ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class GAConfig:
+    """The GA's settings. Bounds are (lower, upper) per gene in the controller's gain units."""
+    generations: int = TABLE1["generations"]
+    population: int = TABLE1["population"]
+    crossover: float = TABLE1["crossover"]
+    mutation: float = TABLE1["mutation"]
+    seed: int = 0
+    bounds: dict = field(default_factory=lambda: dict(TABLE1_BOUNDS))
+    cases: tuple = ("1", "2")
+    objective: str = "squared"
+
+    def validate(self):
+        """Raise TwsbError (one line) on a setting the GA cannot run with."""
+        if not isinstance(self.generations, int) or self.generations < 1:
+            raise TwsbError(f"generations must be at least 1, got {self.generations}")
+        if not isinstance(self.population, int) or self.population < 2:
+            raise TwsbError(f"population must be at least 2 (crossover needs two parents), "
+                            f"got {self.population}")
+        for name in ("crossover", "mutation"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                raise TwsbError(f"{name} probability must be in [0, 1], got {value}")
+        if self.crossover + self.mutation > 1.0 + 1e-12:
+            raise TwsbError(f"crossover + mutation must not exceed 1 (each child comes from one of "
+                            f"them), got {self.crossover} + {self.mutation}")
+        if self.objective not in OBJECTIVES:
+            raise TwsbError(f"unknown objective '{self.objective}' (choose {', '.join(OBJECTIVES)})")
+        if not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
+            raise TwsbError(f"unknown cases {self.cases} (1, 2)")
+        if set(self.bounds) != set(GENES):
+            raise TwsbError(f"bounds are needed for exactly {', '.join(GENES)}")
+        for name in GENES:
+            lower, upper = self.bounds[name]
+            if not (math.isfinite(lower) and math.isfinite(upper)):
+                raise TwsbError(f"bound of {name} is not finite: {lower}:{upper}")
+            if lower < 0:
+                raise TwsbError(f"bound of {name}: gains must not be negative, got lower {lower}")
+            if lower > upper:
+                raise TwsbError(f"bound of {name}: lower {lower} > upper {upper}")
+        return self
+
+
+def parse_bound(text):
+    """'kp1=0:50' -> ('kp1', 0.0, 50.0). Raises TwsbError on anything else."""
+    name, sep, rest = str(text).partition("=")
+    name = name.strip()
+    lower, sep2, upper = rest.partition(":")
+    if not sep or not sep2:
+        raise TwsbError(f"bound '{text}' is not NAME=LOWER:UPPER (e.g. kp1=0:50)")
+    if name not in GENES:
+        raise TwsbError(f"bound '{text}': unknown gene '{name}' (choose {', '.join(GENES)})")
+    try:
+        lo, hi = float(lower), float(upper)
+    except ValueError:
+        raise TwsbError(f"bound '{text}': lower and upper must be numbers") from None
+    return name, lo, hi
+
+
+def bounds_with(overrides=()):
+    """Table 1's bounds with the (name, lower, upper) overrides applied."""
+    bounds = dict(TABLE1_BOUNDS)
+    for name, lo, hi in overrides:
+        bounds[name] = (lo, hi)
+    return bounds
+
+
+# -- the objective ---------------------------------------------------------------------------
+
+def fall_penalty(samples):
+    """The cost of a fall, for runs totalling ``samples`` samples over the cases.
+
+    FALL_PENALTY_PER_SAMPLE per sample: an average E1 + E2 of 1000 per sample, an RMS error of
+    31.6 m (squared) or a mean error of 1000 m (absolute).
+    """
+    return FALL_PENALTY_PER_SAMPLE * samples
+
+
+def penalised_objective(objectives, fallen, fall_fraction, samples):
+    """Combine per-case results into the GA's objective, one value per gain set.
+
+    objectives, fallen, fall_fraction: arrays (cases x B): J of each run, whether it fell, and the
+    fall time as a fraction of the run's duration (ignored where it did not fall); samples: total
+    samples over the cases. With P = fall_penalty(samples):
+      - no case falls: sum over the cases of J, capped at P (a cap that only a run with an RMS error
+        over 31 m ever meets);
+      - some case falls: P (1 + sum over the fallen cases of (1 - fall_fraction)), in (P, (1 + cases) P]:
+        falling later, or in fewer cases, is better, and every fall is worse than any non-fall.
+    A non-finite J counts as a fall at t = 0.
+    """
+    objectives = np.atleast_2d(np.asarray(objectives, float))
+    fallen = np.atleast_2d(np.asarray(fallen, bool))
+    fraction = np.atleast_2d(np.asarray(fall_fraction, float))
+    broken = ~np.isfinite(objectives)
+    fallen = fallen | broken
+    fraction = np.where(broken | ~np.isfinite(fraction), 0.0, np.clip(fraction, 0.0, 1.0))
+    P = fall_penalty(samples)
+    upright = np.minimum(np.where(fallen, 0.0, objectives).sum(axis=0), P)
+    falls = P * (1.0 + np.where(fallen, 1.0 - fraction, 0.0).sum(axis=0))
+    return np.where(fallen.any(axis=0), falls, upright)
+
+
+class CaseEvaluator:
+    """The paper's objective over the scenario cases: cp_sets (B x ncp, in
+    ClosedLoop.control_names order) -> J (B,), one ClosedLoop.batch call per case.
+
+    closed_loop: a ClosedLoop (compile=True for speed); cases: scenario cases ("1", "2");
+    objective: "squared" or "absolute"; threads: threads of the CasADi map.
+    """
+
+    def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2):
+        from .simulate import Scenario
+        self.closed_loop = closed_loop
+        self.cases = tuple(cases)
+        self.kind = objective
+        self.threads = threads
+        self.scenarios = [Scenario(case=c) for c in self.cases]
+        for s in self.scenarios:
+            s.validate()
+        period = closed_loop.controller.period
+        self.steps = [int(round(s.duration / period)) for s in self.scenarios]
+        self.runs_per_set = len(self.cases)
+        for steps in set(self.steps):   # build (and JIT-compile) now, not in the first call
+            closed_loop.run_function(steps)
+
+    def per_case(self, cp_sets):
+        """Per-case arrays (cases x B): objective, fallen, fall fraction."""
+        from .simulate import objective
+        J, fallen, fraction = [], [], []
+        for scenario in self.scenarios:
+            squared = self.kind == "squared"    # batch's 'objective' is the squared one
+            out = self.closed_loop.batch(scenario, cp_sets, threads=self.threads,
+                                         trajectories=not squared)
+            J.append(out["objective"] if squared else
+                     [objective(r, self.kind) for r in out["results"]])
+            fallen.append(out["fallen"] > 0.5)
+            fraction.append(np.nan_to_num(out["fall_time"], nan=scenario.duration) / scenario.duration)
+        return np.array(J), np.array(fallen), np.array(fraction)
+
+    def __call__(self, cp_sets):
+        J, fallen, fraction = self.per_case(np.atleast_2d(cp_sets))
+        return penalised_objective(J, fallen, fraction, sum(self.steps))
+
+    def details(self, cp):
+        """{case: {"objective", "fallen", "fall_time"}} for one cp vector."""
+        J, fallen, fraction = self.per_case(np.atleast_2d(cp))
+        return {c: {"objective": float(J[i, 0]), "fallen": bool(fallen[i, 0]),
+                    "fall_time": float(fraction[i, 0] * s.duration) if fallen[i, 0] else None}
+                for i, (c, s) in enumerate(zip(self.cases, self.scenarios))}
+
+
+# -- the GA ----------------------------------------------------------------------------------
+
+def select_survivors(individuals, k):
+    """(mu + lambda) survivor selection: DEAP's selBest (truncation to the k best)."""
+    from deap import tools
+    return tools.selBest(individuals, k)
+
+
+def _round(value):
+    return float(f"{value:.{SIGNIFICANT}g}")
+
+
+@dataclass
+class TuneResult:
+    """The outcome of :func:`tune`.
+
+    controller: the ControllerSpec with the best gains; gains, initial_gains: {gene: value};
+    history: [(generation, best J, mean J)] from generation 0 (the initial population);
+    generations: generations completed; evaluations: closed-loop simulations the GA ran
+    (gain sets evaluated x runs per set); *_seconds: wall time in total, in set-up (building and
+    JIT-compiling the closed loop), in the evaluator (simulation: the batched runs and their
+    metrics), in the GA's own bookkeeping (variation, selection, statistics, progress); the rest
+    of wall_seconds is the final per-case check of the starting and best gains (``details``).
+    """
+    controller: object
+    config: GAConfig
+    gains: dict
+    initial_gains: dict
+    best_objective: float
+    initial_objective: float
+    history: list
+    generations: int
+    evaluations: int
+    wall_seconds: float
+    simulation_seconds: float
+    ga_seconds: float
+    setup_seconds: float
+    interrupted: bool
+    evaluator_name: str
+    details: dict = field(default_factory=dict)
+    robust: str | None = None     # set by the CLI: "CAMPAIGN.toml --robust-samples N"
+
+
+def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threads: int = 2,
+         progress: bool = False, closed_loop=None) -> TuneResult:
+    """Tune kp1, kd1, kp2, kd2 of ``controller`` on ``model`` with the GA of Table 1.
+
+    model: twsbgen.model.Model; controller: ControllerSpec (the other fields are kept);
+    config: GAConfig (validated here); evaluator: optional callable, cp_sets (B x ncp array in
+    ClosedLoop.control_names order) -> objective array (B,), lower is better (default: a
+    :class:`CaseEvaluator` over config.cases on a compiled ClosedLoop); it may have an int
+    attribute ``runs_per_set`` (closed-loop simulations per gain set, default 1) for the count.
+    progress: show a tqdm bar (generation, best J, time left) on stderr; threads: threads of
+    the default evaluator's batches; closed_loop: a ClosedLoop of this model and controller to
+    reuse (its compiled functions are cached), else one is built.
+
+    The loop is DEAP's eaMuPlusLambda with mu = lambda = population: the initial population (the
+    controller's gains, then uniform random gains in the bounds) is evaluated, then each
+    generation makes lambda children with varOr, evaluates them in one evaluator call, and keeps
+    the mu best of parents + children (selBest), so the best never gets worse and can never be
+    worse than the starting gains. A KeyboardInterrupt after generation 0 stops the loop and
+    returns the best of the last completed generation with interrupted=True (one during
+    generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
+    with config.seed and restored afterwards.
+    """
+    from deap import algorithms, base, tools
+
+    from .simulate import ClosedLoop
+
+    start = time.perf_counter()
+    config.validate()
+    bounds = config.bounds
+    initial_gains = {g: float(getattr(controller, g)) for g in GENES}
+    for g in GENES:
+        lower, upper = bounds[g]
+        if not lower <= initial_gains[g] <= upper:
+            raise TwsbError(f"the starting gain {g} = {initial_gains[g]} of {controller.path} lies "
+                            f"outside its bounds [{lower}, {upper}]: widen them (--bound "
+                            f"{g}=LOWER:UPPER) or start from gains inside them")
+    if closed_loop is None:
+        closed_loop = ClosedLoop(model, controller, compile=evaluator is None)
+    if evaluator is None:
+        evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads)
+    names = closed_loop.control_names
+    base_cp = closed_loop.control_parameters()
+    free = [g for g in GENES if bounds[g][0] < bounds[g][1]]   # equal bounds fix a gene
+    fixed = {g: bounds[g][0] for g in GENES if g not in free}
+    if not free:
+        raise TwsbError("every gene is fixed by its bounds: nothing to tune")
+    low = [bounds[g][0] for g in free]
+    up = [bounds[g][1] for g in free]
+    columns = [names.index(g) for g in free]
+    for g, value in fixed.items():
+        base_cp[names.index(g)] = value
+    runs_per_set = int(getattr(evaluator, "runs_per_set", 1))
+
+    class Fitness(base.Fitness):
+        weights = (-1.0,)
+
+    class Individual(list):
+        def __init__(self, values):
+            super().__init__(values)
+            self.fitness = Fitness()
+
+    def quantise(ind):
+        for i, (lo, hi) in enumerate(zip(low, up)):
+            ind[i] = min(max(_round(ind[i]), lo), hi)
+        return ind
+
+    def mate(a, b):
+        a, b = tools.cxSimulatedBinaryBounded(a, b, eta=CROSSOVER_ETA, low=low, up=up)
+        return quantise(a), quantise(b)
+
+    def mutate(ind):
+        ind, = tools.mutPolynomialBounded(ind, eta=MUTATION_ETA, low=low, up=up,
+                                          indpb=GENE_MUTATION_PROBABILITY)
+        return (quantise(ind),)
+
+    toolbox = base.Toolbox()
+    toolbox.register("mate", mate)
+    toolbox.register("mutate", mutate)
+    toolbox.register("select", select_survivors)
+
+    timing = {"simulation": 0.0, "evaluations": 0}
+
+    def evaluate(individuals):
+        """One evaluator call for all the individuals without a valid fitness."""
+        todo = [ind for ind in individuals if not ind.fitness.valid]
+        if not todo:
+            return
+        cp_sets = np.tile(base_cp, (len(todo), 1))
+        cp_sets[:, columns] = np.array(todo, dtype=float)
+        t0 = time.perf_counter()
+        values = np.asarray(evaluator(cp_sets), dtype=float).reshape(-1)
+        timing["simulation"] += time.perf_counter() - t0
+        if values.shape != (len(todo),):
+            raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
+                            "gain sets")
+        values = np.where(np.isfinite(values), values, np.inf)
+        timing["evaluations"] += len(todo) * runs_per_set
+        for ind, value in zip(todo, values):
+            ind.fitness.values = (float(value),)
+
+    def generation_record(number, survivors):
+        values = [ind.fitness.values[0] for ind in survivors]
+        return (number, float(min(values)), float(np.mean(values)), survivors)
+
+    saved_state = random.getstate()
+    random.seed(config.seed)
+    bar = None
+    # history[g] = (g, best J, mean J, survivors of generation g). Appending a record is the one
+    # step that commits a generation, so an interrupt anywhere leaves a consistent state.
+    history = []
+    interrupted = False
+    try:
+        population = [Individual([initial_gains[g] for g in free])]
+        while len(population) < config.population:
+            population.append(quantise(Individual([random.uniform(lo, hi) for lo, hi in zip(low, up)])))
+        setup = time.perf_counter() - start
+        evaluate(population)
+        initial_objective = population[0].fitness.values[0]
+        history.append(generation_record(0, population))
+        from tqdm import tqdm
+        bar = tqdm(total=config.generations, desc="tune", unit="gen", disable=not progress,
+                   file=sys.stderr, dynamic_ncols=True, leave=True)
+        bar.set_postfix_str(f"best J {history[-1][1]:.6g}")
+        try:
+            for generation in range(1, config.generations + 1):
+                parents = history[-1][3]
+                offspring = algorithms.varOr(parents, toolbox, config.population,
+                                             config.crossover, config.mutation)
+                evaluate(offspring)
+                history.append(generation_record(
+                    generation, toolbox.select(parents + offspring, config.population)))
+                bar.set_postfix_str(f"best J {history[-1][1]:.6g}", refresh=False)
+                bar.update(1)
+        except KeyboardInterrupt:
+            interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+        random.setstate(saved_state)
+
+    loop_end = time.perf_counter()
+    best = toolbox.select(history[-1][3], 1)[0]
+    gains = dict(fixed)
+    gains.update(zip(free, (float(v) for v in best)))
+    gains = {g: gains[g] for g in GENES}
+    best_objective = best.fitness.values[0]
+    if best_objective > initial_objective:   # cannot happen with selBest; kept as a guard
+        gains, best_objective = dict(initial_gains), initial_objective
+    tuned = controller.replace(**gains)
+    details = {}
+    if isinstance(evaluator, CaseEvaluator) and not interrupted:
+        cp_best = closed_loop.control_parameters(**gains)
+        cp_start = closed_loop.control_parameters(**initial_gains)
+        details = {"initial": evaluator.details(cp_start), "best": evaluator.details(cp_best)}
+    wall = time.perf_counter() - start
+    return TuneResult(
+        controller=tuned, config=config, gains=gains, initial_gains=initial_gains,
+        best_objective=float(best_objective), initial_objective=float(initial_objective),
+        history=[h[:3] for h in history], generations=len(history) - 1, evaluations=timing["evaluations"],
+        wall_seconds=wall, simulation_seconds=timing["simulation"],
+        ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
+        setup_seconds=setup, interrupted=interrupted,
+        evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details)
+
+
+# -- outputs ---------------------------------------------------------------------------------
+
+def _number(value):
+    """A float as TOML/CSV text: the shortest repr that reads back to the same double
+    (inf and nan print as TOML spells them)."""
+    return repr(float(value))
+
+
+def gains_toml(result: TuneResult, robot=None) -> str:
+    """The tuned controller as a description that load_controller reads: every field of the
+    starting GAINS.toml, with the tuned gains. Deterministic (no timestamps)."""
+    from .outputs import header_lines
+    c = result.controller
+    cfg = result.config
+    inputs = ([("robot " + str(robot.path.name), robot.digest)] if robot is not None else [])
+    inputs.append(("controller " + Path(c.path).name, c.digest))
+    lines = ["# " + line for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
+    bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
+    case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
+    command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
+               f"--controller {Path(c.path).name} --generations {cfg.generations} "
+               f"--population {cfg.population} --crossover {cfg.crossover} "
+               f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
+               f"--objective {cfg.objective}")
+    command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
+                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != TABLE1_BOUNDS[g])
+    if result.robust is not None:
+        command += f" --robust {result.robust}"
+    elif result.evaluator_name != "CaseEvaluator":
+        command += " (custom evaluator)"
+    lines += [f"# command: {command}"]
+    lines += [
+        f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
+        f"mutation {cfg.mutation}, seed {cfg.seed}" + (" (interrupted)" if result.interrupted else ""),
+        f"# bounds: {bounds}",
+        f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
+        f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
+        "starting gains",
+        f'law = "{c.law}"',
+    ]
+    for key in ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "period",
+                "integration_step", "torque_limit", "pitch_ref_limit", "fall_limit"):
+        lines.append(f"{key} = {_number(getattr(c, key))}")
+    lines += ["", "[units]", f'position = "{c.position_unit}"', f'angle = "{c.angle_unit}"',
+              f"output = {_number(c.output_scale)}"]
+    return "\n".join(lines) + "\n"
+
+
+def history_csv(result: TuneResult) -> str:
+    """generation,best_objective,mean_objective; generation 0 is the initial population."""
+    rows = ["generation,best_objective,mean_objective"]
+    rows += [f"{g},{_number(b)},{_number(m)}" for g, b, m in result.history]
+    return "\n".join(rows) + "\n"
+
+
+def summary(result: TuneResult) -> dict:
+    """The figures of summary.json (timings in s)."""
+    cfg = result.config
+    return {
+        "initial_objective": result.initial_objective,
+        "best_objective": result.best_objective,
+        "generations": result.generations,
+        "evaluations": result.evaluations,
+        "wall_seconds": round(result.wall_seconds, 4),
+        "setup_seconds": round(result.setup_seconds, 4),
+        "simulation_seconds": round(result.simulation_seconds, 4),
+        "ga_seconds": round(result.ga_seconds, 4),
+        "interrupted": result.interrupted,
+        "initial_gains": result.initial_gains,
+        "best_gains": result.gains,
+        "settings": {"population": cfg.population, "generations": cfg.generations,
+                     "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
+                     "cases": list(cfg.cases), "objective": cfg.objective,
+                     "bounds": {g: list(b) for g, b in cfg.bounds.items()},
+                     "evaluator": result.evaluator_name,
+                     "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},
+        "cases": result.details,
+    }
+
+
+def convergence_plot(result: TuneResult, path):
+    """Best and mean J per generation (log scale) as a PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    g = np.array([h[0] for h in result.history])
+    best = np.array([h[1] for h in result.history])
+    mean = np.array([h[2] for h in result.history])
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ax.semilogy(g, mean, color="0.6", label="population mean J")
+    ax.semilogy(g, best, color="C0", lw=2, label="best J")
+    ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
+    ax.set_xlabel("generation")
+    ax.set_ylabel(f"J ({result.config.objective}, cases {', '.join(result.config.cases)})")
+    ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, metadata={"Software": None})
+    plt.close(fig)
+
+
+def write_outputs(result: TuneResult, out, robot=None):
+    """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing."""
+    from .outputs import output_dir
+    with output_dir(out) as tmp:
+        (tmp / "gains.toml").write_text(gains_toml(result, robot))
+        (tmp / "history.csv").write_text(history_csv(result))
+        (tmp / "summary.json").write_text(json.dumps(summary(result), indent=2) + "\n")
+        convergence_plot(result, tmp / "convergence.png")
+    return [Path(out) / name for name in ("gains.toml", "history.csv", "summary.json",
+                                          "convergence.png")]
