@@ -4,7 +4,6 @@ Prints wall times for scale and ratios (the figures to trust on a shared machine
 Run: python benchmarks/derive_bench.py
 """
 
-import time
 from pathlib import Path
 
 import casadi as ca
@@ -14,18 +13,10 @@ import sympy as sp
 from twsbgen.model import derive
 from twsbgen.numeric import NumericModel
 from twsbgen.spec import load_robot
+from timing import best_of  # benchmarks/timing.py
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 N = 10_000
-
-
-def best_of(fn, repeat=5):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main():

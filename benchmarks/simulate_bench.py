@@ -5,7 +5,6 @@ period function called N times), i.e. what a straightforward simulator would do.
 Run: python benchmarks/simulate_bench.py
 """
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -13,17 +12,9 @@ import numpy as np
 from twsbgen.model import derive
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller, load_robot
+from timing import best_of  # benchmarks/timing.py
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-
-
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main():
@@ -46,7 +37,7 @@ def main():
     loop.simulate(scenario)
     t_single_jit = best_of(lambda: loop.simulate(scenario))
     sim_seconds = scenario.duration
-    print(f"one 10 s ANPD run, case 2, 0.01 s period, 1 ms RK4 substeps:")
+    print("one 10 s ANPD run, case 2, 0.01 s period, 1 ms RK4 substeps:")
     print(f"  per-period Python loop      {t_python * 1e3:8.1f} ms  (baseline)")
     print(f"  mapaccum, interpreted       {t_single * 1e3:8.1f} ms  ({t_python / t_single:6.1f}x)")
     print(f"  mapaccum, JIT period        {t_single_jit * 1e3:8.1f} ms  ({t_python / t_single_jit:6.1f}x)")

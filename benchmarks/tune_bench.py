@@ -38,6 +38,7 @@ from twsbgen import tune as T  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
+from timing import best_of  # benchmarks/timing.py
 
 GAINS_FIELDS = ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "pitch_ref_limit",
                 "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
@@ -197,15 +198,6 @@ def ivp_run(model, loop: ClosedLoop, scenario: Scenario, cp, **tolerances):
         x = sol.y[:, -1]
     xs, pitches = np.array(xs), np.array(pitches)
     return float(np.sum((ref[0] - xs) ** 2) + np.sum(pitches ** 2)), fallen
-
-
-def best_of(fn, reps=5):
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def run_tune(model, controller, config, loop, c_loops):

@@ -4,7 +4,6 @@ import json
 import subprocess
 
 import numpy as np
-import pytest
 import sympy as sp
 from sympy.physics.mechanics import LagrangesMethod, dynamicsymbols
 

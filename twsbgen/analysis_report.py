@@ -622,7 +622,6 @@ def _locus_onset(sweep):
 
 
 def _law_text(a: Analysis, name):
-    lin = a.lin
     if name == "lqr":
         d, w = a.lqr, a.weights
         care, gain = d.riccati_residual
