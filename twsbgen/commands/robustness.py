@@ -1,0 +1,134 @@
+"""`twsbgen robustness`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from . import out_option
+
+PATH = click.Path(dir_okay=False, path_type=Path)
+
+
+@click.command()
+@click.argument("robot", required=False, type=PATH)
+@click.option("--controller", "controllers", multiple=True, type=PATH,
+              help="Controller description (TOML). Give it several times to compare gain files "
+                   "on the same draws.")
+@click.option("--compare", default=None, metavar="A.toml,B.toml",
+              help="Comma-separated controller files to compare (added to --controller).")
+@click.option("--campaign", type=PATH, help="Campaign description (TOML): what varies. "
+              "See docs/robustness.md and examples/robustness.toml.")
+@click.option("--samples", type=click.IntRange(min=1), default=None,
+              help="Number of drawn robots (default: the campaign's `samples`).")
+@click.option("--seed", type=click.IntRange(min=0), default=None,
+              help="Seed of the draws (default: the campaign's `seed`).")
+@click.option("--chunk-size", type=click.IntRange(min=1), default=None,
+              help="Draws per chunk, the unit of work and of resuming (default: the campaign's, 1000).")
+@click.option("--backend", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+              help="local: this machine; dask: a dask.distributed cluster.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="local: run the chunks in N worker processes instead of in-process; "
+                   "dask without --scheduler: LocalCluster workers (default 2).")
+@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,
+              help="CasADi threads of the in-process local backend.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Address of a running Dask scheduler (tcp://host:8786); default: a LocalCluster.")
+@out_option("Output folder (default: out/<robot name>-robustness/).")
+@click.option("--resume", type=click.Path(file_okay=False, path_type=Path), default=None,
+              metavar="DIR", help="Complete the interrupted campaign in DIR (its inputs are read "
+                                  "from DIR/campaign.json; give only execution options).")
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar (default: when stderr is a terminal).")
+def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
+               threads, scheduler, out, resume, progress):
+    """Robustness campaign: simulate ROBOT.toml with the --controller gains on many drawn robots
+    (parameter spreads, sensor noise, measurement and actuation delays, torque-limit and
+    disturbance scales, as the --campaign file says) and report how often and why it falls.
+
+    \b
+    Writes OUT/samples.csv (one row per closed loop: the drawn values and the metrics),
+    OUT/summary.md (fall rate with a 95% Wilson interval, metric quantiles, a sensitivity
+    ranking, a side-by-side comparison of several controllers) and OUT/plots/*.png.
+    Finished chunks are kept in OUT/chunks/; after Ctrl-C, `--resume OUT` completes the run.
+    """
+    from ..errors import TwsbError
+    from .. import robustness as rb
+
+    if scheduler and backend != "dask":
+        raise TwsbError("--scheduler needs --backend dask")
+    if resume is not None:
+        given = [name for name, value in (("ROBOT", robot), ("--controller", controllers),
+                                          ("--compare", compare), ("--campaign", campaign),
+                                          ("--samples", samples), ("--seed", seed),
+                                          ("--chunk-size", chunk_size), ("--out", out)) if value]
+        if given:
+            raise TwsbError(f"--resume DIR reads its inputs from DIR/{rb.MANIFEST}; "
+                            f"drop {', '.join(given)}")
+        plan, out = rb.read_plan(resume), resume
+    else:
+        controllers = list(controllers) + [Path(p.strip()) for p in (compare or "").split(",") if p.strip()]
+        missing = [name for name, value in (("ROBOT", robot), ("--controller", controllers),
+                                            ("--campaign", campaign)) if not value]
+        if missing:
+            raise TwsbError(f"missing {', '.join(missing)} (or give --resume DIR)")
+        plan = rb.make_plan(robot, controllers, campaign, samples=samples, seed=seed,
+                            chunk_size=chunk_size)
+        if out is None:
+            from ..spec import load_robot
+            out = Path("out") / (load_robot(robot).name + "-robustness")
+
+    client = cluster = executor = None
+    try:
+        if backend == "dask":
+            try:
+                from dask.distributed import Client, LocalCluster
+            except ImportError:
+                raise TwsbError("--backend dask needs dask.distributed "
+                                "(pip install 'dask[distributed]')") from None
+            import logging
+            if scheduler:
+                try:
+                    client = Client(scheduler, timeout=30)
+                except (OSError, TimeoutError) as exc:
+                    raise TwsbError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+            else:
+                import signal
+                # The worker processes inherit an ignored SIGINT: Ctrl-C stops this process,
+                # which cancels the chunks and closes the cluster.
+                previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+                try:
+                    cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1,
+                                           processes=True, dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+                finally:
+                    signal.signal(signal.SIGINT, previous)
+                client = Client(cluster)
+            executor = client.get_executor()
+            slots = sum(client.nthreads().values()) or 1
+            table = rb.run_campaign(plan, out, executor, resume=resume is not None,
+                                    window=2 * slots, progress=progress)
+        elif workers and workers > 1:
+            executor = rb.process_executor(workers)
+            table = rb.run_campaign(plan, out, executor, resume=resume is not None,
+                                    window=2 * workers, progress=progress)
+        else:
+            table = rb.run_campaign(plan, out, threads=threads, resume=resume is not None,
+                                    progress=progress)
+    finally:
+        if executor is not None:
+            executor.shutdown(wait=False)
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+    for name, *_ in plan.controllers:
+        rows = table["controller"] == name
+        n, falls = int(rows.sum()), int(table["fallen"][rows].sum())
+        low, high = rb.wilson_interval(falls, n)
+        click.echo(f"  {name}: {falls} of {n} closed loops fell ({100 * falls / n:.2f}%, "
+                   f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")
+    plots = f" and {out / 'plots'}" if (Path(out) / "plots").is_dir() else ""
+    click.echo(f"wrote {out / 'samples.csv'}, {out / 'summary.md'}{plots}")
