@@ -6,7 +6,6 @@ Run: python benchmarks/derive_bench.py
 
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import sympy as sp
 
@@ -42,19 +41,18 @@ def main():
 
     for compiled in (False, True):
         nm = NumericModel(model, compile=compiled)
+        nm.forward_dynamics(X, U, XI)  # compile / warm up
+        t_batch = best_of(lambda: nm.forward_dynamics(X, U, XI))
         batch = nm.batch(nm.dynamics, N)
-        batch(X.T, U.T, XI.T, nm.p0)  # compile / warm up
-        t_batch = best_of(lambda: batch(X.T, U.T, XI.T, nm.p0))
-        dm = [ca.DM(a) for a in (X.T, U.T, XI.T, nm.p0)]
-        t_dm = best_of(lambda: batch(*dm))
+        t_plain = best_of(lambda: batch(X.T, U.T, XI.T, nm.p0))
         f = nm.dynamics
         t_single = best_of(lambda: [f(X[i], U[i], XI[i], nm.p0) for i in range(1000)]) / 1000
         label = "CasADi JIT (gcc -O2)" if compiled else "CasADi interpreted"
         print(f"{label}:")
-        print(f"  batched map over {N} states: {N / t_batch:12.0f} evals/s "
-              f"({t_np / t_batch:6.1f}x lambdify+numpy vectorised, {N / t_np:.0f} evals/s)")
-        print(f"    inputs already CasADi DM:  {N / t_dm:12.0f} evals/s ({t_np / t_dm:6.1f}x; "
-              f"the rest is numpy<->DM conversion)")
+        print(f"  batched, forward_dynamics (map + numpy buffers), {N} states: {N / t_batch:10.0f} evals/s "
+              f"({t_np / t_batch:5.1f}x lambdify+numpy vectorised, {N / t_np:.0f} evals/s)")
+        print(f"  the same map called with numpy arguments (DM conversion): {N / t_plain:10.0f} evals/s "
+              f"({t_np / t_plain:5.1f}x)")
         print(f"  single calls from Python:    {1 / t_single:12.0f} evals/s "
               f"({t_np_single / t_single:6.1f}x lambdify single calls, {1 / t_np_single:.0f} evals/s)")
 

@@ -12,6 +12,7 @@ robot description's parameters, SI). The functions are:
 
 from __future__ import annotations
 
+import threading
 from functools import cached_property
 
 import casadi as ca
@@ -176,8 +177,44 @@ class NumericModel:
         if single:
             out = self.dynamics(X[0], U[0], XI[0], P[0])
             return np.asarray(out).ravel()
-        out = self.batch(self.dynamics, N)(X.T, U.T, XI.T, P.T)
-        return np.asarray(out).T
+        cache = self.__dict__.setdefault("_forward_batches", {})
+        if N not in cache:
+            cache[N] = BufferedFunction(self.batch(self.dynamics, N))
+        return cache[N](X.T, U.T, XI.T, P.T)[0].T
+
+
+class BufferedFunction:
+    """A CasADi Function called on numpy arrays through a FunctionBuffer.
+
+    Calling a Function with numpy arguments converts each to a CasADi DM and back, which for
+    large batches costs as much as the evaluation; a buffer reads and writes the numpy memory
+    directly. One buffer per calling thread. Returns the outputs as dense numpy arrays.
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buffers = {}
+        self._dense = all(function.nnz_out(i) == function.numel_out(i)
+                          for i in range(function.n_out()))
+
+    def __call__(self, *inputs):
+        f = self.function
+        if not self._dense:  # sparse outputs: let CasADi densify them
+            return [np.asarray(o) for o in f.call([np.asarray(a, float) for a in inputs])]
+        thread = threading.get_ident()
+        if thread not in self._buffers:
+            buffer, trigger = f.buffer()
+            outs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+            for i, out in enumerate(outs):
+                buffer.set_res(i, memoryview(out))
+            self._buffers[thread] = (buffer, trigger, outs)
+        buffer, trigger, outs = self._buffers[thread]
+        keep = [np.ascontiguousarray(np.asarray(a, float).ravel(order="F")) for a in inputs]
+        for i, a in enumerate(keep):
+            buffer.set_arg(i, memoryview(a))
+        trigger()
+        return [out.reshape((f.size1_out(i), f.size2_out(i)), order="F").copy()
+                for i, out in enumerate(outs)]
 
 
 _JIT_CACHE = {}

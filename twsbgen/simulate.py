@@ -9,7 +9,6 @@ at once on threads, so a GA generation or a robustness chunk is one call.
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -19,7 +18,7 @@ import numpy as np
 from .controllers import ControlLaw, build_law
 from .errors import TwsbError
 from .model import Model
-from .numeric import NumericModel, jit, to_casadi
+from .numeric import BufferedFunction, NumericModel, jit, to_casadi
 from .spec import ControllerSpec
 from .trajectory import jerk_limited_reference, step_reference
 
@@ -268,20 +267,8 @@ class ClosedLoop:
             run = self.run_function(steps)
             mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
             args = [ca.MX.sym(name, *a.shape) for name, a in zip(run.name_in(), inputs)]
-            cache[key] = (ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]), {})
-        f, buffers = cache[key]
-        thread = threading.get_ident()
-        if thread not in buffers:
-            buffer, trigger = f.buffer()
-            out = np.zeros(f.nnz_out(0))
-            buffer.set_res(0, memoryview(out))
-            buffers[thread] = (buffer, trigger, out)
-        buffer, trigger, out = buffers[thread]
-        keep = [np.ascontiguousarray(a.ravel(order="F")) for a in inputs]
-        for i, a in enumerate(keep):
-            buffer.set_arg(i, memoryview(a))
-        trigger()
-        return out.reshape((f.size1_out(0), f.size2_out(0)), order="F").copy()
+            cache[key] = BufferedFunction(ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]))
+        return cache[key](*inputs)[0]
 
     # -- scenario inputs -----------------------------------------------------------------
 
