@@ -132,3 +132,37 @@ def test_help_is_fast_and_lazy():
     code = ("import sys, twsbgen.cli as c; "
             "assert 'sympy' not in sys.modules and 'casadi' not in sys.modules")
     subprocess.run([__import__("sys").executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_positive_definiteness_is_proved_symbolically(paper_model):
+    check = paper_model.check("mass matrix positive definite")
+    assert check.holds and check.method.startswith("symbolic")
+
+
+def test_indefinite_mass_matrix_is_reported(tmp_path):
+    """T = a/2 phi' ^2 + b/2 alpha'^2 + k cos(alpha) phi' alpha' with k^2 > a b: M is indefinite
+    near alpha = 0 (det = ab - k^2 cos^2 < 0), so the check must fail, not pass by sampling luck."""
+    from twsbgen.model import derive
+    from twsbgen.spec import load_robot
+    robot = tmp_path / "indefinite.toml"
+    robot.write_text("""
+name = "indefinite"
+[parameters]
+a = { value = 1.0, unit = "kg m^2" }
+b = { value = 1.0, unit = "kg m^2" }
+k = { value = 2.0, unit = "kg m^2" }
+g = { value = 9.81, unit = "m/s^2" }
+[coordinates]
+phi = { unit = "rad" }
+alpha = { unit = "rad" }
+[inputs]
+u = { unit = "N m" }
+[energy]
+kinetic = "a*phi_dot**2/2 + b*alpha_dot**2/2 + k*cos(alpha)*phi_dot*alpha_dot"
+potential = "g*cos(alpha)"
+[generalized_forces]
+inputs = ["u", "0"]
+""")
+    model = derive(load_robot(robot))
+    check = model.check("mass matrix positive definite")
+    assert not check.holds and check.method.startswith("numeric")

@@ -11,6 +11,7 @@ The model is  M(q) q'' + C(q, q') q' + G(q) = Q(q, q', u) + B_xi(q) xi  with
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,10 +147,13 @@ def structural_checks(model: Model) -> list[Check]:
 
     # Positive definiteness: leading principal minors positive, for positive parameters.
     minors = [sp.simplify(M[:k, :k].det()) for k in range(1, n + 1)]
-    proved = all(m.is_positive for m in minors)
-    if proved:
+    if all(m.is_positive for m in minors):
         out.append(Check("mass matrix positive definite", True,
                          "symbolic: leading principal minors positive for positive parameters"))
+    elif all(_positive_for_all_angles(m, q) for m in minors):
+        out.append(Check("mass matrix positive definite", True,
+                         "symbolic: leading principal minors positive for positive parameters "
+                         "and every configuration (multilinear in cos(q)^2, checked at the vertices)"))
     else:
         f = sp.lambdify(q, M.subs(_nominal(spec)), "numpy")
         samples = _sample_configurations(spec, 1000)
@@ -170,6 +174,29 @@ def structural_checks(model: Model) -> list[Check]:
     out.append(Check("upright equilibrium (q = 0, q' = 0, u = 0)", bool(upright), "symbolic",
                      "" if upright else f"G(0) - Q(0) = {list(residual)}"))
     return out
+
+
+def _positive_for_all_angles(expr, q):
+    """True if ``expr`` is proved > 0 for every q, with its parameters positive.
+
+    Works when q enters only through cos(q_i)^2 (sin^2 rewritten as 1 - cos^2) and the result
+    is affine in each w_i = cos(q_i)^2 in [0, 1]: a multilinear function on a box takes its
+    extremes at the vertices, so positivity at all 2^k vertices proves it. False when that
+    structure is absent or SymPy cannot decide a vertex (the caller then samples numerically).
+    """
+    w = {qi: sp.Symbol(f"w_{qi}", nonnegative=True) for qi in q}
+    e = sp.expand(sp.expand_trig(expr))
+    e = e.subs({sp.sin(qi) ** 2: 1 - sp.cos(qi) ** 2 for qi in q})
+    e = sp.expand(e.subs({sp.cos(qi) ** 2: w[qi] for qi in q}))
+    if e.free_symbols & set(q):
+        return False
+    used = [w[qi] for qi in q if w[qi] in e.free_symbols]
+    if any(sp.degree(e, wi) > 1 for wi in used) or len(used) > 6:
+        return False
+    for corner in itertools.product((0, 1), repeat=len(used)):
+        if sp.simplify(e.subs(dict(zip(used, corner)))).is_positive is not True:
+            return False
+    return True
 
 
 def _is_zero_matrix(mat):
