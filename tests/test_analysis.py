@@ -455,3 +455,19 @@ def test_committed_example_report_is_fresh(result):
     for name in ("analysis.md", "analysis.html", "analysis.json", "poles.png", "simulations.png",
                  "lyapunov.png"):
         assert (folder / name).is_file(), name
+
+
+def test_robot_without_disturbance_is_analysed_on_case_1(tmp_path, run_cli):
+    """Case 2 needs a disturbance input; a robot without one still gets its report (case 1)."""
+    text = (EXAMPLES / "paper_sim.toml").read_text()
+    text = text.replace('disturbances = ["0", "0", "xi3"]    # (18) with Xi = [0, 0, Xi3]\n', "")
+    text = text.replace('[disturbances]\nxi3 = { unit = "N m", description = '
+                        '"external generalized force on the pitch coordinate (Case 2)" }\n', "")
+    robot = tmp_path / "no_push.toml"
+    robot.write_text(text)
+    status, out, err = run_cli("analyze", robot, "--controller", EXAMPLES / "anpd_gains.toml",
+                               "--out", tmp_path / "out")
+    assert status == 0, err
+    report = json.loads((tmp_path / "out" / "analysis.json").read_text())
+    assert "xi3" not in text and "case 1" in out and "case 2" not in out
+    assert report

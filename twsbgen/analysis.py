@@ -1373,7 +1373,9 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
         for law in ("pd", "npd", "anpd"):
             loops[law] = ClosedLoop(model, c.replace(law=law))
     loops["lqr"] = state_feedback_loop(model, c, design.K, design.integral)
-    for case in ("1", "2"):
+    # Case 2 pushes through a disturbance input; a robot without one is analysed on case 1.
+    cases = ("1", "2") if model.spec.xi else ("1",)
+    for case in cases:
         scenario = Scenario(case=case, duration=duration)
         simulations[case], metrics[case], states[case] = {}, {}, {}
         for law, loop in loops.items():
@@ -1383,7 +1385,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
 
     max_errors, locus, lyap = {}, None, {}
     if has:
-        for case in ("1", "2"):
+        for case in cases:
             X, ref, _ = states[case]["anpd"]
             res = simulations[case]["anpd"]
             keep = ~res.fallen
@@ -1393,7 +1395,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
         locus = anpd_locus(lin, jac_anpd, c, max_errors, locus_points)
         anpd = c.replace(law="anpd")
         f = lyapunov_function(model, anpd, nm)
-        for case in ("1", "2"):
+        for case in cases:
             X, ref, xi_t = states[case]["anpd"]
             res = simulations[case]["anpd"]
             trace = lyapunov_trace(f, res, X, ref, xi_t, nm.p0)

@@ -740,9 +740,9 @@ def plot_poles(a: Analysis, path):
 
 
 def plot_simulations(a: Analysis, path):
-    """simulations.png: position and pitch of every law in cases 1 and 2."""
-    fig = _figure(11, 6.5)
-    axes = fig.subplots(2, 2, sharex=True)
+    """simulations.png: position and pitch of every law in each simulated case."""
+    fig = _figure(11, 3.25 * len(a.simulations))
+    axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
     for row, case in enumerate(a.simulations):
         for law, res in a.simulations[case].items():
             axes[row, 0].plot(res.t, res.x, color=COLOURS[law], lw=1.2, label=LABELS[law])
