@@ -59,3 +59,15 @@ def run_cli(capsys):
         captured = capsys.readouterr()
         return status, captured.out, captured.err
     return run
+
+
+def assert_user_error(status, stderr, path, key, problem, out):
+    """Exit 2, one line `path: key: problem` on stderr, no traceback, nothing written to ``out``."""
+    assert status == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert str(path) in lines[0] and problem in lines[0], lines[0]
+    if key:
+        assert f"{path}: {key}: " in lines[0], lines[0]
+    assert "Traceback" not in stderr
+    assert not out.exists() or not any(out.iterdir())

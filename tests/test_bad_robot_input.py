@@ -2,7 +2,7 @@
 
 import pytest
 
-from conftest import EXAMPLES
+from conftest import EXAMPLES, assert_user_error
 
 PAPER = (EXAMPLES / "paper_sim.toml").read_text()
 
@@ -44,16 +44,8 @@ def test_bad_robot_exits_2_with_one_line(case, tmp_path, run_cli):
     robot = tmp_path / f"{case}.toml"
     robot.write_text(_variant(old, new))
     out = tmp_path / "out"
-    status, stdout, stderr = run_cli("derive", robot, "--out", out)
-    assert status == 2
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert str(robot) in lines[0]
-    if key:
-        assert f": {key}:" in lines[0]
-    assert problem in lines[0]
-    assert "Traceback" not in stderr
-    assert not out.exists() or not any(out.iterdir())
+    status, _, stderr = run_cli("derive", robot, "--out", out)
+    assert_user_error(status, stderr, robot, key, problem, out)
 
 
 def test_debug_shows_traceback(tmp_path, run_cli):

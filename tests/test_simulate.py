@@ -7,7 +7,7 @@ import control
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES
+from conftest import EXAMPLES, assert_user_error
 from twsbgen.analysis import upright_linearisation
 from twsbgen.controllers import build_law
 from twsbgen.simulate import ClosedLoop, Scenario, metrics
@@ -203,10 +203,7 @@ def test_bad_controller_exits_2(case, tmp_path, run_cli):
     gains.write_text(text.replace(old, new, 1))
     out = tmp_path / "out"
     status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", gains, "--out", out)
-    assert status == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and f"{gains}: {key}: " in lines[0] and problem in lines[0], err
-    assert not out.exists() or not any(out.iterdir())
+    assert_user_error(status, err, gains, key, problem, out)
 
 
 def test_bad_scenario_and_law_options(tmp_path, run_cli):
