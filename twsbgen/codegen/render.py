@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,13 @@ from .boards import Board, board as board_profile
 from .ir import Program, build_program
 from .printers import EmitError, Float32CPrinter, Float32PythonPrinter, c_float_literal
 
-TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
+def _templates_folder():
+    """templates/ of the source tree (editable install, checkout), else the installed copy."""
+    tree = Path(__file__).resolve().parents[2] / "templates"
+    return tree if tree.is_dir() else Path(sys.prefix) / "share" / "twsbgen" / "templates"
+
+
+TEMPLATES = _templates_folder()
 CONTROLLER_FILES = ("twsb_controller.h", "twsb_controller.c")
 REFERENCE_FILE = "twsb_controller_ref.py"
 
