@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -938,55 +937,22 @@ def state_feedback_loop(model: Model, controller, gain, integral=False):
     from .simulate import ClosedLoop
 
     class StateFeedbackLoop(ClosedLoop):
-        # Both names: simulate.ClosedLoop chains ``period_graph`` (the SX graph) and
-        # ``period_function`` (the same, JIT-compiled when compile=True; never here).
-        @cached_property
-        def period_function(self):
-            return self.period_graph
+        # The cascade's plant, guards, delays and scenarios; only the law differs.
+        law_states = 1 if integral else 0
 
-        @cached_property
-        def period_graph(self):
-            import casadi as ca
-            nm = self.numeric
-            n = nm.n
+        def law_outputs(self, measured, ref, cp, state):
             K = np.asarray(gain, float).ravel()
-            carry = ca.SX.sym("carry", 2 * n + 2)
-            ref = ca.SX.sym("ref", 3)
-            xi = ca.SX.sym("xi", nm.k * self.substeps)
-            noise = ca.SX.sym("noise", 6)
-            cp = ca.SX.sym("cp", len(self.law.parameters))
-            p = ca.SX.sym("p", len(nm.p0))
-            x, fallen, integ = carry[:2 * n], carry[2 * n], carry[2 * n + 1]
-            il, ir, ia = self.slots
-            meas = [x[il], x[ir], x[n + il], x[n + ir], x[ia], x[n + ia]]
-            meas = [meas[i] + noise[i] for i in range(6)]
             R = self.model.spec.parameter_values[self.model.spec.roles["wheel_radius"]]
-            z = [R * (meas[0] + meas[1]) / 2 - ref[0], R * (meas[2] + meas[3]) / 2 - ref[1],
-                 meas[4], meas[5]]
+            z = [R * (measured[0] + measured[1]) / 2 - ref[0],
+                 R * (measured[2] + measured[3]) / 2 - ref[1], measured[4], measured[5]]
             if integral:
-                z.append(integ)
+                z.append(state[0])
             u_c = 0
             for k_i, z_i in zip(K, z):
                 u_c = u_c - float(k_i) * z_i
-            P = dict(zip(self.control_names, [cp[i] for i in range(cp.numel())]))
-            cut = ca.fmax(fallen, ca.fabs(meas[4]) > P["fall_limit"])
-            limit = P["torque_limit"]
-            torque = ca.if_else(cut, 0, ca.fmin(ca.fmax(u_c / 2, -limit), limit))
-            u = ca.vertcat(torque, torque)
-            xk = x
-            for s in range(self.substeps):
-                xk = nm.rk4(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
-            integ_next = integ + self.controller.period * z[0]
-            y = ca.vertcat(self._position(x, p), x[ia], 0, u[0], u[1], cut)
-            return ca.Function("period", [carry, ref, xi, noise, cp, p],
-                               [ca.vertcat(xk, cut, integ_next), y],
-                               ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
-
-        def initial_carry(self, scenario):
-            """[x0 (the initial tilt), not fallen, integral 0]."""
-            x0 = np.zeros(2 * self.numeric.n + 2)
-            x0[self.slots[2]] = scenario.initial_tilt
-            return x0
+            # rectangle rule on the measured position error
+            next_state = state + self.controller.period * z[0] if integral else state
+            return u_c / 2, u_c / 2, 0, next_state
 
     return StateFeedbackLoop(model, controller.replace(law="pd"))
 

@@ -174,7 +174,8 @@ class ClosedLoop:
         """(carry, reference, xi, noise, control parameters, plant parameters) -> (carry+, y).
 
         carry = [x (2n), fallen, the last measurement_delay measurements (6 each, oldest first),
-        the last actuation_delay commands (2 each, oldest first)];
+        the last actuation_delay commands (2 each, oldest first), the law's own state
+        (law_states entries)];
         reference = [position, velocity, acceleration];
         xi = disturbance at each substep (k * substeps); noise added to the 6 measurements;
         y = [position, pitch, pitch_ref, torque_left, torque_right, fallen] at the period's start,
@@ -183,7 +184,7 @@ class ClosedLoop:
         nm, law = self.numeric, self.law
         n = nm.n
         dm, da = self.measurement_delay, self.actuation_delay
-        carry = ca.SX.sym("carry", 2 * n + 1 + 6 * dm + 2 * da)
+        carry = ca.SX.sym("carry", 2 * n + 1 + 6 * dm + 2 * da + self.law_states)
         ref = ca.SX.sym("ref", 3)
         xi = ca.SX.sym("xi", nm.k * self.substeps)
         noise = ca.SX.sym("noise", 6)
@@ -194,37 +195,53 @@ class ClosedLoop:
         measured = [x[il], x[ir], x[n + il], x[n + ir], x[ia], x[n + ia]]
         sampled = ca.vertcat(*[measured[i] + noise[i] for i in range(6)])
         mbuf = carry[2 * n + 1:2 * n + 1 + 6 * dm]
-        cbuf = carry[2 * n + 1 + 6 * dm:]
+        cbuf = carry[2 * n + 1 + 6 * dm:2 * n + 1 + 6 * dm + 2 * da]
+        state = carry[2 * n + 1 + 6 * dm + 2 * da:]
         if dm:  # the law sees the sample taken dm periods ago
             measured, mbuf = mbuf[:6], ca.vertcat(mbuf[6:], sampled)
         else:
             measured = sampled
         measured = [measured[i] for i in range(6)]
-        env = dict(zip(law.measurement, measured))
-        env.update(zip(law.reference, [ref[i] for i in range(3)]))
-        env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
-        for s, e in law.derived + law.steps:
-            env[s] = to_casadi(e, env)
+        torque_left, torque_right, pitch_ref, state = self.law_outputs(measured, ref, cp, state)
         P = dict(zip(self.control_names, [cp[i] for i in range(cp.numel())]))
         cut = ca.fmax(fallen, ca.fabs(measured[4]) > P["fall_limit"])
         limit = P["torque_limit"]
 
         def guard(torque):
             return ca.if_else(cut, 0, ca.fmin(ca.fmax(torque, -limit), limit))
-        u = ca.vertcat(guard(env[law.output("torque_left")]), guard(env[law.output("torque_right")]))
+        u = ca.vertcat(guard(torque_left), guard(torque_right))
         if da:  # the motors get the command computed da periods ago
             u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
         step = nm.rk4
         xk = x
         for s in range(self.substeps):
             xk = step(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
-        y = ca.vertcat(self._position(x, p), x[ia], env[law.output("pitch_ref")],
-                       u[0], u[1], cut)
+        y = ca.vertcat(self._position(x, p), x[ia], pitch_ref, u[0], u[1], cut)
         # cse merges the repeated nodes SymPy's expressions give (cos(alpha) 4 times per
         # dynamics call, parameter products per stage): the same values, 40% fewer operations.
         return ca.Function("period", [carry, ref, xi, noise, cp, p],
-                           ca.cse([ca.vertcat(xk, cut, mbuf, cbuf), y]),
+                           ca.cse([ca.vertcat(xk, cut, mbuf, cbuf, state), y]),
                            ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
+
+    #: entries of the carry that belong to the law itself (none for the cascade; subclasses with
+    #: a stateful law, e.g. an integral action, set it and use them in law_outputs)
+    law_states = 0
+
+    def law_outputs(self, measured, ref, cp, state):
+        """The law on one sample: (torque_left, torque_right, pitch_ref, next law state), SX.
+
+        measured: the 6 measurements (C struct order); ref: [position, velocity, acceleration];
+        cp: the control parameter vector; state: the law's carry entries (law_states of them).
+        The guards (fall cut-off, clamp), delays and plant are the caller's.
+        """
+        law = self.law
+        env = dict(zip(law.measurement, measured))
+        env.update(zip(law.reference, [ref[i] for i in range(3)]))
+        env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
+        for s, e in law.derived + law.steps:
+            env[s] = to_casadi(e, env)
+        return (env[law.output("torque_left")], env[law.output("torque_right")],
+                env[law.output("pitch_ref")], state)
 
     def _position(self, x, p):
         spec = self.model.spec
@@ -322,14 +339,14 @@ class ClosedLoop:
         raise TwsbError("no disturbance of the robot description acts on the pitch")
 
     def initial_carry(self, scenario: Scenario):
-        """[x0, not fallen, delayed measurements of x0, zero delayed commands]."""
+        """[x0, not fallen, delayed measurements of x0, zero delayed commands, zero law state]."""
         n = self.numeric.n
         x0 = np.zeros(2 * n)
         x0[self.slots[2]] = scenario.initial_tilt
         il, ir, ia = self.slots
         sample = x0[[il, ir, n + il, n + ir, ia, n + ia]]
         return np.concatenate([x0, [0.0], np.tile(sample, self.measurement_delay),
-                               np.zeros(2 * self.actuation_delay)])
+                               np.zeros(2 * self.actuation_delay), np.zeros(self.law_states)])
 
     def control_parameters(self, **overrides):
         """The law's parameter vector, with named entries (e.g. kp1=...) replaced."""
