@@ -920,9 +920,7 @@ def _disturbance_at_samples(loop, scenario, t):
     k = loop.numeric.k
     xi = np.zeros((len(t), k))
     if scenario.case == "2" and k:
-        amplitude = loop.pulse_amplitude(scenario)
-        xi[:, loop._disturbance_slot()] = amplitude * np.exp(
-            -(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+        xi[:, loop._disturbance_slot()] = loop.pulse(scenario, t)
     return xi
 
 

@@ -309,8 +309,7 @@ class ClosedLoop:
         if scenario.case == "2":
             if k == 0:
                 raise TwsbError("case 2 needs a disturbance input in the robot description")
-            pulse = self.pulse_amplitude(scenario) * np.exp(
-                -(sub_t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+            pulse = self.pulse(scenario, sub_t)
             pitch_slot = self._disturbance_slot()
             xi[pitch_slot::k, :] = pulse.reshape(steps, self.substeps).T
         noise = np.zeros((6, steps))
@@ -319,6 +318,11 @@ class ClosedLoop:
             sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
             noise = rng.standard_normal((6, steps)) * sigma[:, None]
         return t, ref, xi, noise
+
+    def pulse(self, scenario: Scenario, t):
+        """Case 2's torque on the pitch (N m) at times ``t`` (s), ERRATA 6."""
+        return self.pulse_amplitude(scenario) * np.exp(
+            -(np.asarray(t) - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
 
     def pulse_amplitude(self, scenario: Scenario) -> float:
         """Case 2's pulse amplitude (N m): as given, or the gravity torque at pulse_angle."""
