@@ -15,9 +15,9 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/twsbgen derive examples/paper_sim.toml --out out/demo/model
-	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/anpd_gains.toml \
+	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_gains.toml \
 		--case 1 --compare pd,npd,anpd --out out/demo/case1
-	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/anpd_gains.toml \
+	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_gains.toml \
 		--case 2 --compare pd,npd,anpd --out out/demo/case2
 	$(BIN)/twsbgen analyze examples/paper_sim.toml --controller examples/anpd_gains.toml \
 		--out out/demo/analysis

@@ -79,7 +79,12 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             (tmp / "comparison.md").write_text("\n".join(text))
     for name, result in results.items():
         m = result.metrics
-        state = f"FELL at {m['fall_time']:.2f} s" if m["fallen"] else "balanced"
+        if m["fallen"]:
+            state = f"FELL at {m['fall_time']:.2f} s"
+        elif m["settling_time"] is None:
+            state = "stayed up but did not settle"
+        else:
+            state = f"balanced, settled at {m['settling_time']:.2f} s"
         echo(f"  {LAW_NAMES[name]:9s} case {case}: {state}; position RMSE {m['position']['rmse']:.4g} m, "
              f"angle RMSE {m['angle']['rmse']:.4g} rad")
     echo(f"wrote {out}")
