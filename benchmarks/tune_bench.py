@@ -15,7 +15,7 @@ mutation 0.8) on examples/paper_sim.toml from examples/anpd_gains.toml, cases 1 
 - a per-run breakdown (best of 5, interleaved): C, CasADi batched on 1 and on 2 threads.
 
 Goals (issue 4): no slower than the C loop, more than 100x faster than solve_ivp.
-Run: /tmp/venv/bin/python benchmarks/tune_bench.py [--repeats N]
+Run: python benchmarks/tune_bench.py [--repeats N] (or make bench)
 """
 
 from __future__ import annotations
