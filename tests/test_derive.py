@@ -117,6 +117,7 @@ def test_derive_cli_writes_model(tmp_path, run_cli):
     local = {n: sp.Symbol(n) for n in names}
     M = sp.Matrix([[sp.sympify(e, locals=local) for e in row] for row in data["mass_matrix"]])
     assert M[2, 2] == sp.Rational(7, 3) * local["Mc"] * local["h"] ** 2
+    assert data["disturbance_matrix"] == [["0"], ["0"], ["1"]]  # rows, even with one column
     md = (tmp_path / "model.md").read_text()
     assert "ERRATA 3" in md and "skew-symmetric" in md and "\\cos" in md
 

@@ -21,10 +21,7 @@ MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)
 
 
 def _rows(mat):
-    if mat is None:
-        return None
-    if mat.shape[1] == 1 and mat.shape[0] and mat is not None:
-        return [str(e) for e in mat]
+    """A matrix as a list of rows of expression strings (an n x 1 matrix too: n rows of one)."""
     return [[str(e) for e in mat.row(i)] for i in range(mat.shape[0])]
 
 

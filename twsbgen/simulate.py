@@ -9,7 +9,7 @@ at once on threads, so a GA generation or a robustness chunk is one call.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import casadi as ca
@@ -438,10 +438,3 @@ def flatten_metrics(rows):
         else:
             out[key] = np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
     return out
-
-
-def closed_loop(model: Model, controller: ControllerSpec, law: str | None = None, compile=False):
-    """A ClosedLoop, with the controller's law optionally replaced (pd, npd, anpd)."""
-    if law is not None:
-        controller = replace(controller, law=law)
-    return ClosedLoop(model, controller, compile=compile)

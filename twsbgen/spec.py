@@ -13,7 +13,7 @@ import dataclasses
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
@@ -186,7 +186,6 @@ class RobotSpec:
     roles: dict              # left_wheel, right_wheel, pitch, wheel_radius -> names
     reference: dict          # optional printed equations to compare with
     digest: str              # sha256 of the file bytes
-    raw: dict = field(repr=False, default_factory=dict)
 
     @property
     def q(self):
@@ -347,7 +346,7 @@ def load_robot(path) -> RobotSpec:
         parameters=parameters, coordinates=coordinates, inputs=inputs, disturbances=disturbances,
         symbols=symbols, definitions=definitions, kinetic=kinetic, potential=potential,
         input_forces=input_forces, disturbance_forces=disturbance_forces, outputs=outputs,
-        roles=roles, reference=reference, digest=digest, raw=data,
+        roles=roles, reference=reference, digest=digest,
     )
 
 
