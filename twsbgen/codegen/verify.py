@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import shutil
 import subprocess
 import types
@@ -47,9 +48,16 @@ class _Command(ctypes.Structure):
                 ("status", ctypes.c_uint32)]
 
 
+# Set by an enclosing make (e.g. `make test`): a sub-make that inherits them prints
+# "make[1]: Entering directory" on stdout, into the qemu results, and joins the outer jobserver.
+_MAKE_ENVIRONMENT = ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")
+
+
 def _run(command, cwd=None, timeout=600):
+    """Run a build or emulator command as if typed at a shell, not from inside another make."""
+    env = {k: v for k, v in os.environ.items() if k not in _MAKE_ENVIRONMENT}
     proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL)
+                          stdin=subprocess.DEVNULL, env=env)
     if proc.returncode != 0:
         raise TwsbError(f"{' '.join(map(str, command))} failed ({proc.returncode}):\n"
                         f"{proc.stdout}{proc.stderr}")
