@@ -51,18 +51,12 @@ def upright_linearisation(model: Model, numeric: NumericModel | None = None):
     return np.asarray(A), np.asarray(B)
 
 
-def _slots(spec):
-    """Indices in q of the coordinates with the roles left_wheel, right_wheel and pitch."""
-    index = {c.name: i for i, c in enumerate(spec.coordinates)}
-    return tuple(index[spec.roles[r]] for r in ("left_wheel", "right_wheel", "pitch"))
-
-
 def reduction(model: Model):
     """T (4 x 2n) with z = T x = [x, v, pitch, pitch_rate], and S (m x 1) splitting the common command."""
     spec = model.spec
     n = len(spec.coordinates)
-    il, ir, ia = _slots(spec)
-    R = spec.parameter_values[spec.roles["wheel_radius"]]
+    il, ir, ia = spec.slots
+    R = spec.wheel_radius
     T = np.zeros((4, 2 * n))
     T[0, il] = T[0, ir] = R / 2
     T[1, n + il] = T[1, n + ir] = R / 2
@@ -197,7 +191,7 @@ def linear_model(model: Model, period: float, numeric: NumericModel | None = Non
     Ad, Bd = discretise(A, B, period)
     Ard, Brd = discretise(Ar, Br, period)
     A_fd, B_fd = finite_difference_linearisation(nm)
-    slots = _slots(spec)
+    slots = spec.slots
     names = [c.name for c in spec.coordinates]
     return Linearisation(model, period, names + [s + "_dot" for s in names],
                          [i.name for i in spec.inputs], A, B, Ad, Bd, T, S, Ar, Br, Ard, Brd,
@@ -364,25 +358,16 @@ class LawJacobian:
         import casadi as ca
 
         from .controllers import build_law
-        from .numeric import to_casadi
         self.law = build_law(model, controller)
         law = self.law
         meas = ca.SX.sym("meas", 6)
         ref = ca.SX.sym("ref", 3)
         cp = ca.SX.sym("cp", len(law.parameters))
         r_in = ca.SX.sym("pitch_ref_in")
-        env = dict(zip(law.measurement, [meas[i] for i in range(6)]))
-        env.update(zip(law.reference, [ref[i] for i in range(3)]))
-        env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
-        pitch_ref = law.output("pitch_ref")
-        out_ref = None
-        for s, e in law.derived + law.steps:
-            value = to_casadi(e, env)
-            if s == pitch_ref:
-                out_ref, env[s] = value, r_in
-            else:
-                env[s] = value
-        tau = ca.vertcat(env[law.output("torque_left")], env[law.output("torque_right")])
+        out = law.to_casadi([meas[i] for i in range(6)], [ref[i] for i in range(3)],
+                            [cp[i] for i in range(cp.numel())], pitch_ref_in=r_in)
+        out_ref = out["pitch_ref"]
+        tau = ca.vertcat(out["torque_left"], out["torque_right"])
         self.names = [s.name for s in law.parameter_symbols]
         self.cp0 = np.array(law.parameter_values, float)
         self.function = ca.Function(
@@ -911,7 +896,7 @@ def simulate_states(loop, scenario):
     carries, y = np.asarray(carries), np.asarray(y)
     n2 = 2 * loop.numeric.n
     X = np.column_stack([carry0[:, None], carries[:, :-1]])[:n2].T
-    result = loop._result(t, ref, xi, y)
+    result = loop.result(t, ref, xi, y)
     xi_t = _disturbance_at_samples(loop, scenario, t)
     return result, X, ref, xi_t
 
@@ -920,7 +905,7 @@ def _disturbance_at_samples(loop, scenario, t):
     k = loop.numeric.k
     xi = np.zeros((len(t), k))
     if scenario.case == "2" and k:
-        xi[:, loop._disturbance_slot()] = loop.pulse(scenario, t)
+        xi[:, loop.disturbance_slot] = loop.pulse(scenario, t)
     return xi
 
 
@@ -940,7 +925,7 @@ def state_feedback_loop(model: Model, controller, gain, integral=False):
 
         def law_outputs(self, measured, ref, cp, state):
             K = np.asarray(gain, float).ravel()
-            R = self.model.spec.parameter_values[self.model.spec.roles["wheel_radius"]]
+            R = self.model.spec.wheel_radius
             z = [R * (measured[0] + measured[1]) / 2 - ref[0],
                  R * (measured[2] + measured[3]) / 2 - ref[1], measured[4], measured[5]]
             if integral:
@@ -1051,11 +1036,11 @@ def lyapunov_function(model: Model, controller, numeric: NumericModel | None = N
     nm = numeric or NumericModel(model)
     spec = model.spec
     n = nm.n
-    il, ir, ia = _slots(spec)
+    il, ir, ia = spec.slots
     x, u, xi, p = nm.x, nm.u, nm.xi, nm.p
     r = ca.SX.sym("r", 3)
     a_ref = ca.SX.sym("a_ref")
-    R = p[[q.name for q in spec.parameters].index(spec.roles["wheel_radius"])]
+    R = p[spec.wheel_radius_index]
     q_d = [0] * n
     qd_d = [0] * n
     q_d[il] = q_d[ir] = r[0] / R
@@ -1193,14 +1178,9 @@ def parse_weights(text):
 
 def default_controller(period=0.01):
     """Limits and period for an analysis without a controller file (no PD/ANPD gains)."""
-    from pathlib import Path
-
-    from .spec import CONTROLLER_DEFAULTS, ControllerSpec
-    d = CONTROLLER_DEFAULTS
-    return ControllerSpec(path=Path("(no controller)"), law="pd", kp1=0.0, kd1=0.0, kp2=0.0, kd2=0.0,
-                          c1=1.0, c2=1.0, delta1=d["delta1"], delta2=d["delta2"], period=period,
-                          torque_limit=d["torque_limit"], pitch_ref_limit=d["pitch_ref_limit"],
-                          fall_limit=d["fall_limit"], integration_step=min(d["integration_step"], period))
+    from .spec import CONTROLLER_DEFAULTS, controller_defaults
+    return controller_defaults(period=period,
+                               integration_step=min(CONTROLLER_DEFAULTS["integration_step"], period))
 
 
 def own_loop(law):

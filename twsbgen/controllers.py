@@ -24,13 +24,10 @@ import sympy as sp
 
 from .errors import SpecError
 from .model import Model
-from .spec import ControllerSpec
+from .spec import CONTROL_PARAMETERS, ROLES, ControllerSpec
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
 REFERENCE = ("position", "velocity", "acceleration")
-# Tunable parameters of the law, in the order of the params struct (before the model's).
-CONTROL_PARAMETERS = ("kp1", "kd1", "kp2", "kd2", "delta1", "delta2", "pitch_ref_limit",
-                      "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
 
 
 @dataclass
@@ -67,6 +64,27 @@ class ControlLaw:
         """The symbol assigned to output ``name`` (torque_left, torque_right, pitch_ref)."""
         return next(s for s, _ in self.steps if s.name == name)
 
+    def to_casadi(self, measurement, reference, parameters, pitch_ref_in=None):
+        """The law's steps as CasADi expressions of the given inputs: {step name: expression}.
+
+        measurement, reference, parameters: sequences of CasADi scalars in the order of
+        ``self.measurement``, ``self.reference``, ``self.parameters``. With ``pitch_ref_in``
+        the inner loop reads it instead of the pitch reference the outer loop computes (which
+        stays under "pitch_ref"): the cut the linear analysis makes at the pitch reference.
+        This is the one translation of the law to CasADi (simulation and analysis use it).
+        """
+        from .numeric import to_casadi
+        env = dict(zip(self.measurement, measurement))
+        env.update(zip(self.reference, reference))
+        env.update(zip(self.parameter_symbols, parameters))
+        out = {}
+        pitch_ref = self.output("pitch_ref")
+        for s, e in self.derived + self.steps:
+            out[s.name] = env[s] = to_casadi(e, env)
+            if s == pitch_ref and pitch_ref_in is not None:
+                env[s] = pitch_ref_in
+        return out
+
     def evaluate(self, measurement, reference, parameters=None):
         """Evaluate the law once in exact-ish SymPy floats (for tests): returns {step name: float}."""
         values = dict(zip(self.measurement, measurement))
@@ -90,9 +108,7 @@ def _power_term(e, c):
 def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     """The symbolic control law of ``controller`` on ``model``."""
     spec = model.spec
-    roles = spec.roles
-    need = ("left_wheel", "right_wheel", "pitch", "wheel_radius")
-    missing = [r for r in need if r not in roles]
+    missing = [r for r in ROLES if r not in spec.roles]
     if missing:
         raise SpecError(spec.path, "roles", f"the controller needs roles {', '.join(missing)}")
     if len(spec.coordinates) != 3 or len(spec.inputs) != 2:
@@ -105,7 +121,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     x_ref, v_ref, a_ref = r
     P = {name: sp.Symbol(name, positive=True) for name in CONTROL_PARAMETERS}
     c1, c2 = exact(controller.c1), exact(controller.c2)
-    R = spec.symbols[roles["wheel_radius"]]
+    R = spec.symbols[spec.roles["wheel_radius"]]
     derived, steps = [], []
 
     def let(name, expr):
@@ -143,12 +159,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
         let("torque_left", u / 2)
         let("torque_right", u / 2)
 
-    values = {"kp1": controller.kp1, "kd1": controller.kd1, "kp2": controller.kp2,
-              "kd2": controller.kd2, "delta1": controller.delta1, "delta2": controller.delta2,
-              "pitch_ref_limit": controller.pitch_ref_limit, "torque_limit": controller.torque_limit,
-              "fall_limit": controller.fall_limit, "position_scale": controller.position_scale,
-              "angle_scale": controller.angle_scale, "output_scale": controller.output_scale}
-    parameters = [(P[k], float(values[k])) for k in CONTROL_PARAMETERS]
+    parameters = [(P[k], v) for k, v in controller.param_values().items()]
     used = set().union(*(e.free_symbols for _, e in steps))
     parameters += [(spec.symbols[p.name], p.value) for p in spec.parameters
                    if spec.symbols[p.name] in used]
@@ -167,12 +178,10 @@ def _compensation(model: Model, m, r):
     if model.input_matrix is None:
         raise SpecError(spec.path, "generalized_forces.inputs",
                         "ANPD's model compensation needs inputs that enter linearly")
-    roles = spec.roles
-    R = spec.symbols[roles["wheel_radius"]]
+    R = spec.symbols[spec.roles["wheel_radius"]]
     phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
     x_ref, v_ref, a_ref = r
-    index = {c.name: i for i, c in enumerate(spec.coordinates)}
-    slots = [index[roles["left_wheel"]], index[roles["right_wheel"]], index[roles["pitch"]]]
+    slots = spec.slots
     measured = {}
     for s, value in zip(spec.q, _ordered(slots, [phi_l, phi_r, pitch])):
         measured[s] = value

@@ -62,6 +62,16 @@ class Model:
     def check(self, name):
         return next(c for c in self.checks if c.name == name)
 
+    @property
+    def pitch_disturbance(self) -> int:
+        """Index in xi of the first disturbance that acts on the pitch row (Case 2's pulse)."""
+        pitch_row = self.spec.slots[2]
+        for j in range(self.disturbance_matrix.shape[1]):
+            if self.disturbance_matrix[pitch_row, j] != 0:
+                return j
+        raise SpecError(self.spec.path, "disturbances",
+                        "no disturbance of the robot description acts on the pitch")
+
 
 def _is_zero(expr):
     expr = sp.simplify(expr)

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SpecError, TwsbError
-from .spec import POSITIVE_UNITS, _read_toml
+from .spec import POSITIVE_UNITS, read_toml
 
 # Measurement vector order of the control law (controllers.MEASUREMENT).
 NOISE_CHANNELS = {"wheel": (0, 1), "wheel_rate": (2, 3), "pitch": (4,), "pitch_rate": (5,)}
@@ -245,7 +245,7 @@ def load_campaign(path, robot) -> Campaign:
     from .simulate import CASES, Scenario
 
     path = Path(path)
-    data, digest = _read_toml(path)
+    data, digest = read_toml(path)
     known = {"description", "samples", "seed", "chunk_size", "parameters", "noise", "delay",
              "torque_limit", "disturbance", "scenarios"}
     for key in data:
@@ -408,7 +408,7 @@ class Batcher:
                                       p_rows[rows].T))
             for j in range(size):
                 xi_j = self.xi if xi_scales is None else self.xi * xi_scales[start + j]
-                results.append(self.loop._result(self.t, self.ref, xi_j,
+                results.append(self.loop.result(self.t, self.ref, xi_j,
                                                  Y[:, j * self.steps:(j + 1) * self.steps]))
             start += size
         out = flatten_metrics([r.metrics for r in results])
@@ -581,7 +581,7 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
         c = load_controller(path)
         loop = ClosedLoop(model, c)  # the law must fit the robot
         if "2" in camp.cases:
-            loop._disturbance_slot()  # case 2 needs a disturbance acting on the pitch
+            loop.disturbance_slot  # case 2 needs a disturbance acting on the pitch
         name, k = Path(path).stem, 2
         while name in names:
             name, k = f"{Path(path).stem}-{k}", k + 1
@@ -1097,7 +1097,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     cache = LoopCache(model, controller, threads)
     nominal = cache.loop()
     if "2" in cases:
-        nominal._disturbance_slot()
+        nominal.disturbance_slot
     draws = DrawSet(campaign, nominal.numeric.p0, seed, range(samples))
     groups = draws.groups()
     names = nominal.control_names

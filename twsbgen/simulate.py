@@ -18,7 +18,7 @@ import numpy as np
 from .controllers import ControlLaw, build_law
 from .errors import TwsbError
 from .model import Model
-from .numeric import BufferedFunction, NumericModel, jit, to_casadi
+from .numeric import BufferedFunction, NumericModel, jit
 from .spec import ControllerSpec
 from .trajectory import jerk_limited_reference, step_reference
 
@@ -155,10 +155,7 @@ class ClosedLoop:
         self.compile = compile
         self.substeps = controller.substeps
         self.dt = controller.integration_step
-        spec = model.spec
-        index = {c.name: i for i, c in enumerate(spec.coordinates)}
-        roles = spec.roles
-        self.slots = [index[roles["left_wheel"]], index[roles["right_wheel"]], index[roles["pitch"]]]
+        self.slots = list(model.spec.slots)
         self.control_names = [s.name for s in self.law.parameter_symbols]
 
     # -- the per-period function ---------------------------------------------------------
@@ -234,18 +231,12 @@ class ClosedLoop:
         cp: the control parameter vector; state: the law's carry entries (law_states of them).
         The guards (fall cut-off, clamp), delays and plant are the caller's.
         """
-        law = self.law
-        env = dict(zip(law.measurement, measured))
-        env.update(zip(law.reference, [ref[i] for i in range(3)]))
-        env.update(zip(law.parameter_symbols, [cp[i] for i in range(cp.numel())]))
-        for s, e in law.derived + law.steps:
-            env[s] = to_casadi(e, env)
-        return (env[law.output("torque_left")], env[law.output("torque_right")],
-                env[law.output("pitch_ref")], state)
+        out = self.law.to_casadi(measured, [ref[i] for i in range(3)],
+                                 [cp[i] for i in range(cp.numel())])
+        return out["torque_left"], out["torque_right"], out["pitch_ref"], state
 
     def _position(self, x, p):
-        spec = self.model.spec
-        R = p[[q.name for q in spec.parameters].index(spec.roles["wheel_radius"])]
+        R = p[self.model.spec.wheel_radius_index]
         il, ir, _ = self.slots
         return R * (x[il] + x[ir]) / 2
 
@@ -310,7 +301,7 @@ class ClosedLoop:
             if k == 0:
                 raise TwsbError("case 2 needs a disturbance input in the robot description")
             pulse = self.pulse(scenario, sub_t)
-            pitch_slot = self._disturbance_slot()
+            pitch_slot = self.disturbance_slot
             xi[pitch_slot::k, :] = pulse.reshape(steps, self.substeps).T
         noise = np.zeros((6, steps))
         if scenario.case == "noise":
@@ -333,14 +324,10 @@ class ClosedLoop:
         at.update({spec.symbols[p.name]: p.value for p in spec.parameters})
         return abs(float(self.model.gravity_vector[self.slots[2]].subs(at)))
 
-    def _disturbance_slot(self):
-        """The disturbance that acts on the pitch coordinate (Case 2's pulse goes there)."""
-        Bxi = self.model.disturbance_matrix
-        pitch_row = self.slots[2]
-        for j in range(Bxi.shape[1]):
-            if Bxi[pitch_row, j] != 0:
-                return j
-        raise TwsbError("no disturbance of the robot description acts on the pitch")
+    @property
+    def disturbance_slot(self) -> int:
+        """Index in xi of the disturbance that acts on the pitch (Case 2's pulse goes there)."""
+        return self.model.pitch_disturbance
 
     def initial_carry(self, scenario: Scenario):
         """[x0, not fallen, delayed measurements of x0, zero delayed commands, zero law state]."""
@@ -369,12 +356,14 @@ class ClosedLoop:
         cp = self.control_parameters() if cp is None else np.asarray(cp, float)
         p = self.numeric.p0 if p is None else np.asarray(p, float)
         y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
-        return self._result(t, ref, xi, y)
+        return self.result(t, ref, xi, y)
 
-    def _result(self, t, ref, xi, y):
+    def result(self, t, ref, xi, y) -> Result:
+        """A Result with its metrics from a run's inputs (t, ref, xi as :meth:`inputs` gives
+        them) and outputs y (6 x N, as :meth:`run_function` returns)."""
         c = self.controller
         k = self.numeric.k
-        disturbance = xi[self._disturbance_slot()::k][0] if k and xi.any() else np.zeros(len(t))
+        disturbance = xi[self.disturbance_slot::k][0] if k and xi.any() else np.zeros(len(t))
         res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
                      period=c.period, fall_limit=c.fall_limit)
@@ -409,7 +398,7 @@ class ClosedLoop:
         xi_in = xi if xi_scales is None else np.hstack(xis)
         Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
                                                    noise_in, cp_sets.T, p_sets.T))
-        results = [self._result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
+        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r) for r in results])
         if trajectories:

@@ -116,7 +116,8 @@ def _identifier(name, path, key):
     return name
 
 
-def _read_toml(path):
+def read_toml(path):
+    """(data, sha256 of the bytes) of a TOML file; SpecError naming the file on any problem."""
     path = Path(path)
     try:
         text = path.read_bytes()
@@ -128,7 +129,8 @@ def _read_toml(path):
         raise SpecError(path, None, f"malformed TOML: {exc}") from None
 
 
-def _table(data, key, path, required=True):
+def table(data, key, path, required=True):
+    """data[key] as a table ({} when absent and not required); SpecError otherwise."""
     value = data.get(key)
     if value is None:
         if required:
@@ -139,7 +141,8 @@ def _table(data, key, path, required=True):
     return value
 
 
-def _number(value, path, key):
+def number(value, path, key):
+    """value as a finite float; SpecError(path, key) for anything else (bools included)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(path, key, f"expected a number, got {value!r}")
     if not math.isfinite(value):
@@ -161,6 +164,11 @@ class Declared:
     name: str
     unit: str
     description: str
+
+
+# Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch.
+SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
+ROLES = SLOT_ROLES + ("wheel_radius",)
 
 
 @dataclass
@@ -211,10 +219,31 @@ class RobotSpec:
     def parameter_values(self):
         return {p.name: p.value for p in self.parameters}
 
+    @property
+    def slots(self) -> tuple:
+        """Indices in q of the coordinates with the roles left_wheel, right_wheel and pitch."""
+        missing = [r for r in SLOT_ROLES if r not in self.roles]
+        if missing:
+            raise SpecError(self.path, "roles", f"the controller needs roles {', '.join(missing)}")
+        index = {c.name: i for i, c in enumerate(self.coordinates)}
+        return tuple(index[self.roles[r]] for r in SLOT_ROLES)
+
+    @property
+    def wheel_radius_index(self) -> int:
+        """Index in the parameter vector p of the parameter with the role wheel_radius."""
+        if "wheel_radius" not in self.roles:
+            raise SpecError(self.path, "roles", "the controller needs the role wheel_radius")
+        return [p.name for p in self.parameters].index(self.roles["wheel_radius"])
+
+    @property
+    def wheel_radius(self) -> float:
+        """The wheel radius (m): the nominal value of the wheel_radius parameter."""
+        return self.parameters[self.wheel_radius_index].value
+
 
 def _declared(data, section, path, required=True):
     entries = []
-    for name, info in _table(data, section, path, required).items():
+    for name, info in table(data, section, path, required).items():
         key = f"{section}.{name}"
         _identifier(name, path, key)
         if isinstance(info, str):
@@ -228,20 +257,20 @@ def _declared(data, section, path, required=True):
 def load_robot(path) -> RobotSpec:
     """Read and validate a robot description. Raises SpecError on any problem."""
     path = Path(path)
-    data, digest = _read_toml(path)
+    data, digest = read_toml(path)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name.replace("-", "_").isidentifier():
         raise SpecError(path, "name", f"'{name}' is not a valid robot name")
 
     parameters = []
-    for pname, info in _table(data, "parameters", path).items():
+    for pname, info in table(data, "parameters", path).items():
         key = f"parameters.{pname}"
         _identifier(pname, path, key)
         if not isinstance(info, dict):
             info = {"value": info}
         if "value" not in info:
             raise SpecError(path, key, "missing value")
-        value = _number(info["value"], path, key + ".value")
+        value = number(info["value"], path, key + ".value")
         unit = str(info.get("unit", ""))
         if unit in POSITIVE_UNITS and value <= 0:
             kind = "mass" if unit == "kg" else "length" if unit == "m" else "inertia"
@@ -275,7 +304,7 @@ def load_robot(path) -> RobotSpec:
     # Definitions are substituted in order, so each may use the ones above it.
     scope = dict(symbols)
     definitions = {}
-    for dname, text in _table(data, "definitions", path, required=False).items():
+    for dname, text in table(data, "definitions", path, required=False).items():
         key = f"definitions.{dname}"
         _identifier(dname, path, key)
         if dname in scope:
@@ -283,7 +312,7 @@ def load_robot(path) -> RobotSpec:
         definitions[dname] = parse_expression(text, scope, path, key)
         scope[dname] = definitions[dname]
 
-    energy = _table(data, "energy", path)
+    energy = table(data, "energy", path)
     for part in ("kinetic", "potential"):
         if part not in energy:
             raise SpecError(path, f"energy.{part}", "missing expression")
@@ -301,7 +330,7 @@ def load_robot(path) -> RobotSpec:
             raise SpecError(path, key, f"energy depends on input {', '.join(sorted(stray))}")
 
     n = len(coordinates)
-    forces = _table(data, "generalized_forces", path)
+    forces = table(data, "generalized_forces", path)
 
     def force_vector(which, allowed):
         key = f"generalized_forces.{which}"
@@ -324,22 +353,22 @@ def load_robot(path) -> RobotSpec:
     disturbance_forces = force_vector("disturbances", {i.name for i in inputs})
 
     outputs = {}
-    for oname, text in _table(data, "outputs", path, required=False).items():
+    for oname, text in table(data, "outputs", path, required=False).items():
         _identifier(oname, path, f"outputs.{oname}")
         outputs[oname] = parse_expression(text, scope, path, f"outputs.{oname}")
 
     roles = {}
-    for role, target in _table(data, "roles", path, required=False).items():
+    for role, target in table(data, "roles", path, required=False).items():
         key = f"roles.{role}"
-        if role not in {"left_wheel", "right_wheel", "pitch", "wheel_radius"}:
-            raise SpecError(path, key, "unknown role (left_wheel, right_wheel, pitch, wheel_radius)")
+        if role not in ROLES:
+            raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
         pool = [p.name for p in parameters] if role == "wheel_radius" else [c.name for c in coordinates]
         if target not in pool:
             raise SpecError(path, key, f"'{target}' is not a declared "
                             + ("parameter" if role == "wheel_radius" else "coordinate"))
         roles[role] = target
 
-    reference = _table(data, "reference", path, required=False)
+    reference = table(data, "reference", path, required=False)
 
     return RobotSpec(
         path=path, name=name, description=str(data.get("description", "")),
@@ -355,50 +384,89 @@ def load_robot(path) -> RobotSpec:
 LAWS = ("pd", "npd", "anpd")
 POSITION_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}      # units per metre
 ANGLE_UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}          # units per radian
-
-# Defaults for what the paper does not give; docs/controller.md justifies each.
-CONTROLLER_DEFAULTS = {
-    "delta1": 0.1, "delta2": 0.1,
-    "torque_limit": 1.0, "pitch_ref_limit": 0.3, "fall_limit": 0.8,
-    "integration_step": 0.001,
-}
+INPUT_UNIT = "input units"   # a Field unit that stands for the robot input's own unit (N m, V)
 
 
 @dataclass(frozen=True)
-class ControllerSpec:
-    """A controller description. Gains act on errors in the given units (SI by default).
+class Field:
+    """One field of a controller description: the single place it is defined.
 
-    kp1, kd1: position loop (position error -> pitch reference);
-    kp2, kd2: pitch loop (pitch error -> wheel torque);
-    c1, c2: exponents of the proportional and derivative terms (NPD, ANPD);
-    delta1, delta2: thresholds on |e| and |e'| below which ANPD is linear (error units);
-    period: control period (s); integration_step: plant RK4 step (s), period a whole multiple;
-    torque_limit: per wheel (robot input units, N m for torque inputs);
-    pitch_ref_limit: clamp of the outer loop's pitch reference (rad);
-    fall_limit: |pitch| beyond which the motors are cut (rad);
-    position_scale, angle_scale: error units per metre and per radian;
-    output_scale: robot input units (N m) per unit of controller output.
+    name: the ControllerSpec attribute; key: its TOML key (``units.output`` for a unit table
+    entry); unit: its unit (INPUT_UNIT: the robot input's unit); default: None if required;
+    doc: one line for docs, the C header and the Python reference; check: "gain" (finite,
+    >= 0), "exponent" (finite, > 0: the class-K condition), "positive", "period" (positive,
+    whole microseconds, a whole number of integration steps) or "choice" (a key of
+    ``choices``); param: the name of the field in the firmware's params struct (the runtime-
+    tunable parameters of the law, in struct order), or None; choices: unit -> scale for
+    "choice" fields, whose params entry is the scale.
     """
-    path: Path
-    law: str
-    kp1: float
-    kd1: float
-    kp2: float
-    kd2: float
-    c1: float
-    c2: float
-    delta1: float
-    delta2: float
-    period: float
-    torque_limit: float
-    pitch_ref_limit: float
-    fall_limit: float
-    integration_step: float
-    position_unit: str = "m"
-    angle_unit: str = "rad"
-    output_scale: float = 1.0
-    digest: str = ""
+    name: str
+    unit: str
+    default: float | str | None
+    doc: str
+    check: str
+    param: str | None = None
+    key: str | None = None
+    choices: dict | None = None
+    param_doc: str | None = None
 
+    @property
+    def toml_key(self):
+        return self.key or self.name
+
+
+# The controller description, field by field. Defaults are for what the paper does not give;
+# docs/controller.md justifies each. The order of the fields with a ``param`` is the order of
+# twsb_params_t in the generated C.
+CONTROLLER_FIELDS = (
+    Field("kp1", "", None, "position loop: proportional gain (position error -> pitch reference)",
+          "gain", param="kp1"),
+    Field("kd1", "", None, "position loop: derivative gain (velocity error -> pitch reference)",
+          "gain", param="kd1"),
+    Field("kp2", "", None, "pitch loop: proportional gain (pitch error -> wheel command)",
+          "gain", param="kp2"),
+    Field("kd2", "", None, "pitch loop: derivative gain (pitch rate -> wheel command)",
+          "gain", param="kd2"),
+    Field("c1", "", None, "exponent of the proportional terms (NPD, ANPD)", "exponent"),
+    Field("c2", "", None, "exponent of the derivative terms (NPD, ANPD)", "exponent"),
+    Field("delta1", "error units", 0.1, "|e| below which the P terms are linear (ANPD)",
+          "positive", param="delta1"),
+    Field("delta2", "error units/s", 0.1, "|e'| below which the D terms are linear (ANPD)",
+          "positive", param="delta2"),
+    Field("pitch_ref_limit", "rad", 0.3, "clamp of the pitch reference", "positive",
+          param="pitch_ref_limit"),
+    Field("torque_limit", INPUT_UNIT, 1.0, "clamp of each wheel command", "positive",
+          param="torque_limit"),
+    Field("fall_limit", "rad", 0.8, "|pitch| beyond which the motors are cut until init",
+          "positive", param="fall_limit"),
+    Field("period", "s", None, "control period", "period"),
+    Field("integration_step", "s", 0.001,
+          "plant RK4 step in simulation; the period is a whole number of them", "positive"),
+    Field("position_unit", "", "m", "unit of the position error (m, cm, mm)", "choice",
+          param="position_scale", key="units.position", choices=POSITION_UNITS,
+          param_doc="position error units per metre"),
+    Field("angle_unit", "", "rad", "unit of the angle error (rad, deg)", "choice",
+          param="angle_scale", key="units.angle", choices=ANGLE_UNITS,
+          param_doc="angle error units per radian"),
+    Field("output_scale", "", 1.0, "command units per unit of controller output", "positive",
+          param="output_scale", key="units.output"),
+)
+FIELDS = {f.name: f for f in CONTROLLER_FIELDS}
+GAINS = tuple(f.name for f in CONTROLLER_FIELDS if f.check == "gain")
+# Fields of the firmware's params struct, in struct order (the law's control parameters).
+PARAM_FIELDS = tuple(f for f in CONTROLLER_FIELDS if f.param)
+CONTROL_PARAMETERS = tuple(f.param for f in PARAM_FIELDS)
+CONTROLLER_DEFAULTS = {f.name: f.default for f in CONTROLLER_FIELDS if f.default is not None}
+
+
+def _controller_doc():
+    lines = ["A controller description (law, gains, limits), one attribute per CONTROLLER_FIELDS",
+             "entry. Gains act on errors in the given units (SI by default).", ""]
+    lines += [f"{f.name}: {f.doc}" + (f" ({f.unit})" if f.unit else "") for f in CONTROLLER_FIELDS]
+    return "\n".join(lines)
+
+
+class _ControllerMethods:
     @property
     def position_scale(self):
         return POSITION_UNITS[self.position_unit]
@@ -413,7 +481,17 @@ class ControllerSpec:
 
     @property
     def gains(self):
-        return {k: getattr(self, k) for k in ("kp1", "kd1", "kp2", "kd2")}
+        return {k: getattr(self, k) for k in GAINS}
+
+    @property
+    def period_us(self) -> int:
+        """The control period in whole microseconds (validated at load time)."""
+        return int(round(self.period * 1e6))
+
+    def param_values(self) -> dict:
+        """{params-struct name: value} in struct order: what the firmware's params hold."""
+        return {f.param: float(f.choices[getattr(self, f.name)] if f.choices else getattr(self, f.name))
+                for f in PARAM_FIELDS}
 
     def replace(self, **changes):
         """A copy with some fields changed, validated again."""
@@ -422,70 +500,91 @@ class ControllerSpec:
         return new
 
 
-def validate_controller(c: ControllerSpec):
+ControllerSpec = dataclasses.make_dataclass(
+    "ControllerSpec",
+    [("path", Path), ("law", str)]
+    + [(f.name, str if f.check == "choice" else float,
+        dataclasses.field(default=f.default) if f.default is not None else dataclasses.field())
+       for f in CONTROLLER_FIELDS]
+    + [("digest", str, dataclasses.field(default=""))],
+    bases=(_ControllerMethods,), frozen=True, kw_only=True)
+ControllerSpec.__module__ = __name__
+ControllerSpec.__doc__ = _controller_doc()
+
+
+def validate_controller(c) -> None:
+    """Check every field of ``c`` as its CONTROLLER_FIELDS entry says; SpecError naming the key."""
     path = c.path
     if c.law not in LAWS:
         raise SpecError(path, "law", f"unknown law '{c.law}' (choose {', '.join(LAWS)})")
-    for key in ("kp1", "kd1", "kp2", "kd2"):
-        value = getattr(c, key)
+    for f in CONTROLLER_FIELDS:
+        value, key = getattr(c, f.name), f.toml_key
+        if f.check == "choice":
+            if value not in f.choices:
+                raise SpecError(path, key, f"unknown unit '{value}' ({', '.join(f.choices)})")
+            continue
         if not math.isfinite(value):
             raise SpecError(path, key, f"value {value} is not finite")
-        if value < 0:
+        if f.check == "gain" and value < 0:
             raise SpecError(path, key, f"gain must not be negative, got {value}")
-    for key in ("c1", "c2"):
-        value = getattr(c, key)
-        if not math.isfinite(value) or value <= 0:
+        if f.check == "exponent" and value <= 0:
             raise SpecError(path, key, f"exponent {value} fails the class-K condition of eq. (37): "
                             "k |e|^(c-1) e must grow with |e|, so c must be > 0")
-    for key in ("delta1", "delta2", "period", "torque_limit", "pitch_ref_limit", "fall_limit",
-                "integration_step", "output_scale"):
-        value = getattr(c, key)
-        if not math.isfinite(value) or value <= 0:
+        if f.check in ("positive", "period") and value <= 0:
             raise SpecError(path, key, f"must be a positive number, got {value}")
     ratio = c.period / c.integration_step
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         raise SpecError(path, "period", f"control period {c.period} s is not a whole number of "
                         f"integration steps of {c.integration_step} s")
-    if c.position_unit not in POSITION_UNITS:
-        raise SpecError(path, "units.position", f"unknown unit '{c.position_unit}' (m, cm, mm)")
-    if c.angle_unit not in ANGLE_UNITS:
-        raise SpecError(path, "units.angle", f"unknown unit '{c.angle_unit}' (rad, deg)")
+    us = c.period * 1e6
+    if abs(us - round(us)) > 1e-6 * max(1.0, us) or round(us) < 1:
+        raise SpecError(path, "period", f"{c.period} s is not a whole number of microseconds, "
+                        "which the firmware's tick needs")
 
 
-def load_controller(path, **overrides) -> ControllerSpec:
+def controller_defaults(path="(no controller)", **values):
+    """A ControllerSpec from the defaults of CONTROLLER_FIELDS, with ``values`` for the rest
+    (a required field not given is 0 for gains, 1 for exponents)."""
+    filled = {f.name: (1.0 if f.check == "exponent" else 0.0) for f in CONTROLLER_FIELDS
+              if f.default is None and f.name != "period"}
+    filled.update(values)
+    filled.setdefault("law", "pd")
+    spec = ControllerSpec(path=Path(path), **filled)
+    validate_controller(spec)
+    return spec
+
+
+def load_controller(path, **overrides):
     """Read and validate a controller description; ``overrides`` replace fields (e.g. law)."""
     path = Path(path)
-    data, digest = _read_toml(path)
-    known = set(ControllerSpec.__dataclass_fields__) - {"path", "digest", "position_unit",
-                                                         "angle_unit", "output_scale"}
+    data, digest = read_toml(path)
+    top = {f.toml_key for f in CONTROLLER_FIELDS if "." not in f.toml_key} | {"law", "description"}
     for key in data:
-        if key not in known and key != "units" and key != "description":
+        if key not in top and key != "units":
             raise SpecError(path, key, "unknown key")
-    units = _table(data, "units", path, required=False)
+    units = table(data, "units", path, required=False)
+    unit_keys = [f.toml_key.split(".", 1)[1] for f in CONTROLLER_FIELDS if f.toml_key.startswith("units.")]
     for key in units:
-        if key not in ("position", "angle", "output"):
-            raise SpecError(path, f"units.{key}", "unknown key (position, angle, output)")
+        if key not in unit_keys:
+            raise SpecError(path, f"units.{key}", f"unknown key ({', '.join(unit_keys)})")
     values = {}
-    for key in known:
-        if key == "law":
-            continue
-        if key in data:
-            values[key] = _number(data[key], path, key)
-        elif key in CONTROLLER_DEFAULTS:
-            values[key] = CONTROLLER_DEFAULTS[key]
+    for f in CONTROLLER_FIELDS:
+        section, _, name = f.toml_key.rpartition(".")
+        source = units if section == "units" else data
+        if name not in source:
+            if f.default is None:
+                raise SpecError(path, f.toml_key, "missing")
+            values[f.name] = f.default
+        elif f.check == "choice":
+            values[f.name] = str(source[name])
         else:
-            raise SpecError(path, key, "missing")
+            values[f.name] = number(source[name], path, f.toml_key)
     law = data.get("law")
     if law is None:
         raise SpecError(path, "law", "missing")
-    output = units.get("output", 1.0)
-    spec = ControllerSpec(path=path, law=str(law), **values,
-                          position_unit=str(units.get("position", "m")),
-                          angle_unit=str(units.get("angle", "rad")),
-                          output_scale=_number(output, path, "units.output"), digest=digest)
+    spec = ControllerSpec(path=path, law=str(law), digest=digest, **values)
     for key, value in overrides.items():
         if value is not None:
             spec = dataclasses.replace(spec, **{key: value})
     validate_controller(spec)
     return spec
-

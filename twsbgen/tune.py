@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TwsbError
+from .spec import CONTROLLER_FIELDS, GAINS
 
-GENES = ("kp1", "kd1", "kp2", "kd2")
+GENES = GAINS
 # Table 1 of the paper.
 TABLE1_BOUNDS = {"kp1": (0.0, 100.0), "kd1": (0.0, 200.0), "kp2": (0.0, 30.0), "kd2": (0.0, 30.0)}
 TABLE1 = {"generations": 200, "population": 20, "crossover": 0.2, "mutation": 0.8}
@@ -452,11 +453,13 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         "starting gains",
         f'law = "{c.law}"',
     ]
-    for key in ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "period",
-                "integration_step", "torque_limit", "pitch_ref_limit", "fall_limit"):
-        lines.append(f"{key} = {_number(getattr(c, key))}")
-    lines += ["", "[units]", f'position = "{c.position_unit}"', f'angle = "{c.angle_unit}"',
-              f"output = {_number(c.output_scale)}"]
+    units = []
+    for f in CONTROLLER_FIELDS:
+        value = getattr(c, f.name)
+        section, _, key = f.toml_key.rpartition(".")
+        text = f'{key} = "{value}"' if f.check == "choice" else f"{key} = {_number(value)}"
+        (units if section == "units" else lines).append(text)
+    lines += ["", "[units]"] + units
     return "\n".join(lines) + "\n"
 
 

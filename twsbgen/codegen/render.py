@@ -22,7 +22,7 @@ import jinja2
 from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
 from ..outputs import header_lines
-from ..spec import ControllerSpec, RobotSpec
+from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
 from .printers import EmitError, Float32CPrinter, Float32PythonPrinter, c_float_literal
@@ -47,20 +47,9 @@ MEASUREMENT_DOCS = {
     "position": ("position along the path", "m"), "velocity": ("velocity", "m/s"),
     "acceleration": ("acceleration", "m/s^2"),
 }
-CONTROL_DOCS = {
-    "kp1": ("position loop: proportional gain (position error -> pitch reference)", ""),
-    "kd1": ("position loop: derivative gain (velocity error -> pitch reference)", ""),
-    "kp2": ("pitch loop: proportional gain (pitch error -> wheel command)", ""),
-    "kd2": ("pitch loop: derivative gain (pitch rate -> wheel command)", ""),
-    "delta1": ("|e| below which the P terms are linear (ANPD)", "error units"),
-    "delta2": ("|e'| below which the D terms are linear (ANPD)", "error units/s"),
-    "pitch_ref_limit": ("clamp of the pitch reference", "rad"),
-    "torque_limit": ("clamp of each wheel command", None),
-    "fall_limit": ("|pitch| beyond which the motors are cut until init", "rad"),
-    "position_scale": ("position error units per metre", ""),
-    "angle_scale": ("angle error units per radian", ""),
-    "output_scale": ("command units per unit of controller output", ""),
-}
+# The params struct's field docs come from the controller's field table (one place each).
+CONTROL_DOCS = {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT else f.unit)
+                for f in PARAM_FIELDS}
 
 
 @functools.lru_cache(maxsize=None)
@@ -105,7 +94,7 @@ def generate(spec: RobotSpec, controller: ControllerSpec, law: ControlLaw | None
 
 def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board) -> dict:
     """The board layer's files for ``board`` (without the controller)."""
-    variables = {"control_period_us": _period_us(controller),
+    variables = {"control_period_us": controller.period_us,
                  "core_clock_hz": board.core_clock_hz or 0, **board.variables}
     files = {}
     for template, name in board.templates:
@@ -152,14 +141,6 @@ def _c_comment(lines):
 
 def _py_comment(lines):
     return "".join(f"# {line}\n" for line in lines).rstrip("\n")
-
-
-def _period_us(controller):
-    us = controller.period * 1e6
-    if abs(us - round(us)) > 1e-6 * max(1.0, us) or round(us) < 1:
-        raise EmitError(f"period: {controller.period} s is not a whole number "
-                        "of microseconds, which the firmware's tick needs")
-    return int(round(us))
 
 
 def _fields(rows, width=0):
@@ -244,7 +225,7 @@ def _context(spec, controller, program):
         "robot_file": Path(spec.path).name,
         "controller_file": Path(controller.path).name,
         "output_unit": output_unit,
-        "control_period_us": _period_us(controller),
+        "control_period_us": controller.period_us,
         "control_period_s": c_float_literal(controller.period),
         "control_period_py": repr(float(controller.period)),
         "c1": str(program.c1), "c2": str(program.c2),

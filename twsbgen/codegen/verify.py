@@ -311,7 +311,7 @@ def closed_loop(host: HostController, loop, scenario):
     p = nm.p0
     il, ir, ia = loop.slots
     spec = loop.model.spec
-    radius = p[[q.name for q in spec.parameters].index(spec.roles["wheel_radius"])]
+    radius = p[spec.wheel_radius_index]
     rk4 = nm.rk4
     state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
     out = {key: np.zeros(len(t)) for key in ("x", "pitch", "torque_left", "torque_right")}
