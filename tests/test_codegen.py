@@ -19,7 +19,7 @@ from twsbgen.codegen.printers import (EmitError, Float32CPrinter, Float32PythonP
 from twsbgen.codegen.render import generate
 from twsbgen.controllers import ControlLaw
 from twsbgen.errors import TwsbError
-from twsbgen.outputs import header_lines
+from twsbgen.reports.folders import header_lines
 from twsbgen.spec import load_controller, load_robot
 
 

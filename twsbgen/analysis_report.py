@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from .reports.document import Doc
+from .reports.plotting import figure as _figure, save as _save
 from .analysis import (COMMON_INPUT, LAWS, REDUCED_STATES, REDUCED_UNITS, Analysis, _clean, _finite,
                        band_gains, pole_list, pole_table, stability_figure)
 
@@ -22,7 +24,7 @@ def _matrix(M):
 
 
 def _header(a: Analysis, kind):
-    from .outputs import header_lines
+    from .reports.folders import header_lines
     inputs = [(a.model.spec.path.name, a.model.spec.digest)]
     if a.has_controller:
         inputs.append((a.controller.path.name, a.controller.digest))
@@ -141,113 +143,6 @@ def analysis_dict(a: Analysis) -> dict:
 def to_json(d) -> str:
     import json
     return json.dumps(_jsonable(d), indent=2) + "\n"
-
-
-class Doc:
-    """A report as a list of blocks, printed as Markdown or as standalone HTML.
-
-    Inline text may use **bold**, `code` and bad(...) (a finding shown in red: in Markdown as
-    GitHub math, $\\color{red}{\\textbf{...}}$, so keep it to plain words and digits).
-    """
-    RED = "\x00red:"
-
-    def __init__(self):
-        self.blocks = []
-
-    def h(self, level, text):
-        self.blocks.append(("h", level, text))
-
-    def p(self, text):
-        self.blocks.append(("p", text))
-
-    def ul(self, items):
-        self.blocks.append(("ul", list(items)))
-
-    def table(self, header, rows):
-        self.blocks.append(("table", list(header), [list(r) for r in rows]))
-
-    def img(self, path, alt):
-        self.blocks.append(("img", path, alt))
-
-    def comment(self, text):
-        self.blocks.append(("comment", text))
-
-    @classmethod
-    def bad(cls, text):
-        import re
-        if not re.fullmatch(r"[A-Za-z0-9 .,'()-]*", text):
-            raise ValueError(f"red text must be plain words for GitHub math: {text!r}")
-        return f"{cls.RED}{text}\x00"
-
-    @classmethod
-    def _inline_md(cls, text):
-        import re
-        return re.sub("\x00red:(.*?)\x00",
-                      lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$",
-                      str(text))
-
-    @classmethod
-    def _inline_html(cls, text):
-        import html
-        import re
-        s = html.escape(str(text), quote=False)
-        s = re.sub("\x00red:(.*?)\x00", r'<strong class="bad">\1</strong>', s)
-        s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-        s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
-        return s
-
-    def markdown(self):
-        out = []
-        for b in self.blocks:
-            kind = b[0]
-            if kind == "h":
-                out += ["#" * b[1] + " " + self._inline_md(b[2]), ""]
-            elif kind == "p":
-                out += [self._inline_md(b[1]), ""]
-            elif kind == "ul":
-                out += ["- " + self._inline_md(i) for i in b[1]] + [""]
-            elif kind == "table":
-                def cell(c):  # a literal | inside a cell would split it (|e|, |z|)
-                    return self._inline_md(c).replace("|", "\\|")
-                out.append("| " + " | ".join(cell(c) for c in b[1]) + " |")
-                out.append("|" + "---|" * len(b[1]))
-                out += ["| " + " | ".join(cell(c) for c in r) + " |" for r in b[2]]
-                out.append("")
-            elif kind == "img":
-                out += [f"![{b[2]}]({b[1]})", ""]
-            elif kind == "comment":
-                out.append(f"<!-- {b[1]} -->")
-        return "\n".join(out).rstrip("\n") + "\n"
-
-    def html(self, title):
-        import html
-        out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
-               f"<title>{html.escape(title)}</title>",
-               "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em;"
-               "line-height:1.4}table{border-collapse:collapse;margin:0.5em 0}"
-               "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
-               "th{background:#eee}.bad{color:#c00}img{max-width:100%}"
-               "code{background:#f4f4f4;padding:0 2px}</style>", "</head>", "<body>"]
-        for b in self.blocks:
-            kind = b[0]
-            if kind == "h":
-                out.append(f"<h{b[1]}>{self._inline_html(b[2])}</h{b[1]}>")
-            elif kind == "p":
-                out.append(f"<p>{self._inline_html(b[1])}</p>")
-            elif kind == "ul":
-                out.append("<ul>" + "".join(f"<li>{self._inline_html(i)}</li>" for i in b[1]) + "</ul>")
-            elif kind == "table":
-                out.append("<table><tr>" + "".join(f"<th>{self._inline_html(c)}</th>" for c in b[1])
-                           + "</tr>")
-                out += ["<tr>" + "".join(f"<td>{self._inline_html(c)}</td>" for c in r) + "</tr>"
-                        for r in b[2]]
-                out.append("</table>")
-            elif kind == "img":
-                out.append(f'<p><img src="{html.escape(b[1])}" alt="{html.escape(b[2])}"></p>')
-            elif kind == "comment":
-                out.append(f"<!-- {html.escape(b[1])} -->")
-        out += ["</body>", "</html>"]
-        return "\n".join(out) + "\n"
 
 
 def _g(v, digits=4):
@@ -651,17 +546,6 @@ def _law_text(a: Analysis, name):
         txt += f" It acts on the differential mode too (|d(τl - τr)/dx| = {_g(fb.differential, 3)})."
     return txt
 
-
-def _figure(width, height):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height), dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path):
-    fig.savefig(path, format="png", metadata={"Software": None})
 
 
 COLOURS = {"open_loop": "0.45", "pd": "tab:blue", "anpd_band": "tab:orange", "lqr": "tab:green",

@@ -47,7 +47,7 @@ def is_build_product(path):
 
 def regenerate(out=GENERATED):
     """Write generated_files() under ``out`` (all or nothing per folder); returns the paths."""
-    from .outputs import output_dir
+    from .reports.folders import output_dir
 
     out = Path(out)
     files = generated_files()

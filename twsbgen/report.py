@@ -8,7 +8,7 @@ import sympy as sp
 
 from .errors import SpecError
 from .model import Model
-from .outputs import header_lines
+from .reports.folders import header_lines
 from .spec import parse_expression
 
 MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)

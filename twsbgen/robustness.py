@@ -957,7 +957,7 @@ def plot_fall_rate(path, var, table, controllers):
 
 def summary_markdown(plan: Plan, campaign: Campaign, table) -> str:
     """The campaign report: fall rates with Wilson intervals, quantiles, sensitivity, comparison."""
-    from .outputs import header_lines
+    from .reports.folders import header_lines
     controllers = [c[0] for c in plan.controllers]
     inputs = [(Path(plan.robot).name, plan.robot_digest), (Path(plan.campaign).name, plan.campaign_digest)]
     inputs += [(Path(p).name, d) for _, p, d in plan.controllers]
@@ -1056,7 +1056,7 @@ def summary_markdown(plan: Plan, campaign: Campaign, table) -> str:
 
 def write_report(out, plan: Plan, table):
     """Write samples.csv, summary.md and plots/ into ``out`` (all or nothing)."""
-    from .outputs import output_dir
+    from .reports.folders import output_dir
     from .spec import load_robot
     campaign = load_campaign(plan.campaign, load_robot(plan.robot))
     controllers = [c[0] for c in plan.controllers]

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from .errors import TwsbError
-from .outputs import header_lines, output_dir
+from .reports.folders import header_lines, output_dir
 
 LAWS = ("pd", "npd", "anpd")
 LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}

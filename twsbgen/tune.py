@@ -424,7 +424,7 @@ def _number(value):
 def gains_toml(result: TuneResult, robot=None) -> str:
     """The tuned controller as a description that load_controller reads: every field of the
     starting GAINS.toml, with the tuned gains. Deterministic (no timestamps)."""
-    from .outputs import header_lines
+    from .reports.folders import header_lines
     c = result.controller
     cfg = result.config
     inputs = ([("robot " + str(robot.path.name), robot.digest)] if robot is not None else [])
@@ -519,7 +519,7 @@ def convergence_plot(result: TuneResult, path):
 
 def write_outputs(result: TuneResult, out, robot=None):
     """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing."""
-    from .outputs import output_dir
+    from .reports.folders import output_dir
     with output_dir(out) as tmp:
         (tmp / "gains.toml").write_text(gains_toml(result, robot))
         (tmp / "history.csv").write_text(history_csv(result))

@@ -19,7 +19,7 @@ from .boards import BOARDS, board
 def emit_c(robot, controller, board_name="stm32f4", out=None):
     """Write the controller and the board layer of ``board_name`` into ``out``
     (default out/<robot name>/<board>/), all or nothing. Returns (file names, folder)."""
-    from ..outputs import output_dir
+    from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
     from .render import generate_c
 
@@ -34,7 +34,7 @@ def emit_c(robot, controller, board_name="stm32f4", out=None):
 def emit_python(robot, controller, out=None):
     """Write twsb_controller_ref.py into ``out`` (default out/<robot name>/python/).
     Returns (file names, folder)."""
-    from ..outputs import output_dir
+    from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
     from .render import generate_python
 

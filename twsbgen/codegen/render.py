@@ -21,7 +21,7 @@ import jinja2
 
 from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
-from ..outputs import header_lines
+from ..reports.folders import header_lines
 from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
 from .boards import Board, board as board_profile
 from .ir import Program, build_program

@@ -46,7 +46,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     from ..analysis_report import write_report
     from ..errors import TwsbError
     from ..model import derive
-    from ..outputs import output_dir
+    from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
 
     if not (math.isfinite(duration) and duration > 0):

@@ -17,7 +17,7 @@ def derive(robot, out):
     (the equations in LaTeX, structural checks, differences from the [reference] equations).
     """
     from ..model import derive as derive_model
-    from ..outputs import output_dir
+    from ..reports.folders import output_dir
     from ..report import model_json, model_markdown
     from ..spec import load_robot
 
