@@ -31,8 +31,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))   # the codegen harness lives with the tests
 
-from twsbgen.codegen import verify  # noqa: E402
+import harness as verify  # noqa: E402
 from twsbgen.codegen.render import generate, generate_c  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
 

@@ -71,7 +71,7 @@ def campaign(samples, executor=None, threads=2, window=None, chunk_size=1000):
     plan = rb.make_plan(ROBOT, [GAINS], CAMPAIGN, samples=samples, seed=1, chunk_size=chunk_size)
     out = Path(tempfile.mkdtemp(prefix="twsbgen-rbench-"))
     try:
-        rb._ENGINES.clear()  # every run pays its own warm-up
+        rb.runner._ENGINES.clear()  # every run pays its own warm-up
         start = time.perf_counter()
         table = rb.run_campaign(plan, out, executor, threads=threads, window=window,
                                 progress=False, write_outputs=False)

@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from twsbgen import tune as T  # noqa: E402
+from twsbgen.reports import tune as R  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
@@ -237,7 +238,7 @@ def main():
     c_loops = [CLoop(lib, loop, s) for s in scenarios] if lib is not None else None
     tunes = [run_tune(model, controller, config, loop, c_loops) for _ in range(args.repeats)]
     result, evaluator = min(tunes, key=lambda te: te[0].wall_seconds)
-    assert all(T.history_csv(r) == T.history_csv(result) for r, _ in tunes)
+    assert all(R.history_csv(r) == R.history_csv(result) for r, _ in tunes)
     wall = result.wall_seconds
     runs = result.evaluations
     simulated = runs * 10.0

@@ -11,7 +11,7 @@ import sympy as sp
 
 from conftest import EXAMPLES
 from twsbgen import analysis as an
-from twsbgen import analysis_report as ar
+from twsbgen.analysis import report as ar
 from twsbgen.numeric import NumericModel
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller

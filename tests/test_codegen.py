@@ -12,7 +12,7 @@ import pytest
 import sympy as sp
 
 from conftest import EXAMPLES, ROOT
-from twsbgen.codegen import verify
+import harness as verify
 from twsbgen.codegen.ir import build_program
 from twsbgen.codegen.printers import (EmitError, Float32CPrinter, Float32PythonPrinter,
                                       c_float_literal, python_float_literal)
@@ -99,7 +99,7 @@ def test_unprintable_expressions_are_refused():
 def _law(steps, derived=()):
     base = generated().program
     return ControlLaw("anpd", base.measurement, base.reference, base.parameters, list(derived),
-                      steps, sp.Rational(1, 2), sp.Rational(3, 2))
+                      steps, sp.Rational(1, 2), sp.Rational(3, 2), base.guards)
 
 
 def test_program_validation_names_the_step():

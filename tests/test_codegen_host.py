@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, require_tool
-from twsbgen.codegen import verify
+import harness as verify
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.controllers import build_law
 from twsbgen.model import derive

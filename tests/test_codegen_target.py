@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, ROOT, require_tool
-from twsbgen.codegen import verify
+import harness as verify
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.spec import load_controller, load_robot
 

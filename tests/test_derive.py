@@ -10,7 +10,7 @@ from sympy.physics.mechanics import LagrangesMethod, dynamicsymbols
 from conftest import EXAMPLES, ROOT
 from twsbgen.model import lagrange_residual
 from twsbgen.numeric import NumericModel
-from twsbgen.report import compare_with_reference
+from twsbgen.reports.derive import compare_with_reference
 
 
 def _independent(spec):

@@ -14,6 +14,7 @@ from twsbgen.errors import TwsbError
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller
 from twsbgen import tune as T
+from twsbgen.reports import tune as R
 
 ROBOT = EXAMPLES / "paper_sim.toml"
 GAINS = EXAMPLES / "anpd_gains.toml"
@@ -114,9 +115,9 @@ def test_same_seed_same_result_other_seed_differs(paper_model, anpd):
     f = lambda cp: np.sum((cp[:, :4] - [1, 2, 3, 4]) ** 2, axis=1)   # noqa: E731
     runs = [T.tune(paper_model, anpd, T.GAConfig(generations=6, population=6, seed=s),
                    evaluator=f, closed_loop=loop) for s in (7, 7, 8)]
-    assert T.history_csv(runs[0]) == T.history_csv(runs[1])
-    assert T.gains_toml(runs[0]) == T.gains_toml(runs[1])
-    assert T.history_csv(runs[0]) != T.history_csv(runs[2])
+    assert R.history_csv(runs[0]) == R.history_csv(runs[1])
+    assert R.gains_toml(runs[0]) == R.gains_toml(runs[1])
+    assert R.history_csv(runs[0]) != R.history_csv(runs[2])
 
 
 def test_global_random_state_is_restored(paper_model, anpd):

@@ -13,6 +13,7 @@ import sys
 import click
 
 from .errors import TwsbError
+from .text import one_line
 
 # Command name -> "module:function". Loaded on use, so each command's imports stay its own.
 COMMANDS = {
@@ -74,7 +75,7 @@ def main(argv=None):
     except TwsbError as exc:
         if debug:
             raise
-        click.echo(f"twsbgen: error: {exc}", err=True)
+        click.echo(f"twsbgen: error: {one_line(exc, limit=2000)}", err=True)
         sys.exit(2)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)

@@ -30,6 +30,25 @@ MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch"
 REFERENCE = ("position", "velocity", "acceleration")
 
 
+@dataclass(frozen=True)
+class Guards:
+    """What every target does around the law (C, Python reference, simulation), in this order:
+
+    1. a non-finite measurement or reference: torques 0, status INVALID_INPUT (and FALLEN if
+       latched);
+    2. the fall latch set, or ``fall`` true: set the latch, torques 0, status FALLEN (latched
+       until init);
+    3. otherwise the law; a non-finite torque: torques 0, INVALID_INPUT; else each of
+       ``outputs`` clamped to +-``limit``, SATURATED if either was.
+
+    fall: a SymPy condition on the measurement and parameters (|pitch| > fall_limit);
+    limit: the parameter symbol of the torque clamp; outputs: the law's torque step symbols.
+    """
+    fall: sp.Basic
+    limit: sp.Symbol
+    outputs: tuple
+
+
 @dataclass
 class ControlLaw:
     """A control law ready to print: a straight-line program over named inputs.
@@ -41,7 +60,8 @@ class ControlLaw:
     steps: (symbol, expression) assignments in order; each uses inputs, parameters, derived
         symbols and earlier steps. torque_left, torque_right (robot input units, before the
         guards) and pitch_ref (rad) are among them;
-    c1, c2: the exponents as exact numbers, specialised at generation time.
+    c1, c2: the exponents as exact numbers, specialised at generation time;
+    guards: the :class:`Guards` around the law.
     """
     law: str
     measurement: list
@@ -51,6 +71,14 @@ class ControlLaw:
     steps: list
     c1: sp.Rational
     c2: sp.Rational
+    guards: Guards
+
+    def guards_casadi(self, measurement, parameters):
+        """(fall, limit) of :attr:`guards` as CasADi expressions of the given inputs."""
+        from .numeric import to_casadi
+        env = dict(zip(self.measurement, measurement))
+        env.update(zip(self.parameter_symbols, parameters))
+        return to_casadi(self.guards.fall, env), to_casadi(self.guards.limit, env)
 
     @property
     def parameter_symbols(self):
@@ -163,7 +191,9 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     used = set().union(*(e.free_symbols for _, e in steps))
     parameters += [(spec.symbols[p.name], p.value) for p in spec.parameters
                    if spec.symbols[p.name] in used]
-    return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2)
+    outputs = tuple(s for s, _ in steps if s.name in ("torque_left", "torque_right"))
+    guards = Guards(fall=sp.Abs(pitch) > P["fall_limit"], limit=P["torque_limit"], outputs=outputs)
+    return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards)
 
 
 def _compensation(model: Model, m, r):

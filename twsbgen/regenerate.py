@@ -1,5 +1,6 @@
 """Rewrite generated/: the committed firmware and Python reference of the paper robot.
 
+\b
     python -m twsbgen.regenerate            # or: make regenerate
     python -m twsbgen.regenerate --out DIR  # somewhere else (the freshness test does this)
 
@@ -11,9 +12,10 @@ those two folders that generation no longer produces are removed (build products
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
+
+import click
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT = ROOT / "examples" / "paper_sim.toml"
@@ -65,27 +67,25 @@ def regenerate(out=GENERATED):
     return written
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m twsbgen.regenerate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=GENERATED, help="target folder (generated/)")
-    args = parser.parse_args(argv)
+@click.command(help=__doc__, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=GENERATED,
+              help="Target folder (default: generated/).")
+def main(out):
     import sympy
 
     from .errors import TwsbError
     if sympy.__version__ != SYMPY_PIN:
-        print(f"twsbgen.regenerate: error: generated/ is printed with SymPy {SYMPY_PIN} (the "
-              f"version pyproject.toml pins); this is {sympy.__version__}", file=sys.stderr)
-        return 2
+        click.echo(f"twsbgen.regenerate: error: generated/ is printed with SymPy {SYMPY_PIN} (the "
+                   f"version pyproject.toml pins); this is {sympy.__version__}", err=True)
+        sys.exit(2)
     try:
-        written = regenerate(args.out)
+        written = regenerate(out)
     except TwsbError as exc:
-        print(f"twsbgen.regenerate: error: {exc}", file=sys.stderr)
-        return 2
+        click.echo(f"twsbgen.regenerate: error: {exc}", err=True)
+        sys.exit(2)
     for path in written:
-        print(f"wrote {path}")
-    return 0
+        click.echo(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main(prog_name="python -m twsbgen.regenerate")

@@ -200,12 +200,17 @@ class ClosedLoop:
             measured = sampled
         measured = [measured[i] for i in range(6)]
         torque_left, torque_right, pitch_ref, state = self.law_outputs(measured, ref, cp, state)
-        P = dict(zip(self.control_names, [cp[i] for i in range(cp.numel())]))
-        cut = ca.fmax(fallen, ca.fabs(measured[4]) > P["fall_limit"])
-        limit = P["torque_limit"]
+        # The law's Guards, as the C and the Python reference print them: a non-finite sample
+        # or torque gives zero torque; a fall latches the cut; the torques are clamped.
+        fall, limit = law.guards_casadi(measured, [cp[i] for i in range(cp.numel())])
+        finite_in = _all_finite(measured + [ref[i] for i in range(3)])
+        cut = ca.fmax(fallen, ca.logic_and(finite_in, fall))
+        finite_out = _all_finite([torque_left, torque_right])
 
         def guard(torque):
-            return ca.if_else(cut, 0, ca.fmin(ca.fmax(torque, -limit), limit))
+            clamped = ca.fmin(ca.fmax(torque, -limit), limit)
+            return ca.if_else(ca.logic_or(cut, ca.logic_not(ca.logic_and(finite_in, finite_out))),
+                              0, clamped)
         u = ca.vertcat(guard(torque_left), guard(torque_right))
         if da:  # the motors get the command computed da periods ago
             u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
@@ -404,6 +409,14 @@ class ClosedLoop:
         if trajectories:
             out["results"] = results
         return out
+
+
+def _all_finite(values):
+    """1 where every value is finite (|v| < inf is false for NaN and for +-inf), else 0."""
+    out = 1
+    for v in values:
+        out = ca.logic_and(out, ca.fabs(v) < ca.inf)
+    return out
 
 
 def objective(result: Result, kind: str = "squared"):

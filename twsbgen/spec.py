@@ -12,6 +12,7 @@ import ast
 import dataclasses
 import hashlib
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,9 @@ from pathlib import Path
 import sympy as sp
 
 from .errors import SpecError
+from .text import MAX_DESCRIPTION, MAX_UNIT, visible
+
+ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z")
 
 # Whitelisted functions of spec expressions and the SymPy function each one builds.
 FUNCTIONS = {
@@ -28,6 +32,19 @@ FUNCTIONS = {
 CONSTANTS = {"pi": sp.pi}
 # Units whose parameters are physical sizes: they must be strictly positive.
 POSITIVE_UNITS = {"kg", "m", "kg m^2", "kg*m^2", "kg m2"}
+
+
+def free_text(value, path, key, limit):
+    """A unit or description: a single printable line of at most ``limit`` characters."""
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise SpecError(path, key, f"expected text, got {type(value).__name__}")
+    text = str(value)
+    if not text.isprintable():
+        raise SpecError(path, key, f"'{visible(text[:60])}' is not a single printable line "
+                        "(no newlines or control characters)")
+    if len(text) > limit:
+        raise SpecError(path, key, f"is {len(text)} characters long (at most {limit})")
+    return text
 
 
 def _ordinal(node):
@@ -48,6 +65,10 @@ def parse_expression(text, symbols, path, key):
     source = text.strip()
     if not source:
         raise SpecError(path, key, "empty expression")
+    stray = next((ch for ch in source if not (32 <= ord(ch) < 127)), None)
+    if stray is not None:
+        raise SpecError(path, key, f"character '{visible(stray)}' at column "
+                        f"{source.index(stray) + 1} is not allowed (expressions are ASCII)")
     try:
         tree = ast.parse(source, mode="eval")
     except SyntaxError as exc:
@@ -108,9 +129,15 @@ def parse_expression(text, symbols, path, key):
     return build(tree)
 
 
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}\Z")
+
+
 def _identifier(name, path, key):
-    if not isinstance(name, str) or not name.isidentifier() or name.startswith("_"):
-        raise SpecError(path, key, f"'{name}' is not a valid name (letters, digits, _; not leading _)")
+    # ASCII only: Python's parser folds Unicode names by NFKC (h-with-stroke reads as h), so
+    # a non-ASCII name could silently alias another.
+    if not isinstance(name, str) or not NAME.match(name):
+        raise SpecError(path, key, f"'{visible(name)}' is not a valid name (ASCII letters, "
+                        "digits and _, starting with a letter, at most 64 characters)")
     if name in FUNCTIONS or name in CONSTANTS:
         raise SpecError(path, key, f"'{name}' is reserved (a function or constant name)")
     return name
@@ -250,7 +277,9 @@ def _declared(data, section, path, required=True):
             info = {"description": info}
         if not isinstance(info, dict):
             raise SpecError(path, key, "expected a table with unit and description")
-        entries.append(Declared(name, str(info.get("unit", "")), str(info.get("description", ""))))
+        entries.append(Declared(name, free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT),
+                                free_text(info.get("description", ""), path, key + ".description",
+                                          MAX_DESCRIPTION)))
     return entries
 
 
@@ -259,8 +288,9 @@ def load_robot(path) -> RobotSpec:
     path = Path(path)
     data, digest = read_toml(path)
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not name.replace("-", "_").isidentifier():
-        raise SpecError(path, "name", f"'{name}' is not a valid robot name")
+    if not isinstance(name, str) or not ROBOT_NAME.match(name):
+        raise SpecError(path, "name", f"'{visible(name)}' is not a valid robot name (ASCII "
+                        "letters, digits, _ and -, starting with a letter, at most 64 characters)")
 
     parameters = []
     for pname, info in table(data, "parameters", path).items():
@@ -271,11 +301,12 @@ def load_robot(path) -> RobotSpec:
         if "value" not in info:
             raise SpecError(path, key, "missing value")
         value = number(info["value"], path, key + ".value")
-        unit = str(info.get("unit", ""))
+        unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
         if unit in POSITIVE_UNITS and value <= 0:
             kind = "mass" if unit == "kg" else "length" if unit == "m" else "inertia"
             raise SpecError(path, key, f"{kind} must be positive, got {value}")
-        parameters.append(Parameter(pname, value, unit, str(info.get("description", ""))))
+        parameters.append(Parameter(pname, value, unit, free_text(
+            info.get("description", ""), path, key + ".description", MAX_DESCRIPTION)))
 
     coordinates = _declared(data, "coordinates", path)
     if not coordinates:
@@ -371,7 +402,8 @@ def load_robot(path) -> RobotSpec:
     reference = table(data, "reference", path, required=False)
 
     return RobotSpec(
-        path=path, name=name, description=str(data.get("description", "")),
+        path=path, name=name,
+        description=free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION),
         parameters=parameters, coordinates=coordinates, inputs=inputs, disturbances=disturbances,
         symbols=symbols, definitions=definitions, kinetic=kinetic, potential=potential,
         input_forces=input_forces, disturbance_forces=disturbance_forces, outputs=outputs,
@@ -582,6 +614,7 @@ def load_controller(path, **overrides):
     law = data.get("law")
     if law is None:
         raise SpecError(path, "law", "missing")
+    free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION)
     spec = ControllerSpec(path=path, law=str(law), digest=digest, **values)
     for key, value in overrides.items():
         if value is not None:

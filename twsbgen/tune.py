@@ -17,22 +17,23 @@ Objective (minimised): J = sum over the samples of E1(i) + E2(i), E1 the positio
 the pitch error (rad), squared or absolute (:func:`twsbgen.simulate.objective`), summed over the
 cases. A run that falls is penalised (:func:`penalised_objective`) so that it never beats a run that
 does not fall.
+
+This module is the GA only; what `twsbgen tune` writes (gains.toml, history.csv, summary.json,
+convergence.png) is :mod:`twsbgen.reports.tune`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import random
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from .errors import TwsbError
-from .spec import CONTROLLER_FIELDS, GAINS
+from .spec import GAINS
 
 GENES = GAINS
 # Table 1 of the paper.
@@ -411,119 +412,3 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
         setup_seconds=setup, interrupted=interrupted,
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details)
-
-
-# -- outputs ---------------------------------------------------------------------------------
-
-def _number(value):
-    """A float as TOML/CSV text: the shortest repr that reads back to the same double
-    (inf and nan print as TOML spells them)."""
-    return repr(float(value))
-
-
-def gains_toml(result: TuneResult, robot=None) -> str:
-    """The tuned controller as a description that load_controller reads: every field of the
-    starting GAINS.toml, with the tuned gains. Deterministic (no timestamps)."""
-    from .reports.folders import header_lines
-    c = result.controller
-    cfg = result.config
-    inputs = ([("robot " + str(robot.path.name), robot.digest)] if robot is not None else [])
-    inputs.append(("controller " + Path(c.path).name, c.digest))
-    lines = ["# " + line for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
-    bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
-    case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
-    command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
-               f"--controller {Path(c.path).name} --generations {cfg.generations} "
-               f"--population {cfg.population} --crossover {cfg.crossover} "
-               f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
-               f"--objective {cfg.objective}")
-    command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
-                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != TABLE1_BOUNDS[g])
-    if result.robust is not None:
-        command += f" --robust {result.robust}"
-    elif result.evaluator_name != "CaseEvaluator":
-        command += " (custom evaluator)"
-    lines += [f"# command: {command}"]
-    lines += [
-        f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
-        f"mutation {cfg.mutation}, seed {cfg.seed}" + (" (interrupted)" if result.interrupted else ""),
-        f"# bounds: {bounds}",
-        f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
-        f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
-        "starting gains",
-        f'law = "{c.law}"',
-    ]
-    units = []
-    for f in CONTROLLER_FIELDS:
-        value = getattr(c, f.name)
-        section, _, key = f.toml_key.rpartition(".")
-        text = f'{key} = "{value}"' if f.check == "choice" else f"{key} = {_number(value)}"
-        (units if section == "units" else lines).append(text)
-    lines += ["", "[units]"] + units
-    return "\n".join(lines) + "\n"
-
-
-def history_csv(result: TuneResult) -> str:
-    """generation,best_objective,mean_objective; generation 0 is the initial population."""
-    rows = ["generation,best_objective,mean_objective"]
-    rows += [f"{g},{_number(b)},{_number(m)}" for g, b, m in result.history]
-    return "\n".join(rows) + "\n"
-
-
-def summary(result: TuneResult) -> dict:
-    """The figures of summary.json (timings in s)."""
-    cfg = result.config
-    return {
-        "initial_objective": result.initial_objective,
-        "best_objective": result.best_objective,
-        "generations": result.generations,
-        "evaluations": result.evaluations,
-        "wall_seconds": round(result.wall_seconds, 4),
-        "setup_seconds": round(result.setup_seconds, 4),
-        "simulation_seconds": round(result.simulation_seconds, 4),
-        "ga_seconds": round(result.ga_seconds, 4),
-        "interrupted": result.interrupted,
-        "initial_gains": result.initial_gains,
-        "best_gains": result.gains,
-        "settings": {"population": cfg.population, "generations": cfg.generations,
-                     "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
-                     "cases": list(cfg.cases), "objective": cfg.objective,
-                     "bounds": {g: list(b) for g, b in cfg.bounds.items()},
-                     "evaluator": result.evaluator_name,
-                     "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},
-        "cases": result.details,
-    }
-
-
-def convergence_plot(result: TuneResult, path):
-    """Best and mean J per generation (log scale) as a PNG."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    g = np.array([h[0] for h in result.history])
-    best = np.array([h[1] for h in result.history])
-    mean = np.array([h[2] for h in result.history])
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
-    ax.semilogy(g, mean, color="0.6", label="population mean J")
-    ax.semilogy(g, best, color="C0", lw=2, label="best J")
-    ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
-    ax.set_xlabel("generation")
-    ax.set_ylabel(f"J ({result.config.objective}, cases {', '.join(result.config.cases)})")
-    ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
-    plt.close(fig)
-
-
-def write_outputs(result: TuneResult, out, robot=None):
-    """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing."""
-    from .reports.folders import output_dir
-    with output_dir(out) as tmp:
-        (tmp / "gains.toml").write_text(gains_toml(result, robot))
-        (tmp / "history.csv").write_text(history_csv(result))
-        (tmp / "summary.json").write_text(json.dumps(summary(result), indent=2) + "\n")
-        convergence_plot(result, tmp / "convergence.png")
-    return [Path(out) / name for name in ("gains.toml", "history.csv", "summary.json",
-                                          "convergence.png")]

@@ -3,7 +3,8 @@
 Pipeline: ControlLaw (twsbgen.controllers) -> :mod:`.ir` (validated, CSE'd program) ->
 :mod:`.printers` (float32 C and Python) -> :mod:`.render` (Jinja templates of templates/c,
 templates/python, templates/board/<board>) -> files. :mod:`.boards` holds the board profiles
-(stm32f4, qemu, host) and :mod:`.verify` runs the outputs against each other.
+(stm32f4, qemu, host), :mod:`.targets` the per-language configuration (C, Python).
+tests/harness.py runs the outputs against each other.
 
     from twsbgen.codegen import emit_c, emit_python
     emit_c("examples/paper_sim.toml", "examples/anpd_gains.toml", "stm32f4", "out/fw")

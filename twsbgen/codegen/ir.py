@@ -66,7 +66,7 @@ class Program:
     derived: the symbols set by init and kept in the controller struct;
     init, body: the assignment lists (see the module docstring);
     outputs: {"torque_left": symbol, "torque_right": symbol} among the body's assignments;
-    pitch, fall_limit, torque_limit: the symbols the guards use;
+    guards: the law's Guards (fall condition, torque limit, outputs), printed by every target;
     c1, c2: the exponents specialised into the code (exact).
     """
     law: str
@@ -77,9 +77,7 @@ class Program:
     init: list
     body: list
     outputs: dict
-    pitch: sp.Symbol
-    fall_limit: sp.Symbol
-    torque_limit: sp.Symbol
+    guards: object
     c1: sp.Rational
     c2: sp.Rational
     functions: set = field(default_factory=set)
@@ -104,10 +102,11 @@ def build_program(law: ControlLaw) -> Program:
     missing = [o for o in OUTPUTS if o not in names]
     if missing:
         raise EmitError(f"the law has no step named {', '.join(missing)}")
-    by_name = {s.name: s for s in law.parameter_symbols}
-    for needed in ("fall_limit", "torque_limit"):
-        if needed not in by_name:
-            raise EmitError(f"the law has no parameter '{needed}', which the guards need")
+    _check_expr(law.guards.fall, inputs | params, "the fall guard")
+    if law.guards.limit not in params:
+        raise EmitError(f"the torque guard's limit '{law.guards.limit}' is not a parameter")
+    if tuple(law.guards.outputs) != tuple(names[o] for o in OUTPUTS):
+        raise EmitError("the guards must act on the law's torque_left and torque_right")
 
     taken = {s.name for s in inputs | params} | {s.name for s, _ in law.derived + law.steps}
     temps = _temporaries(taken)
@@ -120,9 +119,7 @@ def build_program(law: ControlLaw) -> Program:
         functions |= {type(f).__name__ for f in a.expr.atoms(sp.Function)}
     return Program(law=law.law, measurement=list(law.measurement), reference=list(law.reference),
                    parameters=list(law.parameters), derived=[s for s, _ in law.derived],
-                   init=init, body=body, outputs=outputs, pitch=law.measurement[4],
-                   fall_limit=by_name["fall_limit"], torque_limit=by_name["torque_limit"],
-                   c1=law.c1, c2=law.c2, functions=functions)
+                   init=init, body=body, outputs=outputs, guards=law.guards, c1=law.c1, c2=law.c2, functions=functions)
 
 
 # -- validation ------------------------------------------------------------------------

@@ -1,11 +1,12 @@
 """Render a controller :class:`~twsbgen.codegen.ir.Program` into files, through Jinja templates.
 
-templates/c/ (twsb_controller.h, twsb_controller.c), templates/python/ (twsb_controller_ref.py)
-and templates/board/<board>/ are rendered by one cached Jinja environment with StrictUndefined
-(a missing variable fails generation instead of printing nothing), trim_blocks, lstrip_blocks
-and keep_trailing_newline. The printers produce each assignment's text; the templates lay out
-the files around them. Output is a pure function of the inputs: no timestamps, no paths, so a
-regeneration is byte-identical.
+Target-agnostic: what differs between C and Python (printer, names, literals, comments, free-
+text escaping) is in :mod:`.targets`. Each target has one cached Jinja environment with
+StrictUndefined (a missing variable fails generation instead of printing nothing), trim_blocks,
+lstrip_blocks and keep_trailing_newline, and a ``finalize`` that passes every piece of free text
+from the input files (a :class:`FreeText`: names, units, descriptions, file names) through the
+target's escaping function, so a template cannot print one raw. Output is a pure function of
+the inputs: no timestamps, no paths, so a regeneration is byte-identical.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from ..reports.folders import header_lines
 from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
-from .printers import EmitError, Float32CPrinter, Float32PythonPrinter, c_float_literal
+from .printers import EmitError
+from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
 def _templates_folder():
     """templates/ of the source tree (editable install, checkout), else the installed copy."""
@@ -34,8 +36,12 @@ def _templates_folder():
 
 
 TEMPLATES = _templates_folder()
-CONTROLLER_FILES = ("twsb_controller.h", "twsb_controller.c")
-REFERENCE_FILE = "twsb_controller_ref.py"
+CONTROLLER_FILES = tuple(name for _, name in C.templates)
+REFERENCE_FILE = PYTHON.templates[0][1]
+
+
+class FreeText(str):
+    """Text from an input file: printed only through the target's escaping function."""
 
 LAW_TITLES = {"pd": "PD cascade controller", "npd": "Nonlinear PD (NPD) cascade controller",
               "anpd": "Adaptive nonlinear PD (ANPD) cascade controller"}
@@ -53,11 +59,13 @@ CONTROL_DOCS = {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT els
 
 
 @functools.lru_cache(maxsize=None)
-def environment() -> jinja2.Environment:
-    """The one Jinja environment of the generator (templates/ of the twsbgen tree)."""
+def environment(target: str = "c") -> jinja2.Environment:
+    """The Jinja environment of ``target`` (templates/ of the twsbgen tree)."""
+    escape = TARGETS[target].escape
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
+                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False,
+                              finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)
 
 
 @dataclass
@@ -79,17 +87,22 @@ def generate(spec: RobotSpec, controller: ControllerSpec, law: ControlLaw | None
         law = build_law(derive(spec), controller)
     try:
         program = build_program(law)
-        context = _context(spec, controller, program)
-        c_files = {name: _render(f"c/{name}.j2", context,
-                                 _c_comment(_header(name, spec, controller)))
-                   for name in CONTROLLER_FILES}
-        reference = {REFERENCE_FILE: _render(f"python/{REFERENCE_FILE}.j2", context,
-                                             _py_comment(_header(REFERENCE_FILE, spec, controller)))}
+        common = _common_context(spec, controller, program)
+        c_files = render_target(C, program, common, spec, controller)
+        reference = render_target(PYTHON, program, common, spec, controller)
         _check_at_rest(reference[REFERENCE_FILE], law.law)
     except EmitError as exc:
         raise EmitError(f"{spec.path}: cannot emit the {law.law} controller of "
-                        f"{Path(controller.path).name}: {exc}") from None
+                        f"{FreeText(Path(controller.path).name)}: {exc}") from None
     return Generated(program, c_files, reference)
+
+
+def render_target(target: Target, program: Program, common: dict, spec, controller) -> dict:
+    """{file name: text} of ``target``'s templates for ``program``."""
+    context = {**common, **_target_context(target, program, spec)}
+    return {name: _render(target.name, template, context,
+                          target.comment(_header(name, spec, controller)))
+            for template, name in target.templates}
 
 
 def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board) -> dict:
@@ -99,8 +112,8 @@ def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board) -> di
     files = {}
     for template, name in board.templates:
         lines = _header(name, spec, controller)
-        comment = "\n".join(lines) if name == "Makefile" else _c_comment(lines)
-        files[name] = _render(f"board/{template}", variables, comment)
+        comment = MAKE_COMMENT(lines) if name == "Makefile" else C.comment(lines)
+        files[name] = _render("c", f"board/{template}", variables, comment)
     return files
 
 
@@ -121,10 +134,10 @@ def generate_python(spec: RobotSpec, controller: ControllerSpec,
 
 # -- context ------------------------------------------------------------------------------
 
-def _render(template, context, header_comment):
+def _render(target, template, context, header_comment):
     try:
-        return environment().get_template(template).render(header_comment=header_comment,
-                                                           **context)
+        return environment(target).get_template(template).render(header_comment=header_comment,
+                                                                 **context)
     except jinja2.TemplateNotFound as exc:
         raise TwsbError(f"template {exc.name} is missing from {TEMPLATES}") from None
 
@@ -135,21 +148,14 @@ def _header(name, spec, controller):
     return lines + ["Regenerate it with twsbgen emit-c / emit-py (in the twsbgen tree: make regenerate)."]
 
 
-def _c_comment(lines):
-    return "/*\n" + "".join(f" * {line}\n" for line in lines) + " */"
-
-
-def _py_comment(lines):
-    return "".join(f"# {line}\n" for line in lines).rstrip("\n")
-
-
 def _fields(rows, width=0):
-    """Padding that aligns the trailing comments: pad (C field) and py_pad (Python dict entry)."""
+    """Padding that aligns the trailing comments: pad (after the name) and value_pad (after
+    the name and its value, for a dict entry)."""
     width = max([width] + [len(r["name"]) for r in rows])
-    py_width = max((len(r["name"]) + len(r.get("py_value", ""))for r in rows), default=0)
+    value_width = max((len(r["name"]) + len(r.get("value", "")) for r in rows), default=0)
     for r in rows:
         r["pad"] = width - len(r["name"]) + 1
-        r["py_pad"] = py_width - len(r["name"]) - len(r.get("py_value", "")) + 1
+        r["value_pad"] = value_width - len(r["name"]) - len(r.get("value", "")) + 1
     return rows
 
 
@@ -169,67 +175,78 @@ def _exponent_note(program):
     return "; ".join(notes)
 
 
-def _names(program, language):
-    """Symbol -> text for the printers: struct fields for inputs, parameters, derived values."""
-    if language == "c":
-        inputs, param, derived = "m->{}", "p->{}", "c->{}"
-        reference = "r->{}"
-    else:
-        inputs, param, derived = 'm["{}"]', 'p["{}"]', 'd["{}"]'
-        reference = 'r["{}"]'
-    names = {s: inputs.format(s.name) for s in program.measurement}
-    names.update({s: reference.format(s.name) for s in program.reference})
-    names.update({s: param.format(s.name) for s, _ in program.parameters})
-    names.update({s: derived.format(s.name) for s in program.derived})
+def _names(program, target: Target):
+    """Symbol -> text for the printer: struct fields for inputs, parameters, derived values;
+    locals for the rest."""
+    fmt = target.names
+    names = {s: fmt["measurement"].format(s.name) for s in program.measurement}
+    names.update({s: fmt["reference"].format(s.name) for s in program.reference})
+    names.update({s: fmt["parameter"].format(s.name) for s, _ in program.parameters})
+    names.update({s: fmt["derived"].format(s.name) for s in program.derived})
     for a in program.init + program.body:
         names.setdefault(a.symbol, a.name)
     return names
 
 
-def _context(spec, controller, program):
-    c_names, py_names = _names(program, "c"), _names(program, "python")
-    c_printer, py_printer = Float32CPrinter(c_names), Float32PythonPrinter(py_names)
+def _target_context(target: Target, program: Program, spec) -> dict:
+    """What the templates of ``target`` print: assignments, parameter rows, guards."""
+    names = _names(program, target)
+    printer = target.printer(names)
     derived = set(program.derived)
 
     def lines(assignments):
-        c_rows, py_rows = [], []
+        rows = []
         for a in assignments:
             try:
-                c_text, py_text = c_printer.expression(a.expr), py_printer.expression(a.expr)
+                code = printer.expression(a.expr)
             except EmitError as exc:
                 raise EmitError(f"{'step' if a.named else 'temporary'} '{a.name}': {exc}") from None
-            local = a.symbol not in derived
-            c_rows.append({"target": c_names[a.symbol], "local": local, "c": c_text})
-            py_rows.append({"target": py_names[a.symbol], "local": local, "py": py_text})
-        return c_rows, py_rows
-    c_init, py_init = lines(program.init)
-    c_body, py_body = lines(program.body)
+            rows.append({"target": names[a.symbol], "local": a.symbol not in derived, "code": code})
+        return rows
 
-    output_unit = spec.inputs[0].unit if spec.inputs and spec.inputs[0].unit else "N m"
+    output_unit = _output_unit(spec)
     model_docs = {p.name: (p.description, p.unit) for p in spec.parameters}
     parameters = []
     for symbol, value in program.parameters:
         doc, unit = CONTROL_DOCS.get(symbol.name) or model_docs.get(symbol.name, ("", ""))
-        if unit is None:
-            unit = output_unit
-        parameters.append({"name": symbol.name, "c_value": c_float_literal(value),
-                           "py_value": repr(float(value)), "doc": doc or "model parameter",
-                           "unit": unit})
-    law_derived = {s: e for s, e in _derived_exprs(program)}
+        parameters.append({"name": symbol.name, "value": target.literal(value),
+                           "doc": FreeText(doc or "model parameter"),
+                           "unit": FreeText(output_unit if unit is None else unit)})
+    law_derived = dict(_derived_exprs(program))
     derived_rows = [{"name": s.name, "doc": f"set by init: {law_derived[s]}", "unit": ""}
                     for s in program.derived]
-    functions = set(c_printer.functions_used) | {"fabsf", "isfinite"}
+    guards = program.guards
+    return {
+        "init": lines(program.init), "body": lines(program.body),
+        "parameters": _fields(parameters, len("params") + 1),
+        "derived": _fields(derived_rows, max(len(p["name"]) for p in parameters)),
+        "fall": printer.expression(guards.fall),
+        "torque_limit": names[guards.limit],
+        "torque_left": names[program.outputs["torque_left"]],
+        "torque_right": names[program.outputs["torque_right"]],
+        "finite_terms": [f"isfinite({names[s]})" for s in program.measurement + program.reference],
+        "libm_calls": ", ".join(sorted(f for f in set(getattr(printer, "functions_used", ()))
+                                       | {"fabsf"})),
+    }
+
+
+def _output_unit(spec):
+    return spec.inputs[0].unit if spec.inputs and spec.inputs[0].unit else "N m"
+
+
+def _common_context(spec, controller, program) -> dict:
+    """What every target prints the same way (free text marked for escaping)."""
     return {
         "law_title": LAW_TITLES.get(program.law, program.law),
-        "robot_name": spec.name,
-        "robot_file": Path(spec.path).name,
-        "controller_file": Path(controller.path).name,
-        "output_unit": output_unit,
+        "robot_name": FreeText(spec.name),
+        "robot_file": FreeText(Path(spec.path).name),
+        "controller_file": FreeText(Path(controller.path).name),
+        "output_unit": FreeText(_output_unit(spec)),
         "control_period_us": controller.period_us,
-        "control_period_s": c_float_literal(controller.period),
-        "control_period_py": repr(float(controller.period)),
+        "control_period_s": C.literal(controller.period),
+        "control_period_py": PYTHON.literal(controller.period),
         "c1": str(program.c1), "c2": str(program.c2),
-        "c1_literal": c_float_literal(program.c1), "c2_literal": c_float_literal(program.c2),
+        "c1_literal": C.literal(program.c1), "c2_literal": C.literal(program.c2),
         "exponent_note": _exponent_note(program),
         "measurement": _fields([_doc_row(s.name) for s in program.measurement]),
         "reference": _fields([_doc_row(s.name) for s in program.reference]),
@@ -237,17 +254,6 @@ def _context(spec, controller, program):
         "reference_names": [s.name for s in program.reference],
         "measurement_tuple": repr(tuple(s.name for s in program.measurement)),
         "reference_tuple": repr(tuple(s.name for s in program.reference)),
-        "parameters": _fields(parameters, len("params") + 1),
-        "derived": _fields(derived_rows, max(len(p["name"]) for p in parameters)),
-        "c_init": c_init, "c_body": c_body, "py_init": py_init, "py_body": py_body,
-        "finite_terms": [f"isfinite({c_names[s]})" for s in program.measurement + program.reference],
-        "pitch": c_names[program.pitch], "fall_limit": c_names[program.fall_limit],
-        "torque_limit": c_names[program.torque_limit],
-        "pitch_py": py_names[program.pitch], "fall_limit_py": py_names[program.fall_limit],
-        "torque_limit_py": py_names[program.torque_limit],
-        "torque_left": c_names[program.outputs["torque_left"]],
-        "torque_right": c_names[program.outputs["torque_right"]],
-        "libm_calls": ", ".join(sorted(f for f in functions if f != "isfinite")),
     }
 
 
@@ -271,7 +277,8 @@ def _doc_row(name):
 
 def _check_at_rest(source, law):
     """Run the generated reference once at rest (all inputs 0): a law that is not finite there
-    would have the firmware cut the motors at the upright equilibrium; refuse to emit it."""
+    would have the firmware cut the motors at the upright equilibrium; refuse to emit it.
+    The source holds free text only through the target's escaping (see FreeText)."""
     module = types.ModuleType("twsb_controller_ref")
     exec(compile(source, REFERENCE_FILE, "exec"), module.__dict__)
     controller = module.Controller()

@@ -42,8 +42,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     import sys
     import warnings
 
-    from ..analysis import analyse, load_lqr_weights, parse_weights
-    from ..analysis_report import write_report
+    from ..analysis import analyse, load_lqr_weights, parse_weights, write_report
     from ..errors import TwsbError
     from ..model import derive
     from ..reports.folders import output_dir

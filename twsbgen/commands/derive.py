@@ -17,8 +17,8 @@ def derive(robot, out):
     (the equations in LaTeX, structural checks, differences from the [reference] equations).
     """
     from ..model import derive as derive_model
+    from ..reports.derive import model_json, model_markdown
     from ..reports.folders import output_dir
-    from ..report import model_json, model_markdown
     from ..spec import load_robot
 
     spec = load_robot(robot)

@@ -1,4 +1,4 @@
-"""`twsbgen robustness`."""
+"""`twsbgen robustness`: the click shell over twsbgen.robustness (runner.run_on_backend)."""
 
 from __future__ import annotations
 
@@ -79,50 +79,8 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
             from ..spec import load_robot
             out = Path("out") / (load_robot(robot).name + "-robustness")
 
-    client = cluster = executor = None
-    try:
-        if backend == "dask":
-            try:
-                from dask.distributed import Client, LocalCluster
-            except ImportError:
-                raise TwsbError("--backend dask needs dask.distributed "
-                                "(pip install 'dask[distributed]')") from None
-            import logging
-            if scheduler:
-                try:
-                    client = Client(scheduler, timeout=30)
-                except (OSError, TimeoutError) as exc:
-                    raise TwsbError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
-            else:
-                import signal
-                # The worker processes inherit an ignored SIGINT: Ctrl-C stops this process,
-                # which cancels the chunks and closes the cluster.
-                previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-                try:
-                    cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1,
-                                           processes=True, dashboard_address=None,
-                                           silence_logs=logging.ERROR)
-                finally:
-                    signal.signal(signal.SIGINT, previous)
-                client = Client(cluster)
-            executor = client.get_executor()
-            slots = sum(client.nthreads().values()) or 1
-            table = rb.run_campaign(plan, out, executor, resume=resume is not None,
-                                    window=2 * slots, progress=progress)
-        elif workers and workers > 1:
-            executor = rb.process_executor(workers)
-            table = rb.run_campaign(plan, out, executor, resume=resume is not None,
-                                    window=2 * workers, progress=progress)
-        else:
-            table = rb.run_campaign(plan, out, threads=threads, resume=resume is not None,
-                                    progress=progress)
-    finally:
-        if executor is not None:
-            executor.shutdown(wait=False)
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+    table = rb.run_on_backend(plan, out, backend=backend, workers=workers, threads=threads,
+                              scheduler=scheduler, resume=resume is not None, progress=progress)
 
     for name, *_ in plan.controllers:
         rows = table["controller"] == name

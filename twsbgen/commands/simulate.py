@@ -43,7 +43,7 @@ def simulate(robot, controller, law, case, compare, duration, initial_tilt, refe
     """
     from pathlib import Path
 
-    from ..runs import simulate_to_folder
+    from ..reports.simulate import simulate_to_folder
 
     simulate_to_folder(robot=Path(robot), controller=Path(controller), law=law, case=case,
                        compare=compare, duration=duration, initial_tilt=initial_tilt,

@@ -55,7 +55,8 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
     from ..errors import TwsbError
     from ..model import derive
     from ..spec import load_controller, load_robot
-    from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound, tune as run_tune, write_outputs
+    from ..reports.tune import write_outputs
+    from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound, tune as run_tune
 
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,

@@ -11,6 +11,8 @@ from __future__ import annotations
 import html
 import re
 
+from .. import text as free_text
+
 __all__ = ["Doc", "markdown_table"]
 
 
@@ -43,6 +45,20 @@ class Doc:
     def comment(self, text):
         self.blocks.append(("comment", text))
 
+    LITERAL = "\x00lit:"
+
+    @classmethod
+    def literal(cls, value):
+        """Free text from an input file (a description, a unit, a file name), shown as it is:
+        escaped for Markdown or HTML when printed, never read as markup. Survives string
+        concatenation, like :meth:`bad`."""
+        return f"{cls.LITERAL}{str(value).encode('utf-8').hex()}\x00"
+
+    @classmethod
+    def _literals(cls, text, escape):
+        return re.sub("\x00lit:([0-9a-f]*)\x00",
+                      lambda m: escape(bytes.fromhex(m.group(1)).decode("utf-8")), text)
+
     @classmethod
     def bad(cls, text):
         if not re.fullmatch(r"[A-Za-z0-9 .,'()-]*", text):
@@ -51,9 +67,9 @@ class Doc:
 
     @classmethod
     def _inline_md(cls, text):
-        return re.sub("\x00red:(.*?)\x00",
-                      lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$",
-                      str(text))
+        s = re.sub("\x00red:(.*?)\x00",
+                   lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$", str(text))
+        return cls._literals(s, free_text.markdown)
 
     @classmethod
     def _inline_html(cls, text):
@@ -61,7 +77,12 @@ class Doc:
         s = re.sub("\x00red:(.*?)\x00", r'<strong class="bad">\1</strong>', s)
         s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
         s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
-        return s
+        return cls._literals(s, free_text.html_text)
+
+    @staticmethod
+    def _comment(text):
+        # Nothing in a comment may close it ("-->") or start a line.
+        return free_text.visible(text).replace("--", "- -")
 
     def markdown(self):
         out = []
@@ -83,12 +104,12 @@ class Doc:
             elif kind == "img":
                 out += [f"![{b[2]}]({b[1]})", ""]
             elif kind == "comment":
-                out.append(f"<!-- {b[1]} -->")
+                out.append(f"<!-- {self._comment(b[1])} -->")
         return "\n".join(out).rstrip("\n") + "\n"
 
     def html(self, title):
         out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
-               f"<title>{html.escape(title)}</title>",
+               f"<title>{self._literals(html.escape(title), free_text.html_text)}</title>",
                "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em;"
                "line-height:1.4}table{border-collapse:collapse;margin:0.5em 0}"
                "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
@@ -111,7 +132,7 @@ class Doc:
             elif kind == "img":
                 out.append(f'<p><img src="{html.escape(b[1])}" alt="{html.escape(b[2])}"></p>')
             elif kind == "comment":
-                out.append(f"<!-- {html.escape(b[1])} -->")
+                out.append(f"<!-- {html.escape(self._comment(b[1]))} -->")
         out += ["</body>", "</html>"]
         return "\n".join(out) + "\n"
 

@@ -1,4 +1,4 @@
-"""Run the generated controller three ways, on the same input vectors, to compare them:
+"""The tests' and benchmarks' harness (not part of the package): run the generated controller three ways, on the same input vectors, to compare them:
 
 - :class:`HostController`: twsb_controller.c built with the system gcc (the host board's flags:
   -std=c99 -Wall -Wextra -Wconversion -Wdouble-promotion -Werror -ffp-contract=off) as a
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TwsbError
+from twsbgen.errors import TwsbError
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
 REFERENCE = ("position", "velocity", "acceleration")

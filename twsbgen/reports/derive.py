@@ -1,4 +1,12 @@
-"""Reports of a derived model: model.json (machine-readable) and model.md (for a person)."""
+"""The outputs of `twsbgen derive`: model.json (machine-readable) and model.md (for a person).
+
+This module owns what derive writes about a derived :class:`~twsbgen.model.Model`: the content
+of model.json (names, parameter values, the matrices as expression strings, the structural
+checks), the comparison of the derived matrices with the description's [reference] equations,
+and model.md (the equations in LaTeX, the parameter and check tables, the differences), built
+with :class:`~twsbgen.reports.document.Doc`. The command itself (loading, deriving, writing the
+folder) is :mod:`twsbgen.commands.derive`.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +14,13 @@ import json
 
 import sympy as sp
 
-from .errors import SpecError
-from .model import Model
-from .reports.folders import header_lines
-from .spec import parse_expression
+from ..errors import SpecError
+from ..model import Model
+from ..spec import parse_expression
+from .document import Doc
+from .folders import header_lines
+
+__all__ = ["MATRICES", "model_dict", "model_json", "compare_with_reference", "model_markdown"]
 
 MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)
     "mass_matrix": ("mass_matrix", "M(q)"),
@@ -54,6 +65,7 @@ def model_dict(model: Model) -> dict:
 
 
 def model_json(model: Model) -> str:
+    """model.json: :func:`model_dict` as indented JSON."""
     return json.dumps(model_dict(model), indent=2) + "\n"
 
 
@@ -92,39 +104,44 @@ def compare_with_reference(model: Model):
 
 
 def model_markdown(model: Model) -> str:
+    """model.md: the equations in LaTeX, parameters, structural checks, reference differences."""
     spec = model.spec
     L = sp.latex
-    lines = [f"<!-- {line} -->" for line in header_lines("model report", [(spec.path.name, spec.digest)])]
-    lines += [f"# Model of `{spec.name}`", "", spec.description, "",
-              "Euler-Lagrange equations, with C in the Christoffel form:", "",
-              "$$M(q)\\,\\ddot q + C(q, \\dot q)\\,\\dot q + G(q) = Q(q, \\dot q, u) + B_\\xi\\,\\xi$$", "",
-              f"- coordinates $q = [{', '.join(L(s) for s in spec.q)}]^T$",
-              f"- inputs $u = [{', '.join(L(s) for s in spec.u)}]^T$",
-              f"- disturbances $\\xi = [{', '.join(L(s) for s in spec.xi)}]^T$", "",
-              "## Parameters", "", "| name | value | unit | description |", "|---|---|---|---|"]
-    lines += [f"| {p.name} | {p.value:g} | {p.unit} | {p.description} |" for p in spec.parameters]
-    lines += ["", "## Matrices", ""]
+    doc = Doc()
+    for line in header_lines("model report", [(spec.path.name, spec.digest)]):
+        doc.comment(line)
+    doc.h(1, f"Model of `{spec.name}`")
+    doc.p(Doc.literal(spec.description))
+    doc.p("Euler-Lagrange equations, with C in the Christoffel form:")
+    doc.p("$$M(q)\\,\\ddot q + C(q, \\dot q)\\,\\dot q + G(q) = Q(q, \\dot q, u) + B_\\xi\\,\\xi$$")
+    doc.ul([f"coordinates $q = [{', '.join(L(s) for s in spec.q)}]^T$",
+            f"inputs $u = [{', '.join(L(s) for s in spec.u)}]^T$",
+            f"disturbances $\\xi = [{', '.join(L(s) for s in spec.xi)}]^T$"])
+    doc.h(2, "Parameters")
+    doc.table(["name", "value", "unit", "description"],
+              [[p.name, f"{p.value:g}", Doc.literal(p.unit), Doc.literal(p.description)]
+               for p in spec.parameters])
+    doc.h(2, "Matrices")
     for key, (attr, symbol) in MATRICES.items():
         mat = getattr(model, attr)
         if mat is None:
-            lines += [f"$${symbol}$$: the generalized forces are not linear in the inputs;",
-                      f"$$Q = {L(model.generalized_forces)}$$", ""]
+            doc.p(f"$${symbol}$$: the generalized forces are not linear in the inputs;\n"
+                  f"$$Q = {L(model.generalized_forces)}$$")
             continue
-        lines += [f"$${symbol} = {L(mat)}$$", ""]
-    lines += [f"$$Q(q, \\dot q, u) = {L(model.generalized_forces)}$$", ""]
-    lines += ["## Structural checks", "", "| check | holds | how |", "|---|---|---|"]
-    for c in model.checks:
-        detail = f" ({c.detail})" if c.detail else ""
-        lines.append(f"| {c.name} | {'yes' if c.holds else '**no**'} | {c.method}{detail} |")
+        doc.p(f"$${symbol} = {L(mat)}$$")
+    doc.p(f"$$Q(q, \\dot q, u) = {L(model.generalized_forces)}$$")
+    doc.h(2, "Structural checks")
+    doc.table(["check", "holds", "how"],
+              [[c.name, "yes" if c.holds else "**no**",
+                c.method + (f" ({c.detail})" if c.detail else "")] for c in model.checks])
     diffs = compare_with_reference(model)
     if spec.reference:
         source = spec.reference.get("source", "the reference equations")
-        lines += ["", f"## Differences from {source}", ""]
-        lines += [f"- {r}" for r in spec.reference.get("remarks", [])]
-        lines.append("")
+        doc.h(2, f"Differences from {source}")
+        doc.ul(spec.reference.get("remarks", []))
         if not diffs:
-            lines.append("None: the derived matrices equal the printed ones.")
+            doc.p("None: the derived matrices equal the printed ones.")
         else:
-            lines += ["| matrix | entry | printed | derived | why |", "|---|---|---|---|---|"]
-            lines += [f"| {k} | {w} | ${L(p)}$ | ${L(d)}$ | {note} |" for k, w, p, d, note in diffs]
-    return "\n".join(lines) + "\n"
+            doc.table(["matrix", "entry", "printed", "derived", "why"],
+                      [[k, w, f"${L(p)}$", f"${L(d)}$", note] for k, w, p, d, note in diffs])
+    return doc.markdown()

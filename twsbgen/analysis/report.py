@@ -1,30 +1,63 @@
-"""Reports of `twsbgen analyze`: an :class:`~twsbgen.analysis.Analysis` as poles.json,
+"""The files `twsbgen analyze` writes: an :class:`~twsbgen.analysis.run.Analysis` as poles.json,
 linear.json, analysis.json, analysis.md / .html and the PNG plots (docs/analysis.md).
 
-:func:`write_report` writes them all into a folder; the analysis itself is twsbgen.analysis.
+:func:`write_report` writes them all into a folder. The report is a reports.document.Doc; its
+long fixed prose (the paper commentary) is in templates/reports/analysis_<section>.j2, one Jinja
+macro per paragraph (:func:`prose`), while the sentences built from the numbers stay here. Plots
+are drawn with reports.plotting (no pyplot).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
-from .reports.document import Doc
-from .reports.plotting import figure as _figure, save as _save
-from .analysis import (COMMON_INPUT, LAWS, REDUCED_STATES, REDUCED_UNITS, Analysis, _clean, _finite,
-                       band_gains, pole_list, pole_table, stability_figure)
+from ..reports.document import Doc
+from ..reports.folders import header_lines
+from ..reports.plotting import figure, save
+from .feedback import band_gains
+from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
+from .margins import json_float
+from .poles import clean, pole_list, pole_table, stability_figure
+from .run import LAWS, Analysis
+
+__all__ = ["LABELS", "PLOTS", "linear_dict", "poles_dict", "analysis_dict", "to_json", "prose",
+           "analysis_doc", "plot_poles", "plot_simulations", "plot_lyapunov", "write_report"]
+
+
+@functools.lru_cache(maxsize=None)
+def _environment():
+    """The report's Jinja environment on templates/ (the folder codegen.render finds)."""
+    import jinja2
+
+    from ..codegen.render import TEMPLATES
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
+
+
+def prose(section, paragraph, **values):
+    """Paragraph ``paragraph`` (a macro) of templates/reports/analysis_<section>.j2 as one line.
+
+    ``values`` are the macro's arguments, already formatted; the template's lines are joined
+    with single spaces, so its wrapping does not reach the report.
+    """
+    module = _environment().get_template(f"reports/analysis_{section}.j2").module
+    text = getattr(module, paragraph)(**values)
+    return " ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
 
 LABELS = {"pd": "PD", "anpd_band": "ANPD (band)", "lqr": "LQR", "npd": "NPD", "anpd": "ANPD"}
 PLOTS = ("poles.png", "simulations.png", "lyapunov.png")
 
 
 def _matrix(M):
-    return [[_clean(v) for v in row] for row in np.atleast_2d(M)]
+    return [[clean(v) for v in row] for row in np.atleast_2d(M)]
 
 
 def _header(a: Analysis, kind):
-    from .reports.folders import header_lines
     inputs = [(a.model.spec.path.name, a.model.spec.digest)]
     if a.has_controller:
         inputs.append((a.controller.path.name, a.controller.digest))
@@ -48,7 +81,7 @@ def linear_dict(a: Analysis) -> dict:
                     "A": _matrix(lin.Ar), "B": _matrix(lin.Br),
                     "Ad": _matrix(lin.Ard), "Bd": _matrix(lin.Brd)},
         "finite_difference_check": {"method": "python-control linearize, forward differences, eps 1e-6",
-                                    "max_abs_error_A": _clean(fd_A), "max_abs_error_B": _clean(fd_B)},
+                                    "max_abs_error_A": clean(fd_A), "max_abs_error_B": clean(fd_B)},
     }
 
 
@@ -87,7 +120,7 @@ def _jsonable(v):
     if isinstance(v, (int, np.integer)):
         return int(v)
     if isinstance(v, (float, np.floating)):
-        return _finite(v)
+        return json_float(v)
     return v
 
 
@@ -161,7 +194,7 @@ def _g(v, digits=4):
 
 
 def _pole_text(p, digits=5):
-    re, im = _clean(p.real, digits), _clean(abs(p.imag), digits)
+    re, im = clean(p.real, digits), clean(abs(p.imag), digits)
     if im == 0:
         return f"{re:.{digits}g}"
     return f"{re:.{digits}g} ± {im:.{digits}g}j"
@@ -268,10 +301,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     _matrix_table(doc, lin.A, lin.state_names, lin.state_names)
     doc.p("B =")
     _matrix_table(doc, lin.B, lin.state_names, lin.input_names)
-    doc.p(f"The laws act on the **reduced state** z = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s), "
-          f"z = T x, with one **common command** u_c (N m in all; each wheel gets u_c / 2). The closed "
-          f"loops below are analysed on z; the reduced model is exact for this robot "
-          f"(invariance residual {_g(lin.reduction_residual, 3)}).")
+    doc.p(prose("linearisation", "reduced_state", residual=_g(lin.reduction_residual, 3)))
     doc.p("Ar =")
     _matrix_table(doc, lin.Ar, REDUCED_STATES, REDUCED_STATES)
     doc.p("Br =")
@@ -288,11 +318,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
         rows.append([label, f"{info['rank']} / {info['states']}",
                      ", ".join(f"`{d}`" for d in info["uncontrollable"]) or "none"])
     doc.table(["pair", "rank", "uncontrollable directions"], rows)
-    doc.p("Plainly: the differential wheel mode (phi_l - phi_r and its rate, i.e. the heading) is "
-          "**not controllable by the common command**, and the cascade sends the same command to both "
-          "wheels, so the **heading is not controlled at all**: it keeps a double pole at s = 0 "
-          "(z = 1) in every closed loop below (`closed_loop_full` in poles.json). Balancing and "
-          "position are analysed on the reduced state, which is controllable.")
+    doc.p(prose("controllability", "heading"))
 
     # -- poles
     doc.h(2, "Poles")
@@ -317,11 +343,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     # -- locus
     if a.locus is not None:
         doc.h(3, "ANPD beyond its band: the locus of effective gains")
-        doc.p("Outside |e| > δ the ANPD gains are k |e|^(c-1). Holding each channel's gain at "
-              "k |e|^(c-1) and linearising gives the locus on the pole map as |e| sweeps from δ to the "
-              f"largest error of the ANPD runs of cases 1 and 2 ({_g(a.duration)} s each); the other "
-              "channels stay at their band gains, and \"joint\" moves all four together. This is a "
-              "frozen-gain (describing-gain) picture, not a stability proof for the nonlinear loop.")
+        doc.p(prose("locus", "intro", duration=_g(a.duration)))
         rows = []
         for name, sweep in a.locus.items():
             first = sweep["first_unstable"]
@@ -339,14 +361,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
 
     # -- margins
     doc.h(2, "Margins")
-    doc.p("Each loop is broken at one point with the others closed (L in the negative-feedback "
-          "convention). Four methods: python-control `stability_margins` (SISO); the crossings on a "
-          "dense frequency grid; the exact stable range of the loop gain from the eigenvalues of "
-          "A - k B C; python-control `disk_margins` (balanced), and the Nyquist count "
-          "Z = N + P (0 when the closed loop is stable). A gain margin below 1 (negative dB) is a "
-          "lower margin: these loops are open-loop unstable, so lowering the gain destabilises them. "
-          "Phase margins are the smallest lag or lead that puts L on -1. Values that "
-          "`stability_margins` reports but no other method finds are flagged spurious.")
+    doc.p(prose("margins", "intro"))
     rows = []
     for name in ("pd", "anpd_band", "lqr"):
         for m in a.margins.get(name, []):
@@ -362,16 +377,11 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                          f"{_g(sm['gm'], 4)} / {_g(sm['pm_deg'], 3)}°", spur])
     doc.table(["law", "loop", "time", "gain margin (eigenvalues, low / high)", "phase margin (grid)",
                "disk: α, gains, phase", "Nyquist Z", "stability_margins gm / pm", "spurious"], rows)
-    doc.p("Break points: **plant input** = the common command (all feedback passes there); **pitch "
-          "loop** = the inner feedback torque, position loop closed; **position loop** = the pitch "
-          "reference, pitch loop closed.")
+    doc.p(prose("margins", "break_points"))
 
     # -- simulations
     doc.h(2, "Simulated metrics")
-    doc.p(f"Cases 1 and 2 of the paper ({_g(a.duration)} s, the jerk-limited 0.5 m move; case 2 adds "
-          "the pitch pulse of ERRATA 6) on the nonlinear plant with the same guards (fall cut-off, "
-          "torque clamp) and RK4 substeps. LQR is full-state feedback u_c = -K (z - z_ref) on the "
-          "measured state; PD, NPD and ANPD use the controller's gains.")
+    doc.p(prose("simulations", "intro", duration=_g(a.duration)))
     doc.img("simulations.png", "position and pitch of each law in cases 1 and 2")
     rows = []
     for case, per_law in a.metrics.items():
@@ -385,28 +395,15 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
 
     # -- Lyapunov
     doc.h(2, "Lyapunov conditions of Theorem 1")
-    doc.p("Checked, not assumed. Symbolic conditions first (SymPy, for the given numbers), then the "
-          "Lyapunov function (34) along the simulated closed loops.")
+    doc.p(prose("lyapunov", "intro"))
     rows = [[ch.name, "yes" if ch.holds else Doc.bad("no"), ch.method + (f" ({ch.detail})" if ch.detail else "")]
             for ch in a.model.checks if ch.name != "upright equilibrium (q = 0, q' = 0, u = 0)"]
     rows += [[s, "yes" if h else Doc.bad("no"), how] for s, h, how in a.class_k]
     doc.table(["condition", "holds", "how"], rows)
     if a.has_controller:
-        doc.p(f"The class-K function of eq. (37) is checked as c(|e|) = φ |e|^c1 for |e| > δ1 and "
-              f"φ δ1^(c1-1) |e| inside, with c1 = {_g(c.c1)}, δ1 = {_g(c.delta1)} and φ = k_p1 / 2 = "
-              f"{_g(c.kp1 / 2)} (any 0 < φ < k_p1 will do). As printed, (37) writes φ e |e|^(c1-1), "
-              "which is odd in e and negative for e < 0, so it is not a function of |e|; and Lemma 1 "
-              "asks g(λ) ≥ c(|λ|) for every λ, which no odd g can meet for λ < 0. What the integral "
-              "needs, and what is checked, is sign(λ) g(λ) ≥ c(|λ|).")
+        doc.p(prose("lyapunov", "class_k", c1=_g(c.c1), delta1=_g(c.delta1), phi=_g(c.kp1 / 2)))
     if a.lyapunov:
-        doc.p("V(e, e') = ½ e'ᵀ M(q) e' + ∫₀^e μᵀ K_p(μ) dμ (eq. 34) with J_e = M(q) the mass matrix, "
-              "e = q_d - q (wheels at x_ref / R, pitch at the law's pitch reference), e' = q_d' - q' "
-              "(the pitch reference held between samples, as the law holds it), and the integral "
-              "term (35) in closed form for the fal gains over the two controlled channels: the "
-              "position error (k_p1) and the pitch error (k_p2). V' is its exact derivative along "
-              "the plant's flow with the applied (guarded) torque and the disturbance. The "
-              "differential wheel error has no potential term, so V is only positive semi-definite "
-              "in e, and the kinetic (J) and controller (gain × error²) terms have different units.")
+        doc.p(prose("lyapunov", "function"))
         doc.img("lyapunov.png", "V and V' along the ANPD runs of cases 1 and 2")
         rows = []
         for case, v in a.lyapunov.items():
@@ -419,10 +416,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                    "when V' > 0"], rows)
     doc.h(3, "What holds and what does not")
     items = [_structure_text(a),
-             "Eq. (41) gives V' ≤ 0 only (negative **semi**-definite: V' = 0 whenever e' = 0, "
-             "whatever e). That is **stability, not asymptotic stability**: Theorem 1's claim of "
-             "asymptotic stability needs an extra argument such as LaSalle's invariance principle "
-             "(ERRATA 10).",
+             prose("lyapunov", "semi_definite"),
              _actuation_text(a)]
     if a.lyapunov:
         share = ", ".join(f"case {k}: {100 * v['summary']['share_positive']:.1f} %"
@@ -568,7 +562,7 @@ def _tracked(pole_sets):
 
 def plot_poles(a: Analysis, path):
     """poles.png: s-plane (left) and z-plane near z = 1 (right): open loop, closed loops, ANPD locus."""
-    fig = _figure(11, 5)
+    fig = figure(11, 5)
     ax_s, ax_z = fig.subplots(1, 2)
     sets = {"open_loop": (a.poles["open_loop_reduced"], a.poles["discrete"]["open_loop_reduced"])}
     for name in LAWS:
@@ -620,12 +614,12 @@ def plot_poles(a: Analysis, path):
                    + (f" (off chart: {', '.join(far[:3])})" if far else ""), fontsize=9)
     fig.suptitle(f"{a.model.spec.name}: poles on z = [x, v, pitch, pitch_rate]", fontsize=10)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 def plot_simulations(a: Analysis, path):
     """simulations.png: position and pitch of every law in each simulated case."""
-    fig = _figure(11, 3.25 * len(a.simulations))
+    fig = figure(11, 3.25 * len(a.simulations))
     axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
     for row, case in enumerate(a.simulations):
         for law, res in a.simulations[case].items():
@@ -639,12 +633,12 @@ def plot_simulations(a: Analysis, path):
         ax.set_xlabel("t (s)")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 def plot_lyapunov(a: Analysis, path):
     """lyapunov.png: V and V' along the ANPD runs, V' > 0 shaded."""
-    fig = _figure(11, 6.5)
+    fig = figure(11, 6.5)
     axes = fig.subplots(len(a.lyapunov), 2, sharex=True, squeeze=False)
     for row, (case, v) in enumerate(a.lyapunov.items()):
         t = a.simulations[case]["anpd"].t
@@ -663,7 +657,7 @@ def plot_lyapunov(a: Analysis, path):
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 def write_report(a: Analysis, folder, command=""):

@@ -1,0 +1,174 @@
+"""The linear form of a control law at upright, and cascade gains from linear designs.
+
+:class:`LawJacobian` differentiates a controllers.ControlLaw (through ControlLaw.to_casadi) at
+zero error, cut at its pitch reference; :func:`linear_feedback` writes the result as a
+:class:`LinearFeedback` on the full state and on z = [x, v, pitch, pitch_rate] (a law's linear
+form is u = K x). Also owned here: ANPD's band gains, the reduced closed-loop matrices, the map
+from a linear state feedback to the cascade's PD gains (:func:`cascade_form`) and the gain
+helpers examples/design_gains.py uses (:func:`cascade_gains_from_lqr`,
+:func:`anpd_gains_from_linear`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import TwsbError
+from ..model import Model
+from .linear import Linearisation, discretise, reduced_linearisation
+
+__all__ = ["cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
+           "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
+           "closed_loop_matrices"]
+
+
+def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0):
+    """Linear cascade gains (kp1, kd1, kp2, kd2), SI, from a discrete LQR at ``period`` (s).
+
+    q weighs [x, v, pitch, pitch_rate], r the common command. Raises TwsbError when the LQR
+    feedback cannot be written as the cascade (a gain of the wrong sign).
+    """
+    import control
+    Ad, Bd = discretise(*reduced_linearisation(model), period)
+    K, _, _ = control.dlqr(Ad, Bd, np.diag(q), np.atleast_2d(r))
+    k = -np.asarray(K).ravel()
+    gains = cascade_form(k)
+    if gains is None:
+        raise TwsbError(f"the LQR feedback {k.round(4).tolist()} has no cascade form with positive gains")
+    return gains
+
+
+def anpd_gains_from_linear(linear: dict, c1: float, c2: float, delta1: float, delta2: float):
+    """ANPD gains whose threshold band reproduces ``linear``: k = k_lin delta^(1 - c)."""
+    return {"kp1": linear["kp1"] * delta1 ** (1 - c1), "kd1": linear["kd1"] * delta2 ** (1 - c2),
+            "kp2": linear["kp2"] * delta1 ** (1 - c1), "kd2": linear["kd2"] * delta2 ** (1 - c2)}
+
+
+def cascade_form(k):
+    """The cascade PD gains of a linear feedback u = k . z (SI), or None without a positive form."""
+    k = np.asarray(k, float).ravel()[:4]
+    if k[2] <= 0 or min(k) < 0:
+        return None
+    return {"kp1": k[0] / k[2], "kd1": k[1] / k[2], "kp2": k[2], "kd2": k[3]}
+
+
+class LawJacobian:
+    """d(torques)/d(measurement), split at the pitch reference, of a ControlLaw at upright.
+
+    The law is cut at its pitch_ref step: ``pitch_ref_in`` is what the inner loop uses, and
+    ``pitch_ref`` what the outer loop computes. At the operating point (measurement 0,
+    reference 0) the CasADi derivative of the law gives, as functions of the control-parameter
+    vector cp (in law.parameters order):
+
+    - inner (m x 6): d torques / d measurement, pitch_ref_in held;
+    - inner_ref (m x 1): d torques / d pitch_ref_in;
+    - outer (1 x 6): d pitch_ref / d measurement.
+
+    Unit scales and output_scale are inside the law, so the linear form respects them. The
+    Piecewise terms of ANPD select their band branch at zero error.
+    """
+
+    def __init__(self, model: Model, controller):
+        import casadi as ca
+
+        from ..controllers import build_law
+        self.law = build_law(model, controller)
+        law = self.law
+        meas = ca.SX.sym("meas", 6)
+        ref = ca.SX.sym("ref", 3)
+        cp = ca.SX.sym("cp", len(law.parameters))
+        r_in = ca.SX.sym("pitch_ref_in")
+        out = law.to_casadi([meas[i] for i in range(6)], [ref[i] for i in range(3)],
+                            [cp[i] for i in range(cp.numel())], pitch_ref_in=r_in)
+        out_ref = out["pitch_ref"]
+        tau = ca.vertcat(out["torque_left"], out["torque_right"])
+        self.names = [s.name for s in law.parameter_symbols]
+        self.cp0 = np.array(law.parameter_values, float)
+        self.function = ca.Function(
+            "law_jacobian", [meas, ref, cp, r_in],
+            [tau, out_ref, ca.jacobian(tau, meas), ca.jacobian(tau, r_in), ca.jacobian(out_ref, meas)],
+            ["meas", "ref", "cp", "pitch_ref_in"], ["tau", "pitch_ref", "inner", "inner_ref", "outer"])
+
+    def cp(self, **overrides):
+        values = dict(zip(self.names, self.cp0))
+        values.update(overrides)
+        return np.array([values[k] for k in self.names], float)
+
+    def at_upright(self, cp=None):
+        """(tau0, pitch_ref0, inner, inner_ref, outer) at measurement 0, reference 0."""
+        cp = self.cp0 if cp is None else np.asarray(cp, float)
+        pr0 = float(self.function(np.zeros(6), np.zeros(3), cp, 0.0)[1])
+        out = self.function(np.zeros(6), np.zeros(3), cp, pr0)
+        return tuple(np.atleast_2d(np.asarray(o, float)) for o in out)
+
+
+@dataclass
+class LinearFeedback:
+    """The linear form of a law at upright (zero reference).
+
+    K_full (m x 2n): torques = K_full x on the full state. On z (common command u_c = sum of
+    the wheel torques): K (1 x 4) with u_c = K z, split at the pitch reference into
+    outer (1 x 4, pitch_ref = outer z), inner (1 x 4, pitch_ref held) and inner_ref (scalar),
+    so K = inner + inner_ref * outer. differential: max |d(tau_l - tau_r)/dx| (0 when the law
+    does not act on the differential wheel mode); residual: max |k_x - K T| (0 when the law
+    sees the state only through z).
+    """
+    name: str
+    K_full: np.ndarray
+    K: np.ndarray
+    outer: np.ndarray
+    inner: np.ndarray
+    inner_ref: float
+    differential: float
+    residual: float
+    gains: dict = field(default_factory=dict)
+
+    @property
+    def cascade(self):
+        return cascade_form(self.K)
+
+
+def measurement_map(lin: Linearisation):
+    """Cm (6 x 2n): the law's measurement [phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate] = Cm x."""
+    n = lin.n
+    il, ir, ia = lin.slots
+    Cm = np.zeros((6, 2 * n))
+    for row, col in enumerate((il, ir, n + il, n + ir, ia, n + ia)):
+        Cm[row, col] = 1
+    return Cm
+
+
+def linear_feedback(lin: Linearisation, jac: LawJacobian, cp=None, name="") -> LinearFeedback:
+    """The linear form of the law behind ``jac`` with control parameters ``cp`` (see LinearFeedback)."""
+    tau0, _, inner, inner_ref, outer = jac.at_upright(cp)
+    scale = max(1.0, float(np.max(np.abs(inner))))
+    if np.max(np.abs(tau0)) > 1e-9 * scale:
+        raise TwsbError(f"the {jac.law.law} law gives torques {tau0.ravel().round(6).tolist()} at "
+                        "upright with zero error: upright is not an equilibrium of the closed loop")
+    Cm = measurement_map(lin)
+    Tpinv = np.linalg.pinv(lin.T)
+    K_full = (inner + inner_ref @ outer) @ Cm
+    total = np.ones((1, K_full.shape[0]))
+    k_x = total @ K_full
+    K = k_x @ Tpinv
+    outer_z = outer @ Cm @ Tpinv
+    inner_z = total @ inner @ Cm @ Tpinv
+    diff = np.array([[1.0, -1.0]]) @ K_full
+    values = dict(zip(jac.names, jac.cp0 if cp is None else cp))
+    gains = {k: float(values[k]) for k in ("kp1", "kd1", "kp2", "kd2")}
+    return LinearFeedback(name, K_full, K, outer_z, inner_z, float((total @ inner_ref).item()),
+                          float(np.max(np.abs(diff))), float(np.max(np.abs(k_x - K @ lin.T))), gains)
+
+
+def band_gains(controller):
+    """ANPD's gains inside its threshold band: k delta^(c-1) (kp with c1, delta1; kd with c2, delta2)."""
+    c = controller
+    return {"kp1": c.kp1 * c.delta1 ** (c.c1 - 1), "kd1": c.kd1 * c.delta2 ** (c.c2 - 1),
+            "kp2": c.kp2 * c.delta1 ** (c.c1 - 1), "kd2": c.kd2 * c.delta2 ** (c.c2 - 1)}
+
+
+def closed_loop_matrices(lin: Linearisation, fb: LinearFeedback):
+    """(Ar + Br K, Ard + Brd K): the reduced closed loop, continuous and sampled."""
+    return lin.Ar + lin.Br @ fb.K, lin.Ard + lin.Brd @ fb.K

@@ -1,0 +1,257 @@
+"""The upright linearisation of a robot (owns :class:`Linearisation`).
+
+x' = A x + B u at q = 0, q' = 0, u = 0 from the exact CasADi Jacobians of the derived model
+(cross-checked by python-control's finite-difference ``linearize``), its reduction to the
+cascade's state z = T x = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s) with one common wheel
+command u_c (u = S u_c, each wheel gets half), the zero-order hold at the control period
+(python-control ``c2d``), the controllability of the full, common-command and reduced pairs,
+and the differential (heading) wheel mode of a full-state closed loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import TwsbError
+from ..model import Model
+from ..numeric import NumericModel
+
+__all__ = ["REDUCED_STATES", "REDUCED_UNITS", "COMMON_INPUT", "upright_linearisation", "reduction",
+           "reduced_linearisation", "discretise", "Linearisation", "finite_difference_linearisation",
+           "linear_model", "controllable_subspace", "controllability",
+           "differential_matrices"]
+
+REDUCED_STATES = ("x", "v", "pitch", "pitch_rate")
+REDUCED_UNITS = ("m", "m/s", "rad", "rad/s")
+COMMON_INPUT = "u_common"
+
+
+def upright_linearisation(model: Model, numeric: NumericModel | None = None):
+    """A (2n x 2n) and B (2n x m) of x' = f(x, u) at x = 0, u = 0, xi = 0 (exact CasADi Jacobians).
+
+    Raises TwsbError when q = 0, q' = 0, u = 0 is not an equilibrium of the robot description.
+    """
+    nm = numeric or NumericModel(model)
+    x0 = np.zeros(2 * nm.n)
+    residual = np.asarray(nm.dynamics(x0, np.zeros(nm.m), np.zeros(nm.k), nm.p0)).ravel()
+    if np.max(np.abs(residual)) > 1e-9:
+        raise TwsbError(f"{model.spec.path}: the upright state q = 0 is not an equilibrium "
+                        f"(x' = {np.round(residual, 6).tolist()} at q = 0, q' = 0, u = 0), so there "
+                        "is no upright operating point to linearise about")
+    A, B = nm.jacobians(x0, np.zeros(nm.m), np.zeros(nm.k), nm.p0)
+    return np.asarray(A), np.asarray(B)
+
+
+def reduction(model: Model):
+    """T (4 x 2n) with z = T x = [x, v, pitch, pitch_rate], and S (m x 1) splitting the common command."""
+    spec = model.spec
+    n = len(spec.coordinates)
+    il, ir, ia = spec.slots
+    R = spec.wheel_radius
+    T = np.zeros((4, 2 * n))
+    T[0, il] = T[0, ir] = R / 2
+    T[1, n + il] = T[1, n + ir] = R / 2
+    T[2, ia] = 1
+    T[3, n + ia] = 1
+    return T, np.array([[0.5], [0.5]])
+
+
+def reduced_linearisation(model: Model):
+    """Ar (4 x 4), Br (4 x 1) on z = [x, v, pitch, pitch_rate] with the common wheel command."""
+    A, B = upright_linearisation(model)
+    T, S = reduction(model)
+    return T @ A @ np.linalg.pinv(T), T @ B @ S
+
+
+def discretise(A, B, period):
+    """Zero-order-hold discretisation (python-control c2d): Ad = e^(A T), Bd = int_0^T e^(A s) ds B."""
+    import control
+    A, B = np.atleast_2d(A), np.atleast_2d(B)
+    sysd = control.c2d(control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1]))), period, "zoh")
+    return np.asarray(sysd.A), np.asarray(sysd.B)
+
+
+@dataclass
+class Linearisation:
+    """The upright linearisation of a robot, full and reduced, continuous and at ``period`` (s).
+
+    Full: x' = A x + B u, x = [q, q'] (2n), u the robot inputs (m). Reduced: z' = Ar z + Br u_c
+    with z = T x = [x, v, pitch, pitch_rate] and u = S u_c (each wheel gets half of u_c).
+    A_fd, B_fd: python-control's finite-difference ``linearize`` of the same dynamics (a check).
+    """
+    model: Model
+    period: float
+    state_names: list
+    input_names: list
+    A: np.ndarray
+    B: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    T: np.ndarray
+    S: np.ndarray
+    Ar: np.ndarray
+    Br: np.ndarray
+    Ard: np.ndarray
+    Brd: np.ndarray
+    A_fd: np.ndarray
+    B_fd: np.ndarray
+    slots: tuple                     # indices of left wheel, right wheel, pitch in q
+
+    @property
+    def n(self):
+        return len(self.state_names) // 2
+
+    @property
+    def finite_difference_error(self):
+        """max |A - A_fd|, max |B - B_fd| (forward differences with step 1e-6: expect ~1e-5)."""
+        return float(np.max(np.abs(self.A - self.A_fd))), float(np.max(np.abs(self.B - self.B_fd)))
+
+    @property
+    def reduction_residual(self):
+        """How far z is from an invariant subspace: |T A - Ar T| + |T B - Br S^+| (0 for a symmetric robot)."""
+        return float(np.max(np.abs(self.T @ self.A - self.Ar @ self.T))
+                     + np.max(np.abs(self.T @ self.B @ np.array([[1.0], [-1.0]]))))
+
+    def state_space(self, reduced=False, discrete=False):
+        """The linearisation as a python-control StateSpace (outputs: the states)."""
+        import control
+        if reduced:
+            A, B = (self.Ard, self.Brd) if discrete else (self.Ar, self.Br)
+            states, inputs = list(REDUCED_STATES), [COMMON_INPUT]
+        else:
+            A, B = (self.Ad, self.Bd) if discrete else (self.A, self.B)
+            states, inputs = self.state_names, self.input_names
+        return control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1])),
+                          self.period if discrete else 0, states=states, inputs=inputs,
+                          outputs=states)
+
+
+def finite_difference_linearisation(numeric: NumericModel, eps=1e-6):
+    """A, B from python-control's ``linearize`` of a NonlinearIOSystem around NumericModel.dynamics."""
+    import control
+    nm = numeric
+    xi0 = np.zeros(nm.k)
+
+    def update(t, x, u, params):
+        return np.asarray(nm.dynamics(x, u, xi0, nm.p0)).ravel()
+
+    system = control.nlsys(update, None, states=2 * nm.n, inputs=nm.m, outputs=2 * nm.n)
+    lin = control.linearize(system, np.zeros(2 * nm.n), np.zeros(nm.m), eps=eps)
+    return np.asarray(lin.A), np.asarray(lin.B)
+
+
+def linear_model(model: Model, period: float, numeric: NumericModel | None = None) -> Linearisation:
+    """The upright linearisation of ``model`` (see :class:`Linearisation`); TwsbError without upright."""
+    spec = model.spec
+    nm = numeric or NumericModel(model)
+    A, B = upright_linearisation(model, nm)
+    T, S = reduction(model)
+    Ar, Br = T @ A @ np.linalg.pinv(T), T @ B @ S
+    Ad, Bd = discretise(A, B, period)
+    Ard, Brd = discretise(Ar, Br, period)
+    A_fd, B_fd = finite_difference_linearisation(nm)
+    slots = spec.slots
+    names = [c.name for c in spec.coordinates]
+    return Linearisation(model, period, names + [s + "_dot" for s in names],
+                         [i.name for i in spec.inputs], A, B, Ad, Bd, T, S, Ar, Br, Ard, Brd,
+                         A_fd, B_fd, slots)
+
+
+def controllable_subspace(A, B, tol=1e-9):
+    """Orthonormal basis (columns) of the controllable subspace range [B, AB, A^2 B, ...].
+
+    Built one Krylov step at a time with A scaled to unit norm and each new direction
+    orthogonalised against the basis, so it does not suffer the scaling of the explicit
+    controllability matrix (A^k B spans many decades when A has fast and slow modes).
+    """
+    A, B = np.atleast_2d(A), np.atleast_2d(B)
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
+
+    def orth(M):
+        if M.size == 0:
+            return M[:, :0]
+        U, s, _ = np.linalg.svd(M, full_matrices=False)
+        return U[:, s > tol]
+    Bn = B / max(1e-300, float(np.linalg.norm(B, 2))) if np.any(B) else B
+    Q = orth(Bn)
+    frontier = Q
+    while frontier.shape[1] and Q.shape[1] < len(A):
+        W = A @ frontier / scale
+        for _ in range(2):              # twice is enough (Gram-Schmidt "twice is enough")
+            W = W - Q @ (Q.T @ W)
+        frontier = orth(W)
+        Q = np.hstack([Q, frontier])
+    return Q
+
+
+def _uncontrollable_directions(A, B, names, tol=1e-9):
+    """Rank of the controllable subspace, and a readable basis of its orthogonal complement
+    (the w with w' [B, AB, ...] = 0) written as combinations of the state names."""
+    Q = controllable_subspace(A, B, tol)
+    rank = Q.shape[1]
+    out = []
+    if rank < len(A):
+        U, _, _ = np.linalg.svd(Q, full_matrices=True)
+        null = U[:, rank:]
+        # A readable basis: reduced row echelon form of the complement.
+        basis = _rref(null.T)
+        for w in basis:
+            w = w / np.max(np.abs(w))
+            terms = [(c, name) for c, name in zip(w, names) if abs(c) > 1e-9]
+            out.append(" ".join(("+ " if c > 0 else "- ") + (f"{abs(c):.4g} " if abs(abs(c) - 1) > 1e-9 else "")
+                                + name for c, name in terms).lstrip("+ "))
+    return rank, out
+
+
+def _rref(M, tol=1e-9):
+    M = np.array(M, float)
+    rows, cols = M.shape
+    r = 0
+    for c in range(cols):
+        if r >= rows:
+            break
+        pivot = r + int(np.argmax(np.abs(M[r:, c])))
+        if abs(M[pivot, c]) < tol:
+            continue
+        M[[r, pivot]] = M[[pivot, r]]
+        M[r] /= M[r, c]
+        for i in range(rows):
+            if i != r:
+                M[i] -= M[i, c] * M[r]
+        r += 1
+    return M[:r]
+
+
+def controllability(lin: Linearisation) -> dict:
+    """Ranks of the controllability matrices, and the uncontrollable directions (as state combinations).
+
+    full: (A, B) with both inputs; common: (A, B S), both wheels given the same command;
+    reduced: (Ar, Br) on z.
+    """
+    out = {}
+    for key, (A, B, names) in {
+        "full": (lin.A, lin.B, lin.state_names),
+        "common": (lin.A, lin.B @ lin.S, lin.state_names),
+        "reduced": (lin.Ar, lin.Br, list(REDUCED_STATES)),
+    }.items():
+        rank, directions = _uncontrollable_directions(A, B, names)
+        out[key] = {"rank": rank, "states": len(A), "uncontrollable": directions}
+    return out
+
+
+def differential_matrices(lin: Linearisation, A_full):
+    """The closed loop on the differential wheel mode d = [phi_l - phi_r, phi_l' - phi_r'] (rad, rad/s).
+
+    Returns (Ad2 (2 x 2), residual): Ad2 = D A_full D^+ and how far d is from invariant. Its
+    eigenvalues are the heading modes; a double pole at 0 (not controlled) comes out exact here,
+    where eig of the full matrix resolves a Jordan block only to sqrt(machine epsilon).
+    """
+    n = lin.n
+    il, ir, _ = lin.slots
+    D = np.zeros((2, 2 * n))
+    D[0, il], D[0, ir] = 1, -1
+    D[1, n + il], D[1, n + ir] = 1, -1
+    Dp = np.linalg.pinv(D)
+    return D @ A_full @ Dp, float(np.max(np.abs(D @ A_full - D @ A_full @ Dp @ D)))

@@ -1,0 +1,235 @@
+"""The whole analysis of `twsbgen analyze`: :func:`analyse` and its result :class:`Analysis`.
+
+:func:`analyse` linearises at upright, forms the PD, ANPD-band and LQR closed loops (poles,
+stability, margins), simulates cases 1 and 2 with the plant state recorded
+(:func:`simulate_states`), sweeps ANPD beyond its band and checks the Lyapunov conditions; the
+stages it calls live in the sibling modules. Also owned here: which loop a controller's
+--require-stable checks (:func:`own_loop`) and the limits of an analysis without a controller
+file (:func:`default_controller`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import Model
+from ..numeric import NumericModel
+from .feedback import LawJacobian, band_gains, closed_loop_matrices, linear_feedback
+from .linear import Linearisation, controllability, differential_matrices, linear_model
+from .locus import anpd_locus, channel_errors
+from .lqr import LQRDesign, LQRWeights, lqr_design, state_feedback_loop
+from .lyapunov import class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace
+from .margins import cascade_loops, loop_margins, lqr_loops
+from .poles import is_stable
+
+__all__ = ["LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse"]
+
+LAWS = ("pd", "anpd_band", "lqr")
+
+
+def simulate_states(loop, scenario):
+    """Run ``loop`` (a simulate.ClosedLoop) on ``scenario`` keeping the plant state.
+
+    Returns (Result, X (N x 2n) state at the start of each period, ref (3 x N), xi at the
+    sample times (N x k)). The same per-period function as ClosedLoop.simulate, chained with
+    mapaccum so the carried state comes out.
+    """
+    import casadi as ca
+    t, ref, xi, noise = loop.inputs(scenario)
+    cp = loop.control_parameters()
+    p = loop.numeric.p0
+    steps = len(t)
+    f = loop.period_function
+    accum = f.mapaccum("periods", steps)
+    carry0 = loop.initial_carry(scenario)
+    carries, y = accum(carry0, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
+    carries, y = np.asarray(carries), np.asarray(y)
+    n2 = 2 * loop.numeric.n
+    X = np.column_stack([carry0[:, None], carries[:, :-1]])[:n2].T
+    result = loop.result(t, ref, xi, y)
+    xi_t = _disturbance_at_samples(loop, scenario, t)
+    return result, X, ref, xi_t
+
+
+def _disturbance_at_samples(loop, scenario, t):
+    k = loop.numeric.k
+    xi = np.zeros((len(t), k))
+    if scenario.case == "2" and k:
+        xi[:, loop.disturbance_slot] = loop.pulse(scenario, t)
+    return xi
+
+
+def default_controller(period=0.01):
+    """Limits and period for an analysis without a controller file (no PD/ANPD gains)."""
+    from ..spec import CONTROLLER_DEFAULTS, controller_defaults
+    return controller_defaults(period=period,
+                               integration_step=min(CONTROLLER_DEFAULTS["integration_step"], period))
+
+
+def own_loop(law):
+    """The closed loop that --require-stable checks for a controller of law ``law``.
+
+    anpd -> its threshold band (its exact linearisation at upright); pd -> pd; npd -> pd:
+    NPD has no linearisation at upright (|e|^(c-1) is unbounded at e = 0 for c < 1 and zero
+    for c > 1), so the PD form with the same gains stands in for it.
+    """
+    return "anpd_band" if law == "anpd" else "pd"
+
+
+@dataclass
+class Analysis:
+    """Everything `twsbgen analyze` reports (see :func:`analyse`)."""
+    model: Model
+    controller: object
+    has_controller: bool
+    lin: Linearisation
+    controllability: dict
+    feedback: dict                  # name -> LinearFeedback (pd, anpd_band) or None
+    band_check: float | None        # max |K_anpd_band - K_pd(band gains)|
+    lqr: LQRDesign
+    weights: LQRWeights
+    poles: dict                     # the poles.json content before rounding
+    stable: dict                    # loop -> {"continuous": bool, "discrete": bool}
+    margins: dict                   # loop -> list of loop_margins dicts (continuous, then discrete)
+    simulations: dict               # case -> law -> Result
+    metrics: dict                   # case -> law -> metrics dict
+    max_errors: dict
+    locus: dict | None
+    class_k: list
+    lyapunov: dict                  # case -> {"trace": ..., "summary": ...}
+    duration: float
+
+    @property
+    def own(self):
+        """The loop --require-stable checks: the controller's (own_loop), or the LQR without one."""
+        return own_loop(self.controller.law) if self.has_controller else "lqr"
+
+    @property
+    def unstable(self):
+        """Loops whose linearisation is not asymptotically stable, continuous or sampled."""
+        return [name for name, s in self.stable.items()
+                if s is not None and not (s["continuous"] and s["discrete"])]
+
+    @property
+    def own_stable(self):
+        """The own loop (see ``own``) is stable, continuous and sampled."""
+        s = self.stable[self.own]
+        return s["continuous"] and s["discrete"]
+
+
+def _full_poles(lin, A_full, reduced_poles):
+    """Poles on the full state: the reduced loop's and the differential (heading) mode's, exact
+    when both subspaces are invariant (a symmetric robot), else eig of the full matrix."""
+    diff, residual = differential_matrices(lin, A_full)
+    T = lin.T
+    red_residual = float(np.max(np.abs(T @ A_full - T @ A_full @ np.linalg.pinv(T) @ T)))
+    if residual < 1e-9 and red_residual < 1e-9:
+        return np.concatenate([np.asarray(reduced_poles), np.linalg.eigvals(diff)])
+    return np.linalg.eigvals(A_full)
+
+
+def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), duration=10.0,
+            locus_points=81) -> Analysis:
+    """Linearise ``model`` at upright and analyse PD, ANPD (in and beyond its band) and an LQR.
+
+    controller: a ControllerSpec (its gains give the PD and ANPD loops; its period, limits and
+    integration step are used throughout) or None (LQR only, default limits, 0.01 s period).
+    duration: length (s) of the Case 1 and Case 2 simulations. Raises TwsbError when upright is
+    not an equilibrium.
+    """
+    from ..simulate import ClosedLoop, Scenario
+    has = controller is not None
+    c = controller if has else default_controller()
+    nm = NumericModel(model)
+    lin = linear_model(model, c.period, nm)
+    ctrb = controllability(lin)
+
+    feedback = {"pd": None, "anpd_band": None}
+    jac_anpd = None
+    band_check = None
+    if has:
+        jac_pd = LawJacobian(model, c.replace(law="pd"))
+        feedback["pd"] = linear_feedback(lin, jac_pd, name="pd")
+        jac_anpd = LawJacobian(model, c.replace(law="anpd"))
+        feedback["anpd_band"] = linear_feedback(lin, jac_anpd, name="anpd_band")
+        pd_band = linear_feedback(lin, jac_pd, jac_pd.cp(**band_gains(c)))
+        band_check = float(np.max(np.abs(pd_band.K_full - feedback["anpd_band"].K_full)))
+    design = lqr_design(lin, weights.q, weights.r, weights.integral)
+
+    poles = {"open_loop": np.linalg.eigvals(lin.A), "open_loop_reduced": np.linalg.eigvals(lin.Ar),
+             "closed_loop": {}, "closed_loop_full": {},
+             "discrete": {"open_loop": np.linalg.eigvals(lin.Ad),
+                          "open_loop_reduced": np.linalg.eigvals(lin.Ard),
+                          "closed_loop": {}, "closed_loop_full": {}}}
+    stable = {}
+    for name in LAWS:
+        if name == "lqr":
+            Ac, Acd = design.A - design.B @ design.K, design.Ad - design.Bd @ design.K
+            K_full = -lin.S @ design.K[:, :4] @ lin.T
+        elif feedback[name] is not None:
+            Ac, Acd = closed_loop_matrices(lin, feedback[name])
+            K_full = feedback[name].K_full
+        else:
+            poles["closed_loop"][name] = poles["discrete"]["closed_loop"][name] = None
+            poles["closed_loop_full"][name] = poles["discrete"]["closed_loop_full"][name] = None
+            stable[name] = None
+            continue
+        pc, pdisc = np.linalg.eigvals(Ac), np.linalg.eigvals(Acd)
+        poles["closed_loop"][name], poles["discrete"]["closed_loop"][name] = pc, pdisc
+        if name == "lqr" and design.integral:
+            poles["closed_loop_full"][name] = np.concatenate(
+                [pc, np.linalg.eigvals(differential_matrices(lin, lin.A)[0])])
+            poles["discrete"]["closed_loop_full"][name] = np.concatenate(
+                [pdisc, np.linalg.eigvals(differential_matrices(lin, lin.Ad)[0])])
+        else:
+            poles["closed_loop_full"][name] = _full_poles(lin, lin.A + lin.B @ K_full, pc)
+            poles["discrete"]["closed_loop_full"][name] = _full_poles(
+                lin, lin.Ad + lin.Bd @ K_full, pdisc)
+        stable[name] = {"continuous": is_stable(pc), "discrete": is_stable(pdisc, True)}
+
+    margins = {}
+    for name in ("pd", "anpd_band"):
+        if feedback[name] is not None:
+            margins[name] = [loop_margins(L) for d in (False, True)
+                             for L in cascade_loops(lin, feedback[name], d)]
+    margins["lqr"] = [loop_margins(L) for d in (False, True) for L in lqr_loops(design, d, lin.period)]
+
+    simulations, metrics, states = {}, {}, {}
+    loops = {}
+    if has:
+        for law in ("pd", "npd", "anpd"):
+            loops[law] = ClosedLoop(model, c.replace(law=law))
+    loops["lqr"] = state_feedback_loop(model, c, design.K, design.integral)
+    # Case 2 pushes through a disturbance input; a robot without one is analysed on case 1.
+    cases = ("1", "2") if model.spec.xi else ("1",)
+    for case in cases:
+        scenario = Scenario(case=case, duration=duration)
+        simulations[case], metrics[case], states[case] = {}, {}, {}
+        for law, loop in loops.items():
+            res, X, ref, xi_t = simulate_states(loop, scenario)
+            simulations[case][law], metrics[case][law] = res, res.metrics
+            states[case][law] = (X, ref, xi_t)
+
+    max_errors, locus, lyap = {}, None, {}
+    if has:
+        for case in cases:
+            X, ref, _ = states[case]["anpd"]
+            res = simulations[case]["anpd"]
+            keep = ~res.fallen
+            for key, e in channel_errors(c, lin, X, ref, res.pitch_ref).items():
+                if keep.any():
+                    max_errors[key] = max(max_errors.get(key, 0.0), float(np.max(np.abs(e[keep]))))
+        locus = anpd_locus(lin, jac_anpd, c, max_errors, locus_points)
+        anpd = c.replace(law="anpd")
+        f = lyapunov_function(model, anpd, nm)
+        for case in cases:
+            X, ref, xi_t = states[case]["anpd"]
+            res = simulations[case]["anpd"]
+            trace = lyapunov_trace(f, res, X, ref, xi_t, nm.p0)
+            lyap[case] = {"trace": trace, "summary": lyapunov_summary(
+                trace, res.t, c.period, res.fallen, ref[2], res.disturbance)}
+    class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
+    return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
+                    margins, simulations, metrics, max_errors, locus, class_k, lyap, duration)

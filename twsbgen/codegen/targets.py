@@ -1,0 +1,77 @@
+"""Code-generation targets: what differs between the languages the controller is printed in.
+
+SymForce's backends are the model: each target is a small config (its printer, how it names
+the program's inputs, parameters and derived values, its templates, its literal syntax, how it
+writes a comment and how it escapes free text), so that twsbgen.codegen.render stays target-
+agnostic. Adding a language means adding a :class:`Target` here and its templates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from .. import text
+from .printers import Float32CPrinter, Float32PythonPrinter, c_float_literal
+
+__all__ = ["Target", "TARGETS", "C", "PYTHON", "MAKE_COMMENT", "c_comment_block",
+           "python_comment_block", "make_comment_block"]
+
+
+def c_comment_block(lines):
+    return "/*\n" + "".join(f" * {text.c_comment(line)}\n" for line in lines) + " */"
+
+
+def python_comment_block(lines):
+    return "".join(f"# {text.python_comment(line)}\n" for line in lines).rstrip("\n")
+
+
+def make_comment_block(lines):
+    out = []
+    for line in lines:
+        escaped = text.python_comment(line)
+        # A Makefile comment ending in a backslash would continue onto the next line.
+        out.append(f"# {escaped}." if escaped.endswith("\\") else f"# {escaped}")
+    return "\n".join(out)
+
+
+def python_text(value):
+    """Free text inside the reference's comments and docstring: one printable ASCII line
+    with no quote that could end the docstring."""
+    return text.python_comment(value).replace('"', "'")
+
+
+@dataclass(frozen=True)
+class Target:
+    """name: "c" or "python"; printer: the Float32 printer class; names: how inputs,
+    parameters and derived values are read (a format with the symbol name);
+    templates: (template under templates/, output file name); literal: number -> literal text;
+    comment: header lines -> a comment block; escape: free text -> text that is only text there.
+    """
+    name: str
+    printer: type
+    names: dict
+    templates: tuple
+    literal: Callable
+    comment: Callable
+    escape: Callable
+
+
+C = Target(
+    name="c", printer=Float32CPrinter,
+    names={"measurement": "m->{}", "reference": "r->{}", "parameter": "p->{}", "derived": "c->{}"},
+    templates=(("c/twsb_controller.h.j2", "twsb_controller.h"),
+               ("c/twsb_controller.c.j2", "twsb_controller.c")),
+    literal=c_float_literal, comment=c_comment_block, escape=text.c_comment)
+
+PYTHON = Target(
+    name="python", printer=Float32PythonPrinter,
+    names={"measurement": 'm["{}"]', "reference": 'r["{}"]', "parameter": 'p["{}"]',
+           "derived": 'd["{}"]'},
+    templates=(("python/twsb_controller_ref.py.j2", "twsb_controller_ref.py"),),
+    literal=lambda value: repr(float(value)), comment=python_comment_block, escape=python_text)
+
+# Board files are C sources and Makefiles: C's escaping, and Make's comment syntax.
+MAKE_COMMENT = make_comment_block
+
+TARGETS = {t.name: t for t in (C, PYTHON)}

@@ -1,0 +1,130 @@
+"""The outputs of `twsbgen tune`: gains.toml, history.csv, summary.json and convergence.png.
+
+This module owns what tune writes about a :class:`~twsbgen.tune.TuneResult`: the tuned
+controller as a description load_controller reads (every field of
+:data:`twsbgen.spec.CONTROLLER_FIELDS`, with the command that reproduces it), the per-generation
+history, the summary figures and timings, and the convergence plot (drawn with
+:mod:`twsbgen.reports.plotting`, never through pyplot, so the user's matplotlib backend is left
+alone). The GA itself is :mod:`twsbgen.tune`; :func:`write_outputs` writes the folder all or
+nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..spec import CONTROLLER_FIELDS
+from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TABLE1_BOUNDS, TuneResult
+from .folders import header_lines, output_dir
+
+__all__ = ["gains_toml", "history_csv", "summary", "convergence_plot", "write_outputs"]
+
+
+def _number(value):
+    """A float as TOML/CSV text: the shortest repr that reads back to the same double
+    (inf and nan print as TOML spells them)."""
+    return repr(float(value))
+
+
+def gains_toml(result: TuneResult, robot=None) -> str:
+    """The tuned controller as a description that load_controller reads: every field of the
+    starting GAINS.toml, with the tuned gains. Deterministic (no timestamps)."""
+    c = result.controller
+    cfg = result.config
+    inputs = ([("robot " + str(robot.path.name), robot.digest)] if robot is not None else [])
+    inputs.append(("controller " + Path(c.path).name, c.digest))
+    lines = ["# " + line for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
+    bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
+    case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
+    command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
+               f"--controller {Path(c.path).name} --generations {cfg.generations} "
+               f"--population {cfg.population} --crossover {cfg.crossover} "
+               f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
+               f"--objective {cfg.objective}")
+    command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
+                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != TABLE1_BOUNDS[g])
+    if result.robust is not None:
+        command += f" --robust {result.robust}"
+    elif result.evaluator_name != "CaseEvaluator":
+        command += " (custom evaluator)"
+    lines += [f"# command: {command}"]
+    lines += [
+        f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
+        f"mutation {cfg.mutation}, seed {cfg.seed}" + (" (interrupted)" if result.interrupted else ""),
+        f"# bounds: {bounds}",
+        f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
+        f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
+        "starting gains",
+        f'law = "{c.law}"',
+    ]
+    units = []
+    for f in CONTROLLER_FIELDS:
+        value = getattr(c, f.name)
+        section, _, key = f.toml_key.rpartition(".")
+        text = f'{key} = "{value}"' if f.check == "choice" else f"{key} = {_number(value)}"
+        (units if section == "units" else lines).append(text)
+    lines += ["", "[units]"] + units
+    return "\n".join(lines) + "\n"
+
+
+def history_csv(result: TuneResult) -> str:
+    """generation,best_objective,mean_objective; generation 0 is the initial population."""
+    rows = ["generation,best_objective,mean_objective"]
+    rows += [f"{g},{_number(b)},{_number(m)}" for g, b, m in result.history]
+    return "\n".join(rows) + "\n"
+
+
+def summary(result: TuneResult) -> dict:
+    """The figures of summary.json (timings in s)."""
+    cfg = result.config
+    return {
+        "initial_objective": result.initial_objective,
+        "best_objective": result.best_objective,
+        "generations": result.generations,
+        "evaluations": result.evaluations,
+        "wall_seconds": round(result.wall_seconds, 4),
+        "setup_seconds": round(result.setup_seconds, 4),
+        "simulation_seconds": round(result.simulation_seconds, 4),
+        "ga_seconds": round(result.ga_seconds, 4),
+        "interrupted": result.interrupted,
+        "initial_gains": result.initial_gains,
+        "best_gains": result.gains,
+        "settings": {"population": cfg.population, "generations": cfg.generations,
+                     "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
+                     "cases": list(cfg.cases), "objective": cfg.objective,
+                     "bounds": {g: list(b) for g, b in cfg.bounds.items()},
+                     "evaluator": result.evaluator_name,
+                     "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},
+        "cases": result.details,
+    }
+
+
+def convergence_plot(result: TuneResult, path):
+    """Best and mean J per generation (log scale) as a PNG."""
+    from .plotting import figure, save
+    g = [h[0] for h in result.history]
+    best = [h[1] for h in result.history]
+    mean = [h[2] for h in result.history]
+    fig = figure(7, 4, dpi=100)
+    ax = fig.add_subplot()
+    ax.semilogy(g, mean, color="0.6", label="population mean J")
+    ax.semilogy(g, best, color="C0", lw=2, label="best J")
+    ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
+    ax.set_xlabel("generation")
+    ax.set_ylabel(f"J ({result.config.objective}, cases {', '.join(result.config.cases)})")
+    ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    save(fig, path, tight=True)
+
+
+def write_outputs(result: TuneResult, out, robot=None):
+    """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing."""
+    with output_dir(out) as tmp:
+        (tmp / "gains.toml").write_text(gains_toml(result, robot))
+        (tmp / "history.csv").write_text(history_csv(result))
+        (tmp / "summary.json").write_text(json.dumps(summary(result), indent=2) + "\n")
+        convergence_plot(result, tmp / "convergence.png")
+    return [Path(out) / name for name in ("gains.toml", "history.csv", "summary.json",
+                                          "convergence.png")]

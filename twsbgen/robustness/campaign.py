@@ -1,0 +1,318 @@
+"""Campaign files: what a robustness campaign varies and how it is drawn (docs/robustness.md).
+
+This module owns the campaign description: :class:`Variable` (one drawn quantity, its
+support and how it is drawn), :class:`Campaign` (a parsed file bound to one robot, with the
+seeded draw of sample ``i`` and its noise levels) and :func:`load_campaign`, which reads and
+validates a campaign TOML file (spreads, noise, delays, torque-limit and disturbance scales,
+scenarios) and refuses a bad one with a SpecError naming the file, the key and the problem
+before anything runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SpecError, TwsbError
+from ..spec import POSITIVE_UNITS, number, read_toml, table
+
+__all__ = ["Variable", "Campaign", "load_campaign", "NOISE_CHANNELS", "NOISE_UNITS",
+           "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_UNITS", "DEFAULT_CHUNK", "SCENARIO_KEYS"]
+
+# Measurement vector order of the control law (controllers.MEASUREMENT).
+NOISE_CHANNELS = {"wheel": (0, 1), "wheel_rate": (2, 3), "pitch": (4,), "pitch_rate": (5,)}
+NOISE_UNITS = {"wheel": "rad", "wheel_rate": "rad/s", "pitch": "rad", "pitch_rate": "rad/s"}
+DISTRIBUTIONS = ("uniform", "normal")
+TRUNCATE_SIGMAS = 3.0        # normal draws are redrawn until within +-3 sigma of the nominal
+WILDCARD_UNITS = ("kg", "m")  # what [parameters."*"] applies to: every mass and every length
+DEFAULT_CHUNK = 1000
+SCENARIO_KEYS = ("duration", "initial_tilt", "reference", "distance", "start", "v_max", "a_max",
+                 "j_max", "pulse_amplitude", "pulse_angle", "pulse_centre", "pulse_width")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One drawn quantity of a campaign.
+
+    name: column name in samples.csv; unit: its unit; nominal: its value without spread;
+    distribution: "uniform", "normal" (truncated at +-3 sigma) or "integer" (uniform on the
+    whole numbers low..high); width: the uniform half-width or the normal standard deviation;
+    low, high: the support, every draw lies in [low, high]; source: how the file wrote it.
+    """
+    name: str
+    unit: str
+    nominal: float
+    distribution: str
+    width: float
+    low: float
+    high: float
+    source: str
+
+    @property
+    def varied(self):
+        return self.high > self.low
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if not self.varied:
+            return self.low
+        if self.distribution == "integer":
+            return float(rng.integers(int(self.low), int(self.high) + 1))
+        if self.distribution == "uniform":
+            return float(rng.uniform(self.low, self.high))
+        while True:  # truncated normal: redraw outside the support (expected 1.003 draws)
+            value = self.nominal + self.width * float(rng.standard_normal())
+            if self.low <= value <= self.high:
+                return value
+
+    def describe(self):
+        if not self.varied:
+            return f"{self.name} = {self.low:g} {self.unit}".rstrip()
+        if self.distribution == "integer":
+            return f"{self.name}: whole numbers {int(self.low)} to {int(self.high)}, uniform"
+        if self.distribution == "uniform":
+            return (f"{self.name}: uniform on [{self.low:.6g}, {self.high:.6g}] {self.unit} "
+                    f"({self.source})").replace("  ", " ")
+        return (f"{self.name}: normal, sigma {self.width:.6g} {self.unit}, truncated to "
+                f"[{self.low:.6g}, {self.high:.6g}] ({self.source})").replace("  ", " ")
+
+
+@dataclass
+class Campaign:
+    """A parsed campaign file, bound to one robot.
+
+    parameters: Variables of robot parameters (robot order); extras: torque_limit_scale,
+    disturbance_scale and ranged noise levels; delays: measurement_delay, actuation_delay
+    (whole control periods); noise: fixed standard deviation per channel (NOISE_CHANNELS) or
+    the name of the Variable that draws it; cases: the scenarios that run; scenario: the
+    Scenario fields other than the case.
+    """
+    path: Path
+    digest: str
+    description: str
+    parameters: list
+    extras: list
+    delays: list
+    noise: dict
+    noise_configured: bool
+    cases: tuple
+    scenario: dict
+    samples: int
+    seed: int
+    chunk_size: int
+    parameter_index: dict = field(default_factory=dict)   # parameter name -> index in p
+
+    @property
+    def variables(self):
+        """Every drawn quantity, in draw order (what samples.csv lists)."""
+        return self.parameters + self.extras + self.delays
+
+    @property
+    def varied(self):
+        return [v for v in self.variables if v.varied]
+
+    def draw(self, seed: int, index: int) -> dict:
+        """The values of draw ``index`` (a global sample number): {variable name: value}."""
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 0)))
+        return {v.name: v.draw(rng) for v in self.variables}
+
+    def noise_sigma(self, values: dict, case: str, scenario_defaults) -> np.ndarray | None:
+        """Standard deviation (6,) of the measurement noise of a draw in ``case``, None if none."""
+        sigma = np.zeros(6)
+        if self.noise_configured:
+            for channel, level in self.noise.items():
+                sigma[list(NOISE_CHANNELS[channel])] = values[level] if isinstance(level, str) else level
+        elif case == "noise":  # the case's own noise levels, drawn afresh for every sample
+            sigma[[0, 1]] = scenario_defaults.noise_wheel
+            sigma[4] = scenario_defaults.noise_pitch
+        return sigma if sigma.any() else None
+
+    def make_scenario(self, case: str):
+        from ..simulate import Scenario
+        return Scenario(case=case, **self.scenario)
+
+
+def _whole(value, path, key):
+    """value as a whole number (spec.number, then a whole-number check)."""
+    value = number(value, path, key)
+    if value != int(value):
+        raise SpecError(path, key, f"expected a whole number, got {value}")
+    return int(value)
+
+
+def _spread(info, name, unit, nominal, path, key, positive, allow_zero=False):
+    """A Variable from a spread table {relative|absolute|range, distribution}."""
+    if not isinstance(info, dict):
+        raise SpecError(path, key, "expected a table with relative, absolute or range")
+    unknown = set(info) - {"relative", "absolute", "range", "distribution"}
+    if unknown:
+        raise SpecError(path, f"{key}.{sorted(unknown)[0]}",
+                        "unknown key (relative, absolute, range, distribution)")
+    given = [k for k in ("relative", "absolute", "range") if k in info]
+    if len(given) != 1:
+        raise SpecError(path, key, "give exactly one of relative, absolute or range")
+    how = given[0]
+    distribution = info.get("distribution", "uniform")
+    if distribution not in DISTRIBUTIONS:
+        raise SpecError(path, f"{key}.distribution",
+                        f"unknown distribution '{distribution}' (uniform, normal)")
+    kind = {"kg": "masses", "m": "lengths"}.get(unit, "values")
+    if how == "range":
+        bounds = info["range"]
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise SpecError(path, f"{key}.range", "expected [low, high]")
+        low, high = (number(b, path, f"{key}.range") for b in bounds)
+        if low > high:
+            raise SpecError(path, f"{key}.range", f"low {low} is above high {high}")
+        if distribution != "uniform":
+            raise SpecError(path, f"{key}.distribution", "a range is drawn uniformly")
+        width, centre, source = (high - low) / 2, nominal, f"range [{low:g}, {high:g}]"
+    else:
+        amount = number(info[how], path, f"{key}.{how}")
+        if amount < 0:
+            raise SpecError(path, f"{key}.{how}", f"spread must not be negative, got {amount}")
+        width = amount * abs(nominal) if how == "relative" else amount
+        centre = nominal
+        reach = width if distribution == "uniform" else TRUNCATE_SIGMAS * width
+        low, high = nominal - reach, nominal + reach
+        source = (f"{how} {amount:g}" + (f" {unit}" if how == "absolute" and unit else "")
+                  + (f", sigma truncated at {TRUNCATE_SIGMAS:g}" if distribution == "normal" else ""))
+    if positive and (low < 0 or (low == 0 and not allow_zero)):
+        detail = ("draws are truncated at 3 sigma, so nominal - 3 sigma must be > 0"
+                  if distribution == "normal" and how != "range" else "its lower end must be > 0")
+        raise SpecError(path, key, f"this spread draws non-positive {kind} "
+                        f"(down to {low:.6g} {unit}); {detail}".replace(" ;", ";"))
+    return Variable(name, unit, centre, distribution, width, low, high, source)
+
+
+def _delay(value, name, path, key):
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise SpecError(path, key, "expected a number of periods or [low, high]")
+        bounds = value
+    else:
+        bounds = [value, value]
+    out = []
+    for b in bounds:
+        periods = number(b, path, key)
+        if periods != int(periods):
+            raise SpecError(path, key, f"delay must be a whole number of control periods, got {periods}")
+        if periods < 0:
+            raise SpecError(path, key, f"delay must not be negative, got {int(periods)}")
+        out.append(int(periods))
+    if out[0] > out[1]:
+        raise SpecError(path, key, f"low {out[0]} is above high {out[1]}")
+    return Variable(name, "periods", float(out[0]), "integer", 0.0, float(out[0]), float(out[1]),
+                    f"whole periods {out[0]}..{out[1]}")
+
+
+def load_campaign(path, robot) -> Campaign:
+    """Read and validate a campaign file for ``robot`` (a RobotSpec). Raises SpecError."""
+    from ..simulate import CASES, Scenario
+
+    path = Path(path)
+    data, digest = read_toml(path)
+    known = {"description", "samples", "seed", "chunk_size", "parameters", "noise", "delay",
+             "torque_limit", "disturbance", "scenarios"}
+    for key in data:
+        if key not in known:
+            raise SpecError(path, key, f"unknown key ({', '.join(sorted(known))})")
+    samples = _whole(data.get("samples", 1000), path, "samples")
+    seed = _whole(data.get("seed", 0), path, "seed")
+    chunk = _whole(data.get("chunk_size", DEFAULT_CHUNK), path, "chunk_size")
+    if samples < 1 or seed < 0 or chunk < 1:
+        bad = "samples" if samples < 1 else "seed" if seed < 0 else "chunk_size"
+        raise SpecError(path, bad, "must be a whole number >= 1 (seed >= 0)")
+
+    by_name = {p.name: p for p in robot.parameters}
+    spreads = table(data, "parameters", path, required=False)
+    chosen = {}
+    if "*" in spreads:
+        matched = [p.name for p in robot.parameters if p.unit in WILDCARD_UNITS]
+        if not matched:
+            raise SpecError(path, 'parameters."*"', f"{robot.path.name} has no parameter with unit kg or m")
+        for name in matched:
+            chosen[name] = ('parameters."*"', spreads["*"])
+    for name, info in spreads.items():
+        if name == "*":
+            continue
+        if name not in by_name:
+            raise SpecError(path, f"parameters.{name}", f"unknown parameter '{name}' "
+                            f"(the robot has {', '.join(by_name)})")
+        chosen[name] = (f"parameters.{name}", info)
+    parameters = []
+    for p in robot.parameters:  # robot order
+        if p.name in chosen:
+            key, info = chosen[p.name]
+            parameters.append(_spread(info, p.name, p.unit, p.value, path, key,
+                                      positive=p.unit in POSITIVE_UNITS))
+
+    extras = []
+    for section, name in (("torque_limit", "torque_limit_scale"), ("disturbance", "disturbance_scale")):
+        if section in data:
+            extras.append(_spread(data[section], name, "", 1.0, path, section, positive=True,
+                                  allow_zero=section == "disturbance"))
+
+    noise, noise_table = {}, table(data, "noise", path, required=False)
+    for channel, level in noise_table.items():
+        key = f"noise.{channel}"
+        if channel not in NOISE_CHANNELS:
+            raise SpecError(path, key, f"unknown channel ({', '.join(NOISE_CHANNELS)})")
+        if isinstance(level, list):
+            if len(level) != 2:
+                raise SpecError(path, key, "expected a standard deviation or [low, high]")
+            low, high = (number(b, path, key) for b in level)
+            if low < 0 or low > high:
+                raise SpecError(path, key, "expected 0 <= low <= high")
+            var = Variable(f"noise_{channel}", NOISE_UNITS[channel], low, "uniform", (high - low) / 2,
+                           low, high, f"range [{low:g}, {high:g}]")
+            extras.append(var)
+            noise[channel] = var.name
+        else:
+            sigma = number(level, path, key)
+            if sigma < 0:
+                raise SpecError(path, key, f"noise level must not be negative, got {sigma}")
+            noise[channel] = sigma
+
+    delay_table = table(data, "delay", path, required=False)
+    for key in delay_table:
+        if key not in ("measurement", "actuation"):
+            raise SpecError(path, f"delay.{key}", "unknown key (measurement, actuation)")
+    delays = [_delay(delay_table.get(kind, 0), f"{kind}_delay", path, f"delay.{kind}")
+              for kind in ("measurement", "actuation")]
+
+    scen = table(data, "scenarios", path, required=False)
+    cases = scen.get("cases", ["1", "2"])
+    if not isinstance(cases, list) or not cases:
+        raise SpecError(path, "scenarios.cases", "expected a non-empty list of cases")
+    cases = tuple(str(c) for c in cases)
+    for c in cases:
+        if c not in CASES:
+            raise SpecError(path, "scenarios.cases", f"unknown case '{c}' (choose {', '.join(CASES)})")
+    if len(set(cases)) != len(cases):
+        raise SpecError(path, "scenarios.cases", "a case is listed twice")
+    scenario = {}
+    for key, value in scen.items():
+        if key == "cases":
+            continue
+        if key not in SCENARIO_KEYS:
+            raise SpecError(path, f"scenarios.{key}", f"unknown key (cases, {', '.join(SCENARIO_KEYS)})")
+        scenario[key] = value if key == "reference" else number(value, path, f"scenarios.{key}")
+    try:
+        Scenario(**scenario).validate()
+    except TwsbError as exc:
+        raise SpecError(path, "scenarios", str(exc)) from None
+    except TypeError as exc:
+        raise SpecError(path, "scenarios", str(exc)) from None
+
+    names = [v.name for v in parameters + extras + delays]
+    clash = {n for n in names if names.count(n) > 1}
+    if clash:
+        raise SpecError(path, "parameters",
+                        f"parameter name '{sorted(clash)[0]}' clashes with a campaign column")
+    return Campaign(path=path, digest=digest, description=str(data.get("description", "")),
+                    parameters=parameters, extras=extras, delays=delays, noise=noise,
+                    noise_configured=bool(noise_table), cases=cases, scenario=scenario,
+                    samples=samples, seed=seed, chunk_size=chunk,
+                    parameter_index={p.name: i for i, p in enumerate(robot.parameters)})

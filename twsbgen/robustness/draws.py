@@ -1,0 +1,170 @@
+"""Running many closed loops: the seeded draws of a set of samples and their batched simulation.
+
+This module owns :class:`DrawSet` (the values, plant parameter rows, delay groups and
+per-case sensor noise of draws ``indices``, each from its own ``SeedSequence`` child keyed by
+the global sample number), :class:`Batcher` (many runs of one ClosedLoop on one scenario through
+the engine's cached batch calls, bit-identical to ``ClosedLoop.batch``), :class:`LoopCache`
+(compiled closed loops per delay pair, Batchers per delay pair and case) and
+:func:`simulate_draws`, which runs every draw of a DrawSet in every case for one controller.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import TwsbError
+from .campaign import Campaign
+
+__all__ = ["Batcher", "DrawSet", "LoopCache", "simulate_draws"]
+
+
+class Batcher:
+    """Many runs of one ClosedLoop on one scenario, through the engine's cached batch calls.
+
+    Equivalent to ``ClosedLoop.batch`` (the same ``batch_call``, the same metrics, bit for bit),
+    with two differences that matter to a campaign: the scenario's inputs are computed once, and
+    a batch of B runs is cut into pieces of 256, 128, ..., 1 runs (B's binary digits), so the
+    engine's per-count caches of mapped functions and output buffers hold at most nine sizes
+    however many delay groups of however many draws a campaign makes.
+    """
+    PIECE = 256
+
+    def __init__(self, loop, scenario, threads: int = 1):
+        self.loop, self.scenario, self.threads = loop, scenario, threads
+        self.t, self.ref, self.xi, self.noise = loop.inputs(scenario)
+        self.steps = len(self.t)
+        self.carry0 = loop.initial_carry(scenario)
+        self.has_disturbance = bool(self.xi.any())
+        loop.run_function(self.steps)   # build (and JIT-compile) now
+
+    @classmethod
+    def pieces(cls, count):
+        """Sizes summing to ``count``: as many PIECE as fit, then powers of two, descending."""
+        sizes = [cls.PIECE] * (count // cls.PIECE)
+        rest = count % cls.PIECE
+        bit = cls.PIECE // 2
+        while bit:
+            if rest & bit:
+                sizes.append(bit)
+            bit //= 2
+        return sizes
+
+    def __call__(self, cp_rows, p_rows, noise_rows=None, xi_scales=None, kind="squared"):
+        """Run len(cp_rows) closed loops. cp_rows (B x ncp), p_rows (B x np), noise_rows
+        (B x 6 x N) or None (the scenario's noise), xi_scales (B,) or None.
+
+        Returns a dict of metric arrays (B,) as ``ClosedLoop.batch`` does, 'objective' of ``kind``.
+        """
+        from ..simulate import flatten_metrics, objective
+
+        cp_rows, p_rows = np.atleast_2d(cp_rows), np.atleast_2d(p_rows)
+        count = len(cp_rows)
+        if len(p_rows) != count:
+            raise TwsbError("cp_rows and p_rows must have the same number of rows")
+        if xi_scales is not None and (not self.has_disturbance or np.all(np.asarray(xi_scales) == 1.0)):
+            xi_scales = None  # nothing to scale, or scaled by one: the shared input is the same
+        results, start = [], 0
+        for size in self.pieces(count):
+            rows = slice(start, start + size)
+            xi_in = self.xi if xi_scales is None else np.hstack([self.xi * s for s in xi_scales[rows]])
+            noise_in = self.noise if noise_rows is None else np.hstack(list(noise_rows[rows]))
+            Y = self.loop.batch_call(self.steps, size, self.threads,
+                                     (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
+                                      p_rows[rows].T))
+            for j in range(size):
+                xi_j = self.xi if xi_scales is None else self.xi * xi_scales[start + j]
+                results.append(self.loop.result(self.t, self.ref, xi_j,
+                                                 Y[:, j * self.steps:(j + 1) * self.steps]))
+            start += size
+        out = flatten_metrics([r.metrics for r in results])
+        out["objective"] = np.array([objective(r, kind) for r in results])
+        return out
+
+
+class DrawSet:
+    """The draws of samples ``indices`` of a campaign: values, plant rows, groups by delay."""
+
+    def __init__(self, campaign: Campaign, nominal_p: np.ndarray, seed: int, indices):
+        self.campaign, self.seed = campaign, seed
+        self.indices = np.asarray(list(indices), dtype=int)
+        draws = [campaign.draw(seed, int(i)) for i in self.indices]
+        self.values = {v.name: np.array([d[v.name] for d in draws]) for v in campaign.variables}
+        self.p_rows = np.tile(nominal_p, (len(draws), 1))
+        for var in campaign.parameters:
+            self.p_rows[:, campaign.parameter_index[var.name]] = self.values[var.name]
+        self.torque_scale = self.values.get("torque_limit_scale", np.ones(len(draws)))
+        self.xi_scale = self.values.get("disturbance_scale")
+        self.delays = np.column_stack([self.values["measurement_delay"],
+                                       self.values["actuation_delay"]]).astype(int)
+
+    def __len__(self):
+        return len(self.indices)
+
+    def groups(self):
+        """{(measurement_delay, actuation_delay): positions in this set}, sorted by delay."""
+        out = {}
+        for pos, (dm, da) in enumerate(self.delays):
+            out.setdefault((int(dm), int(da)), []).append(pos)
+        return {k: np.array(v) for k, v in sorted(out.items())}
+
+    def noise(self, positions, case, steps, scenario):
+        """(len(positions) x 6 x steps) measurement noise of these draws in ``case``, or None."""
+        from ..simulate import CASES
+        values = [{k: v[p] for k, v in self.values.items()} for p in positions]
+        sigmas = [self.campaign.noise_sigma(v, case, scenario) for v in values]
+        if all(s is None for s in sigmas):
+            # no noise; explicit zeros in case "noise", which would otherwise add its own noise
+            return np.zeros((len(positions), 6, steps)) if case == "noise" else None
+        out = np.zeros((len(positions), 6, steps))
+        for row, (p, sigma) in enumerate(zip(positions, sigmas)):
+            if sigma is not None:
+                ss = np.random.SeedSequence(self.seed, spawn_key=(int(self.indices[p]), 1, CASES.index(case)))
+                out[row] = np.random.default_rng(ss).standard_normal((6, steps)) * sigma[:, None]
+        return out
+
+
+class LoopCache:
+    """ClosedLoops (JIT-compiled) per delay pair and Batchers per delay pair and case."""
+
+    def __init__(self, model, controller, threads=1, compile=True):
+        self.model, self.controller, self.threads, self.compile = model, controller, threads, compile
+        self._loops, self._batchers = {}, {}
+
+    def loop(self, dm=0, da=0):
+        from ..simulate import ClosedLoop
+        if (dm, da) not in self._loops:
+            self._loops[(dm, da)] = ClosedLoop(self.model, self.controller, compile=self.compile,
+                                               measurement_delay=dm, actuation_delay=da)
+        return self._loops[(dm, da)]
+
+    def batcher(self, dm, da, scenario):
+        key = (dm, da, scenario)
+        if key not in self._batchers:
+            self._batchers[key] = Batcher(self.loop(dm, da), scenario, self.threads)
+        return self._batchers[key]
+
+
+def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=None, kind="squared"):
+    """Run every draw of ``draws`` in every case for one controller.
+
+    cp: the controller's parameter vector (ClosedLoop.control_names order; default nominal);
+    its torque_limit is multiplied by each draw's torque_limit_scale. Returns
+    {case: {metric: array (len(draws),)}} in the order of ``draws``.
+    """
+    base = cache.loop().control_parameters() if cp is None else np.asarray(cp, float)
+    names = cache.loop().control_names
+    cp_rows = np.tile(base, (len(draws), 1))
+    cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
+    out = {}
+    for case in cases:
+        scenario = scenarios[case] if scenarios else draws.campaign.make_scenario(case)
+        metrics = {}
+        for (dm, da), pos in draws.groups().items():
+            b = cache.batcher(dm, da, scenario)
+            noise = draws.noise(pos, case, b.steps, scenario)
+            xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+            res = b(cp_rows[pos], draws.p_rows[pos], noise, xi, kind)
+            for key, values in res.items():
+                metrics.setdefault(key, np.full(len(draws), np.nan))[pos] = values
+        out[case] = metrics
+    return out
