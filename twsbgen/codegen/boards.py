@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 from ..errors import TwsbError
 
+__all__ = ["Board", "BOARDS", "board"]
+
 
 @dataclass(frozen=True)
 class Board:

@@ -26,6 +26,8 @@ from sympy.logic.boolalg import Boolean, BooleanFalse, BooleanTrue
 from ..controllers import ControlLaw
 from .printers import FUNCTIONS, MAX_PRODUCT_POWER, EmitError
 
+__all__ = ["Assignment", "Program", "build_program", "OUTPUTS"]
+
 OUTPUTS = ("torque_left", "torque_right")
 C_KEYWORDS = frozenset("""
     auto break case char const continue default do double else enum extern float for goto if

@@ -29,6 +29,9 @@ from sympy.printing.precedence import PRECEDENCE
 
 from ..errors import TwsbError
 
+__all__ = ["EmitError", "Float32CPrinter", "Float32PythonPrinter", "FUNCTIONS", "MAX_PRODUCT_POWER",
+           "float32", "c_float_literal", "python_float_literal"]
+
 # SymPy function name -> (C name, numpy name).
 FUNCTIONS = {
     "sin": ("sinf", "np.sin"),

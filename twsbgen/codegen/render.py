@@ -29,6 +29,9 @@ from .ir import Program, build_program
 from .printers import EmitError
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
+__all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "board_files",
+           "render_target", "environment", "TEMPLATES", "CONTROLLER_FILES", "REFERENCE_FILE"]
+
 def _templates_folder():
     """templates/ of the source tree (editable install, checkout), else the installed copy."""
     tree = Path(__file__).resolve().parents[2] / "templates"

@@ -10,6 +10,8 @@ from pathlib import Path
 
 from ..errors import TwsbError
 
+__all__ = ["output_dir", "header_lines"]
+
 
 @contextlib.contextmanager
 def output_dir(target):
