@@ -252,19 +252,19 @@ def test_margins_cross_check_each_other(result):
             assert m["nyquist"]["Z"] == 0, (name, m["loop"])
             fr, rng = m["frequency"], m["gain_range"]
             # the eigenvalue range and the grid's phase crossovers give the same gain margins
-            assert an._num(fr["gm_low"]) == pytest.approx(an._num(rng["k_min"]), rel=1e-3, abs=1e-9)
-            assert an._num(fr["gm_high"]) == pytest.approx(an._num(rng["k_max"]), rel=1e-3)
+            assert an.float_from_json(fr["gm_low"]) == pytest.approx(an.float_from_json(rng["k_min"]), rel=1e-3, abs=1e-9)
+            assert an.float_from_json(fr["gm_high"]) == pytest.approx(an.float_from_json(rng["k_max"]), rel=1e-3)
             # the disk margin is conservative: its gains and phase are inside the loop's margins
             # (to the resolution of its frequency grid, 4000 points)
-            lo, hi = (an._num(v) for v in m["disk"]["gain_interval"])
-            assert lo >= an._num(rng["k_min"]) * (1 - 1e-3) and hi <= an._num(rng["k_max"]) * (1 + 1e-3)
-            assert an._num(m["disk"]["pm_deg"]) <= an._num(fr["pm_deg"]) * (1 + 1e-3)
+            lo, hi = (an.float_from_json(v) for v in m["disk"]["gain_interval"])
+            assert lo >= an.float_from_json(rng["k_min"]) * (1 - 1e-3) and hi <= an.float_from_json(rng["k_max"]) * (1 + 1e-3)
+            assert an.float_from_json(m["disk"]["pm_deg"]) <= an.float_from_json(fr["pm_deg"]) * (1 + 1e-3)
 
 
 def test_lqr_has_the_textbook_margins_at_the_plant_input(result):
     cont = next(m for m in result.margins["lqr"] if not m["discrete"])
-    assert an._num(cont["frequency"]["pm_deg"]) >= 60
-    assert an._num(cont["gain_range"]["k_min"]) <= 0.5 and cont["gain_range"]["k_max"] == "inf"
+    assert an.float_from_json(cont["frequency"]["pm_deg"]) >= 60
+    assert an.float_from_json(cont["gain_range"]["k_min"]) <= 0.5 and cont["gain_range"]["k_max"] == "inf"
 
 
 # --- the ANPD locus ------------------------------------------------------------------------

@@ -39,7 +39,6 @@ from .lyapunov import (class_k_conditions, lyapunov_function, lyapunov_summary, 
 from .margins import (GAIN_LIMIT, Loop, cascade_loops, float_from_json, frequency_margins,
                       frequency_response, gain_range, json_float, loop_margins, lqr_loops,
                       spurious_margins)
-from .margins import float_from_json as _num     # the name tests/test_analysis.py uses
 from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, sorted_poles,
                     stability_figure)
 from .report import analysis_dict, analysis_doc, linear_dict, poles_dict, to_json, write_report
