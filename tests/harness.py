@@ -32,7 +32,7 @@ MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch"
 REFERENCE = ("position", "velocity", "acceleration")
 HOST_CFLAGS = ["-std=c99", "-O2", "-fPIC", "-Wall", "-Wextra", "-Wconversion",
                "-Wdouble-promotion", "-Werror", "-ffp-contract=off"]
-STATUS_SATURATED, STATUS_FALLEN, STATUS_INVALID_INPUT = 1, 2, 4
+STATUS_SATURATED, STATUS_FALLEN, STATUS_INVALID_INPUT, STATUS_INVALID_PARAMS = 1, 2, 4, 8
 
 
 class _Measurement(ctypes.Structure):
@@ -86,7 +86,7 @@ class HostController:
         _run([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "twsb_controller.c"),
               "-lm", "-o", str(self.library_path)])
         self.lib = ctypes.CDLL(str(self.library_path))
-        self.lib.twsb_controller_init.restype = None
+        self.lib.twsb_controller_init.restype = ctypes.c_uint32
         self.lib.twsb_controller_step.restype = None
         self.parameter_names = list(parameter_names)
         self._Params = type("twsb_params_t", (ctypes.Structure,),
@@ -104,7 +104,7 @@ class HostController:
 
     def init(self, params=None):
         p = self.default_params if params is None else params
-        self.lib.twsb_controller_init(self.state, ctypes.byref(p))
+        return self.lib.twsb_controller_init(self.state, ctypes.byref(p))
 
     def step(self, measurement, reference):
         """One step with 6 + 3 numbers; returns (torque_left, torque_right, status)."""

@@ -77,7 +77,11 @@ def test_float_literals_round_trip_through_float32():
     rng = np.random.default_rng(0)
     values = np.concatenate([rng.standard_normal(2000) * 10.0 ** rng.integers(-40, 38, 2000),
                              [0.1, 1 / 3, 0.1714, 9.81, 1e-45, 3.4e38, 2.0 ** -126]])
-    for value in values:
+    tiny = np.finfo(np.float32).tiny
+    for value in values[(np.abs(values) < tiny) & (values != 0)]:
+        with pytest.raises(EmitError, match="underflows float32"):   # refused, not flushed to 0
+            c_float_literal(value)
+    for value in values[(np.abs(values) >= tiny) & (np.abs(values) <= 3.4028235e38)]:
         want = np.float32(value)
         text = c_float_literal(value)
         assert text.endswith("F") and ("." in text or "e" in text)
@@ -159,10 +163,10 @@ def test_header_api_contract():
     assert names["twsb_reference_t"] == list(verify.REFERENCE)
     assert names["twsb_command_t"] == ["torque_left", "torque_right", "status"]
     assert "#define TWSB_CONTROL_PERIOD_US 10000u\n" in header
-    for bit, value in (("SATURATED", 1), ("FALLEN", 2), ("INVALID_INPUT", 4)):
+    for bit, value in (("SATURATED", 1), ("FALLEN", 2), ("INVALID_INPUT", 4), ("INVALID_PARAMS", 8)):
         assert re.search(rf"#define TWSB_STATUS_{bit} {value}u", header)
     assert "extern const twsb_params_t twsb_default_params;" in header
-    assert "void twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p);" in header
+    assert "uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p);" in header
     c_text = generated().controller["twsb_controller.c"]
     assert re.findall(r"#include [<\"](.*?)[>\"]", c_text) == ["math.h", "twsb_controller.h"]
     assert re.findall(r"#include [<\"](.*?)[>\"]", header) == ["stdint.h"]

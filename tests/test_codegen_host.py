@@ -214,3 +214,23 @@ def test_host_board_makefile_builds_a_loadable_library(tmp_path):
     import ctypes
     lib = ctypes.CDLL(str(folder / "libtwsb_controller.so"))
     assert lib.twsb_controller_step and lib.twsb_controller_init
+
+
+@pytest.mark.parametrize("name,value", [("torque_limit", float("nan")), ("fall_limit", float("nan")),
+                                        ("torque_limit", 0.0), ("fall_limit", -1.0),
+                                        ("kp2", float("inf")), ("kd1", -0.5), ("R", float("nan"))])
+def test_init_refuses_invalid_params_and_the_motors_stay_off(tmp_path, name, value):
+    """twsb_controller_init checks its params: a NaN limit no longer gives 2.29 N m or never
+    cuts the motors; C and the reference report INVALID_PARAMS and give zero torques."""
+    host, reference = host_and_reference(tmp_path)
+    assert host.init() == 0
+    params = host.params({name: value})
+    assert host.init(params) == verify.STATUS_INVALID_PARAMS
+    tilt = (0.0, 0.0, 0.0, 0.0, 0.3 if name != "fall_limit" else 1.5, 0.0)
+    left, right, status = host.step(tilt, (0.0, 0.0, 0.0))
+    assert (left, right, status) == (0.0, 0.0, verify.STATUS_INVALID_PARAMS)
+    controller = reference.Controller()
+    assert controller.init(dict(reference.DEFAULT_PARAMS, **{name: value})) == reference.STATUS_INVALID_PARAMS
+    out = controller.step(dict(zip(reference.MEASUREMENT, tilt)), dict.fromkeys(reference.REFERENCE, 0.0))
+    assert out == {"torque_left": 0.0, "torque_right": 0.0, "status": reference.STATUS_INVALID_PARAMS}
+    assert host.init() == 0 and host.step(tilt, (0.0, 0.0, 0.0))[2] & verify.STATUS_INVALID_PARAMS == 0

@@ -44,9 +44,12 @@ class LazyGroup(click.Group):
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show a traceback on errors.")
+@click.option("--max-memory", metavar="SIZE", default=None,
+              help="Memory a simulation, tuning or campaign may plan to use (default 2G, or "
+                   "TWSBGEN_MAX_MEMORY); larger requests are refused before they start.")
 @click.version_option(package_name="twsbgen")
 @click.pass_context
-def cli(ctx, debug):
+def cli(ctx, debug, max_memory):
     """twsbgen: from the physics of a two-wheeled self-balancing robot to a verified
     controller on its microcontroller.
 
@@ -56,6 +59,9 @@ def cli(ctx, debug):
     Run `twsbgen COMMAND --help` for each step. Docs: docs/robot-spec.md, docs/controller.md.
     """
     ctx.obj = {"debug": debug}
+    if max_memory is not None:
+        from .limits import set_max_memory
+        set_max_memory(max_memory)
 
 
 def main(argv=None):

@@ -119,6 +119,7 @@ def derive(spec: RobotSpec, checks=True) -> Model:
 
     model = Model(spec, M, C, G, Q, B.applyfunc(sp.simplify) if linear else None, Qxi,
                   Bxi.applyfunc(sp.simplify))
+    _require_real_at_upright(model)
     _require_regular(model)
     if checks:
         model.checks = structural_checks(model)
@@ -132,6 +133,36 @@ def _nominal(spec):
 def _sample_configurations(spec, count=256, seed=0):
     rng = np.random.default_rng(seed)
     return rng.uniform(-np.pi, np.pi, size=(count, len(spec.coordinates)))
+
+
+def _require_real_at_upright(model):
+    """The energies, M, G and the force maps must be real and finite at the nominal upright
+    state (q = 0, q' = 0.1): sqrt(-1) or log(pitch) in a description is refused here, named."""
+    spec = model.spec
+    at = _nominal(spec)
+    at.update({s: 0 for s in spec.q})
+    at.update({s: sp.Rational(1, 10) for s in spec.qd})
+    at.update({s: sp.Rational(1, 10) for s in spec.u + spec.xi})
+    checks = [("energy.kinetic", "the kinetic energy", spec.kinetic),
+              ("energy.potential", "the potential energy", spec.potential)]
+    n = len(spec.q)
+    checks += [("energy.kinetic", f"mass matrix entry M[{i + 1},{j + 1}]", model.mass_matrix[i, j])
+               for i in range(n) for j in range(n)]
+    checks += [("energy.potential", f"gravity term G[{i + 1}]", model.gravity_vector[i])
+               for i in range(n)]
+    checks += [(f"generalized_forces.inputs[{i}]", "the input force", model.generalized_forces[i])
+               for i in range(n)]
+    checks += [(f"generalized_forces.disturbances[{i}]", "the disturbance force",
+                model.disturbance_forces[i]) for i in range(n)]
+    for key, what, expr in checks:
+        value = complex(sp.N(expr.subs(at)))
+        if not (np.isfinite(value.real) and np.isfinite(value.imag)):
+            raise SpecError(spec.path, key, f"{what} is infinite or undefined at the nominal "
+                            "upright state (a division by zero or log(0)?)")
+        if abs(value.imag) > 1e-12 * max(1.0, abs(value.real)):
+            raise SpecError(spec.path, key, f"{what} is complex at the nominal upright state "
+                            f"({value.real:g}{value.imag:+g}j): a square root or logarithm of a "
+                            "negative number?")
 
 
 def _require_regular(model):

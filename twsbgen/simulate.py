@@ -17,6 +17,7 @@ import numpy as np
 
 from .controllers import ControlLaw, build_law
 from .errors import TwsbError
+from .limits import require_memory
 from .model import Model
 from .numeric import BufferedFunction, NumericModel, jit
 from .spec import ControllerSpec
@@ -290,6 +291,7 @@ class ClosedLoop:
         scenario.validate()
         c = self.controller
         steps = int(round(scenario.duration / c.period))
+        self.require_size(steps)
         t = np.arange(steps) * c.period
         if scenario.reference == "profile":
             ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
@@ -314,6 +316,17 @@ class ClosedLoop:
             sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
             noise = rng.standard_normal((6, steps)) * sigma[:, None]
         return t, ref, xi, noise
+
+    def require_size(self, steps: int, runs: int = 1):
+        """Refuse a run (or a batch of ``runs``) of ``steps`` periods that has no period, or whose
+        inputs and outputs (disturbance at each substep, reference, noise, outputs, as doubles)
+        would not fit the memory limit (twsbgen.limits)."""
+        if steps < 1:
+            raise TwsbError(f"the scenario is shorter than one control period ({self.controller.period:g} s)")
+        per_period = self.numeric.k * self.substeps + 3 + 6 + 6 + 1
+        require_memory(2 * 8 * per_period * steps * runs,
+                       f"{runs} run(s) of {steps} control periods" if runs > 1 else
+                       f"a run of {steps} control periods")
 
     def pulse(self, scenario: Scenario, t):
         """Case 2's torque on the pitch (N m) at times ``t`` (s), ERRATA 6."""
@@ -396,6 +409,7 @@ class ClosedLoop:
             if rows is not None and len(rows) not in (1, count):
                 raise TwsbError("the per-run inputs of a batch must have the same number of rows, or one")
         steps = len(t)
+        self.require_size(steps, count)
         # Per-run inputs are laid side by side (N columns each), as Function.map expects.
         noise_in = noise if noise_sets is None else np.hstack(
             [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])

@@ -12,7 +12,9 @@ import ast
 import dataclasses
 import hashlib
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,16 @@ FUNCTIONS = {
     "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign,
 }
 CONSTANTS = {"pi": sp.pi}
+
+# Budgets: what a description may ask of the parser and of SymPy before it is refused with a
+# clear error, instead of hanging or exhausting memory (a robot needs far less than this).
+MAX_FILE_BYTES = 1 << 20         # a description file
+MAX_EXPRESSION = 10_000          # characters of one expression
+MAX_NODES = 2_000                # syntax-tree nodes of one expression
+MAX_DEPTH = 60                   # nesting depth of one expression
+MAX_CONSTANT = 1e15              # magnitude of a number written in an expression
+MAX_POWER = 64                   # |integer exponent| of a power of a symbolic base
+MAX_TERMS = 100_000              # size (tree nodes) of a definition or energy after substitution
 # Units whose parameters are physical sizes: they must be strictly positive.
 POSITIVE_UNITS = {"kg", "m", "kg m^2", "kg*m^2", "kg m2"}
 
@@ -69,10 +81,24 @@ def parse_expression(text, symbols, path, key):
     if stray is not None:
         raise SpecError(path, key, f"character '{visible(stray)}' at column "
                         f"{source.index(stray) + 1} is not allowed (expressions are ASCII)")
+    if len(source) > MAX_EXPRESSION:
+        raise SpecError(path, key, f"expression is {len(source)} characters long "
+                        f"(at most {MAX_EXPRESSION})")
     try:
         tree = ast.parse(source, mode="eval")
-    except SyntaxError as exc:
-        raise SpecError(path, key, f"cannot parse {source!r}: {exc.msg}") from None
+    except (SyntaxError, RecursionError, MemoryError) as exc:
+        raise SpecError(path, key, f"cannot parse {visible(source[:80])!r}: "
+                        f"{getattr(exc, 'msg', 'too deeply nested')}") from None
+    nodes = 0
+    stack = [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        nodes += 1
+        if nodes > MAX_NODES:
+            raise SpecError(path, key, f"expression has more than {MAX_NODES} terms")
+        if depth > MAX_DEPTH:
+            raise SpecError(path, key, f"expression is nested more than {MAX_DEPTH} deep")
+        stack += [(child, depth + 1) for child in ast.iter_child_nodes(node)]
 
     def build(node):
         if isinstance(node, ast.Expression):
@@ -82,6 +108,9 @@ def parse_expression(text, symbols, path, key):
                 raise SpecError(path, key, f"{node.value!r} is not a number{_ordinal(node)}")
             if isinstance(node.value, float) and not math.isfinite(node.value):
                 raise SpecError(path, key, f"number {node.value} is not finite")
+            if abs(node.value) > MAX_CONSTANT:
+                raise SpecError(path, key, f"number {node.value:.6g} is larger than "
+                                f"{MAX_CONSTANT:g}{_ordinal(node)}")
             return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(repr(node.value))
         if isinstance(node, ast.Name):
             if node.id in symbols:
@@ -101,9 +130,11 @@ def parse_expression(text, symbols, path, key):
             if op is ast.Mult:
                 return left * right
             if op is ast.Div:
+                if right.is_zero:
+                    raise SpecError(path, key, f"division by zero in '{visible(ast.unparse(node))}'")
                 return left / right
             if op is ast.Pow:
-                return left ** right
+                return _power(left, right, node)
             hint = " (use ** for powers)" if op is ast.BitXor else ""
             raise SpecError(path, key, f"operator '{ast.unparse(node)}' is not allowed{hint}")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
@@ -126,7 +157,55 @@ def parse_expression(text, symbols, path, key):
         token = ast.unparse(node) if hasattr(ast, "unparse") else type(node).__name__
         raise SpecError(path, key, f"'{token}' is not allowed in an expression")
 
-    return build(tree)
+    def _power(base, exponent, node):
+        # Fold powers safely: 10**10**10 or x**10**10 would hang SymPy or exhaust memory.
+        where = f"'{visible(ast.unparse(node))}'"
+        if not exponent.is_number:
+            return base ** exponent
+        if not exponent.is_real or abs(float(exponent)) > MAX_POWER:
+            raise SpecError(path, key, f"exponent in {where} is larger than {MAX_POWER}")
+        if base.is_number:
+            if base.is_zero and float(exponent) <= 0:
+                raise SpecError(path, key, f"division by zero in {where}")
+            magnitude = abs(float(exponent)) * math.log10(max(abs(complex(base)), 1e-300))
+            if magnitude > 300:
+                raise SpecError(path, key, f"{where} is larger than 1e300")
+        return base ** exponent
+
+    try:
+        value = build(tree)
+    except RecursionError:
+        raise SpecError(path, key, "expression is nested too deeply") from None
+    if value.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise SpecError(path, key, f"'{visible(source[:80])}' is not finite (a division by zero or log(0)?)")
+    _check_size(value, path, key)
+    return value
+
+
+def expression_size(expr) -> int:
+    """Nodes of ``expr`` as a tree (a shared subexpression counts each time it is used),
+    computed on the DAG, so that an exponentially large tree is measured in linear time."""
+    sizes = {}
+    stack = [expr]
+    while stack:
+        e = stack[-1]
+        if e in sizes:
+            stack.pop()
+            continue
+        pending = [a for a in e.args if a not in sizes]
+        if pending:
+            stack += pending
+            continue
+        stack.pop()
+        sizes[e] = 1 + sum(sizes[a] for a in e.args)
+    return sizes[expr]
+
+
+def _check_size(expr, path, key):
+    size = expression_size(expr)
+    if size > MAX_TERMS:
+        raise SpecError(path, key, f"expands to {size} terms after substituting the definitions "
+                        f"(at most {MAX_TERMS}); simplify it or split it")
 
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}\Z")
@@ -147,9 +226,16 @@ def read_toml(path):
     """(data, sha256 of the bytes) of a TOML file; SpecError naming the file on any problem."""
     path = Path(path)
     try:
-        text = path.read_bytes()
+        # Regular files only (a FIFO would block, /dev/zero never ends), and a bounded size.
+        with open(path, "rb", opener=lambda p, flags: os.open(p, flags | os.O_NONBLOCK)) as f:
+            info = os.fstat(f.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise SpecError(path, None, "not a regular file")
+            text = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise SpecError(path, None, f"cannot read: {exc.strerror}") from None
+        raise SpecError(path, None, f"cannot read: {exc.strerror or exc}") from None
+    if len(text) > MAX_FILE_BYTES:
+        raise SpecError(path, None, f"file is larger than {MAX_FILE_BYTES} bytes")
     try:
         return tomllib.loads(text.decode("utf-8")), hashlib.sha256(text).hexdigest()
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -416,7 +502,10 @@ def load_robot(path) -> RobotSpec:
 LAWS = ("pd", "npd", "anpd")
 POSITION_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}      # units per metre
 ANGLE_UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}          # units per radian
-INPUT_UNIT = "input units"   # a Field unit that stands for the robot input's own unit (N m, V)
+INPUT_UNIT = "input units"
+FLOAT32_NORMAL, FLOAT32_MAX = 1.1754944e-38, 3.4028235e38   # what the firmware's float holds
+MAX_PERIOD = 1.0       # s: a longer control period cannot balance a robot
+MAX_SUBSTEPS = 1000    # plant RK4 steps per control period in simulation   # a Field unit that stands for the robot input's own unit (N m, V)
 
 
 @dataclass(frozen=True)
@@ -564,7 +653,17 @@ def validate_controller(c) -> None:
                             "k |e|^(c-1) e must grow with |e|, so c must be > 0")
         if f.check in ("positive", "period") and value <= 0:
             raise SpecError(path, key, f"must be a positive number, got {value}")
+    for f in CONTROLLER_FIELDS:
+        value = getattr(c, f.name)
+        if f.check != "choice" and value != 0 and not FLOAT32_NORMAL <= abs(value) <= FLOAT32_MAX:
+            raise SpecError(path, f.toml_key, f"{value:g} is outside float32's normal range "
+                            f"({FLOAT32_NORMAL:.4g} to {FLOAT32_MAX:.4g}): the firmware computes in float")
+    if c.period > MAX_PERIOD:
+        raise SpecError(path, "period", f"control period {c.period:g} s is longer than {MAX_PERIOD:g} s")
     ratio = c.period / c.integration_step
+    if ratio > MAX_SUBSTEPS:
+        raise SpecError(path, "integration_step", f"period / integration_step = {ratio:.4g} plant "
+                        f"steps per control period (at most {MAX_SUBSTEPS})")
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         raise SpecError(path, "period", f"control period {c.period} s is not a whole number of "
                         f"integration steps of {c.integration_step} s")

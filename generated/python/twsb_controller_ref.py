@@ -46,6 +46,7 @@ EXPONENTS = {"c1": "1/2", "c2": "3/2"}   # specialised into the code below
 STATUS_SATURATED = 1       # a torque was clamped to +-torque_limit
 STATUS_FALLEN = 2          # |pitch| > fall_limit: motors cut until init()
 STATUS_INVALID_INPUT = 4   # non-finite input or torque: motors off this step
+STATUS_INVALID_PARAMS = 8  # init refused the params: motors off until a valid init
 
 # From paper_sim.toml and anpd_gains.toml (the values of twsb_default_params).
 DEFAULT_PARAMS = {
@@ -84,7 +85,8 @@ class Controller:
 
     def init(self, params=DEFAULT_PARAMS):
         """Take a float32 copy of ``params`` (every name in PARAMETERS), compute the derived
-        gains, clear the fall latch."""
+        gains, clear the fall latch. Returns 0, or STATUS_INVALID_PARAMS when a parameter is not
+        finite or out of its range (then every step gives zero torques)."""
         missing = [name for name in PARAMETERS if name not in params]
         unknown = [name for name in params if name not in PARAMETERS]
         if missing or unknown:
@@ -100,6 +102,22 @@ class Controller:
             d["kd2_band"] = p["kd2"]*t1
         self._p, self._d = p, d
         self.fallen = False
+        self.invalid = not bool(np.isfinite(p["kp1"]) and (p["kp1"] >= 0.0) and
+                                np.isfinite(p["kd1"]) and (p["kd1"] >= 0.0) and
+                                np.isfinite(p["kp2"]) and (p["kp2"] >= 0.0) and
+                                np.isfinite(p["kd2"]) and (p["kd2"] >= 0.0) and
+                                np.isfinite(p["delta1"]) and (p["delta1"] > 0.0) and
+                                np.isfinite(p["delta2"]) and (p["delta2"] > 0.0) and
+                                np.isfinite(p["pitch_ref_limit"]) and (p["pitch_ref_limit"] > 0.0) and
+                                np.isfinite(p["torque_limit"]) and (p["torque_limit"] > 0.0) and
+                                np.isfinite(p["fall_limit"]) and (p["fall_limit"] > 0.0) and
+                                np.isfinite(p["position_scale"]) and (p["position_scale"] > 0.0) and
+                                np.isfinite(p["angle_scale"]) and (p["angle_scale"] > 0.0) and
+                                np.isfinite(p["output_scale"]) and (p["output_scale"] > 0.0) and
+                                np.isfinite(p["M"]) and
+                                np.isfinite(p["R"]) and
+                                np.isfinite(p["Mc"]))
+        return STATUS_INVALID_PARAMS if self.invalid else 0
 
     def step(self, measurement, reference):
         """One control period; ``measurement`` and ``reference`` map the C field names to numbers."""
@@ -108,7 +126,9 @@ class Controller:
         p, d = self._p, self._d
         status = 0
         left = right = f32(0.0)
-        if not all(np.isfinite(v) for v in (*m.values(), *r.values())):
+        if self.invalid:
+            status = STATUS_INVALID_PARAMS
+        elif not all(np.isfinite(v) for v in (*m.values(), *r.values())):
             status = STATUS_INVALID_INPUT | (STATUS_FALLEN if self.fallen else 0)
         elif self.fallen or np.abs(m["pitch"]) > p["fall_limit"]:
             self.fallen = True

@@ -10,6 +10,9 @@
  * after common-subexpression elimination.
  * Library calls: fabsf, sqrtf.
  *
+ * twsb_controller_init checks the params (all finite; gains >= 0; limits,
+ * thresholds and scales > 0); until it accepts a set, every step gives
+ * torques 0 and INVALID_PARAMS.
  * Guards, as in twsbgen.simulate.ClosedLoop:
  *  1. a non-finite measurement or reference: torques 0, INVALID_INPUT
  *     (and FALLEN if latched);
@@ -54,6 +57,26 @@ static int inputs_finite(const twsb_measurement_t *m, const twsb_reference_t *r)
         isfinite(r->acceleration);
 }
 
+/* 1 if every parameter is finite and within its range, else 0. */
+static int params_valid(const twsb_params_t *p)
+{
+    return isfinite(p->kp1) && (p->kp1 >= 0.0F) &&
+        isfinite(p->kd1) && (p->kd1 >= 0.0F) &&
+        isfinite(p->kp2) && (p->kp2 >= 0.0F) &&
+        isfinite(p->kd2) && (p->kd2 >= 0.0F) &&
+        isfinite(p->delta1) && (p->delta1 > 0.0F) &&
+        isfinite(p->delta2) && (p->delta2 > 0.0F) &&
+        isfinite(p->pitch_ref_limit) && (p->pitch_ref_limit > 0.0F) &&
+        isfinite(p->torque_limit) && (p->torque_limit > 0.0F) &&
+        isfinite(p->fall_limit) && (p->fall_limit > 0.0F) &&
+        isfinite(p->position_scale) && (p->position_scale > 0.0F) &&
+        isfinite(p->angle_scale) && (p->angle_scale > 0.0F) &&
+        isfinite(p->output_scale) && (p->output_scale > 0.0F) &&
+        isfinite(p->M) &&
+        isfinite(p->R) &&
+        isfinite(p->Mc);
+}
+
 /* 1 if both values are finite, else 0. */
 static int both_finite(float a, float b)
 {
@@ -76,7 +99,7 @@ static float clamp_torque(float value, float limit, uint32_t *status)
     return result;
 }
 
-void twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
+uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
 {
     c->params = *p;
     const float t0 = (1.0F/sqrtf(p->delta1));
@@ -86,6 +109,8 @@ void twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
     c->kp2_band = p->kp2*t0;
     c->kd2_band = p->kd2*t1;
     c->fallen = 0u;
+    c->invalid = (params_valid(p) != 0) ? 0u : 1u;
+    return (c->invalid != 0u) ? TWSB_STATUS_INVALID_PARAMS : 0u;
 }
 
 void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
@@ -96,7 +121,9 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
     float left = 0.0F;
     float right = 0.0F;
 
-    if (inputs_finite(m, r) == 0) {
+    if (c->invalid != 0u) {
+        status = TWSB_STATUS_INVALID_PARAMS;
+    } else if (inputs_finite(m, r) == 0) {
         status = TWSB_STATUS_INVALID_INPUT | ((c->fallen != 0u) ? TWSB_STATUS_FALLEN : 0u);
     } else if ((c->fallen != 0u) || (fabsf(m->pitch) > p->fall_limit)) {
         c->fallen = 1u;

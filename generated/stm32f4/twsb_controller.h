@@ -42,6 +42,7 @@ extern "C" {
 #define TWSB_STATUS_SATURATED 1u     /* a torque was clamped to +-torque_limit */
 #define TWSB_STATUS_FALLEN 2u        /* |pitch| > fall_limit: motors cut until init */
 #define TWSB_STATUS_INVALID_INPUT 4u /* non-finite input or torque: motors off this step */
+#define TWSB_STATUS_INVALID_PARAMS 8u /* init refused the params: motors off until a valid init */
 
 /* Sensor values, read every period. */
 typedef struct {
@@ -97,10 +98,13 @@ typedef struct {
     float kp2_band;        /* set by init: kp2/sqrt(delta1) */
     float kd2_band;        /* set by init: sqrt(delta2)*kd2 */
     uint32_t fallen;       /* 1 once |pitch| > fall_limit; cleared by init */
+    uint32_t invalid;      /* 1 if init refused the params */
 } twsb_controller_t;
 
-/* Copies *p into c, computes the derived gains, clears the fall latch. */
-void twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p);
+/* Copies *p into c, computes the derived gains, clears the fall latch; checks *p
+ * (all finite; gains >= 0; limits, thresholds, scales > 0) and returns 0, or
+ * TWSB_STATUS_INVALID_PARAMS (then every step gives zero torques). */
+uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p);
 
 /* One control period: guards the inputs, runs the law, guards the torques. */
 void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,

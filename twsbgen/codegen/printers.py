@@ -57,6 +57,9 @@ def float32(value) -> np.float32:
     result = np.float32(number)
     if not np.isfinite(result):
         raise EmitError(f"the number {value} overflows float32 (|x| > 3.4e38)")
+    if number != 0 and abs(result) < np.finfo(np.float32).tiny:
+        raise EmitError(f"the number {value:g} underflows float32 (0 < |x| < 1.2e-38): it would "
+                        "become 0 or lose its precision in the firmware")
     return result
 
 

@@ -215,6 +215,20 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         parameters.append({"name": symbol.name, "value": target.literal(value),
                            "doc": FreeText(doc or "model parameter"),
                            "unit": FreeText(output_unit if unit is None else unit)})
+    # What twsb_controller_init checks before it accepts the params (a NaN limit would never
+    # cut the motors): every value finite, gains >= 0, limits, thresholds and scales > 0.
+    checks = {f.param: f.check for f in PARAM_FIELDS}
+    zero = target.literal(0.0)
+    param_checks = []
+    for symbol, _ in program.parameters:
+        name = names[symbol]
+        test = target.finite.format(name)
+        check = checks.get(symbol.name)
+        if check == "gain":
+            test += f"{target.conjunction} ({name} >= {zero})"
+        elif check is not None:
+            test += f"{target.conjunction} ({name} > {zero})"
+        param_checks.append(test)
     law_derived = dict(_derived_exprs(program))
     derived_rows = [{"name": s.name, "doc": f"set by init: {law_derived[s]}", "unit": ""}
                     for s in program.derived]
@@ -228,6 +242,7 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "torque_left": names[program.outputs["torque_left"]],
         "torque_right": names[program.outputs["torque_right"]],
         "finite_terms": [f"isfinite({names[s]})" for s in program.measurement + program.reference],
+        "param_checks": param_checks,
         "libm_calls": ", ".join(sorted(f for f in set(getattr(printer, "functions_used", ()))
                                        | {"fabsf"})),
     }

@@ -46,7 +46,8 @@ class Target:
     """name: "c" or "python"; printer: the Float32 printer class; names: how inputs,
     parameters and derived values are read (a format with the symbol name);
     templates: (template under templates/, output file name); literal: number -> literal text;
-    comment: header lines -> a comment block; escape: free text -> text that is only text there.
+    comment: header lines -> a comment block; escape: free text -> text that is only text there;
+    finite: a format that tests one value for finiteness; conjunction: the logical "and".
     """
     name: str
     printer: type
@@ -55,6 +56,8 @@ class Target:
     literal: Callable
     comment: Callable
     escape: Callable
+    finite: str
+    conjunction: str
 
 
 C = Target(
@@ -62,14 +65,16 @@ C = Target(
     names={"measurement": "m->{}", "reference": "r->{}", "parameter": "p->{}", "derived": "c->{}"},
     templates=(("c/twsb_controller.h.j2", "twsb_controller.h"),
                ("c/twsb_controller.c.j2", "twsb_controller.c")),
-    literal=c_float_literal, comment=c_comment_block, escape=text.c_comment)
+    literal=c_float_literal, comment=c_comment_block, escape=text.c_comment,
+    finite="isfinite({})", conjunction=" &&")
 
 PYTHON = Target(
     name="python", printer=Float32PythonPrinter,
     names={"measurement": 'm["{}"]', "reference": 'r["{}"]', "parameter": 'p["{}"]',
            "derived": 'd["{}"]'},
     templates=(("python/twsb_controller_ref.py.j2", "twsb_controller_ref.py"),),
-    literal=lambda value: repr(float(value)), comment=python_comment_block, escape=python_text)
+    literal=lambda value: repr(float(value)), comment=python_comment_block, escape=python_text,
+    finite="np.isfinite({})", conjunction=" and")
 
 # Board files are C sources and Makefiles: C's escaping, and Make's comment syntax.
 MAKE_COMMENT = make_comment_block
