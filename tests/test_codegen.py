@@ -19,7 +19,7 @@ from twsbgen.codegen.printers import (EmitError, Float32CPrinter, Float32PythonP
 from twsbgen.codegen.render import generate
 from twsbgen.controllers import ControlLaw
 from twsbgen.errors import TwsbError
-from twsbgen.reports.folders import header_lines
+from twsbgen.reports.folders import MANIFEST, header_lines
 from twsbgen.spec import load_controller, load_robot
 
 
@@ -268,7 +268,8 @@ def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
                                "--out", tmp_path / board)
     assert status == 0, err
     written = {p.name for p in (tmp_path / board).iterdir()}
-    assert written == files | {"twsb_controller.h", "twsb_controller.c"}
+    assert written == files | {"twsb_controller.h", "twsb_controller.c", MANIFEST}
+    assert set((tmp_path / board / MANIFEST).read_text().split()) == written - {MANIFEST}
     assert (tmp_path / board / "twsb_controller.c").read_text() == \
         generated().controller["twsb_controller.c"]
     assert "wrote 6 files" in out or board == "host"
@@ -277,7 +278,7 @@ def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
 def test_emit_py_writes_the_reference(run_cli, tmp_path):
     status, out, err = run_cli("emit-py", ROBOT, "--controller", GAINS, "--out", tmp_path)
     assert status == 0, err
-    assert [p.name for p in tmp_path.iterdir()] == ["twsb_controller_ref.py"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "twsb_controller_ref.py"]
     assert (tmp_path / "twsb_controller_ref.py").read_text() == \
         generated().reference["twsb_controller_ref.py"]
 

@@ -151,3 +151,26 @@ def test_a_file_name_with_a_newline_is_one_error_line(tmp_path, run_cli):
     robot.write_text("not toml [")
     status, _, err = run_cli("derive", robot, "--out", tmp_path / "o")
     assert status == 2 and len(err.strip().splitlines()) == 1 and "\\n" in err
+
+
+def test_a_gains_file_name_cannot_inject_toml_keys(tmp_path):
+    """tune's gains.toml names its inputs in comments: a newline in a file name stays a comment."""
+    from twsbgen.reports.tune import gains_toml
+    from twsbgen.spec import load_controller
+    from twsbgen.tune import GAConfig, TuneResult
+    source = tmp_path / "g\nkp1 = 1000.0\n#.toml"
+    source.write_text((EXAMPLES / "anpd_gains.toml").read_text())
+    c = load_controller(source)
+    result = TuneResult(controller=c, config=GAConfig(), gains=c.gains, initial_gains=c.gains,
+                        best_objective=1.0, initial_objective=2.0, history=[], generations=0,
+                        evaluations=0, wall_seconds=0, simulation_seconds=0, ga_seconds=0,
+                        setup_seconds=0, interrupted=False, evaluator_name="CaseEvaluator")
+    out = tmp_path / "tuned.toml"
+    out.write_text(gains_toml(result))
+    assert load_controller(out).kp1 == c.kp1 != 1000.0
+
+
+def test_click_usage_errors_are_one_line(run_cli):
+    for args in (["simulate"], ["simulate", EXAMPLES / "paper_sim.toml", "--case", "7"], ["bogus"]):
+        status, _, err = run_cli(*args)
+        assert status == 2 and len(err.strip().splitlines()) == 1 and err.startswith("twsbgen: error:"), err

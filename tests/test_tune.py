@@ -227,7 +227,9 @@ def test_cli_small_run_end_to_end(run_cli, tmp_path):
     assert rows[0] == "generation,best_objective,mean_objective" and len(rows) == 5
     assert float(rows[-1].split(",")[1]) == summary["best_objective"]
     assert (out / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not [p for p in out.iterdir() if p.name.startswith(".twsbgen-")]
+    staging = [p for p in list(out.iterdir()) + list(out.parent.iterdir())
+               if p.name.startswith(".twsbgen-") and p.name != ".twsbgen-output"]
+    assert not staging
 
 
 def test_cli_same_seed_gives_identical_files(run_cli, tmp_path):

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import signal
 import sys
+import warnings
 
 import click
 
@@ -65,27 +67,65 @@ def cli(ctx, debug, max_memory):
 
 
 def main(argv=None):
-    """Console entry point: runs the CLI, turning user errors into one line and exit status 2."""
-    args = sys.argv[1:] if argv is None else argv
+    """Console entry point. Every way a run can end but success is one line on stderr:
+    a user error (TwsbError, a click usage error, a write error such as a full disk) exits 2,
+    an interrupt (Ctrl-C, SIGINT or SIGTERM to the process) exits 130, running out of memory
+    exits 1. Warnings raised by the libraries during a run are collected and shown as one line
+    each after it succeeds (with --debug, also after a failure, with the traceback)."""
+    args = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
     debug = "--debug" in args
     if debug:  # accepted anywhere on the line, not only before the command
         args = ["--debug"] + [a for a in args if a != "--debug"]
-    try:
-        cli.main(args=args, prog_name="twsbgen", standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("twsbgen: interrupted", err=True)
-        sys.exit(130)
-    except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
-    except TwsbError as exc:
-        if debug:
+
+    def say(kind, message, status):
+        click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
+        sys.exit(status)
+
+    previous = _interrupt_on_sigterm()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            with cli.make_context("twsbgen", args) as ctx:
+                cli.invoke(ctx)
+        except click.exceptions.Exit as exc:          # --help, --version
+            sys.exit(exc.exit_code)
+        except (KeyboardInterrupt, click.exceptions.Abort):
+            say("", "interrupted", 130)
+        except click.ClickException as exc:
+            command = exc.ctx.command_path if getattr(exc, "ctx", None) else "twsbgen"
+            say("error: ", f"{command}: {exc.format_message()} (see {command} --help)", exc.exit_code)
+        except TwsbError as exc:
+            if debug:
+                raise
+            say("error: ", exc, 2)
+        except OSError as exc:
+            if debug:
+                raise
+            say("error: ", f"{exc.filename or ''}{': ' if exc.filename else ''}{exc.strerror or exc}", 2)
+        except MemoryError:
+            if debug:
+                raise
+            say("error: ", "out of memory (see twsbgen --max-memory)", 1)
+        except RuntimeError as exc:
+            # CasADi turns an interrupt during its compile step into a RuntimeError.
+            if "interrupt" in str(exc).lower() or "KeyboardInterrupt" in str(exc):
+                say("", "interrupted", 130)
             raise
-        click.echo(f"twsbgen: error: {one_line(exc, limit=2000)}", err=True)
-        sys.exit(2)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    for message in dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught):
+        click.echo(f"twsbgen: warning: {one_line(message, limit=500)}", err=True)
     sys.exit(0)
+
+
+def _interrupt_on_sigterm():
+    """SIGTERM ends a run as Ctrl-C does (one line, exit 130, outputs all or nothing)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        return signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:            # not the main thread (e.g. called from a test runner thread)
+        return signal.getsignal(signal.SIGTERM)
 
 
 if __name__ == "__main__":

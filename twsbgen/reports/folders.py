@@ -5,38 +5,110 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 from ..errors import TwsbError
 
-__all__ = ["output_dir", "header_lines"]
+__all__ = ["output_dir", "header_lines", "MANIFEST"]
+
+
+MANIFEST = ".twsbgen-output"   # in each output folder: the files the command wrote
+_STAGE = ".twsbgen-"            # prefix of the staging and previous-output folders beside it
 
 
 @contextlib.contextmanager
 def output_dir(target):
-    """Yield a temporary folder; on success move its files into ``target``, on error remove it.
+    """Yield an empty staging folder beside ``target``; on success, make it ``target`` in one
+    rename, on error remove it.
 
-    Each file is renamed into place, so a reader never sees a half-written file and a failed
-    run leaves ``target`` as it was.
+    A reader, or a run killed at any moment (SIGKILL included), sees the previous output or the
+    new one, never a mix. Files in ``target`` that the previous run did not write (its MANIFEST
+    says which it did) are the user's: they are carried into the new folder by hard link. Stale
+    staging folders of dead runs are removed, and a previous output left aside by a run killed
+    between its two renames is put back, before anything else happens.
     """
     target = Path(target)
+    if _contains_cwd(target):
+        raise TwsbError(f"{target}: the output folder must not be the current folder or contain it")
     try:
-        target.mkdir(parents=True, exist_ok=True)
-        if not os.access(target, os.W_OK):
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _recover(target)
+        if target.exists() and not target.is_dir():
+            raise TwsbError(f"{target}: exists and is not a folder")
+        if not os.access(target.parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
             raise PermissionError(13, "Permission denied")
-        staging = Path(tempfile.mkdtemp(prefix=".twsbgen-", dir=target))
+        staging = target.parent / f"{_STAGE}{target.name}.new.{os.getpid()}"
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
     except OSError as exc:
         raise TwsbError(f"{target}: cannot write output folder: {exc.strerror or exc}") from None
     try:
         yield staging
-        for path in sorted(staging.rglob("*")):
-            if path.is_file():
-                dest = target / path.relative_to(staging)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(path, dest)
+        _commit(staging, target)
+    except OSError as exc:     # disk full, permissions: one line, the old output untouched
+        raise TwsbError(f"{target}: cannot write the output: {exc.strerror or exc}") from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _contains_cwd(target):
+    try:
+        cwd, folder = Path.cwd().resolve(), target.resolve()
+    except OSError:
+        return False
+    return cwd == folder or folder in cwd.parents
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _recover(target):
+    """Clean up after runs on ``target`` that died: remove their staging folders, and put back
+    a previous output that a run set aside and could not replace."""
+    for entry in target.parent.glob(f"{_STAGE}{target.name}.*"):
+        kind, _, pid = entry.name[len(_STAGE) + len(target.name) + 1:].partition(".")
+        if not pid.isdigit() or kind not in ("new", "old"):
+            continue
+        if int(pid) != os.getpid() and _alive(int(pid)):
+            continue                       # a concurrent run's
+        if kind == "old" and not target.exists():
+            os.rename(entry, target)
+        else:
+            shutil.rmtree(entry, ignore_errors=True)
+
+
+def _commit(staging, target):
+    written = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+    (staging / MANIFEST).write_text("".join(f"{name}\n" for name in written))
+    if not target.exists():
+        os.rename(staging, target)
+        return
+    ours = set(written) | {MANIFEST}
+    previous = target / MANIFEST
+    generated = set(previous.read_text().splitlines()) if previous.is_file() else set()
+    for path in sorted(target.rglob("*")):
+        name = str(path.relative_to(target))
+        if path.is_dir() or name in ours or name in generated or name.startswith(_STAGE):
+            continue
+        dest = staging / name                       # the user's file: keep it
+        if dest.exists():
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(path, dest)
+        except OSError:
+            shutil.copy2(path, dest)
+    aside = target.parent / f"{_STAGE}{target.name}.old.{os.getpid()}"
+    os.rename(target, aside)
+    os.rename(staging, target)
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def header_lines(kind, inputs):

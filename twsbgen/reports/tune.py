@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..spec import CONTROLLER_FIELDS
 from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TABLE1_BOUNDS, TuneResult
+from ..text import python_comment
 from .folders import header_lines, output_dir
 
 __all__ = ["gains_toml", "history_csv", "summary", "convergence_plot", "write_outputs"]
@@ -34,7 +35,9 @@ def gains_toml(result: TuneResult, robot=None) -> str:
     cfg = result.config
     inputs = ([("robot " + str(robot.path.name), robot.digest)] if robot is not None else [])
     inputs.append(("controller " + Path(c.path).name, c.digest))
-    lines = ["# " + line for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
+    # File names are free text: escaped, so that no name can end a TOML comment line.
+    lines = ["# " + python_comment(line)
+             for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
     bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
     case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
     command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
@@ -48,7 +51,7 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         command += f" --robust {result.robust}"
     elif result.evaluator_name != "CaseEvaluator":
         command += " (custom evaluator)"
-    lines += [f"# command: {command}"]
+    lines += [f"# command: {python_comment(command)}"]
     lines += [
         f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
         f"mutation {cfg.mutation}, seed {cfg.seed}" + (" (interrupted)" if result.interrupted else ""),
