@@ -38,7 +38,7 @@ CONSTANTS = {"pi": sp.pi}
 MAX_FILE_BYTES = 1 << 20         # a description file
 MAX_EXPRESSION = 10_000          # characters of one expression
 MAX_NODES = 2_000                # syntax-tree nodes of one expression
-MAX_DEPTH = 60                   # nesting depth of one expression
+MAX_DEPTH = 200                  # nesting depth of one expression (a flat sum of n terms is n deep)
 MAX_CONSTANT = 1e15              # magnitude of a number written in an expression
 MAX_POWER = 64                   # |integer exponent| of a power of a symbolic base
 MAX_TERMS = 100_000              # size (tree nodes) of a definition or energy after substitution
@@ -89,13 +89,11 @@ def parse_expression(text, symbols, path, key):
     except (SyntaxError, RecursionError, MemoryError) as exc:
         raise SpecError(path, key, f"cannot parse {visible(source[:80])!r}: "
                         f"{getattr(exc, 'msg', 'too deeply nested')}") from None
-    nodes = 0
+    if sum(1 for _ in ast.walk(tree)) > MAX_NODES:
+        raise SpecError(path, key, f"expression has more than {MAX_NODES} terms")
     stack = [(tree, 0)]
     while stack:
         node, depth = stack.pop()
-        nodes += 1
-        if nodes > MAX_NODES:
-            raise SpecError(path, key, f"expression has more than {MAX_NODES} terms")
         if depth > MAX_DEPTH:
             raise SpecError(path, key, f"expression is nested more than {MAX_DEPTH} deep")
         stack += [(child, depth + 1) for child in ast.iter_child_nodes(node)]
