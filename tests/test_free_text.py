@@ -174,3 +174,22 @@ def test_click_usage_errors_are_one_line(run_cli):
     for args in (["simulate"], ["simulate", EXAMPLES / "paper_sim.toml", "--case", "7"], ["bogus"]):
         status, _, err = run_cli(*args)
         assert status == 2 and len(err.strip().splitlines()) == 1 and err.startswith("twsbgen: error:"), err
+
+
+def test_hostile_text_is_literal_in_markdown_and_html(tmp_path, run_cli):
+    """model.md and comparison.md show descriptions and file names as text, never markup."""
+    text = "<script>alert(1)</script> ![x](http://e/x.png) **b** $x$ | ` -->"
+    robot = tmp_path / "r.toml"
+    robot.write_text(_robot_text(text))
+    status, _, err = run_cli("derive", robot, "--out", tmp_path / "model")
+    assert status == 0, err
+    md = (tmp_path / "model" / "model.md").read_text()
+    assert "<script>" not in md and "![x]" not in md and "**b**" not in md and "$x$" not in md
+    assert "&lt;script&gt;" in md
+    gains = tmp_path / "g <img src=x> -->.toml"
+    gains.write_text((EXAMPLES / "anpd_gains.toml").read_text())
+    status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", gains,
+                             "--compare", "pd,anpd", "--duration", "1", "--out", tmp_path / "sim")
+    assert status == 0, err
+    comparison = (tmp_path / "sim" / "comparison.md").read_text()
+    assert "<img" not in comparison and comparison.count("-->") == comparison.count("<!--")

@@ -67,7 +67,8 @@ def markdown(text) -> str:
     the characters that make emphasis, code, links, math or a block at the start of a line
     backslash-escaped. ``|`` is left to the table that holds the text (Doc escapes cells)."""
     s = html.escape(" ".join(str(text).split()), quote=False)
-    s = "".join("\\" + ch if ch in "\\`*_[]$~" else ch for ch in s)
+    # "_" stays: intraword underscores are literal in GitHub Markdown, and file names have them.
+    s = "".join("\\" + ch if ch in "\\`*[]$~" else ch for ch in s)
     return "\\" + s if s[:1] in ("#", "+", "-", ">", "=") else s
 
 

@@ -238,7 +238,8 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     spec, c, lin = a.model.spec, a.controller, a.lin
     for line in _header(a, "analysis report"):
         doc.comment(line)
-    title = f"Stability analysis of `{spec.name}`" + (f" with `{c.path.name}`" if a.has_controller else "")
+    title = (f"Stability analysis of {Doc.code(spec.name)}"
+             + (f" with {Doc.code(c.path.name)}" if a.has_controller else ""))
     doc.h(1, title)
     if command:
         doc.p(f"Made by `{command}`. Sign convention: a law's linear form is u = K x; "

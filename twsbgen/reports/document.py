@@ -55,9 +55,19 @@ class Doc:
         return f"{cls.LITERAL}{str(value).encode('utf-8').hex()}\x00"
 
     @classmethod
+    def code(cls, value):
+        """Free text shown as inline code (a file or robot name): like :meth:`literal`."""
+        return f"\x00code:{str(value).encode('utf-8').hex()}\x00"
+
+    @classmethod
     def _literals(cls, text, escape):
         return re.sub("\x00lit:([0-9a-f]*)\x00",
                       lambda m: escape(bytes.fromhex(m.group(1)).decode("utf-8")), text)
+
+    @classmethod
+    def _codes(cls, text, render):
+        return re.sub("\x00code:([0-9a-f]*)\x00",
+                      lambda m: render(bytes.fromhex(m.group(1)).decode("utf-8")), text)
 
     @classmethod
     def bad(cls, text):
@@ -69,6 +79,7 @@ class Doc:
     def _inline_md(cls, text):
         s = re.sub("\x00red:(.*?)\x00",
                    lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$", str(text))
+        s = cls._codes(s, lambda v: "`" + free_text.visible(v).replace("`", "'") + "`")
         return cls._literals(s, free_text.markdown)
 
     @classmethod
@@ -77,12 +88,13 @@ class Doc:
         s = re.sub("\x00red:(.*?)\x00", r'<strong class="bad">\1</strong>', s)
         s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
         s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
+        s = cls._codes(s, lambda v: "<code>" + free_text.html_text(v) + "</code>")
         return cls._literals(s, free_text.html_text)
 
     @staticmethod
     def _comment(text):
         # Nothing in a comment may close it ("-->") or start a line.
-        return free_text.visible(text).replace("--", "- -")
+        return free_text.visible(text).replace("--", "- -").replace("<", "(").replace(">", ")")
 
     def markdown(self):
         out = []
