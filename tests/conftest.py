@@ -71,3 +71,13 @@ def assert_user_error(status, stderr, path, key, problem, out):
         assert f"{path}: {key}: " in lines[0], lines[0]
     assert "Traceback" not in stderr
     assert not out.exists() or not any(out.iterdir())
+
+
+def tune_result(controller):
+    """A TuneResult holding ``controller`` as its best gains (for tests of the gains writer)."""
+    from twsbgen.tune import GAConfig, TuneResult
+    return TuneResult(controller=controller, config=GAConfig(), gains=controller.gains,
+                      initial_gains=controller.gains, best_objective=1.0, initial_objective=2.0,
+                      history=[], generations=0, evaluations=0, wall_seconds=0,
+                      simulation_seconds=0, ga_seconds=0, setup_seconds=0, interrupted=False,
+                      evaluator_name="CaseEvaluator")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import twsbgen
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, ROOT, tune_result
 from twsbgen.spec import (CONTROL_PARAMETERS, CONTROLLER_FIELDS, ControllerSpec, controller_defaults,
                           load_controller)
 
@@ -55,12 +55,8 @@ def test_every_params_field_is_in_the_c_header_with_its_doc():
 
 def test_the_gains_writer_writes_every_field_and_reads_back(tmp_path):
     from twsbgen.reports.tune import gains_toml
-    from twsbgen.tune import GAConfig, TuneResult
     c = load_controller(EXAMPLES / "anpd_gains.toml")
-    result = TuneResult(controller=c, config=GAConfig(), gains=c.gains, initial_gains=c.gains,
-                        best_objective=1.0, initial_objective=2.0, history=[], generations=0,
-                        evaluations=0, wall_seconds=0, simulation_seconds=0, ga_seconds=0,
-                        setup_seconds=0, interrupted=False, evaluator_name="CaseEvaluator")
+    result = tune_result(c)
     path = tmp_path / "g.toml"
     path.write_text(gains_toml(result))
     back = load_controller(path)

@@ -13,7 +13,7 @@ import tokenize
 
 import pytest
 
-from conftest import EXAMPLES, assert_user_error, require_tool
+from conftest import EXAMPLES, assert_user_error, require_tool, tune_result
 
 # A payload per way out of a comment or a string literal, in C, Python and Make.
 HOSTILE = [
@@ -157,14 +157,10 @@ def test_a_gains_file_name_cannot_inject_toml_keys(tmp_path):
     """tune's gains.toml names its inputs in comments: a newline in a file name stays a comment."""
     from twsbgen.reports.tune import gains_toml
     from twsbgen.spec import load_controller
-    from twsbgen.tune import GAConfig, TuneResult
     source = tmp_path / "g\nkp1 = 1000.0\n#.toml"
     source.write_text((EXAMPLES / "anpd_gains.toml").read_text())
     c = load_controller(source)
-    result = TuneResult(controller=c, config=GAConfig(), gains=c.gains, initial_gains=c.gains,
-                        best_objective=1.0, initial_objective=2.0, history=[], generations=0,
-                        evaluations=0, wall_seconds=0, simulation_seconds=0, ga_seconds=0,
-                        setup_seconds=0, interrupted=False, evaluator_name="CaseEvaluator")
+    result = tune_result(c)
     out = tmp_path / "tuned.toml"
     out.write_text(gains_toml(result))
     assert load_controller(out).kp1 == c.kp1 != 1000.0
