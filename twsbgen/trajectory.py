@@ -51,21 +51,35 @@ def jerk_limited_segments(distance, v_max=0.5, a_max=0.1, j_max=0.4):
             (tj, -jerk), (ta - 2 * tj, 0.0), (tj, jerk)]
 
 
-def jerk_limited_reference(t, distance, v_max=0.5, a_max=0.1, j_max=0.4, start=0.0):
-    """Position (m), velocity (m/s) and acceleration (m/s^2) of the double-S move at times ``t``."""
-    t = np.asarray(t, dtype=float)
-    pos, vel, acc = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
+def jerk_limited_knots(distance, v_max=0.5, a_max=0.1, j_max=0.4, start=0.0):
+    """The double-S move as knots (t0, p0, v0, a0, jerk): from time t0 (s) the reference is
+    p0 + v0 s + a0 s^2/2 + jerk s^3/6 (s = t - t0) until the next knot; the last knot is the end
+    (the reference is then ``distance`` at rest). Before the first knot it is at rest at 0.
+    jerk_limited_reference and the firmware's twsb_trajectory_sample both evaluate these."""
+    knots = []
     t0, p0, v0, a0 = start, 0.0, 0.0, 0.0
     for duration, jerk in jerk_limited_segments(distance, v_max, a_max, j_max):
-        inside = (t >= t0) & (t < t0 + duration)
-        s = t[inside] - t0
-        acc[inside] = a0 + jerk * s
-        vel[inside] = v0 + a0 * s + jerk * s ** 2 / 2
-        pos[inside] = p0 + v0 * s + a0 * s ** 2 / 2 + jerk * s ** 3 / 6
+        if duration > 0:
+            knots.append((t0, p0, v0, a0, jerk))
         p0 += v0 * duration + a0 * duration ** 2 / 2 + jerk * duration ** 3 / 6
         v0 += a0 * duration + jerk * duration ** 2 / 2
         a0 += jerk * duration
         t0 += duration
-    after = t >= t0
+    knots.append((t0, float(distance), 0.0, 0.0, 0.0))
+    return knots
+
+
+def jerk_limited_reference(t, distance, v_max=0.5, a_max=0.1, j_max=0.4, start=0.0):
+    """Position (m), velocity (m/s) and acceleration (m/s^2) of the double-S move at times ``t``."""
+    t = np.asarray(t, dtype=float)
+    pos, vel, acc = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
+    knots = jerk_limited_knots(distance, v_max, a_max, j_max, start)
+    for (t0, p0, v0, a0, jerk), following in zip(knots, knots[1:]):
+        inside = (t >= t0) & (t < following[0])
+        s = t[inside] - t0
+        acc[inside] = a0 + jerk * s
+        vel[inside] = v0 + a0 * s + jerk * s ** 2 / 2
+        pos[inside] = p0 + v0 * s + a0 * s ** 2 / 2 + jerk * s ** 3 / 6
+    after = t >= knots[-1][0]
     pos[after], vel[after], acc[after] = distance, 0.0, 0.0
     return pos, vel, acc

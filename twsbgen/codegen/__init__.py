@@ -17,17 +17,25 @@ from pathlib import Path
 from .boards import BOARDS, board
 
 
-def emit_c(robot, controller, board_name="stm32f4", out=None):
+def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
     """Write the controller and the board layer of ``board_name`` into ``out``
-    (default out/<robot name>/<board>/), all or nothing. Returns (file names, folder)."""
+    (default out/<robot name>/<board>/), all or nothing; ``board_file``: the board
+    description of a firmware board (default: the Discovery defaults of twsbgen.board).
+    The board's user files (twsb_user.c) are written only where missing.
+    Returns (file names, folder)."""
+    from ..board import load_board
     from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
     from .render import generate_c
 
     profile = board(board_name)
     spec, control = load_robot(robot), load_controller(controller)
-    files = generate_c(spec, control, profile.name)
+    board_spec = load_board(board_file) if board_file is not None else None
+    files = generate_c(spec, control, profile.name, board_spec=board_spec)
     out = Path(out) if out is not None else Path("out") / spec.name / profile.name
+    for _, name in profile.user_files:
+        if (out / name).exists():
+            del files[name]     # the user's: never overwritten
     _write(files, out, output_dir)
     return sorted(files), out
 

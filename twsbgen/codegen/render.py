@@ -105,24 +105,41 @@ def render_target(target: Target, program: Program, common: dict, spec, controll
             for template, name in target.templates}
 
 
-def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board) -> dict:
-    """The board layer's files for ``board`` (without the controller)."""
+def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,
+                board_spec=None) -> dict:
+    """The board layer's files for ``board`` (without the controller); for a firmware board,
+    from ``board_spec`` (a twsbgen.board.BoardSpec; default: the Discovery defaults)."""
     variables = {"control_period_us": controller.period_us,
                  "core_clock_hz": board.core_clock_hz or 0, **board.variables}
+    inputs = [(Path(spec.path).name, spec.digest), (Path(controller.path).name, controller.digest)]
+    if board.firmware:
+        from ..board import default_board
+        from .firmware import firmware_context
+        board_spec = board_spec or default_board()
+        variables.update(firmware_context(board_spec, spec, controller))
+        inputs.append((Path(board_spec.path).name, board_spec.digest))
+    regenerate = "Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate)."
     files = {}
-    for template, name in board.templates:
-        lines = _header(name, spec, controller)
-        comment = MAKE_COMMENT(lines) if name == "Makefile" else C.comment(lines)
-        files[name] = _render("c", f"board/{template}", variables, comment)
+    for template, name in board.templates + board.user_files:
+        user = (template, name) in board.user_files
+        lines = (header_lines(name, inputs) + [regenerate] if not user else
+                 [f"Written once by twsbgen emit-c for {board.name}: yours to edit; "
+                  "emit-c never overwrites it."])
+        comment = MAKE_COMMENT(lines) if name in ("Makefile", "CMakeLists.txt") else C.comment(lines)
+        files[name] = _render("c", f"board/{template}", variables, comment,
+                              header_comment_user=comment)
+    for template, name in board.python_templates:
+        comment = PYTHON.comment(header_lines(name, inputs) + [regenerate])
+        files[name] = _render("python", f"board/{template}", variables, comment)
     return files
 
 
 def generate_c(spec: RobotSpec, controller: ControllerSpec, board_name: str,
-               law: ControlLaw | None = None) -> dict:
+               law: ControlLaw | None = None, board_spec=None) -> dict:
     """{file name: text} of ``emit-c --board board_name``: the controller and the board layer."""
     board = board_profile(board_name)
     files = dict(generate(spec, controller, law).controller)
-    files.update(board_files(spec, controller, board))
+    files.update(board_files(spec, controller, board, board_spec))
     return files
 
 
@@ -134,10 +151,10 @@ def generate_python(spec: RobotSpec, controller: ControllerSpec,
 
 # -- context ------------------------------------------------------------------------------
 
-def _render(target, template, context, header_comment):
+def _render(target, template, context, header_comment, **extra):
     try:
         return environment(target).get_template(template).render(header_comment=header_comment,
-                                                                 **context)
+                                                                 **context, **extra)
     except jinja2.TemplateNotFound as exc:
         raise TwsbError(f"template {exc.name} is missing from {TEMPLATES}") from None
 

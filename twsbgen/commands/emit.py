@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from . import ROBOT, controller_option, out_option
@@ -16,20 +18,26 @@ BOARD_NAMES = ("stm32f4", "qemu", "host")   # twsbgen.codegen.boards.BOARDS, wit
               help=f"Target: {', '.join(BOARD_NAMES)}. stm32f4: firmware for the STM32F407VG; "
                    "qemu: the same controller on QEMU's netduinoplus2 with a test harness; "
                    "host: a shared library for tests and SIL.")
+@click.option("--board-file", "board_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Board description (TOML) for --board stm32f4: clock, control "
+                                 "timer, IMU, encoders, motors, telemetry; see docs/board.md "
+                                 "(default: the STM32F4 Discovery robot of "
+                                 "examples/board_discovery.toml).")
 @out_option("Output folder (default: out/<robot name>/<board>/).")
-def emit_c(robot, controller, board, out):
+def emit_c(robot, controller, board, board_file, out):
     """Emit the controller as C99 float code for a board (stm32f4, qemu, host).
 
     The controller is --controller GAINS.toml on ROBOT.toml. Writes twsb_controller.h and twsb_controller.c (the API is in the header; docs/firmware.md
-    explains it) and the board layer: for stm32f4 startup code, linker script, a main that
-    steps the controller from SysTick and a Makefile; for qemu a test main and Makefile; for
+    explains it) and the board layer: for stm32f4 the firmware of docs/board.md (clock tree,
+    control timer interrupt, drivers, estimator, trajectory, safe state, Makefile and CMake
+    project; twsb_user.c is written only if missing); for qemu a test main and Makefile; for
     host a Makefile for a shared library.
     """
     from ..codegen import emit_c as emit
     from ..codegen.boards import board as board_profile
 
     profile = board_profile(board)        # an unknown board fails before any work
-    written, out = emit(robot, controller, profile.name, out)
+    written, out = emit(robot, controller, profile.name, out, board_file)
     click.echo(f"wrote {len(written)} files to {out}: {', '.join(written)}")
     click.echo(f"  build: cd {out} && {profile.build_hint}")
 

@@ -1,0 +1,342 @@
+"""The board description (validation, clock solving) and the stm32f4 board layer it generates:
+estimator C against its Python reference, the C trajectory against the simulation's, the drivers
+against a register-level fake, and the whole firmware booted in QEMU against the host build."""
+
+import ctypes
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES, ROOT, assert_user_error, require_tool
+from harness import load_reference, write_files
+from twsbgen.board import default_board, load_board, solve_clock
+from twsbgen.codegen.render import generate_c
+from twsbgen.spec import load_controller, load_robot
+from twsbgen.trajectory import jerk_limited_reference
+
+ROBOT, GAINS = EXAMPLES / "experiment.toml", EXAMPLES / "experiment_gains.toml"
+BOARD = EXAMPLES / "board_discovery.toml"
+
+
+def firmware(tmp_path, board_text=None, name="fw"):
+    spec, controller = load_robot(ROBOT), load_controller(GAINS)
+    board = None
+    if board_text is not None:
+        path = tmp_path / f"{name}.toml"
+        path.write_text(board_text)
+        board = load_board(path)
+    files = generate_c(spec, controller, "stm32f4", board_spec=board)
+    return write_files(files, tmp_path / name), files
+
+
+# -- the board description -------------------------------------------------------------
+
+def test_example_is_the_defaults():
+    a, b = load_board(BOARD), default_board()
+    assert a.clock == b.clock and a.imu == b.imu and a.encoders == b.encoders
+    assert a.motors == b.motors and a.trajectory == b.trajectory
+
+
+@pytest.mark.parametrize("hse, sysclk", [(8e6, 100e6), (8e6, 168e6), (25e6, 100e6),
+                                         (12e6, 84e6), (16e6, 168e6)])
+def test_pll_makes_the_clock_within_rm0090_limits(hse, sysclk):
+    c = solve_clock(int(hse), int(sysclk), "x")
+    assert c.hse_hz / c.pllm * c.plln / c.pllp == sysclk
+    assert 1e6 <= c.hse_hz / c.pllm <= 2e6 and 100e6 <= c.hse_hz / c.pllm * c.plln <= 432e6
+    assert c.pclk1_hz <= 42e6 and c.pclk2_hz <= 84e6
+    assert c.flash_wait_states == {100e6: 3, 168e6: 5, 84e6: 2}[sysclk]
+
+
+@pytest.mark.parametrize("edit, key, problem", [
+    ('[mcu]\nhse_hz = 8_000_000\nsysclk_hz = 100_000_001\n', "mcu.sysclk_hz", "the PLL cannot make"),
+    ('[mcu]\nsysclk_hz = 180_000_000\n', "mcu.sysclk_hz", "24-168 MHz"),
+    ('[encoders.left]\ntimer = "TIM6"\n', "encoders.left.timer", "has no encoder mode"),
+    ('[encoders.right]\ntimer = "TIM9"\n', "encoders.right.timer", "has no encoder mode"),
+    ('[telemetry]\ntx = "PB6"\nuart = "USART1"\nrx = "PA10"\n', "telemetry.tx", "pin PB6 is already used by imu.scl"),
+    ('[motors.right]\ndirection = ["PE7", "PE13"]\n', "motors.right.direction", "pin PE7 is already used"),
+    ('[encoders.left]\na = "PA0"\n', "encoders.left.a", "cannot carry TIM3_CH1"),
+    ('[encoders.right]\ntimer = "TIM3"\n', "encoders.right.timer", "already used"),
+    ('[imu]\nup = "-z"\n', "imu.up", "left-handed"),
+    ('[imu]\ngyro_range_dps = 300\n', "imu.gyro_range_dps", "not one of"),
+    ('[motors]\npwm_hz = 30_001\n', "motors.pwm_hz", "does not divide"),
+    ('[motors]\nspeed = 3\n', "motors.speed", "unknown key"),
+    ('[control]\nperiod = 0.002\n', "control.period", "differs from the controller's period"),
+    ('[motors]\ncommand = "torque"\n', "motors.command", "does not match the robot's input unit"),
+])
+def test_bad_board_exits_2_with_one_line(run_cli, tmp_path, edit, key, problem):
+    path = tmp_path / "board.toml"
+    path.write_text(edit)
+    out = tmp_path / "out"
+    status, _, err = run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", "stm32f4",
+                             "--board-file", path, "--out", out)
+    assert_user_error(status, err, path, key, problem, out)
+
+
+def test_both_paper_clocks_generate_their_registers(tmp_path):
+    for sysclk, pllcfgr, acr in ((100_000_000, 0x05401904, 0x703), (168_000_000, 0x07402A04, 0x705)):
+        _, files = firmware(tmp_path, f"[mcu]\nsysclk_hz = {sysclk}\n", name=f"f{sysclk}")
+        header = files["twsb_board.h"]
+        c = solve_clock(8_000_000, sysclk, "x")
+        assert pllcfgr == c.pllm | c.plln << 6 | (c.pllp // 2 - 1) << 16 | 1 << 22 | c.pllq << 24
+        assert f"#define TWSB_RCC_PLLCFGR_VALUE 0x{pllcfgr:08X}u" in header
+        assert f"#define TWSB_FLASH_ACR_VALUE 0x{acr:08X}u" in header
+
+
+def test_user_file_is_never_overwritten(run_cli, tmp_path):
+    out = tmp_path / "fw"
+    args = ("emit-c", ROBOT, "--controller", GAINS, "--board", "stm32f4", "--out", out)
+    assert run_cli(*args)[0] == 0
+    (out / "twsb_user.c").write_text("/* mine */\n")
+    (out / "twsb_app.c").write_text("stale\n")
+    assert run_cli(*args)[0] == 0
+    assert (out / "twsb_user.c").read_text() == "/* mine */\n"
+    assert (out / "twsb_app.c").read_text() != "stale\n"
+
+
+# -- estimator and trajectory: C against Python ----------------------------------------
+
+def _shared(folder, sources, name, flags=()):
+    lib = folder / name
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror",
+                    "-Wdouble-promotion", "-ffp-contract=off", "-I", str(folder), *flags,
+                    *[str(folder / s) for s in sources], "-lm", "-o", str(lib)], check=True)
+    return ctypes.CDLL(str(lib))
+
+
+class _Sensors(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_float) for n in ("accel_forward", "accel_up", "gyro_pitch",
+                                             "phi_left", "phi_right")]
+
+
+class _Measurement(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_float) for n in ("phi_left", "phi_right", "phi_left_dot",
+                                             "phi_right_dot", "pitch", "pitch_rate")]
+
+
+@pytest.mark.parametrize("kind", ["complementary", "kalman"])
+def test_estimator_c_equals_its_python_reference(tmp_path, kind):
+    require_tool("gcc")
+    folder, files = firmware(tmp_path, f'[estimator]\nkind = "{kind}"\n')
+    lib = _shared(folder, ["twsb_estimator.c"], "libest.so")
+    ref = load_reference(files["twsb_estimator_ref.py"])
+    params = ctypes.c_char_p.in_dll(lib, "twsb_estimator_default_params")   # address only
+    state = ctypes.create_string_buffer(256)
+    rng = np.random.default_rng(3)
+    est = ref.Estimator()
+    worst = 0.0
+    for i in range(3000):
+        pitch = 0.3 * np.sin(i / 300)
+        row = dict(accel_forward=9.81 * np.sin(pitch) + rng.normal(0, 0.3),
+                   accel_up=9.81 * np.cos(pitch) + rng.normal(0, 0.3),
+                   gyro_pitch=rng.normal(0, 0.5), phi_left=np.float32(0.01 * i + rng.normal(0, 1e-3)),
+                   phi_right=np.float32(-0.01 * i))
+        s, m = _Sensors(**{k: float(v) for k, v in row.items()}), _Measurement()
+        if i == 0:
+            lib.twsb_estimator_start(state, ctypes.byref(s),
+                                     ctypes.cast(ctypes.addressof(params), ctypes.c_void_p))
+            est.start(row)
+        lib.twsb_estimator_step(state, ctypes.byref(s), ctypes.byref(m))
+        want = est.step(row)
+        for name, _ in _Measurement._fields_:
+            got, expect = getattr(m, name), float(want[name])
+            worst = max(worst, abs(got - expect) / (1 + abs(expect)))
+    assert worst <= 1e-5, worst     # atan2f (glibc) and numpy's arctan2 may differ by an ulp
+    assert "atan2f" in files["twsb_estimator.c"] and "np.arctan2" in files["twsb_estimator_ref.py"]
+
+
+def test_trajectory_c_follows_the_simulation_reference(tmp_path):
+    require_tool("gcc")
+    folder, _ = firmware(tmp_path, "[trajectory]\ndistance = -0.7\nstart = 0.5\n")
+    lib = _shared(folder, ["twsb_trajectory.c"], "libtraj.so")
+    ref = (ctypes.c_float * 3)()
+    t = np.arange(0, 12, 0.001, dtype=np.float32)
+    want = np.vstack(jerk_limited_reference(t.astype(float), -0.7, 0.5, 0.1, 0.4, 0.5))
+    got = np.zeros_like(want)
+    for i, ti in enumerate(t):
+        lib.twsb_trajectory_sample(ctypes.c_float(ti), ref)
+        got[:, i] = list(ref)
+    assert np.abs(got - want).max() <= 2e-6      # float32 evaluation of the same knots
+    assert want[0, -1] == -0.7 and np.abs(want[1]).max() > 0.2
+
+
+# -- drivers against a register-level fake ---------------------------------------------
+
+FAKE_MAIN = r"""
+#include <string.h>
+#include "twsb_board.h"
+#include "twsb_stm32f4.h"
+uint32_t twsb_fake_periph[0x80000u / 4u];
+uint32_t twsb_fake_core[0x100000u / 4u];
+twsb_app_t twsb_app;
+void twsb_app_step(void) {}
+void twsb_app_overrun(void) {}
+uint32_t *fake_periph(uint32_t address) { return &twsb_fake_periph[(address - 0x40000000u) / 4u]; }
+void fake_clear(void) { memset(twsb_fake_periph, 0, sizeof twsb_fake_periph); memset(&twsb_board, 0, sizeof twsb_board); }
+"""
+
+
+@pytest.fixture(scope="module")
+def fake(tmp_path_factory):
+    require_tool("gcc")
+    tmp = tmp_path_factory.mktemp("fake")
+    folder, _ = firmware(tmp)
+    (folder / "fake.c").write_text(FAKE_MAIN)
+    lib = _shared(folder, ["twsb_board.c", "twsb_drivers.c", "fake.c"], "libfake.so",
+                  ["-DTWSB_FAKE_REGISTERS"])
+    lib.fake_periph.restype = ctypes.POINTER(ctypes.c_uint32)
+    lib.twsb_cycles.restype = ctypes.c_uint32
+    return lib, default_board()
+
+
+def _reg(lib, address):
+    return lib.fake_periph(ctypes.c_uint32(address))
+
+
+def _board_state(lib):
+    return (ctypes.c_uint32 * 5).in_dll(lib, "twsb_board")
+
+
+def test_clock_tree_locks_and_programs_pll_flash_prescalers(fake):
+    lib, board = fake
+    lib.fake_clear()
+    rcc_cr, cfgr = _reg(lib, 0x40023800), _reg(lib, 0x40023808)
+    rcc_cr[0] = (1 << 17) | (1 << 25)        # HSERDY, PLLRDY as the hardware would set them
+    cfgr[0] = 2 << 2                         # SWS = PLL
+    lib.twsb_board_init()
+    c = board.clock
+    assert _reg(lib, 0x40023804)[0] == c.pllm | c.plln << 6 | (c.pllp // 2 - 1) << 16 | 1 << 22 | c.pllq << 24
+    assert _reg(lib, 0x40023C00)[0] == 0x703                     # 3 wait states, caches, prefetch
+    assert cfgr[0] & 3 == 2 and (cfgr[0] >> 10) & 7 == 0b101 and (cfgr[0] >> 13) & 7 == 0b100
+    status, sysclk, pclk1, pclk2, timer = _board_state(lib)
+    assert status & 1 == 0 and (sysclk, pclk1, pclk2, timer) == (100_000_000, 25_000_000, 50_000_000, 50_000_000)
+    assert rcc_cr[0] & (1 << 16) and rcc_cr[0] & (1 << 24)     # HSEON, PLLON
+
+
+def test_clock_falls_back_to_hsi_with_a_status_bit(fake):
+    lib, _ = fake
+    lib.fake_clear()
+    lib.twsb_board_init()                    # nothing ever locks: the registers read back 0
+    status, sysclk, pclk1, pclk2, timer = _board_state(lib)
+    assert status & 1 and (sysclk, pclk1, pclk2, timer) == (16_000_000,) * 4
+    assert status & 2                        # and the IMU did not answer
+
+
+def test_control_timer_period_from_the_running_clock(fake):
+    lib, _ = fake
+    for locked, clock in ((True, 50_000_000), (False, 16_000_000)):
+        lib.fake_clear()
+        if locked:
+            _reg(lib, 0x40023800)[0] = (1 << 17) | (1 << 25)
+            _reg(lib, 0x40023808)[0] = 2 << 2
+        lib.twsb_board_init()
+        lib.twsb_control_start()
+        psc, arr = _reg(lib, 0x40000C28)[0], _reg(lib, 0x40000C2C)[0]
+        assert (psc + 1) * (arr + 1) == clock * 0.001              # TIM5: 1 ms
+        assert _reg(lib, 0x40000C0C)[0] & 1 and _reg(lib, 0x40000C00)[0] & 1   # UIE, CEN
+
+
+def test_encoders_motors_and_imu_on_the_fake(fake):
+    lib, board = fake
+    lib.fake_clear()
+    _reg(lib, 0x40005414)[0] = 0xFFFF & ~(1 << 10)  # I2C1 SR1: every flag up but AF (NACK)
+    # A memory fake's DR reads back the last byte written: the read address 0xD1, which is
+    # not the MPU-6050's WHO_AM_I (0x68), so init reports the IMU fault ...
+    _reg(lib, 0x40023800)[0] = (1 << 17) | (1 << 25)
+    _reg(lib, 0x40023808)[0] = 2 << 2
+    lib.twsb_board_init()
+    assert _board_state(lib)[0] == 2
+    assert _reg(lib, 0x40000408)[0] == 3 and _reg(lib, 0x40000808)[0] == 3   # TIM3/4 encoder mode
+    assert _reg(lib, 0x40005404)[0] == 25 and _reg(lib, 0x40005400)[0] & 1   # FREQ = PCLK1 MHz, PE
+    # ... and every data byte is 0xD1: the int16 0xD1D1 on each axis, scaled and mapped
+    s = _Sensors()
+    assert lib.twsb_imu_read(ctypes.byref(s)) == 0
+    raw = 0xD1D1 - 0x10000
+    assert s.accel_forward == pytest.approx(raw * board.imu.accel_lsb, rel=1e-6)
+    assert s.accel_up == pytest.approx(raw * board.imu.accel_lsb, rel=1e-6)
+    assert s.gyro_pitch == pytest.approx(raw * board.imu.gyro_lsb, rel=1e-6)
+    _reg(lib, 0x40000424)[0] = 1320          # TIM3 CNT: one wheel turn forward (11 x 4 x 30)
+    _reg(lib, 0x40000824)[0] = 0x10000 - 660  # TIM4 wrapped backwards half a turn, sign -1
+    assert lib.twsb_encoders_read(ctypes.byref(s)) == 0
+    assert s.phi_left == pytest.approx(2 * np.pi, rel=1e-6)
+    assert s.phi_right == pytest.approx(np.pi, rel=1e-6)
+    duty = (ctypes.c_float * 2)(0.25, 0.5)
+    lib.twsb_motors_write(duty)
+    top = 100_000_000 // 20_000               # TIM1 on APB2 /2: timer clock 100 MHz
+    assert _reg(lib, 0x4001002C)[0] == top - 1
+    assert _reg(lib, 0x40010034)[0] == top // 4 and _reg(lib, 0x40010038)[0] == top // 2
+    assert _reg(lib, 0x40010044)[0] & (1 << 15)             # MOE
+    # right motor sign -1: forward duty drives IN2 (PE12) high, IN1 (PE10) low; BSRR keeps the last write
+    assert _reg(lib, 0x40021018)[0] == (1 << (12))
+    lib.twsb_motors_off()
+    assert _reg(lib, 0x40010034)[0] == 0 and _reg(lib, 0x40010038)[0] == 0
+    _reg(lib, 0x40005414)[0] = 0             # the IMU stops answering: bounded wait, error
+    assert lib.twsb_imu_read(ctypes.byref(s)) != 0
+
+
+# -- the whole firmware in QEMU --------------------------------------------------------
+
+def _sensor_log(n, seed=1):
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    pitch = 0.05 * np.sin(k * 0.004)
+    rows = np.column_stack([9.81 * np.sin(pitch) + rng.normal(0, 0.2, n),
+                            9.81 * np.cos(pitch) + rng.normal(0, 0.2, n),
+                            0.05 * 0.004e3 * np.cos(k * 0.004) + rng.normal(0, 0.02, n),
+                            np.round(0.002 * k / 4.76e-3) * 4.76e-3,
+                            np.round(0.002 * k / 4.76e-3) * 4.76e-3])
+    return rows.astype(np.float32)
+
+
+def _parse(text):
+    lines = text.strip().splitlines()
+    head, rows, end = lines[0].split(), [l.split() for l in lines[1:-1]], lines[-1].split()
+    return int(head[1]), np.array(rows, dtype=float), end
+
+
+def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make", "gcc"):
+        require_tool(tool)
+    folder, files = firmware(tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    np.savetxt(run / "sensors.txt", _sensor_log(2000), fmt="%.9g")
+    subprocess.run(["make", "-s", "-C", str(folder), "replay-qemu", "replay-host"], check=True)
+    emulated = subprocess.run(["make", "-s", "-C", str(folder), "run-replay-qemu",
+                               f"REPLAY_DIR={run}"], check=True, capture_output=True, text=True)
+    host = subprocess.run(["make", "-s", "-C", str(folder), "run-replay-host",
+                           f"REPLAY_DIR={run}"], check=True, capture_output=True, text=True)
+    q_status, q, q_end = _parse(emulated.stdout)
+    h_status, h, h_end = _parse(host.stdout)
+    assert len(q) == len(h) == 2000
+    assert q_status & 1 and q_end == ["end", str(q_status), "0"]   # RCC reads 0: HSI fallback, no overrun
+    # tick safe status: equal; torques, duty, estimates: equal up to libm's ulp (atan2f, powf)
+    assert np.array_equal(q[:, :3], h[:, :3]) and not q[:, 1].any()
+    assert np.allclose(q[:, 3:12], h[:, 3:12], rtol=1e-4, atol=1e-5)
+    # the control interrupt fires every period of emulated time (TIM2: 1 ns per count)
+    period_ns = np.diff(q[:, 12])
+    assert np.all(period_ns == 1_000_000), np.unique(period_ns)
+    # instructions of estimator + trajectory + controller + duty map per step (1 per ns under
+    # -icount shift=0): a small part of the 1 ms budget at 100 MHz (100,000 cycles)
+    compute = q[:, 13]
+    assert 0 < np.median(compute) and compute.max() < 0.05 * 100_000
+
+
+def test_firmware_elf_sets_up_rcc_and_flash(tmp_path):
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    folder, files = firmware(tmp_path)
+    subprocess.run(["make", "-s", "-C", str(folder)], check=True)
+    try:
+        proc = subprocess.run(["qemu-system-arm", "-M", "netduinoplus2", "-nographic",
+                               "-monitor", "none", "-serial", "null", "-icount", "shift=0,sleep=off",
+                               "-d", "unimp", "-kernel", str(folder / "twsb_firmware.elf")],
+                              capture_output=True, text=True, timeout=5)
+        log = proc.stderr
+    except subprocess.TimeoutExpired as exc:    # the firmware never exits: it runs the loop
+        log = exc.stderr.decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")
+    pll = re.search(r"TWSB_RCC_PLLCFGR_VALUE (0x[0-9A-F]+)u", files["twsb_board.h"]).group(1)
+    assert f"Flash Int: unimplemented device write (size 4, offset 0x000, value 0x{0x703:08x})" in log
+    assert f"RCC: unimplemented device write (size 4, offset 0x004, value 0x{int(pll, 16):08x})" in log
+    assert "RCC: unimplemented device read  (size 4, offset 0x000)" in log    # waits for HSERDY

@@ -1,0 +1,513 @@
+"""Load and validate a board description (TOML): the MCU clock, the control timer and the robot's I/O.
+
+A board file says how the firmware reaches the robot: the crystal and the SYSCLK to make from it
+(the PLL settings, bus dividers and flash wait states are solved here, RM0090 sec. 6.3 and 3.5),
+the timer whose interrupt runs the control step, the IMU (MPU-6050 on an I2C bus: address, ranges,
+mounting point and axis orientation on the body), the quadrature encoders (timers in encoder
+mode), the motors (PWM timer, channels, direction pins, H-bridge, supply, the command-to-duty map)
+and the UART telemetry. Every key has a default: an STM32F4 Discovery two-wheeled robot
+(examples/board_discovery.toml spells them out). A problem is a SpecError naming file and key;
+the CLI prints it as one line and exits 2. docs/board.md documents every key.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+from .errors import SpecError
+from .spec import number, read_toml, table
+
+__all__ = ["BoardSpec", "Clock", "Imu", "Encoder", "Motor", "load_board", "default_board",
+           "solve_clock", "ENCODER_TIMERS", "TIMERS"]
+
+# Timers of the STM32F407 (RM0090 sec. 17-20): bus, counter width, encoder interface, channels.
+TIMERS = {
+    "TIM1": ("APB2", 16, True, 4), "TIM8": ("APB2", 16, True, 4),
+    "TIM2": ("APB1", 32, True, 4), "TIM5": ("APB1", 32, True, 4),
+    "TIM3": ("APB1", 16, True, 4), "TIM4": ("APB1", 16, True, 4),
+    "TIM9": ("APB2", 16, False, 2), "TIM12": ("APB1", 16, False, 2),
+    "TIM10": ("APB2", 16, False, 1), "TIM11": ("APB2", 16, False, 1),
+    "TIM13": ("APB1", 16, False, 1), "TIM14": ("APB1", 16, False, 1),
+    "TIM6": ("APB1", 16, False, 0), "TIM7": ("APB1", 16, False, 0),
+}
+ENCODER_TIMERS = tuple(t for t, (_, _, enc, _) in TIMERS.items() if enc)
+# Timers QEMU's netduinoplus2 models (TIM2-TIM5): the control timer must be one of them for the
+# firmware to boot there too; on the real chip any general-purpose timer would do.
+CONTROL_TIMERS = ("TIM2", "TIM3", "TIM4", "TIM5")
+PWM_TIMERS = ("TIM1", "TIM8", "TIM2", "TIM3", "TIM4", "TIM5")
+# Alternate functions (RM0090 / STM32F407 datasheet table 9): signal -> {pin: AF number}.
+ALTERNATE = {
+    "TIM1_CH1": {"PA8": 1, "PE9": 1}, "TIM1_CH2": {"PA9": 1, "PE11": 1},
+    "TIM1_CH3": {"PA10": 1, "PE13": 1}, "TIM1_CH4": {"PA11": 1, "PE14": 1},
+    "TIM2_CH1": {"PA0": 1, "PA5": 1, "PA15": 1}, "TIM2_CH2": {"PA1": 1, "PB3": 1},
+    "TIM2_CH3": {"PA2": 1, "PB10": 1}, "TIM2_CH4": {"PA3": 1, "PB11": 1},
+    "TIM3_CH1": {"PA6": 2, "PB4": 2, "PC6": 2}, "TIM3_CH2": {"PA7": 2, "PB5": 2, "PC7": 2},
+    "TIM3_CH3": {"PB0": 2, "PC8": 2}, "TIM3_CH4": {"PB1": 2, "PC9": 2},
+    "TIM4_CH1": {"PB6": 2, "PD12": 2}, "TIM4_CH2": {"PB7": 2, "PD13": 2},
+    "TIM4_CH3": {"PB8": 2, "PD14": 2}, "TIM4_CH4": {"PB9": 2, "PD15": 2},
+    "TIM5_CH1": {"PA0": 2}, "TIM5_CH2": {"PA1": 2}, "TIM5_CH3": {"PA2": 2}, "TIM5_CH4": {"PA3": 2},
+    "TIM8_CH1": {"PC6": 3}, "TIM8_CH2": {"PC7": 3}, "TIM8_CH3": {"PC8": 3}, "TIM8_CH4": {"PC9": 3},
+    "I2C1_SCL": {"PB6": 4, "PB8": 4}, "I2C1_SDA": {"PB7": 4, "PB9": 4},
+    "I2C2_SCL": {"PB10": 4}, "I2C2_SDA": {"PB11": 4},
+    "I2C3_SCL": {"PA8": 4}, "I2C3_SDA": {"PC9": 4},
+    "USART1_TX": {"PA9": 7, "PB6": 7}, "USART1_RX": {"PA10": 7, "PB7": 7},
+    "USART2_TX": {"PA2": 7, "PD5": 7}, "USART2_RX": {"PA3": 7, "PD6": 7},
+    "USART3_TX": {"PB10": 7, "PC10": 7, "PD8": 7}, "USART3_RX": {"PB11": 7, "PC11": 7, "PD9": 7},
+}
+I2C_BUSES = ("I2C1", "I2C2", "I2C3")
+UARTS = ("USART1", "USART2", "USART3")
+PIN = re.compile(r"P([A-I])([0-9]|1[0-5])\Z")
+ACCEL_RANGES_G = (2, 4, 8, 16)          # MPU-6050 AFS_SEL 0..3
+GYRO_RANGES_DPS = (250, 500, 1000, 2000)  # MPU-6050 FS_SEL 0..3
+AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+H_BRIDGES = ("in1_in2", "dir_pwm")
+ESTIMATORS = ("complementary", "kalman")
+COMMANDS = ("voltage", "torque")
+
+# RM0090 limits: VCO input 1-2 MHz, VCO output 100-432 MHz, SYSCLK <= 168 MHz, HSE 4-26 MHz;
+# APB1 <= 42 MHz, APB2 <= 84 MHz; flash wait states at 2.7-3.6 V: one per 30 MHz of HCLK.
+HSI_HZ = 16_000_000
+MAX_SYSCLK, MAX_APB1, MAX_APB2 = 168_000_000, 42_000_000, 84_000_000
+
+
+@dataclass(frozen=True)
+class Clock:
+    """The solved clock tree: SYSCLK = HSE / pllm * plln / pllp; HCLK = SYSCLK (AHB /1)."""
+    hse_hz: int
+    sysclk_hz: int
+    pllm: int
+    plln: int
+    pllp: int
+    pllq: int
+    apb1_div: int
+    apb2_div: int
+    flash_wait_states: int
+
+    @property
+    def pclk1_hz(self):
+        return self.sysclk_hz // self.apb1_div
+
+    @property
+    def pclk2_hz(self):
+        return self.sysclk_hz // self.apb2_div
+
+    def timer_clock_hz(self, timer):
+        """RM0090 sec. 6.2: a timer on an APB with a divider > 1 runs at twice its PCLK."""
+        bus = TIMERS[timer][0]
+        div, pclk = (self.apb1_div, self.pclk1_hz) if bus == "APB1" else (self.apb2_div, self.pclk2_hz)
+        return pclk if div == 1 else 2 * pclk
+
+
+def solve_clock(hse_hz, sysclk_hz, path, key="mcu.sysclk_hz") -> Clock:
+    """PLL settings that make ``sysclk_hz`` exactly from ``hse_hz``; SpecError if none do.
+    Prefers a 2 MHz VCO input (RM0090: it limits PLL jitter), then the lowest VCO."""
+    if not 4_000_000 <= hse_hz <= 26_000_000:
+        raise SpecError(path, "mcu.hse_hz", f"{hse_hz} Hz: the HSE crystal must be 4-26 MHz")
+    if not 24_000_000 <= sysclk_hz <= MAX_SYSCLK:
+        raise SpecError(path, key, f"{sysclk_hz} Hz: SYSCLK from the PLL must be 24-168 MHz")
+    best = None
+    for m in range(2, 64):
+        vco_in = hse_hz / m
+        if not 1e6 <= vco_in <= 2e6:
+            continue
+        for p in (2, 4, 6, 8):
+            vco = sysclk_hz * p
+            if not 100e6 <= vco <= 432e6 or (vco * m) % hse_hz:
+                continue
+            n = vco * m // hse_hz
+            if 50 <= n <= 432:
+                rank = (abs(vco_in - 2e6), vco)
+                if best is None or rank < best[0]:
+                    best = (rank, m, n, p, vco)
+    if best is None:
+        raise SpecError(path, key, f"the PLL cannot make {sysclk_hz} Hz from a {hse_hz} Hz HSE "
+                        "(SYSCLK = HSE / M * N / P with a 1-2 MHz VCO input, 100-432 MHz VCO, "
+                        "P in 2, 4, 6, 8)")
+    _, m, n, p, vco = best
+    q = max(2, min(15, math.ceil(vco / 48e6)))   # USB/SDIO clock <= 48 MHz (unused here)
+    apb1 = next(d for d in (1, 2, 4, 8, 16) if sysclk_hz / d <= MAX_APB1)
+    apb2 = next(d for d in (1, 2, 4, 8, 16) if sysclk_hz / d <= MAX_APB2)
+    wait = math.ceil(sysclk_hz / 30e6) - 1
+    return Clock(hse_hz, sysclk_hz, m, n, p, q, apb1, apb2, wait)
+
+
+@dataclass(frozen=True)
+class Imu:
+    """MPU-6050 on ``i2c``: ranges, mounting point (m, body frame: forward, left, up from the
+    middle of the wheel axle) and which signed IMU axis points forward, left and up."""
+    i2c: str
+    scl: str
+    sda: str
+    address: int
+    accel_range_g: int
+    gyro_range_dps: int
+    position: tuple
+    forward: str
+    left: str
+    up: str
+    i2c_hz: int
+
+    @property
+    def accel_lsb(self):
+        """m/s^2 per LSB of the int16 accelerometer output (standard gravity)."""
+        return self.accel_range_g * 9.80665 / 32768.0
+
+    @property
+    def gyro_lsb(self):
+        """rad/s per LSB of the int16 gyro output."""
+        return self.gyro_range_dps * math.pi / 180.0 / 32768.0
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """A quadrature encoder on ``timer`` (encoder mode, x4): counts per motor revolution
+    before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward)."""
+    timer: str
+    a: str
+    b: str
+    counts_per_rev: int
+    gear_ratio: float
+    sign: int
+
+    @property
+    def rad_per_count(self):
+        return 2 * math.pi / (4 * self.counts_per_rev * self.gear_ratio)
+
+
+@dataclass(frozen=True)
+class Motor:
+    """One motor: PWM channel of the motors' timer and its pin, direction pins, sign."""
+    channel: int
+    pwm: str
+    direction: tuple
+    sign: int
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A validated board description (see the module docstring); SI units."""
+    path: str
+    digest: str
+    name: str
+    clock: Clock
+    control_timer: str
+    control_period: float | None
+    max_overruns: int
+    imu: Imu
+    estimator: str
+    crossover_hz: float
+    wheel_rate_cutoff_hz: float
+    kalman: dict
+    fall_limit: float | None
+    encoders: dict
+    pwm_timer: str
+    pwm_hz: int
+    h_bridge: str
+    supply_voltage: float
+    command: str | None
+    torque_model: dict
+    motors: dict
+    uart: str
+    uart_tx: str
+    uart_rx: str
+    baud: int
+    telemetry_every: int
+    trajectory: dict = field(default_factory=dict)
+
+    def period(self, controller) -> float:
+        """The control period (s): the board's, which must equal the controller's."""
+        return controller.period if self.control_period is None else self.control_period
+
+
+DEFAULTS = {
+    "name": "discovery",
+    "mcu": {"hse_hz": 8_000_000, "sysclk_hz": 100_000_000},
+    "control": {"timer": "TIM5", "max_overruns": 0},
+    "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
+            "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
+            "up": "+z", "i2c_hz": 400_000},
+    "estimator": {"kind": "complementary", "crossover_hz": 0.5, "wheel_rate_cutoff_hz": 50.0,
+                  "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
+    "encoders": {
+        "left": {"timer": "TIM3", "a": "PB4", "b": "PB5", "counts_per_rev": 11,
+                 "gear_ratio": 30.0, "sign": 1},
+        "right": {"timer": "TIM4", "a": "PD12", "b": "PD13", "counts_per_rev": 11,
+                  "gear_ratio": 30.0, "sign": -1},
+    },
+    "motors": {
+        "timer": "TIM1", "pwm_hz": 20_000, "h_bridge": "in1_in2", "supply_voltage": 12.0,
+        "torque_constant": 0.35, "back_emf_constant": 0.35, "resistance": 4.0,
+        "left": {"channel": 1, "pwm": "PE9", "direction": ["PE7", "PE8"], "sign": 1},
+        "right": {"channel": 2, "pwm": "PE11", "direction": ["PE10", "PE12"], "sign": -1},
+    },
+    "telemetry": {"uart": "USART2", "tx": "PA2", "rx": "PA3", "baud": 115_200, "every": 10},
+    "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0},
+}
+SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
+SECTIONS["mcu"] |= {"control_period"}
+SECTIONS["control"] |= {"period", "fall_limit"}
+SECTIONS["motors"] |= {"command"}
+
+
+def _merged(data, path):
+    for key in data:
+        if key not in DEFAULTS and key != "description":
+            raise SpecError(path, key, f"unknown key (known: {', '.join(sorted(DEFAULTS))})")
+    out = {}
+    for key, default in DEFAULTS.items():
+        if not isinstance(default, dict):
+            out[key] = data.get(key, default)
+            continue
+        given = table(data, key, path, required=False)
+        for k in given:
+            if k not in SECTIONS[key]:
+                raise SpecError(path, f"{key}.{k}", f"unknown key (known: "
+                                f"{', '.join(sorted(SECTIONS[key]))})")
+        merged = dict(default)
+        for k, v in given.items():
+            if isinstance(default.get(k), dict):
+                if not isinstance(v, dict):
+                    raise SpecError(path, f"{key}.{k}", "expected a table")
+                for kk in v:
+                    if kk not in default[k]:
+                        raise SpecError(path, f"{key}.{k}.{kk}", "unknown key (known: "
+                                        f"{', '.join(sorted(default[k]))})")
+                merged[k] = {**default[k], **v}
+            else:
+                merged[k] = v
+        out[key] = merged
+    return out
+
+
+def _int(value, path, key, lo=None, hi=None):
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SpecError(path, key, f"expected a whole number, got {value!r}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise SpecError(path, key, f"{value} is outside {lo}..{hi}")
+    return value
+
+
+def _positive(value, path, key):
+    v = number(value, path, key)
+    if v <= 0:
+        raise SpecError(path, key, f"{v} must be positive")
+    return v
+
+
+def _choice(value, choices, path, key):
+    if value not in choices:
+        raise SpecError(path, key, f"{value!r} is not one of {', '.join(map(str, choices))}")
+    return value
+
+
+def _pin(value, path, key):
+    if not isinstance(value, str) or not PIN.match(value):
+        raise SpecError(path, key, f"{value!r} is not a pin name such as PB6 (PA0..PI15)")
+    return value
+
+
+def _af_pin(value, signal, path, key):
+    _pin(value, path, key)
+    if value not in ALTERNATE.get(signal, {}):
+        choices = ", ".join(ALTERNATE.get(signal, {})) or "none"
+        raise SpecError(path, key, f"{value} cannot carry {signal} (pins: {choices})")
+    return value
+
+
+def _sign(value, path, key):
+    if value not in (1, -1) or isinstance(value, bool):
+        raise SpecError(path, key, f"{value!r}: expected 1 or -1")
+    return value
+
+
+def _axes(imu, path):
+    chosen = {}
+    for role in ("forward", "left", "up"):
+        chosen[role] = _choice(imu[role], AXES, path, f"imu.{role}")
+    letters = [a[1] for a in chosen.values()]
+    if len(set(letters)) != 3:
+        raise SpecError(path, "imu.up", f"forward, left and up ({', '.join(chosen.values())}) "
+                        "must be three different IMU axes")
+    # A right-handed body frame (forward x left = up) needs a proper rotation of the IMU axes.
+    vec = {r: [(1 if a[0] == "+" else -1) if a[1] == c else 0 for c in "xyz"]
+           for r, a in chosen.items()}
+    f, l, u = vec["forward"], vec["left"], vec["up"]
+    cross = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]]
+    if cross != u:
+        raise SpecError(path, "imu.up", f"forward {chosen['forward']}, left {chosen['left']}, "
+                        f"up {chosen['up']} is a left-handed frame (a mirrored IMU?): up must "
+                        "be forward x left")
+    return chosen
+
+
+def _board_from(data, path, digest) -> BoardSpec:
+    d = _merged(data, path)
+    name = d["name"]
+    if not isinstance(name, str) or not re.match(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z", name):
+        raise SpecError(path, "name", f"{name!r} is not a name (letters, digits, _ and -)")
+    mcu, control, imu, est, mot, tel = (d[k] for k in ("mcu", "control", "imu", "estimator",
+                                                        "motors", "telemetry"))
+    hse = _int(mcu["hse_hz"], path, "mcu.hse_hz", 1)
+    sysclk = _int(mcu["sysclk_hz"], path, "mcu.sysclk_hz", 1)
+    clock = solve_clock(hse, sysclk, path)
+
+    timer = _choice(control["timer"], CONTROL_TIMERS, path, "control.timer")
+    period = None
+    if "period" in control:
+        period = _positive(control["period"], path, "control.period")
+        ticks = clock.timer_clock_hz(timer) * period
+        if abs(ticks - round(ticks)) > 1e-6 * ticks:
+            raise SpecError(path, "control.period", f"{period} s is not a whole number of "
+                            f"{timer} clock cycles at {clock.timer_clock_hz(timer)} Hz")
+    fall = None
+    if "fall_limit" in control:
+        fall = _positive(control["fall_limit"], path, "control.fall_limit")
+    overruns = _int(control["max_overruns"], path, "control.max_overruns", 0, 1000)
+
+    bus = _choice(imu["i2c"], I2C_BUSES, path, "imu.i2c")
+    scl = _af_pin(imu["scl"], f"{bus}_SCL", path, "imu.scl")
+    sda = _af_pin(imu["sda"], f"{bus}_SDA", path, "imu.sda")
+    address = _int(imu["address"], path, "imu.address", 0x68, 0x69)
+    position = imu["position"]
+    if not isinstance(position, list) or len(position) != 3:
+        raise SpecError(path, "imu.position", "expected [forward, left, up] in m")
+    position = tuple(number(v, path, "imu.position") for v in position)
+    i2c_hz = _int(imu["i2c_hz"], path, "imu.i2c_hz", 10_000, 400_000)
+    if clock.pclk1_hz < (4_000_000 if i2c_hz > 100_000 else 2_000_000):
+        raise SpecError(path, "imu.i2c_hz", f"PCLK1 {clock.pclk1_hz} Hz is too slow for "
+                        f"{i2c_hz} Hz I2C (RM0090 27.6.2: >= 4 MHz for fast mode)")
+    axes = _axes(imu, path)
+    imu_spec = Imu(bus, scl, sda, address,
+                   _choice(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
+                   _choice(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
+                   position, axes["forward"], axes["left"], axes["up"], i2c_hz)
+
+    kind = _choice(est["kind"], ESTIMATORS, path, "estimator.kind")
+    crossover = _positive(est["crossover_hz"], path, "estimator.crossover_hz")
+    cutoff = _positive(est["wheel_rate_cutoff_hz"], path, "estimator.wheel_rate_cutoff_hz")
+    kalman = {k: _positive(est[k], path, f"estimator.{k}") for k in ("q_angle", "q_bias", "r_angle")}
+
+    used_timers = {timer: "control.timer"}
+    encoders = {}
+    for side in ("left", "right"):
+        e, key = d["encoders"][side], f"encoders.{side}"
+        t = e["timer"]
+        if t not in TIMERS:
+            raise SpecError(path, f"{key}.timer", f"{t!r} is not an STM32F407 timer")
+        if not TIMERS[t][2]:
+            raise SpecError(path, f"{key}.timer", f"{t} has no encoder mode (timers with one: "
+                            f"{', '.join(ENCODER_TIMERS)})")
+        if t in used_timers:
+            raise SpecError(path, f"{key}.timer", f"{t} is already used by {used_timers[t]}")
+        used_timers[t] = f"{key}.timer"
+        encoders[side] = Encoder(t, _af_pin(e["a"], f"{t}_CH1", path, f"{key}.a"),
+                                 _af_pin(e["b"], f"{t}_CH2", path, f"{key}.b"),
+                                 _int(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
+                                 _positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
+                                 _sign(e["sign"], path, f"{key}.sign"))
+
+    pwm_timer = _choice(mot["timer"], PWM_TIMERS, path, "motors.timer")
+    if pwm_timer in used_timers:
+        raise SpecError(path, "motors.timer", f"{pwm_timer} is already used by {used_timers[pwm_timer]}")
+    pwm_hz = _int(mot["pwm_hz"], path, "motors.pwm_hz", 1000, 100_000)
+    tclk = clock.timer_clock_hz(pwm_timer)
+    if tclk % pwm_hz or tclk // pwm_hz < 100:
+        raise SpecError(path, "motors.pwm_hz", f"{pwm_hz} Hz does not divide the {pwm_timer} "
+                        f"clock {tclk} Hz into a whole number of at least 100 steps")
+    if tclk // pwm_hz > (1 << TIMERS[pwm_timer][1]):
+        raise SpecError(path, "motors.pwm_hz", f"{pwm_hz} Hz is too slow for {pwm_timer}'s counter")
+    bridge = _choice(mot["h_bridge"], H_BRIDGES, path, "motors.h_bridge")
+    motors, channels = {}, set()
+    for side in ("left", "right"):
+        m, key = mot[side], f"motors.{side}"
+        ch = _int(m["channel"], path, f"{key}.channel", 1, 4)
+        if ch in channels:
+            raise SpecError(path, f"{key}.channel", f"channel {ch} of {pwm_timer} is used twice")
+        channels.add(ch)
+        direction = m["direction"]
+        want = 2 if bridge == "in1_in2" else 1
+        if not isinstance(direction, list) or len(direction) != want:
+            raise SpecError(path, f"{key}.direction", f"a {bridge} H-bridge needs {want} "
+                            "direction pin(s) per motor")
+        motors[side] = Motor(ch, _af_pin(m["pwm"], f"{pwm_timer}_CH{ch}", path, f"{key}.pwm"),
+                             tuple(_pin(p, path, f"{key}.direction") for p in direction),
+                             _sign(m["sign"], path, f"{key}.sign"))
+    command = None
+    if "command" in mot:
+        command = _choice(mot["command"], COMMANDS, path, "motors.command")
+    torque_model = {k: _positive(mot[k], path, f"motors.{k}")
+                    for k in ("torque_constant", "back_emf_constant", "resistance")}
+
+    uart = _choice(tel["uart"], UARTS, path, "telemetry.uart")
+    board = BoardSpec(
+        path=str(path), digest=digest, name=name, clock=clock, control_timer=timer,
+        control_period=period, max_overruns=overruns, imu=imu_spec, estimator=kind,
+        crossover_hz=crossover, wheel_rate_cutoff_hz=cutoff, kalman=kalman, fall_limit=fall,
+        encoders=encoders, pwm_timer=pwm_timer, pwm_hz=pwm_hz, h_bridge=bridge,
+        supply_voltage=_positive(mot["supply_voltage"], path, "motors.supply_voltage"),
+        command=command, torque_model=torque_model, motors=motors, uart=uart,
+        uart_tx=_af_pin(tel["tx"], f"{uart}_TX", path, "telemetry.tx"),
+        uart_rx=_af_pin(tel["rx"], f"{uart}_RX", path, "telemetry.rx"),
+        baud=_int(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
+        telemetry_every=_int(tel["every"], path, "telemetry.every", 1, 100_000),
+        trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()})
+    for k in ("v_max", "a_max", "j_max"):
+        if board.trajectory[k] <= 0:
+            raise SpecError(path, f"trajectory.{k}", "must be positive")
+    _check_pins(board, path)
+    return board
+
+
+def _check_pins(board, path):
+    seen = {}
+    for role, pin in _pin_roles(board):
+        if pin in seen:
+            raise SpecError(path, role, f"pin {pin} is already used by {seen[pin]}")
+        seen[pin] = role
+
+
+def _pin_roles(board):
+    yield "imu.scl", board.imu.scl
+    yield "imu.sda", board.imu.sda
+    for side, e in board.encoders.items():
+        yield f"encoders.{side}.a", e.a
+        yield f"encoders.{side}.b", e.b
+    for side, m in board.motors.items():
+        yield f"motors.{side}.pwm", m.pwm
+        for p in m.direction:
+            yield f"motors.{side}.direction", p
+    yield "telemetry.tx", board.uart_tx
+    yield "telemetry.rx", board.uart_rx
+
+
+def load_board(path) -> BoardSpec:
+    """Read and validate the board file ``path``; SpecError (file: key: problem) on any problem."""
+    data, digest = read_toml(path)
+    return _board_from(data, path, digest)
+
+
+def default_board() -> BoardSpec:
+    """The defaults: an STM32F4 Discovery robot (the same as examples/board_discovery.toml)."""
+    import hashlib
+    return _board_from({}, "(default board)", hashlib.sha256(b"").hexdigest())
+
+
+def check_against(board: BoardSpec, controller, spec):
+    """Cross-checks with the controller and robot: the same control period, a command kind that
+    matches the robot's input unit. Returns the command kind ("voltage" or "torque")."""
+    if board.control_period is not None and abs(board.control_period - controller.period) > 1e-12:
+        raise SpecError(board.path, "control.period", f"{board.control_period} s differs from "
+                        f"the controller's period {controller.period} s ({controller.path}); "
+                        "the gains were designed for that one")
+    ticks = board.clock.timer_clock_hz(board.control_timer) * controller.period
+    if abs(ticks - round(ticks)) > 1e-6 * ticks:
+        raise SpecError(board.path, "control.timer", f"the control period {controller.period} s "
+                        f"is not a whole number of {board.control_timer} clock cycles")
+    unit = (spec.inputs[0].unit or "").replace(" ", "").replace("*", "")
+    robot_kind = "voltage" if unit == "V" else "torque"
+    if board.command is not None and board.command != robot_kind:
+        raise SpecError(board.path, "motors.command", f"{board.command} does not match the "
+                        f"robot's input unit '{spec.inputs[0].unit}' ({spec.path})")
+    return board.command or robot_kind

@@ -1,0 +1,212 @@
+"""The stm32f4 board layer's template context: register values, pin set-up, estimator, trajectory.
+
+From a validated :class:`~twsbgen.board.BoardSpec`, the robot and the controller this computes
+everything templates/board/stm32f4/ prints: the clock tree's register values (RCC_PLLCFGR,
+RCC_CFGR, FLASH_ACR; RM0090 sec. 6.3, 3.9), the peripheral clock enables, the GPIO alternate
+functions of every pin, the encoder, PWM, I2C and USART settings, the command-to-duty map, the
+estimator program (twsbgen.estimator) printed as C and as its Python reference, and the
+jerk-limited reference (twsbgen.trajectory) as a table of segment knots with the segment
+polynomial printed by the same float32 printer. Register addresses and bit positions are those
+of RM0090; the generated twsb_stm32f4.h defines them, so a user's CMSIS headers can replace it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import sympy as sp
+
+from .. import estimator as est
+from ..board import TIMERS, BoardSpec, check_against
+from ..trajectory import jerk_limited_knots
+from .printers import c_float_literal, python_float_literal
+
+__all__ = ["firmware_context", "estimator_context", "trajectory_context", "TRAJECTORY_SEGMENT"]
+
+APB1 = {"TIM2": 0, "TIM3": 1, "TIM4": 2, "TIM5": 3, "TIM6": 4, "TIM7": 5, "TIM12": 6,
+        "TIM13": 7, "TIM14": 8, "USART2": 17, "USART3": 18, "I2C1": 21, "I2C2": 22, "I2C3": 23,
+        "PWR": 28}
+APB2 = {"TIM1": 0, "TIM8": 1, "USART1": 4, "TIM9": 16, "TIM10": 17, "TIM11": 18}
+IRQ = {"TIM2": 28, "TIM3": 29, "TIM4": 30, "TIM5": 50}
+PPRE = {1: 0b000, 2: 0b100, 4: 0b101, 8: 0b110, 16: 0b111}
+
+# One segment of the double-S move: constant jerk j from (p0, v0, a0) for s seconds.
+_s, _p0, _v0, _a0, _j = sp.symbols("s p0 v0 a0 j", real=True)
+TRAJECTORY_SEGMENT = {
+    "position": _p0 + _v0 * _s + _a0 * _s ** 2 / 2 + _j * _s ** 3 / 6,
+    "velocity": _v0 + _a0 * _s + _j * _s ** 2 / 2,
+    "acceleration": _a0 + _j * _s,
+}
+
+
+def _hex(value):
+    return f"0x{value:08X}u"
+
+
+def _pin(name):
+    return {"name": name, "port": name[1], "port_index": ord(name[1]) - ord("A"),
+            "pin": int(name[2:])}
+
+
+def _clock_registers(clock):
+    pllcfgr = (clock.pllm | (clock.plln << 6) | (((clock.pllp // 2) - 1) << 16) | (1 << 22)
+               | (clock.pllq << 24))
+    cfgr = (PPRE[clock.apb1_div] << 10) | (PPRE[clock.apb2_div] << 13)   # HPRE = /1
+    acr = clock.flash_wait_states | (1 << 8) | (1 << 9) | (1 << 10)      # PRFTEN ICEN DCEN
+    return {"pllcfgr": _hex(pllcfgr), "cfgr_prescalers": _hex(cfgr), "flash_acr": _hex(acr),
+            "flash_latency": clock.flash_wait_states}
+
+
+def _pins(board):
+    """[(pin, mode, af, open_drain)] for every pin the board uses, in a fixed order."""
+    rows = []
+    imu = board.imu
+    from ..board import ALTERNATE
+    rows.append((imu.scl, "af", ALTERNATE[f"{imu.i2c}_SCL"][imu.scl], True))
+    rows.append((imu.sda, "af", ALTERNATE[f"{imu.i2c}_SDA"][imu.sda], True))
+    for side in ("left", "right"):
+        e = board.encoders[side]
+        rows.append((e.a, "af", ALTERNATE[f"{e.timer}_CH1"][e.a], False))
+        rows.append((e.b, "af", ALTERNATE[f"{e.timer}_CH2"][e.b], False))
+    for side in ("left", "right"):
+        m = board.motors[side]
+        rows.append((m.pwm, "af", ALTERNATE[f"{board.pwm_timer}_CH{m.channel}"][m.pwm], False))
+        rows += [(p, "out", 0, False) for p in m.direction]
+    rows.append((board.uart_tx, "af", ALTERNATE[f"{board.uart}_TX"][board.uart_tx], False))
+    rows.append((board.uart_rx, "af", ALTERNATE[f"{board.uart}_RX"][board.uart_rx], False))
+    out = []
+    for name, mode, af, od in rows:
+        p = _pin(name)
+        p.update({"mode": 2 if mode == "af" else 1, "af": af, "open_drain": int(od),
+                  "pull_up": int(od)})
+        out.append(p)
+    return out
+
+
+def _enables(board):
+    apb1, apb2 = {"PWR"}, set()
+    for periph in [board.control_timer, board.pwm_timer, board.imu.i2c, board.uart,
+                   *(e.timer for e in board.encoders.values())]:
+        (apb1 if periph in APB1 else apb2).add(periph)
+    ports = sorted({p["port_index"] for p in _pins(board)})
+    return {"ahb1": _hex(sum(1 << i for i in ports)),
+            "apb1": _hex(sum(1 << APB1[p] for p in apb1)),
+            "apb2": _hex(sum(1 << APB2[p] for p in apb2)),
+            "apb1_names": " ".join(sorted(apb1)), "apb2_names": " ".join(sorted(apb2)) or "none",
+            "ahb1_names": " ".join(f"GPIO{chr(65 + i)}" for i in ports)}
+
+
+def _estimator_rows(program, printer_class, names_fmt):
+    names = {s: names_fmt["sensor"].format(s.name) for s in program.sensors}
+    names.update({s: names_fmt["state"].format(s.name) for s in program.state})
+    names.update({s: names_fmt["param"].format(s.name) for s, _ in program.parameters})
+    for a in program.start + program.step:
+        names.setdefault(a.symbol, a.name)
+    printer = printer_class(names)
+
+    def lines(assignments):
+        return [{"target": a.name, "code": printer.expression(a.expr)} for a in assignments]
+
+    def writes(updates):
+        return [{"target": names[s], "code": printer.expression(v)} for s, v in updates]
+    return {"start": lines(program.start), "step": lines(program.step),
+            "start_updates": writes(program.start_updates), "updates": writes(program.updates),
+            "outputs": [{"name": k, "code": printer.expression(v)}
+                        for k, v in program.outputs.items()],
+            "libm": sorted(printer.functions_used)}
+
+
+def estimator_context(board: BoardSpec, period: float) -> dict:
+    program = est.estimator_program(board.estimator, period, board.crossover_hz,
+                                    board.wheel_rate_cutoff_hz, board.kalman)
+    c = _estimator_rows(program, est.EstimatorCPrinter,
+                        {"sensor": "s->{}", "state": "e->{}", "param": "p->{}"})
+    py = _estimator_rows(program, est.EstimatorPythonPrinter,
+                         {"sensor": 's["{}"]', "state": 'e["{}"]', "param": 'p["{}"]'})
+    params = [{"name": s.name, "c": c_float_literal(v), "py": python_float_literal(v)}
+              for s, v in program.parameters]
+    return {"kind": program.kind, "c": c, "py": py, "params": params,
+            "state": [s.name for s in program.state], "sensors": list(est.SENSORS),
+            "outputs": list(est.OUTPUTS)}
+
+
+def trajectory_context(board: BoardSpec) -> dict:
+    from .printers import Float32CPrinter
+    t = board.trajectory
+    knots = jerk_limited_knots(t["distance"], t["v_max"], t["a_max"], t["j_max"], t["start"])
+    names = {_s: "s", _p0: "k->p0", _v0: "k->v0", _a0: "k->a0", _j: "k->jerk"}
+    printer = Float32CPrinter(names)
+    return {"knots": [{k: c_float_literal(v) for k, v in zip(("t0", "p0", "v0", "a0", "jerk"), row)}
+                      for row in knots],
+            "end": c_float_literal(t["distance"]),
+            "code": {k: printer.expression(e) for k, e in TRAJECTORY_SEGMENT.items()},
+            **{k: t[k] for k in t}}
+
+
+def firmware_context(board: BoardSpec, spec, controller) -> dict:
+    """Every variable of templates/board/stm32f4/ for ``board`` with ``controller`` on ``spec``."""
+    command = check_against(board, controller, spec)
+    clock = board.clock
+    period = controller.period
+    ctrl_clock = clock.timer_clock_hz(board.control_timer)
+    pwm_clock = clock.timer_clock_hz(board.pwm_timer)
+    motors = []
+    for side in ("left", "right"):
+        m = board.motors[side]
+        motors.append({"side": side, "channel": m.channel, "sign": m.sign,
+                       "pwm": _pin(m.pwm), "direction": [_pin(p) for p in m.direction]})
+    encoders = []
+    for side in ("left", "right"):
+        e = board.encoders[side]
+        encoders.append({"side": side, "timer": e.timer, "sign": e.sign,
+                         "rad_per_count": c_float_literal(e.rad_per_count * e.sign),
+                         "counts_per_rev": e.counts_per_rev, "gear_ratio": e.gear_ratio})
+    ccmr, ccer = [0, 0], 0
+    for m in board.motors.values():
+        ccmr[(m.channel - 1) // 2] |= 0x68 << (8 * ((m.channel - 1) % 2))   # OCxM = PWM 1, OCxPE
+        ccer |= 1 << (4 * (m.channel - 1))
+    imu = board.imu
+    axis = {"x": 0, "y": 1, "z": 2}
+
+    def pick(a):
+        return {"index": axis[a[1]], "sign": "" if a[0] == "+" else "-"}
+    tm = board.torque_model
+    fall = board.fall_limit if board.fall_limit is not None else controller.fall_limit
+    i2c_ccr = (max(4, clock.pclk1_hz // (2 * imu.i2c_hz)) if imu.i2c_hz <= 100_000
+               else max(1, math.ceil(clock.pclk1_hz / (3 * imu.i2c_hz))))
+    trise = (clock.pclk1_hz // 1_000_000 + 1 if imu.i2c_hz <= 100_000
+             else clock.pclk1_hz * 300 // 1_000_000_000 + 1)
+    return {
+        "board": board, "board_name": board.name, "clock": clock, **_clock_registers(clock),
+        "hsi_hz": 16_000_000, "control_period_us": controller.period_us,
+        "control_period_s": c_float_literal(period),
+        "control_timer": board.control_timer, "control_irq": IRQ[board.control_timer],
+        "control_timer_bits": TIMERS[board.control_timer][1],
+        "control_timer_apb": TIMERS[board.control_timer][0],
+        "control_timer_clock_hz": ctrl_clock,
+        "max_overruns": board.max_overruns, "fall_limit": c_float_literal(fall),
+        "enables": _enables(board), "pins": _pins(board),
+        "imu": imu, "imu_forward": pick(imu.forward), "imu_left": pick(imu.left),
+        "imu_up": pick(imu.up), "accel_lsb": c_float_literal(imu.accel_lsb),
+        "gyro_lsb": c_float_literal(imu.gyro_lsb),
+        "accel_fs_sel": [2, 4, 8, 16].index(imu.accel_range_g),
+        "gyro_fs_sel": [250, 500, 1000, 2000].index(imu.gyro_range_dps),
+        "i2c_freq_mhz": clock.pclk1_hz // 1_000_000, "i2c_ccr": i2c_ccr, "i2c_trise": trise,
+        "i2c_fast": int(imu.i2c_hz > 100_000),
+        "encoders": encoders, "motors": motors, "pwm_timer": board.pwm_timer,
+        "pwm_advanced": int(board.pwm_timer in ("TIM1", "TIM8")),
+        "pwm_timer_apb": TIMERS[board.pwm_timer][0],
+        "pwm_hz": board.pwm_hz, "pwm_clock_hz": pwm_clock,
+        "pwm_arr": pwm_clock // board.pwm_hz - 1, "pwm_ccmr1": f"0x{ccmr[0]:04X}u",
+        "pwm_ccmr2": f"0x{ccmr[1]:04X}u", "pwm_ccer": f"0x{ccer:04X}u", "h_bridge": board.h_bridge,
+        "supply_voltage": c_float_literal(board.supply_voltage), "command": command,
+        "torque_constant": c_float_literal(tm["torque_constant"]),
+        "back_emf_constant": c_float_literal(tm["back_emf_constant"]),
+        "resistance": c_float_literal(tm["resistance"]),
+        "uart": board.uart, "uart_apb": "APB2" if board.uart == "USART1" else "APB1",
+        "uart_clock_hz": clock.pclk2_hz if board.uart == "USART1" else clock.pclk1_hz,
+        "baud": board.baud, "telemetry_every": board.telemetry_every,
+        "estimator": estimator_context(board, period),
+        "trajectory": trajectory_context(board),
+    }
+
