@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES, ROOT, assert_user_error, require_tool
+from conftest import EXAMPLES, assert_user_error, require_tool
 from harness import load_reference, write_files
 from twsbgen.board import default_board, load_board, solve_clock
 from twsbgen.codegen.render import generate_c

@@ -255,7 +255,11 @@ ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
 
 
 @pytest.mark.parametrize("board, files", [
-    ("stm32f4", {"Makefile", "main_stm32f4.c", "startup_stm32f407.c", "stm32f407vg.ld"}),
+    ("stm32f4", {"Makefile", "CMakeLists.txt", "main_stm32f4.c", "startup_stm32f407.c",
+                 "stm32f407vg.ld", "twsb_stm32f4.h", "twsb_board.h", "twsb_board.c",
+                 "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_estimator.h",
+                 "twsb_estimator.c", "twsb_estimator_ref.py", "twsb_trajectory.h",
+                 "twsb_trajectory.c", "twsb_user.c"}),
     ("qemu", {"Makefile", "main_qemu.c", "startup_stm32f407.c", "stm32f407vg.ld"}),
     ("host", {"Makefile"}),
 ])
@@ -267,7 +271,7 @@ def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
     assert written == files | {"twsb_controller.h", "twsb_controller.c"}
     assert (tmp_path / board / "twsb_controller.c").read_text() == \
         generated().controller["twsb_controller.c"]
-    assert "wrote 6 files" in out or board == "host"
+    assert f"wrote {len(files) + 2} files" in out or board == "host"
 
 
 def test_emit_py_writes_the_reference(run_cli, tmp_path):

@@ -20,7 +20,7 @@ from .errors import SpecError
 from .spec import number, read_toml, table
 
 __all__ = ["BoardSpec", "Clock", "Imu", "Encoder", "Motor", "load_board", "default_board",
-           "solve_clock", "ENCODER_TIMERS", "TIMERS"]
+           "solve_clock", "check_against", "ENCODER_TIMERS", "TIMERS"]
 
 # Timers of the STM32F407 (RM0090 sec. 17-20): bus, counter width, encoder interface, channels.
 TIMERS = {

@@ -10,8 +10,8 @@
  * interrupt and the cycle counter. Bare metal on the registers of
  * twsb_stm32f4.h (RM0090), no HAL, no CMSIS.
  *
- * Clock: HSE on, then the PLL, each with a lock timeout; flash wait states are
- * set before SYSCLK rises. On a timeout the chip stays on the 16 MHz HSI,
+ * Clock: flash wait states for the target SYSCLK and the PLL settings first, then
+ * HSE on and the PLL on, each with a lock timeout, then the switch. On a timeout the chip stays on the 16 MHz HSI,
  * TWSB_BOARD_CLOCK_FALLBACK is set in twsb_board.status, and every timing
  * constant (control timer, PWM, I2C, UART) is computed from the clock actually
  * running, so the control period stays right (the step may then overrun).
@@ -45,17 +45,16 @@ static void twsb_clock_init(void)
     rcc->APB1ENR |= TWSB_RCC_APB1ENR_PWREN;
     TWSB_PWR->CR |= TWSB_PWR_CR_VOS;
 
+    /* Wait states for the target clock first: more than the HSI needs, never fewer than
+     * the PLL clock needs. PLLCFGR is written while the PLL is off, as RM0090 requires. */
+    TWSB_FLASH->ACR = TWSB_FLASH_ACR_VALUE;
+    ok = (TWSB_FLASH->ACR & TWSB_FLASH_ACR_LATENCY_MASK) == (TWSB_FLASH_ACR_VALUE & TWSB_FLASH_ACR_LATENCY_MASK);
+    rcc->PLLCFGR = TWSB_RCC_PLLCFGR_VALUE;
     rcc->CR |= TWSB_RCC_CR_HSEON;
-    ok = twsb_wait_set(&rcc->CR, TWSB_RCC_CR_HSERDY, TWSB_RCC_CR_HSERDY) == 0;
+    ok = ok && twsb_wait_set(&rcc->CR, TWSB_RCC_CR_HSERDY, TWSB_RCC_CR_HSERDY) == 0;
     if (ok) {
-        rcc->PLLCFGR = TWSB_RCC_PLLCFGR_VALUE;
         rcc->CR |= TWSB_RCC_CR_PLLON;
         ok = twsb_wait_set(&rcc->CR, TWSB_RCC_CR_PLLRDY, TWSB_RCC_CR_PLLRDY) == 0;
-    }
-    if (ok) {
-        /* Wait states first: the flash must keep up before the clock rises. */
-        TWSB_FLASH->ACR = TWSB_FLASH_ACR_VALUE;
-        ok = (TWSB_FLASH->ACR & TWSB_FLASH_ACR_LATENCY_MASK) == (TWSB_FLASH_ACR_VALUE & TWSB_FLASH_ACR_LATENCY_MASK);
     }
     if (ok) {
         rcc->CFGR = (rcc->CFGR & ~TWSB_RCC_CFGR_PRESCALERS_MASK) | TWSB_RCC_CFGR_PRESCALERS;
