@@ -340,3 +340,20 @@ def test_firmware_elf_sets_up_rcc_and_flash(tmp_path):
     assert f"Flash Int: unimplemented device write (size 4, offset 0x000, value 0x{0x703:08x})" in log
     assert f"RCC: unimplemented device write (size 4, offset 0x004, value 0x{int(pll, 16):08x})" in log
     assert "RCC: unimplemented device read  (size 4, offset 0x000)" in log    # waits for HSERDY
+
+
+def test_makefile_hooks_and_cmake_project_build(tmp_path):
+    for tool in ("arm-none-eabi-gcc", "make", "cmake"):
+        require_tool(tool)
+    folder, _ = firmware(tmp_path)
+    # a user source with a warning builds (no -Werror on it); EXTRA_SRCS and local.mk hooks
+    (folder / "robot_led.c").write_text("int robot_led(int unused) { return 0; }\n")
+    (folder / "local.mk").write_text("EXTRA_CFLAGS = -DROBOT_LOCAL=1\n")
+    proc = subprocess.run(["make", "-C", str(folder), "EXTRA_SRCS=robot_led.c"], check=True,
+                          capture_output=True, text=True)
+    assert "robot_led.c" in proc.stdout and "-DROBOT_LOCAL=1" in proc.stdout
+    assert (folder / "build/fw/user/robot_led.o").exists()
+    build = tmp_path / "cmake"
+    subprocess.run(["cmake", "-S", str(folder), "-B", str(build)], check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(build)], check=True, capture_output=True)
+    assert (build / "twsb_firmware.elf").exists()

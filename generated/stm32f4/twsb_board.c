@@ -25,7 +25,7 @@
 
 twsb_board_t twsb_board;
 
-static int twsb_wait_set(volatile uint32_t *reg, uint32_t mask, uint32_t value)
+static int twsb_wait_set(const volatile uint32_t *reg, uint32_t mask, uint32_t value)
 {
     uint32_t i;
     for (i = 0u; i < TWSB_CLOCK_TIMEOUT; i++) {
@@ -74,11 +74,12 @@ static void twsb_clock_init(void)
         twsb_board.pclk1_hz = TWSB_HSI_HZ;
         twsb_board.pclk2_hz = TWSB_HSI_HZ;
     }
+#ifdef TWSB_QEMU
+    twsb_board.control_timer_hz = 1000000000u;
+#else
     /* RM0090 6.2: timers on a divided APB run at twice its clock. */
     twsb_board.control_timer_hz = twsb_board.pclk1_hz == twsb_board.sysclk_hz
                                   ? twsb_board.pclk1_hz : 2u * twsb_board.pclk1_hz;
-#ifdef TWSB_QEMU
-    twsb_board.control_timer_hz = 1000000000u;
 #endif
 }
 

@@ -146,7 +146,8 @@ static int twsb_i2c_read(uint8_t reg, uint8_t *buf, uint32_t n)
 static int twsb_imu_init(void)
 {
     uint8_t who = 0u;
-    TWSB_I2C->CR1 = TWSB_I2C_CR1_SWRST;
+    TWSB_I2C->CR1 = TWSB_I2C_CR1_SWRST; /* a register: both writes reach the peripheral */
+    /* cppcheck-suppress redundantAssignment */
     TWSB_I2C->CR1 = 0u;
     TWSB_I2C->CR2 = twsb_board.pclk1_hz / 1000000u; /* FREQ in MHz */
     /* Fast mode, duty 2: SCL = PCLK1 / (3 CCR) <= 400000 Hz; TRISE 300 ns. */
