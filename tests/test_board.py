@@ -93,6 +93,8 @@ def test_user_file_is_never_overwritten(run_cli, tmp_path):
     assert run_cli(*args)[0] == 0
     assert (out / "twsb_user.c").read_text() == "/* mine */\n"
     assert (out / "twsb_app.c").read_text() != "stale\n"
+    assert run_cli(*args)[0] == 0                  # and on every later emit
+    assert (out / "twsb_user.c").read_text() == "/* mine */\n"
 
 
 # -- estimator and trajectory: C against Python ----------------------------------------

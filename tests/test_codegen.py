@@ -273,7 +273,8 @@ def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
     assert status == 0, err
     written = {p.name for p in (tmp_path / board).iterdir()}
     assert written == files | {"twsb_controller.h", "twsb_controller.c", MANIFEST}
-    assert set((tmp_path / board / MANIFEST).read_text().split()) == written - {MANIFEST}
+    # The manifest lists what the command owns: not twsb_user.c, the user's from now on.
+    assert set((tmp_path / board / MANIFEST).read_text().split()) == written - {MANIFEST, "twsb_user.c"}
     assert (tmp_path / board / "twsb_controller.c").read_text() == \
         generated().controller["twsb_controller.c"]
     assert f"wrote {len(files) + 2} files" in out or board == "host"
@@ -329,10 +330,10 @@ def test_failed_write_leaves_the_target_as_it_was(tmp_path, monkeypatch):
     (target / "twsb_controller.c").write_text("old")
     real_write = codegen._write
 
-    def failing(files, out, output_dir):
+    def failing(files, out, output_dir, user_files=()):
         files = dict(files)
         files["missing/folder"] = ""                  # fails: no such folder in the staging area
-        real_write(files, out, output_dir)
+        real_write(files, out, output_dir, user_files)
     monkeypatch.setattr(codegen, "_write", failing)
     with pytest.raises((OSError, TwsbError)):
         codegen.emit_c(ROBOT, GAINS, "host", target)

@@ -33,10 +33,11 @@ def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
     board_spec = load_board(board_file) if board_file is not None else None
     files = generate_c(spec, control, profile.name, board_spec=board_spec)
     out = Path(out) if out is not None else Path("out") / spec.name / profile.name
-    for _, name in profile.user_files:
+    user = [name for _, name in profile.user_files]
+    for name in user:
         if (out / name).exists():
             del files[name]     # the user's: never overwritten
-    _write(files, out, output_dir)
+    _write(files, out, output_dir, user)
     return sorted(files), out
 
 
@@ -54,8 +55,8 @@ def emit_python(robot, controller, out=None):
     return sorted(files), out
 
 
-def _write(files, out, output_dir):
-    with output_dir(out) as tmp:
+def _write(files, out, output_dir, user_files=()):
+    with output_dir(out, user_files) as tmp:
         for name, text in files.items():
             (tmp / name).write_text(text)
 

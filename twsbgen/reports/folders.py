@@ -17,7 +17,7 @@ _STAGE = ".twsbgen-"            # prefix of the staging and previous-output fold
 
 
 @contextlib.contextmanager
-def output_dir(target):
+def output_dir(target, user_files=()):
     """Yield an empty staging folder beside ``target``; on success, make it ``target`` in one
     rename, on error remove it.
 
@@ -25,7 +25,9 @@ def output_dir(target):
     new one, never a mix. Files in ``target`` that the previous run did not write (its MANIFEST
     says which it did) are the user's: they are carried into the new folder by hard link. Stale
     staging folders of dead runs are removed, and a previous output left aside by a run killed
-    between its two renames is put back, before anything else happens.
+    between its two renames is put back, before anything else happens. ``user_files``: names
+    the command writes only as a starting point for the user (left out of the MANIFEST, so the
+    next run keeps them as the user's).
     """
     target = Path(target)
     if _contains_cwd(target):
@@ -44,7 +46,7 @@ def output_dir(target):
         raise TwsbError(f"{target}: cannot write output folder: {exc.strerror or exc}") from None
     try:
         yield staging
-        _commit(staging, target)
+        _commit(staging, target, set(user_files))
     except OSError as exc:     # disk full, permissions: one line, the old output untouched
         raise TwsbError(f"{target}: cannot write the output: {exc.strerror or exc}") from None
     finally:
@@ -84,13 +86,14 @@ def _recover(target):
             shutil.rmtree(entry, ignore_errors=True)
 
 
-def _commit(staging, target):
-    written = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+def _commit(staging, target, user_files):
+    written = sorted(str(p.relative_to(staging)) for p in staging.rglob("*")
+                     if p.is_file() and str(p.relative_to(staging)) not in user_files)
     (staging / MANIFEST).write_text("".join(f"{name}\n" for name in written))
     if not target.exists():
         os.rename(staging, target)
         return
-    ours = set(written) | {MANIFEST}
+    ours = set(written) | {MANIFEST} | {name for name in user_files if (staging / name).exists()}
     previous = target / MANIFEST
     generated = set(previous.read_text().splitlines()) if previous.is_file() else set()
     for path in sorted(target.rglob("*")):
