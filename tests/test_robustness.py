@@ -189,6 +189,12 @@ def test_zero_spread_campaign_reproduces_the_nominal_simulation_exactly(tmp_path
                     for s, sv in (v.items() if isinstance(v, dict) else [(None, v)])}
         from twsbgen.simulate import objective
         expected["objective"] = objective(nominal)
+        # the campaign's tables are numeric: the verdict word stays with simulate, and no
+        # limit cycle is NaN in both of its columns
+        expected.pop("verdict")
+        lc = expected.pop("limit_cycle") or {}
+        for sub in ("amplitude_rad", "frequency_hz"):
+            expected[f"limit_cycle.{sub}"] = lc.get(sub)
         rows = table["case"] == case
         assert rows.sum() == 3
         for key, value in expected.items():
@@ -219,7 +225,8 @@ def test_batcher_equals_closed_loop_batch(paper_model):
     got = rb.Batcher(loop, scenario, threads=2)(cp, p, noise, scales)
     assert rb.Batcher.pieces(count) == [256, 4, 2]
     assert rb.Batcher.pieces(1000) == [256, 256, 256, 128, 64, 32, 8]
-    for key in expected:
+    assert set(expected) - set(got) == {"verdict"}      # the campaign's tables are numeric
+    for key in got:
         assert np.array_equal(got[key], expected[key], equal_nan=True), key
 
 

@@ -24,7 +24,8 @@ def anpd_loop(paper_model):
 
 @pytest.mark.parametrize("case", ["1", "2"])
 def test_anpd_gains_balance_paper_robot(anpd_loop, case):
-    r = anpd_loop.simulate(Scenario(case=case))
+    """anpd_gains.toml balances case 1 and the gravity_23deg reading of case 2."""
+    r = anpd_loop.simulate(Scenario(case=case, pulse="gravity_23deg"))
     assert not r.metrics["fallen"]
     last_second = r.t > r.t[-1] - 1.0
     assert np.max(np.abs(r.pitch[last_second])) < 0.02
@@ -39,9 +40,13 @@ def test_published_gains_read_in_si_do_not_balance(paper_model, gains):
     up only by the torque clamp)."""
     loop = ClosedLoop(paper_model, load_controller(EXAMPLES / gains))
     for case in ("1", "2"):
-        m = loop.simulate(Scenario(case=case)).metrics
+        m = loop.simulate(Scenario(case=case, pulse="gravity_23deg")).metrics
         assert not m["fallen"] and m["settling_time"] is None
+        assert m["verdict"] == "limit_cycle" and m["limit_cycle"]["amplitude_rad"] > 0.3
         assert m["angle"]["rmse"] > 0.1
+    # under the printed pulse they never settle either (the untuned ones fall)
+    m = loop.simulate(Scenario(case="2")).metrics
+    assert m["verdict"] in ("fell", "limit_cycle", "not_settled")
 
 
 def _law_torque(law, meas, ref=(0.0, 0.0, 0.0)):
@@ -102,7 +107,7 @@ def test_metrics_match_hand_computation():
     assert m["angle"]["mse"] == pytest.approx(0.02 / 4)
     assert m["angle"]["mae"] == pytest.approx(0.2 / 4)
     assert m["max_abs_pitch"] == pytest.approx(0.1)
-    assert m["settling_time"] == pytest.approx(1.0)
+    assert m["settling_time"] == pytest.approx(1.0) and m["verdict"] == "settled"
     assert m["control_effort"] == pytest.approx((2 * 1 + 2 * 4) * 0.5)
     assert m["fallen"] is False and m["fall_time"] is None
     fell = metrics(t, x, x_ref, np.array([0, 0.5, 0.9, 2.0]), tau, tau, 0.5, 0.8)
@@ -158,10 +163,12 @@ def test_jerk_limited_profile_respects_limits():
 
 def test_simulate_cli_writes_outputs(tmp_path, run_cli):
     status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
-                               "--case", "2", "--out", tmp_path)
+                               "--case", "2", "--pulse", "gravity_23deg", "--out", tmp_path)
     assert status == 0, err
+    assert "case 2: gravity_23deg pulse, 0.04" in out
     m = json.loads((tmp_path / "metrics.json").read_text())
-    for key in ("position", "angle", "max_abs_pitch", "settling_time", "control_effort", "fallen", "fall_time"):
+    for key in ("position", "angle", "max_abs_pitch", "verdict", "settling_time", "limit_cycle",
+                "control_effort", "fallen", "fall_time"):
         assert key in m
     assert set(m["position"]) == {"mse", "rmse", "mae"} and m["fallen"] is False
     rows = list(csv.reader((tmp_path / "trajectory.csv").open()))
@@ -213,3 +220,68 @@ def test_bad_scenario_and_law_options(tmp_path, run_cli):
                                  "--out", tmp_path / "o", *args)
         assert status == 2 and problem in err, (args, err)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+# -- issue 11: case 2 as printed, and verdicts ------------------------------------------------
+
+def test_default_case2_pulse_is_the_printed_one_on_the_pitch_row(paper_model, anpd_loop):
+    """Case 2 by default: Xi3 = (23 pi/180) exp(-(t-3)^2/0.5^3) N m, on the pitch row only."""
+    scenario = Scenario(case="2")
+    assert scenario.pulse == "printed"
+    assert anpd_loop.pulse(scenario, 3.0) == pytest.approx(23 * np.pi / 180, rel=1e-15)
+    assert anpd_loop.pulse(scenario, 3.0) == pytest.approx(0.4014, abs=5e-5)
+    t, ref, xi, noise = anpd_loop.inputs(scenario)
+    k = anpd_loop.numeric.k
+    slot = anpd_loop.disturbance_slot
+    pulse = xi[slot::k].T.ravel()            # substep samples, in time order
+    sub_t = (t[:, None] + (np.arange(anpd_loop.substeps) + 0.5) * anpd_loop.dt).ravel()
+    assert pulse.max() == pytest.approx(0.4014, abs=1e-4)
+    assert sub_t[np.argmax(pulse)] == pytest.approx(3.0, abs=anpd_loop.dt)
+    D = np.array(paper_model.disturbance_matrix, dtype=float)
+    pitch_row = paper_model.spec.slots[2]
+    assert D[pitch_row, slot] == 1 and np.count_nonzero(D[:, slot]) == 1
+    gravity = anpd_loop.pulse_amplitude(Scenario(case="2", pulse="gravity_23deg"))
+    assert gravity == pytest.approx(0.1 * 9.81 * 0.12 * np.sin(np.radians(23)), rel=1e-9)
+    r = anpd_loop.simulate(Scenario(case="2", duration=4.0))
+    assert r.disturbance.max() == pytest.approx(0.4014, abs=1e-3)
+
+
+def test_unstable_band_loop_is_a_limit_cycle_never_settled(paper_model):
+    """A run built to oscillate: ANPD with its band loop made linearly unstable (a weak pitch
+    damping) stays up, is never called settled and carries its limit cycle."""
+    from twsbgen.analysis import BandStability
+    c = load_controller(ANPD).replace(kd2=0.9)
+    assert BandStability(paper_model, c).radius([{"kd2": 0.9, "kp1": c.kp1, "kd1": c.kd1,
+                                                  "kp2": c.kp2}])[0] > 1
+    m = ClosedLoop(paper_model, c).simulate(Scenario(case="1")).metrics
+    assert not m["fallen"]
+    assert m["verdict"] == "limit_cycle" and m["settling_time"] is None
+    assert m["limit_cycle"]["amplitude_rad"] > 1e-3 and 0.5 < m["limit_cycle"]["frequency_hz"] < 50
+
+
+def test_run_that_never_leaves_the_band_is_not_settling_at_zero(anpd_loop):
+    r = anpd_loop.simulate(Scenario(reference="none", initial_tilt=0.005, duration=5.0))
+    m = r.metrics
+    assert np.max(np.abs(r.pitch)) <= 0.02 and np.max(np.abs(r.x)) <= 0.02
+    assert m["verdict"] == "in_band" and m["settling_time"] is None and m["limit_cycle"] is None
+
+
+def test_classify_synthetic_runs():
+    """classify on B runs at once: a sustained sine is a limit cycle (its p-p and frequency), a
+    decaying one settles (timed from quiet_from), a drift is not settled, a fall is a fall."""
+    from twsbgen.simulate import classify
+    t = np.arange(1000) * 0.01
+    zero = np.zeros_like(t)
+    sine = 0.012 * np.sin(2 * np.pi * 4.3 * t)
+    decay = 0.1 * np.exp(-2 * t) * np.sin(2 * np.pi * 2 * t)
+    drift = 0.05 * t / t[-1]
+    fall = np.where(t > 5, 2.0, 0.0)
+    pitch = np.vstack([sine, decay, drift, fall, zero + 0.001])
+    quiet = np.array([1.0, 0.1, 1.0, 1.0, 1.0])
+    c = classify(t, np.zeros((5, t.size)), np.zeros((5, t.size)), pitch, 0.8, quiet_from=quiet)
+    assert list(c["verdict"]) == ["limit_cycle", "settled", "not_settled", "fell", "in_band"]
+    assert c["amplitude_rad"][0] == pytest.approx(0.024, rel=0.02)
+    assert c["frequency_hz"][0] == pytest.approx(4.3, abs=0.3)
+    last_out = t[np.nonzero(np.abs(decay) > 0.02)[0][-1] + 1]
+    assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
+    assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()

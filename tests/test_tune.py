@@ -18,7 +18,7 @@ from twsbgen.reports import tune as R
 
 ROBOT = EXAMPLES / "paper_sim.toml"
 GAINS = EXAMPLES / "anpd_gains.toml"
-SMALL = ("--generations", "3", "--population", "6")
+SMALL = ("--generations", "3", "--population", "6", "--pulse", "gravity_23deg")
 
 
 @pytest.fixture(scope="module")
@@ -28,13 +28,14 @@ def anpd():
 
 @pytest.fixture(scope="module")
 def small_run(paper_model, anpd):
-    return T.tune(paper_model, anpd, T.GAConfig(generations=3, population=6, seed=3))
+    return T.tune(paper_model, anpd, T.GAConfig(generations=3, population=6, seed=3,
+                                                pulse="gravity_23deg"))
 
 
 def objective_of(model, controller, cases=("1", "2")):
     """J of one controller by single runs (not the GA's batch), and whether any case fell."""
     loop = ClosedLoop(model, controller)
-    results = [loop.simulate(Scenario(case=c)) for c in cases]
+    results = [loop.simulate(Scenario(case=c, pulse="gravity_23deg")) for c in cases]
     from twsbgen.simulate import objective
     return sum(objective(r) for r in results), [r.metrics["fallen"] for r in results]
 
@@ -181,7 +182,7 @@ def test_fall_penalty_orders_runs():
 
 def test_case_evaluator_penalises_falls(paper_model, anpd):
     loop = ClosedLoop(paper_model, anpd, compile=True)
-    ev = T.CaseEvaluator(loop, ("1", "2"))
+    ev = T.CaseEvaluator(loop, ("1", "2"), pulse="gravity_23deg")
     good = loop.control_parameters()
     bad = loop.control_parameters(kp2=0.0, kd2=0.0)     # no pitch loop: falls
     J = ev(np.vstack([good, bad]))
@@ -251,7 +252,7 @@ def test_cli_absolute_objective_and_single_case(run_cli, tmp_path):
     out = tmp_path / "abs"
     status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "1",
                              "--population", "3", "--case", "2", "--objective", "absolute",
-                             "--out", out)
+                             "--pulse", "gravity_23deg", "--out", out)
     assert status == 0, err
     s = json.loads((out / "summary.json").read_text())
     assert s["settings"]["cases"] == ["2"] and s["settings"]["objective"] == "absolute"
@@ -260,7 +261,7 @@ def test_cli_absolute_objective_and_single_case(run_cli, tmp_path):
 
 
 def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
-    original = T.CaseEvaluator.__call__
+    original = T.CaseEvaluator.assess
     calls = []
 
     def interrupted(self, cp_sets):
@@ -268,7 +269,7 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
         if len(calls) == 3:
             raise KeyboardInterrupt
         return original(self, cp_sets)
-    monkeypatch.setattr(T.CaseEvaluator, "__call__", interrupted)
+    monkeypatch.setattr(T.CaseEvaluator, "assess", interrupted)
     out = tmp_path / "int"
     status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
                              "--population", "4", "--case", "1", "--out", out)

@@ -9,6 +9,7 @@ at once on threads, so a GA generation or a robustness chunk is one call.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -22,21 +23,43 @@ from .numeric import BufferedFunction, NumericModel, jit
 from .spec import ControllerSpec
 from .trajectory import jerk_limited_reference, step_reference
 
+__all__ = ["CASES", "PULSES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
+           "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_TAIL", "VERDICTS", "Scenario", "Result", "metrics",
+           "classify", "transient_end", "verdict_text", "limit_cycle_floor", "ClosedLoop", "objective",
+           "flatten_metrics"]
+
 CASES = ("1", "2", "noise")
 SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
 SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
+# Case 2's amplitude as printed in Sec. 4.1 (ERRATA 6 form): 23 pi / 180 = 0.4014.
+PRINTED_AMPLITUDE = 23 * math.pi / 180
+# The named readings of case 2's pulse (Scenario.pulse). "printed" is the paper's number on the
+# robot's pitch disturbance input (N m on paper_sim; N on a robot whose input is a force, such as
+# examples/paper_sim_push.toml, whose generalized forces come from virtual work).
+PULSES = {
+    "printed": "23 pi/180 = 0.4014 on the pitch disturbance input, as printed (ERRATA 6 form)",
+    "gravity_23deg": "reading: the gravity torque on the pitch at a 23 deg lean, |G_pitch(23 deg)|",
+}
+# A limit cycle: the last LIMIT_CYCLE_TAIL s of pitch swing by at least LIMIT_CYCLE_FLOOR rad
+# peak to peak, cross their mean at least 4 times and do not decay (the second half of the tail
+# swings at least LIMIT_CYCLE_HOLD times as much as the first).
+LIMIT_CYCLE_TAIL = 2.0
+LIMIT_CYCLE_FLOOR = 1e-3
+LIMIT_CYCLE_HOLD = 0.8
+# A reference or disturbance has ended once it stays below this fraction of its peak.
+QUIET_FRACTION = 0.01
+VERDICTS = ("settled", "in_band", "limit_cycle", "not_settled", "fell")
 
 
 @dataclass(frozen=True)
 class Scenario:
     """A simulation scenario. Times in s, angles in rad, distances in m.
 
-    case "1": no external force; "2": the pitch pulse of ERRATA 6,
-    xi3(t) = pulse_amplitude exp(-(t - pulse_centre)^2 / pulse_width^3) (N m on the pitch).
-    The paper prints the amplitude as 23 pi / 180 "rad/s"; as a torque of 0.40 N m it would need
-    ~33 m/s^2 of wheel acceleration on the Sec. 4.1 robot. By default (pulse_amplitude None) it is
-    read as an angle: the amplitude is the gravity torque on the pitch at ``pulse_angle`` (23 deg),
-    |G_pitch(23 deg)|, which scales with the robot. A number gives the amplitude in N m;
+    case "1": no external force; "2": the pulse of ERRATA 6 on the robot's pitch disturbance input,
+    xi3(t) = A exp(-(t - pulse_centre)^2 / pulse_width^3). ``pulse`` names the reading of A
+    (:data:`PULSES`): "printed" (default) is 23 pi / 180 = 0.4014 as the paper prints it (N m on
+    paper_sim); "gravity_23deg" is a reading, the gravity torque on the pitch at ``pulse_angle``.
+    A number in ``pulse_amplitude`` replaces A (the input's unit);
     "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles.
     reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
     """
@@ -49,6 +72,7 @@ class Scenario:
     v_max: float = 0.5
     a_max: float = 0.1
     j_max: float = 0.4
+    pulse: str = "printed"
     pulse_amplitude: float | None = None
     pulse_angle: float = 23 * math.pi / 180
     pulse_centre: float = 3.0
@@ -62,6 +86,8 @@ class Scenario:
             raise TwsbError(f"unknown case '{self.case}' (choose {', '.join(CASES)})")
         if self.reference not in ("profile", "step", "none"):
             raise TwsbError(f"unknown reference '{self.reference}' (profile, step, none)")
+        if self.pulse not in PULSES:
+            raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
         if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
             raise TwsbError("scenario pulse_amplitude is not finite")
         for name in ("duration", "initial_tilt", "distance", "pulse_angle", "noise_pitch",
@@ -100,34 +126,130 @@ class Result:
         return "\n".join(rows) + "\n"
 
 
-def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit):
-    """The Table 2 figures and more, for one run.
+def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,
+            floor=LIMIT_CYCLE_FLOOR):
+    """The Table 2 figures and the run's verdict, for one run.
 
     Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
-    mse, rmse, mae over the samples; settling_time: the first time after which
-    |pitch| <= 0.02 rad and |x_ref - x| <= 0.02 m to the end (None if never);
-    control_effort: sum of (torque_left^2 + torque_right^2) * period; fallen, fall_time:
-    whether and when |pitch| first exceeded fall_limit.
+    mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
+    period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
+    settling_time, transient_end, limit_cycle: see :func:`classify` (quiet_from: the time the
+    reference's motion and the disturbance have ended, 0 when not given).
     """
     def errors(e):
         return {"mse": float(np.mean(e ** 2)), "rmse": float(np.sqrt(np.mean(e ** 2))),
                 "mae": float(np.mean(np.abs(e)))}
     e_pos, e_ang = x_ref - x, -pitch
-    outside = (np.abs(pitch) > SETTLE_PITCH) | (np.abs(e_pos) > SETTLE_POSITION)
-    if not outside.any():
-        settling = float(t[0])
-    elif outside[-1]:
-        settling = None
-    else:
-        settling = float(t[np.nonzero(outside)[0][-1] + 1])
     fell = np.nonzero(np.abs(pitch) > fall_limit)[0]
+    c = classify(t, x, x_ref, pitch, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
+    lc = None
+    if c["verdict"][0] == "limit_cycle":
+        lc = {"amplitude_rad": float(c["amplitude_rad"][0]), "frequency_hz": float(c["frequency_hz"][0])}
+    settling = c["settling_time"][0]
     return {
         "position": errors(e_pos), "angle": errors(e_ang),
         "max_abs_pitch": float(np.max(np.abs(pitch))),
-        "settling_time": settling,
+        "verdict": str(c["verdict"][0]),
+        "settling_time": None if np.isnan(settling) else float(settling),
+        "transient_end": float(c["transient_end"][0]),
+        "limit_cycle": lc,
         "control_effort": float(np.sum(torque_left ** 2 + torque_right ** 2) * period),
         "fallen": bool(fell.size), "fall_time": float(t[fell[0]]) if fell.size else None,
     }
+
+
+def transient_end(t, ref, disturbance):
+    """The time (s) after which the reference is at rest and the disturbance has died away:
+    reference velocity and acceleration zero and |disturbance| below QUIET_FRACTION of its peak
+    from then on (t[0] when neither moves). ref: 3 x N (position, velocity, acceleration);
+    disturbance: N samples (or None)."""
+    t = np.asarray(t, float)
+    active = np.any(np.abs(np.asarray(ref, float)[1:3]) > 0, axis=0)
+    if disturbance is not None and np.any(disturbance):
+        d = np.abs(np.asarray(disturbance, float))
+        active |= d > QUIET_FRACTION * d.max()
+    idx = np.nonzero(active)[0]
+    return float(t[0]) if idx.size == 0 else float(t[min(idx[-1] + 1, len(t) - 1)])
+
+
+def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_FLOOR):
+    """The verdict on runs: settled, in band, limit cycle, not settled or fell. Vectorised:
+    x, x_ref, pitch are N samples or B x N (B runs on the time grid t); quiet_from is a time (s)
+    or B of them, the end of the reference's motion and of the disturbance (transient_end).
+
+    Bands: |pitch| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION. Tail: the last
+    LIMIT_CYCLE_TAIL s, but not before quiet_from. A run
+      - "fell" when |pitch| exceeded fall_limit;
+      - is a "limit_cycle" when its tail's pitch swings by >= floor rad peak to peak, crosses its
+        mean at least 4 times and does not decay (the second half of the tail swings at least
+        LIMIT_CYCLE_HOLD times the first half): amplitude_rad is the tail's peak-to-peak pitch,
+        frequency_hz the mean crossings / 2 per second;
+      - "settled" when its errors stay inside the bands from some time to the end:
+        settling_time is that time less quiet_from (0 when they are inside from quiet_from on),
+        counted only for a run that left the bands at some time;
+      - "in_band" when it never left the bands (no transient; settling_time None);
+      - "not_settled" otherwise.
+    Returns a dict of arrays (B,): verdict (str), settling_time (s, NaN when not settled),
+    transient_end (s), amplitude_rad, frequency_hz (NaN unless a limit cycle).
+    """
+    t = np.asarray(t, float)
+    x, x_ref, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, x_ref, pitch))
+    B, N = pitch.shape
+    quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()
+    outside = (np.abs(pitch) > SETTLE_PITCH) | (np.abs(x_ref - x) > SETTLE_POSITION)
+    fell = np.any(np.abs(pitch) > fall_limit, axis=1) | ~np.all(np.isfinite(pitch), axis=1)
+    # last sample outside the bands (-1 when never)
+    last_out = np.where(outside.any(axis=1), N - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
+    settle_at = np.where(last_out < N - 1, t[np.clip(last_out + 1, 0, N - 1)], np.nan)
+    settle_at = np.where(last_out < 0, t[0], settle_at)
+    settling = np.where(np.isnan(settle_at), np.nan, np.maximum(settle_at - quiet, 0.0))
+    # the tail: the last LIMIT_CYCLE_TAIL seconds, after the transient
+    start = np.maximum(quiet, t[-1] - LIMIT_CYCLE_TAIL)
+    in_tail = t[None, :] >= start[:, None]
+    half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
+    big = np.where(in_tail, pitch, np.nan)
+    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0
+    swing = np.nanmax(big, axis=1) - np.nanmin(big, axis=1)
+    first = np.where(in_tail & ~half, pitch, np.nan)
+    second = np.where(half, pitch, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # an empty half of a short tail
+        swing1 = np.nanmax(first, axis=1) - np.nanmin(first, axis=1)
+        swing2 = np.nanmax(second, axis=1) - np.nanmin(second, axis=1)
+        # mean crossings with hysteresis: the sign of the deviation beyond 10 % of the swing
+        dev = big - mean
+        level = np.where(np.abs(dev) > 0.1 * swing[:, None] / 2, np.sign(dev), 0.0)
+    crossings = np.zeros(B)
+    for i in range(B):   # the crossings of one run: sign changes of its non-zero levels
+        s = level[i][np.isfinite(level[i]) & (level[i] != 0)]
+        crossings[i] = np.count_nonzero(s[1:] != s[:-1])
+    span = t[-1] - start
+    cycle = (~fell & (swing >= floor) & (crossings >= 4) & (swing2 >= LIMIT_CYCLE_HOLD * swing1)
+             & (span > 0))
+    verdict = np.where(fell, "fell", np.where(cycle, "limit_cycle", np.where(
+        last_out < 0, "in_band", np.where(np.isnan(settle_at), "not_settled", "settled"))))
+    settled = verdict == "settled"
+    return {"verdict": verdict.astype(object),
+            "settling_time": np.where(settled, settling, np.nan),
+            "transient_end": quiet,
+            "amplitude_rad": np.where(cycle, swing, np.nan),
+            "frequency_hz": np.where(cycle, crossings / 2 / np.where(span > 0, span, 1.0), np.nan)}
+
+
+def verdict_text(m) -> str:
+    """The CLI's words for a metrics dict's verdict, e.g. "limit cycle 0.024 rad p-p at 4.3 Hz"."""
+    v = m["verdict"]
+    if v == "fell":
+        return f"FELL at {m['fall_time']:.2f} s"
+    if v == "limit_cycle":
+        lc = m["limit_cycle"]
+        return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
+    if v == "in_band":
+        return "balanced, never left the bands"
+    if v == "settled":
+        return (f"balanced, settled {m['settling_time']:.2f} s after the transient "
+                f"(ended at {m['transient_end']:.2f} s)")
+    return "stayed up but did not settle"
 
 
 class ClosedLoop:
@@ -316,18 +438,27 @@ class ClosedLoop:
         return t, ref, xi, noise
 
     def pulse(self, scenario: Scenario, t):
-        """Case 2's torque on the pitch (N m) at times ``t`` (s), ERRATA 6."""
+        """Case 2's pulse on the pitch disturbance input at times ``t`` (s), ERRATA 6."""
         return self.pulse_amplitude(scenario) * np.exp(
             -(np.asarray(t) - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
 
     def pulse_amplitude(self, scenario: Scenario) -> float:
-        """Case 2's pulse amplitude (N m): as given, or the gravity torque at pulse_angle."""
+        """Case 2's pulse amplitude in the disturbance input's unit: pulse_amplitude if given,
+        else the reading ``scenario.pulse`` names (:data:`PULSES`)."""
         if scenario.pulse_amplitude is not None:
             return scenario.pulse_amplitude
+        if scenario.pulse == "printed":
+            return PRINTED_AMPLITUDE
         spec = self.model.spec
         at = {spec.q[self.slots[2]]: scenario.pulse_angle}
         at.update({spec.symbols[p.name]: p.value for p in spec.parameters})
         return abs(float(self.model.gravity_vector[self.slots[2]].subs(at)))
+
+    def pulse_label(self, scenario: Scenario) -> str:
+        """Case 2's pulse in words, its reading and amplitude with the input's unit."""
+        unit = self.model.spec.disturbances[self.disturbance_slot].unit
+        what = "given" if scenario.pulse_amplitude is not None else scenario.pulse
+        return f"{what} pulse, {self.pulse_amplitude(scenario):.4g} {unit} peak at {scenario.pulse_centre:g} s"
 
     @property
     def disturbance_slot(self) -> int:
@@ -361,11 +492,12 @@ class ClosedLoop:
         cp = self.control_parameters() if cp is None else np.asarray(cp, float)
         p = self.numeric.p0 if p is None else np.asarray(p, float)
         y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
-        return self.result(t, ref, xi, y)
+        return self.result(t, ref, xi, y, limit_cycle_floor(scenario))
 
-    def result(self, t, ref, xi, y) -> Result:
+    def result(self, t, ref, xi, y, floor=LIMIT_CYCLE_FLOOR) -> Result:
         """A Result with its metrics from a run's inputs (t, ref, xi as :meth:`inputs` gives
-        them) and outputs y (6 x N, as :meth:`run_function` returns)."""
+        them) and outputs y (6 x N, as :meth:`run_function` returns); floor: the smallest
+        peak-to-peak pitch swing (rad) called a limit cycle (:func:`limit_cycle_floor`)."""
         c = self.controller
         k = self.numeric.k
         disturbance = xi[self.disturbance_slot::k][0] if k and xi.any() else np.zeros(len(t))
@@ -373,7 +505,7 @@ class ClosedLoop:
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
                      period=c.period, fall_limit=c.fall_limit)
         res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
-                              c.period, c.fall_limit)
+                              c.period, c.fall_limit, transient_end(t, ref, disturbance), floor)
         return res
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
@@ -403,12 +535,22 @@ class ClosedLoop:
         xi_in = xi if xi_scales is None else np.hstack(xis)
         Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
                                                    noise_in, cp_sets.T, p_sets.T))
-        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps]) for i in range(count)]
+        floor = limit_cycle_floor(scenario)
+        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor)
+                   for i in range(count)]
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r) for r in results])
         if trajectories:
             out["results"] = results
         return out
+
+
+def limit_cycle_floor(scenario: Scenario) -> float:
+    """The smallest tail swing (rad p-p) called a limit cycle: LIMIT_CYCLE_FLOOR, or in the noise
+    case six standard deviations of the pitch noise (the swing the noise alone can drive)."""
+    if scenario.case == "noise":
+        return max(LIMIT_CYCLE_FLOOR, 6 * scenario.noise_pitch)
+    return LIMIT_CYCLE_FLOOR
 
 
 def _all_finite(values):
@@ -431,12 +573,19 @@ def objective(result: Result, kind: str = "squared"):
 
 
 def flatten_metrics(rows):
-    """A list of metric dicts -> dict of arrays; None becomes NaN."""
+    """A list of metric dicts -> dict of arrays; None becomes NaN (a None sub-dict, e.g. no
+    limit_cycle, gives NaN sub-keys); the verdicts stay strings."""
     out = {}
     for key, value in rows[0].items():
-        if isinstance(value, dict):
+        if key == "limit_cycle":
+            for sub in ("amplitude_rad", "frequency_hz"):
+                out[f"{key}.{sub}"] = np.array([np.nan if r[key] is None else r[key][sub]
+                                                for r in rows], dtype=float)
+        elif isinstance(value, dict):
             for sub in value:
                 out[f"{key}.{sub}"] = np.array([r[key][sub] for r in rows], dtype=float)
+        elif isinstance(value, str):
+            out[key] = np.array([r[key] for r in rows], dtype=object)
         else:
             out[key] = np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
     return out

@@ -16,7 +16,13 @@ that were simulated.
 Objective (minimised): J = sum over the samples of E1(i) + E2(i), E1 the position error (m) and E2
 the pitch error (rad), squared or absolute (:func:`twsbgen.simulate.objective`), summed over the
 cases. A run that falls is penalised (:func:`penalised_objective`) so that it never beats a run that
-does not fall.
+does not fall. Gain sets are ranked first by their class, then by J: a set whose upright
+equilibrium is linearly unstable at the control period (the law's own loop, discrete spectral
+radius >= 1, :class:`twsbgen.analysis.BandStability`), or one of whose runs falls or ends in a
+limit cycle (:func:`twsbgen.simulate.classify`), ranks below every linearly stable set whose runs
+stay up without a limit cycle, and tune never returns one. The initial population holds the
+starting gains, the discrete LQR design of the upright linearisation written as the law's gains
+(:func:`lqr_seed`, a linearly stable candidate) and uniform random gains.
 
 This module is the GA only; what `twsbgen tune` writes (gains.toml, history.csv, summary.json,
 convergence.png) is :mod:`twsbgen.reports.tune`.
@@ -34,6 +40,10 @@ import numpy as np
 
 from .errors import TwsbError
 from .spec import GAINS
+
+__all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GAConfig",
+           "parse_bound", "bounds_with", "fall_penalty", "penalised_objective", "CaseEvaluator",
+           "lqr_seed", "select_survivors", "TuneResult", "tune"]
 
 GENES = GAINS
 # Table 1 of the paper.
@@ -66,6 +76,7 @@ class GAConfig:
     bounds: dict = field(default_factory=lambda: dict(TABLE1_BOUNDS))
     cases: tuple = ("1", "2")
     objective: str = "squared"
+    pulse: str = "printed"          # case 2's reading (simulate.PULSES)
 
     def validate(self):
         """Raise TwsbError (one line) on a setting the GA cannot run with."""
@@ -81,6 +92,9 @@ class GAConfig:
         if self.crossover + self.mutation > 1.0 + 1e-12:
             raise TwsbError(f"crossover + mutation must not exceed 1 (each child comes from one of "
                             f"them), got {self.crossover} + {self.mutation}")
+        from .simulate import PULSES
+        if self.pulse not in PULSES:
+            raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
         if self.objective not in OBJECTIVES:
             raise TwsbError(f"unknown objective '{self.objective}' (choose {', '.join(OBJECTIVES)})")
         if not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
@@ -162,16 +176,18 @@ class CaseEvaluator:
     ClosedLoop.control_names order) -> J (B,), one ClosedLoop.batch call per case.
 
     closed_loop: a ClosedLoop (compile=True for speed); cases: scenario cases ("1", "2");
-    objective: "squared" or "absolute"; threads: threads of the CasADi map.
+    objective: "squared" or "absolute"; threads: threads of the CasADi map; pulse: case 2's
+    reading (simulate.PULSES).
     """
 
-    def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2):
+    def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2,
+                 pulse="printed"):
         from .simulate import Scenario
         self.closed_loop = closed_loop
         self.cases = tuple(cases)
         self.kind = objective
         self.threads = threads
-        self.scenarios = [Scenario(case=c) for c in self.cases]
+        self.scenarios = [Scenario(case=c, pulse=pulse) for c in self.cases]
         for s in self.scenarios:
             s.validate()
         period = closed_loop.controller.period
@@ -181,9 +197,10 @@ class CaseEvaluator:
             closed_loop.run_function(steps)
 
     def per_case(self, cp_sets):
-        """Per-case arrays (cases x B): objective, fallen, fall fraction."""
+        """Per-case arrays (cases x B): objective, fallen, fall fraction, verdict, and the
+        batch's metric arrays per case."""
         from .simulate import objective
-        J, fallen, fraction = [], [], []
+        J, fallen, fraction, verdict, outs = [], [], [], [], []
         for scenario in self.scenarios:
             squared = self.kind == "squared"    # batch's 'objective' is the squared one
             out = self.closed_loop.batch(scenario, cp_sets, threads=self.threads,
@@ -192,18 +209,60 @@ class CaseEvaluator:
                      [objective(r, self.kind) for r in out["results"]])
             fallen.append(out["fallen"] > 0.5)
             fraction.append(np.nan_to_num(out["fall_time"], nan=scenario.duration) / scenario.duration)
-        return np.array(J), np.array(fallen), np.array(fraction)
+            verdict.append(out["verdict"])
+            outs.append(out)
+        return np.array(J), np.array(fallen), np.array(fraction), np.array(verdict), outs
+
+    def assess(self, cp_sets):
+        """(J (B,), bad (B,)): the penalised objective, and whether a run of the set falls or
+        ends in a limit cycle."""
+        J, fallen, fraction, verdict, _ = self.per_case(np.atleast_2d(cp_sets))
+        bad = np.any(fallen | (verdict == "limit_cycle") | (verdict == "fell"), axis=0)
+        return penalised_objective(J, fallen, fraction, sum(self.steps)), bad
 
     def __call__(self, cp_sets):
-        J, fallen, fraction = self.per_case(np.atleast_2d(cp_sets))
-        return penalised_objective(J, fallen, fraction, sum(self.steps))
+        return self.assess(cp_sets)[0]
 
     def details(self, cp):
-        """{case: {"objective", "fallen", "fall_time"}} for one cp vector."""
-        J, fallen, fraction = self.per_case(np.atleast_2d(cp))
-        return {c: {"objective": float(J[i, 0]), "fallen": bool(fallen[i, 0]),
-                    "fall_time": float(fraction[i, 0] * s.duration) if fallen[i, 0] else None}
-                for i, (c, s) in enumerate(zip(self.cases, self.scenarios))}
+        """{case: {"objective", "fallen", "fall_time", "verdict", "settling_time",
+        "limit_cycle"}} for one cp vector."""
+        J, fallen, fraction, verdict, outs = self.per_case(np.atleast_2d(cp))
+        out = {}
+        for i, (c, s) in enumerate(zip(self.cases, self.scenarios)):
+            o = outs[i]
+            settle = float(o["settling_time"][0])
+            lc = None
+            if verdict[i, 0] == "limit_cycle":
+                lc = {"amplitude_rad": float(o["limit_cycle.amplitude_rad"][0]),
+                      "frequency_hz": float(o["limit_cycle.frequency_hz"][0])}
+            out[c] = {"objective": float(J[i, 0]), "fallen": bool(fallen[i, 0]),
+                      "fall_time": float(fraction[i, 0] * s.duration) if fallen[i, 0] else None,
+                      "verdict": str(verdict[i, 0]),
+                      "settling_time": None if np.isnan(settle) else settle, "limit_cycle": lc}
+        return out
+
+
+def lqr_seed(model, controller, bounds):
+    """The discrete LQR design at the control period (analysis.cascade_gains_from_lqr, default
+    weights) as the gains of ``controller``'s law, or None when it has no cascade form, the
+    controller's units are not SI, or a gain lies outside ``bounds``.
+
+    PD takes the linear gains; ANPD and NPD k_lin delta^(1 - c), which makes ANPD's band exactly
+    the design and NPD's slope at |e| = delta the design's.
+    """
+    from .analysis import anpd_gains_from_linear, cascade_gains_from_lqr
+    c = controller
+    if (c.position_unit, c.angle_unit, c.output_scale) != ("m", "rad", 1.0):
+        return None
+    try:
+        linear = cascade_gains_from_lqr(model, c.period)
+    except (TwsbError, ValueError, np.linalg.LinAlgError):
+        return None
+    gains = linear if c.law == "pd" else anpd_gains_from_linear(linear, c.c1, c.c2, c.delta1, c.delta2)
+    gains = {g: _round(v) for g, v in gains.items()}
+    if any(not bounds[g][0] <= gains[g] <= bounds[g][1] for g in GENES):
+        return None
+    return gains
 
 
 # -- the GA ----------------------------------------------------------------------------------
@@ -247,6 +306,10 @@ class TuneResult:
     evaluator_name: str
     details: dict = field(default_factory=dict)
     robust: str | None = None     # set by the CLI: "CAMPAIGN.toml --robust-samples N"
+    spectral_radius: float = float("nan")           # the best gains' own loop, sampled
+    initial_spectral_radius: float = float("nan")   # the starting gains'
+    stability_loop: str = ""                        # which loop (analysis.own_loop)
+    seeded: dict | None = None                      # the LQR seed of the initial population
 
 
 def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threads: int = 2,
@@ -263,10 +326,13 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     reuse (its compiled functions are cached), else one is built.
 
     The loop is DEAP's eaMuPlusLambda with mu = lambda = population: the initial population (the
-    controller's gains, then uniform random gains in the bounds) is evaluated, then each
-    generation makes lambda children with varOr, evaluates them in one evaluator call, and keeps
-    the mu best of parents + children (selBest), so the best never gets worse and can never be
-    worse than the starting gains. A KeyboardInterrupt after generation 0 stops the loop and
+    controller's gains, the LQR seed of :func:`lqr_seed` when it exists, then uniform random
+    gains in the bounds) is evaluated, then each generation makes lambda children with varOr,
+    evaluates them in one evaluator call, and keeps the mu best of parents + children (selBest),
+    so the best never gets worse and can never be worse than the starting gains. The fitness is
+    (class, J), compared in that order: class 1 when the set's own loop is linearly unstable at
+    the control period or (with an evaluator that has ``assess``, as CaseEvaluator) a run falls
+    or ends in a limit cycle, else 0. Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
     returns the best of the last completed generation with interrupted=True (one during
     generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
     with config.seed and restored afterwards.
@@ -288,7 +354,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     if closed_loop is None:
         closed_loop = ClosedLoop(model, controller, compile=evaluator is None)
     if evaluator is None:
-        evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads)
+        evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse)
     names = closed_loop.control_names
     base_cp = closed_loop.control_parameters()
     free = [g for g in GENES if bounds[g][0] < bounds[g][1]]   # equal bounds fix a gene
@@ -301,9 +367,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     for g, value in fixed.items():
         base_cp[names.index(g)] = value
     runs_per_set = int(getattr(evaluator, "runs_per_set", 1))
+    from .analysis import STABILITY_TOLERANCE, BandStability
+    stability = BandStability(model, controller)
+    seed_gains = lqr_seed(model, controller, bounds)
 
     class Fitness(base.Fitness):
-        weights = (-1.0,)
+        weights = (-1.0, -1.0)      # (class, J): lexicographic, the class first
 
     class Individual(list):
         def __init__(self, values):
@@ -339,18 +408,24 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         cp_sets = np.tile(base_cp, (len(todo), 1))
         cp_sets[:, columns] = np.array(todo, dtype=float)
         t0 = time.perf_counter()
-        values = np.asarray(evaluator(cp_sets), dtype=float).reshape(-1)
+        if hasattr(evaluator, "assess"):
+            values, bad = evaluator.assess(cp_sets)
+        else:
+            values, bad = evaluator(cp_sets), False
+        values = np.asarray(values, dtype=float).reshape(-1)
         timing["simulation"] += time.perf_counter() - t0
         if values.shape != (len(todo),):
             raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
                             "gain sets")
         values = np.where(np.isfinite(values), values, np.inf)
+        unstable = stability.radius(cp_sets, names) >= 1.0 - STABILITY_TOLERANCE
+        bad = np.broadcast_to(np.asarray(bad, bool), values.shape) | unstable
         timing["evaluations"] += len(todo) * runs_per_set
-        for ind, value in zip(todo, values):
-            ind.fitness.values = (float(value),)
+        for ind, value, b in zip(todo, values, bad):
+            ind.fitness.values = (float(b), float(value))
 
     def generation_record(number, survivors):
-        values = [ind.fitness.values[0] for ind in survivors]
+        values = [ind.fitness.values[1] for ind in survivors]
         return (number, float(min(values)), float(np.mean(values)), survivors)
 
     saved_state = random.getstate()
@@ -362,11 +437,13 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     interrupted = False
     try:
         population = [Individual([initial_gains[g] for g in free])]
+        if seed_gains is not None and any(seed_gains[g] != initial_gains[g] for g in free):
+            population.append(Individual([seed_gains[g] for g in free]))
         while len(population) < config.population:
             population.append(quantise(Individual([random.uniform(lo, hi) for lo, hi in zip(low, up)])))
         setup = time.perf_counter() - start
         evaluate(population)
-        initial_objective = population[0].fitness.values[0]
+        initial_objective = population[0].fitness.values[1]
         history.append(generation_record(0, population))
         from tqdm import tqdm
         bar = tqdm(total=config.generations, desc="tune", unit="gen", disable=not progress,
@@ -394,9 +471,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains = dict(fixed)
     gains.update(zip(free, (float(v) for v in best)))
     gains = {g: gains[g] for g in GENES}
-    best_objective = best.fitness.values[0]
-    if best_objective > initial_objective:   # cannot happen with selBest; kept as a guard
-        gains, best_objective = dict(initial_gains), initial_objective
+    best_objective = best.fitness.values[1]
+    if best.fitness.values[0] > 0:
+        raise TwsbError(
+            f"no gain set the GA tried ({timing['evaluations']} simulations) is linearly stable at "
+            f"upright with runs that stay up without a limit cycle: start from gains that are "
+            f"(twsbgen analyze --require-stable), or change --bound")
     tuned = controller.replace(**gains)
     details = {}
     if isinstance(evaluator, CaseEvaluator) and not interrupted:
@@ -411,4 +491,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         wall_seconds=wall, simulation_seconds=timing["simulation"],
         ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
         setup_seconds=setup, interrupted=interrupted,
-        evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details)
+        evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
+        spectral_radius=float(stability.radius([gains])[0]),
+        initial_spectral_radius=float(stability.radius([initial_gains])[0]),
+        stability_loop=stability.loop, seeded=seed_gains)

@@ -43,7 +43,8 @@ from .margins import float_from_json as _num     # the name tests/test_analysis.
 from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, sorted_poles,
                     stability_figure)
 from .report import analysis_dict, analysis_doc, linear_dict, poles_dict, to_json, write_report
-from .run import LAWS, Analysis, analyse, default_controller, own_loop, simulate_states
+from .run import (LAWS, Analysis, BandStability, analyse, default_controller, own_loop,
+                  simulate_states)
 
 __all__ = [
     # linear
@@ -68,7 +69,7 @@ __all__ = [
     "class_k_conditions", "potential_closed_form", "lyapunov_function", "lyapunov_trace",
     "positive_intervals", "lyapunov_summary",
     # run
-    "LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse",
+    "LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse", "BandStability",
     # report
     "linear_dict", "poles_dict", "analysis_dict", "to_json", "analysis_doc", "write_report",
 ]

@@ -24,7 +24,8 @@ from .lyapunov import class_k_conditions, lyapunov_function, lyapunov_summary, l
 from .margins import cascade_loops, loop_margins, lqr_loops
 from .poles import is_stable
 
-__all__ = ["LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse"]
+__all__ = ["LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse",
+           "BandStability"]
 
 LAWS = ("pd", "anpd_band", "lqr")
 
@@ -233,3 +234,32 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
     return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
                     margins, simulations, metrics, max_errors, locus, class_k, lyap, duration)
+
+
+class BandStability:
+    """The discrete spectral radius of a controller's own loop at upright, for many gain sets.
+
+    The loop is the one `analyze --require-stable` checks (:func:`own_loop`: ANPD's threshold
+    band; PD; PD with NPD's gains), its linear form from the exact CasADi Jacobian of the law
+    (:class:`LawJacobian`), sampled at the control period with the command held (zero-order
+    hold): max |eig(Ard + Brd K)|, below 1 when upright is linearly stable. ``radius`` takes
+    gain sets as dicts or as rows of a cp matrix in ``names`` order.
+    """
+
+    def __init__(self, model: Model, controller):
+        self.controller = controller
+        self.lin = linear_model(model, controller.period)
+        self.loop = own_loop(controller.law)
+        self.jac = LawJacobian(model, controller.replace(law="pd" if self.loop == "pd" else "anpd"))
+
+    def radius(self, gain_sets, names=None):
+        """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
+        ``names``); only the entries the loop's law has are used."""
+        out = []
+        for row in gain_sets:
+            values = dict(row) if names is None else dict(zip(names, row))
+            cp = self.jac.cp(**{k: v for k, v in values.items() if k in self.jac.names})
+            fb = linear_feedback(self.lin, self.jac, cp)
+            _, Acd = closed_loop_matrices(self.lin, fb)
+            out.append(float(np.max(np.abs(np.linalg.eigvals(Acd)))))
+        return np.array(out)

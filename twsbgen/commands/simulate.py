@@ -17,14 +17,20 @@ LAW = click.Choice(["pd", "npd", "anpd"])
               help="1: no external force; 2: the pitch pulse at 3 s (ERRATA 6); noise: case 1 "
                    "with seeded Gaussian noise on the measured pitch and wheel angles.")
 @click.option("--compare", default=None, metavar="LAWS",
-              help="Run several laws on the same scenario, e.g. pd,npd,anpd; writes comparison.md.")
+              help="Run several laws on the same scenario: pd,npd,anpd (each on --controller's "
+                   "gains) or pd=FILE.toml,anpd=FILE.toml (each on its own gain file); writes "
+                   "comparison.md.")
 @click.option("--duration", type=float, default=10.0, show_default=True, help="Simulated time (s).")
 @click.option("--initial-tilt", type=float, default=0.0, show_default=True, help="Initial pitch (rad).")
 @click.option("--reference", type=click.Choice(["profile", "step", "none"]), default="profile",
               show_default=True, help="Position reference: the jerk-limited move of Sec. 4.2, a step, or hold 0.")
 @click.option("--distance", type=float, default=0.5, show_default=True, help="Length of the move (m).")
+@click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
+              show_default=True,
+              help="Case 2's pulse: printed is 23 pi/180 = 0.4014 on the pitch disturbance input "
+                   "(N m on paper_sim); gravity_23deg is a reading, the gravity torque at 23 deg.")
 @click.option("--pulse-amplitude", type=float, default=None,
-              help="Case 2 pulse amplitude (N m); default: the gravity torque on the pitch at 23 deg.")
+              help="Case 2 pulse amplitude in the disturbance input's unit (replaces --pulse's).")
 @click.option("--noise-pitch", type=float, default=0.002, show_default=True, help="Noise s.d. on pitch (rad).")
 @click.option("--noise-wheel", type=float, default=0.002, show_default=True, help="Noise s.d. on wheel angles (rad).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise.")
@@ -32,12 +38,12 @@ LAW = click.Choice(["pd", "npd", "anpd"])
               help="Plant RK4 step (s); the control period must be a whole number of them.")
 @out_option("Output folder (default: out/<robot name>/simulate/).")
 def simulate(robot, controller, law, case, compare, duration, initial_tilt, reference, distance,
-             pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, out):
+             pulse, pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, out):
     """Simulate ROBOT.toml in closed loop with the controller of --controller.
 
     \b
-    Writes OUT/metrics.json (position and angle mse/rmse/mae as in Table 2, max |pitch|,
-    settling time, control effort, fallen, fall time), OUT/trajectory.csv
+    Writes OUT/metrics.json (position and angle mse/rmse/mae as in Table 2, max |pitch|, verdict,
+    settling time, limit cycle, control effort, fallen, fall time), OUT/trajectory.csv
     (t, x, x_ref, pitch, pitch_ref, torque_left, torque_right, disturbance) and plots like
     Figs. 3-6. With --compare, one subfolder per law plus OUT/comparison.md and overlaid plots.
     """
@@ -47,7 +53,8 @@ def simulate(robot, controller, law, case, compare, duration, initial_tilt, refe
 
     simulate_to_folder(robot=Path(robot), controller=Path(controller), law=law, case=case,
                        compare=compare, duration=duration, initial_tilt=initial_tilt,
-                       reference=reference, distance=distance, pulse_amplitude=pulse_amplitude,
+                       reference=reference, distance=distance, pulse=pulse,
+                       pulse_amplitude=pulse_amplitude,
                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
                        integration_step=integration_step, out=out, echo=click.echo,
                        default_out=default_out)

@@ -12,6 +12,9 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.command()
 @ROBOT
 @controller_option()
+@click.option("--law", type=click.Choice(["pd", "npd", "anpd"]), default=None,
+              help="Tune this law (default: the controller file's), with the same budget, bounds "
+                   "and objective as any other.")
 @click.option("--generations", type=int, default=200, show_default=True,
               help="Generations (Table 1: 200).")
 @click.option("--population", type=int, default=20, show_default=True,
@@ -25,6 +28,8 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Seed of the GA: the same seed gives the same gains.toml and history.csv.")
 @click.option("--case", "case", type=click.Choice(["1", "2", "both"]), default="both",
               show_default=True, help="Scenario(s) of the objective: 1 (no force), 2 (pitch pulse).")
+@click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
+              show_default=True, help="Case 2's pulse: as printed (0.4014 N m), or a named reading.")
 @click.option("--objective", type=click.Choice(["squared", "absolute"]), default="squared",
               show_default=True, help="E1, E2 squared or absolute in J = sum E1(i) + E2(i).")
 @click.option("--bound", "bounds", multiple=True, metavar="GENE=LO:HI",
@@ -39,8 +44,8 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @out_option("Output folder (default: out/<robot name>-tune/).")
-def tune(robot, controller, generations, population, crossover, mutation, seed, case,
-         objective, bounds, robust, robust_samples, threads, progress, out):
+def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
+         pulse, objective, bounds, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
 
     DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
@@ -61,13 +66,13 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
                       bounds=bounds_with(parse_bound(b) for b in bounds),
-                      cases=CASE_CHOICES[case], objective=objective).validate()
+                      cases=CASE_CHOICES[case], objective=objective, pulse=pulse).validate()
     if threads < 1:
         raise TwsbError(f"threads must be at least 1, got {threads}")
     if robust is not None and robust_samples < 1:
         raise TwsbError(f"--robust-samples must be at least 1, got {robust_samples}")
     spec = load_robot(robot)
-    gains = load_controller(controller)
+    gains = load_controller(controller, **({"law": law} if law else {}))
     model = derive(spec)
     evaluator = None
     if robust is not None:
@@ -88,6 +93,11 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
     g = result.gains
     click.echo(f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
                f"kd2 {g['kd2']:.6g}")
+    click.echo(f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
+               f"at T = {result.controller.period:g} s (starting gains "
+               f"{result.initial_spectral_radius:.4g})")
+    for case, d in result.details.get("best", {}).items():
+        click.echo(f"  case {case}: {d['verdict'].replace('_', ' ')}")
     click.echo(f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
                f"after {result.generations} generations, {result.evaluations} simulations, "
                f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "

@@ -18,57 +18,104 @@ from ..errors import TwsbError
 from .document import Doc
 from .folders import header_lines, output_dir
 
-__all__ = ["LAWS", "LAW_NAMES", "parse_laws", "comparison_table", "comparison_markdown",
-           "plot_runs", "simulate_to_folder"]
+__all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
+           "comparison_markdown", "plot_runs", "simulate_to_folder"]
 
 LAWS = ("pd", "npd", "anpd")
 LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}
 PLOT_DPI = 110
 
 
-def parse_laws(text):
-    """'pd,npd' -> ['pd', 'npd'] (lower case, duplicates dropped); TwsbError on an unknown law."""
-    laws = [w.strip().lower() for w in text.split(",") if w.strip()]
-    bad = [w for w in laws if w not in LAWS]
-    if bad or not laws:
-        raise TwsbError(f"--compare: unknown law '{(bad or [text])[0]}' (choose from pd, npd, anpd)")
-    return list(dict.fromkeys(laws))
+def parse_laws(text, controller=None):
+    """--compare's value -> {law: gain file or None}: 'pd,npd' runs each law on --controller's
+    gains (None), 'pd=a.toml,anpd=b.toml' each law on its own file (a bare law takes
+    ``controller``). Lower case, the first mention of a law wins; TwsbError on an unknown law."""
+    laws = {}
+    for item in (w.strip() for w in text.split(",")):
+        if not item:
+            continue
+        name, sep, path = item.partition("=")
+        name = name.strip().lower()
+        if name not in LAWS:
+            raise TwsbError(f"--compare: unknown law '{name}' (choose from pd, npd, anpd)")
+        if sep and not path.strip():
+            raise TwsbError(f"--compare: '{item}' names no gain file (LAW=FILE.toml)")
+        laws.setdefault(name, Path(path.strip()) if sep else controller)
+    if not laws:
+        raise TwsbError(f"--compare: unknown law '{text}' (choose from pd, npd, anpd)")
+    return laws
 
 
 COMPARISON_HEADER = ["controller", "MSE position", "MSE angle", "RMSE position", "RMSE angle",
-                     "MAE position", "MAE angle", "max abs pitch", "settling (s)", "fallen"]
+                     "MAE position", "MAE angle", "max abs pitch", "verdict", "control effort"]
+# Table 2's six error figures, in its column order.
+ERROR_FIGURES = [(f, q) for f in ("mse", "rmse", "mae") for q in ("position", "angle")]
 
 
-def _add_comparison(doc, metrics_by_law, title):
+def verdict_cell(m):
+    """The verdict column: settled (s after the transient), in band, limit cycle, not settled, fell."""
+    v = m["verdict"]
+    if v == "fell":
+        return f"fell at {m['fall_time']:.2f} s"
+    if v == "limit_cycle":
+        lc = m["limit_cycle"]
+        return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
+    if v == "settled":
+        return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
+    return {"in_band": "never left the bands", "not_settled": "up, not settled"}[v]
+
+
+def improvement(anpd, other):
+    """ANPD's improvement over another law (%), as the paper computes it: (other - anpd) / other."""
+    return float("nan") if other == 0 else 100.0 * (other - anpd) / other
+
+
+def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
     doc.h(2, title)
     rows = []
     for law, m in metrics_by_law.items():
-        settle = "-" if m["settling_time"] is None else f"{m['settling_time']:.2f}"
-        fell = f"yes, at {m['fall_time']:.2f} s" if m["fallen"] else "no"
-        rows.append([LAW_NAMES.get(law, law),
-                     f"{m['position']['mse']:.4g}", f"{m['angle']['mse']:.4g}",
-                     f"{m['position']['rmse']:.4g}", f"{m['angle']['rmse']:.4g}",
-                     f"{m['position']['mae']:.4g}", f"{m['angle']['mae']:.4g}",
-                     f"{m['max_abs_pitch']:.4g}", settle, fell])
+        rows.append([LAW_NAMES.get(law, law)]
+                    + [f"{m[q][f]:.4g}" for f, q in ERROR_FIGURES]
+                    + [f"{m['max_abs_pitch']:.4g}", verdict_cell(m), f"{m['control_effort']:.4g}"])
     doc.table(COMPARISON_HEADER, rows)
+    if "anpd" in metrics_by_law and len(metrics_by_law) > 1:
+        a = metrics_by_law["anpd"]
+        rows = [[f"over {LAW_NAMES.get(law, law)}"]
+                + [f"{improvement(a[q][f], m[q][f]):.2f}" for f, q in ERROR_FIGURES]
+                for law, m in metrics_by_law.items() if law != "anpd"]
+        doc.p("ANPD's improvement (%), as the paper computes it: 100 (other - ANPD) / other, per "
+              "figure (negative: ANPD is worse).")
+        doc.table(["ANPD improvement (%)"] + [f"{f.upper()} {q}" for f, q in ERROR_FIGURES], rows)
+    if gains_by_law:
+        doc.p("Gains each law ran with:")
+        doc.table(["controller", "gain file", "kp1", "kd1", "kp2", "kd2", "c1", "c2", "period (s)"],
+                  [[LAW_NAMES.get(law, law), Doc.literal(Path(c.path).name)]
+                   + [f"{getattr(c, k):.6g}" for k in ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "period")]
+                   for law, c in gains_by_law.items()])
 
 
-def comparison_table(metrics_by_law: dict, title: str) -> str:
-    """A Table-2-style Markdown table: MSE, RMSE, MAE of position (m) and angle (rad) per law."""
+def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str:
+    """A Table-2-style Markdown table: MSE, RMSE, MAE of position (m) and angle (rad) per law,
+    max |pitch|, verdict, control effort; ANPD's improvement; the gains each law ran with."""
     doc = Doc()
-    _add_comparison(doc, metrics_by_law, title)
+    _add_comparison(doc, metrics_by_law, title, gains_by_law)
     return doc.markdown()
 
 
-def comparison_markdown(metrics_by_law: dict, title: str, case, stamp) -> str:
+def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_law=None,
+                        scenario_text="") -> str:
     """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots."""
     doc = Doc()
     for line in stamp:
         doc.comment(line)
     doc.h(1, f"Comparison: {title}")
-    doc.p("Errors in SI: position in m, angle (pitch from upright) in rad. The paper's "
-          "Table 2 does not state its units.")
-    _add_comparison(doc, metrics_by_law, f"Case {case}")
+    doc.p("Errors in SI: position in m, angle (pitch from upright) in rad; control effort "
+          "sum of (torque_left^2 + torque_right^2) T in N^2 m^2 s. The paper's Table 2 does not "
+          "state its units. Verdicts (docs/controller.md): settled (errors inside 0.02 m and "
+          "0.02 rad to the end, timed from the end of the reference's motion and the "
+          "disturbance), never left the bands, limit cycle (a sustained oscillation in the last "
+          "2 s), up but not settled, fell." + (f" Scenario: {scenario_text}." if scenario_text else ""))
+    _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law)
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
     return doc.markdown()
@@ -111,32 +158,44 @@ def plot_runs(results: dict, folder, title=""):
 
 def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compare=None,
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
-                       pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002, seed=0,
-                       integration_step=None, out=None, echo=print, default_out=None):
-    """Run one law (or several, with ``compare``) on one scenario and write the results.
+                       pulse="printed", pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002,
+                       seed=0, integration_step=None, out=None, echo=print, default_out=None):
+    """Run one law (or several, with ``compare``: 'pd,npd,anpd' on ``controller``'s gains, or
+    'pd=FILE,anpd=FILE' each on its own) on one scenario and write the results.
 
     Everything is validated and simulated before anything is written.
     """
     from ..model import derive
-    from ..simulate import ClosedLoop, Scenario
+    from ..simulate import ClosedLoop, Scenario, verdict_text
     from ..spec import load_controller, load_robot
 
     spec = load_robot(robot)
     ctrl = load_controller(controller, law=law, integration_step=integration_step)
-    laws = parse_laws(compare) if compare else [ctrl.law]
+    files = parse_laws(compare, None) if compare else {ctrl.law: None}
+    controllers = {name: (ctrl if path is None else
+                          load_controller(path, integration_step=integration_step)).replace(law=name)
+                   for name, path in files.items()}
+    laws = list(controllers)
     scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt, reference=reference,
-                        distance=distance, pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
-                        noise_wheel=noise_wheel, seed=seed).validate()
+                        distance=distance, pulse=pulse, pulse_amplitude=pulse_amplitude,
+                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed).validate()
     model = derive(spec)
-    results = {name: ClosedLoop(model, ctrl.replace(law=name)).simulate(scenario) for name in laws}
+    loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
+    results = {name: loop.simulate(scenario) for name, loop in loops.items()}
+    scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
     out = Path(out) if out is not None else default_out(None, spec, "") / "simulate"
-    stamp = header_lines("simulation", [(spec.path.name, spec.digest), (ctrl.path.name, ctrl.digest)])
-    title = f"{spec.name}, case {case}, {ctrl.path.name}"
+    inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
+        (Path(c.path).name, c.digest) for c in controllers.values()))
+    stamp = header_lines("simulation", inputs)
+    names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
+    title = f"{spec.name}, case {case}, {names}"
     with output_dir(out) as tmp:
         for name, result in results.items():
             folder = tmp if len(laws) == 1 else tmp / name
             folder.mkdir(exist_ok=True)
-            data = {"law": name, "case": case, **result.metrics, "generator": stamp}
+            data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
+                    **({"pulse": scenario_text} if scenario_text else {}),
+                    **result.metrics, "generator": stamp}
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(result.csv())
             if len(laws) > 1:
@@ -145,16 +204,13 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
         if len(laws) > 1:
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
-                f"{spec.name}, case {case}, {Doc.literal(ctrl.path.name)}", case, stamp))
+                f"{spec.name}, case {case}, {Doc.literal(names)}", case, stamp, controllers,
+                scenario_text))
+    if scenario_text:
+        echo(f"  case 2: {scenario_text}")
     for name, result in results.items():
         m = result.metrics
-        if m["fallen"]:
-            state = f"FELL at {m['fall_time']:.2f} s"
-        elif m["settling_time"] is None:
-            state = "stayed up but did not settle"
-        else:
-            state = f"balanced, settled at {m['settling_time']:.2f} s"
-        echo(f"  {LAW_NAMES[name]:9s} case {case}: {state}; position RMSE {m['position']['rmse']:.4g} m, "
-             f"angle RMSE {m['angle']['rmse']:.4g} rad")
+        echo(f"  {LAW_NAMES[name]:9s} case {case}: {verdict_text(m)}; position RMSE "
+             f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
     echo(f"wrote {out}")
     return results

@@ -38,10 +38,10 @@ def gains_toml(result: TuneResult, robot=None) -> str:
     bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
     case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
     command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
-               f"--controller {Path(c.path).name} --generations {cfg.generations} "
+               f"--controller {Path(c.path).name} --law {c.law} --generations {cfg.generations} "
                f"--population {cfg.population} --crossover {cfg.crossover} "
                f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
-               f"--objective {cfg.objective}")
+               f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
     command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
                        for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != TABLE1_BOUNDS[g])
     if result.robust is not None:
@@ -56,6 +56,8 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
         f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
         "starting gains",
+        f"# own loop ({result.stability_loop}) at the {_number(c.period)} s period: spectral radius "
+        f"{result.spectral_radius:.6g} (starting gains {result.initial_spectral_radius:.6g})",
         f'law = "{c.law}"',
     ]
     units = []
@@ -90,9 +92,14 @@ def summary(result: TuneResult) -> dict:
         "interrupted": result.interrupted,
         "initial_gains": result.initial_gains,
         "best_gains": result.gains,
+        "stability": {"loop": result.stability_loop,
+                      "period": result.controller.period,
+                      "spectral_radius": result.spectral_radius,
+                      "initial_spectral_radius": result.initial_spectral_radius,
+                      "lqr_seed": result.seeded},
         "settings": {"population": cfg.population, "generations": cfg.generations,
                      "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
-                     "cases": list(cfg.cases), "objective": cfg.objective,
+                     "cases": list(cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
                      "bounds": {g: list(b) for g, b in cfg.bounds.items()},
                      "evaluator": result.evaluator_name,
                      "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},

@@ -78,7 +78,8 @@ class Batcher:
             start += size
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r, kind) for r in results])
-        return out
+        # the campaign's tables are numeric: the verdict words stay with simulate
+        return {k: v for k, v in out.items() if v.dtype != object}
 
 
 class DrawSet:
