@@ -13,15 +13,30 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The per-law GA-tuned gains (one file per law, same budget, bounds and objective), compared on
+# both cases of Sec. 4.1 and analysed from the same files; the untuned gains of Figs. 7-9; the
+# Sec. 4.2 experiment robot without and with the attached 0.4 kg item.
+TUNED := pd=examples/tuned_pd.toml,npd=examples/tuned_npd.toml,anpd=examples/tuned_anpd.toml
+
 demo: $(STAMP)
 	$(BIN)/twsbgen derive examples/paper_sim.toml --out out/demo/model
-	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_gains.toml \
-		--case 1 --compare pd,npd,anpd --out out/demo/case1
-	$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_gains.toml \
-		--case 2 --compare pd,npd,anpd --out out/demo/case2
-	$(BIN)/twsbgen analyze examples/paper_sim.toml --controller examples/anpd_gains.toml \
-		--out out/demo/analysis
-	@echo "demo results are in out/demo/: model/model.md, case1/comparison.md, case2/comparison.md, analysis/analysis.md"
+	for case in 1 2; do \
+		$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_anpd.toml \
+			--case $$case --compare $(TUNED) --out out/demo/case$$case || exit 1; \
+		$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/paper_untuned_gains.toml \
+			--case $$case --compare pd,npd,anpd --out out/demo/untuned/case$$case || exit 1; \
+	done
+	$(BIN)/twsbgen simulate examples/experiment.toml --controller examples/experiment_gains.toml \
+		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case1
+	$(BIN)/twsbgen simulate examples/experiment_mass.toml --controller examples/experiment_gains.toml \
+		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case2
+	for law in pd npd anpd; do \
+		$(BIN)/twsbgen analyze examples/paper_sim.toml --controller examples/tuned_$$law.toml \
+			--require-stable --out out/demo/analysis/$$law || exit 1; \
+	done
+	@echo "demo results are in out/demo/: model/model.md, case1/comparison.md, case2/comparison.md" \
+		"(per-law tuned gains), untuned/case{1,2}/comparison.md (Figs. 7-9), experiment/case{1,2}/comparison.md" \
+		"(Sec. 4.2, case 2 with the 0.4 kg item), analysis/{pd,npd,anpd}/analysis.md"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -471,3 +471,37 @@ def test_robot_without_disturbance_is_analysed_on_case_1(tmp_path, run_cli):
     report = json.loads((tmp_path / "out" / "analysis.json").read_text())
     assert "xi3" not in text and "case 1" in out and "case 2" not in out
     assert report
+
+
+# -- issue 11: the committed tuned gains and the demo ---------------------------------------
+
+TUNED_FILES = ["tuned_gains.toml", "tuned_gains_c2_1p5.toml", "tuned_pd.toml", "tuned_npd.toml",
+               "tuned_anpd.toml"]
+
+
+@pytest.mark.parametrize("name", TUNED_FILES)
+def test_committed_tuned_gains_pass_require_stable(run_cli, tmp_path, name):
+    status, out, err = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--controller",
+                               EXAMPLES / name, "--duration", "0.5", "--require-stable",
+                               "--out", tmp_path)
+    assert status == 0, err + out
+
+
+def test_demo_compares_one_gain_file_per_law_and_analyses_the_same(run_cli, tmp_path):
+    import re
+    makefile = (EXAMPLES.parent / "Makefile").read_text()
+    tuned = re.search(r"^TUNED := (.*)$", makefile, re.M).group(1)
+    files = dict(item.split("=") for item in tuned.split(","))
+    assert files == {law: f"examples/tuned_{law}.toml" for law in ("pd", "npd", "anpd")}
+    assert makefile.count("--compare $(TUNED)") == 1
+    assert "--controller examples/tuned_$$law.toml" in makefile      # analyze: the same files
+    compare = ",".join(f"{law}={EXAMPLES.parent / path}" for law, path in files.items())
+    status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller",
+                               EXAMPLES / "tuned_anpd.toml", "--case", "1", "--duration", "1",
+                               "--compare", compare, "--out", tmp_path)
+    assert status == 0, err
+    table = (tmp_path / "comparison.md").read_text()
+    for law in ("pd", "npd", "anpd"):
+        ran = json.loads((tmp_path / law / "metrics.json").read_text())
+        assert ran["gains"] == f"tuned_{law}.toml" and ran["law"] == law
+        assert f"tuned\\_{law}.toml" in table

@@ -196,15 +196,27 @@ def test_case_evaluator_penalises_falls(paper_model, anpd):
 
 # -- the committed result ----------------------------------------------------------------------
 
-def test_committed_tuned_gains_balance_and_beat_the_start(paper_model, anpd):
-    tuned = load_controller(EXAMPLES / "tuned_gains.toml")
-    for key in ("law", "c1", "c2", "delta1", "delta2", "period", "integration_step",
-                "torque_limit", "pitch_ref_limit", "fall_limit"):
-        assert getattr(tuned, key) == getattr(anpd, key)
-    J_tuned, fell = objective_of(paper_model, tuned)
-    assert fell == [False, False], "the tuned ANPD must not fall in cases 1 and 2"
-    J_start, _ = objective_of(paper_model, anpd)
-    assert J_tuned < J_start
+@pytest.mark.parametrize("name, law, c2", [("tuned_pd.toml", "pd", 1.1), ("tuned_npd.toml", "npd", 1.1),
+                                          ("tuned_anpd.toml", "anpd", 1.1),
+                                          ("tuned_gains.toml", "anpd", 1.1),
+                                          ("tuned_gains_c2_1p5.toml", "anpd", 1.5)])
+def test_committed_tuned_gains(paper_model, name, law, c2):
+    """The committed per-law results: the paper's exponents (c2 1.5 only in the named speed
+    variant), no fall and no limit cycle in cases 1 and 2 as printed, linearly stable, and the J
+    their header states is the J of ordinary single runs."""
+    import re
+    from twsbgen.analysis import BandStability
+    from twsbgen.simulate import objective
+    tuned = load_controller(EXAMPLES / name)
+    assert (tuned.law, tuned.c1, tuned.c2) == (law, 0.5, c2)
+    loop = ClosedLoop(paper_model, tuned)
+    runs = [loop.simulate(Scenario(case=c)) for c in ("1", "2")]
+    for r in runs:
+        assert r.metrics["verdict"] not in ("fell", "limit_cycle"), r.metrics["verdict"]
+    text = (EXAMPLES / name).read_text()
+    stated = float(re.search(r"J = ([0-9.e+]+), from", text).group(1))
+    assert stated == pytest.approx(sum(objective(r) for r in runs), rel=1e-9)
+    assert BandStability(paper_model, tuned).radius([{g: getattr(tuned, g) for g in T.GENES}])[0] < 1
 
 
 # -- the CLI ---------------------------------------------------------------------------------
@@ -339,3 +351,35 @@ def test_config_validation_api():
     with pytest.raises(TwsbError, match="bounds are needed"):
         T.GAConfig(bounds={"kp1": (0, 1)}).validate()
     assert T.GAConfig().validate().bounds == T.TABLE1_BOUNDS
+
+
+# -- issue 11: never return linearly unstable gains -------------------------------------------
+
+def test_tune_from_unstable_gains_returns_stable_gains(paper_model):
+    """Seeded with the paper's GA gains read in SI (linearly unstable at 0.01 s) on a small
+    budget, tune returns gains whose own loop is linearly stable, runs that end without a limit
+    cycle, and reports the spectral radius."""
+    from twsbgen.analysis import BandStability
+    start = load_controller(EXAMPLES / "paper_ga_gains.toml")
+    stability = BandStability(paper_model, start)
+    assert stability.radius([{g: getattr(start, g) for g in T.GENES}])[0] > 1
+    r = T.tune(paper_model, start, T.GAConfig(generations=2, population=4, seed=0, cases=("1",)))
+    assert r.initial_spectral_radius > 1 > r.spectral_radius
+    assert stability.radius([r.gains])[0] == pytest.approx(r.spectral_radius)
+    assert r.details["best"]["1"]["verdict"] not in ("limit_cycle", "fell")
+    summary = R.summary(r)
+    assert summary["stability"]["spectral_radius"] == r.spectral_radius < 1
+
+
+def test_unstable_and_oscillating_sets_rank_below_stable_ones(paper_model, anpd):
+    """An evaluator that prefers the unstable gains: tune still returns a stable set."""
+    from twsbgen.analysis import BandStability
+    loop = ClosedLoop(paper_model, anpd)
+    col = loop.control_names.index("kd2")
+
+    def prefers_weak_damping(cp_sets):
+        return cp_sets[:, col]            # J falls with kd2: the unstable sets look best
+    r = T.tune(paper_model, anpd, T.GAConfig(generations=3, population=6, seed=2,
+                                             bounds=T.bounds_with([("kd2", 0.0, 5.0)])),
+               evaluator=prefers_weak_damping, closed_loop=loop)
+    assert BandStability(paper_model, anpd).radius([r.gains])[0] < 1

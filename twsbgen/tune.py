@@ -43,7 +43,7 @@ from .spec import GAINS
 
 __all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GAConfig",
            "parse_bound", "bounds_with", "fall_penalty", "penalised_objective", "CaseEvaluator",
-           "lqr_seed", "select_survivors", "TuneResult", "tune"]
+           "lqr_seed", "select_survivors", "TuneResult", "tune", "INSTABILITY_PENALTY"]
 
 GENES = GAINS
 # Table 1 of the paper.
@@ -61,6 +61,10 @@ GENE_MUTATION_PROBABILITY = 0.5
 # A fall costs FALL_PENALTY_PER_SAMPLE per simulated sample (summed over the cases): see
 # penalised_objective.
 FALL_PENALTY_PER_SAMPLE = 1e3
+# A linearly unstable set adds INSTABILITY_PENALTY fall penalties per unit of spectral radius
+# above 1 to its J, so that among the sets that rank below every good one the GA is drawn
+# towards stability, not towards unstable sets that stay up.
+INSTABILITY_PENALTY = 10.0
 
 
 # -- configuration ---------------------------------------------------------------------------
@@ -193,6 +197,7 @@ class CaseEvaluator:
         period = closed_loop.controller.period
         self.steps = [int(round(s.duration / period)) for s in self.scenarios]
         self.runs_per_set = len(self.cases)
+        self.fall_cost = fall_penalty(sum(self.steps))
         for steps in set(self.steps):   # build (and JIT-compile) now, not in the first call
             closed_loop.run_function(steps)
 
@@ -332,7 +337,9 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     so the best never gets worse and can never be worse than the starting gains. The fitness is
     (class, J), compared in that order: class 1 when the set's own loop is linearly unstable at
     the control period or (with an evaluator that has ``assess``, as CaseEvaluator) a run falls
-    or ends in a limit cycle, else 0. Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
+    or ends in a limit cycle, else 0; an unstable set's J grows with its spectral radius above 1
+    (INSTABILITY_PENALTY, for an evaluator with a ``fall_cost``). Raises TwsbError when no set
+    of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
     returns the best of the last completed generation with interrupted=True (one during
     generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
     with config.seed and restored afterwards.
@@ -370,6 +377,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     from .analysis import STABILITY_TOLERANCE, BandStability
     stability = BandStability(model, controller)
     seed_gains = lqr_seed(model, controller, bounds)
+    fall_cost = getattr(evaluator, "fall_cost", None)
 
     class Fitness(base.Fitness):
         weights = (-1.0, -1.0)      # (class, J): lexicographic, the class first
@@ -418,8 +426,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
             raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
                             "gain sets")
         values = np.where(np.isfinite(values), values, np.inf)
-        unstable = stability.radius(cp_sets, names) >= 1.0 - STABILITY_TOLERANCE
+        radius = stability.radius(cp_sets, names)
+        unstable = radius >= 1.0 - STABILITY_TOLERANCE
         bad = np.broadcast_to(np.asarray(bad, bool), values.shape) | unstable
+        if fall_cost is not None:
+            values = values + np.where(unstable, INSTABILITY_PENALTY * fall_cost
+                                       * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
         timing["evaluations"] += len(todo) * runs_per_set
         for ind, value, b in zip(todo, values, bad):
             ind.fitness.values = (float(b), float(value))
