@@ -26,7 +26,8 @@ def study(gains_file, law, model):
     readings = list(itertools.product(POSITION_UNITS, ANGLE_UNITS, SCALES))
     cp = np.array([loop.control_parameters(position_scale=POSITION_UNITS[p], angle_scale=ANGLE_UNITS[a],
                                            output_scale=s) for p, a, s in readings])
-    cases = {case: loop.batch(Scenario(case=case), cp) for case in ("1", "2")}
+    # case 2 under the gravity_23deg reading: the table of docs/controller.md was made with it
+    cases = {case: loop.batch(Scenario(case=case, pulse="gravity_23deg"), cp) for case in ("1", "2")}
     return readings, cases
 
 
@@ -34,7 +35,7 @@ def verdict(metrics, i):
     """falls (|pitch| past the fall limit), oscillates (never settles) or balances (settles)."""
     if metrics["fallen"][i]:
         return "falls"
-    return "oscillates" if np.isnan(metrics["settling_time"][i]) else "balances"
+    return "balances" if metrics["verdict"][i] in ("settled", "in_band") else "oscillates"
 
 
 def main():
