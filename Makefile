@@ -16,22 +16,24 @@ $(STAMP): pyproject.toml
 # The per-law GA-tuned gains (one file per law, same budget, bounds and objective), compared on
 # both cases of Sec. 4.1 and analysed from the same files; the untuned gains of Figs. 7-9; the
 # Sec. 4.2 experiment robot without and with the attached 0.4 kg item.
+# The checkout's own package (python -m from the checkout), whichever twsbgen the venv's script points at.
+TWSBGEN = $(BIN)/python -m twsbgen.cli
 TUNED := pd=examples/tuned_pd.toml,npd=examples/tuned_npd.toml,anpd=examples/tuned_anpd.toml
 
 demo: $(STAMP)
-	$(BIN)/twsbgen derive examples/paper_sim.toml --out out/demo/model
+	$(TWSBGEN) derive examples/paper_sim.toml --out out/demo/model
 	for case in 1 2; do \
-		$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/tuned_anpd.toml \
+		$(TWSBGEN) simulate examples/paper_sim.toml --controller examples/tuned_anpd.toml \
 			--case $$case --compare $(TUNED) --out out/demo/case$$case || exit 1; \
-		$(BIN)/twsbgen simulate examples/paper_sim.toml --controller examples/paper_untuned_gains.toml \
+		$(TWSBGEN) simulate examples/paper_sim.toml --controller examples/paper_untuned_gains.toml \
 			--case $$case --compare pd,npd,anpd --out out/demo/untuned/case$$case || exit 1; \
 	done
-	$(BIN)/twsbgen simulate examples/experiment.toml --controller examples/experiment_gains.toml \
+	$(TWSBGEN) simulate examples/experiment.toml --controller examples/experiment_gains.toml \
 		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case1
-	$(BIN)/twsbgen simulate examples/experiment_mass.toml --controller examples/experiment_gains.toml \
+	$(TWSBGEN) simulate examples/experiment_mass.toml --controller examples/experiment_gains.toml \
 		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case2
 	for law in pd npd anpd; do \
-		$(BIN)/twsbgen analyze examples/paper_sim.toml --controller examples/tuned_$$law.toml \
+		$(TWSBGEN) analyze examples/paper_sim.toml --controller examples/tuned_$$law.toml \
 			--require-stable --out out/demo/analysis/$$law || exit 1; \
 	done
 	@echo "demo results are in out/demo/: model/model.md, case1/comparison.md, case2/comparison.md" \
