@@ -330,3 +330,55 @@ def closed_loop(host: HostController, loop, scenario):
     out["t"] = t
     return out
 
+
+
+# -- twsb_powf alone ----------------------------------------------------------------------
+
+def printed_power(exponent: str) -> str:
+    """The C the controller prints for x**exponent ("1/10" exact, "0.123" a float)."""
+    import sympy as sp
+    from twsbgen.codegen.printers import Float32CPrinter
+    x = sp.Symbol("x", real=True)
+    power = sp.Float(exponent) if "." in exponent else sp.Rational(exponent)
+    return Float32CPrinter({x: "x"}).expression(x ** power)
+
+
+def fast_pow_source_for(exponents) -> str:
+    """C source: twsb_powf and twsb_test_power(which, x), the printed x**exponents[which]."""
+    from twsbgen.codegen.render import fast_pow_source
+    cases = "\n".join(f"    case {i}: return {printed_power(e)};" for i, e in enumerate(exponents))
+    return f"""#include <math.h>
+#include <stdint.h>
+{fast_pow_source()}
+float twsb_test_power(int which, float x)
+{{
+    switch (which) {{
+{cases}
+    default: return 0.0F;
+    }}
+}}
+void twsb_test_sweep(int which, const float *x, float *out, long count)
+{{
+    for (long i = 0; i < count; i++) {{
+        out[i] = twsb_test_power(which, x[i]);
+    }}
+}}
+"""
+
+
+def fast_pow_library(folder, exponents, cc="gcc"):
+    """Build fast_pow_source_for(exponents) on the host; returns run(which, x) -> float32 array."""
+    folder = Path(folder)
+    (folder / "sweep.c").write_text(fast_pow_source_for(exponents))
+    _run([cc, *HOST_CFLAGS, "-shared", str(folder / "sweep.c"), "-lm", "-o",
+          str(folder / "libsweep.so")])
+    lib = ctypes.CDLL(str(folder / "libsweep.so"))
+    lib.twsb_test_sweep.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long]
+    lib.twsb_test_sweep.restype = None
+
+    def run(which, x):
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        out = np.empty_like(x)
+        lib.twsb_test_sweep(which, x.ctypes.data, out.ctypes.data, len(x))
+        return out
+    return run

@@ -51,7 +51,8 @@ def py(expr):
     (x ** sp.Rational(-1, 2), "(1.0F/sqrtf(x))"),
     (x ** sp.Rational(3, 2), "(x*sqrtf(x))"),
     (y * x ** sp.Rational(-1, 2), "y/sqrtf(x)"),
-    (x ** sp.Rational(1, 10), "powf(x, 0.1F)"),
+    (x ** sp.Rational(1, 10), "twsb_powf(x, 0.1F)"),
+    (x ** sp.Rational(27, 10), "powf(x, 2.7F)"),
     (sp.pi * x, "3.1415927F*x"),
     (sp.sqrt(2) * x, "1.4142135F*x"),
     (sp.sin(x) + sp.cos(y), "sinf(x) + cosf(y)"),
@@ -147,7 +148,12 @@ def test_generated_c_is_float_only_and_specialised():
     reaction = generated("reaction_torque").controller["twsb_controller.c"]
     assert "sinf(m->pitch)" in reaction and "cosf(m->pitch)" in reaction
     paper = generated(c2=1.1).controller["twsb_controller.c"]
-    assert "powf(" in paper and "0.1F" in paper        # |e|^(c2 - 1) = |e|^0.1
+    assert "twsb_powf(t4, 0.1F)" in paper                # |e|^(c2 - 1) = |e|^0.1, no powf
+    assert "powf(" not in paper.replace("twsb_powf(", "") and "double" not in paper
+    code = re.sub(r"/\*.*?\*/", "", paper, flags=re.S)
+    literals = re.findall(r"(?<![\w.])(?:\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)[\w.]?", code)
+    assert all(lit.endswith("F") for lit in literals), literals
+    assert "maximum relative error 2.0e-07" in paper
 
 
 def test_header_api_contract():

@@ -102,7 +102,7 @@ def test_retuned_parameters_reach_c_and_python_alike(tmp_path):
     {"robot": "reaction_torque"},                      # compensation with sinf/cosf
     {"law": "pd"},
     {"law": "npd"},
-    {"c2": 1.1},                                       # the paper's exponent: powf
+    {"c2": 1.1},                                       # the paper's exponent: twsb_powf
     {"robot": "experiment", "gains": "experiment_gains"},   # voltage-driven, c1 0.1, c2 0.3
 ])
 def test_other_laws_and_robots_agree_with_their_reference(tmp_path, key):
@@ -112,7 +112,8 @@ def test_other_laws_and_robots_agree_with_their_reference(tmp_path, key):
     text = case(**key)[3].controller["twsb_controller.c"]
     if key.get("robot") in ("reaction_torque", "experiment"):
         assert "sinf(m->pitch)" in text and "cosf(m->pitch)" in text
-    assert ("powf(" in text) == ("c2" in key or key.get("robot") == "experiment")
+    assert ("twsb_powf(" in text) == ("c2" in key or key.get("robot") == "experiment")
+    assert "powf(" not in text.replace("twsb_powf(", "")     # never libm's powf
 
 
 def _law_rows(reference, count, seed):

@@ -70,6 +70,7 @@ def test_controller_object_is_small_float_only_and_prefixed(tmp_path, key):
     assert ".f64" not in disassembly and "__aeabi_d" not in disassembly
     if not key:
         assert undefined == {"sqrtf"}            # c1 = 1/2, c2 = 3/2: no powf, no sinf
+    assert "powf" not in undefined               # c2 = 1.1: the inline twsb_powf
 
 
 @pytest.mark.parametrize("key, exact", [({}, True), ({"robot": "reaction_torque"}, False),

@@ -4,7 +4,8 @@
 ``double``: literals carry the ``F`` suffix, constants such as pi are float literals (never
 ``M_PI``), functions are the ``f`` variants (``sinf``, ``fabsf``, ``sqrtf``), integer powers
 are products, half-integer powers use ``sqrtf`` (``x**(-1/2)`` -> ``1.0F/sqrtf(x)``,
-``x**(3/2)`` -> ``x*sqrtf(x)``), ``powf`` only where nothing better holds, and Piecewise,
+``x**(3/2)`` -> ``x*sqrtf(x)``), other numeric exponents in (-1, 2] the generated
+``twsb_powf`` (see :mod:`.fastpow`), ``powf`` only where nothing better holds, and Piecewise,
 Min, Max and sign are ternaries.
 
 :class:`Float32PythonPrinter` subclasses the C printer and changes only the leaves (literal
@@ -28,6 +29,7 @@ from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import PRECEDENCE
 
 from ..errors import TwsbError
+from . import fastpow
 
 # SymPy function name -> (C name, numpy name).
 FUNCTIONS = {
@@ -174,6 +176,11 @@ class Float32CPrinter(C99CodePrinter):
         return "sqrtf"
 
     def _pow_call(self, base, exponent):
+        if exponent.is_Number and fastpow.served(exponent):
+            return self._call("twsb_powf", base, sp.Float(float(exponent)))
+        return self._plain_pow_call(base, exponent)
+
+    def _plain_pow_call(self, base, exponent):
         return self._call(self._function_name_pow(), base,
                           sp.Float(exponent) if exponent.is_Number else exponent)
 
@@ -286,6 +293,10 @@ class Float32PythonPrinter(Float32CPrinter):
 
     def _function_name_pow(self):
         return "np.power"
+
+    def _pow_call(self, base, exponent):
+        # The reference keeps numpy's power, which the C's twsb_powf approximates.
+        return self._plain_pow_call(base, exponent)
 
     def _ternary(self, condition, then, otherwise):
         return f"({then} if {condition} else {otherwise})"

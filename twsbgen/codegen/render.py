@@ -24,6 +24,7 @@ from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
 from ..reports.folders import header_lines
 from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
+from . import fastpow
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
 from .printers import EmitError
@@ -169,6 +170,8 @@ def _exponent_note(program):
             how = "products"
         elif power.q == 2:
             how = "sqrtf"
+        elif fastpow.served(power):
+            how = f"twsb_powf (max relative error {fastpow.BOUND_TEXT})"
         else:
             how = "powf"
         notes.append(f"{name} = {c}, |e|^({power}) by {how}")
@@ -216,18 +219,28 @@ def _target_context(target: Target, program: Program, spec) -> dict:
     derived_rows = [{"name": s.name, "doc": f"set by init: {law_derived[s]}", "unit": ""}
                     for s in program.derived]
     guards = program.guards
+    body, init = lines(program.body), lines(program.init)
+    fall = printer.expression(guards.fall)
+    used = set(getattr(printer, "functions_used", ()))
     return {
-        "init": lines(program.init), "body": lines(program.body),
+        "init": init, "body": body,
         "parameters": _fields(parameters, len("params") + 1),
         "derived": _fields(derived_rows, max(len(p["name"]) for p in parameters)),
-        "fall": printer.expression(guards.fall),
+        "fall": fall,
         "torque_limit": names[guards.limit],
         "torque_left": names[program.outputs["torque_left"]],
         "torque_right": names[program.outputs["torque_right"]],
         "finite_terms": [f"isfinite({names[s]})" for s in program.measurement + program.reference],
-        "libm_calls": ", ".join(sorted(f for f in set(getattr(printer, "functions_used", ()))
-                                       | {"fabsf"})),
+        "libm_calls": ", ".join(sorted((used - {"twsb_powf"}) | {"fabsf"})),
+        "fast_pow": "twsb_powf" in used,
+        "fast_pow_bound": fastpow.BOUND_TEXT,
     }
+
+
+def fast_pow_source() -> str:
+    """The C text of twsb_powf and its helpers, as the controller includes it (for tests and
+    benchmarks that call it alone; it needs <math.h> and <stdint.h>)."""
+    return _render("c", "c/fast_pow.c.j2", {"fast_pow_bound": fastpow.BOUND_TEXT}, "")
 
 
 def _output_unit(spec):

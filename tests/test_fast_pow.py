@@ -1,0 +1,183 @@
+"""Issue 14, item 1: the emitted C's twsb_powf. Its error bound (fastpow.MAX_RELATIVE_ERROR,
+stated in the generated header) holds over a sweep of float32 magnitudes in [1e-6, 1e3] for the
+laws' exponents on the host build; the qemu build computes the same bits (so the bound holds
+there too); 0, subnormals, infinities, NaN and negatives give what the Python reference's
+numpy power gives; and controllers that use it agree with their reference in QEMU."""
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from conftest import EXAMPLES, require_tool
+import harness as verify
+from twsbgen.codegen import fastpow
+from twsbgen.codegen.render import fast_pow_source, generate, generate_c
+from twsbgen.spec import load_controller, load_robot
+
+# c - 1 (ANPD) and c (NPD) for the paper's c1 0.5, c2 1.1, the experiment's 0.1 and 0.3,
+# and exponents across the range the printer serves.
+EXPONENTS = ["-9/10", "-7/10", "1/10", "3/10", "11/10", "-0.999", "0.01", "0.7", "1.3", "1.9",
+             "1.999", "0.123456"]
+SPECIALS = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -1.0, -1e-3, 1e-45, 1e-40, 1.1754942e-38,
+                     1.1754944e-38, 3.4e38, 1e30, 1e-30, 1.0, 2.0, 0.5], dtype=np.float32)
+STRIDE = 97   # every 97th float32 in [1e-6, 1e3]: 2.6 million magnitudes
+
+
+def sweep_values(stride=STRIDE):
+    low, high = (np.float32(v).view(np.uint32) for v in fastpow.MAGNITUDES)
+    return np.arange(low, high + 1, stride, dtype=np.uint32).view(np.float32)
+
+
+def printed(exponent):
+    return verify.printed_power(exponent)
+
+
+def sweep_source(exponents):
+    return verify.fast_pow_source_for(exponents)
+
+
+@pytest.fixture(scope="module")
+def host_library(tmp_path_factory):
+    require_tool("gcc")
+    return verify.fast_pow_library(tmp_path_factory.mktemp("fast_pow"), EXPONENTS)
+
+
+def exact_power(x, exponent):
+    a = float(np.float32(float(sp.Rational(exponent) if "." not in exponent else exponent)))
+    with np.errstate(all="ignore"):
+        return np.power(x.astype(np.float64), a), a
+
+
+@pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
+def test_error_bound_holds_over_the_magnitudes_on_the_host(host_library, which, exponent):
+    x = sweep_values()
+    got = host_library(which, x)
+    want, a = exact_power(x, exponent)
+    relative = np.abs(got.astype(np.float64) - want) / want
+    assert relative.max() <= fastpow.MAX_RELATIVE_ERROR, (a, x[relative.argmax()], relative.max())
+    assert relative.max() > 1e-8          # a real approximation, not a libm call
+    assert "powf(" not in printed(exponent).replace("twsb_powf(", "")
+
+
+@pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
+def test_special_values_match_numpy_power(host_library, which, exponent):
+    got = host_library(which, SPECIALS)
+    _, a = exact_power(SPECIALS, exponent)
+    with np.errstate(all="ignore"):
+        want = np.power(SPECIALS, np.float32(a))
+    same_class = (np.isnan(got) == np.isnan(want)) & (np.isinf(got) == np.isinf(want))
+    assert same_class.all(), list(zip(SPECIALS[~same_class], got[~same_class], want[~same_class]))
+    finite = np.isfinite(want)
+    assert np.all(np.abs(got[finite] - want[finite]) <= 3e-7 * np.abs(want[finite]) + 1e-45)
+    assert np.array_equal(np.signbit(got[finite]), np.signbit(want[finite]))
+
+
+def test_printer_uses_fast_pow_only_where_it_is_accurate():
+    assert printed("1/10") == "twsb_powf(x, 0.1F)"
+    assert printed("11/10") == "twsb_powf(x, 1.1F)"
+    assert printed("-1/2") == "(1.0F/sqrtf(x))"                   # half integers keep sqrtf
+    assert "powf(x, 2.5F)" not in printed("5/2") and "sqrtf" in printed("5/2")
+    assert printed("27/10") == "powf(x, 2.7F)"                     # outside (-1, 2]: powf
+    assert printed("-3/2").count("sqrtf") == 1
+
+
+QEMU_MAIN = """/* Sweep twsb_powf on the target: a hash of every result's bits, and the specials. */
+#include <stdio.h>
+#include <stdlib.h>
+#define twsb_controller_init twsb_sweep_unused_init
+#define twsb_controller_step twsb_sweep_unused_step
+#define twsb_default_params twsb_sweep_unused_params
+#include "twsb_controller.c"
+#include "sweep_cases.h"
+
+extern void initialise_monitor_handles(void);
+
+int main(void)
+{{
+    initialise_monitor_handles();   /* the board's Reset_Handler skips rdimon's crt0 */
+    static const float specials[] = {{ {specials} }};
+    for (int which = 0; which < {count}; which++) {{
+        uint64_t hash = 1469598103934665603ull;  /* FNV-1a over the result bits */
+        for (uint32_t bits = {low}u; bits <= {high}u; bits += {stride}u) {{
+            twsb_float_bits_t in, out;
+            in.bits = bits;
+            out.value = twsb_test_power(which, in.value);
+            hash = (hash ^ out.bits) * 1099511628211ull;
+        }}
+        printf("%d %llu", which, (unsigned long long)hash);
+        for (unsigned i = 0; i < sizeof specials / sizeof specials[0]; i++) {{
+            twsb_float_bits_t out;
+            out.value = twsb_test_power(which, specials[i]);
+            printf(" %lu", (unsigned long)out.bits);
+        }}
+        printf("\\n");
+    }}
+    exit(0);   /* the startup code idles after main returns; exit ends QEMU */
+}}
+"""
+
+
+def fnv_hash(values):
+    h = 1469598103934665603
+    for b in values.view(np.uint32).tolist():
+        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    require_tool("make")
+    spec = load_robot(EXAMPLES / "paper_sim.toml")
+    controller = load_controller(EXAMPLES / "paper_ga_gains.toml")
+    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
+    assert "static float twsb_powf(" in (folder / "twsb_controller.c").read_text()
+    stride = 20011        # about 12,500 magnitudes per exponent, all octaves of [1e-6, 1e3]
+    low, high = (int(np.float32(v).view(np.uint32)) for v in fastpow.MAGNITUDES)
+    cases = sweep_source(EXPONENTS).split(fast_pow_source())[1].split("void twsb_test_sweep")[0]
+    (folder / "sweep_cases.h").write_text("static " + cases.strip() + "\n")
+    specials = ", ".join(_c_float(v) for v in SPECIALS)
+    (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, count=len(EXPONENTS),
+                                                         low=low, high=high, stride=stride))
+    verify.build_qemu(folder)
+    proc = verify._run(["make", "-s", "-C", str(folder), "run", f"VECTORS_DIR={tmp_path}"])
+    rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
+    assert len(rows) == len(EXPONENTS)
+    x = sweep_values(stride)
+    for which, row in enumerate(rows):
+        assert int(row[0]) == which
+        assert int(row[1]) == fnv_hash(host_library(which, x)), EXPONENTS[which]
+        target = np.array([int(v) for v in row[2:]], dtype=np.uint32).view(np.float32)
+        host = host_library(which, SPECIALS)
+        assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]
+
+
+def _c_float(value):
+    if np.isnan(value):
+        return "NAN"
+    if np.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    return f"{float(value)!r}F".replace("inf", "INFINITY") if value != 0 or not np.signbit(value) \
+        else "-0.0F"
+
+
+@pytest.mark.parametrize("robot, gains", [("paper_sim", "paper_ga_gains"),
+                                          ("experiment", "experiment_gains")])
+def test_controllers_with_fast_pow_agree_with_the_reference_in_qemu(tmp_path, robot, gains):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    require_tool("make")
+    spec = load_robot(EXAMPLES / f"{robot}.toml")
+    controller = load_controller(EXAMPLES / f"{gains}.toml")
+    result = generate(spec, controller)
+    assert "twsb_powf(" in result.controller["twsb_controller.c"]
+    assert "powf(" not in result.controller["twsb_controller.c"].replace("twsb_powf(", "")
+    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
+    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
+    params = dict(reference.DEFAULT_PARAMS)
+    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(3000, 5, params)])
+    torques, status, _ = verify.run_qemu(folder, vectors, tmp_path / "run")
+    want_t, want_s = verify.run_reference(reference, vectors)
+    bad = verify.agree(torques, status, want_t, want_s)
+    assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}"
+    assert np.array_equal(status, want_s)
