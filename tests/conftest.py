@@ -1,12 +1,20 @@
 """Shared fixtures. Tools a test needs may be missing on a user's machine (the test then skips
 with the reason), but in CI (CI=true) a missing tool is a failure."""
 
+import atexit
 import os
 import shutil
+import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import pytest
+
+# The on-disk caches (twsbgen.cache) of a test session live in a folder of its own, removed at
+# the end: tests never read a user's entries nor leave any behind.
+if "TWSBGEN_CACHE_DIR" not in os.environ:
+    os.environ["TWSBGEN_CACHE_DIR"] = tempfile.mkdtemp(prefix="twsbgen-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["TWSBGEN_CACHE_DIR"], True)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

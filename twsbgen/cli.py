@@ -44,9 +44,12 @@ class LazyGroup(click.Group):
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show a traceback on errors.")
+@click.option("--no-cache", "no_cache", is_flag=True,
+              help="Neither read nor write the on-disk caches of derived models and compiled "
+                   "functions (user cache directory, or $TWSBGEN_CACHE_DIR).")
 @click.version_option(package_name="twsbgen")
 @click.pass_context
-def cli(ctx, debug):
+def cli(ctx, debug, no_cache):
     """twsbgen: from the physics of a two-wheeled self-balancing robot to a verified
     controller on its microcontroller.
 
@@ -56,14 +59,18 @@ def cli(ctx, debug):
     Run `twsbgen COMMAND --help` for each step. Docs: docs/robot-spec.md, docs/controller.md.
     """
     ctx.obj = {"debug": debug}
+    if no_cache:
+        from . import cache
+        cache.set_enabled(False)
 
 
 def main(argv=None):
     """Console entry point: runs the CLI, turning user errors into one line and exit status 2."""
     args = sys.argv[1:] if argv is None else argv
     debug = "--debug" in args
-    if debug:  # accepted anywhere on the line, not only before the command
-        args = ["--debug"] + [a for a in args if a != "--debug"]
+    for flag in ("--debug", "--no-cache"):  # accepted anywhere on the line, not only first
+        if flag in args:
+            args = [flag] + [a for a in args if a != flag]
     try:
         cli.main(args=args, prog_name="twsbgen", standalone_mode=False)
     except click.exceptions.Abort:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
+from . import cache
 from .errors import SpecError
 from .model import Model
 from .spec import CONTROL_PARAMETERS, ROLES, ControllerSpec
@@ -224,7 +225,9 @@ def _compensation(model: Model, m, r):
     B = model.input_matrix
     pinv = (B.T * B).inv() * B.T
     ff = (pinv * (tau - drift)).subs(measured)
-    return [sp.simplify(ff[0]), sp.simplify(ff[1])]
+    # simplify takes seconds on the paper robot: the result is cached on disk by its input.
+    return cache.remember("expressions", ["compensation", sp.__version__, sp.srepr(ff)],
+                          lambda: [sp.simplify(ff[0]), sp.simplify(ff[1])])
 
 
 def _ordered(slots, values):

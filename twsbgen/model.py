@@ -12,11 +12,13 @@ The model is  M(q) q'' + C(q, q') q' + G(q) = Q(q, q', u) + B_xi(q) xi  with
 from __future__ import annotations
 
 import itertools
+import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
 
+from . import cache
 from .errors import SpecError
 from .spec import RobotSpec
 
@@ -83,7 +85,40 @@ def derive(spec: RobotSpec, checks=True) -> Model:
 
     Raises SpecError when the energy is not of the form the Christoffel construction needs
     (T quadratic and homogeneous in the velocities, V free of velocities) or when M is singular.
+    A model derived before from the same description by the same twsbgen and SymPy versions
+    comes from the on-disk cache (twsbgen.cache; --no-cache bypasses it).
     """
+    name = _cache_key(spec, checks)
+    payload = cache.read("models", name)
+    if payload is not None:
+        try:
+            return Model(spec, *pickle.loads(payload))
+        except Exception:   # an entry this version cannot read: derive again
+            pass
+    model = _derive(spec, checks)
+    cache.write("models", name, pickle.dumps(_cached_fields(model), protocol=4))
+    return model
+
+
+def _cache_key(spec, checks):
+    """The robot file's hash, the versions, and the very expressions the derivation reads (a
+    description changed in memory after loading gets its own entry)."""
+    from . import __version__
+    inputs = [spec.kinetic, spec.potential, spec.q, spec.qd, spec.u, spec.xi,
+              spec.input_forces, spec.disturbance_forces]
+    # The structural checks evaluate at the nominal parameter values: they are part of the key.
+    return cache.key("model", spec.digest, __version__, sp.__version__, checks,
+                     repr([(p.name, p.value) for p in spec.parameters]),
+                     *(sp.srepr(x) for x in inputs))
+
+
+def _cached_fields(model):
+    return (model.mass_matrix, model.coriolis_matrix, model.gravity_vector,
+            model.generalized_forces, model.input_matrix, model.disturbance_forces,
+            model.disturbance_matrix, model.checks)
+
+
+def _derive(spec: RobotSpec, checks=True) -> Model:
     q, qd = spec.q, spec.qd
     n = len(q)
     T, V = sp.expand(spec.kinetic), sp.expand(spec.potential)

@@ -12,13 +12,18 @@ robot description's parameters, SI). The functions are:
 
 from __future__ import annotations
 
+import os
+import subprocess
+import tempfile
 import threading
 from functools import cached_property
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import sympy as sp
 
+from . import cache
 from .model import Model
 
 _UNARY = {
@@ -218,18 +223,42 @@ class BufferedFunction:
 
 
 _JIT_CACHE = {}
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
-               "jit_options": {"flags": ["-O2"], "verbose": False}}
+COMPILER_FLAGS = ("-O2", "-fPIC", "-shared")
 
 
 def jit(function: ca.Function) -> ca.Function:
     """``function`` compiled to C by the system compiler at -O2 and loaded back.
 
-    Cached per process by the function's serialised form, so a graph is compiled once.
+    Cached per process by the function's serialised form, and on disk (twsbgen.cache) by that
+    form, the CasADi version, the compiler and its flags: a later run loads the shared library
+    instead of compiling again. CasADi's C is generated and compiled in a private temporary
+    folder, removed whatever happens (nothing is left in the working directory).
     """
-    key = function.serialize()
-    if key not in _JIT_CACHE:
-        args = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        _JIT_CACHE[key] = ca.Function(function.name(), args, function.call(args),
-                                      function.name_in(), function.name_out(), JIT_OPTIONS)
-    return _JIT_CACHE[key]
+    serial = function.serialize()
+    if serial in _JIT_CACHE:
+        return _JIT_CACHE[serial]
+    compiler = os.environ.get("CC", "gcc")
+    name = cache.key("function", serial, ca.__version__, compiler, *COMPILER_FLAGS)
+    with tempfile.TemporaryDirectory(prefix="twsbgen-jit-") as folder:
+        library = Path(folder) / f"{function.name()}.so"
+        payload = cache.read("functions", name)
+        if payload is None:
+            _compile(function, Path(folder), library, compiler)
+            cache.write("functions", name, library.read_bytes())
+        else:
+            library.write_bytes(payload)
+        # dlopen maps the library now: the file may go with the folder.
+        compiled = ca.external(function.name(), str(library))
+    _JIT_CACHE[serial] = compiled
+    return compiled
+
+
+def _compile(function, folder, library, compiler):
+    generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
+    generator.add(function)
+    generator.generate(str(folder) + os.sep)
+    proc = subprocess.run([compiler, *COMPILER_FLAGS, str(folder / f"{function.name()}.c"),
+                           "-lm", "-o", str(library)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{compiler} could not compile CasADi's C for {function.name()}:\n"
+                           f"{proc.stderr[-2000:]}")

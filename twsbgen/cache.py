@@ -1,0 +1,123 @@
+"""On-disk caches: derived models and compiled CasADi functions, so a command does not redo
+work an earlier run already did.
+
+Entries live in the user cache directory (platformdirs' ``user_cache_dir("twsbgen")``, or
+``$TWSBGEN_CACHE_DIR``), one file per key. A key is the SHA-256 of everything the entry depends
+on: for a model the robot file's content hash, the twsbgen and SymPy versions; for a compiled
+function its CasADi serialisation, the CasADi version, the compiler and its flags. An entry is
+written to a temporary file in the same folder and renamed into place (atomic: concurrent runs
+writing one key leave one whole entry), and it carries the SHA-256 of its payload, checked
+before the payload is used: a stale entry has another key and is never found, a corrupt or
+truncated one fails the check and is rebuilt. ``twsbgen --no-cache`` (or
+``TWSBGEN_NO_CACHE=1``) bypasses reading and writing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "remember", "MAGIC"]
+
+MAGIC = b"twsbgen-cache 1\n"
+_state = {"enabled": None}
+
+
+def enabled() -> bool:
+    """False under --no-cache or TWSBGEN_NO_CACHE=1."""
+    if _state["enabled"] is None:
+        return os.environ.get("TWSBGEN_NO_CACHE", "") not in ("1", "true", "yes")
+    return _state["enabled"]
+
+
+def set_enabled(value: bool | None):
+    """Turn the caches on or off for this process (None: back to the environment's choice)."""
+    _state["enabled"] = value
+
+
+def directory(kind: str) -> Path:
+    """The folder of one kind of entry ("models", "functions"), created on demand."""
+    root = os.environ.get("TWSBGEN_CACHE_DIR")
+    if not root:
+        import platformdirs
+        root = platformdirs.user_cache_dir("twsbgen", appauthor=False)
+    folder = Path(root) / kind
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def key(*parts) -> str:
+    """SHA-256 hex of the parts (str or bytes), each length-prefixed so that no two
+    different part lists give the same text."""
+    digest = hashlib.sha256()
+    for part in parts:
+        data = part if isinstance(part, bytes) else str(part).encode("utf-8")
+        digest.update(len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def read(kind: str, name: str) -> bytes | None:
+    """The payload stored under ``name``, or None if missing, disabled, or failing its check
+    (a failing entry is removed, so the caller rebuilds and rewrites it)."""
+    if not enabled():
+        return None
+    path = directory(kind) / name
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    header = len(MAGIC) + 65
+    payload = data[header:]
+    if (data[:len(MAGIC)] == MAGIC and len(data) > header
+            and data[len(MAGIC):header - 1].decode("ascii", "replace")
+            == hashlib.sha256(payload).hexdigest()):
+        return payload
+    _remove(path)
+    return None
+
+
+def write(kind: str, name: str, payload: bytes) -> Path | None:
+    """Store ``payload`` under ``name`` atomically; returns the entry's path (None if disabled
+    or the folder is not writable: a cache that cannot be written is only slower)."""
+    if not enabled():
+        return None
+    try:
+        folder = directory(kind)
+        handle, temporary = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
+        try:
+            with os.fdopen(handle, "wb") as out:
+                out.write(MAGIC + hashlib.sha256(payload).hexdigest().encode("ascii") + b"\n")
+                out.write(payload)
+            os.replace(temporary, folder / name)
+        except BaseException:
+            _remove(Path(temporary))
+            raise
+    except OSError:
+        return None
+    return folder / name
+
+
+def remember(kind: str, parts, compute):
+    """``compute()``'s value (picklable) for the key of ``parts``: from the cache when an
+    entry holds it, else computed and stored."""
+    import pickle
+    name = key(kind, *parts)
+    payload = read(kind, name)
+    if payload is not None:
+        try:
+            return pickle.loads(payload)
+        except Exception:   # unreadable by this version: compute again
+            pass
+    value = compute()
+    write(kind, name, pickle.dumps(value, protocol=4))
+    return value
+
+
+def _remove(path: Path):
+    try:
+        path.unlink()
+    except OSError:
+        pass
