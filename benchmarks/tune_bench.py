@@ -228,6 +228,8 @@ def main():
           f"({controller.substeps} substeps); load average before: "
           f"{', '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
+    from twsbgen import cache
+    warm = cache.enabled() and any(cache.directory("functions").iterdir())
     t0 = time.perf_counter()
     loop = ClosedLoop(model, controller, compile=True)
     T.CaseEvaluator(loop, config.cases)        # builds and JIT-compiles the run functions
@@ -282,6 +284,8 @@ def main():
               "others are high-gain limit cycles on the torque clamp, chaotic, where the two 3x3 "
               "solves' rounding differences (1e-16) grow after about a second")
         print(f"ratio C time / tune wall time         {c_seconds / wall:6.2f}x  (goal >= 1)")
+        print(f"ratio C time / (tune wall + set-up)   {c_seconds / (wall + build):6.2f}x  (set-up "
+              f"{build:.2f} s, {'compiled functions from the disk cache' if warm else 'cold cache'})")
         print(f"ratio C time / tune simulation time   {c_seconds / result.simulation_seconds:6.2f}x")
         print(f"ratio C time / CasADi call time       {c_seconds / evaluator.call_seconds:6.2f}x")
 

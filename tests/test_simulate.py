@@ -213,3 +213,16 @@ def test_bad_scenario_and_law_options(tmp_path, run_cli):
                                  "--out", tmp_path / "o", *args)
         assert status == 2 and problem in err, (args, err)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_batch_is_identical_on_one_and_two_threads(paper_model):
+    loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
+    rng = np.random.default_rng(9)
+    cp = np.tile(loop.control_parameters(), (6, 1))
+    cp[:, :4] *= rng.uniform(0.5, 1.5, (6, 4))
+    scenario = Scenario(case="2")
+    one = loop.batch(scenario, cp, threads=1, trajectories=True)
+    two = loop.batch(scenario, cp, threads=2, trajectories=True)
+    for a, b in zip(one["results"], two["results"]):
+        assert np.array_equal(a.pitch, b.pitch) and np.array_equal(a.torque_left, b.torque_left)
+    assert np.array_equal(one["objective"], two["objective"])
