@@ -6,7 +6,7 @@ For each exponent: the maximum relative error of the printed x**a (twsb_powf) ag
 power of the float32 x and a (numpy in double) over every ``stride``-th float32 in [1e-6, 1e3]
 (stride 1: all 250 million), and that of the host's powf on the same magnitudes; then the time
 of a million calls of each, as a ratio against powf in the same process (host gcc -O2).
-The bound stated in generated headers is twsbgen.codegen.fastpow.MAX_RELATIVE_ERROR.
+The bounds stated in generated headers are twsbgen.codegen.fastpow.BOUNDS.
 """
 
 from __future__ import annotations
@@ -70,14 +70,15 @@ def main(argv=None):
 
         print(f"max relative error, every {args.stride}th float32 in {fastpow.MAGNITUDES} "
               f"(stated bound {fastpow.BOUND_TEXT})")
-        print(f"{'a':>12} {'twsb_powf':>10} {'host powf':>10}")
-        overall = 0.0
+        print(f"{'a':>12} {'twsb_powf':>10} {'host powf':>10} {'stated':>8}")
+        beyond = []
         for which, exponent in enumerate(exponents):
             a, worst, worst_libm = sweep(run, which, exponent, args.stride, libm)
-            overall = max(overall, worst)
-            print(f"{a:12.7g} {worst:10.3e} {worst_libm:10.3e}")
-        print(f"largest: {overall:.3e} ({'within' if overall <= fastpow.MAX_RELATIVE_ERROR else 'BEYOND'}"
-              f" the stated {fastpow.BOUND_TEXT})")
+            if worst > fastpow.bound(a):
+                beyond.append(a)
+            print(f"{a:12.7g} {worst:10.3e} {worst_libm:10.3e} {fastpow.bound(a):8.1e}")
+        print("every exponent within its stated bound" if not beyond
+              else f"BEYOND the stated bound: a = {beyond}")
         x = (10.0 ** np.random.default_rng(0).uniform(-6, 3, 1_000_000)).astype(np.float32)
         a = np.float32(0.1)
         which = exponents.index("1/10") if "1/10" in exponents else 0

@@ -1,4 +1,4 @@
-"""Issue 14, item 1: the emitted C's twsb_powf. Its error bound (fastpow.MAX_RELATIVE_ERROR,
+"""Issue 14, item 1: the emitted C's twsb_powf. Its error bound (fastpow.bound,
 stated in the generated header) holds over a sweep of float32 magnitudes in [1e-6, 1e3] for the
 laws' exponents on the host build; the qemu build computes the same bits (so the bound holds
 there too); 0, subnormals, infinities, NaN and negatives give what the Python reference's
@@ -54,7 +54,7 @@ def test_error_bound_holds_over_the_magnitudes_on_the_host(host_library, which, 
     got = host_library(which, x)
     want, a = exact_power(x, exponent)
     relative = np.abs(got.astype(np.float64) - want) / want
-    assert relative.max() <= fastpow.MAX_RELATIVE_ERROR, (a, x[relative.argmax()], relative.max())
+    assert relative.max() <= fastpow.bound(a), (a, x[relative.argmax()], relative.max())
     assert relative.max() > 1e-8          # a real approximation, not a libm call
     assert "powf(" not in printed(exponent).replace("twsb_powf(", "")
 

@@ -13,13 +13,21 @@ keeps numpy's power: the C agrees with it to the bound, far inside the 1e-5 (1 +
 
 from __future__ import annotations
 
-__all__ = ["MAX_RELATIVE_ERROR", "BOUND_TEXT", "MAGNITUDES", "served"]
+__all__ = ["BOUNDS", "MAX_RELATIVE_ERROR", "BOUND_TEXT", "MAGNITUDES", "bound", "served"]
 
-# Maximum |twsb_powf(x, a) - x^a| / x^a over every float32 x in MAGNITUDES, measured
-# (benchmarks/pow_bench.py --full) for the laws' exponents and a sweep of a in (-1, 2].
-MAX_RELATIVE_ERROR = 2.0e-7
+# Bounds on |twsb_powf(x, a) - x^a| / x^a over every float32 x in MAGNITUDES, by the largest a
+# they hold for: measured by benchmarks/pow_bench.py --stride 1 over all 250 million magnitudes
+# (at most 1.74e-7 for a in (-1, 1.5], 2.10e-7 at a = 1.999; docs/performance.md).
+BOUNDS = ((1.5, 2.0e-7), (2.0, 2.2e-7))
+MAX_RELATIVE_ERROR = max(b for _, b in BOUNDS)
 MAGNITUDES = (1e-6, 1e3)
-BOUND_TEXT = f"{MAX_RELATIVE_ERROR:.1e}"
+BOUND_TEXT = "2.0e-7 for -1 < a <= 1.5, 2.2e-7 for 1.5 < a <= 2"
+
+
+def bound(exponent) -> float:
+    """The stated maximum relative error of twsb_powf(x, exponent) over MAGNITUDES."""
+    a = float(exponent)
+    return next(b for top, b in BOUNDS if a <= top)
 
 
 def served(exponent) -> bool:

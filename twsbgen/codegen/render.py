@@ -171,7 +171,7 @@ def _exponent_note(program):
         elif power.q == 2:
             how = "sqrtf"
         elif fastpow.served(power):
-            how = f"twsb_powf (max relative error {fastpow.BOUND_TEXT})"
+            how = f"twsb_powf (max relative error {fastpow.bound(power):.1e})"
         else:
             how = "powf"
         notes.append(f"{name} = {c}, |e|^({power}) by {how}")
