@@ -285,3 +285,15 @@ def test_classify_synthetic_runs():
     last_out = t[np.nonzero(np.abs(decay) > 0.02)[0][-1] + 1]
     assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
     assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()
+
+def test_batch_is_identical_on_one_and_two_threads(paper_model):
+    loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
+    rng = np.random.default_rng(9)
+    cp = np.tile(loop.control_parameters(), (6, 1))
+    cp[:, :4] *= rng.uniform(0.5, 1.5, (6, 4))
+    scenario = Scenario(case="2")
+    one = loop.batch(scenario, cp, threads=1, trajectories=True)
+    two = loop.batch(scenario, cp, threads=2, trajectories=True)
+    for a, b in zip(one["results"], two["results"]):
+        assert np.array_equal(a.pitch, b.pitch) and np.array_equal(a.torque_left, b.torque_left)
+    assert np.array_equal(one["objective"], two["objective"])

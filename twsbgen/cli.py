@@ -49,9 +49,12 @@ class LazyGroup(click.Group):
 @click.option("--max-memory", metavar="SIZE", default=None,
               help="Memory a simulation, tuning or campaign may plan to use (default 2G, or "
                    "TWSBGEN_MAX_MEMORY); larger requests are refused before they start.")
+@click.option("--no-cache", "no_cache", is_flag=True,
+              help="Neither read nor write the on-disk caches of derived models and compiled "
+                   "functions (user cache directory, or $TWSBGEN_CACHE_DIR).")
 @click.version_option(package_name="twsbgen")
 @click.pass_context
-def cli(ctx, debug, max_memory):
+def cli(ctx, debug, max_memory, no_cache):
     """twsbgen: from the physics of a two-wheeled self-balancing robot to a verified
     controller on its microcontroller.
 
@@ -64,6 +67,9 @@ def cli(ctx, debug, max_memory):
     if max_memory is not None:
         from .limits import set_max_memory
         set_max_memory(max_memory)
+    if no_cache:
+        from . import cache
+        cache.set_enabled(False)
 
 
 def main(argv=None):
@@ -74,8 +80,9 @@ def main(argv=None):
     each after it succeeds (with --debug, also after a failure, with the traceback)."""
     args = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
     debug = "--debug" in args
-    if debug:  # accepted anywhere on the line, not only before the command
-        args = ["--debug"] + [a for a in args if a != "--debug"]
+    for flag in ("--debug", "--no-cache"):  # accepted anywhere on the line, not only first
+        if flag in args:
+            args = [flag] + [a for a in args if a != flag]
 
     def say(kind, message, status):
         click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
