@@ -266,9 +266,8 @@ def test_interrupted_campaign_resumed_gives_the_same_result(tmp_path, run_cli, c
     rb.run_campaign(plan, tmp_path / "whole", progress=False)
 
     part = tmp_path / "part"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(rb.Interrupted, match="2 of 5 chunks are saved.*--resume"):
         rb.run_campaign(plan, part, InterruptAt(3), progress=False)
-    assert "--resume" in capsys.readouterr().err
     saved = sorted((part / "chunks").glob("chunk-*.npz"))
     assert [p.name for p in saved] == ["chunk-000000.npz", "chunk-000001.npz"]
     assert not (part / "samples.csv").exists()

@@ -1,7 +1,11 @@
-"""`twsbgen robustness`: the click shell over twsbgen.robustness (runner.run_on_backend)."""
+"""`twsbgen robustness`: the click shell over twsbgen.robustness (runner.run_on_backend).
+
+Ctrl-C at any moment (loading, deriving, compiling, simulating, writing) ends the command with
+one line on stderr and exit status 130; finished chunks stay for --resume."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import click
@@ -53,6 +57,18 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
     ranking, a side-by-side comparison of several controllers) and OUT/plots/*.png.
     Finished chunks are kept in OUT/chunks/; after Ctrl-C, `--resume OUT` completes the run.
     """
+    try:
+        _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
+             threads, scheduler, out, resume, progress)
+    except KeyboardInterrupt as exc:
+        # One line and 130 (128 + SIGINT), whatever was running; the campaign's own message
+        # says what is saved and how to go on.
+        click.echo(f"twsbgen: {exc or 'interrupted'}", err=True)
+        sys.exit(130)
+
+
+def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
+         threads, scheduler, out, resume, progress):
     from ..errors import TwsbError
     from .. import robustness as rb
 

@@ -5,11 +5,14 @@ support and how it is drawn), :class:`Campaign` (a parsed file bound to one robo
 seeded draw of sample ``i`` and its noise levels) and :func:`load_campaign`, which reads and
 validates a campaign TOML file (spreads, noise, delays, torque-limit and disturbance scales,
 scenarios) and refuses a bad one with a SpecError naming the file, the key and the problem
-before anything runs.
+before anything runs. The LIMITS table bounds what a file may ask for (draws, spreads, delays,
+steps per closed loop, memory per chunk), so an absurd number is refused in a moment with the
+number and the limit instead of hanging, crashing or filling the memory later.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +22,8 @@ from ..errors import SpecError, TwsbError
 from ..spec import POSITIVE_UNITS, number, read_toml, table
 
 __all__ = ["Variable", "Campaign", "load_campaign", "NOISE_CHANNELS", "NOISE_UNITS",
-           "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_UNITS", "DEFAULT_CHUNK", "SCENARIO_KEYS"]
+           "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_UNITS", "DEFAULT_CHUNK", "SCENARIO_KEYS",
+           "LIMITS", "BYTES_PER_RUN_STEP"]
 
 # Measurement vector order of the control law (controllers.MEASUREMENT).
 NOISE_CHANNELS = {"wheel": (0, 1), "wheel_rate": (2, 3), "pitch": (4,), "pitch_rate": (5,)}
@@ -28,6 +32,24 @@ DISTRIBUTIONS = ("uniform", "normal")
 TRUNCATE_SIGMAS = 3.0        # normal draws are redrawn until within +-3 sigma of the nominal
 WILDCARD_UNITS = ("kg", "m")  # what [parameters."*"] applies to: every mass and every length
 DEFAULT_CHUNK = 1000
+# What a campaign may ask for. Each is far above any campaign of the paper robot (10,000 draws
+# of 10 s at 10 ms, delays of a few periods) and far below what hangs or exhausts a machine.
+LIMITS = {
+    "samples": 1_000_000,          # draws of one campaign
+    "rows": 4_000_000,             # closed loops (draws x cases x controllers): samples.csv rows
+    "chunk_size": 100_000,         # draws per chunk
+    "relative": 10.0,              # a relative spread, as a fraction of the nominal value
+    "magnitude": 1e12,             # any bound, noise level or scenario number, in SI units
+    "delay": 100,                  # a delay, in control periods (each period adds 6 states)
+    "delay_pairs": 64,             # (measurement, actuation) pairs: one compiled loop each
+    "steps": 1_000_000,            # control periods per closed loop (duration / period)
+    "chunk_memory": 2 * 2**30,     # bytes a worker holds for one chunk (estimate)
+}
+# Bytes held per closed loop and control period while a chunk runs: the batch inputs and
+# outputs (reference, disturbance, noise, outputs: 25 doubles), the drawn noise (6) and the
+# sampled result arrays (about 10): measured on the paper robot.
+BYTES_PER_RUN_STEP = 8 * 41
+
 SCENARIO_KEYS = ("duration", "initial_tilt", "reference", "distance", "start", "v_max", "a_max",
                  "j_max", "pulse_amplitude", "pulse_angle", "pulse_centre", "pulse_width")
 
@@ -132,6 +154,45 @@ class Campaign:
         from ..simulate import Scenario
         return Scenario(case=case, **self.scenario)
 
+    def check_budget(self, period, controllers=1, samples=None, chunk_size=None,
+                     samples_option="--samples"):
+        """Refuse (SpecError naming the file and key, or the option that set it) a campaign
+        that would exceed LIMITS once run at control ``period`` (s) with ``controllers`` gain
+        files; ``samples`` and ``chunk_size`` are command-line overrides (None: the file's)."""
+        def fail(key, option, given, problem):
+            if given is not None:
+                raise TwsbError(f"{option}: {problem}")
+            raise SpecError(self.path, key, problem)
+
+        n = self.samples if samples is None else samples
+        if n > LIMITS["samples"]:
+            fail("samples", samples_option, samples,
+                 f"{n} draws is above the limit of {LIMITS['samples']}")
+        rows = n * len(self.cases) * controllers
+        if rows > LIMITS["rows"]:
+            fail("samples", samples_option, samples,
+                 f"{n} draws x {len(self.cases)} cases x {controllers} controllers is {rows} closed "
+                 f"loops, above the limit of {LIMITS['rows']}")
+        chunk = self.chunk_size if chunk_size is None else chunk_size
+        if chunk > LIMITS["chunk_size"]:
+            fail("chunk_size", "--chunk-size", chunk_size,
+                 f"{chunk} draws per chunk is above the limit of {LIMITS['chunk_size']}")
+        duration = float(self.scenario.get("duration", self.make_scenario(self.cases[0]).duration))
+        steps = duration / period
+        if steps > LIMITS["steps"]:
+            raise SpecError(self.path, "scenarios.duration",
+                            f"{duration:g} s at the {period:g} s control period is {steps:.4g} "
+                            f"steps per closed loop, above the limit of {LIMITS['steps']}")
+        memory = min(chunk, n) * math.ceil(steps) * BYTES_PER_RUN_STEP
+        if memory > LIMITS["chunk_memory"]:
+            key = "chunk_size" if chunk_size is None else None
+            problem = (f"a chunk of {min(chunk, n)} draws of {math.ceil(steps)} steps needs about "
+                       f"{memory / 2**30:.3g} GiB, above the limit of "
+                       f"{LIMITS['chunk_memory'] / 2**30:g} GiB; use a smaller chunk size")
+            if key is None:
+                raise TwsbError(f"--chunk-size: {problem}")
+            raise SpecError(self.path, key, problem)
+
 
 def _whole(value, path, key):
     """value as a whole number (spec.number, then a whole-number check)."""
@@ -178,12 +239,22 @@ def _spread(info, name, unit, nominal, path, key, positive, allow_zero=False):
         low, high = nominal - reach, nominal + reach
         source = (f"{how} {amount:g}" + (f" {unit}" if how == "absolute" and unit else "")
                   + (f", sigma truncated at {TRUNCATE_SIGMAS:g}" if distribution == "normal" else ""))
+    if how == "relative" and amount > LIMITS["relative"]:
+        raise SpecError(path, f"{key}.relative", f"relative spread {amount:g} is above the limit "
+                        f"of {LIMITS['relative']:g} ({LIMITS['relative'] * 100:g} % of the nominal value)")
+    _within(max(abs(low), abs(high)), path, f"{key}.{how}", "this spread reaches")
     if positive and (low < 0 or (low == 0 and not allow_zero)):
         detail = ("draws are truncated at 3 sigma, so nominal - 3 sigma must be > 0"
                   if distribution == "normal" and how != "range" else "its lower end must be > 0")
         raise SpecError(path, key, f"this spread draws non-positive {kind} "
                         f"(down to {low:.6g} {unit}); {detail}".replace(" ;", ";"))
     return Variable(name, unit, centre, distribution, width, low, high, source)
+
+
+def _within(magnitude, path, key, what):
+    """Refuse a number beyond LIMITS["magnitude"] (inf included: 3 sigma of 1e308 overflows)."""
+    if not magnitude <= LIMITS["magnitude"]:
+        raise SpecError(path, key, f"{what} {magnitude:g}, above the limit of {LIMITS['magnitude']:g}")
 
 
 def _delay(value, name, path, key):
@@ -200,6 +271,9 @@ def _delay(value, name, path, key):
             raise SpecError(path, key, f"delay must be a whole number of control periods, got {periods}")
         if periods < 0:
             raise SpecError(path, key, f"delay must not be negative, got {int(periods)}")
+        if periods > LIMITS["delay"]:
+            raise SpecError(path, key, f"a delay of {periods:g} control periods is above the limit "
+                            f"of {LIMITS['delay']}")
         out.append(int(periods))
     if out[0] > out[1]:
         raise SpecError(path, key, f"low {out[0]} is above high {out[1]}")
@@ -265,6 +339,7 @@ def load_campaign(path, robot) -> Campaign:
             low, high = (number(b, path, key) for b in level)
             if low < 0 or low > high:
                 raise SpecError(path, key, "expected 0 <= low <= high")
+            _within(high, path, key, "noise level")
             var = Variable(f"noise_{channel}", NOISE_UNITS[channel], low, "uniform", (high - low) / 2,
                            low, high, f"range [{low:g}, {high:g}]")
             extras.append(var)
@@ -273,6 +348,7 @@ def load_campaign(path, robot) -> Campaign:
             sigma = number(level, path, key)
             if sigma < 0:
                 raise SpecError(path, key, f"noise level must not be negative, got {sigma}")
+            _within(sigma, path, key, "noise level")
             noise[channel] = sigma
 
     delay_table = table(data, "delay", path, required=False)
@@ -281,6 +357,10 @@ def load_campaign(path, robot) -> Campaign:
             raise SpecError(path, f"delay.{key}", "unknown key (measurement, actuation)")
     delays = [_delay(delay_table.get(kind, 0), f"{kind}_delay", path, f"delay.{kind}")
               for kind in ("measurement", "actuation")]
+    pairs = math.prod(int(d.high - d.low) + 1 for d in delays)
+    if pairs > LIMITS["delay_pairs"]:
+        raise SpecError(path, "delay", f"{pairs} (measurement, actuation) delay pairs, each a "
+                        f"compiled closed loop, is above the limit of {LIMITS['delay_pairs']}")
 
     scen = table(data, "scenarios", path, required=False)
     cases = scen.get("cases", ["1", "2"])
@@ -299,6 +379,8 @@ def load_campaign(path, robot) -> Campaign:
         if key not in SCENARIO_KEYS:
             raise SpecError(path, f"scenarios.{key}", f"unknown key (cases, {', '.join(SCENARIO_KEYS)})")
         scenario[key] = value if key == "reference" else number(value, path, f"scenarios.{key}")
+        if key != "reference":
+            _within(abs(scenario[key]), path, f"scenarios.{key}", "value")
     try:
         Scenario(**scenario).validate()
     except TwsbError as exc:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..reports.document import Doc
-from .campaign import NOISE_UNITS, load_campaign
+from .campaign import NOISE_UNITS
 
 __all__ = ["wilson_interval", "samples_csv_lines", "read_samples_csv", "sensitivity",
            "plot_fall_rate", "summary_markdown", "write_report", "INT_COLUMNS"]
@@ -261,8 +261,7 @@ def write_report(out, plan, table):
     """Write samples.csv, summary.md and plots/ of ``plan`` (the runner's Plan) into ``out``
     (all or nothing)."""
     from ..reports.folders import output_dir
-    from ..spec import load_robot
-    campaign = load_campaign(plan.campaign, load_robot(plan.robot))
+    campaign = plan.load()[1]
     controllers = [c[0] for c in plan.controllers]
     with output_dir(out) as tmp:
         with open(tmp / "samples.csv", "w") as fh:

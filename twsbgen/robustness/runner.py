@@ -1,13 +1,15 @@
 """Executing a campaign: plans, chunks, executors, chunk files, the manifest and the backends.
 
-This module owns :class:`Plan` (the inputs' paths and sha256 and the sizes, all a worker needs)
-and :func:`make_plan`; :func:`run_chunk` (one chunk for every controller and case, picklable,
-with the built model cached per process); the executors (:class:`InlineExecutor`,
-:func:`process_executor`) and the choice among them and a Dask cluster
-(:func:`backend_executor`, :func:`run_on_backend`, what ``twsbgen robustness`` calls); the chunk
-files of OUT/chunks/ and the manifest OUT/campaign.json (:func:`read_plan`); and
-:func:`run_campaign`, which runs or resumes a campaign on any ``concurrent.futures.Executor``
-and writes its report.
+This module owns :class:`Plan` (the inputs' paths, sha256 and bytes and the sizes: all a worker
+needs, so a remote worker never reads the user's files) and :func:`make_plan`, which validates
+everything a campaign will ask for before anything is written; :func:`run_chunk` (one chunk for
+every controller and case, picklable, with the built model cached per process); the executors
+(:class:`InlineExecutor`, :func:`process_executor`, whose workers die with their parent) and
+the choice among them and a Dask cluster (:func:`backend_executor`, :func:`run_on_backend`, what
+``twsbgen robustness`` calls); the chunk files of OUT/chunks/, each stamped with the campaign's
+hash, seed and index and checked on resume (:func:`save_chunk`, :func:`load_chunk`), and the
+manifest OUT/campaign.json (:func:`read_plan`); and :func:`run_campaign`, which runs or resumes a
+campaign on any ``concurrent.futures.Executor`` and writes its report.
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,26 +34,21 @@ from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
            "backend_executor", "run_on_backend", "save_chunk", "load_chunk", "read_plan",
-           "run_campaign", "MANIFEST", "METRIC_COLUMNS"]
+           "run_campaign", "Interrupted", "MANIFEST", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
                   "control_effort", "objective")
 
 
-def _digest(path):
-    try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError as exc:
-        raise TwsbError(f"{path}: cannot read: {exc.strerror}") from None
-
-
 @dataclass(frozen=True)
 class Plan:
-    """Everything a worker needs to run a chunk: file paths with their sha256, and the sizes.
+    """Everything a worker needs to run a chunk: the inputs' paths, sha256 and bytes, the sizes.
 
-    controllers: ((name, path, sha256), ...). Small and picklable; a worker rebuilds the model,
-    the campaign and the closed loops from the paths (files must be readable where it runs).
+    controllers: ((name, path, sha256), ...). contents: {sha256: (file name, bytes)} of every
+    input, so a task carries its files and a worker anywhere rebuilds the model, the campaign
+    and the closed loops from them (checking each sha256); the paths are only what the manifest
+    records for --resume. Small (a few kB) and picklable; equal plans are the same campaign.
     """
     robot: str
     robot_digest: str
@@ -60,6 +58,7 @@ class Plan:
     samples: int
     seed: int
     chunk_size: int
+    contents: dict = field(default=None, compare=False, repr=False, hash=False)
 
     @property
     def n_chunks(self):
@@ -75,6 +74,11 @@ class Plan:
                 "campaign": {"path": self.campaign, "sha256": self.campaign_digest},
                 "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size}
 
+    @property
+    def digest(self):
+        """sha256 of the manifest: the campaign's identity, stamped on every chunk file."""
+        return hashlib.sha256(_manifest_text(self).encode()).hexdigest()
+
     @classmethod
     def from_manifest(cls, data):
         try:
@@ -86,18 +90,67 @@ class Plan:
         except (KeyError, TypeError, ValueError) as exc:
             raise TwsbError(f"campaign.json is not a campaign manifest ({exc})") from None
 
+    def _inputs(self):
+        return ([("robot", self.robot, self.robot_digest),
+                 ("campaign", self.campaign, self.campaign_digest)]
+                + [("controller", p, d) for _, p, d in self.controllers])
+
     def check_files(self):
         """Raise TwsbError if an input file changed since the plan was made."""
-        for what, path, digest in ([("robot", self.robot, self.robot_digest),
-                                    ("campaign", self.campaign, self.campaign_digest)]
-                                   + [("controller", p, d) for _, p, d in self.controllers]):
-            if _digest(path) != digest:
+        self.with_contents()
+
+    def with_contents(self):
+        """This plan carrying its input files' bytes, read from the paths; TwsbError if a file
+        is unreadable or changed since the plan was made (sha256 differs)."""
+        contents = {}
+        for what, path, digest in self._inputs():
+            data = _read(path)
+            if hashlib.sha256(data).hexdigest() != digest:
                 raise TwsbError(f"{path}: the {what} file changed since the campaign started "
                                 "(sha256 differs); start a new campaign in another folder")
+            contents[digest] = (Path(path).name, data)
+        return replace(self, contents=contents)
+
+    @contextlib.contextmanager
+    def files(self):
+        """The inputs written from ``contents`` into a private temporary folder, as
+        ``(robot path, campaign path, [controller paths])``; the folder is removed on leaving.
+        Each file keeps its name (a robot without ``name`` is named after its file)."""
+        if not self.contents:
+            raise TwsbError("this plan carries no input files (make it with make_plan or read_plan)")
+        folder = Path(tempfile.mkdtemp(prefix="twsbgen-inputs-"))
+        try:
+            paths = []
+            for k, (what, _, digest) in enumerate(self._inputs()):
+                name, data = self.contents[digest]
+                if hashlib.sha256(data).hexdigest() != digest:
+                    raise TwsbError(f"the {what} file {name} arrived damaged (sha256 differs)")
+                (folder / str(k)).mkdir()
+                paths.append(folder / str(k) / name)
+                paths[-1].write_bytes(data)
+            yield paths[0], paths[1], paths[2:]
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+
+    def load(self):
+        """(RobotSpec, Campaign, [ControllerSpec]) built from the carried files."""
+        from ..spec import load_controller, load_robot
+        with self.files() as (robot, campaign, controllers):
+            spec = load_robot(robot)
+            return spec, load_campaign(campaign, spec), [load_controller(p) for p in controllers]
+
+
+def _read(path):
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise TwsbError(f"{path}: cannot read: {exc.strerror}") from None
 
 
 def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=None) -> Plan:
-    """Validate the inputs (SpecError on a bad file) and make the plan of a campaign."""
+    """Validate the inputs and everything the campaign will ask for (SpecError or TwsbError on a
+    bad file, an override out of range or a campaign beyond campaign.LIMITS) and make its plan,
+    carrying the input files' bytes."""
     from ..model import derive
     from ..simulate import ClosedLoop
     from ..spec import load_controller, load_robot
@@ -106,10 +159,19 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
     camp = load_campaign(campaign, spec)
     if not controllers:
         raise TwsbError("give at least one --controller")
+    specs = [load_controller(path) for path in controllers]
+    samples = camp.samples if samples is None else int(samples)
+    seed = camp.seed if seed is None else int(seed)
+    chunk = camp.chunk_size if chunk_size is None else int(chunk_size)
+    if samples < 1 or chunk < 1 or seed < 0:
+        raise TwsbError("samples and chunk size must be >= 1 and the seed >= 0")
+    overrides = {"samples": samples if samples != camp.samples else None,
+                 "chunk_size": chunk if chunk != camp.chunk_size else None}
+    for c in specs:   # before the derivation: a refusal takes a moment, not a model
+        camp.check_budget(c.period, len(specs), **overrides)
     model = derive(spec)
     entries, names = [], set()
-    for path in controllers:
-        c = load_controller(path)
+    for path, c in zip(controllers, specs):
         loop = ClosedLoop(model, c)  # the law must fit the robot
         if "2" in camp.cases:
             loop.disturbance_slot  # case 2 needs a disturbance acting on the pitch
@@ -118,14 +180,10 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
             name, k = f"{Path(path).stem}-{k}", k + 1
         names.add(name)
         entries.append((name, str(Path(path).resolve()), c.digest))
-    samples = camp.samples if samples is None else int(samples)
-    seed = camp.seed if seed is None else int(seed)
-    chunk = camp.chunk_size if chunk_size is None else int(chunk_size)
-    if samples < 1 or chunk < 1 or seed < 0:
-        raise TwsbError("samples and chunk size must be >= 1 and the seed >= 0")
-    return Plan(robot=str(Path(robot).resolve()), robot_digest=spec.digest, controllers=tuple(entries),
-                campaign=str(Path(campaign).resolve()), campaign_digest=camp.digest,
-                samples=samples, seed=seed, chunk_size=chunk)
+    plan = Plan(robot=str(Path(robot).resolve()), robot_digest=spec.digest,
+                controllers=tuple(entries), campaign=str(Path(campaign).resolve()),
+                campaign_digest=camp.digest, samples=samples, seed=seed, chunk_size=chunk)
+    return plan.with_contents()   # the bytes just validated (refused if they changed meanwhile)
 
 
 class _Engine:
@@ -133,12 +191,8 @@ class _Engine:
 
     def __init__(self, plan: Plan, threads: int):
         from ..model import derive
-        from ..spec import load_controller, load_robot
-        plan.check_files()
-        spec = load_robot(plan.robot)
+        spec, self.campaign, self.controllers = plan.load()   # from the bytes the task carries
         self.model = derive(spec)
-        self.campaign = load_campaign(plan.campaign, spec)
-        self.controllers = [load_controller(p) for _, p, _ in plan.controllers]
         self.caches = [LoopCache(self.model, c, threads) for c in self.controllers]
         self.scenarios = {case: self.campaign.make_scenario(case) for case in self.campaign.cases}
 
@@ -196,17 +250,51 @@ class InlineExecutor(cf.Executor):
         return future
 
 
-def _ignore_sigint():
+PR_SET_PDEATHSIG = 1   # linux/prctl.h
+
+
+def _die_with_parent(parent_pid):
+    """Worker initializer: Ctrl-C is the parent's to handle, and the worker dies with it.
+
+    On Linux the kernel sends SIGKILL when the parent goes (prctl PR_SET_PDEATHSIG; the pool
+    spawns its workers from the parent's main thread, which lives as long as the parent);
+    elsewhere a daemon thread checks the parent every second. If the parent is already gone
+    (it died before the prctl), exit now.
+    """
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    else:
+        import threading
+        import time
+
+        def watch():
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+        threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent_pid:
+        os._exit(1)
 
 
 def process_executor(workers: int):
-    """A pool of ``workers`` processes (spawned; Ctrl-C is handled by the parent). Each
-    worker runs its chunks on one thread."""
+    """A pool of ``workers`` spawned processes, one thread each, that ignore Ctrl-C (the parent
+    handles it) and die with the parent, even when it is killed (:func:`_die_with_parent`)."""
     import multiprocessing
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                  initializer=_ignore_sigint)
+                                  initializer=_die_with_parent, initargs=(os.getpid(),))
+
+
+def _stop_workers(executor):
+    """Shut a process pool down now: pending chunks cancelled, running ones killed (otherwise
+    the interpreter's exit would wait for them to finish)."""
+    executor.shutdown(wait=False, cancel_futures=True)
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            process.kill()
 
 
 @contextlib.contextmanager
@@ -258,7 +346,9 @@ def backend_executor(backend="local", workers=None, scheduler=None):
             window = None
         yield executor, window
     finally:
-        if executor is not None:
+        if isinstance(executor, cf.ProcessPoolExecutor):
+            _stop_workers(executor)
+        elif executor is not None:
             executor.shutdown(wait=False)
         if client is not None:
             client.close()
@@ -293,31 +383,43 @@ def _atomic_write(path, write):
             os.unlink(tmp)
 
 
-def save_chunk(out, index, cols):
+def save_chunk(out, index, cols, plan):
+    """Write chunk ``index`` (its columns) to OUT/chunks/, stamped with the campaign's hash
+    (Plan.digest), seed and index, through a temporary file and a rename (whole or absent)."""
     def write(tmp):
         with open(tmp, "wb") as fh:
-            np.savez(fh, __order__=np.array(list(cols)), **cols)
+            np.savez(fh, __order__=np.array(list(cols)), __campaign__=np.array(plan.digest),
+                     __seed__=np.array(plan.seed), __index__=np.array(index), **cols)
     _atomic_write(_chunk_path(out, index), write)
 
 
 def load_chunk(out, index, plan):
-    """The saved columns of chunk ``index``, or None if missing or not of this plan."""
+    """(columns, None) of the saved chunk ``index`` of ``plan``; (None, None) if there is no
+    file; (None, why) if the file is unreadable (truncated, corrupt: the zip's CRC fails) or
+    is not this chunk of this campaign (another hash, seed, index, controllers or samples)."""
     path = _chunk_path(out, index)
     if not path.exists():
-        return None
+        return None, None
     try:
         with np.load(path, allow_pickle=False) as data:
-            cols = {k: data[k] for k in data["__order__"]}
-    except (OSError, ValueError, KeyError):
-        return None
+            stamp = (str(data["__campaign__"]), int(data["__seed__"]), int(data["__index__"]))
+            cols = {str(k): data[str(k)] for k in data["__order__"]}
+    except KeyError:
+        return None, "it has no campaign stamp"
+    except Exception as exc:  # noqa: BLE001: a damaged zip raises many kinds; any is "unreadable"
+        return None, f"it is unreadable ({type(exc).__name__}: {exc})"
+    if stamp[0] != plan.digest:
+        return None, "it belongs to another campaign (its campaign hash differs)"
+    if stamp[1:] != (plan.seed, index):
+        return None, f"it is stamped seed {stamp[1]}, chunk {stamp[2]}"
     start, stop = plan.chunk_range(index)
     try:
         ok = (set(cols["controller"]) == {c[0] for c in plan.controllers}
               and np.all(cols["chunk"] == index)
               and np.array_equal(np.unique(cols["sample"]), np.arange(start, stop)))
-    except KeyError:
+    except (KeyError, TypeError, ValueError):
         ok = False
-    return cols if ok else None
+    return (cols, None) if ok else (None, "its rows are not those of this chunk")
 
 
 # --- the campaign ----------------------------------------------------------------------------
@@ -329,8 +431,13 @@ def _manifest_text(plan):
     return json.dumps(plan.manifest(), indent=2, sort_keys=True) + "\n"
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a campaign; str() is the one line that says what is saved and how to go on."""
+
+
 def read_plan(out) -> Plan:
-    """The plan of the campaign in folder ``out`` (for --resume)."""
+    """The plan of the campaign in folder ``out`` (for --resume), carrying the input files'
+    bytes; TwsbError if a file is gone or changed since the campaign started."""
     path = Path(out) / MANIFEST
     try:
         data = json.loads(path.read_text())
@@ -338,7 +445,9 @@ def read_plan(out) -> Plan:
         raise TwsbError(f"{out}: no campaign to resume ({MANIFEST} not found)") from None
     except json.JSONDecodeError as exc:
         raise TwsbError(f"{path}: not valid JSON ({exc})") from None
-    return Plan.from_manifest(data)
+    if not isinstance(data, dict):
+        raise TwsbError(f"{path}: not a campaign manifest")
+    return Plan.from_manifest(data).with_contents()
 
 
 def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, window=None,
@@ -347,10 +456,13 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
 
     executor: any concurrent.futures.Executor (default InlineExecutor, in-process, with
     ``threads`` CasADi threads per map; an executor whose ``in_process`` attribute is true gets
-    them too; worker processes always use 1). At most ``window``
-    chunks are in flight (default 1 in-process, else twice the executor's workers). Finished
-    chunks are saved to out/chunks/ as they arrive; on Ctrl-C the saved ones stay and
-    ``resume=True`` completes the campaign. Writes samples.csv, summary.md and plots/.
+    them too; worker processes always use 1). At most ``window`` chunks are in flight (default 1
+    in-process, else twice the executor's workers). Finished chunks are saved to out/chunks/ as
+    they arrive; a saved chunk that is unreadable or not of this campaign is recomputed, with a
+    one-line warning on stderr. On Ctrl-C the saved chunks stay and :class:`Interrupted` says
+    so; ``resume=True`` completes the campaign. If the run fails before any chunk is saved, the
+    manifest it wrote is removed again, so the folder can be reused. Writes samples.csv,
+    summary.md and plots/.
     """
     out = Path(out)
     manifest = out / MANIFEST
@@ -362,15 +474,58 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
             raise TwsbError(f"{out} holds a different campaign ({MANIFEST} differs)")
     elif resume:
         raise TwsbError(f"{out}: no campaign to resume ({MANIFEST} not found)")
-    plan.check_files()
+    if not plan.contents:   # a plan made by hand: read (and check) its files here
+        plan = plan.with_contents()
+    created = [p for p in [out, *out.parents] if not p.exists()]
+    wrote_manifest = not manifest.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
-        if not manifest.exists():
+        if wrote_manifest:
             _atomic_write(manifest, lambda tmp: Path(tmp).write_text(_manifest_text(plan)))
     except OSError as exc:
         raise TwsbError(f"{out}: cannot write output folder: {exc.strerror or exc}") from None
 
-    done = {i: c for i in range(plan.n_chunks) if (c := load_chunk(out, i, plan)) is not None}
+    done = {}
+    for i in range(plan.n_chunks):
+        cols, problem = load_chunk(out, i, plan)
+        if cols is not None:
+            done[i] = cols
+        elif problem:
+            print(f"twsbgen: warning: {_chunk_path(out, i)}: {problem}; recomputing it",
+                  file=sys.stderr)
+    saved_before = len(done)
+    try:
+        _run_chunks(plan, out, executor, done, threads, window, progress)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
+                          f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
+                          "campaign") from None
+    except BaseException:
+        if wrote_manifest and len(done) == saved_before == 0:
+            _forget(out, manifest, created)
+        raise
+    table = {k: np.concatenate([done[i][k] for i in range(plan.n_chunks)]) for k in done[0]}
+    if write_outputs:
+        try:
+            write_report(out, plan, table)
+        except KeyboardInterrupt:
+            raise Interrupted(f"interrupted while writing the report; all {plan.n_chunks} chunks "
+                              f"are saved in {out / 'chunks'}; `twsbgen robustness --resume {out}` "
+                              "writes it") from None
+    return table
+
+
+def _forget(out, manifest, created):
+    """Remove what a failed first run wrote (the manifest, empty folders it made)."""
+    with contextlib.suppress(OSError):
+        manifest.unlink()
+    for folder in [out / "chunks", *created]:
+        with contextlib.suppress(OSError):
+            folder.rmdir()   # only if empty
+
+
+def _run_chunks(plan, out, executor, done, threads, window, progress):
+    """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives."""
     pending = [i for i in range(plan.n_chunks) if i not in done]
     inline = executor is None or getattr(executor, "in_process", False)
     executor = executor or InlineExecutor()
@@ -391,20 +546,10 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
             for future in sorted(finished, key=in_flight.get):
                 index = in_flight.pop(future)
                 cols = future.result()
-                save_chunk(out, index, cols)
+                save_chunk(out, index, cols, plan)
                 done[index] = cols
                 bar.update(int(np.ptp(plan.chunk_range(index))))
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"robustness: interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
-              f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the campaign",
-              file=sys.stderr)
-        raise
     finally:
         for future in in_flight:
             future.cancel()
         bar.close()
-    table = {k: np.concatenate([done[i][k] for i in range(plan.n_chunks)]) for k in done[0]}
-    if write_outputs:
-        write_report(out, plan, table)
-    return table

@@ -37,6 +37,8 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
 
     campaign = load_campaign(campaign_path, model.spec)
     cases = tuple(str(c) for c in (cases or campaign.cases))
+    campaign.check_budget(controller.period, samples=samples,
+                          samples_option="--robust-samples")
     scenarios = {c: campaign.make_scenario(c) for c in cases}
     for s in scenarios.values():
         s.validate()
