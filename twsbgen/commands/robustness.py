@@ -62,8 +62,11 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
              threads, scheduler, out, resume, progress)
     except KeyboardInterrupt as exc:
         # One line and 130 (128 + SIGINT), whatever was running; the campaign's own message
-        # says what is saved and how to go on.
-        click.echo(f"twsbgen: {exc or 'interrupted'}", err=True)
+        # says what is saved and how to go on. A second Ctrl-C must not turn the exit into a
+        # traceback.
+        import signal
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        click.echo(f"twsbgen: {str(exc) or 'interrupted'}", err=True)
         sys.exit(130)
 
 

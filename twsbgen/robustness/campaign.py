@@ -36,7 +36,7 @@ DEFAULT_CHUNK = 1000
 # of 10 s at 10 ms, delays of a few periods) and far below what hangs or exhausts a machine.
 LIMITS = {
     "samples": 1_000_000,          # draws of one campaign
-    "rows": 4_000_000,             # closed loops (draws x cases x controllers): samples.csv rows
+    "rows": 2_500_000,             # closed loops (draws x cases x controllers): samples.csv rows
     "chunk_size": 100_000,         # draws per chunk
     "relative": 10.0,              # a relative spread, as a fraction of the nominal value
     "magnitude": 1e12,             # any bound, noise level or scenario number, in SI units
