@@ -90,7 +90,6 @@ def main(argv=None):
 
     previous = _interrupt_on_sigterm()
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
         try:
             with cli.make_context("twsbgen", args) as ctx:
                 cli.invoke(ctx)

@@ -167,9 +167,9 @@ def summary_markdown(plan, campaign, table) -> str:
     doc = Doc()
     for line in header_lines("robustness summary", inputs):
         doc.comment(line)
-    doc.h(1, f"Robustness campaign: {Path(plan.robot).stem}")
+    doc.h(1, f"Robustness campaign: {Doc.literal(Path(plan.robot).stem)}")
     if campaign.description:
-        doc.p(campaign.description)
+        doc.p(Doc.literal(campaign.description))
     doc.p(f"{plan.samples} draws (seed {plan.seed}, chunks of {plan.chunk_size}) x "
           f"{len(campaign.cases)} case(s) ({', '.join(campaign.cases)}) x {len(controllers)} "
           f"controller(s) = {len(table['sample'])} closed loops; "

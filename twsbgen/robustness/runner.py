@@ -402,7 +402,8 @@ def load_chunk(out, index, plan):
     if not path.exists():
         return None, None
     try:
-        with np.load(path, allow_pickle=False) as data:
+        # Our own file object: np.load leaves its file open when the zip is damaged.
+        with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
             stamp = (str(data["__campaign__"]), int(data["__seed__"]), int(data["__index__"]))
             cols = {str(k): data[str(k)] for k in data["__order__"]}
     except KeyError:
