@@ -448,6 +448,9 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                         "balancing and position states (not the heading)" if s["continuous"] and s["discrete"]
                         else Doc.bad("not asymptotically stable")) + ".")
     doc.ul(items)
+    if a.evidence:
+        from .evidence import evidence_section
+        evidence_section(doc, a.evidence)
     return doc
 
 
@@ -675,3 +678,7 @@ def write_report(a: Analysis, folder, command=""):
     plot_simulations(a, folder / "simulations.png")
     if a.lyapunov:
         plot_lyapunov(a, folder / "lyapunov.png")
+    if a.evidence:
+        from .evidence import evidence_dict, plot_roa
+        plot_roa(a.evidence, folder / "roa.png")
+        (folder / "roa.json").write_text(to_json(evidence_dict(a.evidence)))

@@ -100,6 +100,7 @@ class Analysis:
     class_k: list
     lyapunov: dict                  # case -> {"trace": ..., "summary": ...}
     duration: float
+    evidence: dict | None = None    # analyze --roa: analysis.evidence.stability_evidence
 
     @property
     def own(self):

@@ -26,8 +26,19 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.option("--require-stable", is_flag=True,
               help="Exit with status 1 when the controller's own closed loop (the LQR's without "
                    "--controller) is not stable at upright.")
+@click.option("--roa", is_flag=True,
+              help="Also certify each law (a sampled quadratic Lyapunov level set) and map its region "
+                   "of attraction over initial pitch x pitch rate: roa.png, roa.json (needs --controller).")
+@click.option("--roa-points", default="100,100", show_default=True, metavar="NP,NR",
+              help="Grid points along pitch and pitch rate.")
+@click.option("--roa-pitch", type=float, default=None, help="Half-range of the initial pitch (rad; default the fall limit).")
+@click.option("--roa-rate", type=float, default=5.0, show_default=True, help="Half-range of the initial pitch rate (rad/s).")
+@click.option("--roa-duration", type=float, default=20.0, show_default=True, help="Length of each run (s).")
+@click.option("--roa-laws", default="pd,npd,anpd,lqr", show_default=True, help="Laws to map.")
+@click.option("--roa-seed", type=int, default=0, show_default=True, help="Seed of the certificate's samples.")
 @out_option("Output folder (default: out/<robot name>-analysis/).")
-def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable, out):
+def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable,
+            roa, roa_points, roa_pitch, roa_rate, roa_duration, roa_laws, roa_seed, out):
     """Linearised stability and Lyapunov-condition report for ROBOT.toml.
 
     Linearises at upright (exact CasADi Jacobians, cross-checked by finite differences), reports
@@ -50,6 +61,23 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
 
     if not (math.isfinite(duration) and duration > 0):
         raise TwsbError(f"--duration must be a positive number of seconds, got {duration}")
+    options = None
+    if roa:
+        from ..analysis.evidence import RoaOptions
+        if controller is None:
+            raise TwsbError("--roa needs --controller (the laws' gains and limits)")
+        try:
+            points = tuple(int(v) for v in roa_points.split(","))
+        except ValueError:
+            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'") from None
+        if len(points) != 2:
+            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'")
+        options = RoaOptions(points, roa_pitch, roa_rate, roa_duration, roa_seed)
+        laws = tuple(v.strip() for v in roa_laws.split(",") if v.strip())
+        from ..analysis.evidence import ROA_LAWS
+        for law in laws or ("",):
+            if law not in ROA_LAWS:
+                raise TwsbError(f"--roa-laws: unknown law '{law}' (choose {', '.join(ROA_LAWS)})")
     spec = load_robot(robot)
     gains = load_controller(controller) if controller is not None else None
     weights = load_lqr_weights(lqr_file, parse_weights(lqr_q) if lqr_q is not None else None,
@@ -58,6 +86,9 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = analyse(model, gains, weights, duration)
+        if options is not None:
+            from ..analysis.evidence import stability_evidence
+            result.evidence = stability_evidence(model, gains, result.lin, result.lqr, options, laws)
     out = default_out(out, spec, "-analysis")
     command = ["twsbgen", "analyze", str(robot)]
     if controller is not None:
@@ -72,6 +103,12 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
         command.append("--lqr-integral" if lqr_integral else "--no-lqr-integral")
     if duration != 10.0:
         command += ["--duration", f"{duration:g}"]
+    if roa:
+        command += ["--roa", "--roa-points", roa_points, "--roa-rate", f"{roa_rate:g}",
+                    "--roa-duration", f"{roa_duration:g}", "--roa-laws", roa_laws,
+                    "--roa-seed", str(roa_seed)]
+        if roa_pitch is not None:
+            command += ["--roa-pitch", f"{roa_pitch:g}"]
     command += ["--out", str(out)]
     with output_dir(out) as tmp:
         write_report(result, tmp, shlex.join(command))
@@ -85,6 +122,16 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     for case, v in result.lyapunov.items():
         click.echo(f"  Lyapunov (34), case {case}: V' > 0 on {100 * v['summary']['share_positive']:.1f} % "
                    "of the samples")
+    if result.evidence:
+        from ..analysis.roa import outcome_counts
+        for law, e in result.evidence["laws"].items():
+            cert = e["certificate"]
+            text = (f"certified level c = {cert.c:.4g}: tilt from rest {cert.tilt_from_rest:.4g} rad, "
+                    f"rate at upright {cert.rate_at_upright:.4g} rad/s ({cert.samples} samples, seed "
+                    f"{cert.seed})" if cert is not None and cert.certified else
+                    "no certificate" + (f" ({e['why']})" if e["why"] else ""))
+            counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
+            click.echo(f"  ROA {law:5s} {counts}; {text}")
     click.echo(f"wrote {out / 'analysis.md'}, {out / 'linear.json'} and {out / 'poles.json'}")
     if require_stable and not result.own_stable:
         which = (f"the {result.controller.law} controller's closed loop ({result.own})"

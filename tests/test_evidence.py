@@ -1,0 +1,152 @@
+"""Issue 12: stability as evidence: a sampled quadratic certificate, the measured region of
+attraction, and the optimal-control bound (`twsbgen analyze --roa`, `twsbgen bound`)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES
+from twsbgen import analysis as an
+from twsbgen.analysis import certificate as ce
+from twsbgen.analysis import roa
+from twsbgen.simulate import ClosedLoop, Scenario, objective
+from twsbgen.spec import load_controller
+
+GAINS = EXAMPLES / "anpd_gains.toml"
+
+
+@pytest.fixture(scope="module")
+def setup(paper_model):
+    c = load_controller(GAINS)
+    lin = an.linear_model(paper_model, c.period)
+    design = an.lqr_design(lin)
+    loop = an.state_feedback_loop(paper_model, c, design.K)
+    loop.compile = True
+    return c, lin, design, loop
+
+
+@pytest.fixture(scope="module")
+def lqr_certificate(paper_model, setup):
+    c, lin, design, loop = setup
+    Acd = ce.linear_loop_matrix("lqr", lin, paper_model, c, design)
+    return ce.certify(loop, lin, Acd, "lqr", seed=3, samples=20000, search_samples=4000,
+                      iterations=8)
+
+
+def test_certificate_holds_on_a_fresh_sample(setup, lqr_certificate):
+    c, lin, design, loop = setup
+    cert = lqr_certificate
+    assert cert.certified and cert.worst < 0
+    # P solves the discrete Lyapunov equation of the sampled linear loop
+    Acd = design.Ad - design.Bd @ design.K
+    assert np.allclose(Acd.T @ cert.P @ Acd - cert.P, -np.eye(4), atol=1e-8)
+    assert cert.tilt_from_rest > 0.005
+    # another seed, more samples: V still decreases everywhere sampled
+    assert ce.decrease_check(loop, lin.T, cert.P, cert.c, 30000, seed=12345) < 0
+    # and the search did find a level where the decrease fails: c is not just "small"
+    assert any(worst >= 0 for _, worst in cert.levels_tried)
+
+
+def test_certificate_refuses_npd_and_unstable_loops(paper_model, setup):
+    c, lin, design, _ = setup
+    with pytest.raises(an.TwsbError, match="no linearisation"):
+        ce.linear_loop_matrix("npd", lin, paper_model, c, design)
+    with pytest.raises(an.TwsbError, match="unstable"):
+        ce.lyapunov_matrix(np.diag([1.01, 0.5, 0.5, 0.5]))
+
+
+def test_lqr_region_of_attraction_contains_its_certified_ellipse(setup, lqr_certificate):
+    c, lin, design, loop = setup
+    cert = lqr_certificate
+    P2 = cert.slice_matrix()
+    # the ellipse's boundary (x = v = 0 slice) and a grid over its bounding box
+    angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    L = np.linalg.cholesky(P2)
+    edge = np.linalg.solve(L.T, np.vstack([np.cos(angle), np.sin(angle)])) * math.sqrt(cert.c)
+    box = np.sqrt(cert.c * np.diag(np.linalg.inv(P2)))
+    G = np.meshgrid(np.linspace(-box[0], box[0], 9), np.linspace(-box[1], box[1], 9))
+    inside = roa.ellipse_inside(P2, cert.c, G[0].ravel(), G[1].ravel())
+    pitch = np.concatenate([edge[0], G[0].ravel()[inside]])
+    rate = np.concatenate([edge[1], G[1].ravel()[inside]])
+    codes = roa.roa_outcomes(loop, pitch, rate, duration=10.0)
+    assert np.all(codes == roa.OUTCOMES.index("recovered")), codes
+    # a coarse map over a wider range finds falls too, so "recovered" is not the only answer
+    pa, ra, grid = roa.roa_grid(loop, 0.8, 5.0, (7, 7), duration=10.0)
+    counts = roa.outcome_counts(grid)
+    assert counts["fell"] > 0 and counts["recovered"] > 0
+
+
+def test_classify_tells_the_four_outcomes_apart():
+    T, period = 20.0, 0.01
+    t = np.arange(int(T / period)) * period
+    decaying = 0.3 * np.exp(-t) * np.cos(5 * t)
+    sustained = 0.05 * np.sin(2 * np.pi * 1.0 * t)
+    slow = 0.2 * np.exp(-t / 11) * np.cos(2.6 * t)       # a slow PD-like decay, ~9 %/s
+    falling = np.minimum(0.1 * np.exp(t), 1.5)
+    pitch = np.vstack([decaying, sustained, slow, falling])
+    fallen = np.abs(pitch) > 0.8
+    codes = roa.classify(pitch, np.zeros_like(pitch), fallen, period)
+    assert [roa.OUTCOMES[k] for k in codes] == ["recovered", "limit_cycle", "unsettled", "fell"]
+
+
+@pytest.fixture(scope="module")
+def bounds(paper_model):
+    from twsbgen.bound import optimal_bound
+    c = load_controller(GAINS)
+    out = {}
+    # short horizons keep the test quick; case 2's pulse is moved inside the horizon
+    for case, scenario in (("1", Scenario(case="1", duration=1.5)),
+                           ("2", Scenario(case="2", duration=1.5, pulse_centre=0.75,
+                                          pulse_amplitude=23 * math.pi / 180))):
+        laws = {}
+        starts = []
+        for law in ("pd", "npd", "anpd"):
+            res, X, _, _ = an.simulate_states(ClosedLoop(paper_model, c.replace(law=law)), scenario)
+            laws[law] = objective(res)
+            if law == "anpd":
+                starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
+        out[case] = (scenario, laws, optimal_bound(paper_model, c, scenario, starts))
+    return c, out
+
+
+@pytest.mark.parametrize("case", ["1", "2"])
+def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, case):
+    from twsbgen.bound import period_map
+    c, out = bounds
+    scenario, laws, b = out[case]
+    assert b.success, b.status
+    for law, value in laws.items():
+        assert b.objective <= value, (law, b.objective, value)
+    assert np.max(np.abs(b.U)) <= c.torque_limit + 1e-6
+    assert np.max(np.abs(b.X[paper_model.spec.slots[2]])) <= c.fall_limit + 1e-6
+    # the trajectory is the plant's: replaying the torques open loop gives the same states
+    loop = ClosedLoop(paper_model, c)
+    _, _, xi, _ = loop.inputs(scenario)
+    F = period_map(loop.numeric, loop.substeps, loop.dt)
+    x = b.X[:, 0]
+    for k in range(b.U.shape[1]):
+        x = np.asarray(F(x, b.U[:, k], xi[:, k], loop.numeric.p0)).ravel()
+    assert np.allclose(x, b.X[:, -1], atol=1e-5)
+
+
+@pytest.mark.parametrize("args, problem", [
+    (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "0,10"], "grid is empty"),
+    (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "ten"], "--roa-points"),
+    (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-rate", "-1"], "--roa-rate"),
+    (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-pitch", "-0.5"], "--roa-pitch"),
+    (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-laws", "pid"], "unknown law 'pid'"),
+    (["analyze", "ROBOT", "--roa"], "--roa needs --controller"),
+    (["bound", "ROBOT", "--controller", "GAINS", "--laws", "pid"], "unknown law 'pid'"),
+    (["bound", "ROBOT", "--controller", "GAINS", "--duration", "-1"], "--duration"),
+    (["bound", "ROBOT", "--controller", "GAINS", "--case", "3"], "--case"),
+])
+def test_bad_options_exit_2_with_one_line(run_cli, tmp_path, args, problem):
+    args = [str(EXAMPLES / "paper_sim.toml") if a == "ROBOT" else str(GAINS) if a == "GAINS" else a
+            for a in args] + ["--out", str(tmp_path / "out")]
+    status, _, err = run_cli(*args)
+    assert status == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and problem in lines[0], err
+    assert "Traceback" not in err
+    assert not (tmp_path / "out").exists()
