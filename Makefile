@@ -1,5 +1,6 @@
 # The README's two commands: `make demo` and `make test`. Each makes its own virtual
-# environment (.venv) and installs the package into it first.
+# environment (.venv) and installs the package into it first, with the versions of
+# constraints.txt.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -7,10 +8,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test regenerate bench clean
 
-$(STAMP): pyproject.toml
+# constraints.txt pins the exact SymPy that printed generated/; pyproject.toml gives library
+# users a range. setuptools >= 77 in the venv builds the wheel of tests/test_packaging.py.
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --upgrade pip 'setuptools>=77'
+	$(BIN)/pip install --quiet -c constraints.txt -e '.[test,dask]'
 	touch $(STAMP)
 
 demo: $(STAMP)

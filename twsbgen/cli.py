@@ -26,6 +26,8 @@ COMMANDS = {
     "emit-py": "twsbgen.commands.emit:emit_py",
     "analyze": "twsbgen.commands.analyze:analyze",
     "robustness": "twsbgen.commands.robustness:robustness",
+    "examples": "twsbgen.commands.shipped:examples",
+    "docs": "twsbgen.commands.shipped:docs",
 }
 
 
@@ -58,7 +60,8 @@ def cli(ctx, debug, max_memory):
     \b
     Pipeline:  robot.toml -> derive -> simulate / tune / analyze
                                     -> emit-c (STM32F4, QEMU, host) / emit-py
-    Run `twsbgen COMMAND --help` for each step. Docs: docs/robot-spec.md, docs/controller.md.
+    Run `twsbgen COMMAND --help` for each step. Start from the shipped examples
+    (`twsbgen examples`); read the docs with `twsbgen docs` (e.g. `twsbgen docs robot-spec`).
     """
     ctx.obj = {"debug": debug}
     if max_memory is not None:

@@ -32,8 +32,8 @@ def _environment():
     """The report's Jinja environment on templates/ (the folder codegen.render finds)."""
     import jinja2
 
-    from ..codegen.render import TEMPLATES
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+    from ..resources import template_loader
+    return jinja2.Environment(loader=template_loader(),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
                               lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
 

@@ -19,7 +19,7 @@ from .boards import BOARDS, board
 
 def emit_c(robot, controller, board_name="stm32f4", out=None):
     """Write the controller and the board layer of ``board_name`` into ``out``
-    (default out/<robot name>/<board>/), all or nothing. Returns (file names, folder)."""
+    (default out/<robot name>/emit-c/<board>/), all or nothing. Returns (file names, folder)."""
     from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
     from .render import generate_c
@@ -27,13 +27,13 @@ def emit_c(robot, controller, board_name="stm32f4", out=None):
     profile = board(board_name)
     spec, control = load_robot(robot), load_controller(controller)
     files = generate_c(spec, control, profile.name)
-    out = Path(out) if out is not None else Path("out") / spec.name / profile.name
+    out = Path(out) if out is not None else Path("out") / spec.name / "emit-c" / profile.name
     _write(files, out, output_dir)
     return sorted(files), out
 
 
 def emit_python(robot, controller, out=None):
-    """Write twsb_controller_ref.py into ``out`` (default out/<robot name>/python/).
+    """Write twsb_controller_ref.py into ``out`` (default out/<robot name>/emit-py/).
     Returns (file names, folder)."""
     from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
@@ -41,7 +41,7 @@ def emit_python(robot, controller, out=None):
 
     spec, control = load_robot(robot), load_controller(controller)
     files = generate_python(spec, control)
-    out = Path(out) if out is not None else Path("out") / spec.name / "python"
+    out = Path(out) if out is not None else Path("out") / spec.name / "emit-py"
     _write(files, out, output_dir)
     return sorted(files), out
 

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import types
 from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
 
+from .. import resources
 from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
 from ..reports.folders import header_lines
@@ -32,13 +32,8 @@ from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 __all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "board_files",
            "render_target", "environment", "TEMPLATES", "CONTROLLER_FILES", "REFERENCE_FILE"]
 
-def _templates_folder():
-    """templates/ of the source tree (editable install, checkout), else the installed copy."""
-    tree = Path(__file__).resolve().parents[2] / "templates"
-    return tree if tree.is_dir() else Path(sys.prefix) / "share" / "twsbgen" / "templates"
-
-
-TEMPLATES = _templates_folder()
+# templates/ of the source tree (checkout, editable install), else the package's copy.
+TEMPLATES = resources.folder("templates")
 CONTROLLER_FILES = tuple(name for _, name in C.templates)
 REFERENCE_FILE = PYTHON.templates[0][1]
 
@@ -65,7 +60,7 @@ CONTROL_DOCS = {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT els
 def environment(target: str = "c") -> jinja2.Environment:
     """The Jinja environment of ``target`` (templates/ of the twsbgen tree)."""
     escape = TARGETS[target].escape
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+    return jinja2.Environment(loader=resources.template_loader(),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
                               lstrip_blocks=True, keep_trailing_newline=True, autoescape=False,
                               finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)

@@ -13,15 +13,16 @@ ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
 def controller_option(required=True):
     return click.option("--controller", "controller", required=required,
                         type=click.Path(dir_okay=False, path_type=Path),
-                        help="Controller description (TOML): law, gains, limits. See docs/controller.md.")
+                        help="Controller description (TOML): law, gains, limits. See `twsbgen docs controller`.")
 
 
-def out_option(help_text="Output folder (default: out/<robot name>/)."):
+def out_option(help_text):
     return click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
                         default=None, help=help_text)
 
 
-def default_out(out, spec, suffix=""):
-    return out if out is not None else Path("out") / (spec.name + suffix)
+def default_out(out, spec, command):
+    """``out``, or the default output folder of every command: out/<robot name>/<command>/."""
+    return out if out is not None else Path("out") / spec.name / command
 
 

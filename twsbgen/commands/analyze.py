@@ -26,7 +26,7 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.option("--require-stable", is_flag=True,
               help="Exit with status 1 when the controller's own closed loop (the LQR's without "
                    "--controller) is not stable at upright.")
-@out_option("Output folder (default: out/<robot name>-analysis/).")
+@out_option("Output folder (default: out/<robot name>/analyze/).")
 def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable, out):
     """Linearised stability and Lyapunov-condition report for ROBOT.toml.
 
@@ -35,7 +35,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     baseline (continuous and at the control period), their margins, simulated metrics of cases
     1 and 2, and the Lyapunov conditions of Theorem 1. Writes OUT/analysis.md (+ .html, .json,
     PNGs), OUT/linear.json and OUT/poles.json. Unstable gains are a finding (shown in red);
-    with --require-stable they give exit status 1. See docs/analysis.md.
+    with --require-stable they give exit status 1. See `twsbgen docs analysis`.
     """
     import math
     import shlex
@@ -58,7 +58,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = analyse(model, gains, weights, duration)
-    out = default_out(out, spec, "-analysis")
+    out = default_out(out, spec, "analyze")
     command = ["twsbgen", "analyze", str(robot)]
     if controller is not None:
         command += ["--controller", str(controller)]

@@ -9,7 +9,7 @@ from . import ROBOT, default_out, out_option
 
 @click.command()
 @ROBOT
-@out_option()
+@out_option("Output folder (default: out/<robot name>/derive/).")
 def derive(robot, out):
     """Derive the Euler-Lagrange model of ROBOT.toml with SymPy.
 
@@ -24,7 +24,7 @@ def derive(robot, out):
     spec = load_robot(robot)
     model = derive_model(spec)
     markdown = model_markdown(model)
-    out = default_out(out, spec)
+    out = default_out(out, spec, "derive")
     with output_dir(out) as tmp:
         (tmp / "model.json").write_text(model_json(model))
         (tmp / "model.md").write_text(markdown)

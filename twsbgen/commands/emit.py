@@ -16,11 +16,11 @@ BOARD_NAMES = ("stm32f4", "qemu", "host")   # twsbgen.codegen.boards.BOARDS, wit
               help=f"Target: {', '.join(BOARD_NAMES)}. stm32f4: firmware for the STM32F407VG; "
                    "qemu: the same controller on QEMU's netduinoplus2 with a test harness; "
                    "host: a shared library for tests and SIL.")
-@out_option("Output folder (default: out/<robot name>/<board>/).")
+@out_option("Output folder (default: out/<robot name>/emit-c/<board>/).")
 def emit_c(robot, controller, board, out):
     """Emit the controller as C99 float code for a board (stm32f4, qemu, host).
 
-    The controller is --controller GAINS.toml on ROBOT.toml. Writes twsb_controller.h and twsb_controller.c (the API is in the header; docs/firmware.md
+    The controller is --controller GAINS.toml on ROBOT.toml. Writes twsb_controller.h and twsb_controller.c (the API is in the header; `twsbgen docs firmware`
     explains it) and the board layer: for stm32f4 startup code, linker script, a main that
     steps the controller from SysTick and a Makefile; for qemu a test main and Makefile; for
     host a Makefile for a shared library.
@@ -37,7 +37,7 @@ def emit_c(robot, controller, board, out):
 @click.command("emit-py")
 @ROBOT
 @controller_option()
-@out_option("Output folder (default: out/<robot name>/python/).")
+@out_option("Output folder (default: out/<robot name>/emit-py/).")
 def emit_py(robot, controller, out):
     """Emit the controller's Python reference (numpy float32).
 

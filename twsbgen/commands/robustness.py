@@ -19,7 +19,7 @@ PATH = click.Path(dir_okay=False, path_type=Path)
 @click.option("--compare", default=None, metavar="A.toml,B.toml",
               help="Comma-separated controller files to compare (added to --controller).")
 @click.option("--campaign", type=PATH, help="Campaign description (TOML): what varies. "
-              "See docs/robustness.md and examples/robustness.toml.")
+              "See `twsbgen docs robustness` and `twsbgen examples copy robustness DIR`.")
 @click.option("--samples", type=click.IntRange(min=1), default=None,
               help="Number of drawn robots (default: the campaign's `samples`).")
 @click.option("--seed", type=click.IntRange(min=0), default=None,
@@ -35,7 +35,7 @@ PATH = click.Path(dir_okay=False, path_type=Path)
               help="CasADi threads of the in-process local backend.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Address of a running Dask scheduler (tcp://host:8786); default: a LocalCluster.")
-@out_option("Output folder (default: out/<robot name>-robustness/).")
+@out_option("Output folder (default: out/<robot name>/robustness/).")
 @click.option("--resume", type=click.Path(file_okay=False, path_type=Path), default=None,
               metavar="DIR", help="Complete the interrupted campaign in DIR (its inputs are read "
                                   "from DIR/campaign.json; give only execution options).")
@@ -77,7 +77,7 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
                             chunk_size=chunk_size)
         if out is None:
             from ..spec import load_robot
-            out = Path("out") / (load_robot(robot).name + "-robustness")
+            out = Path("out") / load_robot(robot).name / "robustness"
 
     table = rb.run_on_backend(plan, out, backend=backend, workers=workers, threads=threads,
                               scheduler=scheduler, resume=resume is not None, progress=progress)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from . import ROBOT, controller_option, default_out, out_option
+from . import ROBOT, controller_option, out_option
 
 LAW = click.Choice(["pd", "npd", "anpd"])
 
@@ -49,5 +49,4 @@ def simulate(robot, controller, law, case, compare, duration, initial_tilt, refe
                        compare=compare, duration=duration, initial_tilt=initial_tilt,
                        reference=reference, distance=distance, pulse_amplitude=pulse_amplitude,
                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
-                       integration_step=integration_step, out=out, echo=click.echo,
-                       default_out=default_out)
+                       integration_step=integration_step, out=out, echo=click.echo)

@@ -38,7 +38,7 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Threads of the batched simulation.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr (default: when stderr is a terminal).")
-@out_option("Output folder (default: out/<robot name>-tune/).")
+@out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, generations, population, crossover, mutation, seed, case,
          objective, bounds, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
@@ -48,7 +48,7 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
     (position and pitch errors) over the chosen cases, a fall penalised so it never wins.
     Writes OUT/gains.toml (loadable by simulate and emit-c), OUT/history.csv, OUT/summary.json
     and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
-    See docs/tuning.md.
+    See `twsbgen docs tuning`.
     """
     import sys
 
@@ -83,7 +83,7 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
     result = run_tune(model, gains, config, evaluator=evaluator, threads=threads, progress=progress)
     if robust is not None:
         result.robust = f"{robust.name} --robust-samples {robust_samples}"
-    out = default_out(out, spec, "-tune")
+    out = default_out(out, spec, "tune")
     write_outputs(result, out, spec)
     g = result.gains
     click.echo(f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "

@@ -112,7 +112,7 @@ def plot_runs(results: dict, folder, title=""):
 def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compare=None,
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
                        pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002, seed=0,
-                       integration_step=None, out=None, echo=print, default_out=None):
+                       integration_step=None, out=None, echo=print):
     """Run one law (or several, with ``compare``) on one scenario and write the results.
 
     Everything is validated and simulated before anything is written.
@@ -129,7 +129,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                         noise_wheel=noise_wheel, seed=seed).validate()
     model = derive(spec)
     results = {name: ClosedLoop(model, ctrl.replace(law=name)).simulate(scenario) for name in laws}
-    out = Path(out) if out is not None else default_out(None, spec, "") / "simulate"
+    out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
     stamp = header_lines("simulation", [(spec.path.name, spec.digest), (ctrl.path.name, ctrl.digest)])
     title = f"{spec.name}, case {case}, {ctrl.path.name}"
     with output_dir(out) as tmp:

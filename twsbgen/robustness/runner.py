@@ -229,8 +229,8 @@ def backend_executor(backend="local", workers=None, scheduler=None):
             try:
                 from dask.distributed import Client, LocalCluster
             except ImportError:
-                raise TwsbError("--backend dask needs dask.distributed "
-                                "(pip install 'dask[distributed]')") from None
+                raise TwsbError("--backend dask needs dask.distributed, which is not installed "
+                                "(pip install 'twsbgen[dask]')") from None
             import logging
             if scheduler:
                 try:
