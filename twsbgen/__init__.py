@@ -7,7 +7,12 @@ The Python API is the pipeline; the CLI is a thin shell over it::
     model.mass_matrix          # M(q), sympy.Matrix
     from twsbgen.numeric import NumericModel
     NumericModel(model).dynamics   # CasADi x' = f(x, u, xi, p)
+    twsbgen.linearise(model)       # python-control StateSpace at upright (period=T: discrete)
+
+docs/examples/notebook.py is a notebook-style walk through the API.
 """
+
+__all__ = ["load_robot", "load_controller", "derive", "linearise", "__version__"]
 
 __version__ = "0.1.0"
 
@@ -23,4 +28,7 @@ def __getattr__(name):
     if name == "derive":
         from .model import derive
         return derive
+    if name == "linearise":
+        from .analysis.linear import linearise
+        return linearise
     raise AttributeError(name)

@@ -62,6 +62,30 @@ class Model:
     def check(self, name):
         return next(c for c in self.checks if c.name == name)
 
+    def __repr__(self):
+        s = self.spec
+        held = sum(c.holds for c in self.checks)
+        return (f"Model('{s.name}': q = [{', '.join(c.name for c in s.coordinates)}], "
+                f"u = [{', '.join(i.name for i in s.inputs)}], "
+                f"{len(s.disturbances)} disturbance(s), {len(s.parameters)} parameters; "
+                f"{held} of {len(self.checks)} structural checks hold)")
+
+    def _repr_latex_(self):
+        """The equations of motion in LaTeX, for Jupyter: M(q) q'' + C q' + G = B u + B_xi xi."""
+        def tex(m):
+            return sp.latex(m, mat_delim="(")
+        rows = [r"M(q)\,\ddot q + C(q, \dot q)\,\dot q + G(q) &= "
+                + (r"B\,u" if self.input_matrix is not None else r"Q(q, \dot q, u)")
+                + (r" + B_\xi\,\xi" if self.disturbance_matrix.shape[1] else ""),
+                f"q &= {tex(self.q)}", f"M(q) &= {tex(self.mass_matrix)}",
+                f"G(q) &= {tex(self.gravity_vector)}"]
+        if self.input_matrix is not None:
+            rows.append(f"B &= {tex(self.input_matrix)},\\quad u = {tex(sp.Matrix(self.spec.u))}")
+        if self.disturbance_matrix.shape[1]:
+            rows.append(f"B_\\xi &= {tex(self.disturbance_matrix)},\\quad \\xi = "
+                        f"{tex(sp.Matrix(self.spec.xi))}")
+        return "$$\\begin{aligned}" + " \\\\ ".join(rows) + "\\end{aligned}$$"
+
     @property
     def pitch_disturbance(self) -> int:
         """Index in xi of the first disturbance that acts on the pitch row (Case 2's pulse)."""

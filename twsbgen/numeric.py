@@ -218,8 +218,7 @@ class BufferedFunction:
 
 
 _JIT_CACHE = {}
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
-               "jit_options": {"flags": ["-O2"], "verbose": False}}
+COMPILER = ("gcc", "-O2", "-fPIC", "-shared")   # what CasADi's "shell" JIT runs, plus -O2
 
 
 def jit(function: ca.Function) -> ca.Function:
@@ -229,7 +228,48 @@ def jit(function: ca.Function) -> ca.Function:
     """
     key = function.serialize()
     if key not in _JIT_CACHE:
-        args = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        _JIT_CACHE[key] = ca.Function(function.name(), args, function.call(args),
-                                      function.name_in(), function.name_out(), JIT_OPTIONS)
+        _JIT_CACHE[key] = compile_function(function)
     return _JIT_CACHE[key]
+
+
+def compile_function(function: ca.Function) -> ca.Function:
+    """CasADi's C code of ``function``, compiled in a child process and loaded with
+    ``casadi.external``: the same code CasADi's "shell" JIT builds, but that one runs the
+    compiler through system(), which ignores SIGINT in the caller, so neither Ctrl-C nor a
+    SIGINT to this process alone could stop a long compile. Here Python waits for the child:
+    KeyboardInterrupt arrives at once, and the compiler's process group is killed before it
+    propagates (the CLI then exits 130 with one line)."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import tempfile
+
+    from .errors import TwsbError
+
+    folder = tempfile.mkdtemp(prefix="twsbgen-jit-")
+    try:
+        generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
+        generator.add(function)
+        source = generator.generate(folder + os.sep)
+        library = os.path.join(folder, f"{function.name()}.so")
+        try:
+            # Its own process group, so that on an interrupt the whole compiler (driver, cc1,
+            # as) is killed, not only the driver.
+            child = subprocess.Popen([*COMPILER, source, "-o", library, "-lm"],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+        except FileNotFoundError:
+            raise TwsbError(f"the C compiler '{COMPILER[0]}' is not installed; the compiled "
+                            "simulation needs it") from None
+        try:
+            _, errors = child.communicate()
+        except BaseException:                   # KeyboardInterrupt: stop the compiler too
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+            raise
+        if child.returncode != 0:
+            raise RuntimeError(f"compiling {function.name()} failed: {errors.strip()[-2000:]}")
+        return ca.external(function.name(), library)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)   # a loaded library may be unlinked

@@ -91,8 +91,47 @@ class Result:
     period: float
     fall_limit: float
     metrics: dict = field(default_factory=dict)
+    # What the plots label: the law, the command's unit and limit, the pitch-reference clamp.
+    law: str = ""
+    command_unit: str = "N m"
+    command_limit: float = math.inf
+    pitch_ref_limit: float = math.inf
 
     COLUMNS = ("t", "x", "x_ref", "pitch", "pitch_ref", "torque_left", "torque_right", "disturbance")
+
+    def __repr__(self):
+        m = self.metrics
+        if not m:
+            state = "no metrics"
+        elif m["fallen"]:
+            state = f"fell at {m['fall_time']:.3g} s"
+        else:
+            state = ("stayed up, did not settle" if m["settling_time"] is None
+                     else f"settled at {m['settling_time']:.3g} s")
+        errors = (f"; position RMSE {m['position']['rmse']:.4g} m, angle RMSE "
+                  f"{m['angle']['rmse']:.4g} rad" if m else "")
+        return (f"Result({len(self.t)} samples every {self.period:g} s over "
+                f"{len(self.t) * self.period:g} s: {state}{errors})")
+
+    def arrays(self) -> dict:
+        """{column: numpy array} for COLUMNS and ``fallen`` (copies, length N)."""
+        out = {c: np.array(getattr(self, c), dtype=float) for c in self.COLUMNS}
+        out["fallen"] = np.array(self.fallen, dtype=bool)
+        return out
+
+    def to_dict(self) -> dict:
+        """Everything as JSON-ready Python values: period, fall_limit, metrics, and each column
+        as a list (e.g. ``pandas.DataFrame(result.to_dict()["columns"])``)."""
+        return {"period": float(self.period), "fall_limit": float(self.fall_limit),
+                "metrics": self.metrics,
+                "columns": {k: v.tolist() for k, v in self.arrays().items()}}
+
+    def plot(self, title=""):
+        """A matplotlib Figure of the run (position, pitch, both wheels' commands, the
+        disturbance when there is one), drawn on its own canvas: the pyplot backend is not
+        touched, and Jupyter shows the returned Figure."""
+        from .reports.simulate import result_figure
+        return result_figure(self, title)
 
     def csv(self):
         rows = [",".join(self.COLUMNS)]
@@ -158,6 +197,14 @@ class ClosedLoop:
         self.dt = controller.integration_step
         self.slots = list(model.spec.slots)
         self.control_names = [s.name for s in self.law.parameter_symbols]
+
+    def __repr__(self):
+        c = self.controller
+        delays = (f", delays {self.measurement_delay}/{self.actuation_delay} periods"
+                  if self.measurement_delay or self.actuation_delay else "")
+        return (f"ClosedLoop('{self.model.name}', {c.law.upper()}, period {c.period:g} s, "
+                f"{self.substeps} RK4 substep(s) of {self.dt:g} s"
+                f"{', compiled' if self.compile else ''}{delays})")
 
     # -- the per-period function ---------------------------------------------------------
 
@@ -240,6 +287,12 @@ class ClosedLoop:
         out = self.law.to_casadi(measured, [ref[i] for i in range(3)],
                                  [cp[i] for i in range(cp.numel())])
         return out["torque_left"], out["torque_right"], out["pitch_ref"], state
+
+    @property
+    def command_unit(self) -> str:
+        """The unit of the wheel commands: the robot's first input's, else N m."""
+        inputs = self.model.spec.inputs
+        return inputs[0].unit if inputs and inputs[0].unit else "N m"
 
     def _position(self, x, p):
         R = p[self.model.spec.wheel_radius_index]
@@ -384,7 +437,9 @@ class ClosedLoop:
         disturbance = xi[self.disturbance_slot::k][0] if k and xi.any() else np.zeros(len(t))
         res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
-                     period=c.period, fall_limit=c.fall_limit)
+                     period=c.period, fall_limit=c.fall_limit, law=c.law,
+                     command_unit=self.command_unit, command_limit=c.torque_limit,
+                     pitch_ref_limit=c.pitch_ref_limit)
         res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
                               c.period, c.fall_limit)
         return res

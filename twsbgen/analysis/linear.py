@@ -20,7 +20,7 @@ from ..numeric import NumericModel
 
 __all__ = ["REDUCED_STATES", "REDUCED_UNITS", "COMMON_INPUT", "upright_linearisation", "reduction",
            "reduced_linearisation", "discretise", "Linearisation", "finite_difference_linearisation",
-           "linear_model", "controllable_subspace", "controllability",
+           "linear_model", "linearise", "controllable_subspace", "controllability",
            "differential_matrices"]
 
 REDUCED_STATES = ("x", "v", "pitch", "pitch_rate")
@@ -116,16 +116,44 @@ class Linearisation:
 
     def state_space(self, reduced=False, discrete=False):
         """The linearisation as a python-control StateSpace (outputs: the states)."""
-        import control
         if reduced:
             A, B = (self.Ard, self.Brd) if discrete else (self.Ar, self.Br)
             states, inputs = list(REDUCED_STATES), [COMMON_INPUT]
         else:
             A, B = (self.Ad, self.Bd) if discrete else (self.A, self.B)
             states, inputs = self.state_names, self.input_names
-        return control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1])),
-                          self.period if discrete else 0, states=states, inputs=inputs,
-                          outputs=states)
+        return _state_space(A, B, states, inputs, self.period if discrete else 0)
+
+
+def _state_space(A, B, states, inputs, period=0):
+    import control
+    return control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1])), period,
+                      states=states, inputs=inputs, outputs=states)
+
+
+def linearise(model: Model, period: float | None = None, reduced: bool = False):
+    """The upright linearisation of ``model`` as a python-control StateSpace (outputs: the states).
+
+    Continuous x' = A x + B u on x = [q, q'] and the robot's inputs; with ``period`` (s), its
+    zero-order-hold discretisation x[k+1] = Ad x[k] + Bd u[k]. ``reduced``: the cascade's
+    z = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s) with the common wheel command u_common
+    (each wheel gets half). State and input names are set, e.g. ``sys.state_labels``.
+    TwsbError when upright is not an equilibrium of the robot.
+    """
+    if period is not None and not (np.isfinite(period) and period > 0):
+        raise TwsbError(f"period must be a positive number of seconds, got {period}")
+    A, B = upright_linearisation(model)
+    spec = model.spec
+    names = [c.name for c in spec.coordinates]
+    states, inputs = names + [s + "_dot" for s in names], [i.name for i in spec.inputs]
+    if reduced:
+        T, S = reduction(model)
+        A, B = T @ A @ np.linalg.pinv(T), T @ B @ S
+        states, inputs = list(REDUCED_STATES), [COMMON_INPUT]
+    if period is None:
+        return _state_space(A, B, states, inputs)
+    Ad, Bd = discretise(A, B, period)
+    return _state_space(Ad, Bd, states, inputs, period)
 
 
 def finite_difference_linearisation(numeric: NumericModel, eps=1e-6):

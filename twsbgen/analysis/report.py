@@ -16,7 +16,7 @@ import numpy as np
 
 from ..reports.document import Doc
 from ..reports.folders import header_lines
-from ..reports.plotting import figure, save
+from ..reports.plotting import LAW_COLOURS, figure, save
 from .feedback import band_gains
 from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
 from .margins import json_float
@@ -543,8 +543,7 @@ def _law_text(a: Analysis, name):
 
 
 
-COLOURS = {"open_loop": "0.45", "pd": "tab:blue", "anpd_band": "tab:orange", "lqr": "tab:green",
-           "npd": "tab:purple", "anpd": "tab:orange",
+COLOURS = {**LAW_COLOURS,       # the laws' colours are every command's (reports.plotting)
            "kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
 MARKERS = {"open_loop": "x", "pd": "o", "anpd_band": "s", "lqr": "^"}
 

@@ -45,7 +45,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     from ..analysis import analyse, load_lqr_weights, parse_weights, write_report
     from ..errors import TwsbError
     from ..model import derive
-    from ..reports.folders import output_dir
+    from ..reports.folders import output_dir, written_line
     from ..spec import load_controller, load_robot
 
     if not (math.isfinite(duration) and duration > 0):
@@ -85,7 +85,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     for case, v in result.lyapunov.items():
         click.echo(f"  Lyapunov (34), case {case}: V' > 0 on {100 * v['summary']['share_positive']:.1f} % "
                    "of the samples")
-    click.echo(f"wrote {out / 'analysis.md'}, {out / 'linear.json'} and {out / 'poles.json'}")
+    click.echo(written_line(out))
     if require_stable and not result.own_stable:
         which = (f"the {result.controller.law} controller's closed loop ({result.own})"
                  if result.has_controller else "the LQR closed loop")

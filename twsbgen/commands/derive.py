@@ -18,7 +18,7 @@ def derive(robot, out):
     """
     from ..model import derive as derive_model
     from ..reports.derive import model_json, model_markdown
-    from ..reports.folders import output_dir
+    from ..reports.folders import output_dir, written_line
     from ..spec import load_robot
 
     spec = load_robot(robot)
@@ -31,4 +31,4 @@ def derive(robot, out):
     for c in model.checks:
         mark = "ok  " if c.holds else "FAIL"
         click.echo(f"  [{mark}] {c.name}: {c.method}" + (f" ({c.detail})" if c.detail else ""))
-    click.echo(f"wrote {out / 'model.json'} and {out / 'model.md'}")
+    click.echo(written_line(out))

@@ -30,7 +30,8 @@ def emit_c(robot, controller, board, out):
 
     profile = board_profile(board)        # an unknown board fails before any work
     written, out = emit(robot, controller, profile.name, out)
-    click.echo(f"wrote {len(written)} files to {out}: {', '.join(written)}")
+    from ..reports.folders import written_line
+    click.echo(written_line(out))
     click.echo(f"  build: cd {out} && {profile.build_hint}")
 
 
@@ -47,6 +48,7 @@ def emit_py(robot, controller, out):
     """
     from ..codegen import emit_python as emit
 
-    written, out = emit(robot, controller, out)
-    click.echo(f"wrote {out / written[0]}")
+    from ..reports.folders import written_line
+    _, out = emit(robot, controller, out)
+    click.echo(written_line(out))
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from . import out_option
+from . import default_out, out_option
 
 PATH = click.Path(dir_okay=False, path_type=Path)
 
@@ -77,7 +77,7 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
                             chunk_size=chunk_size)
         if out is None:
             from ..spec import load_robot
-            out = Path("out") / load_robot(robot).name / "robustness"
+            out = default_out(None, load_robot(robot), "robustness")
 
     table = rb.run_on_backend(plan, out, backend=backend, workers=workers, threads=threads,
                               scheduler=scheduler, resume=resume is not None, progress=progress)
@@ -88,5 +88,5 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
         low, high = rb.wilson_interval(falls, n)
         click.echo(f"  {name}: {falls} of {n} closed loops fell ({100 * falls / n:.2f}%, "
                    f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")
-    plots = f" and {out / 'plots'}" if (Path(out) / "plots").is_dir() else ""
-    click.echo(f"wrote {out / 'samples.csv'}, {out / 'summary.md'}{plots}")
+    from ..reports.folders import written_line
+    click.echo(written_line(out))

@@ -30,16 +30,21 @@ LAW = click.Choice(["pd", "npd", "anpd"])
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise.")
 @click.option("--dt", "integration_step", type=float, default=None,
               help="Plant RK4 step (s); the control period must be a whole number of them.")
+@click.option("--animate", "animation", is_flag=True,
+              help="Also write OUT/animation.gif: the robot (wheels, body, the external force while "
+                   "it acts), one row per law.")
 @out_option("Output folder (default: out/<robot name>/simulate/).")
 def simulate(robot, controller, law, case, compare, duration, initial_tilt, reference, distance,
-             pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, out):
+             pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, animation, out):
     """Simulate ROBOT.toml in closed loop with the controller of --controller.
 
     \b
     Writes OUT/metrics.json (position and angle mse/rmse/mae as in Table 2, max |pitch|,
     settling time, control effort, fallen, fall time), OUT/trajectory.csv
     (t, x, x_ref, pitch, pitch_ref, torque_left, torque_right, disturbance) and plots like
-    Figs. 3-6. With --compare, one subfolder per law plus OUT/comparison.md and overlaid plots.
+    Figs. 3-6 (position.png, angle.png, control.png with both wheels' commands, disturbance.png).
+    With --compare, one subfolder per law plus OUT/comparison.md and the laws' plots together
+    (own panels when one law's excursions dwarf the others').
     """
     from pathlib import Path
 
@@ -49,4 +54,5 @@ def simulate(robot, controller, law, case, compare, duration, initial_tilt, refe
                        compare=compare, duration=duration, initial_tilt=initial_tilt,
                        reference=reference, distance=distance, pulse_amplitude=pulse_amplitude,
                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
-                       integration_step=integration_step, out=out, echo=click.echo)
+                       integration_step=integration_step, out=out, echo=click.echo,
+                       animation=animation)

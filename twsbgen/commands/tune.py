@@ -92,7 +92,8 @@ def tune(robot, controller, generations, population, crossover, mutation, seed, 
                f"after {result.generations} generations, {result.evaluations} simulations, "
                f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
                f"GA {result.ga_seconds:.1f} s)")
-    click.echo(f"wrote {out / 'gains.toml'}, history.csv, summary.json, convergence.png")
+    from ..reports.folders import written_line
+    click.echo(written_line(out))
     if result.interrupted:
         click.echo(f"twsbgen: interrupted after generation {result.generations} of "
                    f"{generations}; best so far written to {out}", err=True)

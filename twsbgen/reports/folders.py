@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import TwsbError
 
-__all__ = ["output_dir", "header_lines", "MANIFEST"]
+__all__ = ["output_dir", "header_lines", "written", "written_line", "MANIFEST"]
 
 
 MANIFEST = ".twsbgen-output"   # in each output folder: the files the command wrote
@@ -109,6 +109,28 @@ def _commit(staging, target):
     os.rename(target, aside)
     os.rename(staging, target)
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def written(target):
+    """The files the last command wrote into ``target`` (its MANIFEST), sorted."""
+    manifest = Path(target) / MANIFEST
+    return manifest.read_text().splitlines() if manifest.is_file() else []
+
+
+def written_line(target, limit=12):
+    """'wrote N files to TARGET: a, b, ...', every file named, each subfolder's file counted
+    when there are more than ``limit``."""
+    names = written(target)
+    if len(names) > limit:
+        top = {}
+        for name in names:
+            head, sep, _ = name.partition("/")
+            top.setdefault(head + sep, []).append(name)
+        shown = [k if len(v) == 1 and not k.endswith("/") else f"{k} ({len(v)} files)"
+                 for k, v in top.items()]
+    else:
+        shown = names
+    return f"wrote {len(names)} files to {target}: {', '.join(shown)}"
 
 
 def header_lines(kind, inputs):

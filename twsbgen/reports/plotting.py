@@ -7,9 +7,18 @@ version string, so the same run writes the same bytes.
 
 from __future__ import annotations
 
-__all__ = ["figure", "save", "PNG_METADATA"]
+__all__ = ["figure", "save", "PNG_METADATA", "LAW_COLOURS", "law_colour"]
 
 PNG_METADATA = {"Software": None}   # no version string: the same run gives the same bytes
+
+# One colour per law in every command's plots (simulate, analyze, the notebook's Result.plot).
+LAW_COLOURS = {"pd": "tab:blue", "npd": "tab:purple", "anpd": "tab:orange",
+               "anpd_band": "tab:orange", "lqr": "tab:green", "open_loop": "0.45"}
+
+
+def law_colour(law):
+    """The colour of ``law`` (pd, npd, anpd, lqr, ...) in every plot; grey for any other."""
+    return LAW_COLOURS.get(law, "0.3")
 
 
 def figure(width, height, dpi=100):

@@ -12,14 +12,18 @@ user's matplotlib backend. :func:`simulate_to_folder` is the command as a functi
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import TwsbError
 from .document import Doc
-from .folders import header_lines, output_dir
+from .folders import header_lines, output_dir, written_line
+from .plotting import figure, law_colour, save
 
 __all__ = ["LAWS", "LAW_NAMES", "parse_laws", "comparison_table", "comparison_markdown",
-           "plot_runs", "simulate_to_folder"]
+           "plot_runs", "result_figure", "animate", "simulate_to_folder"]
 
 LAWS = ("pd", "npd", "anpd")
 LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}
@@ -74,30 +78,94 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp) -> str:
     return doc.markdown()
 
 
-def plot_runs(results: dict, folder, title=""):
-    """Overlay runs {label: Result}: position.png, angle.png, control.png, disturbance.png."""
-    from .plotting import figure, save
+# A law whose RMS excursion (error, for the position) is this many times another's gets
+# panels of its own, each law on its own y-scale (else one overlay).
+OWN_PANELS_RATIO = 4.0
+# A limit or clamp line is drawn when the signal reaches this share of it (else it is named).
+SHOW_LIMIT_SHARE = 0.3
 
-    folder = Path(folder)
-    panels = [
-        ("position.png", "position (m)", lambda r: r.x, lambda r: r.x_ref, "reference"),
-        ("angle.png", "pitch (rad)", lambda r: r.pitch, None, None),
-        ("control.png", "wheel torque (N m)", lambda r: r.torque_left, None, None),
+
+def _signals(unit):
+    """(file, y label, the signals of a run [(values, style, label)], the limit line)."""
+    return [
+        ("position.png", "position (m)",
+         lambda r: [(r.x, "-", "")], None),
+        ("angle.png", "pitch (rad)",
+         lambda r: [(r.pitch, "-", ""), (r.pitch_ref, ":", "pitch reference")],
+         lambda r: (r.pitch_ref_limit, "pitch-reference clamp", "rad")),
+        ("control.png", f"wheel command ({unit})",
+         lambda r: [(r.torque_left, "-", "left wheel"), (r.torque_right, "--", "right wheel")],
+         lambda r: (r.command_limit, "command limit", unit)),
     ]
+
+
+def _peak(values):
+    return float(np.max(np.abs(values))) if len(values) else 0.0
+
+
+def _rms(values):
+    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else 0.0
+
+
+def _draw(ax, law, r, lines):
+    """One run's signals on ``ax`` in its law's colour."""
+    colour = law_colour(law)
+    name = LAW_NAMES.get(law, law) + (" (fell)" if r.metrics.get("fallen") else "")
+    for values, style, what in lines(r):
+        ax.plot(r.t, values, style, color=colour, lw=1.2 if style == "-" else 0.9,
+                label=f"{name}, {what}" if what else name)
+
+
+def _limit_lines(ax, runs, lines, limit):
+    """The limit (or clamp) of the runs on ``ax`` as two labelled lines when a signal reaches
+    SHOW_LIMIT_SHARE of it, else named in a corner (a far line would flatten the curves)."""
+    if limit is None:
+        return
+    value, what, unit = limit(runs[0])
+    if not math.isfinite(value):
+        return
+    reach = max(_peak(v) for r in runs for v, _, _ in lines(r))
+    if reach >= SHOW_LIMIT_SHARE * value:
+        for sign in (1, -1):
+            ax.axhline(sign * value, color="0.35", ls="-.", lw=0.8,
+                       label=f"{what} ±{value:g} {unit}" if sign > 0 else None)
+    else:
+        ax.text(0.99, 0.03, f"{what} ±{value:g} {unit}: not reached", transform=ax.transAxes,
+                ha="right", va="bottom", fontsize=7, color="0.35")
+
+
+def plot_runs(results: dict, folder, title=""):
+    """Plots of runs {law: Result}: position.png, angle.png, control.png (both wheels'
+    commands), disturbance.png (when there is one). Each law has its colour (reports.plotting);
+    when one law's RMS excursion is OWN_PANELS_RATIO times another's, each law gets its own panel
+    and y-scale, so a large excursion does not flatten the others. Returns the file names."""
+    folder = Path(folder)
     first = next(iter(results.values()))
-    for name, ylabel, signal, reference, ref_label in panels:
-        fig = figure(7, 3.4)
-        ax = fig.add_subplot()
-        if reference is not None:
-            ax.plot(first.t, reference(first), "k--", lw=1, label=ref_label)
-        for label, r in results.items():
-            ax.plot(r.t, signal(r), lw=1.2, label=label + (" (fell)" if r.metrics["fallen"] else ""))
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel(ylabel)
-        ax.set_title(f"{title}: {ylabel.split(' (')[0]}" if title else ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+    written = []
+    for name, ylabel, lines, limit in _signals(first.command_unit):
+        # RMS, not the peak: a clamped command peaks at the limit whatever its law does.
+        sizes = [_rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
+                 for r in results.values()]
+        own = len(results) > 1 and max(sizes) > OWN_PANELS_RATIO * max(min(sizes), 1e-12)
+        groups = [[law] for law in results] if own else [list(results)]
+        fig = figure(7, 3.4 if not own else 1.2 + 2.0 * len(groups))
+        axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, laws in zip(axes, groups):
+            if name == "position.png":
+                ax.plot(first.t, first.x_ref, "k--", lw=1, label="reference")
+            for law in laws:
+                _draw(ax, law, results[law], lines)
+            _limit_lines(ax, [results[law] for law in laws], lines, limit)
+            ax.set_ylabel(ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
+                          fontsize=8 if own else None)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="best", fontsize=7)
+        axes[-1].set_xlabel("time (s)")
+        what = ylabel.split(" (")[0]
+        axes[0].set_title((f"{title}: {what}" if title else what)
+                          + (" (own panels: excursions differ widely)" if own else ""), fontsize=9)
         save(fig, folder / name, dpi=PLOT_DPI, tight=True)
+        written.append(name)
     if first.disturbance.any():
         fig = figure(7, 2.6)
         ax = fig.add_subplot()
@@ -107,15 +175,134 @@ def plot_runs(results: dict, folder, title=""):
         ax.set_title("external force (ERRATA 6)")
         ax.grid(alpha=0.3)
         save(fig, folder / "disturbance.png", dpi=PLOT_DPI, tight=True)
+        written.append("disturbance.png")
+    return written
+
+
+def result_figure(result, title=""):
+    """One run as a Figure (Result.plot): position, pitch, both wheels' commands with the
+    limit and clamp lines, and the disturbance when there is one."""
+    signals = _signals(result.command_unit)
+    rows = len(signals) + bool(result.disturbance.any())
+    fig = figure(7, 1.0 + 1.9 * rows)
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (name, ylabel, lines, limit) in zip(axes, signals):
+        if name == "position.png":
+            ax.plot(result.t, result.x_ref, "k--", lw=1, label="reference")
+        _draw(ax, result.law, result, lines)
+        _limit_lines(ax, [result], lines, limit)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    if result.disturbance.any():
+        axes[-1].plot(result.t, result.disturbance, "C3")
+        axes[-1].set_ylabel("external torque\non pitch (N m)", fontsize=8)
+        axes[-1].grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    if title:
+        axes[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+ANIMATION_FPS = 10
+ANIMATION_FRAMES = 100      # at most: long runs are shown faster than real time
+
+
+def animate(results: dict, path, wheel_radius, body_length, title=""):
+    """animation.gif of runs {law: Result}: one row per law, each robot drawn from its run
+    (the wheel at x with a spoke turning through x / R, the body at the pitch angle, an arrow
+    on the body while the external torque acts), with matplotlib.animation's PillowWriter on
+    an Agg figure (no pyplot). ``body_length`` only sets the drawing's proportions."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle, FancyArrow
+
+    first = next(iter(results.values()))
+    count = len(first.t)
+    stride = max(1, int(np.ceil(count / ANIMATION_FRAMES)),
+                 int(round(1 / (ANIMATION_FPS * first.period))) if first.period else 1)
+    frames = list(range(0, count, stride))
+    xs = np.concatenate([r.x for r in results.values()] + [first.x_ref])
+    margin = body_length + 2 * wheel_radius
+    left, right = float(np.min(xs)) - margin, float(np.max(xs)) + margin
+    fig = figure(min(9.0, 3 + 0.9 * (right - left) / max(body_length, 1e-9)),
+                 1.0 + 1.6 * len(results), dpi=60)
+    axes = fig.subplots(len(results), 1, squeeze=False)[:, 0]
+    peak = max(_peak(r.disturbance) for r in results.values())
+    artists = []
+    for ax, (law, r) in zip(axes, results.items()):
+        colour = law_colour(law)
+        ax.set_xlim(left, right)
+        ax.set_ylim(-0.2 * body_length, wheel_radius + 1.25 * body_length)
+        ax.set_aspect("equal")
+        ax.axhline(0, color="0.4", lw=1)          # the ground
+        ax.set_yticks([])
+        ax.set_ylabel(LAW_NAMES.get(law, law), fontsize=8)
+        ax.tick_params(labelsize=7)
+        wheel = Circle((0, wheel_radius), wheel_radius, fill=False, color=colour, lw=1.5)
+        ax.add_patch(wheel)
+        spoke, = ax.plot([], [], color=colour, lw=1)
+        body, = ax.plot([], [], color=colour, lw=4, solid_capstyle="round")
+        target, = ax.plot([], [], "k|", ms=12)
+        label = ax.text(0.01, 0.92, "", transform=ax.transAxes, fontsize=7, va="top")
+        artists.append((r, wheel, spoke, body, target, label, ax, [None]))
+    axes[-1].set_xlabel("position (m)", fontsize=8)
+    if title:
+        axes[0].set_title(title, fontsize=9)
+
+    def draw(k):
+        out = []
+        for r, wheel, spoke, body, target, label, ax, arrow in artists:
+            x, pitch, turn = r.x[k], r.pitch[k], r.x[k] / wheel_radius
+            centre = (x, wheel_radius)
+            wheel.center = centre
+            spoke.set_data([x, x + wheel_radius * np.sin(turn)],
+                           [wheel_radius, wheel_radius + wheel_radius * np.cos(turn)])
+            top = (x + body_length * np.sin(pitch), wheel_radius + body_length * np.cos(pitch))
+            body.set_data([x, top[0]], [wheel_radius, top[1]])
+            target.set_data([r.x_ref[k]], [0])
+            if arrow[0] is not None:
+                arrow[0].remove()
+                arrow[0] = None
+            torque = r.disturbance[k]
+            if peak > 0 and abs(torque) > 0.02 * peak:
+                # Pushes the body the way the torque turns it (positive: pitch forward).
+                length = 0.6 * body_length * abs(torque) / peak * np.sign(torque)
+                arrow[0] = FancyArrow(top[0] - length, top[1], length, 0, width=0.012 * body_length,
+                                      head_width=0.08 * body_length,
+                                      head_length=0.08 * body_length, color="C3",
+                                      length_includes_head=True)
+                ax.add_patch(arrow[0])
+                out.append(arrow[0])
+            state = " fell" if r.fallen[k] else ""
+            push = f", external torque {torque:.3g} N m" if arrow[0] is not None else ""
+            label.set_text(f"t = {r.t[k]:.2f} s{state}{push}")
+            out += [wheel, spoke, body, target, label]
+        return out
+
+    animation = FuncAnimation(fig, draw, frames=frames, blit=False)
+    fps = max(1, round(1 / (stride * first.period))) if first.period else ANIMATION_FPS
+    animation.save(str(path), writer=PillowWriter(fps=min(fps, 50)))
+
+
+def _drawing_lengths(model):
+    """Wheel radius (m) and a body length for the drawing: 2 h when the robot has a parameter
+    h (the paper's centre-of-mass height), else 4 R."""
+    spec = model.spec
+    R = spec.wheel_radius
+    h = next((p.value for p in spec.parameters if p.name == "h"), None)
+    return R, 2 * h if h else 4 * R
 
 
 def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compare=None,
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
                        pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002, seed=0,
-                       integration_step=None, out=None, echo=print):
+                       integration_step=None, out=None, echo=print, animation=False):
     """Run one law (or several, with ``compare``) on one scenario and write the results.
 
-    Everything is validated and simulated before anything is written.
+    Everything is validated and simulated before anything is written. With ``animation``,
+    also animation.gif (:func:`animate`). Returns the Results; ``echo`` gets the summary and
+    every file written.
     """
     from ..model import derive
     from ..simulate import ClosedLoop, Scenario
@@ -140,8 +327,10 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(result.csv())
             if len(laws) > 1:
-                plot_runs({LAW_NAMES[name]: result}, folder, f"{title}, {LAW_NAMES[name]}")
-        plot_runs({LAW_NAMES[n]: r for n, r in results.items()}, tmp, title)
+                plot_runs({name: result}, folder, f"{title}, {LAW_NAMES[name]}")
+        plot_runs(results, tmp, title)
+        if animation:
+            animate(results, tmp / "animation.gif", *_drawing_lengths(model), title)
         if len(laws) > 1:
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
@@ -156,5 +345,5 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             state = f"balanced, settled at {m['settling_time']:.2f} s"
         echo(f"  {LAW_NAMES[name]:9s} case {case}: {state}; position RMSE {m['position']['rmse']:.4g} m, "
              f"angle RMSE {m['angle']['rmse']:.4g} rad")
-    echo(f"wrote {out}")
+    echo(written_line(out))
     return results

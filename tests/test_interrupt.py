@@ -1,0 +1,69 @@
+"""Ctrl-C and a SIGINT to the process alone stop a run during CasADi's compile step: one line,
+exit 130, nothing written, no compiler left running (issue 15, item 7)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import EXAMPLES, ROOT, require_tool
+
+
+def _descendants(pid):
+    """The pids below ``pid`` (from /proc: Linux)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                children = [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out += children
+            todo += children
+    return out
+
+
+def _command(pid):
+    """The command name of a live process ("" when gone or a zombie)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return ""
+    name, state = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2]
+    return "" if state == "Z" else name
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+@pytest.mark.parametrize("whom", ["process", "group"])
+def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
+    require_tool("gcc")
+    out = tmp_path / "tuned"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "twsbgen", "tune", str(EXAMPLES / "paper_sim.toml"), "--controller",
+         str(EXAMPLES / "anpd_gains.toml"), "--generations", "2", "--population", "4",
+         "--no-progress", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)         # its own group: "group" is what Ctrl-C in a terminal does
+    deadline = time.monotonic() + 300
+    compilers = []
+    while time.monotonic() < deadline and run.poll() is None and not compilers:
+        compilers = [p for p in _descendants(run.pid) if _command(p) == "gcc"]
+        time.sleep(0.05)
+    time.sleep(0.3)                     # into cc1's work
+    compilers += _descendants(compilers[0]) if compilers else []
+    assert compilers, "the compile step never started"
+    if whom == "process":
+        os.kill(run.pid, signal.SIGINT)
+    else:
+        os.killpg(run.pid, signal.SIGINT)
+    stdout, stderr = run.communicate(timeout=60)
+    assert run.returncode == 130, stderr
+    assert stderr.strip().splitlines() == ["twsbgen: interrupted"], stderr
+    assert not out.exists()
+    time.sleep(0.2)
+    assert not [p for p in compilers + _descendants(compilers[0]) if _command(p)]

@@ -1,0 +1,68 @@
+"""Pictures and output listings (issue 15, items 6 and 7): the animation, readable comparison
+plots, one colour per law, every written file listed, the default out/<robot>/<command>/."""
+
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from conftest import EXAMPLES
+from twsbgen.reports.folders import written
+
+
+def _listed(stdout, folder):
+    line = next(l for l in stdout.splitlines() if l.startswith("wrote "))
+    names = written(folder)
+    on_disk = sorted(str(p.relative_to(folder)) for p in Path(folder).rglob("*")
+                     if p.is_file() and not p.name.startswith(".twsbgen"))
+    assert names == on_disk
+    assert line.startswith(f"wrote {len(names)} files to {folder}")
+    return line
+
+
+def test_simulate_animates_and_lists_every_file(run_cli, tmp_path):
+    out = tmp_path / "sim"
+    status, stdout, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller",
+                                  EXAMPLES / "tuned_gains.toml", "--case", "2", "--duration", "4",
+                                  "--compare", "pd,npd,anpd", "--animate", "--out", out)
+    assert status == 0, err
+    line = _listed(stdout, out)
+    for name in ("animation.gif", "position.png", "angle.png", "control.png", "disturbance.png",
+                 "comparison.md"):
+        assert name in line
+    gif = Image.open(out / "animation.gif")
+    assert gif.format == "GIF" and gif.n_frames > 10
+    # The pulse acts around 3 s: a frame then shows the red arrow, one at the start does not.
+    def red(frame):
+        gif.seek(frame)
+        rgb = np.asarray(gif.convert("RGB"), int)
+        return int(np.sum((rgb[..., 0] > 180) & (rgb[..., 1] < 80) & (rgb[..., 2] < 80)))
+    period = 4.0 / gif.n_frames
+    assert red(0) == 0 and red(int(3.0 / period)) > 20
+    # NPD's commands dwarf PD's in this run: control.png gives each law its own panel.
+    assert Image.open(out / "control.png").size[1] > 1.5 * Image.open(out / "pd" / "control.png").size[1]
+
+
+def test_plots_use_one_colour_per_law_everywhere():
+    from twsbgen.analysis import report
+    from twsbgen.reports.plotting import LAW_COLOURS, law_colour
+    for law in ("pd", "npd", "anpd", "lqr"):
+        assert report.COLOURS[law] == LAW_COLOURS[law] == law_colour(law)
+    assert len({LAW_COLOURS[l] for l in ("pd", "npd", "anpd", "lqr")}) == 4
+
+
+def test_default_output_folders_are_out_robot_command(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    robot, gains = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
+    for args, folder in ((("derive", robot), "derive"),
+                         (("emit-c", robot, "--controller", gains, "--board", "host"), "emit-c/host"),
+                         (("emit-py", robot, "--controller", gains), "emit-py"),
+                         (("simulate", robot, "--controller", gains, "--duration", "0.5"), "simulate")):
+        status, stdout, err = run_cli(*args)
+        assert status == 0, err
+        _listed(stdout, Path("out") / "paper_sim" / folder)
+    from twsbgen.commands import default_out
+    from twsbgen.spec import load_robot
+    spec = load_robot(robot)
+    for command in ("tune", "analyze", "robustness"):
+        assert default_out(None, spec, command) == Path("out") / "paper_sim" / command
