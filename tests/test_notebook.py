@@ -124,7 +124,7 @@ def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
 def test_no_module_of_the_package_uses_pyplot():
     import re
     call = re.compile(r"import\s+matplotlib\.pyplot|from\s+matplotlib\s+import\s+pyplot|"
-                      r"matplotlib\.use\(|pyplot\.")
+                      r"matplotlib\.use\(|\bplt\.\w|pyplot\.[a-z]")
     uses = [str(p.relative_to(ROOT)) for p in (ROOT / "twsbgen").rglob("*.py")
             if call.search(p.read_text())]
     assert not uses
