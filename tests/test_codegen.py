@@ -248,8 +248,9 @@ def test_generated_folder_is_fresh(tmp_path):
 def test_regeneration_uses_the_pinned_sympy():
     import sympy
     from twsbgen.regenerate import SYMPY_PIN
-    pyproject = (ROOT / "pyproject.toml").read_text()
-    assert f'"sympy=={SYMPY_PIN}"' in pyproject
+    # The exact pin is in constraints.txt (make test / make regenerate); library users get a range.
+    assert f"sympy=={SYMPY_PIN}" in (ROOT / "constraints.txt").read_text().splitlines()
+    assert "sympy>=" in (ROOT / "pyproject.toml").read_text()
     assert sympy.__version__ == SYMPY_PIN
 
 

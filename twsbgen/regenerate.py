@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ROBOT = ROOT / "examples" / "paper_sim.toml"
 CONTROLLER = ROOT / "examples" / "anpd_gains.toml"
 GENERATED = ROOT / "generated"
-# generated/ is printed by this SymPy (pyproject.toml pins it): another version may print the
+# generated/ is printed by this SymPy (constraints.txt pins it): another version may print the
 # same law differently, so regenerating with it is refused.
 SYMPY_PIN = "1.14.0"
 # What `make` leaves in generated/stm32f4: not generated files, never compared or removed.
@@ -76,7 +76,7 @@ def main(out):
     from .errors import TwsbError
     if sympy.__version__ != SYMPY_PIN:
         click.echo(f"twsbgen.regenerate: error: generated/ is printed with SymPy {SYMPY_PIN} (the "
-                   f"version pyproject.toml pins); this is {sympy.__version__}", err=True)
+                   f"version constraints.txt pins; make regenerate installs it); this is {sympy.__version__}", err=True)
         sys.exit(2)
     try:
         written = regenerate(out)

@@ -89,4 +89,4 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
         click.echo(f"  {name}: {falls} of {n} closed loops fell ({100 * falls / n:.2f}%, "
                    f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")
     from ..reports.folders import written_line
-    click.echo(written_line(out))
+    click.echo(written_line(out, on_disk=True))

@@ -117,10 +117,12 @@ def written(target):
     return manifest.read_text().splitlines() if manifest.is_file() else []
 
 
-def written_line(target, limit=12):
+def written_line(target, limit=12, on_disk=False):
     """'wrote N files to TARGET: a, b, ...', every file named, each subfolder's file counted
-    when there are more than ``limit``."""
-    names = written(target)
+    when there are more than ``limit``. on_disk: every file in TARGET, for a command that
+    writes some outside output_dir (robustness: its chunks and campaign.json)."""
+    names = (sorted(str(p.relative_to(target)) for p in Path(target).rglob("*")
+                    if p.is_file() and p.name != MANIFEST) if on_disk else written(target))
     if len(names) > limit:
         top = {}
         for name in names:
