@@ -504,4 +504,4 @@ def test_demo_compares_one_gain_file_per_law_and_analyses_the_same(run_cli, tmp_
     for law in ("pd", "npd", "anpd"):
         ran = json.loads((tmp_path / law / "metrics.json").read_text())
         assert ran["gains"] == f"tuned_{law}.toml" and ran["law"] == law
-        assert f"tuned\\_{law}.toml" in table
+        assert f"tuned_{law}.toml" in table

@@ -256,8 +256,9 @@ def test_generated_folder_is_fresh(tmp_path):
 def test_regeneration_uses_the_pinned_sympy():
     import sympy
     from twsbgen.regenerate import SYMPY_PIN
-    pyproject = (ROOT / "pyproject.toml").read_text()
-    assert f'"sympy=={SYMPY_PIN}"' in pyproject
+    # The exact pin is in constraints.txt (make test / make regenerate); library users get a range.
+    assert f"sympy=={SYMPY_PIN}" in (ROOT / "constraints.txt").read_text().splitlines()
+    assert "sympy>=" in (ROOT / "pyproject.toml").read_text()
     assert sympy.__version__ == SYMPY_PIN
 
 
@@ -285,7 +286,8 @@ def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
     assert set((tmp_path / board / MANIFEST).read_text().split()) == written - {MANIFEST, "twsb_user.c"}
     assert (tmp_path / board / "twsb_controller.c").read_text() == \
         generated().controller["twsb_controller.c"]
-    assert f"wrote {len(files) + 2} files" in out or board == "host"
+    owned = len(files) + 2 - ("twsb_user.c" in files)    # twsb_user.c is the user's
+    assert f"wrote {owned} files" in out or board == "host"
 
 
 def test_emit_py_writes_the_reference(run_cli, tmp_path):

@@ -27,6 +27,8 @@ COMMANDS = {
     "analyze": "twsbgen.commands.analyze:analyze",
     "robustness": "twsbgen.commands.robustness:robustness",
     "bound": "twsbgen.commands.bound:bound",
+    "examples": "twsbgen.commands.shipped:examples",
+    "docs": "twsbgen.commands.shipped:docs",
 }
 
 
@@ -62,7 +64,8 @@ def cli(ctx, debug, max_memory, no_cache):
     \b
     Pipeline:  robot.toml -> derive -> simulate / tune / analyze
                                     -> emit-c (STM32F4, QEMU, host) / emit-py
-    Run `twsbgen COMMAND --help` for each step. Docs: docs/robot-spec.md, docs/controller.md.
+    Run `twsbgen COMMAND --help` for each step. Start from the shipped examples
+    (`twsbgen examples`); read the docs with `twsbgen docs` (e.g. `twsbgen docs robot-spec`).
     """
     ctx.obj = {"debug": debug}
     if max_memory is not None:

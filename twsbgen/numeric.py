@@ -13,6 +13,7 @@ robot description's parameters, SI). The functions are:
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import tempfile
 import threading
@@ -22,6 +23,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import sympy as sp
+
+from .errors import TwsbError
 
 from . import cache
 from .model import Model
@@ -257,8 +260,24 @@ def _compile(function, folder, library, compiler):
     generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
     generator.add(function)
     generator.generate(str(folder) + os.sep)
-    proc = subprocess.run([compiler, *COMPILER_FLAGS, str(folder / f"{function.name()}.c"),
-                           "-lm", "-o", str(library)], capture_output=True, text=True)
-    if proc.returncode != 0:
+    # In a child process of its own group, which Python waits for: CasADi's "shell" JIT runs the
+    # compiler through system(), which ignores SIGINT in the caller, so neither Ctrl-C nor a
+    # SIGINT to this process alone could stop a long compile. Here KeyboardInterrupt arrives at
+    # once, and the whole compiler (driver, cc1, as) is killed before it propagates.
+    try:
+        child = subprocess.Popen([compiler, *COMPILER_FLAGS, str(folder / f"{function.name()}.c"),
+                                  "-lm", "-o", str(library)], stdin=subprocess.DEVNULL,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 start_new_session=True)
+    except FileNotFoundError:
+        raise TwsbError(f"the C compiler '{compiler}' is not installed; the compiled simulation "
+                        "needs it") from None
+    try:
+        _, errors = child.communicate()
+    except BaseException:                   # KeyboardInterrupt: stop the compiler too
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+        raise
+    if child.returncode != 0:
         raise RuntimeError(f"{compiler} could not compile CasADi's C for {function.name()}:\n"
-                           f"{proc.stderr[-2000:]}")
+                           f"{errors[-2000:]}")

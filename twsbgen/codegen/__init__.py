@@ -19,7 +19,7 @@ from .boards import BOARDS, board
 
 def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
     """Write the controller and the board layer of ``board_name`` into ``out``
-    (default out/<robot name>/<board>/), all or nothing; ``board_file``: the board
+    (default out/<robot name>/emit-c/<board>/), all or nothing; ``board_file``: the board
     description of a firmware board (default: the Discovery defaults of twsbgen.board).
     The board's user files (twsb_user.c) are written only where missing.
     Returns (file names, folder)."""
@@ -32,7 +32,7 @@ def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
     spec, control = load_robot(robot), load_controller(controller)
     board_spec = load_board(board_file) if board_file is not None else None
     files = generate_c(spec, control, profile.name, board_spec=board_spec)
-    out = Path(out) if out is not None else Path("out") / spec.name / profile.name
+    out = Path(out) if out is not None else Path("out") / spec.name / "emit-c" / profile.name
     user = [name for _, name in profile.user_files]
     for name in user:
         if (out / name).exists():
@@ -42,7 +42,7 @@ def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
 
 
 def emit_python(robot, controller, out=None):
-    """Write twsb_controller_ref.py into ``out`` (default out/<robot name>/python/).
+    """Write twsb_controller_ref.py into ``out`` (default out/<robot name>/emit-py/).
     Returns (file names, folder)."""
     from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
@@ -50,7 +50,7 @@ def emit_python(robot, controller, out=None):
 
     spec, control = load_robot(robot), load_controller(controller)
     files = generate_python(spec, control)
-    out = Path(out) if out is not None else Path("out") / spec.name / "python"
+    out = Path(out) if out is not None else Path("out") / spec.name / "emit-py"
     _write(files, out, output_dir)
     return sorted(files), out
 

@@ -36,7 +36,7 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.option("--roa-duration", type=float, default=20.0, show_default=True, help="Length of each run (s).")
 @click.option("--roa-laws", default="pd,npd,anpd,lqr", show_default=True, help="Laws to map.")
 @click.option("--roa-seed", type=int, default=0, show_default=True, help="Seed of the certificate's samples.")
-@out_option("Output folder (default: out/<robot name>-analysis/).")
+@out_option("Output folder (default: out/<robot name>/analyze/).")
 def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable,
             roa, roa_points, roa_pitch, roa_rate, roa_duration, roa_laws, roa_seed, out):
     """Linearised stability and Lyapunov-condition report for ROBOT.toml.
@@ -46,7 +46,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     baseline (continuous and at the control period), their margins, simulated metrics of cases
     1 and 2, and the Lyapunov conditions of Theorem 1. Writes OUT/analysis.md (+ .html, .json,
     PNGs), OUT/linear.json and OUT/poles.json. Unstable gains are a finding (shown in red);
-    with --require-stable they give exit status 1. See docs/analysis.md.
+    with --require-stable they give exit status 1. See `twsbgen docs analysis`.
     """
     import math
     import shlex
@@ -56,7 +56,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     from ..analysis import analyse, load_lqr_weights, parse_weights, write_report
     from ..errors import TwsbError
     from ..model import derive
-    from ..reports.folders import output_dir
+    from ..reports.folders import output_dir, written_line
     from ..spec import load_controller, load_robot
 
     if not (math.isfinite(duration) and duration > 0):
@@ -89,7 +89,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
         if options is not None:
             from ..analysis.evidence import stability_evidence
             result.evidence = stability_evidence(model, gains, result.lin, result.lqr, options, laws)
-    out = default_out(out, spec, "-analysis")
+    out = default_out(out, spec, "analyze")
     command = ["twsbgen", "analyze", str(robot)]
     if controller is not None:
         command += ["--controller", str(controller)]
@@ -132,7 +132,7 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
                     "no certificate" + (f" ({e['why']})" if e["why"] else ""))
             counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
             click.echo(f"  ROA {law:5s} {counts}; {text}")
-    click.echo(f"wrote {out / 'analysis.md'}, {out / 'linear.json'} and {out / 'poles.json'}")
+    click.echo(written_line(out))
     if require_stable and not result.own_stable:
         which = (f"the {result.controller.law} controller's closed loop ({result.own})"
                  if result.has_controller else "the LQR closed loop")

@@ -23,7 +23,7 @@ BOARD_NAMES = ("stm32f4", "qemu", "host")   # twsbgen.codegen.boards.BOARDS, wit
                                  "timer, IMU, encoders, motors, telemetry; see docs/board.md "
                                  "(default: the STM32F4 Discovery robot of "
                                  "examples/board_discovery.toml).")
-@out_option("Output folder (default: out/<robot name>/<board>/).")
+@out_option("Output folder (default: out/<robot name>/emit-c/<board>/).")
 def emit_c(robot, controller, board, board_file, out):
     """Emit the controller as C99 float code for a board (stm32f4, qemu, host).
 
@@ -38,14 +38,15 @@ def emit_c(robot, controller, board, board_file, out):
 
     profile = board_profile(board)        # an unknown board fails before any work
     written, out = emit(robot, controller, profile.name, out, board_file)
-    click.echo(f"wrote {len(written)} files to {out}: {', '.join(written)}")
+    from ..reports.folders import written_line
+    click.echo(written_line(out))
     click.echo(f"  build: cd {out} && {profile.build_hint}")
 
 
 @click.command("emit-py")
 @ROBOT
 @controller_option()
-@out_option("Output folder (default: out/<robot name>/python/).")
+@out_option("Output folder (default: out/<robot name>/emit-py/).")
 def emit_py(robot, controller, out):
     """Emit the controller's Python reference (numpy float32).
 
@@ -55,6 +56,7 @@ def emit_py(robot, controller, out):
     """
     from ..codegen import emit_python as emit
 
-    written, out = emit(robot, controller, out)
-    click.echo(f"wrote {out / written[0]}")
+    from ..reports.folders import written_line
+    _, out = emit(robot, controller, out)
+    click.echo(written_line(out))
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from . import out_option
+from . import default_out, out_option
 
 PATH = click.Path(dir_okay=False, path_type=Path)
 
@@ -23,7 +23,7 @@ PATH = click.Path(dir_okay=False, path_type=Path)
 @click.option("--compare", default=None, metavar="A.toml,B.toml",
               help="Comma-separated controller files to compare (added to --controller).")
 @click.option("--campaign", type=PATH, help="Campaign description (TOML): what varies. "
-              "See docs/robustness.md and examples/robustness.toml.")
+              "See `twsbgen docs robustness` and `twsbgen examples copy robustness DIR`.")
 @click.option("--samples", type=click.IntRange(min=1), default=None,
               help="Number of drawn robots (default: the campaign's `samples`).")
 @click.option("--seed", type=click.IntRange(min=0), default=None,
@@ -39,7 +39,7 @@ PATH = click.Path(dir_okay=False, path_type=Path)
               help="CasADi threads of the in-process local backend.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Address of a running Dask scheduler (tcp://host:8786); default: a LocalCluster.")
-@out_option("Output folder (default: out/<robot name>-robustness/).")
+@out_option("Output folder (default: out/<robot name>/robustness/).")
 @click.option("--resume", type=click.Path(file_okay=False, path_type=Path), default=None,
               metavar="DIR", help="Complete the interrupted campaign in DIR (its inputs are read "
                                   "from DIR/campaign.json; give only execution options).")
@@ -96,7 +96,7 @@ def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backe
                             chunk_size=chunk_size)
         if out is None:
             from ..spec import load_robot
-            out = Path("out") / (load_robot(robot).name + "-robustness")
+            out = default_out(None, load_robot(robot), "robustness")
 
     table = rb.run_on_backend(plan, out, backend=backend, workers=workers, threads=threads,
                               scheduler=scheduler, resume=resume is not None, progress=progress)
@@ -107,5 +107,5 @@ def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backe
         low, high = rb.wilson_interval(falls, n)
         click.echo(f"  {name}: {falls} of {n} closed loops fell ({100 * falls / n:.2f}%, "
                    f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")
-    plots = f" and {out / 'plots'}" if (Path(out) / "plots").is_dir() else ""
-    click.echo(f"wrote {out / 'samples.csv'}, {out / 'summary.md'}{plots}")
+    from ..reports.folders import written_line
+    click.echo(written_line(out, on_disk=True))

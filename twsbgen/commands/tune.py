@@ -43,7 +43,7 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Threads of the batched simulation.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr (default: when stderr is a terminal).")
-@out_option("Output folder (default: out/<robot name>-tune/).")
+@out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
          pulse, objective, bounds, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
@@ -53,7 +53,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     (position and pitch errors) over the chosen cases, a fall penalised so it never wins.
     Writes OUT/gains.toml (loadable by simulate and emit-c), OUT/history.csv, OUT/summary.json
     and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
-    See docs/tuning.md.
+    See `twsbgen docs tuning`.
     """
     import sys
 
@@ -88,7 +88,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     result = run_tune(model, gains, config, evaluator=evaluator, threads=threads, progress=progress)
     if robust is not None:
         result.robust = f"{robust.name} --robust-samples {robust_samples}"
-    out = default_out(out, spec, "-tune")
+    out = default_out(out, spec, "tune")
     write_outputs(result, out, spec)
     g = result.gains
     click.echo(f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
@@ -102,7 +102,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
                f"after {result.generations} generations, {result.evaluations} simulations, "
                f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
                f"GA {result.ga_seconds:.1f} s)")
-    click.echo(f"wrote {out / 'gains.toml'}, history.csv, summary.json, convergence.png")
+    from ..reports.folders import written_line
+    click.echo(written_line(out))
     if result.interrupted:
         click.echo(f"twsbgen: interrupted after generation {result.generations} of "
                    f"{generations}; best so far written to {out}", err=True)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import TwsbError
 
-__all__ = ["output_dir", "header_lines", "MANIFEST"]
+__all__ = ["output_dir", "header_lines", "written", "written_line", "MANIFEST"]
 
 
 MANIFEST = ".twsbgen-output"   # in each output folder: the files the command wrote
@@ -112,6 +112,30 @@ def _commit(staging, target, user_files):
     os.rename(target, aside)
     os.rename(staging, target)
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def written(target):
+    """The files the last command wrote into ``target`` (its MANIFEST), sorted."""
+    manifest = Path(target) / MANIFEST
+    return manifest.read_text().splitlines() if manifest.is_file() else []
+
+
+def written_line(target, limit=12, on_disk=False):
+    """'wrote N files to TARGET: a, b, ...', every file named, each subfolder's file counted
+    when there are more than ``limit``. on_disk: every file in TARGET, for a command that
+    writes some outside output_dir (robustness: its chunks and campaign.json)."""
+    names = (sorted(str(p.relative_to(target)) for p in Path(target).rglob("*")
+                    if p.is_file() and p.name != MANIFEST) if on_disk else written(target))
+    if len(names) > limit:
+        top = {}
+        for name in names:
+            head, sep, _ = name.partition("/")
+            top.setdefault(head + sep, []).append(name)
+        shown = [k if len(v) == 1 and not k.endswith("/") else f"{k} ({len(v)} files)"
+                 for k, v in top.items()]
+    else:
+        shown = names
+    return f"wrote {len(names)} files to {target}: {', '.join(shown)}"
 
 
 def header_lines(kind, inputs):
