@@ -526,6 +526,9 @@ def _forget(out, manifest, created):
             folder.rmdir()   # only if empty
 
 
+MAX_RETRIES = 3   # times a chunk lost with its worker is submitted again
+
+
 def _run_chunks(plan, out, executor, done, threads, window, progress):
     """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives."""
     pending = [i for i in range(plan.n_chunks) if i not in done]
@@ -539,6 +542,7 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
                unit="draw", desc="robustness", file=sys.stderr,
                disable=None if progress is None else not progress)
     in_flight = {}
+    retries = {}
     try:
         while pending or in_flight:
             while pending and len(in_flight) < window:
@@ -547,7 +551,20 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
             finished, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
             for future in sorted(finished, key=in_flight.get):
                 index = in_flight.pop(future)
-                cols = future.result()
+                try:
+                    cols = future.result()
+                except (TwsbError, KeyboardInterrupt):
+                    raise
+                except Exception as exc:  # noqa: BLE001: a lost worker; the chunk is rerun
+                    # A remote worker that died takes its task with it (dask reports it in
+                    # several ways); the chunk's draws are seeded, so a rerun is the same chunk.
+                    retries[index] = retries.get(index, 0) + 1
+                    if inline or retries[index] > MAX_RETRIES:
+                        raise
+                    print(f"twsbgen: warning: chunk {index} was lost ({type(exc).__name__}); "
+                          "running it again", file=sys.stderr)
+                    pending.insert(0, index)
+                    continue
                 save_chunk(out, index, cols, plan)
                 done[index] = cols
                 bar.update(int(np.ptp(plan.chunk_range(index))))
