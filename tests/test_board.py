@@ -130,7 +130,7 @@ def test_estimator_c_equals_its_python_reference(tmp_path, kind):
     worst = 0.0
     for i in range(3000):
         pitch = 0.3 * np.sin(i / 300)
-        row = dict(accel_forward=9.81 * np.sin(pitch) + rng.normal(0, 0.3),
+        row = dict(accel_forward=-9.81 * np.sin(pitch) + rng.normal(0, 0.3),
                    accel_up=9.81 * np.cos(pitch) + rng.normal(0, 0.3),
                    gyro_pitch=rng.normal(0, 0.5), phi_left=np.float32(0.01 * i + rng.normal(0, 1e-3)),
                    phi_right=np.float32(-0.01 * i))

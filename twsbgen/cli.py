@@ -26,6 +26,7 @@ COMMANDS = {
     "emit-py": "twsbgen.commands.emit:emit_py",
     "analyze": "twsbgen.commands.analyze:analyze",
     "robustness": "twsbgen.commands.robustness:robustness",
+    "pil": "twsbgen.commands.pil:pil",
 }
 
 

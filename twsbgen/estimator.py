@@ -1,13 +1,18 @@
 """The state estimator the firmware runs before the controller, as one symbolic program.
 
 From the IMU (specific force along the body's forward and up axes, gyro rate about its left
-axis) and the wheel angles from the encoders it estimates what the controller measures: pitch
-and pitch rate, wheel angles and rates. Pitch is either a complementary filter, whose coefficient
+axis) and the encoder angles (motor shafts against the body, scaled to wheel radians) it
+estimates what the controller measures: pitch and pitch rate, wheel angles and rates. At rest,
+tilted forward by alpha, the accelerometer reads the specific force -g (gravity's reaction, up):
+-g sin(alpha) forward and g cos(alpha) up, so the accelerometer's pitch is
+atan2(-a_forward, a_up). Pitch is either a complementary filter, whose coefficient
 k = tau / (tau + dt) follows from the period dt and the crossover frequency f_c (tau = 1/(2 pi
-f_c)): pitch+ = k (pitch + gyro dt) + (1 - k) atan2(a_forward, a_up), or a two-state Kalman
+f_c)): pitch+ = k (pitch + gyro dt) + (1 - k) atan2(-a_forward, a_up), or a two-state Kalman
 filter (angle, gyro bias) with process noises q_angle, q_bias and measurement noise r_angle.
-Wheel rates are the encoder differences through a first-order low-pass (cut-off
-wheel_rate_cutoff_hz). Like the controller, the program is a list of assignments lowered by
+The motors sit on the body, so an encoder counts the wheel's angle relative to the body,
+phi - pitch; the wheel angle the model's coordinates (and the controller) use is the encoder
+angle plus the pitch estimate, and its rate the low-passed encoder differences (cut-off
+wheel_rate_cutoff_hz) plus the pitch rate. Like the controller, the program is a list of assignments lowered by
 twsbgen.codegen.ir (CSE, scheduling) and printed by the float32 printers of
 twsbgen.codegen.printers, as C (twsb_estimator.c) and as a numpy float32 reference
 (twsb_estimator_ref.py), so the two compute the same operations in the same order.
@@ -26,7 +31,8 @@ from .codegen.printers import Float32CPrinter, Float32PythonPrinter
 __all__ = ["SENSORS", "OUTPUTS", "EstimatorProgram", "estimator_program", "EstimatorCPrinter",
            "EstimatorPythonPrinter", "complementary_coefficient"]
 
-# The estimator's input (twsb_sensors_t), in struct order: m/s^2, m/s^2, rad/s, rad, rad.
+# The estimator's input (twsb_sensors_t), in struct order: m/s^2, m/s^2, rad/s, rad, rad
+# (phi_*: the encoder's wheel angle relative to the body).
 SENSORS = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right")
 # Its output: the controller's twsb_measurement_t fields.
 OUTPUTS = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
@@ -76,7 +82,8 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     prev_l, prev_r, rate_l, rate_r = (_sym(n) for n in ("phi_left_prev", "phi_right_prev",
                                                          "rate_left", "rate_right"))
     state = [pitch, bias, prev_l, prev_r, rate_l, rate_r]
-    pitch_acc = sp.atan2(s["accel_forward"], s["accel_up"])
+    # Specific force at rest, tilted forward by alpha: (-g sin alpha, g cos alpha) in body axes.
+    pitch_acc = sp.atan2(-s["accel_forward"], s["accel_up"])
     steps = [(_sym("pitch_acc"), pitch_acc)]
     acc = steps[0][0]
     updates = []
@@ -111,17 +118,21 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
         rate_out = None
     else:
         raise ValueError(f"unknown estimator kind {kind!r}")
-    for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
-        raw = _sym(f"raw_rate_{side}")
-        nxt = _sym(f"rate_{side}_next")
-        steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (nxt, rate + a * (raw - rate))]
-        updates += [(rate, nxt), (prev, s[f"phi_{side}"])]
     if rate_out is None:
         rate_out = _sym("pitch_rate_est")
         steps.append((rate_out, s["gyro_pitch"] - _sym("bias_next")))
-    outputs = {"phi_left": s["phi_left"], "phi_right": s["phi_right"],
-               "phi_left_dot": rate_l, "phi_right_dot": rate_r, "pitch": pitch,
-               "pitch_rate": rate_out}
+    pitch_next = _sym("pitch_next")
+    outputs = {"pitch": pitch, "pitch_rate": rate_out}
+    for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
+        raw = _sym(f"raw_rate_{side}")
+        nxt = _sym(f"rate_{side}_next")
+        # The encoder turns with the body: wheel = encoder + pitch, its rate likewise.
+        wheel, wheel_rate = _sym(f"wheel_{side}"), _sym(f"wheel_rate_{side}")
+        steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (nxt, rate + a * (raw - rate)),
+                  (wheel, s[f"phi_{side}"] + pitch_next), (wheel_rate, nxt + rate_out)]
+        updates += [(rate, nxt), (prev, s[f"phi_{side}"])]
+        outputs[f"phi_{side}"], outputs[f"phi_{side}_dot"] = wheel, wheel_rate
+    outputs = {k: outputs[k] for k in OUTPUTS}
 
     # start: from the first sample, the pitch the accelerometer gives, no bias, wheels at rest.
     start_steps = [(_sym("pitch_start"), pitch_acc)]

@@ -10,6 +10,8 @@
 #   make flash            program it with openocd (OPENOCD_CFG, default the Discovery board)
 #   make replay-qemu      the firmware with the replay I/O layer for QEMU netduinoplus2
 #   make run-replay-qemu REPLAY_DIR=<folder with sensors.txt>
+#   make pil-qemu         the replay build with -DTWSB_PIL: samples from the pipe pil_in, results
+#                         to pil_out, one period at a time (twsbgen pil runs it against the plant)
 #   make replay-host      the same control step built for this machine (gcc)
 #   make run-replay-host REPLAY_DIR=<folder>
 #   make clean
@@ -53,9 +55,10 @@ HEADERS = $(wildcard *.h)
 
 FW_OBJS = $(FW_GEN:%.c=build/fw/%.o) $(USER_SRCS:%.c=build/fw/user/%.o)
 QEMU_OBJS = $(QEMU_GEN:%.c=build/qemu/%.o) $(USER_SRCS:%.c=build/qemu/user/%.o)
+PIL_OBJS = $(QEMU_GEN:%.c=build/pil/%.o) $(USER_SRCS:%.c=build/pil/user/%.o)
 HOST_OBJS = $(HOST_GEN:%.c=build/host/%.o) $(USER_SRCS:%.c=build/host/user/%.o)
 
-.PHONY: all size flash replay-qemu run-replay-qemu replay-host run-replay-host clean
+.PHONY: all size flash replay-qemu run-replay-qemu pil-qemu replay-host run-replay-host clean
 
 all: twsb_firmware.elf
 
@@ -92,6 +95,18 @@ run-replay-qemu: twsb_replay_qemu.elf
 	    -semihosting-config enable=on,target=native -icount shift=0,sleep=off \
 	    -kernel $(abspath twsb_replay_qemu.elf)
 
+# Processor in the loop: the replay build reading the named pipes pil_in / pil_out.
+PIL_CFLAGS = $(QEMU_CFLAGS) -DTWSB_PIL
+pil-qemu: twsb_pil_qemu.elf
+twsb_pil_qemu.elf: $(PIL_OBJS) stm32f407vg.ld
+	$(CC) $(LDFLAGS) --specs=rdimon.specs $(PIL_OBJS) $(LDLIBS) -o $@
+build/pil/user/%.o: %.c $(HEADERS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(PIL_CFLAGS) -c $< -o $@
+build/pil/%.o: %.c $(HEADERS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(GEN_CFLAGS) $(PIL_CFLAGS) -c $< -o $@
+
 HOST_CFLAGS = $(COMMON) -DTWSB_HOST -DTWSB_REPLAY $(EXTRA_CFLAGS)
 replay-host: twsb_replay_host
 twsb_replay_host: $(HOST_OBJS)
@@ -106,4 +121,4 @@ run-replay-host: twsb_replay_host
 	cd $(REPLAY_DIR) && $(abspath twsb_replay_host)
 
 clean:
-	rm -rf build twsb_firmware.elf twsb_firmware.map twsb_replay_qemu.elf twsb_replay_host
+	rm -rf build twsb_firmware.elf twsb_firmware.map twsb_replay_qemu.elf twsb_pil_qemu.elf twsb_replay_host

@@ -18,7 +18,7 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
                           const twsb_estimator_params_t *p)
 {
     e->params = *p;
-    const float pitch_start = atan2f(s->accel_forward, s->accel_up);
+    const float pitch_start = atan2f(-s->accel_forward, s->accel_up);
     e->pitch = pitch_start;
     e->bias = 0.0F;
     e->phi_left_prev = s->phi_left;
@@ -30,22 +30,26 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
 void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_measurement_t *out)
 {
     const twsb_estimator_params_t *p = &e->params;
-    const float pitch_acc = atan2f(s->accel_forward, s->accel_up);
+    const float pitch_acc = atan2f(-s->accel_forward, s->accel_up);
     const float pitch_next = p->k_comp*(p->dt*s->gyro_pitch + e->pitch) + pitch_acc*(1.0F - p->k_comp);
     const float t0 = (1.0F/p->dt);
     const float raw_rate_left = t0*(s->phi_left - e->phi_left_prev);
     const float rate_left_next = p->rate_alpha*(-e->rate_left + raw_rate_left) + e->rate_left;
+    const float wheel_left = s->phi_left + pitch_next;
+    const float wheel_rate_left = s->gyro_pitch + rate_left_next;
     const float raw_rate_right = t0*(s->phi_right - e->phi_right_prev);
     const float rate_right_next = p->rate_alpha*(-e->rate_right + raw_rate_right) + e->rate_right;
+    const float wheel_right = s->phi_right + pitch_next;
+    const float wheel_rate_right = s->gyro_pitch + rate_right_next;
     e->pitch = pitch_next;
     e->rate_left = rate_left_next;
     e->phi_left_prev = s->phi_left;
     e->rate_right = rate_right_next;
     e->phi_right_prev = s->phi_right;
-    out->phi_left = s->phi_left;
-    out->phi_right = s->phi_right;
-    out->phi_left_dot = e->rate_left;
-    out->phi_right_dot = e->rate_right;
+    out->phi_left = wheel_left;
+    out->phi_right = wheel_right;
+    out->phi_left_dot = wheel_rate_left;
+    out->phi_right_dot = wheel_rate_right;
     out->pitch = e->pitch;
     out->pitch_rate = s->gyro_pitch;
 }

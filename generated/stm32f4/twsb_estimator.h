@@ -8,7 +8,8 @@
 /*
  * State estimator (complementary filter for the pitch, low-passed encoder
  * differences for the wheel rates): sensors in, the controller's measurement
- * out. Printed from the program of twsbgen/estimator.py, as is its Python
+ * out. The encoders turn with the body, so the wheel angles it gives are the
+ * encoder angles plus the pitch estimate (and their rates plus the pitch rate). Printed from the program of twsbgen/estimator.py, as is its Python
  * reference twsb_estimator_ref.py. Needs <math.h> (atan2f) only.
  */
 #ifndef TWSB_ESTIMATOR_H
@@ -17,10 +18,10 @@
 #include "twsb_controller.h"
 
 typedef struct {
-    float accel_forward; /* m/s^2: specific force along the body's forward axis */
+    float accel_forward; /* m/s^2: specific force along the body's forward axis (-g sin(pitch) at rest) */
     float accel_up;      /* m/s^2: along the body's up axis (+g upright at rest) */
     float gyro_pitch;    /* rad/s: rate about the body's left axis, forward lean positive */
-    float phi_left;      /* rad: wheel angles from the encoders, forward positive */
+    float phi_left;      /* rad: wheel angles relative to the body (encoders), forward positive */
     float phi_right;
 } twsb_sensors_t;
 

@@ -35,7 +35,7 @@ class Estimator:
     def start(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
         p, e = self.params, self.state
-        pitch_start = np.arctan2(s["accel_forward"], s["accel_up"])
+        pitch_start = np.arctan2(-s["accel_forward"], s["accel_up"])
         e["pitch"] = f32(pitch_start)
         e["bias"] = f32(f32(0.0))
         e["phi_left_prev"] = f32(s["phi_left"])
@@ -46,23 +46,27 @@ class Estimator:
     def step(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
         p, e = self.params, self.state
-        pitch_acc = np.arctan2(s["accel_forward"], s["accel_up"])
+        pitch_acc = np.arctan2(-s["accel_forward"], s["accel_up"])
         pitch_next = p["k_comp"]*(p["dt"]*s["gyro_pitch"] + e["pitch"]) + pitch_acc*(f32(1.0) - p["k_comp"])
         t0 = (f32(1.0)/p["dt"])
         raw_rate_left = t0*(s["phi_left"] - e["phi_left_prev"])
         rate_left_next = p["rate_alpha"]*(-e["rate_left"] + raw_rate_left) + e["rate_left"]
+        wheel_left = s["phi_left"] + pitch_next
+        wheel_rate_left = s["gyro_pitch"] + rate_left_next
         raw_rate_right = t0*(s["phi_right"] - e["phi_right_prev"])
         rate_right_next = p["rate_alpha"]*(-e["rate_right"] + raw_rate_right) + e["rate_right"]
+        wheel_right = s["phi_right"] + pitch_next
+        wheel_rate_right = s["gyro_pitch"] + rate_right_next
         e["pitch"] = f32(pitch_next)
         e["rate_left"] = f32(rate_left_next)
         e["phi_left_prev"] = f32(s["phi_left"])
         e["rate_right"] = f32(rate_right_next)
         e["phi_right_prev"] = f32(s["phi_right"])
         return {
-            "phi_left": s["phi_left"],
-            "phi_right": s["phi_right"],
-            "phi_left_dot": e["rate_left"],
-            "phi_right_dot": e["rate_right"],
+            "phi_left": wheel_left,
+            "phi_right": wheel_right,
+            "phi_left_dot": wheel_rate_left,
+            "phi_right_dot": wheel_rate_right,
             "pitch": e["pitch"],
             "pitch_rate": s["gyro_pitch"],
         }

@@ -17,6 +17,13 @@
  * 0 on the host). At the end of the file: "end <board status> <overruns>", exit 0.
  * On the host (-DTWSB_HOST) a main() steps the app in a loop instead of the
  * timer interrupt; everything else is the firmware's code.
+ *
+ * Processor in the loop (-DTWSB_PIL, make pil-qemu, run by twsbgen pil): the same
+ * lines, but sensor samples are read from the named pipe "pil_in" and results
+ * written to "pil_out" (both opened over semihosting, in that order), one line
+ * per step, flushed: the host writes a sample from its plant, reads the step's
+ * command back, integrates the plant over the period and writes the next one.
+ * A line that is not five numbers (e.g. "end") ends the run.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -32,26 +39,44 @@ uint32_t twsb_cycles(void)
 extern void initialise_monitor_handles(void);
 #endif
 
+#ifdef TWSB_PIL
+#define TWSB_REPLAY_INPUT "pil_in"
+#else
+#define TWSB_REPLAY_INPUT "sensors.txt"
+#endif
+
 static FILE *twsb_replay_file;
+static FILE *twsb_replay_out;
 
 int twsb_io_init(void)
 {
 #ifndef TWSB_HOST
     initialise_monitor_handles();
 #endif
-    twsb_replay_file = fopen("sensors.txt", "r");
+    twsb_replay_file = fopen(TWSB_REPLAY_INPUT, "r");
     if (twsb_replay_file == NULL) {
-        fprintf(stderr, "twsb_replay: cannot open sensors.txt\n");
+        fprintf(stderr, "twsb_replay: cannot open " TWSB_REPLAY_INPUT "\n");
         exit(1);
     }
-    printf("board %lu\n", (unsigned long)twsb_board.status);
+#ifdef TWSB_PIL
+    twsb_replay_out = fopen("pil_out", "w");
+    if (twsb_replay_out == NULL) {
+        fprintf(stderr, "twsb_replay: cannot open pil_out\n");
+        exit(1);
+    }
+#else
+    twsb_replay_out = stdout;
+#endif
+    fprintf(twsb_replay_out, "board %lu\n", (unsigned long)twsb_board.status);
+    fflush(twsb_replay_out);
     return 0;
 }
 
 static void twsb_replay_end(void)
 {
-    printf("end %lu %lu\n", (unsigned long)twsb_board.status, (unsigned long)twsb_app.overruns);
-    fflush(stdout);
+    fprintf(twsb_replay_out, "end %lu %lu\n", (unsigned long)twsb_board.status,
+            (unsigned long)twsb_app.overruns);
+    fflush(twsb_replay_out);
     exit(0);
 }
 
@@ -92,13 +117,16 @@ void twsb_telemetry_write(const twsb_app_t *app)
 
 void twsb_replay_record(const twsb_app_t *a, uint32_t started)
 {
-    printf("%lu %lu %lu %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %lu %lu\n",
+    fprintf(twsb_replay_out, "%lu %lu %lu %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %lu %lu\n",
            (unsigned long)a->tick, (unsigned long)a->safe, (unsigned long)a->command.status,
            (double)a->command.torque_left, (double)a->command.torque_right,
            (double)a->duty[0], (double)a->duty[1], (double)a->measurement.pitch,
            (double)a->measurement.pitch_rate, (double)a->measurement.phi_left_dot,
            (double)a->measurement.phi_right_dot, (double)a->reference.position,
            (unsigned long)started, (unsigned long)a->cycles_compute);
+#ifdef TWSB_PIL
+    fflush(twsb_replay_out);
+#endif
 }
 
 #ifdef TWSB_HOST

@@ -1,0 +1,133 @@
+"""SIL through the estimator (twsbgen.sil) and PIL (twsbgen.pil, `twsbgen pil`): the IMU model
+against sympy.physics.vector, the encoder model, the paper robot's cases 1 and 2 through sensors,
+estimator and firmware references, and the emulated firmware against that loop."""
+
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+from sympy.physics.vector import Point, ReferenceFrame
+
+from conftest import EXAMPLES, assert_user_error, require_tool
+from twsbgen import sil
+from twsbgen.board import default_board, load_board
+from twsbgen.model import derive
+from twsbgen.spec import load_controller, load_robot
+
+ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
+BOARD = EXAMPLES / "board_paper_sim.toml"
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return derive(load_robot(ROBOT)), load_controller(GAINS)
+
+
+def _mechanics_imu(position, x, qdd, radius=0.05, g=9.81):
+    """The specific force at the IMU from sympy.physics.vector: a frame B pitched about the
+    world's left axis, the point's acceleration in the world, plus g up, on B's axes."""
+    phi1, phi2, alpha = sp.symbols("phi1 phi2 alpha", cls=sp.Function)
+    t = sp.Symbol("t")
+    N = ReferenceFrame("N")                   # x forward, y left, z up
+    B = N.orientnew("B", "Axis", [alpha(t), N.y])
+    O = Point("O")
+    O.set_vel(N, 0)
+    P = O.locatenew("P", radius * (phi1(t) + phi2(t)) / 2 * N.x + radius * N.z
+                    + position[0] * B.x + position[2] * B.z)
+    f = P.pos_from(O).dt(N).dt(N) + g * N.z
+    subs = {}
+    for i, fn in enumerate((phi1, phi2, alpha)):
+        subs[fn(t).diff(t, 2)] = qdd[i]
+        subs[fn(t).diff(t)] = x[3 + i]
+    for i, fn in enumerate((phi1, phi2, alpha)):
+        subs[fn(t)] = x[i]
+    return [float(f.dot(B.x).subs(subs)), float(f.dot(B.z).subs(subs))]
+
+
+def test_imu_model_equals_sympy_mechanics(paper):
+    model, _ = paper
+    p = np.array([q.value for q in model.spec.parameters])
+    position = (0.03, 0.0, 0.1)
+    imu = sil.ImuModel(model, position)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        x, qdd = rng.normal(0, 1, 6), rng.normal(0, 5, 3)
+        got = imu(x, qdd, p)
+        assert got[:2] == pytest.approx(_mechanics_imu(position, x, qdd), abs=1e-9)
+        assert got[2] == x[5]                                  # gyro: the pitch rate
+
+
+def test_imu_at_rest_and_under_wheel_acceleration(paper):
+    model, _ = paper
+    p = np.array([q.value for q in model.spec.parameters])
+    imu = sil.ImuModel(model, (0.0, 0.0, 0.1))
+    theta, a, radius = 0.2, 1.5, 0.05
+    tilted = np.array([0, 0, theta, 0, 0, 0.0])
+    # at rest, tilted forward: gravity's reaction on the body axes
+    assert imu(tilted, np.zeros(3), p)[:2] == pytest.approx([-9.81 * math.sin(theta), 9.81 * math.cos(theta)])
+    # a pure wheel acceleration a, upright: a forward, g up
+    wheels = np.array([a / radius, a / radius, 0.0])
+    assert imu(np.zeros(6), wheels, p)[:2] == pytest.approx([a, 9.81])
+    # both: the world's (a, g) rotated into the tilted body
+    assert imu(tilted, wheels, p)[:2] == pytest.approx(
+        [a * math.cos(theta) - 9.81 * math.sin(theta), a * math.sin(theta) + 9.81 * math.cos(theta)])
+
+
+def test_encoders_count_the_wheel_against_the_body(paper):
+    model, _ = paper
+    board = default_board()
+    sensors = sil.SensorModel(sil.ImuModel(model, board.imu.position), board, model.spec.slots,
+                              accel_noise=0, gyro_noise=0, gyro_bias=0)
+    step = board.encoders["left"].rad_per_count
+    assert step == pytest.approx(2 * math.pi / (4 * 11 * 30))
+    p = np.array([q.value for q in model.spec.parameters])
+    x = np.array([10.5 * step, -3.2 * step, 0.0, 0, 0, 0])
+    s = sensors.sample(x, np.zeros(3), p)
+    assert s["phi_left"] == pytest.approx(10 * step) and s["phi_right"] == pytest.approx(-4 * step)
+    x[2] = 2 * step                        # the body leans: the encoders see phi - pitch
+    s = sensors.sample(x, np.zeros(3), p)
+    assert s["phi_left"] == pytest.approx(8 * step)
+    assert abs(s["accel_up"] - 9.81) <= board.imu.accel_lsb     # one MPU-6050 LSB
+
+
+@pytest.mark.parametrize("case", ["1", "2"])
+def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
+    model, ctrl = paper
+    run = sil.run_sil(model, ctrl, load_board(BOARD), case=case, duration=10.0)
+    assert not run.metrics["fallen"] and run.metrics["safe"] == 0
+    assert run.metrics["settling_time"] is not None, sil.verdict(run)
+    assert sil.verdict(run).startswith("balanced, settled")
+    assert np.abs(run.pitch - run.pitch_est).max() < 0.1
+
+
+def test_default_crossover_does_not_settle_the_paper_robot(paper):
+    # docs/board.md: at 0.5 Hz the accelerometer's pitch, corrupted by the base's acceleration,
+    # leaks into the estimate and the loop oscillates; the verdict must say so.
+    model, ctrl = paper
+    run = sil.run_sil(model, ctrl, default_board(), case="1", duration=10.0)
+    assert run.metrics["settling_time"] is None
+    assert "did not settle" in sil.verdict(run)
+
+
+def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    from twsbgen import pil
+    model, ctrl = paper
+    board = load_board(BOARD)
+    run = pil.run_pil(model, ctrl, board, case="1", duration=2.0, work=tmp_path)
+    assert len(run.pil.t) == len(run.sil.t) == 200
+    assert run.max_pitch_difference <= pil.PITCH_TOLERANCE
+    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    assert run.overruns == 0 and run.pil.metrics["safe"] == 0
+    cycles = run.pil.cycles
+    assert run.budget == 1_000_000 and 100 < cycles.min() and cycles.max() < 5_000
+
+
+def test_pil_bad_board_file_exits_2(run_cli, tmp_path):
+    path = tmp_path / "board.toml"
+    path.write_text("[estimator]\nkind = 'magic'\n")
+    out = tmp_path / "out"
+    status, _, err = run_cli("pil", ROBOT, "--controller", GAINS, "--board-file", path, "--out", out)
+    assert_user_error(status, err, path, "estimator.kind", "not one of", out)

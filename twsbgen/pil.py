@@ -1,0 +1,203 @@
+"""Processor in the loop: the emulated firmware against the CasADi plant, one period at a time.
+
+The stm32f4 firmware is built with its PIL I/O layer (make pil-qemu: the replay layer with
+-DTWSB_PIL) and booted in QEMU's netduinoplus2 (an STM32F405: the STM32F407's Cortex-M4F core)
+with semihosting and -icount shift=0, so TIM2 counts one per instruction. Every control period
+its timer interrupt runs the real twsb_app_step; the I/O layer reads the sensor sample from the
+named pipe pil_in, which the host fills from the plant through twsbgen.sil's sensor model, and
+writes the step's result to pil_out. The host applies the command, integrates the plant over the
+period and writes the next sample: the loop of :func:`twsbgen.sil.closed_loop_through_sensors`
+with :class:`QemuFirmware` in place of the Python reference. The firmware's own count of the
+step (estimator + trajectory + controller + duty map, TIM2) gives the instructions per period.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import sil
+from .errors import TwsbError
+from .simulate import ClosedLoop
+
+__all__ = ["QemuFirmware", "PilRun", "run_pil", "compare", "replay_commands", "instruction_budget",
+           "PITCH_TOLERANCE", "COMMAND_TOLERANCE"]
+
+# rad: PIL against SIL in closed loop over a short run (2 s of case 1). Over longer runs the two
+# loops part at the sensors' resolution: a difference below an LSB (newlib's atan2f against
+# numpy's, an ulp) never reaches the controller, so it grows at the plant's unstable pole until
+# the quantised sensors see it; from then on feedback bounds it at that scale.
+PITCH_TOLERANCE = 1e-4
+# The firmware's commands against the references' on the same samples (PIL's own sensor log):
+# |difference| <= COMMAND_TOLERANCE (1 + |command|), the bound of the codegen tests.
+COMMAND_TOLERANCE = 1e-5
+QEMU = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
+        "-serial", "null", "-serial", "null", "-semihosting-config", "enable=on,target=native",
+        "-icount", "shift=0,sleep=off"]
+RECORD = ("tick", "safe", "status", "torque_left", "torque_right", "duty_left", "duty_right",
+          "pitch", "pitch_rate", "phi_left_dot", "phi_right_dot", "position", "started", "cycles")
+
+
+def _tool(name):
+    if shutil.which(name) is None:
+        raise TwsbError(f"{name} is not installed (PIL needs arm-none-eabi-gcc, make and "
+                        "qemu-system-arm: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi "
+                        "qemu-system-arm make)")
+
+
+def _clean_env():
+    # A make inside make (the test suite's) must not inherit the outer jobserver.
+    return {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}
+
+
+class QemuFirmware:
+    """The firmware in ``folder`` (emit-c output) built with make pil-qemu and run in QEMU
+    from ``work``; step(sensors) has FirmwareReference's interface, plus the step's
+    instruction count ("cycles"). ``timeout``: seconds to wait for any one line."""
+
+    def __init__(self, folder, work, timeout=120.0):
+        for tool in ("make", "arm-none-eabi-gcc", "qemu-system-arm"):
+            _tool(tool)
+        folder, self.work = Path(folder), Path(work)
+        build = subprocess.run(["make", "-s", "-C", str(folder), "pil-qemu"], capture_output=True,
+                               text=True, env=_clean_env())
+        if build.returncode:
+            raise TwsbError(f"make pil-qemu failed in {folder}: {build.stderr.strip()[-2000:]}")
+        self.work.mkdir(parents=True, exist_ok=True)
+        for name in ("pil_in", "pil_out"):
+            path = self.work / name
+            if path.exists():
+                path.unlink()
+            os.mkfifo(path)
+        self.timeout = timeout
+        self.process = subprocess.Popen(QEMU + ["-kernel", str((folder / "twsb_pil_qemu.elf").resolve())],
+                                        cwd=self.work, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.PIPE, text=True)
+        # The firmware opens pil_in, then pil_out: open them in the same order.
+        self.sensors = open(self.work / "pil_in", "w")
+        self.results = open(self.work / "pil_out", "r")
+        self.board_status = int(self._line().split()[1])
+        self.end = None
+
+    def _line(self):
+        ready, _, _ = select.select([self.results], [], [], self.timeout)
+        line = self.results.readline() if ready else ""
+        if not line:
+            self.kill()
+            err = self.process.stderr.read() if self.process.stderr else ""
+            raise TwsbError(f"the emulated firmware stopped answering ({err.strip()[:500]})")
+        return line
+
+    def step(self, sample):
+        values = [np.float32(sample[k]) for k in ("accel_forward", "accel_up", "gyro_pitch",
+                                                   "phi_left", "phi_right")]
+        self.sensors.write(" ".join(f"{float(v):.9g}" for v in values) + "\n")
+        self.sensors.flush()
+        fields = self._line().split()
+        if fields[0] == "end":
+            raise TwsbError(f"the emulated firmware ended early: {' '.join(fields)}")
+        row = dict(zip(RECORD, fields))
+        # %.9g identifies a float32 but is not it: round back to float32.
+        out = {k: float(np.float32(row[k])) for k in ("torque_left", "torque_right", "pitch", "pitch_rate",
+                                           "phi_left_dot", "phi_right_dot", "position")}
+        out.update(status=int(row["status"]), safe=int(row["safe"]), cycles=int(row["cycles"]),
+                   tick=int(row["tick"]))
+        return out
+
+    def close(self):
+        if self.process.poll() is None and self.end is None:
+            try:
+                self.sensors.write("end\n")
+                self.sensors.flush()
+                self.end = self._line().split()
+                self.process.wait(timeout=self.timeout)
+            except (OSError, TwsbError, subprocess.TimeoutExpired):
+                self.kill()
+        for f in (self.sensors, self.results, self.process.stderr):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+    def kill(self):
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+
+@dataclass
+class PilRun:
+    """The PIL run, the SIL run of the same scenario and sensor noise, and what they show."""
+    pil: sil.SilRun
+    sil: sil.SilRun
+    max_pitch_difference: float      # rad, true plant pitch, PIL against SIL
+    max_position_difference: float   # m
+    max_command_difference: float    # relative, the references on PIL's own samples
+    budget: int                      # cycles at SYSCLK per control period
+    board_status: int
+    overruns: int | None
+
+
+def instruction_budget(board, period) -> int:
+    """Cycles per control period at the board's SYSCLK."""
+    return int(round(board.clock.sysclk_hz * period))
+
+
+def compare(a: sil.SilRun, b: sil.SilRun):
+    """(max |pitch difference| rad, max |position difference| m) over the common samples."""
+    n = min(len(a.t), len(b.t))
+    return (float(np.max(np.abs(a.pitch[:n] - b.pitch[:n]))),
+            float(np.max(np.abs(a.x[:n] - b.x[:n]))))
+
+
+def replay_commands(files, board, controller, run: sil.SilRun) -> float:
+    """The largest |firmware command - reference command| / (1 + |reference|) when the
+    references of ``files`` are fed the samples the emulated firmware got in ``run``."""
+    firmware = sil.FirmwareReference(files, board, controller)
+    worst = 0.0
+    names = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right")
+    for i, row in enumerate(run.sensors):
+        cmd = firmware.step(dict(zip(names, row)))
+        if run.safe[i]:
+            continue        # the motors are off: the applied torque is 0 on both sides
+        for got, side in ((run.torque_left[i], "torque_left"), (run.torque_right[i], "torque_right")):
+            worst = max(worst, abs(got - cmd[side]) / (1 + abs(cmd[side])))
+    return worst
+
+
+def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None,
+            timeout=120.0) -> PilRun:
+    """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
+    model and seed). ``work``: folder for the firmware build and the pipes (default: a
+    temporary folder, removed afterwards)."""
+    loop = ClosedLoop(model, controller)
+    files = sil.firmware_files(model, controller, board, loop.law)
+    scenario = sil.board_scenario(board, case, duration)
+
+    def sensors():
+        return sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
+                               tuple(model.spec.slots), seed=seed)
+    reference = sil.closed_loop_through_sensors(
+        loop, sensors(), sil.FirmwareReference(files, board, controller), scenario)
+    with tempfile.TemporaryDirectory(prefix="twsb_pil_") as tmp:
+        root = Path(work) if work is not None else Path(tmp)
+        folder = root / "firmware"
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, text in files.items():
+            (folder / name).write_text(text)
+        firmware = QemuFirmware(folder, root / "run", timeout=timeout)
+        emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario)
+    pitch, position = compare(emulated, reference)
+    command = replay_commands(files, board, controller, emulated)
+    overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None
+    return PilRun(pil=emulated, sil=reference, max_pitch_difference=pitch,
+                  max_position_difference=position, max_command_difference=command,
+                  budget=instruction_budget(board, controller.period),
+                  board_status=firmware.board_status, overruns=overruns)

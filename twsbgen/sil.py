@@ -1,0 +1,335 @@
+"""Software in the loop through the estimator: the firmware's step against the CasADi plant.
+
+Each control period the plant's state goes through a sensor model to what the board's drivers
+deliver: the IMU's specific force f = a_imu - g_vec at its mounting point (board ``imu.position``:
+forward and up from the middle of the wheel axle) from the robot's own kinematics, expressed in
+body axes, and the gyro rate (the pitch rate), each with a bias, seeded Gaussian noise and the
+MPU-6050's LSB; the encoders' angles (the wheel relative to the body, counted in whole counts of
+the board's counts per revolution x4 and gear ratio). That sample feeds the firmware's step
+(:class:`FirmwareReference`: the generated numpy float32 references of the estimator and the
+controller, the board's reference trajectory and the app's safe state, as twsb_app.c runs them),
+whose command drives the plant, integrated by RK4 substeps with the command held over the
+period. twsbgen.pil runs the same loop with the emulated firmware in place of the reference.
+The plant takes the controller's command directly: the duty map, H-bridge and motor are not
+modelled, nor is yaw (the IMU model is planar, in the pitch plane).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from .errors import TwsbError
+from .numeric import to_casadi
+from .simulate import ClosedLoop, Scenario, metrics
+from .trajectory import jerk_limited_knots
+
+__all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SilRun", "board_scenario",
+           "closed_loop_through_sensors", "run_sil", "verdict", "load_module"]
+
+# MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
+# the driver's DLPF setting (184/188 Hz) gives a noise bandwidth of about 1.57 x 188 Hz.
+_NOISE_BANDWIDTH_HZ = 1.57 * 188.0
+ACCEL_NOISE = 400e-6 * 9.80665 * math.sqrt(_NOISE_BANDWIDTH_HZ)          # m/s^2, 1 sigma
+GYRO_NOISE = 0.005 * math.pi / 180 * math.sqrt(_NOISE_BANDWIDTH_HZ)       # rad/s, 1 sigma
+GYRO_BIAS = 0.005                                                         # rad/s, calibrated
+
+
+class ImuModel:
+    """The IMU's readings from the plant: (x, q'', p) -> [f_forward, f_up, gyro_pitch].
+
+    x = [q, q'] (2n), q'' the accelerations, p the robot's parameters. The body pitches by alpha
+    about the wheel axle (alpha > 0 leans forward); its forward axis is (cos alpha, -sin alpha) and
+    its up axis (sin alpha, cos alpha) in the world's (forward, up). The IMU at (d_forward, d_up) in
+    body axes sits at X = x + d_f cos(alpha) + d_u sin(alpha), Z = R + d_u cos(alpha) - d_f sin(alpha),
+    with x = R (phi_left + phi_right) / 2. Its acceleration is the second time derivative by the
+    chain rule (J q'' + (dJ/dt) q'), the specific force f = a + (0, g), and the readings are f on
+    the body axes and alpha' (the rate about the body's left axis). SI units.
+    """
+
+    def __init__(self, model, position):
+        spec = model.spec
+        if "g" not in spec.symbols or spec.symbols["g"] not in spec.p:
+            raise TwsbError(f"{spec.path}: the IMU model needs the gravitational acceleration "
+                            "as a parameter named g")
+        q, qd = spec.q, spec.qd
+        qdd = [sp.Symbol(f"{s.name}_ddot", real=True) for s in q]
+        il, ir, ia = spec.slots
+        radius = spec.p[spec.wheel_radius_index]
+        alpha = q[ia]
+        d_forward, _, d_up = (float(v) for v in position)
+        x = radius * (q[il] + q[ir]) / 2
+        point = [x + d_forward * sp.cos(alpha) + d_up * sp.sin(alpha),
+                 radius + d_up * sp.cos(alpha) - d_forward * sp.sin(alpha)]
+
+        def second_derivative(e):
+            velocity = sum(sp.diff(e, q[j]) * qd[j] for j in range(len(q)))
+            return sum(sp.diff(velocity, q[j]) * qd[j] + sp.diff(velocity, qd[j]) * qdd[j]
+                       for j in range(len(q)))
+        f_world = [second_derivative(point[0]), second_derivative(point[1]) + spec.symbols["g"]]
+        forward = f_world[0] * sp.cos(alpha) - f_world[1] * sp.sin(alpha)
+        up = f_world[0] * sp.sin(alpha) + f_world[1] * sp.cos(alpha)
+        self.expressions = {"accel_forward": forward, "accel_up": up, "gyro_pitch": qd[ia]}
+        n = len(q)
+        xs, qdds, ps = ca.SX.sym("x", 2 * n), ca.SX.sym("qdd", n), ca.SX.sym("p", len(spec.p))
+        env = {s: xs[i] for i, s in enumerate(q + qd)}
+        env.update({s: qdds[i] for i, s in enumerate(qdd)})
+        env.update({s: ps[i] for i, s in enumerate(spec.p)})
+        out = ca.vertcat(*[to_casadi(e, env) for e in self.expressions.values()])
+        self.function = ca.Function("imu", [xs, qdds, ps], [out], ["x", "qdd", "p"], ["imu"])
+
+    def __call__(self, x, qdd, p):
+        """[f_forward, f_up, gyro_pitch] (m/s^2, m/s^2, rad/s) for one state."""
+        return np.asarray(self.function(x, qdd, p)).ravel()
+
+
+@dataclass
+class SensorModel:
+    """What the board's drivers read from the plant: the IMU (noise and bias per axis, then the
+    MPU-6050's int16 LSB and range) and the encoders (whole counts of the wheel angle relative to
+    the body). Noise is drawn from ``seed``, one (accel_forward, accel_up, gyro) triple per
+    period, so two runs of the same length see the same noise. Units: m/s^2, rad/s."""
+    imu: ImuModel
+    board: object                  # twsbgen.board.BoardSpec
+    slots: tuple
+    accel_noise: float = ACCEL_NOISE
+    gyro_noise: float = GYRO_NOISE
+    gyro_bias: float = GYRO_BIAS
+    accel_bias: tuple = (0.0, 0.0)
+    seed: int = 0
+    rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.rng = np.random.default_rng(self.seed)
+
+    @staticmethod
+    def _mpu(value, lsb):
+        """The int16 register (the range saturates) scaled back as the driver does, in float."""
+        raw = np.clip(np.round(value / lsb), -32768, 32767)
+        return float(np.float32(raw) * np.float32(lsb))
+
+    def sample(self, x, qdd, p):
+        """The sensor sample (twsb_sensors_t fields) for state x with accelerations qdd."""
+        forward, up, gyro = self.imu(x, qdd, p)
+        noise = self.rng.standard_normal(3) * [self.accel_noise, self.accel_noise, self.gyro_noise]
+        imu = self.board.imu
+        out = {"accel_forward": self._mpu(forward + self.accel_bias[0] + noise[0], imu.accel_lsb),
+               "accel_up": self._mpu(up + self.accel_bias[1] + noise[1], imu.accel_lsb),
+               "gyro_pitch": self._mpu(gyro + self.gyro_bias + noise[2], imu.gyro_lsb)}
+        il, ir, ia = self.slots
+        for side, slot in (("left", il), ("right", ir)):
+            step = self.board.encoders[side].rad_per_count
+            relative = x[slot] - x[ia]          # the motor turns with the body
+            counts = math.floor(relative / step)
+            out[f"phi_{side}"] = float(np.float32(counts) * np.float32(step))
+        return out
+
+
+def load_module(source: str, name: str) -> types.ModuleType:
+    """A generated Python reference (its text) as a module."""
+    module = types.ModuleType(name)
+    exec(compile(source, f"{name}.py", "exec"), module.__dict__)
+    return module
+
+
+SAFE_FALL, SAFE_SENSOR = 1, 2     # twsb_app.safe bits (TWSB_SAFE_FALL, TWSB_SAFE_SENSOR)
+
+
+class FirmwareReference:
+    """twsb_app_step in Python: estimator and controller from their generated float32 references,
+    the reference trajectory of the board file, the safe state latched as twsb_app.c latches it.
+
+    step(sensors) -> dict(torque_left, torque_right, status, safe, pitch, pitch_rate, ...): the
+    command the motors get is zero while ``safe`` is set."""
+
+    def __init__(self, files: dict, board, controller):
+        self.estimator_module = load_module(files["twsb_estimator_ref.py"], "twsb_estimator_ref")
+        self.controller_module = load_module(files["twsb_controller_ref.py"], "twsb_controller_ref")
+        self.board, self.period = board, controller.period
+        self.fall_limit = np.float32(board.fall_limit if board.fall_limit is not None
+                                     else controller.fall_limit)
+        self.tick, self.safe = 0, 0
+        self.estimator = self.estimator_module.Estimator()
+        self.controller = self.controller_module.Controller()
+
+    def reference(self, t):
+        """twsb_trajectory_sample(t) in float32: the same knots, and the segment polynomial
+        printed by the float32 Python printer from the expressions the C is printed from."""
+        if not hasattr(self, "_segment"):
+            from .codegen.firmware import TRAJECTORY_SEGMENT
+            from .codegen.printers import Float32PythonPrinter
+            tr = self.board.trajectory
+            self._knots = [tuple(np.float32(v) for v in k) for k in jerk_limited_knots(
+                tr["distance"], tr["v_max"], tr["a_max"], tr["j_max"], tr["start"])]
+            self._end = np.float32(tr["distance"])
+            names = {x: x.name for e in TRAJECTORY_SEGMENT.values() for x in e.free_symbols}
+            printer = Float32PythonPrinter(names)
+            self._segment = {k: compile(printer.expression(e), k, "eval")
+                             for k, e in TRAJECTORY_SEGMENT.items()}
+        zero = np.float32(0.0)
+        t = np.float32(t)
+        if t < self._knots[0][0]:
+            return {"position": zero, "velocity": zero, "acceleration": zero}
+        i = 0
+        while i + 1 < len(self._knots) and t >= self._knots[i + 1][0]:
+            i += 1
+        if i + 1 == len(self._knots):
+            return {"position": self._end, "velocity": zero, "acceleration": zero}
+        t0, p0, v0, a0, j = self._knots[i]
+        env = {"f32": np.float32, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
+        return {k: eval(code, env) for k, code in self._segment.items()}
+
+    def step(self, sensors):
+        if self.tick == 0:
+            self.estimator.start(sensors)
+        m = self.estimator.step(sensors)
+        t = np.float32(self.tick) * np.float32(self.period)   # (float)tick * period
+        ref = self.reference(t)
+        cmd = self.controller.step(m, ref)
+        finite = all(np.isfinite(float(m[k])) for k in m)
+        if cmd["status"] & 2 or abs(np.float32(m["pitch"])) > self.fall_limit:
+            self.safe |= SAFE_FALL
+        if cmd["status"] & 4 or not finite:
+            self.safe |= SAFE_SENSOR
+        self.tick += 1
+        return {"torque_left": float(cmd["torque_left"]), "torque_right": float(cmd["torque_right"]),
+                "status": int(cmd["status"]), "safe": self.safe, "pitch": float(m["pitch"]),
+                "pitch_rate": float(m["pitch_rate"]), "phi_left_dot": float(m["phi_left_dot"]),
+                "phi_right_dot": float(m["phi_right_dot"]), "position": float(ref["position"]),
+                "cycles": None}
+
+    def close(self):
+        pass
+
+
+def board_scenario(board, case: str, duration: float) -> Scenario:
+    """The simulation scenario the firmware runs: case 1 or 2 with the board file's move."""
+    tr = board.trajectory
+    return Scenario(case=case, duration=duration, reference="profile", distance=tr["distance"],
+                    start=tr["start"], v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"]).validate()
+
+
+@dataclass
+class SilRun:
+    """One run, sampled at each period's start: true plant values (t, x, pitch), the estimate
+    (pitch_est), the reference position, the applied torques, the firmware's status and safe
+    bits and, from the emulated firmware, its instructions per step (cycles, else None);
+    sensors: the samples sent (N x 5); metrics as twsbgen.simulate.metrics gives them."""
+    t: np.ndarray
+    x: np.ndarray
+    x_ref: np.ndarray
+    pitch: np.ndarray
+    pitch_est: np.ndarray
+    torque_left: np.ndarray
+    torque_right: np.ndarray
+    status: np.ndarray
+    safe: np.ndarray
+    sensors: np.ndarray
+    cycles: np.ndarray | None
+    metrics: dict
+
+
+def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware,
+                                scenario: Scenario) -> SilRun:
+    """``firmware`` (an object with step(sensors) -> command dict, like FirmwareReference)
+    closed around the plant of ``loop`` through ``sensors`` over ``scenario``.
+
+    The sample at t_k is taken before the new command: the accelerations it reads come from the
+    command still held (the previous one) and the disturbance at t_k. The plant then integrates
+    the period with the new command held (the applied torque is zero while the safe state is set),
+    in loop.substeps RK4 steps with the disturbance at each substep's middle, as ClosedLoop does.
+    """
+    t, ref, xi, _ = loop.inputs(scenario)
+    nm = loop.numeric
+    n, k = nm.n, nm.k
+    p = nm.p0
+    il, ir, ia = loop.slots
+    radius = p[loop.model.spec.wheel_radius_index]
+    xs, us, xis = ca.SX.sym("x", 2 * n), ca.SX.sym("u", nm.m), ca.SX.sym("xi", k * loop.substeps)
+    xk = xs
+    for s in range(loop.substeps):
+        xk = nm.rk4(xk, us, xis[s * k:(s + 1) * k], p, loop.dt)
+    period = ca.Function("plant_period", [xs, us, xis], [ca.cse(xk)])
+    state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
+    u = np.zeros(nm.m)
+    N = len(t)
+    out = {name: np.zeros(N) for name in ("x", "pitch", "pitch_est", "torque_left", "torque_right")}
+    status, safe = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
+    samples, cycles = np.zeros((N, 5)), []
+    pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
+    try:
+        for i in range(N):
+            xi_now = np.zeros(k)
+            if k and scenario.case == "2":
+                xi_now[loop.disturbance_slot] = pulse[i]
+            qdd = nm.forward_dynamics(state, u, xi_now)[n:]
+            sample = sensors.sample(state, qdd, p)
+            cmd = firmware.step(sample)
+            u = (np.zeros(2) if cmd["safe"] else
+                 np.array([cmd["torque_left"], cmd["torque_right"]]))
+            out["x"][i] = radius * (state[il] + state[ir]) / 2
+            out["pitch"][i], out["pitch_est"][i] = state[ia], cmd["pitch"]
+            out["torque_left"][i], out["torque_right"][i] = u
+            status[i], safe[i] = cmd["status"], cmd["safe"]
+            samples[i] = [sample[s] for s in ("accel_forward", "accel_up", "gyro_pitch",
+                                              "phi_left", "phi_right")]
+            cycles.append(cmd.get("cycles"))
+            state = np.asarray(period(state, u, xi[:, i])).ravel()
+    finally:
+        firmware.close()
+    c = loop.controller
+    m = metrics(t, out["x"], ref[0], out["pitch"], out["torque_left"], out["torque_right"],
+                c.period, c.fall_limit)
+    m["safe"] = int(safe.max(initial=0))
+    cyc = None if any(v is None for v in cycles) else np.array(cycles, dtype=np.int64)
+    return SilRun(t=t, x_ref=ref[0], status=status, safe=safe, sensors=samples, cycles=cyc,
+                  metrics=m, **out)
+
+
+def verdict(run: SilRun) -> str:
+    """One honest line: fell (and when), settled (and when), or stayed up without settling,
+    with the peak-to-peak pitch of the last second (a limit cycle when it oscillates)."""
+    m = run.metrics
+    if m["fallen"] or m["safe"]:
+        when = m["fall_time"] if m["fall_time"] is not None else \
+            float(run.t[np.nonzero(run.safe)[0][0]])
+        return f"FELL at {when:.2f} s (safe state {m['safe']})"
+    if m["settling_time"] is not None:
+        return f"balanced, settled at {m['settling_time']:.2f} s"
+    last = run.pitch[run.t >= run.t[-1] - 3.0]
+    swing = float(last.max() - last.min())
+    crossings = int(np.sum(np.diff(np.sign(last - last.mean())) != 0))
+    kind = "oscillating" if crossings >= 2 and swing > 0.01 else "not oscillating"
+    return (f"stayed up but did not settle within 0.02 rad and 0.02 m ({kind}: pitch peak to "
+            f"peak {swing:.3g} rad over the last 3 s)")
+
+
+def firmware_files(model, controller, board, law=None) -> dict:
+    """The stm32f4 firmware's files for ``board`` (what emit-c writes) plus the controller's
+    Python reference (what emit-py writes), from one printed program."""
+    from .codegen.boards import board as board_profile
+    from .codegen.render import board_files, generate
+    from .controllers import build_law
+    generated = generate(model.spec, controller, law or build_law(model, controller))
+    files = dict(generated.controller)
+    files.update(board_files(model.spec, controller, board_profile("stm32f4"), board))
+    files.update(generated.reference)
+    return files
+
+
+def run_sil(model, controller, board, case="1", duration=10.0, seed=0, sensors=None,
+            loop=None) -> SilRun:
+    """The SIL run of ``case`` ("1" or "2") over ``duration`` s with the board file's move and the
+    firmware's Python references; sensors: a SensorModel (default: the MPU-6050 figures above)."""
+    loop = loop or ClosedLoop(model, controller)
+    scenario = board_scenario(board, case, duration)
+    sensors = sensors or SensorModel(ImuModel(model, board.imu.position), board,
+                                     tuple(model.spec.slots), seed=seed)
+    files = firmware_files(model, controller, board, loop.law)
+    firmware = FirmwareReference(files, board, controller)
+    return closed_loop_through_sensors(loop, sensors, firmware, scenario)
