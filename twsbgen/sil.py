@@ -30,7 +30,7 @@ from .simulate import ClosedLoop, Scenario, metrics
 from .trajectory import jerk_limited_knots
 
 __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SilRun", "board_scenario",
-           "closed_loop_through_sensors", "run_sil", "verdict", "load_module"]
+           "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module"]
 
 # MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
 # the driver's DLPF setting (184/188 Hz) gives a noise bandwidth of about 1.57 x 188 Hz.
