@@ -29,6 +29,7 @@ COMMANDS = {
     "bound": "twsbgen.commands.bound:bound",
     "examples": "twsbgen.commands.shipped:examples",
     "docs": "twsbgen.commands.shipped:docs",
+    "pil": "twsbgen.commands.pil:pil",
 }
 
 
