@@ -207,11 +207,13 @@ class FirmwareReference:
         pass
 
 
-def board_scenario(board, case: str, duration: float) -> Scenario:
-    """The simulation scenario the firmware runs: case 1 or 2 with the board file's move."""
+def board_scenario(board, case: str, duration: float, pulse: str = "printed") -> Scenario:
+    """The simulation scenario the firmware runs: case 1 or 2 with the board file's move;
+    ``pulse``: case 2's reading (twsbgen.simulate.Scenario: "printed" or "gravity_23deg")."""
     tr = board.trajectory
     return Scenario(case=case, duration=duration, reference="profile", distance=tr["distance"],
-                    start=tr["start"], v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"]).validate()
+                    start=tr["start"], v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"],
+                    pulse=pulse).validate()
 
 
 @dataclass
@@ -323,11 +325,11 @@ def firmware_files(model, controller, board, law=None) -> dict:
 
 
 def run_sil(model, controller, board, case="1", duration=10.0, seed=0, sensors=None,
-            loop=None) -> SilRun:
+            loop=None, pulse="printed") -> SilRun:
     """The SIL run of ``case`` ("1" or "2") over ``duration`` s with the board file's move and the
     firmware's Python references; sensors: a SensorModel (default: the MPU-6050 figures above)."""
     loop = loop or ClosedLoop(model, controller)
-    scenario = board_scenario(board, case, duration)
+    scenario = board_scenario(board, case, duration, pulse)
     sensors = sensors or SensorModel(ImuModel(model, board.imu.position), board,
                                      tuple(model.spec.slots), seed=seed)
     files = firmware_files(model, controller, board, loop.law)
