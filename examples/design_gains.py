@@ -1,4 +1,4 @@
-"""How examples/anpd_gains.toml and examples/experiment_gains.toml were designed.
+"""How examples/anpd_gains.toml, experiment_gains.toml and nxtway_gs_gains.toml were designed.
 
 Discrete LQR on the upright linearisation (reduced to position, velocity, pitch, pitch rate
 and one common wheel command) gives a linear state feedback; it is written as the cascade's
@@ -17,6 +17,7 @@ DESIGNS = [
     # robot, period (s), LQR weights on [x, v, pitch, pitch_rate], r, c1, c2, delta1, delta2
     ("paper_sim.toml", 0.01, (100, 1, 10, 0.1), 10, 0.5, 1.5, 0.1, 0.1),
     ("experiment.toml", 0.001, (100, 1, 10, 0.1), 0.1, 0.1, 0.3, 0.1, 0.1),
+    ("nxtway_gs.toml", 0.001, (100, 1, 10, 0.1), 1, 0.5, 1.5, 0.1, 0.1),
 ]
 
 for robot, period, q, r, c1, c2, d1, d2 in DESIGNS:

@@ -310,6 +310,8 @@ def closed_loop(host: HostController, loop, scenario):
     n, k = nm.n, nm.k
     p = nm.p0
     il, ir, ia = loop.slots
+    read = list(loop.structure.measurement_indices)
+    U = loop.structure.input_map      # the robot's inputs from the two wheel commands
     spec = loop.model.spec
     radius = p[spec.wheel_radius_index]
     rk4 = nm.rk4
@@ -318,13 +320,12 @@ def closed_loop(host: HostController, loop, scenario):
     out["status"] = np.zeros(len(t), dtype=np.int64)
     host.init()
     for i in range(len(t)):
-        measured = np.array([state[il], state[ir], state[n + il], state[n + ir], state[ia],
-                             state[n + ia]]) + noise[:, i]
+        measured = state[read] + noise[:, i]
         left, right, status = host.step(measured, ref[:, i])
         out["x"][i] = radius * (state[il] + state[ir]) / 2
         out["pitch"][i] = state[ia]
         out["torque_left"][i], out["torque_right"][i], out["status"][i] = left, right, status
-        u = np.array([left, right])
+        u = np.array([left, right]) if U.shape[0] == 2 else U @ np.array([left, right])
         for s in range(loop.substeps):
             state = np.asarray(rk4(state, u, xi[s * k:(s + 1) * k, i], p, loop.dt)).ravel()
     out["t"] = t

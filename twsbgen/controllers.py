@@ -5,6 +5,7 @@ and the Python reference all print the same :class:`ControlLaw`. docs/controller
 
 Cascade (ERRATA 9):
     x = R (phi_left + phi_right) / 2,  v = R (phi_left_dot + phi_right_dot) / 2
+    (a 2-coordinate robot's mean wheel angle is read as both phi_left and phi_right: x = R theta)
     e1 = sx (x_ref - x),  e1' = sx (v_ref - v)                    position error, in its units
     pitch_ref = clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa     (rad)
     e2 = sa (pitch_ref - pitch),  e2' = -sa pitch_rate            pitch error, in its units
@@ -12,7 +13,8 @@ Cascade (ERRATA 9):
     torque_left = u/2 + ff_left,  torque_right = u/2 + ff_right
 P and D are k e (PD), k |e|^c sign(e) (NPD) or k fal(e, c, delta) (ANPD). ff is ANPD's model
 compensation B+ (M(q) q''_d + C(q, q') q'_d + G(q) - Q(q, q', 0)), zero for PD and NPD.
-The minus sign on u: a forward wheel torque pitches the body backwards, so a forward lean
+The robot's inputs are U [torque_left, torque_right] (spec.Structure.input_map: each wheel its
+own, or one common command, their mean). The minus sign on u: a forward wheel torque pitches the body backwards, so a forward lean
 (pitch > pitch_ref) needs a forward torque.
 """
 
@@ -24,7 +26,7 @@ import sympy as sp
 
 from .errors import SpecError
 from .model import Model
-from .spec import CONTROL_PARAMETERS, ROLES, ControllerSpec
+from .spec import CONTROL_PARAMETERS, ControllerSpec, for_robot
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
 REFERENCE = ("position", "velocity", "acceleration")
@@ -136,12 +138,8 @@ def _power_term(e, c):
 def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     """The symbolic control law of ``controller`` on ``model``."""
     spec = model.spec
-    missing = [r for r in ROLES if r not in spec.roles]
-    if missing:
-        raise SpecError(spec.path, "roles", f"the controller needs roles {', '.join(missing)}")
-    if len(spec.coordinates) != 3 or len(spec.inputs) != 2:
-        raise SpecError(spec.path, "coordinates",
-                        "the cascade controls two wheels and a pitch: 3 coordinates and 2 inputs")
+    spec.structure       # refuses a robot the cascade cannot drive, naming the key
+    controller = for_robot(controller, spec)
 
     m = sp.symbols(" ".join(MEASUREMENT), real=True)
     r = sp.symbols(" ".join(REFERENCE), real=True)
@@ -182,7 +180,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     if controller.law == "anpd":
         ff = _compensation(model, m, r)
         let("torque_left", u / 2 + let("ff_left", ff[0]))
-        let("torque_right", u / 2 + let("ff_right", ff[1]))
+        let("torque_right", u / 2 + let("ff_right", ff[-1]))
     else:
         let("torque_left", u / 2)
         let("torque_right", u / 2)
@@ -197,12 +195,14 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
 
 
 def _compensation(model: Model, m, r):
-    """ANPD's model terms J q''_d + F q'_d + G (eq. 24) mapped onto the two inputs.
+    """ANPD's model terms J q''_d + F q'_d + G (eq. 24) mapped onto the robot's inputs.
 
-    q_d puts both wheels at x_ref / R and the pitch at pitch_ref; the pitch reference is held
-    between samples, so its rate and acceleration are taken as zero. The torque vector is mapped
-    onto the inputs with the pseudo-inverse of the input matrix B (least squares: with
-    tau = [Ml, Mr, 0] the pitch row, which no motor drives, drops out).
+    q_d puts the wheel coordinates at x_ref / R and the pitch at pitch_ref; the pitch reference
+    is held between samples, so its rate and acceleration are taken as zero. The torque vector
+    is mapped onto the inputs with the pseudo-inverse of the input matrix B (least squares: with
+    tau = [Ml, Mr, 0] the pitch row, which no motor drives, drops out). Returns one term per
+    input: a robot with one common input gets the same term on both wheels (their mean is it).
+    A mean-wheel robot reads its wheel coordinate as (phi_left + phi_right) / 2.
     """
     spec = model.spec
     if model.input_matrix is None:
@@ -211,24 +211,25 @@ def _compensation(model: Model, m, r):
     R = spec.symbols[spec.roles["wheel_radius"]]
     phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
     x_ref, v_ref, a_ref = r
-    slots = spec.slots
-    measured = {}
-    for s, value in zip(spec.q, _ordered(slots, [phi_l, phi_r, pitch])):
-        measured[s] = value
-    for s, value in zip(spec.qd, _ordered(slots, [phi_l_dot, phi_r_dot, pitch_rate])):
-        measured[s] = value
-    qd_des = sp.Matrix(_ordered(slots, [v_ref / R, v_ref / R, 0]))
-    qdd_des = sp.Matrix(_ordered(slots, [a_ref / R, a_ref / R, 0]))
+    st = spec.structure
+    q_read, qd_read = [0] * st.n, [0] * st.n
+    if st.has_differential:
+        q_read[st.left], q_read[st.right] = phi_l, phi_r
+        qd_read[st.left], qd_read[st.right] = phi_l_dot, phi_r_dot
+    else:
+        q_read[st.left] = (phi_l + phi_r) / 2
+        qd_read[st.left] = (phi_l_dot + phi_r_dot) / 2
+    q_read[st.pitch], qd_read[st.pitch] = pitch, pitch_rate
+    measured = dict(zip(spec.q, q_read)) | dict(zip(spec.qd, qd_read))
+    qd_des, qdd_des = sp.zeros(st.n, 1), sp.zeros(st.n, 1)
+    for slot in {st.left, st.right}:
+        qd_des[slot], qdd_des[slot] = v_ref / R, a_ref / R
     tau = model.mass_matrix * qdd_des + model.coriolis_matrix * qd_des + model.gravity_vector
     drift = model.generalized_forces.subs({u: 0 for u in spec.u})
     B = model.input_matrix
-    pinv = (B.T * B).inv() * B.T
+    gram = B.T * B
+    # (B^T B)^-1 B^T when B has full column rank; else (two inputs on a planar robot act
+    # through their sum) the Moore-Penrose inverse, the least-squares split with least norm.
+    pinv = gram.inv() * B.T if sp.simplify(gram.det()) != 0 else B.pinv()
     ff = (pinv * (tau - drift)).subs(measured)
-    return [sp.simplify(ff[0]), sp.simplify(ff[1])]
-
-
-def _ordered(slots, values):
-    out = [None] * 3
-    for slot, value in zip(slots, values):
-        out[slot] = value
-    return out
+    return [sp.simplify(f) for f in ff]

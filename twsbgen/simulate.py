@@ -24,7 +24,7 @@ from .numeric import BufferedFunction, NumericModel, jit
 from .spec import ControllerSpec
 from .trajectory import jerk_limited_reference, step_reference
 
-__all__ = ["CASES", "PULSES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
+__all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
            "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_TAIL", "VERDICTS", "Scenario", "Result", "metrics",
            "classify", "transient_end", "verdict_text", "limit_cycle_floor", "ClosedLoop", "objective",
            "flatten_metrics"]
@@ -49,6 +49,7 @@ LIMIT_CYCLE_FLOOR = 1e-3
 LIMIT_CYCLE_HOLD = 0.8
 # A reference or disturbance has ended once it stays below this fraction of its peak.
 QUIET_FRACTION = 0.01
+SHAPES = ("gaussian", "step")
 VERDICTS = ("settled", "in_band", "limit_cycle", "not_settled", "fell")
 
 
@@ -63,6 +64,9 @@ class Scenario:
     A number in ``pulse_amplitude`` replaces A (the input's unit);
     "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles.
     reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
+    disturbance_shape (case 2): "gaussian" (the pulse above) or "step" (A from pulse_centre on);
+    disturbance_channel: the name of the robot disturbance it acts on (None: the one on the
+    pitch). A scenario file (twsbgen.scenarios, docs/scenarios.md) sets any of these.
     """
     case: str = "1"
     duration: float = 10.0
@@ -81,12 +85,17 @@ class Scenario:
     noise_pitch: float = 0.002
     noise_wheel: float = 0.002
     seed: int = 0
+    disturbance_shape: str = "gaussian"
+    disturbance_channel: str | None = None
 
     def validate(self):
         if self.case not in CASES:
             raise TwsbError(f"unknown case '{self.case}' (choose {', '.join(CASES)})")
         if self.reference not in ("profile", "step", "none"):
             raise TwsbError(f"unknown reference '{self.reference}' (profile, step, none)")
+        if self.disturbance_shape not in SHAPES:
+            raise TwsbError(f"unknown disturbance shape '{self.disturbance_shape}' "
+                            f"(choose {', '.join(SHAPES)})")
         if self.pulse not in PULSES:
             raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
         if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
@@ -278,7 +287,8 @@ class ClosedLoop:
         self.compile = compile
         self.substeps = controller.substeps
         self.dt = controller.integration_step
-        self.slots = list(model.spec.slots)
+        self.structure = model.spec.structure
+        self.slots = list(self.structure.slots)
         self.control_names = [s.name for s in self.law.parameter_symbols]
 
     # -- the per-period function ---------------------------------------------------------
@@ -311,8 +321,7 @@ class ClosedLoop:
         cp = ca.SX.sym("cp", len(law.parameters))
         p = ca.SX.sym("p", len(nm.p0))
         x, fallen = carry[:2 * n], carry[2 * n]
-        il, ir, ia = self.slots
-        measured = [x[il], x[ir], x[n + il], x[n + ir], x[ia], x[n + ia]]
+        measured = [x[i] for i in self.structure.measurement_indices]
         sampled = ca.vertcat(*[measured[i] + noise[i] for i in range(6)])
         mbuf = carry[2 * n + 1:2 * n + 1 + 6 * dm]
         cbuf = carry[2 * n + 1 + 6 * dm:2 * n + 1 + 6 * dm + 2 * da]
@@ -339,9 +348,10 @@ class ClosedLoop:
             u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
         step = nm.rk4
         xk = x
+        plant_u = self._plant_inputs(u)
         for s in range(self.substeps):
-            xk = step(xk, u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
-        y = ca.vertcat(self._position(x, p), x[ia], pitch_ref, u[0], u[1], cut)
+            xk = step(xk, plant_u, xi[s * nm.k:(s + 1) * nm.k], p, self.dt)
+        y = ca.vertcat(self._position(x, p), x[self.structure.pitch], pitch_ref, u[0], u[1], cut)
         # cse merges the repeated nodes SymPy's expressions give (cos(alpha) 4 times per
         # dynamics call, parameter products per stage): the same values, 40% fewer operations.
         return ca.Function("period", [carry, ref, xi, noise, cp, p],
@@ -362,6 +372,12 @@ class ClosedLoop:
         out = self.law.to_casadi(measured, [ref[i] for i in range(3)],
                                  [cp[i] for i in range(cp.numel())])
         return out["torque_left"], out["torque_right"], out["pitch_ref"], state
+
+    def _plant_inputs(self, u):
+        """The robot's inputs from the two guarded wheel commands (Structure.input_map)."""
+        if self.structure.inputs == 2:
+            return u
+        return (u[0] + u[1]) / 2
 
     def _position(self, x, p):
         R = p[self.model.spec.wheel_radius_index]
@@ -430,8 +446,7 @@ class ClosedLoop:
             if k == 0:
                 raise TwsbError("case 2 needs a disturbance input in the robot description")
             pulse = self.pulse(scenario, sub_t)
-            pitch_slot = self.disturbance_slot
-            xi[pitch_slot::k, :] = pulse.reshape(steps, self.substeps).T
+            xi[self.channel(scenario)::k, :] = pulse.reshape(steps, self.substeps).T
         noise = np.zeros((6, steps))
         if scenario.case == "noise":
             rng = np.random.default_rng(scenario.seed)
@@ -451,9 +466,13 @@ class ClosedLoop:
                        f"a run of {steps} control periods")
 
     def pulse(self, scenario: Scenario, t):
-        """Case 2's pulse on the pitch disturbance input at times ``t`` (s), ERRATA 6."""
+        """Case 2's disturbance at times ``t`` (s): the pulse of ERRATA 6, A exp(-(t - centre)^2 /
+        width^3), or a step of A from the centre time on (disturbance_shape "step")."""
+        t = np.asarray(t)
+        if scenario.disturbance_shape == "step":
+            return self.pulse_amplitude(scenario) * (t >= scenario.pulse_centre)
         return self.pulse_amplitude(scenario) * np.exp(
-            -(np.asarray(t) - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+            -(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
 
     def pulse_amplitude(self, scenario: Scenario) -> float:
         """Case 2's pulse amplitude in the disturbance input's unit: pulse_amplitude if given,
@@ -469,9 +488,25 @@ class ClosedLoop:
 
     def pulse_label(self, scenario: Scenario) -> str:
         """Case 2's pulse in words, its reading and amplitude with the input's unit."""
-        unit = self.model.spec.disturbances[self.disturbance_slot].unit
+        d = self.model.spec.disturbances[self.channel(scenario)]
         what = "given" if scenario.pulse_amplitude is not None else scenario.pulse
-        return f"{what} pulse, {self.pulse_amplitude(scenario):.4g} {unit} peak at {scenario.pulse_centre:g} s"
+        if scenario.disturbance_shape == "step":
+            return (f"{what} step on {d.name}, {self.pulse_amplitude(scenario):.4g} {d.unit} "
+                    f"from {scenario.pulse_centre:g} s")
+        where = "" if scenario.disturbance_channel is None else f" on {d.name}"
+        return (f"{what} pulse{where}, {self.pulse_amplitude(scenario):.4g} {d.unit} peak at "
+                f"{scenario.pulse_centre:g} s")
+
+    def channel(self, scenario: Scenario) -> int:
+        """Index in xi of the disturbance ``scenario`` acts on (its disturbance_channel, or the
+        one on the pitch)."""
+        if scenario.disturbance_channel is None:
+            return self.disturbance_slot
+        names = [d.name for d in self.model.spec.disturbances]
+        if scenario.disturbance_channel not in names:
+            raise TwsbError(f"the scenario's disturbance channel '{scenario.disturbance_channel}' "
+                            f"is not a disturbance of {self.model.spec.name} ({', '.join(names) or 'none'})")
+        return names.index(scenario.disturbance_channel)
 
     @property
     def disturbance_slot(self) -> int:
@@ -483,8 +518,7 @@ class ClosedLoop:
         n = self.numeric.n
         x0 = np.zeros(2 * n)
         x0[self.slots[2]] = scenario.initial_tilt
-        il, ir, ia = self.slots
-        sample = x0[[il, ir, n + il, n + ir, ia, n + ia]]
+        sample = x0[list(self.structure.measurement_indices)]
         return np.concatenate([x0, [0.0], np.tile(sample, self.measurement_delay),
                                np.zeros(2 * self.actuation_delay), np.zeros(self.law_states)])
 
@@ -505,15 +539,20 @@ class ClosedLoop:
         cp = self.control_parameters() if cp is None else np.asarray(cp, float)
         p = self.numeric.p0 if p is None else np.asarray(p, float)
         y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
-        return self.result(t, ref, xi, y, limit_cycle_floor(scenario))
+        return self.result(t, ref, xi, y, limit_cycle_floor(scenario), self._recorded(scenario))
 
-    def result(self, t, ref, xi, y, floor=LIMIT_CYCLE_FLOOR) -> Result:
+    def _recorded(self, scenario):
+        """The disturbance slot a Result records for ``scenario``."""
+        return self.channel(scenario) if scenario.case == "2" else None
+
+    def result(self, t, ref, xi, y, floor=LIMIT_CYCLE_FLOOR, slot=None) -> Result:
         """A Result with its metrics from a run's inputs (t, ref, xi as :meth:`inputs` gives
         them) and outputs y (6 x N, as :meth:`run_function` returns); floor: the smallest
         peak-to-peak pitch swing (rad) called a limit cycle (:func:`limit_cycle_floor`)."""
         c = self.controller
         k = self.numeric.k
-        disturbance = xi[self.disturbance_slot::k][0] if k and xi.any() else np.zeros(len(t))
+        slot = self.disturbance_slot if slot is None and k and xi.any() else slot
+        disturbance = xi[slot::k][0] if k and xi.any() else np.zeros(len(t))
         res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
                      period=c.period, fall_limit=c.fall_limit)
@@ -550,7 +589,8 @@ class ClosedLoop:
         Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
                                                    noise_in, cp_sets.T, p_sets.T))
         floor = limit_cycle_floor(scenario)
-        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor)
+        slot = self._recorded(scenario)
+        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
                    for i in range(count)]
         out = flatten_metrics([r.metrics for r in results])
         out["objective"] = np.array([objective(r) for r in results])

@@ -271,15 +271,101 @@ class Parameter:
 
 @dataclass(frozen=True)
 class Declared:
-    """A coordinate, input or disturbance: a name with its unit and description."""
+    """A coordinate, input or disturbance: a name with its unit and description; an input may
+    declare ``limit``, the largest |value| its actuator takes (in its unit)."""
     name: str
     unit: str
     description: str
+    limit: float | None = None
 
 
-# Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch.
+# Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
+# coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
 SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
-ROLES = SLOT_ROLES + ("wheel_radius",)
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius")
+ACCEPTED_STRUCTURES = ("3 coordinates with roles left_wheel, right_wheel, pitch and 2 inputs "
+                       "(left, right); or 2 coordinates with roles wheel (the mean wheel angle), "
+                       "pitch and 1 input (a common command) or 2 inputs (left, right)")
+
+
+@dataclass(frozen=True)
+class Structure:
+    """How the cascade's law meets a planar two-wheeled robot (docs/robot-spec.md, "Structures").
+
+    kind: "wheels" (q holds both wheel angles and the pitch, 2 inputs) or "mean_wheel" (q holds
+    the mean wheel angle and the pitch, 1 or 2 inputs). left, right, pitch: indices in q of the
+    coordinates the law reads as phi_left, phi_right and pitch (left == right == the mean wheel
+    for "mean_wheel": both wheels read it). n: coordinates; inputs: robot inputs (m).
+    """
+    kind: str
+    n: int
+    left: int
+    right: int
+    pitch: int
+    inputs: int
+
+    @property
+    def slots(self) -> tuple:
+        return self.left, self.right, self.pitch
+
+    @property
+    def measurement_indices(self) -> tuple:
+        """Indices in x = [q, q'] (2n) of the law's six measurements [phi_left, phi_right,
+        phi_left_dot, phi_right_dot, pitch, pitch_rate]."""
+        n = self.n
+        return (self.left, self.right, n + self.left, n + self.right, self.pitch, n + self.pitch)
+
+    @property
+    def input_map(self):
+        """U (m x 2): the robot's inputs u = U [torque_left, torque_right]. Two inputs: each wheel
+        its own (U = I); one input: the common command, the mean of the two."""
+        import numpy as np
+        return np.eye(2) if self.inputs == 2 else np.array([[0.5, 0.5]])
+
+    @property
+    def has_differential(self) -> bool:
+        """Whether q holds a differential wheel mode (the heading), phi_left - phi_right."""
+        return self.kind == "wheels"
+
+
+def robot_structure(spec) -> Structure:
+    """The :class:`Structure` of ``spec`` (its roles, coordinates and inputs); SpecError naming
+    the file and key, with what would be accepted, for any other structure."""
+    roles, path = spec.roles, spec.path
+    n, m = len(spec.coordinates), len(spec.inputs)
+    index = {c.name: i for i, c in enumerate(spec.coordinates)}
+    if "wheel_radius" not in roles:
+        raise SpecError(path, "roles", "the controller needs the role wheel_radius")
+    if "pitch" not in roles:
+        raise SpecError(path, "roles", f"the controller needs the role pitch ({ACCEPTED_STRUCTURES})")
+    if "left_wheel" in roles and roles.get("left_wheel") == roles.get("right_wheel"):
+        raise SpecError(path, "roles.right_wheel", f"'{roles['left_wheel']}' is both left_wheel and "
+                        "right_wheel: a mean wheel angle takes the role wheel (x = R wheel), "
+                        "and the robot then has 2 coordinates")
+    if "wheel" in roles:
+        if {"left_wheel", "right_wheel"} & set(roles):
+            raise SpecError(path, "roles.wheel", "give either wheel (2 coordinates) or left_wheel "
+                            f"and right_wheel (3 coordinates), not both ({ACCEPTED_STRUCTURES})")
+        if n != 2 or m not in (1, 2):
+            raise SpecError(path, "coordinates" if n != 2 else "inputs",
+                            f"the role wheel needs 2 coordinates and 1 or 2 inputs, got {n} and {m} "
+                            f"({ACCEPTED_STRUCTURES})")
+        w = index[roles["wheel"]]
+        kind, left, right = "mean_wheel", w, w
+    else:
+        missing = [r for r in SLOT_ROLES if r not in roles]
+        if missing:
+            raise SpecError(path, "roles", f"the controller needs roles {', '.join(missing)} "
+                            f"({ACCEPTED_STRUCTURES})")
+        if n != 3 or m != 2:
+            raise SpecError(path, "coordinates" if n != 3 else "inputs",
+                            f"the roles left_wheel, right_wheel, pitch need 3 coordinates and 2 "
+                            f"inputs, got {n} and {m} ({ACCEPTED_STRUCTURES})")
+        kind, left, right = "wheels", index[roles["left_wheel"]], index[roles["right_wheel"]]
+    pitch = index[roles["pitch"]]
+    if pitch in (left, right):
+        raise SpecError(path, "roles.pitch", f"'{roles['pitch']}' is also a wheel coordinate")
+    return Structure(kind, n, left, right, pitch, m)
 
 
 @dataclass
@@ -331,13 +417,30 @@ class RobotSpec:
         return {p.name: p.value for p in self.parameters}
 
     @property
+    def structure(self) -> Structure:
+        """How the law's measurements and torques meet this robot (:func:`robot_structure`)."""
+        return robot_structure(self)
+
+    @property
     def slots(self) -> tuple:
-        """Indices in q of the coordinates with the roles left_wheel, right_wheel and pitch."""
-        missing = [r for r in SLOT_ROLES if r not in self.roles]
-        if missing:
-            raise SpecError(self.path, "roles", f"the controller needs roles {', '.join(missing)}")
-        index = {c.name: i for i, c in enumerate(self.coordinates)}
-        return tuple(index[self.roles[r]] for r in SLOT_ROLES)
+        """Indices in q of the coordinates read as left wheel, right wheel and pitch (both
+        wheels read the mean wheel angle of a 2-coordinate robot)."""
+        return self.structure.slots
+
+    @property
+    def input_limits(self) -> list:
+        """The declared limit of each input (its unit), None where an input declares none."""
+        return [i.limit for i in self.inputs]
+
+    @property
+    def command_label(self) -> str:
+        """The wheel commands in words, with the inputs' names and unit: "wheel command vl, vr (V)"."""
+        return f"wheel command {', '.join(i.name for i in self.inputs)} ({self.command_unit})"
+
+    @property
+    def command_unit(self) -> str:
+        """The unit of the law's wheel commands: the inputs' unit ("N m" when none is given)."""
+        return self.inputs[0].unit if self.inputs and self.inputs[0].unit else "N m"
 
     @property
     def wheel_radius_index(self) -> int:
@@ -361,9 +464,18 @@ def _declared(data, section, path, required=True):
             info = {"description": info}
         if not isinstance(info, dict):
             raise SpecError(path, key, "expected a table with unit and description")
+        allowed = ("unit", "description") + (("limit",) if section == "inputs" else ())
+        for field in info:
+            if field not in allowed:
+                raise SpecError(path, f"{key}.{field}", f"unknown key ({', '.join(allowed)})")
+        limit = None
+        if "limit" in info:
+            limit = number(info["limit"], path, key + ".limit")
+            if limit <= 0:
+                raise SpecError(path, key + ".limit", f"must be a positive number, got {limit:g}")
         entries.append(Declared(name, free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT),
                                 free_text(info.get("description", ""), path, key + ".description",
-                                          MAX_DESCRIPTION)))
+                                          MAX_DESCRIPTION), limit))
     return entries
 
 
@@ -482,6 +594,12 @@ def load_robot(path) -> RobotSpec:
             raise SpecError(path, key, f"'{target}' is not a declared "
                             + ("parameter" if role == "wheel_radius" else "coordinate"))
         roles[role] = target
+    if "left_wheel" in roles and roles["left_wheel"] == roles.get("right_wheel"):
+        raise SpecError(path, "roles.right_wheel", f"'{roles['left_wheel']}' is both left_wheel and right_wheel: "
+                        "a mean wheel angle takes the role wheel (x = R wheel)")
+    if "wheel" in roles and {"left_wheel", "right_wheel"} & set(roles):
+        raise SpecError(path, "roles.wheel", "give either wheel (2 coordinates) or left_wheel and "
+                        "right_wheel (3 coordinates), not both")
 
     reference = table(data, "reference", path, required=False)
 
@@ -613,8 +731,9 @@ class _ControllerMethods:
                 for f in PARAM_FIELDS}
 
     def replace(self, **changes):
-        """A copy with some fields changed, validated again."""
-        new = dataclasses.replace(self, **changes)
+        """A copy with some fields changed (they count as given), validated again."""
+        given = self.given | {k for k in changes if k in FIELDS}
+        new = dataclasses.replace(self, **changes, given=given)
         validate_controller(new)
         return new
 
@@ -625,7 +744,9 @@ ControllerSpec = dataclasses.make_dataclass(
     + [(f.name, str if f.check == "choice" else float,
         dataclasses.field(default=f.default) if f.default is not None else dataclasses.field())
        for f in CONTROLLER_FIELDS]
-    + [("digest", str, dataclasses.field(default=""))],
+    + [("digest", str, dataclasses.field(default="")),
+       # the fields the description (or a replace) set; the others are CONTROLLER_FIELDS defaults
+       ("given", frozenset, dataclasses.field(default=frozenset(), compare=False))],
     bases=(_ControllerMethods,), frozen=True, kw_only=True)
 ControllerSpec.__module__ = __name__
 ControllerSpec.__doc__ = _controller_doc()
@@ -678,9 +799,33 @@ def controller_defaults(path="(no controller)", **values):
               if f.default is None and f.name != "period"}
     filled.update(values)
     filled.setdefault("law", "pd")
-    spec = ControllerSpec(path=Path(path), **filled)
+    spec = ControllerSpec(path=Path(path), given=frozenset(k for k in values if k in FIELDS), **filled)
     validate_controller(spec)
     return spec
+
+
+def for_robot(controller, spec):
+    """``controller`` bound to the robot ``spec``'s inputs. Where the inputs declare a limit
+    (``inputs.NAME.limit``, the smallest when they differ), torque_limit defaults to it when the
+    controller description does not set it; a torque_limit above it is refused (SpecError on the
+    controller's torque_limit naming the robot's key): the clamp would promise the actuator more
+    than it takes. Idempotent."""
+    limits = [(i.limit, i.name) for i in spec.inputs if i.limit is not None]
+    if not limits:
+        return controller
+    limit, name = min(limits)
+    if "torque_limit" not in controller.given:
+        if controller.torque_limit == limit:
+            return controller
+        new = dataclasses.replace(controller, torque_limit=limit)
+        validate_controller(new)
+        return new
+    if controller.torque_limit > limit:
+        unit = spec.command_unit
+        raise SpecError(controller.path, "torque_limit", f"{controller.torque_limit:g} {unit} is above "
+                        f"the robot's input limit {limit:g} {unit} ({Path(spec.path).name}: "
+                        f"inputs.{name}.limit); lower it, or leave it out to use the input's limit")
+    return controller
 
 
 def load_controller(path, **overrides):
@@ -712,9 +857,12 @@ def load_controller(path, **overrides):
     if law is None:
         raise SpecError(path, "law", "missing")
     free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION)
-    spec = ControllerSpec(path=path, law=str(law), digest=digest, **values)
+    given = frozenset(f.name for f in CONTROLLER_FIELDS
+                      if f.toml_key.rpartition(".")[2] in (units if f.toml_key.startswith("units.") else data))
+    spec = ControllerSpec(path=path, law=str(law), digest=digest, given=given, **values)
     for key, value in overrides.items():
         if value is not None:
-            spec = dataclasses.replace(spec, **{key: value})
+            spec = dataclasses.replace(spec, **{key: value},
+                                       given=spec.given | ({key} if key in FIELDS else set()))
     validate_controller(spec)
     return spec

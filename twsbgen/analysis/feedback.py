@@ -133,9 +133,8 @@ class LinearFeedback:
 def measurement_map(lin: Linearisation):
     """Cm (6 x 2n): the law's measurement [phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate] = Cm x."""
     n = lin.n
-    il, ir, ia = lin.slots
     Cm = np.zeros((6, 2 * n))
-    for row, col in enumerate((il, ir, n + il, n + ir, ia, n + ia)):
+    for row, col in enumerate(lin.structure.measurement_indices):
         Cm[row, col] = 1
     return Cm
 

@@ -3,7 +3,7 @@
 x' = A x + B u at q = 0, q' = 0, u = 0 from the exact CasADi Jacobians of the derived model
 (cross-checked by python-control's finite-difference ``linearize``), its reduction to the
 cascade's state z = T x = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s) with one common wheel
-command u_c (u = S u_c, each wheel gets half), the zero-order hold at the control period
+command u_c (u = S u_c: each wheel gets half; a robot with one common input gets that half), the zero-order hold at the control period
 (python-control ``c2d``), the controllability of the full, common-command and reduced pairs,
 and the differential (heading) wheel mode of a full-state closed loop.
 """
@@ -45,17 +45,22 @@ def upright_linearisation(model: Model, numeric: NumericModel | None = None):
 
 
 def reduction(model: Model):
-    """T (4 x 2n) with z = T x = [x, v, pitch, pitch_rate], and S (m x 1) splitting the common command."""
+    """T (4 x 2n) with z = T x = [x, v, pitch, pitch_rate], and S (m x 1) splitting the common command.
+
+    x = R (phi_l + phi_r) / 2 on a robot with both wheels, x = R theta on a mean-wheel robot
+    (both wheels read theta: the two halves add up); S = U [1/2, 1/2]^T with U the input map."""
     spec = model.spec
     n = len(spec.coordinates)
-    il, ir, ia = spec.slots
+    st = spec.structure
+    il, ir, ia = st.slots
     R = spec.wheel_radius
     T = np.zeros((4, 2 * n))
-    T[0, il] = T[0, ir] = R / 2
-    T[1, n + il] = T[1, n + ir] = R / 2
+    for slot in (il, ir):
+        T[0, slot] += R / 2
+        T[1, n + slot] += R / 2
     T[2, ia] = 1
     T[3, n + ia] = 1
-    return T, np.array([[0.5], [0.5]])
+    return T, st.input_map @ np.array([[0.5], [0.5]])
 
 
 def reduced_linearisation(model: Model):
@@ -98,6 +103,7 @@ class Linearisation:
     A_fd: np.ndarray
     B_fd: np.ndarray
     slots: tuple                     # indices of left wheel, right wheel, pitch in q
+    structure: object = None         # the robot's spec.Structure
 
     @property
     def n(self):
@@ -111,8 +117,9 @@ class Linearisation:
     @property
     def reduction_residual(self):
         """How far z is from an invariant subspace: |T A - Ar T| + |T B - Br S^+| (0 for a symmetric robot)."""
+        differential_input = self.structure.input_map @ np.array([[1.0], [-1.0]])
         return float(np.max(np.abs(self.T @ self.A - self.Ar @ self.T))
-                     + np.max(np.abs(self.T @ self.B @ np.array([[1.0], [-1.0]]))))
+                     + np.max(np.abs(self.T @ self.B @ differential_input)))
 
     def state_space(self, reduced=False, discrete=False):
         """The linearisation as a python-control StateSpace (outputs: the states)."""
@@ -156,7 +163,7 @@ def linear_model(model: Model, period: float, numeric: NumericModel | None = Non
     names = [c.name for c in spec.coordinates]
     return Linearisation(model, period, names + [s + "_dot" for s in names],
                          [i.name for i in spec.inputs], A, B, Ad, Bd, T, S, Ar, Br, Ard, Brd,
-                         A_fd, B_fd, slots)
+                         A_fd, B_fd, slots, spec.structure)
 
 
 def controllable_subspace(A, B, tol=1e-9):
@@ -247,8 +254,11 @@ def differential_matrices(lin: Linearisation, A_full):
     Returns (Ad2 (2 x 2), residual): Ad2 = D A_full D^+ and how far d is from invariant. Its
     eigenvalues are the heading modes; a double pole at 0 (not controlled) comes out exact here,
     where eig of the full matrix resolves a Jordan block only to sqrt(machine epsilon).
+    A mean-wheel robot has no differential mode: (0 x 0, 0.0).
     """
     n = lin.n
+    if not lin.structure.has_differential:
+        return np.zeros((0, 0)), 0.0
     il, ir, _ = lin.slots
     D = np.zeros((2, 2 * n))
     D[0, il], D[0, ir] = 1, -1

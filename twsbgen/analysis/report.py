@@ -275,7 +275,9 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     items.append(f"Controllability: rank {ctr['full']['rank']}/{ctr['full']['states']} with both wheel "
                  f"inputs, {ctr['common']['rank']}/{ctr['common']['states']} with the common command, "
                  f"{ctr['reduced']['rank']}/{ctr['reduced']['states']} on the reduced state. "
-                 "The heading (differential wheel mode) is not controlled by any of these laws.")
+                 + ("The heading (differential wheel mode) is not controlled by any of these laws."
+                    if a.lin.structure.has_differential else
+                    "The model is planar (mean wheel angle and pitch): it has no heading mode."))
     if a.lyapunov:
         shares = " and ".join(f"{100 * v['summary']['share_positive']:.1f} % (case {k})"
                               for k, v in a.lyapunov.items())
@@ -302,7 +304,8 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     _matrix_table(doc, lin.A, lin.state_names, lin.state_names)
     doc.p("B =")
     _matrix_table(doc, lin.B, lin.state_names, lin.input_names)
-    doc.p(prose("linearisation", "reduced_state", residual=_g(lin.reduction_residual, 3)))
+    doc.p(prose("linearisation", "reduced_state", residual=_g(lin.reduction_residual, 3),
+                unit=Doc.literal(a.model.spec.command_unit)))
     doc.p("Ar =")
     _matrix_table(doc, lin.Ar, REDUCED_STATES, REDUCED_STATES)
     doc.p("Br =")
@@ -313,13 +316,13 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     # -- controllability
     doc.h(2, "Controllability")
     rows = []
-    for key, label in (("full", "(A, B), both wheel torques"), ("common", "(A, B S), common command"),
+    for key, label in (("full", "(A, B), both wheel commands"), ("common", "(A, B S), common command"),
                        ("reduced", "(Ar, Br), reduced state")):
         info = ctr[key]
         rows.append([label, f"{info['rank']} / {info['states']}",
                      ", ".join(f"`{d}`" for d in info["uncontrollable"]) or "none"])
     doc.table(["pair", "rank", "uncontrollable directions"], rows)
-    doc.p(prose("controllability", "heading"))
+    doc.p(prose("controllability", "heading" if lin.structure.has_differential else "planar"))
 
     # -- poles
     doc.h(2, "Poles")
@@ -404,7 +407,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     if a.has_controller:
         doc.p(prose("lyapunov", "class_k", c1=_g(c.c1), delta1=_g(c.delta1), phi=_g(c.kp1 / 2)))
     if a.lyapunov:
-        doc.p(prose("lyapunov", "function"))
+        doc.p(prose("lyapunov", "function", planar=not lin.structure.has_differential))
         doc.img("lyapunov.png", "V and V' along the ANPD runs of cases 1 and 2")
         rows = []
         for case, v in a.lyapunov.items():
@@ -445,7 +448,8 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                      "Lyapunov's indirect method applies to the upright equilibrium; its linearisation "
                      "(the ANPD band loop above) is "
                      + ("asymptotically stable, so upright is locally exponentially stable for the "
-                        "balancing and position states (not the heading)" if s["continuous"] and s["discrete"]
+                        "balancing and position states" + (" (not the heading)" if lin.structure.has_differential
+                                                            else "") if s["continuous"] and s["discrete"]
                         else Doc.bad("not asymptotically stable")) + ".")
     doc.ul(items)
     return doc

@@ -171,7 +171,10 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             K_full = -lin.S @ design.K[:, :4] @ lin.T
         elif feedback[name] is not None:
             Ac, Acd = closed_loop_matrices(lin, feedback[name])
+            # the law's two wheel commands as the robot's inputs (identity for two inputs)
             K_full = feedback[name].K_full
+            if lin.structure.inputs != 2:
+                K_full = lin.structure.input_map @ K_full
         else:
             poles["closed_loop"][name] = poles["discrete"]["closed_loop"][name] = None
             poles["closed_loop_full"][name] = poles["discrete"]["closed_loop_full"][name] = None

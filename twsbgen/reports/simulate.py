@@ -103,14 +103,15 @@ def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str
 
 
 def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_law=None,
-                        scenario_text="") -> str:
-    """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots."""
+                        scenario_text="", unit="N m") -> str:
+    """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots;
+    ``unit``: the robot's command unit (RobotSpec.command_unit)."""
     doc = Doc()
     for line in stamp:
         doc.comment(line)
     doc.h(1, f"Comparison: {title}")
     doc.p("Errors in SI: position in m, angle (pitch from upright) in rad; control effort "
-          "sum of (torque_left^2 + torque_right^2) T in N^2 m^2 s. The paper's Table 2 does not "
+          f"sum of (torque_left^2 + torque_right^2) T in ({Doc.literal(unit)})^2 s. The paper's Table 2 does not "
           "state its units. Verdicts (docs/controller.md): settled (errors inside 0.02 m and "
           "0.02 rad to the end, timed from the end of the reference's motion and the "
           "disturbance), never left the bands, limit cycle (a sustained oscillation in the last "
@@ -121,15 +122,27 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
     return doc.markdown()
 
 
-def plot_runs(results: dict, folder, title=""):
-    """Overlay runs {label: Result}: position.png, angle.png, control.png, disturbance.png."""
+def disturbance_label(loop) -> str:
+    """The axis label of the disturbance a ClosedLoop applies: its name, where, and unit."""
+    spec = loop.model.spec
+    if not spec.disturbances:
+        return "disturbance"
+    d = spec.disturbances[loop.disturbance_slot]
+    return f"disturbance {d.name} ({d.unit})" if d.unit else f"disturbance {d.name}"
+
+
+def plot_runs(results: dict, folder, title="", command="wheel command (N m)",
+              disturbance="disturbance on the pitch (N m)"):
+    """Overlay runs {label: Result}: position.png, angle.png, control.png, disturbance.png.
+    command, disturbance: axis labels with the robot's names and units (RobotSpec.command_label,
+    :func:`disturbance_label`)."""
     from .plotting import figure, save
 
     folder = Path(folder)
     panels = [
         ("position.png", "position (m)", lambda r: r.x, lambda r: r.x_ref, "reference"),
         ("angle.png", "pitch (rad)", lambda r: r.pitch, None, None),
-        ("control.png", "wheel torque (N m)", lambda r: r.torque_left, None, None),
+        ("control.png", command, lambda r: r.torque_left, None, None),
     ]
     first = next(iter(results.values()))
     for name, ylabel, signal, reference, ref_label in panels:
@@ -150,7 +163,7 @@ def plot_runs(results: dict, folder, title=""):
         ax = fig.add_subplot()
         ax.plot(first.t, first.disturbance, "C3")
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("external torque on pitch (N m)")
+        ax.set_ylabel(disturbance)
         ax.set_title("external force (ERRATA 6)")
         ax.grid(alpha=0.3)
         save(fig, folder / "disturbance.png", dpi=PLOT_DPI, tight=True)
@@ -159,11 +172,14 @@ def plot_runs(results: dict, folder, title=""):
 def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compare=None,
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
                        pulse="printed", pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002,
-                       seed=0, integration_step=None, out=None, echo=print, default_out=None):
+                       seed=0, integration_step=None, out=None, echo=print, default_out=None,
+                       scenario_file=None):
     """Run one law (or several, with ``compare``: 'pd,npd,anpd' on ``controller``'s gains, or
     'pd=FILE,anpd=FILE' each on its own) on one scenario and write the results.
 
-    Everything is validated and simulated before anything is written.
+    With ``scenario_file`` (a scenario TOML, twsbgen.scenarios) the scenario comes from it and
+    the case and scenario arguments are not used. Everything is validated and simulated before
+    anything is written.
     """
     from ..model import derive
     from ..simulate import ClosedLoop, Scenario, verdict_text
@@ -176,9 +192,15 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                           load_controller(path, integration_step=integration_step)).replace(law=name)
                    for name, path in files.items()}
     laws = list(controllers)
-    scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt, reference=reference,
-                        distance=distance, pulse=pulse, pulse_amplitude=pulse_amplitude,
-                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed).validate()
+    if scenario_file is not None:
+        from ..scenarios import load_scenario
+        scenario = load_scenario(scenario_file, spec)
+        case = scenario.case
+    else:
+        scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt,
+                            reference=reference, distance=distance, pulse=pulse,
+                            pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
+                            noise_wheel=noise_wheel, seed=seed).validate()
     model = derive(spec)
     loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
     results = {name: loop.simulate(scenario) for name, loop in loops.items()}
@@ -186,31 +208,38 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     out = Path(out) if out is not None else default_out(None, spec, "") / "simulate"
     inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
         (Path(c.path).name, c.digest) for c in controllers.values()))
+    if scenario_file is not None:
+        from ..spec import read_toml
+        inputs.append((Path(scenario_file).name, read_toml(scenario_file)[1]))
     stamp = header_lines("simulation", inputs)
     names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
-    title = f"{spec.name}, case {case}, {names}"
+    where = f"case {case}" if scenario_file is None else f"scenario {Path(scenario_file).name}"
+    title = f"{spec.name}, {where}, {names}"
+    labels = {"command": spec.command_label,
+              "disturbance": disturbance_label(loops[laws[0]])}
     with output_dir(out) as tmp:
         for name, result in results.items():
             folder = tmp if len(laws) == 1 else tmp / name
             folder.mkdir(exist_ok=True)
             data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
+                    **({"scenario": Path(scenario_file).name} if scenario_file is not None else {}),
                     **({"pulse": scenario_text} if scenario_text else {}),
                     **result.metrics, "generator": stamp}
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(result.csv())
             if len(laws) > 1:
-                plot_runs({LAW_NAMES[name]: result}, folder, f"{title}, {LAW_NAMES[name]}")
-        plot_runs({LAW_NAMES[n]: r for n, r in results.items()}, tmp, title)
+                plot_runs({LAW_NAMES[name]: result}, folder, f"{title}, {LAW_NAMES[name]}", **labels)
+        plot_runs({LAW_NAMES[n]: r for n, r in results.items()}, tmp, title, **labels)
         if len(laws) > 1:
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
-                f"{spec.name}, case {case}, {Doc.literal(names)}", case, stamp, controllers,
-                scenario_text))
+                f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
+                scenario_text, spec.command_unit))
     if scenario_text:
-        echo(f"  case 2: {scenario_text}")
+        echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
     for name, result in results.items():
         m = result.metrics
-        echo(f"  {LAW_NAMES[name]:9s} case {case}: {verdict_text(m)}; position RMSE "
+        echo(f"  {LAW_NAMES[name]:9s} {where}: {verdict_text(m)}; position RMSE "
              f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
     echo(f"wrote {out}")
     return results
