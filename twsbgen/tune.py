@@ -81,6 +81,8 @@ class GAConfig:
     cases: tuple = ("1", "2")
     objective: str = "squared"
     pulse: str = "printed"          # case 2's reading (simulate.PULSES)
+    # scenario files instead of the cases: ((name, simulate.Scenario), ...); cases are their names
+    scenarios: tuple = ()
 
     def validate(self):
         """Raise TwsbError (one line) on a setting the GA cannot run with."""
@@ -101,7 +103,12 @@ class GAConfig:
             raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
         if self.objective not in OBJECTIVES:
             raise TwsbError(f"unknown objective '{self.objective}' (choose {', '.join(OBJECTIVES)})")
-        if not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
+        if self.scenarios:
+            if tuple(self.cases) != tuple(name for name, _ in self.scenarios):
+                raise TwsbError("GAConfig: with scenarios, cases must be their names")
+            for _, scenario in self.scenarios:
+                scenario.validate()
+        elif not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
             raise TwsbError(f"unknown cases {self.cases} (1, 2)")
         if set(self.bounds) != set(GENES):
             raise TwsbError(f"bounds are needed for exactly {', '.join(GENES)}")
@@ -185,13 +192,17 @@ class CaseEvaluator:
     """
 
     def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2,
-                 pulse="printed"):
+                 pulse="printed", scenarios=()):
         from .simulate import Scenario
         self.closed_loop = closed_loop
-        self.cases = tuple(cases)
         self.kind = objective
         self.threads = threads
-        self.scenarios = [Scenario(case=c, pulse=pulse) for c in self.cases]
+        if scenarios:    # scenario files: ((name, Scenario), ...)
+            self.cases = tuple(name for name, _ in scenarios)
+            self.scenarios = [s for _, s in scenarios]
+        else:
+            self.cases = tuple(cases)
+            self.scenarios = [Scenario(case=c, pulse=pulse) for c in self.cases]
         for s in self.scenarios:
             s.validate()
         period = closed_loop.controller.period
@@ -361,7 +372,8 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     if closed_loop is None:
         closed_loop = ClosedLoop(model, controller, compile=evaluator is None)
     if evaluator is None:
-        evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse)
+        evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse,
+                                  config.scenarios)
     names = closed_loop.control_names
     base_cp = closed_loop.control_parameters()
     free = [g for g in GENES if bounds[g][0] < bounds[g][1]]   # equal bounds fix a gene

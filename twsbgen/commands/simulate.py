@@ -16,6 +16,9 @@ LAW = click.Choice(["pd", "npd", "anpd"])
 @click.option("--case", "case", type=click.Choice(["1", "2", "noise"]), default="1", show_default=True,
               help="1: no external force; 2: the pitch pulse at 3 s (ERRATA 6); noise: case 1 "
                    "with seeded Gaussian noise on the measured pitch and wheel angles.")
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE", help="A scenario file (TOML: horizon, reference profile, disturbance, "
+              "initial pitch, noise; docs/scenarios.md) instead of --case and the options below.")
 @click.option("--compare", default=None, metavar="LAWS",
               help="Run several laws on the same scenario: pd,npd,anpd (each on --controller's "
                    "gains) or pd=FILE.toml,anpd=FILE.toml (each on its own gain file); writes "
@@ -37,7 +40,7 @@ LAW = click.Choice(["pd", "npd", "anpd"])
 @click.option("--dt", "integration_step", type=float, default=None,
               help="Plant RK4 step (s); the control period must be a whole number of them.")
 @out_option("Output folder (default: out/<robot name>/simulate/).")
-def simulate(robot, controller, law, case, compare, duration, initial_tilt, reference, distance,
+def simulate(robot, controller, law, case, scenario_file, compare, duration, initial_tilt, reference, distance,
              pulse, pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, out):
     """Simulate ROBOT.toml in closed loop with the controller of --controller.
 
@@ -57,4 +60,5 @@ def simulate(robot, controller, law, case, compare, duration, initial_tilt, refe
                        pulse_amplitude=pulse_amplitude,
                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
                        integration_step=integration_step, out=out, echo=click.echo,
-                       default_out=default_out)
+                       default_out=default_out,
+                       scenario_file=Path(scenario_file) if scenario_file else None)

@@ -28,8 +28,11 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Seed of the GA: the same seed gives the same gains.toml and history.csv.")
 @click.option("--case", "case", type=click.Choice(["1", "2", "both"]), default="both",
               show_default=True, help="Scenario(s) of the objective: 1 (no force), 2 (pitch pulse).")
+@click.option("--scenario", "scenario_files", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+              metavar="FILE", help="Scenario file(s) of the objective instead of --case "
+              "(repeatable; docs/scenarios.md).")
 @click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
-              show_default=True, help="Case 2's pulse: as printed (0.4014 N m), or a named reading.")
+              show_default=True, help="Case 2's pulse: as printed (0.4014 in the pitch disturbance input's unit), or a named reading.")
 @click.option("--objective", type=click.Choice(["squared", "absolute"]), default="squared",
               show_default=True, help="E1, E2 squared or absolute in J = sum E1(i) + E2(i).")
 @click.option("--bound", "bounds", multiple=True, metavar="GENE=LO:HI",
@@ -45,7 +48,7 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @out_option("Output folder (default: out/<robot name>-tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
-         pulse, objective, bounds, robust, robust_samples, threads, progress, out):
+         scenario_files, pulse, objective, bounds, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
 
     DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
@@ -63,15 +66,25 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     from ..reports.tune import write_outputs
     from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound, tune as run_tune
 
+    spec = load_robot(robot)
+    scenarios = ()
+    if scenario_files:
+        from ..scenarios import load_scenario
+        if robust is not None:
+            raise TwsbError("--scenario and --robust do not combine yet: the campaign file's "
+                            "[scenarios] file key names the scenario of a robust tuning")
+        scenarios = tuple((p.stem, load_scenario(p, spec)) for p in scenario_files)
+        if len({name for name, _ in scenarios}) != len(scenarios):
+            raise TwsbError("two --scenario files have the same name")
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
                       bounds=bounds_with(parse_bound(b) for b in bounds),
-                      cases=CASE_CHOICES[case], objective=objective, pulse=pulse).validate()
+                      cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
+                      objective=objective, pulse=pulse, scenarios=scenarios).validate()
     if threads < 1:
         raise TwsbError(f"threads must be at least 1, got {threads}")
     if robust is not None and robust_samples < 1:
         raise TwsbError(f"--robust-samples must be at least 1, got {robust_samples}")
-    spec = load_robot(robot)
     gains = load_controller(controller, **({"law": law} if law else {}))
     model = derive(spec)
     evaluator = None
