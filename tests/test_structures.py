@@ -244,6 +244,10 @@ def test_voltage_robot_outputs_say_volts_never_newton_metres_for_the_commands(tm
             labels.extend([ax.get_ylabel(), ax.get_xlabel(), ax.get_title()])
         return real_save(fig, path, **kw)
     monkeypatch.setattr(plotting, "save", save)
+    import sys
+    for module in list(sys.modules.values()):   # modules that imported save by name already
+        if getattr(module, "__name__", "").startswith("twsbgen") and getattr(module, "save", None) is real_save:
+            monkeypatch.setattr(module, "save", save)
     robot, gains = EXAMPLES / "experiment.toml", EXAMPLES / "experiment_gains.toml"
     runs = {"simulate": ["--case", "2", "--duration", "4", "--compare", "pd,anpd"],
             "analyze": ["--duration", "2"], "emit-c": ["--board", "host"]}

@@ -12,6 +12,7 @@ robot description's parameters, SI). The functions are:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -275,7 +276,8 @@ def _compile(function, folder, library, compiler):
     try:
         _, errors = child.communicate()
     except BaseException:                   # KeyboardInterrupt: stop the compiler too
-        os.killpg(child.pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError, PermissionError):   # it may have ended
+            os.killpg(child.pid, signal.SIGKILL)
         child.wait()
         raise
     if child.returncode != 0:
