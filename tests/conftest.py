@@ -89,3 +89,10 @@ def tune_result(controller):
                       history=[], generations=0, evaluations=0, wall_seconds=0,
                       simulation_seconds=0, ga_seconds=0, setup_seconds=0, interrupted=False,
                       evaluator_name="CaseEvaluator")
+
+
+def write_campaign(folder, text, name="campaign.toml"):
+    """Write ``text`` as folder/name (a campaign file by default); returns the path."""
+    path = folder / name
+    path.write_text(text)
+    return path

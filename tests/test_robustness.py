@@ -8,7 +8,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES
+from conftest import EXAMPLES, write_campaign as write
 
 from twsbgen import robustness as rb
 from twsbgen.errors import SpecError
@@ -59,12 +59,6 @@ measurement = 0
 cases = ["1", "2"]
 duration = 2.0
 """
-
-
-def write(tmp_path, text, name="campaign.toml"):
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 def same_table(a, b, skip=("chunk",)):

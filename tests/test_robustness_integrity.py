@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, ROOT, write_campaign as write
 
 from twsbgen import robustness as rb
 from twsbgen.robustness.campaign import LIMITS
@@ -32,12 +32,6 @@ pitch = 0.001
 cases = ["1", "2"]
 duration = 0.5
 """
-
-
-def write(folder, text, name="campaign.toml"):
-    path = folder / name
-    path.write_text(text)
-    return path
 
 
 def one_line(err):

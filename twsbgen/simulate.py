@@ -285,20 +285,23 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
             "frequency_hz": np.where(cycle, crossings / 2 / np.where(span > 0, span, 1.0), np.nan)}
 
 
-def verdict_text(m) -> str:
-    """The CLI's words for a metrics dict's verdict, e.g. "limit cycle 0.024 rad p-p at 4.3 Hz"."""
+def verdict_text(m, table=False) -> str:
+    """The words for a metrics dict's verdict, e.g. "limit cycle 0.024 rad p-p at 4.3 Hz": the
+    CLI's, or with ``table`` the shorter ones of comparison.md's verdict column."""
     v = m["verdict"]
     if v == "fell":
-        return f"FELL at {m['fall_time']:.2f} s"
+        return f"{'fell' if table else 'FELL'} at {m['fall_time']:.2f} s"
     if v == "limit_cycle":
         lc = m["limit_cycle"]
         return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
-    if v == "in_band":
-        return "balanced, never left the bands"
     if v == "settled":
+        if table:
+            return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
         return (f"balanced, settled {m['settling_time']:.2f} s after the transient "
                 f"(ended at {m['transient_end']:.2f} s)")
-    return "stayed up but did not settle"
+    words = {"in_band": ("balanced, never left the bands", "never left the bands"),
+             "not_settled": ("stayed up but did not settle", "up, not settled")}
+    return words[v if v in words else "not_settled"][table]
 
 
 class ClosedLoop:

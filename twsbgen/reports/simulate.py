@@ -58,15 +58,8 @@ ERROR_FIGURES = [(f, q) for f in ("mse", "rmse", "mae") for q in ("position", "a
 
 def verdict_cell(m):
     """The verdict column: settled (s after the transient), in band, limit cycle, not settled, fell."""
-    v = m["verdict"]
-    if v == "fell":
-        return f"fell at {m['fall_time']:.2f} s"
-    if v == "limit_cycle":
-        lc = m["limit_cycle"]
-        return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
-    if v == "settled":
-        return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
-    return {"in_band": "never left the bands", "not_settled": "up, not settled"}[v]
+    from ..simulate import verdict_text
+    return verdict_text(m, table=True)
 
 
 def improvement(anpd, other):
