@@ -67,3 +67,31 @@ def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
     assert not out.exists()
     time.sleep(0.2)
     assert not [p for p in compilers + _descendants(compilers[0]) if _command(p)]
+
+
+# A KeyboardInterrupt that passes through a string exec (a dataclass built by a lazy import) sets
+# CPython's "unhandled KeyboardInterrupt" flag even when caught; under `python -m` the process then
+# died by SIGINT (-2) instead of exiting 130. This is how the robustness Ctrl-C test flaked when
+# the interrupt landed while the report's imports ran.
+LANDS_IN_EXEC = """
+import sys
+from twsbgen import cli, spec
+from twsbgen.commands import robustness
+
+def interrupt(*args, **kwargs):
+    exec("raise KeyboardInterrupt", {})
+
+spec.load_robot = robustness._run = interrupt
+cli.main(sys.argv[1:])
+"""
+
+
+@pytest.mark.parametrize("command", [["derive", EXAMPLES / "paper_sim.toml"],  # cli.main's handler
+                                     ["robustness", "--resume", "."]])       # the command's own
+def test_an_interrupt_inside_a_string_exec_still_exits_130(tmp_path, command):
+    (tmp_path / "lands_in_exec.py").write_text(LANDS_IN_EXEC)
+    run = subprocess.run([sys.executable, "-m", "lands_in_exec", *map(str, command)], cwd=tmp_path,
+                         env=dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}"),
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 130, run.stderr
+    assert run.stderr.strip().splitlines() == ["twsbgen: interrupted"]

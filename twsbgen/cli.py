@@ -14,7 +14,7 @@ import warnings
 
 import click
 
-from .errors import TwsbError
+from .errors import TwsbError, exit_interrupted
 from .text import one_line
 
 # Command name -> "module:function". Loaded on use, so each command's imports stay its own.
@@ -91,6 +91,8 @@ def main(argv=None):
 
     def say(kind, message, status):
         click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
+        if status == 130:
+            exit_interrupted()
         sys.exit(status)
 
     previous = _interrupt_on_sigterm()

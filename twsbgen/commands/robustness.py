@@ -5,7 +5,6 @@ one line on stderr and exit status 130; finished chunks stay for --resume."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import click
@@ -67,7 +66,8 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
         import signal
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         click.echo(f"twsbgen: {str(exc) or 'interrupted'}", err=True)
-        sys.exit(130)
+        from ..errors import exit_interrupted
+        exit_interrupted()
 
 
 def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,

@@ -120,4 +120,5 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     if result.interrupted:
         click.echo(f"twsbgen: interrupted after generation {result.generations} of "
                    f"{generations}; best so far written to {out}", err=True)
-        sys.exit(130)   # (ctx.exit's code is dropped by cli.main in non-standalone mode)
+        from ..errors import exit_interrupted
+        exit_interrupted()   # (ctx.exit's code is dropped by cli.main in non-standalone mode)
