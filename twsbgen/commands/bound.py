@@ -21,7 +21,7 @@ PRINTED_PULSE = 23 * math.pi / 180   # N m: case 2's amplitude as the paper prin
               help="Case 2 pulse amplitude (N m; default 23 pi/180 as printed).")
 @click.option("--laws", default="pd,npd,anpd", show_default=True, help="Laws to compare with the bound.")
 @click.option("--max-iter", type=int, default=1000, show_default=True, help="ipopt iteration limit.")
-@out_option("Output folder (default: out/<robot name>-bound/).")
+@out_option("Output folder (default: out/<robot name>/bound/).")
 def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, out):
     """The best any controller could do on case 1 or 2 of ROBOT.toml under --controller's limits.
 
@@ -65,7 +65,7 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
         if not res.metrics["fallen"]:
             starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
     b = optimal_bound(model, c, scenario, starts, max_iter=max_iter)
-    out = default_out(out, spec, "-bound")
+    out = default_out(out, spec, "bound")
     data = {"case": case, "duration_s": duration, "pulse_amplitude_N_m": scenario.pulse_amplitude,
             "bound": b.as_dict(), "laws": rows}
     doc = Doc()
