@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .codegen.ir import Assignment, _lower, _temporaries
+from .codegen.ir import Assignment, lower, temporaries
 from .codegen.printers import Float32CPrinter, Float32PythonPrinter
 
 __all__ = ["SENSORS", "OUTPUTS", "EstimatorProgram", "estimator_program", "EstimatorCPrinter",
@@ -143,10 +143,10 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
                           (p11, sp.Integer(0))]
     taken = {x.name for x in list(s.values()) + state + [p for p, _ in params]}
     taken |= {x.name for x, _ in steps + start_steps}
-    temps = _temporaries(taken)
+    temps = temporaries(taken)
     keep = {v for _, v in updates} | {v for v in outputs.values()}
-    step = _lower([Assignment(x, e, True) for x, e in steps], temps, keep=keep)
-    start = _lower([Assignment(x, e, True) for x, e in start_steps], temps, keep=None)
+    step = lower([Assignment(x, e, True) for x, e in steps], temps, keep=keep)
+    start = lower([Assignment(x, e, True) for x, e in start_steps], temps, keep=None)
     return EstimatorProgram(kind, [s[n] for n in SENSORS], state, params, start, step,
                             updates, start_updates, outputs)
 

@@ -26,7 +26,7 @@ from sympy.logic.boolalg import Boolean, BooleanFalse, BooleanTrue
 from ..controllers import ControlLaw
 from .printers import FUNCTIONS, MAX_PRODUCT_POWER, EmitError
 
-__all__ = ["Assignment", "Program", "build_program", "OUTPUTS"]
+__all__ = ["Assignment", "Program", "build_program", "lower", "temporaries", "OUTPUTS"]
 
 OUTPUTS = ("torque_left", "torque_right")
 C_KEYWORDS = frozenset("""
@@ -111,10 +111,10 @@ def build_program(law: ControlLaw) -> Program:
         raise EmitError("the guards must act on the law's torque_left and torque_right")
 
     taken = {s.name for s in inputs | params} | {s.name for s, _ in law.derived + law.steps}
-    temps = _temporaries(taken)
-    init = _lower([Assignment(s, e, True) for s, e in law.derived], temps, keep=None)
+    temps = temporaries(taken)
+    init = lower([Assignment(s, e, True) for s, e in law.derived], temps, keep=None)
     outputs = {o: names[o] for o in OUTPUTS}
-    body = _lower([Assignment(s, e, True) for s, e in law.steps], temps,
+    body = lower([Assignment(s, e, True) for s, e in law.steps], temps,
                   keep=set(outputs.values()))
     functions = set()
     for a in init + body:
@@ -177,7 +177,8 @@ def _check_expr(expr, known, where):
 
 # -- lowering: CSE, atomic Min/Max arguments, scheduling, dead code -------------------------
 
-def _temporaries(taken):
+def temporaries(taken):
+    """Fresh real symbols t0, t1, ... skipping the names in ``taken`` (a generator)."""
     i = 0
     while True:
         name = f"t{i}"
@@ -186,8 +187,8 @@ def _temporaries(taken):
             yield sp.Symbol(name, real=True)
 
 
-def _lower(assignments, temps, keep):
-    """CSE over ``assignments`` (in order), then schedule each temporary just before its first
+def lower(assignments, temps, keep):
+    """Straight-line code for ``assignments`` (also the estimator's, twsbgen.estimator): CSE over ``assignments`` (in order), then schedule each temporary just before its first
     user. ``keep``: symbols that must survive dead-code removal (None: keep every named one)."""
     if not assignments:
         return []
