@@ -192,6 +192,24 @@ def run_qemu(folder, vectors, work=None, make="make", timeout=600):
     return torques, status, instructions
 
 
+def qemu_against_reference(spec, controller, reference_source, work, count, seed):
+    """Emit ``controller`` for the qemu board into ``work``, run it on the edge vectors plus
+    ``count`` random ones (``seed``) and the Python reference (``reference_source``, the text of
+    twsb_controller_ref.py) on the same vectors. Returns (vectors, bad rows where the two disagree
+    beyond :func:`agree`'s tolerance, qemu (torques, status, instructions), reference (torques,
+    status))."""
+    from twsbgen.codegen.render import generate_c
+    work = Path(work)
+    folder = write_files(generate_c(spec, controller, "qemu"), work / "qemu")
+    reference = load_reference(reference_source)
+    params = dict(reference.DEFAULT_PARAMS)
+    vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])
+    torques, status, instructions = run_qemu(folder, vectors, work / "run")
+    want_t, want_s = run_reference(reference, vectors)
+    bad = agree(torques, status, want_t, want_s)
+    return vectors, bad, (torques, status, instructions), (want_t, want_s)
+
+
 def tool(name):
     """Path of an external tool, or a TwsbError naming the Debian package that has it."""
     path = shutil.which(name)

@@ -80,13 +80,8 @@ def test_qemu_agrees_with_the_reference(tmp_path, key, exact):
     require_tool("qemu-system-arm")
     require_tool("make")
     spec, controller, result = generated(**key)
-    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
-    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
-    params = dict(reference.DEFAULT_PARAMS)
-    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(10_000, 2, params)])
-    torques, status, instructions = verify.run_qemu(folder, vectors, tmp_path / "run")
-    want_t, want_s = verify.run_reference(reference, vectors)
-    bad = verify.agree(torques, status, want_t, want_s)
+    vectors, bad, (torques, status, instructions), (want_t, want_s) = verify.qemu_against_reference(
+        spec, controller, result.reference["twsb_controller_ref.py"], tmp_path, 10_000, 2)
     assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}: {torques[bad[0]]}, " \
                           f"{status[bad[0]]} vs {want_t[bad[0]]}, {want_s[bad[0]]}"
     if exact:   # + - * / sqrt only: the Cortex-M4F FPU rounds exactly as numpy float32

@@ -172,12 +172,7 @@ def test_controllers_with_fast_pow_agree_with_the_reference_in_qemu(tmp_path, ro
     result = generate(spec, controller)
     assert "twsb_powf(" in result.controller["twsb_controller.c"]
     assert "powf(" not in result.controller["twsb_controller.c"].replace("twsb_powf(", "")
-    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
-    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
-    params = dict(reference.DEFAULT_PARAMS)
-    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(3000, 5, params)])
-    torques, status, _ = verify.run_qemu(folder, vectors, tmp_path / "run")
-    want_t, want_s = verify.run_reference(reference, vectors)
-    bad = verify.agree(torques, status, want_t, want_s)
+    vectors, bad, (torques, status, _), (want_t, want_s) = verify.qemu_against_reference(
+        spec, controller, result.reference["twsb_controller_ref.py"], tmp_path, 3000, 5)
     assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}"
     assert np.array_equal(status, want_s)
