@@ -11,7 +11,7 @@ import pytest
 
 from conftest import EXAMPLES, ROOT, require_tool
 import harness as verify
-from twsbgen.codegen.render import generate, generate_c
+from twsbgen.codegen.render import generate
 from twsbgen.spec import load_controller, load_robot
 
 CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
