@@ -33,6 +33,14 @@ CASES = {
                    "has 2 entries but there are 3 coordinates"),
     "singular": ('T  = "T1 + T2 + T3"', 'T  = "M*R**2*(phi1_dot + phi2_dot + alpha_dot)**2"', "energy.kinetic",
                  "singular"),
+    "unreadable_unit": ('h  = { value = 0.12, unit = "m"', 'h  = { value = 0.12, unit = "metres please"',
+                        "parameters.h.unit", "is not one twsbgen can read"),
+    "negative_grams": ('M  = { value = 0.3,  unit = "kg"', 'M  = { value = -300,  unit = "g"',
+                       "parameters.M", "mass must be positive, got -300 g"),
+    "coordinate_in_degrees": ('alpha = { unit = "rad"', 'alpha = { unit = "deg"', "coordinates.alpha.unit",
+                              "declare it in rad"),
+    "input_in_millinewton_metres": ('Ml = { unit = "N m"', 'Ml = { unit = "mN m"', "inputs.Ml.unit",
+                                    "declare it in N m"),
     "not_quadratic": ('T  = "T1 + T2 + T3"', 'T  = "T1 + T2 + T3 + phi1_dot"', "energy.kinetic",
                       "homogeneous quadratic"),
 }
@@ -59,3 +67,26 @@ def test_debug_shows_traceback(tmp_path, run_cli):
 def test_unreadable_file(tmp_path, run_cli):
     status, _, err = run_cli("derive", tmp_path / "missing.toml")
     assert status == 2 and "cannot read" in err
+
+
+def test_parameters_in_other_units_are_read_in_si(tmp_path):
+    """mm, g and g cm^2 are converted on loading: the robot is the paper's, to the last bit of
+    its mass matrix, and the report says what the file wrote."""
+    import numpy as np
+    from twsbgen.model import derive
+    from twsbgen.numeric import NumericModel
+    from twsbgen.reports.derive import model_markdown
+    from twsbgen.spec import load_robot
+    robot = tmp_path / "in_mm.toml"
+    robot.write_text(PAPER.replace('R  = { value = 0.05, unit = "m"', 'R  = { value = 50, unit = "mm"')
+                     .replace('M  = { value = 0.3,  unit = "kg"', 'M  = { value = 300,  unit = "g"')
+                     .replace('h  = { value = 0.12, unit = "m"', 'h  = { value = 12, unit = "cm"'))
+    mine, paper = load_robot(robot), load_robot(EXAMPLES / "paper_sim.toml")
+    got = {p.name: (p.value, p.unit, p.given) for p in mine.parameters}
+    assert got["R"] == (pytest.approx(0.05, rel=1e-15), "m", "50 mm")
+    assert got["M"] == (pytest.approx(0.3, rel=1e-15), "kg", "300 g")
+    assert got["h"][1:] == ("m", "12 cm")
+    x = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.7])
+    a, b = NumericModel(derive(mine)), NumericModel(derive(paper))
+    assert np.allclose(np.asarray(a.mass(x, a.p0)), np.asarray(b.mass(x, b.p0)), rtol=1e-12, atol=0)
+    assert "kg (file: 300 g)" in model_markdown(derive(mine))

@@ -35,9 +35,7 @@ def _robot_text(text):
     source = source.replace('description = "TWSB robot of Sec. 4.1 (paper preset)"',
                             f"description = {quoted}")
     source = source.replace('description = "wheel radius"', f"description = {quoted}")
-    source = source.replace('unit = "m/s^2", description = "gravitational acceleration"',
-                            f'unit = {quoted[:40] + chr(34) if len(quoted) > 41 else quoted}, '
-                            f'description = {quoted}')
+    source = source.replace('description = "gravitational acceleration"', f"description = {quoted}")
     source = source.replace('description = "left wheel angle"', f"description = {quoted}")
     source = source.replace('description = "left motor torque"', f"description = {quoted}")
     return source
@@ -76,6 +74,21 @@ def test_hostile_text_stays_text_in_every_target(tmp_path, text, monkeypatch):
     out = namespace["Controller"]().step(dict.fromkeys(namespace["MEASUREMENT"], float("nan")),
                                          dict.fromkeys(namespace["REFERENCE"], 0.0))
     assert out["status"] & namespace["STATUS_INVALID_INPUT"] and out["torque_left"] == 0.0
+
+
+@pytest.mark.parametrize("text", HOSTILE)
+@pytest.mark.parametrize("field", ["parameters.g", "inputs.Ml", "coordinates.phi1"])
+def test_hostile_units_are_refused_with_their_key(tmp_path, run_cli, text, field):
+    """A unit is read as a unit (twsbgen.units), so no payload can pass through one."""
+    old = {"parameters.g": 'unit = "m/s^2"', "inputs.Ml": 'Ml = { unit = "N m"',
+           "coordinates.phi1": 'phi1  = { unit = "rad"'}[field]
+    quoted = '"' + text[:40].replace("\\", "\\\\").replace('"', '\\"') + '"'
+    source = (EXAMPLES / "paper_sim.toml").read_text()
+    assert old in source
+    robot = tmp_path / "r.toml"
+    robot.write_text(source.replace(old, old.rsplit('"', 2)[0].rsplit('"', 1)[0] + quoted, 1))
+    status, _, stderr = run_cli("derive", robot, "--out", tmp_path / "out")
+    assert_user_error(status, stderr, robot, f"{field}.unit", "unit", tmp_path / "out")
 
 
 def _code_lines(source):

@@ -23,6 +23,7 @@ import sympy as sp
 
 from .errors import SpecError
 from .text import MAX_DESCRIPTION, MAX_UNIT, visible
+from .units import parameter_to_si, require_si
 
 ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z")
 
@@ -44,6 +45,12 @@ MAX_POWER = 64                   # |integer exponent| of a power of a symbolic b
 MAX_TERMS = 100_000              # size (tree nodes) of a definition or energy after substitution
 # Units whose parameters are physical sizes: they must be strictly positive.
 POSITIVE_UNITS = {"kg", "m", "kg m^2", "kg*m^2", "kg m2"}
+
+
+def _positive_kind(unit):
+    """"mass", "length" or "inertia" for an SI unit of a physical size, else None."""
+    compact = unit.replace("**", "^").replace("*", "").replace(" ", "")
+    return {"kg": "mass", "m": "length", "kgm^2": "inertia", "kgm2": "inertia"}.get(compact)
 
 
 def free_text(value, path, key, limit):
@@ -263,10 +270,13 @@ def number(value, path, key):
 
 @dataclass(frozen=True)
 class Parameter:
+    """A named constant of the robot. value is SI; unit is SI (a value the file gives in another
+    unit is converted on loading, twsbgen.units, and ``given`` keeps what was written, "50 mm")."""
     name: str
     value: float  # SI
     unit: str
     description: str
+    given: str = ""
 
 
 @dataclass(frozen=True)
@@ -473,7 +483,9 @@ def _declared(data, section, path, required=True):
             limit = number(info["limit"], path, key + ".limit")
             if limit <= 0:
                 raise SpecError(path, key + ".limit", f"must be a positive number, got {limit:g}")
-        entries.append(Declared(name, free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT),
+        unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
+        require_si(unit, path, key + ".unit", f"{section[:-1]} {name}")
+        entries.append(Declared(name, unit,
                                 free_text(info.get("description", ""), path, key + ".description",
                                           MAX_DESCRIPTION), limit))
     return entries
@@ -498,11 +510,12 @@ def load_robot(path) -> RobotSpec:
             raise SpecError(path, key, "missing value")
         value = number(info["value"], path, key + ".value")
         unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
-        if unit in POSITIVE_UNITS and value <= 0:
-            kind = "mass" if unit == "kg" else "length" if unit == "m" else "inertia"
-            raise SpecError(path, key, f"{kind} must be positive, got {value}")
+        value, unit, given = parameter_to_si(value, unit, path, key + ".unit")
+        if _positive_kind(unit) and value <= 0:
+            raise SpecError(path, key, f"{_positive_kind(unit)} must be positive, got "
+                            f"{given or value}")
         parameters.append(Parameter(pname, value, unit, free_text(
-            info.get("description", ""), path, key + ".description", MAX_DESCRIPTION)))
+            info.get("description", ""), path, key + ".description", MAX_DESCRIPTION), given))
 
     coordinates = _declared(data, "coordinates", path)
     if not coordinates:

@@ -119,7 +119,8 @@ def model_markdown(model: Model) -> str:
             f"disturbances $\\xi = [{', '.join(L(s) for s in spec.xi)}]^T$"])
     doc.h(2, "Parameters")
     doc.table(["name", "value", "unit", "description"],
-              [[p.name, f"{p.value:g}", Doc.literal(p.unit), Doc.literal(p.description)]
+              [[p.name, f"{p.value:g}", Doc.literal(p.unit + (f" (file: {p.given})" if p.given else "")),
+                Doc.literal(p.description)]
                for p in spec.parameters])
     doc.h(2, "Matrices")
     for key, (attr, symbol) in MATRICES.items():

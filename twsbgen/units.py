@@ -1,0 +1,101 @@
+"""Units in a robot description: a parameter may be given in any unit pint reads (mm, g, g cm^2,
+deg, rpm, ...) and is converted to SI on loading; coordinates, inputs and disturbances are symbols
+the equations read in SI, so their units must be coherent SI (rad, m, N m, V, ...).
+
+A unit written only with coherent SI units (the paper's and the examples' are) is taken as is,
+without importing pint (about a second at start-up); any other goes through pint, and one pint
+cannot read is refused, so a misspelt unit never silently means SI.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from functools import lru_cache
+
+from .errors import SpecError
+
+__all__ = ["parameter_to_si", "require_si", "is_coherent_si"]
+
+# Coherent SI units (no prefix, no scale): a product of their powers has the factor 1.
+COHERENT_SI = frozenset("m kg s A K mol cd rad sr N J W V C F H T Wb Pa Hz ohm S".split())
+_TOKEN = re.compile(r"[A-Za-z]+")
+_POWER = r"(?:\^-?\d{1,2}|\*\*-?\d{1,2}|\d)?"
+_FACTOR = rf"[A-Za-z]+{_POWER}"
+_PRODUCT = re.compile(rf"^(?:1|{_FACTOR}(?:\s*[ */]\s*{_FACTOR})*|1\s*/\s*{_FACTOR}(?:\s*[ */]\s*{_FACTOR})*)$")
+# What pint is given: unit names, numbers, products, quotients, powers and parentheses only.
+_SYNTAX = re.compile(r"^[A-Za-z0-9 *\/^().\-]*$")
+
+
+def is_coherent_si(unit: str) -> bool:
+    """True when ``unit`` ("", "N m s/rad", "kg*m^2", "m/s^2", "kg m2") is a product of powers
+    of coherent SI units, i.e. a value in it is already SI."""
+    unit = unit.strip()
+    if not unit:
+        return True
+    return bool(_PRODUCT.match(unit)) and all(t in COHERENT_SI for t in _TOKEN.findall(unit))
+
+
+@lru_cache(maxsize=1)
+def _registry():
+    import pint
+    return pint.UnitRegistry()
+
+
+def _si(value, unit, path, key):
+    """(value in SI base units, the SI unit as text, the pint dimensionality) or SpecError."""
+    if not _SYNTAX.match(unit):
+        raise SpecError(path, key, f"unit '{unit}' is not one twsbgen can read (letters, digits, "
+                        "spaces and * / ^ ( ) . - only)")
+    ureg = _registry()
+    try:
+        quantity = ureg.Quantity(value, unit).to_base_units()
+        magnitude = float(quantity.magnitude)
+        if not math.isfinite(magnitude):
+            raise ValueError(f"{value:g} {unit} is not a finite number in SI")
+    except Exception as exc:   # pint's parser raises many kinds (TokenError, ZeroDivisionError, ...)
+        raise SpecError(path, key, f"unit '{unit}' is not one twsbgen can read ({exc}); write it "
+                        "as pint reads it, e.g. m, mm, kg, g, kg m^2, g cm^2, N m, rad, deg") from None
+    text = f"{quantity.units:~}".replace(" * ", " ").replace(" ** ", "^").replace("1 / ", "1/")
+    return magnitude, text, quantity.dimensionality
+
+
+def parameter_to_si(value: float, unit: str, path, key):
+    """``value`` in ``unit`` as (SI value, SI unit, what was written or ""): e.g. 50, "mm" ->
+    (0.05, "m", "50 mm"). A coherent SI unit (or none) is returned unchanged."""
+    if is_coherent_si(unit):
+        return value, unit, ""
+    si_value, si_unit, _ = _si(value, unit, path, key)
+    if si_value == value:            # "N m/(rad/s)": SI already, keep the file's spelling
+        return value, unit, ""
+    return si_value, si_unit, f"{value:g} {unit}"
+
+
+def require_si(unit: str, path, key, what: str) -> str:
+    """``unit`` if a value in it is SI (factor 1); SpecError otherwise: ``what`` (a coordinate, an
+    input, ...) is a symbol of the equations, which read it in SI."""
+    if is_coherent_si(unit):
+        return unit
+    factor, si_unit, _ = _si(1.0, unit, path, key)
+    if abs(factor - 1.0) > 1e-12:
+        raise SpecError(path, key, f"{what} in '{unit}': the equations take it in SI (1 {unit} = "
+                        f"{factor:g} {si_unit}); declare it in {_without_prefixes(unit) or si_unit} "
+                        "and scale the parameters that multiply it")
+    return unit
+
+
+def _without_prefixes(unit):
+    """``unit`` with its SI prefixes dropped ("mN m" -> "N m") if that is coherent SI, else None."""
+    ureg = _registry()
+
+    def bare(match):
+        token = match.group(0)
+        if token.isdigit() or token in COHERENT_SI:
+            return token
+        try:
+            _, name, _ = ureg.parse_unit_name(token)[0]
+            return ureg.get_symbol(name)
+        except (IndexError, ValueError, KeyError):
+            return token
+    candidate = _TOKEN.sub(bare, unit)
+    return candidate if is_coherent_si(candidate) else None
