@@ -135,7 +135,7 @@ def written_line(target, limit=12, on_disk=False):
                  for k, v in top.items()]
     else:
         shown = names
-    return f"wrote {len(names)} files to {target}: {', '.join(shown)}"
+    return f"wrote {len(names)} file{'' if len(names) == 1 else 's'} to {target}: {', '.join(shown)}"
 
 
 def header_lines(kind, inputs):
