@@ -16,7 +16,7 @@ def _listed(stdout, folder):
     on_disk = sorted(str(p.relative_to(folder)) for p in Path(folder).rglob("*")
                      if p.is_file() and not p.name.startswith(".twsbgen"))
     assert names == on_disk
-    assert line.startswith(f"wrote {len(names)} files to {folder}")
+    assert line.startswith(f"wrote {len(names)} file{'' if len(names) == 1 else 's'} to {folder}")
     return line
 
 
