@@ -1,14 +1,18 @@
 """Scenarios as data: the paper's cases as built-in presets, and scenario files (TOML).
 
 A scenario file gives the horizon, the reference profile, a disturbance (channel, shape,
-amplitude, time, width), the initial pitch and measurement noise; :func:`load_scenario` turns it
-into a :class:`twsbgen.simulate.Scenario` and refuses a bad one with a SpecError naming the
-file and the key. docs/scenarios.md documents the format.
+amplitude, time, width), the initial pitch and measurement noise (alone or with the
+disturbance); :func:`load_scenario` turns it into a :class:`twsbgen.simulate.Scenario` and
+refuses a bad one with a SpecError naming the file and the key; :func:`scenario_from_text` does
+the same for a file's text kept elsewhere (a robustness campaign's manifest).
+docs/scenarios.md documents the format.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import tomllib
 from pathlib import Path
 
 from .errors import SpecError, TwsbError
@@ -16,7 +20,7 @@ from .simulate import CASES, PULSES, SHAPES, Scenario
 from .spec import free_text, number, read_toml, table
 from .text import MAX_DESCRIPTION
 
-__all__ = ["PRESETS", "load_scenario", "preset"]
+__all__ = ["PRESETS", "load_scenario", "read_scenario", "scenario_from_text", "preset"]
 
 # The paper's cases: 1 (no external force), 2 (the pitch pulse of ERRATA 6), noise.
 PRESETS = {case: Scenario(case=case) for case in CASES}
@@ -45,6 +49,31 @@ def load_scenario(path, spec=None) -> Scenario:
     is checked against the robot's disturbances. SpecError(path, key) on any problem."""
     path = Path(path)
     data, _ = read_toml(path)
+    return _scenario(data, path, spec)
+
+
+def read_scenario(path, spec=None):
+    """(text, sha256, Scenario) of the scenario file at ``path``: what a robustness campaign
+    keeps in its manifest, so a resume does not depend on the file. SpecError as load_scenario."""
+    path = Path(path)
+    _, digest = read_toml(path)     # the checks and one-line errors of every input file
+    data = path.read_bytes()
+    if hashlib.sha256(data).hexdigest() != digest:
+        raise SpecError(path, None, "the file changed while it was read")
+    text = data.decode("utf-8")
+    return text, digest, scenario_from_text(text, path, spec)
+
+
+def scenario_from_text(text: str, path, spec=None) -> Scenario:
+    """The Scenario of a scenario file's ``text``, errors naming ``path`` (where it came from)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, None, f"malformed TOML: {exc}") from None
+    return _scenario(data, Path(path), spec)
+
+
+def _scenario(data, path, spec):
     _keys(data, TOP_KEYS, path, "")
     free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION)
     values = {}
@@ -74,10 +103,9 @@ def load_scenario(path, spec=None) -> Scenario:
     if shape not in SHAPES + ("none",):
         raise SpecError(path, "disturbance.shape", f"unknown shape '{shape}' (gaussian, step, none)")
     if shape != "none":
-        if noise:
-            raise SpecError(path, "noise", "a scenario has a disturbance or measurement noise, "
-                            "not both (yet): remove one of the two sections")
         values["case"] = "2"
+        if noise:   # the push and the sensor noise at once
+            values["with_noise"] = True
         values["disturbance_shape"] = shape
         if "centre" in dist and "time" in dist:
             raise SpecError(path, "disturbance.time", "give centre or time, not both")

@@ -62,7 +62,9 @@ class Scenario:
     (:data:`PULSES`): "printed" (default) is 23 pi / 180 = 0.4014 as the paper prints it (N m on
     paper_sim); "gravity_23deg" is a reading, the gravity torque on the pitch at ``pulse_angle``.
     A number in ``pulse_amplitude`` replaces A (the input's unit);
-    "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles.
+    "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles;
+    with_noise: the same noise (noise_pitch, noise_wheel, seed) on top of case 1 or 2, so a
+    scenario can push the robot and blur its sensors at once (:attr:`has_noise`).
     reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
     disturbance_shape (case 2): "gaussian" (the pulse above) or "step" (A from pulse_centre on);
     disturbance_channel: the name of the robot disturbance it acts on (None: the one on the
@@ -87,6 +89,12 @@ class Scenario:
     seed: int = 0
     disturbance_shape: str = "gaussian"
     disturbance_channel: str | None = None
+    with_noise: bool = False
+
+    @property
+    def has_noise(self) -> bool:
+        """Whether the measured angles get the seeded Gaussian noise (case "noise" or with_noise)."""
+        return self.case == "noise" or self.with_noise
 
     def validate(self):
         if self.case not in CASES:
@@ -98,6 +106,8 @@ class Scenario:
                             f"(choose {', '.join(SHAPES)})")
         if self.pulse not in PULSES:
             raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
+        if not isinstance(self.with_noise, bool):
+            raise TwsbError(f"scenario with_noise must be true or false, got {self.with_noise!r}")
         if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
             raise TwsbError("scenario pulse_amplitude is not finite")
         for name in ("duration", "initial_tilt", "distance", "pulse_angle", "noise_pitch",
@@ -504,7 +514,7 @@ class ClosedLoop:
             pulse = self.pulse(scenario, sub_t)
             xi[self.channel(scenario)::k, :] = pulse.reshape(steps, self.substeps).T
         noise = np.zeros((6, steps))
-        if scenario.case == "noise":
+        if scenario.has_noise:
             rng = np.random.default_rng(scenario.seed)
             sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
             noise = rng.standard_normal((6, steps)) * sigma[:, None]
@@ -659,8 +669,9 @@ class ClosedLoop:
 
 def limit_cycle_floor(scenario: Scenario) -> float:
     """The smallest tail swing (rad p-p) called a limit cycle: LIMIT_CYCLE_FLOOR, or in the noise
-    case six standard deviations of the pitch noise (the swing the noise alone can drive)."""
-    if scenario.case == "noise":
+    case (or with noise) six standard deviations of the pitch noise (the swing the noise alone
+    can drive)."""
+    if scenario.has_noise:
         return max(LIMIT_CYCLE_FLOOR, 6 * scenario.noise_pitch)
     return LIMIT_CYCLE_FLOOR
 

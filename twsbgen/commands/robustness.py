@@ -23,6 +23,10 @@ PATH = click.Path(dir_okay=False, path_type=Path)
               help="Comma-separated controller files to compare (added to --controller).")
 @click.option("--campaign", type=PATH, help="Campaign description (TOML): what varies. "
               "See `twsbgen docs robustness` and `twsbgen examples copy robustness DIR`.")
+@click.option("--scenario", "scenario_files", multiple=True, type=PATH, metavar="FILE",
+              help="A scenario file (TOML, docs/scenarios.md) every draw runs, named by its stem "
+                   "(repeatable); instead of the campaign's cases unless it lists `cases`. Not "
+                   "with a campaign that names its own (`[scenarios] files`).")
 @click.option("--samples", type=click.IntRange(min=1), default=None,
               help="Number of drawn robots (default: the campaign's `samples`).")
 @click.option("--seed", type=click.IntRange(min=0), default=None,
@@ -44,11 +48,12 @@ PATH = click.Path(dir_okay=False, path_type=Path)
                                   "from DIR/campaign.json; give only execution options).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: when stderr is a terminal).")
-def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
-               threads, scheduler, out, resume, progress):
+def robustness(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
+               backend, workers, threads, scheduler, out, resume, progress):
     """Robustness campaign: simulate ROBOT.toml with the --controller gains on many drawn robots
     (parameter spreads, sensor noise, measurement and actuation delays, torque-limit and
-    disturbance scales, as the --campaign file says) and report how often and why it falls.
+    disturbance scales, as the --campaign file says; in the paper's cases and any --scenario
+    files) and report how often and why it falls.
 
     \b
     Writes OUT/samples.csv (one row per closed loop: the drawn values and the metrics),
@@ -57,8 +62,8 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
     Finished chunks are kept in OUT/chunks/; after Ctrl-C, `--resume OUT` completes the run.
     """
     try:
-        _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
-             threads, scheduler, out, resume, progress)
+        _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
+             backend, workers, threads, scheduler, out, resume, progress)
     except KeyboardInterrupt as exc:
         # One line and 130 (128 + SIGINT), whatever was running; the campaign's own message
         # says what is saved and how to go on. A second Ctrl-C must not turn the exit into a
@@ -70,8 +75,8 @@ def robustness(robot, controllers, compare, campaign, samples, seed, chunk_size,
         exit_interrupted()
 
 
-def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backend, workers,
-         threads, scheduler, out, resume, progress):
+def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
+         backend, workers, threads, scheduler, out, resume, progress):
     from ..errors import TwsbError
     from .. import robustness as rb
 
@@ -80,6 +85,7 @@ def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backe
     if resume is not None:
         given = [name for name, value in (("ROBOT", robot), ("--controller", controllers),
                                           ("--compare", compare), ("--campaign", campaign),
+                                          ("--scenario", scenario_files),
                                           ("--samples", samples), ("--seed", seed),
                                           ("--chunk-size", chunk_size), ("--out", out)) if value]
         if given:
@@ -93,7 +99,7 @@ def _run(robot, controllers, compare, campaign, samples, seed, chunk_size, backe
         if missing:
             raise TwsbError(f"missing {', '.join(missing)} (or give --resume DIR)")
         plan = rb.make_plan(robot, controllers, campaign, samples=samples, seed=seed,
-                            chunk_size=chunk_size)
+                            chunk_size=chunk_size, scenarios=scenario_files)
         if out is None:
             from ..spec import load_robot
             out = default_out(None, load_robot(robot), "robustness")

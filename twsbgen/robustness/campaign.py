@@ -4,7 +4,7 @@ This module owns the campaign description: :class:`Variable` (one drawn quantity
 support and how it is drawn), :class:`Campaign` (a parsed file bound to one robot, with the
 seeded draw of sample ``i`` and its noise levels) and :func:`load_campaign`, which reads and
 validates a campaign TOML file (spreads, noise, delays, torque-limit and disturbance scales,
-scenarios) and refuses a bad one with a SpecError naming the file, the key and the problem
+scenarios: the paper's cases and scenario files) and refuses a bad one with a SpecError naming the file, the key and the problem
 before anything runs. The LIMITS table bounds what a file may ask for (draws, spreads, delays,
 steps per closed loop, memory per chunk), so an absurd number is refused in a moment with the
 number and the limit instead of hanging, crashing or filling the memory later.
@@ -12,6 +12,7 @@ number and the limit instead of hanging, crashing or filling the memory later.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -107,8 +108,12 @@ class Campaign:
     parameters: Variables of robot parameters (robot order); extras: torque_limit_scale,
     disturbance_scale and ranged noise levels; delays: measurement_delay, actuation_delay
     (whole control periods); noise: fixed standard deviation per channel (NOISE_CHANNELS) or
-    the name of the Variable that draws it; cases: the scenarios that run; scenario: the
-    Scenario fields other than the case.
+    the name of the Variable that draws it; cases: the paper's cases that run; scenario: the
+    Scenario fields of those cases other than the case; scenario_files: the scenario files the
+    file names (``[scenarios] files``, resolved against the campaign file's folder; read by
+    the caller, not here); named: ((name, Scenario, source path), ...), the scenario files
+    that run, attached with :meth:`with_scenarios`; cases_given: whether the file lists
+    ``cases`` (without it, named scenarios run alone).
     """
     path: Path
     digest: str
@@ -124,6 +129,45 @@ class Campaign:
     seed: int
     chunk_size: int
     parameter_index: dict = field(default_factory=dict)   # parameter name -> index in p
+    scenario_files: tuple = ()
+    named: tuple = ()
+    cases_given: bool = True
+
+    def with_scenarios(self, named):
+        """This campaign running the scenario files ``named`` ((name, Scenario, source), the
+        name a file's stem): after the cases the file lists, or alone when it lists none.
+        SpecError naming the source for a name that is a case's or taken twice."""
+        from ..simulate import CASES
+        seen = set()
+        for name, _, source in named:
+            if name in CASES:
+                raise SpecError(source, None, f"a scenario file may not be named like a case "
+                                f"({', '.join(CASES)}): rename it")
+            if name in seen:
+                raise SpecError(source, None, f"two scenario files are named '{name}'")
+            seen.add(name)
+        cases = self.cases if self.cases_given or not named else ()
+        return dataclasses.replace(self, named=tuple(named), cases=cases)
+
+    @property
+    def runs(self):
+        """What each draw runs, in order: the cases, then the scenario files' names."""
+        return tuple(self.cases) + tuple(name for name, _, _ in self.named)
+
+    def scenario_of(self, run: str):
+        """The Scenario of ``run`` (a case or a scenario file's name)."""
+        for name, scenario, _ in self.named:
+            if name == run:
+                return scenario
+        return self.make_scenario(run)
+
+    def noise_key(self, run: str) -> int:
+        """The last number of the spawn key of a draw's sensor noise in ``run``: a case's
+        position in CASES, a scenario file's position among the files after them."""
+        from ..simulate import CASES
+        if run in CASES:
+            return CASES.index(run)
+        return len(CASES) + [name for name, _, _ in self.named].index(run)
 
     @property
     def variables(self):
@@ -139,15 +183,17 @@ class Campaign:
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 0)))
         return {v.name: v.draw(rng) for v in self.variables}
 
-    def noise_sigma(self, values: dict, case: str, scenario_defaults) -> np.ndarray | None:
-        """Standard deviation (6,) of the measurement noise of a draw in ``case``, None if none."""
+    def noise_sigma(self, values: dict, scenario) -> np.ndarray | None:
+        """Standard deviation (6,) of the measurement noise of a draw in ``scenario``, None if
+        none: the campaign's [noise] levels, or without them the scenario's own (case "noise",
+        a scenario file with [noise])."""
         sigma = np.zeros(6)
         if self.noise_configured:
             for channel, level in self.noise.items():
                 sigma[list(NOISE_CHANNELS[channel])] = values[level] if isinstance(level, str) else level
-        elif case == "noise":  # the case's own noise levels, drawn afresh for every sample
-            sigma[[0, 1]] = scenario_defaults.noise_wheel
-            sigma[4] = scenario_defaults.noise_pitch
+        elif scenario.has_noise:  # the scenario's own levels, drawn afresh for every sample
+            sigma[[0, 1]] = scenario.noise_wheel
+            sigma[4] = scenario.noise_pitch
         return sigma if sigma.any() else None
 
     def make_scenario(self, case: str):
@@ -168,21 +214,25 @@ class Campaign:
         if n > LIMITS["samples"]:
             fail("samples", samples_option, samples,
                  f"{n} draws is above the limit of {LIMITS['samples']}")
-        rows = n * len(self.cases) * controllers
+        rows = n * len(self.runs) * controllers
         if rows > LIMITS["rows"]:
             fail("samples", samples_option, samples,
-                 f"{n} draws x {len(self.cases)} cases x {controllers} controllers is {rows} closed "
-                 f"loops, above the limit of {LIMITS['rows']}")
+                 f"{n} draws x {len(self.runs)} scenarios x {controllers} controllers is {rows} "
+                 f"closed loops, above the limit of {LIMITS['rows']}")
         chunk = self.chunk_size if chunk_size is None else chunk_size
         if chunk > LIMITS["chunk_size"]:
             fail("chunk_size", "--chunk-size", chunk_size,
                  f"{chunk} draws per chunk is above the limit of {LIMITS['chunk_size']}")
-        duration = float(self.scenario.get("duration", self.make_scenario(self.cases[0]).duration))
-        steps = duration / period
-        if steps > LIMITS["steps"]:
-            raise SpecError(self.path, "scenarios.duration",
-                            f"{duration:g} s at the {period:g} s control period is {steps:.4g} "
-                            f"steps per closed loop, above the limit of {LIMITS['steps']}")
+        sources = [(self.make_scenario(c), self.path, "scenarios.duration") for c in self.cases]
+        sources += [(scenario, source, "duration") for _, scenario, source in self.named]
+        steps = 0.0
+        for scenario, source, key in sources:   # the longest run sizes a chunk
+            duration = float(scenario.duration)
+            if duration / period > LIMITS["steps"]:
+                raise SpecError(source, key, f"{duration:g} s at the {period:g} s control period "
+                                f"is {duration / period:.4g} steps per closed loop, above the "
+                                f"limit of {LIMITS['steps']}")
+            steps = max(steps, duration / period)
         memory = min(chunk, n) * math.ceil(steps) * BYTES_PER_RUN_STEP
         if memory > LIMITS["chunk_memory"]:
             key = "chunk_size" if chunk_size is None else None
@@ -363,8 +413,12 @@ def load_campaign(path, robot) -> Campaign:
                         f"compiled closed loop, is above the limit of {LIMITS['delay_pairs']}")
 
     scen = table(data, "scenarios", path, required=False)
+    files = scen.get("files", [])
+    if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
+        raise SpecError(path, "scenarios.files", "expected a list of scenario file paths "
+                        "(relative to the campaign file)")
     cases = scen.get("cases", ["1", "2"])
-    if not isinstance(cases, list) or not cases:
+    if not isinstance(cases, list) or (not cases and not files):
         raise SpecError(path, "scenarios.cases", "expected a non-empty list of cases")
     cases = tuple(str(c) for c in cases)
     for c in cases:
@@ -374,10 +428,11 @@ def load_campaign(path, robot) -> Campaign:
         raise SpecError(path, "scenarios.cases", "a case is listed twice")
     scenario = {}
     for key, value in scen.items():
-        if key == "cases":
+        if key in ("cases", "files"):
             continue
         if key not in SCENARIO_KEYS:
-            raise SpecError(path, f"scenarios.{key}", f"unknown key (cases, {', '.join(SCENARIO_KEYS)})")
+            raise SpecError(path, f"scenarios.{key}",
+                            f"unknown key (cases, files, {', '.join(SCENARIO_KEYS)})")
         scenario[key] = value if key == "reference" else number(value, path, f"scenarios.{key}")
         if key != "reference":
             _within(abs(scenario[key]), path, f"scenarios.{key}", "value")
@@ -397,4 +452,6 @@ def load_campaign(path, robot) -> Campaign:
                     parameters=parameters, extras=extras, delays=delays, noise=noise,
                     noise_configured=bool(noise_table), cases=cases, scenario=scenario,
                     samples=samples, seed=seed, chunk_size=chunk,
-                    parameter_index={p.name: i for i, p in enumerate(robot.parameters)})
+                    parameter_index={p.name: i for i, p in enumerate(robot.parameters)},
+                    scenario_files=tuple(path.parent / f for f in files),
+                    cases_given="cases" in scen)

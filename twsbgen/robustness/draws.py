@@ -1,11 +1,12 @@
 """Running many closed loops: the seeded draws of a set of samples and their batched simulation.
 
 This module owns :class:`DrawSet` (the values, plant parameter rows, delay groups and
-per-case sensor noise of draws ``indices``, each from its own ``SeedSequence`` child keyed by
+per-scenario sensor noise of draws ``indices``, each from its own ``SeedSequence`` child keyed by
 the global sample number), :class:`Batcher` (many runs of one ClosedLoop on one scenario through
 the engine's cached batch calls, bit-identical to ``ClosedLoop.batch``), :class:`LoopCache`
-(compiled closed loops per delay pair, Batchers per delay pair and case) and
-:func:`simulate_draws`, which runs every draw of a DrawSet in every case for one controller.
+(compiled closed loops per delay pair, Batchers per delay pair and scenario) and
+:func:`simulate_draws`, which runs every draw of a DrawSet in every scenario (the paper's cases
+and scenario files) for one controller.
 """
 
 from __future__ import annotations
@@ -108,24 +109,25 @@ class DrawSet:
             out.setdefault((int(dm), int(da)), []).append(pos)
         return {k: np.array(v) for k, v in sorted(out.items())}
 
-    def noise(self, positions, case, steps, scenario):
-        """(len(positions) x 6 x steps) measurement noise of these draws in ``case``, or None."""
-        from ..simulate import CASES
+    def noise(self, positions, run, steps, scenario):
+        """(len(positions) x 6 x steps) measurement noise of these draws in ``run`` (a case or a
+        scenario file's name, whose Scenario is ``scenario``), or None."""
         values = [{k: v[p] for k, v in self.values.items()} for p in positions]
-        sigmas = [self.campaign.noise_sigma(v, case, scenario) for v in values]
+        sigmas = [self.campaign.noise_sigma(v, scenario) for v in values]
         if all(s is None for s in sigmas):
-            # no noise; explicit zeros in case "noise", which would otherwise add its own noise
-            return np.zeros((len(positions), 6, steps)) if case == "noise" else None
+            # no noise; explicit zeros for a noisy scenario, which would otherwise add its own
+            return np.zeros((len(positions), 6, steps)) if scenario.has_noise else None
         out = np.zeros((len(positions), 6, steps))
+        key = self.campaign.noise_key(run)
         for row, (p, sigma) in enumerate(zip(positions, sigmas)):
             if sigma is not None:
-                ss = np.random.SeedSequence(self.seed, spawn_key=(int(self.indices[p]), 1, CASES.index(case)))
+                ss = np.random.SeedSequence(self.seed, spawn_key=(int(self.indices[p]), 1, key))
                 out[row] = np.random.default_rng(ss).standard_normal((6, steps)) * sigma[:, None]
         return out
 
 
 class LoopCache:
-    """ClosedLoops (JIT-compiled) per delay pair and Batchers per delay pair and case."""
+    """ClosedLoops (JIT-compiled) per delay pair and Batchers per delay pair and scenario."""
 
     def __init__(self, model, controller, threads=1, compile=True):
         self.model, self.controller, self.threads, self.compile = model, controller, threads, compile
@@ -146,11 +148,13 @@ class LoopCache:
 
 
 def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=None, kind="squared"):
-    """Run every draw of ``draws`` in every case for one controller.
+    """Run every draw of ``draws`` in every run of ``cases`` (cases and scenario files' names,
+    Campaign.runs) for one controller.
 
     cp: the controller's parameter vector (ClosedLoop.control_names order; default nominal);
-    its torque_limit is multiplied by each draw's torque_limit_scale. Returns
-    {case: {metric: array (len(draws),)}} in the order of ``draws``.
+    its torque_limit is multiplied by each draw's torque_limit_scale. scenarios: {run:
+    Scenario} (default Campaign.scenario_of). Returns {run: {metric: array (len(draws),)}} in
+    the order of ``draws``.
     """
     base = cache.loop().control_parameters() if cp is None else np.asarray(cp, float)
     names = cache.loop().control_names
@@ -158,7 +162,7 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
     out = {}
     for case in cases:
-        scenario = scenarios[case] if scenarios else draws.campaign.make_scenario(case)
+        scenario = scenarios[case] if scenarios else draws.campaign.scenario_of(case)
         metrics = {}
         for (dm, da), pos in draws.groups().items():
             b = cache.batcher(dm, da, scenario)

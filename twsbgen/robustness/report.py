@@ -164,6 +164,7 @@ def summary_markdown(plan, campaign, table) -> str:
     controllers = [c[0] for c in plan.controllers]
     inputs = [(Path(plan.robot).name, plan.robot_digest), (Path(plan.campaign).name, plan.campaign_digest)]
     inputs += [(Path(p).name, d) for _, p, d in plan.controllers]
+    inputs += [(Path(p).name, d) for _, p, d, _ in plan.scenarios]
     doc = Doc()
     for line in header_lines("robustness summary", inputs):
         doc.comment(line)
@@ -171,7 +172,7 @@ def summary_markdown(plan, campaign, table) -> str:
     if campaign.description:
         doc.p(Doc.literal(campaign.description))
     doc.p(f"{plan.samples} draws (seed {plan.seed}, chunks of {plan.chunk_size}) x "
-          f"{len(campaign.cases)} case(s) ({', '.join(campaign.cases)}) x {len(controllers)} "
+          f"{len(campaign.runs)} scenario(s) ({', '.join(Doc.literal(r) for r in campaign.runs)}) x {len(controllers)} "
           f"controller(s) = {len(table['sample'])} closed loops; "
           "every controller runs the same draws.")
     doc.p("What varies:")
@@ -184,29 +185,29 @@ def summary_markdown(plan, campaign, table) -> str:
     doc.h(2, "Fall rate")
     rows = []
     for name in controllers:
-        for case in list(campaign.cases) + ["all"]:
+        for case in list(campaign.runs) + ["all"]:
             m = table["controller"] == name
             if case != "all":
                 m = m & (table["case"] == case)
             n, f = int(m.sum()), int(table["fallen"][m].sum())
             a, b = wilson_interval(f, n)
-            rows.append([name, case, n, f, _pct(f / n), f"{_pct(a)} to {_pct(b)}"])
-    doc.table(["controller", "case", "closed loops", "falls", "fall rate", "95% interval (Wilson)"],
+            rows.append([name, Doc.literal(case), n, f, _pct(f / n), f"{_pct(a)} to {_pct(b)}"])
+    doc.table(["controller", "scenario", "closed loops", "falls", "fall rate", "95% interval (Wilson)"],
               rows)
 
     doc.h(2, "Metrics of the closed loops that did not fall")
     doc.p("Quantiles over the closed loops that stayed up (settling time: those that settled).")
     rows = []
     for name in controllers:
-        for case in campaign.cases:
+        for case in campaign.runs:
             m = (table["controller"] == name) & (table["case"] == case) & (table["fallen"] == 0)
             for metric in ("objective", "position.rmse", "angle.rmse", "max_abs_pitch",
                            "settling_time", "control_effort"):
                 v = table[metric][m]
                 v = v[~np.isnan(v)]
                 qs = np.quantile(v, [0.05, 0.25, 0.5, 0.75, 0.95]) if v.size else [float("nan")] * 5
-                rows.append([name, case, metric] + [_fmt(q) for q in qs])
-    doc.table(["controller", "case", "metric", "5%", "25%", "50%", "75%", "95%"], rows)
+                rows.append([name, Doc.literal(case), metric] + [_fmt(q) for q in qs])
+    doc.table(["controller", "scenario", "metric", "5%", "25%", "50%", "75%", "95%"], rows)
 
     doc.h(2, "Sensitivity: what changes the outcome most")
     if not varied:
@@ -229,7 +230,7 @@ def summary_markdown(plan, campaign, table) -> str:
 
     if len(controllers) > 1:
         doc.h(2, "Comparison on identical draws")
-        doc.p("Closed loops (same draw, same case) where the row's controller fell and the "
+        doc.p("Closed loops (same draw, same scenario) where the row's controller fell and the "
               "column's did not.")
         fallen = {n: table["fallen"][table["controller"] == n] for n in controllers}
         doc.table(["fell \\ stayed up"] + controllers,

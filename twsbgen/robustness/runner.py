@@ -1,7 +1,7 @@
 """Executing a campaign: plans, chunks, executors, chunk files, the manifest and the backends.
 
-This module owns :class:`Plan` (the inputs' paths, sha256 and bytes and the sizes: all a worker
-needs, so a remote worker never reads the user's files) and :func:`make_plan`, which validates
+This module owns :class:`Plan` (the inputs' paths, sha256 and bytes, the scenario files' text
+and the sizes: all a worker needs, so a remote worker never reads the user's files) and :func:`make_plan`, which validates
 everything a campaign will ask for before anything is written; :func:`run_chunk` (one chunk for
 every controller and case, picklable, with the built model cached per process); the executors
 (:class:`InlineExecutor`, :func:`process_executor`, whose workers die with their parent) and
@@ -46,10 +46,14 @@ METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "posit
 class Plan:
     """Everything a worker needs to run a chunk: the inputs' paths, sha256 and bytes, the sizes.
 
-    controllers: ((name, path, sha256), ...). contents: {sha256: (file name, bytes)} of every
-    input, so a task carries its files and a worker anywhere rebuilds the model, the campaign
-    and the closed loops from them (checking each sha256); the paths are only what the manifest
-    records for --resume. Small (a few kB) and picklable; equal plans are the same campaign.
+    controllers: ((name, path, sha256), ...). scenarios: ((name, path, sha256, text), ...), the
+    scenario files that run (from ``--scenario`` or the campaign's ``[scenarios] files``) with
+    their whole text: the manifest keeps it, so --resume runs the same scenarios however the
+    files changed or moved since, and it is part of the campaign's hash. contents: {sha256:
+    (file name, bytes)} of every other input, so a task carries its files and a worker anywhere
+    rebuilds the model, the campaign and the closed loops from them (checking each sha256); the
+    paths are only what the manifest records for --resume. Small (a few kB) and picklable;
+    equal plans are the same campaign.
     """
     robot: str
     robot_digest: str
@@ -59,6 +63,7 @@ class Plan:
     samples: int
     seed: int
     chunk_size: int
+    scenarios: tuple = ()
     contents: dict = field(default=None, compare=False, repr=False, hash=False)
 
     @property
@@ -70,10 +75,14 @@ class Plan:
         return start, min(start + self.chunk_size, self.samples)
 
     def manifest(self):
-        return {"format": 1, "robot": {"path": self.robot, "sha256": self.robot_digest},
+        data = {"format": 1, "robot": {"path": self.robot, "sha256": self.robot_digest},
                 "controllers": [{"name": n, "path": p, "sha256": d} for n, p, d in self.controllers],
                 "campaign": {"path": self.campaign, "sha256": self.campaign_digest},
                 "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size}
+        if self.scenarios:   # only then: a campaign of cases keeps the manifest (and hash) it had
+            data["scenarios"] = [{"name": n, "path": p, "sha256": d, "text": t}
+                                 for n, p, d, t in self.scenarios]
+        return data
 
     @property
     def digest(self):
@@ -83,13 +92,20 @@ class Plan:
     @classmethod
     def from_manifest(cls, data):
         try:
-            return cls(robot=data["robot"]["path"], robot_digest=data["robot"]["sha256"],
+            plan = cls(robot=data["robot"]["path"], robot_digest=data["robot"]["sha256"],
                        controllers=tuple((c["name"], c["path"], c["sha256"]) for c in data["controllers"]),
                        campaign=data["campaign"]["path"], campaign_digest=data["campaign"]["sha256"],
                        samples=int(data["samples"]), seed=int(data["seed"]),
-                       chunk_size=int(data["chunk_size"]))
+                       chunk_size=int(data["chunk_size"]),
+                       scenarios=tuple((s["name"], s["path"], s["sha256"], s["text"])
+                                       for s in data.get("scenarios", [])))
         except (KeyError, TypeError, ValueError) as exc:
             raise TwsbError(f"campaign.json is not a campaign manifest ({exc})") from None
+        for name, _, digest, text in plan.scenarios:
+            if not isinstance(text, str) or hashlib.sha256(text.encode()).hexdigest() != digest:
+                raise TwsbError(f"campaign.json: the text of scenario '{name}' is damaged "
+                                "(sha256 differs)")
+        return plan
 
     def _inputs(self):
         return ([("robot", self.robot, self.robot_digest),
@@ -134,11 +150,17 @@ class Plan:
             shutil.rmtree(folder, ignore_errors=True)
 
     def load(self):
-        """(RobotSpec, Campaign, [ControllerSpec]) built from the carried files."""
+        """(RobotSpec, Campaign, [ControllerSpec]) built from the carried files; the campaign
+        runs the plan's scenario files (their text)."""
+        from ..scenarios import scenario_from_text
         from ..spec import load_controller, load_robot
         with self.files() as (robot, campaign, controllers):
             spec = load_robot(robot)
-            return spec, load_campaign(campaign, spec), [load_controller(p) for p in controllers]
+            camp = load_campaign(campaign, spec)
+            if self.scenarios:
+                camp = camp.with_scenarios([(name, scenario_from_text(text, path, spec), path)
+                                            for name, path, _, text in self.scenarios])
+            return spec, camp, [load_controller(p) for p in controllers]
 
 
 def _read(path):
@@ -148,16 +170,31 @@ def _read(path):
         raise TwsbError(f"{path}: cannot read: {exc.strerror}") from None
 
 
-def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=None) -> Plan:
+def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=None,
+              scenarios=()) -> Plan:
     """Validate the inputs and everything the campaign will ask for (SpecError or TwsbError on a
     bad file, an override out of range or a campaign beyond campaign.LIMITS) and make its plan,
-    carrying the input files' bytes."""
+    carrying the input files' bytes and the scenario files' text.
+
+    scenarios: scenario file paths (``--scenario``); without them, the campaign's ``[scenarios]
+    files``. Either way each draw runs the campaign's listed cases, then the files (named by
+    their stems); a campaign that names files cannot take more with ``scenarios``."""
     from ..model import derive
+    from ..scenarios import read_scenario
     from ..simulate import ClosedLoop
     from ..spec import load_controller, load_robot
 
     spec = load_robot(robot)
     camp = load_campaign(campaign, spec)
+    if scenarios and camp.scenario_files:
+        raise TwsbError(f"--scenario: {campaign} names its scenario files ([scenarios] files); "
+                        "give them there or with --scenario, not both")
+    named = []
+    for source in [Path(p) for p in scenarios] or camp.scenario_files:
+        text, digest, scenario = read_scenario(source, spec)
+        named.append((source.stem, source, digest, text, scenario))
+    if named:
+        camp = camp.with_scenarios([(n, s, p) for n, p, _, _, s in named])
     if not controllers:
         raise TwsbError("give at least one --controller")
     specs = [load_controller(path) for path in controllers]
@@ -174,8 +211,9 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
     entries, names = [], set()
     for path, c in zip(controllers, specs):
         loop = ClosedLoop(model, c)  # the law must fit the robot
-        if "2" in camp.cases:
-            loop.disturbance_slot  # case 2 needs a disturbance acting on the pitch
+        for run in camp.runs:   # a push needs the disturbance input it acts on
+            if camp.scenario_of(run).case == "2":
+                loop.channel(camp.scenario_of(run))
         name, k = Path(path).stem, 2
         while name in names:
             name, k = f"{Path(path).stem}-{k}", k + 1
@@ -183,7 +221,8 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
         entries.append((name, str(Path(path).resolve()), c.digest))
     plan = Plan(robot=str(Path(robot).resolve()), robot_digest=spec.digest,
                 controllers=tuple(entries), campaign=str(Path(campaign).resolve()),
-                campaign_digest=camp.digest, samples=samples, seed=seed, chunk_size=chunk)
+                campaign_digest=camp.digest, samples=samples, seed=seed, chunk_size=chunk,
+                scenarios=tuple((n, str(p.resolve()), d, t) for n, p, d, t, _ in named))
     return plan.with_contents()   # the bytes just validated (refused if they changed meanwhile)
 
 
@@ -195,7 +234,7 @@ class _Engine:
         spec, self.campaign, self.controllers = plan.load()   # from the bytes the task carries
         self.model = derive(spec)
         self.caches = [LoopCache(self.model, c, threads) for c in self.controllers]
-        self.scenarios = {case: self.campaign.make_scenario(case) for case in self.campaign.cases}
+        self.scenarios = {run: self.campaign.scenario_of(run) for run in self.campaign.runs}
 
 
 _ENGINES = {}
@@ -210,30 +249,32 @@ def _engine(plan, threads):
 
 
 def run_chunk(plan: Plan, index: int, threads: int = 1) -> dict:
-    """Simulate chunk ``index`` of ``plan`` for every controller and case.
+    """Simulate chunk ``index`` of ``plan`` for every controller and scenario.
 
-    Returns columns (dict of arrays, one row per closed loop, ordered by sample, case,
-    controller): chunk, sample, case, controller, the drawn values, the metrics.
+    Returns columns (dict of arrays, one row per closed loop, ordered by sample, scenario,
+    controller): chunk, sample, case (the case or the scenario file's name), controller, the
+    drawn values, the metrics.
     Module-level and picklable, so any executor (process pool, Dask) can run it.
     """
     eng = _engine(plan, threads)
     camp = eng.campaign
     start, stop = plan.chunk_range(index)
     draws = DrawSet(camp, eng.caches[0].loop().numeric.p0, plan.seed, range(start, stop))
-    per_controller = [simulate_draws(cache, draws, camp.cases, scenarios=eng.scenarios)
+    runs = camp.runs
+    per_controller = [simulate_draws(cache, draws, runs, scenarios=eng.scenarios)
                       for cache in eng.caches]
-    n, nc, nk = len(draws), len(camp.cases), len(plan.controllers)
+    n, nc, nk = len(draws), len(runs), len(plan.controllers)
     # row r = ((sample * ncases) + case) * ncontrollers + controller
     sample_pos = np.repeat(np.arange(n), nc * nk)
     case_pos = np.tile(np.repeat(np.arange(nc), nk), n)
     ctrl_pos = np.tile(np.arange(nk), n * nc)
     cols = {"chunk": np.full(n * nc * nk, index), "sample": draws.indices[sample_pos],
-            "case": np.array(camp.cases)[case_pos],
+            "case": np.array(runs)[case_pos],
             "controller": np.array([c[0] for c in plan.controllers])[ctrl_pos]}
     for v in camp.variables:
         cols[v.name] = draws.values[v.name][sample_pos]
     for metric in METRIC_COLUMNS:
-        stacked = np.array([[per_controller[k][case][metric] for k in range(nk)] for case in camp.cases])
+        stacked = np.array([[per_controller[k][run][metric] for k in range(nk)] for run in runs])
         cols[metric] = stacked[case_pos, ctrl_pos, sample_pos]   # (nc, nk, n) -> rows
     return cols
 

@@ -25,8 +25,8 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     Each row of cp_sets is a controller parameter vector in ClosedLoop.control_names order (its
     torque_limit is scaled by each robot's torque_limit_scale). The robots are draws
     0..samples-1 of the campaign with ``seed`` (parameters, delays, scales, noise), drawn ONCE:
-    every call scores on the same robots. For each robot, the cases (default: the campaign's;
-    scenario settings from the campaign) are combined exactly as the nominal tuner combines them
+    every call scores on the same robots. For each robot, the cases (default: the campaign's
+    runs, its ``[scenarios] files`` included; scenario settings from the campaign) are combined exactly as the nominal tuner combines them
     (:func:`twsbgen.tune.penalised_objective`: objectives summed over the cases, a fall costs more
     than any run that stays up, falling later costs less); J is the mean over the robots, so a
     campaign without spread gives the nominal tuner's J. One batched call per delay group and
@@ -35,17 +35,23 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     """
     from ..tune import penalised_objective
 
+    from ..scenarios import load_scenario
+
     campaign = load_campaign(campaign_path, model.spec)
-    cases = tuple(str(c) for c in (cases or campaign.cases))
+    if campaign.scenario_files:
+        campaign = campaign.with_scenarios([(f.stem, load_scenario(f, model.spec), f)
+                                            for f in campaign.scenario_files])
+    cases = tuple(str(c) for c in (cases or campaign.runs))
     campaign.check_budget(controller.period, samples=samples,
                           samples_option="--robust-samples")
-    scenarios = {c: campaign.make_scenario(c) for c in cases}
+    scenarios = {c: campaign.scenario_of(c) for c in cases}
     for s in scenarios.values():
         s.validate()
     cache = LoopCache(model, controller, threads)
     nominal = cache.loop()
-    if "2" in cases:
-        nominal.disturbance_slot
+    for s in scenarios.values():
+        if s.case == "2":
+            nominal.channel(s)
     draws = DrawSet(campaign, nominal.numeric.p0, seed, range(samples))
     groups = draws.groups()
     names = nominal.control_names
