@@ -160,3 +160,19 @@ def test_bad_scenario_input_to_robustness_exits_2_with_one_line(tmp_path, run_cl
     status, _, err = run_cli("robustness", ROBOT, "--controller", GAINS, "--campaign", campaign,
                              *args, "--out", out, "--no-progress")
     assert_user_error(status, err, path, key, problem, out)
+
+
+def test_robust_objective_runs_the_campaign_scenario_files_like_the_nominal_tuner(tmp_path, paper_model):
+    """Zero spread: robust_evaluator on a campaign naming push.toml is CaseEvaluator on push."""
+    from twsbgen.tune import CaseEvaluator
+    push = write(tmp_path, PUSH, "push.toml")
+    campaign = write(tmp_path, 'samples = 2\n[scenarios]\nfiles = ["push.toml"]\n')
+    controller = load_controller(GAINS)
+    evaluate = rb.robust_evaluator(paper_model, controller, campaign, samples=2, seed=0)
+    assert evaluate.cases == ("push",) and evaluate.runs_per_set == 2
+    loop = ClosedLoop(paper_model, controller, compile=True)
+    cp = np.array([loop.control_parameters(), loop.control_parameters(kp1=0.3, kd1=1.2)])
+    nominal = CaseEvaluator(loop, objective="squared",
+                            scenarios=(("push", load_scenario(push, paper_model.spec)),))(cp)
+    np.testing.assert_allclose(evaluate(cp), nominal, rtol=1e-14, atol=0)
+    assert nominal[0] != nominal[1]

@@ -2,13 +2,15 @@
 
 A *campaign* (TOML) says what varies: robot parameters (relative or absolute, uniform or normal
 spreads), sensor noise levels, measurement and actuation delays in whole control periods, a
-torque-limit scale, a disturbance-amplitude scale, and which scenarios (cases) run. A campaign of
+torque-limit scale, a disturbance-amplitude scale, and which scenarios run (the paper's cases
+and scenario files, whose text the campaign's manifest keeps). A campaign of
 ``samples`` draws is cut into *chunks* of ``chunk_size`` draws; a chunk is the unit of work sent
 to an executor and the unit saved to disk (OUT/chunks/), so an interrupted campaign resumes.
 
 Randomness: draw ``i`` (a robot, its delays, scales and noise levels) comes from
 ``SeedSequence(seed, spawn_key=(i, 0))`` and its sensor noise in case ``c`` from
-``SeedSequence(seed, spawn_key=(i, 1, CASES.index(c)))``: these are children of
+``SeedSequence(seed, spawn_key=(i, 1, Campaign.noise_key(c)))`` (a case's position in CASES,
+a scenario file's 3 + its position among the files): these are children of
 ``SeedSequence(seed).spawn(...)``, keyed by the global sample index, so a chunk's draws do not
 depend on the chunk size, the number of workers or the order in which chunks run, and every
 controller of a comparison sees the same robots and the same noise.

@@ -178,7 +178,12 @@ def summary_markdown(plan, campaign, table) -> str:
     doc.p("What varies:")
     varied = campaign.varied
     noise = ", ".join(f"{ch} {lvl if isinstance(lvl, str) else f'{lvl:g}'} {NOISE_UNITS[ch]}"
-                      for ch, lvl in campaign.noise.items()) or "none"
+                      for ch, lvl in campaign.noise.items())
+    if not campaign.noise_configured:   # then a noisy scenario brings its own levels
+        own = [(r, campaign.scenario_of(r)) for r in campaign.runs]
+        noise = "; ".join(f"{Doc.literal(r)}: its own, pitch {s.noise_pitch:g} rad, wheel "
+                          f"{s.noise_wheel:g} rad" for r, s in own if s.has_noise)
+    noise = noise or "none"
     doc.ul([v.describe() for v in campaign.variables]
            + [f"sensor noise (standard deviation per sample): {noise}"])
 

@@ -157,6 +157,9 @@ class Plan:
         with self.files() as (robot, campaign, controllers):
             spec = load_robot(robot)
             camp = load_campaign(campaign, spec)
+            if camp.scenario_files and not self.scenarios:
+                raise TwsbError("the campaign names scenario files ([scenarios] files) but the "
+                                "plan carries none: make it with make_plan")
             if self.scenarios:
                 camp = camp.with_scenarios([(name, scenario_from_text(text, path, spec), path)
                                             for name, path, _, text in self.scenarios])
