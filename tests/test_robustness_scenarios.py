@@ -102,7 +102,8 @@ def test_resume_after_the_scenario_file_changed_and_moved_reproduces_the_origina
     rb.run_campaign(other, tmp_path / "other", progress=False)
     stale = (tmp_path / "other" / "chunks" / "chunk-000001.npz").read_bytes()
     (part / "chunks" / "chunk-000001.npz").write_bytes(stale)
-    assert (tmp_path / "other" / "samples.csv").read_bytes() != (tmp_path / "whole" / "samples.csv").read_bytes()
+    assert ((tmp_path / "other" / "samples.csv").read_bytes()
+            != (tmp_path / "whole" / "samples.csv").read_bytes())
 
     push.rename(tmp_path / "moved.toml")          # the file is edited and gone
     capsys.readouterr()
@@ -130,6 +131,7 @@ def test_a_damaged_scenario_text_in_the_manifest_is_refused(tmp_path):
     ("missing", None, "cannot read"),
     ("bad_key", "disturbance.shape", "unknown shape 'ramp'"),
     ("named_like_a_case", None, "may not be named like a case"),
+    ("not_a_plain_name", None, "may hold only letters, digits"),
     ("both", None, "not both"),
     ("campaign_missing", None, "cannot read"),
     ("files_not_a_list", "scenarios.files", "expected a list"),
@@ -146,6 +148,9 @@ def test_bad_scenario_input_to_robustness_exits_2_with_one_line(tmp_path, run_cl
         write(tmp_path, PUSH + 'shape = "ramp"\n', "push.toml")
     elif setup == "named_like_a_case":
         path = write(tmp_path, PUSH, "2.toml")
+        args = ["--scenario", path]
+    elif setup == "not_a_plain_name":
+        path = write(tmp_path, PUSH, "a,b.toml")
         args = ["--scenario", path]
     elif setup == "both":
         path = write(tmp_path, 'samples = 1\n[scenarios]\nfiles = ["push.toml"]\n')

@@ -1,19 +1,21 @@
 """Campaign files: what a robustness campaign varies and how it is drawn (docs/robustness.md).
 
-This module owns the campaign description: :class:`Variable` (one drawn quantity, its
-support and how it is drawn), :class:`Campaign` (a parsed file bound to one robot, with the
-seeded draw of sample ``i`` and its noise levels) and :func:`load_campaign`, which reads and
-validates a campaign TOML file (spreads, noise, delays, torque-limit and disturbance scales,
-scenarios: the paper's cases and scenario files) and refuses a bad one with a SpecError naming the file, the key and the problem
-before anything runs. The LIMITS table bounds what a file may ask for (draws, spreads, delays,
-steps per closed loop, memory per chunk), so an absurd number is refused in a moment with the
-number and the limit instead of hanging, crashing or filling the memory later.
+This module owns the campaign description: :class:`Variable` (one drawn quantity, its support
+and how it is drawn), :class:`Campaign` (a parsed file bound to one robot, with the seeded draw
+of sample ``i`` and its noise levels) and :func:`load_campaign`, which reads and validates a
+campaign TOML file (spreads, noise, delays, torque-limit and disturbance scales, scenarios: the
+paper's cases and scenario files) and refuses a bad one with a SpecError naming the file, the
+key and the problem before anything runs. The LIMITS table bounds what a file may ask for
+(draws, spreads, delays, steps per closed loop, memory per chunk), so an absurd number is
+refused in a moment with the number and the limit instead of hanging, crashing or filling the
+memory later.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -136,13 +138,17 @@ class Campaign:
     def with_scenarios(self, named):
         """This campaign running the scenario files ``named`` ((name, Scenario, source), the
         name a file's stem): after the cases the file lists, or alone when it lists none.
-        SpecError naming the source for a name that is a case's or taken twice."""
+        SpecError naming the source for a name that is a case's (or the summary's "all"),
+        taken twice, or not a plain word (it is a cell of samples.csv and summary.md)."""
         from ..simulate import CASES
         seen = set()
         for name, _, source in named:
-            if name in CASES:
+            if name in CASES + ("all",):
                 raise SpecError(source, None, f"a scenario file may not be named like a case "
-                                f"({', '.join(CASES)}): rename it")
+                                f"({', '.join(CASES)}) or 'all': rename it")
+            if not re.fullmatch(r"[\w.+-]+", name):
+                raise SpecError(source, None, f"the scenario name '{name}' (the file's stem) may "
+                                "hold only letters, digits and _ . + -: rename the file")
             if name in seen:
                 raise SpecError(source, None, f"two scenario files are named '{name}'")
             seen.add(name)

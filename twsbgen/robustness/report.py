@@ -172,8 +172,8 @@ def summary_markdown(plan, campaign, table) -> str:
     if campaign.description:
         doc.p(Doc.literal(campaign.description))
     doc.p(f"{plan.samples} draws (seed {plan.seed}, chunks of {plan.chunk_size}) x "
-          f"{len(campaign.runs)} scenario(s) ({', '.join(Doc.literal(r) for r in campaign.runs)}) x {len(controllers)} "
-          f"controller(s) = {len(table['sample'])} closed loops; "
+          f"{len(campaign.runs)} scenario(s) ({', '.join(Doc.literal(r) for r in campaign.runs)}) "
+          f"x {len(controllers)} controller(s) = {len(table['sample'])} closed loops; "
           "every controller runs the same draws.")
     doc.p("What varies:")
     varied = campaign.varied

@@ -26,16 +26,16 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     torque_limit is scaled by each robot's torque_limit_scale). The robots are draws
     0..samples-1 of the campaign with ``seed`` (parameters, delays, scales, noise), drawn ONCE:
     every call scores on the same robots. For each robot, the cases (default: the campaign's
-    runs, its ``[scenarios] files`` included; scenario settings from the campaign) are combined exactly as the nominal tuner combines them
-    (:func:`twsbgen.tune.penalised_objective`: objectives summed over the cases, a fall costs more
-    than any run that stays up, falling later costs less); J is the mean over the robots, so a
-    campaign without spread gives the nominal tuner's J. One batched call per delay group and
-    case, of B x (robots in the group) closed loops. ``evaluate.runs_per_set`` is the number of
-    closed loops per gain set (samples x cases).
+    runs, its ``[scenarios] files`` included; scenario settings from the campaign) are combined
+    exactly as the nominal tuner combines them (:func:`twsbgen.tune.penalised_objective`:
+    objectives summed over the cases, a fall costs more than any run that stays up, falling
+    later costs less); J is the mean over the robots, so a campaign without spread gives the
+    nominal tuner's J. One batched call per delay group and case, of B x (robots in the group)
+    closed loops. ``evaluate.runs_per_set`` is the number of closed loops per gain set (samples
+    x cases).
     """
-    from ..tune import penalised_objective
-
     from ..scenarios import load_scenario
+    from ..tune import penalised_objective
 
     campaign = load_campaign(campaign_path, model.spec)
     if campaign.scenario_files:
