@@ -181,3 +181,18 @@ def test_robust_objective_runs_the_campaign_scenario_files_like_the_nominal_tune
                             scenarios=(("push", load_scenario(push, paper_model.spec)),))(cp)
     np.testing.assert_allclose(evaluate(cp), nominal, rtol=1e-14, atol=0)
     assert nominal[0] != nominal[1]
+
+
+def test_a_scenario_file_that_says_case_2_gives_case_2s_rows(tmp_path):
+    """The same push as a case and as a file: every metric of every draw is the same."""
+    write(tmp_path, 'duration = 1.5\n[disturbance]\nshape = "gaussian"\ncentre = 0.8\n', "c2.toml")
+    campaign = write(tmp_path, 'samples = 3\n[parameters."*"]\nrelative = 0.2\n[disturbance]\n'
+                               'relative = 0.5\n[delay]\nmeasurement = [0, 1]\n[scenarios]\n'
+                               'cases = ["2"]\nfiles = ["c2.toml"]\nduration = 1.5\n'
+                               'pulse_centre = 0.8\n')
+    table = rb.run_campaign(rb.make_plan(ROBOT, [GAINS], campaign), tmp_path / "out", progress=False)
+    case, file = table["case"] == "2", table["case"] == "c2"
+    assert case.sum() == file.sum() == 3
+    for key in rb.METRIC_COLUMNS:
+        assert np.array_equal(table[key][case], table[key][file], equal_nan=True), key
+    assert len(set(table["max_abs_pitch"][case])) == 3
