@@ -467,3 +467,28 @@ def test_tune_robust_runs_end_to_end(tmp_path, run_cli):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["evaluations"] == (3 + 3) * 3 * 2
     assert summary["best_objective"] <= summary["initial_objective"]
+
+
+def test_tune_robust_scores_the_campaigns_scenario_files(tmp_path, run_cli):
+    """Without --case, --robust scores the campaign's runs (here one scenario file, no case);
+    with --case, those cases."""
+    import json
+    (tmp_path / "push.toml").write_text("duration = 1.0\n[disturbance]\namplitude = 0.05\ncentre = 0.5\n")
+    campaign = tmp_path / "files.toml"
+    campaign.write_text('samples = 2\nseed = 1\n[parameters."*"]\nrelative = 0.1\n'
+                        '[scenarios]\nfiles = ["push.toml"]\n')
+    runs = {}
+    for extra in ([], ["--case", "1"]):
+        out = tmp_path / f"tuned{len(extra)}"
+        status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", 1,
+                                 "--population", 2, "--robust", campaign, "--robust-samples", 2,
+                                 "--out", out, *extra)
+        assert status == 0, err
+        runs[len(extra)] = json.loads((out / "summary.json").read_text())
+    assert runs[0]["evaluations"] == (2 + 2) * 2 * 1           # sets x robots x the one file
+    assert runs[2]["evaluations"] == (2 + 2) * 2 * 1           # sets x robots x case 1
+    assert runs[0]["best_objective"] != runs[2]["best_objective"] or \
+        runs[0]["initial_objective"] != runs[2]["initial_objective"]
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--robust", campaign,
+                             "--scenario", tmp_path / "push.toml", "--out", tmp_path / "no")
+    assert status == 2 and "[scenarios] files" in err

@@ -39,7 +39,8 @@ from . import ROBOT, controller_option, default_out, out_option
               help="Override a Table 1 bound, e.g. --bound kp1=0:50 (repeatable; LO = HI fixes a gain).")
 @click.option("--robust", "robust", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Robust tuning: minimise the objective over a parameter campaign (CAMPAIGN.toml, "
-                   "see `twsbgen robustness`).")
+                   "see `twsbgen robustness`): its runs (cases and [scenarios] files) unless "
+                   "--case is given.")
 @click.option("--robust-samples", type=int, default=16, show_default=True,
               help="Plant parameter samples per gain set with --robust.")
 @click.option("--threads", type=int, default=2, show_default=True,
@@ -71,8 +72,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     if scenario_files:
         from ..scenarios import load_scenario
         if robust is not None:
-            raise TwsbError("--scenario and --robust do not combine yet: the campaign file's "
-                            "[scenarios] file key names the scenario of a robust tuning")
+            raise TwsbError("--scenario and --robust do not combine: name the scenario files in "
+                            "the campaign ([scenarios] files), whose runs --robust scores")
         scenarios = tuple((p.stem, load_scenario(p, spec)) for p in scenario_files)
         if len({name for name, _ in scenarios}) != len(scenarios):
             raise TwsbError("two --scenario files have the same name")
@@ -94,8 +95,11 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
         except ImportError:
             raise TwsbError("--robust needs twsbgen.robustness (robustness campaigns, issue 7), "
                             "which is not installed") from None
+        # The campaign's runs (its cases and scenario files) unless --case was given.
+        given = click.get_current_context().get_parameter_source("case")
+        explicit = given is not None and given.name != "DEFAULT"
         evaluator = robust_evaluator(model, gains, robust, samples=robust_samples, seed=seed,
-                                     cases=config.cases, objective=objective)
+                                     cases=config.cases if explicit else None, objective=objective)
     if progress is None:
         progress = sys.stderr.isatty()
     result = run_tune(model, gains, config, evaluator=evaluator, threads=threads, progress=progress)
