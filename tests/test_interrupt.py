@@ -48,6 +48,9 @@ def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
          str(EXAMPLES / "anpd_gains.toml"), "--generations", "2", "--population", "4",
          "--no-progress", "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # a cache of its own: with the session's, a function an earlier test compiled is a hit
+        # and there is no compile step to interrupt
+        env=dict(os.environ, TWSBGEN_CACHE_DIR=str(tmp_path / "cache")),
         start_new_session=True)         # its own group: "group" is what Ctrl-C in a terminal does
     deadline = time.monotonic() + 300
     compilers = []
