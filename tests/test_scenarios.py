@@ -191,6 +191,10 @@ def test_a_scenario_with_noise_and_a_disturbance_is_seeded_in_simulate_tune_and_
     a, q = _trajectory(tmp_path / "a"), _trajectory(tmp_path / "quiet")
     assert np.array_equal(a["disturbance"], q["disturbance"])      # the same push, noise on top
     assert a["disturbance"].max() == pytest.approx(0.1, rel=1e-3)
+    said = json.loads((tmp_path / "a" / "metrics.json").read_text())   # the report says both
+    assert said["noise"] == {"pitch_sigma_rad": 0.004, "wheel_sigma_rad": 0.002, "seed": 5}
+    assert "measurement noise" in said["pulse"]
+    assert "noise" not in json.loads((tmp_path / "quiet" / "metrics.json").read_text())
 
     for name in ("t1", "t2"):
         status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--scenario", noisy,

@@ -382,6 +382,11 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
     results = {name: loop.simulate(scenario) for name, loop in loops.items()}
     scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
+    noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
+              "seed": scenario.seed} if scenario.has_noise else None)
+    if scenario_text and scenario.with_noise:
+        scenario_text += (f", with measurement noise (sigma {scenario.noise_pitch:g} rad on the "
+                          f"pitch, {scenario.noise_wheel:g} rad on each wheel, seed {scenario.seed})")
     out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
     inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
         (Path(c.path).name, c.digest) for c in controllers.values()))
@@ -401,6 +406,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
                     **({"scenario": Path(scenario_file).name} if scenario_file is not None else {}),
                     **({"pulse": scenario_text} if scenario_text else {}),
+                    **({"noise": noise} if noise else {}),
                     **result.metrics, "generator": stamp}
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(result.csv())
