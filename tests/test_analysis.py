@@ -343,12 +343,37 @@ def test_lyapunov_summary_counts_and_times():
     assert an.lyapunov_summary(trace, t, 0.1, fallen)["positive"] == 2
 
 
-def test_the_paper_argument_fails_on_the_simulated_robot(result):
-    """V' > 0 on part of both runs: reported, since (39) assumes full actuation (ERRATA 9)."""
+def test_v_dot_is_positive_on_part_of_the_cascade_runs(result):
+    """V' > 0 on part of both cascade runs: described, since (39) assumes full actuation (ERRATA 9)."""
     for case in ("1", "2"):
         s = result.lyapunov[case]["summary"]
         assert 0 < s["share_positive"] < 1
         assert s["V0"] == pytest.approx(0, abs=1e-15)
+
+
+def test_report_checks_41_on_the_fully_actuated_variant_and_only_describes_the_cascade(result):
+    """(41) holds on the variant (analysis.json, the report's table); on the cascade the report
+    says the paper's V is not a Lyapunov function of it, and never calls the shares a violation."""
+    full = ar.analysis_dict(result)["full_actuation"]
+    assert set(full) == {"1", "2"}
+    assert all(r["holds"] and r["samples"] > 1000 for r in full.values())
+    md = ar.analysis_doc(result).markdown()
+    section = md[md.index("### Eq. (41) where it applies"):md.index("### What holds")]
+    assert section.count("| yes |") == 2
+    assert "not a Lyapunov function of the under-actuated cascade" in md
+    assert "neither a refutation nor a proof" in md
+    for wording in ("violates 41", "does not hold for this robot", "not hold}}} on this robot"):
+        assert wording not in md
+
+
+def test_report_says_when_41_fails_on_the_variant(result):
+    """A failed check is a finding in red, not a silent pass."""
+    import dataclasses
+    broken = {k: dict(v, holds=False) for k, v in result.full_actuation.items()}
+    md = ar.analysis_doc(dataclasses.replace(result, full_actuation=broken)).markdown()
+    assert "\\color{red}{\\textbf{fails}}" in md
+    section = md[md.index("### Eq. (41) where it applies"):md.index("### What holds")]
+    assert "| yes |" not in section
 
 
 # --- the command ---------------------------------------------------------------------------

@@ -15,6 +15,7 @@ the sample and held, as simulate.ClosedLoop runs it).
 Modules, one stage each: :mod:`.linear` (linearisation, reduction, controllability),
 :mod:`.poles`, :mod:`.feedback` (the linear form of a law, cascade gains), :mod:`.lqr`,
 :mod:`.margins`, :mod:`.locus` (ANPD beyond its band), :mod:`.lyapunov` (Theorem 1),
+:mod:`.full_actuation` ((41) on the fully actuated variant, where (39) holds),
 :mod:`.run` (:func:`analyse`, the whole analysis) and :mod:`.report` (the files `twsbgen
 analyze` writes). Every public name is re-exported here::
 
@@ -32,6 +33,8 @@ from .linear import (COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS, Linearisation,
                      finite_difference_linearisation, linear_model, reduced_linearisation,
                      reduction, upright_linearisation)
 from .locus import CHANNELS, anpd_locus, channel_errors
+from .full_actuation import (INITIAL_TILT, TOLERANCE, FullyActuated, check_41,
+                             full_actuation_check, fully_actuated, fully_actuated_run)
 from .lqr import (LQRDesign, LQRWeights, load_lqr_weights, lqr_design, parse_weights,
                   state_feedback_loop)
 from .lyapunov import (class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace,
@@ -67,6 +70,9 @@ __all__ = [
     # lyapunov
     "class_k_conditions", "potential_closed_form", "lyapunov_function", "lyapunov_trace",
     "positive_intervals", "lyapunov_summary",
+    # full_actuation
+    "TOLERANCE", "INITIAL_TILT", "FullyActuated", "fully_actuated", "fully_actuated_run",
+    "check_41", "full_actuation_check",
     # run
     "LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse", "BandStability",
     # report

@@ -170,6 +170,7 @@ def analysis_dict(a: Analysis) -> dict:
                                "detail": c.detail} for c in a.model.checks],
         "class_k": [{"statement": s, "holds": h, "how": how} for s, h, how in a.class_k],
         "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
+        "full_actuation": a.full_actuation,
     })
 
 
@@ -278,19 +279,16 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                  + ("The heading (differential wheel mode) is not controlled by any of these laws."
                     if a.lin.structure.has_differential else
                     "The model is planar (mean wheel angle and pitch): it has no heading mode."))
+    if a.full_actuation:
+        items.append(_full_actuation_summary(a.full_actuation))
     if a.lyapunov:
         shares = " and ".join(f"{100 * v['summary']['share_positive']:.1f} % (case {k})"
                               for k, v in a.lyapunov.items())
         fell = [k for k in a.lyapunov if a.metrics[k]["anpd"]["fallen"]]
         note = (f" (samples before the fall in case {', '.join(fell)})" if fell else "")
-        if any(v["summary"]["positive"] for v in a.lyapunov.values()):
-            items.append(f"Lyapunov function (34) along the simulated ANPD loops: V' > 0 on {shares} of "
-                         f"the samples{note}, so (41) does " + Doc.bad("not hold") + " on this robot "
-                         "(it assumes the fully actuated closed loop (39); ERRATA 9).")
-        else:
-            items.append(f"Lyapunov function (34) along the simulated ANPD loops: V' ≤ 0 at every "
-                         f"sample{note}; consistent with (41) on these runs, although (39) is not this "
-                         "robot's closed loop.")
+        items.append(_cascade_v_text(a) + f" Along the simulated ANPD loops V' > 0 on {shares} of "
+                     f"the samples{note}: a description of this V, neither a refutation nor a proof "
+                     "of stability.")
     doc.ul(items)
 
     # -- linearisation
@@ -413,11 +411,14 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
         for case, v in a.lyapunov.items():
             s = v["summary"]
             share = f"{100 * s['share_positive']:.1f} %"
-            rows.append([case, s["samples"], share if s["positive"] == 0 else share + " " + Doc.bad("(violates 41)"),
+            rows.append([case, s["samples"], share,
                          f"{100 * s['share_rising']:.1f} %", _g(s["V_max"]), _g(s["Vdot_max"]),
                          _interval_text(s["intervals"])])
         doc.table(["case", "samples", "V' > 0", "V rising between samples", "max V", "max V'",
                    "when V' > 0"], rows)
+        doc.p(_cascade_v_text(a) + " " + prose("lyapunov", "shares"))
+    if a.full_actuation:
+        _full_actuation_section(doc, a)
     doc.h(3, "What holds and what does not")
     items = [_structure_text(a),
              prose("lyapunov", "semi_definite"),
@@ -435,13 +436,12 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                 parts.append(f"{100 * s['while_disturbed']:.0f} % during the pulse")
             if parts:
                 where.append(f"case {k}: " + ", ".join(parts))
-        if any(v["summary"]["positive"] for v in a.lyapunov.values()):
-            items.append("Consequently V' > 0 on a share of the simulated samples (" + share + "): "
-                         + Doc.bad("the Lyapunov argument of Theorem 1 does not hold for this robot")
-                         + "." + (" Of those samples, " + "; ".join(where) + "." if where else ""))
-        else:
-            items.append("Along the simulated runs V' ≤ 0 at every sample (" + share + "): no "
-                         "counter-example here, but that is evidence on two runs, not a proof.")
+        items.append(_cascade_v_text(a) + " So V' > 0 on a share of the simulated samples ("
+                     + share + ") is a description of this V along two runs, not a refutation of "
+                     "stability, and V' ≤ 0 would not have been a proof."
+                     + (" Of those samples, " + "; ".join(where) + "." if where else ""))
+    if a.full_actuation:
+        items.append(_full_actuation_summary(a.full_actuation))
     if a.has_controller and a.stable["anpd_band"] is not None:
         s = a.stable["anpd_band"]
         items.append("What does hold is local: inside the threshold band ANPD is exactly linear, so "
@@ -475,8 +475,8 @@ def _structure_text(a: Analysis):
     return text + "; the class-K conditions of eq. (37) " + Doc.bad("fail") + " for the given c1 and δ1."
 
 
-def _actuation_text(a: Analysis):
-    """Why (39) is not the robot's closed loop, from the model's input matrix and gravity."""
+def _actuation(a: Analysis):
+    """(coordinates n, inputs m, input matrix rank, pitch row of B zero, gravity on the pitch)."""
     import sympy as sp
     model, lin = a.model, a.lin
     n, m = len(model.spec.q), len(model.spec.u)
@@ -486,7 +486,64 @@ def _actuation_text(a: Analysis):
         rank, pitch_row_zero = np.linalg.matrix_rank(lin.B[n:]), bool(np.allclose(lin.B[n + ia], 0))
     else:
         rank, pitch_row_zero = B.rank(), all(sp.simplify(v) == 0 for v in B.row(ia))
-    gravity = sp.simplify(model.gravity_vector[ia]) != 0
+    return n, m, int(rank), pitch_row_zero, sp.simplify(model.gravity_vector[ia]) != 0
+
+
+def _cascade_v_text(a: Analysis):
+    """One sentence: whether the paper's V can be a Lyapunov function of the loop the robot runs."""
+    n, m, rank, pitch_row_zero, _ = _actuation(a)
+    if rank >= n:
+        return ("The robot could apply (24), but the cascade it runs is not (24), so (39) is not its "
+                "closed loop and the paper's V (34) is not shown to be a Lyapunov function of it.")
+    why = ("τ3 = 0: no motor acts on the pitch" if pitch_row_zero else
+           "the pitch is driven only through the motors' reaction torque")
+    return (f"The paper's V (34) is not a Lyapunov function of the under-actuated cascade ({m} inputs "
+            f"for {n} coordinates, {why}), because its premise (39) does not hold for it.")
+
+
+def _form_text(form):
+    """A check's form (ASCII in analysis.json) as the report writes it."""
+    for ascii_, text in (("<=", "≤"), ("e'^T", "e'ᵀ"), ("Xi", "Ξ")):
+        form = form.replace(ascii_, text)
+    return form
+
+
+def _full_actuation_summary(full):
+    """The fully actuated variant's verdict in one sentence (summary and "What holds")."""
+    ok = all(r["holds"] for r in full.values())
+    worst = max(full.values(), key=lambda r: r["worst_margin"])
+    samples = sum(r["samples"] for r in full.values())
+    forms = "; ".join(f"case {k}: {_form_text(r['form'])}" for k, r in full.items())
+    return ("Where its premise holds, (41) is checked: on the fully actuated variant (one input "
+            "per coordinate, so (39) is its closed loop) " + forms + ", "
+            + ("**holds** at every one of" if ok else Doc.bad("fails") + " on some of")
+            + f" {samples} samples (worst V' minus bound {_g(worst['worst_margin'], 3)}, tolerance "
+            f"{_g(worst['tolerance'] * worst['scale'], 3)}).")
+
+
+def _full_actuation_section(doc, a: Analysis):
+    """The fully actuated variant: what it is, and (41) along each case."""
+    full, c = a.full_actuation, a.controller
+    doc.h(3, "Eq. (41) where it applies: the fully actuated variant")
+    tilt = next(iter(full.values()))["initial_tilt"]
+    doc.p(prose("lyapunov", "full_actuation", tilt=_g(tilt), kp1=_g(c.kp1), kd1=_g(c.kd1),
+                kp2=_g(c.kp2), kd2=_g(c.kd2), tolerance=_g(next(iter(full.values()))["tolerance"])))
+    names = [s.name for s in a.model.spec.q]
+    rows = []
+    for case, r in full.items():
+        rows.append([case, _form_text(r["form"]), "yes" if r["holds"] else Doc.bad("no"), r["samples"],
+                     f"{_g(r['worst_margin'], 3)} at {r['worst_time']:.3f} s",
+                     f"{_g(r['max_Vdot'], 3)} at {r['max_Vdot_time']:.3f} s",
+                     f"{_g(r['tolerance'] * r['scale'], 3)}", f"{_g(r['V_start'], 3)} → {_g(r['V_end'], 3)}",
+                     ", ".join(f"{q} {_g(v, 3)}" for q, v in zip(names, r["peak_force"]))])
+    doc.table(["case", "checked", "holds", "samples", "worst V' - bound", "max V'", "tolerance",
+               "V start → end", "peak |τ| (N m)"], rows)
+    doc.p(prose("lyapunov", "full_actuation_meaning"))
+
+
+def _actuation_text(a: Analysis):
+    """Why (39) is not the robot's closed loop, from the model's input matrix and gravity."""
+    n, m, rank, pitch_row_zero, gravity = _actuation(a)
     text = ("The closed loop (39) is the computed-torque law (24) applied to every coordinate, i.e. it "
             f"assumes **full actuation**. This robot has {m} inputs for {n} coordinates (input matrix "
             f"rank {rank})")

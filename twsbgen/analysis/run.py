@@ -2,7 +2,8 @@
 
 :func:`analyse` linearises at upright, forms the PD, ANPD-band and LQR closed loops (poles,
 stability, margins), simulates cases 1 and 2 with the plant state recorded
-(:func:`simulate_states`), sweeps ANPD beyond its band and checks the Lyapunov conditions; the
+(:func:`simulate_states`), sweeps ANPD beyond its band and checks the Lyapunov conditions (on
+the cascade, and (41) on the fully actuated variant of :mod:`.full_actuation`); the
 stages it calls live in the sibling modules. Also owned here: which loop a controller's
 --require-stable checks (:func:`own_loop`) and the limits of an analysis without a controller
 file (:func:`default_controller`).
@@ -19,6 +20,7 @@ from ..numeric import NumericModel
 from .feedback import LawJacobian, band_gains, closed_loop_matrices, linear_feedback
 from .linear import Linearisation, controllability, differential_matrices, linear_model
 from .locus import anpd_locus, channel_errors
+from .full_actuation import full_actuation_check
 from .lqr import LQRDesign, LQRWeights, lqr_design, state_feedback_loop
 from .lyapunov import class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace
 from .margins import cascade_loops, loop_margins, lqr_loops
@@ -102,6 +104,7 @@ class Analysis:
     lyapunov: dict                  # case -> {"trace": ..., "summary": ...}
     duration: float
     evidence: dict | None = None    # analyze --roa: analysis.evidence.stability_evidence
+    full_actuation: dict | None = None  # case -> (41) on the fully actuated variant (full_actuation)
 
     @property
     def own(self):
@@ -217,7 +220,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             simulations[case][law], metrics[case][law] = res, res.metrics
             states[case][law] = (X, ref, xi_t)
 
-    max_errors, locus, lyap = {}, None, {}
+    max_errors, locus, lyap, full = {}, None, {}, None
     if has:
         for case in cases:
             X, ref, _ = states[case]["anpd"]
@@ -235,9 +238,12 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             trace = lyapunov_trace(f, res, X, ref, xi_t, nm.p0)
             lyap[case] = {"trace": trace, "summary": lyapunov_summary(
                 trace, res.t, c.period, res.fallen, ref[2], res.disturbance)}
+        # (41) where its premise (39) holds: the same robot with an input on every coordinate.
+        full = full_actuation_check(model, anpd, loops["anpd"], cases, duration, numeric=nm)
     class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
     return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
-                    margins, simulations, metrics, max_errors, locus, class_k, lyap, duration)
+                    margins, simulations, metrics, max_errors, locus, class_k, lyap, duration,
+                    full_actuation=full)
 
 
 class BandStability:
