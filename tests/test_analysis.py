@@ -374,6 +374,10 @@ def test_report_says_when_41_fails_on_the_variant(result):
     assert "\\color{red}{\\textbf{fails}}" in md
     section = md[md.index("### Eq. (41) where it applies"):md.index("### What holds")]
     assert "| yes |" not in section
+    blown = {k: dict(v, holds=False, diverged_at=0.5) for k, v in result.full_actuation.items()}
+    md = ar.analysis_doc(dataclasses.replace(result, full_actuation=blown)).markdown()
+    assert "\\color{red}{\\textbf{not be checked}}" in md
+    assert "\\color{red}{\\textbf{diverged, no verdict}}$ at 0.500 s" in md
 
 
 # --- the command ---------------------------------------------------------------------------

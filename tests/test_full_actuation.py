@@ -124,3 +124,20 @@ def test_check_41_finds_the_worst_sample_and_refuses_non_finite_values():
 def test_unknown_actuated_coordinate_is_an_error(paper_model, controller):
     with pytest.raises(TwsbError, match="actuated coordinates"):
         an.fully_actuated(paper_model, controller, actuated=(0, 5))
+
+
+def test_a_stiff_variant_gets_a_finer_step_and_still_satisfies_41(model_of):
+    """nxtway_gs's gains on its light wheels make the variant stiff (about -5e3 1/s): at the
+    controller's step RK4 blows up, which the checker reports as no verdict; the default step
+    follows the stiffness and the check holds."""
+    model = model_of("nxtway_gs")
+    c = load_controller(EXAMPLES / "nxtway_gs_gains.toml")
+    loop = ClosedLoop(model, c)
+    variant = an.fully_actuated(model, c)
+    scenario = Scenario(case="2", duration=1.0, initial_tilt=0.2)
+    blown = an.check_41(an.fully_actuated_run(variant, loop, scenario, step=c.integration_step), "2")
+    assert not blown["holds"] and blown["diverged_at"] is not None
+    run = an.fully_actuated_run(variant, loop, scenario)
+    assert run["step"] < c.integration_step
+    r = an.check_41(run, "2")
+    assert r["holds"] and r["diverged_at"] is None and r["scale"] > 1

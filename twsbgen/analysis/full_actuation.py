@@ -36,7 +36,7 @@ from ..model import Model
 from ..numeric import NumericModel, casadi_matrix
 from .lyapunov import potential_closed_form
 
-__all__ = ["TOLERANCE", "INITIAL_TILT", "FORMS", "FullyActuated", "fully_actuated", "fully_actuated_run", "check_41",
+__all__ = ["TOLERANCE", "INITIAL_TILT", "FORMS", "STIFFNESS", "HALVINGS", "FullyActuated", "fully_actuated", "fully_actuated_run", "check_41",
            "full_actuation_check"]
 
 #: A sample violates (41) when V' exceeds its bound by more than TOLERANCE times the largest
@@ -48,6 +48,13 @@ TOLERANCE = 1e-9
 INITIAL_TILT = 0.2
 #: What check_41 checks: case 1 (no disturbance) and case 2 (Xi, the generalized disturbance force).
 FORMS = {"1": "V' <= -e'^T K_d e' <= 0", "2": "V' <= -e'^T K_d e' - e'^T Xi"}
+#: The RK4 step is at most STIFFNESS / max |eig| of the closed loop's Jacobian at the start (and
+#: never above the controller's integration step): RK4 is stable to 2.78 on the real axis, and
+#: fal's derivative gain grows with the error (c2 > 1), so 1 leaves room. A high-gain law on light
+#: wheels (nxtway_gs: -4.9e3 1/s) needs a finer step than its controller's.
+STIFFNESS = 1.0
+#: ... and halved up to HALVINGS times while the run still blows up (non-finite states).
+HALVINGS = 4
 
 
 def _law_term(e, k, c, delta, law):
@@ -64,7 +71,8 @@ class FullyActuated:
     """The variant's CasADi functions (see the module docstring).
 
     closed_loop(x, r, xi, p) -> (x', tau): the closed-loop flow and the applied generalized
-    forces (n, N m per rad of each coordinate), r = [x_ref, v_ref, a_ref] (m, m/s, m/s^2).
+    forces (n, N m per rad of each coordinate), r = [x_ref, v_ref, a_ref] (m, m/s, m/s^2);
+    jacobian(x, r, xi, p) -> d x'/d x (1/s), for the integration step.
     lyapunov(x, r, xi, p) -> (V, V', bound): V of eq. (34), its derivative along the flow and
     the right-hand side of (41), -e'^T K_d(.) e' - e'^T Xi.
     compensate: whether the law has its model terms; actuated: the coordinates whose force is
@@ -72,6 +80,7 @@ class FullyActuated:
     """
     numeric: NumericModel
     closed_loop: ca.Function
+    jacobian: ca.Function
     lyapunov: ca.Function
     law: str
     compensate: bool
@@ -125,7 +134,8 @@ def fully_actuated(model: Model, controller, numeric: NumericModel | None = None
     bound = -ca.dot(e_dot, D) - ca.dot(e_dot, Q_xi)
     lyapunov = ca.Function("lyapunov_41", [x, r, xi, p], [V, Vdot, bound],
                            ["x", "r", "xi", "p"], ["V", "Vdot", "bound"])
-    return FullyActuated(nm, closed_loop, lyapunov, c.law, compensate, actuated)
+    jacobian = ca.Function("fully_actuated_jacobian", [x, r, xi, p], [ca.jacobian(xdot, x)])
+    return FullyActuated(nm, closed_loop, jacobian, lyapunov, c.law, compensate, actuated)
 
 
 def _reference(scenario, t):
@@ -145,28 +155,61 @@ def fully_actuated_run(variant: FullyActuated, loop, scenario, step=None):
     """Integrate ``variant`` over ``scenario`` with the law inside RK4 (continuous time).
 
     loop: the simulate.ClosedLoop of the same model and controller, for the case 2 pulse (its
-    ``pulse`` and ``channel``) and the default step, the controller's integration_step (s).
-    Returns {t (N+1), X (N+1 x 2n), V, Vdot, bound, tau (N+1 x n)}, every integration step.
+    ``pulse`` and ``channel``) and the initial tilt's slot. step (s): the RK4 step; default the
+    controller's integration_step, or finer where the loop is stiff (:data:`STIFFNESS`), halved
+    (up to :data:`HALVINGS` times) while the run blows up; the duration is split evenly.
+    The check is pointwise in the state (V' is exact at each sample), so the step decides only
+    which states are visited. Returns {t (N+1), X (N+1 x 2n), V, Vdot, bound, tau (N+1 x n),
+    step}, at every integration step.
     """
     scenario.validate()
     nm = variant.numeric
-    h = float(loop.dt if step is None else step)
-    steps = int(round(scenario.duration / h))
-    if steps < 1:
-        raise TwsbError(f"the scenario is shorter than one integration step ({h:g} s)")
-    t = np.arange(steps + 1) * h
+    x0 = np.zeros(2 * nm.n)
+    x0[loop.slots[2]] = scenario.initial_tilt
+    if step is None:
+        fastest = float(np.max(np.abs(np.linalg.eigvals(np.array(
+            variant.jacobian(x0, np.zeros(3), np.zeros(nm.k), nm.p0))))))
+        step = min(loop.dt, STIFFNESS / fastest) if fastest > 0 else loop.dt
+        halvings = HALVINGS
+    else:
+        halvings = 0
+    if scenario.duration < step:
+        raise TwsbError(f"the scenario is shorter than one integration step ({step:g} s)")
+    if scenario.case == "2" and nm.k == 0:
+        raise TwsbError("case 2 needs a disturbance input in the robot description")
 
     def xi_at(times):
         xi = np.zeros((nm.k, len(times)))
         if scenario.case == "2":
-            if nm.k == 0:
-                raise TwsbError("case 2 needs a disturbance input in the robot description")
             xi[loop.channel(scenario)] = loop.pulse(scenario, times)
         return xi
+    rk4 = _rk4_law_inside(variant)
+    for _ in range(halvings + 1):
+        steps = int(np.ceil(scenario.duration / float(step) - 1e-9))
+        h = scenario.duration / steps
+        t = np.arange(steps + 1) * h
+        starts = t[:-1]
+        stages = np.vstack([np.vstack([_reference(scenario, starts + s), xi_at(starts + s)])
+                            for s in (0.0, h / 2, h)])
+        X = np.asarray(rk4.mapaccum("run", steps)(x0, stages, ca.repmat(nm.p0, 1, steps),
+                                                   ca.repmat(h, 1, steps)))
+        X = np.column_stack([x0, X])
+        if np.isfinite(X).all():
+            break
+        step = h / 2
+    r, xi = _reference(scenario, t), xi_at(t)
+    P = np.repeat(nm.p0[:, None], len(t), axis=1)
+    V, Vdot, bound = (np.asarray(v).ravel() for v in variant.lyapunov.map(len(t))(X, r, xi, P))
+    tau = np.asarray(variant.closed_loop.map(len(t))(X, r, xi, P)[1]).T
+    return {"t": t, "X": X.T, "V": V, "Vdot": Vdot, "bound": bound, "tau": tau, "step": h}
 
-    f = variant.closed_loop
+
+def _rk4_law_inside(variant: FullyActuated) -> ca.Function:
+    """(x, stage, p, dt) -> x+: one RK4 step with the law evaluated at every stage; stage holds
+    [r, xi] at t, t + dt/2 and t + dt."""
+    nm, f = variant.numeric, variant.closed_loop
     x, p, dt = ca.SX.sym("x", 2 * nm.n), ca.SX.sym("p", len(nm.p0)), ca.SX.sym("dt")
-    stage = ca.SX.sym("stage", 3 * (3 + nm.k))     # r and xi at t, t + h/2, t + h
+    stage = ca.SX.sym("stage", 3 * (3 + nm.k))
 
     def at(j):
         base = j * (3 + nm.k)
@@ -175,20 +218,8 @@ def fully_actuated_run(variant: FullyActuated, loop, scenario, step=None):
     k2 = f(x + dt / 2 * k1, *at(1), p)[0]
     k3 = f(x + dt / 2 * k2, *at(1), p)[0]
     k4 = f(x + dt * k3, *at(2), p)[0]
-    rk4 = ca.Function("rk4_law_inside", [x, stage, p, dt], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    starts = t[:-1]
-    stages = np.vstack([np.vstack([_reference(scenario, starts + s), xi_at(starts + s)])
-                        for s in (0.0, h / 2, h)])
-    x0 = np.zeros(2 * nm.n)
-    x0[loop.slots[2]] = scenario.initial_tilt
-    X = np.asarray(rk4.mapaccum("run", steps)(x0, stages, ca.repmat(nm.p0, 1, steps),
-                                               ca.repmat(h, 1, steps)))
-    X = np.column_stack([x0, X])
-    r, xi = _reference(scenario, t), xi_at(t)
-    P = np.repeat(nm.p0[:, None], len(t), axis=1)
-    V, Vdot, bound = (np.asarray(v).ravel() for v in variant.lyapunov.map(len(t))(X, r, xi, P))
-    tau = np.asarray(f.map(len(t))(X, r, xi, P)[1]).T
-    return {"t": t, "X": X.T, "V": V, "Vdot": Vdot, "bound": bound, "tau": tau}
+    return ca.Function("rk4_law_inside", [x, stage, p, dt],
+                       [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
 def check_41(run, case, tolerance=TOLERANCE):
@@ -198,7 +229,8 @@ def check_41(run, case, tolerance=TOLERANCE):
     case 1, itself <= 0, so V' <= bound there implies V' <= 0); a sample violates it when its
     margin (and, in case 1, V' itself) exceeds ``tolerance`` times the largest |V'| or |bound|
     along the run ("scale"). A non-finite sample is a violation. Returns {holds, samples, worst_margin,
-    worst_time, max_Vdot, max_Vdot_time, scale, tolerance, form}.
+    worst_time, max_Vdot, max_Vdot_time, scale, tolerance, form, diverged_at}; diverged_at is
+    the first time (s) of a non-finite sample (the integration blew up: no verdict), else None.
     """
     Vdot, bound, t = run["Vdot"], run["bound"], run["t"]
     finite = np.isfinite(Vdot) & np.isfinite(bound)
@@ -207,13 +239,14 @@ def check_41(run, case, tolerance=TOLERANCE):
     margin = np.where(finite, Vdot - bound, np.inf)
     worst = int(np.argmax(margin))
     rising = int(np.argmax(np.where(finite, Vdot, np.inf)))
+    diverged_at = None if finite.all() else float(t[np.argmin(finite)])
     holds = bool(margin[worst] <= allowed)
     if case == "1":
         holds = holds and bool(Vdot[rising] <= allowed)
     return {"holds": holds, "samples": int(len(t)), "worst_margin": float(margin[worst]),
             "worst_time": float(t[worst]), "max_Vdot": float(np.where(finite, Vdot, np.inf)[rising]),
             "max_Vdot_time": float(t[rising]), "scale": scale, "tolerance": tolerance,
-            "form": FORMS["1" if case == "1" else "2"]}
+            "form": FORMS["1" if case == "1" else "2"], "diverged_at": diverged_at}
 
 
 def full_actuation_check(model: Model, controller, loop, cases=("1", "2"), duration=10.0,
@@ -229,7 +262,7 @@ def full_actuation_check(model: Model, controller, loop, cases=("1", "2"), durat
         scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt)
         run = fully_actuated_run(variant, loop, scenario)
         result = check_41(run, case)
-        result["initial_tilt"] = initial_tilt
+        result["initial_tilt"], result["step"] = initial_tilt, run["step"]
         result["peak_force"] = [float(v) for v in np.max(np.abs(run["tau"]), axis=0)]
         result["V_start"], result["V_end"] = float(run["V"][0]), float(run["V"][-1])
         result["V_max"] = float(np.max(run["V"]))

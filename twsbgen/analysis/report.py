@@ -510,6 +510,10 @@ def _form_text(form):
 
 def _full_actuation_summary(full):
     """The fully actuated variant's verdict in one sentence (summary and "What holds")."""
+    diverged = [k for k, r in full.items() if r["diverged_at"] is not None]
+    if diverged:
+        return ("(41) on the fully actuated variant could " + Doc.bad("not be checked") + " along case "
+                + ", ".join(diverged) + ": the integration diverged even at the finest step.")
     ok = all(r["holds"] for r in full.values())
     worst = max(full.values(), key=lambda r: r["worst_margin"])
     samples = sum(r["samples"] for r in full.values())
@@ -531,12 +535,14 @@ def _full_actuation_section(doc, a: Analysis):
     names = [s.name for s in a.model.spec.q]
     rows = []
     for case, r in full.items():
-        rows.append([case, _form_text(r["form"]), "yes" if r["holds"] else Doc.bad("no"), r["samples"],
+        verdict = ("yes" if r["holds"] else Doc.bad("no")) if r["diverged_at"] is None else \
+            Doc.bad("diverged, no verdict") + f" at {r['diverged_at']:.3f} s"
+        rows.append([case, _form_text(r["form"]), verdict, f"{r['samples']} ({_g(r['step'], 3)} s)",
                      f"{_g(r['worst_margin'], 3)} at {r['worst_time']:.3f} s",
                      f"{_g(r['max_Vdot'], 3)} at {r['max_Vdot_time']:.3f} s",
                      f"{_g(r['tolerance'] * r['scale'], 3)}", f"{_g(r['V_start'], 3)} → {_g(r['V_end'], 3)}",
                      ", ".join(f"{q} {_g(v, 3)}" for q, v in zip(names, r["peak_force"]))])
-    doc.table(["case", "checked", "holds", "samples", "worst V' - bound", "max V'", "tolerance",
+    doc.table(["case", "checked", "holds", "samples (step)", "worst V' - bound", "max V'", "tolerance",
                "V start → end", "peak |τ| (N m)"], rows)
     doc.p(prose("lyapunov", "full_actuation_meaning"))
 
