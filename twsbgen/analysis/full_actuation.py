@@ -12,7 +12,7 @@ every coordinate:
 with q_d = [x_ref / R on each wheel coordinate, 0 on the pitch], q_d' and q_d'' its rates, and
 P_i(e_i) = K_p,i(e_i) e_i, D_i(e_i') = K_d,i(e_i') e_i' the law's terms (PD, NPD or ANPD's fal)
 per coordinate: (kp1, kd1) on the wheel coordinates and (kp2, kd2) on the pitch, with c1, delta1
-and c2, delta2, in the coordinates' own units (rad, rad/s; the torque in N m). Substituted, this
+and c2, delta2, in the coordinates' own units (rad, rad/s; tau in J per unit of q). Substituted, this
 gives exactly (39) with J_e = M, F_e = C, and -Q_xi on the right-hand side in case 2.
 
 :func:`fully_actuated_run` integrates it in **continuous time**: the law is evaluated inside the
@@ -71,7 +71,7 @@ class FullyActuated:
     """The variant's CasADi functions (see the module docstring).
 
     closed_loop(x, r, xi, p) -> (x', tau): the closed-loop flow and the applied generalized
-    forces (n, N m per rad of each coordinate), r = [x_ref, v_ref, a_ref] (m, m/s, m/s^2);
+    forces (n; J per unit of each coordinate: N m for an angle), r = [x_ref, v_ref, a_ref] (m, m/s, m/s^2);
     jacobian(x, r, xi, p) -> d x'/d x (1/s), for the integration step.
     lyapunov(x, r, xi, p) -> (V, V', bound): V of eq. (34), its derivative along the flow and
     the right-hand side of (41), -e'^T K_d(.) e' - e'^T Xi.
@@ -253,7 +253,8 @@ def full_actuation_check(model: Model, controller, loop, cases=("1", "2"), durat
                          initial_tilt=INITIAL_TILT, numeric: NumericModel | None = None,
                          **variant_options):
     """(41) on the fully actuated variant along each case, each run started at ``initial_tilt``
-    (rad): {case: check_41 result + "peak_force" (max |tau| per coordinate, N m) + V at the
+    (rad): {case: check_41 result + "peak_force" (max |tau| per coordinate, J per unit of the
+    coordinate: N m for an angle) + "step" (s) + V at the
     start, its maximum and at the end}."""
     from ..simulate import Scenario
     variant = fully_actuated(model, controller, numeric, **variant_options)

@@ -532,7 +532,8 @@ def _full_actuation_section(doc, a: Analysis):
     tilt = next(iter(full.values()))["initial_tilt"]
     doc.p(prose("lyapunov", "full_actuation", tilt=_g(tilt), kp1=_g(c.kp1), kd1=_g(c.kd1),
                 kp2=_g(c.kp2), kd2=_g(c.kd2), tolerance=_g(next(iter(full.values()))["tolerance"])))
-    names = [s.name for s in a.model.spec.q]
+    # a generalized force is in J per unit of its coordinate (J/rad, a torque, for an angle)
+    names = [(s.name, f"J/{s.unit}" if s.unit else "J per unit") for s in a.model.spec.coordinates]
     rows = []
     for case, r in full.items():
         verdict = ("yes" if r["holds"] else Doc.bad("no")) if r["diverged_at"] is None else \
@@ -541,9 +542,9 @@ def _full_actuation_section(doc, a: Analysis):
                      f"{_g(r['worst_margin'], 3)} at {r['worst_time']:.3f} s",
                      f"{_g(r['max_Vdot'], 3)} at {r['max_Vdot_time']:.3f} s",
                      f"{_g(r['tolerance'] * r['scale'], 3)}", f"{_g(r['V_start'], 3)} → {_g(r['V_end'], 3)}",
-                     ", ".join(f"{q} {_g(v, 3)}" for q, v in zip(names, r["peak_force"]))])
+                     ", ".join(f"{q} {_g(v, 3)} {unit}" for (q, unit), v in zip(names, r["peak_force"]))])
     doc.table(["case", "checked", "holds", "samples (step)", "worst V' - bound", "max V'", "tolerance",
-               "V start → end", "peak |τ| (N m)"], rows)
+               "V start → end", "peak |τ| per coordinate"], rows)
     doc.p(prose("lyapunov", "full_actuation_meaning"))
 
 
