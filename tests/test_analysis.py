@@ -351,6 +351,24 @@ def test_v_dot_is_positive_on_part_of_the_cascade_runs(result):
         assert s["V0"] == pytest.approx(0, abs=1e-15)
 
 
+def test_a_stable_regulation_run_inside_the_band_also_has_v_dot_positive_at_some_samples(
+        paper_model, lin, controller):
+    """What the report's "shares" paragraph says: ANPD regulating from a 5 mrad tilt never leaves
+    its band (so it is the stable band loop), V decays by 35 orders, yet V' > 0 at some samples.
+    So the cascade's shares of V' > 0 are no evidence against stability."""
+    loop = ClosedLoop(paper_model, controller)
+    res, X, ref, xi_t = an.simulate_states(
+        loop, Scenario(case="1", reference="none", initial_tilt=0.005, duration=10.0))
+    errors = an.channel_errors(controller, lin, X, ref, res.pitch_ref)
+    assert max(np.max(np.abs(errors[k])) for k in ("e1", "e2")) < controller.delta1
+    assert max(np.max(np.abs(errors[k])) for k in ("e1_dot", "e2_dot")) < controller.delta2
+    f = an.lyapunov_function(paper_model, controller, loop.numeric)
+    s = an.lyapunov_summary(an.lyapunov_trace(f, res, X, ref, xi_t, loop.numeric.p0), res.t,
+                            controller.period, res.fallen)
+    assert 0 < s["share_positive"] < 0.05
+    assert s["V_end"] < 1e-30 * s["V0"]
+
+
 def test_report_checks_41_on_the_fully_actuated_variant_and_only_describes_the_cascade(result):
     """(41) holds on the variant (analysis.json, the report's table); on the cascade the report
     says the paper's V is not a Lyapunov function of it, and never calls the shares a violation."""
