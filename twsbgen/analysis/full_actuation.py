@@ -12,8 +12,9 @@ every coordinate:
 with q_d = [x_ref / R on each wheel coordinate, 0 on the pitch], q_d' and q_d'' its rates, and
 P_i(e_i) = K_p,i(e_i) e_i, D_i(e_i') = K_d,i(e_i') e_i' the law's terms (PD, NPD or ANPD's fal)
 per coordinate: (kp1, kd1) on the wheel coordinates and (kp2, kd2) on the pitch, with c1, delta1
-and c2, delta2, in the coordinates' own units (rad, rad/s; tau in J per unit of q). Substituted, this
-gives exactly (39) with J_e = M, F_e = C, and -Q_xi on the right-hand side in case 2.
+and c2, delta2, in the coordinates' own units (rad, rad/s; tau in J per unit of q).
+Substituted, this gives exactly (39) with J_e = M, F_e = C, and -Q_xi on the right-hand side
+in case 2.
 
 :func:`fully_actuated_run` integrates it in **continuous time**: the law is evaluated inside the
 integrator, at every RK4 stage with the reference and the disturbance at that stage's time, not
@@ -36,8 +37,8 @@ from ..model import Model
 from ..numeric import NumericModel, casadi_matrix
 from .lyapunov import potential_closed_form
 
-__all__ = ["TOLERANCE", "INITIAL_TILT", "FORMS", "STIFFNESS", "HALVINGS", "FullyActuated", "fully_actuated", "fully_actuated_run", "check_41",
-           "full_actuation_check"]
+__all__ = ["TOLERANCE", "INITIAL_TILT", "FORMS", "STIFFNESS", "HALVINGS", "FullyActuated",
+           "fully_actuated", "fully_actuated_run", "check_41", "full_actuation_check"]
 
 #: A sample violates (41) when V' exceeds its bound by more than TOLERANCE times the largest
 #: |V'| or |bound| along the run: round-off is far below that.
@@ -71,7 +72,8 @@ class FullyActuated:
     """The variant's CasADi functions (see the module docstring).
 
     closed_loop(x, r, xi, p) -> (x', tau): the closed-loop flow and the applied generalized
-    forces (n; J per unit of each coordinate: N m for an angle), r = [x_ref, v_ref, a_ref] (m, m/s, m/s^2);
+    forces (n; J per unit of each coordinate: N m for an angle), r = [x_ref, v_ref, a_ref]
+    (m, m/s, m/s^2);
     jacobian(x, r, xi, p) -> d x'/d x (1/s), for the integration step.
     lyapunov(x, r, xi, p) -> (V, V', bound): V of eq. (34), its derivative along the flow and
     the right-hand side of (41), -e'^T K_d(.) e' - e'^T Xi.
@@ -116,8 +118,10 @@ def fully_actuated(model: Model, controller, numeric: NumericModel | None = None
     drift = casadi_matrix(model.generalized_forces.subs({u: 0 for u in spec.u}), env)
     Q_xi = casadi_matrix(model.disturbance_forces, env)
     gains = [(c.kp2, c.kd2) if i == st.pitch else (c.kp1, c.kd1) for i in range(n)]
-    P = ca.vertcat(*[_law_term(e[i], kp, c.c1, c.delta1, c.law) for i, (kp, _) in enumerate(gains)])
-    D = ca.vertcat(*[_law_term(e_dot[i], kd, c.c2, c.delta2, c.law) for i, (_, kd) in enumerate(gains)])
+    P = ca.vertcat(*[_law_term(e[i], kp, c.c1, c.delta1, c.law)
+                     for i, (kp, _) in enumerate(gains)])
+    D = ca.vertcat(*[_law_term(e_dot[i], kd, c.c2, c.delta2, c.law)
+                     for i, (_, kd) in enumerate(gains)])
     tau = P + D
     if compensate:
         tau = tau + M @ qdd_des + C @ qd_des + G - drift
@@ -228,9 +232,10 @@ def check_41(run, case, tolerance=TOLERANCE):
     The margin of a sample is V' - bound (<= 0 where (41) holds; the bound is -e'^T K_d e' in
     case 1, itself <= 0, so V' <= bound there implies V' <= 0); a sample violates it when its
     margin (and, in case 1, V' itself) exceeds ``tolerance`` times the largest |V'| or |bound|
-    along the run ("scale"). A non-finite sample is a violation. Returns {holds, samples, worst_margin,
-    worst_time, max_Vdot, max_Vdot_time, scale, tolerance, form, diverged_at}; diverged_at is
-    the first time (s) of a non-finite sample (the integration blew up: no verdict), else None.
+    along the run ("scale"). A non-finite sample is a violation. Returns {holds, samples,
+    worst_margin, worst_time, max_Vdot, max_Vdot_time, scale, tolerance, form, diverged_at};
+    diverged_at is the first time (s) of a non-finite sample (the run blew up: no verdict), else
+    None.
     """
     Vdot, bound, t = run["Vdot"], run["bound"], run["t"]
     finite = np.isfinite(Vdot) & np.isfinite(bound)
@@ -244,7 +249,8 @@ def check_41(run, case, tolerance=TOLERANCE):
     if case == "1":
         holds = holds and bool(Vdot[rising] <= allowed)
     return {"holds": holds, "samples": int(len(t)), "worst_margin": float(margin[worst]),
-            "worst_time": float(t[worst]), "max_Vdot": float(np.where(finite, Vdot, np.inf)[rising]),
+            "worst_time": float(t[worst]),
+            "max_Vdot": float(np.where(finite, Vdot, np.inf)[rising]),
             "max_Vdot_time": float(t[rising]), "scale": scale, "tolerance": tolerance,
             "form": FORMS["1" if case == "1" else "2"], "diverged_at": diverged_at}
 
