@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -502,6 +503,26 @@ def test_committed_example_report_is_fresh(result):
     for name in ("analysis.md", "analysis.html", "analysis.json", "poles.png", "simulations.png",
                  "lyapunov.png"):
         assert (folder / name).is_file(), name
+
+
+def test_committed_example_report_is_what_analyze_writes_now(run_cli, tmp_path, monkeypatch):
+    """The whole report, not only its linear model: a change of the simulations, the Lyapunov
+    section or the wording must come with a regenerated docs/example-analysis/ (it once went
+    stale for a whole issue while linear.json and poles.json stayed right). Numbers to 1e-6, the
+    text exactly but for the command line it quotes."""
+    folder = Path("docs") / "example-analysis"
+    monkeypatch.chdir(EXAMPLES.parent)
+    out = tmp_path / "fresh"
+    status, _, err = run_cli("analyze", "examples/paper_sim.toml", "--controller",
+                             "examples/anpd_gains.toml", "--out", out)
+    assert status == 0, err
+    _numbers_close(json.loads((out / "analysis.json").read_text()),
+                   json.loads((folder / "analysis.json").read_text()), "analysis.json")
+    for name in ("analysis.md", "analysis.html"):
+        fresh = (out / name).read_text().replace(str(out), str(folder))
+        assert fresh == (folder / name).read_text(), (
+            f"{name} is stale; regenerate with: twsbgen analyze examples/paper_sim.toml "
+            "--controller examples/anpd_gains.toml --out docs/example-analysis")
 
 
 def test_robot_without_disturbance_is_analysed_on_case_1(tmp_path, run_cli):
