@@ -120,8 +120,14 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
         click.echo(f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
                    f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
     for case, v in result.lyapunov.items():
-        click.echo(f"  Lyapunov (34), case {case}: V' > 0 on {100 * v['summary']['share_positive']:.1f} % "
-                   "of the samples")
+        click.echo(f"  Lyapunov (34) along the cascade, case {case}: V' > 0 on "
+                   f"{100 * v['summary']['share_positive']:.1f} % of the samples (a description: "
+                   "this V is not a Lyapunov function of the under-actuated cascade)")
+    for case, c in (result.full_actuation or {}).items():
+        verdict = ("no verdict (the run diverged)" if c.get("diverged_at") is not None
+                   else "holds" if c["holds"] else "VIOLATED")
+        click.echo(f"  eq. (41) on the fully actuated variant, case {case} ({c['form']}): {verdict}, "
+                   f"worst margin {c['worst_margin']:.3g} over {c['samples']} samples")
     if result.evidence:
         from ..analysis.roa import outcome_counts
         for law, e in result.evidence["laws"].items():
