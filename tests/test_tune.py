@@ -305,7 +305,7 @@ def test_cli_robust_hook_is_wired(run_cli, tmp_path, monkeypatch):
 
         def evaluate(cp_sets):
             return np.sum(cp_sets[:, :4], axis=1)
-        evaluate.runs_per_set = samples * len(cases)
+        evaluate.runs_per_set = samples * len(cases or ("1", "2"))   # None: the campaign's runs
         return evaluate
     module = types.ModuleType("twsbgen.robustness")
     module.robust_evaluator = robust_evaluator
@@ -318,10 +318,15 @@ def test_cli_robust_hook_is_wired(run_cli, tmp_path, monkeypatch):
                              "--seed", "9", "--out", out)
     assert status == 0, err
     assert received["samples"] == 4 and received["seed"] == 9
-    assert received["cases"] == ("1", "2") and received["objective"] == "squared"
+    assert received["cases"] is None and received["objective"] == "squared"   # the campaign's runs
     assert received["campaign"] == campaign and received["law"] == "anpd"
     s = json.loads((out / "summary.json").read_text())
     assert s["evaluations"] == (3 + 2 * 3) * 4 * 2
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "1",
+                             "--population", "3", "--robust", campaign, "--case", "2",
+                             "--out", tmp_path / "case2")
+    assert status == 0, err
+    assert received["cases"] == ("2",)                                        # --case given
 
 
 @pytest.mark.parametrize("args, message", [
