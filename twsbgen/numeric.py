@@ -283,3 +283,36 @@ def _compile(function, folder, library, compiler):
     if child.returncode != 0:
         raise RuntimeError(f"{compiler} could not compile CasADi's C for {function.name()}:\n"
                            f"{errors[-2000:]}")
+
+
+def compile_shared(source: str, name: str, flags, libraries=("-lm",)) -> bytes:
+    """The shared library compiled from C ``source`` with ``flags`` by the system compiler
+    ($CC, else gcc), as bytes; cached on disk (twsbgen.cache) by the source, the compiler and
+    the flags. The compiler runs as :func:`_compile` runs it: in its own process group, killed
+    on an interrupt. TwsbError when there is no compiler, RuntimeError when it fails."""
+    compiler = os.environ.get("CC", "gcc")
+    entry = cache.key("shared", source, compiler, *flags, *libraries)
+    payload = cache.read("functions", entry)
+    if payload is not None:
+        return payload
+    with tempfile.TemporaryDirectory(prefix="twsbgen-cc-") as folder:
+        c_file, library = Path(folder) / f"{name}.c", Path(folder) / f"{name}.so"
+        c_file.write_text(source)
+        try:
+            child = subprocess.Popen([compiler, *flags, str(c_file), *libraries, "-o", str(library)],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+        except FileNotFoundError:
+            raise TwsbError(f"the C compiler '{compiler}' is not installed") from None
+        try:
+            _, errors = child.communicate()
+        except BaseException:               # KeyboardInterrupt: stop the compiler too
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+            raise
+        if child.returncode != 0:
+            raise RuntimeError(f"{compiler} could not compile {name}:\n{errors[-2000:]}")
+        payload = library.read_bytes()
+    cache.write("functions", entry, payload)
+    return payload

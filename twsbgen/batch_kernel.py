@@ -1,0 +1,313 @@
+"""A structure-of-arrays batch kernel: whole closed-loop runs, W runs at a time, in C that the
+compiler vectorises, generated from the same symbolic period function the CasADi path uses.
+
+:func:`kernel_source` walks the algorithm of the SX period function (CasADi's instruction API:
+one operation per instruction on a work vector) and prints C in which every work variable is an
+array of ``LANES`` runs and every operation a loop over them; gcc -O3 turns those loops into SIMD
+instructions (AVX2: 4 doubles). The loop over the control periods is inside C, so a block of
+``LANES`` runs is one call. Each operation is printed as CasADi's own C prints it, in the same
+order, with no reassociation or contraction (-ffp-contract=off, no -ffast-math): every lane
+computes the same bits as the scalar compiled run, so the batch equals the single-run path
+exactly, whatever the block a run lands in or the number of threads.
+
+:class:`BatchKernel` compiles the source once (twsbgen.cache keyed by the source, the compiler
+and its flags), loads it with ctypes, and runs blocks of runs on a thread pool (ctypes releases
+the GIL during the call).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import platform
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import cache
+from .errors import TwsbError
+from .numeric import compile_shared
+
+__all__ = ["LANES", "KERNEL_FLAGS", "kernel_source", "BatchKernel", "UnsupportedOperation"]
+
+#: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
+#: found by the loop vectoriser (which took 10-15 s per kernel at -O3); -fno-math-errno lets sqrt
+#: be one instruction (errno only: the values are IEEE's either way); -ffp-contract=off keeps
+#: a * b + c two roundings, as in CasADi's C.
+KERNEL_FLAGS = ("-O2", "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+class UnsupportedOperation(Exception):
+    """The period function uses an operation the kernel printer does not know (the caller then
+    keeps CasADi's path)."""
+
+
+# Each operation on whole vectors of lanes, with CasADi's C semantics (casadi_math): a, b are the
+# operands. Comparisons give all-ones lane masks, turned into 1.0 / 0.0 by TRUTH; a mask keeps
+# or clears a value's bits exactly (fabs, if_else_zero).
+_VECTOR = {
+    ca.OP_ASSIGN: "{a}", ca.OP_ADD: "{a} + {b}", ca.OP_SUB: "{a} - {b}",
+    ca.OP_MUL: "{a} * {b}", ca.OP_DIV: "{a} / {b}", ca.OP_NEG: "-{a}",
+    ca.OP_SQ: "{a} * {a}", ca.OP_TWICE: "TWO * {a}", ca.OP_INV: "ONE / {a}",
+    ca.OP_FABS: "(v_t)((m_t){a} & ABS)",
+    ca.OP_LT: "TRUTH({a} < {b})", ca.OP_LE: "TRUTH({a} <= {b})",
+    ca.OP_EQ: "TRUTH({a} == {b})", ca.OP_NE: "TRUTH({a} != {b})",
+    ca.OP_NOT: "TRUTH({a} == ZERO)",
+    ca.OP_AND: "TRUTH(({a} != ZERO) & ({b} != ZERO))",
+    ca.OP_OR: "TRUTH(({a} != ZERO) | ({b} != ZERO))",
+    ca.OP_IF_ELSE_ZERO: "(v_t)((m_t){b} & ({a} != ZERO))",
+}
+# ... and lane by lane, through libm (a, b: one lane of the operands).
+_LANEWISE = {
+    ca.OP_SQRT: "sqrt({a})", ca.OP_SIN: "sin({a})", ca.OP_COS: "cos({a})",
+    ca.OP_TAN: "tan({a})", ca.OP_EXP: "exp({a})", ca.OP_LOG: "log({a})",
+    ca.OP_POW: "pow({a}, {b})", ca.OP_CONSTPOW: "pow({a}, {b})",
+    ca.OP_FMIN: "fmin({a}, {b})", ca.OP_FMAX: "fmax({a}, {b})",
+    ca.OP_SIGN: "({a} < 0 ? -1. : {a} > 0 ? 1. : {a})",
+}
+_BINARY = {ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_POW, ca.OP_CONSTPOW, ca.OP_FMIN,
+           ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR,
+           ca.OP_IF_ELSE_ZERO}
+_NAMES = {v: k for k, v in vars(ca).items() if k.startswith("OP_")}
+
+
+@dataclass(frozen=True)
+class Target:
+    """How the kernel is vectorised: lanes (doubles per vector), the compiler flags that enable
+    the instructions, and the prefix of glibc libmvec's sin and cos for that width (the x86-64
+    vector function ABI: b = SSE2, d = AVX2, e = AVX-512), or None for libm lane by lane."""
+    lanes: int
+    flags: tuple = ()
+    vector_math: str | None = None
+
+
+def host_target(vector_math: bool = True) -> Target:
+    """The widest vectors this processor runs: AVX-512 (8 lanes), AVX2 (4), else SSE2 (2) on
+    x86-64 Linux, where glibc has libmvec; elsewhere 2 lanes with libm's sin and cos.
+    vector_math=False keeps libm's sin and cos everywhere (bit-identical to CasADi's path)."""
+    x86 = platform.machine() in ("x86_64", "AMD64") and platform.system() == "Linux"
+    cpu = ""
+    if x86:
+        try:
+            cpu = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            pass
+    if " avx512f" in cpu:
+        target = Target(8, ("-mavx512f",), "_ZGVeN8v_")
+    elif " avx2" in cpu:
+        target = Target(4, ("-mavx2",), "_ZGVdN4v_")
+    else:
+        target = Target(2, (), "_ZGVbN2v_" if x86 else None)
+    return target if vector_math else Target(target.lanes, target.flags, None)
+
+
+def _literal(value: float) -> str:
+    """A C double literal of exactly ``value`` (hexadecimal: no decimal rounding)."""
+    if math.isnan(value):
+        return "NAN"
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    return float(value).hex()
+
+
+def _dense_columns(function: ca.Function):
+    """Rows of each input and output; refuses matrices and sparse vectors."""
+    def rows(sparsity):
+        if sparsity.size2() != 1 or not sparsity.is_dense():
+            raise UnsupportedOperation("the kernel takes dense column vectors only")
+        return sparsity.size1()
+    return ([rows(function.sparsity_in(i)) for i in range(function.n_in())],
+            [rows(function.sparsity_out(i)) for i in range(function.n_out())])
+
+
+def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> str:
+    """C for whole runs of ``period`` (an SX Function (carry, *inputs) -> (carry_next, y)),
+    ``target.lanes`` runs per block.
+
+    Input 0 is the carry (from the run's initial carry, then carry_next), the inputs numbered in
+    ``per_step`` change every period, the others are the same for all periods of a run. The
+    exported function::
+
+        void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+                            const double *const *in, const long *run_stride,
+                            const long *step_stride, double *y)
+
+    runs blocks [block_begin, block_end) of lanes runs; entry r of input i in period k of
+    run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); y[(n *
+    steps + k) * ny + r] is output 1's entry r. A block's lanes past the last run repeat the
+    last run and are not written.
+    """
+    if not period.is_a("SXFunction"):
+        raise UnsupportedOperation("the kernel is printed from an SX function")
+    in_rows, out_rows = _dense_columns(period)
+    if len(out_rows) != 2 or in_rows[0] != out_rows[0]:
+        raise UnsupportedOperation("the period function must map (carry, ...) to (carry_next, y)")
+    vector = dict(_VECTOR)
+    if target.vector_math:
+        vector.update({ca.OP_SIN: "VSIN({a})", ca.OP_COS: "VCOS({a})"})
+    body = []
+    for k in range(period.n_instructions()):
+        op = period.instruction_id(k)
+        args, outs = period.instruction_input(k), period.instruction_output(k)
+        if op == ca.OP_INPUT:
+            body.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
+        elif op == ca.OP_OUTPUT:
+            body.append(f"r{outs[0]}[{outs[1]}] = w[{args[0]}];")
+        elif op == ca.OP_CONST:
+            body.append(f"w[{outs[0]}] = SPLAT({_literal(period.instruction_constant(k))});")
+        elif op in vector:
+            b = f"w[{args[1]}]" if op in _BINARY else ""
+            body.append(f"w[{outs[0]}] = {vector[op].format(a=f'w[{args[0]}]', b=b)};")
+        elif op in _LANEWISE:
+            b = f"w[{args[1]}][j]" if op in _BINARY else ""
+            lane = _LANEWISE[op].format(a=f"w[{args[0]}][j]", b=b)
+            body.append(f"for (j = 0; j < W; j++) w[{outs[0]}][j] = {lane};")
+        else:
+            raise UnsupportedOperation(f"no kernel printing for CasADi's {_NAMES.get(op, op)}")
+    W = target.lanes
+    n_in, ny, nc = len(in_rows), out_rows[1], in_rows[0]
+    params = ", ".join([f"v_t *restrict a{i}" for i in range(n_in)]
+                       + ["v_t *restrict r0", "v_t *restrict r1"])
+    loads = "\n".join(
+        f"            for (r = 0; r < {in_rows[i]}; r++) for (j = 0; j < W; j++) "
+        f"a{i}[r][j] = in[{i}][base[{i}][j] + k * step_stride[{i}] + r];"
+        for i in range(1, n_in) if i in per_step)
+    fixed = "\n".join(
+        f"        for (r = 0; r < {in_rows[i]}; r++) for (j = 0; j < W; j++) "
+        f"a{i}[r][j] = in[{i}][base[{i}][j] + r];"
+        for i in range(1, n_in) if i not in per_step)
+    arrays = "\n".join(f"        v_t a{i}[{max(in_rows[i], 1)}];" for i in range(1, n_in))
+    names = ", ".join(["carry"] + [f"a{i}" for i in range(1, n_in)] + ["next", "out"])
+    splat = ", ".join(["(c)"] * W)
+    vector_math = "" if not target.vector_math else f"""
+/* glibc libmvec's {W}-lane sin and cos (the x86-64 vector function ABI) */
+v_t {target.vector_math}sin(v_t);
+v_t {target.vector_math}cos(v_t);
+#define VSIN {target.vector_math}sin
+#define VCOS {target.vector_math}cos
+"""
+    return f"""/* Whole closed-loop runs, {W} at a time: printed by twsbgen.batch_kernel from the
+ * period function's {period.n_instructions()} CasADi instructions ({period.sz_w()} work variables). */
+#include <math.h>
+#include <string.h>
+
+#define W {W}
+typedef double v_t __attribute__((vector_size({8 * W})));   /* one double per run */
+typedef long m_t __attribute__((vector_size({8 * W})));     /* a lane mask */
+#define SPLAT(c) ((v_t){{{splat}}})
+#define ZERO SPLAT(0.)
+#define ONE SPLAT(1.)
+#define TWO SPLAT(2.)
+#define ABS (~(m_t)SPLAT(-0.))     /* every bit but the sign */
+#define TRUTH(mask) ((v_t)((m_t)ONE & (mask)))
+{vector_math}
+static void period({params})
+{{
+    v_t w[{period.sz_w()}];
+    int j;
+    (void)j;
+{chr(10).join("    " + line for line in body)}
+}}
+
+void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+                    const double *const *in, const long *run_stride, const long *step_stride,
+                    double *y)
+{{
+    long b, k, r, base[{n_in}][W];
+    int i, j;
+    for (b = block_begin; b < block_end; b++) {{
+        v_t carry[{nc}], next[{nc}], out[{ny}];
+{arrays}
+        for (i = 0; i < {n_in}; i++)
+            for (j = 0; j < W; j++)
+                base[i][j] = (b * W + j < runs ? b * W + j : runs - 1) * run_stride[i];
+        for (r = 0; r < {nc}; r++) for (j = 0; j < W; j++) carry[r][j] = in[0][base[0][j] + r];
+{fixed}
+        for (k = 0; k < steps; k++) {{
+{loads}
+            period({names});
+            memcpy(carry, next, sizeof carry);
+            for (j = 0; j < W && b * W + j < runs; j++)
+                for (r = 0; r < {ny}; r++) y[((b * W + j) * steps + k) * {ny} + r] = out[r][j];
+        }}
+    }}
+}}
+"""
+
+
+class BatchKernel:
+    """The compiled kernel of one period function, called on numpy arrays.
+
+    Parameters
+    ----------
+    period : casadi.Function
+        The SX period function (carry, ref, xi, noise, cp, p) -> (carry_next, y) of
+        ClosedLoop.period_graph; ref, xi, noise change every period.
+    target : Target
+        Lanes, instruction set and vector math (default: :func:`host_target`).
+    """
+
+    def __init__(self, period: ca.Function, target: Target | None = None, per_step=(1, 2, 3)):
+        self.target = host_target() if target is None else target
+        self.lanes = self.target.lanes
+        self.per_step = tuple(per_step)
+        self.in_rows, self.out_rows = _dense_columns(period)
+        self.source = kernel_source(period, self.target, self.per_step)
+        libraries = ("-lmvec", "-lm") if self.target.vector_math else ("-lm",)
+        payload = compile_shared(self.source, "twsb_batch", KERNEL_FLAGS + self.target.flags,
+                                 libraries)
+        with tempfile.TemporaryDirectory(prefix="twsbgen-kernel-") as folder:
+            path = Path(folder) / "twsb_batch.so"
+            path.write_bytes(payload)
+            self._library = ctypes.CDLL(str(path))   # mapped now: the file may go
+        self._run = self._library.twsb_batch_run
+        self._run.restype = None
+        self._run.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
+        self._pools = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, steps: int, count: int, threads: int, inputs) -> np.ndarray:
+        """y (ny x steps*count, run after run) of ``count`` runs of ``steps`` periods on
+        ``threads`` threads. inputs: one 2-D array per input of the period function, each either
+        one run's columns (1, or ``steps`` for the per-period inputs: shared by every run) or
+        ``count`` runs side by side, as ClosedLoop.batch_call takes them."""
+        n_in = len(self.in_rows)
+        arrays, run_stride, step_stride = [], np.zeros(n_in, np.int64), np.zeros(n_in, np.int64)
+        for i, (a, rows) in enumerate(zip(inputs, self.in_rows)):
+            a = np.asfortranarray(np.asarray(a, float).reshape(rows, -1, order="F"))
+            columns = steps if i in self.per_step else 1
+            if a.shape[1] == columns * count:
+                run_stride[i] = rows * columns
+            elif a.shape[1] != columns:
+                raise TwsbError(f"batch input {i} has {a.shape[1]} columns; expected {columns} "
+                                f"or {columns * count}")
+            step_stride[i] = rows if i in self.per_step else 0
+            arrays.append(a if a.size else np.zeros((1, 1)))
+        pointers = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
+        y = np.empty((count * steps, self.out_rows[1]))
+        blocks = -(-count // self.lanes)
+        # Pieces of a few blocks: a thread that falls behind (a shared machine) takes fewer.
+        piece = max(1, -(-blocks // (8 * max(threads, 1))))
+        tasks = [(b, min(b + piece, blocks)) for b in range(0, blocks, piece)]
+
+        def run(task):
+            self._run(count, steps, task[0], task[1], ctypes.addressof(pointers),
+                      run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
+        if threads <= 1 or len(tasks) == 1:
+            for task in tasks:
+                run(task)
+        else:
+            list(self._pool(threads).map(run, tasks))
+        return y.T
+
+    def _pool(self, threads):
+        with self._lock:
+            if threads not in self._pools:
+                self._pools[threads] = ThreadPoolExecutor(threads, thread_name_prefix="twsb-batch")
+            return self._pools[threads]
