@@ -1,25 +1,28 @@
-"""A structure-of-arrays batch kernel: whole closed-loop runs, W runs at a time, in C that the
-compiler vectorises, generated from the same symbolic period function the CasADi path uses.
+"""A structure-of-arrays batch kernel: whole closed-loop runs, W runs at a time, in C that runs
+W runs per SIMD instruction, printed from the same symbolic period function the CasADi path uses.
 
 :func:`kernel_source` walks the algorithm of the SX period function (CasADi's instruction API:
-one operation per instruction on a work vector) and prints C in which every work variable is an
-array of ``LANES`` runs and every operation a loop over them; gcc -O3 turns those loops into SIMD
-instructions (AVX2: 4 doubles). The loop over the control periods is inside C, so a block of
-``LANES`` runs is one call. Each operation is printed as CasADi's own C prints it, in the same
-order, with no reassociation or contraction (-ffp-contract=off, no -ffast-math): every lane
-computes the same bits as the scalar compiled run, so the batch equals the single-run path
-exactly, whatever the block a run lands in or the number of threads.
+one operation per instruction on a work vector) and prints C in which every work variable is a
+GCC vector of W doubles, one lane per run (W = 8 with AVX-512, 4 with AVX2, 2 with SSE2), and
+every operation one vector operation; the loop over the control periods is inside C, so a block
+of W runs is one call. The operations are CasADi's, in its order, with no reassociation or
+contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. The
+one difference from CasADi's compiled C is sin and cos: glibc's libmvec computes W of them at
+once, within 4 ulp of libm's; a run then differs from the single-run path by about 1e-15
+relative (more where a run is chaotic: a limit cycle on the torque clamp). With
+``host_target(vector_math=False)`` (libm lane by lane) every lane computes the same bits as
+CasADi's scalar C. Lanes never mix, so a run's result does not depend on its block or on the
+number of threads.
 
-:class:`BatchKernel` compiles the source once (twsbgen.cache keyed by the source, the compiler
-and its flags), loads it with ctypes, and runs blocks of runs on a thread pool (ctypes releases
-the GIL during the call).
+:class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
+the source, the compiler and its flags), loads it with ctypes, and runs pieces of the blocks on
+a thread pool (ctypes releases the GIL during the call).
 """
 
 from __future__ import annotations
 
 import ctypes
 import math
-import os
 import platform
 import tempfile
 import threading
@@ -30,11 +33,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import cache
 from .errors import TwsbError
 from .numeric import compile_shared
 
-__all__ = ["LANES", "KERNEL_FLAGS", "kernel_source", "BatchKernel", "UnsupportedOperation"]
+__all__ = ["KERNEL_FLAGS", "Target", "host_target", "kernel_source", "BatchKernel", "build",
+           "UnsupportedOperation"]
 
 #: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
 #: found by the loop vectoriser (which took 10-15 s per kernel at -O3); -fno-math-errno lets sqrt
@@ -259,13 +262,8 @@ class BatchKernel:
         self.per_step = tuple(per_step)
         self.in_rows, self.out_rows = _dense_columns(period)
         self.source = kernel_source(period, self.target, self.per_step)
-        libraries = ("-lmvec", "-lm") if self.target.vector_math else ("-lm",)
-        payload = compile_shared(self.source, "twsb_batch", KERNEL_FLAGS + self.target.flags,
-                                 libraries)
-        with tempfile.TemporaryDirectory(prefix="twsbgen-kernel-") as folder:
-            path = Path(folder) / "twsb_batch.so"
-            path.write_bytes(payload)
-            self._library = ctypes.CDLL(str(path))   # mapped now: the file may go
+        self._library = _load(self.source, KERNEL_FLAGS + self.target.flags,
+                              ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
         self._run = self._library.twsb_batch_run
         self._run.restype = None
         self._run.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
@@ -311,3 +309,32 @@ class BatchKernel:
             if threads not in self._pools:
                 self._pools[threads] = ThreadPoolExecutor(threads, thread_name_prefix="twsb-batch")
             return self._pools[threads]
+
+
+_LIBRARIES = {}
+
+
+def _load(source, flags, libraries):
+    """The kernel library of ``source``: loaded once per process, compiled once per cache."""
+    key = (source, flags, libraries)
+    if key not in _LIBRARIES:
+        payload = compile_shared(source, "twsb_batch", flags, libraries)
+        with tempfile.TemporaryDirectory(prefix="twsbgen-kernel-") as folder:
+            path = Path(folder) / "twsb_batch.so"
+            path.write_bytes(payload)
+            _LIBRARIES[key] = ctypes.CDLL(str(path))   # mapped now: the file may go
+    return _LIBRARIES[key]
+
+
+def build(period: ca.Function) -> BatchKernel | None:
+    """The kernel of ``period`` for this machine, or None when there is none to have: no C
+    compiler, an operation the printer does not know. A build failing with libmvec (a C
+    library without it) falls back to libm's sin and cos."""
+    for target in (host_target(), host_target(vector_math=False)):
+        try:
+            return BatchKernel(period, target)
+        except (TwsbError, UnsupportedOperation):
+            return None
+        except RuntimeError:
+            continue
+    return None

@@ -459,16 +459,28 @@ class ClosedLoop:
             cache[steps] = jit(run) if self.compile else run
         return cache[steps]
 
-    def batch_call(self, steps: int, count: int, threads: int, inputs):
-        """run_function(steps) mapped over ``count`` runs on ``threads`` threads, called on
-        ``inputs`` = (carry0, ref, xi, noise, cp, p) as numpy arrays: each either one run's
-        columns (shared by all runs, broadcast inside CasADi) or ``count`` runs side by side.
-        Returns y (6 x steps*count). The mapped function is cached per input shapes and called
-        through a CasADi FunctionBuffer (numpy in and out, no conversion to DM); one buffer
-        per thread.
+    def batch_call(self, steps: int, count: int, threads: int, inputs, kernel: bool = True):
+        """``count`` runs of ``steps`` periods on ``threads`` threads, called on ``inputs`` =
+        (carry0, ref, xi, noise, cp, p) as numpy arrays: each either one run's columns (shared
+        by all runs) or ``count`` runs side by side. Returns y (6 x steps*count).
+
+        With compile=True (and ``kernel``) the runs go through twsbgen.batch_kernel: the period
+        function printed as vectorised C, W runs per SIMD instruction, the periods looped in C,
+        blocks of runs on ``threads`` threads. It equals the CasADi path to about 1e-15 relative
+        (its vector sin and cos are within 4 ulp of libm's; chaotic runs drift further) and gives
+        the same bits for any thread count. Otherwise, or when the kernel cannot be built (no C
+        compiler), run_function(steps) mapped over the runs by CasADi: the mapped function is
+        cached per input shapes and called through a CasADi FunctionBuffer (numpy in and out,
+        no conversion to DM), one buffer per thread.
         """
         inputs = [np.asarray(a, float).reshape(a.shape[0], -1) if np.ndim(a) == 2
                   else np.asarray(a, float).reshape(-1, 1) for a in inputs]
+        if kernel and self.compile:
+            if "_batch_kernel" not in self.__dict__:    # built once; None: not available here
+                from . import batch_kernel
+                self.__dict__["_batch_kernel"] = batch_kernel.build(self.period_graph)
+            if self.__dict__["_batch_kernel"] is not None:
+                return self.__dict__["_batch_kernel"](steps, count, threads, inputs)
         key = (steps, count, threads, tuple(a.shape for a in inputs))
         cache = self.__dict__.setdefault("_batch_functions", {})
         if key not in cache:

@@ -1,0 +1,164 @@
+"""Issue 14, item 3: the vectorised batch kernel (twsbgen.batch_kernel) behind ClosedLoop.batch.
+
+It must give the single-run path's results (to 1e-9 of each output's scale: the vector sin and
+cos are within 4 ulp of libm's), the same bits for any thread count and any batch size, and
+CasADi's own bits when it uses libm's sin and cos."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from functools import lru_cache
+
+from conftest import EXAMPLES, _model, require_tool
+from twsbgen import batch_kernel
+from twsbgen.errors import TwsbError
+from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.spec import load_controller
+
+ROBOTS = {"paper_sim": "anpd_gains", "experiment": "experiment_gains",
+          "nxtway_gs": "nxtway_gs_gains"}
+RUNS = 11      # not a multiple of 2, 4 or 8 lanes: the last block is partly padding
+
+
+@lru_cache(maxsize=None)
+def _loop(robot, law):
+    controller = load_controller(EXAMPLES / f"{ROBOTS[robot]}.toml", law=law)
+    return ClosedLoop(_model(robot), controller, compile=True)
+
+
+def _gain_sets(loop, seed):
+    """RUNS gain sets around the file's, the last one with every gain's sign flipped (positive
+    feedback), so that run falls."""
+    rng = np.random.default_rng(seed)
+    cp = np.tile(loop.control_parameters(), (RUNS, 1))
+    cp[:, :4] *= rng.uniform(0.8, 1.25, (RUNS, 4))
+    cp[-1, :4] *= -1
+    return cp
+
+
+def _close(batch, single, what):
+    """|batch - single| <= 1e-9 of the single run's largest |value| (pitch and torques cross
+    zero, so a pointwise relative error would be undefined there)."""
+    scale = max(np.max(np.abs(single)), 1e-300)
+    assert np.max(np.abs(batch - single)) <= 1e-9 * scale, what
+
+
+SCENARIO = Scenario(case="1", duration=2.0, initial_tilt=0.05)   # a tilted start, then the move
+COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in ("pd", "npd", "anpd")]
+
+
+@pytest.mark.parametrize("robot, law", [c for c in COMBINATIONS if c != ("experiment", "npd")])
+def test_vectorised_batch_equals_single_runs(robot, law):
+    """The default kernel (libmvec's sin and cos) against single runs (CasADi's compiled C).
+
+    Left out: NPD on experiment_gains.toml (c2 = 0.3, gains designed for ANPD), where one of
+    these runs chatters from t = 1.37 s: a period-to-period oscillation of the command that
+    multiplies any last-bit difference by 10 per period, so no two evaluations that round
+    differently can agree there. Its exactness is shown by the libm kernel's bit-identity below.
+    """
+    require_tool("gcc")
+    loop = _loop(robot, law)
+    cp = _gain_sets(loop, seed=len(robot) + len(law))
+    out = loop.batch(SCENARIO, cp, trajectories=True)
+    assert loop._batch_kernel.target == batch_kernel.host_target()   # the kernel ran, not CasADi
+    assert bool(out["fallen"][-1])
+    if law == "anpd":     # the gain files are ANPD designs (PD and NPD topple the experiment robot)
+        assert not out["fallen"][0]
+    for i in range(RUNS):
+        single = loop.simulate(SCENARIO, cp[i])
+        # A falling run leaves the upright equilibrium exponentially, and so do the last-bit
+        # differences of the vector sin and cos: compare it up to its fall. Its fall (verdict,
+        # time) and the balancing runs' whole trajectories agree to 1e-9.
+        fell = np.nonzero(np.abs(single.pitch) > loop.controller.fall_limit)[0]
+        end = fell[0] + 1 if fell.size else len(single.t)
+        for column in ("x", "pitch", "pitch_ref", "torque_left", "torque_right"):
+            _close(getattr(out["results"][i], column)[:end], getattr(single, column)[:end],
+                   f"{robot} {law} run {i} {column}")
+        assert out["verdict"][i] == single.metrics["verdict"]
+        if fell.size:
+            assert out["fall_time"][i] == single.metrics["fall_time"]
+        else:
+            assert out["objective"][i] == pytest.approx(
+                np.sum((single.x_ref - single.x) ** 2) + np.sum(single.pitch ** 2), rel=1e-9)
+
+
+@pytest.mark.parametrize("robot, law", COMBINATIONS)
+def test_libm_kernel_gives_casadis_bits(robot, law):
+    """With libm's sin and cos lane by lane, every lane computes exactly what CasADi's compiled
+    scalar C computes, falling and chattering runs included: the printer keeps CasADi's
+    operations and their order."""
+    require_tool("gcc")
+    loop = _loop(robot, law)
+    kernel = batch_kernel.BatchKernel(loop.period_graph,
+                                      batch_kernel.host_target(vector_math=False))
+    t, ref, xi, noise = loop.inputs(SCENARIO)
+    cp = _gain_sets(loop, seed=len(robot) + len(law))
+    feed = (loop.initial_carry(SCENARIO), ref, xi, noise, cp.T, loop.numeric.p0)
+    assert np.array_equal(kernel(len(t), RUNS, 2, feed),
+                          loop.batch_call(len(t), RUNS, 1, feed, kernel=False))
+
+
+def test_per_run_plant_noise_and_disturbance_follow_each_run(paper_model):
+    """Per-run inputs of every kind (plant parameters, per-period noise and disturbance scales)
+    reach their own run: the batch equals CasADi's map run by run."""
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    rng = np.random.default_rng(3)
+    scenario = Scenario(case="2", duration=2.0, pulse_centre=0.5)
+    steps = 200
+    p = np.tile(loop.numeric.p0, (RUNS, 1)) * rng.uniform(0.9, 1.1, (RUNS, len(loop.numeric.p0)))
+    noise = rng.standard_normal((RUNS, 6, steps)) * 0.002
+    scales = rng.uniform(0.5, 1.5, RUNS)
+    kernel = loop.batch(scenario, p_sets=p, noise_sets=noise, xi_scales=scales, trajectories=True)
+    t, ref, xi, _ = loop.inputs(scenario)
+    reference = loop.batch_call(steps, RUNS, 1, (loop.initial_carry(scenario), ref,
+                                                 np.hstack([xi * s for s in scales]),
+                                                 np.hstack(list(noise)),
+                                                 loop.control_parameters()[:, None], p.T),
+                                kernel=False)
+    for i in range(RUNS):
+        _close(kernel["results"][i].pitch, reference[1, i * steps:(i + 1) * steps], f"run {i}")
+    # and the runs differ from each other: the per-run inputs were not shared by mistake
+    assert not np.allclose(kernel["results"][0].pitch, kernel["results"][1].pitch)
+
+
+@pytest.mark.parametrize("count", [1, 3, RUNS, 64 + 5])
+def test_identical_bytes_on_one_and_two_threads(paper_model, count):
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    rng = np.random.default_rng(count)
+    scenario = Scenario(case="2", duration=1.0, pulse_centre=0.3)
+    t, ref, xi, noise = loop.inputs(scenario)
+    cp = np.tile(loop.control_parameters(), (count, 1))
+    cp[:, :4] *= rng.uniform(0.5, 1.5, (count, 4))
+    feed = (loop.initial_carry(scenario), ref, xi, noise, cp.T, loop.numeric.p0)
+    one = loop.batch_call(len(t), count, 1, feed)
+    two = loop.batch_call(len(t), count, 2, feed)
+    assert one.tobytes() == two.tobytes()
+    # a run's result does not depend on the runs beside it in its block
+    alone = loop.batch_call(len(t), 1, 1, (*feed[:4], cp[-1:].T, feed[5]))
+    assert alone.tobytes() == np.ascontiguousarray(one[:, -len(t):]).tobytes()
+
+
+def test_without_a_compiler_the_batch_keeps_casadis_path(paper_model, monkeypatch):
+    require_tool("gcc")     # for CasADi's JIT, which the fallback uses
+
+    def no_compiler(*args, **kwargs):
+        raise TwsbError("the C compiler 'cc' is not installed")
+    monkeypatch.setattr(batch_kernel, "compile_shared", no_compiler)
+    monkeypatch.setattr(batch_kernel, "_LIBRARIES", {})     # nothing loaded earlier either
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    scenario = Scenario(case="2", duration=1.0, pulse_centre=0.3)
+    cp = _gain_sets(loop, seed=2)
+    out = loop.batch(scenario, cp)
+    assert loop._batch_kernel is None
+    single = [loop.simulate(scenario, c).metrics["position"]["mse"] for c in cp]
+    assert np.array_equal(out["position.mse"], single)     # CasADi's map: the same bits
+
+
+def test_unknown_operation_is_refused_not_misprinted():
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("period", [x, ca.SX.sym("u")], [x, ca.atan2(x[0], x[1])])
+    with pytest.raises(batch_kernel.UnsupportedOperation, match="OP_ATAN2"):
+        batch_kernel.kernel_source(f, batch_kernel.host_target())
