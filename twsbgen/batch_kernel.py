@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import platform
 import tempfile
 import threading
@@ -305,10 +306,13 @@ class BatchKernel:
         return y.T
 
     def _pool(self, threads):
+        """A pool of ``threads`` threads, kept for later calls (a forked child makes its own:
+        threads do not survive fork)."""
+        key = (os.getpid(), threads)
         with self._lock:
-            if threads not in self._pools:
-                self._pools[threads] = ThreadPoolExecutor(threads, thread_name_prefix="twsb-batch")
-            return self._pools[threads]
+            if key not in self._pools:
+                self._pools[key] = ThreadPoolExecutor(threads, thread_name_prefix="twsb-batch")
+            return self._pools[key]
 
 
 _LIBRARIES = {}

@@ -631,9 +631,10 @@ class ClosedLoop:
         return res
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
-              trajectories: bool = False, noise_sets=None, xi_scales=None):
+              trajectories: bool = False, noise_sets=None, xi_scales=None, kernel: bool = True):
         """Run ``scenario`` for many control-parameter sets (rows of cp_sets) and/or plant
-        parameter sets (rows of p_sets) in one CasADi call, on ``threads`` threads.
+        parameter sets (rows of p_sets) in one call of :meth:`batch_call` (the vectorised kernel
+        when compiled, unless ``kernel`` is False), on ``threads`` threads.
 
         noise_sets (B x 6 x N) replaces the scenario's measurement noise run by run;
         xi_scales (B) scales its disturbance run by run. Returns a dict of metric arrays (keys as
@@ -657,7 +658,7 @@ class ClosedLoop:
         xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
         xi_in = xi if xi_scales is None else np.hstack(xis)
         Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
-                                                   noise_in, cp_sets.T, p_sets.T))
+                                                   noise_in, cp_sets.T, p_sets.T), kernel)
         floor = limit_cycle_floor(scenario)
         slot = self._recorded(scenario)
         results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
