@@ -104,7 +104,7 @@ def ga(model, controller, generations, population):
         loop = ClosedLoop(model, controller, compile=True)
         if not kernel:
             inner = type(loop).batch_call.__get__(loop)
-            loop.batch_call = lambda *a, **k: inner(*a, **k, kernel=False)
+            loop.batch_call = lambda *a, kernel=True: inner(*a[:4], kernel=False)
         evaluator = T.CaseEvaluator(loop, config.cases, threads=2)
         results[kernel] = T.tune(model, controller, config, evaluator=evaluator, closed_loop=loop)
     runs = results[True].evaluations

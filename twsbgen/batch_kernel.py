@@ -75,6 +75,9 @@ _LANEWISE = {
     ca.OP_FMIN: "fmin({a}, {b})", ca.OP_FMAX: "fmax({a}, {b})",
     ca.OP_SIGN: "({a} < 0 ? -1. : {a} > 0 ? 1. : {a})",
 }
+# ... and with libmvec, W at once (within 4 ulp of libm's)
+_MVEC = {ca.OP_SIN: "VSIN({a})", ca.OP_COS: "VCOS({a})", ca.OP_EXP: "VEXP({a})",
+         ca.OP_LOG: "VLOG({a})", ca.OP_POW: "VPOW({a}, {b})", ca.OP_CONSTPOW: "VPOW({a}, {b})"}
 _BINARY = {ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_POW, ca.OP_CONSTPOW, ca.OP_FMIN,
            ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR,
            ca.OP_IF_ELSE_ZERO}
@@ -84,8 +87,9 @@ _NAMES = {v: k for k, v in vars(ca).items() if k.startswith("OP_")}
 @dataclass(frozen=True)
 class Target:
     """How the kernel is vectorised: lanes (doubles per vector), the compiler flags that enable
-    the instructions, and the prefix of glibc libmvec's sin and cos for that width (the x86-64
-    vector function ABI: b = SSE2, d = AVX2, e = AVX-512), or None for libm lane by lane."""
+    the instructions, and the stem of glibc libmvec's names for that width (the x86-64 vector
+    function ABI: _ZGVbN2 = SSE2, _ZGVdN4 = AVX2, _ZGVeN8 = AVX-512), or None for libm lane by
+    lane."""
     lanes: int
     flags: tuple = ()
     vector_math: str | None = None
@@ -103,11 +107,11 @@ def host_target(vector_math: bool = True) -> Target:
         except OSError:
             pass
     if " avx512f" in cpu:
-        target = Target(8, ("-mavx512f",), "_ZGVeN8v_")
+        target = Target(8, ("-mavx512f",), "_ZGVeN8")
     elif " avx2" in cpu:
-        target = Target(4, ("-mavx2",), "_ZGVdN4v_")
+        target = Target(4, ("-mavx2",), "_ZGVdN4")
     else:
-        target = Target(2, (), "_ZGVbN2v_" if x86 else None)
+        target = Target(2, (), "_ZGVbN2" if x86 else None)
     return target if vector_math else Target(target.lanes, target.flags, None)
 
 
@@ -154,7 +158,7 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
         raise UnsupportedOperation("the period function must map (carry, ...) to (carry_next, y)")
     vector = dict(_VECTOR)
     if target.vector_math:
-        vector.update({ca.OP_SIN: "VSIN({a})", ca.OP_COS: "VCOS({a})"})
+        vector.update(_MVEC)
     body = []
     for k in range(period.n_instructions()):
         op = period.instruction_id(k)
@@ -189,12 +193,15 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     arrays = "\n".join(f"        v_t a{i}[{max(in_rows[i], 1)}];" for i in range(1, n_in))
     names = ", ".join(["carry"] + [f"a{i}" for i in range(1, n_in)] + ["next", "out"])
     splat = ", ".join(["(c)"] * W)
-    vector_math = "" if not target.vector_math else f"""
-/* glibc libmvec's {W}-lane sin and cos (the x86-64 vector function ABI) */
-v_t {target.vector_math}sin(v_t);
-v_t {target.vector_math}cos(v_t);
-#define VSIN {target.vector_math}sin
-#define VCOS {target.vector_math}cos
+    stem = target.vector_math
+    vector_math = "" if not stem else f"""
+/* glibc libmvec's {W}-lane functions (the x86-64 vector function ABI) */
+v_t {stem}v_sin(v_t), {stem}v_cos(v_t), {stem}v_exp(v_t), {stem}v_log(v_t), {stem}vv_pow(v_t, v_t);
+#define VSIN {stem}v_sin
+#define VCOS {stem}v_cos
+#define VEXP {stem}v_exp
+#define VLOG {stem}v_log
+#define VPOW {stem}vv_pow
 """
     return f"""/* Whole closed-loop runs, {W} at a time: printed by twsbgen.batch_kernel from the
  * period function's {period.n_instructions()} CasADi instructions ({period.sz_w()} work variables). */
