@@ -5,14 +5,14 @@ mutation 0.8) on examples/paper_sim.toml from examples/anpd_gains.toml, cases 1 
 0.01 s period with 1 ms RK4 substeps, and prints:
 
 - wall time, closed-loop seconds simulated per wall second, and the time split (set-up and JIT,
-  simulation: the compiled CasADi call and the Python metrics, GA bookkeeping);
+  simulation: the batch calls and the Python metrics, GA bookkeeping);
 - the ratio against benchmarks/closed_loop.c (the same closed loop written by hand, compiled -O2
   here, single-threaded) running exactly the gain sets the GA evaluated; the C results are checked
   against the GA's objectives;
 - the ratio against a straightforward scipy.integrate.solve_ivp loop (RK45 over each control
   period with the command held, NumPy dynamics lambdified from the derived M, C, G) on a sample:
   the starting and the best gains in cases 1 and 2;
-- a per-run breakdown (best of 5, interleaved): C, CasADi batched on 1 and on 2 threads.
+- a per-run breakdown (best of 5, interleaved): C, CasADi's map and the batch kernel on 1 and 2 threads.
 
 Goals (issue 4): no slower than the C loop, more than 100x faster than solve_ivp.
 Run: python benchmarks/tune_bench.py [--repeats N] (or make bench)
@@ -52,7 +52,7 @@ class Plant(ctypes.Structure):
 
 class LoggingEvaluator(T.CaseEvaluator):
     """The GA's evaluator, keeping every gain set and objective it saw, timing the compiled
-    CasADi calls apart from the Python post-processing (metrics, objective), and, given C loops,
+    batch calls apart from the Python post-processing (metrics, objective), and, given C loops,
     running the same gain sets through C right after each call (interleaved, so that the load of
     a shared machine hits both alike). c_seconds is then to be subtracted from tune's timings."""
 
@@ -70,8 +70,8 @@ class LoggingEvaluator(T.CaseEvaluator):
             return out
         loop.batch_call = timed
 
-    def __call__(self, cp_sets):
-        J = super().__call__(cp_sets)
+    def assess(self, cp_sets):      # what tune calls (an evaluator with assess is not called)
+        J, bad = super().assess(cp_sets)
         self.log.append((np.array(cp_sets), np.array(J)))
         if self.c_loops is not None:
             t0 = time.perf_counter()
@@ -82,7 +82,7 @@ class LoggingEvaluator(T.CaseEvaluator):
             J_c = T.penalised_objective([p[0] for p in parts], [p[1] for p in parts],
                                         [p[2] for p in parts], sum(self.steps))
             self.differences.append(np.abs(J_c - J) / np.maximum(np.abs(J), 1e-300))
-        return J
+        return J, bad
 
 
 def c_library(tmp):
@@ -247,7 +247,7 @@ def main():
     post = result.simulation_seconds - evaluator.call_seconds
     print(f"set-up: build the closed loop and JIT-compile the two run functions: {build:.2f} s "
           "(once per process; not in the figures below)")
-    print(f"\n## twsbgen tune (compiled CasADi, map on 2 threads), best of {args.repeats}; "
+    print(f"\n## twsbgen tune (the batch kernel on 2 threads), best of {args.repeats}; "
           "C time taken out")
     print(f"J {result.best_objective:.6g} from {result.initial_objective:.6g}; {runs} closed-loop "
           f"runs, {simulated:.0f} s simulated")
@@ -255,7 +255,7 @@ def main():
           f"all runs: {', '.join(f'{r.wall_seconds:.2f}' for r, _ in tunes)} s)")
     print(f"  simulation         {result.simulation_seconds:8.2f} s   "
           f"({100 * result.simulation_seconds / wall:.0f} %)")
-    print(f"    CasADi calls     {evaluator.call_seconds:8.2f} s   "
+    print(f"    batch calls      {evaluator.call_seconds:8.2f} s   "
           f"({1e3 * evaluator.call_seconds / runs:.3f} ms per run)")
     print(f"    metrics, J (Py)  {post:8.2f} s")
     print(f"  GA bookkeeping     {result.ga_seconds:8.2f} s   "
@@ -287,7 +287,7 @@ def main():
         print(f"ratio C time / (tune wall + set-up)   {c_seconds / (wall + build):6.2f}x  (set-up "
               f"{build:.2f} s, {'compiled functions from the disk cache' if warm else 'cold cache'})")
         print(f"ratio C time / tune simulation time   {c_seconds / result.simulation_seconds:6.2f}x")
-        print(f"ratio C time / CasADi call time       {c_seconds / evaluator.call_seconds:6.2f}x")
+        print(f"ratio C time / batch call time        {c_seconds / evaluator.call_seconds:6.2f}x")
 
         # Per-run cost, interleaved so that machine load hits all three alike.
         cp20 = evaluator.log[-1][0]
@@ -296,10 +296,12 @@ def main():
         steps = len(inputs[0])
         feed = (loop.initial_carry(scenarios[-1]), inputs[1], inputs[2], inputs[3],
                 cp20.T, loop.numeric.p0)
-        rows = {"C, 1 thread": [], "CasADi, 1 thread": [], "CasADi, 2 threads": []}
         calls = {"C, 1 thread": lambda: c2.run(cp20),
-                 "CasADi, 1 thread": lambda: loop.batch_call(steps, len(cp20), 1, feed),
-                 "CasADi, 2 threads": lambda: loop.batch_call(steps, len(cp20), 2, feed)}
+                 "CasADi map, 1 thread": lambda: loop.batch_call(steps, len(cp20), 1, feed, False),
+                 "CasADi map, 2 threads": lambda: loop.batch_call(steps, len(cp20), 2, feed, False),
+                 "kernel, 1 thread": lambda: loop.batch_call(steps, len(cp20), 1, feed),
+                 "kernel, 2 threads": lambda: loop.batch_call(steps, len(cp20), 2, feed)}
+        rows = {name: [] for name in calls}
         for fn in calls.values():
             fn()
         for _ in range(5):
@@ -308,7 +310,7 @@ def main():
         print(f"per run, one batch of {len(cp20)} (case 2), best of 5 interleaved:")
         base = min(rows["C, 1 thread"])
         for name, v in rows.items():
-            print(f"  {name:18s} {1e3 * min(v) / len(cp20):7.3f} ms   C / this {base / min(v):5.2f}x")
+            print(f"  {name:22s} {1e3 * min(v) / len(cp20):7.3f} ms   C / this {base / min(v):5.2f}x")
     tmp.cleanup()
 
     # solve_ivp on the starting and the best gains, cases 1 and 2 (stable runs: J comparable).
