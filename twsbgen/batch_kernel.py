@@ -302,18 +302,28 @@ class BatchKernel:
         piece = max(1, -(-blocks // (8 * max(threads, 1))))
         tasks = [(b, min(b + piece, blocks)) for b in range(0, blocks, piece)]
 
-        def run(task):
-            self._run(count, steps, task[0], task[1], ctypes.addressof(pointers),
-                      run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
-        if threads <= 1 or len(tasks) == 1:
-            for task in tasks:
-                run(task)
-        else:
-            list(self._pool(threads).map(run, tasks))
+        pending, lock = iter(tasks), threading.Lock()
+
+        def work():
+            """Take pieces until none is left (which thread runs a piece changes no bit)."""
+            while True:
+                with lock:
+                    task = next(pending, None)
+                if task is None:
+                    return
+                self._run(count, steps, task[0], task[1], ctypes.addressof(pointers),
+                          run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
+        # The calling thread works too: on a loaded machine a helper may wake late, and the
+        # call then costs what one thread costs instead of waiting for it.
+        helpers = [self._pool(threads - 1).submit(work)
+                   for _ in range(min(threads, len(tasks)) - 1)]
+        work()
+        for helper in helpers:
+            helper.result()
         return y.T
 
     def _pool(self, threads):
-        """A pool of ``threads`` threads, kept for later calls (a forked child makes its own:
+        """A pool of ``threads`` helper threads, kept for later calls (a forked child makes its own:
         threads do not survive fork)."""
         key = (os.getpid(), threads)
         with self._lock:
