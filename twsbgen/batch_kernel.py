@@ -147,9 +147,9 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
                             const long *step_stride, double *y)
 
     runs blocks [block_begin, block_end) of lanes runs; entry r of input i in period k of
-    run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); y[(n *
-    steps + k) * ny + r] is output 1's entry r. A block's lanes past the last run repeat the
-    last run and are not written.
+    run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); output 1's
+    entry r is y[(r * runs + n) * steps + k] (ny rows of runs x steps, run after run). A block's
+    lanes past the last run repeat the last run and are not written.
     """
     if not period.is_a("SXFunction"):
         raise UnsupportedOperation("the kernel is printed from an SX function")
@@ -245,7 +245,7 @@ void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
             period({names});
             memcpy(carry, next, sizeof carry);
             for (j = 0; j < W && b * W + j < runs; j++)
-                for (r = 0; r < {ny}; r++) y[((b * W + j) * steps + k) * {ny} + r] = out[r][j];
+                for (r = 0; r < {ny}; r++) y[(r * runs + b * W + j) * steps + k] = out[r][j];
         }}
     }}
 }}
@@ -296,7 +296,7 @@ class BatchKernel:
             step_stride[i] = rows if i in self.per_step else 0
             arrays.append(a if a.size else np.zeros((1, 1)))
         pointers = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
-        y = np.empty((count * steps, self.out_rows[1]))
+        y = np.empty((self.out_rows[1], count * steps))
         blocks = -(-count // self.lanes)
         # Pieces of a few blocks: a thread that falls behind (a shared machine) takes fewer.
         piece = max(1, -(-blocks // (8 * max(threads, 1))))
@@ -320,7 +320,7 @@ class BatchKernel:
         work()
         for helper in helpers:
             helper.result()
-        return y.T
+        return y
 
     def _pool(self, threads):
         """A pool of ``threads`` helper threads, kept for later calls (a forked child makes its own:

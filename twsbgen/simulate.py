@@ -652,7 +652,7 @@ class ClosedLoop:
                 raise TwsbError("the per-run inputs of a batch must have the same number of rows, or one")
         steps = len(t)
         self.require_size(steps, count)
-        # Per-run inputs are laid side by side (N columns each), as Function.map expects.
+        # Per-run inputs are laid side by side (N columns each), as batch_call takes them.
         noise_in = noise if noise_sets is None else np.hstack(
             [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])
         xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
