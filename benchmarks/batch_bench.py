@@ -4,10 +4,11 @@ loop (benchmarks/closed_loop.c), all in this process, printed as ratios.
 
 1. Table 1's GA (200 generations x 20, cases 1 and 2: 8040 runs of 10 s at the 0.01 s period,
    1 ms RK4 substeps) on examples/paper_sim.toml from examples/anpd_gains.toml, run by
-   twsbgen.tune with the kernel (the default). After each generation's batch the same gain sets
-   go through CasADi's map (``kernel=False``) and through the C loop, interleaved so that the
-   load of the shared machine hits all three alike; those times are taken out of the GA's.
-   Goal: the GA <= 3 s on 2 cores (<= 0.375 ms per run on 2 threads).
+   twsbgen.tune with the kernel (the default) and with CasADi's map (``kernel=False``): wall
+   time, its split, and whether both find the same gains. Then a third GA whose every batch is
+   followed by the same gain sets through CasADi's map and the C loop, interleaved so that the
+   load of the shared machine hits all three alike: the batch calls alone, and how far the
+   kernel's runs are from CasADi's. Goal: the GA <= 3 s on 2 cores (<= 0.375 ms per run).
 2. Per run on one batch of 20 (best of 5, interleaved): C 1 thread, CasADi 1 and 2 threads,
    kernel 1 and 2 threads.
 3. Robustness-style: ClosedLoop.batch on 2 x 1000 robots (every mass and length of paper_sim
@@ -48,12 +49,12 @@ def load():
 
 class Interleaved(T.CaseEvaluator):
     """The GA's evaluator (kernel path), timing its batch calls, and after each call running the
-    same gain sets through CasADi's map and the C loop (their time is taken out of the GA's)."""
+    same gain sets through CasADi's map and the C loop (timed apart)."""
 
     def __init__(self, loop, cases, c_loops):
         super().__init__(loop, cases, threads=2)
         self.c_loops = c_loops
-        self.kernel_s = self.casadi_s = self.c_s = self.extra_s = 0.0
+        self.kernel_s = self.casadi_s = self.c_s = 0.0
         self.differences = []
         inner = type(loop).batch_call.__get__(loop)
 
@@ -67,7 +68,6 @@ class Interleaved(T.CaseEvaluator):
 
     def assess(self, cp_sets):
         J, bad = super().assess(cp_sets)
-        extra = time.perf_counter()
         cp_sets = np.atleast_2d(cp_sets)
         for scenario, steps, c in zip(self.scenarios, self.steps, self.c_loops or [None] * 2):
             t, ref, xi, noise = self.closed_loop.inputs(scenario)
@@ -84,7 +84,6 @@ class Interleaved(T.CaseEvaluator):
                 start = time.perf_counter()
                 c.run(cp_sets)
                 self.c_s += time.perf_counter() - start
-        self.extra_s += time.perf_counter() - extra
         return J, bad
 
 

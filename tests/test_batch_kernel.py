@@ -162,3 +162,27 @@ def test_unknown_operation_is_refused_not_misprinted():
     f = ca.Function("period", [x, ca.SX.sym("u")], [x, ca.atan2(x[0], x[1])])
     with pytest.raises(batch_kernel.UnsupportedOperation, match="OP_ATAN2"):
         batch_kernel.kernel_source(f, batch_kernel.host_target())
+
+
+def test_non_finite_measurements_take_the_guards_path(paper_model):
+    """NaN and Inf samples give zero torque for that period, as CasADi's C does, bit for bit
+    (libm kernel) and in the default kernel."""
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    scenario = Scenario(case="1", duration=1.0, initial_tilt=0.05)
+    t, ref, xi, _ = loop.inputs(scenario)
+    steps, runs = len(t), 5
+    noise = np.zeros((runs, 6, steps))
+    noise[1, 4, 50] = np.nan          # the pitch sample of run 1 at period 50
+    noise[3, 0, 10:13] = np.inf       # a wheel sample of run 3, three periods
+    feed = (loop.initial_carry(scenario), ref, xi, np.hstack(list(noise)),
+            loop.control_parameters()[:, None], loop.numeric.p0)
+    casadi = loop.batch_call(steps, runs, 1, feed, kernel=False)
+    exact = batch_kernel.BatchKernel(loop.period_graph, batch_kernel.host_target(vector_math=False))
+    assert np.array_equal(exact(steps, runs, 2, feed), casadi, equal_nan=True)
+    ours = loop.batch_call(steps, runs, 2, feed)
+    for run, periods in ((1, [50]), (3, [10, 11, 12])):
+        torque = ours[3, run * steps:(run + 1) * steps]
+        assert np.all(torque[periods] == 0) and np.all(np.isfinite(ours[:, run * steps:(run + 1) * steps]))
+        assert np.count_nonzero(torque) > steps // 2      # the other periods balance as usual
+    _close(ours, casadi, "non-finite samples")
