@@ -469,16 +469,28 @@ class ClosedLoop:
             cache[steps] = jit(run) if self.compile else run
         return cache[steps]
 
-    def batch_call(self, steps: int, count: int, threads: int, inputs):
-        """run_function(steps) mapped over ``count`` runs on ``threads`` threads, called on
-        ``inputs`` = (carry0, ref, xi, noise, cp, p) as numpy arrays: each either one run's
-        columns (shared by all runs, broadcast inside CasADi) or ``count`` runs side by side.
-        Returns y (6 x steps*count). The mapped function is cached per input shapes and called
-        through a CasADi FunctionBuffer (numpy in and out, no conversion to DM); one buffer
-        per thread.
+    def batch_call(self, steps: int, count: int, threads: int, inputs, kernel: bool = True):
+        """``count`` runs of ``steps`` periods on ``threads`` threads, called on ``inputs`` =
+        (carry0, ref, xi, noise, cp, p) as numpy arrays: each either one run's columns (shared
+        by all runs) or ``count`` runs side by side. Returns y (6 x steps*count).
+
+        With compile=True (and ``kernel``) the runs go through twsbgen.batch_kernel: the period
+        function printed as vectorised C, W runs per SIMD instruction, the periods looped in C,
+        blocks of runs on ``threads`` threads. It equals the CasADi path to about 1e-15 relative
+        (its vector sin and cos are within 4 ulp of libm's; chaotic runs drift further) and gives
+        the same bits for any thread count. Otherwise, or when the kernel cannot be built (no C
+        compiler), run_function(steps) mapped over the runs by CasADi: the mapped function is
+        cached per input shapes and called through a CasADi FunctionBuffer (numpy in and out,
+        no conversion to DM), one buffer per thread.
         """
         inputs = [np.asarray(a, float).reshape(a.shape[0], -1) if np.ndim(a) == 2
                   else np.asarray(a, float).reshape(-1, 1) for a in inputs]
+        if kernel and self.compile:
+            if "_batch_kernel" not in self.__dict__:    # built once; None: not available here
+                from . import batch_kernel
+                self.__dict__["_batch_kernel"] = batch_kernel.build(self.period_graph)
+            if self.__dict__["_batch_kernel"] is not None:
+                return self.__dict__["_batch_kernel"](steps, count, threads, inputs)
         key = (steps, count, threads, tuple(a.shape for a in inputs))
         cache = self.__dict__.setdefault("_batch_functions", {})
         if key not in cache:
@@ -629,9 +641,10 @@ class ClosedLoop:
         return res
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
-              trajectories: bool = False, noise_sets=None, xi_scales=None):
+              trajectories: bool = False, noise_sets=None, xi_scales=None, kernel: bool = True):
         """Run ``scenario`` for many control-parameter sets (rows of cp_sets) and/or plant
-        parameter sets (rows of p_sets) in one CasADi call, on ``threads`` threads.
+        parameter sets (rows of p_sets) in one call of :meth:`batch_call` (the vectorised kernel
+        when compiled, unless ``kernel`` is False), on ``threads`` threads.
 
         noise_sets (B x 6 x N) replaces the scenario's measurement noise run by run;
         xi_scales (B) scales its disturbance run by run. Returns a dict of metric arrays (keys as
@@ -649,13 +662,13 @@ class ClosedLoop:
                 raise TwsbError("the per-run inputs of a batch must have the same number of rows, or one")
         steps = len(t)
         self.require_size(steps, count)
-        # Per-run inputs are laid side by side (N columns each), as Function.map expects.
+        # Per-run inputs are laid side by side (N columns each), as batch_call takes them.
         noise_in = noise if noise_sets is None else np.hstack(
             [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])
         xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
         xi_in = xi if xi_scales is None else np.hstack(xis)
         Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
-                                                   noise_in, cp_sets.T, p_sets.T))
+                                                   noise_in, cp_sets.T, p_sets.T), kernel)
         floor = limit_cycle_floor(scenario)
         slot = self._recorded(scenario)
         results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
