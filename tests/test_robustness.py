@@ -170,7 +170,9 @@ def test_process_pool_gives_the_same_samples(tmp_path):
 
 # --- nominal reproduction ---------------------------------------------------------------
 
-def test_zero_spread_campaign_reproduces_the_nominal_simulation_exactly(tmp_path, paper_model):
+def test_zero_spread_campaign_reproduces_the_nominal_simulation(tmp_path, paper_model):
+    """To round-off: the campaign's batch runs through the vectorised kernel (twsbgen.batch_kernel,
+    libmvec's sin and cos within 4 ulp of libm's), simulate() through CasADi's scalar C."""
     campaign = write(tmp_path, ZERO)
     plan = rb.make_plan(ROBOT, [GAINS], campaign)
     table = rb.run_campaign(plan, tmp_path / "out", progress=False)
@@ -195,7 +197,9 @@ def test_zero_spread_campaign_reproduces_the_nominal_simulation_exactly(tmp_path
             value = np.nan if value is None else float(value)
             for source in (table, back):
                 got = source[key][source["case"] == case]
-                assert np.array_equal(got, np.full(3, value), equal_nan=True), (case, key, got, value)
+                assert np.allclose(got, np.full(3, value), rtol=1e-9, atol=1e-12, equal_nan=True), \
+                    (case, key, got, value)
+                assert np.array_equal(got, np.full(3, got[0]), equal_nan=True)   # the 3 draws alike
     for p in load_robot(ROBOT).parameters:
         if p.unit in ("kg", "m"):
             assert np.all(table[p.name] == p.value)

@@ -2,8 +2,10 @@
 
 One control period is one CasADi function: measure (with noise), run the law, apply the guards
 (fall cut-off, torque clamp), then integrate the plant with fixed-step RK4 substeps while the
-command is held. ``mapaccum`` chains the periods into a whole run and ``map`` runs many runs
-at once on threads, so a GA generation or a robustness chunk is one call.
+command is held. ``mapaccum`` chains the periods into a whole run; a batch of runs (a GA
+generation, a robustness chunk) is one call of the vectorised batch kernel printed from the same
+period function (twsbgen.batch_kernel, W runs per SIMD instruction, on threads), or of CasADi's
+``map`` when there is no C compiler.
 """
 
 from __future__ import annotations

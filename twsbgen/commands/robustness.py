@@ -39,7 +39,7 @@ PATH = click.Path(dir_okay=False, path_type=Path)
               help="local: run the chunks in N worker processes instead of in-process; "
                    "dask without --scheduler: LocalCluster workers (default 2).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,
-              help="CasADi threads of the in-process local backend.")
+              help="Simulation threads of the in-process local backend (the batch kernel's, or CasADi's map without a C compiler).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Address of a running Dask scheduler (tcp://host:8786); default: a LocalCluster.")
 @out_option("Output folder (default: out/<robot name>/robustness/).")

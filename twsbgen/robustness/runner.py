@@ -285,7 +285,7 @@ def run_chunk(plan: Plan, index: int, threads: int = 1) -> dict:
 
 class InlineExecutor(cf.Executor):
     """A concurrent.futures executor that runs each task in the calling thread at submit()."""
-    in_process = True   # run_campaign gives in-process executors its CasADi thread count
+    in_process = True   # run_campaign gives in-process executors its simulation thread count
 
     def submit(self, fn, /, *args, **kwargs):
         future = cf.Future()
@@ -405,7 +405,7 @@ def backend_executor(backend="local", workers=None, scheduler=None):
 def run_on_backend(plan: Plan, out, *, backend="local", workers=None, threads=2, scheduler=None,
                    resume=False, progress=None):
     """:func:`run_campaign` on the executor of :func:`backend_executor` (what ``twsbgen
-    robustness`` runs); ``threads`` is the CasADi thread count of the in-process backend."""
+    robustness`` runs); ``threads`` is the simulation thread count of the in-process backend."""
     with backend_executor(backend, workers, scheduler) as (executor, window):
         return run_campaign(plan, out, executor, threads=threads, resume=resume, window=window,
                             progress=progress)
@@ -502,7 +502,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     """Run (or complete) the campaign ``plan`` in folder ``out``; returns the table of columns.
 
     executor: any concurrent.futures.Executor (default InlineExecutor, in-process, with
-    ``threads`` CasADi threads per map; an executor whose ``in_process`` attribute is true gets
+    ``threads`` simulation threads per batch; an executor whose ``in_process`` attribute is true gets
     them too; worker processes always use 1). At most ``window`` chunks are in flight (default 1
     in-process, else twice the executor's workers). Finished chunks are saved to out/chunks/ as
     they arrive; a saved chunk that is unreadable or not of this campaign is recomputed, with a
