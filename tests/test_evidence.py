@@ -130,6 +130,50 @@ def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, c
     assert np.allclose(x, b.X[:, -1], atol=1e-5)
 
 
+def test_compiled_period_derivatives_equal_casadis_ad(paper_model):
+    """The hand-chained substep derivatives are the period function's own, at a random point."""
+    import casadi as ca
+    from twsbgen.bound import period_derivatives, period_map
+    c = load_controller(GAINS)
+    loop = ClosedLoop(paper_model, c)
+    nm = loop.numeric
+    C = np.zeros((2, 6))
+    C[0, :2], C[1, 2] = 0.025, 1.0
+    jac, hess = period_derivatives(nm, loop.substeps, loop.dt, (C, np.ones(2)))
+    F = period_map(nm, loop.substeps, loop.dt)
+    x, u, xi, p, lam = (ca.SX.sym(s, n) for s, n in (("x", 6), ("u", 2), ("xi", 10), ("p", 7), ("l", 6)))
+    z = ca.vertcat(x, u)
+    out = F(x, u, xi, p)
+    stage = (ca.mtimes(ca.DM(C[0:1]), x) - 0.3) ** 2 + ca.mtimes(ca.DM(C[1:2]), x) ** 2
+    sigma = 0.7
+    exact = ca.Function("exact", [x, u, xi, p, lam], [out, ca.jacobian(out, z),
+                        ca.hessian(ca.dot(lam, out) + sigma * stage, z)[0]])
+    rng = np.random.default_rng(5)
+    point = [rng.normal(0, 0.3, 6), rng.normal(0, 0.5, 2), rng.normal(0, 0.1, 10), nm.p0,
+             rng.normal(0, 1, 6)]
+    x_next, J, H = (np.asarray(ca.densify(v)) for v in exact(*point))
+    x_c, J_c = (np.asarray(ca.densify(v)) for v in jac(*point[:4]))
+    H_c = np.asarray(ca.densify(hess(*point, sigma)))
+    assert np.allclose(x_c, x_next, rtol=1e-12, atol=1e-14)
+    assert np.allclose(J_c, J, rtol=1e-10, atol=1e-12)
+    assert np.allclose(H_c, np.triu(H), rtol=1e-10, atol=1e-12) and np.abs(H).max() > 0.1
+
+
+def test_compiled_bound_solves_the_same_problem(paper_model):
+    """Compiled derivatives and CasADi's own AD (the virtual machine) reach the same optimum."""
+    from twsbgen.bound import optimal_bound
+    c = load_controller(GAINS)
+    scenario = Scenario(case="2", duration=0.8, pulse_centre=0.4, pulse_amplitude=0.2)
+    fast = optimal_bound(paper_model, c, scenario, derivatives="compiled")
+    slow = optimal_bound(paper_model, c, scenario, derivatives="casadi")
+    assert fast.success and slow.success, (fast.status, slow.status)
+    assert fast.objective == pytest.approx(slow.objective, rel=1e-8)
+    assert np.allclose(fast.U, slow.U, atol=1e-5)
+    assert fast.derivatives == "compiled" and slow.derivatives == "casadi"
+    with pytest.raises(an.TwsbError, match="unknown derivatives"):
+        optimal_bound(paper_model, c, scenario, derivatives="numeric")
+
+
 @pytest.mark.parametrize("args, problem", [
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "0,10"], "grid is empty"),
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "ten"], "--roa-points"),

@@ -1,4 +1,4 @@
-"""The best any controller could do on a scenario: an optimal-control problem (CasADi Opti + ipopt).
+"""The best any controller could do on a scenario: an optimal-control problem (CasADi + ipopt).
 
 Direct multiple shooting at the control period: the state at every sample is a decision
 variable, the wheel torques are held over each period (zero-order hold, as the firmware holds
@@ -13,6 +13,16 @@ a torque sequence that is feasible here, so the problem's global minimum is a lo
 objective. ipopt finds a local minimum; :func:`optimal_bound` starts it from each given
 trajectory (e.g. each law's own run) and keeps the least value, which is at most each law's
 objective when that law's run is feasible. It is a bound to the extent that value is global.
+
+Speed: ipopt's time goes into the constraint Jacobian and the Hessian of the Lagrangian, and the
+problem's structure makes both blocks of one period: d x_{k+1} / d (x_k, u_k) and the Hessian of
+the period's Lagrangian lambda_k^T F(x_k, u_k) + sigma (objective terms of sample k). With
+``derivatives="compiled"`` (the default) those two functions of ONE period (CasADi's AD of a
+period built from calls of one RK4 substep, so the C stays small) are compiled to C
+(numeric.jit, cached on disk), mapped over the N periods and assembled into ipopt's sparse
+matrices; ``derivatives="casadi"`` lets CasADi differentiate the mapped period function in its
+virtual machine instead. Both solve the same problem (same variables, bounds, constraints and
+objective), only the derivatives are evaluated differently.
 """
 
 from __future__ import annotations
@@ -23,10 +33,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TwsbError
-from .numeric import NumericModel
+from .numeric import NumericModel, jit
 from .simulate import ClosedLoop, Scenario
 
-__all__ = ["Bound", "period_map", "optimal_bound"]
+__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "optimal_bound"]
+
+#: how ipopt's derivatives are evaluated (see the module docstring)
+DERIVATIVES = ("compiled", "casadi")
 
 
 @dataclass
@@ -36,7 +49,8 @@ class Bound:
     objective: the tune objective of the optimal run; status: ipopt's return status;
     success: it converged; iterations, solve_time (s): of the best start; starts: per warm
     start (name, objective, status, iterations, seconds); t, X (2n x N+1), U (m x N), position,
-    pitch (N), torque limit and fall limit it was solved under.
+    pitch (N), torque limit and fall limit it was solved under; derivatives: how ipopt's
+    derivatives were evaluated; timings: per ipopt callback of the best start, (calls, s).
     """
     objective: float
     status: str
@@ -51,10 +65,13 @@ class Bound:
     torque_limit: float
     fall_limit: float
     starts: list = field(default_factory=list)
+    derivatives: str = "compiled"
+    timings: dict = field(default_factory=dict)
 
     def as_dict(self):
         return {"objective": self.objective, "status": self.status, "success": self.success,
                 "iterations": self.iterations, "solve_time_s": self.solve_time,
+                "derivatives": self.derivatives,
                 "torque_limit": self.torque_limit, "fall_limit": self.fall_limit,
                 "max_abs_torque": float(np.max(np.abs(self.U))),
                 "max_abs_pitch": float(np.max(np.abs(self.pitch))),
@@ -63,7 +80,7 @@ class Bound:
 
 
 def period_map(numeric: NumericModel, substeps: int, dt: float):
-    """(x, u, xi over the substeps, p) -> x after one period: RK4 substeps with u held."""
+    """(x, u, xi over the substeps, p) -> x after one period: RK4 substeps with u held (SX)."""
     import casadi as ca
     x = ca.SX.sym("x", 2 * numeric.n)
     u = ca.SX.sym("u", numeric.m)
@@ -75,18 +92,87 @@ def period_map(numeric: NumericModel, substeps: int, dt: float):
     return ca.Function("period", [x, u, xi, p], [xk], ["x", "u", "xi", "p"], ["x_next"])
 
 
+def period_derivatives(numeric: NumericModel, substeps: int, dt: float, weights):
+    """What ipopt needs of one period, as MX functions of one RK4 substep's derivatives (SX).
+
+    - ``period_jacobian(x, u, xi, p) -> (x_next, J)``: J = d x_next / d [x; u] (2n x 2n+m);
+    - ``period_hessian(x, u, xi, p, lam, sigma) -> H``: the upper triangle of the Hessian over
+      [x; u] of lam^T x_next + sigma * sum_i w_i (target_i - y_i)^2, the period's share of the
+      Lagrangian, with y = C x = [position, pitch] and weights = (C, w) (the target drops out).
+
+    The period is the chain y_{s+1} = phi(y_s, u, xi_s) of the RK4 substeps, so (second-order
+    adjoints): S_0 = [I 0], S_{s+1} = A_s S_s + [0 B_s] gives J = S_substeps; mu_substeps = lam,
+    mu_s = A_s^T mu_{s+1}; and H = sum_s T_s^T Hess_(y,u)(mu_{s+1}^T phi)(y_s) T_s with
+    T_s = [S_s; 0 I]. Only phi's Jacobian and its mu-weighted Hessian are expressions (a substep's
+    size: their C compiles in seconds, where the whole period's Hessian as one expression takes
+    minutes); the rest is small matrix products.
+    """
+    import casadi as ca
+    n2, m, k = 2 * numeric.n, numeric.m, numeric.k
+    xs, us, xis, ps = numeric.x, numeric.u, numeric.xi, numeric.p
+    mus = ca.SX.sym("mu", n2)
+    phi = numeric.rk4(xs, us, xis, ps, dt)
+    step_jacobian = ca.Function("substep_jacobian", [xs, us, xis, ps],
+                                ca.cse([phi, ca.jacobian(phi, xs), ca.jacobian(phi, us)]))
+    step_hessian = ca.Function("substep_hessian", [xs, us, xis, ps, mus],
+                               [ca.cse(ca.hessian(ca.dot(mus, phi), ca.vertcat(xs, us))[0])])
+    x, u = ca.MX.sym("x", n2), ca.MX.sym("u", m)
+    xi, p = ca.MX.sym("xi", k * substeps), ca.MX.sym("p", len(numeric.p0))
+    lam, sigma = ca.MX.sym("lam", n2), ca.MX.sym("sigma")
+    held = ca.horzcat(ca.MX(m, n2), ca.MX.eye(m))          # d u / d [x; u]
+    S, y, trail = ca.horzcat(ca.MX.eye(n2), ca.MX(n2, m)), x, []
+    for s in range(substeps):
+        xi_s = xi[s * k:(s + 1) * k]
+        y_next, A, B = step_jacobian(y, u, xi_s, p)
+        trail.append((y, xi_s, A, ca.vertcat(S, held)))
+        S, y = ca.mtimes(A, S) + ca.horzcat(ca.MX(n2, n2), B), y_next
+    jac = ca.Function("period_jacobian", [x, u, xi, p], [y, S], ["x", "u", "xi", "p"],
+                      ["x_next", "jac"])
+    C, w = (np.asarray(a, float) for a in weights)
+    Q = np.zeros((n2 + m, n2 + m))
+    Q[:n2, :n2] = 2 * C.T @ np.diag(w) @ C                  # the objective term's Hessian
+    H, mu = sigma * ca.DM(Q), lam
+    for y_s, xi_s, A, T in reversed(trail):
+        H = H + ca.mtimes([T.T, step_hessian(y_s, u, xi_s, p, mu), T])
+        mu = ca.mtimes(A.T, mu)
+    hess = ca.Function("period_hessian", [x, u, xi, p, lam, sigma], [ca.triu(H)],
+                       ["x", "u", "xi", "p", "lam", "sigma"], ["hess"])
+    return jac, hess
+
+
+def _as_nonzeros(function):
+    """``function`` with its matrix outputs given as their structural non-zeros, in a dense
+    column (CasADi's column-major order): a map of it then returns one column per period."""
+    import casadi as ca
+    args = function.mx_in()
+    outs = [o.nz[:] for o in function.call(args)]
+    return ca.Function(function.name(), args, outs, function.name_in(), function.name_out())
+
+
+def _assemble(nrow, ncol, rows, cols, values):
+    """An MX sparse matrix from triplets (numpy index arrays, no duplicates) and their values
+    (MX column in the same order)."""
+    import casadi as ca
+    order = np.lexsort((rows, cols))          # CasADi stores non-zeros column by column
+    sp = ca.Sparsity.triplet(nrow, ncol, rows[order].tolist(), cols[order].tolist())
+    return ca.sparsity_cast(values[order.tolist()], sp)
+
+
 def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=1000,
-                  tol=1e-8, hessian="exact") -> Bound:
+                  tol=1e-8, hessian="exact", derivatives="compiled") -> Bound:
     """Solve ``scenario`` as an optimal-control problem under ``controller``'s limits.
 
     starts: (name, X0 (N x 2n states at the samples), U0 (N x m torques)) warm starts, e.g.
     each law's simulated run; without any, it starts from rest. Returns the best :class:`Bound`
-    over the starts. hessian: "exact" or "limited-memory" (ipopt's L-BFGS). Raises TwsbError for a scenario with measurement noise (the bound is for
-    the noise-free plant).
+    over the starts. hessian: "exact" or "limited-memory" (ipopt's L-BFGS); derivatives:
+    "compiled" or "casadi" (:data:`DERIVATIVES`, the module docstring). Raises TwsbError for a
+    scenario with measurement noise (the bound is for the noise-free plant).
     """
     import casadi as ca
     if scenario.case == "noise":
         raise TwsbError("the bound is computed for cases 1 and 2 (noise-free)")
+    if derivatives not in DERIVATIVES:
+        raise TwsbError(f"unknown derivatives '{derivatives}' (choose {', '.join(DERIVATIVES)})")
     loop = ClosedLoop(model, controller)
     nm = loop.numeric
     t, ref, xi, _ = loop.inputs(scenario)
@@ -95,46 +181,99 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     il, ir, ia = loop.slots
     R = model.spec.wheel_radius
     x0 = loop.initial_carry(scenario)[:n2]
-    F = period_map(nm, loop.substeps, loop.dt).map(N)
     limit, fall = controller.torque_limit, controller.fall_limit
+    # y = [position, pitch] = C x; objective: sum over samples 0..N-1 of (x_ref - y0)^2 + y1^2
+    C = np.zeros((2, n2))
+    C[0, il] = C[0, ir] = R / 2
+    C[1, ia] = 1.0
+    weights = (C, np.ones(2))
 
-    opti = ca.Opti()
-    X = opti.variable(n2, N + 1)
-    U = opti.variable(m, N)
-    opti.subject_to(X[:, 0] == x0)
-    opti.subject_to(X[:, 1:] == F(X[:, :N], U, xi, ca.repmat(nm.p0, 1, N)))
-    opti.subject_to(opti.bounded(-limit, ca.vec(U), limit))
-    opti.subject_to(opti.bounded(-fall, X[ia, :].T, fall))
-    position = R * (X[il, :N] + X[ir, :N]) / 2
-    objective = ca.sumsqr(ref[0][None, :] - position) + ca.sumsqr(X[ia, :N])
-    opti.minimize(objective)
-    options = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
-    opti.solver("ipopt", options,
-                {"max_iter": int(max_iter), "tol": tol, "hessian_approximation": hessian})
+    # w = [vec(X) (2n x N+1, x_0 fixed by its bounds); vec(U) (m x N)]
+    w = ca.MX.sym("w", n2 * (N + 1) + m * N)
+    X = ca.reshape(w[:n2 * (N + 1)], n2, N + 1)
+    U = ca.reshape(w[n2 * (N + 1):], m, N)
+    Y = ca.mtimes(ca.DM(C), X[:, :N])
+    f = ca.sumsqr(ca.DM(ref[0][None, :]) - Y[0, :]) + ca.sumsqr(Y[1, :])
+    g = ca.vec(period_map(nm, loop.substeps, loop.dt).map(N)(X[:, :N], U, xi, nm.p0) - X[:, 1:])
+    lbw = np.full((n2, N + 1), -np.inf)
+    ubw = np.full((n2, N + 1), np.inf)
+    lbw[ia], ubw[ia] = -fall, fall
+    lbw[:, 0] = ubw[:, 0] = x0
+    lbw = np.concatenate([lbw.ravel(order="F"), np.full(m * N, -limit)])
+    ubw = np.concatenate([ubw.ravel(order="F"), np.full(m * N, limit)])
+    options = {"print_time": False,
+               "ipopt": {"print_level": 0, "sb": "yes", "max_iter": int(max_iter), "tol": tol,
+                         "hessian_approximation": hessian}}
+    if derivatives == "compiled":
+        options.update(_compiled_derivatives(nm, loop, N, w, X, U, xi, weights,
+                                             hessian == "exact"))
+    solver = ca.nlpsol("bound", "ipopt", {"x": w, "f": f, "g": g}, options)
 
     runs = []
     for name, X0, U0 in list(starts) or [("rest", None, None)]:
         if X0 is not None:
             X0 = np.asarray(X0, float).T
-            opti.set_initial(X, np.column_stack([X0, X0[:, -1:]]))
-            opti.set_initial(U, np.clip(np.asarray(U0, float).T, -limit, limit))
+            Xs = np.column_stack([X0, X0[:, -1:]])
+            Us = np.clip(np.asarray(U0, float).T, -limit, limit)
         else:
-            opti.set_initial(X, np.tile(x0[:, None], (1, N + 1)))
-            opti.set_initial(U, 0)
+            Xs, Us = np.tile(x0[:, None], (1, N + 1)), np.zeros((m, N))
+        Xs[:, 0] = x0
         start = time.perf_counter()
-        try:
-            sol = opti.solve()
-            stats, Xv, Uv = sol.stats(), sol.value(X), sol.value(U)
-        except RuntimeError:          # not converged: the last iterate, marked as such
-            stats, Xv, Uv = opti.stats(), opti.debug.value(X), opti.debug.value(U)
+        sol = solver(x0=np.concatenate([Xs.ravel(order="F"), Us.ravel(order="F")]),
+                     lbx=lbw, ubx=ubw, lbg=0, ubg=0)
         seconds = time.perf_counter() - start
-        Xv, Uv = np.atleast_2d(Xv), np.atleast_2d(Uv).reshape(m, N)
+        stats = solver.stats()
+        wv = np.asarray(sol["x"]).ravel()
+        Xv = wv[:n2 * (N + 1)].reshape(n2, N + 1, order="F")
+        Uv = wv[n2 * (N + 1):].reshape(m, N, order="F")
         pos = R * (Xv[il, :N] + Xv[ir, :N]) / 2
         value = float(np.sum((ref[0] - pos) ** 2) + np.sum(Xv[ia, :N] ** 2))
+        timings = {key[len("t_wall_"):]: (int(stats.get("n_call_" + key[len("t_wall_"):], 0)),
+                                          float(stats[key]))
+                   for key in stats if key.startswith("t_wall_nlp_")}
         runs.append((name, value, stats["return_status"], int(stats["iter_count"]), seconds,
-                     bool(stats["success"]), Xv, Uv, pos))
+                     bool(stats["success"]), Xv, Uv, pos, timings))
     ok = [r for r in runs if r[5]] or runs
     best = min(ok, key=lambda r: r[1])
-    name, value, status, iters, seconds, success, Xv, Uv, pos = best
+    name, value, status, iters, seconds, success, Xv, Uv, pos, timings = best
     return Bound(value, status, success, iters, seconds, t, Xv, Uv, pos, Xv[ia, :N],
-                 limit, fall, [r[:5] for r in runs])
+                 limit, fall, [r[:5] for r in runs], derivatives, timings)
+
+
+def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact):
+    """ipopt's jac_g (and hess_lag when ``exact``) from the compiled one-period functions,
+    mapped over the N periods: g_k = F(x_k, u_k) - x_{k+1} gives the block d F / d (x_k, u_k)
+    and -I on x_{k+1}; the Lagrangian's Hessian is block diagonal over (x_k, u_k)."""
+    import casadi as ca
+    n2, m = 2 * nm.n, nm.m
+    nx = n2 * (N + 1)
+    jac, hess = period_derivatives(nm, loop.substeps, loop.dt, weights)
+    jsp, hsp = jac.sparsity_out(1), hess.sparsity_out(0)
+    jac, hess = jit(_as_nonzeros(jac)), jit(_as_nonzeros(hess))
+    p = ca.MX.sym("p", 0)
+
+    def block_index(local):
+        """Global indices in w of the entries of (x_k, u_k), one row per period k."""
+        local = np.asarray(local)
+        k = np.arange(N)[:, None]
+        return np.where(local < n2, k * n2 + local, nx + k * m + (local - n2))
+
+    x_next, jnz = jac.map(N)(X[:, :N], U, xi, nm.p0)
+    g = ca.vec(x_next - X[:, 1:])
+    r, c = (np.asarray(v) for v in jsp.get_triplet())
+    k = np.arange(N)[:, None]
+    rows = np.concatenate([(k * n2 + r).ravel(), np.arange(n2 * N)])
+    cols = np.concatenate([block_index(c).ravel(), n2 + np.arange(n2 * N)])
+    values = ca.vertcat(ca.vec(jnz), -ca.DM.ones(n2 * N))
+    out = {"jac_g": ca.Function("nlp_jac_g", [w, p], [g, _assemble(n2 * N, w.numel(), rows, cols,
+                                                                   values)],
+                                ["x", "p"], ["g", "jac_g_x"])}
+    if exact:
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n2 * N)
+        hnz = hess.map(N)(X[:, :N], U, xi, nm.p0, ca.reshape(lam_g, n2, N), lam_f)
+        r, c = (np.asarray(v) for v in hsp.get_triplet())
+        H = _assemble(w.numel(), w.numel(), block_index(r).ravel(), block_index(c).ravel(),
+                      ca.vec(hnz))
+        out["hess_lag"] = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [H],
+                                      ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    return out
