@@ -174,6 +174,27 @@ def test_compiled_bound_solves_the_same_problem(paper_model):
         optimal_bound(paper_model, c, scenario, derivatives="numeric")
 
 
+def test_simulate_compare_optimal_adds_the_bound_row(run_cli, tmp_path):
+    import json
+    out = tmp_path / "out"
+    status, text, err = run_cli("simulate", str(EXAMPLES / "paper_sim.toml"), "--controller",
+                                str(GAINS), "--compare", "pd,anpd,optimal", "--duration", "1.0",
+                                "--out", str(out))
+    assert status == 0, err
+    data = json.loads((out / "bound.json").read_text())
+    b = data["bound"]
+    assert b["success"] and b["derivatives"] == "compiled"
+    md = (out / "comparison.md").read_text()
+    assert "## Optimal-control bound" in md and f"| optimal (bound) | {b['objective']:.6g} |" in md
+    for law in ("pd", "anpd"):
+        row = data["laws"][law]
+        metrics = json.loads((out / law / "metrics.json").read_text())
+        assert row["objective"] >= b["objective"] and not row["fallen"] and not metrics["fallen"]
+        assert row["distance"] == pytest.approx(row["objective"] - b["objective"])
+        assert f"{row['distance']:.6g}" in md
+    assert "optimal (bound):" in text
+
+
 @pytest.mark.parametrize("args, problem", [
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "0,10"], "grid is empty"),
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "ten"], "--roa-points"),
@@ -184,6 +205,9 @@ def test_compiled_bound_solves_the_same_problem(paper_model):
     (["bound", "ROBOT", "--controller", "GAINS", "--laws", "pid"], "unknown law 'pid'"),
     (["bound", "ROBOT", "--controller", "GAINS", "--duration", "-1"], "--duration"),
     (["bound", "ROBOT", "--controller", "GAINS", "--case", "3"], "--case"),
+    (["simulate", "ROBOT", "--controller", "GAINS", "--compare", "pd,optimal", "--case", "noise"],
+     "noise-free"),
+    (["simulate", "ROBOT", "--controller", "GAINS", "--compare", "optimal"], "at least one law"),
 ])
 def test_bad_options_exit_2_with_one_line(run_cli, tmp_path, args, problem):
     args = [str(EXAMPLES / "paper_sim.toml") if a == "ROBOT" else str(GAINS) if a == "GAINS" else a

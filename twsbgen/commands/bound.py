@@ -25,22 +25,22 @@ PRINTED_PULSE = 23 * math.pi / 180   # N m: case 2's amplitude as the paper prin
 def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, out):
     """The best any controller could do on case 1 or 2 of ROBOT.toml under --controller's limits.
 
-    Solves the scenario as an optimal-control problem (CasADi Opti + ipopt, direct multiple
-    shooting, torques held over each control period, the same RK4 plant, |torque| <= torque_limit,
+    Solves the scenario as an optimal-control problem (CasADi + ipopt, direct multiple shooting,
+    torques held over each control period, the same RK4 plant, |torque| <= torque_limit,
     |pitch| <= fall_limit, the disturbance known in advance), minimising the tune objective, warm
-    started from each law's own run. Writes OUT/bound.json and OUT/comparison.md with each law's
-    objective and its distance from the bound. See docs/analysis.md.
+    started from each law's own run that stayed up; ipopt's derivatives are compiled to C once
+    per robot (cached). Writes OUT/bound.json and OUT/comparison.md with each law's objective and
+    its distance from the bound. `simulate --compare pd,npd,anpd,optimal` adds the same row to
+    its comparison. See docs/analysis.md.
     """
-    import numpy as np
-
-    from ..analysis.run import simulate_states
     from ..analysis.report import to_json
     from ..bound import optimal_bound
     from ..errors import TwsbError
     from ..model import derive
+    from ..reports.bound import add_bound, bound_data, bound_lines, law_runs
     from ..reports.document import Doc
     from ..reports.folders import output_dir
-    from ..simulate import ClosedLoop, Scenario, objective
+    from ..simulate import Scenario
     from ..spec import load_controller, load_robot
 
     if not (math.isfinite(duration) and duration > 0):
@@ -58,37 +58,17 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     model = derive(spec)
     scenario = Scenario(case=case, duration=duration,
                         pulse_amplitude=pulse_amplitude if case == "2" else None)
-    rows, starts = {}, []
-    for law in names:
-        res, X, _, _ = simulate_states(ClosedLoop(model, c.replace(law=law)), scenario)
-        rows[law] = {"objective": objective(res), "fallen": res.metrics["fallen"]}
-        if not res.metrics["fallen"]:
-            starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
+    rows, starts = law_runs(model, {law: c.replace(law=law) for law in names}, scenario)
     b = optimal_bound(model, c, scenario, starts, max_iter=max_iter)
     out = default_out(out, spec, "bound")
     data = {"case": case, "duration_s": duration, "pulse_amplitude_N_m": scenario.pulse_amplitude,
-            "bound": b.as_dict(), "laws": rows}
+            **bound_data(b, rows)}
     doc = Doc()
     doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with {Doc.code(c.path.name)}")
-    verdict = ("ipopt converged" if b.success else Doc.bad(f"ipopt did not converge ({b.status})")
-               + ": the value below is not a bound")
-    doc.p(f"Objective: sum over the samples of (x_ref − x)² + pitch² (the tune objective). "
-          f"{verdict}; {b.iterations} iterations, {b.solve_time:.1f} s. The optimum is a lower "
-          "bound for every causal controller that keeps |torque| ≤ "
-          f"{c.torque_limit:g} and |pitch| ≤ {c.fall_limit:g} rad, to the extent ipopt's local "
-          "optimum is global (it was started from each law's own run; the least value is kept).")
-    table = [["optimal (bound)", f"{b.objective:.6g}", "0", "1"]]
-    for law, r in rows.items():
-        gap = r["objective"] - b.objective
-        table.append([law.upper() + (" (fell)" if r["fallen"] else ""), f"{r['objective']:.6g}",
-                      f"{gap:.6g}", f"{r['objective'] / b.objective:.3g}" if b.objective > 0 else "-"])
-        r["distance"] = gap
-    doc.table(["controller", "objective", "distance from the bound", "ratio"], table)
+    add_bound(doc, b, rows, c)
     with output_dir(out) as tmp:
         (tmp / "bound.json").write_text(to_json(data))
         (tmp / "comparison.md").write_text(doc.markdown())
-    click.echo(f"  bound (case {case}): {b.objective:.6g} ({b.status}, {b.iterations} iterations, "
-               f"{b.solve_time:.1f} s)")
-    for law, r in rows.items():
-        click.echo(f"  {law:5s} {r['objective']:.6g} (distance {r['distance']:.6g})")
+    for line in bound_lines(b, rows, f"bound (case {case})"):
+        click.echo(line)
     click.echo(f"wrote {out / 'comparison.md'} and {out / 'bound.json'}")

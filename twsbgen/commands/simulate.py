@@ -22,7 +22,10 @@ LAW = click.Choice(["pd", "npd", "anpd"])
 @click.option("--compare", default=None, metavar="LAWS",
               help="Run several laws on the same scenario: pd,npd,anpd (each on --controller's "
                    "gains) or pd=FILE.toml,anpd=FILE.toml (each on its own gain file); writes "
-                   "comparison.md.")
+                   "comparison.md. Adding optimal (e.g. pd,npd,anpd,optimal) also solves the "
+                   "scenario as an optimal-control problem under --controller's limits (as "
+                   "`twsbgen bound`; cases 1 and 2 only) and adds its row, the bound, with each "
+                   "law's distance from it, and OUT/bound.json.")
 @click.option("--duration", type=float, default=10.0, show_default=True, help="Simulated time (s).")
 @click.option("--initial-tilt", type=float, default=0.0, show_default=True, help="Initial pitch (rad).")
 @click.option("--reference", type=click.Choice(["profile", "step", "none"]), default="profile",

@@ -100,9 +100,10 @@ def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str
 
 
 def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_law=None,
-                        scenario_text="", unit="N m") -> str:
+                        scenario_text="", unit="N m", bound=None) -> str:
     """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots;
-    ``unit``: the robot's command unit (RobotSpec.command_unit)."""
+    ``unit``: the robot's command unit (RobotSpec.command_unit); ``bound``: (Bound, rows,
+    controller) from ``--compare ...,optimal``, which adds the bound's section (reports.bound)."""
     doc = Doc()
     for line in stamp:
         doc.comment(line)
@@ -114,9 +115,36 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
           "disturbance), never left the bands, limit cycle (a sustained oscillation in the last "
           "2 s), up but not settled, fell." + (f" Scenario: {scenario_text}." if scenario_text else ""))
     _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law)
+    if bound is not None:
+        from .bound import add_bound
+        doc.h(2, "Optimal-control bound")
+        add_bound(doc, *bound, names=LAW_NAMES)
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
     return doc.markdown()
+
+
+def _split_optimal(compare):
+    """--compare's value without its 'optimal' entry, and whether it had one."""
+    from .bound import OPTIMAL
+    if not compare:
+        return compare, False
+    items = [w.strip() for w in compare.split(",")]
+    laws = [w for w in items if w.lower() != OPTIMAL]
+    if len(laws) == len(items):
+        return compare, False
+    if not any(laws):
+        raise TwsbError("--compare optimal needs at least one law to compare with it (e.g. pd,anpd,optimal)")
+    return ",".join(laws), True
+
+
+def _optimal(model, ctrl, controllers, scenario):
+    """(Bound, rows, controller) for --compare ...,optimal: the bound under --controller's limits,
+    warm started from each compared law's run (on its own gains)."""
+    from ..bound import optimal_bound
+    from .bound import law_runs
+    rows, starts = law_runs(model, controllers, scenario)
+    return optimal_bound(model, ctrl, scenario, starts), rows, ctrl
 
 
 def disturbance_label(loop) -> str:
@@ -364,6 +392,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
 
     spec = load_robot(robot)
     ctrl = load_controller(controller, law=law, integration_step=integration_step)
+    compare, optimal = _split_optimal(compare)
     files = parse_laws(compare, None) if compare else {ctrl.law: None}
     controllers = {name: (ctrl if path is None else
                           load_controller(path, integration_step=integration_step)).replace(law=name)
@@ -378,9 +407,12 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                             reference=reference, distance=distance, pulse=pulse,
                             pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
                             noise_wheel=noise_wheel, seed=seed).validate()
+    if optimal and scenario.case == "noise":
+        raise TwsbError("--compare optimal: the bound is computed for cases 1 and 2 (noise-free)")
     model = derive(spec)
     loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
     results = {name: loop.simulate(scenario) for name, loop in loops.items()}
+    bound = _optimal(model, ctrl, controllers, scenario) if optimal else None
     scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
     out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
     inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
@@ -410,16 +442,24 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
         plot_runs(results, tmp, title, disturbance=labels["disturbance"])
         if animation:
             animate(results, tmp / "animation.gif", *_drawing_lengths(model), title)
-        if len(laws) > 1:
+        if len(laws) > 1 or bound is not None:
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
                 f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
-                scenario_text, spec.command_unit))
+                scenario_text, spec.command_unit, bound))
+        if bound is not None:
+            from ..analysis.report import to_json
+            from .bound import bound_data
+            (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
     if scenario_text:
         echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
     for name, result in results.items():
         m = result.metrics
         echo(f"  {LAW_NAMES[name]:9s} {where}: {verdict_text(m)}; position RMSE "
              f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
+    if bound is not None:
+        from .bound import bound_lines
+        for line in bound_lines(bound[0], bound[1], "optimal (bound)"):
+            echo(line)
     echo(written_line(out))
     return results
