@@ -78,16 +78,37 @@ def test_lqr_region_of_attraction_contains_its_certified_ellipse(setup, lqr_cert
 
 
 def test_classify_tells_the_four_outcomes_apart():
+    from twsbgen.simulate import classify as verdicts
     T, period = 20.0, 0.01
     t = np.arange(int(T / period)) * period
     decaying = 0.3 * np.exp(-t) * np.cos(5 * t)
-    sustained = 0.05 * np.sin(2 * np.pi * 1.0 * t)
-    slow = 0.2 * np.exp(-t / 11) * np.cos(2.6 * t)       # a slow PD-like decay, ~9 %/s
+    sustained = 0.05 * np.sin(2 * np.pi * 2.3 * t)
+    leaning = 0.05 * np.exp(-t / 30)                     # creeping back, still out of the band
     falling = np.minimum(0.1 * np.exp(t), 1.5)
-    pitch = np.vstack([decaying, sustained, slow, falling])
-    fallen = np.abs(pitch) > 0.8
-    codes = roa.classify(pitch, np.zeros_like(pitch), fallen, period)
-    assert [roa.OUTCOMES[k] for k in codes] == ["recovered", "limit_cycle", "unsettled", "fell"]
+    pitch = np.vstack([decaying, sustained, leaning, falling, decaying])
+    position = np.zeros_like(pitch)
+    position[4] = 0.05                                   # upright, but 5 cm from where it started
+    codes = roa.classify(t, position, pitch, 0.8)
+    names = [roa.OUTCOMES[k] for k in codes]
+    assert names == ["recovered", "limit_cycle", "not_settled", "fell", "not_settled"]
+    # the map's classes are simulate's verdicts, grouped
+    v = verdicts(t, position, np.zeros_like(position), pitch, 0.8)["verdict"]
+    assert [roa.OUTCOME_OF[k] for k in v] == names
+
+
+def test_map_and_simulate_agree_on_the_same_runs(paper_model):
+    """A run's class in the region-of-attraction map is the verdict simulate gives that run."""
+    tilts = np.array([0.005, 0.05, 0.2, 0.4, 0.6, 0.75, -0.3])
+    seen = []
+    for gains in ("paper_ga_gains.toml", "anpd_gains.toml"):   # limit cycles; recoveries, falls
+        loop = ClosedLoop(paper_model, load_controller(EXAMPLES / gains), compile=True)
+        codes = roa.roa_outcomes(loop, tilts, np.zeros_like(tilts), duration=8.0)
+        for tilt, code in zip(tilts, codes):
+            scenario = Scenario(case="1", reference="none", duration=8.0, initial_tilt=tilt)
+            verdict = loop.simulate(scenario).metrics["verdict"]
+            seen.append(roa.OUTCOME_OF[verdict])
+            assert roa.OUTCOMES[code] == seen[-1], (gains, tilt, verdict)
+    assert len(set(seen)) >= 3, seen
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +214,20 @@ def test_simulate_compare_optimal_adds_the_bound_row(run_cli, tmp_path):
         assert row["distance"] == pytest.approx(row["objective"] - b["objective"])
         assert f"{row['distance']:.6g}" in md
     assert "optimal (bound):" in text
+
+
+def test_bound_writes_to_out_robot_bound_by_default(run_cli, tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+    monkeypatch.chdir(tmp_path)
+    status, text, err = run_cli("bound", str(EXAMPLES / "paper_sim.toml"), "--controller",
+                                str(GAINS), "--duration", "0.3", "--laws", "anpd")
+    assert status == 0, err
+    folder = Path("out") / "paper_sim" / "bound"
+    assert sorted(p.name for p in folder.iterdir()) == ["bound.json", "comparison.md"]
+    data = json.loads((folder / "bound.json").read_text())
+    assert data["bound"]["objective"] <= data["laws"]["anpd"]["objective"]
+    assert str(folder / "comparison.md") in text
 
 
 @pytest.mark.parametrize("args, problem", [

@@ -89,7 +89,8 @@ def period_map(numeric: NumericModel, substeps: int, dt: float):
     xk = x
     for s in range(substeps):
         xk = numeric.rk4(xk, u, xi[s * numeric.k:(s + 1) * numeric.k], p, dt)
-    return ca.Function("period", [x, u, xi, p], [xk], ["x", "u", "xi", "p"], ["x_next"])
+    # cse: the same operations on the same operands (identical values), 40 % fewer of them
+    return ca.Function("period", [x, u, xi, p], [ca.cse(xk)], ["x", "u", "xi", "p"], ["x_next"])
 
 
 def period_derivatives(numeric: NumericModel, substeps: int, dt: float, weights):
@@ -159,13 +160,14 @@ def _assemble(nrow, ncol, rows, cols, values):
 
 
 def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=1000,
-                  tol=1e-8, hessian="exact", derivatives="compiled") -> Bound:
+                  tol=1e-8, hessian="exact", derivatives="compiled", ipopt=None) -> Bound:
     """Solve ``scenario`` as an optimal-control problem under ``controller``'s limits.
 
     starts: (name, X0 (N x 2n states at the samples), U0 (N x m torques)) warm starts, e.g.
     each law's simulated run; without any, it starts from rest. Returns the best :class:`Bound`
     over the starts. hessian: "exact" or "limited-memory" (ipopt's L-BFGS); derivatives:
-    "compiled" or "casadi" (:data:`DERIVATIVES`, the module docstring). Raises TwsbError for a
+    "compiled" or "casadi" (:data:`DERIVATIVES`, the module docstring); ipopt: more ipopt
+    options (name: value), e.g. {"mu_strategy": "adaptive"}. Raises TwsbError for a
     scenario with measurement noise (the bound is for the noise-free plant).
     """
     import casadi as ca
@@ -203,7 +205,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     ubw = np.concatenate([ubw.ravel(order="F"), np.full(m * N, limit)])
     options = {"print_time": False,
                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": int(max_iter), "tol": tol,
-                         "hessian_approximation": hessian}}
+                         "hessian_approximation": hessian, **(ipopt or {})}}
     if derivatives == "compiled":
         options.update(_compiled_derivatives(nm, loop, N, w, X, U, xi, weights,
                                              hessian == "exact"))

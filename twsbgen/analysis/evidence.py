@@ -136,9 +136,10 @@ def evidence_section(doc, ev):
                "samples", "grid points in the ellipse that recovered"], rows)
     doc.p(f"Region of attraction: a {o.points[0]} × {o.points[1]} grid of initial pitch and pitch "
           f"rate (position and velocity zero), each run {o.duration:g} s with no reference move, "
-          "no disturbance and no noise, classified by the run's last 40 %: recovered (|pitch| ≤ "
-          "0.02 rad and the position still within 0.02 m), limit cycle (a pitch oscillation that "
-          "decays by less than 3 %/s), unsettled (neither yet), fell (the fall guard cut the motors).")
+          "no disturbance and no noise, classified by simulate's own verdict (docs/controller.md): "
+          "recovered (settled or never left the bands: |pitch| ≤ 0.02 rad and |x| ≤ 0.02 m to the "
+          "end), limit cycle (the last 2 s swing and do not decay), not settled (neither yet), "
+          "fell (the fall guard cut the motors).")
     doc.img("roa.png", "regions of attraction with the certified ellipses")
     rows = [[LABELS.get(law, law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
             + [f"{e['seconds']:.1f}"] for law, e in ev["laws"].items()]

@@ -2,9 +2,10 @@
 
 :func:`roa_outcomes` runs a closed loop (simulate.ClosedLoop, batched and compiled) from many
 initial states (pitch, pitch rate; position and velocity zero by default) with no reference move,
-no disturbance and no noise, and :func:`classify` sorts each run by its tail (see there for the
-thresholds). :func:`roa_grid` does it on a pitch x pitch-rate grid; :func:`ellipse_inside`
-says which grid points lie in a certificate's ellipse (the slice x = v = 0 of {z^T P z <= c}).
+no disturbance and no noise, and :func:`classify` sorts each run with simulate's own classifier
+(simulate.classify: the same bands, tail and names as a simulated run's verdict).
+:func:`roa_grid` does it on a pitch x pitch-rate grid; :func:`ellipse_inside` says which grid
+points lie in a certificate's ellipse (the slice x = v = 0 of {z^T P z <= c}).
 """
 
 from __future__ import annotations
@@ -13,56 +14,32 @@ import numpy as np
 
 from ..errors import TwsbError
 
-__all__ = ["OUTCOMES", "TAIL", "classify", "initial_carries", "roa_outcomes", "roa_grid",
+__all__ = ["OUTCOMES", "OUTCOME_OF", "classify", "initial_carries", "roa_outcomes", "roa_grid",
            "ellipse_inside", "outcome_counts"]
 
 #: the classes, in the order of their integer codes
-OUTCOMES = ("recovered", "limit_cycle", "unsettled", "fell")
-TAIL = 0.4           # share of the run (at least 1 s) the verdict looks at
-SETTLED_PITCH = 0.02     # rad: recovered when |pitch| stays below this in the tail ...
-SETTLED_DRIFT = 0.02     # m: ... and the position moves less than this in the tail (at rest)
-SUSTAINED = 0.97         # limit cycle: the tail's pitch amplitude decays by less than 3 % per
-                         # second (a slow but stable PD loop decays by ~9 %/s: unsettled)
+OUTCOMES = ("recovered", "limit_cycle", "not_settled", "fell")
+#: simulate's verdict (simulate.VERDICTS) -> the map's class: one classifier for both, so a run
+#: simulate calls a limit cycle is one in the map; "recovered" joins settled and never left
+#: the bands (an initial state already inside them that stays there)
+OUTCOME_OF = {"settled": "recovered", "in_band": "recovered", "limit_cycle": "limit_cycle",
+              "not_settled": "not_settled", "fell": "fell"}
 
 
-def classify(pitch, position, fallen, period):
-    """Integer codes (index into OUTCOMES) for B runs given as B x N arrays at the samples.
-
-    fell: the fall guard cut the motors at some sample; recovered: in the tail (the last
-    TAIL of the run, at least 1 s) |pitch| <= SETTLED_PITCH and the position varies by at most
-    SETTLED_DRIFT (balanced and at rest); limit_cycle: not recovered, and the pitch amplitude
-    (max |pitch - mean|) over the tail's second half, against its first half, decays by a
-    factor per second of at least SUSTAINED and stays above SETTLED_PITCH / 2 (an oscillation
-    below SETTLED_PITCH with the robot at rest counts as recovered); unsettled: neither (still converging or drifting
-    when the run ends: a longer run would tell).
-    """
-    pitch, position = np.atleast_2d(pitch), np.atleast_2d(position)
-    fallen = np.atleast_2d(fallen).astype(bool)
-    N = pitch.shape[1]
-    tail = min(N, max(int(round(TAIL * N)), int(round(1.0 / period))))
-    p, x = pitch[:, -tail:], position[:, -tail:]
-    recovered = (np.max(np.abs(p), axis=1) <= SETTLED_PITCH) & (np.ptp(x, axis=1) <= SETTLED_DRIFT)
-    half = tail // 2
-    first, second = p[:, :half], p[:, half:]
-
-    def amplitude(a):
-        return np.max(np.abs(a - a.mean(axis=1, keepdims=True)), axis=1)
-    a1, a2 = amplitude(first), amplitude(second)
-    seconds = max(1, half) * period
-    with np.errstate(divide="ignore", invalid="ignore"):
-        per_second = (a2 / a1) ** (1 / seconds)
-    cycle = (per_second >= SUSTAINED) & (a2 > SETTLED_PITCH / 2)
-    cycle &= (_crossings(first) >= 2) & (_crossings(second) >= 2)
-    code = np.full(pitch.shape[0], OUTCOMES.index("unsettled"))
-    code[cycle] = OUTCOMES.index("limit_cycle")
-    code[recovered] = OUTCOMES.index("recovered")
-    code[fallen.any(axis=1)] = OUTCOMES.index("fell")
-    return code
-
-
-def _crossings(a):
-    side = np.sign(a - a.mean(axis=1, keepdims=True))
-    return np.sum(side[:, 1:] * side[:, :-1] < 0, axis=1)
+def classify(t, position, pitch, fall_limit):
+    """Integer codes (index into OUTCOMES) for B runs given as B x N arrays on the time grid t
+    (s): simulate.classify's verdicts of runs with no reference move and no disturbance
+    (x_ref = 0, quiet from t[0], the noise-free limit-cycle floor), so its bands and tail apply:
+    recovered when |pitch| <= SETTLE_PITCH and |x| <= SETTLE_POSITION from some time to the end
+    of the run (back at rest where it started), limit_cycle when the last LIMIT_CYCLE_TAIL s
+    swing without decaying, fell past fall_limit, not_settled otherwise (a longer run would
+    tell)."""
+    from ..simulate import classify as verdicts
+    position, pitch = np.atleast_2d(position), np.atleast_2d(pitch)
+    t = np.asarray(t, float)
+    verdict = verdicts(t, position, np.zeros_like(position), pitch, fall_limit, t[0])["verdict"]
+    code = {v: OUTCOMES.index(o) for v, o in OUTCOME_OF.items()}
+    return np.array([code[v] for v in verdict], dtype=int)
 
 
 def initial_carries(loop, pitch, rate, position=None, velocity=None):
@@ -109,7 +86,7 @@ def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None,
         loop.require_size(steps, count)
         Y = loop.batch_call(steps, count, threads, (carries, ref, xi, noise, cp[:, None], p[:, None]))
         Y = Y.reshape(6, count, steps)   # runs side by side, N columns each
-        codes.append(classify(Y[1], Y[0], Y[5] > 0.5, loop.controller.period))
+        codes.append(classify(t, Y[0], Y[1], loop.controller.fall_limit))
     return np.concatenate(codes)[:total]
 
 
