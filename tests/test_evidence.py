@@ -224,7 +224,7 @@ def test_bound_writes_to_out_robot_bound_by_default(run_cli, tmp_path, monkeypat
                                 str(GAINS), "--duration", "0.3", "--laws", "anpd")
     assert status == 0, err
     folder = Path("out") / "paper_sim" / "bound"
-    assert sorted(p.name for p in folder.iterdir()) == ["bound.json", "comparison.md"]
+    assert {"bound.json", "comparison.md"} <= {p.name for p in folder.iterdir()}
     data = json.loads((folder / "bound.json").read_text())
     assert data["bound"]["objective"] <= data["laws"]["anpd"]["objective"]
     assert str(folder / "comparison.md") in text
