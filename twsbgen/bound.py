@@ -17,10 +17,10 @@ objective when that law's run is feasible. It is a bound to the extent that valu
 Speed: ipopt's time goes into the constraint Jacobian and the Hessian of the Lagrangian, and the
 problem's structure makes both blocks of one period: d x_{k+1} / d (x_k, u_k) and the Hessian of
 the period's Lagrangian lambda_k^T F(x_k, u_k) + sigma (objective terms of sample k). With
-``derivatives="compiled"`` (the default) those two functions of ONE period (CasADi's AD of a
-period built from calls of one RK4 substep, so the C stays small) are compiled to C
-(numeric.jit, cached on disk), mapped over the N periods and assembled into ipopt's sparse
-matrices; ``derivatives="casadi"`` lets CasADi differentiate the mapped period function in its
+``derivatives="compiled"`` (the default) those two functions of ONE period (chained over
+the RK4 substeps from one substep's derivatives, :func:`period_derivatives`, so the C stays
+small) are compiled to C (numeric.jit, cached on disk), mapped over the N periods and
+assembled into ipopt's sparse matrices; ``derivatives="casadi"`` lets CasADi differentiate the mapped period function in its
 virtual machine instead. Both solve the same problem (same variables, bounds, constraints and
 objective), only the derivatives are evaluated differently.
 """

@@ -45,7 +45,8 @@ def add_bound(doc: Doc, bound, rows: dict, controller, names=None):
     display names."""
     names = names or {}
     verdict = ("ipopt converged" if bound.success else
-               Doc.bad(f"ipopt did not converge ({bound.status})") + ": the value below is not a bound")
+               Doc.bad(f"ipopt did not converge ({bound.status})")
+               + ": the value below is not a bound")
     doc.p(f"Objective: sum over the samples of (x_ref − x)² + pitch² (the tune objective). "
           f"{verdict}; {bound.iterations} iterations, {bound.solve_time:.1f} s. The optimum is a "
           "lower bound for every causal controller that keeps |torque| ≤ "

@@ -134,7 +134,8 @@ def _split_optimal(compare):
     if len(laws) == len(items):
         return compare, False
     if not any(laws):
-        raise TwsbError("--compare optimal needs at least one law to compare with it (e.g. pd,anpd,optimal)")
+        raise TwsbError("--compare optimal needs at least one law to compare with it "
+                        "(e.g. pd,anpd,optimal)")
     return ",".join(laws), True
 
 
