@@ -78,16 +78,37 @@ def test_lqr_region_of_attraction_contains_its_certified_ellipse(setup, lqr_cert
 
 
 def test_classify_tells_the_four_outcomes_apart():
+    from twsbgen.simulate import classify as verdicts
     T, period = 20.0, 0.01
     t = np.arange(int(T / period)) * period
     decaying = 0.3 * np.exp(-t) * np.cos(5 * t)
-    sustained = 0.05 * np.sin(2 * np.pi * 1.0 * t)
-    slow = 0.2 * np.exp(-t / 11) * np.cos(2.6 * t)       # a slow PD-like decay, ~9 %/s
+    sustained = 0.05 * np.sin(2 * np.pi * 2.3 * t)
+    leaning = 0.05 * np.exp(-t / 30)                     # creeping back, still out of the band
     falling = np.minimum(0.1 * np.exp(t), 1.5)
-    pitch = np.vstack([decaying, sustained, slow, falling])
-    fallen = np.abs(pitch) > 0.8
-    codes = roa.classify(pitch, np.zeros_like(pitch), fallen, period)
-    assert [roa.OUTCOMES[k] for k in codes] == ["recovered", "limit_cycle", "unsettled", "fell"]
+    pitch = np.vstack([decaying, sustained, leaning, falling, decaying])
+    position = np.zeros_like(pitch)
+    position[4] = 0.05                                   # upright, but 5 cm from where it started
+    codes = roa.classify(t, position, pitch, 0.8)
+    names = [roa.OUTCOMES[k] for k in codes]
+    assert names == ["recovered", "limit_cycle", "not_settled", "fell", "not_settled"]
+    # the map's classes are simulate's verdicts, grouped
+    v = verdicts(t, position, np.zeros_like(position), pitch, 0.8)["verdict"]
+    assert [roa.OUTCOME_OF[k] for k in v] == names
+
+
+def test_map_and_simulate_agree_on_the_same_runs(paper_model):
+    """A run's class in the region-of-attraction map is the verdict simulate gives that run."""
+    tilts = np.array([0.005, 0.05, 0.2, 0.4, 0.6, 0.75, -0.3])
+    seen = []
+    for gains in ("paper_ga_gains.toml", "anpd_gains.toml"):   # limit cycles; recoveries, falls
+        loop = ClosedLoop(paper_model, load_controller(EXAMPLES / gains), compile=True)
+        codes = roa.roa_outcomes(loop, tilts, np.zeros_like(tilts), duration=8.0)
+        for tilt, code in zip(tilts, codes):
+            scenario = Scenario(case="1", reference="none", duration=8.0, initial_tilt=tilt)
+            verdict = loop.simulate(scenario).metrics["verdict"]
+            seen.append(roa.OUTCOME_OF[verdict])
+            assert roa.OUTCOMES[code] == seen[-1], (gains, tilt, verdict)
+    assert len(set(seen)) >= 3, seen
 
 
 @pytest.fixture(scope="module")
@@ -130,6 +151,85 @@ def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, c
     assert np.allclose(x, b.X[:, -1], atol=1e-5)
 
 
+def test_compiled_period_derivatives_equal_casadis_ad(paper_model):
+    """The hand-chained substep derivatives are the period function's own, at a random point."""
+    import casadi as ca
+    from twsbgen.bound import period_derivatives, period_map
+    c = load_controller(GAINS)
+    loop = ClosedLoop(paper_model, c)
+    nm = loop.numeric
+    C = np.zeros((2, 6))
+    C[0, :2], C[1, 2] = 0.025, 1.0
+    jac, hess = period_derivatives(nm, loop.substeps, loop.dt, (C, np.ones(2)))
+    F = period_map(nm, loop.substeps, loop.dt)
+    x, u, xi, p, lam = (ca.SX.sym(s, n) for s, n in (("x", 6), ("u", 2), ("xi", 10), ("p", 7), ("l", 6)))
+    z = ca.vertcat(x, u)
+    out = F(x, u, xi, p)
+    stage = (ca.mtimes(ca.DM(C[0:1]), x) - 0.3) ** 2 + ca.mtimes(ca.DM(C[1:2]), x) ** 2
+    sigma = 0.7
+    exact = ca.Function("exact", [x, u, xi, p, lam], [out, ca.jacobian(out, z),
+                        ca.hessian(ca.dot(lam, out) + sigma * stage, z)[0]])
+    rng = np.random.default_rng(5)
+    point = [rng.normal(0, 0.3, 6), rng.normal(0, 0.5, 2), rng.normal(0, 0.1, 10), nm.p0,
+             rng.normal(0, 1, 6)]
+    x_next, J, H = (np.asarray(ca.densify(v)) for v in exact(*point))
+    x_c, J_c = (np.asarray(ca.densify(v)) for v in jac(*point[:4]))
+    H_c = np.asarray(ca.densify(hess(*point, sigma)))
+    assert np.allclose(x_c, x_next, rtol=1e-12, atol=1e-14)
+    assert np.allclose(J_c, J, rtol=1e-10, atol=1e-12)
+    assert np.allclose(H_c, np.triu(H), rtol=1e-10, atol=1e-12) and np.abs(H).max() > 0.1
+
+
+def test_compiled_bound_solves_the_same_problem(paper_model):
+    """Compiled derivatives and CasADi's own AD (the virtual machine) reach the same optimum."""
+    from twsbgen.bound import optimal_bound
+    c = load_controller(GAINS)
+    scenario = Scenario(case="2", duration=0.8, pulse_centre=0.4, pulse_amplitude=0.2)
+    fast = optimal_bound(paper_model, c, scenario, derivatives="compiled")
+    slow = optimal_bound(paper_model, c, scenario, derivatives="casadi")
+    assert fast.success and slow.success, (fast.status, slow.status)
+    assert fast.objective == pytest.approx(slow.objective, rel=1e-8)
+    assert np.allclose(fast.U, slow.U, atol=1e-5)
+    assert fast.derivatives == "compiled" and slow.derivatives == "casadi"
+    with pytest.raises(an.TwsbError, match="unknown derivatives"):
+        optimal_bound(paper_model, c, scenario, derivatives="numeric")
+
+
+def test_simulate_compare_optimal_adds_the_bound_row(run_cli, tmp_path):
+    import json
+    out = tmp_path / "out"
+    status, text, err = run_cli("simulate", str(EXAMPLES / "paper_sim.toml"), "--controller",
+                                str(GAINS), "--compare", "pd,anpd,optimal", "--duration", "1.0",
+                                "--out", str(out))
+    assert status == 0, err
+    data = json.loads((out / "bound.json").read_text())
+    b = data["bound"]
+    assert b["success"] and b["derivatives"] == "compiled"
+    md = (out / "comparison.md").read_text()
+    assert "## Optimal-control bound" in md and f"| optimal (bound) | {b['objective']:.6g} |" in md
+    for law in ("pd", "anpd"):
+        row = data["laws"][law]
+        metrics = json.loads((out / law / "metrics.json").read_text())
+        assert row["objective"] >= b["objective"] and not row["fallen"] and not metrics["fallen"]
+        assert row["distance"] == pytest.approx(row["objective"] - b["objective"])
+        assert f"{row['distance']:.6g}" in md
+    assert "optimal (bound):" in text
+
+
+def test_bound_writes_to_out_robot_bound_by_default(run_cli, tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+    monkeypatch.chdir(tmp_path)
+    status, text, err = run_cli("bound", str(EXAMPLES / "paper_sim.toml"), "--controller",
+                                str(GAINS), "--duration", "0.3", "--laws", "anpd")
+    assert status == 0, err
+    folder = Path("out") / "paper_sim" / "bound"
+    assert {"bound.json", "comparison.md"} <= {p.name for p in folder.iterdir()}
+    data = json.loads((folder / "bound.json").read_text())
+    assert data["bound"]["objective"] <= data["laws"]["anpd"]["objective"]
+    assert str(folder / "comparison.md") in text
+
+
 @pytest.mark.parametrize("args, problem", [
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "0,10"], "grid is empty"),
     (["analyze", "ROBOT", "--controller", "GAINS", "--roa", "--roa-points", "ten"], "--roa-points"),
@@ -140,6 +240,9 @@ def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, c
     (["bound", "ROBOT", "--controller", "GAINS", "--laws", "pid"], "unknown law 'pid'"),
     (["bound", "ROBOT", "--controller", "GAINS", "--duration", "-1"], "--duration"),
     (["bound", "ROBOT", "--controller", "GAINS", "--case", "3"], "--case"),
+    (["simulate", "ROBOT", "--controller", "GAINS", "--compare", "pd,optimal", "--case", "noise"],
+     "noise-free"),
+    (["simulate", "ROBOT", "--controller", "GAINS", "--compare", "optimal"], "at least one law"),
 ])
 def test_bad_options_exit_2_with_one_line(run_cli, tmp_path, args, problem):
     args = [str(EXAMPLES / "paper_sim.toml") if a == "ROBOT" else str(GAINS) if a == "GAINS" else a
