@@ -96,8 +96,9 @@ def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
     # Case 2 under the gravity reading: anpd_gains falls under the printed pulse even with ideal
     # sensors (issue 11), so the printed case says nothing about the estimator.
     model, ctrl = paper
-    run = sil.run_sil(model, ctrl, load_board(BOARD), case=case, duration=10.0,
-                      pulse="gravity_23deg")
+    # case 2 settles at 9.6 s: 15 s shows it staying settled (the verdict needs the last 0.5 s)
+    run = sil.run_sil(model, ctrl, load_board(BOARD), case=case,
+                      duration=10.0 if case == "1" else 15.0, pulse="gravity_23deg")
     assert not run.metrics["fallen"] and run.metrics["safe"] == 0
     assert run.metrics["settling_time"] is not None, sil.verdict(run)
     assert sil.verdict(run).startswith("balanced, settled")

@@ -286,6 +286,20 @@ def test_classify_synthetic_runs():
     assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
     assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()
 
+def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
+    """The decay is judged over every 1 s window after the transient, not the tail's halves: a
+    9 %/s decay is a slow recovery (not settled), a cycle whose swing wanders by +-10 % from
+    second to second (the untuned NPD of Figs. 7-9 does) is a limit cycle."""
+    from twsbgen.simulate import classify
+    t = np.arange(2000) * 0.01
+    slow = 0.5 * np.exp(-t / 11) * np.cos(2.6 * t)
+    wander = 0.3 * (1 + 0.1 * np.sin(2 * np.pi * 0.37 * t)) * np.sin(2 * np.pi * 3.1 * t)
+    fast = 0.8 * np.exp(-t / 6) * np.cos(5 * t)          # tail halves 0.85 apart: the old test passed it
+    pitch = np.vstack([slow, wander, fast])
+    c = classify(t, np.zeros_like(pitch), np.zeros_like(pitch), pitch, 0.8, quiet_from=0.0)
+    assert list(c["verdict"]) == ["not_settled", "limit_cycle", "not_settled"]
+
+
 def test_batch_is_identical_on_one_and_two_threads(paper_model):
     loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
     rng = np.random.default_rng(9)

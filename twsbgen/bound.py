@@ -171,8 +171,9 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     scenario with measurement noise (the bound is for the noise-free plant).
     """
     import casadi as ca
-    if scenario.case == "noise":
-        raise TwsbError("the bound is computed for cases 1 and 2 (noise-free)")
+    if scenario.has_noise:
+        raise TwsbError("the bound is computed for noise-free scenarios (cases 1 and 2, or a "
+                        "scenario file without [noise])")
     if derivatives not in DERIVATIVES:
         raise TwsbError(f"unknown derivatives '{derivatives}' (choose {', '.join(DERIVATIVES)})")
     loop = ClosedLoop(model, controller)

@@ -173,13 +173,13 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
 
 
 def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None,
-            timeout=120.0) -> PilRun:
+            timeout=120.0, pulse="printed") -> PilRun:
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
-    temporary folder, removed afterwards)."""
+    temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario)."""
     loop = ClosedLoop(model, controller)
     files = sil.firmware_files(model, controller, board, loop.law)
-    scenario = sil.board_scenario(board, case, duration)
+    scenario = sil.board_scenario(board, case, duration, pulse)
 
     def sensors():
         return sil.SensorModel(sil.ImuModel(model, board.imu.position), board,

@@ -34,6 +34,7 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
 CASES = ("1", "2", "noise")
 SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
 SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
+SETTLE_DWELL = 0.5       # s: ... and at least for this long before the end
 # Case 2's amplitude as printed in Sec. 4.1 (ERRATA 6 form): 23 pi / 180 = 0.4014.
 PRINTED_AMPLITUDE = 23 * math.pi / 180
 # The named readings of case 2's pulse (Scenario.pulse). "printed" is the paper's number on the
@@ -44,11 +45,16 @@ PULSES = {
     "gravity_23deg": "reading: the gravity torque on the pitch at a 23 deg lean, |G_pitch(23 deg)|",
 }
 # A limit cycle: the last LIMIT_CYCLE_TAIL s of pitch swing by at least LIMIT_CYCLE_FLOOR rad
-# peak to peak, cross their mean at least 4 times and do not decay (the second half of the tail
-# swings at least LIMIT_CYCLE_HOLD times as much as the first).
+# peak to peak, cross their mean at least 4 times and do not decay: the peak-to-peak swings of
+# the LIMIT_CYCLE_WINDOW-s windows after the transient, fitted by a line in log, shrink by less
+# than LIMIT_CYCLE_DECAY per second (a 9 %/s decay is a slow recovery, not a cycle; a cycle
+# whose swing wanders by 10 % from window to window is still one). With fewer than three such
+# windows: the second half of the tail swings at least LIMIT_CYCLE_HOLD times the first.
 LIMIT_CYCLE_TAIL = 2.0
 LIMIT_CYCLE_FLOOR = 1e-3
 LIMIT_CYCLE_HOLD = 0.8
+LIMIT_CYCLE_WINDOW = 1.0
+LIMIT_CYCLE_DECAY = 0.03
 # A reference or disturbance has ended once it stays below this fraction of its peak.
 QUIET_FRACTION = 0.01
 SHAPES = ("gaussian", "step")
@@ -242,10 +248,12 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     LIMIT_CYCLE_TAIL s, but not before quiet_from. A run
       - "fell" when |pitch| exceeded fall_limit;
       - is a "limit_cycle" when its tail's pitch swings by >= floor rad peak to peak, crosses its
-        mean at least 4 times and does not decay (the second half of the tail swings at least
-        LIMIT_CYCLE_HOLD times the first half): amplitude_rad is the tail's peak-to-peak pitch,
+        mean at least 4 times and does not decay (its swing shrinks by less than
+        LIMIT_CYCLE_DECAY per second after the transient, :func:`_sustained`): amplitude_rad is
+        the tail's peak-to-peak pitch,
         frequency_hz the mean crossings / 2 per second;
-      - "settled" when its errors stay inside the bands from some time to the end:
+      - "settled" when its errors stay inside the bands from some time to the end, at least
+        for the last SETTLE_DWELL s:
         settling_time is that time less quiet_from (0 when they are inside from quiet_from on),
         counted only for a run that left the bands at some time;
       - "in_band" when it never left the bands (no transient; settling_time None);
@@ -262,6 +270,10 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     # last sample outside the bands (-1 when never)
     last_out = np.where(outside.any(axis=1), N - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
     settle_at = np.where(last_out < N - 1, t[np.clip(last_out + 1, 0, N - 1)], np.nan)
+    settle_at = np.where(last_out < 0, t[0], settle_at)
+    # inside the bands for the last SETTLE_DWELL s at least: an oscillation that happens to
+    # cross zero at the last sample has not settled
+    settle_at = np.where(settle_at > t[-1] - SETTLE_DWELL, np.nan, settle_at)
     settle_at = np.where(last_out < 0, t[0], settle_at)
     settling = np.where(np.isnan(settle_at), np.nan, np.maximum(settle_at - quiet, 0.0))
     # the tail: the last LIMIT_CYCLE_TAIL seconds, after the transient
@@ -285,7 +297,7 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
         s = level[i][np.isfinite(level[i]) & (level[i] != 0)]
         crossings[i] = np.count_nonzero(s[1:] != s[:-1])
     span = t[-1] - start
-    cycle = (~fell & (swing >= floor) & (crossings >= 4) & (swing2 >= LIMIT_CYCLE_HOLD * swing1)
+    cycle = (~fell & (swing >= floor) & (crossings >= 4) & _sustained(t, pitch, quiet, swing1, swing2)
              & (span > 0))
     verdict = np.where(fell, "fell", np.where(cycle, "limit_cycle", np.where(
         last_out < 0, "in_band", np.where(np.isnan(settle_at), "not_settled", "settled"))))
@@ -295,6 +307,34 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
             "transient_end": quiet,
             "amplitude_rad": np.where(cycle, swing, np.nan),
             "frequency_hz": np.where(cycle, crossings / 2 / np.where(span > 0, span, 1.0), np.nan)}
+
+
+def _sustained(t, pitch, quiet, swing1, swing2):
+    """Per run (B,): its oscillation after the transient does not decay (see LIMIT_CYCLE_DECAY):
+    the slope of log(peak-to-peak swing) over the whole LIMIT_CYCLE_WINDOW-s windows between
+    quiet and the end (aligned to the end), where there are three or more; else the tail's
+    halves (swing2 >= LIMIT_CYCLE_HOLD swing1)."""
+    B, N = pitch.shape
+    dt = (t[-1] - t[0]) / (N - 1) if N > 1 else 1.0
+    per = max(1, int(round(LIMIT_CYCLE_WINDOW / dt)))
+    count = N // per
+    halves = swing2 >= LIMIT_CYCLE_HOLD * swing1
+    if count < 3:
+        return halves
+    windows = pitch[:, N - count * per:].reshape(B, count, per)
+    starts = t[N - count * per:].reshape(count, per)[:, 0]
+    centres = starts + (per - 1) * dt / 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        level = np.log(np.maximum(np.ptp(windows, axis=2), 1e-300))
+    valid = (starts[None, :] >= quiet[:, None] - 1e-9) & np.isfinite(level)
+    n = valid.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx = np.where(valid, centres, 0.0).sum(axis=1) / np.maximum(n, 1)
+        my = np.where(valid, level, 0.0).sum(axis=1) / np.maximum(n, 1)
+        dx = np.where(valid, centres[None, :] - mx[:, None], 0.0)
+        dy = np.where(valid, level - my[:, None], 0.0)
+        slope = (dx * dy).sum(axis=1) / np.maximum((dx * dx).sum(axis=1), 1e-300)
+    return np.where(n >= 3, slope >= -LIMIT_CYCLE_DECAY, halves)
 
 
 def verdict_text(m, table=False) -> str:

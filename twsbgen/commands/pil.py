@@ -17,12 +17,15 @@ from . import ROBOT, controller_option, out_option
                                  "(default: examples/board_discovery.toml's values).")
 @click.option("--case", type=click.Choice(["1", "2"]), default="1", show_default=True,
               help="1: the board file's move, no external force; 2: plus the pitch pulse at 3 s.")
+@click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
+              show_default=True, help="Case 2's pulse: as printed (0.4014 in the pitch disturbance "
+              "input's unit), or the gravity torque at 23 deg (a reading, docs/controller.md).")
 @click.option("--duration", type=float, default=10.0, show_default=True, help="Simulated time (s).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
 @click.option("--timeout", type=float, default=120.0, show_default=True,
               help="Seconds to wait for the emulated firmware's answer to one sample.")
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
-def pil(robot, controller, board_file, case, duration, seed, timeout, out):
+def pil(robot, controller, board_file, case, pulse, duration, seed, timeout, out):
     """Run the emulated firmware (QEMU netduinoplus2) against the CasADi plant.
 
     \b
@@ -50,11 +53,12 @@ def pil(robot, controller, board_file, case, duration, seed, timeout, out):
     board = load_board(board_file) if board_file is not None else default_board()
     check_against(board, ctrl, spec)
     run = run_pil(derive(spec), ctrl, board, case=case, duration=duration, seed=seed,
-                  timeout=timeout)
+                  timeout=timeout, pulse=pulse)
     cycles = run.pil.cycles
     agree = bool(run.max_command_difference <= COMMAND_TOLERANCE)
     summary = {
-        "case": case, "duration": duration, "seed": seed,
+        "case": case, **({"pulse": pulse} if case == "2" else {}), "duration": duration,
+        "seed": seed,
         "pil": verdict(run.pil), "sil": verdict(run.sil),
         "max_pitch_difference": run.max_pitch_difference,
         "max_position_difference": run.max_position_difference,

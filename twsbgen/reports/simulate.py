@@ -408,8 +408,9 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                             reference=reference, distance=distance, pulse=pulse,
                             pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
                             noise_wheel=noise_wheel, seed=seed).validate()
-    if optimal and scenario.case == "noise":
-        raise TwsbError("--compare optimal: the bound is computed for cases 1 and 2 (noise-free)")
+    if optimal and scenario.has_noise:
+        raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
+                        "(cases 1 and 2, or a scenario file without [noise])")
     model = derive(spec)
     loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
     results = {name: loop.simulate(scenario) for name, loop in loops.items()}
