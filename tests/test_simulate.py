@@ -311,3 +311,21 @@ def test_batch_is_identical_on_one_and_two_threads(paper_model):
     for a, b in zip(one["results"], two["results"]):
         assert np.array_equal(a.pitch, b.pitch) and np.array_equal(a.torque_left, b.torque_left)
     assert np.array_equal(one["objective"], two["objective"])
+
+
+def test_batch_metrics_equal_each_runs_metrics_exactly(paper_model):
+    """ClosedLoop.batch computes the metrics over the runs at once (batch_metrics); they are each
+    run's Result.metrics to the bit, a falling and unsettled runs included."""
+    from twsbgen.simulate import flatten_metrics, objective
+    loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
+    cp = np.tile(loop.control_parameters(), (5, 1))
+    cp[:, :4] *= np.array([[1, 1, 1, 1], [0.2, 0.2, 0.2, 0.2], [3, 0.3, 3, 0.3], [1.5, 1, 0.5, 1],
+                           [0.05, 2, 0.05, 2]])
+    out = loop.batch(Scenario(case="2", pulse="gravity_23deg"), cp, trajectories=True)
+    want = flatten_metrics([r.metrics for r in out["results"]])
+    assert set(want) <= set(out)
+    for key, value in want.items():
+        assert np.array_equal(out[key], value, equal_nan=True) if value.dtype != object \
+            else list(out[key]) == list(value), key
+    assert np.array_equal(out["objective"], [objective(r) for r in out["results"]])
+    assert len(set(out["verdict"])) >= 2

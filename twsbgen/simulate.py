@@ -201,28 +201,58 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
     mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
     period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
     settling_time, transient_end, limit_cycle: see :func:`classify` (quiet_from: the time the
-    reference's motion and the disturbance have ended, 0 when not given).
+    reference's motion and the disturbance have ended, 0 when not given). The same numbers as
+    :func:`batch_metrics` (which computes them) for a batch of one.
     """
-    def errors(e):
-        return {"mse": float(np.mean(e ** 2)), "rmse": float(np.sqrt(np.mean(e ** 2))),
-                "mae": float(np.mean(np.abs(e)))}
-    e_pos, e_ang = x_ref - x, -pitch
-    fell = np.nonzero(np.abs(pitch) > fall_limit)[0]
-    c = classify(t, x, x_ref, pitch, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
-    lc = None
-    if c["verdict"][0] == "limit_cycle":
-        lc = {"amplitude_rad": float(c["amplitude_rad"][0]), "frequency_hz": float(c["frequency_hz"][0])}
-    settling = c["settling_time"][0]
+    m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
+                                                                   torque_right)),
+                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
+
+    def number(key):
+        v = float(m[key][0])
+        return None if math.isnan(v) else v
+    cycle = m["verdict"][0] == "limit_cycle"
     return {
-        "position": errors(e_pos), "angle": errors(e_ang),
-        "max_abs_pitch": float(np.max(np.abs(pitch))),
-        "verdict": str(c["verdict"][0]),
-        "settling_time": None if np.isnan(settling) else float(settling),
-        "transient_end": float(c["transient_end"][0]),
-        "limit_cycle": lc,
-        "control_effort": float(np.sum(torque_left ** 2 + torque_right ** 2) * period),
-        "fallen": bool(fell.size), "fall_time": float(t[fell[0]]) if fell.size else None,
+        "position": {k: float(m[f"position.{k}"][0]) for k in ("mse", "rmse", "mae")},
+        "angle": {k: float(m[f"angle.{k}"][0]) for k in ("mse", "rmse", "mae")},
+        "max_abs_pitch": float(m["max_abs_pitch"][0]),
+        "verdict": str(m["verdict"][0]),
+        "settling_time": number("settling_time"),
+        "transient_end": float(m["transient_end"][0]),
+        "limit_cycle": ({"amplitude_rad": float(m["limit_cycle.amplitude_rad"][0]),
+                         "frequency_hz": float(m["limit_cycle.frequency_hz"][0])} if cycle else None),
+        "control_effort": float(m["control_effort"][0]),
+        "fallen": bool(m["fallen"][0]), "fall_time": number("fall_time"),
     }
+
+
+def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
+                  floor=LIMIT_CYCLE_FLOOR) -> dict:
+    """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
+    B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
+    :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
+    'settling_time' and 'fall_time' NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
+    x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
+    x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
+    e_pos, e_ang = x_ref - x, -pitch
+    out = {}
+    for name, e in (("position", e_pos), ("angle", e_ang)):
+        mse = np.mean(e ** 2, axis=1)
+        out[f"{name}.mse"], out[f"{name}.rmse"] = mse, np.sqrt(mse)
+        out[f"{name}.mae"] = np.mean(np.abs(e), axis=1)
+    over = np.abs(pitch) > fall_limit
+    fallen = over.any(axis=1)
+    c = classify(t, x, x_ref, pitch, fall_limit, quiet_from, floor)
+    out["max_abs_pitch"] = np.max(np.abs(pitch), axis=1)
+    out["verdict"] = c["verdict"]
+    out["settling_time"] = c["settling_time"]
+    out["transient_end"] = c["transient_end"]
+    out["limit_cycle.amplitude_rad"] = c["amplitude_rad"]
+    out["limit_cycle.frequency_hz"] = c["frequency_hz"]
+    out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
+    out["fallen"] = fallen.astype(float)
+    out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
+    return out
 
 
 def transient_end(t, ref, disturbance):
@@ -713,12 +743,29 @@ class ClosedLoop:
                                                    noise_in, cp_sets.T, p_sets.T), kernel)
         floor = limit_cycle_floor(scenario)
         slot = self._recorded(scenario)
-        results = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
-                   for i in range(count)]
-        out = flatten_metrics([r.metrics for r in results])
-        out["objective"] = np.array([objective(r) for r in results])
+        out = self.runs_metrics(t, ref, xis, Y, floor, slot)
         if trajectories:
-            out["results"] = results
+            out["results"] = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
+                              for i in range(count)]
+        return out
+
+    def runs_metrics(self, t, ref, xis, Y, floor=LIMIT_CYCLE_FLOOR, slot=None, kind="squared"):
+        """The metrics :meth:`result` gives, of the len(xis) runs side by side in Y (6 x N*B, as
+        :meth:`batch_call` returns them; xis: each run's disturbance input), computed over the
+        runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``."""
+        c = self.controller
+        k = self.numeric.k
+        B, N = len(xis), len(t)
+        Yr = np.asarray(Y).reshape(6, B, N)
+        quiet = np.empty(B)
+        for i, xi in enumerate(xis):
+            s = self.disturbance_slot if slot is None and k and xi.any() else slot
+            quiet[i] = transient_end(t, ref, xi[s::k][0] if k and xi.any() else np.zeros(N))
+        out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
+                            floor)
+        e1, e2 = ref[0][None, :] - Yr[0], Yr[1]
+        out["objective"] = (np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
+                            if kind == "absolute" else np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1))
         return out
 
 

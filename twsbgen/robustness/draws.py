@@ -56,7 +56,6 @@ class Batcher:
 
         Returns a dict of metric arrays (B,) as ``ClosedLoop.batch`` does, 'objective' of ``kind``.
         """
-        from ..simulate import flatten_metrics, objective
 
         cp_rows, p_rows = np.atleast_2d(cp_rows), np.atleast_2d(p_rows)
         count = len(cp_rows)
@@ -64,7 +63,7 @@ class Batcher:
             raise TwsbError("cp_rows and p_rows must have the same number of rows")
         if xi_scales is not None and (not self.has_disturbance or np.all(np.asarray(xi_scales) == 1.0)):
             xi_scales = None  # nothing to scale, or scaled by one: the shared input is the same
-        results, start = [], 0
+        parts, start = [], 0
         for size in self.pieces(count):
             rows = slice(start, start + size)
             xi_in = self.xi if xi_scales is None else np.hstack([self.xi * s for s in xi_scales[rows]])
@@ -72,13 +71,11 @@ class Batcher:
             Y = self.loop.batch_call(self.steps, size, self.threads,
                                      (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
                                       p_rows[rows].T))
-            for j in range(size):
-                xi_j = self.xi if xi_scales is None else self.xi * xi_scales[start + j]
-                results.append(self.loop.result(self.t, self.ref, xi_j,
-                                                 Y[:, j * self.steps:(j + 1) * self.steps]))
+            xis = [self.xi if xi_scales is None else self.xi * xi_scales[start + j]
+                   for j in range(size)]
+            parts.append(self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind))
             start += size
-        out = flatten_metrics([r.metrics for r in results])
-        out["objective"] = np.array([objective(r, kind) for r in results])
+        out = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
         # the campaign's tables are numeric: the verdict words stay with simulate
         return {k: v for k, v in out.items() if v.dtype != object}
 
