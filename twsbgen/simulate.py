@@ -581,14 +581,7 @@ class ClosedLoop:
         steps = int(round(scenario.duration / c.period))
         self.require_size(steps)
         t = np.arange(steps) * c.period
-        if scenario.reference == "profile":
-            ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
-                                         scenario.j_max, scenario.start)
-        elif scenario.reference == "step":
-            ref = step_reference(t, scenario.distance, scenario.start)
-        else:
-            ref = (np.zeros(steps),) * 3
-        ref = np.vstack(ref)
+        ref = reference_of(scenario, t)
         k = self.numeric.k
         sub_t = (t[:, None] + (np.arange(self.substeps) + 0.5) * self.dt).ravel()
         xi = np.zeros((k * self.substeps, steps))
@@ -767,6 +760,18 @@ class ClosedLoop:
         out["objective"] = (np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
                             if kind == "absolute" else np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1))
         return out
+
+
+def reference_of(scenario: Scenario, t) -> np.ndarray:
+    """[x_ref, v_ref, a_ref] (3 x len(t): m, m/s, m/s^2) of ``scenario``'s reference at times t (s)."""
+    if scenario.reference == "profile":
+        ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
+                                     scenario.j_max, scenario.start)
+    elif scenario.reference == "step":
+        ref = step_reference(t, scenario.distance, scenario.start)
+    else:
+        ref = (np.zeros(len(t)),) * 3
+    return np.vstack(ref)
 
 
 def limit_cycle_floor(scenario: Scenario) -> float:

@@ -144,15 +144,8 @@ def fully_actuated(model: Model, controller, numeric: NumericModel | None = None
 
 def _reference(scenario, t):
     """[x_ref, v_ref, a_ref] (3 x len(t)) of ``scenario`` at any times ``t`` (s)."""
-    from ..trajectory import jerk_limited_reference, step_reference
-    if scenario.reference == "profile":
-        ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
-                                     scenario.j_max, scenario.start)
-    elif scenario.reference == "step":
-        ref = step_reference(t, scenario.distance, scenario.start)
-    else:
-        ref = (np.zeros(len(t)),) * 3
-    return np.vstack(ref)
+    from ..simulate import reference_of
+    return reference_of(scenario, t)
 
 
 def fully_actuated_run(variant: FullyActuated, loop, scenario, step=None):
