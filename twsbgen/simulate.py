@@ -693,9 +693,7 @@ class ClosedLoop:
         them) and outputs y (6 x N, as :meth:`run_function` returns); floor: the smallest
         peak-to-peak pitch swing (rad) called a limit cycle (:func:`limit_cycle_floor`)."""
         c = self.controller
-        k = self.numeric.k
-        slot = self.disturbance_slot if slot is None and k and xi.any() else slot
-        disturbance = xi[slot::k][0] if k and xi.any() else np.zeros(len(t))
+        disturbance = self._disturbance(xi, slot, len(t))
         res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
                      period=c.period, fall_limit=c.fall_limit, law=c.law,
@@ -704,6 +702,14 @@ class ClosedLoop:
         res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
                               c.period, c.fall_limit, transient_end(t, ref, disturbance), floor)
         return res
+
+    def _disturbance(self, xi, slot, N):
+        """The disturbance a run records (N samples): the first substep of each period in the
+        recorded slot (``slot``, or the pitch disturbance), zeros when nothing acts."""
+        k = self.numeric.k
+        if not (k and xi.any()):
+            return np.zeros(N)
+        return xi[self.disturbance_slot if slot is None else slot::k][0]
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
               trajectories: bool = False, noise_sets=None, xi_scales=None, kernel: bool = True):
@@ -747,18 +753,12 @@ class ClosedLoop:
         :meth:`batch_call` returns them; xis: each run's disturbance input), computed over the
         runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``."""
         c = self.controller
-        k = self.numeric.k
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
-        quiet = np.empty(B)
-        for i, xi in enumerate(xis):
-            s = self.disturbance_slot if slot is None and k and xi.any() else slot
-            quiet[i] = transient_end(t, ref, xi[s::k][0] if k and xi.any() else np.zeros(N))
+        quiet = np.array([transient_end(t, ref, self._disturbance(xi, slot, N)) for xi in xis])
         out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
                             floor)
-        e1, e2 = ref[0][None, :] - Yr[0], Yr[1]
-        out["objective"] = (np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
-                            if kind == "absolute" else np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1))
+        out["objective"] = objectives(ref[0], Yr[0], Yr[1], kind)
         return out
 
 
@@ -796,10 +796,16 @@ def objective(result: Result, kind: str = "squared"):
 
     E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute ("absolute").
     """
-    e1, e2 = result.x_ref - result.x, result.pitch
+    return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind)[0])
+
+
+def objectives(x_ref, x, pitch, kind: str = "squared") -> np.ndarray:
+    """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; returns (B,)."""
+    e1 = np.broadcast_to(x_ref, np.shape(x)) - x
+    e2 = pitch
     if kind == "absolute":
-        return float(np.sum(np.abs(e1)) + np.sum(np.abs(e2)))
-    return float(np.sum(e1 ** 2) + np.sum(e2 ** 2))
+        return np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
+    return np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1)
 
 
 def flatten_metrics(rows):
