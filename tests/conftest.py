@@ -96,3 +96,20 @@ def write_campaign(folder, text, name="campaign.toml"):
     path = folder / name
     path.write_text(text)
     return path
+
+
+def interrupt_at(n):
+    """A campaign executor that runs chunks in-process and raises KeyboardInterrupt (a Ctrl-C)
+    at the n-th submit."""
+    from twsbgen.robustness import InlineExecutor
+
+    class InterruptAt(InlineExecutor):
+        def __init__(self):
+            self.calls = 0
+
+        def submit(self, fn, /, *args, **kwargs):
+            self.calls += 1
+            if self.calls == n:
+                raise KeyboardInterrupt
+            return super().submit(fn, *args, **kwargs)
+    return InterruptAt()

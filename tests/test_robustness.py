@@ -8,7 +8,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES, write_campaign as write
+from conftest import EXAMPLES, interrupt_at, write_campaign as write
 
 from twsbgen import robustness as rb
 from twsbgen.errors import SpecError
@@ -252,19 +252,6 @@ def test_delay_of_k_periods_is_exact(paper_model, kind):
 
 # --- interrupt and resume ------------------------------------------------------------------
 
-class InterruptAt(rb.InlineExecutor):
-    """Runs chunks in-process and raises KeyboardInterrupt (a Ctrl-C) at the n-th submit."""
-
-    def __init__(self, n):
-        self.n, self.calls = n, 0
-
-    def submit(self, fn, /, *args, **kwargs):
-        self.calls += 1
-        if self.calls == self.n:
-            raise KeyboardInterrupt
-        return super().submit(fn, *args, **kwargs)
-
-
 def test_interrupted_campaign_resumed_gives_the_same_result(tmp_path, run_cli, capsys):
     campaign = write(tmp_path, VARIED.replace("samples = 16", "samples = 10"))
     plan = rb.make_plan(ROBOT, [GAINS, UNTUNED], campaign, chunk_size=2)
@@ -272,7 +259,7 @@ def test_interrupted_campaign_resumed_gives_the_same_result(tmp_path, run_cli, c
 
     part = tmp_path / "part"
     with pytest.raises(rb.Interrupted, match="2 of 5 chunks are saved.*--resume"):
-        rb.run_campaign(plan, part, InterruptAt(3), progress=False)
+        rb.run_campaign(plan, part, interrupt_at(3), progress=False)
     saved = sorted((part / "chunks").glob("chunk-*.npz"))
     assert [p.name for p in saved] == ["chunk-000000.npz", "chunk-000001.npz"]
     assert not (part / "samples.csv").exists()

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES, assert_user_error, write_campaign as write
+from conftest import EXAMPLES, assert_user_error, interrupt_at, write_campaign as write
 
 from twsbgen import robustness as rb
 from twsbgen.errors import TwsbError
@@ -25,19 +25,6 @@ amplitude = 0.2
 centre = 0.6
 width = 0.3
 """
-
-
-class InterruptAt(rb.InlineExecutor):
-    """Runs chunks in-process and raises KeyboardInterrupt (a Ctrl-C) at the n-th submit."""
-
-    def __init__(self, n):
-        self.n, self.calls = n, 0
-
-    def submit(self, fn, /, *args, **kwargs):
-        self.calls += 1
-        if self.calls == self.n:
-            raise KeyboardInterrupt
-        return super().submit(fn, *args, **kwargs)
 
 
 def test_per_run_draws_apply_to_a_scenario_file_and_it_runs_after_the_listed_cases(tmp_path, paper_model):
@@ -93,7 +80,7 @@ def test_resume_after_the_scenario_file_changed_and_moved_reproduces_the_origina
 
     part = tmp_path / "part"
     with pytest.raises(rb.Interrupted, match="1 of 2 chunks are saved"):
-        rb.run_campaign(plan, part, InterruptAt(2), progress=False)
+        rb.run_campaign(plan, part, interrupt_at(2), progress=False)
 
     # the same campaign file with another push: another campaign, whose chunk 1 differs
     push.write_text(PUSH.replace("amplitude = 0.2", "amplitude = 0.3"))
