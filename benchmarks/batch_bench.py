@@ -39,7 +39,7 @@ from twsbgen import tune as T  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
-from timing import best_of  # noqa: E402
+from timing import TimedMethod, best_of  # noqa: E402
 from tune_bench import CLoop, c_library  # noqa: E402
 
 
@@ -54,17 +54,15 @@ class Interleaved(T.CaseEvaluator):
     def __init__(self, loop, cases, c_loops):
         super().__init__(loop, cases, threads=2)
         self.c_loops = c_loops
-        self.kernel_s = self.casadi_s = self.c_s = 0.0
+        self.casadi_s = self.c_s = 0.0
         self.differences = []
-        inner = type(loop).batch_call.__get__(loop)
+        self.kernel_calls = TimedMethod(loop, "batch_call")
+        self.inner = self.kernel_calls.inner
 
-        def timed(*args, **kwargs):
-            start = time.perf_counter()
-            out = inner(*args, **kwargs)
-            self.kernel_s += time.perf_counter() - start
-            return out
-        loop.batch_call = timed
-        self.inner = inner
+    @property
+    def kernel_s(self):
+        """Wall time (s) of the GA's own batch calls (the kernel path)."""
+        return self.kernel_calls.seconds
 
     def assess(self, cp_sets):
         J, bad = super().assess(cp_sets)

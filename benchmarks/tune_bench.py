@@ -39,7 +39,7 @@ from twsbgen.reports import tune as R  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
-from timing import best_of  # benchmarks/timing.py
+from timing import TimedMethod, best_of  # benchmarks/timing.py
 
 GAINS_FIELDS = ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "pitch_ref_limit",
                 "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
@@ -58,17 +58,14 @@ class LoggingEvaluator(T.CaseEvaluator):
 
     def __init__(self, *args, c_loops=None, **kwargs):
         super().__init__(*args, **kwargs)
-        self.log, self.call_seconds, self.c_seconds = [], 0.0, 0.0
+        self.log, self.c_seconds = [], 0.0
         self.c_loops, self.differences = c_loops, []
-        loop = self.closed_loop
-        inner = type(loop).batch_call.__get__(loop)
+        self.calls = TimedMethod(self.closed_loop, "batch_call")
 
-        def timed(*a, **k):
-            t0 = time.perf_counter()
-            out = inner(*a, **k)
-            self.call_seconds += time.perf_counter() - t0
-            return out
-        loop.batch_call = timed
+    @property
+    def call_seconds(self):
+        """Wall time (s) of the compiled batch calls."""
+        return self.calls.seconds
 
     def assess(self, cp_sets):      # what tune calls (an evaluator with assess is not called)
         J, bad = super().assess(cp_sets)
