@@ -39,7 +39,7 @@ from twsbgen import tune as T  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
-from timing import TimedMethod, best_of  # noqa: E402
+from timing import TimedMethod, interleaved_best  # noqa: E402
 from tune_bench import CLoop, c_library  # noqa: E402
 
 
@@ -162,19 +162,14 @@ def per_run(loop, c_loops, scenarios, count=20):
              "kernel, 2 threads": lambda: loop.batch_call(steps, count, 2, feed)}
     if c_loops is not None:
         calls = {"C loop, 1 thread": lambda: c_loops[-1].run(cp), **calls}
-    rows = {name: [] for name in calls}
-    for fn in calls.values():
-        fn()
-    for _ in range(5):
-        for name, fn in calls.items():
-            rows[name].append(best_of(fn, 1))
+    rows = interleaved_best(calls)
     base_name = "C loop, 1 thread" if c_loops is not None else "CasADi map, 1 thread"
-    base = min(rows[base_name])
+    base = rows[base_name]
     print(f"\n## per run, one batch of {count} random Table 1 gain sets (case 2), best of 5 "
           f"interleaved (load {load()}); kernel: {loop._batch_kernel.target}")
     for name, v in rows.items():
-        print(f"  {name:22s} {1e3 * min(v) / count:7.3f} ms   {base_name} / this "
-              f"{base / min(v):5.2f}x")
+        print(f"  {name:22s} {1e3 * v / count:7.3f} ms   {base_name} / this "
+              f"{base / v:5.2f}x")
 
 
 def robustness(model, controller, draws):

@@ -13,6 +13,19 @@ def best_of(fn, repeat=5):
     return min(times)
 
 
+def interleaved_best(calls, rounds=5):
+    """{name: shortest wall time (s)} of each of ``calls`` ({name: fn}) over ``rounds`` rounds
+    that call them one after the other (after one warm-up call each), so that the load of a
+    shared machine hits all of them alike."""
+    for fn in calls.values():
+        fn()
+    times = {name: [] for name in calls}
+    for _ in range(rounds):
+        for name, fn in calls.items():
+            times[name].append(best_of(fn, 1))
+    return {name: min(v) for name, v in times.items()}
+
+
 class TimedMethod:
     """Replaces ``obj.name`` by itself: every call goes to the original method (``inner``) and its
     wall time adds to ``seconds``."""

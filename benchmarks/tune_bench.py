@@ -39,7 +39,7 @@ from twsbgen.reports import tune as R  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
-from timing import TimedMethod, best_of  # benchmarks/timing.py
+from timing import TimedMethod, interleaved_best  # benchmarks/timing.py
 
 GAINS_FIELDS = ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "pitch_ref_limit",
                 "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
@@ -298,16 +298,11 @@ def main():
                  "CasADi map, 2 threads": lambda: loop.batch_call(steps, len(cp20), 2, feed, False),
                  "kernel, 1 thread": lambda: loop.batch_call(steps, len(cp20), 1, feed),
                  "kernel, 2 threads": lambda: loop.batch_call(steps, len(cp20), 2, feed)}
-        rows = {name: [] for name in calls}
-        for fn in calls.values():
-            fn()
-        for _ in range(5):
-            for name, fn in calls.items():
-                rows[name].append(best_of(fn, 1))
+        rows = interleaved_best(calls)
         print(f"per run, one batch of {len(cp20)} (case 2), best of 5 interleaved:")
-        base = min(rows["C, 1 thread"])
+        base = rows["C, 1 thread"]
         for name, v in rows.items():
-            print(f"  {name:22s} {1e3 * min(v) / len(cp20):7.3f} ms   C / this {base / min(v):5.2f}x")
+            print(f"  {name:22s} {1e3 * v / len(cp20):7.3f} ms   C / this {base / v:5.2f}x")
     tmp.cleanup()
 
     # solve_ivp on the starting and the best gains, cases 1 and 2 (stable runs: J comparable).
