@@ -66,13 +66,12 @@ class Batcher:
         parts, start = [], 0
         for size in self.pieces(count):
             rows = slice(start, start + size)
-            xi_in = self.xi if xi_scales is None else np.hstack([self.xi * s for s in xi_scales[rows]])
+            xis = [self.xi] * size if xi_scales is None else [self.xi * s for s in xi_scales[rows]]
+            xi_in = self.xi if xi_scales is None else np.hstack(xis)
             noise_in = self.noise if noise_rows is None else np.hstack(list(noise_rows[rows]))
             Y = self.loop.batch_call(self.steps, size, self.threads,
                                      (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
                                       p_rows[rows].T))
-            xis = [self.xi if xi_scales is None else self.xi * xi_scales[start + j]
-                   for j in range(size)]
             parts.append(self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind))
             start += size
         out = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
