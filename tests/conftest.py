@@ -69,6 +69,26 @@ def run_cli(capsys):
     return run
 
 
+def python_calls(function, *args):
+    """(function(*args), the number of Python function calls it made), SymPy's cache cleared
+    first. A count of the work done: unlike a wall time, a loaded machine does not change it."""
+    import sys
+
+    from sympy.core.cache import clear_cache
+    clear_cache()
+    calls = 0
+
+    def count(frame, event, arg):
+        nonlocal calls
+        calls += event == "call"
+    sys.setprofile(count)
+    try:
+        result = function(*args)
+    finally:
+        sys.setprofile(None)
+    return result, calls
+
+
 def assert_user_error(status, stderr, path, key, problem, out):
     """Exit 2, one line `path: key: problem` on stderr, no traceback, nothing written to ``out``."""
     assert status == 2, stderr

@@ -1,13 +1,14 @@
 """Nothing a file says can hang or exhaust the machine (issue 16, items 2-3): each refusal is
-exit 2, one stderr line naming the file and the key, no traceback, within a few seconds, and
-nothing is written."""
+exit 2, one stderr line naming the file and the key, no traceback, and nothing is written; and
+it is refused before the work it would cost: with less work (Python function calls,
+conftest.python_calls) than deriving the honest robot it was made from. How long each refusal
+takes on this machine is benchmarks/budget_bench.py's."""
 
 import os
-import time
 
 import pytest
 
-from conftest import EXAMPLES, assert_user_error
+from conftest import EXAMPLES, assert_user_error, python_calls
 
 ROBOT = (EXAMPLES / "paper_sim.toml").read_text()
 GAINS = (EXAMPLES / "anpd_gains.toml").read_text()
@@ -40,16 +41,30 @@ ROBOT_CASES = {
 }
 
 
+@pytest.fixture(scope="module")
+def honest_derive_calls(tmp_path_factory):
+    """Python calls of deriving examples/paper_sim.toml from scratch (no disk cache)."""
+    from twsbgen.cli import main
+    out = tmp_path_factory.mktemp("honest") / "out"
+    def derive():
+        try:
+            main(["--no-cache", "derive", str(EXAMPLES / "paper_sim.toml"), "--out", str(out)])
+        except SystemExit as exc:
+            assert not exc.code, exc.code
+    _, calls = python_calls(derive)
+    assert (out / "model.json").exists()
+    return calls
+
+
 @pytest.mark.parametrize("name", sorted(ROBOT_CASES))
-def test_a_robot_file_over_budget_is_refused_quickly(tmp_path, run_cli, name):
+def test_a_robot_file_over_budget_is_refused_quickly(tmp_path, run_cli, honest_derive_calls, name):
     text, key, problem = ROBOT_CASES[name]
     robot = tmp_path / "robot.toml"
     robot.write_text(text)
     out = tmp_path / "out"
-    start = time.perf_counter()
-    status, _, err = run_cli("derive", robot, "--out", out)
+    (status, _, err), calls = python_calls(run_cli, "--no-cache", "derive", robot, "--out", out)
     assert_user_error(status, err, robot, key, problem, out)
-    assert time.perf_counter() - start < 20      # a generous bound on a loaded machine
+    assert calls < honest_derive_calls, (calls, honest_derive_calls)
 
 
 @pytest.mark.parametrize("kind", ["fifo", "device", "folder"])
@@ -92,14 +107,16 @@ def test_a_controller_file_out_of_range_is_refused(tmp_path, run_cli, name):
     assert_user_error(status, err, gains, key, problem, out)
 
 
-def test_a_scenario_that_would_exhaust_memory_is_refused_with_the_number(tmp_path, run_cli):
+def test_a_scenario_that_would_exhaust_memory_is_refused_with_the_number(tmp_path, run_cli,
+                                                                        honest_derive_calls):
     out = tmp_path / "out"
-    start = time.perf_counter()
-    status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller",
-                             EXAMPLES / "anpd_gains.toml", "--duration", "1e7", "--out", out)
+    (status, _, err), calls = python_calls(
+        run_cli, "--no-cache", "simulate", EXAMPLES / "paper_sim.toml", "--controller",
+        EXAMPLES / "anpd_gains.toml", "--duration", "1e7", "--out", out)
     assert status == 2 and len(err.strip().splitlines()) == 1
     assert "1000000000 control periods" in err and "GiB" in err and "--max-memory" in err
-    assert not out.exists() and time.perf_counter() - start < 20
+    assert not out.exists()
+    assert calls < 2 * honest_derive_calls, (calls, honest_derive_calls)   # derive, then refuse
     status, _, err = run_cli("--max-memory", "lots", "simulate", EXAMPLES / "paper_sim.toml",
                              "--controller", EXAMPLES / "anpd_gains.toml", "--out", out)
     assert status == 2 and "not a size" in err

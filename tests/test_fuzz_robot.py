@@ -1,7 +1,7 @@
 """Fuzzing robot descriptions (issue 16): whatever a file says, loading and deriving it either
-works or ends in one user error line, quickly; nothing it says runs."""
+works or ends in one user error line; nothing it says runs (the work a hostile file may
+cost before it is refused is bounded in tests/test_budgets.py)."""
 
-import time
 
 import pytest
 
@@ -29,11 +29,9 @@ def test_any_description_derives_or_fails_in_one_line(tmp_path_factory, slot, pi
     quoted = '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"' if slot.startswith('"') else text
     path = folder / "robot.toml"
     path.write_text(BASE.replace(slot, quoted, 1))
-    start = time.perf_counter()
     try:
         derive(load_robot(path))
     except TwsbError as exc:
         message = str(exc)
         assert message and "\n" not in message.replace(str(path), ""), message
-    assert time.perf_counter() - start < 30
     assert not list(folder.glob("MARKER*"))
