@@ -235,6 +235,36 @@ def test_linear_forms_predict_the_simulated_loops_for_small_tilts(paper_model, l
         np.testing.assert_allclose(res.pitch, predicted, atol=2e-3 * tilt, err_msg=name)
 
 
+def _radius_set_by_set(stability, gains):
+    """BandStability.radius as it was: linear_feedback and eigvals one gain set at a time."""
+    cp = stability.jac.cp(**{k: v for k, v in gains.items() if k in stability.jac.names})
+    _, Acd = an.closed_loop_matrices(stability.lin, an.linear_feedback(stability.lin, stability.jac, cp))
+    return float(np.max(np.abs(np.linalg.eigvals(Acd))))
+
+
+@pytest.mark.parametrize("name", ["anpd_gains.toml", "tuned_pd.toml", "tuned_npd.toml"])
+def test_band_stability_radius_of_a_batch_equals_each_sets_radius(paper_model, name):
+    c = load_controller(EXAMPLES / name)
+    stability = an.BandStability(paper_model, c)
+    genes = ("kp1", "kd1", "kp2", "kd2")
+    rng = np.random.default_rng(14)
+    start = np.array([getattr(c, g) for g in genes])
+    rows = [start, *rng.uniform(0, [100, 200, 30, 30], (12, 4)), *start * rng.uniform(0.3, 3, (12, 4))]
+    # the band edge: bisect between the starting (stable) gains and unstable ones to radius ~1
+    each = lambda row: _radius_set_by_set(stability, dict(zip(genes, row)))
+    lo, hi = start, next(r for r in rows if each(r) > 1)
+    assert each(lo) < 1
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if each(mid) < 1 else (lo, mid)
+    rows += [lo, hi]
+    expected = np.array([each(r) for r in rows])
+    assert (expected < 1).any() and (expected > 1).any() and abs(expected[-1] - 1) < 1e-6
+    radius = stability.radius(np.array(rows), genes)
+    np.testing.assert_allclose(radius, expected, rtol=1e-12, atol=0)
+    assert stability.radius([dict(zip(genes, rows[-2]))])[0] == pytest.approx(expected[-2], rel=1e-12)
+    assert stability.radius([]).shape == (0,)
+
 # --- margins -------------------------------------------------------------------------------
 
 def test_gain_range_is_the_edge_of_stability(result, lin):

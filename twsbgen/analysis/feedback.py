@@ -21,7 +21,7 @@ from .linear import Linearisation, discretise, reduced_linearisation
 
 __all__ = ["cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
            "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
-           "closed_loop_matrices"]
+           "closed_loop_matrices", "sampled_closed_loops"]
 
 
 def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0):
@@ -103,6 +103,22 @@ class LawJacobian:
         out = self.function(np.zeros(6), np.zeros(3), cp, pr0)
         return tuple(np.atleast_2d(np.asarray(o, float)) for o in out)
 
+    def at_upright_sets(self, cp_sets):
+        """:meth:`at_upright` of each row of cp_sets (B x ncp) in one mapped call per step:
+        arrays (B, rows, cols) of the same values (the map evaluates each column as a call)."""
+        cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
+        count = len(cp_sets)
+        cache = self.__dict__.setdefault("_maps", {})
+        if count not in cache:
+            cache[count] = self.function.map(count)
+        f = cache[count]
+        meas, ref = np.zeros((6, count)), np.zeros((3, count))
+        pr0 = np.asarray(f(meas, ref, cp_sets.T, np.zeros((1, count)))[1], float)
+        out = f(meas, ref, cp_sets.T, pr0)
+        # a mapped output is the B per-call results side by side: rows x (B cols)
+        return tuple(np.asarray(o, float).reshape(o.size1(), count, -1).transpose(1, 0, 2)
+                     for o in out)
+
 
 @dataclass
 class LinearFeedback:
@@ -166,6 +182,22 @@ def band_gains(controller):
     c = controller
     return {"kp1": c.kp1 * c.delta1 ** (c.c1 - 1), "kd1": c.kd1 * c.delta2 ** (c.c2 - 1),
             "kp2": c.kp2 * c.delta1 ** (c.c1 - 1), "kd2": c.kd2 * c.delta2 ** (c.c2 - 1)}
+
+
+def sampled_closed_loops(lin: Linearisation, jac: LawJacobian, cp_sets):
+    """Ard + Brd K (B x 4 x 4) for each row of cp_sets (B x ncp): closed_loop_matrices(lin,
+    linear_feedback(lin, jac, cp))[1] of every set at once, the same operations on stacked
+    arrays (TwsbError, as linear_feedback, when a set's law is not at equilibrium at upright)."""
+    tau0, _, inner, inner_ref, outer = jac.at_upright_sets(cp_sets)
+    scale = np.maximum(1.0, np.max(np.abs(inner), axis=(1, 2)))
+    off = np.max(np.abs(tau0), axis=(1, 2)) > 1e-9 * scale
+    if off.any():
+        linear_feedback(lin, jac, np.atleast_2d(cp_sets)[np.argmax(off)])   # raises its error
+    Cm = measurement_map(lin)
+    K_full = (inner + inner_ref @ outer) @ Cm
+    total = np.ones((1, K_full.shape[1]))
+    K = (total @ K_full) @ np.linalg.pinv(lin.T)
+    return lin.Ard + lin.Brd @ K
 
 
 def closed_loop_matrices(lin: Linearisation, fb: LinearFeedback):

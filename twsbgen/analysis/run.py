@@ -17,7 +17,8 @@ import numpy as np
 
 from ..model import Model
 from ..numeric import NumericModel
-from .feedback import LawJacobian, band_gains, closed_loop_matrices, linear_feedback
+from .feedback import (LawJacobian, band_gains, closed_loop_matrices, linear_feedback,
+                       sampled_closed_loops)
 from .linear import Linearisation, controllability, differential_matrices, linear_model
 from .locus import anpd_locus, channel_errors
 from .full_actuation import full_actuation_check
@@ -265,11 +266,13 @@ class BandStability:
     def radius(self, gain_sets, names=None):
         """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
         ``names``); only the entries the loop's law has are used."""
-        out = []
+        cp_sets = []
         for row in gain_sets:
             values = dict(row) if names is None else dict(zip(names, row))
-            cp = self.jac.cp(**{k: v for k, v in values.items() if k in self.jac.names})
-            fb = linear_feedback(self.lin, self.jac, cp)
-            _, Acd = closed_loop_matrices(self.lin, fb)
-            out.append(float(np.max(np.abs(np.linalg.eigvals(Acd)))))
-        return np.array(out)
+            cp_sets.append(self.jac.cp(**{k: v for k, v in values.items() if k in self.jac.names}))
+        if not cp_sets:
+            return np.zeros(0)
+        # all the sets in one mapped Jacobian call and stacked linear algebra: the same values
+        # as linear_feedback + closed_loop_matrices set by set, without a call per set
+        Acd = sampled_closed_loops(self.lin, self.jac, np.array(cp_sets))
+        return np.max(np.abs(np.linalg.eigvals(Acd)), axis=1)
