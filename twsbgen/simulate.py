@@ -322,10 +322,12 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
         # mean crossings with hysteresis: the sign of the deviation beyond 10 % of the swing
         dev = big - mean
         level = np.where(np.abs(dev) > 0.1 * swing[:, None] / 2, np.sign(dev), 0.0)
-    crossings = np.zeros(B)
-    for i in range(B):   # the crossings of one run: sign changes of its non-zero levels
-        s = level[i][np.isfinite(level[i]) & (level[i] != 0)]
-        crossings[i] = np.count_nonzero(s[1:] != s[:-1])
+    # the crossings of a run: sign changes between its consecutive non-zero levels (all runs'
+    # non-zero levels in one row-major sequence; a change counts where both are the same run's)
+    rows, cols = np.nonzero(np.isfinite(level) & (level != 0))
+    s = level[rows, cols]
+    change = (rows[1:] == rows[:-1]) & (s[1:] != s[:-1])
+    crossings = np.bincount(rows[1:][change], minlength=B).astype(float)
     span = t[-1] - start
     cycle = (~fell & (swing >= floor) & (crossings >= 4) & _sustained(t, pitch, quiet, swing1, swing2)
              & (span > 0))
@@ -574,8 +576,22 @@ class ClosedLoop:
 
     # -- scenario inputs -----------------------------------------------------------------
 
+    #: scenarios whose inputs :meth:`inputs` keeps (the GA runs the same two every generation)
+    INPUTS_KEPT = 8
+
     def inputs(self, scenario: Scenario):
-        """Time grid and the per-period inputs of ``scenario``: t, ref (3xN), xi, noise (6xN)."""
+        """Time grid and the per-period inputs of ``scenario``: t, ref (3xN), xi, noise (6xN).
+
+        Computed once per scenario (the last INPUTS_KEPT of them are kept: the reference's
+        bisection and the pulse cost more than the copies) and returned as fresh copies."""
+        kept = self.__dict__.setdefault("_inputs", {})
+        if scenario not in kept:
+            if len(kept) >= self.INPUTS_KEPT:
+                del kept[next(iter(kept))]
+            kept[scenario] = self._scenario_inputs(scenario)
+        return tuple(a.copy() for a in kept[scenario])
+
+    def _scenario_inputs(self, scenario: Scenario):
         scenario.validate()
         c = self.controller
         steps = int(round(scenario.duration / c.period))
@@ -755,7 +771,12 @@ class ClosedLoop:
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
-        quiet = np.array([transient_end(t, ref, self._disturbance(xi, slot, N)) for xi in xis])
+        # runs that share one disturbance input (no xi_scales) share its transient end
+        ends = {}
+        for xi in xis:
+            if id(xi) not in ends:
+                ends[id(xi)] = transient_end(t, ref, self._disturbance(xi, slot, N))
+        quiet = np.array([ends[id(xi)] for xi in xis])
         out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
                             floor)
         out["objective"] = objectives(ref[0], Yr[0], Yr[1], kind)
