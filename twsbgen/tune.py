@@ -413,7 +413,15 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
                                           indpb=GENE_MUTATION_PROBABILITY)
         return (quantise(ind),)
 
+    def clone(ind):
+        """What DEAP's default clone (deepcopy) gives, a new list of the genes (floats) and a
+        fitness with the same wvalues (Fitness.__deepcopy__), without deepcopy's walk."""
+        child = Individual(ind)
+        child.fitness.wvalues = ind.fitness.wvalues
+        return child
+
     toolbox = base.Toolbox()
+    toolbox.register("clone", clone)
     toolbox.register("mate", mate)
     toolbox.register("mutate", mutate)
     toolbox.register("select", select_survivors)
