@@ -246,6 +246,22 @@ def test_default_case2_pulse_is_the_printed_one_on_the_pitch_row(paper_model, an
     assert r.disturbance.max() == pytest.approx(0.4014, abs=1e-3)
 
 
+def test_kept_inputs_are_the_scenarios_and_each_call_gets_its_own_copy(paper_model):
+    """ClosedLoop.inputs keeps a scenario's inputs: what it returns equals a first computation
+    (a fresh loop's), and writing into one call's arrays does not reach the next call."""
+    loop = ClosedLoop(paper_model, load_controller(ANPD))
+    scenarios = [Scenario(case="2", with_noise=True), Scenario(case="1", distance=0.3)]
+    scenarios += [Scenario(case="1", seed=s, with_noise=True) for s in range(loop.INPUTS_KEPT)]
+    for scenario in scenarios + scenarios[:2]:    # the first two again after they were dropped
+        first = ClosedLoop(paper_model, load_controller(ANPD)).inputs(scenario)
+        again = loop.inputs(scenario)
+        for a in again:
+            a[...] = np.nan
+        for a, b in zip(first, loop.inputs(scenario)):
+            np.testing.assert_array_equal(a, b)
+    assert len(loop.__dict__["_inputs"]) == loop.INPUTS_KEPT
+
+
 def test_unstable_band_loop_is_a_limit_cycle_never_settled(paper_model):
     """A run built to oscillate: ANPD with its band loop made linearly unstable (a weak pitch
     damping) stays up, is never called settled and carries its limit cycle."""
