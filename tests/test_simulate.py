@@ -302,6 +302,30 @@ def test_classify_synthetic_runs():
     assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
     assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()
 
+@pytest.mark.filterwarnings("ignore:Mean of empty slice", "ignore:All-NaN slice")  # quiet 9.995: no tail
+def test_classify_of_a_batch_is_each_runs_classify_exactly():
+    """Runs with different quiet_from (so different tails, one earlier than the rest), cycles,
+    decays, noise, a NaN and a fall: classify over the batch gives each run's own result."""
+    from twsbgen.simulate import classify
+    rng = np.random.default_rng(11)
+    t = np.arange(1000) * 0.01
+    B = 24
+    amp = rng.choice([0.0, 5e-4, 3e-3, 0.03], (B, 1))
+    decay = rng.choice([0.0, 0.05, 1.0], (B, 1))
+    pitch = amp * np.sin(2 * np.pi * rng.uniform(0.3, 6, (B, 1)) * t) * np.exp(-decay * t)
+    pitch += rng.normal(0, 1e-4, (B, t.size))
+    pitch[3, 700:] = np.nan
+    pitch[4, 600:] += 1.0
+    x = 0.03 * np.cos(t) * rng.integers(0, 2, (B, 1))
+    quiet = rng.choice([0.0, 2.5, 4.73, 9.0, 9.995], B)
+    batch = classify(t, x, np.zeros(t.size), pitch, 0.8, quiet_from=quiet)
+    assert len(set(batch["verdict"])) >= 4
+    for i in range(B):
+        one = classify(t, x[i], np.zeros(t.size), pitch[i], 0.8, quiet_from=quiet[i])
+        for key, value in one.items():
+            assert np.array_equal(batch[key][i:i + 1], value, equal_nan=value.dtype != object), (i, key)
+
+
 def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
     """The decay is judged over every 1 s window after the transient, not the tail's halves: a
     9 %/s decay is a slow recovery (not settled), a cycle whose swing wanders by +-10 % from

@@ -311,10 +311,14 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     in_tail = t[None, :] >= start[:, None]
     half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
     big = np.where(in_tail, pitch, np.nan)
-    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0
+    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0    # full rows: the same sums
+    # the rest looks at the columns from the earliest tail on only (before it every entry is
+    # NaN or zero and counts for nothing)
+    tail0 = min(int(np.searchsorted(t, start.min())), N - 1)
+    big, pitch_tail, in_tail, half = big[:, tail0:], pitch[:, tail0:], in_tail[:, tail0:], half[:, tail0:]
     swing = np.nanmax(big, axis=1) - np.nanmin(big, axis=1)
-    first = np.where(in_tail & ~half, pitch, np.nan)
-    second = np.where(half, pitch, np.nan)
+    first = np.where(in_tail & ~half, pitch_tail, np.nan)
+    second = np.where(half, pitch_tail, np.nan)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)     # an empty half of a short tail
         swing1 = np.nanmax(first, axis=1) - np.nanmin(first, axis=1)
