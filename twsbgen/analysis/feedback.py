@@ -106,18 +106,23 @@ class LawJacobian:
     def at_upright_sets(self, cp_sets):
         """:meth:`at_upright` of each row of cp_sets (B x ncp) in one mapped call per step:
         arrays (B, rows, cols) of the same values (the map evaluates each column as a call)."""
+        import casadi as ca
+
+        from ..numeric import BufferedFunction
         cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
         count = len(cp_sets)
         cache = self.__dict__.setdefault("_maps", {})
-        if count not in cache:
-            cache[count] = self.function.map(count)
+        if count not in cache:     # numpy in and out through a buffer (the Jacobians densified)
+            f = self.function.map(count)
+            args = [ca.MX.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
+            cache[count] = BufferedFunction(ca.Function("law_jacobians", args,
+                                                        [ca.densify(o) for o in f(*args)]))
         f = cache[count]
         meas, ref = np.zeros((6, count)), np.zeros((3, count))
-        pr0 = np.asarray(f(meas, ref, cp_sets.T, np.zeros((1, count)))[1], float)
+        pr0 = f(meas, ref, cp_sets.T, np.zeros((1, count)))[1]
         out = f(meas, ref, cp_sets.T, pr0)
         # a mapped output is the B per-call results side by side: rows x (B cols)
-        return tuple(np.asarray(o, float).reshape(o.size1(), count, -1).transpose(1, 0, 2)
-                     for o in out)
+        return tuple(o.reshape(o.shape[0], count, -1).transpose(1, 0, 2) for o in out)
 
 
 @dataclass

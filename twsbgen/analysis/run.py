@@ -266,13 +266,18 @@ class BandStability:
     def radius(self, gain_sets, names=None):
         """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
         ``names``); only the entries the loop's law has are used."""
-        cp_sets = []
-        for row in gain_sets:
-            values = dict(row) if names is None else dict(zip(names, row))
-            cp_sets.append(self.jac.cp(**{k: v for k, v in values.items() if k in self.jac.names}))
-        if not cp_sets:
+        jac = self.jac
+        if names is None:
+            cp_sets = [jac.cp(**{k: v for k, v in row.items() if k in jac.names}) for row in gain_sets]
+        else:   # rows in ``names`` order: the law's own entries, column by column
+            rows = np.asarray(gain_sets, float).reshape(-1, len(names))
+            cp_sets = np.tile(jac.cp0, (len(rows), 1))
+            for j, name in enumerate(names):
+                if name in jac.names:
+                    cp_sets[:, jac.names.index(name)] = rows[:, j]
+        if not len(cp_sets):
             return np.zeros(0)
         # all the sets in one mapped Jacobian call and stacked linear algebra: the same values
         # as linear_feedback + closed_loop_matrices set by set, without a call per set
-        Acd = sampled_closed_loops(self.lin, self.jac, np.array(cp_sets))
+        Acd = sampled_closed_loops(self.lin, jac, np.array(cp_sets))
         return np.max(np.abs(np.linalg.eigvals(Acd)), axis=1)
