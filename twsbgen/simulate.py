@@ -589,11 +589,13 @@ class ClosedLoop:
         Computed once per scenario (the last INPUTS_KEPT of them are kept: the reference's
         bisection and the pulse cost more than the copies) and returned as fresh copies."""
         kept = self.__dict__.setdefault("_inputs", {})
-        if scenario not in kept:
+        inputs = kept.get(scenario)
+        if inputs is None:      # (pop with defaults: safe if threads share the loop)
+            inputs = self._scenario_inputs(scenario)
             if len(kept) >= self.INPUTS_KEPT:
-                del kept[next(iter(kept))]
-            kept[scenario] = self._scenario_inputs(scenario)
-        return tuple(a.copy() for a in kept[scenario])
+                kept.pop(next(iter(kept), None), None)
+            kept[scenario] = inputs
+        return tuple(a.copy() for a in inputs)
 
     def _scenario_inputs(self, scenario: Scenario):
         scenario.validate()
