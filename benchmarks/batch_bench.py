@@ -99,7 +99,9 @@ def ga(model, controller, generations, population):
     results = {}
     for kernel in (True, False):
         loop = ClosedLoop(model, controller, compile=True)
-        if not kernel:
+        if kernel:      # the kernel GA's loop split: batch calls, metrics, the rest
+            calls, metrics = TimedMethod(loop, "batch_call"), TimedMethod(loop, "runs_metrics")
+        else:
             inner = type(loop).batch_call.__get__(loop)
             loop.batch_call = lambda *a, kernel=True: inner(*a[:4], kernel=False)
         evaluator = T.CaseEvaluator(loop, config.cases, threads=2)
@@ -113,6 +115,9 @@ def ga(model, controller, generations, population):
               f"{r.wall_seconds:7.2f} {loop_s:9.2f} {1e3 * loop_s / runs:7.3f} "
               f"{r.simulation_seconds:12.2f} {r.ga_seconds:6.2f} {r.setup_seconds:13.2f}")
     new, old = results[True], results[False]
+    rest = new.simulation_seconds + new.ga_seconds - calls.seconds - metrics.seconds
+    print(f"  kernel GA loop: batch calls {calls.seconds:.2f} s, batched metrics {metrics.seconds:.2f}"
+          f" s, the rest {rest:.2f} s (GA bookkeeping, band stability, objectives)")
     ratio = (old.simulation_seconds + old.ga_seconds) / (new.simulation_seconds + new.ga_seconds)
     print(f"  GA loop (simulation + GA bookkeeping, {runs} runs): kernel {ratio:.2f}x faster "
           f"(goal: <= 3 s); tune's own set-up (band stability, LQR seed) and final check are "
