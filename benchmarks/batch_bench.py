@@ -3,7 +3,8 @@
 loop (benchmarks/closed_loop.c), all in this process, printed as ratios.
 
 1. Table 1's GA (200 generations x 20, cases 1 and 2: 8040 runs of 10 s at the 0.01 s period,
-   1 ms RK4 substeps) on examples/paper_sim.toml from examples/anpd_gains.toml, run by
+   1 ms RK4 substeps; tune simulates each distinct gain set once and answers a repeated one
+   from its memo) on examples/paper_sim.toml from examples/anpd_gains.toml, run by
    twsbgen.tune with the kernel (the default) and with CasADi's map (``kernel=False``): wall
    time, its split, and whether both find the same gains. Then a third GA whose every batch is
    followed by the same gain sets through CasADi's map and the C loop, interleaved so that the
@@ -106,7 +107,8 @@ def ga(model, controller, generations, population):
             loop.batch_call = lambda *a, kernel=True: inner(*a[:4], kernel=False)
         evaluator = T.CaseEvaluator(loop, config.cases, threads=2)
         results[kernel] = T.tune(model, controller, config, evaluator=evaluator, closed_loop=loop)
-    runs = results[True].evaluations
+    # runs simulated: tune answers a repeated gain set from its memo (the same GA either way)
+    runs = results[True].evaluations - results[True].repeats * len(config.cases)
     print(f"{'':36s} {'wall s':>7} {'GA loop s':>9} {'ms/run':>7} {'simulation s':>12} "
           f"{'GA s':>6} {'tune set-up s':>13}   (load {load()})")
     for kernel, r in results.items():
@@ -119,7 +121,8 @@ def ga(model, controller, generations, population):
     print(f"  kernel GA loop: batch calls {calls.seconds:.2f} s, batched metrics {metrics.seconds:.2f}"
           f" s, the rest {rest:.2f} s (GA bookkeeping, band stability, objectives)")
     ratio = (old.simulation_seconds + old.ga_seconds) / (new.simulation_seconds + new.ga_seconds)
-    print(f"  GA loop (simulation + GA bookkeeping, {runs} runs): kernel {ratio:.2f}x faster "
+    print(f"  GA loop (simulation + GA bookkeeping, {runs} runs simulated of "
+          f"{new.evaluations}; {new.repeats} repeated sets from the memo): kernel {ratio:.2f}x faster "
           f"(goal: <= 3 s); tune's own set-up (band stability, LQR seed) and final check are "
           f"the rest of the wall time")
     same = new.gains == old.gains

@@ -239,7 +239,8 @@ def main():
     result, evaluator = min(tunes, key=lambda te: te[0].wall_seconds)
     assert all(R.history_csv(r) == R.history_csv(result) for r, _ in tunes)
     wall = result.wall_seconds
-    runs = result.evaluations
+    # runs simulated: tune answers a repeated gain set from its memo
+    runs = result.evaluations - result.repeats * evaluator.runs_per_set
     simulated = runs * 10.0
     post = result.simulation_seconds - evaluator.call_seconds
     print(f"set-up: build the closed loop and JIT-compile the two run functions: {build:.2f} s "
@@ -247,7 +248,7 @@ def main():
     print(f"\n## twsbgen tune (the batch kernel on 2 threads), best of {args.repeats}; "
           "C time taken out")
     print(f"J {result.best_objective:.6g} from {result.initial_objective:.6g}; {runs} closed-loop "
-          f"runs, {simulated:.0f} s simulated")
+          f"runs, {simulated:.0f} s simulated ({result.repeats} repeated gain sets from the memo)")
     print(f"wall time            {wall:8.2f} s   ({simulated / wall:,.0f} simulated s per wall s; "
           f"all runs: {', '.join(f'{r.wall_seconds:.2f}' for r, _ in tunes)} s)")
     print(f"  simulation         {result.simulation_seconds:8.2f} s   "

@@ -56,6 +56,30 @@ def test_small_run_improves_and_never_gets_worse(small_run):
         assert lo <= r.gains[g] <= hi
 
 
+def test_sets_met_again_take_their_fitness_from_the_memo(paper_model, anpd):
+    """A CaseEvaluator's repeated gain sets are not simulated again, and the GA is the same as
+    with an evaluator that simulates every set: the same history, gains and objectives."""
+    config = T.GAConfig(generations=8, population=8, seed=5)
+    loop = ClosedLoop(paper_model, anpd, compile=True)
+    evaluator = T.CaseEvaluator(loop, config.cases)
+
+    class EverySet:     # not a CaseEvaluator: no memo
+        runs_per_set, fall_cost = evaluator.runs_per_set, evaluator.fall_cost
+        sets = 0
+
+        def assess(self, cp_sets):
+            self.sets += len(cp_sets)
+            return evaluator.assess(cp_sets)
+
+    every = EverySet()
+    plain = T.tune(paper_model, anpd, config, evaluator=every, closed_loop=loop)
+    memo = T.tune(paper_model, anpd, config, evaluator=evaluator, closed_loop=loop)
+    assert plain.repeats == 0 and every.sets == 8 + 8 * 8
+    assert memo.repeats > 0
+    assert memo.history == plain.history and memo.gains == plain.gains
+    assert memo.best_objective == plain.best_objective and memo.evaluations == plain.evaluations
+
+
 def test_reported_objectives_match_single_runs(paper_model, anpd, small_run):
     """The GA's J (batched, compiled) is the J of ordinary single runs of the same gains."""
     J0, fell0 = objective_of(paper_model, anpd)

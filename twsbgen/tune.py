@@ -299,8 +299,9 @@ class TuneResult:
 
     controller: the ControllerSpec with the best gains; gains, initial_gains: {gene: value};
     history: [(generation, best J, mean J)] from generation 0 (the initial population);
-    generations: generations completed; evaluations: closed-loop simulations the GA ran
-    (gain sets evaluated x runs per set); *_seconds: wall time in total, in set-up (building and
+    generations: generations completed; evaluations: closed-loop runs the GA evaluated (gain sets
+    evaluated x runs per set), of which ``repeats`` x runs per set were sets already simulated,
+    answered from the memo of a CaseEvaluator's fitnesses; *_seconds: wall time in total, in set-up (building and
     JIT-compiling the closed loop), in the evaluator (simulation: the batched runs and their
     metrics), in the GA's own bookkeeping (variation, selection, statistics, progress); the rest
     of wall_seconds is the final per-case check of the starting and best gains (``details``).
@@ -326,6 +327,7 @@ class TuneResult:
     initial_spectral_radius: float = float("nan")   # the starting gains'
     stability_loop: str = ""                        # which loop (analysis.own_loop)
     seeded: dict | None = None                      # the LQR seed of the initial population
+    repeats: int = 0                                # gain sets evaluated again from the memo
 
 
 def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threads: int = 2,
@@ -426,13 +428,32 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     toolbox.register("mutate", mutate)
     toolbox.register("select", select_survivors)
 
-    timing = {"simulation": 0.0, "evaluations": 0}
+    timing = {"simulation": 0.0, "evaluations": 0, "repeats": 0}
+    # A CaseEvaluator is a function of the gain set (a run gives the same bits in any batch), so
+    # a set met again (a child none of whose genes changed: 14 % of Table 1's GA) takes the
+    # fitness it had instead of being simulated again. Other evaluators are called for every set.
+    memo = {} if isinstance(evaluator, CaseEvaluator) else None
 
     def evaluate(individuals):
-        """One evaluator call for all the individuals without a valid fitness."""
+        """One evaluator call for all the individuals without a valid fitness (the sets not
+        in the memo, each once)."""
         todo = [ind for ind in individuals if not ind.fitness.valid]
         if not todo:
             return
+        if memo is None:
+            for ind, fitness in zip(todo, fitnesses(todo)):
+                ind.fitness.values = fitness
+        else:
+            new = list(dict.fromkeys(tuple(ind) for ind in todo if tuple(ind) not in memo))
+            if new:
+                memo.update(zip(new, fitnesses(new)))
+            for ind in todo:
+                ind.fitness.values = memo[tuple(ind)]
+            timing["repeats"] += len(todo) - len(new)
+        timing["evaluations"] += len(todo) * runs_per_set
+
+    def fitnesses(todo):
+        """[(class, J)] of the gain sets ``todo`` (sequences of the free genes)."""
         cp_sets = np.tile(base_cp, (len(todo), 1))
         cp_sets[:, columns] = np.array(todo, dtype=float)
         t0 = time.perf_counter()
@@ -452,9 +473,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         if fall_cost is not None:
             values = values + np.where(unstable, INSTABILITY_PENALTY * fall_cost
                                        * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
-        timing["evaluations"] += len(todo) * runs_per_set
-        for ind, value, b in zip(todo, values, bad):
-            ind.fitness.values = (float(b), float(value))
+        return [(float(b), float(value)) for value, b in zip(values, bad)]
 
     def generation_record(number, survivors):
         values = [ind.fitness.values[1] for ind in survivors]
@@ -506,7 +525,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     best_objective = best.fitness.values[1]
     if best.fitness.values[0] > 0:
         raise TwsbError(
-            f"no gain set the GA tried ({timing['evaluations']} simulations) is linearly stable at "
+            f"no gain set the GA tried ({timing['evaluations']} runs evaluated) is linearly stable at "
             f"upright with runs that stay up without a limit cycle: start from gains that are "
             f"(twsbgen analyze --require-stable), or change --bound")
     tuned = controller.replace(**gains)
@@ -526,4 +545,4 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),
-        stability_loop=stability.loop, seeded=seed_gains)
+        stability_loop=stability.loop, seeded=seed_gains, repeats=timing["repeats"])

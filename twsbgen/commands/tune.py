@@ -116,7 +116,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     for case, d in result.details.get("best", {}).items():
         click.echo(f"  case {case}: {d['verdict'].replace('_', ' ')}")
     click.echo(f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
-               f"after {result.generations} generations, {result.evaluations} simulations, "
+               f"after {result.generations} generations, {result.evaluations} runs evaluated, "
                f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
                f"GA {result.ga_seconds:.1f} s)")
     from ..reports.folders import written_line
