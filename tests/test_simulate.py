@@ -246,6 +246,22 @@ def test_default_case2_pulse_is_the_printed_one_on_the_pitch_row(paper_model, an
     assert r.disturbance.max() == pytest.approx(0.4014, abs=1e-3)
 
 
+def test_kept_inputs_are_the_scenarios_and_each_call_gets_its_own_copy(paper_model):
+    """ClosedLoop.inputs keeps a scenario's inputs: what it returns equals a first computation
+    (a fresh loop's), and writing into one call's arrays does not reach the next call."""
+    loop = ClosedLoop(paper_model, load_controller(ANPD))
+    scenarios = [Scenario(case="2", with_noise=True), Scenario(case="1", distance=0.3)]
+    scenarios += [Scenario(case="1", seed=s, with_noise=True) for s in range(loop.INPUTS_KEPT)]
+    for scenario in scenarios + scenarios[:2]:    # the first two again after they were dropped
+        first = ClosedLoop(paper_model, load_controller(ANPD)).inputs(scenario)
+        again = loop.inputs(scenario)
+        for a in again:
+            a[...] = np.nan
+        for a, b in zip(first, loop.inputs(scenario)):
+            np.testing.assert_array_equal(a, b)
+    assert len(loop.__dict__["_inputs"]) == loop.INPUTS_KEPT
+
+
 def test_unstable_band_loop_is_a_limit_cycle_never_settled(paper_model):
     """A run built to oscillate: ANPD with its band loop made linearly unstable (a weak pitch
     damping) stays up, is never called settled and carries its limit cycle."""
@@ -285,6 +301,30 @@ def test_classify_synthetic_runs():
     last_out = t[np.nonzero(np.abs(decay) > 0.02)[0][-1] + 1]
     assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
     assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()
+
+@pytest.mark.filterwarnings("ignore:Mean of empty slice", "ignore:All-NaN slice")  # quiet 9.995: no tail
+def test_classify_of_a_batch_is_each_runs_classify_exactly():
+    """Runs with different quiet_from (so different tails, one earlier than the rest), cycles,
+    decays, noise, a NaN and a fall: classify over the batch gives each run's own result."""
+    from twsbgen.simulate import classify
+    rng = np.random.default_rng(11)
+    t = np.arange(1000) * 0.01
+    B = 24
+    amp = rng.choice([0.0, 5e-4, 3e-3, 0.03], (B, 1))
+    decay = rng.choice([0.0, 0.05, 1.0], (B, 1))
+    pitch = amp * np.sin(2 * np.pi * rng.uniform(0.3, 6, (B, 1)) * t) * np.exp(-decay * t)
+    pitch += rng.normal(0, 1e-4, (B, t.size))
+    pitch[3, 700:] = np.nan
+    pitch[4, 600:] += 1.0
+    x = 0.03 * np.cos(t) * rng.integers(0, 2, (B, 1))
+    quiet = rng.choice([0.0, 2.5, 4.73, 9.0, 9.995], B)
+    batch = classify(t, x, np.zeros(t.size), pitch, 0.8, quiet_from=quiet)
+    assert len(set(batch["verdict"])) >= 4
+    for i in range(B):
+        one = classify(t, x[i], np.zeros(t.size), pitch[i], 0.8, quiet_from=quiet[i])
+        for key, value in one.items():
+            assert np.array_equal(batch[key][i:i + 1], value, equal_nan=value.dtype != object), (i, key)
+
 
 def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
     """The decay is judged over every 1 s window after the transient, not the tail's halves: a

@@ -311,10 +311,14 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     in_tail = t[None, :] >= start[:, None]
     half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
     big = np.where(in_tail, pitch, np.nan)
-    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0
+    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0    # full rows: the same sums
+    # the rest looks at the columns from the earliest tail on only (before it every entry is
+    # NaN or zero and counts for nothing)
+    tail0 = min(int(np.searchsorted(t, start.min())), N - 1)
+    big, pitch_tail, in_tail, half = big[:, tail0:], pitch[:, tail0:], in_tail[:, tail0:], half[:, tail0:]
     swing = np.nanmax(big, axis=1) - np.nanmin(big, axis=1)
-    first = np.where(in_tail & ~half, pitch, np.nan)
-    second = np.where(half, pitch, np.nan)
+    first = np.where(in_tail & ~half, pitch_tail, np.nan)
+    second = np.where(half, pitch_tail, np.nan)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)     # an empty half of a short tail
         swing1 = np.nanmax(first, axis=1) - np.nanmin(first, axis=1)
@@ -322,10 +326,12 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
         # mean crossings with hysteresis: the sign of the deviation beyond 10 % of the swing
         dev = big - mean
         level = np.where(np.abs(dev) > 0.1 * swing[:, None] / 2, np.sign(dev), 0.0)
-    crossings = np.zeros(B)
-    for i in range(B):   # the crossings of one run: sign changes of its non-zero levels
-        s = level[i][np.isfinite(level[i]) & (level[i] != 0)]
-        crossings[i] = np.count_nonzero(s[1:] != s[:-1])
+    # the crossings of a run: sign changes between its consecutive non-zero levels (all runs'
+    # non-zero levels in one row-major sequence; a change counts where both are the same run's)
+    rows, cols = np.nonzero(np.isfinite(level) & (level != 0))
+    s = level[rows, cols]
+    change = (rows[1:] == rows[:-1]) & (s[1:] != s[:-1])
+    crossings = np.bincount(rows[1:][change], minlength=B).astype(float)
     span = t[-1] - start
     cycle = (~fell & (swing >= floor) & (crossings >= 4) & _sustained(t, pitch, quiet, swing1, swing2)
              & (span > 0))
@@ -574,8 +580,24 @@ class ClosedLoop:
 
     # -- scenario inputs -----------------------------------------------------------------
 
+    #: scenarios whose inputs :meth:`inputs` keeps (the GA runs the same two every generation)
+    INPUTS_KEPT = 8
+
     def inputs(self, scenario: Scenario):
-        """Time grid and the per-period inputs of ``scenario``: t, ref (3xN), xi, noise (6xN)."""
+        """Time grid and the per-period inputs of ``scenario``: t, ref (3xN), xi, noise (6xN).
+
+        Computed once per scenario (the last INPUTS_KEPT of them are kept: the reference's
+        bisection and the pulse cost more than the copies) and returned as fresh copies."""
+        kept = self.__dict__.setdefault("_inputs", {})
+        inputs = kept.get(scenario)
+        if inputs is None:      # (pop with defaults: safe if threads share the loop)
+            inputs = self._scenario_inputs(scenario)
+            if len(kept) >= self.INPUTS_KEPT:
+                kept.pop(next(iter(kept), None), None)
+            kept[scenario] = inputs
+        return tuple(a.copy() for a in inputs)
+
+    def _scenario_inputs(self, scenario: Scenario):
         scenario.validate()
         c = self.controller
         steps = int(round(scenario.duration / c.period))
@@ -755,7 +777,12 @@ class ClosedLoop:
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
-        quiet = np.array([transient_end(t, ref, self._disturbance(xi, slot, N)) for xi in xis])
+        # runs that share one disturbance input (no xi_scales) share its transient end
+        ends = {}
+        for xi in xis:
+            if id(xi) not in ends:
+                ends[id(xi)] = transient_end(t, ref, self._disturbance(xi, slot, N))
+        quiet = np.array([ends[id(xi)] for xi in xis])
         out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
                             floor)
         out["objective"] = objectives(ref[0], Yr[0], Yr[1], kind)
