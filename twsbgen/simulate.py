@@ -557,12 +557,8 @@ class ClosedLoop:
         """
         inputs = [np.asarray(a, float).reshape(a.shape[0], -1) if np.ndim(a) == 2
                   else np.asarray(a, float).reshape(-1, 1) for a in inputs]
-        if kernel and self.compile:
-            if "_batch_kernel" not in self.__dict__:    # built once; None: not available here
-                from . import batch_kernel
-                self.__dict__["_batch_kernel"] = batch_kernel.build(self.period_graph)
-            if self.__dict__["_batch_kernel"] is not None:
-                return self.__dict__["_batch_kernel"](steps, count, threads, inputs)
+        if kernel and self.batch_kernel() is not None:
+            return self._batch_kernel(steps, count, threads, inputs)
         key = (steps, count, threads, tuple(a.shape for a in inputs))
         cache = self.__dict__.setdefault("_batch_functions", {})
         if key not in cache:
@@ -571,6 +567,15 @@ class ClosedLoop:
             args = [ca.MX.sym(name, *a.shape) for name, a in zip(run.name_in(), inputs)]
             cache[key] = BufferedFunction(ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]))
         return cache[key](*inputs)[0]
+
+    def batch_kernel(self):
+        """The vectorised kernel :meth:`batch_call` runs (twsbgen.batch_kernel, built once), or
+        None: not compiled, or no kernel on this machine (CasADi's map then runs the batches)."""
+        if "_batch_kernel" not in self.__dict__:
+            from . import batch_kernel
+            self.__dict__["_batch_kernel"] = (batch_kernel.build(self.period_graph)
+                                              if self.compile else None)
+        return self._batch_kernel
 
     # -- scenario inputs -----------------------------------------------------------------
 
@@ -755,7 +760,11 @@ class ClosedLoop:
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
-        quiet = np.array([transient_end(t, ref, self._disturbance(xi, slot, N)) for xi in xis])
+        ends = {}   # a batch shares one disturbance input unless each run scales its own
+        for xi in xis:
+            if id(xi) not in ends:
+                ends[id(xi)] = transient_end(t, ref, self._disturbance(xi, slot, N))
+        quiet = np.array([ends[id(xi)] for xi in xis])
         out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
                             floor)
         out["objective"] = objectives(ref[0], Yr[0], Yr[1], kind)

@@ -24,9 +24,11 @@ class Batcher:
 
     Equivalent to ``ClosedLoop.batch`` (the same ``batch_call``, the same metrics, bit for bit),
     with two differences that matter to a campaign: the scenario's inputs are computed once, and
-    a batch of B runs is cut into pieces of 256, 128, ..., 1 runs (B's binary digits), so the
-    engine's per-count caches of mapped functions and output buffers hold at most nine sizes
-    however many delay groups of however many draws a campaign makes.
+    on CasADi's path a batch of B runs is cut into pieces of 256, 128, ..., 1 runs (B's binary
+    digits), so the engine's per-count caches of mapped functions and output buffers hold at
+    most nine sizes however many delay groups of however many draws a campaign makes. The
+    vectorised kernel has no such caches and runs a batch in one call (small pieces left its
+    threads waiting on each other and on the metrics between calls).
     """
     PIECE = 256
 
@@ -37,6 +39,7 @@ class Batcher:
         self.carry0 = loop.initial_carry(scenario)
         self.has_disturbance = bool(self.xi.any())
         loop.run_function(self.steps)   # build (and JIT-compile) now
+        self.whole = loop.batch_kernel() is not None
 
     @classmethod
     def pieces(cls, count):
@@ -64,7 +67,7 @@ class Batcher:
         if xi_scales is not None and (not self.has_disturbance or np.all(np.asarray(xi_scales) == 1.0)):
             xi_scales = None  # nothing to scale, or scaled by one: the shared input is the same
         parts, start = [], 0
-        for size in self.pieces(count):
+        for size in [count] if self.whole else self.pieces(count):
             rows = slice(start, start + size)
             xis = [self.xi] * size if xi_scales is None else [self.xi * s for s in xi_scales[rows]]
             xi_in = self.xi if xi_scales is None else np.hstack(xis)
