@@ -142,11 +142,13 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     ``per_step`` change every period, the others are the same for all periods of a run. The
     exported function::
 
-        void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+        void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
                             const double *const *in, const long *run_stride,
                             const long *step_stride, double *y)
 
-    runs blocks [block_begin, block_end) of lanes runs; entry r of input i in period k of
+    runs blocks of lanes runs, taking the next block number from ``*next_block`` (atomically:
+    every thread of a call shares the counter, so a call from each thread runs all ``blocks``
+    blocks between them with no return to Python in between); entry r of input i in period k of
     run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); output 1's
     entry r is y[(r * runs + n) * steps + k] (ny rows of runs x steps, run after run). A block's
     lanes past the last run repeat the last run and are not written.
@@ -226,13 +228,13 @@ static void period({params})
 {chr(10).join("    " + line for line in body)}
 }}
 
-void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
                     const double *const *in, const long *run_stride, const long *step_stride,
                     double *y)
 {{
     long b, k, r, base[{n_in}][W];
     int i, j;
-    for (b = block_begin; b < block_end; b++) {{
+    while ((b = __atomic_fetch_add(next_block, 1, __ATOMIC_RELAXED)) < blocks) {{
         v_t carry[{nc}], next[{nc}], out[{ny}];
 {arrays}
         for (i = 0; i < {n_in}; i++)
@@ -274,7 +276,7 @@ class BatchKernel:
                               ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
         self._run = self._library.twsb_batch_run
         self._run.restype = None
-        self._run.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
+        self._run.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_long] + [ctypes.c_void_p] * 4
         self._pools = {}
         self._lock = threading.Lock()
 
@@ -298,25 +300,17 @@ class BatchKernel:
         pointers = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
         y = np.empty((self.out_rows[1], count * steps))
         blocks = -(-count // self.lanes)
-        # Pieces of a few blocks: a thread that falls behind (a shared machine) takes fewer.
-        piece = max(1, -(-blocks // (8 * max(threads, 1))))
-        tasks = [(b, min(b + piece, blocks)) for b in range(0, blocks, piece)]
-
-        pending, lock = iter(tasks), threading.Lock()
+        # Each thread takes blocks from one counter until none is left, inside C: a thread that
+        # falls behind (a shared machine) takes fewer, and no thread waits for the GIL between
+        # blocks (which thread runs a block changes no bit).
+        next_block = np.zeros(1, np.int64)
 
         def work():
-            """Take pieces until none is left (which thread runs a piece changes no bit)."""
-            while True:
-                with lock:
-                    task = next(pending, None)
-                if task is None:
-                    return
-                self._run(count, steps, task[0], task[1], ctypes.addressof(pointers),
-                          run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
+            self._run(count, steps, next_block.ctypes.data, blocks, ctypes.addressof(pointers),
+                      run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
         # The calling thread works too: on a loaded machine a helper may wake late, and the
         # call then costs what one thread costs instead of waiting for it.
-        helpers = [self._pool(threads - 1).submit(work)
-                   for _ in range(min(threads, len(tasks)) - 1)]
+        helpers = [self._pool(threads - 1).submit(work) for _ in range(min(threads, blocks) - 1)]
         work()
         for helper in helpers:
             helper.result()
