@@ -11,6 +11,8 @@ and scenario files) for one controller.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ..errors import TwsbError
@@ -59,7 +61,11 @@ class Batcher:
 
         Returns a dict of metric arrays (B,) as ``ClosedLoop.batch`` does, 'objective' of ``kind``.
         """
+        return self.metrics(self.simulate(cp_rows, p_rows, noise_rows, xi_scales), kind)
 
+    def simulate(self, cp_rows, p_rows, noise_rows=None, xi_scales=None):
+        """The batch calls of :meth:`__call__` without the metrics: [(xis, Y)], one per piece
+        (no Python runs while the kernel does, so another thread can compute metrics meanwhile)."""
         cp_rows, p_rows = np.atleast_2d(cp_rows), np.atleast_2d(p_rows)
         count = len(cp_rows)
         if len(p_rows) != count:
@@ -75,8 +81,13 @@ class Batcher:
             Y = self.loop.batch_call(self.steps, size, self.threads,
                                      (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
                                       p_rows[rows].T))
-            parts.append(self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind))
+            parts.append((xis, Y))
             start += size
+        return parts
+
+    def metrics(self, parts, kind="squared"):
+        """The metrics of :meth:`simulate`'s pieces, as :meth:`__call__` returns them."""
+        parts = [self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind) for xis, Y in parts]
         out = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
         # the campaign's tables are numeric: the verdict words stay with simulate
         return {k: v for k, v in out.items() if v.dtype != object}
@@ -159,16 +170,25 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     names = cache.loop().control_names
     cp_rows = np.tile(base, (len(draws), 1))
     cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
-    out = {}
+    batches = []   # (case, its Batcher for a delay group, the group's positions in draws)
     for case in cases:
         scenario = scenarios[case] if scenarios else draws.campaign.scenario_of(case)
-        metrics = {}
         for (dm, da), pos in draws.groups().items():
-            b = cache.batcher(dm, da, scenario)
-            noise = draws.noise(pos, case, b.steps, scenario)
-            xi = None if draws.xi_scale is None else draws.xi_scale[pos]
-            res = b(cp_rows[pos], draws.p_rows[pos], noise, xi, kind)
-            for key, values in res.items():
-                metrics.setdefault(key, np.full(len(draws), np.nan))[pos] = values
-        out[case] = metrics
+            batches.append((case, cache.batcher(dm, da, scenario), pos))
+
+    def start(case, b, pos):
+        noise = draws.noise(pos, case, b.steps, b.scenario)
+        xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+        return runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
+
+    out = {case: {} for case in cases}
+    # The next batch runs (in C, without the GIL) while this thread computes the metrics of the
+    # one before: otherwise a core idles during each. Which thread runs it changes no bit.
+    with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
+        running = start(*batches[0]) if batches else None
+        for i, (case, b, pos) in enumerate(batches):
+            parts = running.result()
+            running = start(*batches[i + 1]) if i + 1 < len(batches) else None
+            for key, values in b.metrics(parts, kind).items():
+                out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
     return out
