@@ -6,12 +6,15 @@ one operation per instruction on a work vector) and prints C in which every work
 GCC vector of W doubles, one lane per run (W = 8 with AVX-512, 4 with AVX2, 2 with SSE2), and
 every operation one vector operation; the loop over the control periods is inside C, so a block
 of W runs is one call. The operations are CasADi's, in its order, with no reassociation or
-contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. The
-one difference from CasADi's compiled C is sin and cos: glibc's libmvec computes W of them at
-once, within 4 ulp of libm's; a run then differs from the single-run path by about 1e-15
-relative (more where a run is chaotic: a limit cycle on the torque clamp). With
-``host_target(vector_math=False)`` (libm lane by lane) every lane computes the same bits as
-CasADi's scalar C. Lanes never mix, so a run's result does not depend on its block or on the
+contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. Two
+differences from CasADi's compiled C, both with libmvec only: sin and cos (and exp, log, pow):
+glibc's libmvec computes W of them at once, within 4 ulp of libm's; and a divisor shared by
+several divisions (the mass matrix's determinant: 7 divisions per RK4 stage) is inverted once,
+x * (1 / d) within 1.5 ulp of x / d, which took 16 % off the kernel's CPU time (a vector
+division costs 16 multiplications' time). A run then differs from the single-run path by about
+1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp). With
+``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes the
+same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its block or on the
 number of threads.
 
 :class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
@@ -134,6 +137,20 @@ def _dense_columns(function: ca.Function):
             [rows(function.sparsity_out(i)) for i in range(function.n_out())])
 
 
+def _shared_divisors(period: ca.Function) -> set:
+    """The instructions whose value divides two or more times (by number: CasADi reuses the
+    work variables), e.g. the determinant of the mass matrix in each RK4 stage's solve."""
+    defined, uses = {}, {}
+    for k in range(period.n_instructions()):
+        op, args = period.instruction_id(k), period.instruction_input(k)
+        if op == ca.OP_DIV:
+            d = defined[args[1]]
+            uses[d] = uses.get(d, 0) + 1
+        if op != ca.OP_OUTPUT:
+            defined[period.instruction_output(k)[0]] = k
+    return {d for d, n in uses.items() if n > 1}
+
+
 def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> str:
     """C for whole runs of ``period`` (an SX Function (carry, *inputs) -> (carry_next, y)),
     ``target.lanes`` runs per block.
@@ -161,11 +178,20 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     vector = dict(_VECTOR)
     if target.vector_math:
         vector.update(_MVEC)
-    body = []
+    shared = _shared_divisors(period) if target.vector_math else set()
+    body, defined, inverted = [], {}, set()
     for k in range(period.n_instructions()):
         op = period.instruction_id(k)
         args, outs = period.instruction_input(k), period.instruction_output(k)
-        if op == ca.OP_INPUT:
+        divisor = defined[args[1]] if op == ca.OP_DIV else None
+        if op != ca.OP_OUTPUT:
+            defined[outs[0]] = k
+        if divisor in shared:
+            if divisor not in inverted:
+                inverted.add(divisor)
+                body.append(f"v_t inv{divisor} = ONE / w[{args[1]}];")
+            body.append(f"w[{outs[0]}] = w[{args[0]}] * inv{divisor};")
+        elif op == ca.OP_INPUT:
             body.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
         elif op == ca.OP_OUTPUT:
             body.append(f"r{outs[0]}[{outs[1]}] = w[{args[0]}];")
