@@ -14,8 +14,8 @@ x * (1 / d) within 1.5 ulp of x / d, which took 16 % off the kernel's CPU time (
 division costs 16 multiplications' time). A run then differs from the single-run path by about
 1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp). With
 ``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes the
-same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its block or on the
-number of threads.
+same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its
+block or on the number of threads.
 
 :class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
 the source, the compiler and its flags), loads it with ctypes, and runs pieces of the blocks on
@@ -302,7 +302,8 @@ class BatchKernel:
                               ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
         self._run = self._library.twsb_batch_run
         self._run.restype = None
-        self._run.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_long] + [ctypes.c_void_p] * 4
+        self._run.argtypes = ([ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_long]
+                              + [ctypes.c_void_p] * 4)
         self._pools = {}
         self._lock = threading.Lock()
 
