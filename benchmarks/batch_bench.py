@@ -16,7 +16,11 @@ loop (benchmarks/closed_loop.c), all in this process, printed as ratios.
    a whole campaign (examples/robustness.toml, 10^4 draws = 2 x 10^4 closed loops, warm-up
    included) with each. Goal: >= 5000 closed loops of 10 s per second on 2 cores.
 
-Run: python benchmarks/batch_bench.py [--generations N] [--draws N]
+Section 3 also prints the CPU time (all threads) per closed loop: on a shared machine the wall
+time says how busy the cores were, the CPU time what the work costs; 2 / (CPU s per loop) is what
+2 free cores could at most reach.
+
+Run: python benchmarks/batch_bench.py [--generations N] [--draws N] [--robustness-only]
 """
 
 from __future__ import annotations
@@ -172,6 +176,13 @@ def per_run(loop, c_loops, scenarios, count=20):
               f"{base / v:5.2f}x")
 
 
+def cpu_seconds():
+    """CPU time (user + system) of this process, all threads: what the work costs whatever else
+    shares the cores."""
+    t = os.times()
+    return t.user + t.system
+
+
 def robustness(model, controller, draws):
     from twsbgen import robustness as rb
     camp_path = ROOT / "examples" / "robustness.toml"
@@ -183,21 +194,23 @@ def robustness(model, controller, draws):
     p = np.tile(loop.numeric.p0, (1000, 1))
     vary = [i for i, n in enumerate(loop.numeric.parameter_names) if n != "g"]
     p[:, vary] *= rng.uniform(0.8, 1.2, (1000, len(vary)))
-    rates = {}
+    rates, cpu = {}, {}
     for kernel in (True, False):
         for s in scenarios:                                     # warm-up at the timed size
             loop.batch(s, p_sets=p, threads=2, kernel=kernel)
-        start = time.perf_counter()
+        start, busy = time.perf_counter(), cpu_seconds()
         for s in scenarios:
             loop.batch(s, p_sets=p, threads=2, kernel=kernel)
         rates[kernel] = 2000 / (time.perf_counter() - start)
+        cpu[kernel] = (cpu_seconds() - busy) / 2000
     print(f"\n## robustness-style: ClosedLoop.batch, 2 x 1000 robots (+-20 % masses and lengths), "
           f"Cases 1 and 2, 2 threads, metrics included (load {load()})")
-    print(f"  CasADi map  {rates[False]:7.0f} closed loops/s")
-    print(f"  kernel      {rates[True]:7.0f} closed loops/s   ({rates[True] / rates[False]:.2f}x)")
+    print(f"  CasADi map  {rates[False]:7.0f} closed loops/s   CPU {1e3 * cpu[False]:.3f} ms per loop")
+    print(f"  kernel      {rates[True]:7.0f} closed loops/s   CPU {1e3 * cpu[True]:.3f} ms per loop"
+          f"   ({rates[True] / rates[False]:.2f}x)")
 
     out = Path(tempfile.mkdtemp(prefix="twsbgen-bbench-"))
-    seconds = {}
+    seconds, cpu = {}, {}
     build = batch_kernel.build
     for kernel in (False, True):
         batch_kernel.build = build if kernel else (lambda period: None)
@@ -205,17 +218,20 @@ def robustness(model, controller, draws):
                             [ROOT / "examples" / "anpd_gains.toml"], camp_path, samples=draws,
                             seed=1, chunk_size=1000)
         rb.runner._ENGINES.clear()
-        start = time.perf_counter()
+        start, busy = time.perf_counter(), cpu_seconds()
         table = rb.run_campaign(plan, out / str(kernel), None, threads=2, progress=False,
                                 write_outputs=False)
         seconds[kernel] = time.perf_counter() - start
         loops = len(table["sample"])
+        cpu[kernel] = (cpu_seconds() - busy) / loops
     batch_kernel.build = build
     print(f"  campaign examples/robustness.toml, {draws} draws = {loops} closed loops, warm-up "
-          f"(derive, compile 4 delay variants, from the disk cache when there) included:")
+          f"(derive, compile 4 delay variants, from the disk cache when there) included "
+          f"(load {load()}):")
     for kernel in (False, True):
         print(f"    {'kernel' if kernel else 'CasADi map':10s} {seconds[kernel]:6.1f} s  "
-              f"{loops / seconds[kernel]:7.0f} closed loops/s")
+              f"{loops / seconds[kernel]:7.0f} closed loops/s   CPU {1e3 * cpu[kernel]:.3f} ms "
+              f"per loop (2 free cores: at most {2 / cpu[kernel]:.0f} loops/s)")
     print(f"    kernel / CasADi: {seconds[False] / seconds[True]:.2f}x (goal >= 5000 loops/s)")
 
 
@@ -224,13 +240,15 @@ def main():
     parser.add_argument("--generations", type=int, default=200)
     parser.add_argument("--population", type=int, default=20)
     parser.add_argument("--draws", type=int, default=10_000)
+    parser.add_argument("--robustness-only", action="store_true", help="section 3 only")
     args = parser.parse_args()
     print(f"load average at start: {load()} (2 shared cores)")
     model = derive(load_robot(ROOT / "examples" / "paper_sim.toml"))
     controller = load_controller(ROOT / "examples" / "anpd_gains.toml")
-    tmp, loop, c_loops, scenarios = ga(model, controller, args.generations, args.population)
-    per_run(loop, c_loops, scenarios)
-    tmp.cleanup()
+    if not args.robustness_only:
+        tmp, loop, c_loops, scenarios = ga(model, controller, args.generations, args.population)
+        per_run(loop, c_loops, scenarios)
+        tmp.cleanup()
     robustness(model, controller, args.draws)
     print(f"load average at the end: {load()}")
 
