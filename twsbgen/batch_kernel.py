@@ -137,17 +137,16 @@ def _dense_columns(function: ca.Function):
             [rows(function.sparsity_out(i)) for i in range(function.n_out())])
 
 
-def _shared_divisors(period: ca.Function) -> set:
-    """The instructions whose value divides two or more times (by number: CasADi reuses the
-    work variables), e.g. the determinant of the mass matrix in each RK4 stage's solve."""
+def _shared_divisors(instructions) -> set:
+    """The instructions (numbers) whose value divides two or more times, e.g. the determinant
+    of the mass matrix in each RK4 stage's solve; instructions: (op, args, outs) in order."""
     defined, uses = {}, {}
-    for k in range(period.n_instructions()):
-        op, args = period.instruction_id(k), period.instruction_input(k)
+    for k, (op, args, outs) in enumerate(instructions):
         if op == ca.OP_DIV:
-            d = defined[args[1]]
+            d = defined[args[1]]      # the instruction that last wrote the divisor's variable
             uses[d] = uses.get(d, 0) + 1
         if op != ca.OP_OUTPUT:
-            defined[period.instruction_output(k)[0]] = k
+            defined[outs[0]] = k
     return {d for d, n in uses.items() if n > 1}
 
 
@@ -178,11 +177,11 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     vector = dict(_VECTOR)
     if target.vector_math:
         vector.update(_MVEC)
-    shared = _shared_divisors(period) if target.vector_math else set()
+    instructions = [(period.instruction_id(k), period.instruction_input(k),
+                     period.instruction_output(k)) for k in range(period.n_instructions())]
+    shared = _shared_divisors(instructions) if target.vector_math else set()
     body, defined, inverted = [], {}, set()
-    for k in range(period.n_instructions()):
-        op = period.instruction_id(k)
-        args, outs = period.instruction_input(k), period.instruction_output(k)
+    for k, (op, args, outs) in enumerate(instructions):
         divisor = defined[args[1]] if op == ca.OP_DIV else None
         if op != ca.OP_OUTPUT:
             defined[outs[0]] = k

@@ -40,8 +40,9 @@ class Batcher:
         self.steps = len(self.t)
         self.carry0 = loop.initial_carry(scenario)
         self.has_disturbance = bool(self.xi.any())
-        loop.run_function(self.steps)   # build (and JIT-compile) now
-        self.whole = loop.batch_kernel() is not None
+        self.whole = loop.batch_kernel() is not None    # built now
+        if not self.whole:
+            loop.run_function(self.steps)   # CasADi's path: build (and JIT-compile) it now
 
     @classmethod
     def pieces(cls, count):
