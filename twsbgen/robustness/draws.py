@@ -171,25 +171,27 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     names = cache.loop().control_names
     cp_rows = np.tile(base, (len(draws), 1))
     cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
-    batches = []   # (case, its Batcher for a delay group, the group's positions in draws)
-    for case in cases:
-        scenario = scenarios[case] if scenarios else draws.campaign.scenario_of(case)
-        for (dm, da), pos in draws.groups().items():
-            batches.append((case, cache.batcher(dm, da, scenario), pos))
-
-    def start(case, b, pos):
-        noise = draws.noise(pos, case, b.steps, b.scenario)
-        xi = None if draws.xi_scale is None else draws.xi_scale[pos]
-        return runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
-
+    jobs = [(case, scenarios[case] if scenarios else draws.campaign.scenario_of(case), key, pos)
+            for case in cases for key, pos in draws.groups().items()]
     out = {case: {} for case in cases}
-    # The next batch runs (in C, without the GIL) while this thread computes the metrics of the
-    # one before: otherwise a core idles during each. Which thread runs it changes no bit.
+
+    def finish(case, b, pos, batch):
+        for key, values in b.metrics(batch.result(), kind).items():
+            out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
+
+    # One thread runs the batches one after the other (in C, without the GIL) while this one
+    # builds the next Batcher and its inputs and computes the metrics of the batch before, so
+    # neither leaves a core idle. Which thread runs a batch changes no bit.
+    previous = None
     with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
-        running = start(*batches[0]) if batches else None
-        for i, (case, b, pos) in enumerate(batches):
-            parts = running.result()
-            running = start(*batches[i + 1]) if i + 1 < len(batches) else None
-            for key, values in b.metrics(parts, kind).items():
-                out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
+        for case, scenario, (dm, da), pos in jobs:
+            b = cache.batcher(dm, da, scenario)     # built on first use
+            noise = draws.noise(pos, case, b.steps, scenario)
+            xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+            batch = runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
+            if previous is not None:
+                finish(*previous)
+            previous = (case, b, pos, batch)
+        if previous is not None:
+            finish(*previous)
     return out
