@@ -18,8 +18,9 @@ same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depe
 block or on the number of threads.
 
 :class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
-the source, the compiler and its flags), loads it with ctypes, and runs pieces of the blocks on
-a thread pool (ctypes releases the GIL during the call).
+the source, the compiler and its flags), loads it with ctypes, and runs the blocks on a thread
+pool, each thread taking the next block from a shared counter in C (ctypes releases the GIL
+during the call).
 """
 
 from __future__ import annotations

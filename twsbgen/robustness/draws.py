@@ -184,14 +184,18 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     # neither leaves a core idle. Which thread runs a batch changes no bit.
     previous = None
     with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
-        for case, scenario, (dm, da), pos in jobs:
-            b = cache.batcher(dm, da, scenario)     # built on first use
-            noise = draws.noise(pos, case, b.steps, scenario)
-            xi = None if draws.xi_scale is None else draws.xi_scale[pos]
-            batch = runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
+        try:
+            for case, scenario, (dm, da), pos in jobs:
+                b = cache.batcher(dm, da, scenario)     # built on first use
+                noise = draws.noise(pos, case, b.steps, scenario)
+                xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+                batch = runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
+                if previous is not None:
+                    finish(*previous)
+                previous = (case, b, pos, batch)
             if previous is not None:
                 finish(*previous)
-            previous = (case, b, pos, batch)
-        if previous is not None:
-            finish(*previous)
+        except BaseException:
+            runner.shutdown(cancel_futures=True)   # Ctrl-C or an error: run no queued batch
+            raise
     return out
