@@ -6,17 +6,21 @@ one operation per instruction on a work vector) and prints C in which every work
 GCC vector of W doubles, one lane per run (W = 8 with AVX-512, 4 with AVX2, 2 with SSE2), and
 every operation one vector operation; the loop over the control periods is inside C, so a block
 of W runs is one call. The operations are CasADi's, in its order, with no reassociation or
-contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. The
-one difference from CasADi's compiled C is sin and cos: glibc's libmvec computes W of them at
-once, within 4 ulp of libm's; a run then differs from the single-run path by about 1e-15
-relative (more where a run is chaotic: a limit cycle on the torque clamp). With
-``host_target(vector_math=False)`` (libm lane by lane) every lane computes the same bits as
-CasADi's scalar C. Lanes never mix, so a run's result does not depend on its block or on the
-number of threads.
+contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. Two
+differences from CasADi's compiled C, both with libmvec only: sin and cos (and exp, log, pow):
+glibc's libmvec computes W of them at once, within 4 ulp of libm's; and a divisor shared by
+several divisions (the mass matrix's determinant: 7 divisions per RK4 stage) is inverted once,
+x * (1 / d) within 1.5 ulp of x / d, which took 16 % off the kernel's CPU time (a vector
+division costs 16 multiplications' time). A run then differs from the single-run path by about
+1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp). With
+``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes the
+same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its
+block or on the number of threads.
 
 :class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
-the source, the compiler and its flags), loads it with ctypes, and runs pieces of the blocks on
-a thread pool (ctypes releases the GIL during the call).
+the source, the compiler and its flags), loads it with ctypes, and runs the blocks on a thread
+pool, each thread taking the next block from a shared counter in C (ctypes releases the GIL
+during the call).
 """
 
 from __future__ import annotations
@@ -134,6 +138,19 @@ def _dense_columns(function: ca.Function):
             [rows(function.sparsity_out(i)) for i in range(function.n_out())])
 
 
+def _shared_divisors(instructions) -> set:
+    """The instructions (numbers) whose value divides two or more times, e.g. the determinant
+    of the mass matrix in each RK4 stage's solve; instructions: (op, args, outs) in order."""
+    defined, uses = {}, {}
+    for k, (op, args, outs) in enumerate(instructions):
+        if op == ca.OP_DIV:
+            d = defined[args[1]]      # the instruction that last wrote the divisor's variable
+            uses[d] = uses.get(d, 0) + 1
+        if op != ca.OP_OUTPUT:
+            defined[outs[0]] = k
+    return {d for d, n in uses.items() if n > 1}
+
+
 def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> str:
     """C for whole runs of ``period`` (an SX Function (carry, *inputs) -> (carry_next, y)),
     ``target.lanes`` runs per block.
@@ -142,11 +159,13 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     ``per_step`` change every period, the others are the same for all periods of a run. The
     exported function::
 
-        void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+        void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
                             const double *const *in, const long *run_stride,
                             const long *step_stride, double *y)
 
-    runs blocks [block_begin, block_end) of lanes runs; entry r of input i in period k of
+    runs blocks of lanes runs, taking the next block number from ``*next_block`` (atomically:
+    every thread of a call shares the counter, so a call from each thread runs all ``blocks``
+    blocks between them with no return to Python in between); entry r of input i in period k of
     run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); output 1's
     entry r is y[(r * runs + n) * steps + k] (ny rows of runs x steps, run after run). A block's
     lanes past the last run repeat the last run and are not written.
@@ -159,11 +178,20 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     vector = dict(_VECTOR)
     if target.vector_math:
         vector.update(_MVEC)
-    body = []
-    for k in range(period.n_instructions()):
-        op = period.instruction_id(k)
-        args, outs = period.instruction_input(k), period.instruction_output(k)
-        if op == ca.OP_INPUT:
+    instructions = [(period.instruction_id(k), period.instruction_input(k),
+                     period.instruction_output(k)) for k in range(period.n_instructions())]
+    shared = _shared_divisors(instructions) if target.vector_math else set()
+    body, defined, inverted = [], {}, set()
+    for k, (op, args, outs) in enumerate(instructions):
+        divisor = defined[args[1]] if op == ca.OP_DIV else None
+        if op != ca.OP_OUTPUT:
+            defined[outs[0]] = k
+        if divisor in shared:
+            if divisor not in inverted:
+                inverted.add(divisor)
+                body.append(f"v_t inv{divisor} = ONE / w[{args[1]}];")
+            body.append(f"w[{outs[0]}] = w[{args[0]}] * inv{divisor};")
+        elif op == ca.OP_INPUT:
             body.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
         elif op == ca.OP_OUTPUT:
             body.append(f"r{outs[0]}[{outs[1]}] = w[{args[0]}];")
@@ -226,13 +254,13 @@ static void period({params})
 {chr(10).join("    " + line for line in body)}
 }}
 
-void twsb_batch_run(long runs, long steps, long block_begin, long block_end,
+void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
                     const double *const *in, const long *run_stride, const long *step_stride,
                     double *y)
 {{
     long b, k, r, base[{n_in}][W];
     int i, j;
-    for (b = block_begin; b < block_end; b++) {{
+    while ((b = __atomic_fetch_add(next_block, 1, __ATOMIC_RELAXED)) < blocks) {{
         v_t carry[{nc}], next[{nc}], out[{ny}];
 {arrays}
         for (i = 0; i < {n_in}; i++)
@@ -274,7 +302,8 @@ class BatchKernel:
                               ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
         self._run = self._library.twsb_batch_run
         self._run.restype = None
-        self._run.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
+        self._run.argtypes = ([ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_long]
+                              + [ctypes.c_void_p] * 4)
         self._pools = {}
         self._lock = threading.Lock()
 
@@ -298,25 +327,17 @@ class BatchKernel:
         pointers = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
         y = np.empty((self.out_rows[1], count * steps))
         blocks = -(-count // self.lanes)
-        # Pieces of a few blocks: a thread that falls behind (a shared machine) takes fewer.
-        piece = max(1, -(-blocks // (8 * max(threads, 1))))
-        tasks = [(b, min(b + piece, blocks)) for b in range(0, blocks, piece)]
-
-        pending, lock = iter(tasks), threading.Lock()
+        # Each thread takes blocks from one counter until none is left, inside C: a thread that
+        # falls behind (a shared machine) takes fewer, and no thread waits for the GIL between
+        # blocks (which thread runs a block changes no bit).
+        next_block = np.zeros(1, np.int64)
 
         def work():
-            """Take pieces until none is left (which thread runs a piece changes no bit)."""
-            while True:
-                with lock:
-                    task = next(pending, None)
-                if task is None:
-                    return
-                self._run(count, steps, task[0], task[1], ctypes.addressof(pointers),
-                          run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
+            self._run(count, steps, next_block.ctypes.data, blocks, ctypes.addressof(pointers),
+                      run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
         # The calling thread works too: on a loaded machine a helper may wake late, and the
         # call then costs what one thread costs instead of waiting for it.
-        helpers = [self._pool(threads - 1).submit(work)
-                   for _ in range(min(threads, len(tasks)) - 1)]
+        helpers = [self._pool(threads - 1).submit(work) for _ in range(min(threads, blocks) - 1)]
         work()
         for helper in helpers:
             helper.result()

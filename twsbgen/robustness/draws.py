@@ -11,6 +11,8 @@ and scenario files) for one controller.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ..errors import TwsbError
@@ -24,9 +26,11 @@ class Batcher:
 
     Equivalent to ``ClosedLoop.batch`` (the same ``batch_call``, the same metrics, bit for bit),
     with two differences that matter to a campaign: the scenario's inputs are computed once, and
-    a batch of B runs is cut into pieces of 256, 128, ..., 1 runs (B's binary digits), so the
-    engine's per-count caches of mapped functions and output buffers hold at most nine sizes
-    however many delay groups of however many draws a campaign makes.
+    on CasADi's path a batch of B runs is cut into pieces of 256, 128, ..., 1 runs (B's binary
+    digits), so the engine's per-count caches of mapped functions and output buffers hold at
+    most nine sizes however many delay groups of however many draws a campaign makes. The
+    vectorised kernel has no such caches and runs a batch in one call (small pieces left its
+    threads waiting on each other and on the metrics between calls).
     """
     PIECE = 256
 
@@ -36,7 +40,9 @@ class Batcher:
         self.steps = len(self.t)
         self.carry0 = loop.initial_carry(scenario)
         self.has_disturbance = bool(self.xi.any())
-        loop.run_function(self.steps)   # build (and JIT-compile) now
+        self.whole = loop.batch_kernel() is not None    # built now
+        if not self.whole:
+            loop.run_function(self.steps)   # CasADi's path: build (and JIT-compile) it now
 
     @classmethod
     def pieces(cls, count):
@@ -56,7 +62,11 @@ class Batcher:
 
         Returns a dict of metric arrays (B,) as ``ClosedLoop.batch`` does, 'objective' of ``kind``.
         """
+        return self.metrics(self.simulate(cp_rows, p_rows, noise_rows, xi_scales), kind)
 
+    def simulate(self, cp_rows, p_rows, noise_rows=None, xi_scales=None):
+        """The batch calls of :meth:`__call__` without the metrics: [(xis, Y)], one per piece
+        (no Python runs while the kernel does, so another thread can compute metrics meanwhile)."""
         cp_rows, p_rows = np.atleast_2d(cp_rows), np.atleast_2d(p_rows)
         count = len(cp_rows)
         if len(p_rows) != count:
@@ -64,7 +74,7 @@ class Batcher:
         if xi_scales is not None and (not self.has_disturbance or np.all(np.asarray(xi_scales) == 1.0)):
             xi_scales = None  # nothing to scale, or scaled by one: the shared input is the same
         parts, start = [], 0
-        for size in self.pieces(count):
+        for size in [count] if self.whole else self.pieces(count):
             rows = slice(start, start + size)
             xis = [self.xi] * size if xi_scales is None else [self.xi * s for s in xi_scales[rows]]
             xi_in = self.xi if xi_scales is None else np.hstack(xis)
@@ -72,8 +82,13 @@ class Batcher:
             Y = self.loop.batch_call(self.steps, size, self.threads,
                                      (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
                                       p_rows[rows].T))
-            parts.append(self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind))
+            parts.append((xis, Y))
             start += size
+        return parts
+
+    def metrics(self, parts, kind="squared"):
+        """The metrics of :meth:`simulate`'s pieces, as :meth:`__call__` returns them."""
+        parts = [self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind) for xis, Y in parts]
         out = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
         # the campaign's tables are numeric: the verdict words stay with simulate
         return {k: v for k, v in out.items() if v.dtype != object}
@@ -156,16 +171,31 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     names = cache.loop().control_names
     cp_rows = np.tile(base, (len(draws), 1))
     cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
-    out = {}
-    for case in cases:
-        scenario = scenarios[case] if scenarios else draws.campaign.scenario_of(case)
-        metrics = {}
-        for (dm, da), pos in draws.groups().items():
-            b = cache.batcher(dm, da, scenario)
-            noise = draws.noise(pos, case, b.steps, scenario)
-            xi = None if draws.xi_scale is None else draws.xi_scale[pos]
-            res = b(cp_rows[pos], draws.p_rows[pos], noise, xi, kind)
-            for key, values in res.items():
-                metrics.setdefault(key, np.full(len(draws), np.nan))[pos] = values
-        out[case] = metrics
+    jobs = [(case, scenarios[case] if scenarios else draws.campaign.scenario_of(case), key, pos)
+            for case in cases for key, pos in draws.groups().items()]
+    out = {case: {} for case in cases}
+
+    def finish(case, b, pos, batch):
+        for key, values in b.metrics(batch.result(), kind).items():
+            out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
+
+    # One thread runs the batches one after the other (in C, without the GIL) while this one
+    # builds the next Batcher and its inputs and computes the metrics of the batch before, so
+    # neither leaves a core idle. Which thread runs a batch changes no bit.
+    previous = None
+    with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
+        try:
+            for case, scenario, (dm, da), pos in jobs:
+                b = cache.batcher(dm, da, scenario)     # built on first use
+                noise = draws.noise(pos, case, b.steps, scenario)
+                xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+                batch = runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
+                if previous is not None:
+                    finish(*previous)
+                previous = (case, b, pos, batch)
+            if previous is not None:
+                finish(*previous)
+        except BaseException:
+            runner.shutdown(cancel_futures=True)   # Ctrl-C or an error: run no queued batch
+            raise
     return out
