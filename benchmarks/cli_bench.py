@@ -1,0 +1,104 @@
+"""A second `twsbgen simulate` on the same robot (issue 14, item 2: goal <= 1 s wall), against
+what any such command must pay: the interpreter, importing SymPy, importing matplotlib.
+
+Each figure is a fresh process (a command's real cost), best of --repeats, interleaved so that
+the load of a shared machine hits all alike; printed with its ratio to the second simulate.
+Then the second simulate's phases measured in one process (imports, loading, the model and the
+compiled run function from the disk cache, the run, the plots).
+
+Run: python benchmarks/cli_bench.py [--repeats N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT, GAINS = ROOT / "examples" / "paper_sim.toml", ROOT / "examples" / "anpd_gains.toml"
+
+PHASES = """
+import time
+t = [time.perf_counter()]
+import click, numpy;                                             t.append(time.perf_counter())
+import sympy;                                                    t.append(time.perf_counter())
+from matplotlib.figure import Figure
+from matplotlib.backends.backend_agg import FigureCanvasAgg;     t.append(time.perf_counter())
+from pathlib import Path
+from twsbgen.spec import load_robot, load_controller
+from twsbgen.model import derive
+from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.reports.simulate import plot_runs;                  t.append(time.perf_counter())
+spec = load_robot(Path({robot!r})); ctrl = load_controller(Path({gains!r}))
+t.append(time.perf_counter())
+loop = ClosedLoop(derive(spec), ctrl);                           t.append(time.perf_counter())
+result = loop.simulate(Scenario(case="1"));                      t.append(time.perf_counter())
+plot_runs({{"anpd": result}}, {out!r});                            t.append(time.perf_counter())
+print(" ".join(f"{{b - a:.4f}}" for a, b in zip(t, t[1:])))
+"""
+NAMES = ("click + numpy", "SymPy", "matplotlib (Figure, Agg)", "twsbgen modules",
+         "load the robot and gains files", "model + compiled run function (disk cache)",
+         "the 10 s run and its metrics", "position, angle, control PNGs")
+
+
+def wall(command, env):
+    start = time.perf_counter()
+    subprocess.run(command, check=True, capture_output=True, env=env)
+    return time.perf_counter() - start
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    folder = Path(tempfile.mkdtemp(prefix="twsbgen-cli-bench-"))
+    env = dict(os.environ, TWSBGEN_CACHE_DIR=str(folder / "cache"))
+    python = sys.executable
+    simulate = [python, "-m", "twsbgen", "simulate", str(ROBOT), "--controller", str(GAINS),
+                "--out", str(folder / "out")]
+    first = wall(simulate, env)      # fills the cache
+    commands = {
+        "python -c pass": [python, "-c", "pass"],
+        "python -c 'import sympy'": [python, "-c", "import sympy"],
+        "python -c 'import matplotlib Figure + Agg'": [
+            python, "-c", "from matplotlib.figure import Figure\n"
+                          "from matplotlib.backends.backend_agg import FigureCanvasAgg"],
+        "twsbgen simulate, second": simulate,
+    }
+    times = {name: [] for name in commands}
+    for _ in range(args.repeats):
+        for name, command in commands.items():
+            times[name].append(wall(command, env))
+    best = {name: min(v) for name, v in times.items()}
+    second = best["twsbgen simulate, second"]
+    print(f"cli_bench: {ROBOT.name} + {GAINS.name}, case 1, best of {args.repeats} "
+          f"(load average {os.getloadavg()[0]:.2f})")
+    print(f"  {'twsbgen simulate, first (fills the cache)':44s} {first:6.2f} s "
+          f"{first / second:6.2f}x the second")
+    for name, t in best.items():
+        print(f"  {name:44s} {t:6.2f} s {t / second:6.2f}x the second")
+    print(f"  goal: the second <= 1 s: {'met' if second <= 1.0 else 'NOT met'}")
+
+    script = PHASES.format(robot=str(ROBOT), gains=str(GAINS), out=str(folder / "phases"))
+    (folder / "phases").mkdir()
+    runs = []
+    for _ in range(args.repeats):
+        out = subprocess.run([python, "-c", script], check=True, capture_output=True, text=True,
+                             env=env).stdout.split()
+        runs.append([float(v) for v in out])
+    phases = [min(r[i] for r in runs) for i in range(len(NAMES))]
+    print(f"\nthe second simulate's phases in one process (best of {args.repeats} each; "
+          "s, share of their sum):")
+    total = sum(phases)
+    for name, t in zip(NAMES, phases):
+        print(f"  {name:44s} {t:6.3f} s {t / total:6.1%}")
+    print(f"  {'sum':44s} {total:6.3f} s (+ the interpreter's start)")
+
+
+if __name__ == "__main__":
+    main()
