@@ -157,8 +157,8 @@ def test_generated_c_is_float_only_and_specialised():
     code = re.sub(r"/\*.*?\*/", "", paper, flags=re.S)
     literals = re.findall(r"(?<![\w.])(?:\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)[\w.]?", code)
     assert all(lit.endswith("F") for lit in literals), literals
-    assert "2.0e-7 for -1 < a <= 1.5, 2.2e-7 for 1.5 < a <= 2" in paper
-    assert "|e|^(1/10) by twsb_powf (max relative error 2.0e-07)" in generated(c2=1.1).controller[
+    assert "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2" in paper
+    assert "|e|^(1/10) by twsb_powf (max relative error 1.6e-07)" in generated(c2=1.1).controller[
         "twsb_controller.h"]
 
 

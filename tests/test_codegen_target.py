@@ -71,6 +71,8 @@ def test_controller_object_is_small_float_only_and_prefixed(tmp_path, key):
     if not key:
         assert undefined == {"sqrtf"}            # c1 = 1/2, c2 = 3/2: no powf, no sinf
     assert "powf" not in undefined               # c2 = 1.1: the inline twsb_powf
+    if key == {"c2": 1.1}:                       # its fmaf are VFMA instructions, no calls
+        assert "vfma.f32" in disassembly and "fmaf" not in undefined
 
 
 @pytest.mark.parametrize("key, exact", [({}, True), ({"robot": "reaction_torque"}, False),

@@ -131,7 +131,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
     spec = load_robot(EXAMPLES / "paper_sim.toml")
     controller = load_controller(EXAMPLES / "paper_ga_gains.toml")
     folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
-    assert "static float twsb_powf(" in (folder / "twsb_controller.c").read_text()
+    assert "TWSB_POWF_INLINE float twsb_powf(" in (folder / "twsb_controller.c").read_text()
     stride = 20011        # about 12,500 magnitudes per exponent, all octaves of [1e-6, 1e3]
     low, high = (int(np.float32(v).view(np.uint32)) for v in fastpow.MAGNITUDES)
     cases = sweep_source(EXPONENTS).split(fast_pow_source())[1].split("void twsb_test_sweep")[0]
