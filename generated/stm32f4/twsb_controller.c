@@ -43,18 +43,22 @@ const twsb_params_t twsb_default_params = {
     .Mc = 0.1F,
 };
 
-/* 1 if every field of *m and *r is finite (no NaN, no infinity), else 0. */
+/* 1 if every field of *m and *r is finite (no NaN, no infinity), else 0: v * 0 is +-0 for
+ * a finite v and NaN for a NaN or an infinity, and a NaN carries through the sum, so one
+ * compare tests all (an fmaf is one Cortex-M4F instruction; nine isfinite took about 45).
+ * IEEE arithmetic is needed, as for isfinite: no -ffast-math / -ffinite-math-only. */
 static int inputs_finite(const twsb_measurement_t *m, const twsb_reference_t *r)
 {
-    return isfinite(m->phi_left) &&
-        isfinite(m->phi_right) &&
-        isfinite(m->phi_left_dot) &&
-        isfinite(m->phi_right_dot) &&
-        isfinite(m->pitch) &&
-        isfinite(m->pitch_rate) &&
-        isfinite(r->position) &&
-        isfinite(r->velocity) &&
-        isfinite(r->acceleration);
+    float zero = m->phi_left * 0.0F;
+    zero = fmaf(m->phi_right, 0.0F, zero);
+    zero = fmaf(m->phi_left_dot, 0.0F, zero);
+    zero = fmaf(m->phi_right_dot, 0.0F, zero);
+    zero = fmaf(m->pitch, 0.0F, zero);
+    zero = fmaf(m->pitch_rate, 0.0F, zero);
+    zero = fmaf(r->position, 0.0F, zero);
+    zero = fmaf(r->velocity, 0.0F, zero);
+    zero = fmaf(r->acceleration, 0.0F, zero);
+    return (zero == 0.0F) ? 1 : 0;
 }
 
 /* 1 if every parameter is finite and within its range, else 0. */
@@ -77,10 +81,10 @@ static int params_valid(const twsb_params_t *p)
         isfinite(p->Mc);
 }
 
-/* 1 if both values are finite, else 0. */
+/* 1 if both values are finite, else 0 (as inputs_finite: a * 0 + b * 0 is 0 or NaN). */
 static int both_finite(float a, float b)
 {
-    return isfinite(a) && isfinite(b);
+    return (fmaf(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
 }
 
 /* value clamped to [-limit, limit]; sets SATURATED in *status if it was outside. */

@@ -259,7 +259,7 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "torque_limit": names[guards.limit],
         "torque_left": names[program.outputs["torque_left"]],
         "torque_right": names[program.outputs["torque_right"]],
-        "finite_terms": [f"isfinite({names[s]})" for s in program.measurement + program.reference],
+        "input_fields": [names[s] for s in program.measurement + program.reference],
         "param_checks": param_checks,
         "libm_calls": ", ".join(sorted((used - {"twsb_powf"}) | {"fabsf"})),
         "fast_pow": "twsb_powf" in used,
