@@ -142,6 +142,25 @@ def test_cse_shares_work_and_power_bases_get_temporaries():
     assert re.search(r"\(t\d+\*sqrtf\(t\d+\)\)", npd)
 
 
+def test_terms_of_the_parameters_only_are_computed_by_init():
+    program = generated("experiment", "experiment_gains").program
+    params = {s for s, _ in program.parameters} | set(program.derived)
+    # No step assignment is a function of the parameters alone, and no product or sum in the
+    # step has more than one factor or term of them (1/kt, Mc Ra g h/3 are computed once).
+    for a in program.body:
+        assert not (a.expr.free_symbols <= params), a
+        for node in sp.preorder_traversal(a.expr):
+            if isinstance(node, (sp.Add, sp.Mul)):
+                fixed = [x for x in node.args if not x.is_number and x.free_symbols <= params]
+                assert len(fixed) <= 1, (a, node)
+    init = {a.symbol.name: a.expr for a in program.init}
+    kt = next(s for s, _ in program.parameters if s.name == "kt")
+    assert 1 / kt in init.values()
+    step = generated("experiment", "experiment_gains").controller["twsb_controller.c"].split(
+        "void twsb_controller_step")[1]
+    assert "/p->kt" not in step and "c->t" in step
+
+
 def test_generated_c_is_float_only_and_specialised():
     for key in [(), (("law", "npd"),), (("law", "pd"),)]:
         text = generated(**dict(key)).controller["twsb_controller.c"]

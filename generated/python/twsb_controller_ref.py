@@ -100,6 +100,8 @@ class Controller:
             d["kd1_band"] = p["kd1"]*t1
             d["kp2_band"] = p["kp2"]*t0
             d["kd2_band"] = p["kd2"]*t1
+            d["t2"] = (f32(1.0)/f32(2.0))*p["R"]
+            d["t11"] = d["t2"]*(f32(4.0)*p["M"] + p["Mc"])
         self._p, self._d = p, d
         self.fallen = False
         self.invalid = not bool(np.isfinite(p["kp1"]) and (p["kp1"] >= 0.0) and
@@ -135,9 +137,8 @@ class Controller:
             status = STATUS_FALLEN
         else:
             with np.errstate(all="ignore"):
-                t2 = (f32(1.0)/f32(2.0))*p["R"]
-                x = t2*(m["phi_left"] + m["phi_right"])
-                v = t2*(m["phi_left_dot"] + m["phi_right_dot"])
+                x = d["t2"]*(m["phi_left"] + m["phi_right"])
+                v = d["t2"]*(m["phi_left_dot"] + m["phi_right_dot"])
                 e1 = p["position_scale"]*(r["position"] - x)
                 e1_dot = p["position_scale"]*(-v + r["velocity"])
                 t3 = np.abs(e1)
@@ -151,7 +152,7 @@ class Controller:
                 t5 = np.abs(e2)
                 t6 = np.abs(e2_dot)
                 u = -p["output_scale"]*((e2*p["kp2"]/np.sqrt(t5) if p["delta1"] < t5 else e2*d["kp2_band"]) + (e2_dot*p["kd2"]*np.sqrt(t6) if p["delta2"] < t6 else e2_dot*d["kd2_band"]))
-                t7 = r["acceleration"]*t2*(f32(4.0)*p["M"] + p["Mc"])
+                t7 = r["acceleration"]*d["t11"]
                 ff_left = t7
                 t8 = (f32(1.0)/f32(2.0))*u
                 torque_left = ff_left + t8

@@ -112,6 +112,8 @@ uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
     c->kd1_band = p->kd1*t1;
     c->kp2_band = p->kp2*t0;
     c->kd2_band = p->kd2*t1;
+    c->t2 = (1.0F/2.0F)*p->R;
+    c->t11 = c->t2*(4.0F*p->M + p->Mc);
     c->fallen = 0u;
     c->invalid = (params_valid(p) != 0) ? 0u : 1u;
     return (c->invalid != 0u) ? TWSB_STATUS_INVALID_PARAMS : 0u;
@@ -133,9 +135,8 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         c->fallen = 1u;
         status = TWSB_STATUS_FALLEN;
     } else {
-        const float t2 = (1.0F/2.0F)*p->R;
-        const float x = t2*(m->phi_left + m->phi_right);
-        const float v = t2*(m->phi_left_dot + m->phi_right_dot);
+        const float x = c->t2*(m->phi_left + m->phi_right);
+        const float v = c->t2*(m->phi_left_dot + m->phi_right_dot);
         const float e1 = p->position_scale*(r->position - x);
         const float e1_dot = p->position_scale*(-v + r->velocity);
         const float t3 = fabsf(e1);
@@ -149,7 +150,7 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         const float t5 = fabsf(e2);
         const float t6 = fabsf(e2_dot);
         const float u = -p->output_scale*(((p->delta1 < t5) ? e2*p->kp2/sqrtf(t5) : e2*c->kp2_band) + ((p->delta2 < t6) ? e2_dot*p->kd2*sqrtf(t6) : e2_dot*c->kd2_band));
-        const float t7 = r->acceleration*t2*(4.0F*p->M + p->Mc);
+        const float t7 = r->acceleration*c->t11;
         const float ff_left = t7;
         const float t8 = (1.0F/2.0F)*u;
         const float torque_left = ff_left + t8;

@@ -3,7 +3,8 @@
 A :class:`Program` is two straight-line lists of float assignments:
 
 - ``init`` (run by twsb_controller_init): CSE temporaries and the law's ``derived`` values
-  (the ANPD band gains k delta^(c-1)), functions of the parameters only;
+  (the ANPD band gains k delta^(c-1)), functions of the parameters only, then the body's own
+  terms of the parameters only (hoisted there, see :func:`hoist_parameter_terms`);
 - ``body`` (run by twsb_controller_step once the input guards pass): CSE temporaries and the
   law's steps, ending with torque_left and torque_right (before the output guards).
 
@@ -26,7 +27,8 @@ from sympy.logic.boolalg import Boolean, BooleanFalse, BooleanTrue
 from ..controllers import ControlLaw
 from .printers import FUNCTIONS, MAX_PRODUCT_POWER, EmitError
 
-__all__ = ["Assignment", "Program", "build_program", "lower", "temporaries", "OUTPUTS"]
+__all__ = ["Assignment", "Program", "build_program", "hoist_parameter_terms", "lower",
+           "temporaries", "OUTPUTS"]
 
 OUTPUTS = ("torque_left", "torque_right")
 C_KEYWORDS = frozenset("""
@@ -116,11 +118,14 @@ def build_program(law: ControlLaw) -> Program:
     outputs = {o: names[o] for o in OUTPUTS}
     body = lower([Assignment(s, e, True) for s, e in law.steps], temps,
                   keep=set(outputs.values()))
+    body, hoisted = hoist_parameter_terms(body, params | {s for s, _ in law.derived}, temps)
+    init += hoisted
     functions = set()
     for a in init + body:
         functions |= {type(f).__name__ for f in a.expr.atoms(sp.Function)}
     return Program(law=law.law, measurement=list(law.measurement), reference=list(law.reference),
-                   parameters=list(law.parameters), derived=[s for s, _ in law.derived],
+                   parameters=list(law.parameters),
+                   derived=[s for s, _ in law.derived] + [a.symbol for a in hoisted],
                    init=init, body=body, outputs=outputs, guards=law.guards, c1=law.c1, c2=law.c2, functions=functions)
 
 
@@ -216,6 +221,53 @@ def lower(assignments, temps, keep):
         flat += extra
         flat.append(Assignment(a.symbol, e, True))
     return _live(flat, keep)
+
+
+def hoist_parameter_terms(body, constants, temps):
+    """Move the body's terms of the parameters only (``constants``: parameters and derived
+    values) to init, which stores them in the controller struct, so the step does not redo
+    them: a temporary of constants only, and within a sum or product the group of its
+    arguments that are constants (the step's R/2, 1/kt, M Ra g h/3). Trivial groups stay (a
+    symbol, a number, -symbol), and so does a lone 1/p in a product, printed as a division.
+    The tree changes (the group is computed first), the same for every printer.
+    Returns (body, the new init assignments)."""
+    known = set(constants)
+    hoisted, out = [], []
+
+    def fixed(e):
+        return isinstance(e, sp.Expr) and not e.is_number and e.free_symbols <= known
+
+    def trivial(e):
+        return (e.is_Symbol or e.is_Number or (e.is_Mul and len(e.args) == 2
+                                                and e.args[0] == -1 and e.args[1].is_Symbol)
+                or (e.is_Pow and e.exp == -1 and e.base.is_Symbol))
+
+    def hoist(e):
+        s = next(temps)
+        hoisted.append(Assignment(s, e, True))
+        known.add(s)
+        return s
+
+    def visit(e):
+        if not e.args or e.is_Atom:
+            return e
+        args = [visit(a) for a in e.args]
+        if isinstance(e, (sp.Add, sp.Mul)):
+            group = [a for a in args if fixed(a) or (a.is_Number and e.is_Mul)]
+            if any(fixed(a) for a in group) and len(group) < len(args):
+                term = e.func(*group)
+                if not trivial(term):
+                    rest = [a for a in args if a not in group]
+                    return e.func(hoist(term), *rest)
+        return e.func(*args) if args != list(e.args) else e
+
+    for a in body:
+        if not a.named and fixed(a.expr):
+            hoisted.append(Assignment(a.symbol, a.expr, True))
+            known.add(a.symbol)
+        else:
+            out.append(Assignment(a.symbol, visit(a.expr), a.named))
+    return out, hoisted
 
 
 def _inline_booleans(replacements, reduced):

@@ -301,8 +301,9 @@ def _common_context(spec, controller, program) -> dict:
 
 
 def _derived_exprs(program):
-    # The derived values' own assignments (after CSE they may read temporaries: show the law's).
-    temps = {a.symbol: a.expr for a in program.init if not a.named}
+    # The derived values' own assignments (after CSE they may read temporaries or the terms
+    # hoisted before them: show them in the parameters).
+    temps = {a.symbol: a.expr for a in program.init}
     out = []
     for a in program.init:
         if a.named:
