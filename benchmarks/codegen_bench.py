@@ -43,7 +43,7 @@ BASELINE = ROOT / "benchmarks" / "anpd_libm.c"
 CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 # The qemu board's CFLAGS (templates/board/qemu/Makefile.j2).
 ARM_CFLAGS = ["-std=c99", "-O2", *CPU, "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
-              "-ffp-contract=off", "-ffunction-sections", "-fdata-sections"]
+              "-fno-schedule-insns", "-ffp-contract=off", "-ffunction-sections", "-fdata-sections"]
 RENAMED = """/* The generated controller with its init/step renamed: only twsb_default_params is used. */
 #define twsb_controller_init twsb_generated_controller_init
 #define twsb_controller_step twsb_generated_controller_step

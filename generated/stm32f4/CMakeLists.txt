@@ -26,7 +26,7 @@ add_executable(twsb_firmware.elf ${GENERATED} twsb_user.c ${EXTRA_SRCS})
 set_target_properties(twsb_firmware.elf PROPERTIES C_STANDARD 99 C_EXTENSIONS OFF)
 separate_arguments(extra UNIX_COMMAND "${EXTRA_CFLAGS}")
 target_compile_options(twsb_firmware.elf PRIVATE ${CPU} -O2 -Wall -Wextra -Wdouble-promotion
-    -ffp-contract=off -ffunction-sections -fdata-sections ${extra})
+    -fno-schedule-insns -ffp-contract=off -ffunction-sections -fdata-sections ${extra})
 set_source_files_properties(${GENERATED} PROPERTIES COMPILE_OPTIONS -Werror)
 target_include_directories(twsb_firmware.elf PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_options(twsb_firmware.elf PRIVATE ${CPU} -T ${CMAKE_CURRENT_SOURCE_DIR}/stm32f407vg.ld

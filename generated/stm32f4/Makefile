@@ -40,7 +40,10 @@ EXTRA_CFLAGS ?=
 
 CPU = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 WARN = -Wall -Wextra -Wdouble-promotion
-COMMON = -std=c99 -O2 $(WARN) -ffp-contract=off -ffunction-sections -fdata-sections -I.
+# -fno-schedule-insns: scheduling before register allocation buys nothing on the in-order
+# Cortex-M4 and costs copies and spills in the controller step (docs/performance.md).
+COMMON = -std=c99 -O2 $(WARN) -fno-schedule-insns -ffp-contract=off -ffunction-sections \
+         -fdata-sections -I.
 CFLAGS = $(COMMON) $(CPU) $(EXTRA_CFLAGS)
 GEN_CFLAGS = -Werror
 LDFLAGS = $(CPU) -T stm32f407vg.ld -Wl,--gc-sections
