@@ -401,3 +401,35 @@ def fast_pow_library(folder, exponents, cc="gcc"):
         lib.twsb_test_sweep(which, x.ctypes.data, out.ctypes.data, len(x))
         return out
     return run
+
+
+# -- twsb_sincosf alone -------------------------------------------------------------------
+
+def fast_sincos_library(folder, cc="gcc"):
+    """twsb_sinf and twsb_cosf (the emitted C's) built on the host; returns run(x) -> (sin, cos)
+    float32 arrays."""
+    from twsbgen.codegen.render import fast_sincos_source
+    folder = Path(folder)
+    (folder / "sincos.c").write_text(f"""#include <math.h>
+#include <stdint.h>
+{fast_sincos_source()}
+void twsb_test_sincos(const float *x, float *sin_x, float *cos_x, long count)
+{{
+    for (long i = 0; i < count; i++) {{
+        sin_x[i] = twsb_sinf(x[i]);
+        cos_x[i] = twsb_cosf(x[i]);
+    }}
+}}
+""")
+    _run([cc, *HOST_CFLAGS, "-shared", str(folder / "sincos.c"), "-lm", "-o",
+          str(folder / "libsincos.so")])
+    lib = ctypes.CDLL(str(folder / "libsincos.so"))
+    lib.twsb_test_sincos.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long]
+    lib.twsb_test_sincos.restype = None
+
+    def run(x):
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        sin_x, cos_x = np.empty_like(x), np.empty_like(x)
+        lib.twsb_test_sincos(x.ctypes.data, sin_x.ctypes.data, cos_x.ctypes.data, len(x))
+        return sin_x, cos_x
+    return run

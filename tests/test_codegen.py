@@ -169,7 +169,7 @@ def test_generated_c_is_float_only_and_specialised():
         literals = re.findall(r"(?<![\w.])(?:\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)[\w.]?", code)
         assert literals and all(lit.endswith("F") for lit in literals), literals
     reaction = generated("reaction_torque").controller["twsb_controller.c"]
-    assert "sinf(m->pitch)" in reaction and "cosf(m->pitch)" in reaction
+    assert "twsb_sinf(m->pitch)" in reaction and "twsb_cosf(m->pitch)" in reaction
     paper = generated(c2=1.1).controller["twsb_controller.c"]
     assert "twsb_powf(t4, 0.1F)" in paper                # |e|^(c2 - 1) = |e|^0.1, no powf
     assert "powf(" not in paper.replace("twsb_powf(", "") and "double" not in paper

@@ -31,8 +31,9 @@ from sympy.printing.precedence import PRECEDENCE
 from ..errors import TwsbError
 from . import fastpow
 
-__all__ = ["EmitError", "Float32CPrinter", "Float32PythonPrinter", "FUNCTIONS", "MAX_PRODUCT_POWER",
-           "float32", "c_float_literal", "python_float_literal"]
+__all__ = ["EmitError", "ControllerCPrinter", "Float32CPrinter", "Float32PythonPrinter",
+           "FUNCTIONS", "FAST_C_FUNCTIONS", "MAX_PRODUCT_POWER", "float32", "c_float_literal",
+           "python_float_literal"]
 
 # SymPy function name -> (C name, numpy name).
 FUNCTIONS = {
@@ -43,6 +44,9 @@ FUNCTIONS = {
     "log": ("logf", "np.log"),
     "Abs": ("fabsf", "np.abs"),
 }
+# The C prints these instead (templates/c/fast_sincos.c.j2: one reduction for both, the same
+# bits on host and target; see .fastsincos); the Python reference keeps numpy's.
+FAST_C_FUNCTIONS = {"sin": "twsb_sinf", "cos": "twsb_cosf"}
 # Integer powers up to this order are written as products; beyond, powf.
 MAX_PRODUCT_POWER = 8
 
@@ -284,6 +288,14 @@ class Float32CPrinter(C99CodePrinter):
     def expression(self, expr) -> str:
         """The code text of ``expr``, one line."""
         return self._print(expr)
+
+
+class ControllerCPrinter(Float32CPrinter):
+    """The controller's C: sin and cos by twsb_sinf / twsb_cosf (FAST_C_FUNCTIONS), which the
+    controller template defines; other C files (estimator, trajectory) keep libm's."""
+
+    def _function_name(self, sympy_name):
+        return FAST_C_FUNCTIONS.get(sympy_name) or super()._function_name(sympy_name)
 
 
 class Float32PythonPrinter(Float32CPrinter):

@@ -24,7 +24,7 @@ from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
 from ..reports.folders import header_lines
 from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
-from . import fastpow
+from . import fastpow, fastsincos
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
 from .printers import EmitError
@@ -261,16 +261,28 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "torque_right": names[program.outputs["torque_right"]],
         "input_fields": [names[s] for s in program.measurement + program.reference],
         "param_checks": param_checks,
-        "libm_calls": ", ".join(sorted((used - {"twsb_powf"}) | {"fabsf"})),
+        "libm_calls": ", ".join(sorted({f for f in used if not f.startswith("twsb_")}
+                                       | {"fabsf"})),
         "fast_pow": "twsb_powf" in used,
         "fast_pow_bound": fastpow.BOUND_TEXT,
+        "fast_sincos": bool(used & {"twsb_sinf", "twsb_cosf"}),
+        "fast_sincos_bound": fastsincos.BOUND_TEXT,
     }
 
 
 def fast_pow_source() -> str:
     """The C text of twsb_powf and its helpers, as the controller includes it (for tests and
     benchmarks that call it alone; it needs <math.h> and <stdint.h>)."""
-    return _render("c", "c/fast_pow.c.j2", {"fast_pow_bound": fastpow.BOUND_TEXT}, "")
+    return (_render("c", "c/float_bits.c.j2", {}, "")
+            + _render("c", "c/fast_pow.c.j2", {"fast_pow_bound": fastpow.BOUND_TEXT}, ""))
+
+
+def fast_sincos_source() -> str:
+    """The C text of twsb_sincosf, twsb_sinf and twsb_cosf, as the controller includes it
+    (needs <math.h> and <stdint.h>)."""
+    return (_render("c", "c/float_bits.c.j2", {}, "")
+            + _render("c", "c/fast_sincos.c.j2",
+                      {"fast_sincos_bound": fastsincos.BOUND_TEXT}, ""))
 
 
 def _output_unit(spec):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .. import text
-from .printers import Float32CPrinter, Float32PythonPrinter, c_float_literal
+from .printers import ControllerCPrinter, Float32PythonPrinter, c_float_literal
 
 __all__ = ["Target", "TARGETS", "C", "PYTHON", "MAKE_COMMENT", "c_comment_block",
            "python_comment_block", "make_comment_block"]
@@ -61,7 +61,7 @@ class Target:
 
 
 C = Target(
-    name="c", printer=Float32CPrinter,
+    name="c", printer=ControllerCPrinter,
     names={"measurement": "m->{}", "reference": "r->{}", "parameter": "p->{}", "derived": "c->{}"},
     templates=(("c/twsb_controller.h.j2", "twsb_controller.h"),
                ("c/twsb_controller.c.j2", "twsb_controller.c")),
