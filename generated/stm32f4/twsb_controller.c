@@ -43,18 +43,22 @@ const twsb_params_t twsb_default_params = {
     .Mc = 0.1F,
 };
 
-/* 1 if every field of *m and *r is finite (no NaN, no infinity), else 0. */
+/* 1 if every field of *m and *r is finite (no NaN, no infinity), else 0: v * 0 is +-0 for
+ * a finite v and NaN for a NaN or an infinity, and a NaN carries through the sum, so one
+ * compare tests all (an fmaf is one Cortex-M4F instruction; nine isfinite took about 45).
+ * IEEE arithmetic is needed, as for isfinite: no -ffast-math / -ffinite-math-only. */
 static int inputs_finite(const twsb_measurement_t *m, const twsb_reference_t *r)
 {
-    return isfinite(m->phi_left) &&
-        isfinite(m->phi_right) &&
-        isfinite(m->phi_left_dot) &&
-        isfinite(m->phi_right_dot) &&
-        isfinite(m->pitch) &&
-        isfinite(m->pitch_rate) &&
-        isfinite(r->position) &&
-        isfinite(r->velocity) &&
-        isfinite(r->acceleration);
+    float zero = m->phi_left * 0.0F;
+    zero = fmaf(m->phi_right, 0.0F, zero);
+    zero = fmaf(m->phi_left_dot, 0.0F, zero);
+    zero = fmaf(m->phi_right_dot, 0.0F, zero);
+    zero = fmaf(m->pitch, 0.0F, zero);
+    zero = fmaf(m->pitch_rate, 0.0F, zero);
+    zero = fmaf(r->position, 0.0F, zero);
+    zero = fmaf(r->velocity, 0.0F, zero);
+    zero = fmaf(r->acceleration, 0.0F, zero);
+    return (zero == 0.0F) ? 1 : 0;
 }
 
 /* 1 if every parameter is finite and within its range, else 0. */
@@ -77,10 +81,10 @@ static int params_valid(const twsb_params_t *p)
         isfinite(p->Mc);
 }
 
-/* 1 if both values are finite, else 0. */
+/* 1 if both values are finite, else 0 (as inputs_finite: a * 0 + b * 0 is 0 or NaN). */
 static int both_finite(float a, float b)
 {
-    return isfinite(a) && isfinite(b);
+    return (fmaf(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
 }
 
 /* value clamped to [-limit, limit]; sets SATURATED in *status if it was outside. */
@@ -108,6 +112,8 @@ uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
     c->kd1_band = p->kd1*t1;
     c->kp2_band = p->kp2*t0;
     c->kd2_band = p->kd2*t1;
+    c->t2 = (1.0F/2.0F)*p->R;
+    c->t11 = c->t2*(4.0F*p->M + p->Mc);
     c->fallen = 0u;
     c->invalid = (params_valid(p) != 0) ? 0u : 1u;
     return (c->invalid != 0u) ? TWSB_STATUS_INVALID_PARAMS : 0u;
@@ -129,9 +135,8 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         c->fallen = 1u;
         status = TWSB_STATUS_FALLEN;
     } else {
-        const float t2 = (1.0F/2.0F)*p->R;
-        const float x = t2*(m->phi_left + m->phi_right);
-        const float v = t2*(m->phi_left_dot + m->phi_right_dot);
+        const float x = c->t2*(m->phi_left + m->phi_right);
+        const float v = c->t2*(m->phi_left_dot + m->phi_right_dot);
         const float e1 = p->position_scale*(r->position - x);
         const float e1_dot = p->position_scale*(-v + r->velocity);
         const float t3 = fabsf(e1);
@@ -145,7 +150,7 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         const float t5 = fabsf(e2);
         const float t6 = fabsf(e2_dot);
         const float u = -p->output_scale*(((p->delta1 < t5) ? e2*p->kp2/sqrtf(t5) : e2*c->kp2_band) + ((p->delta2 < t6) ? e2_dot*p->kd2*sqrtf(t6) : e2_dot*c->kd2_band));
-        const float t7 = r->acceleration*t2*(4.0F*p->M + p->Mc);
+        const float t7 = r->acceleration*c->t11;
         const float ff_left = t7;
         const float t8 = (1.0F/2.0F)*u;
         const float torque_left = ff_left + t8;
