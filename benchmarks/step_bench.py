@@ -89,7 +89,8 @@ def main(argv=None):
             if goal is not None:
                 median, most = medians["after"]
                 met = (goal[0] is None or median <= goal[0]) and most <= goal[1]
-                print(f"  goal median <= {goal[0]}, max <= {goal[1]}: {'met' if met else 'NOT met'}")
+                wanted = ("" if goal[0] is None else f"median <= {goal[0]}, ") + f"max <= {goal[1]}"
+                print(f"  goal {wanted}: {'met' if met else 'NOT met'}")
     finally:
         if args.keep is None:
             shutil.rmtree(base, ignore_errors=True)

@@ -104,6 +104,7 @@ def test_retuned_parameters_reach_c_and_python_alike(tmp_path):
     {"law": "npd"},
     {"c2": 1.1},                                       # the paper's exponent: twsb_powf
     {"robot": "experiment", "gains": "experiment_gains"},   # voltage-driven, c1 0.1, c2 0.3
+    {"robot": "nxtway_gs", "gains": "nxtway_gs_gains"},     # 3 coordinates, voltages, 8 V limit
 ])
 def test_other_laws_and_robots_agree_with_their_reference(tmp_path, key):
     host, reference = host_and_reference(tmp_path, **key)
@@ -130,7 +131,7 @@ def test_reference_matches_the_symbolic_law(robot):
     spec, controller, law, result = case(robot=robot)
     reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
     rows, torques = _law_rows(reference, 60, 11)     # law.evaluate is slow: 30-digit SymPy
-    limit = controller.torque_limit
+    limit = reference.DEFAULT_PARAMS["torque_limit"]   # the robot's input limit if the file gives none
     for row, got in zip(rows, torques):
         exact = law.evaluate(list(row[1:7]), list(row[7:10]))
         want = np.clip([exact["torque_left"], exact["torque_right"]], -limit, limit)
@@ -140,7 +141,10 @@ def test_reference_matches_the_symbolic_law(robot):
 # Not NPD with c1 < 1: k |e|^c1 has unbounded slope at e = 0, so the float32 rounding of a
 # small error (x_ref - x cancels) is amplified without bound; ANPD's linear band removes that.
 @pytest.mark.parametrize("key", [{"robot": "paper_sim"}, {"robot": "reaction_torque"},
-                                 {"law": "pd"}, {"c2": 1.1}])
+                                 {"law": "pd"}, {"c2": 1.1},
+                                 # terms of the parameters hoisted into init, sin/cos, 4 powers
+                                 {"robot": "experiment", "gains": "experiment_gains"},
+                                 {"robot": "nxtway_gs", "gains": "nxtway_gs_gains"}])
 def test_reference_matches_the_casadi_law(key):
     spec, controller, law, result = case(**key)
     reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
@@ -151,7 +155,7 @@ def test_reference_matches_the_casadi_law(key):
     env.update(zip(law.parameter_symbols, law.parameter_values))
     for s, e in law.derived + law.steps:
         env[s] = to_casadi(e, env)
-    limit = controller.torque_limit
+    limit = reference.DEFAULT_PARAMS["torque_limit"]   # the robot's input limit if the file gives none
     f = ca.Function("law", [m, r], [ca.fmin(ca.fmax(ca.vertcat(
         env[law.output("torque_left")], env[law.output("torque_right")]), -limit), limit)])
     want = np.asarray(f.map(len(rows))(rows[:, 1:7].T, rows[:, 7:10].T)).T
