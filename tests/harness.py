@@ -353,6 +353,15 @@ def closed_loop(host: HostController, loop, scenario):
 
 # -- twsb_powf alone ----------------------------------------------------------------------
 
+def c_float_literal(value) -> str:
+    """A float32 value as a C literal, NaN, the infinities and -0 included (test mains)."""
+    if np.isnan(value):
+        return "NAN"
+    if np.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    return "-0.0F" if value == 0 and np.signbit(value) else f"{float(value)!r}F"
+
+
 def printed_power(exponent: str) -> str:
     """The C the controller prints for x**exponent ("1/10" exact, "0.123" a float)."""
     import sympy as sp

@@ -136,7 +136,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
     low, high = (int(np.float32(v).view(np.uint32)) for v in fastpow.MAGNITUDES)
     cases = sweep_source(EXPONENTS).split(fast_pow_source())[1].split("void twsb_test_sweep")[0]
     (folder / "sweep_cases.h").write_text("static " + cases.strip() + "\n")
-    specials = ", ".join(_c_float(v) for v in SPECIALS)
+    specials = ", ".join(verify.c_float_literal(v) for v in SPECIALS)
     (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, count=len(EXPONENTS),
                                                          low=low, high=high, stride=stride))
     verify.build_qemu(folder)
@@ -150,15 +150,6 @@ def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
         target = np.array([int(v) for v in row[2:]], dtype=np.uint32).view(np.float32)
         host = host_library(which, SPECIALS)
         assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]
-
-
-def _c_float(value):
-    if np.isnan(value):
-        return "NAN"
-    if np.isinf(value):
-        return "INFINITY" if value > 0 else "-INFINITY"
-    return f"{float(value)!r}F".replace("inf", "INFINITY") if value != 0 or not np.signbit(value) \
-        else "-0.0F"
 
 
 @pytest.mark.parametrize("robot, gains", [("paper_sim", "paper_ga_gains"),

@@ -114,14 +114,6 @@ def fnv_hash(values):
     return h
 
 
-def _c_float(value):
-    if np.isnan(value):
-        return "NAN"
-    if np.isinf(value):
-        return "INFINITY" if value > 0 else "-INFINITY"
-    return "-0.0F" if value == 0 and np.signbit(value) else f"{float(value)!r}F"
-
-
 def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
@@ -132,7 +124,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     assert "TWSB_SINCOS_CONST uint64_t twsb_sincosf(" in (folder / "twsb_controller.c").read_text()
     stride = 400009       # about 10,700 arguments and their negatives, every octave
     top = int(np.finfo(np.float32).max.view(np.uint32))
-    specials = ", ".join(_c_float(v) for v in SPECIALS)
+    specials = ", ".join(verify.c_float_literal(v) for v in SPECIALS)
     (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, top=top,
                                                          stride=stride))
     verify.build_qemu(folder)
