@@ -102,6 +102,46 @@ def test_discrete_matrices_equal_scipy_zero_order_hold(lin):
         np.testing.assert_allclose(Bd, E[:n, n:], atol=1e-12)
 
 
+def test_discretise_and_discrete_lqr_give_python_controls_bits(lin):
+    """discretise and discrete_lqr stand in for python-control's c2d and dlqr (whose import
+    costs `tune` 2 s): on the robot and on random systems, stable or not, the same bits."""
+    import control
+    rng = np.random.default_rng(4)
+    systems = [(lin.A, lin.B), (lin.Ar, lin.Br)] + [
+        (rng.normal(size=(n, n)) * rng.choice([0.1, 3.0]), rng.normal(size=(n, m)))
+        for n, m in ((2, 1), (4, 1), (5, 2), (6, 2))]
+    for A, B in systems:
+        sysd = control.c2d(control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1]))),
+                           lin.period, "zoh")
+        Ad, Bd = an.discretise(A, B, lin.period)
+        assert np.array_equal(Ad, sysd.A) and np.array_equal(Bd, sysd.B)
+        Q = np.diag(rng.uniform(0.1, 100.0, len(A)))
+        R = np.diag(rng.uniform(0.1, 10.0, B.shape[1]))
+        try:
+            K, _, _ = control.dlqr(Ad, Bd, Q, R)
+        except Exception:       # not stabilisable: both refuse
+            with pytest.raises(Exception):
+                an.discrete_lqr(Ad, Bd, Q, R)
+            continue
+        assert np.array_equal(an.discrete_lqr(Ad, Bd, Q, R), K)
+
+
+def test_tune_never_imports_python_control(tmp_path):
+    """tune's set-up (band stability, the LQR seed) runs without python-control (2 s to import)."""
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "from twsbgen.model import derive\nfrom twsbgen.spec import load_robot, load_controller\n"
+            "from twsbgen.tune import GAConfig, tune\n"
+            f"m = derive(load_robot({str(EXAMPLES / 'paper_sim.toml')!r}))\n"
+            f"c = load_controller({str(EXAMPLES / 'anpd_gains.toml')!r})\n"
+            "r = tune(m, c, GAConfig(generations=1, population=4, cases=('1',)))\n"
+            "assert r.seeded is not None\n"
+            "print('control' in sys.modules, 'scipy.signal' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"], out.stdout + out.stderr
+
+
 def test_state_space_objects(lin):
     full = lin.state_space()
     assert full.state_labels == lin.state_names and full.input_labels == ["Ml", "Mr"]

@@ -19,9 +19,22 @@ from ..errors import TwsbError
 from ..model import Model
 from .linear import Linearisation, discretise, reduced_linearisation
 
-__all__ = ["cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
+__all__ = ["discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
            "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
            "closed_loop_matrices", "sampled_closed_loops"]
+
+
+def discrete_lqr(Ad, Bd, Q, R):
+    """K of u = -K x minimising sum x'Q x + u'R u for x+ = Ad x + Bd u: python-control's dlqr
+    without its import (2 s; `tune` seeds its population with this), the same operations as
+    its scipy path (solve_discrete_are with a zero cross weight, then solve), so the same bits
+    (tests/test_analysis.py compares them)."""
+    from scipy.linalg import solve, solve_discrete_are
+    Ad, Bd = np.array(Ad, ndmin=2, dtype=float), np.array(Bd, ndmin=2, dtype=float)
+    Q, R = np.array(Q, ndmin=2, dtype=float), np.array(R, ndmin=2, dtype=float)
+    N = np.zeros((Q.shape[0], R.shape[1]))
+    X = solve_discrete_are(Ad, Bd, Q, R, e=None, s=N)
+    return solve(Bd.T @ X @ Bd + R, Bd.T @ X @ Ad + N.T)
 
 
 def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0):
@@ -30,10 +43,8 @@ def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1
     q weighs [x, v, pitch, pitch_rate], r the common command. Raises TwsbError when the LQR
     feedback cannot be written as the cascade (a gain of the wrong sign).
     """
-    import control
     Ad, Bd = discretise(*reduced_linearisation(model), period)
-    K, _, _ = control.dlqr(Ad, Bd, np.diag(q), np.atleast_2d(r))
-    k = -np.asarray(K).ravel()
+    k = -discrete_lqr(Ad, Bd, np.diag(q), np.atleast_2d(r)).ravel()
     gains = cascade_form(k)
     if gains is None:
         raise TwsbError(f"the LQR feedback {k.round(4).tolist()} has no cascade form with positive gains")

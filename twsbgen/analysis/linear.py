@@ -10,7 +10,8 @@ and the differential (heading) wheel mode of a full-state closed loop.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -71,11 +72,16 @@ def reduced_linearisation(model: Model):
 
 
 def discretise(A, B, period):
-    """Zero-order-hold discretisation (python-control c2d): Ad = e^(A T), Bd = int_0^T e^(A s) ds B."""
-    import control
-    A, B = np.atleast_2d(A), np.atleast_2d(B)
-    sysd = control.c2d(control.ss(A, B, np.eye(len(A)), np.zeros((len(A), B.shape[1]))), period, "zoh")
-    return np.asarray(sysd.A), np.asarray(sysd.B)
+    """Zero-order-hold discretisation: Ad = e^(A T), Bd = int_0^T e^(A s) ds B, from the exponential
+    of [[A, B], [0, 0]] T. These are the operations of scipy.signal.cont2discrete's 'zoh', which
+    python-control's c2d calls, so the bits are the same (tests/test_analysis.py), without
+    importing either: python-control takes 2 s to import, which `tune` paid for this alone."""
+    from scipy.linalg import expm
+    A, B = np.atleast_2d(np.asarray(A, float)), np.atleast_2d(np.asarray(B, float))
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+    ms = expm(period * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
 
 
 @dataclass
@@ -84,7 +90,8 @@ class Linearisation:
 
     Full: x' = A x + B u, x = [q, q'] (2n), u the robot inputs (m). Reduced: z' = Ar z + Br u_c
     with z = T x = [x, v, pitch, pitch_rate] and u = S u_c (each wheel gets half of u_c).
-    A_fd, B_fd: python-control's finite-difference ``linearize`` of the same dynamics (a check).
+    A_fd, B_fd: python-control's finite-difference ``linearize`` of the same dynamics (a check,
+    computed when first read: `tune` never reads it).
     """
     model: Model
     period: float
@@ -100,10 +107,21 @@ class Linearisation:
     Br: np.ndarray
     Ard: np.ndarray
     Brd: np.ndarray
-    A_fd: np.ndarray
-    B_fd: np.ndarray
     slots: tuple                     # indices of left wheel, right wheel, pitch in q
     structure: object = None         # the robot's spec.Structure
+    numeric: NumericModel | None = field(default=None, repr=False)   # for the check below
+
+    @cached_property
+    def _finite_differences(self):
+        return finite_difference_linearisation(self.numeric or NumericModel(self.model))
+
+    @property
+    def A_fd(self):
+        return self._finite_differences[0]
+
+    @property
+    def B_fd(self):
+        return self._finite_differences[1]
 
     @property
     def n(self):
@@ -186,12 +204,11 @@ def linear_model(model: Model, period: float, numeric: NumericModel | None = Non
     Ar, Br = T @ A @ np.linalg.pinv(T), T @ B @ S
     Ad, Bd = discretise(A, B, period)
     Ard, Brd = discretise(Ar, Br, period)
-    A_fd, B_fd = finite_difference_linearisation(nm)
     slots = spec.slots
     names = [c.name for c in spec.coordinates]
     return Linearisation(model, period, names + [s + "_dot" for s in names],
                          [i.name for i in spec.inputs], A, B, Ad, Bd, T, S, Ar, Br, Ard, Brd,
-                         A_fd, B_fd, slots, spec.structure)
+                         slots, spec.structure, nm)
 
 
 def controllable_subspace(A, B, tol=1e-9):
