@@ -174,16 +174,9 @@ def measurement_map(lin: Linearisation):
 def linear_feedback(lin: Linearisation, jac: LawJacobian, cp=None, name="") -> LinearFeedback:
     """The linear form of the law behind ``jac`` with control parameters ``cp`` (see LinearFeedback)."""
     tau0, _, inner, inner_ref, outer = jac.at_upright(cp)
-    scale = max(1.0, float(np.max(np.abs(inner))))
-    if np.max(np.abs(tau0)) > 1e-9 * scale:
-        raise TwsbError(f"the {jac.law.law} law gives torques {tau0.ravel().round(6).tolist()} at "
-                        "upright with zero error: upright is not an equilibrium of the closed loop")
-    Cm = measurement_map(lin)
-    Tpinv = np.linalg.pinv(lin.T)
-    K_full = (inner + inner_ref @ outer) @ Cm
+    K_full, k_x, K = _upright_gains(lin, jac, tau0, inner, inner_ref, outer)
+    Cm, Tpinv = measurement_map(lin), np.linalg.pinv(lin.T)
     total = np.ones((1, K_full.shape[0]))
-    k_x = total @ K_full
-    K = k_x @ Tpinv
     outer_z = outer @ Cm @ Tpinv
     inner_z = total @ inner @ Cm @ Tpinv
     diff = np.array([[1.0, -1.0]]) @ K_full
@@ -205,15 +198,23 @@ def sampled_closed_loops(lin: Linearisation, jac: LawJacobian, cp_sets):
     linear_feedback(lin, jac, cp))[1] of every set at once, the same operations on stacked
     arrays (TwsbError, as linear_feedback, when a set's law is not at equilibrium at upright)."""
     tau0, _, inner, inner_ref, outer = jac.at_upright_sets(cp_sets)
-    scale = np.maximum(1.0, np.max(np.abs(inner), axis=(1, 2)))
-    off = np.max(np.abs(tau0), axis=(1, 2)) > 1e-9 * scale
-    if off.any():
-        linear_feedback(lin, jac, np.atleast_2d(cp_sets)[np.argmax(off)])   # raises its error
-    Cm = measurement_map(lin)
-    K_full = (inner + inner_ref @ outer) @ Cm
-    total = np.ones((1, K_full.shape[1]))
-    K = (total @ K_full) @ np.linalg.pinv(lin.T)
+    _, _, K = _upright_gains(lin, jac, tau0, inner, inner_ref, outer)
     return lin.Ard + lin.Brd @ K
+
+
+def _upright_gains(lin: Linearisation, jac: LawJacobian, tau0, inner, inner_ref, outer):
+    """(K_full, k_x, K) from the law's Jacobians at upright (at_upright's arrays, or
+    at_upright_sets' stacked ones: the same operations on a leading axis of sets); TwsbError
+    when a set's torques at upright do not vanish."""
+    scale = np.maximum(1.0, np.max(np.abs(inner), axis=(-2, -1)))
+    off = np.max(np.abs(tau0), axis=(-2, -1)) > 1e-9 * scale
+    if np.any(off):
+        bad = tau0[np.argmax(off)] if tau0.ndim == 3 else tau0
+        raise TwsbError(f"the {jac.law.law} law gives torques {bad.ravel().round(6).tolist()} at "
+                        "upright with zero error: upright is not an equilibrium of the closed loop")
+    K_full = (inner + inner_ref @ outer) @ measurement_map(lin)
+    k_x = np.ones((1, K_full.shape[-2])) @ K_full
+    return K_full, k_x, k_x @ np.linalg.pinv(lin.T)
 
 
 def closed_loop_matrices(lin: Linearisation, fb: LinearFeedback):
