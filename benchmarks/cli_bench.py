@@ -1,10 +1,14 @@
 """A second `twsbgen simulate` on the same robot (issue 14, item 2: goal <= 1 s wall), against
 what any such command must pay: the interpreter, importing SymPy, importing matplotlib.
 
-Each figure is a fresh process (a command's real cost), best of --repeats, interleaved so that
-the load of a shared machine hits all alike; printed with its ratio to the second simulate.
-Then the second simulate's phases measured in one process (imports, loading, the model and the
-compiled run function from the disk cache, the run, the plots).
+Two second runs: the same command again (model, compiled run function and plots from the disk
+caches), and the same robot with other gains (a gain changed by 1e-6 relative each time: the
+model and compiled function come from the cache, the plots are new and drawn by the painter
+process, which imports matplotlib while the command loads and runs). Each figure is a fresh
+process (a command's real cost), best of --repeats, interleaved so that the load of a shared
+machine hits all alike; printed with its ratio to the second simulate. Then the phases measured
+in one process: the command's own (imports, loading, the caches, the run) and the painter's
+(its start with matplotlib, the three PNGs).
 
 Run: python benchmarks/cli_bench.py [--repeats N]
 """
@@ -38,12 +42,21 @@ spec = load_robot(Path({robot!r})); ctrl = load_controller(Path({gains!r}))
 t.append(time.perf_counter())
 loop = ClosedLoop(derive(spec), ctrl);                           t.append(time.perf_counter())
 result = loop.simulate(Scenario(case="1"));                      t.append(time.perf_counter())
-plot_runs({{"anpd": result}}, {out!r});                            t.append(time.perf_counter())
+from twsbgen.reports.painter import Painter
+with Painter(parallel=False) as p:
+    p.draw_files(plot_runs, Path({out!r}), {{"anpd": result}}, title="phases")
+    p.wait()
+t.append(time.perf_counter())
+from twsbgen.reports.painter import _warm_up;   _warm_up();      t.append(time.perf_counter())
+(Path({out!r}) / "again").mkdir(exist_ok=True)
+plot_runs({{"anpd": result}}, Path({out!r}) / "again", title="new");  t.append(time.perf_counter())
 print(" ".join(f"{{b - a:.4f}}" for a, b in zip(t, t[1:])))
 """
 NAMES = ("click + numpy", "SymPy", "matplotlib (Figure, Agg)", "twsbgen modules",
          "load the robot and gains files", "model + compiled run function (disk cache)",
-         "the 10 s run and its metrics", "position, angle, control PNGs")
+         "the 10 s run and its metrics", "the PNGs from the plot cache",
+         "the painter's warm-up (a first drawing)", "the three PNGs, drawn")
+COMMAND = (0, 1, 3, 4, 5, 6, 7)    # the phases the command itself pays on the same-inputs run
 
 
 def wall(command, env):
@@ -62,6 +75,16 @@ def main():
     simulate = [python, "-m", "twsbgen", "simulate", str(ROBOT), "--controller", str(GAINS),
                 "--out", str(folder / "out")]
     first = wall(simulate, env)      # fills the cache
+    gains = GAINS.read_text()
+    changed = {"n": 0}
+
+    def other_gains():
+        changed["n"] += 1
+        path = folder / f"gains{changed['n']}.toml"
+        path.write_text(gains.replace("kp1 = 0.1714", f"kp1 = {0.1714 * (1 + 1e-6 * changed['n']):.10g}"))
+        return [python, "-m", "twsbgen", "simulate", str(ROBOT), "--controller", str(path),
+                "--out", str(folder / "other")]
+    assert "kp1 = 0.1714" in gains
     commands = {
         "python -c pass": [python, "-c", "pass"],
         "python -c 'import sympy'": [python, "-c", "import sympy"],
@@ -69,11 +92,12 @@ def main():
             python, "-c", "from matplotlib.figure import Figure\n"
                           "from matplotlib.backends.backend_agg import FigureCanvasAgg"],
         "twsbgen simulate, second": simulate,
+        "twsbgen simulate, second, other gains": other_gains,
     }
     times = {name: [] for name in commands}
     for _ in range(args.repeats):
         for name, command in commands.items():
-            times[name].append(wall(command, env))
+            times[name].append(wall(command() if callable(command) else command, env))
     best = {name: min(v) for name, v in times.items()}
     second = best["twsbgen simulate, second"]
     print(f"cli_bench: {ROBOT.name} + {GAINS.name}, case 1, best of {args.repeats} "
@@ -82,7 +106,9 @@ def main():
           f"{first / second:6.2f}x the second")
     for name, t in best.items():
         print(f"  {name:44s} {t:6.2f} s {t / second:6.2f}x the second")
-    print(f"  goal: the second <= 1 s: {'met' if second <= 1.0 else 'NOT met'}")
+    other = best["twsbgen simulate, second, other gains"]
+    print(f"  goal: the second <= 1 s: {'met' if second <= 1.0 else 'NOT met'} "
+          f"(other gains: {'met' if other <= 1.0 else 'NOT met'})")
 
     script = PHASES.format(robot=str(ROBOT), gains=str(GAINS), out=str(folder / "phases"))
     (folder / "phases").mkdir()
@@ -92,12 +118,12 @@ def main():
                              env=env).stdout.split()
         runs.append([float(v) for v in out])
     phases = [min(r[i] for r in runs) for i in range(len(NAMES))]
-    print(f"\nthe second simulate's phases in one process (best of {args.repeats} each; "
-          "s, share of their sum):")
-    total = sum(phases)
-    for name, t in zip(NAMES, phases):
-        print(f"  {name:44s} {t:6.3f} s {t / total:6.1%}")
-    print(f"  {'sum':44s} {total:6.3f} s (+ the interpreter's start)")
+    print(f"\nthe phases in one process (best of {args.repeats} each; s; * = the command's own "
+          "on the same-inputs run, the rest the painter's or a miss's):")
+    for i, (name, t) in enumerate(zip(NAMES, phases)):
+        print(f"  {'*' if i in COMMAND else ' '} {name:42s} {t:6.3f} s")
+    own = sum(phases[i] for i in COMMAND)
+    print(f"  {'sum of *':44s} {own:6.3f} s (+ the interpreter's start)")
 
 
 if __name__ == "__main__":

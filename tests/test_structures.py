@@ -244,7 +244,13 @@ def test_voltage_robot_outputs_say_volts_never_newton_metres_for_the_commands(tm
             labels.extend([ax.get_ylabel(), ax.get_xlabel(), ax.get_title()])
         return real_save(fig, path, **kw)
     monkeypatch.setattr(plotting, "save", save)
+    import itertools
     import sys
+
+    import twsbgen.reports.painter as painter
+    monkeypatch.setattr(painter, "PARALLEL", False)     # the figures drawn here, to be read
+    fresh = itertools.count()
+    monkeypatch.setattr(painter, "files_key", lambda *a: f"test-{next(fresh)}-{tmp_path.name}")
     for module in list(sys.modules.values()):   # modules that imported save by name already
         if getattr(module, "__name__", "").startswith("twsbgen") and getattr(module, "save", None) is real_save:
             monkeypatch.setattr(module, "save", save)

@@ -1,10 +1,11 @@
-"""On-disk caches: derived models and compiled CasADi functions, so a command does not redo
-work an earlier run already did.
+"""On-disk caches: derived models, compiled CasADi functions and drawn plots, so a command does
+not redo work an earlier run already did.
 
 Entries live in the user cache directory (platformdirs' ``user_cache_dir("twsbgen")``, or
 ``$TWSBGEN_CACHE_DIR``), one file per key. A key is the SHA-256 of everything the entry depends
 on: for a model the robot file's content hash, the twsbgen and SymPy versions; for a compiled
-function its CasADi serialisation, the CasADi version, the compiler and its flags. An entry is
+function its CasADi serialisation, the CasADi version, the compiler and its flags; for a plot
+what it shows and the code that draws it (reports.painter). An entry is
 written to a temporary file in the same folder and renamed into place (atomic: concurrent runs
 writing one key leave one whole entry), and it carries the SHA-256 of its payload, checked
 before the payload is used: a stale entry has another key and is never found, a corrupt or
@@ -19,7 +20,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "remember", "MAGIC"]
+__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "remember", "prune",
+           "MAGIC"]
 
 MAGIC = b"twsbgen-cache 1\n"
 _state = {"enabled": None}
@@ -38,7 +40,7 @@ def set_enabled(value: bool | None):
 
 
 def directory(kind: str) -> Path:
-    """The folder of one kind of entry ("models", "functions"), created on demand."""
+    """The folder of one kind of entry ("models", "functions", "plots", ...), created on demand."""
     root = os.environ.get("TWSBGEN_CACHE_DIR")
     if not root:
         import platformdirs
@@ -114,6 +116,19 @@ def remember(kind: str, parts, compute):
     value = compute()
     write(kind, name, pickle.dumps(value, protocol=4))
     return value
+
+
+def prune(kind: str, keep: int):
+    """Remove all but the ``keep`` newest entries of ``kind`` (for kinds written on every new
+    input, such as plots: the cache does not grow without bound)."""
+    if not enabled():
+        return
+    try:
+        entries = [(p.stat().st_mtime, p) for p in directory(kind).iterdir() if p.is_file()]
+    except OSError:
+        return
+    for _, path in sorted(entries, reverse=True)[keep:]:
+        _remove(path)
 
 
 def _remove(path: Path):

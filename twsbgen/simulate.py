@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
@@ -24,6 +24,7 @@ from .limits import require_memory
 from .model import Model
 from .numeric import BufferedFunction, NumericModel, jit
 from .spec import ControllerSpec
+from .result import Result
 from .trajectory import jerk_limited_reference, step_reference
 
 __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
@@ -127,70 +128,6 @@ class Scenario:
         if min(self.noise_pitch, self.noise_wheel) < 0 or self.pulse_width <= 0:
             raise TwsbError("noise levels must be >= 0 and the pulse width > 0")
         return self
-
-
-@dataclass
-class Result:
-    """One closed-loop run, sampled at the control period (arrays of length N)."""
-    t: np.ndarray
-    x: np.ndarray
-    x_ref: np.ndarray
-    pitch: np.ndarray
-    pitch_ref: np.ndarray
-    torque_left: np.ndarray
-    torque_right: np.ndarray
-    disturbance: np.ndarray
-    fallen: np.ndarray          # bool per sample: the motors are cut
-    period: float
-    fall_limit: float
-    metrics: dict = field(default_factory=dict)
-    # What the plots label: the law, the command's unit and limit, the pitch-reference clamp.
-    law: str = ""
-    command_unit: str = "N m"
-    command_limit: float = math.inf
-    pitch_ref_limit: float = math.inf
-
-    COLUMNS = ("t", "x", "x_ref", "pitch", "pitch_ref", "torque_left", "torque_right", "disturbance")
-
-    def __repr__(self):
-        m = self.metrics
-        if not m:
-            state = "no metrics"
-        elif m["fallen"]:
-            state = f"fell at {m['fall_time']:.3g} s"
-        else:
-            state = ("stayed up, did not settle" if m["settling_time"] is None
-                     else f"settled at {m['settling_time']:.3g} s")
-        errors = (f"; position RMSE {m['position']['rmse']:.4g} m, angle RMSE "
-                  f"{m['angle']['rmse']:.4g} rad" if m else "")
-        return (f"Result({len(self.t)} samples every {self.period:g} s over "
-                f"{len(self.t) * self.period:g} s: {state}{errors})")
-
-    def arrays(self) -> dict:
-        """{column: numpy array} for COLUMNS and ``fallen`` (copies, length N)."""
-        out = {c: np.array(getattr(self, c), dtype=float) for c in self.COLUMNS}
-        out["fallen"] = np.array(self.fallen, dtype=bool)
-        return out
-
-    def to_dict(self) -> dict:
-        """Everything as JSON-ready Python values: period, fall_limit, metrics, and each column
-        as a list (e.g. ``pandas.DataFrame(result.to_dict()["columns"])``)."""
-        return {"period": float(self.period), "fall_limit": float(self.fall_limit),
-                "metrics": self.metrics,
-                "columns": {k: v.tolist() for k, v in self.arrays().items()}}
-
-    def plot(self, title=""):
-        """A matplotlib Figure of the run (position, pitch, both wheels' commands, the
-        disturbance when there is one), drawn on its own canvas: the pyplot backend is not
-        touched, and Jupyter shows the returned Figure."""
-        from .reports.simulate import result_figure
-        return result_figure(self, title)
-
-    def csv(self):
-        rows = [",".join(self.COLUMNS)]
-        data = np.column_stack([getattr(self, c) for c in self.COLUMNS])
-        rows += [",".join(f"{v:.9g}" for v in row) for row in data]
-        return "\n".join(rows) + "\n"
 
 
 def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,

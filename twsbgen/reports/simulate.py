@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import TwsbError
 from .document import Doc
 from .folders import header_lines, output_dir, written_line
+from .painter import Painter
 from .plotting import figure, law_colour, save
 
 __all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
@@ -387,6 +388,16 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     anything is written. With ``animation``, also animation.gif (:func:`animate`). Returns the
     Results; ``echo`` gets the summary and every file written.
     """
+    with Painter() as painter:      # matplotlib loads in another process meanwhile
+        return _simulate_to_folder(painter, robot, controller, law, case, compare, duration,
+                                   initial_tilt, reference, distance, pulse, pulse_amplitude,
+                                   noise_pitch, noise_wheel, seed, integration_step, out, echo,
+                                   animation, scenario_file)
+
+
+def _simulate_to_folder(painter, robot, controller, law, case, compare, duration, initial_tilt,
+                        reference, distance, pulse, pulse_amplitude, noise_pitch, noise_wheel,
+                        seed, integration_step, out, echo, animation, scenario_file):
     from ..model import derive
     from ..simulate import ClosedLoop, Scenario, verdict_text
     from ..spec import load_controller, load_robot
@@ -445,11 +456,13 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(result.csv())
             if len(laws) > 1:
-                plot_runs({name: result}, folder, f"{title}, {LAW_NAMES[name]}",
-                          disturbance=labels["disturbance"])
-        plot_runs(results, tmp, title, disturbance=labels["disturbance"])
+                painter.draw_files(plot_runs, folder, {name: result},
+                                   title=f"{title}, {LAW_NAMES[name]}",
+                                   disturbance=labels["disturbance"])
+        painter.draw_files(plot_runs, tmp, results, title=title,
+                           disturbance=labels["disturbance"])
         if animation:
-            animate(results, tmp / "animation.gif", *_drawing_lengths(model), title)
+            painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(model), title)
         if len(laws) > 1 or bound is not None:
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
@@ -459,6 +472,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             from ..analysis.report import to_json
             from .bound import bound_data
             (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
+        painter.wait()      # the plots are in tmp before it becomes the output folder
     if scenario_text:
         echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
     for name, result in results.items():

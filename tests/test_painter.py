@@ -1,0 +1,147 @@
+"""The painter (twsbgen.reports.painter): plots drawn in a second process while a command goes
+on, the same plot never drawn twice (the plot cache), and the calling process as the fallback."""
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twsbgen import cache
+from twsbgen.reports import painter
+from twsbgen.reports.simulate import plot_runs
+from twsbgen.result import Result
+
+ROOT = Path(__file__).resolve().parents[1]
+PNGS = ("angle.png", "control.png", "position.png")
+
+
+def a_run(scale=1.0):
+    t = np.arange(0, 2, 0.01)
+    return Result(t=t, x=0.1 * scale * np.sin(t), x_ref=0.1 * t, pitch=0.02 * scale * np.cos(3 * t),
+                  pitch_ref=0 * t, torque_left=0.3 * np.sin(2 * t), torque_right=0.2 * np.sin(2 * t),
+                  disturbance=0 * t, fallen=np.zeros(t.size, bool), period=0.01, fall_limit=0.8,
+                  law="anpd", command_limit=1.0)
+
+
+def written(folder):
+    return {name: (folder / name).read_bytes() for name in PNGS}
+
+
+def test_the_painter_process_draws_what_the_calling_process_draws(tmp_path):
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    plot_runs({"anpd": a_run()}, here, title="a run")
+    with painter.Painter(parallel=True) as p:
+        assert p._child is not None
+        p.draw(plot_runs, {"anpd": a_run()}, there, title="a run")
+        p.wait()
+    assert written(here) == written(there)
+
+
+def test_a_plot_is_drawn_once_then_comes_from_the_cache_without_matplotlib(tmp_path):
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir(), second.mkdir()
+    run = a_run(scale=1.2345)           # a plot no other test draws
+    with painter.Painter() as p:
+        p.draw_files(plot_runs, first, {"anpd": run}, title="cached")
+        p.wait()
+    (tmp_path / "run.pkl").write_bytes(pickle.dumps(run))
+    script = f"""
+import pickle, sys
+from pathlib import Path
+from twsbgen.reports.painter import Painter
+from twsbgen.reports.simulate import plot_runs
+run = pickle.loads(Path({str(tmp_path / 'run.pkl')!r}).read_bytes())
+with Painter(parallel=False) as p:
+    p.draw_files(plot_runs, Path({str(second)!r}), {{"anpd": run}}, title="cached")
+    p.wait()
+print("matplotlib" in sys.modules)
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)), check=True).stdout
+    assert out.strip() == "False"           # the cache hit never imported matplotlib
+    assert written(second) == written(first)
+
+
+def test_the_key_is_what_the_plot_shows_not_where_it_goes(tmp_path, monkeypatch):
+    runs = {"anpd": a_run()}
+    key = painter.files_key(plot_runs, (runs,), {"title": "t"})
+    assert painter.files_key(plot_runs, ({"anpd": a_run()},), {"title": "t"}) == key
+    assert painter.files_key(plot_runs, (runs,), {"title": "u"}) != key
+    assert painter.files_key(plot_runs, ({"anpd": a_run(scale=1 + 1e-15)},), {"title": "t"}) != key
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "matplotlibrc").write_text("lines.linewidth: 3\n")    # matplotlib reads it
+    assert painter.files_key(plot_runs, (runs,), {"title": "t"}) != key
+
+
+calls = []
+
+
+def write_one(text, folder):
+    calls.append(text)
+    (folder / "one.txt").write_text(text)
+    return ["one.txt"]
+
+
+def test_a_corrupt_cache_entry_is_drawn_again(tmp_path):
+    calls.clear()
+    for attempt in range(3):
+        folder = tmp_path / str(attempt)
+        folder.mkdir()
+        with painter.Painter(parallel=False) as p:
+            p.draw_files(write_one, folder, f"text {tmp_path.name}")
+            p.wait()
+        assert (folder / "one.txt").read_text() == f"text {tmp_path.name}"
+        if attempt == 1:    # the second came from the cache; now spoil the entry
+            entry = cache.directory("plots") / painter.files_key(write_one, (f"text {tmp_path.name}",), {})
+            entry.write_bytes(entry.read_bytes()[:-3] + b"xyz")
+    assert len(calls) == 2
+
+
+def test_a_failing_plot_call_raises_in_the_caller(tmp_path):
+    with painter.Painter(parallel=True) as p:
+        p.draw(plot_runs, {"anpd": a_run()}, tmp_path / "no" / "such" / "folder", title="x")
+        with pytest.raises(FileNotFoundError):
+            p.wait()
+
+
+@pytest.mark.parametrize("executable", ["/nonexistent/python", "/bin/false"])
+def test_without_a_painter_process_the_calling_process_draws(tmp_path, monkeypatch, executable):
+    """No process can be started, or it ends at once: the plots are still written."""
+    monkeypatch.setattr(sys, "executable", executable)
+    with painter.Painter(parallel=True) as p:
+        p.draw(plot_runs, {"anpd": a_run()}, tmp_path, title="fallback")
+        p.wait()
+    assert all((tmp_path / name).stat().st_size > 0 for name in PNGS)
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path):
+    """The painter is its own process (not multiprocessing's spawn, which would run the
+    caller's __main__ again): an unguarded script calling the CLI runs once."""
+    script = tmp_path / "script.py"
+    script.write_text(f"""print("started")
+from twsbgen.cli import main
+main(["simulate", {str(ROOT / 'examples' / 'paper_sim.toml')!r}, "--controller",
+      {str(ROOT / 'examples' / 'anpd_gains.toml')!r}, "--duration", "1", "--out", {str(tmp_path / 'out')!r}])
+""")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("started") == 1
+    assert all((tmp_path / "out" / name).stat().st_size > 0 for name in PNGS)
+
+
+def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
+    monkeypatch.setenv("TWSBGEN_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(painter, "PLOTS_KEPT", 3)
+    for n in range(5):
+        folder = tmp_path / str(n)
+        folder.mkdir()
+        with painter.Painter(parallel=False) as p:
+            p.draw_files(write_one, folder, f"text {n}")
+            p.wait()
+    assert len(list(cache.directory("plots").iterdir())) == 3
