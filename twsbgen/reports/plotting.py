@@ -35,4 +35,3 @@ def save(fig, path, dpi=None, tight=False):
     if tight:
         fig.tight_layout()
     fig.savefig(path, format="png", dpi=dpi if dpi is not None else fig.dpi, metadata=PNG_METADATA)
-
