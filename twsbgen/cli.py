@@ -6,6 +6,7 @@ is fast. A user error (TwsbError) prints one line on stderr and exits with statu
 
 from __future__ import annotations
 
+import gc
 import importlib
 import importlib.util
 import signal
@@ -83,6 +84,17 @@ def main(argv=None):
     an interrupt (Ctrl-C, SIGINT or SIGTERM to the process) exits 130, running out of memory
     exits 1. Warnings raised by the libraries during a run are collected and shown as one line
     each after it succeeds (with --debug, also after a failure, with the traceback)."""
+    try:
+        _main(argv)
+    finally:
+        if argv is None:
+            # The process ends here: the interpreter's last garbage collections (SymPy's and
+            # CasADi's objects, 0.2 s of a 1 s command) would free memory the exit frees anyway.
+            # Frozen objects are skipped by them; atexit handlers and finalizers still run.
+            gc.freeze()
+
+
+def _main(argv):
     args = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
     debug = "--debug" in args
     for flag in ("--debug", "--no-cache"):  # accepted anywhere on the line, not only first

@@ -60,6 +60,8 @@ def simulate(robot, controller, law, case, scenario_file, compare, duration, ini
     """
     from pathlib import Path
 
+    from ..reports.painter import Painter
+    painter = Painter()     # first: matplotlib loads in another process while this one works
     from ..reports.simulate import simulate_to_folder
 
     simulate_to_folder(robot=Path(robot), controller=Path(controller), law=law, case=case,
@@ -69,4 +71,5 @@ def simulate(robot, controller, law, case, scenario_file, compare, duration, ini
                        noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
                        integration_step=integration_step, out=out, echo=click.echo,
                        animation=animation,
-                       scenario_file=Path(scenario_file) if scenario_file else None)
+                       scenario_file=Path(scenario_file) if scenario_file else None,
+                       painter=painter)

@@ -379,16 +379,17 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
                        pulse="printed", pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002,
                        seed=0, integration_step=None, out=None, echo=print, animation=False,
-                       scenario_file=None):
+                       scenario_file=None, painter=None):
     """Run one law (or several, with ``compare``: 'pd,npd,anpd' on ``controller``'s gains, or
     'pd=FILE,anpd=FILE' each on its own) on one scenario and write the results.
 
     With ``scenario_file`` (a scenario TOML, twsbgen.scenarios) the scenario comes from it and
     the case and scenario arguments are not used. Everything is validated and simulated before
     anything is written. With ``animation``, also animation.gif (:func:`animate`). Returns the
-    Results; ``echo`` gets the summary and every file written.
+    Results; ``echo`` gets the summary and every file written. The plots are drawn by
+    ``painter`` (a reports.painter.Painter, closed here; default: a new one).
     """
-    with Painter() as painter:      # matplotlib loads in another process meanwhile
+    with painter if painter is not None else Painter() as painter:
         return _simulate_to_folder(painter, robot, controller, law, case, compare, duration,
                                    initial_tilt, reference, distance, pulse, pulse_amplitude,
                                    noise_pitch, noise_wheel, seed, integration_step, out, echo,
