@@ -227,15 +227,35 @@ class Painter:
         child.wait()
 
 
+def _import_matplotlib():
+    """matplotlib without the docstrings of its artists' set() (built from every setter's
+    docstring as each Artist class is made: 0.1 s of its 0.45 s import). Only this process
+    draws with it, and nobody reads its docstrings here; the pixels are the same
+    (tests/test_painter.py compares the bytes with a plot drawn in the calling process)."""
+    import matplotlib.artist
+    if hasattr(matplotlib.artist.Artist, "_update_set_signature_and_docstring"):
+        matplotlib.artist.Artist._update_set_signature_and_docstring = classmethod(lambda cls: None)
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
 def _warm_up():
-    """matplotlib imported and one text drawn into a PNG in memory: the font files loaded and
-    the caches built that the first real plot would otherwise pay for."""
+    """matplotlib imported and a figure like simulate's drawn into a PNG in memory: the font
+    files loaded and the caches built that the first real plot would otherwise pay for."""
     import io
 
     from .plotting import PNG_METADATA, figure
-    fig = figure(1, 1)
-    fig.add_subplot().set_title("0.5 s")
-    fig.savefig(io.BytesIO(), format="png", metadata=PNG_METADATA)
+    _import_matplotlib()
+    fig = figure(7, 3.4)
+    ax = fig.add_subplot()
+    ax.plot([0, 10], [0, 1], label="ANPD")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("pitch (rad)")
+    ax.set_title("warm-up", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png", dpi=110, metadata=PNG_METADATA)
 
 
 def _serve():
