@@ -98,3 +98,30 @@ def test_an_interrupt_inside_a_string_exec_still_exits_130(tmp_path, command):
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 130, run.stderr
     assert run.stderr.strip().splitlines() == ["twsbgen: interrupted"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_ctrl_c_during_simulate_ends_the_painter_too_with_one_line(tmp_path):
+    """Ctrl-C reaches the painter process as well (same group): it keeps quiet, the command
+    says one line, exits 130, and the painter is gone."""
+    out = tmp_path / "simulated"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "twsbgen", "simulate", str(EXAMPLES / "paper_sim.toml"),
+         "--controller", str(EXAMPLES / "anpd_gains.toml"), "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, TWSBGEN_CACHE_DIR=str(tmp_path / "cache")),   # derives: seconds
+        start_new_session=True)
+    deadline = time.monotonic() + 120
+    painters = []
+    while time.monotonic() < deadline and run.poll() is None and not painters:
+        painters = [p for p in _descendants(run.pid) if _command(p).startswith("python")]
+        time.sleep(0.05)
+    assert painters, "the painter never started"
+    time.sleep(1.0)                     # into its warm-up, and the command into derive
+    os.killpg(run.pid, signal.SIGINT)
+    stdout, stderr = run.communicate(timeout=60)
+    assert run.returncode == 130, stderr
+    assert stderr.strip().splitlines() == ["twsbgen: interrupted"], stderr
+    assert not out.exists()
+    time.sleep(0.2)
+    assert not [p for p in painters if _command(p)]

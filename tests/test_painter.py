@@ -145,3 +145,18 @@ def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
             p.draw_files(write_one, folder, f"text {n}")
             p.wait()
     assert len(list(cache.directory("plots").iterdir())) == 3
+
+
+def test_the_painter_process_ignores_ctrl_c_the_command_reports_it(tmp_path):
+    """Ctrl-C reaches the painter too (same process group); a traceback from it would follow
+    the command's one line, so it ignores SIGINT and the command ends it."""
+    import signal
+    import time
+    with painter.Painter(parallel=True) as p:
+        child = p._child
+        p.draw(plot_runs, {"anpd": a_run()}, tmp_path, title="before")
+        ok, names = painter._receive(child.stdout)      # answered: its handler is in place
+        assert ok and sorted(names) == list(PNGS)
+        os.kill(child.pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert child.poll() is None

@@ -259,6 +259,10 @@ def _warm_up():
 
 
 def _serve():
+    import signal
+    # Ctrl-C reaches the whole process group: the command reports the interrupt and ends this
+    # process; a traceback from here would be a second, confusing message.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     calls, answers = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr         # a print in a plot call must not reach the answers
     _warm_up()
