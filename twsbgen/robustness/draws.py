@@ -12,13 +12,14 @@ and scenario files) for one controller.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import numpy as np
 
 from ..errors import TwsbError
 from .campaign import Campaign
 
-__all__ = ["Batcher", "DrawSet", "LoopCache", "simulate_draws"]
+__all__ = ["Batcher", "DrawSet", "LoopCache", "draw_batches", "pipeline", "simulate_draws"]
 
 
 class Batcher:
@@ -158,6 +159,67 @@ class LoopCache:
         return self._batchers[key]
 
 
+def draw_batches(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=None, kind="squared"):
+    """The batches of :func:`simulate_draws` as a stream for :func:`pipeline`: a generator of
+    (simulate, finish) pairs, one per case and delay group (simulate() runs the batch, finish
+    takes its result and stores the metrics), returning a function that gives the metrics
+    ({run: {metric: array (len(draws),)}}, in the order of ``draws``) once every finish ran."""
+    base = cache.loop().control_parameters() if cp is None else np.asarray(cp, float)
+    names = cache.loop().control_names
+    cp_rows = np.tile(base, (len(draws), 1))
+    cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
+    jobs = [(case, scenarios[case] if scenarios else draws.campaign.scenario_of(case), key, pos)
+            for case in cases for key, pos in draws.groups().items()]
+    out = {case: {} for case in cases}
+    for case, scenario, (dm, da), pos in jobs:
+        b = cache.batcher(dm, da, scenario)     # built on first use
+        noise = draws.noise(pos, case, b.steps, scenario)
+        xi = None if draws.xi_scale is None else draws.xi_scale[pos]
+
+        def finish(parts, case=case, b=b, pos=pos):
+            for key, values in b.metrics(parts, kind).items():
+                out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
+        yield partial(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi), finish
+    return lambda: out
+
+
+def pipeline(streams):
+    """Run the batches of ``streams`` (generators of (simulate, finish) pairs, each returning a
+    function of no arguments, as :func:`draw_batches`) with one batch always in flight.
+
+    One thread runs the batches one after the other (in C, without the GIL) while this one
+    prepares the next batch (its draws, Batcher and inputs: a stream's code between its
+    yields) and finishes the one before (its metrics), so neither leaves a core idle; the
+    batches of the next stream queue behind the last of the one before, so a chunk's start
+    and end overlap the batches around them. Yields each stream's returned function's value,
+    in order, once all its finishes ran. Which thread runs a batch changes no bit.
+    """
+    previous, ended = None, []
+    with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
+        try:
+            for stream in streams:
+                for simulate, finish in _jobs(stream, ended):
+                    batch = runner.submit(simulate)
+                    if previous is not None:
+                        previous[1](previous[0].result())
+                    previous = (batch, finish)
+                    # the streams that ended before this batch have all their finishes done
+                    while ended:
+                        yield ended.pop(0)()
+            if previous is not None:
+                previous[1](previous[0].result())
+            while ended:
+                yield ended.pop(0)()
+        except BaseException:
+            runner.shutdown(cancel_futures=True)   # Ctrl-C or an error: run no queued batch
+            raise
+
+
+def _jobs(stream, ended):
+    """The (simulate, finish) pairs of ``stream``; its returned function goes to ``ended``."""
+    ended.append((yield from stream))
+
+
 def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=None, kind="squared"):
     """Run every draw of ``draws`` in every run of ``cases`` (cases and scenario files' names,
     Campaign.runs) for one controller.
@@ -167,35 +229,5 @@ def simulate_draws(cache: LoopCache, draws: DrawSet, cases, cp=None, scenarios=N
     Scenario} (default Campaign.scenario_of). Returns {run: {metric: array (len(draws),)}} in
     the order of ``draws``.
     """
-    base = cache.loop().control_parameters() if cp is None else np.asarray(cp, float)
-    names = cache.loop().control_names
-    cp_rows = np.tile(base, (len(draws), 1))
-    cp_rows[:, names.index("torque_limit")] *= draws.torque_scale
-    jobs = [(case, scenarios[case] if scenarios else draws.campaign.scenario_of(case), key, pos)
-            for case in cases for key, pos in draws.groups().items()]
-    out = {case: {} for case in cases}
-
-    def finish(case, b, pos, batch):
-        for key, values in b.metrics(batch.result(), kind).items():
-            out[case].setdefault(key, np.full(len(draws), np.nan))[pos] = values
-
-    # One thread runs the batches one after the other (in C, without the GIL) while this one
-    # builds the next Batcher and its inputs and computes the metrics of the batch before, so
-    # neither leaves a core idle. Which thread runs a batch changes no bit.
-    previous = None
-    with ThreadPoolExecutor(1, thread_name_prefix="twsb-draws") as runner:
-        try:
-            for case, scenario, (dm, da), pos in jobs:
-                b = cache.batcher(dm, da, scenario)     # built on first use
-                noise = draws.noise(pos, case, b.steps, scenario)
-                xi = None if draws.xi_scale is None else draws.xi_scale[pos]
-                batch = runner.submit(b.simulate, cp_rows[pos], draws.p_rows[pos], noise, xi)
-                if previous is not None:
-                    finish(*previous)
-                previous = (case, b, pos, batch)
-            if previous is not None:
-                finish(*previous)
-        except BaseException:
-            runner.shutdown(cancel_futures=True)   # Ctrl-C or an error: run no queued batch
-            raise
+    (out,) = pipeline([draw_batches(cache, draws, cases, cp, scenarios, kind)])
     return out

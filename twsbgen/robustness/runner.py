@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from .campaign import load_campaign
-from .draws import DrawSet, LoopCache, simulate_draws
+from .draws import DrawSet, LoopCache, draw_batches, pipeline
 from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
@@ -260,27 +260,47 @@ def run_chunk(plan: Plan, index: int, threads: int = 1) -> dict:
     drawn values, the metrics.
     Module-level and picklable, so any executor (process pool, Dask) can run it.
     """
+    (cols,) = pipeline([_chunk_batches(plan, _engine(plan, threads), index)])
+    return cols
+
+
+def _chunks_in_process(plan: Plan, indices, threads: int):
+    """The columns of the chunks ``indices`` in order, as :func:`run_chunk` gives them, with
+    their batches in one :func:`draws.pipeline` (a generator): a chunk's draws and its last
+    metrics and columns overlap the batches of the chunks around it instead of leaving the
+    kernel idle."""
     eng = _engine(plan, threads)
+    return pipeline(_chunk_batches(plan, eng, i) for i in indices)
+
+
+def _chunk_batches(plan, eng, index):
+    """The batches of chunk ``index`` (a pipeline stream); returns the function that gives its
+    columns once they have run."""
     camp = eng.campaign
     start, stop = plan.chunk_range(index)
     draws = DrawSet(camp, eng.caches[0].loop().numeric.p0, plan.seed, range(start, stop))
     runs = camp.runs
-    per_controller = [simulate_draws(cache, draws, runs, scenarios=eng.scenarios)
-                      for cache in eng.caches]
-    n, nc, nk = len(draws), len(runs), len(plan.controllers)
-    # row r = ((sample * ncases) + case) * ncontrollers + controller
-    sample_pos = np.repeat(np.arange(n), nc * nk)
-    case_pos = np.tile(np.repeat(np.arange(nc), nk), n)
-    ctrl_pos = np.tile(np.arange(nk), n * nc)
-    cols = {"chunk": np.full(n * nc * nk, index), "sample": draws.indices[sample_pos],
-            "case": np.array(runs)[case_pos],
-            "controller": np.array([c[0] for c in plan.controllers])[ctrl_pos]}
-    for v in camp.variables:
-        cols[v.name] = draws.values[v.name][sample_pos]
-    for metric in METRIC_COLUMNS:
-        stacked = np.array([[per_controller[k][run][metric] for k in range(nk)] for run in runs])
-        cols[metric] = stacked[case_pos, ctrl_pos, sample_pos]   # (nc, nk, n) -> rows
-    return cols
+    per_controller = []
+    for cache in eng.caches:
+        per_controller.append((yield from draw_batches(cache, draws, runs, scenarios=eng.scenarios)))
+
+    def columns():
+        results = [metrics() for metrics in per_controller]
+        n, nc, nk = len(draws), len(runs), len(plan.controllers)
+        # row r = ((sample * ncases) + case) * ncontrollers + controller
+        sample_pos = np.repeat(np.arange(n), nc * nk)
+        case_pos = np.tile(np.repeat(np.arange(nc), nk), n)
+        ctrl_pos = np.tile(np.arange(nk), n * nc)
+        cols = {"chunk": np.full(n * nc * nk, index), "sample": draws.indices[sample_pos],
+                "case": np.array(runs)[case_pos],
+                "controller": np.array([c[0] for c in plan.controllers])[ctrl_pos]}
+        for v in camp.variables:
+            cols[v.name] = draws.values[v.name][sample_pos]
+        for metric in METRIC_COLUMNS:
+            stacked = np.array([[results[k][run][metric] for k in range(nk)] for run in runs])
+            cols[metric] = stacked[case_pos, ctrl_pos, sample_pos]   # (nc, nk, n) -> rows
+        return cols
+    return columns
 
 
 class InlineExecutor(cf.Executor):
@@ -578,7 +598,6 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
     """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives."""
     pending = [i for i in range(plan.n_chunks) if i not in done]
     inline = executor is None or getattr(executor, "in_process", False)
-    executor = executor or InlineExecutor()
     if window is None:
         window = 1 if inline else 2 * max(1, getattr(executor, "_max_workers", 1) or 1)
     worker_threads = threads if inline else 1
@@ -588,6 +607,16 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
                disable=None if progress is None else not progress)
     in_flight = {}
     retries = {}
+    if executor is None:    # the default in-process run: the chunks' batches back to back
+        with contextlib.closing(_chunks_in_process(plan, pending, threads)) as chunks:
+            try:
+                for index, cols in zip(pending, chunks):
+                    save_chunk(out, index, cols, plan)
+                    done[index] = cols
+                    bar.update(int(np.ptp(plan.chunk_range(index))))
+            finally:
+                bar.close()
+        return
     try:
         while pending or in_flight:
             while pending and len(in_flight) < window:
