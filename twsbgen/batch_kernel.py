@@ -70,13 +70,13 @@ _VECTOR = {
     ca.OP_AND: "TRUTH(({a} != ZERO) & ({b} != ZERO))",
     ca.OP_OR: "TRUTH(({a} != ZERO) | ({b} != ZERO))",
     ca.OP_IF_ELSE_ZERO: "(v_t)((m_t){b} & ({a} != ZERO))",
+    ca.OP_FMIN: "vfmin({a}, {b})", ca.OP_FMAX: "vfmax({a}, {b})",
 }
 # ... and lane by lane, through libm (a, b: one lane of the operands).
 _LANEWISE = {
     ca.OP_SQRT: "sqrt({a})", ca.OP_SIN: "sin({a})", ca.OP_COS: "cos({a})",
     ca.OP_TAN: "tan({a})", ca.OP_EXP: "exp({a})", ca.OP_LOG: "log({a})",
     ca.OP_POW: "pow({a}, {b})", ca.OP_CONSTPOW: "pow({a}, {b})",
-    ca.OP_FMIN: "fmin({a}, {b})", ca.OP_FMAX: "fmax({a}, {b})",
     ca.OP_SIGN: "({a} < 0 ? -1. : {a} > 0 ? 1. : {a})",
 }
 # ... and with libmvec, W at once (within 4 ulp of libm's)
@@ -151,6 +151,21 @@ def _shared_divisors(instructions) -> set:
     return {d for d, n in uses.items() if n > 1}
 
 
+def _fixed_only(instructions, fixed_inputs) -> set:
+    """The instructions (numbers) whose value depends on the inputs ``fixed_inputs`` (the same
+    for every period of a run) and constants only."""
+    defined, fixed = {}, set()
+    for k, (op, args, outs) in enumerate(instructions):
+        if op == ca.OP_OUTPUT:
+            continue
+        if (op == ca.OP_CONST or (op == ca.OP_INPUT and args[0] in fixed_inputs)
+                or (op not in (ca.OP_INPUT, ca.OP_CONST)
+                    and all(defined[v] in fixed for v in args[:2 if op in _BINARY else 1]))):
+            fixed.add(k)
+        defined[outs[0]] = k
+    return fixed
+
+
 def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> str:
     """C for whole runs of ``period`` (an SX Function (carry, *inputs) -> (carry_next, y)),
     ``target.lanes`` runs per block.
@@ -181,37 +196,65 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     instructions = [(period.instruction_id(k), period.instruction_input(k),
                      period.instruction_output(k)) for k in range(period.n_instructions())]
     shared = _shared_divisors(instructions) if target.vector_math else set()
-    body, defined, inverted = [], {}, set()
-    for k, (op, args, outs) in enumerate(instructions):
-        divisor = defined[args[1]] if op == ca.OP_DIV else None
-        if op != ca.OP_OUTPUT:
-            defined[outs[0]] = k
-        if divisor in shared:
-            if divisor not in inverted:
-                inverted.add(divisor)
-                body.append(f"v_t inv{divisor} = ONE / w[{args[1]}];")
-            body.append(f"w[{outs[0]}] = w[{args[0]}] * inv{divisor};")
-        elif op == ca.OP_INPUT:
-            body.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
-        elif op == ca.OP_OUTPUT:
-            body.append(f"r{outs[0]}[{outs[1]}] = w[{args[0]}];")
-        elif op == ca.OP_CONST:
-            body.append(f"w[{outs[0]}] = SPLAT({_literal(period.instruction_constant(k))});")
-        elif op in vector:
-            b = f"w[{args[1]}]" if op in _BINARY else ""
-            body.append(f"w[{outs[0]}] = {vector[op].format(a=f'w[{args[0]}]', b=b)};")
-        elif op in _LANEWISE:
-            b = f"w[{args[1]}][j]" if op in _BINARY else ""
-            lane = _LANEWISE[op].format(a=f"w[{args[0]}][j]", b=b)
-            body.append(f"for (j = 0; j < W; j++) w[{outs[0]}][j] = {lane};")
-        else:
-            raise UnsupportedOperation(f"no kernel printing for CasADi's {_NAMES.get(op, op)}")
+    fixed = _fixed_only(instructions, [i for i in range(1, len(in_rows)) if i not in per_step])
+    # The instructions computed from the fixed inputs alone (parameter products, a pow and a
+    # sqrt of gains) run once per block, in setup(), into h[]; the period reads them there.
+    # Constants and input loads stay in the period too (as cheap as reading h).
+    hoisted = {k: n for n, k in enumerate(k for k in sorted(fixed)
+                                          if instructions[k][0] not in (ca.OP_CONST, ca.OP_INPUT))}
+    setup, body = [], []
+    for lines, part in ((setup, "setup"), (body, "period")):
+        defined, inverted = {}, set()
+
+        def var(v):
+            """The C expression of work variable v as read here."""
+            d = defined[v]
+            return f"h[{hoisted[d]}]" if part == "period" and d in hoisted else f"w[{v}]"
+        for k, (op, args, outs) in enumerate(instructions):
+            if part == "setup" and k not in fixed:
+                continue
+            if part == "period" and k in hoisted:
+                defined[outs[0]] = k
+                continue
+            divisor = defined[args[1]] if op == ca.OP_DIV else None
+            a, b = (var(args[0]) if op not in (ca.OP_INPUT, ca.OP_CONST) else None,
+                    var(args[1]) if op in _BINARY else "")
+            if op != ca.OP_OUTPUT:
+                defined[outs[0]] = k
+            if divisor in shared:
+                if divisor not in inverted:
+                    inverted.add(divisor)
+                    lines.append(f"v_t inv{divisor} = ONE / {b};")
+                lines.append(f"w[{outs[0]}] = {a} * inv{divisor};")
+            elif op == ca.OP_INPUT:
+                lines.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
+            elif op == ca.OP_OUTPUT:
+                lines.append(f"r{outs[0]}[{outs[1]}] = {a};")
+            elif op == ca.OP_CONST:
+                lines.append(f"w[{outs[0]}] = SPLAT({_literal(period.instruction_constant(k))});")
+            elif op in vector:
+                lines.append(f"w[{outs[0]}] = {vector[op].format(a=a, b=b)};")
+            elif op in _LANEWISE:
+                lane = _LANEWISE[op].format(a=f"{a}[j]", b=f"{b}[j]" if b else "")
+                lines.append(f"for (j = 0; j < W; j++) w[{outs[0]}][j] = {lane};")
+            else:
+                raise UnsupportedOperation(f"no kernel printing for CasADi's {_NAMES.get(op, op)}")
+            if part == "setup" and k in hoisted:
+                lines.append(f"h[{hoisted[k]}] = w[{outs[0]}];")
     W = target.lanes
     n_in, ny, nc = len(in_rows), out_rows[1], in_rows[0]
     params = ", ".join([f"v_t *restrict a{i}" for i in range(n_in)]
-                       + ["v_t *restrict r0", "v_t *restrict r1"])
+                       + ["v_t *restrict r0", "v_t *restrict r1", "const v_t *restrict h"])
+    fixed_arrays = [i for i in range(1, n_in) if i not in per_step]
+    setup_params = ", ".join([f"const v_t *restrict a{i}" for i in fixed_arrays]
+                             + ["v_t *restrict h"])
+    n_h = max(len(hoisted), 1)
+    # a per-period input that every run shares (the scenario's reference, its disturbance
+    # unless scaled run by run) is one broadcast per entry, not W scalar copies
     loads = "\n".join(
-        f"            for (r = 0; r < {in_rows[i]}; r++) for (j = 0; j < W; j++) "
+        f"            if (run_stride[{i}] == 0) for (r = 0; r < {in_rows[i]}; r++) "
+        f"a{i}[r] = SPLAT(in[{i}][k * step_stride[{i}] + r]);\n"
+        f"            else for (r = 0; r < {in_rows[i]}; r++) for (j = 0; j < W; j++) "
         f"a{i}[r][j] = in[{i}][base[{i}][j] + k * step_stride[{i}] + r];"
         for i in range(1, n_in) if i in per_step)
     fixed = "\n".join(
@@ -219,7 +262,8 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
         f"a{i}[r][j] = in[{i}][base[{i}][j] + r];"
         for i in range(1, n_in) if i not in per_step)
     arrays = "\n".join(f"        v_t a{i}[{max(in_rows[i], 1)}];" for i in range(1, n_in))
-    names = ", ".join(["carry"] + [f"a{i}" for i in range(1, n_in)] + ["next", "out"])
+    names = ", ".join(["carry"] + [f"a{i}" for i in range(1, n_in)] + ["next", "out", "h"])
+    setup_names = ", ".join([f"a{i}" for i in fixed_arrays] + ["h"])
     splat = ", ".join(["(c)"] * W)
     stem = target.vector_math
     vector_math = "" if not stem else f"""
@@ -246,6 +290,34 @@ typedef long m_t __attribute__((vector_size({8 * W})));     /* a lane mask */
 #define ABS (~(m_t)SPLAT(-0.))     /* every bit but the sign */
 #define TRUTH(mask) ((v_t)((m_t)ONE & (mask)))
 {vector_math}
+/* fmin and fmax on W lanes at once where every libm agrees (a < b picks one; equal operands
+ * have the same bits), libm's lane by lane where a lane has a NaN or +0 against -0 */
+#define MINMAX(name, libm, pick) \
+static inline v_t name(v_t a, v_t b) \
+{{ \
+    m_t odd = (a != a) | (b != b) | ((a == b) & (a == ZERO)), keep = pick; \
+    long any = 0; \
+    int j; \
+    for (j = 0; j < W; j++) any |= odd[j]; \
+    if (any) {{ \
+        v_t r; \
+        for (j = 0; j < W; j++) r[j] = libm(a[j], b[j]); \
+        return r; \
+    }} \
+    return (v_t)(((m_t)a & keep) | ((m_t)b & ~keep)); \
+}}
+MINMAX(vfmin, fmin, a < b)
+MINMAX(vfmax, fmax, a > b)
+
+/* the {len(hoisted)} instructions that depend on the fixed inputs only, once per block */
+static void setup({setup_params})
+{{
+    v_t w[{period.sz_w()}];
+    int j;
+    (void)j; (void)w;
+{chr(10).join("    " + line for line in setup)}
+}}
+
 static void period({params})
 {{
     v_t w[{period.sz_w()}];
@@ -261,13 +333,14 @@ void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
     long b, k, r, base[{n_in}][W];
     int i, j;
     while ((b = __atomic_fetch_add(next_block, 1, __ATOMIC_RELAXED)) < blocks) {{
-        v_t carry[{nc}], next[{nc}], out[{ny}];
+        v_t carry[{nc}], next[{nc}], out[{ny}], h[{n_h}];
 {arrays}
         for (i = 0; i < {n_in}; i++)
             for (j = 0; j < W; j++)
                 base[i][j] = (b * W + j < runs ? b * W + j : runs - 1) * run_stride[i];
         for (r = 0; r < {nc}; r++) for (j = 0; j < W; j++) carry[r][j] = in[0][base[0][j] + r];
 {fixed}
+        setup({setup_names});
         for (k = 0; k < steps; k++) {{
 {loads}
             period({names});
