@@ -232,18 +232,33 @@ def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_li
     B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
     :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
     'settling_time' and 'fall_time' NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
+    out, _ = _batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit,
+                            quiet_from, floor)
+    return out
+
+
+def _batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
+                   floor):
+    """:func:`batch_metrics` and the row sums of the squared errors (position, angle), which
+    the squared objective adds up: each pass over the B x N samples is made once (|pitch|,
+    |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
+    magnitudes are pitch's), the same operations on the same values as before, so the same
+    bits."""
     x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
-    e_pos, e_ang = x_ref - x, -pitch
-    out = {}
-    for name, e in (("position", e_pos), ("angle", e_ang)):
-        mse = np.mean(e ** 2, axis=1)
-        out[f"{name}.mse"], out[f"{name}.rmse"] = mse, np.sqrt(mse)
-        out[f"{name}.mae"] = np.mean(np.abs(e), axis=1)
-    over = np.abs(pitch) > fall_limit
+    e_pos = x_ref - x
+    abs_pos, abs_pitch = np.abs(e_pos), np.abs(pitch)
+    out, squares = {}, []
+    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", pitch, abs_pitch)):
+        square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
+        squares.append(square)
+        out[f"{name}.mse"] = mse = square / e.shape[1]
+        out[f"{name}.rmse"] = np.sqrt(mse)
+        out[f"{name}.mae"] = np.mean(magnitude, axis=1)
+    over = abs_pitch > fall_limit
     fallen = over.any(axis=1)
-    c = classify(t, x, x_ref, pitch, fall_limit, quiet_from, floor)
-    out["max_abs_pitch"] = np.max(np.abs(pitch), axis=1)
+    c = _classify(t, pitch, abs_pitch, abs_pos, fallen, fall_limit, quiet_from, floor)
+    out["max_abs_pitch"] = np.max(abs_pitch, axis=1)
     out["verdict"] = c["verdict"]
     out["settling_time"] = c["settling_time"]
     out["transient_end"] = c["transient_end"]
@@ -252,7 +267,7 @@ def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_li
     out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
     out["fallen"] = fallen.astype(float)
     out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
-    return out
+    return out, squares
 
 
 def transient_end(t, ref, disturbance):
@@ -291,12 +306,21 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     Returns a dict of arrays (B,): verdict (str), settling_time (s, NaN when not settled),
     transient_end (s), amplitude_rad, frequency_hz (NaN unless a limit cycle).
     """
-    t = np.asarray(t, float)
     x, x_ref, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, x_ref, pitch))
+    abs_pitch = np.abs(pitch)
+    return _classify(t, pitch, abs_pitch, np.abs(x_ref - x), np.any(abs_pitch > fall_limit, axis=1),
+                     fall_limit, quiet_from, floor)
+
+
+def _classify(t, pitch, abs_pitch, abs_pos, over, fall_limit, quiet_from, floor):
+    """:func:`classify` given |pitch|, |x_ref - x| (B x N) and whether |pitch| exceeded
+    fall_limit (B,), which batch_metrics has computed already."""
+    t = np.asarray(t, float)
     B, N = pitch.shape
     quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()
-    outside = (np.abs(pitch) > SETTLE_PITCH) | (np.abs(x_ref - x) > SETTLE_POSITION)
-    fell = np.any(np.abs(pitch) > fall_limit, axis=1) | ~np.all(np.isfinite(pitch), axis=1)
+    outside = (abs_pitch > SETTLE_PITCH) | (abs_pos > SETTLE_POSITION)
+    finite = np.all(np.isfinite(pitch), axis=1)
+    fell = over | ~finite
     # last sample outside the bands (-1 when never)
     last_out = np.where(outside.any(axis=1), N - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
     settle_at = np.where(last_out < N - 1, t[np.clip(last_out + 1, 0, N - 1)], np.nan)
@@ -311,7 +335,12 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     in_tail = t[None, :] >= start[:, None]
     half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
     big = np.where(in_tail, pitch, np.nan)
-    mean = np.nanmean(big, axis=1, keepdims=True) if N else 0.0    # full rows: the same sums
+    # the tail's mean as np.nanmean computes it: the sum over the full rows with zeros outside
+    # the tail (and for NaN samples), divided by the count, the same sums and so the same bits
+    counted = in_tail if finite.all() else in_tail & ~np.isnan(pitch)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (np.sum(np.where(counted, pitch, 0.0), axis=1, keepdims=True)
+                / np.sum(counted, axis=1, keepdims=True)) if N else 0.0
     # the rest looks at the columns from the earliest tail on only (before it every entry is
     # NaN or zero and counts for nothing)
     tail0 = min(int(np.searchsorted(t, start.min())), N - 1)
@@ -789,10 +818,24 @@ class ClosedLoop:
             if id(xi) not in ends:
                 ends[id(xi)] = transient_end(t, ref, self._disturbance(xi, slot, N))
         quiet = np.array([ends[id(xi)] for xi in xis])
-        out = batch_metrics(t, Yr[0], ref[0], Yr[1], Yr[3], Yr[4], c.period, c.fall_limit, quiet,
-                            floor)
-        out["objective"] = objectives(ref[0], Yr[0], Yr[1], kind)
-        return out
+        # RUNS_BLOCK runs at a time: every figure is a run's own (row by row, the same bits in
+        # any block), and a block's temporaries (0.5 MB each for 10 s runs) stay in the cache
+        # and the allocator's reach; a campaign batch's (250 runs: 2 MB each) made the metrics
+        # 1.5x slower
+        parts = []
+        for r in range(0, max(B, 1), self.RUNS_BLOCK):
+            rows = slice(r, r + self.RUNS_BLOCK)
+            part, (position, angle) = _batch_metrics(t, Yr[0, rows], ref[0], Yr[1, rows],
+                                                     Yr[3, rows], Yr[4, rows], c.period,
+                                                     c.fall_limit, quiet[rows], floor)
+            # the squared objective from the mse's sums (objectives' own, made once)
+            part["objective"] = (position + angle if kind == "squared"
+                                 else objectives(ref[0], Yr[0, rows], Yr[1, rows], kind))
+            parts.append(part)
+        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    #: runs per block of :meth:`runs_metrics`
+    RUNS_BLOCK = 64
 
 
 def reference_of(scenario: Scenario, t) -> np.ndarray:
