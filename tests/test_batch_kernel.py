@@ -186,3 +186,43 @@ def test_non_finite_measurements_take_the_guards_path(paper_model):
         assert np.all(torque[periods] == 0) and np.all(np.isfinite(ours[:, run * steps:(run + 1) * steps]))
         assert np.count_nonzero(torque) > steps // 2      # the other periods balance as usual
     _close(ours, casadi, "non-finite samples")
+
+
+def _special_pairs():
+    """Operand pairs of every kind fmin and fmax meet: first 40 ordinary ones (whole blocks
+    of lanes without a NaN or a signed zero: the vector path), equal ones among them, then
+    ordered, equal, +0 against -0, NaN on either side or both, infinities (the libm path)."""
+    ordinary = np.random.default_rng(5).normal(size=(40, 2))
+    ordinary[::5, 1] = ordinary[::5, 0]
+    ordinary[3] = (np.inf, -np.inf)
+    values = [1.5, -2.0, 0.0, -0.0, np.inf, -np.inf, np.nan, 3.0]
+    return np.vstack([ordinary, [(a, b) for a in values for b in values]]).T     # 2 x 104
+
+
+@pytest.mark.parametrize("vector_math", [True, False])
+def test_vector_fmin_fmax_give_libms_bits(vector_math):
+    """fmin and fmax run on whole vectors, libm's lane by lane only where a lane has a NaN or
+    +0 against -0: every pair gives the bits CasADi's evaluation (libm's fmin, fmax) gives."""
+    require_tool("gcc")
+    carry, u = ca.SX.sym("carry", 2), ca.SX.sym("u", 2)
+    f = ca.Function("period", [carry, u],
+                    [ca.vertcat(ca.fmin(u[0], u[1]), ca.fmax(u[0], u[1])),
+                     ca.vertcat(ca.fmin(u[0], u[1]), ca.fmax(u[0], u[1]))])
+    kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(vector_math), per_step=(1,))
+    pairs = _special_pairs()
+    y = kernel(1, pairs.shape[1], 1, (np.zeros((2, 1)), pairs))
+    expected = np.hstack([np.asarray(f(np.zeros(2), pairs[:, i])[1]) for i in range(pairs.shape[1])])
+    assert y.tobytes() == expected.tobytes()
+
+
+def test_gain_and_parameter_terms_run_once_per_block(paper_model):
+    """The instructions of the period that depend on the gains and the robot parameters only
+    move to setup() (run once per block); the kernel's runs keep CasADi's bits (the libm test
+    above covers every robot and law)."""
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    source = batch_kernel.kernel_source(loop.period_graph, batch_kernel.host_target())
+    setup = source[source.index("static void setup"):source.index("static void period")]
+    period = source[source.index("static void period"):source.index("void twsb_batch_run")]
+    hoisted = setup.count("h[")
+    assert hoisted >= 20 and "VPOW" in setup            # a pow of a gain among them
+    assert period.count("h[") >= 1 and "a4[" in setup and "a5[" in setup
