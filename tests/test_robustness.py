@@ -61,6 +61,19 @@ duration = 2.0
 """
 
 
+def test_draws_equal_each_variable_drawn_in_turn(tmp_path):
+    """Campaign.draw takes a run of uniform variables in one rng.random call; every value is
+    the one Variable.draw gives drawing the variables one after the other from the draw's
+    stream (uniform, normal, integer, fixed), in the same order."""
+    spec = load_robot(ROBOT)
+    for text in (VARIED, ZERO, (EXAMPLES / "robustness.toml").read_text()):
+        camp = rb.load_campaign(write(tmp_path, text), spec)
+        for index in range(300):
+            rng = np.random.default_rng(np.random.SeedSequence(5, spawn_key=(index, 0)))
+            expected = [(v.name, v.draw(rng)) for v in camp.variables]
+            assert list(camp.draw(5, index).items()) == expected
+
+
 def same_table(a, b, skip=("chunk",)):
     assert list(a) == list(b)
     for key in a:

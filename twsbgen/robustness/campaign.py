@@ -17,6 +17,7 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -187,7 +188,33 @@ class Campaign:
     def draw(self, seed: int, index: int) -> dict:
         """The values of draw ``index`` (a global sample number): {variable name: value}."""
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 0)))
-        return {v.name: v.draw(rng) for v in self.variables}
+        out = {}
+        for group in self._draw_groups:
+            if isinstance(group, Variable):
+                out[group.name] = group.draw(rng)
+            else:   # (names, lows, widths) of consecutive uniform variables
+                names, lows, widths = group
+                out.update(zip(names, (lows + widths * rng.random(len(names))).tolist()))
+        return out
+
+    @cached_property
+    def _draw_groups(self):
+        """The variables in draw order, each run of consecutive uniform ones as one
+        (names, lows, high - low): rng.uniform(low, high) is low + (high - low) * the next
+        double of the stream (numpy's random_uniform), so one rng.random(n) and two array
+        operations give the values Variable.draw gives one at a time, in a fifth of the time
+        (tests/test_robustness.py compares them)."""
+        groups = []
+        for v in self.variables:
+            if v.varied and v.distribution == "uniform":
+                if not groups or isinstance(groups[-1], Variable):
+                    groups.append(([], [], []))
+                for column, value in zip(groups[-1], (v.name, v.low, v.high)):
+                    column.append(value)
+            else:
+                groups.append(v)
+        return [g if isinstance(g, Variable)
+                else (g[0], np.array(g[1]), np.array(g[2]) - np.array(g[1])) for g in groups]
 
     def noise_sigma(self, values: dict, scenario) -> np.ndarray | None:
         """Standard deviation (6,) of the measurement noise of a draw in ``scenario``, None if
