@@ -67,21 +67,27 @@ class Timed(cf.Executor):
 
 
 def campaign(samples, executor=None, threads=2, window=None, chunk_size=1000):
-    """Run a fresh campaign of ``samples`` draws; returns (seconds, closed loops, report seconds)."""
+    """Run a fresh campaign of ``samples`` draws; returns (seconds, closed loops, report seconds).
+    The CPU time of this process during the run (all its threads; worker processes not
+    counted) is left in CPU_MS[-1], in ms per closed loop."""
     plan = rb.make_plan(ROBOT, [GAINS], CAMPAIGN, samples=samples, seed=1, chunk_size=chunk_size)
     out = Path(tempfile.mkdtemp(prefix="twsbgen-rbench-"))
     try:
         rb.runner._ENGINES.clear()  # every run pays its own warm-up
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         table = rb.run_campaign(plan, out, executor, threads=threads, window=window,
                                 progress=False, write_outputs=False)
         seconds = time.perf_counter() - start
+        CPU_MS.append(1e3 * (time.process_time() - cpu) / len(table["sample"]))
         start = time.perf_counter()
         rb.write_report(out, plan, table)
         report = time.perf_counter() - start
         return seconds, len(table["sample"]), report
     finally:
         shutil.rmtree(out, ignore_errors=True)
+
+
+CPU_MS = []
 
 
 def baseline():
@@ -162,11 +168,11 @@ def main():
     print("\nlocal backend (default: in-process, 2 CasADi threads), chunks of 1000 draws, 2 closed "
           "loops per draw, wall time incl. warm-up:")
     print(f"  {'draws':>7} {'closed loops':>12} {'wall s':>8} {'loops/s':>8} {'vs baseline':>11} "
-          f"{'report s':>8} {'load':>5}")
+          f"{'report s':>8} {'CPU ms/loop':>11} {'load':>5}")
     for n in [10 ** 3, 10 ** 4] + ([] if args.quick else [10 ** 5]):
         seconds, loops, report = campaign(n, threads=2)
         print(f"  {n:>7} {loops:>12} {seconds:>8.1f} {loops / seconds:>8.0f} "
-              f"{loops / seconds / engine:>11.2f} {report:>8.1f} {load():>5.1f}")
+              f"{loops / seconds / engine:>11.2f} {report:>8.1f} {CPU_MS[-1]:>11.3f} {load():>5.1f}")
 
     n = 10 ** 4
     print(f"\nsame work ({n} draws = {2 * n} closed loops) on the 2 cores:")
@@ -174,10 +180,15 @@ def main():
           f"{'overhead s/chunk':>16} {'load':>5}")
     inline2 = Timed(rb.InlineExecutor(), in_process=True)
     s_ref, loops, _ = campaign(n, inline2, threads=2)
-    row("local in-process, 2 threads (default)", s_ref, loops, s_ref, inline2, 10, 1)
+    row("in-process, 2 threads, chunk by chunk", s_ref, loops, s_ref, inline2, 10, 1)
     inline1 = Timed(rb.InlineExecutor(), in_process=True)
     s1, _, _ = campaign(n, inline1, threads=1)
-    row("local in-process, 1 thread", s1, loops, s_ref, inline1, 10, 1)
+    row("in-process, 1 thread, chunk by chunk", s1, loops, s_ref, inline1, 10, 1)
+    for threads in (2, 1):      # the default: no executor, the chunks' batches in one pipeline
+        s_p, _, _ = campaign(n, threads=threads)
+        print(f"  {f'in-process, {threads} thread(s), pipelined (default)':<42} {s_p:>7.1f} "
+              f"{loops / s_p:>8.0f} {s_ref / s_p:>8.2f} {'CPU ms/loop ' + format(CPU_MS[-1], '.3f'):>32} "
+              f"{load():>5.1f}")
     s_pool, _, _, timed = pool_run(n)
     row("local --workers 2 (processes, 10 chunks)", s_pool, loops, s_ref, timed, 10, 2)
     starts = []
