@@ -18,7 +18,8 @@ controller of a comparison sees the same robots and the same noise.
 The stages, one module each (this package re-exports their public names):
 
 - :mod:`.campaign`: Variable, Campaign, load_campaign (reading and validating the file);
-- :mod:`.draws`: DrawSet (the seeded draws), Batcher, LoopCache, simulate_draws;
+- :mod:`.draws`: DrawSet (the seeded draws), Batcher, LoopCache, simulate_draws (draw_batches,
+  pipeline);
 - :mod:`.runner`: Plan, make_plan, run_chunk, the executors and backends (InlineExecutor,
   process_executor, backend_executor, run_on_backend), chunk files, the manifest, run_campaign;
 - :mod:`.report`: samples.csv, summary.md, the sensitivity ranking, fall-rate plots, write_report;

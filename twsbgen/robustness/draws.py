@@ -6,7 +6,9 @@ the global sample number), :class:`Batcher` (many runs of one ClosedLoop on one 
 the engine's cached batch calls, bit-identical to ``ClosedLoop.batch``), :class:`LoopCache`
 (compiled closed loops per delay pair, Batchers per delay pair and scenario) and
 :func:`simulate_draws`, which runs every draw of a DrawSet in every scenario (the paper's cases
-and scenario files) for one controller.
+and scenario files) for one controller: the batches of :func:`draw_batches` through
+:func:`pipeline`, which keeps one batch in flight on a runner thread (a whole in-process
+campaign puts all its chunks' batches in one pipeline: runner.run_campaign).
 """
 
 from __future__ import annotations
