@@ -362,22 +362,33 @@ def c_float_literal(value) -> str:
     return "-0.0F" if value == 0 and np.signbit(value) else f"{float(value)!r}F"
 
 
-def printed_power(exponent: str) -> str:
-    """The C the controller prints for x**exponent ("1/10" exact, "0.123" a float)."""
+def _power_printer():
     import sympy as sp
     from twsbgen.codegen.printers import Float32CPrinter
+    return Float32CPrinter({sp.Symbol("x", real=True): "x"})
+
+
+def _power(exponent: str):
+    import sympy as sp
     x = sp.Symbol("x", real=True)
-    power = sp.Float(exponent) if "." in exponent else sp.Rational(exponent)
-    return Float32CPrinter({x: "x"}).expression(x ** power)
+    return x ** (sp.Float(exponent) if "." in exponent else sp.Rational(exponent))
 
 
-def fast_pow_source_for(exponents) -> str:
-    """C source: twsb_powf and twsb_test_power(which, x), the printed x**exponents[which]."""
+def printed_power(exponent: str) -> str:
+    """The C the controller prints for x**exponent ("1/10" exact, "0.123" a float)."""
+    return _power_printer().expression(_power(exponent))
+
+
+def fast_pow_source_for(exponents, tables=True) -> str:
+    """C source: twsb_powf and twsb_test_power(which, x), the printed x**exponents[which]; with
+    tables (as the step's exponents have) or without (init's: twsb_powf's general path)."""
     from twsbgen.codegen.render import fast_pow_source
-    cases = "\n".join(f"    case {i}: return {printed_power(e)};" for i, e in enumerate(exponents))
+    printer = _power_printer()
+    cases = "\n".join(f"    case {i}: return {printer.expression(_power(e))};"
+                      for i, e in enumerate(exponents))
     return f"""#include <math.h>
 #include <stdint.h>
-{fast_pow_source()}
+{fast_pow_source(sorted(printer.powers_used) if tables else ())}
 float twsb_test_power(int which, float x)
 {{
     switch (which) {{
@@ -394,10 +405,11 @@ void twsb_test_sweep(int which, const float *x, float *out, long count)
 """
 
 
-def fast_pow_library(folder, exponents, cc="gcc"):
-    """Build fast_pow_source_for(exponents) on the host; returns run(which, x) -> float32 array."""
+def fast_pow_library(folder, exponents, cc="gcc", tables=True):
+    """Build fast_pow_source_for(exponents, tables) on the host; returns run(which, x) -> float32
+    array."""
     folder = Path(folder)
-    (folder / "sweep.c").write_text(fast_pow_source_for(exponents))
+    (folder / "sweep.c").write_text(fast_pow_source_for(exponents, tables))
     _run([cc, *HOST_CFLAGS, "-shared", str(folder / "sweep.c"), "-lm", "-o",
           str(folder / "libsweep.so")])
     lib = ctypes.CDLL(str(folder / "libsweep.so"))

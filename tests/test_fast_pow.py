@@ -1,8 +1,10 @@
-"""Issue 14, item 1: the emitted C's twsb_powf. Its error bound (fastpow.bound,
-stated in the generated header) holds over a sweep of float32 magnitudes in [1e-6, 1e3] for the
-laws' exponents on the host build; the qemu build computes the same bits (so the bound holds
-there too); 0, subnormals, infinities, NaN and negatives give what the Python reference's
-numpy power gives; and controllers that use it agree with their reference in QEMU."""
+"""Issue 14, item 1: the emitted C's twsb_powf. Its error bounds (fastpow.TABLE_BOUND for the
+step's exponents, which have tables, fastpow.bound for the general path; stated in the generated
+header) hold over a sweep of float32 magnitudes in [1e-6, 1e3] for the laws' exponents on the
+host build, and FAR_BOUND beyond the tables' octaves; the qemu build computes the same bits (so
+the bounds hold there too); 0, subnormals, infinities, NaN and negatives give what the Python
+reference's numpy power gives; and controllers that use it agree with their reference in
+QEMU."""
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ import sympy as sp
 from conftest import EXAMPLES, require_tool
 import harness as verify
 from twsbgen.codegen import fastpow
-from twsbgen.codegen.render import fast_pow_source, generate, generate_c
+from twsbgen.codegen.render import generate, generate_c
 from twsbgen.spec import load_controller, load_robot
 
 # c - 1 (ANPD) and c (NPD) for the paper's c1 0.5, c2 1.1, the experiment's 0.1 and 0.3,
@@ -21,6 +23,10 @@ EXPONENTS = ["-9/10", "-7/10", "1/10", "3/10", "11/10", "-0.999", "0.01", "0.7",
 SPECIALS = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -1.0, -1e-3, 1e-45, 1e-40, 1.1754942e-38,
                      1.1754944e-38, 3.4e38, 1e30, 1e-30, 1.0, 2.0, 0.5], dtype=np.float32)
 STRIDE = 97   # every 97th float32 in [1e-6, 1e3]: 2.6 million magnitudes
+# The table path beyond the tables' octaves (x = 2^(32 s) y, the scaling by 2^(32 s a) rounded
+# once more), normal results: measured at most 1.68e-7 on every 9973rd float.
+FAR_BOUND = 2.0e-7
+PATHS = ["table", "general"]
 
 
 def sweep_values(stride=STRIDE):
@@ -32,14 +38,14 @@ def printed(exponent):
     return verify.printed_power(exponent)
 
 
-def sweep_source(exponents):
-    return verify.fast_pow_source_for(exponents)
-
-
 @pytest.fixture(scope="module")
-def host_library(tmp_path_factory):
+def host_libraries(tmp_path_factory):
+    """path -> the host build: every exponent with its table (as in the step), or none (init's
+    powers: the general path)."""
     require_tool("gcc")
-    return verify.fast_pow_library(tmp_path_factory.mktemp("fast_pow"), EXPONENTS)
+    return {path: verify.fast_pow_library(tmp_path_factory.mktemp(f"fast_pow_{path}"), EXPONENTS,
+                                          tables=path == "table")
+            for path in PATHS}
 
 
 def exact_power(x, exponent):
@@ -48,20 +54,42 @@ def exact_power(x, exponent):
         return np.power(x.astype(np.float64), a), a
 
 
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
-def test_error_bound_holds_over_the_magnitudes_on_the_host(host_library, which, exponent):
+def test_error_bound_holds_over_the_magnitudes_on_the_host(host_libraries, path, which, exponent):
     x = sweep_values()
-    got = host_library(which, x)
+    got = host_libraries[path](which, x)
     want, a = exact_power(x, exponent)
     relative = np.abs(got.astype(np.float64) - want) / want
-    assert relative.max() <= fastpow.bound(a), (a, x[relative.argmax()], relative.max())
+    stated = fastpow.TABLE_BOUND if path == "table" else fastpow.bound(a)
+    assert stated <= fastpow.bound(a)     # the header's per-exponent bound holds on either path
+    assert relative.max() <= stated, (a, x[relative.argmax()], relative.max())
     assert relative.max() > 1e-8          # a real approximation, not a libm call
     assert "powf(" not in printed(exponent).replace("twsb_powf(", "")
 
 
 @pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
-def test_special_values_match_numpy_power(host_library, which, exponent):
-    got = host_library(which, SPECIALS)
+def test_tables_hold_beyond_their_octaves(host_libraries, which, exponent):
+    """Every 9973rd positive normal float outside [2^-20, 2^12): normal results within
+    FAR_BOUND, subnormal ones within that and one subnormal step (2^-149), overflow inf."""
+    tiny, huge = (int(np.float32(v).view(np.uint32)) for v in (1.1754944e-38, 3.4028235e38))
+    bits = np.arange(tiny, huge + 1, 9973, dtype=np.uint32)
+    x = bits.view(np.float32)
+    x = x[(x < 2.0 ** -20) | (x >= 2.0 ** 12)]
+    got = host_libraries["table"](which, x).astype(np.float64)
+    want, a = exact_power(x, exponent)
+    normal = (want >= 1.1754944e-38) & (want <= 3.4028235e38)
+    relative = np.abs(got[normal] - want[normal]) / want[normal]
+    assert relative.max() <= FAR_BOUND, (a, x[normal][relative.argmax()], relative.max())
+    small = want < 1.1754944e-38
+    assert np.all(np.abs(got[small] - want[small]) <= FAR_BOUND * want[small] + 2.0 ** -149)
+    assert np.all(got[want >= 3.4028236e38] == np.inf)     # past the overflow threshold
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
+def test_special_values_match_numpy_power(host_libraries, path, which, exponent):
+    got = host_libraries[path](which, SPECIALS)
     _, a = exact_power(SPECIALS, exponent)
     with np.errstate(all="ignore"):
         want = np.power(SPECIALS, np.float32(a))
@@ -84,11 +112,7 @@ def test_printer_uses_fast_pow_only_where_it_is_accurate():
 QEMU_MAIN = """/* Sweep twsb_powf on the target: a hash of every result's bits, and the specials. */
 #include <stdio.h>
 #include <stdlib.h>
-#define twsb_controller_init twsb_sweep_unused_init
-#define twsb_controller_step twsb_sweep_unused_step
-#define twsb_default_params twsb_sweep_unused_params
-#include "twsb_controller.c"
-#include "sweep_cases.h"
+#include "sweep.c"
 
 extern void initialise_monitor_handles(void);
 
@@ -124,7 +148,11 @@ def fnv_hash(values):
     return h
 
 
-def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
+@pytest.mark.parametrize("path", PATHS)
+def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path):
+    """The host's sweep source built for the target with the boards' flags: the same result
+    bits for every exponent over magnitudes of every octave (beyond the tables' octaves too)
+    and the specials."""
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     require_tool("make")
@@ -132,10 +160,10 @@ def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
     controller = load_controller(EXAMPLES / "paper_ga_gains.toml")
     folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
     assert "TWSB_POWF_INLINE float twsb_powf(" in (folder / "twsb_controller.c").read_text()
-    stride = 20011        # about 12,500 magnitudes per exponent, all octaves of [1e-6, 1e3]
-    low, high = (int(np.float32(v).view(np.uint32)) for v in fastpow.MAGNITUDES)
-    cases = sweep_source(EXPONENTS).split(fast_pow_source())[1].split("void twsb_test_sweep")[0]
-    (folder / "sweep_cases.h").write_text("static " + cases.strip() + "\n")
+    assert "twsb_pow_table_0 = {" in (folder / "twsb_controller.c").read_text()  # c2 - 1 = 0.1
+    stride = 160009       # about 13,300 magnitudes per exponent, every octave of the floats
+    low, high = 1, 0x7f7fffff
+    (folder / "sweep.c").write_text(verify.fast_pow_source_for(EXPONENTS, path == "table"))
     specials = ", ".join(verify.c_float_literal(v) for v in SPECIALS)
     (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, count=len(EXPONENTS),
                                                          low=low, high=high, stride=stride))
@@ -143,12 +171,12 @@ def test_qemu_computes_the_same_bits_as_the_host(host_library, tmp_path):
     proc = verify._run(["make", "-s", "-C", str(folder), "run", f"VECTORS_DIR={tmp_path}"])
     rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
     assert len(rows) == len(EXPONENTS)
-    x = sweep_values(stride)
+    x = np.arange(low, high + 1, stride, dtype=np.uint32).view(np.float32)
     for which, row in enumerate(rows):
         assert int(row[0]) == which
-        assert int(row[1]) == fnv_hash(host_library(which, x)), EXPONENTS[which]
+        assert int(row[1]) == fnv_hash(host_libraries[path](which, x)), EXPONENTS[which]
         target = np.array([int(v) for v in row[2:]], dtype=np.uint32).view(np.float32)
-        host = host_library(which, SPECIALS)
+        host = host_libraries[path](which, SPECIALS)
         assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]
 
 

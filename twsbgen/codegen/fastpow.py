@@ -1,32 +1,111 @@
-"""The emitted C's |x|^a: which exponents ``twsb_powf`` (templates/c/fast_pow.c.j2) serves and
-its error bound, stated in the generated header and held by tests/test_fast_pow.py.
+"""The emitted C's |x|^a: which exponents ``twsb_powf`` (templates/c/fast_pow.c.j2) serves, the
+tables of the step's exponents, and the error bounds stated in the generated header and held by
+tests/test_fast_pow.py.
 
 The laws raise |e| to c - 1 (ANPD) or c (NPD) for c in (0, 2], so a in (-1, 2]. newlib's powf
 costs about 256 Cortex-M4F instructions and differs from glibc's by up to 5e-5 relative;
-twsb_powf is plain float32 arithmetic and fmaf (an exponent/mantissa split, minimax polynomials
-for log2 on [sqrt(1/2), sqrt(2)) and exp2 on [-1/2, 1/2]), each operation rounded once as IEEE
-754 says, so host and target compute the same bits; inlined, it costs about 55 instructions.
-The printer writes x^a as twsb_powf(x, a) for -1 < a <= 2 (above 1 it computes x * x^(a - 1),
-a - 1 being exact in float32, which keeps the bound); integer and half-integer exponents stay
-products and sqrtf; anything else stays powf. The Python reference
-keeps numpy's power: the C agrees with it to the bound, far inside the 1e-5 (1 + |u|) tolerance.
+twsb_powf is plain float32 arithmetic and fmaf, each operation rounded once as IEEE 754 says,
+so host and target compute the same bits. Two paths:
+
+- the step's exponents (each a constant) have a table (:func:`table`): for x in [2^-20, 2^10)
+  the top mantissa bits and the exponent of x pick an entry (1/c, c^a) with c near x, and
+  x^a = c^a (1 + r)^a with r = x/c - 1 = fmaf(x, 1/c, -1), |r| <= 1/64, and (1 + r)^a by a
+  degree-3 polynomial: about 18 inlined instructions, flash TABLE_BYTES per exponent;
+- every other x or exponent (init's powers of the parameters, x outside that range, 0,
+  subnormals, NaN, infinities, negatives) takes one out-of-line function: an exponent/mantissa
+  split with minimax polynomials for log2 and exp2 (about 60 instructions).
+
+The printer writes x^a as twsb_powf(x, a) for -1 < a <= 2; integer and half-integer exponents
+stay products and sqrtf; anything else stays powf. The Python reference keeps numpy's power:
+the C agrees with it to the bound, far inside the 1e-5 (1 + |u|) tolerance.
 """
 
 from __future__ import annotations
 
-__all__ = ["BOUNDS", "MAX_RELATIVE_ERROR", "BOUND_TEXT", "MAGNITUDES", "bound", "served"]
+import functools
+from dataclasses import dataclass
+
+import mpmath
+
+__all__ = ["BOUNDS", "MAX_RELATIVE_ERROR", "TABLE_BOUND", "BOUND_TEXT", "MAGNITUDES", "bound",
+           "served", "table", "PowTable", "TABLE_BITS", "LOW_OCTAVE", "OCTAVES", "TABLE_BYTES"]
 
 # Bounds on |twsb_powf(x, a) - x^a| / x^a over every float32 x in MAGNITUDES, by the largest a
-# they hold for: measured by benchmarks/pow_bench.py --stride 1 over all 250 million magnitudes
-# (at most 1.51e-7 for a in (-1, 1.5], 1.93e-7 at a = 1.999; docs/performance.md).
+# they hold for, on the general path: measured by benchmarks/pow_bench.py --stride 1 over all
+# 250 million magnitudes (at most 1.51e-7 for a in (-1, 1.5], 1.93e-7 at a = 1.999;
+# docs/performance.md). They bound the table path too, which is tighter: TABLE_BOUND.
 BOUNDS = ((1.5, 1.6e-7), (2.0, 2.0e-7))
 MAX_RELATIVE_ERROR = max(b for _, b in BOUNDS)
 MAGNITUDES = (1e-6, 1e3)
-BOUND_TEXT = "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2"
+# The table path, any a in (-1, 2]: c^a rounded (2^-24 relative) and the last fmaf (2^-24) plus
+# under 1e-8 of the polynomial; measured at most 1.23e-7 (pow_bench.py --stride 1).
+TABLE_BOUND = 1.3e-7
+BOUND_TEXT = ("1.3e-7 for the step's exponents (tables); "
+              "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2 otherwise")
+
+TABLE_BITS = 5                 # 32 entries per octave: |r| <= 1/64
+LOW_OCTAVE, OCTAVES = -20, 32  # tables cover [2^-20, 2^12), which holds MAGNITUDES; beyond,
+                               # x = 2^(32 s) y with y inside (s: the top 4 bits of the offset)
+COEFFICIENTS = 3               # (1 + r)^a = 1 + r (q[2] + q[1] r + q[0] r^2)
+TABLE_BYTES = OCTAVES * (1 << TABLE_BITS) * 8 + 16 * 16 + COEFFICIENTS * 4
+
+
+@dataclass(frozen=True)
+class PowTable:
+    """One exponent's table (float32 values): ``entries`` (1/c, c^a) by octave then mantissa
+    bits; the polynomial ``coefficients`` of ((1 + r)^a - 1) / r, highest power first; and
+    ``scales``, for s mod 16 (s in [-8, 7]), 2^(OCTAVES s a) as (high, low, first, second) with
+    high + low = 2^f, f in [0, 1), and first, second normal powers of 2 (their product
+    2^(OCTAVES s a - f) unless that is beyond +-252, where the result over- or underflows)."""
+
+    exponent: float
+    entries: tuple
+    coefficients: tuple
+    scales: tuple
+
+
+def _float32(value) -> float:
+    """The float32 nearest the mpmath number ``value`` (rounded once, 24 significant bits)."""
+    with mpmath.workprec(24):
+        return float(+value)
+
+
+@functools.lru_cache(maxsize=None)
+def table(exponent: float) -> PowTable:
+    """The table of float32 exponent ``exponent`` (in (-1, 2]). Entry (k - LOW_OCTAVE) 2^TABLE_BITS
+    + j serves x in 2^k [1 + j/N, 1 + (j + 1)/N): 1/c is the float32 nearest the middle's inverse
+    and c^a the float32 nearest the exact power of that c, so only r's polynomial approximates."""
+    n = 1 << TABLE_BITS
+    with mpmath.workprec(96):
+        a = mpmath.mpf(exponent)
+        entries, low, high = [], mpmath.mpf(0), mpmath.mpf(0)
+        for k in range(LOW_OCTAVE, LOW_OCTAVE + OCTAVES):
+            for j in range(n):
+                start = mpmath.ldexp(1 + mpmath.mpf(j) / n, k)
+                end = mpmath.ldexp(1 + mpmath.mpf(j + 1) / n, k)
+                inverse = _float32(2 / (start + end))
+                entries.append((inverse, _float32(mpmath.power(1 / mpmath.mpf(inverse), a))))
+                low, high = min(low, start * inverse - 1), max(high, end * inverse - 1)
+
+        def quotient(r):   # ((1 + r)^a - 1) / r, a near r = 0
+            return a if r == 0 else mpmath.expm1(a * mpmath.log1p(r)) / r
+        poly = mpmath.chebyfit(quotient, [low, high], COEFFICIENTS)
+        scales = []
+        for index in range(16):
+            s = index if index < 8 else index - 16
+            y = OCTAVES * s * a
+            e = int(mpmath.floor(y))
+            high = _float32(mpmath.power(2, y - e))
+            low = _float32(mpmath.power(2, y - e) - high)
+            e = min(max(e, -252), 254)
+            first = e // 2 if e >= 0 else -((-e) // 2)
+            scales.append((high, low, 2.0 ** first, 2.0 ** (e - first)))
+        return PowTable(exponent, tuple(entries), tuple(_float32(c) for c in poly),
+                        tuple(scales))
 
 
 def bound(exponent) -> float:
-    """The stated maximum relative error of twsb_powf(x, exponent) over MAGNITUDES."""
+    """The stated maximum relative error of twsb_powf(x, exponent) over MAGNITUDES, either path."""
     a = float(exponent)
     return next(b for top, b in BOUNDS if a <= top)
 

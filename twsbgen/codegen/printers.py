@@ -117,6 +117,7 @@ class Float32CPrinter(C99CodePrinter):
         })
         self.names = dict(names)
         self.functions_used = set()
+        self.powers_used = set()   # float32 exponents printed as twsb_powf (their tables)
 
     def _print(self, expr, **kwargs):
         # SymPy's C99 printer knows more functions (tgamma, erf, ...) than float32 code should
@@ -187,6 +188,7 @@ class Float32CPrinter(C99CodePrinter):
 
     def _pow_call(self, base, exponent):
         if exponent.is_Number and fastpow.served(exponent):
+            self.powers_used.add(float(float32(exponent)))
             return self._call("twsb_powf", base, sp.Float(float(exponent)))
         return self._plain_pow_call(base, exponent)
 

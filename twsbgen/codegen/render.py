@@ -27,7 +27,7 @@ from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
 from . import fastpow, fastsincos
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
-from .printers import EmitError
+from .printers import EmitError, c_float_literal
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
 __all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "board_files",
@@ -248,8 +248,11 @@ def _target_context(target: Target, program: Program, spec) -> dict:
     derived_rows = [{"name": s.name, "doc": f"set by init: {law_derived[s]}", "unit": ""}
                     for s in program.derived]
     guards = program.guards
-    body, init = lines(program.body), lines(program.init)
+    body = lines(program.body)
     fall = printer.expression(guards.fall)
+    # The step's exponents get twsb_powf tables; init's others take its general path.
+    step_powers = sorted(getattr(printer, "powers_used", ()))
+    init = lines(program.init)
     used = set(getattr(printer, "functions_used", ()))
     return {
         "init": init, "body": body,
@@ -264,17 +267,43 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "libm_calls": ", ".join(sorted({f for f in used if not f.startswith("twsb_")}
                                        | {"fabsf"})),
         "fast_pow": "twsb_powf" in used,
-        "fast_pow_bound": fastpow.BOUND_TEXT,
+        **_fast_pow_context(step_powers),
         "fast_sincos": bool(used & {"twsb_sinf", "twsb_cosf"}),
         "fast_sincos_bound": fastsincos.BOUND_TEXT,
     }
 
 
-def fast_pow_source() -> str:
-    """The C text of twsb_powf and its helpers, as the controller includes it (for tests and
-    benchmarks that call it alone; it needs <math.h> and <stdint.h>)."""
+def _fast_pow_context(exponents) -> dict:
+    """What templates/c/fast_pow.c.j2 prints: the bounds, and fastpow.table(a) of each float32
+    exponent in ``exponents``, as C literals (three entries a line)."""
+    per_octave = 1 << fastpow.TABLE_BITS
+    tables = []
+    for a in exponents:
+        t = fastpow.table(a)
+        entries = [f"{{ {c_float_literal(i)}, {c_float_literal(p)} }}" for i, p in t.entries]
+        rows = [", ".join(entries[i:i + 3]) + "," for i in range(0, len(entries), 3)]
+        rows[-1] = rows[-1][:-1]
+        tables.append({"exponent": c_float_literal(a), "rows": rows,
+                       "coefficients": [c_float_literal(c) for c in t.coefficients],
+                       "scales": [[c_float_literal(v) for v in row] for row in t.scales]})
+    layout = {"bits": fastpow.TABLE_BITS, "per_octave": per_octave,
+              "low_octave": fastpow.LOW_OCTAVE, "octaves": fastpow.OCTAVES,
+              "high_octave": fastpow.LOW_OCTAVE + fastpow.OCTAVES - 1,
+              "low_bits": f"0x{(127 + fastpow.LOW_OCTAVE) << 23:08x}u",
+              "span": f"0x{fastpow.OCTAVES << 23:08x}u", "shift": 23 - fastpow.TABLE_BITS,
+              "entries": fastpow.OCTAVES * per_octave, "coefficients": fastpow.COEFFICIENTS,
+              "scale_shift": 23 + (fastpow.OCTAVES.bit_length() - 1),
+              "offset_mask": f"0x{(fastpow.OCTAVES << 23) - 1:08x}u"}
+    return {"fast_pow_bound": fastpow.BOUND_TEXT, "table_bound": f"{fastpow.TABLE_BOUND:.1e}",
+            "pow_tables": tables, "pow_layout": layout}
+
+
+def fast_pow_source(exponents=()) -> str:
+    """The C text of twsb_powf and its helpers, as the controller includes it, with tables for
+    the float32 ``exponents`` (for tests and benchmarks that call it alone; it needs <math.h>
+    and <stdint.h>)."""
     return (_render("c", "c/float_bits.c.j2", {}, "")
-            + _render("c", "c/fast_pow.c.j2", {"fast_pow_bound": fastpow.BOUND_TEXT}, ""))
+            + _render("c", "c/fast_pow.c.j2", _fast_pow_context(exponents), ""))
 
 
 def fast_sincos_source() -> str:
