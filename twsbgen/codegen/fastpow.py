@@ -54,9 +54,10 @@ TABLE_BYTES = OCTAVES * (1 << TABLE_BITS) * 8 + 16 * 16 + COEFFICIENTS * 4
 class PowTable:
     """One exponent's table (float32 values): ``entries`` (1/c, c^a) by octave then mantissa
     bits; the polynomial ``coefficients`` of ((1 + r)^a - 1) / r, highest power first; and
-    ``scales``, for s mod 16 (s in [-8, 7]), 2^(OCTAVES s a) as (high, low, first, second) with
-    high + low = 2^f, f in [0, 1), and first, second normal powers of 2 (their product
-    2^(OCTAVES s a - f) unless that is beyond +-252, where the result over- or underflows)."""
+    ``scales``, for s mod 16 (s in [-8, 7]), 2^(OCTAVES s a) as (high, low, second, 0) with
+    (high + low) second = 2^(OCTAVES s a): high + low = 2^f first, f in [0, 1), and first,
+    second normal powers of 2 of the same sign, each half of 2^(OCTAVES s a - f) (clamped to
+    [-252, 254], beyond which the result over- or underflows anyway)."""
 
     exponent: float
     entries: tuple
@@ -98,8 +99,11 @@ def table(exponent: float) -> PowTable:
             high = _float32(mpmath.power(2, y - e))
             low = _float32(mpmath.power(2, y - e) - high)
             e = min(max(e, -252), 254)
-            first = e // 2 if e >= 0 else -((-e) // 2)
-            scales.append((high, low, 2.0 ** first, 2.0 ** (e - first)))
+            first = e // 2 if e >= 0 else -((-e) // 2)      # both halves normal, the same sign
+            low = low * 2.0 ** first
+            if abs(low) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
+                low = 0.0
+            scales.append((high * 2.0 ** first, low, 2.0 ** (e - first), 0.0))
         return PowTable(exponent, tuple(entries), tuple(_float32(c) for c in poly),
                         tuple(scales))
 
