@@ -16,10 +16,11 @@ from twsbgen.codegen import fastpow
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.spec import load_controller, load_robot
 
-# c - 1 (ANPD) and c (NPD) for the paper's c1 0.5, c2 1.1, the experiment's 0.1 and 0.3,
-# and exponents across the range the printer serves.
-EXPONENTS = ["-9/10", "-7/10", "1/10", "3/10", "11/10", "-0.999", "0.01", "0.7", "1.3", "1.9",
-             "1.999", "0.123456"]
+# c - 1 (ANPD), 1 - c (the experiment's step divides by |e|^0.9 and |e|^0.7) and c (NPD) for
+# the paper's c1 0.5, c2 1.1, the experiment's 0.1 and 0.3, and exponents across the range the
+# printer serves.
+EXPONENTS = ["-9/10", "-7/10", "9/10", "1/10", "3/10", "11/10", "-0.999", "0.01", "0.7", "1.3",
+             "1.9", "1.999", "0.123456"]
 SPECIALS = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -1.0, -1e-3, 1e-45, 1e-40, 1.1754942e-38,
                      1.1754944e-38, 3.4e38, 1e30, 1e-30, 1.0, 2.0, 0.5], dtype=np.float32)
 STRIDE = 97   # every 97th float32 in [1e-6, 1e3]: 2.6 million magnitudes
@@ -70,12 +71,13 @@ def test_error_bound_holds_over_the_magnitudes_on_the_host(host_libraries, path,
 
 @pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
 def test_tables_hold_beyond_their_octaves(host_libraries, which, exponent):
-    """Every 9973rd positive normal float outside [2^-20, 2^12): normal results within
+    """Every 9973rd positive normal float outside the tables' octaves: normal results within
     FAR_BOUND, subnormal ones within that and one subnormal step (2^-149), overflow inf."""
     tiny, huge = (int(np.float32(v).view(np.uint32)) for v in (1.1754944e-38, 3.4028235e38))
     bits = np.arange(tiny, huge + 1, 9973, dtype=np.uint32)
     x = bits.view(np.float32)
-    x = x[(x < 2.0 ** -20) | (x >= 2.0 ** 12)]
+    low, high = 2.0 ** fastpow.LOW_OCTAVE, 2.0 ** (fastpow.LOW_OCTAVE + fastpow.OCTAVES)
+    x = x[(x < low) | (x >= high)]
     got = host_libraries["table"](which, x).astype(np.float64)
     want, a = exact_power(x, exponent)
     normal = (want >= 1.1754944e-38) & (want <= 3.4028235e38)

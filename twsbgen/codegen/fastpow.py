@@ -7,13 +7,16 @@ costs about 256 Cortex-M4F instructions and differs from glibc's by up to 5e-5 r
 twsb_powf is plain float32 arithmetic and fmaf, each operation rounded once as IEEE 754 says,
 so host and target compute the same bits. Two paths:
 
-- the step's exponents (each a constant) have a table (:func:`table`): for x in [2^-20, 2^10)
-  the top mantissa bits and the exponent of x pick an entry (1/c, c^a) with c near x, and
-  x^a = c^a (1 + r)^a with r = x/c - 1 = fmaf(x, 1/c, -1), |r| <= 1/64, and (1 + r)^a by a
-  degree-3 polynomial: about 18 inlined instructions, flash TABLE_BYTES per exponent;
-- every other x or exponent (init's powers of the parameters, x outside that range, 0,
-  subnormals, NaN, infinities, negatives) takes one out-of-line function: an exponent/mantissa
-  split with minimax polynomials for log2 and exp2 (about 60 instructions).
+- the step's exponents (each a constant) have a table (:func:`table`): for x in [2^-4, 2^4)
+  (where the laws' errors beyond their bands mostly are) the exponent and top 4 mantissa bits
+  of x pick an entry (1/c, c^a) with c near x, and x^a = c^a (1 + r)^a with
+  r = x/c - 1 = fmaf(x, 1/c, -1), |r| <= 1/32, (1 + r)^a by a degree-4 polynomial: 20 inlined
+  instructions; other positive normal x = 2^(8 s) y with y in [2^-4, 2^4), and
+  x^a = y^a 2^(8 s a) from a row of the table (out of line, about 33 instructions); flash
+  TABLE_BYTES per exponent (the controller object's 4 KiB goal, tests/test_codegen_target.py);
+- every other x or exponent (init's powers of the parameters, 0, subnormals, NaN, infinities,
+  negatives) takes one out-of-line function: an exponent/mantissa split with minimax
+  polynomials for log2 and exp2 (about 60 instructions).
 
 The printer writes x^a as twsb_powf(x, a) for -1 < a <= 2; integer and half-integer exponents
 stay products and sqrtf; anything else stays powf. The Python reference keeps numpy's power:
@@ -26,6 +29,7 @@ import functools
 from dataclasses import dataclass
 
 import mpmath
+import numpy as np
 
 __all__ = ["BOUNDS", "MAX_RELATIVE_ERROR", "TABLE_BOUND", "BOUND_TEXT", "MAGNITUDES", "bound",
            "served", "table", "PowTable", "TABLE_BITS", "LOW_OCTAVE", "OCTAVES", "TABLE_BYTES"]
@@ -37,27 +41,32 @@ __all__ = ["BOUNDS", "MAX_RELATIVE_ERROR", "TABLE_BOUND", "BOUND_TEXT", "MAGNITU
 BOUNDS = ((1.5, 1.6e-7), (2.0, 2.0e-7))
 MAX_RELATIVE_ERROR = max(b for _, b in BOUNDS)
 MAGNITUDES = (1e-6, 1e3)
-# The table path, any a in (-1, 2]: c^a rounded (2^-24 relative) and the last fmaf (2^-24) plus
-# under 1e-8 of the polynomial; measured at most 1.23e-7 (pow_bench.py --stride 1).
+# The table path, any a in (-1, 2]: in the table's octaves the last fmaf's rounding (2^-24
+# relative) and about 5e-9 of c^a's rounding and the polynomial (measured at most 6.5e-8); beyond
+# them, one more rounding (the product by 2^(8 s a)); measured at most 1.19e-7 over MAGNITUDES
+# (pow_bench.py --stride 1).
 TABLE_BOUND = 1.3e-7
 BOUND_TEXT = ("1.3e-7 for the step's exponents (tables); "
               "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2 otherwise")
 
-TABLE_BITS = 5                 # 32 entries per octave: |r| <= 1/64
-LOW_OCTAVE, OCTAVES = -20, 32  # tables cover [2^-20, 2^12), which holds MAGNITUDES; beyond,
-                               # x = 2^(32 s) y with y inside (s: the top 4 bits of the offset)
-COEFFICIENTS = 3               # (1 + r)^a = 1 + r (q[2] + q[1] r + q[0] r^2)
-TABLE_BYTES = OCTAVES * (1 << TABLE_BITS) * 8 + 16 * 16 + COEFFICIENTS * 4
+TABLE_BITS = 4                 # 16 entries per octave: |r| <= 1/32
+LOW_OCTAVE, OCTAVES = -4, 8    # entries for [2^-4, 2^4), where the laws' errors beyond their
+                               # bands mostly are; beyond, x = 2^(8 s) y with y inside
+COEFFICIENTS = 4               # (1 + r)^a = 1 + r (q[3] + q[2] r + q[1] r^2 + q[0] r^3)
+# s for the positive normal floats, 2^-126 to 2^128
+LOW_SCALE = (-126 - LOW_OCTAVE) // OCTAVES
+HIGH_SCALE = (127 - LOW_OCTAVE) // OCTAVES
+TABLE_BYTES = (OCTAVES << TABLE_BITS) * 8 + COEFFICIENTS * 4 + (HIGH_SCALE - LOW_SCALE + 1) * 12 + 4
 
 
 @dataclass(frozen=True)
 class PowTable:
     """One exponent's table (float32 values): ``entries`` (1/c, c^a) by octave then mantissa
     bits; the polynomial ``coefficients`` of ((1 + r)^a - 1) / r, highest power first; and
-    ``scales``, for s mod 16 (s in [-8, 7]), 2^(OCTAVES s a) as (high, low, second, 0) with
-    (high + low) second = 2^(OCTAVES s a): high + low = 2^f first, f in [0, 1), and first,
-    second normal powers of 2 of the same sign, each half of 2^(OCTAVES s a - f) (clamped to
-    [-252, 254], beyond which the result over- or underflows anyway)."""
+    ``scales``, for s from LOW_SCALE to HIGH_SCALE, 2^(OCTAVES s a) as (high, low, second):
+    high + low = 2^f first with f in [0, 1), first and second normal powers of 2 of the same
+    sign, each half of 2^(OCTAVES s a - f) (clamped to [-252, 254], beyond which the result
+    over- or underflows anyway)."""
 
     exponent: float
     entries: tuple
@@ -71,11 +80,29 @@ def _float32(value) -> float:
         return float(+value)
 
 
+# Steps (in floats) from the middle's inverse tried for 1/c: near ones, and a sparse wider set
+# for the entries where a step changes c^a by almost exactly one of its own float steps.
+STEPS = np.array(sorted(set(range(-32, 33)) | {33 * k for k in range(-32, 33)}
+                     | {1057 * k for k in range(-32, 33)}, key=abs))
+
+
+def _entry(start, end, a):
+    """(1/c, c^a) for x in [start, end): of the floats STEPS from the inverse of the middle, the
+    1/c whose c^a is nearest a float (Gal's accurate tables: c^a rounded to float then errs by
+    about 1e-9 relative instead of up to 6e-8), the nearer the middle on a tie. Candidates are
+    ranked in double (its 1e-16 is far below their differences), c^a rounded from mpmath."""
+    middle = np.array([_float32(2 / (start + end))], dtype=np.float32).view(np.uint32)
+    inverses = (middle.astype(np.int64) + STEPS).astype(np.uint32).view(np.float32)
+    exact = np.power(1.0 / inverses.astype(np.float64), float(a))
+    error = np.abs(exact.astype(np.float32).astype(np.float64) - exact) / exact
+    inverse = float(inverses[int(np.argmin(error))])       # the first (nearest) of equals
+    return inverse, _float32(mpmath.power(1 / mpmath.mpf(inverse), a))
+
 @functools.lru_cache(maxsize=None)
 def table(exponent: float) -> PowTable:
     """The table of float32 exponent ``exponent`` (in (-1, 2]). Entry (k - LOW_OCTAVE) 2^TABLE_BITS
-    + j serves x in 2^k [1 + j/N, 1 + (j + 1)/N): 1/c is the float32 nearest the middle's inverse
-    and c^a the float32 nearest the exact power of that c, so only r's polynomial approximates."""
+    + j serves x in 2^k [1 + j/N, 1 + (j + 1)/N) (:func:`_entry`); only r's polynomial and the
+    roundings of the C approximate."""
     n = 1 << TABLE_BITS
     with mpmath.workprec(96):
         a = mpmath.mpf(exponent)
@@ -84,16 +111,15 @@ def table(exponent: float) -> PowTable:
             for j in range(n):
                 start = mpmath.ldexp(1 + mpmath.mpf(j) / n, k)
                 end = mpmath.ldexp(1 + mpmath.mpf(j + 1) / n, k)
-                inverse = _float32(2 / (start + end))
-                entries.append((inverse, _float32(mpmath.power(1 / mpmath.mpf(inverse), a))))
+                inverse, power = _entry(start, end, a)
+                entries.append((inverse, power))
                 low, high = min(low, start * inverse - 1), max(high, end * inverse - 1)
 
         def quotient(r):   # ((1 + r)^a - 1) / r, a near r = 0
             return a if r == 0 else mpmath.expm1(a * mpmath.log1p(r)) / r
         poly = mpmath.chebyfit(quotient, [low, high], COEFFICIENTS)
         scales = []
-        for index in range(16):
-            s = index if index < 8 else index - 16
+        for s in range(LOW_SCALE, HIGH_SCALE + 1):
             y = OCTAVES * s * a
             e = int(mpmath.floor(y))
             high = _float32(mpmath.power(2, y - e))
@@ -103,7 +129,7 @@ def table(exponent: float) -> PowTable:
             low = low * 2.0 ** first
             if abs(low) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
                 low = 0.0
-            scales.append((high * 2.0 ** first, low, 2.0 ** (e - first), 0.0))
+            scales.append((high * 2.0 ** first, low, 2.0 ** (e - first)))
         return PowTable(exponent, tuple(entries), tuple(_float32(c) for c in poly),
                         tuple(scales))
 

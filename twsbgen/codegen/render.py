@@ -293,6 +293,9 @@ def _fast_pow_context(exponents) -> dict:
               "span": f"0x{fastpow.OCTAVES << 23:08x}u", "shift": 23 - fastpow.TABLE_BITS,
               "entries": fastpow.OCTAVES * per_octave, "coefficients": fastpow.COEFFICIENTS,
               "scale_shift": 23 + (fastpow.OCTAVES.bit_length() - 1),
+              "low_scale": fastpow.LOW_SCALE, "high_scale": fastpow.HIGH_SCALE,
+              "scale_rows": fastpow.HIGH_SCALE - fastpow.LOW_SCALE + 1,
+              "scale_bias": f"0x{(-fastpow.LOW_SCALE << (23 + fastpow.OCTAVES.bit_length() - 1)) % 2**32:08x}u",
               "offset_mask": f"0x{(fastpow.OCTAVES << 23) - 1:08x}u"}
     return {"fast_pow_bound": fastpow.BOUND_TEXT, "table_bound": f"{fastpow.TABLE_BOUND:.1e}",
             "pow_tables": tables, "pow_layout": layout}
