@@ -49,10 +49,11 @@ TABLE_BOUND = 1.3e-7
 BOUND_TEXT = ("1.3e-7 for the step's exponents (tables); "
               "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2 otherwise")
 
-TABLE_BITS = 4                 # 16 entries per octave: |r| <= 1/32
-LOW_OCTAVE, OCTAVES = -4, 8    # entries for [2^-4, 2^4), where the laws' errors beyond their
-                               # bands mostly are; beyond, x = 2^(8 s) y with y inside
-COEFFICIENTS = 4               # (1 + r)^a = 1 + r (q[3] + q[2] r + q[1] r^2 + q[0] r^3)
+TABLE_BITS = 3                 # 8 entries per octave: |r| <= 1/16
+LOW_OCTAVE, OCTAVES = -6, 16   # entries for [2^-6, 2^10), where the laws' errors beyond their
+                               # bands are; beyond, x = 2^(16 s) y with y inside
+COEFFICIENTS = 5               # (1 + r)^a = 1 + r (q[4] + q[3] r + ... + q[0] r^4) at most;
+FIT = 5e-9                     # fewer where that fits (1 + r)^a within FIT (q[0] = ... = 0)
 # s for the positive normal floats, 2^-126 to 2^128
 LOW_SCALE = (-126 - LOW_OCTAVE) // OCTAVES
 HIGH_SCALE = (127 - LOW_OCTAVE) // OCTAVES
@@ -63,7 +64,7 @@ TABLE_BYTES = (OCTAVES << TABLE_BITS) * 8 + COEFFICIENTS * 4 + (HIGH_SCALE - LOW
 class PowTable:
     """One exponent's table (float32 values): ``entries`` (1/c, c^a) by octave then mantissa
     bits; the polynomial ``coefficients`` of ((1 + r)^a - 1) / r, highest power first; and
-    ``scales``, for s from LOW_SCALE to HIGH_SCALE, 2^(OCTAVES s a) as (high, low, second):
+    leading coefficients 0 where fewer fit (:func:`first`); ``scales``, for s from LOW_SCALE to HIGH_SCALE, 2^(OCTAVES s a) as (high, low, second):
     high + low = 2^f first with f in [0, 1), first and second normal powers of 2 of the same
     sign, each half of 2^(OCTAVES s a - f) (clamped to [-252, 254], beyond which the result
     over- or underflows anyway)."""
@@ -98,6 +99,20 @@ def _entry(start, end, a):
     inverse = float(inverses[int(np.argmin(error))])       # the first (nearest) of equals
     return inverse, _float32(mpmath.power(1 / mpmath.mpf(inverse), a))
 
+def _fit_error(poly, a, low, high):
+    """max |1 + r q(r) - (1 + r)^a| / (1 + r)^a over 257 points of [low, high], q's float32
+    coefficients ``poly`` (highest power first) in exact arithmetic."""
+    worst = mpmath.mpf(0)
+    for i in range(257):
+        r = low + (high - low) * i / 256
+        q = mpmath.mpf(0)
+        for c in poly:
+            q = q * r + c
+        exact = mpmath.power(1 + r, a)
+        worst = max(worst, abs(1 + r * q - exact) / exact)
+    return worst
+
+
 @functools.lru_cache(maxsize=None)
 def table(exponent: float) -> PowTable:
     """The table of float32 exponent ``exponent`` (in (-1, 2]). Entry (k - LOW_OCTAVE) 2^TABLE_BITS
@@ -117,7 +132,10 @@ def table(exponent: float) -> PowTable:
 
         def quotient(r):   # ((1 + r)^a - 1) / r, a near r = 0
             return a if r == 0 else mpmath.expm1(a * mpmath.log1p(r)) / r
-        poly = mpmath.chebyfit(quotient, [low, high], COEFFICIENTS)
+        for count in range(3, COEFFICIENTS + 1):
+            poly = [_float32(c) for c in mpmath.chebyfit(quotient, [low, high], count)]
+            if count == COEFFICIENTS or _fit_error(poly, a, low, high) <= FIT:
+                break
         scales = []
         for s in range(LOW_SCALE, HIGH_SCALE + 1):
             y = OCTAVES * s * a
@@ -130,8 +148,13 @@ def table(exponent: float) -> PowTable:
             if abs(low) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
                 low = 0.0
             scales.append((high * 2.0 ** first, low, 2.0 ** (e - first)))
-        return PowTable(exponent, tuple(entries), tuple(_float32(c) for c in poly),
-                        tuple(scales))
+        return PowTable(exponent, tuple(entries),
+                        (0.0,) * (COEFFICIENTS - len(poly)) + tuple(poly), tuple(scales))
+
+
+def first(t: PowTable) -> int:
+    """The index of ``t``'s first nonzero coefficient: the inline path starts its Horner there."""
+    return next(i for i, c in enumerate(t.coefficients) if c != 0.0)
 
 
 def bound(exponent) -> float:

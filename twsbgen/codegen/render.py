@@ -283,7 +283,7 @@ def _fast_pow_context(exponents) -> dict:
         entries = [f"{{ {c_float_literal(i)}, {c_float_literal(p)} }}" for i, p in t.entries]
         rows = [", ".join(entries[i:i + 3]) + "," for i in range(0, len(entries), 3)]
         rows[-1] = rows[-1][:-1]
-        tables.append({"exponent": c_float_literal(a), "rows": rows,
+        tables.append({"exponent": c_float_literal(a), "rows": rows, "first": fastpow.first(t),
                        "coefficients": [c_float_literal(c) for c in t.coefficients],
                        "scales": [[c_float_literal(v) for v in row] for row in t.scales]})
     layout = {"bits": fastpow.TABLE_BITS, "per_octave": per_octave,
