@@ -142,12 +142,16 @@ def table(exponent: float) -> PowTable:
             e = int(mpmath.floor(y))
             high = _float32(mpmath.power(2, y - e))
             low = _float32(mpmath.power(2, y - e) - high)
-            e = min(max(e, -252), 254)
-            first = e // 2 if e >= 0 else -((-e) // 2)      # both halves normal, the same sign
+            # 2^e = 2^first 2^second, second normal; first at most 105, so that the product
+            # by y^a <= 2^21 stays finite (the high + low sum of the C is no inf - inf). The
+            # clamp changes nothing: y^a >= 2^-12, so e > 140 overflows and e < -170 underflows.
+            e = min(max(e, -252), 232)
+            second = min(max(e, -126), 127)
+            first = e - second
             low = low * 2.0 ** first
             if abs(low) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
                 low = 0.0
-            scales.append((high * 2.0 ** first, low, 2.0 ** (e - first)))
+            scales.append((high * 2.0 ** first, low, 2.0 ** second))
         return PowTable(exponent, tuple(entries),
                         (0.0,) * (COEFFICIENTS - len(poly)) + tuple(poly), tuple(scales))
 
