@@ -6,7 +6,8 @@ For each of three controllers (paper_sim + paper_ga_gains, experiment + experime
 paper_sim + anpd_gains) it emits the qemu board, runs the edge vectors plus ``--vectors`` random
 ones (seed ``--seed``) under QEMU netduinoplus2 with -icount shift=0 (TIM2: exact counts) and
 prints min / median / max instructions per twsb_controller_step over the vectors on which the law
-ran and over all, with the disagreements against the Python reference (1e-5 (1 + |u|), status).
+ran and over all, with the disagreements against the Python reference (1e-5 (1 + |u|), status),
+and the flash of the controller object (text + data: code, twsb_powf's tables, literals).
 ``--before DIR``: DIR/<name>/ holds the same controllers emitted by an earlier tree
 (`twsbgen emit-c ROBOT --controller GAINS --board qemu --out DIR/<name>`); they are run on the
 same vectors in the same process and the medians and maxima are printed as after / before.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -37,6 +39,13 @@ CONTROLLERS = {   # name -> (robot, gains, goal: (median, max) or None)
 }
 
 
+def flash(obj):
+    """text + data of an object file (arm-none-eabi-size)."""
+    row = subprocess.run(["arm-none-eabi-size", str(obj)], check=True, capture_output=True,
+                         text=True).stdout.splitlines()[1].split()
+    return int(row[0]) + int(row[1])
+
+
 def stats(values):
     return f"{values.min():4d} / {int(np.median(values)):4d} / {values.max():4d}"
 
@@ -48,7 +57,7 @@ def main(argv=None):
     parser.add_argument("--before", type=Path, default=None)
     parser.add_argument("--keep", type=Path, default=None, help="keep the build folders here")
     args = parser.parse_args(argv)
-    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+    for tool in ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm", "make"):
         verify.tool(tool)
     base = Path(tempfile.mkdtemp(prefix="twsb-step-")) if args.keep is None else args.keep
     print(f"step_bench: {args.vectors} random vectors (seed {args.seed}) + the edge vectors, "
@@ -82,7 +91,8 @@ def main(argv=None):
                 law = instructions[ran]
                 medians[key] = (float(np.median(law)), int(law.max()))
                 print(f"  {key:6s} law ran ({ran.sum()}): {stats(law)}   all ({len(ran)}): "
-                      f"{stats(instructions)}   error {error:.2e}   disagreements {bad}")
+                      f"{stats(instructions)}   error {error:.2e}   disagreements {bad}   "
+                      f"flash {flash(folder / 'twsb_controller.o')} bytes")
             if "before" in medians:
                 (ma, xa), (mb, xb) = medians["after"], medians["before"]
                 print(f"  after / before: median {ma / mb:.3f}, max {xa / xb:.3f}")
