@@ -7,13 +7,13 @@ costs about 256 Cortex-M4F instructions and differs from glibc's by up to 5e-5 r
 twsb_powf is plain float32 arithmetic and fmaf, each operation rounded once as IEEE 754 says,
 so host and target compute the same bits. Two paths:
 
-- the step's exponents (each a constant) have a table (:func:`table`): for x in [2^-4, 2^4)
-  (where the laws' errors beyond their bands mostly are) the exponent and top 4 mantissa bits
-  of x pick an entry (1/c, c^a) with c near x, and x^a = c^a (1 + r)^a with
-  r = x/c - 1 = fmaf(x, 1/c, -1), |r| <= 1/32, (1 + r)^a by a degree-4 polynomial: 20 inlined
-  instructions; other positive normal x = 2^(8 s) y with y in [2^-4, 2^4), and
-  x^a = y^a 2^(8 s a) from a row of the table (out of line, about 33 instructions); flash
-  TABLE_BYTES per exponent (the controller object's 4 KiB goal, tests/test_codegen_target.py);
+- the step's exponents (each a constant) have a table (:func:`table`): for x in [2^-6, 2^10)
+  (the laws' errors beyond their bands) the exponent and top 3 mantissa bits of x pick an
+  entry (1/c, c^a) with c near x, and x^a = c^a (1 + r)^a with r = x/c - 1 = fmaf(x, 1/c, -1),
+  |r| <= 1/16, (1 + r)^a by a polynomial of degree 4 or 5: 20-22 inlined instructions; other
+  positive normal x = 2^(16 s) y with y in [2^-6, 2^10), and x^a = y^a 2^(16 s a) from a row
+  of the table (out of line, about 44 instructions with the call); flash TABLE_BYTES per
+  exponent (the controller object's 4 KiB goal, tests/test_codegen_target.py);
 - every other x or exponent (init's powers of the parameters, 0, subnormals, NaN, infinities,
   negatives) takes one out-of-line function: an exponent/mantissa split with minimax
   polynomials for log2 and exp2 (about 60 instructions).
