@@ -42,11 +42,11 @@ BOUNDS = ((1.5, 1.6e-7), (2.0, 2.0e-7))
 MAX_RELATIVE_ERROR = max(b for _, b in BOUNDS)
 MAGNITUDES = (1e-6, 1e3)
 # The table path, any a in (-1, 2]: in the table's octaves the last fmaf's rounding (2^-24
-# relative) and about 5e-9 of c^a's rounding and the polynomial (measured at most 6.5e-8); beyond
-# them, one more rounding (the product by 2^(8 s a)); measured at most 1.19e-7 over MAGNITUDES
-# (pow_bench.py --stride 1).
-TABLE_BOUND = 1.3e-7
-BOUND_TEXT = ("1.3e-7 for the step's exponents (tables); "
+# relative) and about 5e-9 of c^a's rounding and the polynomial (at most 7.3e-8 on every 7th
+# float); beyond them, one more rounding (the product by 2^(16 s a)); over MAGNITUDES at most
+# 1.28e-7 (a = 1.999; pow_bench.py --stride 1, 16 exponents), so 1.4e-7 for the a not swept.
+TABLE_BOUND = 1.4e-7
+BOUND_TEXT = ("1.4e-7 for the step's exponents (tables); "
               "1.6e-7 for -1 < a <= 1.5, 2.0e-7 for 1.5 < a <= 2 otherwise")
 
 TABLE_BITS = 3                 # 8 entries per octave: |r| <= 1/16
