@@ -226,3 +226,34 @@ def test_gain_and_parameter_terms_run_once_per_block(paper_model):
     hoisted = setup.count("h[")
     assert hoisted >= 20 and "VPOW" in setup            # a pow of a gain among them
     assert period.count("h[") >= 1 and "a4[" in setup and "a5[" in setup
+
+
+def test_a_kernel_source_from_the_cache_is_the_printed_one(paper_model):
+    """BatchKernel takes its C from the disk cache when the same period function was printed
+    before (keyed by its serialisation, the target and the printer's code): the same text."""
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True,
+                      measurement_delay=2)
+    target = batch_kernel.host_target()
+    printed = batch_kernel.kernel_source(loop.period_graph, target)
+    assert batch_kernel._cached_source(loop.period_graph, target, (1, 2, 3)) == printed  # stored
+    assert batch_kernel._cached_source(loop.period_graph, target, (1, 2, 3)) == printed  # read
+    other = loop.with_delays(0, 1)
+    assert batch_kernel._cached_source(other.period_graph, target, (1, 2, 3)) == \
+        batch_kernel.kernel_source(other.period_graph, target)
+
+
+def test_with_delays_shares_the_law_and_runs_as_a_new_loop(paper_model):
+    """A campaign's delay variants come from one loop (ClosedLoop.with_delays): the law and the
+    numeric model are shared, the runs are those of a loop built from scratch."""
+    controller = load_controller(EXAMPLES / "anpd_gains.toml")
+    base = ClosedLoop(paper_model, controller)
+    variant = base.with_delays(measurement_delay=2, actuation_delay=1)
+    fresh = ClosedLoop(paper_model, controller, measurement_delay=2, actuation_delay=1)
+    assert variant.law is base.law and variant.numeric is base.numeric
+    assert (variant.measurement_delay, variant.actuation_delay) == (2, 1)
+    assert "_run_functions" not in variant.__dict__ and "period_graph" not in variant.__dict__
+    a, b = variant.simulate(SCENARIO), fresh.simulate(SCENARIO)
+    assert np.array_equal(a.pitch, b.pitch) and np.array_equal(a.x, b.x)
+    assert not np.array_equal(a.pitch, base.simulate(SCENARIO).pitch)   # the delays act
+    with pytest.raises(TwsbError):
+        base.with_delays(-1, 0)

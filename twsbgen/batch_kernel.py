@@ -370,7 +370,7 @@ class BatchKernel:
         self.lanes = self.target.lanes
         self.per_step = tuple(per_step)
         self.in_rows, self.out_rows = _dense_columns(period)
-        self.source = kernel_source(period, self.target, self.per_step)
+        self.source = _cached_source(period, self.target, self.per_step)
         self._library = _load(self.source, KERNEL_FLAGS + self.target.flags,
                               ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
         self._run = self._library.twsb_batch_run
@@ -424,6 +424,16 @@ class BatchKernel:
             if key not in self._pools:
                 self._pools[key] = ThreadPoolExecutor(threads, thread_name_prefix="twsb-batch")
             return self._pools[key]
+
+
+def _cached_source(period, target, per_step) -> str:
+    """:func:`kernel_source`, from the disk cache (kind "kernels") when the same period function
+    (its CasADi serialisation), target and printer (this file) printed it before: printing
+    walks every instruction in Python (about 25 ms a period function, four per campaign)."""
+    from . import __version__, cache
+    return cache.remember("kernels", (__version__, period.serialize(), repr(target),
+                                      repr(tuple(per_step)), Path(__file__).read_bytes()),
+                          lambda: kernel_source(period, target, per_step))
 
 
 _LIBRARIES = {}

@@ -374,12 +374,25 @@ class ClosedLoop:
 
     def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False,
                  measurement_delay: int = 0, actuation_delay: int = 0):
+        self._setup(model, controller, build_law(model, controller), NumericModel(model), compile,
+                    measurement_delay, actuation_delay)
+
+    def with_delays(self, measurement_delay: int = 0, actuation_delay: int = 0) -> "ClosedLoop":
+        """This closed loop with other delays (whole control periods): the same model,
+        controller, law and numeric model, not built again (the law's SymPy work is done once
+        for a campaign's delay variants); its own period function and compiled code."""
+        other = type(self).__new__(type(self))
+        other._setup(self.model, self.controller, self.law, self.numeric, self.compile,
+                     measurement_delay, actuation_delay)
+        return other
+
+    def _setup(self, model, controller, law, numeric, compile, measurement_delay, actuation_delay):
         if min(measurement_delay, actuation_delay) < 0:
             raise TwsbError("delays must be whole numbers of control periods >= 0")
         self.measurement_delay, self.actuation_delay = int(measurement_delay), int(actuation_delay)
         self.model, self.controller = model, controller
-        self.law: ControlLaw = build_law(model, controller)
-        self.numeric = NumericModel(model)
+        self.law: ControlLaw = law
+        self.numeric = numeric
         self.compile = compile
         self.substeps = controller.substeps
         self.dt = controller.integration_step

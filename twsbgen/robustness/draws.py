@@ -150,8 +150,12 @@ class LoopCache:
     def loop(self, dm=0, da=0):
         from ..simulate import ClosedLoop
         if (dm, da) not in self._loops:
-            self._loops[(dm, da)] = ClosedLoop(self.model, self.controller, compile=self.compile,
-                                               measurement_delay=dm, actuation_delay=da)
+            if self._loops:     # the law and numeric model of the first, built once
+                loop = next(iter(self._loops.values())).with_delays(dm, da)
+            else:
+                loop = ClosedLoop(self.model, self.controller, compile=self.compile,
+                                  measurement_delay=dm, actuation_delay=da)
+            self._loops[(dm, da)] = loop
         return self._loops[(dm, da)]
 
     def batcher(self, dm, da, scenario):
