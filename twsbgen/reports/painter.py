@@ -246,7 +246,7 @@ def _warm_up():
 
     from .plotting import PNG_METADATA, figure
     _import_matplotlib()
-    fig = figure(7, 3.4)
+    fig = figure(7, 3.4, dpi=110)      # simulate's size and dpi (reports.simulate.PLOT_DPI)
     ax = fig.add_subplot()
     ax.plot([0, 10], [0, 1], label="ANPD")
     ax.set_xlabel("time (s)")
@@ -255,7 +255,7 @@ def _warm_up():
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=7)
     fig.tight_layout()
-    fig.savefig(io.BytesIO(), format="png", dpi=110, metadata=PNG_METADATA)
+    fig.savefig(io.BytesIO(), format="png", metadata=PNG_METADATA)
 
 
 def _serve():

@@ -31,7 +31,12 @@ def figure(width, height, dpi=100):
 
 
 def save(fig, path, dpi=None, tight=False):
-    """Write ``fig`` as PNG to ``path`` (tight: lay out the axes first)."""
+    """Write ``fig`` as PNG to ``path`` at ``dpi`` (default the figure's; tight: lay out the
+    axes first)."""
+    if dpi is not None and dpi != fig.dpi:
+        # laid out at the dpi it is drawn at, the text extents measured for the layout are
+        # the drawing's too (matplotlib caches them per renderer): a quarter of the time
+        fig.set_dpi(dpi)
     if tight:
         fig.tight_layout()
-    fig.savefig(path, format="png", dpi=dpi if dpi is not None else fig.dpi, metadata=PNG_METADATA)
+    fig.savefig(path, format="png", dpi=fig.dpi, metadata=PNG_METADATA)
