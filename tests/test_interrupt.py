@@ -64,12 +64,17 @@ def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
         os.kill(run.pid, signal.SIGINT)
     else:
         os.killpg(run.pid, signal.SIGINT)
+    _ends_interrupted(run, out, lambda: compilers + _descendants(compilers[0]))
+
+
+def _ends_interrupted(run, out, processes):
+    """``run`` exits 130 with one line, leaves no ``out`` and none of ``processes()`` alive."""
     stdout, stderr = run.communicate(timeout=60)
     assert run.returncode == 130, stderr
     assert stderr.strip().splitlines() == ["twsbgen: interrupted"], stderr
     assert not out.exists()
     time.sleep(0.2)
-    assert not [p for p in compilers + _descendants(compilers[0]) if _command(p)]
+    assert not [p for p in processes() if _command(p)]
 
 
 # A KeyboardInterrupt that passes through a string exec (a dataclass built by a lazy import) sets
@@ -119,9 +124,4 @@ def test_ctrl_c_during_simulate_ends_the_painter_too_with_one_line(tmp_path):
     assert painters, "the painter never started"
     time.sleep(1.0)                     # into its warm-up, and the command into derive
     os.killpg(run.pid, signal.SIGINT)
-    stdout, stderr = run.communicate(timeout=60)
-    assert run.returncode == 130, stderr
-    assert stderr.strip().splitlines() == ["twsbgen: interrupted"], stderr
-    assert not out.exists()
-    time.sleep(0.2)
-    assert not [p for p in painters if _command(p)]
+    _ends_interrupted(run, out, lambda: painters)

@@ -81,6 +81,13 @@ def test_the_key_is_what_the_plot_shows_not_where_it_goes(tmp_path, monkeypatch)
 calls = []
 
 
+def draw_here(function, folder, *args):
+    """``function``'s files in ``folder`` through the plot cache, drawn in this process."""
+    with painter.Painter(parallel=False) as p:
+        p.draw_files(function, folder, *args)
+        p.wait()
+
+
 def write_one(text, folder):
     calls.append(text)
     (folder / "one.txt").write_text(text)
@@ -92,9 +99,7 @@ def test_a_corrupt_cache_entry_is_drawn_again(tmp_path):
     for attempt in range(3):
         folder = tmp_path / str(attempt)
         folder.mkdir()
-        with painter.Painter(parallel=False) as p:
-            p.draw_files(write_one, folder, f"text {tmp_path.name}")
-            p.wait()
+        draw_here(write_one, folder, f"text {tmp_path.name}")
         assert (folder / "one.txt").read_text() == f"text {tmp_path.name}"
         if attempt == 1:    # the second came from the cache; now spoil the entry
             entry = cache.directory("plots") / painter.files_key(write_one, (f"text {tmp_path.name}",), {})
@@ -141,9 +146,7 @@ def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
     for n in range(5):
         folder = tmp_path / str(n)
         folder.mkdir()
-        with painter.Painter(parallel=False) as p:
-            p.draw_files(write_one, folder, f"text {n}")
-            p.wait()
+        draw_here(write_one, folder, f"text {n}")
     assert len(list(cache.directory("plots").iterdir())) == 3
 
 
