@@ -237,37 +237,50 @@ def hoist_parameter_terms(body, constants, temps):
     def fixed(e):
         return isinstance(e, sp.Expr) and not e.is_number and e.free_symbols <= known
 
-    def trivial(e):
-        return (e.is_Symbol or e.is_Number or (e.is_Mul and len(e.args) == 2
-                                                and e.args[0] == -1 and e.args[1].is_Symbol)
-                or (e.is_Pow and e.exp == -1 and e.base.is_Symbol))
-
     def hoist(e):
         s = next(temps)
         hoisted.append(Assignment(s, e, True))
         known.add(s)
         return s
 
-    def visit(e):
-        if not e.args or e.is_Atom:
-            return e
-        args = [visit(a) for a in e.args]
+    def group_first(e, args):
         if isinstance(e, (sp.Add, sp.Mul)):
             group = [a for a in args if fixed(a) or (a.is_Number and e.is_Mul)]
             if any(fixed(a) for a in group) and len(group) < len(args):
                 term = e.func(*group)
-                if not trivial(term):
-                    rest = [a for a in args if a not in group]
-                    return e.func(hoist(term), *rest)
-        return e.func(*args) if args != list(e.args) else e
+                if not (_trivial(term) or (term.is_Pow and term.exp == -1 and term.base.is_Symbol)):
+                    return e.func(hoist(term), *[a for a in args if a not in group])
+        return None
 
     for a in body:
         if not a.named and fixed(a.expr):
             hoisted.append(Assignment(a.symbol, a.expr, True))
             known.add(a.symbol)
         else:
-            out.append(Assignment(a.symbol, visit(a.expr), a.named))
+            out.append(Assignment(a.symbol, _bottom_up(a.expr, lambda e: e.is_Atom, group_first),
+                                  a.named))
     return out, hoisted
+
+
+def _trivial(e):
+    """A symbol, a number or -symbol: printed as it is, nothing to give a name to."""
+    return e.is_Symbol or e.is_Number or (e.is_Mul and len(e.args) == 2
+                                          and e.args[0] == -1 and e.args[1].is_Symbol)
+
+
+def _bottom_up(expr, leaf, rule):
+    """``expr`` rewritten from its leaves up. ``leaf(e)`` stops the descent at e (and so does a
+    node without arguments); ``rule(e, args)`` is the new node for e whose arguments became
+    ``args``, or None for e.func(*args) (e itself when no argument changed)."""
+    def visit(e):
+        if not e.args or leaf(e):
+            return e
+        args = [visit(a) for a in e.args]
+        new = rule(e, args)
+        if new is not None:
+            return new
+        return e.func(*args) if args != list(e.args) else e
+    return visit(expr)
 
 
 def _inline_booleans(replacements, reduced):
@@ -292,25 +305,18 @@ def _atomize(expr, temps):
     Returns (new assignments, new expr)."""
     extra = []
 
-    def trivial(a):
-        return a.is_Symbol or a.is_Number or (a.is_Mul and len(a.args) == 2
-                                              and a.args[0] == -1 and a.args[1].is_Symbol)
-
     def temporary(a):
         t = next(temps)
         extra.append(Assignment(t, a, False))
         return t
 
-    def visit(e):
-        if not e.args or e.is_number:
-            return e
-        args = [visit(a) for a in e.args]
+    def name_operands(e, args):
         if isinstance(e, (sp.Min, sp.Max)):
-            return type(e)(*[a if trivial(a) else temporary(a) for a in args], evaluate=False)
+            return type(e)(*[a if _trivial(a) else temporary(a) for a in args], evaluate=False)
         if isinstance(e, sp.Pow) and _repeats_base(e.exp) and not args[0].is_Symbol:
             return sp.Pow(temporary(args[0]), args[1], evaluate=False)
-        return e.func(*args) if args != list(e.args) else e
-    new = visit(expr)
+        return None
+    new = _bottom_up(expr, lambda e: e.is_number, name_operands)
     return extra, new
 
 
