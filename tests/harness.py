@@ -171,6 +171,28 @@ def build_qemu(folder, make="make"):
     return Path(folder) / "twsb_qemu.elf"
 
 
+def run_qemu_main(spec, controller, folder, main_source, files=None, make="make"):
+    """Emit the qemu board of ``spec`` and ``controller`` into ``folder``, put ``main_source``
+    in place of its main_qemu.c (and ``files``, {name: text}, beside it), build and run it;
+    returns (folder, the rows it printed, split into words). Test mains that sweep a function
+    on the target print one row per result."""
+    from twsbgen.codegen.render import generate_c
+    folder = write_files(generate_c(spec, controller, "qemu"), folder)
+    for name, text in {**(files or {}), "main_qemu.c": main_source}.items():
+        (folder / name).write_text(text)
+    build_qemu(folder, make)
+    proc = _run([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={folder.resolve()}"])
+    return folder, [line.split() for line in proc.stdout.splitlines() if line.strip()]
+
+
+def fnv_hash(values) -> int:
+    """FNV-1a over the bits of float32 ``values``, as the test mains hash a sweep on the target."""
+    h = 1469598103934665603
+    for b in np.asarray(values, dtype=np.float32).view(np.uint32).tolist():
+        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
 def run_qemu(folder, vectors, work=None, make="make", timeout=600):
     """Run the qemu board's firmware on ``vectors``: torques (N, 2), status (N,),
     instructions (N,) executed by each twsb_controller_step (call overhead subtracted)."""

@@ -13,7 +13,7 @@ import sympy as sp
 from conftest import EXAMPLES, require_tool
 import harness as verify
 from twsbgen.codegen import fastpow
-from twsbgen.codegen.render import generate, generate_c
+from twsbgen.codegen.render import generate
 from twsbgen.spec import load_controller, load_robot
 
 # c - 1 (ANPD), 1 - c (the experiment's step divides by |e|^0.9 and |e|^0.7) and c (NPD) for
@@ -143,13 +143,6 @@ int main(void)
 """
 
 
-def fnv_hash(values):
-    h = 1469598103934665603
-    for b in values.view(np.uint32).tolist():
-        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
-    return h
-
-
 @pytest.mark.parametrize("path", PATHS)
 def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path):
     """The host's sweep source built for the target with the boards' flags: the same result
@@ -160,23 +153,21 @@ def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path)
     require_tool("make")
     spec = load_robot(EXAMPLES / "paper_sim.toml")
     controller = load_controller(EXAMPLES / "paper_ga_gains.toml")
-    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
-    assert "TWSB_POWF_INLINE float twsb_powf(" in (folder / "twsb_controller.c").read_text()
-    assert "twsb_pow_table_0 = {" in (folder / "twsb_controller.c").read_text()  # c2 - 1 = 0.1
     stride = 160009       # about 13,300 magnitudes per exponent, every octave of the floats
     low, high = 1, 0x7f7fffff
-    (folder / "sweep.c").write_text(verify.fast_pow_source_for(EXPONENTS, path == "table"))
     specials = ", ".join(verify.c_float_literal(v) for v in SPECIALS)
-    (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, count=len(EXPONENTS),
-                                                         low=low, high=high, stride=stride))
-    verify.build_qemu(folder)
-    proc = verify._run(["make", "-s", "-C", str(folder), "run", f"VECTORS_DIR={tmp_path}"])
-    rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
+    folder, rows = verify.run_qemu_main(
+        spec, controller, tmp_path / "qemu",
+        QEMU_MAIN.format(specials=specials, count=len(EXPONENTS), low=low, high=high,
+                         stride=stride),
+        {"sweep.c": verify.fast_pow_source_for(EXPONENTS, path == "table")})
+    assert "TWSB_POWF_INLINE float twsb_powf(" in (folder / "twsb_controller.c").read_text()
+    assert "twsb_pow_table_0 = {" in (folder / "twsb_controller.c").read_text()  # c2 - 1 = 0.1
     assert len(rows) == len(EXPONENTS)
     x = np.arange(low, high + 1, stride, dtype=np.uint32).view(np.float32)
     for which, row in enumerate(rows):
         assert int(row[0]) == which
-        assert int(row[1]) == fnv_hash(host_libraries[path](which, x)), EXPONENTS[which]
+        assert int(row[1]) == verify.fnv_hash(host_libraries[path](which, x)), EXPONENTS[which]
         target = np.array([int(v) for v in row[2:]], dtype=np.uint32).view(np.float32)
         host = host_libraries[path](which, SPECIALS)
         assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]

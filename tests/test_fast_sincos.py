@@ -107,34 +107,23 @@ int main(void)
 """
 
 
-def fnv_hash(values):
-    h = 1469598103934665603
-    for b in values.view(np.uint32).tolist():
-        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
-    return h
-
-
 def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     require_tool("make")
     spec = load_robot(EXAMPLES / "experiment.toml")
     controller = load_controller(EXAMPLES / "experiment_gains.toml")
-    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path / "qemu")
-    assert "TWSB_SINCOS_CONST uint64_t twsb_sincosf(" in (folder / "twsb_controller.c").read_text()
     stride = 400009       # about 10,700 arguments and their negatives, every octave
     top = int(np.finfo(np.float32).max.view(np.uint32))
     specials = ", ".join(verify.c_float_literal(v) for v in SPECIALS)
-    (folder / "main_qemu.c").write_text(QEMU_MAIN.format(specials=specials, top=top,
-                                                         stride=stride))
-    verify.build_qemu(folder)
-    proc = verify._run(["make", "-s", "-C", str(folder), "run", f"VECTORS_DIR={tmp_path}"])
-    rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
+    folder, rows = verify.run_qemu_main(spec, controller, tmp_path / "qemu", QEMU_MAIN.format(
+        specials=specials, top=top, stride=stride))
+    assert "TWSB_SINCOS_CONST uint64_t twsb_sincosf(" in (folder / "twsb_controller.c").read_text()
     assert len(rows) == 1 + len(SPECIALS)
     positive = np.arange(0, top + 1, stride, dtype=np.uint32).view(np.float32)
     x = np.column_stack([positive, -positive]).ravel()      # the target's order
     sin_x, cos_x = host_sincos(x)
-    assert [int(v) for v in rows[0]] == [fnv_hash(sin_x), fnv_hash(cos_x)]
+    assert [int(v) for v in rows[0]] == [verify.fnv_hash(sin_x), verify.fnv_hash(cos_x)]
     target = np.array([[int(v) for v in row] for row in rows[1:]], dtype=np.uint32)
     host = np.column_stack([a.view(np.uint32) for a in host_sincos(SPECIALS)])
     assert np.array_equal(target, host)
