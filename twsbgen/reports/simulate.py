@@ -390,99 +390,92 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     ``painter`` (a reports.painter.Painter, closed here; default: a new one).
     """
     with painter if painter is not None else Painter() as painter:
-        return _simulate_to_folder(painter, robot, controller, law, case, compare, duration,
-                                   initial_tilt, reference, distance, pulse, pulse_amplitude,
-                                   noise_pitch, noise_wheel, seed, integration_step, out, echo,
-                                   animation, scenario_file)
+        from ..model import derive
+        from ..simulate import ClosedLoop, Scenario, verdict_text
+        from ..spec import load_controller, load_robot
 
-
-def _simulate_to_folder(painter, robot, controller, law, case, compare, duration, initial_tilt,
-                        reference, distance, pulse, pulse_amplitude, noise_pitch, noise_wheel,
-                        seed, integration_step, out, echo, animation, scenario_file):
-    from ..model import derive
-    from ..simulate import ClosedLoop, Scenario, verdict_text
-    from ..spec import load_controller, load_robot
-
-    spec = load_robot(robot)
-    ctrl = load_controller(controller, law=law, integration_step=integration_step)
-    compare, optimal = _split_optimal(compare)
-    files = parse_laws(compare, None) if compare else {ctrl.law: None}
-    controllers = {name: (ctrl if path is None else
-                          load_controller(path, integration_step=integration_step)).replace(law=name)
-                   for name, path in files.items()}
-    laws = list(controllers)
-    if scenario_file is not None:
-        from ..scenarios import load_scenario
-        scenario = load_scenario(scenario_file, spec)
-        case = scenario.case
-    else:
-        scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt,
-                            reference=reference, distance=distance, pulse=pulse,
-                            pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
-                            noise_wheel=noise_wheel, seed=seed).validate()
-    if optimal and scenario.has_noise:
-        raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
-                        "(cases 1 and 2, or a scenario file without [noise])")
-    model = derive(spec)
-    loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
-    results = {name: loop.simulate(scenario) for name, loop in loops.items()}
-    bound = _optimal(model, ctrl, controllers, scenario) if optimal else None
-    scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
-    noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
-              "seed": scenario.seed} if scenario.has_noise else None)
-    if scenario_text and scenario.with_noise:
-        scenario_text += (f", with measurement noise (sigma {scenario.noise_pitch:g} rad on the "
-                          f"pitch, {scenario.noise_wheel:g} rad on each wheel, seed {scenario.seed})")
-    out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
-    inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
-        (Path(c.path).name, c.digest) for c in controllers.values()))
-    if scenario_file is not None:
-        from ..spec import read_toml
-        inputs.append((Path(scenario_file).name, read_toml(scenario_file)[1]))
-    stamp = header_lines("simulation", inputs)
-    names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
-    where = f"case {case}" if scenario_file is None else f"scenario {Path(scenario_file).name}"
-    title = f"{spec.name}, {where}, {names}"
-    labels = {"command": spec.command_label,
-              "disturbance": disturbance_label(loops[laws[0]])}
-    with output_dir(out) as tmp:
+        spec = load_robot(robot)
+        ctrl = load_controller(controller, law=law, integration_step=integration_step)
+        compare, optimal = _split_optimal(compare)
+        files = parse_laws(compare, None) if compare else {ctrl.law: None}
+        controllers = {
+            name: (ctrl if path is None else
+                   load_controller(path, integration_step=integration_step)).replace(law=name)
+            for name, path in files.items()}
+        laws = list(controllers)
+        if scenario_file is not None:
+            from ..scenarios import load_scenario
+            scenario = load_scenario(scenario_file, spec)
+            case = scenario.case
+        else:
+            scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt,
+                                reference=reference, distance=distance, pulse=pulse,
+                                pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
+                                noise_wheel=noise_wheel, seed=seed).validate()
+        if optimal and scenario.has_noise:
+            raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
+                            "(cases 1 and 2, or a scenario file without [noise])")
+        model = derive(spec)
+        loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
+        results = {name: loop.simulate(scenario) for name, loop in loops.items()}
+        bound = _optimal(model, ctrl, controllers, scenario) if optimal else None
+        scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
+        noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
+                  "seed": scenario.seed} if scenario.has_noise else None)
+        if scenario_text and scenario.with_noise:
+            scenario_text += (f", with measurement noise (sigma {scenario.noise_pitch:g} rad on "
+                              f"the pitch, {scenario.noise_wheel:g} rad on each wheel, seed "
+                              f"{scenario.seed})")
+        out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
+        inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
+            (Path(c.path).name, c.digest) for c in controllers.values()))
+        if scenario_file is not None:
+            from ..spec import read_toml
+            inputs.append((Path(scenario_file).name, read_toml(scenario_file)[1]))
+        stamp = header_lines("simulation", inputs)
+        names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
+        where = f"case {case}" if scenario_file is None else f"scenario {Path(scenario_file).name}"
+        title = f"{spec.name}, {where}, {names}"
+        labels = {"command": spec.command_label,
+                  "disturbance": disturbance_label(loops[laws[0]])}
+        with output_dir(out) as tmp:
+            for name, result in results.items():
+                folder = tmp if len(laws) == 1 else tmp / name
+                folder.mkdir(exist_ok=True)
+                data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
+                        **({"scenario": Path(scenario_file).name} if scenario_file is not None else {}),
+                        **({"pulse": scenario_text} if scenario_text else {}),
+                        **({"noise": noise} if noise else {}),
+                        **result.metrics, "generator": stamp}
+                (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
+                (folder / "trajectory.csv").write_text(result.csv())
+                if len(laws) > 1:
+                    painter.draw_files(plot_runs, folder, {name: result},
+                                       title=f"{title}, {LAW_NAMES[name]}",
+                                       disturbance=labels["disturbance"])
+            painter.draw_files(plot_runs, tmp, results, title=title,
+                               disturbance=labels["disturbance"])
+            if animation:
+                painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(model), title)
+            if len(laws) > 1 or bound is not None:
+                (tmp / "comparison.md").write_text(comparison_markdown(
+                    {n: r.metrics for n, r in results.items()},
+                    f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
+                    scenario_text, spec.command_unit, bound))
+            if bound is not None:
+                from ..analysis.report import to_json
+                from .bound import bound_data
+                (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
+            painter.wait()      # the plots are in tmp before it becomes the output folder
+        if scenario_text:
+            echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
         for name, result in results.items():
-            folder = tmp if len(laws) == 1 else tmp / name
-            folder.mkdir(exist_ok=True)
-            data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
-                    **({"scenario": Path(scenario_file).name} if scenario_file is not None else {}),
-                    **({"pulse": scenario_text} if scenario_text else {}),
-                    **({"noise": noise} if noise else {}),
-                    **result.metrics, "generator": stamp}
-            (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
-            (folder / "trajectory.csv").write_text(result.csv())
-            if len(laws) > 1:
-                painter.draw_files(plot_runs, folder, {name: result},
-                                   title=f"{title}, {LAW_NAMES[name]}",
-                                   disturbance=labels["disturbance"])
-        painter.draw_files(plot_runs, tmp, results, title=title,
-                           disturbance=labels["disturbance"])
-        if animation:
-            painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(model), title)
-        if len(laws) > 1 or bound is not None:
-            (tmp / "comparison.md").write_text(comparison_markdown(
-                {n: r.metrics for n, r in results.items()},
-                f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
-                scenario_text, spec.command_unit, bound))
+            m = result.metrics
+            echo(f"  {LAW_NAMES[name]:9s} {where}: {verdict_text(m)}; position RMSE "
+                 f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
         if bound is not None:
-            from ..analysis.report import to_json
-            from .bound import bound_data
-            (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
-        painter.wait()      # the plots are in tmp before it becomes the output folder
-    if scenario_text:
-        echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
-    for name, result in results.items():
-        m = result.metrics
-        echo(f"  {LAW_NAMES[name]:9s} {where}: {verdict_text(m)}; position RMSE "
-             f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
-    if bound is not None:
-        from .bound import bound_lines
-        for line in bound_lines(bound[0], bound[1], "optimal (bound)"):
-            echo(line)
-    echo(written_line(out))
-    return results
+            from .bound import bound_lines
+            for line in bound_lines(bound[0], bound[1], "optimal (bound)"):
+                echo(line)
+        echo(written_line(out))
+        return results
