@@ -684,8 +684,7 @@ def plot_poles(a: Analysis, path):
     ax_z.set_title(f"sampled at T = {_g(a.lin.period)} s, near z = 1"
                    + (f" (off chart: {', '.join(far[:3])})" if far else ""), fontsize=9)
     fig.suptitle(f"{a.model.spec.name}: poles on z = [x, v, pitch, pitch_rate]", fontsize=10)
-    fig.tight_layout()
-    save(fig, path)
+    save(fig, path, tight=True)
 
 
 def plot_simulations(a: Analysis, path):
@@ -703,8 +702,7 @@ def plot_simulations(a: Analysis, path):
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
-    save(fig, path)
+    save(fig, path, tight=True)
 
 
 def plot_lyapunov(a: Analysis, path):
@@ -727,8 +725,7 @@ def plot_lyapunov(a: Analysis, path):
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.tight_layout()
-    save(fig, path)
+    save(fig, path, tight=True)
 
 
 def write_report(a: Analysis, folder, command=""):

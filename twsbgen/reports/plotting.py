@@ -39,4 +39,7 @@ def save(fig, path, dpi=None, tight=False):
         fig.set_dpi(dpi)
     if tight:
         fig.tight_layout()
+        # laid out once: with no layout engine left, savefig draws once instead of first
+        # drawing without rendering to run the (placeholder) engine, a sixth of the time
+        fig.set_layout_engine(None)
     fig.savefig(path, format="png", dpi=fig.dpi, metadata=PNG_METADATA)
