@@ -107,8 +107,8 @@ def test_an_interrupt_inside_a_string_exec_still_exits_130(tmp_path, command):
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_ctrl_c_during_simulate_ends_the_painter_too_with_one_line(tmp_path):
-    """Ctrl-C reaches the painter process as well (same group): it keeps quiet, the command
-    says one line, exits 130, and the painter is gone."""
+    """Ctrl-C during simulate: the command says one line and exits 130, and the painter (in a
+    session of its own, which the terminal's Ctrl-C does not reach) is gone with it."""
     out = tmp_path / "simulated"
     run = subprocess.Popen(
         [sys.executable, "-m", "twsbgen", "simulate", str(EXAMPLES / "paper_sim.toml"),

@@ -12,7 +12,7 @@ import pytest
 
 from twsbgen import cache
 from twsbgen.reports import painter
-from twsbgen.reports.simulate import plot_runs
+from twsbgen.reports.simulate import plot_files, plot_runs
 from twsbgen.result import Result
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +54,7 @@ def test_a_plot_is_drawn_once_then_comes_from_the_cache_without_matplotlib(tmp_p
 import pickle, sys
 from pathlib import Path
 from twsbgen.reports.painter import Painter
-from twsbgen.reports.simulate import plot_runs
+from twsbgen.reports.simulate import plot_files, plot_runs
 run = pickle.loads(Path({str(tmp_path / 'run.pkl')!r}).read_bytes())
 with Painter(parallel=False) as p:
     p.draw_files(plot_runs, Path({str(second)!r}), {{"anpd": run}}, title="cached")
@@ -140,6 +140,82 @@ main(["simulate", {str(ROOT / 'examples' / 'paper_sim.toml')!r}, "--controller",
     assert all((tmp_path / "out" / name).stat().st_size > 0 for name in PNGS)
 
 
+# Calls the painter runs in its workers (this module is on its path: tests_on_painter_path).
+
+def timed(seconds, index):
+    """Who ran the call, when it started and ended (time.monotonic is the same clock in every
+    process of the machine)."""
+    import time
+    start = time.monotonic()
+    time.sleep(seconds)
+    return index, os.getpid(), start, time.monotonic()
+
+
+def dies_in_the_first_process(flag):
+    """Ends its process the first time it is called (as a killed worker would), answers the
+    second time."""
+    if not Path(flag).exists():
+        Path(flag).write_text("died once")
+        os._exit(1)
+    return "answered", os.getpid()
+
+
+@pytest.fixture
+def tests_on_painter_path(monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the painter forks on Linux")
+def test_calls_are_drawn_side_by_side_in_workers_and_answered_in_order(tests_on_painter_path):
+    with painter.Painter(parallel=True) as p:
+        child = p._child
+        for index, seconds in enumerate([1.0, 0.1, 0.1]):     # the first ends last
+            p.draw(timed, seconds, index)
+        answers = [painter._receive(child.stdout) for _ in range(3)]
+    assert all(ok for ok, _ in answers)
+    runs = [value for _, value in answers]
+    assert [index for index, *_ in runs] == [0, 1, 2]              # in the order of the calls
+    pids = {pid for _, pid, _, _ in runs}
+    assert len(pids) == 3 and child.pid not in pids                # each in a worker of its own
+    (_, _, start0, end0), (_, _, start1, _), _ = runs
+    assert start1 < end0                                           # the second did not wait
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the painter forks on Linux")
+def test_a_worker_that_dies_has_its_call_answered_by_the_painter(tests_on_painter_path, tmp_path):
+    with painter.Painter(parallel=True) as p:
+        p.draw(dies_in_the_first_process, str(tmp_path / "flag"))
+        ok, (what, pid) = painter._receive(p._child.stdout)
+        assert ok and what == "answered" and pid == p._child.pid
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_closing_the_painter_ends_its_workers(tests_on_painter_path):
+    import time
+
+    from test_interrupt import _command, _descendants
+    with painter.Painter(parallel=True) as p:
+        for index in range(2):
+            p.draw(timed, 60.0, index)
+        deadline, workers = time.monotonic() + 60, []
+        while time.monotonic() < deadline and len(workers) < 2:
+            workers = _descendants(p._child.pid)
+            time.sleep(0.05)
+        assert len(workers) == 2, "the workers never started"
+    time.sleep(0.2)
+    assert not [pid for pid in workers if _command(pid)]
+
+
+def test_plot_runs_draws_the_files_asked_for_as_all_of_them_would(tmp_path):
+    every, one = tmp_path / "every", tmp_path / "one"
+    every.mkdir(), one.mkdir()
+    runs = {"anpd": a_run()}
+    assert sorted(plot_runs(runs, every, title="t")) == sorted(plot_files(runs)) == list(PNGS)
+    assert plot_runs(runs, one, title="t", files=("angle.png",)) == ["angle.png"]
+    assert [f.name for f in one.iterdir()] == ["angle.png"]
+    assert (one / "angle.png").read_bytes() == (every / "angle.png").read_bytes()
+
+
 def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
     monkeypatch.setenv("TWSBGEN_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(painter, "PLOTS_KEPT", 3)
@@ -151,8 +227,8 @@ def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
 
 
 def test_the_painter_process_ignores_ctrl_c_the_command_reports_it(tmp_path):
-    """Ctrl-C reaches the painter too (same process group); a traceback from it would follow
-    the command's one line, so it ignores SIGINT and the command ends it."""
+    """A SIGINT sent to the painter (a terminal's Ctrl-C does not reach its session) leaves it
+    quiet: a traceback from it would follow the command's one line; the command ends it."""
     import signal
     import time
     with painter.Painter(parallel=True) as p:

@@ -8,9 +8,11 @@ loads the model and simulates; :meth:`Painter.draw` then hands it the plot calls
 A child process of its own (not multiprocessing): multiprocessing's spawn would run the
 caller's ``__main__`` again in the child (a script without a ``__main__`` guard would start
 over), and fork copies a threaded caller's locks. The protocol: the parent writes pickled
-``(function, args, kwargs)`` to the child's stdin (length-prefixed), the child answers each
-with a pickled ``(ok, exception)`` on its stdout; EOF ends it. Where the child cannot be
-started or dies, the calls run in the calling process.
+``(function, args, kwargs)`` to the child's stdin (length-prefixed), the child answers each,
+in order, with a pickled ``(ok, value or exception)`` on its stdout; EOF ends it. On Linux the
+child draws each call in a process forked from it once matplotlib is warm (WORKERS at once),
+so a command's PNGs are drawn side by side on the cores the command no longer needs. Where the
+child cannot be started or dies, the calls run in the calling process.
 
 :meth:`Painter.draw_files` also keeps what a call wrote in the disk cache (twsbgen.cache, kind
 "plots"), keyed by the call's function and arguments (the runs' arrays, titles: everything the
@@ -25,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
+import signal
 import subprocess
 import sys
 import traceback
@@ -36,24 +39,36 @@ __all__ = ["Painter", "PARALLEL", "files_key"]
 #: that inspects the figures in-process sets it).
 PARALLEL = True
 
+#: Plot calls the painter draws at once (on Linux: each in a process forked from it). At least
+#: simulate's three PNGs: on two cores, three at once end sooner than two and then one.
+WORKERS = max(3, os.cpu_count() or 1)
+
 #: The plot cache keeps this many calls' files (about 150 kB each for simulate's PNGs).
 PLOTS_KEPT = 200
 
 
+def _frame(data: bytes) -> bytes:
+    return len(data).to_bytes(8, "little") + data
+
+
 def _send(stream, value):
-    data = pickle.dumps(value, protocol=4)
-    stream.write(len(data).to_bytes(8, "little") + data)
+    stream.write(_frame(pickle.dumps(value, protocol=4)))
     stream.flush()
 
 
+def _read(stream, size):
+    """``size`` bytes from ``stream`` (an unbuffered one may return fewer per read)."""
+    data = b""
+    while len(data) < size:
+        chunk = stream.read(size - len(data))
+        if not chunk:
+            raise EOFError("the painter process ended")
+        data += chunk
+    return data
+
+
 def _receive(stream):
-    size = stream.read(8)
-    if len(size) < 8:
-        raise EOFError("the painter process ended")
-    data = stream.read(int.from_bytes(size, "little"))
-    if len(data) < int.from_bytes(size, "little"):
-        raise EOFError("the painter process ended")
-    return pickle.loads(data)
+    return pickle.loads(_read(stream, int.from_bytes(_read(stream, 8), "little")))
 
 
 def _matplotlib_inputs():
@@ -139,10 +154,14 @@ class Painter:
             return
         root = str(Path(__file__).resolve().parents[2])    # twsbgen's folder, for -m
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]),
+            # single-threaded, so that it may fork its workers (numpy's BLAS starts no threads)
+            OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         try:
+            # a session of its own: close() ends it and its workers together
             self._child = subprocess.Popen([sys.executable, "-m", "twsbgen.reports.painter"],
-                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                           start_new_session=True)
         except OSError:
             self._child = None
 
@@ -218,7 +237,14 @@ class Painter:
         child, self._child = self._child, None
         if child is None:
             return
-        child.kill()    # done, only warming up, or the command failed: nothing more is needed
+        # done, only warming up, or the command failed: nothing more is needed
+        if hasattr(os, "killpg"):
+            try:
+                os.killpg(child.pid, signal.SIGKILL)   # the painter and any worker it forked
+            except (ProcessLookupError, PermissionError):
+                pass
+        else:
+            child.kill()
         for stream in (child.stdin, child.stdout):
             try:
                 stream.close()
@@ -244,7 +270,7 @@ def _warm_up():
     files loaded and the caches built that the first real plot would otherwise pay for."""
     import io
 
-    from .plotting import PNG_METADATA, figure
+    from .plotting import figure, save
     _import_matplotlib()
     fig = figure(7, 3.4, dpi=110)      # simulate's size and dpi (reports.simulate.PLOT_DPI)
     ax = fig.add_subplot()
@@ -254,32 +280,100 @@ def _warm_up():
     ax.set_title("warm-up", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(io.BytesIO(), format="png", metadata=PNG_METADATA)
+    save(fig, io.BytesIO(), tight=True)
+
+
+def _answer(function, args, kwargs) -> bytes:
+    """A call run here, answered as the parent reads it: (True, value) or (False, exception),
+    pickled (an exception that does not pickle becomes a RuntimeError with its traceback)."""
+    try:
+        answer = (True, function(*args, **kwargs))
+    except BaseException as error:     # noqa: BLE001 (the parent raises it)
+        answer = (False, error)
+    try:
+        return pickle.dumps(answer, protocol=4)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        text = ("".join(traceback.format_exception(answer[1])) if not answer[0]
+                else f"the plot call's result does not pickle: {answer[1]!r}")
+        return pickle.dumps((False, RuntimeError(text)), protocol=4)
+
+
+def _can_fork():
+    """Forking is safe here: Linux, and this process has a single thread (the painter starts
+    with BLAS and OpenMP on one thread, so numpy starts none)."""
+    return (sys.platform.startswith("linux") and hasattr(os, "fork")
+            and len(os.listdir("/proc/self/task")) == 1)
+
+
+def _fork(call, answers_fd):
+    """``call`` run in a process forked from this one (matplotlib already imported and warmed
+    up, shared copy-on-write); returns (pid, the pipe its answer comes on)."""
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:    # the worker: answer on the pipe and leave without this process's exit
+        try:
+            os.close(read)
+            os.close(answers_fd)
+            data = _answer(*call)
+            with open(write, "wb") as out:
+                out.write(data)
+        finally:
+            sys.stderr.flush()
+            os._exit(0)
+    os.close(write)
+    return pid, read
+
+
+def _read_until_eof(fd):
+    chunks = []
+    while chunk := os.read(fd, 1 << 16):
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def _serve():
-    import signal
-    # Ctrl-C reaches the whole process group: the command reports the interrupt and ends this
-    # process; a traceback from here would be a second, confusing message.
+    """The painter: warm up, then answer each call in order; on Linux each call is drawn in a
+    process forked from this one, up to WORKERS at once, so a command's PNGs are drawn side by
+    side on the free cores."""
+    import select
+    from collections import deque
+    # The command reports an interrupt and ends this process (a terminal's Ctrl-C does not
+    # reach its session); a SIGINT sent here must not add a second, confusing traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    calls, answers = sys.stdin.buffer, sys.stdout.buffer
-    sys.stdout = sys.stderr         # a print in a plot call must not reach the answers
+    # The answers go on a copy of stdout; fd 1 becomes stderr, so that a print in a plot call
+    # (Python's or C's) cannot reach them.
+    answers_fd = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    answers = os.fdopen(answers_fd, "wb")
+    calls = os.fdopen(0, "rb", buffering=0)   # unbuffered: select sees every waiting byte
     _warm_up()
-    while True:
+    fork = _can_fork()
+    pending = deque()       # (pid, pipe, call) of the forked calls, oldest first
+    reading = True
+    while reading or pending:
+        wanted = [pending[0][1]] if pending else []
+        if reading and len(pending) < WORKERS:
+            wanted.append(0)
+        ready, _, _ = select.select(wanted, [], []) if fork else ([0], [], [])
+        if pending and pending[0][1] in ready:
+            pid, pipe, call = pending.popleft()
+            data = _read_until_eof(pipe)
+            os.close(pipe)
+            os.waitpid(pid, 0)
+            answers.write(_frame(data or _answer(*call)))   # a worker that died: here
+            answers.flush()
+            continue
         try:
-            function, args, kwargs = _receive(calls)
+            call = _receive(calls)
         except EOFError:
-            return
-        try:
-            answer = (True, function(*args, **kwargs))
-        except BaseException as error:     # noqa: BLE001 (the parent raises it)
-            answer = (False, error)
-        try:
-            _send(answers, answer)
-        except (pickle.PicklingError, TypeError, AttributeError):
-            _send(answers, (False, RuntimeError("".join(
-                traceback.format_exception(answer[1])))))
+            reading = False
+            continue
+        if fork:
+            pending.append((*_fork(call, answers_fd), call))
+        else:
+            answers.write(_frame(_answer(*call)))
+            answers.flush()
 
 
 if __name__ == "__main__":

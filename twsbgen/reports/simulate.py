@@ -24,7 +24,7 @@ from .painter import Painter
 from .plotting import figure, law_colour, save
 
 __all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
-           "comparison_markdown", "plot_runs", "result_figure", "animate", "simulate_to_folder"]
+           "comparison_markdown", "plot_files", "plot_runs", "result_figure", "animate", "simulate_to_folder"]
 
 LAWS = ("pd", "npd", "anpd")
 LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}
@@ -214,16 +214,28 @@ def _limit_lines(ax, runs, lines, limit):
                 ha="right", va="bottom", fontsize=7, color="0.35")
 
 
-def plot_runs(results: dict, folder, title="", disturbance="disturbance on the pitch (N m)"):
+def plot_files(results: dict) -> list[str]:
+    """The files :func:`plot_runs` writes for runs {law: Result}."""
+    first = next(iter(results.values()))
+    return ([name for name, *_ in _signals(first.command_unit)]
+            + (["disturbance.png"] if first.disturbance.any() else []))
+
+
+def plot_runs(results: dict, folder, title="", disturbance="disturbance on the pitch (N m)",
+              files=None):
     """Plots of runs {law: Result}: position.png, angle.png, control.png (both wheels'
     commands), disturbance.png (when there is one; ``disturbance``: its axis label with the
-    robot's name and unit, :func:`disturbance_label`). Each law has its colour (reports.plotting);
-    when one law's RMS excursion is OWN_PANELS_RATIO times another's, each law gets its own panel
-    and y-scale, so a large excursion does not flatten the others. Returns the file names."""
+    robot's name and unit, :func:`disturbance_label`); ``files``: only these of them (default
+    all, :func:`plot_files`). Each law has its colour (reports.plotting); when one law's RMS
+    excursion is OWN_PANELS_RATIO times another's, each law gets its own panel and y-scale, so
+    a large excursion does not flatten the others. Returns the file names."""
     folder = Path(folder)
     first = next(iter(results.values()))
+    files = plot_files(results) if files is None else files
     written = []
     for name, ylabel, lines, limit in _signals(first.command_unit):
+        if name not in files:
+            continue
         # RMS, not the peak: a clamped command peaks at the limit whatever its law does.
         sizes = [_rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
                  for r in results.values()]
@@ -247,7 +259,7 @@ def plot_runs(results: dict, folder, title="", disturbance="disturbance on the p
                           + (" (own panels: excursions differ widely)" if own else ""), fontsize=9)
         save(fig, folder / name, dpi=PLOT_DPI, tight=True)
         written.append(name)
-    if first.disturbance.any():
+    if first.disturbance.any() and "disturbance.png" in files:
         fig = figure(7, 2.6)
         ax = fig.add_subplot()
         ax.plot(first.t, first.disturbance, "C3")
@@ -438,6 +450,11 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
         title = f"{spec.name}, {where}, {names}"
         labels = {"command": spec.command_label,
                   "disturbance": disturbance_label(loops[laws[0]])}
+
+        def plots(folder, runs, title):
+            for file in plot_files(runs):   # a call each: the painter draws them side by side
+                painter.draw_files(plot_runs, folder, runs, title=title,
+                                   disturbance=labels["disturbance"], files=(file,))
         with output_dir(out) as tmp:
             for name, result in results.items():
                 folder = tmp if len(laws) == 1 else tmp / name
@@ -450,11 +467,8 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                 (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
                 (folder / "trajectory.csv").write_text(result.csv())
                 if len(laws) > 1:
-                    painter.draw_files(plot_runs, folder, {name: result},
-                                       title=f"{title}, {LAW_NAMES[name]}",
-                                       disturbance=labels["disturbance"])
-            painter.draw_files(plot_runs, tmp, results, title=title,
-                               disturbance=labels["disturbance"])
+                    plots(folder, {name: result}, f"{title}, {LAW_NAMES[name]}")
+            plots(tmp, results, title)
             if animation:
                 painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(model), title)
             if len(laws) > 1 or bound is not None:
