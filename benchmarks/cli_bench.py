@@ -8,7 +8,8 @@ process, which imports matplotlib while the command loads and runs). Each figure
 process (a command's real cost), best of --repeats, interleaved so that the load of a shared
 machine hits all alike; printed with its ratio to the second simulate. Then the phases measured
 in one process: the command's own (imports, loading, the caches, the run) and the painter's
-(its start with matplotlib, the three PNGs).
+(its start with matplotlib, the three PNGs one after another and side by side in its
+workers).
 
 Run: python benchmarks/cli_bench.py [--repeats N]
 """
@@ -50,12 +51,25 @@ t.append(time.perf_counter())
 from twsbgen.reports.painter import _warm_up;   _warm_up();      t.append(time.perf_counter())
 (Path({out!r}) / "again").mkdir(exist_ok=True)
 plot_runs({{"anpd": result}}, Path({out!r}) / "again", title="new");  t.append(time.perf_counter())
+from twsbgen.reports import painter
+from twsbgen.reports.simulate import plot_files
+(Path({out!r}) / "workers").mkdir(exist_ok=True)
+with Painter(parallel=True) as p:
+    p.draw(len, ());  painter._receive(p._child.stdout)          # warm: the painter is ready
+    t.append(time.perf_counter())
+    for name in plot_files({{"anpd": result}}):
+        p.draw(plot_runs, {{"anpd": result}}, Path({out!r}) / "workers", title="side", files=(name,))
+    for name in plot_files({{"anpd": result}}):
+        painter._receive(p._child.stdout)
+    t.append(time.perf_counter())
+t[-2:] = [t[-1] - t[-2] + t[-3]]     # only the drawing counts, not the painter's start
 print(" ".join(f"{{b - a:.4f}}" for a, b in zip(t, t[1:])))
 """
 NAMES = ("click + numpy", "SymPy", "matplotlib (Figure, Agg)", "twsbgen modules",
          "load the robot and gains files", "model + compiled run function (disk cache)",
          "the 10 s run and its metrics", "the PNGs from the plot cache",
-         "the painter's warm-up (a first drawing)", "the three PNGs, drawn")
+         "the painter's warm-up (a first drawing)", "the three PNGs, drawn one after another",
+         "the three PNGs, drawn side by side (painter's workers)")
 COMMAND = (0, 1, 3, 4, 5, 6, 7)    # the phases the command itself pays on the same-inputs run
 
 

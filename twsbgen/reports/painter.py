@@ -266,21 +266,25 @@ def _import_matplotlib():
 
 
 def _warm_up():
-    """matplotlib imported and a figure like simulate's drawn into a PNG in memory: the font
-    files loaded and the caches built that the first real plot would otherwise pay for."""
+    """matplotlib imported and simulate's control plot (its busiest: two commands, the limit
+    lines, a legend) drawn for a short run into a PNG in memory: the modules imported, the
+    font files loaded and the caches built that the first real plot would otherwise pay for
+    (the painter's workers, forked after this, share them)."""
     import io
 
-    from .plotting import figure, save
+    import numpy as np
+
+    from ..result import Result
+    from .plotting import save
+    from .simulate import PLOT_DPI, plot_figure
     _import_matplotlib()
-    fig = figure(7, 3.4, dpi=110)      # simulate's size and dpi (reports.simulate.PLOT_DPI)
-    ax = fig.add_subplot()
-    ax.plot([0, 10], [0, 1], label="ANPD")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("pitch (rad)")
-    ax.set_title("warm-up", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
-    save(fig, io.BytesIO(), tight=True)
+    t = np.linspace(0, 10, 5)
+    run = Result(t=t, x=0 * t, x_ref=0.1 * t, pitch=0.01 * t, pitch_ref=0 * t,
+                 torque_left=0.1 * t, torque_right=-0.1 * t, disturbance=0 * t,
+                 fallen=np.zeros(t.size, bool), period=2.5, fall_limit=0.8, law="anpd",
+                 command_limit=1.0)
+    save(plot_figure({"anpd": run}, "control.png", "warm-up"), io.BytesIO(), dpi=PLOT_DPI,
+         tight=True)
 
 
 def _answer(function, args, kwargs) -> bytes:

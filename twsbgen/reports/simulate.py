@@ -24,7 +24,8 @@ from .painter import Painter
 from .plotting import figure, law_colour, save
 
 __all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
-           "comparison_markdown", "plot_files", "plot_runs", "result_figure", "animate", "simulate_to_folder"]
+           "comparison_markdown", "plot_files", "plot_runs", "plot_figure", "result_figure",
+           "animate", "simulate_to_folder"]
 
 LAWS = ("pd", "npd", "anpd")
 LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}
@@ -230,36 +231,19 @@ def plot_runs(results: dict, folder, title="", disturbance="disturbance on the p
     excursion is OWN_PANELS_RATIO times another's, each law gets its own panel and y-scale, so
     a large excursion does not flatten the others. Returns the file names."""
     folder = Path(folder)
+    files = plot_files(results) if files is None else list(files)
+    for name in files:
+        save(plot_figure(results, name, title, disturbance), folder / name, dpi=PLOT_DPI,
+             tight=True)
+    return files
+
+
+def plot_figure(results: dict, name, title="", disturbance="disturbance on the pitch (N m)"):
+    """The Figure of :func:`plot_runs`'s file ``name`` (one of :func:`plot_files`)."""
     first = next(iter(results.values()))
-    files = plot_files(results) if files is None else files
-    written = []
-    for name, ylabel, lines, limit in _signals(first.command_unit):
-        if name not in files:
-            continue
-        # RMS, not the peak: a clamped command peaks at the limit whatever its law does.
-        sizes = [_rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
-                 for r in results.values()]
-        own = len(results) > 1 and max(sizes) > OWN_PANELS_RATIO * max(min(sizes), 1e-12)
-        groups = [[law] for law in results] if own else [list(results)]
-        fig = figure(7, 3.4 if not own else 1.2 + 2.0 * len(groups))
-        axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
-        for ax, laws in zip(axes, groups):
-            if name == "position.png":
-                ax.plot(first.t, first.x_ref, "k--", lw=1, label="reference")
-            for law in laws:
-                _draw(ax, law, results[law], lines)
-            _limit_lines(ax, [results[law] for law in laws], lines, limit)
-            ax.set_ylabel(ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
-                          fontsize=8 if own else None)
-            ax.grid(alpha=0.3)
-            ax.legend(loc="best", fontsize=7)
-        axes[-1].set_xlabel("time (s)")
-        what = ylabel.split(" (")[0]
-        axes[0].set_title((f"{title}: {what}" if title else what)
-                          + (" (own panels: excursions differ widely)" if own else ""), fontsize=9)
-        save(fig, folder / name, dpi=PLOT_DPI, tight=True)
-        written.append(name)
-    if first.disturbance.any() and "disturbance.png" in files:
+    if name not in plot_files(results):
+        raise ValueError(f"no plot {name!r} for these runs (there are {plot_files(results)})")
+    if name == "disturbance.png":
         fig = figure(7, 2.6)
         ax = fig.add_subplot()
         ax.plot(first.t, first.disturbance, "C3")
@@ -267,9 +251,31 @@ def plot_runs(results: dict, folder, title="", disturbance="disturbance on the p
         ax.set_ylabel(disturbance)
         ax.set_title("external force (ERRATA 6)")
         ax.grid(alpha=0.3)
-        save(fig, folder / "disturbance.png", dpi=PLOT_DPI, tight=True)
-        written.append("disturbance.png")
-    return written
+        return fig
+    ylabel, lines, limit = next(rest for file, *rest in _signals(first.command_unit)
+                                if file == name)
+    # RMS, not the peak: a clamped command peaks at the limit whatever its law does.
+    sizes = [_rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
+             for r in results.values()]
+    own = len(results) > 1 and max(sizes) > OWN_PANELS_RATIO * max(min(sizes), 1e-12)
+    groups = [[law] for law in results] if own else [list(results)]
+    fig = figure(7, 3.4 if not own else 1.2 + 2.0 * len(groups))
+    axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, laws in zip(axes, groups):
+        if name == "position.png":
+            ax.plot(first.t, first.x_ref, "k--", lw=1, label="reference")
+        for law in laws:
+            _draw(ax, law, results[law], lines)
+        _limit_lines(ax, [results[law] for law in laws], lines, limit)
+        ax.set_ylabel(ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
+                      fontsize=8 if own else None)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[-1].set_xlabel("time (s)")
+    what = ylabel.split(" (")[0]
+    axes[0].set_title((f"{title}: {what}" if title else what)
+                      + (" (own panels: excursions differ widely)" if own else ""), fontsize=9)
+    return fig
 
 
 def result_figure(result, title=""):
