@@ -305,8 +305,11 @@ def _answer(function, args, kwargs) -> bytes:
 def _can_fork():
     """Forking is safe here: Linux, and this process has a single thread (the painter starts
     with BLAS and OpenMP on one thread, so numpy starts none)."""
-    return (sys.platform.startswith("linux") and hasattr(os, "fork")
-            and len(os.listdir("/proc/self/task")) == 1)
+    try:
+        return (sys.platform.startswith("linux") and hasattr(os, "fork")
+                and len(os.listdir("/proc/self/task")) == 1)
+    except OSError:         # no /proc: the threads cannot be counted
+        return False
 
 
 def _fork(call, answers_fd):
