@@ -93,6 +93,30 @@ def test_casadi_dynamics_equal_sympy(model_of):
             np.testing.assert_array_equal(single[:3], X[i, 3:])
 
 
+def test_mass_solve_solves_symmetric_positive_definite_systems_of_any_size():
+    """numeric.mass_solve (the adjugate for n <= 3, casadi.solve beyond) against the exact
+    solution (mpmath, 40 digits) on mass matrices whose entries span six decades: within
+    1e-14 times the condition number, or at worst 4 times casadi.solve's error."""
+    import casadi as ca
+    import mpmath
+
+    from twsbgen.numeric import mass_solve
+    rng = np.random.default_rng(7)
+    mpmath.mp.dps = 40
+    for n in (1, 2, 3, 4, 5):
+        for _ in range(200):
+            a = rng.normal(size=(n, n)) * 10 ** rng.uniform(-3, 3, size=n)
+            m = a @ a.T + 10 ** rng.uniform(-6, 0) * np.trace(a @ a.T) * np.eye(n)
+            b = rng.normal(size=n)
+            x = np.array(ca.evalf(mass_solve(ca.DM(m), ca.DM(b)))).ravel()
+            before = np.array(ca.evalf(ca.solve(ca.DM(m), ca.DM(b)))).ravel()
+            exact = np.array(mpmath.lu_solve(mpmath.matrix(m.tolist()), mpmath.matrix(b.tolist())),
+                             dtype=float).ravel()
+            error, error_before = (np.max(np.abs(v - exact)) / np.max(np.abs(exact))
+                                   for v in (x, before))
+            assert error <= max(1e-14 * np.linalg.cond(m), 4 * error_before)
+
+
 def test_rk4_conserves_energy(paper_model):
     nm = NumericModel(paper_model)
     x = np.array([0, 0, 0.3, 0, 0, 0.0])

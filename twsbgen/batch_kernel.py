@@ -9,9 +9,10 @@ of W runs is one call. The operations are CasADi's, in its order, with no reasso
 contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. Two
 differences from CasADi's compiled C, both with libmvec only: sin and cos (and exp, log, pow):
 glibc's libmvec computes W of them at once, within 4 ulp of libm's; and a divisor shared by
-several divisions (the mass matrix's determinant: 7 divisions per RK4 stage) is inverted once,
-x * (1 / d) within 1.5 ulp of x / d, which took 16 % off the kernel's CPU time (a vector
-division costs 16 multiplications' time). A run then differs from the single-run path by about
+several divisions is inverted once, x * (1 / d) within 1.5 ulp of x / d (a vector division
+costs 16 multiplications' time; with casadi.solve's mass-matrix solve, 7 divisions by the
+determinant per RK4 stage, this took 16 % off the kernel's CPU time; numeric.mass_solve now
+divides once itself). A run then differs from the single-run path by about
 1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp). With
 ``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes the
 same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its

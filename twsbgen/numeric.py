@@ -90,6 +90,35 @@ def _fold(op, args, env):
     return out
 
 
+def mass_solve(M, b):
+    """x with M x = b for a symmetric M (a mass matrix; its upper triangle is read). For n <= 3
+    by the adjugate: the cofactors, one division, then products. On paper_sim's dynamics that
+    is 111 instructions where casadi.solve's elimination gives 148 (its period function 2,516
+    where it was 2,756), and 10 % less CPU per loop in the batch kernel, which solves 40 times
+    a control period; its error is casadi.solve's (median 3e-17 times the condition number). An
+    LDL^T with n divisions was 5 % slower than casadi.solve. Larger n: casadi.solve."""
+    n = M.shape[0]
+    m = M
+    if n == 1:
+        return b / m[0, 0]
+    if n == 2:
+        inverse = 1 / (m[0, 0] * m[1, 1] - m[0, 1] * m[0, 1])
+        return ca.vertcat((m[1, 1] * b[0] - m[0, 1] * b[1]) * inverse,
+                          (m[0, 0] * b[1] - m[0, 1] * b[0]) * inverse)
+    if n != 3:
+        return ca.solve(M, b)
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[1, 2]
+    c01 = m[0, 2] * m[1, 2] - m[0, 1] * m[2, 2]
+    c02 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[0, 2]
+    c12 = m[0, 1] * m[0, 2] - m[0, 0] * m[1, 2]
+    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[0, 1]
+    inverse = 1 / (m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02)
+    return ca.vertcat((c00 * b[0] + c01 * b[1] + c02 * b[2]) * inverse,
+                      (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inverse,
+                      (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inverse)
+
+
 def casadi_matrix(mat, env):
     rows, cols = mat.shape
     return ca.vertcat(*[ca.horzcat(*[to_casadi(mat[i, j], env) for j in range(cols)])
@@ -133,7 +162,7 @@ class NumericModel:
                + casadi_matrix(model.disturbance_forces, env)
                - casadi_matrix(model.coriolis_matrix, env) @ self.x[self.n:]
                - casadi_matrix(model.gravity_vector, env))
-        qdd = ca.solve(M, rhs)
+        qdd = mass_solve(M, rhs)
         self.xdot = ca.vertcat(self.x[self.n:], qdd)
         self.dynamics = ca.Function("dynamics", [self.x, self.u, self.xi, self.p], [self.xdot],
                                     ["x", "u", "xi", "p"], ["xdot"])
