@@ -214,6 +214,8 @@ def test_plot_runs_draws_the_files_asked_for_as_all_of_them_would(tmp_path):
     assert plot_runs(runs, one, title="t", files=("angle.png",)) == ["angle.png"]
     assert [f.name for f in one.iterdir()] == ["angle.png"]
     assert (one / "angle.png").read_bytes() == (every / "angle.png").read_bytes()
+    with pytest.raises(ValueError, match="disturbance.png"):     # a run without a disturbance
+        plot_runs(runs, one, files=("disturbance.png",))
 
 
 def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):

@@ -461,6 +461,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             for file in plot_files(runs):   # a call each: the painter draws them side by side
                 painter.draw_files(plot_runs, folder, runs, title=title,
                                    disturbance=labels["disturbance"], files=(file,))
+
         with output_dir(out) as tmp:
             for name, result in results.items():
                 folder = tmp if len(laws) == 1 else tmp / name
