@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip 'setuptools>=77'
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[test,dask]'
+	# byte-compiled once, as pip does for an installed package: an editable install under
+	# PYTHONDONTWRITEBYTECODE (set in many containers) would compile it in every process
+	$(BIN)/python -m compileall -q twsbgen
 	touch $(STAMP)
 
 # The per-law GA-tuned gains (one file per law, same budget, bounds and objective), compared on

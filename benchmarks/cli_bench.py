@@ -17,6 +17,7 @@ Run: python benchmarks/cli_bench.py [--repeats N]
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import subprocess
 import sys
@@ -83,6 +84,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
+    # twsbgen byte-compiled, as pip leaves an installed package: an editable install under
+    # PYTHONDONTWRITEBYTECODE would be compiled from source in every process (0.15-0.2 s here)
+    compileall.compile_dir(str(ROOT / "twsbgen"), quiet=1)
     folder = Path(tempfile.mkdtemp(prefix="twsbgen-cli-bench-"))
     env = dict(os.environ, TWSBGEN_CACHE_DIR=str(folder / "cache"))
     python = sys.executable
@@ -115,7 +119,8 @@ def main():
     best = {name: min(v) for name, v in times.items()}
     second = best["twsbgen simulate, second"]
     print(f"cli_bench: {ROBOT.name} + {GAINS.name}, case 1, best of {args.repeats} "
-          f"(load average {os.getloadavg()[0]:.2f})")
+          f"(load average {os.getloadavg()[0]:.2f}; twsbgen byte-compiled first"
+          f"{', PYTHONDONTWRITEBYTECODE is set' if sys.dont_write_bytecode else ''})")
     print(f"  {'twsbgen simulate, first (fills the cache)':44s} {first:6.2f} s "
           f"{first / second:6.2f}x the second")
     for name, t in best.items():
