@@ -206,6 +206,20 @@ def test_closing_the_painter_ends_its_workers(tests_on_painter_path):
     assert not [pid for pid in workers if _command(pid)]
 
 
+def test_a_painter_whose_command_is_gone_ends_quietly():
+    """The command killed (its end of the answers closed): the painter ends without a
+    traceback on the terminal they share."""
+    child = subprocess.Popen([sys.executable, "-m", "twsbgen.reports.painter"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    child.stdout.close()                        # nobody reads the answers any more
+    painter._send(child.stdin, (len, ((),), {}))
+    child.stdin.close()
+    errors = child.stderr.read()
+    child.wait(timeout=120)
+    assert child.returncode == 0 and b"Traceback" not in errors, errors.decode()
+
+
 def test_plot_runs_draws_the_files_asked_for_as_all_of_them_would(tmp_path):
     every, one = tmp_path / "every", tmp_path / "one"
     every.mkdir(), one.mkdir()

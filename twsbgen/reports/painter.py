@@ -358,6 +358,13 @@ def _serve():
     fork = _can_fork()
     pending = deque()       # (pid, pipe, call) of the forked calls, oldest first
     reading = True
+
+    def reply(data):
+        try:
+            answers.write(_frame(data))
+            answers.flush()
+        except BrokenPipeError:     # the command is gone (killed): nobody waits for answers
+            os._exit(0)
     while reading or pending:
         wanted = [pending[0][1]] if pending else []
         if reading and len(pending) < WORKERS:
@@ -368,8 +375,7 @@ def _serve():
             data = _read_until_eof(pipe)
             os.close(pipe)
             os.waitpid(pid, 0)
-            answers.write(_frame(data or _answer(*call)))   # a worker that died: here
-            answers.flush()
+            reply(data or _answer(*call))   # a worker that died: answered here
             continue
         try:
             call = _receive(calls)
@@ -379,8 +385,7 @@ def _serve():
         if fork:
             pending.append((*_fork(call, answers_fd), call))
         else:
-            answers.write(_frame(_answer(*call)))
-            answers.flush()
+            reply(_answer(*call))
 
 
 if __name__ == "__main__":
