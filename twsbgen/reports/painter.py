@@ -365,6 +365,7 @@ def _serve():
             answers.flush()
         except BrokenPipeError:     # the command is gone (killed): nobody waits for answers
             os._exit(0)
+
     while reading or pending:
         wanted = [pending[0][1]] if pending else []
         if reading and len(pending) < WORKERS:
