@@ -197,6 +197,20 @@ def _draw(ax, law, r, lines):
                 label=f"{name}, {what}" if what else name)
 
 
+def _signal_panel(ax, name, reference, runs, lines, limit, ylabel, fontsize):
+    """One signal (plot file ``name``'s) of runs {law: Result} on ``ax``: the position
+    reference (from the run ``reference``) on the position panel, each run in its law's colour,
+    the limit lines, the y label (``fontsize``: None for matplotlib's), grid and legend."""
+    if name == "position.png":
+        ax.plot(reference.t, reference.x_ref, "k--", lw=1, label="reference")
+    for law, r in runs.items():
+        _draw(ax, law, r, lines)
+    _limit_lines(ax, list(runs.values()), lines, limit)
+    ax.set_ylabel(ylabel, fontsize=fontsize)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
+
+
 def _limit_lines(ax, runs, lines, limit):
     """The limit (or clamp) of the runs on ``ax`` as two labelled lines when a signal reaches
     SHOW_LIMIT_SHARE of it, else named in a corner (a far line would flatten the curves)."""
@@ -262,15 +276,9 @@ def plot_figure(results: dict, name, title="", disturbance="disturbance on the p
     fig = figure(7, 3.4 if not own else 1.2 + 2.0 * len(groups))
     axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
     for ax, laws in zip(axes, groups):
-        if name == "position.png":
-            ax.plot(first.t, first.x_ref, "k--", lw=1, label="reference")
-        for law in laws:
-            _draw(ax, law, results[law], lines)
-        _limit_lines(ax, [results[law] for law in laws], lines, limit)
-        ax.set_ylabel(ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
-                      fontsize=8 if own else None)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
+        _signal_panel(ax, name, first, {law: results[law] for law in laws}, lines, limit,
+                      ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
+                      8 if own else None)
     axes[-1].set_xlabel("time (s)")
     what = ylabel.split(" (")[0]
     axes[0].set_title((f"{title}: {what}" if title else what)
@@ -286,13 +294,7 @@ def result_figure(result, title=""):
     fig = figure(7, 1.0 + 1.9 * rows)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     for ax, (name, ylabel, lines, limit) in zip(axes, signals):
-        if name == "position.png":
-            ax.plot(result.t, result.x_ref, "k--", lw=1, label="reference")
-        _draw(ax, result.law, result, lines)
-        _limit_lines(ax, [result], lines, limit)
-        ax.set_ylabel(ylabel, fontsize=8)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
+        _signal_panel(ax, name, result, {result.law: result}, lines, limit, ylabel, 8)
     if result.disturbance.any():
         axes[-1].plot(result.t, result.disturbance, "C3")
         axes[-1].set_ylabel("external torque\non pitch (N m)", fontsize=8)
