@@ -144,12 +144,13 @@ class Painter:
     ``draw(function, *args, **kwargs)`` queues a call of a module-level function (pickled by
     name, its arguments too); ``draw_files(function, folder, *args, **kwargs)`` the same for a
     function that writes files into ``folder`` (passed as ``folder=``) and returns their names,
-    through the plot cache; ``wait()`` returns when every call is done and raises the first
-    failing call's exception; ``close()`` ends the process (also on leaving ``with``).
+    through the plot cache; ``wait()`` returns when every call is done (the plot cache trimmed
+    to PLOTS_KEPT entries) and raises the first failing call's exception; ``close()`` ends the
+    process (also on leaving ``with``).
     """
 
     def __init__(self, parallel: bool | None = None):
-        self._calls, self._answered, self._child = [], 0, None
+        self._calls, self._answered, self._child, self._stored = [], 0, None, False
         if not (PARALLEL if parallel is None else parallel):
             return
         root = str(Path(__file__).resolve().parents[2])    # twsbgen's folder, for -m
@@ -203,6 +204,9 @@ class Painter:
                 raise value
             self._done(value)
         self.close()
+        if self._stored:    # once for all this painter's entries (simulate stores one per PNG)
+            from .. import cache
+            cache.prune("plots", PLOTS_KEPT)
 
     def _queue(self, function, args, kwargs, store):
         self._calls.append((function, args, kwargs, store))
@@ -223,7 +227,7 @@ class Painter:
             key, folder = store
             cache.write("plots", key, pickle.dumps(
                 {name: (folder / name).read_bytes() for name in value}, protocol=4))
-            cache.prune("plots", PLOTS_KEPT)
+            self._stored = True
 
     def _in_process(self):
         """The child is gone: the calls it did not answer run here."""
