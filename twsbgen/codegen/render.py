@@ -277,6 +277,7 @@ def _fast_pow_context(exponents) -> dict:
     """What templates/c/fast_pow.c.j2 prints: the bounds, and fastpow.table(a) of each float32
     exponent in ``exponents``, as C literals (three entries a line)."""
     per_octave = 1 << fastpow.TABLE_BITS
+    scale_shift = 23 + (fastpow.OCTAVES.bit_length() - 1)
     tables = []
     for a in exponents:
         t = fastpow.table(a)
@@ -292,10 +293,10 @@ def _fast_pow_context(exponents) -> dict:
               "low_bits": f"0x{(127 + fastpow.LOW_OCTAVE) << 23:08x}u",
               "span": f"0x{fastpow.OCTAVES << 23:08x}u", "shift": 23 - fastpow.TABLE_BITS,
               "entries": fastpow.OCTAVES * per_octave, "coefficients": fastpow.COEFFICIENTS,
-              "scale_shift": 23 + (fastpow.OCTAVES.bit_length() - 1),
+              "scale_shift": scale_shift,
               "low_scale": fastpow.LOW_SCALE, "high_scale": fastpow.HIGH_SCALE,
               "scale_rows": fastpow.HIGH_SCALE - fastpow.LOW_SCALE + 1,
-              "scale_bias": f"0x{(-fastpow.LOW_SCALE << (23 + fastpow.OCTAVES.bit_length() - 1)) % 2**32:08x}u",
+              "scale_bias": f"0x{(-fastpow.LOW_SCALE << scale_shift) % 2**32:08x}u",
               "offset_mask": f"0x{(fastpow.OCTAVES << 23) - 1:08x}u"}
     return {"fast_pow_bound": fastpow.BOUND_TEXT, "table_bound": f"{fastpow.TABLE_BOUND:.1e}",
             "pow_tables": tables, "pow_layout": layout}
