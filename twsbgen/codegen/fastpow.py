@@ -64,10 +64,10 @@ TABLE_BYTES = (OCTAVES << TABLE_BITS) * 8 + COEFFICIENTS * 4 + (HIGH_SCALE - LOW
 class PowTable:
     """One exponent's table (float32 values): ``entries`` (1/c, c^a) by octave then mantissa
     bits; the polynomial ``coefficients`` of ((1 + r)^a - 1) / r, highest power first; and
-    leading coefficients 0 where fewer fit (:func:`first`); ``scales``, for s from LOW_SCALE to HIGH_SCALE, 2^(OCTAVES s a) as (high, low, second):
-    high + low = 2^f first with f in [0, 1), first and second normal powers of 2 of the same
-    sign, each half of 2^(OCTAVES s a - f) (clamped to [-252, 254], beyond which the result
-    over- or underflows anyway)."""
+    leading coefficients 0 where fewer fit (:func:`first`); ``scales``, for s from LOW_SCALE
+    to HIGH_SCALE, 2^(OCTAVES s a) as (high, low, second): high + low = 2^f first with f in
+    [0, 1), first and second powers of 2 whose product is 2^(OCTAVES s a - f), that exponent
+    clamped to [-252, 232], beyond which the result over- or underflows anyway (:func:`table`)."""
 
     exponent: float
     entries: tuple
@@ -98,6 +98,7 @@ def _entry(start, end, a):
     error = np.abs(exact.astype(np.float32).astype(np.float64) - exact) / exact
     inverse = float(inverses[int(np.argmin(error))])       # the first (nearest) of equals
     return inverse, _float32(mpmath.power(1 / mpmath.mpf(inverse), a))
+
 
 def _fit_error(poly, a, low, high):
     """max |1 + r q(r) - (1 + r)^a| / (1 + r)^a over 257 points of [low, high], q's float32
@@ -140,18 +141,18 @@ def table(exponent: float) -> PowTable:
         for s in range(LOW_SCALE, HIGH_SCALE + 1):
             y = OCTAVES * s * a
             e = int(mpmath.floor(y))
-            high = _float32(mpmath.power(2, y - e))
-            low = _float32(mpmath.power(2, y - e) - high)
+            head = _float32(mpmath.power(2, y - e))        # 2^f = head + tail
+            tail = _float32(mpmath.power(2, y - e) - head)
             # 2^e = 2^first 2^second, second normal; first at most 105, so that the product
             # by y^a <= 2^21 stays finite (the high + low sum of the C is no inf - inf). The
             # clamp changes nothing: y^a >= 2^-12, so e > 140 overflows and e < -170 underflows.
             e = min(max(e, -252), 232)
             second = min(max(e, -126), 127)
             first = e - second
-            low = low * 2.0 ** first
-            if abs(low) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
-                low = 0.0
-            scales.append((high * 2.0 ** first, low, 2.0 ** second))
+            tail = tail * 2.0 ** first
+            if abs(tail) < 2.0 ** -126:   # first < -100: the result underflows to 0 anyway
+                tail = 0.0
+            scales.append((head * 2.0 ** first, tail, 2.0 ** second))
         return PowTable(exponent, tuple(entries),
                         (0.0,) * (COEFFICIENTS - len(poly)) + tuple(poly), tuple(scales))
 
