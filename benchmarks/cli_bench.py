@@ -1,10 +1,10 @@
 """A second `twsbgen simulate` on the same robot (issue 14, item 2: goal <= 1 s wall), against
 what any such command must pay: the interpreter, importing SymPy, importing matplotlib.
 
-Two second runs: the same command again (model, compiled run function and plots from the disk
-caches), and the same robot with other gains (a gain changed by 1e-6 relative each time: the
-model and compiled function come from the cache, the plots are new and drawn by the painter
-process, which imports matplotlib while the command loads and runs). Each figure is a fresh
+Two second runs: the same command again (the robot's summary, the closed loop's image and the
+plots from the disk caches: no SymPy), and the same robot with other gains (a gain changed by
+1e-6 relative each time: the summary and image come from the cache, the plots are new and drawn
+by the painter process, which imports matplotlib while the command loads and runs). Each figure is a fresh
 process (a command's real cost), best of --repeats, interleaved so that the load of a shared
 machine hits all alike; printed with its ratio to the second simulate. Then the phases measured
 in one process: the command's own (imports, loading, the caches, the run) and the painter's
@@ -32,18 +32,18 @@ PHASES = """
 import time
 t = [time.perf_counter()]
 import click, numpy;                                             t.append(time.perf_counter())
-import sympy;                                                    t.append(time.perf_counter())
 from matplotlib.figure import Figure
 from matplotlib.backends.backend_agg import FigureCanvasAgg;     t.append(time.perf_counter())
+import sys
 from pathlib import Path
-from twsbgen.spec import load_robot, load_controller
-from twsbgen.model import derive
+from twsbgen.spec import load_controller, robot_summary
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.reports.simulate import plot_runs;                  t.append(time.perf_counter())
-spec = load_robot(Path({robot!r})); ctrl = load_controller(Path({gains!r}))
+spec = robot_summary(Path({robot!r})); ctrl = load_controller(Path({gains!r}))
 t.append(time.perf_counter())
-loop = ClosedLoop(derive(spec), ctrl);                           t.append(time.perf_counter())
+loop = ClosedLoop.load(spec, ctrl);                              t.append(time.perf_counter())
 result = loop.simulate(Scenario(case="1"));                      t.append(time.perf_counter())
+assert "sympy" not in sys.modules, "the cached path imported SymPy"
 from twsbgen.reports.painter import Painter
 with Painter(parallel=False) as p:
     p.draw_files(plot_runs, Path({out!r}), {{"anpd": result}}, title="phases")
@@ -66,12 +66,12 @@ with Painter(parallel=True) as p:
 t[-2:] = [t[-1] - t[-2] + t[-3]]     # only the drawing counts, not the painter's start
 print(" ".join(f"{{b - a:.4f}}" for a, b in zip(t, t[1:])))
 """
-NAMES = ("click + numpy", "SymPy", "matplotlib (Figure, Agg)", "twsbgen modules",
-         "load the robot and gains files", "model + compiled run function (disk cache)",
+NAMES = ("click + numpy", "matplotlib (Figure, Agg)", "twsbgen modules",
+         "the robot's summary and the gains file", "the closed loop from its image (cache)",
          "the 10 s run and its metrics", "the PNGs from the plot cache",
          "the painter's warm-up (a first drawing)", "the three PNGs, drawn one after another",
          "the three PNGs, drawn side by side (painter's workers)")
-COMMAND = (0, 1, 3, 4, 5, 6, 7)    # the phases the command itself pays on the same-inputs run
+COMMAND = (0, 2, 3, 4, 5, 6)    # the phases the command itself pays on the same-inputs run
 
 
 def wall(command, env):

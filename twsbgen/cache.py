@@ -5,7 +5,10 @@ Entries live in the user cache directory (platformdirs' ``user_cache_dir("twsbge
 ``$TWSBGEN_CACHE_DIR``), one file per key. A key is the SHA-256 of everything the entry depends
 on: for a model the robot file's content hash, the twsbgen and SymPy versions; for a compiled
 function its CasADi serialisation, the CasADi version, the compiler and its flags; for a plot
-what it shows and the code that draws it (reports.painter). An entry is
+what it shows and the code that draws it (reports.painter); for a robot's plain summary
+(spec.robot_summary) and a closed loop's image (simulate.ClosedLoop.load), which let a second
+simulate run without SymPy, the file's bytes, the law's structure, the versions and the source
+of the modules that build them. An entry is
 written to a temporary file in the same folder and renamed into place (atomic: concurrent runs
 writing one key leave one whole entry), and it carries the SHA-256 of its payload, checked
 before the payload is used: a stale entry has another key and is never found, a corrupt or

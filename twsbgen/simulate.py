@@ -11,21 +11,27 @@ period function (twsbgen.batch_kernel, W runs per SIMD instruction, on threads),
 from __future__ import annotations
 
 import math
+import pickle
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
-from .controllers import ControlLaw, build_law
+from . import cache
 from .errors import TwsbError
 from .limits import require_memory
-from .model import Model
-from .numeric import BufferedFunction, NumericModel, jit
-from .spec import ControllerSpec
+from .spec import ControllerSpec, RobotSpec, for_robot, with_expressions
 from .result import Result
 from .trajectory import jerk_limited_reference, step_reference
+
+if TYPE_CHECKING:       # SymPy-built; imported where a loop is built, not where one is loaded
+    from .controllers import ControlLaw
+    from .model import Model
+    from .numeric import NumericModel
 
 __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
            "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_TAIL", "VERDICTS", "Scenario", "Result", "metrics",
@@ -374,37 +380,127 @@ class ClosedLoop:
 
     def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False,
                  measurement_delay: int = 0, actuation_delay: int = 0):
-        self._setup(model, controller, build_law(model, controller), NumericModel(model), compile,
-                    measurement_delay, actuation_delay)
+        from .controllers import build_law
+        from .numeric import NumericModel
+        self.model = model
+        self.law = build_law(model, controller)
+        self.numeric = NumericModel(model)
+        self._setup(model.spec, controller, compile, measurement_delay, actuation_delay)
+        self._bind([s.name for s in self.law.parameter_symbols], self.law.parameter_values)
 
     def with_delays(self, measurement_delay: int = 0, actuation_delay: int = 0) -> "ClosedLoop":
         """This closed loop with other delays (whole control periods): the same model,
         controller, law and numeric model, not built again (the law's SymPy work is done once
         for a campaign's delay variants); its own period function and compiled code."""
         other = type(self).__new__(type(self))
-        other._setup(self.model, self.controller, self.law, self.numeric, self.compile,
-                     measurement_delay, actuation_delay)
+        other.model, other.law, other.numeric = self.model, self.law, self.numeric
+        other._setup(self.spec, self.controller, self.compile, measurement_delay, actuation_delay)
+        other._bind(self.control_names, self._parameter_values)
         return other
 
-    def _setup(self, model, controller, law, numeric, compile, measurement_delay, actuation_delay):
+    def _setup(self, spec, controller, compile, measurement_delay, actuation_delay):
         if min(measurement_delay, actuation_delay) < 0:
             raise TwsbError("delays must be whole numbers of control periods >= 0")
         self.measurement_delay, self.actuation_delay = int(measurement_delay), int(actuation_delay)
-        self.model, self.controller = model, controller
-        self.law: ControlLaw = law
-        self.numeric = numeric
+        self.spec: RobotSpec = spec
+        self.controller = controller
         self.compile = compile
         self.substeps = controller.substeps
         self.dt = controller.integration_step
-        self.structure = model.spec.structure
+        self.structure = spec.structure
         self.slots = list(self.structure.slots)
-        self.control_names = [s.name for s in self.law.parameter_symbols]
+        # x = [q, q'] (2n), xi (k), p (the description's parameters, SI): as NumericModel's
+        self.n, self.k = len(spec.coordinates), len(spec.disturbances)
+        self.p0 = np.array([p.value for p in spec.parameters], dtype=float)
+
+    def _bind(self, control_names, parameter_values):
+        self.control_names = list(control_names)
+        self._parameter_values = list(parameter_values)
+
+    # -- a loop loaded from its image: the model, law and numeric model on first use -------
+
+    @cached_property
+    def model(self) -> Model:
+        """The derived model. A loop :meth:`load` ed from its image derives it (from the model
+        cache, with SymPy) only when something asks for it."""
+        from .model import derive
+        return derive(with_expressions(self.spec))
+
+    @cached_property
+    def law(self) -> ControlLaw:
+        from .controllers import build_law
+        return build_law(self.model, self.controller)
+
+    @cached_property
+    def numeric(self) -> NumericModel:
+        from .numeric import NumericModel
+        return NumericModel(self.model)
+
+    @classmethod
+    def load(cls, spec: RobotSpec, controller: ControllerSpec) -> "ClosedLoop":
+        """The closed loop of ``controller`` on ``spec`` (a load_robot or robot_summary), from its
+        image in the cache when one was stored for this robot content, law and exponents,
+        control and integration steps and code: then without SymPy (no model, no law is built;
+        :attr:`model` and :attr:`law` are built on first use), with the period function read
+        back from its CasADi serialisation, so it runs the same operations and gives the same
+        bits as the loop built anew (tests/test_loop_image.py). Otherwise
+        ``ClosedLoop(derive(spec), controller)``, whose image is then stored."""
+        bound = for_robot(controller, spec)      # its refusals, on either path
+        name = cls._image_key(spec, controller)
+        payload = cache.read("loops", name)
+        if payload is not None:
+            try:
+                return cls._from_image(spec, controller, bound, pickle.loads(payload))
+            except Exception:   # an image this version cannot read: build the loop again
+                pass
+        from .model import derive
+        loop = cls(derive(with_expressions(spec)), controller)
+        try:
+            slot = loop.model.pitch_disturbance
+        except TwsbError:
+            slot = None
+        cache.write("loops", name, pickle.dumps({
+            "period": loop.period_graph.serialize(), "control_names": loop.control_names,
+            "pitch_disturbance": slot}, protocol=4))
+        return loop
+
+    @classmethod
+    def _from_image(cls, spec, controller, bound, image):
+        loop = cls.__new__(cls)
+        loop._setup(spec, controller, False, 0, 0)
+        period = ca.Function.deserialize(image["period"])
+        names = image["control_names"]
+        if period.size1_in(4) != len(names):
+            raise ValueError("the image's parameters do not match its period function")
+        values, robot = bound.param_values(), spec.parameter_values
+        loop._bind(names, [values[n] if n in values else robot[n] for n in names])
+        loop.__dict__["period_graph"] = period
+        if image["pitch_disturbance"] is not None:
+            loop.__dict__["disturbance_slot"] = image["pitch_disturbance"]
+        return loop
+
+    @classmethod
+    def _image_key(cls, spec, controller):
+        """What a loop's image depends on: the robot's bytes; the law and what the period
+        function bakes in (exponents, substeps and their step); the versions; the source of the
+        modules that build it (a changed twsbgen never reads an older image)."""
+        from importlib.metadata import version
+
+        from . import __version__
+        if cls is not ClosedLoop:
+            raise TwsbError(f"{cls.__name__} has no image: build it")
+        here = Path(__file__).parent
+        sources = [(here / f).read_bytes() for f in
+                   ("simulate.py", "controllers.py", "numeric.py", "model.py", "spec.py")]
+        return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,
+                         controller.law, repr(float(controller.c1)), repr(float(controller.c2)),
+                         controller.substeps, repr(float(controller.integration_step)), *sources)
 
     def __repr__(self):
         c = self.controller
         delays = (f", delays {self.measurement_delay}/{self.actuation_delay} periods"
                   if self.measurement_delay or self.actuation_delay else "")
-        return (f"ClosedLoop('{self.model.name}', {c.law.upper()}, period {c.period:g} s, "
+        return (f"ClosedLoop('{self.spec.name}', {c.law.upper()}, period {c.period:g} s, "
                 f"{self.substeps} RK4 substep(s) of {self.dt:g} s"
                 f"{', compiled' if self.compile else ''}{delays})")
 
@@ -413,6 +509,7 @@ class ClosedLoop:
     @cached_property
     def period_function(self) -> ca.Function:
         """:attr:`period_graph`, JIT-compiled when compile=True."""
+        from .numeric import jit
         f = self.period_graph
         return jit(f) if self.compile else f
 
@@ -493,8 +590,7 @@ class ClosedLoop:
     @property
     def command_unit(self) -> str:
         """The unit of the wheel commands: the robot's first input's, else N m."""
-        inputs = self.model.spec.inputs
-        return inputs[0].unit if inputs and inputs[0].unit else "N m"
+        return self.spec.command_unit
 
     def _plant_inputs(self, u):
         """The robot's inputs from the two guarded wheel commands (Structure.input_map)."""
@@ -523,7 +619,10 @@ class ClosedLoop:
             carry, ref, xi, noise, cp, p = args
             _, y = accum(carry, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
             run = ca.Function("run", args, [y], f.name_in(), ["y"])
-            cache[steps] = jit(run) if self.compile else run
+            if self.compile:
+                from .numeric import jit
+                run = jit(run)
+            cache[steps] = run
         return cache[steps]
 
     def batch_call(self, steps: int, count: int, threads: int, inputs, kernel: bool = True):
@@ -551,6 +650,7 @@ class ClosedLoop:
             run = self.run_function(steps)
             mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
             args = [ca.MX.sym(name, *a.shape) for name, a in zip(run.name_in(), inputs)]
+            from .numeric import BufferedFunction
             cache[key] = BufferedFunction(ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]))
         return cache[key](*inputs)[0]
 
@@ -589,7 +689,7 @@ class ClosedLoop:
         self.require_size(steps)
         t = np.arange(steps) * c.period
         ref = reference_of(scenario, t)
-        k = self.numeric.k
+        k = self.k
         sub_t = (t[:, None] + (np.arange(self.substeps) + 0.5) * self.dt).ravel()
         xi = np.zeros((k * self.substeps, steps))
         if scenario.case == "2":
@@ -610,7 +710,7 @@ class ClosedLoop:
         would not fit the memory limit (twsbgen.limits)."""
         if steps < 1:
             raise TwsbError(f"the scenario is shorter than one control period ({self.controller.period:g} s)")
-        per_period = self.numeric.k * self.substeps + 3 + 6 + 6 + 1
+        per_period = self.k * self.substeps + 3 + 6 + 6 + 1
         require_memory(2 * 8 * per_period * steps * runs,
                        f"{runs} run(s) of {steps} control periods" if runs > 1 else
                        f"a run of {steps} control periods")
@@ -638,7 +738,7 @@ class ClosedLoop:
 
     def pulse_label(self, scenario: Scenario) -> str:
         """Case 2's pulse in words, its reading and amplitude with the input's unit."""
-        d = self.model.spec.disturbances[self.channel(scenario)]
+        d = self.spec.disturbances[self.channel(scenario)]
         what = "given" if scenario.pulse_amplitude is not None else scenario.pulse
         if scenario.disturbance_shape == "step":
             return (f"{what} step on {d.name}, {self.pulse_amplitude(scenario):.4g} {d.unit} "
@@ -652,20 +752,20 @@ class ClosedLoop:
         one on the pitch)."""
         if scenario.disturbance_channel is None:
             return self.disturbance_slot
-        names = [d.name for d in self.model.spec.disturbances]
+        names = [d.name for d in self.spec.disturbances]
         if scenario.disturbance_channel not in names:
             raise TwsbError(f"the scenario's disturbance channel '{scenario.disturbance_channel}' "
-                            f"is not a disturbance of {self.model.spec.name} ({', '.join(names) or 'none'})")
+                            f"is not a disturbance of {self.spec.name} ({', '.join(names) or 'none'})")
         return names.index(scenario.disturbance_channel)
 
-    @property
+    @cached_property
     def disturbance_slot(self) -> int:
         """Index in xi of the disturbance that acts on the pitch (Case 2's pulse goes there)."""
         return self.model.pitch_disturbance
 
     def initial_carry(self, scenario: Scenario):
         """[x0, not fallen, delayed measurements of x0, zero delayed commands, zero law state]."""
-        n = self.numeric.n
+        n = self.n
         x0 = np.zeros(2 * n)
         x0[self.slots[2]] = scenario.initial_tilt
         sample = x0[list(self.structure.measurement_indices)]
@@ -674,7 +774,7 @@ class ClosedLoop:
 
     def control_parameters(self, **overrides):
         """The law's parameter vector, with named entries (e.g. kp1=...) replaced."""
-        values = dict(zip(self.control_names, self.law.parameter_values))
+        values = dict(zip(self.control_names, self._parameter_values))
         for key, value in overrides.items():
             if key not in values:
                 raise TwsbError(f"unknown control parameter '{key}'")
@@ -687,7 +787,7 @@ class ClosedLoop:
         """One run of ``scenario``; cp and p default to the controller's and robot's values."""
         t, ref, xi, noise = self.inputs(scenario)
         cp = self.control_parameters() if cp is None else np.asarray(cp, float)
-        p = self.numeric.p0 if p is None else np.asarray(p, float)
+        p = self.p0 if p is None else np.asarray(p, float)
         y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
         return self.result(t, ref, xi, y, limit_cycle_floor(scenario), self._recorded(scenario))
 
@@ -713,7 +813,7 @@ class ClosedLoop:
     def _disturbance(self, xi, slot, N):
         """The disturbance a run records (N samples): the first substep of each period in the
         recorded slot (``slot``, or the pitch disturbance), zeros when nothing acts."""
-        k = self.numeric.k
+        k = self.k
         if not (k and xi.any()):
             return np.zeros(N)
         return xi[self.disturbance_slot if slot is None else slot::k][0]
@@ -731,7 +831,7 @@ class ClosedLoop:
         """
         t, ref, xi, noise = self.inputs(scenario)
         cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
-        p_sets = np.atleast_2d(self.numeric.p0 if p_sets is None else p_sets)
+        p_sets = np.atleast_2d(self.p0 if p_sets is None else p_sets)
         count = max(len(cp_sets), len(p_sets),
                     len(noise_sets) if noise_sets is not None else 1,
                     len(xi_scales) if xi_scales is not None else 1)

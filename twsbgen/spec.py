@@ -13,13 +13,12 @@ import dataclasses
 import hashlib
 import math
 import os
+import pickle
 import re
 import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-
-import sympy as sp
 
 from .errors import SpecError
 from .text import MAX_DESCRIPTION, MAX_UNIT, visible
@@ -27,12 +26,14 @@ from .units import parameter_to_si, require_si
 
 ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z")
 
-# Whitelisted functions of spec expressions and the SymPy function each one builds.
+# Whitelisted functions of spec expressions and the SymPy function each one builds (by name:
+# SymPy is imported where expressions are parsed, so that a plain description, robot_summary,
+# needs none).
 FUNCTIONS = {
-    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log,
-    "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign,
+    "sin": "sin", "cos": "cos", "tan": "tan", "exp": "exp", "log": "log",
+    "sqrt": "sqrt", "abs": "Abs", "sign": "sign",
 }
-CONSTANTS = {"pi": sp.pi}
+CONSTANTS = {"pi": "pi"}
 
 # Budgets: what a description may ask of the parser and of SymPy before it is refused with a
 # clear error, instead of hanging or exhausting memory (a robot needs far less than this).
@@ -75,6 +76,7 @@ def parse_expression(text, symbols, path, key):
 
     Raises SpecError(path, key, ...) on anything outside the grammar.
     """
+    import sympy as sp
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise SpecError(path, key, f"expected an expression string, got {type(text).__name__}")
     if not isinstance(text, str):
@@ -121,7 +123,7 @@ def parse_expression(text, symbols, path, key):
             if node.id in symbols:
                 return symbols[node.id]
             if node.id in CONSTANTS:
-                return CONSTANTS[node.id]
+                return getattr(sp, CONSTANTS[node.id])
             if node.id in FUNCTIONS:
                 raise SpecError(path, key, f"function '{node.id}' used without a call")
             raise SpecError(path, key, f"unknown name '{node.id}'{_ordinal(node)}")
@@ -154,7 +156,7 @@ def parse_expression(text, symbols, path, key):
                 raise SpecError(path, key, f"function '{name}' is not allowed (allowed: {allowed})")
             if node.keywords or len(node.args) != 1:
                 raise SpecError(path, key, f"function '{name}' takes exactly one argument")
-            return FUNCTIONS[name](build(node.args[0]))
+            return getattr(sp, FUNCTIONS[name])(build(node.args[0]))
         if isinstance(node, ast.Attribute):
             raise SpecError(path, key, f"attribute access '{ast.unparse(node)}' is not allowed")
         if isinstance(node, ast.Lambda):
@@ -382,7 +384,9 @@ def robot_structure(spec) -> Structure:
 class RobotSpec:
     """A parsed robot description: all expressions are SymPy, with definitions substituted.
 
-    ``input_forces`` and ``disturbance_forces`` hold one generalized force per coordinate.
+    ``input_forces`` and ``disturbance_forces`` hold one generalized force per coordinate. A
+    :func:`robot_summary` has the fields of EXPRESSION_FIELDS None (:attr:`has_expressions`);
+    :func:`with_expressions` gives the whole description.
     """
     path: Path
     name: str
@@ -393,14 +397,18 @@ class RobotSpec:
     disturbances: list[Declared]
     symbols: dict            # name -> sympy.Symbol (parameters, coordinates, velocities, inputs, disturbances)
     definitions: dict        # name -> sympy expression (definitions already substituted)
-    kinetic: sp.Expr
-    potential: sp.Expr
+    kinetic: object          # sympy.Expr
+    potential: object        # sympy.Expr
     input_forces: list
     disturbance_forces: list
     outputs: dict            # name -> sympy expression
     roles: dict              # left_wheel, right_wheel, pitch, wheel_radius -> names
     reference: dict          # optional printed equations to compare with
     digest: str              # sha256 of the file bytes
+
+    @property
+    def has_expressions(self) -> bool:
+        return self.kinetic is not None
 
     @property
     def q(self):
@@ -493,6 +501,7 @@ def _declared(data, section, path, required=True):
 
 def load_robot(path) -> RobotSpec:
     """Read and validate a robot description. Raises SpecError on any problem."""
+    import sympy as sp
     path = Path(path)
     data, digest = read_toml(path)
     name = data.get("name", path.stem)
@@ -624,6 +633,50 @@ def load_robot(path) -> RobotSpec:
         input_forces=input_forces, disturbance_forces=disturbance_forces, outputs=outputs,
         roles=roles, reference=reference, digest=digest,
     )
+
+
+#: the fields of a RobotSpec that hold SymPy objects (None in a robot_summary)
+EXPRESSION_FIELDS = ("symbols", "definitions", "kinetic", "potential", "input_forces",
+                     "disturbance_forces", "outputs")
+
+
+def robot_summary(path) -> RobotSpec:
+    """The robot description at ``path``, loaded without SymPy when the same content was loaded
+    before: its names, units, values, roles, reference and digest, with the EXPRESSION_FIELDS
+    None. The summary comes from the cache (twsbgen.cache, kind "robots"), keyed by the file's
+    bytes, its name's stem (the robot's name when it gives none), the twsbgen version and this
+    module's and twsbgen.units' source, so that it is what load_robot validated and returned for
+    that very content. Otherwise (a new file, --no-cache, a corrupt entry) this is load_robot(path),
+    whole, and its summary is stored. SpecError as load_robot's."""
+    from . import __version__, cache
+    path = Path(path)
+    _, digest = read_toml(path)     # the same refusals as load_robot (not a file, too large...)
+    here = Path(__file__)
+    name = cache.key("robot", digest, path.stem, __version__, here.read_bytes(),
+                     here.with_name("units.py").read_bytes())
+    payload = cache.read("robots", name)
+    if payload is not None:
+        try:
+            summary = pickle.loads(payload)
+        except Exception:   # unreadable by this version: load it whole
+            summary = None
+        if isinstance(summary, RobotSpec) and summary.digest == digest:
+            return dataclasses.replace(summary, path=path)
+    spec = load_robot(path)
+    plain = dataclasses.replace(spec, path=None, **{f: None for f in EXPRESSION_FIELDS})
+    cache.write("robots", name, pickle.dumps(plain, protocol=4))
+    return spec
+
+
+def with_expressions(spec: RobotSpec) -> RobotSpec:
+    """``spec`` whole: itself when it has its expressions, else load_robot(spec.path), refused
+    (SpecError) when the file no longer holds the content the summary was read from."""
+    if spec.has_expressions:
+        return spec
+    whole = load_robot(spec.path)
+    if whole.digest != spec.digest:
+        raise SpecError(spec.path, None, "the file changed while twsbgen was reading it; run again")
+    return whole
 
 
 # --- controller descriptions -------------------------------------------------------------

@@ -152,7 +152,7 @@ def _optimal(model, ctrl, controllers, scenario):
 
 def disturbance_label(loop) -> str:
     """The axis label of the disturbance a ClosedLoop applies: its name, where, and unit."""
-    spec = loop.model.spec
+    spec = loop.spec
     if not spec.disturbances:
         return "disturbance"
     d = spec.disturbances[loop.disturbance_slot]
@@ -386,10 +386,9 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
     animation.save(str(path), writer=PillowWriter(fps=min(fps, 50)))
 
 
-def _drawing_lengths(model):
+def _drawing_lengths(spec):
     """Wheel radius (m) and a body length for the drawing: 2 h when the robot has a parameter
     h (the paper's centre-of-mass height), else 4 R."""
-    spec = model.spec
     R = spec.wheel_radius
     h = next((p.value for p in spec.parameters if p.name == "h"), None)
     return R, 2 * h if h else 4 * R
@@ -410,11 +409,11 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     ``painter`` (a reports.painter.Painter, closed here; default: a new one).
     """
     with painter if painter is not None else Painter() as painter:
-        from ..model import derive
         from ..simulate import ClosedLoop, Scenario, verdict_text
-        from ..spec import load_controller, load_robot
+        from ..spec import load_controller, robot_summary
 
-        spec = load_robot(robot)
+        # A robot and laws run before load without SymPy (robot_summary, ClosedLoop.load)
+        spec = robot_summary(robot)
         ctrl = load_controller(controller, law=law, integration_step=integration_step)
         compare, optimal = _split_optimal(compare)
         files = parse_laws(compare, None) if compare else {ctrl.law: None}
@@ -435,10 +434,9 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
         if optimal and scenario.has_noise:
             raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
                             "(cases 1 and 2, or a scenario file without [noise])")
-        model = derive(spec)
-        loops = {name: ClosedLoop(model, c) for name, c in controllers.items()}
+        loops = {name: ClosedLoop.load(spec, c) for name, c in controllers.items()}
         results = {name: loop.simulate(scenario) for name, loop in loops.items()}
-        bound = _optimal(model, ctrl, controllers, scenario) if optimal else None
+        bound = _optimal(loops[laws[0]].model, ctrl, controllers, scenario) if optimal else None
         scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
         noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
                   "seed": scenario.seed} if scenario.has_noise else None)
@@ -479,7 +477,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                     plots(folder, {name: result}, f"{title}, {LAW_NAMES[name]}")
             plots(tmp, results, title)
             if animation:
-                painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(model), title)
+                painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(spec), title)
             if len(laws) > 1 or bound is not None:
                 (tmp / "comparison.md").write_text(comparison_markdown(
                     {n: r.metrics for n, r in results.items()},
