@@ -20,6 +20,17 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
 
+@pytest.fixture
+def cache_dir(tmp_path, monkeypatch):
+    """A cache folder of the test's own (twsbgen.cache), enabled whatever the environment says."""
+    from twsbgen import cache
+    monkeypatch.setenv("TWSBGEN_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("TWSBGEN_NO_CACHE", raising=False)
+    cache.set_enabled(None)
+    yield tmp_path / "cache"
+    cache.set_enabled(None)
+
+
 def require_tool(name):
     """The path of command ``name``; skip (fail in CI) when it is not installed."""
     path = shutil.which(name)

@@ -19,15 +19,6 @@ from twsbgen.numeric import jit
 from twsbgen.spec import load_robot
 
 
-@pytest.fixture
-def cache_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("TWSBGEN_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.delenv("TWSBGEN_NO_CACHE", raising=False)
-    cache.set_enabled(None)
-    yield tmp_path / "cache"
-    cache.set_enabled(None)
-
-
 def _entries(folder, kind):
     path = folder / kind
     return sorted(p for p in path.iterdir() if not p.name.startswith(".")) if path.exists() else []

@@ -23,15 +23,6 @@ from twsbgen.spec import (EXPRESSION_FIELDS, load_controller, load_robot, robot_
 SIGNALS = ("x", "pitch", "pitch_ref", "torque_left", "torque_right", "disturbance")
 
 
-@pytest.fixture
-def cache_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("TWSBGEN_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.delenv("TWSBGEN_NO_CACHE", raising=False)
-    cache.set_enabled(None)
-    yield tmp_path / "cache"
-    cache.set_enabled(None)
-
-
 def _loaded(robot, controller):
     """(the loop built on a miss, the loop loaded from its image on the hit that follows)."""
     built = ClosedLoop.load(robot_summary(robot), controller)

@@ -55,8 +55,9 @@ class LazyGroup(click.Group):
               help="Memory a simulation, tuning or campaign may plan to use (default 2G, or "
                    "TWSBGEN_MAX_MEMORY); larger requests are refused before they start.")
 @click.option("--no-cache", "no_cache", is_flag=True,
-              help="Neither read nor write the on-disk caches of derived models, compiled "
-                   "functions and drawn plots (user cache directory, or $TWSBGEN_CACHE_DIR).")
+              help="Neither read nor write the on-disk caches of derived models, robot "
+                   "summaries and closed-loop images, compiled functions and drawn plots (user "
+                   "cache directory, or $TWSBGEN_CACHE_DIR).")
 @click.version_option(package_name="twsbgen")
 @click.pass_context
 def cli(ctx, debug, max_memory, no_cache):
