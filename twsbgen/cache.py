@@ -23,8 +23,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "remember", "prune",
-           "MAGIC"]
+__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "read_value",
+           "write_value", "remember", "prune", "MAGIC"]
 
 MAGIC = b"twsbgen-cache 1\n"
 _state = {"enabled": None}
@@ -105,19 +105,33 @@ def write(kind: str, name: str, payload: bytes) -> Path | None:
     return folder / name
 
 
+def read_value(kind: str, name: str):
+    """The value pickled under ``name`` (:func:`write_value`), or None: missing, disabled,
+    failing its check, or not readable by this version (the caller builds it again)."""
+    payload = read(kind, name)
+    if payload is None:
+        return None
+    import pickle
+    try:
+        return pickle.loads(payload)
+    except Exception:   # another version's classes, or a payload that is not a pickle
+        return None
+
+
+def write_value(kind: str, name: str, value) -> Path | None:
+    """:func:`write` of ``value`` pickled."""
+    import pickle
+    return write(kind, name, pickle.dumps(value, protocol=4))
+
+
 def remember(kind: str, parts, compute):
     """``compute()``'s value (picklable) for the key of ``parts``: from the cache when an
     entry holds it, else computed and stored."""
-    import pickle
     name = key(kind, *parts)
-    payload = read(kind, name)
-    if payload is not None:
-        try:
-            return pickle.loads(payload)
-        except Exception:   # unreadable by this version: compute again
-            pass
-    value = compute()
-    write(kind, name, pickle.dumps(value, protocol=4))
+    value = read_value(kind, name)
+    if value is None:
+        value = compute()
+        write_value(kind, name, value)
     return value
 
 

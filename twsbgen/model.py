@@ -12,7 +12,6 @@ The model is  M(q) q'' + C(q, q') q' + G(q) = Q(q, q', u) + B_xi(q) xi  with
 from __future__ import annotations
 
 import itertools
-import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -113,14 +112,14 @@ def derive(spec: RobotSpec, checks=True) -> Model:
     comes from the on-disk cache (twsbgen.cache; --no-cache bypasses it).
     """
     name = _cache_key(spec, checks)
-    payload = cache.read("models", name)
-    if payload is not None:
+    fields = cache.read_value("models", name)
+    if fields is not None:
         try:
-            return Model(spec, *pickle.loads(payload))
-        except Exception:   # an entry this version cannot read: derive again
+            return Model(spec, *fields)
+        except Exception:   # an entry this version cannot use: derive again
             pass
     model = _derive(spec, checks)
-    cache.write("models", name, pickle.dumps(_cached_fields(model), protocol=4))
+    cache.write_value("models", name, _cached_fields(model))
     return model
 
 

@@ -11,7 +11,6 @@ period function (twsbgen.batch_kernel, W runs per SIMD instruction, on threads),
 from __future__ import annotations
 
 import math
-import pickle
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -447,11 +446,11 @@ class ClosedLoop:
         ``ClosedLoop(derive(spec), controller)``, whose image is then stored."""
         bound = for_robot(controller, spec)      # its refusals, on either path
         name = cls._image_key(spec, controller)
-        payload = cache.read("loops", name)
-        if payload is not None:
+        image = cache.read_value("loops", name)
+        if image is not None:
             try:
-                return cls._from_image(spec, controller, bound, pickle.loads(payload))
-            except Exception:   # an image this version cannot read: build the loop again
+                return cls._from_image(spec, controller, bound, image)
+            except Exception:   # an image this version cannot use: build the loop again
                 pass
         from .model import derive
         loop = cls(derive(with_expressions(spec)), controller)
@@ -459,9 +458,9 @@ class ClosedLoop:
             slot = loop.model.pitch_disturbance
         except TwsbError:
             slot = None
-        cache.write("loops", name, pickle.dumps({
+        cache.write_value("loops", name, {
             "period": loop.period_graph.serialize(), "control_names": loop.control_names,
-            "pitch_disturbance": slot}, protocol=4))
+            "pitch_disturbance": slot})
         return loop
 
     @classmethod

@@ -13,7 +13,6 @@ import dataclasses
 import hashlib
 import math
 import os
-import pickle
 import re
 import stat
 import tomllib
@@ -654,17 +653,12 @@ def robot_summary(path) -> RobotSpec:
     here = Path(__file__)
     name = cache.key("robot", digest, path.stem, __version__, here.read_bytes(),
                      here.with_name("units.py").read_bytes())
-    payload = cache.read("robots", name)
-    if payload is not None:
-        try:
-            summary = pickle.loads(payload)
-        except Exception:   # unreadable by this version: load it whole
-            summary = None
-        if isinstance(summary, RobotSpec) and summary.digest == digest:
-            return dataclasses.replace(summary, path=path)
+    summary = cache.read_value("robots", name)
+    if isinstance(summary, RobotSpec) and summary.digest == digest:
+        return dataclasses.replace(summary, path=path)
     spec = load_robot(path)
-    plain = dataclasses.replace(spec, path=None, **{f: None for f in EXPRESSION_FIELDS})
-    cache.write("robots", name, pickle.dumps(plain, protocol=4))
+    cache.write_value("robots", name, dataclasses.replace(
+        spec, path=None, **{f: None for f in EXPRESSION_FIELDS}))
     return spec
 
 

@@ -181,15 +181,11 @@ class Painter:
         if key is None:
             self._queue(function, args, dict(kwargs, folder=folder), None)
             return
-        payload = cache.read("plots", key)
-        if payload is not None:
-            try:
-                files = pickle.loads(payload)
-                for name, data in files.items():
-                    (Path(folder) / name).write_bytes(data)
-                return
-            except (pickle.UnpicklingError, AttributeError, TypeError, ValueError, EOFError):
-                pass        # not this version's entry: draw it again
+        files = cache.read_value("plots", key)
+        if isinstance(files, dict):     # else missing or not this version's entry: draw it
+            for name, data in files.items():
+                (Path(folder) / name).write_bytes(data)
+            return
         self._queue(function, args, dict(kwargs, folder=folder), (key, Path(folder)))
 
     def wait(self):
@@ -225,8 +221,7 @@ class Painter:
         if store is not None and value:
             from .. import cache
             key, folder = store
-            cache.write("plots", key, pickle.dumps(
-                {name: (folder / name).read_bytes() for name in value}, protocol=4))
+            cache.write_value("plots", key, {name: (folder / name).read_bytes() for name in value})
             self._stored = True
 
     def _in_process(self):
