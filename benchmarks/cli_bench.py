@@ -1,12 +1,13 @@
 """A second `twsbgen simulate` on the same robot (issue 14, item 2: goal <= 1 s wall), against
-what any such command must pay: the interpreter, importing SymPy, importing matplotlib.
+the interpreter, importing SymPy (which a first run pays) and importing matplotlib (which a run
+that draws a new plot pays, in its painter).
 
 Two second runs: the same command again (the robot's summary, the closed loop's image and the
 plots from the disk caches: no SymPy), and the same robot with other gains (a gain changed by
 1e-6 relative each time: the summary and image come from the cache, the plots are new and drawn
-by the painter process, which imports matplotlib while the command loads and runs). Each figure is a fresh
-process (a command's real cost), best of --repeats, interleaved so that the load of a shared
-machine hits all alike; printed with its ratio to the second simulate. Then the phases measured
+by the painter process, which imports matplotlib while the command loads and runs). Each
+figure is a fresh process (a command's real cost), best of --repeats, interleaved so that the
+load of a shared machine hits all alike; printed with its ratio to the second simulate. Then the phases measured
 in one process: the command's own (imports, loading, the caches, the run) and the painter's
 (its start with matplotlib, the three PNGs one after another and side by side in its
 workers).

@@ -54,7 +54,7 @@ def test_a_plot_is_drawn_once_then_comes_from_the_cache_without_matplotlib(tmp_p
 import pickle, sys
 from pathlib import Path
 from twsbgen.reports.painter import Painter
-from twsbgen.reports.simulate import plot_files, plot_runs
+from twsbgen.reports.simulate import plot_runs
 run = pickle.loads(Path({str(tmp_path / 'run.pkl')!r}).read_bytes())
 with Painter(parallel=False) as p:
     p.draw_files(plot_runs, Path({str(second)!r}), {{"anpd": run}}, title="cached")
