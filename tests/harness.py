@@ -53,8 +53,10 @@ class _Command(ctypes.Structure):
 _MAKE_ENVIRONMENT = ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")
 
 
-def _run(command, cwd=None, timeout=600):
-    """Run a build or emulator command as if typed at a shell, not from inside another make."""
+def run_command(command, cwd=None, timeout=600):
+    """Run a build or emulator command as if typed at a shell, not from inside another make
+    (a test suite started by `make -C DIR test` would otherwise have its sub-makes print
+    "Entering directory" into the output a test parses); TwsbError with the output on failure."""
     env = {k: v for k, v in os.environ.items() if k not in _MAKE_ENVIRONMENT}
     proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL, env=env)
@@ -83,7 +85,7 @@ class HostController:
     def __init__(self, folder, parameter_names, cc="gcc", extra_flags=()):
         folder = Path(folder)
         self.library_path = folder / "libtwsb_controller_test.so"
-        _run([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "twsb_controller.c"),
+        run_command([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "twsb_controller.c"),
               "-lm", "-o", str(self.library_path)])
         self.lib = ctypes.CDLL(str(self.library_path))
         self.lib.twsb_controller_init.restype = ctypes.c_uint32
@@ -167,7 +169,7 @@ def _g9(value):
 
 def build_qemu(folder, make="make"):
     """Build twsb_qemu.elf in a folder written by emit-c --board qemu."""
-    _run([make, "-s", "-C", str(folder)])
+    run_command([make, "-s", "-C", str(folder)])
     return Path(folder) / "twsb_qemu.elf"
 
 
@@ -181,7 +183,7 @@ def run_qemu_main(spec, controller, folder, main_source, files=None, make="make"
     for name, text in {**(files or {}), "main_qemu.c": main_source}.items():
         (folder / name).write_text(text)
     build_qemu(folder, make)
-    proc = _run([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={folder.resolve()}"])
+    proc = run_command([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={folder.resolve()}"])
     return folder, [line.split() for line in proc.stdout.splitlines() if line.strip()]
 
 
@@ -201,7 +203,7 @@ def run_qemu(folder, vectors, work=None, make="make", timeout=600):
     work.mkdir(parents=True, exist_ok=True)
     write_vectors(work / "vectors.txt", vectors)
     build_qemu(folder, make)
-    proc = _run([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={work.resolve()}"],
+    proc = run_command([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={work.resolve()}"],
                 timeout=timeout)
     rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
     if len(rows) != len(vectors):
@@ -432,7 +434,7 @@ def fast_pow_library(folder, exponents, cc="gcc", tables=True):
     array."""
     folder = Path(folder)
     (folder / "sweep.c").write_text(fast_pow_source_for(exponents, tables))
-    _run([cc, *HOST_CFLAGS, "-shared", str(folder / "sweep.c"), "-lm", "-o",
+    run_command([cc, *HOST_CFLAGS, "-shared", str(folder / "sweep.c"), "-lm", "-o",
           str(folder / "libsweep.so")])
     lib = ctypes.CDLL(str(folder / "libsweep.so"))
     lib.twsb_test_sweep.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long]
@@ -464,7 +466,7 @@ void twsb_test_sincos(const float *x, float *sin_x, float *cos_x, long count)
     }}
 }}
 """)
-    _run([cc, *HOST_CFLAGS, "-shared", str(folder / "sincos.c"), "-lm", "-o",
+    run_command([cc, *HOST_CFLAGS, "-shared", str(folder / "sincos.c"), "-lm", "-o",
           str(folder / "libsincos.so")])
     lib = ctypes.CDLL(str(folder / "libsincos.so"))
     lib.twsb_test_sincos.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, assert_user_error, require_tool
-from harness import load_reference, write_files
+from harness import load_reference, run_command, write_files
 from twsbgen.board import default_board, load_board, solve_clock
 from twsbgen.codegen.render import generate_c
 from twsbgen.spec import load_controller, load_robot
@@ -304,11 +304,9 @@ def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     np.savetxt(run / "sensors.txt", _sensor_log(2000), fmt="%.9g")
-    subprocess.run(["make", "-s", "-C", str(folder), "replay-qemu", "replay-host"], check=True)
-    emulated = subprocess.run(["make", "-s", "-C", str(folder), "run-replay-qemu",
-                               f"REPLAY_DIR={run}"], check=True, capture_output=True, text=True)
-    host = subprocess.run(["make", "-s", "-C", str(folder), "run-replay-host",
-                           f"REPLAY_DIR={run}"], check=True, capture_output=True, text=True)
+    run_command(["make", "-s", "-C", str(folder), "replay-qemu", "replay-host"])
+    emulated = run_command(["make", "-s", "-C", str(folder), "run-replay-qemu", f"REPLAY_DIR={run}"])
+    host = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
     q_status, q, q_end = _parse(emulated.stdout)
     h_status, h, h_end = _parse(host.stdout)
     assert len(q) == len(h) == 2000
@@ -329,7 +327,7 @@ def test_firmware_elf_sets_up_rcc_and_flash(tmp_path):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         require_tool(tool)
     folder, files = firmware(tmp_path)
-    subprocess.run(["make", "-s", "-C", str(folder)], check=True)
+    run_command(["make", "-s", "-C", str(folder)])
     try:
         proc = subprocess.run(["qemu-system-arm", "-M", "netduinoplus2", "-nographic",
                                "-monitor", "none", "-serial", "null", "-icount", "shift=0,sleep=off",
@@ -351,8 +349,7 @@ def test_makefile_hooks_and_cmake_project_build(tmp_path):
     # a user source with a warning builds (no -Werror on it); EXTRA_SRCS and local.mk hooks
     (folder / "robot_led.c").write_text("int robot_led(int unused) { return 0; }\n")
     (folder / "local.mk").write_text("EXTRA_CFLAGS = -DROBOT_LOCAL=1\n")
-    proc = subprocess.run(["make", "-C", str(folder), "EXTRA_SRCS=robot_led.c"], check=True,
-                          capture_output=True, text=True)
+    proc = run_command(["make", "-C", str(folder), "EXTRA_SRCS=robot_led.c"])
     assert "robot_led.c" in proc.stdout and "-DROBOT_LOCAL=1" in proc.stdout
     assert (folder / "build/fw/user/robot_led.o").exists()
     build = tmp_path / "cmake"
