@@ -92,3 +92,43 @@ def test_each_module_says_what_it_owns(package):
 def test_the_package_never_imports_the_test_harness():
     for path in Path(twsbgen.__file__).parent.rglob("*.py"):
         assert not re.search(r"^\s*(import|from)\s+\S*harness", path.read_text(), re.M), path
+
+
+def _project_module(name):
+    """The module a benchmark imports if it is ours (twsbgen, the tests' harness, a benchmark
+    beside it), else None: benchmarks run by hand, so no other test sees a rename break them."""
+    root = name.split(".")[0]
+    if root == "twsbgen" or (ROOT / "tests" / f"{root}.py").exists() \
+            or (ROOT / "benchmarks" / f"{root}.py").exists():
+        return importlib.import_module(name)
+    return None
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("*.py")), ids=lambda p: p.name)
+def test_every_name_a_benchmark_uses_from_the_project_exists(path, monkeypatch):
+    import ast
+    import types
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    monkeypatch.syspath_prepend(str(ROOT / "tests"))
+    tree = ast.parse(path.read_text())
+    modules = {}                                          # local name -> a module of ours
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if (module := _project_module(alias.name)) is not None and alias.asname:
+                    modules[alias.asname] = module
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if (module := _project_module(node.module)) is None:
+                continue
+            for alias in node.names:
+                value = getattr(module, alias.name, None)
+                if value is None:                         # a submodule not yet imported
+                    value = importlib.import_module(f"{node.module}.{alias.name}")
+                if isinstance(value, types.ModuleType):
+                    modules[alias.asname or alias.name] = value
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Load) \
+                and isinstance(node.value, ast.Name) and node.value.id in modules:
+            module = modules[node.value.id]
+            assert hasattr(module, node.attr), \
+                f"{path.name}:{node.lineno}: {module.__name__} has no {node.attr}"
