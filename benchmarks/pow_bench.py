@@ -63,8 +63,8 @@ def main(argv=None):
         (folder / "libm.c").write_text(
             "#include <math.h>\nvoid libm_sweep(const float *x, float a, float *out, long n)\n"
             "{ for (long i = 0; i < n; i++) out[i] = powf(x[i], a); }\n")
-        verify.run_command(["gcc", *verify.HOST_CFLAGS, "-shared", str(folder / "libm.c"), "-lm", "-o",
-                     str(folder / "liblibm.so")])
+        verify.run_command(["gcc", *verify.HOST_CFLAGS, "-shared", str(folder / "libm.c"), "-lm",
+                            "-o", str(folder / "liblibm.so")])
         lib = ctypes.CDLL(str(folder / "liblibm.so"))
         lib.libm_sweep.argtypes = [ctypes.c_void_p, ctypes.c_float, ctypes.c_void_p, ctypes.c_long]
 
