@@ -150,3 +150,17 @@ def test_compiled_functions_come_back_from_disk_and_leave_no_files(cache_dir, tm
     assert out.returncode == 0, out.stderr
     assert cache.read("functions", entry.name) is not None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cache"]
+
+
+def test_sources_read_a_modules_code_without_importing_it():
+    """A key's code part (cache.sources) names a module that imports SymPy without importing
+    it: the cached path of a second simulate keys on controllers.py and model.py."""
+    script = ("import sys; from pathlib import Path; from twsbgen import cache; "
+              "import twsbgen.units as units; "
+              "code = cache.sources('twsbgen.controllers', 'twsbgen.units'); "
+              "assert code[0] == (Path(units.__file__).parent / 'controllers.py').read_bytes(); "
+              "assert code[1] == Path(units.__file__).read_bytes(); "
+              "assert 'twsbgen.controllers' not in sys.modules and 'sympy' not in sys.modules")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr

@@ -433,7 +433,7 @@ def _cached_source(period, target, per_step) -> str:
     walks every instruction in Python (about 25 ms a period function, four per campaign)."""
     from . import __version__, cache
     return cache.remember("kernels", (__version__, period.serialize(), repr(target),
-                                      repr(tuple(per_step)), Path(__file__).read_bytes()),
+                                      repr(tuple(per_step)), *cache.sources(__name__)),
                           lambda: kernel_source(period, target, per_step))
 
 

@@ -19,12 +19,14 @@ truncated one fails the check and is rebuilt. ``twsbgen --no-cache`` (or
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
+import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["enabled", "set_enabled", "directory", "key", "read", "write", "read_value",
-           "write_value", "remember", "prune", "MAGIC"]
+__all__ = ["enabled", "set_enabled", "directory", "key", "sources", "read", "write",
+           "read_value", "write_value", "remember", "prune", "MAGIC"]
 
 MAGIC = b"twsbgen-cache 1\n"
 _state = {"enabled": None}
@@ -62,6 +64,15 @@ def key(*parts) -> str:
         digest.update(len(data).to_bytes(8, "little"))
         digest.update(data)
     return digest.hexdigest()
+
+
+def sources(*modules: str) -> list[bytes]:
+    """The source files' bytes of the named modules (dotted names), for a key's code part: an
+    entry built by other code is never found. Found without importing a module not yet
+    imported (a cached path that needs no SymPy keys on modules that import it)."""
+    paths = [sys.modules[name].__file__ if name in sys.modules
+             else importlib.util.find_spec(name).origin for name in modules]
+    return [Path(path).read_bytes() for path in paths]
 
 
 def read(kind: str, name: str) -> bytes | None:

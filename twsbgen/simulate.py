@@ -14,7 +14,6 @@ import math
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -488,9 +487,8 @@ class ClosedLoop:
         from . import __version__
         if cls is not ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
-        here = Path(__file__).parent
-        sources = [(here / f).read_bytes() for f in
-                   ("simulate.py", "controllers.py", "numeric.py", "model.py", "spec.py")]
+        sources = cache.sources(*(f"twsbgen.{m}" for m in
+                                  ("simulate", "controllers", "numeric", "model", "spec")))
         return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,
                          controller.law, repr(float(controller.c1)), repr(float(controller.c2)),
                          controller.substeps, repr(float(controller.integration_step)), *sources)

@@ -650,9 +650,8 @@ def robot_summary(path) -> RobotSpec:
     from . import __version__, cache
     path = Path(path)
     _, digest = read_toml(path)     # the same refusals as load_robot (not a file, too large...)
-    here = Path(__file__)
-    name = cache.key("robot", digest, path.stem, __version__, here.read_bytes(),
-                     here.with_name("units.py").read_bytes())
+    name = cache.key("robot", digest, path.stem, __version__,
+                     *cache.sources(__name__, "twsbgen.units"))
     summary = cache.read_value("robots", name)
     if isinstance(summary, RobotSpec) and summary.digest == digest:
         return dataclasses.replace(summary, path=path)

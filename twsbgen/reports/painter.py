@@ -131,10 +131,9 @@ def files_key(function, args, kwargs) -> str | None:
         _fold(data, (args, sorted(kwargs.items())))
     except TypeError:
         return None
-    sources = [Path(sys.modules[function.__module__].__file__),
-               Path(__file__).with_name("plotting.py")]
     return cache.key("plots", __version__, function.__module__, function.__qualname__,
-                     data.hexdigest(), *[source.read_bytes() for source in sources],
+                     data.hexdigest(),
+                     *cache.sources(function.__module__, "twsbgen.reports.plotting"),
                      *_matplotlib_inputs())
 
 
