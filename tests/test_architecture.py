@@ -1,8 +1,10 @@
 """The structure a new engineer relies on: one table per concept, one home per job (issue 10)."""
 
+import ast
 import importlib
 import pkgutil
 import re
+import types
 from pathlib import Path
 
 import pytest
@@ -106,8 +108,6 @@ def _project_module(name):
 
 @pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("*.py")), ids=lambda p: p.name)
 def test_every_name_a_benchmark_uses_from_the_project_exists(path, monkeypatch):
-    import ast
-    import types
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     monkeypatch.syspath_prepend(str(ROOT / "tests"))
     tree = ast.parse(path.read_text())
