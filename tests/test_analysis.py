@@ -547,11 +547,17 @@ def test_lqr_only_and_weight_options(tmp_path, run_cli):
     assert status == 2 and "expected 4 values" in stderr
 
 
+# python-control's stability_margins on these loops (a double integrator: poles at s = 0, z = 1)
+# finds crossings that are rounding noise, different on each machine (AVX2 / AVX-512): they are
+# reported in analysis.json, flagged "spurious" by the other three methods, and not compared.
+PLATFORM_FRAGILE = {"generator", "stability_margins", "spurious"}
+
+
 def _numbers_close(a, b, path=""):
     if isinstance(a, dict):
         assert set(a) == set(b), path
         for k in a:
-            if k != "generator":
+            if k not in PLATFORM_FRAGILE:
                 _numbers_close(a[k], b[k], f"{path}.{k}")
     elif isinstance(a, list):
         assert len(a) == len(b), path

@@ -20,14 +20,15 @@ own, or one common command, their mean). The minus sign on u: a forward wheel to
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import sympy as sp
 
 from . import cache
 from .errors import SpecError
 from .model import Model
-from .spec import CONTROL_PARAMETERS, ControllerSpec, for_robot
+from . import laws
+from .spec import ControllerSpec, for_robot, law_param_fields
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
 REFERENCE = ("position", "velocity", "acceleration")
@@ -64,7 +65,10 @@ class ControlLaw:
         symbols and earlier steps. torque_left, torque_right (robot input units, before the
         guards) and pitch_ref (rad) are among them;
     c1, c2: the exponents as exact numbers, specialised at generation time;
-    guards: the :class:`Guards` around the law.
+    guards: the :class:`Guards` around the law;
+    state: (state symbol, next-value step symbol) per law state (Law's cascade.state; e.g.
+        PID's integral), read by the steps, its next value stored when the step's torques pass
+        the guards; every state starts at 0 at init.
     """
     law: str
     measurement: list
@@ -75,6 +79,7 @@ class ControlLaw:
     c1: sp.Rational
     c2: sp.Rational
     guards: Guards
+    state: list = field(default_factory=list)
 
     def guards_casadi(self, measurement, parameters):
         """(fall, limit) of :attr:`guards` as CasADi expressions of the given inputs."""
@@ -91,15 +96,24 @@ class ControlLaw:
     def parameter_values(self):
         return [v for _, v in self.parameters]
 
+    @property
+    def state_symbols(self):
+        return [s for s, _ in self.state]
+
+    def next_state(self, out):
+        """The next law state from :meth:`to_casadi`'s output, in ``self.state`` order."""
+        return [out[n.name] for _, n in self.state]
+
     def output(self, name):
         """The symbol assigned to output ``name`` (torque_left, torque_right, pitch_ref)."""
         return next(s for s, _ in self.steps if s.name == name)
 
-    def to_casadi(self, measurement, reference, parameters, pitch_ref_in=None):
+    def to_casadi(self, measurement, reference, parameters, pitch_ref_in=None, state=None):
         """The law's steps as CasADi expressions of the given inputs: {step name: expression}.
 
         measurement, reference, parameters: sequences of CasADi scalars in the order of
-        ``self.measurement``, ``self.reference``, ``self.parameters``. With ``pitch_ref_in``
+        ``self.measurement``, ``self.reference``, ``self.parameters``; state: the law state's
+        values in ``self.state`` order (None: its initial zeros). With ``pitch_ref_in``
         the inner loop reads it instead of the pitch reference the outer loop computes (which
         stays under "pitch_ref"): the cut the linear analysis makes at the pitch reference.
         This is the one translation of the law to CasADi (simulation and analysis use it).
@@ -108,6 +122,7 @@ class ControlLaw:
         env = dict(zip(self.measurement, measurement))
         env.update(zip(self.reference, reference))
         env.update(zip(self.parameter_symbols, parameters))
+        env.update(zip(self.state_symbols, state if state is not None else [0.0] * len(self.state)))
         out = {}
         pitch_ref = self.output("pitch_ref")
         for s, e in self.derived + self.steps:
@@ -116,11 +131,12 @@ class ControlLaw:
                 env[s] = pitch_ref_in
         return out
 
-    def evaluate(self, measurement, reference, parameters=None):
+    def evaluate(self, measurement, reference, parameters=None, state=None):
         """Evaluate the law once in exact-ish SymPy floats (for tests): returns {step name: float}."""
         values = dict(zip(self.measurement, measurement))
         values.update(zip(self.reference, reference))
         values.update(zip(self.parameter_symbols, parameters or self.parameter_values))
+        values.update(zip(self.state_symbols, state or [0] * len(self.state)))
         for s, e in self.derived + self.steps:
             values[s] = sp.N(e.subs(values), 30)
         return {s.name: float(values[s]) for s, _ in self.steps}
@@ -131,60 +147,70 @@ def exact(value):
     return sp.Rational(repr(float(value)))
 
 
-def _power_term(e, c):
-    """|e|^c sign(e), written e |e|^(c-1) so that c = 1/2 prints as e / sqrt(|e|)."""
-    return e if c == 1 else e * sp.Abs(e) ** (c - 1)
-
-
 def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
-    """The symbolic control law of ``controller`` on ``model``."""
+    """The symbolic control law of ``controller`` on ``model``: the cascade with the P and D
+    terms (and any outer-loop hook, state and compensation) of its record in twsbgen.laws."""
     spec = model.spec
     spec.structure       # refuses a robot the cascade cannot drive, naming the key
     controller = for_robot(controller, spec)
+    record = laws.get(controller.law)
 
     m = sp.symbols(" ".join(MEASUREMENT), real=True)
     r = sp.symbols(" ".join(REFERENCE), real=True)
     phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
     x_ref, v_ref, a_ref = r
-    P = {name: sp.Symbol(name, positive=True) for name in CONTROL_PARAMETERS}
+    P = {f.param: sp.Symbol(f.param, positive=True) for f in law_param_fields(controller.law)}
     c1, c2 = exact(controller.c1), exact(controller.c2)
     R = spec.symbols[spec.roles["wheel_radius"]]
-    derived, steps = [], []
+    derived, steps, state, updates = [], [], [], []
 
     def let(name, expr):
         sym = sp.Symbol(name, real=True)
         steps.append((sym, expr))
         return sym
 
-    def term(e, gain, c, delta):
-        k = P[gain]
-        if controller.law == "pd":
-            return k * e
-        if controller.law == "npd":  # ref. [16]: k |e|^c sign(e), zero at e = 0 even for c < 1
-            return k * sp.sign(e) * sp.Abs(e) ** c
-        # ANPD: Han's fal, k |e|^(c-1) e above delta, k delta^(c-1) e inside the band.
-        band = sp.Symbol(f"{gain}_band", positive=True)
-        derived.append((band, k * P[delta] ** (c - 1)))
-        return sp.Piecewise((k * _power_term(e, c), sp.Abs(e) > P[delta]), (band * e, True))
+    def derive(name, expr):
+        sym = sp.Symbol(name, positive=True)
+        derived.append((sym, expr))
+        return sym
+
+    def keep(name, update):
+        sym = sp.Symbol(name, real=True)
+        state.append(sym)
+        updates.append((name, update(sym)))
+        return sym
+
+    cascade = laws.Cascade(gain=P.__getitem__, state=keep, derived=derive,
+                           period=exact(controller.period))
+    exponent = {"kp1": c1, "kp2": c1, "kd1": c2, "kd2": c2}
+    threshold = {"kp1": "delta1", "kp2": "delta1", "kd1": "delta2", "kd2": "delta2"}
+
+    def term(e, gain):
+        return record.term(cascade, e, gain, exponent[gain], threshold[gain])
 
     sx, sa, so = P["position_scale"], P["angle_scale"], P["output_scale"]
     x = let("x", R * (phi_l + phi_r) / 2)
     v = let("v", R * (phi_l_dot + phi_r_dot) / 2)
     e1 = let("e1", sx * (x_ref - x))
     e1_dot = let("e1_dot", sx * (v_ref - v))
-    outer = let("outer", term(e1, "kp1", c1, "delta1") + term(e1_dot, "kd1", c2, "delta2"))
+    if record.outer is None:
+        outer = term(e1, "kp1") + term(e1_dot, "kd1")
+    else:
+        outer = record.outer(cascade, e1, e1_dot, term)
+    outer = let("outer", outer)
     limit = P["pitch_ref_limit"]
     pitch_ref = let("pitch_ref", sp.Min(sp.Max(outer / sa, -limit), limit))
     e2 = let("e2", sa * (pitch_ref - pitch))
     e2_dot = let("e2_dot", -sa * pitch_rate)
-    u = let("u", -so * (term(e2, "kp2", c1, "delta1") + term(e2_dot, "kd2", c2, "delta2")))
-    if controller.law == "anpd":
+    u = let("u", -so * (term(e2, "kp2") + term(e2_dot, "kd2")))
+    if record.compensation:
         ff = _compensation(model, m, r)
         let("torque_left", u / 2 + let("ff_left", ff[0]))
         let("torque_right", u / 2 + let("ff_right", ff[-1]))
     else:
         let("torque_left", u / 2)
         let("torque_right", u / 2)
+    next_state = [(s, let(f"{name}_next", e)) for s, (name, e) in zip(state, updates)]
 
     parameters = [(P[k], v) for k, v in controller.param_values().items()]
     used = set().union(*(e.free_symbols for _, e in steps))
@@ -192,7 +218,8 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
                    if spec.symbols[p.name] in used]
     outputs = tuple(s for s, _ in steps if s.name in ("torque_left", "torque_right"))
     guards = Guards(fall=sp.Abs(pitch) > P["fall_limit"], limit=P["torque_limit"], outputs=outputs)
-    return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards)
+    return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards,
+                      next_state)
 
 
 def _compensation(model: Model, m, r):

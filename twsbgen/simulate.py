@@ -459,7 +459,7 @@ class ClosedLoop:
             slot = None
         cache.write_value("loops", name, {
             "period": loop.period_graph.serialize(), "control_names": loop.control_names,
-            "pitch_disturbance": slot})
+            "pitch_disturbance": slot, "law_states": loop.law_states})
         return loop
 
     @classmethod
@@ -473,6 +473,7 @@ class ClosedLoop:
         values, robot = bound.param_values(), spec.parameter_values
         loop._bind(names, [values[n] if n in values else robot[n] for n in names])
         loop.__dict__["period_graph"] = period
+        loop.__dict__["law_states"] = int(image["law_states"])
         if image["pitch_disturbance"] is not None:
             loop.__dict__["disturbance_slot"] = image["pitch_disturbance"]
         return loop
@@ -487,10 +488,14 @@ class ClosedLoop:
         from . import __version__
         if cls is not ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
+        from .laws import LAWS
         sources = cache.sources(*(f"twsbgen.{m}" for m in
-                                  ("simulate", "controllers", "numeric", "model", "spec")))
+                                  ("simulate", "controllers", "numeric", "model", "spec")),
+                                "twsbgen.laws.base", LAWS[controller.law].term.__module__)
+        # the period too: a law's state update may bake it in (PID's integral, T e1)
         return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,
                          controller.law, repr(float(controller.c1)), repr(float(controller.c2)),
+                         repr(float(controller.period)),
                          controller.substeps, repr(float(controller.integration_step)), *sources)
 
     def __repr__(self):
@@ -550,11 +555,14 @@ class ClosedLoop:
         cut = ca.fmax(fallen, ca.logic_and(finite_in, fall))
         finite_out = _all_finite([torque_left, torque_right])
 
+        off = ca.logic_or(cut, ca.logic_not(ca.logic_and(finite_in, finite_out)))
+
         def guard(torque):
             clamped = ca.fmin(ca.fmax(torque, -limit), limit)
-            return ca.if_else(ca.logic_or(cut, ca.logic_not(ca.logic_and(finite_in, finite_out))),
-                              0, clamped)
+            return ca.if_else(off, 0, clamped)
         u = ca.vertcat(guard(torque_left), guard(torque_right))
+        if self.law_states and self.state_holds_when_off:   # as the C: stored when the law ran
+            state = ca.if_else(off, carry[2 * n + 1 + 6 * dm + 2 * da:], state)
         if da:  # the motors get the command computed da periods ago
             u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
         step = nm.rk4
@@ -569,9 +577,15 @@ class ClosedLoop:
                            ca.cse([ca.vertcat(xk, cut, mbuf, cbuf, state), y]),
                            ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
 
-    #: entries of the carry that belong to the law itself (none for the cascade; subclasses with
-    #: a stateful law, e.g. an integral action, set it and use them in law_outputs)
-    law_states = 0
+    @cached_property
+    def law_states(self) -> int:
+        """Entries of the carry that belong to the law itself (its ControlLaw.state: PID's
+        integral; none for PD, NPD, ANPD). A subclass with a law of its own sets it."""
+        return len(self.law.state)
+
+    #: the law's state keeps its value in a period whose torques the guards switch off, as the
+    #: C and the Python reference store it only when the law ran (the LQR of analysis does not)
+    state_holds_when_off = True
 
     def law_outputs(self, measured, ref, cp, state):
         """The law on one sample: (torque_left, torque_right, pitch_ref, next law state), SX.
@@ -580,8 +594,12 @@ class ClosedLoop:
         cp: the control parameter vector; state: the law's carry entries (law_states of them).
         The guards (fall cut-off, clamp), delays and plant are the caller's.
         """
-        out = self.law.to_casadi(measured, [ref[i] for i in range(3)],
-                                 [cp[i] for i in range(cp.numel())])
+        law = self.law
+        out = law.to_casadi(measured, [ref[i] for i in range(3)],
+                            [cp[i] for i in range(cp.numel())],
+                            state=[state[i] for i in range(self.law_states)])
+        if self.law_states:
+            state = ca.vertcat(*law.next_state(out))
         return out["torque_left"], out["torque_right"], out["pitch_ref"], state
 
     @property

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import SpecError
+from .laws import LAWS
+from .laws.base import INPUT_UNIT, Field
 from .text import MAX_DESCRIPTION, MAX_UNIT, visible
 from .units import parameter_to_si, require_si
 
@@ -674,41 +676,11 @@ def with_expressions(spec: RobotSpec) -> RobotSpec:
 
 # --- controller descriptions -------------------------------------------------------------
 
-LAWS = ("pd", "npd", "anpd")
 POSITION_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}      # units per metre
 ANGLE_UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}          # units per radian
-INPUT_UNIT = "input units"
 FLOAT32_NORMAL, FLOAT32_MAX = 1.1754944e-38, 3.4028235e38   # what the firmware's float holds
 MAX_PERIOD = 1.0       # s: a longer control period cannot balance a robot
-MAX_SUBSTEPS = 1000    # plant RK4 steps per control period in simulation   # a Field unit that stands for the robot input's own unit (N m, V)
-
-
-@dataclass(frozen=True)
-class Field:
-    """One field of a controller description: the single place it is defined.
-
-    name: the ControllerSpec attribute; key: its TOML key (``units.output`` for a unit table
-    entry); unit: its unit (INPUT_UNIT: the robot input's unit); default: None if required;
-    doc: one line for docs, the C header and the Python reference; check: "gain" (finite,
-    >= 0), "exponent" (finite, > 0: the class-K condition), "positive", "period" (positive,
-    whole microseconds, a whole number of integration steps) or "choice" (a key of
-    ``choices``); param: the name of the field in the firmware's params struct (the runtime-
-    tunable parameters of the law, in struct order), or None; choices: unit -> scale for
-    "choice" fields, whose params entry is the scale.
-    """
-    name: str
-    unit: str
-    default: float | str | None
-    doc: str
-    check: str
-    param: str | None = None
-    key: str | None = None
-    choices: dict | None = None
-    param_doc: str | None = None
-
-    @property
-    def toml_key(self):
-        return self.key or self.name
+MAX_SUBSTEPS = 1000    # plant RK4 steps per control period in simulation
 
 
 # The controller description, field by field. Defaults are for what the paper does not give;
@@ -749,20 +721,65 @@ CONTROLLER_FIELDS = (
 )
 FIELDS = {f.name: f for f in CONTROLLER_FIELDS}
 GAINS = tuple(f.name for f in CONTROLLER_FIELDS if f.check == "gain")
-# Fields of the firmware's params struct, in struct order (the law's control parameters).
+# Fields of the firmware's params struct common to every law, in struct order; a law's own
+# fields (twsbgen.laws: Law.fields) follow them for that law (law_param_fields).
 PARAM_FIELDS = tuple(f for f in CONTROLLER_FIELDS if f.param)
 CONTROL_PARAMETERS = tuple(f.param for f in PARAM_FIELDS)
 CONTROLLER_DEFAULTS = {f.name: f.default for f in CONTROLLER_FIELDS if f.default is not None}
 
 
-def _controller_doc():
-    lines = ["A controller description (law, gains, limits), one attribute per CONTROLLER_FIELDS",
-             "entry. Gains act on errors in the given units (SI by default).", ""]
-    lines += [f"{f.name}: {f.doc}" + (f" ({f.unit})" if f.unit else "") for f in CONTROLLER_FIELDS]
-    return "\n".join(lines)
+def law_fields(law: str) -> tuple:
+    """The fields of a controller of law ``law``: CONTROLLER_FIELDS, then the law's own."""
+    return CONTROLLER_FIELDS + LAWS[law].fields if law in LAWS else CONTROLLER_FIELDS
 
 
-class _ControllerMethods:
+def law_param_fields(law: str) -> tuple:
+    """The params-struct fields of law ``law``, in struct order."""
+    return tuple(f for f in law_fields(law) if f.param)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerSpec:
+    """A controller description (law, gains, limits), one attribute per CONTROLLER_FIELDS
+    entry (tests/test_architecture.py checks that the two agree). Gains act on errors in the
+    given units (SI by default).
+
+    path: the description's file; law: a name of the law registry (twsbgen.laws);
+    kp1, kd1: position loop gains (position error -> pitch reference);
+    kp2, kd2: pitch loop gains (pitch error -> wheel command);
+    c1, c2: exponents of the proportional and derivative terms (NPD, ANPD);
+    delta1, delta2: |e| and |e'| below which the P and D terms are linear (ANPD) (error units, /s);
+    pitch_ref_limit: clamp of the pitch reference (rad);
+    torque_limit: clamp of each wheel command (input units);
+    fall_limit: |pitch| beyond which the motors are cut until init (rad);
+    period: control period (s); integration_step: plant RK4 step in simulation (s);
+    position_unit, angle_unit: units of the position and angle errors; output_scale: command
+    units per unit of controller output;
+    extra: the law's own fields (Law.fields) as (name, value) pairs, read with :meth:`value`;
+    digest: the file's SHA-256; given: the fields the description (or a replace) set.
+    """
+    path: Path
+    law: str
+    kp1: float
+    kd1: float
+    kp2: float
+    kd2: float
+    c1: float
+    c2: float
+    delta1: float = 0.1
+    delta2: float = 0.1
+    pitch_ref_limit: float = 0.3
+    torque_limit: float = 1.0
+    fall_limit: float = 0.8
+    period: float
+    integration_step: float = 0.001
+    position_unit: str = "m"
+    angle_unit: str = "rad"
+    output_scale: float = 1.0
+    extra: tuple = ()
+    digest: str = ""
+    given: frozenset = dataclasses.field(default=frozenset(), compare=False)
+
     @property
     def position_scale(self):
         return POSITION_UNITS[self.position_unit]
@@ -784,31 +801,34 @@ class _ControllerMethods:
         """The control period in whole microseconds (validated at load time)."""
         return int(round(self.period * 1e6))
 
+    def value(self, name):
+        """The value of field ``name``: a common field, or one of the law's own (Law.fields)."""
+        if name in FIELDS:
+            return getattr(self, name)
+        own = dict(self.extra)
+        if name in own:
+            return own[name]
+        raise KeyError(f"law {self.law} has no field '{name}'")
+
     def param_values(self) -> dict:
         """{params-struct name: value} in struct order: what the firmware's params hold."""
-        return {f.param: float(f.choices[getattr(self, f.name)] if f.choices else getattr(self, f.name))
-                for f in PARAM_FIELDS}
+        return {f.param: float(f.choices[self.value(f.name)] if f.choices else self.value(f.name))
+                for f in law_param_fields(self.law)}
 
     def replace(self, **changes):
-        """A copy with some fields changed (they count as given), validated again."""
-        given = self.given | {k for k in changes if k in FIELDS}
-        new = dataclasses.replace(self, **changes, given=given)
+        """A copy with some fields changed (they count as given), validated again. A change of
+        law keeps the common fields and gives the new law's own fields (Law.fields) the values
+        this one has for them, else their defaults."""
+        law = changes.pop("law", self.law)
+        own = {f.name: f for f in law_fields(law)[len(CONTROLLER_FIELDS):]}
+        values = dict(self.extra)
+        set_own = {k for k in changes if k in own}
+        values.update({k: changes.pop(k) for k in set_own})
+        extra = tuple((k, values.get(k, f.default)) for k, f in own.items())
+        given = (self.given & (set(FIELDS) | set(own))) | {k for k in changes if k in FIELDS} | set_own
+        new = dataclasses.replace(self, law=law, extra=extra, **changes, given=frozenset(given))
         validate_controller(new)
         return new
-
-
-ControllerSpec = dataclasses.make_dataclass(
-    "ControllerSpec",
-    [("path", Path), ("law", str)]
-    + [(f.name, str if f.check == "choice" else float,
-        dataclasses.field(default=f.default) if f.default is not None else dataclasses.field())
-       for f in CONTROLLER_FIELDS]
-    + [("digest", str, dataclasses.field(default="")),
-       # the fields the description (or a replace) set; the others are CONTROLLER_FIELDS defaults
-       ("given", frozenset, dataclasses.field(default=frozenset(), compare=False))],
-    bases=(_ControllerMethods,), frozen=True, kw_only=True)
-ControllerSpec.__module__ = __name__
-ControllerSpec.__doc__ = _controller_doc()
 
 
 def validate_controller(c) -> None:
@@ -816,8 +836,12 @@ def validate_controller(c) -> None:
     path = c.path
     if c.law not in LAWS:
         raise SpecError(path, "law", f"unknown law '{c.law}' (choose {', '.join(LAWS)})")
-    for f in CONTROLLER_FIELDS:
-        value, key = getattr(c, f.name), f.toml_key
+    fields = law_fields(c.law)
+    if tuple(k for k, _ in c.extra) != tuple(f.name for f in fields[len(CONTROLLER_FIELDS):]):
+        raise SpecError(path, "law", f"the fields {[k for k, _ in c.extra]} are not law "
+                        f"{c.law}'s own fields")
+    for f in fields:
+        value, key = c.value(f.name), f.toml_key
         if f.check == "choice":
             if value not in f.choices:
                 raise SpecError(path, key, f"unknown unit '{value}' ({', '.join(f.choices)})")
@@ -831,8 +855,8 @@ def validate_controller(c) -> None:
                             "k |e|^(c-1) e must grow with |e|, so c must be > 0")
         if f.check in ("positive", "period") and value <= 0:
             raise SpecError(path, key, f"must be a positive number, got {value}")
-    for f in CONTROLLER_FIELDS:
-        value = getattr(c, f.name)
+    for f in fields:
+        value = c.value(f.name)
         if f.check != "choice" and value != 0 and not FLOAT32_NORMAL <= abs(value) <= FLOAT32_MAX:
             raise SpecError(path, f.toml_key, f"{value:g} is outside float32's normal range "
                             f"({FLOAT32_NORMAL:.4g} to {FLOAT32_MAX:.4g}): the firmware computes in float")
@@ -856,9 +880,12 @@ def controller_defaults(path="(no controller)", **values):
     (a required field not given is 0 for gains, 1 for exponents)."""
     filled = {f.name: (1.0 if f.check == "exponent" else 0.0) for f in CONTROLLER_FIELDS
               if f.default is None and f.name != "period"}
+    filled.setdefault("law", values.pop("law", "pd"))
+    own = law_fields(filled["law"])[len(CONTROLLER_FIELDS):]
+    extra = tuple((f.name, values.pop(f.name, f.default)) for f in own)
     filled.update(values)
-    filled.setdefault("law", "pd")
-    spec = ControllerSpec(path=Path(path), given=frozenset(k for k in values if k in FIELDS), **filled)
+    given = frozenset(k for k in values if k in FIELDS) | {k for k, _ in extra if k in values}
+    spec = ControllerSpec(path=Path(path), given=given, extra=extra, **filled)
     validate_controller(spec)
     return spec
 
@@ -891,17 +918,27 @@ def load_controller(path, **overrides):
     """Read and validate a controller description; ``overrides`` replace fields (e.g. law)."""
     path = Path(path)
     data, digest = read_toml(path)
-    top = {f.toml_key for f in CONTROLLER_FIELDS if "." not in f.toml_key} | {"law", "description"}
+    law = data.get("law")
+    if law is None:
+        raise SpecError(path, "law", "missing")
+    law = str(law)
+    if law not in LAWS:
+        raise SpecError(path, "law", f"unknown law '{law}' (choose {', '.join(LAWS)})")
+    fields = law_fields(law)
+    top = {f.toml_key for f in fields if "." not in f.toml_key} | {"law", "description"}
+    others = {f.toml_key: other.name for other in LAWS.values() for f in other.fields}
     for key in data:
+        if key in others and key not in top:
+            raise SpecError(path, key, f"a field of law {others[key]}, not of law {law}")
         if key not in top and key != "units":
             raise SpecError(path, key, "unknown key")
     units = table(data, "units", path, required=False)
-    unit_keys = [f.toml_key.split(".", 1)[1] for f in CONTROLLER_FIELDS if f.toml_key.startswith("units.")]
+    unit_keys = [f.toml_key.split(".", 1)[1] for f in fields if f.toml_key.startswith("units.")]
     for key in units:
         if key not in unit_keys:
             raise SpecError(path, f"units.{key}", f"unknown key ({', '.join(unit_keys)})")
     values = {}
-    for f in CONTROLLER_FIELDS:
+    for f in fields:
         section, _, name = f.toml_key.rpartition(".")
         source = units if section == "units" else data
         if name not in source:
@@ -912,16 +949,11 @@ def load_controller(path, **overrides):
             values[f.name] = str(source[name])
         else:
             values[f.name] = number(source[name], path, f.toml_key)
-    law = data.get("law")
-    if law is None:
-        raise SpecError(path, "law", "missing")
     free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION)
-    given = frozenset(f.name for f in CONTROLLER_FIELDS
+    given = frozenset(f.name for f in fields
                       if f.toml_key.rpartition(".")[2] in (units if f.toml_key.startswith("units.") else data))
-    spec = ControllerSpec(path=path, law=str(law), digest=digest, given=given, **values)
-    for key, value in overrides.items():
-        if value is not None:
-            spec = dataclasses.replace(spec, **{key: value},
-                                       given=spec.given | ({key} if key in FIELDS else set()))
+    extra = tuple((f.name, values.pop(f.name)) for f in fields[len(CONTROLLER_FIELDS):])
+    spec = ControllerSpec(path=path, law=law, digest=digest, given=given, extra=extra, **values)
     validate_controller(spec)
-    return spec
+    changes = {key: value for key, value in overrides.items() if value is not None}
+    return spec.replace(**changes) if changes else spec

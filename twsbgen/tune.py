@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TwsbError
+from .laws import LAWS, TABLE1_BOUNDS
 from .spec import GAINS
 
 __all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GAConfig",
@@ -46,8 +47,7 @@ __all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GA
            "lqr_seed", "select_survivors", "TuneResult", "tune", "INSTABILITY_PENALTY"]
 
 GENES = GAINS
-# Table 1 of the paper.
-TABLE1_BOUNDS = {"kp1": (0.0, 100.0), "kd1": (0.0, 200.0), "kp2": (0.0, 30.0), "kd2": (0.0, 30.0)}
+# Table 1 of the paper (its bounds: TABLE1_BOUNDS, each law's default, Law.bounds).
 TABLE1 = {"generations": 200, "population": 20, "crossover": 0.2, "mutation": 0.8}
 CASE_CHOICES = {"1": ("1",), "2": ("2",), "both": ("1", "2")}
 OBJECTIVES = ("squared", "absolute")
@@ -139,9 +139,10 @@ def parse_bound(text):
     return name, lo, hi
 
 
-def bounds_with(overrides=()):
-    """Table 1's bounds with the (name, lower, upper) overrides applied."""
-    bounds = dict(TABLE1_BOUNDS)
+def bounds_with(overrides=(), law=None):
+    """The bounds of ``law`` (its record's Law.bounds; None: Table 1's) with the (name, lower,
+    upper) overrides applied."""
+    bounds = dict(TABLE1_BOUNDS if law is None else LAWS[law].bounds)
     for name, lo, hi in overrides:
         bounds[name] = (lo, hi)
     return bounds
@@ -263,10 +264,11 @@ def lqr_seed(model, controller, bounds):
     weights) as the gains of ``controller``'s law, or None when it has no cascade form, the
     controller's units are not SI, or a gain lies outside ``bounds``.
 
-    PD takes the linear gains; ANPD and NPD k_lin delta^(1 - c), which makes ANPD's band exactly
-    the design and NPD's slope at |e| = delta the design's.
+    Each law's record says how (Law.seed): PD and PID take the linear gains; ANPD and NPD
+    k_lin delta^(1 - c), which makes ANPD's band exactly the design and NPD's slope at
+    |e| = delta the design's.
     """
-    from .analysis import anpd_gains_from_linear, cascade_gains_from_lqr
+    from .analysis import cascade_gains_from_lqr
     c = controller
     if (c.position_unit, c.angle_unit, c.output_scale) != ("m", "rad", 1.0):
         return None
@@ -274,7 +276,8 @@ def lqr_seed(model, controller, bounds):
         linear = cascade_gains_from_lqr(model, c.period)
     except (TwsbError, ValueError, np.linalg.LinAlgError):
         return None
-    gains = linear if c.law == "pd" else anpd_gains_from_linear(linear, c.c1, c.c2, c.delta1, c.delta2)
+    seed = LAWS[c.law].seed
+    gains = linear if seed is None else seed(linear, c)
     gains = {g: _round(v) for g, v in gains.items()}
     if any(not bounds[g][0] <= gains[g] <= bounds[g][1] for g in GENES):
         return None
@@ -545,4 +548,4 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),
-        stability_loop=stability.loop, seeded=seed_gains, repeats=timing["repeats"])
+        stability_loop=stability.loop or "", seeded=seed_gains, repeats=timing["repeats"])

@@ -45,8 +45,8 @@ from .margins import (GAIN_LIMIT, Loop, cascade_loops, float_from_json, frequenc
 from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, sorted_poles,
                     stability_figure)
 from .report import analysis_dict, analysis_doc, linear_dict, poles_dict, to_json, write_report
-from .run import (LAWS, Analysis, BandStability, analyse, default_controller, own_loop,
-                  simulate_states)
+from .run import (LOOPS, Analysis, BandStability, analyse, default_controller, loop_label,
+                  loops_of, own_loop, simulate_states)
 
 __all__ = [
     # linear
@@ -74,7 +74,7 @@ __all__ = [
     "TOLERANCE", "INITIAL_TILT", "FullyActuated", "fully_actuated", "fully_actuated_run",
     "check_41", "full_actuation_check",
     # run
-    "LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse", "BandStability",
+    "LOOPS", "loops_of", "loop_label", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse", "BandStability",
     # report
     "linear_dict", "poles_dict", "analysis_dict", "to_json", "analysis_doc", "write_report",
 ]

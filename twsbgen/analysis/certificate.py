@@ -94,9 +94,11 @@ def linear_loop_matrix(law, lin: Linearisation, model, controller, lqr=None):
         if lqr is None or lqr.integral:
             raise TwsbError("the certificate needs an LQR design without integral action")
         return lqr.Ad - lqr.Bd @ lqr.K
-    if law not in ("pd", "anpd"):
-        raise TwsbError(f"law '{law}' has no linearisation at upright, so no quadratic certificate "
-                        "(certified laws: pd, anpd, lqr)")
+    from ..laws import LAWS
+    if LAWS[law].linear not in ("self", "band"):
+        certified = [name for name, r in LAWS.items() if r.linear in ("self", "band")] + ["lqr"]
+        raise TwsbError(f"law '{law}' has no linearisation at upright of its own, so no quadratic "
+                        f"certificate (certified laws: {', '.join(certified)})")
     fb = linear_feedback(lin, LawJacobian(model, controller.replace(law=law)), name=law)
     return closed_loop_matrices(lin, fb)[1]
 

@@ -15,14 +15,25 @@ import time
 import numpy as np
 
 from ..errors import TwsbError
+from ..laws import LAWS
 from .certificate import certify, linear_loop_matrix
 from .lqr import state_feedback_loop
+from .run import loop_label
 from .roa import OUTCOMES, ellipse_inside, outcome_counts, roa_grid
 
-__all__ = ["ROA_LAWS", "RoaOptions", "stability_evidence", "evidence_dict", "evidence_section",
+__all__ = ["roa_laws", "default_roa_laws", "RoaOptions", "stability_evidence", "evidence_dict", "evidence_section",
            "plot_roa"]
 
-ROA_LAWS = ("pd", "npd", "anpd", "lqr")
+
+
+def roa_laws():
+    """What analyze --roa can map: every law of the registry, and analyze's LQR."""
+    return tuple(LAWS) + ("lqr",)
+
+
+def default_roa_laws(law):
+    """What analyze --roa maps by default: the paper's three laws, the controller's, the LQR."""
+    return tuple(dict.fromkeys([n for n, r in LAWS.items() if r.paper] + [law, "lqr"]))
 
 
 class RoaOptions:
@@ -44,27 +55,27 @@ class RoaOptions:
         self.duration, self.seed, self.samples = duration, int(seed), int(samples)
 
 
-def _loops(model, controller, lqr):
+def _loop(model, controller, lqr, law):
     from ..simulate import ClosedLoop
-    loops = {law: ClosedLoop(model, controller.replace(law=law), compile=True)
-             for law in ("pd", "npd", "anpd")}
-    loops["lqr"] = state_feedback_loop(model, controller, lqr.K, lqr.integral)
-    loops["lqr"].compile = True
-    return loops
+    if law != "lqr":
+        return ClosedLoop(model, controller.replace(law=law), compile=True)
+    loop = state_feedback_loop(model, controller, lqr.K, lqr.integral)
+    loop.compile = True
+    return loop
 
 
 def stability_evidence(model, controller, lin, lqr, options: RoaOptions = RoaOptions(),
-                       laws=ROA_LAWS, threads=2):
+                       laws=None, threads=2):
     """{law: {"certificate": Certificate or None, "why": text, "map": (pitch, rate, codes),
     "seconds": map time}} plus "options"."""
+    laws = default_roa_laws(controller.law) if laws is None else laws
     for law in laws:
-        if law not in ROA_LAWS:
-            raise TwsbError(f"unknown law '{law}' (choose {', '.join(ROA_LAWS)})")
-    loops = _loops(model, controller, lqr)
+        if law not in roa_laws():
+            raise TwsbError(f"unknown law '{law}' (choose {', '.join(roa_laws())})")
     pitch_range = options.pitch_range or controller.fall_limit
     out = {"options": options, "laws": {}}
     for law in laws:
-        loop = loops[law]
+        loop = _loop(model, controller, lqr, law)
         entry = {"certificate": None, "why": ""}
         try:
             if law == "lqr" and lqr.integral:
@@ -110,7 +121,7 @@ def evidence_dict(ev):
 def evidence_section(doc, ev):
     """Append the certificate and region-of-attraction section to an analysis Doc."""
     from ..reports.document import Doc
-    from .report import LABELS, _g
+    from .report import _g
     o = ev["options"]
     doc.h(2, "Stability as evidence: certificate and region of attraction")
     doc.p("Certificate: V = zᵀ P z with Acdᵀ P Acd − P = −I, Acd the sampled linear closed loop "
@@ -123,11 +134,11 @@ def evidence_section(doc, ev):
     for law, e in ev["laws"].items():
         cert = e["certificate"]
         if cert is None:
-            rows.append([LABELS.get(law, law), Doc.literal(e["why"]), "-", "-", "-", "-"])
+            rows.append([loop_label(law), Doc.literal(e["why"]), "-", "-", "-", "-"])
             continue
         pa, ra, codes = e["map"]
         inside, rec = _ellipse_check(cert, pa, ra, codes)
-        rows.append([LABELS.get(law, law),
+        rows.append([loop_label(law),
                      _g(cert.c) if cert.certified else Doc.bad("none found"),
                      _g(cert.tilt_from_rest), _g(cert.rate_at_upright),
                      f"{cert.samples} (seed {cert.seed}), worst ΔV/V {_g(cert.worst)}",
@@ -141,7 +152,7 @@ def evidence_section(doc, ev):
           "end), limit cycle (the last 2 s swing and do not decay), not settled (neither yet), "
           "fell (the fall guard cut the motors).")
     doc.img("roa.png", "regions of attraction with the certified ellipses")
-    rows = [[LABELS.get(law, law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
+    rows = [[loop_label(law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
             + [f"{e['seconds']:.1f}"] for law, e in ev["laws"].items()]
     doc.table(["law"] + [k.replace("_", " ") for k in OUTCOMES] + ["map time (s)"], rows)
 
@@ -152,7 +163,6 @@ def plot_roa(ev, path):
     from matplotlib.patches import Patch
 
     from ..reports.plotting import figure, save
-    from .report import LABELS
     laws = list(ev["laws"])
     fig = figure(4 * len(laws), 4)
     axes = fig.subplots(1, len(laws), squeeze=False)[0]
@@ -167,7 +177,7 @@ def plot_roa(ev, path):
             P2 = cert.slice_matrix()
             V = P2[0, 0] * P ** 2 + 2 * P2[0, 1] * P * R + P2[1, 1] * R ** 2
             ax.contour(P, R, V, levels=[cert.c], colors="k", linewidths=1.5)
-        ax.set_title(LABELS.get(law, law))
+        ax.set_title(loop_label(law))
         ax.set_xlabel("initial pitch (rad)")
     axes[0].set_ylabel("initial pitch rate (rad/s)")
     handles = [Patch(color=cmap(i), label=k.replace("_", " ")) for i, k in enumerate(OUTCOMES)]

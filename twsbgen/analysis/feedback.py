@@ -52,9 +52,10 @@ def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1
 
 
 def anpd_gains_from_linear(linear: dict, c1: float, c2: float, delta1: float, delta2: float):
-    """ANPD gains whose threshold band reproduces ``linear``: k = k_lin delta^(1 - c)."""
-    return {"kp1": linear["kp1"] * delta1 ** (1 - c1), "kd1": linear["kd1"] * delta2 ** (1 - c2),
-            "kp2": linear["kp2"] * delta1 ** (1 - c1), "kd2": linear["kd2"] * delta2 ** (1 - c2)}
+    """ANPD gains whose threshold band reproduces ``linear``: k = k_lin delta^(1 - c) (the
+    band seed of twsbgen.laws.seeds)."""
+    from ..laws.seeds import band_gains
+    return band_gains(linear, c1, c2, delta1, delta2)
 
 
 def cascade_form(k):

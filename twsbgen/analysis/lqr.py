@@ -153,6 +153,7 @@ def state_feedback_loop(model: Model, controller, gain, integral=False):
     class StateFeedbackLoop(ClosedLoop):
         # The cascade's plant, guards, delays and scenarios; only the law differs.
         law_states = 1 if integral else 0
+        state_holds_when_off = False     # its integral runs on through a cut, as it always has
 
         def law_outputs(self, measured, ref, cp, state):
             K = np.asarray(gain, float).ravel()

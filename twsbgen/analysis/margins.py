@@ -223,10 +223,15 @@ def loop_margins(loop: Loop) -> dict:
         warnings.simplefilter("ignore")
         gm, pm, _, wpc, wgc, _ = control.stability_margins(sys)
         gms, pms, _, wpcs, wgcs, _ = control.stability_margins(sys, returnall=True)
+        # A phase crossover where |L| < 1 / GAIN_LIMIT is where a numerically tiny imaginary
+        # part of L changes sign (at omega ~ 0 for a double integrator): found by one machine's
+        # arithmetic and not by another's, and no margin (infinite, by GAIN_LIMIT). Left out.
+        crossings = [(g, w) for g, w in zip(np.atleast_1d(gms), np.atleast_1d(wpcs))
+                     if not (math.isfinite(g) and g > GAIN_LIMIT)]
         out["stability_margins"] = {
             "gm": json_float(gm), "pm_deg": json_float(pm), "w_gm": json_float(wpc), "w_pm": json_float(wgc),
-            "all_gm": [json_float(v) for v in np.atleast_1d(gms)],
-            "all_w_gm": [json_float(v) for v in np.atleast_1d(wpcs)],
+            "all_gm": [json_float(g) for g, _ in crossings],
+            "all_w_gm": [json_float(w) for _, w in crossings],
             "all_pm_deg": [json_float(v) for v in np.atleast_1d(pms)],
             "all_w_pm": [json_float(v) for v in np.atleast_1d(wgcs)],
         }

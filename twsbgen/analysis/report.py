@@ -16,14 +16,14 @@ import numpy as np
 
 from ..reports.document import Doc
 from ..reports.folders import header_lines
-from ..reports.plotting import LAW_COLOURS, figure, save
+from ..reports.plotting import figure, law_colour, save
 from .feedback import band_gains
 from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
 from .margins import json_float
 from .poles import clean, pole_list, pole_table, stability_figure
-from .run import LAWS, Analysis
+from .run import Analysis, loop_label, loop_law
 
-__all__ = ["LABELS", "PLOTS", "linear_dict", "poles_dict", "analysis_dict", "to_json", "prose",
+__all__ = ["PLOTS", "linear_dict", "poles_dict", "analysis_dict", "to_json", "prose",
            "analysis_doc", "plot_poles", "plot_simulations", "plot_lyapunov", "write_report"]
 
 
@@ -49,7 +49,6 @@ def prose(section, paragraph, **values):
     return " ".join(line.strip() for line in str(text).splitlines() if line.strip())
 
 
-LABELS = {"pd": "PD", "anpd_band": "ANPD (band)", "lqr": "LQR", "npd": "NPD", "anpd": "ANPD"}
 PLOTS = ("poles.png", "simulations.png", "lyapunov.png")
 
 
@@ -249,18 +248,22 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     # -- summary
     doc.h(2, "Summary")
     items = []
-    for name in LAWS:
+    for name in a.stable:
         s = a.stable[name]
         if s is None:
             continue
         cp = a.poles["closed_loop"][name]
         dp = a.poles["discrete"]["closed_loop"][name]
-        items.append(f"**{LABELS[name]}** closed loop at upright: continuous {_verdict(s['continuous'])} "
+        items.append(f"**{loop_label(name)}** closed loop at upright: continuous {_verdict(s['continuous'])} "
                      f"(max Re s = {_g(stability_figure(cp))} 1/s), sampled at T {_verdict(s['discrete'])} "
                      f"(max |z| = {_g(stability_figure(dp, True), 6)})")
-    if a.has_controller:
+    if a.has_controller and a.own is None:
+        items.append(f"The controller's law is **{c.law}**; it has no linear form this analysis "
+                     "checks (its state is not in the static linearisation), so `--require-stable` "
+                     "cannot pass it: its simulations below are the evidence.")
+    elif a.has_controller:
         own = a.own
-        items.append(f"The controller's law is **{c.law}**; its own loop is **{LABELS[own]}** "
+        items.append(f"The controller's law is **{c.law}**; its own loop is **{loop_label(own)}** "
                      f"(`--require-stable` checks it): " + _verdict(a.own_stable) + ".")
     if a.locus is not None:
         bad = [k for k, s in a.locus.items() if s["first_unstable"] is not None]
@@ -329,10 +332,10 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.table(["pole (1/s)", "wn (rad/s)", "ζ"], _pole_rows(a.poles["open_loop"]))
     doc.p("Sampled at T (z-plane; wn and ζ from s = ln z / T):")
     doc.table(["pole", "|z|", "wn (rad/s)", "ζ"], _pole_rows(a.poles["discrete"]["open_loop"], lin.period))
-    for name in LAWS:
+    for name in a.stable:
         if a.stable[name] is None:
             continue
-        doc.h(3, f"{LABELS[name]} closed loop")
+        doc.h(3, f"{loop_label(name)} closed loop")
         doc.p(_law_text(a, name))
         s = a.stable[name]
         doc.p(f"Continuous: {_verdict(s['continuous'])}.")
@@ -365,20 +368,17 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.h(2, "Margins")
     doc.p(prose("margins", "intro"))
     rows = []
-    for name in ("pd", "anpd_band", "lqr"):
-        for m in a.margins.get(name, []):
-            fr, rng, dk, ny, sm = m["frequency"], m["gain_range"], m["disk"], m["nyquist"], m["stability_margins"]
+    for name in a.margins:
+        for m in a.margins[name]:
+            fr, rng, dk, ny = m["frequency"], m["gain_range"], m["disk"], m["nyquist"]
             gain = "nominal unstable" if rng is None else f"{_g(rng['low_db'], 3)} / {_g(rng['high_db'], 3)} dB"
             pm = f"{_g(fr['pm_deg'], 3)}° {fr['pm_side'] or ''}".strip()
-            spur = "; ".join(f"{s['kind']} {_g(s['value'], 3)} at {_g(s['omega'], 3)} rad/s"
-                             for s in m["spurious"]) or "none"
-            rows.append([LABELS[name], m["loop"], "T" if m["discrete"] else "cont.", gain, pm,
+            rows.append([loop_label(name), m["loop"], "T" if m["discrete"] else "cont.", gain, pm,
                          f"{_g(dk['alpha'], 3)}: {_g(dk['gain_interval'][0], 3)}-{_g(dk['gain_interval'][1], 3)}, "
                          f"±{_g(dk['pm_deg'], 3)}°",
-                         f"{ny['Z']}" if ny["Z"] == 0 else Doc.bad(str(ny["Z"])),
-                         f"{_g(sm['gm'], 4)} / {_g(sm['pm_deg'], 3)}°", spur])
+                         f"{ny['Z']}" if ny["Z"] == 0 else Doc.bad(str(ny["Z"]))])
     doc.table(["law", "loop", "time", "gain margin (eigenvalues, low / high)", "phase margin (grid)",
-               "disk: α, gains, phase", "Nyquist Z", "stability_margins gm / pm", "spurious"], rows)
+               "disk: α, gains, phase", "Nyquist Z"], rows)
     doc.p(prose("margins", "break_points"))
 
     # -- simulations
@@ -388,7 +388,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     rows = []
     for case, per_law in a.metrics.items():
         for law, m in per_law.items():
-            rows.append([case, LABELS[law], _g(m["position"]["rmse"]), _g(m["position"]["mae"]),
+            rows.append([case, loop_label(law), _g(m["position"]["rmse"]), _g(m["position"]["mae"]),
                          _g(m["angle"]["rmse"]), _g(m["angle"]["mae"]), _g(m["max_abs_pitch"]),
                          _g(m["settling_time"]), _g(m["control_effort"]),
                          Doc.bad("fell") if m["fallen"] else "no"])
@@ -442,7 +442,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                      + (" Of those samples, " + "; ".join(where) + "." if where else ""))
     if a.full_actuation:
         items.append(_full_actuation_summary(a.full_actuation))
-    if a.has_controller and a.stable["anpd_band"] is not None:
+    if a.has_controller and a.stable.get("anpd_band") is not None:
         s = a.stable["anpd_band"]
         items.append("What does hold is local: inside the threshold band ANPD is exactly linear, so "
                      "Lyapunov's indirect method applies to the upright equilibrium; its linearisation "
@@ -582,24 +582,29 @@ def _locus_onset(sweep):
     return f"from |{sweep['error']}| = {_g(sweep['magnitudes'][first])}"
 
 
+def _tiny(v):
+    """A residual: "= value", or "< 1e-9" (rounding noise, whose digits differ by machine)."""
+    return "< 1e-9" if v < 1e-9 else f"= {_g(v, 2)}"
+
+
 def _law_text(a: Analysis, name):
     if name == "lqr":
         d, w = a.lqr, a.weights
         care, gain = d.riccati_residual
         txt = (f"Continuous LQR (python-control `lqr`) on [{', '.join(d.states)}], Q = diag({', '.join(_g(v) for v in np.diag(d.Q))}), "
                f"R = {_g(w.r)}: u_c = -K z with K = [{', '.join(_g(v, 5) for v in d.K.ravel())}]. "
-               f"Riccati residual {_g(care, 2)}, |K - R⁻¹BᵀP| = {_g(gain, 2)}.")
+               f"Riccati residual {_tiny(care)}, |K - R⁻¹BᵀP| {_tiny(gain)}.")
         cas = d.cascade
         if cas:
             txt += " As cascade PD gains (SI): " + ", ".join(f"{k} = {_g(v)}" for k, v in cas.items()) + "."
         return txt
     fb = a.feedback[name]
     g = fb.gains
-    txt = (f"Linear form from differentiating the {'PD' if name == 'pd' else 'ANPD'} law (CasADi) at upright: "
+    txt = (f"Linear form from differentiating the {loop_label(loop_law(name))} law (CasADi) at upright: "
            f"u_c = K z with K = [{', '.join(_g(v, 5) for v in fb.K.ravel())}] "
            f"(= kp2·kp1, kp2·kd1, kp2, kd2 in SI when the units are SI); pitch_ref = "
            f"[{', '.join(_g(v, 5) for v in fb.outer.ravel())}] z.")
-    if name == "pd":
+    if not name.endswith("_band"):
         txt += " Gains: " + ", ".join(f"{k} = {_g(v)}" for k, v in g.items()) + "."
     else:
         bg = band_gains(a.controller)
@@ -614,9 +619,17 @@ def _law_text(a: Analysis, name):
 
 
 
-COLOURS = {**LAW_COLOURS,       # the laws' colours are every command's (reports.plotting)
-           "kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
-MARKERS = {"open_loop": "x", "pd": "o", "anpd_band": "s", "lqr": "^"}
+# The locus sweeps' colours; a law's or loop's is every command's (reports.plotting.law_colour).
+COLOURS = {"kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
+MARKERS = {"open_loop": "x", "pd": "o", "lqr": "^"}   # a band form "s", another own loop "D"
+
+
+def _colour(name):
+    return COLOURS.get(name) or law_colour(name)
+
+
+def _marker(name):
+    return MARKERS.get(name) or ("s" if name.endswith("_band") else "D")
 
 
 def _tracked(pole_sets):
@@ -636,7 +649,7 @@ def plot_poles(a: Analysis, path):
     fig = figure(11, 5)
     ax_s, ax_z = fig.subplots(1, 2)
     sets = {"open_loop": (a.poles["open_loop_reduced"], a.poles["discrete"]["open_loop_reduced"])}
-    for name in LAWS:
+    for name in a.stable:
         if a.poles["closed_loop"][name] is not None:
             sets[name] = (a.poles["closed_loop"][name], a.poles["discrete"]["closed_loop"][name])
     markers_s = np.concatenate([v[0] for v in sets.values()])
@@ -647,17 +660,17 @@ def plot_poles(a: Analysis, path):
             ps, pz = _tracked(sweep["poles"]), _tracked(sweep["discrete_poles"])
             label = f"locus {name}" + ("" if name == "joint" else f" (|{sweep['error']}|)")
             for j in range(ps.shape[1]):
-                ax_s.plot(ps[:, j].real, ps[:, j].imag, "-", color=COLOURS[name], lw=1, alpha=0.8,
+                ax_s.plot(ps[:, j].real, ps[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8,
                           label=label if j == 0 else None)
-                ax_z.plot(pz[:, j].real, pz[:, j].imag, "-", color=COLOURS[name], lw=1, alpha=0.8)
-            ax_s.plot(ps[-1].real, ps[-1].imag, ".", color=COLOURS[name], ms=5)
-            ax_z.plot(pz[-1].real, pz[-1].imag, ".", color=COLOURS[name], ms=5)
+                ax_z.plot(pz[:, j].real, pz[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8)
+            ax_s.plot(ps[-1].real, ps[-1].imag, ".", color=_colour(name), ms=5)
+            ax_z.plot(pz[-1].real, pz[-1].imag, ".", color=_colour(name), ms=5)
             shown_s = np.concatenate([shown_s, ps.ravel()])
             shown_z = np.concatenate([shown_z, pz.ravel()])
     for name, (ps, pz) in sets.items():
-        label = "open loop (reduced)" if name == "open_loop" else LABELS[name]
-        ax_s.plot(ps.real, ps.imag, MARKERS[name], color=COLOURS[name], ms=8, mfc="none", mew=1.6, label=label)
-        ax_z.plot(pz.real, pz.imag, MARKERS[name], color=COLOURS[name], ms=8, mfc="none", mew=1.6)
+        label = "open loop (reduced)" if name == "open_loop" else loop_label(name)
+        ax_s.plot(ps.real, ps.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6, label=label)
+        ax_z.plot(pz.real, pz.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6)
     # s-plane window: everything but far-left poles (listed in the title instead).
     left = max(-30.0, float(np.min(shown_s.real)))
     re_hi = max(2.0, float(np.max(shown_s.real)))
@@ -693,8 +706,8 @@ def plot_simulations(a: Analysis, path):
     axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
     for row, case in enumerate(a.simulations):
         for law, res in a.simulations[case].items():
-            axes[row, 0].plot(res.t, res.x, color=COLOURS[law], lw=1.2, label=LABELS[law])
-            axes[row, 1].plot(res.t, res.pitch, color=COLOURS[law], lw=1.2, label=LABELS[law])
+            axes[row, 0].plot(res.t, res.x, color=_colour(law), lw=1.2, label=loop_label(law))
+            axes[row, 1].plot(res.t, res.pitch, color=_colour(law), lw=1.2, label=loop_label(law))
         any_res = next(iter(a.simulations[case].values()))
         axes[row, 0].plot(any_res.t, any_res.x_ref, "k--", lw=0.8, label="reference")
         axes[row, 0].set_ylabel(f"case {case}: position (m)")

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..laws import LAWS
 from ..model import Model
 from ..numeric import NumericModel
 from .feedback import (LawJacobian, band_gains, closed_loop_matrices, linear_feedback,
@@ -27,10 +28,12 @@ from .lyapunov import class_k_conditions, lyapunov_function, lyapunov_summary, l
 from .margins import cascade_loops, loop_margins, lqr_loops
 from .poles import is_stable
 
-__all__ = ["LAWS", "simulate_states", "default_controller", "own_loop", "Analysis", "analyse",
-           "BandStability"]
+__all__ = ["LOOPS", "simulate_states", "default_controller", "own_loop", "loops_of", "loop_label",
+           "Analysis", "analyse", "BandStability"]
 
-LAWS = ("pd", "anpd_band", "lqr")
+#: the linear loops analyze reports for a controller of the paper's ANPD (loops_of("anpd")); a
+#: law's own loop is named after it, with "_band" for a law linear in a threshold band
+LOOPS = ("pd", "anpd_band", "lqr")
 
 
 def simulate_states(loop, scenario):
@@ -73,13 +76,40 @@ def default_controller(period=0.01):
 
 
 def own_loop(law):
-    """The closed loop that --require-stable checks for a controller of law ``law``.
+    """The closed loop that --require-stable checks for a controller of law ``law``, from its
+    registry record's ``linear``: "self" -> the law's own loop (pd -> "pd"), "band" -> its
+    threshold band ("anpd_band": its exact linearisation at upright), another law's name -> that
+    law's loop standing in for it (npd -> "pd": NPD has no linearisation at upright,
+    |e|^(c-1) being unbounded at e = 0 for c < 1, so the PD form with the same gains stands in),
+    None -> None (no linear form analyze can check: a law with state, PID's integral)."""
+    linear = LAWS[law].linear
+    if linear is None:
+        return None
+    if linear == "self":
+        return law
+    if linear == "band":
+        return f"{law}_band"
+    return own_loop(linear)
 
-    anpd -> its threshold band (its exact linearisation at upright); pd -> pd; npd -> pd:
-    NPD has no linearisation at upright (|e|^(c-1) is unbounded at e = 0 for c < 1 and zero
-    for c > 1), so the PD form with the same gains stands in for it.
-    """
-    return "anpd_band" if law == "anpd" else "pd"
+
+def loop_law(loop):
+    """The law whose Jacobian gives linear loop ``loop`` (anpd_band -> anpd)."""
+    return loop.removesuffix("_band")
+
+
+def loops_of(law):
+    """The linear loops analyze forms for a controller of law ``law``: the PD reading of its
+    gains (the reference every law is compared with), its own loop, and the LQR design."""
+    own = own_loop(law)
+    return tuple(dict.fromkeys(["pd"] + ([own] if own else []) + ["lqr"]))
+
+
+def loop_label(loop):
+    """A linear loop's name in the report: its law's label, "(band)" for a band form, LQR."""
+    if loop == "lqr":
+        return "LQR"
+    law = LAWS[loop_law(loop)].label
+    return f"{law} (band)" if loop.endswith("_band") else law
 
 
 @dataclass
@@ -120,7 +150,10 @@ class Analysis:
 
     @property
     def own_stable(self):
-        """The own loop (see ``own``) is stable, continuous and sampled."""
+        """The own loop (see ``own``) is stable, continuous and sampled (False for a law without
+        a linear form: nothing was shown)."""
+        if self.own is None:
+            return False
         s = self.stable[self.own]
         return s["continuous"] and s["discrete"]
 
@@ -152,16 +185,18 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     lin = linear_model(model, c.period, nm)
     ctrb = controllability(lin)
 
-    feedback = {"pd": None, "anpd_band": None}
+    loop_names = loops_of(c.law) if has else LOOPS
+    feedback = {name: None for name in loop_names if name != "lqr"}
     jac_anpd = None
     band_check = None
     if has:
-        jac_pd = LawJacobian(model, c.replace(law="pd"))
-        feedback["pd"] = linear_feedback(lin, jac_pd, name="pd")
-        jac_anpd = LawJacobian(model, c.replace(law="anpd"))
-        feedback["anpd_band"] = linear_feedback(lin, jac_anpd, name="anpd_band")
-        pd_band = linear_feedback(lin, jac_pd, jac_pd.cp(**band_gains(c)))
-        band_check = float(np.max(np.abs(pd_band.K_full - feedback["anpd_band"].K_full)))
+        jacobians = {name: LawJacobian(model, c.replace(law=loop_law(name))) for name in feedback}
+        for name, jac in jacobians.items():
+            feedback[name] = linear_feedback(lin, jac, name=name)
+        if "anpd_band" in jacobians:
+            jac_anpd, jac_pd = jacobians["anpd_band"], jacobians["pd"]
+            pd_band = linear_feedback(lin, jac_pd, jac_pd.cp(**band_gains(c)))
+            band_check = float(np.max(np.abs(pd_band.K_full - feedback["anpd_band"].K_full)))
     design = lqr_design(lin, weights.q, weights.r, weights.integral)
 
     poles = {"open_loop": np.linalg.eigvals(lin.A), "open_loop_reduced": np.linalg.eigvals(lin.Ar),
@@ -170,7 +205,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
                           "open_loop_reduced": np.linalg.eigvals(lin.Ard),
                           "closed_loop": {}, "closed_loop_full": {}}}
     stable = {}
-    for name in LAWS:
+    for name in loop_names:
         if name == "lqr":
             Ac, Acd = design.A - design.B @ design.K, design.Ad - design.Bd @ design.K
             K_full = -lin.S @ design.K[:, :4] @ lin.T
@@ -199,7 +234,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
         stable[name] = {"continuous": is_stable(pc), "discrete": is_stable(pdisc, True)}
 
     margins = {}
-    for name in ("pd", "anpd_band"):
+    for name in feedback:
         if feedback[name] is not None:
             margins[name] = [loop_margins(L) for d in (False, True)
                              for L in cascade_loops(lin, feedback[name], d)]
@@ -207,8 +242,8 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
 
     simulations, metrics, states = {}, {}, {}
     loops = {}
-    if has:
-        for law in ("pd", "npd", "anpd"):
+    if has:   # the paper's three laws (Table 2), and the controller's own law
+        for law in dict.fromkeys([name for name, record in LAWS.items() if record.paper] + [c.law]):
             loops[law] = ClosedLoop(model, c.replace(law=law))
     loops["lqr"] = state_feedback_loop(model, c, design.K, design.integral)
     # Case 2 pushes through a disturbance input; a robot without one is analysed on case 1.
@@ -230,7 +265,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             for key, e in channel_errors(c, lin, X, ref, res.pitch_ref).items():
                 if keep.any():
                     max_errors[key] = max(max_errors.get(key, 0.0), float(np.max(np.abs(e[keep]))))
-        locus = anpd_locus(lin, jac_anpd, c, max_errors, locus_points)
+        locus = anpd_locus(lin, jac_anpd, c, max_errors, locus_points) if jac_anpd else None
         anpd = c.replace(law="anpd")
         f = lyapunov_function(model, anpd, nm)
         for case in cases:
@@ -261,12 +296,16 @@ class BandStability:
         self.controller = controller
         self.lin = linear_model(model, controller.period)
         self.loop = own_loop(controller.law)
-        self.jac = LawJacobian(model, controller.replace(law="pd" if self.loop == "pd" else "anpd"))
+        # a law without a linear form (PID's state) has no radius: NaN, ranked by its runs alone
+        self.jac = (None if self.loop is None
+                    else LawJacobian(model, controller.replace(law=loop_law(self.loop))))
 
     def radius(self, gain_sets, names=None):
         """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
         ``names``); only the entries the loop's law has are used."""
         jac = self.jac
+        if jac is None:
+            return np.full(len(gain_sets), np.nan)
         if names is None:
             cp_sets = [jac.cp(**{k: v for k, v in row.items() if k in jac.names}) for row in gain_sets]
         else:   # rows in ``names`` order: the law's own entries, column by column

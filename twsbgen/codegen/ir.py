@@ -71,7 +71,9 @@ class Program:
     init, body: the assignment lists (see the module docstring);
     outputs: {"torque_left": symbol, "torque_right": symbol} among the body's assignments;
     guards: the law's Guards (fall condition, torque limit, outputs), printed by every target;
-    c1, c2: the exponents specialised into the code (exact).
+    c1, c2: the exponents specialised into the code (exact);
+    state: (state symbol, next-value symbol) per law state: kept in the controller struct,
+    zero at init, read by the body and stored from the next-value step once the torques pass.
     """
     law: str
     measurement: list
@@ -85,6 +87,7 @@ class Program:
     c1: sp.Rational
     c2: sp.Rational
     functions: set = field(default_factory=set)
+    state: list = field(default_factory=list)
 
     @property
     def parameter_names(self):
@@ -98,7 +101,7 @@ def build_program(law: ControlLaw) -> Program:
     params = set(law.parameter_symbols)
     for s, e in law.derived:
         _check_expr(e, params, f"derived value '{s.name}' (computed at init from parameters)")
-    known = inputs | params | {s for s, _ in law.derived}
+    known = inputs | params | {s for s, _ in law.derived} | set(law.state_symbols)
     for s, e in law.steps:
         _check_expr(e, known, f"step '{s.name}'")
         known.add(s)
@@ -112,12 +115,13 @@ def build_program(law: ControlLaw) -> Program:
     if tuple(law.guards.outputs) != tuple(names[o] for o in OUTPUTS):
         raise EmitError("the guards must act on the law's torque_left and torque_right")
 
-    taken = {s.name for s in inputs | params} | {s.name for s, _ in law.derived + law.steps}
+    taken = ({s.name for s in inputs | params | set(law.state_symbols)}
+             | {s.name for s, _ in law.derived + law.steps})
     temps = temporaries(taken)
     init = lower([Assignment(s, e, True) for s, e in law.derived], temps, keep=None)
     outputs = {o: names[o] for o in OUTPUTS}
     body = lower([Assignment(s, e, True) for s, e in law.steps], temps,
-                  keep=set(outputs.values()))
+                 keep=set(outputs.values()) | {n for _, n in law.state})
     body, hoisted = hoist_parameter_terms(body, params | {s for s, _ in law.derived}, temps)
     init += hoisted
     functions = set()
@@ -126,7 +130,8 @@ def build_program(law: ControlLaw) -> Program:
     return Program(law=law.law, measurement=list(law.measurement), reference=list(law.reference),
                    parameters=list(law.parameters),
                    derived=[s for s, _ in law.derived] + [a.symbol for a in hoisted],
-                   init=init, body=body, outputs=outputs, guards=law.guards, c1=law.c1, c2=law.c2, functions=functions)
+                   init=init, body=body, outputs=outputs, guards=law.guards, c1=law.c1, c2=law.c2,
+                   functions=functions, state=list(law.state))
 
 
 # -- validation ------------------------------------------------------------------------
@@ -135,6 +140,7 @@ def _check_names(law: ControlLaw):
     seen = {}
     groups = [("measurement", law.measurement), ("reference", law.reference),
               ("parameter", law.parameter_symbols), ("derived value", [s for s, _ in law.derived]),
+              ("law state", law.state_symbols),
               ("step", [s for s, _ in law.steps])]
     for kind, symbols in groups:
         for s in symbols:

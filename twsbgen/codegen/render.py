@@ -23,7 +23,8 @@ from .. import resources
 from ..controllers import ControlLaw, build_law
 from ..errors import TwsbError
 from ..reports.folders import header_lines
-from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
+from ..laws import LAWS
+from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastpow, fastsincos
 from .boards import Board, board as board_profile
 from .ir import Program, build_program
@@ -42,8 +43,6 @@ REFERENCE_FILE = PYTHON.templates[0][1]
 class FreeText(str):
     """Text from an input file: printed only through the target's escaping function."""
 
-LAW_TITLES = {"pd": "PD cascade controller", "npd": "Nonlinear PD (NPD) cascade controller",
-              "anpd": "Adaptive nonlinear PD (ANPD) cascade controller"}
 MEASUREMENT_DOCS = {
     "phi_left": ("left wheel angle", "rad"), "phi_right": ("right wheel angle", "rad"),
     "phi_left_dot": ("left wheel rate", "rad/s"), "phi_right_dot": ("right wheel rate", "rad/s"),
@@ -52,9 +51,13 @@ MEASUREMENT_DOCS = {
     "position": ("position along the path", "m"), "velocity": ("velocity", "m/s"),
     "acceleration": ("acceleration", "m/s^2"),
 }
-# The params struct's field docs come from the controller's field table (one place each).
-CONTROL_DOCS = {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT else f.unit)
-                for f in PARAM_FIELDS}
+
+
+def _control_docs(law):
+    """The params struct's field docs, from the controller's field table and the law's own
+    fields (one place each): {param: (doc, unit or None for the input's unit)}."""
+    return {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT else f.unit)
+            for f in law_param_fields(law)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -176,11 +179,12 @@ def _fields(rows, width=0):
 
 
 def _exponent_note(program):
-    if program.law == "pd":
-        return "unused by the PD law"
+    law = LAWS[program.law]
+    if law.power(program.c1) is None:
+        return f"unused by the {law.label} law"
     notes = []
     for name, c in (("c1", program.c1), ("c2", program.c2)):
-        power = c - 1 if program.law == "anpd" else c
+        power = law.power(c)
         if power.is_Integer:
             how = "products"
         elif power.q == 2:
@@ -201,6 +205,7 @@ def _names(program, target: Target):
     names.update({s: fmt["reference"].format(s.name) for s in program.reference})
     names.update({s: fmt["parameter"].format(s.name) for s, _ in program.parameters})
     names.update({s: fmt["derived"].format(s.name) for s in program.derived})
+    names.update({s: fmt["derived"].format(s.name) for s, _ in program.state})
     for a in program.init + program.body:
         names.setdefault(a.symbol, a.name)
     return names
@@ -224,15 +229,16 @@ def _target_context(target: Target, program: Program, spec) -> dict:
 
     output_unit = _output_unit(spec)
     model_docs = {p.name: (p.description, p.unit) for p in spec.parameters}
+    control_docs = _control_docs(program.law)
     parameters = []
     for symbol, value in program.parameters:
-        doc, unit = CONTROL_DOCS.get(symbol.name) or model_docs.get(symbol.name, ("", ""))
+        doc, unit = control_docs.get(symbol.name) or model_docs.get(symbol.name, ("", ""))
         parameters.append({"name": symbol.name, "value": target.literal(value),
                            "doc": FreeText(doc or "model parameter"),
                            "unit": FreeText(output_unit if unit is None else unit)})
     # What twsb_controller_init checks before it accepts the params (a NaN limit would never
     # cut the motors): every value finite, gains >= 0, limits, thresholds and scales > 0.
-    checks = {f.param: f.check for f in PARAM_FIELDS}
+    checks = {f.param: f.check for f in law_param_fields(program.law)}
     zero = target.literal(0.0)
     param_checks = []
     for symbol, _ in program.parameters:
@@ -247,6 +253,9 @@ def _target_context(target: Target, program: Program, spec) -> dict:
     law_derived = dict(_derived_exprs(program))
     derived_rows = [{"name": s.name, "doc": f"set by init: {law_derived[s]}", "unit": ""}
                     for s in program.derived]
+    # the law's own state (PID's integral): a struct field too, zeroed by init
+    derived_rows += [{"name": s.name, "doc": "law state: 0 at init, stored after each step "
+                      "whose torques pass the guards", "unit": ""} for s, _ in program.state]
     guards = program.guards
     body = lines(program.body)
     fall = printer.expression(guards.fall)
@@ -259,6 +268,7 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "parameters": _fields(parameters, len("params") + 1),
         "derived": _fields(derived_rows, max(len(p["name"]) for p in parameters)),
         "fall": fall,
+        "state": [{"target": names[st], "next": names[nx], "zero": zero} for st, nx in program.state],
         "torque_limit": names[guards.limit],
         "torque_left": names[program.outputs["torque_left"]],
         "torque_right": names[program.outputs["torque_right"]],
@@ -325,7 +335,7 @@ def _output_unit(spec):
 def _common_context(spec, controller, program) -> dict:
     """What every target prints the same way (free text marked for escaping)."""
     return {
-        "law_title": LAW_TITLES.get(program.law, program.law),
+        "law_title": LAWS[program.law].title,
         "robot_name": FreeText(spec.name),
         "robot_file": FreeText(Path(spec.path).name),
         "controller_file": FreeText(Path(controller.path).name),

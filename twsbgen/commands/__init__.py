@@ -10,6 +10,27 @@ import click
 ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
 
 
+class LawName(click.ParamType):
+    """A law of the registry (twsbgen.laws), checked when the command line is parsed, so a law
+    registered after this module was imported is accepted too."""
+    name = "law"
+
+    def convert(self, value, param, ctx):
+        from ..laws import LAWS
+        if value in LAWS:
+            return value
+        self.fail(f"unknown law '{value}' (choose {', '.join(LAWS)})", param, ctx)
+
+    def get_metavar(self, param, *args, **kwargs):
+        return "LAW"
+
+
+def law_names():
+    """The registered laws, for --help (the registry is data: no SymPy)."""
+    from ..laws import LAWS
+    return ", ".join(LAWS)
+
+
 def controller_option(required=True):
     return click.option("--controller", "controller", required=required,
                         type=click.Path(dir_okay=False, path_type=Path),

@@ -34,7 +34,8 @@ from . import ROBOT, controller_option, default_out, out_option
 @click.option("--roa-pitch", type=float, default=None, help="Half-range of the initial pitch (rad; default the fall limit).")
 @click.option("--roa-rate", type=float, default=5.0, show_default=True, help="Half-range of the initial pitch rate (rad/s).")
 @click.option("--roa-duration", type=float, default=20.0, show_default=True, help="Length of each run (s).")
-@click.option("--roa-laws", default="pd,npd,anpd,lqr", show_default=True, help="Laws to map.")
+@click.option("--roa-laws", default=None, help="Laws to map, comma-separated: any law of the "
+              "registry and lqr [default: pd, npd, anpd, the controller's law, lqr].")
 @click.option("--roa-seed", type=int, default=0, show_default=True, help="Seed of the certificate's samples.")
 @out_option("Output folder (default: out/<robot name>/analyze/).")
 def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable,
@@ -73,11 +74,13 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
         if len(points) != 2:
             raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'")
         options = RoaOptions(points, roa_pitch, roa_rate, roa_duration, roa_seed)
+        from ..analysis.evidence import default_roa_laws, roa_laws as known
+        if roa_laws is None:
+            roa_laws = ",".join(default_roa_laws(load_controller(controller).law))
         laws = tuple(v.strip() for v in roa_laws.split(",") if v.strip())
-        from ..analysis.evidence import ROA_LAWS
         for law in laws or ("",):
-            if law not in ROA_LAWS:
-                raise TwsbError(f"--roa-laws: unknown law '{law}' (choose {', '.join(ROA_LAWS)})")
+            if law not in known():
+                raise TwsbError(f"--roa-laws: unknown law '{law}' (choose {', '.join(known())})")
     spec = load_robot(robot)
     gains = load_controller(controller) if controller is not None else None
     weights = load_lqr_weights(lqr_file, parse_weights(lqr_q) if lqr_q is not None else None,
@@ -142,7 +145,11 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     if require_stable and not result.own_stable:
         which = (f"the {result.controller.law} controller's closed loop ({result.own})"
                  if result.has_controller else "the LQR closed loop")
-        click.echo(f"twsbgen: {which} is not stable at upright", err=True)
+        if result.has_controller and result.own is None:
+            click.echo(f"twsbgen: law {result.controller.law} has no linear form analyze checks: "
+                       "--require-stable cannot pass it", err=True)
+        else:
+            click.echo(f"twsbgen: {which} is not stable at upright", err=True)
         # SystemExit, not click's Exit: the CLI runs click with standalone_mode=False, where an
         # Exit is turned into a return value and the status would be lost.
         sys.exit(1)

@@ -6,7 +6,7 @@ import math
 
 import click
 
-from . import ROBOT, controller_option, default_out, out_option
+from . import ROBOT, controller_option, default_out, law_names, out_option
 
 PRINTED_PULSE = 23 * math.pi / 180   # N m: case 2's amplitude as the paper prints it
 
@@ -19,7 +19,8 @@ PRINTED_PULSE = 23 * math.pi / 180   # N m: case 2's amplitude as the paper prin
 @click.option("--duration", type=float, default=10.0, show_default=True, help="Horizon (s).")
 @click.option("--pulse-amplitude", type=float, default=PRINTED_PULSE, show_default=True,
               help="Case 2 pulse amplitude (N m; default 23 pi/180 as printed).")
-@click.option("--laws", default="pd,npd,anpd", show_default=True, help="Laws to compare with the bound.")
+@click.option("--laws", default="pd,npd,anpd", show_default=True,
+              help=f"Laws to compare with the bound ({law_names()}).")
 @click.option("--max-iter", type=int, default=1000, show_default=True, help="ipopt iteration limit.")
 @out_option("Output folder (default: out/<robot name>/bound/).")
 def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, out):
@@ -50,9 +51,10 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     if max_iter < 1:
         raise TwsbError(f"--max-iter must be >= 1, got {max_iter}")
     names = [v.strip() for v in laws.split(",") if v.strip()]
+    from ..laws import LAWS
     for law in names or [""]:
-        if law not in ("pd", "npd", "anpd"):
-            raise TwsbError(f"--laws: unknown law '{law}' (choose pd, npd, anpd)")
+        if law not in LAWS:
+            raise TwsbError(f"--laws: unknown law '{law}' (choose {', '.join(LAWS)})")
     spec = load_robot(robot)
     c = load_controller(controller)
     model = derive(spec)

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import click
 
-from . import ROBOT, controller_option, out_option
-
-LAW = click.Choice(["pd", "npd", "anpd"])
+from . import ROBOT, LawName, controller_option, law_names, out_option
 
 
 @click.command()
 @ROBOT
 @controller_option()
-@click.option("--law", type=LAW, default=None, help="Override the controller file's law.")
+@click.option("--law", type=LawName(), default=None,
+              help=f"Override the controller file's law ({law_names()}).")
 @click.option("--case", "case", type=click.Choice(["1", "2", "noise"]), default="1", show_default=True,
               help="1: no external force; 2: the pitch pulse at 3 s (ERRATA 6); noise: case 1 "
                    "with seeded Gaussian noise on the measured pitch and wheel angles.")
@@ -20,7 +19,7 @@ LAW = click.Choice(["pd", "npd", "anpd"])
               metavar="FILE", help="A scenario file (TOML: horizon, reference profile, disturbance, "
               "initial pitch, noise; docs/scenarios.md) instead of --case and the options below.")
 @click.option("--compare", default=None, metavar="LAWS",
-              help="Run several laws on the same scenario: pd,npd,anpd (each on --controller's "
+              help=f"Run several laws on the same scenario ({law_names()}): pd,npd,anpd (each on --controller's "
                    "gains) or pd=FILE.toml,anpd=FILE.toml (each on its own gain file); writes "
                    "comparison.md. Adding optimal (e.g. pd,npd,anpd,optimal) also solves the "
                    "scenario as an optimal-control problem under --controller's limits (as "

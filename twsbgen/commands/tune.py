@@ -6,15 +6,15 @@ from pathlib import Path
 
 import click
 
-from . import ROBOT, controller_option, default_out, out_option
+from . import ROBOT, LawName, controller_option, default_out, law_names, out_option
 
 
 @click.command()
 @ROBOT
 @controller_option()
-@click.option("--law", type=click.Choice(["pd", "npd", "anpd"]), default=None,
-              help="Tune this law (default: the controller file's), with the same budget, bounds "
-                   "and objective as any other.")
+@click.option("--law", type=LawName(), default=None,
+              help=f"Tune this law ({law_names()}; default: the controller file's), with the same "
+                   "budget and objective as any other, and its own bounds (Table 1's by default).")
 @click.option("--generations", type=int, default=200, show_default=True,
               help="Generations (Table 1: 200).")
 @click.option("--population", type=int, default=20, show_default=True,
@@ -77,16 +77,16 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
         scenarios = tuple((p.stem, load_scenario(p, spec)) for p in scenario_files)
         if len({name for name, _ in scenarios}) != len(scenarios):
             raise TwsbError("two --scenario files have the same name")
+    gains = load_controller(controller, **({"law": law} if law else {}))
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
-                      bounds=bounds_with(parse_bound(b) for b in bounds),
+                      bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
                       cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
                       objective=objective, pulse=pulse, scenarios=scenarios).validate()
     if threads < 1:
         raise TwsbError(f"threads must be at least 1, got {threads}")
     if robust is not None and robust_samples < 1:
         raise TwsbError(f"--robust-samples must be at least 1, got {robust_samples}")
-    gains = load_controller(controller, **({"law": law} if law else {}))
     model = derive(spec)
     evaluator = None
     if robust is not None:

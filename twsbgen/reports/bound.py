@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..laws import LAWS
 from .document import Doc
 
 __all__ = ["OPTIMAL", "law_runs", "bound_data", "add_bound", "bound_lines"]
@@ -39,11 +40,11 @@ def bound_data(bound, rows: dict) -> dict:
     return {"bound": bound.as_dict(), "laws": rows}
 
 
-def add_bound(doc: Doc, bound, rows: dict, controller, names=None):
+def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
     """The bound's paragraph and table ("optimal (bound)", then each law: objective, distance
-    from the bound, ratio) in ``doc``; rows as :func:`law_runs` gives them; names: the laws'
-    display names."""
-    names = names or {}
+    from the bound, ratio) in ``doc``; rows as :func:`law_runs` gives them; name(law): a law's
+    display name (default: its registry label)."""
+    name = name or (lambda law: LAWS[law].label if law in LAWS else law.upper())
     verdict = ("ipopt converged" if bound.success else
                Doc.bad(f"ipopt did not converge ({bound.status})")
                + ": the value below is not a bound")
@@ -56,7 +57,7 @@ def add_bound(doc: Doc, bound, rows: dict, controller, names=None):
     table = [["optimal (bound)", f"{bound.objective:.6g}", "0", "1"]]
     for law, r in rows.items():
         ratio = f"{r['objective'] / bound.objective:.3g}" if bound.objective > 0 else "-"
-        table.append([names.get(law, law.upper()) + (" (fell)" if r["fallen"] else ""),
+        table.append([name(law) + (" (fell)" if r["fallen"] else ""),
                       f"{r['objective']:.6g}", f"{r['objective'] - bound.objective:.6g}", ratio])
     doc.table(["controller", "objective", "distance from the bound", "ratio"], table)
 

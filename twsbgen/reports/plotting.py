@@ -7,18 +7,24 @@ version string, so the same run writes the same bytes.
 
 from __future__ import annotations
 
-__all__ = ["figure", "save", "PNG_METADATA", "LAW_COLOURS", "law_colour"]
+from ..laws import LAWS
+
+__all__ = ["figure", "save", "PNG_METADATA", "LOOP_COLOURS", "law_colour"]
 
 PNG_METADATA = {"Software": None}   # no version string: the same run gives the same bytes
 
-# One colour per law in every command's plots (simulate, analyze, the notebook's Result.plot).
-LAW_COLOURS = {"pd": "tab:blue", "npd": "tab:purple", "anpd": "tab:orange",
-               "anpd_band": "tab:orange", "lqr": "tab:green", "open_loop": "0.45"}
+# The colours of analyze's loops that are not laws of the registry (a law's is its record's).
+LOOP_COLOURS = {"lqr": "tab:green", "open_loop": "0.45"}
 
 
 def law_colour(law):
-    """The colour of ``law`` (pd, npd, anpd, lqr, ...) in every plot; grey for any other."""
-    return LAW_COLOURS.get(law, "0.3")
+    """The colour of ``law`` in every plot (simulate, analyze, the notebook's Result.plot): its
+    registry record's; a linear form is drawn in its law's colour (anpd_band: anpd's); analyze's
+    other loops (lqr, open_loop) theirs; grey for any other."""
+    base = law.removesuffix("_band")
+    if base in LAWS:
+        return LAWS[base].colour
+    return LOOP_COLOURS.get(law, "0.3")
 
 
 def figure(width, height, dpi=100):

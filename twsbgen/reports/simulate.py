@@ -18,18 +18,22 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TwsbError
+from ..laws import LAWS
 from .document import Doc
 from .folders import header_lines, output_dir, written_line
 from .painter import Painter
 from .plotting import figure, law_colour, save
 
-__all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
+__all__ = ["law_name", "parse_laws", "verdict_cell", "improvement", "comparison_table",
            "comparison_markdown", "plot_files", "plot_runs", "plot_figure", "result_figure",
            "animate", "simulate_to_folder"]
 
-LAWS = ("pd", "npd", "anpd")
-LAW_NAMES = {"pd": "PD", "npd": "NPD [16]", "anpd": "ANPD"}
 PLOT_DPI = 110
+
+
+def law_name(law):
+    """A law's name in simulate's tables and lines: its registry label and reference."""
+    return LAWS[law].table_label if law in LAWS else law
 
 
 def parse_laws(text, controller=None):
@@ -43,12 +47,12 @@ def parse_laws(text, controller=None):
         name, sep, path = item.partition("=")
         name = name.strip().lower()
         if name not in LAWS:
-            raise TwsbError(f"--compare: unknown law '{name}' (choose from pd, npd, anpd)")
+            raise TwsbError(f"--compare: unknown law '{name}' (choose from {', '.join(LAWS)})")
         if sep and not path.strip():
             raise TwsbError(f"--compare: '{item}' names no gain file (LAW=FILE.toml)")
         laws.setdefault(name, Path(path.strip()) if sep else controller)
     if not laws:
-        raise TwsbError(f"--compare: unknown law '{text}' (choose from pd, npd, anpd)")
+        raise TwsbError(f"--compare: unknown law '{text}' (choose from {', '.join(LAWS)})")
     return laws
 
 
@@ -73,13 +77,13 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
     doc.h(2, title)
     rows = []
     for law, m in metrics_by_law.items():
-        rows.append([LAW_NAMES.get(law, law)]
+        rows.append([law_name(law)]
                     + [f"{m[q][f]:.4g}" for f, q in ERROR_FIGURES]
                     + [f"{m['max_abs_pitch']:.4g}", verdict_cell(m), f"{m['control_effort']:.4g}"])
     doc.table(COMPARISON_HEADER, rows)
     if "anpd" in metrics_by_law and len(metrics_by_law) > 1:
         a = metrics_by_law["anpd"]
-        rows = [[f"over {LAW_NAMES.get(law, law)}"]
+        rows = [[f"over {law_name(law)}"]
                 + [f"{improvement(a[q][f], m[q][f]):.2f}" for f, q in ERROR_FIGURES]
                 for law, m in metrics_by_law.items() if law != "anpd"]
         doc.p("ANPD's improvement (%), as the paper computes it: 100 (other - ANPD) / other, per "
@@ -88,7 +92,7 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
     if gains_by_law:
         doc.p("Gains each law ran with:")
         doc.table(["controller", "gain file", "kp1", "kd1", "kp2", "kd2", "c1", "c2", "period (s)"],
-                  [[LAW_NAMES.get(law, law), Doc.literal(Path(c.path).name)]
+                  [[law_name(law), Doc.literal(Path(c.path).name)]
                    + [f"{getattr(c, k):.6g}" for k in ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "period")]
                    for law, c in gains_by_law.items()])
 
@@ -120,7 +124,7 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
     if bound is not None:
         from .bound import add_bound
         doc.h(2, "Optimal-control bound")
-        add_bound(doc, *bound, names=LAW_NAMES)
+        add_bound(doc, *bound, name=law_name)
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
     return doc.markdown()
@@ -191,7 +195,7 @@ def _rms(values):
 def _draw(ax, law, r, lines):
     """One run's signals on ``ax`` in its law's colour."""
     colour = law_colour(law)
-    name = LAW_NAMES.get(law, law) + (" (fell)" if r.metrics.get("fallen") else "")
+    name = law_name(law) + (" (fell)" if r.metrics.get("fallen") else "")
     for values, style, what in lines(r):
         ax.plot(r.t, values, style, color=colour, lw=1.2 if style == "-" else 0.9,
                 label=f"{name}, {what}" if what else name)
@@ -277,7 +281,7 @@ def plot_figure(results: dict, name, title="", disturbance="disturbance on the p
     axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
     for ax, laws in zip(axes, groups):
         _signal_panel(ax, name, first, {law: results[law] for law in laws}, lines, limit,
-                      ylabel if not own else f"{LAW_NAMES.get(laws[0], laws[0])}\n{ylabel}",
+                      ylabel if not own else f"{law_name(laws[0])}\n{ylabel}",
                       8 if own else None)
     axes[-1].set_xlabel("time (s)")
     what = ylabel.split(" (")[0]
@@ -338,7 +342,7 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
         ax.set_aspect("equal")
         ax.axhline(0, color="0.4", lw=1)          # the ground
         ax.set_yticks([])
-        ax.set_ylabel(LAW_NAMES.get(law, law), fontsize=8)
+        ax.set_ylabel(law_name(law), fontsize=8)
         ax.tick_params(labelsize=7)
         wheel = Circle((0, wheel_radius), wheel_radius, fill=False, color=colour, lw=1.5)
         ax.add_patch(wheel)
@@ -474,7 +478,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                 (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
                 (folder / "trajectory.csv").write_text(result.csv())
                 if len(laws) > 1:
-                    plots(folder, {name: result}, f"{title}, {LAW_NAMES[name]}")
+                    plots(folder, {name: result}, f"{title}, {law_name(name)}")
             plots(tmp, results, title)
             if animation:
                 painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(spec), title)
@@ -492,7 +496,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
             echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
         for name, result in results.items():
             m = result.metrics
-            echo(f"  {LAW_NAMES[name]:9s} {where}: {verdict_text(m)}; position RMSE "
+            echo(f"  {law_name(name):9s} {where}: {verdict_text(m)}; position RMSE "
                  f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
         if bound is not None:
             from .bound import bound_lines

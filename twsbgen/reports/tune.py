@@ -14,8 +14,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..spec import CONTROLLER_FIELDS
-from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TABLE1_BOUNDS, TuneResult
+from ..spec import law_fields
+from ..laws import LAWS
+from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TuneResult
 from ..text import python_comment
 from .folders import header_lines, output_dir
 
@@ -46,7 +47,7 @@ def gains_toml(result: TuneResult, robot=None) -> str:
                f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
                f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
     command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
-                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != TABLE1_BOUNDS[g])
+                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != LAWS[c.law].bounds[g])
     if result.robust is not None:
         command += f" --robust {result.robust}"
     elif result.evaluator_name != "CaseEvaluator":
@@ -59,13 +60,15 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
         f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
         "starting gains",
-        f"# own loop ({result.stability_loop}) at the {_number(c.period)} s period: spectral radius "
-        f"{result.spectral_radius:.6g} (starting gains {result.initial_spectral_radius:.6g})",
+        (f"# own loop ({result.stability_loop}) at the {_number(c.period)} s period: spectral radius "
+         f"{result.spectral_radius:.6g} (starting gains {result.initial_spectral_radius:.6g})"
+         if result.stability_loop else
+         f"# law {c.law} has no linear form: no spectral radius, ranked by its runs alone"),
         f'law = "{c.law}"',
     ]
     units = []
-    for f in CONTROLLER_FIELDS:
-        value = getattr(c, f.name)
+    for f in law_fields(c.law):          # the common fields, then the law's own
+        value = c.value(f.name)
         section, _, key = f.toml_key.rpartition(".")
         text = f'{key} = "{value}"' if f.check == "choice" else f"{key} = {_number(value)}"
         (units if section == "units" else lines).append(text)
