@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))   # the codegen harness lives with the tests
 
 import harness as verify  # noqa: E402
+from twsbgen import boards  # noqa: E402
 from twsbgen.codegen.render import generate, generate_c  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
 
@@ -81,7 +82,7 @@ def state_size(folder):
 
 
 def qemu_folder(spec, controller, folder, baseline=False):
-    files = generate_c(spec, controller, "qemu")
+    files = generate_c(spec, controller, boards.get("qemu"))
     verify.write_files(files, folder)
     if baseline:
         shutil.copy(BASELINE, folder / "anpd_libm.c")

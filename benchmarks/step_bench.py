@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 import harness as verify  # noqa: E402
+from twsbgen import boards  # noqa: E402
 from twsbgen.codegen.render import generate, generate_c  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
 
@@ -74,7 +75,7 @@ def main(argv=None):
             vectors = np.vstack([verify.edge_vectors(params),
                                  verify.random_vectors(args.vectors, args.seed, params)])
             want_t, want_s = verify.run_reference(reference, vectors)
-            folders = {"after": verify.write_files(generate_c(spec, controller, "qemu"),
+            folders = {"after": verify.write_files(generate_c(spec, controller, boards.get("qemu")),
                                                    base / name)}
             if args.before is not None:
                 folders["before"] = args.before / name

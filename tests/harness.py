@@ -178,8 +178,9 @@ def run_qemu_main(spec, controller, folder, main_source, files=None, make="make"
     in place of its main_qemu.c (and ``files``, {name: text}, beside it), build and run it;
     returns (folder, the rows it printed, split into words). Test mains that sweep a function
     on the target print one row per result."""
+    from twsbgen import boards
     from twsbgen.codegen.render import generate_c
-    folder = write_files(generate_c(spec, controller, "qemu"), folder)
+    folder = write_files(generate_c(spec, controller, boards.get("qemu")), folder)
     for name, text in {**(files or {}), "main_qemu.c": main_source}.items():
         (folder / name).write_text(text)
     build_qemu(folder, make)
@@ -222,9 +223,10 @@ def qemu_against_reference(spec, controller, reference_source, work, count, seed
     twsb_controller_ref.py) on the same vectors. Returns (vectors, bad rows where the two disagree
     beyond :func:`agree`'s tolerance, qemu (torques, status, instructions), reference (torques,
     status))."""
+    from twsbgen import boards
     from twsbgen.codegen.render import generate_c
     work = Path(work)
-    folder = write_files(generate_c(spec, controller, "qemu"), work / "qemu")
+    folder = write_files(generate_c(spec, controller, boards.get("qemu")), work / "qemu")
     reference = load_reference(reference_source)
     params = dict(reference.DEFAULT_PARAMS)
     vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])

@@ -11,13 +11,15 @@ import pytest
 
 from conftest import EXAMPLES, assert_user_error, require_tool
 from harness import load_reference, run_command, write_files
-from twsbgen.board import default_board, load_board, solve_clock
+from twsbgen import boards
+from twsbgen.boards.stm32f4.chip import solve_clock
 from twsbgen.codegen.render import generate_c
 from twsbgen.spec import load_controller, load_robot
 from twsbgen.trajectory import jerk_limited_reference
 
 ROBOT, GAINS = EXAMPLES / "experiment.toml", EXAMPLES / "experiment_gains.toml"
 BOARD = EXAMPLES / "board_discovery.toml"
+F4 = boards.get("stm32f4")
 
 
 def firmware(tmp_path, board_text=None, name="fw"):
@@ -26,15 +28,15 @@ def firmware(tmp_path, board_text=None, name="fw"):
     if board_text is not None:
         path = tmp_path / f"{name}.toml"
         path.write_text(board_text)
-        board = load_board(path)
-    files = generate_c(spec, controller, "stm32f4", board_spec=board)
+        board = F4.load(path)
+    files = generate_c(spec, controller, F4, description=board)
     return write_files(files, tmp_path / name), files
 
 
 # -- the board description -------------------------------------------------------------
 
 def test_example_is_the_defaults():
-    a, b = load_board(BOARD), default_board()
+    a, b = F4.load(BOARD), F4.default_description()
     assert a.clock == b.clock and a.imu == b.imu and a.encoders == b.encoders
     assert a.motors == b.motors and a.trajectory == b.trajectory
 
@@ -189,7 +191,7 @@ def fake(tmp_path_factory):
                   ["-DTWSB_FAKE_REGISTERS"])
     lib.fake_periph.restype = ctypes.POINTER(ctypes.c_uint32)
     lib.twsb_cycles.restype = ctypes.c_uint32
-    return lib, default_board()
+    return lib, F4.default_description()
 
 
 def _reg(lib, address):

@@ -13,6 +13,7 @@ import sympy as sp
 
 from conftest import EXAMPLES, ROOT
 import harness as verify
+from twsbgen import boards
 from twsbgen.codegen.ir import build_program
 from twsbgen.codegen.printers import (EmitError, Float32CPrinter, Float32PythonPrinter,
                                       c_float_literal, python_float_literal)
@@ -365,6 +366,6 @@ def test_failed_write_leaves_the_target_as_it_was(tmp_path, monkeypatch):
         real_write(files, out, output_dir, user_files)
     monkeypatch.setattr(codegen, "_write", failing)
     with pytest.raises((OSError, TwsbError)):
-        codegen.emit_c(ROBOT, GAINS, "host", target)
+        codegen.emit_c(ROBOT, GAINS, boards.get("host"), target)
     assert [p.name for p in target.iterdir()] == ["twsb_controller.c"]
     assert (target / "twsb_controller.c").read_text() == "old"

@@ -13,6 +13,7 @@ import pytest
 
 from conftest import EXAMPLES, require_tool
 import harness as verify
+from twsbgen import boards
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.controllers import build_law
 from twsbgen.model import derive
@@ -187,7 +188,7 @@ def test_cppcheck_and_gcc_analyzer_report_nothing(tmp_path):
     spec, controller, law, _ = case()
     for key in ({}, {"robot": "reaction_torque"}, {"law": "pd"}):
         s, c, lw, _ = case(**key)
-        folder = verify.write_files(generate_c(s, c, "stm32f4", lw), tmp_path / str(len(key)) /
+        folder = verify.write_files(generate_c(s, c, boards.get("stm32f4"), lw), tmp_path / str(len(key)) /
                                     (key.get("robot", "") + key.get("law", "")))
         proc = subprocess.run([cppcheck, "--enable=all", "--inconclusive", "--inline-suppr",
                                "--std=c99", "--error-exitcode=1", "--suppress=missingIncludeSystem",
@@ -216,7 +217,7 @@ def test_host_board_makefile_builds_a_loadable_library(tmp_path):
     require_tool("gcc")
     require_tool("make")
     spec, controller, law, result = case()
-    folder = verify.write_files(generate_c(spec, controller, "host", law), tmp_path)
+    folder = verify.write_files(generate_c(spec, controller, boards.get("host"), law), tmp_path)
     subprocess.run(["make", "-s", "-C", str(folder)], check=True, capture_output=True)
     import ctypes
     lib = ctypes.CDLL(str(folder / "libtwsb_controller.so"))

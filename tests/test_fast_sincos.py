@@ -12,6 +12,7 @@ import pytest
 from conftest import EXAMPLES, require_tool
 import harness as verify
 from twsbgen.codegen import fastsincos
+from twsbgen import boards
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.spec import load_controller, load_robot
 
@@ -136,7 +137,7 @@ def test_sin_and_cos_of_one_argument_make_one_call_and_no_libm_call(tmp_path):
     code = generate(spec, controller).controller["twsb_controller.c"]
     assert "twsb_sinf(m->pitch)" in code and "twsb_cosf(m->pitch)" in code
     assert "sinf(" not in code.replace("twsb_sinf(", "")
-    folder = verify.write_files(generate_c(spec, controller, "qemu"), tmp_path)
+    folder = verify.write_files(generate_c(spec, controller, boards.get("qemu")), tmp_path)
     obj = tmp_path / "controller.o"
     subprocess.run(["arm-none-eabi-gcc", "-std=c99", "-O2", "-mcpu=cortex-m4", "-mthumb",
                     "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-fno-schedule-insns",

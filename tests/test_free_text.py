@@ -43,7 +43,7 @@ def _robot_text(text):
 
 @pytest.mark.parametrize("text", HOSTILE)
 def test_hostile_text_stays_text_in_every_target(tmp_path, text, monkeypatch):
-    from twsbgen.codegen.boards import BOARDS
+    from twsbgen.boards import BOARDS
     from twsbgen.codegen.render import generate_c, generate_python
     from twsbgen.spec import load_controller, load_robot
 
@@ -55,8 +55,8 @@ def test_hostile_text_stays_text_in_every_target(tmp_path, text, monkeypatch):
     gains.write_text((EXAMPLES / "anpd_gains.toml").read_text())
     spec, controller = load_robot(robot), load_controller(gains)
     files = {}
-    for board in BOARDS:
-        files.update({f"{board}/{k}": v for k, v in generate_c(spec, controller, board).items()})
+    for name, board in BOARDS.items():
+        files.update({f"{name}/{k}": v for k, v in generate_c(spec, controller, board).items()})
     reference = generate_python(spec, controller)["twsb_controller_ref.py"]
     assert not (tmp_path / "MARKER").exists()
     for path, source in files.items():
@@ -107,6 +107,7 @@ def _code_lines(source):
 def test_hostile_text_gives_the_same_c_code(tmp_path, text):
     """Only comments differ from the plain robot's C: the code the compiler sees is the same,
     and the generated C builds with -Werror."""
+    from twsbgen import boards
     from twsbgen.codegen.render import generate_c
     from twsbgen.spec import load_controller, load_robot
 
@@ -115,7 +116,7 @@ def test_hostile_text_gives_the_same_c_code(tmp_path, text):
     plain = tmp_path / "p.toml"
     plain.write_text((EXAMPLES / "paper_sim.toml").read_text())
     controller = load_controller(EXAMPLES / "anpd_gains.toml")
-    hostile, clean = (generate_c(load_robot(p), controller, "host") for p in (robot, plain))
+    hostile, clean = (generate_c(load_robot(p), controller, boards.get("host")) for p in (robot, plain))
     for name in ("twsb_controller.c", "twsb_controller.h"):
         assert _code_lines(hostile[name]).split() == _code_lines(clean[name]).split()
     gcc = require_tool("gcc")

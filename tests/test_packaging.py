@@ -98,11 +98,12 @@ def test_the_installed_wheel_derives_emits_and_analyses_outside_the_tree(install
     assert (work / "out" / "paper_sim" / "derive" / "model.md").is_file()
     cli("emit-c", "paper_sim.toml", "--controller", "anpd_gains.toml", "--board", "stm32f4",
         "--out", "fw")
+    from twsbgen import boards
     from twsbgen.codegen.render import generate_c
     from twsbgen.spec import load_controller, load_robot
     # Byte for byte what the source tree generates from the same two files.
     tree = generate_c(load_robot(EXAMPLES / "paper_sim.toml"),
-                      load_controller(EXAMPLES / "anpd_gains.toml"), "stm32f4")
+                      load_controller(EXAMPLES / "anpd_gains.toml"), boards.get("stm32f4"))
     for name, text in tree.items():
         assert (work / "fw" / name).read_text() == text, name
     cli("emit-py", "paper_sim.toml", "--controller", "anpd_gains.toml", "--out", "ref")

@@ -11,12 +11,13 @@ from sympy.physics.vector import Point, ReferenceFrame
 
 from conftest import EXAMPLES, assert_user_error, require_tool
 from twsbgen import sil
-from twsbgen.board import default_board, load_board
+from twsbgen import boards
 from twsbgen.model import derive
 from twsbgen.spec import load_controller, load_robot
 
 ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
 BOARD = EXAMPLES / "board_paper_sim.toml"
+F4 = boards.get("stm32f4")
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +77,7 @@ def test_imu_at_rest_and_under_wheel_acceleration(paper):
 
 def test_encoders_count_the_wheel_against_the_body(paper):
     model, _ = paper
-    board = default_board()
+    board = F4.default_description()
     sensors = sil.SensorModel(sil.ImuModel(model, board.imu.position), board, model.spec.slots,
                               accel_noise=0, gyro_noise=0, gyro_bias=0)
     step = board.encoders["left"].rad_per_count
@@ -97,7 +98,7 @@ def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
     # sensors (issue 11), so the printed case says nothing about the estimator.
     model, ctrl = paper
     # case 2 settles at 9.6 s: 15 s shows it staying settled (the verdict needs the last 0.5 s)
-    run = sil.run_sil(model, ctrl, load_board(BOARD), case=case,
+    run = sil.run_sil(model, ctrl, F4.load(BOARD), case=case,
                       duration=10.0 if case == "1" else 15.0, pulse="gravity_23deg")
     assert not run.metrics["fallen"] and run.metrics["safe"] == 0
     assert run.metrics["settling_time"] is not None, sil.verdict(run)
@@ -109,7 +110,7 @@ def test_default_crossover_does_not_settle_the_paper_robot(paper):
     # docs/board.md: at 0.5 Hz the accelerometer's pitch, corrupted by the base's acceleration,
     # leaks into the estimate and the loop oscillates; the verdict must say so.
     model, ctrl = paper
-    run = sil.run_sil(model, ctrl, default_board(), case="1", duration=10.0)
+    run = sil.run_sil(model, ctrl, F4.default_description(), case="1", duration=10.0)
     assert run.metrics["settling_time"] is None
     assert "did not settle" in sil.verdict(run)
 
@@ -119,7 +120,7 @@ def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
         require_tool(tool)
     from twsbgen import pil
     model, ctrl = paper
-    board = load_board(BOARD)
+    board = F4.load(BOARD)
     run = pil.run_pil(model, ctrl, board, case="1", duration=2.0, work=tmp_path)
     assert len(run.pil.t) == len(run.sil.t) == 200
     assert run.max_pitch_difference <= pil.PITCH_TOLERANCE

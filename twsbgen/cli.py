@@ -66,7 +66,7 @@ def cli(ctx, debug, max_memory, no_cache):
 
     \b
     Pipeline:  robot.toml -> derive -> simulate / tune / analyze
-                                    -> emit-c (STM32F4, QEMU, host) / emit-py
+                                    -> emit-c (per board family) / emit-py
     Run `twsbgen COMMAND --help` for each step. Start from the shipped examples
     (`twsbgen examples`); read the docs with `twsbgen docs` (e.g. `twsbgen docs robot-spec`).
     """

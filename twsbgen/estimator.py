@@ -16,6 +16,10 @@ wheel_rate_cutoff_hz) plus the pitch rate. Like the controller, the program is a
 twsbgen.codegen.ir (CSE, scheduling) and printed by the float32 printers of
 twsbgen.codegen.printers, as C (twsb_estimator.c) and as a numpy float32 reference
 (twsb_estimator_ref.py), so the two compute the same operations in the same order.
+
+It stays a module of its own, below the board families (twsbgen.boards.stm32f4.context prints
+it) and above codegen's ir and printers: the estimator is the robot's (an IMU and two
+encoders), not one chip's, so another family reuses it as it is.
 """
 
 from __future__ import annotations

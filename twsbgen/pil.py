@@ -1,8 +1,9 @@
 """Processor in the loop: the emulated firmware against the CasADi plant, one period at a time.
 
-The stm32f4 firmware is built with its PIL I/O layer (make pil-qemu: the replay layer with
--DTWSB_PIL) and booted in QEMU's netduinoplus2 (an STM32F405: the STM32F407's Cortex-M4F core)
-with semihosting and -icount shift=0, so TIM2 counts one per instruction. Every control period
+The board family's PIL recipe (Board.pil, twsbgen.boards) says how: the stm32f4 firmware is built
+with its PIL I/O layer (make pil-qemu: the replay layer with -DTWSB_PIL) and booted in QEMU's
+netduinoplus2 (an STM32F405: the STM32F407's Cortex-M4F core) with semihosting and -icount
+shift=0, so TIM2 counts one per instruction. Every control period
 its timer interrupt runs the real twsb_app_step; the I/O layer reads the sensor sample from the
 named pipe pil_in, which the host fills from the plant through twsbgen.sil's sensor model, and
 writes the step's result to pil_out. The host applies the command, integrates the plant over the
@@ -38,18 +39,14 @@ PITCH_TOLERANCE = 1e-4
 # The firmware's commands against the references' on the same samples (PIL's own sensor log):
 # |difference| <= COMMAND_TOLERANCE (1 + |command|), the bound of the codegen tests.
 COMMAND_TOLERANCE = 1e-5
-QEMU = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
-        "-serial", "null", "-serial", "null", "-semihosting-config", "enable=on,target=native",
-        "-icount", "shift=0,sleep=off"]
 RECORD = ("tick", "safe", "status", "torque_left", "torque_right", "duty_left", "duty_right",
           "pitch", "pitch_rate", "phi_left_dot", "phi_right_dot", "position", "started", "cycles")
 
 
-def _tool(name):
+def _tool(name, recipe):
     if shutil.which(name) is None:
-        raise TwsbError(f"{name} is not installed (PIL needs arm-none-eabi-gcc, make and "
-                        "qemu-system-arm: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi "
-                        "qemu-system-arm make)")
+        raise TwsbError(f"{name} is not installed (PIL needs {', '.join(recipe.tools)}: "
+                        f"{recipe.install})")
 
 
 def _clean_env():
@@ -58,18 +55,19 @@ def _clean_env():
 
 
 class QemuFirmware:
-    """The firmware in ``folder`` (emit-c output) built with make pil-qemu and run in QEMU
-    from ``work``; step(sensors) has FirmwareReference's interface, plus the step's
-    instruction count ("cycles"). ``timeout``: seconds to wait for any one line."""
+    """The firmware in ``folder`` (emit-c output) built and run as ``recipe`` (a family's
+    PilRecipe) says, from ``work``; step(sensors) has FirmwareReference's interface, plus the
+    step's instruction count ("cycles"). ``timeout``: seconds to wait for any one line."""
 
-    def __init__(self, folder, work, timeout=120.0):
-        for tool in ("make", "arm-none-eabi-gcc", "qemu-system-arm"):
-            _tool(tool)
+    def __init__(self, folder, work, recipe, timeout=120.0):
+        for tool in recipe.tools:
+            _tool(tool, recipe)
         folder, self.work = Path(folder), Path(work)
-        build = subprocess.run(["make", "-s", "-C", str(folder), "pil-qemu"], capture_output=True,
-                               text=True, env=_clean_env())
+        build = subprocess.run(["make", "-s", "-C", str(folder), recipe.target],
+                               capture_output=True, text=True, env=_clean_env())
         if build.returncode:
-            raise TwsbError(f"make pil-qemu failed in {folder}: {build.stderr.strip()[-2000:]}")
+            raise TwsbError(f"make {recipe.target} failed in {folder}: "
+                            f"{build.stderr.strip()[-2000:]}")
         self.work.mkdir(parents=True, exist_ok=True)
         for name in ("pil_in", "pil_out"):
             path = self.work / name
@@ -77,7 +75,8 @@ class QemuFirmware:
                 path.unlink()
             os.mkfifo(path)
         self.timeout = timeout
-        self.process = subprocess.Popen(QEMU + ["-kernel", str((folder / "twsb_pil_qemu.elf").resolve())],
+        elf = str((folder / recipe.elf).resolve())
+        self.process = subprocess.Popen([*recipe.emulator, "-kernel", elf],
                                         cwd=self.work, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.PIPE, text=True)
         # The firmware opens pil_in, then pil_out: open them in the same order.
@@ -177,6 +176,10 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
     temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario)."""
+    from . import boards
+    recipe = boards.get(board.family).pil
+    if recipe is None:
+        raise TwsbError(f"the {board.family} board family has no processor-in-the-loop run")
     loop = ClosedLoop(model, controller)
     files = sil.firmware_files(model, controller, board, loop.law)
     scenario = sil.board_scenario(board, case, duration, pulse)
@@ -192,7 +195,7 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         folder.mkdir(parents=True, exist_ok=True)
         for name, text in files.items():
             (folder / name).write_text(text)
-        firmware = QemuFirmware(folder, root / "run", timeout=timeout)
+        firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario)
     pitch, position = compare(emulated, reference)
     command = replay_commands(files, board, controller, emulated)

@@ -30,15 +30,15 @@ BUILD_PRODUCTS = (".o", ".elf", ".map", ".su", ".so")
 
 def generated_files():
     """{relative path: text} of everything under generated/."""
-    from .codegen.render import generate, board_files
-    from .codegen.boards import board
+    from . import boards
+    from .codegen.render import board_files, generate
     from .spec import load_controller, load_robot
 
     spec, controller = load_robot(ROBOT), load_controller(CONTROLLER)
     result = generate(spec, controller)
     files = {f"stm32f4/{name}": text for name, text in result.controller.items()}
     files.update({f"stm32f4/{name}": text
-                  for name, text in board_files(spec, controller, board("stm32f4")).items()})
+                  for name, text in board_files(spec, controller, boards.get("stm32f4")).items()})
     files.update({f"python/{name}": text for name, text in result.reference.items()})
     return files
 

@@ -95,7 +95,7 @@ class SensorModel:
     the body). Noise is drawn from ``seed``, one (accel_forward, accel_up, gyro) triple per
     period, so two runs of the same length see the same noise. Units: m/s^2, rad/s."""
     imu: ImuModel
-    board: object                  # twsbgen.board.BoardSpec
+    board: object                  # a family's description (twsbgen.boards): imu, encoders
     slots: tuple
     accel_noise: float = ACCEL_NOISE
     gyro_noise: float = GYRO_NOISE
@@ -161,16 +161,17 @@ class FirmwareReference:
         """twsb_trajectory_sample(t) in float32: the same knots, and the segment polynomial
         printed by the float32 Python printer from the expressions the C is printed from."""
         if not hasattr(self, "_segment"):
-            from .codegen.firmware import TRAJECTORY_SEGMENT
             from .codegen.printers import Float32PythonPrinter
+            from .trajectory import segment_polynomials
             tr = self.board.trajectory
             self._knots = [tuple(np.float32(v) for v in k) for k in jerk_limited_knots(
                 tr["distance"], tr["v_max"], tr["a_max"], tr["j_max"], tr["start"])]
             self._end = np.float32(tr["distance"])
-            names = {x: x.name for e in TRAJECTORY_SEGMENT.values() for x in e.free_symbols}
+            segment = segment_polynomials()
+            names = {x: x.name for e in segment.values() for x in e.free_symbols}
             printer = Float32PythonPrinter(names)
             self._segment = {k: compile(printer.expression(e), k, "eval")
-                             for k, e in TRAJECTORY_SEGMENT.items()}
+                             for k, e in segment.items()}
         zero = np.float32(0.0)
         t = np.float32(t)
         if t < self._knots[0][0]:
@@ -312,14 +313,15 @@ def verdict(run: SilRun) -> str:
 
 
 def firmware_files(model, controller, board, law=None) -> dict:
-    """The stm32f4 firmware's files for ``board`` (what emit-c writes) plus the controller's
-    Python reference (what emit-py writes), from one printed program."""
-    from .codegen.boards import board as board_profile
+    """The firmware's files for the description ``board`` (what emit-c writes for its family,
+    board.family) plus the controller's Python reference (what emit-py writes), from one
+    printed program."""
+    from . import boards
     from .codegen.render import board_files, generate
     from .controllers import build_law
     generated = generate(model.spec, controller, law or build_law(model, controller))
     files = dict(generated.controller)
-    files.update(board_files(model.spec, controller, board_profile("stm32f4"), board))
+    files.update(board_files(model.spec, controller, boards.get(board.family), board))
     files.update(generated.reference)
     return files
 

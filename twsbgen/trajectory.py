@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -83,3 +84,15 @@ def jerk_limited_reference(t, distance, v_max=0.5, a_max=0.1, j_max=0.4, start=0
     after = t >= knots[-1][0]
     pos[after], vel[after], acc[after] = distance, 0.0, 0.0
     return pos, vel, acc
+
+
+@functools.lru_cache(maxsize=None)
+def segment_polynomials() -> dict:
+    """One segment of the double-S move in SymPy: constant jerk j from (p0, v0, a0) for s
+    seconds, {"position", "velocity", "acceleration": expression}. The firmware's C and SIL's
+    float32 reference are both printed from these (SymPy imported here only: simulate needs none)."""
+    import sympy as sp
+    s, p0, v0, a0, j = sp.symbols("s p0 v0 a0 j", real=True)
+    return {"position": p0 + v0 * s + a0 * s ** 2 / 2 + j * s ** 3 / 6,
+            "velocity": v0 + a0 * s + j * s ** 2 / 2,
+            "acceleration": a0 + j * s}

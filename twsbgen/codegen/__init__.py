@@ -2,38 +2,35 @@
 
 Pipeline: ControlLaw (twsbgen.controllers) -> :mod:`.ir` (validated, CSE'd program) ->
 :mod:`.printers` (float32 C and Python) -> :mod:`.render` (Jinja templates of templates/c,
-templates/python, templates/board/<board>) -> files. :mod:`.boards` holds the board profiles
-(stm32f4, qemu, host), :mod:`.targets` the per-language configuration (C, Python).
-tests/harness.py runs the outputs against each other.
+templates/python, and the board family's templates) -> files. :mod:`.targets` holds the
+per-language configuration (C, Python); the board families (twsbgen.boards) sit above this
+package and render through :mod:`.render`. tests/harness.py runs the outputs against each other.
 
+    from twsbgen import boards
     from twsbgen.codegen import emit_c, emit_python
-    emit_c("examples/paper_sim.toml", "examples/anpd_gains.toml", "stm32f4", "out/fw")
+    emit_c("examples/paper_sim.toml", "examples/anpd_gains.toml", boards.get("stm32f4"), "out/fw")
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .boards import BOARDS, board
 
-
-def emit_c(robot, controller, board_name="stm32f4", out=None, board_file=None):
-    """Write the controller and the board layer of ``board_name`` into ``out``
-    (default out/<robot name>/emit-c/<board>/), all or nothing; ``board_file``: the board
-    description of a firmware board (default: the Discovery defaults of twsbgen.board).
+def emit_c(robot, controller, board, out=None, board_file=None):
+    """Write the controller and the board layer of the family ``board`` (a twsbgen.boards
+    Board) into ``out`` (default out/<robot name>/emit-c/<board>/), all or nothing;
+    ``board_file``: the board file the family reads (default: its default description).
     The board's user files (twsb_user.c) are written only where missing.
     Returns (file names, folder)."""
-    from ..board import load_board
     from ..reports.folders import output_dir
     from ..spec import load_controller, load_robot
     from .render import generate_c
 
-    profile = board(board_name)
     spec, control = load_robot(robot), load_controller(controller)
-    board_spec = load_board(board_file) if board_file is not None else None
-    files = generate_c(spec, control, profile.name, board_spec=board_spec)
-    out = Path(out) if out is not None else Path("out") / spec.name / "emit-c" / profile.name
-    user = [name for _, name in profile.user_files]
+    description = board.description(board_file)
+    files = generate_c(spec, control, board, description=description)
+    out = Path(out) if out is not None else Path("out") / spec.name / "emit-c" / board.name
+    user = [name for _, name in board.user_files]
     for name in user:
         if (out / name).exists():
             del files[name]     # the user's: never overwritten
@@ -61,4 +58,4 @@ def _write(files, out, output_dir, user_files=()):
             (tmp / name).write_text(text)
 
 
-__all__ = ["BOARDS", "board", "emit_c", "emit_python"]
+__all__ = ["emit_c", "emit_python"]

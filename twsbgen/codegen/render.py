@@ -16,6 +16,7 @@ import math
 import types
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jinja2
 
@@ -25,10 +26,12 @@ from ..errors import TwsbError
 from ..reports.folders import header_lines
 from ..spec import INPUT_UNIT, PARAM_FIELDS, ControllerSpec, RobotSpec
 from . import fastpow, fastsincos
-from .boards import Board, board as board_profile
 from .ir import Program, build_program
 from .printers import EmitError, c_float_literal
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
+
+if TYPE_CHECKING:     # the boards render through this module: no import at run time
+    from ..boards import Board
 
 __all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "board_files",
            "render_target", "environment", "TEMPLATES", "CONTROLLER_FILES", "REFERENCE_FILE"]
@@ -58,10 +61,12 @@ CONTROL_DOCS = {f.param: (f.param_doc or f.doc, None if f.unit == INPUT_UNIT els
 
 
 @functools.lru_cache(maxsize=None)
-def environment(target: str = "c") -> jinja2.Environment:
-    """The Jinja environment of ``target`` (templates/ of the twsbgen tree)."""
+def environment(target: str = "c", folder: str | None = None) -> jinja2.Environment:
+    """The Jinja environment of ``target`` on templates/ of the twsbgen tree, or on ``folder``
+    (a board family's own templates, Board.template_folder)."""
     escape = TARGETS[target].escape
-    return jinja2.Environment(loader=resources.template_loader(),
+    loader = resources.template_loader() if folder is None else jinja2.FileSystemLoader(folder)
+    return jinja2.Environment(loader=loader,
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
                               lstrip_blocks=True, keep_trailing_newline=True, autoescape=False,
                               finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)
@@ -105,18 +110,18 @@ def render_target(target: Target, program: Program, common: dict, spec, controll
 
 
 def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,
-                board_spec=None) -> dict:
-    """The board layer's files for ``board`` (without the controller); for a firmware board,
-    from ``board_spec`` (a twsbgen.board.BoardSpec; default: the Discovery defaults)."""
+                description=None) -> dict:
+    """The board layer's files of the family ``board`` (without the controller), from its
+    ``description`` (what board.description() gives: a board file's, or the family's default)."""
+    if description is None:
+        description = board.default_description()
     variables = {"control_period_us": controller.period_us,
-                 "core_clock_hz": board.core_clock_hz or 0, **board.variables}
+                 **board.context(spec, controller, description)}
     inputs = [(Path(spec.path).name, spec.digest), (Path(controller.path).name, controller.digest)]
-    if board.firmware:
-        from ..board import default_board
-        from .firmware import firmware_context
-        board_spec = board_spec or default_board()
-        variables.update(firmware_context(board_spec, spec, controller))
-        inputs.append((Path(board_spec.path).name, board_spec.digest))
+    inputs += board.inputs(description)
+    # A family of its own folder renders from there; the shipped ones from templates/board/.
+    folder = None if board.template_folder is None else str(board.template_folder)
+    prefix = "board/" if folder is None else ""
     regenerate = "Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate)."
     files = {}
     for template, name in board.templates + board.user_files:
@@ -125,20 +130,20 @@ def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,
                  [f"Written once by twsbgen emit-c for {board.name}: yours to edit; "
                   "emit-c never overwrites it."])
         comment = MAKE_COMMENT(lines) if name in ("Makefile", "CMakeLists.txt") else C.comment(lines)
-        files[name] = _render("c", f"board/{template}", variables, comment,
-                              header_comment_user=comment)
+        files[name] = _render("c", prefix + template, variables, comment,
+                              header_comment_user=comment, folder=folder)
     for template, name in board.python_templates:
         comment = PYTHON.comment(header_lines(name, inputs) + [regenerate])
-        files[name] = _render("python", f"board/{template}", variables, comment)
+        files[name] = _render("python", prefix + template, variables, comment, folder=folder)
     return files
 
 
-def generate_c(spec: RobotSpec, controller: ControllerSpec, board_name: str,
-               law: ControlLaw | None = None, board_spec=None) -> dict:
-    """{file name: text} of ``emit-c --board board_name``: the controller and the board layer."""
-    board = board_profile(board_name)
+def generate_c(spec: RobotSpec, controller: ControllerSpec, board: Board,
+               law: ControlLaw | None = None, description=None) -> dict:
+    """{file name: text} of ``emit-c --board``: the controller and the board layer of the
+    family ``board`` (twsbgen.boards.get(name)) from its ``description``."""
     files = dict(generate(spec, controller, law).controller)
-    files.update(board_files(spec, controller, board, board_spec))
+    files.update(board_files(spec, controller, board, description))
     return files
 
 
@@ -150,12 +155,12 @@ def generate_python(spec: RobotSpec, controller: ControllerSpec,
 
 # -- context ------------------------------------------------------------------------------
 
-def _render(target, template, context, header_comment, **extra):
+def _render(target, template, context, header_comment, folder=None, **extra):
     try:
-        return environment(target).get_template(template).render(header_comment=header_comment,
-                                                                 **context, **extra)
+        return environment(target, folder).get_template(template).render(
+            header_comment=header_comment, **context, **extra)
     except jinja2.TemplateNotFound as exc:
-        raise TwsbError(f"template {exc.name} is missing from {TEMPLATES}") from None
+        raise TwsbError(f"template {exc.name} is missing from {folder or TEMPLATES}") from None
 
 
 def _header(name, spec, controller):

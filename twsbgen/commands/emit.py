@@ -8,39 +8,46 @@ import click
 
 from . import ROBOT, controller_option, out_option
 
-BOARD_NAMES = ("stm32f4", "qemu", "host")   # twsbgen.codegen.boards.BOARDS, without importing it
+
+class BoardOption(click.Option):
+    """--board, whose help lists the registered board families (twsbgen.boards) when it is
+    shown, so a family registered after this module was imported is listed too."""
+
+    def get_help_record(self, ctx):
+        from .. import boards      # cheap: no SymPy, CasADi or Jinja (tests/test_cli.py)
+        self.help = "Board family, one of: " + "; ".join(
+            f"{name}: {summary}" for name, summary in boards.summaries()) + "."
+        return super().get_help_record(ctx)
 
 
 @click.command("emit-c")
 @ROBOT
 @controller_option()
-@click.option("--board", default="stm32f4", show_default=True, metavar="BOARD",
-              help=f"Target: {', '.join(BOARD_NAMES)}. stm32f4: firmware for the STM32F407VG; "
-                   "qemu: the same controller on QEMU's netduinoplus2 with a test harness; "
-                   "host: a shared library for tests and SIL.")
+@click.option("--board", cls=BoardOption, default="stm32f4", show_default=True, metavar="BOARD")
 @click.option("--board-file", "board_file", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Board description (TOML) for --board stm32f4: clock, control "
-                                 "timer, IMU, encoders, motors, telemetry; see docs/board.md "
-                                 "(default: the STM32F4 Discovery robot of "
+              default=None, help="Board description (TOML) the board family reads (stm32f4: "
+                                 "clock, control timer, IMU, encoders, motors, telemetry; see "
+                                 "docs/board.md; default: the STM32F4 Discovery robot of "
                                  "examples/board_discovery.toml).")
 @out_option("Output folder (default: out/<robot name>/emit-c/<board>/).")
 def emit_c(robot, controller, board, board_file, out):
-    """Emit the controller as C99 float code for a board (stm32f4, qemu, host).
+    """Emit the controller as C99 float code for a board (see --board).
 
-    The controller is --controller GAINS.toml on ROBOT.toml. Writes twsb_controller.h and twsb_controller.c (the API is in the header; docs/firmware.md
-    explains it) and the board layer: for stm32f4 the firmware of docs/board.md (clock tree,
-    control timer interrupt, drivers, estimator, trajectory, safe state, Makefile and CMake
-    project; twsb_user.c is written only if missing); for qemu a test main and Makefile; for
-    host a Makefile for a shared library.
+    The controller is --controller GAINS.toml on ROBOT.toml. Writes twsb_controller.h and
+    twsb_controller.c (the API is in the header; docs/firmware.md explains it) and the board
+    layer of the --board family: for stm32f4 the firmware of docs/board.md (clock tree, control
+    timer interrupt, drivers, estimator, trajectory, safe state, Makefile and CMake project;
+    twsb_user.c is written only if missing); for qemu a test main and Makefile; for host a
+    Makefile for a shared library.
     """
+    from .. import boards
     from ..codegen import emit_c as emit
-    from ..codegen.boards import board as board_profile
 
-    profile = board_profile(board)        # an unknown board fails before any work
-    written, out = emit(robot, controller, profile.name, out, board_file)
+    family = boards.get(board)        # an unknown board fails before any work
+    written, out = emit(robot, controller, family, out, board_file)
     from ..reports.folders import written_line
     click.echo(written_line(out))
-    click.echo(f"  build: cd {out} && {profile.build_hint}")
+    click.echo(f"  build: cd {out} && {family.build_hint}")
 
 
 @click.command("emit-py")

@@ -12,8 +12,10 @@ from . import ROBOT, controller_option, out_option
 @click.command()
 @ROBOT
 @controller_option()
+@click.option("--board", "board_family", default="stm32f4", show_default=True, metavar="BOARD",
+              help="Board family whose firmware runs (one with a PIL recipe; see emit-c --help).")
 @click.option("--board-file", "board_file", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Board description (TOML), as for emit-c --board stm32f4 "
+              default=None, help="Board description (TOML), as for emit-c --board "
                                  "(default: examples/board_discovery.toml's values).")
 @click.option("--case", type=click.Choice(["1", "2"]), default="1", show_default=True,
               help="1: the board file's move, no external force; 2: plus the pitch pulse at 3 s.")
@@ -25,7 +27,7 @@ from . import ROBOT, controller_option, out_option
 @click.option("--timeout", type=float, default=120.0, show_default=True,
               help="Seconds to wait for the emulated firmware's answer to one sample.")
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
-def pil(robot, controller, board_file, case, pulse, duration, seed, timeout, out):
+def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, out):
     """Run the emulated firmware (QEMU netduinoplus2) against the CasADi plant.
 
     \b
@@ -42,7 +44,7 @@ def pil(robot, controller, board_file, case, pulse, duration, seed, timeout, out
 
     import numpy as np
 
-    from ..board import check_against, default_board, load_board
+    from .. import boards
     from ..model import derive
     from ..pil import COMMAND_TOLERANCE, run_pil
     from ..reports.folders import header_lines, output_dir
@@ -50,8 +52,9 @@ def pil(robot, controller, board_file, case, pulse, duration, seed, timeout, out
     from ..spec import load_controller, load_robot
 
     spec, ctrl = load_robot(robot), load_controller(controller)
-    board = load_board(board_file) if board_file is not None else default_board()
-    check_against(board, ctrl, spec)
+    family = boards.get(board_family)
+    board = family.description(board_file)
+    family.check(board, ctrl, spec)
     run = run_pil(derive(spec), ctrl, board, case=case, duration=duration, seed=seed,
                   timeout=timeout, pulse=pulse)
     cycles = run.pil.cycles

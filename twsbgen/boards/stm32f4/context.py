@@ -1,42 +1,27 @@
 """The stm32f4 board layer's template context: register values, pin set-up, estimator, trajectory.
 
-From a validated :class:`~twsbgen.board.BoardSpec`, the robot and the controller this computes
+From a validated :class:`~.description.Description`, the robot and the controller this computes
 everything templates/board/stm32f4/ prints: the clock tree's register values (RCC_PLLCFGR,
 RCC_CFGR, FLASH_ACR; RM0090 sec. 6.3, 3.9), the peripheral clock enables, the GPIO alternate
 functions of every pin, the encoder, PWM, I2C and USART settings, the command-to-duty map, the
 estimator program (twsbgen.estimator) printed as C and as its Python reference, and the
 jerk-limited reference (twsbgen.trajectory) as a table of segment knots with the segment
 polynomial printed by the same float32 printer. Register addresses and bit positions are those
-of RM0090; the generated twsb_stm32f4.h defines them, so a user's CMSIS headers can replace it.
+of RM0090 (.chip); the generated twsb_stm32f4.h defines them, so a user's CMSIS headers can
+replace it.
 """
 
 from __future__ import annotations
 
 import math
 
-import sympy as sp
+from ... import estimator as est
+from ...codegen.printers import Float32CPrinter, c_float_literal, python_float_literal
+from ...trajectory import jerk_limited_knots, segment_polynomials
+from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, TIMERS
+from .description import Description, check_against
 
-from .. import estimator as est
-from ..board import TIMERS, BoardSpec, check_against
-from ..trajectory import jerk_limited_knots
-from .printers import c_float_literal, python_float_literal
-
-__all__ = ["firmware_context", "estimator_context", "trajectory_context", "TRAJECTORY_SEGMENT"]
-
-APB1 = {"TIM2": 0, "TIM3": 1, "TIM4": 2, "TIM5": 3, "TIM6": 4, "TIM7": 5, "TIM12": 6,
-        "TIM13": 7, "TIM14": 8, "USART2": 17, "USART3": 18, "I2C1": 21, "I2C2": 22, "I2C3": 23,
-        "PWR": 28}
-APB2 = {"TIM1": 0, "TIM8": 1, "USART1": 4, "TIM9": 16, "TIM10": 17, "TIM11": 18}
-IRQ = {"TIM2": 28, "TIM3": 29, "TIM4": 30, "TIM5": 50}
-PPRE = {1: 0b000, 2: 0b100, 4: 0b101, 8: 0b110, 16: 0b111}
-
-# One segment of the double-S move: constant jerk j from (p0, v0, a0) for s seconds.
-_s, _p0, _v0, _a0, _j = sp.symbols("s p0 v0 a0 j", real=True)
-TRAJECTORY_SEGMENT = {
-    "position": _p0 + _v0 * _s + _a0 * _s ** 2 / 2 + _j * _s ** 3 / 6,
-    "velocity": _v0 + _a0 * _s + _j * _s ** 2 / 2,
-    "acceleration": _a0 + _j * _s,
-}
+__all__ = ["firmware_context", "estimator_context", "trajectory_context"]
 
 
 def _hex(value):
@@ -61,7 +46,6 @@ def _pins(board):
     """[(pin, mode, af, open_drain)] for every pin the board uses, in a fixed order."""
     rows = []
     imu = board.imu
-    from ..board import ALTERNATE
     rows.append((imu.scl, "af", ALTERNATE[f"{imu.i2c}_SCL"][imu.scl], True))
     rows.append((imu.sda, "af", ALTERNATE[f"{imu.i2c}_SDA"][imu.sda], True))
     for side in ("left", "right"):
@@ -116,7 +100,7 @@ def _estimator_rows(program, printer_class, names_fmt):
             "libm": sorted(printer.functions_used)}
 
 
-def estimator_context(board: BoardSpec, period: float) -> dict:
+def estimator_context(board: Description, period: float) -> dict:
     program = est.estimator_program(board.estimator, period, board.crossover_hz,
                                     board.wheel_rate_cutoff_hz, board.kalman)
     c = _estimator_rows(program, est.EstimatorCPrinter,
@@ -130,20 +114,22 @@ def estimator_context(board: BoardSpec, period: float) -> dict:
             "outputs": list(est.OUTPUTS)}
 
 
-def trajectory_context(board: BoardSpec) -> dict:
-    from .printers import Float32CPrinter
+def trajectory_context(board: Description) -> dict:
     t = board.trajectory
     knots = jerk_limited_knots(t["distance"], t["v_max"], t["a_max"], t["j_max"], t["start"])
-    names = {_s: "s", _p0: "k->p0", _v0: "k->v0", _a0: "k->a0", _j: "k->jerk"}
+    segment = segment_polynomials()
+    # The segment's symbols s, p0, v0, a0, j are the fields of one knot of the table.
+    fields = {"s": "s", "p0": "k->p0", "v0": "k->v0", "a0": "k->a0", "j": "k->jerk"}
+    names = {x: fields[x.name] for e in segment.values() for x in e.free_symbols}
     printer = Float32CPrinter(names)
     return {"knots": [{k: c_float_literal(v) for k, v in zip(("t0", "p0", "v0", "a0", "jerk"), row)}
                       for row in knots],
             "end": c_float_literal(t["distance"]),
-            "code": {k: printer.expression(e) for k, e in TRAJECTORY_SEGMENT.items()},
+            "code": {k: printer.expression(e) for k, e in segment.items()},
             **{k: t[k] for k in t}}
 
 
-def firmware_context(board: BoardSpec, spec, controller) -> dict:
+def firmware_context(board: Description, spec, controller) -> dict:
     """Every variable of templates/board/stm32f4/ for ``board`` with ``controller`` on ``spec``."""
     command = check_against(board, controller, spec)
     clock = board.clock
@@ -178,7 +164,7 @@ def firmware_context(board: BoardSpec, spec, controller) -> dict:
              else clock.pclk1_hz * 300 // 1_000_000_000 + 1)
     return {
         "board": board, "board_name": board.name, "clock": clock, **_clock_registers(clock),
-        "hsi_hz": 16_000_000, "control_period_us": controller.period_us,
+        "hsi_hz": HSI_HZ, "control_period_us": controller.period_us,
         "control_period_s": c_float_literal(period),
         "control_timer": board.control_timer, "control_irq": IRQ[board.control_timer],
         "control_timer_bits": TIMERS[board.control_timer][1],

@@ -1,13 +1,15 @@
-"""Load and validate a board description (TOML): the MCU clock, the control timer and the robot's I/O.
+"""The stm32f4 family's description: a board file (TOML) loaded and checked against the STM32F407.
 
 A board file says how the firmware reaches the robot: the crystal and the SYSCLK to make from it
-(the PLL settings, bus dividers and flash wait states are solved here, RM0090 sec. 6.3 and 3.5),
-the timer whose interrupt runs the control step, the IMU (MPU-6050 on an I2C bus: address, ranges,
-mounting point and axis orientation on the body), the quadrature encoders (timers in encoder
-mode), the motors (PWM timer, channels, direction pins, H-bridge, supply, the command-to-duty map)
-and the UART telemetry. Every key has a default: an STM32F4 Discovery two-wheeled robot
-(examples/board_discovery.toml spells them out). A problem is a SpecError naming file and key;
-the CLI prints it as one line and exits 2. docs/board.md documents every key.
+(the PLL settings, bus dividers and flash wait states are solved by .chip, RM0090 sec. 6.3 and
+3.5), the timer whose interrupt runs the control step, the IMU (MPU-6050 on an I2C bus: address,
+ranges, mounting point and axis orientation on the body), the quadrature encoders (timers in
+encoder mode), the motors (PWM timer, channels, direction pins, H-bridge, supply, the
+command-to-duty map) and the UART telemetry. Every key has a default: an STM32F4 Discovery
+two-wheeled robot (examples/board_discovery.toml spells them out). ``[mcu] family`` may name the
+family a file is for; another family's file (an stm32g4 copy, say) is refused here rather than
+read as an F407's. A problem is a SpecError naming file and key; the CLI prints it as one line
+and exits 2. docs/board.md documents every key.
 """
 
 from __future__ import annotations
@@ -16,121 +18,20 @@ import math
 import re
 from dataclasses import dataclass, field
 
-from .errors import SpecError
-from .spec import number, read_toml, table
+from ...errors import SpecError
+from ...spec import number, read_toml, table
+from .chip import (ALTERNATE, CONTROL_TIMERS, ENCODER_TIMERS, I2C_BUSES, PIN, PWM_TIMERS, TIMERS,
+                   UARTS, Clock, solve_clock)
 
-__all__ = ["BoardSpec", "Clock", "Imu", "Encoder", "Motor", "load_board", "default_board",
-           "solve_clock", "check_against", "ENCODER_TIMERS", "TIMERS"]
+__all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
 
-# Timers of the STM32F407 (RM0090 sec. 17-20): bus, counter width, encoder interface, channels.
-TIMERS = {
-    "TIM1": ("APB2", 16, True, 4), "TIM8": ("APB2", 16, True, 4),
-    "TIM2": ("APB1", 32, True, 4), "TIM5": ("APB1", 32, True, 4),
-    "TIM3": ("APB1", 16, True, 4), "TIM4": ("APB1", 16, True, 4),
-    "TIM9": ("APB2", 16, False, 2), "TIM12": ("APB1", 16, False, 2),
-    "TIM10": ("APB2", 16, False, 1), "TIM11": ("APB2", 16, False, 1),
-    "TIM13": ("APB1", 16, False, 1), "TIM14": ("APB1", 16, False, 1),
-    "TIM6": ("APB1", 16, False, 0), "TIM7": ("APB1", 16, False, 0),
-}
-ENCODER_TIMERS = tuple(t for t, (_, _, enc, _) in TIMERS.items() if enc)
-# Timers QEMU's netduinoplus2 models (TIM2-TIM5): the control timer must be one of them for the
-# firmware to boot there too; on the real chip any general-purpose timer would do.
-CONTROL_TIMERS = ("TIM2", "TIM3", "TIM4", "TIM5")
-PWM_TIMERS = ("TIM1", "TIM8", "TIM2", "TIM3", "TIM4", "TIM5")
-# Alternate functions (RM0090 / STM32F407 datasheet table 9): signal -> {pin: AF number}.
-ALTERNATE = {
-    "TIM1_CH1": {"PA8": 1, "PE9": 1}, "TIM1_CH2": {"PA9": 1, "PE11": 1},
-    "TIM1_CH3": {"PA10": 1, "PE13": 1}, "TIM1_CH4": {"PA11": 1, "PE14": 1},
-    "TIM2_CH1": {"PA0": 1, "PA5": 1, "PA15": 1}, "TIM2_CH2": {"PA1": 1, "PB3": 1},
-    "TIM2_CH3": {"PA2": 1, "PB10": 1}, "TIM2_CH4": {"PA3": 1, "PB11": 1},
-    "TIM3_CH1": {"PA6": 2, "PB4": 2, "PC6": 2}, "TIM3_CH2": {"PA7": 2, "PB5": 2, "PC7": 2},
-    "TIM3_CH3": {"PB0": 2, "PC8": 2}, "TIM3_CH4": {"PB1": 2, "PC9": 2},
-    "TIM4_CH1": {"PB6": 2, "PD12": 2}, "TIM4_CH2": {"PB7": 2, "PD13": 2},
-    "TIM4_CH3": {"PB8": 2, "PD14": 2}, "TIM4_CH4": {"PB9": 2, "PD15": 2},
-    "TIM5_CH1": {"PA0": 2}, "TIM5_CH2": {"PA1": 2}, "TIM5_CH3": {"PA2": 2}, "TIM5_CH4": {"PA3": 2},
-    "TIM8_CH1": {"PC6": 3}, "TIM8_CH2": {"PC7": 3}, "TIM8_CH3": {"PC8": 3}, "TIM8_CH4": {"PC9": 3},
-    "I2C1_SCL": {"PB6": 4, "PB8": 4}, "I2C1_SDA": {"PB7": 4, "PB9": 4},
-    "I2C2_SCL": {"PB10": 4}, "I2C2_SDA": {"PB11": 4},
-    "I2C3_SCL": {"PA8": 4}, "I2C3_SDA": {"PC9": 4},
-    "USART1_TX": {"PA9": 7, "PB6": 7}, "USART1_RX": {"PA10": 7, "PB7": 7},
-    "USART2_TX": {"PA2": 7, "PD5": 7}, "USART2_RX": {"PA3": 7, "PD6": 7},
-    "USART3_TX": {"PB10": 7, "PC10": 7, "PD8": 7}, "USART3_RX": {"PB11": 7, "PC11": 7, "PD9": 7},
-}
-I2C_BUSES = ("I2C1", "I2C2", "I2C3")
-UARTS = ("USART1", "USART2", "USART3")
-PIN = re.compile(r"P([A-I])([0-9]|1[0-5])\Z")
+FAMILY = "stm32f4"      # the [mcu] family this loader reads
 ACCEL_RANGES_G = (2, 4, 8, 16)          # MPU-6050 AFS_SEL 0..3
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)  # MPU-6050 FS_SEL 0..3
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 H_BRIDGES = ("in1_in2", "dir_pwm")
 ESTIMATORS = ("complementary", "kalman")
 COMMANDS = ("voltage", "torque")
-
-# RM0090 limits: VCO input 1-2 MHz, VCO output 100-432 MHz, SYSCLK <= 168 MHz, HSE 4-26 MHz;
-# APB1 <= 42 MHz, APB2 <= 84 MHz; flash wait states at 2.7-3.6 V: one per 30 MHz of HCLK.
-HSI_HZ = 16_000_000
-MAX_SYSCLK, MAX_APB1, MAX_APB2 = 168_000_000, 42_000_000, 84_000_000
-
-
-@dataclass(frozen=True)
-class Clock:
-    """The solved clock tree: SYSCLK = HSE / pllm * plln / pllp; HCLK = SYSCLK (AHB /1)."""
-    hse_hz: int
-    sysclk_hz: int
-    pllm: int
-    plln: int
-    pllp: int
-    pllq: int
-    apb1_div: int
-    apb2_div: int
-    flash_wait_states: int
-
-    @property
-    def pclk1_hz(self):
-        return self.sysclk_hz // self.apb1_div
-
-    @property
-    def pclk2_hz(self):
-        return self.sysclk_hz // self.apb2_div
-
-    def timer_clock_hz(self, timer):
-        """RM0090 sec. 6.2: a timer on an APB with a divider > 1 runs at twice its PCLK."""
-        bus = TIMERS[timer][0]
-        div, pclk = (self.apb1_div, self.pclk1_hz) if bus == "APB1" else (self.apb2_div, self.pclk2_hz)
-        return pclk if div == 1 else 2 * pclk
-
-
-def solve_clock(hse_hz, sysclk_hz, path, key="mcu.sysclk_hz") -> Clock:
-    """PLL settings that make ``sysclk_hz`` exactly from ``hse_hz``; SpecError if none do.
-    Prefers a 2 MHz VCO input (RM0090: it limits PLL jitter), then the lowest VCO."""
-    if not 4_000_000 <= hse_hz <= 26_000_000:
-        raise SpecError(path, "mcu.hse_hz", f"{hse_hz} Hz: the HSE crystal must be 4-26 MHz")
-    if not 24_000_000 <= sysclk_hz <= MAX_SYSCLK:
-        raise SpecError(path, key, f"{sysclk_hz} Hz: SYSCLK from the PLL must be 24-168 MHz")
-    best = None
-    for m in range(2, 64):
-        vco_in = hse_hz / m
-        if not 1e6 <= vco_in <= 2e6:
-            continue
-        for p in (2, 4, 6, 8):
-            vco = sysclk_hz * p
-            if not 100e6 <= vco <= 432e6 or (vco * m) % hse_hz:
-                continue
-            n = vco * m // hse_hz
-            if 50 <= n <= 432:
-                rank = (abs(vco_in - 2e6), vco)
-                if best is None or rank < best[0]:
-                    best = (rank, m, n, p, vco)
-    if best is None:
-        raise SpecError(path, key, f"the PLL cannot make {sysclk_hz} Hz from a {hse_hz} Hz HSE "
-                        "(SYSCLK = HSE / M * N / P with a 1-2 MHz VCO input, 100-432 MHz VCO, "
-                        "P in 2, 4, 6, 8)")
-    _, m, n, p, vco = best
-    q = max(2, min(15, math.ceil(vco / 48e6)))   # USB/SDIO clock <= 48 MHz (unused here)
-    apb1 = next(d for d in (1, 2, 4, 8, 16) if sysclk_hz / d <= MAX_APB1)
-    apb2 = next(d for d in (1, 2, 4, 8, 16) if sysclk_hz / d <= MAX_APB2)
-    wait = math.ceil(sysclk_hz / 30e6) - 1
-    return Clock(hse_hz, sysclk_hz, m, n, p, q, apb1, apb2, wait)
 
 
 @dataclass(frozen=True)
@@ -186,8 +87,9 @@ class Motor:
 
 
 @dataclass(frozen=True)
-class BoardSpec:
-    """A validated board description (see the module docstring); SI units."""
+class Description:
+    """A validated stm32f4 board file (see the module docstring); SI units. ``family``: the
+    registered family (twsbgen.boards) that renders it."""
     path: str
     digest: str
     name: str
@@ -215,6 +117,7 @@ class BoardSpec:
     baud: int
     telemetry_every: int
     trajectory: dict = field(default_factory=dict)
+    family: str = FAMILY
 
     def period(self, controller) -> float:
         """The control period (s): the board's, which must equal the controller's."""
@@ -246,7 +149,7 @@ DEFAULTS = {
     "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0},
 }
 SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
-SECTIONS["mcu"] |= {"control_period"}
+SECTIONS["mcu"] |= {"control_period", "family"}
 SECTIONS["control"] |= {"period", "fall_limit"}
 SECTIONS["motors"] |= {"command"}
 
@@ -342,7 +245,14 @@ def _axes(imu, path):
     return chosen
 
 
-def _board_from(data, path, digest) -> BoardSpec:
+def _description_from(data, path, digest) -> Description:
+    # The family first: another family's file would fail on its first foreign key, less clearly.
+    mcu = data.get("mcu")
+    family = mcu.get("family", FAMILY) if isinstance(mcu, dict) else FAMILY
+    if family != FAMILY:
+        raise SpecError(path, "mcu.family", f"{family!r}: a board file for another family; the "
+                        f"{FAMILY} loader reads only {FAMILY} files (choose the --board that "
+                        "matches the file)")
     d = _merged(data, path)
     name = d["name"]
     if not isinstance(name, str) or not re.match(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z", name):
@@ -441,7 +351,7 @@ def _board_from(data, path, digest) -> BoardSpec:
                     for k in ("torque_constant", "back_emf_constant", "resistance")}
 
     uart = _choice(tel["uart"], UARTS, path, "telemetry.uart")
-    board = BoardSpec(
+    board = Description(
         path=str(path), digest=digest, name=name, clock=clock, control_timer=timer,
         control_period=period, max_overruns=overruns, imu=imu_spec, estimator=kind,
         crossover_hz=crossover, wheel_rate_cutoff_hz=cutoff, kalman=kalman, fall_limit=fall,
@@ -482,19 +392,19 @@ def _pin_roles(board):
     yield "telemetry.rx", board.uart_rx
 
 
-def load_board(path) -> BoardSpec:
+def load(path) -> Description:
     """Read and validate the board file ``path``; SpecError (file: key: problem) on any problem."""
     data, digest = read_toml(path)
-    return _board_from(data, path, digest)
+    return _description_from(data, path, digest)
 
 
-def default_board() -> BoardSpec:
+def default() -> Description:
     """The defaults: an STM32F4 Discovery robot (the same as examples/board_discovery.toml)."""
     import hashlib
-    return _board_from({}, "(default board)", hashlib.sha256(b"").hexdigest())
+    return _description_from({}, "(default board)", hashlib.sha256(b"").hexdigest())
 
 
-def check_against(board: BoardSpec, controller, spec):
+def check_against(board: Description, controller, spec):
     """Cross-checks with the controller and robot: the same control period, a command kind that
     matches the robot's input unit. Returns the command kind ("voltage" or "torque")."""
     if board.control_period is not None and abs(board.control_period - controller.period) > 1e-12:
