@@ -144,3 +144,10 @@ def test_the_registry_imports_nothing_heavy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_pil_refuses_a_family_without_a_pil_recipe(run_cli, tmp_path):
+    out = tmp_path / "out"
+    status, _, err = run_cli("pil", ROBOT, "--controller", GAINS, "--board", "host", "--out", out)
+    assert_user_error(status, err, "--board host", None, "has no processor-in-the-loop run", out)
+    assert "stm32f4" in err

@@ -45,14 +45,19 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     import numpy as np
 
     from .. import boards
+    from ..errors import TwsbError
     from ..model import derive
     from ..pil import COMMAND_TOLERANCE, run_pil
     from ..reports.folders import header_lines, output_dir
     from ..sil import verdict
     from ..spec import load_controller, load_robot
 
-    spec, ctrl = load_robot(robot), load_controller(controller)
     family = boards.get(board_family)
+    if family.pil is None:     # before any loading: a family without a recipe has no description
+        with_pil = ", ".join(b.name for b in boards.BOARDS.values() if b.pil is not None)
+        raise TwsbError(f"--board {family.name} has no processor-in-the-loop run (boards with "
+                        f"one: {with_pil})")
+    spec, ctrl = load_robot(robot), load_controller(controller)
     board = family.description(board_file)
     family.check(board, ctrl, spec)
     run = run_pil(derive(spec), ctrl, board, case=case, duration=duration, seed=seed,
