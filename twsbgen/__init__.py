@@ -14,7 +14,7 @@ docs/examples/notebook.py is a notebook-style walk through the API.
 
 __all__ = ["load_robot", "load_controller", "derive", "linearise", "__version__"]
 
-__version__ = "0.1.0"
+from .version import __version__
 
 
 def __getattr__(name):

@@ -431,7 +431,8 @@ def _cached_source(period, target, per_step) -> str:
     """:func:`kernel_source`, from the disk cache (kind "kernels") when the same period function
     (its CasADi serialisation), target and printer (this file) printed it before: printing
     walks every instruction in Python (about 25 ms a period function, four per campaign)."""
-    from . import __version__, cache
+    from . import cache
+    from .version import __version__
     return cache.remember("kernels", (__version__, period.serialize(), repr(target),
                                       repr(tuple(per_step)), *cache.sources(__name__)),
                           lambda: kernel_source(period, target, per_step))

@@ -126,7 +126,7 @@ def derive(spec: RobotSpec, checks=True) -> Model:
 def _cache_key(spec, checks):
     """The robot file's hash, the versions, and the very expressions the derivation reads (a
     description changed in memory after loading gets its own entry)."""
-    from . import __version__
+    from .version import __version__
     inputs = [spec.kinetic, spec.potential, spec.q, spec.qd, spec.u, spec.xi,
               spec.input_forces, spec.disturbance_forces]
     # The structural checks evaluate at the nominal parameter values: they are part of the key.

@@ -484,7 +484,7 @@ class ClosedLoop:
         modules that build it (a changed twsbgen never reads an older image)."""
         from importlib.metadata import version
 
-        from . import __version__
+        from .version import __version__
         if cls is not ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
         sources = cache.sources(*(f"twsbgen.{m}" for m in

@@ -647,7 +647,8 @@ def robot_summary(path) -> RobotSpec:
     module's and twsbgen.units' source, so that it is what load_robot validated and returned for
     that very content. Otherwise (a new file, --no-cache, a corrupt entry) this is load_robot(path),
     whole, and its summary is stored. SpecError as load_robot's."""
-    from . import __version__, cache
+    from . import cache
+    from .version import __version__
     path = Path(path)
     _, digest = read_toml(path)     # the same refusals as load_robot (not a file, too large...)
     name = cache.key("robot", digest, path.stem, __version__,

@@ -4,8 +4,8 @@ python-control ``stability_margins``, the crossings on a dense frequency grid
 (:func:`frequency_margins`), the exact stable range of the loop gain from eigenvalues
 (:func:`gain_range`), ``disk_margins`` and the Nyquist count, combined by :func:`loop_margins`,
 which also flags the ``stability_margins`` values no other method confirms
-(:func:`spurious_margins`). Also owns :func:`json_float` / :func:`float_from_json`, the JSON
-form of a float (inf as "inf", nan as null) that analysis.json uses throughout.
+(:func:`spurious_margins`). Also gives :func:`json_float` (its home is twsbgen.jsonable) and
+:func:`float_from_json`, the JSON form of a float (inf as "inf", nan as null) and back.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import numpy as np
 from .feedback import LinearFeedback
 from .linear import Linearisation
 from .lqr import LQRDesign
-from .poles import clean, is_stable
+from ..jsonable import json_float
+from .poles import is_stable
 
 __all__ = ["GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
            "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins"]
@@ -253,18 +254,6 @@ def loop_margins(loop: Loop) -> dict:
             out["nyquist"] = {"N": None, "P": P, "Z": None, "error": str(exc)}
     out["spurious"] = spurious_margins(out)
     return out
-
-
-def json_float(v):
-    """JSON-friendly: floats rounded to 10 digits, inf as "inf", nan as None."""
-    if v is None:
-        return None
-    v = float(v)
-    if math.isnan(v):
-        return None
-    if math.isinf(v):
-        return "inf" if v > 0 else "-inf"
-    return clean(v)
 
 
 def float_from_json(v):

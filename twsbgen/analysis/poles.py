@@ -1,25 +1,21 @@
 """Poles: their deterministic order, the poles.json and report tables, and stability tests.
 
 Continuous poles are in rad/s (stable when every Re s < -STABILITY_TOLERANCE), discrete poles
-are eigenvalues of the sampled loop (stable when every |z| < 1 - STABILITY_TOLERANCE). Also owns
+are eigenvalues of the sampled loop (stable when every |z| < 1 - STABILITY_TOLERANCE). Also gives
 :func:`clean`, the 10-significant-digit rounding every JSON number of `twsbgen analyze` goes
-through.
+through (its home is twsbgen.jsonable).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..jsonable import clean
+
 __all__ = ["STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "is_stable",
            "stability_figure"]
 
 STABILITY_TOLERANCE = 1e-9      # a pole with Re s > -tol (or |z| > 1 - tol) is not asymptotically stable
-
-
-def clean(v, digits=10):
-    """v as a float rounded to ``digits`` significant digits, -0.0 written as 0.0 (JSON numbers)."""
-    v = float(f"{float(v):.{digits}g}")
-    return 0.0 if v == 0 else v
 
 
 def sorted_poles(poles):

@@ -14,12 +14,13 @@ import math
 
 import numpy as np
 
+from ..jsonable import jsonable as _jsonable
+from ..jsonable import to_json
 from ..reports.document import Doc
 from ..reports.folders import header_lines
 from ..reports.plotting import LAW_COLOURS, figure, save
 from .feedback import band_gains
 from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
-from .margins import json_float
 from .poles import clean, pole_list, pole_table, stability_figure
 from .run import LAWS, Analysis
 
@@ -108,22 +109,6 @@ def poles_dict(a: Analysis) -> dict:
     }
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return json_float(v)
-    return v
-
-
 def analysis_dict(a: Analysis) -> dict:
     """analysis.json: gains, margins, metrics, locus and Lyapunov results (everything but trajectories)."""
     fb = {}
@@ -172,11 +157,6 @@ def analysis_dict(a: Analysis) -> dict:
         "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
         "full_actuation": a.full_actuation,
     })
-
-
-def to_json(d) -> str:
-    import json
-    return json.dumps(_jsonable(d), indent=2) + "\n"
 
 
 def _g(v, digits=4):

@@ -33,9 +33,9 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     its distance from the bound. `simulate --compare pd,npd,anpd,optimal` adds the same row to
     its comparison. See docs/analysis.md.
     """
-    from ..analysis.report import to_json
     from ..bound import optimal_bound
     from ..errors import TwsbError
+    from ..jsonable import to_json
     from ..model import derive
     from ..reports.bound import add_bound, bound_data, bound_lines, law_runs
     from ..reports.document import Doc

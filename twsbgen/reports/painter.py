@@ -125,7 +125,8 @@ def files_key(function, args, kwargs) -> str | None:
     """The cache key of a plot call: what it draws (its arguments but the folder), its code,
     matplotlib's inputs; None when an argument has no canonical form (the call is not cached).
     The same plot anywhere has the same key."""
-    from .. import __version__, cache
+    from .. import cache
+    from ..version import __version__
     data = hashlib.sha256()
     try:
         _fold(data, (args, sorted(kwargs.items())))

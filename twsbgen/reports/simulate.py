@@ -484,7 +484,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                     f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
                     scenario_text, spec.command_unit, bound))
             if bound is not None:
-                from ..analysis.report import to_json
+                from ..jsonable import to_json
                 from .bound import bound_data
                 (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
             painter.wait()      # the plots are in tmp before it becomes the output folder
