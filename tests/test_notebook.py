@@ -1,4 +1,4 @@
-"""The notebook API (issue 15, item 5): short reprs, the model in LaTeX, Result.plot / arrays /
+"""The notebook API (issue 15, item 5): short reprs, the model in LaTeX, twsbgen.result_figure, Result.arrays /
 to_dict, twsbgen.linearise as python-control systems, and the example notebook script."""
 
 import json
@@ -53,7 +53,7 @@ def test_result_plot_is_a_figure_with_both_wheels_and_the_pulse(runs):
     from twsbgen.reports.plotting import law_colour
     _, results = runs
     for case, panels in (("1", 3), ("2", 4)):
-        fig = results[case].plot()
+        fig = twsbgen.result_figure(results[case])
         assert isinstance(fig, Figure) and len(fig.axes) == panels
         control = fig.axes[2]
         labels = [line.get_label() for line in control.get_lines()]

@@ -8,11 +8,12 @@ The Python API is the pipeline; the CLI is a thin shell over it::
     from twsbgen.numeric import NumericModel
     NumericModel(model).dynamics   # CasADi x' = f(x, u, xi, p)
     twsbgen.linearise(model)       # python-control StateSpace at upright (period=T: discrete)
+    twsbgen.result_figure(result)  # a simulated run as a matplotlib Figure
 
 docs/examples/notebook.py is a notebook-style walk through the API.
 """
 
-__all__ = ["load_robot", "load_controller", "derive", "linearise", "__version__"]
+__all__ = ["load_robot", "load_controller", "derive", "linearise", "result_figure", "__version__"]
 
 from .version import __version__
 
@@ -31,4 +32,8 @@ def __getattr__(name):
     if name == "linearise":
         from .analysis.linear import linearise
         return linearise
+    if name == "result_figure":
+        # here, not as Result.plot: a run (the simulation layer) does not import its reports
+        from .reports.simulate import result_figure
+        return result_figure
     raise AttributeError(name)

@@ -62,13 +62,6 @@ class Result:
                 "metrics": self.metrics,
                 "columns": {k: v.tolist() for k, v in self.arrays().items()}}
 
-    def plot(self, title=""):
-        """A matplotlib Figure of the run (position, pitch, both wheels' commands, the
-        disturbance when there is one), drawn on its own canvas: the pyplot backend is not
-        touched, and Jupyter shows the returned Figure."""
-        from .reports.simulate import result_figure
-        return result_figure(self, title)
-
     def csv(self):
         rows = [",".join(self.COLUMNS)]
         data = np.column_stack([getattr(self, c) for c in self.COLUMNS])

@@ -30,7 +30,7 @@ print(loop)
 print(result)    # samples, whether it fell or settled, the Table 2 errors
 
 # %%
-fig = result.plot(title="paper_sim, case 2, ANPD")
+fig = twsbgen.result_figure(result, title="paper_sim, case 2, ANPD")
 fig              # position, pitch, both wheels' commands with their limit, the pulse
 
 # %% [markdown]

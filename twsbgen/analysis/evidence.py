@@ -107,10 +107,11 @@ def evidence_dict(ev):
     return out
 
 
-def evidence_section(doc, ev):
-    """Append the certificate and region-of-attraction section to an analysis Doc."""
+def evidence_section(doc, ev, labels):
+    """Append the certificate and region-of-attraction section to an analysis Doc; ``labels``:
+    each law's name in the report (analysis.report's, passed down: that module imports this one)."""
     from ..reports.document import Doc
-    from .report import LABELS, _g
+    from ..reports.document import table_number as _g
     o = ev["options"]
     doc.h(2, "Stability as evidence: certificate and region of attraction")
     doc.p("Certificate: V = zᵀ P z with Acdᵀ P Acd − P = −I, Acd the sampled linear closed loop "
@@ -123,11 +124,11 @@ def evidence_section(doc, ev):
     for law, e in ev["laws"].items():
         cert = e["certificate"]
         if cert is None:
-            rows.append([LABELS.get(law, law), Doc.literal(e["why"]), "-", "-", "-", "-"])
+            rows.append([labels.get(law, law), Doc.literal(e["why"]), "-", "-", "-", "-"])
             continue
         pa, ra, codes = e["map"]
         inside, rec = _ellipse_check(cert, pa, ra, codes)
-        rows.append([LABELS.get(law, law),
+        rows.append([labels.get(law, law),
                      _g(cert.c) if cert.certified else Doc.bad("none found"),
                      _g(cert.tilt_from_rest), _g(cert.rate_at_upright),
                      f"{cert.samples} (seed {cert.seed}), worst ΔV/V {_g(cert.worst)}",
@@ -141,18 +142,18 @@ def evidence_section(doc, ev):
           "end), limit cycle (the last 2 s swing and do not decay), not settled (neither yet), "
           "fell (the fall guard cut the motors).")
     doc.img("roa.png", "regions of attraction with the certified ellipses")
-    rows = [[LABELS.get(law, law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
+    rows = [[labels.get(law, law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
             + [f"{e['seconds']:.1f}"] for law, e in ev["laws"].items()]
     doc.table(["law"] + [k.replace("_", " ") for k in OUTCOMES] + ["map time (s)"], rows)
 
 
-def plot_roa(ev, path):
-    """roa.png: one map per law, outcomes coloured, the certified ellipse drawn over it."""
+def plot_roa(ev, path, labels):
+    """roa.png: one map per law, outcomes coloured, the certified ellipse drawn over it, titled
+    with ``labels`` (as :func:`evidence_section`)."""
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
     from ..reports.plotting import figure, save
-    from .report import LABELS
     laws = list(ev["laws"])
     fig = figure(4 * len(laws), 4)
     axes = fig.subplots(1, len(laws), squeeze=False)[0]
@@ -167,7 +168,7 @@ def plot_roa(ev, path):
             P2 = cert.slice_matrix()
             V = P2[0, 0] * P ** 2 + 2 * P2[0, 1] * P * R + P2[1, 1] * R ** 2
             ax.contour(P, R, V, levels=[cert.c], colors="k", linewidths=1.5)
-        ax.set_title(LABELS.get(law, law))
+        ax.set_title(labels.get(law, law))
         ax.set_xlabel("initial pitch (rad)")
     axes[0].set_ylabel("initial pitch rate (rad/s)")
     handles = [Patch(color=cmap(i), label=k.replace("_", " ")) for i, k in enumerate(OUTCOMES)]

@@ -10,13 +10,13 @@ are drawn with reports.plotting (no pyplot).
 from __future__ import annotations
 
 import functools
-import math
 
 import numpy as np
 
 from ..jsonable import jsonable as _jsonable
 from ..jsonable import to_json
 from ..reports.document import Doc
+from ..reports.document import table_number as _g
 from ..reports.folders import header_lines
 from ..reports.plotting import LAW_COLOURS, figure, save
 from .feedback import band_gains
@@ -157,21 +157,6 @@ def analysis_dict(a: Analysis) -> dict:
         "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
         "full_actuation": a.full_actuation,
     })
-
-
-def _g(v, digits=4):
-    """A number for a table: 4 significant digits, inf, or a dash for None."""
-    if v is None:
-        return "-"
-    if isinstance(v, str):
-        return "∞" if v == "inf" else ("-∞" if v == "-inf" else v)
-    v = float(v)
-    if math.isnan(v):
-        return "-"
-    if math.isinf(v):
-        return "∞" if v > 0 else "-∞"
-    text = f"{v:.{digits}g}"
-    return "0" if float(text) == 0 else text
 
 
 def _pole_text(p, digits=5):
@@ -434,7 +419,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.ul(items)
     if a.evidence:
         from .evidence import evidence_section
-        evidence_section(doc, a.evidence)
+        evidence_section(doc, a.evidence, LABELS)
     return doc
 
 
@@ -724,5 +709,5 @@ def write_report(a: Analysis, folder, command=""):
         plot_lyapunov(a, folder / "lyapunov.png")
     if a.evidence:
         from .evidence import evidence_dict, plot_roa
-        plot_roa(a.evidence, folder / "roa.png")
+        plot_roa(a.evidence, folder / "roa.png", LABELS)
         (folder / "roa.json").write_text(to_json(evidence_dict(a.evidence)))

@@ -9,11 +9,12 @@ done in one place.
 from __future__ import annotations
 
 import html
+import math
 import re
 
 from .. import text as free_text
 
-__all__ = ["Doc", "markdown_table"]
+__all__ = ["Doc", "markdown_table", "table_number"]
 
 
 class Doc:
@@ -154,3 +155,18 @@ def markdown_table(header, rows) -> str:
     doc = Doc()
     doc.table(header, rows)
     return doc.markdown()
+
+
+def table_number(v, digits=4):
+    """A number for a table: 4 significant digits, inf, or a dash for None."""
+    if v is None:
+        return "-"
+    if isinstance(v, str):
+        return "∞" if v == "inf" else ("-∞" if v == "-inf" else v)
+    v = float(v)
+    if math.isnan(v):
+        return "-"
+    if math.isinf(v):
+        return "∞" if v > 0 else "-∞"
+    text = f"{v:.{digits}g}"
+    return "0" if float(text) == 0 else text

@@ -11,7 +11,7 @@ __all__ = ["figure", "save", "PNG_METADATA", "LAW_COLOURS", "law_colour"]
 
 PNG_METADATA = {"Software": None}   # no version string: the same run gives the same bytes
 
-# One colour per law in every command's plots (simulate, analyze, the notebook's Result.plot).
+# One colour per law in every command's plots (simulate, analyze, the notebook's result_figure).
 LAW_COLOURS = {"pd": "tab:blue", "npd": "tab:purple", "anpd": "tab:orange",
                "anpd_band": "tab:orange", "lqr": "tab:green", "open_loop": "0.45"}
 

@@ -20,7 +20,6 @@ import numpy as np
 from ..errors import TwsbError
 from .document import Doc
 from .folders import header_lines, output_dir, written_line
-from .painter import Painter
 from .plotting import figure, law_colour, save
 
 __all__ = ["LAWS", "LAW_NAMES", "parse_laws", "verdict_cell", "improvement", "comparison_table",
@@ -287,7 +286,7 @@ def plot_figure(results: dict, name, title="", disturbance="disturbance on the p
 
 
 def result_figure(result, title=""):
-    """One run as a Figure (Result.plot): position, pitch, both wheels' commands with the
+    """One run as a Figure (twsbgen.result_figure): position, pitch, both wheels' commands with the
     limit and clamp lines, and the disturbance when there is one."""
     signals = _signals(result.command_unit)
     rows = len(signals) + bool(result.disturbance.any())
@@ -398,7 +397,7 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
                        duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
                        pulse="printed", pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002,
                        seed=0, integration_step=None, out=None, echo=print, animation=False,
-                       scenario_file=None, painter=None):
+                       scenario_file=None, *, painter):
     """Run one law (or several, with ``compare``: 'pd,npd,anpd' on ``controller``'s gains, or
     'pd=FILE,anpd=FILE' each on its own) on one scenario and write the results.
 
@@ -406,9 +405,10 @@ def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compar
     the case and scenario arguments are not used. Everything is validated and simulated before
     anything is written. With ``animation``, also animation.gif (:func:`animate`). Returns the
     Results; ``echo`` gets the summary and every file written. The plots are drawn by
-    ``painter`` (a reports.painter.Painter, closed here; default: a new one).
+    ``painter`` (a reports.painter.Painter, closed here), which the caller starts first, so that
+    matplotlib loads in its process while this one works (the painter imports this module).
     """
-    with painter if painter is not None else Painter() as painter:
+    with painter:
         from ..simulate import ClosedLoop, Scenario, verdict_text
         from ..spec import load_controller, robot_summary
 
