@@ -4,13 +4,16 @@ import ast
 import importlib
 import pkgutil
 import re
+import shutil
 import types
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 import twsbgen
 from conftest import EXAMPLES, ROOT, tune_result
+from twsbgen.layers import LAYERS
 from twsbgen.spec import (CONTROL_PARAMETERS, CONTROLLER_FIELDS, ControllerSpec, controller_defaults,
                           load_controller)
 
@@ -132,3 +135,229 @@ def test_every_name_a_benchmark_uses_from_the_project_exists(path, monkeypatch):
             module = modules[node.value.id]
             assert hasattr(module, node.attr), \
                 f"{path.name}:{node.lineno}: {module.__name__} has no {node.attr}"
+
+
+# Issue 24, item 3: layers that only point down. Every import counts, at module level or inside a
+# function (those stay where they spare start-up time, but they are dependencies all the same);
+# only an `if TYPE_CHECKING:` block's imports do not, as they never run.
+
+# (importer, imported) pairs allowed to point up until the work that removes them lands.
+KNOWN_UPWARD = {
+    ("estimator", "codegen.ir"),            # removed by the board registry
+    ("estimator", "codegen.printers"),      # removed by the board registry
+}
+
+
+@dataclass(frozen=True)
+class Import:
+    importer: str       # module names without "twsbgen." ("analysis.report"; "__init__": the package's)
+    imported: str
+    path: str           # the importer's file, relative to the package's parent
+    line: int
+
+
+def _module_name(path, package_dir):
+    parts = list(path.relative_to(package_dir).with_suffix("").parts)
+    if parts[-1] == "__init__" and len(parts) > 1:
+        parts.pop()
+    return ".".join(parts)
+
+
+def _package_files(package_dir):
+    """The package's .py files, outside folders that are not packages (an installed wheel's _data/)."""
+    return [p for p in sorted(package_dir.rglob("*.py"))
+            if all((d / "__init__.py").exists() for d in p.parents if d.is_relative_to(package_dir))]
+
+
+def _type_checking_only(tree):
+    """The nodes under `if TYPE_CHECKING:` (or typing.TYPE_CHECKING): imports for annotations."""
+    skipped = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and ast.unparse(node.test).split(".")[-1] == "TYPE_CHECKING":
+            skipped.update(id(n) for statement in node.body for n in ast.walk(statement))
+    return skipped
+
+
+def import_graph(package_dir: Path) -> list[Import]:
+    """Every import between the modules of the package at ``package_dir`` (twsbgen/), found with
+    ast wherever it is written, relative ones resolved; ``from pkg import module`` names the module."""
+    files = {_module_name(p, package_dir): p for p in _package_files(package_dir)}
+    top = package_dir.name
+    imports = []
+    for name, path in files.items():
+        tree = ast.parse(path.read_text(), str(path))
+        skipped = _type_checking_only(tree)
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        package = "" if package in ("__init__", "") else package
+        for node in ast.walk(tree):
+            if id(node) in skipped:
+                continue
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names if a.name.split(".")[0] == top]
+                targets = [t.partition(".")[2] or "__init__" for t in targets]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".") if package else []
+                    base = base[:len(base) - (node.level - 1)]
+                    if node.module:
+                        base += node.module.split(".")
+                elif node.module.split(".")[0] == top:
+                    base = node.module.split(".")[1:]
+                else:
+                    continue
+                base = ".".join(base)
+                targets = [f"{base}.{a.name}".lstrip(".") for a in node.names]
+                targets = [t if t in files else (base or "__init__") for t in targets]
+            else:
+                continue
+            for target in targets:
+                while target not in files:      # an attribute path: its module
+                    target = target.rpartition(".")[0] or "__init__"
+                if target != name:
+                    imports.append(Import(name, target, str(path.relative_to(package_dir.parent)),
+                                          node.lineno))
+    return imports
+
+
+def layer_of(module, layers=LAYERS):
+    """(index, name) of the module's layer: the longest entry that is it or a package holding it."""
+    best = None
+    for index, (layer, members, _) in enumerate(layers):
+        for member in members:
+            if module == member or module.startswith(member + "."):
+                if best is None or len(member) > len(best[2]):
+                    best = (index, layer, member)
+    return None if best is None else best[:2]
+
+
+def _cycles(imports):
+    """The circles of the graph: for each strongly connected component of two modules or more
+    (Tarjan's algorithm), a shortest closed path through its first module, and its modules."""
+    edges = {}
+    for i in imports:
+        edges.setdefault(i.importer, set()).add(i.imported)
+    index, low, stack, on_stack, components = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.add(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                components.append(component)
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    paths = []
+    for component in components:    # a shortest way back to the first module, through the rest
+        start = min(component)
+        seen, frontier = {start: [start]}, [start]
+        while frontier:
+            nxt = []
+            for v in frontier:
+                for w in sorted(edges.get(v, set()) & component):
+                    if w == start:
+                        paths.append((seen[v] + [start], sorted(component)))
+                        frontier, nxt = [], []
+                        break
+                    if w not in seen:
+                        seen[w] = seen[v] + [w]
+                        nxt.append(w)
+                else:
+                    continue
+                break
+            frontier = nxt
+    return paths
+
+
+def layering_errors(imports, modules, layers=LAYERS, allowed=frozenset()):
+    """One line per fault: a module with no layer, an import to a higher layer (file:line, both
+    modules and both layers; ``allowed`` pairs excepted), a circle of imports (its path)."""
+    errors = [f"{m}: on no layer of twsbgen/layers.py" for m in sorted(modules)
+              if layer_of(m, layers) is None]
+    for i in imports:
+        low, high = layer_of(i.importer, layers), layer_of(i.imported, layers)
+        if low and high and high[0] > low[0] and (i.importer, i.imported) not in allowed:
+            errors.append(f"{i.path}:{i.line}: {i.importer} (layer {low[1]}) imports "
+                          f"{i.imported} (layer {high[1]}, higher)")
+    for path, members in _cycles(imports):
+        errors.append("circle of imports: " + " -> ".join(path) + (
+            f" (one of those among {', '.join(members)})" if len(members) > len(path) - 1 else ""))
+    return errors
+
+
+PACKAGE_DIR = Path(twsbgen.__file__).parent
+
+
+def _modules(package_dir):
+    return {_module_name(p, package_dir) for p in _package_files(package_dir)}
+
+
+def test_imports_point_down_the_layers_and_make_no_circle():
+    errors = layering_errors(import_graph(PACKAGE_DIR), _modules(PACKAGE_DIR), allowed=KNOWN_UPWARD)
+    assert not errors, "\n".join(errors)
+
+
+def test_the_known_upward_imports_still_exist():
+    # When the board registry removes one, its exception goes too.
+    pairs = {(i.importer, i.imported) for i in import_graph(PACKAGE_DIR)}
+    assert KNOWN_UPWARD <= pairs, KNOWN_UPWARD - pairs
+
+
+def test_the_checker_finds_an_upward_import_written_inside_a_function(tmp_path):
+    # A copy of the package with one upward import added where imports hide best: in a function.
+    copy = tmp_path / "twsbgen"
+    shutil.copytree(PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    spec = copy / "spec.py"
+    lines = spec.read_text().splitlines()
+    line = len(lines) + 4      # after two blank lines and the def
+    spec.write_text("\n".join(lines) + "\n\n\ndef _upward():\n    from .reports import simulate\n")
+    errors = layering_errors(import_graph(copy), _modules(copy), allowed=KNOWN_UPWARD)
+    assert errors[0] == (f"twsbgen/spec.py:{line}: spec (layer spec) imports reports.simulate "
+                         f"(layer reports, higher)"), errors
+    # reports.simulate reaches spec again, so the import also closes a circle, named as one
+    assert errors[1:] and all(e.startswith("circle of imports: ") and " spec -> reports.simulate"
+                              in e for e in errors[1:]), errors
+
+
+def test_the_checker_names_a_circle_and_skips_type_checking_imports(tmp_path):
+    package = tmp_path / "twsbgen"
+    (package / "sub").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "sub" / "__init__.py").write_text("")
+    (package / "errors.py").write_text("def f():\n    import twsbgen.text\n")
+    (package / "text.py").write_text("from . import errors\n")
+    (package / "sub" / "a.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .. import spec\n"
+        "from ..errors import TwsbError\n")
+    (package / "spec.py").write_text("from .sub.a import x\n")
+    layers = (("low", ("errors", "text"), ""), ("mid", ("spec",), ""),
+              ("high", ("sub", "__init__"), ""))
+    imports = import_graph(package)
+    assert {(i.importer, i.imported) for i in imports} == {
+        ("errors", "text"), ("text", "errors"), ("sub.a", "errors"), ("spec", "sub.a")}
+    assert layering_errors(imports, _modules(package), layers) == [
+        "twsbgen/spec.py:1: spec (layer mid) imports sub.a (layer high, higher)",
+        "circle of imports: errors -> text -> errors"]
+
+
+def test_docs_architecture_lists_the_layers_of_twsbgen_layers_py():
+    section = (ROOT / "docs" / "architecture.md").read_text().split("\n## Layers\n")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    expected = [f"| {layer} | {', '.join(f'`{m}`' for m in members)} | {why} |"
+                for layer, members, why in LAYERS]
+    assert rows == expected, "docs/architecture.md's Layers table should read:\n" + "\n".join(expected)
