@@ -121,7 +121,7 @@ def evidence_dict(ev):
 def evidence_section(doc, ev):
     """Append the certificate and region-of-attraction section to an analysis Doc."""
     from ..reports.document import Doc
-    from .report import _g
+    from ..reports.document import table_number as _g
     o = ev["options"]
     doc.h(2, "Stability as evidence: certificate and region of attraction")
     doc.p("Certificate: V = zᵀ P z with Acdᵀ P Acd − P = −I, Acd the sampled linear closed loop "

@@ -10,16 +10,17 @@ are drawn with reports.plotting (no pyplot).
 from __future__ import annotations
 
 import functools
-import math
 
 import numpy as np
 
+from ..jsonable import jsonable as _jsonable
+from ..jsonable import to_json
 from ..reports.document import Doc
+from ..reports.document import table_number as _g
 from ..reports.folders import header_lines
 from ..reports.plotting import figure, law_colour, save
 from .feedback import band_gains
 from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
-from .margins import json_float
 from .poles import clean, pole_list, pole_table, stability_figure
 from .run import Analysis, loop_label, loop_law
 
@@ -107,22 +108,6 @@ def poles_dict(a: Analysis) -> dict:
     }
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return json_float(v)
-    return v
-
-
 def analysis_dict(a: Analysis) -> dict:
     """analysis.json: gains, margins, metrics, locus and Lyapunov results (everything but trajectories)."""
     fb = {}
@@ -171,26 +156,6 @@ def analysis_dict(a: Analysis) -> dict:
         "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
         "full_actuation": a.full_actuation,
     })
-
-
-def to_json(d) -> str:
-    import json
-    return json.dumps(_jsonable(d), indent=2) + "\n"
-
-
-def _g(v, digits=4):
-    """A number for a table: 4 significant digits, inf, or a dash for None."""
-    if v is None:
-        return "-"
-    if isinstance(v, str):
-        return "∞" if v == "inf" else ("-∞" if v == "-inf" else v)
-    v = float(v)
-    if math.isnan(v):
-        return "-"
-    if math.isinf(v):
-        return "∞" if v > 0 else "-∞"
-    text = f"{v:.{digits}g}"
-    return "0" if float(text) == 0 else text
 
 
 def _pole_text(p, digits=5):
