@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test regenerate bench clean
+.PHONY: demo test test-fast regenerate bench clean
 
 # constraints.txt pins the exact SymPy that printed generated/; pyproject.toml gives library
 # users a range. setuptools >= 77 in the venv builds the wheel of tests/test_packaging.py.
@@ -46,8 +46,15 @@ demo: $(STAMP)
 		"(per-law tuned gains), untuned/case{1,2}/comparison.md (Figs. 7-9), experiment/case{1,2}/comparison.md" \
 		"(Sec. 4.2, case 2 with the 0.4 kg item), analysis/{pd,npd,anpd}/analysis.md"
 
+# Everything, as CI runs it (.ci/run).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# What a developer runs first: unit tests and one small run of each command, in about a minute
+# (the tiers: pyproject.toml's markers; README, "Tests"). Keep FAST in benchmarks/suite_bench.py
+# the same.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 regenerate: $(STAMP)
 	$(BIN)/python -m twsbgen.regenerate

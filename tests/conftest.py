@@ -31,8 +31,25 @@ def cache_dir(tmp_path, monkeypatch):
     cache.set_enabled(None)
 
 
+# Tools of the emulated target: a test that needs one must carry the qemu marker
+# (pyproject.toml), so that `-m "not qemu"` selects what runs without them.
+QEMU_TOOLS = ("arm-none-eabi-", "qemu-system-arm")
+_running = {}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    # require_tool is called from tests and their fixtures: it checks the marker of this item
+    _running["item"] = item
+
+
 def require_tool(name):
-    """The path of command ``name``; skip (fail in CI) when it is not installed."""
+    """The path of command ``name``; skip (fail in CI) when it is not installed. A test that
+    needs an ARM or QEMU tool fails unless it is marked qemu: markers are read at collection
+    time, so the check cannot be left to this call."""
+    item = _running.get("item")
+    if name.startswith(QEMU_TOOLS) and item is not None and item.get_closest_marker("qemu") is None:
+        pytest.fail(f"{item.nodeid} needs {name}: mark it @pytest.mark.qemu")
     path = shutil.which(name)
     if path is None:
         message = f"{name} is not installed (apt-get install the packages listed in .ci/run)"

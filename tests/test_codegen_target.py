@@ -14,6 +14,8 @@ import harness as verify
 from twsbgen.codegen.render import generate
 from twsbgen.spec import load_controller, load_robot
 
+pytestmark = pytest.mark.qemu   # every test builds with arm-none-eabi-gcc
+
 CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 # Float single-precision libm entry points the controller may call (and memcpy, which gcc uses
 # for the params struct copy in init); anything else (a double function, a soft-float helper

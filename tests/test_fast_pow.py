@@ -143,6 +143,7 @@ int main(void)
 """
 
 
+@pytest.mark.qemu
 @pytest.mark.parametrize("path", PATHS)
 def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path):
     """The host's sweep source built for the target with the boards' flags: the same result
@@ -173,6 +174,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path)
         assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]
 
 
+@pytest.mark.qemu
 @pytest.mark.parametrize("robot, gains", [("paper_sim", "paper_ga_gains"),
                                           ("experiment", "experiment_gains")])
 def test_controllers_with_fast_pow_agree_with_the_reference_in_qemu(tmp_path, robot, gains):

@@ -107,6 +107,7 @@ int main(void)
 """
 
 
+@pytest.mark.qemu
 def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
@@ -129,6 +130,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     assert np.array_equal(target, host)
 
 
+@pytest.mark.qemu
 def test_sin_and_cos_of_one_argument_make_one_call_and_no_libm_call(tmp_path):
     require_tool("arm-none-eabi-gcc")
     spec = load_robot(EXAMPLES / "experiment.toml")
@@ -151,6 +153,7 @@ def test_sin_and_cos_of_one_argument_make_one_call_and_no_libm_call(tmp_path):
     assert not {"sinf", "cosf", "__aeabi_l2f", "__aeabi_lmul"} & set(undefined)
 
 
+@pytest.mark.qemu
 def test_experiment_agrees_with_its_reference_in_qemu(tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")

@@ -114,6 +114,7 @@ def test_default_crossover_does_not_settle_the_paper_robot(paper):
     assert "did not settle" in sil.verdict(run)
 
 
+@pytest.mark.qemu
 def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         require_tool(tool)
