@@ -6,8 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.linalg
-import scipy.signal
 import sympy as sp
 
 from conftest import EXAMPLES
@@ -90,6 +88,8 @@ def test_exact_jacobians_agree_with_python_control_linearize(lin):
 
 
 def test_discrete_matrices_equal_scipy_zero_order_hold(lin):
+    import scipy.linalg   # here, not at collection time: scipy.signal costs a second
+    import scipy.signal
     for A, B, Ad, Bd in ((lin.A, lin.B, lin.Ad, lin.Bd), (lin.Ar, lin.Br, lin.Ard, lin.Brd)):
         C, D = np.eye(len(A)), np.zeros((len(A), B.shape[1]))
         Ad_s, Bd_s, *_ = scipy.signal.cont2discrete((A, B, C, D), lin.period, method="zoh")
@@ -234,6 +234,7 @@ def test_anpd_band_linearisation_is_pd_with_band_gains(result, paper_model, lin,
 
 
 def test_lqr_gain_solves_the_riccati_equation_and_sets_the_poles(result, lin):
+    import scipy.linalg
     d = result.lqr
     P = scipy.linalg.solve_continuous_are(lin.Ar, lin.Br, d.Q, d.R)
     np.testing.assert_allclose(d.P, P, rtol=1e-8)
@@ -247,6 +248,7 @@ def test_lqr_gain_solves_the_riccati_equation_and_sets_the_poles(result, lin):
 
 
 def test_lqr_with_the_integral_of_position(lin):
+    import scipy.linalg
     d = an.lqr_design(lin, (100, 1, 10, 0.1, 50), 10, integral=True)
     assert d.states[-1] == "int_x" and d.K.shape == (1, 5)
     P = scipy.linalg.solve_continuous_are(d.A, d.B, d.Q, d.R)
@@ -472,6 +474,7 @@ def test_report_says_when_41_fails_on_the_variant(result):
 # --- the command ---------------------------------------------------------------------------
 
 def test_cli_writes_linear_poles_and_report(tmp_path, run_cli):
+    import scipy.signal
     out = tmp_path / "an"
     status, stdout, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--controller", GAINS,
                                      "--duration", "3", "--out", out)

@@ -5,11 +5,10 @@ cost before it is refused is bounded in tests/test_budgets.py)."""
 
 import pytest
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from conftest import EXAMPLES
+from twsbgen.errors import TwsbError
 
-from conftest import EXAMPLES  # noqa: E402
-from twsbgen.errors import TwsbError  # noqa: E402
+pytestmark = pytest.mark.slow
 
 BASE = (EXAMPLES / "paper_sim.toml").read_text()
 SLOTS = ['"4*Mc*h**2/3"', '"mass of each wheel"', '"kg"', '"Ml"', "0.05", '"phi1"']
@@ -18,10 +17,20 @@ TOKENS = ["h", "alpha", "alpha_dot", "phi1_dot", "M", "R", "0", "1", "2", "10", 
           '"', "\\n", "__import__('os')", ".system", "lambda", "x", "ℎ", "*/", "#", "\\\\", "[", "]"]
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(slot=st.sampled_from(SLOTS), pieces=st.lists(st.sampled_from(TOKENS), max_size=12))
-def test_any_description_derives_or_fails_in_one_line(tmp_path_factory, slot, pieces):
+def test_any_description_derives_or_fails_in_one_line(tmp_path_factory):
+    # hypothesis is imported here, not at collection time, where it cost 2 s of every run
+    pytest.importorskip("hypothesis")
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    @settings(max_examples=150, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(slot=st.sampled_from(SLOTS), pieces=st.lists(st.sampled_from(TOKENS), max_size=12))
+    def check(slot, pieces):
+        derives_or_fails_in_one_line(tmp_path_factory, slot, pieces)
+    check()
+
+
+def derives_or_fails_in_one_line(tmp_path_factory, slot, pieces):
     from twsbgen.model import derive
     from twsbgen.spec import load_robot
     folder = tmp_path_factory.mktemp("fuzz")

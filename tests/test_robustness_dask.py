@@ -20,7 +20,14 @@ from conftest import EXAMPLES, ROOT, require_tool
 
 from twsbgen import robustness as rb
 
-pytest.importorskip("dask.distributed", reason="dask[distributed] is not installed")
+pytestmark = [pytest.mark.dask, pytest.mark.slow]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _distributed():
+    # when a test runs, not at collection time: dask.distributed takes a second to import
+    pytest.importorskip("dask.distributed", reason="dask[distributed] is not installed")
+
 
 CAMPAIGN = """
 samples = 40

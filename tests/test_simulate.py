@@ -3,7 +3,6 @@
 import csv
 import json
 
-import control
 import numpy as np
 import pytest
 
@@ -131,6 +130,7 @@ def test_batch_equals_single_runs(paper_model):
 
 
 def test_pd_small_tilt_follows_python_control_linearisation(paper_model):
+    import control   # here, not at collection: it costs 1-2 s
     controller = load_controller(ANPD, law="pd")
     loop = ClosedLoop(paper_model, controller)
     r = loop.simulate(Scenario(reference="none", initial_tilt=0.005, duration=3.0))
