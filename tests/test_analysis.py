@@ -126,6 +126,7 @@ def test_discretise_and_discrete_lqr_give_python_controls_bits(lin):
         assert np.array_equal(an.discrete_lqr(Ad, Bd, Q, R), K)
 
 
+@pytest.mark.slow
 def test_tune_never_imports_python_control(tmp_path):
     """tune's set-up (band stability, the LQR seed) runs without python-control (2 s to import)."""
     import subprocess
@@ -194,6 +195,7 @@ def _pd_gain(c):
     return so * np.array([[c.kp2 * c.kp1 * sx, c.kp2 * c.kd1 * sx, c.kp2 * sa, c.kd2 * sa]])
 
 
+@pytest.mark.slow
 def test_pd_closed_loop_poles_equal_eig_of_a_minus_bk(result, lin, controller):
     K = _pd_gain(controller)        # u = K z, i.e. A - B (-K)
     np.testing.assert_allclose(result.feedback["pd"].K, K, rtol=1e-12)
@@ -473,6 +475,7 @@ def test_report_says_when_41_fails_on_the_variant(result):
 
 # --- the command ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_cli_writes_linear_poles_and_report(tmp_path, run_cli):
     import scipy.signal
     out = tmp_path / "an"
@@ -508,6 +511,7 @@ def test_cli_writes_linear_poles_and_report(tmp_path, run_cli):
     assert "<strong class=\"bad\">" in (out / "analysis.html").read_text()   # the V' > 0 finding
 
 
+@pytest.mark.slow
 def test_unstable_gains_are_a_finding_and_fail_require_stable(tmp_path, run_cli):
     gains = tmp_path / "weak.toml"
     gains.write_text('law = "pd"\nkp1 = 0.5\nkd1 = 0.3\nkp2 = 0.1\nkd2 = 0.05\nc1 = 1.0\nc2 = 1.0\n'
@@ -578,6 +582,7 @@ def test_committed_example_report_is_fresh(result):
         assert (folder / name).is_file(), name
 
 
+@pytest.mark.slow
 def test_committed_example_report_is_what_analyze_writes_now(run_cli, tmp_path, monkeypatch):
     """The whole report, not only its linear model: a change of the simulations, the Lyapunov
     section or the wording must come with a regenerated docs/example-analysis/ (it once went
@@ -598,6 +603,7 @@ def test_committed_example_report_is_what_analyze_writes_now(run_cli, tmp_path, 
             "--controller examples/anpd_gains.toml --out docs/example-analysis")
 
 
+@pytest.mark.slow
 def test_robot_without_disturbance_is_analysed_on_case_1(tmp_path, run_cli):
     """Case 2 needs a disturbance input; a robot without one still gets its report (case 1)."""
     text = (EXAMPLES / "paper_sim.toml").read_text()
@@ -620,6 +626,7 @@ TUNED_FILES = ["tuned_gains.toml", "tuned_gains_c2_1p5.toml", "tuned_pd.toml", "
                "tuned_anpd.toml"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", TUNED_FILES)
 def test_committed_tuned_gains_pass_require_stable(run_cli, tmp_path, name):
     status, out, err = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--controller",
@@ -628,6 +635,7 @@ def test_committed_tuned_gains_pass_require_stable(run_cli, tmp_path, name):
     assert status == 0, err + out
 
 
+@pytest.mark.slow
 def test_demo_compares_one_gain_file_per_law_and_analyses_the_same(run_cli, tmp_path):
     import re
     makefile = (EXAMPLES.parent / "Makefile").read_text()

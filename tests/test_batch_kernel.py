@@ -48,6 +48,7 @@ SCENARIO = Scenario(case="1", duration=2.0, initial_tilt=0.05)   # a tilted star
 COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in ("pd", "npd", "anpd")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot, law", [c for c in COMBINATIONS if c != ("experiment", "npd")])
 def test_vectorised_batch_equals_single_runs(robot, law):
     """The default kernel (libmvec's sin and cos) against single runs (CasADi's compiled C).
@@ -83,6 +84,7 @@ def test_vectorised_batch_equals_single_runs(robot, law):
                 np.sum((single.x_ref - single.x) ** 2) + np.sum(single.pitch ** 2), rel=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot, law", COMBINATIONS)
 def test_libm_kernel_gives_casadis_bits(robot, law):
     """With libm's sin and cos lane by lane, every lane computes exactly what CasADi's compiled
@@ -99,6 +101,7 @@ def test_libm_kernel_gives_casadis_bits(robot, law):
                           loop.batch_call(len(t), RUNS, 1, feed, kernel=False))
 
 
+@pytest.mark.slow
 def test_per_run_plant_noise_and_disturbance_follow_each_run(paper_model):
     """Per-run inputs of every kind (plant parameters, per-period noise and disturbance scales)
     reach their own run: the batch equals CasADi's map run by run."""
@@ -164,6 +167,7 @@ def test_unknown_operation_is_refused_not_misprinted():
         batch_kernel.kernel_source(f, batch_kernel.host_target())
 
 
+@pytest.mark.slow
 def test_non_finite_measurements_take_the_guards_path(paper_model):
     """NaN and Inf samples give zero torque for that period, as CasADi's C does, bit for bit
     (libm kernel) and in the default kernel."""

@@ -297,6 +297,7 @@ def _parse(text):
     return int(head[1]), np.array(rows, dtype=float), end
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make", "gcc"):
@@ -324,6 +325,7 @@ def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
     assert 0 < np.median(compute) and compute.max() < 0.05 * 100_000
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_firmware_elf_sets_up_rcc_and_flash(tmp_path):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
@@ -344,6 +346,7 @@ def test_firmware_elf_sets_up_rcc_and_flash(tmp_path):
     assert "RCC: unimplemented device read  (size 4, offset 0x000)" in log    # waits for HSERDY
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_makefile_hooks_and_cmake_project_build(tmp_path):
     for tool in ("arm-none-eabi-gcc", "make", "cmake"):

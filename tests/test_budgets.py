@@ -56,6 +56,7 @@ def honest_derive_calls(tmp_path_factory):
     return calls
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(ROBOT_CASES))
 def test_a_robot_file_over_budget_is_refused_quickly(tmp_path, run_cli, honest_derive_calls, name):
     text, key, problem = ROBOT_CASES[name]
@@ -107,6 +108,7 @@ def test_a_controller_file_out_of_range_is_refused(tmp_path, run_cli, name):
     assert_user_error(status, err, gains, key, problem, out)
 
 
+@pytest.mark.slow
 def test_a_scenario_that_would_exhaust_memory_is_refused_with_the_number(tmp_path, run_cli,
                                                                         honest_derive_calls):
     out = tmp_path / "out"

@@ -35,6 +35,7 @@ def _same_model(a, b):
         [(c.name, c.holds, c.detail) for c in b.checks]
 
 
+@pytest.mark.slow
 def test_a_cache_hit_equals_a_fresh_derivation(cache_dir):
     spec = load_robot(EXAMPLES / "paper_sim.toml")
     cache.set_enabled(False)
@@ -52,6 +53,7 @@ def test_a_cache_hit_equals_a_fresh_derivation(cache_dir):
     assert _entries(cache_dir, "models") == [entry]
 
 
+@pytest.mark.slow
 def test_a_different_description_gets_its_own_entry(cache_dir, tmp_path):
     text = (EXAMPLES / "paper_sim.toml").read_text()
     derive(load_robot(EXAMPLES / "paper_sim.toml"))
@@ -62,6 +64,7 @@ def test_a_different_description_gets_its_own_entry(cache_dir, tmp_path):
     assert len(_entries(cache_dir, "models")) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "garbage"])
 def test_a_corrupted_entry_is_rebuilt(cache_dir, damage):
     spec = load_robot(EXAMPLES / "paper_sim.toml")
@@ -110,6 +113,7 @@ def test_two_processes_writing_one_entry_leave_a_valid_one(cache_dir):
     assert [p.name for p in (cache_dir / "race").iterdir()] == ["entry"]   # no temporaries left
 
 
+@pytest.mark.slow
 def test_no_cache_flag_neither_reads_nor_writes(cache_dir, run_cli, tmp_path):
     status, out, err = run_cli("--no-cache", "derive", EXAMPLES / "paper_sim.toml",
                                "--out", tmp_path / "out")
@@ -121,6 +125,7 @@ def test_no_cache_flag_neither_reads_nor_writes(cache_dir, run_cli, tmp_path):
     assert len(_entries(cache_dir, "models")) == 1
 
 
+@pytest.mark.slow
 def test_compiled_functions_come_back_from_disk_and_leave_no_files(cache_dir, tmp_path,
                                                                  monkeypatch):
     monkeypatch.chdir(tmp_path)

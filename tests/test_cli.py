@@ -29,6 +29,7 @@ def test_help_explains_and_stays_lazy(command):
         assert len(out.stdout.splitlines()) > 5  # options are explained
 
 
+@pytest.mark.slow
 def test_make_demo_on_a_fresh_clone(tmp_path):
     """The Makefile's demo recipe, run in a fresh clone with this interpreter's environment."""
     clone = tmp_path / "clone"

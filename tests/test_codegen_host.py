@@ -98,6 +98,7 @@ def test_retuned_parameters_reach_c_and_python_alike(tmp_path):
     assert not np.array_equal(default[0], c_out[0])          # the parameters did change the law
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", [
     {"robot": "reaction_torque"},                      # compensation with sinf/cosf
     {"law": "pd"},
@@ -126,6 +127,7 @@ def _law_rows(reference, count, seed):
     return rows[keep], torques[keep]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", ["paper_sim", "reaction_torque"])
 def test_reference_matches_the_symbolic_law(robot):
     spec, controller, law, result = case(robot=robot)
@@ -140,6 +142,7 @@ def test_reference_matches_the_symbolic_law(robot):
 
 # Not NPD with c1 < 1: k |e|^c1 has unbounded slope at e = 0, so the float32 rounding of a
 # small error (x_ref - x cancels) is amplified without bound; ANPD's linear band removes that.
+@pytest.mark.slow
 @pytest.mark.parametrize("key", [{"robot": "paper_sim"}, {"robot": "reaction_torque"},
                                  {"law": "pd"}, {"c2": 1.1},
                                  # terms of the parameters hoisted into init, sin/cos, 4 powers
@@ -162,6 +165,7 @@ def test_reference_matches_the_casadi_law(key):
     assert np.all(np.abs(torques - want) <= TOLERANCE * (1 + np.abs(want)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario_case", ["1", "2"])
 def test_sil_follows_the_closed_loop(tmp_path, scenario_case):
     require_tool("gcc")
@@ -182,6 +186,7 @@ def test_sil_follows_the_closed_loop(tmp_path, scenario_case):
         assert np.max(np.abs(sil["pitch"])) > 0.1           # the pulse did push
 
 
+@pytest.mark.slow
 def test_cppcheck_and_gcc_analyzer_report_nothing(tmp_path):
     cppcheck, gcc = require_tool("cppcheck"), require_tool("gcc")
     spec, controller, law, _ = case()

@@ -14,7 +14,7 @@ import harness as verify
 from twsbgen.codegen.render import generate
 from twsbgen.spec import load_controller, load_robot
 
-pytestmark = pytest.mark.qemu   # every test builds with arm-none-eabi-gcc
+pytestmark = [pytest.mark.qemu, pytest.mark.slow]   # every test builds with arm-none-eabi-gcc
 
 CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 # Float single-precision libm entry points the controller may call (and memcpy, which gcc uses

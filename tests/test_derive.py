@@ -4,6 +4,7 @@ import json
 import subprocess
 
 import numpy as np
+import pytest
 import sympy as sp
 from sympy.physics.mechanics import LagrangesMethod, dynamicsymbols
 
@@ -93,6 +94,7 @@ def test_casadi_dynamics_equal_sympy(model_of):
             np.testing.assert_array_equal(single[:3], X[i, 3:])
 
 
+@pytest.mark.slow
 def test_mass_solve_solves_symmetric_positive_definite_systems_of_any_size():
     """numeric.mass_solve (the adjugate for n <= 3, casadi.solve beyond) against the exact
     solution (mpmath, 40 digits) on mass matrices whose entries span six decades: within

@@ -34,6 +34,7 @@ def lqr_certificate(paper_model, setup):
                       iterations=8)
 
 
+@pytest.mark.slow
 def test_certificate_holds_on_a_fresh_sample(setup, lqr_certificate):
     c, lin, design, loop = setup
     cert = lqr_certificate
@@ -96,6 +97,7 @@ def test_classify_tells_the_four_outcomes_apart():
     assert [roa.OUTCOME_OF[k] for k in v] == names
 
 
+@pytest.mark.slow
 def test_map_and_simulate_agree_on_the_same_runs(paper_model):
     """A run's class in the region-of-attraction map is the verdict simulate gives that run."""
     tilts = np.array([0.005, 0.05, 0.2, 0.4, 0.6, 0.75, -0.3])
@@ -131,6 +133,7 @@ def bounds(paper_model):
     return c, out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["1", "2"])
 def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, case):
     from twsbgen.bound import period_map
@@ -180,6 +183,7 @@ def test_compiled_period_derivatives_equal_casadis_ad(paper_model):
     assert np.allclose(H_c, np.triu(H), rtol=1e-10, atol=1e-12) and np.abs(H).max() > 0.1
 
 
+@pytest.mark.slow
 def test_compiled_bound_solves_the_same_problem(paper_model):
     """Compiled derivatives and CasADi's own AD (the virtual machine) reach the same optimum."""
     from twsbgen.bound import optimal_bound
@@ -195,6 +199,7 @@ def test_compiled_bound_solves_the_same_problem(paper_model):
         optimal_bound(paper_model, c, scenario, derivatives="numeric")
 
 
+@pytest.mark.slow
 def test_simulate_compare_optimal_adds_the_bound_row(run_cli, tmp_path):
     import json
     out = tmp_path / "out"
@@ -216,6 +221,7 @@ def test_simulate_compare_optimal_adds_the_bound_row(run_cli, tmp_path):
     assert "optimal (bound):" in text
 
 
+@pytest.mark.slow
 def test_bound_writes_to_out_robot_bound_by_default(run_cli, tmp_path, monkeypatch):
     import json
     from pathlib import Path

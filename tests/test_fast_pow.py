@@ -55,6 +55,7 @@ def exact_power(x, exponent):
         return np.power(x.astype(np.float64), a), a
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("which, exponent", list(enumerate(EXPONENTS)))
 def test_error_bound_holds_over_the_magnitudes_on_the_host(host_libraries, path, which, exponent):
@@ -143,6 +144,7 @@ int main(void)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 @pytest.mark.parametrize("path", PATHS)
 def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path):
@@ -174,6 +176,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path)
         assert np.array_equal(target.view(np.uint32), host.view(np.uint32)), EXPONENTS[which]
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 @pytest.mark.parametrize("robot, gains", [("paper_sim", "paper_ga_gains"),
                                           ("experiment", "experiment_gains")])

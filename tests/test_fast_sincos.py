@@ -39,6 +39,7 @@ def ulps(got, exact):
     return np.abs(got.astype(np.float64) - exact) / spacing
 
 
+@pytest.mark.slow
 def test_error_bound_holds_for_every_magnitude_on_the_host(host_sincos):
     x = sweep_values()
     sin_x, cos_x = host_sincos(x)
@@ -107,6 +108,7 @@ int main(void)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     require_tool("arm-none-eabi-gcc")
@@ -130,6 +132,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_sincos, tmp_path):
     assert np.array_equal(target, host)
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_sin_and_cos_of_one_argument_make_one_call_and_no_libm_call(tmp_path):
     require_tool("arm-none-eabi-gcc")
@@ -153,6 +156,7 @@ def test_sin_and_cos_of_one_argument_make_one_call_and_no_libm_call(tmp_path):
     assert not {"sinf", "cosf", "__aeabi_l2f", "__aeabi_lmul"} & set(undefined)
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_experiment_agrees_with_its_reference_in_qemu(tmp_path):
     require_tool("arm-none-eabi-gcc")

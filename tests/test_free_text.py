@@ -41,6 +41,7 @@ def _robot_text(text):
     return source
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", HOSTILE)
 def test_hostile_text_stays_text_in_every_target(tmp_path, text, monkeypatch):
     from twsbgen.codegen.boards import BOARDS
@@ -103,6 +104,7 @@ def _code_lines(source):
     return "".join(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", HOSTILE[:2])
 def test_hostile_text_gives_the_same_c_code(tmp_path, text):
     """Only comments differ from the plain robot's C: the code the compiler sees is the same,
@@ -185,6 +187,7 @@ def test_click_usage_errors_are_one_line(run_cli):
         assert status == 2 and len(err.strip().splitlines()) == 1 and err.startswith("twsbgen: error:"), err
 
 
+@pytest.mark.slow
 def test_hostile_text_is_literal_in_markdown_and_html(tmp_path, run_cli):
     """model.md and comparison.md show descriptions and file names as text, never markup."""
     text = "<script>alert(1)</script> ![x](http://e/x.png) **b** $x$ | ` -->"

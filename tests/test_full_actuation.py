@@ -126,6 +126,7 @@ def test_unknown_actuated_coordinate_is_an_error(paper_model, controller):
         an.fully_actuated(paper_model, controller, actuated=(0, 5))
 
 
+@pytest.mark.slow
 def test_a_stiff_variant_gets_a_finer_step_and_still_satisfies_41(model_of):
     """nxtway_gs's gains on its light wheels make the variant stiff (about -5e3 1/s): at the
     controller's step RK4 blows up, which the checker reports as no verdict; the default step

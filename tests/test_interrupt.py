@@ -38,6 +38,7 @@ def _command(pid):
     return "" if state == "Z" else name
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 @pytest.mark.parametrize("whom", ["process", "group"])
 def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
@@ -105,6 +106,7 @@ def test_an_interrupt_inside_a_string_exec_still_exits_130(tmp_path, command):
     assert run.stderr.strip().splitlines() == ["twsbgen: interrupted"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_ctrl_c_during_simulate_ends_the_painter_too_with_one_line(tmp_path):
     """Ctrl-C during simulate: the command says one line and exits 130, and the painter (in a

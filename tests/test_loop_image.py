@@ -39,6 +39,7 @@ def _same_run(a, b):
     assert json.dumps(a.metrics, sort_keys=True) == json.dumps(b.metrics, sort_keys=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot, gains", [
     ("paper_sim.toml", "anpd_gains.toml"),           # 3 coordinates, torques, ANPD's compensation
     ("experiment.toml", "experiment_gains.toml"),    # voltage inputs, c1 0.1, c2 0.3
@@ -62,6 +63,7 @@ def test_a_loaded_loop_gives_the_bits_of_a_built_one(cache_dir, robot, gains):
         EXAMPLES / robot), other).simulate())
 
 
+@pytest.mark.slow
 def test_a_loaded_loop_builds_its_model_when_asked(cache_dir, tmp_path):
     robot = tmp_path / "robot.toml"
     robot.write_bytes((EXAMPLES / "paper_sim.toml").read_bytes())
@@ -100,6 +102,7 @@ def test_the_summary_is_load_robot_without_expressions(cache_dir, tmp_path):
         assert str(summary_error.value) == str(load_error.value)
 
 
+@pytest.mark.slow
 def test_corrupt_or_stale_images_are_rebuilt(cache_dir, tmp_path):
     robot = tmp_path / "robot.toml"
     text = (EXAMPLES / "paper_sim.toml").read_text()
@@ -148,6 +151,7 @@ main(sys.argv[1:])
 """
 
 
+@pytest.mark.slow
 def test_a_second_simulate_imports_no_sympy(cache_dir, tmp_path):
     env = {**os.environ, "TWSBGEN_CACHE_DIR": str(cache_dir)}
     other = tmp_path / "other_gains.toml"

@@ -107,6 +107,7 @@ def test_linearise_gives_continuous_and_discrete_state_space(paper_model):
         twsbgen.linearise(paper_model, period=0)
 
 
+@pytest.mark.slow
 def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
     # (python-control imports pyplot itself; what matters is that nobody switches the backend.)
     script = ROOT / "docs" / "examples" / "notebook.py"

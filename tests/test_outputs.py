@@ -74,6 +74,7 @@ def test_a_run_killed_between_its_renames_is_recovered(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other", "out"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [0.5, 1.5, 3.0])
 def test_sigkill_during_emit_leaves_the_old_or_the_new_output(tmp_path, delay):
     """SIGKILL at several moments of `twsbgen emit-c`: the folder holds one complete output."""

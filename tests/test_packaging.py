@@ -13,6 +13,8 @@ import pytest
 
 from conftest import EXAMPLES, ROOT
 
+pytestmark = pytest.mark.slow   # every test builds the wheel (a module fixture), some install it
+
 SOURCES = ("pyproject.toml", "setup.py", "README.md", "twsbgen", "templates", "examples", "docs")
 
 

@@ -31,6 +31,7 @@ def written(folder):
     return {name: (folder / name).read_bytes() for name in PNGS}
 
 
+@pytest.mark.slow
 def test_the_painter_process_draws_what_the_calling_process_draws(tmp_path):
     here, there = tmp_path / "here", tmp_path / "there"
     here.mkdir(), there.mkdir()
@@ -42,6 +43,7 @@ def test_the_painter_process_draws_what_the_calling_process_draws(tmp_path):
     assert written(here) == written(there)
 
 
+@pytest.mark.slow
 def test_a_plot_is_drawn_once_then_comes_from_the_cache_without_matplotlib(tmp_path):
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir(), second.mkdir()
@@ -107,6 +109,7 @@ def test_a_corrupt_cache_entry_is_drawn_again(tmp_path):
     assert len(calls) == 2
 
 
+@pytest.mark.slow
 def test_a_failing_plot_call_raises_in_the_caller(tmp_path):
     with painter.Painter(parallel=True) as p:
         p.draw(plot_runs, {"anpd": a_run()}, tmp_path / "no" / "such" / "folder", title="x")
@@ -124,6 +127,7 @@ def test_without_a_painter_process_the_calling_process_draws(tmp_path, monkeypat
     assert all((tmp_path / name).stat().st_size > 0 for name in PNGS)
 
 
+@pytest.mark.slow
 def test_a_script_without_a_main_guard_runs_once(tmp_path):
     """The painter is its own process (not multiprocessing's spawn, which would run the
     caller's __main__ again): an unguarded script calling the CLI runs once."""
@@ -165,6 +169,7 @@ def tests_on_painter_path(monkeypatch):
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the painter forks on Linux")
 def test_calls_are_drawn_side_by_side_in_workers_and_answered_in_order(tests_on_painter_path):
     with painter.Painter(parallel=True) as p:
@@ -181,6 +186,7 @@ def test_calls_are_drawn_side_by_side_in_workers_and_answered_in_order(tests_on_
     assert start1 < end0                                           # the second did not wait
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the painter forks on Linux")
 def test_a_worker_that_dies_has_its_call_answered_by_the_painter(tests_on_painter_path, tmp_path):
     with painter.Painter(parallel=True) as p:
@@ -189,6 +195,7 @@ def test_a_worker_that_dies_has_its_call_answered_by_the_painter(tests_on_painte
         assert ok and what == "answered" and pid == p._child.pid
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_closing_the_painter_ends_its_workers(tests_on_painter_path):
     import time
@@ -242,6 +249,7 @@ def test_the_plot_cache_keeps_only_the_newest_calls(tmp_path, monkeypatch):
     assert len(list(cache.directory("plots").iterdir())) == 3
 
 
+@pytest.mark.slow
 def test_the_painter_process_ignores_ctrl_c_the_command_reports_it(tmp_path):
     """A SIGINT sent to the painter (a terminal's Ctrl-C does not reach its session) leaves it
     quiet: a traceback from it would follow the command's one line; the command ends it."""

@@ -4,10 +4,13 @@ plots, one colour per law, every written file listed, the default out/<robot>/<c
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from conftest import EXAMPLES
 from twsbgen.reports.folders import written
+
+pytestmark = pytest.mark.slow   # both tests run whole commands with plots (20 s)
 
 
 def _listed(stdout, folder):

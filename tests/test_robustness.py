@@ -141,6 +141,8 @@ def test_wilson_interval_known_values():
 
 # --- reproducibility across chunking and backends ------------------------------------------
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_same_seed_same_samples_with_1_or_8_chunks_local_processes_or_dask(tmp_path):
     campaign = write(tmp_path, VARIED)
     one = rb.run_campaign(rb.make_plan(ROBOT, [GAINS], campaign), tmp_path / "one", progress=False)
@@ -170,6 +172,7 @@ def test_same_seed_same_samples_with_1_or_8_chunks_local_processes_or_dask(tmp_p
         (tmp_path / "eight" / "samples.csv").read_text().split("\n", 1)[1]
 
 
+@pytest.mark.slow
 def test_process_pool_gives_the_same_samples(tmp_path):
     campaign = write(tmp_path, VARIED.replace("samples = 16", "samples = 6"))
     plan = rb.make_plan(ROBOT, [GAINS], campaign, chunk_size=3)
@@ -220,6 +223,7 @@ def test_zero_spread_campaign_reproduces_the_nominal_simulation(tmp_path, paper_
     assert "Nothing varies in this campaign." in summary
 
 
+@pytest.mark.slow
 def test_batcher_equals_closed_loop_batch(paper_model):
     """The campaign's cached batch runner gives what ClosedLoop.batch gives, bit for bit."""
     controller = load_controller(GAINS)
@@ -265,6 +269,7 @@ def test_delay_of_k_periods_is_exact(paper_model, kind):
 
 # --- interrupt and resume ------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_interrupted_campaign_resumed_gives_the_same_result(tmp_path, run_cli, capsys):
     campaign = write(tmp_path, VARIED.replace("samples = 16", "samples = 10"))
     plan = rb.make_plan(ROBOT, [GAINS, UNTUNED], campaign, chunk_size=2)
@@ -298,6 +303,7 @@ def test_interrupted_campaign_resumed_gives_the_same_result(tmp_path, run_cli, c
 
 # --- the CLI, comparison mode ------------------------------------------------------------
 
+@pytest.mark.slow
 def test_cli_comparison_runs_the_same_draws_for_every_controller(tmp_path, run_cli):
     campaign = write(tmp_path, VARIED.replace("samples = 16", "samples = 4"))
     status, out, err = run_cli("robustness", ROBOT, "--controller", GAINS, "--compare",
@@ -412,6 +418,7 @@ def test_robust_objective_of_a_zero_spread_campaign_is_the_nominal_one(tmp_path,
     np.testing.assert_allclose(absolute, CaseEvaluator(loop, ("1",), "absolute")(cp), rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_robust_objective_averages_the_drawn_robots(tmp_path, paper_model):
     """Against a plain loop over (candidate, robot, case) with ClosedLoop.batch, one run at a time."""
     from twsbgen.tune import penalised_objective
@@ -459,6 +466,7 @@ def test_robust_evaluator_rejects_wrong_width(tmp_path, paper_model):
     assert math.isfinite(evaluate(ClosedLoop(paper_model, load_controller(GAINS)).control_parameters())[0])
 
 
+@pytest.mark.slow
 def test_tune_robust_runs_end_to_end(tmp_path, run_cli):
     campaign = write(tmp_path, VARIED.replace("duration = 1.5", "duration = 1.0"))
     out = tmp_path / "tuned"
@@ -473,6 +481,7 @@ def test_tune_robust_runs_end_to_end(tmp_path, run_cli):
     assert summary["best_objective"] <= summary["initial_objective"]
 
 
+@pytest.mark.slow
 def test_tune_robust_scores_the_campaigns_scenario_files(tmp_path, run_cli):
     """Without --case, --robust scores the campaign's runs (here one scenario file, no case);
     with --case, those cases."""

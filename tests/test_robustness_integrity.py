@@ -74,6 +74,7 @@ def damage_flip(path):
     path.write_bytes(bytes(data))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", [damage_truncate, damage_flip, lambda p: p.write_bytes(b"")],
                          ids=["truncated", "bit-flipped", "empty"])
 def test_damaged_chunk_is_recomputed_on_resume_with_one_warning(whole, tmp_path, run_cli, damage):
@@ -87,6 +88,7 @@ def test_damaged_chunk_is_recomputed_on_resume_with_one_warning(whole, tmp_path,
     assert (out / "samples.csv").read_bytes() == (whole[1] / "samples.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_chunk_of_another_seeds_campaign_is_recomputed(whole, tmp_path, run_cli):
     campaign, reference = whole
     other = tmp_path / "other"
@@ -141,6 +143,7 @@ LIMITED = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text, key, problem", LIMITED, ids=[k + ":" + p for _, k, p in LIMITED])
 def test_campaign_beyond_the_limits_exits_2_and_writes_nothing(tmp_path, run_cli, text, key, problem):
     campaign = write(tmp_path, text)
@@ -237,6 +240,7 @@ def stop(process):
         pipe.close()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigkill_of_the_parent_kills_its_worker_processes(tmp_path):
     campaign = write(tmp_path, SMALL.replace("samples = 8", "samples = 40")
@@ -262,6 +266,7 @@ def test_sigkill_of_the_parent_kills_its_worker_processes(tmp_path):
 # Not tested: a SIGINT sent to the process while CasADi's "shell" compiler runs (numeric.jit) is
 # discarded, because the compiler runs through system(), which ignores SIGINT in the caller.
 # With --workers the compiles run in the workers and the parent always hears Ctrl-C.
+@pytest.mark.slow
 @pytest.mark.parametrize("moment", ["start-up", "running"])
 def test_sigint_at_any_moment_exits_130_with_one_line_and_resume_completes(whole, tmp_path, moment):
     campaign, reference = whole

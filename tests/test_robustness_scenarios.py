@@ -27,6 +27,7 @@ width = 0.3
 """
 
 
+@pytest.mark.slow
 def test_per_run_draws_apply_to_a_scenario_file_and_it_runs_after_the_listed_cases(tmp_path, paper_model):
     push = write(tmp_path, PUSH, "push.toml")
     campaign = write(tmp_path, """samples = 3
@@ -68,6 +69,7 @@ duration = 1.0
     assert "2 scenario(s) (1, push)" in summary and "push.toml" in summary
 
 
+@pytest.mark.slow
 def test_resume_after_the_scenario_file_changed_and_moved_reproduces_the_original_run(
         tmp_path, run_cli, capsys):
     push = write(tmp_path, PUSH, "push.toml")
@@ -154,6 +156,7 @@ def test_bad_scenario_input_to_robustness_exits_2_with_one_line(tmp_path, run_cl
     assert_user_error(status, err, path, key, problem, out)
 
 
+@pytest.mark.slow
 def test_robust_objective_runs_the_campaign_scenario_files_like_the_nominal_tuner(tmp_path, paper_model):
     """Zero spread: robust_evaluator on a campaign naming push.toml is CaseEvaluator on push."""
     from twsbgen.tune import CaseEvaluator
@@ -170,6 +173,7 @@ def test_robust_objective_runs_the_campaign_scenario_files_like_the_nominal_tune
     assert nominal[0] != nominal[1]
 
 
+@pytest.mark.slow
 def test_a_scenario_file_that_says_case_2_gives_case_2s_rows(tmp_path):
     """The same push as a case and as a file: every metric of every draw is the same."""
     write(tmp_path, 'duration = 1.5\n[disturbance]\nshape = "gaussian"\ncentre = 0.8\n', "c2.toml")

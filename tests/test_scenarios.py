@@ -64,6 +64,7 @@ def _write(path, text):
     return path
 
 
+@pytest.mark.slow
 def test_scenario_file_drives_simulate_and_tune(tmp_path, scenario_file, run_cli):
     robot, gains = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
     status, out, err = run_cli("simulate", robot, "--controller", gains, "--scenario", scenario_file,
@@ -125,6 +126,7 @@ def _trajectory(folder):
     return {n: data[:, i] for i, n in enumerate(names)}
 
 
+@pytest.mark.slow
 def test_a_scenario_file_with_a_custom_pulse_and_profile_drives_simulate_tune_and_robustness(
         tmp_path, run_cli):
     push = _write(tmp_path / "push.toml", PUSH)
@@ -173,6 +175,7 @@ seed = 5
 """
 
 
+@pytest.mark.slow
 def test_a_scenario_with_noise_and_a_disturbance_is_seeded_in_simulate_tune_and_robustness(
         tmp_path, run_cli, paper_model):
     noisy = _write(tmp_path / "noisy.toml", NOISY_PUSH)

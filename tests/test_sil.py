@@ -91,6 +91,7 @@ def test_encoders_count_the_wheel_against_the_body(paper):
     assert abs(s["accel_up"] - 9.81) <= board.imu.accel_lsb     # one MPU-6050 LSB
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["1", "2"])
 def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
     # Case 2 under the gravity reading: anpd_gains falls under the printed pulse even with ideal
@@ -114,6 +115,7 @@ def test_default_crossover_does_not_settle_the_paper_robot(paper):
     assert "did not settle" in sil.verdict(run)
 
 
+@pytest.mark.slow
 @pytest.mark.qemu
 def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):

@@ -52,6 +52,7 @@ def _law_torque(law, meas, ref=(0.0, 0.0, 0.0)):
     return law.evaluate(meas, ref)["torque_left"]
 
 
+@pytest.mark.slow
 def test_anpd_inside_band_is_pd_with_band_gains(paper_model):
     anpd = load_controller(ANPD)
     band = {k: getattr(anpd, k) * d ** (c - 1) for k, d, c in (
@@ -161,6 +162,7 @@ def test_jerk_limited_profile_respects_limits():
     assert np.max(vel) == pytest.approx(0.5)   # long move: cruises at v_max
 
 
+@pytest.mark.slow
 def test_simulate_cli_writes_outputs(tmp_path, run_cli):
     status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
                                "--case", "2", "--pulse", "gravity_23deg", "--out", tmp_path)
@@ -178,6 +180,7 @@ def test_simulate_cli_writes_outputs(tmp_path, run_cli):
         assert (tmp_path / png).stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_simulate_cli_compare(tmp_path, run_cli):
     status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
                                "--case", "1", "--compare", "pd,npd,anpd", "--out", tmp_path)

@@ -88,6 +88,7 @@ def common_command_text():
     return text.replace('name = "nxtway_gs"', 'name = "nxtway_common"')
 
 
+@pytest.mark.slow
 def test_one_common_command_drives_like_two_equal_inputs(tmp_path, nxt_model):
     """A 2-coordinate robot with one input (the mean of the law's two wheel commands) runs the
     same closed loop as the two-input robot, whose law gives both wheels the same command."""
@@ -116,6 +117,7 @@ def test_left_wheel_equal_right_wheel_is_refused_through_the_api(nxt_model):
         spec.structure
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("roles, key, problem", [
     ('left_wheel = "theta"\nright_wheel = "theta"', "roles.right_wheel", "takes the role wheel"),
     ('left_wheel = "theta"\nright_wheel = "psi"\npitch = "psi"', "coordinates",
@@ -130,6 +132,7 @@ def test_a_refused_structure_names_file_key_and_what_is_accepted(tmp_path, run_c
     assert_user_error(status, err, robot, key, problem, out)
 
 
+@pytest.mark.slow
 def test_three_coordinates_with_the_wheel_role_are_refused_with_the_accepted_structures(tmp_path, run_cli):
     text = (EXAMPLES / "paper_sim.toml").read_text()
     text = re.sub(r'left_wheel = "phi1"\s*\n\s*right_wheel = "phi2"', 'wheel = "phi1"', text)
@@ -162,6 +165,7 @@ COMMANDS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_nxtway_runs_through_every_command(tmp_path, run_cli, command):
     out = tmp_path / "out"
@@ -184,6 +188,7 @@ def test_nxtway_runs_through_every_command(tmp_path, run_cli, command):
         assert json.loads((out / "analysis.json").read_text())
 
 
+@pytest.mark.slow
 def test_nxtway_c_in_the_loop_follows_the_closed_loop(tmp_path, nxt_model):
     """The generated C of the 2-coordinate robot, compiled on the host, driving the CasADi plant
     (both measured wheels read theta, the two commands go to the two voltage inputs)."""
@@ -231,6 +236,7 @@ def test_a_bad_input_limit_names_its_key(tmp_path, run_cli, value, problem):
     assert_user_error(status, err, robot, "inputs.vl.limit", problem, out)
 
 
+@pytest.mark.slow
 def test_voltage_robot_outputs_say_volts_never_newton_metres_for_the_commands(tmp_path, run_cli, monkeypatch):
     """examples/experiment.toml (voltage inputs): the plots' labels, the reports and the C header
     say V for the commands; "N m" appears only where a quantity is one (the disturbance torque

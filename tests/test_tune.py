@@ -245,6 +245,7 @@ def test_committed_tuned_gains(paper_model, name, law, c2):
 
 # -- the CLI ---------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_cli_small_run_end_to_end(run_cli, tmp_path):
     out = tmp_path / "tune"
     status, stdout, stderr = run_cli("tune", ROBOT, "--controller", GAINS, *SMALL, "--out", out)
@@ -269,6 +270,7 @@ def test_cli_small_run_end_to_end(run_cli, tmp_path):
     assert not staging
 
 
+@pytest.mark.slow
 def test_cli_same_seed_gives_identical_files(run_cli, tmp_path):
     outs = []
     for i, seed in enumerate(("5", "5", "6")):
@@ -319,6 +321,7 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
     assert len((out / "history.csv").read_text().splitlines()) == 3
 
 
+@pytest.mark.slow
 def test_cli_robust_hook_is_wired(run_cli, tmp_path, monkeypatch):
     """--robust calls twsbgen.robustness.robust_evaluator with the documented arguments."""
     received = {}
@@ -386,6 +389,7 @@ def test_config_validation_api():
 
 # -- issue 11: never return linearly unstable gains -------------------------------------------
 
+@pytest.mark.slow
 def test_tune_from_unstable_gains_returns_stable_gains(paper_model):
     """Seeded with the paper's GA gains read in SI (linearly unstable at 0.01 s) on a small
     budget, tune returns gains whose own loop is linearly stable, runs that end without a limit
