@@ -29,12 +29,13 @@ from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastpow, fastsincos
 from .ir import Program, build_program
 from .printers import EmitError, c_float_literal
+from . import targets
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
 if TYPE_CHECKING:     # the boards render through this module: no import at run time
     from ..boards import Board
 
-__all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "board_files",
+__all__ = ["FreeText", "Generated", "generate", "generate_c", "generate_python", "generate_target", "board_files",
            "render_target", "environment", "TEMPLATES", "CONTROLLER_FILES", "REFERENCE_FILE"]
 
 # templates/ of the source tree (checkout, editable install), else the package's copy.
@@ -66,7 +67,8 @@ def _control_docs(law):
 @functools.lru_cache(maxsize=None)
 def environment(target: str = "c", folder: str | None = None) -> jinja2.Environment:
     """The Jinja environment of ``target`` on templates/ of the twsbgen tree, or on ``folder``
-    (a board family's own templates, Board.template_folder)."""
+    (a board family's own templates, Board.template_folder; a registered target's own,
+    Target.template_folder)."""
     escape = TARGETS[target].escape
     loader = resources.template_loader() if folder is None else jinja2.FileSystemLoader(folder)
     return jinja2.Environment(loader=loader,
@@ -107,9 +109,28 @@ def generate(spec: RobotSpec, controller: ControllerSpec, law: ControlLaw | None
 def render_target(target: Target, program: Program, common: dict, spec, controller) -> dict:
     """{file name: text} of ``target``'s templates for ``program``."""
     context = {**common, **_target_context(target, program, spec)}
+    folder = None if target.template_folder is None else str(target.template_folder)
     return {name: _render(target.name, template, context,
-                          target.comment(_header(name, spec, controller)))
+                          target.comment(_header(name, spec, controller)), folder=folder)
             for template, name in target.templates}
+
+
+def generate_target(spec: RobotSpec, controller: ControllerSpec, target: str,
+                    law: ControlLaw | None = None) -> dict:
+    """{file name: text} of the registered target ``target`` (codegen.targets.register): the
+    controller printed from the same program as the C and the reference. EmitError as
+    :func:`generate`; TwsbError for a target not registered."""
+    chosen = targets.get(target)
+    if law is None:
+        from ..model import derive
+        law = build_law(derive(spec), controller)
+    try:
+        program = build_program(law)
+        return render_target(chosen, program, _common_context(spec, controller, program),
+                             spec, controller)
+    except EmitError as exc:
+        raise EmitError(f"{spec.path}: cannot emit the {law.law} controller of "
+                        f"{FreeText(Path(controller.path).name)} as {target}: {exc}") from None
 
 
 def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,

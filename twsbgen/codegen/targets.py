@@ -3,18 +3,22 @@
 SymForce's backends are the model: each target is a small config (its printer, how it names
 the program's inputs, parameters and derived values, its templates, its literal syntax, how it
 writes a comment and how it escapes free text), so that twsbgen.codegen.render stays target-
-agnostic. Adding a language means adding a :class:`Target` here and its templates.
+agnostic. Adding a language means a :class:`Target` and its templates, registered with
+:func:`register` (the shipped ones, C and Python, are here; docs/architecture.md, "How to add a
+target language"; tests/test_recipes.py follows that recipe with a target of its own).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 from .. import text
+from ..errors import TwsbError
 from .printers import ControllerCPrinter, Float32PythonPrinter, c_float_literal
 
-__all__ = ["Target", "TARGETS", "C", "PYTHON", "MAKE_COMMENT", "c_comment_block",
+__all__ = ["Target", "TARGETS", "C", "PYTHON", "register", "unregister", "get", "MAKE_COMMENT", "c_comment_block",
            "python_comment_block", "make_comment_block"]
 
 
@@ -47,7 +51,8 @@ class Target:
     parameters and derived values are read (a format with the symbol name);
     templates: (template under templates/, output file name); literal: number -> literal text;
     comment: header lines -> a comment block; escape: free text -> text that is only text there;
-    finite: a format that tests one value for finiteness; conjunction: the logical "and".
+    finite: a format that tests one value for finiteness; conjunction: the logical "and";
+    template_folder: where its templates are (None: the templates/ of the twsbgen tree).
     """
     name: str
     printer: type
@@ -58,6 +63,7 @@ class Target:
     escape: Callable
     finite: str
     conjunction: str
+    template_folder: Path | None = None
 
 
 C = Target(
@@ -80,3 +86,25 @@ PYTHON = Target(
 MAKE_COMMENT = make_comment_block
 
 TARGETS = {t.name: t for t in (C, PYTHON)}
+
+
+def register(target: Target) -> Target:
+    """Add ``target`` to TARGETS (render.generate_target prints it); a name taken is refused."""
+    if target.name in TARGETS:
+        raise TwsbError(f"a target named '{target.name}' is already registered")
+    TARGETS[target.name] = target
+    return target
+
+
+def unregister(name: str) -> None:
+    """Remove a registered target (the shipped c and python stay)."""
+    if name in (C.name, PYTHON.name):
+        raise TwsbError(f"the shipped target '{name}' cannot be removed")
+    TARGETS.pop(name, None)
+
+
+def get(name: str) -> Target:
+    """The registered target ``name``; TwsbError naming the registered ones otherwise."""
+    if name not in TARGETS:
+        raise TwsbError(f"unknown target '{name}' (registered: {', '.join(TARGETS)})")
+    return TARGETS[name]
