@@ -47,14 +47,19 @@ demo: $(STAMP)
 		"(Sec. 4.2, case 2 with the 0.4 kg item), analysis/{pd,npd,anpd}/analysis.md"
 
 # Everything, as CI runs it (.ci/run).
+# The tests run on every core (pytest-xdist; TEST_WORKERS=0 runs them in this process, one by
+# one); worksteal balances the few long tests against the many short ones.
+TEST_WORKERS ?= auto
+PYTEST = $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 # What a developer runs first: unit tests and one small run of each command, in about a minute
 # (the tiers: pyproject.toml's markers; README, "Tests"). Keep FAST in benchmarks/suite_bench.py
 # the same.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 regenerate: $(STAMP)
 	$(BIN)/python -m twsbgen.regenerate

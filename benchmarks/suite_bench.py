@@ -1,8 +1,10 @@
 """The test suite's own times (issue 24, item 6): collection (`pytest --collect-only`) and the
 fast tier (`make test-fast`'s selection), each a fresh process as a developer runs it, with the
 load average before and after (a 2-core machine shared with others gives noisy times: compare
-runs at similar load). --full adds the whole suite (`make test`, several minutes). A benchmark:
-it prints times and never asserts on them; it fails only if pytest does.
+runs at similar load). The fast tier runs one test at a time (the baseline) and then as the
+Makefile runs it, on every core (pytest-xdist), and prints the ratio. --full adds the whole
+suite as `make test` runs it (several minutes). A benchmark: it prints times and never asserts
+on them; it fails only if pytest does.
 
 Run: python benchmarks/suite_bench.py [--repeats N] [--full]
 """
@@ -22,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # The Makefile's test-fast selection (README, "Tests").
 FAST = "not slow"
 PYTEST = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+# The Makefile's PYTEST: every core, work stealing.
+PARALLEL = ["-n", "auto", "--dist", "worksteal"]
 
 
 def load():
@@ -62,9 +66,11 @@ def main():
     options = parser.parse_args()
     print(f"{os.cpu_count()} cores, load {load()}")
     report("collection", ["--collect-only"], options.repeats)
-    report("fast tier", ["-m", FAST], options.repeats)
+    serial, _ = report("fast serial", ["-m", FAST, "-n", "0"], options.repeats)
+    parallel, _ = report("fast tier", ["-m", FAST] + PARALLEL, options.repeats)
+    print(f"fast tier on every core: {parallel / serial:.2f}x the one-at-a-time wall time")
     if options.full:
-        report("full suite", [], 1)
+        report("full suite", PARALLEL, 1)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,10 @@ if "TWSBGEN_CACHE_DIR" not in os.environ:
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
+# Every robot description under examples/ (a robot file has [coordinates]; the others are
+# controllers, boards and campaigns): tests of "every example robot" read this, never a list.
+EXAMPLE_ROBOTS = tuple(p.stem for p in sorted(EXAMPLES.glob("*.toml"))
+                       if "\n[coordinates]" in "\n" + p.read_text())
 
 
 @pytest.fixture

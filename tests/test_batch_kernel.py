@@ -11,7 +11,7 @@ import pytest
 from functools import lru_cache
 
 from conftest import EXAMPLES, _model, require_tool
-from twsbgen import batch_kernel
+from twsbgen import batch_kernel, laws
 from twsbgen.errors import TwsbError
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller
@@ -45,7 +45,7 @@ def _close(batch, single, what):
 
 
 SCENARIO = Scenario(case="1", duration=2.0, initial_tilt=0.05)   # a tilted start, then the move
-COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in ("pd", "npd", "anpd")]
+COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in laws.LAWS]   # every registered law
 
 
 @pytest.mark.slow

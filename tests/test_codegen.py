@@ -287,15 +287,23 @@ def test_regeneration_uses_the_pinned_sympy():
 ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
 
 
-@pytest.mark.parametrize("board, files", [
-    ("stm32f4", {"Makefile", "CMakeLists.txt", "main_stm32f4.c", "startup_stm32f407.c",
+BOARD_FILES = {
+    "stm32f4": {"Makefile", "CMakeLists.txt", "main_stm32f4.c", "startup_stm32f407.c",
                  "stm32f407vg.ld", "twsb_stm32f4.h", "twsb_board.h", "twsb_board.c",
                  "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_estimator.h",
                  "twsb_estimator.c", "twsb_estimator_ref.py", "twsb_trajectory.h",
-                 "twsb_trajectory.c", "twsb_user.c"}),
-    ("qemu", {"Makefile", "main_qemu.c", "startup_stm32f407.c", "stm32f407vg.ld"}),
-    ("host", {"Makefile"}),
-])
+                 "twsb_trajectory.c", "twsb_user.c"},
+    "qemu": {"Makefile", "main_qemu.c", "startup_stm32f407.c", "stm32f407vg.ld"},
+    "host": {"Makefile"},
+}
+
+
+def test_every_registered_board_has_its_files_listed():
+    from twsbgen import boards
+    assert set(BOARD_FILES) == set(boards.BOARDS), "list a new family's files in BOARD_FILES"
+
+
+@pytest.mark.parametrize("board, files", sorted(BOARD_FILES.items()))
 def test_emit_c_writes_controller_and_board(run_cli, tmp_path, board, files):
     status, out, err = run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", board,
                                "--out", tmp_path / board)

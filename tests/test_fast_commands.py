@@ -8,6 +8,7 @@ import json
 import pytest
 
 from conftest import EXAMPLES, require_tool
+from twsbgen import boards
 
 ROBOT = EXAMPLES / "paper_sim.toml"
 GAINS = EXAMPLES / "anpd_gains.toml"
@@ -39,7 +40,7 @@ def test_tune(run_cli, tmp_path):
     assert list((tmp_path / "tune").glob("*.toml"))
 
 
-@pytest.mark.parametrize("board", ["host", "stm32f4"])
+@pytest.mark.parametrize("board", list(boards.BOARDS))
 def test_emit_c(run_cli, tmp_path, board):
     ok(run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", board, "--out", tmp_path))
     assert (tmp_path / "twsb_controller.c").is_file()

@@ -79,6 +79,7 @@ def test_every_law_is_zero_at_rest_and_its_c_equals_its_reference(law, paper_mod
     assert len(verify.agree(ta, sa, tb, sb)) == 0
 
 
+@pytest.mark.slow
 def test_a_law_registered_in_a_fixture_runs_through_every_command(spd, run_cli, tmp_path):
     gains = _gains(tmp_path, "spd")
     status, out, err = run_cli("simulate", ROBOT, "--controller", gains, "--compare", "pd,spd",

@@ -67,6 +67,7 @@ def test_nxtway_structure(nxt_model):
     assert st.measurement_indices == (0, 0, 2, 2, 1, 3) and not st.has_differential
 
 
+@pytest.mark.slow
 def test_nxtway_balances_in_voltage_within_its_input_limit(nxt_model):
     from twsbgen.simulate import ClosedLoop, Scenario
     loop = ClosedLoop(nxt_model, load_controller(NXT_GAINS))

@@ -1,0 +1,54 @@
+"""Every example robot x every registered law x every registered board (issue 24, item 6): the
+lists come from examples/ (conftest.EXAMPLE_ROBOTS), twsbgen.laws and twsbgen.boards, so a robot,
+a law or a board added there is tested here without an edit. Each robot derives and passes its
+structural checks (the mass matrix's); each law on it is zero at rest (where the upright is an equilibrium) and its C, compiled on the host, equals its
+Python reference on the harness's vectors; each board family renders its files for it."""
+
+import numpy as np
+import pytest
+
+import harness as verify
+from conftest import EXAMPLE_ROBOTS, EXAMPLES, require_tool
+from twsbgen import boards, laws
+from twsbgen.codegen.render import CONTROLLER_FILES, generate, generate_c
+from twsbgen.controllers import build_law
+from twsbgen.model import structural_checks
+from twsbgen.spec import load_controller
+
+
+def test_the_example_robots_are_found():
+    assert {"paper_sim", "reaction_torque", "nxtway_gs", "experiment"} <= set(EXAMPLE_ROBOTS)
+    assert "anpd_gains" not in EXAMPLE_ROBOTS and "board_discovery" not in EXAMPLE_ROBOTS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", EXAMPLE_ROBOTS)
+def test_every_law_and_every_board_on_every_example_robot(robot, model_of, tmp_path):
+    require_tool("gcc")
+    model = model_of(robot)
+    spec = model.spec
+    # the upright is not an equilibrium of every robot (experiment_mass carries an offset item):
+    # that check reports, the others must hold
+    checks = structural_checks(model)
+    failed = [c for c in checks if not c.holds and "equilibrium" not in c.name]
+    assert not failed, f"{robot}: {failed}"
+    upright = all(c.holds for c in checks if "equilibrium" in c.name)
+    for name, record in laws.LAWS.items():
+        controller = load_controller(EXAMPLES / ("pid_gains.toml" if name == "pid" else "anpd_gains.toml"),
+                                     law=name)
+        program = build_law(model, controller)
+        at_rest = program.evaluate([0.0] * len(program.measurement), [0.0] * 3)
+        if upright:     # (a law's compensation holds an offset item up: not zero there)
+            assert at_rest["torque_left"] == at_rest["torque_right"] == 0.0, (robot, name)
+        result = generate(spec, controller, program)
+        assert record.title in result.controller["twsb_controller.c"]
+        host = verify.HostController(verify.write_files(result.controller, tmp_path / name),
+                                     result.program.parameter_names)
+        reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
+        params = dict(reference.DEFAULT_PARAMS)
+        vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(500, 5, params)])
+        (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
+        assert len(verify.agree(ta, sa, tb, sb)) == 0, (robot, name)
+        for board in boards.BOARDS:
+            files = generate_c(spec, controller, boards.get(board), program)
+            assert set(CONTROLLER_FILES) <= set(files) and all(files.values()), (robot, name, board)
