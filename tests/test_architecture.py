@@ -81,8 +81,8 @@ def test_a_period_the_firmware_cannot_tick_fails_at_load_time(tmp_path, run_cli)
     assert_user_error(status, err, gains, "period", "whole number of microseconds", out)
 
 
-PACKAGES = ("twsbgen.analysis", "twsbgen.robustness", "twsbgen.reports", "twsbgen.codegen",
-            "twsbgen.boards", "twsbgen.boards.stm32f4")
+PACKAGES = ("twsbgen.spec", "twsbgen.analysis", "twsbgen.robustness", "twsbgen.reports",
+            "twsbgen.codegen", "twsbgen.boards", "twsbgen.boards.stm32f4")
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -320,15 +320,15 @@ def test_the_checker_finds_an_upward_import_written_inside_a_function(tmp_path):
     # A copy of the package with one upward import added where imports hide best: in a function.
     copy = tmp_path / "twsbgen"
     shutil.copytree(PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    spec = copy / "spec.py"
+    spec = copy / "spec" / "robot.py"
     lines = spec.read_text().splitlines()
     line = len(lines) + 4      # after two blank lines and the def
-    spec.write_text("\n".join(lines) + "\n\n\ndef _upward():\n    from .reports import simulate\n")
+    spec.write_text("\n".join(lines) + "\n\n\ndef _upward():\n    from ..reports import simulate\n")
     errors = layering_errors(import_graph(copy), _modules(copy), allowed=KNOWN_UPWARD)
-    assert errors[0] == (f"twsbgen/spec.py:{line}: spec (layer spec) imports reports.simulate "
-                         f"(layer reports, higher)"), errors
-    # reports.simulate reaches spec again, so the import also closes a circle, named as one
-    assert errors[1:] and all(e.startswith("circle of imports: ") and " spec -> reports.simulate"
+    assert errors[0] == (f"twsbgen/spec/robot.py:{line}: spec.robot (layer spec) imports "
+                         f"reports.simulate (layer reports, higher)"), errors
+    # reports.simulate reaches spec.robot again, so the import also closes a circle, named as one
+    assert errors[1:] and all(e.startswith("circle of imports: ") and "spec.robot -> reports.simulate"
                               in e for e in errors[1:]), errors
 
 

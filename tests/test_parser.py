@@ -1,7 +1,7 @@
-"""spec.py's safe expression parser and the loaders' helpers, as such (issue 24, item 6): what an
-expression may say (declared names, numbers, + - * / **, unary signs, the whitelisted functions,
-pi), what it may not (anything else, refused with one error naming the file, the key and the
-token), and the TOML helpers every loader uses. The loaders' errors through the CLI are in
+"""twsbgen.spec's safe expression parser and the loaders' helpers, as such (issue 24, item 6):
+what an expression may say (declared names, numbers, + - * / **, unary signs, the whitelisted
+functions, pi), what it may not (anything else, refused with one error naming the file, the key
+and the token), and the TOML helpers every loader uses. The loaders' errors through the CLI are in
 test_bad_robot_input.py; here the Python API is called directly."""
 
 import hashlib
@@ -11,7 +11,7 @@ import pytest
 import sympy as sp
 
 from conftest import EXAMPLES
-# The public names under test, in one place: spec.py may become a package.
+# The public names under test, in one place, as the spec package re-exports them.
 from twsbgen.errors import SpecError
 from twsbgen.spec import (FUNCTIONS, MAX_CONSTANT, MAX_EXPRESSION, MAX_FILE_BYTES, MAX_POWER,
                           load_controller, load_robot, number, parse_expression, read_toml, table)

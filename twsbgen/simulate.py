@@ -490,7 +490,8 @@ class ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
         from .laws import LAWS
         sources = cache.sources(*(f"twsbgen.{m}" for m in
-                                  ("simulate", "controllers", "numeric", "model", "spec")),
+                                  ("simulate", "controllers", "numeric", "model", "spec.files",
+                                   "spec.expressions", "spec.robot", "spec.controller")),
                                 "twsbgen.laws.base", LAWS[controller.law].term.__module__)
         # the period too: a law's state update may bake it in (PID's integral, T e1)
         return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,

@@ -1,0 +1,444 @@
+"""The robot description: what a robot file declares, its roles and structure, and its loaders.
+
+:func:`load_robot` reads and validates a robot file into a :class:`RobotSpec` (parameters in SI,
+coordinates, inputs, disturbances, energies and generalized forces as SymPy, with definitions
+substituted); the roles place the cascade's measurements in q (:class:`Structure`,
+:func:`robot_structure`). :func:`robot_summary` gives a description loaded before without SymPy
+(from the cache); :func:`with_expressions` makes a summary whole again. See docs/robot-spec.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import SpecError
+from ..text import MAX_DESCRIPTION, MAX_UNIT, visible
+from ..units import parameter_to_si, require_si
+from .expressions import identifier, parse_expression
+from .files import free_text, number, read_toml, table
+
+__all__ = ["ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES",
+           "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",
+           "EXPRESSION_FIELDS", "SUMMARY_SOURCES", "robot_summary", "with_expressions"]
+
+ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z")
+
+# Units whose parameters are physical sizes: they must be strictly positive.
+POSITIVE_UNITS = {"kg", "m", "kg m^2", "kg*m^2", "kg m2"}
+
+
+def _positive_kind(unit):
+    """"mass", "length" or "inertia" for an SI unit of a physical size, else None."""
+    compact = unit.replace("**", "^").replace("*", "").replace(" ", "")
+    return {"kg": "mass", "m": "length", "kgm^2": "inertia", "kgm2": "inertia"}.get(compact)
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A named constant of the robot. value is SI; unit is SI (a value the file gives in another
+    unit is converted on loading, twsbgen.units, and ``given`` keeps what was written, "50 mm")."""
+    name: str
+    value: float  # SI
+    unit: str
+    description: str
+    given: str = ""
+
+
+@dataclass(frozen=True)
+class Declared:
+    """A coordinate, input or disturbance: a name with its unit and description; an input may
+    declare ``limit``, the largest |value| its actuator takes (in its unit)."""
+    name: str
+    unit: str
+    description: str
+    limit: float | None = None
+
+
+# Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
+# coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
+SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius")
+ACCEPTED_STRUCTURES = ("3 coordinates with roles left_wheel, right_wheel, pitch and 2 inputs "
+                       "(left, right); or 2 coordinates with roles wheel (the mean wheel angle), "
+                       "pitch and 1 input (a common command) or 2 inputs (left, right)")
+
+
+@dataclass(frozen=True)
+class Structure:
+    """How the cascade's law meets a planar two-wheeled robot (docs/robot-spec.md, "Structures").
+
+    kind: "wheels" (q holds both wheel angles and the pitch, 2 inputs) or "mean_wheel" (q holds
+    the mean wheel angle and the pitch, 1 or 2 inputs). left, right, pitch: indices in q of the
+    coordinates the law reads as phi_left, phi_right and pitch (left == right == the mean wheel
+    for "mean_wheel": both wheels read it). n: coordinates; inputs: robot inputs (m).
+    """
+    kind: str
+    n: int
+    left: int
+    right: int
+    pitch: int
+    inputs: int
+
+    @property
+    def slots(self) -> tuple:
+        return self.left, self.right, self.pitch
+
+    @property
+    def measurement_indices(self) -> tuple:
+        """Indices in x = [q, q'] (2n) of the law's six measurements [phi_left, phi_right,
+        phi_left_dot, phi_right_dot, pitch, pitch_rate]."""
+        n = self.n
+        return (self.left, self.right, n + self.left, n + self.right, self.pitch, n + self.pitch)
+
+    @property
+    def input_map(self):
+        """U (m x 2): the robot's inputs u = U [torque_left, torque_right]. Two inputs: each wheel
+        its own (U = I); one input: the common command, the mean of the two."""
+        import numpy as np
+        return np.eye(2) if self.inputs == 2 else np.array([[0.5, 0.5]])
+
+    @property
+    def has_differential(self) -> bool:
+        """Whether q holds a differential wheel mode (the heading), phi_left - phi_right."""
+        return self.kind == "wheels"
+
+
+def robot_structure(spec) -> Structure:
+    """The :class:`Structure` of ``spec`` (its roles, coordinates and inputs); SpecError naming
+    the file and key, with what would be accepted, for any other structure."""
+    roles, path = spec.roles, spec.path
+    n, m = len(spec.coordinates), len(spec.inputs)
+    index = {c.name: i for i, c in enumerate(spec.coordinates)}
+    if "wheel_radius" not in roles:
+        raise SpecError(path, "roles", "the controller needs the role wheel_radius")
+    if "pitch" not in roles:
+        raise SpecError(path, "roles", f"the controller needs the role pitch ({ACCEPTED_STRUCTURES})")
+    if "left_wheel" in roles and roles.get("left_wheel") == roles.get("right_wheel"):
+        raise SpecError(path, "roles.right_wheel", f"'{roles['left_wheel']}' is both left_wheel and "
+                        "right_wheel: a mean wheel angle takes the role wheel (x = R wheel), "
+                        "and the robot then has 2 coordinates")
+    if "wheel" in roles:
+        if {"left_wheel", "right_wheel"} & set(roles):
+            raise SpecError(path, "roles.wheel", "give either wheel (2 coordinates) or left_wheel "
+                            f"and right_wheel (3 coordinates), not both ({ACCEPTED_STRUCTURES})")
+        if n != 2 or m not in (1, 2):
+            raise SpecError(path, "coordinates" if n != 2 else "inputs",
+                            f"the role wheel needs 2 coordinates and 1 or 2 inputs, got {n} and {m} "
+                            f"({ACCEPTED_STRUCTURES})")
+        w = index[roles["wheel"]]
+        kind, left, right = "mean_wheel", w, w
+    else:
+        missing = [r for r in SLOT_ROLES if r not in roles]
+        if missing:
+            raise SpecError(path, "roles", f"the controller needs roles {', '.join(missing)} "
+                            f"({ACCEPTED_STRUCTURES})")
+        if n != 3 or m != 2:
+            raise SpecError(path, "coordinates" if n != 3 else "inputs",
+                            f"the roles left_wheel, right_wheel, pitch need 3 coordinates and 2 "
+                            f"inputs, got {n} and {m} ({ACCEPTED_STRUCTURES})")
+        kind, left, right = "wheels", index[roles["left_wheel"]], index[roles["right_wheel"]]
+    pitch = index[roles["pitch"]]
+    if pitch in (left, right):
+        raise SpecError(path, "roles.pitch", f"'{roles['pitch']}' is also a wheel coordinate")
+    return Structure(kind, n, left, right, pitch, m)
+
+
+@dataclass
+class RobotSpec:
+    """A parsed robot description: all expressions are SymPy, with definitions substituted.
+
+    ``input_forces`` and ``disturbance_forces`` hold one generalized force per coordinate. A
+    :func:`robot_summary` has the fields of EXPRESSION_FIELDS None (:attr:`has_expressions`);
+    :func:`with_expressions` gives the whole description.
+    """
+    path: Path
+    name: str
+    description: str
+    parameters: list[Parameter]
+    coordinates: list[Declared]
+    inputs: list[Declared]
+    disturbances: list[Declared]
+    symbols: dict            # name -> sympy.Symbol (parameters, coordinates, velocities, inputs, disturbances)
+    definitions: dict        # name -> sympy expression (definitions already substituted)
+    kinetic: object          # sympy.Expr
+    potential: object        # sympy.Expr
+    input_forces: list
+    disturbance_forces: list
+    outputs: dict            # name -> sympy expression
+    roles: dict              # left_wheel, right_wheel, pitch, wheel_radius -> names
+    reference: dict          # optional printed equations to compare with
+    digest: str              # sha256 of the file bytes
+
+    @property
+    def has_expressions(self) -> bool:
+        return self.kinetic is not None
+
+    @property
+    def q(self):
+        return [self.symbols[c.name] for c in self.coordinates]
+
+    @property
+    def qd(self):
+        return [self.symbols[c.name + "_dot"] for c in self.coordinates]
+
+    @property
+    def u(self):
+        return [self.symbols[i.name] for i in self.inputs]
+
+    @property
+    def xi(self):
+        return [self.symbols[d.name] for d in self.disturbances]
+
+    @property
+    def p(self):
+        return [self.symbols[p.name] for p in self.parameters]
+
+    @property
+    def parameter_values(self):
+        return {p.name: p.value for p in self.parameters}
+
+    @property
+    def structure(self) -> Structure:
+        """How the law's measurements and torques meet this robot (:func:`robot_structure`)."""
+        return robot_structure(self)
+
+    @property
+    def slots(self) -> tuple:
+        """Indices in q of the coordinates read as left wheel, right wheel and pitch (both
+        wheels read the mean wheel angle of a 2-coordinate robot)."""
+        return self.structure.slots
+
+    @property
+    def input_limits(self) -> list:
+        """The declared limit of each input (its unit), None where an input declares none."""
+        return [i.limit for i in self.inputs]
+
+    @property
+    def command_label(self) -> str:
+        """The wheel commands in words, with the inputs' names and unit: "wheel command vl, vr (V)"."""
+        return f"wheel command {', '.join(i.name for i in self.inputs)} ({self.command_unit})"
+
+    @property
+    def command_unit(self) -> str:
+        """The unit of the law's wheel commands: the inputs' unit ("N m" when none is given)."""
+        return self.inputs[0].unit if self.inputs and self.inputs[0].unit else "N m"
+
+    @property
+    def wheel_radius_index(self) -> int:
+        """Index in the parameter vector p of the parameter with the role wheel_radius."""
+        if "wheel_radius" not in self.roles:
+            raise SpecError(self.path, "roles", "the controller needs the role wheel_radius")
+        return [p.name for p in self.parameters].index(self.roles["wheel_radius"])
+
+    @property
+    def wheel_radius(self) -> float:
+        """The wheel radius (m): the nominal value of the wheel_radius parameter."""
+        return self.parameters[self.wheel_radius_index].value
+
+
+def _declared(data, section, path, required=True):
+    entries = []
+    for name, info in table(data, section, path, required).items():
+        key = f"{section}.{name}"
+        identifier(name, path, key)
+        if isinstance(info, str):
+            info = {"description": info}
+        if not isinstance(info, dict):
+            raise SpecError(path, key, "expected a table with unit and description")
+        allowed = ("unit", "description") + (("limit",) if section == "inputs" else ())
+        for field in info:
+            if field not in allowed:
+                raise SpecError(path, f"{key}.{field}", f"unknown key ({', '.join(allowed)})")
+        limit = None
+        if "limit" in info:
+            limit = number(info["limit"], path, key + ".limit")
+            if limit <= 0:
+                raise SpecError(path, key + ".limit", f"must be a positive number, got {limit:g}")
+        unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
+        require_si(unit, path, key + ".unit", f"{section[:-1]} {name}")
+        entries.append(Declared(name, unit,
+                                free_text(info.get("description", ""), path, key + ".description",
+                                          MAX_DESCRIPTION), limit))
+    return entries
+
+
+def load_robot(path) -> RobotSpec:
+    """Read and validate a robot description. Raises SpecError on any problem."""
+    import sympy as sp
+    path = Path(path)
+    data, digest = read_toml(path)
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not ROBOT_NAME.match(name):
+        raise SpecError(path, "name", f"'{visible(name)}' is not a valid robot name (ASCII "
+                        "letters, digits, _ and -, starting with a letter, at most 64 characters)")
+
+    parameters = []
+    for pname, info in table(data, "parameters", path).items():
+        key = f"parameters.{pname}"
+        identifier(pname, path, key)
+        if not isinstance(info, dict):
+            info = {"value": info}
+        if "value" not in info:
+            raise SpecError(path, key, "missing value")
+        value = number(info["value"], path, key + ".value")
+        unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
+        value, unit, given = parameter_to_si(value, unit, path, key + ".unit")
+        if _positive_kind(unit) and value <= 0:
+            raise SpecError(path, key, f"{_positive_kind(unit)} must be positive, got "
+                            f"{given or value}")
+        parameters.append(Parameter(pname, value, unit, free_text(
+            info.get("description", ""), path, key + ".description", MAX_DESCRIPTION), given))
+
+    coordinates = _declared(data, "coordinates", path)
+    if not coordinates:
+        raise SpecError(path, "coordinates", "no generalized coordinates declared")
+    inputs = _declared(data, "inputs", path)
+    disturbances = _declared(data, "disturbances", path, required=False)
+
+    symbols = {}
+
+    def declare(sym_name, key, **assumptions):
+        if sym_name in symbols:
+            raise SpecError(path, key, f"name '{sym_name}' is declared twice")
+        symbols[sym_name] = sp.Symbol(sym_name, **assumptions)
+
+    for p in parameters:
+        declare(p.name, f"parameters.{p.name}", positive=True) if p.value > 0 else \
+            declare(p.name, f"parameters.{p.name}", real=True)
+    for c in coordinates:
+        declare(c.name, f"coordinates.{c.name}", real=True)
+        declare(c.name + "_dot", f"coordinates.{c.name}", real=True)
+    for i in inputs:
+        declare(i.name, f"inputs.{i.name}", real=True)
+    for d in disturbances:
+        declare(d.name, f"disturbances.{d.name}", real=True)
+
+    # Definitions are substituted in order, so each may use the ones above it.
+    scope = dict(symbols)
+    definitions = {}
+    for dname, text in table(data, "definitions", path, required=False).items():
+        key = f"definitions.{dname}"
+        identifier(dname, path, key)
+        if dname in scope:
+            raise SpecError(path, key, f"name '{dname}' is already declared")
+        definitions[dname] = parse_expression(text, scope, path, key)
+        scope[dname] = definitions[dname]
+
+    energy = table(data, "energy", path)
+    for part in ("kinetic", "potential"):
+        if part not in energy:
+            raise SpecError(path, f"energy.{part}", "missing expression")
+    kinetic = parse_expression(energy["kinetic"], scope, path, "energy.kinetic")
+    potential = parse_expression(energy["potential"], scope, path, "energy.potential")
+
+    # Every coordinate must enter the energy, or its row of M is zero and M is singular.
+    energy_symbols = (kinetic.free_symbols | potential.free_symbols)
+    for c in coordinates:
+        if not {symbols[c.name], symbols[c.name + "_dot"]} & energy_symbols:
+            raise SpecError(path, f"coordinates.{c.name}", "no energy term depends on this coordinate")
+    for e, key in ((kinetic, "energy.kinetic"), (potential, "energy.potential")):
+        stray = {str(s) for s in e.free_symbols} & {x.name for x in inputs + disturbances}
+        if stray:
+            raise SpecError(path, key, f"energy depends on input {', '.join(sorted(stray))}")
+
+    n = len(coordinates)
+    forces = table(data, "generalized_forces", path)
+
+    def force_vector(which, allowed):
+        key = f"generalized_forces.{which}"
+        vec = forces.get(which)
+        if vec is None:
+            if which == "disturbances" and not disturbances:
+                return [sp.Integer(0)] * n
+            raise SpecError(path, key, "missing: one expression per coordinate")
+        if not isinstance(vec, list):
+            raise SpecError(path, key, "expected a list with one expression per coordinate")
+        if len(vec) != n:
+            raise SpecError(path, key, f"has {len(vec)} entries but there are {n} coordinates")
+        out = [parse_expression(e, scope, path, f"{key}[{k}]") for k, e in enumerate(vec)]
+        stray = {str(s) for e in out for s in e.free_symbols} & allowed
+        if stray:
+            raise SpecError(path, key, f"uses {', '.join(sorted(stray))}, which belong elsewhere")
+        return out
+
+    input_forces = force_vector("inputs", {d.name for d in disturbances})
+    disturbance_forces = force_vector("disturbances", {i.name for i in inputs})
+
+    outputs = {}
+    for oname, text in table(data, "outputs", path, required=False).items():
+        identifier(oname, path, f"outputs.{oname}")
+        outputs[oname] = parse_expression(text, scope, path, f"outputs.{oname}")
+
+    roles = {}
+    for role, target in table(data, "roles", path, required=False).items():
+        key = f"roles.{role}"
+        if role not in ROLES:
+            raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
+        pool = [p.name for p in parameters] if role == "wheel_radius" else [c.name for c in coordinates]
+        if target not in pool:
+            raise SpecError(path, key, f"'{target}' is not a declared "
+                            + ("parameter" if role == "wheel_radius" else "coordinate"))
+        roles[role] = target
+    if "left_wheel" in roles and roles["left_wheel"] == roles.get("right_wheel"):
+        raise SpecError(path, "roles.right_wheel", f"'{roles['left_wheel']}' is both left_wheel and right_wheel: "
+                        "a mean wheel angle takes the role wheel (x = R wheel)")
+    if "wheel" in roles and {"left_wheel", "right_wheel"} & set(roles):
+        raise SpecError(path, "roles.wheel", "give either wheel (2 coordinates) or left_wheel and "
+                        "right_wheel (3 coordinates), not both")
+
+    reference = table(data, "reference", path, required=False)
+
+    return RobotSpec(
+        path=path, name=name,
+        description=free_text(data.get("description", ""), path, "description", MAX_DESCRIPTION),
+        parameters=parameters, coordinates=coordinates, inputs=inputs, disturbances=disturbances,
+        symbols=symbols, definitions=definitions, kinetic=kinetic, potential=potential,
+        input_forces=input_forces, disturbance_forces=disturbance_forces, outputs=outputs,
+        roles=roles, reference=reference, digest=digest,
+    )
+
+
+#: the fields of a RobotSpec that hold SymPy objects (None in a robot_summary)
+EXPRESSION_FIELDS = ("symbols", "definitions", "kinetic", "potential", "input_forces",
+                     "disturbance_forces", "outputs")
+
+
+#: the modules whose code load_robot runs: a robot summary's cache key holds their source
+SUMMARY_SOURCES = ("twsbgen.spec.robot", "twsbgen.spec.expressions", "twsbgen.spec.files",
+                   "twsbgen.units")
+
+
+def robot_summary(path) -> RobotSpec:
+    """The robot description at ``path``, loaded without SymPy when the same content was loaded
+    before: its names, units, values, roles, reference and digest, with the EXPRESSION_FIELDS
+    None. The summary comes from the cache (twsbgen.cache, kind "robots"), keyed by the file's
+    bytes, its name's stem (the robot's name when it gives none), the twsbgen version and the
+    source of SUMMARY_SOURCES (the code load_robot runs), so that it is what load_robot validated
+    and returned for that very content. Otherwise (a new file, --no-cache, a corrupt entry) this
+    is load_robot(path), whole, and its summary is stored. SpecError as load_robot's."""
+    from .. import cache
+    from ..version import __version__
+    path = Path(path)
+    _, digest = read_toml(path)     # the same refusals as load_robot (not a file, too large...)
+    name = cache.key("robot", digest, path.stem, __version__, *cache.sources(*SUMMARY_SOURCES))
+    summary = cache.read_value("robots", name)
+    if isinstance(summary, RobotSpec) and summary.digest == digest:
+        return dataclasses.replace(summary, path=path)
+    spec = load_robot(path)
+    cache.write_value("robots", name, dataclasses.replace(
+        spec, path=None, **{f: None for f in EXPRESSION_FIELDS}))
+    return spec
+
+
+def with_expressions(spec: RobotSpec) -> RobotSpec:
+    """``spec`` whole: itself when it has its expressions, else load_robot(spec.path), refused
+    (SpecError) when the file no longer holds the content the summary was read from."""
+    if spec.has_expressions:
+        return spec
+    whole = load_robot(spec.path)
+    if whole.digest != spec.digest:
+        raise SpecError(spec.path, None, "the file changed while twsbgen was reading it; run again")
+    return whole
