@@ -169,3 +169,44 @@ def test_sources_read_a_modules_code_without_importing_it():
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_cache_keys_name_the_modules_that_hold_the_code_they_depend_on(monkeypatch):
+    """A robot summary and a closed-loop image are keyed on the source of the modules whose code
+    builds them (issue 24, item 5 moved that code into packages, spec/ and simulate/): each key
+    names the modules that define that code, and one byte more in any of them gives another key."""
+    import twsbgen.units as units
+    from twsbgen import controllers, model, numeric
+    from twsbgen.simulate import IMAGE_SOURCES, ClosedLoop
+    from twsbgen.spec import (SUMMARY_SOURCES, ControllerSpec, RobotSpec, load_controller,
+                              parse_expression, read_toml, robot_summary)
+    robot_code = {RobotSpec.__module__, load_robot.__module__, parse_expression.__module__,
+                  read_toml.__module__}
+    assert robot_code | {units.__name__} <= set(SUMMARY_SOURCES)
+    assert robot_code | {ClosedLoop.__module__, ControllerSpec.__module__, controllers.__name__,
+                         model.__name__, numeric.__name__} <= set(IMAGE_SOURCES)
+
+    class Key(Exception):
+        """The name robot_summary looks its summary up by (raised, so nothing is loaded)."""
+
+    def stop(kind, name):
+        raise Key(name)
+
+    real = cache.sources
+    robot = EXAMPLES / "paper_sim.toml"
+    spec, controller = load_robot(robot), load_controller(EXAMPLES / "anpd_gains.toml")
+
+    def keys(changed=None):
+        monkeypatch.setattr(cache, "sources", lambda *names: [
+            code + b"#" * (name == changed) for name, code in zip(names, real(*names))])
+        monkeypatch.setattr(cache, "read_value", stop)
+        with pytest.raises(Key) as summary:
+            robot_summary(robot)
+        return summary.value.args[0], ClosedLoop._image_key(spec, controller)
+
+    summary, image = keys()
+    for name in SUMMARY_SOURCES:
+        assert keys(name)[0] != summary, name
+    for name in IMAGE_SOURCES:
+        assert keys(name)[1] != image, name
+    assert keys("twsbgen.simulate.metrics") == (summary, image)     # not code either depends on

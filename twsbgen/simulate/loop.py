@@ -1,366 +1,46 @@
-"""Closed-loop simulation of a control law on the derived plant, the paper's scenarios and metrics.
+"""A control law closed around the plant: :class:`ClosedLoop`, compiled once, run on many scenarios.
 
 One control period is one CasADi function: measure (with noise), run the law, apply the guards
 (fall cut-off, torque clamp), then integrate the plant with fixed-step RK4 substeps while the
 command is held. ``mapaccum`` chains the periods into a whole run; a batch of runs (a GA
 generation, a robustness chunk) is one call of the vectorised batch kernel printed from the same
 period function (twsbgen.batch_kernel, W runs per SIMD instruction, on threads), or of CasADi's
-``map`` when there is no C compiler.
+``map`` when there is no C compiler. A loop's image (its period function's serialisation) is
+cached, so a second simulate builds no SymPy (:meth:`ClosedLoop.load`). What a scenario puts
+into a run is twsbgen.simulate.scenario's; a run's figures and verdict are
+twsbgen.simulate.metrics' and twsbgen.simulate.verdicts'.
 """
 
 from __future__ import annotations
 
-import math
-import warnings
-from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
-from . import cache
-from .errors import TwsbError
-from .limits import require_memory
-from .spec import ControllerSpec, RobotSpec, for_robot, with_expressions
-from .result import Result
-from .trajectory import jerk_limited_reference, step_reference
+from .. import cache
+from ..errors import TwsbError
+from ..limits import require_memory
+from ..result import Result
+from ..spec import ControllerSpec, RobotSpec, for_robot, with_expressions
+from .metrics import metrics, metrics_and_squares, objectives
+from .scenario import (Scenario, disturbance_channel, disturbance_input, measurement_noise,
+                       pulse_amplitude, pulse_at, pulse_label, reference_of)
+from .verdicts import LIMIT_CYCLE_FLOOR, limit_cycle_floor, transient_end
 
 if TYPE_CHECKING:       # SymPy-built; imported where a loop is built, not where one is loaded
-    from .controllers import ControlLaw
-    from .model import Model
-    from .numeric import NumericModel
+    from ..controllers import ControlLaw
+    from ..model import Model
+    from ..numeric import NumericModel
 
-__all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
-           "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_TAIL", "VERDICTS", "Scenario", "Result", "metrics",
-           "classify", "transient_end", "verdict_text", "limit_cycle_floor", "ClosedLoop", "objective",
-           "flatten_metrics"]
+__all__ = ["ClosedLoop", "IMAGE_SOURCES"]
 
-CASES = ("1", "2", "noise")
-SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
-SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
-SETTLE_DWELL = 0.5       # s: ... and at least for this long before the end
-# Case 2's amplitude as printed in Sec. 4.1 (ERRATA 6 form): 23 pi / 180 = 0.4014.
-PRINTED_AMPLITUDE = 23 * math.pi / 180
-# The named readings of case 2's pulse (Scenario.pulse). "printed" is the paper's number on the
-# robot's pitch disturbance input (N m on paper_sim; N on a robot whose input is a force, such as
-# examples/paper_sim_push.toml, whose generalized forces come from virtual work).
-PULSES = {
-    "printed": "23 pi/180 = 0.4014 on the pitch disturbance input, as printed (ERRATA 6 form)",
-    "gravity_23deg": "reading: the gravity torque on the pitch at a 23 deg lean, |G_pitch(23 deg)|",
-}
-# A limit cycle: the last LIMIT_CYCLE_TAIL s of pitch swing by at least LIMIT_CYCLE_FLOOR rad
-# peak to peak, cross their mean at least 4 times and do not decay: the peak-to-peak swings of
-# the LIMIT_CYCLE_WINDOW-s windows after the transient, fitted by a line in log, shrink by less
-# than LIMIT_CYCLE_DECAY per second (a 9 %/s decay is a slow recovery, not a cycle; a cycle
-# whose swing wanders by 10 % from window to window is still one). With fewer than three such
-# windows: the second half of the tail swings at least LIMIT_CYCLE_HOLD times the first.
-LIMIT_CYCLE_TAIL = 2.0
-LIMIT_CYCLE_FLOOR = 1e-3
-LIMIT_CYCLE_HOLD = 0.8
-LIMIT_CYCLE_WINDOW = 1.0
-LIMIT_CYCLE_DECAY = 0.03
-# A reference or disturbance has ended once it stays below this fraction of its peak.
-QUIET_FRACTION = 0.01
-SHAPES = ("gaussian", "step")
-VERDICTS = ("settled", "in_band", "limit_cycle", "not_settled", "fell")
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A simulation scenario. Times in s, angles in rad, distances in m.
-
-    case "1": no external force; "2": the pulse of ERRATA 6 on the robot's pitch disturbance input,
-    xi3(t) = A exp(-(t - pulse_centre)^2 / pulse_width^3). ``pulse`` names the reading of A
-    (:data:`PULSES`): "printed" (default) is 23 pi / 180 = 0.4014 as the paper prints it (N m on
-    paper_sim); "gravity_23deg" is a reading, the gravity torque on the pitch at ``pulse_angle``.
-    A number in ``pulse_amplitude`` replaces A (the input's unit);
-    "noise": case 1 with seeded Gaussian noise on the measured pitch and wheel angles;
-    with_noise: the same noise (noise_pitch, noise_wheel, seed) on top of case 1 or 2, so a
-    scenario can push the robot and blur its sensors at once (:attr:`has_noise`).
-    reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
-    disturbance_shape (case 2): "gaussian" (the pulse above) or "step" (A from pulse_centre on);
-    disturbance_channel: the name of the robot disturbance it acts on (None: the one on the
-    pitch). A scenario file (twsbgen.scenarios, docs/scenarios.md) sets any of these.
-    """
-    case: str = "1"
-    duration: float = 10.0
-    initial_tilt: float = 0.0
-    reference: str = "profile"
-    distance: float = 0.5
-    start: float = 0.0
-    v_max: float = 0.5
-    a_max: float = 0.1
-    j_max: float = 0.4
-    pulse: str = "printed"
-    pulse_amplitude: float | None = None
-    pulse_angle: float = 23 * math.pi / 180
-    pulse_centre: float = 3.0
-    pulse_width: float = 0.5
-    noise_pitch: float = 0.002
-    noise_wheel: float = 0.002
-    seed: int = 0
-    disturbance_shape: str = "gaussian"
-    disturbance_channel: str | None = None
-    with_noise: bool = False
-
-    @property
-    def has_noise(self) -> bool:
-        """Whether the measured angles get the seeded Gaussian noise (case "noise" or with_noise)."""
-        return self.case == "noise" or self.with_noise
-
-    def validate(self):
-        if self.case not in CASES:
-            raise TwsbError(f"unknown case '{self.case}' (choose {', '.join(CASES)})")
-        if self.reference not in ("profile", "step", "none"):
-            raise TwsbError(f"unknown reference '{self.reference}' (profile, step, none)")
-        if self.disturbance_shape not in SHAPES:
-            raise TwsbError(f"unknown disturbance shape '{self.disturbance_shape}' "
-                            f"(choose {', '.join(SHAPES)})")
-        if self.pulse not in PULSES:
-            raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
-        if not isinstance(self.with_noise, bool):
-            raise TwsbError(f"scenario with_noise must be true or false, got {self.with_noise!r}")
-        if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
-            raise TwsbError("scenario pulse_amplitude is not finite")
-        for name in ("duration", "initial_tilt", "distance", "pulse_angle", "noise_pitch",
-                     "noise_wheel", "pulse_width"):
-            if not math.isfinite(getattr(self, name)):
-                raise TwsbError(f"scenario {name} is not finite")
-        if self.duration <= 0:
-            raise TwsbError("scenario duration must be positive")
-        if min(self.noise_pitch, self.noise_wheel) < 0 or self.pulse_width <= 0:
-            raise TwsbError("noise levels must be >= 0 and the pulse width > 0")
-        return self
-
-
-def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,
-            floor=LIMIT_CYCLE_FLOOR):
-    """The Table 2 figures and the run's verdict, for one run.
-
-    Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
-    mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
-    period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
-    settling_time, transient_end, limit_cycle: see :func:`classify` (quiet_from: the time the
-    reference's motion and the disturbance have ended, 0 when not given). The same numbers as
-    :func:`batch_metrics` (which computes them) for a batch of one.
-    """
-    m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
-                                                                   torque_right)),
-                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
-
-    def number(key):
-        v = float(m[key][0])
-        return None if math.isnan(v) else v
-    cycle = m["verdict"][0] == "limit_cycle"
-    return {
-        "position": {k: float(m[f"position.{k}"][0]) for k in ("mse", "rmse", "mae")},
-        "angle": {k: float(m[f"angle.{k}"][0]) for k in ("mse", "rmse", "mae")},
-        "max_abs_pitch": float(m["max_abs_pitch"][0]),
-        "verdict": str(m["verdict"][0]),
-        "settling_time": number("settling_time"),
-        "transient_end": float(m["transient_end"][0]),
-        "limit_cycle": ({"amplitude_rad": float(m["limit_cycle.amplitude_rad"][0]),
-                         "frequency_hz": float(m["limit_cycle.frequency_hz"][0])} if cycle else None),
-        "control_effort": float(m["control_effort"][0]),
-        "fallen": bool(m["fallen"][0]), "fall_time": number("fall_time"),
-    }
-
-
-def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
-                  floor=LIMIT_CYCLE_FLOOR) -> dict:
-    """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
-    B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
-    :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
-    'settling_time' and 'fall_time' NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
-    out, _ = _batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit,
-                            quiet_from, floor)
-    return out
-
-
-def _batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
-                   floor):
-    """:func:`batch_metrics` and the row sums of the squared errors (position, angle), which
-    the squared objective adds up: each pass over the B x N samples is made once (|pitch|,
-    |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
-    magnitudes are pitch's), the same operations on the same values as before, so the same
-    bits."""
-    x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
-    x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
-    e_pos = x_ref - x
-    abs_pos, abs_pitch = np.abs(e_pos), np.abs(pitch)
-    out, squares = {}, []
-    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", pitch, abs_pitch)):
-        square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
-        squares.append(square)
-        out[f"{name}.mse"] = mse = square / e.shape[1]
-        out[f"{name}.rmse"] = np.sqrt(mse)
-        out[f"{name}.mae"] = np.mean(magnitude, axis=1)
-    over = abs_pitch > fall_limit
-    fallen = over.any(axis=1)
-    c = _classify(t, pitch, abs_pitch, abs_pos, fallen, fall_limit, quiet_from, floor)
-    out["max_abs_pitch"] = np.max(abs_pitch, axis=1)
-    out["verdict"] = c["verdict"]
-    out["settling_time"] = c["settling_time"]
-    out["transient_end"] = c["transient_end"]
-    out["limit_cycle.amplitude_rad"] = c["amplitude_rad"]
-    out["limit_cycle.frequency_hz"] = c["frequency_hz"]
-    out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
-    out["fallen"] = fallen.astype(float)
-    out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
-    return out, squares
-
-
-def transient_end(t, ref, disturbance):
-    """The time (s) after which the reference is at rest and the disturbance has died away:
-    reference velocity and acceleration zero and |disturbance| below QUIET_FRACTION of its peak
-    from then on (t[0] when neither moves). ref: 3 x N (position, velocity, acceleration);
-    disturbance: N samples (or None)."""
-    t = np.asarray(t, float)
-    active = np.any(np.abs(np.asarray(ref, float)[1:3]) > 0, axis=0)
-    if disturbance is not None and np.any(disturbance):
-        d = np.abs(np.asarray(disturbance, float))
-        active |= d > QUIET_FRACTION * d.max()
-    idx = np.nonzero(active)[0]
-    return float(t[0]) if idx.size == 0 else float(t[min(idx[-1] + 1, len(t) - 1)])
-
-
-def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_FLOOR):
-    """The verdict on runs: settled, in band, limit cycle, not settled or fell. Vectorised:
-    x, x_ref, pitch are N samples or B x N (B runs on the time grid t); quiet_from is a time (s)
-    or B of them, the end of the reference's motion and of the disturbance (transient_end).
-
-    Bands: |pitch| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION. Tail: the last
-    LIMIT_CYCLE_TAIL s, but not before quiet_from. A run
-      - "fell" when |pitch| exceeded fall_limit;
-      - is a "limit_cycle" when its tail's pitch swings by >= floor rad peak to peak, crosses its
-        mean at least 4 times and does not decay (its swing shrinks by less than
-        LIMIT_CYCLE_DECAY per second after the transient, :func:`_sustained`): amplitude_rad is
-        the tail's peak-to-peak pitch,
-        frequency_hz the mean crossings / 2 per second;
-      - "settled" when its errors stay inside the bands from some time to the end, at least
-        for the last SETTLE_DWELL s:
-        settling_time is that time less quiet_from (0 when they are inside from quiet_from on),
-        counted only for a run that left the bands at some time;
-      - "in_band" when it never left the bands (no transient; settling_time None);
-      - "not_settled" otherwise.
-    Returns a dict of arrays (B,): verdict (str), settling_time (s, NaN when not settled),
-    transient_end (s), amplitude_rad, frequency_hz (NaN unless a limit cycle).
-    """
-    x, x_ref, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, x_ref, pitch))
-    abs_pitch = np.abs(pitch)
-    return _classify(t, pitch, abs_pitch, np.abs(x_ref - x), np.any(abs_pitch > fall_limit, axis=1),
-                     fall_limit, quiet_from, floor)
-
-
-def _classify(t, pitch, abs_pitch, abs_pos, over, fall_limit, quiet_from, floor):
-    """:func:`classify` given |pitch|, |x_ref - x| (B x N) and whether |pitch| exceeded
-    fall_limit (B,), which batch_metrics has computed already."""
-    t = np.asarray(t, float)
-    B, N = pitch.shape
-    quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()
-    outside = (abs_pitch > SETTLE_PITCH) | (abs_pos > SETTLE_POSITION)
-    finite = np.all(np.isfinite(pitch), axis=1)
-    fell = over | ~finite
-    # last sample outside the bands (-1 when never)
-    last_out = np.where(outside.any(axis=1), N - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
-    settle_at = np.where(last_out < N - 1, t[np.clip(last_out + 1, 0, N - 1)], np.nan)
-    settle_at = np.where(last_out < 0, t[0], settle_at)
-    # inside the bands for the last SETTLE_DWELL s at least: an oscillation that happens to
-    # cross zero at the last sample has not settled
-    settle_at = np.where(settle_at > t[-1] - SETTLE_DWELL, np.nan, settle_at)
-    settle_at = np.where(last_out < 0, t[0], settle_at)
-    settling = np.where(np.isnan(settle_at), np.nan, np.maximum(settle_at - quiet, 0.0))
-    # the tail: the last LIMIT_CYCLE_TAIL seconds, after the transient
-    start = np.maximum(quiet, t[-1] - LIMIT_CYCLE_TAIL)
-    in_tail = t[None, :] >= start[:, None]
-    half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
-    big = np.where(in_tail, pitch, np.nan)
-    # the tail's mean as np.nanmean computes it: the sum over the full rows with zeros outside
-    # the tail (and for NaN samples), divided by the count, the same sums and so the same bits
-    counted = in_tail if finite.all() else in_tail & ~np.isnan(pitch)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = (np.sum(np.where(counted, pitch, 0.0), axis=1, keepdims=True)
-                / np.sum(counted, axis=1, keepdims=True)) if N else 0.0
-    # the rest looks at the columns from the earliest tail on only (before it every entry is
-    # NaN or zero and counts for nothing)
-    tail0 = min(int(np.searchsorted(t, start.min())), N - 1)
-    big, pitch_tail, in_tail, half = big[:, tail0:], pitch[:, tail0:], in_tail[:, tail0:], half[:, tail0:]
-    swing = np.nanmax(big, axis=1) - np.nanmin(big, axis=1)
-    first = np.where(in_tail & ~half, pitch_tail, np.nan)
-    second = np.where(half, pitch_tail, np.nan)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # an empty half of a short tail
-        swing1 = np.nanmax(first, axis=1) - np.nanmin(first, axis=1)
-        swing2 = np.nanmax(second, axis=1) - np.nanmin(second, axis=1)
-        # mean crossings with hysteresis: the sign of the deviation beyond 10 % of the swing
-        dev = big - mean
-        level = np.where(np.abs(dev) > 0.1 * swing[:, None] / 2, np.sign(dev), 0.0)
-    # the crossings of a run: sign changes between its consecutive non-zero levels (all runs'
-    # non-zero levels in one row-major sequence; a change counts where both are the same run's)
-    rows, cols = np.nonzero(np.isfinite(level) & (level != 0))
-    s = level[rows, cols]
-    change = (rows[1:] == rows[:-1]) & (s[1:] != s[:-1])
-    crossings = np.bincount(rows[1:][change], minlength=B).astype(float)
-    span = t[-1] - start
-    cycle = (~fell & (swing >= floor) & (crossings >= 4) & _sustained(t, pitch, quiet, swing1, swing2)
-             & (span > 0))
-    verdict = np.where(fell, "fell", np.where(cycle, "limit_cycle", np.where(
-        last_out < 0, "in_band", np.where(np.isnan(settle_at), "not_settled", "settled"))))
-    settled = verdict == "settled"
-    return {"verdict": verdict.astype(object),
-            "settling_time": np.where(settled, settling, np.nan),
-            "transient_end": quiet,
-            "amplitude_rad": np.where(cycle, swing, np.nan),
-            "frequency_hz": np.where(cycle, crossings / 2 / np.where(span > 0, span, 1.0), np.nan)}
-
-
-def _sustained(t, pitch, quiet, swing1, swing2):
-    """Per run (B,): its oscillation after the transient does not decay (see LIMIT_CYCLE_DECAY):
-    the slope of log(peak-to-peak swing) over the whole LIMIT_CYCLE_WINDOW-s windows between
-    quiet and the end (aligned to the end), where there are three or more; else the tail's
-    halves (swing2 >= LIMIT_CYCLE_HOLD swing1)."""
-    B, N = pitch.shape
-    dt = (t[-1] - t[0]) / (N - 1) if N > 1 else 1.0
-    per = max(1, int(round(LIMIT_CYCLE_WINDOW / dt)))
-    count = N // per
-    halves = swing2 >= LIMIT_CYCLE_HOLD * swing1
-    if count < 3:
-        return halves
-    windows = pitch[:, N - count * per:].reshape(B, count, per)
-    starts = t[N - count * per:].reshape(count, per)[:, 0]
-    centres = starts + (per - 1) * dt / 2
-    with np.errstate(invalid="ignore", divide="ignore"):
-        level = np.log(np.maximum(np.ptp(windows, axis=2), 1e-300))
-    valid = (starts[None, :] >= quiet[:, None] - 1e-9) & np.isfinite(level)
-    n = valid.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx = np.where(valid, centres, 0.0).sum(axis=1) / np.maximum(n, 1)
-        my = np.where(valid, level, 0.0).sum(axis=1) / np.maximum(n, 1)
-        dx = np.where(valid, centres[None, :] - mx[:, None], 0.0)
-        dy = np.where(valid, level - my[:, None], 0.0)
-        slope = (dx * dy).sum(axis=1) / np.maximum((dx * dx).sum(axis=1), 1e-300)
-    return np.where(n >= 3, slope >= -LIMIT_CYCLE_DECAY, halves)
-
-
-def verdict_text(m, table=False) -> str:
-    """The words for a metrics dict's verdict, e.g. "limit cycle 0.024 rad p-p at 4.3 Hz": the
-    CLI's, or with ``table`` the shorter ones of comparison.md's verdict column."""
-    v = m["verdict"]
-    if v == "fell":
-        return f"{'fell' if table else 'FELL'} at {m['fall_time']:.2f} s"
-    if v == "limit_cycle":
-        lc = m["limit_cycle"]
-        return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
-    if v == "settled":
-        if table:
-            return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
-        return (f"balanced, settled {m['settling_time']:.2f} s after the transient "
-                f"(ended at {m['transient_end']:.2f} s)")
-    words = {"in_band": ("balanced, never left the bands", "never left the bands"),
-             "not_settled": ("stayed up but did not settle", "up, not settled")}
-    return words[v if v in words else "not_settled"][table]
-
+#: the modules whose code builds a loop's period function (this one, the law, the model and
+#: how a description is read): a loop image's cache key holds their source
+IMAGE_SOURCES = tuple(f"twsbgen.{m}" for m in (
+    "simulate.loop", "controllers", "numeric", "model", "spec.files", "spec.expressions",
+    "spec.robot", "spec.controller"))
 
 class ClosedLoop:
     """A control law closed around the plant, compiled once and run on many scenarios.
@@ -378,8 +58,8 @@ class ClosedLoop:
 
     def __init__(self, model: Model, controller: ControllerSpec, compile: bool = False,
                  measurement_delay: int = 0, actuation_delay: int = 0):
-        from .controllers import build_law
-        from .numeric import NumericModel
+        from ..controllers import build_law
+        from ..numeric import NumericModel
         self.model = model
         self.law = build_law(model, controller)
         self.numeric = NumericModel(model)
@@ -421,17 +101,17 @@ class ClosedLoop:
     def model(self) -> Model:
         """The derived model. A loop :meth:`load` ed from its image derives it (from the model
         cache, with SymPy) only when something asks for it."""
-        from .model import derive
+        from ..model import derive
         return derive(with_expressions(self.spec))
 
     @cached_property
     def law(self) -> ControlLaw:
-        from .controllers import build_law
+        from ..controllers import build_law
         return build_law(self.model, self.controller)
 
     @cached_property
     def numeric(self) -> NumericModel:
-        from .numeric import NumericModel
+        from ..numeric import NumericModel
         return NumericModel(self.model)
 
     @classmethod
@@ -451,7 +131,7 @@ class ClosedLoop:
                 return cls._from_image(spec, controller, bound, image)
             except Exception:   # an image this version cannot use: build the loop again
                 pass
-        from .model import derive
+        from ..model import derive
         loop = cls(derive(with_expressions(spec)), controller)
         try:
             slot = loop.model.pitch_disturbance
@@ -482,17 +162,16 @@ class ClosedLoop:
     def _image_key(cls, spec, controller):
         """What a loop's image depends on: the robot's bytes; the law and what the period
         function bakes in (exponents, substeps and their step); the versions; the source of the
-        modules that build it (a changed twsbgen never reads an older image)."""
+        modules that build it (IMAGE_SOURCES, the law's module and its base: a changed twsbgen
+        never reads an older image)."""
         from importlib.metadata import version
 
-        from .version import __version__
+        from ..version import __version__
         if cls is not ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
-        from .laws import LAWS
-        sources = cache.sources(*(f"twsbgen.{m}" for m in
-                                  ("simulate", "controllers", "numeric", "model", "spec.files",
-                                   "spec.expressions", "spec.robot", "spec.controller")),
-                                "twsbgen.laws.base", LAWS[controller.law].term.__module__)
+        from ..laws import LAWS
+        sources = cache.sources(*IMAGE_SOURCES, "twsbgen.laws.base",
+                                LAWS[controller.law].term.__module__)
         # the period too: a law's state update may bake it in (PID's integral, T e1)
         return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,
                          controller.law, repr(float(controller.c1)), repr(float(controller.c2)),
@@ -512,7 +191,7 @@ class ClosedLoop:
     @cached_property
     def period_function(self) -> ca.Function:
         """:attr:`period_graph`, JIT-compiled when compile=True."""
-        from .numeric import jit
+        from ..numeric import jit
         f = self.period_graph
         return jit(f) if self.compile else f
 
@@ -636,7 +315,7 @@ class ClosedLoop:
             _, y = accum(carry, ref, xi, noise, ca.repmat(cp, 1, steps), ca.repmat(p, 1, steps))
             run = ca.Function("run", args, [y], f.name_in(), ["y"])
             if self.compile:
-                from .numeric import jit
+                from ..numeric import jit
                 run = jit(run)
             cache[steps] = run
         return cache[steps]
@@ -666,7 +345,7 @@ class ClosedLoop:
             run = self.run_function(steps)
             mapped = run.map(count, "thread", threads) if threads > 1 else run.map(count)
             args = [ca.MX.sym(name, *a.shape) for name, a in zip(run.name_in(), inputs)]
-            from .numeric import BufferedFunction
+            from ..numeric import BufferedFunction
             cache[key] = BufferedFunction(ca.Function("batch", args, [mapped(*args)], run.name_in(), ["y"]))
         return cache[key](*inputs)[0]
 
@@ -674,7 +353,7 @@ class ClosedLoop:
         """The vectorised kernel :meth:`batch_call` runs (twsbgen.batch_kernel, built once), or
         None: not compiled, or no kernel on this machine (CasADi's map then runs the batches)."""
         if "_batch_kernel" not in self.__dict__:
-            from . import batch_kernel
+            from .. import batch_kernel
             self.__dict__["_batch_kernel"] = (batch_kernel.build(self.period_graph)
                                               if self.compile else None)
         return self._batch_kernel
@@ -705,20 +384,10 @@ class ClosedLoop:
         self.require_size(steps)
         t = np.arange(steps) * c.period
         ref = reference_of(scenario, t)
-        k = self.k
-        sub_t = (t[:, None] + (np.arange(self.substeps) + 0.5) * self.dt).ravel()
-        xi = np.zeros((k * self.substeps, steps))
-        if scenario.case == "2":
-            if k == 0:
-                raise TwsbError("case 2 needs a disturbance input in the robot description")
-            pulse = self.pulse(scenario, sub_t)
-            xi[self.channel(scenario)::k, :] = pulse.reshape(steps, self.substeps).T
-        noise = np.zeros((6, steps))
-        if scenario.has_noise:
-            rng = np.random.default_rng(scenario.seed)
-            sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
-            noise = rng.standard_normal((6, steps)) * sigma[:, None]
-        return t, ref, xi, noise
+        xi = disturbance_input(scenario, t, self.substeps, self.dt, self.k,
+                               lambda times: self.pulse(scenario, times),
+                               lambda: self.channel(scenario))
+        return t, ref, xi, measurement_noise(scenario, steps)
 
     def require_size(self, steps: int, runs: int = 1):
         """Refuse a run (or a batch of ``runs``) of ``steps`` periods that has no period, or whose
@@ -732,47 +401,30 @@ class ClosedLoop:
                        f"a run of {steps} control periods")
 
     def pulse(self, scenario: Scenario, t):
-        """Case 2's disturbance at times ``t`` (s): the pulse of ERRATA 6, A exp(-(t - centre)^2 /
-        width^3), or a step of A from the centre time on (disturbance_shape "step")."""
-        t = np.asarray(t)
-        if scenario.disturbance_shape == "step":
-            return self.pulse_amplitude(scenario) * (t >= scenario.pulse_centre)
-        return self.pulse_amplitude(scenario) * np.exp(
-            -(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+        """Case 2's disturbance at times ``t`` (s) on this robot (twsbgen.simulate.scenario.pulse_at)."""
+        return pulse_at(scenario, t, self.pulse_amplitude(scenario))
 
     def pulse_amplitude(self, scenario: Scenario) -> float:
-        """Case 2's pulse amplitude in the disturbance input's unit: pulse_amplitude if given,
-        else the reading ``scenario.pulse`` names (:data:`PULSES`)."""
-        if scenario.pulse_amplitude is not None:
-            return scenario.pulse_amplitude
-        if scenario.pulse == "printed":
-            return PRINTED_AMPLITUDE
+        """Case 2's pulse amplitude on this robot, in the disturbance input's unit
+        (twsbgen.simulate.scenario.pulse_amplitude)."""
+        return pulse_amplitude(scenario, self._pitch_gravity)
+
+    def _pitch_gravity(self, angle: float) -> float:
+        """|G_pitch| (the gravity torque on the pitch) at a lean of ``angle`` rad, from the model."""
         spec = self.model.spec
-        at = {spec.q[self.slots[2]]: scenario.pulse_angle}
+        at = {spec.q[self.slots[2]]: angle}
         at.update({spec.symbols[p.name]: p.value for p in spec.parameters})
         return abs(float(self.model.gravity_vector[self.slots[2]].subs(at)))
 
     def pulse_label(self, scenario: Scenario) -> str:
         """Case 2's pulse in words, its reading and amplitude with the input's unit."""
         d = self.spec.disturbances[self.channel(scenario)]
-        what = "given" if scenario.pulse_amplitude is not None else scenario.pulse
-        if scenario.disturbance_shape == "step":
-            return (f"{what} step on {d.name}, {self.pulse_amplitude(scenario):.4g} {d.unit} "
-                    f"from {scenario.pulse_centre:g} s")
-        where = "" if scenario.disturbance_channel is None else f" on {d.name}"
-        return (f"{what} pulse{where}, {self.pulse_amplitude(scenario):.4g} {d.unit} peak at "
-                f"{scenario.pulse_centre:g} s")
+        return pulse_label(scenario, d, self.pulse_amplitude(scenario))
 
     def channel(self, scenario: Scenario) -> int:
         """Index in xi of the disturbance ``scenario`` acts on (its disturbance_channel, or the
         one on the pitch)."""
-        if scenario.disturbance_channel is None:
-            return self.disturbance_slot
-        names = [d.name for d in self.spec.disturbances]
-        if scenario.disturbance_channel not in names:
-            raise TwsbError(f"the scenario's disturbance channel '{scenario.disturbance_channel}' "
-                            f"is not a disturbance of {self.spec.name} ({', '.join(names) or 'none'})")
-        return names.index(scenario.disturbance_channel)
+        return disturbance_channel(scenario, self.spec, lambda: self.disturbance_slot)
 
     @cached_property
     def disturbance_slot(self) -> int:
@@ -891,9 +543,9 @@ class ClosedLoop:
         parts = []
         for r in range(0, max(B, 1), self.RUNS_BLOCK):
             rows = slice(r, r + self.RUNS_BLOCK)
-            part, (position, angle) = _batch_metrics(t, Yr[0, rows], ref[0], Yr[1, rows],
-                                                     Yr[3, rows], Yr[4, rows], c.period,
-                                                     c.fall_limit, quiet[rows], floor)
+            part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
+                                                          Yr[3, rows], Yr[4, rows], c.period,
+                                                          c.fall_limit, quiet[rows], floor)
             # the squared objective from the mse's sums (objectives' own, made once)
             part["objective"] = (position + angle if kind == "squared"
                                  else objectives(ref[0], Yr[0, rows], Yr[1, rows], kind))
@@ -904,27 +556,6 @@ class ClosedLoop:
     RUNS_BLOCK = 64
 
 
-def reference_of(scenario: Scenario, t) -> np.ndarray:
-    """[x_ref, v_ref, a_ref] (3 x len(t): m, m/s, m/s^2) of ``scenario``'s reference at times t (s)."""
-    if scenario.reference == "profile":
-        ref = jerk_limited_reference(t, scenario.distance, scenario.v_max, scenario.a_max,
-                                     scenario.j_max, scenario.start)
-    elif scenario.reference == "step":
-        ref = step_reference(t, scenario.distance, scenario.start)
-    else:
-        ref = (np.zeros(len(t)),) * 3
-    return np.vstack(ref)
-
-
-def limit_cycle_floor(scenario: Scenario) -> float:
-    """The smallest tail swing (rad p-p) called a limit cycle: LIMIT_CYCLE_FLOOR, or in the noise
-    case (or with noise) six standard deviations of the pitch noise (the swing the noise alone
-    can drive)."""
-    if scenario.has_noise:
-        return max(LIMIT_CYCLE_FLOOR, 6 * scenario.noise_pitch)
-    return LIMIT_CYCLE_FLOOR
-
-
 def _all_finite(values):
     """1 where every value is finite (|v| < inf is false for NaN and for +-inf), else 0."""
     out = 1
@@ -932,38 +563,3 @@ def _all_finite(values):
         out = ca.logic_and(out, ca.fabs(v) < ca.inf)
     return out
 
-
-def objective(result: Result, kind: str = "squared"):
-    """The GA objective of the paper: sum over samples of E1(i) + E2(i).
-
-    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute ("absolute").
-    """
-    return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind)[0])
-
-
-def objectives(x_ref, x, pitch, kind: str = "squared") -> np.ndarray:
-    """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; returns (B,)."""
-    e1 = np.broadcast_to(x_ref, np.shape(x)) - x
-    e2 = pitch
-    if kind == "absolute":
-        return np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
-    return np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1)
-
-
-def flatten_metrics(rows):
-    """A list of metric dicts -> dict of arrays; None becomes NaN (a None sub-dict, e.g. no
-    limit_cycle, gives NaN sub-keys); the verdicts stay strings."""
-    out = {}
-    for key, value in rows[0].items():
-        if key == "limit_cycle":
-            for sub in ("amplitude_rad", "frequency_hz"):
-                out[f"{key}.{sub}"] = np.array([np.nan if r[key] is None else r[key][sub]
-                                                for r in rows], dtype=float)
-        elif isinstance(value, dict):
-            for sub in value:
-                out[f"{key}.{sub}"] = np.array([r[key][sub] for r in rows], dtype=float)
-        elif isinstance(value, str):
-            out[key] = np.array([r[key] for r in rows], dtype=object)
-        else:
-            out[key] = np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
-    return out

@@ -1,0 +1,136 @@
+"""The figures of a run: Table 2's errors, the control effort, the fall, and the GA objective.
+
+:func:`metrics` gives one run's figures and verdict (twsbgen.simulate.verdicts),
+:func:`batch_metrics` the same of many runs at once, :func:`metrics_and_squares` those with the
+squared errors' row sums the objective adds up; :func:`objective` and :func:`objectives` are the
+paper's GA objective, :func:`flatten_metrics` a list of metric dicts as arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .verdicts import LIMIT_CYCLE_FLOOR, classify_magnitudes
+
+if TYPE_CHECKING:
+    from ..result import Result
+
+__all__ = ["metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
+           "flatten_metrics"]
+
+
+def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,
+            floor=LIMIT_CYCLE_FLOOR):
+    """The Table 2 figures and the run's verdict, for one run.
+
+    Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
+    mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
+    period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
+    settling_time, transient_end, limit_cycle: see :func:`classify` (quiet_from: the time the
+    reference's motion and the disturbance have ended, 0 when not given). The same numbers as
+    :func:`batch_metrics` (which computes them) for a batch of one.
+    """
+    m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
+                                                                   torque_right)),
+                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
+
+    def number(key):
+        v = float(m[key][0])
+        return None if math.isnan(v) else v
+    cycle = m["verdict"][0] == "limit_cycle"
+    return {
+        "position": {k: float(m[f"position.{k}"][0]) for k in ("mse", "rmse", "mae")},
+        "angle": {k: float(m[f"angle.{k}"][0]) for k in ("mse", "rmse", "mae")},
+        "max_abs_pitch": float(m["max_abs_pitch"][0]),
+        "verdict": str(m["verdict"][0]),
+        "settling_time": number("settling_time"),
+        "transient_end": float(m["transient_end"][0]),
+        "limit_cycle": ({"amplitude_rad": float(m["limit_cycle.amplitude_rad"][0]),
+                         "frequency_hz": float(m["limit_cycle.frequency_hz"][0])} if cycle else None),
+        "control_effort": float(m["control_effort"][0]),
+        "fallen": bool(m["fallen"][0]), "fall_time": number("fall_time"),
+    }
+
+
+def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
+                  floor=LIMIT_CYCLE_FLOOR) -> dict:
+    """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
+    B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
+    :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
+    'settling_time' and 'fall_time' NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
+    out, _ = metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period,
+                                 fall_limit, quiet_from, floor)
+    return out
+
+
+def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit,
+                        quiet_from, floor):
+    """:func:`batch_metrics` and the row sums of the squared errors (position, angle), which
+    the squared objective adds up: each pass over the B x N samples is made once (|pitch|,
+    |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
+    magnitudes are pitch's), the same operations on the same values as before, so the same
+    bits."""
+    x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
+    x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
+    e_pos = x_ref - x
+    abs_pos, abs_pitch = np.abs(e_pos), np.abs(pitch)
+    out, squares = {}, []
+    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", pitch, abs_pitch)):
+        square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
+        squares.append(square)
+        out[f"{name}.mse"] = mse = square / e.shape[1]
+        out[f"{name}.rmse"] = np.sqrt(mse)
+        out[f"{name}.mae"] = np.mean(magnitude, axis=1)
+    over = abs_pitch > fall_limit
+    fallen = over.any(axis=1)
+    c = classify_magnitudes(t, pitch, abs_pitch, abs_pos, fallen, fall_limit, quiet_from, floor)
+    out["max_abs_pitch"] = np.max(abs_pitch, axis=1)
+    out["verdict"] = c["verdict"]
+    out["settling_time"] = c["settling_time"]
+    out["transient_end"] = c["transient_end"]
+    out["limit_cycle.amplitude_rad"] = c["amplitude_rad"]
+    out["limit_cycle.frequency_hz"] = c["frequency_hz"]
+    out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
+    out["fallen"] = fallen.astype(float)
+    out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
+    return out, squares
+
+
+
+def objective(result: Result, kind: str = "squared"):
+    """The GA objective of the paper: sum over samples of E1(i) + E2(i).
+
+    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute ("absolute").
+    """
+    return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind)[0])
+
+
+def objectives(x_ref, x, pitch, kind: str = "squared") -> np.ndarray:
+    """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; returns (B,)."""
+    e1 = np.broadcast_to(x_ref, np.shape(x)) - x
+    e2 = pitch
+    if kind == "absolute":
+        return np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
+    return np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1)
+
+
+def flatten_metrics(rows):
+    """A list of metric dicts -> dict of arrays; None becomes NaN (a None sub-dict, e.g. no
+    limit_cycle, gives NaN sub-keys); the verdicts stay strings."""
+    out = {}
+    for key, value in rows[0].items():
+        if key == "limit_cycle":
+            for sub in ("amplitude_rad", "frequency_hz"):
+                out[f"{key}.{sub}"] = np.array([np.nan if r[key] is None else r[key][sub]
+                                                for r in rows], dtype=float)
+        elif isinstance(value, dict):
+            for sub in value:
+                out[f"{key}.{sub}"] = np.array([r[key][sub] for r in rows], dtype=float)
+        elif isinstance(value, str):
+            out[key] = np.array([r[key] for r in rows], dtype=object)
+        else:
+            out[key] = np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
+    return out
