@@ -48,11 +48,11 @@ def test_simulate_animates_and_lists_every_file(run_cli, tmp_path):
 
 
 def test_plots_use_one_colour_per_law_everywhere():
-    from twsbgen.analysis import report
+    from twsbgen.analysis.report import plots
     from twsbgen.laws import LAWS
     from twsbgen.reports.plotting import law_colour
     for law, record in LAWS.items():      # analyze's plots, simulate's and a band form alike
-        assert report._colour(law) == law_colour(law) == law_colour(f"{law}_band") == record.colour
+        assert plots._colour(law) == law_colour(law) == law_colour(f"{law}_band") == record.colour
     colours = [law_colour(law) for law in [*LAWS, "lqr", "open_loop"]]
     assert len(set(colours)) == len(colours)
 

@@ -17,7 +17,7 @@ Modules, one stage each: :mod:`.linear` (linearisation, reduction, controllabili
 :mod:`.margins`, :mod:`.locus` (ANPD beyond its band), :mod:`.lyapunov` (Theorem 1),
 :mod:`.full_actuation` ((41) on the fully actuated variant, where (39) holds),
 :mod:`.run` (:func:`analyse`, the whole analysis) and :mod:`.report` (the files `twsbgen
-analyze` writes). Every public name is re-exported here::
+analyze` writes: its ``data``, ``sections`` and ``plots``). Every public name is re-exported here::
 
     from twsbgen.analysis import analyse, write_report
 """
@@ -42,8 +42,8 @@ from .lyapunov import (class_k_conditions, lyapunov_function, lyapunov_summary, 
 from .margins import (GAIN_LIMIT, Loop, cascade_loops, float_from_json, frequency_margins,
                       frequency_response, gain_range, json_float, loop_margins, lqr_loops,
                       spurious_margins)
-from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, sorted_poles,
-                    stability_figure)
+from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, pole_text,
+                    sorted_poles, stability_figure)
 from .report import analysis_dict, analysis_doc, linear_dict, poles_dict, to_json, write_report
 from .run import (LOOPS, Analysis, BandStability, analyse, default_controller, loop_label,
                   loops_of, own_loop, simulate_states)
@@ -54,7 +54,7 @@ __all__ = [
     "reduced_linearisation", "discretise", "Linearisation", "finite_difference_linearisation",
     "linear_model", "controllable_subspace", "controllability", "differential_matrices",
     # poles
-    "STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "is_stable",
+    "STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "pole_text", "is_stable",
     "stability_figure",
     # feedback
     "discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",

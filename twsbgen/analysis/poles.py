@@ -12,8 +12,8 @@ import numpy as np
 
 from ..jsonable import clean
 
-__all__ = ["STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "is_stable",
-           "stability_figure"]
+__all__ = ["STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "pole_text",
+           "is_stable", "stability_figure"]
 
 STABILITY_TOLERANCE = 1e-9      # a pole with Re s > -tol (or |z| > 1 - tol) is not asymptotically stable
 
@@ -46,6 +46,14 @@ def pole_table(poles, period=None):
         rows.append({"re": p.real, "im": p.imag, "wn": wn, "zeta": zeta,
                      "magnitude": abs(p) if period is not None else None})
     return rows
+
+
+def pole_text(p, digits=5):
+    """A pole as the report writes it: "re" or "re ± imj" to ``digits`` significant digits."""
+    re, im = clean(p.real, digits), clean(abs(p.imag), digits)
+    if im == 0:
+        return f"{re:.{digits}g}"
+    return f"{re:.{digits}g} ± {im:.{digits}g}j"
 
 
 def is_stable(poles, discrete=False, tol=STABILITY_TOLERANCE):

@@ -1,10 +1,9 @@
-"""The files `twsbgen analyze` writes: an :class:`~twsbgen.analysis.run.Analysis` as poles.json,
-linear.json, analysis.json, analysis.md / .html and the PNG plots (docs/analysis.md).
+"""The analysis report (analysis.md and .html): its sections, as a reports.document.Doc.
 
-:func:`write_report` writes them all into a folder. The report is a reports.document.Doc; its
-long fixed prose (the paper commentary) is in templates/reports/analysis_<section>.j2, one Jinja
-macro per paragraph (:func:`prose`), while the sentences built from the numbers stay here. Plots
-are drawn with reports.plotting (no pyplot).
+:func:`analysis_doc` builds the report: summary, linearisation, controllability, poles and the
+ANPD locus, margins, simulated metrics, the Lyapunov conditions of Theorem 1 and what holds.
+Its long fixed prose (the paper commentary) is in templates/reports/analysis_<section>.j2, one
+Jinja macro per paragraph (:func:`prose`), while the sentences built from the numbers stay here.
 """
 
 from __future__ import annotations
@@ -13,19 +12,15 @@ import functools
 
 import numpy as np
 
-from ..jsonable import jsonable as _jsonable
-from ..jsonable import to_json
-from ..reports.document import Doc
-from ..reports.document import table_number as _g
-from ..reports.folders import header_lines
-from ..reports.plotting import figure, law_colour, save
-from .feedback import band_gains
-from .linear import COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS
-from .poles import clean, pole_list, pole_table, stability_figure
-from .run import Analysis, loop_label, loop_law
+from ...reports.document import Doc
+from ...reports.document import table_number as _g
+from ..feedback import band_gains
+from ..linear import COMMON_INPUT, REDUCED_STATES
+from ..poles import pole_table, pole_text, stability_figure
+from ..run import Analysis, loop_label, loop_law
+from .data import header, locus_extremes
 
-__all__ = ["PLOTS", "linear_dict", "poles_dict", "analysis_dict", "to_json", "prose",
-           "analysis_doc", "plot_poles", "plot_simulations", "plot_lyapunov", "write_report"]
+__all__ = ["prose", "analysis_doc"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -33,7 +28,7 @@ def _environment():
     """The report's Jinja environment on templates/ (the folder codegen.render finds)."""
     import jinja2
 
-    from ..resources import template_loader
+    from ...resources import template_loader
     return jinja2.Environment(loader=template_loader(),
                               undefined=jinja2.StrictUndefined, trim_blocks=True,
                               lstrip_blocks=True, keep_trailing_newline=True, autoescape=False)
@@ -50,120 +45,6 @@ def prose(section, paragraph, **values):
     return " ".join(line.strip() for line in str(text).splitlines() if line.strip())
 
 
-PLOTS = ("poles.png", "simulations.png", "lyapunov.png")
-
-
-def _matrix(M):
-    return [[clean(v) for v in row] for row in np.atleast_2d(M)]
-
-
-def _header(a: Analysis, kind):
-    inputs = [(a.model.spec.path.name, a.model.spec.digest)]
-    if a.has_controller:
-        inputs.append((a.controller.path.name, a.controller.digest))
-    return header_lines(kind, inputs)
-
-
-def linear_dict(a: Analysis) -> dict:
-    """linear.json: the upright linearisation, full and reduced, continuous and at the period."""
-    lin = a.lin
-    fd_A, fd_B = lin.finite_difference_error
-    return {
-        "generator": _header(a, "upright linearisation"),
-        "robot": a.model.spec.name, "period": lin.period,
-        "equilibrium": {"x": [0.0] * len(lin.state_names), "u": [0.0] * len(lin.input_names)},
-        "state_names": lin.state_names, "input_names": lin.input_names,
-        "A": _matrix(lin.A), "B": _matrix(lin.B), "Ad": _matrix(lin.Ad), "Bd": _matrix(lin.Bd),
-        "reduced": {"state_names": list(REDUCED_STATES), "state_units": list(REDUCED_UNITS),
-                    "input_names": [COMMON_INPUT],
-                    "note": "z = T x; each wheel gets half of u_common (u = S u_common)",
-                    "T": _matrix(lin.T), "S": _matrix(lin.S),
-                    "A": _matrix(lin.Ar), "B": _matrix(lin.Br),
-                    "Ad": _matrix(lin.Ard), "Bd": _matrix(lin.Brd)},
-        "finite_difference_check": {"method": "python-control linearize, forward differences, eps 1e-6",
-                                    "max_abs_error_A": clean(fd_A), "max_abs_error_B": clean(fd_B)},
-    }
-
-
-def poles_dict(a: Analysis) -> dict:
-    """poles.json: open- and closed-loop poles as [re, im], continuous and under "discrete"."""
-    P = a.poles
-
-    def group(d):
-        return {k: (None if v is None else pole_list(v)) for k, v in d.items()}
-    return {
-        "generator": _header(a, "poles"),
-        "robot": a.model.spec.name, "period": a.lin.period,
-        "closed_loop_state": "z = [x, v, pitch, pitch_rate] (+ int_x for an integral LQR), "
-                             "common wheel command; closed_loop_full adds the differential "
-                             "(heading) mode on the full state",
-        "open_loop": pole_list(P["open_loop"]), "open_loop_reduced": pole_list(P["open_loop_reduced"]),
-        "closed_loop": group(P["closed_loop"]), "closed_loop_full": group(P["closed_loop_full"]),
-        "discrete": {"period": a.lin.period,
-                     "open_loop": pole_list(P["discrete"]["open_loop"]),
-                     "open_loop_reduced": pole_list(P["discrete"]["open_loop_reduced"]),
-                     "closed_loop": group(P["discrete"]["closed_loop"]),
-                     "closed_loop_full": group(P["discrete"]["closed_loop_full"])},
-        "stable": a.stable,
-    }
-
-
-def analysis_dict(a: Analysis) -> dict:
-    """analysis.json: gains, margins, metrics, locus and Lyapunov results (everything but trajectories)."""
-    fb = {}
-    for name, f in a.feedback.items():
-        if f is not None:
-            fb[name] = {"gains": f.gains, "K": f.K, "K_full": f.K_full, "outer": f.outer,
-                        "inner": f.inner, "inner_ref": f.inner_ref, "cascade_si": f.cascade,
-                        "acts_on_differential_mode": f.differential, "residual": f.residual}
-    care, gain = a.lqr.riccati_residual
-    locus = None
-    if a.locus is not None:
-        locus = {}
-        for name, s in a.locus.items():
-            worst, radius = _locus_extremes(s)
-            first = s["first_unstable"]
-            locus[name] = {
-                "error": s["error"],
-                "from": s["magnitudes"][0], "to": s["magnitudes"][-1],
-                "max_real_part": worst, "max_spectral_radius": radius,
-                "first_unstable_at": None if first is None else s["magnitudes"][first],
-                "gains": s["gains"] if name != "joint" else None}
-    return _jsonable({
-        "generator": _header(a, "analysis"),
-        "robot": a.model.spec.name,
-        "controller": a.controller.path.name if a.has_controller else None,
-        "law": a.controller.law if a.has_controller else None,
-        "period": a.lin.period,
-        "linearisation": {"finite_difference_error": a.lin.finite_difference_error,
-                          "reduction_residual": a.lin.reduction_residual},
-        "controllability": a.controllability,
-        "feedback": fb,
-        "anpd_band_equals_pd_with_band_gains": a.band_check,
-        "lqr": {"weights": {"q": list(a.weights.q), "r": a.weights.r, "integral": a.weights.integral},
-                "states": a.lqr.states, "K": a.lqr.K, "convention": "u_common = -K z",
-                "riccati_residual": care, "gain_residual": gain, "cascade_si": a.lqr.cascade},
-        "stable": a.stable, "own_loop": a.own, "own_loop_stable": a.own_stable,
-        "unstable": a.unstable,
-        "margins": a.margins,
-        "metrics": a.metrics,
-        "scenario_duration": a.duration,
-        "max_errors": a.max_errors,
-        "anpd_locus": locus,
-        "structural_checks": [{"name": c.name, "holds": c.holds, "method": c.method,
-                               "detail": c.detail} for c in a.model.checks],
-        "class_k": [{"statement": s, "holds": h, "how": how} for s, h, how in a.class_k],
-        "lyapunov": {case: v["summary"] for case, v in a.lyapunov.items()},
-        "full_actuation": a.full_actuation,
-    })
-
-
-def _pole_text(p, digits=5):
-    re, im = clean(p.real, digits), clean(abs(p.imag), digits)
-    if im == 0:
-        return f"{re:.{digits}g}"
-    return f"{re:.{digits}g} ± {im:.{digits}g}j"
-
 
 def _pole_rows(poles, period=None):
     """Rows (pole, [|z|], wn, zeta) with each conjugate pair once."""
@@ -171,7 +52,7 @@ def _pole_rows(poles, period=None):
     for r in pole_table(poles, period):
         if r["im"] < -1e-12:
             continue
-        row = [_pole_text(complex(r["re"], r["im"]))]
+        row = [pole_text(complex(r["re"], r["im"]))]
         if period is not None:
             row.append(_g(r["magnitude"], 6))
         row += [_g(r["wn"]), _g(r["zeta"])]
@@ -201,7 +82,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     """The report: linearisation, controllability, poles, margins, metrics, Lyapunov conditions."""
     doc = Doc()
     spec, c, lin = a.model.spec, a.controller, a.lin
-    for line in _header(a, "analysis report"):
+    for line in header(a, "analysis report"):
         doc.comment(line)
     title = (f"Stability analysis of {Doc.code(spec.name)}"
              + (f" with {Doc.code(c.path.name)}" if a.has_controller else ""))
@@ -317,7 +198,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
         rows = []
         for name, sweep in a.locus.items():
             first = sweep["first_unstable"]
-            worst, radius = _locus_extremes(sweep)
+            worst, radius = locus_extremes(sweep)
             if name == "joint":
                 span = "all channels, δ to max"
                 gains = "-"
@@ -418,7 +299,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                         else Doc.bad("not asymptotically stable")) + ".")
     doc.ul(items)
     if a.evidence:
-        from .evidence import evidence_section
+        from ..evidence import evidence_section
         evidence_section(doc, a.evidence)
     return doc
 
@@ -532,12 +413,6 @@ def _actuation_text(a: Analysis):
                    "runs moves the pitch reference, saturates it and clamps the torque.")
 
 
-def _locus_extremes(sweep):
-    """The largest Re s and the largest |z| over a locus sweep (analysis.json and the report)."""
-    return (max(float(np.max(p.real)) for p in sweep["poles"]),
-            max(float(np.max(np.abs(q))) for q in sweep["discrete_poles"]))
-
-
 def _locus_onset(sweep):
     first = sweep["first_unstable"]
     if first == 0:
@@ -581,146 +456,3 @@ def _law_text(a: Analysis, name):
     if fb.differential > 1e-12:
         txt += f" It acts on the differential mode too (|d(τl - τr)/dx| = {_g(fb.differential, 3)})."
     return txt
-
-
-
-# The locus sweeps' colours; a law's or loop's is every command's (reports.plotting.law_colour).
-COLOURS = {"kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
-MARKERS = {"open_loop": "x", "pd": "o", "lqr": "^"}   # a band form "s", another own loop "D"
-
-
-def _colour(name):
-    return COLOURS.get(name) or law_colour(name)
-
-
-def _marker(name):
-    return MARKERS.get(name) or ("s" if name.endswith("_band") else "D")
-
-
-def _tracked(pole_sets):
-    """Poles of a sweep (list of arrays) reordered so that column j follows one branch."""
-    from scipy.optimize import linear_sum_assignment
-    out = [np.asarray(pole_sets[0], complex)]
-    for poles in pole_sets[1:]:
-        poles = np.asarray(poles, complex)
-        cost = np.abs(out[-1][:, None] - poles[None, :])
-        _, order = linear_sum_assignment(cost)
-        out.append(poles[order])
-    return np.array(out)
-
-
-def plot_poles(a: Analysis, path):
-    """poles.png: s-plane (left) and z-plane near z = 1 (right): open loop, closed loops, ANPD locus."""
-    fig = figure(11, 5)
-    ax_s, ax_z = fig.subplots(1, 2)
-    sets = {"open_loop": (a.poles["open_loop_reduced"], a.poles["discrete"]["open_loop_reduced"])}
-    for name in a.stable:
-        if a.poles["closed_loop"][name] is not None:
-            sets[name] = (a.poles["closed_loop"][name], a.poles["discrete"]["closed_loop"][name])
-    markers_s = np.concatenate([v[0] for v in sets.values()])
-    markers_z = np.concatenate([v[1] for v in sets.values()])
-    shown_s, shown_z = markers_s, markers_z
-    if a.locus is not None:
-        for name, sweep in a.locus.items():
-            ps, pz = _tracked(sweep["poles"]), _tracked(sweep["discrete_poles"])
-            label = f"locus {name}" + ("" if name == "joint" else f" (|{sweep['error']}|)")
-            for j in range(ps.shape[1]):
-                ax_s.plot(ps[:, j].real, ps[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8,
-                          label=label if j == 0 else None)
-                ax_z.plot(pz[:, j].real, pz[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8)
-            ax_s.plot(ps[-1].real, ps[-1].imag, ".", color=_colour(name), ms=5)
-            ax_z.plot(pz[-1].real, pz[-1].imag, ".", color=_colour(name), ms=5)
-            shown_s = np.concatenate([shown_s, ps.ravel()])
-            shown_z = np.concatenate([shown_z, pz.ravel()])
-    for name, (ps, pz) in sets.items():
-        label = "open loop (reduced)" if name == "open_loop" else loop_label(name)
-        ax_s.plot(ps.real, ps.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6, label=label)
-        ax_z.plot(pz.real, pz.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6)
-    # s-plane window: everything but far-left poles (listed in the title instead).
-    left = max(-30.0, float(np.min(shown_s.real)))
-    re_hi = max(2.0, float(np.max(shown_s.real)))
-    im = max(2.0, float(np.max(np.abs(shown_s[shown_s.real >= left].imag))))
-    ax_s.set_xlim(left * 1.05 - 0.5, re_hi * 1.05 + 0.5)
-    off = sorted({_pole_text(p, 4) for p in markers_s if p.real < ax_s.get_xlim()[0]})
-    ax_s.set_ylim(-1.1 * im, 1.1 * im)
-    ax_s.axvline(0, color="0.6", lw=0.8)
-    ax_s.axhline(0, color="0.85", lw=0.8)
-    ax_s.set_xlabel("Re s (1/s)")
-    ax_s.set_ylabel("Im s (rad/s)")
-    ax_s.set_title("continuous" + (f" (off chart: {', '.join(off[:3])})" if off else ""), fontsize=9)
-    ax_s.legend(fontsize=7, loc="best")
-    theta = np.linspace(0, 2 * np.pi, 400)
-    ax_z.plot(np.cos(theta), np.sin(theta), color="0.6", lw=0.8)
-    near = shown_z[np.abs(shown_z - 1) < 0.5]
-    span = max(0.05, float(np.max(np.abs(near - 1)))) * 1.15 if near.size else 0.5
-    ax_z.set_xlim(1 - span, 1 + span)
-    ax_z.set_ylim(-span, span)
-    ax_z.set_aspect("equal")
-    ax_z.set_xlabel("Re z")
-    ax_z.set_ylabel("Im z")
-    far = sorted({_pole_text(p, 4) for p in markers_z if abs(p - 1) >= span})
-    ax_z.set_title(f"sampled at T = {_g(a.lin.period)} s, near z = 1"
-                   + (f" (off chart: {', '.join(far[:3])})" if far else ""), fontsize=9)
-    fig.suptitle(f"{a.model.spec.name}: poles on z = [x, v, pitch, pitch_rate]", fontsize=10)
-    save(fig, path, tight=True)
-
-
-def plot_simulations(a: Analysis, path):
-    """simulations.png: position and pitch of every law in each simulated case."""
-    fig = figure(11, 3.25 * len(a.simulations))
-    axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
-    for row, case in enumerate(a.simulations):
-        for law, res in a.simulations[case].items():
-            axes[row, 0].plot(res.t, res.x, color=_colour(law), lw=1.2, label=loop_label(law))
-            axes[row, 1].plot(res.t, res.pitch, color=_colour(law), lw=1.2, label=loop_label(law))
-        any_res = next(iter(a.simulations[case].values()))
-        axes[row, 0].plot(any_res.t, any_res.x_ref, "k--", lw=0.8, label="reference")
-        axes[row, 0].set_ylabel(f"case {case}: position (m)")
-        axes[row, 1].set_ylabel(f"case {case}: pitch (rad)")
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=8)
-    save(fig, path, tight=True)
-
-
-def plot_lyapunov(a: Analysis, path):
-    """lyapunov.png: V and V' along the ANPD runs, V' > 0 shaded."""
-    fig = figure(11, 6.5)
-    axes = fig.subplots(len(a.lyapunov), 2, sharex=True, squeeze=False)
-    for row, (case, v) in enumerate(a.lyapunov.items()):
-        t = a.simulations[case]["anpd"].t
-        tr, s = v["trace"], v["summary"]
-        axes[row, 0].plot(t, tr["V"], color="tab:orange", lw=1.2, label="V")
-        axes[row, 0].plot(t, tr["kinetic"], color="0.5", lw=0.8, label="½ e'ᵀ M e'")
-        axes[row, 0].plot(t, tr["potential"], color="tab:blue", lw=0.8, label="∫ μᵀ K_p(μ) dμ")
-        axes[row, 1].plot(t, tr["Vdot"], color="tab:orange", lw=1.0)
-        axes[row, 1].axhline(0, color="0.6", lw=0.8)
-        for ax in axes[row]:
-            for start, end in s["intervals"]:
-                ax.axvspan(start, end, color="tab:red", alpha=0.15, lw=0)
-        axes[row, 0].set_ylabel(f"case {case}: V")
-        axes[row, 1].set_ylabel(f"case {case}: V' (red: V' > 0)")
-    axes[0, 0].legend(fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    save(fig, path, tight=True)
-
-
-def write_report(a: Analysis, folder, command=""):
-    """Write analysis.md, analysis.html, analysis.json, linear.json, poles.json and the PNGs."""
-    from pathlib import Path
-    folder = Path(folder)
-    doc = analysis_doc(a, command)
-    (folder / "linear.json").write_text(to_json(linear_dict(a)))
-    (folder / "poles.json").write_text(to_json(poles_dict(a)))
-    (folder / "analysis.json").write_text(to_json(analysis_dict(a)))
-    (folder / "analysis.md").write_text(doc.markdown())
-    (folder / "analysis.html").write_text(doc.html(f"twsbgen analysis: {a.model.spec.name}"))
-    plot_poles(a, folder / "poles.png")
-    plot_simulations(a, folder / "simulations.png")
-    if a.lyapunov:
-        plot_lyapunov(a, folder / "lyapunov.png")
-    if a.evidence:
-        from .evidence import evidence_dict, plot_roa
-        plot_roa(a.evidence, folder / "roa.png")
-        (folder / "roa.json").write_text(to_json(evidence_dict(a.evidence)))

@@ -1,0 +1,137 @@
+"""The analysis report's plots: poles.png, simulations.png and lyapunov.png.
+
+Drawn with reports.plotting (an Agg canvas, no pyplot); a law's or loop's colour is every
+command's (reports.plotting.law_colour), the locus sweeps' are :data:`COLOURS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...reports.document import table_number as _g
+from ...reports.plotting import figure, law_colour, save
+from ..poles import pole_text
+from ..run import Analysis, loop_label
+
+__all__ = ["COLOURS", "MARKERS", "plot_poles", "plot_simulations", "plot_lyapunov"]
+
+# The locus sweeps' colours; a law's or loop's is every command's (reports.plotting.law_colour).
+COLOURS = {"kp1": "tab:red", "kd1": "tab:brown", "kp2": "tab:pink", "kd2": "tab:olive", "joint": "black"}
+MARKERS = {"open_loop": "x", "pd": "o", "lqr": "^"}   # a band form "s", another own loop "D"
+
+
+def _colour(name):
+    return COLOURS.get(name) or law_colour(name)
+
+
+def _marker(name):
+    return MARKERS.get(name) or ("s" if name.endswith("_band") else "D")
+
+
+def _tracked(pole_sets):
+    """Poles of a sweep (list of arrays) reordered so that column j follows one branch."""
+    from scipy.optimize import linear_sum_assignment
+    out = [np.asarray(pole_sets[0], complex)]
+    for poles in pole_sets[1:]:
+        poles = np.asarray(poles, complex)
+        cost = np.abs(out[-1][:, None] - poles[None, :])
+        _, order = linear_sum_assignment(cost)
+        out.append(poles[order])
+    return np.array(out)
+
+
+def plot_poles(a: Analysis, path):
+    """poles.png: s-plane (left) and z-plane near z = 1 (right): open loop, closed loops, ANPD locus."""
+    fig = figure(11, 5)
+    ax_s, ax_z = fig.subplots(1, 2)
+    sets = {"open_loop": (a.poles["open_loop_reduced"], a.poles["discrete"]["open_loop_reduced"])}
+    for name in a.stable:
+        if a.poles["closed_loop"][name] is not None:
+            sets[name] = (a.poles["closed_loop"][name], a.poles["discrete"]["closed_loop"][name])
+    markers_s = np.concatenate([v[0] for v in sets.values()])
+    markers_z = np.concatenate([v[1] for v in sets.values()])
+    shown_s, shown_z = markers_s, markers_z
+    if a.locus is not None:
+        for name, sweep in a.locus.items():
+            ps, pz = _tracked(sweep["poles"]), _tracked(sweep["discrete_poles"])
+            label = f"locus {name}" + ("" if name == "joint" else f" (|{sweep['error']}|)")
+            for j in range(ps.shape[1]):
+                ax_s.plot(ps[:, j].real, ps[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8,
+                          label=label if j == 0 else None)
+                ax_z.plot(pz[:, j].real, pz[:, j].imag, "-", color=_colour(name), lw=1, alpha=0.8)
+            ax_s.plot(ps[-1].real, ps[-1].imag, ".", color=_colour(name), ms=5)
+            ax_z.plot(pz[-1].real, pz[-1].imag, ".", color=_colour(name), ms=5)
+            shown_s = np.concatenate([shown_s, ps.ravel()])
+            shown_z = np.concatenate([shown_z, pz.ravel()])
+    for name, (ps, pz) in sets.items():
+        label = "open loop (reduced)" if name == "open_loop" else loop_label(name)
+        ax_s.plot(ps.real, ps.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6, label=label)
+        ax_z.plot(pz.real, pz.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6)
+    # s-plane window: everything but far-left poles (listed in the title instead).
+    left = max(-30.0, float(np.min(shown_s.real)))
+    re_hi = max(2.0, float(np.max(shown_s.real)))
+    im = max(2.0, float(np.max(np.abs(shown_s[shown_s.real >= left].imag))))
+    ax_s.set_xlim(left * 1.05 - 0.5, re_hi * 1.05 + 0.5)
+    off = sorted({pole_text(p, 4) for p in markers_s if p.real < ax_s.get_xlim()[0]})
+    ax_s.set_ylim(-1.1 * im, 1.1 * im)
+    ax_s.axvline(0, color="0.6", lw=0.8)
+    ax_s.axhline(0, color="0.85", lw=0.8)
+    ax_s.set_xlabel("Re s (1/s)")
+    ax_s.set_ylabel("Im s (rad/s)")
+    ax_s.set_title("continuous" + (f" (off chart: {', '.join(off[:3])})" if off else ""), fontsize=9)
+    ax_s.legend(fontsize=7, loc="best")
+    theta = np.linspace(0, 2 * np.pi, 400)
+    ax_z.plot(np.cos(theta), np.sin(theta), color="0.6", lw=0.8)
+    near = shown_z[np.abs(shown_z - 1) < 0.5]
+    span = max(0.05, float(np.max(np.abs(near - 1)))) * 1.15 if near.size else 0.5
+    ax_z.set_xlim(1 - span, 1 + span)
+    ax_z.set_ylim(-span, span)
+    ax_z.set_aspect("equal")
+    ax_z.set_xlabel("Re z")
+    ax_z.set_ylabel("Im z")
+    far = sorted({pole_text(p, 4) for p in markers_z if abs(p - 1) >= span})
+    ax_z.set_title(f"sampled at T = {_g(a.lin.period)} s, near z = 1"
+                   + (f" (off chart: {', '.join(far[:3])})" if far else ""), fontsize=9)
+    fig.suptitle(f"{a.model.spec.name}: poles on z = [x, v, pitch, pitch_rate]", fontsize=10)
+    save(fig, path, tight=True)
+
+
+def plot_simulations(a: Analysis, path):
+    """simulations.png: position and pitch of every law in each simulated case."""
+    fig = figure(11, 3.25 * len(a.simulations))
+    axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
+    for row, case in enumerate(a.simulations):
+        for law, res in a.simulations[case].items():
+            axes[row, 0].plot(res.t, res.x, color=_colour(law), lw=1.2, label=loop_label(law))
+            axes[row, 1].plot(res.t, res.pitch, color=_colour(law), lw=1.2, label=loop_label(law))
+        any_res = next(iter(a.simulations[case].values()))
+        axes[row, 0].plot(any_res.t, any_res.x_ref, "k--", lw=0.8, label="reference")
+        axes[row, 0].set_ylabel(f"case {case}: position (m)")
+        axes[row, 1].set_ylabel(f"case {case}: pitch (rad)")
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    axes[0, 0].legend(fontsize=8)
+    save(fig, path, tight=True)
+
+
+def plot_lyapunov(a: Analysis, path):
+    """lyapunov.png: V and V' along the ANPD runs, V' > 0 shaded."""
+    fig = figure(11, 6.5)
+    axes = fig.subplots(len(a.lyapunov), 2, sharex=True, squeeze=False)
+    for row, (case, v) in enumerate(a.lyapunov.items()):
+        t = a.simulations[case]["anpd"].t
+        tr, s = v["trace"], v["summary"]
+        axes[row, 0].plot(t, tr["V"], color="tab:orange", lw=1.2, label="V")
+        axes[row, 0].plot(t, tr["kinetic"], color="0.5", lw=0.8, label="½ e'ᵀ M e'")
+        axes[row, 0].plot(t, tr["potential"], color="tab:blue", lw=0.8, label="∫ μᵀ K_p(μ) dμ")
+        axes[row, 1].plot(t, tr["Vdot"], color="tab:orange", lw=1.0)
+        axes[row, 1].axhline(0, color="0.6", lw=0.8)
+        for ax in axes[row]:
+            for start, end in s["intervals"]:
+                ax.axvspan(start, end, color="tab:red", alpha=0.15, lw=0)
+        axes[row, 0].set_ylabel(f"case {case}: V")
+        axes[row, 1].set_ylabel(f"case {case}: V' (red: V' > 0)")
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    save(fig, path, tight=True)
