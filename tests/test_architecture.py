@@ -1,6 +1,7 @@
 """The structure a new engineer relies on: one table per concept, one home per job (issue 10)."""
 
 import ast
+import dataclasses
 import importlib
 import pkgutil
 import re
@@ -29,6 +30,23 @@ def test_every_controller_field_has_a_unit_a_default_a_doc_and_a_check():
             assert controller_defaults(period=0.01, **{f.name: f.default})
         assert f.name in ControllerSpec.__dataclass_fields__
         assert f.name in (ControllerSpec.__doc__ or "")
+
+
+# What a ControllerSpec holds besides one attribute per CONTROLLER_FIELDS entry.
+CONTROLLER_SPEC_OWN = ("path", "law", "extra", "digest", "given")
+
+
+def test_controller_spec_has_exactly_the_controller_fields_with_their_defaults():
+    # ControllerSpec is written out as a dataclass (issue 24, item 1): it must not drift from
+    # the table, in names, order or defaults (a required field has none in either).
+    fields = dataclasses.fields(ControllerSpec)
+    assert [f.name for f in fields if f.name not in CONTROLLER_SPEC_OWN] == \
+        [f.name for f in CONTROLLER_FIELDS]
+    assert set(CONTROLLER_SPEC_OWN) <= {f.name for f in fields}
+    defaults = {f.name: f.default for f in fields}
+    for f in CONTROLLER_FIELDS:
+        expected = dataclasses.MISSING if f.default is None else f.default
+        assert defaults[f.name] == expected, f.name
 
 
 def test_every_controller_field_is_documented_in_docs_controller_md():
@@ -352,6 +370,17 @@ def test_the_checker_names_a_circle_and_skips_type_checking_imports(tmp_path):
     assert layering_errors(imports, _modules(package), layers) == [
         "twsbgen/spec.py:1: spec (layer mid) imports sub.a (layer high, higher)",
         "circle of imports: errors -> text -> errors"]
+
+
+# Issue 24, item 5: modules with one job. A module past this many lines holds more than one.
+MAX_MODULE_LINES = 700
+
+
+def test_no_module_is_longer_than_700_lines():
+    long = {str(p.relative_to(PACKAGE_DIR.parent)): n for p in _package_files(PACKAGE_DIR)
+            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, (f"split these by job (a package re-exporting their names, as spec/ and "
+                      f"simulate/ do): {long}")
 
 
 def test_docs_architecture_lists_the_layers_of_twsbgen_layers_py():
