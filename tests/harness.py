@@ -357,7 +357,7 @@ def closed_loop(host: HostController, loop, scenario):
     read = list(loop.structure.measurement_indices)
     U = loop.structure.input_map      # the robot's inputs from the two wheel commands
     spec = loop.model.spec
-    radius = p[spec.wheel_radius_index]
+    radius = spec.wheel_radius_in(p)
     rk4 = nm.rk4
     state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
     out = {key: np.zeros(len(t)) for key in ("x", "pitch", "torque_left", "torque_right")}

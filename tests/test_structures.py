@@ -7,6 +7,7 @@ linearisation is checked against the published linear equations written out here
 import dataclasses
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -281,3 +282,33 @@ def test_voltage_robot_outputs_say_volts_never_newton_metres_for_the_commands(tm
     header = texts[tmp_path / "emit-c" / "twsb_controller.h"]
     assert re.search(r"torque_limit;.*V \*/", header)
     assert "(V)^2 s" in (tmp_path / "simulate" / "comparison.md").read_text()
+
+
+def test_the_wheel_radius_is_read_one_way():
+    """Issue 24, item 5: the robot spec's wheel_radius (the value) and wheel_radius_in(p) (its
+    entry of a parameter vector: the SymPy symbol in spec.p) are the only readers of the role."""
+    from twsbgen.numeric import NumericModel
+    from twsbgen.spec import robot_summary
+    for path in (EXAMPLES / "paper_sim.toml", NXT):
+        spec = load_robot(path)
+        R = next(p for p in spec.parameters if p.name == spec.roles["wheel_radius"])
+        assert spec.wheel_radius == R.value and isinstance(spec.wheel_radius, float)
+        assert spec.wheel_radius_in(spec.p) is spec.symbols[R.name]
+        assert spec.wheel_radius_in(range(len(spec.parameters))) == spec.parameters.index(R)
+        assert robot_summary(path).wheel_radius == R.value       # a summary has no symbols
+    nm = NumericModel(derive(load_robot(EXAMPLES / "paper_sim.toml")))
+    assert nm.model.spec.wheel_radius_in(nm.p0) == nm.model.spec.wheel_radius
+    assert str(nm.model.spec.wheel_radius_in(nm.p)) == "p_1"           # R, the second parameter
+    no_role = dataclasses.replace(spec, roles={k: v for k, v in spec.roles.items()
+                                               if k != "wheel_radius"})
+    for read in (lambda s: s.wheel_radius, lambda s: s.wheel_radius_in(s.p)):
+        with pytest.raises(SpecError) as info:
+            read(no_role)
+        assert info.value.key == "roles" and "wheel_radius" in str(info.value)
+    import twsbgen
+    package = Path(twsbgen.__file__).parent
+    for source in package.rglob("*.py"):
+        text = source.read_text()
+        if source.relative_to(package).as_posix() != "spec/robot.py":
+            assert not re.search(r"roles(\[|\.get\()[\"']wheel_radius", text), source
+            assert "wheel_radius_index" not in text, source

@@ -161,7 +161,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     x_ref, v_ref, a_ref = r
     P = {f.param: sp.Symbol(f.param, positive=True) for f in law_param_fields(controller.law)}
     c1, c2 = exact(controller.c1), exact(controller.c2)
-    R = spec.symbols[spec.roles["wheel_radius"]]
+    R = spec.wheel_radius_in(spec.p)
     derived, steps, state, updates = [], [], [], []
 
     def let(name, expr):
@@ -236,7 +236,7 @@ def _compensation(model: Model, m, r):
     if model.input_matrix is None:
         raise SpecError(spec.path, "generalized_forces.inputs",
                         "ANPD's model compensation needs inputs that enter linearly")
-    R = spec.symbols[spec.roles["wheel_radius"]]
+    R = spec.wheel_radius_in(spec.p)
     phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate = m
     x_ref, v_ref, a_ref = r
     st = spec.structure

@@ -60,7 +60,7 @@ class ImuModel:
         q, qd = spec.q, spec.qd
         qdd = [sp.Symbol(f"{s.name}_ddot", real=True) for s in q]
         il, ir, ia = spec.slots
-        radius = spec.p[spec.wheel_radius_index]
+        radius = spec.wheel_radius_in(spec.p)
         alpha = q[ia]
         d_forward, _, d_up = (float(v) for v in position)
         x = radius * (q[il] + q[ir]) / 2
@@ -252,7 +252,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware
     n, k = nm.n, nm.k
     p = nm.p0
     il, ir, ia = loop.slots
-    radius = p[loop.model.spec.wheel_radius_index]
+    radius = loop.model.spec.wheel_radius_in(p)
     xs, us, xis = ca.SX.sym("x", 2 * n), ca.SX.sym("u", nm.m), ca.SX.sym("xi", k * loop.substeps)
     xk = xs
     for s in range(loop.substeps):

@@ -105,7 +105,7 @@ def fully_actuated(model: Model, controller, numeric: NumericModel | None = None
         raise TwsbError(f"actuated coordinates {list(actuated)} are not in 0..{n - 1}")
     x, xi, p, env = nm.x, nm.xi, nm.p, nm.env
     r = ca.SX.sym("r", 3)
-    R = p[spec.wheel_radius_index]
+    R = spec.wheel_radius_in(p)
     wheels = {st.left, st.right}
     q, qd = x[:n], x[n:]
     q_des = ca.vertcat(*[r[0] / R if i in wheels else 0 for i in range(n)])

@@ -109,7 +109,7 @@ def lyapunov_function(model: Model, controller, numeric: NumericModel | None = N
     x, u, xi, p = nm.x, nm.u, nm.xi, nm.p
     r = ca.SX.sym("r", 3)
     a_ref = ca.SX.sym("a_ref")
-    R = p[spec.wheel_radius_index]
+    R = spec.wheel_radius_in(p)
     q_d = [0] * n
     qd_d = [0] * n
     q_d[il] = q_d[ir] = r[0] / R

@@ -294,7 +294,7 @@ class ClosedLoop:
         return (u[0] + u[1]) / 2
 
     def _position(self, x, p):
-        R = p[self.model.spec.wheel_radius_index]
+        R = self.model.spec.wheel_radius_in(p)
         il, ir, _ = self.slots
         return R * (x[il] + x[ir]) / 2
 

@@ -226,17 +226,22 @@ class RobotSpec:
         """The unit of the law's wheel commands: the inputs' unit ("N m" when none is given)."""
         return self.inputs[0].unit if self.inputs and self.inputs[0].unit else "N m"
 
-    @property
-    def wheel_radius_index(self) -> int:
-        """Index in the parameter vector p of the parameter with the role wheel_radius."""
-        if "wheel_radius" not in self.roles:
-            raise SpecError(self.path, "roles", "the controller needs the role wheel_radius")
-        return [p.name for p in self.parameters].index(self.roles["wheel_radius"])
+    # The wheel radius is read one way: its value (wheel_radius), or its entry of a parameter
+    # vector (wheel_radius_in: spec.p gives its SymPy symbol, a NumericModel's p its CasADi one).
 
     @property
     def wheel_radius(self) -> float:
-        """The wheel radius (m): the nominal value of the wheel_radius parameter."""
-        return self.parameters[self.wheel_radius_index].value
+        """The wheel radius (m): the nominal value of the parameter with the role wheel_radius."""
+        return self.wheel_radius_in(self.parameters).value
+
+    def wheel_radius_in(self, p):
+        """The wheel radius's entry of ``p``, any sequence in the order of :attr:`parameters`:
+        its SymPy symbol in :attr:`p`, its CasADi symbol in a NumericModel's ``p``, its value in
+        a vector of values (NumericModel.p0, a drawn robot's). SpecError naming ``roles`` when no
+        parameter has the role wheel_radius."""
+        if "wheel_radius" not in self.roles:
+            raise SpecError(self.path, "roles", "the controller needs the role wheel_radius")
+        return p[[q.name for q in self.parameters].index(self.roles["wheel_radius"])]
 
 
 def _declared(data, section, path, required=True):
