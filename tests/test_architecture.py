@@ -55,6 +55,11 @@ def test_every_controller_field_is_documented_in_docs_controller_md():
         key = f.toml_key.split(".")[-1]
         cell = f"`[units] {key}`" if f.toml_key.startswith("units.") else f"`{key}`"
         assert cell in table, f"{f.toml_key} is not in docs/controller.md's field table"
+    from twsbgen.laws import LAWS
+    for law in LAWS.values():
+        for f in law.fields:      # a law's own fields: a row of that law's
+            assert f"| `{law.name}` | `{f.toml_key}` |" in table, \
+                f"law {law.name}'s field {f.toml_key} is not in docs/controller.md"
 
 
 def test_every_params_field_is_in_the_c_header_with_its_doc():

@@ -1,7 +1,7 @@
-"""docs/architecture.md's recipes followed literally, in a test's own files: a target language
-here (a law: tests/test_laws.py; a board family: tests/test_board_registry.py; a controller
-field: below). Each recipe's steps are the comments of its test; the test edits no file of the
-package."""
+"""docs/architecture.md's recipes followed literally: a target language (in the test's own
+files) and a controller field (on a copy of the tree); a law is tests/test_laws.py's and a board
+family tests/test_board_registry.py's. Each recipe's steps are the comments of its test; no test
+edits a file of the checkout."""
 
 from pathlib import Path
 
@@ -150,3 +150,71 @@ def test_a_target_name_is_registered_once_and_unknown_ones_are_named(plain_pytho
     with pytest.raises(TwsbError, match=r"unknown target 'cobol' \(registered: c, python, plain-python\)"):
         render.generate_target(load_robot(EXAMPLES / "paper_sim.toml"),
                                load_controller(EXAMPLES / "anpd_gains.toml"), "cobol")
+
+
+# -- How to add a controller field ----------------------------------------------------------
+
+FIELD = ('''    Field("rate_limit", "rad/s", 50.0, "abs(pitch rate) the estimator is trusted up to",
+          "positive", param="rate_limit"),
+''')
+
+
+def _edit(path, anchor, text, after=True):
+    source = path.read_text()
+    assert source.count(anchor) == 1, f"{path.name}: the recipe's anchor {anchor!r} moved"
+    path.write_text(source.replace(anchor, anchor + text if after else text + anchor))
+
+
+@pytest.mark.slow
+def test_a_controller_field_added_by_its_recipe_reaches_every_output(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[1]
+    tree = tmp_path / "tree"
+    for name in ("twsbgen", "templates", "docs", "examples", "tests"):
+        shutil.copytree(root / name, tree / name, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(root / "pyproject.toml", tree)
+    controller_py = tree / "twsbgen" / "spec" / "controller.py"
+    # Step 1: a Field in CONTROLLER_FIELDS.
+    _edit(controller_py, '''          param="output_scale", key="units.output"),
+''', FIELD)
+    # Step 2: ControllerSpec's attribute (order, default) and its docstring line.
+    _edit(controller_py, "    output_scale: float = 1.0\n", "    rate_limit: float = 50.0\n")
+    _edit(controller_py, "    extra: the law's own fields",
+          "    rate_limit: abs(pitch rate) the estimator is trusted up to (rad/s);\n", after=False)
+    # Step 3 (use it in the law) is for a field that changes the law; this one only travels.
+    # Step 4: its row in docs/controller.md.
+    _edit(tree / "docs" / "controller.md", "| 1.0 |\n\nA law may have fields of its own",
+          "| `rate_limit` | abs(pitch rate) the estimator is trusted up to (rad/s) | 50.0 |\n", after=False)
+    gains = tmp_path / "gains.toml"
+    gains.write_text((root / "examples" / "anpd_gains.toml").read_text() + "rate_limit = 20.0\n")
+    check = f"""
+import re
+from pathlib import Path
+import twsbgen
+assert Path(twsbgen.__file__).is_relative_to({str(tree)!r}), twsbgen.__file__
+from twsbgen.codegen.render import generate
+from twsbgen.spec import load_controller, load_robot, controller_defaults
+c = load_controller({str(gains)!r})
+assert c.rate_limit == 20.0 and "rate_limit" in c.given
+assert c.param_values()["rate_limit"] == 20.0
+assert controller_defaults(period=0.01).rate_limit == 50.0
+out = generate(load_robot({str(tree / "examples" / "paper_sim.toml")!r}), c)
+header = out.controller["twsb_controller.h"]
+assert re.search(r"float rate_limit;.*trusted up to", header), header
+assert "20.0f" in out.controller["twsb_controller.c"] or "20.0F" in out.controller["twsb_controller.c"]
+assert '"rate_limit": 20.0' in out.reference["twsb_controller_ref.py"]
+print("ok")
+"""
+    env = {k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = str(tree)
+    run = subprocess.run([sys.executable, "-c", check], cwd=tree, env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr[-3000:]
+    # The checks docs/architecture.md names hold on the edited tree.
+    tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-x",
+                            "tests/test_architecture.py", "-k", "field or controller_spec"],
+                           cwd=tree, env=env, capture_output=True, text=True, timeout=600)
+    assert tests.returncode == 0, tests.stdout[-3000:]
+    assert " passed" in tests.stdout
