@@ -81,8 +81,8 @@ def test_a_period_the_firmware_cannot_tick_fails_at_load_time(tmp_path, run_cli)
     assert_user_error(status, err, gains, "period", "whole number of microseconds", out)
 
 
-PACKAGES = ("twsbgen.analysis", "twsbgen.robustness", "twsbgen.reports", "twsbgen.codegen",
-            "twsbgen.boards", "twsbgen.boards.stm32f4")
+PACKAGES = ("twsbgen.app", "twsbgen.analysis", "twsbgen.robustness", "twsbgen.reports",
+            "twsbgen.codegen", "twsbgen.boards", "twsbgen.boards.stm32f4")
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -354,18 +354,20 @@ def test_unwritable_output_is_one_line(run_cli, tmp_path):
 
 
 def test_failed_write_leaves_the_target_as_it_was(tmp_path, monkeypatch):
-    import twsbgen.codegen as codegen
+    from twsbgen.app.emit import emit_c
+    from twsbgen.reports import folders
+    from twsbgen.spec import load_controller, load_robot
     target = tmp_path / "fw"
     target.mkdir()
     (target / "twsb_controller.c").write_text("old")
-    real_write = codegen._write
+    real_write = folders.write_files
 
-    def failing(files, out, output_dir, user_files=()):
+    def failing(files, out, user_files=()):
         files = dict(files)
         files["missing/folder"] = ""                  # fails: no such folder in the staging area
-        real_write(files, out, output_dir, user_files)
-    monkeypatch.setattr(codegen, "_write", failing)
+        real_write(files, out, user_files)
+    monkeypatch.setattr(folders, "write_files", failing)
     with pytest.raises((OSError, TwsbError)):
-        codegen.emit_c(ROBOT, GAINS, boards.get("host"), target)
+        emit_c(load_robot(ROBOT), load_controller(GAINS), boards.get("host"), out=target)
     assert [p.name for p in target.iterdir()] == ["twsb_controller.c"]
     assert (target / "twsb_controller.c").read_text() == "old"

@@ -10,7 +10,9 @@ The Python API is the pipeline; the CLI is a thin shell over it::
     twsbgen.linearise(model)       # python-control StateSpace at upright (period=T: discrete)
     twsbgen.result_figure(result)  # a simulated run as a matplotlib Figure
 
-docs/examples/notebook.py is a notebook-style walk through the API.
+Each command's workflow is one function of :mod:`twsbgen.app` (``twsbgen.app.simulate.simulate``,
+``twsbgen.app.tune.tune``, ...), the one the CLI calls; ``derive`` here is
+``twsbgen.app.derive.derive``. docs/examples/notebook.py is a notebook-style walk through the API.
 """
 
 __all__ = ["load_robot", "load_controller", "derive", "linearise", "result_figure", "__version__"]
@@ -27,7 +29,7 @@ def __getattr__(name):
         from .spec import load_controller
         return load_controller
     if name == "derive":
-        from .model import derive
+        from .app.derive import derive      # the command's use case: derive(spec[, out])
         return derive
     if name == "linearise":
         from .analysis.linear import linearise

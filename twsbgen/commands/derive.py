@@ -1,10 +1,12 @@
-"""`twsbgen derive`."""
+"""`twsbgen derive`: the click shell over :func:`twsbgen.app.derive.derive`."""
 
 from __future__ import annotations
 
 import click
 
 from . import ROBOT, default_out, out_option
+
+__all__ = ["derive"]
 
 
 @click.command()
@@ -16,19 +18,14 @@ def derive(robot, out):
     Writes OUT/model.json (M, C, G, B, B_xi as expression strings) and OUT/model.md
     (the equations in LaTeX, structural checks, differences from the [reference] equations).
     """
-    from ..model import derive as derive_model
-    from ..reports.derive import model_json, model_markdown
-    from ..reports.folders import output_dir, written_line
+    from ..app.derive import derive as run
+    from ..reports.derive import summary_lines
+    from ..reports.folders import written_line
     from ..spec import load_robot
 
     spec = load_robot(robot)
-    model = derive_model(spec)
-    markdown = model_markdown(model)
     out = default_out(out, spec, "derive")
-    with output_dir(out) as tmp:
-        (tmp / "model.json").write_text(model_json(model))
-        (tmp / "model.md").write_text(markdown)
-    for c in model.checks:
-        mark = "ok  " if c.holds else "FAIL"
-        click.echo(f"  [{mark}] {c.name}: {c.method}" + (f" ({c.detail})" if c.detail else ""))
+    model = run(spec, out)
+    for line in summary_lines(model):
+        click.echo(line)
     click.echo(written_line(out))

@@ -1,4 +1,5 @@
-"""`twsbgen emit-c` and `twsbgen emit-py`."""
+"""`twsbgen emit-c` and `twsbgen emit-py`: the click shells over :func:`twsbgen.app.emit.emit_c`
+and :func:`twsbgen.app.emit.emit_py`."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ from pathlib import Path
 
 import click
 
-from . import ROBOT, controller_option, out_option
+from . import ROBOT, controller_option, default_out, out_option
+
+__all__ = ["BoardOption", "emit_c", "emit_py"]
 
 
 class BoardOption(click.Option):
@@ -41,11 +44,15 @@ def emit_c(robot, controller, board, board_file, out):
     Makefile for a shared library.
     """
     from .. import boards
-    from ..codegen import emit_c as emit
+    from ..app.emit import emit_c as run
+    from ..reports.folders import written_line
+    from ..spec import load_controller, load_robot
 
     family = boards.get(board)        # an unknown board fails before any work
-    written, out = emit(robot, controller, family, out, board_file)
-    from ..reports.folders import written_line
+    spec, ctrl = load_robot(robot), load_controller(controller)
+    description = family.description(board_file)
+    out = out if out is not None else default_out(None, spec, "emit-c") / family.name
+    run(spec, ctrl, family, description, out)
     click.echo(written_line(out))
     click.echo(f"  build: cd {out} && {family.build_hint}")
 
@@ -61,9 +68,12 @@ def emit_py(robot, controller, out):
     the same operations in the same order. Controller(params).step(measurement, reference)
     returns the torques and the status bits.
     """
-    from ..codegen import emit_python as emit
-
+    from ..app.emit import emit_py as run
     from ..reports.folders import written_line
-    _, out = emit(robot, controller, out)
+    from ..spec import load_controller, load_robot
+
+    spec, ctrl = load_robot(robot), load_controller(controller)
+    out = default_out(out, spec, "emit-py")
+    run(spec, ctrl, out)
     click.echo(written_line(out))
 

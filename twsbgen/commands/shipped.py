@@ -1,5 +1,6 @@
 """`twsbgen examples` and `twsbgen docs`: the example files and the documentation shipped in
-the package (twsbgen.resources), so an installed twsbgen has something to start from."""
+the package (twsbgen.resources), so an installed twsbgen has something to start from; the click
+shells over :mod:`twsbgen.app.shipped` (the copy, the name lookup)."""
 
 from __future__ import annotations
 
@@ -7,20 +8,7 @@ from pathlib import Path
 
 import click
 
-EXAMPLE_SUFFIXES = (".toml", ".py")
-
-
-def _lookup(kind, name, suffixes):
-    from ..errors import TwsbError
-    from ..resources import names
-
-    available = names(kind, suffixes)
-    for candidate in (name, *(name + s for s in suffixes)):
-        if candidate in available:
-            return candidate
-    shown = ", ".join(Path(n).stem if kind == "docs" else n for n in available)
-    raise TwsbError(f"no {kind[:-1] if kind == 'examples' else 'doc'} named '{name}' "
-                    f"(available: {shown})")
+__all__ = ["examples", "copy", "docs"]
 
 
 @click.group(invoke_without_command=True)
@@ -33,6 +21,7 @@ def examples(ctx):
     """
     if ctx.invoked_subcommand is not None:
         return
+    from ..app.shipped import EXAMPLE_SUFFIXES
     from ..resources import describe, names
 
     entries = names("examples", EXAMPLE_SUFFIXES)
@@ -48,21 +37,9 @@ def examples(ctx):
 @click.option("--force", is_flag=True, help="Overwrite files that already exist in DIR.")
 def copy(names, folder, force):
     """Copy the examples NAME... (with or without .toml / .py; 'all' for every one) into DIR."""
-    from ..errors import TwsbError
-    from ..resources import names as shipped, read_text
+    from ..app.shipped import copy_examples
 
-    chosen = (shipped("examples", EXAMPLE_SUFFIXES) if "all" in names
-              else [_lookup("examples", n, EXAMPLE_SUFFIXES) for n in names])
-    chosen = list(dict.fromkeys(chosen))
-    existing = [n for n in chosen if (folder / n).exists()]
-    if existing and not force:
-        raise TwsbError(f"{folder / existing[0]}: exists (give --force to overwrite)")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        for name in chosen:
-            (folder / name).write_text(read_text("examples", name))
-    except OSError as exc:
-        raise TwsbError(f"{folder}: cannot write the examples: {exc.strerror or exc}") from None
+    chosen = copy_examples(names, folder, force)
     click.echo(f"copied {', '.join(chosen)} to {folder}")
 
 
@@ -73,6 +50,7 @@ def docs(name):
 
     e.g. `twsbgen docs robot-spec` (the robot description format), `twsbgen docs controller`.
     """
+    from ..app.shipped import shipped_name
     from ..resources import describe, names, read_text
 
     if name is None:
@@ -82,4 +60,4 @@ def docs(name):
             click.echo(f"  {Path(page).stem:{width}s}  {describe('docs', page)}")
         click.echo("read one with: twsbgen docs NAME")
         return
-    click.echo(read_text("docs", _lookup("docs", name, (".md",))), nl=False)
+    click.echo(read_text("docs", shipped_name("docs", name, (".md",))), nl=False)

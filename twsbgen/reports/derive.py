@@ -4,8 +4,10 @@ This module owns what derive writes about a derived :class:`~twsbgen.model.Model
 of model.json (names, parameter values, the matrices as expression strings, the structural
 checks), the comparison of the derived matrices with the description's [reference] equations,
 and model.md (the equations in LaTeX, the parameter and check tables, the differences), built
-with :class:`~twsbgen.reports.document.Doc`. The command itself (loading, deriving, writing the
-folder) is :mod:`twsbgen.commands.derive`.
+with :class:`~twsbgen.reports.document.Doc`; :func:`write_model` writes both, all or nothing,
+and :func:`summary_lines` are the lines the command prints. The derivation is
+:mod:`twsbgen.model`, the use case (derive, then write) :mod:`twsbgen.app.derive`, the click
+shell :mod:`twsbgen.commands.derive`.
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ from ..errors import SpecError
 from ..model import Model
 from ..spec import parse_expression
 from .document import Doc
-from .folders import header_lines
+from .folders import header_lines, output_dir
 
-__all__ = ["MATRICES", "model_dict", "model_json", "compare_with_reference", "model_markdown"]
+__all__ = ["MATRICES", "model_dict", "model_json", "compare_with_reference", "model_markdown",
+           "write_model", "summary_lines"]
 
 MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)
     "mass_matrix": ("mass_matrix", "M(q)"),
@@ -146,3 +149,18 @@ def model_markdown(model: Model) -> str:
             doc.table(["matrix", "entry", "printed", "derived", "why"],
                       [[k, w, f"${L(p)}$", f"${L(d)}$", note] for k, w, p, d, note in diffs])
     return doc.markdown()
+
+
+def write_model(model: Model, out):
+    """OUT/model.json and OUT/model.md, all or nothing (both are built before the folder is)."""
+    markdown = model_markdown(model)
+    with output_dir(out) as tmp:
+        (tmp / "model.json").write_text(model_json(model))
+        (tmp / "model.md").write_text(markdown)
+
+
+def summary_lines(model: Model):
+    """What `twsbgen derive` prints: one line per structural check."""
+    for c in model.checks:
+        mark = "ok  " if c.holds else "FAIL"
+        yield f"  [{mark}] {c.name}: {c.method}" + (f" ({c.detail})" if c.detail else "")

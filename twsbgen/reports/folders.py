@@ -1,4 +1,5 @@
-"""Output folders written all or nothing, and the deterministic headers of generated files."""
+"""Output folders written all or nothing (:func:`output_dir`, :func:`write_files`), and the
+deterministic headers of generated files."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 
 from ..errors import TwsbError
 
-__all__ = ["output_dir", "header_lines", "written", "written_line", "MANIFEST"]
+__all__ = ["output_dir", "write_files", "header_lines", "written", "written_line", "MANIFEST"]
 
 
 MANIFEST = ".twsbgen-output"   # in each output folder: the files the command wrote
@@ -136,6 +137,14 @@ def written_line(target, limit=12, on_disk=False):
     else:
         shown = names
     return f"wrote {len(names)} file{'' if len(names) == 1 else 's'} to {target}: {', '.join(shown)}"
+
+
+def write_files(files: dict, out, user_files=()):
+    """Write {file name: text} into the folder ``out``, all or nothing (:func:`output_dir`;
+    ``user_files`` as there)."""
+    with output_dir(out, user_files) as tmp:
+        for name, text in files.items():
+            (tmp / name).write_text(text)
 
 
 def header_lines(kind, inputs):

@@ -1,0 +1,114 @@
+"""The use cases (twsbgen.app, issue 24 item 4): each command's workflow called as a function of
+typed objects, without the CLI, on the paper robot; what it returns is what the command writes
+and prints, and a bad option is refused with twsbgen's errors before any work."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import EXAMPLES
+from twsbgen import boards
+from twsbgen.errors import SpecError, TwsbError
+from twsbgen.spec import load_controller, load_robot
+
+ROBOT = EXAMPLES / "paper_sim.toml"
+GAINS = EXAMPLES / "anpd_gains.toml"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_robot(ROBOT)
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return load_controller(GAINS)
+
+
+def files_of(folder):
+    """{relative path: bytes} of every file under ``folder``."""
+    folder = Path(folder)
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+# -- derive -----------------------------------------------------------------------------------
+
+def test_derive_returns_the_model_and_writes_what_the_cli_writes(spec, tmp_path, run_cli):
+    import twsbgen
+    from twsbgen.app.derive import derive
+    from twsbgen.reports.derive import summary_lines
+
+    model = derive(spec, tmp_path / "app")
+    assert model.mass_matrix.shape == (3, 3) and all(c.holds for c in model.checks)
+    assert twsbgen.derive is derive            # the notebook API is the use case
+    assert derive(spec).mass_matrix == model.mass_matrix     # no folder: nothing written
+    status, out, err = run_cli("derive", ROBOT, "--out", tmp_path / "cli")
+    assert status == 0, err
+    assert files_of(tmp_path / "app") == files_of(tmp_path / "cli")
+    assert out.splitlines()[:-1] == list(summary_lines(model))
+
+
+def test_derive_refuses_a_robot_the_derivation_cannot_take(tmp_path):
+    from twsbgen.app.derive import derive
+    bad = tmp_path / "bad.toml"
+    bad.write_text(ROBOT.read_text().replace('kinetic = "T"', 'kinetic = "T + alpha_dot"', 1))
+    with pytest.raises(SpecError, match="quadratic"):
+        derive(load_robot(bad), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+# -- emit-c, emit-py --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("board", ["host", "stm32f4"])
+def test_emit_c_returns_the_files_it_writes(spec, gains, tmp_path, board, run_cli):
+    from twsbgen.app.emit import emit_c
+    family = boards.get(board)
+    printed = emit_c(spec, gains, family)
+    assert printed.out is None and "twsb_controller.c" in printed.names
+    written = emit_c(spec, gains, family, out=tmp_path / "app")
+    assert written.out == tmp_path / "app"
+    on_disk = files_of(tmp_path / "app")
+    assert {n: t.encode() for n, t in written.files.items()} == \
+        {n: b for n, b in on_disk.items() if not n.startswith(".twsbgen")}
+    status, _, err = run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", board,
+                             "--out", tmp_path / "cli")
+    assert status == 0, err
+    assert on_disk == files_of(tmp_path / "cli")
+
+
+def test_emit_c_never_overwrites_the_users_file(spec, gains, tmp_path):
+    from twsbgen.app.emit import emit_c
+    family = boards.get("stm32f4")
+    user = [name for _, name in family.user_files]
+    assert user
+    (tmp_path / user[0]).parent.mkdir(parents=True, exist_ok=True)
+    emit_c(spec, gains, family, out=tmp_path)
+    (tmp_path / user[0]).write_text("mine")
+    again = emit_c(spec, gains, family, out=tmp_path)
+    assert user[0] not in again.files
+    assert (tmp_path / user[0]).read_text() == "mine"
+
+
+def test_emit_py_reference_matches_the_generated_copy(spec, gains, tmp_path):
+    from twsbgen.app.emit import emit_py
+    from conftest import ROOT
+    result = emit_py(spec, gains, out=tmp_path)
+    assert result.names == ["twsb_controller_ref.py"]
+    assert (tmp_path / "twsb_controller_ref.py").read_text() == \
+        (ROOT / "generated" / "python" / "twsb_controller_ref.py").read_text()
+
+
+# -- examples copy ----------------------------------------------------------------------------
+
+def test_copy_examples_copies_and_refuses_to_overwrite(tmp_path):
+    from twsbgen.app.shipped import copy_examples
+    assert copy_examples(["paper_sim", "anpd_gains.toml"], tmp_path) == ["paper_sim.toml",
+                                                                        "anpd_gains.toml"]
+    assert (tmp_path / "paper_sim.toml").read_text() == ROBOT.read_text()
+    with pytest.raises(TwsbError, match="exists .give --force"):
+        copy_examples(["paper_sim"], tmp_path)
+    with pytest.raises(TwsbError, match="no example named 'nope'"):
+        copy_examples(["nope"], tmp_path)
+    assert copy_examples(["paper_sim"], tmp_path, force=True) == ["paper_sim.toml"]
