@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from twsbgen.analysis import roa
-from twsbgen.bound import optimal_bound
+from twsbgen.bound import law_runs, optimal_bound
 from twsbgen.model import derive
-from twsbgen.reports.bound import law_runs
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller, load_robot
 

@@ -112,3 +112,67 @@ def test_copy_examples_copies_and_refuses_to_overwrite(tmp_path):
     with pytest.raises(TwsbError, match="no example named 'nope'"):
         copy_examples(["nope"], tmp_path)
     assert copy_examples(["paper_sim"], tmp_path, force=True) == ["paper_sim.toml"]
+
+
+# -- simulate ---------------------------------------------------------------------------------
+
+def test_simulate_writes_what_the_cli_writes_and_returns_the_runs(spec, gains, tmp_path, run_cli):
+    import numpy as np
+    from twsbgen.app.simulate import SimulateOptions, law_controllers, simulate
+    from twsbgen.reports.simulate import summary_lines
+    from twsbgen.scenarios import preset
+    from twsbgen.simulate import ClosedLoop
+
+    controllers = law_controllers(gains, {"pd": None, "anpd": None})
+    scenario = preset("2", duration=1.5, pulse="gravity_23deg")
+    result = simulate(spec, controllers, scenario, SimulateOptions(), tmp_path / "app")
+    assert result.laws == ["pd", "anpd"] and result.out == tmp_path / "app"
+    assert result.controllers["pd"].law == "pd" and result.controllers["pd"].kp1 == gains.kp1
+    status, out, err = run_cli("simulate", ROBOT, "--controller", GAINS, "--case", "2",
+                               "--duration", "1.5", "--pulse", "gravity_23deg",
+                               "--compare", "pd,anpd", "--out", tmp_path / "cli")
+    assert status == 0, err
+    assert files_of(tmp_path / "app") == files_of(tmp_path / "cli")
+    assert out.splitlines()[:-1] == list(summary_lines(result))
+    # the runs are the closed loops' own, and what metrics.json says
+    direct = ClosedLoop(result.loops["anpd"].model, controllers["anpd"]).simulate(scenario)
+    np.testing.assert_array_equal(direct.pitch, result.runs["anpd"].pitch)
+    written = json.loads((tmp_path / "app" / "anpd" / "metrics.json").read_text())
+    assert written["angle"] == result.runs["anpd"].metrics["angle"]
+
+
+def test_simulate_of_a_model_and_of_a_description_agree(paper_model, spec, gains):
+    import numpy as np
+    from twsbgen.app.simulate import simulate
+    from twsbgen.scenarios import preset
+
+    scenario = preset("1", duration=1.0)
+    a = simulate(paper_model, gains, scenario)
+    b = simulate(spec, gains, scenario)
+    assert a.out is None and a.laws == ["anpd"]
+    np.testing.assert_array_equal(a.runs["anpd"].x, b.runs["anpd"].x)
+
+
+def test_simulate_reads_a_scenario_file_and_names_it(spec, gains, tmp_path):
+    from twsbgen.app.simulate import simulate
+    push = tmp_path / "push.toml"
+    push.write_text("duration = 1.0\n[disturbance]\namplitude = 0.05\ncentre = 0.5\n")
+    result = simulate(spec, gains, push, out=tmp_path / "out")
+    assert result.scenario_file == push and result.scenario.duration == 1.0
+    data = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert data["scenario"] == "push.toml" and "push.toml" in data["generator"][-1]
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(scenario=("noise", 1.0), optimal=True), "noise-free scenarios"),
+    (dict(scenario=("1", -1.0)), "scenario duration must be positive"),
+    (dict(scenario=("1", 1.0), controllers={}), "no controller"),
+])
+def test_simulate_refuses_bad_inputs_before_writing(spec, gains, tmp_path, bad, message):
+    from twsbgen.app.simulate import SimulateOptions, simulate
+    from twsbgen.scenarios import preset
+    case, duration = bad["scenario"]
+    with pytest.raises(TwsbError, match=message):
+        simulate(spec, bad.get("controllers", gains), preset(case, duration=duration),
+                 SimulateOptions(optimal=bad.get("optimal", False)), tmp_path / "out")
+    assert not (tmp_path / "out").exists()

@@ -13,6 +13,11 @@ a torque sequence that is feasible here, so the problem's global minimum is a lo
 objective. ipopt finds a local minimum; :func:`optimal_bound` starts it from each given
 trajectory (e.g. each law's own run) and keeps the least value, which is at most each law's
 objective when that law's run is feasible. It is a bound to the extent that value is global.
+:func:`law_runs` gives those starts: each law's run of the scenario and its objective.
+
+This module is the optimal-control problem only; the use case of `twsbgen bound` is
+:mod:`twsbgen.app.bound` (and :mod:`twsbgen.app.simulate` for ``--compare ...,optimal``), what
+it writes and prints :mod:`twsbgen.reports.bound`, its click shell :mod:`twsbgen.commands.bound`.
 
 Speed: ipopt's time goes into the constraint Jacobian and the Hessian of the Lagrangian, and the
 problem's structure makes both blocks of one period: d x_{k+1} / d (x_k, u_k) and the Hessian of
@@ -36,7 +41,7 @@ from .errors import TwsbError
 from .numeric import NumericModel, jit
 from .simulate import ClosedLoop, Scenario
 
-__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "optimal_bound"]
+__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "optimal_bound"]
 
 #: how ipopt's derivatives are evaluated (see the module docstring)
 DERIVATIVES = ("compiled", "casadi")
@@ -157,6 +162,23 @@ def _assemble(nrow, ncol, rows, cols, values):
     order = np.lexsort((rows, cols))          # CasADi stores non-zeros column by column
     sp = ca.Sparsity.triplet(nrow, ncol, rows[order].tolist(), cols[order].tolist())
     return ca.sparsity_cast(values[order.tolist()], sp)
+
+
+def law_runs(model, controllers: dict, scenario: Scenario):
+    """Each law's run of ``scenario``: ({law: {"objective", "fallen"}}, warm starts).
+
+    controllers: {law: ControllerSpec}. The starts, (law, X (N x 2n), U (N x m)), are the runs
+    that stayed up: a fallen run breaks the bound's pitch limit and is a poor start.
+    """
+    from .analysis.run import simulate_states
+    from .simulate import objective
+    rows, starts = {}, []
+    for law, c in controllers.items():
+        res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
+        rows[law] = {"objective": objective(res), "fallen": bool(res.metrics["fallen"])}
+        if not res.metrics["fallen"]:
+            starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
+    return rows, starts
 
 
 def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=1000,

@@ -38,7 +38,8 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     from ..errors import TwsbError
     from ..jsonable import to_json
     from ..model import derive
-    from ..reports.bound import add_bound, bound_data, bound_lines, law_runs
+    from ..bound import law_runs
+    from ..reports.bound import add_bound, bound_data, bound_lines
     from ..reports.document import Doc
     from ..reports.folders import output_dir
     from ..simulate import Scenario

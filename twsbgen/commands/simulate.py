@@ -1,10 +1,47 @@
-"""`twsbgen simulate`."""
+"""`twsbgen simulate`: the click shell over :func:`twsbgen.app.simulate.simulate`, and the syntax
+of ``--compare`` (:func:`parse_compare`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from . import ROBOT, LawName, controller_option, law_names, out_option
+from . import ROBOT, LawName, controller_option, default_out, law_names, out_option
+
+__all__ = ["parse_compare", "simulate"]
+
+
+def parse_compare(text):
+    """--compare's value -> ({law: gain file or None}, optimal): 'pd,npd' runs each law on
+    --controller's gains (None), 'pd=a.toml,anpd=b.toml' each law on its own file; 'optimal'
+    among them asks for the bound. Lower case, the first mention of a law wins; TwsbError on
+    an unknown law, a law without its file, or 'optimal' alone."""
+    from ..errors import TwsbError
+    from ..laws import LAWS
+    from ..reports.bound import OPTIMAL
+
+    items = [w.strip() for w in text.split(",")]
+    laws = [w for w in items if w.lower() != OPTIMAL]
+    optimal = len(laws) != len(items)
+    if optimal and not any(laws):
+        raise TwsbError("--compare optimal needs at least one law to compare with it "
+                        "(e.g. pd,anpd,optimal)")
+    text = ",".join(laws) if optimal else text
+    files = {}
+    for item in (w.strip() for w in text.split(",")):
+        if not item:
+            continue
+        name, sep, path = item.partition("=")
+        name = name.strip().lower()
+        if name not in LAWS:
+            raise TwsbError(f"--compare: unknown law '{name}' (choose from {', '.join(LAWS)})")
+        if sep and not path.strip():
+            raise TwsbError(f"--compare: '{item}' names no gain file (LAW=FILE.toml)")
+        files.setdefault(name, Path(path.strip()) if sep else None)
+    if not files:
+        raise TwsbError(f"--compare: unknown law '{text}' (choose from {', '.join(LAWS)})")
+    return files, optimal
 
 
 @click.command()
@@ -57,18 +94,25 @@ def simulate(robot, controller, law, case, scenario_file, compare, duration, ini
     With --compare, one subfolder per law plus OUT/comparison.md and the laws' plots together
     (own panels when one law's excursions dwarf the others').
     """
-    from pathlib import Path
-
     from ..reports.painter import Painter
-    painter = Painter()     # first: matplotlib loads in another process while this one works
-    from ..reports.simulate import simulate_to_folder
+    with Painter() as painter:  # first: matplotlib loads in another process while this one works
+        from ..app.simulate import SimulateOptions, law_controllers, simulate as run
+        from ..reports.folders import written_line
+        from ..reports.simulate import summary_lines
+        from ..scenarios import preset
+        from ..spec import load_controller, robot_summary
 
-    simulate_to_folder(robot=Path(robot), controller=Path(controller), law=law, case=case,
-                       compare=compare, duration=duration, initial_tilt=initial_tilt,
-                       reference=reference, distance=distance, pulse=pulse,
-                       pulse_amplitude=pulse_amplitude,
-                       noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed,
-                       integration_step=integration_step, out=out, echo=click.echo,
-                       animation=animation,
-                       scenario_file=Path(scenario_file) if scenario_file else None,
-                       painter=painter)
+        spec = robot_summary(robot)     # a robot run before loads without SymPy
+        ctrl = load_controller(controller, law=law, integration_step=integration_step)
+        files, optimal = parse_compare(compare) if compare else ({ctrl.law: None}, False)
+        controllers = law_controllers(ctrl, files, integration_step)
+        scenario = Path(scenario_file) if scenario_file else preset(
+            case, duration=duration, initial_tilt=initial_tilt, reference=reference,
+            distance=distance, pulse=pulse, pulse_amplitude=pulse_amplitude,
+            noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed).validate()
+        out = default_out(out, spec, "simulate")
+        result = run(spec, controllers, scenario, SimulateOptions(optimal, ctrl, animation), out,
+                     painter=painter)
+    for line in summary_lines(result):
+        click.echo(line)
+    click.echo(written_line(out))

@@ -1,35 +1,20 @@
-"""The optimal-control bound in a report: each law's run as a warm start, the bound's table
-(objective and each law's distance from it) and its JSON, shared by `twsbgen bound` and
-`twsbgen simulate --compare ...,optimal`."""
+"""What `twsbgen bound` writes and prints: the optimal-control bound's table (objective and each
+law's distance from it) and its JSON, shared by `twsbgen bound` and `twsbgen simulate --compare
+...,optimal`.
+
+The bound itself (the optimal-control problem and the laws' warm starts) is :mod:`twsbgen.bound`,
+the use case :mod:`twsbgen.app.bound`, the click shell :mod:`twsbgen.commands.bound`.
+"""
 
 from __future__ import annotations
-
-import numpy as np
 
 from ..laws import LAWS
 from .document import Doc
 
-__all__ = ["OPTIMAL", "law_runs", "bound_data", "add_bound", "bound_lines"]
+__all__ = ["OPTIMAL", "bound_data", "add_bound", "bound_lines"]
 
 #: the name that asks `simulate --compare` for the bound's row
 OPTIMAL = "optimal"
-
-
-def law_runs(model, controllers: dict, scenario):
-    """Each law's run of ``scenario``: ({law: {"objective", "fallen"}}, warm starts).
-
-    controllers: {law: ControllerSpec}. The starts, (law, X (N x 2n), U (N x m)), are the runs
-    that stayed up: a fallen run breaks the bound's pitch limit and is a poor start.
-    """
-    from ..analysis.run import simulate_states
-    from ..simulate import ClosedLoop, objective
-    rows, starts = {}, []
-    for law, c in controllers.items():
-        res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
-        rows[law] = {"objective": objective(res), "fallen": bool(res.metrics["fallen"])}
-        if not res.metrics["fallen"]:
-            starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
-    return rows, starts
 
 
 def bound_data(bound, rows: dict) -> dict:
@@ -42,7 +27,7 @@ def bound_data(bound, rows: dict) -> dict:
 
 def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
     """The bound's paragraph and table ("optimal (bound)", then each law: objective, distance
-    from the bound, ratio) in ``doc``; rows as :func:`law_runs` gives them; name(law): a law's
+    from the bound, ratio) in ``doc``; rows as :func:`twsbgen.bound.law_runs` gives them; name(law): a law's
     display name (default: its registry label)."""
     name = name or (lambda law: LAWS[law].label if law in LAWS else law.upper())
     verdict = ("ipopt converged" if bound.success else

@@ -5,8 +5,10 @@ the per-law metrics.json and trajectory.csv, the Table-2-style comparison.md (bu
 :class:`~twsbgen.reports.document.Doc`), and the plots like the paper's Figs. 3-6
 (position.png, angle.png, control.png, disturbance.png), drawn with
 :mod:`twsbgen.reports.plotting` on an Agg canvas, so importing or calling it never changes the
-user's matplotlib backend. :func:`simulate_to_folder` is the command as a function;
-:mod:`twsbgen.commands.simulate` is its click shell.
+user's matplotlib backend. :func:`write_simulation` writes the folder of a
+:class:`~twsbgen.app.simulate.SimulateResult` and :func:`summary_lines` are the lines the command
+prints. The closed loops and their metrics are :mod:`twsbgen.simulate`'s, the use case (run the
+laws, write) :mod:`twsbgen.app.simulate`, the click shell :mod:`twsbgen.commands.simulate`.
 """
 
 from __future__ import annotations
@@ -17,15 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TwsbError
 from ..laws import LAWS
 from .document import Doc
-from .folders import header_lines, output_dir, written_line
+from .folders import header_lines, output_dir
 from .plotting import figure, law_colour, save
 
-__all__ = ["law_name", "parse_laws", "verdict_cell", "improvement", "comparison_table",
-           "comparison_markdown", "plot_files", "plot_runs", "plot_figure", "result_figure",
-           "animate", "simulate_to_folder"]
+__all__ = ["law_name", "verdict_cell", "improvement", "comparison_table", "comparison_markdown",
+           "disturbance_label", "plot_files", "plot_runs", "plot_figure", "result_figure",
+           "animate", "scenario_text", "write_simulation", "summary_lines"]
 
 PLOT_DPI = 110
 
@@ -33,26 +34,6 @@ PLOT_DPI = 110
 def law_name(law):
     """A law's name in simulate's tables and lines: its registry label and reference."""
     return LAWS[law].table_label if law in LAWS else law
-
-
-def parse_laws(text, controller=None):
-    """--compare's value -> {law: gain file or None}: 'pd,npd' runs each law on --controller's
-    gains (None), 'pd=a.toml,anpd=b.toml' each law on its own file (a bare law takes
-    ``controller``). Lower case, the first mention of a law wins; TwsbError on an unknown law."""
-    laws = {}
-    for item in (w.strip() for w in text.split(",")):
-        if not item:
-            continue
-        name, sep, path = item.partition("=")
-        name = name.strip().lower()
-        if name not in LAWS:
-            raise TwsbError(f"--compare: unknown law '{name}' (choose from {', '.join(LAWS)})")
-        if sep and not path.strip():
-            raise TwsbError(f"--compare: '{item}' names no gain file (LAW=FILE.toml)")
-        laws.setdefault(name, Path(path.strip()) if sep else controller)
-    if not laws:
-        raise TwsbError(f"--compare: unknown law '{text}' (choose from {', '.join(LAWS)})")
-    return laws
 
 
 COMPARISON_HEADER = ["controller", "MSE position", "MSE angle", "RMSE position", "RMSE angle",
@@ -127,30 +108,6 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
     return doc.markdown()
-
-
-def _split_optimal(compare):
-    """--compare's value without its 'optimal' entry, and whether it had one."""
-    from .bound import OPTIMAL
-    if not compare:
-        return compare, False
-    items = [w.strip() for w in compare.split(",")]
-    laws = [w for w in items if w.lower() != OPTIMAL]
-    if len(laws) == len(items):
-        return compare, False
-    if not any(laws):
-        raise TwsbError("--compare optimal needs at least one law to compare with it "
-                        "(e.g. pd,anpd,optimal)")
-    return ",".join(laws), True
-
-
-def _optimal(model, ctrl, controllers, scenario):
-    """(Bound, rows, controller) for --compare ...,optimal: the bound under --controller's limits,
-    warm started from each compared law's run (on its own gains)."""
-    from ..bound import optimal_bound
-    from .bound import law_runs
-    rows, starts = law_runs(model, controllers, scenario)
-    return optimal_bound(model, ctrl, scenario, starts), rows, ctrl
 
 
 def disturbance_label(loop) -> str:
@@ -397,110 +354,95 @@ def _drawing_lengths(spec):
     return R, 2 * h if h else 4 * R
 
 
-def simulate_to_folder(robot: Path, controller: Path, law=None, case="1", compare=None,
-                       duration=10.0, initial_tilt=0.0, reference="profile", distance=0.5,
-                       pulse="printed", pulse_amplitude=None, noise_pitch=0.002, noise_wheel=0.002,
-                       seed=0, integration_step=None, out=None, echo=print, animation=False,
-                       scenario_file=None, *, painter):
-    """Run one law (or several, with ``compare``: 'pd,npd,anpd' on ``controller``'s gains, or
-    'pd=FILE,anpd=FILE' each on its own) on one scenario and write the results.
+def scenario_text(result) -> str:
+    """The scenario's words in the comparison and the lines (case 2 and scenario files with a
+    push: the pulse, and the noise when it is added): "" when there is nothing to say."""
+    scenario = result.scenario
+    if scenario.case != "2":
+        return ""
+    text = next(iter(result.loops.values())).pulse_label(scenario)
+    if text and scenario.with_noise:
+        text += (f", with measurement noise (sigma {scenario.noise_pitch:g} rad on the pitch, "
+                 f"{scenario.noise_wheel:g} rad on each wheel, seed {scenario.seed})")
+    return text
 
-    With ``scenario_file`` (a scenario TOML, twsbgen.scenarios) the scenario comes from it and
-    the case and scenario arguments are not used. Everything is validated and simulated before
-    anything is written. With ``animation``, also animation.gif (:func:`animate`). Returns the
-    Results; ``echo`` gets the summary and every file written. The plots are drawn by
-    ``painter`` (a reports.painter.Painter, closed here), which the caller starts first, so that
-    matplotlib loads in its process while this one works (the painter imports this module).
-    """
-    with painter:
-        from ..simulate import ClosedLoop, Scenario, verdict_text
-        from ..spec import load_controller, robot_summary
 
-        # A robot and laws run before load without SymPy (robot_summary, ClosedLoop.load)
-        spec = robot_summary(robot)
-        ctrl = load_controller(controller, law=law, integration_step=integration_step)
-        compare, optimal = _split_optimal(compare)
-        files = parse_laws(compare, None) if compare else {ctrl.law: None}
-        controllers = {
-            name: (ctrl if path is None else
-                   load_controller(path, integration_step=integration_step)).replace(law=name)
-            for name, path in files.items()}
-        laws = list(controllers)
-        if scenario_file is not None:
-            from ..scenarios import load_scenario
-            scenario = load_scenario(scenario_file, spec)
-            case = scenario.case
-        else:
-            scenario = Scenario(case=case, duration=duration, initial_tilt=initial_tilt,
-                                reference=reference, distance=distance, pulse=pulse,
-                                pulse_amplitude=pulse_amplitude, noise_pitch=noise_pitch,
-                                noise_wheel=noise_wheel, seed=seed).validate()
-        if optimal and scenario.has_noise:
-            raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
-                            "(cases 1 and 2, or a scenario file without [noise])")
-        loops = {name: ClosedLoop.load(spec, c) for name, c in controllers.items()}
-        results = {name: loop.simulate(scenario) for name, loop in loops.items()}
-        bound = _optimal(loops[laws[0]].model, ctrl, controllers, scenario) if optimal else None
-        scenario_text = loops[laws[0]].pulse_label(scenario) if case == "2" else ""
-        noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
-                  "seed": scenario.seed} if scenario.has_noise else None)
-        if scenario_text and scenario.with_noise:
-            scenario_text += (f", with measurement noise (sigma {scenario.noise_pitch:g} rad on "
-                              f"the pitch, {scenario.noise_wheel:g} rad on each wheel, seed "
-                              f"{scenario.seed})")
-        out = Path(out) if out is not None else Path("out") / spec.name / "simulate"
-        inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
-            (Path(c.path).name, c.digest) for c in controllers.values()))
-        if scenario_file is not None:
-            from ..spec import read_toml
-            inputs.append((Path(scenario_file).name, read_toml(scenario_file)[1]))
-        stamp = header_lines("simulation", inputs)
-        names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
-        where = f"case {case}" if scenario_file is None else f"scenario {Path(scenario_file).name}"
-        title = f"{spec.name}, {where}, {names}"
-        labels = {"command": spec.command_label,
-                  "disturbance": disturbance_label(loops[laws[0]])}
+def _where(result) -> str:
+    """"case 1", or "scenario FILE.toml" for a scenario file."""
+    if result.scenario_file is None:
+        return f"case {result.scenario.case}"
+    return f"scenario {Path(result.scenario_file).name}"
 
-        def plots(folder, runs, title):
-            for file in plot_files(runs):   # a call each: the painter draws them side by side
-                painter.draw_files(plot_runs, folder, runs, title=title,
-                                   disturbance=labels["disturbance"], files=(file,))
 
-        with output_dir(out) as tmp:
-            for name, result in results.items():
-                folder = tmp if len(laws) == 1 else tmp / name
-                folder.mkdir(exist_ok=True)
-                data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
-                        **({"scenario": Path(scenario_file).name} if scenario_file is not None else {}),
-                        **({"pulse": scenario_text} if scenario_text else {}),
-                        **({"noise": noise} if noise else {}),
-                        **result.metrics, "generator": stamp}
-                (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
-                (folder / "trajectory.csv").write_text(result.csv())
-                if len(laws) > 1:
-                    plots(folder, {name: result}, f"{title}, {law_name(name)}")
-            plots(tmp, results, title)
-            if animation:
-                painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(spec), title)
-            if len(laws) > 1 or bound is not None:
-                (tmp / "comparison.md").write_text(comparison_markdown(
-                    {n: r.metrics for n, r in results.items()},
-                    f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp, controllers,
-                    scenario_text, spec.command_unit, bound))
-            if bound is not None:
-                from ..jsonable import to_json
-                from .bound import bound_data
-                (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
-            painter.wait()      # the plots are in tmp before it becomes the output folder
-        if scenario_text:
-            echo(f"  {where if scenario_file is not None else 'case 2'}: {scenario_text}")
-        for name, result in results.items():
-            m = result.metrics
-            echo(f"  {law_name(name):9s} {where}: {verdict_text(m)}; position RMSE "
-                 f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
+def write_simulation(result, out, painter, animation=False):
+    """simulate's folder for a :class:`~twsbgen.app.simulate.SimulateResult`, all or nothing:
+    one law's metrics.json, trajectory.csv and plots in ``out``, or with several laws each in
+    ``out``/LAW/ and their plots together in ``out`` with comparison.md; bound.json with the
+    bound; animation.gif with ``animation``. The plots are drawn by ``painter`` (a
+    reports.painter.Painter; waited for before the folder is made ``out``)."""
+    from ..spec import read_toml
+
+    spec, scenario, controllers, results = result.spec, result.scenario, result.controllers, result.runs
+    laws, case, bound = list(results), scenario.case, result.bound
+    first = result.loops[laws[0]]
+    text = scenario_text(result)
+    noise = ({"pitch_sigma_rad": scenario.noise_pitch, "wheel_sigma_rad": scenario.noise_wheel,
+              "seed": scenario.seed} if scenario.has_noise else None)
+    inputs = [(spec.path.name, spec.digest)] + list(dict.fromkeys(
+        (Path(c.path).name, c.digest) for c in controllers.values()))
+    if result.scenario_file is not None:
+        inputs.append((Path(result.scenario_file).name, read_toml(result.scenario_file)[1]))
+    stamp = header_lines("simulation", inputs)
+    names = ", ".join(dict.fromkeys(Path(c.path).name for c in controllers.values()))
+    where = _where(result)
+    title = f"{spec.name}, {where}, {names}"
+    disturbance = disturbance_label(first)
+
+    def plots(folder, runs, title):
+        for file in plot_files(runs):   # a call each: the painter draws them side by side
+            painter.draw_files(plot_runs, folder, runs, title=title, disturbance=disturbance,
+                               files=(file,))
+
+    with output_dir(out) as tmp:
+        for name, run in results.items():
+            folder = tmp if len(laws) == 1 else tmp / name
+            folder.mkdir(exist_ok=True)
+            data = {"law": name, "case": case, "gains": Path(controllers[name].path).name,
+                    **({"scenario": Path(result.scenario_file).name}
+                       if result.scenario_file is not None else {}),
+                    **({"pulse": text} if text else {}),
+                    **({"noise": noise} if noise else {}),
+                    **run.metrics, "generator": stamp}
+            (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
+            (folder / "trajectory.csv").write_text(run.csv())
+            if len(laws) > 1:
+                plots(folder, {name: run}, f"{title}, {law_name(name)}")
+        plots(tmp, results, title)
+        if animation:
+            painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(spec), title)
+        if len(laws) > 1 or bound is not None:
+            (tmp / "comparison.md").write_text(comparison_markdown(
+                {n: r.metrics for n, r in results.items()},
+                f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp,
+                controllers, text, spec.command_unit, bound))
         if bound is not None:
-            from .bound import bound_lines
-            for line in bound_lines(bound[0], bound[1], "optimal (bound)"):
-                echo(line)
-        echo(written_line(out))
-        return results
+            from ..jsonable import to_json
+            from .bound import bound_data
+            (tmp / "bound.json").write_text(to_json({"case": case, **bound_data(*bound[:2])}))
+        painter.wait()      # the plots are in tmp before it becomes the output folder
+
+
+def summary_lines(result):
+    """What `twsbgen simulate` prints: the scenario's pulse (when there is one), each law's
+    verdict and RMSEs (m, rad), and the bound's lines."""
+    from ..simulate import verdict_text
+    text, where = scenario_text(result), _where(result)
+    if text:
+        yield f"  {where if result.scenario_file is not None else 'case 2'}: {text}"
+    for name, run in result.runs.items():
+        m = run.metrics
+        yield (f"  {law_name(name):9s} {where}: {verdict_text(m)}; position RMSE "
+               f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
+    if result.bound is not None:
+        from .bound import bound_lines
+        yield from bound_lines(result.bound[0], result.bound[1], "optimal (bound)")

@@ -1,0 +1,143 @@
+"""The use case of `twsbgen simulate`: one scenario run by one law or several, and its folder.
+
+This module owns :func:`simulate` (the laws' closed loops run on the scenario, the optional
+optimal-control bound, the folder written), :class:`SimulateOptions`, :class:`SimulateResult`
+and :func:`law_controllers` (each law of ``--compare`` on its gain file). The closed loops are
+:mod:`twsbgen.simulate`'s (ClosedLoop, Scenario, metrics), the bound :mod:`twsbgen.bound`'s;
+what simulate writes and prints is :mod:`twsbgen.reports.simulate`; the click shell is
+:mod:`twsbgen.commands.simulate`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Mapping
+
+from ..errors import TwsbError
+
+if TYPE_CHECKING:
+    from ..model import Model
+    from ..reports.painter import Painter
+    from ..simulate import Scenario
+    from ..spec import ControllerSpec, RobotSpec
+
+__all__ = ["SimulateOptions", "SimulateResult", "law_controllers", "simulate"]
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    """What `twsbgen simulate` does besides running each law on the scenario.
+
+    optimal: also solve the scenario as an optimal-control problem (CasADi + ipopt,
+        twsbgen.bound: the least objective any causal controller could reach under the same
+        limits, the disturbance known in advance) and report it with each law's distance from
+        it; noise-free scenarios only.
+    limits: the controller whose limits the bound keeps (torque_limit in the robot's command
+        unit, fall_limit in rad; its control period and integration step in s); None: the first
+        law's.
+    animation: also draw animation.gif (one row per law) when a folder is written.
+    """
+    optimal: bool = False
+    limits: ControllerSpec | None = None
+    animation: bool = False
+
+
+@dataclass(frozen=True)
+class SimulateResult:
+    """What :func:`simulate` ran and found.
+
+    spec: the robot (RobotSpec); controllers: {law: ControllerSpec}, in run order; scenario:
+    the Scenario, read from ``scenario_file`` when that is not None; loops: {law: ClosedLoop};
+    runs: {law: Result} (t in s, x in m, pitch in rad, commands in the robot's command unit,
+    metrics as in Table 2); bound: (Bound, {law: {"objective", "fallen"}}, the ControllerSpec
+    of its limits) with ``optimal``, else None; out: the folder written, or None.
+    """
+    spec: RobotSpec
+    controllers: dict
+    scenario: Scenario
+    scenario_file: Path | None
+    loops: dict
+    runs: dict
+    bound: tuple | None = None
+    out: Path | None = None
+
+    @property
+    def laws(self) -> list:
+        """The laws run, in order."""
+        return list(self.runs)
+
+
+def law_controllers(controller: ControllerSpec, files: Mapping, integration_step=None) -> dict:
+    """{law: ControllerSpec} of ``--compare``: each law of ``files`` ({law: gain file path or
+    None}) on its own gain file (loaded with ``integration_step``, s; None: the file's) or,
+    for None, on ``controller``'s gains; each runs as its law."""
+    from ..spec import load_controller
+    return {law: (controller if path is None else
+                  load_controller(path, integration_step=integration_step)).replace(law=law)
+            for law, path in files.items()}
+
+
+def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
+             scenario: Scenario | str | os.PathLike, options: SimulateOptions = SimulateOptions(),
+             out: str | Path | None = None, *, painter: Painter | None = None) -> SimulateResult:
+    """Run each law on one scenario; with ``out``, write simulate's folder (all or nothing).
+
+    robot: a RobotSpec (load_robot, or robot_summary: each loop then comes from its cached
+    image without SymPy when one was stored) or a derived Model. controllers: a ControllerSpec
+    (its law alone) or {law: ControllerSpec} (each run as that law, in that order, on the same
+    scenario). scenario: a Scenario, or the path of a scenario file (twsbgen.scenarios; named
+    in the folder's titles and headers). Everything is validated and simulated before anything
+    is written. The folder's plots are drawn by ``painter`` (a reports.painter.Painter the
+    caller started early, so that matplotlib loads in its process meanwhile; closed here),
+    or by one started here. TwsbError (one line) on a bad input.
+    """
+    from ..reports.painter import Painter
+    if painter is None and out is not None:
+        painter = Painter()
+    with painter if painter is not None else contextlib.nullcontext():
+        from ..simulate import ClosedLoop
+        from ..spec import ControllerSpec, RobotSpec
+
+        spec = robot if isinstance(robot, RobotSpec) else robot.spec
+        if isinstance(controllers, ControllerSpec):
+            controllers = {controllers.law: controllers}
+        controllers = {law: c if c.law == law else c.replace(law=law)
+                       for law, c in controllers.items()}
+        if not controllers:
+            raise TwsbError("simulate: no controller to run")
+        scenario_file = None
+        if isinstance(scenario, (str, os.PathLike)):       # the scenario file's
+            from ..scenarios import load_scenario
+            scenario_file = Path(scenario)
+            scenario = load_scenario(scenario_file, spec)
+        else:
+            scenario = scenario.validate()
+        if options.optimal and scenario.has_noise:
+            raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
+                            "(cases 1 and 2, or a scenario file without [noise])")
+        if isinstance(robot, RobotSpec):
+            loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
+        else:
+            loops = {law: ClosedLoop(robot, c) for law, c in controllers.items()}
+        runs = {law: loop.simulate(scenario) for law, loop in loops.items()}
+        bound = None
+        if options.optimal:
+            limits = options.limits or next(iter(controllers.values()))
+            bound = _optimal(next(iter(loops.values())).model, limits, controllers, scenario)
+        result = SimulateResult(spec, controllers, scenario, scenario_file, loops, runs, bound,
+                                None if out is None else Path(out))
+        if out is not None:
+            from ..reports.simulate import write_simulation
+            write_simulation(result, result.out, painter, animation=options.animation)
+        return result
+
+
+def _optimal(model, limits, controllers, scenario):
+    """(Bound, rows, limits): the bound under ``limits``' limits, warm started from each law's
+    run (on its own gains) that stayed up."""
+    from ..bound import law_runs, optimal_bound
+    rows, starts = law_runs(model, controllers, scenario)
+    return optimal_bound(model, limits, scenario, starts), rows, limits
