@@ -176,3 +176,37 @@ def test_simulate_refuses_bad_inputs_before_writing(spec, gains, tmp_path, bad, 
         simulate(spec, bad.get("controllers", gains), preset(case, duration=duration),
                  SimulateOptions(optimal=bad.get("optimal", False)), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+# -- bound ------------------------------------------------------------------------------------
+
+def test_bound_returns_what_bound_json_holds(paper_model, gains, tmp_path, run_cli):
+    from twsbgen.app.bound import BoundOptions, bound
+    from twsbgen.reports.bound import summary_lines
+    from twsbgen.scenarios import preset
+
+    result = bound(paper_model, gains, preset("1", duration=0.5), BoundOptions(("anpd",), 20),
+                   tmp_path / "app")
+    data = json.loads((tmp_path / "app" / "bound.json").read_text())
+    # (the JSON keeps 13 significant digits: jsonable.clean)
+    assert data["bound"]["objective"] == pytest.approx(result.bound.objective, rel=1e-12)
+    assert data["laws"]["anpd"]["objective"] == pytest.approx(result.rows["anpd"]["objective"],
+                                                              rel=1e-12)
+    assert result.bound.objective <= result.rows["anpd"]["objective"]   # it started from it
+    status, out, err = run_cli("bound", ROBOT, "--controller", GAINS, "--duration", "0.5",
+                               "--max-iter", "20", "--laws", "anpd", "--out", tmp_path / "cli")
+    assert status == 0, err
+    cli = json.loads((tmp_path / "cli" / "bound.json").read_text())
+    assert cli["bound"]["objective"] == data["bound"]["objective"] and cli["laws"] == data["laws"]
+    assert out.splitlines()[1:-1] == list(summary_lines(result))[1:]   # the first has a time
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(max_iter=0), "--max-iter must be >= 1, got 0"),
+    (dict(laws=("pd", "xx")), "--laws: unknown law 'xx'"),
+    (dict(laws=()), "--laws: unknown law ''"),
+])
+def test_bound_options_refuse_bad_values(options, message):
+    from twsbgen.app.bound import BoundOptions
+    with pytest.raises(TwsbError, match=message):
+        BoundOptions(**options)

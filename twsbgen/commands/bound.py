@@ -1,4 +1,5 @@
-"""`twsbgen bound`: the optimal-control lower bound on the tune objective, and each law's distance."""
+"""`twsbgen bound`: the click shell over :func:`twsbgen.app.bound.bound` (the optimal-control
+lower bound on the tune objective, and each law's distance)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import math
 import click
 
 from . import ROBOT, controller_option, default_out, law_names, out_option
+
+__all__ = ["PRINTED_PULSE", "bound"]
 
 PRINTED_PULSE = 23 * math.pi / 180   # N m: case 2's amplitude as the paper prints it
 
@@ -34,44 +37,22 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     its distance from the bound. `simulate --compare pd,npd,anpd,optimal` adds the same row to
     its comparison. See docs/analysis.md.
     """
-    from ..bound import optimal_bound
+    from ..app.bound import BoundOptions, bound as run
     from ..errors import TwsbError
-    from ..jsonable import to_json
-    from ..model import derive
-    from ..bound import law_runs
-    from ..reports.bound import add_bound, bound_data, bound_lines
-    from ..reports.document import Doc
-    from ..reports.folders import output_dir
-    from ..simulate import Scenario
+    from ..reports.bound import summary_lines
+    from ..scenarios import preset
     from ..spec import load_controller, load_robot
 
     if not (math.isfinite(duration) and duration > 0):
         raise TwsbError(f"--duration must be a positive number of seconds, got {duration}")
     if not math.isfinite(pulse_amplitude):
         raise TwsbError(f"--pulse-amplitude must be a finite number, got {pulse_amplitude}")
-    if max_iter < 1:
-        raise TwsbError(f"--max-iter must be >= 1, got {max_iter}")
-    names = [v.strip() for v in laws.split(",") if v.strip()]
-    from ..laws import LAWS
-    for law in names or [""]:
-        if law not in LAWS:
-            raise TwsbError(f"--laws: unknown law '{law}' (choose {', '.join(LAWS)})")
-    spec = load_robot(robot)
-    c = load_controller(controller)
-    model = derive(spec)
-    scenario = Scenario(case=case, duration=duration,
-                        pulse_amplitude=pulse_amplitude if case == "2" else None)
-    rows, starts = law_runs(model, {law: c.replace(law=law) for law in names}, scenario)
-    b = optimal_bound(model, c, scenario, starts, max_iter=max_iter)
+    options = BoundOptions(tuple(v.strip() for v in laws.split(",") if v.strip()), max_iter)
+    spec, c = load_robot(robot), load_controller(controller)
+    scenario = preset(case, duration=duration,
+                      pulse_amplitude=pulse_amplitude if case == "2" else None)
     out = default_out(out, spec, "bound")
-    data = {"case": case, "duration_s": duration, "pulse_amplitude_N_m": scenario.pulse_amplitude,
-            **bound_data(b, rows)}
-    doc = Doc()
-    doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with {Doc.code(c.path.name)}")
-    add_bound(doc, b, rows, c)
-    with output_dir(out) as tmp:
-        (tmp / "bound.json").write_text(to_json(data))
-        (tmp / "comparison.md").write_text(doc.markdown())
-    for line in bound_lines(b, rows, f"bound (case {case})"):
+    result = run(spec, c, scenario, options, out)
+    for line in summary_lines(result):
         click.echo(line)
     click.echo(f"wrote {out / 'comparison.md'} and {out / 'bound.json'}")

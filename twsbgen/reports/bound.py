@@ -1,6 +1,7 @@
 """What `twsbgen bound` writes and prints: the optimal-control bound's table (objective and each
 law's distance from it) and its JSON, shared by `twsbgen bound` and `twsbgen simulate --compare
-...,optimal`.
+...,optimal`; :func:`write_bound` writes bound's folder (bound.json, comparison.md) and
+:func:`summary_lines` are what it prints.
 
 The bound itself (the optimal-control problem and the laws' warm starts) is :mod:`twsbgen.bound`,
 the use case :mod:`twsbgen.app.bound`, the click shell :mod:`twsbgen.commands.bound`.
@@ -11,7 +12,7 @@ from __future__ import annotations
 from ..laws import LAWS
 from .document import Doc
 
-__all__ = ["OPTIMAL", "bound_data", "add_bound", "bound_lines"]
+__all__ = ["OPTIMAL", "bound_data", "add_bound", "bound_lines", "write_bound", "summary_lines"]
 
 #: the name that asks `simulate --compare` for the bound's row
 OPTIMAL = "optimal"
@@ -53,3 +54,25 @@ def bound_lines(bound, rows: dict, label="bound"):
            f"{bound.solve_time:.1f} s)")
     for law, r in rows.items():
         yield f"  {law:5s} {r['objective']:.6g} (distance {r['objective'] - bound.objective:.6g})"
+
+
+def write_bound(result, out):
+    """bound's folder for an app.bound.BoundResult, all or nothing: bound.json (the case, the
+    horizon in s, the pulse amplitude, the bound and each law's objective and distance) and
+    comparison.md (the bound's table)."""
+    from ..jsonable import to_json
+    from .folders import output_dir
+    spec, c, b, case = result.spec, result.controller, result.bound, result.scenario.case
+    data = {"case": case, "duration_s": result.scenario.duration,
+            "pulse_amplitude_N_m": result.scenario.pulse_amplitude, **bound_data(b, result.rows)}
+    doc = Doc()
+    doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with {Doc.code(c.path.name)}")
+    add_bound(doc, b, result.rows, c)
+    with output_dir(out) as tmp:
+        (tmp / "bound.json").write_text(to_json(data))
+        (tmp / "comparison.md").write_text(doc.markdown())
+
+
+def summary_lines(result):
+    """What `twsbgen bound` prints: the bound, then each law's objective and distance."""
+    yield from bound_lines(result.bound, result.rows, f"bound (case {result.scenario.case})")
