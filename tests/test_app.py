@@ -210,3 +210,69 @@ def test_bound_options_refuse_bad_values(options, message):
     from twsbgen.app.bound import BoundOptions
     with pytest.raises(TwsbError, match=message):
         BoundOptions(**options)
+
+
+# -- tune -------------------------------------------------------------------------------------
+
+def _untimed(summary):
+    return {k: v for k, v in summary.items() if not k.endswith("_seconds")}
+
+
+def test_tune_writes_what_the_cli_writes(spec, gains, tmp_path, run_cli):
+    from twsbgen.app.tune import TuneOptions, objective_scenarios, tune
+    from twsbgen.reports.tune import summary_lines
+    from twsbgen.tune import GAConfig
+
+    short = tmp_path / "short.toml"
+    short.write_text("duration = 1.0\n")
+    scenarios = objective_scenarios([short], spec)
+    config = GAConfig(generations=2, population=4, seed=3, cases=("short",), scenarios=scenarios,
+                      bounds=gains_bounds(gains))
+    result = tune(spec, gains, config, TuneOptions(threads=1), tmp_path / "app")
+    assert result.generations == 2 and not result.interrupted
+    assert result.best_objective <= result.initial_objective
+    status, out, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "2",
+                               "--population", "4", "--seed", "3", "--scenario", short,
+                               "--threads", "1", "--no-progress", "--out", tmp_path / "cli")
+    assert status == 0, err
+    app, cli = files_of(tmp_path / "app"), files_of(tmp_path / "cli")
+    assert sorted(app) == sorted(cli)
+    for name in ("gains.toml", "history.csv"):
+        assert app[name] == cli[name], name
+    assert _untimed(json.loads(app["summary.json"])) == _untimed(json.loads(cli["summary.json"]))
+    tuned = load_controller(tmp_path / "app" / "gains.toml")
+    assert tuned.gains == result.gains
+    assert out.splitlines()[:2] == list(summary_lines(result))[:2]
+
+
+def gains_bounds(controller):
+    from twsbgen.tune import bounds_with
+    return bounds_with((), controller.law)
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(threads=0), "threads must be at least 1, got 0"),
+    (dict(robust=Path("c.toml"), robust_samples=0), "--robust-samples must be at least 1, got 0"),
+])
+def test_tune_options_refuse_bad_values(options, message):
+    from twsbgen.app.tune import TuneOptions
+    with pytest.raises(TwsbError, match=message):
+        TuneOptions(**options)
+
+
+def test_tune_refuses_scenarios_with_a_robust_campaign_before_any_work(spec, gains, tmp_path):
+    from twsbgen.app.tune import TuneOptions, objective_scenarios, tune
+    from twsbgen.tune import GAConfig
+    short = tmp_path / "short.toml"
+    short.write_text("duration = 1.0\n")
+    with pytest.raises(TwsbError, match="do not combine"):
+        objective_scenarios([short], spec, robust=tmp_path / "campaign.toml")
+    with pytest.raises(TwsbError, match="same name"):
+        objective_scenarios([short, short], spec)
+    scenarios = objective_scenarios([short], spec)
+    config = GAConfig(generations=1, population=3, cases=("short",), scenarios=scenarios)
+    with pytest.raises(TwsbError, match="do not combine"):
+        tune(spec, gains, config, TuneOptions(robust=tmp_path / "campaign.toml"), tmp_path / "o")
+    with pytest.raises(TwsbError, match="population must be at least 2"):
+        tune(spec, gains, GAConfig(population=1), out=tmp_path / "o")
+    assert not (tmp_path / "o").exists()

@@ -25,7 +25,10 @@ starting gains, the discrete LQR design of the upright linearisation written as 
 (:func:`lqr_seed`, a linearly stable candidate) and uniform random gains.
 
 This module is the GA only; what `twsbgen tune` writes (gains.toml, history.csv, summary.json,
-convergence.png) is :mod:`twsbgen.reports.tune`.
+convergence.png) and prints is :mod:`twsbgen.reports.tune`, its use case (derive, the robust
+objective, the GA, the folder) :mod:`twsbgen.app.tune`, its click shell
+:mod:`twsbgen.commands.tune`, and the robust objective of ``tune --robust``
+:mod:`twsbgen.robustness.tuning`.
 """
 
 from __future__ import annotations
@@ -325,7 +328,7 @@ class TuneResult:
     interrupted: bool
     evaluator_name: str
     details: dict = field(default_factory=dict)
-    robust: str | None = None     # set by the CLI: "CAMPAIGN.toml --robust-samples N"
+    robust: str | None = None     # set by app.tune: "CAMPAIGN.toml --robust-samples N"
     spectral_radius: float = float("nan")           # the best gains' own loop, sampled
     initial_spectral_radius: float = float("nan")   # the starting gains'
     stability_loop: str = ""                        # which loop (analysis.own_loop)

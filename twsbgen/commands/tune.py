@@ -1,4 +1,4 @@
-"""`twsbgen tune`."""
+"""`twsbgen tune`: the click shell over :func:`twsbgen.app.tune.tune`."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from pathlib import Path
 import click
 
 from . import ROBOT, LawName, controller_option, default_out, law_names, out_option
+
+__all__ = ["tune"]
 
 
 @click.command()
@@ -61,65 +63,29 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     """
     import sys
 
-    from ..errors import TwsbError
-    from ..model import derive
+    from ..app.tune import TuneOptions, objective_scenarios, tune as run
+    from ..reports.folders import written_line
+    from ..reports.tune import summary_lines
     from ..spec import load_controller, load_robot
-    from ..reports.tune import write_outputs
-    from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound, tune as run_tune
+    from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound
 
     spec = load_robot(robot)
-    scenarios = ()
-    if scenario_files:
-        from ..scenarios import load_scenario
-        if robust is not None:
-            raise TwsbError("--scenario and --robust do not combine: name the scenario files in "
-                            "the campaign ([scenarios] files), whose runs --robust scores")
-        scenarios = tuple((p.stem, load_scenario(p, spec)) for p in scenario_files)
-        if len({name for name, _ in scenarios}) != len(scenarios):
-            raise TwsbError("two --scenario files have the same name")
+    scenarios = objective_scenarios(scenario_files, spec, robust)
     gains = load_controller(controller, **({"law": law} if law else {}))
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
                       cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
                       objective=objective, pulse=pulse, scenarios=scenarios).validate()
-    if threads < 1:
-        raise TwsbError(f"threads must be at least 1, got {threads}")
-    if robust is not None and robust_samples < 1:
-        raise TwsbError(f"--robust-samples must be at least 1, got {robust_samples}")
-    model = derive(spec)
-    evaluator = None
-    if robust is not None:
-        try:
-            from ..robustness import robust_evaluator
-        except ImportError:
-            raise TwsbError("--robust needs twsbgen.robustness (robustness campaigns, issue 7), "
-                            "which is not installed") from None
-        # The campaign's runs (its cases and scenario files) unless --case was given.
-        given = click.get_current_context().get_parameter_source("case")
-        explicit = given is not None and given.name != "DEFAULT"
-        evaluator = robust_evaluator(model, gains, robust, samples=robust_samples, seed=seed,
-                                     cases=config.cases if explicit else None, objective=objective)
-    if progress is None:
-        progress = sys.stderr.isatty()
-    result = run_tune(model, gains, config, evaluator=evaluator, threads=threads, progress=progress)
-    if robust is not None:
-        result.robust = f"{robust.name} --robust-samples {robust_samples}"
+    # --robust scores the campaign's runs (its cases and scenario files) unless --case is given
+    given = click.get_current_context().get_parameter_source("case")
+    explicit = given is not None and given.name != "DEFAULT"
+    options = TuneOptions(threads, sys.stderr.isatty() if progress is None else progress, robust,
+                          robust_samples, config.cases if explicit else None)
     out = default_out(out, spec, "tune")
-    write_outputs(result, out, spec)
-    g = result.gains
-    click.echo(f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
-               f"kd2 {g['kd2']:.6g}")
-    click.echo(f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
-               f"at T = {result.controller.period:g} s (starting gains "
-               f"{result.initial_spectral_radius:.4g})")
-    for case, d in result.details.get("best", {}).items():
-        click.echo(f"  case {case}: {d['verdict'].replace('_', ' ')}")
-    click.echo(f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
-               f"after {result.generations} generations, {result.evaluations} runs evaluated, "
-               f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
-               f"GA {result.ga_seconds:.1f} s)")
-    from ..reports.folders import written_line
+    result = run(spec, gains, config, options, out)
+    for line in summary_lines(result):
+        click.echo(line)
     click.echo(written_line(out))
     if result.interrupted:
         click.echo(f"twsbgen: interrupted after generation {result.generations} of "

@@ -5,8 +5,10 @@ controller as a description load_controller reads (every field of
 :data:`twsbgen.spec.CONTROLLER_FIELDS`, with the command that reproduces it), the per-generation
 history, the summary figures and timings, and the convergence plot (drawn with
 :mod:`twsbgen.reports.plotting`, never through pyplot, so the user's matplotlib backend is left
-alone). The GA itself is :mod:`twsbgen.tune`; :func:`write_outputs` writes the folder all or
-nothing.
+alone); :func:`write_outputs` writes the folder all or nothing and :func:`summary_lines` are
+the lines the command prints. The GA itself is :mod:`twsbgen.tune`, the use case (derive, build
+the objective, run the GA, write) :mod:`twsbgen.app.tune`, the click shell
+:mod:`twsbgen.commands.tune`, the robust objective :mod:`twsbgen.robustness.tuning`.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TuneResult
 from ..text import python_comment
 from .folders import header_lines, output_dir
 
-__all__ = ["gains_toml", "history_csv", "summary", "convergence_plot", "write_outputs"]
+__all__ = ["gains_toml", "history_csv", "summary", "convergence_plot", "write_outputs",
+           "summary_lines"]
 
 
 def _number(value):
@@ -141,3 +144,20 @@ def write_outputs(result: TuneResult, out, robot=None):
         convergence_plot(result, tmp / "convergence.png")
     return [Path(out) / name for name in ("gains.toml", "history.csv", "summary.json",
                                           "convergence.png")]
+
+
+def summary_lines(result: TuneResult):
+    """What `twsbgen tune` prints: the tuned gains, the own loop's spectral radius, each case's
+    verdict, J and the timings (s)."""
+    g = result.gains
+    yield (f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
+           f"kd2 {g['kd2']:.6g}")
+    yield (f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
+           f"at T = {result.controller.period:g} s (starting gains "
+           f"{result.initial_spectral_radius:.4g})")
+    for case, d in result.details.get("best", {}).items():
+        yield f"  case {case}: {d['verdict'].replace('_', ' ')}"
+    yield (f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
+           f"after {result.generations} generations, {result.evaluations} runs evaluated, "
+           f"{result.wall_seconds:.1f} s (simulation {result.simulation_seconds:.1f} s, "
+           f"GA {result.ga_seconds:.1f} s)")

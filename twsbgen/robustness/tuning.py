@@ -4,7 +4,8 @@ This module owns :func:`robust_evaluator`, the hook of ``twsbgen tune --robust``
 (docs/robustness.md, "Robust tuning"): it draws the campaign's robots once and returns
 ``evaluate(cp_sets) -> J``, each gain set scored on the same robots, delays, scales and noise
 (common random numbers) with the nominal tuner's fall penalty, one batched call per delay group
-and case.
+and case. The GA is :mod:`twsbgen.tune`, the use case that builds this objective for ``--robust``
+:mod:`twsbgen.app.tune`.
 """
 
 from __future__ import annotations
