@@ -1,6 +1,8 @@
 """The use cases (twsbgen.app, issue 24 item 4): each command's workflow called as a function of
 typed objects, without the CLI, on the paper robot; what it returns is what the command writes
-and prints, and a bad option is refused with twsbgen's errors before any work."""
+and prints, and a bad option is refused with twsbgen's errors before any work. The comparisons
+with a CLI run of the same command are slow (each runs the command twice); the fast tier keeps
+one small run of each command (test_fast_commands.py), which goes through app too."""
 
 import json
 from pathlib import Path
@@ -116,6 +118,7 @@ def test_copy_examples_copies_and_refuses_to_overwrite(tmp_path):
 
 # -- simulate ---------------------------------------------------------------------------------
 
+@pytest.mark.slow          # a comparison of two laws, run by app and by the CLI
 def test_simulate_writes_what_the_cli_writes_and_returns_the_runs(spec, gains, tmp_path, run_cli):
     import numpy as np
     from twsbgen.app.simulate import SimulateOptions, law_controllers, simulate
@@ -180,6 +183,7 @@ def test_simulate_refuses_bad_inputs_before_writing(spec, gains, tmp_path, bad, 
 
 # -- bound ------------------------------------------------------------------------------------
 
+@pytest.mark.slow          # ipopt twice
 def test_bound_returns_what_bound_json_holds(paper_model, gains, tmp_path, run_cli):
     from twsbgen.app.bound import BoundOptions, bound
     from twsbgen.reports.bound import summary_lines
@@ -218,6 +222,7 @@ def _untimed(summary):
     return {k: v for k, v in summary.items() if not k.endswith("_seconds")}
 
 
+@pytest.mark.slow          # the GA twice
 def test_tune_writes_what_the_cli_writes(spec, gains, tmp_path, run_cli):
     from twsbgen.app.tune import TuneOptions, objective_scenarios, tune
     from twsbgen.reports.tune import summary_lines
@@ -276,3 +281,55 @@ def test_tune_refuses_scenarios_with_a_robust_campaign_before_any_work(spec, gai
     with pytest.raises(TwsbError, match="population must be at least 2"):
         tune(spec, gains, GAConfig(population=1), out=tmp_path / "o")
     assert not (tmp_path / "o").exists()
+
+
+# -- analyze ----------------------------------------------------------------------------------
+
+@pytest.mark.slow          # two analyses with a controller: about 10 s each
+def test_analyze_writes_what_the_cli_writes(paper_model, gains, tmp_path, run_cli):
+    from twsbgen.app.analyze import AnalyzeOptions, analyze
+    from twsbgen.commands.analyze import command_line
+    from twsbgen.reports.analyze import summary_lines
+
+    cli = tmp_path / "cli"                  # the report prints the command line, --out included
+    command = command_line(ROBOT, cli, GAINS, duration=1.0)
+    result = analyze(paper_model, gains, AnalyzeOptions(duration=1.0, command=command),
+                     tmp_path / "app")
+    assert result.own == "anpd_band" and result.own_stable
+    data = json.loads((tmp_path / "app" / "analysis.json").read_text())
+    assert data["own_loop"] == "anpd_band" and data["own_loop_stable"] is True
+    assert data["stable"] == result.stable and data["scenario_duration"] == 1.0
+    status, stdout, err = run_cli("analyze", ROBOT, "--controller", GAINS, "--duration", "1",
+                                  "--out", cli)
+    assert status == 0, err
+    assert stdout.splitlines()[:-1] == list(summary_lines(result))
+    assert files_of(tmp_path / "app") == files_of(cli)
+
+
+def test_analyze_without_a_controller_is_the_lqr_alone(paper_model, tmp_path):
+    from twsbgen.app.analyze import AnalyzeOptions, analyze
+    from twsbgen.analysis.lqr import LQRWeights
+    result = analyze(paper_model, None, AnalyzeOptions(duration=0.5, weights=LQRWeights(r=5.0)))
+    assert result.own == "lqr" and not result.has_controller and result.weights.r == 5.0
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(duration=0.0), "--duration must be a positive number of seconds, got 0.0"),
+    (dict(duration=float("nan")), "--duration must be a positive number"),
+    (dict(roa="grid", roa_laws=("pd", "foo")), "--roa-laws: unknown law 'foo' .choose pd, npd"),
+])
+def test_analyze_options_refuse_bad_values(options, message):
+    from twsbgen.app.analyze import AnalyzeOptions
+    from twsbgen.analysis.evidence import RoaOptions
+    if options.get("roa") == "grid":
+        options["roa"] = RoaOptions((3, 3))
+    with pytest.raises(TwsbError, match=message):
+        AnalyzeOptions(**options)
+
+
+def test_analyze_roa_needs_a_controller(paper_model, tmp_path):
+    from twsbgen.app.analyze import AnalyzeOptions, analyze
+    from twsbgen.analysis.evidence import RoaOptions
+    with pytest.raises(TwsbError, match="--roa needs --controller"):
+        analyze(paper_model, None, AnalyzeOptions(roa=RoaOptions((3, 3))), tmp_path / "out")
+    assert not (tmp_path / "out").exists()

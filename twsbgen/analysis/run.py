@@ -6,7 +6,9 @@ stability, margins), simulates cases 1 and 2 with the plant state recorded
 the cascade, and (41) on the fully actuated variant of :mod:`.full_actuation`); the
 stages it calls live in the sibling modules. Also owned here: which loop a controller's
 --require-stable checks (:func:`own_loop`) and the limits of an analysis without a controller
-file (:func:`default_controller`).
+file (:func:`default_controller`). The use case of `twsbgen analyze` (the model, this analysis,
+the ROA evidence, the folder) is :mod:`twsbgen.app.analyze`; what it prints,
+:mod:`twsbgen.reports.analyze`; its files, :mod:`.report`.
 """
 
 from __future__ import annotations

@@ -1,12 +1,42 @@
-"""`twsbgen analyze`."""
+"""`twsbgen analyze`: the click shell over :func:`twsbgen.app.analyze.analyze`, and the command
+line its report prints (:func:`command_line`)."""
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import click
 
 from . import ROBOT, controller_option, default_out, out_option
+
+__all__ = ["command_line", "analyze"]
+
+
+def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=None,
+                 lqr_integral=None, duration=10.0, roa=None):
+    """The `twsbgen analyze` line that reproduces a run, as its options were given (``roa``:
+    (points text, rate, duration, laws text, seed, pitch) with --roa)."""
+    command = ["twsbgen", "analyze", str(robot)]
+    if controller is not None:
+        command += ["--controller", str(controller)]
+    if lqr_file is not None:
+        command += ["--lqr-weights", str(lqr_file)]
+    if lqr_q is not None:
+        command += ["--lqr-q", lqr_q]
+    if lqr_r is not None:
+        command += ["--lqr-r", f"{lqr_r:g}"]
+    if lqr_integral is not None:
+        command.append("--lqr-integral" if lqr_integral else "--no-lqr-integral")
+    if duration != 10.0:
+        command += ["--duration", f"{duration:g}"]
+    if roa is not None:
+        points, rate, length, laws, seed, pitch = roa
+        command += ["--roa", "--roa-points", points, "--roa-rate", f"{rate:g}",
+                    "--roa-duration", f"{length:g}", "--roa-laws", laws, "--roa-seed", str(seed)]
+        if pitch is not None:
+            command += ["--roa-pitch", f"{pitch:g}"]
+    return shlex.join(command + ["--out", str(out)])
 
 
 @click.command()
@@ -49,107 +79,42 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     PNGs), OUT/linear.json and OUT/poles.json. Unstable gains are a finding (shown in red);
     with --require-stable they give exit status 1. See `twsbgen docs analysis`.
     """
-    import math
-    import shlex
     import sys
-    import warnings
 
-    from ..analysis import analyse, load_lqr_weights, parse_weights, write_report
+    from ..analysis.evidence import RoaOptions, default_roa_laws
+    from ..analysis.lqr import load_lqr_weights, parse_weights
+    from ..app.analyze import AnalyzeOptions, analyze as run
     from ..errors import TwsbError
-    from ..model import derive
-    from ..reports.folders import output_dir, written_line
+    from ..reports.analyze import summary_lines, unstable_line
+    from ..reports.folders import written_line
     from ..spec import load_controller, load_robot
 
-    if not (math.isfinite(duration) and duration > 0):
-        raise TwsbError(f"--duration must be a positive number of seconds, got {duration}")
-    options = None
-    if roa:
-        from ..analysis.evidence import RoaOptions
-        if controller is None:
-            raise TwsbError("--roa needs --controller (the laws' gains and limits)")
-        try:
-            points = tuple(int(v) for v in roa_points.split(","))
-        except ValueError:
-            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'") from None
-        if len(points) != 2:
-            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'")
-        options = RoaOptions(points, roa_pitch, roa_rate, roa_duration, roa_seed)
-        from ..analysis.evidence import default_roa_laws, roa_laws as known
-        if roa_laws is None:
-            roa_laws = ",".join(default_roa_laws(load_controller(controller).law))
-        laws = tuple(v.strip() for v in roa_laws.split(",") if v.strip())
-        for law in laws or ("",):
-            if law not in known():
-                raise TwsbError(f"--roa-laws: unknown law '{law}' (choose {', '.join(known())})")
     spec = load_robot(robot)
     gains = load_controller(controller) if controller is not None else None
     weights = load_lqr_weights(lqr_file, parse_weights(lqr_q) if lqr_q is not None else None,
                                lqr_r, lqr_integral)
-    model = derive(spec)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        result = analyse(model, gains, weights, duration)
-        if options is not None:
-            from ..analysis.evidence import stability_evidence
-            result.evidence = stability_evidence(model, gains, result.lin, result.lqr, options, laws)
-    out = default_out(out, spec, "analyze")
-    command = ["twsbgen", "analyze", str(robot)]
-    if controller is not None:
-        command += ["--controller", str(controller)]
-    if lqr_file is not None:
-        command += ["--lqr-weights", str(lqr_file)]
-    if lqr_q is not None:
-        command += ["--lqr-q", lqr_q]
-    if lqr_r is not None:
-        command += ["--lqr-r", f"{lqr_r:g}"]
-    if lqr_integral is not None:
-        command.append("--lqr-integral" if lqr_integral else "--no-lqr-integral")
-    if duration != 10.0:
-        command += ["--duration", f"{duration:g}"]
+    grid, laws = None, None
     if roa:
-        command += ["--roa", "--roa-points", roa_points, "--roa-rate", f"{roa_rate:g}",
-                    "--roa-duration", f"{roa_duration:g}", "--roa-laws", roa_laws,
-                    "--roa-seed", str(roa_seed)]
-        if roa_pitch is not None:
-            command += ["--roa-pitch", f"{roa_pitch:g}"]
-    command += ["--out", str(out)]
-    with output_dir(out) as tmp:
-        write_report(result, tmp, shlex.join(command))
-
-    for name, s in result.stable.items():
-        if s is None:
-            continue
-        verdict = "stable" if s["continuous"] and s["discrete"] else "UNSTABLE"
-        click.echo(f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
-                   f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
-    for case, v in result.lyapunov.items():
-        click.echo(f"  Lyapunov (34) along the cascade, case {case}: V' > 0 on "
-                   f"{100 * v['summary']['share_positive']:.1f} % of the samples (a description: "
-                   "this V is not a Lyapunov function of the under-actuated cascade)")
-    for case, c in (result.full_actuation or {}).items():
-        verdict = ("no verdict (the run diverged)" if c.get("diverged_at") is not None
-                   else "holds" if c["holds"] else "VIOLATED")
-        click.echo(f"  eq. (41) on the fully actuated variant, case {case} ({c['form']}): {verdict}, "
-                   f"worst margin {c['worst_margin']:.3g} over {c['samples']} samples")
-    if result.evidence:
-        from ..analysis.roa import outcome_counts
-        for law, e in result.evidence["laws"].items():
-            cert = e["certificate"]
-            text = (f"certified level c = {cert.c:.4g}: tilt from rest {cert.tilt_from_rest:.4g} rad, "
-                    f"rate at upright {cert.rate_at_upright:.4g} rad/s ({cert.samples} samples, seed "
-                    f"{cert.seed})" if cert is not None and cert.certified else
-                    "no certificate" + (f" ({e['why']})" if e["why"] else ""))
-            counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
-            click.echo(f"  ROA {law:5s} {counts}; {text}")
+        try:
+            points = tuple(int(v) for v in roa_points.split(","))
+        except ValueError:
+            points = ()
+        if len(points) != 2:
+            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'")
+        grid = RoaOptions(points, roa_pitch, roa_rate, roa_duration, roa_seed)
+        if roa_laws is None and gains is not None:
+            roa_laws = ",".join(default_roa_laws(gains.law))
+        laws = None if roa_laws is None else tuple(v.strip() for v in roa_laws.split(",") if v.strip())
+    out = default_out(out, spec, "analyze")
+    command = command_line(robot, out, controller, lqr_file, lqr_q, lqr_r, lqr_integral, duration,
+                           (roa_points, roa_rate, roa_duration, roa_laws or "", roa_seed,
+                            roa_pitch) if roa else None)
+    result = run(spec, gains, AnalyzeOptions(duration, weights, grid, laws, command), out)
+    for line in summary_lines(result):
+        click.echo(line)
     click.echo(written_line(out))
     if require_stable and not result.own_stable:
-        which = (f"the {result.controller.law} controller's closed loop ({result.own})"
-                 if result.has_controller else "the LQR closed loop")
-        if result.has_controller and result.own is None:
-            click.echo(f"twsbgen: law {result.controller.law} has no linear form analyze checks: "
-                       "--require-stable cannot pass it", err=True)
-        else:
-            click.echo(f"twsbgen: {which} is not stable at upright", err=True)
+        click.echo(unstable_line(result), err=True)
         # SystemExit, not click's Exit: the CLI runs click with standalone_mode=False, where an
         # Exit is turned into a return value and the status would be lost.
         sys.exit(1)

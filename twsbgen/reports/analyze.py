@@ -1,0 +1,54 @@
+"""What `twsbgen analyze` prints: each loop's stability, the Lyapunov and (41) verdicts, and the
+region-of-attraction counts and certificates, from an :class:`~twsbgen.analysis.run.Analysis`.
+
+The files analyze writes (analysis.md/.html/.json, linear.json, poles.json, the PNGs) are
+:mod:`twsbgen.analysis.report`'s, written with the analysis; the analysis is
+:mod:`twsbgen.analysis`, the use case :mod:`twsbgen.app.analyze`, the click shell
+:mod:`twsbgen.commands.analyze`.
+"""
+
+from __future__ import annotations
+
+__all__ = ["summary_lines", "unstable_line"]
+
+
+def summary_lines(result):
+    """The lines of stdout: one per loop (stable or UNSTABLE, continuous and at the control
+    period), Lyapunov (34) per case, (41) on the fully actuated variant, and per mapped law
+    its outcome counts and certified level set (rad, rad/s)."""
+    for name, s in result.stable.items():
+        if s is None:
+            continue
+        verdict = "stable" if s["continuous"] and s["discrete"] else "UNSTABLE"
+        yield (f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
+               f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
+    for case, v in result.lyapunov.items():
+        yield (f"  Lyapunov (34) along the cascade, case {case}: V' > 0 on "
+               f"{100 * v['summary']['share_positive']:.1f} % of the samples (a description: "
+               "this V is not a Lyapunov function of the under-actuated cascade)")
+    for case, c in (result.full_actuation or {}).items():
+        verdict = ("no verdict (the run diverged)" if c.get("diverged_at") is not None
+                   else "holds" if c["holds"] else "VIOLATED")
+        yield (f"  eq. (41) on the fully actuated variant, case {case} ({c['form']}): {verdict}, "
+               f"worst margin {c['worst_margin']:.3g} over {c['samples']} samples")
+    if result.evidence:
+        from ..analysis.roa import outcome_counts
+        for law, e in result.evidence["laws"].items():
+            cert = e["certificate"]
+            text = (f"certified level c = {cert.c:.4g}: tilt from rest {cert.tilt_from_rest:.4g} rad, "
+                    f"rate at upright {cert.rate_at_upright:.4g} rad/s ({cert.samples} samples, seed "
+                    f"{cert.seed})" if cert is not None and cert.certified else
+                    "no certificate" + (f" ({e['why']})" if e["why"] else ""))
+            counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
+            yield f"  ROA {law:5s} {counts}; {text}"
+
+
+def unstable_line(result) -> str:
+    """The stderr line of ``--require-stable`` when the own loop is not stable (or a law has no
+    linear form to check)."""
+    if result.has_controller and result.own is None:
+        return (f"twsbgen: law {result.controller.law} has no linear form analyze checks: "
+                "--require-stable cannot pass it")
+    which = (f"the {result.controller.law} controller's closed loop ({result.own})"
+             if result.has_controller else "the LQR closed loop")
+    return f"twsbgen: {which} is not stable at upright"
