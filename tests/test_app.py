@@ -333,3 +333,78 @@ def test_analyze_roa_needs_a_controller(paper_model, tmp_path):
     with pytest.raises(TwsbError, match="--roa needs --controller"):
         analyze(paper_model, None, AnalyzeOptions(roa=RoaOptions((3, 3))), tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+# -- robustness -------------------------------------------------------------------------------
+
+CAMPAIGN = ('samples = 4\nseed = 1\nchunk_size = 2\n[parameters."*"]\nrelative = 0.1\n'
+            '[scenarios]\ncases = ["1"]\nduration = 1.0\n')
+
+
+def test_robustness_runs_a_plan_and_resume_completes_it(tmp_path):
+    from twsbgen.app.robustness import RobustnessOptions, resume, robustness
+    from twsbgen.robustness import make_plan, read_samples_csv
+    from twsbgen.robustness.report import fall_lines
+
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text(CAMPAIGN)
+    plan = make_plan(ROBOT, [GAINS], campaign)
+    result = robustness(plan, tmp_path / "out", RobustnessOptions(threads=1, progress=False))
+    assert result.out == tmp_path / "out" and len(result.table["fallen"]) == 4
+    assert result.falls() == {"anpd_gains": (0, 4)}
+    assert list(fall_lines(result.falls()))[0].startswith("  anpd_gains: 0 of 4 closed loops fell")
+    on_disk = read_samples_csv(tmp_path / "out" / "samples.csv")
+    assert list(on_disk["fallen"]) == list(result.table["fallen"])
+    with pytest.raises(TwsbError, match="already holds a campaign"):
+        robustness(plan, tmp_path / "out", RobustnessOptions(threads=1, progress=False))
+    again = resume(tmp_path / "out", RobustnessOptions(threads=1, progress=False))
+    assert again.plan == plan and again.falls() == result.falls()
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(scheduler="tcp://x:1"), "--scheduler needs --backend dask"),
+    (dict(backend="cloud"), "unknown backend 'cloud'"),
+    (dict(threads=0), "threads must be at least 1"),
+])
+def test_robustness_options_refuse_bad_values(options, message):
+    from twsbgen.app.robustness import RobustnessOptions
+    with pytest.raises(TwsbError, match=message):
+        RobustnessOptions(**options)
+
+
+def test_resume_of_a_folder_without_a_campaign_is_one_line(tmp_path):
+    from twsbgen.app.robustness import resume
+    with pytest.raises(TwsbError, match="no campaign to resume"):
+        resume(tmp_path / "none")
+
+
+# -- pil --------------------------------------------------------------------------------------
+
+def test_pil_refuses_a_family_without_a_recipe_and_a_bad_case():
+    from twsbgen.app.pil import PilOptions, pil_family
+    with pytest.raises(TwsbError, match="--board host has no processor-in-the-loop run"):
+        pil_family("host")
+    with pytest.raises(TwsbError, match="unknown board 'nope'"):
+        pil_family("nope")
+    assert pil_family("stm32f4").pil is not None
+    with pytest.raises(TwsbError, match="unknown case '3'"):
+        PilOptions(case="3")
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+def test_pil_result_is_what_pil_json_says(spec, gains, tmp_path):
+    from conftest import require_tool
+    from twsbgen.app.pil import PilOptions, pil, pil_family
+    from twsbgen.reports.pil import summary_lines
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    family = pil_family("stm32f4")
+    board = family.description(EXAMPLES / "board_paper_sim.toml")
+    result = pil(spec, gains, family, board, PilOptions(duration=0.3), tmp_path)
+    data = json.loads((tmp_path / "pil.json").read_text())
+    assert data["agree"] is result.agree is True
+    assert data["max_command_difference"] == result.run.max_command_difference
+    assert data["instructions"]["max"] == int(result.run.pil.cycles.max())
+    assert len((tmp_path / "pil.csv").read_text().splitlines()) == len(result.run.pil.t) + 1
+    assert next(summary_lines(result)) == "paper_sim, case 1, 0.3 s, paper_sim board"

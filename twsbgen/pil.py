@@ -10,6 +10,9 @@ writes the step's result to pil_out. The host applies the command, integrates th
 period and writes the next sample: the loop of :func:`twsbgen.sil.closed_loop_through_sensors`
 with :class:`QemuFirmware` in place of the Python reference. The firmware's own count of the
 step (estimator + trajectory + controller + duty map, TIM2) gives the instructions per period.
+
+This module is the loop only; the use case of `twsbgen pil` is :mod:`twsbgen.app.pil`, what it
+writes and prints :mod:`twsbgen.reports.pil`, its click shell :mod:`twsbgen.commands.pil`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`twsbgen pil`."""
+"""`twsbgen pil`: the click shell over :func:`twsbgen.app.pil.pil`."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from pathlib import Path
 import click
 
 from . import ROBOT, controller_option, out_option
+
+__all__ = ["pil"]
 
 
 @click.command()
@@ -40,69 +42,17 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     period against the period's budget at SYSCLK. Needs arm-none-eabi-gcc, make and
     qemu-system-arm.
     """
-    import json
-
-    import numpy as np
-
-    from .. import boards
-    from ..errors import TwsbError
-    from ..model import derive
-    from ..pil import COMMAND_TOLERANCE, run_pil
-    from ..reports.folders import header_lines, output_dir
-    from ..sil import verdict
+    from ..app.pil import PilOptions, pil as run, pil_family
+    from ..reports.pil import summary_lines
     from ..spec import load_controller, load_robot
 
-    family = boards.get(board_family)
-    if family.pil is None:     # before any loading: a family without a recipe has no description
-        with_pil = ", ".join(b.name for b in boards.BOARDS.values() if b.pil is not None)
-        raise TwsbError(f"--board {family.name} has no processor-in-the-loop run (boards with "
-                        f"one: {with_pil})")
+    family = pil_family(board_family)   # a family without a recipe fails before any loading
     spec, ctrl = load_robot(robot), load_controller(controller)
     board = family.description(board_file)
-    family.check(board, ctrl, spec)
-    run = run_pil(derive(spec), ctrl, board, case=case, duration=duration, seed=seed,
-                  timeout=timeout, pulse=pulse)
-    cycles = run.pil.cycles
-    agree = bool(run.max_command_difference <= COMMAND_TOLERANCE)
-    summary = {
-        "case": case, **({"pulse": pulse} if case == "2" else {}), "duration": duration,
-        "seed": seed,
-        "pil": verdict(run.pil), "sil": verdict(run.sil),
-        "max_pitch_difference": run.max_pitch_difference,
-        "max_position_difference": run.max_position_difference,
-        "max_command_difference": run.max_command_difference,
-        "command_tolerance": COMMAND_TOLERANCE, "agree": agree,
-        "instructions": {"min": int(cycles.min()), "median": float(np.median(cycles)),
-                         "max": int(cycles.max())},
-        "budget_cycles": run.budget, "sysclk_hz": board.clock.sysclk_hz,
-        "period": ctrl.period, "overruns": run.overruns, "board_status": run.board_status,
-    }
-    click.echo(f"{spec.name}, case {case}, {duration:g} s, {board.name} board")
-    click.echo(f"  PIL: {summary['pil']}")
-    click.echo(f"  SIL: {summary['sil']}")
-    click.echo(f"  firmware commands against the references on the same samples: "
-               f"{run.max_command_difference:.3g} relative: "
-               + ("agree" if agree else "DIFFER") + f" (tolerance {COMMAND_TOLERANCE:g})")
-    click.echo(f"  PIL - SIL in closed loop: pitch {run.max_pitch_difference:.3g} rad, position "
-               f"{run.max_position_difference:.3g} m (the loops part at the sensors' resolution; "
-               "docs/board.md)")
-    click.echo(f"  instructions per period (estimator + trajectory + controller + duty map): "
-               f"median {np.median(cycles):.0f}, worst {cycles.max()}, of {run.budget} cycles "
-               f"at {board.clock.sysclk_hz / 1e6:g} MHz per {ctrl.period:g} s "
-               f"({100 * cycles.max() / run.budget:.2g} %)")
+    result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout), out)
+    for line in summary_lines(result):
+        click.echo(line)
     if out is not None:
-        summary["generator"] = header_lines("pil", [(spec.path.name, spec.digest),
-                                                    (ctrl.path.name, ctrl.digest),
-                                                    (Path(board.path).name, board.digest)])
-        r, s = run.pil, run.sil
-        n = min(len(r.t), len(s.t))
-        rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions"]
-        rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
-                 f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
-                 f"{r.safe[i]},{cycles[i]}" for i in range(n)]
-        with output_dir(out) as tmp:
-            (tmp / "pil.json").write_text(json.dumps(summary, indent=2) + "\n")
-            (tmp / "pil.csv").write_text("\n".join(rows) + "\n")
         click.echo(f"wrote {out}")
-    if not agree:
+    if not result.agree:
         raise SystemExit(1)

@@ -1,4 +1,5 @@
-"""`twsbgen robustness`: the click shell over twsbgen.robustness (runner.run_on_backend).
+"""`twsbgen robustness`: the click shell over :func:`twsbgen.app.robustness.robustness` and
+:func:`~twsbgen.app.robustness.resume` (the campaign's plan is twsbgen.robustness.make_plan's).
 
 Ctrl-C at any moment (loading, deriving, compiling, simulating, writing) ends the command with
 one line on stderr and exit status 130; finished chunks stay for --resume."""
@@ -10,6 +11,8 @@ from pathlib import Path
 import click
 
 from . import default_out, out_option
+
+__all__ = ["robustness"]
 
 PATH = click.Path(dir_okay=False, path_type=Path)
 
@@ -77,11 +80,13 @@ def robustness(robot, controllers, compare, campaign, scenario_files, samples, s
 
 def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
          backend, workers, threads, scheduler, out, resume, progress):
+    from ..app.robustness import RobustnessOptions, resume as resume_campaign, robustness as run
     from ..errors import TwsbError
-    from .. import robustness as rb
+    from ..reports.folders import written_line
+    from ..robustness.report import fall_lines
+    from ..robustness.runner import MANIFEST, make_plan
 
-    if scheduler and backend != "dask":
-        raise TwsbError("--scheduler needs --backend dask")
+    options = RobustnessOptions(backend, workers, threads, scheduler, progress)
     if resume is not None:
         given = [name for name, value in (("ROBOT", robot), ("--controller", controllers),
                                           ("--compare", compare), ("--campaign", campaign),
@@ -89,29 +94,21 @@ def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, c
                                           ("--samples", samples), ("--seed", seed),
                                           ("--chunk-size", chunk_size), ("--out", out)) if value]
         if given:
-            raise TwsbError(f"--resume DIR reads its inputs from DIR/{rb.MANIFEST}; "
+            raise TwsbError(f"--resume DIR reads its inputs from DIR/{MANIFEST}; "
                             f"drop {', '.join(given)}")
-        plan, out = rb.read_plan(resume), resume
+        result = resume_campaign(resume, options)
     else:
         controllers = list(controllers) + [Path(p.strip()) for p in (compare or "").split(",") if p.strip()]
         missing = [name for name, value in (("ROBOT", robot), ("--controller", controllers),
                                             ("--campaign", campaign)) if not value]
         if missing:
             raise TwsbError(f"missing {', '.join(missing)} (or give --resume DIR)")
-        plan = rb.make_plan(robot, controllers, campaign, samples=samples, seed=seed,
-                            chunk_size=chunk_size, scenarios=scenario_files)
+        plan = make_plan(robot, controllers, campaign, samples=samples, seed=seed,
+                         chunk_size=chunk_size, scenarios=scenario_files)
         if out is None:
             from ..spec import load_robot
             out = default_out(None, load_robot(robot), "robustness")
-
-    table = rb.run_on_backend(plan, out, backend=backend, workers=workers, threads=threads,
-                              scheduler=scheduler, resume=resume is not None, progress=progress)
-
-    for name, *_ in plan.controllers:
-        rows = table["controller"] == name
-        n, falls = int(rows.sum()), int(table["fallen"][rows].sum())
-        low, high = rb.wilson_interval(falls, n)
-        click.echo(f"  {name}: {falls} of {n} closed loops fell ({100 * falls / n:.2f}%, "
-                   f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")
-    from ..reports.folders import written_line
-    click.echo(written_line(out, on_disk=True))
+        result = run(plan, out, options)
+    for line in fall_lines(result.falls()):
+        click.echo(line)
+    click.echo(written_line(result.out, on_disk=True))

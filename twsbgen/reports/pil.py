@@ -1,0 +1,89 @@
+"""What `twsbgen pil` writes and prints: pil.json (the verdicts, the differences, the instruction
+counts) and pil.csv (the run, sample by sample), and the summary lines, from an
+:class:`~twsbgen.app.pil.PilResult`.
+
+The loops are :mod:`twsbgen.pil` (the emulated firmware) and :mod:`twsbgen.sil` (its
+references); the use case is :mod:`twsbgen.app.pil`, the click shell :mod:`twsbgen.commands.pil`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .folders import header_lines, output_dir
+
+__all__ = ["pil_summary", "pil_csv", "write_pil", "summary_lines"]
+
+
+def pil_summary(result) -> dict:
+    """pil.json's figures: case, duration (s), seed, both verdicts, the largest differences
+    (pitch in rad, position in m, commands relative), the instruction counts per period and the
+    budget at SYSCLK (Hz), the control period (s), overruns and the board's status."""
+    from ..pil import COMMAND_TOLERANCE
+    from ..sil import verdict
+    run, options, board = result.run, result.options, result.board
+    cycles = run.pil.cycles
+    return {
+        "case": options.case, **({"pulse": options.pulse} if options.case == "2" else {}),
+        "duration": options.duration, "seed": options.seed,
+        "pil": verdict(run.pil), "sil": verdict(run.sil),
+        "max_pitch_difference": run.max_pitch_difference,
+        "max_position_difference": run.max_position_difference,
+        "max_command_difference": run.max_command_difference,
+        "command_tolerance": COMMAND_TOLERANCE, "agree": result.agree,
+        "instructions": {"min": int(cycles.min()), "median": float(np.median(cycles)),
+                         "max": int(cycles.max())},
+        "budget_cycles": run.budget, "sysclk_hz": board.clock.sysclk_hz,
+        "period": result.controller.period, "overruns": run.overruns,
+        "board_status": run.board_status,
+    }
+
+
+def pil_csv(result) -> str:
+    """pil.csv: per sample, t (s), x, x_ref (m), the PIL and SIL pitch and the firmware's pitch
+    estimate (rad), both commands, the safe flag and the step's instructions."""
+    r, s, cycles = result.run.pil, result.run.sil, result.run.pil.cycles
+    n = min(len(r.t), len(s.t))
+    rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions"]
+    rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
+             f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
+             f"{r.safe[i]},{cycles[i]}" for i in range(n)]
+    return "\n".join(rows) + "\n"
+
+
+def write_pil(result, out):
+    """OUT/pil.json (with the generator's header lines) and OUT/pil.csv, all or nothing."""
+    spec, ctrl, board = result.spec, result.controller, result.board
+    summary = pil_summary(result)
+    summary["generator"] = header_lines("pil", [(spec.path.name, spec.digest),
+                                                (ctrl.path.name, ctrl.digest),
+                                                (Path(board.path).name, board.digest)])
+    rows = pil_csv(result)
+    with output_dir(out) as tmp:
+        (tmp / "pil.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (tmp / "pil.csv").write_text(rows)
+
+
+def summary_lines(result):
+    """What `twsbgen pil` prints: the run, both verdicts, the firmware's commands against the
+    references, PIL - SIL in closed loop, the instructions per period against the budget."""
+    from ..pil import COMMAND_TOLERANCE
+    from ..sil import verdict
+    run, options, board, ctrl = result.run, result.options, result.board, result.controller
+    cycles = run.pil.cycles
+    yield f"{result.spec.name}, case {options.case}, {options.duration:g} s, {board.name} board"
+    yield f"  PIL: {verdict(run.pil)}"
+    yield f"  SIL: {verdict(run.sil)}"
+    yield (f"  firmware commands against the references on the same samples: "
+           f"{run.max_command_difference:.3g} relative: "
+           + ("agree" if result.agree else "DIFFER") + f" (tolerance {COMMAND_TOLERANCE:g})")
+    yield (f"  PIL - SIL in closed loop: pitch {run.max_pitch_difference:.3g} rad, position "
+           f"{run.max_position_difference:.3g} m (the loops part at the sensors' resolution; "
+           "docs/board.md)")
+    yield (f"  instructions per period (estimator + trajectory + controller + duty map): "
+           f"median {np.median(cycles):.0f}, worst {cycles.max()}, of {run.budget} cycles "
+           f"at {board.clock.sysclk_hz / 1e6:g} MHz per {ctrl.period:g} s "
+           f"({100 * cycles.max() / run.budget:.2g} %)")
