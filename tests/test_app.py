@@ -344,7 +344,7 @@ CAMPAIGN = ('samples = 4\nseed = 1\nchunk_size = 2\n[parameters."*"]\nrelative =
 def test_robustness_runs_a_plan_and_resume_completes_it(tmp_path):
     from twsbgen.app.robustness import RobustnessOptions, resume, robustness
     from twsbgen.robustness import make_plan, read_samples_csv
-    from twsbgen.robustness.report import fall_lines
+    from twsbgen.reports.robustness import summary_lines
 
     campaign = tmp_path / "campaign.toml"
     campaign.write_text(CAMPAIGN)
@@ -352,7 +352,8 @@ def test_robustness_runs_a_plan_and_resume_completes_it(tmp_path):
     result = robustness(plan, tmp_path / "out", RobustnessOptions(threads=1, progress=False))
     assert result.out == tmp_path / "out" and len(result.table["fallen"]) == 4
     assert result.falls() == {"anpd_gains": (0, 4)}
-    assert list(fall_lines(result.falls()))[0].startswith("  anpd_gains: 0 of 4 closed loops fell")
+    assert list(summary_lines(result)) == ["  anpd_gains: 0 of 4 closed loops fell (0.00%, 95% "
+                                           "interval 0.00% to 48.99%)"]
     on_disk = read_samples_csv(tmp_path / "out" / "samples.csv")
     assert list(on_disk["fallen"]) == list(result.table["fallen"])
     with pytest.raises(TwsbError, match="already holds a campaign"):

@@ -81,8 +81,8 @@ def test_a_period_the_firmware_cannot_tick_fails_at_load_time(tmp_path, run_cli)
     assert_user_error(status, err, gains, "period", "whole number of microseconds", out)
 
 
-PACKAGES = ("twsbgen.app", "twsbgen.analysis", "twsbgen.robustness", "twsbgen.reports",
-            "twsbgen.codegen", "twsbgen.boards", "twsbgen.boards.stm32f4")
+PACKAGES = ("twsbgen.app", "twsbgen.commands", "twsbgen.analysis", "twsbgen.robustness",
+            "twsbgen.reports", "twsbgen.codegen", "twsbgen.boards", "twsbgen.boards.stm32f4")
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -359,3 +359,118 @@ def test_docs_architecture_lists_the_layers_of_twsbgen_layers_py():
     expected = [f"| {layer} | {', '.join(f'`{m}`' for m in members)} | {why} |"
                 for layer, members, why in LAYERS]
     assert rows == expected, "docs/architecture.md's Layers table should read:\n" + "\n".join(expected)
+
+
+# Issue 24, item 4: one home per command's workflow. A command's workflow is one function of
+# twsbgen.app that the CLI and the notebook both call; commands/ is the click shell around it:
+# it parses the options, builds the typed objects, calls the use case and prints.
+
+# CLI command -> (the app module, the use case(s) its shell calls)
+USE_CASES = {
+    "derive": ("app.derive", {"derive"}),
+    "simulate": ("app.simulate", {"simulate"}),
+    "tune": ("app.tune", {"tune"}),
+    "emit-c": ("app.emit", {"emit_c"}),
+    "emit-py": ("app.emit", {"emit_py"}),
+    "analyze": ("app.analyze", {"analyze"}),
+    "bound": ("app.bound", {"bound"}),
+    "robustness": ("app.robustness", {"robustness", "resume"}),
+    "pil": ("app.pil", {"pil"}),
+    "examples": ("app.shipped", {"copy_examples"}),
+    "docs": ("app.shipped", {"shipped_name"}),
+}
+# What commands/ may import from the layers between spec and reports: the modules that define
+# the typed inputs a shell builds from its options (and their option syntax), nothing that
+# derives, simulates, solves, prints code or writes.
+SHELL_INPUTS = {
+    "scenarios": "Scenario presets and scenario files (--case, --scenario)",
+    "tune": "GAConfig, the --bound syntax and the --case choices",
+    "analysis.lqr": "LQRWeights (the --lqr-* options and their file)",
+    "analysis.evidence": "RoaOptions and the default --roa-laws",
+    "boards": "the board registry (--board)",
+    "robustness.runner": "a campaign's Plan (make_plan) and the manifest --resume reads",
+}
+SHELL_LAYERS = {"base", "records", "output", "spec", "reports", "app", "cli"}
+# what commands/ never calls: writing is the writers' (reports/, app/)
+WRITES = {"write_text", "write_bytes", "mkdir", "unlink", "rename", "replace", "rmtree",
+          "open", "output_dir", "write_files"}
+SHELL_FUNCTION_LINES = 32     # statements of a command's function, docstring and decorators aside
+SHELL_MODULE_LINES = 130     # analyze's 15 options take most of its 126
+
+
+def _commands_modules():
+    return sorted((PACKAGE_DIR / "commands").glob("*.py"))
+
+
+def test_every_command_calls_its_use_case():
+    from twsbgen.cli import COMMANDS
+    assert set(USE_CASES) == set(COMMANDS), "a new command: give it its app function here"
+    for command, target in COMMANDS.items():
+        module = target.split(":")[0].split(".")[-1]
+        path = PACKAGE_DIR / "commands" / f"{module}.py"
+        app_module, functions = USE_CASES[command]
+        tree = ast.parse(path.read_text())
+        aliases = {}                          # local name -> use case
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 2 and node.module == app_module:
+                aliases.update({a.asname or a.name: a.name for a in node.names
+                                if a.name in functions})
+        assert set(aliases.values()) == functions, \
+            f"{path.name} ({command}) should import {', '.join(sorted(functions))} from " \
+            f"{app_module}"
+        called = {aliases[n.func.id] for n in ast.walk(tree) if isinstance(n, ast.Call)
+                  and isinstance(n.func, ast.Name) and n.func.id in aliases}
+        assert called == functions, f"{path.name} imports but does not call {functions - called}"
+        assert importlib.import_module(f"twsbgen.{app_module}").__all__, app_module
+
+
+def test_commands_import_nothing_that_computes():
+    errors = []
+    for i in import_graph(PACKAGE_DIR):
+        if not i.importer.startswith("commands"):
+            continue
+        layer = layer_of(i.imported)[1]
+        if layer not in SHELL_LAYERS and i.imported not in SHELL_INPUTS:
+            errors.append(f"{i.path}:{i.line}: {i.importer} imports {i.imported} (layer {layer}): "
+                          "call it from the command's app function instead")
+    assert not errors, "\n".join(errors)
+    # every exception is still used (an unused one would let a computing import back in quietly)
+    used = {i.imported for i in import_graph(PACKAGE_DIR) if i.importer.startswith("commands")}
+    assert set(SHELL_INPUTS) <= used, set(SHELL_INPUTS) - used
+
+
+def test_commands_write_no_files_and_stay_short():
+    for path in _commands_modules():
+        text = path.read_text()
+        tree = ast.parse(text)
+        calls = [n.func.attr if isinstance(n.func, ast.Attribute) else getattr(n.func, "id", "")
+                 for n in ast.walk(tree) if isinstance(n, ast.Call)]
+        imported = [a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                    for a in n.names]
+        assert not WRITES & (set(calls) | set(imported)), \
+            f"{path.name} writes ({WRITES & (set(calls) | set(imported))}): leave it to the writer"
+        assert len(text.splitlines()) <= SHELL_MODULE_LINES, \
+            f"{path.name}: over {SHELL_MODULE_LINES} lines"
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef) and node.body:
+                body = node.body[1:] if ast.get_docstring(node) else node.body
+                lines = body[-1].end_lineno - body[0].lineno + 1 if body else 0
+                assert lines <= SHELL_FUNCTION_LINES, \
+                    f"{path.name}:{node.lineno}: {node.name} has {lines} lines: move work to app/"
+
+
+def test_the_thin_shell_checks_find_a_workflow_written_in_a_command(tmp_path):
+    # A copy of the package whose derive command writes model.md itself and derives the model.
+    copy = tmp_path / "twsbgen"
+    shutil.copytree(PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    command = copy / "commands" / "derive.py"
+    command.write_text(command.read_text().replace(
+        "    model = run(spec, out)\n",
+        "    from ..model import derive as derive_model\n    model = derive_model(spec)\n"
+        "    (out / 'model.md').write_text('')\n"))
+    computing = [i for i in import_graph(copy)
+                 if i.importer == "commands.derive" and i.imported == "model"]
+    assert computing and layer_of("model")[1] not in SHELL_LAYERS
+    tree = ast.parse(command.read_text())
+    assert "write_text" in {n.func.attr for n in ast.walk(tree)
+                            if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}

@@ -121,6 +121,7 @@ def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "notebook ok" in done.stdout and "open-loop poles" in done.stdout
+    assert "\npd Result(" in done.stdout and "\nanpd Result(" in done.stdout   # twsbgen.app
     assert not done.stderr.strip(), done.stderr
 
 

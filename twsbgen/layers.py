@@ -4,8 +4,7 @@ tests/test_architecture.py holds every import to.
 A module may import one on its own layer or a lower one, never a higher one, and the imports
 on one layer form no circle. Each entry is a module or a package (a package holds its modules
 unless one is named on its own); ``__init__`` is the package's own ``twsbgen/__init__.py``.
-Names of packages not written yet (``app``) keep their place. Data only:
-nothing here is imported by the package.
+Data only: nothing here is imported by the package.
 """
 
 from __future__ import annotations
@@ -39,8 +38,8 @@ LAYERS = (
      "C and Python printed from the laws (and the firmware's estimator) for a board, and the "
      "loops that run that code"),
     ("reports", ("reports",),
-     "one writer per command (derive, simulate, tune, bound) and simulate's painter: they "
-     "present what the layers below compute"),
+     "one writer per command (derive, simulate, tune, bound, pil; the lines analyze and "
+     "robustness print) and simulate's painter: they present what the layers below compute"),
     ("app", ("app", "regenerate", "__init__"),
      "use cases, one function per command, and the package's API (twsbgen.load_robot, ...)"),
     ("cli", ("commands", "cli", "__main__"),

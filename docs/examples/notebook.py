@@ -34,6 +34,21 @@ fig = twsbgen.result_figure(result, title="paper_sim, case 2, ANPD")
 fig              # position, pitch, both wheels' commands with their limit, the pulse
 
 # %% [markdown]
+# ## A command as a function
+#
+# Each CLI command's workflow is one function of `twsbgen.app`, taking the objects above; given
+# `out=FOLDER` it writes the folder the command writes (here it only runs).
+
+# %%
+from twsbgen.app.simulate import simulate
+from twsbgen.scenarios import preset
+
+comparison = simulate(model, {"pd": controller.replace(law="pd"), "anpd": controller},
+                      preset("1", duration=4.0))
+for law, run in comparison.runs.items():
+    print(law, run)
+
+# %% [markdown]
 # ## The data: arrays, or a dict ready for JSON or pandas
 
 # %%

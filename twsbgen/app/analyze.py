@@ -56,7 +56,8 @@ class AnalyzeOptions:
             from ..analysis.evidence import roa_laws as known
             for law in self.roa_laws or ("",):
                 if law not in known():
-                    raise TwsbError(f"--roa-laws: unknown law '{law}' (choose {', '.join(known())})")
+                    raise TwsbError(f"--roa-laws: unknown law '{law}' "
+                                    f"(choose {', '.join(known())})")
             object.__setattr__(self, "roa_laws", tuple(self.roa_laws))
 
 

@@ -10,7 +10,19 @@ import click
 
 from . import ROBOT, controller_option, default_out, out_option
 
-__all__ = ["command_line", "analyze"]
+__all__ = ["parse_points", "command_line", "analyze"]
+
+
+def parse_points(text):
+    """--roa-points' value: 'NP,NR' -> (NP, NR); TwsbError on anything else."""
+    from ..errors import TwsbError
+    try:
+        points = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        points = ()
+    if len(points) != 2:
+        raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{text}'")
+    return points
 
 
 def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=None,
@@ -84,7 +96,6 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     from ..analysis.evidence import RoaOptions, default_roa_laws
     from ..analysis.lqr import load_lqr_weights, parse_weights
     from ..app.analyze import AnalyzeOptions, analyze as run
-    from ..errors import TwsbError
     from ..reports.analyze import summary_lines, unstable_line
     from ..reports.folders import written_line
     from ..spec import load_controller, load_robot
@@ -93,18 +104,12 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     gains = load_controller(controller) if controller is not None else None
     weights = load_lqr_weights(lqr_file, parse_weights(lqr_q) if lqr_q is not None else None,
                                lqr_r, lqr_integral)
-    grid, laws = None, None
-    if roa:
-        try:
-            points = tuple(int(v) for v in roa_points.split(","))
-        except ValueError:
-            points = ()
-        if len(points) != 2:
-            raise TwsbError(f"--roa-points: expected two whole numbers NP,NR, got '{roa_points}'")
-        grid = RoaOptions(points, roa_pitch, roa_rate, roa_duration, roa_seed)
-        if roa_laws is None and gains is not None:
-            roa_laws = ",".join(default_roa_laws(gains.law))
-        laws = None if roa_laws is None else tuple(v.strip() for v in roa_laws.split(",") if v.strip())
+    grid = RoaOptions(parse_points(roa_points), roa_pitch, roa_rate, roa_duration,
+                      roa_seed) if roa else None
+    if roa and roa_laws is None and gains is not None:
+        roa_laws = ",".join(default_roa_laws(gains.law))
+    laws = (tuple(v.strip() for v in roa_laws.split(",") if v.strip())
+            if roa and roa_laws is not None else None)
     out = default_out(out, spec, "analyze")
     command = command_line(robot, out, controller, lqr_file, lqr_q, lqr_r, lqr_integral, duration,
                            (roa_points, roa_rate, roa_duration, roa_laws or "", roa_seed,

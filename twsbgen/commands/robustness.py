@@ -83,7 +83,7 @@ def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, c
     from ..app.robustness import RobustnessOptions, resume as resume_campaign, robustness as run
     from ..errors import TwsbError
     from ..reports.folders import written_line
-    from ..robustness.report import fall_lines
+    from ..reports.robustness import summary_lines
     from ..robustness.runner import MANIFEST, make_plan
 
     options = RobustnessOptions(backend, workers, threads, scheduler, progress)
@@ -109,6 +109,6 @@ def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, c
             from ..spec import load_robot
             out = default_out(None, load_robot(robot), "robustness")
         result = run(plan, out, options)
-    for line in fall_lines(result.falls()):
+    for line in summary_lines(result):
         click.echo(line)
     click.echo(written_line(result.out, on_disk=True))

@@ -35,9 +35,9 @@ def summary_lines(result):
         from ..analysis.roa import outcome_counts
         for law, e in result.evidence["laws"].items():
             cert = e["certificate"]
-            text = (f"certified level c = {cert.c:.4g}: tilt from rest {cert.tilt_from_rest:.4g} rad, "
-                    f"rate at upright {cert.rate_at_upright:.4g} rad/s ({cert.samples} samples, seed "
-                    f"{cert.seed})" if cert is not None and cert.certified else
+            text = (f"certified level c = {cert.c:.4g}: tilt from rest {cert.tilt_from_rest:.4g} "
+                    f"rad, rate at upright {cert.rate_at_upright:.4g} rad/s ({cert.samples} "
+                    f"samples, seed {cert.seed})" if cert is not None and cert.certified else
                     "no certificate" + (f" ({e['why']})" if e["why"] else ""))
             counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
             yield f"  ROA {law:5s} {counts}; {text}"

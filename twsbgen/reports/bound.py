@@ -28,8 +28,8 @@ def bound_data(bound, rows: dict) -> dict:
 
 def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
     """The bound's paragraph and table ("optimal (bound)", then each law: objective, distance
-    from the bound, ratio) in ``doc``; rows as :func:`twsbgen.bound.law_runs` gives them; name(law): a law's
-    display name (default: its registry label)."""
+    from the bound, ratio) in ``doc``; rows as :func:`twsbgen.bound.law_runs` gives them;
+    name(law): a law's display name (default: its registry label)."""
     name = name or (lambda law: LAWS[law].label if law in LAWS else law.upper())
     verdict = ("ipopt converged" if bound.success else
                Doc.bad(f"ipopt did not converge ({bound.status})")
@@ -66,7 +66,8 @@ def write_bound(result, out):
     data = {"case": case, "duration_s": result.scenario.duration,
             "pulse_amplitude_N_m": result.scenario.pulse_amplitude, **bound_data(b, result.rows)}
     doc = Doc()
-    doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with {Doc.code(c.path.name)}")
+    doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with "
+             f"{Doc.code(c.path.name)}")
     add_bound(doc, b, result.rows, c)
     with output_dir(out) as tmp:
         (tmp / "bound.json").write_text(to_json(data))

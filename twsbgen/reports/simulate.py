@@ -382,7 +382,8 @@ def write_simulation(result, out, painter, animation=False):
     reports.painter.Painter; waited for before the folder is made ``out``)."""
     from ..spec import read_toml
 
-    spec, scenario, controllers, results = result.spec, result.scenario, result.controllers, result.runs
+    spec, scenario, controllers = result.spec, result.scenario, result.controllers
+    results = result.runs
     laws, case, bound = list(results), scenario.case, result.bound
     first = result.loops[laws[0]]
     text = scenario_text(result)

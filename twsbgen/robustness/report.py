@@ -6,8 +6,8 @@ written with exact floats, and :func:`read_samples_csv`), the statistics it show
 :func:`sensitivity`, Spearman rank correlations and quarter fall rates of a drawn value),
 summary.md built with :class:`twsbgen.reports.document.Doc` (:func:`summary_markdown`), the
 fall-rate plots drawn with :mod:`twsbgen.reports.plotting` (:func:`plot_fall_rate`) and
-:func:`write_report`, which writes them all or nothing; and :func:`fall_lines`, what `twsbgen
-robustness` prints. The campaign's use case (run or resume it) is :mod:`twsbgen.app.robustness`.
+:func:`write_report`, which writes them all or nothing. The campaign's use case (run or resume
+it) is :mod:`twsbgen.app.robustness`; what the command prints, :mod:`twsbgen.reports.robustness`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from ..reports.document import Doc
 from .campaign import NOISE_UNITS
 
 __all__ = ["wilson_interval", "samples_csv_lines", "read_samples_csv", "sensitivity",
-           "plot_fall_rate", "summary_markdown", "write_report", "fall_lines", "INT_COLUMNS"]
+           "plot_fall_rate", "summary_markdown", "write_report", "INT_COLUMNS"]
 
 
 def wilson_interval(falls, n, confidence=0.95):
@@ -278,13 +278,3 @@ def write_report(out, plan, table):
             (tmp / "plots").mkdir()
             for v in campaign.varied:
                 plot_fall_rate(tmp / "plots" / f"fall_rate_{v.name}.png", v, table, controllers)
-
-
-
-def fall_lines(falls: dict):
-    """What `twsbgen robustness` prints: for each controller of ``falls`` ({name: (fell,
-    closed loops)}), how many closed loops fell, in % with the 95% Wilson interval."""
-    for name, (fell, n) in falls.items():
-        low, high = wilson_interval(fell, n)
-        yield (f"  {name}: {fell} of {n} closed loops fell ({100 * fell / n:.2f}%, "
-               f"95% interval {100 * low:.2f}% to {100 * high:.2f}%)")

@@ -6,9 +6,9 @@ and the sizes: all a worker needs, so a remote worker never reads the user's fil
 written; :func:`run_chunk` (one chunk for every controller and case, picklable, with the built
 model cached per process); the executors (:class:`InlineExecutor`, :func:`process_executor`,
 whose workers die with their parent) and the choice among them and a Dask cluster
-(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls); the chunk
-files of OUT/chunks/, each stamped with the campaign's hash, seed and index and checked on
-resume (:func:`save_chunk`, :func:`load_chunk`), and the manifest OUT/campaign.json
+(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
+the chunk files of OUT/chunks/, each stamped with the campaign's hash, seed and index and
+checked on resume (:func:`save_chunk`, :func:`load_chunk`), and the manifest OUT/campaign.json
 (:func:`read_plan`); and :func:`run_campaign`, which runs or resumes a campaign on any
 ``concurrent.futures.Executor`` and writes its report.
 """
