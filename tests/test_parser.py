@@ -370,7 +370,7 @@ def test_load_robot_errors_name_the_file_and_the_key(tmp_path, old, new, key, pr
 
 
 @pytest.mark.parametrize("old, new, key, problem", [
-    ('law = "anpd"', 'law = "pid"', "law", "unknown law 'pid'"),
+    ('law = "anpd"', 'law = "lead"', "law", "unknown law 'lead'"),
     ('law = "anpd"\n', "", "law", "missing"),
     ("kp1 = 0.1714", 'kp1 = "fast"', "kp1", "expected a number"),
     ("kp1 = 0.1714", "kp1 = -1.0", "kp1", "must not be negative"),
