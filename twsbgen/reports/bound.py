@@ -1,35 +1,21 @@
-"""The optimal-control bound in a report: each law's run as a warm start, the bound's table
-(objective and each law's distance from it) and its JSON, shared by `twsbgen bound` and
-`twsbgen simulate --compare ...,optimal`."""
+"""What `twsbgen bound` writes and prints: the optimal-control bound's table (objective and each
+law's distance from it) and its JSON, shared by `twsbgen bound` and `twsbgen simulate --compare
+...,optimal`; :func:`write_bound` writes bound's folder (bound.json, comparison.md) and
+:func:`summary_lines` are what it prints.
+
+The bound itself (the optimal-control problem and the laws' warm starts) is :mod:`twsbgen.bound`,
+the use case :mod:`twsbgen.app.bound`, the click shell :mod:`twsbgen.commands.bound`.
+"""
 
 from __future__ import annotations
-
-import numpy as np
 
 from ..laws import LAWS
 from .document import Doc
 
-__all__ = ["OPTIMAL", "law_runs", "bound_data", "add_bound", "bound_lines"]
+__all__ = ["OPTIMAL", "bound_data", "add_bound", "bound_lines", "write_bound", "summary_lines"]
 
 #: the name that asks `simulate --compare` for the bound's row
 OPTIMAL = "optimal"
-
-
-def law_runs(model, controllers: dict, scenario):
-    """Each law's run of ``scenario``: ({law: {"objective", "fallen"}}, warm starts).
-
-    controllers: {law: ControllerSpec}. The starts, (law, X (N x 2n), U (N x m)), are the runs
-    that stayed up: a fallen run breaks the bound's pitch limit and is a poor start.
-    """
-    from ..analysis.run import simulate_states
-    from ..simulate import ClosedLoop, objective
-    rows, starts = {}, []
-    for law, c in controllers.items():
-        res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
-        rows[law] = {"objective": objective(res), "fallen": bool(res.metrics["fallen"])}
-        if not res.metrics["fallen"]:
-            starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
-    return rows, starts
 
 
 def bound_data(bound, rows: dict) -> dict:
@@ -42,8 +28,8 @@ def bound_data(bound, rows: dict) -> dict:
 
 def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
     """The bound's paragraph and table ("optimal (bound)", then each law: objective, distance
-    from the bound, ratio) in ``doc``; rows as :func:`law_runs` gives them; name(law): a law's
-    display name (default: its registry label)."""
+    from the bound, ratio) in ``doc``; rows as :func:`twsbgen.bound.law_runs` gives them;
+    name(law): a law's display name (default: its registry label)."""
     name = name or (lambda law: LAWS[law].label if law in LAWS else law.upper())
     verdict = ("ipopt converged" if bound.success else
                Doc.bad(f"ipopt did not converge ({bound.status})")
@@ -68,3 +54,26 @@ def bound_lines(bound, rows: dict, label="bound"):
            f"{bound.solve_time:.1f} s)")
     for law, r in rows.items():
         yield f"  {law:5s} {r['objective']:.6g} (distance {r['objective'] - bound.objective:.6g})"
+
+
+def write_bound(result, out):
+    """bound's folder for an app.bound.BoundResult, all or nothing: bound.json (the case, the
+    horizon in s, the pulse amplitude, the bound and each law's objective and distance) and
+    comparison.md (the bound's table)."""
+    from ..jsonable import to_json
+    from .folders import output_dir
+    spec, c, b, case = result.spec, result.controller, result.bound, result.scenario.case
+    data = {"case": case, "duration_s": result.scenario.duration,
+            "pulse_amplitude_N_m": result.scenario.pulse_amplitude, **bound_data(b, result.rows)}
+    doc = Doc()
+    doc.h(1, f"Optimal-control bound, case {case}, {Doc.code(spec.name)} with "
+             f"{Doc.code(c.path.name)}")
+    add_bound(doc, b, result.rows, c)
+    with output_dir(out) as tmp:
+        (tmp / "bound.json").write_text(to_json(data))
+        (tmp / "comparison.md").write_text(doc.markdown())
+
+
+def summary_lines(result):
+    """What `twsbgen bound` prints: the bound, then each law's objective and distance."""
+    yield from bound_lines(result.bound, result.rows, f"bound (case {result.scenario.case})")

@@ -6,7 +6,8 @@ written with exact floats, and :func:`read_samples_csv`), the statistics it show
 :func:`sensitivity`, Spearman rank correlations and quarter fall rates of a drawn value),
 summary.md built with :class:`twsbgen.reports.document.Doc` (:func:`summary_markdown`), the
 fall-rate plots drawn with :mod:`twsbgen.reports.plotting` (:func:`plot_fall_rate`) and
-:func:`write_report`, which writes them all or nothing.
+:func:`write_report`, which writes them all or nothing. The campaign's use case (run or resume
+it) is :mod:`twsbgen.app.robustness`; what the command prints, :mod:`twsbgen.reports.robustness`.
 """
 
 from __future__ import annotations
@@ -277,4 +278,3 @@ def write_report(out, plan, table):
             (tmp / "plots").mkdir()
             for v in campaign.varied:
                 plot_fall_rate(tmp / "plots" / f"fall_rate_{v.name}.png", v, table, controllers)
-
