@@ -336,6 +336,133 @@ class TuneResult:
     repeats: int = 0                                # gain sets evaluated again from the memo
 
 
+
+class GeneSpace:
+    """The genes tune searches (GENES within ``bounds``; equal bounds fix a gene) and DEAP's
+    operators on them: SBX crossover and polynomial mutation within the bounds, each child's
+    genes quantised (:func:`_round`) and clamped. ``names``/``base_cp``: the ClosedLoop's
+    control-parameter names and vector, the fixed genes written into it."""
+
+    def __init__(self, bounds, names, base_cp):
+        from deap import base
+        self.free = [g for g in GENES if bounds[g][0] < bounds[g][1]]
+        self.fixed = {g: bounds[g][0] for g in GENES if g not in self.free}
+        if not self.free:
+            raise TwsbError("every gene is fixed by its bounds: nothing to tune")
+        self.low = [bounds[g][0] for g in self.free]
+        self.up = [bounds[g][1] for g in self.free]
+        self.columns = [names.index(g) for g in self.free]
+        self.names, self.base_cp = names, base_cp
+        for g, value in self.fixed.items():
+            base_cp[names.index(g)] = value
+
+        class Fitness(base.Fitness):
+            weights = (-1.0, -1.0)      # (class, J): lexicographic, the class first
+
+        class Individual(list):
+            def __init__(self, values):
+                super().__init__(values)
+                self.fitness = Fitness()
+        self.Individual = Individual
+
+    def quantise(self, ind):
+        for i, (lo, hi) in enumerate(zip(self.low, self.up)):
+            ind[i] = min(max(_round(ind[i]), lo), hi)
+        return ind
+
+    def mate(self, a, b):
+        from deap import tools
+        a, b = tools.cxSimulatedBinaryBounded(a, b, eta=CROSSOVER_ETA, low=self.low, up=self.up)
+        return self.quantise(a), self.quantise(b)
+
+    def mutate(self, ind):
+        from deap import tools
+        ind, = tools.mutPolynomialBounded(ind, eta=MUTATION_ETA, low=self.low, up=self.up,
+                                          indpb=GENE_MUTATION_PROBABILITY)
+        return (self.quantise(ind),)
+
+    def clone(self, ind):
+        """What DEAP's default clone (deepcopy) gives, a new list of the genes (floats) and a
+        fitness with the same wvalues (Fitness.__deepcopy__), without deepcopy's walk."""
+        child = self.Individual(ind)
+        child.fitness.wvalues = ind.fitness.wvalues
+        return child
+
+    def cp_sets(self, genes):
+        """The control-parameter vectors (B x ncp) of gene sets ``genes`` (B x free genes)."""
+        cp = np.tile(self.base_cp, (len(genes), 1))
+        cp[:, self.columns] = np.array(genes, dtype=float)
+        return cp
+
+    def toolbox(self):
+        from deap import base
+        toolbox = base.Toolbox()
+        toolbox.register("clone", self.clone)
+        toolbox.register("mate", self.mate)
+        toolbox.register("mutate", self.mutate)
+        toolbox.register("select", select_survivors)
+        return toolbox
+
+
+class Scorer:
+    """The fitness (class, J) of individuals: one evaluator call per batch of sets without a
+    valid fitness, class 1 for a set whose own loop is linearly unstable at the control period
+    (``stability``: BandStability) or that the evaluator's ``assess`` marks bad; an unstable
+    set's J grows with its spectral radius above 1 (INSTABILITY_PENALTY x ``fall_cost``).
+
+    A CaseEvaluator is a function of the gain set (a run gives the same bits in any batch), so
+    a set met again (a child none of whose genes changed: 14 % of Table 1's GA) takes the
+    fitness it had instead of being simulated again. Other evaluators are called for every set.
+    ``timing``: simulation seconds, runs evaluated, sets met again."""
+
+    def __init__(self, evaluator, stability, space: GeneSpace, runs_per_set=1, fall_cost=None):
+        self.evaluator, self.stability, self.space = evaluator, stability, space
+        self.runs_per_set, self.fall_cost = runs_per_set, fall_cost
+        self.memo = {} if isinstance(evaluator, CaseEvaluator) else None
+        self.timing = {"simulation": 0.0, "evaluations": 0, "repeats": 0}
+
+    def evaluate(self, individuals):
+        """Set the fitness of the individuals without a valid one (the sets not in the memo
+        evaluated once each, in one evaluator call)."""
+        todo = [ind for ind in individuals if not ind.fitness.valid]
+        if not todo:
+            return
+        if self.memo is None:
+            for ind, fitness in zip(todo, self.fitnesses(todo)):
+                ind.fitness.values = fitness
+        else:
+            new = list(dict.fromkeys(tuple(ind) for ind in todo if tuple(ind) not in self.memo))
+            if new:
+                self.memo.update(zip(new, self.fitnesses(new)))
+            for ind in todo:
+                ind.fitness.values = self.memo[tuple(ind)]
+            self.timing["repeats"] += len(todo) - len(new)
+        self.timing["evaluations"] += len(todo) * self.runs_per_set
+
+    def fitnesses(self, todo):
+        """[(class, J)] of the gain sets ``todo`` (sequences of the free genes)."""
+        from .analysis import STABILITY_TOLERANCE
+        cp_sets = self.space.cp_sets(todo)
+        t0 = time.perf_counter()
+        if hasattr(self.evaluator, "assess"):
+            values, bad = self.evaluator.assess(cp_sets)
+        else:
+            values, bad = self.evaluator(cp_sets), False
+        values = np.asarray(values, dtype=float).reshape(-1)
+        self.timing["simulation"] += time.perf_counter() - t0
+        if values.shape != (len(todo),):
+            raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
+                            "gain sets")
+        values = np.where(np.isfinite(values), values, np.inf)
+        radius = self.stability.radius(cp_sets, self.space.names)
+        unstable = radius >= 1.0 - STABILITY_TOLERANCE
+        bad = np.broadcast_to(np.asarray(bad, bool), values.shape) | unstable
+        if self.fall_cost is not None:
+            values = values + np.where(unstable, INSTABILITY_PENALTY * self.fall_cost
+                                       * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
+        return [(float(b), float(value)) for value, b in zip(values, bad)]
+
+
 def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threads: int = 2,
          progress: bool = False, closed_loop=None) -> TuneResult:
     """Tune kp1, kd1, kp2, kd2 of ``controller`` on ``model`` with the GA of Table 1.
@@ -363,7 +490,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
     with config.seed and restored afterwards.
     """
-    from deap import algorithms, base, tools
+    from deap import algorithms
 
     from .simulate import ClosedLoop
 
@@ -382,104 +509,16 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     if evaluator is None:
         evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse,
                                   config.scenarios)
-    names = closed_loop.control_names
-    base_cp = closed_loop.control_parameters()
-    free = [g for g in GENES if bounds[g][0] < bounds[g][1]]   # equal bounds fix a gene
-    fixed = {g: bounds[g][0] for g in GENES if g not in free}
-    if not free:
-        raise TwsbError("every gene is fixed by its bounds: nothing to tune")
-    low = [bounds[g][0] for g in free]
-    up = [bounds[g][1] for g in free]
-    columns = [names.index(g) for g in free]
-    for g, value in fixed.items():
-        base_cp[names.index(g)] = value
-    runs_per_set = int(getattr(evaluator, "runs_per_set", 1))
-    from .analysis import STABILITY_TOLERANCE, BandStability
+    space = GeneSpace(bounds, closed_loop.control_names, closed_loop.control_parameters())
+    from .analysis import BandStability
     stability = BandStability(model, controller)
     seed_gains = lqr_seed(model, controller, bounds)
-    fall_cost = getattr(evaluator, "fall_cost", None)
-
-    class Fitness(base.Fitness):
-        weights = (-1.0, -1.0)      # (class, J): lexicographic, the class first
-
-    class Individual(list):
-        def __init__(self, values):
-            super().__init__(values)
-            self.fitness = Fitness()
-
-    def quantise(ind):
-        for i, (lo, hi) in enumerate(zip(low, up)):
-            ind[i] = min(max(_round(ind[i]), lo), hi)
-        return ind
-
-    def mate(a, b):
-        a, b = tools.cxSimulatedBinaryBounded(a, b, eta=CROSSOVER_ETA, low=low, up=up)
-        return quantise(a), quantise(b)
-
-    def mutate(ind):
-        ind, = tools.mutPolynomialBounded(ind, eta=MUTATION_ETA, low=low, up=up,
-                                          indpb=GENE_MUTATION_PROBABILITY)
-        return (quantise(ind),)
-
-    def clone(ind):
-        """What DEAP's default clone (deepcopy) gives, a new list of the genes (floats) and a
-        fitness with the same wvalues (Fitness.__deepcopy__), without deepcopy's walk."""
-        child = Individual(ind)
-        child.fitness.wvalues = ind.fitness.wvalues
-        return child
-
-    toolbox = base.Toolbox()
-    toolbox.register("clone", clone)
-    toolbox.register("mate", mate)
-    toolbox.register("mutate", mutate)
-    toolbox.register("select", select_survivors)
-
-    timing = {"simulation": 0.0, "evaluations": 0, "repeats": 0}
-    # A CaseEvaluator is a function of the gain set (a run gives the same bits in any batch), so
-    # a set met again (a child none of whose genes changed: 14 % of Table 1's GA) takes the
-    # fitness it had instead of being simulated again. Other evaluators are called for every set.
-    memo = {} if isinstance(evaluator, CaseEvaluator) else None
-
-    def evaluate(individuals):
-        """One evaluator call for all the individuals without a valid fitness (the sets not
-        in the memo, each once)."""
-        todo = [ind for ind in individuals if not ind.fitness.valid]
-        if not todo:
-            return
-        if memo is None:
-            for ind, fitness in zip(todo, fitnesses(todo)):
-                ind.fitness.values = fitness
-        else:
-            new = list(dict.fromkeys(tuple(ind) for ind in todo if tuple(ind) not in memo))
-            if new:
-                memo.update(zip(new, fitnesses(new)))
-            for ind in todo:
-                ind.fitness.values = memo[tuple(ind)]
-            timing["repeats"] += len(todo) - len(new)
-        timing["evaluations"] += len(todo) * runs_per_set
-
-    def fitnesses(todo):
-        """[(class, J)] of the gain sets ``todo`` (sequences of the free genes)."""
-        cp_sets = np.tile(base_cp, (len(todo), 1))
-        cp_sets[:, columns] = np.array(todo, dtype=float)
-        t0 = time.perf_counter()
-        if hasattr(evaluator, "assess"):
-            values, bad = evaluator.assess(cp_sets)
-        else:
-            values, bad = evaluator(cp_sets), False
-        values = np.asarray(values, dtype=float).reshape(-1)
-        timing["simulation"] += time.perf_counter() - t0
-        if values.shape != (len(todo),):
-            raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
-                            "gain sets")
-        values = np.where(np.isfinite(values), values, np.inf)
-        radius = stability.radius(cp_sets, names)
-        unstable = radius >= 1.0 - STABILITY_TOLERANCE
-        bad = np.broadcast_to(np.asarray(bad, bool), values.shape) | unstable
-        if fall_cost is not None:
-            values = values + np.where(unstable, INSTABILITY_PENALTY * fall_cost
-                                       * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
-        return [(float(b), float(value)) for value, b in zip(values, bad)]
+    scorer = Scorer(evaluator, stability, space, int(getattr(evaluator, "runs_per_set", 1)),
+                    getattr(evaluator, "fall_cost", None))
+    toolbox = space.toolbox()
+    Individual = space.Individual
+    free, fixed, low, up, quantise = space.free, space.fixed, space.low, space.up, space.quantise
+    evaluate, timing = scorer.evaluate, scorer.timing
 
     def generation_record(number, survivors):
         values = [ind.fitness.values[1] for ind in survivors]
