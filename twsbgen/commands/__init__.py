@@ -1,11 +1,17 @@
-"""One module per CLI command. Each imports only click at module level (so `twsbgen --help`
-is fast) and the pipeline stages inside the command function."""
+"""One module per CLI command: the click shell of its use case in twsbgen.app. A command parses
+its options, builds the typed objects (robot and controller files, a Scenario, the use case's
+options), calls its app function and prints; it computes and writes nothing itself
+(tests/test_architecture.py checks it). Each module imports only click at module level (so
+`twsbgen --help` is fast) and the rest inside the command function; this one holds what the
+commands share (the ROBOT argument, --controller, --out and its default, law names)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import click
+
+__all__ = ["ROBOT", "LawName", "law_names", "controller_option", "out_option", "default_out"]
 
 ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
 
