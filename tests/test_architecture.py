@@ -2,6 +2,7 @@
 
 import ast
 import dataclasses
+import functools
 import importlib
 import pkgutil
 import re
@@ -200,6 +201,24 @@ def _type_checking_only(tree):
     return skipped
 
 
+@functools.lru_cache(maxsize=None)
+def _raw_imports(text: str, filename: str) -> tuple:
+    """(is_from, level, module, names, line) of each import statement in ``text`` that runs
+    (not under TYPE_CHECKING); cached on the text: several tests read the same package, and a
+    test's copy of it differs in one file."""
+    tree = ast.parse(text, filename)
+    skipped = _type_checking_only(tree)
+    out = []
+    for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
+        if isinstance(node, ast.Import):
+            out.append((False, 0, None, tuple(a.name for a in node.names), node.lineno))
+        elif isinstance(node, ast.ImportFrom):
+            out.append((True, node.level, node.module, tuple(a.name for a in node.names), node.lineno))
+    return tuple(out)
+
+
 def import_graph(package_dir: Path) -> list[Import]:
     """Every import between the modules of the package at ``package_dir`` (twsbgen/), found with
     ast wherever it is written, relative ones resolved; ``from pkg import module`` names the module."""
@@ -207,37 +226,31 @@ def import_graph(package_dir: Path) -> list[Import]:
     top = package_dir.name
     imports = []
     for name, path in files.items():
-        tree = ast.parse(path.read_text(), str(path))
-        skipped = _type_checking_only(tree)
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         package = "" if package in ("__init__", "") else package
-        for node in ast.walk(tree):
-            if id(node) in skipped:
-                continue
-            if isinstance(node, ast.Import):
-                targets = [a.name for a in node.names if a.name.split(".")[0] == top]
+        for is_from, level, module, names, line in _raw_imports(path.read_text(), str(path)):
+            if not is_from:
+                targets = [a for a in names if a.split(".")[0] == top]
                 targets = [t.partition(".")[2] or "__init__" for t in targets]
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
+            else:
+                if level:
                     base = package.split(".") if package else []
-                    base = base[:len(base) - (node.level - 1)]
-                    if node.module:
-                        base += node.module.split(".")
-                elif node.module.split(".")[0] == top:
-                    base = node.module.split(".")[1:]
+                    base = base[:len(base) - (level - 1)]
+                    if module:
+                        base += module.split(".")
+                elif module.split(".")[0] == top:
+                    base = module.split(".")[1:]
                 else:
                     continue
                 base = ".".join(base)
-                targets = [f"{base}.{a.name}".lstrip(".") for a in node.names]
+                targets = [f"{base}.{a}".lstrip(".") for a in names]
                 targets = [t if t in files else (base or "__init__") for t in targets]
-            else:
-                continue
             for target in targets:
                 while target not in files:      # an attribute path: its module
                     target = target.rpartition(".")[0] or "__init__"
                 if target != name:
                     imports.append(Import(name, target, str(path.relative_to(package_dir.parent)),
-                                          node.lineno))
+                                          line))
     return imports
 
 
