@@ -81,6 +81,7 @@ def test_open_loop_poles_equal_an_independent_linearisation(paper_model, lin):
     assert np.sum(np.abs(poles) < 1e-9) == 4
 
 
+@pytest.mark.slow
 def test_exact_jacobians_agree_with_python_control_linearize(lin):
     err_A, err_B = lin.finite_difference_error
     assert err_A < 1e-5 and err_B < 1e-5
@@ -160,6 +161,7 @@ def test_the_common_command_leaves_the_differential_mode_uncontrollable(lin):
     assert ctrb["reduced"]["rank"] == 4
 
 
+@pytest.mark.slow
 def test_controllability_survives_widely_spread_modes(model_of):
     """The voltage-driven robot has modes from 0 to -290 1/s: the explicit controllability matrix
     spans 15 decades there, the Krylov basis does not. Cross-checked by the PBH test."""
@@ -535,6 +537,7 @@ def test_unstable_gains_are_a_finding_and_fail_require_stable(tmp_path, run_cli)
     assert status == 0, stderr
 
 
+@pytest.mark.slow
 def test_lqr_only_and_weight_options(tmp_path, run_cli):
     weights = tmp_path / "w.toml"
     weights.write_text("q = [10, 1, 100, 1, 5]\nr = 1\nintegral = true\n")

@@ -341,6 +341,7 @@ CAMPAIGN = ('samples = 4\nseed = 1\nchunk_size = 2\n[parameters."*"]\nrelative =
             '[scenarios]\ncases = ["1"]\nduration = 1.0\n')
 
 
+@pytest.mark.slow
 def test_robustness_runs_a_plan_and_resume_completes_it(tmp_path):
     from twsbgen.app.robustness import RobustnessOptions, resume, robustness
     from twsbgen.robustness import make_plan, read_samples_csv

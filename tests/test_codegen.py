@@ -143,6 +143,7 @@ def test_cse_shares_work_and_power_bases_get_temporaries():
     assert re.search(r"\(t\d+\*sqrtf\(t\d+\)\)", npd)
 
 
+@pytest.mark.slow
 def test_terms_of_the_parameters_only_are_computed_by_init():
     program = generated("experiment", "experiment_gains").program
     params = {s for s, _ in program.parameters} | set(program.derived)
