@@ -10,7 +10,7 @@ import pytest
 import harness as verify
 from conftest import EXAMPLE_ROBOTS, EXAMPLES, require_tool
 from twsbgen import boards, laws
-from twsbgen.codegen.render import CONTROLLER_FILES, generate, generate_c
+from twsbgen.codegen.render import board_files, generate
 from twsbgen.controllers import build_law
 from twsbgen.model import structural_checks
 from twsbgen.spec import load_controller
@@ -49,6 +49,6 @@ def test_every_law_and_every_board_on_every_example_robot(robot, model_of, tmp_p
         vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(500, 5, params)])
         (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
         assert len(verify.agree(ta, sa, tb, sb)) == 0, (robot, name)
-        for board in boards.BOARDS:
-            files = generate_c(spec, controller, boards.get(board), program)
-            assert set(CONTROLLER_FILES) <= set(files) and all(files.values()), (robot, name, board)
+        for board in boards.BOARDS:     # its own files (the controller's are checked above)
+            files = board_files(spec, controller, boards.get(board))
+            assert files and all(files.values()), (robot, name, board)
