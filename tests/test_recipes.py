@@ -112,8 +112,7 @@ def plain_python(tmp_path):
     # Step 2: a Target (printer, names, templates, literals, comments, escaping), registered.
     target = targets.register(targets.Target(
         name="plain-python", printer=PlainPythonPrinter,
-        names={"measurement": 'm["{}"]', "reference": 'r["{}"]', "parameter": 'p["{}"]',
-               "derived": 'd["{}"]'},
+        names=targets.PYTHON.names,     # the same dict-style names as the reference
         templates=(("plain/controller.py.j2", "twsb_controller_plain.py"),),
         literal=lambda value: repr(float(value)), comment=targets.python_comment_block,
         escape=targets.python_text, finite="math.isfinite({})", conjunction=" and",

@@ -344,7 +344,8 @@ class GeneSpace:
     control-parameter names and vector, the fixed genes written into it."""
 
     def __init__(self, bounds, names, base_cp):
-        from deap import base
+        from deap import base, tools
+        self._tools = tools     # DEAP stays out of the CLI's start-up: imported when tune runs
         self.free = [g for g in GENES if bounds[g][0] < bounds[g][1]]
         self.fixed = {g: bounds[g][0] for g in GENES if g not in self.free}
         if not self.free:
@@ -371,13 +372,11 @@ class GeneSpace:
         return ind
 
     def mate(self, a, b):
-        from deap import tools
-        a, b = tools.cxSimulatedBinaryBounded(a, b, eta=CROSSOVER_ETA, low=self.low, up=self.up)
+        a, b = self._tools.cxSimulatedBinaryBounded(a, b, eta=CROSSOVER_ETA, low=self.low, up=self.up)
         return self.quantise(a), self.quantise(b)
 
     def mutate(self, ind):
-        from deap import tools
-        ind, = tools.mutPolynomialBounded(ind, eta=MUTATION_ETA, low=self.low, up=self.up,
+        ind, = self._tools.mutPolynomialBounded(ind, eta=MUTATION_ETA, low=self.low, up=self.up,
                                           indpb=GENE_MUTATION_PROBABILITY)
         return (self.quantise(ind),)
 

@@ -91,19 +91,26 @@ def generate(spec: RobotSpec, controller: ControllerSpec, law: ControlLaw | None
     ``law`` may be given when already built (build_law(derive(spec), controller)).
     Raises EmitError (a TwsbError) for a law the generator cannot emit.
     """
+    def both(program, common):
+        c_files = render_target(C, program, common, spec, controller)
+        reference = render_target(PYTHON, program, common, spec, controller)
+        _check_at_rest(reference[REFERENCE_FILE], program.law)
+        return Generated(program, c_files, reference)
+    return _print_law(spec, controller, law, both)
+
+
+def _print_law(spec, controller, law, render, language=""):
+    """``render(program, common context)`` of the law of ``controller`` (built when ``law`` is
+    None), an EmitError naming the robot, the law and the file (and ``language``) if it fails."""
     if law is None:
         from ..model import derive
         law = build_law(derive(spec), controller)
     try:
         program = build_program(law)
-        common = _common_context(spec, controller, program)
-        c_files = render_target(C, program, common, spec, controller)
-        reference = render_target(PYTHON, program, common, spec, controller)
-        _check_at_rest(reference[REFERENCE_FILE], law.law)
+        return render(program, _common_context(spec, controller, program))
     except EmitError as exc:
         raise EmitError(f"{spec.path}: cannot emit the {law.law} controller of "
-                        f"{FreeText(Path(controller.path).name)}: {exc}") from None
-    return Generated(program, c_files, reference)
+                        f"{FreeText(Path(controller.path).name)}{language}: {exc}") from None
 
 
 def render_target(target: Target, program: Program, common: dict, spec, controller) -> dict:
@@ -121,16 +128,9 @@ def generate_target(spec: RobotSpec, controller: ControllerSpec, target: str,
     controller printed from the same program as the C and the reference. EmitError as
     :func:`generate`; TwsbError for a target not registered."""
     chosen = targets.get(target)
-    if law is None:
-        from ..model import derive
-        law = build_law(derive(spec), controller)
-    try:
-        program = build_program(law)
-        return render_target(chosen, program, _common_context(spec, controller, program),
-                             spec, controller)
-    except EmitError as exc:
-        raise EmitError(f"{spec.path}: cannot emit the {law.law} controller of "
-                        f"{FreeText(Path(controller.path).name)} as {target}: {exc}") from None
+    return _print_law(spec, controller, law,
+                      lambda program, common: render_target(chosen, program, common, spec, controller),
+                      f" as {target}")
 
 
 def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,
