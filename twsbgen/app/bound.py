@@ -17,7 +17,7 @@ from ..errors import TwsbError
 if TYPE_CHECKING:
     from ..bound import Bound
     from ..model import Model
-    from ..simulate import Scenario
+    from ..simulate import PulseBound, Scenario
     from ..spec import ControllerSpec, RobotSpec
 
 __all__ = ["BoundOptions", "BoundResult", "bound"]
@@ -50,8 +50,11 @@ class BoundResult:
 
     spec, controller (whose limits it keeps: torque_limit in the command unit, fall_limit in
     rad), scenario; bound: the twsbgen.bound.Bound (objective, ipopt's status, iterations,
-    solve time in s, the optimal run); rows: {law: {"objective", "fallen"}} of each law's run;
-    out: the folder written, or None.
+    solve time in s, the optimal run), which knows the disturbance in advance; rows: {law:
+    {"objective", "fallen"}} of each law's run; out: the folder written, or None;
+    pulse_bound: in case 2, the causal bound of the pulse (twsbgen.simulate.PulseBound: the
+    forced speed change and the shortest stop under the controller's pitch-reference clamp and
+    torque limit, without preview), else None.
     """
     spec: RobotSpec
     controller: ControllerSpec
@@ -59,6 +62,7 @@ class BoundResult:
     bound: Bound
     rows: dict
     out: Path | None = None
+    pulse_bound: PulseBound | None = None
 
 
 def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenario,
@@ -66,9 +70,11 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
     """The best any controller could do on ``scenario`` (case 1 or 2, noise-free) of ``robot``
     (a RobotSpec, derived here, or a Model) under ``controller``'s limits: an optimal-control
     problem (CasADi + ipopt, direct multiple shooting at the control period) minimising the
-    tune objective, warm started from each law's run that stayed up. With ``out``, bound.json
-    and comparison.md are written there (all or nothing)."""
+    tune objective, warm started from each law's run that stayed up; in case 2 also the causal
+    bound of the pulse (no preview). With ``out``, bound.json and comparison.md are written
+    there (all or nothing)."""
     from ..bound import law_runs, optimal_bound
+    from ..simulate import ClosedLoop, pulse_bound
     from .inputs import model_of, spec_of
 
     scenario = scenario.validate()
@@ -77,7 +83,8 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
                             scenario)
     found = optimal_bound(model, controller, scenario, starts, max_iter=options.max_iter)
     result = BoundResult(spec_of(robot), controller, scenario, found, rows,
-                         None if out is None else Path(out))
+                         None if out is None else Path(out),
+                         pulse_bound(ClosedLoop(model, controller), scenario))
     if out is not None:
         from ..reports.bound import write_bound
         write_bound(result, result.out)

@@ -1,9 +1,11 @@
 """The use case of `twsbgen simulate`: one scenario run by one law or several, and its folder.
 
-This module owns :func:`simulate` (the laws' closed loops run on the scenario, the optional
-optimal-control bound, the folder written), :class:`SimulateOptions`, :class:`SimulateResult`
-and :func:`law_controllers` (each law of ``--compare`` on its gain file). The closed loops are
-:mod:`twsbgen.simulate`'s (ClosedLoop, Scenario, metrics), the bound :mod:`twsbgen.bound`'s;
+This module owns :func:`simulate` (the laws' closed loops run on the scenario, the causal
+bound of a pulse, the optional optimal-control bound and pulse sweep, the folder written),
+:class:`SimulateOptions`, :class:`AmplitudeRange` (``--sweep-pulse A0:A1:N``),
+:class:`SimulateResult` and :func:`law_controllers` (each law of ``--compare`` on its gain
+file). The closed loops, the pulse's bound and sweep are :mod:`twsbgen.simulate`'s
+(ClosedLoop, Scenario, metrics, pulses), the optimal bound :mod:`twsbgen.bound`'s;
 what simulate writes and prints is :mod:`twsbgen.reports.simulate`; the click shell is
 :mod:`twsbgen.commands.simulate`.
 """
@@ -11,6 +13,7 @@ what simulate writes and prints is :mod:`twsbgen.reports.simulate`; the click sh
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,10 +24,50 @@ from ..errors import TwsbError
 if TYPE_CHECKING:
     from ..model import Model
     from ..reports.painter import Painter
-    from ..simulate import Scenario
+    from ..simulate import PulseBound, PulseSweep, Scenario
     from ..spec import ControllerSpec, RobotSpec
 
-__all__ = ["SimulateOptions", "SimulateResult", "law_controllers", "simulate"]
+__all__ = ["AmplitudeRange", "SimulateOptions", "SimulateResult", "law_controllers", "simulate"]
+
+
+@dataclass(frozen=True)
+class AmplitudeRange:
+    """The pulse amplitudes of ``--sweep-pulse A0:A1:N``: ``count`` evenly spaced from ``first``
+    to ``last`` (the disturbance input's unit, N m on paper_sim), both included. TwsbError (one
+    line) unless both are finite numbers, last > first and count is a whole number >= 2."""
+    first: float
+    last: float
+    count: int
+
+    def __post_init__(self):
+        if not (math.isfinite(self.first) and math.isfinite(self.last)):
+            raise TwsbError(f"A0 and A1 must be finite numbers, got {self.first} and {self.last}")
+        if not self.last > self.first:
+            raise TwsbError(f"A1 ({self.last:g}) must be greater than A0 ({self.first:g})")
+        if isinstance(self.count, bool) or not isinstance(self.count, int) or self.count < 2:
+            raise TwsbError(f"N must be a whole number >= 2, got {self.count!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> "AmplitudeRange":
+        """The range of the text A0:A1:N (e.g. 0:0.4:9); TwsbError naming what is wrong."""
+        parts = str(text).split(":")
+        if len(parts) != 3:
+            raise TwsbError(f"expected A0:A1:N (e.g. 0:0.4:9), got '{text}'")
+        try:
+            first, last = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise TwsbError(f"A0 and A1 must be numbers, got '{parts[0]}' and '{parts[1]}'") from None
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise TwsbError(f"N must be a whole number >= 2, got '{parts[2]}'") from None
+        return cls(first, last, count)
+
+    @property
+    def amplitudes(self) -> list:
+        """The amplitudes, first to last."""
+        step = (self.last - self.first) / (self.count - 1)
+        return [self.first + i * step for i in range(self.count - 1)] + [self.last]
 
 
 @dataclass(frozen=True)
@@ -39,10 +82,14 @@ class SimulateOptions:
         unit, fall_limit in rad; its control period and integration step in s); None: the first
         law's.
     animation: also draw animation.gif (one row per law) when a folder is written.
+    sweep_pulse: an :class:`AmplitudeRange`: also run each law on each of its pulse amplitudes
+        (case 2 scenarios only) and report settling time and verdict against amplitude beside
+        the causal bound of each (pulse_sweep.md, pulse_sweep.png); None: no sweep.
     """
     optimal: bool = False
     limits: ControllerSpec | None = None
     animation: bool = False
+    sweep_pulse: AmplitudeRange | None = None
 
 
 @dataclass(frozen=True)
@@ -53,7 +100,10 @@ class SimulateResult:
     the Scenario, read from ``scenario_file`` when that is not None; loops: {law: ClosedLoop};
     runs: {law: Result} (t in s, x in m, pitch in rad, commands in the robot's command unit,
     metrics as in Table 2); bound: (Bound, {law: {"objective", "fallen"}}, the ControllerSpec
-    of its limits) with ``optimal``, else None; out: the folder written, or None.
+    of its limits) with ``optimal``, else None; pulse_bound: the causal bound of the scenario's
+    pulse under the first law's limits (twsbgen.simulate.PulseBound: the forced speed change,
+    the shortest stop), None without a pulse; sweep: the twsbgen.simulate.PulseSweep of
+    ``sweep_pulse``, else None; out: the folder written, or None.
     """
     spec: RobotSpec
     controllers: dict
@@ -63,6 +113,8 @@ class SimulateResult:
     runs: dict
     bound: tuple | None = None
     out: Path | None = None
+    pulse_bound: PulseBound | None = None
+    sweep: PulseSweep | None = None
 
     @property
     def laws(self) -> list:
@@ -90,7 +142,8 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
     (its law alone) or {law: ControllerSpec} (each run as that law, in that order, on the same
     scenario). scenario: a Scenario, or the path of a scenario file (twsbgen.scenarios; named
     in the folder's titles and headers). Everything is validated and simulated before anything
-    is written. The folder's plots are drawn by ``painter`` (a reports.painter.Painter the
+    is written; a sweep (``options.sweep_pulse``) needs a scenario with a pulse (case 2). The
+    folder's plots are drawn by ``painter`` (a reports.painter.Painter the
     caller started early, so that matplotlib loads in its process meanwhile; closed here),
     or by one started here. TwsbError (one line) on a bad input.
     """
@@ -98,7 +151,7 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
     if painter is None and out is not None:
         painter = Painter()
     with painter if painter is not None else contextlib.nullcontext():
-        from ..simulate import ClosedLoop
+        from ..simulate import ClosedLoop, pulse_bound, sweep_pulse
         from ..spec import ControllerSpec, RobotSpec
 
         spec = robot if isinstance(robot, RobotSpec) else robot.spec
@@ -118,17 +171,24 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
         if options.optimal and scenario.has_noise:
             raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
                             "(cases 1 and 2, or a scenario file without [noise])")
+        if options.sweep_pulse is not None and scenario.case != "2":
+            raise TwsbError("--sweep-pulse needs a pulse: --case 2, or a scenario file with a "
+                            "[disturbance]")
         if isinstance(robot, RobotSpec):
             loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
         else:
             loops = {law: ClosedLoop(robot, c) for law, c in controllers.items()}
         runs = {law: loop.simulate(scenario) for law, loop in loops.items()}
+        first = next(iter(loops.values()))
+        sweep = None if options.sweep_pulse is None else sweep_pulse(
+            loops, scenario, options.sweep_pulse.amplitudes)
         bound = None
         if options.optimal:
             limits = options.limits or next(iter(controllers.values()))
-            bound = _optimal(next(iter(loops.values())).model, limits, controllers, scenario)
+            bound = _optimal(first.model, limits, controllers, scenario)
         result = SimulateResult(spec, controllers, scenario, scenario_file, loops, runs, bound,
-                                None if out is None else Path(out))
+                                None if out is None else Path(out),
+                                pulse_bound(first, scenario), sweep)
         if out is not None:
             from ..reports.simulate import write_simulation
             write_simulation(result, result.out, painter, animation=options.animation)

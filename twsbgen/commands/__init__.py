@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-__all__ = ["ROBOT", "LawName", "law_names", "controller_option", "out_option", "default_out"]
+__all__ = ["ROBOT", "LawName", "Parsed", "law_names", "controller_option", "out_option", "default_out"]
 
 ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
 
@@ -29,6 +29,27 @@ class LawName(click.ParamType):
 
     def get_metavar(self, param, *args, **kwargs):
         return "LAW"
+
+
+class Parsed(click.ParamType):
+    """An option's text read by ``parse`` (a function that raises TwsbError on a bad value, e.g.
+    a use case's own parser imported inside it): click's one-line error then names the option.
+    ``metavar``: what --help shows."""
+
+    def __init__(self, parse, metavar):
+        self.parse, self.name = parse, metavar
+
+    def convert(self, value, param, ctx):
+        from ..errors import TwsbError
+        if not isinstance(value, str):
+            return value
+        try:
+            return self.parse(value)
+        except TwsbError as exc:
+            self.fail(str(exc), param, ctx)
+
+    def get_metavar(self, param, *args, **kwargs):
+        return self.name
 
 
 def law_names():

@@ -31,11 +31,13 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
 
     Solves the scenario as an optimal-control problem (CasADi + ipopt, direct multiple shooting,
     torques held over each control period, the same RK4 plant, |torque| <= torque_limit,
-    |pitch| <= fall_limit, the disturbance known in advance), minimising the tune objective, warm
-    started from each law's own run that stayed up; ipopt's derivatives are compiled to C once
-    per robot (cached). Writes OUT/bound.json and OUT/comparison.md with each law's objective and
-    its distance from the bound. `simulate --compare pd,npd,anpd,optimal` adds the same row to
-    its comparison. See docs/analysis.md.
+    |pitch| <= fall_limit), minimising the tune objective, warm started from each law's own run
+    that stayed up; ipopt's derivatives are compiled to C once per robot (cached). This bound
+    has preview: it knows the disturbance in advance. In case 2 the causal pulse bound is printed
+    beside it (no preview: the speed change the pulse forces and the shortest stop under the
+    pitch-reference clamp and the torque limit, from the model). Writes OUT/bound.json and
+    OUT/comparison.md with each law's objective and its distance from the bound. `simulate
+    --compare pd,npd,anpd,optimal` adds the same row to its comparison. See docs/analysis.md.
     """
     from ..app.bound import BoundOptions, bound as run
     from ..errors import TwsbError

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from . import ROBOT, LawName, controller_option, default_out, law_names, out_option
+from . import ROBOT, LawName, Parsed, controller_option, default_out, law_names, out_option
 
 __all__ = ["parse_compare", "simulate"]
 
@@ -44,6 +44,11 @@ def parse_compare(text):
     return files, optimal
 
 
+def _amplitudes(text):
+    from ..app.simulate import AmplitudeRange
+    return AmplitudeRange.parse(text)
+
+
 @click.command()
 @ROBOT
 @controller_option()
@@ -73,6 +78,10 @@ def parse_compare(text):
                    "(N m on paper_sim); gravity_23deg is a reading, the gravity torque at 23 deg.")
 @click.option("--pulse-amplitude", type=float, default=None,
               help="Case 2 pulse amplitude in the disturbance input's unit (replaces --pulse's).")
+@click.option("--sweep-pulse", type=Parsed(_amplitudes, "A0:A1:N"), default=None,
+              help="Case 2: also run each law on N pulse amplitudes from A0 to A1 (the "
+                   "disturbance's unit) and write OUT/pulse_sweep.md and .png: settling time and "
+                   "verdict against amplitude, beside each pulse's causal bound.")
 @click.option("--noise-pitch", type=float, default=0.002, show_default=True, help="Noise s.d. on pitch (rad).")
 @click.option("--noise-wheel", type=float, default=0.002, show_default=True, help="Noise s.d. on wheel angles (rad).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise.")
@@ -83,7 +92,7 @@ def parse_compare(text):
                    "it acts), one row per law.")
 @out_option("Output folder (default: out/<robot name>/simulate/).")
 def simulate(robot, controller, law, case, scenario_file, compare, duration, initial_tilt, reference, distance,
-             pulse, pulse_amplitude, noise_pitch, noise_wheel, seed, integration_step, animation, out):
+             pulse, pulse_amplitude, sweep_pulse, noise_pitch, noise_wheel, seed, integration_step, animation, out):
     """Simulate ROBOT.toml in closed loop with the controller of --controller.
 
     \b
@@ -111,7 +120,7 @@ def simulate(robot, controller, law, case, scenario_file, compare, duration, ini
             distance=distance, pulse=pulse, pulse_amplitude=pulse_amplitude,
             noise_pitch=noise_pitch, noise_wheel=noise_wheel, seed=seed).validate()
         out = default_out(out, spec, "simulate")
-        result = run(spec, controllers, scenario, SimulateOptions(optimal, ctrl, animation), out,
+        result = run(spec, controllers, scenario, SimulateOptions(optimal, ctrl, animation, sweep_pulse), out,
                      painter=painter)
     for line in summary_lines(result):
         click.echo(line)

@@ -3,8 +3,9 @@
 This module owns what simulate writes for one law or several (``--compare``) on one scenario:
 the per-law metrics.json and trajectory.csv, the Table-2-style comparison.md (built with
 :class:`~twsbgen.reports.document.Doc`), and the plots like the paper's Figs. 3-6
-(position.png, angle.png, control.png, disturbance.png), drawn with
-:mod:`twsbgen.reports.plotting` on an Agg canvas, so importing or calling it never changes the
+(position.png, angle.png, control.png, disturbance.png), and with ``--sweep-pulse`` the
+sweep's pulse_sweep.md and pulse_sweep.png (:func:`sweep_markdown`, :func:`plot_sweep`), drawn
+with :mod:`twsbgen.reports.plotting` on an Agg canvas, so importing or calling it never changes the
 user's matplotlib backend. :func:`write_simulation` writes the folder of a
 :class:`~twsbgen.app.simulate.SimulateResult` and :func:`summary_lines` are the lines the command
 prints. The closed loops and their metrics are :mod:`twsbgen.simulate`'s, the use case (run the
@@ -26,7 +27,8 @@ from .plotting import figure, law_colour, save
 
 __all__ = ["law_name", "verdict_cell", "improvement", "comparison_table", "comparison_markdown",
            "disturbance_label", "plot_files", "plot_runs", "plot_figure", "result_figure",
-           "animate", "scenario_text", "write_simulation", "summary_lines"]
+           "animate", "scenario_text", "sweep_markdown", "plot_sweep", "sweep_lines",
+           "write_simulation", "summary_lines"]
 
 PLOT_DPI = 110
 
@@ -86,10 +88,12 @@ def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str
 
 
 def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_law=None,
-                        scenario_text="", unit="N m", bound=None) -> str:
+                        scenario_text="", unit="N m", bound=None, pulse_bound=None) -> str:
     """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots;
     ``unit``: the robot's command unit (RobotSpec.command_unit); ``bound``: (Bound, rows,
-    controller) from ``--compare ...,optimal``, which adds the bound's section (reports.bound)."""
+    controller) from ``--compare ...,optimal``, which adds the bound's section (reports.bound);
+    ``pulse_bound``: the causal bound of the scenario's pulse (a twsbgen.simulate.PulseBound),
+    which adds its section beside the laws."""
     doc = Doc()
     for line in stamp:
         doc.comment(line)
@@ -101,9 +105,12 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
           "disturbance), never left the bands, limit cycle (a sustained oscillation in the last "
           "2 s), up but not settled, fell." + (f" Scenario: {scenario_text}." if scenario_text else ""))
     _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law)
+    from .bound import OPTIMAL_TITLE, PULSE_TITLE, add_bound, add_pulse_bound
+    if pulse_bound is not None:
+        doc.h(2, PULSE_TITLE)
+        add_pulse_bound(doc, pulse_bound)
     if bound is not None:
-        from .bound import add_bound
-        doc.h(2, "Optimal-control bound")
+        doc.h(2, OPTIMAL_TITLE)
         add_bound(doc, *bound, name=law_name)
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
@@ -374,6 +381,115 @@ def _where(result) -> str:
     return f"scenario {Path(result.scenario_file).name}"
 
 
+# -- --sweep-pulse: settling time and verdict against the pulse's amplitude ------------------
+
+def _sweep_verdicts(runs: dict) -> list:
+    """The metrics dicts verdict_text reads, one per amplitude, from a law's sweep arrays."""
+    return [{"verdict": str(runs["verdict"][i]), "fall_time": runs["fall_time"][i],
+             "settling_time": runs["settling_time"][i], "transient_end": runs["transient_end"][i],
+             "limit_cycle": {"amplitude_rad": runs["limit_cycle.amplitude_rad"][i],
+                             "frequency_hz": runs["limit_cycle.frequency_hz"][i]}}
+            for i in range(len(runs["verdict"]))]
+
+
+def _amplitude(value, unit):
+    return f"{value:.4g} {unit}".strip()
+
+
+def sweep_markdown(sweep, title: str, stamp) -> str:
+    """pulse_sweep.md of a twsbgen.simulate.PulseSweep: per amplitude, the causal bound (impulse,
+    forced speed change, shortest stop, the soonest time back where it was) and each law's
+    verdict (settling time counted from the end of the transient, as in comparison.md)."""
+    from ..simulate import verdict_text
+    doc = Doc()
+    for line in stamp:
+        doc.comment(line)
+    doc.h(1, f"Pulse sweep: {title}")
+    unit = sweep.unit
+    doc.p(f"Each law run on {len(sweep.amplitudes)} amplitudes of the scenario's pulse (one "
+          "batch of runs per law), beside the causal pulse bound of each (no preview; "
+          "comparison.md and docs/analysis.md explain it): the speed change the pulse forces "
+          "with the pitch held upright, the shortest stop from it under the pitch-reference "
+          "clamp and the torque limit, and the soonest time the base is back at rest where "
+          "it was. Verdicts as in comparison.md; a settling time counts from the end of the "
+          "transient. The plot: pulse_sweep.png.")
+    header = [f"amplitude ({unit})", f"impulse ({unit} s)", "forced Δv (m/s)",
+              "shortest stop (s)", "back at (s)"] + [law_name(law) for law in sweep.runs]
+    verdicts = {law: _sweep_verdicts(runs) for law, runs in sweep.runs.items()}
+    rows = []
+    for i, (a, b) in enumerate(zip(sweep.amplitudes, sweep.bounds)):
+        bound = (["-"] * 4 if b is None else
+                 [f"{b.impulse:.4g}", f"{b.speed_change:.4g}", f"{b.stop_time:.3g}",
+                  f"{b.back_at:.3g}"])
+        rows.append([f"{a:.4g}"] + bound + [verdict_text(verdicts[law][i], table=True)
+                                           for law in sweep.runs])
+    doc.table(header, rows)
+    doc.img("pulse_sweep.png", "settling time against pulse amplitude")
+    return doc.markdown()
+
+
+def sweep_lines(sweep):
+    """What simulate prints of a sweep: one line per amplitude, the bound then each law."""
+    from ..simulate import verdict_text
+    verdicts = {law: _sweep_verdicts(runs) for law, runs in sweep.runs.items()}
+    for i, (a, b) in enumerate(zip(sweep.amplitudes, sweep.bounds)):
+        bound = ("" if b is None else
+                 f"bound: stop {b.stop_time:.3g} s, back from t = {b.back_at:.3g} s; ")
+        laws = "; ".join(f"{law_name(law)} {verdict_text(verdicts[law][i], table=True)}"
+                         for law in sweep.runs)
+        yield f"  pulse {_amplitude(a, sweep.unit)}: {bound}{laws}"
+
+
+def _sweep_plot_data(sweep, title, duration):
+    """What :func:`plot_sweep` draws, as plain data (the painter pickles it, the plot cache
+    keys on it): amplitudes, unit, title, the run's horizon (s), each law's verdicts and
+    settling times, the bound's soonest return less each amplitude's transient end (s)."""
+    first = next(iter(sweep.runs.values()))
+    bound = [np.nan if b is None else max(0.0, b.back_at - end)
+             for b, end in zip(sweep.bounds, first["transient_end"])]
+    return {"amplitudes": np.asarray(sweep.amplitudes, float), "unit": sweep.unit,
+            "title": title, "ceiling": float(duration - np.min(first["transient_end"])),
+            "bound": np.asarray(bound, float),
+            "laws": {law: {"verdict": [str(v) for v in runs["verdict"]],
+                           "settling_time": np.asarray(runs["settling_time"], float)}
+                     for law, runs in sweep.runs.items()}}
+
+
+#: how a verdict other than settled is marked on pulse_sweep.png (at the run's horizon)
+SWEEP_MARKERS = {"fell": ("x", "fell"), "limit_cycle": ("s", "limit cycle"),
+                 "not_settled": ("^", "up, not settled"), "in_band": ("o", "never left the bands")}
+
+
+def plot_sweep(data, folder):
+    """pulse_sweep.png in ``folder``: each law's settling time against the pulse amplitude
+    (filled where settled), the other verdicts marked at the run's horizon (in band at 0), and
+    the causal bound's soonest return as a dashed line. Returns the file names."""
+    fig = figure(7, 3.6)
+    ax = fig.add_subplot()
+    a, ceiling = data["amplitudes"], data["ceiling"]
+    if np.isfinite(data["bound"]).any():
+        ax.plot(a, data["bound"], "k--", lw=1, label="causal bound: soonest back at rest")
+    ax.axhline(ceiling, color="0.5", ls=":", lw=0.8, label="end of the run")
+    for k, (law, runs) in enumerate(data["laws"].items()):
+        colour = law_colour(law)
+        settled = np.array([v == "settled" for v in runs["verdict"]])
+        ax.plot(a[settled], runs["settling_time"][settled], "o-", color=colour, ms=4,
+                label=f"{law_name(law)} settled" if settled.any() else None)
+        for verdict, (marker, words) in SWEEP_MARKERS.items():
+            where = np.array([v == verdict for v in runs["verdict"]])
+            if where.any():
+                height = 0.0 if verdict == "in_band" else ceiling * (1 + 0.025 * k)
+                ax.plot(a[where], np.full(where.sum(), height), marker, color=colour,
+                        mfc="none", ms=6, label=f"{law_name(law)} {words}")
+    ax.set_xlabel(f"pulse amplitude ({data['unit']})" if data["unit"] else "pulse amplitude")
+    ax.set_ylabel("settling time after the transient (s)")
+    ax.set_title(f"{data['title']}: settling time against pulse amplitude", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
+    save(fig, Path(folder) / "pulse_sweep.png", dpi=PLOT_DPI, tight=True)
+    return ["pulse_sweep.png"]
+
+
 def write_simulation(result, out, painter, animation=False):
     """simulate's folder for a :class:`~twsbgen.app.simulate.SimulateResult`, all or nothing:
     one law's metrics.json, trajectory.csv and plots in ``out``, or with several laws each in
@@ -425,7 +541,11 @@ def write_simulation(result, out, painter, animation=False):
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
                 f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp,
-                controllers, text, spec.command_unit, bound))
+                controllers, text, spec.command_unit, bound, result.pulse_bound))
+        if result.sweep is not None:
+            (tmp / "pulse_sweep.md").write_text(sweep_markdown(result.sweep, title, stamp))
+            painter.draw_files(plot_sweep, tmp, _sweep_plot_data(result.sweep, title,
+                                                                 scenario.duration))
         if bound is not None:
             from ..jsonable import to_json
             from .bound import bound_data
@@ -434,12 +554,15 @@ def write_simulation(result, out, painter, animation=False):
 
 
 def summary_lines(result):
-    """What `twsbgen simulate` prints: the scenario's pulse (when there is one), each law's
-    verdict and RMSEs (m, rad), and the bound's lines."""
+    """What `twsbgen simulate` prints: the scenario's pulse (when there is one) and its causal
+    bound, each law's verdict and RMSEs (m, rad), the optimal bound's lines and the sweep's."""
     from ..simulate import verdict_text
     text, where = scenario_text(result), _where(result)
     if text:
         yield f"  {where if result.scenario_file is not None else 'case 2'}: {text}"
+    if result.pulse_bound is not None:
+        from .bound import pulse_bound_line
+        yield pulse_bound_line(result.pulse_bound)
     for name, run in result.runs.items():
         m = run.metrics
         yield (f"  {law_name(name):9s} {where}: {verdict_text(m)}; position RMSE "
@@ -447,3 +570,5 @@ def summary_lines(result):
     if result.bound is not None:
         from .bound import bound_lines
         yield from bound_lines(result.bound[0], result.bound[1], "optimal (bound)")
+    if result.sweep is not None:
+        yield from sweep_lines(result.sweep)

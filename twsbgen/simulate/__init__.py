@@ -4,7 +4,8 @@ One module per job: ``scenario`` (a run's description and what it puts into the 
 reference, case 2's push, the noise), ``loop`` (:class:`ClosedLoop`: law, guards and RK4 plant as
 one CasADi function per period, whole runs, batches, its cached image), ``metrics`` (a run's
 figures and the GA objective) and ``verdicts`` (settled, in band, limit cycle, not settled,
-fell). This package re-exports their names, so ``from twsbgen.simulate import ClosedLoop``
+fell), ``pulses`` (case 2's pulse seen whole: its causal bound from the model, a sweep of its
+amplitude). This package re-exports their names, so ``from twsbgen.simulate import ClosedLoop``
 reads from where it lives.
 """
 
@@ -14,9 +15,11 @@ from ..result import Result
 from .loop import IMAGE_SOURCES, ClosedLoop
 from .metrics import (batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives)
+from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_physics,
+                     pulse_bound, pulse_physics, sweep_pulse, sweep_runs)
 from .scenario import (CASES, PRINTED_AMPLITUDE, PULSES, SHAPES, Scenario, disturbance_channel,
                        disturbance_input, measurement_noise, pulse_amplitude, pulse_at,
-                       pulse_label, reference_of)
+                       pulse_impulse, pulse_label, reference_of)
 from .verdicts import (LIMIT_CYCLE_DECAY, LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_HOLD, LIMIT_CYCLE_TAIL,
                        LIMIT_CYCLE_WINDOW, QUIET_FRACTION, SETTLE_DWELL, SETTLE_PITCH,
                        SETTLE_POSITION, VERDICTS, classify, classify_magnitudes,
@@ -30,4 +33,6 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
            "SETTLE_DWELL", "LIMIT_CYCLE_HOLD", "LIMIT_CYCLE_WINDOW", "LIMIT_CYCLE_DECAY",
            "QUIET_FRACTION", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
-           "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES"]
+           "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES",
+           "pulse_impulse", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
+           "loop_pulse_physics", "pulse_bound", "PulseSweep", "sweep_runs", "sweep_pulse"]

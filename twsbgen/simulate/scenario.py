@@ -2,8 +2,8 @@
 
 :class:`Scenario` is a run's description (case, horizon, reference move, push, noise);
 :func:`reference_of` is its reference; :func:`pulse_amplitude`, :func:`pulse_at`,
-:func:`pulse_label` and :func:`disturbance_channel` are case 2's push (its reading, its shape in
-time, its words, the disturbance input it acts on); :func:`disturbance_input` and
+:func:`pulse_impulse`, :func:`pulse_label` and :func:`disturbance_channel` are case 2's push (its
+reading, its shape in time, its impulse, its words, the disturbance input it acts on); :func:`disturbance_input` and
 :func:`measurement_noise` lay a scenario out as a closed loop's per-period inputs. The paper's
 cases are presets of it, scenario files its data (twsbgen.scenarios).
 """
@@ -19,7 +19,7 @@ from ..errors import TwsbError
 from ..trajectory import jerk_limited_reference, step_reference
 
 __all__ = ["CASES", "PRINTED_AMPLITUDE", "PULSES", "SHAPES", "Scenario", "reference_of",
-           "pulse_amplitude", "pulse_at", "pulse_label", "disturbance_channel",
+           "pulse_amplitude", "pulse_at", "pulse_impulse", "pulse_label", "disturbance_channel",
            "disturbance_input", "measurement_noise"]
 
 CASES = ("1", "2", "noise")
@@ -134,6 +134,20 @@ def pulse_at(scenario: Scenario, t, amplitude: float):
     if scenario.disturbance_shape == "step":
         return amplitude * (t >= scenario.pulse_centre)
     return amplitude * np.exp(-(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+
+
+def pulse_impulse(scenario: Scenario, amplitude: float) -> float:
+    """The impulse of case 2's pulse over the run, the integral of xi dt from 0 to the
+    scenario's duration (the disturbance input's unit times s: N m s on paper_sim): for the
+    pulse A exp(-(t - c)^2 / w^3), A sqrt(pi w^3) / 2 (erf((T - c) / w^1.5) + erf(c / w^1.5)),
+    A sqrt(pi w^3) = 0.2516 N m s for the printed one; inf for a step (sign of A), 0 for A = 0."""
+    if amplitude == 0:
+        return 0.0
+    centre, spread = scenario.pulse_centre, scenario.pulse_width ** 1.5
+    if scenario.disturbance_shape == "step":
+        return math.copysign(math.inf, amplitude)
+    return (amplitude * math.sqrt(math.pi) * spread / 2
+            * (math.erf((scenario.duration - centre) / spread) + math.erf(centre / spread)))
 
 
 def pulse_label(scenario: Scenario, disturbance, amplitude: float) -> str:
