@@ -39,7 +39,7 @@ def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
     name(law): a law's display name (default: its registry label)."""
     name = name or (lambda law: LAWS[law].label if law in LAWS else law.upper())
     verdict = ("ipopt converged" if bound.success else
-               Doc.bad(f"ipopt did not converge ({bound.status})")
+               Doc.bad(f"ipopt did not converge ({bound.status.replace('_', ' ')})")
                + ": the value below is not a bound")
     doc.p(f"Objective: sum over the samples of (x_ref − x)² + pitch² (the tune objective). "
           f"{verdict}; {bound.iterations} iterations, {bound.solve_time:.1f} s. The optimum is a "
@@ -74,6 +74,8 @@ def add_pulse_bound(doc: Doc, pulse):
     lean = (f"{s.lean:.3g} rad, short of the pitch-reference clamp ({physics.clamp:g} rad) "
             f"where the wheel command reaches its limit" if s.torque_limited else
             f"{s.lean:.3g} rad (the pitch-reference clamp)")
+    beyond = ("; beyond it the pitch gives way during the pulse and Δv is rougher"
+              if abs(pulse.hold_command) > physics.torque_limit else "")
     doc.p("What physics asks of any law that does not know the pulse in advance, from the "
           "model (twsbgen.simulate.pulses, docs/analysis.md): held upright through the pulse, "
           "its impulse P (the integral of the disturbance) changes the base's speed by "
@@ -85,6 +87,8 @@ def add_pulse_bound(doc: Doc, pulse):
         ["impulse P", f"{pulse.impulse:.4g} {unit} s"],
         ["forced speed change Δv", f"{pulse.speed_change:.4g} m/s "
                                    f"(k = {physics.speed_per_impulse:.4g} m/s per {unit} s)"],
+        ["wheel command holding it upright", f"{pulse.hold_command:.3g} each at the pulse's peak "
+                                             f"(limit {physics.torque_limit:g}{beyond})"],
         ["lean of the fastest stop", lean],
         ["steady deceleration", f"{s.deceleration:.4g} m/s² (wheel command {s.command:.3g} each, "
                                 f"limit {physics.torque_limit:g})"],

@@ -81,9 +81,10 @@ class PulsePhysics:
     clamp: float
     torque_limit: float
 
-    def bound(self, impulse: float, unit: str = "", pulse_time: float = 0.0) -> "PulseBound":
+    def bound(self, impulse: float, unit: str = "", pulse_time: float = 0.0,
+              peak: float = 0.0) -> "PulseBound":
         """The :class:`PulseBound` of a pulse of ``impulse`` (the disturbance's unit times s,
-        ``unit`` its unit) centred at ``pulse_time`` (s)."""
+        ``unit`` its unit) centred at ``pulse_time`` (s) with the peak value ``peak``."""
         dv = self.speed_per_impulse * impulse
         stop = self.brake_forward if dv >= 0 else self.brake_backward
         a = stop.deceleration
@@ -94,19 +95,23 @@ class PulsePhysics:
             back = 2 * math.sqrt(distance / a)
         else:
             time = distance = back = math.inf
-        return PulseBound(impulse, unit, dv, stop, time, distance, back, pulse_time, self)
+        return PulseBound(impulse, unit, dv, self.command_per_impulse * peak, stop, time,
+                          distance, back, pulse_time, self)
 
 
 @dataclass(frozen=True)
 class PulseBound:
     """The causal bound of one pulse (module docstring): impulse P (``unit`` s: N m s for a
-    torque on the pitch); speed_change dv (m/s) with the pitch held upright; stop (the
+    torque on the pitch); speed_change dv (m/s) with the pitch held upright; hold_command: the
+    wheel command (each wheel, the command unit) that holds it upright at the pulse's peak (above
+    the torque limit, the pitch must give way during the pulse and dv is rougher); stop (the
     :class:`Stop` it brakes with); stop_time (s) and stop_distance (m) from dv to rest;
     return_time (s) back over that distance at the same deceleration; pulse_time (s, the
     pulse's centre); physics (the :class:`PulsePhysics` it came from)."""
     impulse: float
     unit: str
     speed_change: float
+    hold_command: float
     stop: Stop
     stop_time: float
     stop_distance: float
@@ -125,6 +130,7 @@ class PulseBound:
         return {"impulse": self.impulse, "impulse_unit": f"{self.unit} s".strip(),
                 "speed_change_m_per_s": self.speed_change,
                 "speed_per_impulse": self.physics.speed_per_impulse,
+                "hold_command": self.hold_command,
                 "lean_rad": s.lean, "deceleration_m_per_s2": s.deceleration,
                 "wheel_command": s.command, "torque_limited": s.torque_limited,
                 "stop_time_s": self.stop_time, "stop_distance_m": self.stop_distance,
@@ -236,7 +242,7 @@ def pulse_bound(loop: ClosedLoop, scenario: Scenario, amplitude: float | None = 
         amplitude = loop.pulse_amplitude(scenario)
     physics = loop_pulse_physics(loop, channel)
     return physics.bound(pulse_impulse(scenario, amplitude), loop.spec.disturbances[channel].unit,
-                         scenario.pulse_centre)
+                         scenario.pulse_centre, amplitude)
 
 
 @dataclass(frozen=True)
