@@ -19,11 +19,11 @@ import pytest
 from conftest import EXAMPLES
 from twsbgen.errors import TwsbError
 from twsbgen.numeric import NumericModel
-from twsbgen.simulate import (ClosedLoop, Scenario, pulse_at, pulse_bound, pulse_impulse,
-                              pulse_physics)
+from twsbgen.simulate import (PRINTED_AMPLITUDE, ClosedLoop, Scenario, pulse_at, pulse_bound,
+                              pulse_impulse, pulse_physics)
 from twsbgen.spec import load_controller
 
-GAINS = EXAMPLES / "tuned_gains.toml"
+GAINS = EXAMPLES / "anpd_gains.toml"
 ROBOT = EXAMPLES / "paper_sim.toml"
 STEP = 1e-3          # s: the held simulations' RK4 step
 
@@ -63,21 +63,22 @@ def gains():
     return load_controller(GAINS)
 
 
-@pytest.mark.parametrize("robot", ["paper_sim", "reaction_torque", "paper_sim_push"])
+@pytest.mark.parametrize("robot", ["paper_sim", "reaction_torque",
+                                   pytest.param("paper_sim_push", marks=pytest.mark.slow)])
 def test_the_causal_pulse_bound_equals_a_simulation_of_the_unclamped_extreme(robot, model_of,
                                                                             gains):
     model = model_of(robot)
-    loop = ClosedLoop(model, gains)
-    scenario = Scenario(case="2")
-    bound = pulse_bound(loop, scenario)
+    scenario, amplitude = Scenario(case="2"), PRINTED_AMPLITUDE
+    channel, k = model.pitch_disturbance, len(model.spec.disturbances)
+    bound = pulse_physics(model, channel, gains.pitch_ref_limit, gains.torque_limit).bound(
+        pulse_impulse(scenario, amplitude), "", scenario.pulse_centre, amplitude)
     s = model.spec.structure
     n = s.n
     # The speed change: held upright through the pulse, from rest (to 6 s: the pulse at 3 s
     # with width 0.5 is below 1e-30 of its peak by then).
     steps = int(round(6.0 / STEP))
-    channel = loop.channel(scenario)
-    xi = np.zeros((loop.k, steps))
-    xi[channel] = pulse_at(scenario, (np.arange(steps) + 0.5) * STEP, loop.pulse_amplitude(scenario))
+    xi = np.zeros((k, steps))
+    xi[channel] = pulse_at(scenario, (np.arange(steps) + 0.5) * STEP, amplitude)
     X, holding = held_run(model, np.zeros(2 * n), xi, steps)
     assert np.max(np.abs(X[s.pitch])) < 1e-9          # held upright
     assert base_speed(model, X)[-1] == pytest.approx(bound.speed_change, rel=1e-6)
@@ -90,7 +91,7 @@ def test_the_causal_pulse_bound_equals_a_simulation_of_the_unclamped_extreme(rob
     for wheel in {s.left, s.right}:
         x0[n + wheel] = bound.speed_change / model.spec.wheel_radius
     steps = int(math.ceil(1.2 * bound.stop_time / STEP))
-    X, commands = held_run(model, x0, np.zeros((loop.k, steps)), steps)
+    X, commands = held_run(model, x0, np.zeros((k, steps)), steps)
     v = base_speed(model, X)
     i = int(np.argmax(v <= 0))                          # the first sample at rest or beyond
     stopped = (i - 1 + v[i - 1] / (v[i - 1] - v[i])) * STEP     # linear: x'' is constant
@@ -182,7 +183,7 @@ def test_the_amplitude_range_parses_and_spaces_evenly():
 
 
 def test_a_small_sweep_writes_its_table_and_plot_and_matches_single_runs(run_cli, tmp_path,
-                                                                         gains, paper_model):
+                                                                         gains):
     """N = 3 amplitudes of a pulse at 0.5 s on a 2 s run, two laws: each batch run is the run
     simulate gives for that amplitude alone (verdict and settling time)."""
     scenario = tmp_path / "pulse.toml"
@@ -204,8 +205,10 @@ def test_a_small_sweep_writes_its_table_and_plot_and_matches_single_runs(run_cli
     assert "## Causal pulse bound (no preview)" in (out / "comparison.md").read_text()
     from twsbgen.scenarios import load_scenario
     from twsbgen.simulate import sweep_pulse
+    from twsbgen.spec import load_robot
     base = load_scenario(scenario)
-    loops = {law: ClosedLoop(paper_model, gains.replace(law=law)) for law in ("pd", "anpd")}
+    loops = {law: ClosedLoop.load(load_robot(ROBOT), gains.replace(law=law))    # the CLI's images
+             for law in ("pd", "anpd")}
     sweep = sweep_pulse(loops, base, [0.0, 0.01, 0.02])
     for law, loop in loops.items():
         for i, a in enumerate([0.0, 0.01, 0.02]):
@@ -228,6 +231,7 @@ def test_case_2_on_the_reaction_torque_robot_prints_its_causal_bound(run_cli, tm
     assert "0.2516 N m s forces 3.267 m/s" in line, line
 
 
+@pytest.mark.slow          # ipopt
 def test_bound_prints_the_causal_bound_beside_the_one_with_preview(run_cli, tmp_path):
     status, text, err = run_cli("bound", ROBOT, "--controller", GAINS, "--case", "2",
                                 "--duration", "0.5", "--max-iter", "5", "--laws", "anpd",
