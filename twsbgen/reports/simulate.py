@@ -464,7 +464,7 @@ def plot_sweep(data, folder):
     """pulse_sweep.png in ``folder``: each law's settling time against the pulse amplitude
     (filled where settled), the other verdicts marked at the run's horizon (in band at 0), and
     the causal bound's soonest return as a dashed line. Returns the file names."""
-    fig = figure(7, 3.6)
+    fig = figure(8.5, 3.8)
     ax = fig.add_subplot()
     a, ceiling = data["amplitudes"], data["ceiling"]
     if np.isfinite(data["bound"]).any():
@@ -483,9 +483,9 @@ def plot_sweep(data, folder):
                         mfc="none", ms=6, label=f"{law_name(law)} {words}")
     ax.set_xlabel(f"pulse amplitude ({data['unit']})" if data["unit"] else "pulse amplitude")
     ax.set_ylabel("settling time after the transient (s)")
-    ax.set_title(f"{data['title']}: settling time against pulse amplitude", fontsize=9)
+    ax.set_title(f"{data['title']}:\nsettling time against pulse amplitude", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7)
     save(fig, Path(folder) / "pulse_sweep.png", dpi=PLOT_DPI, tight=True)
     return ["pulse_sweep.png"]
 
