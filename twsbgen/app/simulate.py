@@ -151,7 +151,7 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
     if painter is None and out is not None:
         painter = Painter()
     with painter if painter is not None else contextlib.nullcontext():
-        from ..simulate import ClosedLoop, pulse_bound, sweep_pulse
+        from ..simulate import ClosedLoop, pulse_bound, require_pulse, sweep_pulse
         from ..spec import ControllerSpec, RobotSpec
 
         spec = robot if isinstance(robot, RobotSpec) else robot.spec
@@ -171,9 +171,8 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
         if options.optimal and scenario.has_noise:
             raise TwsbError("--compare optimal: the bound is computed for noise-free scenarios "
                             "(cases 1 and 2, or a scenario file without [noise])")
-        if options.sweep_pulse is not None and scenario.case != "2":
-            raise TwsbError("--sweep-pulse needs a pulse: --case 2, or a scenario file with a "
-                            "[disturbance]")
+        if options.sweep_pulse is not None:
+            require_pulse(scenario)
         if isinstance(robot, RobotSpec):
             loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
         else:

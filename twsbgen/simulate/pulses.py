@@ -23,10 +23,11 @@ on a pulse it does not know in advance (no preview, unlike twsbgen.bound's optim
    base stops in dv / a_max s over dv^2 / (2 a_max) m; coming back over that distance at
    a_max (accelerate, then brake) takes 2 sqrt(d / a_max) s more.
 
-It is an estimate in the sense of the issue's physics argument: the pulse is short (the
-pitch stays near upright while it acts), the stop is at steady lean (the time to swing the
-body between leans is not counted) and speed-dependent forces (back-EMF, friction) are taken
-at rest. :class:`PulseBound`'s fields carry the units. The physics of one robot, channel,
+It is an estimate, not a theorem: the pulse is short (the pitch stays near upright while it
+acts; :attr:`PulseBound.hold_command` says what holding it takes), the stop is at steady lean
+(the time to swing the body between leans is not counted, and the clamp limits the law's pitch
+reference, which the pitch itself follows) and speed-dependent forces (back-EMF, friction) are
+taken at rest. :class:`PulseBound`'s fields carry the units. The physics of one robot, channel,
 clamp and limit is kept in the cache (twsbgen.cache), so a second simulate builds no SymPy.
 
 :func:`sweep_pulse` runs laws on many amplitudes of a scenario's pulse, each law's as one batch
@@ -52,7 +53,7 @@ if TYPE_CHECKING:
     from .loop import ClosedLoop
 
 __all__ = ["Stop", "PulsePhysics", "PulseBound", "pulse_physics", "loop_pulse_physics",
-           "pulse_bound", "PulseSweep", "sweep_runs", "sweep_pulse"]
+           "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "sweep_pulse"]
 
 
 @dataclass(frozen=True)
@@ -269,13 +270,19 @@ def sweep_runs(loop: ClosedLoop, scenario: Scenario, amplitudes, threads: int = 
     return {key: out[key] for key in keys}
 
 
+def require_pulse(scenario: Scenario) -> Scenario:
+    """``scenario``, refused (TwsbError naming --sweep-pulse) when it has no pulse to sweep."""
+    if scenario.case != "2":
+        raise TwsbError("--sweep-pulse needs a pulse: --case 2, or a scenario file with a "
+                        "[disturbance]")
+    return scenario
+
+
 def sweep_pulse(loops: dict, scenario: Scenario, amplitudes, threads: int = 2) -> PulseSweep:
     """Each law's loop of ``loops`` ({law: ClosedLoop}) on ``scenario`` with each amplitude of
     ``amplitudes`` (:func:`sweep_runs`), and the causal bound of each amplitude under the first
     loop's limits. TwsbError when the scenario has no pulse (not case 2)."""
-    if scenario.case != "2":
-        raise TwsbError("--sweep-pulse needs a pulse: --case 2, or a scenario file with a "
-                        "[disturbance]")
+    require_pulse(scenario)
     amplitudes = np.asarray(amplitudes, float)
     first = next(iter(loops.values()))
     unit = first.spec.disturbances[first.channel(scenario)].unit
