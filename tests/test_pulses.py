@@ -71,7 +71,7 @@ def test_the_causal_pulse_bound_equals_a_simulation_of_the_unclamped_extreme(rob
     scenario, amplitude = Scenario(case="2"), PRINTED_AMPLITUDE
     channel, k = model.pitch_disturbance, len(model.spec.disturbances)
     bound = pulse_physics(model, channel, gains.pitch_ref_limit, gains.torque_limit).bound(
-        pulse_impulse(scenario, amplitude), "", scenario.pulse_centre, amplitude)
+        pulse_impulse(scenario, amplitude), "", scenario.pulse_centre, amplitude, "xi")
     s = model.spec.structure
     n = s.n
     # The speed change: held upright through the pulse, from rest (to 6 s: the pulse at 3 s
@@ -228,7 +228,7 @@ def test_case_2_on_the_reaction_torque_robot_prints_its_causal_bound(run_cli, tm
                                 GAINS, "--case", "2", "--duration", "5", "--out", tmp_path)
     assert status == 0, err
     line = next(line for line in text.splitlines() if "causal pulse bound" in line)
-    assert "0.2516 N m s forces 3.267 m/s" in line, line
+    assert "0.2516 N m s of xi3 forces 3.267 m/s" in line, line
 
 
 @pytest.mark.slow          # ipopt

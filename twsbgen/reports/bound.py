@@ -70,7 +70,8 @@ def add_pulse_bound(doc: Doc, pulse):
     """The causal pulse bound's paragraph and table in ``doc`` (``pulse``: a
     twsbgen.simulate.PulseBound, the title is the caller's)."""
     s, physics = pulse.stop, pulse.physics
-    unit = pulse.unit or "the disturbance's unit"
+    unit = pulse.unit or "unit"
+    of = f" of {pulse.name}" if pulse.name else ""
     lean = (f"{s.lean:.3g} rad, short of the pitch-reference clamp ({physics.clamp:g} rad) "
             f"where the wheel command reaches its limit" if s.torque_limited else
             f"{s.lean:.3g} rad (the pitch-reference clamp)")
@@ -84,9 +85,9 @@ def add_pulse_bound(doc: Doc, pulse):
           "An estimate: the pitch stays near upright during the pulse, the time to swing the "
           "body from one lean to the other is not counted.")
     doc.table(["quantity", "value"], [
-        ["impulse P", f"{pulse.impulse:.4g} {unit} s"],
+        [f"impulse P{of}", f"{pulse.impulse:.4g} {unit} s"],
         ["forced speed change Δv", f"{pulse.speed_change:.4g} m/s "
-                                   f"(k = {physics.speed_per_impulse:.4g} m/s per {unit} s)"],
+                                   f"(k = {physics.speed_per_impulse:.4g} m/s per {unit} s{of})"],
         ["wheel command holding it upright", f"{pulse.hold_command:.3g} each at the pulse's peak "
                                              f"(limit {physics.torque_limit:g}{beyond})"],
         ["lean of the fastest stop", lean],
@@ -102,7 +103,8 @@ def pulse_bound_line(pulse) -> str:
     """The causal pulse bound in one line (what simulate and bound print)."""
     s = pulse.stop
     where = "where the torque limit allows" if s.torque_limited else "at the clamp"
-    return (f"  causal pulse bound (no preview): {pulse.impulse:.4g} {pulse.unit} s forces "
+    of = f" of {pulse.name}" if pulse.name else ""
+    return (f"  causal pulse bound (no preview): {pulse.impulse:.4g} {pulse.unit} s{of} forces "
             f"{pulse.speed_change:.4g} m/s; the shortest stop, leaning {s.lean:.3g} rad {where} "
             f"({s.deceleration:.3g} m/s^2), takes {pulse.stop_time:.3g} s over "
             f"{pulse.stop_distance:.3g} m; back where it was from t = {pulse.back_at:.3g} s")

@@ -405,7 +405,7 @@ def sweep_markdown(sweep, title: str, stamp) -> str:
     for line in stamp:
         doc.comment(line)
     doc.h(1, f"Pulse sweep: {title}")
-    unit = sweep.unit
+    unit, of = sweep.unit, f" of {sweep.name}" if sweep.name else ""
     doc.p(f"Each law run on {len(sweep.amplitudes)} amplitudes of the scenario's pulse (one "
           "batch of runs per law), beside the causal pulse bound of each (no preview; "
           "comparison.md and docs/analysis.md explain it): the speed change the pulse forces "
@@ -413,7 +413,7 @@ def sweep_markdown(sweep, title: str, stamp) -> str:
           "clamp and the torque limit, and the soonest time the base is back at rest where "
           "it was. Verdicts as in comparison.md; a settling time counts from the end of the "
           "transient. The plot: pulse_sweep.png.")
-    header = [f"amplitude ({unit})", f"impulse ({unit} s)", "forced Δv (m/s)",
+    header = [f"amplitude{of} ({unit})", f"impulse{of} ({unit} s)", "forced Δv (m/s)",
               "shortest stop (s)", "back at (s)"] + [law_name(law) for law in sweep.runs]
     verdicts = {law: _sweep_verdicts(runs) for law, runs in sweep.runs.items()}
     rows = []
@@ -448,6 +448,7 @@ def _sweep_plot_data(sweep, title, duration):
     bound = [np.nan if b is None else max(0.0, b.back_at - end)
              for b, end in zip(sweep.bounds, first["transient_end"])]
     return {"amplitudes": np.asarray(sweep.amplitudes, float), "unit": sweep.unit,
+            "name": sweep.name,
             "title": title, "ceiling": float(duration - np.min(first["transient_end"])),
             "bound": np.asarray(bound, float),
             "laws": {law: {"verdict": [str(v) for v in runs["verdict"]],
@@ -481,7 +482,9 @@ def plot_sweep(data, folder):
                 height = 0.0 if verdict == "in_band" else ceiling * (1 + 0.025 * k)
                 ax.plot(a[where], np.full(where.sum(), height), marker, color=colour,
                         mfc="none", ms=6, label=f"{law_name(law)} {words}")
-    ax.set_xlabel(f"pulse amplitude ({data['unit']})" if data["unit"] else "pulse amplitude")
+    of = f" of {data['name']}" if data["name"] else ""
+    ax.set_xlabel(f"pulse amplitude{of} ({data['unit']})" if data["unit"] else
+                  f"pulse amplitude{of}")
     ax.set_ylabel("settling time after the transient (s)")
     ax.set_title(f"{data['title']}:\nsettling time against pulse amplitude", fontsize=9)
     ax.grid(alpha=0.3)

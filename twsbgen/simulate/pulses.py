@@ -83,9 +83,10 @@ class PulsePhysics:
     torque_limit: float
 
     def bound(self, impulse: float, unit: str = "", pulse_time: float = 0.0,
-              peak: float = 0.0) -> "PulseBound":
-        """The :class:`PulseBound` of a pulse of ``impulse`` (the disturbance's unit times s,
-        ``unit`` its unit) centred at ``pulse_time`` (s) with the peak value ``peak``."""
+              peak: float = 0.0, name: str = "") -> "PulseBound":
+        """The :class:`PulseBound` of a pulse of ``impulse`` (the disturbance's unit times s;
+        ``name`` and ``unit``: the disturbance's) centred at ``pulse_time`` (s) with the peak
+        value ``peak``."""
         dv = self.speed_per_impulse * impulse
         stop = self.brake_forward if dv >= 0 else self.brake_backward
         a = stop.deceleration
@@ -96,20 +97,21 @@ class PulsePhysics:
             back = 2 * math.sqrt(distance / a)
         else:
             time = distance = back = math.inf
-        return PulseBound(impulse, unit, dv, self.command_per_impulse * peak, stop, time,
+        return PulseBound(impulse, name, unit, dv, self.command_per_impulse * peak, stop, time,
                           distance, back, pulse_time, self)
 
 
 @dataclass(frozen=True)
 class PulseBound:
-    """The causal bound of one pulse (module docstring): impulse P (``unit`` s: N m s for a
-    torque on the pitch); speed_change dv (m/s) with the pitch held upright; hold_command: the
+    """The causal bound of one pulse (module docstring): impulse P of the disturbance ``name``
+    (``unit`` s: N m s for a torque on the pitch); speed_change dv (m/s) with the pitch held upright; hold_command: the
     wheel command (each wheel, the command unit) that holds it upright at the pulse's peak (above
     the torque limit, the pitch must give way during the pulse and dv is rougher); stop (the
     :class:`Stop` it brakes with); stop_time (s) and stop_distance (m) from dv to rest;
     return_time (s) back over that distance at the same deceleration; pulse_time (s, the
     pulse's centre); physics (the :class:`PulsePhysics` it came from)."""
     impulse: float
+    name: str
     unit: str
     speed_change: float
     hold_command: float
@@ -128,7 +130,7 @@ class PulseBound:
 
     def as_dict(self) -> dict:
         s = self.stop
-        return {"impulse": self.impulse, "impulse_unit": f"{self.unit} s".strip(),
+        return {"disturbance": self.name, "impulse": self.impulse, "impulse_unit": f"{self.unit} s".strip(),
                 "speed_change_m_per_s": self.speed_change,
                 "speed_per_impulse": self.physics.speed_per_impulse,
                 "hold_command": self.hold_command,
@@ -242,16 +244,18 @@ def pulse_bound(loop: ClosedLoop, scenario: Scenario, amplitude: float | None = 
     if amplitude is None:
         amplitude = loop.pulse_amplitude(scenario)
     physics = loop_pulse_physics(loop, channel)
-    return physics.bound(pulse_impulse(scenario, amplitude), loop.spec.disturbances[channel].unit,
-                         scenario.pulse_centre, amplitude)
+    d = loop.spec.disturbances[channel]
+    return physics.bound(pulse_impulse(scenario, amplitude), d.unit, scenario.pulse_centre,
+                         amplitude, d.name)
 
 
 @dataclass(frozen=True)
 class PulseSweep:
-    """Laws run on many amplitudes of one scenario's pulse: amplitudes (the disturbance's unit,
-    ``unit``); runs {law: arrays over the amplitudes, as :func:`sweep_runs` gives them};
+    """Laws run on many amplitudes of one scenario's pulse: amplitudes (of the disturbance
+    ``name``, in its unit ``unit``); runs {law: arrays over the amplitudes, as :func:`sweep_runs` gives them};
     bounds: the :class:`PulseBound` of each amplitude (None where the pulse has none)."""
     amplitudes: np.ndarray
+    name: str
     unit: str
     runs: dict
     bounds: list
@@ -285,8 +289,8 @@ def sweep_pulse(loops: dict, scenario: Scenario, amplitudes, threads: int = 2) -
     require_pulse(scenario)
     amplitudes = np.asarray(amplitudes, float)
     first = next(iter(loops.values()))
-    unit = first.spec.disturbances[first.channel(scenario)].unit
-    return PulseSweep(amplitudes, unit,
+    d = first.spec.disturbances[first.channel(scenario)]
+    return PulseSweep(amplitudes, d.name, d.unit,
                       {law: sweep_runs(loop, scenario, amplitudes, threads)
                        for law, loop in loops.items()},
                       [pulse_bound(first, scenario, float(a)) for a in amplitudes])
