@@ -1,4 +1,5 @@
-"""The best any controller could do on a scenario: an optimal-control problem (CasADi + ipopt).
+"""The best any controller could do on a scenario, knowing its disturbance in advance (preview):
+an optimal-control problem (CasADi + ipopt).
 
 Direct multiple shooting at the control period: the state at every sample is a decision
 variable, the wheel torques are held over each period (zero-order hold, as the firmware holds
@@ -13,6 +14,9 @@ a torque sequence that is feasible here, so the problem's global minimum is a lo
 objective. ipopt finds a local minimum; :func:`optimal_bound` starts it from each given
 trajectory (e.g. each law's own run) and keeps the least value, which is at most each law's
 objective when that law's run is feasible. It is a bound to the extent that value is global.
+It has preview (the solution may lean before a pulse arrives) and no pitch-reference clamp, so
+on a pulse it is far below what a causal law can reach; the causal counterpart, what a pulse
+forces on any law that does not know it, is :mod:`twsbgen.simulate.pulses`.
 :func:`law_runs` gives those starts: each law's run of the scenario and its objective.
 
 This module is the optimal-control problem only; the use case of `twsbgen bound` is
