@@ -123,7 +123,8 @@ def test_a_torque_limit_shortens_the_lean_and_the_plant_agrees(paper_model, gain
 
 def test_the_paper_robots_numbers_are_the_pitch_rows(paper_model, gains):
     """Paper robot: M_pitch,x = Mc h, so dv = P / (Mc h); leaning at a with a'' = 0 the pitch row
-    Mc h cos(a) v' = Mc g h sin(a) gives v' = g tan(a) (the issue's 7.2 s and 76 m took g sin(a))."""
+    Mc h cos(a) v' = Mc g h sin(a) gives v' = g tan(a) (issue 25's 7.2 s and 76 m took
+    g sin(a))."""
     p = paper_model.spec.parameter_values
     physics = pulse_physics(paper_model, 0, 0.3, 1.0)
     assert physics.speed_per_impulse == pytest.approx(1 / (p["Mc"] * p["h"]), rel=1e-12)

@@ -56,7 +56,8 @@ class AmplitudeRange:
         try:
             first, last = float(parts[0]), float(parts[1])
         except ValueError:
-            raise TwsbError(f"A0 and A1 must be numbers, got '{parts[0]}' and '{parts[1]}'") from None
+            raise TwsbError(f"A0 and A1 must be numbers, got '{parts[0]}' and "
+                            f"'{parts[1]}'") from None
         try:
             count = int(parts[2])
         except ValueError:

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import click
 
-__all__ = ["ROBOT", "LawName", "Parsed", "law_names", "controller_option", "out_option", "default_out"]
+__all__ = ["ROBOT", "LawName", "Parsed", "law_names", "controller_option", "out_option",
+           "default_out"]
 
 ROBOT = click.argument("robot", type=click.Path(dir_okay=False, path_type=Path))
 

@@ -104,9 +104,10 @@ class PulsePhysics:
 @dataclass(frozen=True)
 class PulseBound:
     """The causal bound of one pulse (module docstring): impulse P of the disturbance ``name``
-    (``unit`` s: N m s for a torque on the pitch); speed_change dv (m/s) with the pitch held upright; hold_command: the
-    wheel command (each wheel, the command unit) that holds it upright at the pulse's peak (above
-    the torque limit, the pitch must give way during the pulse and dv is rougher); stop (the
+    (``unit`` s: N m s for a torque on the pitch); speed_change dv (m/s) with the pitch held
+    upright; hold_command: the wheel command (each wheel, the command unit) that holds it
+    upright at the pulse's peak (above the torque limit, the pitch must give way during the
+    pulse and dv is rougher); stop (the
     :class:`Stop` it brakes with); stop_time (s) and stop_distance (m) from dv to rest;
     return_time (s) back over that distance at the same deceleration; pulse_time (s, the
     pulse's centre); physics (the :class:`PulsePhysics` it came from)."""
@@ -130,7 +131,8 @@ class PulseBound:
 
     def as_dict(self) -> dict:
         s = self.stop
-        return {"disturbance": self.name, "impulse": self.impulse, "impulse_unit": f"{self.unit} s".strip(),
+        return {"disturbance": self.name, "impulse": self.impulse,
+                "impulse_unit": f"{self.unit} s".strip(),
                 "speed_change_m_per_s": self.speed_change,
                 "speed_per_impulse": self.physics.speed_per_impulse,
                 "hold_command": self.hold_command,
