@@ -288,7 +288,13 @@ def _radius_set_by_set(stability, gains):
     return float(np.max(np.abs(np.linalg.eigvals(Acd))))
 
 
-@pytest.mark.parametrize("name", ["anpd_gains.toml", "tuned_pd.toml", "tuned_npd.toml"])
+def test_band_stability_of_a_law_without_a_linear_form_is_nan(paper_model):
+    # NPD has no linearisation at e = 0: no radius (no PD reading of its gains stands in)
+    stability = an.BandStability(paper_model, load_controller(EXAMPLES / "tuned_npd.toml"))
+    assert stability.loop is None and np.isnan(stability.radius([{"kp1": 1.0}])).all()
+
+
+@pytest.mark.parametrize("name", ["anpd_gains.toml", "tuned_pd.toml", "tuned_anpd.toml"])
 def test_band_stability_radius_of_a_batch_equals_each_sets_radius(paper_model, name):
     c = load_controller(EXAMPLES / name)
     stability = an.BandStability(paper_model, c)
@@ -542,8 +548,10 @@ def test_lqr_only_and_weight_options(tmp_path, run_cli):
     weights = tmp_path / "w.toml"
     weights.write_text("q = [10, 1, 100, 1, 5]\nr = 1\nintegral = true\n")
     out = tmp_path / "lqr"
+    # the integral state's mode is slow by these weights (tau 1.4 s): a looser time constant
     status, _, stderr = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--lqr-weights", weights,
-                                "--lqr-r", "2", "--duration", "1", "--require-stable", "--out", out)
+                                "--lqr-r", "2", "--duration", "1", "--require-stable",
+                                "--require-margins", "tau=2", "--out", out)
     assert status == 0, stderr
     poles = json.loads((out / "poles.json").read_text())
     assert poles["closed_loop"]["pd"] is None and len(poles["closed_loop"]["lqr"]) == 5

@@ -53,7 +53,8 @@ def test_the_registry_is_every_law_and_each_record_is_whole():
     assert len(set(labels)) == len(labels)
     for name, record in laws.LAWS.items():
         assert record.name == name and record.title and record.doc and record.colour
-        assert record.linear in (None, "self", "band") or record.linear in laws.LAWS
+        assert record.linear in (None, "self", "band")
+        assert bool(record.nonlinear) == (record.linear is None)    # a law without one says why
         assert set(record.bounds) == {"kp1", "kd1", "kp2", "kd2"}
     with pytest.raises(Exception, match="registered already"):
         laws.register(laws.Law(name="pd", label="x", title="x", colour="k", doc="x",

@@ -240,7 +240,9 @@ def test_committed_tuned_gains(paper_model, name, law, c2):
     text = (EXAMPLES / name).read_text()
     stated = float(re.search(r"J = ([0-9.e+]+), from", text).group(1))
     assert stated == pytest.approx(sum(objective(r) for r in runs), rel=1e-9)
-    assert BandStability(paper_model, tuned).radius([{g: getattr(tuned, g) for g in T.GENES}])[0] < 1
+    stability = BandStability(paper_model, tuned)      # NPD has no linear form: no radius
+    if stability.loop is not None:
+        assert stability.radius([{g: getattr(tuned, g) for g in T.GENES}])[0] < 1
 
 
 # -- the CLI ---------------------------------------------------------------------------------

@@ -86,6 +86,10 @@ class GAConfig:
     pulse: str = "printed"          # case 2's reading (simulate.PULSES)
     # scenario files instead of the cases: ((name, simulate.Scenario), ...); cases are their names
     scenarios: tuple = ()
+    # the margins a set's own loop must keep (analysis.requirement.MarginRequirement, or its
+    # --require-margins text, "default", "none"; validate() reads the text): a set that misses
+    # them ranks below every set that keeps them; None ranks by the runs alone (Table 1's GA)
+    requirement: object = "default"
 
     def validate(self):
         """Raise TwsbError (one line) on a setting the GA cannot run with."""
@@ -113,6 +117,11 @@ class GAConfig:
                 scenario.validate()
         elif not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
             raise TwsbError(f"unknown cases {self.cases} (1, 2)")
+        if isinstance(self.requirement, str):    # "default", "none" or --require-margins text
+            from .analysis.requirement import DEFAULT_REQUIREMENT, MarginRequirement
+            text = self.requirement.strip()
+            object.__setattr__(self, "requirement", DEFAULT_REQUIREMENT if text == "default" else
+                               None if text == "none" else MarginRequirement.parse(text))
         if set(self.bounds) != set(GENES):
             raise TwsbError(f"bounds are needed for exactly {', '.join(GENES)}")
         for name in GENES:
@@ -333,6 +342,9 @@ class TuneResult:
     initial_spectral_radius: float = float("nan")   # the starting gains'
     stability_loop: str = ""                        # which loop (analysis.own_loop)
     seeded: dict | None = None                      # the LQR seed of the initial population
+    # the own loop's margins at the wheel command (analysis.requirement): {"requirement": its
+    # text or None, "best"/"initial": figures_row, "best_meets": bool}; None without a linear form
+    margins: dict | None = None
     repeats: int = 0                                # gain sets evaluated again from the memo
 
 
@@ -405,17 +417,23 @@ class GeneSpace:
 
 class Scorer:
     """The fitness (class, J) of individuals: one evaluator call per batch of sets without a
-    valid fitness, class 1 for a set whose own loop is linearly unstable at the control period
-    (``stability``: BandStability) or that the evaluator's ``assess`` marks bad; an unstable
-    set's J grows with its spectral radius above 1 (INSTABILITY_PENALTY x ``fall_cost``).
+    valid fitness. Class, lower first: 0, the set's own loop keeps the margin ``requirement``
+    (analysis.requirement; always, for a law without a linear form or with requirement None)
+    and its runs are good; 1, it keeps them but the evaluator's ``assess`` marks a run bad (a
+    fall, a limit cycle); in [2, 3), stable but it misses the margins, 2 + d / (1 + d) with d
+    the requirement's deficit, so the GA climbs towards them; 3, its own loop is linearly
+    unstable at the control period (``stability``: BandStability), its J grown with the
+    spectral radius above 1 (INSTABILITY_PENALTY x ``fall_cost``).
 
     A CaseEvaluator is a function of the gain set (a run gives the same bits in any batch), so
     a set met again (a child none of whose genes changed: 14 % of Table 1's GA) takes the
     fitness it had instead of being simulated again. Other evaluators are called for every set.
     ``timing``: simulation seconds, runs evaluated, sets met again."""
 
-    def __init__(self, evaluator, stability, space: GeneSpace, runs_per_set=1, fall_cost=None):
+    def __init__(self, evaluator, stability, space: GeneSpace, runs_per_set=1, fall_cost=None,
+                 requirement=None):
         self.evaluator, self.stability, self.space = evaluator, stability, space
+        self.requirement = requirement
         self.runs_per_set, self.fall_cost = runs_per_set, fall_cost
         self.memo = {} if isinstance(evaluator, CaseEvaluator) else None
         self.timing = {"simulation": 0.0, "evaluations": 0, "repeats": 0}
@@ -453,13 +471,32 @@ class Scorer:
             raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
                             "gain sets")
         values = np.where(np.isfinite(values), values, np.inf)
-        radius = self.stability.radius(cp_sets, self.space.names)
+        figures = self.stability.figures(cp_sets, self.space.names)
+        radius = np.full(len(todo), np.nan) if figures is None else figures["radius"]
         unstable = radius >= 1.0 - STABILITY_TOLERANCE
-        bad = np.broadcast_to(np.asarray(bad, bool), values.shape) | unstable
+        bad = np.broadcast_to(np.asarray(bad, bool), values.shape)
+        if figures is not None and self.requirement is not None:
+            deficit = self.requirement.deficit(figures)
+            fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)
+        else:
+            fragile = np.zeros(len(todo))
+        rank = np.where(unstable, 3.0, np.where(fragile > 0, fragile, bad.astype(float)))
         if self.fall_cost is not None:
             values = values + np.where(unstable, INSTABILITY_PENALTY * self.fall_cost
                                        * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
-        return [(float(b), float(value)) for value, b in zip(values, bad)]
+        return [(float(r), float(value)) for value, r in zip(values, rank)]
+
+
+def _margins(stability, requirement, gains, initial_gains):
+    """TuneResult.margins: the own loop's figures for the best and the starting gains."""
+    from .analysis.requirement import figures_row
+    figures = stability.figures([gains, initial_gains])
+    if figures is None:
+        return None
+    best, initial = figures_row(figures, 0), figures_row(figures, 1)
+    return {"requirement": None if requirement is None else requirement.text(), "best": best,
+            "initial": initial,
+            "best_meets": None if requirement is None else not requirement.shortfalls(best)}
 
 
 def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threads: int = 2,
@@ -480,11 +517,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains in the bounds) is evaluated, then each generation makes lambda children with varOr,
     evaluates them in one evaluator call, and keeps the mu best of parents + children (selBest),
     so the best never gets worse and can never be worse than the starting gains. The fitness is
-    (class, J), compared in that order: class 1 when the set's own loop is linearly unstable at
-    the control period or (with an evaluator that has ``assess``, as CaseEvaluator) a run falls
-    or ends in a limit cycle, else 0; an unstable set's J grows with its spectral radius above 1
-    (INSTABILITY_PENALTY, for an evaluator with a ``fall_cost``). Raises TwsbError when no set
-    of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
+    (class, J), compared in that order (:class:`Scorer`): 0 when the set's own loop keeps
+    config.requirement's margins and its runs are good; 1 when (with an evaluator that has
+    ``assess``, as CaseEvaluator) a run falls or ends in a limit cycle; 2 to 3 when it misses
+    the margins (graded by how far); 3 when it is linearly unstable at the control period, its J
+    grown with the spectral radius above 1 (INSTABILITY_PENALTY, for an evaluator with a
+    ``fall_cost``). Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
     returns the best of the last completed generation with interrupted=True (one during
     generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
     with config.seed and restored afterwards.
@@ -513,7 +551,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     stability = BandStability(model, controller)
     seed_gains = lqr_seed(model, controller, bounds)
     scorer = Scorer(evaluator, stability, space, int(getattr(evaluator, "runs_per_set", 1)),
-                    getattr(evaluator, "fall_cost", None))
+                    getattr(evaluator, "fall_cost", None), config.requirement)
     toolbox = space.toolbox()
     Individual = space.Individual
     free, fixed, low, up, quantise = space.free, space.fixed, space.low, space.up, space.quantise
@@ -567,6 +605,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains.update(zip(free, (float(v) for v in best)))
     gains = {g: gains[g] for g in GENES}
     best_objective = best.fitness.values[1]
+    if best.fitness.values[0] >= 2:
+        req = config.requirement
+        raise TwsbError(
+            f"no gain set the GA tried ({timing['evaluations']} runs evaluated) keeps the margins "
+            f"{req.text()} at upright: start from gains that do (twsbgen analyze "
+            f"--require-stable), give more generations, change --bound or --require-margins")
     if best.fitness.values[0] > 0:
         raise TwsbError(
             f"no gain set the GA tried ({timing['evaluations']} runs evaluated) is linearly stable at "
@@ -587,6 +631,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
         setup_seconds=setup, interrupted=interrupted,
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
+        margins=_margins(stability, config.requirement, gains, initial_gains),
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),
         stability_loop=stability.loop or "", seeded=seed_gains, repeats=timing["repeats"])

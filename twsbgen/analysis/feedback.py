@@ -21,7 +21,7 @@ from .linear import Linearisation, discretise, reduced_linearisation
 
 __all__ = ["discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
            "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
-           "closed_loop_matrices", "sampled_closed_loops"]
+           "closed_loop_matrices", "sampled_closed_loops", "sampled_gains"]
 
 
 def discrete_lqr(Ad, Bd, Q, R):
@@ -198,9 +198,14 @@ def sampled_closed_loops(lin: Linearisation, jac: LawJacobian, cp_sets):
     """Ard + Brd K (B x 4 x 4) for each row of cp_sets (B x ncp): closed_loop_matrices(lin,
     linear_feedback(lin, jac, cp))[1] of every set at once, the same operations on stacked
     arrays (TwsbError, as linear_feedback, when a set's law is not at equilibrium at upright)."""
+    return lin.Ard + lin.Brd @ sampled_gains(lin, jac, cp_sets)
+
+
+def sampled_gains(lin: Linearisation, jac: LawJacobian, cp_sets):
+    """K (B x 1 x 4) of u_c = K z for each row of cp_sets: linear_feedback(lin, jac, cp).K of
+    every set at once (TwsbError when a set's law is not at equilibrium at upright)."""
     tau0, _, inner, inner_ref, outer = jac.at_upright_sets(cp_sets)
-    _, _, K = _upright_gains(lin, jac, tau0, inner, inner_ref, outer)
-    return lin.Ard + lin.Brd @ K
+    return _upright_gains(lin, jac, tau0, inner, inner_ref, outer)[2]
 
 
 def _upright_gains(lin: Linearisation, jac: LawJacobian, tau0, inner, inner_ref, outer):

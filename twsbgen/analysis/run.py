@@ -21,7 +21,7 @@ from ..laws import LAWS
 from ..model import Model
 from ..numeric import NumericModel
 from .feedback import (LawJacobian, band_gains, closed_loop_matrices, linear_feedback,
-                       sampled_closed_loops)
+                       sampled_closed_loops, sampled_gains)
 from .linear import Linearisation, controllability, differential_matrices, linear_model
 from .locus import anpd_locus, channel_errors
 from .full_actuation import full_actuation_check
@@ -29,6 +29,8 @@ from .lqr import LQRDesign, LQRWeights, lqr_design, state_feedback_loop
 from .lyapunov import class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace
 from .margins import cascade_loops, loop_margins, lqr_loops
 from .poles import is_stable
+from .requirement import (DEFAULT_REQUIREMENT, MarginRequirement, figures_row, loop_figures,
+                          plant_input_figures)
 
 __all__ = ["LOOPS", "simulate_states", "default_controller", "own_loop", "loops_of", "loop_label",
            "Analysis", "analyse", "BandStability"]
@@ -80,18 +82,12 @@ def default_controller(period=0.01):
 def own_loop(law):
     """The closed loop that --require-stable checks for a controller of law ``law``, from its
     registry record's ``linear``: "self" -> the law's own loop (pd -> "pd"), "band" -> its
-    threshold band ("anpd_band": its exact linearisation at upright), another law's name -> that
-    law's loop standing in for it (npd -> "pd": NPD has no linearisation at upright,
-    |e|^(c-1) being unbounded at e = 0 for c < 1, so the PD form with the same gains stands in),
-    None -> None (no linear form analyze can check: a law with state, PID's integral)."""
+    threshold band ("anpd_band": its exact linearisation at upright), None -> None (no linear
+    form: NPD, whose gain is unbounded at e = 0; PID, whose integral is state)."""
     linear = LAWS[law].linear
     if linear is None:
         return None
-    if linear == "self":
-        return law
-    if linear == "band":
-        return f"{law}_band"
-    return own_loop(linear)
+    return law if linear == "self" else f"{law}_band"
 
 
 def loop_law(loop):
@@ -138,6 +134,8 @@ class Analysis:
     duration: float
     evidence: dict | None = None    # analyze --roa: analysis.evidence.stability_evidence
     full_actuation: dict | None = None  # case -> (41) on the fully actuated variant (full_actuation)
+    figures: dict | None = None     # loop -> break point -> analysis.requirement.figures_row
+    requirement: MarginRequirement = DEFAULT_REQUIREMENT
 
     @property
     def own(self):
@@ -159,6 +157,32 @@ class Analysis:
         s = self.stable[self.own]
         return s["continuous"] and s["discrete"]
 
+    def shortfalls(self, loop):
+        """What ``loop``'s figures at the wheel command miss of the requirement ([]: stable with
+        margins; None: the loop has no linear form)."""
+        fig = (self.figures or {}).get(loop)
+        return None if fig is None else self.requirement.shortfalls(fig["wheel command"])
+
+    @property
+    def own_certified(self):
+        """With --roa: the own law's sampled certificate was found (True/False); None without
+        --roa or when the own law was not mapped."""
+        laws = (self.evidence or {}).get("laws", {})
+        law = self.controller.law if self.has_controller else "lqr"
+        if law not in laws:
+            return None
+        cert = laws[law]["certificate"]
+        return bool(cert is not None and cert.certified)
+
+    @property
+    def passes(self):
+        """What --require-stable asks: the own loop stable with the requirement's margins (a law
+        without a linear form, NPD or PID: its sampled certificate instead, so only with --roa),
+        and with --roa the own law certified."""
+        if self.own is None:
+            return self.own_certified is True
+        return self.own_stable and not self.shortfalls(self.own) and self.own_certified is not False
+
 
 def _full_poles(lin, A_full, reduced_poles):
     """Poles on the full state: the reduced loop's and the differential (heading) mode's, exact
@@ -172,13 +196,14 @@ def _full_poles(lin, A_full, reduced_poles):
 
 
 def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), duration=10.0,
-            locus_points=81) -> Analysis:
+            locus_points=81, requirement: MarginRequirement = DEFAULT_REQUIREMENT) -> Analysis:
     """Linearise ``model`` at upright and analyse PD, ANPD (in and beyond its band) and an LQR.
 
     controller: a ControllerSpec (its gains give the PD and ANPD loops; its period, limits and
     integration step are used throughout) or None (LQR only, default limits, 0.01 s period).
-    duration: length (s) of the Case 1 and Case 2 simulations. Raises TwsbError when upright is
-    not an equilibrium.
+    duration: length (s) of the Case 1 and Case 2 simulations; requirement: the margins
+    --require-stable asks of the own loop (:class:`MarginRequirement`). Raises TwsbError when
+    upright is not an equilibrium.
     """
     from ..simulate import ClosedLoop, Scenario
     has = controller is not None
@@ -241,6 +266,9 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             margins[name] = [loop_margins(L) for d in (False, True)
                              for L in cascade_loops(lin, feedback[name], d)]
     margins["lqr"] = [loop_margins(L) for d in (False, True) for L in lqr_loops(design, d, lin.period)]
+    figures = {name: margin_figures(lin, fb) for name, fb in feedback.items() if fb is not None}
+    figures["lqr"] = {"wheel command": figures_row(
+        loop_figures(design.Ad, design.Bd, design.K[None], lin.period))}
 
     simulations, metrics, states = {}, {}, {}
     loops = {}
@@ -281,14 +309,25 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
     return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
                     margins, simulations, metrics, max_errors, locus, class_k, lyap, duration,
-                    full_actuation=full)
+                    full_actuation=full, figures=figures, requirement=requirement)
+
+
+def margin_figures(lin: Linearisation, fb) -> dict:
+    """The sampled loop of linear feedback ``fb`` (a LinearFeedback) measured at its two break
+    points (analysis.requirement.loop_figures): the wheel command (what the requirement
+    judges) and the pitch measurement (the inner feedback, the position loop closed)."""
+    outer_closed = lin.Ard + lin.Brd * fb.inner_ref @ fb.outer
+    return {"wheel command": figures_row(loop_figures(lin.Ard, lin.Brd, -fb.K[None], lin.period)),
+            "pitch measurement": figures_row(loop_figures(outer_closed, lin.Brd, -fb.inner[None],
+                                                          lin.period))}
 
 
 class BandStability:
-    """The discrete spectral radius of a controller's own loop at upright, for many gain sets.
+    """The discrete spectral radius and margins of a controller's own loop at upright, for many
+    gain sets.
 
     The loop is the one `analyze --require-stable` checks (:func:`own_loop`: ANPD's threshold
-    band; PD; PD with NPD's gains), its linear form from the exact CasADi Jacobian of the law
+    band; PD; none for NPD and PID, which have no linear form), its linear form from the exact CasADi Jacobian of the law
     (:class:`LawJacobian`), sampled at the control period with the command held (zero-order
     hold): max |eig(Ard + Brd K)|, below 1 when upright is linearly stable. ``radius`` takes
     gain sets as dicts or as rows of a cp matrix in ``names`` order.
@@ -298,16 +337,25 @@ class BandStability:
         self.controller = controller
         self.lin = linear_model(model, controller.period)
         self.loop = own_loop(controller.law)
-        # a law without a linear form (PID's state) has no radius: NaN, ranked by its runs alone
+        # a law without a linear form (NPD, PID) has no radius: NaN, ranked by its runs alone
         self.jac = (None if self.loop is None
                     else LawJacobian(model, controller.replace(law=loop_law(self.loop))))
 
     def radius(self, gain_sets, names=None):
         """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
         ``names``); only the entries the loop's law has are used."""
-        jac = self.jac
-        if jac is None:
+        if self.jac is None:
             return np.full(len(gain_sets), np.nan)
+        cp_sets = self._cp_sets(gain_sets, names)
+        if not len(cp_sets):
+            return np.zeros(0)
+        # all the sets in one mapped Jacobian call and stacked linear algebra: the same values
+        # as linear_feedback + closed_loop_matrices set by set, without a call per set
+        Acd = sampled_closed_loops(self.lin, self.jac, np.array(cp_sets))
+        return np.max(np.abs(np.linalg.eigvals(Acd)), axis=1)
+
+    def _cp_sets(self, gain_sets, names):
+        jac = self.jac
         if names is None:
             cp_sets = [jac.cp(**{k: v for k, v in row.items() if k in jac.names}) for row in gain_sets]
         else:   # rows in ``names`` order: the law's own entries, column by column
@@ -316,9 +364,12 @@ class BandStability:
             for j, name in enumerate(names):
                 if name in jac.names:
                     cp_sets[:, jac.names.index(name)] = rows[:, j]
-        if not len(cp_sets):
-            return np.zeros(0)
-        # all the sets in one mapped Jacobian call and stacked linear algebra: the same values
-        # as linear_feedback + closed_loop_matrices set by set, without a call per set
-        Acd = sampled_closed_loops(self.lin, jac, np.array(cp_sets))
-        return np.max(np.abs(np.linalg.eigvals(Acd)), axis=1)
+        return cp_sets
+
+    def figures(self, gain_sets, names=None):
+        """analysis.requirement.loop_figures of each set's own loop broken at the wheel command
+        (arrays (B,)); None for a law without a linear form. Arguments as :meth:`radius`."""
+        if self.jac is None:
+            return None
+        return plant_input_figures(self.lin, sampled_gains(self.lin, self.jac,
+                                                           self._cp_sets(gain_sets, names)))

@@ -20,6 +20,7 @@ from ..errors import TwsbError
 if TYPE_CHECKING:
     from ..analysis.evidence import RoaOptions
     from ..analysis.lqr import LQRWeights
+    from ..analysis.requirement import MarginRequirement
     from ..analysis.run import Analysis
     from ..model import Model
     from ..spec import ControllerSpec, RobotSpec
@@ -41,6 +42,9 @@ class AnalyzeOptions:
     roa_laws: the laws certified and mapped (registry laws and "lqr"); None: pd, npd, anpd,
         the controller's law and lqr.
     command: the command line that reproduces the run, printed in the report ("" for none).
+    requirement: the margins --require-stable asks of the own loop
+        (analysis.requirement.MarginRequirement, or its --require-margins text; None: the
+        default one).
     TwsbError (one line) on a duration that is not positive or an unknown law.
     """
     duration: float = 10.0
@@ -48,6 +52,7 @@ class AnalyzeOptions:
     roa: RoaOptions | None = None
     roa_laws: tuple | None = None
     command: str = ""
+    requirement: MarginRequirement | str | None = None
 
     def __post_init__(self):
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -59,6 +64,9 @@ class AnalyzeOptions:
                     raise TwsbError(f"--roa-laws: unknown law '{law}' "
                                     f"(choose {', '.join(known())})")
             object.__setattr__(self, "roa_laws", tuple(self.roa_laws))
+        if isinstance(self.requirement, str):
+            from ..analysis.requirement import MarginRequirement
+            object.__setattr__(self, "requirement", MarginRequirement.parse(self.requirement))
 
 
 def analyze(robot: RobotSpec | Model, controller: ControllerSpec | None = None,
@@ -80,11 +88,13 @@ def analyze(robot: RobotSpec | Model, controller: ControllerSpec | None = None,
     if options.roa is not None and controller is None:
         raise TwsbError("--roa needs --controller (the laws' gains and limits)")
     from ..analysis.lqr import LQRWeights
+    from ..analysis.requirement import DEFAULT_REQUIREMENT
     weights = options.weights if options.weights is not None else LQRWeights()
     model = model_of(robot)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = analyse(model, controller, weights, options.duration)
+        result = analyse(model, controller, weights, options.duration,
+                         requirement=options.requirement or DEFAULT_REQUIREMENT)
         if options.roa is not None:
             from ..analysis.evidence import stability_evidence
             result.evidence = stability_evidence(model, controller, result.lin, result.lqr,

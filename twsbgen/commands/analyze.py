@@ -26,9 +26,10 @@ def parse_points(text):
 
 
 def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=None,
-                 lqr_integral=None, duration=10.0, roa=None):
+                 lqr_integral=None, duration=10.0, roa=None, require_margins=None):
     """The `twsbgen analyze` line that reproduces a run, as its options were given (``roa``:
-    (points text, rate, duration, laws text, seed, pitch) with --roa)."""
+    (points text, rate, duration, laws text, seed, pitch) with --roa; ``require_margins``: the
+    --require-margins text, which the report's verdict follows)."""
     command = ["twsbgen", "analyze", str(robot)]
     if controller is not None:
         command += ["--controller", str(controller)]
@@ -48,6 +49,8 @@ def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=N
                     "--roa-duration", f"{length:g}", "--roa-laws", laws, "--roa-seed", str(seed)]
         if pitch is not None:
             command += ["--roa-pitch", f"{pitch:g}"]
+    if require_margins is not None:
+        command += ["--require-margins", require_margins]
     return shlex.join(command + ["--out", str(out)])
 
 
@@ -66,8 +69,14 @@ def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=N
 @click.option("--duration", type=float, default=10.0, show_default=True,
               help="Length (s) of the Case 1 and Case 2 simulations.")
 @click.option("--require-stable", is_flag=True,
-              help="Exit with status 1 when the controller's own closed loop (the LQR's without "
-                   "--controller) is not stable at upright.")
+              help="Exit with status 1 unless the controller's own loop (the LQR's without --controller) "
+                   "is stable at upright with the margins of --require-margins, broken at the wheel "
+                   "command at the control period. NPD and PID (no linear form) pass only on their "
+                   "--roa certificate; with --roa the own law must be certified.")
+@click.option("--require-margins", "require_margins", default=None,
+              metavar="gain=LO:HI,phase=DEG,delay=PERIODS,tau=S",
+              help="The margins --require-stable asks: loop-gain range, phase margin (deg), delay "
+                   "margin (periods), slowest time constant (s) [default: gain=0.5:2,phase=30,delay=1,tau=0.5].")
 @click.option("--roa", is_flag=True,
               help="Also certify each law (a sampled quadratic Lyapunov level set) and map its region "
                    "of attraction over initial pitch x pitch rate: roa.png, roa.json (needs --controller).")
@@ -81,15 +90,14 @@ def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=N
 @click.option("--roa-seed", type=int, default=0, show_default=True, help="Seed of the certificate's samples.")
 @out_option("Output folder (default: out/<robot name>/analyze/).")
 def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable,
-            roa, roa_points, roa_pitch, roa_rate, roa_duration, roa_laws, roa_seed, out):
+            require_margins, roa, roa_points, roa_pitch, roa_rate, roa_duration, roa_laws, roa_seed, out):
     """Linearised stability and Lyapunov-condition report for ROBOT.toml.
 
-    Linearises at upright (exact CasADi Jacobians, cross-checked by finite differences), reports
-    controllability, the poles of PD, ANPD inside its band, the ANPD locus beyond it and an LQR
-    baseline (continuous and at the control period), their margins, simulated metrics of cases
-    1 and 2, and the Lyapunov conditions of Theorem 1. Writes OUT/analysis.md (+ .html, .json,
-    PNGs), OUT/linear.json and OUT/poles.json. Unstable gains are a finding (shown in red);
-    with --require-stable they give exit status 1. See `twsbgen docs analysis`.
+    Linearises at upright (exact CasADi Jacobians), reports controllability, the poles and
+    margins of each law's linear form and an LQR baseline, the ANPD locus beyond its band, cases
+    1 and 2 simulated and the Lyapunov conditions of Theorem 1: OUT/analysis.md (+ .html, .json,
+    PNGs), linear.json, poles.json. Unstable or fragile gains are a finding (shown in red); with
+    --require-stable, exit status 1. See `twsbgen docs analysis`.
     """
     import sys
 
@@ -113,13 +121,9 @@ def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, r
     out = default_out(out, spec, "analyze")
     command = command_line(robot, out, controller, lqr_file, lqr_q, lqr_r, lqr_integral, duration,
                            (roa_points, roa_rate, roa_duration, roa_laws or "", roa_seed,
-                            roa_pitch) if roa else None)
-    result = run(spec, gains, AnalyzeOptions(duration, weights, grid, laws, command), out)
-    for line in summary_lines(result):
-        click.echo(line)
-    click.echo(written_line(out))
-    if require_stable and not result.own_stable:
+                            roa_pitch) if roa else None, require_margins)
+    result = run(spec, gains, AnalyzeOptions(duration, weights, grid, laws, command, require_margins), out)
+    click.echo("\n".join([*summary_lines(result), written_line(out)]))
+    if require_stable and not result.passes:
         click.echo(unstable_line(result), err=True)
-        # SystemExit, not click's Exit: the CLI runs click with standalone_mode=False, where an
-        # Exit is turned into a return value and the status would be lost.
-        sys.exit(1)
+        sys.exit(1)   # not click's Exit: with standalone_mode=False it would lose the status

@@ -39,6 +39,10 @@ __all__ = ["tune"]
               show_default=True, help="E1, E2 squared or absolute in J = sum E1(i) + E2(i).")
 @click.option("--bound", "bounds", multiple=True, metavar="GENE=LO:HI",
               help="Override a Table 1 bound, e.g. --bound kp1=0:50 (repeatable; LO = HI fixes a gain).")
+@click.option("--require-margins", "margins", default="default", metavar="gain=LO:HI,phase=DEG,...|none",
+              help="Margins of the own loop a set must keep to rank above every set that misses "
+                   "them (analyze --require-margins; default gain=0.5:2,phase=30,delay=1,tau=0.5; "
+                   "none: Table 1's ranking by the runs alone).")
 @click.option("--robust", "robust", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Robust tuning: minimise the objective over a parameter campaign (CAMPAIGN.toml, "
                    "see `twsbgen robustness`): its runs (cases and [scenarios] files) unless "
@@ -51,7 +55,7 @@ __all__ = ["tune"]
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
-         scenario_files, pulse, objective, bounds, robust, robust_samples, threads, progress, out):
+         scenario_files, pulse, objective, bounds, margins, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
 
     DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
@@ -76,7 +80,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
                       mutation=mutation, seed=seed,
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
                       cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
-                      objective=objective, pulse=pulse, scenarios=scenarios).validate()
+                      objective=objective, pulse=pulse, scenarios=scenarios,
+                      requirement=margins).validate()
     # --robust scores the campaign's runs (its cases and scenario files) unless --case is given
     given = click.get_current_context().get_parameter_source("case")
     explicit = given is not None and given.name != "DEFAULT"
@@ -84,9 +89,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
                           robust_samples, config.cases if explicit else None)
     out = default_out(out, spec, "tune")
     result = run(spec, gains, config, options, out)
-    for line in summary_lines(result):
-        click.echo(line)
-    click.echo(written_line(out))
+    click.echo("\n".join([*summary_lines(result), written_line(out)]))
     if result.interrupted:
         click.echo(f"twsbgen: interrupted after generation {result.generations} of "
                    f"{generations}; best so far written to {out}", err=True)

@@ -81,9 +81,10 @@ class Law:
         None when it prints no power (the C header's note on c1 and c2).
     linear: the law's linearisation at upright, for analyze's poles, margins and
         --require-stable: "self" (the law is differentiable at e = 0: its own Jacobian), "band"
-        (linear inside a threshold band: its Jacobian there, the band gains), another law's name
-        (that law's linear form with the same gains stands in: NPD's "pd", which has no
-        linearisation at e = 0), or None (no linear form analyze checks: a law with state).
+        (linear inside a threshold band: its Jacobian there, the band gains), or None (no linear
+        form analyze checks, ``nonlinear`` says why: NPD's gain is unbounded at e = 0, PID's
+        integral is state). No other law's form stands in: a law is passed on its own evidence.
+    nonlinear: why a law with linear None has no linear form (a clause after "it").
     paper: one of the paper's three laws (Table 2), which analyze simulates beside the own law.
     compensation: adds ANPD's model feedforward (eq. 24) to the wheel commands.
     fields: the law's own controller fields (after the common ones in twsb_params_t).
@@ -101,6 +102,7 @@ class Law:
     term: Callable
     power: Callable = lambda c: None
     linear: str | None = "self"
+    nonlinear: str = ""
     compensation: bool = False
     fields: tuple = ()
     outer: Callable | None = None

@@ -31,4 +31,5 @@ FIELDS = (
 
 LAW = Law(name="pid", label="PID", title="PID cascade controller (integral position loop)",
           colour="tab:brown", doc="PD cascade with a clamped integral of the position error",
-          term=term, outer=outer, fields=FIELDS, linear=None)
+          term=term, outer=outer, fields=FIELDS, linear=None,
+          nonlinear="keeps an integral state, which the static linearisation at upright leaves out")

@@ -9,6 +9,8 @@ The files analyze writes (analysis.md/.html/.json, linear.json, poles.json, the 
 
 from __future__ import annotations
 
+from ..laws import LAWS
+
 __all__ = ["summary_lines", "unstable_line"]
 
 
@@ -20,8 +22,20 @@ def summary_lines(result):
         if s is None:
             continue
         verdict = "stable" if s["continuous"] and s["discrete"] else "UNSTABLE"
+        if verdict == "stable" and result.shortfalls(name):
+            verdict = "stable but fragile"
+        elif verdict == "stable":
+            verdict = "stable with margins"
         yield (f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
                f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
+    if result.own is not None:
+        from ..analysis.report.sections import own_verdict_text
+        yield f"  --require-stable checks {result.own}: {own_verdict_text(result)}"
+    else:
+        law = result.controller.law
+        yield (f"  --require-stable: law {law} {LAWS[law].nonlinear}: no linear verdict; "
+               + ("its sampled certificate decides" if result.own_certified is not None
+                  else "only its sampled certificate (--roa) can pass it"))
     for case, v in result.lyapunov.items():
         yield (f"  Lyapunov (34) along the cascade, case {case}: V' > 0 on "
                f"{100 * v['summary']['share_positive']:.1f} % of the samples (a description: "
@@ -44,11 +58,18 @@ def summary_lines(result):
 
 
 def unstable_line(result) -> str:
-    """The stderr line of ``--require-stable`` when the own loop is not stable (or a law has no
-    linear form to check)."""
+    """The stderr line of ``--require-stable`` when the own loop does not pass (analysis.run.
+    Analysis.passes): unstable, stable but fragile (the margins it misses), not certified with
+    --roa, or a law without a linear form and no certificate."""
     if result.has_controller and result.own is None:
-        return (f"twsbgen: law {result.controller.law} has no linear form analyze checks: "
-                "--require-stable cannot pass it")
+        law = result.controller.law
+        why = ("no sampled certificate was found (--roa)" if result.own_certified is False
+               else "run analyze --roa for its sampled certificate")
+        return (f"twsbgen: law {law} {LAWS[law].nonlinear}, so no linear verdict passes it; {why}")
+    from ..analysis.report.sections import own_verdict_text
     which = (f"the {result.controller.law} controller's closed loop ({result.own})"
              if result.has_controller else "the LQR closed loop")
-    return f"twsbgen: {which} is not stable at upright"
+    if not result.own_stable:
+        return f"twsbgen: {which} is not stable at upright"
+    return (f"twsbgen: {which} does not meet --require-stable ({result.requirement.text()}): "
+            f"{own_verdict_text(result)}")

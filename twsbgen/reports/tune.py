@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..jsonable import jsonable
 from ..spec import law_fields
 from ..laws import LAWS
 from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TuneResult
@@ -49,6 +50,10 @@ def gains_toml(result: TuneResult, robot=None) -> str:
                f"--population {cfg.population} --crossover {cfg.crossover} "
                f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
                f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
+    if cfg.requirement is None:
+        command += " --require-margins none"
+    elif cfg.requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
+        command += f" --require-margins {cfg.requirement.text()}"
     command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
                        for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != LAWS[c.law].bounds[g])
     if result.robust is not None:
@@ -67,6 +72,11 @@ def gains_toml(result: TuneResult, robot=None) -> str:
          f"{result.spectral_radius:.6g} (starting gains {result.initial_spectral_radius:.6g})"
          if result.stability_loop else
          f"# law {c.law} has no linear form: no spectral radius, ranked by its runs alone"),
+        *([f"# margins at the wheel command: {margins_text(result.margins['best'])}"
+           + (f" (requirement {cfg.requirement.text()}: "
+              + ("met" if result.margins["best_meets"] else "NOT met") + ")"
+              if cfg.requirement is not None else " (no requirement: --require-margins none)")]
+          if result.margins else []),
         f'law = "{c.law}"',
     ]
     units = []
@@ -77,6 +87,13 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         (units if section == "units" else lines).append(text)
     lines += ["", "[units]"] + units
     return "\n".join(lines) + "\n"
+
+
+def margins_text(f) -> str:
+    """One line of a loop's figures (analysis.requirement.figures_row)."""
+    return (f"loop gain x{f['k_min']:.3g} to x{f['k_max']:.3g}, phase {f['phase_deg']:.3g} deg, "
+            f"delay {f['delay_periods']:.3g} periods, slowest tau {f['time_constant']:.3g} s "
+            f"(damping {f['damping']:.2g})")
 
 
 def history_csv(result: TuneResult) -> str:
@@ -105,7 +122,8 @@ def summary(result: TuneResult) -> dict:
                       "period": result.controller.period,
                       "spectral_radius": result.spectral_radius,
                       "initial_spectral_radius": result.initial_spectral_radius,
-                      "lqr_seed": result.seeded},
+                      "lqr_seed": result.seeded,
+                      "margins": jsonable(result.margins)},
         "settings": {"population": cfg.population, "generations": cfg.generations,
                      "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
                      "cases": list(cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
@@ -155,6 +173,10 @@ def summary_lines(result: TuneResult):
     yield (f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
            f"at T = {result.controller.period:g} s (starting gains "
            f"{result.initial_spectral_radius:.4g})")
+    if result.margins:
+        yield (f"margins at the wheel command: {margins_text(result.margins['best'])}"
+               + ("" if result.margins["best_meets"] is None else
+                  " (requirement met)" if result.margins["best_meets"] else " (requirement NOT met)"))
     for case, d in result.details.get("best", {}).items():
         yield f"  case {case}: {d['verdict'].replace('_', ' ')}"
     yield (f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "

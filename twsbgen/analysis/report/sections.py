@@ -12,6 +12,7 @@ import functools
 
 import numpy as np
 
+from ...laws import LAWS
 from ...reports.document import Doc
 from ...reports.document import table_number as _g
 from ..feedback import band_gains
@@ -20,7 +21,25 @@ from ..poles import pole_table, pole_text, stability_figure
 from ..run import Analysis, loop_label, loop_law
 from .data import header, locus_extremes
 
-__all__ = ["prose", "analysis_doc"]
+__all__ = ["prose", "analysis_doc", "own_verdict_text"]
+
+
+def own_verdict_text(a: Analysis, bad=lambda text: text):
+    """The own loop's verdict in words: "stable with margins (...)", "stable but fragile: ...",
+    "UNSTABLE (...)" (``bad`` marks the last two), with --roa's certificate when it decides."""
+    f = a.figures[a.own]["wheel command"]
+    short = a.shortfalls(a.own)
+    if not f["stable"] or not a.own_stable:
+        text = bad("UNSTABLE") + f" (max |z| {f['radius']:.6g})"
+    elif short:
+        text = bad("stable but fragile") + ": " + "; ".join(short)
+    else:
+        text = (f"stable with margins (loop gain x{f['k_min']:.3g} to x{f['k_max']:.3g}, phase "
+                f"{f['phase_deg']:.3g} deg, delay {f['delay_periods']:.3g} periods, slowest tau "
+                f"{f['time_constant']:.3g} s)")
+    if a.own_certified is False:
+        text += "; " + bad("no sampled certificate") + " (--roa)"
+    return text
 
 
 @functools.lru_cache(maxsize=None)
@@ -104,13 +123,15 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                      f"(max Re s = {_g(stability_figure(cp))} 1/s), sampled at T {_verdict(s['discrete'])} "
                      f"(max |z| = {_g(stability_figure(dp, True), 6)})")
     if a.has_controller and a.own is None:
-        items.append(f"The controller's law is **{c.law}**; it has no linear form this analysis "
-                     "checks (its state is not in the static linearisation), so `--require-stable` "
-                     "cannot pass it: its simulations below are the evidence.")
+        items.append(f"The controller's law is **{c.law}**; it {LAWS[c.law].nonlinear}, so no "
+                     "linear verdict or margins are its own: `--require-stable` passes it only on "
+                     "its sampled certificate (`--roa`), and its simulations below are the evidence.")
     elif a.has_controller:
-        own = a.own
-        items.append(f"The controller's law is **{c.law}**; its own loop is **{loop_label(own)}** "
-                     f"(`--require-stable` checks it): " + _verdict(a.own_stable) + ".")
+        items.append(f"The controller's law is **{c.law}**; its own loop is **{loop_label(a.own)}** "
+                     f"(`--require-stable` checks it): {own_verdict_text(a, Doc.bad)}.")
+    else:
+        items.append(f"Without a controller `--require-stable` checks the LQR loop: "
+                     f"{own_verdict_text(a, Doc.bad)}.")
     if a.locus is not None:
         bad = [k for k, s in a.locus.items() if s["first_unstable"] is not None]
         if bad:
@@ -226,6 +247,19 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.table(["law", "loop", "time", "gain margin (eigenvalues, low / high)", "phase margin (grid)",
                "disk: α, gains, phase", "Nyquist Z"], rows)
     doc.p(prose("margins", "break_points"))
+    doc.p(prose("margins", "requirement", text=a.requirement.text(), period=_g(a.lin.period)))
+    rows = []
+    for name, points in (a.figures or {}).items():
+        for point, f in points.items():
+            short = a.requirement.shortfalls(f) if point == "wheel command" else None
+            verdict = ("—" if short is None else "stable with margins" if not short
+                       else Doc.bad("unstable") if not f["stable"] else Doc.bad("fragile"))
+            rows.append([loop_label(name), point, f"x{_g(f['k_min'], 3)} to x{_g(f['k_max'], 3)}",
+                         f"{_g(f['phase_deg'], 3)}°", _g(f["delay_periods"], 3),
+                         _g(f["radius_delayed"], 6), _g(f["time_constant"], 3),
+                         _g(f["damping"], 2), verdict])
+    doc.table(["law", "broken at", "stable loop gains", "phase margin", "delay margin (periods)",
+               "max |z|, one period late", "slowest τ (s)", "its damping", "verdict"], rows)
 
     # -- simulations
     doc.h(2, "Simulated metrics")

@@ -1,0 +1,224 @@
+"""Stability with margins (issue 25 item 1): analysis.requirement's figures against an
+independent computation on two robots, the requirement's verdicts and its syntax."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twsbgen.analysis.requirement import (DEFAULT_REQUIREMENT, MarginRequirement, figures_row,
+                                          loop_figures, plant_input_figures)
+from twsbgen.errors import TwsbError
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+# tuned_anpd.toml as committed before issue 25: stable, with a 0.05 deg phase margin at the wheel
+# command (0.013 deg at the pitch measurement) and a 65 s mode: the gains the verdict must refuse
+FRAGILE = """law = "anpd"
+kp1 = 0.799589
+kd1 = 0.0574769
+kp2 = 15.53
+kd2 = 0.910329
+c1 = 0.5
+c2 = 1.1
+delta1 = 0.1
+delta2 = 0.1
+pitch_ref_limit = 0.3
+torque_limit = 1.0
+fall_limit = 0.8
+period = 0.01
+integration_step = 0.001
+"""
+
+
+def _linear(robot, controller):
+    from twsbgen.analysis.feedback import LawJacobian, linear_feedback
+    from twsbgen.analysis.linear import linear_model
+    from twsbgen.analysis.run import loop_law, own_loop
+    from twsbgen.model import derive
+    from twsbgen.spec import load_robot
+    model = derive(load_robot(robot))
+    lin = linear_model(model, controller.period)
+    own = own_loop(controller.law)
+    return lin, linear_feedback(lin, LawJacobian(model, controller.replace(law=loop_law(own))))
+
+
+def _independent(Ad, Bd, K, T):
+    """The same figures another way: a fine scan of the loop gain, the transfer function's
+    polynomials (scipy.signal.ss2tf) solved for |L| = 1 by brentq, integer delays by a shift
+    register of commands, and the slowest pole from the roots of 1 + L = 0."""
+    from scipy.optimize import brentq
+    from scipy.signal import ss2tf
+    n = len(Ad)
+    closed = lambda k: Ad + k * Bd @ K          # noqa: E731 - u = k K x
+
+    def stable(k):
+        return np.max(np.abs(np.linalg.eigvals(closed(k)))) < 1
+    ks = np.geomspace(1e-3, 1e3, 6001)
+    ok = np.array([stable(k) for k in ks])
+    one = np.searchsorted(ks, 1.0)
+    lo = one
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    hi = one
+    while hi < len(ks) - 1 and ok[hi + 1]:
+        hi += 1
+    num, den = ss2tf(Ad, Bd, -K, np.zeros((1, 1)))
+    L = lambda w: np.polyval(num[0], np.exp(1j * w * T)) / np.polyval(den, np.exp(1j * w * T))  # noqa
+    grid = np.linspace(1e-3, math.pi / T * (1 - 1e-9), 200001)
+    mag = np.abs(L(grid)) - 1
+    pm, delay = math.inf, math.inf
+    for i in np.nonzero(np.sign(mag[:-1]) != np.sign(mag[1:]))[0]:
+        w = brentq(lambda v: abs(L(v)) - 1, grid[i], grid[i + 1], xtol=1e-12)
+        lag = (math.degrees(np.angle(L(w))) + 180) % 360     # the lag that puts L on -1
+        pm, delay = min(pm, lag, 360 - lag), min(delay, math.radians(lag) / (w * T))
+
+    def stable_late(m):
+        """u_k = K x_{k-m}: the state with the m commands in flight."""
+        M = np.zeros((n + m, n + m))
+        M[:n, :n] = Ad
+        if m == 0:
+            return stable(1.0)
+        M[:n, n + m - 1:] = Bd
+        M[n:n + 1, :n] = K
+        for j in range(1, m):
+            M[n + j, n + j - 1] = 1
+        return np.max(np.abs(np.linalg.eigvals(M))) < 1
+    # closed-loop poles: the roots of den + num (1 + L = 0), not the eigenvalues of A + B K
+    radius = np.max(np.abs(np.roots(np.polyadd(den, num[0]))))
+    return {"k_min": ks[lo], "k_max": ks[hi], "pm": pm, "delay": delay,
+            "stable_late": stable_late, "tau": -T / math.log(radius)}
+
+
+@pytest.mark.parametrize("robot,gains", [("paper_sim", "anpd_gains"), ("paper_sim", None),
+                                         ("nxtway_gs", "nxtway_gs_gains")])
+def test_figures_equal_an_independent_computation(robot, gains, tmp_path):
+    from twsbgen.spec import load_controller
+    path = EXAMPLES / f"{gains}.toml" if gains else tmp_path / "fragile.toml"
+    if gains is None:
+        path.write_text(FRAGILE)
+    c = load_controller(path)
+    lin, fb = _linear(EXAMPLES / f"{robot}.toml", c)
+    f = figures_row(plant_input_figures(lin, fb.K))
+    ref = _independent(lin.Ard, lin.Brd, fb.K, lin.period)
+    assert f["stable"]
+    for key in ("k_min", "k_max"):      # the scan's resolution 2.3e-3, the figures' 1e-3
+        if 1e-3 < f[key] < 1e3:
+            assert f[key] == pytest.approx(ref[key], rel=4e-3), key
+    assert f["phase_deg"] == pytest.approx(ref["pm"], abs=0.02)
+    assert f["delay_periods"] == pytest.approx(ref["delay"], rel=1e-3, abs=1e-4)
+    d = f["delay_periods"]
+    if d < 20:      # integer delays on either side of the margin
+        assert ref["stable_late"](math.floor(d)) and not ref["stable_late"](math.ceil(d))
+    assert (f["radius_delayed"] < 1) == ref["stable_late"](1)
+    assert f["time_constant"] == pytest.approx(ref["tau"], rel=1e-3)
+
+
+def test_the_requirement_refuses_fragile_gains_and_passes_the_lqr_derived_ones(tmp_path):
+    from twsbgen.spec import load_controller
+    (tmp_path / "fragile.toml").write_text(FRAGILE)
+    robot = EXAMPLES / "paper_sim.toml"
+    lin, fb = _linear(robot, load_controller(tmp_path / "fragile.toml"))
+    fragile = figures_row(plant_input_figures(lin, fb.K))
+    short = DEFAULT_REQUIREMENT.shortfalls(fragile)
+    assert fragile["stable"] and fragile["phase_deg"] < 0.1 and fragile["radius_delayed"] > 1
+    assert [s.split()[0] for s in short] == ["stable", "phase", "delay", "slowest"]
+    lin, fb = _linear(robot, load_controller(EXAMPLES / "anpd_gains.toml"))
+    good = figures_row(plant_input_figures(lin, fb.K))
+    assert DEFAULT_REQUIREMENT.shortfalls(good) == []
+    assert good["radius_delayed"] < 1 and good["k_min"] < 0.5 and good["k_max"] > 2
+    # meets and deficit agree with the words, and rank the fragile set below
+    figs = plant_input_figures(lin, np.stack([fb.K, fb.K * 0]))
+    assert DEFAULT_REQUIREMENT.meets(figs).tolist() == [True, False]
+    deficit = DEFAULT_REQUIREMENT.deficit(figs)
+    assert deficit[0] == 0 and deficit[1] > 5          # K = 0: the open loop is unstable
+    loose = MarginRequirement(gain_low=0.99, gain_high=1.01, phase_deg=0.01, delay_periods=0.001,
+                              time_constant=100)
+    assert loose.shortfalls(fragile) == []
+
+
+def test_loop_figures_of_an_unstable_loop_say_so():
+    A = np.array([[1.1]])
+    f = figures_row(loop_figures(A, np.array([[1.0]]), np.zeros((1, 1, 1)), 0.01))
+    assert not f["stable"] and f["radius"] == pytest.approx(1.1)
+    assert DEFAULT_REQUIREMENT.shortfalls(f) == ["unstable (spectral radius 1.1)"]
+
+
+def test_requirement_syntax():
+    r = MarginRequirement.parse("gain=0.4:3, phase=45")
+    assert (r.gain_low, r.gain_high, r.phase_deg, r.delay_periods) == (0.4, 3.0, 45.0, 1.0)
+    assert MarginRequirement.parse(r.text()) == r
+    assert MarginRequirement.parse("") == DEFAULT_REQUIREMENT
+    for bad in ("gain=2:3", "phase=x", "delay", "speed=1", "gain=0.5", "tau=0", "phase=-1"):
+        with pytest.raises(TwsbError, match="--require-margins|margin requirement"):
+            MarginRequirement.parse(bad)
+
+
+def test_bad_require_margins_is_a_one_line_error(run_cli, tmp_path):
+    status, _, err = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--require-margins", "phase=abc",
+                             "--out", tmp_path)
+    assert status == 2 and "--require-margins" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_require_stable_means_with_margins(run_cli, tmp_path):
+    robot = EXAMPLES / "paper_sim.toml"
+    fragile = tmp_path / "fragile.toml"
+    fragile.write_text(FRAGILE)
+    status, out, err = run_cli("analyze", robot, "--controller", fragile, "--duration", "0.2",
+                               "--require-stable", "--out", tmp_path / "a")
+    assert status == 1 and "stable but fragile" in err and "phase margin 0.0" in err
+    assert "--require-stable checks anpd_band: stable but fragile" in out
+    # a requirement loose enough passes the same gains (and says so)
+    status, out, err = run_cli("analyze", robot, "--controller", fragile, "--duration", "0.2",
+                               "--require-stable", "--require-margins",
+                               "gain=0.99:1.01,phase=0.01,delay=0.001,tau=100",
+                               "--out", tmp_path / "b")
+    assert status == 0, err
+    assert "--require-margins" in (tmp_path / "b" / "analysis.md").read_text()
+    # NPD is never passed on a PD reading of its gains
+    status, out, err = run_cli("analyze", robot, "--controller", EXAMPLES / "tuned_npd.toml",
+                               "--duration", "0.2", "--require-stable", "--out", tmp_path / "c")
+    assert status == 1 and "no linearisation at e = 0" in err and "--roa" in err
+
+
+# -- tune keeps the margins (issue 25 item 2) ----------------------------------------------------
+
+def test_a_small_tune_from_the_papers_gains_keeps_the_margins(paper_model):
+    """The paper's GA gains are unstable at upright (radius 812): a 6 x 8 tune ranks every set
+    that misses the margins below every one that keeps them and returns one that keeps them,
+    checked here on the returned gains by the requirement's own figures."""
+    from twsbgen import tune as T
+    from twsbgen.analysis import BandStability
+    from twsbgen.spec import load_controller
+    start = load_controller(EXAMPLES / "paper_ga_gains.toml")
+    result = T.tune(paper_model, start, T.GAConfig(generations=6, population=8, seed=2, cases=("1",)))
+    assert result.margins["best_meets"] and result.margins["requirement"] == DEFAULT_REQUIREMENT.text()
+    figures = BandStability(paper_model, result.controller).figures([result.gains])
+    assert DEFAULT_REQUIREMENT.shortfalls(figures_row(figures)) == []
+    assert not result.margins["initial"]["stable"]
+    # Table 1's ranking by the runs alone is still there, by name
+    assert T.GAConfig(requirement="none").validate().requirement is None
+
+
+def test_sets_that_miss_the_margins_rank_below_every_set_that_keeps_them(paper_model):
+    from twsbgen import tune as T
+    from twsbgen.analysis import BandStability
+    from twsbgen.simulate import ClosedLoop
+    from twsbgen.spec import load_controller
+    good = load_controller(EXAMPLES / "anpd_gains.toml")
+    fragile = good.replace(kp2=0.7 * good.kp2)      # stable, but a mode with tau 0.96 s
+    loop = ClosedLoop(paper_model, good)
+    space = T.GeneSpace(dict(T.TABLE1_BOUNDS), loop.control_names, loop.control_parameters())
+    gains = [[getattr(c, g) for g in space.free] for c in (good, fragile)]
+    cheap = lambda cp_sets: np.array([1e9, 1.0])         # noqa: E731 - the fragile set's J is lower
+    scorer = T.Scorer(cheap, BandStability(paper_model, good), space,
+                      requirement=DEFAULT_REQUIREMENT)
+    (good_rank, good_J), (fragile_rank, fragile_J) = scorer.fitnesses(gains)
+    assert good_rank == 0 and 2 <= fragile_rank < 3 and fragile_J < good_J
+    assert sorted([(good_rank, good_J), (fragile_rank, fragile_J)])[0][1] == good_J
+    loose = T.Scorer(cheap, BandStability(paper_model, good), space, requirement=None)
+    assert [r for r, _ in loose.fitnesses(gains)] == [0.0, 0.0]
