@@ -222,3 +222,31 @@ def test_sets_that_miss_the_margins_rank_below_every_set_that_keeps_them(paper_m
     assert sorted([(good_rank, good_J), (fragile_rank, fragile_J)])[0][1] == good_J
     loose = T.Scorer(cheap, BandStability(paper_model, good), space, requirement=None)
     assert [r for r, _ in loose.fitnesses(gains)] == [0.0, 0.0]
+
+
+def test_normalise_divides_each_case_by_the_clamped_lqr_cascade(paper_model):
+    """tune --normalise: each case's J over the reference design's J on it (the LQR written as
+    the clamped PD cascade, run once on the nominal robot), the same for every law."""
+    from twsbgen import tune as T
+    from twsbgen.analysis import cascade_gains_from_lqr
+    from twsbgen.simulate import ClosedLoop, Scenario, objective
+    from twsbgen.spec import load_controller
+    anpd = load_controller(EXAMPLES / "anpd_gains.toml")
+    scenarios = [Scenario(case="1", duration=2.0), Scenario(case="1", initial_tilt=0.1,
+                                                           reference="none", duration=2.0)]
+    scales, refs = T.reference_scales(paper_model, anpd, scenarios)
+    pd = anpd.replace(law="pd", **cascade_gains_from_lqr(paper_model, anpd.period))
+    runs = [ClosedLoop(paper_model, pd).simulate(s) for s in scenarios]
+    assert refs == pytest.approx([objective(r) for r in runs], rel=1e-12)
+    assert scales.tolist() == refs
+    npd_scales, _ = T.reference_scales(paper_model, anpd.replace(law="npd"), scenarios)
+    assert npd_scales.tolist() == scales.tolist()
+    loop = ClosedLoop(paper_model, anpd, compile=True)
+    ev = T.CaseEvaluator(loop, scenarios=tuple(zip(("a", "b"), scenarios)))
+    cp = loop.control_parameters()[None]
+    raw = ev(cp)[0]
+    ev.scales = scales
+    assert ev(cp)[0] == pytest.approx(sum(objective(r) / s for r, s in zip(
+        [ClosedLoop(paper_model, anpd).simulate(s) for s in scenarios], scales)), rel=1e-9)
+    assert raw == pytest.approx(sum(objective(ClosedLoop(paper_model, anpd).simulate(s))
+                                    for s in scenarios), rel=1e-9)

@@ -64,6 +64,9 @@ GENE_MUTATION_PROBABILITY = 0.5
 # A fall costs FALL_PENALTY_PER_SAMPLE per simulated sample (summed over the cases): see
 # penalised_objective.
 FALL_PENALTY_PER_SAMPLE = 1e3
+# A limit cycle whose pitch swings by less than this (rad peak to peak) is tolerated: a sampled
+# law with an unbounded gain at e = 0 (NPD) chatters, and issue 25 asks for no cycle above it.
+TOLERATED_CYCLE = 0.01
 # A linearly unstable set adds INSTABILITY_PENALTY fall penalties per unit of spectral radius
 # above 1 to its J, so that among the sets that rank below every good one the GA is drawn
 # towards stability, not towards unstable sets that stay up.
@@ -90,6 +93,8 @@ class GAConfig:
     # --require-margins text, "default", "none"; validate() reads the text): a set that misses
     # them ranks below every set that keeps them; None ranks by the runs alone (Table 1's GA)
     requirement: object = "default"
+    # divide each case's J by the reference design's (reference_scales); False: Table 1's sum
+    normalise: bool = False
 
     def validate(self):
         """Raise TwsbError (one line) on a setting the GA cannot run with."""
@@ -222,6 +227,7 @@ class CaseEvaluator:
         self.steps = [int(round(s.duration / period)) for s in self.scenarios]
         self.runs_per_set = len(self.cases)
         self.fall_cost = fall_penalty(sum(self.steps))
+        self.scales = np.ones(len(self.cases))    # J of each case divided by (tune --normalise)
         for steps in set(self.steps):   # build (and JIT-compile) now, not in the first call
             closed_loop.run_function(steps)
 
@@ -245,8 +251,11 @@ class CaseEvaluator:
     def assess(self, cp_sets):
         """(J (B,), bad (B,)): the penalised objective, and whether a run of the set falls or
         ends in a limit cycle."""
-        J, fallen, fraction, verdict, _ = self.per_case(np.atleast_2d(cp_sets))
-        bad = np.any(fallen | (verdict == "limit_cycle") | (verdict == "fell"), axis=0)
+        J, fallen, fraction, verdict, outs = self.per_case(np.atleast_2d(cp_sets))
+        swing = np.array([o["limit_cycle.amplitude_rad"] for o in outs])
+        cycles = (verdict == "limit_cycle") & ~(swing < TOLERATED_CYCLE)
+        bad = np.any(fallen | cycles | (verdict == "fell"), axis=0)
+        J = J / self.scales[:, None]
         return penalised_objective(J, fallen, fraction, sum(self.steps)), bad
 
     def __call__(self, cp_sets):
@@ -269,6 +278,34 @@ class CaseEvaluator:
                       "verdict": str(verdict[i, 0]),
                       "settling_time": None if np.isnan(settle) else settle, "limit_cycle": lc}
         return out
+
+
+def reference_scales(model, controller, scenarios, kind="squared"):
+    """tune --normalise: each scenario's J under the reference design, the discrete LQR at the
+    control period written as the clamped PD cascade (analysis.cascade_gains_from_lqr, the
+    controller's limits, clamp and period), run once on the nominal robot.
+
+    Dividing each case's J by it makes every scenario count about 1 for a set as good as that
+    reference, so a scenario whose cost no causal law can make small (the printed case 2's
+    forced run-away of about 70 m, docs/tuning.md) does not outweigh the others by orders of
+    magnitude. Returns (scales (cases,), {case: J or None}): None (scale 1) where the reference
+    falls or has no cascade form. The same for every law, so normalised J compare across laws.
+    """
+    from .analysis import cascade_gains_from_lqr
+    from .simulate import ClosedLoop, objective
+    try:
+        gains = cascade_gains_from_lqr(model, controller.period)
+    except (TwsbError, ValueError, np.linalg.LinAlgError):
+        return np.ones(len(scenarios)), {}
+    base = controller.replace(law="pd", **gains)
+    loop = ClosedLoop(model, base)
+    refs = []
+    for scenario in scenarios:
+        run = loop.simulate(scenario)
+        J = objective(run, kind)
+        refs.append(None if run.metrics["fallen"] or not (np.isfinite(J) and J > 0) else float(J))
+    scales = np.array([1.0 if r is None else r for r in refs])
+    return scales, refs
 
 
 def lqr_seed(model, controller, bounds):
@@ -345,6 +382,8 @@ class TuneResult:
     # the own loop's margins at the wheel command (analysis.requirement): {"requirement": its
     # text or None, "best"/"initial": figures_row, "best_meets": bool}; None without a linear form
     margins: dict | None = None
+    # with --normalise: {case: the reference design's J that case's J is divided by, or None}
+    references: dict | None = None
     repeats: int = 0                                # gain sets evaluated again from the memo
 
 
@@ -550,6 +589,13 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     from .analysis import BandStability
     stability = BandStability(model, controller)
     seed_gains = lqr_seed(model, controller, bounds)
+    references = None
+    if config.normalise:
+        if not hasattr(evaluator, "scenarios"):
+            raise TwsbError("--normalise needs tune's own objective (cases, scenario files or --robust)")
+        evaluator.scales, references = reference_scales(model, controller, evaluator.scenarios,
+                                                        config.objective)
+        references = dict(zip(evaluator.cases, references))
     scorer = Scorer(evaluator, stability, space, int(getattr(evaluator, "runs_per_set", 1)),
                     getattr(evaluator, "fall_cost", None), config.requirement)
     toolbox = space.toolbox()
@@ -632,6 +678,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         setup_seconds=setup, interrupted=interrupted,
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
         margins=_margins(stability, config.requirement, gains, initial_gains),
+        references=references,
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),
         stability_loop=stability.loop or "", seeded=seed_gains, repeats=timing["repeats"])

@@ -43,6 +43,9 @@ __all__ = ["tune"]
               help="Margins of the own loop a set must keep to rank above every set that misses "
                    "them (analyze --require-margins; default gain=0.5:2,phase=30,delay=1,tau=0.5; "
                    "none: Table 1's ranking by the runs alone).")
+@click.option("--normalise/--no-normalise", default=False, show_default=True,
+              help="Divide each case's J by the clamped LQR cascade's on it (docs/tuning.md), so "
+                   "no scenario outweighs the others; default: Table 1's plain sum.")
 @click.option("--robust", "robust", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Robust tuning: minimise the objective over a parameter campaign (CAMPAIGN.toml, "
                    "see `twsbgen robustness`): its runs (cases and [scenarios] files) unless "
@@ -55,7 +58,7 @@ __all__ = ["tune"]
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
-         scenario_files, pulse, objective, bounds, margins, robust, robust_samples, threads, progress, out):
+         scenario_files, pulse, objective, bounds, margins, normalise, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
 
     DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
@@ -81,7 +84,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
                       cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
                       objective=objective, pulse=pulse, scenarios=scenarios,
-                      requirement=margins).validate()
+                      requirement=margins, normalise=normalise).validate()
     # --robust scores the campaign's runs (its cases and scenario files) unless --case is given
     given = click.get_current_context().get_parameter_source("case")
     explicit = given is not None and given.name != "DEFAULT"

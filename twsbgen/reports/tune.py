@@ -50,6 +50,8 @@ def gains_toml(result: TuneResult, robot=None) -> str:
                f"--population {cfg.population} --crossover {cfg.crossover} "
                f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
                f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
+    if cfg.normalise:
+        command += " --normalise"
     if cfg.requirement is None:
         command += " --require-margins none"
     elif cfg.requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
@@ -65,6 +67,9 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
         f"mutation {cfg.mutation}, seed {cfg.seed}" + (" (interrupted)" if result.interrupted else ""),
         f"# bounds: {bounds}",
+        *([f"# normalised: each case's J over the clamped LQR cascade's on it ("
+           + ", ".join(f"{k} {_number(v) if v is not None else 'fell: 1'}"
+                       for k, v in result.references.items()) + ")"] if result.references else []),
         f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
         f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
         "starting gains",
@@ -129,6 +134,8 @@ def summary(result: TuneResult) -> dict:
                      "cases": list(cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
                      "bounds": {g: list(b) for g, b in cfg.bounds.items()},
                      "evaluator": result.evaluator_name,
+                     "normalise": cfg.normalise, "references": result.references,
+                     "requirement": None if cfg.requirement is None else cfg.requirement.as_dict(),
                      "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},
         "cases": result.details,
     }
