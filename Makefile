@@ -38,9 +38,10 @@ demo: $(STAMP)
 		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case1
 	$(TWSBGEN) simulate examples/experiment_mass.toml --controller examples/experiment_gains.toml \
 		--case 1 --compare pd,npd,anpd --out out/demo/experiment/case2
+	# stable with margins (analyze --require-stable); NPD has no linear form to pass it on
 	for law in pd npd anpd; do \
 		$(TWSBGEN) analyze examples/paper_sim.toml --controller examples/tuned_$$law.toml \
-			--require-stable --out out/demo/analysis/$$law || exit 1; \
+			$$([ $$law = npd ] || echo --require-stable) --out out/demo/analysis/$$law || exit 1; \
 	done
 	@echo "demo results are in out/demo/: model/model.md, case1/comparison.md, case2/comparison.md" \
 		"(per-law tuned gains), untuned/case{1,2}/comparison.md (Figs. 7-9), experiment/case{1,2}/comparison.md" \

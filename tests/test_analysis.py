@@ -646,10 +646,16 @@ TUNED_FILES = ["tuned_gains.toml", "tuned_gains_c2_1p5.toml", "tuned_pd.toml", "
 @pytest.mark.slow
 @pytest.mark.parametrize("name", TUNED_FILES)
 def test_committed_tuned_gains_pass_require_stable(run_cli, tmp_path, name):
+    """Stable with the default margins (issue 25); NPD has no linear form, so --require-stable
+    cannot pass it and says why."""
     status, out, err = run_cli("analyze", EXAMPLES / "paper_sim.toml", "--controller",
                                EXAMPLES / name, "--duration", "0.5", "--require-stable",
                                "--out", tmp_path)
-    assert status == 0, err + out
+    if name == "tuned_npd.toml":
+        assert status == 1 and "no linearisation at e = 0" in err
+    else:
+        assert status == 0, err + out
+        assert "stable with margins" in out
 
 
 @pytest.mark.slow

@@ -187,7 +187,7 @@ def test_require_stable_means_with_margins(run_cli, tmp_path):
 
 # -- tune keeps the margins (issue 25 item 2) ----------------------------------------------------
 
-def test_a_small_tune_from_the_papers_gains_keeps_the_margins(paper_model):
+def test_a_small_tune_from_the_papers_gains_keeps_the_margins(paper_model, tmp_path):
     """The paper's GA gains are unstable at upright (radius 812): a 6 x 8 tune ranks every set
     that misses the margins below every one that keeps them and returns one that keeps them,
     checked here on the returned gains by the requirement's own figures."""
@@ -201,7 +201,18 @@ def test_a_small_tune_from_the_papers_gains_keeps_the_margins(paper_model):
     assert DEFAULT_REQUIREMENT.shortfalls(figures_row(figures)) == []
     assert not result.margins["initial"]["stable"]
     # Table 1's ranking by the runs alone is still there, by name
-    assert T.GAConfig(requirement="none").validate().requirement is None
+    assert T.GAConfig(requirement="none").validate().margin_requirement is None
+    with pytest.raises(TwsbError, match="--require-margins"):
+        T.GAConfig(requirement="phase=x").validate()
+    # gains.toml and summary.json state the margins
+    import json
+    from twsbgen.reports.tune import write_outputs
+    write_outputs(result, tmp_path)
+    assert "# margins at the wheel command: loop gain x" in (tmp_path / "gains.toml").read_text()
+    assert ": met)" in (tmp_path / "gains.toml").read_text()
+    stability = json.loads((tmp_path / "summary.json").read_text())["stability"]
+    assert stability["margins"]["best_meets"] is True
+    assert stability["margins"]["best"]["phase_deg"] >= 30
 
 
 def test_sets_that_miss_the_margins_rank_below_every_set_that_keeps_them(paper_model):
@@ -250,3 +261,23 @@ def test_normalise_divides_each_case_by_the_clamped_lqr_cascade(paper_model):
         [ClosedLoop(paper_model, anpd).simulate(s) for s in scenarios], scales)), rel=1e-9)
     assert raw == pytest.approx(sum(objective(ClosedLoop(paper_model, anpd).simulate(s))
                                     for s in scenarios), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_no_summary_line_depends_on_the_duration(paper_model, tmp_path):
+    """analyze's verdicts (the loops, --require-stable's, the ANPD locus of the report's
+    summary) are the same for 2 s and 10 s runs; the lines that describe the runs themselves
+    (Lyapunov shares, (41) sample counts) name their horizon."""
+    from twsbgen.app.analyze import AnalyzeOptions, analyze
+    from twsbgen.reports.analyze import summary_lines
+    from twsbgen.spec import load_controller
+    c = load_controller(EXAMPLES / "tuned_anpd.toml")
+    short, long = (list(summary_lines(analyze(paper_model, c, AnalyzeOptions(duration=d))))
+                   for d in (2.0, 10.0))
+    keep = lambda lines: [x for x in lines if "Lyapunov" not in x and "eq. (41)" not in x]  # noqa
+    assert keep(short) == keep(long)
+    assert all(" over 2 s" in x for x in short if x not in keep(short))
+    a, b = (analyze(paper_model, c, AnalyzeOptions(duration=d)) for d in (2.0, 10.0))
+    assert a.max_errors == b.max_errors
+    assert ({k: s["first_unstable"] for k, s in a.locus.items()}
+            == {k: s["first_unstable"] for k, s in b.locus.items()})

@@ -59,9 +59,9 @@ def test_small_run_improves_and_never_gets_worse(small_run):
 def test_sets_met_again_take_their_fitness_from_the_memo(paper_model, anpd):
     """A CaseEvaluator's repeated gain sets are not simulated again, and the GA is the same as
     with an evaluator that simulates every set: the same history, gains and objectives."""
-    config = T.GAConfig(generations=8, population=8, seed=5)
+    config = T.GAConfig(generations=8, population=8, seed=5, pulse="gravity_23deg")
     loop = ClosedLoop(paper_model, anpd, compile=True)
-    evaluator = T.CaseEvaluator(loop, config.cases)
+    evaluator = T.CaseEvaluator(loop, config.cases, pulse=config.pulse)
 
     class EverySet:     # not a CaseEvaluator: no memo
         runs_per_set, fall_cost = evaluator.runs_per_set, evaluator.fall_cost
@@ -220,29 +220,61 @@ def test_case_evaluator_penalises_falls(paper_model, anpd):
 
 # -- the committed result ----------------------------------------------------------------------
 
+def _design_objective(model, tuned, text):
+    """The J a committed design-set result states, computed again: the robust objective of its
+    command's campaign and sample count (GA seed 0), each case over the reference design's J."""
+    import re
+    from twsbgen.robustness import robust_evaluator
+    samples = int(re.search(r"--robust-samples (\d+)", text).group(1))
+    campaign = EXAMPLES / re.search(r"--robust (\S+)", text).group(1)
+    evaluate = robust_evaluator(model, tuned, campaign, samples=samples, seed=0)
+    if "--normalise" in text:
+        evaluate.scales, _ = T.reference_scales(model, tuned, evaluate.scenarios)
+    loop = ClosedLoop(model, tuned)
+    return float(evaluate(loop.control_parameters()[None])[0])
+
+
+def _back_in_band(run):
+    """The time (s) from which |x_ref - x| and |pitch| stay within 0.02 to the end."""
+    outside = np.nonzero((np.abs(run.x_ref - run.x) > 0.02) | (np.abs(run.pitch) > 0.02))[0]
+    return float(run.t[outside[-1] + 1]) if len(outside) else float(run.t[0])
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name, law, c2", [("tuned_pd.toml", "pd", 1.1), ("tuned_npd.toml", "npd", 1.1),
                                           ("tuned_anpd.toml", "anpd", 1.1),
                                           ("tuned_gains.toml", "anpd", 1.1),
                                           ("tuned_gains_c2_1p5.toml", "anpd", 1.5)])
 def test_committed_tuned_gains(paper_model, name, law, c2):
-    """The committed per-law results: the paper's exponents (c2 1.5 only in the named speed
-    variant), no fall and no limit cycle in cases 1 and 2 as printed, linearly stable, and the J
-    their header states is the J of ordinary single runs."""
+    """The committed per-law results of the design set (issue 25, docs/tuning.md): the paper's
+    exponents (c2 1.5 only in the named speed variant), the J their header states is the design
+    objective computed again; PD and ANPD keep the default margins, hold no limit cycle under
+    sensor noise, recover from a 0.1 rad tilt and stay up through the printed case 2 over 60 s,
+    ANPD back inside 0.02 m and 0.02 rad by 36 s. NPD, which has no linear form, stays up
+    everywhere but holds a limit cycle (docs/controller.md)."""
     import re
     from twsbgen.analysis import BandStability
-    from twsbgen.simulate import objective
+    from twsbgen.analysis.requirement import DEFAULT_REQUIREMENT, figures_row
     tuned = load_controller(EXAMPLES / name)
     assert (tuned.law, tuned.c1, tuned.c2) == (law, 0.5, c2)
-    loop = ClosedLoop(paper_model, tuned)
-    runs = [loop.simulate(Scenario(case=c)) for c in ("1", "2")]
-    for r in runs:
-        assert r.metrics["verdict"] not in ("fell", "limit_cycle"), r.metrics["verdict"]
     text = (EXAMPLES / name).read_text()
     stated = float(re.search(r"J = ([0-9.e+]+), from", text).group(1))
-    assert stated == pytest.approx(sum(objective(r) for r in runs), rel=1e-9)
-    stability = BandStability(paper_model, tuned)      # NPD has no linear form: no radius
-    if stability.loop is not None:
-        assert stability.radius([{g: getattr(tuned, g) for g in T.GENES}])[0] < 1
+    assert stated == pytest.approx(_design_objective(paper_model, tuned, text), rel=1e-9)
+    loop = ClosedLoop(paper_model, tuned)
+    noise = loop.simulate(Scenario(case="noise", duration=20.0))
+    tilt = loop.simulate(Scenario(case="1", initial_tilt=0.1, reference="none", duration=10.0))
+    push = loop.simulate(Scenario(case="2", duration=60.0))
+    for run in (noise, tilt, push):
+        assert not run.metrics["fallen"]
+    stability = BandStability(paper_model, tuned)
+    if law == "npd":
+        assert stability.loop is None and noise.metrics["verdict"] == "limit_cycle"
+        return
+    assert DEFAULT_REQUIREMENT.shortfalls(figures_row(stability.figures([tuned.gains]))) == []
+    assert noise.metrics["verdict"] != "limit_cycle"
+    assert tilt.metrics["verdict"] == "settled" and tilt.metrics["settling_time"] < 3.0
+    if name in ("tuned_anpd.toml", "tuned_gains.toml"):   # not the c2 = 1.5 speed variant
+        assert _back_in_band(push) <= 36.0
 
 
 # -- the CLI ---------------------------------------------------------------------------------

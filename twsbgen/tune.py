@@ -64,9 +64,6 @@ GENE_MUTATION_PROBABILITY = 0.5
 # A fall costs FALL_PENALTY_PER_SAMPLE per simulated sample (summed over the cases): see
 # penalised_objective.
 FALL_PENALTY_PER_SAMPLE = 1e3
-# A limit cycle whose pitch swings by less than this (rad peak to peak) is tolerated: a sampled
-# law with an unbounded gain at e = 0 (NPD) chatters, and issue 25 asks for no cycle above it.
-TOLERATED_CYCLE = 0.01
 # A linearly unstable set adds INSTABILITY_PENALTY fall penalties per unit of spectral radius
 # above 1 to its J, so that among the sets that rank below every good one the GA is drawn
 # towards stability, not towards unstable sets that stay up.
@@ -90,11 +87,24 @@ class GAConfig:
     # scenario files instead of the cases: ((name, simulate.Scenario), ...); cases are their names
     scenarios: tuple = ()
     # the margins a set's own loop must keep (analysis.requirement.MarginRequirement, or its
-    # --require-margins text, "default", "none"; validate() reads the text): a set that misses
+    # --require-margins text, "default", "none": margin_requirement reads it): a set that misses
     # them ranks below every set that keeps them; None ranks by the runs alone (Table 1's GA)
     requirement: object = "default"
     # divide each case's J by the reference design's (reference_scales); False: Table 1's sum
     normalise: bool = False
+
+    @property
+    def margin_requirement(self):
+        """``requirement`` as an analysis.requirement.MarginRequirement, or None (Table 1's
+        ranking by the runs alone); a text is read here ("default", "none" or the
+        --require-margins syntax), so building a GAConfig imports no analysis."""
+        r = self.requirement
+        if not isinstance(r, str):
+            return r
+        from .analysis.requirement import DEFAULT_REQUIREMENT, MarginRequirement
+        text = r.strip()
+        return (DEFAULT_REQUIREMENT if text == "default" else None if text == "none"
+                else MarginRequirement.parse(text))
 
     def validate(self):
         """Raise TwsbError (one line) on a setting the GA cannot run with."""
@@ -122,11 +132,7 @@ class GAConfig:
                 scenario.validate()
         elif not self.cases or any(c not in ("1", "2", "noise") for c in self.cases):
             raise TwsbError(f"unknown cases {self.cases} (1, 2)")
-        if isinstance(self.requirement, str):    # "default", "none" or --require-margins text
-            from .analysis.requirement import DEFAULT_REQUIREMENT, MarginRequirement
-            text = self.requirement.strip()
-            object.__setattr__(self, "requirement", DEFAULT_REQUIREMENT if text == "default" else
-                               None if text == "none" else MarginRequirement.parse(text))
+        self.margin_requirement      # a --require-margins text that does not parse: TwsbError
         if set(self.bounds) != set(GENES):
             raise TwsbError(f"bounds are needed for exactly {', '.join(GENES)}")
         for name in GENES:
@@ -251,10 +257,8 @@ class CaseEvaluator:
     def assess(self, cp_sets):
         """(J (B,), bad (B,)): the penalised objective, and whether a run of the set falls or
         ends in a limit cycle."""
-        J, fallen, fraction, verdict, outs = self.per_case(np.atleast_2d(cp_sets))
-        swing = np.array([o["limit_cycle.amplitude_rad"] for o in outs])
-        cycles = (verdict == "limit_cycle") & ~(swing < TOLERATED_CYCLE)
-        bad = np.any(fallen | cycles | (verdict == "fell"), axis=0)
+        J, fallen, fraction, verdict, _ = self.per_case(np.atleast_2d(cp_sets))
+        bad = np.any(fallen | (verdict == "limit_cycle") | (verdict == "fell"), axis=0)
         J = J / self.scales[:, None]
         return penalised_objective(J, fallen, fraction, sum(self.steps)), bad
 
@@ -375,6 +379,7 @@ class TuneResult:
     evaluator_name: str
     details: dict = field(default_factory=dict)
     robust: str | None = None     # set by app.tune: "CAMPAIGN.toml --robust-samples N"
+    robust_runs: tuple | None = None  # set by app.tune: the campaign's runs, when --case was not given
     spectral_radius: float = float("nan")           # the best gains' own loop, sampled
     initial_spectral_radius: float = float("nan")   # the starting gains'
     stability_loop: str = ""                        # which loop (analysis.own_loop)
@@ -557,7 +562,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     evaluates them in one evaluator call, and keeps the mu best of parents + children (selBest),
     so the best never gets worse and can never be worse than the starting gains. The fitness is
     (class, J), compared in that order (:class:`Scorer`): 0 when the set's own loop keeps
-    config.requirement's margins and its runs are good; 1 when (with an evaluator that has
+    config.margin_requirement's margins and its runs are good; 1 when (with an evaluator that has
     ``assess``, as CaseEvaluator) a run falls or ends in a limit cycle; 2 to 3 when it misses
     the margins (graded by how far); 3 when it is linearly unstable at the control period, its J
     grown with the spectral radius above 1 (INSTABILITY_PENALTY, for an evaluator with a
@@ -597,15 +602,18 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
                                                         config.objective)
         references = dict(zip(evaluator.cases, references))
     scorer = Scorer(evaluator, stability, space, int(getattr(evaluator, "runs_per_set", 1)),
-                    getattr(evaluator, "fall_cost", None), config.requirement)
+                    getattr(evaluator, "fall_cost", None), config.margin_requirement)
     toolbox = space.toolbox()
     Individual = space.Individual
     free, fixed, low, up, quantise = space.free, space.fixed, space.low, space.up, space.quantise
     evaluate, timing = scorer.evaluate, scorer.timing
 
     def generation_record(number, survivors):
+        # "best" is the J of the best-ranked set (class first), which a set that misses the
+        # margins with a lower J does not displace
         values = [ind.fitness.values[1] for ind in survivors]
-        return (number, float(min(values)), float(np.mean(values)), survivors)
+        best = toolbox.select(survivors, 1)[0].fitness.values[1]
+        return (number, float(best), float(np.mean(values)), survivors)
 
     saved_state = random.getstate()
     random.seed(config.seed)
@@ -652,7 +660,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains = {g: gains[g] for g in GENES}
     best_objective = best.fitness.values[1]
     if best.fitness.values[0] >= 2:
-        req = config.requirement
+        req = config.margin_requirement
         raise TwsbError(
             f"no gain set the GA tried ({timing['evaluations']} runs evaluated) keeps the margins "
             f"{req.text()} at upright: start from gains that do (twsbgen analyze "
@@ -677,7 +685,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
         setup_seconds=setup, interrupted=interrupted,
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
-        margins=_margins(stability, config.requirement, gains, initial_gains),
+        margins=_margins(stability, config.margin_requirement, gains, initial_gains),
         references=references,
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),

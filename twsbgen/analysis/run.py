@@ -35,6 +35,9 @@ from .requirement import (DEFAULT_REQUIREMENT, MarginRequirement, figures_row, l
 __all__ = ["LOOPS", "simulate_states", "default_controller", "own_loop", "loops_of", "loop_label",
            "Analysis", "analyse", "BandStability"]
 
+#: length (s) of the runs whose largest errors the ANPD locus spans (the paper's horizon)
+LOCUS_HORIZON = 10.0
+
 #: the linear loops analyze reports for a controller of the paper's ANPD (loops_of("anpd")); a
 #: law's own loop is named after it, with "_band" for a law linear in a threshold band
 LOOPS = ("pd", "anpd_band", "lqr")
@@ -289,8 +292,14 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     max_errors, locus, lyap, full = {}, None, {}, None
     if has:
         for case in cases:
-            X, ref, _ = states[case]["anpd"]
-            res = simulations[case]["anpd"]
+            # the locus spans the errors of LOCUS_HORIZON s runs whatever --duration is, so its
+            # verdict (and the summary line that quotes it) does not move with the horizon
+            if duration == LOCUS_HORIZON:
+                X, ref, _ = states[case]["anpd"]
+                res = simulations[case]["anpd"]
+            else:
+                res, X, ref, _ = simulate_states(loops["anpd"], Scenario(case=case,
+                                                                         duration=LOCUS_HORIZON))
             keep = ~res.fallen
             for key, e in channel_errors(c, lin, X, ref, res.pitch_ref).items():
                 if keep.any():

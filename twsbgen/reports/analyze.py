@@ -37,13 +37,14 @@ def summary_lines(result):
                + ("its sampled certificate decides" if result.own_certified is not None
                   else "only its sampled certificate (--roa) can pass it"))
     for case, v in result.lyapunov.items():
-        yield (f"  Lyapunov (34) along the cascade, case {case}: V' > 0 on "
+        yield (f"  Lyapunov (34) along the cascade, case {case} over {result.duration:g} s: V' > 0 on "
                f"{100 * v['summary']['share_positive']:.1f} % of the samples (a description: "
                "this V is not a Lyapunov function of the under-actuated cascade)")
     for case, c in (result.full_actuation or {}).items():
         verdict = ("no verdict (the run diverged)" if c.get("diverged_at") is not None
                    else "holds" if c["holds"] else "VIOLATED")
-        yield (f"  eq. (41) on the fully actuated variant, case {case} ({c['form']}): {verdict}, "
+        yield (f"  eq. (41) on the fully actuated variant, case {case} over {result.duration:g} s "
+               f"({c['form']}): {verdict}, "
                f"worst margin {c['worst_margin']:.3g} over {c['samples']} samples")
     if result.evidence:
         from ..analysis.roa import outcome_counts

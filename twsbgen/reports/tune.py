@@ -45,17 +45,20 @@ def gains_toml(result: TuneResult, robot=None) -> str:
              for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
     bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
     case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
+    # --robust without --case scores the campaign's own runs: no --case in its command line
+    case_option = "" if result.robust_runs is not None else f" --case {case}"
     command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
                f"--controller {Path(c.path).name} --law {c.law} --generations {cfg.generations} "
                f"--population {cfg.population} --crossover {cfg.crossover} "
-               f"--mutation {cfg.mutation} --seed {cfg.seed} --case {case} "
+               f"--mutation {cfg.mutation} --seed {cfg.seed}{case_option} "
                f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
     if cfg.normalise:
         command += " --normalise"
-    if cfg.requirement is None:
+    requirement = cfg.margin_requirement
+    if requirement is None:
         command += " --require-margins none"
-    elif cfg.requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
-        command += f" --require-margins {cfg.requirement.text()}"
+    elif requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
+        command += f" --require-margins {requirement.text()}"
     command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
                        for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != LAWS[c.law].bounds[g])
     if result.robust is not None:
@@ -70,7 +73,7 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         *([f"# normalised: each case's J over the clamped LQR cascade's on it ("
            + ", ".join(f"{k} {_number(v) if v is not None else 'fell: 1'}"
                        for k, v in result.references.items()) + ")"] if result.references else []),
-        f"# objective ({cfg.objective}, cases {', '.join(cfg.cases)}): J = "
+        f"# objective ({cfg.objective}, cases {', '.join(result.robust_runs or cfg.cases)}): J = "
         f"{_number(result.best_objective)}, from {_number(result.initial_objective)} for the "
         "starting gains",
         (f"# own loop ({result.stability_loop}) at the {_number(c.period)} s period: spectral radius "
@@ -78,9 +81,10 @@ def gains_toml(result: TuneResult, robot=None) -> str:
          if result.stability_loop else
          f"# law {c.law} has no linear form: no spectral radius, ranked by its runs alone"),
         *([f"# margins at the wheel command: {margins_text(result.margins['best'])}"
-           + (f" (requirement {cfg.requirement.text()}: "
+           + (f" (requirement {result.margins['requirement']}: "
               + ("met" if result.margins["best_meets"] else "NOT met") + ")"
-              if cfg.requirement is not None else " (no requirement: --require-margins none)")]
+              if result.margins["requirement"] is not None
+              else " (no requirement: --require-margins none)")]
           if result.margins else []),
         f'law = "{c.law}"',
     ]
@@ -131,11 +135,12 @@ def summary(result: TuneResult) -> dict:
                       "margins": jsonable(result.margins)},
         "settings": {"population": cfg.population, "generations": cfg.generations,
                      "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
-                     "cases": list(cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
+                     "cases": list(result.robust_runs or cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
                      "bounds": {g: list(b) for g, b in cfg.bounds.items()},
                      "evaluator": result.evaluator_name,
                      "normalise": cfg.normalise, "references": result.references,
-                     "requirement": None if cfg.requirement is None else cfg.requirement.as_dict(),
+                     "requirement": (None if cfg.margin_requirement is None
+                                     else cfg.margin_requirement.as_dict()),
                      "fall_penalty_per_sample": FALL_PENALTY_PER_SAMPLE},
         "cases": result.details,
     }
@@ -153,7 +158,8 @@ def convergence_plot(result: TuneResult, path):
     ax.semilogy(g, best, color="C0", lw=2, label="best J")
     ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
     ax.set_xlabel("generation")
-    ax.set_ylabel(f"J ({result.config.objective}, cases {', '.join(result.config.cases)})")
+    ax.set_ylabel(f"J ({result.config.objective}, cases "
+                  f"{', '.join(result.robust_runs or result.config.cases)})")
     ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()

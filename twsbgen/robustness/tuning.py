@@ -33,11 +33,11 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     later costs less); J is the mean over the robots, so a campaign without spread gives the
     nominal tuner's J. One batched call per delay group and case, of B x (robots in the group)
     closed loops. ``evaluate.runs_per_set`` is the number of closed loops per gain set (samples
-    x cases); ``evaluate.assess(cp_sets)`` gives (J, bad), bad when a run on any drawn robot
-    falls or ends in a limit cycle (tune ranks such a set below every set without one).
+    x cases). It has no ``assess``: a fall on some drawn robot is priced by J (a draw's case 2
+    with a period of delay can be past what the torque limit holds), not a veto.
     """
     from ..scenarios import load_scenario
-    from ..tune import TOLERATED_CYCLE, penalised_objective
+    from ..tune import penalised_objective
 
     campaign = load_campaign(campaign_path, model.spec)
     if campaign.scenario_files:
@@ -62,11 +62,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
              for g, pos in groups.items() for c in cases}
     total_steps = sum(cache.batcher(0, 0, scenarios[c]).steps for c in cases)
 
-    def assess(cp_sets):
-        """(J (B,), bad (B,)): the robust objective, and whether a run of the set on any drawn
-        robot falls or ends in a limit cycle of TOLERATED_CYCLE rad peak to peak or more (what
-        ranks it below the sets whose runs do not, as CaseEvaluator.assess does on the nominal
-        robot)."""
+    def robust_objective(cp_sets):
         cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
         if cp_sets.ndim != 2 or cp_sets.shape[1] != len(names):
             raise TwsbError(f"cp_sets must have {len(names)} columns ({', '.join(names)})")
@@ -74,7 +70,6 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
         J = np.zeros((nc, B, samples))
         fallen = np.zeros((nc, B, samples), bool)
         fraction = np.zeros((nc, B, samples))
-        cycles = np.zeros((nc, B, samples), bool)
         for g, pos in groups.items():
             m = len(pos)
             cp_rows = np.repeat(cp_sets, m, axis=0)              # row b*m + j: candidate b, robot j
@@ -90,21 +85,14 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
                 fallen[k][:, pos] = (res["fallen"] > 0.5).reshape(B, m)
                 fraction[k][:, pos] = (np.nan_to_num(res["fall_time"], nan=duration)
                                        / duration).reshape(B, m)
-                swing = res["limit_cycle.amplitude_rad"]      # NaN unless a limit cycle
-                cycles[k][:, pos] = (swing >= TOLERATED_CYCLE).reshape(B, m)
         J /= np.asarray(robust_objective.scales, float).reshape(nc, 1, 1)
         per_robot = penalised_objective(J.reshape(nc, -1), fallen.reshape(nc, -1),
                                         fraction.reshape(nc, -1), total_steps)
-        bad = (fallen | cycles).any(axis=(0, 2))
-        return per_robot.reshape(B, samples).mean(axis=1), bad
+        return per_robot.reshape(B, samples).mean(axis=1)
 
-    def robust_objective(cp_sets):
-        return assess(cp_sets)[0]
-
-    robust_objective.assess = assess
     robust_objective.control_names = names
     robust_objective.samples, robust_objective.cases = samples, cases
-    # each case's J is divided by its scale (tune --normalise sets them: reference_scales)
+    # each case's J is divided by its scale (tune --normalise sets them: tune.reference_scales)
     robust_objective.scenarios = [scenarios[c] for c in cases]
     robust_objective.scales = np.ones(len(cases))
     robust_objective.runs_per_set = samples * len(cases)

@@ -18,7 +18,7 @@ from ...reports.document import table_number as _g
 from ..feedback import band_gains
 from ..linear import COMMON_INPUT, REDUCED_STATES
 from ..poles import pole_table, pole_text, stability_figure
-from ..run import Analysis, loop_label, loop_law
+from ..run import LOCUS_HORIZON, Analysis, loop_label, loop_law
 from .data import header, locus_extremes
 
 __all__ = ["prose", "analysis_doc", "own_verdict_text"]
@@ -215,7 +215,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     # -- locus
     if a.locus is not None:
         doc.h(3, "ANPD beyond its band: the locus of effective gains")
-        doc.p(prose("locus", "intro", duration=_g(a.duration)))
+        doc.p(prose("locus", "intro", duration=_g(LOCUS_HORIZON)))
         rows = []
         for name, sweep in a.locus.items():
             first = sweep["first_unstable"]
