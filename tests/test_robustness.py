@@ -199,13 +199,13 @@ def test_zero_spread_campaign_reproduces_the_nominal_simulation(tmp_path, paper_
         expected = {f"{k}.{s}" if isinstance(v, dict) else k: (sv if isinstance(v, dict) else v)
                     for k, v in nominal.metrics.items()
                     for s, sv in (v.items() if isinstance(v, dict) else [(None, v)])}
-        from twsbgen.simulate import objective
+        from twsbgen.simulate import CYCLE_KEYS, objective
         expected["objective"] = objective(nominal)
         # the campaign's tables are numeric: the verdict word stays with simulate, and no
-        # limit cycle is NaN in both of its columns
+        # limit cycle is NaN in each of its columns (its channel is words: it stays with simulate)
         expected.pop("verdict")
         lc = expected.pop("limit_cycle") or {}
-        for sub in ("amplitude_rad", "frequency_hz"):
+        for sub in CYCLE_KEYS:
             expected[f"limit_cycle.{sub}"] = lc.get(sub)
         rows = table["case"] == case
         assert rows.sum() == 3

@@ -41,7 +41,7 @@ def test_published_gains_read_in_si_do_not_balance(paper_model, gains):
     for case in ("1", "2"):
         m = loop.simulate(Scenario(case=case, pulse="gravity_23deg")).metrics
         assert not m["fallen"] and m["settling_time"] is None
-        assert m["verdict"] == "limit_cycle" and m["limit_cycle"]["amplitude_rad"] > 0.3
+        assert m["verdict"] == "limit_cycle" and m["limit_cycle"]["pitch_rad"] > 0.3
         assert m["angle"]["rmse"] > 0.1
     # under the printed pulse they never settle either (the untuned ones fall)
     m = loop.simulate(Scenario(case="2")).metrics
@@ -275,7 +275,7 @@ def test_unstable_band_loop_is_a_limit_cycle_never_settled(paper_model):
     m = ClosedLoop(paper_model, c).simulate(Scenario(case="1")).metrics
     assert not m["fallen"]
     assert m["verdict"] == "limit_cycle" and m["settling_time"] is None
-    assert m["limit_cycle"]["amplitude_rad"] > 1e-3 and 0.5 < m["limit_cycle"]["frequency_hz"] < 50
+    assert m["limit_cycle"]["pitch_rad"] > 1e-3 and 0.02 < m["limit_cycle"]["pitch_period_s"] < 2
 
 
 def test_run_that_never_leaves_the_band_is_not_settling_at_zero(anpd_loop):
@@ -286,7 +286,7 @@ def test_run_that_never_leaves_the_band_is_not_settling_at_zero(anpd_loop):
 
 
 def test_classify_synthetic_runs():
-    """classify on B runs at once: a sustained sine is a limit cycle (its p-p and frequency), a
+    """classify on B runs at once: a sustained sine is a limit cycle (its p-p and period), a
     decaying one settles (timed from quiet_from), a drift is not settled, a fall is a fall."""
     from twsbgen.simulate import classify
     t = np.arange(1000) * 0.01
@@ -299,8 +299,9 @@ def test_classify_synthetic_runs():
     quiet = np.array([1.0, 0.1, 1.0, 1.0, 1.0])
     c = classify(t, np.zeros((5, t.size)), np.zeros((5, t.size)), pitch, 0.8, quiet_from=quiet)
     assert list(c["verdict"]) == ["limit_cycle", "settled", "not_settled", "fell", "in_band"]
-    assert c["amplitude_rad"][0] == pytest.approx(0.024, rel=0.02)
-    assert c["frequency_hz"][0] == pytest.approx(4.3, abs=0.3)
+    assert c["pitch_rad"][0] == pytest.approx(0.024, rel=0.02)
+    assert c["pitch_period_s"][0] == pytest.approx(1 / 4.3, rel=0.03)
+    assert c["cycle_channel"][0] == "pitch" and np.isnan(c["position_m"][0])
     last_out = t[np.nonzero(np.abs(decay) > 0.02)[0][-1] + 1]
     assert last_out > 0.1 and c["settling_time"][1] == pytest.approx(last_out - 0.1)
     assert np.isnan(c["settling_time"][[0, 2, 3, 4]]).all()
@@ -330,9 +331,9 @@ def test_classify_of_a_batch_is_each_runs_classify_exactly():
 
 
 def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
-    """The decay is judged over every 1 s window after the transient, not the tail's halves: a
-    9 %/s decay is a slow recovery (not settled), a cycle whose swing wanders by +-10 % from
-    second to second (the untuned NPD of Figs. 7-9 does) is a limit cycle."""
+    """The decay is judged on the swings after the transient: a 9 %/s decay is a slow recovery
+    (not settled), a cycle whose swing wanders by +-10 % from second to second (the untuned NPD
+    of Figs. 7-9 does) is a limit cycle."""
     from twsbgen.simulate import classify
     t = np.arange(2000) * 0.01
     slow = 0.5 * np.exp(-t / 11) * np.cos(2.6 * t)
@@ -341,6 +342,40 @@ def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
     pitch = np.vstack([slow, wander, fast])
     c = classify(t, np.zeros_like(pitch), np.zeros_like(pitch), pitch, 0.8, quiet_from=0.0)
     assert list(c["verdict"]) == ["not_settled", "limit_cycle", "not_settled"]
+
+
+def test_a_slow_cycle_in_position_alone_is_found_and_a_decaying_or_settled_one_is_not():
+    """Issue 25: the limit-cycle test looks at the position error as well as the pitch, over
+    the run after its transient, so a cycle of a third of the horizon is seen; a decaying
+    oscillation of the same period and a settled run are not cycles."""
+    from twsbgen.simulate import classify
+    t = np.arange(3000) * 0.01                      # 30 s; the transient ends at 2 s
+    period = t[-1] / 3
+    cycle = 0.2 * np.sin(2 * np.pi * t / period)
+    decay = 2 * np.exp(-t / 10) * np.sin(2 * np.pi * t / period)     # 10 %/s, 0.2 m at the end
+    settled = 0.1 * np.exp(-t)
+    x_ref = np.zeros((3, t.size))
+    x = np.vstack([cycle, decay, settled])
+    pitch = 0.001 * np.exp(-t)[None, :].repeat(3, axis=0)      # the pitch is quiet in each
+    c = classify(t, x, x_ref, pitch, 0.8, quiet_from=2.0)
+    assert list(c["verdict"]) == ["limit_cycle", "not_settled", "settled"]
+    assert c["cycle_channel"][0] == "position" and np.isnan(c["pitch_rad"][0])
+    assert c["position_m"][0] == pytest.approx(0.4, rel=0.01)
+    assert c["position_period_s"][0] == pytest.approx(period, rel=0.02)
+
+
+def test_published_and_tuned_gains_hold_their_cycles(paper_model):
+    """The untuned NPD of Figs. 7-9 in case 1 (a fast relay cycle in pitch) and the tuned ANPD
+    under the printed pulse on a 40 s horizon (a swing between the clamps of about 25 s, more
+    than a hundred metres peak to peak) are limit cycles, not "up, not settled"."""
+    npd = ClosedLoop(paper_model, load_controller(EXAMPLES / "paper_untuned_gains.toml").replace(law="npd"))
+    m = npd.simulate(Scenario(case="1")).metrics
+    assert m["verdict"] == "limit_cycle" and "pitch" in m["limit_cycle"]["channel"]
+    assert m["limit_cycle"]["pitch_rad"] > 0.5 and m["limit_cycle"]["pitch_period_s"] < 1
+    anpd = ClosedLoop(paper_model, load_controller(EXAMPLES / "tuned_anpd.toml"))
+    m = anpd.simulate(Scenario(case="2", duration=40.0)).metrics
+    assert m["verdict"] == "limit_cycle" and m["limit_cycle"]["channel"] == "position"
+    assert m["limit_cycle"]["position_m"] > 100 and 20 < m["limit_cycle"]["position_period_s"] < 30
 
 
 def test_batch_is_identical_on_one_and_two_threads(paper_model):

@@ -246,6 +246,7 @@ class CaseEvaluator:
     def details(self, cp):
         """{case: {"objective", "fallen", "fall_time", "verdict", "settling_time",
         "limit_cycle"}} for one cp vector."""
+        from .simulate import CYCLE_KEYS
         J, fallen, fraction, verdict, outs = self.per_case(np.atleast_2d(cp))
         out = {}
         for i, (c, s) in enumerate(zip(self.cases, self.scenarios)):
@@ -253,8 +254,9 @@ class CaseEvaluator:
             settle = float(o["settling_time"][0])
             lc = None
             if verdict[i, 0] == "limit_cycle":
-                lc = {"amplitude_rad": float(o["limit_cycle.amplitude_rad"][0]),
-                      "frequency_hz": float(o["limit_cycle.frequency_hz"][0])}
+                lc = {"channel": str(o["limit_cycle.channel"][0]),
+                      **{k: None if np.isnan(v := float(o[f"limit_cycle.{k}"][0])) else v
+                         for k in CYCLE_KEYS}}
             out[c] = {"objective": float(J[i, 0]), "fallen": bool(fallen[i, 0]),
                       "fall_time": float(fraction[i, 0] * s.duration) if fallen[i, 0] else None,
                       "verdict": str(verdict[i, 0]),

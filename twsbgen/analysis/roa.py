@@ -31,9 +31,9 @@ def classify(t, position, pitch, fall_limit):
     (s): simulate.classify's verdicts of runs with no reference move and no disturbance
     (x_ref = 0, quiet from t[0], the noise-free limit-cycle floor), so its bands and tail apply:
     recovered when |pitch| <= SETTLE_PITCH and |x| <= SETTLE_POSITION from some time to the end
-    of the run (back at rest where it started), limit_cycle when the last LIMIT_CYCLE_TAIL s
-    swing without decaying, fell past fall_limit, not_settled otherwise (a longer run would
-    tell)."""
+    of the run (back at rest where it started), limit_cycle when the position or the pitch
+    oscillates without decaying (simulate.oscillations), fell past fall_limit, not_settled
+    otherwise (a longer run would tell)."""
     from ..simulate import classify as verdicts
     position, pitch = np.atleast_2d(position), np.atleast_2d(pitch)
     t = np.asarray(t, float)

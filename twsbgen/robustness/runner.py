@@ -39,7 +39,8 @@ __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
-                  "transient_end", "limit_cycle.amplitude_rad", "limit_cycle.frequency_hz",
+                  "transient_end", "limit_cycle.position_m", "limit_cycle.position_period_s",
+                  "limit_cycle.pitch_rad", "limit_cycle.pitch_period_s",     # simulate.CYCLE_KEYS
                   "control_effort", "objective")
 
 

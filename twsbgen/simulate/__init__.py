@@ -12,22 +12,22 @@ from __future__ import annotations
 
 from ..result import Result
 from .loop import IMAGE_SOURCES, ClosedLoop
-from .metrics import (batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
+from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives)
 from .scenario import (CASES, PRINTED_AMPLITUDE, PULSES, SHAPES, Scenario, disturbance_channel,
                        disturbance_input, measurement_noise, pulse_amplitude, pulse_at,
                        pulse_label, reference_of)
-from .verdicts import (LIMIT_CYCLE_DECAY, LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_HOLD, LIMIT_CYCLE_TAIL,
-                       LIMIT_CYCLE_WINDOW, QUIET_FRACTION, SETTLE_DWELL, SETTLE_PITCH,
-                       SETTLE_POSITION, VERDICTS, classify, classify_magnitudes,
-                       limit_cycle_floor, transient_end, verdict_text)
+from .verdicts import (LIMIT_CYCLE_DECAY, LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_FLOOR_POSITION,
+                       LIMIT_CYCLE_HYSTERESIS, LIMIT_CYCLE_TURNS, QUIET_FRACTION, SETTLE_DWELL,
+                       SETTLE_PITCH, SETTLE_POSITION, VERDICTS, classify, classify_magnitudes,
+                       limit_cycle_floor, oscillations, transient_end, verdict_text)
 
 __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
-           "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_TAIL", "VERDICTS", "Scenario", "Result", "metrics",
+           "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_FLOOR_POSITION", "VERDICTS", "Scenario", "Result", "metrics",
            "classify", "transient_end", "verdict_text", "limit_cycle_floor", "ClosedLoop", "objective",
            "flatten_metrics",
            # the rest of the modules' names
-           "SETTLE_DWELL", "LIMIT_CYCLE_HOLD", "LIMIT_CYCLE_WINDOW", "LIMIT_CYCLE_DECAY",
-           "QUIET_FRACTION", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
+           "SETTLE_DWELL", "LIMIT_CYCLE_HYSTERESIS", "LIMIT_CYCLE_TURNS", "LIMIT_CYCLE_DECAY",
+           "QUIET_FRACTION", "CYCLE_KEYS", "oscillations", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
            "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES"]

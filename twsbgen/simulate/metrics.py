@@ -15,10 +15,14 @@ import numpy as np
 
 from .verdicts import LIMIT_CYCLE_FLOOR, classify_magnitudes
 
+# The keys of a limit cycle (metrics' "limit_cycle"): each channel's mean peak-to-peak swing
+# (m, rad) and period (s), None for a channel that does not cycle.
+CYCLE_KEYS = ("position_m", "position_period_s", "pitch_rad", "pitch_period_s")
+
 if TYPE_CHECKING:
     from ..result import Result
 
-__all__ = ["metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
+__all__ = ["CYCLE_KEYS", "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
            "flatten_metrics"]
 
 
@@ -29,8 +33,11 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
     Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
     mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
     period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
-    settling_time, transient_end, limit_cycle: see :func:`classify` (quiet_from: the time the
-    reference's motion and the disturbance have ended, 0 when not given). The same numbers as
+    settling_time, transient_end: see :func:`classify` (quiet_from: the time the
+    reference's motion and the disturbance have ended, 0 when not given); limit_cycle: None, or
+    {"channel": "position", "pitch" or "position and pitch", and CYCLE_KEYS: position_m (m p-p),
+    position_period_s, pitch_rad (rad p-p), pitch_period_s (s), None for a channel that does
+    not cycle}. The same numbers as
     :func:`batch_metrics` (which computes them) for a batch of one.
     """
     m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
@@ -48,8 +55,8 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
         "verdict": str(m["verdict"][0]),
         "settling_time": number("settling_time"),
         "transient_end": float(m["transient_end"][0]),
-        "limit_cycle": ({"amplitude_rad": float(m["limit_cycle.amplitude_rad"][0]),
-                         "frequency_hz": float(m["limit_cycle.frequency_hz"][0])} if cycle else None),
+        "limit_cycle": ({"channel": str(m["limit_cycle.channel"][0]),
+                         **{k: number(f"limit_cycle.{k}") for k in CYCLE_KEYS}} if cycle else None),
         "control_effort": float(m["control_effort"][0]),
         "fallen": bool(m["fallen"][0]), "fall_time": number("fall_time"),
     }
@@ -60,7 +67,8 @@ def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_li
     """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
     B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
     :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
-    'settling_time' and 'fall_time' NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
+    'limit_cycle.channel' a string, "" without one; 'settling_time', 'fall_time' and the
+    cycle's figures NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
     out, _ = metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period,
                                  fall_limit, quiet_from, floor)
     return out
@@ -86,13 +94,14 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
         out[f"{name}.mae"] = np.mean(magnitude, axis=1)
     over = abs_pitch > fall_limit
     fallen = over.any(axis=1)
-    c = classify_magnitudes(t, pitch, abs_pitch, abs_pos, fallen, fall_limit, quiet_from, floor)
+    c = classify_magnitudes(t, pitch, abs_pitch, e_pos, fallen, fall_limit, quiet_from, floor)
     out["max_abs_pitch"] = np.max(abs_pitch, axis=1)
     out["verdict"] = c["verdict"]
     out["settling_time"] = c["settling_time"]
     out["transient_end"] = c["transient_end"]
-    out["limit_cycle.amplitude_rad"] = c["amplitude_rad"]
-    out["limit_cycle.frequency_hz"] = c["frequency_hz"]
+    out["limit_cycle.channel"] = c["cycle_channel"]
+    for key in CYCLE_KEYS:
+        out[f"limit_cycle.{key}"] = c[key]
     out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
     out["fallen"] = fallen.astype(float)
     out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
@@ -123,9 +132,11 @@ def flatten_metrics(rows):
     out = {}
     for key, value in rows[0].items():
         if key == "limit_cycle":
-            for sub in ("amplitude_rad", "frequency_hz"):
-                out[f"{key}.{sub}"] = np.array([np.nan if r[key] is None else r[key][sub]
-                                                for r in rows], dtype=float)
+            out[f"{key}.channel"] = np.array([r[key]["channel"] if r[key] else "" for r in rows],
+                                             dtype=object)
+            for sub in CYCLE_KEYS:
+                out[f"{key}.{sub}"] = np.array([np.nan if r[key] is None or r[key][sub] is None
+                                                else r[key][sub] for r in rows], dtype=float)
         elif isinstance(value, dict):
             for sub in value:
                 out[f"{key}.{sub}"] = np.array([r[key][sub] for r in rows], dtype=float)

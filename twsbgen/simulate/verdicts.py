@@ -1,15 +1,15 @@
 """The verdict on a run: settled, in band, limit cycle, not settled or fell.
 
-The bands (SETTLE_*), the limit-cycle test (LIMIT_CYCLE_*: a tail that swings, crosses its mean
-and does not decay) and when a run's transient ends (:func:`transient_end`, QUIET_FRACTION);
+The bands (SETTLE_*), the limit-cycle test (LIMIT_CYCLE_*, :func:`oscillations`: the position
+error or the pitch, after the transient, turns at least three times about its mean and its swings
+do not decay) and when a run's transient ends (:func:`transient_end`, QUIET_FRACTION);
 :func:`classify` gives the verdicts of many runs at once, :func:`verdict_text` its words and
-:func:`limit_cycle_floor` the smallest swing called a cycle in a scenario. The analysis's
+:func:`limit_cycle_floor` the smallest pitch swing called a cycle in a scenario. The analysis's
 region-of-attraction map classifies its runs with the same function.
 """
 
 from __future__ import annotations
 
-import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,28 +17,35 @@ import numpy as np
 if TYPE_CHECKING:
     from .scenario import Scenario
 
-__all__ = ["SETTLE_PITCH", "SETTLE_POSITION", "SETTLE_DWELL", "LIMIT_CYCLE_TAIL",
-           "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_HOLD", "LIMIT_CYCLE_WINDOW", "LIMIT_CYCLE_DECAY",
-           "QUIET_FRACTION", "VERDICTS", "transient_end", "classify", "classify_magnitudes",
-           "verdict_text", "limit_cycle_floor"]
+__all__ = ["SETTLE_PITCH", "SETTLE_POSITION", "SETTLE_DWELL", "LIMIT_CYCLE_FLOOR",
+           "LIMIT_CYCLE_FLOOR_POSITION", "LIMIT_CYCLE_HYSTERESIS", "LIMIT_CYCLE_TURNS",
+           "LIMIT_CYCLE_DECAY", "QUIET_FRACTION", "VERDICTS", "CYCLE_CHANNELS", "transient_end",
+           "classify", "classify_magnitudes", "oscillations", "verdict_text", "limit_cycle_floor"]
 
 SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
 SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
 SETTLE_DWELL = 0.5       # s: ... and at least for this long before the end
-# A limit cycle: the last LIMIT_CYCLE_TAIL s of pitch swing by at least LIMIT_CYCLE_FLOOR rad
-# peak to peak, cross their mean at least 4 times and do not decay: the peak-to-peak swings of
-# the LIMIT_CYCLE_WINDOW-s windows after the transient, fitted by a line in log, shrink by less
-# than LIMIT_CYCLE_DECAY per second (a 9 %/s decay is a slow recovery, not a cycle; a cycle
-# whose swing wanders by 10 % from window to window is still one). With fewer than three such
-# windows: the second half of the tail swings at least LIMIT_CYCLE_HOLD times the first.
-LIMIT_CYCLE_TAIL = 2.0
+# A limit cycle, looked for in the position error x_ref - x (m) and in the pitch (rad), each on
+# its own over the tail (the run after its transient, :func:`oscillations`): the channel crosses
+# its tail mean (by more than LIMIT_CYCLE_HYSTERESIS of the tail's peak-to-peak swing, so noise
+# at the mean is no crossing) and turns between the crossings; it holds at least
+# LIMIT_CYCLE_TURNS turning points (two swings: one whole period, so a cycle of period up to the
+# tail's length is seen, a third of the horizon and more), the last less than a period before
+# the end; the later half of its swings (turning point to turning point) is on average at least
+# its floor (LIMIT_CYCLE_FLOOR rad of pitch, LIMIT_CYCLE_FLOOR_POSITION m of position) and,
+# fitted by a line in log against time, shrinks by less than LIMIT_CYCLE_DECAY per second
+# beyond two standard errors of the fit (a 9 %/s decay is a slow recovery, not a cycle; a
+# cycle whose swing wanders by 10 % from swing to swing, or a chaotic one, is still one).
 LIMIT_CYCLE_FLOOR = 1e-3
-LIMIT_CYCLE_HOLD = 0.8
-LIMIT_CYCLE_WINDOW = 1.0
+LIMIT_CYCLE_FLOOR_POSITION = 0.01
+LIMIT_CYCLE_HYSTERESIS = 0.05
+LIMIT_CYCLE_TURNS = 3
 LIMIT_CYCLE_DECAY = 0.03
 # A reference or disturbance has ended once it stays below this fraction of its peak.
 QUIET_FRACTION = 0.01
 VERDICTS = ("settled", "in_band", "limit_cycle", "not_settled", "fell")
+# The channels the limit-cycle test looks at, as limit_cycle's keys name them.
+CYCLE_CHANNELS = ("position", "pitch")
 
 
 def transient_end(t, ref, disturbance):
@@ -60,14 +67,12 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     x, x_ref, pitch are N samples or B x N (B runs on the time grid t); quiet_from is a time (s)
     or B of them, the end of the reference's motion and of the disturbance (transient_end).
 
-    Bands: |pitch| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION. Tail: the last
-    LIMIT_CYCLE_TAIL s, but not before quiet_from. A run
+    Bands: |pitch| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION. Tail: the run from
+    quiet_from on. A run
       - "fell" when |pitch| exceeded fall_limit;
-      - is a "limit_cycle" when its tail's pitch swings by >= floor rad peak to peak, crosses its
-        mean at least 4 times and does not decay (its swing shrinks by less than
-        LIMIT_CYCLE_DECAY per second after the transient, :func:`_sustained`): amplitude_rad is
-        the tail's peak-to-peak pitch,
-        frequency_hz the mean crossings / 2 per second;
+      - is a "limit_cycle" when its position error x_ref - x or its pitch holds a sustained
+        oscillation in the tail (:func:`oscillations`; the pitch's floor is ``floor`` rad p-p,
+        the position's LIMIT_CYCLE_FLOOR_POSITION m);
       - "settled" when its errors stay inside the bands from some time to the end, at least
         for the last SETTLE_DWELL s:
         settling_time is that time less quiet_from (0 when they are inside from quiet_from on),
@@ -75,113 +80,144 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
       - "in_band" when it never left the bands (no transient; settling_time None);
       - "not_settled" otherwise.
     Returns a dict of arrays (B,): verdict (str), settling_time (s, NaN when not settled),
-    transient_end (s), amplitude_rad, frequency_hz (NaN unless a limit cycle).
+    transient_end (s), cycle_channel ("position", "pitch", "position and pitch", or "" when no
+    limit cycle) and per channel its cycle's mean peak-to-peak swing and period:
+    position_m (m), position_period_s, pitch_rad (rad), pitch_period_s (s), NaN for a channel
+    that does not cycle and for any run that is not a limit cycle.
     """
     x, x_ref, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, x_ref, pitch))
     abs_pitch = np.abs(pitch)
-    return classify_magnitudes(t, pitch, abs_pitch, np.abs(x_ref - x), np.any(abs_pitch > fall_limit, axis=1),
-                     fall_limit, quiet_from, floor)
+    return classify_magnitudes(t, pitch, abs_pitch, x_ref - x, np.any(abs_pitch > fall_limit, axis=1),
+                               fall_limit, quiet_from, floor)
 
 
-def classify_magnitudes(t, pitch, abs_pitch, abs_pos, over, fall_limit, quiet_from, floor):
-    """:func:`classify` given |pitch|, |x_ref - x| (B x N) and whether |pitch| exceeded
-    fall_limit (B,), which batch_metrics (twsbgen.simulate.metrics) has computed already."""
+def classify_magnitudes(t, pitch, abs_pitch, e_pos, over, fall_limit, quiet_from, floor):
+    """:func:`classify` given |pitch|, the position error x_ref - x (m; B x N) and whether
+    |pitch| exceeded fall_limit (B,), which batch_metrics (twsbgen.simulate.metrics) has
+    computed already."""
     t = np.asarray(t, float)
     B, N = pitch.shape
     quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()
-    outside = (abs_pitch > SETTLE_PITCH) | (abs_pos > SETTLE_POSITION)
-    finite = np.all(np.isfinite(pitch), axis=1)
-    fell = over | ~finite
+    outside = (abs_pitch > SETTLE_PITCH) | (np.abs(e_pos) > SETTLE_POSITION)
+    fell = over | ~np.all(np.isfinite(pitch), axis=1)
     # last sample outside the bands (-1 when never)
     last_out = np.where(outside.any(axis=1), N - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
     settle_at = np.where(last_out < N - 1, t[np.clip(last_out + 1, 0, N - 1)], np.nan)
-    settle_at = np.where(last_out < 0, t[0], settle_at)
     # inside the bands for the last SETTLE_DWELL s at least: an oscillation that happens to
     # cross zero at the last sample has not settled
     settle_at = np.where(settle_at > t[-1] - SETTLE_DWELL, np.nan, settle_at)
     settle_at = np.where(last_out < 0, t[0], settle_at)
     settling = np.where(np.isnan(settle_at), np.nan, np.maximum(settle_at - quiet, 0.0))
-    # the tail: the last LIMIT_CYCLE_TAIL seconds, after the transient
-    start = np.maximum(quiet, t[-1] - LIMIT_CYCLE_TAIL)
-    in_tail = t[None, :] >= start[:, None]
-    half = t[None, :] >= ((start + t[-1]) / 2)[:, None]
-    big = np.where(in_tail, pitch, np.nan)
-    # the tail's mean as np.nanmean computes it: the sum over the full rows with zeros outside
-    # the tail (and for NaN samples), divided by the count, the same sums and so the same bits
-    counted = in_tail if finite.all() else in_tail & ~np.isnan(pitch)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = (np.sum(np.where(counted, pitch, 0.0), axis=1, keepdims=True)
-                / np.sum(counted, axis=1, keepdims=True)) if N else 0.0
-    # the rest looks at the columns from the earliest tail on only (before it every entry is
-    # NaN or zero and counts for nothing)
-    tail0 = min(int(np.searchsorted(t, start.min())), N - 1)
-    big, pitch_tail, in_tail, half = big[:, tail0:], pitch[:, tail0:], in_tail[:, tail0:], half[:, tail0:]
-    swing = np.nanmax(big, axis=1) - np.nanmin(big, axis=1)
-    first = np.where(in_tail & ~half, pitch_tail, np.nan)
-    second = np.where(half, pitch_tail, np.nan)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # an empty half of a short tail
-        swing1 = np.nanmax(first, axis=1) - np.nanmin(first, axis=1)
-        swing2 = np.nanmax(second, axis=1) - np.nanmin(second, axis=1)
-        # mean crossings with hysteresis: the sign of the deviation beyond 10 % of the swing
-        dev = big - mean
-        level = np.where(np.abs(dev) > 0.1 * swing[:, None] / 2, np.sign(dev), 0.0)
-    # the crossings of a run: sign changes between its consecutive non-zero levels (all runs'
-    # non-zero levels in one row-major sequence; a change counts where both are the same run's)
-    rows, cols = np.nonzero(np.isfinite(level) & (level != 0))
-    s = level[rows, cols]
-    change = (rows[1:] == rows[:-1]) & (s[1:] != s[:-1])
-    crossings = np.bincount(rows[1:][change], minlength=B).astype(float)
-    span = t[-1] - start
-    cycle = (~fell & (swing >= floor) & (crossings >= 4) & _sustained(t, pitch, quiet, swing1, swing2)
-             & (span > 0))
+    out = {}
+    cycles = []
+    for name, signal, least, unit in (("position", e_pos, LIMIT_CYCLE_FLOOR_POSITION, "m"),
+                                      ("pitch", pitch, floor, "rad")):
+        found, swing, period = oscillations(t, signal, quiet, least)
+        found &= ~fell
+        cycles.append(found)
+        out[f"{name}_{unit}"] = np.where(found, swing, np.nan)
+        out[f"{name}_period_s"] = np.where(found, period, np.nan)
+    cycle = cycles[0] | cycles[1]
+    channel = np.where(cycles[0] & cycles[1], "position and pitch",
+                       np.where(cycles[0], "position", np.where(cycles[1], "pitch", "")))
     verdict = np.where(fell, "fell", np.where(cycle, "limit_cycle", np.where(
         last_out < 0, "in_band", np.where(np.isnan(settle_at), "not_settled", "settled"))))
-    settled = verdict == "settled"
     return {"verdict": verdict.astype(object),
-            "settling_time": np.where(settled, settling, np.nan),
-            "transient_end": quiet,
-            "amplitude_rad": np.where(cycle, swing, np.nan),
-            "frequency_hz": np.where(cycle, crossings / 2 / np.where(span > 0, span, 1.0), np.nan)}
+            "settling_time": np.where(verdict == "settled", settling, np.nan),
+            "transient_end": quiet, "cycle_channel": channel.astype(object), **out}
 
 
-def _sustained(t, pitch, quiet, swing1, swing2):
-    """Per run (B,): its oscillation after the transient does not decay (see LIMIT_CYCLE_DECAY):
-    the slope of log(peak-to-peak swing) over the whole LIMIT_CYCLE_WINDOW-s windows between
-    quiet and the end (aligned to the end), where there are three or more; else the tail's
-    halves (swing2 >= LIMIT_CYCLE_HOLD swing1)."""
-    B, N = pitch.shape
-    dt = (t[-1] - t[0]) / (N - 1) if N > 1 else 1.0
-    per = max(1, int(round(LIMIT_CYCLE_WINDOW / dt)))
-    count = N // per
-    halves = swing2 >= LIMIT_CYCLE_HOLD * swing1
-    if count < 3:
-        return halves
-    windows = pitch[:, N - count * per:].reshape(B, count, per)
-    starts = t[N - count * per:].reshape(count, per)[:, 0]
-    centres = starts + (per - 1) * dt / 2
+def oscillations(t, signal, start, floor):
+    """The sustained oscillations of B signals (B x N on the time grid t, s) after their times
+    ``start`` (B,, s): (found (B,) bool, mean swing (B,), in the signal's unit peak to peak,
+    period (B,) s; NaN where none is found).
+
+    Vectorised over the runs: the samples beyond the hysteresis (LIMIT_CYCLE_HYSTERESIS of the
+    tail's swing) on either side of the tail's mean, in row-major order, form half-cycles (runs
+    of one side); each half-cycle's extreme is a turning point (the first and the last of a run
+    only when the signal moved by the hysteresis between it and the tail's edge). Swings join
+    consecutive turning points, and the later half of them (all when there are fewer than four)
+    is the oscillation the run ends in: found when there are at least LIMIT_CYCLE_TURNS turning
+    points, the last less than a period before the end (still swinging), their mean swing is at
+    least ``floor`` and log(swing) against time has a slope of at least -LIMIT_CYCLE_DECAY per s,
+    allowing for the swings' scatter (two standard errors of the slope: a chaotic or
+    noise-driven cycle's swings are uneven). The swing returned is that mean; the period twice
+    the mean time between turning points.
+    """
+    B, N = signal.shape
+    nothing = np.full(B, np.nan)
+    first_col = min(int(np.searchsorted(t, start.min())), N - 1)     # no tail starts earlier
+    t, y = t[first_col:], signal[:, first_col:]
+    tail = (t[None, :] >= start[:, None]) & np.isfinite(y)
     with np.errstate(invalid="ignore", divide="ignore"):
-        level = np.log(np.maximum(np.ptp(windows, axis=2), 1e-300))
-    valid = (starts[None, :] >= quiet[:, None] - 1e-9) & np.isfinite(level)
-    n = valid.sum(axis=1)
+        swing = (np.max(np.where(tail, y, -np.inf), axis=1) - np.min(np.where(tail, y, np.inf), axis=1))
+        mean = np.sum(np.where(tail, y, 0.0), axis=1) / tail.sum(axis=1)
+        hysteresis = LIMIT_CYCLE_HYSTERESIS * swing
+        deviation = y - mean[:, None]
+        side = np.where(tail & (np.abs(deviation) > hysteresis[:, None]), np.sign(deviation), 0.0)
+    beyond = np.flatnonzero(side)       # row-major: each run's samples in time order
+    if beyond.size == 0:
+        return np.zeros(B, bool), nothing, nothing.copy()
+    rows, cols = np.divmod(beyond, side.shape[1])
+    sides, values = side.ravel()[beyond], y.ravel()[beyond]
+    opens = np.r_[True, (rows[1:] != rows[:-1]) | (sides[1:] != sides[:-1])]
+    starts = np.flatnonzero(opens)
+    half_row = rows[starts]
+    extreme = np.where(sides[starts] > 0, np.maximum.reduceat(values, starts),
+                       np.minimum.reduceat(values, starts))
+    reached = values == np.repeat(extreme, np.diff(np.r_[starts, len(values)]))
+    when = t[np.minimum.reduceat(np.where(reached, cols, len(t) - 1), starts)]    # of the extremes
+    first = np.r_[True, half_row[1:] != half_row[:-1]]
+    last = np.r_[half_row[1:] != half_row[:-1], True]
+    edge_start = y[np.arange(B), np.argmax(tail, axis=1)][half_row]
+    edge_end = y[:, -1][half_row]
+    turn = ((~first | (np.abs(edge_start - extreme) >= hysteresis[half_row]))
+            & (~last | (np.abs(edge_end - extreme) >= hysteresis[half_row])))
+    row, value, when = half_row[turn], extreme[turn], when[turn]
+    if row.size == 0:
+        return np.zeros(B, bool), nothing, nothing
+    turns = np.bincount(row, minlength=B)
+    pair = row[1:] == row[:-1]
+    swing_row = row[1:][pair]
+    swings = np.abs(np.diff(value))[pair]
+    middle = ((when[1:] + when[:-1]) / 2)[pair]      # the swing's time
+    # the later half of each run's swings (all of them when it has fewer than four): the
+    # oscillation the run ends in, not the recovery from the transient before it
+    count = np.bincount(swing_row, minlength=B)[swing_row]
+    order = np.arange(len(swing_row)) - np.searchsorted(swing_row, swing_row)
+    later = order >= np.where(count >= 4, count // 2, 0)
+    # per run: the count and sums that fit log(swing) by a line against time, and the swings' sum
+    x, level, swing_row = middle[later], np.log(np.maximum(swings[later], 1e-300)), swing_row[later]
+    n, sx, sy, sxx, syy, sxy, total = (np.bincount(swing_row, w, B) for w in (
+        None, x, level, x * x, level * level, x * level, swings[later]))
+    first_turn, last_turn = nothing.copy(), nothing.copy()
+    opening, closing = np.r_[True, ~pair], np.r_[~pair, True]
+    first_turn[row[opening]], last_turn[row[closing]] = when[opening], when[closing]
     with np.errstate(invalid="ignore", divide="ignore"):
-        mx = np.where(valid, centres, 0.0).sum(axis=1) / np.maximum(n, 1)
-        my = np.where(valid, level, 0.0).sum(axis=1) / np.maximum(n, 1)
-        dx = np.where(valid, centres[None, :] - mx[:, None], 0.0)
-        dy = np.where(valid, level - my[:, None], 0.0)
-        slope = (dx * dy).sum(axis=1) / np.maximum((dx * dx).sum(axis=1), 1e-300)
-    return np.where(n >= 3, slope >= -LIMIT_CYCLE_DECAY, halves)
+        spread_t, spread_level = sxx - sx * sx / n, syy - sy * sy / n
+        slope = (sxy - sx * sy / n) / spread_t
+        # the slope's standard error: the swings' scatter about the line (0 for two swings)
+        scatter = np.maximum(spread_level - slope * slope * spread_t, 0.0) / np.maximum(n - 2, 1)
+        error = np.sqrt(scatter / spread_t)
+        mean_swing = total / n
+        period = 2 * (last_turn - first_turn) / (turns - 1)
+        found = ((turns >= LIMIT_CYCLE_TURNS) & (mean_swing >= floor)
+                 & (slope + 2 * error >= -LIMIT_CYCLE_DECAY) & (t[-1] - last_turn < period))
+    return found, np.where(found, mean_swing, np.nan), np.where(found, period, np.nan)
 
 
 def verdict_text(m, table=False) -> str:
-    """The words for a metrics dict's verdict, e.g. "limit cycle 0.024 rad p-p at 4.3 Hz": the
-    CLI's, or with ``table`` the shorter ones of comparison.md's verdict column."""
+    """The words for a metrics dict's verdict, e.g. "limit cycle (pitch 0.024 rad p-p, period
+    0.23 s)": the CLI's, or with ``table`` the shorter ones of comparison.md's verdict column."""
     v = m["verdict"]
     if v == "fell":
         return f"{'fell' if table else 'FELL'} at {m['fall_time']:.2f} s"
     if v == "limit_cycle":
         lc = m["limit_cycle"]
-        return f"limit cycle {lc['amplitude_rad']:.2g} rad p-p at {lc['frequency_hz']:.2g} Hz"
+        return "limit cycle (" + "; ".join(
+            f"{name} {lc[f'{name}_{unit}']:.2g} {unit} p-p, period {lc[f'{name}_period_s']:.2g} s"
+            for name, unit in (("pitch", "rad"), ("position", "m"))
+            if lc.get(f"{name}_{unit}") is not None) + ")"
     if v == "settled":
         if table:
             return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
