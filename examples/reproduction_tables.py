@@ -1,28 +1,46 @@
 """The Table-2-style figures of docs/controller.md ("Reproduction"): per-law tuned gains on cases 1
 and 2 as printed, the untuned gains of Figs. 7-9, the c2 = 1.5 speed variant, the readings of case
-2, and the Sec. 4.2 robot without and with the attached 0.4 kg item. Prints Markdown.
+2, and the Sec. 4.2 robot without and with the attached 0.4 kg item. Prints Markdown. Each
+figure is printed to the significant digits that survive a 1e-9 rad change of the run's initial
+pitch (twsbgen simulate's rule, ClosedLoop.simulate_reproducible; "n.r.": none does), and the
+last column is the run's fewest.
 
     python examples/reproduction_tables.py
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from twsbgen import derive, load_controller, load_robot
 from twsbgen.analysis import BandStability
-from twsbgen.reports.simulate import ERROR_FIGURES, LAW_NAMES, improvement, verdict_cell
+from twsbgen.reports.simulate import (ERROR_FIGURES, figure_cells, figure_digits, improvement_cell,
+                                     law_name, verdict_cell)
 from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.simulate.metrics import PERTURBATION, agreeing_digits
 
 HERE = Path(__file__).resolve().parent
 TUNED = {"pd": "tuned_pd.toml", "npd": "tuned_npd.toml", "anpd": "tuned_anpd.toml"}
 
 
+def reproduced(value, again, most=3):
+    """A figure of this table's own to the digits it shares with the perturbed run's ("n.r.")."""
+    d = agreeing_digits(value, again, most)
+    return f"{value:.{d}g}" if d else "n.r."
+
+
+def ends(r):
+    """A run's peak speed (m/s) and final position (m)."""
+    return float(np.max(np.abs(np.gradient(r.x, r.t)))), float(r.x[-1])
+
+
 def row(label, law, m, x_end, speed, radius):
-    return ("| " + " | ".join([label, LAW_NAMES[law]] + [f"{m[q][f]:.4g}" for f, q in ERROR_FIGURES]
-                              + [f"{m['max_abs_pitch']:.4g}", f"{speed:.3g}", f"{x_end:.3g}",
-                                 verdict_cell(m), f"{m['control_effort']:.4g}",
-                                 "-" if radius is None else f"{radius:.4f}"]) + " |")
+    cells = figure_cells(m)
+    return ("| " + " | ".join([label, law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
+                              + [cells["max_abs_pitch"], speed, x_end,
+                                 verdict_cell(m), cells["control_effort"],
+                                 "-" if radius is None else f"{radius:.4f}", cells["digits"]]) + " |")
 
 
 def table(title, robot, runs, scenario_of):
@@ -30,8 +48,9 @@ def table(title, robot, runs, scenario_of):
     model = derive(load_robot(HERE / robot))
     print(f"\n### {title}\n")
     print("| gains | law | " + " | ".join(f"{f.upper()} {q}" for f, q in ERROR_FIGURES)
-          + " | max abs pitch | peak speed (m/s) | x at 10 s (m) | verdict | effort | spectral radius |")
-    print("|" + "---|" * 14)
+          + " | max abs pitch | peak speed (m/s) | x at 10 s (m) | verdict | effort | spectral radius"
+          " | reproducible digits |")
+    print("|" + "---|" * 15)
     metrics = {}
     for case, scenario in scenario_of.items():
         for label, law, gains in runs:
@@ -41,10 +60,13 @@ def table(title, robot, runs, scenario_of):
                                                           ("kp1", "kd1", "kp2", "kd2")}])[0]
             except Exception:          # upright is not an equilibrium (the attached item)
                 radius = None
-            r = ClosedLoop(model, c, compile=c.period < 0.005).simulate(scenario)
-            speed = float(np.max(np.abs(np.gradient(r.x, r.t))))
+            loop = ClosedLoop(model, c, compile=c.period < 0.005)
+            r = loop.simulate_reproducible(scenario)
+            # the same rule for this table's own columns: the run from a perturbed initial pitch
+            again = loop.simulate(replace(scenario, initial_tilt=scenario.initial_tilt + PERTURBATION))
+            speed, x_end = (reproduced(a, b) for a, b in zip(ends(r), ends(again)))
             metrics[(case, law)] = r.metrics
-            print(row(f"{label}, case {case}", law, r.metrics, r.x[-1], speed, radius))
+            print(row(f"{label}, case {case}", law, r.metrics, x_end, speed, radius))
     print()
     for case in scenario_of:
         if (case, "anpd") not in metrics:
@@ -53,9 +75,11 @@ def table(title, robot, runs, scenario_of):
         for law in ("pd", "npd"):
             if (case, law) in metrics:
                 m = metrics[(case, law)]
-                print(f"- case {case}, ANPD's improvement over {LAW_NAMES[law]} (%, MSE/RMSE/MAE "
-                      "position, angle): " + ", ".join(f"{improvement(a[q][f], m[q][f]):.1f}"
-                                                       for f, q in ERROR_FIGURES))
+                print(f"- case {case}, ANPD's improvement over {law_name(law)} (%, MSE/RMSE/MAE "
+                      "position, angle): " + ", ".join(
+                          improvement_cell(a[q][f], m[q][f], min(figure_digits(a)[f"{q}.{f}"],
+                                                                 figure_digits(m)[f"{q}.{f}"]))
+                          for f, q in ERROR_FIGURES))
 
 
 CASES = {"1": Scenario(case="1"), "2": Scenario(case="2")}

@@ -240,7 +240,7 @@ def test_batcher_equals_closed_loop_batch(paper_model):
     got = rb.Batcher(loop, scenario, threads=2)(cp, p, noise, scales)
     assert rb.Batcher.pieces(count) == [256, 4, 2]
     assert rb.Batcher.pieces(1000) == [256, 256, 256, 128, 64, 32, 8]
-    assert set(expected) - set(got) == {"verdict"}      # the campaign's tables are numeric
+    assert set(expected) - set(got) == {"verdict", "limit_cycle.channel"}   # the tables are numeric
     for key in got:
         assert np.array_equal(got[key], expected[key], equal_nan=True), key
 

@@ -378,6 +378,38 @@ def test_published_and_tuned_gains_hold_their_cycles(paper_model):
     assert m["limit_cycle"]["position_m"] > 100 and 20 < m["limit_cycle"]["position_period_s"] < 30
 
 
+def _significant_digits(cell):
+    """The significant digits a printed figure shows ("0.007276": 4, "2e+01": 1, "n.r.": 0)."""
+    if cell == "n.r.":
+        return 0
+    mantissa = cell.lstrip("-").split("e")[0].replace(".", "")
+    return len(mantissa.lstrip("0")) or 1
+
+
+def test_a_chaotic_run_is_printed_only_to_the_digits_it_reproduces(paper_model, anpd_loop):
+    """Issue 25: each figure is printed to the significant digits that survive a 1e-9 rad
+    change of the initial pitch. A settled run keeps all 4; the untuned NPD of Figs. 7-9 in case
+    1 (chaotic: its MSE position read 2.881, 1.28 and 1.224 in three runs) is flagged with
+    fewer, and its table prints no more digits than were measured."""
+    from twsbgen.reports.simulate import ERROR_FIGURES, comparison_table, figure_cells
+    settled = anpd_loop.simulate_reproducible(Scenario(case="1")).metrics
+    assert set(settled["reproducible_digits"].values()) == {4}
+    npd = ClosedLoop(paper_model, load_controller(EXAMPLES / "paper_untuned_gains.toml").replace(law="npd"))
+    chaotic = npd.simulate_reproducible(Scenario(case="1")).metrics
+    digits = chaotic["reproducible_digits"]
+    assert min(digits.values()) < 4 and digits["position.mse"] < 4
+    assert int(figure_cells(chaotic)["digits"]) == min(digits.values())
+    table = comparison_table({"anpd": settled, "npd": chaotic}, "case 1")
+    rows = {line.split(" | ")[0].strip("| "): line.strip("|").split(" | ")
+            for line in table.splitlines() if line.startswith("| ANPD") or line.startswith("| NPD")}
+    for law, m in (("ANPD", settled), ("NPD [16]", chaotic)):
+        cells = rows[law]
+        assert cells[-1].strip() == str(min(m["reproducible_digits"].values()))
+        for column, (f, q) in enumerate(ERROR_FIGURES, start=1):
+            assert _significant_digits(cells[column].strip()) <= m["reproducible_digits"][f"{q}.{f}"], \
+                (law, q, f, cells[column])
+
+
 def test_batch_is_identical_on_one_and_two_threads(paper_model):
     loop = ClosedLoop(paper_model, load_controller(ANPD), compile=True)
     rng = np.random.default_rng(9)

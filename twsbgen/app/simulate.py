@@ -122,7 +122,7 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
             loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
         else:
             loops = {law: ClosedLoop(robot, c) for law, c in controllers.items()}
-        runs = {law: loop.simulate(scenario) for law, loop in loops.items()}
+        runs = {law: loop.simulate_reproducible(scenario) for law, loop in loops.items()}
         bound = None
         if options.optimal:
             limits = options.limits or next(iter(controllers.values()))

@@ -24,7 +24,8 @@ from .document import Doc
 from .folders import header_lines, output_dir
 from .plotting import figure, law_colour, save
 
-__all__ = ["law_name", "verdict_cell", "improvement", "comparison_table", "comparison_markdown",
+__all__ = ["law_name", "verdict_cell", "improvement", "NOT_REPRODUCED", "figure_digits",
+           "figure_cells", "improvement_cell", "comparison_table", "comparison_markdown",
            "disturbance_label", "plot_files", "plot_runs", "plot_figure", "result_figure",
            "animate", "scenario_text", "write_simulation", "summary_lines"]
 
@@ -37,15 +38,55 @@ def law_name(law):
 
 
 COMPARISON_HEADER = ["controller", "MSE position", "MSE angle", "RMSE position", "RMSE angle",
-                     "MAE position", "MAE angle", "max abs pitch", "verdict", "control effort"]
+                     "MAE position", "MAE angle", "max abs pitch", "verdict", "control effort",
+                     "reproducible digits"]
 # Table 2's six error figures, in its column order.
 ERROR_FIGURES = [(f, q) for f in ("mse", "rmse", "mae") for q in ("position", "angle")]
 
 
+# A figure none of whose digits survives the perturbation (reproducible digits 0).
+NOT_REPRODUCED = "n.r."
+
+
+def figure_digits(m) -> dict:
+    """{figure: significant digits it is printed to} ("position.mse", ..., "max_abs_pitch",
+    "control_effort"): metrics' reproducible_digits, the digits that survive a 1e-9 rad change
+    of the initial pitch (ClosedLoop.simulate_reproducible), 4 for each when not measured."""
+    from ..simulate.metrics import REPRODUCED, SHOWN_DIGITS
+    measured = m.get("reproducible_digits") or {}
+    keys = [key if sub is None else f"{key}.{sub}" for key, sub in REPRODUCED]
+    return {key: measured.get(key, SHOWN_DIGITS) for key in keys}
+
+
+def figure_cells(m) -> dict:
+    """A run's figures as its tables print them, each to its :func:`figure_digits`
+    (NOT_REPRODUCED when none survives), under the same keys, and "digits": the run's
+    reproducible digits, the fewest of its figures' ("-" when not measured)."""
+    digits = figure_digits(m)
+    cells = {}
+    for key, d in digits.items():
+        name, _, sub = key.partition(".")
+        value = m[name][sub] if sub else m[name]
+        cells[key] = f"{value:.{d}g}" if d else NOT_REPRODUCED
+    cells["digits"] = str(min(digits.values())) if m.get("reproducible_digits") else "-"
+    return cells
+
+
+def improvement_cell(anpd, other, digits) -> str:
+    """An improvement (%) as printed: two decimals, or ``digits`` significant digits (the
+    fewer of the two figures' reproducible digits) when that is less than 4."""
+    value = improvement(anpd, other)
+    return (f"{value:.2f}" if digits >= 4 else f"{value:.{digits}g}" if digits
+            else NOT_REPRODUCED)
+
+
 def verdict_cell(m):
-    """The verdict column: settled (s after the transient), in band, limit cycle, not settled, fell."""
+    """The verdict column: settled (s after the transient), in band, limit cycle, not settled,
+    fell; its figures to 2 significant digits, or fewer as the run's figures reproduce
+    (:func:`figure_cells`' digits; none: the words alone)."""
     from ..simulate import verdict_text
-    return verdict_text(m, table=True)
+    digits = min(figure_digits(m).values())
+    return verdict_text(m, table=True, digits=min(2, digits))
 
 
 def improvement(anpd, other):
@@ -57,14 +98,17 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
     doc.h(2, title)
     rows = []
     for law, m in metrics_by_law.items():
-        rows.append([law_name(law)]
-                    + [f"{m[q][f]:.4g}" for f, q in ERROR_FIGURES]
-                    + [f"{m['max_abs_pitch']:.4g}", verdict_cell(m), f"{m['control_effort']:.4g}"])
+        cells = figure_cells(m)
+        rows.append([law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
+                    + [cells["max_abs_pitch"], verdict_cell(m), cells["control_effort"],
+                       cells["digits"]])
     doc.table(COMPARISON_HEADER, rows)
     if "anpd" in metrics_by_law and len(metrics_by_law) > 1:
         a = metrics_by_law["anpd"]
         rows = [[f"over {law_name(law)}"]
-                + [f"{improvement(a[q][f], m[q][f]):.2f}" for f, q in ERROR_FIGURES]
+                + [improvement_cell(a[q][f], m[q][f], min(figure_digits(a)[f"{q}.{f}"],
+                                                          figure_digits(m)[f"{q}.{f}"]))
+                   for f, q in ERROR_FIGURES]
                 for law, m in metrics_by_law.items() if law != "anpd"]
         doc.p("ANPD's improvement (%), as the paper computes it: 100 (other - ANPD) / other, per "
               "figure (negative: ANPD is worse).")
@@ -79,7 +123,8 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
 
 def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str:
     """A Table-2-style Markdown table: MSE, RMSE, MAE of position (m) and angle (rad) per law,
-    max |pitch|, verdict, control effort; ANPD's improvement; the gains each law ran with."""
+    max |pitch|, verdict, control effort, each law's figures to its reproducible digits (the
+    last column, :func:`figure_cells`); ANPD's improvement; the gains each law ran with."""
     doc = Doc()
     _add_comparison(doc, metrics_by_law, title, gains_by_law)
     return doc.markdown()
@@ -98,8 +143,12 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
           f"sum of (torque_left^2 + torque_right^2) T in ({Doc.literal(unit)})^2 s. The paper's Table 2 does not "
           "state its units. Verdicts (docs/controller.md): settled (errors inside 0.02 m and "
           "0.02 rad to the end, timed from the end of the reference's motion and the "
-          "disturbance), never left the bands, limit cycle (a sustained oscillation in the last "
-          "2 s), up but not settled, fell." + (f" Scenario: {scenario_text}." if scenario_text else ""))
+          "disturbance), never left the bands, limit cycle (a sustained oscillation of the "
+          "position error or the pitch after the transient), up but not settled, fell. Each "
+          "figure is printed to the significant digits that survive a 1e-9 rad change of the "
+          "run's initial pitch, at most 4 (n.r.: none does); reproducible digits: the run's "
+          "fewest (a chaotic run keeps few)."
+          + (f" Scenario: {scenario_text}." if scenario_text else ""))
     _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law)
     if bound is not None:
         from .bound import add_bound
@@ -435,15 +484,19 @@ def write_simulation(result, out, painter, animation=False):
 
 def summary_lines(result):
     """What `twsbgen simulate` prints: the scenario's pulse (when there is one), each law's
-    verdict and RMSEs (m, rad), and the bound's lines."""
+    verdict and RMSEs (m, rad; to its reproducible digits, which are named when fewer than 4),
+    and the bound's lines."""
     from ..simulate import verdict_text
+    from ..simulate.metrics import SHOWN_DIGITS
     text, where = scenario_text(result), _where(result)
     if text:
         yield f"  {where if result.scenario_file is not None else 'case 2'}: {text}"
     for name, run in result.runs.items():
         m = run.metrics
-        yield (f"  {law_name(name):9s} {where}: {verdict_text(m)}; position RMSE "
-               f"{m['position']['rmse']:.4g} m, angle RMSE {m['angle']['rmse']:.4g} rad")
+        cells, fewest = figure_cells(m), min(figure_digits(m).values())
+        yield (f"  {law_name(name):9s} {where}: {verdict_text(m, digits=min(2, fewest))}; "
+               f"position RMSE {cells['position.rmse']} m, angle RMSE {cells['angle.rmse']} rad"
+               + ("" if fewest == SHOWN_DIGITS else f" (reproducible digits: {fewest})"))
     if result.bound is not None:
         from .bound import bound_lines
         yield from bound_lines(result.bound[0], result.bound[1], "optimal (bound)")

@@ -13,6 +13,7 @@ twsbgen.simulate.metrics' and twsbgen.simulate.verdicts'.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cached_property
 from typing import TYPE_CHECKING
 
@@ -24,7 +25,7 @@ from ..errors import TwsbError
 from ..limits import require_memory
 from ..result import Result
 from ..spec import ControllerSpec, RobotSpec, for_robot, with_expressions
-from .metrics import metrics, metrics_and_squares, objectives
+from .metrics import PERTURBATION, metrics, metrics_and_squares, objectives, reproducible_digits
 from .scenario import (Scenario, disturbance_channel, disturbance_input, measurement_noise,
                        pulse_amplitude, pulse_at, pulse_label, reference_of)
 from .verdicts import LIMIT_CYCLE_FLOOR, limit_cycle_floor, transient_end
@@ -458,6 +459,15 @@ class ClosedLoop:
         p = self.p0 if p is None else np.asarray(p, float)
         y = np.asarray(self.run_function(len(t))(self.initial_carry(scenario), ref, xi, noise, cp, p))
         return self.result(t, ref, xi, y, limit_cycle_floor(scenario), self._recorded(scenario))
+
+    def simulate_reproducible(self, scenario: Scenario = Scenario()) -> Result:
+        """:meth:`simulate`, with metrics["reproducible_digits"]: the significant digits (0 to
+        4) its figures keep when the run is made again from an initial pitch PERTURBATION rad
+        away (simulate.metrics.reproducible_digits; a chaotic run keeps few). Two runs."""
+        run = self.simulate(scenario)
+        again = self.simulate(replace(scenario, initial_tilt=scenario.initial_tilt + PERTURBATION))
+        run.metrics["reproducible_digits"] = reproducible_digits(run.metrics, again.metrics)
+        return run
 
     def _recorded(self, scenario):
         """The disturbance slot a Result records for ``scenario``."""

@@ -18,11 +18,20 @@ from .verdicts import LIMIT_CYCLE_FLOOR, classify_magnitudes
 # The keys of a limit cycle (metrics' "limit_cycle"): each channel's mean peak-to-peak swing
 # (m, rad) and period (s), None for a channel that does not cycle.
 CYCLE_KEYS = ("position_m", "position_period_s", "pitch_rad", "pitch_period_s")
+# A run's figures are printed to the significant digits they keep when its initial pitch is
+# moved by PERTURBATION rad (a chaotic run keeps few), at most SHOWN_DIGITS; REPRODUCED are
+# the figures compared (Table 2's errors, max |pitch|, control effort).
+PERTURBATION = 1e-9
+SHOWN_DIGITS = 4
+REPRODUCED = tuple((q, f) for f in ("mse", "rmse", "mae") for q in ("position", "angle")) + (
+    ("max_abs_pitch", None), ("control_effort", None))
 
 if TYPE_CHECKING:
     from ..result import Result
 
-__all__ = ["CYCLE_KEYS", "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
+__all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "agreeing_digits",
+           "reproducible_digits",
+           "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
            "flatten_metrics"]
 
 
@@ -107,6 +116,22 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
     out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
     return out, squares
 
+
+
+def agreeing_digits(a, b, most=SHOWN_DIGITS) -> int:
+    """The largest d (0 to ``most``) with which numbers a and b print alike (``%.{d}g``): the
+    significant digits on which they agree (0: not even the first)."""
+    return next((d for d in range(most, 0, -1) if f"{a:.{d}g}" == f"{b:.{d}g}"), 0)
+
+
+def reproducible_digits(m, again, most=SHOWN_DIGITS) -> dict:
+    """{figure: significant digits}: for each REPRODUCED figure of metrics ``m`` ("position.mse",
+    ..., "max_abs_pitch", "control_effort"), the digits on which it agrees with that of
+    ``again``, the same scenario with the initial pitch moved by PERTURBATION rad
+    (:func:`agreeing_digits`)."""
+    return {key if sub is None else f"{key}.{sub}":
+            agreeing_digits(*(x[key] if sub is None else x[key][sub] for x in (m, again)), most)
+            for key, sub in REPRODUCED}
 
 
 def objective(result: Result, kind: str = "squared"):

@@ -206,18 +206,26 @@ def oscillations(t, signal, start, floor):
     return found, np.where(found, mean_swing, np.nan), np.where(found, period, np.nan)
 
 
-def verdict_text(m, table=False) -> str:
+def verdict_text(m, table=False, digits=2) -> str:
     """The words for a metrics dict's verdict, e.g. "limit cycle (pitch 0.024 rad p-p, period
-    0.23 s)": the CLI's, or with ``table`` the shorter ones of comparison.md's verdict column."""
+    0.23 s)": the CLI's, or with ``table`` the shorter ones of comparison.md's verdict column;
+    a limit cycle's figures to ``digits`` significant digits (0: words only, for a run whose
+    figures do not reproduce)."""
     v = m["verdict"]
     if v == "fell":
-        return f"{'fell' if table else 'FELL'} at {m['fall_time']:.2f} s"
+        text = f"{'fell' if table else 'FELL'}"
+        return f"{text} at {m['fall_time']:.2f} s" if digits else text
     if v == "limit_cycle":
         lc = m["limit_cycle"]
+        if not digits:
+            return f"limit cycle in {lc['channel']}"
         return "limit cycle (" + "; ".join(
-            f"{name} {lc[f'{name}_{unit}']:.2g} {unit} p-p, period {lc[f'{name}_period_s']:.2g} s"
+            f"{name} {lc[f'{name}_{unit}']:.{digits}g} {unit} p-p, "
+            f"period {lc[f'{name}_period_s']:.{digits}g} s"
             for name, unit in (("pitch", "rad"), ("position", "m"))
             if lc.get(f"{name}_{unit}") is not None) + ")"
+    if v == "settled" and not digits:
+        return "settled" if table else "balanced, settled"
     if v == "settled":
         if table:
             return f"settled {m['settling_time']:.2f} s after {m['transient_end']:.2f} s"
