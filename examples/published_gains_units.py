@@ -3,8 +3,10 @@
 The paper never states the units of kp1, kd1, kp2, kd2. This script simulates the GA gains
 (paper_ga_gains.toml) and the untuned gains (paper_untuned_gains.toml) under every reading of
 position error (m, cm, mm), angle error (rad, deg) and controller output (N m times 1, 0.1,
-0.01, 0.001), for PD and ANPD, in cases 1 and 2, and prints which readings balance the robot.
-docs/controller.md quotes its output. Run: python examples/published_gains_units.py
+0.01, 0.001), for PD and ANPD, in cases 1 and 2, and prints which readings balance the robot,
+with case 1's RMSEs to the significant digits that survive a 1e-9 rad change of the initial
+pitch (twsbgen simulate's rule; "n.r.": none does). docs/controller.md quotes its output. Run:
+python examples/published_gains_units.py
 """
 
 import itertools
@@ -14,6 +16,7 @@ import numpy as np
 
 from twsbgen.model import derive
 from twsbgen.simulate import ClosedLoop, Scenario
+from twsbgen.simulate.metrics import PERTURBATION, agreeing_digits
 from twsbgen.spec import ANGLE_UNITS, POSITION_UNITS, load_controller, load_robot
 
 HERE = Path(__file__).parent
@@ -28,7 +31,14 @@ def study(gains_file, law, model):
                                            output_scale=s) for p, a, s in readings])
     # case 2 under the gravity_23deg reading: the table of docs/controller.md was made with it
     cases = {case: loop.batch(Scenario(case=case, pulse="gravity_23deg"), cp) for case in ("1", "2")}
-    return readings, cases
+    again = loop.batch(Scenario(case="1", initial_tilt=PERTURBATION), cp)
+    return readings, cases, again
+
+
+def reproduced(value, again):
+    """A figure to the significant digits (at most 4) it shares with the perturbed run's."""
+    d = agreeing_digits(value, again)
+    return f"{value:.{d}g}" if d else "n.r."
 
 
 def verdict(metrics, i):
@@ -44,12 +54,13 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|")
     for gains_file in ("paper_ga_gains.toml", "paper_untuned_gains.toml"):
         for law in ("pd", "anpd"):
-            readings, cases = study(gains_file, law, model)
+            readings, cases, again = study(gains_file, law, model)
             for i, (p, a, s) in enumerate(readings):
                 mark = [verdict(cases[c], i) for c in ("1", "2")]
                 if "balances" in mark or (p, a, s) == ("m", "rad", 1.0):
                     print(f"| {gains_file} | {law} | {p} | {a} | {s:g} | {mark[0]} | {mark[1]} | "
-                          f"{cases['1']['position.rmse'][i]:.4g} | {cases['1']['angle.rmse'][i]:.4g} |")
+                          + " | ".join(reproduced(cases["1"][k][i], again[k][i])
+                                       for k in ("position.rmse", "angle.rmse")) + " |")
 
 
 if __name__ == "__main__":

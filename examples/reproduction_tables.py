@@ -15,10 +15,9 @@ import numpy as np
 
 from twsbgen import derive, load_controller, load_robot
 from twsbgen.analysis import BandStability
-from twsbgen.reports.simulate import (ERROR_FIGURES, figure_cells, figure_digits, improvement_cell,
-                                     law_name, verdict_cell)
+from twsbgen.reports.simulate import ERROR_FIGURES, improvement_cell, law_name, verdict_cell
 from twsbgen.simulate import ClosedLoop, Scenario
-from twsbgen.simulate.metrics import PERTURBATION, agreeing_digits
+from twsbgen.simulate.metrics import PERTURBATION, agreeing_digits, figure_digits, printed_figures
 
 HERE = Path(__file__).resolve().parent
 TUNED = {"pd": "tuned_pd.toml", "npd": "tuned_npd.toml", "anpd": "tuned_anpd.toml"}
@@ -36,7 +35,7 @@ def ends(r):
 
 
 def row(label, law, m, x_end, speed, radius):
-    cells = figure_cells(m)
+    cells = printed_figures(m)
     return ("| " + " | ".join([label, law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
                               + [cells["max_abs_pitch"], speed, x_end,
                                  verdict_cell(m), cells["control_effort"],

@@ -346,22 +346,22 @@ def test_a_slow_decay_is_not_a_limit_cycle_and_a_wandering_cycle_is_one():
 
 def test_a_slow_cycle_in_position_alone_is_found_and_a_decaying_or_settled_one_is_not():
     """Issue 25: the limit-cycle test looks at the position error as well as the pitch, over
-    the run after its transient, so a cycle of a third of the horizon is seen; a decaying
-    oscillation of the same period and a settled run are not cycles."""
+    the run after its transient, so a cycle of a third of the horizon is seen whatever its
+    phase; a decaying oscillation of the same period and a settled run are not cycles."""
     from twsbgen.simulate import classify
     t = np.arange(3000) * 0.01                      # 30 s; the transient ends at 2 s
     period = t[-1] / 3
-    cycle = 0.2 * np.sin(2 * np.pi * t / period)
+    phases = np.linspace(0, 2 * np.pi, 8, endpoint=False)[:, None]
+    cycles = 0.2 * np.sin(2 * np.pi * t / period + phases)
     decay = 2 * np.exp(-t / 10) * np.sin(2 * np.pi * t / period)     # 10 %/s, 0.2 m at the end
     settled = 0.1 * np.exp(-t)
-    x_ref = np.zeros((3, t.size))
-    x = np.vstack([cycle, decay, settled])
-    pitch = 0.001 * np.exp(-t)[None, :].repeat(3, axis=0)      # the pitch is quiet in each
-    c = classify(t, x, x_ref, pitch, 0.8, quiet_from=2.0)
-    assert list(c["verdict"]) == ["limit_cycle", "not_settled", "settled"]
-    assert c["cycle_channel"][0] == "position" and np.isnan(c["pitch_rad"][0])
-    assert c["position_m"][0] == pytest.approx(0.4, rel=0.01)
-    assert c["position_period_s"][0] == pytest.approx(period, rel=0.02)
+    x = np.vstack([cycles, decay, settled])
+    pitch = 0.001 * np.exp(-t) * np.ones_like(x)    # the pitch is quiet in each
+    c = classify(t, x, np.zeros(t.size), pitch, 0.8, quiet_from=2.0)
+    assert list(c["verdict"]) == ["limit_cycle"] * 8 + ["not_settled", "settled"]
+    assert set(c["cycle_channel"][:8]) == {"position"} and np.isnan(c["pitch_rad"][:8]).all()
+    np.testing.assert_allclose(c["position_m"][:8], 0.4, rtol=0.01)
+    np.testing.assert_allclose(c["position_period_s"][:8], period, rtol=0.02)
 
 
 def test_published_and_tuned_gains_hold_their_cycles(paper_model):
@@ -391,14 +391,15 @@ def test_a_chaotic_run_is_printed_only_to_the_digits_it_reproduces(paper_model, 
     change of the initial pitch. A settled run keeps all 4; the untuned NPD of Figs. 7-9 in case
     1 (chaotic: its MSE position read 2.881, 1.28 and 1.224 in three runs) is flagged with
     fewer, and its table prints no more digits than were measured."""
-    from twsbgen.reports.simulate import ERROR_FIGURES, comparison_table, figure_cells
+    from twsbgen.reports.simulate import ERROR_FIGURES, comparison_table
+    from twsbgen.simulate.metrics import printed_figures
     settled = anpd_loop.simulate_reproducible(Scenario(case="1")).metrics
     assert set(settled["reproducible_digits"].values()) == {4}
     npd = ClosedLoop(paper_model, load_controller(EXAMPLES / "paper_untuned_gains.toml").replace(law="npd"))
     chaotic = npd.simulate_reproducible(Scenario(case="1")).metrics
     digits = chaotic["reproducible_digits"]
     assert min(digits.values()) < 4 and digits["position.mse"] < 4
-    assert int(figure_cells(chaotic)["digits"]) == min(digits.values())
+    assert int(printed_figures(chaotic)["digits"]) == min(digits.values())
     table = comparison_table({"anpd": settled, "npd": chaotic}, "case 1")
     rows = {line.split(" | ")[0].strip("| "): line.strip("|").split(" | ")
             for line in table.splitlines() if line.startswith("| ANPD") or line.startswith("| NPD")}

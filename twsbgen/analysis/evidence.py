@@ -149,7 +149,8 @@ def evidence_section(doc, ev):
           f"rate (position and velocity zero), each run {o.duration:g} s with no reference move, "
           "no disturbance and no noise, classified by simulate's own verdict (docs/controller.md): "
           "recovered (settled or never left the bands: |pitch| ≤ 0.02 rad and |x| ≤ 0.02 m to the "
-          "end), limit cycle (the last 2 s swing and do not decay), not settled (neither yet), "
+          "end), limit cycle (the position or the pitch still swings and does not decay), not "
+          "settled (neither yet), "
           "fell (the fall guard cut the motors).")
     doc.img("roa.png", "regions of attraction with the certified ellipses")
     rows = [[loop_label(law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]

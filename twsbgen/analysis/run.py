@@ -255,6 +255,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
         simulations[case], metrics[case], states[case] = {}, {}, {}
         for law, loop in loops.items():
             res, X, ref, xi_t = simulate_states(loop, scenario)
+            res.metrics["reproducible_digits"] = loop.reproduced_digits(scenario, res.metrics)
             simulations[case][law], metrics[case][law] = res, res.metrics
             states[case][law] = (X, ref, xi_t)
 

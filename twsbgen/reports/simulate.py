@@ -24,8 +24,7 @@ from .document import Doc
 from .folders import header_lines, output_dir
 from .plotting import figure, law_colour, save
 
-__all__ = ["law_name", "verdict_cell", "improvement", "NOT_REPRODUCED", "figure_digits",
-           "figure_cells", "improvement_cell", "comparison_table", "comparison_markdown",
+__all__ = ["law_name", "verdict_cell", "improvement", "improvement_cell", "comparison_table", "comparison_markdown",
            "disturbance_label", "plot_files", "plot_runs", "plot_figure", "result_figure",
            "animate", "scenario_text", "write_simulation", "summary_lines"]
 
@@ -44,37 +43,10 @@ COMPARISON_HEADER = ["controller", "MSE position", "MSE angle", "RMSE position",
 ERROR_FIGURES = [(f, q) for f in ("mse", "rmse", "mae") for q in ("position", "angle")]
 
 
-# A figure none of whose digits survives the perturbation (reproducible digits 0).
-NOT_REPRODUCED = "n.r."
-
-
-def figure_digits(m) -> dict:
-    """{figure: significant digits it is printed to} ("position.mse", ..., "max_abs_pitch",
-    "control_effort"): metrics' reproducible_digits, the digits that survive a 1e-9 rad change
-    of the initial pitch (ClosedLoop.simulate_reproducible), 4 for each when not measured."""
-    from ..simulate.metrics import REPRODUCED, SHOWN_DIGITS
-    measured = m.get("reproducible_digits") or {}
-    keys = [key if sub is None else f"{key}.{sub}" for key, sub in REPRODUCED]
-    return {key: measured.get(key, SHOWN_DIGITS) for key in keys}
-
-
-def figure_cells(m) -> dict:
-    """A run's figures as its tables print them, each to its :func:`figure_digits`
-    (NOT_REPRODUCED when none survives), under the same keys, and "digits": the run's
-    reproducible digits, the fewest of its figures' ("-" when not measured)."""
-    digits = figure_digits(m)
-    cells = {}
-    for key, d in digits.items():
-        name, _, sub = key.partition(".")
-        value = m[name][sub] if sub else m[name]
-        cells[key] = f"{value:.{d}g}" if d else NOT_REPRODUCED
-    cells["digits"] = str(min(digits.values())) if m.get("reproducible_digits") else "-"
-    return cells
-
-
 def improvement_cell(anpd, other, digits) -> str:
     """An improvement (%) as printed: two decimals, or ``digits`` significant digits (the
     fewer of the two figures' reproducible digits) when that is less than 4."""
+    from ..simulate.metrics import NOT_REPRODUCED
     value = improvement(anpd, other)
     return (f"{value:.2f}" if digits >= 4 else f"{value:.{digits}g}" if digits
             else NOT_REPRODUCED)
@@ -83,8 +55,9 @@ def improvement_cell(anpd, other, digits) -> str:
 def verdict_cell(m):
     """The verdict column: settled (s after the transient), in band, limit cycle, not settled,
     fell; its figures to 2 significant digits, or fewer as the run's figures reproduce
-    (:func:`figure_cells`' digits; none: the words alone)."""
+    (simulate.metrics.figure_digits; none: the words alone)."""
     from ..simulate import verdict_text
+    from ..simulate.metrics import figure_digits
     digits = min(figure_digits(m).values())
     return verdict_text(m, table=True, digits=min(2, digits))
 
@@ -95,10 +68,11 @@ def improvement(anpd, other):
 
 
 def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
+    from ..simulate.metrics import figure_digits, printed_figures
     doc.h(2, title)
     rows = []
     for law, m in metrics_by_law.items():
-        cells = figure_cells(m)
+        cells = printed_figures(m)
         rows.append([law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
                     + [cells["max_abs_pitch"], verdict_cell(m), cells["control_effort"],
                        cells["digits"]])
@@ -124,7 +98,7 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
 def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str:
     """A Table-2-style Markdown table: MSE, RMSE, MAE of position (m) and angle (rad) per law,
     max |pitch|, verdict, control effort, each law's figures to its reproducible digits (the
-    last column, :func:`figure_cells`); ANPD's improvement; the gains each law ran with."""
+    last column, simulate.metrics.printed_figures); ANPD's improvement; the gains each law ran with."""
     doc = Doc()
     _add_comparison(doc, metrics_by_law, title, gains_by_law)
     return doc.markdown()
@@ -487,13 +461,13 @@ def summary_lines(result):
     verdict and RMSEs (m, rad; to its reproducible digits, which are named when fewer than 4),
     and the bound's lines."""
     from ..simulate import verdict_text
-    from ..simulate.metrics import SHOWN_DIGITS
+    from ..simulate.metrics import SHOWN_DIGITS, figure_digits, printed_figures
     text, where = scenario_text(result), _where(result)
     if text:
         yield f"  {where if result.scenario_file is not None else 'case 2'}: {text}"
     for name, run in result.runs.items():
         m = run.metrics
-        cells, fewest = figure_cells(m), min(figure_digits(m).values())
+        cells, fewest = printed_figures(m), min(figure_digits(m).values())
         yield (f"  {law_name(name):9s} {where}: {verdict_text(m, digits=min(2, fewest))}; "
                f"position RMSE {cells['position.rmse']} m, angle RMSE {cells['angle.rmse']} rad"
                + ("" if fewest == SHOWN_DIGITS else f" (reproducible digits: {fewest})"))

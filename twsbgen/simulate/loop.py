@@ -461,13 +461,17 @@ class ClosedLoop:
         return self.result(t, ref, xi, y, limit_cycle_floor(scenario), self._recorded(scenario))
 
     def simulate_reproducible(self, scenario: Scenario = Scenario()) -> Result:
-        """:meth:`simulate`, with metrics["reproducible_digits"]: the significant digits (0 to
-        4) its figures keep when the run is made again from an initial pitch PERTURBATION rad
-        away (simulate.metrics.reproducible_digits; a chaotic run keeps few). Two runs."""
+        """:meth:`simulate`, with metrics["reproducible_digits"] (:meth:`reproduced_digits`)."""
         run = self.simulate(scenario)
-        again = self.simulate(replace(scenario, initial_tilt=scenario.initial_tilt + PERTURBATION))
-        run.metrics["reproducible_digits"] = reproducible_digits(run.metrics, again.metrics)
+        run.metrics["reproducible_digits"] = self.reproduced_digits(scenario, run.metrics)
         return run
+
+    def reproduced_digits(self, scenario: Scenario, m) -> dict:
+        """{figure: the significant digits (0 to 4) of metrics ``m`` of a run of ``scenario``
+        that survive when it is made again from an initial pitch PERTURBATION rad away}
+        (simulate.metrics.reproducible_digits; a chaotic run keeps few). One more run."""
+        again = self.simulate(replace(scenario, initial_tilt=scenario.initial_tilt + PERTURBATION))
+        return reproducible_digits(m, again.metrics)
 
     def _recorded(self, scenario):
         """The disturbance slot a Result records for ``scenario``."""

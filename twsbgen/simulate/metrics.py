@@ -25,12 +25,14 @@ PERTURBATION = 1e-9
 SHOWN_DIGITS = 4
 REPRODUCED = tuple((q, f) for f in ("mse", "rmse", "mae") for q in ("position", "angle")) + (
     ("max_abs_pitch", None), ("control_effort", None))
+# How a figure none of whose digits survives is printed.
+NOT_REPRODUCED = "n.r."
 
 if TYPE_CHECKING:
     from ..result import Result
 
-__all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "agreeing_digits",
-           "reproducible_digits",
+__all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "NOT_REPRODUCED",
+           "agreeing_digits", "reproducible_digits", "figure_digits", "printed_figures",
            "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
            "flatten_metrics"]
 
@@ -132,6 +134,29 @@ def reproducible_digits(m, again, most=SHOWN_DIGITS) -> dict:
     return {key if sub is None else f"{key}.{sub}":
             agreeing_digits(*(x[key] if sub is None else x[key][sub] for x in (m, again)), most)
             for key, sub in REPRODUCED}
+
+
+def figure_digits(m) -> dict:
+    """{figure: significant digits it is printed to} ("position.mse", ..., "max_abs_pitch",
+    "control_effort"): metrics' reproducible_digits (ClosedLoop.simulate_reproducible),
+    SHOWN_DIGITS for each when not measured."""
+    measured = m.get("reproducible_digits") or {}
+    keys = [key if sub is None else f"{key}.{sub}" for key, sub in REPRODUCED]
+    return {key: measured.get(key, SHOWN_DIGITS) for key in keys}
+
+
+def printed_figures(m) -> dict:
+    """A run's figures as every table prints them, each to its :func:`figure_digits`
+    (NOT_REPRODUCED when none survives), under the same keys, and "digits": the run's
+    reproducible digits, the fewest of its figures' ("-" when not measured)."""
+    digits = figure_digits(m)
+    out = {}
+    for key, d in digits.items():
+        name, _, sub = key.partition(".")
+        value = m[name][sub] if sub else m[name]
+        out[key] = f"{value:.{d}g}" if d else NOT_REPRODUCED
+    out["digits"] = str(min(digits.values())) if m.get("reproducible_digits") else "-"
+    return out
 
 
 def objective(result: Result, kind: str = "squared"):

@@ -29,9 +29,10 @@ SETTLE_DWELL = 0.5       # s: ... and at least for this long before the end
 # its own over the tail (the run after its transient, :func:`oscillations`): the channel crosses
 # its tail mean (by more than LIMIT_CYCLE_HYSTERESIS of the tail's peak-to-peak swing, so noise
 # at the mean is no crossing) and turns between the crossings; it holds at least
-# LIMIT_CYCLE_TURNS turning points (two swings: one whole period, so a cycle of period up to the
-# tail's length is seen, a third of the horizon and more), the last less than a period before
-# the end; the later half of its swings (turning point to turning point) is on average at least
+# LIMIT_CYCLE_TURNS turning points (two swings, one whole period: a sine is found whatever its
+# phase when the tail holds 1.7 of its periods, so periods up to a third of the horizon when the
+# transient ends before 0.43 of it, and often when it holds fewer), the last less than a period
+# before the end; the later half of its swings (turning point to turning point) is on average at least
 # its floor (LIMIT_CYCLE_FLOOR rad of pitch, LIMIT_CYCLE_FLOOR_POSITION m of position) and,
 # fitted by a line in log against time, shrinks by less than LIMIT_CYCLE_DECAY per second
 # beyond two standard errors of the fit (a 9 %/s decay is a slow recovery, not a cycle; a
@@ -175,7 +176,7 @@ def oscillations(t, signal, start, floor):
             & (~last | (np.abs(edge_end - extreme) >= hysteresis[half_row])))
     row, value, when = half_row[turn], extreme[turn], when[turn]
     if row.size == 0:
-        return np.zeros(B, bool), nothing, nothing
+        return np.zeros(B, bool), nothing, nothing.copy()
     turns = np.bincount(row, minlength=B)
     pair = row[1:] == row[:-1]
     swing_row = row[1:][pair]
@@ -187,9 +188,9 @@ def oscillations(t, signal, start, floor):
     order = np.arange(len(swing_row)) - np.searchsorted(swing_row, swing_row)
     later = order >= np.where(count >= 4, count // 2, 0)
     # per run: the count and sums that fit log(swing) by a line against time, and the swings' sum
-    x, level, swing_row = middle[later], np.log(np.maximum(swings[later], 1e-300)), swing_row[later]
+    at, level, swing_row = middle[later], np.log(np.maximum(swings[later], 1e-300)), swing_row[later]
     n, sx, sy, sxx, syy, sxy, total = (np.bincount(swing_row, w, B) for w in (
-        None, x, level, x * x, level * level, x * level, swings[later]))
+        None, at, level, at * at, level * level, at * level, swings[later]))
     first_turn, last_turn = nothing.copy(), nothing.copy()
     opening, closing = np.r_[True, ~pair], np.r_[~pair, True]
     first_turn[row[opening]], last_turn[row[closing]] = when[opening], when[closing]

@@ -232,14 +232,17 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.p(prose("simulations", "intro", duration=_g(a.duration)))
     doc.img("simulations.png", "position and pitch of each law in cases 1 and 2")
     rows = []
+    from ...simulate.metrics import printed_figures     # to the digits that reproduce
     for case, per_law in a.metrics.items():
         for law, m in per_law.items():
-            rows.append([case, loop_label(law), _g(m["position"]["rmse"]), _g(m["position"]["mae"]),
-                         _g(m["angle"]["rmse"]), _g(m["angle"]["mae"]), _g(m["max_abs_pitch"]),
-                         _g(m["settling_time"]), _g(m["control_effort"]),
-                         Doc.bad("fell") if m["fallen"] else "no"])
+            f = printed_figures(m)
+            rows.append([case, loop_label(law), f["position.rmse"], f["position.mae"],
+                         f["angle.rmse"], f["angle.mae"], f["max_abs_pitch"],
+                         _g(m["settling_time"]), f["control_effort"],
+                         Doc.bad("fell") if m["fallen"] else "no", f["digits"]])
     doc.table(["case", "law", "position RMSE (m)", "position MAE (m)", "angle RMSE (rad)",
-               "angle MAE (rad)", "max |pitch| (rad)", "settling (s)", "effort (N² m² s)", "fallen"], rows)
+               "angle MAE (rad)", "max |pitch| (rad)", "settling (s)", "effort (N² m² s)", "fallen",
+               "reproducible digits"], rows)
 
     # -- Lyapunov
     doc.h(2, "Lyapunov conditions of Theorem 1")
