@@ -178,7 +178,7 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
             loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
         else:
             loops = {law: ClosedLoop(robot, c) for law, c in controllers.items()}
-        runs = {law: loop.simulate(scenario) for law, loop in loops.items()}
+        runs = {law: loop.simulate_reproducible(scenario) for law, loop in loops.items()}
         first = next(iter(loops.values()))
         sweep = None if options.sweep_pulse is None else sweep_pulse(
             loops, scenario, options.sweep_pulse.amplitudes)

@@ -267,12 +267,13 @@ def sweep_runs(loop: ClosedLoop, scenario: Scenario, amplitudes, threads: int = 
     """``loop`` on ``scenario`` with each pulse amplitude of ``amplitudes`` (the disturbance's
     unit), one batch of runs (ClosedLoop.batch, the pulse scaled run by run). Returns arrays
     over the amplitudes: verdict (str), settling_time (s after the transient, NaN unless
-    settled), transient_end (s), fall_time (s, NaN unless fell), limit_cycle.amplitude_rad,
-    limit_cycle.frequency_hz, max_abs_pitch (rad), position.rmse (m)."""
+    settled), transient_end (s), fall_time (s, NaN unless fell), limit_cycle.channel and the
+    limit_cycle.* figures of metrics.CYCLE_KEYS, max_abs_pitch (rad), position.rmse (m)."""
     unit = dataclasses.replace(scenario, pulse_amplitude=1.0)
     out = loop.batch(unit, xi_scales=np.asarray(amplitudes, float), threads=threads)
-    keys = ("verdict", "settling_time", "transient_end", "fall_time", "limit_cycle.amplitude_rad",
-            "limit_cycle.frequency_hz", "max_abs_pitch", "position.rmse")
+    from .metrics import CYCLE_KEYS
+    keys = ("verdict", "settling_time", "transient_end", "fall_time", "limit_cycle.channel",
+            *(f"limit_cycle.{k}" for k in CYCLE_KEYS), "max_abs_pitch", "position.rmse")
     return {key: out[key] for key in keys}
 
 
