@@ -39,7 +39,8 @@ def row(label, law, m, x_end, speed, radius):
     return ("| " + " | ".join([label, law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
                               + [cells["max_abs_pitch"], speed, x_end,
                                  verdict_cell(m), cells["control_effort"],
-                                 "-" if radius is None else f"{radius:.4f}", cells["digits"]]) + " |")
+                                 "-" if radius is None or np.isnan(radius) else f"{radius:.4f}",
+                                 cells["digits"]]) + " |")
 
 
 def table(title, robot, runs, scenario_of):

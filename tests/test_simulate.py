@@ -365,14 +365,17 @@ def test_a_slow_cycle_in_position_alone_is_found_and_a_decaying_or_settled_one_i
 
 
 def test_published_and_tuned_gains_hold_their_cycles(paper_model):
-    """The untuned NPD of Figs. 7-9 in case 1 (a fast relay cycle in pitch) and the tuned ANPD
-    under the printed pulse on a 40 s horizon (a swing between the clamps of about 25 s, more
-    than a hundred metres peak to peak) are limit cycles, not "up, not settled"."""
+    """The untuned NPD of Figs. 7-9 in case 1 (a fast relay cycle in pitch) and the ANPD tuned
+    on Table 1's objective alone (the tuned_anpd.toml of before issue 25, fragile) under the
+    printed pulse on a 40 s horizon (a swing between the clamps of about 25 s, more than a
+    hundred metres peak to peak) are limit cycles, not "up, not settled"."""
     npd = ClosedLoop(paper_model, load_controller(EXAMPLES / "paper_untuned_gains.toml").replace(law="npd"))
     m = npd.simulate(Scenario(case="1")).metrics
     assert m["verdict"] == "limit_cycle" and "pitch" in m["limit_cycle"]["channel"]
     assert m["limit_cycle"]["pitch_rad"] > 0.5 and m["limit_cycle"]["pitch_period_s"] < 1
-    anpd = ClosedLoop(paper_model, load_controller(EXAMPLES / "tuned_anpd.toml"))
+    table1 = load_controller(EXAMPLES / "anpd_gains.toml").replace(
+        kp1=0.799589, kd1=0.0574769, kp2=15.53, kd2=0.910329, c2=1.1)
+    anpd = ClosedLoop(paper_model, table1)
     m = anpd.simulate(Scenario(case="2", duration=40.0)).metrics
     assert m["verdict"] == "limit_cycle" and m["limit_cycle"]["channel"] == "position"
     assert m["limit_cycle"]["position_m"] > 100 and 20 < m["limit_cycle"]["position_period_s"] < 30
