@@ -281,3 +281,18 @@ def test_no_summary_line_depends_on_the_duration(paper_model, tmp_path):
     assert a.max_errors == b.max_errors
     assert ({k: s["first_unstable"] for k, s in a.locus.items()}
             == {k: s["first_unstable"] for k, s in b.locus.items()})
+
+
+def test_why_the_published_gains_fail_in_si():
+    """docs/controller.md: the outer gains make the PD cascade unstable in continuous time (poles
+    at +5.97 and +3.17e4 1/s); the pitch loop alone is stable in continuous time but not sampled
+    at 0.01 s (largest |z| 2.56)."""
+    from twsbgen.spec import load_controller
+    c = load_controller(EXAMPLES / "paper_ga_gains.toml").replace(law="pd")
+    lin, fb = _linear(EXAMPLES / "paper_sim.toml", c)
+    poles = np.sort(np.linalg.eigvals(lin.Ar + lin.Br @ fb.K).real)
+    assert poles[-2:] == pytest.approx([5.97, 3.17e4], rel=2e-3)
+    inner = np.linalg.eigvals(lin.Ar + lin.Br @ fb.inner)
+    assert np.max(inner.real) <= 1e-9 and np.min(inner.real) == pytest.approx(-347.5, rel=1e-3)
+    sampled = np.abs(np.linalg.eigvals(lin.Ard + lin.Brd @ fb.inner))
+    assert np.max(sampled) == pytest.approx(2.56, rel=1e-3)

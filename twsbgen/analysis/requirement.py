@@ -24,6 +24,7 @@ margins, disk margins, Nyquist); this module is what the verdicts use.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -215,8 +216,8 @@ def loop_figures(A0, B, C, period: float) -> dict:
     shared = np.asarray(A0[0] if S else A0).copy()
     same = S > 0 and np.all(A0 == shared) and np.all(B == B[0])
     I = np.eye(n)
-    if same:
-        G = np.linalg.solve(zs[:, None, None] * I - shared, np.broadcast_to(B[0], (GRID, n, 1)))
+    if same:     # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
+        G = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n, period)
         L = np.einsum("sij,wjk->sw", C, G)
     else:
         G = np.linalg.solve(zs[None, :, None, None] * I - A0[:, None], B[:, None].astype(complex))
@@ -239,6 +240,15 @@ def loop_figures(A0, B, C, period: float) -> dict:
             "phase_deg": phase_deg * nan_unstable, "delay_periods": delay * nan_unstable,
             "radius_delayed": _radius(aug), "time_constant": tau, "damping": damping,
             "frequency_hz": np.abs(s.imag) / (2 * math.pi)}
+
+
+@functools.lru_cache(maxsize=8)
+def _shared_response(A0, B, n, period):
+    """(zI - A0)^-1 B (GRID x n x 1) on the frequency grid, A0 and B as bytes (a cache key)."""
+    A0 = np.frombuffer(A0).reshape(n, n)
+    B = np.frombuffer(B).reshape(n, 1)
+    zs = np.exp(1j * np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID) * period)
+    return np.linalg.solve(zs[:, None, None] * np.eye(n) - A0, np.broadcast_to(B, (GRID, n, 1)))
 
 
 def plant_input_figures(lin, K, period=None) -> dict:
