@@ -25,8 +25,17 @@ def _listed(stdout, folder):
 
 def test_simulate_animates_and_lists_every_file(run_cli, tmp_path):
     out = tmp_path / "sim"
+    # the ANPD gains tuned on Table 1's objective alone (before issue 25): NPD's commands with
+    # them dwarf PD's, which the control plot's own panels are for
+    gains = tmp_path / "table1_anpd.toml"
+    text = (EXAMPLES / "anpd_gains.toml").read_text()
+    for key, value in (("kp1", 0.799589), ("kd1", 0.0574769), ("kp2", 15.53), ("kd2", 0.910329),
+                       ("c2", 1.1)):
+        text = "\n".join(f"{key} = {value}" if line.split(" = ")[0] == key else line
+                         for line in text.splitlines()) + "\n"
+    gains.write_text(text)
     status, stdout, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller",
-                                  EXAMPLES / "tuned_gains.toml", "--case", "2", "--pulse", "gravity_23deg",
+                                  gains, "--case", "2", "--pulse", "gravity_23deg",
                                   "--duration", "4",
                                   "--compare", "pd,npd,anpd", "--animate", "--out", out)
     assert status == 0, err

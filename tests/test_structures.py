@@ -160,7 +160,11 @@ COMMANDS = {
     "simulate": lambda tmp: ["--case", "2", "--pulse-amplitude", "0.05", "--duration", "8",
                              "--compare", "pd,anpd"],
     "analyze": lambda tmp: ["--duration", "3"],
-    "tune": lambda tmp: ["--generations", "1", "--population", "4", "--case", "1"],
+    # nxtway_gs_gains.toml misses the default margins and a GA of 4 sets finds none that keeps
+    # them: the command is what is tested here, so Table 1's ranking (tests/test_requirement.py
+    # tests the margins)
+    "tune": lambda tmp: ["--generations", "1", "--population", "4", "--case", "1",
+                         "--require-margins", "none"],
     "emit-c": lambda tmp: [],
     "emit-py": lambda tmp: [],
     "robustness": lambda tmp: ["--campaign", small_campaign(tmp)],

@@ -26,7 +26,7 @@ import sympy as sp
 
 from .errors import TwsbError
 from .numeric import to_casadi
-from .simulate import ClosedLoop, Scenario, metrics
+from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
 from .trajectory import jerk_limited_knots
 
 __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SilRun", "board_scenario",
@@ -286,8 +286,10 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware
     finally:
         firmware.close()
     c = loop.controller
+    # the verdict's tail starts when the move and the push are over, as simulate's does
     m = metrics(t, out["x"], ref[0], out["pitch"], out["torque_left"], out["torque_right"],
-                c.period, c.fall_limit)
+                c.period, c.fall_limit, quiet_from=transient_end(t, ref, pulse),
+                floor=limit_cycle_floor(scenario))
     m["safe"] = int(safe.max(initial=0))
     cyc = None if any(v is None for v in cycles) else np.array(cycles, dtype=np.int64)
     return SilRun(t=t, x_ref=ref[0], status=status, safe=safe, sensors=samples, cycles=cyc,

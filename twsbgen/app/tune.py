@@ -102,8 +102,8 @@ def tune(robot: RobotSpec | Model, controller: ControllerSpec, config: GAConfig,
                     progress=options.progress)
     if options.robust is not None:
         result.robust = f"{Path(options.robust).name} --robust-samples {options.robust_samples}"
-        if options.robust_cases is None:     # the campaign's own runs, its scenario files too
-            result.robust_runs = tuple(evaluator.cases)
+        if options.robust_cases is None and hasattr(evaluator, "cases"):
+            result.robust_runs = tuple(evaluator.cases)   # the campaign's, its files' too
     if out is not None:
         from ..reports.tune import write_outputs
         write_outputs(result, out, spec_of(robot))
