@@ -517,8 +517,11 @@ class Scorer:
             raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
                             "gain sets")
         values = np.where(np.isfinite(values), values, np.inf)
-        figures = self.stability.figures(cp_sets, self.space.names)
-        radius = np.full(len(todo), np.nan) if figures is None else figures["radius"]
+        # the margins' figures only when they rank (they cost some 10 spectral radii)
+        figures = (self.stability.figures(cp_sets, self.space.names)
+                   if self.requirement is not None else None)
+        radius = (figures["radius"] if figures is not None
+                  else self.stability.radius(cp_sets, self.space.names))
         unstable = radius >= 1.0 - STABILITY_TOLERANCE
         bad = np.broadcast_to(np.asarray(bad, bool), values.shape)
         if figures is not None and self.requirement is not None:

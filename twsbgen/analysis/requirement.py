@@ -142,17 +142,43 @@ def _radius(M):
     return np.max(np.abs(np.linalg.eigvals(M)), axis=-1)
 
 
-def _gain_edges(A0, B, C):
-    """(k_min, k_max) (S,) of the stable interval of k in A0 - k B C around k = 1 (NaN where
-    k = 1 is unstable): a geometric scan to GAIN_LIMIT and to 1e-4 (24 steps each, a factor
-    1.78 or 0.68 apart), then three rounds that split the bracketing step in 8, all the loops
-    and points of a round in one eigenvalue call (a relative precision of about 1e-3)."""
-    BC = B @ C
-    S = BC.shape[0]
+def _poly(roots):
+    """Real coefficients (S, n + 1), leading 1, of the monic polynomials with ``roots`` (S, n)."""
+    c = np.zeros(roots.shape[:-1] + (roots.shape[-1] + 1,), complex)
+    c[..., 0] = 1
+    for j in range(roots.shape[-1]):
+        c[..., 1:j + 2] = c[..., 1:j + 2] - roots[..., j:j + 1] * c[..., 0:j + 1]
+    return c.real
+
+
+def _schur_stable(p):
+    """(...,) bool: every root of the real polynomials p (..., n + 1), leading coefficient
+    first, lies inside the unit circle (the Schur-Cohn-Jury recursion: each reflection
+    coefficient a_m / a_0 of magnitude below 1)."""
+    p = np.array(p, float)
+    ok = np.ones(p.shape[:-1], bool)
+    for m in range(p.shape[-1] - 1, 0, -1):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = p[..., m] / p[..., 0]
+        ok &= np.abs(k) < 1
+        p = p[..., :m] - k[..., None] * p[..., m:0:-1]
+    return ok
+
+
+def _gain_edges(A0, B, C, closed_poles):
+    """(k_min, k_max) (S,) of the stable interval of k in A0 - k B C around k = 1 (k = 1
+    assumed stable; the caller masks the rest): a geometric scan to GAIN_LIMIT and to 1e-4 (24
+    steps each), then three rounds that split the bracketing step in 8 (a relative precision of
+    about 1e-3). The characteristic polynomial of A0 - k B C is a + k (c - a), a and c those of
+    A0 and A0 - B C (C's rank is 1), so each gain is a Schur-Cohn test of a polynomial, not an
+    eigenvalue problem."""
+    S = C.shape[0]
+    a = _poly(np.linalg.eigvals(A0))
+    c = _poly(closed_poles)
+    d = c - a
 
     def stable(k):                      # k (S, P) -> (S, P) stable at each gain
-        M = A0[:, None] - k[:, :, None, None] * BC[:, None]
-        return np.max(np.abs(np.linalg.eigvals(M)), axis=-1) < 1
+        return _schur_stable(a[:, None] + k[..., None] * d[:, None])
 
     out = []
     for far, never in ((GAIN_LIMIT, math.inf), (1e-4, 0.0)):
@@ -164,26 +190,20 @@ def _gain_edges(A0, B, C):
         edge = np.full(S, never)
         if bounded.any():
             rows = np.nonzero(bounded)[0]
-            inside = grid[first_bad[rows] - 1]
-            outside = grid[first_bad[rows]]
+            inside, outside = grid[first_bad[rows] - 1], grid[first_bad[rows]]
+            fractions = np.linspace(0, 1, 9)[1:-1]
             for _ in range(3):
-                fractions = np.linspace(0, 1, 9)[1:-1]
                 points = inside[:, None] * (outside / inside)[:, None] ** fractions
-                inner = stable(points) if len(rows) == S else _stable_rows(A0, BC, rows, points)
+                inner = _schur_stable(a[rows][:, None] + points[..., None] * d[rows][:, None])
                 count = np.argmin(np.column_stack([inner, np.zeros(len(rows), bool)]), axis=1)
-                lo = np.where(count > 0, points[np.arange(len(rows)), np.maximum(count - 1, 0)], inside)
-                hi = np.where(count < len(fractions), points[np.arange(len(rows)),
-                                                             np.minimum(count, len(fractions) - 1)],
-                              outside)
+                at = np.arange(len(rows))
+                lo = np.where(count > 0, points[at, np.maximum(count - 1, 0)], inside)
+                hi = np.where(count < len(fractions),
+                              points[at, np.minimum(count, len(fractions) - 1)], outside)
                 inside, outside = lo, hi
             edge[rows] = inside
         out.append(edge)
     return out[1], out[0]
-
-
-def _stable_rows(A0, BC, rows, k):
-    M = A0[rows][:, None] - k[:, :, None, None] * BC[rows][:, None]
-    return np.max(np.abs(np.linalg.eigvals(M)), axis=-1) < 1
 
 
 def loop_figures(A0, B, C, period: float) -> dict:
@@ -207,7 +227,7 @@ def loop_figures(A0, B, C, period: float) -> dict:
     with np.errstate(divide="ignore", invalid="ignore"):
         tau = np.where(stable, -1 / s.real, math.inf)
         damping = np.where(np.abs(s) > 0, -s.real / np.abs(s), 1.0)
-    k_min, k_max = _gain_edges(A0, B, C)
+    k_min, k_max = _gain_edges(A0, B, C, z)
     k_min, k_max = np.where(stable, k_min, np.nan), np.where(stable, k_max, np.nan)
 
     # frequency response on a grid up to the Nyquist frequency; (zI - A0)^-1 B once when A0 is shared
