@@ -27,3 +27,13 @@ for robot, period, q, r, c1, c2, d1, d2 in DESIGNS:
     print(f"# {robot}: LQR q={q} r={r} at {period} s -> linear {({k: round(float(v), 4) for k, v in linear.items()})}")
     for key, value in anpd.items():
         print(f"{key} = {value:.4f}")
+
+# examples/lqr_gains.toml: the lqr law on paper_sim.toml (its gains are the same discrete LQR at
+# 0.01 s as the cascade's linear gains, twsbgen.analysis.lqr_controller), with the default limits.
+from twsbgen.analysis import lqr_controller
+from twsbgen.spec import controller_defaults
+
+lqr = lqr_controller(derive(load_robot(HERE / "paper_sim.toml")), controller_defaults(period=0.01))
+print("# lqr_gains.toml")
+for key in ("kp1", "kd1", "kp2", "kd2"):
+    print(f"{key} = {getattr(lqr, key)!r}")

@@ -287,8 +287,8 @@ class CaseEvaluator:
 
 
 def reference_scales(model, controller, scenarios, kind="squared"):
-    """tune --normalise: each scenario's J under the reference design, the discrete LQR at the
-    control period written as the clamped PD cascade (analysis.cascade_gains_from_lqr, the
+    """tune --normalise: each scenario's J under the reference design, the lqr law (the
+    discrete LQR at the control period as the clamped PD cascade, analysis.lqr_controller: the
     controller's limits, clamp and period), run once on the nominal robot.
 
     Dividing each case's J by it makes every scenario count about 1 for a set as good as that
@@ -297,14 +297,13 @@ def reference_scales(model, controller, scenarios, kind="squared"):
     magnitude. Returns (scales (cases,), {case: J or None}): None (scale 1) where the reference
     falls or has no cascade form. The same for every law, so normalised J compare across laws.
     """
-    from .analysis import cascade_gains_from_lqr
+    from .analysis import lqr_controller
     from .simulate import ClosedLoop, objective
     try:
-        gains = cascade_gains_from_lqr(model, controller.period)
+        reference = lqr_controller(model, controller)
     except (TwsbError, ValueError, np.linalg.LinAlgError):
         return np.ones(len(scenarios)), {}
-    base = controller.replace(law="pd", **gains)
-    loop = ClosedLoop(model, base)
+    loop = ClosedLoop(model, reference)
     refs = []
     for scenario in scenarios:
         run = loop.simulate(scenario)

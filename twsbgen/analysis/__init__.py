@@ -35,8 +35,8 @@ from .linear import (COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS, Linearisation,
 from .locus import CHANNELS, anpd_locus, channel_errors
 from .full_actuation import (INITIAL_TILT, TOLERANCE, FullyActuated, check_41,
                              full_actuation_check, fully_actuated, fully_actuated_run)
-from .lqr import (LQRDesign, LQRWeights, load_lqr_weights, lqr_design, parse_weights,
-                  state_feedback_loop)
+from .lqr import (LQRDesign, LQRWeights, controller_as, load_lqr_weights, lqr_controller,
+                  lqr_design, parse_weights, state_feedback_loop)
 from .lyapunov import (class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace,
                        positive_intervals, potential_closed_form)
 from .margins import (GAIN_LIMIT, Loop, cascade_loops, float_from_json, frequency_margins,
@@ -61,7 +61,7 @@ __all__ = [
     "LinearFeedback", "measurement_map", "linear_feedback", "band_gains", "closed_loop_matrices",
     # lqr
     "LQRDesign", "lqr_design", "LQRWeights", "load_lqr_weights", "parse_weights",
-    "state_feedback_loop",
+    "state_feedback_loop", "lqr_controller", "controller_as",
     # margins
     "GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
     "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins",

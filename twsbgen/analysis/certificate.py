@@ -85,20 +85,24 @@ class Certificate:
 
 
 def linear_loop_matrix(law, lin: Linearisation, model, controller, lqr=None):
-    """Acd (4 x 4), the sampled linear closed loop of ``law`` (pd, anpd or lqr) at upright.
+    """Acd (4 x 4), the sampled linear closed loop of ``law`` (an analyze key: pd, anpd,
+    lqr_cascade, or lqr, the state-feedback design) at upright.
 
-    pd / anpd: the law's exact linear form (anpd: inside its threshold band); lqr: Ad - Bd K of
-    ``lqr`` (an LQRDesign without integral action). npd has no linearisation at upright.
+    A registry law: its exact linear form with ``controller``'s gains (anpd: inside its
+    threshold band; lqr_cascade: the lqr law); lqr: Ad - Bd K of ``lqr`` (an LQRDesign without
+    integral action). npd has no linearisation at upright.
     """
-    if law == "lqr":
+    from .run import STATE_FEEDBACK, law_key, loop_law
+    if law == STATE_FEEDBACK:
         if lqr is None or lqr.integral:
             raise TwsbError("the certificate needs an LQR design without integral action")
         return lqr.Ad - lqr.Bd @ lqr.K
     from ..laws import LAWS
+    law = loop_law(law)
     if LAWS[law].linear not in ("self", "band"):
-        certified = [name for name, r in LAWS.items() if r.linear in ("self", "band")] + ["lqr"]
+        certified = [law_key(name) for name, r in LAWS.items() if r.linear in ("self", "band")]
         raise TwsbError(f"law '{law}' has no linearisation at upright of its own, so no quadratic "
-                        f"certificate (certified laws: {', '.join(certified)})")
+                        f"certificate (certified laws: {', '.join(certified + [STATE_FEEDBACK])})")
     fb = linear_feedback(lin, LawJacobian(model, controller.replace(law=law)), name=law)
     return closed_loop_matrices(lin, fb)[1]
 

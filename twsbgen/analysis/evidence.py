@@ -17,8 +17,8 @@ import numpy as np
 from ..errors import TwsbError
 from ..laws import LAWS
 from .certificate import certify, linear_loop_matrix
-from .lqr import state_feedback_loop
-from .run import loop_label
+from .lqr import controller_as, state_feedback_loop
+from .run import STATE_FEEDBACK, law_key, loop_label, loop_law
 from .roa import OUTCOMES, ellipse_inside, outcome_counts, roa_grid
 
 __all__ = ["roa_laws", "default_roa_laws", "RoaOptions", "stability_evidence", "evidence_dict", "evidence_section",
@@ -27,13 +27,14 @@ __all__ = ["roa_laws", "default_roa_laws", "RoaOptions", "stability_evidence", "
 
 
 def roa_laws():
-    """What analyze --roa can map: every law of the registry, and analyze's LQR."""
-    return tuple(LAWS) + ("lqr",)
+    """What analyze --roa can map: every law of the registry (by its key, run.law_key: the lqr
+    law is lqr_cascade), and analyze's LQR state feedback ("lqr")."""
+    return tuple(law_key(n) for n in LAWS) + (STATE_FEEDBACK,)
 
 
 def default_roa_laws(law):
     """What analyze --roa maps by default: the paper's three laws, the controller's, the LQR."""
-    return tuple(dict.fromkeys([n for n, r in LAWS.items() if r.paper] + [law, "lqr"]))
+    return tuple(dict.fromkeys([n for n, r in LAWS.items() if r.paper] + [law_key(law), STATE_FEEDBACK]))
 
 
 class RoaOptions:
@@ -55,10 +56,15 @@ class RoaOptions:
         self.duration, self.seed, self.samples = duration, int(seed), int(samples)
 
 
+def _controller(model, controller, law):
+    """The controller of key ``law`` (run.law_key): the lqr law's gains are the design's."""
+    return controller if law == STATE_FEEDBACK else controller_as(model, controller, loop_law(law))
+
+
 def _loop(model, controller, lqr, law):
     from ..simulate import ClosedLoop
-    if law != "lqr":
-        return ClosedLoop(model, controller.replace(law=law), compile=True)
+    if law != STATE_FEEDBACK:
+        return ClosedLoop(model, controller, compile=True)
     loop = state_feedback_loop(model, controller, lqr.K, lqr.integral)
     loop.compile = True
     return loop
@@ -75,12 +81,13 @@ def stability_evidence(model, controller, lin, lqr, options: RoaOptions = RoaOpt
     pitch_range = options.pitch_range or controller.fall_limit
     out = {"options": options, "laws": {}}
     for law in laws:
-        loop = _loop(model, controller, lqr, law)
+        run_as = _controller(model, controller, law)
+        loop = _loop(model, run_as, lqr, law)
         entry = {"certificate": None, "why": ""}
         try:
-            if law == "lqr" and lqr.integral:
+            if law == STATE_FEEDBACK and lqr.integral:
                 raise TwsbError("the LQR has integral action (a fifth state): no certificate on z")
-            Acd = linear_loop_matrix(law, lin, model, controller, lqr)
+            Acd = linear_loop_matrix(law, lin, model, run_as, lqr)
             entry["certificate"] = certify(loop, lin, Acd, law, seed=options.seed,
                                            samples=options.samples, threads=threads)
         except TwsbError as exc:

@@ -4,7 +4,9 @@
 (TOML file, command line); :func:`lqr_design` runs python-control's continuous ``lqr`` on
 z = [x, v, pitch, pitch_rate] (optionally with the integral of the position error, through
 ``lqr``'s ``integral_action``), written u_c = -K z as python-control does; and
-:func:`state_feedback_loop` runs that gain on the nonlinear plant as a simulate.ClosedLoop.
+:func:`state_feedback_loop` runs that gain on the nonlinear plant as a simulate.ClosedLoop;
+:func:`lqr_controller` is the controller of the ``lqr`` law (twsbgen.laws.lqr): the discrete
+design at the control period as the clamped cascade's gains.
 """
 
 from __future__ import annotations
@@ -16,11 +18,11 @@ import numpy as np
 
 from ..errors import TwsbError
 from ..model import Model
-from .feedback import cascade_form
+from .feedback import cascade_form, cascade_gains_from_lqr
 from .linear import REDUCED_STATES, Linearisation, discretise
 
 __all__ = ["LQRDesign", "lqr_design", "LQRWeights", "load_lqr_weights", "parse_weights",
-           "state_feedback_loop"]
+           "state_feedback_loop", "lqr_controller", "controller_as"]
 
 POSITION = np.array([[1.0, 0.0, 0.0, 0.0]])     # x = POSITION z: the state an integral LQR integrates
 
@@ -170,3 +172,37 @@ def state_feedback_loop(model: Model, controller, gain, integral=False):
             return u_c / 2, u_c / 2, 0, next_state
 
     return StateFeedbackLoop(model, controller.replace(law="pd"))
+
+
+def lqr_controller(model: Model, controller, weights: LQRWeights = LQRWeights()):
+    """``controller`` as the ``lqr`` law: its limits (torque_limit per wheel, N m; the
+    pitch_ref_limit clamp and fall_limit, rad), period and integration step kept, its gains
+    replaced by the cascade form of the discrete LQR at its period (cascade_gains_from_lqr:
+    kp1 rad/m, kd1 rad s/m, kp2 N m/rad, kd2 N m s/rad), its units SI (the gains are).
+
+    The one source of the law's gains: simulate's comparison, tune's reference scales and
+    examples/lqr_gains.toml all take them from here. ``weights``: q on [x, v, pitch,
+    pitch_rate], r on the common command; without integral action (the cascade has none).
+    TwsbError when the design has no cascade form with positive gains.
+    """
+    if weights.integral:
+        raise TwsbError("the lqr law's cascade has no integral state: use weights without integral")
+    gains = cascade_gains_from_lqr(model, controller.period, weights.q, weights.r)
+    return controller.replace(law="lqr", position_unit="m", angle_unit="rad", output_scale=1.0,
+                              **{k: float(v) for k, v in gains.items()})
+
+
+def controller_as(model: Model, controller, law: str):
+    """``controller`` run as law ``law``: its own gains (controller.replace(law=law)), except
+    for a law whose gains are a design's (Law.design: lqr) when ``controller`` is another
+    law's, which runs with the design's gains on ``model`` (:func:`lqr_controller`), its
+    limits and period kept. A controller of law ``law`` runs as it is.
+    """
+    from ..laws import get
+    if controller.law == law:
+        return controller
+    if not get(law).design:
+        return controller.replace(law=law)
+    if law != "lqr":
+        raise TwsbError(f"law {law}: no design computes its gains here ({get(law).design})")
+    return lqr_controller(model, controller)

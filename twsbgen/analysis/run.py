@@ -32,7 +32,7 @@ from .poles import is_stable
 from .requirement import (DEFAULT_REQUIREMENT, MarginRequirement, figures_row, loop_figures,
                           plant_input_figures)
 
-__all__ = ["LOOPS", "simulate_states", "default_controller", "own_loop", "loops_of", "loop_label",
+__all__ = ["LOOPS", "STATE_FEEDBACK", "law_key", "simulate_states", "default_controller", "own_loop", "loops_of", "loop_label",
            "Analysis", "analyse", "BandStability"]
 
 #: length (s) of the runs whose largest errors the ANPD locus spans (the paper's horizon)
@@ -41,6 +41,17 @@ LOCUS_HORIZON = 10.0
 #: the linear loops analyze reports for a controller of the paper's ANPD (loops_of("anpd")); a
 #: law's own loop is named after it, with "_band" for a law linear in a threshold band
 LOOPS = ("pd", "anpd_band", "lqr")
+
+#: the key of analyze's LQR state-feedback design (u = -K z of analysis.lqr, unclamped) in LOOPS,
+#: analysis.json and the runs; the lqr law (twsbgen.laws.lqr: the discrete design as the clamped
+#: cascade) is keyed "lqr_cascade" beside it (:func:`law_key`)
+STATE_FEEDBACK = "lqr"
+
+
+def law_key(law):
+    """The key of law ``law``'s own loop and runs in analyze's results: its name, "lqr_cascade"
+    for the lqr law, since "lqr" is the state-feedback design's (STATE_FEEDBACK)."""
+    return f"{law}_cascade" if law == STATE_FEEDBACK else law
 
 
 def simulate_states(loop, scenario):
@@ -90,12 +101,12 @@ def own_loop(law):
     linear = LAWS[law].linear
     if linear is None:
         return None
-    return law if linear == "self" else f"{law}_band"
+    return law_key(law) if linear == "self" else f"{law}_band"
 
 
 def loop_law(loop):
-    """The law whose Jacobian gives linear loop ``loop`` (anpd_band -> anpd)."""
-    return loop.removesuffix("_band")
+    """The law whose Jacobian gives linear loop ``loop`` (anpd_band -> anpd, lqr_cascade -> lqr)."""
+    return STATE_FEEDBACK if loop == law_key(STATE_FEEDBACK) else loop.removesuffix("_band")
 
 
 def loops_of(law):
@@ -107,9 +118,11 @@ def loops_of(law):
 
 def loop_label(loop):
     """A linear loop's name in the report: its law's label, "(band)" for a band form, LQR."""
-    if loop == "lqr":
+    if loop == STATE_FEEDBACK:
         return "LQR"
     law = LAWS[loop_law(loop)].label
+    if loop == law_key(STATE_FEEDBACK):
+        return f"{law} (cascade)"
     return f"{law} (band)" if loop.endswith("_band") else law
 
 
@@ -171,7 +184,7 @@ class Analysis:
         """With --roa: the own law's sampled certificate was found (True/False); None without
         --roa or when the own law was not mapped."""
         laws = (self.evidence or {}).get("laws", {})
-        law = self.controller.law if self.has_controller else "lqr"
+        law = law_key(self.controller.law) if self.has_controller else STATE_FEEDBACK
         if law not in laws:
             return None
         cert = laws[law]["certificate"]
@@ -277,7 +290,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     loops = {}
     if has:   # the paper's three laws (Table 2), and the controller's own law
         for law in dict.fromkeys([name for name, record in LAWS.items() if record.paper] + [c.law]):
-            loops[law] = ClosedLoop(model, c.replace(law=law))
+            loops[law_key(law)] = ClosedLoop(model, c.replace(law=law))
     loops["lqr"] = state_feedback_loop(model, c, design.K, design.integral)
     # Case 2 pushes through a disturbance input; a robot without one is analysed on case 1.
     cases = ("1", "2") if model.spec.xi else ("1",)

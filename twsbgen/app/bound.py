@@ -73,13 +73,14 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
     tune objective, warm started from each law's run that stayed up; in case 2 also the causal
     bound of the pulse (no preview). With ``out``, bound.json and comparison.md are written
     there (all or nothing)."""
+    from ..analysis import controller_as
     from ..bound import law_runs, optimal_bound
     from ..simulate import ClosedLoop, pulse_bound
     from .inputs import model_of, spec_of
 
     scenario = scenario.validate()
     model = model_of(robot)
-    rows, starts = law_runs(model, {law: controller.replace(law=law) for law in options.laws},
+    rows, starts = law_runs(model, {law: controller_as(model, controller, law) for law in options.laws},
                             scenario)
     found = optimal_bound(model, controller, scenario, starts, max_iter=options.max_iter)
     result = BoundResult(spec_of(robot), controller, scenario, found, rows,

@@ -126,11 +126,14 @@ class SimulateResult:
 def law_controllers(controller: ControllerSpec, files: Mapping, integration_step=None) -> dict:
     """{law: ControllerSpec} of ``--compare``: each law of ``files`` ({law: gain file path or
     None}) on its own gain file (loaded with ``integration_step``, s; None: the file's) or,
-    for None, on ``controller``'s gains; each runs as its law."""
+    for None, on ``controller``'s gains; each runs as its law. A law whose gains are a
+    design's (Law.design: lqr) keeps another law's controller as it is: :func:`simulate`
+    gives it the design's gains on the robot (analysis.controller_as)."""
+    from ..laws import get
     from ..spec import load_controller
-    return {law: (controller if path is None else
-                  load_controller(path, integration_step=integration_step)).replace(law=law)
-            for law, path in files.items()}
+    chosen = {law: controller if path is None else load_controller(path, integration_step=integration_step)
+              for law, path in files.items()}
+    return {law: c if get(law).design else c.replace(law=law) for law, c in chosen.items()}
 
 
 def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
@@ -158,7 +161,7 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
         spec = robot if isinstance(robot, RobotSpec) else robot.spec
         if isinstance(controllers, ControllerSpec):
             controllers = {controllers.law: controllers}
-        controllers = {law: c if c.law == law else c.replace(law=law)
+        controllers = {law: c if c.law == law else _run_as(robot, c, law)
                        for law, c in controllers.items()}
         if not controllers:
             raise TwsbError("simulate: no controller to run")
@@ -193,6 +196,17 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
             from ..reports.simulate import write_simulation
             write_simulation(result, result.out, painter, animation=options.animation)
         return result
+
+
+def _run_as(robot, controller, law):
+    """``controller`` as ``law`` (analysis.controller_as): the design's gains for a law whose
+    gains are a design's (the model derived for it from a RobotSpec), else its own."""
+    from ..laws import get
+    if not get(law).design:
+        return controller.replace(law=law)
+    from ..analysis import controller_as
+    from .inputs import model_of
+    return controller_as(model_of(robot), controller, law)
 
 
 def _optimal(model, limits, controllers, scenario):

@@ -79,11 +79,17 @@ def tune(robot: RobotSpec | Model, controller: ControllerSpec, config: GAConfig,
 
     Returns the twsbgen.tune.TuneResult (the best gains, J, history, timings in s); an
     interrupt after the first generation returns the best so far with ``interrupted`` set,
-    written like any other. TwsbError (one line) on a setting the GA cannot run with.
+    written like any other. TwsbError (one line) on a setting the GA cannot run with, and on
+    a law whose gains are a design's (Law.design: lqr), which has nothing to tune.
     """
     from ..tune import tune as run_ga
     from .inputs import model_of, spec_of
 
+    from ..laws import get
+    design = get(controller.law).design
+    if design:      # its gains are the design's by definition: tuning them makes another law
+        raise TwsbError(f"tune: law {controller.law}'s gains are {design}, not tuned; "
+                        "tune --law pd starts from that design (its LQR seed) and tunes the PD cascade")
     config = config.validate()
     if options.robust is not None and config.scenarios:
         raise TwsbError(_NOT_WITH_ROBUST)

@@ -112,8 +112,8 @@ def simulate(robot, controller, law, case, scenario_file, compare, duration, ini
         from ..spec import load_controller, robot_summary
 
         spec = robot_summary(robot)     # a robot run before loads without SymPy
-        ctrl = load_controller(controller, law=law, integration_step=integration_step)
-        files, optimal = parse_compare(compare) if compare else ({ctrl.law: None}, False)
+        ctrl = load_controller(controller, integration_step=integration_step)
+        files, optimal = parse_compare(compare) if compare else ({law or ctrl.law: None}, False)
         controllers = law_controllers(ctrl, files, integration_step)
         scenario = Path(scenario_file) if scenario_file else preset(
             case, duration=duration, initial_tilt=initial_tilt, reference=reference,

@@ -1,4 +1,4 @@
-"""The law registry: every control law twsbgen knows, one module each (pd, npd, anpd, pid).
+"""The law registry: every control law twsbgen knows, one module each (pd, npd, anpd, pid, lqr).
 
 Every command reads laws from here: their names for validation and --compare, their labels
 and colours for reports and plots, their terms for the program twsbgen.controllers builds,
@@ -9,7 +9,7 @@ their linear form for analyze, their seeds and bounds for tune. A new law is a m
 from __future__ import annotations
 
 from ..errors import TwsbError
-from . import anpd, npd, pd, pid
+from . import anpd, lqr, npd, pd, pid
 from .base import INPUT_UNIT, TABLE1_BOUNDS, Cascade, Field, Law
 
 __all__ = ["LAWS", "Law", "Field", "Cascade", "register", "unregister", "get", "names",
@@ -47,5 +47,5 @@ def names() -> tuple:
     return tuple(LAWS)
 
 
-for _module in (pd, npd, anpd, pid):
+for _module in (pd, npd, anpd, pid, lqr):
     register(_module.LAW)

@@ -93,6 +93,11 @@ class Law:
     seed: seed(linear_gains, controller) -> tune's starting gains from a linear design (the
         LQR's cascade gains): None takes them as they are.
     bounds: tune's search range per gain (Table 1's by default).
+    design: for a law whose four gains are a design's rather than the user's (lqr), what
+        computes them from the robot and the controller's period (a phrase for the lines that
+        say so); "" for a law whose gains are the user's. simulate runs another law's
+        controller as this law with the design's gains (the other law's limits and period
+        kept), and tune refuses the law, saying what to tune instead.
     """
     name: str
     label: str
@@ -110,6 +115,7 @@ class Law:
     bounds: dict = None
     cite: str = ""
     paper: bool = False
+    design: str = ""
 
     def __post_init__(self):
         if self.bounds is None:

@@ -19,9 +19,10 @@ LOOP_COLOURS = {"lqr": "tab:green", "open_loop": "0.45"}
 
 def law_colour(law):
     """The colour of ``law`` in every plot (simulate, analyze, the notebook's Result.plot): its
-    registry record's; a linear form is drawn in its law's colour (anpd_band: anpd's); analyze's
-    other loops (lqr, open_loop) theirs; grey for any other."""
-    base = law.removesuffix("_band")
+    registry record's; a linear form is drawn in its law's colour (anpd_band: anpd's,
+    lqr_cascade: the lqr law's); analyze's other loops (open_loop; its LQR state feedback, whose
+    key "lqr" is also the lqr law's name, takes LOOP_COLOURS there) theirs; grey for any other."""
+    base = law.removesuffix("_band").removesuffix("_cascade")
     if base in LAWS:
         return LAWS[base].colour
     return LOOP_COLOURS.get(law, "0.3")

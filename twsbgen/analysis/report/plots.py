@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from ...reports.document import table_number as _g
-from ...reports.plotting import figure, law_colour, save
+from ...reports.plotting import LOOP_COLOURS, figure, law_colour, save
 from ..poles import pole_text
-from ..run import Analysis, loop_label
+from ..run import STATE_FEEDBACK, Analysis, loop_label
 
 __all__ = ["COLOURS", "MARKERS", "plot_poles", "plot_simulations", "plot_lyapunov"]
 
@@ -21,6 +21,8 @@ MARKERS = {"open_loop": "x", "pd": "o", "lqr": "^"}   # a band form "s", another
 
 
 def _colour(name):
+    if name == STATE_FEEDBACK:      # analyze's LQR, not the lqr law of the same name
+        return LOOP_COLOURS[name]
     return COLOURS.get(name) or law_colour(name)
 
 
