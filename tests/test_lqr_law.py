@@ -91,3 +91,50 @@ def test_emit_c_prints_the_pd_cascade_with_the_design(paper_model):
     reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
     for gain in ("kp1", "kd1", "kp2", "kd2"):
         assert reference.DEFAULT_PARAMS[gain] == pytest.approx(getattr(controller, gain), rel=1e-7)
+
+
+def _independent_fall_time(gains, clamp=0.3, torque_limit=1.0, fall_limit=0.8, duration=4.0):
+    """The printed case 2 under the clamped cascade on paper_sim, rebuilt without twsbgen's
+    model, law or loop: the planar equations (both wheels alike, th their angle) written by hand,
+    M [th'', a''] = [2 tau + Mc R h sin(a) a'^2, xi + Mc g h sin(a)], RK4 at 1 ms, the law at
+    10 ms held (zero-order hold). Returns the time (s) the pitch first exceeds fall_limit."""
+    from twsbgen.trajectory import jerk_limited_reference
+    M, R, Mc, h, g = 0.3, 0.05, 0.1, 0.12, 9.81
+    Mtt, Maa = 4 * M * R ** 2 + Mc * R ** 2, 7 / 3 * Mc * h ** 2
+
+    def f(s, tau, t):
+        th, a, thd, ad = s
+        xi = 0.4014257 * np.exp(-(t - 3.0) ** 2 / (2 * 0.25 ** 2))     # 0.2516 N m s
+        mass = [[Mtt, Mc * R * h * np.cos(a)], [Mc * R * h * np.cos(a), Maa]]
+        acc = np.linalg.solve(mass, [2 * tau + Mc * R * h * np.sin(a) * ad ** 2,
+                                     xi + Mc * g * h * np.sin(a)])
+        return np.array([thd, ad, acc[0], acc[1]])
+
+    period, sub = 0.01, 10
+    t = np.arange(int(round(duration / period))) * period
+    x_ref, v_ref, _ = jerk_limited_reference(t, 0.5)
+    s, dt = np.zeros(4), period / sub
+    for n, tn in enumerate(t):
+        if abs(s[1]) > fall_limit:
+            return tn
+        pitch_ref = np.clip(gains["kp1"] * (x_ref[n] - R * s[0]) + gains["kd1"] * (v_ref[n] - R * s[2]),
+                            -clamp, clamp)
+        u = -(gains["kp2"] * (pitch_ref - s[1]) - gains["kd2"] * s[3])
+        tau = float(np.clip(u / 2, -torque_limit, torque_limit))
+        for i in range(sub):
+            ti = tn + i * dt
+            k1 = f(s, tau, ti)
+            k2 = f(s + dt / 2 * k1, tau, ti + dt / 2)
+            k3 = f(s + dt / 2 * k2, tau, ti + dt / 2)
+            k4 = f(s + dt * k3, tau, ti + dt)
+            s = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return None
+
+
+def test_an_independent_rebuild_falls_at_the_same_time(paper_model):
+    """Issue 25 quoted the clamped LQR cascade as surviving the printed pulse (back in band at
+    29.9 s); on this robot with the printed limits it falls at 3.24 s, here and in a rebuild
+    that shares none of twsbgen's model, law or loop (docs/controller.md, "The lqr law")."""
+    lqr = lqr_controller(paper_model, load_controller(PRINTED))
+    gains = {g: getattr(lqr, g) for g in ("kp1", "kd1", "kp2", "kd2")}
+    assert _independent_fall_time(gains) == pytest.approx(3.24)
