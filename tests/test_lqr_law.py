@@ -138,3 +138,15 @@ def test_an_independent_rebuild_falls_at_the_same_time(paper_model):
     lqr = lqr_controller(paper_model, load_controller(PRINTED))
     gains = {g: getattr(lqr, g) for g in ("kp1", "kd1", "kp2", "kd2")}
     assert _independent_fall_time(gains) == pytest.approx(3.24)
+
+
+def test_simulate_law_lqr_on_another_laws_file_runs_the_design(run_cli, tmp_path):
+    status, out, err = run_cli("simulate", ROBOT, "--controller", ANPD, "--law", "lqr",
+                               "--duration", "0.5", "--out", tmp_path / "sim")
+    assert status == 0, err
+    assert "LQR (clamped cascade)" in out
+    status, out, err = run_cli("simulate", ROBOT, "--controller", ANPD, "--compare", "anpd,lqr",
+                               "--duration", "0.5", "--out", tmp_path / "compare")
+    assert status == 0, err
+    table = (tmp_path / "compare" / "comparison.md").read_text()
+    assert "| LQR (clamped cascade) | anpd_gains.toml | 0.541977 | 0.315886 | 5.16226 | 0.860283 | 1 | 1 |" in table

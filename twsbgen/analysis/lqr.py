@@ -178,7 +178,8 @@ def lqr_controller(model: Model, controller, weights: LQRWeights = LQRWeights())
     """``controller`` as the ``lqr`` law: its limits (torque_limit per wheel, N m; the
     pitch_ref_limit clamp and fall_limit, rad), period and integration step kept, its gains
     replaced by the cascade form of the discrete LQR at its period (cascade_gains_from_lqr:
-    kp1 rad/m, kd1 rad s/m, kp2 N m/rad, kd2 N m s/rad), its units SI (the gains are).
+    kp1 rad/m, kd1 rad s/m, kp2 N m/rad, kd2 N m s/rad), its units SI (the gains are), its
+    exponents c1 = c2 = 1 (its terms are linear; an ANPD file's 0.5 would only mislead a table).
 
     The one source of the law's gains: simulate's comparison, tune's reference scales and
     examples/lqr_gains.toml all take them from here. ``weights``: q on [x, v, pitch,
@@ -189,7 +190,7 @@ def lqr_controller(model: Model, controller, weights: LQRWeights = LQRWeights())
         raise TwsbError("the lqr law's cascade has no integral state: use weights without integral")
     gains = cascade_gains_from_lqr(model, controller.period, weights.q, weights.r)
     return controller.replace(law="lqr", position_unit="m", angle_unit="rad", output_scale=1.0,
-                              **{k: float(v) for k, v in gains.items()})
+                              c1=1.0, c2=1.0, **{k: float(v) for k, v in gains.items()})
 
 
 def controller_as(model: Model, controller, law: str):

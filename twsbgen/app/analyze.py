@@ -39,8 +39,9 @@ class AnalyzeOptions:
     roa: certify each law and map its region of attraction (analysis.evidence.RoaOptions: grid
         points along pitch and pitch rate, their half-ranges in rad and rad/s, each run's
         length in s, the certificate's seed); None: no map.
-    roa_laws: the laws certified and mapped (registry laws and "lqr"); None: pd, npd, anpd,
-        the controller's law and lqr.
+    roa_laws: the laws certified and mapped (registry laws by analysis.law_key, the lqr law as
+        "lqr_cascade", and "lqr", the state-feedback design); None: pd, npd, anpd, the
+        controller's law and lqr.
     command: the command line that reproduces the run, printed in the report ("" for none).
     requirement: the margins --require-stable asks of the own loop
         (analysis.requirement.MarginRequirement, or its --require-margins text; None: the

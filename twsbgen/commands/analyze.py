@@ -86,7 +86,8 @@ def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=N
 @click.option("--roa-rate", type=float, default=5.0, show_default=True, help="Half-range of the initial pitch rate (rad/s).")
 @click.option("--roa-duration", type=float, default=20.0, show_default=True, help="Length of each run (s).")
 @click.option("--roa-laws", default=None, help="Laws to map, comma-separated: any law of the "
-              "registry and lqr [default: pd, npd, anpd, the controller's law, lqr].")
+              "registry (the lqr law as lqr_cascade) and lqr, the state-feedback LQR "
+              "[default: pd, npd, anpd, the controller's law, lqr].")
 @click.option("--roa-seed", type=int, default=0, show_default=True, help="Seed of the certificate's samples.")
 @out_option("Output folder (default: out/<robot name>/analyze/).")
 def analyze(robot, controller, lqr_q, lqr_r, lqr_integral, lqr_file, duration, require_stable,
