@@ -61,8 +61,12 @@ def test_plots_use_one_colour_per_law_everywhere():
     from twsbgen.laws import LAWS
     from twsbgen.reports.plotting import law_colour
     for law, record in LAWS.items():      # analyze's plots, simulate's and a band form alike
-        assert plots._colour(law) == law_colour(law) == law_colour(f"{law}_band") == record.colour
-    colours = [law_colour(law) for law in [*LAWS, "lqr", "open_loop"]]
+        # analyze keys the lqr law's loop lqr_cascade: its "lqr" is the LQR state feedback
+        key = "lqr_cascade" if law == "lqr" else law
+        assert plots._colour(key) == law_colour(law) == law_colour(f"{law}_band") == record.colour
+    # every law and analyze's other loops (its LQR state feedback, the open loop) apart
+    colours = [law_colour(law) for law in LAWS] + [plots._colour(plots.STATE_FEEDBACK),
+                                                   plots._colour("open_loop")]
     assert len(set(colours)) == len(colours)
 
 

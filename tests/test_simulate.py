@@ -192,7 +192,7 @@ def test_simulate_cli_compare(tmp_path, run_cli):
 
 
 BAD_CONTROLLERS = {
-    "unknown_law": ('law = "anpd"', 'law = "lqr"', "law", "unknown law 'lqr'"),
+    "unknown_law": ('law = "anpd"', 'law = "mpc"', "law", "unknown law 'mpc'"),
     "negative_gain": ("kp2 = 1.6324", "kp2 = -1.6324", "kp2", "must not be negative"),
     "zero_delta": ("delta1 = 0.1", "delta1 = 0.0", "delta1", "must be a positive number"),
     "class_k": ("c1 = 0.5", "c1 = -0.5", "c1", "class-K condition of eq. (37)"),
@@ -217,7 +217,7 @@ def test_bad_controller_exits_2(case, tmp_path, run_cli):
 
 
 def test_bad_scenario_and_law_options(tmp_path, run_cli):
-    for args, problem in ((["--initial-tilt", "nan"], "not finite"), (["--law", "lqr"], "Invalid value"),
+    for args, problem in ((["--initial-tilt", "nan"], "not finite"), (["--law", "mpc"], "Invalid value"),
                           (["--compare", "pd,foo"], "unknown law 'foo'"), (["--dt", "0.003"], "whole number")):
         status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
                                  "--out", tmp_path / "o", *args)
