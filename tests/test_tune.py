@@ -452,3 +452,22 @@ def test_unstable_and_oscillating_sets_rank_below_stable_ones(paper_model, anpd)
                                              bounds=T.bounds_with([("kd2", 0.0, 5.0)])),
                evaluator=prefers_weak_damping, closed_loop=loop)
     assert BandStability(paper_model, anpd).radius([r.gains])[0] < 1
+
+
+def test_the_command_line_in_gains_toml_is_shell_quoted(run_cli, tmp_path):
+    """Issue 28 item 7: a robot file named r$(touch X).toml gives a `# command:` line that a
+    shell takes back as the same words, running nothing."""
+    import shlex
+    import subprocess
+    robot = tmp_path / "r$(touch X).toml"
+    robot.write_text((EXAMPLES / "paper_sim.toml").read_text())
+    out = tmp_path / "out"
+    status, _, err = run_cli("tune", robot, "--controller", GAINS, "--generations", "1",
+                             "--population", "4", "--case", "1", "--no-progress", "--out", out)
+    assert status == 0, err
+    line = next(x for x in (out / "gains.toml").read_text().splitlines() if x.startswith("# command: "))
+    command = line.removeprefix("# command: ")
+    words = shlex.split(command)
+    assert words[:3] == ["twsbgen", "tune", robot.name]
+    subprocess.run(["bash", "-c", "true " + command.removeprefix("twsbgen ")], cwd=tmp_path, check=True)
+    assert not (tmp_path / "X").exists()

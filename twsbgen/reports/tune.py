@@ -14,6 +14,7 @@ the objective, run the GA, write) :mod:`twsbgen.app.tune`, the click shell
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 from ..jsonable import jsonable
@@ -45,26 +46,31 @@ def gains_toml(result: TuneResult, robot=None) -> str:
              for line in header_lines("GA-tuned gains (twsbgen tune)", inputs)]
     bounds = ", ".join(f"{g} [{_number(lo)}, {_number(hi)}]" for g, (lo, hi) in cfg.bounds.items())
     case = next((k for k, v in CASE_CHOICES.items() if v == tuple(cfg.cases)), ",".join(cfg.cases))
-    # --robust without --case scores the campaign's own runs: no --case in its command line
-    case_option = "" if result.robust_runs is not None else f" --case {case}"
-    command = (f"twsbgen tune {robot.path.name if robot is not None else 'ROBOT.toml'} "
-               f"--controller {Path(c.path).name} --law {c.law} --generations {cfg.generations} "
-               f"--population {cfg.population} --crossover {cfg.crossover} "
-               f"--mutation {cfg.mutation} --seed {cfg.seed}{case_option} "
-               f"--objective {cfg.objective}" + (f" --pulse {cfg.pulse}" if cfg.pulse != "printed" else ""))
+    # the command as a shell would take it back (shlex.join: file names are free text)
+    argv = ["twsbgen", "tune", robot.path.name if robot is not None else "ROBOT.toml",
+            "--controller", Path(c.path).name, "--law", c.law,
+            "--generations", str(cfg.generations), "--population", str(cfg.population),
+            "--crossover", str(cfg.crossover), "--mutation", str(cfg.mutation),
+            "--seed", str(cfg.seed)]
+    if result.robust_runs is None:      # --robust without --case scores the campaign's own runs
+        argv += ["--case", case]
+    argv += ["--objective", cfg.objective] + (["--pulse", cfg.pulse] if cfg.pulse != "printed" else [])
     if cfg.normalise:
-        command += " --normalise"
+        argv.append("--normalise")
     requirement = cfg.margin_requirement
     if requirement is None:
-        command += " --require-margins none"
+        argv += ["--require-margins", "none"]
     elif requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
-        command += f" --require-margins {requirement.text()}"
-    command += "".join(f" --bound {g}={_number(lo)}:{_number(hi)}"
-                       for g, (lo, hi) in cfg.bounds.items() if (lo, hi) != LAWS[c.law].bounds[g])
+        argv += ["--require-margins", requirement.text()]
+    for g, (lo, hi) in cfg.bounds.items():
+        if (lo, hi) != LAWS[c.law].bounds[g]:
+            argv += ["--bound", f"{g}={_number(lo)}:{_number(hi)}"]
     if result.robust is not None:
-        command += f" --robust {result.robust}"
-    elif result.evaluator_name != "CaseEvaluator":
-        command += " (custom evaluator)"
+        campaign, _, samples = result.robust.rpartition(" --robust-samples ")
+        argv += ["--robust", campaign, "--robust-samples", samples]
+    command = shlex.join(argv)
+    if result.robust is None and result.evaluator_name != "CaseEvaluator":
+        command += "   # (custom evaluator)"
     lines += [f"# command: {python_comment(command)}"]
     lines += [
         f"# GA: {result.generations} generations x {cfg.population}, crossover {cfg.crossover}, "
