@@ -89,6 +89,13 @@ def test_scenario_file_drives_simulate_and_tune(tmp_path, scenario_file, run_cli
     (SCENARIO.replace("v_max = 0.3", "v_max = \"fast\""), "reference.v_max", "expected a number"),
     (SCENARIO + "[noise]\npitch = -0.01\n", "noise.pitch", "must be >= 0"),
     (SCENARIO.replace("[initial]", "[initial]\nyaw = 1"), "initial.yaw", "unknown key"),
+    # issue 28: values outside their physical range (they overflowed, divided by zero, or left
+    # the reference at rest), each named by its key
+    (SCENARIO.replace("duration = 6.0", "duration = 1e308"), "duration", "outside [0, 1e+06] s"),
+    (SCENARIO.replace("width = 0.4", "width = 5e-324"), "disturbance.width", "outside [1e-06"),
+    (SCENARIO.replace("distance = 0.2", "distance = 1e308"), "reference.distance", "outside"),
+    (SCENARIO.replace("[initial]", "[initial]\npitch = 1e308").replace("pitch = 0.02\n", ""),
+     "initial.pitch", "outside [-1.5708, 1.5708] rad"),
 ])
 def test_a_bad_scenario_file_is_one_line_naming_file_and_key(tmp_path, run_cli, text, key, problem):
     path = _write(tmp_path / "bad.toml", text)

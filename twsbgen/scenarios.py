@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .errors import SpecError, TwsbError
 from .simulate import CASES, PULSES, SHAPES, Scenario
+from .simulate.scenario import ScenarioValueError
 from .spec import free_text, number, read_toml, table
 from .text import MAX_DESCRIPTION
 
@@ -31,6 +32,13 @@ DISTURBANCE_KEYS = ("channel", "shape", "amplitude", "centre", "time", "width", 
 NOISE_KEYS = {"pitch": "noise_pitch", "wheel": "noise_wheel", "seed": "seed"}
 INITIAL_KEYS = {"pitch": "initial_tilt"}
 TOP_KEYS = ("description", "duration", "reference", "disturbance", "initial", "noise")
+# a Scenario field -> the file's key that sets it (for errors)
+FILE_KEYS = {"duration": "duration",
+             **{f: f"reference.{k}" for k, f in REFERENCE_KEYS.items()},
+             **{f: f"initial.{k}" for k, f in INITIAL_KEYS.items()},
+             **{f: f"noise.{k}" for k, f in NOISE_KEYS.items()},
+             "pulse_centre": "disturbance.centre", "pulse_width": "disturbance.width",
+             "pulse_angle": "disturbance.angle", "pulse_amplitude": "disturbance.amplitude"}
 
 
 def preset(case: str, **changes) -> Scenario:
@@ -152,5 +160,7 @@ def _scenario(data, path, spec):
     scenario = Scenario(**values)
     try:
         return scenario.validate()
+    except ScenarioValueError as exc:       # the file's key of the field that is out of range
+        raise SpecError(path, FILE_KEYS.get(exc.field), str(exc)) from None
     except TwsbError as exc:
         raise SpecError(path, None, str(exc)) from None

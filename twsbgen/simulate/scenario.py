@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import TwsbError
 from ..trajectory import jerk_limited_reference, step_reference
 
-__all__ = ["CASES", "PRINTED_AMPLITUDE", "PULSES", "SHAPES", "Scenario", "reference_of",
+__all__ = ["CASES", "PRINTED_AMPLITUDE", "PULSES", "SHAPES", "Scenario", "ScenarioValueError", "reference_of",
            "pulse_amplitude", "pulse_at", "pulse_impulse", "pulse_label", "disturbance_channel",
            "disturbance_input", "measurement_noise"]
 
@@ -33,6 +33,14 @@ PULSES = {
     "gravity_23deg": "reading: the gravity torque on the pitch at a 23 deg lean, |G_pitch(23 deg)|",
 }
 SHAPES = ("gaussian", "step")
+
+
+class ScenarioValueError(TwsbError):
+    """A scenario number outside its physical range (Scenario.RANGES): ``field`` names it."""
+
+    def __init__(self, field, message):
+        self.field = field
+        super().__init__(message)
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,17 @@ class Scenario:
         """Whether the measured angles get the seeded Gaussian noise (case "noise" or with_noise)."""
         return self.case == "noise" or self.with_noise
 
+    # The physical range of each number (unit): a value outside is a mistake, not a scenario
+    # (a 1e308 s horizon overflowed the step count, a 5e-324 s width divided by zero, a 1e308 m
+    # move left the reference at rest). ``ScenarioValueError.field`` names the field.
+    RANGES = {"duration": (0.0, 1e6, "s"), "initial_tilt": (-math.pi / 2, math.pi / 2, "rad"),
+              "distance": (-1e6, 1e6, "m"), "start": (-1e6, 1e6, "s"),
+              "v_max": (0.0, 1e3, "m/s"), "a_max": (0.0, 1e4, "m/s^2"), "j_max": (0.0, 1e6, "m/s^3"),
+              "pulse_amplitude": (-1e6, 1e6, "in the disturbance's unit"),
+              "pulse_angle": (-math.pi, math.pi, "rad"), "pulse_centre": (-1e6, 1e6, "s"),
+              "pulse_width": (1e-6, 1e6, "s"), "noise_pitch": (0.0, 10.0, "rad"),
+              "noise_wheel": (0.0, 10.0, "rad")}
+
     def validate(self):
         if self.case not in CASES:
             raise TwsbError(f"unknown case '{self.case}' (choose {', '.join(CASES)})")
@@ -97,9 +116,14 @@ class Scenario:
             if not math.isfinite(getattr(self, name)):
                 raise TwsbError(f"scenario {name} is not finite")
         if self.duration <= 0:
-            raise TwsbError("scenario duration must be positive")
+            raise ScenarioValueError("duration", "scenario duration must be positive")
         if min(self.noise_pitch, self.noise_wheel) < 0 or self.pulse_width <= 0:
             raise TwsbError("noise levels must be >= 0 and the pulse width > 0")
+        for name, (low, high, unit) in self.RANGES.items():
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and low <= value <= high):
+                raise ScenarioValueError(name, f"scenario {name} = {value:g} is outside "
+                                               f"[{low:g}, {high:g}] {unit}")
         return self
 
 def reference_of(scenario: Scenario, t) -> np.ndarray:
