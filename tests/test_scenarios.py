@@ -91,7 +91,7 @@ def test_scenario_file_drives_simulate_and_tune(tmp_path, scenario_file, run_cli
     (SCENARIO.replace("[initial]", "[initial]\nyaw = 1"), "initial.yaw", "unknown key"),
     # issue 28: values outside their physical range (they overflowed, divided by zero, or left
     # the reference at rest), each named by its key
-    (SCENARIO.replace("duration = 6.0", "duration = 1e308"), "duration", "outside [0, 1e+06] s"),
+    (SCENARIO.replace("duration = 6.0", "duration = 1e308"), "duration", "outside [0, 1e+09] s"),
     (SCENARIO.replace("width = 0.4", "width = 5e-324"), "disturbance.width", "outside [1e-06"),
     (SCENARIO.replace("distance = 0.2", "distance = 1e308"), "reference.distance", "outside"),
     (SCENARIO.replace("[initial]", "[initial]\npitch = 1e308").replace("pitch = 0.02\n", ""),

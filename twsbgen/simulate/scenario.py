@@ -88,8 +88,10 @@ class Scenario:
 
     # The physical range of each number (unit): a value outside is a mistake, not a scenario
     # (a 1e308 s horizon overflowed the step count, a 5e-324 s width divided by zero, a 1e308 m
-    # move left the reference at rest). ``ScenarioValueError.field`` names the field.
-    RANGES = {"duration": (0.0, 1e6, "s"), "initial_tilt": (-math.pi / 2, math.pi / 2, "rad"),
+    # move left the reference at rest). ``ScenarioValueError.field`` names the field. The
+    # horizon's bound is loose: the step and memory budgets (twsbgen.limits) refuse long runs
+    # first, with the number of control periods.
+    RANGES = {"duration": (0.0, 1e9, "s"), "initial_tilt": (-math.pi / 2, math.pi / 2, "rad"),
               "distance": (-1e6, 1e6, "m"), "start": (-1e6, 1e6, "s"),
               "v_max": (0.0, 1e3, "m/s"), "a_max": (0.0, 1e4, "m/s^2"), "j_max": (0.0, 1e6, "m/s^3"),
               "pulse_amplitude": (-1e6, 1e6, "in the disturbance's unit"),
