@@ -165,20 +165,19 @@ def _schur_stable(p):
     return ok
 
 
-def _gain_edges(A0, B, C, closed_poles):
+def _gain_edges(A0, closed_poles):
     """(k_min, k_max) (S,) of the stable interval of k in A0 - k B C around k = 1 (k = 1
     assumed stable; the caller masks the rest): a geometric scan to GAIN_LIMIT and to 1e-4 (24
     steps each), then three rounds that split the bracketing step in 8 (a relative precision of
     about 1e-3). The characteristic polynomial of A0 - k B C is a + k (c - a), a and c those of
     A0 and A0 - B C (C's rank is 1), so each gain is a Schur-Cohn test of a polynomial, not an
     eigenvalue problem."""
-    S = C.shape[0]
+    S = len(closed_poles)
     a = _poly(np.linalg.eigvals(A0))
-    c = _poly(closed_poles)
-    d = c - a
+    d = _poly(closed_poles) - a
 
-    def stable(k):                      # k (S, P) -> (S, P) stable at each gain
-        return _schur_stable(a[:, None] + k[..., None] * d[:, None])
+    def stable(k, rows=slice(None)):    # k (loops, P) -> (loops, P): stable at each gain
+        return _schur_stable(a[rows][:, None] + k[..., None] * d[rows][:, None])
 
     out = []
     for far, never in ((GAIN_LIMIT, math.inf), (1e-4, 0.0)):
@@ -194,7 +193,7 @@ def _gain_edges(A0, B, C, closed_poles):
             fractions = np.linspace(0, 1, 9)[1:-1]
             for _ in range(3):
                 points = inside[:, None] * (outside / inside)[:, None] ** fractions
-                inner = _schur_stable(a[rows][:, None] + points[..., None] * d[rows][:, None])
+                inner = stable(points, rows)
                 count = np.argmin(np.column_stack([inner, np.zeros(len(rows), bool)]), axis=1)
                 at = np.arange(len(rows))
                 lo = np.where(count > 0, points[at, np.maximum(count - 1, 0)], inside)
@@ -227,20 +226,20 @@ def loop_figures(A0, B, C, period: float) -> dict:
     with np.errstate(divide="ignore", invalid="ignore"):
         tau = np.where(stable, -1 / s.real, math.inf)
         damping = np.where(np.abs(s) > 0, -s.real / np.abs(s), 1.0)
-    k_min, k_max = _gain_edges(A0, B, C, z)
+    k_min, k_max = _gain_edges(A0, z)
     k_min, k_max = np.where(stable, k_min, np.nan), np.where(stable, k_max, np.nan)
 
     # frequency response on a grid up to the Nyquist frequency; (zI - A0)^-1 B once when A0 is shared
-    omega = np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID)
-    zs = np.exp(1j * omega * period)
+    omega = _frequencies(period)
     shared = np.asarray(A0[0] if S else A0).copy()
-    same = S > 0 and np.all(A0 == shared) and np.all(B == B[0])
-    I = np.eye(n)
-    if same:     # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
+    if S > 0 and np.all(A0 == shared) and np.all(B == B[0]):
+        # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
         G = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n, period)
         L = np.einsum("sij,wjk->sw", C, G)
     else:
-        G = np.linalg.solve(zs[None, :, None, None] * I - A0[:, None], B[:, None].astype(complex))
+        zs = np.exp(1j * omega * period)
+        G = np.linalg.solve(zs[None, :, None, None] * np.eye(n) - A0[:, None],
+                            B[:, None].astype(complex))
         L = np.einsum("sij,swjk->sw", C, G)
     mag = np.log(np.maximum(np.abs(L), 1e-300))
     phase_deg = np.full(S, math.inf)
@@ -262,12 +261,17 @@ def loop_figures(A0, B, C, period: float) -> dict:
             "frequency_hz": np.abs(s.imag) / (2 * math.pi)}
 
 
+def _frequencies(period):
+    """The GRID frequencies (rad/s) of the margins: 1e-3 rad/s to just below Nyquist."""
+    return np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID)
+
+
 @functools.lru_cache(maxsize=8)
 def _shared_response(A0, B, n, period):
     """(zI - A0)^-1 B (GRID x n x 1) on the frequency grid, A0 and B as bytes (a cache key)."""
     A0 = np.frombuffer(A0).reshape(n, n)
     B = np.frombuffer(B).reshape(n, 1)
-    zs = np.exp(1j * np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID) * period)
+    zs = np.exp(1j * _frequencies(period) * period)
     return np.linalg.solve(zs[:, None, None] * np.eye(n) - A0, np.broadcast_to(B, (GRID, n, 1)))
 
 

@@ -283,8 +283,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
                              for L in cascade_loops(lin, feedback[name], d)]
     margins["lqr"] = [loop_margins(L) for d in (False, True) for L in lqr_loops(design, d, lin.period)]
     figures = {name: margin_figures(lin, fb) for name, fb in feedback.items() if fb is not None}
-    figures["lqr"] = {"wheel command": figures_row(
-        loop_figures(design.Ad, design.Bd, design.K[None], lin.period))}
+    figures["lqr"] = {"wheel command": _figures_of(lqr_loops(design, True, lin.period)[0])}
 
     simulations, metrics, states = {}, {}, {}
     loops = {}
@@ -337,12 +336,16 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
 
 def margin_figures(lin: Linearisation, fb) -> dict:
     """The sampled loop of linear feedback ``fb`` (a LinearFeedback) measured at its two break
-    points (analysis.requirement.loop_figures): the wheel command (what the requirement
-    judges) and the pitch measurement (the inner feedback, the position loop closed)."""
-    outer_closed = lin.Ard + lin.Brd * fb.inner_ref @ fb.outer
-    return {"wheel command": figures_row(loop_figures(lin.Ard, lin.Brd, -fb.K[None], lin.period)),
-            "pitch measurement": figures_row(loop_figures(outer_closed, lin.Brd, -fb.inner[None],
-                                                          lin.period))}
+    points (analysis.requirement.loop_figures, on margins.cascade_loops' loops): the wheel
+    command (what the requirement judges) and the pitch measurement (the inner feedback, the
+    position loop closed)."""
+    plant, pitch, _ = cascade_loops(lin, fb, discrete=True)
+    return {"wheel command": _figures_of(plant), "pitch measurement": _figures_of(pitch)}
+
+
+def _figures_of(loop):
+    """analysis.requirement's figures of one margins.Loop (sampled)."""
+    return figures_row(loop_figures(loop.A, loop.B, loop.C[None], loop.period))
 
 
 class BandStability:

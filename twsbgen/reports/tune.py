@@ -60,7 +60,7 @@ def gains_toml(result: TuneResult, robot=None) -> str:
     requirement = cfg.margin_requirement
     if requirement is None:
         argv += ["--require-margins", "none"]
-    elif requirement.text() != "gain=0.5:2,phase=30,delay=1,tau=0.5":
+    elif requirement != type(requirement)():      # not the default MarginRequirement
         argv += ["--require-margins", requirement.text()]
     for g, (lo, hi) in cfg.bounds.items():
         if (lo, hi) != LAWS[c.law].bounds[g]:

@@ -111,19 +111,17 @@ class Scenario:
             raise TwsbError(f"unknown pulse '{self.pulse}' (choose {', '.join(PULSES)})")
         if not isinstance(self.with_noise, bool):
             raise TwsbError(f"scenario with_noise must be true or false, got {self.with_noise!r}")
-        if self.pulse_amplitude is not None and not math.isfinite(self.pulse_amplitude):
-            raise TwsbError("scenario pulse_amplitude is not finite")
-        for name in ("duration", "initial_tilt", "distance", "pulse_angle", "noise_pitch",
-                     "noise_wheel", "pulse_width"):
-            if not math.isfinite(getattr(self, name)):
-                raise TwsbError(f"scenario {name} is not finite")
+        for name in self.RANGES:             # every number finite (pulse_amplitude None: the reading)
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ScenarioValueError(name, f"scenario {name} is not finite")
         if self.duration <= 0:
             raise ScenarioValueError("duration", "scenario duration must be positive")
         if min(self.noise_pitch, self.noise_wheel) < 0 or self.pulse_width <= 0:
             raise TwsbError("noise levels must be >= 0 and the pulse width > 0")
         for name, (low, high, unit) in self.RANGES.items():
             value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and low <= value <= high):
+            if value is not None and not low <= value <= high:
                 raise ScenarioValueError(name, f"scenario {name} = {value:g} is outside "
                                                f"[{low:g}, {high:g}] {unit}")
         return self
