@@ -228,7 +228,7 @@ def test_gain_and_parameter_terms_run_once_per_block(paper_model):
     setup = source[source.index("static void setup"):source.index("static void period")]
     period = source[source.index("static void period"):source.index("void twsb_batch_run")]
     hoisted = setup.count("h[")
-    assert hoisted >= 20 and "VPOW" in setup            # a pow of a gain among them
+    assert hoisted >= 20 and "vpow" in setup            # a pow of a gain among them
     assert period.count("h[") >= 1 and "a4[" in setup and "a5[" in setup
 
 

@@ -6,17 +6,24 @@ one operation per instruction on a work vector) and prints C in which every work
 GCC vector of W doubles, one lane per run (W = 8 with AVX-512, 4 with AVX2, 2 with SSE2), and
 every operation one vector operation; the loop over the control periods is inside C, so a block
 of W runs is one call. The operations are CasADi's, in its order, with no reassociation or
-contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests. Two
-differences from CasADi's compiled C, both with libmvec only: sin and cos (and exp, log, pow):
-glibc's libmvec computes W of them at once, within 4 ulp of libm's; and a divisor shared by
-several divisions is inverted once, x * (1 / d) within 1.5 ulp of x / d (a vector division
-costs 16 multiplications' time; with casadi.solve's mass-matrix solve, 7 divisions by the
-determinant per RK4 stage, this took 16 % off the kernel's CPU time; numeric.mass_solve now
-divides once itself). A run then differs from the single-run path by about
-1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp). With
-``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes the
-same bits as CasADi's scalar C. Lanes never mix, so a run's result does not depend on its
-block or on the number of threads.
+contraction (-ffp-contract=off, no -ffast-math), and the guards keep their isfinite tests.
+
+**The same bits on every machine.** Every operation is an IEEE one (+ - * / sqrt, comparisons,
+bit masks), which rounds the same in every lane of every width and instruction set, except
+sin, cos, tan, exp, log and pow, which libm and libmvec compute with code chosen for the
+processor (glibc's FMA and AVX-512 variants round differently in the last bit, and a chaotic run
+multiplies that into another GA path). The default kernel therefore computes them with its own
+vector functions (:data:`VECTOR_MATH`: fdlibm's polynomials in plain vector arithmetic, errors
+below 1 ulp, pow within |b log a| + 2 ulp), so a run's bits depend on neither the lane width, nor
+the ISA, nor the thread count (tests/test_batch_kernel.py forces each width and ISA this machine
+runs and compares bytes). One more difference from CasADi's compiled C: a divisor shared by
+several divisions is inverted once, x * (1 / d) within 1.5 ulp of x / d (a vector division costs
+16 multiplications' time; with casadi.solve's mass-matrix solve, 7 divisions by the determinant
+per RK4 stage, this took 16 % off the kernel's CPU time). A run then differs from the single-run
+path by about 1e-15 relative (more where a run is chaotic: a limit cycle on the torque clamp).
+With ``host_target(vector_math=False)`` (libm lane by lane, every division) every lane computes
+the same bits as CasADi's scalar C on this machine. Lanes never mix, so a run's result does not
+depend on its block or on the number of threads.
 
 :class:`BatchKernel` compiles the source once (numeric.compile_shared: the disk cache, keyed by
 the source, the compiler and its flags), loads it with ctypes, and runs the blocks on a thread
@@ -42,7 +49,7 @@ import numpy as np
 from .errors import TwsbError
 from .numeric import compile_shared
 
-__all__ = ["KERNEL_FLAGS", "Target", "host_target", "kernel_source", "BatchKernel", "build",
+__all__ = ["KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "kernel_source", "BatchKernel", "build",
            "UnsupportedOperation"]
 
 #: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
@@ -80,44 +87,162 @@ _LANEWISE = {
     ca.OP_POW: "pow({a}, {b})", ca.OP_CONSTPOW: "pow({a}, {b})",
     ca.OP_SIGN: "({a} < 0 ? -1. : {a} > 0 ? 1. : {a})",
 }
-# ... and with libmvec, W at once (within 4 ulp of libm's)
-_MVEC = {ca.OP_SIN: "VSIN({a})", ca.OP_COS: "VCOS({a})", ca.OP_EXP: "VEXP({a})",
-         ca.OP_LOG: "VLOG({a})", ca.OP_POW: "VPOW({a}, {b})", ca.OP_CONSTPOW: "VPOW({a}, {b})"}
+# ... and with VECTOR_MATH's functions, W at once and the same bits on every machine
+_OWN_MATH = {ca.OP_TAN: "vtan({a})",
+             ca.OP_EXP: "vexp({a})", ca.OP_LOG: "vlog({a})", ca.OP_POW: "vpow({a}, {b})",
+             ca.OP_CONSTPOW: "vpow({a}, {b})"}
 _BINARY = {ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_POW, ca.OP_CONSTPOW, ca.OP_FMIN,
            ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR,
            ca.OP_IF_ELSE_ZERO}
 _NAMES = {v: k for k, v in vars(ca).items() if k.startswith("OP_")}
 
+#: The vector functions of the default kernel (C, printed after the kernel's v_t, m_t, SPLAT, ZERO,
+#: ONE and TWO).
+VECTOR_MATH = r"""/* twsbgen's vector math (batch_kernel.VECTOR_MATH): sin, cos, tan, exp, log and pow of W lanes
+ * from IEEE + - * / and bit operations alone, in a fixed order (-ffp-contract=off, no
+ * -ffast-math), so each lane gets the same bits for any lane width, instruction set (SSE2,
+ * AVX2, AVX-512) and thread count. fdlibm's polynomials (errors below 1 ulp; pow within
+ * |b log a| + 2 ulp). sin and cos of |x| >= 2^31 are NaN (a run's guards then stop it): past
+ * there the 4-part reduction is not exact, and no body turns 3e8 times. */
+typedef unsigned long u_t __attribute__((vector_size(8 * W)));
+#define BITS(x) ((u_t)(x))
+#define REAL(u) ((v_t)(u))
+#define SELECT(mask, a, b) REAL((BITS(a) & (u_t)(mask)) | (BITS(b) & ~(u_t)(mask)))
+#define MAGIC SPLAT(0x1.8p52)          /* x + MAGIC rounds x to an integer, kept in the low bits */
+#define SIGN (BITS(SPLAT(-0.)))
+
+static inline v_t vabs(v_t x) { return REAL(BITS(x) & ~SIGN); }
+
+/* sin and cos of |r| <= pi/4 (fdlibm's __kernel_sin and __kernel_cos, without the tail) */
+static inline v_t ksin(v_t x)
+{
+    v_t z = x * x, v = z * x;
+    v_t r = SPLAT(8.33333333332248946124e-03) + z * (SPLAT(-1.98412698298579493134e-04)
+            + z * (SPLAT(2.75573137070700676789e-06) + z * (SPLAT(-2.50507602534068634195e-08)
+            + z * SPLAT(1.58969099521155010221e-10))));
+    return x + v * (SPLAT(-1.66666666666666324348e-01) + z * r);
+}
+
+static inline v_t kcos(v_t x)
+{
+    v_t z = x * x, w = z * z;
+    v_t r = z * (SPLAT(4.16666666666666019037e-02) + z * (SPLAT(-1.38888888888741095749e-03)
+            + z * SPLAT(2.48015872894767294178e-05)))
+            + w * w * (SPLAT(-2.75573143513906633035e-07) + z * (SPLAT(2.08757232129817482790e-09)
+            + z * SPLAT(-1.13596475577881948265e-11)));
+    v_t hz = SPLAT(0.5) * z;
+    w = ONE - hz;
+    return w + (((ONE - w) - hz) + z * r);
+}
+
+/* sin(x) and cos(x): x = k pi/2 + r, k rounded by MAGIC (its low bits are k's), r in four steps
+ * whose products are exact for |k| < 2^31 (22-bit parts of pi/2); the printer shares one call
+ * between the sin and the cos of the same value */
+static inline void vsincos(v_t x, v_t *sin_x, v_t *cos_x)
+{
+    x = SELECT(vabs(x) >= SPLAT(0x1p31), SPLAT(NAN), x);
+    v_t t = x * SPLAT(0.63661977236758138243) + MAGIC, k = t - MAGIC;
+    v_t r = (((x - k * SPLAT(0x1.921fbp+0)) - k * SPLAT(0x1.5110bp-22))
+             - k * SPLAT(0x1.184698p-44)) - k * SPLAT(0x1.3198a2e037073p-69);
+    u_t q = BITS(t), odd = -(q & 1);
+    v_t s = ksin(r), c = kcos(r);
+    *sin_x = REAL((BITS(SELECT(odd, c, s))) ^ ((q & 2) << 62));
+    *cos_x = REAL((BITS(SELECT(odd, s, c))) ^ (((q + 1) & 2) << 62));
+}
+
+static inline v_t vtan(v_t x)
+{
+    v_t s, c;
+    vsincos(x, &s, &c);
+    return s / c;
+}
+
+/* 2^k for whole-number doubles k (|k| < 2^51), as two factors so that 2^-1075..2^1023 are in
+ * range; a factor outside the normals saturates in the caller's clamp */
+static inline v_t vexp2i(v_t k, v_t y)
+{
+    m_t n = (m_t)((BITS(k + MAGIC) & 0xfffffffffffffUL) - (1UL << 51));
+    m_t n1 = n >> 1, n2 = n - n1;
+    return y * REAL((u_t)(n1 + 1023) << 52) * REAL((u_t)(n2 + 1023) << 52);
+}
+
+/* fdlibm's e_exp: x = k ln2 + r, ln2's high part has 32 bits (k ln2_hi exact for |k| < 2^11) */
+static inline v_t vexp(v_t x)
+{
+    v_t xc = SELECT(x > SPLAT(709.8), SPLAT(709.8), x);
+    xc = SELECT(xc < SPLAT(-745.2), SPLAT(-745.2), xc);
+    v_t k = (xc * SPLAT(1.44269504088896338700e+00) + MAGIC) - MAGIC;
+    v_t hi = xc - k * SPLAT(6.93147180369123816490e-01), lo = k * SPLAT(1.90821492927058770002e-10);
+    v_t r = hi - lo, z = r * r;
+    v_t c = r - z * (SPLAT(1.66666666666666019037e-01) + z * (SPLAT(-2.77777777770155933842e-03)
+            + z * (SPLAT(6.61375632143793436117e-05) + z * (SPLAT(-1.65339022054652515390e-06)
+            + z * SPLAT(4.13813679705723846039e-08)))));
+    v_t y = vexp2i(k, ONE - ((lo - (r * c) / (TWO - c)) - hi));
+    y = SELECT(x > SPLAT(7.09782712893383973096e+02), SPLAT(INFINITY), y);
+    return SELECT(x < SPLAT(-7.45133219101941108420e+02), ZERO, y);
+}
+
+/* fdlibm's e_log: x = 2^k m, m in [sqrt(1/2), sqrt(2)), log(m) = log(1 + f) from s = f/(2 + f) */
+static inline v_t vlog(v_t x)
+{
+    m_t tiny = (x < SPLAT(0x1p-1022)) & (x > ZERO);
+    v_t xs = SELECT(tiny, x * SPLAT(0x1p54), x);
+    u_t u = BITS(xs);
+    v_t m = REAL((u & 0xfffffffffffffUL) | 0x3ff0000000000000UL);
+    m_t half = m > SPLAT(0x1.6a09e667f3bcdp+0);
+    m = SELECT(half, m * SPLAT(0.5), m);
+    m_t n = (m_t)((u >> 52) & 0x7ff) - 1023 - (tiny & 54) - half;    /* half is -1 where set */
+    v_t k = REAL(BITS(MAGIC) + (u_t)n) - MAGIC;
+    v_t f = m - ONE, hfsq = SPLAT(0.5) * f * f, s = f / (TWO + f), z = s * s, w = z * z;
+    v_t t1 = w * (SPLAT(3.999999999940941908e-01) + w * (SPLAT(2.222219843214978396e-01)
+             + w * SPLAT(1.531383769920937332e-01)));
+    v_t t2 = z * (SPLAT(6.666666666666735130e-01) + w * (SPLAT(2.857142874366239149e-01)
+             + w * (SPLAT(1.818357216161805012e-01) + w * SPLAT(1.479819860511658591e-01))));
+    v_t y = k * SPLAT(6.93147180369123816490e-01) - ((hfsq - (s * (hfsq + t2 + t1)
+            + k * SPLAT(1.90821492927058770002e-10))) - f);
+    y = SELECT(x == ZERO, SPLAT(-INFINITY), y);
+    y = SELECT(x < ZERO, SPLAT(NAN), y);
+    return SELECT((x == SPLAT(INFINITY)) | (x != x), x, y);
+}
+
+/* C99's pow: exp(b log|a|), the sign of (-1)^b for a whole-number b, NaN for a < 0 and any other
+ * finite b; 1 for b = 0, a = 1 and (a, |b|) = (-1, inf) */
+static inline v_t vpow(v_t a, v_t b)
+{
+    v_t y = vexp(b * vlog(vabs(a))), bb = vabs(b), hb = SPLAT(0.5) * bb;
+    m_t whole = (bb >= SPLAT(0x1p52)) | (((bb + SPLAT(0x1p52)) - SPLAT(0x1p52)) == bb);
+    m_t odd = whole & (hb < SPLAT(0x1p52)) & (((hb + SPLAT(0x1p52)) - SPLAT(0x1p52)) != hb);
+    y = REAL(BITS(y) ^ (BITS(a) & SIGN & (u_t)odd));
+    y = SELECT((a < ZERO) & (a != SPLAT(-INFINITY)) & ~whole, SPLAT(NAN), y);
+    return SELECT((b == ZERO) | (a == ONE) | ((a == -ONE) & (bb == SPLAT(INFINITY))), ONE, y);
+}
+"""
+
 
 @dataclass(frozen=True)
 class Target:
     """How the kernel is vectorised: lanes (doubles per vector), the compiler flags that enable
-    the instructions, and the stem of glibc libmvec's names for that width (the x86-64 vector
-    function ABI: _ZGVbN2 = SSE2, _ZGVdN4 = AVX2, _ZGVeN8 = AVX-512), or None for libm lane by
-    lane."""
+    the instructions, and whether sin, cos, exp, log and pow are :data:`VECTOR_MATH`'s (the same
+    bits on every machine) or libm's lane by lane (CasADi's bits on this machine)."""
     lanes: int
     flags: tuple = ()
-    vector_math: str | None = None
+    vector_math: bool = True
 
 
 def host_target(vector_math: bool = True) -> Target:
-    """The widest vectors this processor runs: AVX-512 (8 lanes), AVX2 (4), else SSE2 (2) on
-    x86-64 Linux, where glibc has libmvec; elsewhere 2 lanes with libm's sin and cos.
-    vector_math=False keeps libm's sin and cos everywhere (bit-identical to CasADi's path)."""
-    x86 = platform.machine() in ("x86_64", "AMD64") and platform.system() == "Linux"
+    """The widest vectors this processor runs: AVX-512 (8 lanes), AVX2 (4), else SSE2 (2).
+    The width changes the speed only, never a bit of the results (with vector_math=True)."""
     cpu = ""
-    if x86:
+    if platform.machine() in ("x86_64", "AMD64") and platform.system() == "Linux":
         try:
             cpu = Path("/proc/cpuinfo").read_text()
         except OSError:
             pass
     if " avx512f" in cpu:
-        target = Target(8, ("-mavx512f",), "_ZGVeN8")
-    elif " avx2" in cpu:
-        target = Target(4, ("-mavx2",), "_ZGVdN4")
-    else:
-        target = Target(2, (), "_ZGVbN2" if x86 else None)
-    return target if vector_math else Target(target.lanes, target.flags, None)
+        return Target(8, ("-mavx512f",), vector_math)
+    if " avx2" in cpu:
+        return Target(4, ("-mavx2",), vector_math)
+    return Target(2, (), vector_math)
 
 
 def _literal(value: float) -> str:
@@ -193,7 +318,7 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
         raise UnsupportedOperation("the period function must map (carry, ...) to (carry_next, y)")
     vector = dict(_VECTOR)
     if target.vector_math:
-        vector.update(_MVEC)
+        vector.update(_OWN_MATH)
     instructions = [(period.instruction_id(k), period.instruction_input(k),
                      period.instruction_output(k)) for k in range(period.n_instructions())]
     shared = _shared_divisors(instructions) if target.vector_math else set()
@@ -205,7 +330,7 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
                                           if instructions[k][0] not in (ca.OP_CONST, ca.OP_INPUT))}
     setup, body = [], []
     for lines, part in ((setup, "setup"), (body, "period")):
-        defined, inverted = {}, set()
+        defined, inverted, angles = {}, set(), set()
 
         def var(v):
             """The C expression of work variable v as read here."""
@@ -218,6 +343,7 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
                 defined[outs[0]] = k
                 continue
             divisor = defined[args[1]] if op == ca.OP_DIV else None
+            angle = defined[args[0]] if op in (ca.OP_SIN, ca.OP_COS) else None   # its writer
             a, b = (var(args[0]) if op not in (ca.OP_INPUT, ca.OP_CONST) else None,
                     var(args[1]) if op in _BINARY else "")
             if op != ca.OP_OUTPUT:
@@ -227,6 +353,13 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
                     inverted.add(divisor)
                     lines.append(f"v_t inv{divisor} = ONE / {b};")
                 lines.append(f"w[{outs[0]}] = {a} * inv{divisor};")
+            elif op in (ca.OP_SIN, ca.OP_COS) and target.vector_math:
+                # the sin and the cos of one value (every pitch angle's) from one reduction
+                if angle not in angles:
+                    angles.add(angle)
+                    lines.append(f"v_t sin{angle}, cos{angle};")
+                    lines.append(f"vsincos({a}, &sin{angle}, &cos{angle});")
+                lines.append(f"w[{outs[0]}] = {'sin' if op == ca.OP_SIN else 'cos'}{angle};")
             elif op == ca.OP_INPUT:
                 lines.append(f"w[{outs[0]}] = a{args[0]}[{args[1]}];")
             elif op == ca.OP_OUTPUT:
@@ -266,16 +399,7 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     names = ", ".join(["carry"] + [f"a{i}" for i in range(1, n_in)] + ["next", "out", "h"])
     setup_names = ", ".join([f"a{i}" for i in fixed_arrays] + ["h"])
     splat = ", ".join(["(c)"] * W)
-    stem = target.vector_math
-    vector_math = "" if not stem else f"""
-/* glibc libmvec's {W}-lane functions (the x86-64 vector function ABI) */
-v_t {stem}v_sin(v_t), {stem}v_cos(v_t), {stem}v_exp(v_t), {stem}v_log(v_t), {stem}vv_pow(v_t, v_t);
-#define VSIN {stem}v_sin
-#define VCOS {stem}v_cos
-#define VEXP {stem}v_exp
-#define VLOG {stem}v_log
-#define VPOW {stem}vv_pow
-"""
+    vector_math = VECTOR_MATH if target.vector_math else ""
     return f"""/* Whole closed-loop runs, {W} at a time: printed by twsbgen.batch_kernel from the
  * period function's {period.n_instructions()} CasADi instructions ({period.sz_w()} work variables). */
 #include <math.h>
@@ -290,6 +414,7 @@ typedef long m_t __attribute__((vector_size({8 * W})));     /* a lane mask */
 #define TWO SPLAT(2.)
 #define ABS (~(m_t)SPLAT(-0.))     /* every bit but the sign */
 #define TRUTH(mask) ((v_t)((m_t)ONE & (mask)))
+
 {vector_math}
 /* fmin and fmax on W lanes at once where every libm agrees (a < b picks one; equal operands
  * have the same bits), libm's lane by lane where a lane has a NaN or +0 against -0 */
@@ -372,8 +497,7 @@ class BatchKernel:
         self.per_step = tuple(per_step)
         self.in_rows, self.out_rows = _dense_columns(period)
         self.source = _cached_source(period, self.target, self.per_step)
-        self._library = _load(self.source, KERNEL_FLAGS + self.target.flags,
-                              ("-lmvec", "-lm") if self.target.vector_math else ("-lm",))
+        self._library = _load(self.source, KERNEL_FLAGS + self.target.flags, ("-lm",))
         self._run = self._library.twsb_batch_run
         self._run.restype = None
         self._run.argtypes = ([ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_long]
@@ -455,13 +579,8 @@ def _load(source, flags, libraries):
 
 def build(period: ca.Function) -> BatchKernel | None:
     """The kernel of ``period`` for this machine, or None when there is none to have: no C
-    compiler, an operation the printer does not know. A build failing with libmvec (a C
-    library without it) falls back to libm's sin and cos."""
-    for target in (host_target(), host_target(vector_math=False)):
-        try:
-            return BatchKernel(period, target)
-        except (TwsbError, UnsupportedOperation):
-            return None
-        except RuntimeError:
-            continue
-    return None
+    compiler, an operation the printer does not know."""
+    try:
+        return BatchKernel(period)
+    except (TwsbError, UnsupportedOperation, RuntimeError):
+        return None
