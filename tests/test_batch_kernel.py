@@ -1,8 +1,13 @@
 """Issue 14, item 3: the vectorised batch kernel (twsbgen.batch_kernel) behind ClosedLoop.batch.
 
-It must give the single-run path's results (to 1e-9 of each output's scale: the vector sin and
-cos are within 4 ulp of libm's), the same bits for any thread count and any batch size, and
-CasADi's own bits when it uses libm's sin and cos."""
+It must give the single-run path's results (to 1e-9 of each output's scale: its own vector sin
+and cos are within 1 ulp of libm's), the same bits for any lane width, instruction set, thread
+count and batch size (issue 28), and CasADi's own bits when it uses libm's sin and cos."""
+
+import ctypes
+import ctypes.util
+import math
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -51,7 +56,7 @@ COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in laws.LAWS]  
 @pytest.mark.slow
 @pytest.mark.parametrize("robot, law", [c for c in COMBINATIONS if c != ("experiment", "npd")])
 def test_vectorised_batch_equals_single_runs(robot, law):
-    """The default kernel (libmvec's sin and cos) against single runs (CasADi's compiled C).
+    """The default kernel (its own vector sin and cos) against single runs (CasADi's compiled C).
 
     Left out: NPD on experiment_gains.toml (c2 = 0.3, gains designed for ANPD), where one of
     these runs chatters from t = 1.37 s: a period-to-period oscillation of the command that
@@ -261,3 +266,108 @@ def test_with_delays_shares_the_law_and_runs_as_a_new_loop(paper_model):
     assert not np.array_equal(a.pitch, base.simulate(SCENARIO).pitch)   # the delays act
     with pytest.raises(TwsbError):
         base.with_delays(-1, 0)
+
+
+def _runnable_targets():
+    """Every instruction set this machine runs (SSE2, and AVX2 and AVX-512 where it has them),
+    each at 2, 4 and 8 lanes (GCC splits a vector wider than the registers: the same operations)."""
+    cpu = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    isas = ["sse2"] + [isa for isa, flag in (("avx2", " avx2"), ("avx512", " avx512f"))
+                       if flag in cpu]
+    return [batch_kernel.Target(lanes, batch_kernel.ISAS[isa][0])
+            for isa in isas for lanes in (2, 4, 8)]
+
+
+def _math_function():
+    carry, u = ca.SX.sym("carry", 1), ca.SX.sym("u", 2)
+    return ca.Function("period", [carry, u],
+                       [carry, ca.vertcat(ca.sin(u[0]), ca.cos(u[0]), ca.tan(u[0]), ca.exp(u[0]),
+                                          ca.log(u[0]), u[0] ** u[1])])
+
+
+def _math_operands():
+    """Angles near 0 and of a few hundred rad, magnitudes from 1e-300 to 1e300, exp's whole
+    range, the special values; second row: exponents in (-3, 3)."""
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.uniform(-4, 4, 4000), rng.uniform(-400, 400, 1000),
+                        10 ** rng.uniform(-300, 300, 1000), rng.uniform(-745, 710, 1000),
+                        [0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, 2.2e-308, 1.0, -1.0, -2.0]])
+    return np.vstack([x, rng.uniform(-3, 3, x.size)])
+
+
+def test_vector_math_is_accurate_and_keeps_c99s_special_values():
+    """sin, cos, exp and log within 1 ulp of libm's (tan 2, pow 2 (|b ln a| + 1)), C99's values
+    at zeros, infinities, NaN and negative bases, NaN for an angle past 2^31 rad."""
+    require_tool("gcc")
+    f = _math_function()
+    kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(), per_step=(1,))
+    pairs = _math_operands()
+    y = kernel(1, pairs.shape[1], 1, (np.zeros((1, 1)), pairs))
+    x, b = pairs
+    with np.errstate(all="ignore"):
+        far = np.abs(x) >= 2.0 ** 31          # past the exact reduction: NaN
+        libm = [np.where(far, np.nan, g(x)) for g in (np.sin, np.cos, np.tan)] + \
+            [np.exp(x), np.log(x), np.power(x, b)]
+        allowed = [1, 1, 2, 1, 1, 2 * (np.abs(b * np.log(np.abs(x))) + 1)]
+    for name, ours, theirs, ulps in zip(("sin", "cos", "tan", "exp", "log", "pow"), y, libm, allowed):
+        assert np.array_equal(np.isnan(ours), np.isnan(theirs)), name
+        assert np.array_equal(ours[~np.isfinite(theirs)], theirs[~np.isfinite(theirs)],
+                              equal_nan=True), name
+        finite = np.isfinite(theirs) & (theirs != 0)
+        error = np.abs(ours[finite] - theirs[finite]) / np.spacing(np.abs(theirs[finite]))
+        assert np.all(error <= np.broadcast_to(ulps, x.shape)[finite]), (name, error.max())
+    c_pow = ctypes.CDLL(ctypes.util.find_library("m")).pow
+    c_pow.restype, c_pow.argtypes = ctypes.c_double, (ctypes.c_double, ctypes.c_double)
+    specials = [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, np.inf, -np.inf, np.nan]
+    grid = np.array([(a, e) for a in specials for e in specials + [3.0, -3.0, 2.5]]).T
+    powers = kernel(1, grid.shape[1], 1, (np.zeros((1, 1)), grid))[5]
+    for (a, e), ours in zip(grid.T, powers):
+        expected = c_pow(a, e)               # C99's, from the C library
+        if math.isnan(expected) or expected in (0.0, math.inf, -math.inf) or a in (1.0, -1.0) \
+                or e == 0:
+            assert repr(float(ours)) == repr(expected), (a, e, ours)
+        else:
+            assert ours == pytest.approx(expected, rel=1e-15), (a, e)
+    assert np.count_nonzero(far) > 400         # and so some were
+
+
+def test_vector_math_gives_the_same_bytes_for_every_lane_width_and_isa():
+    require_tool("gcc")
+    f, pairs = _math_function(), _math_operands()
+    outputs = {target: batch_kernel.BatchKernel(f, target, per_step=(1,))(
+        1, pairs.shape[1], 2, (np.zeros((1, 1)), pairs)).tobytes()
+        for target in _runnable_targets()}
+    assert len(set(outputs.values())) == 1, list(outputs)
+
+
+@pytest.mark.slow
+def test_closed_loop_runs_are_the_same_bytes_for_every_lane_width_isa_and_thread_count(
+        paper_model):
+    """Issue 28: the paper robot's ANPD through case 2 with noise, gain sets that settle, one
+    that falls and chaotic ones (gains scaled 0.8-1.25): every lane width and ISA this machine
+    runs, on 1 and 2 threads, gives the same bytes, and so does TWSBGEN_KERNEL's choice."""
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    scenario = Scenario(case="2", duration=4.0, with_noise=True)
+    t, ref, xi, noise = loop.inputs(scenario)
+    cp = _gain_sets(loop, seed=7)
+    feed = (loop.initial_carry(scenario), ref, xi, noise, cp.T, loop.numeric.p0)
+    outputs = {}
+    for target in _runnable_targets():
+        kernel = batch_kernel.BatchKernel(loop.period_graph, target)
+        for threads in (1, 2):
+            outputs[(target, threads)] = kernel(len(t), RUNS, threads, feed).tobytes()
+    assert len(set(outputs.values())) == 1
+    y = np.frombuffer(next(iter(outputs.values())))
+    assert np.all(np.isfinite(y))
+
+
+def test_twsbgen_kernel_chooses_the_target_and_refuses_nonsense(monkeypatch):
+    monkeypatch.setenv("TWSBGEN_KERNEL", "sse2:8")
+    assert batch_kernel.host_target() == batch_kernel.Target(8, (), True)
+    monkeypatch.setenv("TWSBGEN_KERNEL", "avx2")
+    assert batch_kernel.host_target(vector_math=False) == batch_kernel.Target(4, ("-mavx2",), False)
+    for bad in ("neon", "avx2:3", "sse2:x"):
+        monkeypatch.setenv("TWSBGEN_KERNEL", bad)
+        with pytest.raises(TwsbError, match="TWSBGEN_KERNEL"):
+            batch_kernel.host_target()

@@ -471,3 +471,50 @@ def test_the_command_line_in_gains_toml_is_shell_quoted(run_cli, tmp_path):
     assert words[:3] == ["twsbgen", "tune", robot.name]
     subprocess.run(["bash", "-c", "true " + command.removeprefix("twsbgen ")], cwd=tmp_path, check=True)
     assert not (tmp_path / "X").exists()
+
+
+# -- the same bytes on every machine (issue 28) ----------------------------------------------
+
+GOLDEN = __import__("pathlib").Path(__file__).parent / "golden" / "tune_design_small.toml"
+DESIGN_SMALL = ("--law", "anpd", "--generations", "2", "--population", "6",
+                "--robust", EXAMPLES / "design.toml", "--robust-samples", "2", "--normalise")
+
+
+def _machine_variants():
+    """Environments that change every processor-dependent choice this machine can change: the
+    kernel's ISA and lane width (TWSBGEN_KERNEL), OpenBLAS's kernels (OPENBLAS_CORETYPE),
+    numpy's SIMD dispatch (NPY_DISABLE_CPU_FEATURES) and the thread count."""
+    from pathlib import Path
+    from numpy._core._multiarray_umath import __cpu_dispatch__
+    cpu = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    best = "avx512" if " avx512f" in cpu else "avx2" if " avx2" in cpu else "sse2"
+    plain = {"TWSBGEN_KERNEL": "sse2:2", "OPENBLAS_CORETYPE": "Prescott",
+             "OPENBLAS_NUM_THREADS": "1"}
+    if "X86_V3" in __cpu_dispatch__:
+        plain["NPY_DISABLE_CPU_FEATURES"] = " ".join(f for f in ("X86_V3", "X86_V4")
+                                                     if f in __cpu_dispatch__)
+    return [(plain, "1"), ({}, "2"), ({"TWSBGEN_KERNEL": f"{best}:8"}, "2")]
+
+
+@pytest.mark.slow
+def test_design_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(tmp_path):
+    """The README's design-set tune at a reduced budget, as a user runs it (a fresh process per
+    run), under every machine variant: the same gains.toml and history.csv bytes, and the
+    committed tests/golden/tune_design_small.toml (written on another machine) as well."""
+    import os
+    import subprocess
+    outs = []
+    for i, (env, threads) in enumerate(_machine_variants()):
+        out = tmp_path / f"run{i}"
+        command = [sys.executable, "-m", "twsbgen", "tune", EXAMPLES / "paper_sim.toml",
+                   "--controller", EXAMPLES / "paper_ga_gains.toml", *DESIGN_SMALL,
+                   "--threads", threads, "--out", out]
+        done = subprocess.run([str(c) for c in command], env={**os.environ, **env},
+                              capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        outs.append(out)
+    for name in ("gains.toml", "history.csv"):
+        assert len({(o / name).read_bytes() for o in outs}) == 1, name
+    assert (outs[0] / "gains.toml").read_text() == GOLDEN.read_text(), (
+        "the reduced design tune no longer gives tests/golden/tune_design_small.toml: if the "
+        "tuning changed on purpose, copy the new gains.toml there (and re-tune examples/tuned_*)")

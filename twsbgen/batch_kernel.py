@@ -14,7 +14,7 @@ sin, cos, tan, exp, log and pow, which libm and libmvec compute with code chosen
 processor (glibc's FMA and AVX-512 variants round differently in the last bit, and a chaotic run
 multiplies that into another GA path). The default kernel therefore computes them with its own
 vector functions (:data:`VECTOR_MATH`: fdlibm's polynomials in plain vector arithmetic, errors
-below 1 ulp, pow within |b log a| + 2 ulp), so a run's bits depend on neither the lane width, nor
+below 1 ulp, pow within 2 (|b ln a| + 1) ulp), so a run's bits depend on neither the lane width, nor
 the ISA, nor the thread count (tests/test_batch_kernel.py forces each width and ISA this machine
 runs and compares bytes). One more difference from CasADi's compiled C: a divisor shared by
 several divisions is inverted once, x * (1 / d) within 1.5 ulp of x / d (a vector division costs
@@ -102,7 +102,7 @@ VECTOR_MATH = r"""/* twsbgen's vector math (batch_kernel.VECTOR_MATH): sin, cos,
  * from IEEE + - * / and bit operations alone, in a fixed order (-ffp-contract=off, no
  * -ffast-math), so each lane gets the same bits for any lane width, instruction set (SSE2,
  * AVX2, AVX-512) and thread count. fdlibm's polynomials (errors below 1 ulp; pow within
- * |b log a| + 2 ulp). sin and cos of |x| >= 2^31 are NaN (a run's guards then stop it): past
+ * 2 (|b ln a| + 1) ulp). sin and cos of |x| >= 2^31 are NaN (a run's guards then stop it): past
  * there the 4-part reduction is not exact, and no body turns 3e8 times. */
 typedef unsigned long u_t __attribute__((vector_size(8 * W)));
 #define BITS(x) ((u_t)(x))
@@ -229,20 +229,33 @@ class Target:
     vector_math: bool = True
 
 
+#: Instruction sets by name: the flags that enable them and their natural lane width.
+ISAS = {"sse2": ((), 2), "avx2": (("-mavx2",), 4), "avx512": (("-mavx512f",), 8)}
+
+
 def host_target(vector_math: bool = True) -> Target:
     """The widest vectors this processor runs: AVX-512 (8 lanes), AVX2 (4), else SSE2 (2).
-    The width changes the speed only, never a bit of the results (with vector_math=True)."""
+    The width changes the speed only, never a bit of the results (with vector_math=True).
+
+    The environment variable TWSBGEN_KERNEL=ISA[:LANES] (ISA one of sse2, avx2, avx512; LANES a
+    power of two from 1 to 16) chooses another, for checking that claim on one machine."""
+    forced = os.environ.get("TWSBGEN_KERNEL", "").strip()
+    if forced:
+        isa, _, lanes = forced.partition(":")
+        if isa not in ISAS or not (lanes == "" or lanes in ("1", "2", "4", "8", "16")):
+            raise TwsbError(f"TWSBGEN_KERNEL={forced!r}: expected ISA[:LANES], ISA one of "
+                            f"{', '.join(ISAS)}, LANES 1, 2, 4, 8 or 16")
+        flags, natural = ISAS[isa]
+        return Target(int(lanes) if lanes else natural, flags, vector_math)
     cpu = ""
     if platform.machine() in ("x86_64", "AMD64") and platform.system() == "Linux":
         try:
             cpu = Path("/proc/cpuinfo").read_text()
         except OSError:
             pass
-    if " avx512f" in cpu:
-        return Target(8, ("-mavx512f",), vector_math)
-    if " avx2" in cpu:
-        return Target(4, ("-mavx2",), vector_math)
-    return Target(2, (), vector_math)
+    isa = "avx512" if " avx512f" in cpu else "avx2" if " avx2" in cpu else "sse2"
+    flags, lanes = ISAS[isa]
+    return Target(lanes, flags, vector_math)
 
 
 def _literal(value: float) -> str:
@@ -579,8 +592,9 @@ def _load(source, flags, libraries):
 
 def build(period: ca.Function) -> BatchKernel | None:
     """The kernel of ``period`` for this machine, or None when there is none to have: no C
-    compiler, an operation the printer does not know."""
+    compiler, an operation the printer does not know (a bad TWSBGEN_KERNEL is an error)."""
+    target = host_target()
     try:
-        return BatchKernel(period)
+        return BatchKernel(period, target)
     except (TwsbError, UnsupportedOperation, RuntimeError):
         return None

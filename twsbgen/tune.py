@@ -303,12 +303,15 @@ def reference_scales(model, controller, scenarios, kind="squared"):
         reference = lqr_controller(model, controller)
     except (TwsbError, ValueError, np.linalg.LinAlgError):
         return np.ones(len(scenarios)), {}
-    loop = ClosedLoop(model, reference)
+    # through the batch kernel, as the GA's own runs: the same bits on every machine
+    loop = ClosedLoop(model, reference, compile=True)
+    cp = np.atleast_2d(loop.control_parameters())
     refs = []
     for scenario in scenarios:
-        run = loop.simulate(scenario)
-        J = objective(run, kind)
-        refs.append(None if run.metrics["fallen"] or not (np.isfinite(J) and J > 0) else float(J))
+        out = loop.batch(scenario, cp, threads=1, trajectories=kind != "squared")
+        J = out["objective"][0] if kind == "squared" else objective(out["results"][0], kind)
+        fell = bool(out["fallen"][0] > 0.5)
+        refs.append(None if fell or not (np.isfinite(J) and J > 0) else float(J))
     scales = np.array([1.0 if r is None else r for r in refs])
     return scales, refs
 

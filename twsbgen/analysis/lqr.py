@@ -184,13 +184,16 @@ def lqr_controller(model: Model, controller, weights: LQRWeights = LQRWeights())
     The one source of the law's gains: simulate's comparison, tune's reference scales and
     examples/lqr_gains.toml all take them from here. ``weights``: q on [x, v, pitch,
     pitch_rate], r on the common command; without integral action (the cascade has none).
-    TwsbError when the design has no cascade form with positive gains.
+    TwsbError when the design has no cascade form with positive gains. The gains are rounded to
+    10 significant digits: the Riccati solution's last bits depend on the processor's BLAS
+    kernels (OpenBLAS picks them per CPU), and a chaotic run of the law would carry them into
+    tune's reference scales; rounded, every machine runs the same gains.
     """
     if weights.integral:
         raise TwsbError("the lqr law's cascade has no integral state: use weights without integral")
     gains = cascade_gains_from_lqr(model, controller.period, weights.q, weights.r)
     return controller.replace(law="lqr", position_unit="m", angle_unit="rad", output_scale=1.0,
-                              c1=1.0, c2=1.0, **{k: float(v) for k, v in gains.items()})
+                              c1=1.0, c2=1.0, **{k: float(f"{v:.10g}") for k, v in gains.items()})
 
 
 def controller_as(model: Model, controller, law: str):
