@@ -188,7 +188,7 @@ def test_process_pool_gives_the_same_samples(tmp_path):
 
 def test_zero_spread_campaign_reproduces_the_nominal_simulation(tmp_path, paper_model):
     """To round-off: the campaign's batch runs through the vectorised kernel (twsbgen.batch_kernel,
-    libmvec's sin and cos within 4 ulp of libm's), simulate() through CasADi's scalar C."""
+    its own vector sin and cos within 1 ulp of libm's), simulate() through CasADi's scalar C."""
     campaign = write(tmp_path, ZERO)
     plan = rb.make_plan(ROBOT, [GAINS], campaign)
     table = rb.run_campaign(plan, tmp_path / "out", progress=False)

@@ -329,7 +329,7 @@ class ClosedLoop:
         With compile=True (and ``kernel``) the runs go through twsbgen.batch_kernel: the period
         function printed as vectorised C, W runs per SIMD instruction, the periods looped in C,
         blocks of runs on ``threads`` threads. It equals the CasADi path to about 1e-15 relative
-        (its vector sin and cos are within 4 ulp of libm's, and a shared divisor is inverted
+        (its own vector sin and cos are within 1 ulp of libm's, and a shared divisor is inverted
         once; chaotic runs drift further) and gives
         the same bits for any thread count. Otherwise, or when the kernel cannot be built (no C
         compiler), run_function(steps) mapped over the runs by CasADi: the mapped function is
