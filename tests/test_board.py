@@ -136,6 +136,10 @@ def test_estimator_c_equals_its_python_reference(tmp_path, kind):
                    accel_up=9.81 * np.cos(pitch) + rng.normal(0, 0.3),
                    gyro_pitch=rng.normal(0, 0.5), phi_left=np.float32(0.01 * i + rng.normal(0, 1e-3)),
                    phi_right=np.float32(-0.01 * i))
+        if i % 97 == 50:            # a failing IMU's sample: rejected, the last finite value held
+            row["gyro_pitch"] = np.nan
+        if i % 131 == 70:
+            row["accel_up"], row["phi_left"] = np.inf, np.nan
         s, m = _Sensors(**{k: float(v) for k, v in row.items()}), _Measurement()
         if i == 0:
             lib.twsb_estimator_start(state, ctypes.byref(s),
@@ -145,9 +149,40 @@ def test_estimator_c_equals_its_python_reference(tmp_path, kind):
         want = est.step(row)
         for name, _ in _Measurement._fields_:
             got, expect = getattr(m, name), float(want[name])
+            assert np.isfinite(got) and np.isfinite(expect), (i, name)
             worst = max(worst, abs(got - expect) / (1 + abs(expect)))
     assert worst <= 1e-5, worst     # atan2f (glibc) and numpy's arctan2 may differ by an ulp
     assert "atan2f" in files["twsb_estimator.c"] and "np.arctan2" in files["twsb_estimator_ref.py"]
+
+
+@pytest.mark.parametrize("kind", ["complementary", "kalman"])
+def test_estimator_holds_the_last_finite_sample(tmp_path, kind):
+    # issue 26: one NaN gyro sample made the pitch NaN for good. A NaN field is now replaced by
+    # its last finite value, in the C and in the reference alike: the step after a NaN sample
+    # gives the same bits as the step with the held value, and later steps stay finite.
+    require_tool("gcc")
+    folder, files = firmware(tmp_path, f'[estimator]\nkind = "{kind}"\n')
+    lib = _shared(folder, ["twsb_estimator.c"], "libest.so")
+    ref = load_reference(files["twsb_estimator_ref.py"])
+    params = ctypes.c_char_p.in_dll(lib, "twsb_estimator_default_params")
+    upright = dict(accel_forward=-1.0, accel_up=9.7, gyro_pitch=0.2, phi_left=0.01, phi_right=0.02)
+    bad = dict(upright, gyro_pitch=np.nan, accel_forward=np.inf)
+    runs = {}
+    for name, second in (("nan", bad), ("held", upright)):
+        state, est = ctypes.create_string_buffer(256), ref.Estimator()
+        lib.twsb_estimator_start(state, ctypes.byref(_Sensors(**upright)),
+                                 ctypes.cast(ctypes.addressof(params), ctypes.c_void_p))
+        est.start(upright)
+        out = []
+        for row in (upright, second, upright):
+            m = _Measurement()
+            lib.twsb_estimator_step(state, ctypes.byref(_Sensors(**row)), ctypes.byref(m))
+            want = est.step(row)
+            out.append([(getattr(m, n), float(want[n])) for n, _ in _Measurement._fields_])
+        runs[name] = np.array(out)
+    assert np.array_equal(runs["nan"], runs["held"])          # bit for bit, C and reference
+    assert np.isfinite(runs["nan"]).all()
+    assert np.allclose(runs["nan"][..., 0], runs["nan"][..., 1], rtol=1e-6, atol=1e-7)
 
 
 def test_trajectory_c_follows_the_simulation_reference(tmp_path):

@@ -18,6 +18,13 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
                           const twsb_estimator_params_t *p)
 {
     e->params = *p;
+    /* No sample before the first: a non-finite field starts from 0. */
+    e->held.accel_forward = isfinite(s->accel_forward) ? s->accel_forward : 0.0F;
+    e->held.accel_up = isfinite(s->accel_up) ? s->accel_up : 0.0F;
+    e->held.gyro_pitch = isfinite(s->gyro_pitch) ? s->gyro_pitch : 0.0F;
+    e->held.phi_left = isfinite(s->phi_left) ? s->phi_left : 0.0F;
+    e->held.phi_right = isfinite(s->phi_right) ? s->phi_right : 0.0F;
+    s = &e->held;
     const float pitch_start = atan2f(-s->accel_forward, s->accel_up);
     e->pitch = pitch_start;
     e->bias = 0.0F;
@@ -30,6 +37,24 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
 void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_measurement_t *out)
 {
     const twsb_estimator_params_t *p = &e->params;
+    /* A non-finite field (a NaN from a failing IMU) is rejected and the last finite value
+     * held: one bad sample must not make the state NaN for good. */
+    if (isfinite(s->accel_forward)) {
+        e->held.accel_forward = s->accel_forward;
+    }
+    if (isfinite(s->accel_up)) {
+        e->held.accel_up = s->accel_up;
+    }
+    if (isfinite(s->gyro_pitch)) {
+        e->held.gyro_pitch = s->gyro_pitch;
+    }
+    if (isfinite(s->phi_left)) {
+        e->held.phi_left = s->phi_left;
+    }
+    if (isfinite(s->phi_right)) {
+        e->held.phi_right = s->phi_right;
+    }
+    s = &e->held;
     const float pitch_acc = atan2f(-s->accel_forward, s->accel_up);
     const float pitch_next = p->k_comp*(p->dt*s->gyro_pitch + e->pitch) + pitch_acc*(1.0F - p->k_comp);
     const float t0 = (1.0F/p->dt);

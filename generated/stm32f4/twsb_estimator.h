@@ -35,6 +35,7 @@ extern const twsb_estimator_params_t twsb_estimator_default_params;
 
 typedef struct {
     twsb_estimator_params_t params;
+    twsb_sensors_t held;  /* the sample as used: a non-finite field keeps its last finite value */
     float pitch;
     float bias;
     float phi_left_prev;
@@ -46,7 +47,8 @@ typedef struct {
 /* Set the state from the first sample (pitch from the accelerometer, wheels at rest). */
 void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
                           const twsb_estimator_params_t *p);
-/* One period: update the state from s, write the controller's measurement. */
+/* One period: update the state from s, write the controller's measurement. A non-finite
+ * field of s is replaced by its last finite value (e->held). */
 void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_measurement_t *out);
 
 #endif /* TWSB_ESTIMATOR_H */

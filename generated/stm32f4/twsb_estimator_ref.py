@@ -9,6 +9,8 @@ Printed from the same program as the C (same assignments, same expression trees)
 differ from a C libm's atan2f by an ulp.
 
     e = Estimator(); e.start(sensors); measurement = e.step(sensors)
+
+A non-finite sensor field is rejected and its last finite value held, as the C does.
 """
 
 import numpy as np
@@ -31,9 +33,12 @@ class Estimator:
     def __init__(self, params=DEFAULT_PARAMS):
         self.params = {k: f32(v) for k, v in params.items()}
         self.state = {k: f32(0.0) for k in STATE}
+        self.held = {k: f32(0.0) for k in SENSORS}   # twsb_estimator_t.held
 
     def start(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
+        s = {k: v if np.isfinite(v) else f32(0.0) for k, v in s.items()}
+        self.held = s
         p, e = self.params, self.state
         pitch_start = np.arctan2(-s["accel_forward"], s["accel_up"])
         e["pitch"] = f32(pitch_start)
@@ -45,6 +50,9 @@ class Estimator:
 
     def step(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
+        # a non-finite field is rejected: its last finite value is used again
+        s = {k: v if np.isfinite(v) else self.held[k] for k, v in s.items()}
+        self.held = s
         p, e = self.params, self.state
         pitch_acc = np.arctan2(-s["accel_forward"], s["accel_up"])
         pitch_next = p["k_comp"]*(p["dt"]*s["gyro_pitch"] + e["pitch"]) + pitch_acc*(f32(1.0) - p["k_comp"])
