@@ -212,6 +212,7 @@ twsb_app_t twsb_app;
 void twsb_app_step(void) {}
 void twsb_app_overrun(void) {}
 uint32_t *fake_periph(uint32_t address) { return &twsb_fake_periph[(address - 0x40000000u) / 4u]; }
+uint32_t *fake_core(uint32_t address) { return &twsb_fake_core[(address - 0xE0000000u) / 4u]; }
 void fake_clear(void) { memset(twsb_fake_periph, 0, sizeof twsb_fake_periph); memset(&twsb_board, 0, sizeof twsb_board); }
 """
 
@@ -222,9 +223,10 @@ def fake(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fake")
     folder, _ = firmware(tmp)
     (folder / "fake.c").write_text(FAKE_MAIN)
-    lib = _shared(folder, ["twsb_board.c", "twsb_drivers.c", "fake.c"], "libfake.so",
+    lib = _shared(folder, ["twsb_board.c", "twsb_drivers.c", "twsb_safety.c", "fake.c"], "libfake.so",
                   ["-DTWSB_FAKE_REGISTERS"])
     lib.fake_periph.restype = ctypes.POINTER(ctypes.c_uint32)
+    lib.fake_core.restype = ctypes.POINTER(ctypes.c_uint32)
     lib.twsb_cycles.restype = ctypes.c_uint32
     return lib, F4.default_description()
 
@@ -312,6 +314,83 @@ def test_encoders_motors_and_imu_on_the_fake(fake):
     assert _reg(lib, 0x40010034)[0] == 0 and _reg(lib, 0x40010038)[0] == 0
     _reg(lib, 0x40005414)[0] = 0             # the IMU stops answering: bounded wait, error
     assert lib.twsb_imu_read(ctypes.byref(s)) != 0
+
+
+# ST's CMSIS device header (STMicroelectronics/cmsis_device_f4, Include/stm32f407xx.h) and ARM's
+# core_cm4.h (ARM-software/CMSIS_5, CMSIS/Core/Include), as read there: the address or bit of
+# every register the safety layer adds. The generated header must define the same values.
+CMSIS_FACTS = {
+    "TWSB_IWDG": 0x40003000,                       # IWDG_BASE = APB1PERIPH_BASE + 0x3000
+    "TWSB_DBGMCU": 0xE0042000,                     # DBGMCU_BASE
+    "TWSB_SCB_SHCSR": 0xE000ED24,                  # SCB_BASE (SCS_BASE 0xE000E000 + 0xD00) + 0x024
+    "TWSB_SCB_CFSR": 0xE000ED28, "TWSB_SCB_HFSR": 0xE000ED2C,
+    "TWSB_SCB_SHCSR_MEMFAULTENA": 1 << 16,         # SCB_SHCSR_MEMFAULTENA_Pos 16
+    "TWSB_SCB_SHCSR_BUSFAULTENA": 1 << 17,         # _Pos 17
+    "TWSB_SCB_SHCSR_USGFAULTENA": 1 << 18,         # _Pos 18
+    "TWSB_IWDG_SR_PVU": 1 << 0, "TWSB_IWDG_SR_RVU": 1 << 1,
+    "TWSB_DBGMCU_APB1_FZ_TIM2_STOP": 1 << 0, "TWSB_DBGMCU_APB1_FZ_TIM3_STOP": 1 << 1,
+    "TWSB_DBGMCU_APB1_FZ_TIM4_STOP": 1 << 2, "TWSB_DBGMCU_APB1_FZ_TIM5_STOP": 1 << 3,
+    "TWSB_DBGMCU_APB1_FZ_IWDG_STOP": 1 << 12,
+    "TWSB_DBGMCU_APB2_FZ_TIM1_STOP": 1 << 0, "TWSB_DBGMCU_APB2_FZ_TIM8_STOP": 1 << 1,
+    "TWSB_TIM_BDTR_OSSI": 1 << 10, "TWSB_TIM_BDTR_MOE": 1 << 15,
+    "TWSB_USART_SR_RXNE": 1 << 5, "TWSB_USART_CR1_RE": 1 << 2, "TWSB_USART_CR1_RXNEIE": 1 << 5,
+    # RM0090 21.4.1 (IWDG_KR): the keys; CMSIS names only the 16-bit field
+    "TWSB_IWDG_KEY_RELOAD": 0xAAAA, "TWSB_IWDG_KEY_ACCESS": 0x5555, "TWSB_IWDG_KEY_START": 0xCCCC,
+}
+# struct layouts: field offsets as in IWDG_TypeDef (KR PR RLR SR) and DBGMCU_TypeDef
+CMSIS_STRUCTS = {"twsb_iwdg_t": ["KR", "PR", "RLR", "SR"],
+                 "twsb_dbgmcu_t": ["IDCODE", "CR", "APB1FZ", "APB2FZ"]}
+
+
+def _define_value(header, name):
+    m = re.search(rf"#define {name} (.+)", header)
+    assert m, name
+    text = m.group(1).split("/*")[0].strip()
+    inner = re.search(r"TWSB_(?:PERIPH|CORE)\((0x[0-9A-Fa-f]+)u\)", text)
+    if inner:
+        return int(inner.group(1), 16)
+    return eval(text.replace("u", ""), {})
+
+
+def test_safety_registers_match_cmsis(tmp_path):
+    _, files = firmware(tmp_path)
+    header = files["twsb_stm32f4.h"]
+    for name, value in CMSIS_FACTS.items():
+        assert _define_value(header, name) == value, name
+    for struct, fields in CMSIS_STRUCTS.items():
+        assert f"typedef struct {{ volatile uint32_t {', '.join(fields)}; }} {struct};" in header
+
+
+def test_fault_stop_watchdog_and_debug_freeze_on_the_fake(fake):
+    lib, board = fake
+    lib.fake_clear()
+    tim1 = lambda off: _reg(lib, 0x40010000 + off)
+    tim1(0x34)[0], tim1(0x38)[0] = 1234, 2345              # CCR1, CCR2: the motors driving
+    tim1(0x44)[0] = (1 << 15) | (1 << 10)                  # BDTR: MOE, OSSI
+    lib.twsb_outputs_off()
+    assert tim1(0x34)[0] == 0 and tim1(0x38)[0] == 0
+    assert tim1(0x44)[0] == 1 << 10                        # MOE cleared: outputs to idle (low)
+    # direction pins PE7 PE8 (left) PE10 PE12 (right): BSRR's reset half; a fake keeps the last
+    assert _reg(lib, 0x40021018)[0] == 1 << (12 + 16)
+    core = lambda a: lib.fake_core(ctypes.c_uint32(a))
+    lib.twsb_faults_enable()
+    assert core(0xE000ED24)[0] == 0b111 << 16              # MEMFAULTENA BUSFAULTENA USGFAULTENA
+    assert core(0xE0042008)[0] == (1 << 3) | (1 << 12)     # APB1_FZ: TIM5 (control), IWDG
+    assert core(0xE004200C)[0] == 1 << 0                   # APB2_FZ: TIM1 (motors)
+    lib.twsb_watchdog_start()
+    iwdg = lambda off: _reg(lib, 0x40003000 + off)
+    assert iwdg(0x04)[0] == 3 and iwdg(0x08)[0] == 49      # /32 (1 ms a count), 50 ms at 1 ms
+    assert iwdg(0x00)[0] == 0xAAAA                         # the last key: reload
+    iwdg(0x00)[0] = 0
+    lib.twsb_watchdog_feed()
+    assert iwdg(0x00)[0] == 0xAAAA
+    # the PWM set-up leaves OSSI on, so a cleared MOE drives the outputs low, not floating
+    lib.fake_clear()
+    _reg(lib, 0x40023800)[0] = (1 << 17) | (1 << 25)
+    _reg(lib, 0x40023808)[0] = 2 << 2
+    lib.twsb_board_init()
+    assert tim1(0x44)[0] == (1 << 15) | (1 << 10)
+    assert _reg(lib, 0x4000440C)[0] & ((1 << 2) | (1 << 5))  == (1 << 2) | (1 << 5)   # USART2 RE, RXNEIE
 
 
 # -- the whole firmware in QEMU --------------------------------------------------------

@@ -98,12 +98,13 @@ class QemuFirmware:
         return line
 
     def step(self, sample):
-        values = [np.float32(sample[k]) for k in ("accel_forward", "accel_up", "gyro_pitch",
-                                                   "phi_left", "phi_right")]
-        self.sensors.write(" ".join(f"{float(v):.9g}" for v in values) + "\n")
+        values = [np.float32(sample[k]) for k in sil.SAMPLE[:5]]
+        event = int(sample.get("event", 0))     # the peripheral model's fault event, if any
+        self.sensors.write(" ".join(f"{float(v):.9g}" for v in values)
+                           + (f" {event}" if event else "") + "\n")
         self.sensors.flush()
         fields = self._line().split()
-        if fields[0] == "end":
+        if fields[0] in ("end", "fault"):
             raise TwsbError(f"the emulated firmware ended early: {' '.join(fields)}")
         row = dict(zip(RECORD, fields))
         # %.9g identifies a float32 but is not it: round back to float32.
@@ -164,9 +165,10 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
     references of ``files`` are fed the samples the emulated firmware got in ``run``."""
     firmware = sil.FirmwareReference(files, board, controller)
     worst = 0.0
-    names = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right")
     for i, row in enumerate(run.sensors):
-        cmd = firmware.step(dict(zip(names, row)))
+        sample = dict(zip(sil.SAMPLE, row))
+        sample["event"] = int(sample["event"])
+        cmd = firmware.step(sample)
         if run.safe[i]:
             continue        # the motors are off: the applied torque is 0 on both sides
         for got, side in ((run.torque_left[i], "torque_left"), (run.torque_right[i], "torque_right")):
@@ -175,10 +177,12 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
 
 
 def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None,
-            timeout=120.0, pulse="printed") -> PilRun:
+            timeout=120.0, pulse="printed", faults=()) -> PilRun:
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
-    temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario)."""
+    temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario);
+    ``faults``: sil.Fault records injected into the sensor samples and the peripheral model's
+    events (sil.FaultySensors; the firmware's I/O layer acts the events out), in both runs."""
     from . import boards
     recipe = boards.get(board.family).pil
     if recipe is None:
@@ -188,8 +192,8 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     scenario = sil.board_scenario(board, case, duration, pulse)
 
     def sensors():
-        return sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
-                               tuple(model.spec.slots), seed=seed)
+        return sil.FaultySensors(sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
+                                                 tuple(model.spec.slots), seed=seed), faults)
     reference = sil.closed_loop_through_sensors(
         loop, sensors(), sil.FirmwareReference(files, board, controller), scenario)
     with tempfile.TemporaryDirectory(prefix="twsb_pil_") as tmp:

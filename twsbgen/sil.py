@@ -29,7 +29,8 @@ from .numeric import to_casadi
 from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
 from .trajectory import jerk_limited_knots
 
-__all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SilRun", "board_scenario",
+__all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "SilRun",
+           "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors", "board_scenario",
            "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module"]
 
 # MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
@@ -38,6 +39,14 @@ _NOISE_BANDWIDTH_HZ = 1.57 * 188.0
 ACCEL_NOISE = 400e-6 * 9.80665 * math.sqrt(_NOISE_BANDWIDTH_HZ)          # m/s^2, 1 sigma
 GYRO_NOISE = 0.005 * math.pi / 180 * math.sqrt(_NOISE_BANDWIDTH_HZ)       # rad/s, 1 sigma
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
+
+SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN = 1, 2, 4   # twsb_app.safe bits (TWSB_SAFE_*)
+# Events of the PIL peripheral model on a sample (twsb_io_replay.c): the IMU read NACKs, the bus
+# hangs (the driver's bounded wait, then an error), the read stalls 1.5 periods (an overrun), the
+# re-arm command arrives on the UART.
+EVENT_NACK, EVENT_HANG, EVENT_OVERRUN, EVENT_REARM = 1, 2, 3, 4
+SAMPLE = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right", "event")
+SENSOR_IMU = SAMPLE[:3]
 
 
 class ImuModel:
@@ -130,6 +139,90 @@ class SensorModel:
         return out
 
 
+FAULT_KINDS = {
+    "imu-zero": "the IMU reads 0 on every axis (an asleep or unpowered MPU)",
+    "imu-stuck": "the IMU repeats the reading it gave at T",
+    "imu-nan": "the IMU reads NaN on every axis",
+    "i2c-nack": "every IMU read is NACKed (the driver fails at once)",
+    "i2c-hang": "the I2C bus hangs on every read (the driver's 1 ms bounded wait, then a failure)",
+    "gyro-bias": "X rad/s added to the gyro (gyro-bias=X)",
+    "encoder-stuck": "both encoders repeat the count they gave at T",
+    "overrun": "the step at T stalls 1.5 periods (once)",
+    "rearm": "the re-arm command ARM arrives on the UART (once)",
+}
+_ONCE = {"overrun": EVENT_OVERRUN, "rearm": EVENT_REARM}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault: ``kind`` (FAULT_KINDS) from ``start`` to ``end`` s (None: to the end;
+    overrun and rearm act once, at the first period from start); value: gyro-bias's rad/s."""
+    kind: str
+    start: float
+    end: float | None = None
+    value: float = 0.0
+
+    def active(self, t) -> bool:
+        return t >= self.start - 1e-9 and (self.end is None or t < self.end - 1e-9)
+
+
+def parse_fault(text: str) -> Fault:
+    """KIND[=X]@T[-T2] (s; X in rad/s for gyro-bias) as a Fault; TwsbError (one line) otherwise."""
+    import re
+    m = re.fullmatch(r"([a-z0-9-]+)(?:=([^@]*))?@([^@]*)", text.strip())
+    usage = "expected KIND[=X]@T[-T2] with T in s, e.g. imu-zero@2 or gyro-bias=0.2@3-5"
+    if m is None:
+        raise TwsbError(f"--fault {text!r}: {usage}")
+    kind, value, when = m.groups()
+    if kind not in FAULT_KINDS:
+        raise TwsbError(f"--fault {text!r}: unknown kind {kind!r} (known: {', '.join(FAULT_KINDS)})")
+    if (value is not None) != (kind == "gyro-bias"):
+        raise TwsbError(f"--fault {text!r}: " + ("gyro-bias needs a value in rad/s: gyro-bias=X@T"
+                                                 if kind == "gyro-bias" else f"{kind} takes no value"))
+    try:
+        x = float(value) if value is not None else 0.0
+        times = [float(v) for v in when.split("-", 1)] if when.count("-") <= 1 else None
+    except ValueError:
+        times = None
+    if not times or not all(math.isfinite(v) and v >= 0 for v in times) or not math.isfinite(x) \
+            or (len(times) == 2 and times[1] <= times[0]):
+        raise TwsbError(f"--fault {text!r}: {usage} (times >= 0, T2 after T, X finite)")
+    return Fault(kind, times[0], times[1] if len(times) == 2 else None, x)
+
+
+class FaultySensors:
+    """A SensorModel with faults injected where the board's peripherals would show them (the
+    PIL peripheral model: values for the IMU and encoders, events for the bus and the step):
+    sample(x, qdd, p, t) -> the sample with an "event" (0 none, EVENT_*)."""
+
+    def __init__(self, sensors, faults=()):
+        self.sensors, self.faults = sensors, tuple(faults)
+        self.frozen, self.fired = {}, set()
+
+    def sample(self, x, qdd, p, t=0.0):
+        s = dict(self.sensors.sample(x, qdd, p), event=0)
+        for i, f in enumerate(self.faults):
+            if not f.active(t):
+                continue
+            if f.kind in _ONCE:
+                if i not in self.fired:
+                    self.fired.add(i)
+                    s["event"] = _ONCE[f.kind]
+            elif f.kind in ("i2c-nack", "i2c-hang"):
+                s["event"] = EVENT_NACK if f.kind == "i2c-nack" else EVENT_HANG
+            elif f.kind == "imu-zero":
+                s.update(accel_forward=0.0, accel_up=0.0, gyro_pitch=0.0)
+            elif f.kind == "imu-nan":
+                s.update(accel_forward=math.nan, accel_up=math.nan, gyro_pitch=math.nan)
+            elif f.kind == "gyro-bias":
+                s["gyro_pitch"] = float(np.float32(s["gyro_pitch"] + f.value))
+            else:                                   # imu-stuck, encoder-stuck
+                names = SENSOR_IMU if f.kind == "imu-stuck" else ("phi_left", "phi_right")
+                held = self.frozen.setdefault(i, {k: s[k] for k in names})
+                s.update(held)
+        return s
+
+
 def load_module(source: str, name: str) -> types.ModuleType:
     """A generated Python reference (its text) as a module."""
     module = types.ModuleType(name)
@@ -137,23 +230,113 @@ def load_module(source: str, name: str) -> types.ModuleType:
     return module
 
 
-SAFE_FALL, SAFE_SENSOR = 1, 2     # twsb_app.safe bits (TWSB_SAFE_FALL, TWSB_SAFE_SENSOR)
+
+
+def header_defines(text: str) -> dict:
+    """{name: number} of a generated header's ``#define TWSB_X value`` lines (1u, 0.1F, ...)."""
+    out = {}
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0] == "#define" and parts[1].startswith("TWSB_"):
+            value = parts[2].rstrip("uUfF")
+            try:
+                out[parts[1]] = np.float32(value) if parts[2][-1] in "fF" else int(value, 0)
+            except ValueError:
+                pass
+    return out
+
+
+class SafetyReference:
+    """twsb_safety.c in Python (float32), its numbers read from the generated twsb_safety.h:
+    the IMU checks with the last good sample held, the accelerometer's bound on the pitch and
+    the fall check, the re-arm band."""
+
+    def __init__(self, header: str, fall_limit):
+        d = header_defines(header)
+        self.max_missed, self.tilt_hold = d["TWSB_IMU_MAX_MISSED"], d["TWSB_TILT_HOLD"]
+        self.band, self.hold = d["TWSB_REARM_BAND"], d["TWSB_REARM_HOLD"]
+        self.accel_end, self.gyro_end = d["TWSB_ACCEL_SATURATED"], d["TWSB_GYRO_SATURATED"]
+        self.gravity = d["TWSB_GRAVITY"]
+        self.fall_limit = fall_limit
+        self.last_raw = (np.float32(np.nan),) * 3
+        self.missed = self.tilt_beyond = self.upright = 0
+        self.tilt = self.lean = self.tilt_bound = np.float32(0.0)
+        self.rearm_pending = False
+
+    def _bad(self, imu, event):
+        if event in (EVENT_NACK, EVENT_HANG):
+            return True
+        if not all(np.isfinite(v) for v in imu):
+            return True
+        af, au, g = imu
+        return (abs(af) >= self.accel_end or abs(au) >= self.accel_end or abs(g) >= self.gyro_end
+                or (af == 0 and au == 0 and g == 0) or imu == self.last_raw)
+
+    def sensors(self, raw: dict, used: dict) -> int:
+        """twsb_safety_sensors: updates ``used`` in place, returns the bits to latch."""
+        event = raw.get("event", 0)
+        if event == EVENT_REARM:
+            self.rearm_pending = True
+        imu = tuple(np.float32(raw[k]) for k in SENSOR_IMU)
+        safe = 0
+        if self._bad(imu, event):
+            self.missed += 1
+            if self.missed > self.max_missed:
+                safe |= SAFE_SENSOR
+        else:
+            used.update(zip(SENSOR_IMU, imu))
+            self.missed = 0
+        if event not in (EVENT_NACK, EVENT_HANG):
+            self.last_raw = imu
+        used["phi_left"], used["phi_right"] = np.float32(raw["phi_left"]), np.float32(raw["phi_right"])
+        af, au = np.float32(used["accel_forward"]), np.float32(used["accel_up"])
+        norm = np.sqrt(af * af + au * au)
+        self.lean = np.arccos(self.gravity / norm) if norm > self.gravity else np.float32(0.0)
+        self.tilt = np.arctan2(-af, au)
+        self.tilt_bound = np.abs(np.abs(self.tilt) - self.lean)
+        return safe
+
+    def outputs(self, m: dict, status: int) -> int:
+        """twsb_safety_outputs: the fall checks and the re-arm band."""
+        safe = 0
+        self.tilt_beyond = self.tilt_beyond + 1 if self.tilt_bound > self.fall_limit else 0
+        pitch = np.float32(m["pitch"])
+        if status & 2 or abs(pitch) > self.fall_limit or self.tilt_beyond >= self.tilt_hold:
+            safe |= SAFE_FALL
+        if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
+            safe |= SAFE_SENSOR
+        if (self.missed == 0 and abs(self.tilt) < self.band and self.lean < self.band
+                and abs(pitch) < self.band):
+            self.upright = min(self.upright + 1, self.hold)
+        else:
+            self.upright = 0
+        return safe
+
+    def rearm(self) -> bool:
+        pending, self.rearm_pending = self.rearm_pending, False
+        return pending and self.upright >= self.hold
+
 
 
 class FirmwareReference:
     """twsb_app_step in Python: estimator and controller from their generated float32 references,
-    the reference trajectory of the board file, the safe state latched as twsb_app.c latches it.
+    the reference trajectory of the board file, the safe state latched as twsb_app.c latches it
+    (:class:`SafetyReference`: twsb_safety.c), the PIL peripheral model's events included.
 
     step(sensors) -> dict(torque_left, torque_right, status, safe, pitch, pitch_rate, ...): the
     command the motors get is zero while ``safe`` is set."""
 
     def __init__(self, files: dict, board, controller):
+        self.files = files
         self.estimator_module = load_module(files["twsb_estimator_ref.py"], "twsb_estimator_ref")
         self.controller_module = load_module(files["twsb_controller_ref.py"], "twsb_controller_ref")
         self.board, self.period = board, controller.period
         self.fall_limit = np.float32(board.fall_limit if board.fall_limit is not None
                                      else controller.fall_limit)
-        self.tick, self.safe = 0, 0
+        self.max_overruns = board.max_overruns
+        self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
+        self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
+        self.safety = SafetyReference(files["twsb_safety.h"], self.fall_limit)
         self.estimator = self.estimator_module.Estimator()
         self.controller = self.controller_module.Controller()
 
@@ -186,17 +369,25 @@ class FirmwareReference:
         return {k: eval(code, env) for k, code in self._segment.items()}
 
     def step(self, sensors):
+        if self.overrun_pending:        # twsb_app_overrun ran after the last step returned
+            self.overrun_pending = False
+            self.overruns += 1
+            if self.overruns > self.max_overruns:
+                self.safe |= SAFE_OVERRUN
+        self.safe |= self.safety.sensors(sensors, self.used)
         if self.tick == 0:
-            self.estimator.start(sensors)
-        m = self.estimator.step(sensors)
+            self.estimator.start(self.used)
+        if self.safety.rearm() and self.safe:
+            self.safe, self.overruns = 0, 0
+            self.controller = self.controller_module.Controller()
+            self.estimator.start(self.used)
+        m = self.estimator.step(self.used)
         t = np.float32(self.tick) * np.float32(self.period)   # (float)tick * period
         ref = self.reference(t)
         cmd = self.controller.step(m, ref)
-        finite = all(np.isfinite(float(m[k])) for k in m)
-        if cmd["status"] & 2 or abs(np.float32(m["pitch"])) > self.fall_limit:
-            self.safe |= SAFE_FALL
-        if cmd["status"] & 4 or not finite:
-            self.safe |= SAFE_SENSOR
+        self.safe |= self.safety.outputs(m, int(cmd["status"]))
+        if sensors.get("event", 0) == EVENT_OVERRUN:
+            self.overrun_pending = True
         self.tick += 1
         return {"torque_left": float(cmd["torque_left"]), "torque_right": float(cmd["torque_right"]),
                 "status": int(cmd["status"]), "safe": self.safe, "pitch": float(m["pitch"]),
@@ -222,7 +413,7 @@ class SilRun:
     """One run, sampled at each period's start: true plant values (t, x, pitch), the estimate
     (pitch_est), the reference position, the applied torques, the firmware's status and safe
     bits and, from the emulated firmware, its instructions per step (cycles, else None);
-    sensors: the samples sent (N x 5); metrics as twsbgen.simulate.metrics gives them."""
+    sensors: the samples sent (N x 6: SAMPLE, the fault event last); metrics as twsbgen.simulate.metrics gives them."""
     t: np.ndarray
     x: np.ndarray
     x_ref: np.ndarray
@@ -237,10 +428,11 @@ class SilRun:
     metrics: dict
 
 
-def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware,
+def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                 scenario: Scenario) -> SilRun:
     """``firmware`` (an object with step(sensors) -> command dict, like FirmwareReference)
-    closed around the plant of ``loop`` through ``sensors`` over ``scenario``.
+    closed around the plant of ``loop`` through ``sensors`` (a SensorModel, or FaultySensors)
+    over ``scenario``.
 
     The sample at t_k is taken before the new command: the accelerations it reads come from the
     command still held (the previous one) and the disturbance at t_k. The plant then integrates
@@ -263,7 +455,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware
     N = len(t)
     out = {name: np.zeros(N) for name in ("x", "pitch", "pitch_est", "torque_left", "torque_right")}
     status, safe = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
-    samples, cycles = np.zeros((N, 5)), []
+    samples, cycles = np.zeros((N, len(SAMPLE))), []
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
     try:
         for i in range(N):
@@ -271,7 +463,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware
             if k and scenario.case == "2":
                 xi_now[loop.disturbance_slot] = pulse[i]
             qdd = nm.forward_dynamics(state, u, xi_now)[n:]
-            sample = sensors.sample(state, qdd, p)
+            sample = (sensors.sample(state, qdd, p, t[i]) if isinstance(sensors, FaultySensors)
+                      else dict(sensors.sample(state, qdd, p), event=0))
             cmd = firmware.step(sample)
             u = (np.zeros(2) if cmd["safe"] else
                  np.array([cmd["torque_left"], cmd["torque_right"]]))
@@ -279,8 +472,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors: SensorModel, firmware
             out["pitch"][i], out["pitch_est"][i] = state[ia], cmd["pitch"]
             out["torque_left"][i], out["torque_right"][i] = u
             status[i], safe[i] = cmd["status"], cmd["safe"]
-            samples[i] = [sample[s] for s in ("accel_forward", "accel_up", "gyro_pitch",
-                                              "phi_left", "phi_right")]
+            samples[i] = [sample[s] for s in SAMPLE]
             cycles.append(cmd.get("cycles"))
             state = np.asarray(period(state, u, xi[:, i])).ravel()
     finally:
@@ -329,13 +521,14 @@ def firmware_files(model, controller, board, law=None) -> dict:
 
 
 def run_sil(model, controller, board, case="1", duration=10.0, seed=0, sensors=None,
-            loop=None, pulse="printed") -> SilRun:
+            loop=None, pulse="printed", faults=()) -> SilRun:
     """The SIL run of ``case`` ("1" or "2") over ``duration`` s with the board file's move and the
-    firmware's Python references; sensors: a SensorModel (default: the MPU-6050 figures above)."""
+    firmware's Python references; sensors: a SensorModel (default: the MPU-6050 figures above);
+    faults: Fault records injected into it (FaultySensors)."""
     loop = loop or ClosedLoop(model, controller)
     scenario = board_scenario(board, case, duration, pulse)
     sensors = sensors or SensorModel(ImuModel(model, board.imu.position), board,
                                      tuple(model.spec.slots), seed=seed)
     files = firmware_files(model, controller, board, loop.law)
     firmware = FirmwareReference(files, board, controller)
-    return closed_loop_through_sensors(loop, sensors, firmware, scenario)
+    return closed_loop_through_sensors(loop, FaultySensors(sensors, faults), firmware, scenario)

@@ -19,7 +19,7 @@ project(twsb_firmware C)
 set(EXTRA_SRCS "" CACHE STRING "more sources (a list)")
 set(EXTRA_CFLAGS "" CACHE STRING "more compiler flags")
 set(CPU -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard)
-set(GENERATED twsb_controller.c twsb_estimator.c twsb_trajectory.c twsb_app.c twsb_board.c
+set(GENERATED twsb_controller.c twsb_estimator.c twsb_trajectory.c twsb_app.c twsb_safety.c twsb_board.c
     twsb_drivers.c main_stm32f4.c startup_stm32f407.c)
 
 add_executable(twsb_firmware.elf ${GENERATED} twsb_user.c ${EXTRA_SRCS})

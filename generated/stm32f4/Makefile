@@ -49,7 +49,7 @@ GEN_CFLAGS = -Werror
 LDFLAGS = $(CPU) -T stm32f407vg.ld -Wl,--gc-sections
 LDLIBS = -lm
 
-CONTROL = twsb_controller.c twsb_estimator.c twsb_trajectory.c twsb_app.c
+CONTROL = twsb_controller.c twsb_estimator.c twsb_trajectory.c twsb_app.c twsb_safety.c
 FW_GEN = $(CONTROL) twsb_board.c twsb_drivers.c main_stm32f4.c startup_stm32f407.c
 QEMU_GEN = $(CONTROL) twsb_board.c twsb_io_replay.c main_stm32f4.c startup_stm32f407.c
 HOST_GEN = $(CONTROL) twsb_io_replay.c

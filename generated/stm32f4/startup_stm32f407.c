@@ -255,11 +255,19 @@ void Reset_Handler(void)
     }
 }
 
-/* Unexpected interrupt or fault: stop here so a debugger shows where.
+/* The firmware's safe stop (twsb_safety.c: motors off), when it is linked in; a weak
+ * reference, 0 in a build without it (the qemu family's controller harness). */
+extern void twsb_fault_handler(void) __attribute__((weak));
+
+/* Every fault (HardFault, MemManage, BusFault, UsageFault) and unexpected interrupt:
+ * the safe stop, then stay here so a debugger shows where.
  * cppcheck does not follow alias attributes: */
 /* cppcheck-suppress unusedFunction */
 void Default_Handler(void)
 {
+    if (twsb_fault_handler != 0) {
+        twsb_fault_handler();
+    }
     for (;;) {
     }
 }

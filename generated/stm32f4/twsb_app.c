@@ -12,13 +12,16 @@
  * board, and in a plain loop on the host (twsb_io_replay.c), which is how the
  * tests compare the two builds.
  *
- * Safe state: a fall (the controller's latch), a sensor fault (IMU read failed,
- * a non-finite estimate) or more than TWSB_MAX_OVERRUNS late steps set a bit in
+ * Safe state (the checks are twsb_safety.c's): a fall (the estimate, the
+ * controller's latch or the raw accelerometer tilt), a sensor fault (bad IMU
+ * samples beyond the ones held, an IMU that failed at init, a non-finite
+ * estimate) or more than TWSB_MAX_OVERRUNS late steps set a bit in
  * twsb_app.safe; from then on the motors are off (PWM 0, bridge coasting) until
- * reset. Nothing clears it.
+ * the re-arm command is accepted (twsb_safety.h) or a reset.
  */
 #include <math.h>
 #include "twsb_board.h"
+#include "twsb_safety.h"
 #include "twsb_trajectory.h"
 
 twsb_app_t twsb_app;
@@ -27,6 +30,7 @@ void twsb_replay_record(const twsb_app_t *a, uint32_t started);
 #endif
 static twsb_controller_t twsb_control;
 static twsb_estimator_t twsb_estimate;
+static twsb_safety_t twsb_safety;
 
 void twsb_app_init(void)
 {
@@ -37,7 +41,26 @@ void twsb_app_init(void)
     twsb_app.cycles_max = 0u;
     twsb_app.duty[0] = 0.0f;
     twsb_app.duty[1] = 0.0f;
+    twsb_safety_init(&twsb_safety);
+    twsb_app.safety = &twsb_safety;
+    if ((twsb_board.status & TWSB_BOARD_IMU_FAULT) != 0u) {
+        twsb_app.safe |= TWSB_SAFE_SENSOR; /* an IMU that did not wake reads zeros */
+    }
     twsb_motors_off();
+}
+
+/* The re-arm command, accepted: the latch, the controller's fall latch and the overrun
+ * count cleared, the estimator restarted from the sample (upright, checked). An IMU that
+ * failed at init stays latched: it needs a reset. */
+static void twsb_rearm(twsb_app_t *a)
+{
+    if ((twsb_board.status & TWSB_BOARD_IMU_FAULT) != 0u) {
+        return;
+    }
+    a->safe = 0u;
+    a->overruns = 0u;
+    twsb_controller_init(&twsb_control, &twsb_default_params);
+    twsb_estimator_start(&twsb_estimate, &a->sensors, &twsb_estimator_default_params);
 }
 
 /* Command -> duty in [-1, 1] per wheel, from the robot's motor model. */
@@ -54,36 +77,27 @@ void twsb_duty(const twsb_command_t *cmd, const twsb_measurement_t *m, float dut
     }
 }
 
-static int twsb_finite_measurement(const twsb_measurement_t *m)
-{
-    return isfinite(m->phi_left) && isfinite(m->phi_right) && isfinite(m->phi_left_dot)
-           && isfinite(m->phi_right_dot) && isfinite(m->pitch) && isfinite(m->pitch_rate);
-}
-
 void twsb_app_step(void)
 {
     twsb_app_t *a = &twsb_app;
     uint32_t start = twsb_cycles();
     uint32_t compute_start, compute_end;
-    int imu = twsb_imu_read(&a->sensors);
-    int enc = twsb_encoders_read(&a->sensors);
+    twsb_sensors_t raw = a->sensors; /* a failed read leaves the last values */
+    int imu = twsb_imu_read(&raw);
+    int enc = twsb_encoders_read(&raw);
 
     compute_start = twsb_cycles();
-    if (imu != 0 || enc != 0) {
-        a->safe |= TWSB_SAFE_SENSOR;
-    }
+    a->safe |= twsb_safety_sensors(&twsb_safety, &raw, imu, enc, &a->sensors);
     if (a->tick == 0u) {
         twsb_estimator_start(&twsb_estimate, &a->sensors, &twsb_estimator_default_params);
+    }
+    if (twsb_safety_rearm(&twsb_safety) && a->safe != 0u) { /* consumed even when not latched */
+        twsb_rearm(a);
     }
     twsb_estimator_step(&twsb_estimate, &a->sensors, &a->measurement);
     twsb_trajectory_sample((float)a->tick * TWSB_CONTROL_PERIOD_S, &a->reference);
     twsb_controller_step(&twsb_control, &a->measurement, &a->reference, &a->command);
-    if ((a->command.status & TWSB_STATUS_FALLEN) != 0u || fabsf(a->measurement.pitch) > TWSB_FALL_LIMIT) {
-        a->safe |= TWSB_SAFE_FALL;
-    }
-    if ((a->command.status & TWSB_STATUS_INVALID_INPUT) != 0u || !twsb_finite_measurement(&a->measurement)) {
-        a->safe |= TWSB_SAFE_SENSOR;
-    }
+    a->safe |= twsb_safety_outputs(&twsb_safety, &a->measurement, &a->command);
     twsb_duty(&a->command, &a->measurement, a->duty);
     if (a->safe != 0u) {
         a->duty[0] = 0.0f;
@@ -107,6 +121,7 @@ void twsb_app_step(void)
 #ifdef TWSB_REPLAY
     twsb_replay_record(a, start);
 #endif
+    twsb_watchdog_feed(); /* the step finished: a loop that stops lets the IWDG reset the chip */
     a->tick++;
 }
 

@@ -7,7 +7,8 @@
  */
 /*
  * Board set-up for "discovery": the clock tree, the control timer
- * interrupt and the cycle counter. Bare metal on the registers of
+ * interrupt and the cycle counter (the fault enables and the watchdog are
+ * twsb_safety.c's, started from here). Bare metal on the registers of
  * twsb_stm32f4.h (RM0090), no HAL, no CMSIS.
  *
  * Clock: flash wait states for the target SYSCLK and the PLL settings first, then
@@ -21,6 +22,7 @@
  * reads 0, so TIM2 (free-running, 1 GHz) stands in for the cycle counter.
  */
 #include "twsb_board.h"
+#include "twsb_safety.h"
 #include "twsb_stm32f4.h"
 
 twsb_board_t twsb_board;
@@ -109,6 +111,7 @@ uint32_t twsb_cycles(void)
 
 void twsb_board_init(void)
 {
+    twsb_faults_enable();
     twsb_clock_init();
     twsb_cycles_init();
     if (twsb_io_init() != 0) {
@@ -139,8 +142,11 @@ void twsb_control_start(void)
 #endif
     tim->SR = 0u;
     tim->DIER = TWSB_TIM_DIER_UIE;
-    TWSB_NVIC_IPR(50u) = 0x00u; /* highest priority: above the UART */
+    /* above the UART, below MemManage, BusFault and UsageFault (priority 0): a fault in the
+     * step then runs its own handler instead of escalating to HardFault */
+    TWSB_NVIC_IPR(50u) = 0x10u;
     TWSB_NVIC_ISER(1u) = 1u << 18u;
+    twsb_watchdog_start(); /* fed at the end of every step */
     tim->CR1 = TWSB_TIM_CR1_CEN;
 }
 

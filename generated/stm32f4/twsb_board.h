@@ -44,9 +44,10 @@
 #define TWSB_BOARD_CLOCK_FALLBACK 1u /* HSE or PLL did not lock: running on the 16 MHz HSI */
 #define TWSB_BOARD_IMU_FAULT 2u      /* the IMU did not answer at init */
 
-/* twsb_app.safe bits: any set latches the motors off until reset. */
-#define TWSB_SAFE_FALL 1u    /* |pitch| beyond fall_limit (the controller's latch) */
-#define TWSB_SAFE_SENSOR 2u  /* IMU read failed or a non-finite input */
+/* twsb_app.safe bits: any set latches the motors off until the re-arm command
+ * (twsb_safety.h) or a reset. */
+#define TWSB_SAFE_FALL 1u    /* |pitch estimate| or the raw tilt beyond fall_limit, or the controller's latch */
+#define TWSB_SAFE_SENSOR 2u  /* more bad IMU samples than are held, the IMU failed at init, a non-finite input */
 #define TWSB_SAFE_OVERRUN 4u /* more than TWSB_MAX_OVERRUNS steps missed their period */
 
 typedef struct {
@@ -69,6 +70,7 @@ typedef struct {
     twsb_reference_t reference;
     twsb_command_t command;
     float duty[2];        /* left, right in [-1, 1], forward positive */
+    const struct twsb_safety_s *safety; /* twsb_safety.h: the IMU checks' counts, the raw tilt */
 } twsb_app_t;
 extern twsb_app_t twsb_app;
 

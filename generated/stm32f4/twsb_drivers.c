@@ -15,6 +15,7 @@
  */
 #include <math.h>
 #include "twsb_board.h"
+#include "twsb_safety.h"
 #include "twsb_stm32f4.h"
 
 /* -- GPIO ---------------------------------------------------------------------- */
@@ -154,7 +155,11 @@ static int twsb_imu_init(void)
     TWSB_I2C->CCR = (1u << 15) | ((twsb_board.pclk1_hz + 3u * 400000u - 1u) / (3u * 400000u));
     TWSB_I2C->TRISE = twsb_board.pclk1_hz / 1000000u * 300u / 1000u + 1u;
     TWSB_I2C->CR1 = TWSB_I2C_CR1_PE;
-    if (twsb_i2c_read(0x75u, &who, 1u) != 0 || (who & 0x7Eu) != 0x68u) { /* WHO_AM_I */
+    /* WHO_AM_I: the MPU-6050 (0x68) and the chips with its register map for these
+     * reads and writes: MPU-6500 0x70, MPU-9250 0x71, 0x72 (MPU-6050 clones), MPU-9255 0x73,
+     * ICM-20689 0x98. Any other answer is an IMU fault, and the app starts latched. */
+    if (twsb_i2c_read(0x75u, &who, 1u) != 0
+        || !(who == 0x68u || who == 0x69u || (who >= 0x70u && who <= 0x73u) || who == 0x98u)) {
         return -1;
     }
     if (twsb_i2c_write(0x6Bu, 0x01u) != 0            /* PWR_MGMT_1: wake, PLL on gyro X */
@@ -250,7 +255,9 @@ static void twsb_pwm_init(void)
     TWSB_PWM->CCMR1 = 0x6868u;
     TWSB_PWM->CCMR2 = 0x0000u;
     TWSB_PWM->CCER = 0x0011u; /* CCxE of the motors' channels */
-    TWSB_PWM->BDTR = TWSB_TIM_BDTR_MOE; /* advanced timer: main output enable */
+    /* advanced timer: main output enable; OSSI: with MOE cleared (a fault, a debugger's
+     * halt) the outputs are driven to their idle level, low, not left floating */
+    TWSB_PWM->BDTR = TWSB_TIM_BDTR_MOE | TWSB_TIM_BDTR_OSSI;
     TWSB_PWM->EGR = TWSB_TIM_EGR_UG;
     TWSB_PWM->CR1 = TWSB_TIM_CR1_ARPE | TWSB_TIM_CR1_CEN;
 }
@@ -302,14 +309,18 @@ static void twsb_uart_init(void)
 {
     uint32_t clock = twsb_board.pclk1_hz;
     TWSB_UART->BRR = (clock + 57600u) / 115200u; /* oversampling 16: USARTDIV * 16 */
-    TWSB_UART->CR1 = TWSB_USART_CR1_UE | TWSB_USART_CR1_TE;
+    /* receive for the re-arm command (twsb_safety.h), interrupt on every byte */
+    TWSB_UART->CR1 = TWSB_USART_CR1_UE | TWSB_USART_CR1_TE | TWSB_USART_CR1_RE | TWSB_USART_CR1_RXNEIE;
     TWSB_NVIC_IPR(38u) = 0x80u; /* below the control timer */
     TWSB_NVIC_ISER(1u) = 1u << 6u;
 }
 
 void USART2_IRQHandler(void)
 {
-    if ((TWSB_UART->SR & TWSB_USART_SR_TXE) != 0u) {
+    if ((TWSB_UART->SR & TWSB_USART_SR_RXNE) != 0u) {
+        twsb_command_byte((uint8_t)TWSB_UART->DR); /* reading DR clears RXNE (and an overrun) */
+    }
+    if ((TWSB_UART->SR & TWSB_USART_SR_TXE) != 0u && (TWSB_UART->CR1 & TWSB_USART_CR1_TXEIE) != 0u) {
         if (twsb_tx_tail != twsb_tx_head) {
             TWSB_UART->DR = twsb_tx[twsb_tx_tail];
             twsb_tx_tail = (twsb_tx_tail + 1u) & (TWSB_TX_SIZE - 1u);

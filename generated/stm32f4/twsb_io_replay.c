@@ -24,10 +24,20 @@
  * per step, flushed: the host writes a sample from its plant, reads the step's
  * command back, integrates the plant over the period and writes the next one.
  * A line that is not five numbers (e.g. "end") ends the run.
+ *
+ * Fault injection (twsbgen pil --fault): a sixth number on a line is an event of
+ * the peripheral model for that period: 1 the IMU read NACKs (fails at once),
+ * 2 the I2C bus hangs (the read fails after the driver's 1 ms bounded wait),
+ * 3 the read stalls 1.5 periods (the step overruns), 4 the re-arm command
+ * "ARM\n" arrives on the UART. A fault handler (twsb_safety.c) prints
+ * "fault <exception number> <CCR of each motor channel>" after driving the
+ * outputs off and exits 3.
  */
 #include <stdio.h>
 #include <stdlib.h>
 #include "twsb_board.h"
+#include "twsb_safety.h"
+#include "twsb_stm32f4.h"
 
 #ifdef TWSB_HOST
 twsb_board_t twsb_board;
@@ -82,11 +92,42 @@ static void twsb_replay_end(void)
 
 static float twsb_replay_values[5];
 
+/* Spin for ns of the cycle counter (QEMU's TIM2: 1 ns a count; no time on the host). */
+static void twsb_replay_stall(uint32_t ns)
+{
+#ifdef TWSB_HOST
+    (void)ns;
+#else
+    uint32_t start = twsb_cycles();
+    while (twsb_cycles() - start < ns) {
+    }
+#endif
+}
+
 int twsb_imu_read(twsb_sensors_t *s)
 {
     float *v = twsb_replay_values;
-    if (fscanf(twsb_replay_file, "%f %f %f %f %f", &v[0], &v[1], &v[2], &v[3], &v[4]) != 5) {
+    char line[256];
+    int event = 0;
+    if (fgets(line, sizeof line, twsb_replay_file) == NULL
+        || sscanf(line, "%f %f %f %f %f %d", &v[0], &v[1], &v[2], &v[3], &v[4], &event) < 5) {
         twsb_replay_end();
+    }
+    if (event == 4) {
+        const char *command = "ARM\n";
+        while (*command != '\0') {
+            twsb_command_byte((uint8_t)*command++);
+        }
+    }
+    if (event == 1) {
+        return -1;                     /* NACK: the driver gives up at once */
+    }
+    if (event == 2) {
+        twsb_replay_stall(1000000u);   /* hang: the driver's bounded wait, about 1 ms */
+        return -1;
+    }
+    if (event == 3) {
+        twsb_replay_stall((uint32_t)(1.5f * TWSB_CONTROL_PERIOD_S * 1e9f));
     }
     s->accel_forward = v[0];
     s->accel_up = v[1];
@@ -128,6 +169,22 @@ void twsb_replay_record(const twsb_app_t *a, uint32_t started)
     fflush(twsb_replay_out);
 #endif
 }
+
+#ifndef TWSB_HOST
+/* After twsb_outputs_off, in the fault handler: the exception and the motor channels'
+ * compare registers as read back, then exit 3. */
+void twsb_replay_fault(void)
+{
+    uint32_t ipsr;
+    __asm volatile ("mrs %0, ipsr" : "=r"(ipsr));
+    fprintf(twsb_replay_out, "fault %lu", (unsigned long)(ipsr & 0x1FFu));
+    fprintf(twsb_replay_out, " %lu", (unsigned long)TWSB_TIM1->CCR[0]);
+    fprintf(twsb_replay_out, " %lu", (unsigned long)TWSB_TIM1->CCR[1]);
+    fprintf(twsb_replay_out, "\n");
+    fflush(twsb_replay_out);
+    exit(3);
+}
+#endif
 
 #ifdef TWSB_HOST
 int main(void)

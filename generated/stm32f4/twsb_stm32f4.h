@@ -49,6 +49,8 @@ typedef struct {
 } twsb_tim_t;
 
 typedef struct { volatile uint32_t CR1, CR2, OAR1, OAR2, DR, SR1, SR2, CCR, TRISE; } twsb_i2c_t;
+typedef struct { volatile uint32_t KR, PR, RLR, SR; } twsb_iwdg_t;
+typedef struct { volatile uint32_t IDCODE, CR, APB1FZ, APB2FZ; } twsb_dbgmcu_t;
 typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usart_t;
 
 #define TWSB_RCC ((twsb_rcc_t *)TWSB_PERIPH(0x40023800u))
@@ -67,6 +69,8 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_USART1 ((twsb_usart_t *)TWSB_PERIPH(0x40011000u))
 #define TWSB_USART2 ((twsb_usart_t *)TWSB_PERIPH(0x40004400u))
 #define TWSB_USART3 ((twsb_usart_t *)TWSB_PERIPH(0x40004800u))
+#define TWSB_IWDG ((twsb_iwdg_t *)TWSB_PERIPH(0x40003000u))
+#define TWSB_DBGMCU ((twsb_dbgmcu_t *)TWSB_CORE(0xE0042000u))
 
 /* Core (ARMv7-M): NVIC, SCB, DWT, CoreDebug. */
 #define TWSB_NVIC_ISER(n) (*(volatile uint32_t *)TWSB_CORE(0xE000E100u + 4u * (uint32_t)(n)))
@@ -74,6 +78,13 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_DWT_CTRL (*(volatile uint32_t *)TWSB_CORE(0xE0001000u))
 #define TWSB_DWT_CYCCNT (*(volatile uint32_t *)TWSB_CORE(0xE0001004u))
 #define TWSB_DEMCR (*(volatile uint32_t *)TWSB_CORE(0xE000EDFCu))
+#define TWSB_SCB_SHCSR (*(volatile uint32_t *)TWSB_CORE(0xE000ED24u))
+#define TWSB_SCB_CFSR (*(volatile uint32_t *)TWSB_CORE(0xE000ED28u))
+#define TWSB_SCB_HFSR (*(volatile uint32_t *)TWSB_CORE(0xE000ED2Cu))
+/* SCB_SHCSR (ARMv7-M B3.2.13) */
+#define TWSB_SCB_SHCSR_MEMFAULTENA (1u << 16)
+#define TWSB_SCB_SHCSR_BUSFAULTENA (1u << 17)
+#define TWSB_SCB_SHCSR_USGFAULTENA (1u << 18)
 
 /* RCC (RM0090 6.3) */
 #define TWSB_RCC_CR_HSEON (1u << 16)
@@ -95,6 +106,7 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_TIM_DIER_UIE 1u
 #define TWSB_TIM_SR_UIF 1u
 #define TWSB_TIM_EGR_UG 1u
+#define TWSB_TIM_BDTR_OSSI (1u << 10)
 #define TWSB_TIM_BDTR_MOE (1u << 15)
 /* I2C (RM0090 27.6) */
 #define TWSB_I2C_CR1_PE 1u
@@ -109,9 +121,26 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_I2C_SR1_TXE (1u << 7)
 #define TWSB_I2C_SR1_AF (1u << 10)
 /* USART (RM0090 30.6) */
+#define TWSB_USART_SR_RXNE (1u << 5)
 #define TWSB_USART_SR_TXE (1u << 7)
+#define TWSB_USART_CR1_RE (1u << 2)
 #define TWSB_USART_CR1_TE (1u << 3)
+#define TWSB_USART_CR1_RXNEIE (1u << 5)
 #define TWSB_USART_CR1_TXEIE (1u << 7)
 #define TWSB_USART_CR1_UE (1u << 13)
+/* IWDG (RM0090 21.4) */
+#define TWSB_IWDG_KEY_RELOAD 0xAAAAu
+#define TWSB_IWDG_KEY_ACCESS 0x5555u
+#define TWSB_IWDG_KEY_START 0xCCCCu
+#define TWSB_IWDG_SR_PVU 1u
+#define TWSB_IWDG_SR_RVU 2u
+/* DBGMCU (RM0090 38.16): stop the counter while the core is halted */
+#define TWSB_DBGMCU_APB1_FZ_TIM2_STOP (1u << 0)
+#define TWSB_DBGMCU_APB1_FZ_TIM3_STOP (1u << 1)
+#define TWSB_DBGMCU_APB1_FZ_TIM4_STOP (1u << 2)
+#define TWSB_DBGMCU_APB1_FZ_TIM5_STOP (1u << 3)
+#define TWSB_DBGMCU_APB1_FZ_IWDG_STOP (1u << 12)
+#define TWSB_DBGMCU_APB2_FZ_TIM1_STOP (1u << 0)
+#define TWSB_DBGMCU_APB2_FZ_TIM8_STOP (1u << 1)
 
 #endif /* TWSB_STM32F4_H */

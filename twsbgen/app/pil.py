@@ -33,7 +33,7 @@ class PilOptions:
     pulse: case 2's reading ("printed": 0.4014 in the pitch disturbance input's unit,
         "gravity_23deg": the gravity torque at 23 deg); duration: simulated time (s);
     seed: the seed of the sensor noise; timeout: seconds to wait for the emulated firmware's
-        answer to one sample.
+        answer to one sample; faults: twsbgen.sil.Fault records to inject (sil.parse_fault).
     TwsbError (one line) on another case.
     """
     case: str = "1"
@@ -41,6 +41,7 @@ class PilOptions:
     duration: float = 10.0
     seed: int = 0
     timeout: float = 120.0
+    faults: tuple = ()
 
     def __post_init__(self):
         if self.case not in ("1", "2"):
@@ -93,7 +94,7 @@ def pil(robot: RobotSpec | Model, controller: ControllerSpec, family: Board, boa
     family.check(board, controller, spec)
     run = run_pil(model_of(robot), controller, board, case=options.case,
                   duration=options.duration, seed=options.seed, timeout=options.timeout,
-                  pulse=options.pulse)
+                  pulse=options.pulse, faults=options.faults)
     result = PilResult(spec, controller, board, options, run,
                        bool(run.max_command_difference <= COMMAND_TOLERANCE),
                        None if out is None else Path(out))

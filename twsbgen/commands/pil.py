@@ -28,8 +28,13 @@ __all__ = ["pil"]
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
 @click.option("--timeout", type=float, default=120.0, show_default=True,
               help="Seconds to wait for the emulated firmware's answer to one sample.")
+@click.option("--fault", "faults", multiple=True, metavar="KIND[=X]@T[-T2]",
+              help="Inject a fault from T (to T2) s, repeatable: imu-zero, imu-stuck, imu-nan, "
+                   "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), encoder-stuck, overrun (once), "
+                   "rearm (the UART's ARM command, once). docs/board.md has the firmware's response.")
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
-def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, out):
+def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, faults,
+        out):
     """Run the emulated firmware (QEMU netduinoplus2) against the CasADi plant.
 
     \b
@@ -44,12 +49,15 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     """
     from ..app.pil import PilOptions, pil as run, pil_family
     from ..reports.pil import summary_lines
+    from ..sil import parse_fault
     from ..spec import load_controller, load_robot
 
+    injected = tuple(parse_fault(f) for f in faults)   # a bad --fault fails before any work
     family = pil_family(board_family)   # a family without a recipe fails before any loading
     spec, ctrl = load_robot(robot), load_controller(controller)
     board = family.description(board_file)
-    result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout), out)
+    result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout, injected),
+                 out)
     for line in summary_lines(result):
         click.echo(line)
     if out is not None:

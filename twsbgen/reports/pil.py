@@ -39,18 +39,22 @@ def pil_summary(result) -> dict:
         "budget_cycles": run.budget, "sysclk_hz": board.clock.sysclk_hz,
         "period": result.controller.period, "overruns": run.overruns,
         "board_status": run.board_status,
+        "faults": [{"kind": f.kind, "start": f.start, "end": f.end, "value": f.value}
+                   for f in options.faults],
     }
 
 
 def pil_csv(result) -> str:
     """pil.csv: per sample, t (s), x, x_ref (m), the PIL and SIL pitch and the firmware's pitch
-    estimate (rad), both commands, the safe flag and the step's instructions."""
+    estimate (rad), both commands as applied (0 while safe), the safe bits, the step's
+    instructions and the injected fault's event (twsbgen.sil.EVENT_*, 0 none)."""
     r, s, cycles = result.run.pil, result.run.sil, result.run.pil.cycles
     n = min(len(r.t), len(s.t))
-    rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions"]
+    rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions,"
+            "event"]
     rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
              f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
-             f"{r.safe[i]},{cycles[i]}" for i in range(n)]
+             f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])}" for i in range(n)]
     return "\n".join(rows) + "\n"
 
 

@@ -35,7 +35,8 @@ class Stm32f4(Board):
                "IMU/encoder/motor/UART drivers, estimator, trajectory, safe state")
     templates = tuple((f"stm32f4/{name}.j2", name) for name in (
         "Makefile", "CMakeLists.txt", "twsb_stm32f4.h", "twsb_board.h", "twsb_board.c",
-        "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_estimator.h",
+        "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_safety.h", "twsb_safety.c",
+        "twsb_estimator.h",
         "twsb_estimator.c", "twsb_trajectory.h", "twsb_trajectory.c",
         "main_stm32f4.c")) + STARTUP
     user_files = (("stm32f4/twsb_user.c.j2", "twsb_user.c"),)

@@ -21,7 +21,8 @@ from ...trajectory import jerk_limited_knots, segment_polynomials
 from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, TIMERS
 from .description import Description, check_against
 
-__all__ = ["firmware_context", "estimator_context", "trajectory_context"]
+__all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
+           "watchdog_timeout"]
 
 
 def _hex(value):
@@ -129,6 +130,24 @@ def trajectory_context(board: Description) -> dict:
             **{k: t[k] for k in t}}
 
 
+def watchdog_timeout(board: Description, period: float) -> float:
+    """s: the board's control.watchdog, else 50 ms or 5 periods, whichever is longer."""
+    return board.safety["watchdog"] or max(0.05, 5 * period)
+
+
+def safety_context(board: Description, period: float) -> dict:
+    """twsb_safety.h's constants: the hold times in whole periods, the saturation ends of the
+    IMU's int16 (half an LSB inside), the IWDG reload (1 ms a count at LSI / 32)."""
+    s, imu = board.safety, board.imu
+    return {"imu_max_missed": s["imu_max_missed"],
+            "tilt_hold": s["tilt_hold"], "tilt_hold_periods": max(1, math.ceil(s["tilt_hold"] / period - 1e-9)),
+            "rearm_band": c_float_literal(s["rearm_band"]), "rearm_hold": s["rearm_hold"],
+            "rearm_hold_periods": max(1, math.ceil(s["rearm_hold"] / period - 1e-9)),
+            "accel_saturated": c_float_literal(32766.5 * imu.accel_lsb),
+            "gyro_saturated": c_float_literal(32766.5 * imu.gyro_lsb),
+            "watchdog_ms": max(2, round(watchdog_timeout(board, period) * 1000))}
+
+
 def firmware_context(board: Description, spec, controller) -> dict:
     """Every variable of templates/board/stm32f4/ for ``board`` with ``controller`` on ``spec``."""
     command = check_against(board, controller, spec)
@@ -193,6 +212,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "uart_clock_hz": clock.pclk2_hz if board.uart == "USART1" else clock.pclk1_hz,
         "baud": board.baud, "telemetry_every": board.telemetry_every,
         "estimator": estimator_context(board, period),
+        "safety": safety_context(board, period),
         "trajectory": trajectory_context(board),
     }
 

@@ -103,6 +103,7 @@ class Description:
     wheel_rate_cutoff_hz: float
     kalman: dict
     fall_limit: float | None
+    safety: dict          # tilt_hold, rearm_band, rearm_hold, watchdog (s or rad), imu_max_missed
     encoders: dict
     pwm_timer: str
     pwm_hz: int
@@ -127,10 +128,11 @@ class Description:
 DEFAULTS = {
     "name": "discovery",
     "mcu": {"hse_hz": 8_000_000, "sysclk_hz": 100_000_000},
-    "control": {"timer": "TIM5", "max_overruns": 0},
+    "control": {"timer": "TIM5", "max_overruns": 0, "tilt_hold": 0.05, "rearm_band": 0.1,
+                "rearm_hold": 1.0},
     "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
             "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
-            "up": "+z", "i2c_hz": 400_000},
+            "up": "+z", "i2c_hz": 400_000, "max_missed": 1},
     "estimator": {"kind": "complementary", "crossover_hz": 0.5, "wheel_rate_cutoff_hz": 50.0,
                   "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
     "encoders": {
@@ -150,7 +152,7 @@ DEFAULTS = {
 }
 SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
 SECTIONS["mcu"] |= {"control_period", "family"}
-SECTIONS["control"] |= {"period", "fall_limit"}
+SECTIONS["control"] |= {"period", "fall_limit", "watchdog"}
 SECTIONS["motors"] |= {"command"}
 
 
@@ -275,6 +277,19 @@ def _description_from(data, path, digest) -> Description:
     if "fall_limit" in control:
         fall = _positive(control["fall_limit"], path, "control.fall_limit")
     overruns = _int(control["max_overruns"], path, "control.max_overruns", 0, 1000)
+    safety = {k: _positive(control[k], path, f"control.{k}")
+              for k in ("tilt_hold", "rearm_band", "rearm_hold")}
+    if safety["rearm_band"] >= 0.5:
+        raise SpecError(path, "control.rearm_band", f"{safety['rearm_band']} rad is not upright "
+                        "(below 0.5 rad)")
+    # IWDG at LSI / 32: 1 ms a count (nominal 32 kHz), 12-bit reload (RM0090 21.3, table 107)
+    safety["watchdog"] = None
+    if "watchdog" in control:
+        safety["watchdog"] = _positive(control["watchdog"], path, "control.watchdog")
+        if not 0.002 <= safety["watchdog"] <= 4.0:
+            raise SpecError(path, "control.watchdog", f"{safety['watchdog']} s is outside the "
+                            "IWDG's 0.002-4 s at LSI / 32")
+    safety["imu_max_missed"] = _int(imu["max_missed"], path, "imu.max_missed", 0, 100)
 
     bus = _choice(imu["i2c"], I2C_BUSES, path, "imu.i2c")
     scl = _af_pin(imu["scl"], f"{bus}_SCL", path, "imu.scl")
@@ -355,6 +370,7 @@ def _description_from(data, path, digest) -> Description:
         path=str(path), digest=digest, name=name, clock=clock, control_timer=timer,
         control_period=period, max_overruns=overruns, imu=imu_spec, estimator=kind,
         crossover_hz=crossover, wheel_rate_cutoff_hz=cutoff, kalman=kalman, fall_limit=fall,
+        safety=safety,
         encoders=encoders, pwm_timer=pwm_timer, pwm_hz=pwm_hz, h_bridge=bridge,
         supply_voltage=_positive(mot["supply_voltage"], path, "motors.supply_voltage"),
         command=command, torque_model=torque_model, motors=motors, uart=uart,
@@ -415,6 +431,11 @@ def check_against(board: Description, controller, spec):
     if abs(ticks - round(ticks)) > 1e-6 * ticks:
         raise SpecError(board.path, "control.timer", f"the control period {controller.period} s "
                         f"is not a whole number of {board.control_timer} clock cycles")
+    watchdog = board.safety["watchdog"]
+    if watchdog is not None and watchdog * 32 / 47 < 2 * controller.period:
+        raise SpecError(board.path, "control.watchdog", f"{watchdog} s is too short for the "
+                        f"{controller.period} s period: with the LSI at its fastest (47 kHz) it "
+                        "must still span 2 periods")
     unit = (spec.inputs[0].unit or "").replace(" ", "").replace("*", "")
     robot_kind = "voltage" if unit == "V" else "torque"
     if board.command is not None and board.command != robot_kind:
