@@ -305,8 +305,7 @@ class SafetyReference:
             safe |= SAFE_FALL
         if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
             safe |= SAFE_SENSOR
-        if (self.missed == 0 and abs(self.tilt) < self.band and self.lean < self.band
-                and abs(pitch) < self.band):
+        if self.missed == 0 and abs(self.tilt) < self.band and abs(pitch) < self.band:
             self.upright = min(self.upright + 1, self.hold)
         else:
             self.upright = 0

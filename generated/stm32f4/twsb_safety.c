@@ -118,9 +118,9 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     if ((cmd->status & TWSB_STATUS_INVALID_INPUT) != 0u || !finite) {
         safe |= TWSB_SAFE_SENSOR;
     }
-    /* upright and at rest: the reading's direction and the estimate near 0, |f| near g */
-    if (sf->missed == 0u && fabsf(sf->tilt) < TWSB_REARM_BAND && sf->lean < TWSB_REARM_BAND
-        && fabsf(m->pitch) < TWSB_REARM_BAND) {
+    /* upright: the reading's direction and the estimate near 0. While latched the motors are
+     * off, so no base acceleration can hold the reading upright under a leaning body. */
+    if (sf->missed == 0u && fabsf(sf->tilt) < TWSB_REARM_BAND && fabsf(m->pitch) < TWSB_REARM_BAND) {
         sf->upright = sf->upright < TWSB_REARM_HOLD ? sf->upright + 1u : sf->upright;
     } else {
         sf->upright = 0u;

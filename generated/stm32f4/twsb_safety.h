@@ -17,8 +17,8 @@
  *   estimate can lag a fall or drift with a gyro bias, and the hold rides out the bursts of
  *   rotation and vertical acceleration that the bound does not account for.
  * - The latch is cleared only by the command "ARM" + CR or LF on the telemetry UART, once the
- *   accelerometer (its tilt, and its magnitude's angle) and the estimate have all stayed within
- *   TWSB_REARM_BAND for TWSB_REARM_HOLD periods with every IMU sample good; a command at any
+ *   accelerometer's tilt and the estimate have both stayed within TWSB_REARM_BAND for
+ *   TWSB_REARM_HOLD periods with every IMU sample good; a command at any
  *   other time is dropped. An IMU that failed at init needs a reset.
  * - On the chip (not TWSB_HOST): MemManage, BusFault and UsageFault enabled, the debug freeze
  *   of the motor timer, the control timer and the IWDG, the IWDG fed by the control step, and

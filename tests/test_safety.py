@@ -1,0 +1,239 @@
+"""The firmware's safety layer (twsb_safety.c, docs/board.md "Safety"): the real C on the host
+(the replay build) against the cases of issue 26, the PIL fault table (twsbgen pil --fault) and
+the fault handlers' stop in QEMU."""
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES, require_tool
+from harness import run_command, write_files
+from twsbgen import boards, sil
+from twsbgen.model import derive
+from twsbgen.spec import load_controller, load_robot
+
+ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
+BOARD = EXAMPLES / "board_paper_sim.toml"
+F4 = boards.get("stm32f4")
+PERIOD = 0.01
+
+
+@pytest.fixture(scope="module")
+def paper():
+    model, ctrl = derive(load_robot(ROBOT)), load_controller(GAINS)
+    return model, ctrl, F4.load(BOARD)
+
+
+def _replay_host(tmp, files, rows):
+    """The firmware's step built for the host, run on ``rows`` (sensor samples, an optional
+    event column): its result lines as an array (tick safe status torques duty pitch ...)."""
+    folder = write_files(files, tmp / "fw")
+    run = tmp / "run"
+    run.mkdir(exist_ok=True)
+    with open(run / "sensors.txt", "w") as f:
+        for row in rows:
+            values = " ".join(f"{float(np.float32(v)):.9g}" for v in row[:5])
+            event = int(row[5]) if len(row) > 5 else 0
+            f.write(values + (f" {event}" if event else "") + "\n")
+    run_command(["make", "-s", "-C", str(folder), "replay-host"])
+    out = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
+    lines = out.stdout.strip().splitlines()[1:-1]
+    return np.array([l.split() for l in lines], dtype=float)
+
+
+def _falling_body(n, fall_from=100):
+    """Samples of a body at rest upright, then tipping over to 1.5 rad with the accelerometer
+    reading gravity's tilt (noise on every axis)."""
+    rng = np.random.default_rng(5)
+    k = np.arange(n)
+    pitch = np.where(k < fall_from, 0.0, np.minimum(1.5, 0.5 * ((k - fall_from) * PERIOD) ** 2 * 9))
+    rate = np.gradient(pitch, PERIOD)
+    return np.column_stack([-9.81 * np.sin(pitch) + rng.normal(0, 0.07, n),
+                            9.81 * np.cos(pitch) + rng.normal(0, 0.07, n),
+                            rate + rng.normal(0, 0.002, n), np.zeros(n), np.zeros(n)]), pitch
+
+
+def test_dead_imu_latches_within_two_periods_in_the_c(paper, tmp_path):
+    # issue 26: an all-zero IMU while the body falls to 1.5 rad left safe 0 and -1 N m for 300
+    # steps. Now the second zero sample latches TWSB_SAFE_SENSOR and both duties are 0.
+    require_tool("gcc")
+    model, ctrl, board = paper
+    files = sil.firmware_files(model, ctrl, board)
+    rows, _ = _falling_body(400, fall_from=150)
+    rows[150:, :3] = 0.0                              # the IMU dies as the body starts to fall
+    out = _replay_host(tmp_path, files, rows)
+    safe, duty = out[:, 1].astype(int), out[:, 5:7]
+    assert not safe[:150].any()
+    assert safe[150] == 0 and safe[151] & sil.SAFE_SENSOR      # the 2nd bad sample latches
+    assert np.all(duty[151:] == 0) and np.all(safe[151:] != 0)
+    # the same samples through the Python mirror: the same bits every period
+    ref = sil.FirmwareReference(files, board, ctrl)
+    mirror = [ref.step(dict(zip(sil.SAMPLE, [*r, 0])))["safe"] for r in rows]
+    assert np.array_equal(mirror, safe)
+
+
+def test_accelerometer_bound_latches_when_the_estimate_lies(paper, tmp_path):
+    # issue 26's stuck estimate: with a 0.5 rad/s gyro bias the estimate stays near 0.2 rad while
+    # the controller drives the body past 0.8 rad; the accelerometer's direction reads upright
+    # (the base accelerates under the body) but its magnitude does not. Replayed through the C.
+    require_tool("gcc")
+    model, ctrl, board = paper
+    run = sil.run_sil(model, ctrl, board, case="1", duration=4.0,
+                      faults=[sil.parse_fault("gyro-bias=0.5@1")])
+    files = sil.firmware_files(model, ctrl, board)
+    out = _replay_host(tmp_path, files, run.sensors)
+    safe = out[:, 1].astype(int)
+    assert np.array_equal(safe, run.safe)                       # C == the SIL mirror
+    latch = int(np.nonzero(safe)[0][0])
+    past = int(np.nonzero(np.abs(run.pitch) > 0.8)[0][0])       # the body passes the fall limit
+    assert safe[latch] == sil.SAFE_FALL and past <= latch <= past + 8
+    assert np.abs(out[past:latch + 1, 7]).max() < 0.3            # the estimate still said upright
+    assert np.all(out[latch:, 5:7] == 0)
+    # the same fall without the bound (estimate only) latches only much later, if at all
+    assert np.abs(out[:latch, 7]).max() < ctrl.fall_limit
+
+
+def test_rearm_command_needs_the_robot_upright(paper, tmp_path):
+    require_tool("gcc")
+    model, ctrl, board = paper
+    files = sil.firmware_files(model, ctrl, board)
+    rng = np.random.default_rng(2)
+    n = 400
+    rows = np.column_stack([rng.normal(0, 0.07, n), 9.81 + rng.normal(0, 0.07, n),
+                            rng.normal(0, 0.002, n), np.zeros(n), np.zeros(n), np.zeros(n)])
+    rows[50:52, :3] = 0.0                          # two dead samples: latched
+    rows[100, 5] = sil.EVENT_REARM                 # 0.48 s upright: too early, dropped
+    rows[200, 5] = sil.EVENT_REARM                 # 1.48 s upright (rearm_hold 1 s): taken
+    out = _replay_host(tmp_path, files, rows)
+    safe = out[:, 1].astype(int)
+    assert safe[51] and np.all(safe[51:200] != 0)
+    assert np.all(safe[200:] == 0) and np.any(out[200:, 5] != 0)     # driving again
+    ref = sil.FirmwareReference(files, board, ctrl)
+    mirror = [ref.step(dict(zip(sil.SAMPLE, r)))["safe"] for r in rows]
+    assert np.array_equal(mirror, safe)
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("imu-zero", "expected KIND[=X]@T[-T2]"), ("warp@1", "unknown kind 'warp'"),
+    ("gyro-bias@1", "needs a value in rad/s"), ("imu-nan=3@1", "takes no value"),
+    ("imu-zero@-1", "times >= 0"), ("imu-zero@2-1", "T2 after T"), ("gyro-bias=nan@1", "X finite"),
+])
+def test_bad_fault_exits_2_with_one_line(run_cli, tmp_path, text, problem):
+    out = tmp_path / "out"
+    status, _, err = run_cli("pil", ROBOT, "--controller", GAINS, "--fault", "imu-zero@1",
+                             "--fault", text, "--out", out)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"--fault {text!r}" in err and problem in err and "Traceback" not in err
+    assert not out.exists()
+
+
+# -- PIL: the fault table of docs/board.md ----------------------------------------------
+
+# kind, when (s), run (s), the safe bits and the period (from the fault's first sample) they latch in
+TABLE = [
+    ("imu-zero@0.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-nan@0.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-stuck@0.5", 1.0, sil.SAFE_SENSOR, 3),    # the reading at T is good; its 2nd repeat latches
+    ("i2c-nack@0.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("i2c-hang@0.5", 0.7, sil.SAFE_SENSOR, 2),
+    ("overrun@0.5", 1.0, sil.SAFE_OVERRUN, 2),
+    ("gyro-bias=0.5@0.5", 3.5, sil.SAFE_FALL, None),   # when the body passes the fall limit
+    ("encoder-stuck@0.5", 2.0, 0, None),               # not detected: it stays up (drifting)
+    ("imu-nan@0.5-0.51", 1.5, 0, None),                # one NaN sample: held, no latch
+    ("i2c-nack@0.5-0.51", 1.5, 0, None),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+@pytest.mark.parametrize("fault, duration, bits, period", TABLE)
+def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    from twsbgen import pil
+    model, ctrl, board = paper
+    faults = [sil.parse_fault(fault)]
+    run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path, faults=faults)
+    r, k = run.pil, int(round(faults[0].start / PERIOD))
+    assert np.array_equal(r.safe, run.sil.safe)            # the mirror agrees period by period
+    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    latched = np.nonzero(r.safe)[0]
+    if not bits:
+        assert len(latched) == 0 and abs(r.pitch).max() < 0.8
+        return
+    first = int(latched[0])
+    assert r.safe[first] == bits and np.all(r.safe[first:] != 0)
+    if period is not None:
+        assert first - k + 1 == period
+    else:
+        past = int(np.nonzero(np.abs(r.pitch) > 0.8)[0][0])
+        assert past <= first <= past + 8 and abs(r.pitch_est[first]) < 0.3
+    assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)
+    assert np.any(r.torque_left[:first] != 0)
+
+
+# -- the fault handlers in QEMU ----------------------------------------------------------
+
+# The motors on TIM4 (QEMU models TIM2-TIM5; its TIM1 reads 0), the encoders moved off it.
+FAULT_BOARD = """
+[encoders.right]
+timer = "TIM8"
+a = "PC6"
+b = "PC7"
+[motors]
+timer = "TIM4"
+[motors.left]
+pwm = "PD12"
+[motors.right]
+pwm = "PD13"
+"""
+FAULT_USER = r"""
+#include "twsb_board.h"
+#include "twsb_stm32f4.h"
+void twsb_user_init(void) {}
+void twsb_user_step(twsb_app_t *app)
+{
+    if (app->tick != 5u) {
+        return;
+    }
+    TWSB_TIM4->CCR[0] = 1234u; /* the motors driving */
+    TWSB_TIM4->CCR[1] = 2345u;
+    if (TWSB_TIM4->CCR[0] != 1234u) {
+        return;               /* the timer must read back, or the test proves nothing */
+    }
+#if FAULT == 3
+    TWSB_SCB_SHCSR &= ~(TWSB_SCB_SHCSR_MEMFAULTENA | TWSB_SCB_SHCSR_BUSFAULTENA | TWSB_SCB_SHCSR_USGFAULTENA);
+#endif
+#if FAULT == 5
+    (void)*(volatile uint32_t *)0xA0000000u; /* nothing there: a bus error */
+#else
+    __asm volatile ("udf #0");                /* undefined instruction */
+#endif
+}
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+@pytest.mark.parametrize("exception", [3, 5, 6], ids=["HardFault", "BusFault", "UsageFault"])
+def test_fault_handler_stops_the_motors_in_qemu(paper, tmp_path, exception):
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    model, ctrl, _ = paper
+    (tmp_path / "board.toml").write_text(FAULT_BOARD)
+    files = sil.firmware_files(model, ctrl, F4.load(tmp_path / "board.toml"))
+    folder = write_files(files, tmp_path / "fw")
+    (folder / "twsb_user.c").write_text(FAULT_USER)
+    run = tmp_path / "run"
+    run.mkdir()
+    rng = np.random.default_rng(0)
+    np.savetxt(run / "sensors.txt", np.column_stack([rng.normal(0, 0.1, 50), 9.81 + rng.normal(0, 0.1, 50),
+                                                     rng.normal(0, 0.01, 50), np.zeros(50), np.zeros(50)]),
+               fmt="%.9g")
+    run_command(["make", "-s", "-C", str(folder), "replay-qemu", f"EXTRA_CFLAGS=-DFAULT={exception}"])
+    proc = subprocess.run(["make", "-s", "-C", str(folder), "run-replay-qemu", f"REPLAY_DIR={run}"],
+                          capture_output=True, text=True, timeout=120)
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-1] == f"fault {exception} 0 0", proc.stdout[-500:]   # CCRs read back 0
+    assert len(lines) == 1 + 6                     # board line, ticks 0-5, the fault in tick 5
