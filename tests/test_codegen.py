@@ -291,7 +291,8 @@ ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
 BOARD_FILES = {
     "stm32f4": {"Makefile", "CMakeLists.txt", "main_stm32f4.c", "startup_stm32f407.c",
                  "stm32f407vg.ld", "twsb_stm32f4.h", "twsb_board.h", "twsb_board.c",
-                 "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_estimator.h",
+                 "twsb_drivers.c", "twsb_io_replay.c", "twsb_app.c", "twsb_safety.h", "twsb_safety.c",
+                 "twsb_estimator.h",
                  "twsb_estimator.c", "twsb_estimator_ref.py", "twsb_trajectory.h",
                  "twsb_trajectory.c", "twsb_user.c"},
     "qemu": {"Makefile", "main_qemu.c", "startup_stm32f407.c", "stm32f407vg.ld"},

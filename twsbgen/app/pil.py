@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..pil import PilRun
     from ..spec import ControllerSpec, RobotSpec
 
-__all__ = ["PilOptions", "PilResult", "pil_family", "pil"]
+__all__ = ["PilOptions", "PilResult", "pil_family", "parse_faults", "pil"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,13 @@ def pil_family(name: str) -> Board:
         raise TwsbError(f"--board {family.name} has no processor-in-the-loop run (boards with "
                         f"one: {with_pil})")
     return family
+
+
+def parse_faults(texts) -> tuple:
+    """The --fault values (KIND[=X]@T[-T2]) as twsbgen.sil.Fault records; TwsbError (one line)
+    on the first bad one."""
+    from ..sil import parse_fault
+    return tuple(parse_fault(text) for text in texts)
 
 
 def pil(robot: RobotSpec | Model, controller: ControllerSpec, family: Board, board,

@@ -47,12 +47,11 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     period against the period's budget at SYSCLK. Needs arm-none-eabi-gcc, make and
     qemu-system-arm.
     """
-    from ..app.pil import PilOptions, pil as run, pil_family
+    from ..app.pil import PilOptions, parse_faults, pil as run, pil_family
     from ..reports.pil import summary_lines
-    from ..sil import parse_fault
     from ..spec import load_controller, load_robot
 
-    injected = tuple(parse_fault(f) for f in faults)   # a bad --fault fails before any work
+    injected = parse_faults(faults)     # a bad --fault fails before any work
     family = pil_family(board_family)   # a family without a recipe fails before any loading
     spec, ctrl = load_robot(robot), load_controller(controller)
     board = family.description(board_file)
