@@ -23,8 +23,9 @@ def test_its_gains_are_the_discrete_design_and_its_linear_form_is_u_minus_K_z(pa
     anpd = load_controller(ANPD)
     lqr = lqr_controller(paper_model, anpd)
     assert lqr.law == "lqr"
-    assert {g: getattr(lqr, g) for g in ("kp1", "kd1", "kp2", "kd2")} == pytest.approx(
-        cascade_gains_from_lqr(paper_model, anpd.period), rel=1e-15)
+    # rounded to 10 significant digits (the same gains on every machine's BLAS)
+    assert {g: getattr(lqr, g) for g in ("kp1", "kd1", "kp2", "kd2")} == {
+        g: float(f"{v:.10g}") for g, v in cascade_gains_from_lqr(paper_model, anpd.period).items()}
     for limit in ("torque_limit", "pitch_ref_limit", "fall_limit", "period", "integration_step"):
         assert getattr(lqr, limit) == getattr(anpd, limit)
     # the cascade is an exact rewriting of the discrete design's u_c = -K z (inside the clamp)

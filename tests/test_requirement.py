@@ -246,7 +246,8 @@ def test_normalise_divides_each_case_by_the_clamped_lqr_cascade(paper_model):
     scenarios = [Scenario(case="1", duration=2.0), Scenario(case="1", initial_tilt=0.1,
                                                            reference="none", duration=2.0)]
     scales, refs = T.reference_scales(paper_model, anpd, scenarios)
-    pd = anpd.replace(law="pd", **cascade_gains_from_lqr(paper_model, anpd.period))
+    pd = anpd.replace(law="pd", **{g: float(f"{v:.10g}")       # lqr_controller's rounding
+                                   for g, v in cascade_gains_from_lqr(paper_model, anpd.period).items()})
     runs = [ClosedLoop(paper_model, pd).simulate(s) for s in scenarios]
     assert refs == pytest.approx([objective(r) for r in runs], rel=1e-12)
     assert scales.tolist() == refs
