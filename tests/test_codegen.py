@@ -31,15 +31,15 @@ def generated(robot="paper_sim", gains="anpd_gains", **overrides):
     return generate(spec, controller)
 
 
-x, y, z = sp.symbols("x y z", real=True)
+x, y, z, w = sp.symbols("x y z w", real=True)
 
 
 def c(expr):
-    return Float32CPrinter({x: "x", y: "y", z: "z"}).expression(expr)
+    return Float32CPrinter({x: "x", y: "y", z: "z", w: "w"}).expression(expr)
 
 
 def py(expr):
-    return Float32PythonPrinter({x: "x", y: "y", z: "z"}).expression(expr)
+    return Float32PythonPrinter({x: "x", y: "y", z: "z", w: "w"}).expression(expr)
 
 
 # -- printers -------------------------------------------------------------------------------
@@ -70,9 +70,65 @@ def test_float32_c_printing(expr, text):
 
 def test_python_printer_prints_the_same_trees():
     expr = sp.Piecewise((x * y / sp.sqrt(sp.Abs(x)), sp.Abs(x) > y), (x * z, True)) + x ** 2 / 3
-    assert c(expr) == "(1.0F/3.0F)*(x*x) + ((y < fabsf(x)) ? x*y/sqrtf(fabsf(x)) : x*z)"
-    assert py(expr) == ("(f32(1.0)/f32(3.0))*(x*x)"
-                        " + (x*y/np.sqrt(np.abs(x)) if y < np.abs(x) else x*z)")
+    assert c(expr) == "twsb_fmaf((1.0F/3.0F), (x*x), ((y < fabsf(x)) ? x*y/sqrtf(fabsf(x)) : x*z))"
+    assert py(expr) == ("fmaf((f32(1.0)/f32(3.0)), (x*x),"
+                        " (x*y/np.sqrt(np.abs(x)) if y < np.abs(x) else x*z))")
+
+
+@pytest.mark.parametrize("expr, text", [
+    (x * y + z, "twsb_fmaf(x, y, z)"),                    # a product first: its fmaf
+    (z - x * y, "twsb_fmaf(-x, y, z)"),                   # -(x y) = (-x) y exactly
+    (x * y - z, "twsb_fmaf(x, y, -z)"),
+    (x * y + z * w, "twsb_fmaf(x, y, w*z)"),              # the second product fused, the first rounded
+    (3 * x * y + z + w, "twsb_fmaf(3.0F*x, y, w) + z"),
+    (x ** 2 + y, "twsb_fmaf(x, x, y)"),                   # a power printed as a product
+    (x * sp.sqrt(x) + y, "twsb_fmaf(x, sqrtf(x), y)"),
+    (x / y + z, "x/y + z"),                                # a quotient: nothing to fuse
+    (x + y + z, "x + y + z"),
+    (y * (x * y + z), "y*twsb_fmaf(x, y, z)"),
+])
+def test_every_product_a_sum_adds_is_an_explicit_fmaf(expr, text):
+    assert c(expr) == text
+    assert py(expr) == text.replace("twsb_fmaf", "fmaf").replace("3.0F", "f32(3.0)").replace(
+        "sqrtf", "np.sqrt")
+
+
+def test_a_sum_of_an_earlier_product_is_fused_through_the_local():
+    v = sp.Symbol("v", real=True)
+    printer = Float32CPrinter({x: "x", y: "y", z: "z", v: "v"})
+    printer.define(v, -x * y)
+    assert printer.expression(z + v) == "twsb_fmaf(-x, y, z)"     # GCC would fuse z - v too
+    assert printer.expression(z + v ** 2) == "twsb_fmaf(v, v, z)"
+    printer.begin_function()
+    assert printer.expression(z + v) == "v + z"
+
+
+def test_python_fmaf_rounds_once():
+    from fractions import Fraction
+    from twsbgen.codegen.render import _render
+    module = {"np": np, "f32": np.float32}
+    exec(_render("python", "python/fmaf.py.j2", {}, ""), module)
+    fmaf = module["fmaf"]
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal(20000).astype(np.float32)
+    b = rng.standard_normal(20000).astype(np.float32)
+    c_ = (-(a.astype(np.float64) * b) * (1 + rng.choice([0, 2.0 ** -24, 2.0 ** -30, 1e-3], 20000))
+          ).astype(np.float32)                                # cancellations and near-ties
+    for i in range(len(a)):
+        exact = Fraction(float(a[i])) * Fraction(float(b[i])) + Fraction(float(c_[i]))
+        got = fmaf(a[i], b[i], c_[i])
+        below = np.float32(float(exact))                      # float32 neighbours of exact
+        candidates = {below, np.nextafter(below, np.float32(np.inf)),
+                      np.nextafter(below, np.float32(-np.inf))}
+        best = min(candidates, key=lambda f: (abs(Fraction(float(f)) - exact),
+                                              int(np.array(f).view(np.uint32)) & 1))
+        assert got == best, (a[i], b[i], c_[i])
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(fmaf(np.float32(np.inf), np.float32(0), np.float32(1)))
+    assert np.signbit(fmaf(np.float32(-0.0), np.float32(1), np.float32(-0.0)))
+    assert not np.signbit(fmaf(np.float32(2), np.float32(3), np.float32(-6)))
+    with np.errstate(over="ignore"):
+        assert fmaf(np.float32(3e38), np.float32(2), np.float32(0)) == np.inf
 
 
 def test_float_literals_round_trip_through_float32():

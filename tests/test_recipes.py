@@ -26,6 +26,8 @@ MATH = {"sin": "math.sin", "cos": "math.cos", "tan": "math.tan", "exp": "math.ex
 
 
 class PlainPythonPrinter(Float32PythonPrinter):
+    multiply_add = False     # a*b + c as it is: no compiler contracts Python floats
+
     def _literal(self, value):
         return repr(float(value))
 

@@ -182,7 +182,7 @@ class FirmwareReference:
         if i + 1 == len(self._knots):
             return {"position": self._end, "velocity": zero, "acceleration": zero}
         t0, p0, v0, a0, j = self._knots[i]
-        env = {"f32": np.float32, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
+        env = {"f32": np.float32, "fmaf": self.controller_module.fmaf, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
         return {k: eval(code, env) for k, code in self._segment.items()}
 
     def step(self, sensors):

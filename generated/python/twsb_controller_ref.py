@@ -68,6 +68,22 @@ DEFAULT_PARAMS = {
 }
 
 
+def fmaf(x, y, z):
+    """x * y + z rounded once to float32, as C99's fmaf (the C's twsb_fmaf): the double
+    product of two floats is exact, their double sum with z is made round-to-odd (the last bit
+    set when it is inexact, from its exact error), and rounding that to float32 then rounds
+    the exact value (53 bits >= 24 + 2)."""
+    product = np.float64(x) * np.float64(y)
+    addend = np.float64(z)
+    total = product + addend
+    if np.isfinite(total):
+        back = total - product
+        error = (product - (total - back)) + (addend - back)
+        if error != 0 and (int(total.view(np.int64)) & 1) == 0:
+            total = np.nextafter(total, np.inf if error > 0 else -np.inf)
+    return f32(total)
+
+
 def _clamp(value, limit, status):
     """value clamped to [-limit, limit], and status with SATURATED set if it was outside."""
     if value > limit:
@@ -101,7 +117,7 @@ class Controller:
             d["kp2_band"] = p["kp2"]*t0
             d["kd2_band"] = p["kd2"]*t1
             d["t2"] = (f32(1.0)/f32(2.0))*p["R"]
-            d["t11"] = d["t2"]*(f32(4.0)*p["M"] + p["Mc"])
+            d["t11"] = d["t2"]*fmaf(f32(4.0), p["M"], p["Mc"])
         self._p, self._d = p, d
         self.fallen = False
         self.invalid = not bool(np.isfinite(p["kp1"]) and (p["kp1"] >= 0.0) and
@@ -137,10 +153,8 @@ class Controller:
             status = STATUS_FALLEN
         else:
             with np.errstate(all="ignore"):
-                x = d["t2"]*(m["phi_left"] + m["phi_right"])
-                v = d["t2"]*(m["phi_left_dot"] + m["phi_right_dot"])
-                e1 = p["position_scale"]*(r["position"] - x)
-                e1_dot = p["position_scale"]*(-v + r["velocity"])
+                e1 = p["position_scale"]*fmaf(-d["t2"], (m["phi_left"] + m["phi_right"]), r["position"])
+                e1_dot = p["position_scale"]*fmaf(-d["t2"], (m["phi_left_dot"] + m["phi_right_dot"]), r["velocity"])
                 t3 = np.abs(e1)
                 t4 = np.abs(e1_dot)
                 outer = (e1*p["kp1"]/np.sqrt(t3) if p["delta1"] < t3 else e1*d["kp1_band"]) + (e1_dot*p["kd1"]*np.sqrt(t4) if p["delta2"] < t4 else e1_dot*d["kd1_band"])
@@ -154,10 +168,9 @@ class Controller:
                 u = -p["output_scale"]*((e2*p["kp2"]/np.sqrt(t5) if p["delta1"] < t5 else e2*d["kp2_band"]) + (e2_dot*p["kd2"]*np.sqrt(t6) if p["delta2"] < t6 else e2_dot*d["kd2_band"]))
                 t7 = r["acceleration"]*d["t11"]
                 ff_left = t7
-                t8 = (f32(1.0)/f32(2.0))*u
-                torque_left = ff_left + t8
+                torque_left = fmaf((f32(1.0)/f32(2.0)), u, ff_left)
                 ff_right = t7
-                torque_right = ff_right + t8
+                torque_right = fmaf((f32(1.0)/f32(2.0)), u, ff_right)
             if np.isfinite(torque_left) and np.isfinite(torque_right):
                 left, status = _clamp(torque_left, p["torque_limit"], status)
                 right, status = _clamp(torque_right, p["torque_limit"], status)

@@ -25,6 +25,17 @@
 #include <math.h>
 #include "twsb_controller.h"
 
+/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
+ * of these, so no a*b + c is left for the compiler to contract or not: the results are the
+ * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+ * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
+ * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
+#if defined(__GNUC__)
+#define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
+#else
+#define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+
 const twsb_params_t twsb_default_params = {
     .kp1 = 0.1714F,
     .kd1 = 0.9989F,
@@ -50,14 +61,14 @@ const twsb_params_t twsb_default_params = {
 static int inputs_finite(const twsb_measurement_t *m, const twsb_reference_t *r)
 {
     float zero = m->phi_left * 0.0F;
-    zero = fmaf(m->phi_right, 0.0F, zero);
-    zero = fmaf(m->phi_left_dot, 0.0F, zero);
-    zero = fmaf(m->phi_right_dot, 0.0F, zero);
-    zero = fmaf(m->pitch, 0.0F, zero);
-    zero = fmaf(m->pitch_rate, 0.0F, zero);
-    zero = fmaf(r->position, 0.0F, zero);
-    zero = fmaf(r->velocity, 0.0F, zero);
-    zero = fmaf(r->acceleration, 0.0F, zero);
+    zero = twsb_fmaf(m->phi_right, 0.0F, zero);
+    zero = twsb_fmaf(m->phi_left_dot, 0.0F, zero);
+    zero = twsb_fmaf(m->phi_right_dot, 0.0F, zero);
+    zero = twsb_fmaf(m->pitch, 0.0F, zero);
+    zero = twsb_fmaf(m->pitch_rate, 0.0F, zero);
+    zero = twsb_fmaf(r->position, 0.0F, zero);
+    zero = twsb_fmaf(r->velocity, 0.0F, zero);
+    zero = twsb_fmaf(r->acceleration, 0.0F, zero);
     return (zero == 0.0F) ? 1 : 0;
 }
 
@@ -84,7 +95,7 @@ static int params_valid(const twsb_params_t *p)
 /* 1 if both values are finite, else 0 (as inputs_finite: a * 0 + b * 0 is 0 or NaN). */
 static int both_finite(float a, float b)
 {
-    return (fmaf(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
+    return (twsb_fmaf(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
 }
 
 /* value clamped to [-limit, limit]; sets SATURATED in *status if it was outside. */
@@ -113,7 +124,7 @@ uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
     c->kp2_band = p->kp2*t0;
     c->kd2_band = p->kd2*t1;
     c->t2 = (1.0F/2.0F)*p->R;
-    c->t11 = c->t2*(4.0F*p->M + p->Mc);
+    c->t11 = c->t2*twsb_fmaf(4.0F, p->M, p->Mc);
     c->fallen = 0u;
     c->invalid = (params_valid(p) != 0) ? 0u : 1u;
     return (c->invalid != 0u) ? TWSB_STATUS_INVALID_PARAMS : 0u;
@@ -135,10 +146,8 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         c->fallen = 1u;
         status = TWSB_STATUS_FALLEN;
     } else {
-        const float x = c->t2*(m->phi_left + m->phi_right);
-        const float v = c->t2*(m->phi_left_dot + m->phi_right_dot);
-        const float e1 = p->position_scale*(r->position - x);
-        const float e1_dot = p->position_scale*(-v + r->velocity);
+        const float e1 = p->position_scale*twsb_fmaf(-c->t2, (m->phi_left + m->phi_right), r->position);
+        const float e1_dot = p->position_scale*twsb_fmaf(-c->t2, (m->phi_left_dot + m->phi_right_dot), r->velocity);
         const float t3 = fabsf(e1);
         const float t4 = fabsf(e1_dot);
         const float outer = ((p->delta1 < t3) ? e1*p->kp1/sqrtf(t3) : e1*c->kp1_band) + ((p->delta2 < t4) ? e1_dot*p->kd1*sqrtf(t4) : e1_dot*c->kd1_band);
@@ -152,10 +161,9 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         const float u = -p->output_scale*(((p->delta1 < t5) ? e2*p->kp2/sqrtf(t5) : e2*c->kp2_band) + ((p->delta2 < t6) ? e2_dot*p->kd2*sqrtf(t6) : e2_dot*c->kd2_band));
         const float t7 = r->acceleration*c->t11;
         const float ff_left = t7;
-        const float t8 = (1.0F/2.0F)*u;
-        const float torque_left = ff_left + t8;
+        const float torque_left = twsb_fmaf((1.0F/2.0F), u, ff_left);
         const float ff_right = t7;
-        const float torque_right = ff_right + t8;
+        const float torque_right = twsb_fmaf((1.0F/2.0F), u, ff_right);
         if (both_finite(torque_left, torque_right) != 0) {
             left = clamp_torque(torque_left, p->torque_limit, &status);
             right = clamp_torque(torque_right, p->torque_limit, &status);

@@ -8,6 +8,17 @@
 #include <math.h>
 #include "twsb_estimator.h"
 
+/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
+ * of these, so no a*b + c is left for the compiler to contract or not: the results are the
+ * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+ * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
+ * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
+#if defined(__GNUC__)
+#define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
+#else
+#define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+
 const twsb_estimator_params_t twsb_estimator_default_params = {
     0.01F, /* dt */
     0.96954095F, /* k_comp */
@@ -31,14 +42,12 @@ void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_meas
 {
     const twsb_estimator_params_t *p = &e->params;
     const float pitch_acc = atan2f(-s->accel_forward, s->accel_up);
-    const float pitch_next = p->k_comp*(p->dt*s->gyro_pitch + e->pitch) + pitch_acc*(1.0F - p->k_comp);
+    const float pitch_next = twsb_fmaf(pitch_acc, (1.0F - p->k_comp), p->k_comp*twsb_fmaf(p->dt, s->gyro_pitch, e->pitch));
     const float t0 = (1.0F/p->dt);
-    const float raw_rate_left = t0*(s->phi_left - e->phi_left_prev);
-    const float rate_left_next = p->rate_alpha*(-e->rate_left + raw_rate_left) + e->rate_left;
+    const float rate_left_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_left - e->phi_left_prev), -e->rate_left), e->rate_left);
     const float wheel_left = s->phi_left + pitch_next;
     const float wheel_rate_left = s->gyro_pitch + rate_left_next;
-    const float raw_rate_right = t0*(s->phi_right - e->phi_right_prev);
-    const float rate_right_next = p->rate_alpha*(-e->rate_right + raw_rate_right) + e->rate_right;
+    const float rate_right_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_right - e->phi_right_prev), -e->rate_right), e->rate_right);
     const float wheel_right = s->phi_right + pitch_next;
     const float wheel_rate_right = s->gyro_pitch + rate_right_next;
     e->pitch = pitch_next;

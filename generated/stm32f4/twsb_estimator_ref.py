@@ -25,6 +25,22 @@ DEFAULT_PARAMS = {
 }
 
 
+def fmaf(x, y, z):
+    """x * y + z rounded once to float32, as C99's fmaf (the C's twsb_fmaf): the double
+    product of two floats is exact, their double sum with z is made round-to-odd (the last bit
+    set when it is inexact, from its exact error), and rounding that to float32 then rounds
+    the exact value (53 bits >= 24 + 2)."""
+    product = np.float64(x) * np.float64(y)
+    addend = np.float64(z)
+    total = product + addend
+    if np.isfinite(total):
+        back = total - product
+        error = (product - (total - back)) + (addend - back)
+        if error != 0 and (int(total.view(np.int64)) & 1) == 0:
+            total = np.nextafter(total, np.inf if error > 0 else -np.inf)
+    return f32(total)
+
+
 class Estimator:
     """twsb_estimator_t with twsb_estimator_start (start) and twsb_estimator_step (step)."""
 
@@ -47,14 +63,12 @@ class Estimator:
         s = {k: f32(sensors[k]) for k in SENSORS}
         p, e = self.params, self.state
         pitch_acc = np.arctan2(-s["accel_forward"], s["accel_up"])
-        pitch_next = p["k_comp"]*(p["dt"]*s["gyro_pitch"] + e["pitch"]) + pitch_acc*(f32(1.0) - p["k_comp"])
+        pitch_next = fmaf(pitch_acc, (f32(1.0) - p["k_comp"]), p["k_comp"]*fmaf(p["dt"], s["gyro_pitch"], e["pitch"]))
         t0 = (f32(1.0)/p["dt"])
-        raw_rate_left = t0*(s["phi_left"] - e["phi_left_prev"])
-        rate_left_next = p["rate_alpha"]*(-e["rate_left"] + raw_rate_left) + e["rate_left"]
+        rate_left_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_left"] - e["phi_left_prev"]), -e["rate_left"]), e["rate_left"])
         wheel_left = s["phi_left"] + pitch_next
         wheel_rate_left = s["gyro_pitch"] + rate_left_next
-        raw_rate_right = t0*(s["phi_right"] - e["phi_right_prev"])
-        rate_right_next = p["rate_alpha"]*(-e["rate_right"] + raw_rate_right) + e["rate_right"]
+        rate_right_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_right"] - e["phi_right_prev"]), -e["rate_right"]), e["rate_right"])
         wheel_right = s["phi_right"] + pitch_next
         wheel_rate_right = s["gyro_pitch"] + rate_right_next
         e["pitch"] = f32(pitch_next)

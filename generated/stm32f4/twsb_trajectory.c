@@ -5,7 +5,19 @@
  * input (default board): sha256 e3b0c44298fc1c14
  * Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate).
  */
+#include <math.h>
 #include "twsb_trajectory.h"
+
+/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
+ * of these, so no a*b + c is left for the compiler to contract or not: the results are the
+ * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+ * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
+ * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
+#if defined(__GNUC__)
+#define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
+#else
+#define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
 
 /* From t0 on: p0 + v0 s + a0 s^2/2 + jerk s^3/6 with s = t - t0 (jerk_limited_knots). */
 typedef struct { float t0, p0, v0, a0, jerk; } twsb_knot_t;
@@ -42,7 +54,7 @@ void twsb_trajectory_sample(float t, twsb_reference_t *r)
     }
     k = &twsb_knots[i];
     s = t - k->t0;
-    r->position = (1.0F/2.0F)*k->a0*(s*s) + (1.0F/6.0F)*k->jerk*(s*s*s) + k->p0 + s*k->v0;
-    r->velocity = k->a0*s + (1.0F/2.0F)*k->jerk*(s*s) + k->v0;
-    r->acceleration = k->a0 + k->jerk*s;
+    r->position = twsb_fmaf(s, k->v0, twsb_fmaf((1.0F/6.0F)*k->jerk, (s*s*s), (1.0F/2.0F)*k->a0*(s*s)) + k->p0);
+    r->velocity = twsb_fmaf((1.0F/2.0F)*k->jerk, (s*s), k->a0*s) + k->v0;
+    r->acceleration = twsb_fmaf(k->jerk, s, k->a0);
 }

@@ -22,18 +22,20 @@ a C compiler converts back to exactly that float.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import sympy as sp
+from sympy.core.mul import _keep_coeff
 from sympy.printing.c import C99CodePrinter
-from sympy.printing.precedence import PRECEDENCE
+from sympy.printing.precedence import PRECEDENCE, precedence
 
 from ..errors import TwsbError
 from . import fastpow
 
 __all__ = ["EmitError", "ControllerCPrinter", "Float32CPrinter", "Float32PythonPrinter",
            "FUNCTIONS", "FAST_C_FUNCTIONS", "MAX_PRODUCT_POWER", "float32", "c_float_literal",
-           "python_float_literal"]
+           "python_float_literal", "read_names", "drop_unread"]
 
 # SymPy function name -> (C name, numpy name).
 FUNCTIONS = {
@@ -100,6 +102,45 @@ def _wrap(text):
     return f"({text})"
 
 
+# A name the printed code reads: an identifier that is not a field (->x, .x), a literal's
+# suffix (1.0F) or a key in quotes (m["x"]).
+_NAME = re.compile(r'(?<![\w.>"])[A-Za-z_]\w*')
+
+
+def read_names(code) -> set:
+    """The names printed code reads (locals among them)."""
+    return set(_NAME.findall(code))
+
+
+def drop_unread(rows, keep, local=lambda row: True):
+    """``rows`` ({"target", "code"}, one function's assignments in order) without the local ones
+    no later row nor ``keep`` (names the template reads) reads: once the printer has fused a
+    product into its sum (fmaf), the local that held it may be read no more, and C compilers
+    warn about an unused variable. Rows that are not ``local`` (struct fields) stay."""
+    live = set(keep)
+    out = []
+    for row in reversed(rows):
+        if local(row) and row["target"] not in live:
+            continue
+        live |= read_names(row["code"])
+        out.append(row)
+    return out[::-1]
+
+
+def _one_call(text):
+    """True if ``text`` is one call, name(...), its parentheses closing at the end."""
+    start = text.find("(")
+    if start < 0 or not text.endswith(")"):
+        return False
+    depth = 0
+    for i, ch in enumerate(text[start:], start):
+        depth += ch == "("
+        depth -= ch == ")"
+        if depth == 0:
+            return i == len(text) - 1
+    return False
+
+
 class Float32CPrinter(C99CodePrinter):
     """SymPy's C99 printer, float32 throughout; symbols are printed through ``names``.
 
@@ -108,6 +149,9 @@ class Float32CPrinter(C99CodePrinter):
     """
 
     language_functions = 0   # index into FUNCTIONS values
+    # Print each product a sum adds as an explicit multiply-add (_fma_name(); _print_Add). A
+    # language no compiler contracts (plain Python floats) may turn it off.
+    multiply_add = True
 
     def __init__(self, names):
         super().__init__({
@@ -118,6 +162,19 @@ class Float32CPrinter(C99CodePrinter):
         self.names = dict(names)
         self.functions_used = set()
         self.powers_used = set()   # float32 exponents printed as twsb_powf (their tables)
+        # The values the function being printed has computed (symbol -> expression), which a
+        # compiler sees through: a sum of one of them that is a product is a multiply-add.
+        self.definitions = {}
+
+    def define(self, symbol, expr):
+        """Record that ``symbol`` holds ``expr`` in the function being printed (a local, or a
+        struct field it stored: the compiler forwards the store), so that a later sum of it is
+        printed as the explicit multiply-add a contracting compiler could make of it."""
+        self.definitions[symbol] = expr
+
+    def begin_function(self):
+        """Forget the definitions: the next lines are another function's."""
+        self.definitions = {}
 
     def _print(self, expr, **kwargs):
         # SymPy's C99 printer knows more functions (tgamma, erf, ...) than float32 code should
@@ -223,17 +280,155 @@ class Float32CPrinter(C99CodePrinter):
             return self._print(sp.exp(exponent, evaluate=False))
         if not exponent.is_Number:
             return self._pow_call(base, exponent)
+        factors = self._power_factors(expr)
+        if factors is not None:
+            text = "*".join(factors) if factors else self._literal(1)
+            if exponent < 0:
+                return _wrap(f"{self._literal(1)}/{_wrap(text) if len(factors) > 1 else text}")
+            return _wrap(text) if len(factors) > 1 else text
+        return self._pow_call(base, exponent)
+
+    def _power_factors(self, expr):
+        """The factors (texts) of base^|exponent| for a power printed as a product of its base
+        (an integer or half-integer exponent up to MAX_PRODUCT_POWER), else None."""
+        base, exponent = expr.base, expr.exp
+        if expr.is_number or base is sp.E or not exponent.is_Number:
+            return None
         if exponent.is_Integer or (exponent.is_Rational and exponent.q == 2):
             whole = abs(int(exponent.p)) // int(exponent.q)
             half = exponent.q == 2
             if whole <= MAX_PRODUCT_POWER:
                 b = self.parenthesize(base, PRECEDENCE["Mul"], strict=True)
-                factors = [b] * whole + ([self._sqrt(base)] if half else [])
-                text = "*".join(factors) if factors else self._literal(1)
-                if exponent < 0:
-                    return _wrap(f"{self._literal(1)}/{_wrap(text) if len(factors) > 1 else text}")
-                return _wrap(text) if len(factors) > 1 else text
-        return self._pow_call(base, exponent)
+                return [b] * whole + ([self._sqrt(base)] if half else [])
+        return None
+
+    # -- products and sums: every multiply-add explicit ---------------------------------
+
+    def _mul_parts(self, expr):
+        """How SymPy's code printer writes the product ``expr`` (its _print_Mul, which this
+        class's follows): (sign, numerator factors, their texts, denominator texts), printed
+        sign + a*b*.../d or sign + a*b*.../(d*e)."""
+        prec = precedence(expr)
+        c, e = expr.as_coeff_Mul()
+        if c < 0:
+            expr = _keep_coeff(-c, e)
+            sign = "-"
+        else:
+            sign = ""
+        a, b, pow_paren = [], [], []
+        if self.order not in ("old", "none"):
+            args = expr.as_ordered_factors()
+        else:
+            args = sp.Mul.make_args(expr)
+        for item in args:
+            if item.is_commutative and item.is_Pow and item.exp.is_Rational and item.exp.is_negative:
+                if item.exp != -1:
+                    b.append(sp.Pow(item.base, -item.exp, evaluate=False))
+                else:
+                    if len(item.args[0].args) != 1 and isinstance(item.base, sp.Mul):
+                        pow_paren.append(item)
+                    b.append(sp.Pow(item.base, -item.exp))
+            else:
+                a.append(item)
+        a = a or [sp.S.One]
+        if len(a) == 1 and sign == "-":
+            a_str = [self.parenthesize(a[0], 0.5 * (PRECEDENCE["Pow"] + PRECEDENCE["Mul"]))]
+        else:
+            a_str = [self.parenthesize(x, prec) for x in a]
+        b_str = [self.parenthesize(x, prec) for x in b]
+        for item in pow_paren:
+            if item.base in b:
+                b_str[b.index(item.base)] = "(%s)" % b_str[b.index(item.base)]
+        return sign, a, a_str, b_str
+
+    def _print_Mul(self, expr):
+        sign, _, a_str, b_str = self._mul_parts(expr)
+        if not b_str:
+            return sign + "*".join(a_str)
+        if len(b_str) == 1:
+            return sign + "*".join(a_str) + "/" + b_str[0]
+        return sign + "*".join(a_str) + "/(%s)" % "*".join(b_str)
+
+    def _product(self, expr, depth=0):
+        """(negative, factor texts) when ``expr``'s value is computed by a multiplication last
+        (-a*b*c prints as ((-a)*b)*c, which is -(a*b*c)), seen through the definitions of
+        the function being printed and through negation; else None (a quotient, a call, a
+        ternary, a sum, a struct field or input read from memory)."""
+        if depth > 64:
+            return None
+        if not self.multiply_add:
+            return None
+        if isinstance(expr, sp.Symbol):
+            if expr in self.definitions:
+                return self._product(self.definitions[expr], depth + 1)
+            return None
+        if isinstance(expr, sp.Pow):
+            factors = self._power_factors(expr)
+            if factors and len(factors) > 1 and expr.exp > 0:
+                return False, factors
+            return None
+        if isinstance(expr, sp.Mul) and not expr.is_number:
+            sign, a, a_str, b_str = self._mul_parts(expr)
+            if b_str:
+                return None
+            if len(a_str) > 1:
+                return sign == "-", a_str
+            inner = self._product(a[0], depth + 1)
+            if inner is not None and sign == "-":
+                return not inner[0], inner[1]
+            return inner
+        return None
+
+    def _fma_name(self):
+        return "twsb_fmaf"
+
+    def parenthesize(self, item, level, strict=False):
+        text = super().parenthesize(item, level, strict)
+        call = self._fma_name() + "("
+        if isinstance(item, sp.Add) and text.startswith("(" + call) and _one_call(text[1:-1]):
+            return text[1:-1]          # (fmaf(a, b, c)) -> fmaf(a, b, c): a call needs none
+        return text
+
+    def _fma(self, product, addend):
+        """fmaf(a, b, addend) for the product (negative, factors) = +-(a*b), a the factors
+        but the last."""
+        negative, factors = product
+        left = "*".join(factors[:-1])
+        if negative:
+            left = f"-({left})" if left.startswith("-") else f"-{left}"
+        self.functions_used.add(self._fma_name())
+        return f"{self._fma_name()}({left}, {factors[-1]}, {addend})"
+
+    def _print_Add(self, expr, order=None):
+        """A sum, left to right as SymPy prints it, with each multiplication whose result it
+        adds fused into an explicit fmaf: a + b*c is fmaf(b, c, a), a*b + c is fmaf(a, b, c),
+        a*b + c*d is fmaf(c, d, a*b), through the function's earlier values (see define). A
+        compiler may contract a*b + c into one rounding or not (GCC's -ffp-contract=fast, the
+        GNU C default, does it across statements after inlining); an fmaf rounds once whatever
+        the flags, and the Python printer writes the same calls (its fmaf rounds once too), so
+        no product is left that a contraction could change."""
+        terms = self._as_ordered_terms(expr, order=order)
+        prec = precedence(expr)
+        text, pending = None, None     # the sum so far; the first term, while it is a product
+        for term in terms:
+            product = self._product(term)
+            t = self._print(term)
+            if t.startswith("-") and not term.is_Add:
+                sign, t = "-", t[1:]
+            else:
+                sign = "+"
+            if precedence(term) < prec or term.is_Add:
+                t = "(%s)" % t
+            signed = ("-" if sign == "-" else "") + t
+            if text is None:
+                text, pending = signed, product
+            elif product is not None:
+                text, pending = self._fma(product, text), None
+            elif pending is not None:
+                text, pending = self._fma(pending, signed), None
+            else:
+                text = f"{text} {sign} {t}"
+        return text
 
     def _print_sign(self, expr):
         x = self._print(expr.args[0])
@@ -313,6 +508,9 @@ class Float32PythonPrinter(Float32CPrinter):
 
     def _function_name_pow(self):
         return "np.power"
+
+    def _fma_name(self):
+        return "fmaf"      # the reference's own, exact (templates/python/fmaf.py.j2)
 
     def _pow_call(self, base, exponent):
         # The reference keeps numpy's power, which the C's twsb_powf approximates.

@@ -28,7 +28,7 @@ from ..laws import LAWS
 from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastpow, fastsincos
 from .ir import Program, build_program
-from .printers import EmitError, c_float_literal
+from .printers import EmitError, c_float_literal, drop_unread
 from . import targets
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
@@ -243,15 +243,20 @@ def _target_context(target: Target, program: Program, spec) -> dict:
     printer = target.printer(names)
     derived = set(program.derived)
 
-    def lines(assignments):
+    def lines(assignments, keep=()):
+        # One function's straight-line code: the printer sees through its earlier values
+        # (locals, and the struct fields init stores) to print their multiply-adds explicitly;
+        # a local only such a fusion read is then dropped (``keep``: the template's reads).
+        printer.begin_function()
         rows = []
         for a in assignments:
             try:
                 code = printer.expression(a.expr)
             except EmitError as exc:
                 raise EmitError(f"{'step' if a.named else 'temporary'} '{a.name}': {exc}") from None
+            printer.define(a.symbol, a.expr)
             rows.append({"target": names[a.symbol], "local": a.symbol not in derived, "code": code})
-        return rows
+        return drop_unread(rows, {names[s] for s in keep}, lambda row: row["local"])
 
     output_unit = _output_unit(spec)
     model_docs = {p.name: (p.description, p.unit) for p in spec.parameters}
@@ -283,7 +288,8 @@ def _target_context(target: Target, program: Program, spec) -> dict:
     derived_rows += [{"name": s.name, "doc": "law state: 0 at init, stored after each step "
                       "whose torques pass the guards", "unit": ""} for s, _ in program.state]
     guards = program.guards
-    body = lines(program.body)
+    body = lines(program.body, list(program.outputs.values()) + [n for _, n in program.state])
+    printer.begin_function()
     fall = printer.expression(guards.fall)
     # The step's exponents get twsb_powf tables; init's others take its general path.
     step_powers = sorted(getattr(printer, "powers_used", ()))
@@ -342,14 +348,14 @@ def fast_pow_source(exponents=()) -> str:
     """The C text of twsb_powf and its helpers, as the controller includes it, with tables for
     the float32 ``exponents`` (for tests and benchmarks that call it alone; it needs <math.h>
     and <stdint.h>)."""
-    return (_render("c", "c/float_bits.c.j2", {}, "")
+    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
             + _render("c", "c/fast_pow.c.j2", _fast_pow_context(exponents), ""))
 
 
 def fast_sincos_source() -> str:
     """The C text of twsb_sincosf, twsb_sinf and twsb_cosf, as the controller includes it
     (needs <math.h> and <stdint.h>)."""
-    return (_render("c", "c/float_bits.c.j2", {}, "")
+    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
             + _render("c", "c/fast_sincos.c.j2",
                       {"fast_sincos_bound": fastsincos.BOUND_TEXT}, ""))
 

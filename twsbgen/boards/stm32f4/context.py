@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from ... import estimator as est
-from ...codegen.printers import Float32CPrinter, c_float_literal, python_float_literal
+from ...codegen.printers import Float32CPrinter, c_float_literal, drop_unread, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
 from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, TIMERS
 from .description import Description, check_against
@@ -88,12 +88,20 @@ def _estimator_rows(program, printer_class, names_fmt):
         names.setdefault(a.symbol, a.name)
     printer = printer_class(names)
 
-    def lines(assignments):
-        return [{"target": a.name, "code": printer.expression(a.expr)} for a in assignments]
+    def lines(assignments, keep):
+        # one function's locals (Float32CPrinter.define), less those only a fusion read
+        printer.begin_function()
+        rows = []
+        for a in assignments:
+            rows.append({"target": a.name, "code": printer.expression(a.expr)})
+            printer.define(a.symbol, a.expr)
+        return drop_unread(rows, {names[s] for s in keep if s in names})
 
     def writes(updates):
         return [{"target": names[s], "code": printer.expression(v)} for s, v in updates]
-    return {"start": lines(program.start), "step": lines(program.step),
+    start_reads = [v for _, v in program.start_updates]
+    step_reads = [v for _, v in program.updates] + list(program.outputs.values())
+    return {"start": lines(program.start, start_reads), "step": lines(program.step, step_reads),
             "start_updates": writes(program.start_updates), "updates": writes(program.updates),
             "outputs": [{"name": k, "code": printer.expression(v)}
                         for k, v in program.outputs.items()],
