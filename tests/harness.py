@@ -82,11 +82,12 @@ class HostController:
     :meth:`run` can pass parameters other than twsb_default_params.
     """
 
-    def __init__(self, folder, parameter_names, cc="gcc", extra_flags=()):
+    def __init__(self, folder, parameter_names, cc="gcc", extra_flags=(), flags=None,
+                 name="libtwsb_controller_test.so"):
         folder = Path(folder)
-        self.library_path = folder / "libtwsb_controller_test.so"
-        run_command([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "twsb_controller.c"),
-              "-lm", "-o", str(self.library_path)])
+        self.library_path = folder / name      # one per build: dlopen returns a loaded path's
+        run_command([cc, *(HOST_CFLAGS if flags is None else flags), *extra_flags, "-shared",
+                     str(folder / "twsb_controller.c"), "-lm", "-o", str(self.library_path)])
         self.lib = ctypes.CDLL(str(self.library_path))
         self.lib.twsb_controller_init.restype = ctypes.c_uint32
         self.lib.twsb_controller_step.restype = None
@@ -206,6 +207,42 @@ def run_qemu(folder, vectors, work=None, make="make", timeout=600):
     build_qemu(folder, make)
     proc = run_command([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={work.resolve()}"],
                 timeout=timeout)
+    return _qemu_results(proc, vectors)
+
+
+QEMU_CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+QEMU_COMMAND = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-semihosting-config",
+                "enable=on,target=native", "-icount", "shift=0", "-kernel"]
+
+
+def qemu_variant(folder, cflags, name, cc="arm-none-eabi-gcc"):
+    """twsb_qemu.elf of a qemu board ``folder`` (built once with its Makefile) with its
+    twsb_controller.c compiled again with ``cflags`` (plus the Cortex-M4F's, as a user's IDE
+    would), linked as the Makefile links: folder/name/twsb_qemu.elf. Returns its path."""
+    folder = Path(folder)
+    build_qemu(folder)
+    out = folder / name
+    out.mkdir(parents=True, exist_ok=True)
+    obj = out / "twsb_controller.o"
+    run_command([cc, *QEMU_CPU, *cflags, f"-I{folder}", "-c", str(folder / "twsb_controller.c"),
+                 "-o", str(obj)])
+    elf = out / "twsb_qemu.elf"
+    run_command([cc, *QEMU_CPU, "-T", str(folder / "stm32f407vg.ld"), "--specs=rdimon.specs",
+                 "-Wl,--gc-sections", str(obj), str(folder / "main_qemu.o"),
+                 str(folder / "startup_stm32f407.o"), "-lm", "-o", str(elf)])
+    return elf
+
+
+def run_qemu_elf(elf, vectors, work, timeout=600):
+    """:func:`run_qemu` for an ELF of :func:`qemu_variant`, run in ``work`` (its vectors.txt)."""
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    write_vectors(work / "vectors.txt", vectors)
+    proc = run_command([*QEMU_COMMAND, str(Path(elf).resolve())], cwd=work, timeout=timeout)
+    return _qemu_results(proc, vectors)
+
+
+def _qemu_results(proc, vectors):
     rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
     if len(rows) != len(vectors):
         raise TwsbError(f"qemu printed {len(rows)} results for {len(vectors)} vectors:\n"

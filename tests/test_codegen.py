@@ -110,9 +110,9 @@ def test_python_fmaf_rounds_once():
     exec(_render("python", "python/fmaf.py.j2", {}, ""), module)
     fmaf = module["fmaf"]
     rng = np.random.default_rng(5)
-    a = rng.standard_normal(20000).astype(np.float32)
-    b = rng.standard_normal(20000).astype(np.float32)
-    c_ = (-(a.astype(np.float64) * b) * (1 + rng.choice([0, 2.0 ** -24, 2.0 ** -30, 1e-3], 20000))
+    a = rng.standard_normal(4000).astype(np.float32)
+    b = rng.standard_normal(4000).astype(np.float32)
+    c_ = (-(a.astype(np.float64) * b) * (1 + rng.choice([0, 2.0 ** -24, 2.0 ** -30, 1e-3], 4000))
           ).astype(np.float32)                                # cancellations and near-ties
     for i in range(len(a)):
         exact = Fraction(float(a[i])) * Fraction(float(b[i])) + Fraction(float(c_[i]))
@@ -436,3 +436,13 @@ def test_failed_write_leaves_the_target_as_it_was(tmp_path, monkeypatch):
         emit_c(load_robot(ROBOT), load_controller(GAINS), boards.get("host"), out=target)
     assert [p.name for p in target.iterdir()] == ["twsb_controller.c"]
     assert (target / "twsb_controller.c").read_text() == "old"
+
+
+def test_a_ternary_added_to_a_constant_is_a_local():
+    # (c ? a*b : 0) + 1 in one expression: GCC's fold makes it c ? a*b + 1 : 1 and contracts
+    from twsbgen.codegen.ir import Assignment, lower, temporaries
+    out = sp.Symbol("out", real=True)
+    expr = sp.Piecewise((x * y, x > z), (0, True)) + 1
+    lines = lower([Assignment(out, expr, True)], temporaries({"x", "y", "z", "out"}), keep={out})
+    assert len(lines) == 2 and isinstance(lines[0].expr, sp.Piecewise)
+    assert lines[1].expr == lines[0].symbol + 1

@@ -25,6 +25,8 @@ set(GENERATED twsb_controller.c twsb_estimator.c twsb_trajectory.c twsb_app.c tw
 add_executable(twsb_firmware.elf ${GENERATED} twsb_user.c ${EXTRA_SRCS})
 set_target_properties(twsb_firmware.elf PROPERTIES C_STANDARD 99 C_EXTENSIONS OFF)
 separate_arguments(extra UNIX_COMMAND "${EXTRA_CFLAGS}")
+# -ffp-contract=off: for twsb_app.c's command map only; the printed controller, estimator and
+# trajectory give the same bits with any -ffp-contract (docs/firmware.md, "Compiler flags").
 target_compile_options(twsb_firmware.elf PRIVATE ${CPU} -O2 -Wall -Wextra -Wdouble-promotion
     -fno-schedule-insns -ffp-contract=off -ffunction-sections -fdata-sections ${extra})
 set_source_files_properties(${GENERATED} PROPERTIES COMPILE_OPTIONS -Werror)

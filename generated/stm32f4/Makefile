@@ -42,6 +42,8 @@ CPU = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 WARN = -Wall -Wextra -Wdouble-promotion
 # -fno-schedule-insns: scheduling before register allocation buys nothing on the in-order
 # Cortex-M4 and costs copies and spills in the controller step (docs/performance.md).
+# -ffp-contract=off is for twsb_app.c's command map only: the printed controller, estimator
+# and trajectory give the same bits with any -ffp-contract (docs/firmware.md, "Compiler flags").
 COMMON = -std=c99 -O2 $(WARN) -fno-schedule-insns -ffp-contract=off -ffunction-sections \
          -fdata-sections -I.
 CFLAGS = $(COMMON) $(CPU) $(EXTRA_CFLAGS)

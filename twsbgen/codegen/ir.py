@@ -307,7 +307,9 @@ def _inline_booleans(replacements, reduced):
 def _atomize(expr, temps):
     """Give repeated operands their own temporaries, so that printing does not repeat work:
     the non-trivial arguments of Min/Max (printed as ternaries, Max(a, b) -> a > b ? a : b)
-    and the non-symbol base of a power printed as a product (|e|^(3/2) -> t*sqrtf(t)).
+    and the non-symbol base of a power printed as a product (|e|^(3/2) -> t*sqrtf(t)); and a
+    ternary that a sum adds to a constant its own, so that no compiler pushes the sum into its
+    branches (there it could contract a product the printer did not fuse).
     Returns (new assignments, new expr)."""
     extra = []
 
@@ -317,6 +319,12 @@ def _atomize(expr, temps):
         return t
 
     def name_operands(e, args):
+        if isinstance(e, sp.Add) and any(a.is_Number for a in args) and any(
+                isinstance(a, (sp.Piecewise, sp.Min, sp.Max)) for a in args):
+            # (c ? a*b : 0) + 1 in one C expression: GCC folds it to c ? a*b + 1 : 1, a sum
+            # of the product it may contract; from a local, it adds the selected value.
+            return sp.Add(*[temporary(a) if isinstance(a, (sp.Piecewise, sp.Min, sp.Max)) else a
+                            for a in args], evaluate=False)
         if isinstance(e, (sp.Min, sp.Max)):
             return type(e)(*[a if _trivial(a) else temporary(a) for a in args], evaluate=False)
         if isinstance(e, sp.Pow) and _repeats_base(e.exp) and not args[0].is_Symbol:
