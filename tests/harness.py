@@ -1,8 +1,8 @@
 """The tests' and benchmarks' harness (not part of the package): run the generated controller three ways, on the same input vectors, to compare them:
 
-- :class:`HostController`: twsb_controller.c built with the system gcc (the host board's flags:
-  -std=c99 -Wall -Wextra -Wconversion -Wdouble-promotion -Werror -ffp-contract=off) as a
-  shared library, called through ctypes;
+- :class:`HostController`: twsb_controller.c built with the system gcc (by default
+  -std=c99 -O2 -Wall -Wextra -Wconversion -Wdouble-promotion -Werror -ffp-contract=off; any
+  flags give the same bits, tests/test_cflags.py) as a shared library, called through ctypes;
 - :func:`load_reference`: the generated Python reference (numpy float32);
 - :func:`run_qemu`: the qemu board's firmware in qemu-system-arm (Cortex-M4F, semihosting),
   which also counts the instructions of each step.

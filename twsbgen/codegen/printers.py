@@ -6,13 +6,18 @@
 are products, half-integer powers use ``sqrtf`` (``x**(-1/2)`` -> ``1.0F/sqrtf(x)``,
 ``x**(3/2)`` -> ``x*sqrtf(x)``), other numeric exponents in (-1, 2] the generated
 ``twsb_powf`` (see :mod:`.fastpow`), ``powf`` only where nothing better holds, and Piecewise,
-Min, Max and sign are ternaries.
+Min, Max and sign are ternaries. Each product that a sum adds is an explicit multiply-add,
+``twsb_fmaf(a, b, c)`` (one rounding; :meth:`Float32CPrinter._print_Add`), through the earlier
+values of the function being printed (:meth:`Float32CPrinter.define`), so that no ``a*b + c``
+is left for a compiler to contract or not: the C gives the same bits under any -ffp-contract,
+-std and -O (docs/firmware.md, "Compiler flags").
 
 :class:`Float32PythonPrinter` subclasses the C printer and changes only the leaves (literal
 syntax, function names, ternary syntax, boolean operators), so that both outputs have the same
 expression trees. C and Python share the precedence and left-to-right associativity of
 ``+ - * /`` and unary minus, and numpy float32 scalars round every operation to float32 as the
-FPU does, so the reference computes the same operations in the same order as the C.
+FPU does, so the reference computes the same operations in the same order as the C (its
+``fmaf``, templates/python/fmaf.py.j2, rounds once too).
 
 Every literal is the float32 nearest the double nearest the exact number (what
 ``np.float32(float(value))`` gives); the C text is its shortest round-trip decimal form, which
