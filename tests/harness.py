@@ -517,3 +517,15 @@ void twsb_test_sincos(const float *x, float *sin_x, float *cos_x, long count)
         lib.twsb_test_sincos(x.ctypes.data, sin_x.ctypes.data, cos_x.ctypes.data, len(x))
         return sin_x, cos_x
     return run
+
+
+class Sensors(ctypes.Structure):
+    """twsb_sensors_t (twsb_estimator.h) for ctypes."""
+    _fields_ = [(n, ctypes.c_float) for n in ("accel_forward", "accel_up", "gyro_pitch",
+                                             "phi_left", "phi_right")]
+
+
+class Measurement(ctypes.Structure):
+    """twsb_measurement_t (twsb_controller.h) for ctypes."""
+    _fields_ = [(n, ctypes.c_float) for n in ("phi_left", "phi_right", "phi_left_dot",
+                                             "phi_right_dot", "pitch", "pitch_rate")]

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import EXAMPLES, assert_user_error, require_tool
 from harness import load_reference, run_command, write_files
+from harness import Measurement as _Measurement, Sensors as _Sensors
 from twsbgen import boards
 from twsbgen.boards.stm32f4.chip import solve_clock
 from twsbgen.codegen.render import generate_c
@@ -107,16 +108,6 @@ def _shared(folder, sources, name, flags=()):
                     "-Wdouble-promotion", "-ffp-contract=off", "-I", str(folder), *flags,
                     *[str(folder / s) for s in sources], "-lm", "-o", str(lib)], check=True)
     return ctypes.CDLL(str(lib))
-
-
-class _Sensors(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_float) for n in ("accel_forward", "accel_up", "gyro_pitch",
-                                             "phi_left", "phi_right")]
-
-
-class _Measurement(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_float) for n in ("phi_left", "phi_right", "phi_left_dot",
-                                             "phi_right_dot", "pitch", "pitch_rate")]
 
 
 @pytest.mark.parametrize("kind", ["complementary", "kalman"])

@@ -27,6 +27,7 @@ import pytest
 
 from conftest import EXAMPLES, require_tool
 import harness as verify
+from harness import Measurement as _Measurement, Sensors as _Sensors
 from twsbgen import boards, sil
 from twsbgen.codegen.render import generate, generate_c
 from twsbgen.spec import load_controller, load_robot
@@ -150,16 +151,6 @@ def test_arm_none_eabi_gcc_flag_matrix_in_qemu_gives_the_same_bits(tmp_path, key
                                check=True, capture_output=True, text=True).stdout.split()
     assert "fmaf" not in undefined, undefined
     shutil.rmtree(folder, ignore_errors=True)
-
-
-class _Sensors(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_float) for n in ("accel_forward", "accel_up", "gyro_pitch",
-                                             "phi_left", "phi_right")]
-
-
-class _Measurement(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_float) for n in ("phi_left", "phi_right", "phi_left_dot",
-                                             "phi_right_dot", "pitch", "pitch_rate")]
 
 
 @pytest.mark.slow
