@@ -12,7 +12,8 @@ filter (angle, gyro bias) with process noises q_angle, q_bias and measurement no
 The motors sit on the body, so an encoder counts the wheel's angle relative to the body,
 phi - pitch; the wheel angle the model's coordinates (and the controller) use is the encoder
 angle plus the pitch estimate, and its rate the low-passed encoder differences (cut-off
-wheel_rate_cutoff_hz) plus the pitch rate. Like the controller, the program is a list of assignments lowered by
+wheel_rate_cutoff_hz) plus the body's rate over the same period (the mean of this and the last
+gyro sample). Like the controller, the program is a list of assignments lowered by
 twsbgen.codegen.ir (CSE, scheduling) and printed by the float32 printers of
 twsbgen.codegen.printers, as C (twsb_estimator.c) and as a numpy float32 reference
 (twsb_estimator_ref.py), so the two compute the same operations in the same order.
@@ -127,13 +128,23 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
         steps.append((rate_out, s["gyro_pitch"] - _sym("bias_next")))
     pitch_next = _sym("pitch_next")
     outputs = {"pitch": pitch, "pitch_rate": rate_out}
+    # The encoder difference is the relative rate averaged over the last period; the body's
+    # rate added to it must be the same average (the trapezoid of this and the last gyro
+    # sample), not this instant's: their half-period mismatch, alpha'' dt / 2, feeds the torque
+    # straight back into the measured wheel rate, and SIL showed it alone holding a 0.09 rad
+    # p-p cycle on the paper robot with exact sensors (0 with the average: docs/board.md).
+    gyro_prev, body_rate = _sym("gyro_prev"), _sym("body_rate")
+    state.append(gyro_prev)
+    steps.append((body_rate, (s["gyro_pitch"] + gyro_prev) / 2
+                  - (_sym("bias_next") if kind == "kalman" else 0)))
+    updates.append((gyro_prev, s["gyro_pitch"]))
     for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
         raw = _sym(f"raw_rate_{side}")
         nxt = _sym(f"rate_{side}_next")
         # The encoder turns with the body: wheel = encoder + pitch, its rate likewise.
         wheel, wheel_rate = _sym(f"wheel_{side}"), _sym(f"wheel_rate_{side}")
         steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (nxt, rate + a * (raw - rate)),
-                  (wheel, s[f"phi_{side}"] + pitch_next), (wheel_rate, nxt + rate_out)]
+                  (wheel, s[f"phi_{side}"] + pitch_next), (wheel_rate, nxt + body_rate)]
         updates += [(rate, nxt), (prev, s[f"phi_{side}"])]
         outputs[f"phi_{side}"], outputs[f"phi_{side}_dot"] = wheel, wheel_rate
     outputs = {k: outputs[k] for k in OUTPUTS}
@@ -142,6 +153,7 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     start_steps = [(_sym("pitch_start"), pitch_acc)]
     start_updates = [(pitch, start_steps[0][0]), (bias, sp.Integer(0)), (prev_l, s["phi_left"]),
                      (prev_r, s["phi_right"]), (rate_l, sp.Integer(0)), (rate_r, sp.Integer(0))]
+    start_updates.append((gyro_prev, s["gyro_pitch"]))
     if kind == "kalman":
         start_updates += [(p00, sp.Integer(0)), (p01, sp.Integer(0)), (p10, sp.Integer(0)),
                           (p11, sp.Integer(0))]

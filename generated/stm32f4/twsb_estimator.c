@@ -43,6 +43,7 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
     e->phi_right_prev = s->phi_right;
     e->rate_left = 0.0F;
     e->rate_right = 0.0F;
+    e->gyro_prev = s->gyro_pitch;
 }
 
 void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_measurement_t *out)
@@ -68,14 +69,16 @@ void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_meas
     s = &e->held;
     const float pitch_acc = atan2f(-s->accel_forward, s->accel_up);
     const float pitch_next = twsb_fmaf(pitch_acc, (1.0F - p->k_comp), p->k_comp*twsb_fmaf(p->dt, s->gyro_pitch, e->pitch));
+    const float body_rate = twsb_fmaf((1.0F/2.0F), e->gyro_prev, (1.0F/2.0F)*s->gyro_pitch);
     const float t0 = (1.0F/p->dt);
     const float rate_left_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_left - e->phi_left_prev), -e->rate_left), e->rate_left);
     const float wheel_left = s->phi_left + pitch_next;
-    const float wheel_rate_left = s->gyro_pitch + rate_left_next;
+    const float wheel_rate_left = body_rate + rate_left_next;
     const float rate_right_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_right - e->phi_right_prev), -e->rate_right), e->rate_right);
     const float wheel_right = s->phi_right + pitch_next;
-    const float wheel_rate_right = s->gyro_pitch + rate_right_next;
+    const float wheel_rate_right = body_rate + rate_right_next;
     e->pitch = pitch_next;
+    e->gyro_prev = s->gyro_pitch;
     e->rate_left = rate_left_next;
     e->phi_left_prev = s->phi_left;
     e->rate_right = rate_right_next;

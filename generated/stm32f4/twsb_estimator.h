@@ -42,6 +42,7 @@ typedef struct {
     float phi_right_prev;
     float rate_left;
     float rate_right;
+    float gyro_prev;
 } twsb_estimator_t;
 
 /* Set the state from the first sample (pitch from the accelerometer, wheels at rest). */

@@ -19,7 +19,7 @@ f32 = np.float32
 
 SENSORS = ["accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right"]
 OUTPUTS = ["phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate"]
-STATE = ["pitch", "bias", "phi_left_prev", "phi_right_prev", "rate_left", "rate_right"]
+STATE = ["pitch", "bias", "phi_left_prev", "phi_right_prev", "rate_left", "rate_right", "gyro_prev"]
 DEFAULT_PARAMS = {
     "dt": f32(0.01),
     "k_comp": f32(0.96954095),
@@ -63,6 +63,7 @@ class Estimator:
         e["phi_right_prev"] = f32(s["phi_right"])
         e["rate_left"] = f32(f32(0.0))
         e["rate_right"] = f32(f32(0.0))
+        e["gyro_prev"] = f32(s["gyro_pitch"])
 
     def step(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
@@ -72,14 +73,16 @@ class Estimator:
         p, e = self.params, self.state
         pitch_acc = np.arctan2(-s["accel_forward"], s["accel_up"])
         pitch_next = fmaf(pitch_acc, (f32(1.0) - p["k_comp"]), p["k_comp"]*fmaf(p["dt"], s["gyro_pitch"], e["pitch"]))
+        body_rate = fmaf((f32(1.0)/f32(2.0)), e["gyro_prev"], (f32(1.0)/f32(2.0))*s["gyro_pitch"])
         t0 = (f32(1.0)/p["dt"])
         rate_left_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_left"] - e["phi_left_prev"]), -e["rate_left"]), e["rate_left"])
         wheel_left = s["phi_left"] + pitch_next
-        wheel_rate_left = s["gyro_pitch"] + rate_left_next
+        wheel_rate_left = body_rate + rate_left_next
         rate_right_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_right"] - e["phi_right_prev"]), -e["rate_right"]), e["rate_right"])
         wheel_right = s["phi_right"] + pitch_next
-        wheel_rate_right = s["gyro_pitch"] + rate_right_next
+        wheel_rate_right = body_rate + rate_right_next
         e["pitch"] = f32(pitch_next)
+        e["gyro_prev"] = f32(s["gyro_pitch"])
         e["rate_left"] = f32(rate_left_next)
         e["phi_left_prev"] = f32(s["phi_left"])
         e["rate_right"] = f32(rate_right_next)
