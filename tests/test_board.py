@@ -66,6 +66,7 @@ def test_pll_makes_the_clock_within_rm0090_limits(hse, sysclk):
     ('[motors]\nspeed = 3\n', "motors.speed", "unknown key"),
     ('[control]\nperiod = 0.002\n', "control.period", "differs from the controller's period"),
     ('[motors]\ncommand = "torque"\n', "motors.command", "does not match the robot's input unit"),
+    ('[encoders.left]\npull = "weak"\n', "encoders.left.pull", "not one of none, up, down"),
 ])
 def test_bad_board_exits_2_with_one_line(run_cli, tmp_path, edit, key, problem):
     path = tmp_path / "board.toml"
@@ -288,7 +289,7 @@ def test_encoders_motors_and_imu_on_the_fake(fake):
     _reg(lib, 0x40023808)[0] = 2 << 2
     lib.twsb_board_init()
     assert _board_state(lib)[0] == 2
-    assert _reg(lib, 0x40000408)[0] == 3 and _reg(lib, 0x40000808)[0] == 3   # TIM3/4 encoder mode
+    assert _reg(lib, 0x40000408)[0] == 3 and _reg(lib, 0x40010408)[0] == 3   # TIM3/8 encoder mode
     assert _reg(lib, 0x40005404)[0] == 25 and _reg(lib, 0x40005400)[0] & 1   # FREQ = PCLK1 MHz, PE
     # ... and every data byte is 0xD1: the int16 0xD1D1 on each axis, scaled and mapped
     s = _Sensors()
@@ -298,7 +299,7 @@ def test_encoders_motors_and_imu_on_the_fake(fake):
     assert s.accel_up == pytest.approx(raw * board.imu.accel_lsb, rel=1e-6)
     assert s.gyro_pitch == pytest.approx(raw * board.imu.gyro_lsb, rel=1e-6)
     _reg(lib, 0x40000424)[0] = 1320          # TIM3 CNT: one wheel turn forward (11 x 4 x 30)
-    _reg(lib, 0x40000824)[0] = 0x10000 - 660  # TIM4 wrapped backwards half a turn, sign -1
+    _reg(lib, 0x40010424)[0] = 0x10000 - 660  # TIM8 wrapped backwards half a turn, sign -1
     assert lib.twsb_encoders_read(ctypes.byref(s)) == 0
     assert s.phi_left == pytest.approx(2 * np.pi, rel=1e-6)
     assert s.phi_right == pytest.approx(np.pi, rel=1e-6)
@@ -333,6 +334,12 @@ CMSIS_FACTS = {
     "TWSB_DBGMCU_APB1_FZ_IWDG_STOP": 1 << 12,
     "TWSB_DBGMCU_APB2_FZ_TIM1_STOP": 1 << 0, "TWSB_DBGMCU_APB2_FZ_TIM8_STOP": 1 << 1,
     "TWSB_TIM_BDTR_OSSI": 1 << 10, "TWSB_TIM_BDTR_MOE": 1 << 15,
+    # GPIO_TypeDef (MODER OTYPER OSPEEDR PUPDR at 0x0C), GPIOx_PUPDR: GPIO_PUPDR_PUPD0_0 = 0x1
+    # (pull-up), GPIO_PUPDR_PUPD0_1 = 0x2 (pull-down), GPIO_PUPDR_PUPDn_Pos = 2 n; TIM8 (the
+    # default right encoder) at APB2PERIPH_BASE + 0x0400, RCC_APB2ENR_TIM8EN_Pos 1,
+    # RCC_AHB1ENR_GPIOCEN_Pos 2 (GPIOC_BASE = AHB1PERIPH_BASE + 0x0800)
+    "TWSB_GPIO_PUPDR_NONE": 0, "TWSB_GPIO_PUPDR_UP": 0x1, "TWSB_GPIO_PUPDR_DOWN": 0x2,
+    "TWSB_TIM8": 0x40010400,
     "TWSB_USART_SR_RXNE": 1 << 5, "TWSB_USART_CR1_RE": 1 << 2, "TWSB_USART_CR1_RXNEIE": 1 << 5,
     # RM0090 21.4.1 (IWDG_KR): the keys; CMSIS names only the 16-bit field
     "TWSB_IWDG_KEY_RELOAD": 0xAAAA, "TWSB_IWDG_KEY_ACCESS": 0x5555, "TWSB_IWDG_KEY_START": 0xCCCC,
@@ -359,6 +366,54 @@ def test_safety_registers_match_cmsis(tmp_path):
         assert _define_value(header, name) == value, name
     for struct, fields in CMSIS_STRUCTS.items():
         assert f"typedef struct {{ volatile uint32_t {', '.join(fields)}; }} {struct};" in header
+    assert "volatile uint32_t MODER, OTYPER, OSPEEDR, PUPDR, IDR, ODR, BSRR, LCKR, AFR[2];" in header
+    assert "#define TWSB_GPIO(port) ((twsb_gpio_t *)TWSB_PERIPH(0x40020000u + 0x400u * (uint32_t)(port)))" in header
+
+
+def _pupdr(lib, port):
+    return _reg(lib, 0x40020000 + 0x400 * "ABCDE".index(port) + 0x0C)[0]
+
+
+def test_pulls_in_gpio_pupdr_on_the_fake(fake):
+    # docs/board.md: the encoders' pins pulled up by default (encoders.*.pull), the I2C pins
+    # pulled up, the rest none; PUPDR holds 2 bits a pin (01 up, 10 down; RM0090 8.4.4)
+    lib, board = fake
+    lib.fake_clear()
+    lib.twsb_board_init()
+    assert (board.encoders["right"].timer, board.encoders["right"].a, board.encoders["right"].b) \
+        == ("TIM8", "PC6", "PC7")
+    up = lambda *pins: sum(1 << (2 * p) for p in pins)
+    assert _pupdr(lib, "B") == up(4, 5, 6, 9)             # left encoder PB4 PB5, I2C PB6 PB9
+    assert _pupdr(lib, "C") == up(6, 7)                   # right encoder PC6 PC7
+    assert _pupdr(lib, "A") == 0 and _pupdr(lib, "E") == 0   # UART, PWM and direction pins
+    moder_c, afr_c = _reg(lib, 0x40020800)[0], _reg(lib, 0x40020820)[0]
+    assert moder_c == (2 << 12) | (2 << 14) and afr_c == (3 << 24) | (3 << 28)   # AF3: TIM8
+
+
+def test_pull_keys_reach_the_pin_table(tmp_path):
+    _, files = firmware(tmp_path, '[encoders.left]\npull = "down"\n[encoders.right]\npull = "none"\n')
+    c = files["twsb_drivers.c"]
+    for pin, code in (("PB4", "DOWN"), ("PB5", "DOWN"), ("PC6", "NONE"), ("PC7", "NONE"),
+                      ("PB6", "UP"), ("PA2", "NONE")):
+        assert re.search(rf"TWSB_GPIO_PUPDR_{code} }}, /\* {pin} \*/", c), pin
+
+
+LED_BOARD = '[encoders.right]\ntimer = "TIM4"\na = "PD12"\nb = "PD13"\n'
+
+
+def test_led_pins_warn_on_one_line_and_still_emit(run_cli, tmp_path):
+    path = tmp_path / "board.toml"
+    path.write_text(LED_BOARD)
+    status, _, err = run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", "stm32f4",
+                             "--board-file", path, "--out", tmp_path / "fw")
+    lines = err.strip().splitlines()
+    assert status == 0 and len(lines) == 1, err
+    assert lines[0].startswith("twsbgen: warning: ") and "PD12 (encoders.right.a, LD4 green)" in lines[0]
+    assert "PD13 (encoders.right.b, LD3 orange)" in lines[0] and str(path) in lines[0]
+    assert (tmp_path / "fw" / "twsb_drivers.c").exists()
+    status, _, err = run_cli("emit-c", ROBOT, "--controller", GAINS, "--board", "stm32f4",
+                             "--out", tmp_path / "fw2")
+    assert status == 0 and "warning" not in err           # the default pins avoid the LEDs
 
 
 def test_fault_stop_watchdog_and_debug_freeze_on_the_fake(fake):

@@ -175,12 +175,9 @@ def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
 
 # -- the fault handlers in QEMU ----------------------------------------------------------
 
-# The motors on TIM4 (QEMU models TIM2-TIM5; its TIM1 reads 0), the encoders moved off it.
+# The motors on TIM4 (QEMU models TIM2-TIM5; its TIM1 reads 0); the encoders are off it already
+# (TIM3, TIM8). PD12/PD13 are the Discovery's LEDs: the board loads with a warning.
 FAULT_BOARD = """
-[encoders.right]
-timer = "TIM8"
-a = "PC6"
-b = "PC7"
 [motors]
 timer = "TIM4"
 [motors.left]

@@ -8,7 +8,7 @@
 /*
  * Drivers of "discovery" on the registers of twsb_stm32f4.h: GPIO
  * alternate functions, the MPU-6050 on I2C1 (polled, every wait bounded),
- * the quadrature encoders (TIM3, TIM4 in encoder mode x4), the motor
+ * the quadrature encoders (TIM3, TIM8 in encoder mode x4), the motor
  * PWM (TIM1 at 20000 Hz, in1_in2 H-bridge) and the USART2 telemetry
  * (a ring buffer drained by the TXE interrupt, so the control step never waits
  * for the line). Timing values come from twsb_board (the clock as running).
@@ -20,32 +20,33 @@
 
 /* -- GPIO ---------------------------------------------------------------------- */
 
-typedef struct { uint8_t port, pin, mode, af, open_drain; } twsb_pin_t;
+typedef struct { uint8_t port, pin, mode, af, open_drain, pull; } twsb_pin_t;
 
-/* mode 1 output, 2 alternate function; open-drain with pull-up for I2C. */
+/* mode 1 output, 2 alternate function; open-drain for I2C; pull: GPIOx_PUPDR's code (I2C up,
+ * the encoders as the board file's encoders.*.pull says, the rest none). */
 static const twsb_pin_t twsb_pins[] = {
-    { 1u, 6u, 2u, 4u, 1u }, /* PB6 */
-    { 1u, 9u, 2u, 4u, 1u }, /* PB9 */
-    { 1u, 4u, 2u, 2u, 0u }, /* PB4 */
-    { 1u, 5u, 2u, 2u, 0u }, /* PB5 */
-    { 3u, 12u, 2u, 2u, 0u }, /* PD12 */
-    { 3u, 13u, 2u, 2u, 0u }, /* PD13 */
-    { 4u, 9u, 2u, 1u, 0u }, /* PE9 */
-    { 4u, 7u, 1u, 0u, 0u }, /* PE7 */
-    { 4u, 8u, 1u, 0u, 0u }, /* PE8 */
-    { 4u, 11u, 2u, 1u, 0u }, /* PE11 */
-    { 4u, 10u, 1u, 0u, 0u }, /* PE10 */
-    { 4u, 12u, 1u, 0u, 0u }, /* PE12 */
-    { 0u, 2u, 2u, 7u, 0u }, /* PA2 */
-    { 0u, 3u, 2u, 7u, 0u }, /* PA3 */
+    { 1u, 6u, 2u, 4u, 1u, TWSB_GPIO_PUPDR_UP }, /* PB6 */
+    { 1u, 9u, 2u, 4u, 1u, TWSB_GPIO_PUPDR_UP }, /* PB9 */
+    { 1u, 4u, 2u, 2u, 0u, TWSB_GPIO_PUPDR_UP }, /* PB4 */
+    { 1u, 5u, 2u, 2u, 0u, TWSB_GPIO_PUPDR_UP }, /* PB5 */
+    { 2u, 6u, 2u, 3u, 0u, TWSB_GPIO_PUPDR_UP }, /* PC6 */
+    { 2u, 7u, 2u, 3u, 0u, TWSB_GPIO_PUPDR_UP }, /* PC7 */
+    { 4u, 9u, 2u, 1u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE9 */
+    { 4u, 7u, 1u, 0u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE7 */
+    { 4u, 8u, 1u, 0u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE8 */
+    { 4u, 11u, 2u, 1u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE11 */
+    { 4u, 10u, 1u, 0u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE10 */
+    { 4u, 12u, 1u, 0u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PE12 */
+    { 0u, 2u, 2u, 7u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PA2 */
+    { 0u, 3u, 2u, 7u, 0u, TWSB_GPIO_PUPDR_NONE }, /* PA3 */
 };
 
 static void twsb_gpio_init(void)
 {
     uint32_t i;
-    TWSB_RCC->AHB1ENR |= 0x0000001Bu; /* GPIOA GPIOB GPIOD GPIOE */
-    TWSB_RCC->APB1ENR |= 0x1022000Eu; /* I2C1 PWR TIM3 TIM4 TIM5 USART2 */
-    TWSB_RCC->APB2ENR |= 0x00000001u; /* TIM1 */
+    TWSB_RCC->AHB1ENR |= 0x00000017u; /* GPIOA GPIOB GPIOC GPIOE */
+    TWSB_RCC->APB1ENR |= 0x1022000Au; /* I2C1 PWR TIM3 TIM5 USART2 */
+    TWSB_RCC->APB2ENR |= 0x00000003u; /* TIM1 TIM8 */
     for (i = 0u; i < sizeof twsb_pins / sizeof twsb_pins[0]; i++) {
         const twsb_pin_t *p = &twsb_pins[i];
         twsb_gpio_t *g = TWSB_GPIO(p->port);
@@ -53,7 +54,7 @@ static void twsb_gpio_init(void)
         g->MODER = (g->MODER & ~(3u << two)) | ((uint32_t)p->mode << two);
         g->OSPEEDR |= 2u << two; /* fast */
         g->OTYPER = (g->OTYPER & ~(1u << p->pin)) | ((uint32_t)p->open_drain << p->pin);
-        g->PUPDR = (g->PUPDR & ~(3u << two)) | ((p->open_drain != 0u ? 1u : 0u) << two);
+        g->PUPDR = (g->PUPDR & ~(3u << two)) | ((uint32_t)p->pull << two);
         if (p->mode == 2u) {
             uint32_t shift = 4u * (p->pin % 8u);
             g->AFR[p->pin / 8u] = (g->AFR[p->pin / 8u] & ~(0xFu << shift)) | ((uint32_t)p->af << shift);
@@ -222,7 +223,7 @@ int twsb_encoders_read(twsb_sensors_t *s)
         twsb_encoder_last[0] = now;
     }
     {
-        uint32_t now = TWSB_TIM4->CNT;
+        uint32_t now = TWSB_TIM8->CNT;
         twsb_encoder_count[1] += (int16_t)(uint16_t)(now - twsb_encoder_last[1]); /* 16-bit wrap */
         twsb_encoder_last[1] = now;
     }
@@ -393,7 +394,7 @@ int twsb_io_init(void)
 {
     twsb_gpio_init();
     twsb_encoder_init(TWSB_TIM3);
-    twsb_encoder_init(TWSB_TIM4);
+    twsb_encoder_init(TWSB_TIM8);
     twsb_pwm_init();
     twsb_motors_off();
     twsb_uart_init();

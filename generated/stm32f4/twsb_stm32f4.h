@@ -98,6 +98,10 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_RCC_CFGR_PRESCALERS_MASK ((0xFu << 4) | (7u << 10) | (7u << 13))
 #define TWSB_RCC_APB1ENR_PWREN (1u << 28)
 #define TWSB_PWR_CR_VOS (1u << 14)
+/* GPIOx_PUPDR (RM0090 8.4.4): the 2-bit code of a pin, at bit 2 * pin */
+#define TWSB_GPIO_PUPDR_NONE 0u
+#define TWSB_GPIO_PUPDR_UP 1u
+#define TWSB_GPIO_PUPDR_DOWN 2u
 /* FLASH_ACR (RM0090 3.9.1) */
 #define TWSB_FLASH_ACR_LATENCY_MASK 7u
 /* TIMx (RM0090 18.4) */

@@ -76,5 +76,10 @@ class Board:
         """(file name, digest) of the board's own input files, for the generated headers."""
         return []
 
+    def warnings(self, description) -> list:
+        """Lines for stderr about a legal but likely wrong ``description`` (emit-c and pil
+        print them; nothing fails): e.g. stm32f4's pins on the Discovery's LEDs."""
+        return list(getattr(description, "warnings", ()) or ())
+
     def __repr__(self):
         return f"<board {self.name}>"

@@ -51,6 +51,8 @@ def emit_c(robot, controller, board, board_file, out):
     family = boards.get(board)        # an unknown board fails before any work
     spec, ctrl = load_robot(robot), load_controller(controller)
     description = family.description(board_file)
+    for line in family.warnings(description):
+        click.echo(f"twsbgen: warning: {line}", err=True)
     out = out if out is not None else default_out(None, spec, "emit-c") / family.name
     run(spec, ctrl, family, description, out)
     click.echo(written_line(out))

@@ -55,6 +55,8 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     family = pil_family(board_family)   # a family without a recipe fails before any loading
     spec, ctrl = load_robot(robot), load_controller(controller)
     board = family.description(board_file)
+    for line in family.warnings(board):
+        click.echo(f"twsbgen: warning: {line}", err=True)
     result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout, injected),
                  out)
     for line in summary_lines(result):

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from ...errors import SpecError
 
 __all__ = ["TIMERS", "ENCODER_TIMERS", "CONTROL_TIMERS", "PWM_TIMERS", "ALTERNATE", "I2C_BUSES",
-           "UARTS", "PIN", "APB1", "APB2", "IRQ", "PPRE", "HSI_HZ", "Clock", "solve_clock"]
+           "UARTS", "PIN", "APB1", "APB2", "IRQ", "PPRE", "HSI_HZ", "PULLS", "DISCOVERY_LEDS", "Clock",
+           "solve_clock"]
 
 # Timers of the STM32F407 (RM0090 sec. 17-20): bus, counter width, encoder interface, channels.
 TIMERS = {
@@ -52,6 +53,13 @@ ALTERNATE = {
     "USART2_TX": {"PA2": 7, "PD5": 7}, "USART2_RX": {"PA3": 7, "PD6": 7},
     "USART3_TX": {"PB10": 7, "PC10": 7, "PD8": 7}, "USART3_RX": {"PB11": 7, "PC11": 7, "PD9": 7},
 }
+# GPIOx_PUPDR (RM0090 8.4.4): 2 bits a pin, 00 no pull, 01 pull-up, 10 pull-down; the
+# internal resistors are 30-50 kOhm (STM32F407 datasheet, I/O static characteristics).
+PULLS = {"none": 0, "up": 1, "down": 2}
+# The STM32F4DISCOVERY's user LEDs (UM1472 sec. 6.3; ST's BSP stm32f4_discovery.h): each pin
+# drives an LED and its resistor to ground, so an input there sees that load and the LED
+# lights with the signal.
+DISCOVERY_LEDS = {"PD12": "LD4 green", "PD13": "LD3 orange", "PD14": "LD5 red", "PD15": "LD6 blue"}
 I2C_BUSES = ("I2C1", "I2C2", "I2C3")
 UARTS = ("USART1", "USART2", "USART3")
 PIN = re.compile(r"P([A-I])([0-9]|1[0-5])\Z")

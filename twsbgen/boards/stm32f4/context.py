@@ -18,7 +18,7 @@ import math
 from ... import estimator as est
 from ...codegen.printers import Float32CPrinter, c_float_literal, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
-from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, TIMERS
+from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
 from .description import Description, check_against
 
 __all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
@@ -44,26 +44,30 @@ def _clock_registers(clock):
 
 
 def _pins(board):
-    """[(pin, mode, af, open_drain)] for every pin the board uses, in a fixed order."""
+    """[pin] for every pin the board uses, in a fixed order: mode (1 output, 2 alternate
+    function), af, open_drain, pull (GPIOx_PUPDR's 2-bit code, chip.PULLS): the I2C pins
+    open-drain with the pull-up (the bus needs one; external resistors add to it), the encoder
+    pins as the board file says (encoders.*.pull), the rest none."""
     rows = []
     imu = board.imu
-    rows.append((imu.scl, "af", ALTERNATE[f"{imu.i2c}_SCL"][imu.scl], True))
-    rows.append((imu.sda, "af", ALTERNATE[f"{imu.i2c}_SDA"][imu.sda], True))
+    rows.append((imu.scl, "af", ALTERNATE[f"{imu.i2c}_SCL"][imu.scl], True, "up"))
+    rows.append((imu.sda, "af", ALTERNATE[f"{imu.i2c}_SDA"][imu.sda], True, "up"))
     for side in ("left", "right"):
         e = board.encoders[side]
-        rows.append((e.a, "af", ALTERNATE[f"{e.timer}_CH1"][e.a], False))
-        rows.append((e.b, "af", ALTERNATE[f"{e.timer}_CH2"][e.b], False))
+        rows.append((e.a, "af", ALTERNATE[f"{e.timer}_CH1"][e.a], False, e.pull))
+        rows.append((e.b, "af", ALTERNATE[f"{e.timer}_CH2"][e.b], False, e.pull))
     for side in ("left", "right"):
         m = board.motors[side]
-        rows.append((m.pwm, "af", ALTERNATE[f"{board.pwm_timer}_CH{m.channel}"][m.pwm], False))
-        rows += [(p, "out", 0, False) for p in m.direction]
-    rows.append((board.uart_tx, "af", ALTERNATE[f"{board.uart}_TX"][board.uart_tx], False))
-    rows.append((board.uart_rx, "af", ALTERNATE[f"{board.uart}_RX"][board.uart_rx], False))
+        rows.append((m.pwm, "af", ALTERNATE[f"{board.pwm_timer}_CH{m.channel}"][m.pwm], False,
+                     "none"))
+        rows += [(p, "out", 0, False, "none") for p in m.direction]
+    rows.append((board.uart_tx, "af", ALTERNATE[f"{board.uart}_TX"][board.uart_tx], False, "none"))
+    rows.append((board.uart_rx, "af", ALTERNATE[f"{board.uart}_RX"][board.uart_rx], False, "none"))
     out = []
-    for name, mode, af, od in rows:
+    for name, mode, af, od, pull in rows:
         p = _pin(name)
         p.update({"mode": 2 if mode == "af" else 1, "af": af, "open_drain": int(od),
-                  "pull_up": int(od)})
+                  "pull": PULLS[pull], "pull_name": f"TWSB_GPIO_PUPDR_{pull.upper()}"})
         out.append(p)
     return out
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml, table
-from .chip import (ALTERNATE, CONTROL_TIMERS, ENCODER_TIMERS, I2C_BUSES, PIN, PWM_TIMERS, TIMERS,
-                   UARTS, Clock, solve_clock)
+from .chip import (ALTERNATE, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS, I2C_BUSES, PIN,
+                   PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
 __all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
 
@@ -64,13 +64,15 @@ class Imu:
 @dataclass(frozen=True)
 class Encoder:
     """A quadrature encoder on ``timer`` (encoder mode, x4): counts per motor revolution
-    before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward)."""
+    before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward);
+    pull: the A and B pins' internal resistor ("up", "down", "none": chip.PULLS)."""
     timer: str
     a: str
     b: str
     counts_per_rev: int
     gear_ratio: float
     sign: int
+    pull: str = "up"
 
     @property
     def rad_per_count(self):
@@ -119,6 +121,7 @@ class Description:
     telemetry_every: int
     trajectory: dict = field(default_factory=dict)
     family: str = FAMILY
+    warnings: tuple = ()  # one line each: what is legal but likely a mistake (pin_warnings)
 
     def period(self, controller) -> float:
         """The control period (s): the board's, which must equal the controller's."""
@@ -137,9 +140,9 @@ DEFAULTS = {
                   "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
     "encoders": {
         "left": {"timer": "TIM3", "a": "PB4", "b": "PB5", "counts_per_rev": 11,
-                 "gear_ratio": 30.0, "sign": 1},
-        "right": {"timer": "TIM4", "a": "PD12", "b": "PD13", "counts_per_rev": 11,
-                  "gear_ratio": 30.0, "sign": -1},
+                 "gear_ratio": 30.0, "sign": 1, "pull": "up"},
+        "right": {"timer": "TIM8", "a": "PC6", "b": "PC7", "counts_per_rev": 11,
+                  "gear_ratio": 30.0, "sign": -1, "pull": "up"},
     },
     "motors": {
         "timer": "TIM1", "pwm_hz": 20_000, "h_bridge": "in1_in2", "supply_voltage": 12.0,
@@ -331,7 +334,8 @@ def _description_from(data, path, digest) -> Description:
                                  _af_pin(e["b"], f"{t}_CH2", path, f"{key}.b"),
                                  _int(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
                                  _positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
-                                 _sign(e["sign"], path, f"{key}.sign"))
+                                 _sign(e["sign"], path, f"{key}.sign"),
+                                 _choice(e["pull"], tuple(PULLS), path, f"{key}.pull"))
 
     pwm_timer = _choice(mot["timer"], PWM_TIMERS, path, "motors.timer")
     if pwm_timer in used_timers:
@@ -383,7 +387,23 @@ def _description_from(data, path, digest) -> Description:
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
     _check_pins(board, path)
+    warning = pin_warning(board)
+    if warning:
+        from dataclasses import replace
+        board = replace(board, warnings=(warning,))
     return board
+
+
+def pin_warning(board) -> str | None:
+    """One line when chosen pins drive the STM32F4DISCOVERY's user LEDs (PD12-PD15): legal on
+    a bare STM32F407 board, but on a Discovery the LED and its resistor load the pin and light
+    with the signal (an encoder's open-collector output may then not reach a valid high)."""
+    hits = [f"{pin} ({role}, {DISCOVERY_LEDS[pin]})" for role, pin in _pin_roles(board)
+            if pin in DISCOVERY_LEDS]
+    if not hits:
+        return None
+    return (f"{board.path}: {', '.join(hits)}: on an STM32F4DISCOVERY these pins drive "
+            "the on-board user LEDs (UM1472), which load the signal; fine on another board")
 
 
 def _check_pins(board, path):
