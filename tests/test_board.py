@@ -39,6 +39,8 @@ def test_example_is_the_defaults():
     a, b = F4.load(BOARD), F4.default_description()
     assert a.clock == b.clock and a.imu == b.imu and a.encoders == b.encoders
     assert a.motors == b.motors and a.trajectory == b.trajectory
+    assert a.calibration == b.calibration and a.start_on == b.start_on == "command"
+    assert a.safety == b.safety
 
 
 @pytest.mark.parametrize("hse, sysclk", [(8e6, 100e6), (8e6, 168e6), (25e6, 100e6),
@@ -67,6 +69,12 @@ def test_pll_makes_the_clock_within_rm0090_limits(hse, sysclk):
     ('[control]\nperiod = 0.002\n', "control.period", "differs from the controller's period"),
     ('[motors]\ncommand = "torque"\n', "motors.command", "does not match the robot's input unit"),
     ('[encoders.left]\npull = "weak"\n', "encoders.left.pull", "not one of none, up, down"),
+    ('[calibration]\ntime = 2.0\ntimeout = 1.0\n', "calibration.timeout", "must be longer"),
+    ('[calibration]\ntime = 0.005\n', "calibration.time", "fewer than 10 periods"),
+    ('[calibration]\ngyro_motion = 0\n', "calibration.gyro_motion", "must be positive"),
+    ('[calibration]\nstill = 1\n', "calibration.still", "unknown key"),
+    ('[control]\narm_band = 0.6\n', "control.arm_band", "not upright"),
+    ('[trajectory]\nstart_on = "button"\n', "trajectory.start_on", "not one of command, time"),
 ])
 def test_bad_board_exits_2_with_one_line(run_cli, tmp_path, edit, key, problem):
     path = tmp_path / "board.toml"

@@ -77,6 +77,7 @@ def test_accelerometer_bound_latches_when_the_estimate_lies(paper, tmp_path):
     # issue 26's stuck estimate: with a 0.5 rad/s gyro bias the estimate stays near 0.2 rad while
     # the controller drives the body past 0.8 rad; the accelerometer's direction reads upright
     # (the base accelerates under the body) but its magnitude does not. Replayed through the C.
+    # The bias appears at 1 s, after the calibration (0-0.5 s): the firmware cannot remove it.
     require_tool("gcc")
     model, ctrl, board = paper
     run = sil.run_sil(model, ctrl, board, case="1", duration=4.0,
@@ -114,6 +115,96 @@ def test_rearm_command_needs_the_robot_upright(paper, tmp_path):
     assert np.array_equal(mirror, safe)
 
 
+def _still(n, rng, bias=0.0, tilt=0.0):
+    """n samples of a body at rest tilted by ``tilt`` (rad), the gyro reading ``bias``."""
+    return np.column_stack([-9.81 * np.sin(tilt) + rng.normal(0, 0.07, n),
+                            9.81 * np.cos(tilt) + rng.normal(0, 0.07, n),
+                            bias + rng.normal(0, 0.0015, n), np.zeros(n), np.zeros(n), np.zeros(n)])
+
+
+def test_start_sequence_in_the_c_equals_the_mirror(paper, tmp_path):
+    # docs/board.md "Start sequence": calibrate while still (a move restarts the average),
+    # then held upright for arm_hold (0.5 s): armed; the move's clock starts on GO.
+    require_tool("gcc")
+    model, ctrl, board = paper
+    files = sil.firmware_files(model, ctrl, board)
+    bias = 0.0873                                          # 5 deg/s
+    rng = np.random.default_rng(3)
+    rows = np.vstack([_still(20, rng, bias), _still(10, rng, bias + 0.3),     # picked up at 0.2 s
+                      _still(50, rng, bias), _still(70, rng, bias, tilt=0.3),  # still, then lying
+                      _still(450, rng, bias)])                                 # upright
+    rows[60, 5] = sil.EVENT_GO                             # before armed: dropped
+    rows[300, 5] = sil.EVENT_GO
+    out = _replay_host(tmp_path, files, rows)
+    safe, stage, duty = out[:, 1].astype(int), out[:, -1].astype(int), out[:, 5:7]
+    assert not safe.any()
+    # the window restarts at the motion (tick 20) and once more as it ends (the 0.3 rad/s step
+    # back), then 50 still samples: calibrated at tick 79
+    assert np.all(stage[:79] == sil.STAGE_CALIBRATING) and stage[79] == sil.STAGE_CALIBRATED
+    # lying at 0.3 rad (beyond arm_band) until tick 150, then upright: armed once the raw tilt
+    # and the estimate (which the 0.1 Hz filter brings back slowly) have been inside 0.1 rad for
+    # 50 periods
+    armed = int(np.nonzero(stage == sil.STAGE_ARMED)[0][0])
+    assert 199 <= armed < 260 and np.all(stage[79:armed] == sil.STAGE_CALIBRATED)
+    assert np.all(np.abs(out[armed - 49:armed + 1, 7]) < 0.1) and abs(out[armed - 50, 7]) >= 0.1
+    assert np.all(stage[armed:300] == sil.STAGE_ARMED) and np.all(stage[300:] == sil.STAGE_MOVING)
+    assert np.all(duty[:armed] == 0) and np.any(duty[armed:] != 0)   # the motors only once armed
+    position = out[:, 11]
+    assert np.all(position[:400] == 0) and position[-1] > 0          # the move: 1 s after GO
+    # the bias is measured and subtracted: pitch_rate (the corrected gyro) = raw - bias
+    measured = np.float32(rows[100, 2]) - np.float32(out[100, 8])
+    assert abs(measured - bias) < 1e-3 and abs(np.mean(out[80:, 8])) < 5e-4
+    # the Python mirror: the same safe bits, stages and corrected rates, period by period
+    ref = sil.FirmwareReference(files, board, ctrl)
+    mirror = [ref.step(dict(zip(sil.SAMPLE, r))) for r in rows]
+    assert [m["safe"] for m in mirror] == list(safe) and [m["stage"] for m in mirror] == list(stage)
+    assert np.array_equal(np.float32([m["pitch_rate"] for m in mirror]), np.float32(out[:, 8]))
+    assert ref.safety.gyro_bias == np.float32(measured) and ref.safety.cal_restarts == 2
+
+
+def test_calibration_timeout_latches_and_rearm_recalibrates(paper, tmp_path):
+    require_tool("gcc")
+    model, ctrl, _ = paper
+    (tmp_path / "b.toml").write_text('[estimator]\ncrossover_hz = 0.1\n[calibration]\ntimeout = 2.0\n'
+                                     '[trajectory]\nstart_on = "time"\n')
+    board = F4.load(tmp_path / "b.toml")
+    files = sil.firmware_files(model, ctrl, board)
+    rng = np.random.default_rng(4)
+    shaking = _still(300, rng)
+    shaking[:, 2] += 0.2 * np.sin(np.arange(300) * 0.3)   # never still for 0.5 s
+    rows = np.vstack([shaking, _still(300, rng)])
+    rows[500, 5] = sil.EVENT_REARM                         # 2 s still and upright: taken
+    out = _replay_host(tmp_path, files, rows)
+    safe, stage, duty = out[:, 1].astype(int), out[:, -1].astype(int), out[:, 5:7]
+    assert not safe[:200].any() and np.all(safe[200:500] == sil.SAFE_CALIBRATION)
+    assert np.all(stage[:550] == sil.STAGE_CALIBRATING) and np.all(duty[:599] == 0)
+    # re-armed at tick 500: calibrating again from 501, 50 still samples, then 50 upright;
+    # start_on = "time": moving once armed
+    assert not safe[500:].any() and stage[550] == sil.STAGE_CALIBRATED
+    assert stage[599] == sil.STAGE_MOVING and stage[598] == sil.STAGE_CALIBRATED
+    ref = sil.FirmwareReference(files, board, ctrl)
+    mirror = [ref.step(dict(zip(sil.SAMPLE, r))) for r in rows]
+    assert [m["safe"] for m in mirror] == list(safe) and [m["stage"] for m in mirror] == list(stage)
+
+
+def test_gyro_bias_from_power_on_is_calibrated_out_in_sil(paper):
+    # issue 26: 5 deg/s of gyro bias left the paper robot 0.81 m off. Present from power-on it is
+    # measured and removed; appearing after the calibration (1 s) it still leans the robot.
+    model, ctrl, board = paper
+    runs = {f: sil.run_sil(model, ctrl, board, case="1", duration=6.0,
+                           faults=[sil.parse_fault(f)] if f else [])
+            for f in ("", "gyro-bias=0.0873@0", "gyro-bias=0.0873@1")}
+
+    def tail(run):
+        last = run.t >= run.t[-1] - 3.0
+        return float(np.ptp(run.pitch[last])), float(np.mean((run.x_ref - run.x)[last]))
+    (pp0, off0), (pp1, off1), (pp2, off2) = (tail(runs[f]) for f in runs)
+    assert all(r.release == pytest.approx(0.98) for r in runs.values())
+    assert abs(pp1 - pp0) < 0.01 and abs(off1 - off0) < 0.01
+    assert sil.verdict(runs["gyro-bias=0.0873@0"]).startswith("balanced")
+    assert off2 > 0.3                                      # not calibrated: 0.46 m off by 6 s, 0.71 by 10
+
+
 @pytest.mark.parametrize("text, problem", [
     ("imu-zero", "expected KIND[=X]@T[-T2]"), ("warp@1", "unknown kind 'warp'"),
     ("gyro-bias@1", "needs a value in rad/s"), ("imu-nan=3@1", "takes no value"),
@@ -131,17 +222,20 @@ def test_bad_fault_exits_2_with_one_line(run_cli, tmp_path, text, problem):
 # -- PIL: the fault table of docs/board.md ----------------------------------------------
 
 # kind, when (s), run (s), the safe bits and the period (from the fault's first sample) they latch in
+# (T from power-on: the robot is armed and let go at 0.98 s, the run lasts that plus `run` s)
 TABLE = [
-    ("imu-zero@0.5", 1.0, sil.SAFE_SENSOR, 2),
-    ("imu-nan@0.5", 1.0, sil.SAFE_SENSOR, 2),
-    ("imu-stuck@0.5", 1.0, sil.SAFE_SENSOR, 3),    # the reading at T is good; its 2nd repeat latches
-    ("i2c-nack@0.5", 1.0, sil.SAFE_SENSOR, 2),
-    ("i2c-hang@0.5", 0.7, sil.SAFE_SENSOR, 2),
-    ("overrun@0.5", 1.0, sil.SAFE_OVERRUN, 2),
-    ("gyro-bias=0.5@0.5", 3.5, sil.SAFE_FALL, None),   # when the body passes the fall limit
-    ("encoder-stuck@0.5", 2.0, 0, None),               # not detected: it stays up (drifting)
-    ("imu-nan@0.5-0.51", 1.5, 0, None),                # one NaN sample: held, no latch
-    ("i2c-nack@0.5-0.51", 1.5, 0, None),
+    ("imu-zero@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-nan@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-stuck@1.5", 1.0, sil.SAFE_SENSOR, 3),    # the reading at T is good; its 2nd repeat latches
+    ("i2c-nack@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("i2c-hang@1.5", 0.7, sil.SAFE_SENSOR, 2),
+    ("overrun@1.5", 1.0, sil.SAFE_OVERRUN, 2),
+    ("gyro-bias=0.5@1.5", 3.5, sil.SAFE_FALL, None),   # when the body passes the fall limit
+    ("encoder-stuck@1.5", 2.0, 0, None),               # not detected: it stays up (drifting)
+    ("imu-nan@1.5-1.51", 1.5, 0, None),                # one NaN sample: held, no latch
+    ("i2c-nack@1.5-1.51", 1.5, 0, None),
+    ("imu-zero@0", 1.0, sil.SAFE_SENSOR, 2),           # dead from power-on: never calibrated
+    ("gyro-bias=0.0873@0", 2.0, 0, None),              # from power-on: calibrated out
 ]
 
 
@@ -170,7 +264,33 @@ def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
         past = int(np.nonzero(np.abs(r.pitch) > 0.8)[0][0])
         assert past <= first <= past + 8 and abs(r.pitch_est[first]) < 0.3
     assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)
-    assert np.any(r.torque_left[:first] != 0)
+    assert np.any(r.torque_left[:first] != 0) or first < 98     # (latched before it was armed)
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+def test_pil_gyro_bias_from_power_on_balances_like_no_bias(paper, tmp_path):
+    # the brief of issue 26 item 2: 5 deg/s (0.0873 rad/s) of gyro bias from t = 0 in PIL: the
+    # robot balances as without it, pitch peak to peak over the last 3 s within 0.01 rad. On this
+    # robot an uncalibrated bias shows in the position (0.71 m off, issue 26: 0.81 m) rather than
+    # the swing, so the position offset over the last 3 s must match too (within 0.01 m)
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    from twsbgen import pil
+    model, ctrl, board = paper
+    swing, offset = [], []
+    for faults in ([], [sil.parse_fault("gyro-bias=0.0873@0")]):
+        run = pil.run_pil(model, ctrl, board, case="1", duration=6.0, work=tmp_path / str(len(faults)),
+                          faults=faults)
+        r = run.pil
+        assert np.array_equal(r.safe, run.sil.safe) and np.array_equal(r.stage, run.sil.stage)
+        assert run.max_command_difference <= pil.COMMAND_TOLERANCE and not r.safe.any()
+        assert r.release == pytest.approx(0.98) and sil.verdict(r).startswith("balanced")
+        last = r.t >= r.t[-1] - 3.0
+        swing.append(float(np.ptp(r.pitch[last])))
+        offset.append(float(np.mean((r.x_ref - r.x)[last])))
+    assert abs(swing[1] - swing[0]) < 0.01, swing
+    assert abs(offset[1] - offset[0]) < 0.01, offset
 
 
 # -- the fault handlers in QEMU ----------------------------------------------------------

@@ -125,7 +125,10 @@ def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
     model, ctrl = paper
     board = F4.load(BOARD)
     run = pil.run_pil(model, ctrl, board, case="1", duration=2.0, work=tmp_path)
-    assert len(run.pil.t) == len(run.sil.t) == 200
+    # the start sequence first (held still and upright: calibrated, then armed), then 2 s
+    assert run.pil.release == run.sil.release == pytest.approx(0.98)
+    assert len(run.pil.t) == len(run.sil.t) == 98 + 200
+    assert np.array_equal(run.pil.stage, run.sil.stage)
     assert run.max_pitch_difference <= pil.PITCH_TOLERANCE
     assert run.max_command_difference <= pil.COMMAND_TOLERANCE
     assert run.overruns == 0 and run.pil.metrics["safe"] == 0

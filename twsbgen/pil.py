@@ -43,7 +43,8 @@ PITCH_TOLERANCE = 1e-4
 # |difference| <= COMMAND_TOLERANCE (1 + |command|), the bound of the codegen tests.
 COMMAND_TOLERANCE = 1e-5
 RECORD = ("tick", "safe", "status", "torque_left", "torque_right", "duty_left", "duty_right",
-          "pitch", "pitch_rate", "phi_left_dot", "phi_right_dot", "position", "started", "cycles")
+          "pitch", "pitch_rate", "phi_left_dot", "phi_right_dot", "position", "started", "cycles",
+          "stage")
 
 
 def _tool(name, recipe):
@@ -111,7 +112,8 @@ class QemuFirmware:
         out = {k: float(np.float32(row[k])) for k in ("torque_left", "torque_right", "pitch", "pitch_rate",
                                            "phi_left_dot", "phi_right_dot", "position")}
         out.update(status=int(row["status"]), safe=int(row["safe"]), cycles=int(row["cycles"]),
-                   tick=int(row["tick"]))
+                   tick=int(row["tick"]), stage=int(row["stage"]))
+        out["motors"] = out["safe"] == 0 and out["stage"] >= sil.STAGE_ARMED
         return out
 
     def close(self):
@@ -169,7 +171,7 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
         sample = dict(zip(sil.SAMPLE, row))
         sample["event"] = int(sample["event"])
         cmd = firmware.step(sample)
-        if run.safe[i]:
+        if run.safe[i] or (run.stage is not None and run.stage[i] < sil.STAGE_ARMED):
             continue        # the motors are off: the applied torque is 0 on both sides
         for got, side in ((run.torque_left[i], "torque_left"), (run.torque_right[i], "torque_right")):
             worst = max(worst, abs(got - cmd[side]) / (1 + abs(cmd[side])))
@@ -189,13 +191,14 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         raise TwsbError(f"the {board.family} board family has no processor-in-the-loop run")
     loop = ClosedLoop(model, controller)
     files = sil.firmware_files(model, controller, board, loop.law)
-    scenario = sil.board_scenario(board, case, duration, pulse)
+    scenario = sil.board_scenario(board, case, duration, pulse, controller.period)
+    go, hold = board.start_on == "command", sil.hold_limit(board)
 
     def sensors():
         return sil.FaultySensors(sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
                                                  tuple(model.spec.slots), seed=seed), faults)
     reference = sil.closed_loop_through_sensors(
-        loop, sensors(), sil.FirmwareReference(files, board, controller), scenario)
+        loop, sensors(), sil.FirmwareReference(files, board, controller), scenario, go, hold)
     with tempfile.TemporaryDirectory(prefix="twsb_pil_") as tmp:
         root = Path(work) if work is not None else Path(tmp)
         folder = root / "firmware"
@@ -203,7 +206,7 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         for name, text in files.items():
             (folder / name).write_text(text)
         firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
-        emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario)
+        emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold)
     pitch, position = compare(emulated, reference)
     command = replay_commands(files, board, controller, emulated)
     overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None

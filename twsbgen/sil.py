@@ -31,7 +31,8 @@ from .trajectory import jerk_limited_knots
 
 __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "SilRun",
            "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors", "board_scenario",
-           "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module"]
+           "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module",
+           "hold_limit"]
 
 # MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
 # the driver's DLPF setting (184/188 Hz) gives a noise bandwidth of about 1.57 x 188 Hz.
@@ -40,11 +41,14 @@ ACCEL_NOISE = 400e-6 * 9.80665 * math.sqrt(_NOISE_BANDWIDTH_HZ)          # m/s^2
 GYRO_NOISE = 0.005 * math.pi / 180 * math.sqrt(_NOISE_BANDWIDTH_HZ)       # rad/s, 1 sigma
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
 
-SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN = 1, 2, 4   # twsb_app.safe bits (TWSB_SAFE_*)
+SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN, SAFE_CALIBRATION = 1, 2, 4, 8   # twsb_app.safe (TWSB_SAFE_*)
+# twsb_safety_t.stage, the start sequence (TWSB_STAGE_*): measuring the gyro bias, waiting to be
+# held upright, balancing in place (waiting for GO), moving.
+STAGE_CALIBRATING, STAGE_CALIBRATED, STAGE_ARMED, STAGE_MOVING = 0, 1, 2, 3
 # Events of the PIL peripheral model on a sample (twsb_io_replay.c): the IMU read NACKs, the bus
 # hangs (the driver's bounded wait, then an error), the read stalls 1.5 periods (an overrun), the
-# re-arm command arrives on the UART.
-EVENT_NACK, EVENT_HANG, EVENT_OVERRUN, EVENT_REARM = 1, 2, 3, 4
+# re-arm command arrives on the UART, the command GO does.
+EVENT_NACK, EVENT_HANG, EVENT_OVERRUN, EVENT_REARM, EVENT_GO = 1, 2, 3, 4, 5
 SAMPLE = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right", "event")
 SENSOR_IMU = SAMPLE[:3]
 
@@ -149,8 +153,9 @@ FAULT_KINDS = {
     "encoder-stuck": "both encoders repeat the count they gave at T",
     "overrun": "the step at T stalls 1.5 periods (once)",
     "rearm": "the re-arm command ARM arrives on the UART (once)",
+    "go": "the command GO arrives on the UART (once)",
 }
-_ONCE = {"overrun": EVENT_OVERRUN, "rearm": EVENT_REARM}
+_ONCE = {"overrun": EVENT_OVERRUN, "rearm": EVENT_REARM, "go": EVENT_GO}
 
 
 @dataclass(frozen=True)
@@ -248,20 +253,52 @@ def header_defines(text: str) -> dict:
 
 class SafetyReference:
     """twsb_safety.c in Python (float32), its numbers read from the generated twsb_safety.h:
-    the IMU checks with the last good sample held, the accelerometer's bound on the pitch and
-    the fall check, the re-arm band."""
+    the IMU checks with the last good sample held, the start sequence (the gyro bias averaged
+    while still, arming once held upright, the move's start on GO), the accelerometer's bound on
+    the pitch and the fall check, the re-arm band."""
 
-    def __init__(self, header: str, fall_limit):
+    def __init__(self, header: str, fall_limit, period):
         d = header_defines(header)
         self.max_missed, self.tilt_hold = d["TWSB_IMU_MAX_MISSED"], d["TWSB_TILT_HOLD"]
         self.band, self.hold = d["TWSB_REARM_BAND"], d["TWSB_REARM_HOLD"]
         self.accel_end, self.gyro_end = d["TWSB_ACCEL_SATURATED"], d["TWSB_GYRO_SATURATED"]
         self.gravity = d["TWSB_GRAVITY"]
-        self.fall_limit = fall_limit
+        self.cal_samples, self.cal_timeout = d["TWSB_CAL_SAMPLES"], d["TWSB_CAL_TIMEOUT"]
+        self.gyro_motion, self.accel_motion = d["TWSB_CAL_GYRO_MOTION"], d["TWSB_CAL_ACCEL_MOTION"]
+        self.arm_band, self.arm_hold = d["TWSB_ARM_BAND"], d["TWSB_ARM_HOLD"]
+        self.start_on_command = bool(d["TWSB_START_ON_COMMAND"])
+        self.fall_limit, self.period = fall_limit, np.float32(period)
         self.last_raw = (np.float32(np.nan),) * 3
         self.missed = self.tilt_beyond = self.upright = 0
         self.tilt = self.lean = self.tilt_bound = np.float32(0.0)
-        self.rearm_pending = False
+        self.rearm_pending = self.go_pending = False
+        self.stage = STAGE_CALIBRATING
+        self.cal_count = self.cal_periods = self.cal_restarts = self.armed_for = self.move_start = 0
+        self.cal_sum = self.gyro_bias = np.float32(0.0)
+        self.cal_min, self.cal_max = [np.float32(0.0)] * 3, [np.float32(0.0)] * 3
+
+    def _calibrate(self, imu, bad):
+        """twsb_calibrate: one sample of the window; a move or a bad sample starts it again."""
+        if bad:
+            self.cal_count = 0
+            return
+        v, moved = list(imu), False
+        if self.cal_count > 0:
+            self.cal_min = [a if a < b else b for a, b in zip(v, self.cal_min)]
+            self.cal_max = [a if a > b else b for a, b in zip(v, self.cal_max)]
+            spread = [np.float32(hi - lo) for hi, lo in zip(self.cal_max, self.cal_min)]
+            if (spread[0] > self.accel_motion or spread[1] > self.accel_motion
+                    or spread[2] > self.gyro_motion):
+                moved = True
+                self.cal_restarts += 1
+        if self.cal_count == 0 or moved:
+            self.cal_min, self.cal_max = list(v), list(v)
+            self.cal_count, self.cal_sum = 0, np.float32(0.0)
+        self.cal_sum = np.float32(self.cal_sum + v[2])
+        self.cal_count += 1
+        if self.cal_count == self.cal_samples:
+            self.gyro_bias = np.float32(self.cal_sum / np.float32(self.cal_samples))
+            self.stage = STAGE_CALIBRATED
 
     def _bad(self, imu, event):
         if event in (EVENT_NACK, EVENT_HANG):
@@ -277,14 +314,24 @@ class SafetyReference:
         event = raw.get("event", 0)
         if event == EVENT_REARM:
             self.rearm_pending = True
+        if event == EVENT_GO:
+            self.go_pending = True
         imu = tuple(np.float32(raw[k]) for k in SENSOR_IMU)
         safe = 0
-        if self._bad(imu, event):
+        bad = self._bad(imu, event)
+        if self.stage == STAGE_CALIBRATING:
+            if self.cal_periods >= self.cal_timeout:
+                safe |= SAFE_CALIBRATION
+            else:
+                self.cal_periods += 1
+                self._calibrate(imu, bad)
+        if bad:
             self.missed += 1
             if self.missed > self.max_missed:
                 safe |= SAFE_SENSOR
         else:
             used.update(zip(SENSOR_IMU, imu))
+            used["gyro_pitch"] = np.float32(imu[2] - self.gyro_bias)
             self.missed = 0
         if event not in (EVENT_NACK, EVENT_HANG):
             self.last_raw = imu
@@ -301,7 +348,8 @@ class SafetyReference:
         safe = 0
         self.tilt_beyond = self.tilt_beyond + 1 if self.tilt_bound > self.fall_limit else 0
         pitch = np.float32(m["pitch"])
-        if status & 2 or abs(pitch) > self.fall_limit or self.tilt_beyond >= self.tilt_hold:
+        if self.stage >= STAGE_ARMED and (status & 2 or abs(pitch) > self.fall_limit
+                                          or self.tilt_beyond >= self.tilt_hold):
             safe |= SAFE_FALL
         if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
             safe |= SAFE_SENSOR
@@ -314,6 +362,34 @@ class SafetyReference:
     def rearm(self) -> bool:
         pending, self.rearm_pending = self.rearm_pending, False
         return pending and self.upright >= self.hold
+
+    def sequence(self, m: dict, safe: int, tick: int) -> bool:
+        """twsb_safety_sequence: arming (True in the period it happens), the move's start."""
+        go, self.go_pending = self.go_pending, False
+        armed = False
+        if self.stage == STAGE_CALIBRATED:
+            if (self.missed == 0 and abs(self.tilt) < self.arm_band
+                    and abs(np.float32(m["pitch"])) < self.arm_band):
+                self.armed_for += 1
+            else:
+                self.armed_for = 0
+            if self.armed_for >= self.arm_hold:
+                self.stage = STAGE_ARMED if self.start_on_command else STAGE_MOVING
+                self.move_start, armed = tick, True
+        elif self.stage == STAGE_ARMED and go and safe == 0:
+            self.stage, self.move_start = STAGE_MOVING, tick
+        return armed
+
+    def rearmed(self):
+        """twsb_safety_rearmed: a calibration that timed out starts again."""
+        if self.stage == STAGE_CALIBRATING:
+            self.cal_periods = self.cal_count = 0
+
+    def move_time(self, tick: int):
+        """twsb_safety_move_time: s on the move's clock, float32."""
+        if self.stage != STAGE_MOVING:
+            return np.float32(0.0)
+        return np.float32(tick - self.move_start) * self.period
 
 
 
@@ -335,7 +411,7 @@ class FirmwareReference:
         self.max_overruns = board.max_overruns
         self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
         self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
-        self.safety = SafetyReference(files["twsb_safety.h"], self.fall_limit)
+        self.safety = SafetyReference(files["twsb_safety.h"], self.fall_limit, controller.period)
         self.estimator = self.estimator_module.Estimator()
         self.controller = self.controller_module.Controller()
 
@@ -373,23 +449,28 @@ class FirmwareReference:
             self.overruns += 1
             if self.overruns > self.max_overruns:
                 self.safe |= SAFE_OVERRUN
+        calibrating = self.safety.stage == STAGE_CALIBRATING
         self.safe |= self.safety.sensors(sensors, self.used)
-        if self.tick == 0:
-            self.estimator.start(self.used)
+        if self.tick == 0 or (calibrating and self.safety.stage != STAGE_CALIBRATING):
+            self.estimator.start(self.used)      # and again from the first corrected sample
         if self.safety.rearm() and self.safe:
             self.safe, self.overruns = 0, 0
+            self.safety.rearmed()
             self.controller = self.controller_module.Controller()
             self.estimator.start(self.used)
         m = self.estimator.step(self.used)
-        t = np.float32(self.tick) * np.float32(self.period)   # (float)tick * period
-        ref = self.reference(t)
+        if self.safety.sequence(m, self.safe, self.tick):
+            self.controller = self.controller_module.Controller()    # armed: a fresh start
+        ref = self.reference(self.safety.move_time(self.tick))
         cmd = self.controller.step(m, ref)
         self.safe |= self.safety.outputs(m, int(cmd["status"]))
         if sensors.get("event", 0) == EVENT_OVERRUN:
             self.overrun_pending = True
         self.tick += 1
+        stage = self.safety.stage
         return {"torque_left": float(cmd["torque_left"]), "torque_right": float(cmd["torque_right"]),
-                "status": int(cmd["status"]), "safe": self.safe, "pitch": float(m["pitch"]),
+                "status": int(cmd["status"]), "safe": self.safe, "stage": stage,
+                "motors": self.safe == 0 and stage >= STAGE_ARMED, "pitch": float(m["pitch"]),
                 "pitch_rate": float(m["pitch_rate"]), "phi_left_dot": float(m["phi_left_dot"]),
                 "phi_right_dot": float(m["phi_right_dot"]), "position": float(ref["position"]),
                 "cycles": None}
@@ -398,21 +479,36 @@ class FirmwareReference:
         pass
 
 
-def board_scenario(board, case: str, duration: float, pulse: str = "printed") -> Scenario:
+def board_scenario(board, case: str, duration: float, pulse: str = "printed",
+                   period: float = 0.0) -> Scenario:
     """The simulation scenario the firmware runs: case 1 or 2 with the board file's move;
-    ``pulse``: case 2's reading (twsbgen.simulate.Scenario: "printed" or "gravity_23deg")."""
+    ``pulse``: case 2's reading (twsbgen.simulate.Scenario: "printed" or "gravity_23deg").
+    Its clock starts when the robot is armed and let go (:func:`closed_loop_through_sensors`);
+    with the board's ``start_on = "command"`` the harness sends GO in the next period, so the
+    firmware's move, and the scenario's, start one ``period`` later."""
     tr = board.trajectory
+    start = tr["start"] + (period if getattr(board, "start_on", "time") == "command" else 0.0)
     return Scenario(case=case, duration=duration, reference="profile", distance=tr["distance"],
-                    start=tr["start"], v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"],
+                    start=start, v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"],
                     pulse=pulse).validate()
+
+
+def hold_limit(board) -> float:
+    """s: how long the harness holds the robot for the firmware to arm before it lets go anyway:
+    the calibration's timeout, the arming hold and half a second."""
+    cal = getattr(board, "calibration", None) or {"timeout": 0.0}
+    return cal["timeout"] + board.safety.get("arm_hold", 0.0) + 0.5
 
 
 @dataclass
 class SilRun:
-    """One run, sampled at each period's start: true plant values (t, x, pitch), the estimate
-    (pitch_est), the reference position, the applied torques, the firmware's status and safe
-    bits and, from the emulated firmware, its instructions per step (cycles, else None);
-    sensors: the samples sent (N x 6: SAMPLE, the fault event last); metrics as twsbgen.simulate.metrics gives them."""
+    """One run, sampled at each period's start from power-on: true plant values (t, x, pitch), the
+    estimate (pitch_est), the reference position, the applied torques, the firmware's status,
+    safe bits and start-sequence stage and, from the emulated firmware, its instructions per step
+    (cycles, else None); sensors: the samples sent (N x 6: SAMPLE, the fault event last);
+    release: the time (s from power-on) the robot was armed and let go, where the scenario's clock
+    starts (None: not armed within hold_limit, let go with the motors off); metrics as
+    twsbgen.simulate.metrics gives them, on the scenario's part and clock."""
     t: np.ndarray
     x: np.ndarray
     x_ref: np.ndarray
@@ -425,18 +521,30 @@ class SilRun:
     sensors: np.ndarray
     cycles: np.ndarray | None
     metrics: dict
+    stage: np.ndarray | None = None
+    release: float | None = 0.0
+
 
 
 def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
-                                scenario: Scenario) -> SilRun:
+                                scenario: Scenario, go: bool = False,
+                                hold: float = 15.0) -> SilRun:
     """``firmware`` (an object with step(sensors) -> command dict, like FirmwareReference)
     closed around the plant of ``loop`` through ``sensors`` (a SensorModel, or FaultySensors)
-    over ``scenario``.
+    over ``scenario``, after the firmware's start sequence.
 
-    The sample at t_k is taken before the new command: the accelerations it reads come from the
+    From power-on the robot is held upright and still at the scenario's initial state (a hand
+    holds it: no motion, the samples read the state at rest) while the firmware calibrates and
+    arms; in the period its stage reaches ARMED (or after ``hold`` s, armed or not) it is let go
+    and the scenario's clock starts. ``go``: the board starts its move on the UART's GO, which
+    the harness sends in the period after the release (board_scenario moves the scenario's
+    start by that period). Fault times are from power-on.
+
+    Each sample at t_k is taken before the new command: the accelerations it reads come from the
     command still held (the previous one) and the disturbance at t_k. The plant then integrates
-    the period with the new command held (the applied torque is zero while the safe state is set),
-    in loop.substeps RK4 steps with the disturbance at each substep's middle, as ClosedLoop does.
+    the period with the new command held (zero unless the firmware drives the motors: armed, no
+    safe bit), in loop.substeps RK4 steps with the disturbance at each substep's middle, as
+    ClosedLoop does.
     """
     t, ref, xi, _ = loop.inputs(scenario)
     nm = loop.numeric
@@ -451,49 +559,77 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     period = ca.Function("plant_period", [xs, us, xis], [ca.cse(xk)])
     state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
     u = np.zeros(nm.m)
-    N = len(t)
-    out = {name: np.zeros(N) for name in ("x", "pitch", "pitch_est", "torque_left", "torque_right")}
-    status, safe = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
-    samples, cycles = np.zeros((N, len(SAMPLE))), []
+    dt = loop.controller.period
+    N, most = len(t), int(round(hold / dt))
+    rows = {name: [] for name in ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right",
+                                  "status", "safe", "stage", "cycles", "sample")}
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
+    release, armed, i, step = None, None, 0, 0
     try:
-        for i in range(N):
+        while i < N:
+            held = release is None
             xi_now = np.zeros(k)
-            if k and scenario.case == "2":
+            if not held and k and scenario.case == "2":
                 xi_now[loop.disturbance_slot] = pulse[i]
-            qdd = nm.forward_dynamics(state, u, xi_now)[n:]
-            sample = (sensors.sample(state, qdd, p, t[i]) if isinstance(sensors, FaultySensors)
+            qdd = np.zeros(n) if held else nm.forward_dynamics(state, u, xi_now)[n:]
+            now = step * dt
+            sample = (sensors.sample(state, qdd, p, now) if isinstance(sensors, FaultySensors)
                       else dict(sensors.sample(state, qdd, p), event=0))
+            if go and armed is not None and step == armed + 1 and not sample["event"]:
+                sample["event"] = EVENT_GO
             cmd = firmware.step(sample)
-            u = (np.zeros(2) if cmd["safe"] else
-                 np.array([cmd["torque_left"], cmd["torque_right"]]))
-            out["x"][i] = radius * (state[il] + state[ir]) / 2
-            out["pitch"][i], out["pitch_est"][i] = state[ia], cmd["pitch"]
-            out["torque_left"][i], out["torque_right"][i] = u
-            status[i], safe[i] = cmd["status"], cmd["safe"]
-            samples[i] = [sample[s] for s in SAMPLE]
-            cycles.append(cmd.get("cycles"))
-            state = np.asarray(period(state, u, xi[:, i])).ravel()
+            stage = cmd.get("stage", STAGE_MOVING)
+            if held and (stage >= STAGE_ARMED or step + 1 >= most):
+                release = now
+                armed = step if stage >= STAGE_ARMED else None
+                held = False
+            motors = not cmd["safe"] and stage >= STAGE_ARMED
+            u = np.array([cmd["torque_left"], cmd["torque_right"]]) if motors else np.zeros(2)
+            for name, value in (("x", radius * (state[il] + state[ir]) / 2),
+                                ("x_ref", 0.0 if held else ref[0][i]), ("pitch", state[ia]),
+                                ("pitch_est", cmd["pitch"]), ("torque_left", u[0]),
+                                ("torque_right", u[1]), ("status", cmd["status"]),
+                                ("safe", cmd["safe"]), ("stage", stage),
+                                ("cycles", cmd.get("cycles")),
+                                ("sample", [sample[s] for s in SAMPLE])):
+                rows[name].append(value)
+            if not held:
+                state = np.asarray(period(state, u, xi[:, i])).ravel()
+                i += 1
+            step += 1
     finally:
         firmware.close()
+    out = {name: np.array(rows[name], dtype=float) for name in
+           ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right")}
+    status, safe, stages = (np.array(rows[name], dtype=np.int64) for name in ("status", "safe", "stage"))
+    first = int(round(release / dt))
     c = loop.controller
-    # the verdict's tail starts when the move and the push are over, as simulate's does
-    m = metrics(t, out["x"], ref[0], out["pitch"], out["torque_left"], out["torque_right"],
-                c.period, c.fall_limit, quiet_from=transient_end(t, ref, pulse),
-                floor=limit_cycle_floor(scenario))
+    # on the scenario's part and clock; the verdict's tail starts when the move and the push are
+    # over, as simulate's does
+    part = slice(first, first + N)
+    m = metrics(t, out["x"][part], ref[0], out["pitch"][part], out["torque_left"][part],
+                out["torque_right"][part], c.period, c.fall_limit,
+                quiet_from=transient_end(t, ref, pulse), floor=limit_cycle_floor(scenario))
     m["safe"] = int(safe.max(initial=0))
+    m["released_at"] = release
+    cycles = rows["cycles"]
     cyc = None if any(v is None for v in cycles) else np.array(cycles, dtype=np.int64)
-    return SilRun(t=t, x_ref=ref[0], status=status, safe=safe, sensors=samples, cycles=cyc,
-                  metrics=m, **out)
+    times = np.arange(len(status)) * dt
+    return SilRun(t=times, status=status, safe=safe, sensors=np.array(rows["sample"], dtype=float),
+                  cycles=cyc, metrics=m, stage=stages, release=release if armed is not None else None,
+                  **out)
 
 
 def verdict(run: SilRun) -> str:
     """One honest line: fell (and when), settled (and when), or stayed up without settling,
     with the peak-to-peak pitch of the last second (a limit cycle when it oscillates)."""
     m = run.metrics
+    if run.release is None:
+        return (f"NOT ARMED within {m['released_at']:.2f} s of power-on (safe state {m['safe']}: "
+                "let go with the motors off)")
     if m["fallen"] or m["safe"]:
         when = m["fall_time"] if m["fall_time"] is not None else \
-            float(run.t[np.nonzero(run.safe)[0][0]])
+            float(run.t[np.nonzero(run.safe)[0][0]]) - run.release
         return f"FELL at {when:.2f} s (safe state {m['safe']})"
     if m["settling_time"] is not None:
         return f"balanced, settled at {m['settling_time']:.2f} s"
@@ -521,13 +657,15 @@ def firmware_files(model, controller, board, law=None) -> dict:
 
 def run_sil(model, controller, board, case="1", duration=10.0, seed=0, sensors=None,
             loop=None, pulse="printed", faults=()) -> SilRun:
-    """The SIL run of ``case`` ("1" or "2") over ``duration`` s with the board file's move and the
-    firmware's Python references; sensors: a SensorModel (default: the MPU-6050 figures above);
-    faults: Fault records injected into it (FaultySensors)."""
+    """The SIL run of ``case`` ("1" or "2") with the board file's move and the firmware's Python
+    references: the start sequence with the robot held (closed_loop_through_sensors), then
+    ``duration`` s of the scenario; sensors: a SensorModel (default: the MPU-6050 figures
+    above); faults: Fault records injected into it (FaultySensors), times from power-on."""
     loop = loop or ClosedLoop(model, controller)
-    scenario = board_scenario(board, case, duration, pulse)
+    scenario = board_scenario(board, case, duration, pulse, controller.period)
     sensors = sensors or SensorModel(ImuModel(model, board.imu.position), board,
                                      tuple(model.spec.slots), seed=seed)
     files = firmware_files(model, controller, board, loop.law)
     firmware = FirmwareReference(files, board, controller)
-    return closed_loop_through_sensors(loop, FaultySensors(sensors, faults), firmware, scenario)
+    return closed_loop_through_sensors(loop, FaultySensors(sensors, faults), firmware, scenario,
+                                       go=board.start_on == "command", hold=hold_limit(board))

@@ -18,6 +18,11 @@
  * estimate) or more than TWSB_MAX_OVERRUNS late steps set a bit in
  * twsb_app.safe; from then on the motors are off (PWM 0, bridge coasting) until
  * the re-arm command is accepted (twsb_safety.h) or a reset.
+ *
+ * Start sequence (twsb_safety.h, docs/board.md): the motors stay off while the
+ * gyro bias is measured (the robot still) and until the robot has been held
+ * upright; the estimator starts again from the first corrected sample, the
+ * controller when armed; the move's clock starts on "GO" or when armed.
  */
 #include <math.h>
 #include "twsb_board.h"
@@ -59,6 +64,7 @@ static void twsb_rearm(twsb_app_t *a)
     }
     a->safe = 0u;
     a->overruns = 0u;
+    twsb_safety_rearmed(&twsb_safety);
     twsb_controller_init(&twsb_control, &twsb_default_params);
     twsb_estimator_start(&twsb_estimate, &a->sensors, &twsb_estimator_default_params);
 }
@@ -82,29 +88,36 @@ void twsb_app_step(void)
     twsb_app_t *a = &twsb_app;
     uint32_t start = twsb_cycles();
     uint32_t compute_start, compute_end;
+    int calibrating, motors_on;
     twsb_sensors_t raw = a->sensors; /* a failed read leaves the last values */
     int imu = twsb_imu_read(&raw);
     int enc = twsb_encoders_read(&raw);
 
     compute_start = twsb_cycles();
+    calibrating = twsb_safety.stage == TWSB_STAGE_CALIBRATING;
     a->safe |= twsb_safety_sensors(&twsb_safety, &raw, imu, enc, &a->sensors);
-    if (a->tick == 0u) {
+    if (a->tick == 0u || (calibrating && twsb_safety.stage != TWSB_STAGE_CALIBRATING)) {
+        /* the first sample, and the first with the gyro bias subtracted */
         twsb_estimator_start(&twsb_estimate, &a->sensors, &twsb_estimator_default_params);
     }
     if (twsb_safety_rearm(&twsb_safety) && a->safe != 0u) { /* consumed even when not latched */
         twsb_rearm(a);
     }
     twsb_estimator_step(&twsb_estimate, &a->sensors, &a->measurement);
-    twsb_trajectory_sample((float)a->tick * TWSB_CONTROL_PERIOD_S, &a->reference);
+    if (twsb_safety_sequence(&twsb_safety, &a->measurement, a->safe, a->tick)) {
+        twsb_controller_init(&twsb_control, &twsb_default_params); /* armed: no latch from before */
+    }
+    twsb_trajectory_sample(twsb_safety_move_time(&twsb_safety, a->tick), &a->reference);
     twsb_controller_step(&twsb_control, &a->measurement, &a->reference, &a->command);
     a->safe |= twsb_safety_outputs(&twsb_safety, &a->measurement, &a->command);
     twsb_duty(&a->command, &a->measurement, a->duty);
-    if (a->safe != 0u) {
+    motors_on = a->safe == 0u && twsb_safety.stage >= TWSB_STAGE_ARMED;
+    if (!motors_on) {
         a->duty[0] = 0.0f;
         a->duty[1] = 0.0f;
     }
     compute_end = twsb_cycles();
-    if (a->safe != 0u) {
+    if (!motors_on) {
         twsb_motors_off();
     } else {
         twsb_motors_write(a->duty);

@@ -49,6 +49,7 @@
 #define TWSB_SAFE_FALL 1u    /* |pitch estimate| or the raw tilt beyond fall_limit, or the controller's latch */
 #define TWSB_SAFE_SENSOR 2u  /* more bad IMU samples than are held, the IMU failed at init, a non-finite input */
 #define TWSB_SAFE_OVERRUN 4u /* more than TWSB_MAX_OVERRUNS steps missed their period */
+#define TWSB_SAFE_CALIBRATION 8u /* the robot was not still long enough to measure the gyro bias in time */
 
 typedef struct {
     uint32_t status;      /* TWSB_BOARD_* bits */

@@ -357,10 +357,11 @@ static int32_t twsb_milli(float x)
 }
 
 /* One text line: tick safe status pitch[mrad] pitch_rate[mrad/s] phi_left[mrad]
- * phi_right[mrad] torque_left torque_right [m(unit)] cycles cycles_max overruns board_status */
+ * phi_right[mrad] torque_left torque_right [m(unit)] cycles cycles_max overruns board_status
+ * stage gyro_bias[urad/s] calibration_restarts (the start sequence: twsb_safety.h) */
 void twsb_telemetry_write(const twsb_app_t *app)
 {
-    char line[160];
+    char line[200];
     char *p = line;
     uint32_t i, n, free_space;
     p = twsb_put_int(p, (int32_t)app->tick);
@@ -376,6 +377,9 @@ void twsb_telemetry_write(const twsb_app_t *app)
     p = twsb_put_int(p, (int32_t)app->cycles_max);
     p = twsb_put_int(p, (int32_t)app->overruns);
     p = twsb_put_int(p, (int32_t)twsb_board.status);
+    p = twsb_put_int(p, (int32_t)app->safety->stage);
+    p = twsb_put_int(p, twsb_milli(app->safety->gyro_bias * 1000.0f));
+    p = twsb_put_int(p, (int32_t)app->safety->cal_restarts);
     p[-1] = '\n';
     n = (uint32_t)(p - line);
     free_space = (twsb_tx_tail - twsb_tx_head - 1u) & (TWSB_TX_SIZE - 1u);

@@ -12,7 +12,7 @@
  *   accel_forward accel_up gyro_pitch phi_left phi_right      (m/s^2, rad/s, rad)
  * and each step prints one line on stdout:
  *   tick safe status torque_left torque_right duty_left duty_right pitch pitch_rate
- *   phi_left_dot phi_right_dot position started cycles_compute
+ *   phi_left_dot phi_right_dot position started cycles_compute stage
  * (started: twsb_cycles() at the step's start, QEMU's TIM2 = ns of virtual time;
  * 0 on the host). At the end of the file: "end <board status> <overruns>", exit 0.
  * On the host (-DTWSB_HOST) a main() steps the app in a loop instead of the
@@ -29,7 +29,7 @@
  * the peripheral model for that period: 1 the IMU read NACKs (fails at once),
  * 2 the I2C bus hangs (the read fails after the driver's 1 ms bounded wait),
  * 3 the read stalls 1.5 periods (the step overruns), 4 the re-arm command
- * "ARM\n" arrives on the UART. A fault handler (twsb_safety.c) prints
+ * "ARM\n" arrives on the UART, 5 the command "GO\n" does. A fault handler (twsb_safety.c) prints
  * "fault <exception number> <CCR of each motor channel>" after driving the
  * outputs off and exits 3.
  */
@@ -113,8 +113,8 @@ int twsb_imu_read(twsb_sensors_t *s)
         || sscanf(line, "%f %f %f %f %f %d", &v[0], &v[1], &v[2], &v[3], &v[4], &event) < 5) {
         twsb_replay_end();
     }
-    if (event == 4) {
-        const char *command = "ARM\n";
+    if (event == 4 || event == 5) {
+        const char *command = event == 4 ? "ARM\n" : "GO\n";
         while (*command != '\0') {
             twsb_command_byte((uint8_t)*command++);
         }
@@ -158,13 +158,14 @@ void twsb_telemetry_write(const twsb_app_t *app)
 
 void twsb_replay_record(const twsb_app_t *a, uint32_t started)
 {
-    fprintf(twsb_replay_out, "%lu %lu %lu %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %lu %lu\n",
+    fprintf(twsb_replay_out, "%lu %lu %lu %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %lu %lu %lu\n",
            (unsigned long)a->tick, (unsigned long)a->safe, (unsigned long)a->command.status,
            (double)a->command.torque_left, (double)a->command.torque_right,
            (double)a->duty[0], (double)a->duty[1], (double)a->measurement.pitch,
            (double)a->measurement.pitch_rate, (double)a->measurement.phi_left_dot,
            (double)a->measurement.phi_right_dot, (double)a->reference.position,
-           (unsigned long)started, (unsigned long)a->cycles_compute);
+           (unsigned long)started, (unsigned long)a->cycles_compute,
+           (unsigned long)a->safety->stage);
 #ifdef TWSB_PIL
     fflush(twsb_replay_out);
 #endif

@@ -31,6 +31,54 @@ void twsb_safety_init(twsb_safety_t *sf)
     sf->tilt = 0.0f;
     sf->tilt_bound = 0.0f;
     sf->lean = 0.0f;
+    sf->stage = TWSB_STAGE_CALIBRATING;
+    sf->cal_count = 0u;
+    sf->cal_periods = 0u;
+    sf->cal_restarts = 0u;
+    sf->cal_sum = 0.0f;
+    sf->gyro_bias = 0.0f;
+    sf->armed_for = 0u;
+    sf->move_start = 0u;
+}
+
+/* One sample of the calibration window (raw: the driver's reading, bad: its TWSB_IMU_* bits).
+ * The robot is still when every axis's peak to peak over the window stays within its bound; a
+ * move or a bad sample starts the window again, from this sample. */
+static void twsb_calibrate(twsb_safety_t *sf, const twsb_sensors_t *raw, uint32_t bad)
+{
+    float v[3];
+    uint32_t i, moved = 0u;
+    if (bad != 0u) {
+        sf->cal_count = 0u;
+        return;
+    }
+    v[0] = raw->accel_forward;
+    v[1] = raw->accel_up;
+    v[2] = raw->gyro_pitch;
+    for (i = 0u; i < 3u && sf->cal_count > 0u; i++) {
+        sf->cal_min[i] = v[i] < sf->cal_min[i] ? v[i] : sf->cal_min[i];
+        sf->cal_max[i] = v[i] > sf->cal_max[i] ? v[i] : sf->cal_max[i];
+    }
+    if (sf->cal_count > 0u && (sf->cal_max[0] - sf->cal_min[0] > TWSB_CAL_ACCEL_MOTION
+                               || sf->cal_max[1] - sf->cal_min[1] > TWSB_CAL_ACCEL_MOTION
+                               || sf->cal_max[2] - sf->cal_min[2] > TWSB_CAL_GYRO_MOTION)) {
+        moved = 1u;
+        sf->cal_restarts++;
+    }
+    if (sf->cal_count == 0u || moved != 0u) {
+        for (i = 0u; i < 3u; i++) {
+            sf->cal_min[i] = v[i];
+            sf->cal_max[i] = v[i];
+        }
+        sf->cal_count = 0u;
+        sf->cal_sum = 0.0f;
+    }
+    sf->cal_sum += v[2];
+    sf->cal_count++;
+    if (sf->cal_count == TWSB_CAL_SAMPLES) {
+        sf->gyro_bias = sf->cal_sum / (float)TWSB_CAL_SAMPLES;
+        sf->stage = TWSB_STAGE_CALIBRATED;
+    }
 }
 
 static uint32_t twsb_imu_verdict(const twsb_safety_t *sf, const twsb_sensors_t *raw, int imu_status)
@@ -63,10 +111,18 @@ uint32_t twsb_safety_sensors(twsb_safety_t *sf, const twsb_sensors_t *raw, int i
 {
     uint32_t safe = 0u;
     uint32_t bad = twsb_imu_verdict(sf, raw, imu_status);
+    if (sf->stage == TWSB_STAGE_CALIBRATING) {
+        if (sf->cal_periods >= TWSB_CAL_TIMEOUT) {
+            safe |= TWSB_SAFE_CALIBRATION; /* never still long enough: reported, motors stay off */
+        } else {
+            sf->cal_periods++;
+            twsb_calibrate(sf, raw, bad);
+        }
+    }
     if (bad == 0u) {
         used->accel_forward = raw->accel_forward;
         used->accel_up = raw->accel_up;
-        used->gyro_pitch = raw->gyro_pitch;
+        used->gyro_pitch = raw->gyro_pitch - sf->gyro_bias; /* 0 until calibrated */
         sf->missed = 0u;
     } else {
         /* rejected: used keeps the last good sample */
@@ -111,8 +167,10 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     int finite = isfinite(m->phi_left) && isfinite(m->phi_right) && isfinite(m->phi_left_dot)
                  && isfinite(m->phi_right_dot) && isfinite(m->pitch) && isfinite(m->pitch_rate);
     sf->tilt_beyond = sf->tilt_bound > TWSB_FALL_LIMIT ? sf->tilt_beyond + 1u : 0u;
-    if ((cmd->status & TWSB_STATUS_FALLEN) != 0u || fabsf(m->pitch) > TWSB_FALL_LIMIT
-        || sf->tilt_beyond >= TWSB_TILT_HOLD) {
+    /* Before arming the motors are off and the robot may lie anywhere: not a fall. */
+    if (sf->stage >= TWSB_STAGE_ARMED
+        && ((cmd->status & TWSB_STATUS_FALLEN) != 0u || fabsf(m->pitch) > TWSB_FALL_LIMIT
+            || sf->tilt_beyond >= TWSB_TILT_HOLD)) {
         safe |= TWSB_SAFE_FALL;
     }
     if ((cmd->status & TWSB_STATUS_INVALID_INPUT) != 0u || !finite) {
@@ -128,23 +186,66 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     return safe;
 }
 
-/* "ARM" then CR or LF; anything else starts the match again. */
-static volatile uint32_t twsb_command_matched;
+/* A command is a line: "ARM" or "GO", then CR or LF; any other line is dropped. */
+static volatile uint32_t twsb_command_length; /* 4: too long, a command no more */
+static volatile uint8_t twsb_command_text[3];
 static volatile uint32_t twsb_rearm_pending;
+static volatile uint32_t twsb_go_pending;
 
 void twsb_command_byte(uint8_t c)
 {
-    static const char word[] = "ARM";
-    uint32_t n = twsb_command_matched;
-    if (n == 3u && (c == (uint8_t)'\r' || c == (uint8_t)'\n')) {
-        twsb_rearm_pending = 1u;
+    uint32_t n = twsb_command_length;
+    if (c == (uint8_t)'\r' || c == (uint8_t)'\n') {
+        if (n == 3u && twsb_command_text[0] == (uint8_t)'A' && twsb_command_text[1] == (uint8_t)'R'
+            && twsb_command_text[2] == (uint8_t)'M') {
+            twsb_rearm_pending = 1u;
+        } else if (n == 2u && twsb_command_text[0] == (uint8_t)'G' && twsb_command_text[1] == (uint8_t)'O') {
+            twsb_go_pending = 1u;
+        }
         n = 0u;
-    } else if (n < 3u && c == (uint8_t)word[n]) {
+    } else if (n < 3u) {
+        twsb_command_text[n] = c;
         n++;
     } else {
-        n = c == (uint8_t)'A' ? 1u : 0u;
+        n = 4u;
     }
-    twsb_command_matched = n;
+    twsb_command_length = n;
+}
+
+int twsb_safety_sequence(twsb_safety_t *sf, const twsb_measurement_t *m, uint32_t safe, uint32_t tick)
+{
+    int armed = 0;
+    int go = twsb_go_pending != 0u; /* consumed every period: a GO before "armed" is dropped */
+    twsb_go_pending = 0u;
+    if (sf->stage == TWSB_STAGE_CALIBRATED) {
+        if (sf->missed == 0u && fabsf(sf->tilt) < TWSB_ARM_BAND && fabsf(m->pitch) < TWSB_ARM_BAND) {
+            sf->armed_for++;
+        } else {
+            sf->armed_for = 0u;
+        }
+        if (sf->armed_for >= TWSB_ARM_HOLD) {
+            sf->stage = TWSB_START_ON_COMMAND != 0u ? TWSB_STAGE_ARMED : TWSB_STAGE_MOVING;
+            sf->move_start = tick;
+            armed = 1;
+        }
+    } else if (sf->stage == TWSB_STAGE_ARMED && go && safe == 0u) {
+        sf->stage = TWSB_STAGE_MOVING;
+        sf->move_start = tick;
+    }
+    return armed;
+}
+
+void twsb_safety_rearmed(twsb_safety_t *sf)
+{
+    if (sf->stage == TWSB_STAGE_CALIBRATING) {
+        sf->cal_periods = 0u;
+        sf->cal_count = 0u;
+    }
+}
+
+float twsb_safety_move_time(const twsb_safety_t *sf, uint32_t tick)
+{
+    return sf->stage == TWSB_STAGE_MOVING ? (float)(tick - sf->move_start) * TWSB_CONTROL_PERIOD_S : 0.0f;
 }
 
 int twsb_safety_rearm(twsb_safety_t *sf)

@@ -16,6 +16,13 @@
  *   acceleration turns it by; twsb_safety.c) beyond it for TWSB_TILT_HOLD periods in a row: the
  *   estimate can lag a fall or drift with a gyro bias, and the hold rides out the bursts of
  *   rotation and vertical acceleration that the bound does not account for.
+ * - The start sequence (docs/board.md): the motors stay off while the gyro bias is measured
+ *   (TWSB_CAL_SAMPLES periods in a row with every IMU sample good and each axis's peak to peak
+ *   within TWSB_CAL_*_MOTION: a robot that moves restarts the average; not done within
+ *   TWSB_CAL_TIMEOUT periods latches TWSB_SAFE_CALIBRATION) and until the robot has been held
+ *   upright (the raw tilt and the estimate within TWSB_ARM_BAND) for TWSB_ARM_HOLD periods; then
+ *   it balances, and the move's clock starts on the command "GO" + CR or LF
+ *   (TWSB_START_ON_COMMAND 1) or at once (0). The bias is subtracted from every sample after.
  * - The latch is cleared only by the command "ARM" + CR or LF on the telemetry UART, once the
  *   accelerometer's tilt and the estimate have both stayed within TWSB_REARM_BAND for
  *   TWSB_REARM_HOLD periods with every IMU sample good; a command at any
@@ -37,6 +44,19 @@
 #define TWSB_REARM_HOLD 100u /* periods (1.0 s) upright before a re-arm */
 #define TWSB_ACCEL_SATURATED 39.224804F /* m/s^2: the int16's end of the 4 g range */
 #define TWSB_GYRO_SATURATED 8.726247F /* rad/s: the end of 500 deg/s */
+/* The start sequence: calibration of the gyro bias, arming, the move's start. */
+#define TWSB_CAL_SAMPLES 50u /* periods (0.5 s) of stillness averaged */
+#define TWSB_CAL_TIMEOUT 1000u /* periods (10.0 s): not calibrated by then latches */
+#define TWSB_CAL_GYRO_MOTION 0.05F /* rad/s: the gyro's peak to peak in the window */
+#define TWSB_CAL_ACCEL_MOTION 1.0F /* m/s^2: each accelerometer axis's */
+#define TWSB_ARM_BAND 0.1F /* rad */
+#define TWSB_ARM_HOLD 50u /* periods (0.5 s) upright before the motors start */
+#define TWSB_START_ON_COMMAND 1u /* 1: the move starts on "GO"; 0: when armed */
+/* twsb_safety_t.stage */
+#define TWSB_STAGE_CALIBRATING 0u /* motors off: measuring the gyro bias, the robot still */
+#define TWSB_STAGE_CALIBRATED 1u  /* motors off: waiting to be held upright for TWSB_ARM_HOLD */
+#define TWSB_STAGE_ARMED 2u       /* balancing in place, waiting for "GO" */
+#define TWSB_STAGE_MOVING 3u      /* balancing, the move's clock running */
 /* IWDG: LSI (32 kHz nominal, 17-47 kHz) / 32, so 1 ms a count: 50 ms. */
 #define TWSB_IWDG_PR 3u
 #define TWSB_IWDG_RELOAD 49u
@@ -59,6 +79,15 @@ typedef struct twsb_safety_s {
     float tilt;              /* rad: atan2(-forward, up) of the sample used */
     float lean;              /* rad: acos(g / |f|), 0 below 1 g: how far a base acceleration turns it */
     float tilt_bound;        /* rad: ||tilt| - lean|, a lower bound on |pitch| */
+    uint32_t stage;          /* TWSB_STAGE_* */
+    uint32_t cal_count;      /* samples in the calibration window */
+    uint32_t cal_periods;    /* periods spent calibrating */
+    uint32_t cal_restarts;   /* windows restarted by motion or a bad sample */
+    float cal_sum;           /* rad/s: the raw gyro summed over the window */
+    float cal_min[3], cal_max[3]; /* accel_forward, accel_up, gyro_pitch over the window */
+    float gyro_bias;         /* rad/s: the window's mean gyro, subtracted once calibrated */
+    uint32_t armed_for;      /* periods in a row inside the arm band (stage CALIBRATED) */
+    uint32_t move_start;     /* tick at which the move's clock started (stage MOVING) */
 } twsb_safety_t;
 
 void twsb_safety_init(twsb_safety_t *sf);
@@ -66,13 +95,21 @@ void twsb_safety_init(twsb_safety_t *sf);
  * used's IMU fields (the last good sample) when it is bad. Returns TWSB_SAFE_* bits to latch. */
 uint32_t twsb_safety_sensors(twsb_safety_t *sf, const twsb_sensors_t *raw, int imu_status,
                              int encoder_status, twsb_sensors_t *used);
-/* After the controller: the fall checks and the re-arm band. Returns TWSB_SAFE_* bits. */
+/* After the estimator, before the controller: the start sequence (arming, the move's start on
+ * "GO"). Returns 1 in the period the robot is armed (the controller is to start afresh). */
+int twsb_safety_sequence(twsb_safety_t *sf, const twsb_measurement_t *m, uint32_t safe, uint32_t tick);
+/* A re-arm taken: a calibration that timed out starts again. */
+void twsb_safety_rearmed(twsb_safety_t *sf);
+/* s: the move's clock (0 until the stage is MOVING). */
+float twsb_safety_move_time(const twsb_safety_t *sf, uint32_t tick);
+/* After the controller: the fall checks (once armed) and the re-arm band. Returns TWSB_SAFE_* bits. */
 uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
                              const twsb_command_t *cmd);
 /* 1 when a re-arm command is pending and the robot has been upright long enough; the command
  * is consumed either way. */
 int twsb_safety_rearm(twsb_safety_t *sf);
-/* A byte received on the telemetry UART (its interrupt; the replay layer in tests). */
+/* A byte received on the telemetry UART (its interrupt; the replay layer in tests): a command
+ * is a line, "ARM" or "GO", ended by CR or LF; any other line is dropped. */
 void twsb_command_byte(uint8_t c);
 
 /* The chip's side (no-ops on the host). */

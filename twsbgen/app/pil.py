@@ -31,7 +31,8 @@ class PilOptions:
 
     case: "1" (the board file's move, no external force) or "2" (plus the pitch pulse at 3 s);
     pulse: case 2's reading ("printed": 0.4014 in the pitch disturbance input's unit,
-        "gravity_23deg": the gravity torque at 23 deg); duration: simulated time (s);
+        "gravity_23deg": the gravity torque at 23 deg); duration: simulated time (s) of the
+        scenario, after the start sequence (the robot held still and upright until armed);
     seed: the seed of the sensor noise; timeout: seconds to wait for the emulated firmware's
         answer to one sample; faults: twsbgen.sil.Fault records to inject (sil.parse_fault).
     TwsbError (one line) on another case.

@@ -24,14 +24,17 @@ __all__ = ["pil"]
 @click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
               show_default=True, help="Case 2's pulse: as printed (0.4014 in the pitch disturbance "
               "input's unit), or the gravity torque at 23 deg (a reading, docs/controller.md).")
-@click.option("--duration", type=float, default=10.0, show_default=True, help="Simulated time (s).")
+@click.option("--duration", type=float, default=10.0, show_default=True,
+              help="Simulated time (s) of the scenario, from the release: the robot is held "
+                   "still and upright until the firmware has calibrated and armed.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
 @click.option("--timeout", type=float, default=120.0, show_default=True,
               help="Seconds to wait for the emulated firmware's answer to one sample.")
 @click.option("--fault", "faults", multiple=True, metavar="KIND[=X]@T[-T2]",
               help="Inject a fault from T (to T2) s, repeatable: imu-zero, imu-stuck, imu-nan, "
                    "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), encoder-stuck, overrun (once), "
-                   "rearm (the UART's ARM command, once). docs/board.md has the firmware's response.")
+                   "rearm (the UART's ARM command, once), go (its GO command, once); T from "
+                   "power-on. docs/board.md has the firmware's response.")
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
 def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, faults,
         out):

@@ -36,6 +36,7 @@ def pil_summary(result) -> dict:
         "command_tolerance": COMMAND_TOLERANCE, "agree": result.agree,
         "instructions": {"min": int(cycles.min()), "median": float(np.median(cycles)),
                          "max": int(cycles.max())},
+        "armed_at": run.pil.release,
         "budget_cycles": run.budget, "sysclk_hz": board.clock.sysclk_hz,
         "period": result.controller.period, "overruns": run.overruns,
         "board_status": run.board_status,
@@ -47,14 +48,15 @@ def pil_summary(result) -> dict:
 def pil_csv(result) -> str:
     """pil.csv: per sample, t (s), x, x_ref (m), the PIL and SIL pitch and the firmware's pitch
     estimate (rad), both commands as applied (0 while safe), the safe bits, the step's
-    instructions and the injected fault's event (twsbgen.sil.EVENT_*, 0 none)."""
+    instructions, the injected fault's event (twsbgen.sil.EVENT_*, 0 none) and the start
+    sequence's stage (twsbgen.sil.STAGE_*); t from power-on (the robot let go when armed)."""
     r, s, cycles = result.run.pil, result.run.sil, result.run.pil.cycles
     n = min(len(r.t), len(s.t))
     rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions,"
-            "event"]
+            "event,stage"]
     rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
              f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
-             f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])}" for i in range(n)]
+             f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])},{r.stage[i]}" for i in range(n)]
     return "\n".join(rows) + "\n"
 
 
@@ -79,6 +81,10 @@ def summary_lines(result):
     run, options, board, ctrl = result.run, result.options, result.board, result.controller
     cycles = run.pil.cycles
     yield f"{result.spec.name}, case {options.case}, {options.duration:g} s, {board.name} board"
+    armed = run.pil.release
+    yield ("  start: held still and upright from power-on, "
+           + (f"calibrated and armed at {armed:.2f} s; the scenario's clock starts there"
+              if armed is not None else "never armed: let go with the motors off"))
     yield f"  PIL: {verdict(run.pil)}"
     yield f"  SIL: {verdict(run.sil)}"
     yield (f"  firmware commands against the references on the same samples: "

@@ -22,7 +22,7 @@ from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
 from .description import Description, check_against
 
 __all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
-           "watchdog_timeout"]
+           "start_sequence", "watchdog_timeout"]
 
 
 def _hex(value):
@@ -149,7 +149,22 @@ def safety_context(board: Description, period: float) -> dict:
             "rearm_hold_periods": max(1, math.ceil(s["rearm_hold"] / period - 1e-9)),
             "accel_saturated": c_float_literal(32766.5 * imu.accel_lsb),
             "gyro_saturated": c_float_literal(32766.5 * imu.gyro_lsb),
-            "watchdog_ms": max(2, round(watchdog_timeout(board, period) * 1000))}
+            "watchdog_ms": max(2, round(watchdog_timeout(board, period) * 1000)),
+            **start_sequence(board, period)}
+
+
+def start_sequence(board: Description, period: float) -> dict:
+    """The start sequence's constants (twsb_safety.h): the calibration window and its timeout,
+    the arming hold, in whole periods; the motion bounds and the arming band; the move's start."""
+    c, s = board.calibration, board.safety
+    whole = lambda seconds: max(1, math.ceil(seconds / period - 1e-9))  # noqa: E731
+    return {"cal_time": c["time"], "cal_samples": whole(c["time"]),
+            "cal_timeout": c["timeout"], "cal_timeout_periods": whole(c["timeout"]),
+            "cal_gyro_motion": c_float_literal(c["gyro_motion"]),
+            "cal_accel_motion": c_float_literal(c["accel_motion"]),
+            "arm_band": c_float_literal(s["arm_band"]), "arm_hold": s["arm_hold"],
+            "arm_hold_periods": whole(s["arm_hold"]),
+            "start_on_command": int(board.start_on == "command")}
 
 
 def firmware_context(board: Description, spec, controller) -> dict:

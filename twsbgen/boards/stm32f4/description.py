@@ -105,7 +105,8 @@ class Description:
     wheel_rate_cutoff_hz: float
     kalman: dict
     fall_limit: float | None
-    safety: dict          # tilt_hold, rearm_band, rearm_hold, watchdog (s or rad), imu_max_missed
+    safety: dict          # tilt_hold, rearm_band, rearm_hold, watchdog (s or rad), imu_max_missed,
+                          # arm_band, arm_hold (rad, s)
     encoders: dict
     pwm_timer: str
     pwm_hz: int
@@ -120,6 +121,9 @@ class Description:
     baud: int
     telemetry_every: int
     trajectory: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)   # time, timeout (s), gyro_motion (rad/s),
+                                                      # accel_motion (m/s^2)
+    start_on: str = "command"   # the move's clock starts on the UART's GO, or "time": when armed
     family: str = FAMILY
     warnings: tuple = ()  # one line each: what is legal but likely a mistake (pin_warnings)
 
@@ -132,7 +136,8 @@ DEFAULTS = {
     "name": "discovery",
     "mcu": {"hse_hz": 8_000_000, "sysclk_hz": 100_000_000},
     "control": {"timer": "TIM5", "max_overruns": 0, "tilt_hold": 0.05, "rearm_band": 0.1,
-                "rearm_hold": 1.0},
+                "rearm_hold": 1.0, "arm_band": 0.1, "arm_hold": 0.5},
+    "calibration": {"time": 0.5, "timeout": 10.0, "gyro_motion": 0.05, "accel_motion": 1.0},
     "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
             "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
             "up": "+z", "i2c_hz": 400_000, "max_missed": 1},
@@ -151,8 +156,10 @@ DEFAULTS = {
         "right": {"channel": 2, "pwm": "PE11", "direction": ["PE10", "PE12"], "sign": -1},
     },
     "telemetry": {"uart": "USART2", "tx": "PA2", "rx": "PA3", "baud": 115_200, "every": 10},
-    "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0},
+    "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0,
+                   "start_on": "command"},
 }
+START_ON = ("command", "time")
 SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
 SECTIONS["mcu"] |= {"control_period", "family"}
 SECTIONS["control"] |= {"period", "fall_limit", "watchdog"}
@@ -281,10 +288,16 @@ def _description_from(data, path, digest) -> Description:
         fall = _positive(control["fall_limit"], path, "control.fall_limit")
     overruns = _int(control["max_overruns"], path, "control.max_overruns", 0, 1000)
     safety = {k: _positive(control[k], path, f"control.{k}")
-              for k in ("tilt_hold", "rearm_band", "rearm_hold")}
-    if safety["rearm_band"] >= 0.5:
-        raise SpecError(path, "control.rearm_band", f"{safety['rearm_band']} rad is not upright "
-                        "(below 0.5 rad)")
+              for k in ("tilt_hold", "rearm_band", "rearm_hold", "arm_band", "arm_hold")}
+    for k in ("rearm_band", "arm_band"):
+        if safety[k] >= 0.5:
+            raise SpecError(path, f"control.{k}", f"{safety[k]} rad is not upright (below 0.5 rad)")
+    cal = d["calibration"]
+    calibration = {k: _positive(cal[k], path, f"calibration.{k}")
+                   for k in ("time", "timeout", "gyro_motion", "accel_motion")}
+    if calibration["timeout"] <= calibration["time"]:
+        raise SpecError(path, "calibration.timeout", f"{calibration['timeout']} s leaves no time "
+                        f"to average calibration.time = {calibration['time']} s: it must be longer")
     # IWDG at LSI / 32: 1 ms a count (nominal 32 kHz), 12-bit reload (RM0090 21.3, table 107)
     safety["watchdog"] = None
     if "watchdog" in control:
@@ -382,7 +395,10 @@ def _description_from(data, path, digest) -> Description:
         uart_rx=_af_pin(tel["rx"], f"{uart}_RX", path, "telemetry.rx"),
         baud=_int(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
         telemetry_every=_int(tel["every"], path, "telemetry.every", 1, 100_000),
-        trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()})
+        trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
+                    if k != "start_on"},
+        calibration=calibration,
+        start_on=_choice(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
@@ -447,6 +463,9 @@ def check_against(board: Description, controller, spec):
         raise SpecError(board.path, "control.period", f"{board.control_period} s differs from "
                         f"the controller's period {controller.period} s ({controller.path}); "
                         "the gains were designed for that one")
+    if board.calibration["time"] < 10 * controller.period:
+        raise SpecError(board.path, "calibration.time", f"{board.calibration['time']} s is fewer "
+                        f"than 10 periods of {controller.period} s: too few samples to average")
     ticks = board.clock.timer_clock_hz(board.control_timer) * controller.period
     if abs(ticks - round(ticks)) > 1e-6 * ticks:
         raise SpecError(board.path, "control.timer", f"the control period {controller.period} s "
