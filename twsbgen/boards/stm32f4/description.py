@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml, table
-from .chip import (ALTERNATE, CONTROL_TIMERS, ENCODER_TIMERS, I2C_BUSES, PIN, PWM_TIMERS, TIMERS,
-                   UARTS, Clock, solve_clock)
+from .chip import (ALTERNATE, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS, I2C_BUSES, PIN,
+                   PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
 __all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
 
@@ -64,13 +64,15 @@ class Imu:
 @dataclass(frozen=True)
 class Encoder:
     """A quadrature encoder on ``timer`` (encoder mode, x4): counts per motor revolution
-    before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward)."""
+    before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward);
+    pull: the A and B pins' internal resistor ("up", "down", "none": chip.PULLS)."""
     timer: str
     a: str
     b: str
     counts_per_rev: int
     gear_ratio: float
     sign: int
+    pull: str = "up"
 
     @property
     def rad_per_count(self):
@@ -103,7 +105,8 @@ class Description:
     wheel_rate_cutoff_hz: float
     kalman: dict
     fall_limit: float | None
-    safety: dict          # tilt_hold, rearm_band, rearm_hold, watchdog (s or rad), imu_max_missed
+    safety: dict          # tilt_hold, rearm_band, rearm_hold, watchdog (s or rad), imu_max_missed,
+                          # arm_band, arm_hold (rad, s)
     encoders: dict
     pwm_timer: str
     pwm_hz: int
@@ -118,7 +121,11 @@ class Description:
     baud: int
     telemetry_every: int
     trajectory: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)   # time, timeout (s), gyro_motion (rad/s),
+                                                      # accel_motion (m/s^2)
+    start_on: str = "command"   # the move's clock starts on the UART's GO, or "time": when armed
     family: str = FAMILY
+    warnings: tuple = ()  # one line each: what is legal but likely a mistake (pin_warnings)
 
     def period(self, controller) -> float:
         """The control period (s): the board's, which must equal the controller's."""
@@ -129,7 +136,8 @@ DEFAULTS = {
     "name": "discovery",
     "mcu": {"hse_hz": 8_000_000, "sysclk_hz": 100_000_000},
     "control": {"timer": "TIM5", "max_overruns": 0, "tilt_hold": 0.05, "rearm_band": 0.1,
-                "rearm_hold": 1.0},
+                "rearm_hold": 1.0, "arm_band": 0.1, "arm_hold": 0.5},
+    "calibration": {"time": 0.5, "timeout": 10.0, "gyro_motion": 0.05, "accel_motion": 1.0},
     "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
             "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
             "up": "+z", "i2c_hz": 400_000, "max_missed": 1},
@@ -137,9 +145,9 @@ DEFAULTS = {
                   "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
     "encoders": {
         "left": {"timer": "TIM3", "a": "PB4", "b": "PB5", "counts_per_rev": 11,
-                 "gear_ratio": 30.0, "sign": 1},
-        "right": {"timer": "TIM4", "a": "PD12", "b": "PD13", "counts_per_rev": 11,
-                  "gear_ratio": 30.0, "sign": -1},
+                 "gear_ratio": 30.0, "sign": 1, "pull": "up"},
+        "right": {"timer": "TIM8", "a": "PC6", "b": "PC7", "counts_per_rev": 11,
+                  "gear_ratio": 30.0, "sign": -1, "pull": "up"},
     },
     "motors": {
         "timer": "TIM1", "pwm_hz": 20_000, "h_bridge": "in1_in2", "supply_voltage": 12.0,
@@ -148,8 +156,10 @@ DEFAULTS = {
         "right": {"channel": 2, "pwm": "PE11", "direction": ["PE10", "PE12"], "sign": -1},
     },
     "telemetry": {"uart": "USART2", "tx": "PA2", "rx": "PA3", "baud": 115_200, "every": 10},
-    "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0},
+    "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0,
+                   "start_on": "command"},
 }
+START_ON = ("command", "time")
 SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
 SECTIONS["mcu"] |= {"control_period", "family"}
 SECTIONS["control"] |= {"period", "fall_limit", "watchdog"}
@@ -278,10 +288,16 @@ def _description_from(data, path, digest) -> Description:
         fall = _positive(control["fall_limit"], path, "control.fall_limit")
     overruns = _int(control["max_overruns"], path, "control.max_overruns", 0, 1000)
     safety = {k: _positive(control[k], path, f"control.{k}")
-              for k in ("tilt_hold", "rearm_band", "rearm_hold")}
-    if safety["rearm_band"] >= 0.5:
-        raise SpecError(path, "control.rearm_band", f"{safety['rearm_band']} rad is not upright "
-                        "(below 0.5 rad)")
+              for k in ("tilt_hold", "rearm_band", "rearm_hold", "arm_band", "arm_hold")}
+    for k in ("rearm_band", "arm_band"):
+        if safety[k] >= 0.5:
+            raise SpecError(path, f"control.{k}", f"{safety[k]} rad is not upright (below 0.5 rad)")
+    cal = d["calibration"]
+    calibration = {k: _positive(cal[k], path, f"calibration.{k}")
+                   for k in ("time", "timeout", "gyro_motion", "accel_motion")}
+    if calibration["timeout"] <= calibration["time"]:
+        raise SpecError(path, "calibration.timeout", f"{calibration['timeout']} s leaves no time "
+                        f"to average calibration.time = {calibration['time']} s: it must be longer")
     # IWDG at LSI / 32: 1 ms a count (nominal 32 kHz), 12-bit reload (RM0090 21.3, table 107)
     safety["watchdog"] = None
     if "watchdog" in control:
@@ -331,7 +347,8 @@ def _description_from(data, path, digest) -> Description:
                                  _af_pin(e["b"], f"{t}_CH2", path, f"{key}.b"),
                                  _int(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
                                  _positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
-                                 _sign(e["sign"], path, f"{key}.sign"))
+                                 _sign(e["sign"], path, f"{key}.sign"),
+                                 _choice(e["pull"], tuple(PULLS), path, f"{key}.pull"))
 
     pwm_timer = _choice(mot["timer"], PWM_TIMERS, path, "motors.timer")
     if pwm_timer in used_timers:
@@ -378,12 +395,31 @@ def _description_from(data, path, digest) -> Description:
         uart_rx=_af_pin(tel["rx"], f"{uart}_RX", path, "telemetry.rx"),
         baud=_int(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
         telemetry_every=_int(tel["every"], path, "telemetry.every", 1, 100_000),
-        trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()})
+        trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
+                    if k != "start_on"},
+        calibration=calibration,
+        start_on=_choice(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
     _check_pins(board, path)
+    warning = pin_warning(board)
+    if warning:
+        from dataclasses import replace
+        board = replace(board, warnings=(warning,))
     return board
+
+
+def pin_warning(board) -> str | None:
+    """One line when chosen pins drive the STM32F4DISCOVERY's user LEDs (PD12-PD15): legal on
+    a bare STM32F407 board, but on a Discovery the LED and its resistor load the pin and light
+    with the signal (an encoder's open-collector output may then not reach a valid high)."""
+    hits = [f"{pin} ({role}, {DISCOVERY_LEDS[pin]})" for role, pin in _pin_roles(board)
+            if pin in DISCOVERY_LEDS]
+    if not hits:
+        return None
+    return (f"{board.path}: {', '.join(hits)}: on an STM32F4DISCOVERY these pins drive "
+            "the on-board user LEDs (UM1472), which load the signal; fine on another board")
 
 
 def _check_pins(board, path):
@@ -427,6 +463,9 @@ def check_against(board: Description, controller, spec):
         raise SpecError(board.path, "control.period", f"{board.control_period} s differs from "
                         f"the controller's period {controller.period} s ({controller.path}); "
                         "the gains were designed for that one")
+    if board.calibration["time"] < 10 * controller.period:
+        raise SpecError(board.path, "calibration.time", f"{board.calibration['time']} s is fewer "
+                        f"than 10 periods of {controller.period} s: too few samples to average")
     ticks = board.clock.timer_clock_hz(board.control_timer) * controller.period
     if abs(ticks - round(ticks)) > 1e-6 * ticks:
         raise SpecError(board.path, "control.timer", f"the control period {controller.period} s "
