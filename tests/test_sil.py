@@ -107,13 +107,32 @@ def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
     assert np.abs(run.pitch - run.pitch_est).max() < 0.1
 
 
-def test_default_crossover_does_not_settle_the_paper_robot(paper):
+def test_the_complementary_filter_at_0p5_hz_does_not_settle_the_paper_robot(paper):
     # docs/board.md: at 0.5 Hz the accelerometer's pitch, corrupted by the base's acceleration,
     # leaks into the estimate and the loop oscillates; the verdict must say so.
+    import dataclasses
     model, ctrl = paper
-    run = sil.run_sil(model, ctrl, F4.default_description(), case="1", duration=10.0)
+    board = dataclasses.replace(F4.default_description(), estimator="complementary")
+    assert board.crossover_hz == 0.5
+    run = sil.run_sil(model, ctrl, board, case="1", duration=10.0)
     assert run.metrics["settling_time"] is None
     assert "did not settle" in sil.verdict(run)
+
+
+@pytest.mark.parametrize("gains", ["anpd_gains", "tuned_anpd", "tuned_pd"])
+def test_the_default_observer_balances_the_paper_robot(paper, gains):
+    """Issue 26 item 1: the default board file's estimator (the model-based observer,
+    estimator.observer_design) with the committed gains: never near the fall limit, the pitch
+    inside 0.01 rad p-p over the last 3 s and the position within 0.01 m of the reference."""
+    model, _ = paper
+    ctrl = load_controller(EXAMPLES / f"{gains}.toml")
+    board = F4.default_description()
+    assert board.estimator == "observer"
+    run = sil.run_sil(model, ctrl, board, case="1", duration=12.0)
+    tail = run.t > run.t[-1] - 3
+    assert not run.metrics["fallen"] and run.metrics["safe"] == 0
+    assert np.ptp(run.pitch[tail]) <= 0.01 and np.abs(run.pitch).max() < 0.1
+    assert np.abs(run.x_ref - run.x)[tail].max() <= 0.01
 
 
 @pytest.mark.slow

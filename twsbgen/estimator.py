@@ -34,7 +34,20 @@ from .codegen.ir import Assignment, lower, temporaries
 from .codegen.printers import Float32CPrinter, Float32PythonPrinter
 
 __all__ = ["SENSORS", "OUTPUTS", "EstimatorProgram", "estimator_program", "EstimatorCPrinter",
-           "EstimatorPythonPrinter", "complementary_coefficient"]
+           "EstimatorPythonPrinter", "complementary_coefficient", "ObserverDesign", "observer_design",
+           "ACCEL_NOISE", "GYRO_NOISE"]
+
+# MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
+# the driver's DLPF setting (184/188 Hz) gives a noise bandwidth of about 1.57 x 188 Hz.
+_NOISE_BANDWIDTH_HZ = 1.57 * 188.0
+ACCEL_NOISE = 400e-6 * 9.80665 * math.sqrt(_NOISE_BANDWIDTH_HZ)          # m/s^2, 1 sigma
+GYRO_NOISE = 0.005 * math.pi / 180 * math.sqrt(_NOISE_BANDWIDTH_HZ)       # rad/s, 1 sigma
+# The observer's model errors (1 sigma): unmodelled accelerations of the base (m/s^2) and of
+# the body (rad/s^2), so a period of dt adds (error dt)^2 to the speed's and the rate's variance;
+# the gyro bias's drift (rad/s per sqrt(s)); the accelerometer's model (m/s^2: the
+# linearisation, the IMU's mounting, the wheels' slip). Chosen on SIL of the paper and the
+# experiment robot (docs/board.md, "Estimator").
+OBSERVER_MODEL_ERROR = {"base": 1.0, "body": 10.0, "bias": 1e-4, "accel": 0.2}
 
 # The estimator's input (twsb_sensors_t), in struct order: m/s^2, m/s^2, rad/s, rad, rad
 # (phi_*: the encoder's wheel angle relative to the body).
@@ -54,6 +67,63 @@ def low_pass_coefficient(period, cutoff_hz):
     """a of y+ = y + a (x - y): dt / (tau + dt), the backward-Euler first-order low-pass."""
     tau = 1.0 / (2 * math.pi * cutoff_hz)
     return period / (tau + period)
+
+
+@dataclass(frozen=True)
+class ObserverDesign:
+    """The observer's step s+ = Phi s + Gamma u + K y on s = [x (m), v (m/s), pitch (rad),
+    pitch rate (rad/s), gyro bias (rad/s)], u the common command held over the last period (the
+    sum of the two wheels' commands, the robot's input unit), y = [R (phi_left + phi_right) / 2
+    (m: the encoders' mean, relative to the body), gyro (rad/s), accel_forward (m/s^2)];
+    radius: the wheel radius (m)."""
+    Phi: tuple
+    Gamma: tuple
+    K: tuple
+    radius: float
+
+
+def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesign:
+    """The steady-state Kalman filter of the upright linearisation at ``period`` (s), with the
+    command as its input: the accelerometer's forward reading is modelled as what it is, the
+    base's acceleration, the body's tangential acceleration at the IMU (``imu_position``: m from
+    the axle, forward, left, up) and gravity's component, x'' + d_up pitch'' - g pitch, all from
+    the model's state and command. So a base that accelerates under the body does not read as a
+    lean (the complementary filter's error: up to 0.6 rad on the light paper robot), and the
+    wheel rates come from the model, not from differenced encoder counts (``rad_per_count``: a
+    0.48 rad/s quantum at 0.01 s on the default board). Noises: the MPU-6050's datasheet
+    (ACCEL_NOISE, GYRO_NOISE), the encoders' quantisation (step^2 / 12) and
+    OBSERVER_MODEL_ERROR. TwsbError when upright is not an equilibrium."""
+    import numpy as np
+    import scipy.linalg as sl
+    from .analysis.linear import linear_model
+    lin = linear_model(model, period)
+    radius = float(model.spec.wheel_radius_in(lin.numeric.p0))
+    g = float(model.spec.parameter_values.get("g", 9.80665))
+    d_up = float(imu_position[2])
+    A = np.eye(5)
+    A[:4, :4] = lin.Ard
+    B = np.zeros((5, 1))
+    B[:4] = lin.Brd
+    H = np.zeros((3, 5))
+    H[0, 0], H[0, 2] = 1.0, -radius
+    H[1, 3] = H[1, 4] = 1.0
+    H[2, :4] = lin.Ar[1] + d_up * lin.Ar[3]
+    H[2, 2] -= g
+    D = np.zeros((3, 1))
+    D[2] = lin.Br[1] + d_up * lin.Br[3]
+    e = OBSERVER_MODEL_ERROR
+    Q = np.diag([1e-8, (e["base"] * period) ** 2, 1e-8, (e["body"] * period) ** 2,
+                 e["bias"] ** 2 * period])
+    R = np.diag([(radius * rad_per_count) ** 2 / 12, GYRO_NOISE ** 2 + 1e-8,
+                 ACCEL_NOISE ** 2 + e["accel"] ** 2])
+    P = sl.solve_discrete_are(A.T, H.T, Q, R)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    IKH = np.eye(5) - K @ H
+    Phi, Gamma = IKH @ A, IKH @ B - K @ D
+
+    def rows(M):
+        return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(M))
+    return ObserverDesign(rows(Phi), tuple(float(v) for v in Gamma.ravel()), rows(K), radius)
 
 
 @dataclass
@@ -77,8 +147,10 @@ def _sym(name):
     return sp.Symbol(name, real=True)
 
 
-def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=None) -> EstimatorProgram:
-    """The estimator of ``kind`` at ``period`` (s) as a program ready to print."""
+def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=None,
+                      observer: ObserverDesign | None = None) -> EstimatorProgram:
+    """The estimator of ``kind`` at ``period`` (s) as a program ready to print (``observer``:
+    the design of kind "observer", :func:`observer_design`)."""
     s = {n: _sym(n) for n in SENSORS}
     dt, k, a = _sym("dt"), _sym("k_comp"), _sym("rate_alpha")
     params = [(dt, period), (k, complementary_coefficient(period, crossover_hz)),
@@ -92,6 +164,8 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     steps = [(_sym("pitch_acc"), pitch_acc)]
     acc = steps[0][0]
     updates = []
+    if kind == "observer":
+        return _observer_program(s, period, params, observer, pitch_acc)
     if kind == "complementary":
         new_pitch = _sym("pitch_next")
         steps.append((new_pitch, k * (pitch + s["gyro_pitch"] * dt) + (1 - k) * acc))
@@ -157,6 +231,11 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     if kind == "kalman":
         start_updates += [(p00, sp.Integer(0)), (p01, sp.Integer(0)), (p10, sp.Integer(0)),
                           (p11, sp.Integer(0))]
+    return _lowered(kind, s, state, params, steps, updates, start_steps, start_updates, outputs)
+
+
+def _lowered(kind, s, state, params, steps, updates, start_steps, start_updates, outputs):
+    """The program: its assignments lowered (CSE, scheduling) with fresh temporaries."""
     taken = {x.name for x in list(s.values()) + state + [p for p, _ in params]}
     taken |= {x.name for x, _ in steps + start_steps}
     temps = temporaries(taken)
@@ -165,6 +244,60 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     start = lower([Assignment(x, e, True) for x, e in start_steps], temps, keep=None)
     return EstimatorProgram(kind, [s[n] for n in SENSORS], state, params, start, step,
                             updates, start_updates, outputs)
+
+
+def _observer_program(s, period, params, design, pitch_acc):
+    """Kind "observer" (:class:`ObserverDesign`): s+ = Phi s + Gamma u + K y, the outputs from
+    s+ (the wheels: the model's mean and the encoders' difference, its rate low-passed as in
+    the other kinds). ``command``, u, is a state the firmware writes after each step (the sum
+    of the wheels' commands, 0 while the motors are off): the program reads it, never writes it."""
+    if design is None:
+        raise ValueError("the observer needs its design (observer_design)")
+    names = ("obs_x", "obs_v", "obs_pitch", "obs_rate", "obs_bias")
+    obs = [_sym(n) for n in names]
+    command = _sym("command")
+    prev_l, prev_r, rate_l, rate_r = (_sym(n) for n in ("phi_left_prev", "phi_right_prev",
+                                                         "rate_left", "rate_right"))
+    a = [p for p, _ in params if p.name == "rate_alpha"][0]
+    dt = [p for p, _ in params if p.name == "dt"][0]
+    state = obs + [command, prev_l, prev_r, rate_l, rate_r]
+    R = sp.Float(design.radius)
+    y = [R * (s["phi_left"] + s["phi_right"]) / 2, s["gyro_pitch"], s["accel_forward"]]
+    steps, updates = [], []
+    nxt = [_sym(f"{n}_next") for n in names]
+    for i in range(5):
+        expr = sum(sp.Float(design.Phi[i][j]) * obs[j] for j in range(5))
+        expr += sp.Float(design.Gamma[i]) * command
+        expr += sum(sp.Float(design.K[i][k]) * y[k] for k in range(3))
+        steps.append((nxt[i], expr))
+        updates.append((obs[i], nxt[i]))
+    rates = {}
+    for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
+        raw, rn = _sym(f"raw_rate_{side}"), _sym(f"rate_{side}_next")
+        steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (rn, rate + a * (raw - rate))]
+        updates += [(rate, rn), (prev, s[f"phi_{side}"])]
+        rates[side] = rn
+    half, half_rate = _sym("wheel_half_difference"), _sym("wheel_half_difference_rate")
+    mean, mean_rate = _sym("wheel_mean"), _sym("wheel_mean_rate")
+    steps += [(half, (s["phi_left"] - s["phi_right"]) / 2),
+              (half_rate, (rates["left"] - rates["right"]) / 2),
+              (mean, nxt[0] / R), (mean_rate, nxt[1] / R)]
+    outputs = {"phi_left": _sym("wheel_left"), "phi_right": _sym("wheel_right"),
+               "phi_left_dot": _sym("wheel_rate_left"), "phi_right_dot": _sym("wheel_rate_right"),
+               "pitch": nxt[2], "pitch_rate": nxt[3]}
+    steps += [(outputs["phi_left"], mean + half), (outputs["phi_right"], mean - half),
+              (outputs["phi_left_dot"], mean_rate + half_rate),
+              (outputs["phi_right_dot"], mean_rate - half_rate)]
+    # start: at rest, the pitch the accelerometer gives
+    start_steps = [(_sym("pitch_start"), pitch_acc)]
+    p0 = start_steps[0][0]
+    start_updates = [(obs[0], R * ((s["phi_left"] + s["phi_right"]) / 2 + p0)),
+                     (obs[1], sp.Integer(0)), (obs[2], p0), (obs[3], sp.Integer(0)),
+                     (obs[4], sp.Integer(0)), (command, sp.Integer(0)),
+                     (prev_l, s["phi_left"]), (prev_r, s["phi_right"]),
+                     (rate_l, sp.Integer(0)), (rate_r, sp.Integer(0))]
+    return _lowered("observer", s, state, params, steps, updates, start_steps, start_updates,
+                    outputs)
 
 
 class EstimatorCPrinter(Float32CPrinter):

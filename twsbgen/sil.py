@@ -34,11 +34,8 @@ __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "S
            "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module",
            "hold_limit"]
 
-# MPU-6050 (datasheet rev. 3.4): accelerometer noise 400 ug/sqrt(Hz), gyro 0.005 deg/s/sqrt(Hz);
-# the driver's DLPF setting (184/188 Hz) gives a noise bandwidth of about 1.57 x 188 Hz.
-_NOISE_BANDWIDTH_HZ = 1.57 * 188.0
-ACCEL_NOISE = 400e-6 * 9.80665 * math.sqrt(_NOISE_BANDWIDTH_HZ)          # m/s^2, 1 sigma
-GYRO_NOISE = 0.005 * math.pi / 180 * math.sqrt(_NOISE_BANDWIDTH_HZ)       # rad/s, 1 sigma
+# the MPU-6050's noise (estimator.py: the observer is designed with the same figures)
+from .estimator import ACCEL_NOISE, GYRO_NOISE  # noqa: E402
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
 
 SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN, SAFE_CALIBRATION = 1, 2, 4, 8   # twsb_app.safe (TWSB_SAFE_*)
@@ -468,6 +465,10 @@ class FirmwareReference:
             self.overrun_pending = True
         self.tick += 1
         stage = self.safety.stage
+        if "command" in self.estimator.state:     # the observer's input: twsb_app.c's line
+            on = self.safe == 0 and stage >= STAGE_ARMED
+            self.estimator.state["command"] = (np.float32(cmd["torque_left"]) + np.float32(cmd["torque_right"])
+                                               if on else np.float32(0.0))
         return {"torque_left": float(cmd["torque_left"]), "torque_right": float(cmd["torque_right"]),
                 "status": int(cmd["status"]), "safe": self.safe, "stage": stage,
                 "motors": self.safe == 0 and stage >= STAGE_ARMED, "pitch": float(m["pitch"]),

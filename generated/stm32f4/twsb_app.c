@@ -116,6 +116,8 @@ void twsb_app_step(void)
         a->duty[0] = 0.0f;
         a->duty[1] = 0.0f;
     }
+    /* the observer's input next period: the command the motors get over this one */
+    twsb_estimate.command = motors_on ? a->command.torque_left + a->command.torque_right : 0.0f;
     compute_end = twsb_cycles();
     if (!motors_on) {
         twsb_motors_off();

@@ -37,13 +37,16 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
     e->held.phi_right = isfinite(s->phi_right) ? s->phi_right : 0.0F;
     s = &e->held;
     const float pitch_start = atan2f(-s->accel_forward, s->accel_up);
-    e->pitch = pitch_start;
-    e->bias = 0.0F;
+    e->obs_x = twsb_fmaf(0.05F, pitch_start, twsb_fmaf(0.025F, s->phi_right, 0.025F*s->phi_left));
+    e->obs_v = 0.0F;
+    e->obs_pitch = pitch_start;
+    e->obs_rate = 0.0F;
+    e->obs_bias = 0.0F;
+    e->command = 0.0F;
     e->phi_left_prev = s->phi_left;
     e->phi_right_prev = s->phi_right;
     e->rate_left = 0.0F;
     e->rate_right = 0.0F;
-    e->gyro_prev = s->gyro_pitch;
 }
 
 void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_measurement_t *out)
@@ -67,18 +70,25 @@ void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_meas
         e->held.phi_right = s->phi_right;
     }
     s = &e->held;
-    const float pitch_acc = atan2f(-s->accel_forward, s->accel_up);
-    const float pitch_next = twsb_fmaf(pitch_acc, (1.0F - p->k_comp), p->k_comp*twsb_fmaf(p->dt, s->gyro_pitch, e->pitch));
-    const float body_rate = twsb_fmaf((1.0F/2.0F), e->gyro_prev, (1.0F/2.0F)*s->gyro_pitch);
+    const float obs_x_next = twsb_fmaf(0.022153622F, s->phi_right, twsb_fmaf(0.022153622F, s->phi_left, twsb_fmaf(0.11385513F, e->obs_x, twsb_fmaf(0.0011385513F, e->obs_v, twsb_fmaf(0.0004286043F, e->obs_rate, twsb_fmaf(0.04407544F, e->obs_pitch, twsb_fmaf(-1.1652347e-05F, e->obs_bias, twsb_fmaf(1.1652347e-05F, s->gyro_pitch, twsb_fmaf(0.00045110536F, e->command, -4.6831272e-05F*s->accel_forward)))))))));
+    const float obs_v_next = twsb_fmaf(1.2249398F, s->phi_right, twsb_fmaf(1.2249398F, s->phi_left, twsb_fmaf(-48.997597F, e->obs_x, twsb_fmaf(0.5100241F, e->obs_v, twsb_fmaf(0.024490546F, e->obs_rate, twsb_fmaf(2.451697F, e->obs_pitch, twsb_fmaf(-8.116316e-06F, e->obs_bias, twsb_fmaf(8.116316e-06F, s->gyro_pitch, twsb_fmaf(0.1133055F, e->command, -1.4107677e-05F*s->accel_forward)))))))));
+    const float obs_pitch_next = twsb_fmaf(-0.00026546192F, s->phi_right, twsb_fmaf(-0.00026546192F, s->phi_left, twsb_fmaf(0.010618476F, e->obs_x, twsb_fmaf(0.000106184765F, e->obs_v, twsb_fmaf(0.009705878F, e->obs_rate, twsb_fmaf(0.9950753F, e->obs_pitch, twsb_fmaf(-0.00023329759F, e->obs_bias, twsb_fmaf(0.00023329759F, s->gyro_pitch, twsb_fmaf(0.006898809F, e->command, -0.0009367722F*s->accel_forward)))))))));
+    const float obs_rate_next = twsb_fmaf(-1.3598833e-05F, s->phi_right, twsb_fmaf(-1.3598833e-05F, s->phi_left, twsb_fmaf(0.0005439533F, e->obs_x, twsb_fmaf(5.439533e-06F, e->obs_v, twsb_fmaf(0.00021114953F, e->obs_rate, twsb_fmaf(-0.0002566439F, e->obs_pitch, twsb_fmaf(-0.9997859F, e->obs_bias, twsb_fmaf(0.9997859F, s->gyro_pitch, twsb_fmaf(0.0003602494F, e->command, -4.6991e-05F*s->accel_forward)))))))));
+    const float obs_bias_next = twsb_fmaf(1.3448975e-05F, s->phi_right, twsb_fmaf(1.3448975e-05F, s->phi_left, twsb_fmaf(-0.000537959F, e->obs_x, twsb_fmaf(-5.3795898e-06F, e->obs_v, twsb_fmaf(1.4907594e-05F, e->obs_rate, twsb_fmaf(0.00033764457F, e->obs_pitch, twsb_fmaf(1.0000116F, e->obs_bias, twsb_fmaf(-1.15561825e-05F, s->gyro_pitch, twsb_fmaf(-0.00048774484F, e->command, 4.6913883e-05F*s->accel_forward)))))))));
     const float t0 = (1.0F/p->dt);
     const float rate_left_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_left - e->phi_left_prev), -e->rate_left), e->rate_left);
-    const float wheel_left = s->phi_left + pitch_next;
-    const float wheel_rate_left = body_rate + rate_left_next;
     const float rate_right_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_right - e->phi_right_prev), -e->rate_right), e->rate_right);
-    const float wheel_right = s->phi_right + pitch_next;
-    const float wheel_rate_right = body_rate + rate_right_next;
-    e->pitch = pitch_next;
-    e->gyro_prev = s->gyro_pitch;
+    const float wheel_half_difference = twsb_fmaf(-1.0F/2.0F, s->phi_right, (1.0F/2.0F)*s->phi_left);
+    const float wheel_half_difference_rate = twsb_fmaf(-1.0F/2.0F, rate_right_next, (1.0F/2.0F)*rate_left_next);
+    const float wheel_left = twsb_fmaf(20.0F, obs_x_next, wheel_half_difference);
+    const float wheel_right = twsb_fmaf(20.0F, obs_x_next, -wheel_half_difference);
+    const float wheel_rate_left = twsb_fmaf(20.0F, obs_v_next, wheel_half_difference_rate);
+    const float wheel_rate_right = twsb_fmaf(20.0F, obs_v_next, -wheel_half_difference_rate);
+    e->obs_x = obs_x_next;
+    e->obs_v = obs_v_next;
+    e->obs_pitch = obs_pitch_next;
+    e->obs_rate = obs_rate_next;
+    e->obs_bias = obs_bias_next;
     e->rate_left = rate_left_next;
     e->phi_left_prev = s->phi_left;
     e->rate_right = rate_right_next;
@@ -87,6 +97,6 @@ void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_meas
     out->phi_right = wheel_right;
     out->phi_left_dot = wheel_rate_left;
     out->phi_right_dot = wheel_rate_right;
-    out->pitch = e->pitch;
-    out->pitch_rate = s->gyro_pitch;
+    out->pitch = obs_pitch_next;
+    out->pitch_rate = obs_rate_next;
 }

@@ -6,7 +6,7 @@
  * Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate).
  */
 /*
- * State estimator (complementary filter for the pitch, low-passed encoder
+ * State estimator (observer filter for the pitch, low-passed encoder
  * differences for the wheel rates): sensors in, the controller's measurement
  * out. The encoders turn with the body, so the wheel angles it gives are the
  * encoder angles plus the pitch estimate (and their rates plus the pitch rate). Printed from the program of twsbgen/estimator.py, as is its Python
@@ -36,13 +36,16 @@ extern const twsb_estimator_params_t twsb_estimator_default_params;
 typedef struct {
     twsb_estimator_params_t params;
     twsb_sensors_t held;  /* the sample as used: a non-finite field keeps its last finite value */
-    float pitch;
-    float bias;
+    float obs_x;
+    float obs_v;
+    float obs_pitch;
+    float obs_rate;
+    float obs_bias;
+    float command;
     float phi_left_prev;
     float phi_right_prev;
     float rate_left;
     float rate_right;
-    float gyro_prev;
 } twsb_estimator_t;
 
 /* Set the state from the first sample (pitch from the accelerometer, wheels at rest). */

@@ -3,7 +3,7 @@
 # input anpd_gains.toml: sha256 5940596b14923069
 # input (default board): sha256 e3b0c44298fc1c14
 # Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate).
-"""The Python reference of twsb_estimator.c (complementary filter), numpy float32.
+"""The Python reference of twsb_estimator.c (observer filter), numpy float32.
 
 Printed from the same program as the C (same assignments, same expression trees); atan2 may
 differ from a C libm's atan2f by an ulp.
@@ -19,7 +19,7 @@ f32 = np.float32
 
 SENSORS = ["accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right"]
 OUTPUTS = ["phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate"]
-STATE = ["pitch", "bias", "phi_left_prev", "phi_right_prev", "rate_left", "rate_right", "gyro_prev"]
+STATE = ["obs_x", "obs_v", "obs_pitch", "obs_rate", "obs_bias", "command", "phi_left_prev", "phi_right_prev", "rate_left", "rate_right"]
 DEFAULT_PARAMS = {
     "dt": f32(0.01),
     "k_comp": f32(0.96954095),
@@ -57,13 +57,16 @@ class Estimator:
         self.held = s
         p, e = self.params, self.state
         pitch_start = np.arctan2(-s["accel_forward"], s["accel_up"])
-        e["pitch"] = f32(pitch_start)
-        e["bias"] = f32(f32(0.0))
+        e["obs_x"] = f32(fmaf(f32(0.05), pitch_start, fmaf(f32(0.025), s["phi_right"], f32(0.025)*s["phi_left"])))
+        e["obs_v"] = f32(f32(0.0))
+        e["obs_pitch"] = f32(pitch_start)
+        e["obs_rate"] = f32(f32(0.0))
+        e["obs_bias"] = f32(f32(0.0))
+        e["command"] = f32(f32(0.0))
         e["phi_left_prev"] = f32(s["phi_left"])
         e["phi_right_prev"] = f32(s["phi_right"])
         e["rate_left"] = f32(f32(0.0))
         e["rate_right"] = f32(f32(0.0))
-        e["gyro_prev"] = f32(s["gyro_pitch"])
 
     def step(self, sensors):
         s = {k: f32(sensors[k]) for k in SENSORS}
@@ -71,18 +74,25 @@ class Estimator:
         s = {k: v if np.isfinite(v) else self.held[k] for k, v in s.items()}
         self.held = s
         p, e = self.params, self.state
-        pitch_acc = np.arctan2(-s["accel_forward"], s["accel_up"])
-        pitch_next = fmaf(pitch_acc, (f32(1.0) - p["k_comp"]), p["k_comp"]*fmaf(p["dt"], s["gyro_pitch"], e["pitch"]))
-        body_rate = fmaf((f32(1.0)/f32(2.0)), e["gyro_prev"], (f32(1.0)/f32(2.0))*s["gyro_pitch"])
+        obs_x_next = fmaf(f32(0.022153622), s["phi_right"], fmaf(f32(0.022153622), s["phi_left"], fmaf(f32(0.11385513), e["obs_x"], fmaf(f32(0.0011385513), e["obs_v"], fmaf(f32(0.0004286043), e["obs_rate"], fmaf(f32(0.04407544), e["obs_pitch"], fmaf(-f32(1.1652347e-05), e["obs_bias"], fmaf(f32(1.1652347e-05), s["gyro_pitch"], fmaf(f32(0.00045110536), e["command"], -f32(4.6831272e-05)*s["accel_forward"])))))))))
+        obs_v_next = fmaf(f32(1.2249398), s["phi_right"], fmaf(f32(1.2249398), s["phi_left"], fmaf(-f32(48.997597), e["obs_x"], fmaf(f32(0.5100241), e["obs_v"], fmaf(f32(0.024490546), e["obs_rate"], fmaf(f32(2.451697), e["obs_pitch"], fmaf(-f32(8.116316e-06), e["obs_bias"], fmaf(f32(8.116316e-06), s["gyro_pitch"], fmaf(f32(0.1133055), e["command"], -f32(1.4107677e-05)*s["accel_forward"])))))))))
+        obs_pitch_next = fmaf(-f32(0.00026546192), s["phi_right"], fmaf(-f32(0.00026546192), s["phi_left"], fmaf(f32(0.010618476), e["obs_x"], fmaf(f32(0.000106184765), e["obs_v"], fmaf(f32(0.009705878), e["obs_rate"], fmaf(f32(0.9950753), e["obs_pitch"], fmaf(-f32(0.00023329759), e["obs_bias"], fmaf(f32(0.00023329759), s["gyro_pitch"], fmaf(f32(0.006898809), e["command"], -f32(0.0009367722)*s["accel_forward"])))))))))
+        obs_rate_next = fmaf(-f32(1.3598833e-05), s["phi_right"], fmaf(-f32(1.3598833e-05), s["phi_left"], fmaf(f32(0.0005439533), e["obs_x"], fmaf(f32(5.439533e-06), e["obs_v"], fmaf(f32(0.00021114953), e["obs_rate"], fmaf(-f32(0.0002566439), e["obs_pitch"], fmaf(-f32(0.9997859), e["obs_bias"], fmaf(f32(0.9997859), s["gyro_pitch"], fmaf(f32(0.0003602494), e["command"], -f32(4.6991e-05)*s["accel_forward"])))))))))
+        obs_bias_next = fmaf(f32(1.3448975e-05), s["phi_right"], fmaf(f32(1.3448975e-05), s["phi_left"], fmaf(-f32(0.000537959), e["obs_x"], fmaf(-f32(5.3795898e-06), e["obs_v"], fmaf(f32(1.4907594e-05), e["obs_rate"], fmaf(f32(0.00033764457), e["obs_pitch"], fmaf(f32(1.0000116), e["obs_bias"], fmaf(-f32(1.15561825e-05), s["gyro_pitch"], fmaf(-f32(0.00048774484), e["command"], f32(4.6913883e-05)*s["accel_forward"])))))))))
         t0 = (f32(1.0)/p["dt"])
         rate_left_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_left"] - e["phi_left_prev"]), -e["rate_left"]), e["rate_left"])
-        wheel_left = s["phi_left"] + pitch_next
-        wheel_rate_left = body_rate + rate_left_next
         rate_right_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_right"] - e["phi_right_prev"]), -e["rate_right"]), e["rate_right"])
-        wheel_right = s["phi_right"] + pitch_next
-        wheel_rate_right = body_rate + rate_right_next
-        e["pitch"] = f32(pitch_next)
-        e["gyro_prev"] = f32(s["gyro_pitch"])
+        wheel_half_difference = fmaf(-f32(1.0)/f32(2.0), s["phi_right"], (f32(1.0)/f32(2.0))*s["phi_left"])
+        wheel_half_difference_rate = fmaf(-f32(1.0)/f32(2.0), rate_right_next, (f32(1.0)/f32(2.0))*rate_left_next)
+        wheel_left = fmaf(f32(20.0), obs_x_next, wheel_half_difference)
+        wheel_right = fmaf(f32(20.0), obs_x_next, -wheel_half_difference)
+        wheel_rate_left = fmaf(f32(20.0), obs_v_next, wheel_half_difference_rate)
+        wheel_rate_right = fmaf(f32(20.0), obs_v_next, -wheel_half_difference_rate)
+        e["obs_x"] = f32(obs_x_next)
+        e["obs_v"] = f32(obs_v_next)
+        e["obs_pitch"] = f32(obs_pitch_next)
+        e["obs_rate"] = f32(obs_rate_next)
+        e["obs_bias"] = f32(obs_bias_next)
         e["rate_left"] = f32(rate_left_next)
         e["phi_left_prev"] = f32(s["phi_left"])
         e["rate_right"] = f32(rate_right_next)
@@ -92,6 +102,6 @@ class Estimator:
             "phi_right": wheel_right,
             "phi_left_dot": wheel_rate_left,
             "phi_right_dot": wheel_rate_right,
-            "pitch": e["pitch"],
-            "pitch_rate": s["gyro_pitch"],
+            "pitch": obs_pitch_next,
+            "pitch_rate": obs_rate_next,
         }

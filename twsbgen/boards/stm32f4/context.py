@@ -113,9 +113,16 @@ def _estimator_rows(program, printer_class, names_fmt):
             "libm": sorted(printer.functions_used)}
 
 
-def estimator_context(board: Description, period: float) -> dict:
+def estimator_context(board: Description, period: float, spec=None) -> dict:
+    """The estimator's rows; the observer (kind "observer") is designed here from the robot
+    (``spec``: its upright linearisation) and the board's IMU position and encoders."""
+    design = None
+    if board.estimator == "observer":
+        from ...model import derive
+        step = min(e.rad_per_count for e in board.encoders.values())
+        design = est.observer_design(derive(spec), period, board.imu.position, step)
     program = est.estimator_program(board.estimator, period, board.crossover_hz,
-                                    board.wheel_rate_cutoff_hz, board.kalman)
+                                    board.wheel_rate_cutoff_hz, board.kalman, observer=design)
     c = _estimator_rows(program, est.EstimatorCPrinter,
                         {"sensor": "s->{}", "state": "e->{}", "param": "p->{}"})
     py = _estimator_rows(program, est.EstimatorPythonPrinter,
@@ -238,7 +245,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "uart": board.uart, "uart_apb": "APB2" if board.uart == "USART1" else "APB1",
         "uart_clock_hz": clock.pclk2_hz if board.uart == "USART1" else clock.pclk1_hz,
         "baud": board.baud, "telemetry_every": board.telemetry_every,
-        "estimator": estimator_context(board, period),
+        "estimator": estimator_context(board, period, spec),
         "safety": safety_context(board, period),
         "trajectory": trajectory_context(board),
     }

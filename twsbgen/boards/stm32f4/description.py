@@ -30,7 +30,7 @@ ACCEL_RANGES_G = (2, 4, 8, 16)          # MPU-6050 AFS_SEL 0..3
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)  # MPU-6050 FS_SEL 0..3
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 H_BRIDGES = ("in1_in2", "dir_pwm")
-ESTIMATORS = ("complementary", "kalman")
+ESTIMATORS = ("observer", "complementary", "kalman")
 COMMANDS = ("voltage", "torque")
 
 
@@ -141,7 +141,7 @@ DEFAULTS = {
     "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
             "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
             "up": "+z", "i2c_hz": 400_000, "max_missed": 1},
-    "estimator": {"kind": "complementary", "crossover_hz": 0.5, "wheel_rate_cutoff_hz": 50.0,
+    "estimator": {"kind": "observer", "crossover_hz": 0.5, "wheel_rate_cutoff_hz": 50.0,
                   "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
     "encoders": {
         "left": {"timer": "TIM3", "a": "PB4", "b": "PB5", "counts_per_rev": 11,
