@@ -79,7 +79,7 @@ def test_a_corrupted_entry_is_rebuilt(cache_dir, damage):
     elif damage == "empty":
         data = b""
     else:
-        data = b"twsbgen-cache 1\n" + b"0" * 64 + b"\nnot a pickle"
+        data = cache.MAGIC + b"0" * 64 + b"\nnot a value"
     entry.write_bytes(data)
     assert cache.read("models", entry.name) is None        # never trusted
     rebuilt = derive(spec)

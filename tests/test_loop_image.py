@@ -6,7 +6,6 @@ loop built anew, builds its model only when asked, and a corrupt or stale entry 
 import dataclasses
 import json
 import os
-import pickle
 import subprocess
 import sys
 
@@ -119,9 +118,9 @@ def test_corrupt_or_stale_images_are_rebuilt(cache_dir, tmp_path):
     assert "model" not in ClosedLoop.load(robot_summary(robot), controller).__dict__  # rewritten
     # A whole entry this code cannot use (its check passes) is not trusted either.
     key = ClosedLoop._image_key(robot_summary(robot), controller)
-    good = pickle.loads(cache.read("loops", key))
+    good = cache.read_value("loops", key)
     for image in ({"period": "not a function"}, {**good, "control_names": good["control_names"][1:]}):
-        cache.write("loops", key, pickle.dumps(image))
+        cache.write_value("loops", key, image)
         rebuilt = ClosedLoop.load(robot_summary(robot), controller)
         assert "model" in rebuilt.__dict__
         _same_run(rebuilt.simulate(), reference)

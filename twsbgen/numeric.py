@@ -263,15 +263,16 @@ def jit(function: ca.Function) -> ca.Function:
     """``function`` compiled to C by the system compiler at -O2 and loaded back.
 
     Cached per process by the function's serialised form, and on disk (twsbgen.cache) by that
-    form, the CasADi version, the compiler and its flags: a later run loads the shared library
-    instead of compiling again. CasADi's C is generated and compiled in a private temporary
+    form, the versions, the compiler's version and its flags: a later run loads the shared
+    library instead of compiling again, after the cache checked the entry's hash (the bytes
+    loaded are the bytes checked: they are copied into a private folder first). CasADi's C is generated and compiled in a private temporary
     folder, removed whatever happens (nothing is left in the working directory).
     """
     serial = function.serialize()
     if serial in _JIT_CACHE:
         return _JIT_CACHE[serial]
     compiler = os.environ.get("CC", "gcc")
-    name = cache.key("function", serial, ca.__version__, compiler, *COMPILER_FLAGS)
+    name = cache.key("function", serial, cache.compiler_version(compiler), *COMPILER_FLAGS)
     with tempfile.TemporaryDirectory(prefix="twsbgen-jit-") as folder:
         library = Path(folder) / f"{function.name()}.so"
         payload = cache.read("functions", name)
@@ -316,11 +317,12 @@ def _compile(function, folder, library, compiler):
 
 def compile_shared(source: str, name: str, flags, libraries=("-lm",)) -> bytes:
     """The shared library compiled from C ``source`` with ``flags`` by the system compiler
-    ($CC, else gcc), as bytes; cached on disk (twsbgen.cache) by the source, the compiler and
-    the flags. The compiler runs as :func:`_compile` runs it: in its own process group, killed
+    ($CC, else gcc), as bytes; cached on disk (twsbgen.cache) by the source, the compiler's
+    version and the flags (the caller loads the bytes, checked by the cache, from a private
+    folder of its own). The compiler runs as :func:`_compile` runs it: in its own process group, killed
     on an interrupt. TwsbError when there is no compiler, RuntimeError when it fails."""
     compiler = os.environ.get("CC", "gcc")
-    entry = cache.key("shared", source, compiler, *flags, *libraries)
+    entry = cache.key("shared", source, cache.compiler_version(compiler), *flags, *libraries)
     payload = cache.read("functions", entry)
     if payload is not None:
         return payload

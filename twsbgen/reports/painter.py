@@ -182,7 +182,10 @@ class Painter:
             self._queue(function, args, dict(kwargs, folder=folder), None)
             return
         files = cache.read_value("plots", key)
-        if isinstance(files, dict):     # else missing or not this version's entry: draw it
+        if isinstance(files, dict) and all(isinstance(name, str) and name not in ("", ".", "..")
+                                           and Path(name).name == name and isinstance(data, bytes)
+                                           for name, data in files.items()):
+            # (else missing, or not PNGs under plain file names in ``folder``: draw it)
             for name, data in files.items():
                 (Path(folder) / name).write_bytes(data)
             return
