@@ -266,3 +266,26 @@ def test_compiled_keys_hold_the_compiler_version(monkeypatch, cache_dir):
     monkeypatch.setattr(cache, "compiler_version", lambda cc: "gcc 99.0")
     numeric.compile_shared("int f(void) { return 1; }", "probe", ("-O2",))
     assert seen[0] != seen[1]
+
+
+def test_swapped_kernel_libraries_each_give_their_own(cache_dir, tmp_path):
+    """The finding: swapped kernel .so entries made a robustness campaign run the other
+    kernel (20/20 falls instead of 9/20). compile_shared's entries miss when swapped."""
+    import ctypes
+
+    from twsbgen.numeric import compile_shared
+
+    def value(payload, name):
+        (tmp_path / name).write_bytes(payload)
+        return ctypes.CDLL(str(tmp_path / name)).twsb_value()
+
+    sources = {k: f"int twsb_value(void) {{ return {k}; }}\n" for k in (9, 20)}
+    for k, source in sources.items():
+        compile_shared(source, f"value{k}", ("-O2", "-fPIC", "-shared"))
+    a, b = _entries(cache_dir, "functions")
+    data_a, data_b = a.read_bytes(), b.read_bytes()
+    a.write_bytes(data_b)
+    b.write_bytes(data_a)
+    for k, source in sources.items():
+        assert value(compile_shared(source, f"value{k}", ("-O2", "-fPIC", "-shared")),
+                     f"again{k}.so") == k

@@ -36,7 +36,6 @@ import hashlib
 import importlib.util
 import os
 import stat
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -113,24 +112,33 @@ def _digest(*parts) -> str:
 
 @functools.cache
 def versions() -> tuple[str, ...]:
-    """The twsbgen, CasADi and SymPy versions (read without importing CasADi or SymPy): in
-    every key, and in a robustness campaign's identity."""
-    from importlib.metadata import PackageNotFoundError, version
-
+    """The twsbgen, CasADi and SymPy versions: in every key, and in a robustness campaign's
+    identity. Read from the installed packages' metadata without importing them."""
     from .version import __version__
-    found = [f"twsbgen {__version__}"]
-    for package in ("casadi", "sympy"):
-        try:
-            found.append(f"{package} {version(package)}")
-        except PackageNotFoundError:
-            found.append(f"{package} absent")
-    return tuple(found)
+    return (f"twsbgen {__version__}", *(f"{p} {_installed(p)}" for p in ("casadi", "sympy")))
+
+
+def _installed(package: str) -> str:
+    """``package``'s installed version: from the name of its ``NAME-VERSION.dist-info`` folder
+    beside it (a directory listing: importlib.metadata's import alone takes 50 ms, more than a
+    second simulate's cache reads), else from importlib.metadata; "absent" if not installed."""
+    found = importlib.util.find_spec(package)
+    if found is not None and found.origin:
+        beside = list(Path(found.origin).parent.parent.glob(f"{package}-*.dist-info"))
+        if len(beside) == 1:
+            return beside[0].name[len(package) + 1:-len(".dist-info")]
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return "absent"
 
 
 @functools.cache
 def compiler_version(compiler: str) -> str:
     """The first line of ``compiler --version`` (a compiler's name says nothing of its release),
     for the keys of what it compiles; "unavailable" when it cannot run (compiling will say so)."""
+    import subprocess
     try:
         done = subprocess.run([compiler, "--version"], capture_output=True, text=True,
                               stdin=subprocess.DEVNULL, timeout=30)

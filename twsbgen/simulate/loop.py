@@ -165,8 +165,6 @@ class ClosedLoop:
         function bakes in (exponents, substeps and their step); the versions; the source of the
         modules that build it (IMAGE_SOURCES, the law's module and its base: a changed twsbgen
         never reads an older image)."""
-        from importlib.metadata import version
-
         from ..version import __version__
         if cls is not ClosedLoop:
             raise TwsbError(f"{cls.__name__} has no image: build it")
@@ -174,7 +172,7 @@ class ClosedLoop:
         sources = cache.sources(*IMAGE_SOURCES, "twsbgen.laws.base",
                                 LAWS[controller.law].term.__module__)
         # the period too: a law's state update may bake it in (PID's integral, T e1)
-        return cache.key("loop", spec.digest, __version__, version("sympy"), ca.__version__,
+        return cache.key("loop", spec.digest, __version__,   # cache.key adds CasADi's and SymPy's
                          controller.law, repr(float(controller.c1)), repr(float(controller.c2)),
                          repr(float(controller.period)),
                          controller.substeps, repr(float(controller.integration_step)), *sources)
