@@ -123,6 +123,60 @@ def test_chunk_files_carry_the_campaign_hash_seed_and_index(whole):
         (whole[1] / "chunks" / "chunk-000009.npz").unlink()
 
 
+@pytest.mark.slow
+def test_a_chunk_edited_consistently_is_recomputed_on_resume(whole, tmp_path, run_cli):
+    """Issue 28, item 3: a column set to 12345 and the chunk saved again with its stamps and
+    rows intact passed every check; the manifest's SHA-256 of the chunk tells it apart."""
+    out = partial_copy(whole, tmp_path)
+    path = out / "chunks" / "chunk-000001.npz"
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["max_abs_pitch"] = np.full_like(arrays["max_abs_pitch"], 12345.0)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    plan = rb.read_plan(out)
+    assert rb.load_chunk(out, 1, plan, hashes={})[1] == "campaign.json keeps no SHA-256 of it"
+    assert "SHA-256" in rb.load_chunk(out, 1, plan)[1]
+    status, _, err = run_cli("robustness", "--resume", out, "--no-progress")
+    assert status == 0, err
+    line = one_line(err)
+    assert "chunk-000001.npz" in line and "SHA-256" in line and "recomputing it" in line
+    assert (out / "samples.csv").read_bytes() == (whole[1] / "samples.csv").read_bytes()
+    assert rb.load_chunk(out, 1, plan)[1] is None                 # recomputed and recorded
+
+
+def test_the_manifest_keeps_each_chunks_hash_and_the_versions(whole):
+    import hashlib
+    import json
+    manifest = json.loads((whole[1] / rb.MANIFEST).read_text())
+    assert manifest["chunks"] == {
+        str(i): hashlib.sha256((whole[1] / "chunks" / f"chunk-{i:06d}.npz").read_bytes()).hexdigest()
+        for i in range(4)}
+    versions = rb.software()
+    assert manifest["versions"] == list(versions)
+    assert [v.split()[0] for v in versions[:3]] == ["twsbgen", "casadi", "sympy"]
+    assert "gcc" in versions[3].lower()
+    plan = rb.read_plan(whole[1])
+    assert plan.versions == versions
+    # the versions are the campaign's identity, the chunks' hashes are not
+    import dataclasses
+    assert dataclasses.replace(plan, versions=versions[:2]).digest != plan.digest
+    assert rb.runner._manifest_text(plan, {0: "0" * 64}) != rb.runner._manifest_text(plan)
+
+
+@pytest.mark.slow
+def test_a_campaign_is_resumed_only_by_the_versions_it_started_with(whole, tmp_path, run_cli):
+    import json
+    out = partial_copy(whole, tmp_path)
+    manifest = json.loads((out / rb.MANIFEST).read_text())
+    manifest["versions"][1] = "casadi 0.0.1"
+    (out / rb.MANIFEST).write_text(json.dumps(manifest))
+    status, _, err = run_cli("robustness", "--resume", out, "--no-progress")
+    assert status == 2
+    line = one_line(err)
+    assert "casadi 0.0.1" in line and "start a new campaign" in line
+
+
 # --- limits: refused before campaign.json is written --------------------------------------
 
 LIMITED = [

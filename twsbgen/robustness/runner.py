@@ -9,7 +9,8 @@ whose workers die with their parent) and the choice among them and a Dask cluste
 (:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
 the chunk files of OUT/chunks/, each stamped with the campaign's hash, seed and index and
 checked on resume (:func:`save_chunk`, :func:`load_chunk`), and the manifest OUT/campaign.json
-(:func:`read_plan`); and :func:`run_campaign`, which runs or resumes a campaign on any
+(:func:`read_plan`), which also keeps each saved chunk's SHA-256, so a chunk edited since it was
+saved (even consistently: stamps and rows intact) is recomputed on resume; and :func:`run_campaign`, which runs or resumes a campaign on any
 ``concurrent.futures.Executor`` and writes its report.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -34,7 +36,8 @@ from .draws import DrawSet, LoopCache, draw_batches, pipeline
 from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
-           "backend_executor", "run_on_backend", "save_chunk", "load_chunk", "read_plan",
+           "backend_executor", "run_on_backend", "save_chunk", "load_chunk", "chunk_hashes",
+           "read_plan", "software",
            "run_campaign", "Interrupted", "MANIFEST", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
@@ -54,8 +57,10 @@ class Plan:
     files changed or moved since, and it is part of the campaign's hash. contents: {sha256:
     (file name, bytes)} of every other input, so a task carries its files and a worker anywhere
     rebuilds the model, the campaign and the closed loops from them (checking each sha256); the
-    paths are only what the manifest records for --resume. Small (a few kB) and picklable;
-    equal plans are the same campaign.
+    paths are only what the manifest records for --resume. versions: the software the draws
+    are run with (:func:`software`: twsbgen, CasADi, SymPy, the C compiler), part of the
+    campaign's identity: a campaign is resumed, and its chunks run, only by those versions.
+    Small (a few kB) and picklable; equal plans are the same campaign.
     """
     robot: str
     robot_digest: str
@@ -66,6 +71,7 @@ class Plan:
     seed: int
     chunk_size: int
     scenarios: tuple = ()
+    versions: tuple = ()
     contents: dict = field(default=None, compare=False, repr=False, hash=False)
 
     @property
@@ -77,7 +83,7 @@ class Plan:
         return start, min(start + self.chunk_size, self.samples)
 
     def manifest(self):
-        data = {"format": 1, "robot": {"path": self.robot, "sha256": self.robot_digest},
+        data = {"format": 2, "versions": list(self.versions), "robot": {"path": self.robot, "sha256": self.robot_digest},
                 "controllers": [{"name": n, "path": p, "sha256": d} for n, p, d in self.controllers],
                 "campaign": {"path": self.campaign, "sha256": self.campaign_digest},
                 "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size}
@@ -100,7 +106,8 @@ class Plan:
                        samples=int(data["samples"]), seed=int(data["seed"]),
                        chunk_size=int(data["chunk_size"]),
                        scenarios=tuple((s["name"], s["path"], s["sha256"], s["text"])
-                                       for s in data.get("scenarios", [])))
+                                       for s in data.get("scenarios", [])),
+                       versions=tuple(str(v) for v in data.get("versions", [])))
         except (KeyError, TypeError, ValueError) as exc:
             raise TwsbError(f"campaign.json is not a campaign manifest ({exc})") from None
         for name, _, digest, text in plan.scenarios:
@@ -168,6 +175,22 @@ class Plan:
             return spec, camp, [load_controller(p) for p in controllers]
 
 
+def software() -> tuple:
+    """The versions a campaign's results depend on: twsbgen, CasADi and SymPy (the cache's
+    :func:`~twsbgen.cache.versions`) and the C compiler that builds the batch kernel ($CC)."""
+    from .. import cache
+    return (*cache.versions(), cache.compiler_version(os.environ.get("CC", "gcc")))
+
+
+def check_software(plan):
+    """TwsbError unless this process runs the versions ``plan`` was made with."""
+    here = software()
+    if tuple(plan.versions) != here:
+        was = "; ".join(plan.versions) or "versions it did not record"
+        raise TwsbError(f"the campaign was started with {was}, this is {'; '.join(here)}: its "
+                        "draws would not be the same runs; start a new campaign in another folder")
+
+
 def _read(path):
     try:
         return Path(path).read_bytes()
@@ -227,7 +250,8 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
     plan = Plan(robot=str(Path(robot).resolve()), robot_digest=spec.digest,
                 controllers=tuple(entries), campaign=str(Path(campaign).resolve()),
                 campaign_digest=camp.digest, samples=samples, seed=seed, chunk_size=chunk,
-                scenarios=tuple((n, str(p.resolve()), d, t) for n, p, d, t, _ in named))
+                scenarios=tuple((n, str(p.resolve()), d, t) for n, p, d, t, _ in named),
+                versions=software())
     return plan.with_contents()   # the bytes just validated (refused if they changed meanwhile)
 
 
@@ -236,6 +260,7 @@ class _Engine:
 
     def __init__(self, plan: Plan, threads: int):
         from ..model import derive
+        check_software(plan)    # a worker elsewhere may run other versions
         spec, self.campaign, self.controllers = plan.load()   # from the bytes the task carries
         self.model = derive(spec)
         self.caches = [LoopCache(self.model, c, threads) for c in self.controllers]
@@ -450,28 +475,39 @@ def _atomic_write(path, write):
             os.unlink(tmp)
 
 
-def save_chunk(out, index, cols, plan):
+def save_chunk(out, index, cols, plan) -> str:
     """Write chunk ``index`` (its columns) to OUT/chunks/, stamped with the campaign's hash
-    (Plan.digest), seed and index, through a temporary file and a rename (whole or absent)."""
+    (Plan.digest), seed and index, through a temporary file and a rename (whole or absent);
+    returns the file's SHA-256 (for the manifest's record, :func:`record_chunks`)."""
+    digest = []
+
     def write(tmp):
         with open(tmp, "wb") as fh:
             np.savez(fh, __order__=np.array(list(cols)), __campaign__=np.array(plan.digest),
                      __seed__=np.array(plan.seed), __index__=np.array(index), **cols)
+        digest.append(hashlib.sha256(Path(tmp).read_bytes()).hexdigest())
     _atomic_write(_chunk_path(out, index), write)
+    return digest[0]
 
 
-def load_chunk(out, index, plan):
+def load_chunk(out, index, plan, hashes=None):
     """(columns, None) of the saved chunk ``index`` of ``plan``; (None, None) if there is no
-    file; (None, why) if the file is unreadable (truncated, corrupt: the zip's CRC fails) or
-    is not this chunk of this campaign (another hash, seed, index, controllers or samples)."""
+    file; (None, why) if the file is unreadable (truncated, corrupt: the zip's CRC fails), is
+    not this chunk of this campaign (another hash, seed, index, controllers or samples), or is
+    not the file that was saved: its SHA-256 is not the one the manifest keeps for it
+    (``hashes``, {index: sha256}, default the manifest's: :func:`chunk_hashes`). The stamps
+    and rows say whose chunk a file is; only the hash tells that its numbers were not edited."""
     path = _chunk_path(out, index)
     if not path.exists():
         return None, None
+    if hashes is None:
+        hashes = chunk_hashes(out)
     try:
+        data = path.read_bytes()
         # Our own file object: np.load leaves its file open when the zip is damaged.
-        with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-            stamp = (str(data["__campaign__"]), int(data["__seed__"]), int(data["__index__"]))
-            cols = {str(k): data[str(k)] for k in data["__order__"]}
+        with io.BytesIO(data) as f, np.load(f, allow_pickle=False) as data_:
+            stamp = (str(data_["__campaign__"]), int(data_["__seed__"]), int(data_["__index__"]))
+            cols = {str(k): data_[str(k)] for k in data_["__order__"]}
     except KeyError:
         return None, "it has no campaign stamp"
     except Exception as exc:  # noqa: BLE001: a damaged zip raises many kinds; any is "unreadable"
@@ -487,7 +523,12 @@ def load_chunk(out, index, plan):
               and np.array_equal(np.unique(cols["sample"]), np.arange(start, stop)))
     except (KeyError, TypeError, ValueError):
         ok = False
-    return (cols, None) if ok else (None, "its rows are not those of this chunk")
+    if not ok:
+        return None, "its rows are not those of this chunk"
+    if hashes.get(index) != hashlib.sha256(data).hexdigest():
+        return None, (f"its SHA-256 is not the one {MANIFEST} keeps for it (changed since it was "
+                      "saved)" if index in hashes else f"{MANIFEST} keeps no SHA-256 of it")
+    return cols, None
 
 
 # --- the campaign ----------------------------------------------------------------------------
@@ -495,8 +536,27 @@ def load_chunk(out, index, plan):
 MANIFEST = "campaign.json"
 
 
-def _manifest_text(plan):
-    return json.dumps(plan.manifest(), indent=2, sort_keys=True) + "\n"
+def _manifest_text(plan, hashes=None):
+    """The manifest's text: the plan's (its identity, :attr:`Plan.digest`), and with ``hashes``
+    the saved chunks' SHA-256 under "chunks" (not part of the identity)."""
+    data = plan.manifest()
+    if hashes is not None:
+        data["chunks"] = {str(i): hashes[i] for i in sorted(hashes)}
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"
+
+
+def chunk_hashes(out) -> dict:
+    """{index: sha256} of the chunks the manifest in ``out`` records as saved ({} if none)."""
+    try:
+        data = json.loads((Path(out) / MANIFEST).read_text()).get("chunks", {})
+        return {int(i): str(h) for i, h in data.items()}
+    except (OSError, ValueError, AttributeError, TypeError):
+        return {}
+
+
+def record_chunks(out, plan, hashes):
+    """Rewrite the manifest with the saved chunks' ``hashes`` (atomically: whole or the last)."""
+    _atomic_write(Path(out) / MANIFEST, lambda tmp: Path(tmp).write_text(_manifest_text(plan, hashes)))
 
 
 class Interrupted(KeyboardInterrupt):
@@ -534,6 +594,8 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     """
     out = Path(out)
     manifest = out / MANIFEST
+    if not plan.versions:   # a plan made by hand: these versions run it
+        plan = replace(plan, versions=software())
     if manifest.exists():
         if not resume:
             raise TwsbError(f"{out} already holds a campaign: resume it with --resume {out}, "
@@ -542,6 +604,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
             raise TwsbError(f"{out} holds a different campaign ({MANIFEST} differs)")
     elif resume:
         raise TwsbError(f"{out}: no campaign to resume ({MANIFEST} not found)")
+    check_software(plan)
     if not plan.contents:   # a plan made by hand: read (and check) its files here
         plan = plan.with_contents()
     created = [p for p in [out, *out.parents] if not p.exists()]
@@ -553,17 +616,18 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     except OSError as exc:
         raise TwsbError(f"{out}: cannot write output folder: {exc.strerror or exc}") from None
 
-    done = {}
+    done, recorded = {}, chunk_hashes(out)
+    hashes = {}
     for i in range(plan.n_chunks):
-        cols, problem = load_chunk(out, i, plan)
+        cols, problem = load_chunk(out, i, plan, recorded)
         if cols is not None:
-            done[i] = cols
+            done[i], hashes[i] = cols, recorded[i]
         elif problem:
             print(f"twsbgen: warning: {_chunk_path(out, i)}: {problem}; recomputing it",
                   file=sys.stderr)
     saved_before = len(done)
     try:
-        _run_chunks(plan, out, executor, done, threads, window, progress)
+        _run_chunks(plan, out, executor, done, hashes, threads, window, progress)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
                           f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
@@ -595,8 +659,14 @@ def _forget(out, manifest, created):
 MAX_RETRIES = 3   # times a chunk lost with its worker is submitted again
 
 
-def _run_chunks(plan, out, executor, done, threads, window, progress):
-    """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives."""
+def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
+    """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives and
+    recording its SHA-256 (``hashes``) in the manifest."""
+    def store(index, cols):
+        hashes[index] = save_chunk(out, index, cols, plan)
+        record_chunks(out, plan, hashes)
+        done[index] = cols
+
     pending = [i for i in range(plan.n_chunks) if i not in done]
     inline = executor is None or getattr(executor, "in_process", False)
     if window is None:
@@ -612,8 +682,7 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
         with contextlib.closing(_chunks_in_process(plan, pending, threads)) as chunks:
             try:
                 for index, cols in zip(pending, chunks):
-                    save_chunk(out, index, cols, plan)
-                    done[index] = cols
+                    store(index, cols)
                     bar.update(int(np.ptp(plan.chunk_range(index))))
             finally:
                 bar.close()
@@ -640,8 +709,7 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
                           "running it again", file=sys.stderr)
                     pending.insert(0, index)
                     continue
-                save_chunk(out, index, cols, plan)
-                done[index] = cols
+                store(index, cols)
                 bar.update(int(np.ptp(plan.chunk_range(index))))
     finally:
         for future in in_flight:
