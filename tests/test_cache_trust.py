@@ -289,3 +289,15 @@ def test_swapped_kernel_libraries_each_give_their_own(cache_dir, tmp_path):
     for k, source in sources.items():
         assert value(compile_shared(source, f"value{k}", ("-O2", "-fPIC", "-shared")),
                      f"again{k}.so") == k
+
+
+@pytest.mark.slow
+def test_an_entry_that_does_not_load_as_the_function_is_compiled_again(cache_dir, tmp_path):
+    """The finding's last part: after the wrong library loaded, an error, and the entry stayed.
+    An entry that passes its check but is not the function's library is compiled again."""
+    _probe(tmp_path, cache_dir)
+    [entry] = _entries(cache_dir, "functions")
+    good = cache.read("functions", entry.name)
+    cache.write("functions", entry.name, _planted_library(tmp_path, tmp_path / "marker"))
+    assert _probe(tmp_path, cache_dir) == ""
+    assert cache.read("functions", entry.name) == good      # compiled again (gcc is deterministic)

@@ -265,8 +265,10 @@ def jit(function: ca.Function) -> ca.Function:
     Cached per process by the function's serialised form, and on disk (twsbgen.cache) by that
     form, the versions, the compiler's version and its flags: a later run loads the shared
     library instead of compiling again, after the cache checked the entry's hash (the bytes
-    loaded are the bytes checked: they are copied into a private folder first). CasADi's C is generated and compiled in a private temporary
-    folder, removed whatever happens (nothing is left in the working directory).
+    loaded are the bytes checked: they are copied into a private folder first); an entry that
+    does not load as this function's library is compiled again. CasADi's C is generated and
+    compiled in a private temporary folder, removed whatever happens (nothing is left in the
+    working directory).
     """
     serial = function.serialize()
     if serial in _JIT_CACHE:
@@ -275,14 +277,17 @@ def jit(function: ca.Function) -> ca.Function:
     name = cache.key("function", serial, cache.compiler_version(compiler), *COMPILER_FLAGS)
     with tempfile.TemporaryDirectory(prefix="twsbgen-jit-") as folder:
         library = Path(folder) / f"{function.name()}.so"
-        payload = cache.read("functions", name)
-        if payload is None:
+        payload, compiled = cache.read("functions", name), None
+        if payload is not None:
+            library.write_bytes(payload)
+            try:    # dlopen maps the library now: the file may go with the folder
+                compiled = ca.external(function.name(), str(library))
+            except RuntimeError:    # not this function's library: compile it
+                library.unlink()
+        if compiled is None:
             _compile(function, Path(folder), library, compiler)
             cache.write("functions", name, library.read_bytes())
-        else:
-            library.write_bytes(payload)
-        # dlopen maps the library now: the file may go with the folder.
-        compiled = ca.external(function.name(), str(library))
+            compiled = ca.external(function.name(), str(library))
     _JIT_CACHE[serial] = compiled
     return compiled
 
