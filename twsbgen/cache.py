@@ -82,10 +82,13 @@ def directory(kind: str) -> Path | None:
 
 
 def _unsafe(st) -> str | None:
-    """Why a folder with this stat may hold entries someone else wrote, or None."""
+    """Why a folder with this stat may hold entries someone else wrote, or None. (POSIX owner
+    and mode bits; elsewhere the user's profile folder is the user's by its ACL.)"""
     if not stat.S_ISDIR(st.st_mode):
         return "not a folder"
-    if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+    if os.name != "posix":
+        return None
+    if st.st_uid != os.geteuid():
         return f"owned by another user (uid {st.st_uid})"
     if st.st_mode & 0o022:
         return f"writable by others (mode {stat.S_IMODE(st.st_mode):o}; chmod 700 makes it private)"
