@@ -161,7 +161,7 @@ def test_the_manifest_keeps_each_chunks_hash_and_the_versions(whole):
     # the versions are the campaign's identity, the chunks' hashes are not
     import dataclasses
     assert dataclasses.replace(plan, versions=versions[:2]).digest != plan.digest
-    assert rb.runner._manifest_text(plan, {0: "0" * 64}) != rb.runner._manifest_text(plan)
+    assert rb.manifest_text(plan, {0: "0" * 64}) != rb.manifest_text(plan)
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""Executing a campaign: plans, chunks, executors, chunk files, the manifest and the backends.
+"""Executing a campaign: plans, chunks, executors, resume and the backends.
 
 This module owns :class:`Plan` (the inputs' paths, sha256 and bytes, the scenario files' text
 and the sizes: all a worker needs, so a remote worker never reads the user's files) and
@@ -7,10 +7,9 @@ written; :func:`run_chunk` (one chunk for every controller and case, picklable, 
 model cached per process); the executors (:class:`InlineExecutor`, :func:`process_executor`,
 whose workers die with their parent) and the choice among them and a Dask cluster
 (:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
-the chunk files of OUT/chunks/, each stamped with the campaign's hash, seed and index and
-checked on resume (:func:`save_chunk`, :func:`load_chunk`), and the manifest OUT/campaign.json
-(:func:`read_plan`), which also keeps each saved chunk's SHA-256, so a chunk edited since it was
-saved (even consistently: stamps and rows intact) is recomputed on resume; and :func:`run_campaign`, which runs or resumes a campaign on any
+the manifest OUT/campaign.json read back (:func:`read_plan`; its text and the chunk files of
+OUT/chunks/, stamped and hashed so that resume recomputes a damaged, foreign or edited chunk,
+are :mod:`.files`'); and :func:`run_campaign`, which runs or resumes a campaign on any
 ``concurrent.futures.Executor`` and writes its report.
 """
 
@@ -19,7 +18,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -33,12 +31,13 @@ import numpy as np
 from ..errors import TwsbError
 from .campaign import load_campaign
 from .draws import DrawSet, LoopCache, draw_batches, pipeline
+from .files import (MANIFEST, atomic_write, chunk_hashes, chunk_path, load_chunk, manifest_text,
+                    record_chunks, save_chunk)
 from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
-           "backend_executor", "run_on_backend", "save_chunk", "load_chunk", "chunk_hashes",
-           "read_plan", "software",
-           "run_campaign", "Interrupted", "MANIFEST", "METRIC_COLUMNS"]
+           "backend_executor", "run_on_backend", "read_plan", "software", "check_software",
+           "run_campaign", "Interrupted", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
@@ -95,7 +94,7 @@ class Plan:
     @property
     def digest(self):
         """sha256 of the manifest: the campaign's identity, stamped on every chunk file."""
-        return hashlib.sha256(_manifest_text(self).encode()).hexdigest()
+        return hashlib.sha256(manifest_text(self).encode()).hexdigest()
 
     @classmethod
     def from_manifest(cls, data):
@@ -457,107 +456,7 @@ def run_on_backend(plan: Plan, out, *, backend="local", workers=None, threads=2,
                             progress=progress)
 
 
-# --- chunk files ------------------------------------------------------------------------------
-
-def _chunk_path(out, index):
-    return Path(out) / "chunks" / f"chunk-{index:06d}.npz"
-
-
-def _atomic_write(path, write):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def save_chunk(out, index, cols, plan) -> str:
-    """Write chunk ``index`` (its columns) to OUT/chunks/, stamped with the campaign's hash
-    (Plan.digest), seed and index, through a temporary file and a rename (whole or absent);
-    returns the file's SHA-256 (for the manifest's record, :func:`record_chunks`)."""
-    digest = []
-
-    def write(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez(fh, __order__=np.array(list(cols)), __campaign__=np.array(plan.digest),
-                     __seed__=np.array(plan.seed), __index__=np.array(index), **cols)
-        digest.append(hashlib.sha256(Path(tmp).read_bytes()).hexdigest())
-    _atomic_write(_chunk_path(out, index), write)
-    return digest[0]
-
-
-def load_chunk(out, index, plan, hashes=None):
-    """(columns, None) of the saved chunk ``index`` of ``plan``; (None, None) if there is no
-    file; (None, why) if the file is unreadable (truncated, corrupt: the zip's CRC fails), is
-    not this chunk of this campaign (another hash, seed, index, controllers or samples), or is
-    not the file that was saved: its SHA-256 is not the one the manifest keeps for it
-    (``hashes``, {index: sha256}, default the manifest's: :func:`chunk_hashes`). The stamps
-    and rows say whose chunk a file is; only the hash tells that its numbers were not edited."""
-    path = _chunk_path(out, index)
-    if not path.exists():
-        return None, None
-    if hashes is None:
-        hashes = chunk_hashes(out)
-    try:
-        data = path.read_bytes()
-        # Our own file object: np.load leaves its file open when the zip is damaged.
-        with io.BytesIO(data) as f, np.load(f, allow_pickle=False) as data_:
-            stamp = (str(data_["__campaign__"]), int(data_["__seed__"]), int(data_["__index__"]))
-            cols = {str(k): data_[str(k)] for k in data_["__order__"]}
-    except KeyError:
-        return None, "it has no campaign stamp"
-    except Exception as exc:  # noqa: BLE001: a damaged zip raises many kinds; any is "unreadable"
-        return None, f"it is unreadable ({type(exc).__name__}: {exc})"
-    if stamp[0] != plan.digest:
-        return None, "it belongs to another campaign (its campaign hash differs)"
-    if stamp[1:] != (plan.seed, index):
-        return None, f"it is stamped seed {stamp[1]}, chunk {stamp[2]}"
-    start, stop = plan.chunk_range(index)
-    try:
-        ok = (set(cols["controller"]) == {c[0] for c in plan.controllers}
-              and np.all(cols["chunk"] == index)
-              and np.array_equal(np.unique(cols["sample"]), np.arange(start, stop)))
-    except (KeyError, TypeError, ValueError):
-        ok = False
-    if not ok:
-        return None, "its rows are not those of this chunk"
-    if hashes.get(index) != hashlib.sha256(data).hexdigest():
-        return None, (f"its SHA-256 is not the one {MANIFEST} keeps for it (changed since it was "
-                      "saved)" if index in hashes else f"{MANIFEST} keeps no SHA-256 of it")
-    return cols, None
-
-
 # --- the campaign ----------------------------------------------------------------------------
-
-MANIFEST = "campaign.json"
-
-
-def _manifest_text(plan, hashes=None):
-    """The manifest's text: the plan's (its identity, :attr:`Plan.digest`), and with ``hashes``
-    the saved chunks' SHA-256 under "chunks" (not part of the identity)."""
-    data = plan.manifest()
-    if hashes is not None:
-        data["chunks"] = {str(i): hashes[i] for i in sorted(hashes)}
-    return json.dumps(data, indent=2, sort_keys=True) + "\n"
-
-
-def chunk_hashes(out) -> dict:
-    """{index: sha256} of the chunks the manifest in ``out`` records as saved ({} if none)."""
-    try:
-        data = json.loads((Path(out) / MANIFEST).read_text()).get("chunks", {})
-        return {int(i): str(h) for i, h in data.items()}
-    except (OSError, ValueError, AttributeError, TypeError):
-        return {}
-
-
-def record_chunks(out, plan, hashes):
-    """Rewrite the manifest with the saved chunks' ``hashes`` (atomically: whole or the last)."""
-    _atomic_write(Path(out) / MANIFEST, lambda tmp: Path(tmp).write_text(_manifest_text(plan, hashes)))
-
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C during a campaign; str() is the one line that says what is saved and how to go on."""
@@ -612,7 +511,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     try:
         out.mkdir(parents=True, exist_ok=True)
         if wrote_manifest:
-            _atomic_write(manifest, lambda tmp: Path(tmp).write_text(_manifest_text(plan)))
+            atomic_write(manifest, lambda tmp: Path(tmp).write_text(manifest_text(plan)))
     except OSError as exc:
         raise TwsbError(f"{out}: cannot write output folder: {exc.strerror or exc}") from None
 
@@ -623,7 +522,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
         if cols is not None:
             done[i], hashes[i] = cols, recorded[i]
         elif problem:
-            print(f"twsbgen: warning: {_chunk_path(out, i)}: {problem}; recomputing it",
+            print(f"twsbgen: warning: {chunk_path(out, i)}: {problem}; recomputing it",
                   file=sys.stderr)
     saved_before = len(done)
     try:
