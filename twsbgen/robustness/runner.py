@@ -1,4 +1,4 @@
-"""Executing a campaign: plans, chunks, executors, chunk files, the manifest and the backends.
+"""Executing a campaign: plans, chunks, executors, resume and the backends.
 
 This module owns :class:`Plan` (the inputs' paths, sha256 and bytes, the scenario files' text
 and the sizes: all a worker needs, so a remote worker never reads the user's files) and
@@ -7,9 +7,9 @@ written; :func:`run_chunk` (one chunk for every controller and case, picklable, 
 model cached per process); the executors (:class:`InlineExecutor`, :func:`process_executor`,
 whose workers die with their parent) and the choice among them and a Dask cluster
 (:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
-the chunk files of OUT/chunks/, each stamped with the campaign's hash, seed and index and
-checked on resume (:func:`save_chunk`, :func:`load_chunk`), and the manifest OUT/campaign.json
-(:func:`read_plan`); and :func:`run_campaign`, which runs or resumes a campaign on any
+the manifest OUT/campaign.json read back (:func:`read_plan`; its text and the chunk files of
+OUT/chunks/, stamped and hashed so that resume recomputes a damaged, foreign or edited chunk,
+are :mod:`.files`'); and :func:`run_campaign`, which runs or resumes a campaign on any
 ``concurrent.futures.Executor`` and writes its report.
 """
 
@@ -31,11 +31,13 @@ import numpy as np
 from ..errors import TwsbError
 from .campaign import load_campaign
 from .draws import DrawSet, LoopCache, draw_batches, pipeline
+from .files import (MANIFEST, atomic_write, chunk_hashes, chunk_path, load_chunk, manifest_text,
+                    record_chunks, save_chunk)
 from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
-           "backend_executor", "run_on_backend", "save_chunk", "load_chunk", "read_plan",
-           "run_campaign", "Interrupted", "MANIFEST", "METRIC_COLUMNS"]
+           "backend_executor", "run_on_backend", "read_plan", "software", "check_software",
+           "run_campaign", "Interrupted", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
@@ -54,8 +56,10 @@ class Plan:
     files changed or moved since, and it is part of the campaign's hash. contents: {sha256:
     (file name, bytes)} of every other input, so a task carries its files and a worker anywhere
     rebuilds the model, the campaign and the closed loops from them (checking each sha256); the
-    paths are only what the manifest records for --resume. Small (a few kB) and picklable;
-    equal plans are the same campaign.
+    paths are only what the manifest records for --resume. versions: the software the draws
+    are run with (:func:`software`: twsbgen, CasADi, SymPy, the C compiler), part of the
+    campaign's identity: a campaign is resumed, and its chunks run, only by those versions.
+    Small (a few kB) and picklable; equal plans are the same campaign.
     """
     robot: str
     robot_digest: str
@@ -66,6 +70,7 @@ class Plan:
     seed: int
     chunk_size: int
     scenarios: tuple = ()
+    versions: tuple = ()
     contents: dict = field(default=None, compare=False, repr=False, hash=False)
 
     @property
@@ -77,7 +82,7 @@ class Plan:
         return start, min(start + self.chunk_size, self.samples)
 
     def manifest(self):
-        data = {"format": 1, "robot": {"path": self.robot, "sha256": self.robot_digest},
+        data = {"format": 2, "versions": list(self.versions), "robot": {"path": self.robot, "sha256": self.robot_digest},
                 "controllers": [{"name": n, "path": p, "sha256": d} for n, p, d in self.controllers],
                 "campaign": {"path": self.campaign, "sha256": self.campaign_digest},
                 "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size}
@@ -89,7 +94,7 @@ class Plan:
     @property
     def digest(self):
         """sha256 of the manifest: the campaign's identity, stamped on every chunk file."""
-        return hashlib.sha256(_manifest_text(self).encode()).hexdigest()
+        return hashlib.sha256(manifest_text(self).encode()).hexdigest()
 
     @classmethod
     def from_manifest(cls, data):
@@ -100,7 +105,8 @@ class Plan:
                        samples=int(data["samples"]), seed=int(data["seed"]),
                        chunk_size=int(data["chunk_size"]),
                        scenarios=tuple((s["name"], s["path"], s["sha256"], s["text"])
-                                       for s in data.get("scenarios", [])))
+                                       for s in data.get("scenarios", [])),
+                       versions=tuple(str(v) for v in data.get("versions", [])))
         except (KeyError, TypeError, ValueError) as exc:
             raise TwsbError(f"campaign.json is not a campaign manifest ({exc})") from None
         for name, _, digest, text in plan.scenarios:
@@ -168,6 +174,22 @@ class Plan:
             return spec, camp, [load_controller(p) for p in controllers]
 
 
+def software() -> tuple:
+    """The versions a campaign's results depend on: twsbgen, CasADi and SymPy (the cache's
+    :func:`~twsbgen.cache.versions`) and the C compiler that builds the batch kernel ($CC)."""
+    from .. import cache
+    return (*cache.versions(), cache.compiler_version(os.environ.get("CC", "gcc")))
+
+
+def check_software(plan):
+    """TwsbError unless this process runs the versions ``plan`` was made with."""
+    here = software()
+    if tuple(plan.versions) != here:
+        was = "; ".join(plan.versions) or "versions it did not record"
+        raise TwsbError(f"the campaign was started with {was}, this is {'; '.join(here)}: its "
+                        "draws would not be the same runs; start a new campaign in another folder")
+
+
 def _read(path):
     try:
         return Path(path).read_bytes()
@@ -227,7 +249,8 @@ def make_plan(robot, controllers, campaign, samples=None, seed=None, chunk_size=
     plan = Plan(robot=str(Path(robot).resolve()), robot_digest=spec.digest,
                 controllers=tuple(entries), campaign=str(Path(campaign).resolve()),
                 campaign_digest=camp.digest, samples=samples, seed=seed, chunk_size=chunk,
-                scenarios=tuple((n, str(p.resolve()), d, t) for n, p, d, t, _ in named))
+                scenarios=tuple((n, str(p.resolve()), d, t) for n, p, d, t, _ in named),
+                versions=software())
     return plan.with_contents()   # the bytes just validated (refused if they changed meanwhile)
 
 
@@ -236,6 +259,7 @@ class _Engine:
 
     def __init__(self, plan: Plan, threads: int):
         from ..model import derive
+        check_software(plan)    # a worker elsewhere may run other versions
         spec, self.campaign, self.controllers = plan.load()   # from the bytes the task carries
         self.model = derive(spec)
         self.caches = [LoopCache(self.model, c, threads) for c in self.controllers]
@@ -432,72 +456,7 @@ def run_on_backend(plan: Plan, out, *, backend="local", workers=None, threads=2,
                             progress=progress)
 
 
-# --- chunk files ------------------------------------------------------------------------------
-
-def _chunk_path(out, index):
-    return Path(out) / "chunks" / f"chunk-{index:06d}.npz"
-
-
-def _atomic_write(path, write):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def save_chunk(out, index, cols, plan):
-    """Write chunk ``index`` (its columns) to OUT/chunks/, stamped with the campaign's hash
-    (Plan.digest), seed and index, through a temporary file and a rename (whole or absent)."""
-    def write(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez(fh, __order__=np.array(list(cols)), __campaign__=np.array(plan.digest),
-                     __seed__=np.array(plan.seed), __index__=np.array(index), **cols)
-    _atomic_write(_chunk_path(out, index), write)
-
-
-def load_chunk(out, index, plan):
-    """(columns, None) of the saved chunk ``index`` of ``plan``; (None, None) if there is no
-    file; (None, why) if the file is unreadable (truncated, corrupt: the zip's CRC fails) or
-    is not this chunk of this campaign (another hash, seed, index, controllers or samples)."""
-    path = _chunk_path(out, index)
-    if not path.exists():
-        return None, None
-    try:
-        # Our own file object: np.load leaves its file open when the zip is damaged.
-        with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-            stamp = (str(data["__campaign__"]), int(data["__seed__"]), int(data["__index__"]))
-            cols = {str(k): data[str(k)] for k in data["__order__"]}
-    except KeyError:
-        return None, "it has no campaign stamp"
-    except Exception as exc:  # noqa: BLE001: a damaged zip raises many kinds; any is "unreadable"
-        return None, f"it is unreadable ({type(exc).__name__}: {exc})"
-    if stamp[0] != plan.digest:
-        return None, "it belongs to another campaign (its campaign hash differs)"
-    if stamp[1:] != (plan.seed, index):
-        return None, f"it is stamped seed {stamp[1]}, chunk {stamp[2]}"
-    start, stop = plan.chunk_range(index)
-    try:
-        ok = (set(cols["controller"]) == {c[0] for c in plan.controllers}
-              and np.all(cols["chunk"] == index)
-              and np.array_equal(np.unique(cols["sample"]), np.arange(start, stop)))
-    except (KeyError, TypeError, ValueError):
-        ok = False
-    return (cols, None) if ok else (None, "its rows are not those of this chunk")
-
-
 # --- the campaign ----------------------------------------------------------------------------
-
-MANIFEST = "campaign.json"
-
-
-def _manifest_text(plan):
-    return json.dumps(plan.manifest(), indent=2, sort_keys=True) + "\n"
-
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C during a campaign; str() is the one line that says what is saved and how to go on."""
@@ -534,6 +493,8 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     """
     out = Path(out)
     manifest = out / MANIFEST
+    if not plan.versions:   # a plan made by hand: these versions run it
+        plan = replace(plan, versions=software())
     if manifest.exists():
         if not resume:
             raise TwsbError(f"{out} already holds a campaign: resume it with --resume {out}, "
@@ -542,6 +503,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
             raise TwsbError(f"{out} holds a different campaign ({MANIFEST} differs)")
     elif resume:
         raise TwsbError(f"{out}: no campaign to resume ({MANIFEST} not found)")
+    check_software(plan)
     if not plan.contents:   # a plan made by hand: read (and check) its files here
         plan = plan.with_contents()
     created = [p for p in [out, *out.parents] if not p.exists()]
@@ -549,21 +511,22 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
     try:
         out.mkdir(parents=True, exist_ok=True)
         if wrote_manifest:
-            _atomic_write(manifest, lambda tmp: Path(tmp).write_text(_manifest_text(plan)))
+            atomic_write(manifest, lambda tmp: Path(tmp).write_text(manifest_text(plan)))
     except OSError as exc:
         raise TwsbError(f"{out}: cannot write output folder: {exc.strerror or exc}") from None
 
-    done = {}
+    done, recorded = {}, chunk_hashes(out)
+    hashes = {}
     for i in range(plan.n_chunks):
-        cols, problem = load_chunk(out, i, plan)
+        cols, problem = load_chunk(out, i, plan, recorded)
         if cols is not None:
-            done[i] = cols
+            done[i], hashes[i] = cols, recorded[i]
         elif problem:
-            print(f"twsbgen: warning: {_chunk_path(out, i)}: {problem}; recomputing it",
+            print(f"twsbgen: warning: {chunk_path(out, i)}: {problem}; recomputing it",
                   file=sys.stderr)
     saved_before = len(done)
     try:
-        _run_chunks(plan, out, executor, done, threads, window, progress)
+        _run_chunks(plan, out, executor, done, hashes, threads, window, progress)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
                           f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
@@ -595,8 +558,14 @@ def _forget(out, manifest, created):
 MAX_RETRIES = 3   # times a chunk lost with its worker is submitted again
 
 
-def _run_chunks(plan, out, executor, done, threads, window, progress):
-    """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives."""
+def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
+    """Run the chunks missing from ``done`` on ``executor``, saving each as it arrives and
+    recording its SHA-256 (``hashes``) in the manifest."""
+    def store(index, cols):
+        hashes[index] = save_chunk(out, index, cols, plan)
+        record_chunks(out, plan, hashes)
+        done[index] = cols
+
     pending = [i for i in range(plan.n_chunks) if i not in done]
     inline = executor is None or getattr(executor, "in_process", False)
     if window is None:
@@ -612,8 +581,7 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
         with contextlib.closing(_chunks_in_process(plan, pending, threads)) as chunks:
             try:
                 for index, cols in zip(pending, chunks):
-                    save_chunk(out, index, cols, plan)
-                    done[index] = cols
+                    store(index, cols)
                     bar.update(int(np.ptp(plan.chunk_range(index))))
             finally:
                 bar.close()
@@ -640,8 +608,7 @@ def _run_chunks(plan, out, executor, done, threads, window, progress):
                           "running it again", file=sys.stderr)
                     pending.insert(0, index)
                     continue
-                save_chunk(out, index, cols, plan)
-                done[index] = cols
+                store(index, cols)
                 bar.update(int(np.ptp(plan.chunk_range(index))))
     finally:
         for future in in_flight:
