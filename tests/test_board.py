@@ -424,8 +424,8 @@ def test_fault_stop_watchdog_and_debug_freeze_on_the_fake(fake):
     lib.twsb_outputs_off()
     assert tim1(0x34)[0] == 0 and tim1(0x38)[0] == 0
     assert tim1(0x44)[0] == 1 << 10                        # MOE cleared: outputs to idle (low)
-    # direction pins PE7 PE8 (left) PE10 PE12 (right): BSRR's reset half; a fake keeps the last
-    assert _reg(lib, 0x40021018)[0] == 1 << (12 + 16)
+    # direction pins PE7 PE8 (left) PE10 PE12 (right): BSRR's reset half, all four in one write
+    assert _reg(lib, 0x40021018)[0] == sum(1 << (pin + 16) for pin in (7, 8, 10, 12))
     core = lambda a: lib.fake_core(ctypes.c_uint32(a))
     lib.twsb_faults_enable()
     assert core(0xE000ED24)[0] == 0b111 << 16              # MEMFAULTENA BUSFAULTENA USGFAULTENA

@@ -276,6 +276,8 @@ void twsb_watchdog_start(void)
 {
     uint32_t i;
     TWSB_IWDG->KR = TWSB_IWDG_KEY_START;  /* starts the LSI and the counter */
+    /* each key written to KR is a command (RM0090 21.3): not a value the next write replaces */
+    /* cppcheck-suppress redundantAssignment */
     TWSB_IWDG->KR = TWSB_IWDG_KEY_ACCESS; /* unlocks PR and RLR */
     TWSB_IWDG->PR = TWSB_IWDG_PR;
     TWSB_IWDG->RLR = TWSB_IWDG_RELOAD;
@@ -294,11 +296,9 @@ void twsb_outputs_off(void)
 {
     TWSB_TIM1->BDTR &= ~TWSB_TIM_BDTR_MOE; /* with OSSI: the outputs go to their idle level, low */
     TWSB_TIM1->CCR[0] = 0u; /* left */
-    TWSB_GPIO(4u)->BSRR = 1u << (7u + 16u); /* PE7 low */
-    TWSB_GPIO(4u)->BSRR = 1u << (8u + 16u); /* PE8 low */
     TWSB_TIM1->CCR[1] = 0u; /* right */
-    TWSB_GPIO(4u)->BSRR = 1u << (10u + 16u); /* PE10 low */
-    TWSB_GPIO(4u)->BSRR = 1u << (12u + 16u); /* PE12 low */
+    /* PE7, PE8, PE10, PE12 low: one write per port */
+    TWSB_GPIO(4u)->BSRR = (1u << (7u + 16u)) | (1u << (8u + 16u)) | (1u << (10u + 16u)) | (1u << (12u + 16u));
 }
 
 #ifdef TWSB_REPLAY
