@@ -7,7 +7,6 @@ count and batch size (issue 28), and CasADi's own bits when it uses libm's sin a
 import ctypes
 import ctypes.util
 import math
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -271,11 +270,8 @@ def test_with_delays_shares_the_law_and_runs_as_a_new_loop(paper_model):
 def _runnable_targets():
     """Every instruction set this machine runs (SSE2, and AVX2 and AVX-512 where it has them),
     each at 2, 4 and 8 lanes (GCC splits a vector wider than the registers: the same operations)."""
-    cpu = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    isas = ["sse2"] + [isa for isa, flag in (("avx2", " avx2"), ("avx512", " avx512f"))
-                       if flag in cpu]
     return [batch_kernel.Target(lanes, batch_kernel.ISAS[isa][0])
-            for isa in isas for lanes in (2, 4, 8)]
+            for isa in batch_kernel.runnable_isas() for lanes in (2, 4, 8)]
 
 
 def _math_function():

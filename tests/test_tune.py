@@ -484,10 +484,9 @@ def _machine_variants():
     """Environments that change every processor-dependent choice this machine can change: the
     kernel's ISA and lane width (TWSBGEN_KERNEL), OpenBLAS's kernels (OPENBLAS_CORETYPE),
     numpy's SIMD dispatch (NPY_DISABLE_CPU_FEATURES) and the thread count."""
-    from pathlib import Path
     from numpy._core._multiarray_umath import __cpu_dispatch__
-    cpu = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    best = "avx512" if " avx512f" in cpu else "avx2" if " avx2" in cpu else "sse2"
+    from twsbgen.batch_kernel import runnable_isas
+    best = runnable_isas()[-1]
     plain = {"TWSBGEN_KERNEL": "sse2:2", "OPENBLAS_CORETYPE": "Prescott",
              "OPENBLAS_NUM_THREADS": "1"}
     if "X86_V3" in __cpu_dispatch__:

@@ -49,7 +49,7 @@ import numpy as np
 from .errors import TwsbError
 from .numeric import compile_shared
 
-__all__ = ["KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "kernel_source", "BatchKernel", "build",
+__all__ = ["KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
            "UnsupportedOperation"]
 
 #: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
@@ -111,7 +111,7 @@ typedef unsigned long u_t __attribute__((vector_size(8 * W)));
 #define MAGIC SPLAT(0x1.8p52)          /* x + MAGIC rounds x to an integer, kept in the low bits */
 #define SIGN (BITS(SPLAT(-0.)))
 
-static inline v_t vabs(v_t x) { return REAL(BITS(x) & ~SIGN); }
+static inline v_t vabs(v_t x) { return (v_t)((m_t)x & ABS); }
 
 /* sin and cos of |r| <= pi/4 (fdlibm's __kernel_sin and __kernel_cos, without the tail) */
 static inline v_t ksin(v_t x)
@@ -247,15 +247,21 @@ def host_target(vector_math: bool = True) -> Target:
                             f"{', '.join(ISAS)}, LANES 1, 2, 4, 8 or 16")
         flags, natural = ISAS[isa]
         return Target(int(lanes) if lanes else natural, flags, vector_math)
+    flags, lanes = ISAS[runnable_isas()[-1]]
+    return Target(lanes, flags, vector_math)
+
+
+def runnable_isas() -> list:
+    """The instruction sets of ISAS this processor runs, narrowest first: SSE2, and AVX2 and
+    AVX-512 where x86-64 Linux's /proc/cpuinfo lists them."""
     cpu = ""
     if platform.machine() in ("x86_64", "AMD64") and platform.system() == "Linux":
         try:
             cpu = Path("/proc/cpuinfo").read_text()
         except OSError:
             pass
-    isa = "avx512" if " avx512f" in cpu else "avx2" if " avx2" in cpu else "sse2"
-    flags, lanes = ISAS[isa]
-    return Target(lanes, flags, vector_math)
+    return ["sse2"] + [isa for isa, flag in (("avx2", " avx2"), ("avx512", " avx512f"))
+                       if flag in cpu]
 
 
 def _literal(value: float) -> str:

@@ -165,7 +165,8 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     acc = steps[0][0]
     updates = []
     if kind == "observer":
-        return _observer_program(s, period, params, observer, pitch_acc)
+        return _observer_program(s, params, observer, pitch_acc, dt, a,
+                                 (prev_l, prev_r, rate_l, rate_r))
     if kind == "complementary":
         new_pitch = _sym("pitch_next")
         steps.append((new_pitch, k * (pitch + s["gyro_pitch"] * dt) + (1 - k) * acc))
@@ -213,13 +214,11 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
                   - (_sym("bias_next") if kind == "kalman" else 0)))
     updates.append((gyro_prev, s["gyro_pitch"]))
     for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
-        raw = _sym(f"raw_rate_{side}")
-        nxt = _sym(f"rate_{side}_next")
+        rate_steps, rate_updates, nxt = _encoder_rate(s, side, prev, rate, dt, a)
         # The encoder turns with the body: wheel = encoder + pitch, its rate likewise.
         wheel, wheel_rate = _sym(f"wheel_{side}"), _sym(f"wheel_rate_{side}")
-        steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (nxt, rate + a * (raw - rate)),
-                  (wheel, s[f"phi_{side}"] + pitch_next), (wheel_rate, nxt + body_rate)]
-        updates += [(rate, nxt), (prev, s[f"phi_{side}"])]
+        steps += rate_steps + [(wheel, s[f"phi_{side}"] + pitch_next), (wheel_rate, nxt + body_rate)]
+        updates += rate_updates
         outputs[f"phi_{side}"], outputs[f"phi_{side}_dot"] = wheel, wheel_rate
     outputs = {k: outputs[k] for k in OUTPUTS}
 
@@ -234,6 +233,14 @@ def estimator_program(kind, period, crossover_hz, wheel_rate_cutoff_hz, kalman=N
     return _lowered(kind, s, state, params, steps, updates, start_steps, start_updates, outputs)
 
 
+def _encoder_rate(s, side, prev, rate, dt, a):
+    """One encoder's rate relative to the body (rad/s), its difference over the period
+    low-passed (y+ = y + a (x - y)): (steps, updates, the new rate's symbol)."""
+    raw, nxt = _sym(f"raw_rate_{side}"), _sym(f"rate_{side}_next")
+    return ([(raw, (s[f"phi_{side}"] - prev) / dt), (nxt, rate + a * (raw - rate))],
+            [(rate, nxt), (prev, s[f"phi_{side}"])], nxt)
+
+
 def _lowered(kind, s, state, params, steps, updates, start_steps, start_updates, outputs):
     """The program: its assignments lowered (CSE, scheduling) with fresh temporaries."""
     taken = {x.name for x in list(s.values()) + state + [p for p, _ in params]}
@@ -246,7 +253,7 @@ def _lowered(kind, s, state, params, steps, updates, start_steps, start_updates,
                             updates, start_updates, outputs)
 
 
-def _observer_program(s, period, params, design, pitch_acc):
+def _observer_program(s, params, design, pitch_acc, dt, a, encoders):
     """Kind "observer" (:class:`ObserverDesign`): s+ = Phi s + Gamma u + K y, the outputs from
     s+ (the wheels: the model's mean and the encoders' difference, its rate low-passed as in
     the other kinds). ``command``, u, is a state the firmware writes after each step (the sum
@@ -256,10 +263,7 @@ def _observer_program(s, period, params, design, pitch_acc):
     names = ("obs_x", "obs_v", "obs_pitch", "obs_rate", "obs_bias")
     obs = [_sym(n) for n in names]
     command = _sym("command")
-    prev_l, prev_r, rate_l, rate_r = (_sym(n) for n in ("phi_left_prev", "phi_right_prev",
-                                                         "rate_left", "rate_right"))
-    a = [p for p, _ in params if p.name == "rate_alpha"][0]
-    dt = [p for p, _ in params if p.name == "dt"][0]
+    prev_l, prev_r, rate_l, rate_r = encoders
     state = obs + [command, prev_l, prev_r, rate_l, rate_r]
     R = sp.Float(design.radius)
     y = [R * (s["phi_left"] + s["phi_right"]) / 2, s["gyro_pitch"], s["accel_forward"]]
@@ -273,10 +277,9 @@ def _observer_program(s, period, params, design, pitch_acc):
         updates.append((obs[i], nxt[i]))
     rates = {}
     for side, prev, rate in (("left", prev_l, rate_l), ("right", prev_r, rate_r)):
-        raw, rn = _sym(f"raw_rate_{side}"), _sym(f"rate_{side}_next")
-        steps += [(raw, (s[f"phi_{side}"] - prev) / dt), (rn, rate + a * (raw - rate))]
-        updates += [(rate, rn), (prev, s[f"phi_{side}"])]
-        rates[side] = rn
+        rate_steps, rate_updates, rates[side] = _encoder_rate(s, side, prev, rate, dt, a)
+        steps += rate_steps
+        updates += rate_updates
     half, half_rate = _sym("wheel_half_difference"), _sym("wheel_half_difference_rate")
     mean, mean_rate = _sym("wheel_mean"), _sym("wheel_mean_rate")
     steps += [(half, (s["phi_left"] - s["phi_right"]) / 2),

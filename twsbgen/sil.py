@@ -25,6 +25,8 @@ import numpy as np
 import sympy as sp
 
 from .errors import TwsbError
+# the MPU-6050's noise: the observer (estimator.observer_design) is designed with the same figures
+from .estimator import ACCEL_NOISE, GYRO_NOISE
 from .numeric import to_casadi
 from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
 from .trajectory import jerk_limited_knots
@@ -34,8 +36,6 @@ __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "S
            "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module",
            "hold_limit"]
 
-# the MPU-6050's noise (estimator.py: the observer is designed with the same figures)
-from .estimator import ACCEL_NOISE, GYRO_NOISE  # noqa: E402
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
 
 SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN, SAFE_CALIBRATION = 1, 2, 4, 8   # twsb_app.safe (TWSB_SAFE_*)
