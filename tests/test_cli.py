@@ -44,3 +44,30 @@ def test_make_demo_on_a_fresh_clone(tmp_path):
                  "out/demo/case1/comparison.md", "out/demo/case2/comparison.md"):
         assert (clone / path).stat().st_size > 100, path
     assert "out/demo" in out.stdout
+
+
+def test_version_names_the_libraries_and_compilers_stays_lazy(monkeypatch):
+    monkeypatch.setenv("CC", "gcc")
+    out = subprocess.run([sys.executable, "-c", LAZY, "--version"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    from importlib.metadata import version
+    assert lines[0].startswith("twsbgen 0.") and "(Python 3." in lines[0]
+    assert lines[1] == (f"SymPy {version('sympy')}, CasADi {version('casadi')}, NumPy "
+                        f"{version('numpy')}, python-control {version('control')}")
+    assert lines[2].startswith("gcc: ") and lines[3].startswith("arm-none-eabi-gcc: ")
+
+
+@pytest.mark.parametrize("typed, meant", [("simulat", "simulate"), ("emitc", "emit-c"),
+                                          ("anlyze", "analyze")])
+def test_a_mistyped_command_gets_did_you_mean(run_cli, typed, meant):
+    status, out, err = run_cli(typed, "x.toml")
+    assert status == 2 and out == ""
+    assert err.strip().splitlines() == [f"twsbgen: error: twsbgen: No such command '{typed}'. "
+                                        f"Did you mean '{meant}'? (see twsbgen --help)"]
+
+
+def test_quiet_and_verbose_exclude_each_other(run_cli):
+    status, out, err = run_cli("--quiet", "derive", "x.toml", "--verbose")
+    assert status == 2 and "--quiet and --verbose exclude each other" in err

@@ -36,13 +36,15 @@ objective), only the derivatives are evaluated differently.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import TwsbError
+from .errors import DeferredInterrupt, TwsbError
 from .numeric import NumericModel, jit
+from .progress import bar, note
 from .simulate import ClosedLoop, Scenario
 
 __all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "optimal_bound"]
@@ -236,6 +238,8 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     if derivatives == "compiled":
         options.update(_compiled_derivatives(nm, loop, N, w, X, U, xi, weights,
                                              hessian == "exact"))
+    iterations = _iteration_callback(w.numel(), g.numel())
+    options["iteration_callback"] = iterations
     solver = ca.nlpsol("bound", "ipopt", {"x": w, "f": f, "g": g}, options)
 
     runs = []
@@ -248,10 +252,13 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
             Xs, Us = np.tile(x0[:, None], (1, N + 1)), np.zeros((m, N))
         Xs[:, 0] = x0
         start = time.perf_counter()
-        sol = solver(x0=np.concatenate([Xs.ravel(order="F"), Us.ravel(order="F")]),
-                     lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+        with iterations.shown(f"bound from {name}"):
+            sol = solver(x0=np.concatenate([Xs.ravel(order="F"), Us.ravel(order="F")]),
+                         lbx=lbw, ubx=ubw, lbg=0, ubg=0)
         seconds = time.perf_counter() - start
         stats = solver.stats()
+        note(f"bound from {name}: {stats['return_status']}, {stats['iter_count']} iterations, "
+             f"{seconds:.1f} s")
         wv = np.asarray(sol["x"]).ravel()
         Xv = wv[:n2 * (N + 1)].reshape(n2, N + 1, order="F")
         Uv = wv[n2 * (N + 1):].reshape(m, N, order="F")
@@ -267,6 +274,56 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     name, value, status, iters, seconds, success, Xv, Uv, pos, timings = best
     return Bound(value, status, success, iters, seconds, t, Xv, Uv, pos, Xv[ia, :N],
                  limit, fall, [r[:5] for r in runs], derivatives, timings)
+
+
+def _iteration_callback(n, m):
+    """ipopt's iteration callback for a problem of n variables and m constraints (a class
+    made here: CasADi is imported inside the functions)."""
+    import casadi as ca
+
+    class Iterations(ca.Callback):
+        """ipopt's iteration callback: one step of a progress bar per iteration, with the
+        objective, and the way a Ctrl-C during the solve stops it (ipopt through CasADi would
+        swallow it: the start fails with a warning and the next one runs)."""
+
+        def __init__(self, n, m):
+            ca.Callback.__init__(self)
+            self.sizes = {"x": n, "f": 1, "g": m, "lam_x": n, "lam_g": m, "lam_p": 0}
+            self.progress = self.interrupt = None
+            self.construct("bound_iterations", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "stop"
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
+
+        def eval(self, arg):
+            if self.progress is not None:
+                self.progress.set_postfix_str(f"objective {float(arg[1]):.6g}", refresh=False)
+                self.progress.update(1)
+            return [1 if self.interrupt is not None and self.interrupt.requested else 0]
+
+        @contextlib.contextmanager
+        def shown(self, desc):
+            """The block of one solve: its bar and its deferred Ctrl-C (raised after it)."""
+            self.progress = bar(desc, unit=" iterations")
+            try:
+                with DeferredInterrupt() as self.interrupt:
+                    yield self.interrupt
+            finally:
+                self.progress.close()
+                self.progress = self.interrupt = None
+    return Iterations(n, m)
 
 
 def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact):

@@ -6,6 +6,7 @@ is fast. A user error (TwsbError) prints one line on stderr and exits with statu
 
 from __future__ import annotations
 
+import difflib
 import gc
 import importlib
 import importlib.util
@@ -15,7 +16,7 @@ import warnings
 
 import click
 
-from .errors import TwsbError, exit_interrupted
+from .errors import TwsbError, interrupted
 from .text import one_line
 
 # Command name -> "module:function". Loaded on use, so each command's imports stay its own.
@@ -48,6 +49,45 @@ class LazyGroup(click.Group):
         module, attr = COMMANDS[name].split(":")
         return getattr(importlib.import_module(module), attr)
 
+    def resolve_command(self, ctx, args):
+        try:
+            return super().resolve_command(ctx, args)
+        except click.UsageError as exc:
+            close = difflib.get_close_matches(args[0], self.list_commands(ctx), n=1) if args else []
+            if close:
+                exc.message += f" Did you mean '{close[0]}'?"
+            raise
+
+
+def versions_text() -> str:
+    """What `twsbgen --version` prints: twsbgen's version, then the libraries and C compilers
+    its results depend on (the compilers' first `--version` line, or "unavailable")."""
+    import os
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    from .cache import compiler_version
+    from .version import __version__
+
+    def installed(package):
+        try:
+            return version(package)
+        except PackageNotFoundError:
+            return "not installed"
+    libraries = ", ".join(f"{name} {installed(package)}" for name, package in (
+        ("SymPy", "sympy"), ("CasADi", "casadi"), ("NumPy", "numpy"),
+        ("python-control", "control")))
+    compilers = [compiler_version(c) for c in dict.fromkeys((os.environ.get("CC", "gcc"),
+                                                             "arm-none-eabi-gcc"))]
+    return "\n".join([f"twsbgen {__version__} (Python {platform.python_version()})",
+                      libraries, *compilers])
+
+
+def _print_versions(ctx, param, value):
+    if value and not ctx.resilient_parsing:
+        click.echo(versions_text())
+        ctx.exit()
+
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show a traceback on errors.")
@@ -58,9 +98,17 @@ class LazyGroup(click.Group):
               help="Neither read nor write the on-disk caches of derived models, robot "
                    "summaries and closed-loop images, compiled functions and drawn plots (user "
                    "cache directory, or $TWSBGEN_CACHE_DIR).")
-@click.version_option(package_name="twsbgen")
+@click.option("-q", "--quiet", is_flag=True,
+              help="No progress bars or phase notes on stderr (results and errors still print).")
+@click.option("-v", "--verbose", is_flag=True,
+              help="Progress bars even when stderr is not a terminal, and a line on stderr as "
+                   "each phase ends (with the time since the start).")
+@click.option("--version", is_flag=True, expose_value=False, is_eager=True,
+              callback=_print_versions,
+              help="Show the versions of twsbgen, SymPy, CasADi, NumPy, python-control and the "
+                   "C compilers found (gcc or $CC, arm-none-eabi-gcc), and exit.")
 @click.pass_context
-def cli(ctx, debug, max_memory, no_cache):
+def cli(ctx, debug, max_memory, no_cache, quiet, verbose):
     """twsbgen: from the physics of a two-wheeled self-balancing robot to a verified
     controller on its microcontroller.
 
@@ -71,6 +119,11 @@ def cli(ctx, debug, max_memory, no_cache):
     (`twsbgen examples`); read the docs with `twsbgen docs` (e.g. `twsbgen docs robot-spec`).
     """
     ctx.obj = {"debug": debug}
+    if quiet and verbose:
+        raise click.UsageError("--quiet and --verbose exclude each other")
+    from . import progress
+    progress.set_verbosity(progress.QUIET if quiet else progress.VERBOSE if verbose else
+                           progress.NORMAL)
     if max_memory is not None:
         from .limits import set_max_memory
         set_max_memory(max_memory)
@@ -98,14 +151,13 @@ def main(argv=None):
 def _main(argv):
     args = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
     debug = "--debug" in args
-    for flag in ("--debug", "--no-cache"):  # accepted anywhere on the line, not only first
+    # accepted anywhere on the line, not only first
+    for flag in ("--debug", "--no-cache", "--quiet", "--verbose"):
         if flag in args:
             args = [flag] + [a for a in args if a != flag]
 
     def say(kind, message, status):
         click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
-        if status == 130:
-            exit_interrupted()
         sys.exit(status)
 
     previous = _interrupt_on_sigterm()
@@ -116,7 +168,7 @@ def _main(argv):
         except click.exceptions.Exit as exc:          # --help, --version
             sys.exit(exc.exit_code)
         except (KeyboardInterrupt, click.exceptions.Abort):
-            say("", "interrupted", 130)
+            interrupted()
         except click.ClickException as exc:
             command = exc.ctx.command_path if getattr(exc, "ctx", None) else "twsbgen"
             say("error: ", f"{command}: {exc.format_message()} (see {command} --help)", exc.exit_code)
@@ -135,7 +187,7 @@ def _main(argv):
         except RuntimeError as exc:
             # CasADi turns an interrupt during its compile step into a RuntimeError.
             if "interrupt" in str(exc).lower() or "KeyboardInterrupt" in str(exc):
-                say("", "interrupted", 130)
+                interrupted()
             raise
         finally:
             signal.signal(signal.SIGTERM, previous)

@@ -17,6 +17,50 @@ class SpecError(TwsbError):
         super().__init__(where + problem)
 
 
+def interrupted(message: str = "interrupted"):
+    """End the run after an interrupt: one line on stderr (``message`` says what is kept, if
+    anything) and exit 130, whichever command and phase it came in. The one place every
+    command's Ctrl-C ends (cli.main, tune's best-so-far, robustness's resumable campaign)."""
+    import signal
+    import sys
+    try:       # a second Ctrl-C while exiting must not turn the line into a traceback
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:              # not the main thread
+        pass
+    print(f"twsbgen: {message}", file=sys.stderr, flush=True)
+    exit_interrupted()
+
+
+class DeferredInterrupt:
+    """A block of C code that swallows Ctrl-C (ipopt through CasADi turns it into a failed solve
+    and a warning): inside it, SIGINT and SIGTERM are recorded instead of raised, ``requested``
+    tells the code's callback to stop, and leaving the block raises KeyboardInterrupt. Outside
+    the main thread (no signal handlers there) the block changes nothing."""
+
+    def __init__(self):
+        self.requested, self._previous = False, {}
+
+    def __enter__(self):
+        import signal
+
+        def record(signum, frame):
+            self.requested = True
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, record)
+            except ValueError:
+                break
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        import signal
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        if self.requested and kind is None:
+            raise KeyboardInterrupt
+        return False
+
+
 def exit_interrupted():
     """Exit with status 130 (128 + SIGINT) after an interrupt that was handled.
 

@@ -14,9 +14,9 @@ __all__ = ["LAYERS"]
 # (layer, its modules, why it sits there)
 LAYERS = (
     ("base", ("errors", "text", "units", "resources", "cache", "limits", "version", "jsonable",
-              "layers"),
+              "layers", "progress"),
      "no twsbgen imports but each other; what every layer uses (errors, free text, units, "
-     "shipped files, caches, budgets, the version, JSON numbers)"),
+     "shipped files, caches, budgets, the version, JSON numbers, progress bars)"),
     ("records", ("laws",),
      "the law registry: one record per control law (names, labels, colours, terms as SymPy "
      "builders, seeds, bounds); spec checks a controller file against it, plots take its colours"),

@@ -206,7 +206,8 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         for name, text in files.items():
             (folder / name).write_text(text)
         firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
-        emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold)
+        emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
+                                                   desc="pil")
     pitch, position = compare(emulated, reference)
     command = replay_commands(files, board, controller, emulated)
     overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None

@@ -28,6 +28,7 @@ from .errors import TwsbError
 # the MPU-6050's noise: the observer (estimator.observer_design) is designed with the same figures
 from .estimator import ACCEL_NOISE, GYRO_NOISE
 from .numeric import to_casadi
+from .progress import bar
 from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
 from .trajectory import jerk_limited_knots
 
@@ -529,7 +530,7 @@ class SilRun:
 
 def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                 scenario: Scenario, go: bool = False,
-                                hold: float = 15.0) -> SilRun:
+                                hold: float = 15.0, desc: str | None = None) -> SilRun:
     """``firmware`` (an object with step(sensors) -> command dict, like FirmwareReference)
     closed around the plant of ``loop`` through ``sensors`` (a SensorModel, or FaultySensors)
     over ``scenario``, after the firmware's start sequence.
@@ -545,7 +546,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     command still held (the previous one) and the disturbance at t_k. The plant then integrates
     the period with the new command held (zero unless the firmware drives the motors: armed, no
     safe bit), in loop.substeps RK4 steps with the disturbance at each substep's middle, as
-    ClosedLoop does.
+    ClosedLoop does. ``desc``: a progress bar of that name over the scenario's time (the
+    emulated seconds; twsbgen.progress), none without.
     """
     t, ref, xi, _ = loop.inputs(scenario)
     nm = loop.numeric
@@ -566,6 +568,9 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                   "status", "safe", "stage", "cycles", "sample")}
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
     release, armed, i, step = None, None, 0, 0
+    progress = bar(desc or "", N * dt, wanted=False if desc is None else None,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} emulated s "
+                              "[{elapsed}<{remaining}]")
     try:
         while i < N:
             held = release is None
@@ -597,8 +602,10 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
             if not held:
                 state = np.asarray(period(state, u, xi[:, i])).ravel()
                 i += 1
+                progress.update(dt)
             step += 1
     finally:
+        progress.close()
         firmware.close()
     out = {name: np.array(rows[name], dtype=float) for name in
            ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right")}

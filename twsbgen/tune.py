@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import random
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -639,9 +638,8 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         evaluate(population)
         initial_objective = population[0].fitness.values[1]
         history.append(generation_record(0, population))
-        from tqdm import tqdm
-        bar = tqdm(total=config.generations, desc="tune", unit="gen", disable=not progress,
-                   file=sys.stderr, dynamic_ncols=True, leave=True)
+        from .progress import bar as progress_bar
+        bar = progress_bar("tune", config.generations, "gen", wanted=progress, leave=True)
         bar.set_postfix_str(f"best J {history[-1][1]:.6g}")
         try:
             for generation in range(1, config.generations + 1):

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from ..laws import LAWS
+from ..progress import note
 from .certificate import certify, linear_loop_matrix
 from .lqr import controller_as, state_feedback_loop
 from .run import STATE_FEEDBACK, law_key, loop_label, loop_law
@@ -94,8 +95,9 @@ def stability_evidence(model, controller, lin, lqr, options: RoaOptions = RoaOpt
             entry["why"] = str(exc)
         start = time.perf_counter()
         entry["map"] = roa_grid(loop, pitch_range, options.rate_range, options.points,
-                                options.duration, threads)
+                                options.duration, threads, desc=f"roa {law}")
         entry["seconds"] = time.perf_counter() - start
+        note(f"analyze --roa: {law}'s certificate and map ({entry['seconds']:.1f} s for the map)")
         out["laws"][law] = entry
     return out
 

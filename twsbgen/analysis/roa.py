@@ -60,8 +60,10 @@ def initial_carries(loop, pitch, rate, position=None, velocity=None):
 
 
 def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None, threads=2,
-                 chunk=500):
-    """Outcome codes for runs of ``duration`` s from the initial states given as arrays."""
+                 chunk=500, desc="roa"):
+    """Outcome codes for runs of ``duration`` s from the initial states given as arrays (a
+    progress bar ``desc`` over the runs, twsbgen.progress)."""
+    from ..progress import bar
     from ..simulate import Scenario
     pitch, rate = np.asarray(pitch, float).ravel(), np.asarray(rate, float).ravel()
     if len(pitch) == 0 or len(pitch) != len(rate):
@@ -77,6 +79,7 @@ def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None,
     extend = (lambda a: None if a is None else np.concatenate([np.asarray(a, float).ravel(),
                                                                 np.zeros(pad)]))
     pitch, rate, position, velocity = map(extend, (pitch, rate, position, velocity))
+    progress = bar(desc, total, "run")
     for start in range(0, total + pad, chunk):
         sl = slice(start, start + chunk)
         carries = initial_carries(loop, pitch[sl], rate[sl],
@@ -87,10 +90,13 @@ def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None,
         Y = loop.batch_call(steps, count, threads, (carries, ref, xi, noise, cp[:, None], p[:, None]))
         Y = Y.reshape(6, count, steps)   # runs side by side, N columns each
         codes.append(classify(t, Y[0], Y[1], loop.controller.fall_limit))
+        progress.update(min(chunk, total - start))
+    progress.close()
     return np.concatenate(codes)[:total]
 
 
-def roa_grid(loop, pitch_range, rate_range, points=(100, 100), duration=20.0, threads=2):
+def roa_grid(loop, pitch_range, rate_range, points=(100, 100), duration=20.0, threads=2,
+             desc="roa"):
     """Outcome codes (rate points x pitch points) on the grid [-pitch_range, pitch_range] x
     [-rate_range, rate_range] (rad, rad/s). Returns (pitch axis, rate axis, codes)."""
     n_pitch, n_rate = (int(v) for v in points)
@@ -101,7 +107,7 @@ def roa_grid(loop, pitch_range, rate_range, points=(100, 100), duration=20.0, th
     pa = np.linspace(-pitch_range, pitch_range, n_pitch)
     ra = np.linspace(-rate_range, rate_range, n_rate)
     P, Rt = np.meshgrid(pa, ra)
-    codes = roa_outcomes(loop, P.ravel(), Rt.ravel(), duration, threads=threads)
+    codes = roa_outcomes(loop, P.ravel(), Rt.ravel(), duration, threads=threads, desc=desc)
     return pa, ra, codes.reshape(n_rate, n_pitch)
 
 

@@ -37,11 +37,13 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     beside it (no preview: the speed change the pulse forces and the shortest stop under the
     pitch-reference clamp and the torque limit, from the model). Writes OUT/bound.json and
     OUT/comparison.md with each law's objective and its distance from the bound. `simulate
-    --compare pd,npd,anpd,optimal` adds the same row to its comparison. See docs/analysis.md.
+    --compare pd,npd,anpd,optimal` adds the same row to its comparison. When ipopt does not
+    converge (e.g. within --max-iter), the files say so and the command exits with status 1.
+    See docs/analysis.md.
     """
     from ..app.bound import BoundOptions, bound as run
     from ..errors import TwsbError
-    from ..reports.bound import summary_lines
+    from ..reports.bound import not_converged_line, summary_lines
     from ..scenarios import preset
     from ..spec import load_controller, load_robot
 
@@ -58,3 +60,7 @@ def bound(robot, controller, case, duration, pulse_amplitude, laws, max_iter, ou
     for line in summary_lines(result):
         click.echo(line)
     click.echo(f"wrote {out / 'comparison.md'} and {out / 'bound.json'}")
+    if not result.bound.success:
+        import sys
+        click.echo(not_converged_line(result.bound), err=True)
+        sys.exit(1)   # the report says so too; not click's Exit (it would lose the status)

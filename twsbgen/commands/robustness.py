@@ -68,14 +68,9 @@ def robustness(robot, controllers, compare, campaign, scenario_files, samples, s
         _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
              backend, workers, threads, scheduler, out, resume, progress)
     except KeyboardInterrupt as exc:
-        # One line and 130 (128 + SIGINT), whatever was running; the campaign's own message
-        # says what is saved and how to go on. A second Ctrl-C must not turn the exit into a
-        # traceback.
-        import signal
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        click.echo(f"twsbgen: {str(exc) or 'interrupted'}", err=True)
-        from ..errors import exit_interrupted
-        exit_interrupted()
+        # The campaign's own message says what is saved and how to go on.
+        from ..errors import interrupted
+        interrupted(str(exc) or "interrupted")
 
 
 def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,

@@ -55,7 +55,7 @@ __all__ = ["tune"]
 @click.option("--threads", type=int, default=2, show_default=True,
               help="Threads of the batched simulation.")
 @click.option("--progress/--no-progress", default=None,
-              help="Progress bar on stderr (default: when stderr is a terminal).")
+              help="Progress bar on stderr (default: when stderr is a terminal, see twsbgen --quiet).")
 @out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
          scenario_files, pulse, objective, bounds, margins, normalise, robust, robust_samples, threads, progress, out):
@@ -68,11 +68,10 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
     See `twsbgen docs tuning`.
     """
-    import sys
-
     from ..app.tune import TuneOptions, objective_scenarios, tune as run
     from ..reports.folders import written_line
     from ..reports.tune import summary_lines
+    from ..progress import shown
     from ..spec import load_controller, load_robot
     from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound
 
@@ -88,13 +87,12 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     # --robust scores the campaign's runs (its cases and scenario files) unless --case is given
     given = click.get_current_context().get_parameter_source("case")
     explicit = given is not None and given.name != "DEFAULT"
-    options = TuneOptions(threads, sys.stderr.isatty() if progress is None else progress, robust,
+    options = TuneOptions(threads, shown(progress), robust,
                           robust_samples, config.cases if explicit else None)
     out = default_out(out, spec, "tune")
     result = run(spec, gains, config, options, out)
     click.echo("\n".join([*summary_lines(result), written_line(out)]))
     if result.interrupted:
-        click.echo(f"twsbgen: interrupted after generation {result.generations} of "
-                   f"{generations}; best so far written to {out}", err=True)
-        from ..errors import exit_interrupted
-        exit_interrupted()   # (ctx.exit's code is dropped by cli.main in non-standalone mode)
+        from ..errors import interrupted
+        interrupted(f"interrupted after generation {result.generations} of {generations}; "
+                    f"best so far written to {out}")

@@ -16,7 +16,7 @@ from ..laws import LAWS
 from .document import Doc
 
 __all__ = ["OPTIMAL", "OPTIMAL_TITLE", "PULSE_TITLE", "bound_data", "add_bound", "bound_lines",
-           "add_pulse_bound", "pulse_bound_line", "write_bound", "summary_lines"]
+           "add_pulse_bound", "pulse_bound_line", "not_converged_line", "write_bound", "summary_lines"]
 
 #: the name that asks `simulate --compare` for the bound's row
 OPTIMAL = "optimal"
@@ -64,6 +64,12 @@ def bound_lines(bound, rows: dict, label="bound"):
            f"{bound.iterations} iterations, {bound.solve_time:.1f} s)")
     for law, r in rows.items():
         yield f"  {law:5s} {r['objective']:.6g} (distance {r['objective'] - bound.objective:.6g})"
+
+
+def not_converged_line(bound) -> str:
+    """The one line on stderr when ipopt did not converge (any status ipopt or CasADi gives)."""
+    return (f"twsbgen: bound: ipopt did not converge ({bound.status}, {bound.iterations} "
+            "iterations): the value is not a bound (raise --max-iter)")
 
 
 def add_pulse_bound(doc: Doc, pulse):

@@ -21,7 +21,7 @@ class Doc:
     """A report as a list of blocks, printed as Markdown or as standalone HTML.
 
     Inline text may use **bold**, `code` and bad(...) (a finding shown in red: in Markdown as
-    GitHub math, $\\color{red}{\\textbf{...}}$, so keep it to plain words and digits).
+    GitHub math, $\\color{red}{\\textbf{...}}$, where only plain words and digits survive).
     """
     RED = "\x00red:"
 
@@ -72,21 +72,27 @@ class Doc:
 
     @classmethod
     def bad(cls, text):
-        if not re.fullmatch(r"[A-Za-z0-9 .,'()-]*", text):
-            raise ValueError(f"red text must be plain words for GitHub math: {text!r}")
-        return f"{cls.RED}{text}\x00"
+        """A finding shown in red: any text (an ipopt status, a number). Survives string
+        concatenation, like :meth:`literal`; in Markdown's GitHub math a character other than
+        a letter, digit, space or .,'()- is shown as a space (math would read it as markup)."""
+        return f"{cls.RED}{str(text).encode('utf-8').hex()}\x00"
+
+    @classmethod
+    def _red(cls, text, render):
+        return re.sub("\x00red:([0-9a-f]*)\x00",
+                      lambda m: render(bytes.fromhex(m.group(1)).decode("utf-8")), text)
 
     @classmethod
     def _inline_md(cls, text):
-        s = re.sub("\x00red:(.*?)\x00",
-                   lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$", str(text))
+        s = cls._red(str(text), lambda v: "$\\color{red}{\\textbf{"
+                     + re.sub(r"[^A-Za-z0-9 .,'()-]", " ", v) + "}}$")
         s = cls._codes(s, lambda v: "`" + free_text.visible(v).replace("`", "'") + "`")
         return cls._literals(s, free_text.markdown)
 
     @classmethod
     def _inline_html(cls, text):
         s = html.escape(str(text), quote=False)
-        s = re.sub("\x00red:(.*?)\x00", r'<strong class="bad">\1</strong>', s)
+        s = cls._red(s, lambda v: '<strong class="bad">' + html.escape(v, quote=False) + "</strong>")
         s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
         s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
         s = cls._codes(s, lambda v: "<code>" + free_text.html_text(v) + "</code>")

@@ -571,10 +571,9 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
     if window is None:
         window = 1 if inline else 2 * max(1, getattr(executor, "_max_workers", 1) or 1)
     worker_threads = threads if inline else 1
-    from tqdm import tqdm
-    bar = tqdm(total=plan.samples, initial=sum(np.ptp(plan.chunk_range(i)) for i in done),
-               unit="draw", desc="robustness", file=sys.stderr,
-               disable=None if progress is None else not progress)
+    from ..progress import bar as progress_bar
+    bar = progress_bar("robustness", plan.samples, "draw", wanted=progress,
+                       initial=sum(np.ptp(plan.chunk_range(i)) for i in done))
     in_flight = {}
     retries = {}
     if executor is None:    # the default in-process run: the chunks' batches back to back
