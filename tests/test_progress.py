@@ -110,3 +110,18 @@ def test_a_bar_is_shown_as_the_options_say(monkeypatch):
         assert progress.shown() and not progress.shown(False)
     finally:
         progress.set_verbosity(progress.NORMAL)
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+def test_pil_shows_the_emulated_seconds(run_cli, tmp_path):
+    from conftest import require_tool
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    status, text, err = run_cli("--verbose", "pil", ROBOT, "--controller", GAINS, "--board-file",
+                                EXAMPLES / "board_paper_sim.toml", "--duration", "0.5",
+                                "--out", tmp_path)
+    assert status == 0, err
+    last = err.replace("\r", "\n").strip().splitlines()[-1]
+    assert last.startswith("pil: 100%") and "0.50/0.50 emulated s" in last, last
+    assert "warning" not in err                  # (a float total once overshot: TqdmWarning)

@@ -602,7 +602,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
             if not held:
                 state = np.asarray(period(state, u, xi[:, i])).ravel()
                 i += 1
-                progress.update(dt)
+                progress.update(min(dt, progress.total - progress.n))   # no float overshoot
             step += 1
     finally:
         progress.close()
