@@ -10,7 +10,8 @@ from pathlib import Path
 from setuptools import setup
 from setuptools.command.build_py import build_py
 
-DATA = {"templates": ("*.j2",), "examples": ("*.toml", "*.py"), "docs": ("*.md",)}
+# docs/: the Markdown and the example scripts beside it (docs/examples/notebook.py)
+DATA = {"templates": ("*.j2",), "examples": ("*.toml", "*.py"), "docs": ("*.md", "*.py")}
 
 
 class build_py_with_data(build_py):

@@ -122,7 +122,24 @@ def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "notebook ok" in done.stdout and "open-loop poles" in done.stdout
     assert "\npd Result(" in done.stdout and "\nanpd Result(" in done.stdout   # twsbgen.app
+    assert "stayed up" in done.stdout and "fell" not in done.stdout    # gains that hold up
     assert not done.stderr.strip(), done.stderr
+
+
+def test_the_readme_python_snippet_prints_what_the_readme_says():
+    """The README's first Python API example, run as written from the checkout's top folder,
+    prints the text block that follows it (issue 30: it used to show a fall)."""
+    import re
+    readme = (ROOT / "README.md").read_text()
+    section = readme[readme.index("## Python API"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    shown = re.search(r"```python\n.*?```.*?```text\n(.*?)```", section, re.S).group(1)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout == shown
+    assert "stayed up" in shown
 
 
 def test_no_module_of_the_package_uses_pyplot():

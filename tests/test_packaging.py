@@ -60,7 +60,8 @@ def test_the_wheel_holds_every_template_example_and_doc(wheel):
     names = set(zipfile.ZipFile(wheel[0]).namelist())
     expected = ([p for p in (ROOT / "templates").rglob("*.j2")]
                 + [p for p in EXAMPLES.iterdir() if p.suffix in (".toml", ".py")]
-                + list((ROOT / "docs").glob("*.md")))
+                + list((ROOT / "docs").glob("*.md"))
+                + [ROOT / "docs" / "examples" / "notebook.py"])
     assert len(expected) > 30
     missing = [str(p.relative_to(ROOT)) for p in expected
                if f"twsbgen/_data/{p.relative_to(ROOT).as_posix()}" not in names]
@@ -112,6 +113,11 @@ def test_the_installed_wheel_derives_emits_and_analyses_outside_the_tree(install
     cli("analyze", "paper_sim.toml", "--controller", "anpd_gains.toml", "--duration", "1",
         "--out", "analysis")
     assert "Lyapunov" in (work / "analysis" / "analysis.md").read_text()
+    # the notebook script ships too, and runs from the installed package's examples
+    notebook = _run(installed, work, "-c", "import twsbgen.resources as r; "
+                    "print(r.folder('docs') / 'examples' / 'notebook.py')").stdout.strip()
+    done = _run(installed, work, notebook)
+    assert done.returncode == 0 and "open-loop poles" in done.stdout, done.stderr[-3000:]
 
 
 def test_the_dask_backend_without_dask_is_one_line(installed, tmp_path):

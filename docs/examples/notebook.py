@@ -23,11 +23,11 @@ model            # a one-line repr; Jupyter renders model._repr_latex_(): M(q), 
 # ## A closed loop, one scenario
 
 # %%
-controller = twsbgen.load_controller(examples / "anpd_gains.toml")
+controller = twsbgen.load_controller(examples / "tuned_anpd.toml")   # GA-tuned (Table 1)
 loop = ClosedLoop(model, controller)
 result = loop.simulate(Scenario(case="2", duration=6.0))
 print(loop)
-print(result)    # samples, whether it fell or settled, the Table 2 errors
+print(result)    # stayed up, did not settle: the pulse forces ~21 m/s on any causal law
 
 # %%
 fig = twsbgen.result_figure(result, title="paper_sim, case 2, ANPD")
