@@ -29,6 +29,7 @@ import numpy as np
 
 from . import sil
 from .errors import TwsbError
+from .progress import note
 from .simulate import ClosedLoop
 
 __all__ = ["QemuFirmware", "PilRun", "run_pil", "compare", "replay_commands", "instruction_budget",
@@ -205,7 +206,9 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         folder.mkdir(parents=True, exist_ok=True)
         for name, text in files.items():
             (folder / name).write_text(text)
+        note("ran the SIL reference; building the firmware")
         firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
+        note("built the firmware; running it in the emulator")
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
                                                    desc="pil")
     pitch, position = compare(emulated, reference)

@@ -75,6 +75,7 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
     there (all or nothing)."""
     from ..analysis import controller_as
     from ..bound import law_runs, optimal_bound
+    from ..progress import note
     from ..simulate import ClosedLoop, pulse_bound
     from .inputs import model_of, spec_of
 
@@ -82,6 +83,7 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
     model = model_of(robot)
     rows, starts = law_runs(model, {law: controller_as(model, controller, law) for law in options.laws},
                             scenario)
+    note(f"ran {', '.join(rows)}: {len(starts)} warm starts for ipopt")
     found = optimal_bound(model, controller, scenario, starts, max_iter=options.max_iter)
     result = BoundResult(spec_of(robot), controller, scenario, found, rows,
                          None if out is None else Path(out),

@@ -24,7 +24,10 @@ def model_of(robot: RobotSpec | Model) -> Model:
     from ..spec import RobotSpec, with_expressions
     if isinstance(robot, RobotSpec):
         from ..model import derive
-        return derive(with_expressions(robot))
+        from ..progress import note
+        model = derive(with_expressions(robot))
+        note(f"derived the model of {robot.name}")
+        return model
     return robot
 
 
