@@ -40,8 +40,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["enabled", "set_enabled", "directory", "key", "versions", "compiler_version",
-           "sources", "read", "write", "read_value", "write_value", "remember", "prune", "MAGIC"]
+__all__ = ["enabled", "set_enabled", "directory", "key", "versions", "installed_version",
+           "compiler_version", "sources", "read", "write", "read_value", "write_value", "remember",
+           "prune", "MAGIC"]
 
 MAGIC = b"twsbgen-cache 2\n"
 _state = {"enabled": None, "warned": False}
@@ -118,10 +119,10 @@ def versions() -> tuple[str, ...]:
     """The twsbgen, CasADi and SymPy versions: in every key, and in a robustness campaign's
     identity. Read from the installed packages' metadata without importing them."""
     from .version import __version__
-    return (f"twsbgen {__version__}", *(f"{p} {_installed(p)}" for p in ("casadi", "sympy")))
+    return (f"twsbgen {__version__}", *(f"{p} {installed_version(p)}" for p in ("casadi", "sympy")))
 
 
-def _installed(package: str) -> str:
+def installed_version(package: str) -> str:
     """``package``'s installed version: from the name of its ``NAME-VERSION.dist-info`` folder
     beside it (a directory listing: importlib.metadata's import alone takes 50 ms, more than a
     second simulate's cache reads), else from importlib.metadata; "absent" if not installed."""

@@ -64,17 +64,11 @@ def versions_text() -> str:
     its results depend on (the compilers' first `--version` line, or "unavailable")."""
     import os
     import platform
-    from importlib.metadata import PackageNotFoundError, version
 
-    from .cache import compiler_version
+    from .cache import compiler_version, installed_version
     from .version import __version__
 
-    def installed(package):
-        try:
-            return version(package)
-        except PackageNotFoundError:
-            return "not installed"
-    libraries = ", ".join(f"{name} {installed(package)}" for name, package in (
+    libraries = ", ".join(f"{name} {installed_version(package)}" for name, package in (
         ("SymPy", "sympy"), ("CasADi", "casadi"), ("NumPy", "numpy"),
         ("python-control", "control")))
     compilers = [compiler_version(c) for c in dict.fromkeys((os.environ.get("CC", "gcc"),
