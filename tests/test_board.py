@@ -279,24 +279,19 @@ def test_control_timer_period_from_the_running_clock(fake):
 
 
 def test_encoders_motors_and_imu_on_the_fake(fake):
+    # the IMU's transfers, scaling and axis mapping: tests/test_i2c.py, on a model of the bus
     lib, board = fake
     lib.fake_clear()
-    _reg(lib, 0x40005414)[0] = 0xFFFF & ~(1 << 10)  # I2C1 SR1: every flag up but AF (NACK)
+    _reg(lib, 0x40005414)[0] = 0xFFFF & ~(0b111 << 8)  # I2C1 SR1: every flag up but the errors
     # A memory fake's DR reads back the last byte written: the read address 0xD1, which is
-    # not the MPU-6050's WHO_AM_I (0x68), so init reports the IMU fault ...
+    # not the MPU-6050's WHO_AM_I (0x68), so init reports the IMU fault
     _reg(lib, 0x40023800)[0] = (1 << 17) | (1 << 25)
     _reg(lib, 0x40023808)[0] = 2 << 2
     lib.twsb_board_init()
     assert _board_state(lib)[0] == 2
     assert _reg(lib, 0x40000408)[0] == 3 and _reg(lib, 0x40010408)[0] == 3   # TIM3/8 encoder mode
     assert _reg(lib, 0x40005404)[0] == 25 and _reg(lib, 0x40005400)[0] & 1   # FREQ = PCLK1 MHz, PE
-    # ... and every data byte is 0xD1: the int16 0xD1D1 on each axis, scaled and mapped
     s = _Sensors()
-    assert lib.twsb_imu_read(ctypes.byref(s)) == 0
-    raw = 0xD1D1 - 0x10000
-    assert s.accel_forward == pytest.approx(raw * board.imu.accel_lsb, rel=1e-6)
-    assert s.accel_up == pytest.approx(raw * board.imu.accel_lsb, rel=1e-6)
-    assert s.gyro_pitch == pytest.approx(raw * board.imu.gyro_lsb, rel=1e-6)
     _reg(lib, 0x40000424)[0] = 1320          # TIM3 CNT: one wheel turn forward (11 x 4 x 30)
     _reg(lib, 0x40010424)[0] = 0x10000 - 660  # TIM8 wrapped backwards half a turn, sign -1
     assert lib.twsb_encoders_read(ctypes.byref(s)) == 0
@@ -312,8 +307,6 @@ def test_encoders_motors_and_imu_on_the_fake(fake):
     assert _reg(lib, 0x40021018)[0] == (1 << (12))
     lib.twsb_motors_off()
     assert _reg(lib, 0x40010034)[0] == 0 and _reg(lib, 0x40010038)[0] == 0
-    _reg(lib, 0x40005414)[0] = 0             # the IMU stops answering: bounded wait, error
-    assert lib.twsb_imu_read(ctypes.byref(s)) != 0
 
 
 # ST's CMSIS device header (STMicroelectronics/cmsis_device_f4, Include/stm32f407xx.h) and ARM's
@@ -340,12 +333,25 @@ CMSIS_FACTS = {
     "TWSB_GPIO_PUPDR_NONE": 0, "TWSB_GPIO_PUPDR_UP": 0x1, "TWSB_GPIO_PUPDR_DOWN": 0x2,
     "TWSB_TIM8": 0x40010400,
     "TWSB_USART_SR_RXNE": 1 << 5, "TWSB_USART_CR1_RE": 1 << 2, "TWSB_USART_CR1_RXNEIE": 1 << 5,
+    # I2C_TypeDef at I2C1_BASE = APB1PERIPH_BASE + 0x5400; I2C_CR1_PE/START/STOP/ACK/SWRST_Pos
+    # 0, 8, 9, 10, 15; I2C_SR1_SB/ADDR/BTF/RXNE/TXE/BERR/ARLO/AF_Pos 0, 1, 2, 6, 7, 8, 9, 10;
+    # I2C_SR2_MSL/BUSY_Pos 0, 1; GPIO_MODER_MODER0_0 = 0x1 (output), _1 = 0x2 (alternate)
+    "TWSB_I2C1": 0x40005400,
+    "TWSB_I2C_CR1_PE": 1 << 0, "TWSB_I2C_CR1_START": 1 << 8, "TWSB_I2C_CR1_STOP": 1 << 9,
+    "TWSB_I2C_CR1_ACK": 1 << 10, "TWSB_I2C_CR1_SWRST": 1 << 15,
+    "TWSB_I2C_SR1_SB": 1 << 0, "TWSB_I2C_SR1_ADDR": 1 << 1, "TWSB_I2C_SR1_BTF": 1 << 2,
+    "TWSB_I2C_SR1_RXNE": 1 << 6, "TWSB_I2C_SR1_TXE": 1 << 7, "TWSB_I2C_SR1_BERR": 1 << 8,
+    "TWSB_I2C_SR1_ARLO": 1 << 9, "TWSB_I2C_SR1_AF": 1 << 10,
+    "TWSB_I2C_SR2_MSL": 1 << 0, "TWSB_I2C_SR2_BUSY": 1 << 1,
+    "TWSB_GPIO_MODER_OUTPUT": 0x1, "TWSB_GPIO_MODER_AF": 0x2,
+    "TWSB_DWT_CYCCNT": 0xE0001004,                 # DWT_BASE 0xE0001000 + CYCCNT at 0x004
     # RM0090 21.4.1 (IWDG_KR): the keys; CMSIS names only the 16-bit field
     "TWSB_IWDG_KEY_RELOAD": 0xAAAA, "TWSB_IWDG_KEY_ACCESS": 0x5555, "TWSB_IWDG_KEY_START": 0xCCCC,
 }
 # struct layouts: field offsets as in IWDG_TypeDef (KR PR RLR SR) and DBGMCU_TypeDef
 CMSIS_STRUCTS = {"twsb_iwdg_t": ["KR", "PR", "RLR", "SR"],
-                 "twsb_dbgmcu_t": ["IDCODE", "CR", "APB1FZ", "APB2FZ"]}
+                 "twsb_dbgmcu_t": ["IDCODE", "CR", "APB1FZ", "APB2FZ"],
+                 "twsb_i2c_t": ["CR1", "CR2", "OAR1", "OAR2", "DR", "SR1", "SR2", "CCR", "TRISE"]}
 
 
 def _define_value(header, name):

@@ -145,7 +145,7 @@ FAULT_KINDS = {
     "imu-stuck": "the IMU repeats the reading it gave at T",
     "imu-nan": "the IMU reads NaN on every axis",
     "i2c-nack": "every IMU read is NACKed (the driver fails at once)",
-    "i2c-hang": "the I2C bus hangs on every read (the driver's 1 ms bounded wait, then a failure)",
+    "i2c-hang": "the I2C bus hangs on every read (the driver retries until its deadline, then fails)",
     "gyro-bias": "X rad/s added to the gyro (gyro-bias=X)",
     "encoder-stuck": "both encoders repeat the count they gave at T",
     "overrun": "the step at T stalls 1.5 periods (once)",

@@ -93,10 +93,12 @@ static void twsb_cycles_init(void)
     TWSB_TIM2->ARR = 0xFFFFFFFFu;
     TWSB_TIM2->EGR = TWSB_TIM_EGR_UG;
     TWSB_TIM2->CR1 = TWSB_TIM_CR1_CEN;
+    twsb_board.cycles_hz = 1000000000u;
 #else
     TWSB_DEMCR |= 1u << 24; /* TRCENA */
     TWSB_DWT_CYCCNT = 0u;
     TWSB_DWT_CTRL |= 1u;    /* CYCCNTENA */
+    twsb_board.cycles_hz = twsb_board.sysclk_hz;
 #endif
 }
 
@@ -105,7 +107,7 @@ uint32_t twsb_cycles(void)
 #ifdef TWSB_QEMU
     return TWSB_TIM2->CNT;
 #else
-    return TWSB_DWT_CYCCNT;
+    return TWSB_READ(TWSB_DWT_CYCCNT); /* a host model's clock (TWSB_FAKE_BUS) */
 #endif
 }
 

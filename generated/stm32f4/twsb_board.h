@@ -40,6 +40,19 @@
 #define TWSB_MAX_OVERRUNS 0u /* more late steps than this: safe state */
 #define TWSB_FALL_LIMIT 0.8F /* rad */
 
+/* The MPU-6050's bus (I2C1 at 400000 Hz), timed in us on twsb_cycles() at the clock
+ * running: a wait for one event gives up after TWSB_I2C_WAIT_US (4 bytes' time, at least 100);
+ * a transfer tries up to TWSB_I2C_TRIES times, a retry only if a whole 14-byte read
+ * (TWSB_I2C_READ_US) still fits before its deadline: TWSB_I2C_DEADLINE_US from its start in
+ * the control step (at most 3/4 of the period), TWSB_I2C_INIT_DEADLINE_US at init (every try
+ * with a bus clear). docs/board.md, "I2C". */
+#define TWSB_I2C_WAIT_US 100u
+#define TWSB_I2C_READ_US 450u
+#define TWSB_I2C_DEADLINE_US 1350u
+#define TWSB_I2C_INIT_DEADLINE_US 2010u
+#define TWSB_I2C_TRIES 3u
+#define TWSB_IMU_STARTUP_US 100000u /* MPU-6050 datasheet: 100 ms from power-up to its registers */
+
 /* twsb_board.status bits */
 #define TWSB_BOARD_CLOCK_FALLBACK 1u /* HSE or PLL did not lock: running on the 16 MHz HSI */
 #define TWSB_BOARD_IMU_FAULT 2u      /* the IMU did not answer at init */
@@ -56,6 +69,7 @@ typedef struct {
     uint32_t sysclk_hz;   /* as running: TWSB_SYSCLK_HZ, or TWSB_HSI_HZ after a fallback */
     uint32_t pclk1_hz, pclk2_hz;
     uint32_t control_timer_hz; /* the clock the control timer counts */
+    uint32_t cycles_hz;   /* the clock twsb_cycles() counts: SYSCLK (DWT), QEMU's 1 GHz (TIM2) */
 } twsb_board_t;
 extern twsb_board_t twsb_board;
 
@@ -74,6 +88,14 @@ typedef struct {
     const struct twsb_safety_s *safety; /* twsb_safety.h: the IMU checks' counts, the raw tilt */
 } twsb_app_t;
 extern twsb_app_t twsb_app;
+
+/* twsb_drivers.c's I2C counts since start: each failed attempt's cause, the retries, the bus
+ * recoveries and the transfers that failed every try (the safety layer sees only those). */
+typedef struct {
+    uint32_t nacks, bus_errors, arbitration_lost, busy, timeouts;
+    uint32_t retries, recoveries, failed;
+} twsb_i2c_counts_t;
+extern twsb_i2c_counts_t twsb_i2c_counts;
 
 /* twsb_board.c: clocks, control timer, cycle counter. */
 void twsb_board_init(void);

@@ -7,7 +7,7 @@
  */
 /*
  * Drivers of "discovery" on the registers of twsb_stm32f4.h: GPIO
- * alternate functions, the MPU-6050 on I2C1 (polled, every wait bounded),
+ * alternate functions, the MPU-6050 on I2C1 (polled, timed in us, retried, bus recovery),
  * the quadrature encoders (TIM3, TIM8 in encoder mode x4), the motor
  * PWM (TIM1 at 20000 Hz, in1_in2 H-bridge) and the USART2 telemetry
  * (a ring buffer drained by the TXE interrupt, so the control step never waits
@@ -65,101 +65,323 @@ static void twsb_gpio_init(void)
 }
 
 /* -- MPU-6050 on I2C1 ------------------------------------------------------------- */
+/*
+ * Polled master transfers (RM0090 27.3.3), every wait timed in microseconds on twsb_cycles()
+ * at the clock running (twsb_board.cycles_hz). Before a START: a STOP still pending from the
+ * last transfer is waited out (RM0090 27.6.1: START set while STOP is pending can be lost) and
+ * the bus must be idle (SR2 BUSY). NACK (AF), a bus error (BERR) and lost arbitration (ARLO)
+ * end a transfer at once; they are counted and cleared (rc_w0), and a master still holding
+ * the bus sends a STOP. A transfer is tried up to TWSB_I2C_TRIES times within its deadline
+ * (twsb_board.h); after any failure but a NACK the peripheral is reset, and a bus held low
+ * cleared, first (twsb_i2c_recover).
+ * Only a transfer that fails every try is an error: the safety layer holds that sample
+ * (imu.max_missed), so one glitch never latches the motors off.
+ */
 
 #define TWSB_IMU_ADDRESS 0x68u
 #define TWSB_I2C TWSB_I2C1
+#define TWSB_I2C_ERRORS (TWSB_I2C_SR1_BERR | TWSB_I2C_SR1_ARLO | TWSB_I2C_SR1_AF)
+#define TWSB_I2C_NACK 1
+#define TWSB_I2C_BUS 2     /* BERR or ARLO */
+#define TWSB_I2C_BUSY 3    /* the bus not idle before a START */
+#define TWSB_I2C_TIMEOUT 4
+#define TWSB_SCL_PORT 1u /* PB6 */
+#define TWSB_SCL_PIN 6u
+#define TWSB_SDA_PORT 1u /* PB9 */
+#define TWSB_SDA_PIN 9u
 /* Accelerometer 4 g, gyro 500 deg/s full scale. */
 #define TWSB_ACCEL_LSB 0.0011971008F /* m/s^2 per LSB */
 #define TWSB_GYRO_LSB 0.0002663161F   /* rad/s per LSB */
 
-static uint32_t twsb_i2c_timeout(void)
+twsb_i2c_counts_t twsb_i2c_counts;
+static uint32_t twsb_i2c_end; /* the transfer's deadline, a twsb_cycles() value */
+
+/* A time limit on twsb_cycles(). The poll count is a backstop for a counter that does not
+ * count (QEMU's DWT reads 0): a poll takes more than a cycle, so on a running counter the time
+ * always ends the wait first. */
+typedef struct { uint32_t start, cycles, polls; } twsb_timeout_t;
+
+static uint32_t twsb_us_cycles(uint32_t us)
 {
-    return twsb_board.sysclk_hz / 2000u; /* about 1 ms of polling */
+    return us * (twsb_board.cycles_hz / 1000000u);
 }
 
+static void twsb_timeout_start(twsb_timeout_t *t, uint32_t cycles)
+{
+    t->start = twsb_cycles();
+    t->cycles = cycles;
+    t->polls = 0u;
+}
+
+static int twsb_timed_out(twsb_timeout_t *t)
+{
+    return twsb_cycles() - t->start >= t->cycles || ++t->polls > t->cycles;
+}
+
+static void twsb_delay_us(uint32_t us)
+{
+    twsb_timeout_t t;
+    twsb_timeout_start(&t, twsb_us_cycles(us));
+    while (!twsb_timed_out(&t)) {
+    }
+}
+
+/* A wait's limit: TWSB_I2C_WAIT_US, or what is left of the transfer's deadline. */
+static void twsb_i2c_timeout(twsb_timeout_t *t)
+{
+    int32_t left = (int32_t)(twsb_i2c_end - twsb_cycles());
+    uint32_t wait = twsb_us_cycles(TWSB_I2C_WAIT_US);
+    twsb_timeout_start(t, left <= 0 ? 0u : ((uint32_t)left < wait ? (uint32_t)left : wait));
+}
+
+static void twsb_i2c_cr1(uint32_t set, uint32_t clear)
+{
+    TWSB_WRITE(TWSB_I2C->CR1, (TWSB_READ(TWSB_I2C->CR1) & ~clear) | set);
+}
+
+/* A failed attempt: the error flags counted and cleared, and a STOP if the interface is still
+ * the master (after ARLO it is a slave already; after AF or BERR the master must end it). */
+static int twsb_i2c_fail(int why)
+{
+    uint32_t sr1 = TWSB_READ(TWSB_I2C->SR1);
+    twsb_i2c_counts.nacks += (sr1 & TWSB_I2C_SR1_AF) != 0u;
+    twsb_i2c_counts.bus_errors += (sr1 & TWSB_I2C_SR1_BERR) != 0u;
+    twsb_i2c_counts.arbitration_lost += (sr1 & TWSB_I2C_SR1_ARLO) != 0u;
+    twsb_i2c_counts.busy += why == TWSB_I2C_BUSY;
+    twsb_i2c_counts.timeouts += why == TWSB_I2C_TIMEOUT;
+    TWSB_WRITE(TWSB_I2C->SR1, 0xFFFFu & ~TWSB_I2C_ERRORS); /* rc_w0: 0 clears, 1 leaves */
+    if ((TWSB_READ(TWSB_I2C->SR2) & TWSB_I2C_SR2_MSL) != 0u) {
+        twsb_i2c_cr1(TWSB_I2C_CR1_STOP, 0u);
+    }
+    return why;
+}
+
+/* Waits for an SR1 flag; AF, BERR or ARLO end it at once. */
 static int twsb_i2c_wait(uint32_t flag)
 {
-    uint32_t n = twsb_i2c_timeout();
-    while ((TWSB_I2C->SR1 & flag) == 0u) {
-        if ((TWSB_I2C->SR1 & TWSB_I2C_SR1_AF) != 0u || n-- == 0u) {
-            TWSB_I2C->CR1 |= TWSB_I2C_CR1_STOP;
+    twsb_timeout_t t;
+    twsb_i2c_timeout(&t);
+    for (;;) {
+        uint32_t sr1 = TWSB_READ(TWSB_I2C->SR1);
+        if ((sr1 & TWSB_I2C_ERRORS) != 0u) {
+            return twsb_i2c_fail((sr1 & TWSB_I2C_SR1_AF) != 0u ? TWSB_I2C_NACK : TWSB_I2C_BUS);
+        }
+        if ((sr1 & flag) != 0u) {
+            return 0;
+        }
+        if (twsb_timed_out(&t)) {
+            return twsb_i2c_fail(TWSB_I2C_TIMEOUT);
+        }
+    }
+}
+
+/* Waits until (*reg & mask) == 0: a pending STOP (CR1), a busy bus (SR2). */
+static int twsb_i2c_wait_clear(const volatile uint32_t *reg, uint32_t mask)
+{
+    twsb_timeout_t t;
+    twsb_i2c_timeout(&t);
+    while ((TWSB_READ(*reg) & mask) != 0u) {
+        if (twsb_timed_out(&t)) {
             return -1;
         }
     }
     return 0;
 }
 
-static int twsb_i2c_begin(uint8_t reg)
+/* START (a repeated one inside a transfer), the address byte, and ADDR read back (EV5, EV6);
+ * ADDR is left set for the caller to clear with its SR2 read. */
+static int twsb_i2c_start(uint32_t address_byte, int repeated, uint32_t ack)
 {
-    TWSB_I2C->CR1 |= TWSB_I2C_CR1_START;
-    if (twsb_i2c_wait(TWSB_I2C_SR1_SB) != 0) {
-        return -1;
+    int e;
+    if (!repeated) {
+        if (twsb_i2c_wait_clear(&TWSB_I2C->CR1, TWSB_I2C_CR1_STOP) != 0) {
+            return twsb_i2c_fail(TWSB_I2C_TIMEOUT);
+        }
+        if (twsb_i2c_wait_clear(&TWSB_I2C->SR2, TWSB_I2C_SR2_BUSY) != 0) {
+            return twsb_i2c_fail(TWSB_I2C_BUSY);
+        }
     }
-    TWSB_I2C->DR = TWSB_IMU_ADDRESS << 1;
-    if (twsb_i2c_wait(TWSB_I2C_SR1_ADDR) != 0) {
-        return -1;
+    twsb_i2c_cr1(TWSB_I2C_CR1_START | ack, TWSB_I2C_CR1_ACK & ~ack);
+    e = twsb_i2c_wait(TWSB_I2C_SR1_SB);
+    if (e == 0) {
+        TWSB_WRITE(TWSB_I2C->DR, address_byte); /* SR1 read, DR written: clears SB */
+        e = twsb_i2c_wait(TWSB_I2C_SR1_ADDR);
     }
-    (void)TWSB_I2C->SR2; /* clears ADDR */
-    TWSB_I2C->DR = reg;
-    return twsb_i2c_wait(TWSB_I2C_SR1_TXE);
+    return e;
+}
+
+static void twsb_i2c_clear_addr(void)
+{
+    (void)TWSB_READ(TWSB_I2C->SR2); /* after the SR1 read of the wait: clears ADDR */
+}
+
+/* One attempt: write buf[0] to register reg (n = 1), or read n bytes from it (n = 1 or n >= 3;
+ * RM0090's procedures for 1 and for more than 2 bytes, the 2-byte one is not needed). */
+static int twsb_i2c_once(uint8_t reg, uint8_t *buf, uint32_t n, int write)
+{
+    uint32_t i;
+    int e = twsb_i2c_start(TWSB_IMU_ADDRESS << 1, 0, 0u);
+    if (e == 0) {
+        twsb_i2c_clear_addr();
+        TWSB_WRITE(TWSB_I2C->DR, reg);
+        e = twsb_i2c_wait(TWSB_I2C_SR1_TXE);
+    }
+    if (e == 0 && write) {
+        TWSB_WRITE(TWSB_I2C->DR, buf[0]);
+        e = twsb_i2c_wait(TWSB_I2C_SR1_BTF); /* EV8_2: both bytes out */
+        if (e == 0) {
+            twsb_i2c_cr1(TWSB_I2C_CR1_STOP, 0u);
+        }
+        return e;
+    }
+    if (e == 0) {
+        e = twsb_i2c_wait(TWSB_I2C_SR1_BTF); /* the register byte out before the restart */
+    }
+    if (e == 0) {
+        e = twsb_i2c_start((TWSB_IMU_ADDRESS << 1) | 1u, 1, n == 1u ? 0u : TWSB_I2C_CR1_ACK);
+    }
+    if (e != 0) {
+        return e;
+    }
+    twsb_i2c_clear_addr();
+    if (n == 1u) {
+        /* ACK already 0: the byte is NACKed; STOP right after ADDR is cleared */
+        twsb_i2c_cr1(TWSB_I2C_CR1_STOP, 0u);
+        e = twsb_i2c_wait(TWSB_I2C_SR1_RXNE);
+        if (e == 0) {
+            buf[0] = (uint8_t)TWSB_READ(TWSB_I2C->DR);
+        }
+        return e;
+    }
+    for (i = 0u; e == 0 && i + 3u < n; i++) {
+        e = twsb_i2c_wait(TWSB_I2C_SR1_RXNE);
+        if (e == 0) {
+            buf[i] = (uint8_t)TWSB_READ(TWSB_I2C->DR);
+        }
+    }
+    /* three left: N-2 in DR, N-1 in the shift register (BTF, SCL held low); ACK off, so N is
+     * NACKed; N-1 in DR and N in the shift register, STOP, then the last two */
+    if (e == 0) {
+        e = twsb_i2c_wait(TWSB_I2C_SR1_BTF);
+    }
+    if (e == 0) {
+        twsb_i2c_cr1(0u, TWSB_I2C_CR1_ACK);
+        buf[n - 3u] = (uint8_t)TWSB_READ(TWSB_I2C->DR);
+        e = twsb_i2c_wait(TWSB_I2C_SR1_BTF);
+    }
+    if (e == 0) {
+        twsb_i2c_cr1(TWSB_I2C_CR1_STOP, 0u);
+        buf[n - 2u] = (uint8_t)TWSB_READ(TWSB_I2C->DR);
+        e = twsb_i2c_wait(TWSB_I2C_SR1_RXNE);
+    }
+    if (e == 0) {
+        buf[n - 1u] = (uint8_t)TWSB_READ(TWSB_I2C->DR);
+    }
+    return e;
+}
+
+/* The peripheral reset and set up from the running PCLK1. */
+static void twsb_i2c_setup(void)
+{
+    uint32_t pclk1 = twsb_board.pclk1_hz;
+    TWSB_WRITE(TWSB_I2C->CR1, TWSB_I2C_CR1_SWRST); /* a register: both writes reach the peripheral */
+    /* cppcheck-suppress redundantAssignment */
+    TWSB_WRITE(TWSB_I2C->CR1, 0u);
+    TWSB_WRITE(TWSB_I2C->CR2, pclk1 / 1000000u); /* FREQ in MHz */
+    /* Fast mode, duty 2: SCL = PCLK1 / (3 CCR) <= 400000 Hz; TRISE 300 ns. */
+    TWSB_WRITE(TWSB_I2C->CCR, (1u << 15) | ((pclk1 + 3u * 400000u - 1u) / (3u * 400000u)));
+    TWSB_WRITE(TWSB_I2C->TRISE, pclk1 / 1000000u * 300u / 1000u + 1u);
+    TWSB_WRITE(TWSB_I2C->CR1, TWSB_I2C_CR1_PE);
+}
+
+static void twsb_i2c_pin_mode(uint32_t port, uint32_t pin, uint32_t mode)
+{
+    twsb_gpio_t *g = TWSB_GPIO(port);
+    TWSB_WRITE(g->MODER, (TWSB_READ(g->MODER) & ~(3u << (2u * pin))) | (mode << (2u * pin)));
+}
+
+/* An open-drain line as a GPIO: 1 lets the pull-up take it high, 0 drives it low. */
+static void twsb_i2c_line(uint32_t port, uint32_t pin, int high)
+{
+    TWSB_WRITE(TWSB_GPIO(port)->BSRR, high ? (1u << pin) : (1u << (pin + 16u)));
+    twsb_delay_us(5u); /* half a 100 kHz clock */
+}
+
+static int twsb_sda_low(void)
+{
+    return (TWSB_READ(TWSB_GPIO(TWSB_SDA_PORT)->IDR) & (1u << TWSB_SDA_PIN)) == 0u;
+}
+
+/* After a failed attempt (not a NACK): the peripheral reset and set up again, and first, if a
+ * slave still holds SDA low (IDR reads the pin in any mode) or the bus stays busy, a bus clear
+ * (UM10204 3.1.16; the STM32F40x errata's BUSY-flag workaround): the interface off, SCL and
+ * SDA as open-drain GPIO outputs (OTYPER is open-drain already), SCL clocked until the slave
+ * lets go, at most nine times (the rest of its byte and the acknowledge), then a START and a
+ * STOP (SDA low, then high, with SCL high) that reset every slave, and the pins back to the
+ * alternate function. */
+static void twsb_i2c_recover(void)
+{
+    (void)twsb_i2c_wait_clear(&TWSB_I2C->CR1, TWSB_I2C_CR1_STOP); /* BUSY until our STOP is out */
+    if (twsb_sda_low() || (TWSB_READ(TWSB_I2C->SR2) & TWSB_I2C_SR2_BUSY) != 0u) {
+        uint32_t i;
+        twsb_i2c_counts.recoveries++;
+        TWSB_WRITE(TWSB_I2C->CR1, 0u);
+        twsb_i2c_line(TWSB_SCL_PORT, TWSB_SCL_PIN, 1);
+        twsb_i2c_line(TWSB_SDA_PORT, TWSB_SDA_PIN, 1);
+        twsb_i2c_pin_mode(TWSB_SCL_PORT, TWSB_SCL_PIN, TWSB_GPIO_MODER_OUTPUT);
+        twsb_i2c_pin_mode(TWSB_SDA_PORT, TWSB_SDA_PIN, TWSB_GPIO_MODER_OUTPUT);
+        twsb_delay_us(5u);
+        for (i = 0u; i < 9u && twsb_sda_low(); i++) {
+            twsb_i2c_line(TWSB_SCL_PORT, TWSB_SCL_PIN, 0);
+            twsb_i2c_line(TWSB_SCL_PORT, TWSB_SCL_PIN, 1);
+        }
+        twsb_i2c_line(TWSB_SDA_PORT, TWSB_SDA_PIN, 0); /* START */
+        twsb_i2c_line(TWSB_SDA_PORT, TWSB_SDA_PIN, 1); /* STOP */
+        twsb_i2c_pin_mode(TWSB_SCL_PORT, TWSB_SCL_PIN, TWSB_GPIO_MODER_AF);
+        twsb_i2c_pin_mode(TWSB_SDA_PORT, TWSB_SDA_PIN, TWSB_GPIO_MODER_AF);
+    }
+    twsb_i2c_setup();
+}
+
+/* A transfer with its retries, all within deadline_us; 0, or -1 if every try failed. */
+static int twsb_i2c_transfer(uint8_t reg, uint8_t *buf, uint32_t n, int write, uint32_t deadline_us)
+{
+    uint32_t attempt;
+    twsb_i2c_end = twsb_cycles() + twsb_us_cycles(deadline_us);
+    for (attempt = 0u; attempt < TWSB_I2C_TRIES; attempt++) {
+        int e;
+        if (attempt > 0u) {
+            if ((int32_t)(twsb_i2c_end - twsb_cycles()) < (int32_t)twsb_us_cycles(TWSB_I2C_READ_US)) {
+                break; /* no time left for another whole read */
+            }
+            twsb_i2c_counts.retries++;
+        }
+        e = twsb_i2c_once(reg, buf, n, write);
+        if (e == 0) {
+            return 0;
+        }
+        if (e != TWSB_I2C_NACK) {
+            twsb_i2c_recover(); /* a bus error, a lost arbitration, a busy or hung bus */
+        }
+    }
+    twsb_i2c_counts.failed++;
+    return -1;
 }
 
 static int twsb_i2c_write(uint8_t reg, uint8_t value)
 {
-    if (twsb_i2c_begin(reg) != 0) {
-        return -1;
-    }
-    TWSB_I2C->DR = value;
-    if (twsb_i2c_wait(TWSB_I2C_SR1_BTF) != 0) {
-        return -1;
-    }
-    TWSB_I2C->CR1 |= TWSB_I2C_CR1_STOP;
-    return 0;
-}
-
-static int twsb_i2c_read(uint8_t reg, uint8_t *buf, uint32_t n)
-{
-    uint32_t i;
-    if (twsb_i2c_begin(reg) != 0) {
-        return -1;
-    }
-    TWSB_I2C->CR1 |= TWSB_I2C_CR1_START | TWSB_I2C_CR1_ACK; /* repeated start */
-    if (twsb_i2c_wait(TWSB_I2C_SR1_SB) != 0) {
-        return -1;
-    }
-    TWSB_I2C->DR = (TWSB_IMU_ADDRESS << 1) | 1u;
-    if (twsb_i2c_wait(TWSB_I2C_SR1_ADDR) != 0) {
-        return -1;
-    }
-    (void)TWSB_I2C->SR2;
-    for (i = 0u; i < n; i++) {
-        if (i + 1u == n) {
-            /* NACK and STOP after the last byte; set while it is on the wire. */
-            TWSB_I2C->CR1 = (TWSB_I2C->CR1 & ~TWSB_I2C_CR1_ACK) | TWSB_I2C_CR1_STOP;
-        }
-        if (twsb_i2c_wait(TWSB_I2C_SR1_RXNE) != 0) {
-            return -1;
-        }
-        buf[i] = (uint8_t)TWSB_I2C->DR;
-    }
-    return 0;
+    return twsb_i2c_transfer(reg, &value, 1u, 1, TWSB_I2C_INIT_DEADLINE_US);
 }
 
 static int twsb_imu_init(void)
 {
     uint8_t who = 0u;
-    TWSB_I2C->CR1 = TWSB_I2C_CR1_SWRST; /* a register: both writes reach the peripheral */
-    /* cppcheck-suppress redundantAssignment */
-    TWSB_I2C->CR1 = 0u;
-    TWSB_I2C->CR2 = twsb_board.pclk1_hz / 1000000u; /* FREQ in MHz */
-    /* Fast mode, duty 2: SCL = PCLK1 / (3 CCR) <= 400000 Hz; TRISE 300 ns. */
-    TWSB_I2C->CCR = (1u << 15) | ((twsb_board.pclk1_hz + 3u * 400000u - 1u) / (3u * 400000u));
-    TWSB_I2C->TRISE = twsb_board.pclk1_hz / 1000000u * 300u / 1000u + 1u;
-    TWSB_I2C->CR1 = TWSB_I2C_CR1_PE;
+    twsb_delay_us(TWSB_IMU_STARTUP_US); /* before the MPU-6050's first access */
+    twsb_i2c_setup();
     /* WHO_AM_I: the MPU-6050 (0x68) and the chips with its register map for these
      * reads and writes: MPU-6500 0x70, MPU-9250 0x71, 0x72 (MPU-6050 clones), MPU-9255 0x73,
      * ICM-20689 0x98. Any other answer is an IMU fault, and the app starts latched. */
-    if (twsb_i2c_read(0x75u, &who, 1u) != 0
+    if (twsb_i2c_transfer(0x75u, &who, 1u, 0, TWSB_I2C_INIT_DEADLINE_US) != 0
         || !(who == 0x68u || who == 0x69u || (who >= 0x70u && who <= 0x73u) || who == 0x98u)) {
         return -1;
     }
@@ -184,7 +406,7 @@ int twsb_imu_read(twsb_sensors_t *s)
     uint8_t raw[14]; /* ACCEL_XOUT_H .. GYRO_ZOUT_L from register 0x3B */
     float accel[3], gyro[3];
     int i;
-    if (twsb_i2c_read(0x3Bu, raw, 14u) != 0) {
+    if (twsb_i2c_transfer(0x3Bu, raw, 14u, 0, TWSB_I2C_DEADLINE_US) != 0) {
         return -1;
     }
     for (i = 0; i < 3; i++) {

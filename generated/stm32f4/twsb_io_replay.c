@@ -27,7 +27,7 @@
  *
  * Fault injection (twsbgen pil --fault): a sixth number on a line is an event of
  * the peripheral model for that period: 1 the IMU read NACKs (fails at once),
- * 2 the I2C bus hangs (the read fails after the driver's 1 ms bounded wait),
+ * 2 the I2C bus hangs (the read fails at the driver's deadline, TWSB_I2C_DEADLINE_US),
  * 3 the read stalls 1.5 periods (the step overruns), 4 the re-arm command
  * "ARM\n" arrives on the UART, 5 the command "GO\n" does. A fault handler (twsb_safety.c) prints
  * "fault <exception number> <CCR of each motor channel>" after driving the
@@ -123,7 +123,7 @@ int twsb_imu_read(twsb_sensors_t *s)
         return -1;                     /* NACK: the driver gives up at once */
     }
     if (event == 2) {
-        twsb_replay_stall(1000000u);   /* hang: the driver's bounded wait, about 1 ms */
+        twsb_replay_stall(TWSB_I2C_DEADLINE_US * 1000u); /* hang: the driver gives up at its deadline */
         return -1;
     }
     if (event == 3) {

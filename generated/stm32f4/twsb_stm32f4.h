@@ -29,6 +29,20 @@ extern uint32_t twsb_fake_core[0x100000u / 4u];  /* 0xE0000000..0xE00FFFFF */
 #define TWSB_CORE(a) ((uintptr_t)(a))
 #endif
 
+/* The accesses a host model answers: the I2C driver's (its peripheral, its pins) and the cycle
+ * counter's. On the chip plain volatile accesses; with TWSB_FAKE_BUS (and TWSB_FAKE_REGISTERS)
+ * calls of the test's model, so it can act as RM0090's I2C master and its bus would
+ * (twsbgen's tests/i2c_bus_fake.c). */
+#ifdef TWSB_FAKE_BUS
+uint32_t twsb_fake_read(const volatile uint32_t *reg);
+void twsb_fake_write(volatile uint32_t *reg, uint32_t value);
+#define TWSB_READ(reg) twsb_fake_read(&(reg))
+#define TWSB_WRITE(reg, value) twsb_fake_write(&(reg), (value))
+#else
+#define TWSB_READ(reg) (reg)
+#define TWSB_WRITE(reg, value) ((reg) = (value))
+#endif
+
 typedef struct {
     volatile uint32_t CR, PLLCFGR, CFGR, CIR, AHB1RSTR, AHB2RSTR, AHB3RSTR, RESERVED0;
     volatile uint32_t APB1RSTR, APB2RSTR, RESERVED1[2], AHB1ENR, AHB2ENR, AHB3ENR, RESERVED2;
@@ -102,6 +116,9 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_GPIO_PUPDR_NONE 0u
 #define TWSB_GPIO_PUPDR_UP 1u
 #define TWSB_GPIO_PUPDR_DOWN 2u
+/* GPIOx_MODER (RM0090 8.4.1): the 2-bit mode of a pin, at bit 2 * pin */
+#define TWSB_GPIO_MODER_OUTPUT 1u
+#define TWSB_GPIO_MODER_AF 2u
 /* FLASH_ACR (RM0090 3.9.1) */
 #define TWSB_FLASH_ACR_LATENCY_MASK 7u
 /* TIMx (RM0090 18.4) */
@@ -112,7 +129,7 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_TIM_EGR_UG 1u
 #define TWSB_TIM_BDTR_OSSI (1u << 10)
 #define TWSB_TIM_BDTR_MOE (1u << 15)
-/* I2C (RM0090 27.6) */
+/* I2C (RM0090 27.6); SR1's error flags are rc_w0: written 0 to clear, 1 leaves them */
 #define TWSB_I2C_CR1_PE 1u
 #define TWSB_I2C_CR1_START (1u << 8)
 #define TWSB_I2C_CR1_STOP (1u << 9)
@@ -123,7 +140,11 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_I2C_SR1_BTF 4u
 #define TWSB_I2C_SR1_RXNE (1u << 6)
 #define TWSB_I2C_SR1_TXE (1u << 7)
+#define TWSB_I2C_SR1_BERR (1u << 8)
+#define TWSB_I2C_SR1_ARLO (1u << 9)
 #define TWSB_I2C_SR1_AF (1u << 10)
+#define TWSB_I2C_SR2_MSL 1u
+#define TWSB_I2C_SR2_BUSY 2u
 /* USART (RM0090 30.6) */
 #define TWSB_USART_SR_RXNE (1u << 5)
 #define TWSB_USART_SR_TXE (1u << 7)

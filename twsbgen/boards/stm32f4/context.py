@@ -22,7 +22,7 @@ from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
 from .description import Description, check_against
 
 __all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
-           "start_sequence", "watchdog_timeout"]
+           "start_sequence", "watchdog_timeout", "i2c_timing"]
 
 
 def _hex(value):
@@ -155,6 +155,26 @@ def trajectory_context(board: Description) -> dict:
             **{k: t[k] for k in t}}
 
 
+I2C_TRIES = 3   # attempts per transfer: a glitch is retried, a dead bus is not retried for long
+
+
+def i2c_timing(board: Description, period: float) -> dict:
+    """The MPU-6050 bus's time limits, us (twsb_board.h): a byte is 9 clocks; a wait for one
+    event gives up after 4 bytes' time (clock stretching included), at least 100 us; the 14-byte
+    read (START, address, register, repeated START, address, 14 data, STOP: 17 bytes and the
+    conditions) is counted as 20 bytes; a read's deadline in the control step, over its retries,
+    is the smaller of TRIES reads and three quarters of the control period (the rest is the
+    step's computing, about 1 % of a 1 ms period), but never less than one read; at
+    init every try may also wait out a busy bus and clear it (nine clocks and a START and STOP,
+    10 us each: 120 us)."""
+    byte_us = 9e6 / board.imu.i2c_hz
+    read_us = math.ceil(20 * byte_us)
+    wait_us = max(100, math.ceil(4 * byte_us))
+    return {"wait_us": wait_us, "read_us": read_us,
+            "deadline_us": max(read_us, min(I2C_TRIES * read_us, round(period * 1e6) * 3 // 4)),
+            "init_deadline_us": I2C_TRIES * (read_us + wait_us + 120), "tries": I2C_TRIES}
+
+
 def watchdog_timeout(board: Description, period: float) -> float:
     """s: the board's control.watchdog, else 50 ms or 5 periods, whichever is longer."""
     return board.safety["watchdog"] or max(0.05, 5 * period)
@@ -237,7 +257,8 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "accel_fs_sel": [2, 4, 8, 16].index(imu.accel_range_g),
         "gyro_fs_sel": [250, 500, 1000, 2000].index(imu.gyro_range_dps),
         "i2c_freq_mhz": clock.pclk1_hz // 1_000_000, "i2c_ccr": i2c_ccr, "i2c_trise": trise,
-        "i2c_fast": int(imu.i2c_hz > 100_000),
+        "i2c_fast": int(imu.i2c_hz > 100_000), "i2c": i2c_timing(board, period),
+        "i2c_scl": _pin(imu.scl), "i2c_sda": _pin(imu.sda),
         "encoders": encoders, "motors": motors, "pwm_timer": board.pwm_timer,
         "pwm_advanced": int(board.pwm_timer in ("TIM1", "TIM8")),
         "pwm_timer_apb": TIMERS[board.pwm_timer][0],
