@@ -39,7 +39,7 @@ typedef struct {
     int scl_port, scl_pin, sda_port, sda_pin;
     /* seen */
     int starts, stops, scl_clocks, line_starts, line_stops;
-    int start_while_stop_pending, acked_last, unread_bytes, misuse, resets;
+    int cr1_while_stop_pending, acked_last, unread_bytes, misuse, resets;
     int first_start_cycle;
 } fake_bus_t;
 
@@ -66,7 +66,7 @@ void fake_clear(void)
     memset(mpu, 0, sizeof mpu);
     bus.address = 0x68;
     bus.access_cycles = 20;
-    bus.stop_accesses = 4;
+    bus.stop_accesses = 6;
     bus.scl_port = 1, bus.scl_pin = 6, bus.sda_port = 1, bus.sda_pin = 9;  /* PB6, PB9 */
     bus.first_start_cycle = -1;
     mpu[0x75] = 0x68;
@@ -82,7 +82,7 @@ static int *field(const char *name)
         F(address), F(nack_address), F(arlo), F(berr), F(hold_sda), F(hang), F(access_cycles),
         F(byte_cycles), F(stop_accesses), F(scl_port), F(scl_pin), F(sda_port), F(sda_pin),
         F(starts), F(stops), F(scl_clocks), F(line_starts), F(line_stops),
-        F(start_while_stop_pending), F(acked_last), F(unread_bytes), F(misuse), F(resets),
+        F(cr1_while_stop_pending), F(acked_last), F(unread_bytes), F(misuse), F(resets),
         F(first_start_cycle),
 #undef F
     };
@@ -108,13 +108,13 @@ static int busy(void)
     return msl != 0u || bus.hold_sda > 0 || bus.hang;
 }
 
-/* The STOP condition on the bus: the master lets go. */
+/* The STOP condition on the bus: the master lets go (BUSY drops); CR1's STOP bit clears three
+ * accesses later (RM0090 does not order the two: the model takes the order that needs the wait). */
 static void stop_now(void)
 {
     if (phase == RX && last_acked) {
         bus.acked_last++;     /* a master receiver must NACK its last byte */
     }
-    cr1 &= ~TWSB_I2C_CR1_STOP;
     msl = 0u;
     phase = IDLE;
     rx_more = 0;
@@ -142,7 +142,7 @@ static void receive(void)
         rx_more = last_acked;
     }
     if ((cr1 & TWSB_I2C_CR1_STOP) && msl && stop_countdown == 0) {
-        stop_countdown = bus.stop_accesses > 0 ? bus.stop_accesses : 1;
+        stop_countdown = bus.stop_accesses > 4 ? bus.stop_accesses : 4;
     }
 }
 
@@ -156,6 +156,9 @@ static void reset_peripheral(void)
 static void write_cr1(uint32_t value)
 {
     uint32_t old = cr1;
+    if (stop_countdown > 0) {
+        bus.cr1_while_stop_pending++;         /* RM0090 27.6.1: no CR1 write until STOP clears */
+    }
     if (value & TWSB_I2C_CR1_SWRST) {
         reset_peripheral();
         cr1 = TWSB_I2C_CR1_SWRST;
@@ -169,9 +172,6 @@ static void write_cr1(uint32_t value)
         return;
     }
     if ((value & TWSB_I2C_CR1_START) && !(old & TWSB_I2C_CR1_START)) {
-        if (stop_countdown > 0) {
-            bus.start_while_stop_pending++;   /* RM0090 27.6.1: may be lost */
-        }
         if (bus.hang || (!msl && bus.hold_sda > 0)) {
             return;                           /* the bus is held: START waits, SB never comes */
         }
@@ -320,8 +320,13 @@ static void gpio_write(uint32_t address, uint32_t value)
 static void tick(void)
 {
     spend(bus.access_cycles);
-    if (stop_countdown > 0 && --stop_countdown == 0) {
-        stop_now();
+    if (stop_countdown > 0) {
+        stop_countdown--;
+        if (stop_countdown == 3) {
+            stop_now();
+        } else if (stop_countdown == 0) {
+            cr1 &= ~TWSB_I2C_CR1_STOP;
+        }
     }
     *periph(I2C_BASE) = cr1;                /* what a test reads back */
     *periph(I2C_BASE + 0x14u) = sr1;

@@ -74,9 +74,9 @@ class Bus:
         return self.lib.twsb_imu_read(ctypes.byref(s)), s
 
     def clean(self):
-        """RM0090's order kept: no START while a STOP is pending, the last byte NACKed, every
-        byte received read, no flag cleared the wrong way."""
-        return all(self[k] == 0 for k in ("start_while_stop_pending", "acked_last",
+        """RM0090's order kept: no CR1 write while a STOP is pending (27.6.1), the last byte
+        NACKed, every byte received read, no flag cleared the wrong way."""
+        return all(self[k] == 0 for k in ("cr1_while_stop_pending", "acked_last",
                                            "unread_bytes", "misuse"))
 
 

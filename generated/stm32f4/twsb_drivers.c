@@ -150,7 +150,8 @@ static int twsb_i2c_fail(int why)
     twsb_i2c_counts.busy += why == TWSB_I2C_BUSY;
     twsb_i2c_counts.timeouts += why == TWSB_I2C_TIMEOUT;
     TWSB_WRITE(TWSB_I2C->SR1, 0xFFFFu & ~TWSB_I2C_ERRORS); /* rc_w0: 0 clears, 1 leaves */
-    if ((TWSB_READ(TWSB_I2C->SR2) & TWSB_I2C_SR2_MSL) != 0u) {
+    if ((TWSB_READ(TWSB_I2C->SR2) & TWSB_I2C_SR2_MSL) != 0u
+        && (TWSB_READ(TWSB_I2C->CR1) & TWSB_I2C_CR1_STOP) == 0u) { /* not a second STOP */
         twsb_i2c_cr1(TWSB_I2C_CR1_STOP, 0u);
     }
     return why;
@@ -347,6 +348,9 @@ static void twsb_i2c_recover(void)
 static int twsb_i2c_transfer(uint8_t reg, uint8_t *buf, uint32_t n, int write, uint32_t deadline_us)
 {
     uint32_t attempt;
+    if (n == 0u || (!write && n == 2u)) {
+        return -1; /* RM0090's 2-byte read (POS) is not needed here */
+    }
     twsb_i2c_end = twsb_cycles() + twsb_us_cycles(deadline_us);
     for (attempt = 0u; attempt < TWSB_I2C_TRIES; attempt++) {
         int e;
