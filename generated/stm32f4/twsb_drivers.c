@@ -68,8 +68,8 @@ static void twsb_gpio_init(void)
 /*
  * Polled master transfers (RM0090 27.3.3), every wait timed in microseconds on twsb_cycles()
  * at the clock running (twsb_board.cycles_hz). Before a START: a STOP still pending from the
- * last transfer is waited out (RM0090 27.6.1: START set while STOP is pending can be lost) and
- * the bus must be idle (SR2 BUSY). NACK (AF), a bus error (BERR) and lost arbitration (ARLO)
+ * last transfer is waited out (RM0090 27.6.1: no CR1 write until it clears, or a second STOP
+ * may be requested and the START lost) and the bus must be idle (SR2 BUSY). NACK (AF), a bus error (BERR) and lost arbitration (ARLO)
  * end a transfer at once; they are counted and cleared (rc_w0), and a master still holding
  * the bus sends a STOP. A transfer is tried up to TWSB_I2C_TRIES times within its deadline
  * (twsb_board.h); after any failure but a NACK the peripheral is reset, and a bus held low
