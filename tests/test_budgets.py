@@ -122,3 +122,94 @@ def test_a_scenario_that_would_exhaust_memory_is_refused_with_the_number(tmp_pat
     status, _, err = run_cli("--max-memory", "lots", "simulate", EXAMPLES / "paper_sim.toml",
                              "--controller", EXAMPLES / "anpd_gains.toml", "--out", out)
     assert status == 2 and "not a size" in err
+
+
+def _no_derive(monkeypatch):
+    """Deriving fails the test: a refusal must come before the model is built."""
+    import twsbgen.model
+
+    def derive(*args, **kwargs):
+        raise AssertionError("derived before the budget was checked")
+    monkeypatch.setattr(twsbgen.model, "derive", derive)
+
+
+TUNE_CASES = {   # (options, scenario file text or None, where the line points, problem)
+    "scenario_duration": ((), "duration = 1e7\n", "{scenario}: duration: ",
+                          "a run of 1000000000 control periods"),
+    "population": (("--population", "100000000"), None, "--population: ",
+                   "a batch of 100000000 runs"),
+    "generations": (("--generations", "1000000000"), None, "--generations: ",
+                    "the GA's record of 20000000020 gain sets"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(TUNE_CASES))
+def test_tune_refuses_a_budget_before_it_derives(tmp_path, run_cli, monkeypatch, name):
+    """Issue 28 item 4: tune had no budget (a 1e7 s scenario reached 8-10 GB, --population 1e8
+    grew 35 MB/s); the refusal is one line naming the option or the file and key."""
+    options, text, where, problem = TUNE_CASES[name]
+    scenario = tmp_path / "long.toml"
+    if text:
+        scenario.write_text(text)
+        options = (*options, "--scenario", scenario)
+    _no_derive(monkeypatch)
+    out = tmp_path / "out"
+    status, _, err = run_cli("tune", EXAMPLES / "paper_sim.toml", "--controller",
+                             EXAMPLES / "anpd_gains.toml", *options, "--no-progress", "--out", out)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert where.format(scenario=scenario) in err and problem in err and "GiB" in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["simulate", "analyze", "bound"])
+def test_a_long_duration_is_refused_naming_the_option_before_deriving(tmp_path, run_cli,
+                                                                       monkeypatch, command):
+    """Issue 28: the memory refusals named no file or key, and analyze's came after deriving."""
+    _no_derive(monkeypatch)
+    out = tmp_path / "out"
+    status, _, err = run_cli(command, EXAMPLES / "paper_sim.toml", "--controller",
+                             EXAMPLES / "anpd_gains.toml", "--duration", "1e7", "--out", out)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--duration: a run of 1000000000 control periods" in err, err
+    assert not out.exists()
+
+
+def test_a_long_scenario_file_is_refused_naming_the_file_and_key(tmp_path, run_cli, monkeypatch):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text("duration = 1e7\n")
+    _no_derive(monkeypatch)
+    out = tmp_path / "out"
+    status, _, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller",
+                             EXAMPLES / "anpd_gains.toml", "--scenario", scenario, "--out", out)
+    assert_user_error(status, err, scenario, "duration", "1000000000 control periods", out)
+
+
+@pytest.mark.parametrize("text", ["a = " + "{b = " * 5000 + "1" + "}" * 5000,
+                                  "a = " + "[" * 40 + "1" + "]" * 40],
+                         ids=["inline_tables_5000", "arrays_40"])
+def test_deep_toml_nesting_is_refused_in_one_line(tmp_path, run_cli, text):
+    """Issue 28: an inline table nested 5,000 deep was a RecursionError traceback."""
+    robot = tmp_path / "robot.toml"
+    robot.write_text(text + "\n")
+    out = tmp_path / "out"
+    status, _, err = run_cli("derive", robot, "--out", out)
+    assert_user_error(status, err, robot, None, "nested more than 32 deep", out)
+
+
+def test_a_name_of_the_generated_code_is_refused_naming_its_key(tmp_path, run_cli):
+    """Issue 28: "parameter name 'int' is a C or Python keyword" named no file or key."""
+    robot = tmp_path / "robot.toml"
+    robot.write_text(ROBOT.replace("Mc = {", 'int = { value = 1.0, unit = "kg" }\nMc = {', 1))
+    out = tmp_path / "out"
+    status, _, err = run_cli("derive", robot, "--out", out)
+    assert_user_error(status, err, robot, "parameters.int", "C or Python keyword", out)
+
+
+def test_analyze_on_a_negative_inertia_robot_is_one_line(tmp_path, run_cli):
+    """Issue 28: analyze on a negative-inertia robot was a LinAlgError traceback."""
+    robot = tmp_path / "robot.toml"
+    robot.write_text(ROBOT.replace(JC, '"-4*Mc*h**2/3"'))
+    out = tmp_path / "out"
+    status, _, err = run_cli("analyze", robot, "--controller", EXAMPLES / "anpd_gains.toml",
+                             "--out", out)
+    assert_user_error(status, err, robot, "energy.kinetic", "not positive definite", out)

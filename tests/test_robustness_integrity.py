@@ -351,3 +351,18 @@ def test_sigint_at_any_moment_exits_130_with_one_line_and_resume_completes(whole
         assert (out / "samples.csv").read_bytes() == (reference / "samples.csv").read_bytes()
     else:
         assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.slow
+def test_a_folder_in_place_of_a_chunk_is_named_by_the_chunk_not_a_temporary_file(whole, tmp_path,
+                                                                                 run_cli):
+    """Issue 28, Tracebacks: a directory where a chunk goes was reported under the .tmp name of
+    the file that was to replace it."""
+    out = partial_copy(whole, tmp_path)
+    chunk = out / "chunks" / "chunk-000001.npz"
+    chunk.unlink()
+    (chunk / "inside").mkdir(parents=True)
+    status, _, err = run_cli("robustness", "--resume", out, "--no-progress")
+    assert status == 2, err
+    line = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and "chunk-000001.npz" in line and ".tmp" not in line, err

@@ -40,8 +40,9 @@ def format_size(nbytes) -> str:
     return f"{nbytes} B"
 
 
-def require_memory(nbytes, what):
-    """Refuse ``what`` (a phrase: "the scenario (10 s at ...)") if it needs more than the limit."""
+def require_memory(nbytes, what, where=None):
+    """Refuse ``what`` (a phrase: "the scenario (10 s at ...)") if it needs more than the limit;
+    ``where`` names who asked for the size ("file.toml: duration", "--population")."""
     if nbytes > max_memory:
-        raise TwsbError(f"{what} needs about {format_size(nbytes)} of memory, more than the limit "
+        raise TwsbError(f"{where + ': ' if where else ''}{what} needs about {format_size(nbytes)} of memory, more than the limit "
                         f"of {format_size(max_memory)} (raise it with twsbgen --max-memory SIZE)")

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import tomllib
 from pathlib import Path
 
 from .errors import SpecError, TwsbError
 from .simulate import CASES, PULSES, SHAPES, Scenario
 from .simulate.scenario import ScenarioValueError
-from .spec import free_text, number, read_toml, table
+from .spec import free_text, number, parse_toml, read_toml, table
 from .text import MAX_DESCRIPTION
 
 __all__ = ["PRESETS", "load_scenario", "read_scenario", "scenario_from_text", "preset"]
@@ -74,11 +73,7 @@ def read_scenario(path, spec=None):
 
 def scenario_from_text(text: str, path, spec=None) -> Scenario:
     """The Scenario of a scenario file's ``text``, errors naming ``path`` (where it came from)."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, None, f"malformed TOML: {exc}") from None
-    return _scenario(data, Path(path), spec)
+    return _scenario(parse_toml(text, path), Path(path), spec)
 
 
 def _scenario(data, path, spec):

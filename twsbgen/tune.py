@@ -625,7 +625,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     saved_state = random.getstate()
     random.seed(config.seed)
     bar = None
-    # history[g] = (g, best J, mean J, survivors of generation g). Appending a record is the one
+    # history[g] = (g, best J, mean J, survivors of generation g; the last's alone kept). Appending a record is the one
     # step that commits a generation, so an interrupt anywhere leaves a consistent state.
     history = []
     interrupted = False
@@ -651,6 +651,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
                 evaluate(offspring)
                 history.append(generation_record(
                     generation, toolbox.select(parents + offspring, config.population)))
+                history[-2] = history[-2][:3]   # only the last survivors are read: memory stays flat
                 bar.set_postfix_str(f"best J {history[-1][1]:.6g}", refresh=False)
                 bar.update(1)
         except KeyboardInterrupt:

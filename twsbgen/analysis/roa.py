@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import TwsbError
 
-__all__ = ["OUTCOMES", "OUTCOME_OF", "classify", "initial_carries", "roa_outcomes", "roa_grid",
+__all__ = ["OUTCOMES", "OUTCOME_OF", "ROA_CHUNK", "classify", "initial_carries", "roa_outcomes", "roa_grid",
            "ellipse_inside", "outcome_counts"]
 
 #: the classes, in the order of their integer codes
@@ -59,8 +59,12 @@ def initial_carries(loop, pitch, rate, position=None, velocity=None):
                       np.zeros((2 * loop.actuation_delay, B)), np.zeros((loop.law_states, B))])
 
 
+#: runs of the map simulated in one batch (the last padded to the same size)
+ROA_CHUNK = 500
+
+
 def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None, threads=2,
-                 chunk=500):
+                 chunk=None):
     """Outcome codes for runs of ``duration`` s from the initial states given as arrays."""
     from ..simulate import Scenario
     pitch, rate = np.asarray(pitch, float).ravel(), np.asarray(rate, float).ravel()
@@ -71,7 +75,7 @@ def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None,
     cp, p = loop.control_parameters(), loop.numeric.p0
     codes = []
     total = len(pitch)
-    chunk = min(chunk, total)
+    chunk = min(chunk or ROA_CHUNK, total)
     # the last chunk is padded to the same size: one compiled batch function for all chunks
     pad = (-total) % chunk
     extend = (lambda a: None if a is None else np.concatenate([np.asarray(a, float).ravel(),

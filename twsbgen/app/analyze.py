@@ -91,6 +91,7 @@ def analyze(robot: RobotSpec | Model, controller: ControllerSpec | None = None,
     from ..analysis.lqr import LQRWeights
     from ..analysis.requirement import DEFAULT_REQUIREMENT
     weights = options.weights if options.weights is not None else LQRWeights()
+    _require_runs(robot, controller, options)
     model = model_of(robot)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -106,3 +107,19 @@ def analyze(robot: RobotSpec | Model, controller: ControllerSpec | None = None,
         with output_dir(out) as tmp:
             write_report(result, tmp, options.command)
     return result
+
+
+def _require_runs(robot, controller, options):
+    """The runs analyze makes, sized before anything is derived (simulate.require_runs): cases 1
+    and 2 of ``options.duration``, and with --roa the map's batches (analysis.roa's chunks)."""
+    from ..analysis.roa import ROA_CHUNK
+    from ..analysis.run import default_controller
+    from ..simulate import Scenario, require_runs, scenario_steps
+    from .inputs import spec_of
+    spec, c = spec_of(robot), controller or default_controller()
+    require_runs(spec, c, scenario_steps(Scenario(duration=options.duration), c.period), 1,
+                 "--duration")
+    if options.roa is not None:
+        points = options.roa.points[0] * options.roa.points[1]
+        require_runs(spec, c, scenario_steps(Scenario(duration=options.roa.duration), c.period),
+                     min(points, ROA_CHUNK), "--roa-duration")

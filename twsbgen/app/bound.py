@@ -78,7 +78,11 @@ def bound(robot: RobotSpec | Model, controller: ControllerSpec, scenario: Scenar
     from ..simulate import ClosedLoop, pulse_bound
     from .inputs import model_of, spec_of
 
+    from ..simulate import require_runs, scenario_steps
     scenario = scenario.validate()
+    # the warm starts are runs of the scenario: sized before anything is derived
+    require_runs(spec_of(robot), controller, scenario_steps(scenario, controller.period), 1,
+                 "--duration")
     model = model_of(robot)
     rows, starts = law_runs(model, {law: controller_as(model, controller, law) for law in options.laws},
                             scenario)

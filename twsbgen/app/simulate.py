@@ -155,7 +155,8 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
     if painter is None and out is not None:
         painter = Painter()
     with painter if painter is not None else contextlib.nullcontext():
-        from ..simulate import ClosedLoop, pulse_bound, require_pulse, sweep_pulse
+        from ..simulate import (ClosedLoop, pulse_bound, require_pulse, require_runs,
+                                scenario_steps, sweep_pulse)
         from ..spec import ControllerSpec, RobotSpec
 
         spec = robot if isinstance(robot, RobotSpec) else robot.spec
@@ -177,6 +178,9 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
                             "(cases 1 and 2, or a scenario file without [noise])")
         if options.sweep_pulse is not None:
             require_pulse(scenario)
+        for c in controllers.values():      # sized before anything is derived or built
+            require_runs(spec, c, scenario_steps(scenario, c.period), 1,
+                         f"{scenario_file}: duration" if scenario_file else "--duration")
         if isinstance(robot, RobotSpec):
             loops = {law: ClosedLoop.load(spec, c) for law, c in controllers.items()}
         else:

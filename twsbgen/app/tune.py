@@ -24,6 +24,10 @@ if TYPE_CHECKING:
 
 __all__ = ["TuneOptions", "objective_scenarios", "tune"]
 
+# Bytes the GA keeps per gain set it evaluates (the memo's entry: genes, fitness, dict slot;
+# measured 300 with tracemalloc): a tune of P sets over G generations keeps about P (G + 1) of them.
+BYTES_PER_SET = 400
+
 _NOT_WITH_ROBUST = ("--scenario and --robust do not combine: name the scenario files in the "
                     "campaign ([scenarios] files), whose runs --robust scores")
 
@@ -55,16 +59,21 @@ class TuneOptions:
             raise TwsbError(f"--robust-samples must be at least 1, got {self.robust_samples}")
 
 
-def objective_scenarios(paths, spec: RobotSpec, robust=None) -> tuple:
+def objective_scenarios(paths, spec: RobotSpec, robust=None, controller=None) -> tuple:
     """GAConfig.scenarios of scenario files: ((name, Scenario), ...), each named by its file's
-    stem and checked against ``spec``'s disturbances. TwsbError with ``robust`` (a campaign's
-    runs are its own scenario files), on two files of one name, or a bad file (SpecError)."""
+    stem and checked against ``spec``'s disturbances (and with ``controller``, its run against
+    the memory limit: simulate.require_runs). TwsbError with ``robust`` (a campaign's runs are
+    its own scenario files), on two files of one name, or a bad file (SpecError)."""
     if not paths:
         return ()
     if robust is not None:
         raise TwsbError(_NOT_WITH_ROBUST)
     from ..scenarios import load_scenario
     scenarios = tuple((Path(p).stem, load_scenario(p, spec)) for p in paths)
+    if controller is not None:      # a file too long for one run is the file's duration
+        from ..simulate import require_runs, scenario_steps
+        for p, (_, s) in zip(paths, scenarios):
+            require_runs(spec, controller, scenario_steps(s, controller.period), 1, f"{p}: duration")
     if len({name for name, _ in scenarios}) != len(scenarios):
         raise TwsbError("two --scenario files have the same name")
     return scenarios
@@ -93,6 +102,8 @@ def tune(robot: RobotSpec | Model, controller: ControllerSpec, config: GAConfig,
     config = config.validate()
     if options.robust is not None and config.scenarios:
         raise TwsbError(_NOT_WITH_ROBUST)
+    _require_budget(config, spec_of(robot), controller,
+                   options.robust_samples if options.robust is not None else 1)
     model = model_of(robot)
     evaluator = None
     if options.robust is not None:
@@ -114,3 +125,23 @@ def tune(robot: RobotSpec | Model, controller: ControllerSpec, config: GAConfig,
         from ..reports.tune import write_outputs
         write_outputs(result, out, spec_of(robot))
     return result
+
+
+def _require_budget(config: GAConfig, spec, controller, runs_per_set=1):
+    """Refuse, before anything is derived or allocated, a tuning of ``controller`` on ``spec`` (a
+    description) whose batches would not fit the memory limit (twsbgen.limits): each case of the
+    objective runs ``config.population`` x ``runs_per_set`` (drawn robots with --robust) closed
+    loops at once (simulate.require_runs); or whose memo of evaluated sets (BYTES_PER_SET each,
+    population x (generations + 1)) would not. The one line names the option that sized it. A
+    scenario file too long for a single run is its file's: :func:`objective_scenarios`."""
+    from ..limits import require_memory
+    from ..simulate import Scenario, require_runs, scenario_steps
+    scenarios = ([s for _, s in config.scenarios] if config.scenarios
+                 else [Scenario(case=c, pulse=config.pulse) for c in config.cases])
+    steps = max(scenario_steps(s, controller.period) for s in scenarios)
+    require_runs(spec, controller, steps, config.population * runs_per_set,
+                 "--population" + (" x --robust-samples" if runs_per_set > 1 else ""))
+    sets = config.population * (config.generations + 1)
+    require_memory(BYTES_PER_SET * sets, f"the GA's record of {sets} gain sets "
+                   f"({config.population} per generation, {config.generations} generations)",
+                   "--generations")

@@ -25,19 +25,13 @@ import sympy as sp
 from sympy.logic.boolalg import Boolean, BooleanFalse, BooleanTrue
 
 from ..controllers import ControlLaw
+from ..spec.expressions import C_KEYWORDS
 from .printers import FUNCTIONS, MAX_PRODUCT_POWER, EmitError
 
 __all__ = ["Assignment", "Program", "build_program", "hoist_parameter_terms", "lower",
            "temporaries", "OUTPUTS"]
 
 OUTPUTS = ("torque_left", "torque_right")
-C_KEYWORDS = frozenset("""
-    auto break case char const continue default do double else enum extern float for goto if
-    inline int long register restrict return short signed sizeof static struct switch typedef
-    union unsigned void volatile while _Bool _Complex _Imaginary
-    bool true false NULL NAN INFINITY HUGE_VAL HUGE_VALF errno isfinite isnan isinf signbit
-    fpclassify math_errhandling
-""".split())
 # Local names of the printed step functions (C and Python).
 RESERVED_LOCALS = frozenset({"c", "p", "m", "r", "d", "out", "status", "np", "f32", "self",
                              "math", "left", "right"})

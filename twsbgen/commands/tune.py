@@ -77,8 +77,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound
 
     spec = load_robot(robot)
-    scenarios = objective_scenarios(scenario_files, spec, robust)
     gains = load_controller(controller, **({"law": law} if law else {}))
+    scenarios = objective_scenarios(scenario_files, spec, robust, gains)
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),

@@ -27,12 +27,17 @@ def chunk_path(out, index):
 
 
 def atomic_write(path, write):
+    """Write ``path`` whole or not at all: ``write(tmp)`` a temporary file beside it, renamed
+    over it. An error names ``path``, not the temporary file (a folder in a chunk's place)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -12,7 +12,7 @@ reads from where it lives.
 from __future__ import annotations
 
 from ..result import Result
-from .loop import IMAGE_SOURCES, ClosedLoop
+from .loop import IMAGE_SOURCES, ClosedLoop, require_runs, scenario_steps
 from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives)
 from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_physics,
@@ -34,5 +34,5 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
            "QUIET_FRACTION", "CYCLE_KEYS", "oscillations", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
            "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES",
-           "pulse_impulse", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
+           "pulse_impulse", "require_runs", "scenario_steps", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
            "loop_pulse_physics", "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "sweep_pulse"]

@@ -35,7 +35,7 @@ if TYPE_CHECKING:       # SymPy-built; imported where a loop is built, not where
     from ..model import Model
     from ..numeric import NumericModel
 
-__all__ = ["ClosedLoop", "IMAGE_SOURCES"]
+__all__ = ["ClosedLoop", "IMAGE_SOURCES", "require_runs", "scenario_steps"]
 
 #: the modules whose code builds a loop's period function (this one, the law, the model and
 #: how a description is read): a loop image's cache key holds their source
@@ -379,7 +379,7 @@ class ClosedLoop:
     def _scenario_inputs(self, scenario: Scenario):
         scenario.validate()
         c = self.controller
-        steps = int(round(scenario.duration / c.period))
+        steps = scenario_steps(scenario, c.period)
         self.require_size(steps)
         t = np.arange(steps) * c.period
         ref = reference_of(scenario, t)
@@ -389,15 +389,8 @@ class ClosedLoop:
         return t, ref, xi, measurement_noise(scenario, steps)
 
     def require_size(self, steps: int, runs: int = 1):
-        """Refuse a run (or a batch of ``runs``) of ``steps`` periods that has no period, or whose
-        inputs and outputs (disturbance at each substep, reference, noise, outputs, as doubles)
-        would not fit the memory limit (twsbgen.limits)."""
-        if steps < 1:
-            raise TwsbError(f"the scenario is shorter than one control period ({self.controller.period:g} s)")
-        per_period = self.k * self.substeps + 3 + 6 + 6 + 1
-        require_memory(2 * 8 * per_period * steps * runs,
-                       f"{runs} run(s) of {steps} control periods" if runs > 1 else
-                       f"a run of {steps} control periods")
+        """Refuse a run (or a batch of ``runs``) of ``steps`` periods (:func:`require_runs`)."""
+        require_runs(self.spec, self.controller, steps, runs)
 
     def pulse(self, scenario: Scenario, t):
         """Case 2's disturbance at times ``t`` (s) on this robot (twsbgen.simulate.scenario.pulse_at)."""
@@ -575,3 +568,23 @@ def _all_finite(values):
         out = ca.logic_and(out, ca.fabs(v) < ca.inf)
     return out
 
+
+def require_runs(spec: RobotSpec, controller: ControllerSpec, steps, runs=1, where=None):
+    """Refuse a run (or a batch of ``runs``) of ``steps`` control periods of ``controller`` on
+    ``spec`` (a description: nothing derived) that has no period, or whose inputs and outputs
+    (disturbance at each substep, reference, noise, outputs, as doubles, twice for the copies)
+    would not fit the memory limit (twsbgen.limits). ``where`` names who set the size (a file
+    and key, an option). The one estimate of a run's memory: simulate, tune and analyze ask it
+    before they derive or allocate, ClosedLoop.batch again before each batch."""
+    if steps < 1:
+        raise TwsbError(f"{where + ': ' if where else ''}the scenario is shorter than one control "
+                        f"period ({controller.period:g} s)")
+    per_period = len(spec.disturbances) * controller.substeps + 3 + 6 + 6 + 1
+    require_memory(2 * 8 * per_period * steps * runs,
+                   f"a batch of {runs} runs of {steps} control periods" if runs > 1 else
+                   f"a run of {steps} control periods", where)
+
+
+def scenario_steps(scenario: Scenario, period) -> int:
+    """Control periods of ``scenario``'s horizon at ``period`` (s)."""
+    return int(round(scenario.duration / period))

@@ -1,7 +1,7 @@
 """Robot and controller descriptions (TOML), read and validated: one module per job.
 
 ``expressions`` the whitelisted expression parser and its budgets; ``files`` reading a
-description file and the checked lookups of its values (read_toml, table, number, free_text);
+description file and the checked lookups of its values (read_toml, parse_toml, table, number, free_text);
 ``robot`` the robot description (RobotSpec, roles, load_robot, robot_summary); ``controller``
 the controller description (CONTROLLER_FIELDS, ControllerSpec, load_controller). This package
 re-exports their names, so ``from twsbgen.spec import load_robot`` reads from where it lives.
@@ -18,7 +18,7 @@ from .controller import (ANGLE_UNITS, CONTROL_PARAMETERS, CONTROLLER_DEFAULTS, C
                          validate_controller)
 from .expressions import (CONSTANTS, FUNCTIONS, MAX_CONSTANT, MAX_DEPTH, MAX_EXPRESSION, MAX_NODES,
                           MAX_POWER, MAX_TERMS, NAME, expression_size, identifier, parse_expression)
-from .files import MAX_FILE_BYTES, free_text, number, read_toml, table
+from .files import MAX_FILE_BYTES, MAX_NESTING, free_text, number, parse_toml, read_toml, table
 from .robot import (ACCEPTED_STRUCTURES, EXPRESSION_FIELDS, POSITIVE_UNITS, ROBOT_NAME, ROLES,
                     SLOT_ROLES, SUMMARY_SOURCES, Declared, Parameter, RobotSpec, Structure,
                     load_robot, robot_structure, robot_summary, with_expressions)
@@ -28,7 +28,7 @@ __all__ = [
     "FUNCTIONS", "CONSTANTS", "MAX_EXPRESSION", "MAX_NODES", "MAX_DEPTH", "MAX_CONSTANT",
     "MAX_POWER", "MAX_TERMS", "NAME", "parse_expression", "expression_size", "identifier",
     # files
-    "MAX_FILE_BYTES", "read_toml", "table", "number", "free_text",
+    "MAX_FILE_BYTES", "MAX_NESTING", "read_toml", "parse_toml", "table", "number", "free_text",
     # robot
     "ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES",
     "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",

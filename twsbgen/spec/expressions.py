@@ -11,6 +11,7 @@ docs/robot-spec.md.
 from __future__ import annotations
 
 import ast
+import keyword
 import math
 import re
 
@@ -18,7 +19,7 @@ from ..errors import SpecError
 from ..text import visible
 
 __all__ = ["FUNCTIONS", "CONSTANTS", "MAX_EXPRESSION", "MAX_NODES", "MAX_DEPTH", "MAX_CONSTANT",
-           "MAX_POWER", "MAX_TERMS", "NAME", "parse_expression", "expression_size", "identifier"]
+           "MAX_POWER", "MAX_TERMS", "NAME", "C_KEYWORDS", "parse_expression", "expression_size", "identifier"]
 
 # Whitelisted functions of spec expressions and the SymPy function each one builds (by name:
 # SymPy is imported where expressions are parsed, so that a plain description, robot_summary,
@@ -28,6 +29,15 @@ FUNCTIONS = {
     "sqrt": "sqrt", "abs": "Abs", "sign": "sign",
 }
 CONSTANTS = {"pi": "pi"}
+# Names a declared name must not take: it becomes a C struct field and a Python name of the
+# generated code (C keywords, <math.h>'s and <stdbool.h>'s macros; Python's: keyword.iskeyword).
+C_KEYWORDS = frozenset("""
+    auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef
+    union unsigned void volatile while _Bool _Complex _Imaginary
+    bool true false NULL NAN INFINITY HUGE_VAL HUGE_VALF errno isfinite isnan isinf signbit
+    fpclassify math_errhandling
+""".split())
 
 # Budgets: what one expression may ask of the parser and of SymPy before it is refused with a
 # clear error, instead of hanging or exhausting memory (a robot needs far less than this).
@@ -198,4 +208,7 @@ def identifier(name, path, key):
                         "digits and _, starting with a letter, at most 64 characters)")
     if name in FUNCTIONS or name in CONSTANTS:
         raise SpecError(path, key, f"'{name}' is reserved (a function or constant name)")
+    if name in C_KEYWORDS or keyword.iskeyword(name):
+        raise SpecError(path, key, f"'{name}' is a C or Python keyword, a name of the generated "
+                        "code: rename it")
     return name

@@ -1,6 +1,7 @@
 """Reading a description file and the checked lookups every loader makes of its values.
 
-:func:`read_toml` reads a bounded, regular TOML file (its data and the SHA-256 of its bytes);
+:func:`read_toml` reads a bounded, regular TOML file (its data and the SHA-256 of its bytes),
+:func:`parse_toml` a TOML text (both refuse nesting deeper than MAX_NESTING);
 :func:`table`, :func:`number` and :func:`free_text` give a section, a finite number and a line of
 free text, or a SpecError naming the file and the key. The robot, controller, scenario, campaign
 and board loaders all read with them.
@@ -18,9 +19,11 @@ from pathlib import Path
 from ..errors import SpecError
 from ..text import visible
 
-__all__ = ["MAX_FILE_BYTES", "read_toml", "table", "number", "free_text"]
+__all__ = ["MAX_FILE_BYTES", "MAX_NESTING", "read_toml", "parse_toml", "table", "number",
+           "free_text"]
 
 MAX_FILE_BYTES = 1 << 20         # a description file
+MAX_NESTING = 32                 # tables and arrays inside each other (a description needs 4)
 
 
 def free_text(value, path, key, limit):
@@ -52,9 +55,31 @@ def read_toml(path):
     if len(text) > MAX_FILE_BYTES:
         raise SpecError(path, None, f"file is larger than {MAX_FILE_BYTES} bytes")
     try:
-        return tomllib.loads(text.decode("utf-8")), hashlib.sha256(text).hexdigest()
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        decoded = text.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise SpecError(path, None, f"malformed TOML: {exc}") from None
+    return parse_toml(decoded, path), hashlib.sha256(text).hexdigest()
+
+
+def parse_toml(text, path):
+    """The data of TOML ``text`` (from the file ``path``); SpecError naming the file when it is
+    malformed or nested deeper than MAX_NESTING (tomllib recurses once per level: 5,000 nested
+    inline tables were a RecursionError)."""
+    too_deep = SpecError(path, None, f"malformed TOML: tables or arrays nested more than "
+                                     f"{MAX_NESTING} deep")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, None, f"malformed TOML: {exc}") from None
+    except RecursionError:
+        raise too_deep from None
+    level = [data]
+    for _ in range(MAX_NESTING):    # breadth first, no recursion of our own
+        level = [v for x in level for v in (x.values() if isinstance(x, dict) else x)
+                 if isinstance(v, (dict, list))]
+        if not level:
+            return data
+    raise too_deep
 
 
 def table(data, key, path, required=True):
