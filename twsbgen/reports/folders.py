@@ -4,13 +4,17 @@ deterministic headers of generated files."""
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
+import functools
 import os
 import shutil
 from pathlib import Path
 
 from ..errors import TwsbError
 
-__all__ = ["output_dir", "write_files", "header_lines", "written", "written_line", "MANIFEST"]
+__all__ = ["output_dir", "write_files", "header_lines", "written", "written_line", "MANIFEST",
+           "exchange"]
 
 
 MANIFEST = ".twsbgen-output"   # in each output folder: the files the command wrote
@@ -20,15 +24,18 @@ _STAGE = ".twsbgen-"            # prefix of the staging and previous-output fold
 @contextlib.contextmanager
 def output_dir(target, user_files=()):
     """Yield an empty staging folder beside ``target``; on success, make it ``target`` in one
-    rename, on error remove it.
+    step, on error remove it.
 
     A reader, or a run killed at any moment (SIGKILL included), sees the previous output or the
-    new one, never a mix. Files in ``target`` that the previous run did not write (its MANIFEST
-    says which it did) are the user's: they are carried into the new folder by hard link. Stale
-    staging folders of dead runs are removed, and a previous output left aside by a run killed
-    between its two renames is put back, before anything else happens. ``user_files``: names
-    the command writes only as a starting point for the user (left out of the MANIFEST, so the
-    next run keeps them as the user's).
+    new one, never a mix, and never no folder: an existing ``target`` is swapped with the
+    staging folder by one atomic exchange (:func:`exchange`, renameat2 RENAME_EXCHANGE), then
+    the old one is removed. Where the system has no exchange, two renames (target aside, staging
+    in): a run killed between them leaves no ``target``, and the next run puts the old one back
+    before anything else happens. What in ``target`` the previous run did not write (its MANIFEST
+    says what it did) is the user's and is carried into the new folder: files by hard link,
+    symbolic links as links, empty folders (:func:`_carry_users`). Stale staging folders of dead
+    runs are removed first. ``user_files``: names the command writes only as a starting point
+    for the user (left out of the MANIFEST, so the next run keeps them as the user's).
     """
     target = Path(target)
     if _contains_cwd(target):
@@ -97,22 +104,77 @@ def _commit(staging, target, user_files):
     ours = set(written) | {MANIFEST} | {name for name in user_files if (staging / name).exists()}
     previous = target / MANIFEST
     generated = set(previous.read_text().splitlines()) if previous.is_file() else set()
-    for path in sorted(target.rglob("*")):
-        name = str(path.relative_to(target))
-        if path.is_dir() or name in ours or name in generated or name.startswith(_STAGE):
-            continue
-        dest = staging / name                       # the user's file: keep it
-        if dest.exists():
-            continue
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            os.link(path, dest)
-        except OSError:
-            shutil.copy2(path, dest)
+    _carry_users(target, staging, ours | generated)
+    if exchange(staging, target):   # one step: target is the old folder, then the new one
+        shutil.rmtree(staging, ignore_errors=True)     # the old one, now under staging's name
+        return
+    # The fallback (no renameat2, or a file system without RENAME_EXCHANGE): two renames, between
+    # which target is missing; the next run on it puts the old one back (_recover).
     aside = target.parent / f"{_STAGE}{target.name}.old.{os.getpid()}"
     os.rename(target, aside)
     os.rename(staging, target)
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def _carry_users(target, staging, ours):
+    """Carry into ``staging`` what in ``target`` the command did not write (``ours``: the names
+    this run and the last one wrote): the user's files by hard link (a copy where links fail),
+    their symbolic links as links (never followed: a link to a folder inside is the user's, its
+    folder too), their empty folders. A folder that held only the last run's files is not kept."""
+    ours_folders = {str(parent) for name in ours for parent in Path(name).parents}
+    for root, folders, files in os.walk(target):
+        here = Path(root)
+        for name in folders + files:
+            path = here / name
+            rel = str(path.relative_to(target))
+            dest = staging / rel
+            if rel in ours or rel.startswith(_STAGE) or os.path.lexists(dest):
+                continue
+            if path.is_symlink():
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                os.symlink(os.readlink(path), dest)
+            elif path.is_dir():
+                if rel not in ours_folders and not any(path.iterdir()):
+                    dest.mkdir(parents=True)
+                    shutil.copystat(path, dest)
+            else:
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    os.link(path, dest, follow_symlinks=False)
+                except OSError:
+                    shutil.copy2(path, dest)
+
+
+RENAME_EXCHANGE = 2   # <linux/fs.h>: renameat2 swaps the two names atomically
+_AT_FDCWD = -100
+
+
+@functools.lru_cache(maxsize=None)
+def _renameat2():
+    """libc's renameat2 (glibc 2.28+ on Linux), or None where the system has none."""
+    try:
+        function = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                         ctypes.c_uint]
+    function.restype = ctypes.c_int
+    return function
+
+
+def exchange(a, b) -> bool:
+    """Swap the names of the existing folders ``a`` and ``b`` in one step (renameat2 with
+    RENAME_EXCHANGE): True when done; False, nothing changed, where the system or the file
+    system cannot (then the caller falls back to two renames). OSError on other failures."""
+    function = _renameat2()
+    if function is None:
+        return False
+    if function(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP):
+        return False
+    raise OSError(code, os.strerror(code), str(b))
 
 
 def written(target):
