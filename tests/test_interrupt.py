@@ -40,8 +40,9 @@ def _command(pid):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-@pytest.mark.parametrize("whom", ["process", "group"])
+@pytest.mark.parametrize("whom", ["process", "group", "sigterm"])
 def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
+    """... and a SIGTERM there exits 143 with its own line (issue 28 item 4)."""
     require_tool("gcc")
     out = tmp_path / "tuned"
     run = subprocess.Popen(
@@ -63,16 +64,20 @@ def test_sigint_during_the_compile_step_exits_130_with_one_line(tmp_path, whom):
     assert compilers, "the compile step never started"
     if whom == "process":
         os.kill(run.pid, signal.SIGINT)
+    elif whom == "sigterm":
+        os.kill(run.pid, signal.SIGTERM)
     else:
         os.killpg(run.pid, signal.SIGINT)
-    _ends_interrupted(run, out, lambda: compilers + _descendants(compilers[0]))
+    _ends_interrupted(run, out, lambda: compilers + _descendants(compilers[0]),
+                      *((143, "twsbgen: terminated (SIGTERM)") if whom == "sigterm" else ()))
 
 
-def _ends_interrupted(run, out, processes):
-    """``run`` exits 130 with one line, leaves no ``out`` and none of ``processes()`` alive."""
+def _ends_interrupted(run, out, processes, status=130, line="twsbgen: interrupted"):
+    """``run`` exits ``status`` with one ``line``, leaves no ``out`` and none of ``processes()``
+    alive."""
     stdout, stderr = run.communicate(timeout=60)
-    assert run.returncode == 130, stderr
-    assert stderr.strip().splitlines() == ["twsbgen: interrupted"], stderr
+    assert run.returncode == status, stderr
+    assert stderr.strip().splitlines() == [line], stderr
     assert not out.exists()
     time.sleep(0.2)
     assert not [p for p in processes() if _command(p)]

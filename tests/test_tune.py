@@ -2,6 +2,8 @@
 the same seed gives the same files, the CLI runs end to end and rejects bad input."""
 
 import json
+import os
+import signal
 import sys
 import types
 
@@ -353,6 +355,51 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
     assert s["interrupted"] and s["generations"] == 1
     assert load_controller(out / "gains.toml").kp1 == s["best_gains"]["kp1"]
     assert len((out / "history.csv").read_text().splitlines()) == 3
+
+
+def test_cli_sigterm_writes_best_so_far_and_exits_143(run_cli, tmp_path, monkeypatch):
+    """Issue 28 item 4: a SIGTERM ends tune as Ctrl-C does, with 128 + SIGTERM; the best so far
+    is written without convergence.png (its drawing took seconds)."""
+    original = T.CaseEvaluator.assess
+    calls = []
+
+    def terminated(self, cp_sets):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)     # cli.main's handler: the GA stops here
+        return original(self, cp_sets)
+    monkeypatch.setattr(T.CaseEvaluator, "assess", terminated)
+    out = tmp_path / "term"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
+                             "--population", "4", "--case", "1", "--out", out)
+    assert status == 143, err
+    assert err.strip().splitlines() == [
+        f"twsbgen: terminated (SIGTERM) after generation 1 of 20; best so far written to {out}"]
+    assert json.loads((out / "summary.json").read_text())["interrupted"]
+    assert sorted(p.name for p in out.iterdir()) == [".twsbgen-output", "gains.toml",
+                                                     "history.csv", "summary.json"]
+
+
+def test_an_interrupt_before_any_acceptable_set_is_an_interrupt_not_a_failed_tune(
+        run_cli, tmp_path, monkeypatch):
+    """An interrupt in generation 1 of a GA no set of which kept the margins yet said "no gain
+    set the GA tried keeps the margins" and exited 2; it is an interrupt: 130, nothing written."""
+    original = T.CaseEvaluator.assess
+    calls = []
+
+    def interrupted(self, cp_sets):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(self, cp_sets)
+    monkeypatch.setattr(T.CaseEvaluator, "assess", interrupted)
+    out = tmp_path / "int"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
+                             "--population", "4", "--case", "1", "--require-margins",
+                             "gain=0.001:1000", "--out", out)
+    assert status == 130, err
+    assert err.strip().splitlines() == ["twsbgen: interrupted"]
+    assert not out.exists()
 
 
 @pytest.mark.slow

@@ -15,7 +15,7 @@ import warnings
 
 import click
 
-from .errors import TwsbError, exit_interrupted
+from .errors import TwsbError, exit_interrupted, interrupt_text, interrupted_by
 from .text import one_line
 
 # Command name -> "module:function". Loaded on use, so each command's imports stay its own.
@@ -81,8 +81,9 @@ def cli(ctx, debug, max_memory, no_cache):
 
 def main(argv=None):
     """Console entry point. Every way a run can end but success is one line on stderr:
-    a user error (TwsbError, a click usage error, a write error such as a full disk) exits 2,
-    an interrupt (Ctrl-C, SIGINT or SIGTERM to the process) exits 130, running out of memory
+    a user error (TwsbError, a click usage error, a write error such as a full disk) exits 2
+    (a TwsbError with a ``status`` of its own, such as a lost Dask cluster, exits with it),
+    an interrupt exits 130 (Ctrl-C, SIGINT) or 143 (SIGTERM), running out of memory
     exits 1. Warnings raised by the libraries during a run are collected and shown as one line
     each after it succeeds (with --debug, also after a failure, with the traceback)."""
     try:
@@ -105,9 +106,10 @@ def _main(argv):
     def say(kind, message, status):
         click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
         if status == 130:
-            exit_interrupted()
+            exit_interrupted()      # 130, or 143 after a SIGTERM
         sys.exit(status)
 
+    interrupted_by(signal.SIGINT)       # a new run: a Ctrl-C's status until a SIGTERM says otherwise
     previous = _interrupt_on_sigterm()
     with warnings.catch_warnings(record=True) as caught:
         try:
@@ -116,14 +118,14 @@ def _main(argv):
         except click.exceptions.Exit as exc:          # --help, --version
             sys.exit(exc.exit_code)
         except (KeyboardInterrupt, click.exceptions.Abort):
-            say("", "interrupted", 130)
+            say("", interrupt_text(), 130)
         except click.ClickException as exc:
             command = exc.ctx.command_path if getattr(exc, "ctx", None) else "twsbgen"
             say("error: ", f"{command}: {exc.format_message()} (see {command} --help)", exc.exit_code)
         except TwsbError as exc:
             if debug:
                 raise
-            say("error: ", exc, 2)
+            say("error: ", exc, getattr(exc, "status", 2))   # 1: not the user's (a lost cluster)
         except OSError as exc:
             if debug:
                 raise
@@ -135,7 +137,7 @@ def _main(argv):
         except RuntimeError as exc:
             # CasADi turns an interrupt during its compile step into a RuntimeError.
             if "interrupt" in str(exc).lower() or "KeyboardInterrupt" in str(exc):
-                say("", "interrupted", 130)
+                say("", interrupt_text(), 130)
             raise
         finally:
             signal.signal(signal.SIGTERM, previous)
@@ -145,8 +147,10 @@ def _main(argv):
 
 
 def _interrupt_on_sigterm():
-    """SIGTERM ends a run as Ctrl-C does (one line, exit 130, outputs all or nothing)."""
+    """SIGTERM ends a run as Ctrl-C does (one line, outputs all or nothing, tune's best so far
+    written), with exit status 143 (128 + SIGTERM)."""
     def interrupt(signum, frame):
+        interrupted_by(signum)
         raise KeyboardInterrupt
     try:
         return signal.signal(signal.SIGTERM, interrupt)

@@ -17,8 +17,30 @@ class SpecError(TwsbError):
         super().__init__(where + problem)
 
 
+# 128 + the signal that interrupted the run: SIGINT (Ctrl-C) unless interrupted_by said otherwise
+_interrupt = {"status": 130}
+
+
+def interrupted_by(signum):
+    """Record that signal ``signum`` (SIGTERM) interrupted the run, which then unwinds as Ctrl-C
+    does (a KeyboardInterrupt: the GA keeps its best so far, outputs stay all or nothing);
+    :func:`exit_interrupted` exits with 128 + signum."""
+    _interrupt["status"] = 128 + int(signum)
+
+
+def interrupt_status() -> int:
+    """The exit status of the interrupt: 130 (SIGINT), 143 (SIGTERM)."""
+    return _interrupt["status"]
+
+
+def interrupt_text() -> str:
+    """How the one line names the interrupt: "interrupted" (Ctrl-C), "terminated (SIGTERM)"."""
+    return "terminated (SIGTERM)" if interrupt_status() == 143 else "interrupted"
+
+
 def exit_interrupted():
-    """Exit with status 130 (128 + SIGINT) after an interrupt that was handled.
+    """Exit with status 130 (128 + SIGINT), or 143 after a SIGTERM (:func:`interrupted_by`),
+    after an interrupt that was handled.
 
     A KeyboardInterrupt that passed through a string ``exec`` (a dataclass or namedtuple built
     while a lazy import ran) sets CPython's "unhandled KeyboardInterrupt" flag even when it was
@@ -28,4 +50,4 @@ def exit_interrupted():
     """
     import sys
     exec("pass", {})
-    sys.exit(130)
+    sys.exit(interrupt_status())

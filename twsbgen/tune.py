@@ -573,11 +573,10 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     ``assess``, as CaseEvaluator) a run falls or ends in a limit cycle; 2 to 3 when it misses
     the margins (graded by how far); 3 when it is linearly unstable at the control period, its J
     grown with the spectral radius above 1 (INSTABILITY_PENALTY, for an evaluator with a
-    ``fall_cost``). Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
-    returns the best of the last completed generation with interrupted=True (one during
-    generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
-    with config.seed and restored afterwards.
-    """
+    ``fall_cost``). Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt
+    after generation 0 returns the best of the last completed generation, interrupted=True (one
+    in generation 0, or before a set of class 0 is found, propagates). Python's global
+    ``random`` (DEAP's operators') is seeded with config.seed and restored afterwards."""
     from deap import algorithms
 
     from .simulate import ClosedLoop
@@ -624,11 +623,10 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
 
     saved_state = random.getstate()
     random.seed(config.seed)
-    bar = None
-    # history[g] = (g, best J, mean J, survivors of generation g; the last's alone kept). Appending a record is the one
-    # step that commits a generation, so an interrupt anywhere leaves a consistent state.
+    bar, interrupted = None, False
+    # history[g] = (g, best J, mean J, survivors of generation g, the last's alone kept): appending
+    # a record commits a generation, so an interrupt anywhere leaves a consistent state.
     history = []
-    interrupted = False
     try:
         population = [Individual([initial_gains[g] for g in free])]
         if seed_gains is not None and any(seed_gains[g] != initial_gains[g] for g in free):
@@ -651,7 +649,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
                 evaluate(offspring)
                 history.append(generation_record(
                     generation, toolbox.select(parents + offspring, config.population)))
-                history[-2] = history[-2][:3]   # only the last survivors are read: memory stays flat
+                history[-2] = history[-2][:3]   # only the last survivors are read
                 bar.set_postfix_str(f"best J {history[-1][1]:.6g}", refresh=False)
                 bar.update(1)
         except KeyboardInterrupt:
@@ -667,6 +665,8 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains.update(zip(free, (float(v) for v in best)))
     gains = {g: gains[g] for g in GENES}
     best_objective = best.fitness.values[1]
+    if interrupted and best.fitness.values[0] > 0:
+        raise KeyboardInterrupt     # no set worth keeping yet: an interrupt, not a failed tune
     if best.fitness.values[0] >= 2:
         req = config.margin_requirement
         raise TwsbError(

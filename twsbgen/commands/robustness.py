@@ -2,7 +2,7 @@
 :func:`~twsbgen.app.robustness.resume` (the campaign's plan is twsbgen.robustness.make_plan's).
 
 Ctrl-C at any moment (loading, deriving, compiling, simulating, writing) ends the command with
-one line on stderr and exit status 130; finished chunks stay for --resume."""
+one line on stderr and exit status 130 (143 after a SIGTERM); finished chunks stay for --resume."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def robustness(robot, controllers, compare, campaign, scenario_files, samples, s
         _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,
              backend, workers, threads, scheduler, out, resume, progress)
     except KeyboardInterrupt as exc:
-        # One line and 130 (128 + SIGINT), whatever was running; the campaign's own message
+        # One line and 130 (128 + SIGINT; 143 after a SIGTERM), whatever was running; the campaign's own message
         # says what is saved and how to go on. A second Ctrl-C must not turn the exit into a
         # traceback.
         import signal

@@ -65,7 +65,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     crossover and polynomial mutation, Table 1's bounds; J = sum over samples of E1 + E2
     (position and pitch errors) over the chosen cases, a fall penalised so it never wins.
     Writes OUT/gains.toml (loadable by simulate and emit-c), OUT/history.csv, OUT/summary.json
-    and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
+    and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130 (SIGTERM:
+    the same, status 143).
     See `twsbgen docs tuning`.
     """
     import sys
@@ -94,7 +95,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     result = run(spec, gains, config, options, out)
     click.echo("\n".join([*summary_lines(result), written_line(out)]))
     if result.interrupted:
-        click.echo(f"twsbgen: interrupted after generation {result.generations} of "
+        from ..errors import exit_interrupted, interrupt_text
+        click.echo(f"twsbgen: {interrupt_text()} after generation {result.generations} of "
                    f"{generations}; best so far written to {out}", err=True)
-        from ..errors import exit_interrupted
         exit_interrupted()   # (ctx.exit's code is dropped by cli.main in non-standalone mode)

@@ -166,21 +166,25 @@ def convergence_plot(result: TuneResult, path):
     ax.set_xlabel("generation")
     ax.set_ylabel(f"J ({result.config.objective}, cases "
                   f"{', '.join(result.robust_runs or result.config.cases)})")
-    ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
+    ax.set_title("GA convergence")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     save(fig, path, tight=True)
 
 
 def write_outputs(result: TuneResult, out, robot=None):
-    """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing."""
+    """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing; an
+    interrupted tune writes no convergence.png (matplotlib's import and drawing take seconds: the
+    best so far is written within one; history.csv holds the same numbers)."""
+    names = ["gains.toml", "history.csv", "summary.json"]
     with output_dir(out) as tmp:
         (tmp / "gains.toml").write_text(gains_toml(result, robot))
         (tmp / "history.csv").write_text(history_csv(result))
         (tmp / "summary.json").write_text(json.dumps(summary(result), indent=2) + "\n")
-        convergence_plot(result, tmp / "convergence.png")
-    return [Path(out) / name for name in ("gains.toml", "history.csv", "summary.json",
-                                          "convergence.png")]
+        if not result.interrupted:
+            convergence_plot(result, tmp / "convergence.png")
+            names.append("convergence.png")
+    return [Path(out) / name for name in names]
 
 
 def summary_lines(result: TuneResult):
