@@ -76,7 +76,7 @@ def stop(process):
 @pytest.fixture
 def cluster(tmp_path):
     """A scheduler and two one-thread workers (no nanny: a killed worker stays dead), each in
-    its own working folder; yields (address, {name: worker process})."""
+    its own working folder; yields (address, {name: worker process}, the scheduler process)."""
     beside = Path(sys.executable).with_name("dask")    # the venv's, when it is not on PATH
     dask = str(beside) if beside.exists() else require_tool("dask")
     port = free_port()
@@ -96,7 +96,7 @@ def cluster(tmp_path):
         from dask.distributed import Client
         with Client(address, timeout=120) as client:
             client.wait_for_workers(2, timeout=300)
-        yield address, workers
+        yield address, workers, processes[0]
     finally:
         for process in reversed(processes):
             stop(process)
@@ -113,7 +113,7 @@ def inputs(folder):
 
 def test_tasks_carry_the_input_files_not_their_paths(tmp_path, cluster):
     """The inputs are moved away after the plan is made: the workers never need them."""
-    address, _ = cluster
+    address, _, _ = cluster
     robot, gains, campaign = inputs(tmp_path / "inputs")
     campaign.write_text(CAMPAIGN.replace("samples = 40", "samples = 6"))
     plan = rb.make_plan(robot, [gains], campaign, chunk_size=2)
@@ -130,7 +130,7 @@ def test_tasks_carry_the_input_files_not_their_paths(tmp_path, cluster):
 
 
 def test_killing_a_worker_mid_campaign_loses_nothing(tmp_path, cluster, run_cli):
-    address, workers = cluster
+    address, workers, _ = cluster
     robot, gains, campaign = inputs(tmp_path / "inputs")
     status, _, err = run_cli("robustness", robot, "--controller", gains, "--campaign", campaign,
                              "--out", tmp_path / "local", "--no-progress")
@@ -165,3 +165,49 @@ def test_killing_a_worker_mid_campaign_loses_nothing(tmp_path, cluster, run_cli)
     # no worker ever saw an input file in its folder
     for name in ("w1", "w2"):
         assert not list((tmp_path / name).glob("*.toml"))
+
+
+@pytest.mark.parametrize("lose", ["scheduler", "workers"])
+def test_a_lost_scheduler_or_every_worker_lost_is_one_line_and_resume_completes(
+        tmp_path, cluster, run_cli, lose):
+    """Issue 28 item 5: a scheduler killed at 11 of 24 chunks left the campaign idle for 4.5 min,
+    then SIGTERM printed a ClosedClientError traceback. Now: one line with the --resume hint and
+    a non-zero exit, LOST_AFTER s after the loss; the saved chunks complete byte-identical."""
+    address, workers, scheduler = cluster
+    robot, gains, campaign = inputs(tmp_path / "inputs")
+    status, _, err = run_cli("robustness", robot, "--controller", gains, "--campaign", campaign,
+                             "--out", tmp_path / "local", "--no-progress")
+    assert status == 0, err
+    out = tmp_path / "remote"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "twsbgen.cli", "robustness", str(robot), "--controller", str(gains),
+         "--campaign", str(campaign), "--backend", "dask", "--scheduler", address, "--out",
+         str(out), "--no-progress"], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        while not (out / "chunks").is_dir() or not any((out / "chunks").glob("chunk-*.npz")):
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "no chunk after 600 s"
+            time.sleep(0.1)
+        if lose == "scheduler":
+            os.killpg(scheduler.pid, signal.SIGKILL)
+        else:
+            for worker in workers.values():
+                os.killpg(worker.pid, signal.SIGKILL)
+        # a hang guard, not a timing: the line comes LOST_AFTER (20) s after the loss
+        stdout, err = process.communicate(timeout=300)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate(timeout=60)
+    assert process.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("twsbgen: error: ") and f"--resume {out}" in lines[0], err
+    assert ("lost the Dask scheduler" if lose == "scheduler" else "no workers left") in lines[0]
+    saved = len(list((out / "chunks").glob("chunk-*.npz")))
+    assert 0 < saved < 40 and f"{saved} of 40 chunks are saved" in lines[0], (saved, lines)
+    status, _, err = run_cli("robustness", "--resume", out, "--no-progress")   # locally
+    assert status == 0, err
+    assert (out / "samples.csv").read_bytes() == (tmp_path / "local" / "samples.csv").read_bytes()

@@ -23,6 +23,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -37,7 +38,8 @@ from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
            "backend_executor", "run_on_backend", "read_plan", "software", "check_software",
-           "run_campaign", "Interrupted", "METRIC_COLUMNS"]
+           "run_campaign", "Interrupted", "BackendLost", "DaskWatch", "LOST_AFTER",
+           "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
@@ -360,7 +362,6 @@ def _die_with_parent(parent_pid):
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     else:
         import threading
-        import time
 
         def watch():
             while os.getppid() == parent_pid:
@@ -388,6 +389,43 @@ def _stop_workers(executor):
             process.kill()
 
 
+# Seconds without a scheduler, or with no worker at all, before a campaign on Dask gives up with
+# one line (its saved chunks kept for --resume): longer than a worker's restart, far below the
+# minutes a lost scheduler left a campaign idle.
+LOST_AFTER = 20.0
+
+
+class BackendLost(TwsbError):
+    """The cluster a campaign runs on is gone (its scheduler, or every worker); exit status 1:
+    not the user's mistake, and --resume completes the campaign."""
+    status = 1
+
+
+class DaskWatch:
+    """What a campaign on a Dask ``client`` (of the scheduler at ``address``) is short of:
+    :meth:`problem` now, :meth:`lost` once it has lasted LOST_AFTER s. Read from the client's own
+    state (its connection, and the worker count it refreshes every 2 s), never a call to the
+    scheduler, which could block for a connection's timeout when it is gone."""
+
+    def __init__(self, client, address):
+        self.client, self.address, self.since = client, address, {}
+
+    def problem(self):
+        if self.client.status != "running":
+            return f"lost the Dask scheduler at {self.address}"
+        # n_workers: the scheduler's count, kept by the client (distributed's scheduler-info)
+        count = getattr(self.client, "_scheduler_identity", {}).get("n_workers")
+        return f"the Dask scheduler at {self.address} has no workers left" if count == 0 else None
+
+    def lost(self):
+        problem = self.problem()
+        if problem is None:
+            self.since.clear()
+            return None
+        started = self.since.setdefault(problem, time.monotonic())
+        return problem if time.monotonic() - started >= LOST_AFTER else None
+
+
 @contextlib.contextmanager
 def backend_executor(backend="local", workers=None, scheduler=None):
     """The executor of a backend, as ``(executor, window)`` for :func:`run_campaign`.
@@ -395,14 +433,24 @@ def backend_executor(backend="local", workers=None, scheduler=None):
     ``local``: None (run_campaign's in-process InlineExecutor, window 1) or, with ``workers``
     > 1, a :func:`process_executor` of that many processes (window 2 x workers). ``dask``: the
     ``Client.get_executor()`` of the scheduler at ``scheduler`` or of a LocalCluster of
-    ``workers`` (default 2) one-thread processes (window 2 x the cluster's threads). What it
-    started (pool, client, cluster) is shut down on leaving the block, Ctrl-C included.
+    ``workers`` (default 2) one-thread processes (window 2 x the cluster's threads), with a
+    :class:`DaskWatch` as its ``watch`` (run_campaign gives up when the cluster is lost) and
+    distributed's own log lines silenced while it runs (the campaign says what happened, in one
+    line). What it started (pool, client, cluster) is shut down on leaving the block, Ctrl-C
+    included, waiting at most a few seconds for a scheduler that is gone.
     """
     if backend not in ("local", "dask"):
         raise TwsbError(f"unknown backend '{backend}' (local, dask)")
     if scheduler and backend != "dask":
         raise TwsbError("--scheduler needs --backend dask")
     client = cluster = executor = None
+    import logging
+    # distributed's own lines and its event loop's (tornado, asyncio: a lost connection's tracebacks)
+    def loud():     # ("distributed" configures some of its children's levels itself)
+        return [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")] + [
+            logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
+            if n.startswith(("distributed.", "tornado.", "asyncio."))]
+    logs = {}
     try:
         if backend == "dask":
             try:
@@ -410,7 +458,6 @@ def backend_executor(backend="local", workers=None, scheduler=None):
             except ImportError:
                 raise TwsbError("--backend dask needs dask.distributed, which is not installed "
                                 "(pip install 'twsbgen[dask]')") from None
-            import logging
             if scheduler:
                 try:
                     client = Client(scheduler, timeout=30)
@@ -430,6 +477,10 @@ def backend_executor(backend="local", workers=None, scheduler=None):
                 client = Client(cluster)
             executor = client.get_executor()
             window = 2 * (sum(client.nthreads().values()) or 1)
+            executor.watch = DaskWatch(client, scheduler or cluster.scheduler_address)
+            for logger in loud():               # "failed to reconnect", its threads' tracebacks
+                logs.setdefault(logger, logger.level)
+                logger.setLevel(logging.CRITICAL + 1)
         elif workers and workers > 1:
             executor = process_executor(workers)
             window = 2 * workers
@@ -442,9 +493,13 @@ def backend_executor(backend="local", workers=None, scheduler=None):
         elif executor is not None:
             executor.shutdown(wait=False)
         if client is not None:
-            client.close()
+            with contextlib.suppress(Exception):   # a scheduler that is gone: do not wait long
+                client.close(timeout=5)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=5)
+        if client is None or client.status == "closed":   # (a lost one logs on, at exit)
+            for logger, level in logs.items():
+                logger.setLevel(level)
 
 
 def run_on_backend(plan: Plan, out, *, backend="local", workers=None, threads=2, scheduler=None,
@@ -531,6 +586,10 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
         raise Interrupted(f"interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
                           f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
                           "campaign") from None
+    except BackendLost as exc:
+        raise BackendLost(f"{exc} for {LOST_AFTER:g} s; {len(done)} of {plan.n_chunks} chunks are "
+                          f"saved in {out / 'chunks'}; `twsbgen robustness --resume {out}` "
+                          "completes the campaign") from None
     except BaseException:
         if wrote_manifest and len(done) == saved_before == 0:
             _forget(out, manifest, created)
@@ -577,6 +636,7 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
                disable=None if progress is None else not progress)
     in_flight = {}
     retries = {}
+    watch = getattr(executor, "watch", None)
     if executor is None:    # the default in-process run: the chunks' batches back to back
         with contextlib.closing(_chunks_in_process(plan, pending, threads)) as chunks:
             try:
@@ -588,10 +648,11 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
         return
     try:
         while pending or in_flight:
-            while pending and len(in_flight) < window:
+            # no submission to a cluster short of its scheduler (a closed client raises)
+            while pending and len(in_flight) < window and not (watch and watch.problem()):
                 index = pending.pop(0)
                 in_flight[executor.submit(run_chunk, plan, index, worker_threads)] = index
-            finished, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
+            finished = _next_finished(in_flight, watch)
             for future in sorted(finished, key=in_flight.get):
                 index = in_flight.pop(future)
                 try:
@@ -601,6 +662,9 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
                 except Exception as exc:  # noqa: BLE001: a lost worker; the chunk is rerun
                     # A remote worker that died takes its task with it (dask reports it in
                     # several ways); the chunk's draws are seeded, so a rerun is the same chunk.
+                    if watch is not None and watch.problem():   # the cluster's loss, not the chunk's
+                        pending.insert(0, index)
+                        continue
                     retries[index] = retries.get(index, 0) + 1
                     if inline or retries[index] > MAX_RETRIES:
                         raise
@@ -614,3 +678,22 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
         for future in in_flight:
             future.cancel()
         bar.close()
+
+
+def _next_finished(in_flight, watch):
+    """The futures of ``in_flight`` that are done, waiting for at least one; with a ``watch``
+    (DaskWatch), looking at the cluster every second: BackendLost once it is lost (a lost
+    scheduler's futures never finish)."""
+    while True:
+        if in_flight:
+            finished, _ = cf.wait(list(in_flight), timeout=None if watch is None else 1.0,
+                                  return_when=cf.FIRST_COMPLETED)
+            if finished:
+                return finished
+        else:                       # nothing submitted: the cluster is short of something
+            time.sleep(1.0)
+        problem = watch.lost()
+        if problem:
+            raise BackendLost(problem)
+        if not in_flight and watch.problem() is None:
+            return set()            # it is back: submit again
