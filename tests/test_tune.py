@@ -564,3 +564,22 @@ def test_design_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(
     assert (outs[0] / "gains.toml").read_text() == GOLDEN.read_text(), (
         "the reduced design tune no longer gives tests/golden/tune_design_small.toml: if the "
         "tuning changed on purpose, copy the new gains.toml there (and re-tune examples/tuned_*)")
+
+
+def test_an_interrupt_while_the_plot_is_drawn_keeps_the_tuned_gains(run_cli, tmp_path,
+                                                                    monkeypatch):
+    """The GA done, a SIGTERM while matplotlib loads (seconds) discarded the whole result."""
+    import twsbgen.reports.tune as reports
+
+    def drawing(result, path):
+        os.kill(os.getpid(), signal.SIGTERM)
+    monkeypatch.setattr(reports, "convergence_plot", drawing)
+    out = tmp_path / "tuned"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "1",
+                             "--population", "4", "--case", "1", "--out", out)
+    assert status == 143, err
+    assert err.strip().splitlines() == [f"twsbgen: terminated (SIGTERM) while drawing "
+                                        f"convergence.png; the tuned gains are written to {out}"]
+    assert not json.loads((out / "summary.json").read_text())["interrupted"]
+    assert sorted(p.name for p in out.iterdir()) == [".twsbgen-output", "gains.toml",
+                                                     "history.csv", "summary.json"]

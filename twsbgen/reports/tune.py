@@ -175,15 +175,22 @@ def convergence_plot(result: TuneResult, path):
 def write_outputs(result: TuneResult, out, robot=None):
     """DIR/gains.toml, history.csv, summary.json, convergence.png, all or nothing; an
     interrupted tune writes no convergence.png (matplotlib's import and drawing take seconds: the
-    best so far is written within one; history.csv holds the same numbers)."""
-    names = ["gains.toml", "history.csv", "summary.json"]
+    best so far is written within one; history.csv holds the same numbers). An interrupt while
+    the plot is drawn writes the rest and raises KeyboardInterrupt saying so."""
+    names, drawn = ["gains.toml", "history.csv", "summary.json"], True
     with output_dir(out) as tmp:
         (tmp / "gains.toml").write_text(gains_toml(result, robot))
         (tmp / "history.csv").write_text(history_csv(result))
         (tmp / "summary.json").write_text(json.dumps(summary(result), indent=2) + "\n")
         if not result.interrupted:
-            convergence_plot(result, tmp / "convergence.png")
-            names.append("convergence.png")
+            try:
+                convergence_plot(result, tmp / "convergence.png")
+                names.append("convergence.png")
+            except KeyboardInterrupt:   # the GA's result is whole: kept, without its plot
+                (tmp / "convergence.png").unlink(missing_ok=True)
+                drawn = False
+    if not drawn:
+        raise KeyboardInterrupt(f"while drawing convergence.png; the tuned gains are written to {out}")
     return [Path(out) / name for name in names]
 
 
