@@ -161,7 +161,7 @@ def test_tune_refuses_a_budget_before_it_derives(tmp_path, run_cli, monkeypatch,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("command", ["simulate", "analyze", "bound"])
+@pytest.mark.parametrize("command", ["simulate", "analyze", "bound", "pil"])
 def test_a_long_duration_is_refused_naming_the_option_before_deriving(tmp_path, run_cli,
                                                                        monkeypatch, command):
     """Issue 28: the memory refusals named no file or key, and analyze's came after deriving."""

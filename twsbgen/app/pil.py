@@ -98,8 +98,12 @@ def pil(robot: RobotSpec | Model, controller: ControllerSpec, family: Board, boa
     from ..pil import COMMAND_TOLERANCE, run_pil
     from .inputs import model_of, spec_of
 
+    from ..simulate import Scenario, require_runs, scenario_steps
     spec = spec_of(robot)
     family.check(board, controller, spec)
+    # SIL's and PIL's runs, sized before anything is derived or built (the start sequence aside)
+    require_runs(spec, controller, scenario_steps(Scenario(duration=options.duration),
+                                                  controller.period), 1, "--duration")
     run = run_pil(model_of(robot), controller, board, case=options.case,
                   duration=options.duration, seed=options.seed, timeout=options.timeout,
                   pulse=options.pulse, faults=options.faults)
