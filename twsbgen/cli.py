@@ -117,8 +117,9 @@ def _main(argv):
                 cli.invoke(ctx)
         except click.exceptions.Exit as exc:          # --help, --version
             sys.exit(exc.exit_code)
-        except (KeyboardInterrupt, click.exceptions.Abort):
-            say("", interrupt_text(), 130)
+        except (KeyboardInterrupt, click.exceptions.Abort) as exc:
+            # an interrupt may say what was kept (tune's "while drawing convergence.png; ...")
+            say("", " ".join([interrupt_text(), *map(str, getattr(exc, "args", ())[:1])]), 130)
         except click.ClickException as exc:
             command = exc.ctx.command_path if getattr(exc, "ctx", None) else "twsbgen"
             say("error: ", f"{command}: {exc.format_message()} (see {command} --help)", exc.exit_code)

@@ -92,14 +92,7 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     options = TuneOptions(threads, sys.stderr.isatty() if progress is None else progress, robust,
                           robust_samples, config.cases if explicit else None)
     out = default_out(out, spec, "tune")
-    try:
-        result = run(spec, gains, config, options, out)
-    except KeyboardInterrupt as exc:
-        if not str(exc):
-            raise               # cli.main's one line
-        from ..errors import exit_interrupted, interrupt_text
-        click.echo(f"twsbgen: {interrupt_text()} {exc}", err=True)
-        exit_interrupted()
+    result = run(spec, gains, config, options, out)
     click.echo("\n".join([*summary_lines(result), written_line(out)]))
     if result.interrupted:
         from ..errors import exit_interrupted, interrupt_text

@@ -23,6 +23,8 @@ The stages, one module each (this package re-exports their public names):
 - :mod:`.runner`: Plan, make_plan, run_chunk, the executors and backends (InlineExecutor,
   process_executor, backend_executor, run_on_backend), read_plan, the versions a campaign runs
   with (software), run_campaign;
+- :mod:`.cluster`: what a campaign on Dask can lose (DaskWatch, LOST_AFTER) and its one line
+  (BackendLost);
 - :mod:`.files`: the chunk files (stamped, their SHA-256 kept in the manifest) and the
   manifest's text;
 - :mod:`.report`: samples.csv, summary.md, the sensitivity ranking, fall-rate plots, write_report;
@@ -31,13 +33,14 @@ The stages, one module each (this package re-exports their public names):
 
 from __future__ import annotations
 
-from . import campaign, draws, files, report, runner, tuning
+from . import campaign, cluster, draws, files, report, runner, tuning
 from .campaign import *  # noqa: F401,F403
+from .cluster import *  # noqa: F401,F403
 from .draws import *  # noqa: F401,F403
 from .files import *  # noqa: F401,F403
 from .report import *  # noqa: F401,F403
 from .runner import *  # noqa: F401,F403
 from .tuning import *  # noqa: F401,F403
 
-__all__ = (campaign.__all__ + draws.__all__ + runner.__all__ + files.__all__ + report.__all__
-           + tuning.__all__)
+__all__ = (campaign.__all__ + cluster.__all__ + draws.__all__ + runner.__all__ + files.__all__
+           + report.__all__ + tuning.__all__)

@@ -6,7 +6,8 @@ and the sizes: all a worker needs, so a remote worker never reads the user's fil
 written; :func:`run_chunk` (one chunk for every controller and case, picklable, with the built
 model cached per process); the executors (:class:`InlineExecutor`, :func:`process_executor`,
 whose workers die with their parent) and the choice among them and a Dask cluster
-(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
+(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls;
+what a cluster can lose is :mod:`.cluster`'s);
 the manifest OUT/campaign.json read back (:func:`read_plan`; its text and the chunk files of
 OUT/chunks/, stamped and hashed so that resume recomputes a damaged, foreign or edited chunk,
 are :mod:`.files`'); and :func:`run_campaign`, which runs or resumes a campaign on any
@@ -31,6 +32,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from .campaign import load_campaign
+from .cluster import LOST_AFTER, BackendLost, DaskWatch, silence
 from .draws import DrawSet, LoopCache, draw_batches, pipeline
 from .files import (MANIFEST, atomic_write, chunk_hashes, chunk_path, load_chunk, manifest_text,
                     record_chunks, save_chunk)
@@ -38,8 +40,7 @@ from .report import write_report
 
 __all__ = ["Plan", "make_plan", "run_chunk", "InlineExecutor", "process_executor",
            "backend_executor", "run_on_backend", "read_plan", "software", "check_software",
-           "run_campaign", "Interrupted", "BackendLost", "DaskWatch", "LOST_AFTER",
-           "METRIC_COLUMNS"]
+           "run_campaign", "Interrupted", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("fallen", "fall_time", "position.mse", "position.rmse", "position.mae",
                   "angle.mse", "angle.rmse", "angle.mae", "max_abs_pitch", "settling_time",
@@ -389,43 +390,6 @@ def _stop_workers(executor):
             process.kill()
 
 
-# Seconds without a scheduler, or with no worker at all, before a campaign on Dask gives up with
-# one line (its saved chunks kept for --resume): longer than a worker's restart, far below the
-# minutes a lost scheduler left a campaign idle.
-LOST_AFTER = 20.0
-
-
-class BackendLost(TwsbError):
-    """The cluster a campaign runs on is gone (its scheduler, or every worker); exit status 1:
-    not the user's mistake, and --resume completes the campaign."""
-    status = 1
-
-
-class DaskWatch:
-    """What a campaign on a Dask ``client`` (of the scheduler at ``address``) is short of:
-    :meth:`problem` now, :meth:`lost` once it has lasted LOST_AFTER s. Read from the client's own
-    state (its connection, and the worker count it refreshes every 2 s), never a call to the
-    scheduler, which could block for a connection's timeout when it is gone."""
-
-    def __init__(self, client, address):
-        self.client, self.address, self.since = client, address, {}
-
-    def problem(self):
-        if self.client.status != "running":
-            return f"lost the Dask scheduler at {self.address}"
-        # n_workers: the scheduler's count, kept by the client (distributed's scheduler-info)
-        count = getattr(self.client, "_scheduler_identity", {}).get("n_workers")
-        return f"the Dask scheduler at {self.address} has no workers left" if count == 0 else None
-
-    def lost(self):
-        problem = self.problem()
-        if problem is None:
-            self.since.clear()
-            return None
-        started = self.since.setdefault(problem, time.monotonic())
-        return problem if time.monotonic() - started >= LOST_AFTER else None
-
-
 @contextlib.contextmanager
 def backend_executor(backend="local", workers=None, scheduler=None):
     """The executor of a backend, as ``(executor, window)`` for :func:`run_campaign`.
@@ -444,12 +408,6 @@ def backend_executor(backend="local", workers=None, scheduler=None):
     if scheduler and backend != "dask":
         raise TwsbError("--scheduler needs --backend dask")
     client = cluster = executor = None
-    import logging
-    # distributed's own lines and its event loop's (tornado, asyncio: a lost connection's tracebacks)
-    def loud():     # ("distributed" configures some of its children's levels itself)
-        return [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")] + [
-            logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
-            if n.startswith(("distributed.", "tornado.", "asyncio."))]
     logs = {}
     try:
         if backend == "dask":
@@ -458,6 +416,7 @@ def backend_executor(backend="local", workers=None, scheduler=None):
             except ImportError:
                 raise TwsbError("--backend dask needs dask.distributed, which is not installed "
                                 "(pip install 'twsbgen[dask]')") from None
+            import logging
             if scheduler:
                 try:
                     client = Client(scheduler, timeout=30)
@@ -478,9 +437,7 @@ def backend_executor(backend="local", workers=None, scheduler=None):
             executor = client.get_executor()
             window = 2 * (sum(client.nthreads().values()) or 1)
             executor.watch = DaskWatch(client, scheduler or cluster.scheduler_address)
-            for logger in loud():               # "failed to reconnect", its threads' tracebacks
-                logs.setdefault(logger, logger.level)
-                logger.setLevel(logging.CRITICAL + 1)
+            logs = silence(("distributed", "tornado", "asyncio"))
         elif workers and workers > 1:
             executor = process_executor(workers)
             window = 2 * workers

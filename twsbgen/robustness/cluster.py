@@ -1,0 +1,62 @@
+"""What a campaign on a cluster can lose, and how it says so: :class:`DaskWatch` (is the
+scheduler there, has it a worker left), :data:`LOST_AFTER`, :class:`BackendLost` (the one line,
+exit status 1), and :func:`silence` (distributed's own log lines while a campaign runs). The
+runner (:mod:`.runner`) sets the watch up with the Dask client and checks it while it waits."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from ..errors import TwsbError
+
+__all__ = ["LOST_AFTER", "BackendLost", "DaskWatch", "silence"]
+
+
+# Seconds without a scheduler, or with no worker at all, before a campaign on Dask gives up with
+# one line (its saved chunks kept for --resume): longer than a worker's restart, far below the
+# minutes a lost scheduler left a campaign idle.
+LOST_AFTER = 20.0
+
+
+class BackendLost(TwsbError):
+    """The cluster a campaign runs on is gone (its scheduler, or every worker); exit status 1:
+    not the user's mistake, and --resume completes the campaign."""
+    status = 1
+
+
+class DaskWatch:
+    """What a campaign on a Dask ``client`` (of the scheduler at ``address``) is short of:
+    :meth:`problem` now, :meth:`lost` once it has lasted LOST_AFTER s. Read from the client's own
+    state (its connection, and the worker count it refreshes every 2 s), never a call to the
+    scheduler, which could block for a connection's timeout when it is gone."""
+
+    def __init__(self, client, address):
+        self.client, self.address, self.since = client, address, {}
+
+    def problem(self):
+        if self.client.status != "running":
+            return f"lost the Dask scheduler at {self.address}"
+        # n_workers: the scheduler's count, kept by the client (distributed's scheduler-info)
+        count = getattr(self.client, "_scheduler_identity", {}).get("n_workers")
+        return f"the Dask scheduler at {self.address} has no workers left" if count == 0 else None
+
+    def lost(self):
+        problem = self.problem()
+        if problem is None:
+            self.since.clear()
+            return None
+        started = self.since.setdefault(problem, time.monotonic())
+        return problem if time.monotonic() - started >= LOST_AFTER else None
+
+
+def silence(names):
+    """Silence the loggers ``names`` and their children (distributed sets some children's levels
+    itself): its reconnection attempts and its event loop's tracebacks (tornado, asyncio) when
+    a scheduler is lost; the campaign says what happened in one line. {logger: level before}."""
+    loggers = [logging.getLogger(n) for n in [*names, *logging.root.manager.loggerDict]
+               if n.split(".")[0] in names]
+    before = {logger: logger.level for logger in loggers}
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL + 1)
+    return before
