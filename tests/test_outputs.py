@@ -221,3 +221,18 @@ def test_without_the_exchange_two_renames_and_a_kill_between_them_is_recovered(t
     tree = _tree(target)
     assert {k: v for k, v in tree.items() if k in users} == users
     assert tree["a.txt"] == "3" and "plots/p.png" not in tree
+
+
+def test_an_out_that_is_a_link_to_a_folder_stays_a_link(tmp_path):
+    """--out given as a symbolic link to a folder: the link was replaced by the new folder (and
+    left behind under a staging name); the output goes into the folder it points to."""
+    real = tmp_path / "elsewhere" / "out"
+    _write(real, {"a.txt": "1"})
+    (real / "mine.txt").write_text("mine")
+    link = tmp_path / "out"
+    link.symlink_to(real)
+    _write(link, {"a.txt": "2"})
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert _tree(real) == {"a.txt": "2", "mine.txt": "mine", MANIFEST: "a.txt\n"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere", "out"]
+    assert sorted(p.name for p in real.parent.iterdir()) == ["out"]

@@ -35,9 +35,12 @@ def output_dir(target, user_files=()):
     says what it did) is the user's and is carried into the new folder: files by hard link,
     symbolic links as links, empty folders (:func:`_carry_users`). Stale staging folders of dead
     runs are removed first. ``user_files``: names the command writes only as a starting point
-    for the user (left out of the MANIFEST, so the next run keeps them as the user's).
+    for the user (left out of the MANIFEST, so the next run keeps them as the user's). A
+    ``target`` that is a symbolic link to a folder stays one: the folder it points to is written.
     """
     target = Path(target)
+    if target.is_symlink() and target.is_dir():
+        target = target.resolve()       # the user's link stays: the output is its folder
     if _contains_cwd(target):
         raise TwsbError(f"{target}: the output folder must not be the current folder or contain it")
     try:
