@@ -2,6 +2,8 @@
 the same seed gives the same files, the CLI runs end to end and rejects bad input."""
 
 import json
+import os
+import signal
 import sys
 import types
 
@@ -355,6 +357,51 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
     assert len((out / "history.csv").read_text().splitlines()) == 3
 
 
+def test_cli_sigterm_writes_best_so_far_and_exits_143(run_cli, tmp_path, monkeypatch):
+    """Issue 28 item 4: a SIGTERM ends tune as Ctrl-C does, with 128 + SIGTERM; the best so far
+    is written without convergence.png (its drawing took seconds)."""
+    original = T.CaseEvaluator.assess
+    calls = []
+
+    def terminated(self, cp_sets):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)     # cli.main's handler: the GA stops here
+        return original(self, cp_sets)
+    monkeypatch.setattr(T.CaseEvaluator, "assess", terminated)
+    out = tmp_path / "term"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
+                             "--population", "4", "--case", "1", "--out", out)
+    assert status == 143, err
+    assert err.strip().splitlines() == [
+        f"twsbgen: terminated (SIGTERM) after generation 1 of 20; best so far written to {out}"]
+    assert json.loads((out / "summary.json").read_text())["interrupted"]
+    assert sorted(p.name for p in out.iterdir()) == [".twsbgen-output", "gains.toml",
+                                                     "history.csv", "summary.json"]
+
+
+def test_an_interrupt_before_any_acceptable_set_is_an_interrupt_not_a_failed_tune(
+        run_cli, tmp_path, monkeypatch):
+    """An interrupt in generation 1 of a GA no set of which kept the margins yet said "no gain
+    set the GA tried keeps the margins" and exited 2; it is an interrupt: 130, nothing written."""
+    original = T.CaseEvaluator.assess
+    calls = []
+
+    def interrupted(self, cp_sets):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(self, cp_sets)
+    monkeypatch.setattr(T.CaseEvaluator, "assess", interrupted)
+    out = tmp_path / "int"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
+                             "--population", "4", "--case", "1", "--require-margins",
+                             "gain=0.001:1000", "--out", out)
+    assert status == 130, err
+    assert err.strip().splitlines() == ["twsbgen: interrupted"]
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_cli_robust_hook_is_wired(run_cli, tmp_path, monkeypatch):
     """--robust calls twsbgen.robustness.robust_evaluator with the documented arguments."""
@@ -517,3 +564,22 @@ def test_design_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(
     assert (outs[0] / "gains.toml").read_text() == GOLDEN.read_text(), (
         "the reduced design tune no longer gives tests/golden/tune_design_small.toml: if the "
         "tuning changed on purpose, copy the new gains.toml there (and re-tune examples/tuned_*)")
+
+
+def test_an_interrupt_while_the_plot_is_drawn_keeps_the_tuned_gains(run_cli, tmp_path,
+                                                                    monkeypatch):
+    """The GA done, a SIGTERM while matplotlib loads (seconds) discarded the whole result."""
+    import twsbgen.reports.tune as reports
+
+    def drawing(result, path):
+        os.kill(os.getpid(), signal.SIGTERM)
+    monkeypatch.setattr(reports, "convergence_plot", drawing)
+    out = tmp_path / "tuned"
+    status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "1",
+                             "--population", "4", "--case", "1", "--out", out)
+    assert status == 143, err
+    assert err.strip().splitlines() == [f"twsbgen: terminated (SIGTERM) while drawing "
+                                        f"convergence.png; the tuned gains are written to {out}"]
+    assert not json.loads((out / "summary.json").read_text())["interrupted"]
+    assert sorted(p.name for p in out.iterdir()) == [".twsbgen-output", "gains.toml",
+                                                     "history.csv", "summary.json"]

@@ -16,7 +16,7 @@ import warnings
 
 import click
 
-from .errors import TwsbError, interrupted
+from .errors import TwsbError, interrupt_text, interrupted, interrupted_by
 from .text import one_line
 
 # Command name -> "module:function". Loaded on use, so each command's imports stay its own.
@@ -128,8 +128,9 @@ def cli(ctx, debug, max_memory, no_cache, quiet, verbose):
 
 def main(argv=None):
     """Console entry point. Every way a run can end but success is one line on stderr:
-    a user error (TwsbError, a click usage error, a write error such as a full disk) exits 2,
-    an interrupt (Ctrl-C, SIGINT or SIGTERM to the process) exits 130, running out of memory
+    a user error (TwsbError, a click usage error, a write error such as a full disk) exits 2
+    (a TwsbError with a ``status`` of its own, such as a lost Dask cluster, exits with it),
+    an interrupt exits 130 (Ctrl-C, SIGINT) or 143 (SIGTERM), running out of memory
     exits 1. Warnings raised by the libraries during a run are collected and shown as one line
     each after it succeeds (with --debug, also after a failure, with the traceback)."""
     try:
@@ -154,6 +155,7 @@ def _main(argv):
         click.echo(f"twsbgen: {kind}{one_line(message, limit=2000)}", err=True)
         sys.exit(status)
 
+    interrupted_by(signal.SIGINT)       # a new run: a Ctrl-C's status until a SIGTERM says otherwise
     previous = _interrupt_on_sigterm()
     with warnings.catch_warnings(record=True) as caught:
         try:
@@ -161,15 +163,16 @@ def _main(argv):
                 cli.invoke(ctx)
         except click.exceptions.Exit as exc:          # --help, --version
             sys.exit(exc.exit_code)
-        except (KeyboardInterrupt, click.exceptions.Abort):
-            interrupted()
+        except (KeyboardInterrupt, click.exceptions.Abort) as exc:
+            # an interrupt may say what was kept (tune's "while drawing convergence.png; ...")
+            interrupted(" ".join([interrupt_text(), *map(str, getattr(exc, "args", ())[:1])]))
         except click.ClickException as exc:
             command = exc.ctx.command_path if getattr(exc, "ctx", None) else "twsbgen"
             say("error: ", f"{command}: {exc.format_message()} (see {command} --help)", exc.exit_code)
         except TwsbError as exc:
             if debug:
                 raise
-            say("error: ", exc, 2)
+            say("error: ", exc, getattr(exc, "status", 2))   # 1: not the user's (a lost cluster)
         except OSError as exc:
             if debug:
                 raise
@@ -191,8 +194,10 @@ def _main(argv):
 
 
 def _interrupt_on_sigterm():
-    """SIGTERM ends a run as Ctrl-C does (one line, exit 130, outputs all or nothing)."""
+    """SIGTERM ends a run as Ctrl-C does (one line, outputs all or nothing, tune's best so far
+    written), with exit status 143 (128 + SIGTERM)."""
     def interrupt(signum, frame):
+        interrupted_by(signum)
         raise KeyboardInterrupt
     try:
         return signal.signal(signal.SIGTERM, interrupt)

@@ -17,17 +17,39 @@ class SpecError(TwsbError):
         super().__init__(where + problem)
 
 
-def interrupted(message: str = "interrupted"):
-    """End the run after an interrupt: one line on stderr (``message`` says what is kept, if
-    anything) and exit 130, whichever command and phase it came in. The one place every
-    command's Ctrl-C ends (cli.main, tune's best-so-far, robustness's resumable campaign)."""
+# 128 + the signal that interrupted the run: SIGINT (Ctrl-C) unless interrupted_by said otherwise
+_interrupt = {"status": 130}
+
+
+def interrupted_by(signum):
+    """Record that signal ``signum`` (SIGTERM) interrupted the run, which then unwinds as Ctrl-C
+    does (a KeyboardInterrupt: the GA keeps its best so far, outputs stay all or nothing);
+    :func:`exit_interrupted` exits with 128 + signum."""
+    _interrupt["status"] = 128 + int(signum)
+
+
+def interrupt_status() -> int:
+    """The exit status of the interrupt: 130 (SIGINT), 143 (SIGTERM)."""
+    return _interrupt["status"]
+
+
+def interrupt_text() -> str:
+    """How the one line names the interrupt: "interrupted" (Ctrl-C), "terminated (SIGTERM)"."""
+    return "terminated (SIGTERM)" if interrupt_status() == 143 else "interrupted"
+
+
+def interrupted(message: str | None = None):
+    """End the run after an interrupt: one line on stderr (``message``, by default
+    :func:`interrupt_text`; it may say what is kept) and exit 130, or 143 after a SIGTERM,
+    whichever command and phase it came in. The one place every command's Ctrl-C and SIGTERM
+    end (cli.main, tune's best-so-far, robustness's resumable campaign)."""
     import signal
     import sys
     try:       # a second Ctrl-C while exiting must not turn the line into a traceback
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:              # not the main thread
         pass
-    print(f"twsbgen: {message}", file=sys.stderr, flush=True)
+    print(f"twsbgen: {message or interrupt_text()}", file=sys.stderr, flush=True)
     exit_interrupted()
 
 
@@ -44,6 +66,7 @@ class DeferredInterrupt:
         import signal
 
         def record(signum, frame):
+            interrupted_by(signum)      # the exit status: 130 or 143
             self.requested = True
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -62,7 +85,8 @@ class DeferredInterrupt:
 
 
 def exit_interrupted():
-    """Exit with status 130 (128 + SIGINT) after an interrupt that was handled.
+    """Exit with status 130 (128 + SIGINT), or 143 after a SIGTERM (:func:`interrupted_by`),
+    after an interrupt that was handled.
 
     A KeyboardInterrupt that passed through a string ``exec`` (a dataclass or namedtuple built
     while a lazy import ran) sets CPython's "unhandled KeyboardInterrupt" flag even when it was
@@ -72,4 +96,4 @@ def exit_interrupted():
     """
     import sys
     exec("pass", {})
-    sys.exit(130)
+    sys.exit(interrupt_status())

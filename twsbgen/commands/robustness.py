@@ -2,7 +2,7 @@
 :func:`~twsbgen.app.robustness.resume` (the campaign's plan is twsbgen.robustness.make_plan's).
 
 Ctrl-C at any moment (loading, deriving, compiling, simulating, writing) ends the command with
-one line on stderr and exit status 130; finished chunks stay for --resume."""
+one line on stderr and exit status 130 (143 after a SIGTERM); finished chunks stay for --resume."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def robustness(robot, controllers, compare, campaign, scenario_files, samples, s
     except KeyboardInterrupt as exc:
         # The campaign's own message says what is saved and how to go on.
         from ..errors import interrupted
-        interrupted(str(exc) or "interrupted")
+        interrupted(str(exc) or None)
 
 
 def _run(robot, controllers, compare, campaign, scenario_files, samples, seed, chunk_size,

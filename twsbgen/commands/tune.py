@@ -65,7 +65,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     crossover and polynomial mutation, Table 1's bounds; J = sum over samples of E1 + E2
     (position and pitch errors) over the chosen cases, a fall penalised so it never wins.
     Writes OUT/gains.toml (loadable by simulate and emit-c), OUT/history.csv, OUT/summary.json
-    and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130.
+    and OUT/convergence.png. Ctrl-C writes the best so far and exits with status 130 (SIGTERM:
+    the same, status 143).
     See `twsbgen docs tuning`.
     """
     from ..app.tune import TuneOptions, objective_scenarios, tune as run
@@ -76,8 +77,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     from ..tune import CASE_CHOICES, GAConfig, bounds_with, parse_bound
 
     spec = load_robot(robot)
-    scenarios = objective_scenarios(scenario_files, spec, robust)
     gains = load_controller(controller, **({"law": law} if law else {}))
+    scenarios = objective_scenarios(scenario_files, spec, robust, gains)
     config = GAConfig(generations=generations, population=population, crossover=crossover,
                       mutation=mutation, seed=seed,
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
@@ -93,6 +94,6 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
     result = run(spec, gains, config, options, out)
     click.echo("\n".join([*summary_lines(result), written_line(out)]))
     if result.interrupted:
-        from ..errors import interrupted
-        interrupted(f"interrupted after generation {result.generations} of {generations}; "
+        from ..errors import interrupt_text, interrupted
+        interrupted(f"{interrupt_text()} after generation {result.generations} of {generations}; "
                     f"best so far written to {out}")

@@ -6,7 +6,8 @@ and the sizes: all a worker needs, so a remote worker never reads the user's fil
 written; :func:`run_chunk` (one chunk for every controller and case, picklable, with the built
 model cached per process); the executors (:class:`InlineExecutor`, :func:`process_executor`,
 whose workers die with their parent) and the choice among them and a Dask cluster
-(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls);
+(:func:`backend_executor`, :func:`run_on_backend`, what :mod:`twsbgen.app.robustness` calls;
+what a cluster can lose is :mod:`.cluster`'s);
 the manifest OUT/campaign.json read back (:func:`read_plan`; its text and the chunk files of
 OUT/chunks/, stamped and hashed so that resume recomputes a damaged, foreign or edited chunk,
 are :mod:`.files`'); and :func:`run_campaign`, which runs or resumes a campaign on any
@@ -23,6 +24,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -30,6 +32,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from .campaign import load_campaign
+from .cluster import LOST_AFTER, BackendLost, DaskWatch, silence
 from .draws import DrawSet, LoopCache, draw_batches, pipeline
 from .files import (MANIFEST, atomic_write, chunk_hashes, chunk_path, load_chunk, manifest_text,
                     record_chunks, save_chunk)
@@ -360,7 +363,6 @@ def _die_with_parent(parent_pid):
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     else:
         import threading
-        import time
 
         def watch():
             while os.getppid() == parent_pid:
@@ -395,14 +397,18 @@ def backend_executor(backend="local", workers=None, scheduler=None):
     ``local``: None (run_campaign's in-process InlineExecutor, window 1) or, with ``workers``
     > 1, a :func:`process_executor` of that many processes (window 2 x workers). ``dask``: the
     ``Client.get_executor()`` of the scheduler at ``scheduler`` or of a LocalCluster of
-    ``workers`` (default 2) one-thread processes (window 2 x the cluster's threads). What it
-    started (pool, client, cluster) is shut down on leaving the block, Ctrl-C included.
+    ``workers`` (default 2) one-thread processes (window 2 x the cluster's threads), with a
+    :class:`DaskWatch` as its ``watch`` (run_campaign gives up when the cluster is lost) and
+    distributed's own log lines silenced while it runs (the campaign says what happened, in one
+    line). What it started (pool, client, cluster) is shut down on leaving the block, Ctrl-C
+    included, waiting at most a few seconds for a scheduler that is gone.
     """
     if backend not in ("local", "dask"):
         raise TwsbError(f"unknown backend '{backend}' (local, dask)")
     if scheduler and backend != "dask":
         raise TwsbError("--scheduler needs --backend dask")
     client = cluster = executor = None
+    logs = {}
     try:
         if backend == "dask":
             try:
@@ -430,6 +436,8 @@ def backend_executor(backend="local", workers=None, scheduler=None):
                 client = Client(cluster)
             executor = client.get_executor()
             window = 2 * (sum(client.nthreads().values()) or 1)
+            executor.watch = DaskWatch(client, scheduler or cluster.scheduler_address)
+            logs = silence(("distributed", "tornado", "asyncio"))
         elif workers and workers > 1:
             executor = process_executor(workers)
             window = 2 * workers
@@ -442,9 +450,13 @@ def backend_executor(backend="local", workers=None, scheduler=None):
         elif executor is not None:
             executor.shutdown(wait=False)
         if client is not None:
-            client.close()
+            with contextlib.suppress(Exception):   # a scheduler that is gone: do not wait long
+                client.close(timeout=5)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=5)
+        if client is None or client.status == "closed":   # (a lost one logs on, at exit)
+            for logger, level in logs.items():
+                logger.setLevel(level)
 
 
 def run_on_backend(plan: Plan, out, *, backend="local", workers=None, threads=2, scheduler=None,
@@ -531,6 +543,10 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
         raise Interrupted(f"interrupted; {len(done)} of {plan.n_chunks} chunks are saved in "
                           f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
                           "campaign") from None
+    except BackendLost as exc:
+        raise BackendLost(f"{exc} for {LOST_AFTER:g} s; {len(done)} of {plan.n_chunks} chunks are "
+                          f"saved in {out / 'chunks'}; `twsbgen robustness --resume {out}` "
+                          "completes the campaign") from None
     except BaseException:
         if wrote_manifest and len(done) == saved_before == 0:
             _forget(out, manifest, created)
@@ -576,6 +592,7 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
                        initial=sum(np.ptp(plan.chunk_range(i)) for i in done))
     in_flight = {}
     retries = {}
+    watch = getattr(executor, "watch", None)
     if executor is None:    # the default in-process run: the chunks' batches back to back
         with contextlib.closing(_chunks_in_process(plan, pending, threads)) as chunks:
             try:
@@ -587,10 +604,11 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
         return
     try:
         while pending or in_flight:
-            while pending and len(in_flight) < window:
+            # no submission to a cluster short of its scheduler (a closed client raises)
+            while pending and len(in_flight) < window and not (watch and watch.problem()):
                 index = pending.pop(0)
                 in_flight[executor.submit(run_chunk, plan, index, worker_threads)] = index
-            finished, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
+            finished = _next_finished(in_flight, watch)
             for future in sorted(finished, key=in_flight.get):
                 index = in_flight.pop(future)
                 try:
@@ -600,6 +618,9 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
                 except Exception as exc:  # noqa: BLE001: a lost worker; the chunk is rerun
                     # A remote worker that died takes its task with it (dask reports it in
                     # several ways); the chunk's draws are seeded, so a rerun is the same chunk.
+                    if watch is not None and watch.problem():   # the cluster's loss, not the chunk's
+                        pending.insert(0, index)
+                        continue
                     retries[index] = retries.get(index, 0) + 1
                     if inline or retries[index] > MAX_RETRIES:
                         raise
@@ -613,3 +634,22 @@ def _run_chunks(plan, out, executor, done, hashes, threads, window, progress):
         for future in in_flight:
             future.cancel()
         bar.close()
+
+
+def _next_finished(in_flight, watch):
+    """The futures of ``in_flight`` that are done, waiting for at least one; with a ``watch``
+    (DaskWatch), looking at the cluster every second: BackendLost once it is lost (a lost
+    scheduler's futures never finish)."""
+    while True:
+        if in_flight:
+            finished, _ = cf.wait(list(in_flight), timeout=None if watch is None else 1.0,
+                                  return_when=cf.FIRST_COMPLETED)
+            if finished:
+                return finished
+        else:                       # nothing submitted: the cluster is short of something
+            time.sleep(1.0)
+        problem = watch.lost()
+        if problem:
+            raise BackendLost(problem)
+        if not in_flight and watch.problem() is None:
+            return set()            # it is back: submit again
