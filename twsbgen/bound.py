@@ -4,8 +4,9 @@ an optimal-control problem (CasADi + ipopt).
 Direct multiple shooting at the control period: the state at every sample is a decision
 variable, the wheel torques are held over each period (zero-order hold, as the firmware holds
 them), and one period of the plant is the same fixed-step RK4 with the same substeps and the same
-disturbance samples as simulate.ClosedLoop. Constraints: |torque| <= torque_limit on each wheel
-and |pitch| <= fall_limit at every sample (a run that trips the fall guard is not a balancing
+disturbance samples as simulate.ClosedLoop. Constraints: |u| <= torque_limit on each of the robot's
+inputs (the law's clamp: the robot's input limit unless the controller sets a lower one, in the
+inputs' unit) and |pitch| <= fall_limit at every sample (a run that trips the fall guard is not a balancing
 run). The disturbance is known in advance and the initial state is the scenario's. Objective:
 the tune objective of simulate.objective, sum over the samples of (x_ref - x)^2 + pitch^2.
 
@@ -44,8 +45,10 @@ import numpy as np
 from .errors import TwsbError
 from .numeric import NumericModel, jit
 from .simulate import ClosedLoop, Scenario
+from .spec import for_robot
 
-__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "optimal_bound"]
+__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "require_physical",
+           "optimal_bound"]
 
 #: how ipopt's derivatives are evaluated (see the module docstring)
 DERIVATIVES = ("compiled", "casadi")
@@ -57,8 +60,9 @@ class Bound:
 
     objective: the tune objective of the optimal run; status: ipopt's return status;
     success: it converged; iterations, solve_time (s): of the best start; starts: per warm
-    start (name, objective, status, iterations, seconds); t, X (2n x N+1), U (m x N), position,
-    pitch (N), torque limit and fall limit it was solved under; derivatives: how ipopt's
+    start (name, objective, status, iterations, seconds); t, X (2n x N+1), U (m x N: the robot's
+    inputs), position, pitch (N), the input limit (input_unit, on every input) and the fall
+    limit (rad) it was solved under; derivatives: how ipopt's
     derivatives were evaluated; timings: per ipopt callback of the best start, (calls, s).
     """
     objective: float
@@ -76,12 +80,14 @@ class Bound:
     starts: list = field(default_factory=list)
     derivatives: str = "compiled"
     timings: dict = field(default_factory=dict)
+    input_unit: str = "N m"         # the unit of U and torque_limit (the robot's inputs)
 
     def as_dict(self):
         return {"objective": self.objective, "status": self.status, "success": self.success,
                 "iterations": self.iterations, "solve_time_s": self.solve_time,
                 "derivatives": self.derivatives,
-                "torque_limit": self.torque_limit, "fall_limit": self.fall_limit,
+                "torque_limit": self.torque_limit, "input_unit": self.input_unit,
+                "fall_limit": self.fall_limit,
                 "max_abs_torque": float(np.max(np.abs(self.U))),
                 "max_abs_pitch": float(np.max(np.abs(self.pitch))),
                 "starts": [{"from": s[0], "objective": s[1], "status": s[2], "iterations": s[3],
@@ -177,12 +183,24 @@ def law_runs(model, controllers: dict, scenario: Scenario):
     from .analysis.run import simulate_states
     from .simulate import objective
     rows, starts = {}, []
+    structure = model.spec.structure
     for law, c in controllers.items():
         res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
         rows[law] = {"objective": objective(res), "fallen": bool(res.metrics["fallen"])}
-        if not res.metrics["fallen"]:
-            starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
+        if not res.metrics["fallen"]:   # the robot's inputs, not the law's two wheel commands
+            starts.append((law, X, structure.robot_inputs(res.torque_left, res.torque_right).T))
     return rows, starts
+
+
+def require_physical(model):
+    """TwsbError (one line naming the file) when derive's checks found the mass matrix not
+    positive definite: the kinetic energy can be negative, and a minimum over such a plant
+    bounds nothing (ipopt would return a number all the same)."""
+    failed = [c for c in model.checks if c.name == "mass matrix positive definite" and not c.holds]
+    if failed:
+        detail = f" ({failed[0].detail})" if failed[0].detail else ""
+        raise TwsbError(f"{model.spec.path}: energy.kinetic: the mass matrix is not positive "
+                        f"definite{detail}, so the model is not physical and has no lower bound")
 
 
 def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=1000,
@@ -202,18 +220,21 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
                         "scenario file without [noise])")
     if derivatives not in DERIVATIVES:
         raise TwsbError(f"unknown derivatives '{derivatives}' (choose {', '.join(DERIVATIVES)})")
+    require_physical(model)
+    # the limits the law runs under: torque_limit defaults to the robot's input limit
+    controller = for_robot(controller, model.spec)
     loop = ClosedLoop(model, controller)
     nm = loop.numeric
     t, ref, xi, _ = loop.inputs(scenario)
     N = len(t)
     n2, m = 2 * nm.n, nm.m
-    il, ir, ia = loop.slots
+    ia = loop.structure.pitch
     R = model.spec.wheel_radius
     x0 = loop.initial_carry(scenario)[:n2]
     limit, fall = controller.torque_limit, controller.fall_limit
     # y = [position, pitch] = C x; objective: sum over samples 0..N-1 of (x_ref - y0)^2 + y1^2
     C = np.zeros((2, n2))
-    C[0, il] = C[0, ir] = R / 2
+    C[0, :nm.n] = R * loop.structure.position_map
     C[1, ia] = 1.0
     weights = (C, np.ones(2))
 
@@ -255,7 +276,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
         wv = np.asarray(sol["x"]).ravel()
         Xv = wv[:n2 * (N + 1)].reshape(n2, N + 1, order="F")
         Uv = wv[n2 * (N + 1):].reshape(m, N, order="F")
-        pos = R * (Xv[il, :N] + Xv[ir, :N]) / 2
+        pos = C[0] @ Xv[:, :N]
         value = float(np.sum((ref[0] - pos) ** 2) + np.sum(Xv[ia, :N] ** 2))
         timings = {key[len("t_wall_"):]: (int(stats.get("n_call_" + key[len("t_wall_"):], 0)),
                                           float(stats[key]))
@@ -266,7 +287,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     best = min(ok, key=lambda r: r[1])
     name, value, status, iters, seconds, success, Xv, Uv, pos, timings = best
     return Bound(value, status, success, iters, seconds, t, Xv, Uv, pos, Xv[ia, :N],
-                 limit, fall, [r[:5] for r in runs], derivatives, timings)
+                 limit, fall, [r[:5] for r in runs], derivatives, timings, model.spec.command_unit)
 
 
 def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact):

@@ -132,11 +132,14 @@ def lyapunov_function(model: Model, controller, numeric: NumericModel | None = N
                        ["x", "r", "a_ref", "u", "xi", "p"], ["V", "Vdot", "kinetic", "potential"])
 
 
-def lyapunov_trace(function, result, X, ref, xi_t, p):
-    """V, V', kinetic and potential terms (arrays of N) at the samples of a simulated run."""
+def lyapunov_trace(function, result, X, ref, xi_t, p, structure=None):
+    """V, V', kinetic and potential terms (arrays of N) at the samples of a simulated run;
+    structure: the robot's (spec.Structure), whose inputs the run's two wheel commands become
+    (None: each wheel its own input)."""
     N = len(result.t)
     r = np.vstack([ref[0], ref[1], result.pitch_ref])
-    u = np.vstack([result.torque_left, result.torque_right])
+    u = (np.vstack([result.torque_left, result.torque_right]) if structure is None
+         else structure.robot_inputs(result.torque_left, result.torque_right))
     mapped = function.map(N)
     V, Vdot, kin, pot = (np.asarray(v).ravel() for v in
                          mapped(X.T, r, ref[2][None, :], u, xi_t.T, np.repeat(p[:, None], N, axis=1)))

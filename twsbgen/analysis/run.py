@@ -323,7 +323,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
         for case in cases:
             X, ref, xi_t = states[case]["anpd"]
             res = simulations[case]["anpd"]
-            trace = lyapunov_trace(f, res, X, ref, xi_t, nm.p0)
+            trace = lyapunov_trace(f, res, X, ref, xi_t, nm.p0, model.spec.structure)
             lyap[case] = {"trace": trace, "summary": lyapunov_summary(
                 trace, res.t, c.period, res.fallen, ref[2], res.disturbance)}
         # (41) where its premise (39) holds: the same robot with an input on every coordinate.

@@ -43,8 +43,8 @@ def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
                + ": the value below is not a bound")
     doc.p(f"Objective: sum over the samples of (x_ref − x)² + pitch² (the tune objective). "
           f"{verdict}; {bound.iterations} iterations, {bound.solve_time:.1f} s. The optimum is a "
-          "lower bound for every causal controller that keeps |torque| ≤ "
-          f"{controller.torque_limit:g} and |pitch| ≤ {controller.fall_limit:g} rad, to the "
+          "lower bound for every causal controller that keeps each input within ±"
+          f"{bound.torque_limit:g} {bound.input_unit} and |pitch| ≤ {bound.fall_limit:g} rad, to the "
           "extent ipopt's local optimum is global (it was started from each law's own run that "
           "stayed up; the least value is kept). It has preview: it knows the disturbance in "
           "advance and may lean before it comes, which no causal law can; it keeps no "
@@ -60,7 +60,8 @@ def add_bound(doc: Doc, bound, rows: dict, controller, name=None):
 
 def bound_lines(bound, rows: dict, label="bound"):
     """The CLI's summary lines: the bound, then each law's objective and distance."""
-    yield (f"  {label}: {bound.objective:.6g} (with preview of the disturbance; {bound.status}, "
+    yield (f"  {label}: {bound.objective:.6g} (with preview of the disturbance; inputs within "
+           f"±{bound.torque_limit:g} {bound.input_unit}; {bound.status}, "
            f"{bound.iterations} iterations, {bound.solve_time:.1f} s)")
     for law, r in rows.items():
         yield f"  {law:5s} {r['objective']:.6g} (distance {r['objective'] - bound.objective:.6g})"

@@ -82,7 +82,9 @@ class ClosedLoop:
             raise TwsbError("delays must be whole numbers of control periods >= 0")
         self.measurement_delay, self.actuation_delay = int(measurement_delay), int(actuation_delay)
         self.spec: RobotSpec = spec
-        self.controller = controller
+        # bound to the robot: torque_limit is the input limit the law clamps at (for_robot), so
+        # everything that reads the loop's limits (runs, pulse bounds, the bound) reads that one
+        self.controller = for_robot(controller, spec)
         self.compile = compile
         self.substeps = controller.substeps
         self.dt = controller.integration_step

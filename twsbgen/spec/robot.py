@@ -100,6 +100,22 @@ class Structure:
         import numpy as np
         return np.eye(2) if self.inputs == 2 else np.array([[0.5, 0.5]])
 
+    def robot_inputs(self, torque_left, torque_right):
+        """The robot's inputs (m x N) from the law's two wheel commands (N samples each):
+        U [torque_left, torque_right] (:attr:`input_map`)."""
+        import numpy as np
+        return self.input_map @ np.vstack([np.ravel(torque_left), np.ravel(torque_right)])
+
+    @property
+    def position_map(self):
+        """c (n,): the position x = R c . q, the mean of the two wheel slots' angles (c = 1 on the
+        mean wheel angle of a 2-coordinate robot, 1/2 on each wheel of a 3-coordinate one)."""
+        import numpy as np
+        c = np.zeros(self.n)
+        c[self.left] += 0.5     # += : both slots are one coordinate on a mean-wheel robot
+        c[self.right] += 0.5
+        return c
+
     @property
     def has_differential(self) -> bool:
         """Whether q holds a differential wheel mode (the heading), phi_left - phi_right."""
@@ -143,6 +159,14 @@ def robot_structure(spec) -> Structure:
     pitch = index[roles["pitch"]]
     if pitch in (left, right):
         raise SpecError(path, "roles.pitch", f"'{roles['pitch']}' is also a wheel coordinate")
+    # the law's two wheel commands, their clamp (torque_limit) and every gain on them are in one
+    # unit: an input in V beside one in N m would be clamped and labelled as the other
+    first = spec.inputs[0]
+    for other in spec.inputs[1:]:
+        if other.unit != first.unit:
+            raise SpecError(path, f"inputs.{other.name}.unit", f"'{other.unit}' differs from "
+                            f"inputs.{first.name}'s '{first.unit}': the controller's wheel commands "
+                            "share one unit (give both inputs the same, e.g. both motor voltages)")
     return Structure(kind, n, left, right, pitch, m)
 
 
