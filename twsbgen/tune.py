@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import TwsbError
 from .laws import LAWS, TABLE1_BOUNDS
-from .spec import GAINS
+from .spec import GAINS, for_robot
 
 __all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GAConfig",
            "parse_bound", "bounds_with", "fall_penalty", "penalised_objective", "CaseEvaluator",
@@ -84,6 +84,7 @@ class GAConfig:
     cases: tuple = ("1", "2")
     objective: str = "squared"
     pulse: str = "printed"          # case 2's reading (simulate.PULSES)
+    pulse_amplitude: float | None = None    # in place of the reading: its amplitude (the input unit)
     # scenario files instead of the cases: ((name, simulate.Scenario), ...); cases are their names
     scenarios: tuple = ()
     # the margins a set's own loop must keep (analysis.requirement.MarginRequirement, or its
@@ -212,12 +213,13 @@ class CaseEvaluator:
 
     closed_loop: a ClosedLoop (compile=True for speed); cases: scenario cases ("1", "2");
     objective: "squared" or "absolute"; threads: threads of the CasADi map; pulse: case 2's
-    reading (simulate.PULSES).
+    reading (simulate.PULSES), pulse_amplitude its amplitude instead; a pulse the robot cannot
+    survive is refused before any run (simulate.require_survivable).
     """
 
     def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2,
-                 pulse="printed", scenarios=()):
-        from .simulate import Scenario
+                 pulse="printed", scenarios=(), pulse_amplitude=None):
+        from .simulate import Scenario, require_survivable
         self.closed_loop = closed_loop
         self.kind = objective
         self.threads = threads
@@ -226,9 +228,10 @@ class CaseEvaluator:
             self.scenarios = [s for _, s in scenarios]
         else:
             self.cases = tuple(cases)
-            self.scenarios = [Scenario(case=c, pulse=pulse) for c in self.cases]
-        for s in self.scenarios:
+            self.scenarios = [Scenario(case=c, pulse=pulse, pulse_amplitude=pulse_amplitude) for c in self.cases]
+        for name, s in zip(self.cases, self.scenarios):
             s.validate()
+            require_survivable(closed_loop, s, f"tune: {'case ' if name in CASE_CHOICES else ''}{name}")
         period = closed_loop.controller.period
         self.steps = [int(round(s.duration / period)) for s in self.scenarios]
         self.runs_per_set = len(self.cases)
@@ -394,7 +397,6 @@ class TuneResult:
     # with --normalise: {case: the reference design's J that case's J is divided by, or None}
     references: dict | None = None
     repeats: int = 0                                # gain sets evaluated again from the memo
-
 
 
 class GeneSpace:
@@ -568,12 +570,8 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains in the bounds) is evaluated, then each generation makes lambda children with varOr,
     evaluates them in one evaluator call, and keeps the mu best of parents + children (selBest),
     so the best never gets worse and can never be worse than the starting gains. The fitness is
-    (class, J), compared in that order (:class:`Scorer`): 0 when the set's own loop keeps
-    config.margin_requirement's margins and its runs are good; 1 when (with an evaluator that has
-    ``assess``, as CaseEvaluator) a run falls or ends in a limit cycle; 2 to 3 when it misses
-    the margins (graded by how far); 3 when it is linearly unstable at the control period, its J
-    grown with the spectral radius above 1 (INSTABILITY_PENALTY, for an evaluator with a
-    ``fall_cost``). Raises TwsbError when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
+    (class, J), compared in that order (:class:`Scorer`); TwsbError naming the class that
+    stopped it when no set of class 0 was found. A KeyboardInterrupt after generation 0 stops the loop and
     returns the best of the last completed generation with interrupted=True (one during
     generation 0 propagates). Python's global ``random`` (which DEAP's operators use) is seeded
     with config.seed and restored afterwards.
@@ -584,6 +582,8 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
 
     start = time.perf_counter()
     config.validate()
+    # the limits the loop runs under (the robot's input limit unless set): gains.toml's too
+    controller = for_robot(controller, model.spec)
     bounds = config.bounds
     initial_gains = {g: float(getattr(controller, g)) for g in GENES}
     for g in GENES:
@@ -596,7 +596,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         closed_loop = ClosedLoop(model, controller, compile=evaluator is None)
     if evaluator is None:
         evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse,
-                                  config.scenarios)
+                                  config.scenarios, config.pulse_amplitude)
     space = GeneSpace(bounds, closed_loop.control_names, closed_loop.control_parameters())
     from .analysis import BandStability
     stability = BandStability(model, controller)
@@ -666,18 +666,19 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     gains.update(zip(free, (float(v) for v in best)))
     gains = {g: gains[g] for g in GENES}
     best_objective = best.fitness.values[1]
-    if best.fitness.values[0] >= 2:
-        req = config.margin_requirement
+    rank, tried = best.fitness.values[0], f"({timing['evaluations']} runs evaluated)"
+    if rank > 0:        # named by the class that stopped it (Scorer): the message names the cause
         raise TwsbError(
-            f"no gain set the GA tried ({timing['evaluations']} runs evaluated) keeps the margins "
-            f"{req.text()} at upright: start from gains that do (twsbgen analyze "
-            f"--require-stable), give more generations, change --bound or --require-margins")
-    if best.fitness.values[0] > 0:
-        raise TwsbError(
-            f"no gain set the GA tried ({timing['evaluations']} runs evaluated) is linearly stable at "
-            f"upright with runs that stay up without a limit cycle: start from gains that are "
-            f"(twsbgen analyze --require-stable), or change --bound")
-    tuned = controller.replace(**gains)
+            f"no gain set the GA tried {tried} is linearly stable at upright at the "
+            f"{controller.period:g} s period: start from gains that are (twsbgen analyze "
+            "--require-stable), or change --bound" if rank >= 3 else
+            f"no gain set the GA tried {tried} keeps the margins {config.margin_requirement.text()} "
+            "at upright: start from gains that do (twsbgen analyze --require-stable), give more "
+            "generations, change --bound or --require-margins" if rank >= 2 else
+            f"every linearly stable gain set the GA tried {tried} falls or holds a limit cycle in "
+            f"its runs ({', '.join(getattr(evaluator, 'cases', config.cases))}): give more generations, "
+            "change --bound, or a scenario it can go through (--pulse-amplitude, --case, --scenario)")
+    tuned = controller.replace(**gains)     # (bound to the robot above: its limits included)
     details = {}
     if isinstance(evaluator, CaseEvaluator) and not interrupted:
         cp_best = closed_loop.control_parameters(**gains)

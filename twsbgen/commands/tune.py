@@ -35,6 +35,9 @@ __all__ = ["tune"]
               "(repeatable; docs/scenarios.md).")
 @click.option("--pulse", type=click.Choice(["printed", "gravity_23deg"]), default="printed",
               show_default=True, help="Case 2's pulse: as printed (0.4014 in the pitch disturbance input's unit), or a named reading.")
+@click.option("--pulse-amplitude", type=float, default=None,
+              help="Case 2's pulse amplitude in the disturbance input's unit (replaces --pulse's), "
+                   "as simulate takes it: a robot other than the paper's needs its own (docs/scenarios.md).")
 @click.option("--objective", type=click.Choice(["squared", "absolute"]), default="squared",
               show_default=True, help="E1, E2 squared or absolute in J = sum E1(i) + E2(i).")
 @click.option("--bound", "bounds", multiple=True, metavar="GENE=LO:HI",
@@ -58,7 +61,7 @@ __all__ = ["tune"]
               help="Progress bar on stderr (default: when stderr is a terminal).")
 @out_option("Output folder (default: out/<robot name>/tune/).")
 def tune(robot, controller, law, generations, population, crossover, mutation, seed, case,
-         scenario_files, pulse, objective, bounds, margins, normalise, robust, robust_samples, threads, progress, out):
+         scenario_files, pulse, pulse_amplitude, objective, bounds, margins, normalise, robust, robust_samples, threads, progress, out):
     """Tune kp1, kd1, kp2, kd2 of GAINS.toml on ROBOT.toml with the GA of the paper's Table 1.
 
     DEAP's (mu + lambda) GA with varOr (each child by crossover or by mutation), bounded SBX
@@ -83,7 +86,8 @@ def tune(robot, controller, law, generations, population, crossover, mutation, s
                       mutation=mutation, seed=seed,
                       bounds=bounds_with((parse_bound(b) for b in bounds), gains.law),
                       cases=tuple(n for n, _ in scenarios) or CASE_CHOICES[case],
-                      objective=objective, pulse=pulse, scenarios=scenarios,
+                      objective=objective, pulse=pulse, pulse_amplitude=pulse_amplitude,
+                      scenarios=scenarios,
                       requirement=margins, normalise=normalise).validate()
     # --robust scores the campaign's runs (its cases and scenario files) unless --case is given
     given = click.get_current_context().get_parameter_source("case")

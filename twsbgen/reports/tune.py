@@ -55,6 +55,8 @@ def gains_toml(result: TuneResult, robot=None) -> str:
     if result.robust_runs is None:      # --robust without --case scores the campaign's own runs
         argv += ["--case", case]
     argv += ["--objective", cfg.objective] + (["--pulse", cfg.pulse] if cfg.pulse != "printed" else [])
+    if cfg.pulse_amplitude is not None:
+        argv += ["--pulse-amplitude", _number(cfg.pulse_amplitude)]
     if cfg.normalise:
         argv.append("--normalise")
     requirement = cfg.margin_requirement
@@ -142,6 +144,7 @@ def summary(result: TuneResult) -> dict:
         "settings": {"population": cfg.population, "generations": cfg.generations,
                      "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
                      "cases": list(result.robust_runs or cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
+                     "pulse_amplitude": cfg.pulse_amplitude,
                      "bounds": {g: list(b) for g, b in cfg.bounds.items()},
                      "evaluator": result.evaluator_name,
                      "normalise": cfg.normalise, "references": result.references,

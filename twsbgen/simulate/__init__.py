@@ -16,7 +16,8 @@ from .loop import IMAGE_SOURCES, ClosedLoop
 from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives)
 from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_physics,
-                     pulse_bound, pulse_physics, require_pulse, sweep_pulse, sweep_runs)
+                     pulse_bound, pulse_physics, require_pulse, require_survivable, sweep_pulse,
+                     sweep_runs)
 from .scenario import (CASES, PRINTED_AMPLITUDE, PULSES, SHAPES, Scenario, disturbance_channel,
                        disturbance_input, measurement_noise, pulse_amplitude, pulse_at,
                        pulse_impulse, pulse_label, reference_of)
@@ -35,4 +36,5 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
            "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES",
            "pulse_impulse", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
-           "loop_pulse_physics", "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "sweep_pulse"]
+           "loop_pulse_physics", "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "require_survivable",
+           "sweep_pulse"]

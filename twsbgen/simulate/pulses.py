@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,7 +54,8 @@ if TYPE_CHECKING:
     from .loop import ClosedLoop
 
 __all__ = ["Stop", "PulsePhysics", "PulseBound", "pulse_physics", "loop_pulse_physics",
-           "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "sweep_pulse"]
+           "pulse_bound", "PulseSweep", "sweep_runs", "require_survivable", "require_pulse",
+           "sweep_pulse"]
 
 
 @dataclass(frozen=True)
@@ -74,13 +76,22 @@ class PulsePhysics:
     times s; 1 / k is the coupling in kg m for a torque, kg for a force), command_per_impulse
     (the wheel command per unit of the disturbance that holds the pitch upright), and the
     fastest stop of a base moving forward (``brake_forward``) and backward (``brake_backward``).
-    clamp (rad) and torque_limit (the command unit) are the limits it was computed under."""
+    clamp (rad) and torque_limit (the command unit) are the limits it was computed under.
+    What says whether a pulse can be survived at all (:meth:`PulseBound.refusal`):
+    pitch_per_unit, the pulse's generalized force on the pitch per unit of the disturbance (1
+    for a torque on the pitch, the height for a force at the centre of mass); largest_gravity,
+    the largest gravity torque on the pitch (N m, over leans to +-90 deg); command_per_speed,
+    the wheel command the speed-dependent input terms (back-EMF, friction) take per m/s of the
+    base (linearised at rest; 0 for torque inputs)."""
     speed_per_impulse: float
     command_per_impulse: float
     brake_forward: Stop
     brake_backward: Stop
     clamp: float
     torque_limit: float
+    pitch_per_unit: float = 1.0
+    largest_gravity: float = math.inf
+    command_per_speed: float = 0.0
 
     def bound(self, impulse: float, unit: str = "", pulse_time: float = 0.0,
               peak: float = 0.0, name: str = "") -> "PulseBound":
@@ -98,7 +109,7 @@ class PulsePhysics:
         else:
             time = distance = back = math.inf
         return PulseBound(impulse, name, unit, dv, self.command_per_impulse * peak, stop, time,
-                          distance, back, pulse_time, self)
+                          distance, back, pulse_time, self, peak)
 
 
 @dataclass(frozen=True)
@@ -122,6 +133,36 @@ class PulseBound:
     return_time: float
     pulse_time: float
     physics: PulsePhysics
+    peak: float = 0.0           # the pulse's peak value (the disturbance's unit)
+
+    def refusal(self, command_unit: str = "") -> str | None:
+        """Why no causal law under these limits keeps the robot up through this pulse, in words
+        with the numbers and the largest peak that passes, or None when the bound finds no such
+        reason (an estimate, as the bound): (1) at the peak, the part of the pulse's torque on
+        the pitch that the wheel commands at their limit cannot hold is more than the robot's
+        largest gravity torque, so not even a lean holds it; (2) the speed the pulse forces,
+        held upright, asks more than the limit of the speed-dependent input terms alone (a
+        motor's back-EMF at that speed), so the wheel torque can no longer change sign."""
+        ph, unit = self.physics, f" {command_unit}".rstrip()
+        torque, hold = abs(self.peak * ph.pitch_per_unit), abs(self.hold_command)
+        unheld = torque * (1.0 - ph.torque_limit / hold) if hold > 0 else 0.0
+        speed = abs(ph.command_per_speed * self.speed_change)
+        # both grow in proportion to the peak: the largest peak that passes both
+        largest = abs(self.peak) * min(
+            (ph.torque_limit / hold + ph.largest_gravity / torque) if hold > 0 < torque else math.inf,
+            ph.torque_limit / speed if speed > 0 else math.inf)
+        passes = f"; a pulse of up to {largest:.3g} {self.unit} passes this check".rstrip()
+        if unheld > ph.largest_gravity:
+            return (f"at its peak the pulse puts {torque:.4g} N m on the pitch; holding it "
+                    f"upright takes {hold:.4g}{unit} per wheel (limit {ph.torque_limit:g}"
+                    f"{unit}), and the {unheld:.4g} N m the limit leaves over is more than the "
+                    f"robot's largest gravity torque, {ph.largest_gravity:.4g} N m{passes}")
+        if speed > ph.torque_limit:
+            return (f"held upright, the pulse forces {abs(self.speed_change):.4g} m/s, where the "
+                    f"speed-dependent input terms (back-EMF, friction) alone take {speed:.4g}"
+                    f"{unit} of the {ph.torque_limit:g}{unit} limit, so the wheel torque can no "
+                    f"longer change sign to balance{passes}")
+        return None
 
     @property
     def back_at(self) -> float:
@@ -218,9 +259,28 @@ def pulse_physics(model: Model, channel: int, clamp: float, torque_limit: float)
     at_pitch = _straight_line(model, channel)
     Ms, bs, ds, _ = at_pitch(0.0)
     speed, command = _held(Ms, bs, ds)
+    gravity = max(abs(at_pitch(a)[3][1]) for a in np.linspace(-math.pi / 2, math.pi / 2, 181))
     return PulsePhysics(speed, command, _brake(at_pitch, 1.0, clamp, torque_limit),
                         _brake(at_pitch, -1.0, clamp, torque_limit), float(clamp),
-                        float(torque_limit))
+                        float(torque_limit), float(ds[1]), float(gravity),
+                        _command_per_speed(model, bs))
+
+
+def _command_per_speed(model: Model, bs) -> float:
+    """The wheel command (each wheel) that cancels, on the straight line's wheel row, the input
+    terms that grow with the base's speed (d Q / d v at rest: back-EMF, friction), per m/s."""
+    import sympy as sp
+    spec = model.spec
+    s = spec.structure
+    R = spec.wheel_radius_in(spec.p)
+    Q = model.generalized_forces
+    rest = {**{q: 0 for q in spec.q}, **{v: 0 for v in spec.qd}, **{u: 0 for u in spec.u},
+            **{p: value for p, value in zip(spec.p, (p.value for p in spec.parameters))}}
+    # d/dv of the wheel row of T' Q with both wheel rates v / R: the wheel slots' rows and columns
+    wheels = sorted({s.left, s.right})
+    slope = sum(sp.diff(Q[i], spec.qd[j]) for i in wheels for j in wheels) / R ** 2
+    slope = float(slope.subs(rest))
+    return 0.0 if bs[0] == 0 else abs(slope / bs[0])
 
 
 def loop_pulse_physics(loop: ClosedLoop, channel: int) -> PulsePhysics:
@@ -275,6 +335,20 @@ def sweep_runs(loop: ClosedLoop, scenario: Scenario, amplitudes, threads: int = 
     keys = ("verdict", "settling_time", "transient_end", "fall_time", "limit_cycle.channel",
             *(f"limit_cycle.{k}" for k in CYCLE_KEYS), "max_abs_pitch", "position.rmse")
     return {key: out[key] for key in keys}
+
+
+def require_survivable(loop: ClosedLoop, scenario: Scenario, what: str = "") -> None:
+    """TwsbError (one line, with the numbers) when ``scenario``'s pulse is one no causal law
+    under ``loop``'s limits keeps its robot up through (:meth:`PulseBound.refusal`), so that a
+    command refuses it before any run instead of blaming the gains; ``what`` names the scenario
+    ("case 2", a file's stem)."""
+    bound = pulse_bound(loop, scenario)
+    reason = None if bound is None else bound.refusal(loop.spec.command_unit)
+    if reason:
+        name = Path(loop.spec.path).name if loop.spec.path else loop.spec.name
+        raise TwsbError(f"{what or 'case ' + scenario.case}: {loop.pulse_label(scenario)} is more "
+                        f"than {name} can survive: {reason} (--pulse-amplitude; docs/scenarios.md, "
+                        "\"Case 2 on another robot\")")
 
 
 def require_pulse(scenario: Scenario) -> Scenario:
