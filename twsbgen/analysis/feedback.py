@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from ..model import Model
-from .linear import Linearisation, discretise, reduced_linearisation
+from .linear import Linearisation, command_weight_scale, discretise, reduced_linearisation, reduction
 
 __all__ = ["discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
            "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
@@ -40,11 +40,13 @@ def discrete_lqr(Ad, Bd, Q, R):
 def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0):
     """Linear cascade gains (kp1, kd1, kp2, kd2), SI, from a discrete LQR at ``period`` (s).
 
-    q weighs [x, v, pitch, pitch_rate], r the common command. Raises TwsbError when the LQR
+    q weighs [x, v, pitch, pitch_rate], r the robot's own inputs (their sum, u_l + u_r, or the one
+    input of a one-input robot: linear.command_weight_scale). Raises TwsbError when the LQR
     feedback cannot be written as the cascade (a gain of the wrong sign).
     """
     Ad, Bd = discretise(*reduced_linearisation(model), period)
-    k = -discrete_lqr(Ad, Bd, np.diag(q), np.atleast_2d(r)).ravel()
+    s = command_weight_scale(reduction(model)[1])
+    k = -discrete_lqr(Ad, Bd, np.diag(q), np.atleast_2d(r * s * s)).ravel()
     gains = cascade_form(k)
     if gains is None:
         raise TwsbError(f"the LQR feedback {k.round(4).tolist()} has no cascade form with positive gains")

@@ -22,7 +22,7 @@ from ..numeric import NumericModel
 __all__ = ["REDUCED_STATES", "REDUCED_UNITS", "COMMON_INPUT", "upright_linearisation", "reduction",
            "reduced_linearisation", "discretise", "Linearisation", "finite_difference_linearisation",
            "linear_model", "linearise", "controllable_subspace", "controllability",
-           "differential_matrices"]
+           "differential_matrices", "command_weight_scale"]
 
 REDUCED_STATES = ("x", "v", "pitch", "pitch_rate")
 REDUCED_UNITS = ("m", "m/s", "rad", "rad/s")
@@ -62,6 +62,13 @@ def reduction(model: Model):
     T[2, ia] = 1
     T[3, n + ia] = 1
     return T, st.input_map @ np.array([[0.5], [0.5]])
+
+
+def command_weight_scale(S) -> float:
+    """s, the sum of the robot's inputs per unit of the common command (sum of S): 1 for two
+    inputs (u_l + u_r = u_c), 1/2 for one common input (u = u_c / 2, the mean of the law's two
+    wheel commands). An LQR weight r on the robot's own inputs, r (sum u)^2, is r s^2 on u_c."""
+    return float(np.sum(S))
 
 
 def reduced_linearisation(model: Model):

@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import TwsbError
 from ..model import Model
 from .feedback import cascade_form, cascade_gains_from_lqr
-from .linear import REDUCED_STATES, Linearisation, discretise
+from .linear import REDUCED_STATES, Linearisation, command_weight_scale, discretise
 
 __all__ = ["LQRDesign", "lqr_design", "LQRWeights", "load_lqr_weights", "parse_weights",
            "state_feedback_loop", "lqr_controller", "controller_as"]
@@ -31,8 +31,11 @@ POSITION = np.array([[1.0, 0.0, 0.0, 0.0]])     # x = POSITION z: the state an i
 class LQRDesign:
     """Continuous LQR on z (optionally with the integral of the position error as a 5th state).
 
-    u_c = -K [z, int (x - x_ref) dt]; Q, R the weights; P the Riccati solution;
-    A, B the (augmented) model, Ad, Bd its zero-order hold at the period.
+    u_c = -K [z, int (x - x_ref) dt] (u_c the sum of the law's two wheel commands); Q the state
+    weights, R the input weight r on the robot's own inputs written on u_c (r s^2,
+    linear.command_weight_scale); P the Riccati solution; A, B the (augmented) model, Ad, Bd its
+    zero-order hold at the period; S (m x 1) the robot's inputs u = S u_c, so that
+    :attr:`K_inputs` is the gain on each declared input.
     """
     states: list
     Q: np.ndarray
@@ -44,6 +47,13 @@ class LQRDesign:
     Ad: np.ndarray
     Bd: np.ndarray
     integral: bool
+    S: np.ndarray | None = None
+
+    @property
+    def K_inputs(self):
+        """(m x states): u = -K_inputs [z, ...] on the robot's declared inputs (each wheel's row
+        where there are two, the one input's otherwise)."""
+        return self.K if self.S is None else self.S @ self.K
 
     @property
     def riccati_residual(self):
@@ -76,7 +86,10 @@ def lqr_design(lin: Linearisation, q=(100.0, 1.0, 10.0, 0.1), r=10.0, integral=F
     if not (math.isfinite(r) and r > 0):
         raise TwsbError(f"LQR input weight r must be a positive number, got {r}")
     A, B, states = lin.Ar, lin.Br, list(REDUCED_STATES)
-    Q, R = np.diag(q), np.atleast_2d(float(r))
+    # r weighs the robot's own inputs (their sum), not the law's sum of two wheel commands: the
+    # same on two inputs (s = 1), r / 4 on u_c for one input (u = u_c / 2)
+    s = command_weight_scale(lin.S)
+    Q, R = np.diag(q), np.atleast_2d(float(r) * s * s)
     try:
         if integral:
             # python-control appends int (POSITION z) dt to the state itself: the same K and P
@@ -93,12 +106,13 @@ def lqr_design(lin: Linearisation, q=(100.0, 1.0, 10.0, 0.1), r=10.0, integral=F
         B = np.vstack([B, [[0.0]]])
         states.append("int_x")
     Ad, Bd = discretise(A, B, lin.period)
-    return LQRDesign(states, Q, R, np.asarray(K), np.asarray(P), A, B, Ad, Bd, integral)
+    return LQRDesign(states, Q, R, np.asarray(K), np.asarray(P), A, B, Ad, Bd, integral, lin.S)
 
 
 @dataclass(frozen=True)
 class LQRWeights:
-    """LQR weights: q on [x, v, pitch, pitch_rate] (and the integral of x with ``integral``), r on u_c."""
+    """LQR weights: q on [x, v, pitch, pitch_rate] (and the integral of x with ``integral``), r on
+    the robot's own inputs (their sum: u_l + u_r, or the one input)."""
     q: tuple = (100.0, 1.0, 10.0, 0.1)
     r: float = 10.0
     integral: bool = False
@@ -183,7 +197,7 @@ def lqr_controller(model: Model, controller, weights: LQRWeights = LQRWeights())
 
     The one source of the law's gains: simulate's comparison, tune's reference scales and
     examples/lqr_gains.toml all take them from here. ``weights``: q on [x, v, pitch,
-    pitch_rate], r on the common command; without integral action (the cascade has none).
+    pitch_rate], r on the robot's own inputs; without integral action (the cascade has none).
     TwsbError when the design has no cascade form with positive gains. The gains are rounded to
     10 significant digits: the Riccati solution's last bits depend on the processor's BLAS
     kernels (OpenBLAS picks them per CPU), and a chaotic run of the law would carry them into

@@ -42,7 +42,9 @@ def linear_dict(a: Analysis) -> dict:
         "A": _matrix(lin.A), "B": _matrix(lin.B), "Ad": _matrix(lin.Ad), "Bd": _matrix(lin.Bd),
         "reduced": {"state_names": list(REDUCED_STATES), "state_units": list(REDUCED_UNITS),
                     "input_names": [COMMON_INPUT],
-                    "note": "z = T x; each wheel gets half of u_common (u = S u_common)",
+                    "note": ("z = T x; the one input is half of u_common (u = S u_common)"
+                             if lin.structure.inputs == 1 else
+                             "z = T x; each wheel gets half of u_common (u = S u_common)"),
                     "T": _matrix(lin.T), "S": _matrix(lin.S),
                     "A": _matrix(lin.Ar), "B": _matrix(lin.Br),
                     "Ad": _matrix(lin.Ard), "Bd": _matrix(lin.Brd)},
@@ -79,7 +81,8 @@ def analysis_dict(a: Analysis) -> dict:
     fb = {}
     for name, f in a.feedback.items():
         if f is not None:
-            fb[name] = {"gains": f.gains, "K": f.K, "K_full": f.K_full, "outer": f.outer,
+            fb[name] = {"gains": f.gains, "K": f.K, "K_inputs": a.lin.S @ f.K,
+                        "K_full": f.K_full, "outer": f.outer,
                         "inner": f.inner, "inner_ref": f.inner_ref, "cascade_si": f.cascade,
                         "acts_on_differential_mode": f.differential, "residual": f.residual}
     care, gain = a.lqr.riccati_residual
@@ -108,6 +111,8 @@ def analysis_dict(a: Analysis) -> dict:
         "anpd_band_equals_pd_with_band_gains": a.band_check,
         "lqr": {"weights": {"q": list(a.weights.q), "r": a.weights.r, "integral": a.weights.integral},
                 "states": a.lqr.states, "K": a.lqr.K, "convention": "u_common = -K z",
+                "K_inputs": a.lqr.K_inputs, "inputs": [i.name for i in a.model.spec.inputs],
+                "inputs_convention": "u = -K_inputs z, on the robot's declared inputs",
                 "riccati_residual": care, "gain_residual": gain, "cascade_si": a.lqr.cascade},
         "stable": a.stable, "own_loop": a.own, "own_loop_stable": a.own_stable,
         "requirement": a.requirement.as_dict(), "passes_require_stable": a.passes,

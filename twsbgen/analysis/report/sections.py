@@ -173,7 +173,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.p("B =")
     _matrix_table(doc, lin.B, lin.state_names, lin.input_names)
     doc.p(prose("linearisation", "reduced_state", residual=_g(lin.reduction_residual, 3),
-                unit=Doc.literal(a.model.spec.command_unit)))
+                unit=Doc.literal(a.model.spec.command_unit), one_input=lin.structure.inputs == 1))
     doc.p("Ar =")
     _matrix_table(doc, lin.Ar, REDUCED_STATES, REDUCED_STATES)
     doc.p("Br =")
@@ -464,12 +464,26 @@ def _tiny(v):
     return "< 1e-9" if v < 1e-9 else f"= {_g(v, 2)}"
 
 
+def _on_inputs(a: Analysis, K, sign=""):
+    """A gain on u_c as the gain on the robot's declared inputs (u = S u_c), with their names
+    and unit: "on the inputs: vl = vr = -[...] z (V)"."""
+    rows = a.lin.S @ np.atleast_2d(K)
+    spec = a.model.spec
+    names = [i.name for i in spec.inputs]
+    text = lambda row: f"{sign}[{', '.join(_g(v, 5) for v in row)}] z"
+    if all(np.array_equal(r, rows[0]) for r in rows):
+        return f"on the robot's inputs, {' = '.join(names)} = {text(rows[0])} ({spec.command_unit})"
+    return ("on the robot's inputs, " + ", ".join(f"{n} = {text(r)}" for n, r in zip(names, rows))
+            + f" ({spec.command_unit})")
+
+
 def _law_text(a: Analysis, name):
     if name == "lqr":
         d, w = a.lqr, a.weights
         care, gain = d.riccati_residual
         txt = (f"Continuous LQR (python-control `lqr`) on [{', '.join(d.states)}], Q = diag({', '.join(_g(v) for v in np.diag(d.Q))}), "
-               f"R = {_g(w.r)}: u_c = -K z with K = [{', '.join(_g(v, 5) for v in d.K.ravel())}]. "
+               f"r = {_g(w.r)} on the robot's inputs (their sum): u_c = -K z with K = "
+               f"[{', '.join(_g(v, 5) for v in d.K.ravel())}], {_on_inputs(a, d.K, '-')}. "
                f"Riccati residual {_tiny(care)}, |K - R⁻¹BᵀP| {_tiny(gain)}.")
         cas = d.cascade
         if cas:
@@ -479,7 +493,7 @@ def _law_text(a: Analysis, name):
     g = fb.gains
     txt = (f"Linear form from differentiating the {loop_label(loop_law(name))} law (CasADi) at upright: "
            f"u_c = K z with K = [{', '.join(_g(v, 5) for v in fb.K.ravel())}] "
-           f"(= kp2·kp1, kp2·kd1, kp2, kd2 in SI when the units are SI); pitch_ref = "
+           f"(= kp2·kp1, kp2·kd1, kp2, kd2 in SI when the units are SI), {_on_inputs(a, fb.K)}; pitch_ref = "
            f"[{', '.join(_g(v, 5) for v in fb.outer.ravel())}] z.")
     if not name.endswith("_band"):
         txt += " Gains: " + ", ".join(f"{k} = {_g(v)}" for k, v in g.items()) + "."
