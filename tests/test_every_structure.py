@@ -274,7 +274,10 @@ def test_tune_takes_pulse_amplitude_and_scenario_files_as_simulate_does(tmp_path
                                       "--population", "2", "--require-margins", "none", *option,
                                       "--out", out)
         assert status == 0, err
-        assert (out / "gains.toml").is_file()
+        command = next(line for line in (out / "gains.toml").read_text().splitlines()
+                       if line.startswith("# command: "))
+        for key, value in zip(option[::2], option[1::2]):     # the command gives them back
+            assert f"{key} {getattr(value, 'name', value)}" in command, command
 
 
 # -- item 5: gains on the robot's own inputs ---------------------------------------------------

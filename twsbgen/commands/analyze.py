@@ -61,7 +61,7 @@ def command_line(robot, out, controller=None, lqr_file=None, lqr_q=None, lqr_r=N
               help="LQR state weights on [x, v, pitch, pitch_rate] (a 5th on the integral of x with "
                    "--lqr-integral; default 100,1,10,0.1).")
 @click.option("--lqr-r", "lqr_r", type=float, default=None,
-              help="LQR weight on the common wheel command (default 10).")
+              help="LQR weight on the robot's own inputs, their sum (default 10).")
 @click.option("--lqr-integral/--no-lqr-integral", "lqr_integral", default=None,
               help="Add the integral of the position error as an LQR state.")
 @click.option("--lqr-weights", "lqr_file", type=click.Path(dir_okay=False, path_type=Path), default=None,

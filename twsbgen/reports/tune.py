@@ -52,7 +52,10 @@ def gains_toml(result: TuneResult, robot=None) -> str:
             "--generations", str(cfg.generations), "--population", str(cfg.population),
             "--crossover", str(cfg.crossover), "--mutation", str(cfg.mutation),
             "--seed", str(cfg.seed)]
-    if result.robust_runs is None:      # --robust without --case scores the campaign's own runs
+    if cfg.scenarios:                   # scenario files, each named by its stem
+        for name, _ in cfg.scenarios:
+            argv += ["--scenario", f"{name}.toml"]
+    elif result.robust_runs is None:    # --robust without --case scores the campaign's own runs
         argv += ["--case", case]
     argv += ["--objective", cfg.objective] + (["--pulse", cfg.pulse] if cfg.pulse != "printed" else [])
     if cfg.pulse_amplitude is not None:
