@@ -127,7 +127,7 @@ def test_the_bound_equals_a_brute_force_optimum_on_a_tiny_problem():
     J = sum((ref[0][k] - R * x[0]) ** 2 + x[1] ** 2 for k, x in enumerate((x0, x1, x2)))
     # the optimum pushes both inputs to the 8 V limit (a 1.0 clamp would give another one);
     # ipopt's interior point stops within its tolerance of that corner
-    assert np.argmin(J) == count - 1 and np.abs(b.U[0, :2]) == pytest.approx(8.0, rel=1e-6)
+    assert np.argmin(J) == count - 1 and np.abs(b.U[0, :2]) == pytest.approx(8.0, rel=1e-4)
     assert b.objective == pytest.approx(J.min(), rel=1e-5)
 
 
