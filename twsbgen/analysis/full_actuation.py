@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from ..model import Model
-from ..numeric import NumericModel, casadi_matrix
+from ..numeric import NumericModel, casadi_matrix, jit
 from .lyapunov import potential_closed_form
 
 __all__ = ["TOLERANCE", "INITIAL_TILT", "FORMS", "STIFFNESS", "HALVINGS", "FullyActuated",
@@ -56,6 +56,12 @@ FORMS = {"1": "V' <= -e'^T K_d e' <= 0", "2": "V' <= -e'^T K_d e' - e'^T Xi"}
 STIFFNESS = 1.0
 #: ... and halved up to HALVINGS times while the run still blows up (non-finite states).
 HALVINGS = 4
+#: Steps per CasADi call: a mapaccum or map takes seconds to build at 10^5 steps and more (a
+#: stiff variant takes 8e5), so a long run is evaluated in chunks of this many, the same bits.
+CHUNK = 10_000
+#: From this many steps on, the step and the Lyapunov functions are compiled (numeric.jit: the
+#: same bits, measured, 4x faster than CasADi's virtual machine, after a compile of a few s).
+JIT_STEPS = 200_000
 
 
 def _law_term(e, k, c, delta, law):
@@ -188,17 +194,50 @@ def fully_actuated_run(variant: FullyActuated, loop, scenario, step=None):
         starts = t[:-1]
         stages = np.vstack([np.vstack([_reference(scenario, starts + s), xi_at(starts + s)])
                             for s in (0.0, h / 2, h)])
-        X = np.asarray(rk4.mapaccum("run", steps)(x0, stages, ca.repmat(nm.p0, 1, steps),
-                                                   ca.repmat(h, 1, steps)))
-        X = np.column_stack([x0, X])
+        compiled = jit if steps >= JIT_STEPS else (lambda f: f)
+        X = _accumulate(compiled(rk4), x0, stages, nm.p0, h)
         if np.isfinite(X).all():
             break
         step = h / 2
     r, xi = _reference(scenario, t), xi_at(t)
-    P = np.repeat(nm.p0[:, None], len(t), axis=1)
-    V, Vdot, bound = (np.asarray(v).ravel() for v in variant.lyapunov.map(len(t))(X, r, xi, P))
-    tau = np.asarray(variant.closed_loop.map(len(t))(X, r, xi, P)[1]).T
+    V, Vdot, bound = (v.ravel() for v in _mapped(compiled(variant.lyapunov), (X, r, xi), nm.p0))
+    tau = _mapped(compiled(variant.closed_loop), (X, r, xi), nm.p0)[1].T
     return {"t": t, "X": X.T, "V": V, "Vdot": Vdot, "bound": bound, "tau": tau, "step": h}
+
+
+def _chunks(function, total, kind):
+    """(start, count, function mapped or mapaccum'd over count) per chunk of :data:`CHUNK`
+    columns of ``total`` (at most two sizes built)."""
+    built = {}
+    for start in range(0, total, CHUNK):
+        count = min(CHUNK, total - start)
+        if count not in built:
+            built[count] = (function.mapaccum("run", count) if kind == "accumulate"
+                            else function.map(count))
+        yield start, count, built[count]
+
+
+def _accumulate(step, x0, stages, p, h):
+    """[x0, x1, ..., xN] (2n x N+1) of ``step`` (x, stage, p, dt) -> x+ over the stages'
+    columns."""
+    columns, x = [x0[:, None]], x0
+    for start, count, run in _chunks(step, stages.shape[1], "accumulate"):
+        X = np.asarray(run(x, stages[:, start:start + count], ca.repmat(p, 1, count),
+                           ca.repmat(h, 1, count)))
+        columns.append(X)
+        x = X[:, -1]
+    return np.column_stack(columns)
+
+
+def _mapped(function, columns, p):
+    """Every output of ``function`` (x, r, xi, p) at every column of ``columns`` (x, r, xi),
+    one 2-D array per output."""
+    parts = []
+    for start, count, mapped in _chunks(function, columns[0].shape[1], "map"):
+        out = mapped(*(c[:, start:start + count] for c in columns),
+                     np.repeat(p[:, None], count, axis=1))
+        parts.append([np.asarray(o) for o in out])
+    return [np.concatenate(output, axis=1) for output in zip(*parts)]
 
 
 def _rk4_law_inside(variant: FullyActuated) -> ca.Function:

@@ -118,6 +118,7 @@ def plot_simulations(a: Analysis, path):
 
 def plot_lyapunov(a: Analysis, path):
     """lyapunov.png: V and V' along the ANPD runs, V' > 0 shaded."""
+    from matplotlib.collections import PolyCollection
     fig = figure(11, 6.5)
     axes = fig.subplots(len(a.lyapunov), 2, sharex=True, squeeze=False)
     for row, (case, v) in enumerate(a.lyapunov.items()):
@@ -129,8 +130,10 @@ def plot_lyapunov(a: Analysis, path):
         axes[row, 1].plot(t, tr["Vdot"], color="tab:orange", lw=1.0)
         axes[row, 1].axhline(0, color="0.6", lw=0.8)
         for ax in axes[row]:
-            for start, end in s["intervals"]:
-                ax.axvspan(start, end, color="tab:red", alpha=0.15, lw=0)
+            # one collection of spans, not an artist per interval (V' changes sign ~10^3 times)
+            spans = [[(a, 0), (a, 1), (b, 1), (b, 0)] for a, b in s["intervals"]]
+            ax.add_collection(PolyCollection(spans, transform=ax.get_xaxis_transform(),
+                                             color="tab:red", alpha=0.15, lw=0), autolim=False)
         axes[row, 0].set_ylabel(f"case {case}: V")
         axes[row, 1].set_ylabel(f"case {case}: V' (red: V' > 0)")
     axes[0, 0].legend(fontsize=8)
