@@ -20,6 +20,7 @@ import numpy as np
 from ..laws import LAWS
 from ..model import Model
 from ..numeric import NumericModel
+from ..simulate.ground import grounded_states
 from .feedback import (LawJacobian, band_gains, closed_loop_matrices, linear_feedback,
                        sampled_closed_loops, sampled_gains)
 from .linear import Linearisation, controllability, differential_matrices, linear_model
@@ -59,7 +60,8 @@ def simulate_states(loop, scenario):
 
     Returns (Result, X (N x 2n) state at the start of each period, ref (3 x N), xi at the
     sample times (N x k)). The same per-period function as ClosedLoop.simulate, chained with
-    mapaccum so the carried state comes out.
+    mapaccum so the carried state comes out; a body that falls stops on the ground in both
+    (twsbgen.simulate.ground).
     """
     import casadi as ca
     t, ref, xi, noise = loop.inputs(scenario)
@@ -73,7 +75,8 @@ def simulate_states(loop, scenario):
     carries, y = np.asarray(carries), np.asarray(y)
     n2 = 2 * loop.numeric.n
     X = np.column_stack([carry0[:, None], carries[:, :-1]])[:n2].T
-    result = loop.result(t, ref, xi, y)
+    result = loop.result(t, ref, xi, y)     # stopped on the ground, as the states are:
+    X = grounded_states(X, loop.slots[2], loop.ground)
     xi_t = _disturbance_at_samples(loop, scenario, t)
     return result, X, ref, xi_t
 
@@ -116,14 +119,20 @@ def loops_of(law):
     return tuple(dict.fromkeys(["pd"] + ([own] if own else []) + ["lqr"]))
 
 
-def loop_label(loop):
-    """A linear loop's name in the report: its law's label, "(band)" for a band form, LQR."""
+def loop_label(loop, gains=None):
+    """A loop's (or its runs') name in the report: its law's label, "(band)" for a band form,
+    LQR; ``gains``, the law of the controller file whose gains it runs with, is named when it
+    is another law's ("PD on ANPD's gains": the PD reading of an ANPD file)."""
     if loop == STATE_FEEDBACK:
         return "LQR"
     law = LAWS[loop_law(loop)].label
     if loop == law_key(STATE_FEEDBACK):
         return f"{law} (cascade)"
-    return f"{law} (band)" if loop.endswith("_band") else law
+    if loop.endswith("_band"):
+        return f"{law} (band)"
+    if gains is not None and gains in LAWS and loop_law(loop) != gains:
+        return f"{law} on {LAWS[gains].label}'s gains"
+    return law
 
 
 @dataclass
@@ -152,6 +161,11 @@ class Analysis:
     full_actuation: dict | None = None  # case -> (41) on the fully actuated variant (full_actuation)
     figures: dict | None = None     # loop -> break point -> analysis.requirement.figures_row
     requirement: MarginRequirement = DEFAULT_REQUIREMENT
+
+    def label(self, loop) -> str:
+        """Loop (or run) ``loop``'s name in the report and lines: :func:`loop_label`, naming the
+        controller file's law where the loop runs another law on its gains."""
+        return loop_label(loop, self.controller.law if self.has_controller else None)
 
     @property
     def own(self):

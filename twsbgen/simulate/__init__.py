@@ -3,7 +3,7 @@
 One module per job: ``scenario`` (a run's description and what it puts into the run: the
 reference, case 2's push, the noise), ``loop`` (:class:`ClosedLoop`: law, guards and RK4 plant as
 one CasADi function per period, whole runs, batches, its cached image), ``metrics`` (a run's
-figures and the GA objective) and ``verdicts`` (settled, in band, limit cycle, not settled,
+figures and the GA objective), ``ground`` (a fallen body stopped where it touches the floor) and ``verdicts`` (settled, in band, limit cycle, not settled,
 fell), ``pulses`` (case 2's pulse seen whole: its causal bound from the model, a sweep of its
 amplitude). This package re-exports their names, so ``from twsbgen.simulate import ClosedLoop``
 reads from where it lives.
@@ -12,6 +12,7 @@ reads from where it lives.
 from __future__ import annotations
 
 from ..result import Result
+from .ground import contact_index, grounded, grounded_states
 from .loop import IMAGE_SOURCES, ClosedLoop
 from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives)
@@ -34,5 +35,5 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
            "QUIET_FRACTION", "CYCLE_KEYS", "oscillations", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
            "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES",
-           "pulse_impulse", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
+           "pulse_impulse", "contact_index", "grounded", "grounded_states", "PulseBound", "PulsePhysics", "Stop", "pulse_physics",
            "loop_pulse_physics", "pulse_bound", "PulseSweep", "sweep_runs", "require_pulse", "sweep_pulse"]

@@ -25,7 +25,9 @@ from ..errors import TwsbError
 from ..limits import require_memory
 from ..result import Result
 from ..spec import ControllerSpec, RobotSpec, for_robot, with_expressions
-from .metrics import PERTURBATION, metrics, metrics_and_squares, objectives, reproducible_digits
+from .ground import grounded
+from .metrics import (PERTURBATION, metrics, metrics_and_squares, objectives, reproducible_digits,
+                      upright_samples)
 from .scenario import (Scenario, disturbance_channel, disturbance_input, measurement_noise,
                        pulse_amplitude, pulse_at, pulse_label, reference_of)
 from .verdicts import LIMIT_CYCLE_FLOOR, limit_cycle_floor, transient_end
@@ -226,22 +228,7 @@ class ClosedLoop:
         else:
             measured = sampled
         measured = [measured[i] for i in range(6)]
-        torque_left, torque_right, pitch_ref, state = self.law_outputs(measured, ref, cp, state)
-        # The law's Guards, as the C and the Python reference print them: a non-finite sample
-        # or torque gives zero torque; a fall latches the cut; the torques are clamped.
-        fall, limit = law.guards_casadi(measured, [cp[i] for i in range(cp.numel())])
-        finite_in = _all_finite(measured + [ref[i] for i in range(3)])
-        cut = ca.fmax(fallen, ca.logic_and(finite_in, fall))
-        finite_out = _all_finite([torque_left, torque_right])
-
-        off = ca.logic_or(cut, ca.logic_not(ca.logic_and(finite_in, finite_out)))
-
-        def guard(torque):
-            clamped = ca.fmin(ca.fmax(torque, -limit), limit)
-            return ca.if_else(off, 0, clamped)
-        u = ca.vertcat(guard(torque_left), guard(torque_right))
-        if self.law_states and self.state_holds_when_off:   # as the C: stored when the law ran
-            state = ca.if_else(off, carry[2 * n + 1 + 6 * dm + 2 * da:], state)
+        u, pitch_ref, cut, state = self.guarded_law(measured, ref, cp, fallen, state)
         if da:  # the motors get the command computed da periods ago
             u, cbuf = cbuf[:2], ca.vertcat(cbuf[2:], u)
         step = nm.rk4
@@ -255,6 +242,33 @@ class ClosedLoop:
         return ca.Function("period", [carry, ref, xi, noise, cp, p],
                            ca.cse([ca.vertcat(xk, cut, mbuf, cbuf, state), y]),
                            ["carry", "ref", "xi", "noise", "cp", "p"], ["carry_next", "y"])
+
+    def guarded_law(self, measured, ref, cp, fallen, state):
+        """One sample of the law and its Guards, SX: (u = [torque_left, torque_right] as the
+        motors get them, pitch_ref, cut (the fall latch after this sample), the next law state).
+
+        measured: the 6 measurements; ref: [position, velocity, acceleration]; cp: the control
+        parameters; fallen: the latch before this sample; state: the law's carry entries. The
+        Guards as the C and the Python reference print them: a non-finite sample or torque
+        gives zero torque; a fall latches the cut; the torques are clamped. Shared by the period
+        function and the python-control law (twsbgen.simulate.iosys)."""
+        law = self.law
+        held = state
+        torque_left, torque_right, pitch_ref, state = self.law_outputs(measured, ref, cp, state)
+        fall, limit = law.guards_casadi(measured, [cp[i] for i in range(cp.numel())])
+        finite_in = _all_finite(measured + [ref[i] for i in range(3)])
+        cut = ca.fmax(fallen, ca.logic_and(finite_in, fall))
+        finite_out = _all_finite([torque_left, torque_right])
+
+        off = ca.logic_or(cut, ca.logic_not(ca.logic_and(finite_in, finite_out)))
+
+        def guard(torque):
+            clamped = ca.fmin(ca.fmax(torque, -limit), limit)
+            return ca.if_else(off, 0, clamped)
+        u = ca.vertcat(guard(torque_left), guard(torque_right))
+        if self.law_states and self.state_holds_when_off:   # as the C: stored when the law ran
+            state = ca.if_else(off, held, state)
+        return u, pitch_ref, cut, state
 
     @cached_property
     def law_states(self) -> int:
@@ -477,9 +491,11 @@ class ClosedLoop:
 
     def result(self, t, ref, xi, y, floor=LIMIT_CYCLE_FLOOR, slot=None) -> Result:
         """A Result with its metrics from a run's inputs (t, ref, xi as :meth:`inputs` gives
-        them) and outputs y (6 x N, as :meth:`run_function` returns); floor: the smallest
-        peak-to-peak pitch swing (rad) called a limit cycle (:func:`limit_cycle_floor`)."""
+        them) and outputs y (6 x N, as :meth:`run_function` returns), the body stopped where it
+        touches the ground (twsbgen.simulate.ground); floor: the smallest peak-to-peak pitch
+        swing (rad) called a limit cycle (:func:`limit_cycle_floor`)."""
         c = self.controller
+        y = grounded(y, self.ground)
         disturbance = self._disturbance(xi, slot, len(t))
         res = Result(t=t, x=y[0], x_ref=ref[0], pitch=y[1], pitch_ref=y[2], torque_left=y[3],
                      torque_right=y[4], disturbance=disturbance, fallen=y[5] > 0.5,
@@ -487,8 +503,15 @@ class ClosedLoop:
                      command_unit=self.command_unit, command_limit=c.torque_limit,
                      pitch_ref_limit=c.pitch_ref_limit)
         res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
-                              c.period, c.fall_limit, transient_end(t, ref, disturbance), floor)
+                              c.period, c.fall_limit, transient_end(t, ref, disturbance), floor,
+                              self.ground)
         return res
+
+    @property
+    def ground(self) -> float:
+        """|pitch| (rad) where the body touches the ground (RobotSpec.ground_pitch): a run
+        stops there."""
+        return self.spec.ground_pitch
 
     def _disturbance(self, xi, slot, N):
         """The disturbance a run records (N samples): the first substep of each period in the
@@ -557,10 +580,11 @@ class ClosedLoop:
             rows = slice(r, r + self.RUNS_BLOCK)
             part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
                                                           Yr[3, rows], Yr[4, rows], c.period,
-                                                          c.fall_limit, quiet[rows], floor)
+                                                          c.fall_limit, quiet[rows], floor,
+                                                          self.ground)
             # the squared objective from the mse's sums (objectives' own, made once)
-            part["objective"] = (position + angle if kind == "squared"
-                                 else objectives(ref[0], Yr[0, rows], Yr[1, rows], kind))
+            part["objective"] = (position + angle if kind == "squared" else objectives(
+                ref[0], Yr[0, rows], Yr[1, rows], kind, upright_samples(t, part["fall_time"])))
             parts.append(part)
         return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
 

@@ -33,17 +33,20 @@ if TYPE_CHECKING:
 
 __all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "NOT_REPRODUCED",
            "agreeing_digits", "reproducible_digits", "figure_digits", "printed_figures",
-           "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives",
+           "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives", "upright_samples",
            "flatten_metrics"]
 
 
 def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,
-            floor=LIMIT_CYCLE_FLOOR):
+            floor=LIMIT_CYCLE_FLOOR, ground=math.inf):
     """The Table 2 figures and the run's verdict, for one run.
 
     Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
     mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
-    period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit; verdict,
+    period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit (or reached
+    ``ground``, the pitch where the body touches the floor: RobotSpec.ground_pitch). The errors,
+    max_abs_pitch and control_effort of a run that fell cover its upright part, the samples
+    before fall_time (what the body does after the fall is no balancing); verdict,
     settling_time, transient_end: see :func:`classify` (quiet_from: the time the
     reference's motion and the disturbance have ended, 0 when not given); limit_cycle: None, or
     {"channel": "position", "pitch" or "position and pitch", and CYCLE_KEYS: position_m (m p-p),
@@ -53,7 +56,7 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
     """
     m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
                                                                    torque_right)),
-                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor)
+                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor, ground)
 
     def number(key):
         v = float(m[key][0])
@@ -74,38 +77,46 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
 
 
 def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
-                  floor=LIMIT_CYCLE_FLOOR) -> dict:
+                  floor=LIMIT_CYCLE_FLOOR, ground=math.inf) -> dict:
     """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
     B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
     :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
     'limit_cycle.channel' a string, "" without one; 'settling_time', 'fall_time' and the
     cycle's figures NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
     out, _ = metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period,
-                                 fall_limit, quiet_from, floor)
+                                 fall_limit, quiet_from, floor, ground)
     return out
 
 
 def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit,
-                        quiet_from, floor):
+                        quiet_from, floor, ground=math.inf):
     """:func:`batch_metrics` and the row sums of the squared errors (position, angle), which
     the squared objective adds up: each pass over the B x N samples is made once (|pitch|,
     |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
     magnitudes are pitch's), the same operations on the same values as before, so the same
-    bits."""
+    bits. A run that fell counts its upright part only (:func:`metrics`); the objective's sums
+    of such a run are not used (tune.penalised_objective prices a fall by its time)."""
     x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
     e_pos = x_ref - x
     abs_pos, abs_pitch = np.abs(e_pos), np.abs(pitch)
-    out, squares = {}, []
-    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", pitch, abs_pitch)):
-        square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
-        squares.append(square)
-        out[f"{name}.mse"] = mse = square / e.shape[1]
-        out[f"{name}.rmse"] = np.sqrt(mse)
-        out[f"{name}.mae"] = np.mean(magnitude, axis=1)
-    over = abs_pitch > fall_limit
+    over = (abs_pitch > fall_limit) | (abs_pitch >= ground)
     fallen = over.any(axis=1)
     c = classify_magnitudes(t, pitch, abs_pitch, e_pos, fallen, fall_limit, quiet_from, floor)
+    count = pitch.shape[1]
+    e_angle, effort = pitch, tl ** 2 + tr ** 2
+    if fallen.any():    # the samples from the fall on count as zeros, out of the upright count
+        upright = ~np.logical_or.accumulate(over, axis=1)
+        count = np.maximum(upright.sum(axis=1), 1)
+        e_pos, e_angle, abs_pos, abs_pitch, effort = (np.where(upright, a, 0.0) for a in (
+            e_pos, e_angle, abs_pos, abs_pitch, effort))
+    out, squares = {}, []
+    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", e_angle, abs_pitch)):
+        square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
+        squares.append(square)
+        out[f"{name}.mse"] = mse = square / count
+        out[f"{name}.rmse"] = np.sqrt(mse)
+        out[f"{name}.mae"] = np.sum(magnitude, axis=1) / count
     out["max_abs_pitch"] = np.max(abs_pitch, axis=1)
     out["verdict"] = c["verdict"]
     out["settling_time"] = c["settling_time"]
@@ -113,7 +124,7 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
     out["limit_cycle.channel"] = c["cycle_channel"]
     for key in CYCLE_KEYS:
         out[f"limit_cycle.{key}"] = c[key]
-    out["control_effort"] = np.sum(tl ** 2 + tr ** 2, axis=1) * period
+    out["control_effort"] = np.sum(effort, axis=1) * period
     out["fallen"] = fallen.astype(float)
     out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
     return out, squares
@@ -162,15 +173,29 @@ def printed_figures(m) -> dict:
 def objective(result: Result, kind: str = "squared"):
     """The GA objective of the paper: sum over samples of E1(i) + E2(i).
 
-    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute ("absolute").
+    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute
+    ("absolute"); over the samples before the fall in a run that fell, as its metrics.
     """
-    return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind)[0])
+    m = result.metrics
+    upright = upright_samples(result.t, [m["fall_time"]]) if m.get("fallen") else None
+    return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind,
+                            upright)[0])
 
 
-def objectives(x_ref, x, pitch, kind: str = "squared") -> np.ndarray:
-    """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; returns (B,)."""
+def upright_samples(t, fall_time):
+    """B x N: True where sample t comes before run b's fall_time (B of them, NaN: no fall)."""
+    fall_time = np.asarray(fall_time, float)[:, None]
+    return np.isnan(fall_time) | (np.asarray(t, float)[None, :] < fall_time)
+
+
+def objectives(x_ref, x, pitch, kind: str = "squared", upright=None) -> np.ndarray:
+    """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; upright (B x N,
+    :func:`upright_samples`): the samples that count, the errors of the others as zeros (as
+    :func:`metrics_and_squares` counts them, so the same bits); returns (B,)."""
     e1 = np.broadcast_to(x_ref, np.shape(x)) - x
     e2 = pitch
+    if upright is not None:
+        e1, e2 = np.where(upright, e1, 0.0), np.where(upright, e2, 0.0)
     if kind == "absolute":
         return np.sum(np.abs(e1), axis=1) + np.sum(np.abs(e2), axis=1)
     return np.sum(e1 ** 2, axis=1) + np.sum(e2 ** 2, axis=1)

@@ -19,7 +19,7 @@ from .controller import (ANGLE_UNITS, CONTROL_PARAMETERS, CONTROLLER_DEFAULTS, C
 from .expressions import (CONSTANTS, FUNCTIONS, MAX_CONSTANT, MAX_DEPTH, MAX_EXPRESSION, MAX_NODES,
                           MAX_POWER, MAX_TERMS, NAME, expression_size, identifier, parse_expression)
 from .files import MAX_FILE_BYTES, free_text, number, read_toml, table
-from .robot import (ACCEPTED_STRUCTURES, EXPRESSION_FIELDS, POSITIVE_UNITS, ROBOT_NAME, ROLES,
+from .robot import (ACCEPTED_STRUCTURES, EXPRESSION_FIELDS, POSITIVE_UNITS, PARAMETER_ROLES, ROBOT_NAME, ROLES,
                     SLOT_ROLES, SUMMARY_SOURCES, Declared, Parameter, RobotSpec, Structure,
                     load_robot, robot_structure, robot_summary, with_expressions)
 
@@ -30,7 +30,7 @@ __all__ = [
     # files
     "MAX_FILE_BYTES", "read_toml", "table", "number", "free_text",
     # robot
-    "ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES",
+    "ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
     "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",
     "EXPRESSION_FIELDS", "SUMMARY_SOURCES", "robot_summary", "with_expressions",
     # controller

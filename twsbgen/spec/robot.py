@@ -10,6 +10,7 @@ substituted); the roles place the cascade's measurements in q (:class:`Structure
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ from ..units import parameter_to_si, require_si
 from .expressions import identifier, parse_expression
 from .files import free_text, number, read_toml, table
 
-__all__ = ["ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES",
+__all__ = ["ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
            "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",
            "EXPRESSION_FIELDS", "SUMMARY_SOURCES", "robot_summary", "with_expressions"]
 
@@ -60,7 +61,9 @@ class Declared:
 # Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
 # coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
 SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
-ROLES = SLOT_ROLES + ("wheel", "wheel_radius")
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length")
+# The roles that name a parameter (the others name a coordinate).
+PARAMETER_ROLES = ("wheel_radius", "body_length")
 ACCEPTED_STRUCTURES = ("3 coordinates with roles left_wheel, right_wheel, pitch and 2 inputs "
                        "(left, right); or 2 coordinates with roles wheel (the mean wheel angle), "
                        "pitch and 1 input (a common command) or 2 inputs (left, right)")
@@ -168,7 +171,7 @@ class RobotSpec:
     input_forces: list
     disturbance_forces: list
     outputs: dict            # name -> sympy expression
-    roles: dict              # left_wheel, right_wheel, pitch, wheel_radius -> names
+    roles: dict              # left_wheel, right_wheel, pitch, wheel_radius, body_length -> names
     reference: dict          # optional printed equations to compare with
     digest: str              # sha256 of the file bytes
 
@@ -233,6 +236,23 @@ class RobotSpec:
     def wheel_radius(self) -> float:
         """The wheel radius (m): the nominal value of the parameter with the role wheel_radius."""
         return self.wheel_radius_in(self.parameters).value
+
+    @property
+    def body_length(self) -> float | None:
+        """The body's length from the wheel axis to its far end (m): the value of the parameter
+        with the role body_length, None when the file gives none."""
+        name = self.roles.get("body_length")
+        return None if name is None else self.parameter_values[name]
+
+    @property
+    def ground_pitch(self) -> float:
+        """|pitch| (rad) at which the fallen body touches the ground: its far end, body_length L
+        from the wheel axis at height R (the wheel radius), reaches the floor at
+        pi/2 + asin(R / L); pi/2 (lying flat at the axis' height) when the file gives no
+        body_length. The model has no ground: a simulated run stops there
+        (twsbgen.simulate.ground)."""
+        L = self.body_length
+        return math.pi / 2 if L is None else math.pi / 2 + math.asin(self.wheel_radius / L)
 
     def wheel_radius_in(self, p):
         """The wheel radius's entry of ``p``, any sequence in the order of :attr:`parameters`:
@@ -382,11 +402,17 @@ def load_robot(path) -> RobotSpec:
         key = f"roles.{role}"
         if role not in ROLES:
             raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
-        pool = [p.name for p in parameters] if role == "wheel_radius" else [c.name for c in coordinates]
+        pool = [p.name for p in parameters] if role in PARAMETER_ROLES else [c.name for c in coordinates]
         if target not in pool:
             raise SpecError(path, key, f"'{target}' is not a declared "
-                            + ("parameter" if role == "wheel_radius" else "coordinate"))
+                            + ("parameter" if role in PARAMETER_ROLES else "coordinate"))
         roles[role] = target
+    values = {p.name: p.value for p in parameters}
+    if "body_length" in roles and "wheel_radius" in roles and (
+            values[roles["body_length"]] <= values[roles["wheel_radius"]]):
+        raise SpecError(path, "roles.body_length", f"the body ({values[roles['body_length']]:g} m) "
+                        f"must be longer than the wheel radius ({values[roles['wheel_radius']]:g} m) "
+                        "to reach the ground")
     if "left_wheel" in roles and roles["left_wheel"] == roles.get("right_wheel"):
         raise SpecError(path, "roles.right_wheel", f"'{roles['left_wheel']}' is both left_wheel and right_wheel: "
                         "a mean wheel angle takes the role wheel (x = R wheel)")
