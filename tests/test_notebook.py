@@ -122,6 +122,9 @@ def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "notebook ok" in done.stdout and "open-loop poles" in done.stdout
     assert "\npd Result(" in done.stdout and "\nanpd Result(" in done.stdout   # twsbgen.app
+    import re          # the python-control closed loop (twsbgen.plant, twsbgen.controller)
+    gap = re.search(r"largest difference from simulate's pitch: (\S+) rad", done.stdout)
+    assert gap and float(gap.group(1)) < 1e-6
     assert not done.stderr.strip(), done.stderr
 
 

@@ -9,13 +9,15 @@ The Python API is the pipeline; the CLI is a thin shell over it::
     NumericModel(model).dynamics   # CasADi x' = f(x, u, xi, p)
     twsbgen.linearise(model)       # python-control StateSpace at upright (period=T: discrete)
     twsbgen.result_figure(result)  # a simulated run as a matplotlib Figure
+    twsbgen.plant(model, c), twsbgen.controller(model, c)  # python-control NonlinearIOSystems
 
 Each command's workflow is one function of :mod:`twsbgen.app` (``twsbgen.app.simulate.simulate``,
 ``twsbgen.app.tune.tune``, ...), the one the CLI calls; ``derive`` here is
 ``twsbgen.app.derive.derive``. docs/examples/notebook.py is a notebook-style walk through the API.
 """
 
-__all__ = ["load_robot", "load_controller", "derive", "linearise", "result_figure", "__version__"]
+__all__ = ["load_robot", "load_controller", "derive", "linearise", "result_figure", "plant",
+           "controller", "__version__"]
 
 from .version import __version__
 
@@ -38,4 +40,7 @@ def __getattr__(name):
         # here, not as Result.plot: a run (the simulation layer) does not import its reports
         from .reports.simulate import result_figure
         return result_figure
+    if name in ("plant", "controller"):
+        from .simulate import iosys     # the robot and its law as python-control systems
+        return getattr(iosys, name)
     raise AttributeError(name)

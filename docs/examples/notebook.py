@@ -68,3 +68,24 @@ cascade = twsbgen.linearise(model, reduced=True)          # z = [x, v, pitch, pi
 print(plant.state_labels, plant.input_labels)
 print("open-loop poles:", np.round(np.sort_complex(control.poles(cascade)), 4))
 print("sampled at", sampled.dt, "s:", np.round(np.sort_complex(control.poles(sampled)), 4))
+
+# %% [markdown]
+# ## The closed loop as python-control systems
+#
+# `twsbgen.plant(model, controller)` is the nonlinear plant, discrete at the control period
+# (simulate's RK4 substeps, the commands held); `twsbgen.controller(model, controller)` the
+# sampled law with its guards. Connected by their signal names, `input_output_response` gives
+# simulate's run; case 2's push, a function of time, is read at every substep as simulate reads it.
+
+# %%
+scenario = Scenario(case="2", pulse="gravity_23deg", duration=6.0)
+t, ref, xi, _ = loop.inputs(scenario)
+closed = control.interconnect(
+    [twsbgen.plant(model, controller, disturbance=lambda s: loop.pulse(scenario, np.atleast_1d(s))),
+     twsbgen.controller(model, controller)],
+    inputs=["position_ref", "velocity_ref", "acceleration_ref", "xi3"],
+    outputs=["position", "pitch", "pitch_ref", "Ml", "Mr", "fallen"])
+response = control.input_output_response(closed, t, np.vstack([ref, xi[:1]]))
+same = loop.simulate(scenario)
+print("largest difference from simulate's pitch:",
+      f"{np.max(np.abs(response.outputs[1] - same.pitch)):.1e} rad")
