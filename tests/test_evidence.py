@@ -10,7 +10,7 @@ from conftest import EXAMPLES
 from twsbgen import analysis as an
 from twsbgen.analysis import certificate as ce
 from twsbgen.analysis import roa
-from twsbgen.simulate import ClosedLoop, Scenario, objective
+from twsbgen.simulate import ClosedLoop, Scenario, objectives
 from twsbgen.spec import load_controller
 
 GAINS = EXAMPLES / "anpd_gains.toml"
@@ -126,7 +126,10 @@ def bounds(paper_model):
         starts = []
         for law in ("pd", "npd", "anpd"):
             res, X, _, _ = an.simulate_states(ClosedLoop(paper_model, c.replace(law=law)), scenario)
-            laws[law] = objective(res)
+            # over the whole horizon (bound.law_runs); a run that fell left the bound's
+            # |pitch| <= fall_limit, and lying still on the ground it may cost less: not compared
+            if not res.metrics["fallen"]:
+                laws[law] = float(objectives(res.x_ref, res.x[None, :], res.pitch[None, :])[0])
             if law == "anpd":
                 starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
         out[case] = (scenario, laws, optimal_bound(paper_model, c, scenario, starts))
@@ -140,6 +143,7 @@ def test_bound_is_below_every_law_and_respects_the_limits(paper_model, bounds, c
     c, out = bounds
     scenario, laws, b = out[case]
     assert b.success, b.status
+    assert case == "2" or set(laws) == {"pd", "npd", "anpd"}     # (all three fall in this case 2)
     for law, value in laws.items():
         assert b.objective <= value, (law, b.objective, value)
     assert np.max(np.abs(b.U)) <= c.torque_limit + 1e-6

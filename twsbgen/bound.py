@@ -172,14 +172,17 @@ def law_runs(model, controllers: dict, scenario: Scenario):
     """Each law's run of ``scenario``: ({law: {"objective", "fallen"}}, warm starts).
 
     controllers: {law: ControllerSpec}. The starts, (law, X (N x 2n), U (N x m)), are the runs
-    that stayed up: a fallen run breaks the bound's pitch limit and is a poor start.
+    that stayed up: a fallen run breaks the bound's pitch limit and is a poor start. The
+    objective covers the bound's whole horizon, a fallen run lying on the ground after its fall
+    (simulate.ground), not only its upright part as a run's metrics do: so it is comparable.
     """
     from .analysis.run import simulate_states
-    from .simulate import objective
+    from .simulate import objectives
     rows, starts = {}, []
     for law, c in controllers.items():
         res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
-        rows[law] = {"objective": objective(res), "fallen": bool(res.metrics["fallen"])}
+        rows[law] = {"objective": float(objectives(res.x_ref, res.x[None, :], res.pitch[None, :])[0]),
+                     "fallen": bool(res.metrics["fallen"])}
         if not res.metrics["fallen"]:
             starts.append((law, X, np.vstack([res.torque_left, res.torque_right]).T))
     return rows, starts
