@@ -468,17 +468,17 @@ def test_report_checks_41_on_the_fully_actuated_variant_and_only_describes_the_c
 
 
 def test_report_says_when_41_fails_on_the_variant(result):
-    """A failed check is a finding in red, not a silent pass."""
+    """A failed check is a finding (bold capitals in Markdown, issue 30), not a silent pass."""
     import dataclasses
     broken = {k: dict(v, holds=False) for k, v in result.full_actuation.items()}
     md = ar.analysis_doc(dataclasses.replace(result, full_actuation=broken)).markdown()
-    assert "\\color{red}{\\textbf{fails}}" in md
+    assert "**FAILS**" in md and "color{red}" not in md
     section = md[md.index("### Eq. (41) where it applies"):md.index("### What holds")]
     assert "| yes |" not in section
     blown = {k: dict(v, holds=False, diverged_at=0.5) for k, v in result.full_actuation.items()}
     md = ar.analysis_doc(dataclasses.replace(result, full_actuation=blown)).markdown()
-    assert "\\color{red}{\\textbf{not be checked}}" in md
-    assert "\\color{red}{\\textbf{diverged, no verdict}}$ at 0.500 s" in md
+    assert "**NOT BE CHECKED**" in md
+    assert "**DIVERGED, NO VERDICT** at 0.500 s" in md
 
 
 # --- the command ---------------------------------------------------------------------------
@@ -530,7 +530,7 @@ def test_unstable_gains_are_a_finding_and_fail_require_stable(tmp_path, run_cli)
                                      "--out", out)
     assert status == 0 and "UNSTABLE" in stdout
     report = (out / "analysis.md").read_text()
-    assert "$\\color{red}{\\textbf{UNSTABLE}}$" in report
+    assert "**UNSTABLE**" in report and "\\color" not in report
     assert json.loads((out / "poles.json").read_text())["stable"]["pd"]["continuous"] is False
     status, stdout, stderr = run_cli("analyze", robot, "--controller", gains, "--duration", "1",
                                      "--require-stable", "--out", tmp_path / "again")
@@ -677,3 +677,48 @@ def test_demo_compares_one_gain_file_per_law_and_analyses_the_same(run_cli, tmp_
         ran = json.loads((tmp_path / law / "metrics.json").read_text())
         assert ran["gains"] == f"tuned_{law}.toml" and ran["law"] == law
         assert f"tuned_{law}.toml" in table
+
+
+# -- issue 30: what a user sees ------------------------------------------------------------
+
+def test_analyze_runs_never_pass_the_ground(result, paper_model):
+    """analyze's simulated runs (the LQR's fell to 340 rad before issue 30) stop at the ground
+    pitch, and a fallen run's figures are its upright part's."""
+    ground = paper_model.spec.ground_pitch
+    for case, runs in result.simulations.items():
+        for law, run in runs.items():
+            assert np.max(np.abs(run.pitch)) <= ground, (case, law)
+            if run.metrics["fallen"]:
+                assert run.metrics["max_abs_pitch"] <= result.controller.fall_limit, (case, law)
+
+
+def test_a_loop_is_named_with_the_gains_it_runs(result):
+    """analyze of an ANPD file names its PD loop "PD on ANPD's gains" in the lines and the
+    report (it printed "pd UNSTABLE"), and a finding in bold capitals, no LaTeX colour."""
+    from twsbgen.reports.analyze import summary_lines
+    assert an.loop_label("pd", "anpd") == "PD on ANPD's gains" and an.loop_label("pd", "pd") == "PD"
+    assert an.loop_label("anpd_band", "anpd") == "ANPD (band)" and an.loop_label("lqr", "anpd") == "LQR"
+    lines = list(summary_lines(result))
+    assert any(line.strip().startswith("PD on ANPD's gains ") for line in lines), lines
+    md = ar.analysis_doc(result).markdown()
+    assert "**PD on ANPD's gains** closed loop" in md
+    assert "\\color" not in md and "textbf" not in md
+
+
+def test_simulations_get_own_panels_when_one_law_dwarfs_the_others(result, tmp_path):
+    """simulations.png gives each law of a case its own row (simulate's rule,
+    reports.plotting.own_panels) when one's pitch or position error dwarfs another's."""
+    import dataclasses
+
+    from PIL import Image
+    from twsbgen.analysis.report import plots
+    calm = result.simulations["1"]
+    assert plots._simulation_rows(result)[0] == ("1", list(calm))     # alike: overlaid
+    wild = dict(calm)
+    law = next(iter(wild))
+    wild[law] = dataclasses.replace(wild[law], pitch=wild[law].pitch * 50)
+    shaken = dataclasses.replace(result, simulations={"1": wild})
+    assert plots._simulation_rows(shaken) == [("1", [name]) for name in wild]
+    plots.plot_simulations(dataclasses.replace(result, simulations={"1": calm}), tmp_path / "a.png")
+    plots.plot_simulations(shaken, tmp_path / "b.png")
+    assert Image.open(tmp_path / "b.png").size[1] > 1.5 * Image.open(tmp_path / "a.png").size[1]

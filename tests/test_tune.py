@@ -49,7 +49,7 @@ def test_small_run_improves_and_never_gets_worse(small_run):
     best = [h[1] for h in r.history]
     assert all(b2 <= b1 for b1, b2 in zip(best, best[1:])), "elitism: the best never gets worse"
     assert best[0] <= r.initial_objective and best[-1] == r.best_objective
-    assert all(m >= b for _, b, m in r.history)
+    assert all(m >= b and md >= b for _, b, m, md in r.history)
     # (6 initial + 3 generations x 6 children) gain sets x 2 cases
     assert r.evaluations == (6 + 3 * 6) * 2
     for g, (lo, hi) in T.TABLE1_BOUNDS.items():
@@ -296,7 +296,7 @@ def test_cli_small_run_end_to_end(run_cli, tmp_path):
     assert summary["best_objective"] <= summary["initial_objective"]
     assert {k: getattr(tuned, k) for k in T.GENES} == summary["best_gains"]
     rows = (out / "history.csv").read_text().splitlines()
-    assert rows[0] == "generation,best_objective,mean_objective" and len(rows) == 5
+    assert rows[0] == "generation,best_objective,mean_objective,median_objective" and len(rows) == 5
     assert float(rows[-1].split(",")[1]) == summary["best_objective"]
     assert (out / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     staging = [p for p in list(out.iterdir()) + list(out.parent.iterdir())

@@ -358,7 +358,7 @@ class TuneResult:
     """The outcome of :func:`tune`.
 
     controller: the ControllerSpec with the best gains; gains, initial_gains: {gene: value};
-    history: [(generation, best J, mean J)] from generation 0 (the initial population);
+    history: [(generation, best J, mean J, median J)] from generation 0 (the initial population);
     generations: generations completed; evaluations: closed-loop runs the GA evaluated (gain sets
     evaluated x runs per set), of which ``repeats`` x runs per set were sets already simulated,
     answered from the memo of a CaseEvaluator's fitnesses; *_seconds: wall time in total, in set-up (building and
@@ -620,12 +620,12 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         # margins with a lower J does not displace
         values = [ind.fitness.values[1] for ind in survivors]
         best = toolbox.select(survivors, 1)[0].fitness.values[1]
-        return (number, float(best), float(np.mean(values)), survivors)
+        return (number, float(best), float(np.mean(values)), survivors, float(np.median(values)))
 
     saved_state = random.getstate()
     random.seed(config.seed)
     bar = None
-    # history[g] = (g, best J, mean J, survivors of generation g). Appending a record is the one
+    # history[g] = (g, best J, mean J, survivors of generation g, median J). Appending a record is the one
     # step that commits a generation, so an interrupt anywhere leaves a consistent state.
     history = []
     interrupted = False
@@ -687,7 +687,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
     return TuneResult(
         controller=tuned, config=config, gains=gains, initial_gains=initial_gains,
         best_objective=float(best_objective), initial_objective=float(initial_objective),
-        history=[h[:3] for h in history], generations=len(history) - 1, evaluations=timing["evaluations"],
+        history=[(*h[:3], h[4]) for h in history], generations=len(history) - 1, evaluations=timing["evaluations"],
         wall_seconds=wall, simulation_seconds=timing["simulation"],
         ga_seconds=max(loop_end - start - setup - timing["simulation"], 0.0),
         setup_seconds=setup, interrupted=interrupted,

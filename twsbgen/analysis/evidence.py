@@ -79,7 +79,7 @@ def stability_evidence(model, controller, lin, lqr, options: RoaOptions = RoaOpt
         if law not in roa_laws():
             raise TwsbError(f"unknown law '{law}' (choose {', '.join(roa_laws())})")
     pitch_range = options.pitch_range or controller.fall_limit
-    out = {"options": options, "laws": {}}
+    out = {"options": options, "laws": {}, "gains": controller.law}   # whose gains the laws run
     for law in laws:
         run_as = _controller(model, controller, law)
         loop = _loop(model, run_as, lqr, law)
@@ -141,11 +141,11 @@ def evidence_section(doc, ev):
     for law, e in ev["laws"].items():
         cert = e["certificate"]
         if cert is None:
-            rows.append([loop_label(law), Doc.literal(e["why"]), "-", "-", "-", "-"])
+            rows.append([loop_label(law, ev.get("gains")), Doc.literal(e["why"]), "-", "-", "-", "-"])
             continue
         pa, ra, codes = e["map"]
         inside, rec = _ellipse_check(cert, pa, ra, codes)
-        rows.append([loop_label(law),
+        rows.append([loop_label(law, ev.get("gains")),
                      _g(cert.c) if cert.certified else Doc.bad("none found"),
                      _g(cert.tilt_from_rest), _g(cert.rate_at_upright),
                      f"{cert.samples} (seed {cert.seed}), worst ΔV/V {_g(cert.worst)}",
@@ -160,7 +160,7 @@ def evidence_section(doc, ev):
           "settled (neither yet), "
           "fell (the fall guard cut the motors).")
     doc.img("roa.png", "regions of attraction with the certified ellipses")
-    rows = [[loop_label(law)] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
+    rows = [[loop_label(law, ev.get("gains"))] + [outcome_counts(e["map"][2])[k] for k in OUTCOMES]
             + [f"{e['seconds']:.1f}"] for law, e in ev["laws"].items()]
     doc.table(["law"] + [k.replace("_", " ") for k in OUTCOMES] + ["map time (s)"], rows)
 
@@ -185,7 +185,7 @@ def plot_roa(ev, path):
             P2 = cert.slice_matrix()
             V = P2[0, 0] * P ** 2 + 2 * P2[0, 1] * P * R + P2[1, 1] * R ** 2
             ax.contour(P, R, V, levels=[cert.c], colors="k", linewidths=1.5)
-        ax.set_title(loop_label(law))
+        ax.set_title(loop_label(law, ev.get("gains")))
         ax.set_xlabel("initial pitch (rad)")
     axes[0].set_ylabel("initial pitch rate (rad/s)")
     handles = [Patch(color=cmap(i), label=k.replace("_", " ")) for i, k in enumerate(OUTCOMES)]

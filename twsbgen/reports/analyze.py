@@ -26,7 +26,7 @@ def summary_lines(result):
             verdict = "stable but fragile"
         elif verdict == "stable":
             verdict = "stable with margins"
-        yield (f"  {name:10s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
+        yield (f"  {result.label(name):20s} {verdict} (continuous: {'yes' if s['continuous'] else 'no'}, "
                f"at T = {result.lin.period:g} s: {'yes' if s['discrete'] else 'no'})")
     if result.own is not None:
         from ..analysis.report.sections import own_verdict_text
@@ -55,7 +55,7 @@ def summary_lines(result):
                     f"samples, seed {cert.seed})" if cert is not None and cert.certified else
                     "no certificate" + (f" ({e['why']})" if e["why"] else ""))
             counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(e["map"][2]).items())
-            yield f"  ROA {law:5s} {counts}; {text}"
+            yield f"  ROA {result.label(law):20s} {counts}; {text}"
 
 
 def unstable_line(result) -> str:

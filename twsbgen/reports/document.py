@@ -20,8 +20,8 @@ __all__ = ["Doc", "markdown_table", "table_number"]
 class Doc:
     """A report as a list of blocks, printed as Markdown or as standalone HTML.
 
-    Inline text may use **bold**, `code` and bad(...) (a finding shown in red: in Markdown as
-    GitHub math, $\\color{red}{\\textbf{...}}$, so keep it to plain words and digits).
+    Inline text may use **bold**, `code` and bad(...) (a finding: in Markdown in bold capitals,
+    **FELL**, which renders alike on GitHub and reads in an editor; in HTML in red).
     """
     RED = "\x00red:"
 
@@ -78,8 +78,8 @@ class Doc:
 
     @classmethod
     def _inline_md(cls, text):
-        s = re.sub("\x00red:(.*?)\x00",
-                   lambda m: "$\\color{red}{\\textbf{" + m.group(1) + "}}$", str(text))
+        # a finding in bold capitals: no colour that GitHub, an editor and a terminal all show
+        s = re.sub("\x00red:(.*?)\x00", lambda m: "**" + m.group(1).upper() + "**", str(text))
         s = cls._codes(s, lambda v: "`" + free_text.visible(v).replace("`", "'") + "`")
         return cls._literals(s, free_text.markdown)
 

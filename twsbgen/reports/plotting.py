@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from ..laws import LAWS
 
-__all__ = ["figure", "save", "PNG_METADATA", "LOOP_COLOURS", "law_colour"]
+__all__ = ["figure", "save", "PNG_METADATA", "LOOP_COLOURS", "OWN_PANELS_RATIO", "law_colour",
+           "rms", "own_panels"]
 
 PNG_METADATA = {"Software": None}   # no version string: the same run gives the same bytes
 
@@ -26,6 +27,24 @@ def law_colour(law):
     if base in LAWS:
         return LAWS[base].colour
     return LOOP_COLOURS.get(law, "0.3")
+
+
+# A run whose RMS excursion (error, for the position) is this many times another's gets a panel
+# of its own, each on its own y-scale (else one overlay): simulate's plots and analyze's.
+OWN_PANELS_RATIO = 4.0
+
+
+def rms(values) -> float:
+    """The root mean square of ``values`` (0 for none)."""
+    import numpy as np
+    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else 0.0
+
+
+def own_panels(sizes) -> bool:
+    """Whether runs of RMS excursions ``sizes`` get a panel each: more than one, and the largest
+    OWN_PANELS_RATIO times the smallest (RMS, not the peak: a clamped command peaks at the
+    limit whatever its law does)."""
+    return len(sizes) > 1 and max(sizes) > OWN_PANELS_RATIO * max(min(sizes), 1e-12)
 
 
 def figure(width, height, dpi=100):

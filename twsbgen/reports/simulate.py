@@ -24,7 +24,7 @@ from ..laws import LAWS
 from ..simulate.metrics import CYCLE_KEYS
 from .document import Doc
 from .folders import header_lines, output_dir
-from .plotting import figure, law_colour, save
+from .plotting import figure, law_colour, own_panels, rms, save
 
 __all__ = ["law_name", "verdict_cell", "improvement", "improvement_cell", "comparison_table", "comparison_markdown",
            "disturbance_label", "plot_files", "plot_runs", "plot_figure", "result_figure",
@@ -150,9 +150,6 @@ def disturbance_label(loop) -> str:
     return f"disturbance {d.name} ({d.unit})" if d.unit else f"disturbance {d.name}"
 
 
-# A law whose RMS excursion (error, for the position) is this many times another's gets
-# panels of its own, each law on its own y-scale (else one overlay).
-OWN_PANELS_RATIO = 4.0
 # A limit or clamp line is drawn when the signal reaches this share of it (else it is named).
 SHOW_LIMIT_SHARE = 0.3
 
@@ -173,10 +170,6 @@ def _signals(unit):
 
 def _peak(values):
     return float(np.max(np.abs(values))) if len(values) else 0.0
-
-
-def _rms(values):
-    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else 0.0
 
 
 def _draw(ax, law, r, lines):
@@ -233,7 +226,7 @@ def plot_runs(results: dict, folder, title="", disturbance="disturbance on the p
     commands), disturbance.png (when there is one; ``disturbance``: its axis label with the
     robot's name and unit, :func:`disturbance_label`); ``files``: only these of them (default
     all, :func:`plot_files`). Each law has its colour (reports.plotting); when one law's RMS
-    excursion is OWN_PANELS_RATIO times another's, each law gets its own panel and y-scale, so
+    excursion is reports.plotting.OWN_PANELS_RATIO times another's, each law gets its own panel and y-scale, so
     a large excursion does not flatten the others. Returns the file names."""
     folder = Path(folder)
     files = plot_files(results) if files is None else list(files)
@@ -259,10 +252,8 @@ def plot_figure(results: dict, name, title="", disturbance="disturbance on the p
         return fig
     ylabel, lines, limit = next(rest for file, *rest in _signals(first.command_unit)
                                 if file == name)
-    # RMS, not the peak: a clamped command peaks at the limit whatever its law does.
-    sizes = [_rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
-             for r in results.values()]
-    own = len(results) > 1 and max(sizes) > OWN_PANELS_RATIO * max(min(sizes), 1e-12)
+    own = own_panels([rms(lines(r)[0][0] - r.x_ref if name == "position.png" else lines(r)[0][0])
+                      for r in results.values()])
     groups = [[law] for law in results] if own else [list(results)]
     fig = figure(7, 3.4 if not own else 1.2 + 2.0 * len(groups))
     axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
@@ -299,13 +290,20 @@ def result_figure(result, title=""):
 
 ANIMATION_FPS = 10
 ANIMATION_FRAMES = 100      # at most: long runs are shown faster than real time
+ANIMATION_WIDTH_PX, ANIMATION_DPI = 840, 80
+# The view spans this many (body + wheel radius) lengths; a run that moves further is followed
+ANIMATION_VIEW = 12.0
 
 
 def animate(results: dict, path, wheel_radius, body_length, title=""):
     """animation.gif of runs {law: Result}: one row per law, each robot drawn from its run
     (the wheel at x with a spoke turning through x / R, the body at the pitch angle, an arrow
-    on the body while the external torque acts), with matplotlib.animation's PillowWriter on
-    an Agg figure (no pyplot). ``body_length`` only sets the drawing's proportions."""
+    on the body while the external torque acts) over the ground (a line with a mark every
+    body length, so a followed robot is seen to move), ANIMATION_WIDTH_PX wide, with
+    matplotlib.animation's PillowWriter on an Agg figure (no pyplot). A run that goes further
+    than ANIMATION_VIEW body lengths is followed: its row's view keeps the robot in the middle.
+    ``body_length`` only sets the drawing's proportions (a fallen body lies on the ground:
+    twsbgen.simulate.ground)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.patches import Circle, FancyArrow
 
@@ -317,17 +315,21 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
     xs = np.concatenate([r.x for r in results.values()] + [first.x_ref])
     margin = body_length + 2 * wheel_radius
     left, right = float(np.min(xs)) - margin, float(np.max(xs)) + margin
-    fig = figure(min(9.0, 3 + 0.9 * (right - left) / max(body_length, 1e-9)),
-                 1.0 + 1.6 * len(results), dpi=60)
+    view = ANIMATION_VIEW * (body_length + wheel_radius)
+    follow = right - left > view
+    fig = figure(ANIMATION_WIDTH_PX / ANIMATION_DPI, 0.9 + 1.3 * len(results), dpi=ANIMATION_DPI)
     axes = fig.subplots(len(results), 1, squeeze=False)[:, 0]
     peak = max(_peak(r.disturbance) for r in results.values())
+    marks = np.arange(np.floor(left / body_length), np.ceil(right / body_length) + 1) * body_length
     artists = []
     for ax, (law, r) in zip(axes, results.items()):
         colour = law_colour(law)
-        ax.set_xlim(left, right)
+        ax.set_xlim(*((r.x[0] - view / 2, r.x[0] + view / 2) if follow else (left, right)))
         ax.set_ylim(-0.2 * body_length, wheel_radius + 1.25 * body_length)
         ax.set_aspect("equal")
-        ax.axhline(0, color="0.4", lw=1)          # the ground
+        ax.axhline(0, color="0.4", lw=1.5)        # the ground, marked every body length
+        ax.plot(np.repeat(marks, 3), np.tile([0, -0.08 * body_length, np.nan], len(marks)),
+                color="0.4", lw=1)
         ax.set_yticks([])
         ax.set_ylabel(law_name(law), fontsize=8)
         ax.tick_params(labelsize=7)
@@ -346,6 +348,8 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
         out = []
         for r, wheel, spoke, body, target, label, ax, arrow in artists:
             x, pitch, turn = r.x[k], r.pitch[k], r.x[k] / wheel_radius
+            if follow:
+                ax.set_xlim(x - view / 2, x + view / 2)
             centre = (x, wheel_radius)
             wheel.center = centre
             spoke.set_data([x, x + wheel_radius * np.sin(turn)],
@@ -378,9 +382,12 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
 
 
 def _drawing_lengths(spec):
-    """Wheel radius (m) and a body length for the drawing: 2 h when the robot has a parameter
-    h (the paper's centre-of-mass height), else 4 R."""
+    """Wheel radius (m) and a body length for the drawing: the robot's body_length role when
+    it gives one (RobotSpec.body_length), else 2 h when it has a parameter h (the paper's
+    centre-of-mass height), else 4 R."""
     R = spec.wheel_radius
+    if spec.body_length is not None:
+        return R, spec.body_length
     h = next((p.value for p in spec.parameters if p.name == "h"), None)
     return R, 2 * h if h else 4 * R
 

@@ -112,9 +112,10 @@ def margins_text(f) -> str:
 
 
 def history_csv(result: TuneResult) -> str:
-    """generation,best_objective,mean_objective; generation 0 is the initial population."""
-    rows = ["generation,best_objective,mean_objective"]
-    rows += [f"{g},{_number(b)},{_number(m)}" for g, b, m in result.history]
+    """generation,best_objective,mean_objective,median_objective; generation 0 is the initial
+    population."""
+    rows = ["generation,best_objective,mean_objective,median_objective"]
+    rows += [f"{g},{_number(b)},{_number(m)},{_number(md)}" for g, b, m, md in result.history]
     return "\n".join(rows) + "\n"
 
 
@@ -152,23 +153,43 @@ def summary(result: TuneResult) -> dict:
     }
 
 
+#: convergence.png spans at most this many decades above the lowest J it shows
+CLIP_DECADES = 4
+
+
 def convergence_plot(result: TuneResult, path):
-    """Best and mean J per generation (log scale) as a PNG."""
+    """Best and median J of each generation's survivors (log scale) as a PNG, over at most
+    CLIP_DECADES decades from the lowest: a J above that (the penalty of a set that falls,
+    tune.fall_penalty, which fills the first generations) is drawn at the top edge and
+    marked, so it does not flatten the improvement. The mean is history.csv's, not drawn (one
+    penalised survivor makes it a penalty)."""
+    import numpy as np
+
     from .plotting import figure, save
-    g = [h[0] for h in result.history]
-    best = [h[1] for h in result.history]
-    mean = [h[2] for h in result.history]
+    g = np.array([h[0] for h in result.history])
+    series = {"best J": (np.array([h[1] for h in result.history], float), "C0", 2),
+              "median J of the survivors": (np.array([h[3] for h in result.history], float), "0.55", 1.2)}
+    shown = np.concatenate([v for v, _, _ in series.values()] + [[result.initial_objective]])
+    shown = shown[np.isfinite(shown) & (shown > 0)]
+    low = float(shown.min()) if shown.size else 1.0
+    top = max(min(float(shown.max()) if shown.size else 1.0, low * 10 ** CLIP_DECADES), 10 * low)
     fig = figure(7, 4, dpi=100)
     ax = fig.add_subplot()
-    ax.semilogy(g, mean, color="0.6", label="population mean J")
-    ax.semilogy(g, best, color="C0", lw=2, label="best J")
-    ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
+    for label, (values, colour, width) in series.items():
+        ax.semilogy(g, np.minimum(values, top), color=colour, lw=width, label=label)
+        off = ~(values <= top)
+        if off.any():
+            ax.plot(g[off], np.full(off.sum(), top), "^", color=colour, ms=5,
+                    label=f"{label.split(' ')[0]} J off the chart (> {top:.3g}, a penalty)")
+    if result.initial_objective <= top:
+        ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
+    ax.set_ylim(low / 2, top * 1.5)
     ax.set_xlabel("generation")
     ax.set_ylabel(f"J ({result.config.objective}, cases "
                   f"{', '.join(result.robust_runs or result.config.cases)})")
     ax.set_title("GA convergence" + (" (interrupted)" if result.interrupted else ""))
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     save(fig, path, tight=True)
 
 

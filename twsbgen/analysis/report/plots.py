@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from ...reports.document import table_number as _g
-from ...reports.plotting import LOOP_COLOURS, figure, law_colour, save
+from ...reports.plotting import LOOP_COLOURS, figure, law_colour, own_panels, rms, save
 from ..poles import pole_text
-from ..run import STATE_FEEDBACK, Analysis, loop_label
+from ..run import STATE_FEEDBACK, Analysis
 
 __all__ = ["COLOURS", "MARKERS", "plot_poles", "plot_simulations", "plot_lyapunov"]
 
@@ -66,7 +66,7 @@ def plot_poles(a: Analysis, path):
             shown_s = np.concatenate([shown_s, ps.ravel()])
             shown_z = np.concatenate([shown_z, pz.ravel()])
     for name, (ps, pz) in sets.items():
-        label = "open loop (reduced)" if name == "open_loop" else loop_label(name)
+        label = "open loop (reduced)" if name == "open_loop" else a.label(name)
         ax_s.plot(ps.real, ps.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6, label=label)
         ax_z.plot(pz.real, pz.imag, _marker(name), color=_colour(name), ms=8, mfc="none", mew=1.6)
     # s-plane window: everything but far-left poles (listed in the title instead).
@@ -98,21 +98,40 @@ def plot_poles(a: Analysis, path):
     save(fig, path, tight=True)
 
 
+def _simulation_rows(a: Analysis):
+    """simulations.png's rows: (case, the laws drawn in it). A case where one law's RMS
+    position error or pitch dwarfs another's (reports.plotting.own_panels, simulate's rule)
+    gets a row per law, each on its own y-scale; otherwise one row overlays them."""
+    rows = []
+    for case, runs in a.simulations.items():
+        own = (own_panels([rms(r.x - r.x_ref) for r in runs.values()])
+               or own_panels([rms(r.pitch) for r in runs.values()]))
+        rows += [(case, [law]) for law in runs] if own else [(case, list(runs))]
+    return rows
+
+
 def plot_simulations(a: Analysis, path):
-    """simulations.png: position and pitch of every law in each simulated case."""
-    fig = figure(11, 3.25 * len(a.simulations))
-    axes = fig.subplots(len(a.simulations), 2, sharex=True, squeeze=False)
-    for row, case in enumerate(a.simulations):
-        for law, res in a.simulations[case].items():
-            axes[row, 0].plot(res.t, res.x, color=_colour(law), lw=1.2, label=loop_label(law))
-            axes[row, 1].plot(res.t, res.pitch, color=_colour(law), lw=1.2, label=loop_label(law))
-        any_res = next(iter(a.simulations[case].values()))
+    """simulations.png: position and pitch of every law in each simulated case, a panel per
+    law where their excursions differ widely (:func:`_simulation_rows`)."""
+    rows = _simulation_rows(a)
+    fig = figure(11, 1.0 + 2.4 * len(rows))
+    axes = fig.subplots(len(rows), 2, sharex=True, squeeze=False)
+    for row, (case, laws) in enumerate(rows):
+        runs = a.simulations[case]
+        for law in laws:
+            res = runs[law]
+            for ax, values in zip(axes[row], (res.x, res.pitch)):
+                ax.plot(res.t, values, color=_colour(law), lw=1.2,
+                        label=a.label(law) + (" (fell)" if res.metrics.get("fallen") else ""))
+        any_res = runs[laws[0]]
         axes[row, 0].plot(any_res.t, any_res.x_ref, "k--", lw=0.8, label="reference")
-        axes[row, 0].set_ylabel(f"case {case}: position (m)")
-        axes[row, 1].set_ylabel(f"case {case}: pitch (rad)")
+        who = f"{a.label(laws[0])}\n" if len(laws) < len(runs) else ""
+        axes[row, 0].set_ylabel(f"{who}case {case}: position (m)", fontsize=8 if who else None)
+        axes[row, 1].set_ylabel(f"{who}case {case}: pitch (rad)", fontsize=8 if who else None)
+        if row == 0 or len(laws) < len(runs):
+            axes[row, 0].legend(fontsize=7 if who else 8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=8)
     save(fig, path, tight=True)
 
 

@@ -119,7 +119,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
             continue
         cp = a.poles["closed_loop"][name]
         dp = a.poles["discrete"]["closed_loop"][name]
-        items.append(f"**{loop_label(name)}** closed loop at upright: continuous {_verdict(s['continuous'])} "
+        items.append(f"**{a.label(name)}** closed loop at upright: continuous {_verdict(s['continuous'])} "
                      f"(max Re s = {_g(stability_figure(cp))} 1/s), sampled at T {_verdict(s['discrete'])} "
                      f"(max |z| = {_g(stability_figure(dp, True), 6)})")
     if a.has_controller and a.own is None:
@@ -127,7 +127,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                      "linear verdict or margins are its own: `--require-stable` passes it only on "
                      "its sampled certificate (`--roa`), and its simulations below are the evidence.")
     elif a.has_controller:
-        items.append(f"The controller's law is **{c.law}**; its own loop is **{loop_label(a.own)}** "
+        items.append(f"The controller's law is **{c.law}**; its own loop is **{a.label(a.own)}** "
                      f"(`--require-stable` checks it): {own_verdict_text(a, Doc.bad)}.")
     else:
         items.append(f"Without a controller `--require-stable` checks the LQR loop: "
@@ -202,7 +202,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     for name in a.stable:
         if a.stable[name] is None:
             continue
-        doc.h(3, f"{loop_label(name)} closed loop")
+        doc.h(3, f"{a.label(name)} closed loop")
         doc.p(_law_text(a, name))
         s = a.stable[name]
         doc.p(f"Continuous: {_verdict(s['continuous'])}.")
@@ -240,7 +240,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
             fr, rng, dk, ny = m["frequency"], m["gain_range"], m["disk"], m["nyquist"]
             gain = "nominal unstable" if rng is None else f"{_g(rng['low_db'], 3)} / {_g(rng['high_db'], 3)} dB"
             pm = f"{_g(fr['pm_deg'], 3)}° {fr['pm_side'] or ''}".strip()
-            rows.append([loop_label(name), m["loop"], "T" if m["discrete"] else "cont.", gain, pm,
+            rows.append([a.label(name), m["loop"], "T" if m["discrete"] else "cont.", gain, pm,
                          f"{_g(dk['alpha'], 3)}: {_g(dk['gain_interval'][0], 3)}-{_g(dk['gain_interval'][1], 3)}, "
                          f"±{_g(dk['pm_deg'], 3)}°",
                          f"{ny['Z']}" if ny["Z"] == 0 else Doc.bad(str(ny["Z"]))])
@@ -254,7 +254,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
             short = a.requirement.shortfalls(f) if point == "wheel command" else None
             verdict = ("—" if short is None else "stable with margins" if not short
                        else Doc.bad("unstable") if not f["stable"] else Doc.bad("fragile"))
-            rows.append([loop_label(name), point, f"x{_g(f['k_min'], 3)} to x{_g(f['k_max'], 3)}",
+            rows.append([a.label(name), point, f"x{_g(f['k_min'], 3)} to x{_g(f['k_max'], 3)}",
                          f"{_g(f['phase_deg'], 3)}°", _g(f["delay_periods"], 3),
                          _g(f["radius_delayed"], 6), _g(f["time_constant"], 3),
                          _g(f["damping"], 2), verdict])
@@ -270,7 +270,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     for case, per_law in a.metrics.items():
         for law, m in per_law.items():
             f = printed_figures(m)
-            rows.append([case, loop_label(law), f["position.rmse"], f["position.mae"],
+            rows.append([case, a.label(law), f["position.rmse"], f["position.mae"],
                          f["angle.rmse"], f["angle.mae"], f["max_abs_pitch"],
                          _g(m["settling_time"]), f["control_effort"],
                          Doc.bad("fell") if m["fallen"] else "no", f["digits"]])
