@@ -23,7 +23,7 @@ class Result:
     torque_left: np.ndarray
     torque_right: np.ndarray
     disturbance: np.ndarray
-    fallen: np.ndarray          # bool per sample: the motors are cut
+    fallen: np.ndarray          # bool per sample: the motors are cut (a fall, or the body on the ground)
     period: float
     fall_limit: float
     metrics: dict = field(default_factory=dict)

@@ -184,6 +184,8 @@ def convergence_plot(result: TuneResult, path):
     if result.initial_objective <= top:
         ax.axhline(result.initial_objective, color="C3", ls="--", lw=1, label="starting gains")
     ax.set_ylim(low / 2, top * 1.5)
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("generation")
     ax.set_ylabel(f"J ({result.config.objective}, cases "
                   f"{', '.join(result.robust_runs or result.config.cases)})")
