@@ -22,8 +22,10 @@ def test_red_text_takes_any_status_string(status):
     doc.p("ipopt: " + Doc.bad(status))
     doc.table(["status"], [[Doc.bad(status)]])
     md, page = doc.markdown(), doc.html("t")
-    words = "".join(c if c.isalnum() else " " for c in status)
-    assert md.count("$\\color{red}{\\textbf{" + words + "}}$") == 2, md
+    from twsbgen.text import markdown
+    shown = "**" + markdown(status.upper()) + "**"      # bold capitals, its markup escaped
+    assert md.count(shown) == 1 + ("|" not in status), md   # a table cell escapes its "|"
+    assert "<C>" not in md and "$X$" not in md and "color" not in md
     assert "\x00" not in md and "\x00" not in page
     assert page.count('<strong class="bad">') == 2 and "<c>" not in page
 

@@ -20,8 +20,8 @@ __all__ = ["Doc", "markdown_table", "table_number"]
 class Doc:
     """A report as a list of blocks, printed as Markdown or as standalone HTML.
 
-    Inline text may use **bold**, `code` and bad(...) (a finding shown in red: in Markdown as
-    GitHub math, $\\color{red}{\\textbf{...}}$, where only plain words and digits survive).
+    Inline text may use **bold**, `code` and bad(...) (a finding: in Markdown in bold capitals,
+    **FELL**, which renders alike on GitHub and reads in an editor; in HTML in red).
     """
     RED = "\x00red:"
 
@@ -72,9 +72,9 @@ class Doc:
 
     @classmethod
     def bad(cls, text):
-        """A finding shown in red: any text (an ipopt status, a number). Survives string
-        concatenation, like :meth:`literal`; in Markdown's GitHub math a character other than
-        a letter, digit, space or .,'()- is shown as a space (math would read it as markup)."""
+        """A finding: any text (an ipopt status, a number), in Markdown in bold capitals (its
+        Markdown characters escaped), in HTML in red. Survives string concatenation, like
+        :meth:`literal`."""
         return f"{cls.RED}{str(text).encode('utf-8').hex()}\x00"
 
     @classmethod
@@ -84,8 +84,8 @@ class Doc:
 
     @classmethod
     def _inline_md(cls, text):
-        s = cls._red(str(text), lambda v: "$\\color{red}{\\textbf{"
-                     + re.sub(r"[^A-Za-z0-9 .,'()-]", " ", v) + "}}$")
+        # a finding in bold capitals: no colour that GitHub, an editor and a terminal all show
+        s = cls._red(str(text), lambda v: "**" + free_text.markdown(v.upper()) + "**")
         s = cls._codes(s, lambda v: "`" + free_text.visible(v).replace("`", "'") + "`")
         return cls._literals(s, free_text.markdown)
 
