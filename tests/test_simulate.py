@@ -186,9 +186,20 @@ def test_simulate_cli_compare(tmp_path, run_cli):
                                "--case", "1", "--compare", "pd,npd,anpd", "--out", tmp_path)
     assert status == 0, err
     table = (tmp_path / "comparison.md").read_text()
-    assert "| PD |" in table and "| NPD [16] |" in table and "| ANPD |" in table
+    # PD and NPD run on the ANPD file's gains, and every table and line says so (issue 30)
+    assert "| PD on ANPD's gains |" in table and "| NPD [16] on ANPD's gains |" in table
+    assert "| ANPD |" in table and "| over PD on ANPD's gains |" in table
+    assert [line.split(" case 1")[0].strip() for line in out.splitlines()[:3]] == [
+        "PD on ANPD's gains", "NPD [16] on ANPD's gains", "ANPD"]
     for law in ("pd", "npd", "anpd"):
         assert (tmp_path / law / "metrics.json").exists()
+    # a law on a gain file of its own is named alone
+    status, out, err = run_cli("simulate", EXAMPLES / "paper_sim.toml", "--controller", ANPD,
+                               "--duration", "0.5", "--compare",
+                               f"pd={EXAMPLES / 'tuned_pd.toml'},anpd", "--out", tmp_path / "own")
+    assert status == 0, err
+    table = (tmp_path / "own" / "comparison.md").read_text()
+    assert "| PD |" in table and "on ANPD's gains" not in table + out
 
 
 BAD_CONTROLLERS = {

@@ -27,8 +27,10 @@ class Result:
     period: float
     fall_limit: float
     metrics: dict = field(default_factory=dict)
-    # What the plots label: the law, the command's unit and limit, the pitch-reference clamp.
+    # What the plots label: the law (and gains_law, the law of the gain file when it is another
+    # law's: "PD on ANPD's gains"), the command's unit and limit, the pitch-reference clamp.
     law: str = ""
+    gains_law: str = ""
     command_unit: str = "N m"
     command_limit: float = math.inf
     pitch_ref_limit: float = math.inf

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..laws import LAWS
+from ..laws import LAWS, run_label
 from ..model import Model
 from ..numeric import NumericModel
 from ..simulate.ground import grounded_states
@@ -130,9 +130,7 @@ def loop_label(loop, gains=None):
         return f"{law} (cascade)"
     if loop.endswith("_band"):
         return f"{law} (band)"
-    if gains is not None and gains in LAWS and loop_law(loop) != gains:
-        return f"{law} on {LAWS[gains].label}'s gains"
-    return law
+    return run_label(loop_law(loop), gains)
 
 
 @dataclass

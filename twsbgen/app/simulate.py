@@ -126,14 +126,12 @@ class SimulateResult:
 def law_controllers(controller: ControllerSpec, files: Mapping, integration_step=None) -> dict:
     """{law: ControllerSpec} of ``--compare``: each law of ``files`` ({law: gain file path or
     None}) on its own gain file (loaded with ``integration_step``, s; None: the file's) or,
-    for None, on ``controller``'s gains; each runs as its law. A law whose gains are a
-    design's (Law.design: lqr) keeps another law's controller as it is: :func:`simulate`
-    gives it the design's gains on the robot (analysis.controller_as)."""
-    from ..laws import get
+    for None, on ``controller``'s gains, as loaded: :func:`simulate` runs each as its law (a
+    law whose gains are a design's, Law.design: lqr, gets the design's gains on the robot,
+    analysis.controller_as) and names a run on another law's file "PD on ANPD's gains"."""
     from ..spec import load_controller
-    chosen = {law: controller if path is None else load_controller(path, integration_step=integration_step)
-              for law, path in files.items()}
-    return {law: c if get(law).design else c.replace(law=law) for law, c in chosen.items()}
+    return {law: controller if path is None else load_controller(path, integration_step=integration_step)
+            for law, path in files.items()}
 
 
 def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
@@ -162,6 +160,9 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
         spec = robot if isinstance(robot, RobotSpec) else robot.spec
         if isinstance(controllers, ControllerSpec):
             controllers = {controllers.law: controllers}
+        from ..laws import get
+        # whose gains each runs with: a design's law (lqr) runs the design's, not the file's
+        gains_laws = {law: "" if get(law).design else c.law for law, c in controllers.items()}
         controllers = {law: c if c.law == law else _run_as(robot, c, law)
                        for law, c in controllers.items()}
         if not controllers:
@@ -186,6 +187,8 @@ def simulate(robot: RobotSpec | Model, controllers: ControllerSpec | Mapping,
         else:
             loops = {law: ClosedLoop(robot, c) for law, c in controllers.items()}
         runs = {law: loop.simulate_reproducible(scenario) for law, loop in loops.items()}
+        for law, run in runs.items():   # named "PD on ANPD's gains" in the reports
+            run.gains_law = "" if gains_laws.get(law) == law else gains_laws.get(law, "")
         first = next(iter(loops.values()))
         sweep = None if options.sweep_pulse is None else sweep_pulse(
             loops, scenario, options.sweep_pulse.amplitudes)

@@ -12,7 +12,7 @@ from ..errors import TwsbError
 from . import anpd, lqr, npd, pd, pid
 from .base import INPUT_UNIT, TABLE1_BOUNDS, Cascade, Field, Law
 
-__all__ = ["LAWS", "Law", "Field", "Cascade", "register", "unregister", "get", "names",
+__all__ = ["LAWS", "Law", "Field", "Cascade", "register", "unregister", "get", "names", "run_label",
            "INPUT_UNIT", "TABLE1_BOUNDS"]
 
 #: name -> Law, in the order commands list them
@@ -45,6 +45,18 @@ def get(name: str) -> Law:
 def names() -> tuple:
     """The registered laws' names."""
     return tuple(LAWS)
+
+
+def run_label(law: str, gains: str | None = None, table: bool = False) -> str:
+    """How a run of ``law`` is named: its label (``table``: with its reference, as simulate's
+    tables print it), and "on ANPD's gains" when ``gains``, the law of the controller file
+    whose gains it runs with, is another registered law (the PD reading of an ANPD file)."""
+    if law not in LAWS:
+        return law
+    name = LAWS[law].table_label if table else LAWS[law].label
+    if gains is not None and gains in LAWS and gains != law:
+        return f"{name} on {LAWS[gains].label}'s gains"
+    return name
 
 
 for _module in (pd, npd, anpd, pid, lqr):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..laws import LAWS
+from ..laws import run_label
 from ..simulate.metrics import CYCLE_KEYS
 from .document import Doc
 from .folders import header_lines, output_dir
@@ -34,9 +34,10 @@ __all__ = ["law_name", "verdict_cell", "improvement", "improvement_cell", "compa
 PLOT_DPI = 110
 
 
-def law_name(law):
-    """A law's name in simulate's tables and lines: its registry label and reference."""
-    return LAWS[law].table_label if law in LAWS else law
+def law_name(law, gains=None):
+    """A law's name in simulate's tables and lines: its registry label and reference, and
+    "on ANPD's gains" when ``gains``, the law of its gain file, is another (laws.run_label)."""
+    return run_label(law, gains or None, table=True)
 
 
 COMPARISON_HEADER = ["controller", "MSE position", "MSE angle", "RMSE position", "RMSE angle",
@@ -70,19 +71,20 @@ def improvement(anpd, other):
     return float("nan") if other == 0 else 100.0 * (other - anpd) / other
 
 
-def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
+def _add_comparison(doc, metrics_by_law, title, gains_by_law=None, gains_laws=None):
     from ..simulate.metrics import figure_digits, printed_figures
+    gains_laws = gains_laws or {}
     doc.h(2, title)
     rows = []
     for law, m in metrics_by_law.items():
         cells = printed_figures(m)
-        rows.append([law_name(law)] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
+        rows.append([law_name(law, gains_laws.get(law))] + [cells[f"{q}.{f}"] for f, q in ERROR_FIGURES]
                     + [cells["max_abs_pitch"], verdict_cell(m), cells["control_effort"],
                        cells["digits"]])
     doc.table(COMPARISON_HEADER, rows)
     if "anpd" in metrics_by_law and len(metrics_by_law) > 1:
         a = metrics_by_law["anpd"]
-        rows = [[f"over {law_name(law)}"]
+        rows = [[f"over {law_name(law, gains_laws.get(law))}"]
                 + [improvement_cell(a[q][f], m[q][f], min(figure_digits(a)[f"{q}.{f}"],
                                                           figure_digits(m)[f"{q}.{f}"]))
                    for f, q in ERROR_FIGURES]
@@ -93,22 +95,24 @@ def _add_comparison(doc, metrics_by_law, title, gains_by_law=None):
     if gains_by_law:
         doc.p("Gains each law ran with:")
         doc.table(["controller", "gain file", "kp1", "kd1", "kp2", "kd2", "c1", "c2", "period (s)"],
-                  [[law_name(law), Doc.literal(Path(c.path).name)]
+                  [[law_name(law, gains_laws.get(law)), Doc.literal(Path(c.path).name)]
                    + [f"{getattr(c, k):.6g}" for k in ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "period")]
                    for law, c in gains_by_law.items()])
 
 
-def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None) -> str:
+def comparison_table(metrics_by_law: dict, title: str, gains_by_law=None, gains_laws=None) -> str:
     """A Table-2-style Markdown table: MSE, RMSE, MAE of position (m) and angle (rad) per law,
     max |pitch|, verdict, control effort, each law's figures to its reproducible digits (the
-    last column, simulate.metrics.printed_figures); ANPD's improvement; the gains each law ran with."""
+    last column, simulate.metrics.printed_figures); ANPD's improvement; the gains each law ran
+    with (``gains_laws``: {law: the law of its gain file}, named where it is another's)."""
     doc = Doc()
-    _add_comparison(doc, metrics_by_law, title, gains_by_law)
+    _add_comparison(doc, metrics_by_law, title, gains_by_law, gains_laws)
     return doc.markdown()
 
 
 def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_law=None,
-                        scenario_text="", unit="N m", bound=None, pulse_bound=None) -> str:
+                        scenario_text="", unit="N m", bound=None, pulse_bound=None,
+                        gains_laws=None) -> str:
     """comparison.md: the header lines ``stamp``, the comparison table and the overlaid plots;
     ``unit``: the robot's command unit (RobotSpec.command_unit); ``bound``: (Bound, rows,
     controller) from ``--compare ...,optimal``, which adds the bound's section (reports.bound);
@@ -128,7 +132,7 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
           "run's initial pitch, at most 4 (n.r.: none does); reproducible digits: the run's "
           "fewest (a chaotic run keeps few)."
           + (f" Scenario: {scenario_text}." if scenario_text else ""))
-    _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law)
+    _add_comparison(doc, metrics_by_law, f"Case {case}", gains_by_law, gains_laws)
     from .bound import OPTIMAL_TITLE, PULSE_TITLE, add_bound, add_pulse_bound
     if pulse_bound is not None:
         doc.h(2, PULSE_TITLE)
@@ -175,7 +179,7 @@ def _peak(values):
 def _draw(ax, law, r, lines):
     """One run's signals on ``ax`` in its law's colour."""
     colour = law_colour(law)
-    name = law_name(law) + (" (fell)" if r.metrics.get("fallen") else "")
+    name = law_name(law, r.gains_law) + (" (fell)" if r.metrics.get("fallen") else "")
     for values, style, what in lines(r):
         ax.plot(r.t, values, style, color=colour, lw=1.2 if style == "-" else 0.9,
                 label=f"{name}, {what}" if what else name)
@@ -259,7 +263,8 @@ def plot_figure(results: dict, name, title="", disturbance="disturbance on the p
     axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
     for ax, laws in zip(axes, groups):
         _signal_panel(ax, name, first, {law: results[law] for law in laws}, lines, limit,
-                      ylabel if not own else f"{law_name(laws[0])}\n{ylabel}",
+                      ylabel if not own else
+                      f"{law_name(laws[0], results[laws[0]].gains_law)}\n{ylabel}",
                       8 if own else None)
     axes[-1].set_xlabel("time (s)")
     what = ylabel.split(" (")[0]
@@ -331,7 +336,7 @@ def animate(results: dict, path, wheel_radius, body_length, title=""):
         ax.plot(np.repeat(marks, 3), np.tile([0, -0.08 * body_length, np.nan], len(marks)),
                 color="0.4", lw=1)
         ax.set_yticks([])
-        ax.set_ylabel(law_name(law), fontsize=8)
+        ax.set_ylabel(law_name(law, r.gains_law), fontsize=8)
         ax.tick_params(labelsize=7)
         wheel = Circle((0, wheel_radius), wheel_radius, fill=False, color=colour, lw=1.5)
         ax.add_patch(wheel)
@@ -572,7 +577,7 @@ def write_simulation(result, out, painter, animation=False):
             (folder / "metrics.json").write_text(json.dumps(data, indent=2) + "\n")
             (folder / "trajectory.csv").write_text(run.csv())
             if len(laws) > 1:
-                plots(folder, {name: run}, f"{title}, {law_name(name)}")
+                plots(folder, {name: run}, f"{title}, {law_name(name, run.gains_law)}")
         plots(tmp, results, title)
         if animation:
             painter.draw(animate, results, tmp / "animation.gif", *_drawing_lengths(spec), title)
@@ -580,7 +585,8 @@ def write_simulation(result, out, painter, animation=False):
             (tmp / "comparison.md").write_text(comparison_markdown(
                 {n: r.metrics for n, r in results.items()},
                 f"{spec.name}, {Doc.literal(where)}, {Doc.literal(names)}", case, stamp,
-                controllers, text, spec.command_unit, bound, result.pulse_bound))
+                controllers, text, spec.command_unit, bound, result.pulse_bound,
+                {n: r.gains_law for n, r in results.items()}))
         if result.sweep is not None:
             (tmp / "pulse_sweep.md").write_text(sweep_markdown(result.sweep, title, stamp))
             painter.draw_files(plot_sweep, tmp, _sweep_plot_data(result.sweep, title,
@@ -604,10 +610,12 @@ def summary_lines(result):
     if result.pulse_bound is not None:
         from .bound import pulse_bound_line
         yield pulse_bound_line(result.pulse_bound)
+    names = {name: law_name(name, run.gains_law) for name, run in result.runs.items()}
+    width = max(9, *map(len, names.values()))
     for name, run in result.runs.items():
         m = run.metrics
         cells, fewest = printed_figures(m), min(figure_digits(m).values())
-        yield (f"  {law_name(name):9s} {where}: {verdict_text(m, digits=min(2, fewest))}; "
+        yield (f"  {names[name]:{width}s} {where}: {verdict_text(m, digits=min(2, fewest))}; "
                f"position RMSE {cells['position.rmse']} m, angle RMSE {cells['angle.rmse']} rad"
                + ("" if fewest == SHOWN_DIGITS else f" (reproducible digits: {fewest})"))
     if result.bound is not None:
