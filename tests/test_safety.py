@@ -252,6 +252,7 @@ def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
     r, k = run.pil, int(round(faults[0].start / PERIOD))
     assert np.array_equal(r.safe, run.sil.safe)            # the mirror agrees period by period
     assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    assert np.abs(r.pitch).max() <= model.spec.ground_pitch   # a fallen body lies on the ground
     latched = np.nonzero(r.safe)[0]
     if not bits:
         assert len(latched) == 0 and abs(r.pitch).max() < 0.8

@@ -135,6 +135,34 @@ def test_the_default_observer_balances_the_paper_robot(paper, gains):
     assert np.abs(run.x_ref - run.x)[tail].max() <= 0.01
 
 
+def test_a_sil_run_that_falls_lies_still_on_the_ground(paper):
+    """Issue 30 item 1 in the loop SIL and PIL share: a gyro bias of 0.5 rad/s from 1.5 s drives
+    the body over (FALL latched, motors off); from the first sample whose |pitch| reaches the
+    ground (pi/2: the paper robot gives no body length) the plant lies still there, the
+    encoders and the IMU read a body at rest on its side, and the metrics and the verdict say
+    it fell, with the fall time, over its upright part."""
+    model, ctrl = paper
+    run = sil.run_sil(model, ctrl, F4.load(BOARD), case="1", duration=4.0,
+                      faults=[sil.parse_fault("gyro-bias=0.5@1.5")])
+    ground = model.spec.ground_pitch
+    assert ground == math.pi / 2
+    down = int(np.argmax(np.abs(run.pitch) >= ground))
+    assert 0 < down < len(run.t) - 20                                # it lands, then lies
+    assert np.abs(run.pitch).max() == ground and np.all(np.abs(run.pitch[down:]) == ground)
+    assert np.all(run.x[down:] == run.x[down])
+    sample = dict(zip(sil.SAMPLE, run.sensors[down:].T))
+    side = np.sign(run.pitch[down])
+    assert np.all(sample["phi_left"] == sample["phi_left"][0])       # the wheels do not turn
+    assert np.abs(sample["accel_forward"] + side * 9.81).max() < 0.5  # gravity along the body
+    assert np.abs(sample["accel_up"]).max() < 0.5
+    assert np.abs(sample["gyro_pitch"] - 0.505).max() < 0.02          # at rest: the biases only
+    m = run.metrics
+    assert m["fallen"] and m["safe"] & sil.SAFE_FALL
+    assert m["fall_time"] is not None and m["fall_time"] < run.t[down] - run.release
+    assert sil.verdict(run) == f"FELL at {m['fall_time']:.2f} s (safe state {m['safe']})"
+    assert m["max_abs_pitch"] <= ctrl.fall_limit                     # the upright part only
+
+
 @pytest.mark.slow
 @pytest.mark.qemu
 def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):

@@ -9,7 +9,9 @@ the board's counts per revolution x4 and gear ratio). That sample feeds the firm
 (:class:`FirmwareReference`: the generated numpy float32 references of the estimator and the
 controller, the board's reference trajectory and the app's safe state, as twsb_app.c runs them),
 whose command drives the plant, integrated by RK4 substeps with the command held over the
-period. twsbgen.pil runs the same loop with the emulated firmware in place of the reference.
+period; a body that falls lies still on the ground from the first sample whose |pitch| reaches
+the robot's ground pitch (twsbgen.simulate.ground, as simulate's runs do). twsbgen.pil runs the
+same loop with the emulated firmware in place of the reference.
 The plant takes the controller's command directly: the duty map, H-bridge and motor are not
 modelled, nor is yaw (the IMU model is planar, in the pitch plane).
 """
@@ -30,6 +32,7 @@ from .estimator import ACCEL_NOISE, GYRO_NOISE
 from .numeric import to_casadi
 from .progress import bar
 from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
+from .simulate.ground import lying, touches
 from .trajectory import jerk_limited_knots
 
 __all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "SilRun",
@@ -546,8 +549,10 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     command still held (the previous one) and the disturbance at t_k. The plant then integrates
     the period with the new command held (zero unless the firmware drives the motors: armed, no
     safe bit), in loop.substeps RK4 steps with the disturbance at each substep's middle, as
-    ClosedLoop does. ``desc``: a progress bar of that name over the scenario's time (the
-    emulated seconds; twsbgen.progress), none without.
+    ClosedLoop does. From the first sample whose |pitch| reaches the ground (loop.ground) the
+    body lies still there (twsbgen.simulate.ground.lying: pitch +-ground, rates 0, the wheels
+    held) and the samples read it at rest, whatever the command. ``desc``: a progress bar of
+    that name over the scenario's time (the emulated seconds; twsbgen.progress), none without.
     """
     t, ref, xi, _ = loop.inputs(scenario)
     nm = loop.numeric
@@ -567,17 +572,19 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     rows = {name: [] for name in ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right",
                                   "status", "safe", "stage", "cycles", "sample")}
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
-    release, armed, i, step = None, None, 0, 0
+    release, armed, i, step, down = None, None, 0, 0, False
     progress = bar(desc or "", N * dt, wanted=False if desc is None else None,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} emulated s "
                               "[{elapsed}<{remaining}]")
     try:
         while i < N:
             held = release is None
+            if not held and not down and touches(state[ia], loop.ground):
+                state, down = lying(state, ia, loop.ground), True
             xi_now = np.zeros(k)
             if not held and k and scenario.case == "2":
                 xi_now[loop.disturbance_slot] = pulse[i]
-            qdd = np.zeros(n) if held else nm.forward_dynamics(state, u, xi_now)[n:]
+            qdd = np.zeros(n) if held or down else nm.forward_dynamics(state, u, xi_now)[n:]
             now = step * dt
             sample = (sensors.sample(state, qdd, p, now) if isinstance(sensors, FaultySensors)
                       else dict(sensors.sample(state, qdd, p), event=0))
@@ -600,7 +607,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                 ("sample", [sample[s] for s in SAMPLE])):
                 rows[name].append(value)
             if not held:
-                state = np.asarray(period(state, u, xi[:, i])).ravel()
+                if not down:
+                    state = np.asarray(period(state, u, xi[:, i])).ravel()
                 i += 1
                 progress.update(min(dt, progress.total - progress.n))   # no float overshoot
             step += 1
@@ -617,7 +625,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     part = slice(first, first + N)
     m = metrics(t, out["x"][part], ref[0], out["pitch"][part], out["torque_left"][part],
                 out["torque_right"][part], c.period, c.fall_limit,
-                quiet_from=transient_end(t, ref, pulse), floor=limit_cycle_floor(scenario))
+                quiet_from=transient_end(t, ref, pulse), floor=limit_cycle_floor(scenario),
+                ground=loop.ground)
     m["safe"] = int(safe.max(initial=0))
     m["released_at"] = release
     cycles = rows["cycles"]

@@ -2,7 +2,7 @@
 that falls is ended here: from the first sample whose |pitch| reaches the robot's ground pitch
 (RobotSpec.ground_pitch: where the body touches the floor) the body lies still at that pitch,
 for the rest of the run. :func:`grounded` does it to a run's outputs, :func:`grounded_states` to
-its plant states; the metrics of a fallen run cover the samples before the fall
+its plant states, :func:`lying` to one plant state (twsbgen.sil's loop, period by period); the metrics of a fallen run cover the samples before the fall
 (twsbgen.simulate.metrics), so what happens on the ground counts in none of them.
 """
 
@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["contact_index", "grounded", "grounded_states"]
+__all__ = ["touches", "contact_index", "grounded", "grounded_states", "lying"]
+
+
+def touches(pitch, ground):
+    """Whether ``pitch`` (rad, a number or an array) has reached the ground: |pitch| >= ground."""
+    return np.abs(np.asarray(pitch, float)) >= ground
 
 
 def contact_index(pitch, ground) -> int | None:
     """The first sample of ``pitch`` (N,) whose magnitude reaches ``ground`` (rad), or None."""
-    hit = np.abs(np.asarray(pitch, float)) >= ground
+    hit = touches(pitch, ground)
     return int(np.argmax(hit)) if hit.any() else None
 
 
@@ -45,8 +50,14 @@ def grounded_states(X, pitch_slot, ground):
     if k is None:
         return X
     X = X.copy()
-    n = X.shape[1] // 2
-    X[k:, :n] = X[k, :n]
-    X[k:, pitch_slot] = np.sign(X[k, pitch_slot]) * ground
-    X[k:, n:] = 0.0
+    X[k:] = lying(X[k], pitch_slot, ground)
     return X
+
+
+def lying(x, pitch_slot, ground):
+    """The plant state x ([q, q'], 2n) of a body that has touched the ground, lying still on
+    it: q with the pitch at +-``ground`` (the sign of x's pitch), q' = 0. A copy."""
+    x = np.array(x, float)
+    x[pitch_slot] = np.sign(x[pitch_slot]) * ground
+    x[x.size // 2:] = 0.0
+    return x
