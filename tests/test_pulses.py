@@ -202,6 +202,8 @@ def test_a_small_sweep_writes_its_table_and_plot_and_matches_single_runs(run_cli
     md = (out / "pulse_sweep.md").read_text()
     rows = [line for line in md.splitlines() if line.startswith("| 0")]
     assert len(rows) == 3 and "![settling time against pulse amplitude](pulse_sweep.png)" in md
+    # PD runs on the ANPD file's gains, and the sweep's table and lines say so
+    assert "| PD on ANPD's gains | ANPD |" in md and all("; PD on ANPD's gains " in l for l in lines)
     assert (out / "pulse_sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "## Causal pulse bound (no preview)" in (out / "comparison.md").read_text()
     from twsbgen.scenarios import load_scenario

@@ -139,7 +139,7 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
         add_pulse_bound(doc, pulse_bound)
     if bound is not None:
         doc.h(2, OPTIMAL_TITLE)
-        add_bound(doc, *bound, name=law_name)
+        add_bound(doc, *bound, name=lambda law: law_name(law, (gains_laws or {}).get(law)))
     for name in ("position", "angle", "control"):
         doc.img(f"{name}.png", name)
     return doc.markdown()
@@ -437,10 +437,11 @@ def _amplitude(value, unit):
     return f"{value:.4g} {unit}".strip()
 
 
-def sweep_markdown(sweep, title: str, stamp) -> str:
+def sweep_markdown(sweep, title: str, stamp, names=None) -> str:
     """pulse_sweep.md of a twsbgen.simulate.PulseSweep: per amplitude, the causal bound (impulse,
     forced speed change, shortest stop, the soonest time back where it was) and each law's
-    verdict (settling time counted from the end of the transient, as in comparison.md)."""
+    verdict (settling time counted from the end of the transient, as in comparison.md);
+    ``names``: {law: its name in the reports}, default :func:`law_name`."""
     from ..simulate import verdict_text
     doc = Doc()
     for line in stamp:
@@ -455,7 +456,8 @@ def sweep_markdown(sweep, title: str, stamp) -> str:
           "it was. Verdicts as in comparison.md; a settling time counts from the end of the "
           "transient. The plot: pulse_sweep.png.")
     header = [f"amplitude{of} ({unit})", f"impulse{of} ({unit} s)", "forced Δv (m/s)",
-              "shortest stop (s)", "back at (s)"] + [law_name(law) for law in sweep.runs]
+              "shortest stop (s)", "back at (s)"] + [(names or {}).get(law, law_name(law))
+                                                     for law in sweep.runs]
     verdicts = {law: _sweep_verdicts(runs) for law, runs in sweep.runs.items()}
     rows = []
     for i, (a, b) in enumerate(zip(sweep.amplitudes, sweep.bounds)):
@@ -469,19 +471,21 @@ def sweep_markdown(sweep, title: str, stamp) -> str:
     return doc.markdown()
 
 
-def sweep_lines(sweep):
-    """What simulate prints of a sweep: one line per amplitude, the bound then each law."""
+def sweep_lines(sweep, names=None):
+    """What simulate prints of a sweep: one line per amplitude, the bound then each law
+    (``names`` as in :func:`sweep_markdown`)."""
     from ..simulate import verdict_text
     verdicts = {law: _sweep_verdicts(runs) for law, runs in sweep.runs.items()}
     for i, (a, b) in enumerate(zip(sweep.amplitudes, sweep.bounds)):
         bound = ("" if b is None else
                  f"bound: stop {b.stop_time:.3g} s, back from t = {b.back_at:.3g} s; ")
-        laws = "; ".join(f"{law_name(law)} {verdict_text(verdicts[law][i], table=True)}"
+        laws = "; ".join(f"{(names or {}).get(law, law_name(law))} "
+                         f"{verdict_text(verdicts[law][i], table=True)}"
                          for law in sweep.runs)
         yield f"  pulse {_amplitude(a, sweep.unit)}: {bound}{laws}"
 
 
-def _sweep_plot_data(sweep, title, duration):
+def _sweep_plot_data(sweep, title, duration, names=None):
     """What :func:`plot_sweep` draws, as plain data (the painter pickles it, the plot cache
     keys on it): amplitudes, unit, title, the run's horizon (s), each law's verdicts and
     settling times, the bound's soonest return less each amplitude's transient end (s)."""
@@ -492,7 +496,8 @@ def _sweep_plot_data(sweep, title, duration):
             "name": sweep.name,
             "title": title, "ceiling": float(duration - np.min(first["transient_end"])),
             "bound": np.asarray(bound, float),
-            "laws": {law: {"verdict": [str(v) for v in runs["verdict"]],
+            "laws": {law: {"name": (names or {}).get(law, law_name(law)),
+                           "verdict": [str(v) for v in runs["verdict"]],
                            "settling_time": np.asarray(runs["settling_time"], float)}
                      for law, runs in sweep.runs.items()}}
 
@@ -516,13 +521,13 @@ def plot_sweep(data, folder):
         colour = law_colour(law)
         settled = np.array([v == "settled" for v in runs["verdict"]])
         ax.plot(a[settled], runs["settling_time"][settled], "o-", color=colour, ms=4,
-                label=f"{law_name(law)} settled" if settled.any() else None)
+                label=f"{runs['name']} settled" if settled.any() else None)
         for verdict, (marker, words) in SWEEP_MARKERS.items():
             where = np.array([v == verdict for v in runs["verdict"]])
             if where.any():
                 height = 0.0 if verdict == "in_band" else ceiling * (1 + 0.025 * k)
                 ax.plot(a[where], np.full(where.sum(), height), marker, color=colour,
-                        mfc="none", ms=6, label=f"{law_name(law)} {words}")
+                        mfc="none", ms=6, label=f"{runs['name']} {words}")
     of = f" of {data['name']}" if data["name"] else ""
     ax.set_xlabel(f"pulse amplitude{of} ({data['unit']})" if data["unit"] else
                   f"pulse amplitude{of}")
@@ -588,9 +593,10 @@ def write_simulation(result, out, painter, animation=False):
                 controllers, text, spec.command_unit, bound, result.pulse_bound,
                 {n: r.gains_law for n, r in results.items()}))
         if result.sweep is not None:
-            (tmp / "pulse_sweep.md").write_text(sweep_markdown(result.sweep, title, stamp))
+            names = {n: law_name(n, r.gains_law) for n, r in results.items()}
+            (tmp / "pulse_sweep.md").write_text(sweep_markdown(result.sweep, title, stamp, names))
             painter.draw_files(plot_sweep, tmp, _sweep_plot_data(result.sweep, title,
-                                                                 scenario.duration))
+                                                                 scenario.duration, names))
         if bound is not None:
             from ..jsonable import to_json
             from .bound import bound_data
@@ -622,4 +628,4 @@ def summary_lines(result):
         from .bound import bound_lines
         yield from bound_lines(result.bound[0], result.bound[1], "optimal (bound)")
     if result.sweep is not None:
-        yield from sweep_lines(result.sweep)
+        yield from sweep_lines(result.sweep, names)
