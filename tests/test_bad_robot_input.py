@@ -90,3 +90,30 @@ def test_parameters_in_other_units_are_read_in_si(tmp_path):
     a, b = NumericModel(derive(mine)), NumericModel(derive(paper))
     assert np.allclose(np.asarray(a.mass(x, a.p0)), np.asarray(b.mass(x, b.p0)), rtol=1e-12, atol=0)
     assert "kg (file: 300 g)" in model_markdown(derive(mine))
+
+
+def test_engineering_units_are_kept_in_their_coherent_si_form(tmp_path):
+    """Issue 27, item 9: N m/A, V s/rad, N m and kg m^2 written with prefixes keep the file's form
+    without them (not pint's base units, "kg m^2 / A / s^2"), in derive's model.md too."""
+    from twsbgen.model import derive
+    from twsbgen.reports.derive import model_markdown
+    from twsbgen.spec import load_robot
+    nxt = (EXAMPLES / "nxtway_gs.toml").read_text()
+    edits = {'value = 0.317,  unit = "N m/A"': 'value = 317, unit = "mN m/A"',
+             'value = 0.468,  unit = "V s/rad"': 'value = 468, unit = "mV s/rad"',
+             'value = 1e-5,   unit = "kg m^2"': 'value = 100, unit = "g cm^2"',
+             'value = 0.0022, unit = "N m s/rad"': 'value = 2.2, unit = "mN m s/rad"'}
+    for old, new in edits.items():
+        assert old in nxt, old
+        nxt = nxt.replace(old, new)
+    robot = tmp_path / "nxt_prefixed.toml"
+    robot.write_text(nxt.replace('[parameters]\n', '[parameters]\ntau = { value = 5, unit = "mN m" }\n'
+                                 'w = { value = 60, unit = "rpm" }\n'))
+    got = {p.name: (p.value, p.unit, p.given) for p in load_robot(robot).parameters}
+    assert got["Kt"] == (pytest.approx(0.317, rel=1e-15), "N m/A", "317 mN m/A")
+    assert got["Kb"] == (pytest.approx(0.468, rel=1e-15), "V s/rad", "468 mV s/rad")
+    assert got["Jm"][:2] == (pytest.approx(1e-5, rel=1e-15), "kg m^2")
+    assert got["fm"][:2] == (pytest.approx(0.0022, rel=1e-15), "N m s/rad")
+    assert got["tau"][:2] == (pytest.approx(0.005, rel=1e-15), "N m")
+    assert got["w"][:2] == (pytest.approx(6.283185307179586, rel=1e-15), "rad/s")
+    assert "N m/A (file: 317 mN m/A)" in model_markdown(derive(load_robot(robot)))

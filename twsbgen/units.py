@@ -15,7 +15,7 @@ from functools import lru_cache
 
 from .errors import SpecError
 
-__all__ = ["parameter_to_si", "require_si", "is_coherent_si"]
+__all__ = ["parameter_to_si", "require_si", "is_coherent_si", "dimensions"]
 
 # Coherent SI units (no prefix, no scale): a product of their powers has the factor 1.
 COHERENT_SI = frozenset("m kg s A K mol cd rad sr N J W V C F H T Wb Pa Hz ohm S".split())
@@ -56,8 +56,18 @@ def _si(value, unit, path, key):
     except Exception as exc:   # pint's parser raises many kinds (TokenError, ZeroDivisionError, ...)
         raise SpecError(path, key, f"unit '{unit}' is not one twsbgen can read ({exc}); write it "
                         "as pint reads it, e.g. m, mm, kg, g, kg m^2, g cm^2, N m, rad, deg") from None
-    text = f"{quantity.units:~}".replace(" * ", " ").replace(" ** ", "^").replace("1 / ", "1/")
-    return magnitude, text, quantity.dimensionality
+    return magnitude, _coherent_form(unit) or _text(quantity.units), quantity.dimensionality
+
+
+def _text(units):
+    """pint's units as twsbgen prints them: "kg m^2/s^2"."""
+    return f"{units:~}".replace(" * ", " ").replace(" ** ", "^").replace("1 / ", "1/")
+
+
+def dimensions(unit: str) -> dict:
+    """The dimensions of ``unit`` as pint counts them ({"[mass]": 1, "[length]": 2} for kg m^2;
+    rad is dimensionless, so N m/A and V s/rad are one dimension)."""
+    return dict(_registry().Quantity(1.0, unit).dimensionality)
 
 
 def parameter_to_si(value: float, unit: str, path, key):
@@ -84,18 +94,39 @@ def require_si(unit: str, path, key, what: str) -> str:
     return unit
 
 
-def _without_prefixes(unit):
-    """``unit`` with its SI prefixes dropped ("mN m" -> "N m") if that is coherent SI, else None."""
+def _coherent_form(unit):
+    """``unit`` in the coherent SI units an engineer writes, token by token, or None: each
+    prefixed SI unit without its prefix ("mN m/A" -> "N m/A", "g cm^2" -> "kg m^2"), any other
+    unit as its SI form ("deg" -> "rad", "rpm" -> "(rad/s)"). None when that is not the same
+    dimension at factor 1 (a value in the result must be the SI value)."""
     ureg = _registry()
 
-    def bare(match):
+    def coherent(match):
         token = match.group(0)
-        if token.isdigit() or token in COHERENT_SI:
+        if token in COHERENT_SI:
             return token
         try:
             _, name, _ = ureg.parse_unit_name(token)[0]
-            return ureg.get_symbol(name)
-        except (IndexError, ValueError, KeyError):
+            symbol = {"gram": "kg", "ohm": "ohm"}.get(name) or ureg.get_symbol(name)
+            if symbol in COHERENT_SI:
+                return symbol
+            text = _text(ureg.Quantity(1.0, name).to_base_units().units).replace(" / ", "/")
+            return f"({text})" if re.search(r"[ /]", text) else text
+        except (IndexError, ValueError, KeyError, AttributeError):
             return token
-    candidate = _TOKEN.sub(bare, unit)
-    return candidate if is_coherent_si(candidate) else None
+    candidate = _TOKEN.sub(coherent, unit).strip()
+    if re.fullmatch(r"\([^()]*\)", candidate):      # "rpm" -> "rad/s", not "(rad/s)"
+        candidate = candidate[1:-1]
+    try:
+        unit_q, candidate_q = ureg.Quantity(1.0, unit), ureg.Quantity(1.0, candidate)
+        same = (unit_q.dimensionality == candidate_q.dimensionality
+                and abs(candidate_q.to_base_units().magnitude - 1.0) < 1e-12)
+    except Exception:   # pint's parser raises many kinds
+        return None
+    return candidate if same else None
+
+
+def _without_prefixes(unit):
+    """``unit`` with its SI prefixes dropped ("mN m" -> "N m") if that is coherent SI, else None."""
+    candidate = _coherent_form(unit)
+    return candidate if candidate and is_coherent_si(candidate) else None
