@@ -351,6 +351,7 @@ BAD = [
     ('[noise]\npitch = -0.1\n', "noise.pitch", "must not be negative"),
     ('speed = 3\n', "speed", "unknown key"),
     ('[torque_limit]\nrange = [0.0, 1.0]\n', "torque_limit", "non-positive"),
+    ('[parameters."*"]\nabsolute = 0.01\n', 'parameters."*"', "given per parameter"),
 ]
 
 
@@ -366,6 +367,30 @@ def test_bad_campaign_files_exit_2_with_one_clear_line(tmp_path, run_cli, text, 
     lines = err.strip().splitlines()
     assert len(lines) == 1 and str(campaign) in lines[0] and key in lines[0] and problem in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_every_parameter_star_draws_inertias_and_motor_constants_never_g(tmp_path):
+    """Issue 27, item 7: on a voltage-driven robot "*" draws every parameter with a relative
+    spread (before, only those in kg or m), each kind at its default unless the table gives
+    relative; g, the gear ratio and a zero friction are not drawn, each with its reason; the
+    paper robot's "*" draws what it always drew."""
+    robot = load_robot(EXAMPLES / "nxtway_common.toml")
+    nominal = {p.name: p.value for p in robot.parameters}
+    campaign = rb.load_campaign(write(tmp_path, '[parameters."*"]\ndistribution = "normal"\n'), robot)
+    spreads = {v.name: v.width / v.nominal for v in campaign.parameters}
+    assert spreads == pytest.approx({"m": 0.05, "R": 0.05, "M": 0.05, "H": 0.05, "Jm": 0.2,
+                                     "Rm": 0.1, "Kb": 0.1, "Kt": 0.1, "fm": 0.3})
+    assert [name for name, _ in campaign.excluded] == ["n", "fw", "g"]
+    assert "gravity" in dict(campaign.excluded)["g"]
+    draws = [campaign.draw(1, i) for i in range(20)]
+    for name in ("Jm", "Kt", "Kb", "Rm"):
+        assert len({d[name] for d in draws}) == 20 and all(d[name] != nominal[name] for d in draws)
+    assert all("g" not in d and "n" not in d for d in draws)
+    same = rb.load_campaign(write(tmp_path, '[parameters."*"]\nrelative = 0.2\n'), robot)
+    assert [v.width / v.nominal for v in same.parameters] == pytest.approx([0.2] * 9)
+    paper = rb.load_campaign(EXAMPLES / "robustness.toml", load_robot(ROBOT))
+    assert [v.name for v in paper.parameters] == ["M", "R", "Mc", "Rc", "l", "h"]
+    assert paper.excluded == (("g", dict(campaign.excluded)["g"]),)
 
 
 def test_cli_usage_errors(tmp_path, run_cli):

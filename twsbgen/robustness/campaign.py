@@ -26,7 +26,7 @@ from ..errors import SpecError, TwsbError
 from ..spec import POSITIVE_UNITS, number, read_toml, table
 
 __all__ = ["Variable", "Campaign", "load_campaign", "NOISE_CHANNELS", "NOISE_UNITS",
-           "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_UNITS", "DEFAULT_CHUNK", "SCENARIO_KEYS",
+           "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_KINDS", "wildcard_kind", "DEFAULT_CHUNK", "SCENARIO_KEYS",
            "LIMITS", "BYTES_PER_RUN_STEP"]
 
 # Measurement vector order of the control law (controllers.MEASUREMENT).
@@ -34,7 +34,25 @@ NOISE_CHANNELS = {"wheel": (0, 1), "wheel_rate": (2, 3), "pitch": (4,), "pitch_r
 NOISE_UNITS = {"wheel": "rad", "wheel_rate": "rad/s", "pitch": "rad", "pitch_rate": "rad/s"}
 DISTRIBUTIONS = ("uniform", "normal")
 TRUNCATE_SIGMAS = 3.0        # normal draws are redrawn until within +-3 sigma of the nominal
-WILDCARD_UNITS = ("kg", "m")  # what [parameters."*"] applies to: every mass and every length
+# What [parameters."*"] draws: every parameter of a kind below, by its unit's dimensions (pint's:
+# N m/A and V s/rad are one), uniform within +-relative of its value (the table's relative, or
+# the kind's default here, docs/robustness.md); every other dimension is "other". Each default
+# is below 1/3, so it may also be drawn normal (3 sigma stays above zero).
+WILDCARD_KINDS = (  # (kind, dimensions, default relative spread)
+    ("mass", {"[mass]": 1}, 0.05),
+    ("length", {"[length]": 1}, 0.05),
+    ("inertia", {"[mass]": 1, "[length]": 2}, 0.2),
+    ("motor constant", {"[mass]": 1, "[length]": 2, "[time]": -2, "[current]": -1}, 0.1),
+    ("resistance", {"[mass]": 1, "[length]": 2, "[time]": -3, "[current]": -2}, 0.1),
+    ("friction", {"[mass]": 1, "[length]": 2, "[time]": -1}, 0.3),   # N m s/rad
+    ("friction", {"[mass]": 1, "[time]": -1}, 0.3),                  # N s/m
+    ("other", None, 0.1),
+)
+# What "*" never draws (name the parameter to draw it).
+WILDCARD_EXCLUDED = (
+    ({"[length]": 1, "[time]": -2}, "an acceleration (gravity): a constant of the place, not of the build"),
+    ({}, "dimensionless (a gear ratio, a count, pi): structural"),
+)
 DEFAULT_CHUNK = 1000
 # What a campaign may ask for. Each is far above any campaign of the paper robot (10,000 draws
 # of 10 s at 10 ms, delays of a few periods) and far below what hangs or exhausts a machine.
@@ -135,6 +153,7 @@ class Campaign:
     scenario_files: tuple = ()
     named: tuple = ()
     cases_given: bool = True
+    excluded: tuple = ()    # ((name, why), ...): the parameters [parameters."*"] does not draw
 
     def with_scenarios(self, named):
         """This campaign running the scenario files ``named`` ((name, Scenario, source), the
@@ -364,6 +383,22 @@ def _delay(value, name, path, key):
                     f"whole periods {out[0]}..{out[1]}")
 
 
+def wildcard_kind(parameter):
+    """(kind, default relative spread, None) of a robot parameter that [parameters."*"] draws
+    (WILDCARD_KINDS), or (None, None, why not)."""
+    from ..units import dimensions
+
+    if parameter.value == 0:
+        return None, None, "nominal 0: a relative spread draws nothing"
+    dims = dimensions(parameter.unit)
+    for excluded, why in WILDCARD_EXCLUDED:
+        if dims == excluded:
+            return None, None, why
+    for kind, kind_dims, default in WILDCARD_KINDS:
+        if kind_dims is None or dims == kind_dims:
+            return kind, default, None
+
+
 def load_campaign(path, robot) -> Campaign:
     """Read and validate a campaign file for ``robot`` (a RobotSpec). Raises SpecError."""
     from ..simulate import CASES, Scenario
@@ -385,25 +420,36 @@ def load_campaign(path, robot) -> Campaign:
     by_name = {p.name: p for p in robot.parameters}
     spreads = table(data, "parameters", path, required=False)
     chosen = {}
+    excluded = []
     if "*" in spreads:
-        matched = [p.name for p in robot.parameters if p.unit in WILDCARD_UNITS]
-        if not matched:
-            raise SpecError(path, 'parameters."*"', f"{robot.path.name} has no parameter with unit kg or m")
-        for name in matched:
-            chosen[name] = ('parameters."*"', spreads["*"])
+        every = spreads["*"]
+        if not isinstance(every, dict) or set(every) - {"relative", "distribution"}:
+            raise SpecError(path, 'parameters."*"', "expected a table of relative (optional: each "
+                            "kind's default) and distribution; an absolute spread or a range is "
+                            "given per parameter")
+        for p in robot.parameters:
+            kind, default, reason = wildcard_kind(p)
+            if kind is None:
+                excluded.append((p.name, reason))
+            else:
+                chosen[p.name] = ('parameters."*"', {"relative": default, **every}, kind != "other")
+        if len(excluded) == len(robot.parameters):
+            raise SpecError(path, 'parameters."*"', f"{robot.path.name} has no parameter that "
+                            '"*" draws (' + "; ".join(f"{n}: {r}" for n, r in excluded) + ")")
     for name, info in spreads.items():
         if name == "*":
             continue
         if name not in by_name:
             raise SpecError(path, f"parameters.{name}", f"unknown parameter '{name}' "
                             f"(the robot has {', '.join(by_name)})")
-        chosen[name] = (f"parameters.{name}", info)
+        chosen[name] = (f"parameters.{name}", info, False)
+        excluded = [(n, r) for n, r in excluded if n != name]
     parameters = []
     for p in robot.parameters:  # robot order
         if p.name in chosen:
-            key, info = chosen[p.name]
+            key, info, physical = chosen[p.name]
             parameters.append(_spread(info, p.name, p.unit, p.value, path, key,
-                                      positive=p.unit in POSITIVE_UNITS))
+                                      positive=p.unit in POSITIVE_UNITS or (physical and p.value > 0)))
 
     extras = []
     for section, name in (("torque_limit", "torque_limit_scale"), ("disturbance", "disturbance_scale")):
@@ -487,4 +533,4 @@ def load_campaign(path, robot) -> Campaign:
                     samples=samples, seed=seed, chunk_size=chunk,
                     parameter_index={p.name: i for i, p in enumerate(robot.parameters)},
                     scenario_files=tuple(path.parent / f for f in files),
-                    cases_given="cases" in scen)
+                    cases_given="cases" in scen, excluded=tuple(excluded))

@@ -186,7 +186,8 @@ def summary_markdown(plan, campaign, table) -> str:
                           f"{s.noise_wheel:g} rad" for r, s in own if s.has_noise)
     noise = noise or "none"
     doc.ul([v.describe() for v in campaign.variables]
-           + [f"sensor noise (standard deviation per sample): {noise}"])
+           + [f"sensor noise (standard deviation per sample): {noise}"]
+           + [f'not drawn by parameters."*": {name} ({why})' for name, why in campaign.excluded])
 
     doc.h(2, "Fall rate")
     rows = []
