@@ -286,7 +286,8 @@ def test_voltage_robot_outputs_say_volts_never_newton_metres_for_the_commands(tm
                 assert allowed.search(line), f"{path.name}: {line}"
     header = texts[tmp_path / "emit-c" / "twsb_controller.h"]
     assert re.search(r"torque_limit;.*V \*/", header)
-    assert "(V)^2 s" in (tmp_path / "simulate" / "comparison.md").read_text()
+    assert "V^2 s" in (tmp_path / "simulate" / "comparison.md").read_text()
+    assert "effort (V² s)" in (tmp_path / "analyze" / "analysis.md").read_text()
 
 
 def test_the_wheel_radius_is_read_one_way():

@@ -15,7 +15,7 @@ from functools import lru_cache
 
 from .errors import SpecError
 
-__all__ = ["parameter_to_si", "require_si", "is_coherent_si", "dimensions"]
+__all__ = ["parameter_to_si", "require_si", "is_coherent_si", "dimensions", "effort_unit"]
 
 # Coherent SI units (no prefix, no scale): a product of their powers has the factor 1.
 COHERENT_SI = frozenset("m kg s A K mol cd rad sr N J W V C F H T Wb Pa Hz ohm S".split())
@@ -62,6 +62,15 @@ def _si(value, unit, path, key):
 def _text(units):
     """pint's units as twsbgen prints them: "kg m^2/s^2"."""
     return f"{units:~}".replace(" * ", " ").replace(" ** ", "^").replace("1 / ", "1/")
+
+
+def effort_unit(unit: str) -> str:
+    """The unit of a control effort, the sum over time of squared commands in ``unit`` (a
+    product of powers: "N m" -> "N^2 m^2 s", "V" -> "V^2 s", "" -> "s")."""
+    def doubled(match):
+        power = match.group(2)
+        return f"{match.group(1)}^{2 * int(power or 1)}"
+    return (re.sub(r"([A-Za-z]+)(?:(?:\^|\*\*)(-?\d{1,2}))?", doubled, unit.strip()) + " s").strip()
 
 
 def dimensions(unit: str) -> dict:

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..laws import LAWS
 from ..simulate.metrics import CYCLE_KEYS
+from ..units import effort_unit
 from .document import Doc
 from .folders import header_lines, output_dir
 from .plotting import figure, law_colour, own_panels, rms, save
@@ -119,7 +120,9 @@ def comparison_markdown(metrics_by_law: dict, title: str, case, stamp, gains_by_
         doc.comment(line)
     doc.h(1, f"Comparison: {title}")
     doc.p("Errors in SI: position in m, angle (pitch from upright) in rad; control effort "
-          f"sum of (torque_left^2 + torque_right^2) T in ({Doc.literal(unit)})^2 s. The paper's Table 2 does not "
+          f"sum of (torque_left^2 + torque_right^2) T in {Doc.literal(effort_unit(unit))}, "
+          "torque_left and torque_right being the law's wheel commands in the robot's input unit "
+          f"({Doc.literal(unit)}). The paper's Table 2 does not "
           "state its units. Verdicts (docs/controller.md): settled (errors inside 0.02 m and "
           "0.02 rad to the end, timed from the end of the reference's motion and the "
           "disturbance), never left the bands, limit cycle (a sustained oscillation of the "

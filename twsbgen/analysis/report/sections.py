@@ -15,6 +15,7 @@ import numpy as np
 from ...laws import LAWS
 from ...reports.document import Doc
 from ...reports.document import table_number as _g
+from ...units import effort_unit
 from ..feedback import band_gains
 from ..linear import COMMON_INPUT, REDUCED_STATES
 from ..poles import pole_table, pole_text, stability_figure
@@ -275,7 +276,8 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
                          _g(m["settling_time"]), f["control_effort"],
                          Doc.bad("fell") if m["fallen"] else "no", f["digits"]])
     doc.table(["case", "law", "position RMSE (m)", "position MAE (m)", "angle RMSE (rad)",
-               "angle MAE (rad)", "max |pitch| (rad)", "settling (s)", "effort (N² m² s)", "fallen",
+               "angle MAE (rad)", "max |pitch| (rad)", "settling (s)",
+               f"effort ({effort_unit(a.model.spec.command_unit).replace('^2', '²')})", "fallen",
                "reproducible digits"], rows)
 
     # -- Lyapunov
