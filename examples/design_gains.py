@@ -1,4 +1,5 @@
-"""How examples/anpd_gains.toml, experiment_gains.toml and nxtway_gs_gains.toml were designed.
+"""How examples/anpd_gains.toml, experiment_gains.toml, nxtway_gs_gains.toml and
+hobby_12v_gains.toml were designed.
 
 Discrete LQR on the upright linearisation (reduced to position, velocity, pitch, pitch rate
 and one common wheel command) gives a linear state feedback; it is written as the cascade's
@@ -18,6 +19,7 @@ DESIGNS = [
     ("paper_sim.toml", 0.01, (100, 1, 10, 0.1), 10, 0.5, 1.5, 0.1, 0.1),
     ("experiment.toml", 0.001, (100, 1, 10, 0.1), 0.1, 0.1, 0.3, 0.1, 0.1),
     ("nxtway_gs.toml", 0.001, (100, 1, 10, 0.1), 1, 0.5, 1.5, 0.1, 0.1),
+    ("hobby_12v.toml", 0.005, (100, 1, 10, 0.1), 1, 0.5, 1.5, 0.1, 0.1),
 ]
 
 for robot, period, q, r, c1, c2, d1, d2 in DESIGNS:

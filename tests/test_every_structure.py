@@ -18,11 +18,16 @@ STRUCTURES = {
     "3 coordinates": ("paper_sim.toml", "anpd_gains.toml"),
     "2 coordinates, 2 inputs": ("nxtway_gs.toml", "nxtway_gs_gains.toml"),
     "2 coordinates, 1 input": ("nxtway_common.toml", "nxtway_gs_gains.toml"),
+    # issue 27 item 10: a hobby robot written in mm, g and V (geared motors from a datasheet)
+    "3 coordinates, voltages, in mm g V": ("hobby_12v.toml", "hobby_12v_gains.toml"),
 }
 
 
 def gains_for(robot: str):
-    """The example controller of an example robot (the voltage robots have their own)."""
+    """The example controller of an example robot (the voltage robots have their own:
+    ROBOT_gains.toml where one is shipped)."""
+    if (EXAMPLES / f"{robot}_gains.toml").exists():
+        return EXAMPLES / f"{robot}_gains.toml"
     if robot.startswith("nxtway"):
         return EXAMPLES / "nxtway_gs_gains.toml"
     if robot.startswith("experiment"):

@@ -103,6 +103,10 @@ def require_si(unit: str, path, key, what: str) -> str:
     return unit
 
 
+#: coherent SI units with a name of their own, which a written unit of their dimension prints as
+NAMED_SI = ("N", "V", "W", "J", "Pa")
+
+
 def _coherent_form(unit):
     """``unit`` in the coherent SI units an engineer writes, token by token, or None: each
     prefixed SI unit without its prefix ("mN m/A" -> "N m/A", "g cm^2" -> "kg m^2"), any other
@@ -119,6 +123,10 @@ def _coherent_form(unit):
             symbol = {"gram": "kg", "ohm": "ohm"}.get(name) or ureg.get_symbol(name)
             if symbol in COHERENT_SI:
                 return symbol
+            dimension = ureg.Quantity(1.0, name).dimensionality
+            for named in NAMED_SI:          # "kgf" -> "N", not "(kg m/s^2)"
+                if ureg.Quantity(1.0, named).dimensionality == dimension:
+                    return named
             text = _text(ureg.Quantity(1.0, name).to_base_units().units).replace(" / ", "/")
             return f"({text})" if re.search(r"[ /]", text) else text
         except (IndexError, ValueError, KeyError, AttributeError):
