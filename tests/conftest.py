@@ -4,6 +4,7 @@ with the reason), but in CI (CI=true) a missing tool is a failure."""
 import atexit
 import os
 import shutil
+import signal
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -15,6 +16,13 @@ import pytest
 if "TWSBGEN_CACHE_DIR" not in os.environ:
     os.environ["TWSBGEN_CACHE_DIR"] = tempfile.mkdtemp(prefix="twsbgen-test-cache-")
     atexit.register(shutil.rmtree, os.environ["TWSBGEN_CACHE_DIR"], True)
+
+# A suite started in the background (`make test &` in a non-interactive shell, some CI runners)
+# inherits SIGINT ignored, and so would every command a test starts and then interrupts: Python
+# keeps an inherited SIG_IGN, so those commands never saw the Ctrl-C (the interrupt tests failed
+# or skipped). In a terminal the default holds; the tests of Ctrl-C need it too.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

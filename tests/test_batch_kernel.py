@@ -124,8 +124,10 @@ def test_per_run_plant_noise_and_disturbance_follow_each_run(paper_model):
                                                  np.hstack(list(noise)),
                                                  loop.control_parameters()[:, None], p.T),
                                 kernel=False)
-    for i in range(RUNS):
-        _close(kernel["results"][i].pitch, reference[1, i * steps:(i + 1) * steps], f"run {i}")
+    from twsbgen.simulate import grounded
+    for i in range(RUNS):   # a run that falls lies on the ground in its Result (issue 30)
+        _close(kernel["results"][i].pitch,
+               grounded(reference[:, i * steps:(i + 1) * steps], loop.ground)[1], f"run {i}")
     # and the runs differ from each other: the per-run inputs were not shared by mistake
     assert not np.allclose(kernel["results"][0].pitch, kernel["results"][1].pitch)
 

@@ -121,13 +121,18 @@ def test_the_installed_wheel_derives_emits_and_analyses_outside_the_tree(install
 
 
 def test_the_dask_backend_without_dask_is_one_line(installed, tmp_path):
-    # An import hook that hides dask, as on a machine installed without the [dask] extra.
+    # An import hook that hides dask, as on a machine installed without the [dask] extra: every
+    # finder answers None for it, so `import dask` fails and importlib.util.find_spec("dask") is
+    # None, as there (pint asks find_spec at import; a finder that raised would crash it).
     hide = tmp_path / "hide"
     hide.mkdir()
     (hide / "sitecustomize.py").write_text(
-        "import sys\nclass Hide:\n    def find_spec(self, name, path=None, target=None):\n"
-        "        if name == 'dask' or name.startswith('dask.'):\n"
-        "            raise ModuleNotFoundError(name)\nsys.meta_path.insert(0, Hide())\n")
+        "import sys\nclass Hide:\n    def __init__(self, finder):\n        self.finder = finder\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'dask' or name.startswith('dask.'):\n            return None\n"
+        "        return self.finder.find_spec(name, path, target)\n"
+        "    def __getattr__(self, attr):\n        return getattr(self.finder, attr)\n"
+        "sys.meta_path[:] = [Hide(f) for f in sys.meta_path]\n")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = f"{hide}{os.pathsep}{installed}"
     done = subprocess.run([sys.executable, "-m", "twsbgen", "robustness",

@@ -239,7 +239,8 @@ def test_bound_prints_the_causal_bound_beside_the_one_with_preview(run_cli, tmp_
     status, text, err = run_cli("bound", ROBOT, "--controller", GAINS, "--case", "2",
                                 "--duration", "0.5", "--max-iter", "5", "--laws", "anpd",
                                 "--out", tmp_path)
-    assert status == 0, err
+    # 5 iterations do not converge: exit 1 with one line, and the files still say so (issue 30)
+    assert status == 1 and "ipopt did not converge" in err, err
     assert "with preview of the disturbance" in text and "causal pulse bound (no preview)" in text
     data = json.loads((tmp_path / "bound.json").read_text())
     assert data["causal_pulse_bound"]["speed_per_impulse"] == pytest.approx(1 / 0.012)
