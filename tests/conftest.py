@@ -32,6 +32,18 @@ EXAMPLE_ROBOTS = tuple(p.stem for p in sorted(EXAMPLES.glob("*.toml"))
                        if "\n[coordinates]" in "\n" + p.read_text())
 
 
+@pytest.fixture(autouse=True)
+def _signal_handlers():
+    """Each test gets SIGINT and SIGTERM as the session had them and leaves them so: a command
+    run in-process that ends in errors.interrupted ignores SIGINT from then on (a second Ctrl-C
+    while it exits), and every later test's commands would inherit that, deaf to Ctrl-C."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in saved.items():
+        if signal.getsignal(s) is not handler:
+            signal.signal(s, handler)
+
+
 @pytest.fixture
 def cache_dir(tmp_path, monkeypatch):
     """A cache folder of the test's own (twsbgen.cache), enabled whatever the environment says."""
