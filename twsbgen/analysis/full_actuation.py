@@ -205,15 +205,14 @@ def fully_actuated_run(variant: FullyActuated, loop, scenario, step=None):
     return {"t": t, "X": X.T, "V": V, "Vdot": Vdot, "bound": bound, "tau": tau, "step": h}
 
 
-def _chunks(function, total, kind):
-    """(start, count, function mapped or mapaccum'd over count) per chunk of :data:`CHUNK`
-    columns of ``total`` (at most two sizes built)."""
+def _chunks(total, build):
+    """(start, count, build(count)) per chunk of :data:`CHUNK` columns of ``total``, each size
+    built once (at most two)."""
     built = {}
     for start in range(0, total, CHUNK):
         count = min(CHUNK, total - start)
         if count not in built:
-            built[count] = (function.mapaccum("run", count) if kind == "accumulate"
-                            else function.map(count))
+            built[count] = build(count)
         yield start, count, built[count]
 
 
@@ -221,7 +220,7 @@ def _accumulate(step, x0, stages, p, h):
     """[x0, x1, ..., xN] (2n x N+1) of ``step`` (x, stage, p, dt) -> x+ over the stages'
     columns."""
     columns, x = [x0[:, None]], x0
-    for start, count, run in _chunks(step, stages.shape[1], "accumulate"):
+    for start, count, run in _chunks(stages.shape[1], lambda n: step.mapaccum("run", n)):
         X = np.asarray(run(x, stages[:, start:start + count], ca.repmat(p, 1, count),
                            ca.repmat(h, 1, count)))
         columns.append(X)
@@ -233,7 +232,7 @@ def _mapped(function, columns, p):
     """Every output of ``function`` (x, r, xi, p) at every column of ``columns`` (x, r, xi),
     one 2-D array per output."""
     parts = []
-    for start, count, mapped in _chunks(function, columns[0].shape[1], "map"):
+    for start, count, mapped in _chunks(columns[0].shape[1], function.map):
         out = mapped(*(c[:, start:start + count] for c in columns),
                      np.repeat(p[:, None], count, axis=1))
         parts.append([np.asarray(o) for o in out])
