@@ -52,15 +52,19 @@ SCENARIO = Scenario(case="1", duration=2.0, initial_tilt=0.05)   # a tilted star
 COMBINATIONS = [(robot, law) for robot in sorted(ROBOTS) for law in laws.LAWS]   # every registered law
 
 
+# NPD on the voltage robots' gain files (designed for ANPD) chatters: a period-to-period
+# oscillation of the command (from t = 1.37 s in one experiment run; from the first period in
+# a nxtway_gs run at 4 ms) that multiplies any last-bit difference by 10 per period.
+CHATTERING = {("experiment", "npd"), ("nxtway_gs", "npd")}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("robot, law", [c for c in COMBINATIONS if c != ("experiment", "npd")])
+@pytest.mark.parametrize("robot, law", [c for c in COMBINATIONS if c not in CHATTERING])
 def test_vectorised_batch_equals_single_runs(robot, law):
     """The default kernel (its own vector sin and cos) against single runs (CasADi's compiled C).
 
-    Left out: NPD on experiment_gains.toml (c2 = 0.3, gains designed for ANPD), where one of
-    these runs chatters from t = 1.37 s: a period-to-period oscillation of the command that
-    multiplies any last-bit difference by 10 per period, so no two evaluations that round
-    differently can agree there. Its exactness is shown by the libm kernel's bit-identity below.
+    Left out: the CHATTERING pairs, where no two evaluations that round differently can agree.
+    Their exactness is shown by the libm kernel's bit-identity below.
     """
     require_tool("gcc")
     loop = _loop(robot, law)

@@ -110,13 +110,15 @@ def test_the_bound_equals_a_brute_force_optimum_on_a_tiny_problem():
     grid of them in +-8 V (the robot's own limit) is the brute-force optimum."""
     from twsbgen.bound import period_map
     from twsbgen.simulate import ClosedLoop, Scenario
-    scenario = Scenario(case="1", duration=0.003, initial_tilt=0.05, reference="step",
+    from twsbgen.spec import load_controller
+    period = load_controller(gains_for("nxtway_common")).period
+    scenario = Scenario(case="1", duration=3 * period, initial_tilt=0.05, reference="step",
                         distance=0.02)
     result = _bound("nxtway_common", scenario, laws=("pd",))
     b = result.bound
     assert b.torque_limit == 8.0 and b.input_unit == "V" and b.U.shape == (1, 3)
     from twsbgen.model import derive
-    from twsbgen.spec import load_controller, load_robot
+    from twsbgen.spec import load_robot
     model = derive(load_robot(EXAMPLES / "nxtway_common.toml"))
     loop = ClosedLoop(model, load_controller(gains_for("nxtway_common")))
     t, ref, xi, _ = loop.inputs(scenario)

@@ -140,6 +140,56 @@ def test_the_requirement_refuses_fragile_gains_and_passes_the_lqr_derived_ones(t
     assert loose.shortfalls(fragile) == []
 
 
+# examples/design_gains.py's designs of the voltage robots: robot, period, q, r
+VOLTAGE_DESIGNS = [("hobby_12v", 0.005, (100, 1, 10, 0.1), 0.01),
+                   ("nxtway_gs", 0.004, (100, 1, 10, 0.1), 0.01),
+                   ("experiment", 0.001, (100, 1, 10, 0.1), 0.1)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot, period, q, r", VOLTAGE_DESIGNS)
+def test_anpd_designed_with_its_compensation_is_the_lqr_and_keeps_its_margins(robot, period, q, r):
+    """On a voltage robot ANPD's model compensation is part of its linear form (it cancels the
+    back-EMF's damping): gains designed with it give exactly the discrete LQR's feedback, those
+    designed without it do not (the fragile loops of before), and the committed file keeps the
+    default margins."""
+    from twsbgen.analysis.feedback import (LawJacobian, cascade_gains_from_lqr, compensation_gains,
+                                           discrete_lqr, linear_feedback)
+    from twsbgen.analysis.linear import command_weight_scale, linear_model, reduction
+    from twsbgen.laws.seeds import band_gains
+    from twsbgen.model import derive
+    from twsbgen.spec import load_controller, load_robot
+    model = derive(load_robot(EXAMPLES / f"{robot}.toml"))
+    committed = load_controller(EXAMPLES / f"{robot}_gains.toml")
+    lin = linear_model(model, period)
+    s = command_weight_scale(reduction(model)[1])
+    lqr = -discrete_lqr(lin.Ard, lin.Brd, np.diag(q), np.atleast_2d(r * s * s))
+    compensation = compensation_gains(model, committed)
+    assert np.max(np.abs(compensation)) > 1     # V per unit of z: not a rounding-level term
+
+    def law_K(linear):
+        c = committed.replace(**band_gains(linear, committed.c1, committed.c2, committed.delta1,
+                                           committed.delta2))
+        return linear_feedback(lin, LawJacobian(model, c)).K
+    with_it = law_K(cascade_gains_from_lqr(model, period, q, r, compensation))
+    assert np.allclose(with_it, lqr, rtol=1e-9, atol=1e-9)
+    without = law_K(cascade_gains_from_lqr(model, period, q, r))
+    assert np.allclose(without - lqr, compensation, rtol=1e-9, atol=1e-9)
+
+    _, fb = _linear(EXAMPLES / f"{robot}.toml", committed)
+    assert np.allclose(fb.K, lqr, rtol=2e-3)           # the file's gains: 4 decimals
+    assert DEFAULT_REQUIREMENT.shortfalls(figures_row(plant_input_figures(lin, fb.K))) == []
+
+
+def test_a_torque_robot_has_no_compensation_at_upright(paper_model):
+    from twsbgen.analysis.feedback import compensation_gains
+    from twsbgen.spec import load_controller
+    assert np.array_equal(compensation_gains(paper_model, load_controller(EXAMPLES / "anpd_gains.toml")),
+                          np.zeros(4))
+    assert np.array_equal(compensation_gains(paper_model, load_controller(EXAMPLES / "tuned_pd.toml")),
+                          np.zeros(4))
+
+
 def test_loop_figures_of_an_unstable_loop_say_so():
     A = np.array([[1.1]])
     f = figures_row(loop_figures(A, np.array([[1.0]]), np.zeros((1, 1, 1)), 0.01))

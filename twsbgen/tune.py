@@ -322,15 +322,15 @@ def lqr_seed(model, controller, bounds):
     controller's units are not SI, or a gain lies outside ``bounds``.
 
     Each law's record says how (Law.seed): PD and PID take the linear gains; ANPD and NPD
-    k_lin delta^(1 - c), which makes ANPD's band exactly the design and NPD's slope at
-    |e| = delta the design's.
+    k_lin delta^(1 - c), which makes ANPD's band plus its model compensation exactly the
+    design (analysis.compensation_gains) and NPD's slope at |e| = delta the design's.
     """
-    from .analysis import cascade_gains_from_lqr
+    from .analysis import cascade_gains_from_lqr, compensation_gains
     c = controller
     if (c.position_unit, c.angle_unit, c.output_scale) != ("m", "rad", 1.0):
         return None
     try:
-        linear = cascade_gains_from_lqr(model, c.period)
+        linear = cascade_gains_from_lqr(model, c.period, compensation=compensation_gains(model, c))
     except (TwsbError, ValueError, np.linalg.LinAlgError):
         return None
     seed = LAWS[c.law].seed

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from ..errors import TwsbError  # noqa: F401  (A.TwsbError: the error the stages raise)
 from .feedback import (LawJacobian, LinearFeedback, anpd_gains_from_linear, band_gains,
-                       cascade_form, cascade_gains_from_lqr, closed_loop_matrices, discrete_lqr,
-                       linear_feedback, measurement_map)
+                       cascade_form, cascade_gains_from_lqr, closed_loop_matrices,
+                       compensation_gains, discrete_lqr, linear_feedback, measurement_map)
 from .linear import (COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS, Linearisation, controllability,
                      controllable_subspace, differential_matrices, discretise,
                      finite_difference_linearisation, linear_model, reduced_linearisation,
@@ -57,7 +57,7 @@ __all__ = [
     "STABILITY_TOLERANCE", "clean", "sorted_poles", "pole_list", "pole_table", "pole_text", "is_stable",
     "stability_figure",
     # feedback
-    "discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
+    "discrete_lqr", "cascade_gains_from_lqr", "compensation_gains", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
     "LinearFeedback", "measurement_map", "linear_feedback", "band_gains", "closed_loop_matrices",
     # lqr
     "LQRDesign", "lqr_design", "LQRWeights", "load_lqr_weights", "parse_weights",

@@ -15,11 +15,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import laws
 from ..errors import TwsbError
 from ..model import Model
-from .linear import Linearisation, command_weight_scale, discretise, reduced_linearisation, reduction
+from ..numeric import NumericModel
+from .linear import (Linearisation, command_weight_scale, discretise, linear_model,
+                     reduced_linearisation, reduction)
 
-__all__ = ["discrete_lqr", "cascade_gains_from_lqr", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
+__all__ = ["discrete_lqr", "cascade_gains_from_lqr", "compensation_gains", "anpd_gains_from_linear", "cascade_form", "LawJacobian",
            "LinearFeedback", "measurement_map", "linear_feedback", "band_gains",
            "closed_loop_matrices", "sampled_closed_loops", "sampled_gains"]
 
@@ -37,20 +40,42 @@ def discrete_lqr(Ad, Bd, Q, R):
     return solve(Bd.T @ X @ Bd + R, Bd.T @ X @ Ad + N.T)
 
 
-def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0):
+def cascade_gains_from_lqr(model: Model, period: float, q=(100.0, 1.0, 10.0, 0.1), r=10.0,
+                           compensation=None):
     """Linear cascade gains (kp1, kd1, kp2, kd2), SI, from a discrete LQR at ``period`` (s).
 
     q weighs [x, v, pitch, pitch_rate], r the robot's own inputs (their sum, u_l + u_r, or the one
-    input of a one-input robot: linear.command_weight_scale). Raises TwsbError when the LQR
-    feedback cannot be written as the cascade (a gain of the wrong sign).
+    input of a one-input robot: linear.command_weight_scale). compensation: the linear form of
+    the law's model terms (:func:`compensation_gains`), which the law adds to its PD terms; the
+    PD part then gets the LQR's gains less it, so that the whole law's linear form is the LQR's.
+    Raises TwsbError when that feedback cannot be written as the cascade (a gain of the wrong sign).
     """
     Ad, Bd = discretise(*reduced_linearisation(model), period)
     s = command_weight_scale(reduction(model)[1])
     k = -discrete_lqr(Ad, Bd, np.diag(q), np.atleast_2d(r * s * s)).ravel()
+    if compensation is not None:
+        k = k - np.asarray(compensation, float).ravel()
     gains = cascade_form(k)
     if gains is None:
         raise TwsbError(f"the LQR feedback {k.round(4).tolist()} has no cascade form with positive gains")
     return gains
+
+
+def compensation_gains(model: Model, controller):
+    """k_ff of u_c = k_ff . z: the linear form at upright, on z = [x, v, pitch, pitch_rate], of
+    the model compensation ``controller``'s law adds to its PD terms (ANPD's eq. (24); zeros for
+    a law without one). It needs no gains: it is the law's linear form with its four gains 0.
+
+    On a torque-driven robot whose motors do not act on the pitch it is zero; on a voltage-driven
+    one it cancels the back-EMF's damping of the wheel rate and maps gravity's pitch torque onto
+    the wheels (the motor torque acts between wheel and body), so a design that left it out
+    would not be the law's linear form (docs/robot-spec.md, "Starting gains").
+    """
+    if not laws.get(controller.law).compensation:
+        return np.zeros(4)
+    lin = linear_model(model, controller.period, NumericModel(model))
+    jac = LawJacobian(model, controller)
+    return linear_feedback(lin, jac, jac.cp(kp1=0.0, kd1=0.0, kp2=0.0, kd2=0.0)).K.ravel()
 
 
 def anpd_gains_from_linear(linear: dict, c1: float, c2: float, delta1: float, delta2: float):

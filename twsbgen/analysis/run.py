@@ -158,6 +158,7 @@ class Analysis:
     evidence: dict | None = None    # analyze --roa: analysis.evidence.stability_evidence
     full_actuation: dict | None = None  # case -> (41) on the fully actuated variant (full_actuation)
     figures: dict | None = None     # loop -> break point -> analysis.requirement.figures_row
+    compensation: np.ndarray | None = None  # ANPD's model terms at upright: u_c = k . z (K_anpd_band - K_pd(band gains))
     requirement: MarginRequirement = DEFAULT_REQUIREMENT
 
     def label(self, loop) -> str:
@@ -243,7 +244,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     loop_names = loops_of(c.law) if has else LOOPS
     feedback = {name: None for name in loop_names if name != "lqr"}
     jac_anpd = None
-    band_check = None
+    band_check = compensation = None
     if has:
         jacobians = {name: LawJacobian(model, c.replace(law=loop_law(name))) for name in feedback}
         for name, jac in jacobians.items():
@@ -252,6 +253,7 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
             jac_anpd, jac_pd = jacobians["anpd_band"], jacobians["pd"]
             pd_band = linear_feedback(lin, jac_pd, jac_pd.cp(**band_gains(c)))
             band_check = float(np.max(np.abs(pd_band.K_full - feedback["anpd_band"].K_full)))
+            compensation = (feedback["anpd_band"].K - pd_band.K).ravel()
     design = lqr_design(lin, weights.q, weights.r, weights.integral)
 
     poles = {"open_loop": np.linalg.eigvals(lin.A), "open_loop_reduced": np.linalg.eigvals(lin.Ar),
@@ -343,7 +345,8 @@ def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), d
     class_k = class_k_conditions(c.c1, c.delta1, c.kp1) if has else []
     return Analysis(model, c, has, lin, ctrb, feedback, band_check, design, weights, poles, stable,
                     margins, simulations, metrics, max_errors, locus, class_k, lyap, duration,
-                    full_actuation=full, figures=figures, requirement=requirement)
+                    full_actuation=full, figures=figures, requirement=requirement,
+                    compensation=compensation)
 
 
 def margin_figures(lin: Linearisation, fb) -> dict:

@@ -16,7 +16,7 @@ from ...laws import LAWS
 from ...reports.document import Doc
 from ...reports.document import table_number as _g
 from ...units import effort_unit
-from ..feedback import band_gains
+from ..feedback import band_gains, cascade_form
 from ..linear import COMMON_INPUT, REDUCED_STATES
 from ..poles import pole_table, pole_text, stability_figure
 from ..run import LOCUS_HORIZON, Analysis, loop_label, loop_law
@@ -490,6 +490,12 @@ def _law_text(a: Analysis, name):
         cas = d.cascade
         if cas:
             txt += " As cascade PD gains (SI): " + ", ".join(f"{k} = {_g(v)}" for k, v in cas.items()) + "."
+        comp = a.compensation
+        band = None if comp is None or d.integral or np.max(np.abs(comp)) < 1e-9 else cascade_form(-d.K[0, :4] - comp)
+        if band:    # ANPD adds its model terms to these: its band must make up only the rest
+            txt += (" ANPD's model compensation adds u_c = [" + ", ".join(_g(v, 4) for v in comp)
+                    + "] z at upright, so its band gains that give this design are: "
+                    + ", ".join(f"{k} = {_g(v)}" for k, v in band.items()) + ".")
         return txt
     fb = a.feedback[name]
     g = fb.gains
