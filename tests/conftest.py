@@ -55,9 +55,10 @@ def cache_dir(tmp_path, monkeypatch):
     cache.set_enabled(None)
 
 
-# Tools of the emulated target: a test that needs one must carry the qemu marker
-# (pyproject.toml), so that `-m "not qemu"` selects what runs without them.
-QEMU_TOOLS = ("arm-none-eabi-", "qemu-system-arm")
+# Tools of the emulated targets: a test that needs one must carry its marker (pyproject.toml),
+# so that `-m "not qemu"` or `-m "not avr"` selects what runs without them.
+TOOL_MARKERS = {"arm-none-eabi-": "qemu", "qemu-system-arm": "qemu",
+                "avr-": "avr", "simavr": "avr", "libsimavr": "avr"}
 _running = {}
 
 
@@ -67,20 +68,39 @@ def pytest_runtest_setup(item):
     _running["item"] = item
 
 
+def _check_marker(name):
+    item = _running.get("item")
+    for prefix, marker in TOOL_MARKERS.items():
+        if name.startswith(prefix) and item is not None and item.get_closest_marker(marker) is None:
+            pytest.fail(f"{item.nodeid} needs {name}: mark it @pytest.mark.{marker}")
+
+
+def _missing(message):
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(message)
+    pytest.skip(message)
+
+
 def require_tool(name):
     """The path of command ``name``; skip (fail in CI) when it is not installed. A test that
-    needs an ARM or QEMU tool fails unless it is marked qemu: markers are read at collection
-    time, so the check cannot be left to this call."""
-    item = _running.get("item")
-    if name.startswith(QEMU_TOOLS) and item is not None and item.get_closest_marker("qemu") is None:
-        pytest.fail(f"{item.nodeid} needs {name}: mark it @pytest.mark.qemu")
+    needs an ARM or QEMU tool fails unless it is marked qemu, an AVR or simavr tool unless it
+    is marked avr: markers are read at collection time, so the check cannot be left to this
+    call."""
+    _check_marker(name)
     path = shutil.which(name)
     if path is None:
-        message = f"{name} is not installed (apt-get install the packages listed in .ci/run)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(message)
-        pytest.skip(message)
+        _missing(f"{name} is not installed (apt-get install the packages listed in .ci/run)")
     return path
+
+
+def require_file(path, name):
+    """``path`` (a library's header, say); skip (fail in CI) when it is missing, as
+    require_tool does for a command. ``name``: what it is part of ("libsimavr"), for the marker
+    check and the message."""
+    _check_marker(name)
+    if not Path(path).exists():
+        _missing(f"{path} ({name}) is missing (apt-get install the packages listed in .ci/run)")
+    return Path(path)
 
 
 @lru_cache(maxsize=None)

@@ -5,7 +5,9 @@
   flags give the same bits, tests/test_cflags.py) as a shared library, called through ctypes;
 - :func:`load_reference`: the generated Python reference (numpy float32);
 - :func:`run_qemu`: the qemu board's firmware in qemu-system-arm (Cortex-M4F, semihosting),
-  which also counts the instructions of each step.
+  which also counts the instructions of each step;
+- :func:`run_simavr`: the simavr board's firmware on an emulated ATmega328P (libsimavr), which
+  also counts the clock cycles of each step.
 
 A vector is one row of 10 numbers: ``reset`` (1: twsb_controller_init before this step), the
 six measurement fields and the three reference fields, in struct order (rad, rad/s, m, m/s,
@@ -152,7 +154,7 @@ def run_reference(module, vectors, params=None):
 
 
 def write_vectors(path, vectors):
-    """vectors.txt for the qemu board: reset and 9 numbers a line, %.9g (float32 round trip)."""
+    """vectors.txt for the qemu and simavr boards: reset and 9 numbers a line, %.9g (float32 round trip)."""
     lines = ["# reset phi_left phi_right phi_left_dot phi_right_dot pitch pitch_rate "
              "position velocity acceleration"]
     for row in np.asarray(vectors, dtype=np.float64):
@@ -260,17 +262,58 @@ def qemu_against_reference(spec, controller, reference_source, work, count, seed
     twsb_controller_ref.py) on the same vectors. Returns (vectors, bad rows where the two disagree
     beyond :func:`agree`'s tolerance, qemu (torques, status, instructions), reference (torques,
     status))."""
+    return _against_reference("qemu", run_qemu, spec, controller, reference_source, work, count,
+                              seed)
+
+
+def simavr_against_reference(spec, controller, reference_source, work, count, seed):
+    """:func:`qemu_against_reference` on the simavr board (ATmega328P): the third item is
+    simavr's (torques, status, cycles)."""
+    return _against_reference("simavr", run_simavr, spec, controller, reference_source, work,
+                              count, seed)
+
+
+def _against_reference(board, run, spec, controller, reference_source, work, count, seed):
     from twsbgen import boards
     from twsbgen.codegen.render import generate_c
     work = Path(work)
-    folder = write_files(generate_c(spec, controller, boards.get("qemu")), work / "qemu")
+    folder = write_files(generate_c(spec, controller, boards.get(board)), work / board)
     reference = load_reference(reference_source)
     params = dict(reference.DEFAULT_PARAMS)
     vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])
-    torques, status, instructions = run_qemu(folder, vectors, work / "run")
+    torques, status, counts = run(folder, vectors, work / "run")
     want_t, want_s = run_reference(reference, vectors)
     bad = agree(torques, status, want_t, want_s)
-    return vectors, bad, (torques, status, instructions), (want_t, want_s)
+    return vectors, bad, (torques, status, counts), (want_t, want_s)
+
+
+def build_simavr(folder, make="make"):
+    """Build twsb_simavr.elf (avr-gcc) and its runner twsb_simavr_run (host cc, libsimavr) in a
+    folder written by emit-c --board simavr."""
+    run_command([make, "-s", "-C", str(folder)])
+    return Path(folder) / "twsb_simavr.elf"
+
+
+def run_simavr(folder, vectors, work=None, make="make", timeout=600):
+    """Run the simavr board's firmware on ``vectors``: torques (N, 2), status (N,), cycles (N,)
+    of each twsb_controller_step at the ATmega328P's clock (call overhead subtracted)."""
+    folder = Path(folder)
+    work = Path(work) if work is not None else folder / "run"
+    work.mkdir(parents=True, exist_ok=True)
+    write_vectors(work / "vectors.txt", vectors)
+    build_simavr(folder, make)
+    proc = run_command([make, "-s", "-C", str(folder), "run", f"VECTORS_DIR={work.resolve()}"],
+                       timeout=timeout)
+    rows = [line.split() for line in proc.stdout.splitlines() if line.strip()]
+    if len(rows) != len(vectors):
+        raise TwsbError(f"simavr printed {len(rows)} results for {len(vectors)} vectors:\n"
+                        f"{proc.stderr}")
+    # The torques come as the hex digits of their float32 bits: exact, -0 included.
+    bits = np.array([[int(r[0], 16), int(r[1], 16)] for r in rows], dtype=np.uint32)
+    torques = bits.view(np.float32).astype(float)
+    status = np.array([int(r[2]) for r in rows], dtype=np.int64)
+    cycles = np.array([int(r[3]) for r in rows], dtype=np.int64)
+    return torques, status, cycles
 
 
 def tool(name):

@@ -352,6 +352,7 @@ BOARD_FILES = {
                  "twsb_estimator.c", "twsb_estimator_ref.py", "twsb_trajectory.h",
                  "twsb_trajectory.c", "twsb_user.c"},
     "qemu": {"Makefile", "main_qemu.c", "startup_stm32f407.c", "stm32f407vg.ld"},
+    "simavr": {"Makefile", "main_simavr.c", "twsb_fmaf_avr.c", "twsb_simavr_run.c"},
     "host": {"Makefile"},
 }
 
