@@ -1,6 +1,6 @@
 """The board registry: every --board value, each a :class:`~.base.Board` family of its own folder.
 
-Each subpackage of twsbgen/boards/ is one family (host, qemu, stm32f4) and registers itself when
+Each subpackage of twsbgen/boards/ is one family (host, qemu, simavr, stm32f4, ...) and registers itself when
 imported; this module imports them all, so adding a family is adding a folder (docs/
 architecture.md, "How to add a board"). A family elsewhere (a plug-in, a test) calls
 ``register`` itself. Importing the registry is cheap (the CLI's --help lists it): a family

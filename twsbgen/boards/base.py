@@ -1,8 +1,8 @@
 """The board family: what every --board value is, and what the rest of twsbgen may ask of one.
 
-A :class:`Board` is a family of boards (stm32f4, qemu, host): its name and one-line summary
-(the CLI's --board help), the templates it renders beside the controller, the template context
-it computes, the board file it reads (its *description*: what a board TOML file loads into,
+A :class:`Board` is a family of boards (stm32f4, qemu, simavr, host, ...): its name and one-line
+summary (the CLI's --board help), the templates it renders beside the controller, the template
+context it computes, the board file it reads (its *description*: what a board TOML file loads into,
 one type per family) and its cross-checks against the robot and controller, a build hint, and
 the hooks SIL and PIL use (``pil``). codegen.render renders whatever a Board lists; sil.py and
 pil.py ask the family of a description (``description.family``) instead of naming one.

@@ -40,8 +40,8 @@ def emit_c(robot, controller, board, board_file, out):
     twsb_controller.c (the API is in the header; docs/firmware.md explains it) and the board
     layer of the --board family: for stm32f4 the firmware of docs/board.md (clock tree, control
     timer interrupt, drivers, estimator, trajectory, safe state, Makefile and CMake project;
-    twsb_user.c is written only if missing); for qemu a test main and Makefile; for host a
-    Makefile for a shared library.
+    twsb_user.c is written only if missing); for qemu and simavr a test main and Makefile (the
+    Cortex-M4F in QEMU, the ATmega328P in simavr); for host a Makefile for a shared library.
     """
     from .. import boards
     from ..app.emit import emit_c as run
