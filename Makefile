@@ -58,9 +58,14 @@ test: $(STAMP)
 
 # What a developer runs first: unit tests and one small run of each command, in about a minute
 # (the tiers: pyproject.toml's markers; README, "Tests"). Keep FAST in benchmarks/suite_bench.py
-# the same.
+# the same. Its on-disk caches (derived models, compiled loops, plots) are kept between runs in
+# .cache/test-fast: every key holds the source of the modules that build its entry and the
+# tools' versions (twsbgen/cache.py), so a change is never answered from a stale entry, and the
+# second run skips the derivations and compilations (a cold run: TWSBGEN_CACHE_DIR=/tmp/x).
+# make test (CI) starts from an empty cache.
+TEST_CACHE ?= $(CURDIR)/.cache/test-fast
 test-fast: $(STAMP)
-	$(PYTEST) -m "not slow"
+	mkdir -p $(TEST_CACHE) && TWSBGEN_CACHE_DIR=$${TWSBGEN_CACHE_DIR:-$(TEST_CACHE)} $(PYTEST) -m "not slow"
 
 regenerate: $(STAMP)
 	$(BIN)/python -m twsbgen.regenerate

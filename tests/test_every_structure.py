@@ -55,11 +55,15 @@ COMMANDS = {
     "emit-py": (lambda tmp: [], "twsb_controller_ref.py"),
 }
 SLOW = {"analyze --controller", "bound", "simulate --compare", "robustness"}
+# the fast tier's structure: the one-input robot, the one the commands broke on (the paper robot
+# runs every command in tests/test_fast_commands.py)
+FAST_STRUCTURE = "2 coordinates, 1 input"
 
 
 @pytest.mark.parametrize("command", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW else c
                                      for c in COMMANDS])
-@pytest.mark.parametrize("structure", list(STRUCTURES))
+@pytest.mark.parametrize("structure", [s if s == FAST_STRUCTURE else
+                                       pytest.param(s, marks=pytest.mark.slow) for s in STRUCTURES])
 def test_every_structure_through_every_command(tmp_path, run_cli, structure, command):
     """Before issue 27 the one-input robot ended analyze --controller, bound and simulate
     --compare ...,optimal in CasADi tracebacks (two wheel commands passed as its one input)."""

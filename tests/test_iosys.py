@@ -33,7 +33,8 @@ def _simulated(loop, scenario):
 @pytest.mark.parametrize("gains, scenario", [
     ("anpd_gains.toml", Scenario(case="1", duration=3.0, initial_tilt=0.05)),
     ("pid_gains.toml", Scenario(case="1", duration=3.0)),           # a law with its own state
-    ("anpd_gains.toml", Scenario(case="2", pulse="gravity_23deg", duration=4.0)),
+    pytest.param("anpd_gains.toml", Scenario(case="2", pulse="gravity_23deg", duration=4.0),
+                 marks=pytest.mark.slow),     # 10-25 s: the push read at every substep
 ])
 def test_interconnected_plant_and_law_reproduce_simulate(paper_model, gains, scenario):
     """The python-control closed loop gives simulate's position, pitch, pitch reference, both

@@ -96,7 +96,8 @@ def write_one(text, folder):
     return ["one.txt"]
 
 
-def test_a_corrupt_cache_entry_is_drawn_again(tmp_path):
+def test_a_corrupt_cache_entry_is_drawn_again(tmp_path, cache_dir):
+    # its own cache: make test-fast keeps one between sessions, which may hold the entry
     calls.clear()
     for attempt in range(3):
         folder = tmp_path / str(attempt)

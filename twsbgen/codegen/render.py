@@ -166,6 +166,9 @@ def generate_c(spec: RobotSpec, controller: ControllerSpec, board: Board,
                law: ControlLaw | None = None, description=None) -> dict:
     """{file name: text} of ``emit-c --board``: the controller and the board layer of the
     family ``board`` (twsbgen.boards.get(name)) from its ``description``."""
+    if description is None:
+        description = board.default_description()
+    board.check(description, controller, spec)     # a bad board file fails before the law is built
     files = dict(generate(spec, controller, law).controller)
     files.update(board_files(spec, controller, board, description))
     return files
