@@ -107,6 +107,20 @@ def test_paper_robot_balances_through_sensors_and_estimator(paper, case):
     assert np.abs(run.pitch - run.pitch_est).max() < 0.1
 
 
+def test_a_run_that_never_leaves_the_bands_is_not_called_unsettled():
+    """tuned_anpd in case 1 on the default board stays inside 0.02 rad and 0.02 m from its
+    release on, while the sensors' noise moves the pitch by some 3 mrad, which the classifier's
+    1 mrad floor calls a cycle: the verdict said "did not settle" before."""
+    from twsbgen.model import derive
+    from twsbgen.spec import load_controller, load_robot
+    model = derive(load_robot(EXAMPLES / "paper_sim.toml"))
+    run = sil.run_sil(model, load_controller(EXAMPLES / "tuned_anpd.toml"),
+                      F4.default_description(), case="1", duration=8.0)
+    up = run.t >= run.release
+    assert np.abs(run.pitch[up]).max() <= 0.02 and np.abs(run.x_ref[up] - run.x[up]).max() <= 0.02
+    assert sil.verdict(run).startswith("balanced, never left the 0.02 rad and 0.02 m bands")
+
+
 def test_the_complementary_filter_at_0p5_hz_does_not_settle_the_paper_robot(paper):
     # docs/board.md: at 0.5 Hz the accelerometer's pitch, corrupted by the base's acceleration,
     # leaks into the estimate and the loop oscillates; the verdict must say so.

@@ -31,7 +31,8 @@ from .errors import TwsbError
 from .estimator import ACCEL_NOISE, GYRO_NOISE
 from .numeric import to_casadi
 from .progress import bar
-from .simulate import ClosedLoop, Scenario, limit_cycle_floor, metrics, transient_end
+from .simulate import (SETTLE_PITCH, SETTLE_POSITION, ClosedLoop, Scenario, limit_cycle_floor,
+                       metrics, transient_end)
 from .simulate.ground import lying, touches
 from .trajectory import jerk_limited_knots
 
@@ -638,8 +639,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
 
 
 def verdict(run: SilRun) -> str:
-    """One honest line: fell (and when), settled (and when), or stayed up without settling,
-    with the peak-to-peak pitch of the last second (a limit cycle when it oscillates)."""
+    """One honest line: fell (and when), settled (and when), never left the bands, or stayed up
+    without settling, with the peak-to-peak pitch of the last 3 s (oscillating or not)."""
     m = run.metrics
     if run.release is None:
         return (f"NOT ARMED within {m['released_at']:.2f} s of power-on (safe state {m['safe']}: "
@@ -652,6 +653,13 @@ def verdict(run: SilRun) -> str:
         return f"balanced, settled at {m['settling_time']:.2f} s"
     last = run.pitch[run.t >= run.t[-1] - 3.0]
     swing = float(last.max() - last.min())
+    # The sensors' noise keeps the pitch moving by a few mrad, which the classifier's 1 mrad
+    # floor may call a cycle: a run that never left the bands says so, with its swing.
+    up = run.t >= run.release
+    if (np.all(np.abs(run.pitch[up]) <= SETTLE_PITCH)
+            and np.all(np.abs(run.x_ref[up] - run.x[up]) <= SETTLE_POSITION)):
+        return (f"balanced, never left the {SETTLE_PITCH:g} rad and {SETTLE_POSITION:g} m bands "
+                f"(pitch peak to peak {swing:.3g} rad over the last 3 s)")
     crossings = int(np.sum(np.diff(np.sign(last - last.mean())) != 0))
     kind = "oscillating" if crossings >= 2 and swing > 0.01 else "not oscillating"
     return (f"stayed up but did not settle within 0.02 rad and 0.02 m ({kind}: pitch peak to "
