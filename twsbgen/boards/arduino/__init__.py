@@ -1,0 +1,59 @@
+"""The arduino family: Arduino Uno and Nano firmware (ATmega328P, 16 MHz) from a board file.
+
+Two registered boards, ``arduino-uno`` and ``arduino-nano``: the same chip and the same pins
+(the Nano adds A6 and A7, analog-only, which no role here can use, so a Uno file loads on a
+Nano too). The board file loads into a :class:`.description.Description`, checked against the
+ATmega328P's pin map in .chip; .context turns it, the robot and the controller into the
+variables of templates/board/arduino/. The folder builds bare with avr-gcc (make, make size,
+make flash with avrdude) and is an Arduino library and sketch (make arduino). This module stays
+cheap (the registry imports it for --help): the loader and the context are imported on use.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .. import register
+from ..base import Board
+
+__all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO"]
+
+
+class Arduino(Board):
+    """One board of the family; ``name`` is its --board value and its board files' family."""
+
+    templates = ()
+    build_hint = ("make          # twsb_firmware.elf, .hex (avr-gcc); make size; "
+                  "make flash PORT=/dev/ttyACM0; make arduino: library + sketch")
+
+    def __init__(self, name, summary):
+        self.name = name
+        self.summary = summary
+
+    def load(self, path):
+        from .description import load
+        return load(path, self.name)
+
+    def default_description(self):
+        from .description import default
+        return default(self.name)
+
+    def check(self, description, controller, spec):
+        from .description import check_against
+        return check_against(description, controller, spec)
+
+    def context(self, spec, controller, description):
+        return {}
+
+    def inputs(self, description):
+        return [(Path(description.path).name, description.digest)]
+
+
+# No hyphen in a summary: the --help text wraps there and the flattened line would differ.
+ARDUINO_UNO = register(Arduino(
+    "arduino-uno", "Arduino Uno (ATmega328P, 16 MHz) from a board description: Timer1 step, "
+    "L298N or TB6612FNG PWM, encoders, IMU on the TWI, UART, watchdog; an Arduino library and "
+    "sketch, or a bare Makefile"))
+ARDUINO_NANO = register(Arduino(
+    "arduino-nano", "Arduino Nano (ATmega328P, 16 MHz): the Uno's pins and firmware; A6 and A7 "
+    "are analog only"))
