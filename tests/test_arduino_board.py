@@ -245,3 +245,215 @@ def test_the_loader_imports_no_stm32_table():
     tree = ast.parse((ROOT / "twsbgen/boards/arduino/description.py").read_text())
     modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert not any(m and "stm32f4" in m for m in modules)
+
+
+# -- the firmware: rendered, built with the bare Makefile, sized, laid out for Arduino -----
+
+AVR_HEADER = "/usr/lib/avr/include/avr/iom328p.h"
+TWI_HEADER = "/usr/lib/avr/include/util/twi.h"
+COMMON_HEADER = "/usr/lib/avr/include/avr/common.h"     # SREG, SP
+ROBOTS = {"paper": (PAPER, PAPER_GAINS), "hobby_12v": (HOBBY, HOBBY_GAINS)}
+
+
+def require_avr():
+    from conftest import require_file, require_tool
+    for tool in ("avr-gcc", "avr-size", "avr-objcopy", "make"):
+        require_tool(tool)
+    require_file(AVR_HEADER, "avr-libc")
+    require_file(TWI_HEADER, "avr-libc")
+
+
+def emitted(tmp_path, robot="paper", board=UNO, board_file=EXAMPLE):
+    from twsbgen.codegen.render import generate_c
+    spec_path, gains_path = ROBOTS[robot]
+    description = board.load(board_file) if board_file else board.default_description()
+    files = generate_c(load_robot(spec_path), load_controller(gains_path), board,
+                       description=description)
+    folder = tmp_path / f"{robot}_{board.name}"
+    folder.mkdir()
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    return folder, files
+
+
+def test_the_family_renders_its_own_and_the_shared_templates(tmp_path):
+    from twsbgen.boards.arduino import OWN, SHARED
+    _, files = emitted(tmp_path)
+    assert all(name in files for _, name in OWN + SHARED + UNO.user_files)
+    # shared by path, never copied: no template of the family's folder repeats a shared one
+    own = {p.name for p in (ROOT / "templates/board/arduino").iterdir()}
+    assert not own & {t.split("/")[1] for t, _ in SHARED + UNO.user_files}
+    # the portable safety C is the stm32f4 template's, as it stands there
+    stm32 = (ROOT / "templates/board/stm32f4/twsb_safety.c.j2").read_text()
+    portable = stm32.split('#include "twsb_stm32f4.h"\n', 1)[1].split("#ifdef TWSB_HOST\n", 1)[0]
+    assert portable.strip("\n") in files["twsb_safety.c"]
+    assert "twsb_stm32f4.h" not in "".join(files.values())
+    board_h = files["twsb_board.h"]
+    assert "#define TWSB_TIMER1_TOP 19999u" in board_h and "TWSB_TIMER1_CS 2u" in board_h
+    assert "#define TWSB_TWBR 12u" in board_h
+
+
+def test_a_5_ms_period_is_timer1_at_f_cpu_over_8(tmp_path):
+    _, files = emitted(tmp_path, "hobby_12v")
+    assert "#define TWSB_TIMER1_TOP 9999u" in files["twsb_board.h"]
+    assert "wdt_enable(2);" in files["twsb_safety.c"]              # 64 ms >= 50 ms, 5 periods
+
+
+@pytest.mark.avr
+@pytest.mark.parametrize("robot", list(ROBOTS))
+def test_the_bare_build_fits_the_atmega328p(tmp_path, robot):
+    """-Wall -Wextra -Werror (the Makefile's flags), -Os; flash below the Uno's bootloader;
+    static SRAM (data, const tables included, + bss) leaving 512 bytes for the stack, which
+    -fstack-usage puts at about 450 at its deepest (docs/board.md)."""
+    require_avr()
+    folder, _ = emitted(tmp_path, robot)
+    out = subprocess.run(["make", "-C", str(folder)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "-Wall -Wextra -Werror" in out.stdout and "-mmcu=atmega328p" in out.stdout
+    assert "-DF_CPU=16000000UL" in out.stdout and "-Os" in out.stdout
+    assert (folder / "twsb_firmware.hex").stat().st_size > 0
+    size = subprocess.run(["make", "-s", "-C", str(folder), "size"], capture_output=True,
+                          text=True)
+    assert size.returncode == 0, size.stdout + size.stderr
+    text, data, bss = map(int, size.stdout.splitlines()[1].split()[:3])
+    assert text + data <= chip.FLASH_BYTES - chip.BOOTLOADER_BYTES
+    assert data + bss <= chip.SRAM_BYTES - 512
+    assert re.search(r"^flash \d+ of 32256 bytes, SRAM \d+ of 2048 bytes", size.stdout, re.M)
+
+
+@pytest.mark.avr
+def test_the_nano_and_a_tb6612fng_build(tmp_path):
+    require_avr()
+    path = edited(tmp_path, 'bridge = "l298n"', 'bridge = "tb6612fng"')
+    path.write_text(path.read_text().replace('# stby = "D6"', 'stby = "D6"')
+                    .replace('pwm_hz = 31_372.5', 'pwm_hz = 7812.5'))
+    folder, files = emitted(tmp_path, "hobby_12v", NANO, path)
+    assert "PORTD |= (uint8_t)(1u << 6u); /* D6 high */" in files["twsb_drivers.c"]
+    assert "(1u << WGM21) | (1u << WGM20)" in files["twsb_drivers.c"]       # fast PWM
+    assert "arduino:avr:nano" in files["twsb_robot.ino"]
+    out = subprocess.run(["make", "-C", str(folder)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_make_arduino_lays_out_a_library_and_a_sketch(tmp_path):
+    """The Arduino library format 1.5 (library.properties and src/ in the library's folder) and
+    a sketch folder named as its .ino, which includes the library's header; the bare main()
+    stays out of the library (the core has its own)."""
+    from conftest import require_tool
+    require_tool("make")
+    folder, _ = emitted(tmp_path)
+    out = subprocess.run(["make", "-s", "-C", str(folder), "arduino"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr
+    library = folder / "arduino/libraries/TwsbRobot"
+    sketch = folder / "arduino/twsb_robot"
+    assert {p.name for p in library.iterdir()} == {"library.properties", "src"}
+    src = {p.name for p in (library / "src").iterdir()}
+    assert {"TwsbRobot.h", "twsb_controller.c", "twsb_board.c", "twsb_drivers.c",
+            "twsb_safety.c", "twsb_fmaf_avr.c", "twsb_user.c"} <= src
+    assert "main_arduino.c" not in src and "Makefile" not in src
+    assert [p.name for p in sketch.iterdir()] == ["twsb_robot.ino"]
+    assert "#include <TwsbRobot.h>" in (sketch / "twsb_robot.ino").read_text()
+    props = dict(line.split("=", 1) for line in (library / "library.properties").read_text()
+                 .splitlines() if line and not line.startswith("#"))
+    for key in ("name", "version", "author", "maintainer", "sentence", "paragraph", "category",
+                "url", "architectures"):
+        assert key in props, key
+    assert props["name"] == "TwsbRobot" and props["architectures"] == "avr"
+    assert props["includes"] == "TwsbRobot.h" and props["category"] == "Device Control"
+    # every line a key=value or a comment (the IDE refuses a library with any other line)
+    assert all("=" in line or line.startswith("#") for line in
+               (library / "library.properties").read_text().splitlines() if line)
+
+
+# -- registers and bits: the data sheet's, as avr-libc's header defines them ----------------
+
+# DS40002061 "Register Summary": data-space addresses (an I/O register's is its I/O address +
+# 0x20) and bit positions; the interrupt vectors (table 12-6); the TWI status codes (tables
+# 22-2, 22-3). Every register, bit and vector name the firmware uses must be here.
+AVR_REGISTERS = {
+    "PINB": 0x23, "DDRB": 0x24, "PORTB": 0x25, "PINC": 0x26, "DDRC": 0x27, "PORTC": 0x28,
+    "PIND": 0x29, "DDRD": 0x2A, "PORTD": 0x2B, "TIFR1": 0x36, "PCIFR": 0x3B, "EIFR": 0x3C,
+    "EIMSK": 0x3D, "MCUSR": 0x54, "SREG": 0x5F, "WDTCSR": 0x60, "PCICR": 0x68, "EICRA": 0x69,
+    "PCMSK0": 0x6B, "PCMSK1": 0x6C, "PCMSK2": 0x6D, "TIMSK1": 0x6F, "TCCR1A": 0x80,
+    "TCCR1B": 0x81, "TCNT1": 0x84, "OCR1A": 0x88, "TCCR2A": 0xB0, "TCCR2B": 0xB1,
+    "TCNT2": 0xB2, "OCR2A": 0xB3, "OCR2B": 0xB4, "TWBR": 0xB8, "TWSR": 0xB9, "TWDR": 0xBB,
+    "TWCR": 0xBC, "UCSR0A": 0xC0, "UCSR0B": 0xC1, "UCSR0C": 0xC2, "UBRR0": 0xC4, "UDR0": 0xC6,
+}
+AVR_BITS = {
+    "PORF": 0, "EXTRF": 1, "BORF": 2, "WDRF": 3,                         # MCUSR
+    "WDP0": 0, "WDP1": 1, "WDP2": 2, "WDE": 3, "WDCE": 4, "WDP3": 5,      # WDTCSR
+    "TOV1": 0, "OCF1A": 1, "OCF1B": 2, "ICF1": 5, "OCIE1A": 1,            # TIFR1, TIMSK1
+    "WGM12": 3,                                                           # TCCR1B
+    "WGM20": 0, "WGM21": 1, "COM2B0": 4, "COM2B1": 5, "COM2A0": 6, "COM2A1": 7,  # TCCR2A
+    "TWIE": 0, "TWEN": 2, "TWWC": 3, "TWSTO": 4, "TWSTA": 5, "TWEA": 6, "TWINT": 7,  # TWCR
+    "ISC00": 0, "ISC01": 1, "ISC10": 2, "ISC11": 3,                       # EICRA
+    "INT0": 0, "INT1": 1, "INTF0": 0, "INTF1": 1,                         # EIMSK, EIFR
+    "PCIE0": 0, "PCIE1": 1, "PCIE2": 2, "PCIF0": 0, "PCIF1": 1, "PCIF2": 2,  # PCICR, PCIFR
+    "U2X0": 1, "UPE0": 2, "DOR0": 3, "FE0": 4,                            # UCSR0A
+    "TXEN0": 3, "RXEN0": 4, "UDRIE0": 5, "RXCIE0": 7,                     # UCSR0B
+    "UCSZ00": 1, "UCSZ01": 2,                                             # UCSR0C
+}
+AVR_VALUES = {"SLEEP_MODE_IDLE": 0}                     # SMCR SM2:0 = 000 (table 10-2)
+AVR_VECTORS = {"INT0": 1, "INT1": 2, "PCINT0": 3, "PCINT1": 4, "PCINT2": 5,
+               "TIMER1_COMPA": 11, "USART_RX": 18, "USART_UDRE": 19}
+TWI_STATUS = {"TW_START": 0x08, "TW_REP_START": 0x10, "TW_MT_SLA_ACK": 0x18,
+              "TW_MT_SLA_NACK": 0x20, "TW_MT_DATA_ACK": 0x28, "TW_MT_DATA_NACK": 0x30,
+              "TW_MT_ARB_LOST": 0x38, "TW_MR_ARB_LOST": 0x38, "TW_MR_SLA_ACK": 0x40,
+              "TW_MR_SLA_NACK": 0x48, "TW_MR_DATA_ACK": 0x50, "TW_MR_DATA_NACK": 0x58,
+              "TW_BUS_ERROR": 0x00, "TW_READ": 1}
+
+
+def _header_defines(path):
+    out = {}
+    for name, value in re.findall(r"^#\s*define\s+(\w+)\s+(.+?)\s*(?:/\*.*)?$",
+                                  open(path).read(), re.M):
+        m = re.fullmatch(r"_SFR_IO(?:8|16)\((0x[0-9A-Fa-f]+)\)", value)
+        if m:
+            out[name] = int(m.group(1), 16) + 0x20
+            continue
+        m = re.fullmatch(r"_SFR_MEM(?:8|16)\((0x[0-9A-Fa-f]+)\)", value)
+        if m:
+            out[name] = int(m.group(1), 16)
+            continue
+        m = re.fullmatch(r"_VECTOR\((\d+)\)", value)
+        if m:
+            out[name] = int(m.group(1))
+            continue
+        m = re.fullmatch(r"(0x[0-9A-Fa-f]+|\d+)", value)
+        out[name] = int(m.group(1), 0) if m else value
+    return out
+
+
+@pytest.mark.avr
+@pytest.mark.parametrize("robot", list(ROBOTS))
+def test_registers_and_bits_match_the_data_sheet_and_avr_libc(tmp_path, robot):
+    require_avr()
+    header = {**_header_defines(COMMON_HEADER), **_header_defines(AVR_HEADER)}
+    twi = _header_defines(TWI_HEADER)
+    for name, address in AVR_REGISTERS.items():
+        assert header[name] == address, name
+    for name, bit in AVR_BITS.items():
+        assert header[name] == bit, name
+    for name, value in AVR_VALUES.items():
+        assert eval(str(header[name]), {}) == value, name
+    for name, number in AVR_VECTORS.items():
+        assert header[f"{name}_vect"] == number, name
+    for name, code in TWI_STATUS.items():
+        assert twi[name] == code, name
+    # ... and the firmware names no register, bit or vector outside those tables
+    path = edited(tmp_path, 'bridge = "l298n"', 'bridge = "tb6612fng"', "tb.toml")
+    path.write_text(path.read_text().replace('# stby = "D6"', 'stby = "D6"'))
+    for board_file in (EXAMPLE, path):
+        (tmp_path / board_file.stem).mkdir()
+        _, files = emitted(tmp_path / board_file.stem, robot, UNO, board_file)
+        code = "\n".join(text for name, text in files.items() if name.endswith((".c", ".h")))
+        code = re.sub(r"/\*.*?\*/", "", code, flags=re.S)
+        words = set(re.findall(r"\b[A-Z][A-Z0-9_]*\b", code))
+        used = {w for w in words if w in header and not w.startswith("_")}
+        unknown = used - set(AVR_REGISTERS) - set(AVR_BITS) - set(AVR_VALUES)
+        assert unknown == set(), unknown
+        vectors = set(re.findall(r"\bISR\((\w+)_vect", code)) - {"BADISR"}
+        assert vectors <= set(AVR_VECTORS), vectors - set(AVR_VECTORS)
+        tw = {w for w in words if w.startswith("TW_")} - {"TW_STATUS"}
+        assert tw <= set(TWI_STATUS), tw - set(TWI_STATUS)

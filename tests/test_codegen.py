@@ -355,6 +355,12 @@ BOARD_FILES = {
     "simavr": {"Makefile", "main_simavr.c", "twsb_fmaf_avr.c", "twsb_simavr_run.c"},
     "host": {"Makefile"},
 }
+# arduino-uno and arduino-nano: one family, the same files
+BOARD_FILES["arduino-uno"] = BOARD_FILES["arduino-nano"] = {
+    "Makefile", "twsb_board.h", "twsb_board.c", "twsb_drivers.c", "twsb_safety.c",
+    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_app.c",
+    "twsb_safety.h", "twsb_estimator.h", "twsb_estimator.c", "twsb_trajectory.h",
+    "twsb_trajectory.c", "twsb_fmaf_avr.c", "twsb_user.c"}
 
 
 def test_every_registered_board_has_its_files_listed():

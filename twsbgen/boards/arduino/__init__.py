@@ -16,13 +16,25 @@ from pathlib import Path
 from .. import register
 from ..base import Board
 
-__all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO"]
+__all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED"]
+
+# The family's own templates (templates/board/arduino/), and the ones it shares by path: the
+# stm32f4 family's chip-neutral ones (the control step, the safety layer's header, the
+# estimator and the reference) and the simavr family's fmaf. twsb_safety.c takes the stm32f4
+# safety layer's portable part from its template (.context.safety_logic).
+OWN = tuple((f"arduino/{name}.j2", name) for name in (
+    "Makefile", "twsb_board.h", "twsb_board.c", "twsb_drivers.c", "twsb_safety.c",
+    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties"))
+SHARED = tuple((f"stm32f4/{name}.j2", name) for name in (
+    "twsb_app.c", "twsb_safety.h", "twsb_estimator.h", "twsb_estimator.c",
+    "twsb_trajectory.h", "twsb_trajectory.c")) + (("simavr/twsb_fmaf_avr.c.j2", "twsb_fmaf_avr.c"),)
 
 
 class Arduino(Board):
     """One board of the family; ``name`` is its --board value and its board files' family."""
 
-    templates = ()
+    templates = OWN + SHARED
+    user_files = (("stm32f4/twsb_user.c.j2", "twsb_user.c"),)
     build_hint = ("make          # twsb_firmware.elf, .hex (avr-gcc); make size; "
                   "make flash PORT=/dev/ttyACM0; make arduino: library + sketch")
 
@@ -43,7 +55,8 @@ class Arduino(Board):
         return check_against(description, controller, spec)
 
     def context(self, spec, controller, description):
-        return {}
+        from .context import firmware_context
+        return firmware_context(description, spec, controller)
 
     def inputs(self, description):
         return [(Path(description.path).name, description.digest)]
