@@ -10,7 +10,8 @@
  * device stops answering after N ms. Each telemetry line is printed as "<cycle> <line>" (the
  * cycle of its first byte); at the end "counts" and the 8 twsb_i2c_counts_t words read from
  * COUNTS_ADDRESS (the symbol's SRAM address, avr-nm's value less 0x800000) and "resets" (how
- * often the core restarted: a watchdog reset shows as the reset vector reached again).
+ * often the core restarted: a watchdog reset shows as the reset vector reached again) and
+ * "stack" (the stack's peak in bytes: RAMEND 0x8FF less the lowest SP seen).
  * simavr's TWI is a message model: START, address, data bytes and STOP arrive as IRQ messages,
  * and the slave answers with ACK or data messages (as simavr's examples/parts/i2c_eeprom.c).
  * simavr 1.6 (Debian 12's) reports an acknowledged SLA+W as TW_MT_DATA_ACK (0x28) instead of
@@ -164,6 +165,7 @@ int main(int argc, char **argv)
     uint32_t flags = 0;
     avr_cycle_count_t end;
     unsigned long resets = 0;
+    uint16_t sp_min = 0xFFFFu;
     int was_at_reset = 1;
     if (argc < 4) {
         fprintf(stderr, "usage: arduino_sim FIRMWARE.elf SECONDS mpu|nack|absent|vanish [N] [COUNTS]\n");
@@ -214,6 +216,12 @@ int main(int argc, char **argv)
             resets++;
         }
         was_at_reset = avr->pc == 0u;
+        {
+            uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8)); /* SPL, SPH */
+            if (sp < sp_min && sp > 0x100u) {
+                sp_min = sp;
+            }
+        }
     }
     if (argc > 5) {
         uint16_t address = (uint16_t)strtoul(argv[5], NULL, 0);
@@ -227,6 +235,7 @@ int main(int argc, char **argv)
         printf("\n");
     }
     printf("resets %lu\n", resets);
+    printf("stack %u\n", (unsigned)(0x8FFu - sp_min)); /* RAMEND less the lowest SP */
     printf("cycles %llu\n", (unsigned long long)avr->cycle);
     return 0;
 }

@@ -52,16 +52,13 @@ def test_both_boards_are_registered_from_one_folder():
 
 def test_the_example_spells_out_every_key_at_its_default():
     import tomllib
+    from dataclasses import replace
     data = tomllib.loads(EXAMPLE.read_text())
-    for section, keys in SECTIONS.items():
+    for section in SECTIONS:
         for key, default in DEFAULTS[section].items():
-            if isinstance(default, dict):
-                assert data[section][key] == default, f"{section}.{key}"
-            else:
-                assert data[section][key] == default, f"{section}.{key}"
-    assert UNO.load(EXAMPLE) == UNO.default_description().__class__(
-        **{**UNO.default_description().__dict__, "path": str(EXAMPLE),
-           "digest": UNO.load(EXAMPLE).digest})
+            assert data[section][key] == default, f"{section}.{key}"
+    example, default = UNO.load(EXAMPLE), UNO.default_description()
+    assert example == replace(default, path=example.path, digest=example.digest)
     # the optional keys are there as comments
     for key in ("watchdog", "period", "fall_limit", "stby", "command"):
         assert re.search(rf"^# {key} = ", EXAMPLE.read_text(), re.M), key

@@ -72,11 +72,12 @@ def symbol(elf, name):
 
 
 def run(runner, elf, seconds, mode="mpu", n=0):
+    """(telemetry lines as (cycle, fields)), the TWI counts, the resets, the stack's peak."""
     out = subprocess.run([str(runner), str(elf), str(seconds), mode, str(n),
                           str(symbol(elf, "twsb_i2c_counts"))], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    lines, counts, resets = [], None, None
+    lines, counts, resets, stack = [], None, None, None
     for line in out.stdout.splitlines():
         words = line.split()
         if words[0] == "counts":
@@ -84,9 +85,11 @@ def run(runner, elf, seconds, mode="mpu", n=0):
                                "retries", "recoveries", "failed"), map(int, words[1:])))
         elif words[0] == "resets":
             resets = int(words[1])
+        elif words[0] == "stack":
+            stack = int(words[1])
         elif words[0] != "cycles" and len(words) == 17:
             lines.append((int(words[0]), [int(w) for w in words[1:]]))
-    return lines, counts, resets
+    return lines, counts, resets, stack
 
 
 @pytest.fixture(scope="module")
@@ -95,9 +98,10 @@ def paper(tmp_path_factory):
 
 
 def test_the_period_the_imu_and_the_start_sequence(runner, paper):
-    """Timer1: a line every 10 steps, 10 x 160,000 cycles apart; the MPU-6050 read every period without an
-    error; calibration (0.5 s) and the arming hold (0.5 s) pass, the robot is ARMED."""
-    lines, counts, resets = run(runner, paper, 2.0)
+    """Timer1: a line every 10 steps, 10 x 160,000 cycles apart; the MPU-6050 read every
+    period without an error; calibration (0.5 s) and the arming hold (0.5 s) pass, the robot
+    is ARMED."""
+    lines, counts, resets, stack = run(runner, paper, 2.0)
     assert len(lines) >= 15 and resets == 0
     ticks = [f[TICK] for _, f in lines]
     assert ticks == list(range(0, 10 * len(lines), 10))
@@ -113,10 +117,14 @@ def test_the_period_the_imu_and_the_start_sequence(runner, paper):
     assert counts == dict.fromkeys(counts, 0)
     # the step (IMU read, estimator, controller, safety, telemetry) within the 10 ms period
     assert max(f[CYCLES_MAX] for _, f in lines) < F_CPU // 100
+    # SRAM: the static part (avr-size's data + bss) and the stack's peak in the run fit 2 KiB
+    size = subprocess.run(["avr-size", str(paper)], check=True, capture_output=True,
+                          text=True).stdout.splitlines()[1].split()
+    assert int(size[1]) + int(size[2]) + stack < 2048 - 256, (size, stack)
 
 
 def test_a_nack_at_init_is_counted_and_retried(runner, paper):
-    lines, counts, _ = run(runner, paper, 1.2, "nack", 2)
+    lines, counts, _, _ = run(runner, paper, 1.2, "nack", 2)
     assert counts["nacks"] == 2 and counts["retries"] == 2 and counts["failed"] == 0
     assert lines[-1][1][SAFE] == 0 and lines[-1][1][BOARD] == 0
 
@@ -124,7 +132,7 @@ def test_a_nack_at_init_is_counted_and_retried(runner, paper):
 def test_an_absent_imu_is_an_init_fault_and_the_motors_stay_off(runner, paper):
     """Every try of WHO_AM_I NACKed: the board reports the IMU fault, the app latches SENSOR,
     and the steps go on at the period (a failing read stays within its deadline)."""
-    lines, counts, _ = run(runner, paper, 1.0, "absent")
+    lines, counts, _, _ = run(runner, paper, 1.0, "absent")
     assert counts["failed"] >= 1 and counts["nacks"] >= 3
     for _, f in lines:
         assert f[BOARD] & BOARD_IMU_FAULT and f[SAFE] & SAFE_SENSOR
@@ -135,7 +143,7 @@ def test_an_absent_imu_is_an_init_fault_and_the_motors_stay_off(runner, paper):
 def test_an_imu_that_vanishes_latches_the_sensor_fault(runner, paper):
     """Armed and reading, then the MPU stops answering at 1.3 s: each read fails its three
     tries within the deadline, and after imu.max_missed (1) held samples SENSOR latches."""
-    lines, counts, _ = run(runner, paper, 2.0, "vanish", 1300)
+    lines, counts, _, _ = run(runner, paper, 2.0, "vanish", 1300)
     before = [f for c, f in lines if c < 1.3 * F_CPU]
     after = [f for c, f in lines if c > 1.35 * F_CPU]
     assert before and after and before[-1][SAFE] == 0 and before[-1][STAGE] >= STAGE_ARMED
@@ -166,7 +174,7 @@ def test_the_watchdog_resets_a_hung_step_and_says_so(runner, tmp_path):
     """The AVR watchdog (64 ms for a 10 ms period) resets the chip when a step hangs; after the
     reset MCUSR's WDRF shows as the board status bit 4, and the steps start again."""
     elf = build(tmp_path / "hang", user_c=HANG)
-    lines, _, resets = run(runner, elf, 1.5)
+    lines, _, resets, _ = run(runner, elf, 1.5)
     assert resets == 1
     ticks = [f[TICK] for _, f in lines]
     restart = ticks.index(0, 1)
@@ -184,11 +192,11 @@ def test_the_observer_does_not_fit_5_ms_and_the_overrun_latches(runner, tmp_path
     5 ms period overruns and the safety layer latches OVERRUN; the complementary filter's
     step fits in 5 ms with no overrun."""
     observer = build(tmp_path / "observer", HOBBY)
-    lines, _, _ = run(runner, observer, 1.5)
+    lines, _, _, _ = run(runner, observer, 1.5)
     assert lines[-1][1][SAFE] & SAFE_OVERRUN and lines[-1][1][OVERRUNS] > 0
     text = EXAMPLE.read_text().replace('kind = "observer"', 'kind = "complementary"')
     complementary = build(tmp_path / "complementary", HOBBY, text)
-    lines, counts, _ = run(runner, complementary, 2.0)
+    lines, counts, _, _ = run(runner, complementary, 2.0)
     last = lines[-1][1]
     assert last[SAFE] == 0 and last[OVERRUNS] == 0 and last[STAGE] >= STAGE_ARMED
     assert max(f[CYCLES_MAX] for _, f in lines) < F_CPU // 200

@@ -61,7 +61,8 @@ def test_hostile_text_stays_text_in_every_target(tmp_path, text, monkeypatch):
     reference = generate_python(spec, controller)["twsb_controller_ref.py"]
     assert not (tmp_path / "MARKER").exists()
     for path, source in files.items():
-        if path.endswith((".c", ".h", ".ld")):   # payloads only inside comments
+        if path.endswith((".c", ".h", ".ld", ".ino")):   # payloads only inside comments (an
+            # Arduino sketch is C++: its block comments are C's)
             code = _code_lines(source)
             assert "#undef" not in code and "MARKER" not in code and "\u210e" not in code, path
         else:                                # Makefile: only in comment lines
