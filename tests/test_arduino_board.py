@@ -454,3 +454,42 @@ def test_registers_and_bits_match_the_data_sheet_and_avr_libc(tmp_path, robot):
         assert vectors <= set(AVR_VECTORS), vectors - set(AVR_VECTORS)
         tw = {w for w in words if w.startswith("TW_")} - {"TW_STATUS"}
         assert tw <= set(TWI_STATUS), tw - set(TWI_STATUS)
+
+
+@pytest.mark.avr
+def test_the_library_and_the_sketch_compile_as_an_arduino_build_would(tmp_path):
+    """Without arduino-builder or the Arduino core (not installed): the library's sources with
+    the core's C flags (gnu11, ARDUINO defined), the sketch as C++ (gnu++11) with the
+    prototypes the builder adds, linked with a stand-in for the core's main(), which calls
+    setup() and loop() as the core's does. This checks that the header reads as C++ and that
+    the library has no main() of its own; the core's own interrupts (Timer0) are not there."""
+    require_avr()
+    from conftest import require_tool
+    require_tool("avr-g++")
+    require_tool("avr-nm")
+    folder, _ = emitted(tmp_path)
+    subprocess.run(["make", "-s", "-C", str(folder), "arduino"], check=True)
+    src = folder / "arduino/libraries/TwsbRobot/src"
+    flags = ["-Os", "-mmcu=atmega328p", "-DF_CPU=16000000UL", "-DARDUINO=10819",
+             "-DARDUINO_AVR_UNO", "-DARDUINO_ARCH_AVR", "-Wall", "-Wextra", "-Werror",
+             "-ffunction-sections", "-fdata-sections", f"-I{src}"]
+    objects = []
+    for c in sorted(src.glob("*.c")):
+        objects.append(tmp_path / f"{c.stem}.o")
+        subprocess.run(["avr-gcc", "-std=gnu11", *flags, "-c", str(c), "-o", str(objects[-1])],
+                       check=True)
+    sketch = tmp_path / "twsb_robot.ino.cpp"       # what the builder makes of the .ino
+    sketch.write_text("#include <TwsbRobot.h>\nvoid setup(void);\nvoid loop(void);\n"
+                      + (folder / "arduino/twsb_robot/twsb_robot.ino").read_text())
+    core = tmp_path / "core_main.cpp"
+    core.write_text("void setup(void);\nvoid loop(void);\n"
+                    "int main(void) { setup(); for (;;) { loop(); } }\n")
+    for cpp in (sketch, core):
+        objects.append(cpp.with_suffix(".o"))
+        subprocess.run(["avr-g++", "-std=gnu++11", "-fno-exceptions", *flags, "-c", str(cpp),
+                        "-o", str(objects[-1])], check=True)
+    elf = tmp_path / "sketch.elf"
+    subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Wl,--gc-sections", *map(str, objects),
+                    "-lm", "-o", str(elf)], check=True)
+    nm = subprocess.run(["avr-nm", str(elf)], check=True, capture_output=True, text=True).stdout
+    assert " T twsb_robot_begin" in nm and " T __vector_11" in nm      # TIMER1_COMPA_vect
