@@ -313,7 +313,7 @@ def test_the_bare_build_fits_the_atmega328p(tmp_path, robot):
                           text=True)
     assert size.returncode == 0, size.stdout + size.stderr
     text, data, bss = map(int, size.stdout.splitlines()[1].split()[:3])
-    assert text + data <= chip.FLASH_BYTES - chip.BOOTLOADER_BYTES
+    assert text + data <= chip.FLASH_BYTES - chip.BOOTLOADER_BYTES["arduino-nano"]  # both fit
     assert data + bss <= chip.SRAM_BYTES - 512
     assert re.search(r"^flash \d+ of 32256 bytes, SRAM \d+ of 2048 bytes", size.stdout, re.M)
 
@@ -330,6 +330,7 @@ def test_the_nano_and_a_tb6612fng_build(tmp_path):
     assert "arduino:avr:nano" in files["twsb_robot.ino"]
     out = subprocess.run(["make", "-C", str(folder)], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+    assert "FLASH_BYTES = 30720" in (folder / "Makefile").read_text()    # the old bootloader
 
 
 def test_make_arduino_lays_out_a_library_and_a_sketch(tmp_path):

@@ -27,7 +27,9 @@ __all__ = ["Pin", "PINS", "NANO_ONLY", "PWM_OUTPUTS", "REFUSED_PWM", "INT_PINS",
 MCU = "atmega328p"            # avr-gcc -mmcu, avrdude -p m328p
 F_CPU_HZ = 16_000_000         # the Uno's and Nano's crystal (resonator on the Uno)
 FLASH_BYTES = 32 * 1024
-BOOTLOADER_BYTES = 512        # optiboot at the top of the Uno's flash (the Nano's old one: 2048)
+# The bootloader at the top of the flash: the Uno's optiboot (512 B: the IDE's 32,256-byte
+# sketch limit); a Nano may still have the old ATmegaBOOT (2,048 B), so its limit is that one's.
+BOOTLOADER_BYTES = {"arduino-uno": 512, "arduino-nano": 2048}
 SRAM_BYTES = 2 * 1024
 
 
