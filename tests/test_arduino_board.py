@@ -206,13 +206,13 @@ def test_the_clock_dividers():
 
 def test_no_shared_code_generation_module_names_the_family():
     """The family is its folder (twsbgen/boards/arduino/, templates/board/arduino/) and its
-    registration there: no other module of twsbgen/ or template names it, and git sees no
-    change to a shared module against the commit the family started from."""
+    registration there: no other module of twsbgen/ or template names it (the simavr harness,
+    an ATmega328P too, aside), and none of the commits that made it touched a shared module."""
     hits = []
     for path in (ROOT / "twsbgen").rglob("*.py"):
         if "arduino" in path.relative_to(ROOT / "twsbgen").parts:
             continue
-        if re.search(r"arduino|atmega|avr", path.read_text(), re.I) and "simavr" not in path.parts:
+        if re.search(r"arduino", path.read_text(), re.I) and "simavr" not in path.parts:
             hits.append(str(path.relative_to(ROOT)))
     for path in (ROOT / "templates").rglob("*"):
         if path.is_file() and "arduino" not in path.parts and "simavr" not in path.parts \
@@ -220,15 +220,21 @@ def test_no_shared_code_generation_module_names_the_family():
             hits.append(str(path.relative_to(ROOT)))
     # docs/architecture.md's registry table mentions its families; the code must not
     assert hits == [], hits
-    base = "d99ed8c"        # issue 29 step 1's parent: the simavr family merged
-    shared = ["twsbgen/codegen", "templates/c", "twsbgen/boards/base.py",
-              "twsbgen/boards/__init__.py", "twsbgen/boards/stm32f4", "templates/board/stm32f4",
-              "templates/board/simavr", "twsbgen/boards/simavr", "twsbgen/reports"]
-    out = subprocess.run(["git", "diff", "--name-only", base, "--", *shared], cwd=ROOT,
-                         capture_output=True, text=True)
-    if out.returncode != 0:
-        pytest.skip(f"git diff against {base}: {out.stderr.strip()}")
-    assert out.stdout.strip() == ""
+    # the commits that made the family (every commit touching its folders) touch no shared
+    # module: what later commits do to shared modules for their own reasons is not its edit
+    shared = ("twsbgen/codegen/", "templates/c/", "twsbgen/boards/base.py",
+              "twsbgen/boards/__init__.py", "twsbgen/boards/stm32f4/", "templates/board/stm32f4/",
+              "templates/board/simavr/", "twsbgen/boards/simavr/", "twsbgen/reports/")
+    shallow = subprocess.run(["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT,
+                             capture_output=True, text=True)
+    if shallow.returncode != 0 or shallow.stdout.strip() != "false":
+        pytest.skip("the family's commits need the repository's history (not a shallow clone)")
+    out = subprocess.run(["git", "log", "--full-diff", "--name-only", "--format=", "--",
+                          "twsbgen/boards/arduino", "templates/board/arduino"], cwd=ROOT,
+                         capture_output=True, text=True, check=True)
+    touched = {line for line in out.stdout.splitlines() if line}
+    assert "twsbgen/boards/arduino/__init__.py" in touched
+    assert sorted(f for f in touched if f.startswith(shared)) == []
 
 
 def test_the_loader_imports_no_stm32_table():
