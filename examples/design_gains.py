@@ -27,7 +27,7 @@ DESIGNS = [
     # design's (x3 to x4.5 at c2 = 1.5): the hobby robot then limit-cycles, the NXTway-GS falls.
     ("experiment.toml", 0.001, (100, 1, 10, 0.1), 0.1, 0.1, 0.3, 0.1, 1.0),
     ("nxtway_gs.toml", 0.004, (100, 1, 10, 0.1), 0.01, 0.5, 1.5, 0.1, 1.0),   # Yamamoto's 4 ms
-    ("hobby_12v.toml", 0.005, (100, 1, 10, 0.1), 0.01, 0.5, 1.5, 0.1, 1.0),
+    ("hobby_12v.toml", 0.01, (100, 1, 10, 0.1), 0.01, 0.5, 1.5, 0.1, 1.0),    # an Uno's 10 ms
 ]
 
 for robot, period, q, r, c1, c2, d1, d2 in DESIGNS:

@@ -297,7 +297,9 @@ def test_the_family_renders_its_own_and_the_shared_templates(tmp_path):
 
 
 def test_a_5_ms_period_is_timer1_at_f_cpu_over_8(tmp_path):
-    _, files = emitted(tmp_path, "hobby_12v")
+    from twsbgen.codegen.render import generate_c
+    gains = load_controller(HOBBY_GAINS).replace(period=0.005)     # the file's is 10 ms
+    files = generate_c(load_robot(HOBBY), gains, UNO, description=UNO.load(EXAMPLE))
     assert "#define TWSB_TIMER1_TOP 9999u" in files["twsb_board.h"]
     assert "wdt_enable(2);" in files["twsb_safety.c"]              # 64 ms >= 50 ms, 5 periods
 

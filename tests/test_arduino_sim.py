@@ -26,7 +26,7 @@ F_CPU = 16_000_000
 UNO = boards.get("arduino-uno")
 EXAMPLE = EXAMPLES / "board_arduino_uno.toml"
 PAPER = (EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml")        # 10 ms
-HOBBY = (EXAMPLES / "hobby_12v.toml", EXAMPLES / "hobby_12v_gains.toml")   # 5 ms
+HOBBY = (EXAMPLES / "hobby_12v.toml", EXAMPLES / "hobby_12v_gains.toml")   # 10 ms
 # telemetry fields (twsb_drivers.c): tick safe status pitch pitch_rate phi_l phi_r tau_l tau_r
 # cycles cycles_max overruns board_status stage gyro_bias cal_restarts
 TICK, SAFE, CYCLES, CYCLES_MAX, OVERRUNS, BOARD, STAGE = 0, 1, 9, 10, 11, 12, 13
@@ -188,14 +188,18 @@ def test_the_watchdog_resets_a_hung_step_and_says_so(runner, tmp_path):
 @pytest.mark.slow
 def test_the_observer_does_not_fit_5_ms_and_the_overrun_latches(runner, tmp_path):
     """The AVR's limit (docs/board.md): with the observer the step takes about 5 ms of soft
-    float (about 65,000 cycles of it the estimator, controller and checks), so hobby_12v's
-    5 ms period overruns and the safety layer latches OVERRUN; the complementary filter's
-    step fits in 5 ms with no overrun."""
-    observer = build(tmp_path / "observer", HOBBY)
+    float (about 65,000 cycles of it the estimator, controller and checks), so hobby_12v at a
+    5 ms period overruns and the safety layer latches OVERRUN (its shipped gains are for
+    10 ms, which fits); the complementary filter's step fits in 5 ms with no overrun."""
+    gains = tmp_path / "hobby_5ms.toml"
+    gains.write_text(HOBBY[1].read_text().replace("period = 0.01\n", "period = 0.005\n"))
+    assert load_controller(gains).period == 0.005
+    hobby = (HOBBY[0], gains)
+    observer = build(tmp_path / "observer", hobby)
     lines, _, _, _ = run(runner, observer, 1.5)
     assert lines[-1][1][SAFE] & SAFE_OVERRUN and lines[-1][1][OVERRUNS] > 0
     text = EXAMPLE.read_text().replace('kind = "observer"', 'kind = "complementary"')
-    complementary = build(tmp_path / "complementary", HOBBY, text)
+    complementary = build(tmp_path / "complementary", hobby, text)
     lines, counts, _, _ = run(runner, complementary, 2.0)
     last = lines[-1][1]
     assert last[SAFE] == 0 and last[OVERRUNS] == 0 and last[STAGE] >= STAGE_ARMED

@@ -141,7 +141,7 @@ def test_the_requirement_refuses_fragile_gains_and_passes_the_lqr_derived_ones(t
 
 
 # examples/design_gains.py's designs of the voltage robots: robot, period, q, r
-VOLTAGE_DESIGNS = [("hobby_12v", 0.005, (100, 1, 10, 0.1), 0.01),
+VOLTAGE_DESIGNS = [("hobby_12v", 0.01, (100, 1, 10, 0.1), 0.01),
                    ("nxtway_gs", 0.004, (100, 1, 10, 0.1), 0.01),
                    ("experiment", 0.001, (100, 1, 10, 0.1), 0.1)]
 
