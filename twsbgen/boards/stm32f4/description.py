@@ -19,7 +19,8 @@ import re
 from dataclasses import dataclass, field
 
 from ...errors import SpecError
-from ...spec import number, read_toml, table
+from ...spec import number, read_toml
+from ..files import imu_axes, merged, one_of, positive, sign, whole
 from .chip import (ALTERNATE, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS, I2C_BUSES, PIN,
                    PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
@@ -166,57 +167,6 @@ SECTIONS["control"] |= {"period", "fall_limit", "watchdog"}
 SECTIONS["motors"] |= {"command"}
 
 
-def _merged(data, path):
-    for key in data:
-        if key not in DEFAULTS and key != "description":
-            raise SpecError(path, key, f"unknown key (known: {', '.join(sorted(DEFAULTS))})")
-    out = {}
-    for key, default in DEFAULTS.items():
-        if not isinstance(default, dict):
-            out[key] = data.get(key, default)
-            continue
-        given = table(data, key, path, required=False)
-        for k in given:
-            if k not in SECTIONS[key]:
-                raise SpecError(path, f"{key}.{k}", f"unknown key (known: "
-                                f"{', '.join(sorted(SECTIONS[key]))})")
-        merged = dict(default)
-        for k, v in given.items():
-            if isinstance(default.get(k), dict):
-                if not isinstance(v, dict):
-                    raise SpecError(path, f"{key}.{k}", "expected a table")
-                for kk in v:
-                    if kk not in default[k]:
-                        raise SpecError(path, f"{key}.{k}.{kk}", "unknown key (known: "
-                                        f"{', '.join(sorted(default[k]))})")
-                merged[k] = {**default[k], **v}
-            else:
-                merged[k] = v
-        out[key] = merged
-    return out
-
-
-def _int(value, path, key, lo=None, hi=None):
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise SpecError(path, key, f"expected a whole number, got {value!r}")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise SpecError(path, key, f"{value} is outside {lo}..{hi}")
-    return value
-
-
-def _positive(value, path, key):
-    v = number(value, path, key)
-    if v <= 0:
-        raise SpecError(path, key, f"{v} must be positive")
-    return v
-
-
-def _choice(value, choices, path, key):
-    if value not in choices:
-        raise SpecError(path, key, f"{value!r} is not one of {', '.join(map(str, choices))}")
-    return value
-
-
 def _pin(value, path, key):
     if not isinstance(value, str) or not PIN.match(value):
         raise SpecError(path, key, f"{value!r} is not a pin name such as PB6 (PA0..PI15)")
@@ -231,32 +181,6 @@ def _af_pin(value, signal, path, key):
     return value
 
 
-def _sign(value, path, key):
-    if value not in (1, -1) or isinstance(value, bool):
-        raise SpecError(path, key, f"{value!r}: expected 1 or -1")
-    return value
-
-
-def _axes(imu, path):
-    chosen = {}
-    for role in ("forward", "left", "up"):
-        chosen[role] = _choice(imu[role], AXES, path, f"imu.{role}")
-    letters = [a[1] for a in chosen.values()]
-    if len(set(letters)) != 3:
-        raise SpecError(path, "imu.up", f"forward, left and up ({', '.join(chosen.values())}) "
-                        "must be three different IMU axes")
-    # A right-handed body frame (forward x left = up) needs a proper rotation of the IMU axes.
-    vec = {r: [(1 if a[0] == "+" else -1) if a[1] == c else 0 for c in "xyz"]
-           for r, a in chosen.items()}
-    f, l, u = vec["forward"], vec["left"], vec["up"]
-    cross = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]]
-    if cross != u:
-        raise SpecError(path, "imu.up", f"forward {chosen['forward']}, left {chosen['left']}, "
-                        f"up {chosen['up']} is a left-handed frame (a mirrored IMU?): up must "
-                        "be forward x left")
-    return chosen
-
-
 def _description_from(data, path, digest) -> Description:
     # The family first: another family's file would fail on its first foreign key, less clearly.
     mcu = data.get("mcu")
@@ -265,35 +189,35 @@ def _description_from(data, path, digest) -> Description:
         raise SpecError(path, "mcu.family", f"{family!r}: a board file for another family; the "
                         f"{FAMILY} loader reads only {FAMILY} files (choose the --board that "
                         "matches the file)")
-    d = _merged(data, path)
+    d = merged(data, path, DEFAULTS, SECTIONS)
     name = d["name"]
     if not isinstance(name, str) or not re.match(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z", name):
         raise SpecError(path, "name", f"{name!r} is not a name (letters, digits, _ and -)")
     mcu, control, imu, est, mot, tel = (d[k] for k in ("mcu", "control", "imu", "estimator",
                                                         "motors", "telemetry"))
-    hse = _int(mcu["hse_hz"], path, "mcu.hse_hz", 1)
-    sysclk = _int(mcu["sysclk_hz"], path, "mcu.sysclk_hz", 1)
+    hse = whole(mcu["hse_hz"], path, "mcu.hse_hz", 1)
+    sysclk = whole(mcu["sysclk_hz"], path, "mcu.sysclk_hz", 1)
     clock = solve_clock(hse, sysclk, path)
 
-    timer = _choice(control["timer"], CONTROL_TIMERS, path, "control.timer")
+    timer = one_of(control["timer"], CONTROL_TIMERS, path, "control.timer")
     period = None
     if "period" in control:
-        period = _positive(control["period"], path, "control.period")
+        period = positive(control["period"], path, "control.period")
         ticks = clock.timer_clock_hz(timer) * period
         if abs(ticks - round(ticks)) > 1e-6 * ticks:
             raise SpecError(path, "control.period", f"{period} s is not a whole number of "
                             f"{timer} clock cycles at {clock.timer_clock_hz(timer)} Hz")
     fall = None
     if "fall_limit" in control:
-        fall = _positive(control["fall_limit"], path, "control.fall_limit")
-    overruns = _int(control["max_overruns"], path, "control.max_overruns", 0, 1000)
-    safety = {k: _positive(control[k], path, f"control.{k}")
+        fall = positive(control["fall_limit"], path, "control.fall_limit")
+    overruns = whole(control["max_overruns"], path, "control.max_overruns", 0, 1000)
+    safety = {k: positive(control[k], path, f"control.{k}")
               for k in ("tilt_hold", "rearm_band", "rearm_hold", "arm_band", "arm_hold")}
     for k in ("rearm_band", "arm_band"):
         if safety[k] >= 0.5:
             raise SpecError(path, f"control.{k}", f"{safety[k]} rad is not upright (below 0.5 rad)")
     cal = d["calibration"]
-    calibration = {k: _positive(cal[k], path, f"calibration.{k}")
+    calibration = {k: positive(cal[k], path, f"calibration.{k}")
                    for k in ("time", "timeout", "gyro_motion", "accel_motion")}
     if calibration["timeout"] <= calibration["time"]:
         raise SpecError(path, "calibration.timeout", f"{calibration['timeout']} s leaves no time "
@@ -301,34 +225,34 @@ def _description_from(data, path, digest) -> Description:
     # IWDG at LSI / 32: 1 ms a count (nominal 32 kHz), 12-bit reload (RM0090 21.3, table 107)
     safety["watchdog"] = None
     if "watchdog" in control:
-        safety["watchdog"] = _positive(control["watchdog"], path, "control.watchdog")
+        safety["watchdog"] = positive(control["watchdog"], path, "control.watchdog")
         if not 0.002 <= safety["watchdog"] <= 4.0:
             raise SpecError(path, "control.watchdog", f"{safety['watchdog']} s is outside the "
                             "IWDG's 0.002-4 s at LSI / 32")
-    safety["imu_max_missed"] = _int(imu["max_missed"], path, "imu.max_missed", 0, 100)
+    safety["imu_max_missed"] = whole(imu["max_missed"], path, "imu.max_missed", 0, 100)
 
-    bus = _choice(imu["i2c"], I2C_BUSES, path, "imu.i2c")
+    bus = one_of(imu["i2c"], I2C_BUSES, path, "imu.i2c")
     scl = _af_pin(imu["scl"], f"{bus}_SCL", path, "imu.scl")
     sda = _af_pin(imu["sda"], f"{bus}_SDA", path, "imu.sda")
-    address = _int(imu["address"], path, "imu.address", 0x68, 0x69)
+    address = whole(imu["address"], path, "imu.address", 0x68, 0x69)
     position = imu["position"]
     if not isinstance(position, list) or len(position) != 3:
         raise SpecError(path, "imu.position", "expected [forward, left, up] in m")
     position = tuple(number(v, path, "imu.position") for v in position)
-    i2c_hz = _int(imu["i2c_hz"], path, "imu.i2c_hz", 10_000, 400_000)
+    i2c_hz = whole(imu["i2c_hz"], path, "imu.i2c_hz", 10_000, 400_000)
     if clock.pclk1_hz < (4_000_000 if i2c_hz > 100_000 else 2_000_000):
         raise SpecError(path, "imu.i2c_hz", f"PCLK1 {clock.pclk1_hz} Hz is too slow for "
                         f"{i2c_hz} Hz I2C (RM0090 27.6.2: >= 4 MHz for fast mode)")
-    axes = _axes(imu, path)
+    axes = imu_axes(imu, path, AXES)
     imu_spec = Imu(bus, scl, sda, address,
-                   _choice(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
-                   _choice(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
+                   one_of(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
+                   one_of(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
                    position, axes["forward"], axes["left"], axes["up"], i2c_hz)
 
-    kind = _choice(est["kind"], ESTIMATORS, path, "estimator.kind")
-    crossover = _positive(est["crossover_hz"], path, "estimator.crossover_hz")
-    cutoff = _positive(est["wheel_rate_cutoff_hz"], path, "estimator.wheel_rate_cutoff_hz")
-    kalman = {k: _positive(est[k], path, f"estimator.{k}") for k in ("q_angle", "q_bias", "r_angle")}
+    kind = one_of(est["kind"], ESTIMATORS, path, "estimator.kind")
+    crossover = positive(est["crossover_hz"], path, "estimator.crossover_hz")
+    cutoff = positive(est["wheel_rate_cutoff_hz"], path, "estimator.wheel_rate_cutoff_hz")
+    kalman = {k: positive(est[k], path, f"estimator.{k}") for k in ("q_angle", "q_bias", "r_angle")}
 
     used_timers = {timer: "control.timer"}
     encoders = {}
@@ -345,26 +269,26 @@ def _description_from(data, path, digest) -> Description:
         used_timers[t] = f"{key}.timer"
         encoders[side] = Encoder(t, _af_pin(e["a"], f"{t}_CH1", path, f"{key}.a"),
                                  _af_pin(e["b"], f"{t}_CH2", path, f"{key}.b"),
-                                 _int(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
-                                 _positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
-                                 _sign(e["sign"], path, f"{key}.sign"),
-                                 _choice(e["pull"], tuple(PULLS), path, f"{key}.pull"))
+                                 whole(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
+                                 positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
+                                 sign(e["sign"], path, f"{key}.sign"),
+                                 one_of(e["pull"], tuple(PULLS), path, f"{key}.pull"))
 
-    pwm_timer = _choice(mot["timer"], PWM_TIMERS, path, "motors.timer")
+    pwm_timer = one_of(mot["timer"], PWM_TIMERS, path, "motors.timer")
     if pwm_timer in used_timers:
         raise SpecError(path, "motors.timer", f"{pwm_timer} is already used by {used_timers[pwm_timer]}")
-    pwm_hz = _int(mot["pwm_hz"], path, "motors.pwm_hz", 1000, 100_000)
+    pwm_hz = whole(mot["pwm_hz"], path, "motors.pwm_hz", 1000, 100_000)
     tclk = clock.timer_clock_hz(pwm_timer)
     if tclk % pwm_hz or tclk // pwm_hz < 100:
         raise SpecError(path, "motors.pwm_hz", f"{pwm_hz} Hz does not divide the {pwm_timer} "
                         f"clock {tclk} Hz into a whole number of at least 100 steps")
     if tclk // pwm_hz > (1 << TIMERS[pwm_timer][1]):
         raise SpecError(path, "motors.pwm_hz", f"{pwm_hz} Hz is too slow for {pwm_timer}'s counter")
-    bridge = _choice(mot["h_bridge"], H_BRIDGES, path, "motors.h_bridge")
+    bridge = one_of(mot["h_bridge"], H_BRIDGES, path, "motors.h_bridge")
     motors, channels = {}, set()
     for side in ("left", "right"):
         m, key = mot[side], f"motors.{side}"
-        ch = _int(m["channel"], path, f"{key}.channel", 1, 4)
+        ch = whole(m["channel"], path, f"{key}.channel", 1, 4)
         if ch in channels:
             raise SpecError(path, f"{key}.channel", f"channel {ch} of {pwm_timer} is used twice")
         channels.add(ch)
@@ -375,30 +299,30 @@ def _description_from(data, path, digest) -> Description:
                             "direction pin(s) per motor")
         motors[side] = Motor(ch, _af_pin(m["pwm"], f"{pwm_timer}_CH{ch}", path, f"{key}.pwm"),
                              tuple(_pin(p, path, f"{key}.direction") for p in direction),
-                             _sign(m["sign"], path, f"{key}.sign"))
+                             sign(m["sign"], path, f"{key}.sign"))
     command = None
     if "command" in mot:
-        command = _choice(mot["command"], COMMANDS, path, "motors.command")
-    torque_model = {k: _positive(mot[k], path, f"motors.{k}")
+        command = one_of(mot["command"], COMMANDS, path, "motors.command")
+    torque_model = {k: positive(mot[k], path, f"motors.{k}")
                     for k in ("torque_constant", "back_emf_constant", "resistance")}
 
-    uart = _choice(tel["uart"], UARTS, path, "telemetry.uart")
+    uart = one_of(tel["uart"], UARTS, path, "telemetry.uart")
     board = Description(
         path=str(path), digest=digest, name=name, clock=clock, control_timer=timer,
         control_period=period, max_overruns=overruns, imu=imu_spec, estimator=kind,
         crossover_hz=crossover, wheel_rate_cutoff_hz=cutoff, kalman=kalman, fall_limit=fall,
         safety=safety,
         encoders=encoders, pwm_timer=pwm_timer, pwm_hz=pwm_hz, h_bridge=bridge,
-        supply_voltage=_positive(mot["supply_voltage"], path, "motors.supply_voltage"),
+        supply_voltage=positive(mot["supply_voltage"], path, "motors.supply_voltage"),
         command=command, torque_model=torque_model, motors=motors, uart=uart,
         uart_tx=_af_pin(tel["tx"], f"{uart}_TX", path, "telemetry.tx"),
         uart_rx=_af_pin(tel["rx"], f"{uart}_RX", path, "telemetry.rx"),
-        baud=_int(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
-        telemetry_every=_int(tel["every"], path, "telemetry.every", 1, 100_000),
+        baud=whole(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
+        telemetry_every=whole(tel["every"], path, "telemetry.every", 1, 100_000),
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
-        start_on=_choice(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
+        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
