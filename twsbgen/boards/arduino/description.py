@@ -23,7 +23,8 @@ import re
 from dataclasses import dataclass, field
 
 from ...errors import SpecError
-from ...spec import number, read_toml, table
+from ...spec import number, read_toml
+from ..files import imu_axes, merged, one_of, positive, sign, whole
 from . import chip
 
 __all__ = ["FAMILIES", "Description", "Imu", "Encoder", "Motor", "load", "default",
@@ -165,83 +166,6 @@ SECTIONS["motors"] |= {"command", "stby"}
 SIDES = ("left", "right")
 
 
-def _known(keys):
-    return ", ".join(sorted(keys))
-
-
-def _merged(data, path):
-    """The file's tables over the defaults; an unknown key, anywhere, refused."""
-    for key in data:
-        if key not in DEFAULTS and key != "description":
-            raise SpecError(path, key, f"unknown key (known: {_known(DEFAULTS)})")
-    out = {}
-    for key, default in DEFAULTS.items():
-        if not isinstance(default, dict):
-            out[key] = data.get(key, default)
-            continue
-        given = table(data, key, path, required=False)
-        merged = dict(default)
-        for k, v in given.items():
-            if k not in SECTIONS[key]:
-                raise SpecError(path, f"{key}.{k}", f"unknown key (known: {_known(SECTIONS[key])})")
-            if isinstance(default.get(k), dict):
-                if not isinstance(v, dict):
-                    raise SpecError(path, f"{key}.{k}", "expected a table")
-                for kk in v:
-                    if kk not in default[k]:
-                        raise SpecError(path, f"{key}.{k}.{kk}",
-                                        f"unknown key (known: {_known(default[k])})")
-                merged[k] = {**default[k], **v}
-            else:
-                merged[k] = v
-        out[key] = merged
-    return out
-
-
-def _whole(value, path, key, lo=None, hi=None):
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise SpecError(path, key, f"expected a whole number, got {value!r}")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise SpecError(path, key, f"{value} is outside {lo}..{hi}")
-    return value
-
-
-def _positive(value, path, key):
-    v = number(value, path, key)
-    if v <= 0:
-        raise SpecError(path, key, f"{v} must be positive")
-    return v
-
-
-def _one_of(value, choices, path, key):
-    if value not in choices:
-        raise SpecError(path, key, f"{value!r} is not one of {', '.join(map(str, choices))}")
-    return value
-
-
-def _sign(value, path, key):
-    if isinstance(value, bool) or value not in (1, -1):
-        raise SpecError(path, key, f"{value!r}: expected 1 or -1")
-    return value
-
-
-def _right_handed(imu, path):
-    """forward, left, up: three signed IMU axes of a proper rotation (forward x left = up)."""
-    chosen = {r: _one_of(imu[r], AXES, path, f"imu.{r}") for r in ("forward", "left", "up")}
-    if len({a[1] for a in chosen.values()}) != 3:
-        raise SpecError(path, "imu.up", f"forward, left and up ({', '.join(chosen.values())}) "
-                        "must be three different IMU axes")
-
-    def unit(a):
-        return tuple((1 if a[0] == "+" else -1) * (a[1] == c) for c in "xyz")
-    (f0, f1, f2), (l0, l1, l2) = unit(chosen["forward"]), unit(chosen["left"])
-    if (f1 * l2 - f2 * l1, f2 * l0 - f0 * l2, f0 * l1 - f1 * l0) != unit(chosen["up"]):
-        raise SpecError(path, "imu.up", f"forward {chosen['forward']}, left {chosen['left']}, "
-                        f"up {chosen['up']} is a left-handed frame (a mirrored IMU?): up must "
-                        "be forward x left")
-    return chosen
-
-
 def pin(value, family, path, key):
     """An Arduino pin name of ``family``'s board with a digital port; one line otherwise."""
     board = "Nano" if family == "arduino-nano" else "Uno"
@@ -275,7 +199,7 @@ def _fixed(value, want, role, path, key):
 
 
 def _control_period(value, path, key):
-    period = _positive(value, path, key)
+    period = positive(value, path, key)
     if chip.timer1_ctc(period) is None:
         raise SpecError(path, key, f"{period} s is not a period Timer1 makes exactly at "
                         f"{chip.F_CPU_HZ} Hz in CTC mode (a whole number of cycles that a "
@@ -293,39 +217,39 @@ def _description_from(data, path, digest, family) -> Description:
         raise SpecError(path, "mcu.family", f"{given!r}: a board file for another family; the "
                         f"{family} loader reads only {' and '.join(readable)} files (choose the "
                         "--board that matches the file)")
-    d = _merged(data, path)
+    d = merged(data, path, DEFAULTS, SECTIONS)
     name = d["name"]
     if not isinstance(name, str) or not re.match(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z", name):
         raise SpecError(path, "name", f"{name!r} is not a name (letters, digits, _ and -)")
     mcu, control, imu, est, mot, tel = (d[k] for k in ("mcu", "control", "imu", "estimator",
                                                         "motors", "telemetry"))
-    if _whole(mcu["clock_hz"], path, "mcu.clock_hz", 1) != chip.F_CPU_HZ:
+    if whole(mcu["clock_hz"], path, "mcu.clock_hz", 1) != chip.F_CPU_HZ:
         raise SpecError(path, "mcu.clock_hz", f"{mcu['clock_hz']} Hz: the Uno and the Nano run "
                         f"at {chip.F_CPU_HZ} Hz (their crystal), the only clock this family knows")
-    _one_of(control["timer"], ("Timer1",), path, "control.timer")
+    one_of(control["timer"], ("Timer1",), path, "control.timer")
     period = None
     if "period" in control:
         period = _control_period(control["period"], path, "control.period")
-    fall = _positive(control["fall_limit"], path, "control.fall_limit") \
+    fall = positive(control["fall_limit"], path, "control.fall_limit") \
         if "fall_limit" in control else None
-    overruns = _whole(control["max_overruns"], path, "control.max_overruns", 0, 1000)
-    safety = {k: _positive(control[k], path, f"control.{k}")
+    overruns = whole(control["max_overruns"], path, "control.max_overruns", 0, 1000)
+    safety = {k: positive(control[k], path, f"control.{k}")
               for k in ("tilt_hold", "rearm_band", "rearm_hold", "arm_band", "arm_hold")}
     for k in ("rearm_band", "arm_band"):
         if safety[k] >= 0.5:
             raise SpecError(path, f"control.{k}", f"{safety[k]} rad is not upright (below 0.5 rad)")
     safety["watchdog"] = None
     if "watchdog" in control:
-        wd = _positive(control["watchdog"], path, "control.watchdog")
+        wd = positive(control["watchdog"], path, "control.watchdog")
         ms = {round(v / 1000, 3): k for k, v in chip.WDT_TIMEOUTS_MS.items()}
         if round(wd, 3) not in ms:
             raise SpecError(path, "control.watchdog", f"{wd} s is not a timeout of the AVR "
                             "watchdog (s: " + ", ".join(f"{v / 1000:g}" for v in
                                                          chip.WDT_TIMEOUTS_MS.values()) + ")")
         safety["watchdog"] = wd
-    safety["imu_max_missed"] = _whole(imu["max_missed"], path, "imu.max_missed", 0, 100)
+    safety["imu_max_missed"] = whole(imu["max_missed"], path, "imu.max_missed", 0, 100)
     cal = d["calibration"]
-    calibration = {k: _positive(cal[k], path, f"calibration.{k}")
+    calibration = {k: positive(cal[k], path, f"calibration.{k}")
                    for k in ("time", "timeout", "gyro_motion", "accel_motion")}
     if calibration["timeout"] <= calibration["time"]:
         raise SpecError(path, "calibration.timeout", f"{calibration['timeout']} s leaves no time "
@@ -333,23 +257,23 @@ def _description_from(data, path, digest, family) -> Description:
 
     _fixed(imu["sda"], chip.TWI_SDA, "TWI SDA (PC4)", path, "imu.sda")
     _fixed(imu["scl"], chip.TWI_SCL, "TWI SCL (PC5)", path, "imu.scl")
-    address = _whole(imu["address"], path, "imu.address", 0x68, 0x69)
+    address = whole(imu["address"], path, "imu.address", 0x68, 0x69)
     position = imu["position"]
     if not isinstance(position, list) or len(position) != 3:
         raise SpecError(path, "imu.position", "expected [forward, left, up] in m")
     position = tuple(number(v, path, "imu.position") for v in position)
-    i2c_hz = _whole(imu["i2c_hz"], path, "imu.i2c_hz", 10_000, 400_000)
+    i2c_hz = whole(imu["i2c_hz"], path, "imu.i2c_hz", 10_000, 400_000)
     if chip.twi_bit_rate(i2c_hz) is None:
         raise SpecError(path, "imu.i2c_hz", f"{i2c_hz} Hz is not F_CPU / (16 + 2 TWBR) for a "
                         "whole TWBR in 10..255 (400000 and 100000 are)")
-    axes = _right_handed(imu, path)
+    axes = imu_axes(imu, path, AXES)
     imu_spec = Imu(address,
-                   _one_of(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
-                   _one_of(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
+                   one_of(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
+                   one_of(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
                    position, axes["forward"], axes["left"], axes["up"], i2c_hz)
 
-    kind = _one_of(est["kind"], ESTIMATORS, path, "estimator.kind")
-    kalman = {k: _positive(est[k], path, f"estimator.{k}") for k in ("q_angle", "q_bias", "r_angle")}
+    kind = one_of(est["kind"], ESTIMATORS, path, "estimator.kind")
+    kalman = {k: positive(est[k], path, f"estimator.{k}") for k in ("q_angle", "q_bias", "r_angle")}
 
     encoders = {}
     for side in SIDES:
@@ -361,13 +285,13 @@ def _description_from(data, path, digest, family) -> Description:
                 raise SpecError(path, f"{key}.{ch}", f"{p} has neither INT0/INT1 nor a "
                                 "pin-change interrupt")
             ab.append(p)
-        encoders[side] = Encoder(*ab, _whole(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
-                                 _positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
-                                 _sign(e["sign"], path, f"{key}.sign"),
-                                 _one_of(e["pull"], PULLS, path, f"{key}.pull"))
+        encoders[side] = Encoder(*ab, whole(e["counts_per_rev"], path, f"{key}.counts_per_rev", 1),
+                                 positive(e["gear_ratio"], path, f"{key}.gear_ratio"),
+                                 sign(e["sign"], path, f"{key}.sign"),
+                                 one_of(e["pull"], PULLS, path, f"{key}.pull"))
 
-    bridge = _one_of(mot["bridge"], BRIDGES, path, "motors.bridge")
-    pwm_hz = _positive(mot["pwm_hz"], path, "motors.pwm_hz")
+    bridge = one_of(mot["bridge"], BRIDGES, path, "motors.bridge")
+    pwm_hz = positive(mot["pwm_hz"], path, "motors.pwm_hz")
     if chip.timer2_pwm(pwm_hz) is None:
         raise SpecError(path, "motors.pwm_hz", f"{pwm_hz:g} Hz is not a Timer2 PWM frequency at "
                         f"{chip.F_CPU_HZ} Hz within 0.5 % (Hz: " + ", ".join(
@@ -386,13 +310,13 @@ def _description_from(data, path, digest, family) -> Description:
         motors[side] = Motor(pin(m["in1"], family, path, f"{key}.in1"),
                              pin(m["in2"], family, path, f"{key}.in2"),
                              pwm_pin(m["pwm"], family, path, f"{key}.pwm"),
-                             _sign(m["sign"], path, f"{key}.sign"))
-    command = _one_of(mot["command"], COMMANDS, path, "motors.command") \
+                             sign(m["sign"], path, f"{key}.sign"))
+    command = one_of(mot["command"], COMMANDS, path, "motors.command") \
         if "command" in mot else None
-    torque_model = {k: _positive(mot[k], path, f"motors.{k}")
+    torque_model = {k: positive(mot[k], path, f"motors.{k}")
                     for k in ("torque_constant", "back_emf_constant", "resistance")}
 
-    baud = _whole(tel["baud"], path, "telemetry.baud", 1200, 1_000_000)
+    baud = whole(tel["baud"], path, "telemetry.baud", 1200, 1_000_000)
     _, _, err = chip.uart_divisor(baud)
     if abs(err) > 0.025:
         raise SpecError(path, "telemetry.baud", f"{baud} baud is {100 * err:+.1f} % off at "
@@ -401,18 +325,18 @@ def _description_from(data, path, digest, family) -> Description:
     board = Description(
         path=str(path), digest=digest, name=name, family=family, control_period=period,
         max_overruns=overruns, imu=imu_spec, estimator=kind,
-        crossover_hz=_positive(est["crossover_hz"], path, "estimator.crossover_hz"),
-        wheel_rate_cutoff_hz=_positive(est["wheel_rate_cutoff_hz"], path,
+        crossover_hz=positive(est["crossover_hz"], path, "estimator.crossover_hz"),
+        wheel_rate_cutoff_hz=positive(est["wheel_rate_cutoff_hz"], path,
                                        "estimator.wheel_rate_cutoff_hz"),
         kalman=kalman, fall_limit=fall, safety=safety, encoders=encoders, bridge=bridge,
         stby=stby, pwm_hz=pwm_hz,
-        supply_voltage=_positive(mot["supply_voltage"], path, "motors.supply_voltage"),
+        supply_voltage=positive(mot["supply_voltage"], path, "motors.supply_voltage"),
         command=command, torque_model=torque_model, motors=motors, baud=baud,
-        telemetry_every=_whole(tel["every"], path, "telemetry.every", 1, 100_000),
+        telemetry_every=whole(tel["every"], path, "telemetry.every", 1, 100_000),
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
-        start_on=_one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
+        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
