@@ -81,7 +81,7 @@ class QemuFirmware:
             os.mkfifo(path)
         self.timeout = timeout
         elf = str((folder / recipe.elf).resolve())
-        self.process = subprocess.Popen([*recipe.emulator, "-kernel", elf],
+        self.process = subprocess.Popen(recipe.command(folder.resolve(), elf),
                                         cwd=self.work, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.PIPE, text=True)
         # The firmware opens pil_in, then pil_out: open them in the same order.

@@ -24,12 +24,22 @@ __all__ = ["Board", "PilRecipe"]
 class PilRecipe:
     """How processor-in-the-loop runs a family's emitted folder: ``make <target>`` builds
     ``elf``, which ``emulator`` (a command line, the ELF appended after -kernel) boots;
-    ``tools``: the programs that takes, ``install``: how to get them (for the error)."""
+    ``tools``: the programs that takes, ``install``: how to get them (for the error).
+    ``argv``: instead, the whole command line, each word a format string of ``elf`` and
+    ``folder`` (absolute paths: the ELF, the built folder), e.g. a host runner the target
+    built: ("{folder}/runner", "{elf}"). Either way it runs in the folder of the pipes."""
     target: str
     elf: str
     emulator: tuple
     tools: tuple
     install: str
+    argv: tuple | None = None
+
+    def command(self, folder, elf) -> list:
+        """The emulator's command line for the built ``folder`` and its ``elf``."""
+        if self.argv is None:
+            return [*self.emulator, "-kernel", str(elf)]
+        return [word.format(elf=str(elf), folder=str(folder)) for word in self.argv]
 
 
 class Board:
