@@ -38,7 +38,7 @@ __all__ = ["pil"]
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
 def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, faults,
         out):
-    """Run the emulated firmware (QEMU netduinoplus2) against the CasADi plant.
+    """Run the emulated firmware (the board family's emulator) against the CasADi plant.
 
     \b
     Each control period the plant's state goes through the IMU and encoder model to the
@@ -47,8 +47,9 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     Python references (SIL) runs alongside: the command prints both verdicts, how far the
     firmware's commands are from the references' on the same samples (exit 1 beyond 1e-5),
     the largest PIL-SIL difference of the plant's pitch and position, and the instructions per
-    period against the period's budget at SYSCLK. Needs arm-none-eabi-gcc, make and
-    qemu-system-arm.
+    period against the period's budget at SYSCLK. Needs the family's tools: for stm32f4
+    arm-none-eabi-gcc, make and qemu-system-arm (QEMU netduinoplus2); for the ATmega328P
+    boards avr-gcc, make, cc and libsimavr (simavr).
     """
     from ..app.pil import PilOptions, parse_faults, pil as run, pil_family
     from ..reports.pil import summary_lines
