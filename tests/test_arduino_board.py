@@ -379,7 +379,8 @@ def test_make_arduino_lays_out_a_library_and_a_sketch(tmp_path):
 # 22-2, 22-3). Every register, bit and vector name the firmware uses must be here.
 AVR_REGISTERS = {
     "PINB": 0x23, "DDRB": 0x24, "PORTB": 0x25, "PINC": 0x26, "DDRC": 0x27, "PORTC": 0x28,
-    "PIND": 0x29, "DDRD": 0x2A, "PORTD": 0x2B, "TIFR1": 0x36, "PCIFR": 0x3B, "EIFR": 0x3C,
+    "PIND": 0x29, "DDRD": 0x2A, "PORTD": 0x2B, "TIFR1": 0x36, "GPIOR0": 0x3E, "GPIOR1": 0x4A,
+    "GPIOR2": 0x4B, "PCIFR": 0x3B, "EIFR": 0x3C,
     "EIMSK": 0x3D, "MCUSR": 0x54, "SREG": 0x5F, "WDTCSR": 0x60, "PCICR": 0x68, "EICRA": 0x69,
     "PCMSK0": 0x6B, "PCMSK1": 0x6C, "PCMSK2": 0x6D, "TIMSK1": 0x6F, "TCCR1A": 0x80,
     "TCCR1B": 0x81, "TCNT1": 0x84, "OCR1A": 0x88, "TCCR2A": 0xB0, "TCCR2B": 0xB1,

@@ -14,9 +14,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import register
-from ..base import Board
+from ..base import Board, PilRecipe
 
-__all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED"]
+__all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED", "PIL_SIMAVR"]
 
 # The family's own templates (templates/board/arduino/), and the ones it shares by path: the
 # stm32f4 family's chip-neutral ones (the control step, the safety layer's header, the
@@ -24,10 +24,19 @@ __all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED"]
 # safety layer's portable part from its template (.context.safety_logic).
 OWN = tuple((f"arduino/{name}.j2", name) for name in (
     "Makefile", "twsb_board.h", "twsb_board.c", "twsb_drivers.c", "twsb_safety.c",
-    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties"))
+    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_io_pil.c",
+    "twsb_pil_simavr.c"))
 SHARED = tuple((f"stm32f4/{name}.j2", name) for name in (
     "twsb_app.c", "twsb_safety.h", "twsb_estimator.h", "twsb_estimator.c",
     "twsb_trajectory.h", "twsb_trajectory.c")) + (("simavr/twsb_fmaf_avr.c.j2", "twsb_fmaf_avr.c"),)
+
+# Processor in the loop: make pil-simavr builds twsb_pil.elf (the firmware, its drivers replaced
+# by twsb_io_pil.c's mailbox) and the host runner twsb_pil_simavr (libsimavr), which runs it on
+# simavr's ATmega328P and bridges pil_in/pil_out to the mailbox, one line per Timer1 period.
+PIL_SIMAVR = PilRecipe(
+    target="pil-simavr", elf="twsb_pil.elf", emulator=("twsb_pil_simavr",),
+    argv=("{folder}/twsb_pil_simavr", "{elf}"), tools=("make", "avr-gcc", "cc"),
+    install="apt-get install gcc-avr avr-libc simavr libsimavr-dev make gcc")
 
 
 class Arduino(Board):
@@ -35,6 +44,9 @@ class Arduino(Board):
 
     templates = OWN + SHARED
     user_files = (("stm32f4/twsb_user.c.j2", "twsb_user.c"),)
+    # the estimator's float32 reference, which SIL's and PIL's FirmwareReference runs
+    python_templates = (("python/twsb_estimator_ref.py.j2", "twsb_estimator_ref.py"),)
+    pil = PIL_SIMAVR
     build_hint = ("make          # twsb_firmware.elf, .hex (avr-gcc); make size; "
                   "make flash PORT=/dev/ttyACM0; make arduino: library + sketch")
 

@@ -96,6 +96,12 @@ class Motor:
 
 
 @dataclass(frozen=True)
+class Clock:
+    """The ATmega328P's clock (Hz): the crystal, no prescaler."""
+    sysclk_hz: int
+
+
+@dataclass(frozen=True)
 class Description:
     """A validated Arduino Uno/Nano board file (see the module docstring); SI units.
     ``family``: the registered family that renders it (arduino-uno or arduino-nano)."""
@@ -127,6 +133,12 @@ class Description:
     calibration: dict = field(default_factory=dict)
     start_on: str = "command"
     warnings: tuple = ()
+
+    @property
+    def clock(self):
+        """The CPU clock, as the stm32f4 description names it (sysclk_hz): what PIL's cycle
+        budget per period and its report count against."""
+        return Clock(chip.F_CPU_HZ)
 
     def period(self, controller) -> float:
         """The control period (s): the board's, which must equal the controller's."""

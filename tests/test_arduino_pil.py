@@ -1,0 +1,130 @@
+"""Processor in the loop on the Arduino Uno: the arduino family's firmware on simavr's
+ATmega328P (16 MHz) against the CasADi plant, as `twsbgen pil` runs the stm32f4 one in QEMU.
+
+`make pil-simavr` builds twsb_pil.elf (the firmware with twsb_io_pil.c for its drivers: the
+sensor sample from a mailbox in SRAM, the step's record back, at markers on GPIOR0) and the
+host runner twsb_pil_simavr (libsimavr), which bridges the pipes pil_in/pil_out of
+twsbgen.pil.QemuFirmware to that mailbox; Timer1's compare interrupt runs the real step every
+period. twsbgen.pil.run_pil closes the loop and runs SIL (sil.FirmwareReference) beside it.
+"""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES, require_file, require_tool
+from twsbgen import boards, pil, sil
+from twsbgen.spec import load_controller, load_robot
+
+SIMAVR_HEADER = "/usr/include/simavr/sim_avr.h"
+UNO = boards.get("arduino-uno")
+BOARD_FILE = EXAMPLES / "board_arduino_uno.toml"
+ROBOTS = {"paper": ("paper_sim.toml", "anpd_gains.toml"),          # 10 ms
+          "hobby": ("hobby_12v.toml", "hobby_12v_gains.toml")}     # 10 ms
+PERIOD = 0.01
+
+pytestmark = pytest.mark.avr
+
+
+def require_simavr():
+    for tool in ("avr-gcc", "make", "cc"):
+        require_tool(tool)
+    require_file(SIMAVR_HEADER, "libsimavr-dev")
+
+
+_MODELS = {}
+
+
+def robot(name):
+    """(model, controller, description) of a robot on the example Uno board file."""
+    if name not in _MODELS:
+        from twsbgen.model import derive
+        spec, gains = ROBOTS[name]
+        _MODELS[name] = (derive(load_robot(EXAMPLES / spec)), load_controller(EXAMPLES / gains),
+                         UNO.load(BOARD_FILE))
+    return _MODELS[name]
+
+
+def test_the_recipe_builds_the_firmware_and_its_runner(tmp_path):
+    """The family's PIL recipe: make pil-simavr, the runner's command line from {folder} and
+    {elf}; the PIL build leaves the flashed one's objects alone (its own pil_*.o)."""
+    require_simavr()
+    from twsbgen.codegen.render import generate_c
+    recipe = UNO.pil
+    assert recipe is boards.get("arduino-nano").pil and recipe.target == "pil-simavr"
+    assert recipe.command("/f", "/f/twsb_pil.elf") == ["/f/twsb_pil_simavr", "/f/twsb_pil.elf"]
+    model_spec = load_robot(EXAMPLES / ROBOTS["paper"][0])
+    files = generate_c(model_spec, load_controller(EXAMPLES / ROBOTS["paper"][1]), UNO,
+                       description=UNO.load(BOARD_FILE))
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    out = subprocess.run(["make", "-s", "-C", str(tmp_path), "pil-simavr"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "twsb_pil.elf").exists() and (tmp_path / "twsb_pil_simavr").exists()
+    assert not (tmp_path / "twsb_drivers.o").exists() and (tmp_path / "pil_twsb_app.o").exists()
+    nm = subprocess.run(["avr-nm", str(tmp_path / "twsb_pil.elf")], capture_output=True,
+                        text=True, check=True).stdout
+    assert "twsb_pil_box" in nm and "twsb_i2c_once" not in nm     # the mailbox, not the TWI
+
+
+@pytest.mark.slow
+def test_a_dead_imu_stops_the_motors_within_2_periods(tmp_path):
+    """`twsbgen pil --board arduino-uno --fault imu-zero@1.5` (the paper robot armed and let go
+    at 0.98 s): the firmware in simavr latches SENSOR on the 2nd zero sample (1.51 s), both
+    commands 0 from then on; PIL's safe bits equal SIL's period by period; pil.json and pil.csv
+    are written by the report as for the stm32f4."""
+    require_simavr()
+    from click.testing import CliRunner
+    from twsbgen.cli import cli
+    spec, gains = ROBOTS["paper"]
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, [
+        "pil", str(EXAMPLES / spec), "--controller", str(EXAMPLES / gains), "--board",
+        "arduino-uno", "--board-file", str(BOARD_FILE), "--duration", "1.0", "--fault",
+        "imu-zero@1.5", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "pil.json").read_text())
+    assert summary["agree"] and summary["max_command_difference"] == 0.0
+    assert summary["max_pitch_difference"] == 0.0
+    assert summary["sysclk_hz"] == 16_000_000 and summary["budget_cycles"] == 160_000
+    assert summary["instructions"]["max"] < 160_000 and summary["overruns"] == 0
+    rows = [line.split(",") for line in (out / "pil.csv").read_text().splitlines()[1:]]
+    t = np.array([float(r[0]) for r in rows])
+    safe = np.array([int(r[8]) for r in rows])
+    torque = np.array([[float(r[6]), float(r[7])] for r in rows])
+    k = int(round(1.5 / PERIOD))
+    assert t[k] == pytest.approx(1.5)
+    first = int(np.nonzero(safe)[0][0])
+    assert first - k + 1 <= 2 and safe[first] == sil.SAFE_SENSOR       # within 2 periods
+    assert np.all(safe[first:] == sil.SAFE_SENSOR) and np.all(torque[first:] == 0)
+    assert np.any(torque[:first] != 0)
+
+
+RUNS = [(name, case, pulse) for name in ROBOTS for case, pulse in (("1", "printed"),
+                                                                   ("2", "gravity_23deg"))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, case, pulse", RUNS)
+def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
+    """30 s of case 1, and of case 2 under the gravity_23deg pulse, on the paper robot and the
+    hobby robot: the firmware in simavr keeps the robot up with no safe bit and no overrun
+    (settled or not: docs/board.md has the verdicts, the same in PIL and SIL); its
+    commands equal the references' on the same samples (run_pil's check) and the closed loops
+    agree with SIL (the same start, safe bits and stages; pitch within the sensors' parting)."""
+    require_simavr()
+    model, ctrl, board = robot(name)
+    run = pil.run_pil(model, ctrl, board, case=case, duration=30.0, pulse=pulse, work=tmp_path)
+    r, s = run.pil, run.sil
+    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    assert r.release == s.release and r.release is not None
+    assert not r.safe.any() and not r.metrics["fallen"] and run.overruns == 0
+    assert not sil.verdict(r).startswith(("FELL", "NOT ARMED")), sil.verdict(r)
+    assert sil.verdict(r).split(" (")[0] == sil.verdict(s).split(" (")[0]
+    n = min(len(r.t), len(s.t))
+    assert np.array_equal(r.safe[:n], s.safe[:n]) and np.array_equal(r.stage[:n], s.stage[:n])
+    assert run.max_pitch_difference <= 0.05
+    assert r.cycles.max() < run.budget
