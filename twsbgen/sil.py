@@ -411,6 +411,7 @@ class FirmwareReference:
         self.fall_limit = np.float32(board.fall_limit if board.fall_limit is not None
                                      else controller.fall_limit)
         self.max_overruns = board.max_overruns
+        self.overrun_nests = bool(getattr(board, "overrun_nests", False))  # a nesting interrupt
         self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
         self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
         self.safety = SafetyReference(files["twsb_safety.h"], self.fall_limit, controller.period)
@@ -446,7 +447,9 @@ class FirmwareReference:
         return {k: eval(code, env) for k, code in self._segment.items()}
 
     def step(self, sensors):
-        if self.overrun_pending:        # twsb_app_overrun ran after the last step returned
+        late = sensors.get("event", 0) == EVENT_OVERRUN
+        # twsb_app_overrun: after the last step returned, or nested in this late one
+        if self.overrun_pending or (late and self.overrun_nests):
             self.overrun_pending = False
             self.overruns += 1
             if self.overruns > self.max_overruns:
@@ -466,7 +469,7 @@ class FirmwareReference:
         ref = self.reference(self.safety.move_time(self.tick))
         cmd = self.controller.step(m, ref)
         self.safe |= self.safety.outputs(m, int(cmd["status"]))
-        if sensors.get("event", 0) == EVENT_OVERRUN:
+        if late and not self.overrun_nests:
             self.overrun_pending = True
         self.tick += 1
         stage = self.safety.stage
