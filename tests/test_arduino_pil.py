@@ -128,3 +128,45 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
     assert np.array_equal(r.safe[:n], s.safe[:n]) and np.array_equal(r.stage[:n], s.stage[:n])
     assert run.max_pitch_difference <= 0.05
     assert r.cycles.max() < run.budget
+
+
+# The stm32f4's fault table (tests/test_safety.py) on the Uno: kind, run (s), the safe bits and
+# the period (from the fault's first sample) they latch in. The overrun latches a period earlier
+# than on the F4 (docs/board.md): the AVR's control interrupt nests, so the late step itself
+# counts the missed compare, and SIL's mirror does the same (the description's overrun_nests).
+FAULTS = [
+    ("imu-zero@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-nan@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("imu-stuck@1.5", 1.0, sil.SAFE_SENSOR, 3),
+    ("i2c-nack@1.5", 1.0, sil.SAFE_SENSOR, 2),
+    ("i2c-hang@1.5", 0.7, sil.SAFE_SENSOR, 2),
+    ("overrun@1.5", 1.0, sil.SAFE_OVERRUN, 1),
+    ("encoder-stuck@1.5", 2.0, 0, None),
+    ("imu-nan@1.5-1.51", 1.5, 0, None),
+    ("i2c-nack@1.5-1.51", 1.5, 0, None),
+    ("imu-zero@0", 1.0, sil.SAFE_SENSOR, 2),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault, duration, bits, period", FAULTS)
+def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
+    """The kinds of `--fault` in simavr PIL: the latch, its period and the commands 0 after;
+    PIL's safe bits equal SIL's period by period."""
+    require_simavr()
+    model, ctrl, board = robot("paper")
+    faults = [sil.parse_fault(fault)]
+    run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path,
+                      faults=faults)
+    r, k = run.pil, int(round(faults[0].start / PERIOD))
+    n = min(len(r.safe), len(run.sil.safe))
+    assert np.array_equal(r.safe[:n], run.sil.safe[:n])
+    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    latched = np.nonzero(r.safe)[0]
+    if not bits:
+        assert len(latched) == 0 and abs(r.pitch).max() < 0.8
+        return
+    first = int(latched[0])
+    assert r.safe[first] == bits and np.all(r.safe[first:] != 0)
+    assert first - k + 1 == period
+    assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)

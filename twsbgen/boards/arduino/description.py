@@ -134,6 +134,10 @@ class Description:
     start_on: str = "command"
     warnings: tuple = ()
 
+    # twsb_board.c's Timer1 compare interrupt is ISR_NOBLOCK: a compare during a late step
+    # nests and counts the overrun in that step (sil.FirmwareReference mirrors it)
+    overrun_nests = True
+
     @property
     def clock(self):
         """The CPU clock, as the stm32f4 description names it (sysclk_hz): what PIL's cycle
