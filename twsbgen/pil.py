@@ -61,7 +61,8 @@ def _clean_env():
 
 class QemuFirmware:
     """The firmware in ``folder`` (emit-c output) built and run as ``recipe`` (a family's
-    PilRecipe) says, from ``work``; step(sensors) has FirmwareReference's interface, plus the
+    PilRecipe) says, from ``work``: in QEMU for stm32f4, or whatever emulator the recipe's
+    command line starts (PilRecipe.command), as long as it speaks the pipes' protocol; step(sensors) has FirmwareReference's interface, plus the
     step's instruction count ("cycles"). ``timeout``: seconds to wait for any one line."""
 
     def __init__(self, folder, work, recipe, timeout=120.0):
@@ -81,7 +82,7 @@ class QemuFirmware:
             os.mkfifo(path)
         self.timeout = timeout
         elf = str((folder / recipe.elf).resolve())
-        self.process = subprocess.Popen([*recipe.emulator, "-kernel", elf],
+        self.process = subprocess.Popen(recipe.command(folder.resolve(), elf),
                                         cwd=self.work, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.PIPE, text=True)
         # The firmware opens pil_in, then pil_out: open them in the same order.
