@@ -62,8 +62,9 @@ def _clean_env():
 class QemuFirmware:
     """The firmware in ``folder`` (emit-c output) built and run as ``recipe`` (a family's
     PilRecipe) says, from ``work``: in QEMU for stm32f4, or whatever emulator the recipe's
-    command line starts (PilRecipe.command), as long as it speaks the pipes' protocol; step(sensors) has FirmwareReference's interface, plus the
-    step's instruction count ("cycles"). ``timeout``: seconds to wait for any one line."""
+    command line starts (PilRecipe.command), as long as it speaks the pipes' protocol.
+    step(sensors) has FirmwareReference's interface, plus the step's instruction count
+    ("cycles"). ``timeout``: seconds to wait for any one line."""
 
     def __init__(self, folder, work, recipe, timeout=120.0):
         for tool in recipe.tools:
