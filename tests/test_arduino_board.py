@@ -503,3 +503,36 @@ def test_the_library_and_the_sketch_compile_as_an_arduino_build_would(tmp_path):
                     "-lm", "-o", str(elf)], check=True)
     nm = subprocess.run(["avr-nm", str(elf)], check=True, capture_output=True, text=True).stdout
     assert " T twsb_robot_begin" in nm and " T __vector_11" in nm      # TIMER1_COMPA_vect
+
+
+# arduino-core-avr's core source: the file Debian's gcc-avr 5.4 stops in without the define
+ARDUINO_CORE = "/usr/share/arduino/hardware/arduino/avr/cores/arduino/WString.cpp"
+
+
+@pytest.mark.avr
+@pytest.mark.slow
+@pytest.mark.parametrize("robot, board", [("paper", "arduino-uno"), ("hobby_12v", "arduino-uno"),
+                                          ("paper", "arduino-nano")])
+def test_arduino_builder_builds_the_sketch_with_the_core(tmp_path, robot, board):
+    """make sketch: the IDE's builder (Debian's arduino-builder and arduino-core-avr) compiles
+    the library and the sketch with the Arduino core, Serial and millis included, for the
+    board's FQBN, within its flash and SRAM (without the Makefile's DECIMAL_DIG define the
+    core's WString.cpp does not compile with gcc-avr 5.4: docs/board.md)."""
+    from conftest import require_file, require_tool
+    require_avr()
+    require_tool("arduino-builder")
+    require_file(ARDUINO_CORE, "arduino-core-avr")
+    folder, _ = emitted(tmp_path, robot, boards.get(board))
+    out = subprocess.run(["make", "-s", "-C", str(folder), "sketch"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    used = re.search(r"Sketch uses (\d+) bytes \(\d+%\) of program storage space\. Maximum is "
+                     r"(\d+) bytes", out.stdout)
+    ram = re.search(r"Global variables use (\d+) bytes .* Maximum is (\d+) bytes", out.stdout)
+    assert used and ram, out.stdout
+    assert int(used.group(1)) <= int(used.group(2)) == FLASH_LIMIT[board]
+    assert int(ram.group(1)) + 512 <= int(ram.group(2)) == 2048      # room for the stack
+    assert (folder / "arduino/build/twsb_robot.ino.hex").stat().st_size > 0
+
+
+FLASH_LIMIT = {"arduino-uno": 32256, "arduino-nano": 30720}   # boards.txt's upload.maximum_size

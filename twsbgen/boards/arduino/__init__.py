@@ -48,7 +48,8 @@ class Arduino(Board):
     python_templates = (("python/twsb_estimator_ref.py.j2", "twsb_estimator_ref.py"),)
     pil = PIL_SIMAVR
     build_hint = ("make          # twsb_firmware.elf, .hex (avr-gcc); make size; "
-                  "make flash PORT=/dev/ttyACM0; make arduino: library + sketch")
+                  "make flash PORT=/dev/ttyACM0; make arduino: library + sketch; "
+                  "make sketch: arduino-builder's build of it")
 
     def __init__(self, name, summary):
         self.name = name

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 __all__ = ["Pin", "PINS", "NANO_ONLY", "PWM_OUTPUTS", "REFUSED_PWM", "INT_PINS", "PCINT_GROUPS",
            "TWI_SDA", "TWI_SCL", "UART_RX", "UART_TX", "F_CPU_HZ", "TIMER1_PRESCALERS",
            "timer1_ctc", "timer2_pwm", "TIMER2_PWM", "twi_bit_rate", "uart_divisor",
-           "WDT_TIMEOUTS_MS", "MCU", "SRAM_BYTES", "FLASH_BYTES", "BOOTLOADER_BYTES"]
+           "WDT_TIMEOUTS_MS", "MCU", "SRAM_BYTES", "FLASH_BYTES", "BOOTLOADER_BYTES", "FQBN"]
 
 MCU = "atmega328p"            # avr-gcc -mmcu, avrdude -p m328p
 F_CPU_HZ = 16_000_000         # the Uno's and Nano's crystal (resonator on the Uno)
@@ -31,6 +31,9 @@ FLASH_BYTES = 32 * 1024
 # sketch limit); a Nano may still have the old ATmegaBOOT (2,048 B), so its limit is that one's.
 BOOTLOADER_BYTES = {"arduino-uno": 512, "arduino-nano": 2048}
 SRAM_BYTES = 2 * 1024
+# arduino-builder's board names (arduino-core-avr's boards.txt): the Nano with the old
+# ATmegaBOOT, as BOOTLOADER_BYTES assumes
+FQBN = {"arduino-uno": "arduino:avr:uno", "arduino-nano": "arduino:avr:nano:cpu=atmega328old"}
 
 
 @dataclass(frozen=True)

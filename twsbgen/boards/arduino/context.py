@@ -168,6 +168,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "mcu": chip.MCU, "f_cpu_hz": chip.F_CPU_HZ,
         "flash_bytes": chip.FLASH_BYTES, "sram_bytes": chip.SRAM_BYTES,
         "bootloader_bytes": chip.BOOTLOADER_BYTES[board.family],
+        "fqbn": chip.FQBN[board.family],
         "control_period_s": c_float_literal(period),
         "timer1_prescaler": prescaler, "timer1_cs": cs1, "timer1_ocr1a": ocr1a,
         "max_overruns": board.max_overruns, "fall_limit": c_float_literal(fall),
