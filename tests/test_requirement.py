@@ -285,6 +285,54 @@ def test_sets_that_miss_the_margins_rank_below_every_set_that_keeps_them(paper_m
     assert [r for r, _ in loose.fitnesses(gains)] == [0.0, 0.0]
 
 
+# NPD sets on the paper robot (kp1, kd1, kp2, kd2): one that settles in the goal runs (the first
+# design-set tune ranked by them, examples/tuned_npd.toml), and the tune before them, whose outer
+# loop's unbounded gain at e = 0 cycles 0.26 rad p-p.
+NPD_SETTLES = dict(kp1=0.0237697, kd1=0.137532, kp2=3.15863, kd2=3.34019)
+NPD_CYCLES = dict(kp1=0.00321033, kd1=146.549, kp2=3.90701, kd2=4.17963)
+
+
+@pytest.mark.slow
+def test_a_law_without_a_linear_form_is_ranked_by_its_goal_runs(paper_model):
+    """NPD has no margins: tune ranks it by the goal runs (analysis.goals), a set that settles
+    under noise and from the tilt in class 0, a cycling one in [2, 3), a falling one near 3,
+    whatever their J; each deficit is its runs' sum, checked here against single runs."""
+    from twsbgen import tune as T
+    from twsbgen.analysis import BandStability, RunGoals, goal_scenarios
+    from twsbgen.analysis.goals import FALL_DEFICIT, SWING_CAP
+    from twsbgen.simulate import ClosedLoop
+    from twsbgen.spec import load_controller
+    npd = load_controller(EXAMPLES / "paper_ga_gains.toml", law="npd")
+    loop = ClosedLoop(paper_model, npd, compile=True)
+    goals = RunGoals(loop)
+    # settles, cycles, drifts (no outer loop), falls
+    sets = [NPD_SETTLES, NPD_CYCLES, dict(NPD_SETTLES, kp1=0.0, kd1=0.0),
+            dict(NPD_SETTLES, kp2=0.01, kd2=0.01)]
+    cp = np.array([loop.control_parameters(**g) for g in sets])
+    deficit = goals.deficit(cp)
+    single = [[ClosedLoop(paper_model, npd.replace(**g)).simulate(s)
+               for s in goal_scenarios().values()] for g in sets]
+    assert [[r.metrics["verdict"] for r in runs] for runs in single] == [
+        ["settled"] * 3, ["limit_cycle"] * 3, ["not_settled"] * 3, ["fell"] * 3]
+
+    def expected(run):      # 1 + the last third's pitch p-p / 0.01 + largest position error / 0.02
+        tail = run.t >= run.t[2 * len(run.t) // 3]
+        swing = np.ptp(run.pitch[tail]) / 0.01 + np.max(np.abs(run.x_ref - run.x)[tail]) / 0.02
+        return {"settled": 0.0, "fell": FALL_DEFICIT}.get(run.metrics["verdict"], 1 + min(swing, SWING_CAP))
+    # (the cycle is chaotic: its swing in a single run differs by some % from the batch's)
+    assert deficit == pytest.approx([sum(map(expected, runs)) for runs in single], rel=0.15)
+    assert deficit[0] == 0 and deficit[1] > 20 and 3 < deficit[2] <= 3 * (1 + SWING_CAP)
+    assert deficit[3] == 3 * FALL_DEFICIT
+    space = T.GeneSpace(dict(T.TABLE1_BOUNDS), loop.control_names, loop.control_parameters())
+    cheap = lambda cp_sets: np.array([1e9, 1.0, 0.5, 0.1])    # noqa: E731 - the bad sets' J is lower
+    scorer = T.Scorer(cheap, BandStability(paper_model, npd), space,
+                      requirement=DEFAULT_REQUIREMENT, goals=goals)
+    ranks = [r for r, _ in scorer.fitnesses([[g[k] for k in space.free] for g in sets])]
+    assert ranks[0] == 0 and 2 < min(ranks[1:3]) and max(ranks[1:3]) < ranks[3] < 3
+    summary = goals.summary(cp[0], cp[1])
+    assert summary["best_meets"] and summary["initial"]["noise"]["verdict"] == "limit_cycle"
+
+
 def test_normalise_divides_each_case_by_the_clamped_lqr_cascade(paper_model):
     """tune --normalise: each case's J over the reference design's J on it (the LQR written as
     the clamped PD cascade, run once on the nominal robot), the same for every law."""

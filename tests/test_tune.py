@@ -252,8 +252,8 @@ def test_committed_tuned_gains(paper_model, name, law, c2):
     exponents (c2 1.5 only in the named speed variant), the J their header states is the design
     objective computed again; PD and ANPD keep the default margins, hold no limit cycle under
     sensor noise, recover from a 0.1 rad tilt and stay up through the printed case 2 over 60 s,
-    ANPD back inside 0.02 m and 0.02 rad by 36 s. NPD, which has no linear form, stays up
-    everywhere but holds a limit cycle (docs/controller.md)."""
+    ANPD back inside 0.02 m and 0.02 rad by 36 s. NPD, which has no linear form and so no
+    margins, meets the same run goals (tune ranks it by them: twsbgen.analysis.goals)."""
     import re
     from twsbgen.analysis import BandStability
     from twsbgen.analysis.requirement import DEFAULT_REQUIREMENT, figures_row
@@ -269,12 +269,14 @@ def test_committed_tuned_gains(paper_model, name, law, c2):
     for run in (noise, tilt, push):
         assert not run.metrics["fallen"]
     stability = BandStability(paper_model, tuned)
-    if law == "npd":
-        assert stability.loop is None and noise.metrics["verdict"] == "limit_cycle"
-        return
-    assert DEFAULT_REQUIREMENT.shortfalls(figures_row(stability.figures([tuned.gains]))) == []
+    if law == "npd":        # no linear form, no margins: ranked by its goal runs instead
+        assert stability.loop is None
+    else:
+        assert DEFAULT_REQUIREMENT.shortfalls(figures_row(stability.figures([tuned.gains]))) == []
     assert noise.metrics["verdict"] != "limit_cycle"
-    assert tilt.metrics["verdict"] == "settled" and tilt.metrics["settling_time"] < 3.0
+    # (NPD's small outer gains, which keep its chatter at 2.4 mrad p-p, recover in 4.1 s)
+    assert tilt.metrics["verdict"] == "settled" and tilt.metrics["settling_time"] < (
+        5.0 if law == "npd" else 3.0)
     if name in ("tuned_anpd.toml", "tuned_gains.toml"):   # not the c2 = 1.5 speed variant
         assert _back_in_band(push) <= 36.0
 

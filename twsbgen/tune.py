@@ -15,14 +15,12 @@ that were simulated.
 
 Objective (minimised): J = sum over the samples of E1(i) + E2(i), E1 the position error (m) and E2
 the pitch error (rad), squared or absolute (:func:`twsbgen.simulate.objective`), summed over the
-cases. A run that falls is penalised (:func:`penalised_objective`) so that it never beats a run that
-does not fall. Gain sets are ranked first by their class, then by J: a set whose upright
-equilibrium is linearly unstable at the control period (the law's own loop, discrete spectral
-radius >= 1, :class:`twsbgen.analysis.BandStability`), or one of whose runs falls or ends in a
-limit cycle (:func:`twsbgen.simulate.classify`), ranks below every linearly stable set whose runs
-stay up without a limit cycle, and tune never returns one. The initial population holds the
-starting gains, the discrete LQR design of the upright linearisation written as the law's gains
-(:func:`lqr_seed`, a linearly stable candidate) and uniform random gains.
+cases; a fall never beats a run that stays up (:func:`penalised_objective`). Sets are ranked by
+class, then J (:class:`Scorer`): linearly unstable at the control period, missing the margins
+(or, for a law with no linear form, its goal runs: twsbgen.analysis.goals), or with a run that
+falls or cycles, each ranks below every set that keeps them, and tune never returns one. The
+initial population: the starting gains, the LQR design as the law's gains (:func:`lqr_seed`)
+and uniform random gains.
 
 The GA only: tune's files and lines are :mod:`twsbgen.reports.tune`, its use case
 :mod:`twsbgen.app.tune`, its shell :mod:`twsbgen.commands.tune`, ``--robust``'s objective
@@ -67,7 +65,6 @@ FALL_PENALTY_PER_SAMPLE = 1e3
 INSTABILITY_PENALTY = 10.0
 
 
-# -- configuration ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class GAConfig:
@@ -169,7 +166,6 @@ def bounds_with(overrides=(), law=None):
     return bounds
 
 
-# -- the objective ---------------------------------------------------------------------------
 
 def fall_penalty(samples):
     """The cost of a fall, for runs totalling ``samples`` samples over the cases.
@@ -341,7 +337,6 @@ def lqr_seed(model, controller, bounds):
     return gains
 
 
-# -- the GA ----------------------------------------------------------------------------------
 
 def select_survivors(individuals, k):
     """(mu + lambda) survivor selection: DEAP's selBest (truncation to the k best)."""
@@ -391,6 +386,7 @@ class TuneResult:
     # the own loop's margins at the wheel command (analysis.requirement): {"requirement": its
     # text or None, "best"/"initial": figures_row, "best_meets": bool}; None without a linear form
     margins: dict | None = None
+    goals: dict | None = None   # a law without a linear form: its goal runs (RunGoals.summary)
     # with --normalise: {case: the reference design's J that case's J is divided by, or None}
     references: dict | None = None
     repeats: int = 0                                # gain sets evaluated again from the memo
@@ -465,10 +461,10 @@ class GeneSpace:
 class Scorer:
     """The fitness (class, J) of individuals: one evaluator call per batch of sets without a
     valid fitness. Class, lower first: 0, the set's own loop keeps the margin ``requirement``
-    (analysis.requirement; always, for a law without a linear form or with requirement None)
-    and its runs are good; 1, it keeps them but the evaluator's ``assess`` marks a run bad (a
-    fall, a limit cycle); in [2, 3), stable but it misses the margins, 2 + d / (1 + d) with d
-    the requirement's deficit, so the GA climbs towards them; 3, its own loop is linearly
+    (analysis.requirement), or a law without a linear form meets its ``goals`` (RunGoals; always
+    with neither) and its runs are good; 1, it keeps them but the evaluator's ``assess`` marks a
+    run bad (a fall, a limit cycle); in [2, 3), it misses the margins or goals, 2 + d / (1 + d)
+    with d their deficit, so the GA climbs towards them; 3, its own loop is linearly
     unstable at the control period (``stability``: BandStability), its J grown with the
     spectral radius above 1 (INSTABILITY_PENALTY x ``fall_cost``).
 
@@ -478,9 +474,9 @@ class Scorer:
     ``timing``: simulation seconds, runs evaluated, sets met again."""
 
     def __init__(self, evaluator, stability, space: GeneSpace, runs_per_set=1, fall_cost=None,
-                 requirement=None):
+                 requirement=None, goals=None):
         self.evaluator, self.stability, self.space = evaluator, stability, space
-        self.requirement = requirement
+        self.requirement, self.goals = requirement, goals   # goals: analysis.goals.RunGoals
         self.runs_per_set, self.fall_cost = runs_per_set, fall_cost
         self.memo = {} if isinstance(evaluator, CaseEvaluator) else None
         self.timing = {"simulation": 0.0, "evaluations": 0, "repeats": 0}
@@ -508,10 +504,8 @@ class Scorer:
         from .analysis import STABILITY_TOLERANCE
         cp_sets = self.space.cp_sets(todo)
         t0 = time.perf_counter()
-        if hasattr(self.evaluator, "assess"):
-            values, bad = self.evaluator.assess(cp_sets)
-        else:
-            values, bad = self.evaluator(cp_sets), False
+        values, bad = (self.evaluator.assess(cp_sets) if hasattr(self.evaluator, "assess")
+                       else (self.evaluator(cp_sets), False))
         values = np.asarray(values, dtype=float).reshape(-1)
         self.timing["simulation"] += time.perf_counter() - t0
         if values.shape != (len(todo),):
@@ -525,11 +519,11 @@ class Scorer:
                   else self.stability.radius(cp_sets, self.space.names))
         unstable = radius >= 1.0 - STABILITY_TOLERANCE
         bad = np.broadcast_to(np.asarray(bad, bool), values.shape)
-        if figures is not None and self.requirement is not None:
-            deficit = self.requirement.deficit(figures)
-            fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)
-        else:
-            fragile = np.zeros(len(todo))
+        t0 = time.perf_counter()    # the goal runs are simulation time too
+        deficit = (self.requirement.deficit(figures) if figures is not None and self.requirement
+                   else self.goals.deficit(cp_sets) if self.goals else np.zeros(len(todo)))
+        self.timing["simulation"] += (time.perf_counter() - t0) * (self.goals is not None)
+        fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)
         rank = np.where(unstable, 3.0, np.where(fragile > 0, fragile, bad.astype(float)))
         if self.fall_cost is not None:
             values = values + np.where(unstable, INSTABILITY_PENALTY * self.fall_cost
@@ -597,8 +591,11 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse,
                                   config.scenarios, config.pulse_amplitude)
     space = GeneSpace(bounds, closed_loop.control_names, closed_loop.control_parameters())
-    from .analysis import BandStability
+    from .analysis import BandStability, RunGoals
     stability = BandStability(model, controller)
+    # a law without a linear form has no margins: its goal runs rank it (analysis.goals)
+    goals = (RunGoals(closed_loop if closed_loop.compile else ClosedLoop(model, controller, True),
+                      threads) if stability.loop is None and config.margin_requirement else None)
     seed_gains = lqr_seed(model, controller, bounds)
     references = None
     if config.normalise:
@@ -608,7 +605,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
                                                         config.objective)
         references = dict(zip(evaluator.cases, references))
     scorer = Scorer(evaluator, stability, space, int(getattr(evaluator, "runs_per_set", 1)),
-                    getattr(evaluator, "fall_cost", None), config.margin_requirement)
+                    getattr(evaluator, "fall_cost", None), config.margin_requirement, goals)
     toolbox = space.toolbox()
     Individual = space.Individual
     free, fixed, low, up, quantise = space.free, space.fixed, space.low, space.up, space.quantise
@@ -674,7 +671,9 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
             "--require-stable), or change --bound" if rank >= 3 else
             f"no gain set the GA tried {tried} keeps the margins {config.margin_requirement.text()} "
             "at upright: start from gains that do (twsbgen analyze --require-stable), give more "
-            "generations, change --bound or --require-margins" if rank >= 2 else
+            "generations, change --bound or --require-margins" if rank >= 2 and goals is None else
+            f"no gain set the GA tried {tried} {RunGoals.text}: give more generations, change "
+            "--bound, or --require-margins none (Table 1's ranking by the runs alone)" if rank >= 2 else
             f"every linearly stable gain set the GA tried {tried} falls or holds a limit cycle in "
             f"its runs ({', '.join(getattr(evaluator, 'cases', config.cases))}): give more generations, "
             "change --bound, or a scenario it can go through (--pulse-amplitude, --case, --scenario)")
@@ -694,6 +693,7 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         setup_seconds=setup, interrupted=interrupted,
         evaluator_name=getattr(evaluator, "__name__", type(evaluator).__name__), details=details,
         margins=_margins(stability, config.margin_requirement, gains, initial_gains),
+        goals=goals and goals.summary(*(closed_loop.control_parameters(**g) for g in (gains, initial_gains))),
         references=references,
         spectral_radius=float(stability.radius([gains])[0]),
         initial_spectral_radius=float(stability.radius([initial_gains])[0]),

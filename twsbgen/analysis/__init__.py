@@ -14,7 +14,8 @@ the sample and held, as simulate.ClosedLoop runs it).
 
 Modules, one stage each: :mod:`.linear` (linearisation, reduction, controllability),
 :mod:`.poles`, :mod:`.feedback` (the linear form of a law, cascade gains), :mod:`.lqr`,
-:mod:`.margins`, :mod:`.locus` (ANPD beyond its band), :mod:`.lyapunov` (Theorem 1),
+:mod:`.margins`, :mod:`.goals` (the runs that judge a law with no linear form),
+:mod:`.locus` (ANPD beyond its band), :mod:`.lyapunov` (Theorem 1),
 :mod:`.full_actuation` ((41) on the fully actuated variant, where (39) holds),
 :mod:`.run` (:func:`analyse`, the whole analysis) and :mod:`.report` (the files `twsbgen
 analyze` writes: its ``data``, ``sections`` and ``plots``). Every public name is re-exported here::
@@ -32,6 +33,7 @@ from .linear import (COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS, Linearisation,
                      controllable_subspace, differential_matrices, discretise,
                      finite_difference_linearisation, linear_model, reduced_linearisation,
                      reduction, upright_linearisation)
+from .goals import GOAL_DURATION, RunGoals, goal_scenarios
 from .locus import CHANNELS, anpd_locus, channel_errors
 from .full_actuation import (INITIAL_TILT, TOLERANCE, FullyActuated, check_41,
                              full_actuation_check, fully_actuated, fully_actuated_run)
@@ -65,6 +67,8 @@ __all__ = [
     # margins
     "GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
     "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins",
+    # goals
+    "GOAL_DURATION", "RunGoals", "goal_scenarios",
     # locus
     "CHANNELS", "anpd_locus", "channel_errors",
     # lyapunov

@@ -90,7 +90,10 @@ def gains_toml(result: TuneResult, robot=None) -> str:
         (f"# own loop ({result.stability_loop}) at the {_number(c.period)} s period: spectral radius "
          f"{result.spectral_radius:.6g} (starting gains {result.initial_spectral_radius:.6g})"
          if result.stability_loop else
-         f"# law {c.law} has no linear form: no spectral radius, ranked by its runs alone"),
+         f"# law {c.law} has no linear form: no spectral radius, ranked by its runs alone"
+         if not result.goals else
+         f"# law {c.law} has no linear form: no spectral radius or margins; ranked first by its goal "
+         f"runs, it {result.goals['requirement']}: {goals_text(result.goals['best'])}"),
         *([f"# margins at the wheel command: {margins_text(result.margins['best'])}"
            + (f" (requirement {result.margins['requirement']}: "
               + ("met" if result.margins["best_meets"] else "NOT met") + ")"
@@ -114,6 +117,13 @@ def margins_text(f) -> str:
     return (f"loop gain x{f['k_min']:.3g} to x{f['k_max']:.3g}, phase {f['phase_deg']:.3g} deg, "
             f"delay {f['delay_periods']:.3g} periods, slowest tau {f['time_constant']:.3g} s "
             f"(damping {f['damping']:.2g})")
+
+
+def goals_text(verdicts) -> str:
+    """One line of a law's goal runs (analysis.goals.RunGoals.verdicts)."""
+    return ", ".join(f"{run} {r['verdict'].replace('_', ' ')}" + (
+        f" ({r['pitch_pp'] or 0:.3g} rad, {r['position_pp'] or 0:.3g} m p-p)"
+        if r["verdict"] == "limit_cycle" else "") for run, r in verdicts.items())
 
 
 def history_csv(result: TuneResult) -> str:
@@ -144,7 +154,7 @@ def summary(result: TuneResult) -> dict:
                       "spectral_radius": result.spectral_radius,
                       "initial_spectral_radius": result.initial_spectral_radius,
                       "lqr_seed": result.seeded,
-                      "margins": jsonable(result.margins)},
+                      "margins": jsonable(result.margins), "goals": jsonable(result.goals)},
         "settings": {"population": cfg.population, "generations": cfg.generations,
                      "crossover": cfg.crossover, "mutation": cfg.mutation, "seed": cfg.seed,
                      "cases": list(result.robust_runs or cfg.cases), "objective": cfg.objective, "pulse": cfg.pulse,
@@ -229,13 +239,16 @@ def summary_lines(result: TuneResult):
     g = result.gains
     yield (f"tuned gains: kp1 {g['kp1']:.6g}, kd1 {g['kd1']:.6g}, kp2 {g['kp2']:.6g}, "
            f"kd2 {g['kd2']:.6g}")
-    yield (f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
-           f"at T = {result.controller.period:g} s (starting gains "
-           f"{result.initial_spectral_radius:.4g})")
+    if result.stability_loop:
+        yield (f"own loop ({result.stability_loop}) spectral radius {result.spectral_radius:.4g} "
+               f"at T = {result.controller.period:g} s (starting gains "
+               f"{result.initial_spectral_radius:.4g})")
     if result.margins:
         yield (f"margins at the wheel command: {margins_text(result.margins['best'])}"
                + ("" if result.margins["best_meets"] is None else
                   " (requirement met)" if result.margins["best_meets"] else " (requirement NOT met)"))
+    if result.goals:
+        yield f"goal runs ({result.goals['requirement']}): {goals_text(result.goals['best'])}"
     for case, d in result.details.get("best", {}).items():
         yield f"  case {case}: {d['verdict'].replace('_', ' ')}"
     yield (f"J {result.best_objective:.6g} (starting gains {result.initial_objective:.6g}) "
