@@ -2,9 +2,9 @@
 step's exponents, which have tables, fastpow.bound for the general path; stated in the generated
 header) hold over a sweep of float32 magnitudes in [1e-6, 1e3] for the laws' exponents on the
 host build, and FAR_BOUND beyond the tables' octaves; the qemu build computes the same bits (so
-the bounds hold there too); 0, subnormals, infinities, NaN and negatives give what the Python
-reference's numpy power gives; and controllers that use it agree with their reference in
-QEMU."""
+the bounds hold there too); 0, subnormals, infinities, NaN and negatives give what numpy's
+power gives; the Python references' port computes the C's bits; and controllers that use it
+agree with their reference in QEMU."""
 
 import numpy as np
 import pytest
@@ -101,6 +101,30 @@ def test_special_values_match_numpy_power(host_libraries, path, which, exponent)
     finite = np.isfinite(want)
     assert np.all(np.abs(got[finite] - want[finite]) <= 3e-7 * np.abs(want[finite]) + 1e-45)
     assert np.array_equal(np.signbit(got[finite]), np.signbit(want[finite]))
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_the_python_reference_computes_the_c_bits(host_libraries, path):
+    """The references' twsb_powf (templates/python/fast_pow.py.j2) is the C's line by line: the
+    same bits, both paths, on floats across the whole positive range (inside and beyond the
+    tables' octaves, subnormals), the magnitude sweep and the special values. A law whose gain
+    is unbounded at e = 0 (NPD) turns any last-bit difference into another command."""
+    from twsbgen.codegen.render import fast_pow_reference
+    printer = verify._power_printer()
+    for e in EXPONENTS:
+        printer.expression(verify._power(e))
+    reference = fast_pow_reference(sorted(printer.powers_used) if path == "table" else ())
+    rng = np.random.default_rng(14)
+    x = np.concatenate([rng.integers(1, 0x7f800000, 600, dtype=np.uint32).view(np.float32),
+                        sweep_values(stride=1_000_003), SPECIALS])
+    for which, exponent in enumerate(EXPONENTS):
+        _, a = exact_power(x[:1], exponent)
+        with np.errstate(all="ignore"):
+            want = host_libraries[path](which, x)
+            got = np.array([reference.twsb_powf(v, a) for v in x], dtype=np.float32)
+        differ = got.view(np.uint32) != want.view(np.uint32)
+        differ &= ~(np.isnan(got) & np.isnan(want))
+        assert not differ.any(), (exponent, x[differ][:5], got[differ][:5], want[differ][:5])
 
 
 def test_printer_uses_fast_pow_only_where_it_is_accurate():

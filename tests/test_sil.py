@@ -197,6 +197,26 @@ def test_pil_follows_sil_on_a_short_case_1(paper, tmp_path):
     assert run.budget == 1_000_000 and 100 < cycles.min() and cycles.max() < 5_000
 
 
+@pytest.mark.slow
+@pytest.mark.qemu
+def test_pil_of_npd_equals_its_references_bit_for_bit(paper, tmp_path):
+    """NPD's |e|^0.5 has an unbounded slope at e = 0, and the firmware's observer takes each
+    command back in, so a last-bit difference between the C's twsb_powf and the reference's
+    power grew into commands 0.52 apart over 2 s of the tuned NPD on the default board (6e-8
+    on board_paper_sim's). The reference runs the C's
+    twsb_powf (templates/python/fast_pow.py.j2): the commands, the pitch and the position
+    agree exactly."""
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    from twsbgen import pil
+    model, _ = paper
+    run = pil.run_pil(model, load_controller(EXAMPLES / "tuned_npd.toml"),
+                      F4.load(EXAMPLES / "board_discovery.toml"), case="1", duration=2.0,
+                      work=tmp_path)
+    assert run.max_command_difference == 0.0
+    assert run.max_pitch_difference == 0.0 and run.max_position_difference == 0.0
+
+
 def test_pil_bad_board_file_exits_2(run_cli, tmp_path):
     path = tmp_path / "board.toml"
     path.write_text("[estimator]\nkind = 'magic'\n")

@@ -5,8 +5,9 @@
 """The Python reference of twsb_controller.c: Adaptive nonlinear PD (ANPD) cascade controller, robot "paper_sim".
 
 Printed from the same program as the C (same assignments, same expression trees), computing
-in numpy float32 scalars, so every +, -, *, / and sqrt rounds as the C float code does; library
-functions (sin, cos, pow, ...) may differ from a C libm by an ulp or so. Depends on numpy alone.
+in numpy float32 scalars, so every +, -, *, / and sqrt rounds as the C float code does, and
+|x|^a is the C's own twsb_powf, bit for bit; library functions (sin, cos, ...) may differ from
+the C's by an ulp or so. Depends on numpy alone.
 
     from twsb_controller_ref import Controller
     controller = Controller()                   # DEFAULT_PARAMS; Controller(params) to re-tune

@@ -19,8 +19,11 @@ so host and target compute the same bits. Two paths:
   polynomials for log2 and exp2 (about 60 instructions).
 
 The printer writes x^a as twsb_powf(x, a) for -1 < a <= 2; integer and half-integer exponents
-stay products and sqrtf; anything else stays powf. The Python reference keeps numpy's power:
-the C agrees with it to the bound, far inside the 1e-5 (1 + |u|) tolerance.
+stay products and sqrtf; anything else stays powf. The Python reference prints twsb_powf too,
+ported line by line (templates/python/fast_pow.py.j2), so it computes the C's bits: a law whose
+gain is unbounded at e = 0 (NPD) turns a last-bit difference into another command, and the
+firmware's estimator, fed that command, into another state (tests/test_fast_pow.py holds the
+port to the C's bits).
 """
 
 from __future__ import annotations

@@ -52,7 +52,8 @@ FUNCTIONS = {
     "Abs": ("fabsf", "np.abs"),
 }
 # The C prints these instead (templates/c/fast_sincos.c.j2: one reduction for both, the same
-# bits on host and target; see .fastsincos); the Python reference keeps numpy's.
+# bits on host and target; see .fastsincos); the Python reference keeps numpy's (its
+# twsb_powf is the C's: templates/python/fast_pow.py.j2).
 FAST_C_FUNCTIONS = {"sin": "twsb_sinf", "cos": "twsb_cosf"}
 # Integer powers up to this order are written as products; beyond, powf.
 MAX_PRODUCT_POWER = 8
@@ -516,10 +517,6 @@ class Float32PythonPrinter(Float32CPrinter):
 
     def _fma_name(self):
         return "fmaf"      # the reference's own, exact (templates/python/fmaf.py.j2)
-
-    def _pow_call(self, base, exponent):
-        # The reference keeps numpy's power, which the C's twsb_powf approximates.
-        return self._plain_pow_call(base, exponent)
 
     def _ternary(self, condition, then, otherwise):
         return f"({then} if {condition} else {otherwise})"

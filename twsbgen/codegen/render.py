@@ -28,7 +28,7 @@ from ..laws import LAWS
 from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastpow, fastsincos
 from .ir import Program, build_program
-from .printers import EmitError, c_float_literal, drop_unread
+from .printers import EmitError, Float32PythonPrinter, c_float_literal, drop_unread
 from . import targets
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
@@ -312,37 +312,42 @@ def _target_context(target: Target, program: Program, spec) -> dict:
         "libm_calls": ", ".join(sorted({f for f in used if not f.startswith("twsb_")}
                                        | {"fabsf"})),
         "fast_pow": "twsb_powf" in used,
-        **_fast_pow_context(step_powers),
+        **_fast_pow_context(step_powers, python=isinstance(printer, Float32PythonPrinter)),
         "fast_sincos": bool(used & {"twsb_sinf", "twsb_cosf"}),
         "fast_sincos_bound": fastsincos.BOUND_TEXT,
     }
 
 
-def _fast_pow_context(exponents) -> dict:
-    """What templates/c/fast_pow.c.j2 prints: the bounds, and fastpow.table(a) of each float32
-    exponent in ``exponents``, as C literals (three entries a line)."""
+def _fast_pow_context(exponents, python=False) -> dict:
+    """What templates/c/fast_pow.c.j2 prints (python: templates/python/fast_pow.py.j2): the
+    bounds, and fastpow.table(a) of each float32 exponent in ``exponents``, as C literals (as
+    Python floats, exact: every value is a float32), three entries a line."""
+    literal = (lambda v: repr(float(v))) if python else c_float_literal
+    hexadecimal = "0x{:08x}" if python else "0x{:08x}u"
     per_octave = 1 << fastpow.TABLE_BITS
     scale_shift = 23 + (fastpow.OCTAVES.bit_length() - 1)
     tables = []
     for a in exponents:
         t = fastpow.table(a)
-        entries = [f"{{ {c_float_literal(i)}, {c_float_literal(p)} }}" for i, p in t.entries]
+        entries = [(f"({literal(i)}, {literal(p)})" if python else
+                    f"{{ {literal(i)}, {literal(p)} }}") for i, p in t.entries]
         rows = [", ".join(entries[i:i + 3]) + "," for i in range(0, len(entries), 3)]
-        rows[-1] = rows[-1][:-1]
-        tables.append({"exponent": c_float_literal(a), "rows": rows, "first": fastpow.first(t),
-                       "coefficients": [c_float_literal(c) for c in t.coefficients],
-                       "scales": [[c_float_literal(v) for v in row] for row in t.scales]})
+        if not python:
+            rows[-1] = rows[-1][:-1]
+        tables.append({"exponent": literal(a), "rows": rows, "first": fastpow.first(t),
+                       "coefficients": [literal(c) for c in t.coefficients],
+                       "scales": [[literal(v) for v in row] for row in t.scales]})
     layout = {"bits": fastpow.TABLE_BITS, "per_octave": per_octave,
               "low_octave": fastpow.LOW_OCTAVE, "octaves": fastpow.OCTAVES,
               "high_octave": fastpow.LOW_OCTAVE + fastpow.OCTAVES - 1,
-              "low_bits": f"0x{(127 + fastpow.LOW_OCTAVE) << 23:08x}u",
-              "span": f"0x{fastpow.OCTAVES << 23:08x}u", "shift": 23 - fastpow.TABLE_BITS,
+              "low_bits": hexadecimal.format((127 + fastpow.LOW_OCTAVE) << 23),
+              "span": hexadecimal.format(fastpow.OCTAVES << 23), "shift": 23 - fastpow.TABLE_BITS,
               "entries": fastpow.OCTAVES * per_octave, "coefficients": fastpow.COEFFICIENTS,
               "scale_shift": scale_shift,
               "low_scale": fastpow.LOW_SCALE, "high_scale": fastpow.HIGH_SCALE,
               "scale_rows": fastpow.HIGH_SCALE - fastpow.LOW_SCALE + 1,
-              "scale_bias": f"0x{(-fastpow.LOW_SCALE << scale_shift) % 2**32:08x}u",
-              "offset_mask": f"0x{(fastpow.OCTAVES << 23) - 1:08x}u"}
+              "scale_bias": hexadecimal.format((-fastpow.LOW_SCALE << scale_shift) % 2**32),
+              "offset_mask": hexadecimal.format((fastpow.OCTAVES << 23) - 1)}
     return {"fast_pow_bound": fastpow.BOUND_TEXT, "table_bound": f"{fastpow.TABLE_BOUND:.1e}",
             "pow_tables": tables, "pow_layout": layout}
 
@@ -353,6 +358,18 @@ def fast_pow_source(exponents=()) -> str:
     and <stdint.h>)."""
     return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
             + _render("c", "c/fast_pow.c.j2", _fast_pow_context(exponents), ""))
+
+
+def fast_pow_reference(exponents=()):
+    """The Python references' twsb_powf (templates/python/fast_pow.py.j2) with tables for the
+    float32 ``exponents``, run in a module of its own: its namespace (for the tests that hold
+    it to the C's bits)."""
+    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
+              + "\n" + _render("python", "python/fast_pow.py.j2",
+                                _fast_pow_context(exponents, python=True), ""))
+    module = types.ModuleType("twsb_fast_pow_ref")
+    exec(compile(source, "twsb_fast_pow_ref.py", "exec"), module.__dict__)
+    return module
 
 
 def fast_sincos_source() -> str:
