@@ -19,6 +19,7 @@ from ... import estimator as est
 from ...codegen.printers import Float32CPrinter, c_float_literal, drop_unread, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
 from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
+from ..parts import imu_context
 from .description import Description, check_against
 
 __all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
@@ -231,10 +232,6 @@ def firmware_context(board: Description, spec, controller) -> dict:
         ccmr[(m.channel - 1) // 2] |= 0x68 << (8 * ((m.channel - 1) % 2))   # OCxM = PWM 1, OCxPE
         ccer |= 1 << (4 * (m.channel - 1))
     imu = board.imu
-    axis = {"x": 0, "y": 1, "z": 2}
-
-    def pick(a):
-        return {"index": axis[a[1]], "sign": "" if a[0] == "+" else "-"}
     tm = board.torque_model
     fall = board.fall_limit if board.fall_limit is not None else controller.fall_limit
     i2c_ccr = (max(4, clock.pclk1_hz // (2 * imu.i2c_hz)) if imu.i2c_hz <= 100_000
@@ -251,12 +248,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "control_timer_clock_hz": ctrl_clock,
         "max_overruns": board.max_overruns, "fall_limit": c_float_literal(fall),
         "enables": _enables(board), "pins": _pins(board),
-        "imu": imu, "imu_forward": pick(imu.forward), "imu_left": pick(imu.left),
-        "imu_up": pick(imu.up), "accel_lsb": c_float_literal(imu.accel_lsb),
-        "gyro_lsb": c_float_literal(imu.gyro_lsb),
-        "accel_fs_sel": [2, 4, 8, 16].index(imu.accel_range_g),
-        "gyro_fs_sel": [250, 500, 1000, 2000].index(imu.gyro_range_dps),
-        "i2c_freq_mhz": clock.pclk1_hz // 1_000_000, "i2c_ccr": i2c_ccr, "i2c_trise": trise,
+        **imu_context(imu), "i2c_freq_mhz": clock.pclk1_hz // 1_000_000, "i2c_ccr": i2c_ccr, "i2c_trise": trise,
         "i2c_fast": int(imu.i2c_hz > 100_000), "i2c": i2c_timing(board, period),
         "i2c_scl": _pin(imu.scl), "i2c_sda": _pin(imu.sda),
         "encoders": encoders, "motors": motors, "pwm_timer": board.pwm_timer,

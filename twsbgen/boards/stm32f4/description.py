@@ -14,29 +14,26 @@ and exits 2. docs/board.md documents every key.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
 from ..files import imu_axes, merged, one_of, positive, sign, whole
+from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from .chip import (ALTERNATE, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS, I2C_BUSES, PIN,
                    PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
 __all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
 
 FAMILY = "stm32f4"      # the [mcu] family this loader reads
-ACCEL_RANGES_G = (2, 4, 8, 16)          # MPU-6050 AFS_SEL 0..3
-GYRO_RANGES_DPS = (250, 500, 1000, 2000)  # MPU-6050 FS_SEL 0..3
-AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 H_BRIDGES = ("in1_in2", "dir_pwm")
 ESTIMATORS = ("observer", "complementary", "kalman")
 COMMANDS = ("voltage", "torque")
 
 
 @dataclass(frozen=True)
-class Imu:
+class Imu(Mpu6050):
     """MPU-6050 on ``i2c``: ranges, mounting point (m, body frame: forward, left, up from the
     middle of the wheel axle) and which signed IMU axis points forward, left and up."""
     i2c: str
@@ -51,19 +48,9 @@ class Imu:
     up: str
     i2c_hz: int
 
-    @property
-    def accel_lsb(self):
-        """m/s^2 per LSB of the int16 accelerometer output (standard gravity)."""
-        return self.accel_range_g * 9.80665 / 32768.0
-
-    @property
-    def gyro_lsb(self):
-        """rad/s per LSB of the int16 gyro output."""
-        return self.gyro_range_dps * math.pi / 180.0 / 32768.0
-
 
 @dataclass(frozen=True)
-class Encoder:
+class Encoder(QuadratureEncoder):
     """A quadrature encoder on ``timer`` (encoder mode, x4): counts per motor revolution
     before quadrature, gear ratio (motor turns per wheel turn), sign (+1: counts up forward);
     pull: the A and B pins' internal resistor ("up", "down", "none": chip.PULLS)."""
@@ -74,10 +61,6 @@ class Encoder:
     gear_ratio: float
     sign: int
     pull: str = "up"
-
-    @property
-    def rad_per_count(self):
-        return 2 * math.pi / (4 * self.counts_per_rev * self.gear_ratio)
 
 
 @dataclass(frozen=True)
