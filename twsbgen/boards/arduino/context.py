@@ -21,6 +21,7 @@ import re
 from ...codegen.printers import c_float_literal
 from ...errors import TwsbError
 from . import chip
+from ..parts import imu_context
 from .description import Description, check_against
 
 __all__ = ["firmware_context", "safety_logic", "watchdog_choice", "SAFETY_TEMPLATE"]
@@ -157,10 +158,6 @@ def firmware_context(board: Description, spec, controller) -> dict:
                        "in1": _pin(m.in1), "in2": _pin(m.in2), "pwm": _pin(m.pwm)})
     encoders, pcint_groups, int_lines = _encoders(board)
     imu = board.imu
-    axis = {"x": 0, "y": 1, "z": 2}
-
-    def pick(a):
-        return {"index": axis[a[1]], "sign": "" if a[0] == "+" else "-"}
     tm = board.torque_model
     fall = board.fall_limit if board.fall_limit is not None else controller.fall_limit
     return {
@@ -173,12 +170,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "timer1_prescaler": prescaler, "timer1_cs": cs1, "timer1_ocr1a": ocr1a,
         "max_overruns": board.max_overruns, "fall_limit": c_float_literal(fall),
         "ports": _ports(board),
-        "imu": imu, "imu_forward": pick(imu.forward), "imu_left": pick(imu.left),
-        "imu_up": pick(imu.up), "accel_lsb": c_float_literal(imu.accel_lsb),
-        "gyro_lsb": c_float_literal(imu.gyro_lsb),
-        "accel_fs_sel": [2, 4, 8, 16].index(imu.accel_range_g),
-        "gyro_fs_sel": [250, 500, 1000, 2000].index(imu.gyro_range_dps),
-        "twbr": chip.twi_bit_rate(imu.i2c_hz), "i2c": i2c_timing(board, period),
+        **imu_context(imu), "twbr": chip.twi_bit_rate(imu.i2c_hz), "i2c": i2c_timing(board, period),
         "sda": _pin(imu.sda), "scl": _pin(imu.scl),
         "encoders": encoders, "pcint_groups": pcint_groups, "int_lines": int_lines,
         "motors": motors, "bridge": board.bridge,

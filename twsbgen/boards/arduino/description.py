@@ -18,22 +18,19 @@ has its own: nothing here names an STM32 fact.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
 from ..files import imu_axes, merged, one_of, positive, sign, whole
+from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from . import chip
 
 __all__ = ["FAMILIES", "Description", "Imu", "Encoder", "Motor", "load", "default",
            "check_against"]
 
 FAMILIES = ("arduino-uno", "arduino-nano")
-ACCEL_RANGES_G = (2, 4, 8, 16)            # MPU-6050 AFS_SEL 0..3
-GYRO_RANGES_DPS = (250, 500, 1000, 2000)  # MPU-6050 FS_SEL 0..3
-AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 BRIDGES = ("l298n", "tb6612fng")
 ESTIMATORS = ("observer", "complementary", "kalman")
 COMMANDS = ("voltage", "torque")
@@ -42,7 +39,7 @@ START_ON = ("command", "time")
 
 
 @dataclass(frozen=True)
-class Imu:
+class Imu(Mpu6050):
     """MPU-6050 on the TWI (SDA A4, SCL A5): address, ranges, mounting point (m, body frame:
     forward, left, up from the middle of the wheel axle), which signed IMU axis points forward,
     left and up, and the SCL frequency (Hz)."""
@@ -57,19 +54,9 @@ class Imu:
     sda: str = chip.TWI_SDA
     scl: str = chip.TWI_SCL
 
-    @property
-    def accel_lsb(self):
-        """m/s^2 per LSB of the int16 accelerometer output (standard gravity)."""
-        return self.accel_range_g * 9.80665 / 32768.0
-
-    @property
-    def gyro_lsb(self):
-        """rad/s per LSB of the int16 gyro output."""
-        return self.gyro_range_dps * math.pi / 180.0 / 32768.0
-
 
 @dataclass(frozen=True)
-class Encoder:
+class Encoder(QuadratureEncoder):
     """A quadrature encoder on pins ``a`` and ``b`` (each on INT0/INT1 or its pin-change
     interrupt, both edges: x4), counts per motor revolution before quadrature, gear ratio
     (motor turns per wheel turn), sign (+1: counts up forward), pull ("up" or "none")."""
@@ -79,10 +66,6 @@ class Encoder:
     gear_ratio: float
     sign: int
     pull: str = "up"
-
-    @property
-    def rad_per_count(self):
-        return 2 * math.pi / (4 * self.counts_per_rev * self.gear_ratio)
 
 
 @dataclass(frozen=True)
