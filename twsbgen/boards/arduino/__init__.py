@@ -20,8 +20,8 @@ __all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED", "PIL_SIMAV
 
 # The family's own templates (templates/board/arduino/), and the ones it shares by path: the
 # stm32f4 family's chip-neutral ones (the control step, the safety layer's header, the
-# estimator and the reference) and the simavr family's fmaf. twsb_safety.c takes the stm32f4
-# safety layer's portable part from its template (.context.safety_logic).
+# estimator and the reference) and the simavr family's fmaf. twsb_safety.c includes the stm32f4
+# safety layer's portable part (twsb_safety_logic.c.j2).
 OWN = tuple((f"arduino/{name}.j2", name) for name in (
     "Makefile", "twsb_board.h", "twsb_board.c", "twsb_drivers.c", "twsb_safety.c",
     "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_io_pil.c",

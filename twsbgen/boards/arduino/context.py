@@ -9,14 +9,13 @@ time limits are built by the stm32f4 family's context functions, which read only
 fields of a description (the estimator's kind and filters, the encoders' resolution, the IMU's
 position, the trajectory, the SCL frequency); the templates that print them are listed by path,
 not copied. So is the portable part of the safety layer (the IMU checks, the fall checks, the
-start sequence, the ARM/GO commands): :func:`safety_logic` takes it from the stm32f4 template's
-source, between its includes and its chip section, which hold the only STM32 code in it.
+start sequence, the ARM/GO commands): twsb_safety.c includes the stm32f4 family's
+twsb_safety_logic.c.j2, which holds no register and no template variable.
 """
 
 from __future__ import annotations
 
 import math
-import re
 
 from ...codegen.printers import c_float_literal
 from ...errors import TwsbError
@@ -24,35 +23,7 @@ from . import chip
 from ..parts import imu_context
 from .description import Description, check_against
 
-__all__ = ["firmware_context", "safety_logic", "watchdog_choice", "SAFETY_TEMPLATE"]
-
-SAFETY_TEMPLATE = "board/stm32f4/twsb_safety.c.j2"
-# The portable part of SAFETY_TEMPLATE lies between these two lines (docs/board.md, "Safety").
-SAFETY_FROM = '#include "twsb_stm32f4.h"\n'
-SAFETY_TO = "#ifdef TWSB_HOST\n"
-# twsb_stm32f4.h's peripherals: none may appear in the portable part.
-STM32_REGISTER = r"\bTWSB_(RCC|GPIO|IWDG|TIM\d|DBGMCU|SCB|USART|I2C\d|FLASH|PWR|NVIC)\w*"
-
-
-def safety_logic() -> str:
-    """The C of the stm32f4 safety layer's portable part: twsb_safety_init ... twsb_safety_rearm
-    and the UART command parser, which use no register and no template variable. A TwsbError
-    when that template no longer has the two lines that bound it, or when the part has grown
-    a template variable or a register: then the stm32f4 family's split has changed, and this
-    family must follow it."""
-    from ...resources import template_loader
-    import jinja2
-    env = jinja2.Environment(loader=template_loader())
-    source, _, _ = env.loader.get_source(env, SAFETY_TEMPLATE)
-    start, end = source.find(SAFETY_FROM), source.find(SAFETY_TO)
-    if start < 0 or end < start:
-        raise TwsbError(f"{SAFETY_TEMPLATE}: its portable part is no longer between "
-                        f"{SAFETY_FROM.strip()!r} and {SAFETY_TO.strip()!r}")
-    part = source[start + len(SAFETY_FROM):end]
-    if "{{" in part or "{%" in part or re.search(STM32_REGISTER, part):
-        raise TwsbError(f"{SAFETY_TEMPLATE}: its portable part now uses template variables or "
-                        "registers")
-    return part.strip("\n") + "\n"
+__all__ = ["firmware_context", "watchdog_choice"]
 
 
 def watchdog_choice(board: Description, period: float):
@@ -186,6 +157,5 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "telemetry_every": board.telemetry_every,
         "estimator": estimator_context(board, period, spec),
         "safety": _safety(board, period),
-        "safety_logic": safety_logic(),
         "trajectory": trajectory_context(board),
     }
