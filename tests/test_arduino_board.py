@@ -286,10 +286,12 @@ def test_the_family_renders_its_own_and_the_shared_templates(tmp_path):
     # shared by path, never copied: no template of the family's folder repeats a shared one
     own = {p.name for p in (ROOT / "templates/board/arduino").iterdir()}
     assert not own & {t.split("/")[1] for t, _ in SHARED + UNO.user_files}
-    # the portable safety C is the stm32f4 template's, as it stands there
-    stm32 = (ROOT / "templates/board/stm32f4/twsb_safety.c.j2").read_text()
-    portable = stm32.split('#include "twsb_stm32f4.h"\n', 1)[1].split("#ifdef TWSB_HOST\n", 1)[0]
-    assert portable.strip("\n") in files["twsb_safety.c"]
+    # the portable safety C is the one both families include, as the stm32f4 board prints it
+    portable = (ROOT / "templates/board/stm32f4/twsb_safety_logic.c.j2").read_text()
+    portable = portable.split("-#}\n", 1)[1]          # its Jinja comment prints nothing
+    assert "{{" not in portable and "{%" not in portable
+    assert portable in files["twsb_safety.c"]
+    assert portable in (ROOT / "generated/stm32f4/twsb_safety.c").read_text()
     assert "twsb_stm32f4.h" not in "".join(files.values())
     board_h = files["twsb_board.h"]
     assert "#define TWSB_TIMER1_TOP 19999u" in board_h and "TWSB_TIMER1_CS 2u" in board_h
