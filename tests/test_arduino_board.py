@@ -298,12 +298,13 @@ def test_the_family_renders_its_own_and_the_shared_templates(tmp_path):
     assert "#define TWSB_TWBR 12u" in board_h
 
 
-def test_a_5_ms_period_is_timer1_at_f_cpu_over_8(tmp_path):
-    from twsbgen.codegen.render import generate_c
-    gains = load_controller(HOBBY_GAINS).replace(period=0.005)     # the file's is 10 ms
-    files = generate_c(load_robot(HOBBY), gains, UNO, description=UNO.load(EXAMPLE))
-    assert "#define TWSB_TIMER1_TOP 9999u" in files["twsb_board.h"]
-    assert "wdt_enable(2);" in files["twsb_safety.c"]              # 64 ms >= 50 ms, 5 periods
+def test_a_5_ms_period_is_timer1_at_f_cpu_over_8():
+    """The period's registers from the solvers the context prints (the whole firmware at 5 ms
+    is built and run in simavr by tests/test_arduino_sim.py)."""
+    from twsbgen.boards.arduino.context import watchdog_choice
+    assert chip.timer1_ctc(0.005) == (8, 2, 9999)       # 16 MHz / 8 = 2 MHz: 10,000 counts
+    assert chip.timer1_ctc(0.010) == (8, 2, 19999)
+    assert watchdog_choice(UNO.load(EXAMPLE), 0.005) == (2, 64)   # 64 ms >= 50 ms, 5 periods
 
 
 @pytest.mark.avr

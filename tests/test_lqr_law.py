@@ -69,6 +69,7 @@ def test_tune_refuses_it_in_one_line_naming_what_to_tune(run_cli, tmp_path):
     assert not (tmp_path / "tune").exists()
 
 
+@pytest.mark.slow     # a whole analyse / animation: test_fast_commands runs the command
 def test_analyze_keys_its_loop_apart_from_the_state_feedback(paper_model):
     from twsbgen.analysis import analyse
     a = analyse(paper_model, load_controller(LQR), duration=0.5, locus_points=3)

@@ -29,6 +29,7 @@ def _colour_pixels(rgb, law):
     return np.all(np.abs(rgb - target) < 40, axis=-1)
 
 
+@pytest.mark.slow     # 5 s of frames: the fast tier draws simulate's other pictures
 def test_the_animation_is_wide_follows_a_runaway_and_lies_on_the_ground(tmp_path):
     """A robot that runs 20 m away and falls stays in view, drawn as large as at the start,
     in a GIF at least 800 px wide, lying on the ground line, never below it."""
