@@ -77,8 +77,10 @@ def test_controller_object_is_small_float_only_and_prefixed(tmp_path, key):
         assert "vfma.f32" in disassembly and "fmaf" not in undefined
 
 
+# c2 = 1.1: twsb_powf, which the reference runs line by line (bit for bit); the reaction-torque
+# robot: twsb_sinf/cosf, which the reference keeps numpy's for (within ulps)
 @pytest.mark.parametrize("key, exact", [({}, True), ({"robot": "reaction_torque"}, False),
-                                        ({"c2": 1.1}, False)])
+                                        ({"c2": 1.1}, True)])
 def test_qemu_agrees_with_the_reference(tmp_path, key, exact):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
@@ -88,7 +90,7 @@ def test_qemu_agrees_with_the_reference(tmp_path, key, exact):
         spec, controller, result.reference["twsb_controller_ref.py"], tmp_path, 10_000, 2)
     assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}: {torques[bad[0]]}, " \
                           f"{status[bad[0]]} vs {want_t[bad[0]]}, {want_s[bad[0]]}"
-    if exact:   # + - * / sqrt only: the Cortex-M4F FPU rounds exactly as numpy float32
+    if exact:   # + - * / sqrt fmaf: the Cortex-M4F FPU rounds exactly as numpy float32
         assert np.array_equal(torques, want_t)
     ran = (status & (verify.STATUS_FALLEN | verify.STATUS_INVALID_INPUT)) == 0
     assert ran.sum() > 8000 and np.all(instructions > 0)

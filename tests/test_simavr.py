@@ -3,9 +3,10 @@ simavr, checked as tests/test_codegen_target.py checks it on QEMU's Cortex-M4F.
 
 avr-gcc has no FPU to use: avr-libc's soft float computes + - * / and sqrt, rounded once as
 numpy's float32 (docs/firmware.md, "Run the simavr check"), and the board's twsb_fmaf_avr.c is
-the fmaf that avr-libc lacks. So with anpd_gains.toml the AVR gives the reference's torques bit
-for bit; with sin and cos (the reaction-torque robot) or the fast power (c2 = 1.1) it gives the
-host build's bits, which are within the tolerance of the reference's. The firmware fits the
+the fmaf that avr-libc lacks. So with anpd_gains.toml and with the fast power (c2 = 1.1, whose
+twsb_powf the reference runs line by line) the AVR gives the reference's torques bit for bit;
+with sin and cos (the reaction-torque robot) it gives the host build's bits, which are within
+the tolerance of the reference's. The firmware fits the
 chip's flash and SRAM, and the board's fmaf rounds as the C library's does.
 """
 
@@ -39,8 +40,10 @@ def bits(torques):
     return np.asarray(torques).astype(np.float32).view(np.uint32)
 
 
+# c2 = 1.1: twsb_powf, which the reference runs line by line (bit for bit); the reaction-torque
+# robot: twsb_sinf/cosf, which the reference keeps numpy's for (within ulps)
 @pytest.mark.parametrize("key, exact", [({}, True), ({"robot": "reaction_torque"}, False),
-                                        ({"c2": 1.1}, False)])
+                                        ({"c2": 1.1}, True)])
 @pytest.mark.avr
 @pytest.mark.slow
 def test_simavr_agrees_with_the_reference(tmp_path, key, exact):
@@ -50,9 +53,9 @@ def test_simavr_agrees_with_the_reference(tmp_path, key, exact):
         spec, controller, result.reference["twsb_controller_ref.py"], tmp_path, 10_000, 2)
     assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}: {torques[bad[0]]}, " \
                           f"{status[bad[0]]} vs {want_t[bad[0]]}, {want_s[bad[0]]}"
-    if exact:   # + - * / sqrt fmaf, each rounded once: numpy float32's bits, -0 included
+    if exact:   # + - * / sqrt fmaf (and twsb_powf's own), each rounded once: the reference's bits
         assert np.array_equal(bits(torques), bits(want_t))
-    else:       # twsb_sinf/cosf and twsb_powf differ from numpy's by ulps: the host C's bits
+    else:       # twsb_sinf/cosf differ from numpy's by ulps: the host C's bits
         host = verify.HostController(tmp_path / "simavr", result.program.parameter_names)
         host_t, host_s = host.run(vectors)
         assert np.array_equal(bits(torques), bits(host_t)) and np.array_equal(status, host_s)
