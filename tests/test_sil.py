@@ -133,8 +133,11 @@ def test_the_complementary_filter_at_0p5_hz_does_not_settle_the_paper_robot(pape
     assert "did not settle" in sil.verdict(run)
 
 
-@pytest.mark.parametrize("gains", ["anpd_gains", "tuned_anpd", "tuned_pd"])
-def test_the_default_observer_balances_the_paper_robot(paper, gains):
+# tuned NPD's small outer gains return it to the reference more slowly: 20 s
+@pytest.mark.parametrize("gains, duration", [("anpd_gains", 12.0), ("tuned_anpd", 12.0),
+                                             ("tuned_pd", 12.0),
+                                             pytest.param("tuned_npd", 20.0, marks=pytest.mark.slow)])
+def test_the_default_observer_balances_the_paper_robot(paper, gains, duration):
     """Issue 26 item 1: the default board file's estimator (the model-based observer,
     estimator.observer_design) with the committed gains: never near the fall limit, the pitch
     inside 0.01 rad p-p over the last 3 s and the position within 0.01 m of the reference."""
@@ -142,7 +145,7 @@ def test_the_default_observer_balances_the_paper_robot(paper, gains):
     ctrl = load_controller(EXAMPLES / f"{gains}.toml")
     board = F4.default_description()
     assert board.estimator == "observer"
-    run = sil.run_sil(model, ctrl, board, case="1", duration=12.0)
+    run = sil.run_sil(model, ctrl, board, case="1", duration=duration)
     tail = run.t > run.t[-1] - 3
     assert not run.metrics["fallen"] and run.metrics["safe"] == 0
     assert np.ptp(run.pitch[tail]) <= 0.01 and np.abs(run.pitch).max() < 0.1
