@@ -264,6 +264,21 @@ def test_clock_falls_back_to_hsi_with_a_status_bit(fake):
     assert status & 2                        # and the IMU did not answer
 
 
+def test_a_watchdog_reset_is_reported_and_its_flags_cleared(fake):
+    """RCC_CSR (RCC_BASE + 0x74) read at start: an IWDG or WWDG reset sets the board status's
+    watchdog bit (4), a power-on or pin reset (PORRSTF, PINRSTF, BORRSTF) does not; RMVF is
+    written so that the next reset reports its own cause; reset_flags keeps what was read."""
+    lib, _ = fake
+    for flags, watchdog in ((1 << 29, True), (1 << 30, True), (0b111 << 25, False)):
+        lib.fake_clear()
+        csr = _reg(lib, 0x40023874)
+        csr[0] = flags
+        lib.twsb_board_init()
+        assert bool(_board_state(lib)[0] & 4) == watchdog, hex(flags)
+        assert csr[0] & (1 << 24)
+        assert (ctypes.c_uint32 * 7).in_dll(lib, "twsb_board")[6] == flags
+
+
 def test_control_timer_period_from_the_running_clock(fake):
     lib, _ = fake
     for locked, clock in ((True, 50_000_000), (False, 16_000_000)):
@@ -347,6 +362,9 @@ CMSIS_FACTS = {
     "TWSB_DWT_CYCCNT": 0xE0001004,                 # DWT_BASE 0xE0001000 + CYCCNT at 0x004
     # RM0090 21.4.1 (IWDG_KR): the keys; CMSIS names only the 16-bit field
     "TWSB_IWDG_KEY_RELOAD": 0xAAAA, "TWSB_IWDG_KEY_ACCESS": 0x5555, "TWSB_IWDG_KEY_START": 0xCCCC,
+    # RCC_CSR_RMVF_Pos 24, RCC_CSR_IWDGRSTF_Pos 29, RCC_CSR_WWDGRSTF_Pos 30 (CSR at 0x74 in
+    # RCC_TypeDef: test_a_watchdog_reset_is_reported_and_its_flags_cleared reads it there)
+    "TWSB_RCC_CSR_RMVF": 1 << 24, "TWSB_RCC_CSR_IWDGRSTF": 1 << 29, "TWSB_RCC_CSR_WWDGRSTF": 1 << 30,
 }
 # struct layouts: field offsets as in IWDG_TypeDef (KR PR RLR SR) and DBGMCU_TypeDef
 CMSIS_STRUCTS = {"twsb_iwdg_t": ["KR", "PR", "RLR", "SR"],

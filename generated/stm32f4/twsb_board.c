@@ -113,6 +113,14 @@ uint32_t twsb_cycles(void)
 
 void twsb_board_init(void)
 {
+    /* The reset's cause first, then the flags cleared, so that the next reset tells its own:
+     * a watchdog reset (a step that hung) sets a status bit, which every telemetry line
+     * carries. */
+    twsb_board.reset_flags = TWSB_RCC->CSR;
+    TWSB_RCC->CSR |= TWSB_RCC_CSR_RMVF;
+    if ((twsb_board.reset_flags & (TWSB_RCC_CSR_IWDGRSTF | TWSB_RCC_CSR_WWDGRSTF)) != 0u) {
+        twsb_board.status |= TWSB_BOARD_WATCHDOG_RESET;
+    }
     twsb_faults_enable();
     twsb_clock_init();
     twsb_cycles_init();

@@ -56,6 +56,7 @@
 /* twsb_board.status bits */
 #define TWSB_BOARD_CLOCK_FALLBACK 1u /* HSE or PLL did not lock: running on the 16 MHz HSI */
 #define TWSB_BOARD_IMU_FAULT 2u      /* the IMU did not answer at init */
+#define TWSB_BOARD_WATCHDOG_RESET 4u /* the last reset was a watchdog's (RCC_CSR IWDGRSTF, WWDGRSTF) */
 
 /* twsb_app.safe bits: any set latches the motors off until the re-arm command
  * (twsb_safety.h) or a reset. */
@@ -70,6 +71,7 @@ typedef struct {
     uint32_t pclk1_hz, pclk2_hz;
     uint32_t control_timer_hz; /* the clock the control timer counts */
     uint32_t cycles_hz;   /* the clock twsb_cycles() counts: SYSCLK (DWT), QEMU's 1 GHz (TIM2) */
+    uint32_t reset_flags; /* RCC_CSR at reset (its bits 24-31: the reset's causes), then cleared */
 } twsb_board_t;
 extern twsb_board_t twsb_board;
 

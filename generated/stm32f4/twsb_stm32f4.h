@@ -46,7 +46,8 @@ void twsb_fake_write(volatile uint32_t *reg, uint32_t value);
 typedef struct {
     volatile uint32_t CR, PLLCFGR, CFGR, CIR, AHB1RSTR, AHB2RSTR, AHB3RSTR, RESERVED0;
     volatile uint32_t APB1RSTR, APB2RSTR, RESERVED1[2], AHB1ENR, AHB2ENR, AHB3ENR, RESERVED2;
-    volatile uint32_t APB1ENR, APB2ENR;
+    volatile uint32_t APB1ENR, APB2ENR, RESERVED3[2], AHB1LPENR, AHB2LPENR, AHB3LPENR, RESERVED4;
+    volatile uint32_t APB1LPENR, APB2LPENR, RESERVED5[2], BDCR, CSR;
 } twsb_rcc_t;
 
 typedef struct { volatile uint32_t ACR, KEYR, OPTKEYR, SR, CR, OPTCR; } twsb_flash_t;
@@ -159,6 +160,10 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_IWDG_KEY_START 0xCCCCu
 #define TWSB_IWDG_SR_PVU 1u
 #define TWSB_IWDG_SR_RVU 2u
+/* RCC_CSR reset flags (RM0090 7.3.21): the last reset's cause, kept until RMVF clears them */
+#define TWSB_RCC_CSR_RMVF (1u << 24)
+#define TWSB_RCC_CSR_IWDGRSTF (1u << 29)
+#define TWSB_RCC_CSR_WWDGRSTF (1u << 30)
 /* DBGMCU (RM0090 38.16): stop the counter while the core is halted */
 #define TWSB_DBGMCU_APB1_FZ_TIM2_STOP (1u << 0)
 #define TWSB_DBGMCU_APB1_FZ_TIM3_STOP (1u << 1)
