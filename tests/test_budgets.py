@@ -161,6 +161,19 @@ def test_tune_refuses_a_budget_before_it_derives(tmp_path, run_cli, monkeypatch,
     assert not out.exists()
 
 
+def test_npds_goal_runs_are_in_the_budget(tmp_path, run_cli, monkeypatch):
+    """A law with no linear form is ranked by 30 s goal runs of the whole population
+    (analysis.goals): 5000 sets fit case 1's batches (10 s) but not theirs, refused first."""
+    _no_derive(monkeypatch)
+    out = tmp_path / "out"
+    status, _, err = run_cli("tune", EXAMPLES / "paper_sim.toml", "--controller",
+                             EXAMPLES / "anpd_gains.toml", "--law", "npd", "--case", "1",
+                             "--population", "5000", "--no-progress", "--out", out)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--population (goal runs): a batch of 5000 runs of 3000 control periods" in err, err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("command", ["simulate", "analyze", "bound", "pil"])
 def test_a_long_duration_is_refused_naming_the_option_before_deriving(tmp_path, run_cli,
                                                                        monkeypatch, command):

@@ -141,6 +141,11 @@ def _require_budget(config: GAConfig, spec, controller, runs_per_set=1):
     steps = max(scenario_steps(s, controller.period) for s in scenarios)
     require_runs(spec, controller, steps, config.population * runs_per_set,
                  "--population" + (" x --robust-samples" if runs_per_set > 1 else ""))
+    from ..laws import get
+    if get(controller.law).linear is None and config.margin_requirement is not None:
+        from ..analysis.goals import goal_scenarios     # ranks a law without margins: its runs
+        goal_steps = max(scenario_steps(s, controller.period) for s in goal_scenarios().values())
+        require_runs(spec, controller, goal_steps, config.population, "--population (goal runs)")
     sets = config.population * (config.generations + 1)
     require_memory(BYTES_PER_SET * sets, f"the GA's record of {sets} gain sets "
                    f"({config.population} per generation, {config.generations} generations)",
