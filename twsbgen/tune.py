@@ -65,7 +65,6 @@ FALL_PENALTY_PER_SAMPLE = 1e3
 INSTABILITY_PENALTY = 10.0
 
 
-
 @dataclass(frozen=True)
 class GAConfig:
     """The GA's settings. Bounds are (lower, upper) per gene in the controller's gain units."""
@@ -164,7 +163,6 @@ def bounds_with(overrides=(), law=None):
     for name, lo, hi in overrides:
         bounds[name] = (lo, hi)
     return bounds
-
 
 
 def fall_penalty(samples):
@@ -335,7 +333,6 @@ def lqr_seed(model, controller, bounds):
     if any(not bounds[g][0] <= gains[g] <= bounds[g][1] for g in GENES):
         return None
     return gains
-
 
 
 def select_survivors(individuals, k):

@@ -45,8 +45,8 @@ __all__ = ["tune"]
 @click.option("--require-margins", "margins", default="default", metavar="gain=LO:HI,phase=DEG,...|none",
               help="Margins of the own loop a set must keep to rank above every set that misses "
                    "them (analyze --require-margins; default gain=0.5:2,phase=30,delay=1,tau=0.5; "
-                   "none: Table 1's ranking by the runs alone). A law with no linear form (npd) "
-                   "has no margins: it ranks by goal runs instead (case 1, --case noise and a "
+                   "none: Table 1's ranking by the runs alone). A law with no linear form (npd, "
+                   "pid) has no margins: it ranks by goal runs instead (case 1, --case noise and a "
                    "0.1 rad tilt must settle; docs/tuning.md), which none also turns off.")
 @click.option("--normalise/--no-normalise", default=False, show_default=True,
               help="Divide each case's J by the clamped LQR cascade's on it (docs/tuning.md), so "
