@@ -316,6 +316,30 @@ def run_simavr(folder, vectors, work=None, make="make", timeout=600):
     return torques, status, cycles
 
 
+def assert_fault_latch(run, fault, bits, period=None, control_period=0.01):
+    """The checks of a row of the PIL fault tables (tests/test_safety.py on the stm32f4,
+    tests/test_arduino_pil.py in simavr), on a pil.PilRun with one injected sil.Fault: the
+    firmware's commands equal the references' on its own samples; with no ``bits``, nothing
+    latches and the body stays up; else the first latched sample holds exactly ``bits``, the
+    latch stays, it comes ``period`` periods from the fault's first sample (None: the caller
+    checks when), and both commands are 0 from then on. Returns the first latched index, or
+    None. How PIL's safe bits compare with SIL's is the caller's (the AVR's run may be a
+    period longer)."""
+    from twsbgen import pil
+    r = run.pil
+    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    latched = np.nonzero(r.safe)[0]
+    if not bits:
+        assert len(latched) == 0 and abs(r.pitch).max() < 0.8
+        return None
+    first = int(latched[0])
+    assert r.safe[first] == bits and np.all(r.safe[first:] != 0)
+    if period is not None:
+        assert first - int(round(fault.start / control_period)) + 1 == period
+    assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)
+    return first
+
+
 def tool(name):
     """Path of an external tool, or a TwsbError naming the Debian package that has it."""
     path = shutil.which(name)

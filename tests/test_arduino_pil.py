@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, require_file, require_tool
+from harness import assert_fault_latch
 from twsbgen import boards, pil, sil
 from twsbgen.spec import load_controller, load_robot
 
@@ -158,15 +159,8 @@ def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
     faults = [sil.parse_fault(fault)]
     run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path,
                       faults=faults)
-    r, k = run.pil, int(round(faults[0].start / PERIOD))
+    r = run.pil
     n = min(len(r.safe), len(run.sil.safe))
     assert np.array_equal(r.safe[:n], run.sil.safe[:n])
-    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
-    latched = np.nonzero(r.safe)[0]
-    if not bits:
-        assert len(latched) == 0 and abs(r.pitch).max() < 0.8
-        return
-    first = int(latched[0])
-    assert r.safe[first] == bits and np.all(r.safe[first:] != 0)
-    assert first - k + 1 == period
-    assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)
+    assert (period is None) == (not bits)       # every latching row states its period
+    assert_fault_latch(run, faults[0], bits, period, PERIOD)

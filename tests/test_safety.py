@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, require_tool
-from harness import run_command, write_files
+from harness import assert_fault_latch, run_command, write_files
 from twsbgen import boards, sil
 from twsbgen.model import derive
 from twsbgen.spec import load_controller, load_robot
@@ -249,22 +249,15 @@ def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
     model, ctrl, board = paper
     faults = [sil.parse_fault(fault)]
     run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path, faults=faults)
-    r, k = run.pil, int(round(faults[0].start / PERIOD))
+    r = run.pil
     assert np.array_equal(r.safe, run.sil.safe)            # the mirror agrees period by period
-    assert run.max_command_difference <= pil.COMMAND_TOLERANCE
     assert np.abs(r.pitch).max() <= model.spec.ground_pitch   # a fallen body lies on the ground
-    latched = np.nonzero(r.safe)[0]
-    if not bits:
-        assert len(latched) == 0 and abs(r.pitch).max() < 0.8
+    first = assert_fault_latch(run, faults[0], bits, period, PERIOD)
+    if first is None:
         return
-    first = int(latched[0])
-    assert r.safe[first] == bits and np.all(r.safe[first:] != 0)
-    if period is not None:
-        assert first - k + 1 == period
-    else:
+    if period is None:
         past = int(np.nonzero(np.abs(r.pitch) > 0.8)[0][0])
         assert past <= first <= past + 8 and abs(r.pitch_est[first]) < 0.3
-    assert np.all(r.torque_left[first:] == 0) and np.all(r.torque_right[first:] == 0)
     assert np.any(r.torque_left[:first] != 0) or first < 98     # (latched before it was armed)
 
 
