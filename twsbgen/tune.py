@@ -588,11 +588,11 @@ def tune(model, controller, config: GAConfig = GAConfig(), evaluator=None, threa
         evaluator = CaseEvaluator(closed_loop, config.cases, config.objective, threads, config.pulse,
                                   config.scenarios, config.pulse_amplitude)
     space = GeneSpace(bounds, closed_loop.control_names, closed_loop.control_parameters())
-    from .analysis import BandStability, RunGoals
+    from .analysis import BandStability, RunGoals, ranked_by_goals
     stability = BandStability(model, controller)
     # a law without a linear form has no margins: its goal runs rank it (analysis.goals)
     goals = (RunGoals(closed_loop if closed_loop.compile else ClosedLoop(model, controller, True),
-                      threads) if stability.loop is None and config.margin_requirement else None)
+                      threads) if ranked_by_goals(controller.law, config.margin_requirement) else None)
     seed_gains = lqr_seed(model, controller, bounds)
     references = None
     if config.normalise:

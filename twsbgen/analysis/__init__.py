@@ -33,7 +33,7 @@ from .linear import (COMMON_INPUT, REDUCED_STATES, REDUCED_UNITS, Linearisation,
                      controllable_subspace, differential_matrices, discretise,
                      finite_difference_linearisation, linear_model, reduced_linearisation,
                      reduction, upright_linearisation)
-from .goals import GOAL_DURATION, RunGoals, goal_scenarios
+from .goals import GOAL_DURATION, RunGoals, goal_scenarios, ranked_by_goals
 from .locus import CHANNELS, anpd_locus, channel_errors
 from .full_actuation import (INITIAL_TILT, TOLERANCE, FullyActuated, check_41,
                              full_actuation_check, fully_actuated, fully_actuated_run)
@@ -68,7 +68,7 @@ __all__ = [
     "GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
     "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins",
     # goals
-    "GOAL_DURATION", "RunGoals", "goal_scenarios",
+    "GOAL_DURATION", "RunGoals", "goal_scenarios", "ranked_by_goals",
     # locus
     "CHANNELS", "anpd_locus", "channel_errors",
     # lyapunov

@@ -27,13 +27,21 @@ import math
 
 import numpy as np
 
-__all__ = ["GOAL_DURATION", "FALL_DEFICIT", "RunGoals", "goal_scenarios"]
+__all__ = ["GOAL_DURATION", "FALL_DEFICIT", "RunGoals", "goal_scenarios", "ranked_by_goals"]
 
 GOAL_DURATION = 30.0        # s: a third of it is the longest cycle period found
 SWING_CAP = 100.0           # a run that stays up counts at most 1 + this (a run-away: 2 m off)
 FALL_DEFICIT = 1000.0       # a fall: more than every run running away
 PITCH_SWING, POSITION_SWING = 0.01, 0.02    # rad and m p-p: one unit of deficit each
 MET = ("settled", "in_band")
+
+
+def ranked_by_goals(law: str, requirement) -> bool:
+    """Whether tune ranks a ``law`` set by its goal runs: a law without a linear form (its
+    registry record's ``linear`` None: NPD, PID), unless the margin ``requirement`` is None
+    (Table 1's ranking by the runs alone)."""
+    from ..laws import get
+    return requirement is not None and get(law).linear is None
 
 
 def goal_scenarios():

@@ -141,9 +141,8 @@ def _require_budget(config: GAConfig, spec, controller, runs_per_set=1):
     steps = max(scenario_steps(s, controller.period) for s in scenarios)
     require_runs(spec, controller, steps, config.population * runs_per_set,
                  "--population" + (" x --robust-samples" if runs_per_set > 1 else ""))
-    from ..laws import get
-    if get(controller.law).linear is None and config.margin_requirement is not None:
-        from ..analysis.goals import goal_scenarios     # ranks a law without margins: its runs
+    from ..analysis.goals import goal_scenarios, ranked_by_goals
+    if ranked_by_goals(controller.law, config.margin_requirement):
         goal_steps = max(scenario_steps(s, controller.period) for s in goal_scenarios().values())
         require_runs(spec, controller, goal_steps, config.population, "--population (goal runs)")
     sets = config.population * (config.generations + 1)
