@@ -53,16 +53,14 @@ def goal_scenarios():
                              initial_tilt=0.1)}
 
 
-def tail_swing(results):
+def tail_swing(signals):
     """(B,): each run's last third in bands, its pitch p-p / PITCH_SWING plus its largest
     position error / POSITION_SWING: the distance from settling of a run that cycles or still
-    moves, which the GA climbs down."""
-    def swing(r):
-        tail = slice(2 * len(r.t) // 3, None)
-        pitch = np.asarray(r.pitch[tail], float)
-        return (np.ptp(pitch) / PITCH_SWING
-                + np.max(np.abs(np.asarray(r.x_ref[tail]) - np.asarray(r.x[tail]))) / POSITION_SWING)
-    return np.array([swing(r) for r in results], float)
+    moves, which the GA climbs down. ``signals``: ClosedLoop.batch's (signals=True)."""
+    tail = slice(2 * len(signals["t"]) // 3, None)
+    pitch = np.asarray(signals["pitch"], float)[:, tail]
+    error = np.asarray(signals["x_ref"], float)[tail] - np.asarray(signals["x"], float)[:, tail]
+    return np.ptp(pitch, axis=1) / PITCH_SWING + np.max(np.abs(error), axis=1) / POSITION_SWING
 
 
 class RunGoals:
@@ -78,19 +76,19 @@ class RunGoals:
         self.closed_loop, self.threads = closed_loop, threads
         self.scenarios = goal_scenarios()
 
-    def _runs(self, cp_sets, trajectories=False):
+    def _runs(self, cp_sets, signals=False):
         cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
-        return {name: self.closed_loop.batch(s, cp_sets, threads=self.threads,
-                                             trajectories=trajectories)
+        return {name: self.closed_loop.batch(s, cp_sets, threads=self.threads, signals=signals)
                 for name, s in self.scenarios.items()}
 
     def deficit(self, cp_sets):
         total = 0.0
-        for out in self._runs(cp_sets, trajectories=True).values():
+        for out in self._runs(cp_sets, signals=True).values():
             verdict = np.asarray(out["verdict"]).astype(str)
+            with np.errstate(invalid="ignore"):     # a fall's NaN swing is not the one taken
+                swing = np.minimum(tail_swing(out["signals"]), SWING_CAP)
             total = total + np.select([np.isin(verdict, MET), verdict == "fell"],
-                                      [0.0, FALL_DEFICIT],
-                                      1.0 + np.minimum(tail_swing(out["results"]), SWING_CAP))
+                                      [0.0, FALL_DEFICIT], 1.0 + swing)
         return np.asarray(total, float)
 
     def verdicts(self, cp):

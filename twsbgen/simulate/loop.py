@@ -517,7 +517,8 @@ class ClosedLoop:
         return xi[self.disturbance_slot if slot is None else slot::k][0]
 
     def batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
-              trajectories: bool = False, noise_sets=None, xi_scales=None, kernel: bool = True):
+              trajectories: bool = False, noise_sets=None, xi_scales=None, kernel: bool = True,
+              signals: bool = False):
         """Run ``scenario`` for many control-parameter sets (rows of cp_sets) and/or plant
         parameter sets (rows of p_sets) in one call of :meth:`batch_call` (the vectorised kernel
         when compiled, unless ``kernel`` is False), on ``threads`` threads.
@@ -525,7 +526,9 @@ class ClosedLoop:
         noise_sets (B x 6 x N) replaces the scenario's measurement noise run by run;
         xi_scales (B) scales its disturbance run by run. Returns a dict of metric arrays (keys as
         in :func:`metrics`, nested keys joined with '.', e.g. 'position.mse'), plus 'objective'
-        (sum of squared errors); with trajectories=True also the list of Results.
+        (sum of squared errors); with trajectories=True also the list of Results; with
+        signals=True also 'signals': {"t" (N,), "x", "pitch" (B x N, as integrated: a fallen
+        run is not stopped at the ground), "x_ref" (N,)}, without a Result per run.
         """
         t, ref, xi, noise = self.inputs(scenario)
         cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
@@ -551,6 +554,9 @@ class ClosedLoop:
         if trajectories:
             out["results"] = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
                               for i in range(count)]
+        if signals:
+            Yr = np.asarray(Y).reshape(6, count, steps)
+            out["signals"] = {"t": t, "x": Yr[0], "pitch": Yr[1], "x_ref": ref[0]}
         return out
 
     def runs_metrics(self, t, ref, xis, Y, floor=LIMIT_CYCLE_FLOOR, slot=None, kind="squared"):
