@@ -120,6 +120,9 @@ class Description:
     # twsb_board.c's Timer1 compare interrupt is ISR_NOBLOCK: a compare during a late step
     # nests and counts the overrun in that step (sil.FirmwareReference mirrors it)
     overrun_nests = True
+    # the ATmega328P has no FMA unit: twsb_madd is the rounded product, then the sum
+    # (templates/c/fmaf.c.j2); sil.FirmwareReference's references compute the same
+    split_madd = True
 
     @property
     def clock(self):
