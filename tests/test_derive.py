@@ -166,9 +166,11 @@ def test_positive_definiteness_is_proved_symbolically(paper_model):
     assert check.holds and check.method.startswith("symbolic")
 
 
-def test_indefinite_mass_matrix_is_reported(tmp_path):
+def test_indefinite_mass_matrix_is_refused(tmp_path):
     """T = a/2 phi' ^2 + b/2 alpha'^2 + k cos(alpha) phi' alpha' with k^2 > a b: M is indefinite
-    near alpha = 0 (det = ab - k^2 cos^2 < 0), so the check must fail, not pass by sampling luck."""
+    near alpha = 0 (det = ab - k^2 cos^2 < 0), so the check must fail, not pass by sampling luck,
+    and derive refuses the model (issue 27, item 6: it is not physical)."""
+    from twsbgen.errors import SpecError
     from twsbgen.model import derive
     from twsbgen.spec import load_robot
     robot = tmp_path / "indefinite.toml"
@@ -190,6 +192,7 @@ potential = "g*cos(alpha)"
 [generalized_forces]
 inputs = ["u", "0"]
 """)
-    model = derive(load_robot(robot))
-    check = model.check("mass matrix positive definite")
-    assert not check.holds and check.method.startswith("numeric")
+    with pytest.raises(SpecError, match=r"not positive definite \(smallest eigenvalue -[0-9.]+; "
+                       "numeric") as caught:
+        derive(load_robot(robot))
+    assert caught.value.key == "energy.kinetic"

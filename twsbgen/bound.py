@@ -49,8 +49,7 @@ from .progress import bar, note
 from .simulate import ClosedLoop, Scenario
 from .spec import for_robot
 
-__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "require_physical",
-           "optimal_bound"]
+__all__ = ["Bound", "DERIVATIVES", "period_map", "period_derivatives", "law_runs", "optimal_bound"]
 
 #: how ipopt's derivatives are evaluated (see the module docstring)
 DERIVATIVES = ("compiled", "casadi")
@@ -197,17 +196,6 @@ def law_runs(model, controllers: dict, scenario: Scenario):
     return rows, starts
 
 
-def require_physical(model):
-    """TwsbError (one line naming the file) when derive's checks found the mass matrix not
-    positive definite: the kinetic energy can be negative, and a minimum over such a plant
-    bounds nothing (ipopt would return a number all the same)."""
-    failed = [c for c in model.checks if c.name == "mass matrix positive definite" and not c.holds]
-    if failed:
-        detail = f" ({failed[0].detail})" if failed[0].detail else ""
-        raise TwsbError(f"{model.spec.path}: energy.kinetic: the mass matrix is not positive "
-                        f"definite{detail}, so the model is not physical and has no lower bound")
-
-
 def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=1000,
                   tol=1e-8, hessian="exact", derivatives="compiled", ipopt=None) -> Bound:
     """Solve ``scenario`` as an optimal-control problem under ``controller``'s limits.
@@ -225,7 +213,6 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
                         "scenario file without [noise])")
     if derivatives not in DERIVATIVES:
         raise TwsbError(f"unknown derivatives '{derivatives}' (choose {', '.join(DERIVATIVES)})")
-    require_physical(model)
     # the limits the law runs under: torque_limit defaults to the robot's input limit
     controller = for_robot(controller, model.spec)
     loop = ClosedLoop(model, controller)

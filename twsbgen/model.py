@@ -21,6 +21,9 @@ from . import cache
 from .errors import SpecError
 from .spec import RobotSpec
 
+# The check whose failure makes a model non-physical (require_physical).
+POSITIVE_DEFINITE = "mass matrix positive definite"
+
 
 @dataclass
 class Check:
@@ -107,20 +110,40 @@ def derive(spec: RobotSpec, checks=True) -> Model:
     """Derive M, C, G, Q, B, B_xi from the energies of ``spec`` and run the structural checks.
 
     Raises SpecError when the energy is not of the form the Christoffel construction needs
-    (T quadratic and homogeneous in the velocities, V free of velocities) or when M is singular.
-    A model derived before from the same description by the same twsbgen and SymPy versions
-    comes from the on-disk cache (twsbgen.cache; --no-cache bypasses it).
+    (T quadratic and homogeneous in the velocities, V free of velocities), when M is singular,
+    or when the model is not physical (:func:`require_physical`). A model derived before from
+    the same description by the same twsbgen and SymPy versions comes from the on-disk cache
+    (twsbgen.cache; --no-cache bypasses it).
     """
     name = _cache_key(spec, checks)
     fields = cache.read_value("models", name)
+    model = None
     if fields is not None:
         try:
-            return Model(spec, *fields)
+            model = Model(spec, *fields)
         except Exception:   # an entry this version cannot use: derive again
             pass
-    model = _derive(spec, checks)
-    cache.write_value("models", name, _cached_fields(model))
+    if model is None:
+        model = _derive(spec, checks)
+        cache.write_value("models", name, _cached_fields(model))
+    require_physical(model)     # on a cached model too: the entry keeps the checks, not the verdict
     return model
+
+
+def require_physical(model: Model):
+    """SpecError naming energy.kinetic when the structural checks found M(q) not positive
+    definite: the kinetic energy is then negative for some velocities (a negative mass or
+    inertia, a term with the wrong sign), and no simulation, linearisation, bound or controller
+    of such a plant means anything. The one home of this refusal: every command's model comes
+    from :func:`derive`. A failed upright equilibrium is not refused (a robot may balance
+    leaning); derive's command reports it."""
+    failed = next((c for c in model.checks if c.name == POSITIVE_DEFINITE and not c.holds), None)
+    if failed is not None:
+        how = "; ".join(x for x in (failed.detail, failed.method) if x)
+        raise SpecError(model.spec.path, "energy.kinetic",
+                        f"the mass matrix is not positive definite ({how}): the kinetic energy "
+                        "is negative for some velocities, so the model is not physical (a "
+                        "negative mass or inertia, or a term with the wrong sign?)")
 
 
 def _cache_key(spec, checks):
@@ -247,17 +270,17 @@ def structural_checks(model: Model) -> list[Check]:
     # Positive definiteness: leading principal minors positive, for positive parameters.
     minors = [sp.simplify(M[:k, :k].det()) for k in range(1, n + 1)]
     if all(m.is_positive for m in minors):
-        out.append(Check("mass matrix positive definite", True,
+        out.append(Check(POSITIVE_DEFINITE, True,
                          "symbolic: leading principal minors positive for positive parameters"))
     elif all(_positive_for_all_angles(m, q) for m in minors):
-        out.append(Check("mass matrix positive definite", True,
+        out.append(Check(POSITIVE_DEFINITE, True,
                          "symbolic: leading principal minors positive for positive parameters "
                          "and every configuration (multilinear in cos(q)^2, checked at the vertices)"))
     else:
         f = sp.lambdify(q, M.subs(_nominal(spec)), "numpy")
         samples = _sample_configurations(spec, 1000)
         least = min(float(np.linalg.eigvalsh(np.array(f(*row), dtype=float)).min()) for row in samples)
-        out.append(Check("mass matrix positive definite", least > 0,
+        out.append(Check(POSITIVE_DEFINITE, least > 0,
                          "numeric: 1000 configurations in [-pi, pi]^n at the nominal parameters",
                          f"smallest eigenvalue {least:.6g}"))
 

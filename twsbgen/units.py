@@ -15,7 +15,8 @@ from functools import lru_cache
 
 from .errors import SpecError
 
-__all__ = ["parameter_to_si", "require_si", "is_coherent_si", "dimensions", "effort_unit"]
+__all__ = ["parameter_to_si", "require_si", "is_coherent_si", "coherent_dimensions", "dimensions",
+           "effort_unit"]
 
 # Coherent SI units (no prefix, no scale): a product of their powers has the factor 1.
 COHERENT_SI = frozenset("m kg s A K mol cd rad sr N J W V C F H T Wb Pa Hz ohm S".split())
@@ -34,6 +35,35 @@ def is_coherent_si(unit: str) -> bool:
     if not unit:
         return True
     return bool(_PRODUCT.match(unit)) and all(t in COHERENT_SI for t in _TOKEN.findall(unit))
+
+
+# Each coherent SI unit in the base units' powers (rad and sr are ratios: they count as 1).
+_BASE_POWERS = {
+    "m": {"m": 1}, "kg": {"kg": 1}, "s": {"s": 1}, "A": {"A": 1}, "K": {"K": 1},
+    "mol": {"mol": 1}, "cd": {"cd": 1}, "rad": {}, "sr": {}, "Hz": {"s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3}, "Pa": {"kg": 1, "m": -1, "s": -2}, "C": {"A": 1, "s": 1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+    "S": {"kg": -1, "m": -2, "s": 3, "A": 2}, "F": {"kg": -1, "m": -2, "s": 4, "A": 2},
+    "H": {"kg": 1, "m": 2, "s": -2, "A": -2}, "T": {"kg": 1, "s": -2, "A": -1},
+    "Wb": {"kg": 1, "m": 2, "s": -2, "A": -1},
+}
+_SI_FACTOR = re.compile(r"(/)?\s*([A-Za-z]+)(?:\^(-?\d{1,2})|(\d))?")
+
+
+def coherent_dimensions(unit: str) -> dict | None:
+    """The base-unit powers of a coherent SI ``unit``, without pint: "kg m^2", "m^2 kg" and
+    "N m s^2/rad" -> {"kg": 1, "m": 2}; "m/s^2", "m s^-2" and "N/kg" -> {"m": 1, "s": -2}.
+    A "/" divides by the one factor after it ("m/s/s" is m s^-2). None when ``unit`` is not
+    a product of powers of coherent SI units (:func:`is_coherent_si`)."""
+    if not is_coherent_si(unit):
+        return None
+    powers = {}
+    for divide, name, power, digit in _SI_FACTOR.findall(unit.strip().replace("**", "^")):
+        exponent = int(power or digit or 1) * (-1 if divide else 1)
+        for base, count in _BASE_POWERS[name].items():
+            powers[base] = powers.get(base, 0) + count * exponent
+    return {base: count for base, count in powers.items() if count}
 
 
 @lru_cache(maxsize=1)

@@ -15,7 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..errors import SpecError, TwsbError
+from ..errors import TwsbError
 from ..model import Model
 from ..numeric import NumericModel
 
@@ -32,18 +32,11 @@ COMMON_INPUT = "u_common"
 def upright_linearisation(model: Model, numeric: NumericModel | None = None):
     """A (2n x 2n) and B (2n x m) of x' = f(x, u) at x = 0, u = 0, xi = 0 (exact CasADi Jacobians).
 
-    Raises TwsbError when q = 0, q' = 0, u = 0 is not an equilibrium of the robot description,
-    SpecError (energy.kinetic) when the mass matrix there is not positive definite.
+    Raises TwsbError when q = 0, q' = 0, u = 0 is not an equilibrium of the robot description
+    (a model with M not positive definite never gets here: model.derive refuses it).
     """
     nm = numeric or NumericModel(model)
     x0 = np.zeros(2 * nm.n)
-    # A negative mass or inertia: M not positive definite has negative kinetic energy, and the
-    # margins' frequency responses met a singular matrix (a LinAlgError traceback).
-    least = float(np.linalg.eigvalsh(np.asarray(nm.mass(x0, nm.p0), float)).min())
-    if not least > 0:
-        raise SpecError(model.spec.path, "energy.kinetic",
-                        f"the mass matrix at upright is not positive definite (smallest "
-                        f"eigenvalue {least:.6g}): a negative mass or inertia?")
     residual = np.asarray(nm.dynamics(x0, np.zeros(nm.m), np.zeros(nm.k), nm.p0)).ravel()
     if np.max(np.abs(residual)) > 1e-9:
         raise TwsbError(f"{model.spec.path}: the upright state q = 0 is not an equilibrium "

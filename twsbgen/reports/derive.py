@@ -5,7 +5,8 @@ of model.json (names, parameter values, the matrices as expression strings, the 
 checks), the comparison of the derived matrices with the description's [reference] equations,
 and model.md (the equations in LaTeX, the parameter and check tables, the differences), built
 with :class:`~twsbgen.reports.document.Doc`; :func:`write_model` writes both, all or nothing,
-and :func:`summary_lines` are the lines the command prints. The derivation is
+:func:`summary_lines` are the lines the command prints and :func:`failed_line` its last line
+when a check fails. The derivation is
 :mod:`twsbgen.model`, the use case (derive, then write) :mod:`twsbgen.app.derive`, the click
 shell :mod:`twsbgen.commands.derive`.
 """
@@ -23,7 +24,7 @@ from .document import Doc
 from .folders import header_lines, output_dir
 
 __all__ = ["MATRICES", "model_dict", "model_json", "compare_with_reference", "model_markdown",
-           "write_model", "summary_lines"]
+           "write_model", "summary_lines", "failed_line"]
 
 MATRICES = {  # model.json key -> (Model attribute, symbol in the equations)
     "mass_matrix": ("mass_matrix", "M(q)"),
@@ -164,3 +165,13 @@ def summary_lines(model: Model):
     for c in model.checks:
         mark = "ok  " if c.holds else "FAIL"
         yield f"  [{mark}] {c.name}: {c.method}" + (f" ({c.detail})" if c.detail else "")
+
+
+def failed_line(model: Model, out) -> str | None:
+    """The one line `twsbgen derive` ends with when a structural check fails (it then exits 2
+    unless --allow-fail): the failed checks, where the files are, the flag; None when all hold."""
+    failed = [c.name for c in model.checks if not c.holds]
+    if not failed:
+        return None
+    return (f"{model.spec.path}: structural check{'s' if len(failed) > 1 else ''} failed: "
+            f"{'; '.join(failed)} (model.json and model.md are in {out}; --allow-fail exits 0)")

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SpecError, TwsbError
-from ..spec import POSITIVE_UNITS, number, read_toml, table
+from ..spec import number, positive_kind, read_toml, table
 
 __all__ = ["Variable", "Campaign", "load_campaign", "NOISE_CHANNELS", "NOISE_UNITS",
            "DISTRIBUTIONS", "TRUNCATE_SIGMAS", "WILDCARD_KINDS", "wildcard_kind", "DEFAULT_CHUNK", "SCENARIO_KEYS",
@@ -448,8 +448,8 @@ def load_campaign(path, robot) -> Campaign:
     for p in robot.parameters:  # robot order
         if p.name in chosen:
             key, info, physical = chosen[p.name]
-            parameters.append(_spread(info, p.name, p.unit, p.value, path, key,
-                                      positive=p.unit in POSITIVE_UNITS or (physical and p.value > 0)))
+            positive = bool(positive_kind(p.unit)) or (physical and p.value > 0)
+            parameters.append(_spread(info, p.name, p.unit, p.value, path, key, positive=positive))
 
     extras = []
     for section, name in (("torque_limit", "torque_limit_scale"), ("disturbance", "disturbance_scale")):

@@ -19,8 +19,8 @@ from .controller import (ANGLE_UNITS, CONTROL_PARAMETERS, CONTROLLER_DEFAULTS, C
 from .expressions import (CONSTANTS, FUNCTIONS, MAX_CONSTANT, MAX_DEPTH, MAX_EXPRESSION, MAX_NODES,
                           MAX_POWER, MAX_TERMS, NAME, expression_size, identifier, parse_expression)
 from .files import MAX_FILE_BYTES, MAX_NESTING, free_text, number, parse_toml, read_toml, table
-from .robot import (ACCEPTED_STRUCTURES, EXPRESSION_FIELDS, POSITIVE_UNITS, PARAMETER_ROLES, ROBOT_NAME, ROLES,
-                    SLOT_ROLES, SUMMARY_SOURCES, Declared, Parameter, RobotSpec, Structure,
+from .robot import (ACCEPTED_STRUCTURES, EXPRESSION_FIELDS, PARAMETER_ROLES, ROBOT_NAME, ROLES,
+                    SLOT_ROLES, positive_kind, SUMMARY_SOURCES, Declared, Parameter, RobotSpec, Structure,
                     load_robot, robot_structure, robot_summary, with_expressions)
 
 __all__ = [
@@ -30,7 +30,7 @@ __all__ = [
     # files
     "MAX_FILE_BYTES", "MAX_NESTING", "read_toml", "parse_toml", "table", "number", "free_text",
     # robot
-    "ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
+    "ROBOT_NAME", "positive_kind", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
     "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",
     "EXPRESSION_FIELDS", "SUMMARY_SOURCES", "robot_summary", "with_expressions",
     # controller

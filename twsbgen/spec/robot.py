@@ -17,24 +17,37 @@ from pathlib import Path
 
 from ..errors import SpecError
 from ..text import MAX_DESCRIPTION, MAX_UNIT, visible
-from ..units import parameter_to_si, require_si
+from ..units import coherent_dimensions, parameter_to_si, require_si
 from .expressions import identifier, parse_expression
 from .files import free_text, number, read_toml, table
 
-__all__ = ["ROBOT_NAME", "POSITIVE_UNITS", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
+__all__ = ["ROBOT_NAME", "positive_kind", "Parameter", "Declared", "SLOT_ROLES", "ROLES", "PARAMETER_ROLES",
            "ACCEPTED_STRUCTURES", "Structure", "robot_structure", "RobotSpec", "load_robot",
            "EXPRESSION_FIELDS", "SUMMARY_SOURCES", "robot_summary", "with_expressions"]
 
 ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}\Z")
 
-# Units whose parameters are physical sizes: they must be strictly positive.
-POSITIVE_UNITS = {"kg", "m", "kg m^2", "kg*m^2", "kg m2"}
+# The dimensions of the physical sizes that must be strictly positive (a parameter is in SI by then, written in any order or form:
+# "m^2 kg", "N m s^2/rad"), and gravity's, which must be positive where V uses it.
+_POSITIVE_KINDS = (("mass", {"kg": 1}), ("length", {"m": 1}), ("inertia", {"kg": 1, "m": 2}))
+_ACCELERATION = {"m": 1, "s": -2}
 
 
-def _positive_kind(unit):
+def positive_kind(unit):
     """"mass", "length" or "inertia" for an SI unit of a physical size, else None."""
-    compact = unit.replace("**", "^").replace("*", "").replace(" ", "")
-    return {"kg": "mass", "m": "length", "kgm^2": "inertia", "kgm2": "inertia"}.get(compact)
+    powers = coherent_dimensions(unit)
+    return next((kind for kind, dims in _POSITIVE_KINDS if powers == dims), None)
+
+
+def _require_gravity_positive(parameters, symbols, potential, path):
+    """A parameter in m/s^2 that the potential energy uses is the gravitational acceleration:
+    g <= 0 turns the inverted pendulum the controller balances into a hanging one (or none)."""
+    for p in parameters:
+        if (p.value <= 0 and coherent_dimensions(p.unit) == _ACCELERATION
+                and symbols[p.name] in potential.free_symbols):
+            raise SpecError(path, f"parameters.{p.name}", "gravitational acceleration (a parameter "
+                            f"in m/s^2 of the potential energy) must be positive, got "
+                            f"{p.given or p.value}")
 
 
 @dataclass(frozen=True)
@@ -335,8 +348,8 @@ def load_robot(path) -> RobotSpec:
         value = number(info["value"], path, key + ".value")
         unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
         value, unit, given = parameter_to_si(value, unit, path, key + ".unit")
-        if _positive_kind(unit) and value <= 0:
-            raise SpecError(path, key, f"{_positive_kind(unit)} must be positive, got "
+        if positive_kind(unit) and value <= 0:
+            raise SpecError(path, key, f"{positive_kind(unit)} must be positive, got "
                             f"{given or value}")
         parameters.append(Parameter(pname, value, unit, free_text(
             info.get("description", ""), path, key + ".description", MAX_DESCRIPTION), given))
@@ -382,6 +395,7 @@ def load_robot(path) -> RobotSpec:
             raise SpecError(path, f"energy.{part}", "missing expression")
     kinetic = parse_expression(energy["kinetic"], scope, path, "energy.kinetic")
     potential = parse_expression(energy["potential"], scope, path, "energy.potential")
+    _require_gravity_positive(parameters, symbols, potential, path)
 
     # Every coordinate must enter the energy, or its row of M is zero and M is singular.
     energy_symbols = (kinetic.free_symbols | potential.free_symbols)
