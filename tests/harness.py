@@ -132,11 +132,17 @@ class HostController:
         return torques, status
 
 
-def load_reference(source: str) -> types.ModuleType:
-    """The generated twsb_controller_ref.py (its text) as a module."""
-    module = types.ModuleType("twsb_controller_ref")
-    exec(compile(source, "twsb_controller_ref.py", "exec"), module.__dict__)
-    return module
+def load_reference(source: str, split_madd: bool = False) -> types.ModuleType:
+    """The generated twsb_controller_ref.py (its text) as a module; ``split_madd``: as an AVR
+    build computes it (no FMA unit: twsb_madd rounds the product, then the sum)."""
+    from twsbgen.sil import load_module
+    return load_module(source, "twsb_controller_ref", split_madd)
+
+
+# The AVR families' arithmetic (templates/c/fmaf.c.j2): their builds compute twsb_madd as the
+# rounded product, then the sum; a host build gets those bits with this define.
+SPLIT_MADD_BOARDS = ("simavr", "arduino-uno", "arduino-nano")
+SPLIT_MADD_FLAGS = ("-DTWSB_SPLIT_MADD",)
 
 
 def run_reference(module, vectors, params=None):
@@ -278,7 +284,7 @@ def _against_reference(board, run, spec, controller, reference_source, work, cou
     from twsbgen.codegen.render import generate_c
     work = Path(work)
     folder = write_files(generate_c(spec, controller, boards.get(board)), work / board)
-    reference = load_reference(reference_source)
+    reference = load_reference(reference_source, board in SPLIT_MADD_BOARDS)
     params = dict(reference.DEFAULT_PARAMS)
     vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])
     torques, status, counts = run(folder, vectors, work / "run")

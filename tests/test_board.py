@@ -513,8 +513,9 @@ def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
     # the control interrupt fires every period of emulated time (TIM2: 1 ns per count)
     period_ns = np.diff(q[:, 12])
     assert np.all(period_ns == 1_000_000), np.unique(period_ns)
-    # instructions of estimator + trajectory + controller + duty map per step (1 per ns under
-    # -icount shift=0): a small part of the 1 ms budget at 100 MHz (100,000 cycles)
+    # instructions of the safety checks, estimator, trajectory, controller and duty map per
+    # step (1 per ns under -icount shift=0): a small part of the 1 ms budget at 100 MHz
+    # (100,000 cycles)
     compute = q[:, 13]
     assert 0 < np.median(compute) and compute.max() < 0.05 * 100_000
 

@@ -70,26 +70,26 @@ def test_float32_c_printing(expr, text):
 
 def test_python_printer_prints_the_same_trees():
     expr = sp.Piecewise((x * y / sp.sqrt(sp.Abs(x)), sp.Abs(x) > y), (x * z, True)) + x ** 2 / 3
-    assert c(expr) == "twsb_fmaf((1.0F/3.0F), (x*x), ((y < fabsf(x)) ? x*y/sqrtf(fabsf(x)) : x*z))"
-    assert py(expr) == ("fmaf((f32(1.0)/f32(3.0)), (x*x),"
+    assert c(expr) == "twsb_madd((1.0F/3.0F), (x*x), ((y < fabsf(x)) ? x*y/sqrtf(fabsf(x)) : x*z))"
+    assert py(expr) == ("madd((f32(1.0)/f32(3.0)), (x*x),"
                         " (x*y/np.sqrt(np.abs(x)) if y < np.abs(x) else x*z))")
 
 
 @pytest.mark.parametrize("expr, text", [
-    (x * y + z, "twsb_fmaf(x, y, z)"),                    # a product first: its fmaf
-    (z - x * y, "twsb_fmaf(-x, y, z)"),                   # -(x y) = (-x) y exactly
-    (x * y - z, "twsb_fmaf(x, y, -z)"),
-    (x * y + z * w, "twsb_fmaf(x, y, w*z)"),              # the second product fused, the first rounded
-    (3 * x * y + z + w, "twsb_fmaf(3.0F*x, y, w) + z"),
-    (x ** 2 + y, "twsb_fmaf(x, x, y)"),                   # a power printed as a product
-    (x * sp.sqrt(x) + y, "twsb_fmaf(x, sqrtf(x), y)"),
+    (x * y + z, "twsb_madd(x, y, z)"),                    # a product first: its madd
+    (z - x * y, "twsb_madd(-x, y, z)"),                   # -(x y) = (-x) y exactly
+    (x * y - z, "twsb_madd(x, y, -z)"),
+    (x * y + z * w, "twsb_madd(x, y, w*z)"),              # the second product fused, the first rounded
+    (3 * x * y + z + w, "twsb_madd(3.0F*x, y, w) + z"),
+    (x ** 2 + y, "twsb_madd(x, x, y)"),                   # a power printed as a product
+    (x * sp.sqrt(x) + y, "twsb_madd(x, sqrtf(x), y)"),
     (x / y + z, "x/y + z"),                                # a quotient: nothing to fuse
     (x + y + z, "x + y + z"),
-    (y * (x * y + z), "y*twsb_fmaf(x, y, z)"),
+    (y * (x * y + z), "y*twsb_madd(x, y, z)"),
 ])
-def test_every_product_a_sum_adds_is_an_explicit_fmaf(expr, text):
+def test_every_product_a_sum_adds_is_an_explicit_multiply_add(expr, text):
     assert c(expr) == text
-    assert py(expr) == text.replace("twsb_fmaf", "fmaf").replace("3.0F", "f32(3.0)").replace(
+    assert py(expr) == text.replace("twsb_madd", "madd").replace("3.0F", "f32(3.0)").replace(
         "sqrtf", "np.sqrt")
 
 
@@ -97,8 +97,8 @@ def test_a_sum_of_an_earlier_product_is_fused_through_the_local():
     v = sp.Symbol("v", real=True)
     printer = Float32CPrinter({x: "x", y: "y", z: "z", v: "v"})
     printer.define(v, -x * y)
-    assert printer.expression(z + v) == "twsb_fmaf(-x, y, z)"     # GCC would fuse z - v too
-    assert printer.expression(z + v ** 2) == "twsb_fmaf(v, v, z)"
+    assert printer.expression(z + v) == "twsb_madd(-x, y, z)"     # GCC would fuse z - v too
+    assert printer.expression(z + v ** 2) == "twsb_madd(v, v, z)"
     printer.begin_function()
     assert printer.expression(z + v) == "v + z"
 
@@ -129,6 +129,21 @@ def test_python_fmaf_rounds_once():
     assert not np.signbit(fmaf(np.float32(2), np.float32(3), np.float32(-6)))
     with np.errstate(over="ignore"):
         assert fmaf(np.float32(3e38), np.float32(2), np.float32(0)) == np.inf
+
+
+def test_python_madd_is_fmaf_or_the_avrs_product_and_sum():
+    """madd is fmaf, unless SPLIT_MADD (an AVR build's reference): then the product is rounded
+    first. x = y = 1 + 2^-12, z = -(1 + 2^-11): x y = 1 + 2^-11 + 2^-24 exactly, whose 2^-24 a
+    float32 product rounds away (a tie, to even)."""
+    from twsbgen.codegen.render import _render
+    module = {"np": np, "f32": np.float32}
+    exec(_render("python", "python/fmaf.py.j2", {}, ""), module)
+    x, z = np.float32(1 + 2.0 ** -12), np.float32(-(1 + 2.0 ** -11))
+    assert module["madd"](x, x, z) == module["fmaf"](x, x, z) == np.float32(2.0 ** -24)
+    module["SPLIT_MADD"] = True
+    assert module["madd"](x, x, z) == np.float32(0.0)
+    assert module["madd"](np.float32(3), np.float32(0.1), np.float32(1)) == \
+        np.float32(3) * np.float32(0.1) + np.float32(1)
 
 
 def test_float_literals_round_trip_through_float32():

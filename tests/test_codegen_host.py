@@ -66,6 +66,24 @@ def test_host_c_agrees_with_the_reference_bit_for_bit(tmp_path):
     assert set(np.unique(c_out[1])) >= {0, 1, 2, 4, 6}
 
 
+def test_the_avrs_multiply_add_is_the_references_split_one(tmp_path):
+    """Built with TWSB_SPLIT_MADD (the AVR's arithmetic: twsb_madd the rounded product, then
+    the sum), the C equals the reference with SPLIT_MADD bit for bit, and not the fused one:
+    the two arithmetics are both exercised and told apart."""
+    require_tool("gcc")
+    spec, controller, law, result = case()
+    folder = verify.write_files(result.controller, tmp_path / "c")
+    split = verify.HostController(folder, result.program.parameter_names,
+                                  extra_flags=verify.SPLIT_MADD_FLAGS, name="libsplit.so")
+    source = result.reference["twsb_controller_ref.py"]
+    reference = verify.load_reference(source, split_madd=True)
+    vectors = vectors_for(reference, count=4000)
+    c_out, py_out = split.run(vectors), verify.run_reference(reference, vectors)
+    assert np.array_equal(c_out[0], py_out[0]) and np.array_equal(c_out[1], py_out[1])
+    fused = verify.run_reference(verify.load_reference(source), vectors)
+    assert not np.array_equal(c_out[0], fused[0])
+
+
 def test_edge_cases_behave_as_specified(tmp_path):
     host, reference = host_and_reference(tmp_path)
     params = dict(reference.DEFAULT_PARAMS)

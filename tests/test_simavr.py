@@ -56,13 +56,14 @@ def test_simavr_agrees_with_the_reference(tmp_path, key, exact):
     if exact:   # + - * / sqrt fmaf (and twsb_powf's own), each rounded once: the reference's bits
         assert np.array_equal(bits(torques), bits(want_t))
     else:       # twsb_sinf/cosf differ from numpy's by ulps: the host C's bits
-        host = verify.HostController(tmp_path / "simavr", result.program.parameter_names)
+        host = verify.HostController(tmp_path / "simavr", result.program.parameter_names,
+                                     extra_flags=verify.SPLIT_MADD_FLAGS)
         host_t, host_s = host.run(vectors)
         assert np.array_equal(bits(torques), bits(host_t)) and np.array_equal(status, host_s)
     ran = (status & (verify.STATUS_FALLEN | verify.STATUS_INVALID_INPUT)) == 0
     assert ran.sum() > 8000 and np.all(cycles > 0)
-    if not key:     # measured 12,824 at most: keep the step within 1 ms, a tenth of the period
-        assert cycles.max() <= F_CPU_HZ // 1000
+    if not key:     # measured 9,621 at most (12,524 when every multiply-add was an exact fmaf)
+        assert cycles.max() <= 11_000
 
 
 # Not slow: a build and the edge vectors take about a second, the fast tier's AVR run.
@@ -86,9 +87,10 @@ def test_firmware_fits_the_atmega328p(tmp_path, key):
     assert data + bss + stack <= SRAM, (data, bss, stack)
     undefined = subprocess.run(["avr-nm", "-u", str(folder / "twsb_controller.o")], check=True,
                                capture_output=True, text=True).stdout.split()
-    # Beside avr-libc's soft-float helpers (__addsf3, __mulsf3, ...): no powf, sinf or cosf.
+    # Beside avr-libc's soft-float helpers (__addsf3, __mulsf3, ...): no powf, sinf or cosf,
+    # and fmaf only for twsb_powf (the printer's multiply-adds are products and sums here)
     assert {name for name in undefined if name != "U" and not name.startswith("__")} == \
-        {"sqrtf", "fmaf"}
+        ({"sqrtf", "fmaf"} if key else {"sqrtf"})
 
 
 def test_the_boards_fmaf_rounds_once_as_the_c_library(tmp_path):

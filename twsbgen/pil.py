@@ -9,7 +9,8 @@ named pipe pil_in, which the host fills from the plant through twsbgen.sil's sen
 writes the step's result to pil_out. The host applies the command, integrates the plant over the
 period and writes the next sample: the loop of :func:`twsbgen.sil.closed_loop_through_sensors`
 with :class:`QemuFirmware` in place of the Python reference. The firmware's own count of the
-step (estimator + trajectory + controller + duty map, TIM2) gives the instructions per period.
+step (safety checks, estimator, trajectory, controller, duty map; TIM2) gives the instructions
+per period.
 
 This module is the loop only; the use case of `twsbgen pil` is :mod:`twsbgen.app.pil`, what it
 writes and prints :mod:`twsbgen.reports.pil`, its click shell :mod:`twsbgen.commands.pil`.

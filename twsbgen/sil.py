@@ -230,13 +230,13 @@ class FaultySensors:
         return s
 
 
-def load_module(source: str, name: str) -> types.ModuleType:
-    """A generated Python reference (its text) as a module."""
+def load_module(source: str, name: str, split_madd: bool = False) -> types.ModuleType:
+    """A generated Python reference (its text) as a module; ``split_madd``: with the AVR's madd."""
     module = types.ModuleType(name)
     exec(compile(source, f"{name}.py", "exec"), module.__dict__)
+    if split_madd:
+        module.SPLIT_MADD = True
     return module
-
-
 
 
 def header_defines(text: str) -> dict:
@@ -394,7 +394,6 @@ class SafetyReference:
         return np.float32(tick - self.move_start) * self.period
 
 
-
 class FirmwareReference:
     """twsb_app_step in Python: estimator and controller from their generated float32 references,
     the reference trajectory of the board file, the safe state latched as twsb_app.c latches it
@@ -405,8 +404,9 @@ class FirmwareReference:
 
     def __init__(self, files: dict, board, controller):
         self.files = files
-        self.estimator_module = load_module(files["twsb_estimator_ref.py"], "twsb_estimator_ref")
-        self.controller_module = load_module(files["twsb_controller_ref.py"], "twsb_controller_ref")
+        split = bool(getattr(board, "split_madd", False))     # the target's multiply-add
+        self.estimator_module, self.controller_module = (load_module(
+            files[f"{n}.py"], n, split) for n in ("twsb_estimator_ref", "twsb_controller_ref"))
         self.board, self.period = board, controller.period
         self.fall_limit = np.float32(board.fall_limit if board.fall_limit is not None
                                      else controller.fall_limit)
@@ -443,7 +443,7 @@ class FirmwareReference:
         if i + 1 == len(self._knots):
             return {"position": self._end, "velocity": zero, "acceleration": zero}
         t0, p0, v0, a0, j = self._knots[i]
-        env = {"f32": np.float32, "fmaf": self.controller_module.fmaf, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
+        env = {"f32": np.float32, "madd": self.controller_module.madd, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
         return {k: eval(code, env) for k, code in self._segment.items()}
 
     def step(self, sensors):

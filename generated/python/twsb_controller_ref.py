@@ -85,6 +85,19 @@ def fmaf(x, y, z):
     return f32(total)
 
 
+# The C's twsb_madd (templates/c/fmaf.c.j2): fmaf where the target has an FMA unit; on the AVR,
+# which has none, the product rounded to float32, then the sum. A reference of an AVR build
+# sets SPLIT_MADD = True (sil.load_reference does, from the board description).
+SPLIT_MADD = False
+
+
+def madd(x, y, z):
+    """The printer's multiply-add, x * y + z in float32, as the C's twsb_madd."""
+    if SPLIT_MADD:
+        return f32(f32(x) * f32(y)) + f32(z)
+    return fmaf(x, y, z)
+
+
 def _clamp(value, limit, status):
     """value clamped to [-limit, limit], and status with SATURATED set if it was outside."""
     if value > limit:
@@ -118,7 +131,7 @@ class Controller:
             d["kp2_band"] = p["kp2"]*t0
             d["kd2_band"] = p["kd2"]*t1
             d["t2"] = (f32(1.0)/f32(2.0))*p["R"]
-            d["t11"] = d["t2"]*fmaf(f32(4.0), p["M"], p["Mc"])
+            d["t11"] = d["t2"]*madd(f32(4.0), p["M"], p["Mc"])
         self._p, self._d = p, d
         self.fallen = False
         self.invalid = not bool(np.isfinite(p["kp1"]) and (p["kp1"] >= 0.0) and
@@ -154,8 +167,8 @@ class Controller:
             status = STATUS_FALLEN
         else:
             with np.errstate(all="ignore"):
-                e1 = p["position_scale"]*fmaf(-d["t2"], (m["phi_left"] + m["phi_right"]), r["position"])
-                e1_dot = p["position_scale"]*fmaf(-d["t2"], (m["phi_left_dot"] + m["phi_right_dot"]), r["velocity"])
+                e1 = p["position_scale"]*madd(-d["t2"], (m["phi_left"] + m["phi_right"]), r["position"])
+                e1_dot = p["position_scale"]*madd(-d["t2"], (m["phi_left_dot"] + m["phi_right_dot"]), r["velocity"])
                 t3 = np.abs(e1)
                 t4 = np.abs(e1_dot)
                 outer = (e1*p["kp1"]/np.sqrt(t3) if p["delta1"] < t3 else e1*d["kp1_band"]) + (e1_dot*p["kd1"]*np.sqrt(t4) if p["delta2"] < t4 else e1_dot*d["kd1_band"])
@@ -169,9 +182,9 @@ class Controller:
                 u = -p["output_scale"]*((e2*p["kp2"]/np.sqrt(t5) if p["delta1"] < t5 else e2*d["kp2_band"]) + (e2_dot*p["kd2"]*np.sqrt(t6) if p["delta2"] < t6 else e2_dot*d["kd2_band"]))
                 t7 = r["acceleration"]*d["t11"]
                 ff_left = t7
-                torque_left = fmaf((f32(1.0)/f32(2.0)), u, ff_left)
+                torque_left = madd((f32(1.0)/f32(2.0)), u, ff_left)
                 ff_right = t7
-                torque_right = fmaf((f32(1.0)/f32(2.0)), u, ff_right)
+                torque_right = madd((f32(1.0)/f32(2.0)), u, ff_right)
             if np.isfinite(torque_left) and np.isfinite(torque_right):
                 left, status = _clamp(torque_left, p["torque_limit"], status)
                 right, status = _clamp(torque_right, p["torque_limit"], status)

@@ -80,7 +80,7 @@ typedef struct {
     uint32_t safe;        /* TWSB_SAFE_* bits, latched */
     uint32_t overruns;    /* steps that ran past the next period's start */
     uint32_t cycles;      /* cycles of the last step (DWT CYCCNT), I/O included */
-    uint32_t cycles_compute; /* of which estimator + trajectory + controller + duty map */
+    uint32_t cycles_compute; /* of which safety checks, estimator, trajectory, controller, duty map */
     uint32_t cycles_max;
     twsb_sensors_t sensors;
     twsb_measurement_t measurement;

@@ -25,15 +25,32 @@
 #include <math.h>
 #include "twsb_controller.h"
 
-/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
- * of these, so no a*b + c is left for the compiler to contract or not: the results are the
- * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+/* x*y + z rounded once (C99's fmaf). GCC and Clang get the builtin, the FPU's fused
  * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
  * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
 #if defined(__GNUC__)
 #define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
 #else
 #define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+/* x*y + z as the target computes it fastest, the same bits whatever the flags. The printer
+ * writes every product that a sum adds as one of these, so no a*b + c is left for the compiler
+ * to contract or not (-ffp-contract, -std, -O). With an FMA unit it is twsb_fmaf. The AVR has
+ * none: an exact fmaf in soft float costs 1,200 cycles against 260 for the product and the
+ * sum, so there the product is rounded, then the sum (avr-gcc cannot contract: no fused
+ * instruction). TWSB_SPLIT_MADD computes the AVR's bits on another machine (host tests); the
+ * volatile product keeps a compiler there from fusing it. */
+#if defined(__AVR__)
+#define twsb_madd(x, y, z) ((x) * (y) + (z))
+#elif defined(TWSB_SPLIT_MADD)
+static inline float twsb_madd_split(float x, float y, float z)
+{
+    volatile float product = x * y;
+    return product + z;
+}
+#define twsb_madd(x, y, z) twsb_madd_split((x), (y), (z))
+#else
+#define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
 #endif
 
 const twsb_params_t twsb_default_params = {
@@ -56,19 +73,20 @@ const twsb_params_t twsb_default_params = {
 
 /* 1 if every field of *m and *r is finite (no NaN, no infinity), else 0: v * 0 is +-0 for
  * a finite v and NaN for a NaN or an infinity, and a NaN carries through the sum, so one
- * compare tests all (an fmaf is one Cortex-M4F instruction; nine isfinite took about 45).
+ * compare tests all (a multiply-add is one Cortex-M4F instruction; nine isfinite took about 45;
+ * the product is exact, so twsb_madd gives the same on every target).
  * IEEE arithmetic is needed, as for isfinite: no -ffast-math / -ffinite-math-only. */
 static int inputs_finite(const twsb_measurement_t *m, const twsb_reference_t *r)
 {
     float zero = m->phi_left * 0.0F;
-    zero = twsb_fmaf(m->phi_right, 0.0F, zero);
-    zero = twsb_fmaf(m->phi_left_dot, 0.0F, zero);
-    zero = twsb_fmaf(m->phi_right_dot, 0.0F, zero);
-    zero = twsb_fmaf(m->pitch, 0.0F, zero);
-    zero = twsb_fmaf(m->pitch_rate, 0.0F, zero);
-    zero = twsb_fmaf(r->position, 0.0F, zero);
-    zero = twsb_fmaf(r->velocity, 0.0F, zero);
-    zero = twsb_fmaf(r->acceleration, 0.0F, zero);
+    zero = twsb_madd(m->phi_right, 0.0F, zero);
+    zero = twsb_madd(m->phi_left_dot, 0.0F, zero);
+    zero = twsb_madd(m->phi_right_dot, 0.0F, zero);
+    zero = twsb_madd(m->pitch, 0.0F, zero);
+    zero = twsb_madd(m->pitch_rate, 0.0F, zero);
+    zero = twsb_madd(r->position, 0.0F, zero);
+    zero = twsb_madd(r->velocity, 0.0F, zero);
+    zero = twsb_madd(r->acceleration, 0.0F, zero);
     return (zero == 0.0F) ? 1 : 0;
 }
 
@@ -95,7 +113,7 @@ static int params_valid(const twsb_params_t *p)
 /* 1 if both values are finite, else 0 (as inputs_finite: a * 0 + b * 0 is 0 or NaN). */
 static int both_finite(float a, float b)
 {
-    return (twsb_fmaf(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
+    return (twsb_madd(a, 0.0F, b * 0.0F) == 0.0F) ? 1 : 0;
 }
 
 /* value clamped to [-limit, limit]; sets SATURATED in *status if it was outside. */
@@ -124,7 +142,7 @@ uint32_t twsb_controller_init(twsb_controller_t *c, const twsb_params_t *p)
     c->kp2_band = p->kp2*t0;
     c->kd2_band = p->kd2*t1;
     c->t2 = (1.0F/2.0F)*p->R;
-    c->t11 = c->t2*twsb_fmaf(4.0F, p->M, p->Mc);
+    c->t11 = c->t2*twsb_madd(4.0F, p->M, p->Mc);
     c->fallen = 0u;
     c->invalid = (params_valid(p) != 0) ? 0u : 1u;
     return (c->invalid != 0u) ? TWSB_STATUS_INVALID_PARAMS : 0u;
@@ -146,8 +164,8 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         c->fallen = 1u;
         status = TWSB_STATUS_FALLEN;
     } else {
-        const float e1 = p->position_scale*twsb_fmaf(-c->t2, (m->phi_left + m->phi_right), r->position);
-        const float e1_dot = p->position_scale*twsb_fmaf(-c->t2, (m->phi_left_dot + m->phi_right_dot), r->velocity);
+        const float e1 = p->position_scale*twsb_madd(-c->t2, (m->phi_left + m->phi_right), r->position);
+        const float e1_dot = p->position_scale*twsb_madd(-c->t2, (m->phi_left_dot + m->phi_right_dot), r->velocity);
         const float t3 = fabsf(e1);
         const float t4 = fabsf(e1_dot);
         const float outer = ((p->delta1 < t3) ? e1*p->kp1/sqrtf(t3) : e1*c->kp1_band) + ((p->delta2 < t4) ? e1_dot*p->kd1*sqrtf(t4) : e1_dot*c->kd1_band);
@@ -161,9 +179,9 @@ void twsb_controller_step(twsb_controller_t *c, const twsb_measurement_t *m,
         const float u = -p->output_scale*(((p->delta1 < t5) ? e2*p->kp2/sqrtf(t5) : e2*c->kp2_band) + ((p->delta2 < t6) ? e2_dot*p->kd2*sqrtf(t6) : e2_dot*c->kd2_band));
         const float t7 = r->acceleration*c->t11;
         const float ff_left = t7;
-        const float torque_left = twsb_fmaf((1.0F/2.0F), u, ff_left);
+        const float torque_left = twsb_madd((1.0F/2.0F), u, ff_left);
         const float ff_right = t7;
-        const float torque_right = twsb_fmaf((1.0F/2.0F), u, ff_right);
+        const float torque_right = twsb_madd((1.0F/2.0F), u, ff_right);
         if (both_finite(torque_left, torque_right) != 0) {
             left = clamp_torque(torque_left, p->torque_limit, &status);
             right = clamp_torque(torque_right, p->torque_limit, &status);

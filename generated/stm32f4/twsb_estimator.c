@@ -8,15 +8,32 @@
 #include <math.h>
 #include "twsb_estimator.h"
 
-/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
- * of these, so no a*b + c is left for the compiler to contract or not: the results are the
- * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+/* x*y + z rounded once (C99's fmaf). GCC and Clang get the builtin, the FPU's fused
  * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
  * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
 #if defined(__GNUC__)
 #define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
 #else
 #define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+/* x*y + z as the target computes it fastest, the same bits whatever the flags. The printer
+ * writes every product that a sum adds as one of these, so no a*b + c is left for the compiler
+ * to contract or not (-ffp-contract, -std, -O). With an FMA unit it is twsb_fmaf. The AVR has
+ * none: an exact fmaf in soft float costs 1,200 cycles against 260 for the product and the
+ * sum, so there the product is rounded, then the sum (avr-gcc cannot contract: no fused
+ * instruction). TWSB_SPLIT_MADD computes the AVR's bits on another machine (host tests); the
+ * volatile product keeps a compiler there from fusing it. */
+#if defined(__AVR__)
+#define twsb_madd(x, y, z) ((x) * (y) + (z))
+#elif defined(TWSB_SPLIT_MADD)
+static inline float twsb_madd_split(float x, float y, float z)
+{
+    volatile float product = x * y;
+    return product + z;
+}
+#define twsb_madd(x, y, z) twsb_madd_split((x), (y), (z))
+#else
+#define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
 #endif
 
 const twsb_estimator_params_t twsb_estimator_default_params = {
@@ -37,7 +54,7 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
     e->held.phi_right = isfinite(s->phi_right) ? s->phi_right : 0.0F;
     s = &e->held;
     const float pitch_start = atan2f(-s->accel_forward, s->accel_up);
-    e->obs_x = twsb_fmaf(0.05F, pitch_start, twsb_fmaf(0.025F, s->phi_right, 0.025F*s->phi_left));
+    e->obs_x = twsb_madd(0.05F, pitch_start, twsb_madd(0.025F, s->phi_right, 0.025F*s->phi_left));
     e->obs_v = 0.0F;
     e->obs_pitch = pitch_start;
     e->obs_rate = 0.0F;
@@ -70,20 +87,20 @@ void twsb_estimator_step(twsb_estimator_t *e, const twsb_sensors_t *s, twsb_meas
         e->held.phi_right = s->phi_right;
     }
     s = &e->held;
-    const float obs_x_next = twsb_fmaf(0.022153622F, s->phi_right, twsb_fmaf(0.022153622F, s->phi_left, twsb_fmaf(0.11385513F, e->obs_x, twsb_fmaf(0.0011385513F, e->obs_v, twsb_fmaf(0.0004286043F, e->obs_rate, twsb_fmaf(0.04407544F, e->obs_pitch, twsb_fmaf(-1.1652347e-05F, e->obs_bias, twsb_fmaf(1.1652347e-05F, s->gyro_pitch, twsb_fmaf(0.00045110536F, e->command, -4.6831272e-05F*s->accel_forward)))))))));
-    const float obs_v_next = twsb_fmaf(1.2249398F, s->phi_right, twsb_fmaf(1.2249398F, s->phi_left, twsb_fmaf(-48.997597F, e->obs_x, twsb_fmaf(0.5100241F, e->obs_v, twsb_fmaf(0.024490546F, e->obs_rate, twsb_fmaf(2.451697F, e->obs_pitch, twsb_fmaf(-8.116316e-06F, e->obs_bias, twsb_fmaf(8.116316e-06F, s->gyro_pitch, twsb_fmaf(0.1133055F, e->command, -1.4107677e-05F*s->accel_forward)))))))));
-    const float obs_pitch_next = twsb_fmaf(-0.00026546192F, s->phi_right, twsb_fmaf(-0.00026546192F, s->phi_left, twsb_fmaf(0.010618476F, e->obs_x, twsb_fmaf(0.000106184765F, e->obs_v, twsb_fmaf(0.009705878F, e->obs_rate, twsb_fmaf(0.9950753F, e->obs_pitch, twsb_fmaf(-0.00023329759F, e->obs_bias, twsb_fmaf(0.00023329759F, s->gyro_pitch, twsb_fmaf(0.006898809F, e->command, -0.0009367722F*s->accel_forward)))))))));
-    const float obs_rate_next = twsb_fmaf(-1.3598833e-05F, s->phi_right, twsb_fmaf(-1.3598833e-05F, s->phi_left, twsb_fmaf(0.0005439533F, e->obs_x, twsb_fmaf(5.439533e-06F, e->obs_v, twsb_fmaf(0.00021114953F, e->obs_rate, twsb_fmaf(-0.0002566439F, e->obs_pitch, twsb_fmaf(-0.9997859F, e->obs_bias, twsb_fmaf(0.9997859F, s->gyro_pitch, twsb_fmaf(0.0003602494F, e->command, -4.6991e-05F*s->accel_forward)))))))));
-    const float obs_bias_next = twsb_fmaf(1.3448975e-05F, s->phi_right, twsb_fmaf(1.3448975e-05F, s->phi_left, twsb_fmaf(-0.000537959F, e->obs_x, twsb_fmaf(-5.3795898e-06F, e->obs_v, twsb_fmaf(1.4907594e-05F, e->obs_rate, twsb_fmaf(0.00033764457F, e->obs_pitch, twsb_fmaf(1.0000116F, e->obs_bias, twsb_fmaf(-1.15561825e-05F, s->gyro_pitch, twsb_fmaf(-0.00048774484F, e->command, 4.6913883e-05F*s->accel_forward)))))))));
+    const float obs_x_next = twsb_madd(0.022153622F, s->phi_right, twsb_madd(0.022153622F, s->phi_left, twsb_madd(0.11385513F, e->obs_x, twsb_madd(0.0011385513F, e->obs_v, twsb_madd(0.0004286043F, e->obs_rate, twsb_madd(0.04407544F, e->obs_pitch, twsb_madd(-1.1652347e-05F, e->obs_bias, twsb_madd(1.1652347e-05F, s->gyro_pitch, twsb_madd(0.00045110536F, e->command, -4.6831272e-05F*s->accel_forward)))))))));
+    const float obs_v_next = twsb_madd(1.2249398F, s->phi_right, twsb_madd(1.2249398F, s->phi_left, twsb_madd(-48.997597F, e->obs_x, twsb_madd(0.5100241F, e->obs_v, twsb_madd(0.024490546F, e->obs_rate, twsb_madd(2.451697F, e->obs_pitch, twsb_madd(-8.116316e-06F, e->obs_bias, twsb_madd(8.116316e-06F, s->gyro_pitch, twsb_madd(0.1133055F, e->command, -1.4107677e-05F*s->accel_forward)))))))));
+    const float obs_pitch_next = twsb_madd(-0.00026546192F, s->phi_right, twsb_madd(-0.00026546192F, s->phi_left, twsb_madd(0.010618476F, e->obs_x, twsb_madd(0.000106184765F, e->obs_v, twsb_madd(0.009705878F, e->obs_rate, twsb_madd(0.9950753F, e->obs_pitch, twsb_madd(-0.00023329759F, e->obs_bias, twsb_madd(0.00023329759F, s->gyro_pitch, twsb_madd(0.006898809F, e->command, -0.0009367722F*s->accel_forward)))))))));
+    const float obs_rate_next = twsb_madd(-1.3598833e-05F, s->phi_right, twsb_madd(-1.3598833e-05F, s->phi_left, twsb_madd(0.0005439533F, e->obs_x, twsb_madd(5.439533e-06F, e->obs_v, twsb_madd(0.00021114953F, e->obs_rate, twsb_madd(-0.0002566439F, e->obs_pitch, twsb_madd(-0.9997859F, e->obs_bias, twsb_madd(0.9997859F, s->gyro_pitch, twsb_madd(0.0003602494F, e->command, -4.6991e-05F*s->accel_forward)))))))));
+    const float obs_bias_next = twsb_madd(1.3448975e-05F, s->phi_right, twsb_madd(1.3448975e-05F, s->phi_left, twsb_madd(-0.000537959F, e->obs_x, twsb_madd(-5.3795898e-06F, e->obs_v, twsb_madd(1.4907594e-05F, e->obs_rate, twsb_madd(0.00033764457F, e->obs_pitch, twsb_madd(1.0000116F, e->obs_bias, twsb_madd(-1.15561825e-05F, s->gyro_pitch, twsb_madd(-0.00048774484F, e->command, 4.6913883e-05F*s->accel_forward)))))))));
     const float t0 = (1.0F/p->dt);
-    const float rate_left_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_left - e->phi_left_prev), -e->rate_left), e->rate_left);
-    const float rate_right_next = twsb_fmaf(p->rate_alpha, twsb_fmaf(t0, (s->phi_right - e->phi_right_prev), -e->rate_right), e->rate_right);
-    const float wheel_half_difference = twsb_fmaf(-1.0F/2.0F, s->phi_right, (1.0F/2.0F)*s->phi_left);
-    const float wheel_half_difference_rate = twsb_fmaf(-1.0F/2.0F, rate_right_next, (1.0F/2.0F)*rate_left_next);
-    const float wheel_left = twsb_fmaf(20.0F, obs_x_next, wheel_half_difference);
-    const float wheel_right = twsb_fmaf(20.0F, obs_x_next, -wheel_half_difference);
-    const float wheel_rate_left = twsb_fmaf(20.0F, obs_v_next, wheel_half_difference_rate);
-    const float wheel_rate_right = twsb_fmaf(20.0F, obs_v_next, -wheel_half_difference_rate);
+    const float rate_left_next = twsb_madd(p->rate_alpha, twsb_madd(t0, (s->phi_left - e->phi_left_prev), -e->rate_left), e->rate_left);
+    const float rate_right_next = twsb_madd(p->rate_alpha, twsb_madd(t0, (s->phi_right - e->phi_right_prev), -e->rate_right), e->rate_right);
+    const float wheel_half_difference = twsb_madd(-1.0F/2.0F, s->phi_right, (1.0F/2.0F)*s->phi_left);
+    const float wheel_half_difference_rate = twsb_madd(-1.0F/2.0F, rate_right_next, (1.0F/2.0F)*rate_left_next);
+    const float wheel_left = twsb_madd(20.0F, obs_x_next, wheel_half_difference);
+    const float wheel_right = twsb_madd(20.0F, obs_x_next, -wheel_half_difference);
+    const float wheel_rate_left = twsb_madd(20.0F, obs_v_next, wheel_half_difference_rate);
+    const float wheel_rate_right = twsb_madd(20.0F, obs_v_next, -wheel_half_difference_rate);
     e->obs_x = obs_x_next;
     e->obs_v = obs_v_next;
     e->obs_pitch = obs_pitch_next;

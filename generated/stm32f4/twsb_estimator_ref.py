@@ -43,6 +43,19 @@ def fmaf(x, y, z):
     return f32(total)
 
 
+# The C's twsb_madd (templates/c/fmaf.c.j2): fmaf where the target has an FMA unit; on the AVR,
+# which has none, the product rounded to float32, then the sum. A reference of an AVR build
+# sets SPLIT_MADD = True (sil.load_reference does, from the board description).
+SPLIT_MADD = False
+
+
+def madd(x, y, z):
+    """The printer's multiply-add, x * y + z in float32, as the C's twsb_madd."""
+    if SPLIT_MADD:
+        return f32(f32(x) * f32(y)) + f32(z)
+    return fmaf(x, y, z)
+
+
 class Estimator:
     """twsb_estimator_t with twsb_estimator_start (start) and twsb_estimator_step (step)."""
 
@@ -57,7 +70,7 @@ class Estimator:
         self.held = s
         p, e = self.params, self.state
         pitch_start = np.arctan2(-s["accel_forward"], s["accel_up"])
-        e["obs_x"] = f32(fmaf(f32(0.05), pitch_start, fmaf(f32(0.025), s["phi_right"], f32(0.025)*s["phi_left"])))
+        e["obs_x"] = f32(madd(f32(0.05), pitch_start, madd(f32(0.025), s["phi_right"], f32(0.025)*s["phi_left"])))
         e["obs_v"] = f32(f32(0.0))
         e["obs_pitch"] = f32(pitch_start)
         e["obs_rate"] = f32(f32(0.0))
@@ -74,20 +87,20 @@ class Estimator:
         s = {k: v if np.isfinite(v) else self.held[k] for k, v in s.items()}
         self.held = s
         p, e = self.params, self.state
-        obs_x_next = fmaf(f32(0.022153622), s["phi_right"], fmaf(f32(0.022153622), s["phi_left"], fmaf(f32(0.11385513), e["obs_x"], fmaf(f32(0.0011385513), e["obs_v"], fmaf(f32(0.0004286043), e["obs_rate"], fmaf(f32(0.04407544), e["obs_pitch"], fmaf(-f32(1.1652347e-05), e["obs_bias"], fmaf(f32(1.1652347e-05), s["gyro_pitch"], fmaf(f32(0.00045110536), e["command"], -f32(4.6831272e-05)*s["accel_forward"])))))))))
-        obs_v_next = fmaf(f32(1.2249398), s["phi_right"], fmaf(f32(1.2249398), s["phi_left"], fmaf(-f32(48.997597), e["obs_x"], fmaf(f32(0.5100241), e["obs_v"], fmaf(f32(0.024490546), e["obs_rate"], fmaf(f32(2.451697), e["obs_pitch"], fmaf(-f32(8.116316e-06), e["obs_bias"], fmaf(f32(8.116316e-06), s["gyro_pitch"], fmaf(f32(0.1133055), e["command"], -f32(1.4107677e-05)*s["accel_forward"])))))))))
-        obs_pitch_next = fmaf(-f32(0.00026546192), s["phi_right"], fmaf(-f32(0.00026546192), s["phi_left"], fmaf(f32(0.010618476), e["obs_x"], fmaf(f32(0.000106184765), e["obs_v"], fmaf(f32(0.009705878), e["obs_rate"], fmaf(f32(0.9950753), e["obs_pitch"], fmaf(-f32(0.00023329759), e["obs_bias"], fmaf(f32(0.00023329759), s["gyro_pitch"], fmaf(f32(0.006898809), e["command"], -f32(0.0009367722)*s["accel_forward"])))))))))
-        obs_rate_next = fmaf(-f32(1.3598833e-05), s["phi_right"], fmaf(-f32(1.3598833e-05), s["phi_left"], fmaf(f32(0.0005439533), e["obs_x"], fmaf(f32(5.439533e-06), e["obs_v"], fmaf(f32(0.00021114953), e["obs_rate"], fmaf(-f32(0.0002566439), e["obs_pitch"], fmaf(-f32(0.9997859), e["obs_bias"], fmaf(f32(0.9997859), s["gyro_pitch"], fmaf(f32(0.0003602494), e["command"], -f32(4.6991e-05)*s["accel_forward"])))))))))
-        obs_bias_next = fmaf(f32(1.3448975e-05), s["phi_right"], fmaf(f32(1.3448975e-05), s["phi_left"], fmaf(-f32(0.000537959), e["obs_x"], fmaf(-f32(5.3795898e-06), e["obs_v"], fmaf(f32(1.4907594e-05), e["obs_rate"], fmaf(f32(0.00033764457), e["obs_pitch"], fmaf(f32(1.0000116), e["obs_bias"], fmaf(-f32(1.15561825e-05), s["gyro_pitch"], fmaf(-f32(0.00048774484), e["command"], f32(4.6913883e-05)*s["accel_forward"])))))))))
+        obs_x_next = madd(f32(0.022153622), s["phi_right"], madd(f32(0.022153622), s["phi_left"], madd(f32(0.11385513), e["obs_x"], madd(f32(0.0011385513), e["obs_v"], madd(f32(0.0004286043), e["obs_rate"], madd(f32(0.04407544), e["obs_pitch"], madd(-f32(1.1652347e-05), e["obs_bias"], madd(f32(1.1652347e-05), s["gyro_pitch"], madd(f32(0.00045110536), e["command"], -f32(4.6831272e-05)*s["accel_forward"])))))))))
+        obs_v_next = madd(f32(1.2249398), s["phi_right"], madd(f32(1.2249398), s["phi_left"], madd(-f32(48.997597), e["obs_x"], madd(f32(0.5100241), e["obs_v"], madd(f32(0.024490546), e["obs_rate"], madd(f32(2.451697), e["obs_pitch"], madd(-f32(8.116316e-06), e["obs_bias"], madd(f32(8.116316e-06), s["gyro_pitch"], madd(f32(0.1133055), e["command"], -f32(1.4107677e-05)*s["accel_forward"])))))))))
+        obs_pitch_next = madd(-f32(0.00026546192), s["phi_right"], madd(-f32(0.00026546192), s["phi_left"], madd(f32(0.010618476), e["obs_x"], madd(f32(0.000106184765), e["obs_v"], madd(f32(0.009705878), e["obs_rate"], madd(f32(0.9950753), e["obs_pitch"], madd(-f32(0.00023329759), e["obs_bias"], madd(f32(0.00023329759), s["gyro_pitch"], madd(f32(0.006898809), e["command"], -f32(0.0009367722)*s["accel_forward"])))))))))
+        obs_rate_next = madd(-f32(1.3598833e-05), s["phi_right"], madd(-f32(1.3598833e-05), s["phi_left"], madd(f32(0.0005439533), e["obs_x"], madd(f32(5.439533e-06), e["obs_v"], madd(f32(0.00021114953), e["obs_rate"], madd(-f32(0.0002566439), e["obs_pitch"], madd(-f32(0.9997859), e["obs_bias"], madd(f32(0.9997859), s["gyro_pitch"], madd(f32(0.0003602494), e["command"], -f32(4.6991e-05)*s["accel_forward"])))))))))
+        obs_bias_next = madd(f32(1.3448975e-05), s["phi_right"], madd(f32(1.3448975e-05), s["phi_left"], madd(-f32(0.000537959), e["obs_x"], madd(-f32(5.3795898e-06), e["obs_v"], madd(f32(1.4907594e-05), e["obs_rate"], madd(f32(0.00033764457), e["obs_pitch"], madd(f32(1.0000116), e["obs_bias"], madd(-f32(1.15561825e-05), s["gyro_pitch"], madd(-f32(0.00048774484), e["command"], f32(4.6913883e-05)*s["accel_forward"])))))))))
         t0 = (f32(1.0)/p["dt"])
-        rate_left_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_left"] - e["phi_left_prev"]), -e["rate_left"]), e["rate_left"])
-        rate_right_next = fmaf(p["rate_alpha"], fmaf(t0, (s["phi_right"] - e["phi_right_prev"]), -e["rate_right"]), e["rate_right"])
-        wheel_half_difference = fmaf(-f32(1.0)/f32(2.0), s["phi_right"], (f32(1.0)/f32(2.0))*s["phi_left"])
-        wheel_half_difference_rate = fmaf(-f32(1.0)/f32(2.0), rate_right_next, (f32(1.0)/f32(2.0))*rate_left_next)
-        wheel_left = fmaf(f32(20.0), obs_x_next, wheel_half_difference)
-        wheel_right = fmaf(f32(20.0), obs_x_next, -wheel_half_difference)
-        wheel_rate_left = fmaf(f32(20.0), obs_v_next, wheel_half_difference_rate)
-        wheel_rate_right = fmaf(f32(20.0), obs_v_next, -wheel_half_difference_rate)
+        rate_left_next = madd(p["rate_alpha"], madd(t0, (s["phi_left"] - e["phi_left_prev"]), -e["rate_left"]), e["rate_left"])
+        rate_right_next = madd(p["rate_alpha"], madd(t0, (s["phi_right"] - e["phi_right_prev"]), -e["rate_right"]), e["rate_right"])
+        wheel_half_difference = madd(-f32(1.0)/f32(2.0), s["phi_right"], (f32(1.0)/f32(2.0))*s["phi_left"])
+        wheel_half_difference_rate = madd(-f32(1.0)/f32(2.0), rate_right_next, (f32(1.0)/f32(2.0))*rate_left_next)
+        wheel_left = madd(f32(20.0), obs_x_next, wheel_half_difference)
+        wheel_right = madd(f32(20.0), obs_x_next, -wheel_half_difference)
+        wheel_rate_left = madd(f32(20.0), obs_v_next, wheel_half_difference_rate)
+        wheel_rate_right = madd(f32(20.0), obs_v_next, -wheel_half_difference_rate)
         e["obs_x"] = f32(obs_x_next)
         e["obs_v"] = f32(obs_v_next)
         e["obs_pitch"] = f32(obs_pitch_next)

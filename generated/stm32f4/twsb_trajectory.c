@@ -8,15 +8,32 @@
 #include <math.h>
 #include "twsb_trajectory.h"
 
-/* x*y + z rounded once (C99's fmaf). The printer writes every product that a sum adds as one
- * of these, so no a*b + c is left for the compiler to contract or not: the results are the
- * same whatever -ffp-contract, -std or -O. GCC and Clang get the builtin, the FPU's fused
+/* x*y + z rounded once (C99's fmaf). GCC and Clang get the builtin, the FPU's fused
  * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
  * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
 #if defined(__GNUC__)
 #define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
 #else
 #define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+/* x*y + z as the target computes it fastest, the same bits whatever the flags. The printer
+ * writes every product that a sum adds as one of these, so no a*b + c is left for the compiler
+ * to contract or not (-ffp-contract, -std, -O). With an FMA unit it is twsb_fmaf. The AVR has
+ * none: an exact fmaf in soft float costs 1,200 cycles against 260 for the product and the
+ * sum, so there the product is rounded, then the sum (avr-gcc cannot contract: no fused
+ * instruction). TWSB_SPLIT_MADD computes the AVR's bits on another machine (host tests); the
+ * volatile product keeps a compiler there from fusing it. */
+#if defined(__AVR__)
+#define twsb_madd(x, y, z) ((x) * (y) + (z))
+#elif defined(TWSB_SPLIT_MADD)
+static inline float twsb_madd_split(float x, float y, float z)
+{
+    volatile float product = x * y;
+    return product + z;
+}
+#define twsb_madd(x, y, z) twsb_madd_split((x), (y), (z))
+#else
+#define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
 #endif
 
 /* From t0 on: p0 + v0 s + a0 s^2/2 + jerk s^3/6 with s = t - t0 (jerk_limited_knots). */
@@ -54,7 +71,7 @@ void twsb_trajectory_sample(float t, twsb_reference_t *r)
     }
     k = &twsb_knots[i];
     s = t - k->t0;
-    r->position = twsb_fmaf(s, k->v0, twsb_fmaf((1.0F/6.0F)*k->jerk, (s*s*s), (1.0F/2.0F)*k->a0*(s*s)) + k->p0);
-    r->velocity = twsb_fmaf((1.0F/2.0F)*k->jerk, (s*s), k->a0*s) + k->v0;
-    r->acceleration = twsb_fmaf(k->jerk, s, k->a0);
+    r->position = twsb_madd(s, k->v0, twsb_madd((1.0F/6.0F)*k->jerk, (s*s*s), (1.0F/2.0F)*k->a0*(s*s)) + k->p0);
+    r->velocity = twsb_madd((1.0F/2.0F)*k->jerk, (s*s), k->a0*s) + k->v0;
+    r->acceleration = twsb_madd(k->jerk, s, k->a0);
 }

@@ -7,17 +7,19 @@ are products, half-integer powers use ``sqrtf`` (``x**(-1/2)`` -> ``1.0F/sqrtf(x
 ``x**(3/2)`` -> ``x*sqrtf(x)``), other numeric exponents in (-1, 2] the generated
 ``twsb_powf`` (see :mod:`.fastpow`), ``powf`` only where nothing better holds, and Piecewise,
 Min, Max and sign are ternaries. Each product that a sum adds is an explicit multiply-add,
-``twsb_fmaf(a, b, c)`` (one rounding; :meth:`Float32CPrinter._print_Add`), through the earlier
-values of the function being printed (:meth:`Float32CPrinter.define`), so that no ``a*b + c``
-is left for a compiler to contract or not: the C gives the same bits under any -ffp-contract,
--std and -O (docs/firmware.md, "Compiler flags").
+``twsb_madd(a, b, c)`` (:meth:`Float32CPrinter._print_Add`), through the earlier values of the
+function being printed (:meth:`Float32CPrinter.define`), so that no ``a*b + c`` is left for a
+compiler to contract or not: the C gives the same bits under any -ffp-contract, -std and -O
+(docs/firmware.md, "Compiler flags"). twsb_madd is fmaf (one rounding) on a target with an FMA
+unit and the rounded product, then the sum, on the AVR (templates/c/fmaf.c.j2).
 
 :class:`Float32PythonPrinter` subclasses the C printer and changes only the leaves (literal
 syntax, function names, ternary syntax, boolean operators), so that both outputs have the same
 expression trees. C and Python share the precedence and left-to-right associativity of
 ``+ - * /`` and unary minus, and numpy float32 scalars round every operation to float32 as the
 FPU does, so the reference computes the same operations in the same order as the C (its
-``fmaf``, templates/python/fmaf.py.j2, rounds once too).
+``madd``, templates/python/fmaf.py.j2, is its fmaf, which rounds once too, or the AVR's
+product and sum).
 
 Every literal is the float32 nearest the double nearest the exact number (what
 ``np.float32(float(value))`` gives); the C text is its shortest round-trip decimal form, which
@@ -121,7 +123,7 @@ def read_names(code) -> set:
 def drop_unread(rows, keep, local=lambda row: True):
     """``rows`` ({"target", "code"}, one function's assignments in order) without the local ones
     no later row nor ``keep`` (names the template reads) reads: once the printer has fused a
-    product into its sum (fmaf), the local that held it may be read no more, and C compilers
+    product into its sum (madd), the local that held it may be read no more, and C compilers
     warn about an unused variable. Rows that are not ``local`` (struct fields) stay."""
     live = set(keep)
     out = []
@@ -386,17 +388,17 @@ class Float32CPrinter(C99CodePrinter):
         return None
 
     def _fma_name(self):
-        return "twsb_fmaf"
+        return "twsb_madd"
 
     def parenthesize(self, item, level, strict=False):
         text = super().parenthesize(item, level, strict)
         call = self._fma_name() + "("
         if isinstance(item, sp.Add) and text.startswith("(" + call) and _one_call(text[1:-1]):
-            return text[1:-1]          # (fmaf(a, b, c)) -> fmaf(a, b, c): a call needs none
+            return text[1:-1]          # (madd(a, b, c)) -> madd(a, b, c): a call needs none
         return text
 
     def _fma(self, product, addend):
-        """fmaf(a, b, addend) for the product (negative, factors) = +-(a*b), a the factors
+        """madd(a, b, addend) for the product (negative, factors) = +-(a*b), a the factors
         but the last."""
         negative, factors = product
         left = "*".join(factors[:-1])
@@ -407,12 +409,13 @@ class Float32CPrinter(C99CodePrinter):
 
     def _print_Add(self, expr, order=None):
         """A sum, left to right as SymPy prints it, with each multiplication whose result it
-        adds fused into an explicit fmaf: a + b*c is fmaf(b, c, a), a*b + c is fmaf(a, b, c),
-        a*b + c*d is fmaf(c, d, a*b), through the function's earlier values (see define). A
-        compiler may contract a*b + c into one rounding or not (GCC's -ffp-contract=fast, the
-        GNU C default, does it across statements after inlining); an fmaf rounds once whatever
-        the flags, and the Python printer writes the same calls (its fmaf rounds once too), so
-        no product is left that a contraction could change."""
+        adds written as an explicit multiply-add: a + b*c is madd(b, c, a), a*b + c is
+        madd(a, b, c), a*b + c*d is madd(c, d, a*b), through the function's earlier values (see
+        define). A compiler may contract a*b + c into one rounding or not (GCC's
+        -ffp-contract=fast, the GNU C default, does it across statements after inlining);
+        twsb_madd gives the target's bits whatever the flags (an fmaf, or on the AVR the
+        rounded product and the sum), and the Python printer writes the same calls (its madd
+        computes the same), so no product is left that a contraction could change."""
         terms = self._as_ordered_terms(expr, order=order)
         prec = precedence(expr)
         text, pending = None, None     # the sum so far; the first term, while it is a product
@@ -516,7 +519,7 @@ class Float32PythonPrinter(Float32CPrinter):
         return "np.power"
 
     def _fma_name(self):
-        return "fmaf"      # the reference's own, exact (templates/python/fmaf.py.j2)
+        return "madd"      # the reference's own (templates/python/fmaf.py.j2)
 
     def _ternary(self, condition, then, otherwise):
         return f"({then} if {condition} else {otherwise})"

@@ -93,7 +93,7 @@ def summary_lines(result):
     yield (f"  PIL - SIL in closed loop: pitch {run.max_pitch_difference:.3g} rad, position "
            f"{run.max_position_difference:.3g} m (the loops part at the sensors' resolution; "
            "docs/board.md)")
-    yield (f"  instructions per period (estimator + trajectory + controller + duty map): "
+    yield ("  instructions per period (safety checks, estimator, trajectory, controller, duty map): "
            f"median {np.median(cycles):.0f}, worst {cycles.max()}, of {run.budget} cycles "
            f"at {board.clock.sysclk_hz / 1e6:g} MHz per {ctrl.period:g} s "
            f"({100 * cycles.max() / run.budget:.2g} %)")
