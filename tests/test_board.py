@@ -76,6 +76,13 @@ def test_pll_makes_the_clock_within_rm0090_limits(hse, sysclk):
     ('[calibration]\nstill = 1\n', "calibration.still", "unknown key"),
     ('[control]\narm_band = 0.6\n', "control.arm_band", "not upright"),
     ('[trajectory]\nstart_on = "button"\n', "trajectory.start_on", "not one of command, time"),
+    ('[motors]\nbreak_input = "PE14"\n', "motors.break_input", "cannot carry TIM1_BKIN (pins: PA6, PB12, PE15)"),
+    ('[motors]\ntimer = "TIM4"\nbreak_input = "PE15"\n[motors.left]\npwm = "PB6"\n[motors.right]\npwm = "PB7"\n',
+     "motors.break_input", "TIM4 has no break input (only the advanced timers TIM1 and TIM8"),
+    ('[motors]\nbreak_active = "low"\n', "motors.break_active", "needs motors.break_input"),
+    ('[motors]\nbreak_input = "PE15"\nbreak_active = "open"\n', "motors.break_active", "not one of low, high"),
+    ('[motors]\nbreak_input = "PE15"\n[motors.left]\ndirection = ["PE7", "PE15"]\n', "motors.break_input",
+     "pin PE15 is already used by motors.left.direction"),
 ])
 def test_bad_board_exits_2_with_one_line(run_cli, tmp_path, edit, key, problem):
     path = tmp_path / "board.toml"
@@ -324,6 +331,47 @@ def test_encoders_motors_and_imu_on_the_fake(fake):
     assert _reg(lib, 0x40010034)[0] == 0 and _reg(lib, 0x40010038)[0] == 0
 
 
+def test_the_break_input_cuts_the_outputs_in_hardware_and_latches(tmp_path):
+    """motors.break_input (PE15, TIM1_BKIN on AF1): BDTR gets BKE (and BKP when active high)
+    beside MOE and OSSI, the pin is an alternate-function input pulled to its inactive level,
+    the break interrupt (TIM1_BRK_TIM9, IRQ 24) is enabled below the control timer; the
+    interrupt turns the outputs off, masks itself, clears BIF, and sets the board status's
+    BREAK bit (no re-arm clears it) and the safe state's."""
+    require_tool("gcc")
+    for active, bkp, pull in (("low", 0, 0b01), ("high", 1 << 13, 0b10)):
+        folder, files = firmware(tmp_path, f'[motors]\nbreak_input = "PE15"\nbreak_active = "{active}"\n',
+                                 name=f"brk_{active}")
+        assert "#define TWSB_BOARD_NO_REARM (TWSB_BOARD_IMU_FAULT | TWSB_BOARD_BREAK)" in files["twsb_board.h"]
+        (folder / "fake.c").write_text(FAKE_MAIN)
+        lib = _shared(folder, ["twsb_board.c", "twsb_drivers.c", "twsb_safety.c", "fake.c"],
+                      f"libbrk_{active}.so", ["-DTWSB_FAKE_REGISTERS"])
+        lib.fake_periph.restype = ctypes.POINTER(ctypes.c_uint32)
+        lib.fake_core.restype = ctypes.POINTER(ctypes.c_uint32)
+        lib.fake_clear()
+        _reg(lib, 0x40023800)[0] = (1 << 17) | (1 << 25)
+        _reg(lib, 0x40023808)[0] = 2 << 2
+        lib.twsb_board_init()
+        bdtr, dier, sr = (_reg(lib, 0x40010000 + off) for off in (0x44, 0x0C, 0x10))
+        assert bdtr[0] == (1 << 15) | (1 << 10) | (1 << 12) | bkp            # MOE OSSI BKE [BKP]
+        assert dier[0] & (1 << 7)                                             # BIE
+        gpioe = 0x40021000
+        assert (_reg(lib, gpioe)[0] >> 30) & 3 == 0b10                        # MODER15: AF
+        assert (_reg(lib, gpioe + 0x24)[0] >> 28) & 0xF == 1                  # AFR[1]: AF1
+        assert (_reg(lib, gpioe + 0x0C)[0] >> 30) & 3 == pull                 # PUPDR15
+        iser0 = lib.fake_core(ctypes.c_uint32(0xE000E100))
+        assert iser0[0] & (1 << 24)
+        assert lib.fake_core(ctypes.c_uint32(0xE000E400 + 24))[0] & 0xFF == 0x20
+        duty = (ctypes.c_float * 2)(0.25, 0.5)
+        lib.twsb_motors_write(duty)
+        sr[0] |= 1 << 7                                   # the hardware: BIF, MOE cleared
+        lib.TIM1_BRK_TIM9_IRQHandler()
+        assert not sr[0] & (1 << 7) and not dier[0] & (1 << 7)
+        assert not bdtr[0] & (1 << 15)
+        assert _reg(lib, 0x40010034)[0] == 0 and _reg(lib, 0x40010038)[0] == 0   # CCR1, CCR2
+        assert _board_state(lib)[0] & 8
+        assert (ctypes.c_uint32 * 2).in_dll(lib, "twsb_app")[1] & 16          # safe: BREAK
+
+
 # ST's CMSIS device header (STMicroelectronics/cmsis_device_f4, Include/stm32f407xx.h) and ARM's
 # core_cm4.h (ARM-software/CMSIS_5, CMSIS/Core/Include), as read there: the address or bit of
 # every register the safety layer adds. The generated header must define the same values.
@@ -341,6 +389,9 @@ CMSIS_FACTS = {
     "TWSB_DBGMCU_APB1_FZ_IWDG_STOP": 1 << 12,
     "TWSB_DBGMCU_APB2_FZ_TIM1_STOP": 1 << 0, "TWSB_DBGMCU_APB2_FZ_TIM8_STOP": 1 << 1,
     "TWSB_TIM_BDTR_OSSI": 1 << 10, "TWSB_TIM_BDTR_MOE": 1 << 15,
+    # TIM_BDTR_BKE_Pos 12, TIM_BDTR_BKP_Pos 13, TIM_DIER_BIE_Pos 7, TIM_SR_BIF_Pos 7
+    "TWSB_TIM_BDTR_BKE": 1 << 12, "TWSB_TIM_BDTR_BKP": 1 << 13,
+    "TWSB_TIM_DIER_BIE": 1 << 7, "TWSB_TIM_SR_BIF": 1 << 7,
     # GPIO_TypeDef (MODER OTYPER OSPEEDR PUPDR at 0x0C), GPIOx_PUPDR: GPIO_PUPDR_PUPD0_0 = 0x1
     # (pull-up), GPIO_PUPDR_PUPD0_1 = 0x2 (pull-down), GPIO_PUPDR_PUPDn_Pos = 2 n; TIM8 (the
     # default right encoder) at APB2PERIPH_BASE + 0x0400, RCC_APB2ENR_TIM8EN_Pos 1,

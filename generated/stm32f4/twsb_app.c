@@ -55,11 +55,12 @@ void twsb_app_init(void)
 }
 
 /* The re-arm command, accepted: the latch, the controller's fall latch and the overrun
- * count cleared, the estimator restarted from the sample (upright, checked). An IMU that
- * failed at init stays latched: it needs a reset. */
+ * count cleared, the estimator restarted from the sample (upright, checked). A fault of
+ * TWSB_BOARD_NO_REARM (an IMU that failed at init, a break input) stays latched: it needs a
+ * reset. */
 static void twsb_rearm(twsb_app_t *a)
 {
-    if ((twsb_board.status & TWSB_BOARD_IMU_FAULT) != 0u) {
+    if ((twsb_board.status & TWSB_BOARD_NO_REARM) != 0u) {
         return;
     }
     a->safe = 0u;

@@ -57,6 +57,9 @@
 #define TWSB_BOARD_CLOCK_FALLBACK 1u /* HSE or PLL did not lock: running on the 16 MHz HSI */
 #define TWSB_BOARD_IMU_FAULT 2u      /* the IMU did not answer at init */
 #define TWSB_BOARD_WATCHDOG_RESET 4u /* the last reset was a watchdog's (RCC_CSR IWDGRSTF, WWDGRSTF) */
+#define TWSB_BOARD_BREAK 8u          /* the break input cut the motor outputs: MOE stays 0 until a reset */
+/* the status bits that no re-arm command clears (twsb_app.c): a fault only a reset ends */
+#define TWSB_BOARD_NO_REARM (TWSB_BOARD_IMU_FAULT | TWSB_BOARD_BREAK)
 
 /* twsb_app.safe bits: any set latches the motors off until the re-arm command
  * (twsb_safety.h) or a reset. */
@@ -64,6 +67,7 @@
 #define TWSB_SAFE_SENSOR 2u  /* more bad IMU samples than are held, the IMU failed at init, a non-finite input */
 #define TWSB_SAFE_OVERRUN 4u /* more than TWSB_MAX_OVERRUNS steps missed their period */
 #define TWSB_SAFE_CALIBRATION 8u /* the robot was not still long enough to measure the gyro bias in time */
+#define TWSB_SAFE_BREAK 16u  /* the motor timer's break input went active: the hardware cut the outputs */
 
 typedef struct {
     uint32_t status;      /* TWSB_BOARD_* bits */

@@ -128,7 +128,11 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_TIM_DIER_UIE 1u
 #define TWSB_TIM_SR_UIF 1u
 #define TWSB_TIM_EGR_UG 1u
+#define TWSB_TIM_DIER_BIE (1u << 7)
+#define TWSB_TIM_SR_BIF (1u << 7)
 #define TWSB_TIM_BDTR_OSSI (1u << 10)
+#define TWSB_TIM_BDTR_BKE (1u << 12)
+#define TWSB_TIM_BDTR_BKP (1u << 13)
 #define TWSB_TIM_BDTR_MOE (1u << 15)
 /* I2C (RM0090 27.6); SR1's error flags are rc_w0: written 0 to clear, 1 leaves them */
 #define TWSB_I2C_CR1_PE 1u

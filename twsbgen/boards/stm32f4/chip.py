@@ -46,6 +46,7 @@ ALTERNATE = {
     "TIM4_CH3": {"PB8": 2, "PD14": 2}, "TIM4_CH4": {"PB9": 2, "PD15": 2},
     "TIM5_CH1": {"PA0": 2}, "TIM5_CH2": {"PA1": 2}, "TIM5_CH3": {"PA2": 2}, "TIM5_CH4": {"PA3": 2},
     "TIM8_CH1": {"PC6": 3}, "TIM8_CH2": {"PC7": 3}, "TIM8_CH3": {"PC8": 3}, "TIM8_CH4": {"PC9": 3},
+    "TIM1_BKIN": {"PA6": 1, "PB12": 1, "PE15": 1}, "TIM8_BKIN": {"PA6": 3, "PI4": 3},
     "I2C1_SCL": {"PB6": 4, "PB8": 4}, "I2C1_SDA": {"PB7": 4, "PB9": 4},
     "I2C2_SCL": {"PB10": 4}, "I2C2_SDA": {"PB11": 4},
     "I2C3_SCL": {"PA8": 4}, "I2C3_SDA": {"PC9": 4},
@@ -69,6 +70,9 @@ APB1 = {"TIM2": 0, "TIM3": 1, "TIM4": 2, "TIM5": 3, "TIM6": 4, "TIM7": 5, "TIM12
         "PWR": 28}
 APB2 = {"TIM1": 0, "TIM8": 1, "USART1": 4, "TIM9": 16, "TIM10": 17, "TIM11": 18}
 IRQ = {"TIM2": 28, "TIM3": 29, "TIM4": 30, "TIM5": 50}
+# The advanced timers' break interrupts (CMSIS stm32f407xx.h: TIM1_BRK_TIM9_IRQn,
+# TIM8_BRK_TIM12_IRQn), each a vector shared with a general-purpose timer twsbgen never uses.
+BREAK_IRQ = {"TIM1": ("TIM1_BRK_TIM9", 24), "TIM8": ("TIM8_BRK_TIM12", 43)}
 PPRE = {1: 0b000, 2: 0b100, 4: 0b101, 8: 0b110, 16: 0b111}
 
 # RM0090 limits: VCO input 1-2 MHz, VCO output 100-432 MHz, SYSCLK <= 168 MHz, HSE 4-26 MHz;

@@ -18,7 +18,7 @@ import math
 from ... import estimator as est
 from ...codegen.printers import Float32CPrinter, c_float_literal, drop_unread, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
-from .chip import ALTERNATE, APB1, APB2, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
+from .chip import ALTERNATE, APB1, APB2, BREAK_IRQ, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
 from ..parts import imu_context
 from .description import Description, check_against
 
@@ -64,6 +64,10 @@ def _pins(board):
         rows += [(p, "out", 0, False, "none") for p in m.direction]
     rows.append((board.uart_tx, "af", ALTERNATE[f"{board.uart}_TX"][board.uart_tx], False, "none"))
     rows.append((board.uart_rx, "af", ALTERNATE[f"{board.uart}_RX"][board.uart_rx], False, "none"))
+    if board.break_input is not None:     # pulled to its inactive level: unwired, it never breaks
+        rows.append((board.break_input, "af",
+                     ALTERNATE[f"{board.pwm_timer}_BKIN"][board.break_input], False,
+                     "up" if board.break_active == "low" else "down"))
     out = []
     for name, mode, af, od, pull in rows:
         p = _pin(name)
@@ -253,6 +257,9 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "i2c_scl": _pin(imu.scl), "i2c_sda": _pin(imu.sda),
         "encoders": encoders, "motors": motors, "pwm_timer": board.pwm_timer,
         "pwm_advanced": int(board.pwm_timer in ("TIM1", "TIM8")),
+        "pwm_break": None if board.break_input is None else {
+            "pin": board.break_input, "active_high": int(board.break_active == "high"),
+            "handler": BREAK_IRQ[board.pwm_timer][0], "irq": BREAK_IRQ[board.pwm_timer][1]},
         "pwm_timer_apb": TIMERS[board.pwm_timer][0],
         "pwm_hz": board.pwm_hz, "pwm_clock_hz": pwm_clock,
         "pwm_arr": pwm_clock // board.pwm_hz - 1, "pwm_ccmr1": f"0x{ccmr[0]:04X}u",

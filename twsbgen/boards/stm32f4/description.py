@@ -21,8 +21,8 @@ from ...errors import SpecError
 from ...spec import number, read_toml
 from ..files import imu_axes, merged, one_of, positive, sign, whole
 from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
-from .chip import (ALTERNATE, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS, I2C_BUSES, PIN,
-                   PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
+from .chip import (ALTERNATE, BREAK_IRQ, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS,
+                   I2C_BUSES, PIN, PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
 __all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
 
@@ -108,6 +108,8 @@ class Description:
     calibration: dict = field(default_factory=dict)   # time, timeout (s), gyro_motion (rad/s),
                                                       # accel_motion (m/s^2)
     start_on: str = "command"   # the move's clock starts on the UART's GO, or "time": when armed
+    break_input: str | None = None   # the motor timer's BKIN pin: active, the hardware cuts the
+    break_active: str = "low"        # outputs (an e-stop, a driver's fault line); its level
     family: str = FAMILY
     warnings: tuple = ()  # one line each: what is legal but likely a mistake (pin_warnings)
 
@@ -147,7 +149,8 @@ START_ON = ("command", "time")
 SECTIONS = {k: set(v) for k, v in DEFAULTS.items() if isinstance(v, dict)}
 SECTIONS["mcu"] |= {"control_period", "family"}
 SECTIONS["control"] |= {"period", "fall_limit", "watchdog"}
-SECTIONS["motors"] |= {"command"}
+SECTIONS["motors"] |= {"command", "break_input", "break_active"}
+BREAK_LEVELS = ("low", "high")
 
 
 def _pin(value, path, key):
@@ -288,6 +291,16 @@ def _description_from(data, path, digest) -> Description:
         command = one_of(mot["command"], COMMANDS, path, "motors.command")
     torque_model = {k: positive(mot[k], path, f"motors.{k}")
                     for k in ("torque_constant", "back_emf_constant", "resistance")}
+    break_input = None
+    if "break_input" in mot:
+        if pwm_timer not in BREAK_IRQ:
+            raise SpecError(path, "motors.break_input", f"{pwm_timer} has no break input (only "
+                            f"the advanced timers {' and '.join(BREAK_IRQ)} have one)")
+        break_input = _af_pin(mot["break_input"], f"{pwm_timer}_BKIN", path, "motors.break_input")
+    elif "break_active" in mot:
+        raise SpecError(path, "motors.break_active", "needs motors.break_input (the pin)")
+    break_active = one_of(mot.get("break_active", "low"), BREAK_LEVELS, path,
+                          "motors.break_active")
 
     uart = one_of(tel["uart"], UARTS, path, "telemetry.uart")
     board = Description(
@@ -305,7 +318,8 @@ def _description_from(data, path, digest) -> Description:
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
-        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
+        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"),
+        break_input=break_input, break_active=break_active)
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
@@ -349,6 +363,8 @@ def _pin_roles(board):
             yield f"motors.{side}.direction", p
     yield "telemetry.tx", board.uart_tx
     yield "telemetry.rx", board.uart_rx
+    if board.break_input is not None:
+        yield "motors.break_input", board.break_input
 
 
 def load(path) -> Description:
