@@ -1,12 +1,13 @@
 """twsb_sincosf (issue 14): its error over float32 arguments, in ulps of the exact value.
 
-    python benchmarks/sincos_bench.py [--stride 1] [--numpy]
+    python benchmarks/sincos_bench.py [--stride 1] [--numpy] [--split-madd]
 
 For every ``stride``-th float32 x >= 0 and for -x (stride 1: all 4.3 billion, about 20 minutes):
 the largest error of twsb_sinf(x) and twsb_cosf(x), the emitted C built on the host, against
 numpy's double sin and cos of the float32 x, in float32 ulps of the exact value, below 2^17
 (the fmaf reduction) and above (the bits of 2/pi); with --numpy the same for numpy's float32
-sin and cos.
+sin and cos; with --split-madd the AVR's arithmetic (its polynomials' multiply-adds a rounded
+product and a sum).
 The bound stated in generated headers is twsbgen.codegen.fastsincos.BOUND_TEXT.
 """
 
@@ -39,11 +40,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stride", type=int, default=97)
     parser.add_argument("--numpy", action="store_true", help="also numpy's float32 sin/cos")
+    parser.add_argument("--split-madd", action="store_true",
+                        help="the AVR's arithmetic (TWSB_SPLIT_MADD: its polynomials' "
+                             "multiply-adds a rounded product and a sum)")
     args = parser.parse_args(argv)
     high = int(np.float32(np.finfo(np.float32).max).view(np.uint32))
     split = int(SPLIT.view(np.uint32))
     with tempfile.TemporaryDirectory() as tmp:
-        run = verify.fast_sincos_library(Path(tmp))
+        run = verify.fast_sincos_library(
+            Path(tmp), extra_flags=verify.SPLIT_MADD_FLAGS if args.split_madd else ())
         worst = {}
         for start in range(0, high + 1, CHUNK * args.stride):
             bits = np.arange(start, min(start + CHUNK * args.stride, high + 1), args.stride,
@@ -67,8 +72,10 @@ def main(argv=None):
           f"negative (stated: {fastsincos.BOUND_TEXT})")
     for (name, label, part), value in sorted(worst.items()):
         print(f"  {name} {label:14s} {part:12s} {value:6.3f}")
+    small, most = ((fastsincos.AVR_SMALL_ULP, fastsincos.AVR_MAX_ULP) if args.split_madd
+                   else (fastsincos.SMALL_ULP, fastsincos.MAX_ULP))
     beyond = [k for k, v in worst.items() if k[1] == "twsb" and v > (
-        fastsincos.SMALL_ULP if k[2] == "|x| < 2^17" else fastsincos.MAX_ULP)]
+        small if k[2] == "|x| < 2^17" else most)]
     print("within the stated bound" if not beyond else f"BEYOND the stated bound: {beyond}")
 
 

@@ -562,9 +562,9 @@ def fast_pow_library(folder, exponents, cc="gcc", tables=True):
 
 # -- twsb_sincosf alone -------------------------------------------------------------------
 
-def fast_sincos_library(folder, cc="gcc"):
-    """twsb_sinf and twsb_cosf (the emitted C's) built on the host; returns run(x) -> (sin, cos)
-    float32 arrays."""
+def fast_sincos_library(folder, cc="gcc", extra_flags=()):
+    """twsb_sinf and twsb_cosf (the emitted C's) built on the host (with ``extra_flags``:
+    SPLIT_MADD_FLAGS for the AVR's arithmetic); returns run(x) -> (sin, cos) float32 arrays."""
     from twsbgen.codegen.render import fast_sincos_source
     folder = Path(folder)
     (folder / "sincos.c").write_text(f"""#include <math.h>
@@ -578,8 +578,8 @@ void twsb_test_sincos(const float *x, float *sin_x, float *cos_x, long count)
     }}
 }}
 """)
-    run_command([cc, *HOST_CFLAGS, "-shared", str(folder / "sincos.c"), "-lm", "-o",
-          str(folder / "libsincos.so")])
+    run_command([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "sincos.c"), "-lm",
+                 "-o", str(folder / "libsincos.so")])
     lib = ctypes.CDLL(str(folder / "libsincos.so"))
     lib.twsb_test_sincos.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long]
     lib.twsb_test_sincos.restype = None

@@ -40,16 +40,46 @@ def ulps(got, exact):
     return np.abs(got.astype(np.float64) - exact) / spacing
 
 
+@pytest.fixture(scope="module")
+def host_sincos_avr(tmp_path_factory):
+    """The AVR's arithmetic on the host (its polynomials' multiply-adds split)."""
+    require_tool("gcc")
+    return verify.fast_sincos_library(tmp_path_factory.mktemp("fast_sincos_avr"),
+                                      extra_flags=verify.SPLIT_MADD_FLAGS)
+
+
+BOUNDS = {"host_sincos": (fastsincos.SMALL_ULP, fastsincos.MAX_ULP),
+          "host_sincos_avr": (fastsincos.AVR_SMALL_ULP, fastsincos.AVR_MAX_ULP)}
+
+
 @pytest.mark.slow
-def test_error_bound_holds_for_every_magnitude_on_the_host(host_sincos):
+@pytest.mark.parametrize("build", sorted(BOUNDS))
+def test_error_bound_holds_for_every_magnitude_on_the_host(request, build):
+    small_ulp, max_ulp = BOUNDS[build]
     x = sweep_values()
-    sin_x, cos_x = host_sincos(x)
+    sin_x, cos_x = request.getfixturevalue(build)(x)
     large = np.abs(x) >= fastsincos.SMALL
     for got, exact in ((sin_x, np.sin(x.astype(np.float64))), (cos_x, np.cos(x.astype(np.float64)))):
         error = ulps(got, exact)
-        assert error.max() <= fastsincos.MAX_ULP, (x[error.argmax()], error.max())
-        assert error[~large].max() <= fastsincos.SMALL_ULP, error[~large].max()
+        assert error.max() <= max_ulp, (x[error.argmax()], error.max())
+        assert error[~large].max() <= small_ulp, error[~large].max()
         assert error[large].max() > 0.5 and error[~large].max() > 0.5   # an approximation
+
+
+def test_the_avrs_polynomials_round_twice_and_its_reduction_once(host_sincos, host_sincos_avr):
+    """The AVR build differs from the fused one only in the polynomials: the same bits below
+    2^-12 (no polynomial), different ones somewhere in [-pi/4, pi/4], and the specials alike."""
+    x = np.linspace(-0.785, 0.785, 20001, dtype=np.float32)
+    fused, split = host_sincos(x), host_sincos_avr(x)
+    assert not np.array_equal(fused[0], split[0]) and not np.array_equal(fused[1], split[1])
+    tiny = np.float32([1e-5, -3e-6, 0.0, -0.0])
+    for a, b in zip(host_sincos(tiny), host_sincos_avr(tiny)):
+        assert np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    finite = np.isfinite(SPECIALS)
+    for got, f in zip(host_sincos_avr(SPECIALS), (np.sin, np.cos)):
+        assert np.all(np.isnan(got[~finite]))
+        assert ulps(got[finite], f(SPECIALS[finite].astype(np.float64))).max() <= \
+            fastsincos.AVR_MAX_ULP
 
 
 def test_special_arguments(host_sincos):

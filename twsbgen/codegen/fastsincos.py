@@ -12,12 +12,17 @@ The Python reference keeps numpy's sin and cos.
 
 from __future__ import annotations
 
-__all__ = ["SMALL", "SMALL_ULP", "MAX_ULP", "BOUND_TEXT"]
+__all__ = ["SMALL", "SMALL_ULP", "MAX_ULP", "AVR_SMALL_ULP", "AVR_MAX_ULP", "BOUND_TEXT"]
 
 # Maximum error of twsb_sinf / twsb_cosf in float32 ulps of the exact value (numpy's double
 # sin and cos of the float32 x), over every float32 x, by benchmarks/sincos_bench.py --stride 1:
-# 1.74 for |x| < SMALL (the fmaf reduction), 2.90 beyond (the bits of 2/pi).
+# 1.74 for |x| < SMALL (the fmaf reduction), 2.90 beyond (the bits of 2/pi). On the AVR the
+# polynomials' multiply-adds are a rounded product and a sum (twsb_madd, no FMA unit; the
+# reduction keeps its exact fmaf): --stride 1 --split-madd gives 1.99 and 2.90.
 SMALL = 2.0 ** 17
 SMALL_ULP = 1.75
 MAX_ULP = 3.0
-BOUND_TEXT = "1.75 ulp for |x| < 2^17, 3 ulp for any float x"
+AVR_SMALL_ULP = 2.0
+AVR_MAX_ULP = 3.0
+BOUND_TEXT = ("1.75 ulp for |x| < 2^17, 3 ulp for any float x (on the AVR, whose polynomials "
+              "round each product: 2 ulp and 3 ulp)")
