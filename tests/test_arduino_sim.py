@@ -186,18 +186,21 @@ def test_the_watchdog_resets_a_hung_step_and_says_so(runner, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_observer_does_not_fit_5_ms_and_the_overrun_latches(runner, tmp_path):
-    """The AVR's limit (docs/board.md): with the observer the step takes about 5 ms of soft
-    float (about 65,000 cycles of it the estimator, controller and checks), so hobby_12v at a
-    5 ms period overruns and the safety layer latches OVERRUN (its shipped gains are for
-    10 ms, which fits); the complementary filter's step fits in 5 ms with no overrun."""
-    gains = tmp_path / "hobby_5ms.toml"
-    gains.write_text(HOBBY[1].read_text().replace("period = 0.01\n", "period = 0.005\n"))
-    assert load_controller(gains).period == 0.005
-    hobby = (HOBBY[0], gains)
-    observer = build(tmp_path / "observer", hobby)
+def test_the_observer_does_not_fit_4_ms_and_the_overrun_latches(runner, tmp_path):
+    """The AVR's limit (docs/board.md): with the observer hobby_12v's longest step (a telemetry
+    line's) takes about 67,000 cycles (of it about 44,000 the checks, estimator and controller),
+    so at a 4 ms period (64,000) it overruns and the safety layer latches OVERRUN (its shipped
+    gains are for 10 ms, which fits; 5 ms is at the limit: 79,824 of 80,000 at most, one
+    overrun in 2 s); the complementary filter's step fits in 5 ms with no overrun."""
+    gains = tmp_path / "hobby_4ms.toml"
+    gains.write_text(HOBBY[1].read_text().replace("period = 0.01\n", "period = 0.004\n"))
+    assert load_controller(gains).period == 0.004
+    observer = build(tmp_path / "observer", (HOBBY[0], gains))
     lines, _, _, _ = run(runner, observer, 1.5)
     assert lines[-1][1][SAFE] & SAFE_OVERRUN and lines[-1][1][OVERRUNS] > 0
+    gains = tmp_path / "hobby_5ms.toml"
+    gains.write_text(HOBBY[1].read_text().replace("period = 0.01\n", "period = 0.005\n"))
+    hobby = (HOBBY[0], gains)
     text = EXAMPLE.read_text().replace('kind = "observer"', 'kind = "complementary"')
     complementary = build(tmp_path / "complementary", hobby, text)
     lines, counts, _, _ = run(runner, complementary, 2.0)
