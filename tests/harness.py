@@ -139,9 +139,9 @@ def load_reference(source: str, split_madd: bool = False) -> types.ModuleType:
     return load_module(source, "twsb_controller_ref", split_madd)
 
 
-# The AVR families' arithmetic (templates/c/fmaf.c.j2): their builds compute twsb_madd as the
-# rounded product, then the sum; a host build gets those bits with this define.
-SPLIT_MADD_BOARDS = ("simavr", "arduino-uno", "arduino-nano")
+# The AVR's arithmetic (templates/c/fmaf.c.j2): its builds compute twsb_madd as the rounded
+# product, then the sum; a host build gets those bits with this define. (The arduino family's
+# description says so itself, split_madd, for sil.FirmwareReference.)
 SPLIT_MADD_FLAGS = ("-DTWSB_SPLIT_MADD",)
 
 
@@ -284,7 +284,7 @@ def _against_reference(board, run, spec, controller, reference_source, work, cou
     from twsbgen.codegen.render import generate_c
     work = Path(work)
     folder = write_files(generate_c(spec, controller, boards.get(board)), work / board)
-    reference = load_reference(reference_source, board in SPLIT_MADD_BOARDS)
+    reference = load_reference(reference_source, split_madd=board == "simavr")   # the AVR
     params = dict(reference.DEFAULT_PARAMS)
     vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])
     torques, status, counts = run(folder, vectors, work / "run")

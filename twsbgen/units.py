@@ -18,8 +18,19 @@ from .errors import SpecError
 __all__ = ["parameter_to_si", "require_si", "is_coherent_si", "coherent_dimensions", "dimensions",
            "effort_unit"]
 
-# Coherent SI units (no prefix, no scale): a product of their powers has the factor 1.
-COHERENT_SI = frozenset("m kg s A K mol cd rad sr N J W V C F H T Wb Pa Hz ohm S".split())
+# Coherent SI units (no prefix, no scale: a product of their powers has the factor 1), each in
+# the base units' powers (rad and sr are ratios: they count as 1).
+_BASE_POWERS = {
+    "m": {"m": 1}, "kg": {"kg": 1}, "s": {"s": 1}, "A": {"A": 1}, "K": {"K": 1},
+    "mol": {"mol": 1}, "cd": {"cd": 1}, "rad": {}, "sr": {}, "Hz": {"s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3}, "Pa": {"kg": 1, "m": -1, "s": -2}, "C": {"A": 1, "s": 1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+    "S": {"kg": -1, "m": -2, "s": 3, "A": 2}, "F": {"kg": -1, "m": -2, "s": 4, "A": 2},
+    "H": {"kg": 1, "m": 2, "s": -2, "A": -2}, "T": {"kg": 1, "s": -2, "A": -1},
+    "Wb": {"kg": 1, "m": 2, "s": -2, "A": -1},
+}
+COHERENT_SI = frozenset(_BASE_POWERS)
 _TOKEN = re.compile(r"[A-Za-z]+")
 _POWER = r"(?:\^-?\d{1,2}|\*\*-?\d{1,2}|\d)?"
 _FACTOR = rf"[A-Za-z]+{_POWER}"
@@ -37,17 +48,6 @@ def is_coherent_si(unit: str) -> bool:
     return bool(_PRODUCT.match(unit)) and all(t in COHERENT_SI for t in _TOKEN.findall(unit))
 
 
-# Each coherent SI unit in the base units' powers (rad and sr are ratios: they count as 1).
-_BASE_POWERS = {
-    "m": {"m": 1}, "kg": {"kg": 1}, "s": {"s": 1}, "A": {"A": 1}, "K": {"K": 1},
-    "mol": {"mol": 1}, "cd": {"cd": 1}, "rad": {}, "sr": {}, "Hz": {"s": -1},
-    "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3}, "Pa": {"kg": 1, "m": -1, "s": -2}, "C": {"A": 1, "s": 1},
-    "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
-    "S": {"kg": -1, "m": -2, "s": 3, "A": 2}, "F": {"kg": -1, "m": -2, "s": 4, "A": 2},
-    "H": {"kg": 1, "m": 2, "s": -2, "A": -2}, "T": {"kg": 1, "s": -2, "A": -1},
-    "Wb": {"kg": 1, "m": 2, "s": -2, "A": -1},
-}
 _SI_FACTOR = re.compile(r"(/)?\s*([A-Za-z]+)(?:\^(-?\d{1,2})|(\d))?")
 
 

@@ -45,7 +45,7 @@ def fmaf(x, y, z):
 
 # The C's twsb_madd (templates/c/fmaf.c.j2): fmaf where the target has an FMA unit; on the AVR,
 # which has none, the product rounded to float32, then the sum. A reference of an AVR build
-# sets SPLIT_MADD = True (sil.load_reference does, from the board description).
+# sets SPLIT_MADD = True (sil.load_module does, from the board description's split_madd).
 SPLIT_MADD = False
 
 
