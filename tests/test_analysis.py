@@ -174,17 +174,20 @@ def test_controllability_survives_widely_spread_modes(model_of):
     assert ctrb["common"]["uncontrollable"] == ["phi1 - phi2", "phi1_dot - phi2_dot"]
 
 
-def test_no_upright_equilibrium_is_a_clear_error(tmp_path, run_cli):
+def test_no_rest_state_near_upright_is_a_clear_error(tmp_path, run_cli):
+    """A body resting 1.37 rad from upright (its centre of mass 0.6 m ahead of the axle) has no
+    trim to linearise at (a 0.1 rad offset is linearised at its trim: tests/test_trim.py)."""
     text = (EXAMPLES / "paper_sim.toml").read_text()
     tilted = text.replace('V  = "2*M*g*R + Mc*g*(h*cos(alpha) + R)"',
-                          'V  = "2*M*g*R + Mc*g*(h*cos(alpha - 0.1) + R)"')
+                          'V  = "2*M*g*R + Mc*g*(h*cos(alpha) - 0.6*sin(alpha) + R)"')
     assert tilted != text
     robot = tmp_path / "tilted.toml"
     robot.write_text(tilted)
     out = tmp_path / "out"
     status, stdout, stderr = run_cli("analyze", robot, "--controller", GAINS, "--out", out)
     assert status == 2
-    assert stderr.count("\n") == 1 and "not an equilibrium" in stderr and "tilted.toml" in stderr
+    assert stderr.count("\n") == 1 and "no rest state near upright" in stderr
+    assert "tilted.toml" in stderr and "energy.potential" in stderr
     assert not out.exists() or not any(out.iterdir())
 
 

@@ -1,6 +1,7 @@
-"""Issue 27, item 6 (trim and physics checks): a robot that is not physical is refused by every
-command that takes one, in one line naming the file and the key; derive exits 2 when a
-structural check it prints fails, after writing its files, and 0 with --allow-fail."""
+"""Issue 27, item 6 (trim and physics checks): a robot that is not physical, or has no rest
+state near upright to balance about, is refused by every command that takes one, in one line
+naming the file and the key; derive exits 2 when a structural check it prints fails, after
+writing its files, and 0 with --allow-fail. (tests/test_trim.py: robots that rest leaning.)"""
 
 import re
 
@@ -37,6 +38,12 @@ BAD_ROBOTS = {
     "negative_mass_in_g": (_variant(('M  = { value = 0.3,  unit = "kg"', 'M  = { value = -300,  unit = "g"')),
                            "parameters.M", "mass must be positive, got -300 g"),
 }
+# The centre of mass 0.6 m ahead of the axle, 0.12 m above it: the body rests at -1.37 rad,
+# lying down; nothing near upright to balance about (twsbgen.model.require_trim).
+NO_REST = _variant(('V  = "2*M*g*R + Mc*g*(h*cos(alpha) + R)"',
+                    'V  = "2*M*g*R + Mc*g*(h*cos(alpha) - 0.6*sin(alpha) + R)"'))
+BAD_ROBOTS["no_rest_state"] = (NO_REST, "energy.potential", "the robot has no rest state near "
+                               "upright: G(q) = Q(q, 0, u) has no solution with |pitch| < 1.0 rad")
 
 SHORT = ("--duration", "0.1")
 CAMPAIGN = 'samples = 2\nseed = 1\nchunk_size = 2\n[scenarios]\ncases = ["1"]\nduration = 0.1\n'
@@ -62,8 +69,10 @@ def _campaign(folder):
     return path
 
 
-@pytest.mark.parametrize("command", sorted(COMMANDS))
-@pytest.mark.parametrize("robot", sorted(BAD_ROBOTS))
+# derive describes a robot with no rest state (exit 2, its files written):
+# test_derive_exits_2_when_a_check_fails_and_0_with_allow_fail
+@pytest.mark.parametrize("robot, command", [(r, c) for r in sorted(BAD_ROBOTS) for c in sorted(COMMANDS)
+                                            if (r, c) != ("no_rest_state", "derive")])
 def test_every_command_refuses_a_robot_that_is_not_physical(robot, command, tmp_path, run_cli):
     text, key, problem = BAD_ROBOTS[robot]
     path = tmp_path / f"{robot}.toml"      # the same bytes each time: one derivation, cached
@@ -105,19 +114,20 @@ def test_gravity_is_a_parameter_in_m_s2_of_the_potential_energy(tmp_path):
 
 
 def test_derive_exits_2_when_a_check_fails_and_0_with_allow_fail(tmp_path, run_cli):
-    """experiment_mass's item is off the axle's vertical: upright is not an equilibrium (the
-    controller is not trimmed for it). derive writes its files all the same, then says so."""
-    robot = EXAMPLES / "experiment_mass.toml"
+    """A robot with no rest state near upright: derive writes its files all the same, then
+    says which check failed."""
+    robot = tmp_path / "no_rest_state.toml"
+    robot.write_text(NO_REST)
     status, out, err = run_cli("derive", robot, "--out", tmp_path / "strict")
     assert status == 2, err
-    assert "[FAIL] upright equilibrium" in out
+    assert "[FAIL] equilibrium at rest near upright (the trim)" in out
     assert err.strip().splitlines() == [
-        f"twsbgen: error: {robot}: structural check failed: upright equilibrium (q = 0, q' = 0, "
-        f"u = 0) (model.json and model.md are in {tmp_path / 'strict'}; --allow-fail exits 0)"]
+        f"twsbgen: error: {robot}: structural check failed: equilibrium at rest near upright "
+        f"(the trim) (model.json and model.md are in {tmp_path / 'strict'}; --allow-fail exits 0)"]
     assert {p.name for p in (tmp_path / "strict").iterdir()} >= {"model.json", "model.md"}
     status, out, err = run_cli("derive", robot, "--allow-fail", "--out", tmp_path / "allowed")
     assert status == 0 and err == "", err
-    assert "[FAIL] upright equilibrium" in out
+    assert "[FAIL] equilibrium at rest near upright" in out
     assert (tmp_path / "allowed" / "model.md").read_text() == (tmp_path / "strict" / "model.md").read_text()
 
 
@@ -127,11 +137,16 @@ def test_derive_help_names_allow_fail(run_cli):
 
 
 # simulate compiles the robot's closed loop (half a minute from a cold cache): the slow tier
-@pytest.mark.parametrize("command", [pytest.param("simulate", marks=pytest.mark.slow), "emit-c"])
-def test_a_failed_upright_equilibrium_is_not_refused(command, tmp_path, run_cli):
-    """Leaning to balance is physical: only derive's exit status tells of experiment_mass's check."""
-    status, _, err = run_cli(command, EXAMPLES / "experiment_mass.toml", "--controller",
-                             EXAMPLES / "experiment_gains.toml",
-                             *(SHORT if command == "simulate" else ()), "--out", tmp_path / "out")
+@pytest.mark.parametrize("command", [pytest.param("simulate", marks=pytest.mark.slow), "emit-c",
+                                     "derive"])
+def test_a_robot_that_rests_leaning_is_taken(command, tmp_path, run_cli):
+    """Leaning to balance is physical: experiment_mass's item is off the axle's vertical, so it
+    rests at its trim (tests/test_trim.py), which derive reports as a check that holds."""
+    args = () if command == "derive" else ("--controller", EXAMPLES / "experiment_gains.toml")
+    status, out, err = run_cli(command, EXAMPLES / "experiment_mass.toml", *args,
+                               *(SHORT if command == "simulate" else ()), "--out", tmp_path / "out")
     assert status == 0, err
     assert any((tmp_path / "out").iterdir())
+    if command == "derive":
+        assert "[ok  ] equilibrium at rest near upright (the trim)" in out, out
+        assert "pitch -0.0494646 rad" in out, out

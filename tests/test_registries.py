@@ -11,6 +11,7 @@ import harness as verify
 from conftest import EXAMPLE_ROBOTS, EXAMPLES, require_tool
 from twsbgen import boards, laws
 from twsbgen.codegen.render import board_files, generate
+from twsbgen import controllers
 from twsbgen.controllers import build_law
 from twsbgen.model import structural_checks
 from twsbgen.spec import load_controller
@@ -27,19 +28,20 @@ def test_every_law_and_every_board_on_every_example_robot(robot, model_of, tmp_p
     require_tool("gcc")
     model = model_of(robot)
     spec = model.spec
-    # the upright is not an equilibrium of every robot (experiment_mass carries an offset item):
-    # that check reports, the others must hold
+    # every check holds (experiment_mass rests leaning: its trim is found, tests/test_trim.py)
     checks = structural_checks(model)
-    failed = [c for c in checks if not c.holds and "equilibrium" not in c.name]
+    failed = [c for c in checks if not c.holds]
     assert not failed, f"{robot}: {failed}"
-    upright = all(c.holds for c in checks if "equilibrium" in c.name)
     for name, record in laws.LAWS.items():
         controller = load_controller(EXAMPLES / ("pid_gains.toml" if name == "pid" else "anpd_gains.toml"),
                                      law=name)
         program = build_law(model, controller)
-        at_rest = program.evaluate([0.0] * len(program.measurement), [0.0] * 3)
-        if upright:     # (a law's compensation holds an offset item up: not zero there)
-            assert at_rest["torque_left"] == at_rest["torque_right"] == 0.0, (robot, name)
+        # at the trim with zero error the law gives the holding commands (0 upright); the
+        # pitch as the law holds it (evaluate's 30 digits leave e ~ 1e-19: NPD's |e|^c, 1e-8)
+        trim = controllers.exact(program.trim_pitch)
+        at_rest = program.evaluate([0.0] * 4 + [trim, 0.0], [0.0] * 3)
+        assert abs(at_rest["torque_left"] - program.hold[0]) < 1e-6, (robot, name)
+        assert abs(at_rest["torque_right"] - program.hold[1]) < 1e-6, (robot, name)
         result = generate(spec, controller, program)
         assert record.title in result.controller["twsb_controller.c"]
         host = verify.HostController(verify.write_files(result.controller, tmp_path / name),

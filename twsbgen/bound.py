@@ -188,8 +188,10 @@ def law_runs(model, controllers: dict, scenario: Scenario):
     rows, starts = {}, []
     structure = model.spec.structure
     for law, c in controllers.items():
-        res, X, _, _ = simulate_states(ClosedLoop(model, c), scenario)
-        rows[law] = {"objective": float(objectives(res.x_ref, res.x[None, :], res.pitch[None, :])[0]),
+        loop = ClosedLoop(model, c)
+        res, X, _, _ = simulate_states(loop, scenario)
+        rows[law] = {"objective": float(objectives(res.x_ref, res.x[None, :], res.pitch[None, :],
+                                                   trim=loop.pitch_trim)[0]),
                      "fallen": bool(res.metrics["fallen"])}
         if not res.metrics["fallen"]:   # the robot's inputs, not the law's two wheel commands
             starts.append((law, X, structure.robot_inputs(res.torque_left, res.torque_right).T))
@@ -224,18 +226,20 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     R = model.spec.wheel_radius
     x0 = loop.initial_carry(scenario)[:n2]
     limit, fall = controller.torque_limit, controller.fall_limit
-    # y = [position, pitch] = C x; objective: sum over samples 0..N-1 of (x_ref - y0)^2 + y1^2
+    # y = [position, pitch] = C x; objective: sum over samples 0..N-1 of (x_ref - y0)^2
+    # + (y1 - trim)^2, the angle error from the pitch the robot rests at (0 upright)
     C = np.zeros((2, n2))
     C[0, :nm.n] = R * loop.structure.position_map
     C[1, ia] = 1.0
     weights = (C, np.ones(2))
+    trim = loop.pitch_trim
 
     # w = [vec(X) (2n x N+1, x_0 fixed by its bounds); vec(U) (m x N)]
     w = ca.MX.sym("w", n2 * (N + 1) + m * N)
     X = ca.reshape(w[:n2 * (N + 1)], n2, N + 1)
     U = ca.reshape(w[n2 * (N + 1):], m, N)
     Y = ca.mtimes(ca.DM(C), X[:, :N])
-    f = ca.sumsqr(ca.DM(ref[0][None, :]) - Y[0, :]) + ca.sumsqr(Y[1, :])
+    f = ca.sumsqr(ca.DM(ref[0][None, :]) - Y[0, :]) + ca.sumsqr(Y[1, :] - trim if trim else Y[1, :])
     g = ca.vec(period_map(nm, loop.substeps, loop.dt).map(N)(X[:, :N], U, xi, nm.p0) - X[:, 1:])
     lbw = np.full((n2, N + 1), -np.inf)
     ubw = np.full((n2, N + 1), np.inf)

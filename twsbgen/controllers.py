@@ -7,10 +7,12 @@ Cascade (ERRATA 9):
     x = R (phi_left + phi_right) / 2,  v = R (phi_left_dot + phi_right_dot) / 2
     (a 2-coordinate robot's mean wheel angle is read as both phi_left and phi_right: x = R theta)
     e1 = sx (x_ref - x),  e1' = sx (v_ref - v)                    position error, in its units
-    pitch_ref = clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa     (rad)
+    pitch_ref = pitch_trim + clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa
     e2 = sa (pitch_ref - pitch),  e2' = -sa pitch_rate            pitch error, in its units
     u = -so (P(e2; kp2, c1, delta1) + D(e2'; kd2, c2, delta2))    common wheel command
     torque_left = u/2 + ff_left,  torque_right = u/2 + ff_right
+(pitch_trim, and hold_left, hold_right in place of ff for PD and NPD: the robot's trim,
+model.Trim; 0 for a robot that balances upright on flat ground.)
 P and D are k e (PD), k |e|^c sign(e) (NPD) or k fal(e, c, delta) (ANPD). ff is ANPD's model
 compensation B+ (M(q) q''_d + C(q, q') q'_d + G(q) - Q(q, q', 0)), zero for PD and NPD.
 The robot's inputs are U [torque_left, torque_right] (spec.Structure.input_map: each wheel its
@@ -22,11 +24,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import sympy as sp
 
 from . import cache
 from .errors import SpecError
-from .model import Model
+from .model import Model, require_trim
 from . import laws
 from .spec import ControllerSpec, for_robot, law_param_fields
 
@@ -68,7 +71,10 @@ class ControlLaw:
     guards: the :class:`Guards` around the law;
     state: (state symbol, next-value step symbol) per law state (Law's cascade.state; e.g.
         PID's integral), read by the steps, its next value stored when the step's torques pass
-        the guards; every state starts at 0 at init.
+        the guards; every state starts at 0 at init;
+    trim_pitch, hold: the robot's trim (model.Trim) the law regulates about: its pitch (rad)
+        and the wheel commands [torque_left, torque_right] it holds there with zero error
+        (robot input units; 0 and (0, 0) for a robot that balances upright on flat ground).
     """
     law: str
     measurement: list
@@ -80,6 +86,8 @@ class ControlLaw:
     c2: sp.Rational
     guards: Guards
     state: list = field(default_factory=list)
+    trim_pitch: float = 0.0
+    hold: tuple = (0.0, 0.0)
 
     def guards_casadi(self, measurement, parameters):
         """(fall, limit) of :attr:`guards` as CasADi expressions of the given inputs."""
@@ -199,7 +207,14 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
         outer = record.outer(cascade, e1, e1_dot, term)
     outer = let("outer", outer)
     limit = P["pitch_ref_limit"]
-    pitch_ref = let("pitch_ref", sp.Min(sp.Max(outer / sa, -limit), limit))
+    # The law regulates about the robot's trim: the pitch it rests at (the clamp is about it)
+    # and the wheel commands that hold it there; both 0 for a robot balanced upright on flat
+    # ground, which leaves its program as it was. Computed from the nominal parameters at
+    # generation time, as the controller's other model knowledge.
+    trim = require_trim(model)
+    hold = [float(h) for h in np.linalg.pinv(spec.structure.input_map) @ np.array(trim.inputs)]
+    offset = exact(trim.pitch) if trim.pitch else sp.Integer(0)
+    pitch_ref = let("pitch_ref", offset + sp.Min(sp.Max(outer / sa, -limit), limit))
     e2 = let("e2", sa * (pitch_ref - pitch))
     e2_dot = let("e2_dot", -sa * pitch_rate)
     u = let("u", -so * (term(e2, "kp2") + term(e2_dot, "kd2")))
@@ -207,9 +222,9 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
         ff = _compensation(model, m, r)
         let("torque_left", u / 2 + let("ff_left", ff[0]))
         let("torque_right", u / 2 + let("ff_right", ff[-1]))
-    else:
-        let("torque_left", u / 2)
-        let("torque_right", u / 2)
+    else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
+        let("torque_left", u / 2 + (exact(hold[0]) if hold[0] else 0))
+        let("torque_right", u / 2 + (exact(hold[1]) if hold[1] else 0))
     next_state = [(s, let(f"{name}_next", e)) for s, (name, e) in zip(state, updates)]
 
     parameters = [(P[k], v) for k, v in controller.param_values().items()]
@@ -219,7 +234,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     outputs = tuple(s for s, _ in steps if s.name in ("torque_left", "torque_right"))
     guards = Guards(fall=sp.Abs(pitch) > P["fall_limit"], limit=P["torque_limit"], outputs=outputs)
     return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards,
-                      next_state)
+                      next_state, float(offset), tuple(hold))
 
 
 def _compensation(model: Model, m, r):

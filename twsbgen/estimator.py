@@ -75,11 +75,13 @@ class ObserverDesign:
     pitch rate (rad/s), gyro bias (rad/s)], u the common command held over the last period (the
     sum of the two wheels' commands, the robot's input unit), y = [R (phi_left + phi_right) / 2
     (m: the encoders' mean, relative to the body), gyro (rad/s), accel_forward (m/s^2)];
-    radius: the wheel radius (m)."""
+    radius: the wheel radius (m); offset: c of s+ = Phi s + Gamma u + K y + c, which puts the
+    linearisation's operating point at the robot's trim (zeros for a robot balanced upright)."""
     Phi: tuple
     Gamma: tuple
     K: tuple
     radius: float
+    offset: tuple = (0.0,) * 5
 
 
 def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesign:
@@ -92,7 +94,10 @@ def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesig
     wheel rates come from the model, not from differenced encoder counts (``rad_per_count``: a
     0.48 rad/s quantum at 0.01 s on the default board). Noises: the MPU-6050's datasheet
     (ACCEL_NOISE, GYRO_NOISE), the encoders' quantisation (step^2 / 12) and
-    OBSERVER_MODEL_ERROR. TwsbError when upright is not an equilibrium."""
+    OBSERVER_MODEL_ERROR. A robot that rests leaning (model.Trim) gets the filter of its
+    linearisation there, on the deviations from the trim: s* = [0, 0, pitch*, 0, 0], the
+    holding command u*, the readings y* = [-R pitch*, 0, -g sin pitch*] (``offset`` holds
+    what that adds to each row). SpecError when the robot has no rest state near upright."""
     import numpy as np
     import scipy.linalg as sl
     from .analysis.linear import linear_model
@@ -100,6 +105,7 @@ def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesig
     radius = float(model.spec.wheel_radius_in(lin.numeric.p0))
     g = float(model.spec.parameter_values.get("g", 9.80665))
     d_up = float(imu_position[2])
+    trim = model.trim
     A = np.eye(5)
     A[:4, :4] = lin.Ard
     B = np.zeros((5, 1))
@@ -107,10 +113,12 @@ def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesig
     H = np.zeros((3, 5))
     H[0, 0], H[0, 2] = 1.0, -radius
     H[1, 3] = H[1, 4] = 1.0
-    H[2, :4] = lin.Ar[1] + d_up * lin.Ar[3]
-    H[2, 2] -= g
+    # the base's acceleration along the leaning body's forward axis, the body's tangential
+    # acceleration at the IMU, and gravity's component (cos(pitch*) = 1, upright)
+    H[2, :4] = math.cos(trim.pitch) * lin.Ar[1] + d_up * lin.Ar[3]
+    H[2, 2] -= g * math.cos(trim.pitch)
     D = np.zeros((3, 1))
-    D[2] = lin.Br[1] + d_up * lin.Br[3]
+    D[2] = math.cos(trim.pitch) * lin.Br[1] + d_up * lin.Br[3]
     e = OBSERVER_MODEL_ERROR
     Q = np.diag([1e-8, (e["base"] * period) ** 2, 1e-8, (e["body"] * period) ** 2,
                  e["bias"] ** 2 * period])
@@ -120,10 +128,17 @@ def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesig
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
     IKH = np.eye(5) - K @ H
     Phi, Gamma = IKH @ A, IKH @ B - K @ D
+    # s+ - s* = Phi (s - s*) + Gamma (u - u*) + K (y - y*)
+    s_rest = np.array([0.0, 0.0, trim.pitch, 0.0, 0.0])
+    y_rest = np.array([-radius * trim.pitch, 0.0, -g * math.sin(trim.pitch)])
+    # the command is the sum of the two wheel commands: those that hold the trim (controllers)
+    u_rest = float(np.sum(np.linalg.pinv(model.spec.structure.input_map) @ np.array(trim.inputs)))
+    offset = s_rest - Phi @ s_rest - Gamma.ravel() * u_rest - K @ y_rest
 
     def rows(M):
         return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(M))
-    return ObserverDesign(rows(Phi), tuple(float(v) for v in Gamma.ravel()), rows(K), radius)
+    return ObserverDesign(rows(Phi), tuple(float(v) for v in Gamma.ravel()), rows(K), radius,
+                          tuple(float(v) for v in offset) if not trim.upright else (0.0,) * 5)
 
 
 @dataclass
@@ -276,6 +291,8 @@ def _observer_program(s, params, design, pitch_acc, dt, a, encoders):
         expr = sum(sp.Float(design.Phi[i][j]) * obs[j] for j in range(5))
         expr += sp.Float(design.Gamma[i]) * command
         expr += sum(sp.Float(design.K[i][k]) * y[k] for k in range(3))
+        if design.offset[i]:
+            expr += sp.Float(design.offset[i])
         steps.append((nxt[i], expr))
         updates.append((obs[i], nxt[i]))
     rates = {}

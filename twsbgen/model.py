@@ -23,6 +23,10 @@ from .spec import RobotSpec
 
 # The check whose failure makes a model non-physical (require_physical).
 POSITIVE_DEFINITE = "mass matrix positive definite"
+# The check that the robot has a rest state to balance about (its trim; require_trim).
+EQUILIBRIUM = "equilibrium at rest near upright (the trim)"
+# The trim's pitch must stay this far inside +-pi/2 (rad): a robot resting beyond it lies down.
+TRIM_PITCH_LIMIT = 1.0
 
 
 @dataclass
@@ -32,6 +36,25 @@ class Check:
     holds: bool
     method: str
     detail: str = ""
+
+
+@dataclass(frozen=True)
+class Trim:
+    """The rest state a robot balances about: q' = 0, q'' = 0, every coordinate but the pitch
+    at 0 (the wheels' angles and a heading are free), and G(q) = Q(q, 0, u), xi = 0.
+
+    pitch: the body's pitch there (rad; 0 for a robot balanced upright); inputs: the holding
+    inputs, one per robot input (its unit; 0 on flat ground: a wheel at rest takes no torque,
+    nonzero on a slope); residual: max |G - Q| at the solution (the robot's force units).
+    """
+    pitch: float = 0.0
+    inputs: tuple = ()
+    residual: float = 0.0
+
+    @property
+    def upright(self) -> bool:
+        """True when the robot balances at pitch 0 with no input: the law needs no offset."""
+        return self.pitch == 0.0 and not any(self.inputs)
 
 
 @dataclass
@@ -46,6 +69,7 @@ class Model:
     disturbance_forces: sp.Matrix   # Q_xi(q, q', xi), n x 1
     disturbance_matrix: sp.Matrix   # dQ_xi/dxi, n x k
     checks: list[Check] = field(default_factory=list)
+    trim: Trim | None = None        # the rest state near upright (solve_trim); None: none found
 
     @property
     def name(self):
@@ -65,6 +89,15 @@ class Model:
 
     def check(self, name):
         return next(c for c in self.checks if c.name == name)
+
+    def rest_point(self):
+        """(q (n,), u (m,)) of the robot's trim, as arrays: the pitch's entry of q set, the
+        holding inputs; SpecError (:func:`require_trim`) when it has none."""
+        trim = require_trim(self)
+        q = np.zeros(len(self.spec.coordinates))
+        if trim.pitch:
+            q[[c.name for c in self.spec.coordinates].index(self.spec.roles["pitch"])] = trim.pitch
+        return q, np.array(trim.inputs, float)
 
     def __repr__(self):
         s = self.spec
@@ -135,8 +168,9 @@ def require_physical(model: Model):
     definite: the kinetic energy is then negative for some velocities (a negative mass or
     inertia, a term with the wrong sign), and no simulation, linearisation, bound or controller
     of such a plant means anything. The one home of this refusal: every command's model comes
-    from :func:`derive`. A failed upright equilibrium is not refused (a robot may balance
-    leaning); derive's command reports it."""
+    from :func:`derive`. A robot that balances leaning is physical (its :class:`Trim`); one
+    with no rest state near upright is refused by :func:`require_trim` where a command needs
+    one, and derive's command reports it."""
     failed = next((c for c in model.checks if c.name == POSITIVE_DEFINITE and not c.holds), None)
     if failed is not None:
         how = "; ".join(x for x in (failed.detail, failed.method) if x)
@@ -153,7 +187,7 @@ def _cache_key(spec, checks):
     inputs = [spec.kinetic, spec.potential, spec.q, spec.qd, spec.u, spec.xi,
               spec.input_forces, spec.disturbance_forces]
     # The structural checks evaluate at the nominal parameter values: they are part of the key.
-    return cache.key("model", spec.digest, __version__, sp.__version__, checks,
+    return cache.key("model", spec.digest, __version__, sp.__version__, checks, "with its trim 2",
                      repr([(p.name, p.value) for p in spec.parameters]),
                      *(sp.srepr(x) for x in inputs))
 
@@ -161,7 +195,7 @@ def _cache_key(spec, checks):
 def _cached_fields(model):
     return (model.mass_matrix, model.coriolis_matrix, model.gravity_vector,
             model.generalized_forces, model.input_matrix, model.disturbance_forces,
-            model.disturbance_matrix, model.checks)
+            model.disturbance_matrix, model.checks, model.trim)
 
 
 def _derive(spec: RobotSpec, checks=True) -> Model:
@@ -202,6 +236,7 @@ def _derive(spec: RobotSpec, checks=True) -> Model:
                   Bxi.applyfunc(sp.simplify))
     _require_real_at_upright(model)
     _require_regular(model)
+    model.trim = solve_trim(model)
     if checks:
         model.checks = structural_checks(model)
     return model
@@ -261,7 +296,7 @@ def _require_regular(model):
 
 
 def structural_checks(model: Model) -> list[Check]:
-    """M symmetric, M positive definite, M' - 2C skew-symmetric, q = 0 an equilibrium."""
+    """M symmetric, M positive definite, M' - 2C skew-symmetric, a rest state near upright."""
     spec, M, C = model.spec, model.mass_matrix, model.coriolis_matrix
     q, qd = spec.q, spec.qd
     n = len(q)
@@ -290,12 +325,89 @@ def structural_checks(model: Model) -> list[Check]:
     N = Mdot - 2 * C
     out.append(Check("M' - 2C skew-symmetric", bool(_is_zero_matrix(N + N.T)), "symbolic identity"))
 
-    at_rest = {**{s: 0 for s in q}, **{s: 0 for s in qd}, **{s: 0 for s in spec.u}}
-    residual = (model.gravity_vector - model.generalized_forces).subs(at_rest)
-    upright = _is_zero_matrix(residual)
-    out.append(Check("upright equilibrium (q = 0, q' = 0, u = 0)", bool(upright), "symbolic",
-                     "" if upright else f"G(0) - Q(0) = {list(residual)}"))
+    out.append(_equilibrium_check(model))
     return out
+
+
+def _equilibrium_check(model: Model) -> Check:
+    """EQUILIBRIUM: the trim found (upright, or leaning with its holding inputs), or none."""
+    spec, trim = model.spec, model.trim
+    units = sorted({i.unit for i in spec.inputs if i.unit}) or [""]
+    if trim is not None and trim.upright:
+        return Check(EQUILIBRIUM, True, "symbolic", "upright: q = 0, q' = 0, u = 0")
+    residual = list(_rest_residual(model).subs({s: 0 for s in spec.q + spec.u}))
+    if trim is None:
+        return Check(EQUILIBRIUM, False, "numeric: Newton's method on G(q) = Q(q, 0, u) from upright",
+                     f"none with |pitch| < {TRIM_PITCH_LIMIT} rad; at upright G - Q = {residual}")
+    held = ", ".join(f"{v:.6g}" for v in trim.inputs)
+    return Check(EQUILIBRIUM, True, "numeric: Newton's method on G(q) = Q(q, 0, u) from upright",
+                 f"pitch {trim.pitch:.6g} rad, holding inputs [{held}] {'/'.join(units)} "
+                 f"(residual {trim.residual:.2g}; at upright G - Q = {residual}): every law "
+                 "regulates about it")
+
+
+def _rest_residual(model: Model) -> sp.Matrix:
+    """G(q) - Q(q, 0, u) with xi = 0: zero at a rest state (symbolic in q and u)."""
+    spec = model.spec
+    at_rest = {**{s: 0 for s in spec.qd}, **{s: 0 for s in spec.xi}}
+    return (model.gravity_vector - model.generalized_forces).subs(at_rest)
+
+
+def solve_trim(model: Model) -> Trim | None:
+    """The robot's :class:`Trim` at its nominal parameters, None when it has none near upright.
+
+    Upright (G(0) = Q(0, 0, 0), checked exactly) is Trim(). Otherwise the unknowns are the
+    pitch and the m inputs, the other coordinates held at 0: n equations in 1 + m unknowns
+    (square for every structure the cascade drives, one short for a planar robot with two
+    inputs). Newton's method from upright with least-squares steps finds the solution nearest
+    it, and the smallest inputs where they act only through their sum (the even split the
+    law's compensation also gives). A solution with |pitch| >= TRIM_PITCH_LIMIT, or none, is
+    None: the robot has nothing near upright to balance about.
+    """
+    spec = model.spec
+    residual = _rest_residual(model).subs(_nominal(spec))
+    at_zero = residual.subs({**{s: 0 for s in spec.q}, **{s: 0 for s in spec.u}})
+    if all(sp.simplify(r) == 0 for r in at_zero):
+        return Trim(0.0, tuple(0.0 for _ in spec.u), 0.0)
+    pitch_name = spec.roles.get("pitch")
+    if pitch_name is None:
+        return None
+    pitch = spec.symbols[pitch_name]
+    unknowns = [pitch] + list(spec.u)
+    residual = residual.subs({s: 0 for s in spec.q if s != pitch})
+    f = sp.lambdify(unknowns, list(residual), "numpy")
+    jac = sp.lambdify(unknowns, residual.jacobian(unknowns).tolist(), "numpy")
+    z = np.zeros(len(unknowns))
+    scale = max(1.0, float(np.max(np.abs(np.asarray(f(*z), float)))))
+    for _ in range(50):     # to the last bits: a step of a few ulps ends it
+        r = np.asarray(f(*z), float)
+        if not np.all(np.isfinite(r)):
+            return None
+        step = np.linalg.lstsq(np.asarray(jac(*z), float), -r, rcond=None)[0]
+        z = z + step
+        if np.max(np.abs(step)) <= 4 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(z)))):
+            break
+    r = float(np.max(np.abs(np.asarray(f(*z), float))))
+    if not (r <= 1e-9 * scale and abs(z[0]) < TRIM_PITCH_LIMIT):
+        return None
+    # a holding input that is Newton's rounding (1e-19 V on flat ground) is none
+    inputs = z[1:]
+    inputs = np.where(np.abs(inputs) <= 1e-12 * max(1.0, float(np.max(np.abs(inputs), initial=0))),
+                      0.0, inputs)
+    return Trim(float(z[0]), tuple(float(v) for v in inputs), r)
+
+
+def require_trim(model: Model) -> Trim:
+    """The model's trim; SpecError naming energy.potential when it has none (the check
+    EQUILIBRIUM failed): the one refusal every command that regulates or linearises makes."""
+    if model.trim is not None:
+        return model.trim
+    residual = list(_rest_residual(model).subs({s: 0 for s in model.spec.q + model.spec.u}))
+    raise SpecError(model.spec.path, "energy.potential",
+                    f"the robot has no rest state near upright: G(q) = Q(q, 0, u) has no "
+                    f"solution with |pitch| < {TRIM_PITCH_LIMIT} rad (at upright G - Q = {residual}), so "
+                    "there is nothing to balance about (a constant force larger than gravity "
+                    "can hold?)")
 
 
 def _positive_for_all_angles(expr, q):

@@ -36,10 +36,9 @@ from .simulate import (SETTLE_PITCH, SETTLE_POSITION, ClosedLoop, Scenario, limi
 from .simulate.ground import lying, touches
 from .trajectory import jerk_limited_knots
 
-__all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "SilRun",
-           "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors", "board_scenario",
-           "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module",
-           "hold_limit"]
+__all__ = ["ImuModel", "SensorModel", "FirmwareReference", "SafetyReference", "SilRun", "Fault",
+           "FAULT_KINDS", "parse_fault", "FaultySensors", "board_scenario", "hold_limit",
+           "closed_loop_through_sensors", "firmware_files", "run_sil", "verdict", "load_module"]
 
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
 
@@ -254,13 +253,13 @@ def header_defines(text: str) -> dict:
 
 
 class SafetyReference:
-    """twsb_safety.c in Python (float32), its numbers read from the generated twsb_safety.h:
-    the IMU checks with the last good sample held, the start sequence (the gyro bias averaged
-    while still, arming once held upright, the move's start on GO), the accelerometer's bound on
-    the pitch and the fall check, the re-arm band."""
+    """twsb_safety.c in Python (float32), its numbers read from the generated twsb_safety.h: the
+    IMU checks with the last good sample held, the start sequence (the gyro bias averaged while
+    still, arming once held at the trim, the move's start on GO), the accelerometer's bound on the
+    pitch and the fall check, the re-arm band (about the trim, TWSB_PITCH_TRIM_RAD)."""
 
     def __init__(self, header: str, fall_limit, period):
-        d = header_defines(header)
+        d = header_defines(header)     # twsb_safety.h's, and twsb_controller.h's trim
         self.max_missed, self.tilt_hold = d["TWSB_IMU_MAX_MISSED"], d["TWSB_TILT_HOLD"]
         self.band, self.hold = d["TWSB_REARM_BAND"], d["TWSB_REARM_HOLD"]
         self.accel_end, self.gyro_end = d["TWSB_ACCEL_SATURATED"], d["TWSB_GYRO_SATURATED"]
@@ -268,6 +267,7 @@ class SafetyReference:
         self.cal_samples, self.cal_timeout = d["TWSB_CAL_SAMPLES"], d["TWSB_CAL_TIMEOUT"]
         self.gyro_motion, self.accel_motion = d["TWSB_CAL_GYRO_MOTION"], d["TWSB_CAL_ACCEL_MOTION"]
         self.arm_band, self.arm_hold = d["TWSB_ARM_BAND"], d["TWSB_ARM_HOLD"]
+        self.trim = d["TWSB_PITCH_TRIM_RAD"]      # the bands' centre
         self.start_on_command = bool(d["TWSB_START_ON_COMMAND"])
         self.fall_limit, self.period = fall_limit, np.float32(period)
         self.last_raw = (np.float32(np.nan),) * 3
@@ -355,7 +355,8 @@ class SafetyReference:
             safe |= SAFE_FALL
         if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
             safe |= SAFE_SENSOR
-        if self.missed == 0 and abs(self.tilt) < self.band and abs(pitch) < self.band:
+        near = abs(self.tilt - self.trim) < self.band and abs(pitch - self.trim) < self.band
+        if self.missed == 0 and near:
             self.upright = min(self.upright + 1, self.hold)
         else:
             self.upright = 0
@@ -370,8 +371,8 @@ class SafetyReference:
         go, self.go_pending = self.go_pending, False
         armed = False
         if self.stage == STAGE_CALIBRATED:
-            if (self.missed == 0 and abs(self.tilt) < self.arm_band
-                    and abs(np.float32(m["pitch"])) < self.arm_band):
+            if (self.missed == 0 and abs(self.tilt - self.trim) < self.arm_band
+                    and abs(np.float32(m["pitch"]) - self.trim) < self.arm_band):
                 self.armed_for += 1
             else:
                 self.armed_for = 0
@@ -414,7 +415,8 @@ class FirmwareReference:
         self.overrun_nests = bool(getattr(board, "overrun_nests", False))  # a nesting interrupt
         self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
         self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
-        self.safety = SafetyReference(files["twsb_safety.h"], self.fall_limit, controller.period)
+        self.safety = SafetyReference(files["twsb_safety.h"] + files["twsb_controller.h"],
+                                      self.fall_limit, controller.period)
         self.estimator = self.estimator_module.Estimator()
         self.controller = self.controller_module.Controller()
 
@@ -624,13 +626,12 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     status, safe, stages = (np.array(rows[name], dtype=np.int64) for name in ("status", "safe", "stage"))
     first = int(round(release / dt))
     c = loop.controller
-    # on the scenario's part and clock; the verdict's tail starts when the move and the push are
-    # over, as simulate's does
+    # on the scenario's part and clock; the tail from the end of the move and push, as simulate's
     part = slice(first, first + N)
     m = metrics(t, out["x"][part], ref[0], out["pitch"][part], out["torque_left"][part],
                 out["torque_right"][part], c.period, c.fall_limit,
                 quiet_from=transient_end(t, ref, pulse), floor=limit_cycle_floor(scenario),
-                ground=loop.ground)
+                ground=loop.ground, trim=loop.pitch_trim)
     m["safe"] = int(safe.max(initial=0))
     m["released_at"] = release
     cycles = rows["cycles"]

@@ -241,7 +241,7 @@ class CaseEvaluator:
             out = self.closed_loop.batch(scenario, cp_sets, threads=self.threads,
                                          trajectories=not squared)
             J.append(out["objective"] if squared else
-                     [objective(r, self.kind) for r in out["results"]])
+                     [objective(r, self.kind, self.closed_loop.pitch_trim) for r in out["results"]])
             fallen.append(out["fallen"] > 0.5)
             fraction.append(np.nan_to_num(out["fall_time"], nan=scenario.duration) / scenario.duration)
             verdict.append(out["verdict"])
@@ -303,7 +303,8 @@ def reference_scales(model, controller, scenarios, kind="squared"):
     refs = []
     for scenario in scenarios:
         out = loop.batch(scenario, cp, threads=1, trajectories=kind != "squared")
-        J = out["objective"][0] if kind == "squared" else objective(out["results"][0], kind)
+        J = (out["objective"][0] if kind == "squared"
+             else objective(out["results"][0], kind, loop.pitch_trim))
         fell = bool(out["fallen"][0] > 0.5)
         refs.append(None if fell or not (np.isfinite(J) and J > 0) else float(J))
     scales = np.array([1.0 if r is None else r for r in refs])

@@ -38,6 +38,11 @@ extern "C" {
 #define TWSB_EXPONENT_C1 0.5F
 #define TWSB_EXPONENT_C2 1.5F
 
+/* The pitch the robot rests at, its trim (docs/robot-spec.md, "The trim"), specialised into the
+ * code at generation time: the robot balances upright, with no holding input. The safety layer's arming bands are about it.
+ * Changing this has no effect on the law; regenerate instead. */
+#define TWSB_PITCH_TRIM_RAD 0.0F
+
 /* twsb_command_t.status bits */
 #define TWSB_STATUS_SATURATED 1u     /* a torque was clamped to +-torque_limit */
 #define TWSB_STATUS_FALLEN 2u        /* |pitch| > fall_limit: motors cut until init */

@@ -176,9 +176,11 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     if ((cmd->status & TWSB_STATUS_INVALID_INPUT) != 0u || !finite) {
         safe |= TWSB_SAFE_SENSOR;
     }
-    /* upright: the reading's direction and the estimate near 0. While latched the motors are
-     * off, so no base acceleration can hold the reading upright under a leaning body. */
-    if (sf->missed == 0u && fabsf(sf->tilt) < TWSB_REARM_BAND && fabsf(m->pitch) < TWSB_REARM_BAND) {
+    /* upright: the reading's direction and the estimate near the trim (0 for most robots).
+     * While latched the motors are off, so no base acceleration can hold the reading upright
+     * under a leaning body. */
+    if (sf->missed == 0u && fabsf(sf->tilt - TWSB_PITCH_TRIM_RAD) < TWSB_REARM_BAND
+        && fabsf(m->pitch - TWSB_PITCH_TRIM_RAD) < TWSB_REARM_BAND) {
         sf->upright = sf->upright < TWSB_REARM_HOLD ? sf->upright + 1u : sf->upright;
     } else {
         sf->upright = 0u;
@@ -218,7 +220,8 @@ int twsb_safety_sequence(twsb_safety_t *sf, const twsb_measurement_t *m, uint32_
     int go = twsb_go_pending != 0u; /* consumed every period: a GO before "armed" is dropped */
     twsb_go_pending = 0u;
     if (sf->stage == TWSB_STAGE_CALIBRATED) {
-        if (sf->missed == 0u && fabsf(sf->tilt) < TWSB_ARM_BAND && fabsf(m->pitch) < TWSB_ARM_BAND) {
+        if (sf->missed == 0u && fabsf(sf->tilt - TWSB_PITCH_TRIM_RAD) < TWSB_ARM_BAND
+            && fabsf(m->pitch - TWSB_PITCH_TRIM_RAD) < TWSB_ARM_BAND) {
             sf->armed_for++;
         } else {
             sf->armed_for = 0u;

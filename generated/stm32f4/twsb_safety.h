@@ -20,11 +20,12 @@
  *   (TWSB_CAL_SAMPLES periods in a row with every IMU sample good and each axis's peak to peak
  *   within TWSB_CAL_*_MOTION: a robot that moves restarts the average; not done within
  *   TWSB_CAL_TIMEOUT periods latches TWSB_SAFE_CALIBRATION) and until the robot has been held
- *   upright (the raw tilt and the estimate within TWSB_ARM_BAND) for TWSB_ARM_HOLD periods; then
+ *   upright (the raw tilt and the estimate within TWSB_ARM_BAND of the trim, TWSB_PITCH_TRIM_RAD
+ *   of twsb_controller.h: 0 for a robot balanced upright) for TWSB_ARM_HOLD periods; then
  *   it balances, and the move's clock starts on the command "GO" + CR or LF
  *   (TWSB_START_ON_COMMAND 1) or at once (0). The bias is subtracted from every sample after.
  * - The latch is cleared only by the command "ARM" + CR or LF on the telemetry UART, once the
- *   accelerometer's tilt and the estimate have both stayed within TWSB_REARM_BAND for
+ *   accelerometer's tilt and the estimate have both stayed within TWSB_REARM_BAND of the trim for
  *   TWSB_REARM_HOLD periods with every IMU sample good; a command at any
  *   other time is dropped. An IMU that failed at init needs a reset.
  * - On the chip (not TWSB_HOST): MemManage, BusFault and UsageFault enabled, the debug freeze

@@ -135,11 +135,20 @@ class LawJacobian:
         values.update(overrides)
         return np.array([values[k] for k in self.names], float)
 
+    @property
+    def rest_measurement(self):
+        """The law's measurement at the robot's trim: 0 but the pitch (law.trim_pitch, rad)."""
+        meas = np.zeros(6)
+        meas[4] = self.law.trim_pitch
+        return meas
+
     def at_upright(self, cp=None):
-        """(tau0, pitch_ref0, inner, inner_ref, outer) at measurement 0, reference 0."""
+        """(tau0, pitch_ref0, inner, inner_ref, outer) at the trim (:attr:`rest_measurement`;
+        measurement 0 for a robot balanced upright), reference 0."""
         cp = self.cp0 if cp is None else np.asarray(cp, float)
-        pr0 = float(self.function(np.zeros(6), np.zeros(3), cp, 0.0)[1])
-        out = self.function(np.zeros(6), np.zeros(3), cp, pr0)
+        meas = self.rest_measurement
+        pr0 = float(self.function(meas, np.zeros(3), cp, 0.0)[1])
+        out = self.function(meas, np.zeros(3), cp, pr0)
         return tuple(np.atleast_2d(np.asarray(o, float)) for o in out)
 
     def at_upright_sets(self, cp_sets):
@@ -157,7 +166,7 @@ class LawJacobian:
             cache[count] = BufferedFunction(ca.Function("law_jacobians", args,
                                                         [ca.densify(o) for o in f(*args)]))
         f = cache[count]
-        meas, ref = np.zeros((6, count)), np.zeros((3, count))
+        meas, ref = np.repeat(self.rest_measurement[:, None], count, axis=1), np.zeros((3, count))
         pr0 = f(meas, ref, cp_sets.T, np.zeros((1, count)))[1]
         out = f(meas, ref, cp_sets.T, pr0)
         # a mapped output is the B per-call results side by side: rows x (B cols)
@@ -240,11 +249,13 @@ def _upright_gains(lin: Linearisation, jac: LawJacobian, tau0, inner, inner_ref,
     at_upright_sets' stacked ones: the same operations on a leading axis of sets); TwsbError
     when a set's torques at upright do not vanish."""
     scale = np.maximum(1.0, np.max(np.abs(inner), axis=(-2, -1)))
-    off = np.max(np.abs(tau0), axis=(-2, -1)) > 1e-9 * scale
+    hold = np.reshape(jac.law.hold, (2, 1))
+    off = np.max(np.abs(tau0 - hold), axis=(-2, -1)) > 1e-9 * scale
     if np.any(off):
         bad = tau0[np.argmax(off)] if tau0.ndim == 3 else tau0
         raise TwsbError(f"the {jac.law.law} law gives torques {bad.ravel().round(6).tolist()} at "
-                        "upright with zero error: upright is not an equilibrium of the closed loop")
+                        f"the trim with zero error, not the holding {list(jac.law.hold)}: the "
+                        "trim is not an equilibrium of the closed loop")
     K_full = (inner + inner_ref @ outer) @ measurement_map(lin)
     k_x = np.ones((1, K_full.shape[-2])) @ K_full
     return K_full, k_x, k_x @ np.linalg.pinv(lin.T)

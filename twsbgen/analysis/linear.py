@@ -1,6 +1,7 @@
 """The upright linearisation of a robot (owns :class:`Linearisation`).
 
-x' = A x + B u at q = 0, q' = 0, u = 0 from the exact CasADi Jacobians of the derived model
+x' = A x + B u at the robot's trim (q = 0, q' = 0, u = 0 for a robot that balances upright; the
+leaning rest state and its holding inputs otherwise: model.Trim) from the exact CasADi Jacobians of the derived model
 (cross-checked by python-control's finite-difference ``linearize``), its reduction to the
 cascade's state z = T x = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s) with one common wheel
 command u_c (u = S u_c: each wheel gets half; a robot with one common input gets that half), the zero-order hold at the control period
@@ -30,19 +31,22 @@ COMMON_INPUT = "u_common"
 
 
 def upright_linearisation(model: Model, numeric: NumericModel | None = None):
-    """A (2n x 2n) and B (2n x m) of x' = f(x, u) at x = 0, u = 0, xi = 0 (exact CasADi Jacobians).
+    """A (2n x 2n) and B (2n x m) of x' = f(x, u) at the robot's trim (exact CasADi Jacobians):
+    q = [0, ..., pitch, ...], q' = 0, u the holding inputs, xi = 0 (model.Trim; upright, all
+    zero, for a robot that balances at pitch 0). The deviations from that point are the state
+    and input the linearisation acts on.
 
-    Raises TwsbError when q = 0, q' = 0, u = 0 is not an equilibrium of the robot description
-    (a model with M not positive definite never gets here: model.derive refuses it).
+    Raises SpecError (model.require_trim) when the robot has no rest state near upright (a
+    model with M not positive definite never gets here: model.derive refuses it).
     """
     nm = numeric or NumericModel(model)
-    x0 = np.zeros(2 * nm.n)
-    residual = np.asarray(nm.dynamics(x0, np.zeros(nm.m), np.zeros(nm.k), nm.p0)).ravel()
+    q0, u0 = model.rest_point()
+    x0 = np.concatenate([q0, np.zeros(nm.n)])
+    residual = np.asarray(nm.dynamics(x0, u0, np.zeros(nm.k), nm.p0)).ravel()
     if np.max(np.abs(residual)) > 1e-9:
-        raise TwsbError(f"{model.spec.path}: the upright state q = 0 is not an equilibrium "
-                        f"(x' = {np.round(residual, 6).tolist()} at q = 0, q' = 0, u = 0), so there "
-                        "is no upright operating point to linearise about")
-    A, B = nm.jacobians(x0, np.zeros(nm.m), np.zeros(nm.k), nm.p0)
+        raise TwsbError(f"{model.spec.path}: the trim (pitch {model.trim.pitch:.6g} rad) is not "
+                        f"a rest state of the numeric model (x' = {np.round(residual, 6).tolist()})")
+    A, B = nm.jacobians(x0, u0, np.zeros(nm.k), nm.p0)
     return np.asarray(A), np.asarray(B)
 
 
@@ -171,7 +175,7 @@ def linearise(model: Model, period: float | None = None, reduced: bool = False):
     zero-order-hold discretisation x[k+1] = Ad x[k] + Bd u[k]. ``reduced``: the cascade's
     z = [x, v, pitch, pitch_rate] (m, m/s, rad, rad/s) with the common wheel command u_common
     (each wheel gets half). State and input names are set, e.g. ``sys.state_labels``.
-    TwsbError when upright is not an equilibrium of the robot.
+    SpecError when the robot has no rest state near upright (model.require_trim).
     """
     if period is not None and not (np.isfinite(period) and period > 0):
         raise TwsbError(f"period must be a positive number of seconds, got {period}")
@@ -190,7 +194,8 @@ def linearise(model: Model, period: float | None = None, reduced: bool = False):
 
 
 def finite_difference_linearisation(numeric: NumericModel, eps=1e-6):
-    """A, B from python-control's ``linearize`` of a NonlinearIOSystem around NumericModel.dynamics."""
+    """A, B from python-control's ``linearize`` of a NonlinearIOSystem around NumericModel.dynamics,
+    at the robot's trim as :func:`upright_linearisation`."""
     import control
     nm = numeric
     xi0 = np.zeros(nm.k)
@@ -199,7 +204,8 @@ def finite_difference_linearisation(numeric: NumericModel, eps=1e-6):
         return np.asarray(nm.dynamics(x, u, xi0, nm.p0)).ravel()
 
     system = control.nlsys(update, None, states=2 * nm.n, inputs=nm.m, outputs=2 * nm.n)
-    lin = control.linearize(system, np.zeros(2 * nm.n), np.zeros(nm.m), eps=eps)
+    q0, u0 = nm.model.rest_point()
+    lin = control.linearize(system, np.concatenate([q0, np.zeros(nm.n)]), u0, eps=eps)
     return np.asarray(lin.A), np.asarray(lin.B)
 
 

@@ -26,30 +26,32 @@ OUTCOME_OF = {"settled": "recovered", "in_band": "recovered", "limit_cycle": "li
               "not_settled": "not_settled", "fell": "fell"}
 
 
-def classify(t, position, pitch, fall_limit):
+def classify(t, position, pitch, fall_limit, trim=0.0):
     """Integer codes (index into OUTCOMES) for B runs given as B x N arrays on the time grid t
     (s): simulate.classify's verdicts of runs with no reference move and no disturbance
     (x_ref = 0, quiet from t[0], the noise-free limit-cycle floor), so its bands and tail apply:
     recovered when |pitch| <= SETTLE_PITCH and |x| <= SETTLE_POSITION from some time to the end
     of the run (back at rest where it started), limit_cycle when the position or the pitch
     oscillates without decaying (simulate.oscillations), fell past fall_limit, not_settled
-    otherwise (a longer run would tell)."""
+    otherwise (a longer run would tell). trim: the robot's rest pitch, the band's centre (rad)."""
     from ..simulate import classify as verdicts
     position, pitch = np.atleast_2d(position), np.atleast_2d(pitch)
     t = np.asarray(t, float)
-    verdict = verdicts(t, position, np.zeros_like(position), pitch, fall_limit, t[0])["verdict"]
+    verdict = verdicts(t, position, np.zeros_like(position), pitch, fall_limit, t[0],
+                       trim=trim)["verdict"]
     code = {v: OUTCOMES.index(o) for v, o in OUTCOME_OF.items()}
     return np.array([code[v] for v in verdict], dtype=int)
 
 
 def initial_carries(loop, pitch, rate, position=None, velocity=None):
-    """The loop's carries (rows x B) for B initial states, both wheels alike, at rest otherwise."""
+    """The loop's carries (rows x B) for B initial states, both wheels alike, at rest otherwise
+    (pitch: from the robot's trim, as a scenario's initial_tilt)."""
     n = loop.numeric.n
     il, ir, ia = loop.slots
     R = loop.model.spec.wheel_radius
     B = len(pitch)
     X = np.zeros((2 * n, B))
-    X[ia], X[n + ia] = pitch, rate
+    X[ia], X[n + ia] = (np.asarray(pitch) + loop.pitch_trim if loop.pitch_trim else pitch), rate
     if position is not None:
         X[il] = X[ir] = np.asarray(position) / R
     if velocity is not None:
@@ -93,7 +95,7 @@ def roa_outcomes(loop, pitch, rate, duration=20.0, position=None, velocity=None,
         loop.require_size(steps, count)
         Y = loop.batch_call(steps, count, threads, (carries, ref, xi, noise, cp[:, None], p[:, None]))
         Y = Y.reshape(6, count, steps)   # runs side by side, N columns each
-        codes.append(classify(t, Y[0], Y[1], loop.controller.fall_limit))
+        codes.append(classify(t, Y[0], Y[1], loop.controller.fall_limit, trim=loop.pitch_trim))
         progress.update(min(chunk, total - start))
     progress.close()
     return np.concatenate(codes)[:total]

@@ -226,13 +226,13 @@ def _full_poles(lin, A_full, reduced_poles):
 
 def analyse(model: Model, controller=None, weights: LQRWeights = LQRWeights(), duration=10.0,
             locus_points=81, requirement: MarginRequirement = DEFAULT_REQUIREMENT) -> Analysis:
-    """Linearise ``model`` at upright and analyse PD, ANPD (in and beyond its band) and an LQR.
+    """Linearise ``model`` at its trim (upright, or leaning: model.Trim) and analyse PD, ANPD (in and beyond its band) and an LQR.
 
     controller: a ControllerSpec (its gains give the PD and ANPD loops; its period, limits and
     integration step are used throughout) or None (LQR only, default limits, 0.01 s period).
     duration: length (s) of the Case 1 and Case 2 simulations; requirement: the margins
-    --require-stable asks of the own loop (:class:`MarginRequirement`). Raises TwsbError when
-    upright is not an equilibrium.
+    --require-stable asks of the own loop (:class:`MarginRequirement`). Raises SpecError when
+    the robot has no rest state near upright (model.require_trim).
     """
     from ..simulate import ClosedLoop, Scenario
     has = controller is not None

@@ -67,7 +67,8 @@ class Program:
     guards: the law's Guards (fall condition, torque limit, outputs), printed by every target;
     c1, c2: the exponents specialised into the code (exact);
     state: (state symbol, next-value symbol) per law state: kept in the controller struct,
-    zero at init, read by the body and stored from the next-value step once the torques pass.
+    zero at init, read by the body and stored from the next-value step once the torques pass;
+    trim_pitch, hold: the trim the law regulates about (ControlLaw's), for the header's note.
     """
     law: str
     measurement: list
@@ -82,6 +83,8 @@ class Program:
     c2: sp.Rational
     functions: set = field(default_factory=set)
     state: list = field(default_factory=list)
+    trim_pitch: float = 0.0
+    hold: tuple = (0.0, 0.0)
 
     @property
     def parameter_names(self):
@@ -125,7 +128,8 @@ def build_program(law: ControlLaw) -> Program:
                    parameters=list(law.parameters),
                    derived=[s for s, _ in law.derived] + [a.symbol for a in hoisted],
                    init=init, body=body, outputs=outputs, guards=law.guards, c1=law.c1, c2=law.c2,
-                   functions=functions, state=list(law.state))
+                   functions=functions, state=list(law.state), trim_pitch=law.trim_pitch,
+                   hold=tuple(law.hold))
 
 
 # -- validation ------------------------------------------------------------------------

@@ -207,6 +207,18 @@ def _fields(rows, width=0):
     return rows
 
 
+def _trim_note(spec, program):
+    """The header's words on the trim the law regulates about."""
+    if not program.trim_pitch and not any(program.hold):
+        return "the robot balances upright, with no holding input"
+    held = (f"; each wheel adds the command that holds it there, {program.hold[0]:.6g} and "
+            f"{program.hold[1]:.6g} {_output_unit(spec)}" if any(program.hold)
+            and not LAWS[program.law].compensation else
+            "; the model compensation holds it there" if any(program.hold) else "")
+    return (f"the robot rests at pitch {program.trim_pitch:.7g} rad (its trim), so the pitch "
+            f"reference is that pitch plus the clamped outer loop{held}")
+
+
 def _exponent_note(program):
     law = LAWS[program.law]
     if law.power(program.c1) is None:
@@ -398,6 +410,8 @@ def _common_context(spec, controller, program) -> dict:
         "c1": str(program.c1), "c2": str(program.c2),
         "c1_literal": C.literal(program.c1), "c2_literal": C.literal(program.c2),
         "exponent_note": _exponent_note(program),
+        "trim_note": _trim_note(spec, program),
+        "trim_pitch_literal": C.literal(program.trim_pitch),
         "measurement": _fields([_doc_row(s.name) for s in program.measurement]),
         "reference": _fields([_doc_row(s.name) for s in program.reference]),
         "measurement_names": [s.name for s in program.measurement],

@@ -20,8 +20,9 @@ def derive(robot, out, allow_fail):
 
     Writes OUT/model.json (M, C, G, B, B_xi as expression strings) and OUT/model.md
     (the equations in LaTeX, structural checks, differences from the [reference] equations).
-    When a structural check prints [FAIL] (e.g. the upright is not an equilibrium), both files
-    are still written and the command exits with status 2, its last line naming the checks;
+    When a structural check prints [FAIL] (e.g. no rest state near upright: the
+    robot's trim), both files are still written and the command exits with status 2, its
+    last line naming the checks;
     --allow-fail exits 0. A model that is not physical (M not positive definite: a negative
     kinetic energy) is refused, with nothing written, as every command refuses it.
     """

@@ -115,6 +115,12 @@ class ClosedLoop:
         return build_law(self.model, self.controller)
 
     @cached_property
+    def pitch_trim(self) -> float:
+        """The pitch (rad) the robot rests at and the law regulates about (model.Trim; 0 for a
+        robot balanced upright): the angle error of a run's metrics is measured from it."""
+        return self.law.trim_pitch
+
+    @cached_property
     def numeric(self) -> NumericModel:
         from ..numeric import NumericModel
         return NumericModel(self.model)
@@ -144,7 +150,8 @@ class ClosedLoop:
             slot = None
         cache.write_value("loops", name, {
             "period": loop.period_graph.serialize(), "control_names": loop.control_names,
-            "pitch_disturbance": slot, "law_states": loop.law_states})
+            "pitch_disturbance": slot, "law_states": loop.law_states,
+            "pitch_trim": loop.pitch_trim})
         return loop
 
     @classmethod
@@ -159,6 +166,7 @@ class ClosedLoop:
         loop._bind(names, [values[n] if n in values else robot[n] for n in names])
         loop.__dict__["period_graph"] = period
         loop.__dict__["law_states"] = int(image["law_states"])
+        loop.__dict__["pitch_trim"] = float(image["pitch_trim"])
         if image["pitch_disturbance"] is not None:
             loop.__dict__["disturbance_slot"] = image["pitch_disturbance"]
         return loop
@@ -440,10 +448,11 @@ class ClosedLoop:
         return self.model.pitch_disturbance
 
     def initial_carry(self, scenario: Scenario):
-        """[x0, not fallen, delayed measurements of x0, zero delayed commands, zero law state]."""
+        """[x0, not fallen, delayed measurements of x0, zero delayed commands, zero law state];
+        x0 at rest, its pitch the scenario's initial_tilt from the trim (0 upright)."""
         n = self.n
         x0 = np.zeros(2 * n)
-        x0[self.slots[2]] = scenario.initial_tilt
+        x0[self.slots[2]] = self.pitch_trim + scenario.initial_tilt if self.pitch_trim else scenario.initial_tilt
         sample = x0[list(self.structure.measurement_indices)]
         return np.concatenate([x0, [0.0], np.tile(sample, self.measurement_delay),
                                np.zeros(2 * self.actuation_delay), np.zeros(self.law_states)])
@@ -499,7 +508,7 @@ class ClosedLoop:
                      pitch_ref_limit=c.pitch_ref_limit)
         res.metrics = metrics(t, res.x, res.x_ref, res.pitch, res.torque_left, res.torque_right,
                               c.period, c.fall_limit, transient_end(t, ref, disturbance), floor,
-                              self.ground)
+                              self.ground, self.pitch_trim)
         return res
 
     @property
@@ -582,10 +591,11 @@ class ClosedLoop:
             part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
                                                           Yr[3, rows], Yr[4, rows], c.period,
                                                           c.fall_limit, quiet[rows], floor,
-                                                          self.ground)
+                                                          self.ground, self.pitch_trim)
             # the squared objective from the mse's sums (objectives' own, made once)
             part["objective"] = (position + angle if kind == "squared" else objectives(
-                ref[0], Yr[0, rows], Yr[1, rows], kind, upright_samples(t, part["fall_time"])))
+                ref[0], Yr[0, rows], Yr[1, rows], kind, upright_samples(t, part["fall_time"]),
+                self.pitch_trim))
             parts.append(part)
         return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
 

@@ -38,10 +38,12 @@ __all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "NOT_REPR
 
 
 def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from=None,
-            floor=LIMIT_CYCLE_FLOOR, ground=math.inf):
+            floor=LIMIT_CYCLE_FLOOR, ground=math.inf, trim=0.0):
     """The Table 2 figures and the run's verdict, for one run.
 
-    Position error x_ref - x (m); angle error 0 - pitch (rad): the balancing target is upright.
+    Position error x_ref - x (m); angle error trim - pitch (rad): the balancing target is the
+    robot's trim (``trim``, its pitch at rest: model.Trim; 0, upright, for most robots).
+    max_abs_pitch and the fall are of the pitch itself.
     mse, rmse, mae over the samples; control_effort: sum of (torque_left^2 + torque_right^2) *
     period; fallen, fall_time: whether and when |pitch| first exceeded fall_limit (or reached
     ``ground``, the pitch where the body touches the floor: RobotSpec.ground_pitch). The errors,
@@ -56,7 +58,8 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
     """
     m = batch_metrics(t, *(np.asarray(a, float)[None, :] for a in (x, x_ref, pitch, torque_left,
                                                                    torque_right)),
-                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor, ground)
+                      period, fall_limit, t[0] if quiet_from is None else quiet_from, floor, ground,
+                      trim)
 
     def number(key):
         v = float(m[key][0])
@@ -77,24 +80,24 @@ def metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, q
 
 
 def batch_metrics(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit, quiet_from,
-                  floor=LIMIT_CYCLE_FLOOR, ground=math.inf) -> dict:
+                  floor=LIMIT_CYCLE_FLOOR, ground=math.inf, trim=0.0) -> dict:
     """:func:`metrics` of B runs at once: x, pitch, torque_left, torque_right are B x N (x_ref
     B x N or N), quiet_from a time or B of them. Returns arrays (B,) under the keys of
     :func:`flatten_metrics` ('position.mse', ..., 'verdict' as strings, 'limit_cycle.*',
     'limit_cycle.channel' a string, "" without one; 'settling_time', 'fall_time' and the
     cycle's figures NaN where metrics gives None; 'fallen' as 0.0 / 1.0)."""
     out, _ = metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period,
-                                 fall_limit, quiet_from, floor, ground)
+                                 fall_limit, quiet_from, floor, ground, trim)
     return out
 
 
 def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, fall_limit,
-                        quiet_from, floor, ground=math.inf):
+                        quiet_from, floor, ground=math.inf, trim=0.0):
     """:func:`batch_metrics` and the row sums of the squared errors (position, angle), which
     the squared objective adds up: each pass over the B x N samples is made once (|pitch|,
     |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
-    magnitudes are pitch's), the same operations on the same values as before, so the same
-    bits. A run that fell counts its upright part only (:func:`metrics`); the objective's sums
+    magnitudes are pitch's; a robot with a trim forms pitch - trim), the same operations on
+    the same values as before, so the same bits. A run that fell counts its upright part only (:func:`metrics`); the objective's sums
     of such a run are not used (tune.penalised_objective prices a fall by its time)."""
     x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
@@ -102,16 +105,19 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
     abs_pos, abs_pitch = np.abs(e_pos), np.abs(pitch)
     over = (abs_pitch > fall_limit) | (abs_pitch >= ground)
     fallen = over.any(axis=1)
-    c = classify_magnitudes(t, pitch, abs_pitch, e_pos, fallen, fall_limit, quiet_from, floor)
+    e_angle = pitch - trim if trim else pitch
+    abs_angle = np.abs(e_angle) if trim else abs_pitch
+    c = classify_magnitudes(t, pitch, abs_angle, e_pos, fallen, fall_limit, quiet_from, floor)
     count = pitch.shape[1]
-    e_angle, effort = pitch, tl ** 2 + tr ** 2
+    effort = tl ** 2 + tr ** 2
     if fallen.any():    # the samples from the fall on count as zeros, out of the upright count
         upright = ~np.logical_or.accumulate(over, axis=1)
         count = np.maximum(upright.sum(axis=1), 1)
         e_pos, e_angle, abs_pos, abs_pitch, effort = (np.where(upright, a, 0.0) for a in (
             e_pos, e_angle, abs_pos, abs_pitch, effort))
+        abs_angle = np.where(upright, abs_angle, 0.0) if trim else abs_pitch
     out, squares = {}, []
-    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", e_angle, abs_pitch)):
+    for name, e, magnitude in (("position", e_pos, abs_pos), ("angle", e_angle, abs_angle)):
         square = np.sum(e ** 2, axis=1)     # np.mean's own sum, then its division
         squares.append(square)
         out[f"{name}.mse"] = mse = square / count
@@ -170,16 +176,17 @@ def printed_figures(m) -> dict:
     return out
 
 
-def objective(result: Result, kind: str = "squared"):
+def objective(result: Result, kind: str = "squared", trim: float = 0.0):
     """The GA objective of the paper: sum over samples of E1(i) + E2(i).
 
-    E1, E2 are the position (m) and angle (rad) errors, squared ("squared") or absolute
-    ("absolute"); over the samples before the fall in a run that fell, as its metrics.
+    E1, E2 are the position (m) and angle (rad, from the robot's trim ``trim``) errors,
+    squared ("squared") or absolute ("absolute"); over the samples before the fall in a run
+    that fell, as its metrics.
     """
     m = result.metrics
     upright = upright_samples(result.t, [m["fall_time"]]) if m.get("fallen") else None
     return float(objectives(result.x_ref, result.x[None, :], result.pitch[None, :], kind,
-                            upright)[0])
+                            upright, trim)[0])
 
 
 def upright_samples(t, fall_time):
@@ -188,12 +195,12 @@ def upright_samples(t, fall_time):
     return np.isnan(fall_time) | (np.asarray(t, float)[None, :] < fall_time)
 
 
-def objectives(x_ref, x, pitch, kind: str = "squared", upright=None) -> np.ndarray:
+def objectives(x_ref, x, pitch, kind: str = "squared", upright=None, trim=0.0) -> np.ndarray:
     """:func:`objective` of B runs at once: x, pitch B x N, x_ref N or B x N; upright (B x N,
     :func:`upright_samples`): the samples that count, the errors of the others as zeros (as
     :func:`metrics_and_squares` counts them, so the same bits); returns (B,)."""
     e1 = np.broadcast_to(x_ref, np.shape(x)) - x
-    e2 = pitch
+    e2 = pitch - trim if trim else pitch
     if upright is not None:
         e1, e2 = np.where(upright, e1, 0.0), np.where(upright, e2, 0.0)
     if kind == "absolute":

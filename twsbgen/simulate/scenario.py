@@ -58,7 +58,9 @@ class Scenario:
     reference: "profile" (the jerk-limited move of Sec. 4.2 over ``distance``), "step" or "none".
     disturbance_shape (case 2): "gaussian" (the pulse above) or "step" (A from pulse_centre on);
     disturbance_channel: the name of the robot disturbance it acts on (None: the one on the
-    pitch). A scenario file (twsbgen.scenarios, docs/scenarios.md) sets any of these.
+    pitch). initial_tilt: the pitch at t = 0 from the robot's rest pitch, its trim (model.Trim:
+    upright, 0, for most robots), the rest at rest. A scenario file (twsbgen.scenarios,
+    docs/scenarios.md) sets any of these.
     """
     case: str = "1"
     duration: float = 10.0

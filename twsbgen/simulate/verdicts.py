@@ -63,13 +63,13 @@ def transient_end(t, ref, disturbance):
     return float(t[0]) if idx.size == 0 else float(t[min(idx[-1] + 1, len(t) - 1)])
 
 
-def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_FLOOR):
+def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_FLOOR, trim=0.0):
     """The verdict on runs: settled, in band, limit cycle, not settled or fell. Vectorised:
     x, x_ref, pitch are N samples or B x N (B runs on the time grid t); quiet_from is a time (s)
     or B of them, the end of the reference's motion and of the disturbance (transient_end).
 
-    Bands: |pitch| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION. Tail: the run from
-    quiet_from on. A run
+    Bands: |pitch - trim| <= SETTLE_PITCH and |x_ref - x| <= SETTLE_POSITION (trim: the pitch
+    the robot rests at, rad: model.Trim; 0 upright). Tail: the run from quiet_from on. A run
       - "fell" when |pitch| exceeded fall_limit;
       - is a "limit_cycle" when its position error x_ref - x or its pitch holds a sustained
         oscillation in the tail (:func:`oscillations`; the pitch's floor is ``floor`` rad p-p,
@@ -88,14 +88,15 @@ def classify(t, x, x_ref, pitch, fall_limit, quiet_from=0.0, floor=LIMIT_CYCLE_F
     """
     x, x_ref, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, x_ref, pitch))
     abs_pitch = np.abs(pitch)
-    return classify_magnitudes(t, pitch, abs_pitch, x_ref - x, np.any(abs_pitch > fall_limit, axis=1),
+    abs_error = np.abs(pitch - trim) if trim else abs_pitch
+    return classify_magnitudes(t, pitch, abs_error, x_ref - x, np.any(abs_pitch > fall_limit, axis=1),
                                fall_limit, quiet_from, floor)
 
 
 def classify_magnitudes(t, pitch, abs_pitch, e_pos, over, fall_limit, quiet_from, floor):
-    """:func:`classify` given |pitch|, the position error x_ref - x (m; B x N) and whether
-    |pitch| exceeded fall_limit (B,), which batch_metrics (twsbgen.simulate.metrics) has
-    computed already."""
+    """:func:`classify` given |pitch - trim| (``abs_pitch``), the position error x_ref - x (m;
+    B x N) and whether |pitch| exceeded fall_limit (B,), which batch_metrics
+    (twsbgen.simulate.metrics) has computed already."""
     t = np.asarray(t, float)
     B, N = pitch.shape
     quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()

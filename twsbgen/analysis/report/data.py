@@ -30,14 +30,21 @@ def header(a: Analysis, kind):
     return header_lines(kind, inputs)
 
 
+def _equilibrium(a: Analysis) -> dict:
+    """The operating point the linearisation is taken at: the robot's trim (model.Trim)."""
+    q, u = a.model.rest_point()
+    return {"x": [float(v) for v in q] + [0.0] * len(q), "u": [float(v) for v in u]}
+
+
 def linear_dict(a: Analysis) -> dict:
-    """linear.json: the upright linearisation, full and reduced, continuous and at the period."""
+    """linear.json: the linearisation at the trim (upright for most robots), full and reduced,
+    continuous and at the period."""
     lin = a.lin
     fd_A, fd_B = lin.finite_difference_error
     return {
         "generator": header(a, "upright linearisation"),
         "robot": a.model.spec.name, "period": lin.period,
-        "equilibrium": {"x": [0.0] * len(lin.state_names), "u": [0.0] * len(lin.input_names)},
+        "equilibrium": _equilibrium(a),
         "state_names": lin.state_names, "input_names": lin.input_names,
         "A": _matrix(lin.A), "B": _matrix(lin.B), "Ad": _matrix(lin.Ad), "Bd": _matrix(lin.Bd),
         "reduced": {"state_names": list(REDUCED_STATES), "state_units": list(REDUCED_UNITS),

@@ -13,6 +13,7 @@ import functools
 import numpy as np
 
 from ...laws import LAWS
+from ...model import EQUILIBRIUM
 from ...reports.document import Doc
 from ...reports.document import table_number as _g
 from ...units import effort_unit
@@ -163,9 +164,18 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.ul(items)
 
     # -- linearisation
-    doc.h(2, "Linearisation at upright")
+    trim = a.model.trim
     fd_A, fd_B = lin.finite_difference_error
-    doc.p(f"x' = A x + B u at x = 0, u = 0, ξ = 0 from the exact CasADi Jacobians of the derived "
+    if trim.upright:
+        doc.h(2, "Linearisation at upright")
+        at = "x = 0, u = 0, ξ = 0"
+    else:   # a robot that rests leaning: the operating point is its trim
+        doc.h(2, "Linearisation at the trim")
+        held = ", ".join(_g(v, 6) for v in trim.inputs)
+        at = (f"the trim (the rest state near upright: pitch {_g(trim.pitch, 6)} rad, holding "
+              f"inputs [{held}] {a.model.spec.command_unit}, every law regulating about it), "
+              "ξ = 0, x and u the deviations from it,")
+    doc.p(f"x' = A x + B u at {at} from the exact CasADi Jacobians of the derived "
           f"model; state x = [{', '.join(lin.state_names)}], input u = [{', '.join(lin.input_names)}]. "
           f"Cross-check against python-control's finite-difference `linearize` (forward differences, "
           f"step 1e-6): max |A - A_fd| = {_g(fd_A, 3)}, max |B - B_fd| = {_g(fd_B, 3)}.")
@@ -284,7 +294,7 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     doc.h(2, "Lyapunov conditions of Theorem 1")
     doc.p(prose("lyapunov", "intro"))
     rows = [[ch.name, "yes" if ch.holds else Doc.bad("no"), ch.method + (f" ({ch.detail})" if ch.detail else "")]
-            for ch in a.model.checks if ch.name != "upright equilibrium (q = 0, q' = 0, u = 0)"]
+            for ch in a.model.checks if ch.name != EQUILIBRIUM]
     rows += [[s, "yes" if h else Doc.bad("no"), how] for s, h, how in a.class_k]
     doc.table(["condition", "holds", "how"], rows)
     if a.has_controller:

@@ -120,18 +120,13 @@ def _estimator_rows(program, printer_class, names_fmt):
 
 def estimator_context(board: Description, period: float, spec=None) -> dict:
     """The estimator's rows; the observer (kind "observer") is designed here from the robot
-    (``spec``: its upright linearisation) and the board's IMU position and encoders."""
+    (``spec``: its linearisation at the trim) and the board's IMU position and encoders."""
     design, kind = None, board.estimator
     if kind == "observer":
-        from ...errors import TwsbError
         from ...model import derive
         step = min(e.rad_per_count for e in board.encoders.values())
-        try:
-            design = est.observer_design(derive(spec), period, board.imu.position, step)
-        except TwsbError:
-            # no upright equilibrium (an item off the axle's vertical): nothing to linearise the
-            # observer about, so the model-free complementary filter, which needs none
-            kind = "complementary"
+        # designed at the robot's trim (upright, or leaning: model.Trim)
+        design = est.observer_design(derive(spec), period, board.imu.position, step)
     program = est.estimator_program(kind, period, board.crossover_hz,
                                     board.wheel_rate_cutoff_hz, board.kalman, observer=design)
     c = _estimator_rows(program, est.EstimatorCPrinter,
