@@ -74,7 +74,11 @@ class Declared:
 # Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
 # coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
 SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
-ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length")
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length", "wheel_angles")
+# roles.wheel_angles: how the file measures its wheel coordinates. "absolute": from the
+# vertical, as the model and the law use them; "relative": against the body (phi - pitch, what
+# a body-mounted encoder counts), converted on loading (_to_absolute_wheel_angles).
+WHEEL_ANGLES = ("absolute", "relative")
 # The roles that name a parameter (the others name a coordinate).
 PARAMETER_ROLES = ("wheel_radius", "body_length")
 ACCEPTED_STRUCTURES = ("3 coordinates with roles left_wheel, right_wheel, pitch and 2 inputs "
@@ -440,6 +444,12 @@ def load_robot(path) -> RobotSpec:
         key = f"roles.{role}"
         if role not in ROLES:
             raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
+        if role == "wheel_angles":
+            if target not in WHEEL_ANGLES:
+                raise SpecError(path, key, f"'{visible(target)}' is not a convention "
+                                f"({' or '.join(WHEEL_ANGLES)})")
+            roles[role] = target
+            continue
         pool = [p.name for p in parameters] if role in PARAMETER_ROLES else [c.name for c in coordinates]
         if target not in pool:
             raise SpecError(path, key, f"'{target}' is not a declared "
@@ -459,6 +469,10 @@ def load_robot(path) -> RobotSpec:
                         "right_wheel (3 coordinates), not both")
 
     reference = table(data, "reference", path, required=False)
+    if roles.get("wheel_angles") == "relative":
+        kinetic, potential, input_forces, disturbance_forces, outputs = _to_absolute_wheel_angles(
+            path, roles, symbols, kinetic, potential, input_forces, disturbance_forces, outputs,
+            [c.name for c in coordinates])
 
     return RobotSpec(
         path=path, name=name,
@@ -468,6 +482,37 @@ def load_robot(path) -> RobotSpec:
         input_forces=input_forces, disturbance_forces=disturbance_forces, outputs=outputs,
         roles=roles, reference=reference, digest=digest,
     )
+
+
+def _to_absolute_wheel_angles(path, roles, symbols, kinetic, potential, input_forces,
+                              disturbance_forces, outputs, names):
+    """A description written in wheel angles against the body (roles.wheel_angles = "relative":
+    w_rel = w - pitch) rewritten in absolute ones, the coordinates keeping their names: w_rel
+    -> w - pitch (and the rates) in the energies, forces and outputs, and the generalized forces
+    mapped by virtual work, Q_abs = J^T Q_rel with J = d q_rel / d q_abs: each wheel's row
+    stays, the pitch row less the wheels' rows. (A motor's torque tau between body and wheel
+    is [tau, 0] on [w_rel, pitch], [tau, -tau] on [w, pitch]: docs/robot-spec.md.) A
+    [reference]'s equations are compared with the model as derived, in absolute angles."""
+    import sympy as sp
+    wheels = [roles[r] for r in ("left_wheel", "right_wheel", "wheel") if r in roles]
+    if "pitch" not in roles or not wheels:
+        raise SpecError(path, "roles.wheel_angles", "relative wheel angles need the roles pitch "
+                        "and wheel (or left_wheel and right_wheel)")
+    pitch = symbols[roles["pitch"]]
+    rate = symbols[roles["pitch"] + "_dot"]
+    to_abs = {}
+    for w in wheels:
+        to_abs[symbols[w]] = symbols[w] - pitch
+        to_abs[symbols[w + "_dot"]] = symbols[w + "_dot"] - rate
+    rows = [names.index(w) for w in wheels]
+    at = names.index(roles["pitch"])
+
+    def forces(q):
+        q = [sp.sympify(e).xreplace(to_abs) for e in q]
+        q[at] = q[at] - sum(q[i] for i in rows)
+        return q
+    return (kinetic.xreplace(to_abs), potential.xreplace(to_abs), forces(input_forces),
+            forces(disturbance_forces), {k: v.xreplace(to_abs) for k, v in outputs.items()})
 
 
 #: the fields of a RobotSpec that hold SymPy objects (None in a robot_summary)
