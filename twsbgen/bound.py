@@ -166,6 +166,13 @@ def _as_nonzeros(function):
     return ca.Function(function.name(), args, outs, function.name_in(), function.name_out())
 
 
+def _sparse(triplets, nrow, ncol):
+    """A CasADi DM from (rows, cols, values) numpy triplets."""
+    import casadi as ca
+    rows, cols, values = triplets
+    return ca.DM.triplet(rows.tolist(), cols.tolist(), ca.DM(values.tolist()), nrow, ncol)
+
+
 def _assemble(nrow, ncol, rows, cols, values):
     """An MX sparse matrix from triplets (numpy index arrays, no duplicates) and their values
     (MX column in the same order)."""
@@ -241,6 +248,13 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
     Y = ca.mtimes(ca.DM(C), X[:, :N])
     f = ca.sumsqr(ca.DM(ref[0][None, :]) - Y[0, :]) + ca.sumsqr(Y[1, :] - trim if trim else Y[1, :])
     g = ca.vec(period_map(nm, loop.substeps, loop.dt).map(N)(X[:, :N], U, xi, nm.p0) - X[:, 1:])
+    # the robot's wheel-speed and input-rate limits: linear rows A w within [-b, b]
+    A, b = robot_limit_rows(model.spec, loop.structure, N, controller.period)
+    lbg = np.concatenate([np.zeros(g.numel()), -b])
+    ubg = np.concatenate([np.zeros(g.numel()), b])
+    A = _sparse(A, len(b), w.numel()) if len(b) else None
+    if A is not None:
+        g = ca.vertcat(g, ca.mtimes(A, w))
     lbw = np.full((n2, N + 1), -np.inf)
     ubw = np.full((n2, N + 1), np.inf)
     lbw[ia], ubw[ia] = -fall, fall
@@ -252,7 +266,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
                          "hessian_approximation": hessian, **(ipopt or {})}}
     if derivatives == "compiled":
         options.update(_compiled_derivatives(nm, loop, N, w, X, U, xi, weights,
-                                             hessian == "exact"))
+                                             hessian == "exact", A))
     iterations = _iteration_callback(w.numel(), g.numel())
     options["iteration_callback"] = iterations
     solver = ca.nlpsol("bound", "ipopt", {"x": w, "f": f, "g": g}, options)
@@ -269,7 +283,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
         start = time.perf_counter()
         with iterations.shown(f"bound from {name}"):
             sol = solver(x0=np.concatenate([Xs.ravel(order="F"), Us.ravel(order="F")]),
-                         lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+                         lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         seconds = time.perf_counter() - start
         stats = solver.stats()
         note(f"bound from {name}: {stats['return_status']}, {stats['iter_count']} iterations, "
@@ -278,7 +292,7 @@ def optimal_bound(model, controller, scenario: Scenario, starts=(), max_iter=100
         Xv = wv[:n2 * (N + 1)].reshape(n2, N + 1, order="F")
         Uv = wv[n2 * (N + 1):].reshape(m, N, order="F")
         pos = C[0] @ Xv[:, :N]
-        value = float(np.sum((ref[0] - pos) ** 2) + np.sum(Xv[ia, :N] ** 2))
+        value = float(np.sum((ref[0] - pos) ** 2) + np.sum((Xv[ia, :N] - trim) ** 2))
         timings = {key[len("t_wall_"):]: (int(stats.get("n_call_" + key[len("t_wall_"):], 0)),
                                           float(stats[key]))
                    for key in stats if key.startswith("t_wall_nlp_")}
@@ -341,10 +355,40 @@ def _iteration_callback(n, m):
     return Iterations(n, m)
 
 
-def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact):
+def robot_limit_rows(spec, structure, N, period):
+    """The robot's limits as sparse rows on w = [vec(X) (2n x N+1); vec(U) (m x N)], |A w| <= b:
+    each wheel's speed against the body, |q'_wheel - q'_pitch| <= wheel_speed_limit at every
+    sample, and each input's change per period, |u_k - u_(k-1)| <= rate_limit * period, from
+    u_(-1) = 0 (the law's first command moves from 0, as the firmware's). Returns (rows,
+    cols, values) of A's non-zeros and b (numpy arrays; empty without limits)."""
+    n = len(spec.coordinates)
+    n2, m = 2 * n, len(spec.inputs)
+    rows, cols, values, bounds = [], [], [], []
+
+    def row(entries, bound):
+        for col, value in entries:
+            rows.append(len(bounds))
+            cols.append(col)
+            values.append(value)
+        bounds.append(bound)
+    if spec.wheel_speed_limit is not None:
+        for wheel in sorted({structure.left, structure.right}):
+            for k in range(N + 1):
+                row([(k * n2 + n + wheel, 1.0), (k * n2 + n + structure.pitch, -1.0)],
+                    spec.wheel_speed_limit)
+    for j, rate in enumerate(spec.input_rate_limits):
+        for k in range(N) if rate is not None else ():
+            u = n2 * (N + 1) + k * m + j
+            row([(u, 1.0)] + ([(u - m, -1.0)] if k else []), rate * period)
+    return (np.array(rows, int), np.array(cols, int), np.array(values, float)), np.array(bounds, float)
+
+
+def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact, A=None):
     """ipopt's jac_g (and hess_lag when ``exact``) from the compiled one-period functions,
     mapped over the N periods: g_k = F(x_k, u_k) - x_{k+1} gives the block d F / d (x_k, u_k)
-    and -I on x_{k+1}; the Lagrangian's Hessian is block diagonal over (x_k, u_k)."""
+    and -I on x_{k+1}; the Lagrangian's Hessian is block diagonal over (x_k, u_k). ``A``: the
+    limits' linear rows after the dynamics (robot_limit_rows): constant rows of jac_g, nothing in
+    the Hessian."""
     import casadi as ca
     n2, m = 2 * nm.n, nm.m
     nx = n2 * (N + 1)
@@ -366,12 +410,18 @@ def _compiled_derivatives(nm, loop, N, w, X, U, xi, weights, exact):
     rows = np.concatenate([(k * n2 + r).ravel(), np.arange(n2 * N)])
     cols = np.concatenate([block_index(c).ravel(), n2 + np.arange(n2 * N)])
     values = ca.vertcat(ca.vec(jnz), -ca.DM.ones(n2 * N))
-    out = {"jac_g": ca.Function("nlp_jac_g", [w, p], [g, _assemble(n2 * N, w.numel(), rows, cols,
-                                                                   values)],
+    extra = 0 if A is None else A.size1()
+    if extra:
+        lr, lc = (np.asarray(v) for v in A.sparsity().get_triplet())
+        g = ca.vertcat(g, ca.mtimes(A, w))
+        rows, cols = np.concatenate([rows, n2 * N + lr]), np.concatenate([cols, lc])
+        values = ca.vertcat(values, ca.DM(A.nonzeros()))
+    out = {"jac_g": ca.Function("nlp_jac_g", [w, p], [g, _assemble(n2 * N + extra, w.numel(), rows,
+                                                                   cols, values)],
                                 ["x", "p"], ["g", "jac_g_x"])}
     if exact:
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n2 * N)
-        hnz = hess.map(N)(X[:, :N], U, xi, nm.p0, ca.reshape(lam_g, n2, N), lam_f)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n2 * N + extra)
+        hnz = hess.map(N)(X[:, :N], U, xi, nm.p0, ca.reshape(lam_g[:n2 * N], n2, N), lam_f)
         r, c = (np.asarray(v) for v in hsp.get_triplet())
         H = _assemble(w.numel(), w.numel(), block_index(r).ravel(), block_index(c).ravel(),
                       ca.vec(hnz))

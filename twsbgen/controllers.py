@@ -89,6 +89,13 @@ class ControlLaw:
     trim_pitch: float = 0.0
     hold: tuple = (0.0, 0.0)
 
+    @property
+    def rest_state(self):
+        """The law state at rest at the trim: each wheel's last command (rate limit) the holding
+        one, any other state (PID's integral) 0; the point the linear form is taken at."""
+        hold = {"command_left_last": self.hold[0], "command_right_last": self.hold[1]}
+        return [hold.get(s.name, 0.0) for s in self.state_symbols]
+
     def guards_casadi(self, measurement, parameters):
         """(fall, limit) of :attr:`guards` as CasADi expressions of the given inputs."""
         from .numeric import to_casadi
@@ -218,13 +225,26 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     e2 = let("e2", sa * (pitch_ref - pitch))
     e2_dot = let("e2_dot", -sa * pitch_rate)
     u = let("u", -so * (term(e2, "kp2") + term(e2_dot, "kd2")))
-    if record.compensation:
-        ff = _compensation(model, m, r)
-        let("torque_left", u / 2 + let("ff_left", ff[0]))
-        let("torque_right", u / 2 + let("ff_right", ff[-1]))
-    else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
-        let("torque_left", u / 2 + (exact(hold[0]) if hold[0] else 0))
-        let("torque_right", u / 2 + (exact(hold[1]) if hold[1] else 0))
+    ff = _compensation(model, m, r) if record.compensation else None
+    rates = spec.input_rate_limits * (2 // len(spec.inputs))    # one per wheel command
+    for index, side, rate, wheel_rate in zip((0, -1), ("left", "right"), rates,
+                                             (phi_l_dot, phi_r_dot)):
+        if ff is not None:
+            command = u / 2 + let(f"ff_{side}", ff[index])
+        else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
+            command = u / 2 + (exact(hold[index]) if hold[index] else 0)
+        command = _speed_limited(let, side, command, wheel_rate - pitch_rate,
+                                 spec.wheel_speed_limit)
+        if rate is not None:
+            # the command moves at most rate * period from the last one the motor got (the
+            # guards' clamp of it: stored clamped, so a saturated command does not wind up)
+            last = keep(f"command_{side}_last", lambda s: s)
+            most = exact(rate) * cascade.period
+            command = sp.Min(sp.Max(command, last - most), last + most)
+        out = let(f"torque_{side}", command)
+        if rate is not None:
+            clamp = P["torque_limit"]
+            updates[-1] = (updates[-1][0], sp.Min(sp.Max(out, -clamp), clamp))
     next_state = [(s, let(f"{name}_next", e)) for s, (name, e) in zip(state, updates)]
 
     parameters = [(P[k], v) for k, v in controller.param_values().items()]
@@ -235,6 +255,18 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     guards = Guards(fall=sp.Abs(pitch) > P["fall_limit"], limit=P["torque_limit"], outputs=outputs)
     return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards,
                       next_state, float(offset), tuple(hold))
+
+
+def _speed_limited(let, side, command, speed, limit):
+    """The wheel command with the robot's wheel-speed limit (rad/s, against the body: the motor's
+    speed; RobotSpec.wheel_speed_limit): at or past it, no command that drives the wheel faster
+    the same way (the law's own command otherwise). ``command`` itself without a limit."""
+    if limit is None:
+        return command
+    top = exact(limit)
+    return let(f"command_{side}_speed", sp.Piecewise((sp.Min(command, 0), speed >= top),
+                                                     (sp.Max(command, 0), speed <= -top),
+                                                     (command, True)))
 
 
 def _compensation(model: Model, m, r):

@@ -120,7 +120,8 @@ class LawJacobian:
         cp = ca.SX.sym("cp", len(law.parameters))
         r_in = ca.SX.sym("pitch_ref_in")
         out = law.to_casadi([meas[i] for i in range(6)], [ref[i] for i in range(3)],
-                            [cp[i] for i in range(cp.numel())], pitch_ref_in=r_in)
+                            [cp[i] for i in range(cp.numel())], pitch_ref_in=r_in,
+                            state=law.rest_state)
         out_ref = out["pitch_ref"]
         tau = ca.vertcat(out["torque_left"], out["torque_right"])
         self.names = [s.name for s in law.parameter_symbols]

@@ -64,23 +64,26 @@ class Parameter:
 @dataclass(frozen=True)
 class Declared:
     """A coordinate, input or disturbance: a name with its unit and description; an input may
-    declare ``limit``, the largest |value| its actuator takes (in its unit)."""
+    declare ``limit``, the largest |value| its actuator takes (in its unit), and
+    ``rate_limit``, the fastest it may change (its unit per s: a driver's slew rate, a
+    current rise the supply takes), which the law enforces (twsbgen.controllers)."""
     name: str
     unit: str
     description: str
     limit: float | None = None
+    rate_limit: float | None = None
 
 
 # Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
 # coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
 SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
-ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length", "wheel_angles")
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length", "wheel_angles", "wheel_speed_limit")
 # roles.wheel_angles: how the file measures its wheel coordinates. "absolute": from the
 # vertical, as the model and the law use them; "relative": against the body (phi - pitch, what
 # a body-mounted encoder counts), converted on loading (_to_absolute_wheel_angles).
 WHEEL_ANGLES = ("absolute", "relative")
 # The roles that name a parameter (the others name a coordinate).
-PARAMETER_ROLES = ("wheel_radius", "body_length")
+PARAMETER_ROLES = ("wheel_radius", "body_length", "wheel_speed_limit")
 ACCEPTED_STRUCTURES = ("3 coordinates with roles left_wheel, right_wheel, pitch and 2 inputs "
                        "(left, right); or 2 coordinates with roles wheel (the mean wheel angle), "
                        "pitch and 1 input (a common command) or 2 inputs (left, right)")
@@ -261,6 +264,18 @@ class RobotSpec:
         return [i.limit for i in self.inputs]
 
     @property
+    def input_rate_limits(self) -> list:
+        """The declared rate limit of each input (its unit per s), None where none is given."""
+        return [i.rate_limit for i in self.inputs]
+
+    @property
+    def wheel_speed_limit(self) -> float | None:
+        """rad/s: the fastest a wheel may turn against the body (the motor's speed: the value
+        of the parameter with the role wheel_speed_limit, e.g. a free speed), None without."""
+        name = self.roles.get("wheel_speed_limit")
+        return None if name is None else self.parameter_values[name]
+
+    @property
     def command_label(self) -> str:
         """The wheel commands in words, with the inputs' names and unit: "wheel command vl, vr (V)"."""
         return f"wheel command {', '.join(i.name for i in self.inputs)} ({self.command_unit})"
@@ -314,20 +329,23 @@ def _declared(data, section, path, required=True):
             info = {"description": info}
         if not isinstance(info, dict):
             raise SpecError(path, key, "expected a table with unit and description")
-        allowed = ("unit", "description") + (("limit",) if section == "inputs" else ())
+        allowed = ("unit", "description") + (("limit", "rate_limit") if section == "inputs" else ())
         for field in info:
             if field not in allowed:
                 raise SpecError(path, f"{key}.{field}", f"unknown key ({', '.join(allowed)})")
-        limit = None
-        if "limit" in info:
-            limit = number(info["limit"], path, key + ".limit")
-            if limit <= 0:
-                raise SpecError(path, key + ".limit", f"must be a positive number, got {limit:g}")
+        limits = {}
+        for field in ("limit", "rate_limit"):
+            if field in info:
+                limits[field] = number(info[field], path, f"{key}.{field}")
+                if not (limits[field] > 0 and math.isfinite(limits[field])):
+                    raise SpecError(path, f"{key}.{field}",
+                                    f"must be a positive number, got {limits[field]:g}")
         unit = free_text(info.get("unit", ""), path, key + ".unit", MAX_UNIT)
         require_si(unit, path, key + ".unit", f"{section[:-1]} {name}")
         entries.append(Declared(name, unit,
                                 free_text(info.get("description", ""), path, key + ".description",
-                                          MAX_DESCRIPTION), limit))
+                                          MAX_DESCRIPTION), limits.get("limit"),
+                                limits.get("rate_limit")))
     return entries
 
 
@@ -456,6 +474,12 @@ def load_robot(path) -> RobotSpec:
                             + ("parameter" if role in PARAMETER_ROLES else "coordinate"))
         roles[role] = target
     values = {p.name: p.value for p in parameters}
+    if "wheel_speed_limit" in roles:
+        speed = next(p for p in parameters if p.name == roles["wheel_speed_limit"])
+        if coherent_dimensions(speed.unit) != coherent_dimensions("rad/s") or speed.value <= 0:
+            raise SpecError(path, "roles.wheel_speed_limit", f"'{speed.name}' must be a positive "
+                            f"angular speed (rad/s, rpm, ...), got {speed.given or speed.value} "
+                            f"{'' if speed.given else speed.unit}".rstrip())
     if "body_length" in roles and "wheel_radius" in roles and (
             values[roles["body_length"]] <= values[roles["wheel_radius"]]):
         raise SpecError(path, "roles.body_length", f"the body ({values[roles['body_length']]:g} m) "
