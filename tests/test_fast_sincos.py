@@ -200,3 +200,48 @@ def test_experiment_agrees_with_its_reference_in_qemu(tmp_path):
         spec, controller, result.reference["twsb_controller_ref.py"], tmp_path, 3000, 7)
     assert len(bad) == 0, f"{len(bad)} disagree; first {vectors[bad[0]]}"
     assert np.array_equal(status, want_s)
+
+
+# the Python port runs a float at a time: a sample of every magnitude, the specials, and the
+# pitches a balancing robot sees (|x| < 0.3 rad: where numpy's float32 sin differed)
+PORT_STRIDE = 2_000_003
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_the_python_references_sin_and_cos_are_the_c_bits(host_sincos, host_sincos_avr, split):
+    """templates/python/fast_sincos.py.j2 ports twsb_sincosf line by line: the controller's
+    reference computes the C's bits (numpy's float32 sin and cos did not: a last bit here and
+    there, and another SIMD variant on another CPU), with the AVR's split multiply-add too."""
+    from twsbgen.codegen.render import fast_sincos_reference
+    port = fast_sincos_reference()
+    port.SPLIT_MADD = split
+    rng = np.random.default_rng(3)
+    x = np.concatenate([sweep_values(PORT_STRIDE), SPECIALS,
+                        rng.uniform(-0.3, 0.3, 3000).astype(np.float32)]).astype(np.float32)
+    sin_c, cos_c = (host_sincos_avr if split else host_sincos)(x)
+    pairs = [port.twsb_sincosf(v) for v in x]
+    sin_p = np.array([s for s, _ in pairs], dtype=np.float32)
+    cos_p = np.array([c for _, c in pairs], dtype=np.float32)
+    finite = np.isfinite(x)
+    assert np.all(np.isnan(sin_p[~finite])) and np.all(np.isnan(cos_p[~finite]))
+    assert np.array_equal(sin_p[finite].view(np.uint32), sin_c[finite].view(np.uint32))
+    assert np.array_equal(cos_p[finite].view(np.uint32), cos_c[finite].view(np.uint32))
+
+
+def test_the_experiments_controller_is_its_reference_to_the_bit_on_the_host(tmp_path):
+    """A law with sin and cos (experiment.toml's compensation): host C and Python reference,
+    bit for bit on random vectors (with numpy's sin 39 of 2110 differed in the last bits)."""
+    require_tool("gcc")
+    spec = load_robot(EXAMPLES / "experiment.toml")
+    controller = load_controller(EXAMPLES / "experiment_gains.toml")
+    result = generate(spec, controller)
+    assert "twsb_sinf" in result.reference["twsb_controller_ref.py"]
+    assert "np.sin" not in result.reference["twsb_controller_ref.py"]
+    host = verify.HostController(verify.write_files(result.controller, tmp_path),
+                                 result.program.parameter_names)
+    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
+    params = dict(reference.DEFAULT_PARAMS)
+    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(2000, 5, params)])
+    (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
+    assert np.array_equal(np.asarray(ta), np.asarray(tb), equal_nan=True)
+    assert np.array_equal(sa, sb)

@@ -7,7 +7,8 @@ the two (it is declared const), where newlib's sinf and cosf cost 21-111 Cortex-
 each. It is float32 arithmetic, fmaf and 32/64-bit integer arithmetic only, so host and target
 compute the same bits: x = q pi/2 + r by fmaf with pi/2 in three parts for |x| < 2^17, by the
 bits of 2/pi (Payne-Hanek) beyond; minimax polynomials for sin and cos on [-pi/4, pi/4].
-The Python reference keeps numpy's sin and cos.
+The controller's Python reference runs the same function, ported line by line
+(templates/python/fast_sincos.py.j2), so the two compute the same bits.
 """
 
 from __future__ import annotations

@@ -40,8 +40,8 @@ from sympy.printing.precedence import PRECEDENCE, precedence
 from ..errors import TwsbError
 from . import fastpow
 
-__all__ = ["EmitError", "ControllerCPrinter", "Float32CPrinter", "Float32PythonPrinter",
-           "FUNCTIONS", "FAST_C_FUNCTIONS", "MAX_PRODUCT_POWER", "float32", "c_float_literal",
+__all__ = ["EmitError", "ControllerCPrinter", "ControllerPythonPrinter", "Float32CPrinter",
+           "Float32PythonPrinter", "FUNCTIONS", "FAST_C_FUNCTIONS", "MAX_PRODUCT_POWER", "float32", "c_float_literal",
            "python_float_literal", "read_names", "drop_unread"]
 
 # SymPy function name -> (C name, numpy name).
@@ -53,9 +53,9 @@ FUNCTIONS = {
     "log": ("logf", "np.log"),
     "Abs": ("fabsf", "np.abs"),
 }
-# The C prints these instead (templates/c/fast_sincos.c.j2: one reduction for both, the same
-# bits on host and target; see .fastsincos); the Python reference keeps numpy's (its
-# twsb_powf is the C's: templates/python/fast_pow.py.j2).
+# The controller's C prints these instead (templates/c/fast_sincos.c.j2: one reduction for both,
+# the same bits on host and target; see .fastsincos), and its Python reference the same
+# functions ported (templates/python/fast_sincos.py.j2), as its twsb_powf is the C's.
 FAST_C_FUNCTIONS = {"sin": "twsb_sinf", "cos": "twsb_cosf"}
 # Integer powers up to this order are written as products; beyond, powf.
 MAX_PRODUCT_POWER = 8
@@ -538,3 +538,13 @@ class Float32PythonPrinter(Float32CPrinter):
 
     def _print_BooleanFalse(self, expr):
         return "False"
+
+
+class ControllerPythonPrinter(Float32PythonPrinter):
+    """The controller's Python reference: sin and cos by the port of the C's twsb_sinf /
+    twsb_cosf (templates/python/fast_sincos.py.j2), so the two compute the same bits; numpy's
+    float32 sin differs from them in the last bit and between CPUs (its SIMD variants)."""
+
+    def _function_name(self, sympy_name):
+        return FAST_C_FUNCTIONS.get(sympy_name) or super()._function_name(sympy_name)
+

@@ -384,6 +384,16 @@ def fast_pow_reference(exponents=()):
     return module
 
 
+def fast_sincos_reference():
+    """The Python references' twsb_sincosf (templates/python/fast_sincos.py.j2), run in a module
+    of its own: its namespace (for the tests that hold it to the C's bits)."""
+    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
+              + "\n" + _render("python", "python/fast_sincos.py.j2", {}, ""))
+    module = types.ModuleType("twsb_fast_sincos_ref")
+    exec(compile(source, "twsb_fast_sincos_ref.py", "exec"), module.__dict__)
+    return module
+
+
 def fast_sincos_source() -> str:
     """The C text of twsb_sincosf, twsb_sinf and twsb_cosf, as the controller includes it
     (needs <math.h> and <stdint.h>)."""

@@ -16,7 +16,7 @@ from typing import Callable
 
 from .. import text
 from ..errors import TwsbError
-from .printers import ControllerCPrinter, Float32PythonPrinter, c_float_literal
+from .printers import ControllerCPrinter, ControllerPythonPrinter, c_float_literal
 
 __all__ = ["Target", "TARGETS", "C", "PYTHON", "register", "unregister", "get", "MAKE_COMMENT", "c_comment_block",
            "python_comment_block", "make_comment_block"]
@@ -75,7 +75,7 @@ C = Target(
     finite="isfinite({})", conjunction=" &&")
 
 PYTHON = Target(
-    name="python", printer=Float32PythonPrinter,
+    name="python", printer=ControllerPythonPrinter,
     names={"measurement": 'm["{}"]', "reference": 'r["{}"]', "parameter": 'p["{}"]',
            "derived": 'd["{}"]'},
     templates=(("python/twsb_controller_ref.py.j2", "twsb_controller_ref.py"),),
