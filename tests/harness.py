@@ -262,6 +262,17 @@ def _qemu_results(proc, vectors):
     return torques, status, instructions
 
 
+def host_against_reference(result, folder, count, seed):
+    """A generated controller (codegen.render.generate's result) built on the host and its
+    Python reference on the same edge and ``count`` random vectors: ((torques, status) of the
+    C, (torques, status) of the reference)."""
+    host = HostController(write_files(result.controller, folder), result.program.parameter_names)
+    reference = load_reference(result.reference["twsb_controller_ref.py"])
+    params = dict(reference.DEFAULT_PARAMS)
+    vectors = np.vstack([edge_vectors(params), random_vectors(count, seed, params)])
+    return host.run(vectors), run_reference(reference, vectors)
+
+
 def qemu_against_reference(spec, controller, reference_source, work, count, seed):
     """Emit ``controller`` for the qemu board into ``work``, run it on the edge vectors plus
     ``count`` random ones (``seed``) and the Python reference (``reference_source``, the text of

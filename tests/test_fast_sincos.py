@@ -237,11 +237,6 @@ def test_the_experiments_controller_is_its_reference_to_the_bit_on_the_host(tmp_
     result = generate(spec, controller)
     assert "twsb_sinf" in result.reference["twsb_controller_ref.py"]
     assert "np.sin" not in result.reference["twsb_controller_ref.py"]
-    host = verify.HostController(verify.write_files(result.controller, tmp_path),
-                                 result.program.parameter_names)
-    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
-    params = dict(reference.DEFAULT_PARAMS)
-    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(2000, 5, params)])
-    (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
+    (ta, sa), (tb, sb) = verify.host_against_reference(result, tmp_path, 2000, 5)
     assert np.array_equal(np.asarray(ta), np.asarray(tb), equal_nan=True)
     assert np.array_equal(sa, sb)

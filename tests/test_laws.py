@@ -15,7 +15,7 @@ from twsbgen import laws
 from twsbgen.codegen.render import generate
 from twsbgen.controllers import build_law
 from twsbgen.simulate import ClosedLoop, Scenario
-from twsbgen.spec import load_controller, load_robot
+from twsbgen.spec import load_controller
 
 ROBOT, GAINS = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
 PID = EXAMPLES / "pid_gains.toml"
@@ -71,12 +71,7 @@ def test_every_law_is_zero_at_rest_and_its_c_equals_its_reference(law, paper_mod
     assert at_rest["torque_left"] == at_rest["torque_right"] == 0.0
     result = generate(spec, controller, program)
     assert laws.LAWS[law].title in result.controller["twsb_controller.c"]
-    host = verify.HostController(verify.write_files(result.controller, tmp_path / "c"),
-                                 result.program.parameter_names)
-    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
-    params = dict(reference.DEFAULT_PARAMS)
-    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(2000, 3, params)])
-    (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
+    (ta, sa), (tb, sb) = verify.host_against_reference(result, tmp_path / "c", 2000, 3)
     assert len(verify.agree(ta, sa, tb, sb)) == 0
 
 

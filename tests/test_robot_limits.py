@@ -103,12 +103,7 @@ def test_the_emitted_c_runs_the_limits_as_its_reference(limited, tmp_path):
     result = generate(limited.spec, controller, program)
     c = result.controller["twsb_controller.c"]
     assert "command_left_last" in c and "command_left_speed" in c
-    host = verify.HostController(verify.write_files(result.controller, tmp_path),
-                                 result.program.parameter_names)
-    reference = verify.load_reference(result.reference["twsb_controller_ref.py"])
-    params = dict(reference.DEFAULT_PARAMS)
-    vectors = np.vstack([verify.edge_vectors(params), verify.random_vectors(500, 5, params)])
-    (ta, sa), (tb, sb) = host.run(vectors), verify.run_reference(reference, vectors)
+    (ta, sa), (tb, sb) = verify.host_against_reference(result, tmp_path, 500, 5)
     assert len(verify.agree(ta, sa, tb, sb)) == 0
 
 
