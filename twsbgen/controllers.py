@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import sympy as sp
 
 from . import cache
@@ -219,7 +218,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     # ground, which leaves its program as it was. Computed from the nominal parameters at
     # generation time, as the controller's other model knowledge.
     trim = require_trim(model)
-    hold = [float(h) for h in np.linalg.pinv(spec.structure.input_map) @ np.array(trim.inputs)]
+    hold = spec.structure.wheel_commands(trim.inputs)
     offset = exact(trim.pitch) if trim.pitch else sp.Integer(0)
     pitch_ref = let("pitch_ref", offset + sp.Min(sp.Max(outer / sa, -limit), limit))
     e2 = let("e2", sa * (pitch_ref - pitch))
@@ -235,16 +234,17 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
             command = u / 2 + (exact(hold[index]) if hold[index] else 0)
         command = _speed_limited(let, side, command, wheel_rate - pitch_rate,
                                  spec.wheel_speed_limit)
-        if rate is not None:
-            # the command moves at most rate * period from the last one the motor got (the
-            # guards' clamp of it: stored clamped, so a saturated command does not wind up)
-            last = keep(f"command_{side}_last", lambda s: s)
-            most = exact(rate) * cascade.period
-            command = sp.Min(sp.Max(command, last - most), last + most)
-        out = let(f"torque_{side}", command)
-        if rate is not None:
-            clamp = P["torque_limit"]
-            updates[-1] = (updates[-1][0], sp.Min(sp.Max(out, -clamp), clamp))
+        if rate is None:
+            let(f"torque_{side}", command)
+            continue
+        # the command moves at most rate * period from the last one the motor got, a law state
+        # stored as the guards clamp it (so a saturated command does not wind up)
+        last = sp.Symbol(f"command_{side}_last", real=True)
+        most = exact(rate) * cascade.period
+        out = let(f"torque_{side}", sp.Min(sp.Max(command, last - most), last + most))
+        clamp = P["torque_limit"]
+        state.append(last)
+        updates.append((last.name, sp.Min(sp.Max(out, -clamp), clamp)))
     next_state = [(s, let(f"{name}_next", e)) for s, (name, e) in zip(state, updates)]
 
     parameters = [(P[k], v) for k, v in controller.param_values().items()]

@@ -132,13 +132,13 @@ def observer_design(model, period, imu_position, rad_per_count) -> ObserverDesig
     s_rest = np.array([0.0, 0.0, trim.pitch, 0.0, 0.0])
     y_rest = np.array([-radius * trim.pitch, 0.0, -g * math.sin(trim.pitch)])
     # the command is the sum of the two wheel commands: those that hold the trim (controllers)
-    u_rest = float(np.sum(np.linalg.pinv(model.spec.structure.input_map) @ np.array(trim.inputs)))
+    u_rest = sum(model.spec.structure.wheel_commands(trim.inputs))
     offset = s_rest - Phi @ s_rest - Gamma.ravel() * u_rest - K @ y_rest
 
     def rows(M):
         return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(M))
     return ObserverDesign(rows(Phi), tuple(float(v) for v in Gamma.ravel()), rows(K), radius,
-                          tuple(float(v) for v in offset) if not trim.upright else (0.0,) * 5)
+                          tuple(float(v) for v in offset))
 
 
 @dataclass

@@ -332,16 +332,15 @@ def structural_checks(model: Model) -> list[Check]:
 def _equilibrium_check(model: Model) -> Check:
     """EQUILIBRIUM: the trim found (upright, or leaning with its holding inputs), or none."""
     spec, trim = model.spec, model.trim
-    units = sorted({i.unit for i in spec.inputs if i.unit}) or [""]
     if trim is not None and trim.upright:
         return Check(EQUILIBRIUM, True, "symbolic", "upright: q = 0, q' = 0, u = 0")
-    residual = list(_rest_residual(model).subs({s: 0 for s in spec.q + spec.u}))
+    residual = _upright_residual(model)
     if trim is None:
         return Check(EQUILIBRIUM, False, "numeric: Newton's method on G(q) = Q(q, 0, u) from upright",
                      f"none with |pitch| < {TRIM_PITCH_LIMIT} rad; at upright G - Q = {residual}")
     held = ", ".join(f"{v:.6g}" for v in trim.inputs)
     return Check(EQUILIBRIUM, True, "numeric: Newton's method on G(q) = Q(q, 0, u) from upright",
-                 f"pitch {trim.pitch:.6g} rad, holding inputs [{held}] {'/'.join(units)} "
+                 f"pitch {trim.pitch:.6g} rad, holding inputs [{held}] {spec.command_unit} "
                  f"(residual {trim.residual:.2g}; at upright G - Q = {residual}): every law "
                  "regulates about it")
 
@@ -351,6 +350,12 @@ def _rest_residual(model: Model) -> sp.Matrix:
     spec = model.spec
     at_rest = {**{s: 0 for s in spec.qd}, **{s: 0 for s in spec.xi}}
     return (model.gravity_vector - model.generalized_forces).subs(at_rest)
+
+
+def _upright_residual(model: Model) -> list:
+    """G - Q at upright with no input (q = 0, q' = 0, u = 0): what keeps upright from rest."""
+    spec = model.spec
+    return list(_rest_residual(model).subs({s: 0 for s in spec.q + spec.u}))
 
 
 def solve_trim(model: Model) -> Trim | None:
@@ -402,7 +407,7 @@ def require_trim(model: Model) -> Trim:
     EQUILIBRIUM failed): the one refusal every command that regulates or linearises makes."""
     if model.trim is not None:
         return model.trim
-    residual = list(_rest_residual(model).subs({s: 0 for s in model.spec.q + model.spec.u}))
+    residual = _upright_residual(model)
     raise SpecError(model.spec.path, "energy.potential",
                     f"the robot has no rest state near upright: G(q) = Q(q, 0, u) has no "
                     f"solution with |pitch| < {TRIM_PITCH_LIMIT} rad (at upright G - Q = {residual}), so "

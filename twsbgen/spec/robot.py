@@ -129,6 +129,12 @@ class Structure:
         import numpy as np
         return self.input_map @ np.vstack([np.ravel(torque_left), np.ravel(torque_right)])
 
+    def wheel_commands(self, inputs) -> list:
+        """[torque_left, torque_right] that give the robot's ``inputs`` (m): U^+ u, the inverse
+        of :meth:`robot_inputs` (one common input: that input on each wheel)."""
+        import numpy as np
+        return [float(v) for v in np.linalg.pinv(self.input_map) @ np.asarray(inputs, float)]
+
     @property
     def position_map(self):
         """c (n,): the position x = R c . q, the mean of the two wheel slots' angles (c = 1 on the
