@@ -256,6 +256,8 @@ AVR_HEADER = "/usr/lib/avr/include/avr/iom328p.h"
 TWI_HEADER = "/usr/lib/avr/include/util/twi.h"
 COMMON_HEADER = "/usr/lib/avr/include/avr/common.h"     # SREG, SP
 ROBOTS = {"paper": (PAPER, PAPER_GAINS), "hobby_12v": (HOBBY, HOBBY_GAINS)}
+# c1 = 0.1 and c2 = 1.1: a fast-pow table each (1.25 KB, more than half the SRAM if it were there)
+EXPERIMENT = (EXAMPLES / "experiment.toml", EXAMPLES / "experiment_gains.toml")
 
 
 def require_avr():
@@ -268,7 +270,7 @@ def require_avr():
 
 def emitted(tmp_path, robot="paper", board=UNO, board_file=EXAMPLE):
     from twsbgen.codegen.render import generate_c
-    spec_path, gains_path = ROBOTS[robot]
+    spec_path, gains_path = ROBOTS[robot] if robot in ROBOTS else EXPERIMENT
     description = board.load(board_file) if board_file else board.default_description()
     files = generate_c(load_robot(spec_path), load_controller(gains_path), board,
                        description=description)
@@ -327,6 +329,24 @@ def test_the_bare_build_fits_the_atmega328p(tmp_path, robot):
     assert text + data <= chip.FLASH_BYTES - chip.BOOTLOADER_BYTES["arduino-nano"]  # both fit
     assert data + bss <= chip.SRAM_BYTES - 512
     assert re.search(r"^flash \d+ of 32256 bytes, SRAM \d+ of 2048 bytes", size.stdout, re.M)
+
+
+@pytest.mark.avr
+def test_the_fast_pow_tables_stay_in_flash(tmp_path):
+    """avr-gcc copies const data into SRAM unless it is PROGMEM: experiment_gains' two tables
+    (2.5 KB with their entries) overflowed the 2 KB and the link failed. They are read with LPM."""
+    require_avr()
+    folder, files = emitted(tmp_path, "experiment")
+    assert files["twsb_controller.c"].count("TWSB_TABLE = {") == 4      # 2 tables, 2 entry arrays
+    out = subprocess.run(["make", "-s", "-C", str(folder), "size"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    text, data, bss = map(int, re.search(r"^ *(\d+)\s+(\d+)\s+(\d+)", out.stdout, re.M).groups())
+    assert data + bss <= chip.SRAM_BYTES - 512 and text + data <= 32256
+    symbols = subprocess.run(["avr-nm", str(folder / "twsb_firmware.elf")], check=True,
+                             capture_output=True, text=True).stdout.split("\n")
+    tables = [line.split() for line in symbols if "twsb_pow_" in line]
+    assert len(tables) == 4 and all(int(address, 16) < 0x800000 for address, _, _ in tables)
 
 
 @pytest.mark.avr

@@ -189,7 +189,7 @@ def test_qemu_computes_the_same_bits_as_the_host(host_libraries, tmp_path, path)
                          stride=stride),
         {"sweep.c": verify.fast_pow_source_for(EXPONENTS, path == "table")})
     assert "TWSB_POWF_INLINE float twsb_powf(" in (folder / "twsb_controller.c").read_text()
-    assert "twsb_pow_table_0 = {" in (folder / "twsb_controller.c").read_text()  # c2 - 1 = 0.1
+    assert "twsb_pow_table_0 TWSB_TABLE = {" in (folder / "twsb_controller.c").read_text()  # c2 - 1 = 0.1
     assert len(rows) == len(EXPONENTS)
     x = np.arange(low, high + 1, stride, dtype=np.uint32).view(np.float32)
     for which, row in enumerate(rows):
