@@ -184,6 +184,24 @@ def test_process_pool_gives_the_same_samples(tmp_path):
     same_table(inline, pooled, skip=())
 
 
+def test_stopping_a_pool_kills_its_workers_and_closes_its_wake_up_pipe():
+    """Issue 28: after Ctrl-C the interpreter's exit hook for process pools wrote to the pool's
+    wake-up pipe while its manager thread was closing it ("OSError: Bad file descriptor" after
+    the interrupt's one line). _stop_workers returns once the pipe is closed and the workers
+    are gone (shutdown(wait=False) had dropped the list of workers it then meant to kill)."""
+    import concurrent.futures.process as cfp
+    from twsbgen.robustness.runner import _stop_workers
+    pool = rb.process_executor(2)
+    assert pool.submit(math.sqrt, 4.0).result(timeout=120) == 2.0
+    workers = list(pool._processes.values())
+    wakeup = pool._executor_manager_thread_wakeup
+    manager = pool._executor_manager_thread
+    _stop_workers(pool)
+    assert wakeup._closed and not manager.is_alive()
+    assert manager not in cfp._threads_wakeups or cfp._threads_wakeups[manager]._closed
+    assert not any(w.is_alive() for w in workers)
+
+
 # --- nominal reproduction ---------------------------------------------------------------
 
 def test_zero_spread_campaign_reproduces_the_nominal_simulation(tmp_path, paper_model):

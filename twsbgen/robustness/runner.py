@@ -383,11 +383,18 @@ def process_executor(workers: int):
 
 def _stop_workers(executor):
     """Shut a process pool down now: pending chunks cancelled, running ones killed (otherwise
-    the interpreter's exit would wait for them to finish)."""
+    the interpreter's exit would wait for them to finish). Then wait (2 s at most) for the
+    pool's manager thread, which the kills end: until it has closed its wake-up pipe, the
+    interpreter's exit hook for process pools may write to that pipe while it is being closed
+    ("OSError: Bad file descriptor" printed after the interrupt's one line)."""
+    manager = getattr(executor, "_executor_manager_thread", None)
+    processes = list((getattr(executor, "_processes", None) or {}).values())
     executor.shutdown(wait=False, cancel_futures=True)
-    for process in list((getattr(executor, "_processes", None) or {}).values()):
+    for process in processes:
         with contextlib.suppress(Exception):
             process.kill()
+    if manager is not None:
+        manager.join(timeout=2.0)
 
 
 @contextlib.contextmanager
