@@ -603,6 +603,36 @@ void twsb_test_sincos(const float *x, float *sin_x, float *cos_x, long count)
     return run
 
 
+def fast_atan2_library(folder, cc="gcc", extra_flags=()):
+    """twsb_atan2f (the firmware's) built on the host (with ``extra_flags``: SPLIT_MADD_FLAGS
+    for the AVR's arithmetic); returns run(y, x) -> atan2 as a float32 array."""
+    from twsbgen.codegen.render import fast_atan2_source
+    folder = Path(folder)
+    (folder / "atan2.c").write_text(f"""#include <math.h>
+#include <stdint.h>
+{fast_atan2_source()}
+void twsb_test_atan2(const float *y, const float *x, float *angle, long count)
+{{
+    for (long i = 0; i < count; i++) {{
+        angle[i] = twsb_atan2f(y[i], x[i]);
+    }}
+}}
+""")
+    run_command([cc, *HOST_CFLAGS, *extra_flags, "-shared", str(folder / "atan2.c"), "-lm",
+                 "-o", str(folder / "libatan2.so")])
+    lib = ctypes.CDLL(str(folder / "libatan2.so"))
+    lib.twsb_test_atan2.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_long]
+    lib.twsb_test_atan2.restype = None
+
+    def run(y, x):
+        y, x = np.broadcast_arrays(np.asarray(y, dtype=np.float32), np.asarray(x, dtype=np.float32))
+        y, x = np.ascontiguousarray(y), np.ascontiguousarray(x)
+        angle = np.empty_like(y)
+        lib.twsb_test_atan2(y.ctypes.data, x.ctypes.data, angle.ctypes.data, y.size)
+        return angle
+    return run
+
+
 class Sensors(ctypes.Structure):
     """twsb_sensors_t (twsb_estimator.h) for ctypes."""
     _fields_ = [(n, ctypes.c_float) for n in ("accel_forward", "accel_up", "gyro_pitch",

@@ -126,7 +126,7 @@ def _shared(folder, sources, name, flags=()):
     return ctypes.CDLL(str(lib))
 
 
-@pytest.mark.parametrize("kind", ["complementary", "kalman"])
+@pytest.mark.parametrize("kind", ["complementary", "kalman", "observer"])
 def test_estimator_c_equals_its_python_reference(tmp_path, kind):
     require_tool("gcc")
     folder, files = firmware(tmp_path, f'[estimator]\nkind = "{kind}"\n')
@@ -136,7 +136,6 @@ def test_estimator_c_equals_its_python_reference(tmp_path, kind):
     state = ctypes.create_string_buffer(256)
     rng = np.random.default_rng(3)
     est = ref.Estimator()
-    worst = 0.0
     for i in range(3000):
         pitch = 0.3 * np.sin(i / 300)
         row = dict(accel_forward=-9.81 * np.sin(pitch) + rng.normal(0, 0.3),
@@ -154,12 +153,12 @@ def test_estimator_c_equals_its_python_reference(tmp_path, kind):
             est.start(row)
         lib.twsb_estimator_step(state, ctypes.byref(s), ctypes.byref(m))
         want = est.step(row)
-        for name, _ in _Measurement._fields_:
-            got, expect = getattr(m, name), float(want[name])
-            assert np.isfinite(got) and np.isfinite(expect), (i, name)
-            worst = max(worst, abs(got - expect) / (1 + abs(expect)))
-    assert worst <= 1e-5, worst     # atan2f (glibc) and numpy's arctan2 may differ by an ulp
-    assert "atan2f" in files["twsb_estimator.c"] and "np.arctan2" in files["twsb_estimator_ref.py"]
+        for name, _ in _Measurement._fields_:     # bit for bit: atan2 is twsb_atan2f in both
+            got, expect = np.float32(getattr(m, name)), np.float32(want[name])
+            assert np.isfinite(got) and got.view(np.uint32) == expect.view(np.uint32), (i, name)
+    assert "twsb_atan2f(" in files["twsb_estimator.c"] and "atan2f(" not in \
+        files["twsb_estimator.c"].replace("twsb_atan2f(", "")
+    assert "twsb_atan2f(" in files["twsb_estimator_ref.py"] and "arctan2" not in files["twsb_estimator_ref.py"]
 
 
 @pytest.mark.parametrize("kind", ["complementary", "kalman"])
@@ -558,9 +557,10 @@ def test_firmware_boots_in_qemu_and_matches_the_host_build(tmp_path):
     h_status, h, h_end = _parse(host.stdout)
     assert len(q) == len(h) == 2000
     assert q_status & 1 and q_end == ["end", str(q_status), "0"]   # RCC reads 0: HSI fallback, no overrun
-    # tick safe status: equal; torques, duty, estimates: equal up to libm's ulp (atan2f, powf)
-    assert np.array_equal(q[:, :3], h[:, :3]) and not q[:, 1].any()
-    assert np.allclose(q[:, 3:12], h[:, 3:12], rtol=1e-4, atol=1e-5)
+    # tick safe status torques duty estimates: the same bits (%.9g round-trips a float32); the
+    # estimator and the controller call no libm function whose result could differ
+    # (twsb_atan2f, twsb_powf, twsb_madd); the safety checks' newlib calls only set flags
+    assert np.array_equal(q[:, :12], h[:, :12]) and not q[:, 1].any()
     # the control interrupt fires every period of emulated time (TIM2: 1 ns per count)
     period_ns = np.diff(q[:, 12])
     assert np.all(period_ns == 1_000_000), np.unique(period_ns)

@@ -156,8 +156,8 @@ def test_arm_none_eabi_gcc_flag_matrix_in_qemu_gives_the_same_bits(tmp_path, key
 @pytest.mark.slow
 def test_host_gcc_flag_matrix_gives_the_estimator_and_trajectory_the_same_bits(tmp_path):
     """The stm32f4 board's printed estimator and trajectory: every combination the bits of the
-    -std=c99 -O2 -ffp-contract=off build (the estimator's atan2f is libm's, so its reference
-    agrees to an ulp: tests/test_board.py), and the trajectory SIL's float32 reference's."""
+    -std=c99 -O2 -ffp-contract=off build and the Python references' (the estimator's, whose
+    atan2 is twsb_atan2f ported; the trajectory SIL's float32 one)."""
     require_tool("gcc")
     spec, controller = load_robot(EXAMPLES / "paper_sim.toml"), load_controller(EXAMPLES / "anpd_gains.toml")
     f4 = boards.get("stm32f4")
@@ -203,6 +203,16 @@ def test_host_gcc_flag_matrix_gives_the_estimator_and_trajectory_the_same_bits(t
     with ThreadPoolExecutor(2) as pool:
         results = dict(pool.map(run, enumerate(variants)))
     base_estimates = results[BASELINE][0]
+    estimator = verify.load_reference(files["twsb_estimator_ref.py"]).Estimator()
+    names = [n for n, _ in _Measurement._fields_]
+    want_estimates = np.zeros_like(base_estimates)
+    for k, row in enumerate(sensors):
+        sample = dict(zip(("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right"), row))
+        if k == 0:
+            estimator.start(sample)
+        out = estimator.step(sample)
+        want_estimates[k] = [out[n] for n in names]
+    assert np.array_equal(base_estimates.view(np.uint32), want_estimates.view(np.uint32))
     bad = [" ".join(flags) for flags, (estimates, reference) in results.items()
            if not (np.array_equal(estimates, base_estimates)
                    and np.array_equal(reference, want_reference))]

@@ -324,18 +324,18 @@ def _observer_program(s, params, design, pitch_acc, dt, a, encoders):
 
 
 class EstimatorCPrinter(Float32CPrinter):
-    """The controller's float32 C printer plus atan2 (atan2f)."""
+    """The controller's float32 C printer plus atan2 (twsb_atan2f: codegen.fastatan2)."""
 
     def _print(self, expr, **kwargs):
         if isinstance(expr, sp.atan2):
-            return self._call("atan2f", *expr.args)
+            return self._call("twsb_atan2f", *expr.args)
         return super()._print(expr, **kwargs)
 
 
 class EstimatorPythonPrinter(Float32PythonPrinter):
-    """The controller's float32 Python printer plus atan2 (np.arctan2)."""
+    """The controller's float32 Python printer plus atan2 (twsb_atan2f, the C's ported)."""
 
     def _print(self, expr, **kwargs):
         if isinstance(expr, sp.atan2):
-            return self._call("np.arctan2", *expr.args)
+            return self._call("twsb_atan2f", *expr.args)
         return super()._print(expr, **kwargs)

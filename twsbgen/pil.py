@@ -37,9 +37,10 @@ __all__ = ["QemuFirmware", "PilRun", "run_pil", "compare", "replay_commands", "i
            "PITCH_TOLERANCE", "COMMAND_TOLERANCE"]
 
 # rad: PIL against SIL in closed loop over a short run (2 s of case 1). Over longer runs the two
-# loops part at the sensors' resolution: a difference below an LSB (newlib's atan2f against
-# numpy's, an ulp) never reaches the controller, so it grows at the plant's unstable pole until
-# the quantised sensors see it; from then on feedback bounds it at that scale.
+# loops could part at the sensors' resolution: a state difference below an LSB never reaches the
+# controller, so it would grow at the plant's unstable pole until the quantised sensors see it,
+# and from then on feedback bounds it at that scale. The firmware's arithmetic is the
+# references' to the bit (twsb_atan2f, twsb_powf, twsb_madd), so what is left is the plants'.
 PITCH_TOLERANCE = 1e-4
 # The firmware's commands against the references' on the same samples (PIL's own sensor log):
 # |difference| <= COMMAND_TOLERANCE (1 + |command|), the bound of the codegen tests.

@@ -35,6 +35,78 @@ static inline float twsb_madd_split(float x, float y, float z)
 #else
 #define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
 #endif
+/* Bits of a float: the union is C99's defined way to read them. */
+typedef union {
+    float value;
+    uint32_t bits;
+} twsb_float_bits_t;
+/* k pi/4 for k = 0..4 as a float and its remainder: hi + lo carries 48 bits. */
+static const float twsb_quarter_pi_hi[5] = {
+    0.0F, 0.785398185F, 1.57079637F, 2.3561945F, 3.14159274F
+};
+static const float twsb_quarter_pi_lo[5] = {
+    0.0F, -2.18556941e-08F, -4.37113883e-08F, -5.96244032e-09F, -8.74227766e-08F
+};
+
+/*
+ * atan2(y, x) for any floats, float32 division and twsb_madd only, so every IEEE-754
+ * single-precision FPU computes the same bits whatever the compiler's flags (a C libm's atan2f
+ * is another program on each target). C99's special values: NaN if either is NaN, +-0 and
+ * +-pi by the signs of zeros, +-pi/4 and +-3 pi/4 for two infinities.
+ * Maximum error: 3 ulp for any pair of floats (2.5 measured).
+ * With a = |y|, b = |x| and n = min(a, b), d = max(a, b): t = n / d in [0, 1]; atan(t) is
+ * P(t) below tan(pi/8) and pi/4 + P((n - d) / (n + d)) above (n - d exact by Sterbenz's
+ * lemma where t >= 1/2), P(u) = u + u z Q(z), z = u^2, Q of degree 3 (Cephes' atanf). Then
+ * pi/2 - atan(t) if a > b, pi - that if x < 0 (sign bit), k pi/4 in two parts added last, and
+ * y's sign.
+ */
+static float twsb_atan2f(float y, float x)
+{
+    twsb_float_bits_t by;
+    twsb_float_bits_t bx;
+    by.value = y;
+    bx.value = x;
+    const uint32_t my = by.bits & 0x7fffffffu;
+    const uint32_t mx = bx.bits & 0x7fffffffu;
+    if (my > 0x7f800000u || mx > 0x7f800000u) {
+        return NAN;
+    }
+    twsb_float_bits_t magnitude;
+    magnitude.bits = my;
+    float a = magnitude.value;
+    magnitude.bits = mx;
+    float b = magnitude.value;
+    if (my == 0x7f800000u && mx == 0x7f800000u) {       /* two infinities: the diagonal */
+        a = 1.0F;
+        b = 1.0F;
+    }
+    const int swap = my > mx;
+    float n = swap ? b : a;
+    float d = swap ? a : b;
+    float u = (d == 0.0F) ? 0.0F : n / d;               /* atan2(+-0, +-0): t = 0 */
+    int k = 0;
+    if (u > 0.414213568F) {                              /* t > tan(pi/8): n, d finite */
+        if (d >= 8.50705917e37F) {                       /* n + d would overflow: halve, exactly */
+            n = n * 0.5F;
+            d = d * 0.5F;
+        }
+        u = (n - d) / (n + d);
+        k = 1;
+    }
+    const float z = u * u;
+    float q = 0.0805374458F;
+    q = twsb_madd(q, z, -0.138776854F);
+    q = twsb_madd(q, z, 0.199777111F);
+    q = twsb_madd(q, z, -0.333329499F);
+    float angle = twsb_madd(u * z, q, u);                /* atan(u) */
+    const int negative_x = (bx.bits >> 31) != 0u;
+    if (swap != negative_x) {
+        angle = -angle;
+    }
+    k = swap ? (negative_x ? 2 + k : 2 - k) : (negative_x ? 4 - k : k);
+    angle = (twsb_quarter_pi_lo[k] + angle) + twsb_quarter_pi_hi[k];
+    return ((by.bits >> 31) != 0u) ? -angle : angle;
+}
 
 const twsb_estimator_params_t twsb_estimator_default_params = {
     0.01F, /* dt */
@@ -53,7 +125,7 @@ void twsb_estimator_start(twsb_estimator_t *e, const twsb_sensors_t *s,
     e->held.phi_left = isfinite(s->phi_left) ? s->phi_left : 0.0F;
     e->held.phi_right = isfinite(s->phi_right) ? s->phi_right : 0.0F;
     s = &e->held;
-    const float pitch_start = atan2f(-s->accel_forward, s->accel_up);
+    const float pitch_start = twsb_atan2f(-s->accel_forward, s->accel_up);
     e->obs_x = twsb_madd(0.05F, pitch_start, twsb_madd(0.025F, s->phi_right, 0.025F*s->phi_left));
     e->obs_v = 0.0F;
     e->obs_pitch = pitch_start;

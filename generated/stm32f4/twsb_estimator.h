@@ -10,7 +10,8 @@
  * differences for the wheel rates): sensors in, the controller's measurement
  * out. The encoders turn with the body, so the wheel angles it gives are the
  * encoder angles plus the pitch estimate (and their rates plus the pitch rate). Printed from the program of twsbgen/estimator.py, as is its Python
- * reference twsb_estimator_ref.py. Needs <math.h> (atan2f) only.
+ * reference twsb_estimator_ref.py, to the bit (its atan2 is twsb_atan2f, float32 arithmetic
+ * only). Needs <math.h> (isfinite, NAN) only.
  */
 #ifndef TWSB_ESTIMATOR_H
 #define TWSB_ESTIMATOR_H

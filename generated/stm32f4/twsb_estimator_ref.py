@@ -5,8 +5,8 @@
 # Regenerate it with twsbgen emit-c (in the twsbgen tree: make regenerate).
 """The Python reference of twsb_estimator.c (observer filter), numpy float32.
 
-Printed from the same program as the C (same assignments, same expression trees); atan2 may
-differ from a C libm's atan2f by an ulp.
+Printed from the same program as the C (same assignments, same expression trees, the C's
+twsb_atan2f ported), so the same bits as the C.
 
     e = Estimator(); e.start(sensors); measurement = e.step(sensors)
 
@@ -56,6 +56,40 @@ def madd(x, y, z):
     return fmaf(x, y, z)
 
 
+# k pi/4 for k = 0..4 as a float and its remainder (the C's twsb_quarter_pi_hi / _lo)
+_QUARTER_PI_HI = tuple(f32(v) for v in (0.0, 0.785398185, 1.57079637, 2.3561945, 3.14159274))
+_QUARTER_PI_LO = tuple(f32(v) for v in (0.0, -2.18556941e-08, -4.37113883e-08, -5.96244032e-09,
+                                         -8.74227766e-08))
+
+
+def twsb_atan2f(y, x):
+    """atan2(y, x) in float32, as the C's twsb_atan2f."""
+    y, x = f32(y), f32(x)
+    if np.isnan(y) or np.isnan(x):
+        return f32(np.nan)
+    a, b = abs(y), abs(x)
+    if np.isinf(a) and np.isinf(b):
+        a = b = f32(1.0)
+    swap = abs(y) > abs(x)
+    n, d = (b, a) if swap else (a, b)
+    u = f32(0.0) if d == 0 else n / d
+    k = 0
+    if u > f32(0.414213568):
+        if d >= f32(8.50705917e37):
+            n, d = n * f32(0.5), d * f32(0.5)
+        u, k = (n - d) / (n + d), 1
+    z = u * u
+    q = madd(madd(madd(f32(0.0805374458), z, f32(-0.138776854)), z, f32(0.199777111)), z,
+             f32(-0.333329499))
+    angle = madd(u * z, q, u)
+    negative_x = bool(np.signbit(x))
+    if swap != negative_x:
+        angle = -angle
+    k = (2 + k if negative_x else 2 - k) if swap else (4 - k if negative_x else k)
+    angle = (_QUARTER_PI_LO[k] + angle) + _QUARTER_PI_HI[k]
+    return -angle if np.signbit(y) else angle
+
+
 class Estimator:
     """twsb_estimator_t with twsb_estimator_start (start) and twsb_estimator_step (step)."""
 
@@ -69,7 +103,7 @@ class Estimator:
         s = {k: v if np.isfinite(v) else f32(0.0) for k, v in s.items()}
         self.held = s
         p, e = self.params, self.state
-        pitch_start = np.arctan2(-s["accel_forward"], s["accel_up"])
+        pitch_start = twsb_atan2f(-s["accel_forward"], s["accel_up"])
         e["obs_x"] = f32(madd(f32(0.05), pitch_start, madd(f32(0.025), s["phi_right"], f32(0.025)*s["phi_left"])))
         e["obs_v"] = f32(f32(0.0))
         e["obs_pitch"] = f32(pitch_start)

@@ -26,7 +26,7 @@ from ..errors import TwsbError
 from ..reports.folders import header_lines
 from ..laws import LAWS
 from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
-from . import fastpow, fastsincos
+from . import fastatan2, fastpow, fastsincos
 from .ir import Program, build_program
 from .printers import EmitError, Float32PythonPrinter, c_float_literal, drop_unread
 from . import targets
@@ -400,6 +400,23 @@ def fast_sincos_source() -> str:
     return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
             + _render("c", "c/fast_sincos.c.j2",
                       {"fast_sincos_bound": fastsincos.BOUND_TEXT}, ""))
+
+
+def fast_atan2_reference():
+    """The Python references' twsb_atan2f (templates/python/fast_atan2.py.j2), run in a module
+    of its own: its namespace (for the tests that hold it to the C's bits)."""
+    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
+              + "\n" + _render("python", "python/fast_atan2.py.j2", {}, ""))
+    module = types.ModuleType("twsb_fast_atan2_ref")
+    exec(compile(source, "twsb_fast_atan2_ref.py", "exec"), module.__dict__)
+    return module
+
+
+def fast_atan2_source() -> str:
+    """The C text of twsb_atan2f, as the estimator and the safety logic include it (needs
+    <math.h> and <stdint.h>)."""
+    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
+            + _render("c", "c/fast_atan2.c.j2", {"fast_atan2_bound": fastatan2.BOUND_TEXT}, ""))
 
 
 def _output_unit(spec):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 from ... import estimator as est
+from ...codegen import fastatan2
 from ...codegen.printers import Float32CPrinter, c_float_literal, drop_unread, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
 from .chip import ALTERNATE, APB1, APB2, BREAK_IRQ, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
@@ -137,7 +138,7 @@ def estimator_context(board: Description, period: float, spec=None) -> dict:
               for s, v in program.parameters]
     return {"kind": program.kind, "c": c, "py": py, "params": params,
             "state": [s.name for s in program.state], "sensors": list(est.SENSORS),
-            "outputs": list(est.OUTPUTS)}
+            "outputs": list(est.OUTPUTS), "atan2_bound": fastatan2.BOUND_TEXT}
 
 
 def trajectory_context(board: Description) -> dict:
