@@ -608,3 +608,36 @@ def test_makefile_hooks_and_cmake_project_build(tmp_path):
     subprocess.run(["cmake", "-S", str(folder), "-B", str(build)], check=True, capture_output=True)
     subprocess.run(["cmake", "--build", str(build)], check=True, capture_output=True)
     assert (build / "twsb_firmware.elf").exists()
+
+
+@pytest.mark.slow
+def test_duty_map_takes_the_back_emf_on_the_wheel_rate_relative_to_the_body(tmp_path):
+    """A torque command's duty, V = tau Ra / kt + ke (wheel rate - pitch rate), over the
+    supply: the motor turns with the body (the estimate's wheel rate is absolute). Checked on
+    the host replay's printed rows (%.9g round-trips a float32) in float32, as twsb_app.c
+    computes it (-ffp-contract=off)."""
+    for tool in ("make", "gcc"):
+        require_tool(tool)
+    spec, controller = load_robot(EXAMPLES / "paper_sim.toml"), load_controller(EXAMPLES / "anpd_gains.toml")
+    files = generate_c(spec, controller, F4)
+    folder = write_files(files, tmp_path / "fw")
+    run = tmp_path / "run"
+    run.mkdir()
+    # held still and upright for 1.2 s (calibration, arming; noisy, or the IMU reads stuck),
+    # then the swinging log
+    still = int(round(1.2 / controller.period))
+    noise = np.random.default_rng(2).normal(0, [0.02, 0.02, 0.002, 0, 0], (still, 5))
+    rest = (np.float32([0.0, 9.81, 0.0, 0.0, 0.0]) + noise).astype(np.float32)
+    np.savetxt(run / "sensors.txt", np.vstack([rest, _sensor_log(1500)]), fmt="%.9g")
+    run_command(["make", "-s", "-C", str(folder), "replay-host"])
+    _, rows, _ = _parse(run_command(["make", "-s", "-C", str(folder), "run-replay-host",
+                                     f"REPLAY_DIR={run}"]).stdout)
+    board = F4.default_description()
+    tm, f = board.torque_model, np.float32
+    on = rows[:, 5] != 0
+    assert on.sum() > 50 and np.abs(rows[on, 8]).max() > 0.01        # armed, the body turning
+    for torque, duty, rate in ((3, 5, 9), (4, 6, 10)):
+        volts = (rows[on, torque].astype(f) * (f(tm["resistance"]) / f(tm["torque_constant"]))
+                 + f(tm["back_emf_constant"]) * (rows[on, rate].astype(f) - rows[on, 8].astype(f)))
+        want = np.clip(volts / f(board.supply_voltage), f(-1), f(1))
+        assert np.array_equal(rows[on, duty].astype(f), want)

@@ -73,10 +73,12 @@ static void twsb_rearm(twsb_app_t *a)
 /* Command -> duty in [-1, 1] per wheel, from the robot's motor model. */
 void twsb_duty(const twsb_command_t *cmd, const twsb_measurement_t *m, float duty[2])
 {
-    /* Torque (N m) -> voltage: V = tau Ra / kt + ke omega (DC motor, steady current). */
+    /* Torque (N m) -> voltage: V = tau Ra / kt + ke omega (DC motor, steady current). The
+     * motor sits between the body and the wheel, so its back-EMF is on the wheel's rate
+     * relative to the body: the measurement's absolute wheel rate less the pitch rate. */
     float volts[2];
-    volts[0] = cmd->torque_left * (4.0F / 0.35F) + 0.35F * m->phi_left_dot;
-    volts[1] = cmd->torque_right * (4.0F / 0.35F) + 0.35F * m->phi_right_dot;
+    volts[0] = cmd->torque_left * (4.0F / 0.35F) + 0.35F * (m->phi_left_dot - m->pitch_rate);
+    volts[1] = cmd->torque_right * (4.0F / 0.35F) + 0.35F * (m->phi_right_dot - m->pitch_rate);
     int i;
     for (i = 0; i < 2; i++) {
         float d = volts[i] / 12.0F;
