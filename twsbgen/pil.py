@@ -115,7 +115,8 @@ class QemuFirmware:
         row = dict(zip(RECORD, fields))
         # %.9g identifies a float32 but is not it: round back to float32.
         out = {k: float(np.float32(row[k])) for k in ("torque_left", "torque_right", "pitch", "pitch_rate",
-                                           "phi_left_dot", "phi_right_dot", "position")}
+                                           "phi_left_dot", "phi_right_dot", "position",
+                                           "duty_left", "duty_right")}
         out.update(status=int(row["status"]), safe=int(row["safe"]), cycles=int(row["cycles"]),
                    tick=int(row["tick"]), stage=int(row["stage"]))
         out["motors"] = out["safe"] == 0 and out["stage"] >= sil.STAGE_ARMED
@@ -184,12 +185,14 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
 
 
 def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None,
-            timeout=120.0, pulse="printed", faults=()) -> PilRun:
+            timeout=120.0, pulse="printed", faults=(), motor=False) -> PilRun:
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
     temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario);
     ``faults``: sil.Fault records injected into the sensor samples and the peripheral model's
-    events (sil.FaultySensors; the firmware's I/O layer acts the events out), in both runs."""
+    events (sil.FaultySensors; the firmware's I/O layer acts the events out), in both runs;
+    ``motor``: the board file's bridge and motors between the duty and the plant in both
+    (sil.motor_model: the firmware's own duties in PIL, the duty map's reference in SIL)."""
     from . import boards
     recipe = boards.get(board.family).pil
     if recipe is None:
@@ -198,12 +201,14 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     files = sil.firmware_files(model, controller, board, loop.law)
     scenario = sil.board_scenario(board, case, duration, pulse, controller.period)
     go, hold = board.start_on == "command", sil.hold_limit(board)
+    drive = sil.motor_model(board, controller, model.spec) if motor else None
 
     def sensors():
         return sil.FaultySensors(sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
                                                  tuple(model.spec.slots), seed=seed), faults)
     reference = sil.closed_loop_through_sensors(
-        loop, sensors(), sil.FirmwareReference(files, board, controller), scenario, go, hold)
+        loop, sensors(), sil.FirmwareReference(files, board, controller), scenario, go, hold,
+        motor=drive)
     with tempfile.TemporaryDirectory(prefix="twsb_pil_") as tmp:
         root = Path(work) if work is not None else Path(tmp)
         folder = root / "firmware"
@@ -214,7 +219,7 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
         note("built the firmware; running it in the emulator")
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
-                                                   desc="pil")
+                                                   desc="pil", motor=drive)
     pitch, position = compare(emulated, reference)
     command = replay_commands(files, board, controller, emulated)
     overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None

@@ -34,7 +34,9 @@ class PilOptions:
         "gravity_23deg": the gravity torque at 23 deg); duration: simulated time (s) of the
         scenario, after the start sequence (the robot held still and upright until armed);
     seed: the seed of the sensor noise; timeout: seconds to wait for the emulated firmware's
-        answer to one sample; faults: twsbgen.sil.Fault records to inject (sil.parse_fault).
+        answer to one sample; faults: twsbgen.sil.Fault records to inject (sil.parse_fault);
+    motor: the board file's H-bridge and DC motors between the firmware's duty and the plant
+        (twsbgen.sil.MotorModel), in both runs; else the command drives the plant directly.
     TwsbError (one line) on another case.
     """
     case: str = "1"
@@ -43,6 +45,7 @@ class PilOptions:
     seed: int = 0
     timeout: float = 120.0
     faults: tuple = ()
+    motor: bool = False
 
     def __post_init__(self):
         if self.case not in ("1", "2"):
@@ -106,7 +109,7 @@ def pil(robot: RobotSpec | Model, controller: ControllerSpec, family: Board, boa
                                                   controller.period), 1, "--duration")
     run = run_pil(model_of(robot), controller, board, case=options.case,
                   duration=options.duration, seed=options.seed, timeout=options.timeout,
-                  pulse=options.pulse, faults=options.faults)
+                  pulse=options.pulse, faults=options.faults, motor=options.motor)
     result = PilResult(spec, controller, board, options, run,
                        bool(run.max_command_difference <= COMMAND_TOLERANCE),
                        None if out is None else Path(out))

@@ -4,7 +4,7 @@ A :class:`Board` is a family of boards (stm32f4, qemu, simavr, host, ...): its n
 summary (the CLI's --board help), the templates it renders beside the controller, the template
 context it computes, the board file it reads (its *description*: what a board TOML file loads into,
 one type per family) and its cross-checks against the robot and controller, a build hint, and
-the hooks SIL and PIL use (``pil``). codegen.render renders whatever a Board lists; sil.py and
+the hooks SIL and PIL use (``pil``). codegen.render renders whatever a Board lists; twsbgen.sil and
 pil.py ask the family of a description (``description.family``) instead of naming one.
 Importing this module costs nothing (no SymPy, CasADi or Jinja): the registry imports every
 family at the CLI's --help, so a family imports its heavy parts inside its methods.
@@ -81,6 +81,11 @@ class Board:
         """The template variables of this family for ``controller`` on ``spec`` (and the
         ``description`` from description()); checks them against each other first."""
         return {}
+
+    def pwm_top(self, description) -> int | None:
+        """The motor PWM period's counts (a duty is applied in steps of 1/top; twsbgen.sil's
+        motor model), None where the family does not say (taken as continuous)."""
+        return None
 
     def inputs(self, description) -> list:
         """(file name, digest) of the board's own input files, for the generated headers."""

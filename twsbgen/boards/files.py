@@ -65,6 +65,14 @@ def positive(value, path, key):
     return v
 
 
+def non_negative(value, path, key):
+    """``value`` as a number >= 0."""
+    v = number(value, path, key)
+    if v < 0:
+        raise SpecError(path, key, f"{v} must not be negative")
+    return v
+
+
 def one_of(value, choices, path, key):
     if value not in choices:
         raise SpecError(path, key, f"{value!r} is not one of {', '.join(map(str, choices))}")

@@ -35,9 +35,15 @@ __all__ = ["pil"]
                    "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), encoder-stuck, overrun (once), "
                    "rearm (the UART's ARM command, once), go (its GO command, once); T from "
                    "power-on. docs/board.md has the firmware's response.")
+@click.option("--motor", is_flag=True, default=False,
+              help="Put the board file's H-bridge and DC motors between the duty and the plant "
+                   "(PWM steps, motors.deadband, the supply's limit and motors.supply_resistance, "
+                   "the back-EMF on the wheel's rate relative to the body), in both runs; "
+                   "without it the command drives the plant directly. docs/board.md, 'The motor "
+                   "in the loop'.")
 @out_option("Output folder for pil.csv and pil.json (default: print only).")
 def pil(robot, controller, board_family, board_file, case, pulse, duration, seed, timeout, faults,
-        out):
+        motor, out):
     """Run the emulated firmware (the board family's emulator) against the CasADi plant.
 
     \b
@@ -61,7 +67,7 @@ def pil(robot, controller, board_family, board_file, case, pulse, duration, seed
     board = family.description(board_file)
     for line in family.warnings(board):
         click.echo(f"twsbgen: warning: {line}", err=True)
-    result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout, injected),
+    result = run(spec, ctrl, family, board, PilOptions(case, pulse, duration, seed, timeout, injected, motor),
                  out)
     for line in summary_lines(result):
         click.echo(line)

@@ -42,21 +42,53 @@ def pil_summary(result) -> dict:
         "board_status": run.board_status,
         "faults": [{"kind": f.kind, "start": f.start, "end": f.end, "value": f.value}
                    for f in options.faults],
+        "motor": _motor(result),
     }
+
+
+def _motor(result):
+    """The motor model in the loop as a dict (twsbgen.sil.MotorModel's fields), None without."""
+    if not result.options.motor:
+        return None
+    from dataclasses import asdict
+    from ..sil import motor_model
+    return asdict(motor_model(result.board, result.controller, result.spec))
+
+
+def _motor_line(result):
+    motor = _motor(result)
+    if motor is None:
+        return "  motor: not modelled (the command drives the plant; --motor puts the bridge and motors in)"
+    from .. import boards
+    tm = boards.get(result.board.family).default_description().torque_model
+    line = (f"  motor in the loop ({motor['command']} command): supply {motor['supply_voltage']:g} V, "
+            f"kt {motor['torque_constant']:g} N m/A, ke {motor['back_emf_constant']:g} V s/rad, "
+            f"Ra {motor['resistance']:g} ohm, "
+            + (f"{motor['pwm_top']} PWM steps" if motor["pwm_top"] else "continuous duty")
+            + f", deadband {motor['deadband']:g} V, supply resistance {motor['supply_resistance']:g} ohm")
+    if motor["command"] == "torque" and all(
+            motor[k] == tm[k] for k in ("torque_constant", "back_emf_constant", "resistance")):
+        line += " (kt, ke, Ra are the board defaults, placeholders: put your motor's in [motors])"
+    return line
 
 
 def pil_csv(result) -> str:
     """pil.csv: per sample, t (s), x, x_ref (m), the PIL and SIL pitch and the firmware's pitch
     estimate (rad), both commands as applied (0 while safe), the safe bits, the step's
     instructions, the injected fault's event (twsbgen.sil.EVENT_*, 0 none) and the start
-    sequence's stage (twsbgen.sil.STAGE_*); t from power-on (the robot let go when armed)."""
+    sequence's stage (twsbgen.sil.STAGE_*); t from power-on (the robot let go when armed);
+    with --motor, the plant's input at each period's start (input_left, input_right: the motors'
+    torques in N m, or the bridge's voltages in V)."""
     r, s, cycles = result.run.pil, result.run.sil, result.run.pil.cycles
     n = min(len(r.t), len(s.t))
+    applied = r.applied
     rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions,"
-            "event,stage"]
+            "event,stage" + (",input_left,input_right" if applied is not None else "")]
     rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
              f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
-             f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])},{r.stage[i]}" for i in range(n)]
+             f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])},{r.stage[i]}"
+             + (f",{applied[i, 0]:.9g},{applied[i, 1]:.9g}" if applied is not None else "")
+             for i in range(n)]
     return "\n".join(rows) + "\n"
 
 
@@ -85,6 +117,7 @@ def summary_lines(result):
     yield ("  start: held still and upright from power-on, "
            + (f"calibrated and armed at {armed:.2f} s; the scenario's clock starts there"
               if armed is not None else "never armed: let go with the motors off"))
+    yield _motor_line(result)
     yield f"  PIL: {verdict(run.pil)}"
     yield f"  SIL: {verdict(run.sil)}"
     yield (f"  firmware commands against the references on the same samples: "

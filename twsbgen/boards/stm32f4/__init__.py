@@ -61,6 +61,10 @@ class Stm32f4(Board):
         from .context import firmware_context
         return firmware_context(description, spec, controller)
 
+    def pwm_top(self, description):
+        """ARR + 1 at the nominal clock (twsb_drivers.c computes it from the running one)."""
+        return description.clock.timer_clock_hz(description.pwm_timer) // description.pwm_hz
+
     def inputs(self, description):
         return [(Path(description.path).name, description.digest)]
 

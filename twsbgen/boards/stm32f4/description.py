@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
-from ..files import imu_axes, merged, one_of, positive, sign, whole
+from ..files import imu_axes, merged, non_negative, one_of, positive, sign, whole
 from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from .chip import (ALTERNATE, BREAK_IRQ, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS,
                    I2C_BUSES, PIN, PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
@@ -108,6 +108,8 @@ class Description:
     calibration: dict = field(default_factory=dict)   # time, timeout (s), gyro_motion (rad/s),
                                                       # accel_motion (m/s^2)
     start_on: str = "command"   # the move's clock starts on the UART's GO, or "time": when armed
+    deadband: float = 0.0            # V, SIL's and PIL's motor model (twsbgen.sil.MotorModel)
+    supply_resistance: float = 0.0   # ohm, likewise
     break_input: str | None = None   # the motor timer's BKIN pin: active, the hardware cuts the
     break_active: str = "low"        # outputs (an e-stop, a driver's fault line); its level
     family: str = FAMILY
@@ -138,6 +140,7 @@ DEFAULTS = {
     "motors": {
         "timer": "TIM1", "pwm_hz": 20_000, "h_bridge": "in1_in2", "supply_voltage": 12.0,
         "torque_constant": 0.35, "back_emf_constant": 0.35, "resistance": 4.0,
+        "deadband": 0.0, "supply_resistance": 0.0,
         "left": {"channel": 1, "pwm": "PE9", "direction": ["PE7", "PE8"], "sign": 1},
         "right": {"channel": 2, "pwm": "PE11", "direction": ["PE10", "PE12"], "sign": -1},
     },
@@ -319,7 +322,9 @@ def _description_from(data, path, digest) -> Description:
                     if k != "start_on"},
         calibration=calibration,
         start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"),
-        break_input=break_input, break_active=break_active)
+        break_input=break_input, break_active=break_active,
+        deadband=non_negative(mot["deadband"], path, "motors.deadband"),
+        supply_resistance=non_negative(mot["supply_resistance"], path, "motors.supply_resistance"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")

@@ -1,0 +1,277 @@
+"""twsb_app_step in Python (FirmwareReference): the generated float32 references of the
+estimator and the controller, the board's reference trajectory, and twsb_safety.c's checks
+and start sequence (SafetyReference), as the firmware runs them."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+
+from ..trajectory import jerk_limited_knots
+from .sensors import (EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM,
+                      SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAMPLE, SENSOR_IMU,
+                      STAGE_ARMED, STAGE_CALIBRATED, STAGE_CALIBRATING, STAGE_MOVING)
+
+__all__ = ["FirmwareReference", "SafetyReference", "load_module", "header_defines"]
+
+
+def load_module(source: str, name: str, split_madd: bool = False) -> types.ModuleType:
+    """A generated Python reference (its text) as a module; ``split_madd``: with the AVR's madd."""
+    module = types.ModuleType(name)
+    exec(compile(source, f"{name}.py", "exec"), module.__dict__)
+    if split_madd:
+        module.SPLIT_MADD = True
+    return module
+
+
+def header_defines(text: str) -> dict:
+    """{name: number} of a generated header's ``#define TWSB_X value`` lines (1u, 0.1F, ...)."""
+    out = {}
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0] == "#define" and parts[1].startswith("TWSB_"):
+            value = parts[2].rstrip("uUfF")
+            try:
+                out[parts[1]] = np.float32(value) if parts[2][-1] in "fF" else int(value, 0)
+            except ValueError:
+                pass
+    return out
+
+
+class SafetyReference:
+    """twsb_safety.c in Python (float32), its numbers read from the generated twsb_safety.h: the
+    IMU checks with the last good sample held, the start sequence (the gyro bias averaged while
+    still, arming once held at the trim, the move's start on GO), the accelerometer's bound on the
+    pitch and the fall check, the re-arm band (about the trim, TWSB_PITCH_TRIM_RAD)."""
+
+    def __init__(self, header: str, fall_limit, period):
+        d = header_defines(header)     # twsb_safety.h's, and twsb_controller.h's trim
+        self.max_missed, self.tilt_hold = d["TWSB_IMU_MAX_MISSED"], d["TWSB_TILT_HOLD"]
+        self.band, self.hold = d["TWSB_REARM_BAND"], d["TWSB_REARM_HOLD"]
+        self.accel_end, self.gyro_end = d["TWSB_ACCEL_SATURATED"], d["TWSB_GYRO_SATURATED"]
+        self.gravity = d["TWSB_GRAVITY"]
+        self.cal_samples, self.cal_timeout = d["TWSB_CAL_SAMPLES"], d["TWSB_CAL_TIMEOUT"]
+        self.gyro_motion, self.accel_motion = d["TWSB_CAL_GYRO_MOTION"], d["TWSB_CAL_ACCEL_MOTION"]
+        self.arm_band, self.arm_hold = d["TWSB_ARM_BAND"], d["TWSB_ARM_HOLD"]
+        self.trim = d["TWSB_PITCH_TRIM_RAD"]      # the bands' centre
+        self.start_on_command = bool(d["TWSB_START_ON_COMMAND"])
+        self.fall_limit, self.period = fall_limit, np.float32(period)
+        self.last_raw = (np.float32(np.nan),) * 3
+        self.missed = self.tilt_beyond = self.upright = 0
+        self.tilt = self.lean = self.tilt_bound = np.float32(0.0)
+        self.rearm_pending = self.go_pending = False
+        self.stage = STAGE_CALIBRATING
+        self.cal_count = self.cal_periods = self.cal_restarts = self.armed_for = self.move_start = 0
+        self.cal_sum = self.gyro_bias = np.float32(0.0)
+        self.cal_min, self.cal_max = [np.float32(0.0)] * 3, [np.float32(0.0)] * 3
+
+    def _calibrate(self, imu, bad):
+        """twsb_calibrate: one sample of the window; a move or a bad sample starts it again."""
+        if bad:
+            self.cal_count = 0
+            return
+        v, moved = list(imu), False
+        if self.cal_count > 0:
+            self.cal_min = [a if a < b else b for a, b in zip(v, self.cal_min)]
+            self.cal_max = [a if a > b else b for a, b in zip(v, self.cal_max)]
+            spread = [np.float32(hi - lo) for hi, lo in zip(self.cal_max, self.cal_min)]
+            if (spread[0] > self.accel_motion or spread[1] > self.accel_motion
+                    or spread[2] > self.gyro_motion):
+                moved = True
+                self.cal_restarts += 1
+        if self.cal_count == 0 or moved:
+            self.cal_min, self.cal_max = list(v), list(v)
+            self.cal_count, self.cal_sum = 0, np.float32(0.0)
+        self.cal_sum = np.float32(self.cal_sum + v[2])
+        self.cal_count += 1
+        if self.cal_count == self.cal_samples:
+            self.gyro_bias = np.float32(self.cal_sum / np.float32(self.cal_samples))
+            self.stage = STAGE_CALIBRATED
+
+    def _bad(self, imu, event):
+        if event in (EVENT_NACK, EVENT_HANG):
+            return True
+        if not all(np.isfinite(v) for v in imu):
+            return True
+        af, au, g = imu
+        return (abs(af) >= self.accel_end or abs(au) >= self.accel_end or abs(g) >= self.gyro_end
+                or (af == 0 and au == 0 and g == 0) or imu == self.last_raw)
+
+    def sensors(self, raw: dict, used: dict) -> int:
+        """twsb_safety_sensors: updates ``used`` in place, returns the bits to latch."""
+        event = raw.get("event", 0)
+        if event == EVENT_REARM:
+            self.rearm_pending = True
+        if event == EVENT_GO:
+            self.go_pending = True
+        imu = tuple(np.float32(raw[k]) for k in SENSOR_IMU)
+        safe = 0
+        bad = self._bad(imu, event)
+        if self.stage == STAGE_CALIBRATING:
+            if self.cal_periods >= self.cal_timeout:
+                safe |= SAFE_CALIBRATION
+            else:
+                self.cal_periods += 1
+                self._calibrate(imu, bad)
+        if bad:
+            self.missed += 1
+            if self.missed > self.max_missed:
+                safe |= SAFE_SENSOR
+        else:
+            used.update(zip(SENSOR_IMU, imu))
+            used["gyro_pitch"] = np.float32(imu[2] - self.gyro_bias)
+            self.missed = 0
+        if event not in (EVENT_NACK, EVENT_HANG):
+            self.last_raw = imu
+        used["phi_left"], used["phi_right"] = np.float32(raw["phi_left"]), np.float32(raw["phi_right"])
+        af, au = np.float32(used["accel_forward"]), np.float32(used["accel_up"])
+        norm = np.sqrt(af * af + au * au)
+        self.lean = np.arccos(self.gravity / norm) if norm > self.gravity else np.float32(0.0)
+        self.tilt = np.arctan2(-af, au)
+        self.tilt_bound = np.abs(np.abs(self.tilt) - self.lean)
+        return safe
+
+    def outputs(self, m: dict, status: int) -> int:
+        """twsb_safety_outputs: the fall checks and the re-arm band."""
+        safe = 0
+        self.tilt_beyond = self.tilt_beyond + 1 if self.tilt_bound > self.fall_limit else 0
+        pitch = np.float32(m["pitch"])
+        if self.stage >= STAGE_ARMED and (status & 2 or abs(pitch) > self.fall_limit
+                                          or self.tilt_beyond >= self.tilt_hold):
+            safe |= SAFE_FALL
+        if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
+            safe |= SAFE_SENSOR
+        near = abs(self.tilt - self.trim) < self.band and abs(pitch - self.trim) < self.band
+        if self.missed == 0 and near:
+            self.upright = min(self.upright + 1, self.hold)
+        else:
+            self.upright = 0
+        return safe
+
+    def rearm(self) -> bool:
+        pending, self.rearm_pending = self.rearm_pending, False
+        return pending and self.upright >= self.hold
+
+    def sequence(self, m: dict, safe: int, tick: int) -> bool:
+        """twsb_safety_sequence: arming (True in the period it happens), the move's start."""
+        go, self.go_pending = self.go_pending, False
+        armed = False
+        if self.stage == STAGE_CALIBRATED:
+            if (self.missed == 0 and abs(self.tilt - self.trim) < self.arm_band
+                    and abs(np.float32(m["pitch"]) - self.trim) < self.arm_band):
+                self.armed_for += 1
+            else:
+                self.armed_for = 0
+            if self.armed_for >= self.arm_hold:
+                self.stage = STAGE_ARMED if self.start_on_command else STAGE_MOVING
+                self.move_start, armed = tick, True
+        elif self.stage == STAGE_ARMED and go and safe == 0:
+            self.stage, self.move_start = STAGE_MOVING, tick
+        return armed
+
+    def rearmed(self):
+        """twsb_safety_rearmed: a calibration that timed out starts again."""
+        if self.stage == STAGE_CALIBRATING:
+            self.cal_periods = self.cal_count = 0
+
+    def move_time(self, tick: int):
+        """twsb_safety_move_time: s on the move's clock, float32."""
+        if self.stage != STAGE_MOVING:
+            return np.float32(0.0)
+        return np.float32(tick - self.move_start) * self.period
+
+
+class FirmwareReference:
+    """twsb_app_step in Python: estimator and controller from their generated float32 references,
+    the reference trajectory of the board file, the safe state latched as twsb_app.c latches it
+    (:class:`SafetyReference`: twsb_safety.c), the PIL peripheral model's events included.
+
+    step(sensors) -> dict(torque_left, torque_right, status, safe, pitch, pitch_rate, ...): the
+    command the motors get is zero while ``safe`` is set."""
+
+    def __init__(self, files: dict, board, controller):
+        self.files = files
+        split = bool(getattr(board, "split_madd", False))     # the target's multiply-add
+        self.estimator_module, self.controller_module = (load_module(
+            files[f"{n}.py"], n, split) for n in ("twsb_estimator_ref", "twsb_controller_ref"))
+        self.board, self.period = board, controller.period
+        self.fall_limit = np.float32(board.fall_limit if board.fall_limit is not None
+                                     else controller.fall_limit)
+        self.max_overruns = board.max_overruns
+        self.overrun_nests = bool(getattr(board, "overrun_nests", False))  # a nesting interrupt
+        self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
+        self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
+        self.safety = SafetyReference(files["twsb_safety.h"] + files["twsb_controller.h"],
+                                      self.fall_limit, controller.period)
+        self.estimator = self.estimator_module.Estimator()
+        self.controller = self.controller_module.Controller()
+
+    def reference(self, t):
+        """twsb_trajectory_sample(t) in float32: the same knots, and the segment polynomial
+        printed by the float32 Python printer from the expressions the C is printed from."""
+        if not hasattr(self, "_segment"):
+            from ..codegen.printers import Float32PythonPrinter
+            from ..trajectory import segment_polynomials
+            tr = self.board.trajectory
+            self._knots = [tuple(np.float32(v) for v in k) for k in jerk_limited_knots(
+                tr["distance"], tr["v_max"], tr["a_max"], tr["j_max"], tr["start"])]
+            self._end = np.float32(tr["distance"])
+            segment = segment_polynomials()
+            names = {x: x.name for e in segment.values() for x in e.free_symbols}
+            printer = Float32PythonPrinter(names)
+            self._segment = {k: compile(printer.expression(e), k, "eval")
+                             for k, e in segment.items()}
+        zero = np.float32(0.0)
+        t = np.float32(t)
+        if t < self._knots[0][0]:
+            return {"position": zero, "velocity": zero, "acceleration": zero}
+        i = 0
+        while i + 1 < len(self._knots) and t >= self._knots[i + 1][0]:
+            i += 1
+        if i + 1 == len(self._knots):
+            return {"position": self._end, "velocity": zero, "acceleration": zero}
+        t0, p0, v0, a0, j = self._knots[i]
+        env = {"f32": np.float32, "madd": self.controller_module.madd, "s": np.float32(t - t0), "p0": p0, "v0": v0, "a0": a0, "j": j}
+        return {k: eval(code, env) for k, code in self._segment.items()}
+
+    def step(self, sensors):
+        late = sensors.get("event", 0) == EVENT_OVERRUN
+        # twsb_app_overrun: after the last step returned, or nested in this late one
+        if self.overrun_pending or (late and self.overrun_nests):
+            self.overrun_pending = False
+            self.overruns += 1
+            if self.overruns > self.max_overruns:
+                self.safe |= SAFE_OVERRUN
+        calibrating = self.safety.stage == STAGE_CALIBRATING
+        self.safe |= self.safety.sensors(sensors, self.used)
+        if self.tick == 0 or (calibrating and self.safety.stage != STAGE_CALIBRATING):
+            self.estimator.start(self.used)      # and again from the first corrected sample
+        if self.safety.rearm() and self.safe:
+            self.safe, self.overruns = 0, 0
+            self.safety.rearmed()
+            self.controller = self.controller_module.Controller()
+            self.estimator.start(self.used)
+        m = self.estimator.step(self.used)
+        if self.safety.sequence(m, self.safe, self.tick):
+            self.controller = self.controller_module.Controller()    # armed: a fresh start
+        ref = self.reference(self.safety.move_time(self.tick))
+        cmd = self.controller.step(m, ref)
+        self.safe |= self.safety.outputs(m, int(cmd["status"]))
+        if late and not self.overrun_nests:
+            self.overrun_pending = True
+        self.tick += 1
+        stage = self.safety.stage
+        if "command" in self.estimator.state:     # the observer's input: twsb_app.c's line
+            on = self.safe == 0 and stage >= STAGE_ARMED
+            self.estimator.state["command"] = (np.float32(cmd["torque_left"]) + np.float32(cmd["torque_right"])
+                                               if on else np.float32(0.0))
+        return {"torque_left": float(cmd["torque_left"]), "torque_right": float(cmd["torque_right"]),
+                "status": int(cmd["status"]), "safe": self.safe, "stage": stage,
+                "motors": self.safe == 0 and stage >= STAGE_ARMED, "pitch": float(m["pitch"]),
+                "pitch_rate": float(m["pitch_rate"]), "phi_left_dot": float(m["phi_left_dot"]),
+                "phi_right_dot": float(m["phi_right_dot"]), "position": float(ref["position"]),
+                "cycles": None}
+
+    def close(self):
+        pass
