@@ -186,3 +186,17 @@ def test_pil_with_the_motors_follows_sil(paper, tmp_path, run_cli):
     assert "placeholders" in stdout
     header = (out / "pil.csv").read_text().splitlines()[0]
     assert header.endswith(",input_left,input_right")
+
+
+def test_the_arduino_family_steps_the_duty_as_its_driver_and_reads_the_motor_losses(tmp_path):
+    arduino = boards.get("arduino-uno")
+    spec, ctrl = load_robot(EXAMPLES / "hobby_12v.toml"), load_controller(EXAMPLES / "hobby_12v_gains.toml")
+    board = arduino.load(EXAMPLES / "board_arduino_uno.toml")
+    model = sil.motor_model(board, ctrl, spec)
+    assert model.pwm_top == 255 and model.command == "voltage"
+    # twsb_motors_write: ocr = (uint8_t)(|d| 255 + 0.5)
+    np.testing.assert_array_equal(model.applied([0.5, -1.0])[:2], [128 / 255, -1.0])
+    path = tmp_path / "uno.toml"
+    path.write_text((EXAMPLES / "board_arduino_uno.toml").read_text().replace(
+        "deadband = 0.0", "deadband = 0.7", 1))
+    assert sil.motor_model(arduino.load(path), ctrl, spec).deadband == 0.7

@@ -71,6 +71,11 @@ class Arduino(Board):
         from .context import firmware_context
         return firmware_context(description, spec, controller)
 
+    def pwm_top(self, description):
+        """255: twsb_motors_write's OCR2x steps (phase-correct PWM applies OCR / 255; fast PWM
+        (OCR + 1) / 256, within a step of it)."""
+        return 255
+
     def inputs(self, description):
         return [(Path(description.path).name, description.digest)]
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
-from ..files import imu_axes, merged, one_of, positive, sign, whole
+from ..files import imu_axes, merged, non_negative, one_of, positive, sign, whole
 from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from . import chip
 
@@ -116,6 +116,8 @@ class Description:
     calibration: dict = field(default_factory=dict)
     start_on: str = "command"
     warnings: tuple = ()
+    deadband: float = 0.0            # V, SIL's and PIL's motor model (twsbgen.sil.MotorModel)
+    supply_resistance: float = 0.0   # ohm, likewise
 
     # twsb_board.c's Timer1 compare interrupt is ISR_NOBLOCK: a compare during a late step
     # nests and counts the overrun in that step (sil.FirmwareReference mirrors it)
@@ -155,6 +157,7 @@ DEFAULTS = {
     "motors": {
         "bridge": "l298n", "pwm_hz": 31_372.5, "supply_voltage": 12.0,
         "torque_constant": 0.35, "back_emf_constant": 0.35, "resistance": 4.0,
+        "deadband": 0.0, "supply_resistance": 0.0,
         "left": {"in1": "D7", "in2": "D8", "pwm": "D3", "sign": 1},
         "right": {"in1": "D9", "in2": "D10", "pwm": "D11", "sign": -1},
     },
@@ -338,7 +341,9 @@ def _description_from(data, path, digest, family) -> Description:
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
-        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"))
+        start_on=one_of(d["trajectory"]["start_on"], START_ON, path, "trajectory.start_on"),
+        deadband=non_negative(mot["deadband"], path, "motors.deadband"),
+        supply_resistance=non_negative(mot["supply_resistance"], path, "motors.supply_resistance"))
     for k in ("v_max", "a_max", "j_max"):
         if board.trajectory[k] <= 0:
             raise SpecError(path, f"trajectory.{k}", "must be positive")
