@@ -573,6 +573,12 @@ def fast_pow_library(folder, exponents, cc="gcc", tables=True):
 
 # -- twsb_sincosf alone -------------------------------------------------------------------
 
+def ulps(got, exact):
+    """|got - exact| in units of the float32 spacing at |exact| (float64 arrays)."""
+    spacing = np.spacing(np.abs(exact).astype(np.float32)).astype(np.float64)
+    return np.abs(got.astype(np.float64) - exact) / spacing
+
+
 def fast_sincos_library(folder, cc="gcc", extra_flags=()):
     """twsb_sinf and twsb_cosf (the emitted C's) built on the host (with ``extra_flags``:
     SPLIT_MADD_FLAGS for the AVR's arithmetic); returns run(x) -> (sin, cos) float32 arrays."""

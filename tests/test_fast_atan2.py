@@ -24,11 +24,6 @@ SPECIALS = [(0.0, 1.0), (-0.0, 1.0), (0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0
             (NAN, NAN), (INF, NAN)]
 
 
-def ulps(got, exact):
-    spacing = np.spacing(np.abs(exact).astype(np.float32)).astype(np.float64)
-    return np.abs(got.astype(np.float64) - exact) / spacing
-
-
 @pytest.fixture(scope="module")
 def host_atan2(tmp_path_factory):
     require_tool("gcc")
@@ -63,13 +58,13 @@ def ratios(stride):
 def test_error_bound_holds_at_every_magnitude_and_angle(request, build):
     run = request.getfixturevalue(build)
     y, x = pairs(2_000_000)
-    error = ulps(run(y, x), np.arctan2(y.astype(np.float64), x.astype(np.float64)))
+    error = verify.ulps(run(y, x), np.arctan2(y.astype(np.float64), x.astype(np.float64)))
     assert error.max() <= fastatan2.MAX_ULP, (y[error.argmax()], x[error.argmax()], error.max())
     assert error.max() > 0.5                                    # an approximation, measured
     t = ratios(97)
     big = np.float32(3e38)
     for yy, xx in ((t, np.float32(1)), (np.float32(1), t), (-t, np.float32(-1)), (t * big, big)):
-        error = ulps(run(yy, xx), np.arctan2(np.float64(yy), np.float64(xx)))
+        error = verify.ulps(run(yy, xx), np.arctan2(np.float64(yy), np.float64(xx)))
         assert error.max() <= fastatan2.MAX_ULP, error.max()
 
 
@@ -78,7 +73,7 @@ def test_error_bound_holds_for_every_ratio(host_atan2, host_atan2_avr):
     """Every float32 ratio in [2^-30, 1], as fastatan2's comment reports (2.47 ulp)."""
     t = ratios(1)
     for run in (host_atan2, host_atan2_avr):
-        error = ulps(run(t, np.float32(1)), np.arctan2(np.float64(t), 1.0))
+        error = verify.ulps(run(t, np.float32(1)), np.arctan2(np.float64(t), 1.0))
         assert error.max() <= fastatan2.MAX_ULP, error.max()
 
 
@@ -90,7 +85,7 @@ def test_special_values_are_c99s(request, build):
     nan = np.isnan(want)
     assert np.all(np.isnan(got[nan]))
     assert np.array_equal(np.signbit(got[~nan]), np.signbit(want[~nan]))   # +-0 and +-pi
-    assert ulps(got[~nan], want[~nan]).max() <= fastatan2.MAX_ULP
+    assert verify.ulps(got[~nan], want[~nan]).max() <= fastatan2.MAX_ULP
 
 
 @pytest.mark.parametrize("split", [False, True])

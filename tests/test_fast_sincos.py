@@ -35,11 +35,6 @@ def host_sincos(tmp_path_factory):
     return verify.fast_sincos_library(tmp_path_factory.mktemp("fast_sincos"))
 
 
-def ulps(got, exact):
-    spacing = np.spacing(np.abs(exact).astype(np.float32)).astype(np.float64)
-    return np.abs(got.astype(np.float64) - exact) / spacing
-
-
 @pytest.fixture(scope="module")
 def host_sincos_avr(tmp_path_factory):
     """The AVR's arithmetic on the host (its polynomials' multiply-adds split)."""
@@ -60,7 +55,7 @@ def test_error_bound_holds_for_every_magnitude_on_the_host(request, build):
     sin_x, cos_x = request.getfixturevalue(build)(x)
     large = np.abs(x) >= fastsincos.SMALL
     for got, exact in ((sin_x, np.sin(x.astype(np.float64))), (cos_x, np.cos(x.astype(np.float64)))):
-        error = ulps(got, exact)
+        error = verify.ulps(got, exact)
         assert error.max() <= max_ulp, (x[error.argmax()], error.max())
         assert error[~large].max() <= small_ulp, error[~large].max()
         assert error[large].max() > 0.5 and error[~large].max() > 0.5   # an approximation
@@ -78,7 +73,7 @@ def test_the_avrs_polynomials_round_twice_and_its_reduction_once(host_sincos, ho
     finite = np.isfinite(SPECIALS)
     for got, f in zip(host_sincos_avr(SPECIALS), (np.sin, np.cos)):
         assert np.all(np.isnan(got[~finite]))
-        assert ulps(got[finite], f(SPECIALS[finite].astype(np.float64))).max() <= \
+        assert verify.ulps(got[finite], f(SPECIALS[finite].astype(np.float64))).max() <= \
             fastsincos.AVR_MAX_ULP
 
 
@@ -88,8 +83,8 @@ def test_special_arguments(host_sincos):
     assert np.all(np.isnan(sin_x[~finite])) and np.all(np.isnan(cos_x[~finite]))
     exact_sin, exact_cos = np.sin(SPECIALS[finite].astype(np.float64)), np.cos(
         SPECIALS[finite].astype(np.float64))
-    assert ulps(sin_x[finite], exact_sin).max() <= fastsincos.MAX_ULP
-    assert ulps(cos_x[finite], exact_cos).max() <= fastsincos.MAX_ULP
+    assert verify.ulps(sin_x[finite], exact_sin).max() <= fastsincos.MAX_ULP
+    assert verify.ulps(cos_x[finite], exact_cos).max() <= fastsincos.MAX_ULP
     # sin keeps the sign of a zero and is x itself for tiny x; cos is 1 there
     assert np.array_equal(sin_x[:4].view(np.uint32), SPECIALS[:4].view(np.uint32))
     assert np.all(cos_x[:5] == 1.0)

@@ -364,59 +364,59 @@ def _fast_pow_context(exponents, python=False) -> dict:
             "pow_tables": tables, "pow_layout": layout}
 
 
+def _fast_source(name, context) -> str:
+    """The C text of templates/c/``name``.c.j2 after the multiply-adds and the float bits it
+    uses (needs <math.h> and <stdint.h>)."""
+    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
+            + _render("c", f"c/{name}.c.j2", context, ""))
+
+
+def _fast_reference(name, context) -> types.ModuleType:
+    """templates/python/``name``.py.j2 after the multiply-adds, run in a module of its own: its
+    namespace (for the tests that hold it to the C's bits)."""
+    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
+              + "\n" + _render("python", f"python/{name}.py.j2", context, ""))
+    module = types.ModuleType(f"twsb_{name}_ref")
+    exec(compile(source, f"twsb_{name}_ref.py", "exec"), module.__dict__)
+    return module
+
+
 def fast_pow_source(exponents=()) -> str:
     """The C text of twsb_powf and its helpers, as the controller includes it, with tables for
     the float32 ``exponents`` (for tests and benchmarks that call it alone; it needs <math.h>
     and <stdint.h>)."""
-    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
-            + _render("c", "c/fast_pow.c.j2", _fast_pow_context(exponents), ""))
+    return _fast_source("fast_pow", _fast_pow_context(exponents))
 
 
 def fast_pow_reference(exponents=()):
     """The Python references' twsb_powf (templates/python/fast_pow.py.j2) with tables for the
     float32 ``exponents``, run in a module of its own: its namespace (for the tests that hold
     it to the C's bits)."""
-    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
-              + "\n" + _render("python", "python/fast_pow.py.j2",
-                                _fast_pow_context(exponents, python=True), ""))
-    module = types.ModuleType("twsb_fast_pow_ref")
-    exec(compile(source, "twsb_fast_pow_ref.py", "exec"), module.__dict__)
-    return module
+    return _fast_reference("fast_pow", _fast_pow_context(exponents, python=True))
 
 
 def fast_sincos_reference():
     """The Python references' twsb_sincosf (templates/python/fast_sincos.py.j2), run in a module
     of its own: its namespace (for the tests that hold it to the C's bits)."""
-    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
-              + "\n" + _render("python", "python/fast_sincos.py.j2", {}, ""))
-    module = types.ModuleType("twsb_fast_sincos_ref")
-    exec(compile(source, "twsb_fast_sincos_ref.py", "exec"), module.__dict__)
-    return module
+    return _fast_reference("fast_sincos", {})
 
 
 def fast_sincos_source() -> str:
     """The C text of twsb_sincosf, twsb_sinf and twsb_cosf, as the controller includes it
     (needs <math.h> and <stdint.h>)."""
-    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
-            + _render("c", "c/fast_sincos.c.j2",
-                      {"fast_sincos_bound": fastsincos.BOUND_TEXT}, ""))
+    return _fast_source("fast_sincos", {"fast_sincos_bound": fastsincos.BOUND_TEXT})
 
 
 def fast_atan2_reference():
     """The Python references' twsb_atan2f (templates/python/fast_atan2.py.j2), run in a module
     of its own: its namespace (for the tests that hold it to the C's bits)."""
-    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
-              + "\n" + _render("python", "python/fast_atan2.py.j2", {}, ""))
-    module = types.ModuleType("twsb_fast_atan2_ref")
-    exec(compile(source, "twsb_fast_atan2_ref.py", "exec"), module.__dict__)
-    return module
+    return _fast_reference("fast_atan2", {})
 
 
 def fast_atan2_source() -> str:
-    """The C text of twsb_atan2f, as the estimator and the safety logic include it (needs
-    <math.h> and <stdint.h>)."""
-    return (_render("c", "c/fmaf.c.j2", {}, "") + _render("c", "c/float_bits.c.j2", {}, "")
-            + _render("c", "c/fast_atan2.c.j2", {"fast_atan2_bound": fastatan2.BOUND_TEXT}, ""))
+    """The C text of twsb_atan2f, as the estimator includes it (needs <math.h> and
+    <stdint.h>)."""
+    return _fast_source("fast_atan2", {"fast_atan2_bound": fastatan2.BOUND_TEXT})
 
 
 def _output_unit(spec):
