@@ -71,11 +71,12 @@ static float twsb_atan2f(float y, float x)
     if (my > 0x7f800000u || mx > 0x7f800000u) {
         return NAN;
     }
-    twsb_float_bits_t magnitude;
-    magnitude.bits = my;
-    float a = magnitude.value;
-    magnitude.bits = mx;
-    float b = magnitude.value;
+    twsb_float_bits_t ay; /* the magnitudes, |y| and |x| */
+    twsb_float_bits_t ax;
+    ay.bits = my;
+    ax.bits = mx;
+    float a = ay.value;
+    float b = ax.value;
     if (my == 0x7f800000u && mx == 0x7f800000u) {       /* two infinities: the diagonal */
         a = 1.0F;
         b = 1.0F;
