@@ -366,3 +366,23 @@ def test_a_folder_in_place_of_a_chunk_is_named_by_the_chunk_not_a_temporary_file
     assert status == 2, err
     line = err.strip().splitlines()[-1]
     assert "Traceback" not in err and "chunk-000001.npz" in line and ".tmp" not in line, err
+
+
+def test_an_interrupt_during_a_chunk_write_waits_for_the_whole_file(tmp_path):
+    """A Ctrl-C inside np.savez (found by the SIGINT test at a random moment: its zip's close
+    then raised a ValueError, a traceback and exit 1) arrives once the chunk is written and
+    renamed, as the KeyboardInterrupt the CLI turns into its one line and 130."""
+    from twsbgen.robustness.files import atomic_write
+
+    path = tmp_path / "chunks" / "chunk-000000.npz"
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(b"first half ")
+            os.kill(os.getpid(), signal.SIGINT)        # delivered now, in the main thread
+            fh.write(b"second half")
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(path, write)
+    assert path.read_bytes() == b"first half second half"
+    assert [p.name for p in path.parent.iterdir()] == [path.name]     # no temporary left
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

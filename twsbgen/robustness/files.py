@@ -7,17 +7,20 @@ manifest holds, read back by ``runner.read_plan``) is :class:`~.runner.Plan`'s."
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import os
+import signal
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["MANIFEST", "save_chunk", "load_chunk", "chunk_hashes", "record_chunks",
-           "manifest_text", "chunk_path", "atomic_write"]
+           "manifest_text", "chunk_path", "atomic_write", "signals_deferred"]
 
 MANIFEST = "campaign.json"
 
@@ -26,18 +29,43 @@ def chunk_path(out, index):
     return Path(out) / "chunks" / f"chunk-{index:06d}.npz"
 
 
+@contextlib.contextmanager
+def signals_deferred():
+    """Ctrl-C and SIGTERM wait for the block's end, then arrive as they would have. An interrupt
+    inside np.savez leaves its zip with an open member, whose close then raises a ValueError
+    that replaces the KeyboardInterrupt: a traceback and exit 1 where the run should end in
+    one line with 130. The blocks it guards take milliseconds. Outside the main thread (where
+    no signal handler can be set, and none runs) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    kinds = (signal.SIGINT, signal.SIGTERM)
+    handlers = {kind: signal.signal(kind, lambda signum, frame: caught.append(signum))
+                for kind in kinds}
+    try:
+        yield
+    finally:
+        for kind, handler in handlers.items():
+            signal.signal(kind, handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
 def atomic_write(path, write):
     """Write ``path`` whole or not at all: ``write(tmp)`` a temporary file beside it, renamed
-    over it. An error names ``path``, not the temporary file (a folder in a chunk's place)."""
+    over it, with Ctrl-C and SIGTERM held until it is done (:func:`signals_deferred`). An error
+    names ``path``, not the temporary file (a folder in a chunk's place)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
     os.close(fd)
     try:
-        write(tmp)
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        with signals_deferred():
+            write(tmp)
+            try:
+                os.replace(tmp, path)
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, str(path)) from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
