@@ -115,7 +115,8 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
     hobby robot: the firmware in simavr keeps the robot up with no safe bit and no overrun
     (settled or not: docs/board.md has the verdicts, the same in PIL and SIL); its
     commands equal the references' on the same samples (run_pil's check) and the closed loops
-    agree with SIL (the same start, safe bits and stages; pitch within the sensors' parting)."""
+    agree with SIL (the same start, safe bits and stages; pitch within the sensors' parting);
+    its compute per step stays within a quarter of the period."""
     require_simavr()
     model, ctrl, board = robot(name)
     run = pil.run_pil(model, ctrl, board, case=case, duration=30.0, pulse=pulse, work=tmp_path)
@@ -128,7 +129,9 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
     n = min(len(r.t), len(s.t))
     assert np.array_equal(r.safe[:n], s.safe[:n]) and np.array_equal(r.stage[:n], s.stage[:n])
     assert run.max_pitch_difference <= 0.05
-    assert r.cycles.max() < run.budget
+    # issue 29's step budget, the safety checks included: at most 25 % of the 10 ms period
+    # (with atan2f and acosf in the checks hobby_12v's worst step took 27 %)
+    assert r.cycles.max() <= 0.25 * run.budget, (r.cycles.max(), run.budget)
 
 
 # The stm32f4's fault table (tests/test_safety.py) on the Uno: kind, run (s), the safe bits and

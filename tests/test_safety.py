@@ -348,3 +348,46 @@ def test_fault_handler_stops_the_motors_in_qemu(paper, tmp_path, exception):
     lines = proc.stdout.strip().splitlines()
     assert lines[-1] == f"fault {exception} 0 0", proc.stdout[-500:]   # CCRs read back 0
     assert len(lines) == 1 + 6                     # board line, ticks 0-5, the fault in tick 5
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_the_accelerometer_checks_compare_cosines_as_the_angles_would(split):
+    """twsb_safety.c tests ||tilt| - acos(g / |f|)| > L and |tilt - trim| < band with cosines
+    printed at generation time (no atan2f, acosf): on 20,000 samples of every direction and
+    magnitude (0.2 to 3 g), both tests agree with the angles' (float64) wherever the angle is
+    more than 1e-3 rad from the boundary, for a zero and a non-zero trim."""
+    from twsbgen.codegen.render import fast_sincos_reference
+    reference = fast_sincos_reference()
+    reference.SPLIT_MADD = split
+    madd = reference.madd
+    rng = np.random.default_rng(3)
+    direction = rng.uniform(-np.pi, np.pi, 20_000)
+    magnitude = 9.80665 * rng.uniform(0.2, 3.0, 20_000)
+    af, au = -magnitude * np.sin(direction), magnitude * np.cos(direction)
+    for fall, band, trim in ((0.8, 0.1, 0.0), (0.5, 0.2, -0.049)):
+        header = "\n".join(f"#define {k} {float(v)!r}F" for k, v in {
+            "TWSB_FALL_LIMIT_COS": np.cos(fall), "TWSB_FALL_LIMIT_SIN": np.sin(fall),
+            "TWSB_REARM_BAND_COS": np.cos(band), "TWSB_ARM_BAND_COS": np.cos(band),
+            "TWSB_PITCH_TRIM_COS": np.cos(trim), "TWSB_PITCH_TRIM_SIN": np.sin(trim),
+            "TWSB_PITCH_TRIM_RAD": trim, "TWSB_REARM_BAND": band, "TWSB_ARM_BAND": band,
+            "TWSB_GRAVITY": 9.80665, "TWSB_ACCEL_SATURATED": 1e9, "TWSB_GYRO_SATURATED": 1e9,
+            "TWSB_CAL_GYRO_MOTION": 1.0, "TWSB_CAL_ACCEL_MOTION": 1.0}.items())
+        header += "\n" + "\n".join(f"#define {k} {v}u" for k, v in {
+            "TWSB_IMU_MAX_MISSED": 2, "TWSB_TILT_HOLD": 1, "TWSB_REARM_HOLD": 1,
+            "TWSB_CAL_SAMPLES": 1, "TWSB_CAL_TIMEOUT": 1, "TWSB_ARM_HOLD": 1,
+            "TWSB_START_ON_COMMAND": 1}.items())
+        ref = sil.SafetyReference(header, np.float32(fall), PERIOD, madd)
+        for f, u in zip(af, au):
+            used = {}
+            ref.sensors({"accel_forward": f, "accel_up": u, "gyro_pitch": 0.001, "phi_left": 0.0,
+                         "phi_right": 0.0, "event": 0}, used)
+            f64, u64 = float(np.float32(f)), float(np.float32(u))
+            norm = np.hypot(f64, u64)
+            tilt = np.arctan2(-f64, u64)
+            lean = np.arccos(9.80665 / norm) if norm > 9.80665 else 0.0
+            bound = abs(abs(tilt) - lean)
+            if abs(bound - fall) > 1e-3:
+                assert ref.tilt_over == (bound > fall), (f, u, bound)
+            off = abs(np.angle(np.exp(1j * (tilt - trim))))
+            if abs(off - band) > 1e-3:
+                assert (ref.tilt_cos > np.float32(ref.norm * ref.band_cos)) == (off < band), (f, u)

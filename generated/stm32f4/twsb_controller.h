@@ -42,6 +42,8 @@ extern "C" {
  * code at generation time: the robot balances upright, with no holding input. The safety layer's arming bands are about it.
  * Changing this has no effect on the law; regenerate instead. */
 #define TWSB_PITCH_TRIM_RAD 0.0F
+#define TWSB_PITCH_TRIM_COS 1.0F /* its cosine and sine, for the bands */
+#define TWSB_PITCH_TRIM_SIN 0.0F
 
 /* twsb_command_t.status bits */
 #define TWSB_STATUS_SATURATED 1u     /* a torque was clamped to +-torque_limit */

@@ -15,6 +15,34 @@
 #include "twsb_safety.h"
 #include "twsb_stm32f4.h"
 
+/* x*y + z rounded once (C99's fmaf). GCC and Clang get the builtin, the FPU's fused
+ * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
+ * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
+#if defined(__GNUC__)
+#define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
+#else
+#define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+/* x*y + z as the target computes it fastest, the same bits whatever the flags. The printer
+ * writes every product that a sum adds as one of these, so no a*b + c is left for the compiler
+ * to contract or not (-ffp-contract, -std, -O). With an FMA unit it is twsb_fmaf. The AVR has
+ * none: an exact fmaf in soft float costs 1,200 cycles against 260 for the product and the
+ * sum, so there the product is rounded, then the sum (avr-gcc cannot contract: no fused
+ * instruction). TWSB_SPLIT_MADD computes the AVR's bits on another machine (host tests); the
+ * volatile product keeps a compiler there from fusing it. */
+#if defined(__AVR__)
+#define twsb_madd(x, y, z) ((x) * (y) + (z))
+#elif defined(TWSB_SPLIT_MADD)
+static inline float twsb_madd_split(float x, float y, float z)
+{
+    volatile float product = x * y;
+    return product + z;
+}
+#define twsb_madd(x, y, z) twsb_madd_split((x), (y), (z))
+#else
+#define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
+#endif
+
 void twsb_safety_init(twsb_safety_t *sf)
 {
     sf->last_raw.accel_forward = NAN; /* nothing to be stuck on yet */
@@ -28,9 +56,9 @@ void twsb_safety_init(twsb_safety_t *sf)
     sf->last_bad = 0u;
     sf->tilt_beyond = 0u;
     sf->upright = 0u;
-    sf->tilt = 0.0f;
-    sf->tilt_bound = 0.0f;
-    sf->lean = 0.0f;
+    sf->tilt_over = 0u;
+    sf->norm = 0.0f;
+    sf->tilt_cos = 0.0f;
     sf->stage = TWSB_STAGE_CALIBRATING;
     sf->cal_count = 0u;
     sf->cal_periods = 0u;
@@ -148,14 +176,22 @@ uint32_t twsb_safety_sensors(twsb_safety_t *sf, const twsb_sensors_t *raw, int i
         /* The accelerometer alone bounds the pitch from below. At rest it reads gravity: the
          * tilt is atan2(-forward, up), as the estimator's pitch_acc. Under a base acceleration
          * a it reads (a, g) turned by the pitch, so its direction lies by atan(a / g), the
-         * angle acos(g / |f|) that its magnitude shows: |pitch| >= ||tilt| - acos(g / |f|)|.
+         * angle lean = acos(g / |f|) that its magnitude shows: |pitch| >= ||tilt| - lean|.
          * A controller fooled into holding the reading upright (the estimate lags, or a gyro
-         * bias) has to accelerate the base under a leaning body: the magnitude gives it away. */
-        float af = used->accel_forward, au = used->accel_up;
-        float norm = sqrtf(af * af + au * au);
-        sf->lean = norm > TWSB_GRAVITY ? acosf(TWSB_GRAVITY / norm) : 0.0f;
-        sf->tilt = atan2f(-af, au);
-        sf->tilt_bound = fabsf(fabsf(sf->tilt) - sf->lean);
+         * bias) has to accelerate the base under a leaning body: the magnitude gives it away.
+         * With L the fall limit, cos|tilt| = up / |f|, sin|tilt| = |forward| / |f| and
+         * cos(lean) = min(g, |f|) / |f|, the test needs no angle: |tilt| - lean > L is
+         * |tilt| > L and cos(|tilt| - L) < cos(lean); lean - |tilt| > L (lean < pi/2) is
+         * cos(|tilt| + L) > cos(lean). Each side times |f|: */
+        float af = used->accel_forward, au = used->accel_up, side = fabsf(af) * TWSB_FALL_LIMIT_SIN;
+        float norm = sqrtf(twsb_madd(af, af, au * au));
+        float reach = norm < TWSB_GRAVITY ? norm : TWSB_GRAVITY;
+        int over = au < norm * TWSB_FALL_LIMIT_COS && twsb_madd(au, TWSB_FALL_LIMIT_COS, side) < reach;
+        int under = TWSB_FALL_LIMIT_COS > 0.0f && twsb_madd(au, TWSB_FALL_LIMIT_COS, -side) > TWSB_GRAVITY;
+        sf->tilt_over = (over || under) ? 1u : 0u;
+        sf->norm = norm;
+        /* |tilt - trim| < band is cos(tilt - trim) > cos(band): |f| cos(tilt - trim) */
+        sf->tilt_cos = twsb_madd(au, TWSB_PITCH_TRIM_COS, -(af * TWSB_PITCH_TRIM_SIN));
     }
     return safe;
 }
@@ -166,7 +202,7 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     uint32_t safe = 0u;
     int finite = isfinite(m->phi_left) && isfinite(m->phi_right) && isfinite(m->phi_left_dot)
                  && isfinite(m->phi_right_dot) && isfinite(m->pitch) && isfinite(m->pitch_rate);
-    sf->tilt_beyond = sf->tilt_bound > TWSB_FALL_LIMIT ? sf->tilt_beyond + 1u : 0u;
+    sf->tilt_beyond = sf->tilt_over != 0u ? sf->tilt_beyond + 1u : 0u;
     /* Before arming the motors are off and the robot may lie anywhere: not a fall. */
     if (sf->stage >= TWSB_STAGE_ARMED
         && ((cmd->status & TWSB_STATUS_FALLEN) != 0u || fabsf(m->pitch) > TWSB_FALL_LIMIT
@@ -179,7 +215,7 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     /* upright: the reading's direction and the estimate near the trim (0 for most robots).
      * While latched the motors are off, so no base acceleration can hold the reading upright
      * under a leaning body. */
-    if (sf->missed == 0u && fabsf(sf->tilt - TWSB_PITCH_TRIM_RAD) < TWSB_REARM_BAND
+    if (sf->missed == 0u && sf->tilt_cos > sf->norm * TWSB_REARM_BAND_COS
         && fabsf(m->pitch - TWSB_PITCH_TRIM_RAD) < TWSB_REARM_BAND) {
         sf->upright = sf->upright < TWSB_REARM_HOLD ? sf->upright + 1u : sf->upright;
     } else {
@@ -220,7 +256,7 @@ int twsb_safety_sequence(twsb_safety_t *sf, const twsb_measurement_t *m, uint32_
     int go = twsb_go_pending != 0u; /* consumed every period: a GO before "armed" is dropped */
     twsb_go_pending = 0u;
     if (sf->stage == TWSB_STAGE_CALIBRATED) {
-        if (sf->missed == 0u && fabsf(sf->tilt - TWSB_PITCH_TRIM_RAD) < TWSB_ARM_BAND
+        if (sf->missed == 0u && sf->tilt_cos > sf->norm * TWSB_ARM_BAND_COS
             && fabsf(m->pitch - TWSB_PITCH_TRIM_RAD) < TWSB_ARM_BAND) {
             sf->armed_for++;
         } else {

@@ -52,6 +52,12 @@
 #define TWSB_CAL_ACCEL_MOTION 1.0F /* m/s^2: each accelerometer axis's */
 #define TWSB_ARM_BAND 0.1F /* rad */
 #define TWSB_ARM_HOLD 50u /* periods (0.5 s) upright before the motors start */
+/* The fall limit's and the bands' cosines and sines, printed at generation time: the checks on
+ * the accelerometer's direction compare cosines (twsb_safety.c), with no atan2f or acosf. */
+#define TWSB_FALL_LIMIT_COS 0.6967067F
+#define TWSB_FALL_LIMIT_SIN 0.7173561F
+#define TWSB_REARM_BAND_COS 0.9950042F
+#define TWSB_ARM_BAND_COS 0.9950042F
 #define TWSB_START_ON_COMMAND 1u /* 1: the move starts on "GO"; 0: when armed */
 /* twsb_safety_t.stage */
 #define TWSB_STAGE_CALIBRATING 0u /* motors off: measuring the gyro bias, the robot still */
@@ -75,11 +81,11 @@ typedef struct twsb_safety_s {
     uint32_t bad_samples;    /* since start */
     uint32_t bus_errors;     /* I2C errors since start */
     uint32_t last_bad;       /* TWSB_IMU_* bits of the last bad sample */
-    uint32_t tilt_beyond;    /* periods in a row with tilt_bound beyond the fall limit */
+    uint32_t tilt_beyond;    /* periods in a row with tilt_over */
     uint32_t upright;        /* periods in a row inside the re-arm band */
-    float tilt;              /* rad: atan2(-forward, up) of the sample used */
-    float lean;              /* rad: acos(g / |f|), 0 below 1 g: how far a base acceleration turns it */
-    float tilt_bound;        /* rad: ||tilt| - lean|, a lower bound on |pitch| */
+    uint32_t tilt_over;      /* 1: ||tilt| - lean| > the fall limit, a lower bound on |pitch| (below) */
+    float norm;              /* m/s^2: |f| of the sample used */
+    float tilt_cos;          /* m/s^2: |f| cos(tilt - trim), tilt = atan2(-forward, up) */
     uint32_t stage;          /* TWSB_STAGE_* */
     uint32_t cal_count;      /* samples in the calibration window */
     uint32_t cal_periods;    /* periods spent calibrating */

@@ -42,6 +42,7 @@ from . import fastpow
 
 __all__ = ["EmitError", "ControllerCPrinter", "ControllerPythonPrinter", "Float32CPrinter",
            "Float32PythonPrinter", "FUNCTIONS", "FAST_C_FUNCTIONS", "MAX_PRODUCT_POWER", "float32", "c_float_literal",
+           "c_float_value",
            "python_float_literal", "read_names", "drop_unread"]
 
 # SymPy function name -> (C name, numpy name).
@@ -95,6 +96,11 @@ def c_float_literal(value) -> str:
     if "." not in text and "e" not in text:
         text += ".0"
     return text + "F"
+
+
+def c_float_value(literal: str):
+    """The float32 a C float literal (c_float_literal's text, 0.1F) reads as."""
+    return float32(float(literal.strip().rstrip("Ff")))
 
 
 def python_float_literal(value) -> str:

@@ -28,7 +28,7 @@ from ..laws import LAWS
 from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastatan2, fastpow, fastsincos
 from .ir import Program, build_program
-from .printers import EmitError, Float32PythonPrinter, c_float_literal, drop_unread
+from .printers import EmitError, Float32PythonPrinter, c_float_literal, c_float_value, drop_unread
 from . import targets
 from .targets import C, MAKE_COMMENT, PYTHON, TARGETS, Target
 
@@ -71,10 +71,20 @@ def environment(target: str = "c", folder: str | None = None) -> jinja2.Environm
     Target.template_folder)."""
     escape = TARGETS[target].escape
     loader = resources.template_loader() if folder is None else jinja2.FileSystemLoader(folder)
-    return jinja2.Environment(loader=loader,
-                              undefined=jinja2.StrictUndefined, trim_blocks=True,
-                              lstrip_blocks=True, keep_trailing_newline=True, autoescape=False,
-                              finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)
+    env = jinja2.Environment(loader=loader,
+                             undefined=jinja2.StrictUndefined, trim_blocks=True,
+                             lstrip_blocks=True, keep_trailing_newline=True, autoescape=False,
+                             finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)
+    env.filters["c_cos"] = lambda literal: _literal_of(math.cos, literal)
+    env.filters["c_sin"] = lambda literal: _literal_of(math.sin, literal)
+    return env
+
+
+def _literal_of(function, literal: str) -> str:
+    """The C float literal of ``function`` (math.cos, math.sin) at the float32 a C float literal
+    (c_float_literal's 0.1F) reads as: a constant printed at generation time, so every target
+    compares against the same bits (the safety layer's angles, without libm on the chip)."""
+    return c_float_literal(function(float(c_float_value(literal))))
 
 
 @dataclass

@@ -45,8 +45,12 @@ class SafetyReference:
     still, arming once held at the trim, the move's start on GO), the accelerometer's bound on the
     pitch and the fall check, the re-arm band (about the trim, TWSB_PITCH_TRIM_RAD)."""
 
-    def __init__(self, header: str, fall_limit, period):
+    def __init__(self, header: str, fall_limit, period, madd):
         d = header_defines(header)     # twsb_safety.h's, and twsb_controller.h's trim
+        self.madd = madd               # the target's multiply-add (the references' madd)
+        self.fall_cos, self.fall_sin = d["TWSB_FALL_LIMIT_COS"], d["TWSB_FALL_LIMIT_SIN"]
+        self.band_cos, self.arm_band_cos = d["TWSB_REARM_BAND_COS"], d["TWSB_ARM_BAND_COS"]
+        self.trim_cos, self.trim_sin = d["TWSB_PITCH_TRIM_COS"], d["TWSB_PITCH_TRIM_SIN"]
         self.max_missed, self.tilt_hold = d["TWSB_IMU_MAX_MISSED"], d["TWSB_TILT_HOLD"]
         self.band, self.hold = d["TWSB_REARM_BAND"], d["TWSB_REARM_HOLD"]
         self.accel_end, self.gyro_end = d["TWSB_ACCEL_SATURATED"], d["TWSB_GYRO_SATURATED"]
@@ -59,7 +63,7 @@ class SafetyReference:
         self.fall_limit, self.period = fall_limit, np.float32(period)
         self.last_raw = (np.float32(np.nan),) * 3
         self.missed = self.tilt_beyond = self.upright = 0
-        self.tilt = self.lean = self.tilt_bound = np.float32(0.0)
+        self.tilt_over, self.norm, self.tilt_cos = False, np.float32(0.0), np.float32(0.0)
         self.rearm_pending = self.go_pending = False
         self.stage = STAGE_CALIBRATING
         self.cal_count = self.cal_periods = self.cal_restarts = self.armed_for = self.move_start = 0
@@ -125,24 +129,29 @@ class SafetyReference:
         if event not in (EVENT_NACK, EVENT_HANG):
             self.last_raw = imu
         used["phi_left"], used["phi_right"] = np.float32(raw["phi_left"]), np.float32(raw["phi_right"])
+        # the accelerometer's bound on the pitch and its direction, as cosines (twsb_safety.c)
         af, au = np.float32(used["accel_forward"]), np.float32(used["accel_up"])
-        norm = np.sqrt(af * af + au * au)
-        self.lean = np.arccos(self.gravity / norm) if norm > self.gravity else np.float32(0.0)
-        self.tilt = np.arctan2(-af, au)
-        self.tilt_bound = np.abs(np.abs(self.tilt) - self.lean)
+        side, madd = np.float32(abs(af) * self.fall_sin), self.madd
+        norm = np.sqrt(madd(af, af, np.float32(au * au)))
+        reach = norm if norm < self.gravity else self.gravity
+        over = au < np.float32(norm * self.fall_cos) and madd(au, self.fall_cos, side) < reach
+        under = self.fall_cos > 0 and madd(au, self.fall_cos, -side) > self.gravity
+        self.tilt_over, self.norm = bool(over or under), norm
+        self.tilt_cos = madd(au, self.trim_cos, -np.float32(af * self.trim_sin))
         return safe
 
     def outputs(self, m: dict, status: int) -> int:
         """twsb_safety_outputs: the fall checks and the re-arm band."""
         safe = 0
-        self.tilt_beyond = self.tilt_beyond + 1 if self.tilt_bound > self.fall_limit else 0
+        self.tilt_beyond = self.tilt_beyond + 1 if self.tilt_over else 0
         pitch = np.float32(m["pitch"])
         if self.stage >= STAGE_ARMED and (status & 2 or abs(pitch) > self.fall_limit
                                           or self.tilt_beyond >= self.tilt_hold):
             safe |= SAFE_FALL
         if status & 4 or not all(np.isfinite(float(m[k])) for k in m):
             safe |= SAFE_SENSOR
-        near = abs(self.tilt - self.trim) < self.band and abs(pitch - self.trim) < self.band
+        near = (self.tilt_cos > np.float32(self.norm * self.band_cos)
+                and abs(pitch - self.trim) < self.band)
         if self.missed == 0 and near:
             self.upright = min(self.upright + 1, self.hold)
         else:
@@ -158,7 +167,7 @@ class SafetyReference:
         go, self.go_pending = self.go_pending, False
         armed = False
         if self.stage == STAGE_CALIBRATED:
-            if (self.missed == 0 and abs(self.tilt - self.trim) < self.arm_band
+            if (self.missed == 0 and self.tilt_cos > np.float32(self.norm * self.arm_band_cos)
                     and abs(np.float32(m["pitch"]) - self.trim) < self.arm_band):
                 self.armed_for += 1
             else:
@@ -203,7 +212,8 @@ class FirmwareReference:
         self.tick, self.safe, self.overruns, self.overrun_pending = 0, 0, 0, False
         self.used = {k: np.float32(0.0) for k in SAMPLE[:5]}
         self.safety = SafetyReference(files["twsb_safety.h"] + files["twsb_controller.h"],
-                                      self.fall_limit, controller.period)
+                                      self.fall_limit, controller.period,
+                                      self.controller_module.madd)
         self.estimator = self.estimator_module.Estimator()
         self.controller = self.controller_module.Controller()
 
