@@ -11,6 +11,7 @@ import sympy as sp
 from conftest import EXAMPLES
 from twsbgen import analysis as an
 from twsbgen.analysis import report as ar
+from twsbgen.controllers import build_law
 from twsbgen.numeric import NumericModel
 from twsbgen.simulate import ClosedLoop, Scenario
 from twsbgen.spec import load_controller
@@ -223,7 +224,11 @@ def test_linear_form_respects_units_and_output_scale(tmp_path, paper_model, lin)
     fb = an.linear_feedback(lin, an.LawJacobian(paper_model, c))
     np.testing.assert_allclose(fb.K, _pd_gain(c), rtol=1e-12)
     np.testing.assert_allclose(fb.K, fb.inner + fb.inner_ref * fb.outer, rtol=1e-12)
-    assert fb.differential == 0 and fb.residual < 1e-12
+    # the heading loop alone acts on the differential mode, in the robot's units (no scale):
+    # tau_l - tau_r = -2 turn = kh (phi_r - phi_l) + kdh (phi_r' - phi_l')
+    heading = build_law(paper_model, c).heading
+    assert fb.differential == pytest.approx(max(heading.kp, heading.kd), rel=1e-9)
+    assert fb.residual < 1e-12
 
 
 def test_anpd_band_linearisation_is_pd_with_band_gains(result, paper_model, lin, controller):

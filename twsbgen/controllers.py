@@ -10,7 +10,11 @@ Cascade (ERRATA 9):
     pitch_ref = pitch_trim + clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa
     e2 = sa (pitch_ref - pitch),  e2' = -sa pitch_rate            pitch error, in its units
     u = -so (P(e2; kp2, c1, delta1) + D(e2'; kd2, c2, delta2))    common wheel command
-    torque_left = u/2 + ff_left,  torque_right = u/2 + ff_right
+    turn = clamp(-(kh delta + kdh delta'), HEADING_SHARE torque_limit)   heading loop (3 coordinates)
+    torque_left = u/2 + ff_left - turn,  torque_right = u/2 + ff_right + turn
+with delta = (phi_right - phi_left)/2 the differential wheel mode (the heading is
+2 R delta / track width) and kh, kdh placed by :func:`heading_design` from the model; a
+2-coordinate robot has no differential mode, no heading and no turn term.
 (pitch_trim, and hold_left, hold_right in place of ff for PD and NPD: the robot's trim,
 model.Trim; 0 for a robot that balances upright on flat ground.)
 P and D are k e (PD), k |e|^c sign(e) (NPD) or k fal(e, c, delta) (ANPD). ff is ANPD's model
@@ -31,6 +35,14 @@ from .errors import SpecError
 from .model import Model, require_trim
 from . import laws
 from .spec import ControllerSpec, for_robot, law_param_fields
+
+#: rad/s: the heading loop's double pole on the differential mode (|s| = this), at most
+#: HEADING_MAX_STEP / period. Slow on purpose: the loop reads the wheels' rate from encoder
+#: differences, and its gain on that rate is what the encoders' quantisation turns into torque.
+HEADING_BANDWIDTH = 3.0
+HEADING_MAX_STEP = 0.1
+#: the turn term's clamp, a fraction of the torque limit: balancing keeps the rest.
+HEADING_SHARE = 0.2
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
 REFERENCE = ("position", "velocity", "acceleration")
@@ -71,6 +83,8 @@ class ControlLaw:
     state: (state symbol, next-value step symbol) per law state (Law's cascade.state; e.g.
         PID's integral), read by the steps, its next value stored when the step's torques pass
         the guards; every state starts at 0 at init;
+    heading: the :class:`HeadingDesign` of the turn term, None for a robot without a
+        differential mode;
     trim_pitch, hold: the robot's trim (model.Trim) the law regulates about: its pitch (rad)
         and the wheel commands [torque_left, torque_right] it holds there with zero error
         (robot input units; 0 and (0, 0) for a robot that balances upright on flat ground).
@@ -87,6 +101,7 @@ class ControlLaw:
     state: list = field(default_factory=list)
     trim_pitch: float = 0.0
     hold: tuple = (0.0, 0.0)
+    heading: "HeadingDesign | None" = None
 
     @property
     def rest_state(self):
@@ -225,6 +240,20 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     e2_dot = let("e2_dot", -sa * pitch_rate)
     u = let("u", -so * (term(e2, "kp2") + term(e2_dot, "kd2")))
     ff = _compensation(model, m, r) if record.compensation else None
+    heading = None
+    if spec.structure.has_differential:
+        # ANPD's compensation has a differential part (it cancels the motors' back-EMF on each
+        # wheel, so their damping of the mode): the turn term is designed on what remains
+        turn_ff = (ff[-1] - ff[0]) / 2 if ff is not None else sp.Integer(0)
+        heading = heading_design(model, float(controller.period), (turn_ff, m))
+    turn = 0
+    if heading is not None:
+        # the differential wheel mode, held at 0 (a turn command moves its zero: the firmware)
+        delta = let("delta", (phi_r - phi_l) / 2)
+        delta_dot = let("delta_dot", (phi_r_dot - phi_l_dot) / 2)
+        most = exact(HEADING_SHARE) * P["torque_limit"]
+        turn = let("turn", sp.Min(sp.Max(-(exact(heading.kp) * delta + exact(heading.kd) * delta_dot),
+                                         -most), most))
     rates = spec.input_rate_limits * (2 // len(spec.inputs))    # one per wheel command
     for index, side, rate, wheel_rate in zip((0, -1), ("left", "right"), rates,
                                              (phi_l_dot, phi_r_dot)):
@@ -232,6 +261,7 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
             command = u / 2 + let(f"ff_{side}", ff[index])
         else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
             command = u / 2 + (exact(hold[index]) if hold[index] else 0)
+        command = command + (turn if side == "right" else -turn)
         command = _speed_limited(let, side, command, wheel_rate - pitch_rate,
                                  spec.wheel_speed_limit)
         if rate is None:
@@ -254,7 +284,68 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
     outputs = tuple(s for s, _ in steps if s.name in ("torque_left", "torque_right"))
     guards = Guards(fall=sp.Abs(pitch) > P["fall_limit"], limit=P["torque_limit"], outputs=outputs)
     return ControlLaw(controller.law, list(m), list(r), parameters, derived, steps, c1, c2, guards,
-                      next_state, float(offset), tuple(hold))
+                      next_state, float(offset), tuple(hold), heading)
+
+
+@dataclass(frozen=True)
+class HeadingDesign:
+    """The heading loop on the differential wheel mode delta = (phi_right - phi_left)/2 (rad).
+
+    The mode's linearisation at the trim, projected on e = d q / d delta (-1 on the left wheel,
+    +1 on the right): m delta'' = k delta + c delta' + b turn, with turn the command added to
+    the right wheel and taken from the left (the robot's input unit). kp, kd (input units per
+    rad, per rad/s) make the closed loop m s^2 + D s + K (D = b kd - c, K = b kp - k) critically
+    damped with both poles at -bandwidth (rad/s), or, where the motors' back-EMF already damps
+    the mode more (-c > 2 m bandwidth), keep that damping (kd = 0) and put the slower pole at
+    -bandwidth: the loop does not feed the wheels' noisy rate back to undo the motor's damping.
+    """
+    inertia: float      # m: e^T M e (kg m^2 per rad^2 of delta)
+    stiffness: float    # k: e^T d(Q - G)/dq e
+    damping: float      # c: e^T dQ/dq' e (back-EMF makes it negative)
+    gain: float         # b: e^T B U [-1, 1]^T (generalised force per unit of turn)
+    bandwidth: float
+    kp: float
+    kd: float
+
+
+def heading_design(model: Model, period: float, compensation=None) -> HeadingDesign:
+    """:class:`HeadingDesign` of a robot with a differential mode, for a control ``period`` (s):
+    the double pole at min(HEADING_BANDWIDTH, HEADING_MAX_STEP / period). compensation: (the
+    differential part (ff_right - ff_left)/2 of the law's other wheel terms, the MEASUREMENT
+    symbols it reads), folded into the mode's stiffness and damping. The projection
+    neglects the mode's coupling to pitch and position, which a left-right symmetric robot
+    does not have (analysis reports the closed loop's differential poles on the full state)."""
+    spec, st = model.spec, model.spec.structure
+    q0, u0 = model.rest_point()
+    at = {**{spec.symbols[k]: v for k, v in spec.parameter_values.items()},
+          **dict(zip(spec.q, q0)), **{s: 0 for s in spec.qd}, **dict(zip(spec.u, u0))}
+    e = sp.zeros(st.n, 1)
+    e[st.left], e[st.right] = -1, 1
+    Q, G = model.generalized_forces, model.gravity_vector
+    value = lambda expr: float(sp.N((e.T * expr * e)[0].subs(at)))
+    inertia = value(model.mass_matrix)
+    stiffness = value((Q - G).jacobian(spec.q))
+    damping = value(Q.jacobian(spec.qd))
+    U = sp.Matrix(st.input_map) * sp.Matrix([-1, 1])
+    gain = float(sp.N((e.T * Q.jacobian(spec.u) * U)[0].subs(at)))
+    if compensation is not None and compensation[0] != 0:
+        expr, (phi_l, phi_r, phi_l_dot, phi_r_dot, pitch, pitch_rate) = compensation
+        d, d_dot = sp.symbols("delta delta_dot", real=True)
+        along = expr.subs({phi_l: -d, phi_r: d, phi_l_dot: -d_dot, phi_r_dot: d_dot,
+                           pitch: q0[st.pitch], pitch_rate: 0})
+        along = along.subs(at)              # the nominal parameters
+        rest = {x: 0 for x in along.free_symbols}      # delta, its rate and the reference at 0
+        stiffness += gain * float(sp.N(sp.diff(along, d).subs(rest)))
+        damping += gain * float(sp.N(sp.diff(along, d_dot).subs(rest)))
+    if not (inertia > 0 and gain != 0):
+        raise SpecError(spec.path, "generalized_forces.inputs",
+                        f"the wheels' differential mode has inertia {inertia:g} and input gain "
+                        f"{gain:g}: no heading loop can hold it")
+    w = min(HEADING_BANDWIDTH, HEADING_MAX_STEP / period)
+    D = max(2 * inertia * w, -damping)
+    kp = (D * w - inertia * w * w + stiffness) / gain
+    kd = (D + damping) / gain
+    return HeadingDesign(inertia, stiffness, damping, gain, w, kp, kd)
 
 
 def _speed_limited(let, side, command, speed, limit):

@@ -131,7 +131,8 @@ class Controller:
             d["kp2_band"] = p["kp2"]*t0
             d["kd2_band"] = p["kd2"]*t1
             d["t2"] = (f32(1.0)/f32(2.0))*p["R"]
-            d["t11"] = d["t2"]*madd(f32(4.0), p["M"], p["Mc"])
+            d["t7"] = (f32(1.0)/f32(5.0))*p["torque_limit"]
+            d["t14"] = d["t2"]*madd(f32(4.0), p["M"], p["Mc"])
         self._p, self._d = p, d
         self.fallen = False
         self.invalid = not bool(np.isfinite(p["kp1"]) and (p["kp1"] >= 0.0) and
@@ -172,19 +173,24 @@ class Controller:
                 t3 = np.abs(e1)
                 t4 = np.abs(e1_dot)
                 outer = (e1*p["kp1"]/np.sqrt(t3) if p["delta1"] < t3 else e1*d["kp1_band"]) + (e1_dot*p["kd1"]*np.sqrt(t4) if p["delta2"] < t4 else e1_dot*d["kd1_band"])
-                t9 = outer/p["angle_scale"]
-                t10 = (t9 if t9 > -p["pitch_ref_limit"] else -p["pitch_ref_limit"])
-                pitch_ref = (p["pitch_ref_limit"] if p["pitch_ref_limit"] < t10 else t10)
+                t10 = outer/p["angle_scale"]
+                t11 = (t10 if t10 > -p["pitch_ref_limit"] else -p["pitch_ref_limit"])
+                pitch_ref = (p["pitch_ref_limit"] if p["pitch_ref_limit"] < t11 else t11)
                 e2 = p["angle_scale"]*(-m["pitch"] + pitch_ref)
                 e2_dot = -p["angle_scale"]*m["pitch_rate"]
                 t5 = np.abs(e2)
                 t6 = np.abs(e2_dot)
                 u = -p["output_scale"]*((e2*p["kp2"]/np.sqrt(t5) if p["delta1"] < t5 else e2*d["kp2_band"]) + (e2_dot*p["kd2"]*np.sqrt(t6) if p["delta2"] < t6 else e2_dot*d["kd2_band"]))
-                t7 = r["acceleration"]*d["t11"]
-                ff_left = t7
-                torque_left = madd((f32(1.0)/f32(2.0)), u, ff_left)
-                ff_right = t7
-                torque_right = madd((f32(1.0)/f32(2.0)), u, ff_right)
+                delta = madd((f32(1.0)/f32(2.0)), m["phi_right"], -f32(1.0)/f32(2.0)*m["phi_left"])
+                delta_dot = madd((f32(1.0)/f32(2.0)), m["phi_right_dot"], -f32(1.0)/f32(2.0)*m["phi_left_dot"])
+                t12 = madd(-f32(0.009), delta_dot, -f32(0.0135)*delta)
+                t13 = (t12 if t12 > -d["t7"] else -d["t7"])
+                turn = (t13 if t13 < d["t7"] else d["t7"])
+                t8 = r["acceleration"]*d["t14"]
+                ff_left = t8
+                torque_left = madd((f32(1.0)/f32(2.0)), u, ff_left) - turn
+                ff_right = t8
+                torque_right = madd((f32(1.0)/f32(2.0)), u, ff_right) + turn
             if np.isfinite(torque_left) and np.isfinite(torque_right):
                 left, status = _clamp(torque_left, p["torque_limit"], status)
                 right, status = _clamp(torque_right, p["torque_limit"], status)

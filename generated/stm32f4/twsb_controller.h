@@ -105,7 +105,8 @@ typedef struct {
     float kp2_band;        /* set by init: kp2/sqrt(delta1) */
     float kd2_band;        /* set by init: sqrt(delta2)*kd2 */
     float t2;              /* set by init: R/2 */
-    float t11;             /* set by init: R*(4*M + Mc)/2 */
+    float t7;              /* set by init: torque_limit/5 */
+    float t14;             /* set by init: R*(4*M + Mc)/2 */
     uint32_t fallen;       /* 1 once |pitch| > fall_limit; cleared by init */
     uint32_t invalid;      /* 1 if init refused the params */
 } twsb_controller_t;

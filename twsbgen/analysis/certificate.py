@@ -8,8 +8,8 @@ clamp, the RK4 plant: one call of simulate.ClosedLoop's compiled period function
 states) decreases V over one period at every sampled state of {V <= c}: the volume and its shell
 {V = c}, seeded. A sampled check, not a proof: it says no sampled state of the set breaks the
 decrease, with the sample count and seed to reproduce it. It is made on the symmetric subspace
-(both wheels alike), which the loop leaves invariant for a symmetric robot; the heading mode is
-not controlled and is outside the certificate.
+(both wheels alike), which the loop leaves invariant for a symmetric robot; the heading mode (its
+own loop, docs/controller.md "Heading") is outside the certificate.
 """
 
 from __future__ import annotations

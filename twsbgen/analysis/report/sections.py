@@ -148,7 +148,8 @@ def analysis_doc(a: Analysis, command: str = "") -> Doc:
     items.append(f"Controllability: rank {ctr['full']['rank']}/{ctr['full']['states']} with both wheel "
                  f"inputs, {ctr['common']['rank']}/{ctr['common']['states']} with the common command, "
                  f"{ctr['reduced']['rank']}/{ctr['reduced']['states']} on the reduced state. "
-                 + ("The heading (differential wheel mode) is not controlled by any of these laws."
+                 + ("The heading (differential wheel mode) is held by each law's heading loop, "
+                    "not by the LQR designed here."
                     if a.lin.structure.has_differential else
                     "The model is planar (mean wheel angle and pitch): it has no heading mode."))
     if a.full_actuation:
