@@ -9,7 +9,7 @@ from __future__ import annotations
 from ..errors import SpecError
 from ..spec import number, table
 
-__all__ = ["merged", "whole", "positive", "one_of", "sign", "imu_axes"]
+__all__ = ["merged", "whole", "positive", "non_negative", "one_of", "sign", "flag", "imu_axes"]
 
 
 def _known(keys):
@@ -83,6 +83,13 @@ def sign(value, path, key):
     """1 or -1 (a bool is neither)."""
     if isinstance(value, bool) or value not in (1, -1):
         raise SpecError(path, key, f"{value!r}: expected 1 or -1")
+    return value
+
+
+def flag(value, path, key):
+    """``value`` as true or false (TOML's booleans; 1 and "yes" are not)."""
+    if not isinstance(value, bool):
+        raise SpecError(path, key, f"{value!r}: expected true or false")
     return value
 
 

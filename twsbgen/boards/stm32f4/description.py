@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
-from ..files import imu_axes, merged, non_negative, one_of, positive, sign, whole
+from ..files import flag, imu_axes, merged, non_negative, one_of, positive, sign, whole
 from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from .chip import (ALTERNATE, BREAK_IRQ, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS,
                    I2C_BUSES, PIN, PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
@@ -104,6 +104,7 @@ class Description:
     uart_rx: str
     baud: int
     telemetry_every: int
+    drive: bool = True         # the UART's drive commands V and W (docs/board.md, "Driving it")
     trajectory: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)   # time, timeout (s), gyro_motion (rad/s),
                                                       # accel_motion (m/s^2)
@@ -144,7 +145,8 @@ DEFAULTS = {
         "left": {"channel": 1, "pwm": "PE9", "direction": ["PE7", "PE8"], "sign": 1},
         "right": {"channel": 2, "pwm": "PE11", "direction": ["PE10", "PE12"], "sign": -1},
     },
-    "telemetry": {"uart": "USART2", "tx": "PA2", "rx": "PA3", "baud": 115_200, "every": 10},
+    "telemetry": {"uart": "USART2", "tx": "PA2", "rx": "PA3", "baud": 115_200, "every": 10,
+                  "drive": True},
     "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0,
                    "start_on": "command"},
 }
@@ -318,6 +320,7 @@ def _description_from(data, path, digest) -> Description:
         uart_rx=_af_pin(tel["rx"], f"{uart}_RX", path, "telemetry.rx"),
         baud=whole(tel["baud"], path, "telemetry.baud", 1200, 2_000_000),
         telemetry_every=whole(tel["every"], path, "telemetry.every", 1, 100_000),
+        drive=flag(tel["drive"], path, "telemetry.drive"),
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
