@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 from ...errors import SpecError
 from ...spec import number, read_toml
-from ..files import imu_axes, merged, non_negative, one_of, positive, sign, whole
+from ..files import flag, imu_axes, merged, non_negative, one_of, positive, sign, whole
 from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEncoder
 from . import chip
 
@@ -112,6 +112,7 @@ class Description:
     motors: dict
     baud: int
     telemetry_every: int
+    drive: bool = True         # the UART's drive commands V and W (docs/board.md, "Driving it")
     trajectory: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)
     start_on: str = "command"
@@ -161,7 +162,7 @@ DEFAULTS = {
         "left": {"in1": "D7", "in2": "D8", "pwm": "D3", "sign": 1},
         "right": {"in1": "D9", "in2": "D10", "pwm": "D11", "sign": -1},
     },
-    "telemetry": {"baud": 115_200, "every": 10},
+    "telemetry": {"baud": 115_200, "every": 10, "drive": True},
     "trajectory": {"distance": 0.5, "v_max": 0.5, "a_max": 0.1, "j_max": 0.4, "start": 1.0,
                    "start_on": "command"},
 }
@@ -338,6 +339,7 @@ def _description_from(data, path, digest, family) -> Description:
         supply_voltage=positive(mot["supply_voltage"], path, "motors.supply_voltage"),
         command=command, torque_model=torque_model, motors=motors, baud=baud,
         telemetry_every=whole(tel["every"], path, "telemetry.every", 1, 100_000),
+        drive=flag(tel["drive"], path, "telemetry.drive"),
         trajectory={k: number(v, path, f"trajectory.{k}") for k, v in d["trajectory"].items()
                     if k != "start_on"},
         calibration=calibration,
