@@ -202,17 +202,24 @@ def _pd_gain(c):
 
 
 @pytest.mark.slow
-def test_pd_closed_loop_poles_equal_eig_of_a_minus_bk(result, lin, controller):
+def test_pd_closed_loop_poles_equal_eig_of_a_minus_bk(result, lin, controller, paper_model):
     K = _pd_gain(controller)        # u = K z, i.e. A - B (-K)
     np.testing.assert_allclose(result.feedback["pd"].K, K, rtol=1e-12)
     np.testing.assert_allclose(_sorted(result.poles["closed_loop"]["pd"]),
                                _sorted(np.linalg.eigvals(lin.Ar + lin.Br @ K)), atol=1e-9)
     np.testing.assert_allclose(_sorted(result.poles["discrete"]["closed_loop"]["pd"]),
                                _sorted(np.linalg.eigvals(lin.Ard + lin.Brd @ K)), atol=1e-12)
-    # On the full state each wheel gets half; the heading keeps its double pole at 0.
-    K_full = 0.5 * np.vstack([K, K]) @ lin.T
+    # On the full state each wheel gets half, and the heading loop's turn, taken from the left
+    # wheel and given to the right: turn = -(kh delta + kdh delta'), delta = (phi_r - phi_l)/2
+    n = lin.n
+    il, ir, _ = lin.slots
+    h = build_law(paper_model, controller.replace(law="pd")).heading
+    turn = np.zeros((1, 2 * n))
+    turn[0, [il, ir, n + il, n + ir]] = [h.kp / 2, -h.kp / 2, h.kd / 2, -h.kd / 2]
+    K_full = 0.5 * np.vstack([K, K]) @ lin.T + np.vstack([-turn, turn])
     full = _sorted(np.linalg.eigvals(lin.A + lin.B @ K_full))
     np.testing.assert_allclose(_sorted(result.poles["closed_loop_full"]["pd"]), full, atol=1e-6)
+    assert np.sum(np.isclose(full, -h.bandwidth, atol=1e-5)) == 2     # its double pole
 
 
 def test_linear_form_respects_units_and_output_scale(tmp_path, paper_model, lin):

@@ -373,3 +373,33 @@ def test_twsbgen_kernel_chooses_the_target_and_refuses_nonsense(monkeypatch):
         monkeypatch.setenv("TWSBGEN_KERNEL", bad)
         with pytest.raises(TwsbError, match="TWSBGEN_KERNEL"):
             batch_kernel.host_target()
+
+
+def test_numpys_exp_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
+    """batch_kernel.exp (case 2's pulse) is the kernel's vexp, operation for operation: the
+    same bits as the compiled kernel, within 1 ulp of libm's, and the same bytes in a process
+    whose numpy may use no SIMD dispatch (np.exp's AVX-512 code differs from glibc's)."""
+    import os
+    import subprocess
+    import sys
+    require_tool("gcc")
+    f, pairs = _math_function(), _math_operands()
+    kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(), per_step=(1,))
+    x = pairs[0]
+    ours = batch_kernel.exp(x)
+    assert ours.tobytes() == kernel(1, pairs.shape[1], 1, (np.zeros((1, 1)), pairs))[3].tobytes()
+    finite = np.isfinite(ours) & (ours != 0)
+    libm = np.array([math.exp(v) for v in x[finite]])
+    assert np.all(np.abs(ours[finite] - libm) <= np.spacing(libm))
+    script = ("import sys, numpy as np; from twsbgen.batch_kernel import exp; "
+              "sys.stdout.buffer.write(exp(np.frombuffer(sys.stdin.buffer.read())).tobytes())")
+    plain = subprocess.run([sys.executable, "-c", script], input=x.tobytes(), capture_output=True,
+                           env={**os.environ, "NPY_DISABLE_CPU_FEATURES": _npy_features()})
+    assert plain.returncode == 0, plain.stderr.decode()
+    assert plain.stdout == ours.tobytes()
+
+
+def _npy_features():
+    """numpy's SIMD dispatch targets above its baseline on this machine (X86_V3, X86_V4)."""
+    from numpy._core._multiarray_umath import __cpu_dispatch__
+    return " ".join(f for f in ("X86_V3", "X86_V4") if f in __cpu_dispatch__)

@@ -109,3 +109,20 @@ def test_a_heading_offset_dies_out_in_simulation(paper_model):
     assert at(2.0) < 0.03 * abs(difference[0]) and at(2.9) < at(2.0)
     plain = loop.simulate(replace(sc))
     np.testing.assert_allclose(y[1], plain.pitch, atol=1e-12)    # the pitch: untouched
+
+
+@pytest.mark.parametrize("text, problem", [("-2*l", "positive length"), ("0*l", "positive length"),
+                                           ("2*phi1", "roles.track_width"), ("l +", "roles.track_width"),
+                                           ("2*l", None)])
+def test_track_width_is_an_expression_of_the_parameters(tmp_path, text, problem):
+    source = (EXAMPLES / "paper_sim.toml").read_text().replace('track_width = "2*l"',
+                                                                f'track_width = "{text}"')
+    path = tmp_path / "robot.toml"
+    path.write_text(source)
+    if problem is None:
+        assert load_robot(path).track_width == pytest.approx(0.18)
+        return
+    from twsbgen.errors import SpecError
+    with pytest.raises(SpecError, match="roles.track_width") as err:
+        load_robot(path)
+    assert problem in str(err.value) and "\n" not in str(err.value)

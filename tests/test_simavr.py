@@ -62,8 +62,9 @@ def test_simavr_agrees_with_the_reference(tmp_path, key, exact):
         assert np.array_equal(bits(torques), bits(host_t)) and np.array_equal(status, host_s)
     ran = (status & (verify.STATUS_FALLEN | verify.STATUS_INVALID_INPUT)) == 0
     assert ran.sum() > 8000 and np.all(cycles > 0)
-    if not key:     # measured 9,621 at most (12,524 when every multiply-add was an exact fmaf)
-        assert cycles.max() <= 11_000
+    if not key:     # measured 11,556 at most with the heading loop (9,621 without it; 12,524
+        # without it when every multiply-add was an exact fmaf)
+        assert cycles.max() <= 13_000
 
 
 # Not slow: a build and the edge vectors take about a second, the fast tier's AVR run.

@@ -49,7 +49,7 @@ import numpy as np
 from .errors import TwsbError
 from .numeric import compile_shared
 
-__all__ = ["KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
+__all__ = ["exp", "KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
            "UnsupportedOperation"]
 
 #: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
@@ -231,6 +231,34 @@ class Target:
 
 #: Instruction sets by name: the flags that enable them and their natural lane width.
 ISAS = {"sse2": ((), 2), "avx2": (("-mavx2",), 4), "avx512": (("-mavx512f",), 8)}
+
+
+_MAGIC = float.fromhex("0x1.8p52")   # VECTOR_MATH's MAGIC: x + MAGIC rounds x to an integer in the low bits
+
+
+def exp(x) -> np.ndarray:
+    """VECTOR_MATH's vexp in numpy float64, operation for operation (fdlibm's e_exp: + - * /
+    and bit operations, each an IEEE-rounded ufunc, none fused), so the same bits as the kernel
+    and on every machine. numpy's np.exp is not: on an AVX-512 CPU it dispatches to SIMD code
+    whose last bit differs from glibc's, which AVX2 CPUs use (case 2's pulse took it)."""
+    x = np.asarray(x, dtype=float)
+    xc = np.where(x > 709.8, 709.8, x)
+    xc = np.where(xc < -745.2, -745.2, xc)
+    k = (xc * 1.44269504088896338700e+00 + _MAGIC) - _MAGIC
+    hi, lo = xc - k * 6.93147180369123816490e-01, k * 1.90821492927058770002e-10
+    r = hi - lo
+    z = r * r
+    c = r - z * (1.66666666666666019037e-01 + z * (-2.77777777770155933842e-03
+                 + z * (6.61375632143793436117e-05 + z * (-1.65339022054652515390e-06
+                 + z * 4.13813679705723846039e-08))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    n = (np.ascontiguousarray(k + _MAGIC).view(np.int64) & 0xfffffffffffff) - (1 << 51)
+    n1 = n >> 1
+    n2 = n - n1
+    with np.errstate(over="ignore", invalid="ignore"):   # as the C: inf past the top, NaN in NaN
+        y = y * ((n1 + 1023) << 52).view(float) * ((n2 + 1023) << 52).view(float)
+    y = np.where(x > 7.09782712893383973096e+02, np.inf, y)
+    return np.where(x < -7.45133219101941108420e+02, 0.0, y)
 
 
 def host_target(vector_math: bool = True) -> Target:

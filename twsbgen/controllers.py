@@ -10,7 +10,7 @@ Cascade (ERRATA 9):
     pitch_ref = pitch_trim + clamp(P(e1; kp1, c1, delta1) + D(e1'; kd1, c2, delta2), limit) / sa
     e2 = sa (pitch_ref - pitch),  e2' = -sa pitch_rate            pitch error, in its units
     u = -so (P(e2; kp2, c1, delta1) + D(e2'; kd2, c2, delta2))    common wheel command
-    turn = clamp(-(kh delta + kdh delta'), HEADING_SHARE torque_limit)   heading loop (3 coordinates)
+    turn = clamp(-(kh delta + kdh delta'), min(HEADING_SHARE torque_limit, room))   heading loop
     torque_left = u/2 + ff_left - turn,  torque_right = u/2 + ff_right + turn
 with delta = (phi_right - phi_left)/2 the differential wheel mode (the heading is
 2 R delta / track width) and kh, kdh placed by :func:`heading_design` from the model; a
@@ -41,7 +41,9 @@ from .spec import ControllerSpec, for_robot, law_param_fields
 #: differences, and its gain on that rate is what the encoders' quantisation turns into torque.
 HEADING_BANDWIDTH = 3.0
 HEADING_MAX_STEP = 0.1
-#: the turn term's clamp, a fraction of the torque limit: balancing keeps the rest.
+#: the turn term's clamp, a fraction of the torque limit, and never more than the room the
+#: balancing commands leave below the limit (room = torque_limit - max |u/2 + ff|): balancing
+#: keeps priority, and the wheels' clamp never changes their sum.
 HEADING_SHARE = 0.2
 
 MEASUREMENT = ("phi_left", "phi_right", "phi_left_dot", "phi_right_dot", "pitch", "pitch_rate")
@@ -246,22 +248,28 @@ def build_law(model: Model, controller: ControllerSpec) -> ControlLaw:
         # wheel, so their damping of the mode): the turn term is designed on what remains
         turn_ff = (ff[-1] - ff[0]) / 2 if ff is not None else sp.Integer(0)
         heading = heading_design(model, float(controller.period), (turn_ff, m))
+    commons = []
+    for index, side in ((0, "left"), (-1, "right")):
+        if ff is not None:
+            commons.append(u / 2 + let(f"ff_{side}", ff[index]))
+        else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
+            commons.append(u / 2 + (exact(hold[index]) if hold[index] else 0))
     turn = 0
     if heading is not None:
-        # the differential wheel mode, held at 0 (a turn command moves its zero: the firmware)
+        # the differential wheel mode, held at 0 (a turn command moves its zero: the firmware);
+        # the turn takes only the torque the balancing commands leave below the limit, so the
+        # clamp never cuts into their sum
         delta = let("delta", (phi_r - phi_l) / 2)
         delta_dot = let("delta_dot", (phi_r_dot - phi_l_dot) / 2)
-        most = exact(HEADING_SHARE) * P["torque_limit"]
+        limit_u = P["torque_limit"]
+        room = let("turn_room", sp.Min(exact(HEADING_SHARE) * limit_u, sp.Max(
+            limit_u - sp.Max(sp.Abs(commons[0]), sp.Abs(commons[1])), 0)))
         turn = let("turn", sp.Min(sp.Max(-(exact(heading.kp) * delta + exact(heading.kd) * delta_dot),
-                                         -most), most))
+                                         -room), room))
     rates = spec.input_rate_limits * (2 // len(spec.inputs))    # one per wheel command
     for index, side, rate, wheel_rate in zip((0, -1), ("left", "right"), rates,
                                              (phi_l_dot, phi_r_dot)):
-        if ff is not None:
-            command = u / 2 + let(f"ff_{side}", ff[index])
-        else:   # ANPD's compensation holds the trim itself (its G - Q at the trim is B u_trim)
-            command = u / 2 + (exact(hold[index]) if hold[index] else 0)
-        command = command + (turn if side == "right" else -turn)
+        command = commons[index] + (turn if side == "right" else -turn)
         command = _speed_limited(let, side, command, wheel_rate - pitch_rate,
                                  spec.wheel_speed_limit)
         if rate is None:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..batch_kernel import exp
 from ..errors import TwsbError
 from ..trajectory import jerk_limited_reference, step_reference
 
@@ -159,7 +160,8 @@ def pulse_at(scenario: Scenario, t, amplitude: float):
     t = np.asarray(t)
     if scenario.disturbance_shape == "step":
         return amplitude * (t >= scenario.pulse_centre)
-    return amplitude * np.exp(-(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
+    # the batch kernel's exp, not np.exp: the same bits on every CPU (batch_kernel.exp)
+    return amplitude * exp(-(t - scenario.pulse_centre) ** 2 / scenario.pulse_width ** 3)
 
 
 def pulse_impulse(scenario: Scenario, amplitude: float) -> float:

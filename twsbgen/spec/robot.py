@@ -77,7 +77,12 @@ class Declared:
 # Roles that place the cascade's measurements in q: x = R (left + right) / 2, pitch (three
 # coordinates), or x = R wheel, pitch (two coordinates: the mean wheel angle and the pitch).
 SLOT_ROLES = ("left_wheel", "right_wheel", "pitch")
-ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length", "wheel_angles", "wheel_speed_limit")
+ROLES = SLOT_ROLES + ("wheel", "wheel_radius", "body_length", "wheel_angles", "wheel_speed_limit",
+                      "track_width")
+# roles.track_width: the distance between the wheels' contact points (m), an expression of the
+# parameters ("2*l", or a parameter's name): what turns the firmware's turn-rate command (rad/s
+# of heading) into the differential wheel mode's rate. Optional: without it the heading loop
+# holds the heading, and the firmware takes no turn command.
 # roles.wheel_angles: how the file measures its wheel coordinates. "absolute": from the
 # vertical, as the model and the law use them; "relative": against the body (phi - pitch, what
 # a body-mounted encoder counts), converted on loading (_to_absolute_wheel_angles).
@@ -300,6 +305,17 @@ class RobotSpec:
         return self.wheel_radius_in(self.parameters).value
 
     @property
+    def track_width(self) -> float | None:
+        """The distance between the wheels (m): the value of roles.track_width (an expression of
+        the parameters), None when the file gives none."""
+        text = self.roles.get("track_width")
+        if text is None:
+            return None
+        expr = parse_expression(text, {p.name: self.symbols[p.name] for p in self.parameters},
+                                self.path, "roles.track_width")
+        return float(expr.subs({self.symbols[p.name]: p.value for p in self.parameters}))
+
+    @property
     def body_length(self) -> float | None:
         """The body's length from the wheel axis to its far end (m): the value of the parameter
         with the role body_length, None when the file gives none."""
@@ -468,6 +484,15 @@ def load_robot(path) -> RobotSpec:
         key = f"roles.{role}"
         if role not in ROLES:
             raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
+        if role == "track_width":
+            names = {p.name: symbols[p.name] for p in parameters}
+            expr = parse_expression(target, names, path, key) if isinstance(target, str) else None
+            value = float(expr.subs({symbols[p.name]: p.value for p in parameters})) if expr is not None else math.nan
+            if not (math.isfinite(value) and value > 0):
+                raise SpecError(path, key, f"{visible(str(target))!r} must be a positive length "
+                                "(m), an expression of the parameters, e.g. \"2*l\"")
+            roles[role] = target
+            continue
         if role == "wheel_angles":
             if target not in WHEEL_ANGLES:
                 raise SpecError(path, key, f"'{visible(target)}' is not a convention "
