@@ -268,10 +268,12 @@ def require_avr():
     require_file(TWI_HEADER, "avr-libc")
 
 
-def emitted(tmp_path, robot="paper", board=UNO, board_file=EXAMPLE):
+def emitted(tmp_path, robot="paper", board=UNO, board_file=EXAMPLE, drive=True):
+    from dataclasses import replace
     from twsbgen.codegen.render import generate_c
     spec_path, gains_path = ROBOTS[robot] if robot in ROBOTS else EXPERIMENT
     description = board.load(board_file) if board_file else board.default_description()
+    description = replace(description, drive=drive)
     files = generate_c(load_robot(spec_path), load_controller(gains_path), board,
                        description=description)
     folder = tmp_path / f"{robot}_{board.name}"
@@ -334,9 +336,11 @@ def test_the_bare_build_fits_the_atmega328p(tmp_path, robot):
 @pytest.mark.avr
 def test_the_fast_pow_tables_stay_in_flash(tmp_path):
     """avr-gcc copies const data into SRAM unless it is PROGMEM: experiment_gains' two tables
-    (2.5 KB with their entries) overflowed the 2 KB and the link failed. They are read with LPM."""
+    (2.5 KB with their entries) overflowed the 2 KB and the link failed. They are read with LPM.
+    With them the flash is full: this build leaves the drive commands out (telemetry.drive =
+    false, about 2 KB), as docs/board.md tells an Uno user of the experiment's gains to."""
     require_avr()
-    folder, files = emitted(tmp_path, "experiment")
+    folder, files = emitted(tmp_path, "experiment", drive=False)
     assert files["twsb_controller.c"].count("TWSB_TABLE = {") == 4      # 2 tables, 2 entry arrays
     out = subprocess.run(["make", "-s", "-C", str(folder), "size"], capture_output=True,
                          text=True)

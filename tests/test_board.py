@@ -639,5 +639,5 @@ def test_duty_map_takes_the_back_emf_on_the_wheel_rate_relative_to_the_body(tmp_
     for torque, duty, rate in ((3, 5, 9), (4, 6, 10)):
         volts = (rows[on, torque].astype(f) * (f(tm["resistance"]) / f(tm["torque_constant"]))
                  + f(tm["back_emf_constant"]) * (rows[on, rate].astype(f) - rows[on, 8].astype(f)))
-        want = np.clip(volts / f(board.supply_voltage), f(-1), f(1))
+        want = np.clip(volts * f(1 / float(f(board.supply_voltage))), f(-1), f(1))   # the printed 1/V
         assert np.array_equal(rows[on, duty].astype(f), want)

@@ -185,7 +185,7 @@ def test_pil_with_the_motors_follows_sil(paper, tmp_path, run_cli):
     assert "motor in the loop (torque command): supply 12 V" in stdout
     assert "placeholders" in stdout
     header = (out / "pil.csv").read_text().splitlines()[0]
-    assert header.endswith(",input_left,input_right")
+    assert header.split(",")[12:14] == ["input_left", "input_right"]
 
 
 def test_the_arduino_family_steps_the_duty_as_its_driver_and_reads_the_motor_losses(tmp_path):

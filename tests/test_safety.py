@@ -375,7 +375,7 @@ def test_the_accelerometer_checks_compare_cosines_as_the_angles_would(split):
         header += "\n" + "\n".join(f"#define {k} {v}u" for k, v in {
             "TWSB_IMU_MAX_MISSED": 2, "TWSB_TILT_HOLD": 1, "TWSB_REARM_HOLD": 1,
             "TWSB_CAL_SAMPLES": 1, "TWSB_CAL_TIMEOUT": 1, "TWSB_ARM_HOLD": 1,
-            "TWSB_START_ON_COMMAND": 1}.items())
+            "TWSB_START_ON_COMMAND": 1, "TWSB_DRIVE": 0}.items())
         ref = sil.SafetyReference(header, np.float32(fall), PERIOD, madd)
         for f, u in zip(af, au):
             used = {}

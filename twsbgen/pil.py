@@ -106,8 +106,9 @@ class QemuFirmware:
     def step(self, sample):
         values = [np.float32(sample[k]) for k in sil.SAMPLE[:5]]
         event = int(sample.get("event", 0))     # the peripheral model's fault event, if any
+        text = f" {sample['command']}" if event == sil.EVENT_COMMAND else ""   # a UART line
         self.sensors.write(" ".join(f"{float(v):.9g}" for v in values)
-                           + (f" {event}" if event else "") + "\n")
+                           + (f" {event}" if event else "") + text + "\n")
         self.sensors.flush()
         fields = self._line().split()
         if fields[0] in ("end", "fault"):
@@ -176,6 +177,8 @@ def replay_commands(files, board, controller, run: sil.SilRun) -> float:
     for i, row in enumerate(run.sensors):
         sample = dict(zip(sil.SAMPLE, row))
         sample["event"] = int(sample["event"])
+        if i in run.commands:
+            sample["command"] = run.commands[i]
         cmd = firmware.step(sample)
         if run.safe[i] or (run.stage is not None and run.stage[i] < sil.STAGE_ARMED):
             continue        # the motors are off: the applied torque is 0 on both sides

@@ -23,8 +23,14 @@
  * gyro bias is measured (the robot still) and until the robot has been held
  * upright; the estimator starts again from the first corrected sample, the
  * controller when armed; the move's clock starts on "GO" or when armed.
+ *
+ * Driving (twsb_safety.h, docs/board.md "Driving it"): while the motors are on, the last "V"
+ * and "W" targets are ramped to; the speed moves the position reference on top of the move,
+ * the turn rate the zero of the differential wheel mode that the controller's heading loop
+ * holds (it is handed the wheel angles less that zero; their rates are the true ones).
  */
 #include <math.h>
+#include <string.h>
 #include "twsb_board.h"
 #include "twsb_safety.h"
 #include "twsb_trajectory.h"
@@ -36,6 +42,110 @@ void twsb_replay_record(const twsb_app_t *a, uint32_t started);
 static twsb_controller_t twsb_control;
 static twsb_estimator_t twsb_estimate;
 static twsb_safety_t twsb_safety;
+
+/* x*y + z rounded once (C99's fmaf). GCC and Clang get the builtin, the FPU's fused
+ * multiply-add (VFMA on the Cortex-M4F) at every -O level; called as fmaf at -O0, GCC would
+ * call newlib's, which rounds twice (to 53 bits, then to 24) in soft-float arithmetic. */
+#if defined(__GNUC__)
+#define twsb_fmaf(x, y, z) __builtin_fmaf((x), (y), (z))
+#else
+#define twsb_fmaf(x, y, z) fmaf((x), (y), (z))
+#endif
+/* x*y + z as the target computes it fastest, the same bits whatever the flags. The printer
+ * writes every product that a sum adds as one of these, so no a*b + c is left for the compiler
+ * to contract or not (-ffp-contract, -std, -O). With an FMA unit it is twsb_fmaf. The AVR has
+ * none: an exact fmaf in soft float costs 1,200 cycles against 260 for the product and the
+ * sum, so there the product is rounded, then the sum (avr-gcc cannot contract: no fused
+ * instruction). TWSB_SPLIT_MADD computes the AVR's bits on another machine (host tests); the
+ * volatile product keeps a compiler there from fusing it. */
+#if defined(__AVR__)
+#define twsb_madd(x, y, z) ((x) * (y) + (z))
+#elif defined(TWSB_SPLIT_MADD)
+static inline float twsb_madd_split(float x, float y, float z)
+{
+    volatile float product = x * y;
+    return product + z;
+}
+#define twsb_madd(x, y, z) twsb_madd_split((x), (y), (z))
+#else
+#define twsb_madd(x, y, z) twsb_fmaf((x), (y), (z))
+#endif
+
+#if TWSB_DRIVE
+/* The drive state: [0] the forward speed (m/s), [1] the turn rate (rad/s), each ramped toward
+ * its target; the speed's step as an acceleration, the position it has added to the move and
+ * the zero of delta = (phi_right - phi_left)/2 the turns have moved. */
+typedef struct {
+    float target[2], rate[2];
+    float acceleration, offset, delta_zero; /* m/s^2, m, rad */
+    uint32_t age;                           /* periods since the last V or W */
+    int busy;                               /* 1 while a target or a rate is not 0 */
+    int shifted;                            /* 1 once the reference or the heading's zero moved */
+} twsb_drive_t;
+static twsb_drive_t twsb_drive;
+
+static float twsb_clampf(float x, float limit)
+{
+    return x > limit ? limit : (x < -limit ? -limit : x);
+}
+
+/* One channel of the drive: a new target (clamped to +-most) if one came, 0 once expired; the
+ * rate moved toward it by at most ramp. Returns the step. */
+static float twsb_drive_ramp(uint32_t k, uint32_t got, const float value[2], uint32_t expired,
+                             float most, float ramp)
+{
+    twsb_drive_t *d = &twsb_drive;
+    float step;
+    if ((got & (1u << k)) != 0u) {
+        d->target[k] = twsb_clampf(value[k], most);
+    }
+    if (expired != 0u) {
+        d->target[k] = 0.0f; /* not refreshed: a lost link stops the robot */
+    }
+    step = twsb_clampf(d->target[k] - d->rate[k], ramp);
+    d->rate[k] = d->rate[k] + step;
+    return step;
+}
+
+/* One period of driving (the motors on), or at rest: no speed, no turn, the heading held where
+ * the wheels are now. A drive command is consumed either way. Returns 0 when the drive adds
+ * nothing to the reference and the wheel angles (no command since the motors came on, and the
+ * heading's zero where the encoders started): the controller then reads them as they are,
+ * which spares an 8-bit chip seven additions of zero. */
+static int twsb_drive_step(int driving, const twsb_measurement_t *m)
+{
+    twsb_drive_t *d = &twsb_drive;
+    float value[2];
+    uint32_t got = twsb_drive_command(value), expired;
+    if (!driving) {
+        float zero = 0.5f * (m->phi_right - m->phi_left);
+        memset(d, 0, sizeof *d);
+        d->delta_zero = zero == zero ? zero : 0.0f; /* a NaN estimate */
+        d->shifted = d->delta_zero != 0.0f;
+        d->age = TWSB_DRIVE_TIMEOUT;
+        return 0;
+    }
+    if (got == 0u && !d->busy) {
+        d->acceleration = 0.0f; /* at rest and nothing new: the sums below would not move */
+        return d->shifted;
+    }
+    if (got != 0u) {
+        d->age = 0u;
+    }
+    expired = d->age >= TWSB_DRIVE_TIMEOUT ? 1u : 0u;
+    d->age += 1u - expired;
+    d->acceleration = twsb_drive_ramp(0u, got, value, expired, TWSB_DRIVE_SPEED_MAX,
+                                      TWSB_DRIVE_SPEED_STEP) * TWSB_DRIVE_RATE_HZ;
+    (void)twsb_drive_ramp(1u, got, value, expired, TWSB_TURN_RATE_MAX, TWSB_TURN_RATE_STEP);
+    d->offset = twsb_madd(d->rate[0], TWSB_CONTROL_PERIOD_S, d->offset);
+    d->delta_zero = twsb_madd(d->rate[1], TWSB_DELTA_STEP, d->delta_zero);
+    d->busy = d->target[0] != 0.0f || d->target[1] != 0.0f || d->rate[0] != 0.0f
+              || d->rate[1] != 0.0f;
+    d->shifted = 1;
+    return 1;
+}
+
+#endif /* TWSB_DRIVE */
 
 void twsb_app_init(void)
 {
@@ -81,7 +191,7 @@ void twsb_duty(const twsb_command_t *cmd, const twsb_measurement_t *m, float dut
     volts[1] = cmd->torque_right * (4.0F / 0.35F) + 0.35F * (m->phi_right_dot - m->pitch_rate);
     int i;
     for (i = 0; i < 2; i++) {
-        float d = volts[i] / 12.0F;
+        float d = volts[i] * 0.083333336F; /* / supply: a product, cheaper on an 8-bit chip */
         duty[i] = d > 1.0f ? 1.0f : (d < -1.0f ? -1.0f : (d == d ? d : 0.0f));
     }
 }
@@ -92,6 +202,9 @@ void twsb_app_step(void)
     uint32_t start = twsb_cycles();
     uint32_t compute_start, compute_end;
     int calibrating, motors_on;
+#if TWSB_DRIVE
+    twsb_measurement_t controlled; /* what the controller reads: the heading's zero moved by the turns */
+#endif
     twsb_sensors_t raw = a->sensors; /* a failed read leaves the last values */
     int imu = twsb_imu_read(&raw);
     int enc = twsb_encoders_read(&raw);
@@ -111,7 +224,21 @@ void twsb_app_step(void)
         twsb_controller_init(&twsb_control, &twsb_default_params); /* armed: no latch from before */
     }
     twsb_trajectory_sample(twsb_safety_move_time(&twsb_safety, a->tick), &a->reference);
+#if TWSB_DRIVE
+    if (twsb_drive_step(a->safe == 0u && twsb_safety.stage >= TWSB_STAGE_ARMED, &a->measurement)) {
+        a->reference.position = a->reference.position + twsb_drive.offset;
+        a->reference.velocity = a->reference.velocity + twsb_drive.rate[0];
+        a->reference.acceleration = a->reference.acceleration + twsb_drive.acceleration;
+        controlled = a->measurement;
+        controlled.phi_left = a->measurement.phi_left + twsb_drive.delta_zero;
+        controlled.phi_right = a->measurement.phi_right - twsb_drive.delta_zero;
+        twsb_controller_step(&twsb_control, &controlled, &a->reference, &a->command);
+    } else {
+        twsb_controller_step(&twsb_control, &a->measurement, &a->reference, &a->command);
+    }
+#else
     twsb_controller_step(&twsb_control, &a->measurement, &a->reference, &a->command);
+#endif
     a->safe |= twsb_safety_outputs(&twsb_safety, &a->measurement, &a->command);
     twsb_duty(&a->command, &a->measurement, a->duty);
     motors_on = a->safe == 0u && twsb_safety.stage >= TWSB_STAGE_ARMED;

@@ -29,7 +29,8 @@
  * the peripheral model for that period: 1 the IMU read NACKs (fails at once),
  * 2 the I2C bus hangs (the read fails at the driver's deadline, TWSB_I2C_DEADLINE_US),
  * 3 the read stalls 1.5 periods (the step overruns), 4 the re-arm command
- * "ARM\n" arrives on the UART, 5 the command "GO\n" does. A fault handler (twsb_safety.c) prints
+ * "ARM\n" arrives on the UART, 5 the command "GO\n" does, 6 the rest of the line does (a
+ * drive command: "... 6 V 0.25"). A fault handler (twsb_safety.c) prints
  * "fault <exception number> <CCR of each motor channel>" after driving the
  * outputs off and exits 3.
  */
@@ -108,10 +109,16 @@ int twsb_imu_read(twsb_sensors_t *s)
 {
     float *v = twsb_replay_values;
     char line[256];
-    int event = 0;
+    int event = 0, text = 0;
     if (fgets(line, sizeof line, twsb_replay_file) == NULL
-        || sscanf(line, "%f %f %f %f %f %d", &v[0], &v[1], &v[2], &v[3], &v[4], &event) < 5) {
+        || sscanf(line, "%f %f %f %f %f %d %n", &v[0], &v[1], &v[2], &v[3], &v[4], &event, &text) < 5) {
         twsb_replay_end();
+    }
+    if (event == 6 && text > 0) {
+        const char *c = line + text; /* the line's own newline ends the command */
+        while (*c != '\0') {
+            twsb_command_byte((uint8_t)*c++);
+        }
     }
     if (event == 4 || event == 5) {
         const char *command = event == 4 ? "ARM\n" : "GO\n";

@@ -224,31 +224,87 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
     return safe;
 }
 
-/* A command is a line: "ARM" or "GO", then CR or LF; any other line is dropped. */
-static volatile uint32_t twsb_command_length; /* 4: too long, a command no more */
-static volatile uint8_t twsb_command_text[3];
+/* A command is a line, then CR or LF: "ARM", "GO", "V <number>" or "W <number>"; any other
+ * line is dropped. */
+#define TWSB_COMMAND_MAX 12u
+static volatile uint32_t twsb_command_length; /* TWSB_COMMAND_MAX + 1: too long, a command no more */
+static volatile uint8_t twsb_command_text[TWSB_COMMAND_MAX];
 static volatile uint32_t twsb_rearm_pending;
 static volatile uint32_t twsb_go_pending;
+
+#if TWSB_DRIVE
+static volatile uint32_t twsb_drive_pending; /* bit 0: a speed, bit 1: a turn rate */
+static volatile float twsb_drive_value[2];
+
+/* text[first..n) as [-]digits[.digits] with 1 to 6 digits: 1 and *value, the digits' integer
+ * over a power of ten (both exact in float32, so one correctly rounded division). */
+static int twsb_command_number(uint32_t first, uint32_t n, float *value)
+{
+    uint32_t i = first, digits = 0u, dot = 0u, mantissa = 0u, scale = 1u;
+    if (twsb_command_text[i] == (uint8_t)'-') {
+        i++;
+    }
+    for (; i < n; i++) {
+        uint8_t c = twsb_command_text[i];
+        if (c == (uint8_t)'.' && dot == 0u) {
+            dot = 1u;
+        } else if (c >= (uint8_t)'0' && c <= (uint8_t)'9' && digits < 6u) {
+            mantissa = mantissa * 10u + (uint32_t)(c - (uint8_t)'0');
+            scale = dot != 0u ? scale * 10u : scale;
+            digits++;
+        } else {
+            return 0;
+        }
+    }
+    *value = (float)mantissa / (float)scale;
+    *value = twsb_command_text[first] == (uint8_t)'-' ? -*value : *value;
+    return digits != 0u;
+}
+
+#endif /* TWSB_DRIVE */
 
 void twsb_command_byte(uint8_t c)
 {
     uint32_t n = twsb_command_length;
     if (c == (uint8_t)'\r' || c == (uint8_t)'\n') {
-        if (n == 3u && twsb_command_text[0] == (uint8_t)'A' && twsb_command_text[1] == (uint8_t)'R'
+#if TWSB_DRIVE
+        float value;
+#endif
+        uint8_t first = twsb_command_text[0];
+        if (n == 3u && first == (uint8_t)'A' && twsb_command_text[1] == (uint8_t)'R'
             && twsb_command_text[2] == (uint8_t)'M') {
             twsb_rearm_pending = 1u;
-        } else if (n == 2u && twsb_command_text[0] == (uint8_t)'G' && twsb_command_text[1] == (uint8_t)'O') {
+        } else if (n == 2u && first == (uint8_t)'G' && twsb_command_text[1] == (uint8_t)'O') {
             twsb_go_pending = 1u;
         }
+#if TWSB_DRIVE
+        else if (n >= 3u && n <= TWSB_COMMAND_MAX && (first == (uint8_t)'V' || first == (uint8_t)'W')
+                 && twsb_command_text[1] == (uint8_t)' ' && twsb_command_number(2u, n, &value) != 0) {
+            uint32_t k = first == (uint8_t)'V' ? 0u : 1u;
+            twsb_drive_value[k] = value;
+            twsb_drive_pending |= 1u << k;
+        }
+#endif
         n = 0u;
-    } else if (n < 3u) {
+    } else if (n < TWSB_COMMAND_MAX) {
         twsb_command_text[n] = c;
         n++;
     } else {
-        n = 4u;
+        n = TWSB_COMMAND_MAX + 1u;
     }
     twsb_command_length = n;
 }
+
+#if TWSB_DRIVE
+uint32_t twsb_drive_command(float value[2])
+{
+    uint32_t got = twsb_drive_pending;
+    twsb_drive_pending = 0u;
+    value[0] = twsb_drive_value[0];
+    value[1] = twsb_drive_value[1];
+    return got;
+}
+#endif
 
 int twsb_safety_sequence(twsb_safety_t *sf, const twsb_measurement_t *m, uint32_t safe, uint32_t tick)
 {

@@ -28,6 +28,10 @@
  *   accelerometer's tilt and the estimate have both stayed within TWSB_REARM_BAND of the trim for
  *   TWSB_REARM_HOLD periods with every IMU sample good; a command at any
  *   other time is dropped. An IMU that failed at init needs a reset.
+ * - Driving (docs/board.md, "Driving it"): once armed, the lines "V <m/s>" (forward speed)
+ *   and "W <rad/s>" (turn rate, positive to the left) on the UART set targets that the app
+ *   ramps to (twsb_app.c) on top of the move; a target not refreshed for TWSB_DRIVE_TIMEOUT
+ *   periods falls back to 0, and every target is 0 again while the motors are off.
  * - On the chip (not TWSB_HOST): MemManage, BusFault and UsageFault enabled, the debug freeze
  *   of the motor timer, the control timer and the IWDG, the IWDG fed by the control step, and
  *   every fault handler drives the PWM outputs to 0 and the bridge pins low before it stops.
@@ -59,6 +63,16 @@
 #define TWSB_REARM_BAND_COS 0.9950042F
 #define TWSB_ARM_BAND_COS 0.9950042F
 #define TWSB_START_ON_COMMAND 1u /* 1: the move starts on "GO"; 0: when armed */
+/* The drive commands' limits (twsbgen/codegen/drive.py): the move's v_max and a_max, on the
+ * wheels' speeds for a turn (rate x track / 2, track 0.18 m). */
+#define TWSB_DRIVE 1 /* 1: the V and W commands are taken (telemetry.drive); 0: dropped */
+#define TWSB_DRIVE_SPEED_MAX 0.5F /* m/s */
+#define TWSB_DRIVE_SPEED_STEP 0.001F /* m/s a period */
+#define TWSB_TURN_RATE_MAX 5.5555553F /* rad/s */
+#define TWSB_TURN_RATE_STEP 0.011111111F /* rad/s a period */
+#define TWSB_DELTA_STEP 0.018F /* rad of (phi_right - phi_left)/2 per rad/s of turn, a period */
+#define TWSB_DRIVE_RATE_HZ 100.0F /* 1 / period: a speed step as an acceleration */
+#define TWSB_DRIVE_TIMEOUT 100u /* periods (1.0 s) before a target not refreshed is 0 */
 /* twsb_safety_t.stage */
 #define TWSB_STAGE_CALIBRATING 0u /* motors off: measuring the gyro bias, the robot still */
 #define TWSB_STAGE_CALIBRATED 1u  /* motors off: waiting to be held upright for TWSB_ARM_HOLD */
@@ -116,8 +130,13 @@ uint32_t twsb_safety_outputs(twsb_safety_t *sf, const twsb_measurement_t *m,
  * is consumed either way. */
 int twsb_safety_rearm(twsb_safety_t *sf);
 /* A byte received on the telemetry UART (its interrupt; the replay layer in tests): a command
- * is a line, "ARM" or "GO", ended by CR or LF; any other line is dropped. */
+ * is a line ended by CR or LF: "ARM", "GO", "V <m/s>" or "W <rad/s>" (the number
+ * [-]digits[.digits], at most 6 digits); any other line is dropped. */
 void twsb_command_byte(uint8_t c);
+/* The drive commands that arrived since the last call: bit 0 set when value[0] is a new speed
+ * (m/s), bit 1 when value[1] is a new turn rate (rad/s), as received (twsb_app.c clamps and
+ * ramps them). */
+uint32_t twsb_drive_command(float value[2]);
 
 /* The chip's side (no-ops on the host). */
 void twsb_faults_enable(void);   /* MemManage, BusFault, UsageFault; debug freeze */

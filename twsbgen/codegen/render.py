@@ -27,6 +27,7 @@ from ..reports.folders import header_lines
 from ..laws import LAWS
 from ..spec import INPUT_UNIT, ControllerSpec, RobotSpec, law_param_fields
 from . import fastatan2, fastpow, fastsincos
+from .drive import drive_context
 from .ir import Program, build_program
 from .printers import EmitError, Float32PythonPrinter, c_float_literal, c_float_value, drop_unread
 from . import targets
@@ -77,11 +78,12 @@ def environment(target: str = "c", folder: str | None = None) -> jinja2.Environm
                              finalize=lambda v: escape(v) if isinstance(v, FreeText) else v)
     env.filters["c_cos"] = lambda literal: _literal_of(math.cos, literal)
     env.filters["c_sin"] = lambda literal: _literal_of(math.sin, literal)
+    env.filters["c_reciprocal"] = lambda literal: _literal_of(lambda x: 1.0 / x, literal)
     return env
 
 
 def _literal_of(function, literal: str) -> str:
-    """The C float literal of ``function`` (math.cos, math.sin) at the float32 a C float literal
+    """The C float literal of ``function`` (math.cos, math.sin, 1/x) at the float32 a C float literal
     (c_float_literal's 0.1F) reads as: a constant printed at generation time, so every target
     compares against the same bits (the safety layer's angles, without libm on the chip)."""
     return c_float_literal(function(float(c_float_value(literal))))
@@ -150,6 +152,9 @@ def board_files(spec: RobotSpec, controller: ControllerSpec, board: Board,
     if description is None:
         description = board.default_description()
     variables = {"control_period_us": controller.period_us,
+                 "drive": (None if description is None else    # a family without a board file
+                           drive_context(spec, description.trajectory, controller.period,
+                                         description.drive)),
                  **board.context(spec, controller, description)}
     inputs = [(Path(spec.path).name, spec.digest), (Path(controller.path).name, controller.digest)]
     inputs += board.inputs(description)

@@ -33,8 +33,9 @@ __all__ = ["pil"]
 @click.option("--fault", "faults", multiple=True, metavar="KIND[=X]@T[-T2]",
               help="Inject a fault from T (to T2) s, repeatable: imu-zero, imu-stuck, imu-nan, "
                    "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), encoder-stuck, overrun (once), "
-                   "rearm (the UART's ARM command, once), go (its GO command, once); T from "
-                   "power-on. docs/board.md has the firmware's response.")
+                   "rearm (the UART's ARM command, once), go (its GO command, once), speed=X "
+                   "and turn=X (the drive commands 'V X', m/s, and 'W X', rad/s positive to the "
+                   "left, once); T from power-on. docs/board.md has the firmware's response.")
 @click.option("--motor", is_flag=True, default=False,
               help="Put the board file's H-bridge and DC motors between the duty and the plant "
                    "(PWM steps, motors.deadband, the supply's limit and motors.supply_resistance, "

@@ -78,18 +78,43 @@ def pil_csv(result) -> str:
     instructions, the injected fault's event (twsbgen.sil.EVENT_*, 0 none) and the start
     sequence's stage (twsbgen.sil.STAGE_*); t from power-on (the robot let go when armed);
     with --motor, the plant's input at each period's start (input_left, input_right: the motors'
-    torques in N m, or the bridge's voltages in V)."""
+    torques in N m, or the bridge's voltages in V); for a robot with a heading and a track width
+    (roles.track_width), the plant's heading (rad, positive left: 2 R delta / track)."""
     r, s, cycles = result.run.pil, result.run.sil, result.run.pil.cycles
     n = min(len(r.t), len(s.t))
     applied = r.applied
+    heading = _heading(result, r)
     rows = ["t,x,x_ref,pitch,pitch_sil,pitch_estimate,torque_left,torque_right,safe,instructions,"
-            "event,stage" + (",input_left,input_right" if applied is not None else "")]
+            "event,stage" + (",input_left,input_right" if applied is not None else "")
+            + (",heading" if heading is not None else "")]
     rows += [f"{r.t[i]:.9g},{r.x[i]:.9g},{r.x_ref[i]:.9g},{r.pitch[i]:.9g},{s.pitch[i]:.9g},"
              f"{r.pitch_est[i]:.9g},{r.torque_left[i]:.9g},{r.torque_right[i]:.9g},"
              f"{r.safe[i]},{cycles[i]},{int(r.sensors[i, -1])},{r.stage[i]}"
              + (f",{applied[i, 0]:.9g},{applied[i, 1]:.9g}" if applied is not None else "")
+             + (f",{heading[i]:.9g}" if heading is not None else "")
              for i in range(n)]
     return "\n".join(rows) + "\n"
+
+
+def _heading(result, run):
+    """The plant's heading (rad) over ``run``, None without a differential mode or track width."""
+    spec = result.spec
+    if run.delta is None or not spec.structure.has_differential or spec.track_width is None:
+        return None
+    return 2 * spec.wheel_radius * run.delta / spec.track_width
+
+
+def _drive_line(result):
+    """The drive commands sent (--fault speed=/turn=) and where they took the robot, or None."""
+    run = result.run.pil
+    if not run.commands:
+        return None
+    dt = result.controller.period
+    sent = ", ".join(f"{text} at {i * dt:.2f} s" for i, text in sorted(run.commands.items()))
+    heading = _heading(result, run)
+    return (f"  drive: {sent}; at the end the position reference is {run.x_ref[-1]:.4g} m"
+            + (f", the heading {heading[-1]:.4g} rad" if heading is not None else
+               " (this robot takes no turn: no heading or no roles.track_width)"))
 
 
 def write_pil(result, out):
@@ -118,6 +143,9 @@ def summary_lines(result):
            + (f"calibrated and armed at {armed:.2f} s; the scenario's clock starts there"
               if armed is not None else "never armed: let go with the motors off"))
     yield _motor_line(result)
+    drive = _drive_line(result)
+    if drive:
+        yield drive
     yield f"  PIL: {verdict(run.pil)}"
     yield f"  SIL: {verdict(run.sil)}"
     yield (f"  firmware commands against the references on the same samples: "

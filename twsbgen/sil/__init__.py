@@ -28,7 +28,7 @@ from .firmware import FirmwareReference, SafetyReference, header_defines, load_m
 from .loop import (SilRun, board_scenario, closed_loop_through_sensors, firmware_files, hold_limit,
                    run_sil, verdict)
 from .motor import MotorModel, motor_model
-from .sensors import (EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM, FAULT_KINDS,
+from .sensors import (EVENT_COMMAND, EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM, FAULT_KINDS,
                       GYRO_BIAS, SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAMPLE,
                       SENSOR_IMU, STAGE_ARMED, STAGE_CALIBRATED, STAGE_CALIBRATING, STAGE_MOVING,
                       Fault, FaultySensors, ImuModel, SensorModel, parse_fault)
@@ -39,4 +39,5 @@ __all__ = ["ImuModel", "SensorModel", "MotorModel", "motor_model", "FirmwareRefe
            "run_sil", "verdict", "load_module", "header_defines",
            "GYRO_BIAS", "SAFE_FALL", "SAFE_SENSOR", "SAFE_OVERRUN", "SAFE_CALIBRATION",
            "STAGE_CALIBRATING", "STAGE_CALIBRATED", "STAGE_ARMED", "STAGE_MOVING", "EVENT_NACK",
-           "EVENT_HANG", "EVENT_OVERRUN", "EVENT_REARM", "EVENT_GO", "SAMPLE", "SENSOR_IMU"]
+           "EVENT_HANG", "EVENT_OVERRUN", "EVENT_REARM", "EVENT_GO", "EVENT_COMMAND", "SAMPLE",
+           "SENSOR_IMU"]

@@ -9,7 +9,7 @@ import types
 import numpy as np
 
 from ..trajectory import jerk_limited_knots
-from .sensors import (EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM,
+from .sensors import (EVENT_COMMAND, EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM,
                       SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAMPLE, SENSOR_IMU,
                       STAGE_ARMED, STAGE_CALIBRATED, STAGE_CALIBRATING, STAGE_MOVING)
 
@@ -60,11 +60,13 @@ class SafetyReference:
         self.arm_band, self.arm_hold = d["TWSB_ARM_BAND"], d["TWSB_ARM_HOLD"]
         self.trim = d["TWSB_PITCH_TRIM_RAD"]      # the bands' centre
         self.start_on_command = bool(d["TWSB_START_ON_COMMAND"])
+        self.drive_enabled = bool(d["TWSB_DRIVE"])
         self.fall_limit, self.period = fall_limit, np.float32(period)
         self.last_raw = (np.float32(np.nan),) * 3
         self.missed = self.tilt_beyond = self.upright = 0
         self.tilt_over, self.norm, self.tilt_cos = False, np.float32(0.0), np.float32(0.0)
         self.rearm_pending = self.go_pending = False
+        self.drive_pending, self.drive_value = 0, [np.float32(0.0), np.float32(0.0)]
         self.stage = STAGE_CALIBRATING
         self.cal_count = self.cal_periods = self.cal_restarts = self.armed_for = self.move_start = 0
         self.cal_sum = self.gyro_bias = np.float32(0.0)
@@ -109,6 +111,8 @@ class SafetyReference:
             self.rearm_pending = True
         if event == EVENT_GO:
             self.go_pending = True
+        if event == EVENT_COMMAND:
+            self.command_line(raw["command"])
         imu = tuple(np.float32(raw[k]) for k in SENSOR_IMU)
         safe = 0
         bad = self._bad(imu, event)
@@ -158,6 +162,28 @@ class SafetyReference:
             self.upright = 0
         return safe
 
+    COMMAND_MAX = 12        # twsb_safety.c's TWSB_COMMAND_MAX
+
+    def command_line(self, text: str):
+        """twsb_command_byte over one line (without its CR or LF): ARM, GO, or a drive command,
+        its number read as the C reads it (the digits' integer over a power of ten)."""
+        if text == "ARM":
+            self.rearm_pending = True
+        elif text == "GO":
+            self.go_pending = True
+        elif (self.drive_enabled and 3 <= len(text) <= self.COMMAND_MAX and text[0] in "VW"
+              and text[1] == " "):
+            value = _command_number(text[2:])
+            if value is not None:
+                k = 0 if text[0] == "V" else 1
+                self.drive_value[k] = value
+                self.drive_pending |= 1 << k
+
+    def drive_command(self):
+        """twsb_drive_command: (bits, [speed, turn]) of the drive commands since the last call."""
+        got, self.drive_pending = self.drive_pending, 0
+        return got, list(self.drive_value)
+
     def rearm(self) -> bool:
         pending, self.rearm_pending = self.rearm_pending, False
         return pending and self.upright >= self.hold
@@ -191,6 +217,73 @@ class SafetyReference:
         return np.float32(tick - self.move_start) * self.period
 
 
+def _command_number(text: str):
+    """twsb_command_number: [-]digits[.digits] with 1 to 6 digits as float32, else None."""
+    negative = text.startswith("-")
+    body = text[1:] if negative else text
+    whole, dot, decimals = body.partition(".")
+    digits = whole + decimals
+    if not digits or len(digits) > 6 or not digits.isdigit() or "." in decimals:
+        return None
+    value = np.float32(np.float32(int(digits)) / np.float32(10 ** len(decimals)))
+    return -value if negative else value
+
+
+class DriveReference:
+    """twsb_app.c's drive state in float32 (twsb_drive_step): [speed, turn rate] ramped toward
+    their targets, the speed's step as an acceleration, the position offset, the zero of the
+    differential wheel mode the turns move."""
+
+    def __init__(self, header: str, period, madd):
+        d = header_defines(header)
+        self.most = (d["TWSB_DRIVE_SPEED_MAX"], d["TWSB_TURN_RATE_MAX"])
+        self.ramps = (d["TWSB_DRIVE_SPEED_STEP"], d["TWSB_TURN_RATE_STEP"])
+        self.delta_step, self.timeout = d["TWSB_DELTA_STEP"], d["TWSB_DRIVE_TIMEOUT"]
+        self.rate_hz = d["TWSB_DRIVE_RATE_HZ"]
+        self.period, self.madd = np.float32(period), madd
+        self.step(False, {"phi_left": 0.0, "phi_right": 0.0}, (0, [0.0, 0.0]))
+
+    @staticmethod
+    def _clamp(x, limit):
+        return limit if x > limit else (-limit if x < -limit else x)
+
+    def _ramp(self, k, got, value, expired):
+        if got & (1 << k):
+            self.target[k] = self._clamp(np.float32(value[k]), self.most[k])
+        if expired:
+            self.target[k] = np.float32(0.0)
+        step = self._clamp(np.float32(self.target[k] - self.rate[k]), self.ramps[k])
+        self.rate[k] = np.float32(self.rate[k] + step)
+        return step
+
+    def step(self, driving: bool, m, command) -> bool:
+        """One period; True when the reference and the wheel angles are to be shifted (the C's
+        return: False while nothing was ever commanded and the heading's zero is 0)."""
+        got, value = command
+        zero = np.float32(0.0)
+        if not driving:
+            self.target, self.rate = [zero, zero], [zero, zero]
+            self.acceleration = self.offset = zero
+            delta = np.float32(np.float32(0.5) * np.float32(np.float32(m["phi_right"])
+                                                            - np.float32(m["phi_left"])))
+            self.delta_zero = delta if delta == delta else zero
+            self.age, self.busy, self.shifted = self.timeout, False, self.delta_zero != 0
+            return False
+        if not got and not self.busy:
+            self.acceleration = zero            # at rest and nothing new (twsb_app.c's shortcut)
+            return self.shifted
+        if got:
+            self.age = 0
+        expired = self.age >= self.timeout
+        self.age += 0 if expired else 1
+        self.acceleration = np.float32(self._ramp(0, got, value, expired) * self.rate_hz)
+        self._ramp(1, got, value, expired)
+        self.offset = self.madd(self.rate[0], self.period, self.offset)
+        self.delta_zero = self.madd(self.rate[1], self.delta_step, self.delta_zero)
+        self.busy, self.shifted = any(self.target) or any(self.rate), True
+        return True
+
+
 class FirmwareReference:
     """twsb_app_step in Python: estimator and controller from their generated float32 references,
     the reference trajectory of the board file, the safe state latched as twsb_app.c latches it
@@ -216,6 +309,9 @@ class FirmwareReference:
                                       self.controller_module.madd)
         self.estimator = self.estimator_module.Estimator()
         self.controller = self.controller_module.Controller()
+        self.drive = (DriveReference(files["twsb_safety.h"], controller.period,
+                                     self.controller_module.madd)
+                      if self.safety.drive_enabled else None)
 
     def reference(self, t):
         """twsb_trajectory_sample(t) in float32: the same knots, and the segment polynomial
@@ -266,7 +362,15 @@ class FirmwareReference:
         if self.safety.sequence(m, self.safe, self.tick):
             self.controller = self.controller_module.Controller()    # armed: a fresh start
         ref = self.reference(self.safety.move_time(self.tick))
-        cmd = self.controller.step(m, ref)
+        controlled, d = m, self.drive
+        if d is not None and d.step(self.safe == 0 and self.safety.stage >= STAGE_ARMED, m,
+                                    self.safety.drive_command()):    # twsb_app.c's TWSB_DRIVE block
+            ref = {"position": np.float32(ref["position"] + d.offset),
+                   "velocity": np.float32(ref["velocity"] + d.rate[0]),
+                   "acceleration": np.float32(ref["acceleration"] + d.acceleration)}
+            controlled = dict(m, phi_left=np.float32(np.float32(m["phi_left"]) + d.delta_zero),
+                              phi_right=np.float32(np.float32(m["phi_right"]) - d.delta_zero))
+        cmd = self.controller.step(controlled, ref)
         self.safe |= self.safety.outputs(m, int(cmd["status"]))
         if late and not self.overrun_nests:
             self.overrun_pending = True
@@ -281,6 +385,8 @@ class FirmwareReference:
                 "motors": self.safe == 0 and stage >= STAGE_ARMED, "pitch": float(m["pitch"]),
                 "pitch_rate": float(m["pitch_rate"]), "phi_left_dot": float(m["phi_left_dot"]),
                 "phi_right_dot": float(m["phi_right_dot"]), "position": float(ref["position"]),
+                **({} if d is None else {"delta_zero": float(d.delta_zero), "speed": float(d.rate[0]),
+                                         "turn": float(d.rate[1])}),
                 "cycles": None}
 
     def close(self):

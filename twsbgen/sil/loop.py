@@ -3,7 +3,7 @@ references, PIL with the emulated firmware: twsbgen.pil), its runs and their ver
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -52,7 +52,10 @@ class SilRun:
     starts (None: not armed within hold_limit, let go with the motors off); metrics as
     twsbgen.simulate.metrics gives them, on the scenario's part and clock; applied: with a motor
     model, the plant's input at each period's start (N x 2: the motors' torques, N m, or the
-    bridge's voltages, V), else None (the input is the command)."""
+    bridge's voltages, V), else None (the input is the command); commands: {sample index: the
+    UART line of a drive command sent with it (EVENT_COMMAND)}; delta: the plant's differential
+    wheel mode (phi_right - phi_left)/2 (rad) at each period's start (the heading is
+    2 R delta / track)."""
     t: np.ndarray
     x: np.ndarray
     x_ref: np.ndarray
@@ -68,7 +71,8 @@ class SilRun:
     stage: np.ndarray | None = None
     release: float | None = 0.0
     applied: np.ndarray | None = None
-
+    commands: dict = field(default_factory=dict)
+    delta: np.ndarray | None = None
 
 
 def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
@@ -127,7 +131,9 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     dt = loop.controller.period
     N, most = len(t), int(round(hold / dt))
     rows = {name: [] for name in ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right",
-                                  "status", "safe", "stage", "cycles", "sample", "applied")}
+                                  "status", "safe", "stage", "cycles", "sample", "applied",
+                                  "delta", "firmware_ref")}
+    commands = {}
     drive = np.zeros(4)         # with a motor model: MotorModel.applied, held over the period
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
     release, armed, i, step, down = None, None, 0, 0, False
@@ -150,6 +156,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                       else dict(sensors.sample(state, qdd, p), event=0))
             if go and armed is not None and step == armed + 1 and not sample["event"]:
                 sample["event"] = EVENT_GO
+            if "command" in sample:
+                commands[len(rows["sample"])] = sample["command"]
             cmd = firmware.step(sample)
             stage = cmd.get("stage", STAGE_MOVING)
             if held and (stage >= STAGE_ARMED or step + 1 >= most):
@@ -165,10 +173,12 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                 rows["applied"].append(motor.inputs(drive, state, n, (il, ir, ia)))
             for name, value in (("x", radius * (state[il] + state[ir]) / 2),
                                 ("x_ref", 0.0 if held else ref[0][i]), ("pitch", state[ia]),
+                                ("firmware_ref", 0.0 if held else cmd["position"]),
                                 ("pitch_est", cmd["pitch"]), ("torque_left", u[0]),
                                 ("torque_right", u[1]), ("status", cmd["status"]),
                                 ("safe", cmd["safe"]), ("stage", stage),
                                 ("cycles", cmd.get("cycles")),
+                                ("delta", (state[ir] - state[il]) / 2),
                                 ("sample", [sample[s] for s in SAMPLE])):
                 rows[name].append(value)
             if not held:
@@ -188,9 +198,18 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     c = loop.controller
     # on the scenario's part and clock; the tail from the end of the move and push, as simulate's
     part = slice(first, first + N)
-    m = metrics(t, out["x"][part], ref[0], out["pitch"][part], out["torque_left"][part],
+    quiet, x_ref = transient_end(t, ref, pulse), ref[0]
+    if commands:
+        # driven over the UART: the reference is the firmware's own (the move and the drive's
+        # offset), quiet once it stops moving
+        out["x_ref"] = np.array(rows["firmware_ref"], dtype=float)
+        x_ref = out["x_ref"][part]
+        moved = np.nonzero(np.diff(x_ref) != 0)[0]
+        quiet = max(quiet if quiet is not None else 0.0,
+                    float(t[min(len(t) - 1, moved[-1] + 1)]) if len(moved) else 0.0)
+    m = metrics(t, out["x"][part], x_ref, out["pitch"][part], out["torque_left"][part],
                 out["torque_right"][part], c.period, c.fall_limit,
-                quiet_from=transient_end(t, ref, pulse), floor=limit_cycle_floor(scenario),
+                quiet_from=quiet, floor=limit_cycle_floor(scenario),
                 ground=loop.ground, trim=loop.pitch_trim)
     m["safe"] = int(safe.max(initial=0))
     m["released_at"] = release
@@ -200,7 +219,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     applied = np.array(rows["applied"], dtype=float) if motor is not None else None
     return SilRun(t=times, status=status, safe=safe, sensors=np.array(rows["sample"], dtype=float),
                   cycles=cyc, metrics=m, stage=stages, release=release if armed is not None else None,
-                  applied=applied, **out)
+                  applied=applied, commands=commands, delta=np.array(rows["delta"], dtype=float),
+                  **out)
 
 
 def verdict(run: SilRun) -> str:

@@ -56,7 +56,7 @@ class MotorModel:
             else:
                 volts = (command * (f(self.resistance) / f(self.torque_constant))
                          + f(self.back_emf_constant) * (f(cmd[f"phi_{side}_dot"]) - f(cmd["pitch_rate"])))
-            d = volts / f(self.supply_voltage)
+            d = volts * f(1.0 / float(f(self.supply_voltage)))    # twsb_app.c's printed 1 / supply
             out[i] = f(1.0) if d > 1 else (f(-1.0) if d < -1 else (d if d == d else f(0.0)))
         return out
 

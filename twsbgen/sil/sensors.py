@@ -27,8 +27,9 @@ SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN, SAFE_CALIBRATION = 1, 2, 4, 8   # twsb_app
 STAGE_CALIBRATING, STAGE_CALIBRATED, STAGE_ARMED, STAGE_MOVING = 0, 1, 2, 3
 # Events of the PIL peripheral model on a sample (twsb_io_replay.c): the IMU read NACKs, the bus
 # hangs (the driver's bounded wait, then an error), the read stalls 1.5 periods (an overrun), the
-# re-arm command arrives on the UART, the command GO does.
-EVENT_NACK, EVENT_HANG, EVENT_OVERRUN, EVENT_REARM, EVENT_GO = 1, 2, 3, 4, 5
+# re-arm command arrives on the UART, the command GO does, the sample's "command" line does (a
+# drive command, "V 0.2" or "W -0.5").
+EVENT_NACK, EVENT_HANG, EVENT_OVERRUN, EVENT_REARM, EVENT_GO, EVENT_COMMAND = 1, 2, 3, 4, 5, 6
 SAMPLE = ("accel_forward", "accel_up", "gyro_pitch", "phi_left", "phi_right", "event")
 SENSOR_IMU = SAMPLE[:3]
 
@@ -134,18 +135,25 @@ FAULT_KINDS = {
     "overrun": "the step at T stalls 1.5 periods (once)",
     "rearm": "the re-arm command ARM arrives on the UART (once)",
     "go": "the command GO arrives on the UART (once)",
+    "speed": "the drive command \"V X\" (forward speed, m/s) arrives on the UART (once; speed=X)",
+    "turn": "the drive command \"W X\" (turn rate, rad/s, positive left) arrives on the UART (once; turn=X)",
 }
+# The drive commands' letters, and their number as the firmware reads it (twsb_safety.c).
+_DRIVE = {"speed": "V", "turn": "W"}
+_DRIVE_NUMBER = r"-?(?=\.?\d)\d*(?:\.\d*)?"
 _ONCE = {"overrun": EVENT_OVERRUN, "rearm": EVENT_REARM, "go": EVENT_GO}
 
 
 @dataclass(frozen=True)
 class Fault:
     """One injected fault: ``kind`` (FAULT_KINDS) from ``start`` to ``end`` s (None: to the end;
-    overrun and rearm act once, at the first period from start); value: gyro-bias's rad/s."""
+    overrun and rearm act once, at the first period from start); value: gyro-bias's rad/s, or
+    a drive command's number; text: a drive command's line as the UART receives it ("V 0.2")."""
     kind: str
     start: float
     end: float | None = None
     value: float = 0.0
+    text: str = ""
 
     def active(self, t) -> bool:
         return t >= self.start - 1e-9 and (self.end is None or t < self.end - 1e-9)
@@ -161,9 +169,15 @@ def parse_fault(text: str) -> Fault:
     kind, value, when = m.groups()
     if kind not in FAULT_KINDS:
         raise TwsbError(f"--fault {text!r}: unknown kind {kind!r} (known: {', '.join(FAULT_KINDS)})")
-    if (value is not None) != (kind == "gyro-bias"):
-        raise TwsbError(f"--fault {text!r}: " + ("gyro-bias needs a value in rad/s: gyro-bias=X@T"
-                                                 if kind == "gyro-bias" else f"{kind} takes no value"))
+    valued = kind == "gyro-bias" or kind in _DRIVE
+    if (value is not None) != valued:
+        unit = "rad/s" if kind != "speed" else "m/s"
+        raise TwsbError(f"--fault {text!r}: " + (f"{kind} needs a value in {unit}: {kind}=X@T"
+                                                 if valued else f"{kind} takes no value"))
+    if kind in _DRIVE and not (re.fullmatch(_DRIVE_NUMBER, value)
+                               and sum(c.isdigit() for c in value) <= 6):
+        raise TwsbError(f"--fault {text!r}: the firmware reads [-]digits[.digits] with at most 6 "
+                        f"digits, got {value!r}")
     try:
         x = float(value) if value is not None else 0.0
         times = [float(v) for v in when.split("-", 1)] if when.count("-") <= 1 else None
@@ -172,7 +186,8 @@ def parse_fault(text: str) -> Fault:
     if not times or not all(math.isfinite(v) and v >= 0 for v in times) or not math.isfinite(x) \
             or (len(times) == 2 and times[1] <= times[0]):
         raise TwsbError(f"--fault {text!r}: {usage} (times >= 0, T2 after T, X finite)")
-    return Fault(kind, times[0], times[1] if len(times) == 2 else None, x)
+    return Fault(kind, times[0], times[1] if len(times) == 2 else None, x,
+                 f"{_DRIVE[kind]} {value}" if kind in _DRIVE else "")
 
 
 class FaultySensors:
@@ -189,10 +204,13 @@ class FaultySensors:
         for i, f in enumerate(self.faults):
             if not f.active(t):
                 continue
-            if f.kind in _ONCE:
-                if i not in self.fired:
+            if f.kind in _ONCE or f.kind in _DRIVE:
+                # one event a sample: a second one due in the same period goes in the next
+                if i not in self.fired and not s["event"]:
                     self.fired.add(i)
-                    s["event"] = _ONCE[f.kind]
+                    s["event"] = _ONCE.get(f.kind, EVENT_COMMAND)
+                    if f.kind in _DRIVE:
+                        s["command"] = f.text
             elif f.kind in ("i2c-nack", "i2c-hang"):
                 s["event"] = EVENT_NACK if f.kind == "i2c-nack" else EVENT_HANG
             elif f.kind == "imu-zero":
