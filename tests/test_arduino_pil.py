@@ -167,3 +167,21 @@ def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
     assert np.array_equal(r.safe[:n], run.sil.safe[:n])
     assert (period is None) == (not bits)       # every latching row states its period
     assert_fault_latch(run, faults[0], bits, period, PERIOD)
+
+
+@pytest.mark.slow
+def test_the_drive_commands_in_simavr(tmp_path):
+    """'V 0.1' and 'W 0.5' every 0.5 s from 3 s to 6.5 s reach the emulated ATmega328P as UART
+    bytes (the mailbox's text): the hobby robot drives and turns as in SIL, bit for bit, and
+    stops on the timeout (docs/board.md, "Driving it")."""
+    require_simavr()
+    model, ctrl, board = robot("hobby")
+    faults = [sil.parse_fault(f"{kind}@{t:g}") for t in np.arange(3.0, 7.0, 0.5)
+              for kind in ("speed=0.1", "turn=0.5")]
+    run = pil.run_pil(model, ctrl, board, duration=10.0, work=tmp_path, faults=faults)
+    r, s = run.pil, run.sil
+    assert run.max_command_difference == 0 and run.max_pitch_difference == 0
+    assert not r.safe.any() and len(r.commands) == len(faults)
+    heading = 2 * model.spec.wheel_radius * r.delta / model.spec.track_width
+    assert heading[-1] == pytest.approx(2 * model.spec.wheel_radius * s.delta[-1] / model.spec.track_width)
+    assert 2.0 < heading[-1] < 2.5 and r.x_ref[-1] > 0.5 + 0.3     # the move's 0.5 m and the drive's
