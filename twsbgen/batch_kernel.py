@@ -47,7 +47,6 @@ import casadi as ca
 import numpy as np
 
 from .errors import TwsbError
-from .numeric import compile_shared
 
 __all__ = ["exp", "KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
            "UnsupportedOperation"]
@@ -231,6 +230,13 @@ class Target:
 
 #: Instruction sets by name: the flags that enable them and their natural lane width.
 ISAS = {"sse2": ((), 2), "avx2": (("-mavx2",), 4), "avx512": (("-mavx512f",), 8)}
+
+
+def compile_shared(*args, **kwargs):
+    """numeric.compile_shared, imported when a kernel is first built: numeric imports SymPy, which
+    a simulate answered from the cache must not load (scenario's pulse imports this module)."""
+    from .numeric import compile_shared as compile
+    return compile(*args, **kwargs)
 
 
 _MAGIC = float.fromhex("0x1.8p52")   # VECTOR_MATH's MAGIC: x + MAGIC rounds x to an integer in the low bits
