@@ -403,3 +403,27 @@ def _npy_features():
     """numpy's SIMD dispatch targets above its baseline on this machine (X86_V3, X86_V4)."""
     from numpy._core._multiarray_umath import __cpu_dispatch__
     return " ".join(f for f in ("X86_V3", "X86_V4") if f in __cpu_dispatch__)
+
+
+def test_a_scenarios_inputs_are_the_same_bytes_whatever_simd_numpy_dispatches(paper_model):
+    """The reference move, case 2's pulse and the sensor noise that every run (and the GA) starts
+    from, computed in a process whose numpy may use no SIMD dispatch: the same bytes. (On an
+    AVX-512 CPU np.exp and np.power took code whose last bit differs from glibc's, and the
+    README's full-budget tune gave another J: the move's s ** 3 is s * s * s now.)"""
+    import os
+    import subprocess
+    import sys
+    script = ("import sys; import numpy as np; from twsbgen.model import derive; "
+              "from twsbgen.spec import load_robot, load_controller; "
+              "from twsbgen.simulate import ClosedLoop, Scenario; "
+              f"m = derive(load_robot({str(EXAMPLES / 'paper_sim.toml')!r})); "
+              f"loop = ClosedLoop(m, load_controller({str(EXAMPLES / 'anpd_gains.toml')!r})); "
+              "t, ref, xi, noise = loop.inputs(Scenario(case='2', with_noise=True, duration=12.0)); "
+              "sys.stdout.buffer.write(np.ascontiguousarray(ref).tobytes() "
+              "+ np.ascontiguousarray(xi).tobytes() + np.ascontiguousarray(noise).tobytes())")
+    runs = [subprocess.run([sys.executable, "-c", script], capture_output=True,
+                           env={**os.environ, **extra}) for extra in
+            ({}, {"NPY_DISABLE_CPU_FEATURES": _npy_features()})]
+    for run in runs:
+        assert run.returncode == 0, run.stderr.decode()[-500:]
+    assert runs[0].stdout == runs[1].stdout and len(runs[0].stdout) > 10_000

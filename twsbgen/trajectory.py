@@ -80,7 +80,9 @@ def jerk_limited_reference(t, distance, v_max=0.5, a_max=0.1, j_max=0.4, start=0
         s = t[inside] - t0
         acc[inside] = a0 + jerk * s
         vel[inside] = v0 + a0 * s + jerk * s ** 2 / 2
-        pos[inside] = p0 + v0 * s + a0 * s ** 2 / 2 + jerk * s ** 3 / 6
+        # s * s * s, not s ** 3: numpy's power takes AVX-512 code on some CPUs, whose last bit
+        # differs from glibc's (the README's tune then gave other bytes there); * is IEEE's
+        pos[inside] = p0 + v0 * s + a0 * s ** 2 / 2 + jerk * (s * s * s) / 6
     after = t >= knots[-1][0]
     pos[after], vel[after], acc[after] = distance, 0.0, 0.0
     return pos, vel, acc
