@@ -77,6 +77,26 @@ def write_files(files: dict, folder) -> Path:
     return folder
 
 
+def replay_host(tmp, files, rows, lines=None):
+    """The firmware's step built for the host (the replay layer) and run on ``rows`` (sensor
+    samples, an optional event column), ``lines`` ({row: UART line}) sent as event 6: its result
+    lines as an array (tick safe status torques duty pitch ... position started cycles stage)."""
+    from twsbgen.sil import EVENT_COMMAND
+    lines = lines or {}
+    folder = write_files(files, Path(tmp) / "fw")
+    run = Path(tmp) / "run"
+    run.mkdir(exist_ok=True)
+    with open(run / "sensors.txt", "w") as f:
+        for i, row in enumerate(rows):
+            values = " ".join(f"{float(np.float32(v)):.9g}" for v in row[:5])
+            event = EVENT_COMMAND if i in lines else (int(row[5]) if len(row) > 5 else 0)
+            f.write(values + (f" {event}" if event else "")
+                    + (f" {lines[i]}" if i in lines else "") + "\n")
+    run_command(["make", "-s", "-C", str(folder), "replay-host"])
+    out = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
+    return np.array([l.split() for l in out.stdout.strip().splitlines()[1:-1]], dtype=float)
+
+
 class HostController:
     """twsb_controller.c of ``folder`` compiled with gcc into a shared library, via ctypes.
 

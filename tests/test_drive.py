@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, require_tool
-from harness import run_command, write_files
+from harness import replay_host
 from twsbgen import boards, sil
 from twsbgen.codegen.drive import DRIVE_TIMEOUT, drive_limits
 from twsbgen.model import derive
@@ -32,21 +32,6 @@ def _still(n, seed=2):
     rng = np.random.default_rng(seed)
     return np.column_stack([rng.normal(0, 0.07, n), 9.81 + rng.normal(0, 0.07, n),
                             rng.normal(0, 0.002, n), np.zeros(n), np.zeros(n)])
-
-
-def _replay(tmp, files, rows, lines):
-    """The host build of the firmware's step on ``rows``, with ``lines`` ({row: UART line}) sent
-    as event 6; its result lines as an array."""
-    folder = write_files(files, tmp / "fw")
-    run = tmp / "run"
-    run.mkdir(exist_ok=True)
-    with open(run / "sensors.txt", "w") as f:
-        for i, row in enumerate(rows):
-            values = " ".join(f"{float(np.float32(v)):.9g}" for v in row[:5])
-            f.write(values + (f" {sil.EVENT_COMMAND} {lines[i]}" if i in lines else "") + "\n")
-    run_command(["make", "-s", "-C", str(folder), "replay-host"])
-    out = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
-    return np.array([l.split() for l in out.stdout.strip().splitlines()[1:-1]], dtype=float)
 
 
 def _mirror(files, board, ctrl, rows, lines):
@@ -91,7 +76,7 @@ def test_the_firmware_takes_the_drive_lines_as_its_mirror_does(paper, tmp_path):
     rows = _still(900)
     order = list(GOOD) + BAD
     lines = {200 + 7 * i: text for i, text in enumerate(order)}
-    out = _replay(tmp_path, files, rows, lines)
+    out = replay_host(tmp_path, files, rows, lines)
     mirror = _mirror(files, board, ctrl, rows, lines)
     for column, key in ((POSITION, "position"), (3, "torque_left"), (4, "torque_right")):
         assert np.array_equal(out[:, column].astype(np.float32),
@@ -118,7 +103,7 @@ def test_drive_lines_before_arming_are_dropped(paper, tmp_path):
     files = sil.firmware_files(model, ctrl, board)
     rows = _still(300)
     lines = {10: "V 0.3", 20: "W 0.5"}                  # calibrating: the motors are off
-    out = _replay(tmp_path, files, rows, lines)
+    out = replay_host(tmp_path, files, rows, lines)
     assert np.all(out[:, POSITION] == 0)
     assert all(m["speed"] == 0 and m["turn"] == 0 for m in _mirror(files, board, ctrl, rows, lines))
 
@@ -130,7 +115,7 @@ def test_without_telemetry_drive_the_lines_are_dropped_and_the_code_left_out(pap
     assert "#define TWSB_DRIVE 0" in files["twsb_safety.h"]
     rows = _still(400)
     lines = {200: "V 0.3", 210: "W 0.5"}
-    out = _replay(tmp_path, files, rows, lines)
+    out = replay_host(tmp_path, files, rows, lines)
     assert np.all(out[:, POSITION] == 0)
     mirror = _mirror(files, replace(board, drive=False), ctrl, rows, lines)
     assert np.array_equal(out[:, 3].astype(np.float32),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, require_tool
-from harness import assert_fault_latch, run_command, write_files
+from harness import assert_fault_latch, replay_host, run_command, write_files
 from twsbgen import boards, sil
 from twsbgen.model import derive
 from twsbgen.spec import load_controller, load_robot
@@ -23,23 +23,6 @@ PERIOD = 0.01
 def paper():
     model, ctrl = derive(load_robot(ROBOT)), load_controller(GAINS)
     return model, ctrl, F4.load(BOARD)
-
-
-def _replay_host(tmp, files, rows):
-    """The firmware's step built for the host, run on ``rows`` (sensor samples, an optional
-    event column): its result lines as an array (tick safe status torques duty pitch ...)."""
-    folder = write_files(files, tmp / "fw")
-    run = tmp / "run"
-    run.mkdir(exist_ok=True)
-    with open(run / "sensors.txt", "w") as f:
-        for row in rows:
-            values = " ".join(f"{float(np.float32(v)):.9g}" for v in row[:5])
-            event = int(row[5]) if len(row) > 5 else 0
-            f.write(values + (f" {event}" if event else "") + "\n")
-    run_command(["make", "-s", "-C", str(folder), "replay-host"])
-    out = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
-    lines = out.stdout.strip().splitlines()[1:-1]
-    return np.array([l.split() for l in lines], dtype=float)
 
 
 def _falling_body(n, fall_from=100):
@@ -62,7 +45,7 @@ def test_dead_imu_latches_within_two_periods_in_the_c(paper, tmp_path):
     files = sil.firmware_files(model, ctrl, board)
     rows, _ = _falling_body(400, fall_from=150)
     rows[150:, :3] = 0.0                              # the IMU dies as the body starts to fall
-    out = _replay_host(tmp_path, files, rows)
+    out = replay_host(tmp_path, files, rows)
     safe, duty = out[:, 1].astype(int), out[:, 5:7]
     assert not safe[:150].any()
     assert safe[150] == 0 and safe[151] & sil.SAFE_SENSOR      # the 2nd bad sample latches
@@ -83,7 +66,7 @@ def test_accelerometer_bound_latches_when_the_estimate_lies(paper, tmp_path):
     run = sil.run_sil(model, ctrl, board, case="1", duration=4.0,
                       faults=[sil.parse_fault("gyro-bias=0.5@1")])
     files = sil.firmware_files(model, ctrl, board)
-    out = _replay_host(tmp_path, files, run.sensors)
+    out = replay_host(tmp_path, files, run.sensors)
     safe = out[:, 1].astype(int)
     assert np.array_equal(safe, run.safe)                       # C == the SIL mirror
     latch = int(np.nonzero(safe)[0][0])
@@ -106,7 +89,7 @@ def test_rearm_command_needs_the_robot_upright(paper, tmp_path):
     rows[50:52, :3] = 0.0                          # two dead samples: latched
     rows[100, 5] = sil.EVENT_REARM                 # 0.48 s upright: too early, dropped
     rows[200, 5] = sil.EVENT_REARM                 # 1.48 s upright (rearm_hold 1 s): taken
-    out = _replay_host(tmp_path, files, rows)
+    out = replay_host(tmp_path, files, rows)
     safe = out[:, 1].astype(int)
     assert safe[51] and np.all(safe[51:200] != 0)
     assert np.all(safe[200:] == 0) and np.any(out[200:, 5] != 0)     # driving again
@@ -135,7 +118,7 @@ def test_start_sequence_in_the_c_equals_the_mirror(paper, tmp_path):
                       _still(450, rng, bias)])                                 # upright
     rows[60, 5] = sil.EVENT_GO                             # before armed: dropped
     rows[300, 5] = sil.EVENT_GO
-    out = _replay_host(tmp_path, files, rows)
+    out = replay_host(tmp_path, files, rows)
     safe, stage, duty = out[:, 1].astype(int), out[:, -1].astype(int), out[:, 5:7]
     assert not safe.any()
     # the window restarts at the motion (tick 20) and once more as it ends (the 0.3 rad/s step
@@ -174,7 +157,7 @@ def test_calibration_timeout_latches_and_rearm_recalibrates(paper, tmp_path):
     shaking[:, 2] += 0.2 * np.sin(np.arange(300) * 0.3)   # never still for 0.5 s
     rows = np.vstack([shaking, _still(300, rng)])
     rows[500, 5] = sil.EVENT_REARM                         # 2 s still and upright: taken
-    out = _replay_host(tmp_path, files, rows)
+    out = replay_host(tmp_path, files, rows)
     safe, stage, duty = out[:, 1].astype(int), out[:, -1].astype(int), out[:, 5:7]
     assert not safe[:200].any() and np.all(safe[200:500] == sil.SAFE_CALIBRATION)
     assert np.all(stage[:550] == sil.STAGE_CALIBRATING) and np.all(duty[:599] == 0)

@@ -205,8 +205,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
         out["x_ref"] = np.array(rows["firmware_ref"], dtype=float)
         x_ref = out["x_ref"][part]
         moved = np.nonzero(np.diff(x_ref) != 0)[0]
-        quiet = max(quiet if quiet is not None else 0.0,
-                    float(t[min(len(t) - 1, moved[-1] + 1)]) if len(moved) else 0.0)
+        quiet = max(quiet, float(t[min(len(t) - 1, moved[-1] + 1)]) if len(moved) else 0.0)
     m = metrics(t, out["x"][part], x_ref, out["pitch"][part], out["torque_left"][part],
                 out["torque_right"][part], c.period, c.fall_limit,
                 quiet_from=quiet, floor=limit_cycle_floor(scenario),

@@ -309,11 +309,8 @@ class RobotSpec:
         """The distance between the wheels (m): the value of roles.track_width (an expression of
         the parameters), None when the file gives none."""
         text = self.roles.get("track_width")
-        if text is None:
-            return None
-        expr = parse_expression(text, {p.name: self.symbols[p.name] for p in self.parameters},
-                                self.path, "roles.track_width")
-        return float(expr.subs({self.symbols[p.name]: p.value for p in self.parameters}))
+        return None if text is None else _parameter_value(text, self.parameters, self.symbols,
+                                                          self.path, "roles.track_width")
 
     @property
     def body_length(self) -> float | None:
@@ -340,6 +337,13 @@ class RobotSpec:
         if "wheel_radius" not in self.roles:
             raise SpecError(self.path, "roles", "the controller needs the role wheel_radius")
         return p[[q.name for q in self.parameters].index(self.roles["wheel_radius"])]
+
+
+def _parameter_value(text, parameters, symbols, path, key) -> float:
+    """The value of ``text``, an expression of the parameters alone, at their nominal values
+    (roles.track_width); SpecError naming ``key`` for a name that is not a parameter."""
+    expr = parse_expression(text, {p.name: symbols[p.name] for p in parameters}, path, key)
+    return float(expr.subs({symbols[p.name]: p.value for p in parameters}))
 
 
 def _declared(data, section, path, required=True):
@@ -485,9 +489,8 @@ def load_robot(path) -> RobotSpec:
         if role not in ROLES:
             raise SpecError(path, key, f"unknown role ({', '.join(ROLES)})")
         if role == "track_width":
-            names = {p.name: symbols[p.name] for p in parameters}
-            expr = parse_expression(target, names, path, key) if isinstance(target, str) else None
-            value = float(expr.subs({symbols[p.name]: p.value for p in parameters})) if expr is not None else math.nan
+            value = (_parameter_value(target, parameters, symbols, path, key)
+                     if isinstance(target, str) else math.nan)
             if not (math.isfinite(value) and value > 0):
                 raise SpecError(path, key, f"{visible(str(target))!r} must be a positive length "
                                 "(m), an expression of the parameters, e.g. \"2*l\"")
