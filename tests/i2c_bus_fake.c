@@ -8,7 +8,9 @@
  *
  * Built with the generated twsb_drivers.c, twsb_board.c and twsb_safety.c, -DTWSB_FAKE_REGISTERS
  * -DTWSB_FAKE_BUS: the driver's TWSB_READ / TWSB_WRITE accesses come to twsb_fake_read and
- * twsb_fake_write below. Faults to inject and what was seen: fake_set / fake_get by name.
+ * twsb_fake_write below. Faults to inject and what was seen: fake_set / fake_get by name. A
+ * driver that reads in the background (imu.read = "interrupt") gets its interrupts from
+ * fake_interrupts, the NVIC's part.
  */
 #include <stddef.h>
 #include <string.h>
@@ -400,4 +402,37 @@ void twsb_fake_write(volatile uint32_t *reg, uint32_t value)
         return;
     }
     *reg = value;
+}
+
+/* -- the interrupts (imu.read = "interrupt") ----------------------------------------------- */
+
+extern void I2C1_EV_IRQHandler(void) __attribute__((weak));
+extern void I2C1_ER_IRQHandler(void) __attribute__((weak));
+
+/* The NVIC's part: while CR2 enables an I2C1 error or event that SR1 shows, its handler is
+ * called (an error first); with nothing pending the CPU idles for a register access's time.
+ * Returns the handlers called; stops after max_idle idle accesses in a row. */
+int fake_interrupts(int max_idle)
+{
+    int calls = 0, idle = 0;
+    while (idle < max_idle) {
+        uint32_t cr2 = *periph(I2C_BASE + 0x04u);
+        uint32_t events = TWSB_I2C_SR1_SB | TWSB_I2C_SR1_ADDR | TWSB_I2C_SR1_BTF;
+        uint32_t buffer = TWSB_I2C_SR1_RXNE | TWSB_I2C_SR1_TXE;
+        uint32_t errors = TWSB_I2C_SR1_BERR | TWSB_I2C_SR1_ARLO | TWSB_I2C_SR1_AF;
+        if ((cr2 & TWSB_I2C_CR2_ITERREN) && (sr1 & errors) && I2C1_ER_IRQHandler) {
+            I2C1_ER_IRQHandler();
+        } else if ((cr2 & TWSB_I2C_CR2_ITEVTEN)
+                   && ((sr1 & events) || ((cr2 & TWSB_I2C_CR2_ITBUFEN) && (sr1 & buffer)))
+                   && I2C1_EV_IRQHandler) {
+            I2C1_EV_IRQHandler();
+        } else {
+            tick();
+            idle++;
+            continue;
+        }
+        calls++;
+        idle = 0;
+    }
+    return calls;
 }

@@ -209,7 +209,9 @@ def test_sil_follows_the_closed_loop(tmp_path, scenario_case):
 def test_cppcheck_and_gcc_analyzer_report_nothing(tmp_path):
     cppcheck, gcc = require_tool("cppcheck"), require_tool("gcc")
     spec, controller, law, _ = case()
-    for key in ({}, {"robot": "reaction_torque"}, {"law": "pd"}):
+    # the experiment robot's 1 ms period: the IMU read in the background (imu.read "auto")
+    for key in ({}, {"robot": "reaction_torque"}, {"law": "pd"},
+                {"robot": "experiment", "gains": "experiment_gains"}):
         s, c, lw, _ = case(**key)
         folder = verify.write_files(generate_c(s, c, boards.get("stm32f4"), lw), tmp_path / str(len(key)) /
                                     (key.get("robot", "") + key.get("law", "")))

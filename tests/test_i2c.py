@@ -2,9 +2,12 @@
 (tests/i2c_bus_fake.c: RM0090's I2C master, the MPU-6050, the pins, the cycle counter): the
 reads and writes as RM0090 orders them, the 100 ms start-up wait, NACK, bus error and lost
 arbitration cleared and retried, a busy bus cleared with nine clocks, a hung one given up at
-its deadline in microseconds of the clock running (docs/board.md, "I2C")."""
+its deadline in microseconds of the clock running; the same bus read in the background on the
+event and error interrupts (imu.read = "interrupt"), the step only collecting and starting a
+transfer (docs/board.md, "I2C")."""
 
 import ctypes
+import dataclasses
 import shutil
 import struct
 import subprocess
@@ -31,12 +34,15 @@ class I2cCounts(ctypes.Structure):     # twsb_i2c_counts_t, twsb_board.h
                                                "timeouts", "retries", "recoveries", "failed")]
 
 
-@pytest.fixture(scope="module")
-def bus(tmp_path_factory):
+def _library(folder, read):
+    """The driver of the default board at the experiment robot's 1 ms period (the tightest
+    deadline), its IMU read ``read`` ("polled" or "interrupt"), built against the fake bus."""
     require_tool("gcc")
-    folder = tmp_path_factory.mktemp("i2c")
-    spec = load_robot(EXAMPLES / "experiment.toml")          # 1 ms period: the tightest deadline
-    write_files(generate_c(spec, load_controller(EXAMPLES / "experiment_gains.toml"), F4), folder)
+    spec = load_robot(EXAMPLES / "experiment.toml")
+    board = F4.default_description()
+    board = dataclasses.replace(board, imu=dataclasses.replace(board.imu, read=read))
+    write_files(generate_c(spec, load_controller(EXAMPLES / "experiment_gains.toml"), F4,
+                           description=board), folder)
     shutil.copy(FAKE, folder / FAKE.name)
     lib = folder / "libi2c.so"
     subprocess.run(["gcc", "-std=c99", "-O1", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror",
@@ -49,7 +55,17 @@ def bus(tmp_path_factory):
     lib.fake_cycles.restype = ctypes.c_uint32
     lib.fake_get.argtypes = [ctypes.c_char_p]
     lib.fake_set.argtypes = [ctypes.c_char_p, ctypes.c_int]
-    return lib, F4.default_description()
+    return lib, board
+
+
+@pytest.fixture(scope="module")
+def bus(tmp_path_factory):
+    return _library(tmp_path_factory.mktemp("i2c"), "polled")
+
+
+@pytest.fixture(scope="module")
+def background(tmp_path_factory):
+    return _library(tmp_path_factory.mktemp("i2c_interrupt"), "interrupt")
 
 
 class Bus:
@@ -201,3 +217,128 @@ def test_a_hung_bus_gives_up_at_the_deadline_in_us(bus, locked, mhz):
     assert b.counts.timeouts + b.counts.busy >= 1 and b.counts.failed == 1
     b["hang"] = 0
     assert b.read()[0] == 0                                    # the bus back: reads again
+
+
+# -- imu.read = "interrupt": the read in the background ---------------------------------------
+
+def serve(b, idle=200):
+    """The interrupts served until the bus has been quiet for ``idle`` accesses; the model's
+    cycles that took."""
+    start = b.lib.fake_cycles()
+    b.lib.fake_interrupts(idle)
+    return b.lib.fake_cycles() - start
+
+
+def test_the_background_read_runs_on_interrupts_and_the_step_never_waits(background):
+    lib, board = background
+    auto = F4.default_description()                            # imu.read = "auto", 400 kHz
+    assert auto.imu_read(0.001) == "interrupt" and auto.imu_read(0.01) == "polled"
+    assert auto.imu_latency(0.001) == 1 and auto.imu_latency(0.01) == 0
+    b = boot(lib)
+    assert status(lib) == 0 and b["starts"] == 2 + 5 + 1       # init, then the first read's START
+    bus_cycles = serve(b)                                      # the transfer, on its interrupts
+    assert b.clean() and b["starts"] == 2 + 5 + 2 and b["stops"] >= 7
+    start = lib.fake_cycles()
+    ok, s = b.read()                                           # the step: collect, start the next
+    step_cycles = lib.fake_cycles() - start
+    lsb_a, lsb_g = board.imu.accel_lsb, board.imu.gyro_lsb
+    assert ok == 0 and s.accel_up == pytest.approx(8000 * lsb_a, rel=1e-6)
+    assert s.accel_forward == pytest.approx(1200 * lsb_a, rel=1e-6)
+    assert s.gyro_pitch == pytest.approx(-650 * lsb_g, rel=1e-6)
+    # at 100 MHz: the transfer takes ~0.4 ms of bus time, the step's part of it a few us
+    assert bus_cycles > 30_000 and step_cycles < 1_000, (bus_cycles, step_cycles)
+    assert b["starts"] == 2 + 5 + 3                            # the next one started
+    serve(b)
+    assert b.read()[0] == 0 and b.clean()
+    assert all(getattr(b.counts, n) == 0 for n, _ in I2cCounts._fields_)
+
+
+def test_a_transfer_still_running_at_the_step_is_a_timeout_and_the_next_one_reads(background):
+    lib, _ = background
+    b = boot(lib)
+    assert b.read()[0] != 0                                    # nothing served: still running
+    assert (b.counts.timeouts, b.counts.failed) == (1, 1)
+    serve(b)
+    assert b.read()[0] == 0 and b.clean()                      # the restarted one was good
+
+
+def test_a_nack_in_the_background_is_retried_from_its_interrupt(background):
+    lib, _ = background
+    b = boot(lib)
+    b["nack_address"] = 1                                      # the first read's address byte
+    serve(b)
+    ok, s = b.read()
+    assert ok == 0 and s.accel_up != 0 and b.clean()
+    c = b.counts
+    assert (c.nacks, c.retries, c.failed, c.recoveries) == (1, 1, 0, 0)
+    b["nack_address"] = 3                                      # every try of the next read
+    serve(b)
+    assert b.read()[0] != 0 and b.counts.failed == 1
+    serve(b)
+    assert b.read()[0] == 0 and b.clean()
+
+
+@pytest.mark.parametrize("fault, count", [("arlo", "arbitration_lost"), ("berr", "bus_errors")])
+def test_arbitration_loss_and_bus_error_in_the_background_reset_and_retry(background, fault, count):
+    lib, _ = background
+    b = boot(lib)
+    serve(b)
+    resets = b["resets"]
+    b[fault] = 1
+    assert b.read()[0] == 0                                    # collects; the next one meets it
+    serve(b)
+    ok, s = b.read()
+    assert ok == 0 and s.accel_up != 0 and b.clean()
+    c = b.counts
+    assert getattr(c, count) == 1 and c.retries == 1 and c.failed == 0 and c.recoveries == 0
+    assert b["resets"] == resets + 1 and b["scl_clocks"] == 0  # SWRST, no bus clear
+
+
+def test_a_busy_bus_fails_one_sample_and_is_cleared_by_the_next_step(background):
+    lib, _ = background
+    b = boot(lib)
+    serve(b)
+    b["hold_sda"] = 9                                          # a slave holds SDA after this read
+    assert b.read()[0] == 0                                    # collected; the next START: busy
+    assert (b.counts.busy, b.counts.failed) == (1, 1)
+    assert b.read()[0] != 0                                    # the failed one; the bus cleared
+    assert (b.counts.recoveries, b["scl_clocks"]) == (1, 9)
+    serve(b)
+    assert b.read()[0] == 0 and b.clean()
+
+
+def test_a_hung_bus_fails_the_sample_without_holding_the_step(background):
+    lib, board = background
+    b = boot(lib)
+    serve(b)
+    b["hang"] = 1
+    assert b.read()[0] == 0                                    # collected; the next START hangs
+    serve(b)
+    start = lib.fake_cycles()
+    assert b.read()[0] != 0 and b.counts.timeouts + b.counts.busy >= 1 and b.counts.failed >= 1
+    # no wait for the bus in the step but the bus clear's (nine clocks, START, STOP: 0.13 ms)
+    # and a STOP's, against the polled read's 750 us deadline
+    assert (lib.fake_cycles() - start) / 100 <= 250, (lib.fake_cycles() - start) / 100
+    b["hang"] = 0
+    for _ in range(2):                                         # the START requested while hung
+        serve(b)
+        if b.read()[0] == 0:
+            break
+    else:
+        pytest.fail("the bus came back but the background read did not")
+
+
+def test_the_encoders_are_held_with_the_imu_sample(background):
+    # the IMU's sample is a period old when the step gets it, so the encoders' counts are too
+    lib, _ = background
+    b = boot(lib)
+    tim3_cnt, tim8_cnt = 0x40000424, 0x40010424                # left TIM3, right TIM8 CNT
+    seen = []
+    for count in (0, 40, 100):
+        b.reg(tim3_cnt)[0] = count
+        b.reg(tim8_cnt)[0] = count
+        s = Sensors()
+        assert lib.twsb_encoders_read(ctypes.byref(s)) == 0
+        seen.append(s.phi_left)
+    per_count = seen[2] / 40
+    assert seen[0] == 0 and seen[1] == 0 and seen[2] == pytest.approx(40 * per_count)

@@ -226,3 +226,59 @@ def test_pil_bad_board_file_exits_2(run_cli, tmp_path):
     out = tmp_path / "out"
     status, _, err = run_cli("pil", ROBOT, "--controller", GAINS, "--board-file", path, "--out", out)
     assert_user_error(status, err, path, "estimator.kind", "not one of", out)
+
+
+def test_a_background_read_hands_each_step_the_sample_of_the_period_before():
+    """sil._held: the readings and the IMU's events (NACK, hang) one period late, the UART's
+    events (with their text) in their own period, the first sample twice."""
+    from twsbgen.sil.loop import _held
+    samples = [dict(accel_forward=float(k), accel_up=9.8, gyro_pitch=0.0, phi_left=k / 10,
+                    phi_right=-k / 10, event=0) for k in range(5)]
+    samples[1]["event"] = sil.EVENT_NACK
+    samples[3].update(event=sil.EVENT_COMMAND, command="V 0.1\n")
+    got, pending = [], None
+    for s in samples:
+        out, pending = _held(pending, s)
+        got.append(out)
+    assert [g["accel_forward"] for g in got] == [0.0, 0.0, 1.0, 2.0, 3.0]
+    assert [g["phi_left"] for g in got] == [0.0, 0.0, 0.1, 0.2, 0.3]
+    assert [g["event"] for g in got] == [0, 0, sil.EVENT_NACK, sil.EVENT_COMMAND, 0]
+    assert got[3]["command"] == "V 0.1\n" and "command" not in got[4]
+
+
+def test_the_experiment_robot_balances_with_the_imu_read_in_the_background():
+    """The default board at the experiment's 1 ms period reads the IMU in the background
+    ("auto": the polled read would hold 45 % of the step), so SIL hands the firmware every
+    sample a period late; with it, the robot arms, balances and follows the move."""
+    board = F4.default_description()
+    ctrl = load_controller(EXAMPLES / "experiment_gains.toml")
+    assert sil.sample_latency(board, ctrl.period) == 1
+    run = sil.run_sil(derive(load_robot(EXAMPLES / "experiment.toml")), ctrl, board, case="1",
+                      duration=10.0)
+    assert run.release is not None and not run.metrics["fallen"] and run.metrics["safe"] == 0
+    tail = run.t > run.t[-1] - 3.0
+    assert np.ptp(run.pitch[tail]) <= 0.01 and np.abs(run.x_ref[tail] - run.x[tail]).max() < 0.02
+    assert np.array_equal(run.sensors[1], run.sensors[0])   # the first sample twice
+
+
+@pytest.mark.slow
+@pytest.mark.qemu
+def test_pil_with_the_imu_read_in_the_background_equals_sil_bit_for_bit(paper, tmp_path):
+    """imu.read = "interrupt" forced at the paper robot's 0.01 s: the emulated firmware's I/O
+    layer hands the step the samples SIL hands the references, a period late, a NACK's and a
+    hang's failed read with them (no wait in the step for the hang): PIL equals SIL."""
+    import dataclasses
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        require_tool(tool)
+    from twsbgen import pil
+    model, ctrl = paper
+    board = F4.load(BOARD)
+    board = dataclasses.replace(board, imu=dataclasses.replace(board.imu, read="interrupt"))
+    faults = [sil.parse_fault("i2c-hang@1.5-1.51"), sil.parse_fault("i2c-nack@1.7-1.71")]
+    run = pil.run_pil(model, ctrl, board, case="1", duration=1.5, work=tmp_path, faults=faults)
+    assert run.max_command_difference == 0.0 and run.max_pitch_difference == 0.0
+    assert np.array_equal(run.pil.safe, run.sil.safe) and run.pil.metrics["safe"] == 0
+    assert run.overruns == 0
+    # the faults' samples reach the step one period late
+    hang = int(round(1.5 / ctrl.period))
+    assert run.pil.sensors[hang, 5] == 0 and run.pil.sensors[hang + 1, 5] == sil.EVENT_HANG

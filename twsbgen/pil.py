@@ -205,13 +205,14 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     scenario = sil.board_scenario(board, case, duration, pulse, controller.period)
     go, hold = board.start_on == "command", sil.hold_limit(board)
     drive = sil.motor_model(board, controller, model.spec) if motor else None
+    latency = sil.sample_latency(board, controller.period)
 
     def sensors():
         return sil.FaultySensors(sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
                                                  tuple(model.spec.slots), seed=seed), faults)
     reference = sil.closed_loop_through_sensors(
         loop, sensors(), sil.FirmwareReference(files, board, controller), scenario, go, hold,
-        motor=drive)
+        motor=drive, latency=latency)
     with tempfile.TemporaryDirectory(prefix="twsb_pil_") as tmp:
         root = Path(work) if work is not None else Path(tmp)
         folder = root / "firmware"
@@ -222,7 +223,7 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
         note("built the firmware; running it in the emulator")
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
-                                                   desc="pil", motor=drive)
+                                                   desc="pil", motor=drive, latency=latency)
     pitch, position = compare(emulated, reference)
     command = replay_commands(files, board, controller, emulated)
     overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None

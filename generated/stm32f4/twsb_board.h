@@ -52,6 +52,8 @@
 #define TWSB_I2C_INIT_DEADLINE_US 2010u
 #define TWSB_I2C_TRIES 3u
 #define TWSB_IMU_STARTUP_US 100000u /* MPU-6050 datasheet: 100 ms from power-up to its registers */
+/* imu.read = "polled": the sample is read in the control step, which waits for the bus. */
+#define TWSB_IMU_LATENCY_PERIODS 0u
 
 /* twsb_board.status bits */
 #define TWSB_BOARD_CLOCK_FALLBACK 1u /* HSE or PLL did not lock: running on the 16 MHz HSI */

@@ -404,15 +404,12 @@ static float twsb_be16(const uint8_t *b)
     return (float)(int16_t)(uint16_t)(((uint32_t)b[0] << 8) | b[1]);
 }
 
-/* Body frame: forward = IMU +x, left = IMU +y, up = IMU +z. */
-int twsb_imu_read(twsb_sensors_t *s)
+/* The 14 bytes from ACCEL_XOUT_H (0x3B) to GYRO_ZOUT_L as the body's readings. Body frame:
+ * forward = IMU +x, left = IMU +y, up = IMU +z. */
+static void twsb_imu_decode(const uint8_t raw[14], twsb_sensors_t *s)
 {
-    uint8_t raw[14]; /* ACCEL_XOUT_H .. GYRO_ZOUT_L from register 0x3B */
     float accel[3], gyro[3];
     int i;
-    if (twsb_i2c_transfer(0x3Bu, raw, 14u, 0, TWSB_I2C_DEADLINE_US) != 0) {
-        return -1;
-    }
     for (i = 0; i < 3; i++) {
         accel[i] = twsb_be16(&raw[2 * i]) * TWSB_ACCEL_LSB;
         gyro[i] = twsb_be16(&raw[8 + 2 * i]) * TWSB_GYRO_LSB;
@@ -421,6 +418,15 @@ int twsb_imu_read(twsb_sensors_t *s)
     s->accel_up = accel[2];
     /* Pitch forward is a rotation about the body's left axis. */
     s->gyro_pitch = gyro[1];
+}
+
+int twsb_imu_read(twsb_sensors_t *s)
+{
+    uint8_t raw[14];
+    if (twsb_i2c_transfer(0x3Bu, raw, 14u, 0, TWSB_I2C_DEADLINE_US) != 0) {
+        return -1;
+    }
+    twsb_imu_decode(raw, s);
     return 0;
 }
 

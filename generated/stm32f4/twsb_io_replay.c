@@ -23,11 +23,14 @@
  * written to "pil_out" (both opened over semihosting, in that order), one line
  * per step, flushed: the host writes a sample from its plant, reads the step's
  * command back, integrates the plant over the period and writes the next one.
- * A line that is not five numbers (e.g. "end") ends the run.
+ * A line that is not five numbers (e.g. "end") ends the run. With the IMU read in the
+ * background (TWSB_IMU_LATENCY_PERIODS 1) a line is what that driver hands the step: the
+ * sample of the period before, the harness having held it (twsbgen.sil), its IMU events with it.
  *
  * Fault injection (twsbgen pil --fault): a sixth number on a line is an event of
  * the peripheral model for that period: 1 the IMU read NACKs (fails at once),
- * 2 the I2C bus hangs (the read fails at the driver's deadline, TWSB_I2C_DEADLINE_US),
+ * 2 the I2C bus hangs (the read fails at the driver's deadline, TWSB_I2C_DEADLINE_US; read in
+ * the background, imu.read = "interrupt", the step does not wait: the read just fails),
  * 3 the read stalls 1.5 periods (the step overruns), 4 the re-arm command
  * "ARM\n" arrives on the UART, 5 the command "GO\n" does, 6 the rest of the line does (a
  * drive command: "... 6 V 0.25"). A fault handler (twsb_safety.c) prints
@@ -130,8 +133,10 @@ int twsb_imu_read(twsb_sensors_t *s)
         return -1;                     /* NACK: the driver gives up at once */
     }
     if (event == 2) {
+#if TWSB_IMU_LATENCY_PERIODS == 0
         twsb_replay_stall(TWSB_I2C_DEADLINE_US * 1000u); /* hang: the driver gives up at its deadline */
-        return -1;
+#endif
+        return -1; /* in the background: the step finds the transfer still running */
     }
     if (event == 3) {
         twsb_replay_stall((uint32_t)(1.5f * TWSB_CONTROL_PERIOD_S * 1e9f));

@@ -140,6 +140,9 @@ typedef struct { volatile uint32_t SR, DR, BRR, CR1, CR2, CR3, GTPR; } twsb_usar
 #define TWSB_I2C_CR1_STOP (1u << 9)
 #define TWSB_I2C_CR1_ACK (1u << 10)
 #define TWSB_I2C_CR1_SWRST (1u << 15)
+#define TWSB_I2C_CR2_ITERREN (1u << 8)
+#define TWSB_I2C_CR2_ITEVTEN (1u << 9)
+#define TWSB_I2C_CR2_ITBUFEN (1u << 10)
 #define TWSB_I2C_SR1_SB 1u
 #define TWSB_I2C_SR1_ADDR 2u
 #define TWSB_I2C_SR1_BTF 4u

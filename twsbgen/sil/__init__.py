@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from .firmware import FirmwareReference, SafetyReference, header_defines, load_module
 from .loop import (SilRun, board_scenario, closed_loop_through_sensors, firmware_files, hold_limit,
-                   run_sil, verdict)
+                   run_sil, sample_latency, verdict)
 from .motor import MotorModel, motor_model
 from .sensors import (EVENT_COMMAND, EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM, FAULT_KINDS,
                       GYRO_BIAS, SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAMPLE,
@@ -35,7 +35,7 @@ from .sensors import (EVENT_COMMAND, EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVE
 
 __all__ = ["ImuModel", "SensorModel", "MotorModel", "motor_model", "FirmwareReference",
            "SafetyReference", "SilRun", "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors",
-           "board_scenario", "hold_limit", "closed_loop_through_sensors", "firmware_files",
+           "board_scenario", "hold_limit", "sample_latency", "closed_loop_through_sensors", "firmware_files",
            "run_sil", "verdict", "load_module", "header_defines",
            "GYRO_BIAS", "SAFE_FALL", "SAFE_SENSOR", "SAFE_OVERRUN", "SAFE_CALIBRATION",
            "STAGE_CALIBRATING", "STAGE_CALIBRATED", "STAGE_ARMED", "STAGE_MOVING", "EVENT_NACK",

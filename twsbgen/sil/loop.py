@@ -14,10 +14,10 @@ from ..simulate import (SETTLE_PITCH, SETTLE_POSITION, ClosedLoop, Scenario, lim
 from ..simulate.ground import lying, touches
 from .firmware import FirmwareReference
 from .motor import MotorModel, motor_model
-from .sensors import (EVENT_GO, SAMPLE, STAGE_ARMED, STAGE_MOVING, FaultySensors, ImuModel,
-                      SensorModel)
+from .sensors import (EVENT_GO, EVENT_HANG, EVENT_NACK, SAMPLE, STAGE_ARMED, STAGE_MOVING,
+                      FaultySensors, ImuModel, SensorModel)
 
-__all__ = ["SilRun", "board_scenario", "hold_limit", "closed_loop_through_sensors", "verdict",
+__all__ = ["SilRun", "board_scenario", "hold_limit", "sample_latency", "closed_loop_through_sensors", "verdict",
            "firmware_files", "run_sil"]
 
 
@@ -33,6 +33,29 @@ def board_scenario(board, case: str, duration: float, pulse: str = "printed",
     return Scenario(case=case, duration=duration, reference="profile", distance=tr["distance"],
                     start=start, v_max=tr["v_max"], a_max=tr["a_max"], j_max=tr["j_max"],
                     pulse=pulse).validate()
+
+
+def sample_latency(board, period: float) -> int:
+    """Periods from a sample's instant to the step that uses it, on ``board`` at ``period`` (s):
+    the family's imu_latency (stm32f4: 1 with the IMU read in the background), else 0."""
+    latency = getattr(board, "imu_latency", None)
+    return 0 if latency is None else latency(period)
+
+
+def _held(pending, sample):
+    """(what the step gets, what the next one will): ``sample``'s readings and IMU events one
+    period late, its UART events (and their text) now."""
+    imu_event = sample["event"] in (EVENT_NACK, EVENT_HANG)
+    now = {k: v for k, v in sample.items() if k in SAMPLE[:5]}
+    now["event"] = sample["event"] if imu_event else 0
+    if pending is None:
+        pending = now
+    out = dict(pending)
+    if not imu_event and sample["event"]:
+        out["event"] = sample["event"]             # a UART event is this period's
+        if "command" in sample:
+            out["command"] = sample["command"]
+    return out, now
 
 
 def hold_limit(board) -> float:
@@ -78,7 +101,7 @@ class SilRun:
 def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                 scenario: Scenario, go: bool = False,
                                 hold: float = 15.0, desc: str | None = None,
-                                motor: MotorModel | None = None) -> SilRun:
+                                motor: MotorModel | None = None, latency: int = 0) -> SilRun:
     """``firmware`` (an object with step(sensors) -> command dict, like FirmwareReference)
     closed around the plant of ``loop`` through ``sensors`` (a SensorModel, or FaultySensors)
     over ``scenario``, after the firmware's start sequence.
@@ -101,7 +124,10 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     ``motor``: the plant's input is what the bridge and motors make of the firmware's duty (the
     command's "duty_left"/"duty_right", else MotorModel.duty of it), the input recomputed at
     each RK4 stage from the state (the back-EMF and the sag move within the period); None: the
-    command itself, held over the period.
+    command itself, held over the period. ``latency`` (0 or 1 period: the board's
+    sample_latency): with 1, each step gets the sample of the period before, as a driver that
+    reads in the background hands it over (the readings and the IMU's events, NACK and hang;
+    the UART's events stay in their period), and the first step the first sample.
     """
     t, ref, xi, _ = loop.inputs(scenario)
     nm = loop.numeric
@@ -137,6 +163,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     drive = np.zeros(4)         # with a motor model: MotorModel.applied, held over the period
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
     release, armed, i, step, down = None, None, 0, 0, False
+    pending = None              # with latency: the sample the next step gets
     progress = bar(desc or "", N * dt, wanted=False if desc is None else None,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} emulated s "
                               "[{elapsed}<{remaining}]")
@@ -154,6 +181,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
             now = step * dt
             sample = (sensors.sample(state, qdd, p, now) if isinstance(sensors, FaultySensors)
                       else dict(sensors.sample(state, qdd, p), event=0))
+            if latency:
+                sample, pending = _held(pending, sample)
             if go and armed is not None and step == armed + 1 and not sample["event"]:
                 sample["event"] = EVENT_GO
             if "command" in sample:
@@ -280,4 +309,5 @@ def run_sil(model, controller, board, case="1", duration=10.0, seed=0, sensors=N
     firmware = FirmwareReference(files, board, controller)
     return closed_loop_through_sensors(loop, FaultySensors(sensors, faults), firmware, scenario,
                                        go=board.start_on == "command", hold=hold_limit(board),
-                                       motor=motor_model(board, controller, model.spec) if motor else None)
+                                       motor=motor_model(board, controller, model.spec) if motor else None,
+                                       latency=sample_latency(board, controller.period))

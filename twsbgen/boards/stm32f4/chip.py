@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from ...errors import SpecError
 
 __all__ = ["TIMERS", "ENCODER_TIMERS", "CONTROL_TIMERS", "PWM_TIMERS", "ALTERNATE", "I2C_BUSES",
-           "UARTS", "PIN", "APB1", "APB2", "IRQ", "PPRE", "HSI_HZ", "PULLS", "DISCOVERY_LEDS", "Clock",
+           "UARTS", "PIN", "APB1", "APB2", "IRQ", "I2C_IRQ", "PPRE", "HSI_HZ", "PULLS", "DISCOVERY_LEDS", "Clock",
            "solve_clock"]
 
 # Timers of the STM32F407 (RM0090 sec. 17-20): bus, counter width, encoder interface, channels.
@@ -70,6 +70,8 @@ APB1 = {"TIM2": 0, "TIM3": 1, "TIM4": 2, "TIM5": 3, "TIM6": 4, "TIM7": 5, "TIM12
         "PWR": 28}
 APB2 = {"TIM1": 0, "TIM8": 1, "USART1": 4, "TIM9": 16, "TIM10": 17, "TIM11": 18}
 IRQ = {"TIM2": 28, "TIM3": 29, "TIM4": 30, "TIM5": 50}
+# each bus's event and error interrupts (stm32f407xx.h: I2Cn_EV_IRQn, I2Cn_ER_IRQn)
+I2C_IRQ = {"I2C1": (31, 32), "I2C2": (33, 34), "I2C3": (72, 73)}
 # The advanced timers' break interrupts (CMSIS stm32f407xx.h: TIM1_BRK_TIM9_IRQn,
 # TIM8_BRK_TIM12_IRQn), each a vector shared with a general-purpose timer twsbgen never uses.
 BREAK_IRQ = {"TIM1": ("TIM1_BRK_TIM9", 24), "TIM8": ("TIM8_BRK_TIM12", 43)}

@@ -19,9 +19,9 @@ from ... import estimator as est
 from ...codegen import fastatan2
 from ...codegen.printers import Float32CPrinter, c_float_literal, drop_unread, python_float_literal
 from ...trajectory import jerk_limited_knots, segment_polynomials
-from .chip import ALTERNATE, APB1, APB2, BREAK_IRQ, HSI_HZ, IRQ, PPRE, PULLS, TIMERS
+from .chip import ALTERNATE, APB1, APB2, BREAK_IRQ, HSI_HZ, I2C_IRQ, IRQ, PPRE, PULLS, TIMERS
 from ..parts import imu_context
-from .description import Description, check_against
+from .description import Description, check_against, i2c_read_us
 
 __all__ = ["firmware_context", "estimator_context", "trajectory_context", "safety_context",
            "start_sequence", "watchdog_timeout", "i2c_timing"]
@@ -169,7 +169,7 @@ def i2c_timing(board: Description, period: float) -> dict:
     init every try may also wait out a busy bus and clear it (nine clocks and a START and STOP,
     10 us each: 120 us)."""
     byte_us = 9e6 / board.imu.i2c_hz
-    read_us = math.ceil(20 * byte_us)
+    read_us = i2c_read_us(board.imu.i2c_hz)
     wait_us = max(100, math.ceil(4 * byte_us))
     return {"wait_us": wait_us, "read_us": read_us,
             "deadline_us": max(read_us, min(I2C_TRIES * read_us, round(period * 1e6) * 3 // 4)),
@@ -250,6 +250,7 @@ def firmware_context(board: Description, spec, controller) -> dict:
         "enables": _enables(board), "pins": _pins(board),
         **imu_context(imu), "i2c_freq_mhz": clock.pclk1_hz // 1_000_000, "i2c_ccr": i2c_ccr, "i2c_trise": trise,
         "i2c_fast": int(imu.i2c_hz > 100_000), "i2c": i2c_timing(board, period),
+        "imu_read": board.imu_read(period), "i2c_irq": I2C_IRQ[imu.i2c],
         "i2c_scl": _pin(imu.scl), "i2c_sda": _pin(imu.sda),
         "encoders": encoders, "motors": motors, "pwm_timer": board.pwm_timer,
         "pwm_advanced": int(board.pwm_timer in ("TIM1", "TIM8")),

@@ -14,6 +14,7 @@ and exits 2. docs/board.md documents every key.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -24,11 +25,18 @@ from ..parts import ACCEL_RANGES_G, AXES, GYRO_RANGES_DPS, Mpu6050, QuadratureEn
 from .chip import (ALTERNATE, BREAK_IRQ, CONTROL_TIMERS, DISCOVERY_LEDS, ENCODER_TIMERS,
                    I2C_BUSES, PIN, PULLS, PWM_TIMERS, TIMERS, UARTS, Clock, solve_clock)
 
-__all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against"]
+__all__ = ["FAMILY", "Description", "Imu", "Encoder", "Motor", "load", "default", "check_against",
+           "IMU_READS", "i2c_read_us"]
 
 FAMILY = "stm32f4"      # the [mcu] family this loader reads
 H_BRIDGES = ("in1_in2", "dir_pwm")
 ESTIMATORS = ("observer", "complementary", "kalman")
+# How the firmware reads the MPU-6050: "polled" in the control step (the sample is this
+# period's, the step waits out the bus), "interrupt" in the background (started at the step's
+# start, collected by the next: the step never waits, every sample is a period old), "auto":
+# "interrupt" where the polled read would hold the step for more than READ_SHARE of the period.
+IMU_READS = ("auto", "polled", "interrupt")
+READ_SHARE = 0.1
 COMMANDS = ("voltage", "torque")
 
 
@@ -47,6 +55,7 @@ class Imu(Mpu6050):
     left: str
     up: str
     i2c_hz: int
+    read: str = "auto"     # IMU_READS: in the control step, or in the background (interrupts)
 
 
 @dataclass(frozen=True)
@@ -120,6 +129,26 @@ class Description:
         """The control period (s): the board's, which must equal the controller's."""
         return controller.period if self.control_period is None else self.control_period
 
+    def imu_read(self, period: float) -> str:
+        """"polled" or "interrupt" at the control ``period`` (s): imu.read, with "auto" resolved
+        (IMU_READS)."""
+        if self.imu.read != "auto":
+            return self.imu.read
+        return "interrupt" if i2c_read_us(self.imu.i2c_hz) > READ_SHARE * period * 1e6 else "polled"
+
+    def imu_latency(self, period: float) -> int:
+        """Periods from a sample's instant to the step that uses it: 1 for the background read
+        (the IMU and, so that the estimator sees one instant, the encoders), else 0. SIL and
+        PIL hand the firmware each sample that much later (twsbgen.sil)."""
+        return int(self.imu_read(period) == "interrupt")
+
+
+def i2c_read_us(i2c_hz: int) -> int:
+    """us the 14-byte MPU-6050 read takes on the bus at ``i2c_hz``: START, address, register,
+    repeated START, address, 14 data, STOP (17 bytes and the conditions) counted as 20 bytes
+    of 9 clocks."""
+    return math.ceil(20 * 9e6 / i2c_hz)
+
 
 DEFAULTS = {
     "name": "discovery",
@@ -129,7 +158,7 @@ DEFAULTS = {
     "calibration": {"time": 0.5, "timeout": 10.0, "gyro_motion": 0.05, "accel_motion": 1.0},
     "imu": {"i2c": "I2C1", "scl": "PB6", "sda": "PB9", "address": 0x68, "accel_range_g": 4,
             "gyro_range_dps": 500, "position": [0.0, 0.0, 0.1], "forward": "+x", "left": "+y",
-            "up": "+z", "i2c_hz": 400_000, "max_missed": 1},
+            "up": "+z", "i2c_hz": 400_000, "max_missed": 1, "read": "auto"},
     "estimator": {"kind": "observer", "crossover_hz": 0.5, "wheel_rate_cutoff_hz": 50.0,
                   "q_angle": 0.001, "q_bias": 0.003, "r_angle": 0.03},
     "encoders": {
@@ -238,7 +267,8 @@ def _description_from(data, path, digest) -> Description:
     imu_spec = Imu(bus, scl, sda, address,
                    one_of(imu["accel_range_g"], ACCEL_RANGES_G, path, "imu.accel_range_g"),
                    one_of(imu["gyro_range_dps"], GYRO_RANGES_DPS, path, "imu.gyro_range_dps"),
-                   position, axes["forward"], axes["left"], axes["up"], i2c_hz)
+                   position, axes["forward"], axes["left"], axes["up"], i2c_hz,
+                   one_of(imu["read"], IMU_READS, path, "imu.read"))
 
     kind = one_of(est["kind"], ESTIMATORS, path, "estimator.kind")
     crossover = positive(est["crossover_hz"], path, "estimator.crossover_hz")
