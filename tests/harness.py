@@ -669,3 +669,39 @@ class Measurement(ctypes.Structure):
     """twsb_measurement_t (twsb_controller.h) for ctypes."""
     _fields_ = [(n, ctypes.c_float) for n in ("phi_left", "phi_right", "phi_left_dot",
                                              "phi_right_dot", "pitch", "pitch_rate")]
+
+
+# -- issue 26 item 1: the balance matrix --------------------------------------------------------
+
+# A row: (case, pulse, faults) on the default board for 30 s. "noise" is in every row (the
+# sensor model's); the gyro's 5 deg/s bias and the accelerometer's 50 mg forward offset from
+# power-on.
+BALANCE_ROWS = {"case 1": ("1", "printed", ()),
+                "case 2, gravity_23deg": ("2", "gravity_23deg", ()),
+                "5 deg/s gyro bias": ("1", "printed", ("gyro-bias=0.0873@0",)),
+                "50 mg accelerometer offset": ("1", "printed", ("accel-bias=0.4903@0",))}
+BALANCE_PP = 0.01      # rad: the pitch's peak to peak over the last 3 s, at most
+
+
+def balance_row(robot, gains, row, duration=30.0):
+    """PIL (the emulated firmware, QEMU) and SIL of one matrix row: robot and gains are example
+    file stems, row a BALANCE_ROWS key, on the stm32f4 default board. Returns the PilRun and,
+    for "pil" and "sil", the verdict, the pitch's peak to peak over the last 3 s (rad), the
+    largest |x_ref - x| there (m), the largest |pitch| once let go (rad) and the safe bits."""
+    from twsbgen import boards, pil, sil
+    from twsbgen.model import derive
+    from twsbgen.spec import load_controller, load_robot
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    case, pulse, faults = BALANCE_ROWS[row]
+    run = pil.run_pil(derive(load_robot(examples / f"{robot}.toml")),
+                      load_controller(examples / f"{gains}.toml"),
+                      boards.get("stm32f4").default_description(), case=case, duration=duration,
+                      pulse=pulse, faults=[sil.parse_fault(f) for f in faults])
+    figures = {}
+    for name, r in (("pil", run.pil), ("sil", run.sil)):
+        tail, up = r.t > r.t[-1] - 3.0, r.t >= (r.release or 0.0)
+        figures[name] = {"verdict": sil.verdict(r), "pp": float(np.ptp(r.pitch[tail])),
+                         "position": float(np.abs(r.x_ref[tail] - r.x[tail]).max()),
+                         "largest_pitch": float(np.abs(r.pitch[up]).max()),
+                         "safe": int(r.metrics["safe"]), "fallen": bool(r.metrics["fallen"])}
+    return run, figures

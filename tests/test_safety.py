@@ -192,6 +192,7 @@ def test_gyro_bias_from_power_on_is_calibrated_out_in_sil(paper):
     ("imu-zero", "expected KIND[=X]@T[-T2]"), ("warp@1", "unknown kind 'warp'"),
     ("gyro-bias@1", "needs a value in rad/s"), ("imu-nan=3@1", "takes no value"),
     ("imu-zero@-1", "times >= 0"), ("imu-zero@2-1", "T2 after T"), ("gyro-bias=nan@1", "X finite"),
+    ("accel-bias@0", "needs a value in m/s^2"),
 ])
 def test_bad_fault_exits_2_with_one_line(run_cli, tmp_path, text, problem):
     out = tmp_path / "out"
@@ -200,6 +201,21 @@ def test_bad_fault_exits_2_with_one_line(run_cli, tmp_path, text, problem):
     assert status == 2 and len(err.strip().splitlines()) == 1, err
     assert f"--fault {text!r}" in err and problem in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_an_accelerometer_offset_is_added_to_the_forward_reading_only():
+    """accel-bias=X@T: X m/s^2 on accel_forward from T (in float32, as the sample is), the
+    other readings and the sample before T untouched."""
+    class Still:
+        def sample(self, x, qdd, p):
+            return {"accel_forward": 0.25, "accel_up": 9.8, "gyro_pitch": 0.01,
+                    "phi_left": 0.0, "phi_right": 0.0}
+    faulty = sil.FaultySensors(Still(), [sil.parse_fault("accel-bias=0.4903@1")])
+    before, after = faulty.sample(None, None, None, 0.99), faulty.sample(None, None, None, 1.0)
+    assert before["accel_forward"] == 0.25
+    assert after["accel_forward"] == float(np.float32(0.25 + 0.4903))
+    assert {k: after[k] for k in ("accel_up", "gyro_pitch", "event")} == \
+        {"accel_up": 9.8, "gyro_pitch": 0.01, "event": 0}
 
 
 # -- PIL: the fault table of docs/board.md ----------------------------------------------

@@ -284,6 +284,30 @@ def test_committed_tuned_gains(paper_model, name, law, c2):
         assert _back_in_band(push) <= 36.0
 
 
+@pytest.mark.slow
+def test_the_committed_experiment_gains_keep_their_margins_and_settle_a_bigger_push():
+    """examples/tuned_experiment.toml (docs/tuning.md, "Result for the experiment robot"): the
+    default margins at upright, and case 2's gravity_23deg pulse (0.9015) settled at 1.0, 1.25
+    and 1.4 of it over 30 s, where the printed experiment_gains.toml falls under 1.22 of it
+    (kept here as the reason for the file)."""
+    from twsbgen.analysis import BandStability
+    from twsbgen.analysis.requirement import DEFAULT_REQUIREMENT, figures_row
+    from twsbgen.model import derive
+    from twsbgen.spec import load_robot
+    model = derive(load_robot(EXAMPLES / "experiment.toml"))
+    tuned = load_controller(EXAMPLES / "tuned_experiment.toml")
+    printed = load_controller(EXAMPLES / "experiment_gains.toml")
+    stability = BandStability(model, tuned)
+    assert DEFAULT_REQUIREMENT.shortfalls(figures_row(stability.figures([tuned.gains]))) == []
+    for scale in (1.0, 1.25, 1.4):
+        push = Scenario(case="2", pulse_amplitude=0.9015 * scale, duration=30.0)
+        run = ClosedLoop(model, tuned).simulate(push)
+        assert run.metrics["verdict"] == "settled", (scale, run.metrics["verdict"])
+    falls = ClosedLoop(model, printed).simulate(Scenario(case="2", pulse_amplitude=0.9015 * 1.22,
+                                                         duration=30.0))
+    assert falls.metrics["fallen"]
+
+
 # -- the CLI ---------------------------------------------------------------------------------
 
 @pytest.mark.slow

@@ -32,7 +32,8 @@ __all__ = ["pil"]
               help="Seconds to wait for the emulated firmware's answer to one sample.")
 @click.option("--fault", "faults", multiple=True, metavar="KIND[=X]@T[-T2]",
               help="Inject a fault from T (to T2) s, repeatable: imu-zero, imu-stuck, imu-nan, "
-                   "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), encoder-stuck, overrun (once), "
+                   "i2c-nack, i2c-hang, gyro-bias=X (X in rad/s), accel-bias=X (forward, m/s^2), "
+                   "encoder-stuck, overrun (once), "
                    "rearm (the UART's ARM command, once), go (its GO command, once), speed=X "
                    "and turn=X (the drive commands 'V X', m/s, and 'W X', rad/s positive to the "
                    "left, once); T from power-on. docs/board.md has the firmware's response.")

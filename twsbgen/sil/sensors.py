@@ -131,6 +131,7 @@ FAULT_KINDS = {
     "i2c-nack": "every IMU read is NACKed (the driver fails at once)",
     "i2c-hang": "the I2C bus hangs on every read (the driver retries until its deadline, then fails)",
     "gyro-bias": "X rad/s added to the gyro (gyro-bias=X)",
+    "accel-bias": "X m/s^2 added to the accelerometer's forward axis (accel-bias=X; 50 mg is 0.49)",
     "encoder-stuck": "both encoders repeat the count they gave at T",
     "overrun": "the step at T stalls 1.5 periods (once)",
     "rearm": "the re-arm command ARM arrives on the UART (once)",
@@ -147,8 +148,8 @@ _ONCE = {"overrun": EVENT_OVERRUN, "rearm": EVENT_REARM, "go": EVENT_GO}
 @dataclass(frozen=True)
 class Fault:
     """One injected fault: ``kind`` (FAULT_KINDS) from ``start`` to ``end`` s (None: to the end;
-    overrun and rearm act once, at the first period from start); value: gyro-bias's rad/s, or
-    a drive command's number; text: a drive command's line as the UART receives it ("V 0.2")."""
+    overrun and rearm act once, at the first period from start); value: gyro-bias's rad/s,
+    accel-bias's m/s^2, or a drive command's number; text: a drive command's line as the UART receives it ("V 0.2")."""
     kind: str
     start: float
     end: float | None = None
@@ -160,7 +161,8 @@ class Fault:
 
 
 def parse_fault(text: str) -> Fault:
-    """KIND[=X]@T[-T2] (s; X in rad/s for gyro-bias) as a Fault; TwsbError (one line) otherwise."""
+    """KIND[=X]@T[-T2] (s; X in rad/s for gyro-bias, m/s^2 for accel-bias) as a Fault; TwsbError
+    (one line) otherwise."""
     import re
     m = re.fullmatch(r"([a-z0-9-]+)(?:=([^@]*))?@([^@]*)", text.strip())
     usage = "expected KIND[=X]@T[-T2] with T in s, e.g. imu-zero@2 or gyro-bias=0.2@3-5"
@@ -169,9 +171,9 @@ def parse_fault(text: str) -> Fault:
     kind, value, when = m.groups()
     if kind not in FAULT_KINDS:
         raise TwsbError(f"--fault {text!r}: unknown kind {kind!r} (known: {', '.join(FAULT_KINDS)})")
-    valued = kind == "gyro-bias" or kind in _DRIVE
+    valued = kind in ("gyro-bias", "accel-bias") or kind in _DRIVE
     if (value is not None) != valued:
-        unit = "rad/s" if kind != "speed" else "m/s"
+        unit = {"speed": "m/s", "accel-bias": "m/s^2"}.get(kind, "rad/s")
         raise TwsbError(f"--fault {text!r}: " + (f"{kind} needs a value in {unit}: {kind}=X@T"
                                                  if valued else f"{kind} takes no value"))
     if kind in _DRIVE and not (re.fullmatch(_DRIVE_NUMBER, value)
@@ -219,6 +221,8 @@ class FaultySensors:
                 s.update(accel_forward=math.nan, accel_up=math.nan, gyro_pitch=math.nan)
             elif f.kind == "gyro-bias":
                 s["gyro_pitch"] = float(np.float32(s["gyro_pitch"] + f.value))
+            elif f.kind == "accel-bias":
+                s["accel_forward"] = float(np.float32(s["accel_forward"] + f.value))
             else:                                   # imu-stuck, encoder-stuck
                 names = SENSOR_IMU if f.kind == "imu-stuck" else ("phi_left", "phi_right")
                 held = self.frozen.setdefault(i, {k: s[k] for k in names})
