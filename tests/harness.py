@@ -77,10 +77,11 @@ def write_files(files: dict, folder) -> Path:
     return folder
 
 
-def replay_host(tmp, files, rows, lines=None):
+def replay_host(tmp, files, rows, lines=None, cflags=""):
     """The firmware's step built for the host (the replay layer) and run on ``rows`` (sensor
     samples, an optional event column), ``lines`` ({row: UART line}) sent as event 6: its result
-    lines as an array (tick safe status torques duty pitch ... position started cycles stage)."""
+    lines as an array (tick safe status torques duty pitch ... position started cycles stage).
+    ``cflags``: EXTRA_CFLAGS of the build (e.g. -DTWSB_REPLAY_BOARD_STATUS=4u, a reset cause)."""
     from twsbgen.sil import EVENT_COMMAND
     lines = lines or {}
     folder = write_files(files, Path(tmp) / "fw")
@@ -92,7 +93,7 @@ def replay_host(tmp, files, rows, lines=None):
             event = EVENT_COMMAND if i in lines else (int(row[5]) if len(row) > 5 else 0)
             f.write(values + (f" {event}" if event else "")
                     + (f" {lines[i]}" if i in lines else "") + "\n")
-    run_command(["make", "-s", "-C", str(folder), "replay-host"])
+    run_command(["make", "-s", "-C", str(folder), "replay-host", f"EXTRA_CFLAGS={cflags}"])
     out = run_command(["make", "-s", "-C", str(folder), "run-replay-host", f"REPLAY_DIR={run}"])
     return np.array([l.split() for l in out.stdout.strip().splitlines()[1:-1]], dtype=float)
 

@@ -98,6 +98,27 @@ def test_rearm_command_needs_the_robot_upright(paper, tmp_path):
     assert np.array_equal(mirror, safe)
 
 
+def test_a_watchdog_reset_keeps_the_motors_off_until_the_rearm_command(paper, tmp_path):
+    """A reset by the watchdog (board status 4: a step hung) latches TWSB_SAFE_WATCHDOG (32) at
+    init: the robot calibrates and is held upright, but the motors stay off until the re-arm
+    command, which is taken once it has been upright for rearm_hold; then it drives. Without
+    that reset cause the same samples arm by themselves."""
+    require_tool("gcc")
+    model, ctrl, board = paper
+    files = sil.firmware_files(model, ctrl, board)
+    rng = np.random.default_rng(3)
+    n = 400
+    rows = np.column_stack([rng.normal(0, 0.07, n), 9.81 + rng.normal(0, 0.07, n),
+                            rng.normal(0, 0.002, n), np.zeros(n), np.zeros(n), np.zeros(n)])
+    rows[250, 5] = sil.EVENT_REARM
+    plain = replay_host(tmp_path / "plain", files, rows)
+    reset = replay_host(tmp_path / "reset", files, rows, cflags="-DTWSB_REPLAY_BOARD_STATUS=4u")
+    assert not plain[:, 1].any() and np.any(plain[:250, 5] != 0)      # armed, driving
+    safe = reset[:, 1].astype(int)
+    assert np.all(safe[:250] == sil.SAFE_WATCHDOG) and not reset[:250, 5:7].any()
+    assert np.all(safe[250:] == 0) and np.any(reset[250:, 5] != 0)    # re-armed: driving
+
+
 def _still(n, rng, bias=0.0, tilt=0.0):
     """n samples of a body at rest tilted by ``tilt`` (rad), the gyro reading ``bias``."""
     return np.column_stack([-9.81 * np.sin(tilt) + rng.normal(0, 0.07, n),

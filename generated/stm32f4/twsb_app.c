@@ -15,7 +15,7 @@
  * Safe state (the checks are twsb_safety.c's): a fall (the estimate, the
  * controller's latch or the raw accelerometer tilt), a sensor fault (bad IMU
  * samples beyond the ones held, an IMU that failed at init, a non-finite
- * estimate) or more than TWSB_MAX_OVERRUNS late steps set a bit in
+ * estimate), more than TWSB_MAX_OVERRUNS late steps or a reset by the watchdog set a bit in
  * twsb_app.safe; from then on the motors are off (PWM 0, bridge coasting) until
  * the re-arm command is accepted (twsb_safety.h) or a reset.
  *
@@ -160,6 +160,11 @@ void twsb_app_init(void)
     twsb_app.safety = &twsb_safety;
     if ((twsb_board.status & TWSB_BOARD_IMU_FAULT) != 0u) {
         twsb_app.safe |= TWSB_SAFE_SENSOR; /* an IMU that did not wake reads zeros */
+    }
+    if ((twsb_board.status & TWSB_BOARD_WATCHDOG_RESET) != 0u) {
+        /* the watchdog reset the chip because a step hung: the fault may come again, so the
+         * motors stay off until someone holds the robot upright and sends the re-arm command */
+        twsb_app.safe |= TWSB_SAFE_WATCHDOG;
     }
     twsb_motors_off();
 }

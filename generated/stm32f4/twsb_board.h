@@ -70,6 +70,7 @@
 #define TWSB_SAFE_OVERRUN 4u /* more than TWSB_MAX_OVERRUNS steps missed their period */
 #define TWSB_SAFE_CALIBRATION 8u /* the robot was not still long enough to measure the gyro bias in time */
 #define TWSB_SAFE_BREAK 16u  /* the motor timer's break input went active: the hardware cut the outputs */
+#define TWSB_SAFE_WATCHDOG 32u /* the last reset was the watchdog's (a step that hung): until the re-arm command */
 
 typedef struct {
     uint32_t status;      /* TWSB_BOARD_* bits */

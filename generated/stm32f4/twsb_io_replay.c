@@ -45,6 +45,9 @@
 
 #ifdef TWSB_HOST
 twsb_board_t twsb_board;
+#ifndef TWSB_REPLAY_BOARD_STATUS
+#define TWSB_REPLAY_BOARD_STATUS 0u /* a test's reset cause, e.g. -DTWSB_REPLAY_BOARD_STATUS=4u */
+#endif
 uint32_t twsb_cycles(void)
 {
     return 0u;
@@ -66,6 +69,8 @@ int twsb_io_init(void)
 {
 #ifndef TWSB_HOST
     initialise_monitor_handles();
+#else
+    twsb_board.status = TWSB_REPLAY_BOARD_STATUS;
 #endif
     twsb_replay_file = fopen(TWSB_REPLAY_INPUT, "r");
     if (twsb_replay_file == NULL) {

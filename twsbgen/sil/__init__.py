@@ -29,7 +29,7 @@ from .loop import (SilRun, board_scenario, closed_loop_through_sensors, firmware
                    run_sil, sample_latency, verdict)
 from .motor import MotorModel, motor_model
 from .sensors import (EVENT_COMMAND, EVENT_GO, EVENT_HANG, EVENT_NACK, EVENT_OVERRUN, EVENT_REARM, FAULT_KINDS,
-                      GYRO_BIAS, SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAMPLE,
+                      GYRO_BIAS, SAFE_CALIBRATION, SAFE_FALL, SAFE_OVERRUN, SAFE_SENSOR, SAFE_WATCHDOG, SAMPLE,
                       SENSOR_IMU, STAGE_ARMED, STAGE_CALIBRATED, STAGE_CALIBRATING, STAGE_MOVING,
                       Fault, FaultySensors, ImuModel, SensorModel, parse_fault)
 
@@ -37,7 +37,7 @@ __all__ = ["ImuModel", "SensorModel", "MotorModel", "motor_model", "FirmwareRefe
            "SafetyReference", "SilRun", "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors",
            "board_scenario", "hold_limit", "sample_latency", "closed_loop_through_sensors", "firmware_files",
            "run_sil", "verdict", "load_module", "header_defines",
-           "GYRO_BIAS", "SAFE_FALL", "SAFE_SENSOR", "SAFE_OVERRUN", "SAFE_CALIBRATION",
+           "GYRO_BIAS", "SAFE_FALL", "SAFE_SENSOR", "SAFE_OVERRUN", "SAFE_CALIBRATION", "SAFE_WATCHDOG",
            "STAGE_CALIBRATING", "STAGE_CALIBRATED", "STAGE_ARMED", "STAGE_MOVING", "EVENT_NACK",
            "EVENT_HANG", "EVENT_OVERRUN", "EVENT_REARM", "EVENT_GO", "EVENT_COMMAND", "SAMPLE",
            "SENSOR_IMU"]

@@ -22,6 +22,7 @@ __all__ = ["ImuModel", "SensorModel", "Fault", "FAULT_KINDS", "parse_fault", "Fa
 GYRO_BIAS = 0.005                                                         # rad/s, calibrated
 
 SAFE_FALL, SAFE_SENSOR, SAFE_OVERRUN, SAFE_CALIBRATION = 1, 2, 4, 8   # twsb_app.safe (TWSB_SAFE_*)
+SAFE_WATCHDOG = 32      # the last reset was the watchdog's (stm32f4's 16 is its break input)
 # twsb_safety_t.stage, the start sequence (TWSB_STAGE_*): measuring the gyro bias, waiting to be
 # held upright, balancing in place (waiting for GO), moving.
 STAGE_CALIBRATING, STAGE_CALIBRATED, STAGE_ARMED, STAGE_MOVING = 0, 1, 2, 3
