@@ -399,6 +399,32 @@ def test_numpys_exp_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
     assert plain.stdout == ours.tobytes()
 
 
+def test_numpys_log_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
+    """batch_kernel.log (the verdicts' limit-cycle fit) is the kernel's vlog, operation for
+    operation: the same bits as the compiled kernel on the operands (tiny, huge, zero, negative,
+    infinite, NaN), within 1 ulp of libm's, and the same bytes with numpy's SIMD dispatch off."""
+    import os
+    import subprocess
+    import sys
+    require_tool("gcc")
+    f, pairs = _math_function(), _math_operands()
+    kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(), per_step=(1,))
+    x = np.concatenate([pairs[0], np.abs(pairs[0])])
+    both = np.vstack([x, np.zeros_like(x)])
+    ours = batch_kernel.log(x)
+    with np.errstate(all="ignore"):
+        assert ours.tobytes() == kernel(1, both.shape[1], 1, (np.zeros((1, 1)), both))[4].tobytes()
+    finite = np.isfinite(ours)
+    libm = np.array([math.log(v) for v in x[finite]])
+    assert np.all(np.abs(ours[finite] - libm) <= np.spacing(np.abs(libm)) + (libm == 0))
+    script = ("import sys, numpy as np; from twsbgen.batch_kernel import log; "
+              "sys.stdout.buffer.write(log(np.frombuffer(sys.stdin.buffer.read())).tobytes())")
+    plain = subprocess.run([sys.executable, "-c", script], input=x.tobytes(), capture_output=True,
+                           env={**os.environ, "NPY_DISABLE_CPU_FEATURES": _npy_features()})
+    assert plain.returncode == 0, plain.stderr.decode()
+    assert plain.stdout == ours.tobytes()
+
+
 def _npy_features():
     """numpy's SIMD dispatch targets above its baseline on this machine (X86_V3, X86_V4)."""
     from numpy._core._multiarray_umath import __cpu_dispatch__

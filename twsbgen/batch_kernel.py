@@ -48,7 +48,7 @@ import numpy as np
 
 from .errors import TwsbError
 
-__all__ = ["exp", "KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
+__all__ = ["exp", "log", "KERNEL_FLAGS", "VECTOR_MATH", "Target", "host_target", "runnable_isas", "kernel_source", "BatchKernel", "build",
            "UnsupportedOperation"]
 
 #: -O2 is enough: the work variables are GCC vector types, so the SIMD code is written, not
@@ -239,6 +239,7 @@ def compile_shared(*args, **kwargs):
     return compile(*args, **kwargs)
 
 
+_SMALLEST_NORMAL, _SQRT2 = float.fromhex("0x1p-1022"), float.fromhex("0x1.6a09e667f3bcdp+0")
 _MAGIC = float.fromhex("0x1.8p52")   # VECTOR_MATH's MAGIC: x + MAGIC rounds x to an integer in the low bits
 
 
@@ -265,6 +266,35 @@ def exp(x) -> np.ndarray:
         y = y * ((n1 + 1023) << 52).view(float) * ((n2 + 1023) << 52).view(float)
     y = np.where(x > 7.09782712893383973096e+02, np.inf, y)
     return np.where(x < -7.45133219101941108420e+02, 0.0, y)
+
+
+def log(x) -> np.ndarray:
+    """VECTOR_MATH's vlog in numpy float64, operation for operation (fdlibm's e_log, as exp
+    above), so the same bits as the kernel and on every machine, where np.log may take SIMD
+    code whose last bit differs (the verdicts' limit-cycle fit takes it)."""
+    x = np.asarray(x, dtype=float)
+    tiny = (x < _SMALLEST_NORMAL) & (x > 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):   # the lanes where() throws away
+        u = np.ascontiguousarray(np.where(tiny, x * 2.0 ** 54, x)).view(np.uint64)
+    m = ((u & np.uint64(0xfffffffffffff)) | np.uint64(0x3ff0000000000000)).view(float)
+    half = m > _SQRT2
+    m = np.where(half, m * 0.5, m)
+    k = (((u >> np.uint64(52)) & np.uint64(0x7ff)).astype(np.int64) - 1023
+         - np.where(tiny, 54, 0) + half).astype(float)         # a whole number: exact
+    f = m - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (3.999999999940941908e-01 + w * (2.222219843214978396e-01
+              + w * 1.531383769920937332e-01))
+    t2 = z * (6.666666666666735130e-01 + w * (2.857142874366239149e-01
+              + w * (1.818357216161805012e-01 + w * 1.479819860511658591e-01)))
+    y = k * 6.93147180369123816490e-01 - ((hfsq - (s * (hfsq + t2 + t1)
+                                                   + k * 1.90821492927058770002e-10)) - f)
+    y = np.where(x == 0.0, -np.inf, y)
+    y = np.where(x < 0.0, np.nan, y)
+    return np.where((x == np.inf) | (x != x), x, y)
 
 
 def host_target(vector_math: bool = True) -> Target:

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..batch_kernel import log
+
 if TYPE_CHECKING:
     from .scenario import Scenario
 
@@ -189,7 +191,8 @@ def oscillations(t, signal, start, floor):
     order = np.arange(len(swing_row)) - np.searchsorted(swing_row, swing_row)
     later = order >= np.where(count >= 4, count // 2, 0)
     # per run: the count and sums that fit log(swing) by a line against time, and the swings' sum
-    at, level, swing_row = middle[later], np.log(np.maximum(swings[later], 1e-300)), swing_row[later]
+    # (the kernel's log, not np.log: the same bits on every CPU, so the same verdicts)
+    at, level, swing_row = middle[later], log(np.maximum(swings[later], 1e-300)), swing_row[later]
     n, sx, sy, sxx, syy, sxy, total = (np.bincount(swing_row, w, B) for w in (
         None, at, level, at * at, level * level, at * level, swings[later]))
     first_turn, last_turn = nothing.copy(), nothing.copy()
