@@ -106,10 +106,7 @@ def test_a_watchdog_reset_keeps_the_motors_off_until_the_rearm_command(paper, tm
     require_tool("gcc")
     model, ctrl, board = paper
     files = sil.firmware_files(model, ctrl, board)
-    rng = np.random.default_rng(3)
-    n = 400
-    rows = np.column_stack([rng.normal(0, 0.07, n), 9.81 + rng.normal(0, 0.07, n),
-                            rng.normal(0, 0.002, n), np.zeros(n), np.zeros(n), np.zeros(n)])
+    rows = _still(400, np.random.default_rng(3))
     rows[250, 5] = sil.EVENT_REARM
     plain = replay_host(tmp_path / "plain", files, rows)
     reset = replay_host(tmp_path / "reset", files, rows, cflags="-DTWSB_REPLAY_BOARD_STATUS=4u")
