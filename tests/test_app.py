@@ -410,3 +410,6 @@ def test_pil_result_is_what_pil_json_says(spec, gains, tmp_path):
     assert data["instructions"]["max"] == int(result.run.pil.cycles.max())
     assert len((tmp_path / "pil.csv").read_text().splitlines()) == len(result.run.pil.t) + 1
     assert next(summary_lines(result)) == "paper_sim, case 1, 0.3 s, paper_sim board"
+    # 0.01 s: the polled read ("auto"), no period of latency, and the summary says nothing of it
+    assert data["sample_latency_periods"] == 0
+    assert not any("background" in line for line in summary_lines(result))

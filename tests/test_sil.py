@@ -280,5 +280,6 @@ def test_pil_with_the_imu_read_in_the_background_equals_sil_bit_for_bit(paper, t
     assert np.array_equal(run.pil.safe, run.sil.safe) and run.pil.metrics["safe"] == 0
     assert run.overruns == 0
     # the faults' samples reach the step one period late
+    assert sil.sample_latency(board, ctrl.period) == 1
     hang = int(round(1.5 / ctrl.period))
     assert run.pil.sensors[hang, 5] == 0 and run.pil.sensors[hang + 1, 5] == sil.EVENT_HANG

@@ -43,7 +43,14 @@ def pil_summary(result) -> dict:
         "faults": [{"kind": f.kind, "start": f.start, "end": f.end, "value": f.value}
                    for f in options.faults],
         "motor": _motor(result),
+        "sample_latency_periods": _latency(result),
     }
+
+
+def _latency(result):
+    """Periods from a sample's instant to the step that uses it (twsbgen.sil.sample_latency)."""
+    from ..sil import sample_latency
+    return sample_latency(result.board, result.controller.period)
 
 
 def _motor(result):
@@ -143,6 +150,9 @@ def summary_lines(result):
            + (f"calibrated and armed at {armed:.2f} s; the scenario's clock starts there"
               if armed is not None else "never armed: let go with the motors off"))
     yield _motor_line(result)
+    if _latency(result):
+        yield ("  IMU read in the background (imu.read): the firmware uses each sample one period "
+               "later, and so does the SIL beside it")
     drive = _drive_line(result)
     if drive:
         yield drive
