@@ -23,6 +23,7 @@ import math
 import os
 import shutil
 import subprocess
+import tempfile
 import types
 from pathlib import Path
 
@@ -60,8 +61,16 @@ def run_command(command, cwd=None, timeout=600):
     (a test suite started by `make -C DIR test` would otherwise have its sub-makes print
     "Entering directory" into the output a test parses); TwsbError with the output on failure."""
     env = {k: v for k, v in os.environ.items() if k not in _MAKE_ENVIRONMENT}
-    proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL, env=env)
+    # The output goes to files, not pipes: QEMU's -nographic stdio makes its stdout
+    # non-blocking, so on a loaded machine a pipe the reader has not emptied yet refused a
+    # semihosting write (EAGAIN) and the firmware's later lines were lost; a file never does.
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        proc = subprocess.run(command, cwd=cwd, stdout=out, stderr=err, timeout=timeout,
+                              stdin=subprocess.DEVNULL, env=env)
+        out.seek(0)
+        err.seek(0)
+        proc.stdout = out.read().decode(errors="replace")
+        proc.stderr = err.read().decode(errors="replace")
     if proc.returncode != 0:
         raise TwsbError(f"{' '.join(map(str, command))} failed ({proc.returncode}):\n"
                         f"{proc.stdout}{proc.stderr}")
