@@ -379,9 +379,6 @@ def test_numpys_exp_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
     """batch_kernel.exp (case 2's pulse) is the kernel's vexp, operation for operation: the
     same bits as the compiled kernel, within 1 ulp of libm's, and the same bytes in a process
     whose numpy may use no SIMD dispatch (np.exp's AVX-512 code differs from glibc's)."""
-    import os
-    import subprocess
-    import sys
     require_tool("gcc")
     f, pairs = _math_function(), _math_operands()
     kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(), per_step=(1,))
@@ -391,21 +388,13 @@ def test_numpys_exp_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
     finite = np.isfinite(ours) & (ours != 0)
     libm = np.array([math.exp(v) for v in x[finite]])
     assert np.all(np.abs(ours[finite] - libm) <= np.spacing(libm))
-    script = ("import sys, numpy as np; from twsbgen.batch_kernel import exp; "
-              "sys.stdout.buffer.write(exp(np.frombuffer(sys.stdin.buffer.read())).tobytes())")
-    plain = subprocess.run([sys.executable, "-c", script], input=x.tobytes(), capture_output=True,
-                           env={**os.environ, "NPY_DISABLE_CPU_FEATURES": _npy_features()})
-    assert plain.returncode == 0, plain.stderr.decode()
-    assert plain.stdout == ours.tobytes()
+    assert _without_numpys_dispatch("exp", x) == ours.tobytes()
 
 
 def test_numpys_log_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
     """batch_kernel.log (the verdicts' limit-cycle fit) is the kernel's vlog, operation for
     operation: the same bits as the compiled kernel on the operands (tiny, huge, zero, negative,
     infinite, NaN), within 1 ulp of libm's, and the same bytes with numpy's SIMD dispatch off."""
-    import os
-    import subprocess
-    import sys
     require_tool("gcc")
     f, pairs = _math_function(), _math_operands()
     kernel = batch_kernel.BatchKernel(f, batch_kernel.host_target(), per_step=(1,))
@@ -417,12 +406,21 @@ def test_numpys_log_port_is_the_kernels_bit_for_bit_on_every_cpu_feature_set():
     finite = np.isfinite(ours)
     libm = np.array([math.log(v) for v in x[finite]])
     assert np.all(np.abs(ours[finite] - libm) <= np.spacing(np.abs(libm)) + (libm == 0))
-    script = ("import sys, numpy as np; from twsbgen.batch_kernel import log; "
-              "sys.stdout.buffer.write(log(np.frombuffer(sys.stdin.buffer.read())).tobytes())")
+    assert _without_numpys_dispatch("log", x) == ours.tobytes()
+
+
+def _without_numpys_dispatch(name, x):
+    """The bytes of batch_kernel.<name>(x) computed in a fresh process whose numpy may use no
+    SIMD dispatch above its baseline (NPY_DISABLE_CPU_FEATURES)."""
+    import os
+    import subprocess
+    import sys
+    script = (f"import sys, numpy as np; from twsbgen.batch_kernel import {name}; "
+              f"sys.stdout.buffer.write({name}(np.frombuffer(sys.stdin.buffer.read())).tobytes())")
     plain = subprocess.run([sys.executable, "-c", script], input=x.tobytes(), capture_output=True,
                            env={**os.environ, "NPY_DISABLE_CPU_FEATURES": _npy_features()})
     assert plain.returncode == 0, plain.stderr.decode()
-    assert plain.stdout == ours.tobytes()
+    return plain.stdout
 
 
 def _npy_features():
