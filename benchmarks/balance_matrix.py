@@ -19,10 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from harness import BALANCE_PP, BALANCE_ROWS, balance_row  # noqa: E402
-
-GAINS = {"paper_sim": ("tuned_pd", "tuned_npd", "tuned_anpd", "anpd_gains"),
-         "experiment": ("experiment_gains", "tuned_experiment")}
+from harness import BALANCE_GAINS as GAINS, BALANCE_PP, BALANCE_ROWS, balance_row  # noqa: E402
 
 
 def main():

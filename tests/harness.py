@@ -691,6 +691,9 @@ BALANCE_ROWS = {"case 1": ("1", "printed", ()),
                 "5 deg/s gyro bias": ("1", "printed", ("gyro-bias=0.0873@0",)),
                 "50 mg accelerometer offset": ("1", "printed", ("accel-bias=0.4903@0",))}
 BALANCE_PP = 0.01      # rad: the pitch's peak to peak over the last 3 s, at most
+# the committed gain files of each robot the matrix runs (example file stems)
+BALANCE_GAINS = {"paper_sim": ("tuned_pd", "tuned_npd", "tuned_anpd", "anpd_gains"),
+                 "experiment": ("experiment_gains", "tuned_experiment")}
 
 
 def balance_row(robot, gains, row, duration=30.0):

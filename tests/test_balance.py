@@ -11,10 +11,9 @@ from 1.1 of the pulse, a fall under the estimator's error at 1.0: docs/tuning.md
 import pytest
 
 from conftest import require_tool
-from harness import BALANCE_PP, BALANCE_ROWS, balance_row
+from harness import BALANCE_GAINS, BALANCE_PP, BALANCE_ROWS, balance_row
 
-PAPER = [("paper_sim", gains, row) for gains in ("tuned_pd", "tuned_npd", "tuned_anpd", "anpd_gains")
-         for row in BALANCE_ROWS]
+PAPER = [("paper_sim", gains, row) for gains in BALANCE_GAINS["paper_sim"] for row in BALANCE_ROWS]
 EXPERIMENT = [("experiment", "tuned_experiment", "case 2, gravity_23deg")]
 
 
