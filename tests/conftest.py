@@ -11,11 +11,20 @@ from pathlib import Path
 
 import pytest
 
+from harness import MAKE_ENVIRONMENT
+
 # The on-disk caches (twsbgen.cache) of a test session live in a folder of its own, removed at
 # the end: tests never read a user's entries nor leave any behind.
 if "TWSBGEN_CACHE_DIR" not in os.environ:
     os.environ["TWSBGEN_CACHE_DIR"] = tempfile.mkdtemp(prefix="twsbgen-test-cache-")
     atexit.register(shutil.rmtree, os.environ["TWSBGEN_CACHE_DIR"], True)
+
+# An enclosing make (`make -C DIR test`) leaves MAKEFLAGS with its -w in the environment: every
+# make a test runs, run_command's or a plain subprocess.run, would then print "make[1]: Entering
+# directory" into the output the test parses (`make size`, the replay's lines) and join the
+# outer jobserver. The session's processes start without them.
+for _name in MAKE_ENVIRONMENT:
+    os.environ.pop(_name, None)
 
 # A suite started in the background (`make test &` in a non-interactive shell, some CI runners)
 # inherits SIGINT ignored, and so would every command a test starts and then interrupts: Python

@@ -53,14 +53,14 @@ class _Command(ctypes.Structure):
 
 # Set by an enclosing make (e.g. `make test`): a sub-make that inherits them prints
 # "make[1]: Entering directory" on stdout, into the qemu results, and joins the outer jobserver.
-_MAKE_ENVIRONMENT = ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")
+MAKE_ENVIRONMENT = ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")
 
 
 def run_command(command, cwd=None, timeout=600):
     """Run a build or emulator command as if typed at a shell, not from inside another make
     (a test suite started by `make -C DIR test` would otherwise have its sub-makes print
     "Entering directory" into the output a test parses); TwsbError with the output on failure."""
-    env = {k: v for k, v in os.environ.items() if k not in _MAKE_ENVIRONMENT}
+    env = {k: v for k, v in os.environ.items() if k not in MAKE_ENVIRONMENT}
     # The output goes to files, not pipes: QEMU's -nographic stdio makes its stdout
     # non-blocking, so on a loaded machine a pipe the reader has not emptied yet refused a
     # semihosting write (EAGAIN) and the firmware's later lines were lost; a file never does.
