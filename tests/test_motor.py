@@ -89,6 +89,36 @@ def test_pwm_steps_round_as_the_driver_and_the_deadband_coasts():
     np.testing.assert_array_equal(motor.applied(None), [0, 0, 0, 0])
 
 
+def test_pwm_counts_are_the_c_duty_maps():
+    """sil.motor.pwm_counts (the motor model's steps, and what PIL checks the pins against) is
+    twsb_motors_write's rule: |d| >= 1 -> top, else (uint8_t)(|d| * 255.0f + 0.5f), signed."""
+    rng = np.random.default_rng(1)
+    duties = np.concatenate([rng.uniform(-1.2, 1.2, 2000), [0.0, 1.0, -1.0, 0.5 / 255,
+                                                          1.5 / 255, -254.5 / 255]])
+    for d in duties:
+        m = np.float32(abs(d))
+        want = 255 if m >= 1 else int(m * np.float32(255) + np.float32(0.5))
+        assert sil.motor.pwm_counts(d, 255) == np.sign(d) * want, d
+
+
+def test_the_bias_faults_are_on_the_imus_lsb_grid():
+    """gyro-bias and accel-bias are offsets inside the chip: the faulty sample is still a
+    whole number of the MPU-6050's LSBs, as a PIL that sends the registers' counts needs."""
+    spec, gains = EXAMPLES / "paper_sim.toml", EXAMPLES / "anpd_gains.toml"
+    model = derive(load_robot(spec))
+    board = boards.get("stm32f4").default_description()
+    sensors = sil.SensorModel(sil.ImuModel(model, board.imu.position), board,
+                              tuple(model.spec.slots))
+    faulty = sil.FaultySensors(sensors, [sil.parse_fault("gyro-bias=0.0873@0"),
+                                         sil.parse_fault("accel-bias=0.4903@0")])
+    x, p = np.zeros(2 * len(model.spec.q)), ClosedLoop(model, load_controller(gains)).numeric.p0
+    for _ in range(20):
+        s = faulty.sample(x, np.zeros(len(model.spec.q)), p, 1.0)
+        for key, lsb in (("gyro_pitch", board.imu.gyro_lsb), ("accel_forward", board.imu.accel_lsb)):
+            counts = s[key] / np.float32(lsb)
+            assert abs(counts - round(counts)) < 1e-3, (key, counts)
+
+
 def test_casadi_and_numpy_give_the_same_inputs():
     motor = _motor(supply_resistance=0.2)
     xs, ds = ca.SX.sym("x", 2 * N), ca.SX.sym("d", 4)

@@ -31,6 +31,7 @@ import numpy as np
 from . import sil
 from .errors import TwsbError
 from .progress import note
+from .sil.motor import pwm_counts
 from .simulate import ClosedLoop
 
 __all__ = ["QemuFirmware", "PilRun", "run_pil", "compare", "replay_commands", "instruction_budget",
@@ -66,7 +67,10 @@ class QemuFirmware:
     PilRecipe) says, from ``work``: in QEMU for stm32f4, or whatever emulator the recipe's
     command line starts (PilRecipe.command), as long as it speaks the pipes' protocol.
     step(sensors) has FirmwareReference's interface, plus the step's instruction count
-    ("cycles"). ``timeout``: seconds to wait for any one line."""
+    ("cycles"). ``timeout``: seconds to wait for any one line. With a recipe that reads the
+    PWM from the pins (PilRecipe.pwm_top) the step's duties are the pins' (count / pwm_top),
+    and ``pwm_difference`` keeps the largest |pins - the count of the firmware's own duty| over
+    the steps that drive the motors (0: the drivers write what the duty map computed)."""
 
     def __init__(self, folder, work, recipe, timeout=120.0):
         for tool in recipe.tools:
@@ -84,22 +88,35 @@ class QemuFirmware:
                 path.unlink()
             os.mkfifo(path)
         self.timeout = timeout
+        self.pwm_top = recipe.pwm_top
+        self.pwm_difference = 0 if recipe.pwm_top else None
         elf = str((folder / recipe.elf).resolve())
         self.process = subprocess.Popen(recipe.command(folder.resolve(), elf),
                                         cwd=self.work, stdout=subprocess.DEVNULL,
-                                        stderr=subprocess.PIPE, text=True)
+                                        stderr=self._errors(), text=True)
         # The firmware opens pil_in, then pil_out: open them in the same order.
         self.sensors = open(self.work / "pil_in", "w")
         self.results = open(self.work / "pil_out", "r")
         self.board_status = int(self._line().split()[1])
         self.end = None
 
+    def _errors(self):
+        # a file, not a pipe: an emulator that writes more than a pipe holds would block
+        self.errors = open(self.work / "emulator.err", "w+")
+        return self.errors
+
+    def _error_tail(self):
+        """The emulator's last 500 characters of stderr."""
+        self.errors.flush()
+        self.errors.seek(0)
+        return self.errors.read()[-500:]
+
     def _line(self):
         ready, _, _ = select.select([self.results], [], [], self.timeout)
         line = self.results.readline() if ready else ""
         if not line:
             self.kill()
-            err = self.process.stderr.read() if self.process.stderr else ""
+            err = self._error_tail()
             raise TwsbError(f"the emulated firmware stopped answering ({err.strip()[:500]})")
         return line
 
@@ -121,6 +138,15 @@ class QemuFirmware:
         out.update(status=int(row["status"]), safe=int(row["safe"]), cycles=int(row["cycles"]),
                    tick=int(row["tick"]), stage=int(row["stage"]))
         out["motors"] = out["safe"] == 0 and out["stage"] >= sil.STAGE_ARMED
+        if self.pwm_top:
+            pins = [int(v) for v in fields[len(RECORD):len(RECORD) + 2]]
+            if len(pins) != 2:
+                raise TwsbError(f"the emulator's record has no PWM: {' '.join(fields)}")
+            if out["motors"]:
+                self.pwm_difference = max(
+                    [self.pwm_difference] + [int(abs(p - pwm_counts(out[k], self.pwm_top)))
+                                             for p, k in zip(pins, ("duty_left", "duty_right"))])
+            out["duty_left"], out["duty_right"] = (p / self.pwm_top for p in pins)
         return out
 
     def close(self):
@@ -132,7 +158,7 @@ class QemuFirmware:
                 self.process.wait(timeout=self.timeout)
             except (OSError, TwsbError, subprocess.TimeoutExpired):
                 self.kill()
-        for f in (self.sensors, self.results, self.process.stderr):
+        for f in (self.sensors, self.results, self.errors):
             try:
                 f.close()
             except OSError:
@@ -155,6 +181,9 @@ class PilRun:
     budget: int                      # cycles at SYSCLK per control period
     board_status: int
     overruns: int | None
+    # counts: the pins' PWM against the firmware's duty (QemuFirmware.pwm_difference); None
+    # where the emulator reads no pins
+    max_pwm_difference: int | None = None
 
 
 def instruction_budget(board, period) -> int:
@@ -200,6 +229,11 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     recipe = boards.get(board.family).pil
     if recipe is None:
         raise TwsbError(f"the {board.family} board family has no processor-in-the-loop run")
+    refused = dict(recipe.refuses)
+    for f in faults:
+        if f.kind in refused:
+            raise TwsbError(f"--fault {f.kind}: the {board.family} board's PIL cannot act it out "
+                            f"({refused[f.kind]})")
     loop = ClosedLoop(model, controller)
     files = sil.firmware_files(model, controller, board, loop.law)
     scenario = sil.board_scenario(board, case, duration, pulse, controller.period)
@@ -230,4 +264,5 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     return PilRun(pil=emulated, sil=reference, max_pitch_difference=pitch,
                   max_position_difference=position, max_command_difference=command,
                   budget=instruction_budget(board, controller.period),
-                  board_status=firmware.board_status, overruns=overruns)
+                  board_status=firmware.board_status, overruns=overruns,
+                  max_pwm_difference=firmware.pwm_difference)

@@ -27,13 +27,19 @@ class PilRecipe:
     ``tools``: the programs that takes, ``install``: how to get them (for the error).
     ``argv``: instead, the whole command line, each word a format string of ``elf`` and
     ``folder`` (absolute paths: the ELF, the built folder), e.g. a host runner the target
-    built: ("{folder}/runner", "{elf}"). Either way it runs in the folder of the pipes."""
+    built: ("{folder}/runner", "{elf}"). Either way it runs in the folder of the pipes.
+    ``pwm_top``: the emulator reads the motors' PWM from the pins and appends each motor's
+    signed compare count (of pwm_top) to the record line; None: it does not.
+    ``refuses``: (fault kind, why) pairs: the --fault kinds (twsbgen.sil) its board cannot
+    act out, e.g. a NaN on a bus that carries integers."""
     target: str
     elf: str
     emulator: tuple
     tools: tuple
     install: str
     argv: tuple | None = None
+    pwm_top: int | None = None
+    refuses: tuple = ()
 
     def command(self, folder, elf) -> list:
         """The emulator's command line for the built ``folder`` and its ``elf``."""

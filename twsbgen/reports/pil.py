@@ -20,7 +20,8 @@ __all__ = ["pil_summary", "pil_csv", "write_pil", "summary_lines"]
 
 def pil_summary(result) -> dict:
     """pil.json's figures: case, duration (s), seed, both verdicts, the largest differences
-    (pitch in rad, position in m, commands relative), the instruction counts per period and the
+    (pitch in rad, position in m, commands relative; the PWM read from the pins against the
+    firmware's duty in counts, None where the emulator reads no pins), the instruction counts per period and the
     budget at SYSCLK (Hz), the control period (s), overruns and the board's status."""
     from ..pil import COMMAND_TOLERANCE
     from ..sil import verdict
@@ -34,6 +35,7 @@ def pil_summary(result) -> dict:
         "max_position_difference": run.max_position_difference,
         "max_command_difference": run.max_command_difference,
         "command_tolerance": COMMAND_TOLERANCE, "agree": result.agree,
+        "max_pwm_difference": run.max_pwm_difference,
         "instructions": {"min": int(cycles.min()), "median": float(np.median(cycles)),
                          "max": int(cycles.max())},
         "armed_at": run.pil.release,
@@ -161,6 +163,10 @@ def summary_lines(result):
     yield (f"  firmware commands against the references on the same samples: "
            f"{run.max_command_difference:.3g} relative: "
            + ("agree" if result.agree else "DIFFER") + f" (tolerance {COMMAND_TOLERANCE:g})")
+    if run.max_pwm_difference is not None:
+        yield ("  PWM read from the pins against the firmware's duty: "
+               + (f"{run.max_pwm_difference} counts apart: DIFFER" if run.max_pwm_difference
+                  else "the same counts"))
     yield (f"  PIL - SIL in closed loop: pitch {run.max_pitch_difference:.3g} rad, position "
            f"{run.max_position_difference:.3g} m (the loops part at the sensors' resolution; "
            "docs/board.md)")

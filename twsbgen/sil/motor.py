@@ -68,9 +68,7 @@ class MotorModel:
             return np.zeros(4)
         d = np.asarray(duty, dtype=float)
         if self.pwm_top is not None:
-            top = np.float32(self.pwm_top)
-            steps = np.floor(np.abs(d).astype(np.float32) * top + np.float32(0.5))
-            d = np.sign(d) * np.minimum(steps, self.pwm_top) / self.pwm_top
+            d = pwm_counts(d, self.pwm_top) / self.pwm_top
         driven = (d != 0) & (np.abs(d) * self.supply_voltage >= self.deadband)
         return np.concatenate([np.where(driven, d, 0.0), driven.astype(float)])
 
@@ -90,6 +88,14 @@ class MotorModel:
                       / (1 + rs / ra * (d[0] * d[0] + d[1] * d[1])))
             out = [on[i] * kt * (d[i] * supply - emf[i]) / ra for i in (0, 1)]
         return ca.vertcat(*out) if isinstance(x, (ca.SX, ca.MX)) else np.array(out, dtype=float)
+
+
+def pwm_counts(duty, top):
+    """The signed compare counts twsb_motors_write writes for ``duty`` (-1..1 each) with a PWM
+    period of ``top`` counts: |duty| top + 0.5 truncated in float32, at most top."""
+    d = np.asarray(duty, dtype=float)
+    steps = np.floor(np.abs(d).astype(np.float32) * np.float32(top) + np.float32(0.5))
+    return np.sign(d) * np.minimum(steps, top)
 
 
 def motor_model(board, controller, spec) -> MotorModel:

@@ -202,6 +202,14 @@ class FaultySensors:
         self.sensors, self.faults = sensors, tuple(faults)
         self.frozen, self.fired = {}, set()
 
+    def _on_grid(self, value, lsb):
+        """``value`` as the IMU's register gives it (SensorModel._mpu); as it is for a sensor
+        model without a board (a test's stand-in)."""
+        board = getattr(self.sensors, "board", None)
+        if board is None:
+            return float(np.float32(value))
+        return SensorModel._mpu(value, getattr(board.imu, lsb))
+
     def sample(self, x, qdd, p, t=0.0):
         s = dict(self.sensors.sample(x, qdd, p), event=0)
         for i, f in enumerate(self.faults):
@@ -220,10 +228,10 @@ class FaultySensors:
                 s.update(accel_forward=0.0, accel_up=0.0, gyro_pitch=0.0)
             elif f.kind == "imu-nan":
                 s.update(accel_forward=math.nan, accel_up=math.nan, gyro_pitch=math.nan)
-            elif f.kind == "gyro-bias":
-                s["gyro_pitch"] = float(np.float32(s["gyro_pitch"] + f.value))
+            elif f.kind == "gyro-bias":     # an offset in the chip: on its LSB grid
+                s["gyro_pitch"] = self._on_grid(s["gyro_pitch"] + f.value, "gyro_lsb")
             elif f.kind == "accel-bias":
-                s["accel_forward"] = float(np.float32(s["accel_forward"] + f.value))
+                s["accel_forward"] = self._on_grid(s["accel_forward"] + f.value, "accel_lsb")
             else:                                   # imu-stuck, encoder-stuck
                 names = SENSOR_IMU if f.kind == "imu-stuck" else ("phi_left", "phi_right")
                 held = self.frozen.setdefault(i, {k: s[k] for k in names})
