@@ -494,6 +494,24 @@ def test_registers_and_bits_match_the_data_sheet_and_avr_libc(tmp_path, robot):
 
 
 @pytest.mark.avr
+def test_the_pil_runners_register_facts_are_avr_libcs(tmp_path):
+    """twsb_pil_simavr.c (host C: no avr-libc) names the registers, bits and TWI status codes
+    it plays the board with as TWSB_AT_<register>, TWSB_BIT_<bit> and TWSB_<TW_ code>: each is
+    avr-libc's value for that name."""
+    require_avr()
+    header = {**_header_defines(COMMON_HEADER), **_header_defines(AVR_HEADER)}
+    twi = _header_defines(TWI_HEADER)
+    _, files = emitted(tmp_path, "paper", UNO, EXAMPLE)
+    facts = re.findall(r"^#define TWSB_(AT|BIT|TW)_(\w+) (0x[0-9A-F]+|\d+)u(?:\s*/\*.*\*/)?$",
+                       files["twsb_pil_simavr.c"], re.M)
+    kinds = {kind for kind, _, _ in facts}
+    assert kinds == {"AT", "BIT", "TW"} and len(facts) >= 30, facts
+    for kind, name, value in facts:
+        want = twi[f"TW_{name}"] if kind == "TW" else header[name]
+        assert int(value, 0) == want, (kind, name, value, want)
+
+
+@pytest.mark.avr
 def test_the_library_and_the_sketch_compile_as_an_arduino_build_would(tmp_path):
     """Without arduino-builder or the Arduino core (not installed): the library's sources with
     the core's C flags (gnu11, ARDUINO defined), the sketch as C++ (gnu++11) with the

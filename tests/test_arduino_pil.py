@@ -1,11 +1,13 @@
 """Processor in the loop on the Arduino Uno: the arduino family's firmware on simavr's
 ATmega328P (16 MHz) against the CasADi plant, as `twsbgen pil` runs the stm32f4 one in QEMU.
 
-`make pil-simavr` builds twsb_pil.elf (the firmware with twsb_io_pil.c for its drivers: the
-sensor sample from a mailbox in SRAM, the step's record back, at markers on GPIOR0) and the
-host runner twsb_pil_simavr (libsimavr), which bridges the pipes pil_in/pil_out of
-twsbgen.pil.QemuFirmware to that mailbox; Timer1's compare interrupt runs the real step every
-period. twsbgen.pil.run_pil closes the loop and runs SIL (sil.FirmwareReference) beside it.
+`make pil-simavr` builds twsb_pil.elf (the firmware and its drivers as flashed, with
+twsb_pil_probe.c publishing each step's record at a marker on GPIOR0) and the host runner
+twsb_pil_simavr (libsimavr), the board around the chip: the MPU-6050 answering on the TWI, the
+encoders' quadrature lines, the UART's far end, and the motors' PWM read from Timer2 and the
+bridge's pins; it bridges the pipes pil_in/pil_out of twsbgen.pil.QemuFirmware. Timer1's
+compare interrupt runs the real step every period. twsbgen.pil.run_pil closes the loop and runs
+SIL (sil.FirmwareReference) beside it.
 """
 
 import json
@@ -17,6 +19,7 @@ import pytest
 from conftest import EXAMPLES, require_file, require_tool
 from harness import assert_fault_latch
 from twsbgen import boards, pil, sil
+from twsbgen.errors import TwsbError
 from twsbgen.spec import load_controller, load_robot
 
 SIMAVR_HEADER = "/usr/include/simavr/sim_avr.h"
@@ -66,9 +69,11 @@ def test_the_recipe_builds_the_firmware_and_its_runner(tmp_path):
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "twsb_pil.elf").exists() and (tmp_path / "twsb_pil_simavr").exists()
     assert not (tmp_path / "twsb_drivers.o").exists() and (tmp_path / "pil_twsb_app.o").exists()
+    # the flashed drivers, and the probe beside them
+    assert (tmp_path / "pil_twsb_drivers.o").exists() and (tmp_path / "pil_twsb_pil_probe.o").exists()
     nm = subprocess.run(["avr-nm", str(tmp_path / "twsb_pil.elf")], capture_output=True,
                         text=True, check=True).stdout
-    assert "twsb_pil_box" in nm and "twsb_i2c_once" not in nm     # the mailbox, not the TWI
+    assert all(s in nm for s in ("twsb_pil_box", "twsb_encoder_skips", "twsb_telemetry_dropped"))
 
 
 @pytest.mark.slow
@@ -89,6 +94,8 @@ def test_a_dead_imu_stops_the_motors_within_2_periods(tmp_path):
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "pil.json").read_text())
     assert summary["agree"] and summary["max_command_difference"] == 0.0
+    assert summary["max_pwm_difference"] == 0
+    assert "PWM read from the pins against the firmware's duty: the same counts" in result.output
     assert summary["max_pitch_difference"] == 0.0
     assert summary["sysclk_hz"] == 16_000_000 and summary["budget_cycles"] == 160_000
     assert summary["instructions"]["max"] < 160_000 and summary["overruns"] == 0
@@ -122,6 +129,7 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
     run = pil.run_pil(model, ctrl, board, case=case, duration=30.0, pulse=pulse, work=tmp_path)
     r, s = run.pil, run.sil
     assert run.max_command_difference <= pil.COMMAND_TOLERANCE
+    assert run.max_pwm_difference == 0          # the pins carry the duty map's counts
     assert r.release == s.release and r.release is not None
     assert not r.safe.any() and not r.metrics["fallen"] and run.overruns == 0
     assert not sil.verdict(r).startswith(("FELL", "NOT ARMED")), sil.verdict(r)
@@ -140,14 +148,13 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
 # counts the missed compare, and SIL's mirror does the same (the description's overrun_nests).
 FAULTS = [
     ("imu-zero@1.5", 1.0, sil.SAFE_SENSOR, 2),
-    ("imu-nan@1.5", 1.0, sil.SAFE_SENSOR, 2),
     ("imu-stuck@1.5", 1.0, sil.SAFE_SENSOR, 3),
     ("i2c-nack@1.5", 1.0, sil.SAFE_SENSOR, 2),
     ("i2c-hang@1.5", 0.7, sil.SAFE_SENSOR, 2),
     ("overrun@1.5", 1.0, sil.SAFE_OVERRUN, 1),
     ("encoder-stuck@1.5", 2.0, 0, None),
-    ("imu-nan@1.5-1.51", 1.5, 0, None),
     ("i2c-nack@1.5-1.51", 1.5, 0, None),
+    ("i2c-hang@1.5-1.51", 1.5, 0, None),
     ("imu-zero@0", 1.0, sil.SAFE_SENSOR, 2),
 ]
 
@@ -172,7 +179,7 @@ def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
 @pytest.mark.slow
 def test_the_drive_commands_in_simavr(tmp_path):
     """'V 0.1' and 'W 0.5' every 0.5 s from 3 s to 6.5 s reach the emulated ATmega328P as UART
-    bytes (the mailbox's text): the hobby robot drives and turns as in SIL, bit for bit, and
+    bytes into USART0.s receiver: the hobby robot drives and turns as in SIL, bit for bit, and
     stops on the timeout (docs/board.md, "Driving it")."""
     require_simavr()
     model, ctrl, board = robot("hobby")
@@ -185,3 +192,50 @@ def test_the_drive_commands_in_simavr(tmp_path):
     heading = 2 * model.spec.wheel_radius * r.delta / model.spec.track_width
     assert heading[-1] == pytest.approx(2 * model.spec.wheel_radius * s.delta[-1] / model.spec.track_width)
     assert 2.0 < heading[-1] < 2.5 and r.x_ref[-1] > 0.5 + 0.3     # the move's 0.5 m and the drive's
+
+
+def test_a_nan_sample_is_refused_in_one_line(tmp_path):
+    """The MPU-6050's registers are int16 counts: imu-nan cannot cross the TWI, and run_pil
+    says so before it builds anything (the QEMU PIL and the host replay test the NaN path)."""
+    model, ctrl, board = robot("paper")
+    with pytest.raises(TwsbError, match=r"^--fault imu-nan: the arduino-uno board's PIL cannot "
+                                        r"act it out \(.*int16.*\)$"):
+        pil.run_pil(model, ctrl, board, duration=0.1, work=tmp_path,
+                    faults=[sil.parse_fault("imu-nan@0.5")])
+
+
+@pytest.mark.slow
+def test_the_motor_model_runs_on_the_pins_pwm(tmp_path):
+    """With --motor the plant takes the bridge's voltage from the PWM the runner reads off
+    Timer2 and the direction pins (count / 255), and SIL from the duty map's reference rounded
+    to the same counts: the loops agree to the bit, and the pins carry the firmware's counts."""
+    require_simavr()
+    model, ctrl, board = robot("hobby")
+    run = pil.run_pil(model, ctrl, board, case="2", duration=3.0, pulse="gravity_23deg",
+                      work=tmp_path, motor=True)
+    assert run.max_pwm_difference == 0
+    assert run.max_pitch_difference == 0 and run.max_position_difference == 0
+    assert run.pil.applied is not None and np.array_equal(run.pil.applied, run.sil.applied)
+    assert not run.pil.safe.any()
+
+
+@pytest.mark.slow
+def test_the_mpu_model_holds_the_firmware_to_its_ranges(tmp_path):
+    """The runner's MPU-6050 checks what the firmware wrote at init against the board file's
+    ranges before it answers a data read: a driver that set another gyro range is a "fault" line,
+    not a quietly scaled run."""
+    require_simavr()
+    model, ctrl, board = robot("paper")
+    from twsbgen.codegen.render import generate_c
+    files = generate_c(model.spec, ctrl, UNO, description=board)
+    drivers = files["twsb_drivers.c"]
+    wrong = drivers.replace("twsb_i2c_write(0x1Bu, ", "twsb_i2c_write(0x1Bu, 16u ^ ", 1)
+    assert wrong != drivers
+    for name, text in {**files, "twsb_drivers.c": wrong}.items():
+        (tmp_path / name).write_text(text)
+    firmware = pil.QemuFirmware(tmp_path, tmp_path / "run", UNO.pil, timeout=60)
+    try:
+        with pytest.raises(TwsbError, match="FS_SEL"):
+            firmware.step(dict.fromkeys(sil.SAMPLE[:5], 0.0))
+    finally:
+        firmware.kill()

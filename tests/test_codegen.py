@@ -376,7 +376,7 @@ BOARD_FILES["arduino-uno"] = BOARD_FILES["arduino-nano"] = {
     "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_app.c",
     "twsb_safety.h", "twsb_estimator.h", "twsb_estimator.c", "twsb_trajectory.h",
     "twsb_trajectory.c", "twsb_fmaf_avr.c", "twsb_user.c",
-    "twsb_io_pil.c", "twsb_pil_simavr.c", "twsb_estimator_ref.py"}   # PIL in simavr, SIL's reference
+    "twsb_pil_probe.c", "twsb_pil_simavr.c", "twsb_estimator_ref.py"}   # PIL in simavr, SIL's reference
 
 
 def test_every_registered_board_has_its_files_listed():

@@ -24,19 +24,23 @@ __all__ = ["Arduino", "ARDUINO_UNO", "ARDUINO_NANO", "OWN", "SHARED", "PIL_SIMAV
 # safety layer's portable part (twsb_safety_logic.c.j2).
 OWN = tuple((f"arduino/{name}.j2", name) for name in (
     "Makefile", "twsb_board.h", "twsb_board.c", "twsb_drivers.c", "twsb_safety.c",
-    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_io_pil.c",
+    "main_arduino.c", "TwsbRobot.h", "twsb_robot.ino", "library.properties", "twsb_pil_probe.c",
     "twsb_pil_simavr.c"))
 SHARED = tuple((f"stm32f4/{name}.j2", name) for name in (
     "twsb_app.c", "twsb_safety.h", "twsb_estimator.h", "twsb_estimator.c",
     "twsb_trajectory.h", "twsb_trajectory.c")) + (("simavr/twsb_fmaf_avr.c.j2", "twsb_fmaf_avr.c"),)
 
-# Processor in the loop: make pil-simavr builds twsb_pil.elf (the firmware, its drivers replaced
-# by twsb_io_pil.c's mailbox) and the host runner twsb_pil_simavr (libsimavr), which runs it on
-# simavr's ATmega328P and bridges pil_in/pil_out to the mailbox, one line per Timer1 period.
+# Processor in the loop: make pil-simavr builds twsb_pil.elf (the firmware and its drivers, with
+# twsb_pil_probe.c publishing each step's record) and the host runner twsb_pil_simavr
+# (libsimavr), which runs it on simavr's ATmega328P as the MPU-6050 on its TWI, the encoders'
+# lines and the UART's far end, reads the PWM from the pins, and bridges pil_in/pil_out.
 PIL_SIMAVR = PilRecipe(
     target="pil-simavr", elf="twsb_pil.elf", emulator=("twsb_pil_simavr",),
     argv=("{folder}/twsb_pil_simavr", "{elf}"), tools=("make", "avr-gcc", "cc"),
-    install="apt-get install gcc-avr avr-libc simavr libsimavr-dev make gcc")
+    install="apt-get install gcc-avr avr-libc simavr libsimavr-dev make gcc",
+    pwm_top=255,
+    refuses=(("imu-nan", "the MPU-6050's registers are int16 counts: no NaN crosses the TWI; "
+                         "`twsbgen pil --board stm32f4` and the host replay test it"),))
 
 
 class Arduino(Board):
