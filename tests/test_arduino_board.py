@@ -334,19 +334,23 @@ def test_the_bare_build_fits_the_atmega328p(tmp_path, robot):
 
 
 @pytest.mark.avr
-def test_the_fast_pow_tables_stay_in_flash(tmp_path):
+@pytest.mark.parametrize("board, drive", [(UNO, True), (NANO, False)])
+def test_the_fast_pow_tables_stay_in_flash(tmp_path, board, drive):
     """avr-gcc copies const data into SRAM unless it is PROGMEM: experiment_gains' two tables
     (2.5 KB with their entries) overflowed the 2 KB and the link failed. They are read with LPM.
-    With them the flash is full: this build leaves the drive commands out (telemetry.drive =
-    false, about 2 KB), as docs/board.md tells an Uno user of the experiment's gains to."""
+    With them the flash is nearly full: the Uno's 32,256 bytes take the drive commands too; the
+    old Nano's 30,720 (its 2 KB bootloader) without them (telemetry.drive = false, about 2 KB),
+    as docs/board.md says. `make size` checks against the board's own limit."""
     require_avr()
-    folder, files = emitted(tmp_path, "experiment", drive=False)
+    folder, files = emitted(tmp_path, "experiment", board, drive=drive)
     assert files["twsb_controller.c"].count("TWSB_TABLE = {") == 4      # 2 tables, 2 entry arrays
     out = subprocess.run(["make", "-s", "-C", str(folder), "size"], capture_output=True,
                          text=True)
     assert out.returncode == 0, out.stdout + out.stderr
     text, data, bss = map(int, re.search(r"^ *(\d+)\s+(\d+)\s+(\d+)", out.stdout, re.M).groups())
-    assert data + bss <= chip.SRAM_BYTES - 512 and text + data <= 32256
+    limit = chip.FLASH_BYTES - chip.BOOTLOADER_BYTES[board.name]
+    assert data + bss <= chip.SRAM_BYTES - 512 and text + data <= limit
+    assert f"of {limit} bytes" in out.stdout
     symbols = subprocess.run(["avr-nm", str(folder / "twsb_firmware.elf")], check=True,
                              capture_output=True, text=True).stdout.split("\n")
     tables = [line.split() for line in symbols if "twsb_pow_" in line]
