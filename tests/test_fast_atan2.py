@@ -70,11 +70,16 @@ def test_error_bound_holds_at_every_magnitude_and_angle(request, build):
 
 @pytest.mark.slow
 def test_error_bound_holds_for_every_ratio(host_atan2, host_atan2_avr):
-    """Every float32 ratio in [2^-30, 1], as fastatan2's comment reports (2.47 ulp)."""
+    """Every float32 ratio in [2^-30, 1], as fastatan2's comment reports (2.47 ulp). In chunks
+    of 4 M (251 M ratios: the whole arrays took 2 GB and 48 s, the chunks 10 s)."""
     t = ratios(1)
     for run in (host_atan2, host_atan2_avr):
-        error = verify.ulps(run(t, np.float32(1)), np.arctan2(np.float64(t), 1.0))
-        assert error.max() <= fastatan2.MAX_ULP, error.max()
+        worst = 0.0
+        for start in range(0, len(t), 1 << 22):
+            chunk = t[start:start + (1 << 22)]
+            error = verify.ulps(run(chunk, np.float32(1)), np.arctan2(np.float64(chunk), 1.0))
+            worst = max(worst, float(error.max()))
+        assert worst <= fastatan2.MAX_ULP, worst
 
 
 @pytest.mark.parametrize("build", ["host_atan2", "host_atan2_avr"])
