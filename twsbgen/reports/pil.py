@@ -21,8 +21,9 @@ __all__ = ["pil_summary", "pil_csv", "write_pil", "summary_lines"]
 def pil_summary(result) -> dict:
     """pil.json's figures: case, duration (s), seed, both verdicts, the largest differences
     (pitch in rad, position in m, commands relative; the PWM read from the pins against the
-    firmware's duty in counts, None where the emulator reads no pins), the instruction counts per period and the
-    budget at SYSCLK (Hz), the control period (s), overruns and the board's status."""
+    firmware's duty in counts, None where the emulator reads no pins), the instruction counts
+    per period and the budget at SYSCLK (Hz), the control period (s), overruns and the board's
+    status."""
     from ..pil import COMMAND_TOLERANCE
     from ..sil import verdict
     run, options, board = result.run, result.options, result.board
