@@ -180,7 +180,8 @@ def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
 def test_the_drive_commands_in_simavr(tmp_path):
     """'V 0.1' and 'W 0.5' every 0.5 s from 3 s to 6.5 s reach the emulated ATmega328P as UART
     bytes into USART0.s receiver: the hobby robot drives and turns as in SIL, bit for bit, and
-    stops on the timeout (docs/board.md, "Driving it")."""
+    stops on the timeout (docs/board.md, "Driving it"); while it drives, the step's compute stays
+    within issue 29's quarter of the period (the drive's errors take the ANPD's sqrtf branches)."""
     require_simavr()
     model, ctrl, board = robot("hobby")
     faults = [sil.parse_fault(f"{kind}@{t:g}") for t in np.arange(3.0, 7.0, 0.5)
@@ -192,6 +193,7 @@ def test_the_drive_commands_in_simavr(tmp_path):
     heading = 2 * model.spec.wheel_radius * r.delta / model.spec.track_width
     assert heading[-1] == pytest.approx(2 * model.spec.wheel_radius * s.delta[-1] / model.spec.track_width)
     assert 2.0 < heading[-1] < 2.5 and r.x_ref[-1] > 0.5 + 0.3     # the move's 0.5 m and the drive's
+    assert r.cycles.max() <= 0.25 * run.budget, (r.cycles.max(), run.budget)
 
 
 def test_a_nan_sample_is_refused_in_one_line(tmp_path):

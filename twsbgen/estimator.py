@@ -268,6 +268,32 @@ def _lowered(kind, s, state, params, steps, updates, start_steps, start_updates,
                             updates, start_updates, outputs)
 
 
+def _innovations(design, obs, y, steps):
+    """Phi with the innovations taken out: where a reading measures a state alone (the
+    encoders' mean the position, the gyro the bias beside the rate) and the model leaves that
+    state where it is (its column of A a unit vector), Phi's column is the unit vector less
+    K's column for the reading, so each row's two terms, Phi_ij s_j and K_ik y_k, are one,
+    K_ik (y_k - s_j). Each such reading becomes a local (in ``steps``, and ``y[k]`` the local)
+    and the returned Phi has the unit column: 8 multiply-adds fewer a step (1,900 cycles on
+    the AVR). A column that is not that to 1e-12 keeps the terms as they are."""
+    Phi = [list(row) for row in design.Phi]
+    for k, j, name in ((0, 0, "encoder_innovation"), (1, 4, "gyro_innovation")):
+        unit = [1 if i == j else 0 for i in range(5)]     # exact: the state itself, or nothing
+        if all(abs(Phi[i][j] - (unit[i] - design.K[i][k])) <= 1e-12 for i in range(5)):
+            local = _sym(name)
+            steps.append((local, y[k] - obs[j]))
+            y[k] = local
+            for i in range(5):
+                Phi[i][j] = unit[i]
+    return Phi
+
+
+def _coefficient(c):
+    """A coefficient of the observer's rows: an exact 0 or 1 (int) as such, so x is printed x
+    and not 1.0F*x; the design's floats as floats."""
+    return sp.Integer(c) if isinstance(c, int) else sp.Float(c)
+
+
 def _observer_program(s, params, design, pitch_acc, dt, a, encoders):
     """Kind "observer" (:class:`ObserverDesign`): s+ = Phi s + Gamma u + K y, the outputs from
     s+ (the wheels: the model's mean and the encoders' difference, its rate low-passed as in
@@ -286,9 +312,10 @@ def _observer_program(s, params, design, pitch_acc, dt, a, encoders):
     encoder_mean = _sym("encoder_mean")
     y = [encoder_mean, s["gyro_pitch"], s["accel_forward"]]
     steps, updates = [(encoder_mean, R * (s["phi_left"] + s["phi_right"]) / 2)], []
+    Phi = _innovations(design, obs, y, steps)
     nxt = [_sym(f"{n}_next") for n in names]
     for i in range(5):
-        expr = sum(sp.Float(design.Phi[i][j]) * obs[j] for j in range(5))
+        expr = sum(_coefficient(Phi[i][j]) * obs[j] for j in range(5))
         expr += sp.Float(design.Gamma[i]) * command
         expr += sum(sp.Float(design.K[i][k]) * y[k] for k in range(3))
         if design.offset[i]:
