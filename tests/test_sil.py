@@ -283,3 +283,38 @@ def test_pil_with_the_imu_read_in_the_background_equals_sil_bit_for_bit(paper, t
     assert sil.sample_latency(board, ctrl.period) == 1
     hang = int(round(1.5 / ctrl.period))
     assert run.pil.sensors[hang, 5] == 0 and run.pil.sensors[hang + 1, 5] == sil.EVENT_HANG
+
+
+def test_the_observers_innovations_are_the_same_filter():
+    """estimator._innovations: the paper robot's observer takes the encoders' and the gyro's
+    innovations out of Phi (each row's Phi_ij s_j + K_ik y_k is K_ik (y_k - s_j)); the rows are
+    the design's s+ = Phi s + K y to 1e-12, and a column that is not the unit vector less K's
+    keeps its terms."""
+    import dataclasses
+    import sympy as sp
+    from twsbgen import estimator
+    from twsbgen.model import derive
+    from twsbgen.spec import load_robot
+    model = derive(load_robot(EXAMPLES / "paper_sim.toml"))
+    design = estimator.observer_design(model, 0.01, (0.0, 0.0, 0.1), 0.0047599887)
+    obs = sp.symbols("x v pitch rate bias")
+    y0 = list(sp.symbols("encoder gyro accel"))
+
+    def rows(d):
+        y, steps = list(y0), []
+        Phi = estimator._innovations(d, obs, y, steps)
+        local = {name: value for name, value in steps}
+        exprs = [sp.expand((sum(estimator._coefficient(Phi[i][j]) * obs[j] for j in range(5))
+                            + sum(sp.Float(d.K[i][k]) * y[k] for k in range(3))).subs(local))
+                 for i in range(5)]
+        return steps, exprs
+    steps, exprs = rows(design)
+    assert [str(name) for name, _ in steps] == ["encoder_innovation", "gyro_innovation"]
+    for i, e in enumerate(exprs):
+        want = [design.Phi[i][j] for j in range(5)] + [design.K[i][k] for k in range(3)]
+        got = [float(e.coeff(s)) for s in (*obs, *y0)]
+        assert np.allclose(got, want, rtol=0, atol=1e-12), (i, got, want)
+    bent = [list(r) for r in design.Phi]
+    bent[1][0] += 1e-6                        # the position now moves the speed: not factored
+    steps, _ = rows(dataclasses.replace(design, Phi=tuple(tuple(r) for r in bent)))
+    assert [str(name) for name, _ in steps] == ["gyro_innovation"]
