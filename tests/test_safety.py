@@ -222,16 +222,25 @@ def test_bad_fault_exits_2_with_one_line(run_cli, tmp_path, text, problem):
 
 
 def test_an_accelerometer_offset_is_added_to_the_forward_reading_only():
-    """accel-bias=X@T: X m/s^2 on accel_forward from T (in float32, as the sample is), the
-    other readings and the sample before T untouched."""
+    """accel-bias=X@T: X m/s^2 on accel_forward from T (an offset inside the chip: the sum on
+    the MPU-6050's LSB grid, in float32 as the sample is), the other readings and the sample
+    before T untouched."""
+    board = boards.get("stm32f4").default_description()
+
     class Still:
+        def __init__(self):
+            self.board = board
+
         def sample(self, x, qdd, p):
             return {"accel_forward": 0.25, "accel_up": 9.8, "gyro_pitch": 0.01,
                     "phi_left": 0.0, "phi_right": 0.0}
     faulty = sil.FaultySensors(Still(), [sil.parse_fault("accel-bias=0.4903@1")])
     before, after = faulty.sample(None, None, None, 0.99), faulty.sample(None, None, None, 1.0)
     assert before["accel_forward"] == 0.25
-    assert after["accel_forward"] == float(np.float32(0.25 + 0.4903))
+    lsb = board.imu.accel_lsb
+    assert after["accel_forward"] == float(np.float32(round((0.25 + 0.4903) / lsb))
+                                           * np.float32(lsb))
+    assert abs(after["accel_forward"] - (0.25 + 0.4903)) <= lsb / 2 + 1e-7
     assert {k: after[k] for k in ("accel_up", "gyro_pitch", "event")} == \
         {"accel_up": 9.8, "gyro_pitch": 0.01, "event": 0}
 

@@ -203,12 +203,8 @@ class FaultySensors:
         self.frozen, self.fired = {}, set()
 
     def _on_grid(self, value, lsb):
-        """``value`` as the IMU's register gives it (SensorModel._mpu); as it is for a sensor
-        model without a board (a test's stand-in)."""
-        board = getattr(self.sensors, "board", None)
-        if board is None:
-            return float(np.float32(value))
-        return SensorModel._mpu(value, getattr(board.imu, lsb))
+        """``value`` as the IMU's register gives it (SensorModel._mpu, the board's ``lsb``)."""
+        return SensorModel._mpu(value, getattr(self.sensors.board.imu, lsb))
 
     def sample(self, x, qdd, p, t=0.0):
         s = dict(self.sensors.sample(x, qdd, p), event=0)
