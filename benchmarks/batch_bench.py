@@ -53,33 +53,36 @@ def load():
 
 
 class Interleaved(T.CaseEvaluator):
-    """The GA's evaluator (kernel path), timing its batch calls, and after each call running the
-    same gain sets through CasADi's map and the C loop (timed apart)."""
+    """The GA's evaluator (kernel path), and after each generation's runs the same gain sets
+    through the kernel alone (timed: the batch calls without their metrics), CasADi's map and
+    the C loop (each timed apart)."""
 
     def __init__(self, loop, cases, c_loops):
         super().__init__(loop, cases, threads=2)
         self.c_loops = c_loops
-        self.casadi_s = self.c_s = 0.0
+        self.kernel_s = self.casadi_s = self.c_s = 0.0
         self.differences = []
-        self.kernel_calls = TimedMethod(loop, "batch_call")
-        self.inner = self.kernel_calls.inner
 
-    @property
-    def kernel_s(self):
-        """Wall time (s) of the GA's own batch calls (the kernel path)."""
-        return self.kernel_calls.seconds
+    def start(self, cp_sets):      # what tune's Scorer calls
+        finish = super().start(cp_sets)
 
-    def assess(self, cp_sets):
-        J, bad = super().assess(cp_sets)
-        cp_sets = np.atleast_2d(cp_sets)
+        def compared():
+            J, bad = finish()
+            self.compare(np.atleast_2d(cp_sets))
+            return J, bad
+        return compared
+
+    def compare(self, cp_sets):
         for scenario, steps, c in zip(self.scenarios, self.steps, self.c_loops or [None] * 2):
             t, ref, xi, noise = self.closed_loop.inputs(scenario)
             feed = (self.closed_loop.initial_carry(scenario), ref, xi, noise, cp_sets.T,
                     self.closed_loop.numeric.p0)
             start = time.perf_counter()
-            casadi = self.inner(steps, len(cp_sets), 2, feed, kernel=False)
+            casadi = self.closed_loop.batch_call(steps, len(cp_sets), 2, feed, kernel=False)
             self.casadi_s += time.perf_counter() - start
-            kernel = self.inner(steps, len(cp_sets), 2, feed)      # for the check only
+            start = time.perf_counter()
+            kernel = self.closed_loop.batch_call(steps, len(cp_sets), 2, feed)
+            self.kernel_s += time.perf_counter() - start
             scale = np.abs(casadi).reshape(6, len(cp_sets), steps).max(axis=2)
             diff = np.abs(kernel - casadi).reshape(6, len(cp_sets), steps).max(axis=2)
             self.differences.append(np.max(diff[:5] / np.maximum(scale[:5], 1e-300), axis=0))
@@ -87,7 +90,6 @@ class Interleaved(T.CaseEvaluator):
                 start = time.perf_counter()
                 c.run(cp_sets)
                 self.c_s += time.perf_counter() - start
-        return J, bad
 
 
 def ga(model, controller, generations, population):
@@ -104,11 +106,11 @@ def ga(model, controller, generations, population):
     results = {}
     for kernel in (True, False):
         loop = ClosedLoop(model, controller, compile=True)
-        if kernel:      # the kernel GA's loop split: batch calls, metrics, the rest
-            calls, metrics = TimedMethod(loop, "batch_call"), TimedMethod(loop, "runs_metrics")
+        if kernel:      # the kernel GA's loop split: the metrics, the rest
+            metrics = TimedMethod(loop, "runs_metrics")
         else:
-            inner = type(loop).batch_call.__get__(loop)
-            loop.batch_call = lambda *a, kernel=True: inner(*a[:4], kernel=False)
+            inner = type(loop).start_batch_call.__get__(loop)
+            loop.start_batch_call = lambda *a, kernel=True, eager=True: inner(*a[:4], kernel=False)
         evaluator = T.CaseEvaluator(loop, config.cases, threads=2)
         results[kernel] = T.tune(model, controller, config, evaluator=evaluator, closed_loop=loop)
     # runs simulated: tune answers a repeated gain set from its memo (the same GA either way)
@@ -121,9 +123,9 @@ def ga(model, controller, generations, population):
               f"{r.wall_seconds:7.2f} {loop_s:9.2f} {1e3 * loop_s / runs:7.3f} "
               f"{r.simulation_seconds:12.2f} {r.ga_seconds:6.2f} {r.setup_seconds:13.2f}")
     new, old = results[True], results[False]
-    rest = new.simulation_seconds + new.ga_seconds - calls.seconds - metrics.seconds
-    print(f"  kernel GA loop: batch calls {calls.seconds:.2f} s, batched metrics {metrics.seconds:.2f}"
-          f" s, the rest {rest:.2f} s (GA bookkeeping, band stability, objectives)")
+    rest = new.simulation_seconds + new.ga_seconds - metrics.seconds
+    print(f"  kernel GA loop: the ranking's metrics {metrics.seconds:.2f} s, the rest {rest:.2f} s "
+          "(the batch calls, which run while tune computes the margins, GA bookkeeping, objectives)")
     ratio = (old.simulation_seconds + old.ga_seconds) / (new.simulation_seconds + new.ga_seconds)
     print(f"  GA loop (simulation + GA bookkeeping, {runs} runs simulated of "
           f"{new.evaluations}; {new.repeats} repeated sets from the memo): kernel {ratio:.2f}x faster "

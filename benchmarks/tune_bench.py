@@ -39,7 +39,7 @@ from twsbgen.reports import tune as R  # noqa: E402
 from twsbgen.model import derive  # noqa: E402
 from twsbgen.simulate import ClosedLoop, Scenario  # noqa: E402
 from twsbgen.spec import load_controller, load_robot  # noqa: E402
-from timing import TimedMethod, interleaved_best  # benchmarks/timing.py
+from timing import interleaved_best  # benchmarks/timing.py
 
 GAINS_FIELDS = ("kp1", "kd1", "kp2", "kd2", "c1", "c2", "delta1", "delta2", "pitch_ref_limit",
                 "torque_limit", "fall_limit", "position_scale", "angle_scale", "output_scale")
@@ -51,35 +51,53 @@ class Plant(ctypes.Structure):
 
 
 class LoggingEvaluator(T.CaseEvaluator):
-    """The GA's evaluator, keeping every gain set and objective it saw, timing the compiled
-    batch calls apart from the Python post-processing (metrics, objective), and, given C loops,
-    running the same gain sets through C right after each call (interleaved, so that the load of
-    a shared machine hits both alike). c_seconds is then to be subtracted from tune's timings."""
+    """The GA's evaluator, keeping every gain set and objective it saw and, given C loops,
+    running the same gain sets through C right after each generation's runs (interleaved, so
+    that the load of a shared machine hits both alike). c_seconds is then to be subtracted from
+    tune's timings."""
 
     def __init__(self, *args, c_loops=None, **kwargs):
         super().__init__(*args, **kwargs)
         self.log, self.c_seconds = [], 0.0
         self.c_loops, self.differences = c_loops, []
-        self.calls = TimedMethod(self.closed_loop, "batch_call")
 
-    @property
-    def call_seconds(self):
-        """Wall time (s) of the compiled batch calls."""
-        return self.calls.seconds
+    def start(self, cp_sets):      # what tune's Scorer calls (the runs go on while it ranks)
+        finish = super().start(cp_sets)
 
-    def assess(self, cp_sets):      # what tune calls (an evaluator with assess is not called)
-        J, bad = super().assess(cp_sets)
-        self.log.append((np.array(cp_sets), np.array(J)))
-        if self.c_loops is not None:
+        def logged():
+            J, bad = finish()
+            self.log.append((np.array(cp_sets), np.array(J)))
+            if self.c_loops is not None:
+                t0 = time.perf_counter()
+                ys = [c.run(cp_sets) for c in self.c_loops]
+                self.c_seconds += time.perf_counter() - t0
+                fall_limit = self.closed_loop.controller.fall_limit
+                parts = [c.objectives(y, fall_limit) for c, y in zip(self.c_loops, ys)]
+                J_c = T.penalised_objective([p[0] for p in parts], [p[1] for p in parts],
+                                            [p[2] for p in parts], sum(self.steps))
+                self.differences.append(np.abs(J_c - J) / np.maximum(np.abs(J), 1e-300))
+            return J, bad
+        return logged
+
+    def replay(self):
+        """Wall time (s) of the compiled batch calls alone on every logged gain set, both cases
+        (ClosedLoop.batch_call on 2 threads, no metrics), and of the C loops on the same sets,
+        generation by generation in turn: the simulation's own cost against C's."""
+        loop, kernel, c_time = self.closed_loop, 0.0, 0.0
+        feeds = []
+        for scenario in self.scenarios:
+            t, ref, xi, noise = loop.inputs(scenario)
+            feeds.append((len(t), (loop.initial_carry(scenario), ref, xi, noise)))
+        for cp_sets, _ in self.log:
             t0 = time.perf_counter()
-            ys = [c.run(cp_sets) for c in self.c_loops]
-            self.c_seconds += time.perf_counter() - t0
-            fall_limit = self.closed_loop.controller.fall_limit
-            parts = [c.objectives(y, fall_limit) for c, y in zip(self.c_loops, ys)]
-            J_c = T.penalised_objective([p[0] for p in parts], [p[1] for p in parts],
-                                        [p[2] for p in parts], sum(self.steps))
-            self.differences.append(np.abs(J_c - J) / np.maximum(np.abs(J), 1e-300))
-        return J, bad
+            for steps, feed in feeds:
+                loop.batch_call(steps, len(cp_sets), self.threads, (*feed, cp_sets.T, loop.p0))
+            t1 = time.perf_counter()
+            if self.c_loops is not None:
+                for c in self.c_loops:
+                    c.run(cp_sets)
+            kernel, c_time = kernel + t1 - t0, c_time + time.perf_counter() - t1
+        return kernel, c_time
 
 
 def c_library(tmp):
@@ -242,7 +260,7 @@ def main():
     # runs simulated: tune answers a repeated gain set from its memo
     runs = result.evaluations - result.repeats * evaluator.runs_per_set
     simulated = runs * 10.0
-    post = result.simulation_seconds - evaluator.call_seconds
+    calls, c_replayed = evaluator.replay()
     print(f"set-up: build the closed loop and JIT-compile the two run functions: {build:.2f} s "
           "(once per process; not in the figures below)")
     print(f"\n## twsbgen tune (the batch kernel on 2 threads), best of {args.repeats}; "
@@ -252,10 +270,10 @@ def main():
     print(f"wall time            {wall:8.2f} s   ({simulated / wall:,.0f} simulated s per wall s; "
           f"all runs: {', '.join(f'{r.wall_seconds:.2f}' for r, _ in tunes)} s)")
     print(f"  simulation         {result.simulation_seconds:8.2f} s   "
-          f"({100 * result.simulation_seconds / wall:.0f} %)")
-    print(f"    batch calls      {evaluator.call_seconds:8.2f} s   "
-          f"({1e3 * evaluator.call_seconds / runs:.3f} ms per run)")
-    print(f"    metrics, J (Py)  {post:8.2f} s")
+          f"({100 * result.simulation_seconds / wall:.0f} %: starting the runs, then waiting for "
+          "them and their ranking figures; the margins are computed while they run)")
+    print(f"  (the same runs' batch calls alone, replayed after the GA: {calls:.2f} s, "
+          f"{1e3 * calls / runs:.3f} ms per run)")
     print(f"  GA bookkeeping     {result.ga_seconds:8.2f} s   "
           f"({100 * result.ga_seconds / wall:.1f} %: varOr, selBest, statistics, progress)")
     print(f"  set-up, checks     {wall - result.simulation_seconds - result.ga_seconds:8.2f} s")
@@ -285,7 +303,10 @@ def main():
         print(f"ratio C time / (tune wall + set-up)   {c_seconds / (wall + build):6.2f}x  (set-up "
               f"{build:.2f} s, {'compiled functions from the disk cache' if warm else 'cold cache'})")
         print(f"ratio C time / tune simulation time   {c_seconds / result.simulation_seconds:6.2f}x")
-        print(f"ratio C time / batch call time        {c_seconds / evaluator.call_seconds:6.2f}x")
+        print(f"ratio C time / batch call time        {c_replayed / calls:6.2f}x  (replayed "
+              f"in turns: C {c_replayed:.2f} s, batch calls {calls:.2f} s)")
+        print(f"tune wall / C time                    {wall / c_seconds:6.3f}   (issue 28: at "
+              f"most 0.12); batch calls / C {calls / c_replayed:.3f}")
 
         # Per-run cost, interleaved so that machine load hits all three alike.
         cp20 = evaluator.log[-1][0]

@@ -154,6 +154,32 @@ def test_identical_bytes_on_one_and_two_threads(paper_model, count):
     assert alone.tobytes() == np.ascontiguousarray(one[:, -len(t):]).tobytes()
 
 
+def test_batches_started_together_give_the_bytes_of_batches_run_one_by_one(paper_model):
+    """tune starts both cases' runs (ClosedLoop.start_batch_call) and ranks while they run: the
+    inputs stay alive while the helpers read them, and each batch's bytes are its own batch
+    call's whatever the order the calls are finished in and whatever the calling thread does
+    meanwhile."""
+    import gc
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    rng = np.random.default_rng(7)
+    feeds = []
+    for case in ("1", "2"):
+        scenario = Scenario(case=case, duration=1.0, pulse_centre=0.3)
+        t, ref, xi, noise = loop.inputs(scenario)
+        cp = np.tile(loop.control_parameters(), (19, 1))
+        cp[:, :4] *= rng.uniform(0.5, 1.5, (19, 4))
+        feeds.append((len(t), (loop.initial_carry(scenario), ref, xi, noise, cp.T, loop.numeric.p0)))
+    alone = [loop.batch_call(steps, 19, 2, feed) for steps, feed in feeds]
+    for order in ((0, 1), (1, 0)):
+        pending = [loop.start_batch_call(steps, 19, 2, tuple(np.copy(a) for a in feed))
+                   for steps, feed in feeds]
+        gc.collect()                            # the callers' copies of the inputs are gone
+        np.linalg.eigvals(rng.normal(size=(200, 8, 8)))      # the calling thread busy
+        got = {i: pending[i]() for i in order}
+        assert all(got[i].tobytes() == alone[i].tobytes() for i in order)
+
+
 def test_without_a_compiler_the_batch_keeps_casadis_path(paper_model, monkeypatch):
     require_tool("gcc")     # for CasADi's JIT, which the fallback uses
 

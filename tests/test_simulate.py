@@ -454,3 +454,43 @@ def test_batch_metrics_equal_each_runs_metrics_exactly(paper_model):
             else list(out[key]) == list(value), key
     assert np.array_equal(out["objective"], [objective(r) for r in out["results"]])
     assert len(set(out["verdict"])) >= 2
+
+
+def test_the_ranking_figures_are_the_full_metrics_bits_on_every_kind_of_run():
+    """tune ranks by ranking_metrics (the objective, the fall and the verdicts fell and
+    limit_cycle alone, the cycle test only on the runs still up): the same bits as
+    metrics_and_squares on cycling, decaying, settled, falling and non-finite runs, each with its
+    own quiet time, in any subset of the runs."""
+    from twsbgen.simulate import metrics_and_squares, ranking_metrics
+    t = np.arange(1000) * 0.01
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 1e-4, (9, t.size))
+    pitch = np.vstack([0.01 * np.sin(2 * np.pi * 2 * t),                 # pitch cycle
+                       0.05 * np.exp(-t) * np.sin(2 * np.pi * t),        # decays
+                       1e-4 * rng.normal(size=t.size),                   # in band
+                       np.where(t > 4.0, 2.0, 0.01 * np.sin(3 * t)),     # falls at 4 s
+                       np.where(t > 6.0, np.nan, 0.0),                    # not finite
+                       0.3 * np.sin(2 * np.pi * 0.5 * t),                # big, over the limit
+                       0.002 * np.sin(2 * np.pi * 4 * t),                # small cycle
+                       np.where(t > 9.5, -3.0, 0.0),                      # falls late
+                       0.0 * t])
+    x[8] = 0.5 * np.sin(2 * np.pi * 0.7 * t)                              # a position cycle
+    x_ref = np.zeros(t.size)
+    quiet = np.array([0.0, 1.0, 2.0, 0.5, 0.0, 3.0, 0.0, 1.5, 0.2])
+    full, (position, angle) = metrics_and_squares(t, x, x_ref, pitch, 0 * x, 0 * x, 0.01, 0.25,
+                                                  quiet, 1e-3)
+    lean = ranking_metrics(t, x, x_ref, pitch, 0.25, quiet, 1e-3)
+    assert np.array_equal(lean["objective"], position + angle, equal_nan=True)
+    assert np.array_equal(lean["fallen"], full["fallen"])
+    assert np.array_equal(lean["fall_time"], full["fall_time"], equal_nan=True)
+    assert list(lean["fell"]) == [v == "fell" for v in full["verdict"]]
+    assert list(lean["limit_cycle"]) == [v == "limit_cycle" for v in full["verdict"]]
+    assert lean["limit_cycle"].sum() >= 2 and lean["fell"].sum() >= 3     # each kind is there
+    assert {"in_band", "not_settled"} & set(full["verdict"])
+    # a subset of the runs (cut where the whole set is: oscillations' first) keeps its bits
+    from twsbgen.simulate import first_sample, oscillations
+    rows = [1, 6, 8]
+    whole = oscillations(t, pitch, quiet, 1e-3)
+    part = oscillations(t, pitch[rows], quiet[rows], 1e-3, first_sample(t, quiet))
+    for a, b in zip(whole, part):
+        assert np.array_equal(a[rows], b, equal_nan=True)

@@ -366,7 +366,7 @@ def test_cli_absolute_objective_and_single_case(run_cli, tmp_path):
 
 
 def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
-    original = T.CaseEvaluator.assess
+    original = T.CaseEvaluator.start
     calls = []
 
     def interrupted(self, cp_sets):
@@ -374,7 +374,7 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
         if len(calls) == 3:
             raise KeyboardInterrupt
         return original(self, cp_sets)
-    monkeypatch.setattr(T.CaseEvaluator, "assess", interrupted)
+    monkeypatch.setattr(T.CaseEvaluator, "start", interrupted)
     out = tmp_path / "int"
     status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
                              "--population", "4", "--case", "1", "--out", out)
@@ -389,7 +389,7 @@ def test_cli_interrupt_writes_best_so_far(run_cli, tmp_path, monkeypatch):
 def test_cli_sigterm_writes_best_so_far_and_exits_143(run_cli, tmp_path, monkeypatch):
     """Issue 28 item 4: a SIGTERM ends tune as Ctrl-C does, with 128 + SIGTERM; the best so far
     is written without convergence.png (its drawing took seconds)."""
-    original = T.CaseEvaluator.assess
+    original = T.CaseEvaluator.start
     calls = []
 
     def terminated(self, cp_sets):
@@ -397,7 +397,7 @@ def test_cli_sigterm_writes_best_so_far_and_exits_143(run_cli, tmp_path, monkeyp
         if len(calls) == 3:
             os.kill(os.getpid(), signal.SIGTERM)     # cli.main's handler: the GA stops here
         return original(self, cp_sets)
-    monkeypatch.setattr(T.CaseEvaluator, "assess", terminated)
+    monkeypatch.setattr(T.CaseEvaluator, "start", terminated)
     out = tmp_path / "term"
     status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
                              "--population", "4", "--case", "1", "--out", out)
@@ -413,7 +413,7 @@ def test_an_interrupt_before_any_acceptable_set_is_an_interrupt_not_a_failed_tun
         run_cli, tmp_path, monkeypatch):
     """An interrupt in generation 1 of a GA no set of which kept the margins yet said "no gain
     set the GA tried keeps the margins" and exited 2; it is an interrupt: 130, nothing written."""
-    original = T.CaseEvaluator.assess
+    original = T.CaseEvaluator.start
     calls = []
 
     def interrupted(self, cp_sets):
@@ -421,7 +421,7 @@ def test_an_interrupt_before_any_acceptable_set_is_an_interrupt_not_a_failed_tun
         if len(calls) == 2:
             raise KeyboardInterrupt
         return original(self, cp_sets)
-    monkeypatch.setattr(T.CaseEvaluator, "assess", interrupted)
+    monkeypatch.setattr(T.CaseEvaluator, "start", interrupted)
     out = tmp_path / "int"
     status, _, err = run_cli("tune", ROBOT, "--controller", GAINS, "--generations", "20",
                              "--population", "4", "--case", "1", "--require-margins",

@@ -593,6 +593,14 @@ class BatchKernel:
         ``threads`` threads. inputs: one 2-D array per input of the period function, each either
         one run's columns (1, or ``steps`` for the per-period inputs: shared by every run) or
         ``count`` runs side by side, as ClosedLoop.batch_call takes them."""
+        return self.start(steps, count, threads, inputs, eager=False)()
+
+    def start(self, steps: int, count: int, threads: int, inputs, eager: bool = True):
+        """:meth:`__call__` begun: ``threads - 1`` helper threads take blocks now (``eager``;
+        else only as many as the calling thread leaves over), and the function returned takes
+        the blocks left in the calling thread, waits for the helpers and returns y. Between the
+        two the calling thread is free for other work (tune's margins, another case's metrics)
+        while the helpers run; which thread runs a block changes no bit."""
         n_in = len(self.in_rows)
         arrays, run_stride, step_stride = [], np.zeros(n_in, np.int64), np.zeros(n_in, np.int64)
         for i, (a, rows) in enumerate(zip(inputs, self.in_rows)):
@@ -613,16 +621,20 @@ class BatchKernel:
         # blocks (which thread runs a block changes no bit).
         next_block = np.zeros(1, np.int64)
 
-        def work():
+        def work(arrays=arrays):      # (holds the inputs while a helper runs)
             self._run(count, steps, next_block.ctypes.data, blocks, ctypes.addressof(pointers),
                       run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
-        # The calling thread works too: on a loaded machine a helper may wake late, and the
-        # call then costs what one thread costs instead of waiting for it.
-        helpers = [self._pool(threads - 1).submit(work) for _ in range(min(threads, blocks) - 1)]
-        work()
-        for helper in helpers:
-            helper.result()
-        return y
+        # The calling thread works too when it waits: on a loaded machine a helper may wake
+        # late, and the call then costs what one thread costs instead of waiting for it.
+        wanted = min(threads - 1, blocks) if eager else min(threads, blocks) - 1
+        helpers = [self._pool(threads - 1).submit(work) for _ in range(wanted)]
+
+        def finish():
+            work()
+            for helper in helpers:
+                helper.result()
+            return y
+        return finish
 
     def _pool(self, threads):
         """A pool of ``threads`` helper threads, kept for later calls (a forked child makes its own:

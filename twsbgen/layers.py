@@ -31,9 +31,9 @@ LAYERS = (
      "a law's record built into a symbolic program over the model, and the reference"),
     ("simulation", ("simulate", "result", "scenarios"),
      "closed loops of a law and the model, runs and scenarios"),
-    ("design", ("analysis", "tune", "bound", "robustness"),
-     "what runs closed loops to judge or choose gains: analysis, the GA, the optimal bound, "
-     "campaigns"),
+    ("design", ("analysis", "fitness", "tune", "bound", "robustness"),
+     "what runs closed loops to judge or choose gains: analysis, the GA and its objective, the "
+     "optimal bound, campaigns"),
     ("codegen", ("codegen", "estimator", "boards", "sil", "pil"),
      "C and Python printed from the laws (and the firmware's estimator) for a board, and the "
      "loops that run that code"),

@@ -37,17 +37,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TwsbError
+# the objective over the cases (its own module; named here too, where tune's callers look)
+from .fitness import (CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, CaseEvaluator, fall_penalty,
+                      penalised_objective, reference_scales)
 from .laws import LAWS, TABLE1_BOUNDS
 from .spec import GAINS, for_robot
 
 __all__ = ["GENES", "TABLE1_BOUNDS", "TABLE1", "CASE_CHOICES", "OBJECTIVES", "GAConfig",
            "parse_bound", "bounds_with", "fall_penalty", "penalised_objective", "CaseEvaluator",
-           "lqr_seed", "select_survivors", "TuneResult", "tune", "INSTABILITY_PENALTY"]
+           "lqr_seed", "select_survivors", "TuneResult", "tune", "INSTABILITY_PENALTY",
+           "FALL_PENALTY_PER_SAMPLE", "reference_scales"]
 
 GENES = GAINS
 # Table 1 of the paper (its bounds: TABLE1_BOUNDS, each law's default, Law.bounds).
 TABLE1 = {"generations": 200, "population": 20, "crossover": 0.2, "mutation": 0.8}
-CASE_CHOICES = {"1": ("1",), "2": ("2",), "both": ("1", "2")}
 OBJECTIVES = ("squared", "absolute")
 # Genes of the children are rounded to this many significant digits (exact TOML round trip).
 SIGNIFICANT = 6
@@ -56,9 +59,6 @@ SIGNIFICANT = 6
 CROSSOVER_ETA = 15.0
 MUTATION_ETA = 20.0
 GENE_MUTATION_PROBABILITY = 0.5
-# A fall costs FALL_PENALTY_PER_SAMPLE per simulated sample (summed over the cases): see
-# penalised_objective.
-FALL_PENALTY_PER_SAMPLE = 1e3
 # A linearly unstable set adds INSTABILITY_PENALTY fall penalties per unit of spectral radius
 # above 1 to its J, so that among the sets that rank below every good one the GA is drawn
 # towards stability, not towards unstable sets that stay up.
@@ -163,152 +163,6 @@ def bounds_with(overrides=(), law=None):
     for name, lo, hi in overrides:
         bounds[name] = (lo, hi)
     return bounds
-
-
-def fall_penalty(samples):
-    """The cost of a fall, for runs totalling ``samples`` samples over the cases.
-
-    FALL_PENALTY_PER_SAMPLE per sample: an average E1 + E2 of 1000 per sample, an RMS error of
-    31.6 m (squared) or a mean error of 1000 m (absolute).
-    """
-    return FALL_PENALTY_PER_SAMPLE * samples
-
-
-def penalised_objective(objectives, fallen, fall_fraction, samples):
-    """Combine per-case results into the GA's objective, one value per gain set.
-
-    objectives, fallen, fall_fraction: arrays (cases x B): J of each run, whether it fell, and the
-    fall time as a fraction of the run's duration (ignored where it did not fall); samples: total
-    samples over the cases. With P = fall_penalty(samples):
-      - no case falls: sum over the cases of J, capped at P (a cap that only a run with an RMS error
-        over 31 m ever meets);
-      - some case falls: P (1 + sum over the fallen cases of (1 - fall_fraction)), in (P, (1 + cases) P]:
-        falling later, or in fewer cases, is better, and every fall is worse than any non-fall.
-    A non-finite J counts as a fall at t = 0.
-    """
-    objectives = np.atleast_2d(np.asarray(objectives, float))
-    fallen = np.atleast_2d(np.asarray(fallen, bool))
-    fraction = np.atleast_2d(np.asarray(fall_fraction, float))
-    broken = ~np.isfinite(objectives)
-    fallen = fallen | broken
-    fraction = np.where(broken | ~np.isfinite(fraction), 0.0, np.clip(fraction, 0.0, 1.0))
-    P = fall_penalty(samples)
-    upright = np.minimum(np.where(fallen, 0.0, objectives).sum(axis=0), P)
-    falls = P * (1.0 + np.where(fallen, 1.0 - fraction, 0.0).sum(axis=0))
-    return np.where(fallen.any(axis=0), falls, upright)
-
-
-class CaseEvaluator:
-    """The paper's objective over the scenario cases: cp_sets (B x ncp, in
-    ClosedLoop.control_names order) -> J (B,), one ClosedLoop.batch call per case.
-
-    closed_loop: a ClosedLoop (compile=True for speed); cases: scenario cases ("1", "2");
-    objective: "squared" or "absolute"; threads: threads of the CasADi map; pulse: case 2's
-    reading (simulate.PULSES), pulse_amplitude its amplitude instead; a pulse the robot cannot
-    survive is refused before any run (simulate.require_survivable).
-    """
-
-    def __init__(self, closed_loop, cases=("1", "2"), objective="squared", threads=2,
-                 pulse="printed", scenarios=(), pulse_amplitude=None):
-        from .simulate import Scenario, require_survivable
-        self.closed_loop = closed_loop
-        self.kind = objective
-        self.threads = threads
-        if scenarios:    # scenario files: ((name, Scenario), ...)
-            self.cases = tuple(name for name, _ in scenarios)
-            self.scenarios = [s for _, s in scenarios]
-        else:
-            self.cases = tuple(cases)
-            self.scenarios = [Scenario(case=c, pulse=pulse, pulse_amplitude=pulse_amplitude) for c in self.cases]
-        for name, s in zip(self.cases, self.scenarios):
-            s.validate()
-            require_survivable(closed_loop, s, f"tune: {'case ' if name in CASE_CHOICES else ''}{name}")
-        period = closed_loop.controller.period
-        self.steps = [int(round(s.duration / period)) for s in self.scenarios]
-        self.runs_per_set = len(self.cases)
-        self.fall_cost = fall_penalty(sum(self.steps))
-        self.scales = np.ones(len(self.cases))    # J of each case divided by (tune --normalise)
-        for steps in set(self.steps):   # build (and JIT-compile) now, not in the first call
-            closed_loop.run_function(steps)
-
-    def per_case(self, cp_sets):
-        """Per-case arrays (cases x B): objective, fallen, fall fraction, verdict, and the
-        batch's metric arrays per case."""
-        from .simulate import objective
-        J, fallen, fraction, verdict, outs = [], [], [], [], []
-        for scenario in self.scenarios:
-            squared = self.kind == "squared"    # batch's 'objective' is the squared one
-            out = self.closed_loop.batch(scenario, cp_sets, threads=self.threads,
-                                         trajectories=not squared)
-            J.append(out["objective"] if squared else
-                     [objective(r, self.kind, self.closed_loop.pitch_trim) for r in out["results"]])
-            fallen.append(out["fallen"] > 0.5)
-            fraction.append(np.nan_to_num(out["fall_time"], nan=scenario.duration) / scenario.duration)
-            verdict.append(out["verdict"])
-            outs.append(out)
-        return np.array(J), np.array(fallen), np.array(fraction), np.array(verdict), outs
-
-    def assess(self, cp_sets):
-        """(J (B,), bad (B,)): the penalised objective, and whether a run of the set falls or
-        ends in a limit cycle."""
-        J, fallen, fraction, verdict, _ = self.per_case(np.atleast_2d(cp_sets))
-        bad = np.any(fallen | (verdict == "limit_cycle") | (verdict == "fell"), axis=0)
-        J = J / self.scales[:, None]
-        return penalised_objective(J, fallen, fraction, sum(self.steps)), bad
-
-    def __call__(self, cp_sets):
-        return self.assess(cp_sets)[0]
-
-    def details(self, cp):
-        """{case: {"objective", "fallen", "fall_time", "verdict", "settling_time",
-        "limit_cycle"}} for one cp vector."""
-        from .simulate import CYCLE_KEYS
-        J, fallen, fraction, verdict, outs = self.per_case(np.atleast_2d(cp))
-        out = {}
-        for i, (c, s) in enumerate(zip(self.cases, self.scenarios)):
-            o = outs[i]
-            settle = float(o["settling_time"][0])
-            lc = None
-            if verdict[i, 0] == "limit_cycle":
-                lc = {"channel": str(o["limit_cycle.channel"][0]),
-                      **{k: None if np.isnan(v := float(o[f"limit_cycle.{k}"][0])) else v
-                         for k in CYCLE_KEYS}}
-            out[c] = {"objective": float(J[i, 0]), "fallen": bool(fallen[i, 0]),
-                      "fall_time": float(fraction[i, 0] * s.duration) if fallen[i, 0] else None,
-                      "verdict": str(verdict[i, 0]),
-                      "settling_time": None if np.isnan(settle) else settle, "limit_cycle": lc}
-        return out
-
-
-def reference_scales(model, controller, scenarios, kind="squared"):
-    """tune --normalise: each scenario's J under the reference design, the lqr law (the
-    discrete LQR at the control period as the clamped PD cascade, analysis.lqr_controller: the
-    controller's limits, clamp and period), run once on the nominal robot.
-
-    Dividing each case's J by it makes every scenario count about 1 for a set as good as that
-    reference, so a scenario whose cost no causal law can make small (the printed case 2's
-    forced run-away of about 70 m, docs/tuning.md) does not outweigh the others by orders of
-    magnitude. Returns (scales (cases,), {case: J or None}): None (scale 1) where the reference
-    falls or has no cascade form. The same for every law, so normalised J compare across laws.
-    """
-    from .analysis import lqr_controller
-    from .simulate import ClosedLoop, objective
-    try:
-        reference = lqr_controller(model, controller)
-    except (TwsbError, ValueError, np.linalg.LinAlgError):
-        return np.ones(len(scenarios)), {}
-    # through the batch kernel, as the GA's own runs: the same bits on every machine
-    loop = ClosedLoop(model, reference, compile=True)
-    cp = np.atleast_2d(loop.control_parameters())
-    refs = []
-    for scenario in scenarios:
-        out = loop.batch(scenario, cp, threads=1, trajectories=kind != "squared")
-        J = (out["objective"][0] if kind == "squared"
-             else objective(out["results"][0], kind, loop.pitch_trim))
-        fell = bool(out["fallen"][0] > 0.5)
-        refs.append(None if fell or not (np.isfinite(J) and J > 0) else float(J))
-    scales = np.array([1.0 if r is None else r for r in refs])
-    return scales, refs
 
 
 def lqr_seed(model, controller, bounds):
@@ -502,19 +356,24 @@ class Scorer:
         from .analysis import STABILITY_TOLERANCE
         cp_sets = self.space.cp_sets(todo)
         t0 = time.perf_counter()
-        values, bad = (self.evaluator.assess(cp_sets) if hasattr(self.evaluator, "assess")
-                       else (self.evaluator(cp_sets), False))
-        values = np.asarray(values, dtype=float).reshape(-1)
-        self.timing["simulation"] += time.perf_counter() - t0
-        if values.shape != (len(todo),):
-            raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
-                            "gain sets")
-        values = np.where(np.isfinite(values), values, np.inf)
+        # an evaluator that can start its runs (CaseEvaluator.start) runs them on its helper
+        # threads while this one computes the margins' figures
+        runs = (self.evaluator.start(cp_sets) if hasattr(self.evaluator, "start") else None)
+        started = time.perf_counter()
         # the margins' figures only when they rank (they cost some 10 spectral radii)
         figures = (self.stability.figures(cp_sets, self.space.names)
                    if self.requirement is not None else None)
         radius = (figures["radius"] if figures is not None
                   else self.stability.radius(cp_sets, self.space.names))
+        t1 = time.perf_counter()
+        values, bad = (runs() if runs is not None else self.evaluator.assess(cp_sets)
+                       if hasattr(self.evaluator, "assess") else (self.evaluator(cp_sets), False))
+        values = np.asarray(values, dtype=float).reshape(-1)
+        self.timing["simulation"] += started - t0 + time.perf_counter() - t1
+        if values.shape != (len(todo),):
+            raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
+                            "gain sets")
+        values = np.where(np.isfinite(values), values, np.inf)
         unstable = radius >= 1.0 - STABILITY_TOLERANCE
         bad = np.broadcast_to(np.asarray(bad, bool), values.shape)
         t0 = time.perf_counter()    # the goal runs are simulation time too

@@ -173,7 +173,9 @@ def _gain_edges(A0, closed_poles):
     A0 and A0 - B C (C's rank is 1), so each gain is a Schur-Cohn test of a polynomial, not an
     eigenvalue problem."""
     S = len(closed_poles)
-    a = _poly(np.linalg.eigvals(A0))
+    # a plant shared by every loop (tune's generations): its polynomial once, the same bits
+    a = (np.broadcast_to(_poly(np.linalg.eigvals(A0[0])), (S, A0.shape[-1] + 1))
+         if S and _shared(A0) else _poly(np.linalg.eigvals(A0)))
     d = _poly(closed_poles) - a
 
     def stable(k, rows=slice(None)):    # k (loops, P) -> (loops, P): stable at each gain
@@ -205,6 +207,11 @@ def _gain_edges(A0, closed_poles):
     return out[1], out[0]
 
 
+def _shared(A0):
+    """Whether the S plants of A0 (S, n, n) are one: a broadcast view, or equal matrices."""
+    return A0.strides[0] == 0 or bool(np.all(A0 == A0[0]))
+
+
 def loop_figures(A0, B, C, period: float) -> dict:
     """The figures of S sampled loops L = C (zI - A0)^-1 B closed as A0 - B C.
 
@@ -232,7 +239,7 @@ def loop_figures(A0, B, C, period: float) -> dict:
     # frequency response on a grid up to the Nyquist frequency; (zI - A0)^-1 B once when A0 is shared
     omega = _frequencies(period)
     shared = np.asarray(A0[0] if S else A0).copy()
-    if S > 0 and np.all(A0 == shared) and np.all(B == B[0]):
+    if S > 0 and _shared(A0) and np.all(B == B[0]):
         # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
         G = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n, period)
         L = np.einsum("sij,wjk->sw", C, G)

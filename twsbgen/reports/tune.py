@@ -20,7 +20,8 @@ from pathlib import Path
 from ..jsonable import jsonable
 from ..spec import law_fields
 from ..laws import LAWS
-from ..tune import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, TuneResult
+from ..fitness import CASE_CHOICES, FALL_PENALTY_PER_SAMPLE
+from ..tune import TuneResult
 from ..text import python_comment
 from .folders import header_lines, output_dir
 

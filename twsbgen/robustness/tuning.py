@@ -28,7 +28,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     0..samples-1 of the campaign with ``seed`` (parameters, delays, scales, noise), drawn ONCE:
     every call scores on the same robots. For each robot, the cases (default: the campaign's
     runs, its ``[scenarios] files`` included; scenario settings from the campaign) are combined
-    exactly as the nominal tuner combines them (:func:`twsbgen.tune.penalised_objective`:
+    exactly as the nominal tuner combines them (:func:`twsbgen.fitness.penalised_objective`:
     objectives summed over the cases, a fall costs more than any run that stays up, falling
     later costs less); J is the mean over the robots, so a campaign without spread gives the
     nominal tuner's J. One batched call per delay group and case, of B x (robots in the group)
@@ -37,7 +37,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     with a period of delay can be past what the torque limit holds), not a veto.
     """
     from ..scenarios import load_scenario
-    from ..tune import penalised_objective
+    from ..fitness import penalised_objective
 
     campaign = load_campaign(campaign_path, model.spec)
     if campaign.scenario_files:
@@ -92,7 +92,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
 
     robust_objective.control_names = names
     robust_objective.samples, robust_objective.cases = samples, cases
-    # each case's J is divided by its scale (tune --normalise sets them: tune.reference_scales)
+    # each case's J is divided by its scale (tune --normalise sets them: fitness.reference_scales)
     robust_objective.scenarios = [scenarios[c] for c in cases]
     robust_objective.scales = np.ones(len(cases))
     robust_objective.runs_per_set = samples * len(cases)

@@ -15,7 +15,7 @@ from ..result import Result
 from .ground import contact_index, grounded, grounded_states
 from .loop import IMAGE_SOURCES, ClosedLoop, require_runs, scenario_steps
 from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
-                      objectives)
+                      objectives, ranking_metrics)
 from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_physics,
                      pulse_bound, pulse_physics, require_pulse, require_survivable, sweep_pulse,
                      sweep_runs)
@@ -25,7 +25,7 @@ from .scenario import (CASES, PRINTED_AMPLITUDE, PULSES, SHAPES, Scenario, distu
 from .verdicts import (LIMIT_CYCLE_DECAY, LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_FLOOR_POSITION,
                        LIMIT_CYCLE_HYSTERESIS, LIMIT_CYCLE_TURNS, QUIET_FRACTION, SETTLE_DWELL,
                        SETTLE_PITCH, SETTLE_POSITION, VERDICTS, classify, classify_magnitudes,
-                       limit_cycle_floor, oscillations, transient_end, verdict_text)
+                       first_sample, limit_cycle_floor, oscillations, transient_end, verdict_text)
 
 __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SETTLE_POSITION",
            "LIMIT_CYCLE_FLOOR", "LIMIT_CYCLE_FLOOR_POSITION", "VERDICTS", "Scenario", "Result", "metrics",
@@ -34,6 +34,7 @@ __all__ = ["CASES", "PULSES", "SHAPES", "PRINTED_AMPLITUDE", "SETTLE_PITCH", "SE
            # the rest of the modules' names
            "SETTLE_DWELL", "LIMIT_CYCLE_HYSTERESIS", "LIMIT_CYCLE_TURNS", "LIMIT_CYCLE_DECAY",
            "QUIET_FRACTION", "CYCLE_KEYS", "oscillations", "classify_magnitudes", "batch_metrics", "metrics_and_squares",
+           "ranking_metrics", "first_sample",
            "objectives", "reference_of", "pulse_amplitude", "pulse_at", "pulse_label",
            "disturbance_channel", "disturbance_input", "measurement_noise", "IMAGE_SOURCES",
            "pulse_impulse", "require_runs", "scenario_steps", "contact_index", "grounded",

@@ -26,7 +26,7 @@ from ..limits import require_memory
 from ..result import Result
 from ..spec import ControllerSpec, RobotSpec, for_robot, with_expressions
 from .ground import grounded
-from .metrics import (PERTURBATION, metrics, metrics_and_squares, objectives, reproducible_digits,
+from .metrics import (PERTURBATION, metrics, metrics_and_squares, objectives, ranking_metrics, reproducible_digits,
                       upright_samples)
 from .scenario import (Scenario, disturbance_channel, disturbance_input, measurement_noise,
                        pulse_amplitude, pulse_at, pulse_label, reference_of)
@@ -358,10 +358,21 @@ class ClosedLoop:
         cached per input shapes and called through a CasADi FunctionBuffer (numpy in and out,
         no conversion to DM), one buffer per thread.
         """
+        return self.start_batch_call(steps, count, threads, inputs, kernel, eager=False)()
+
+    def start_batch_call(self, steps: int, count: int, threads: int, inputs, kernel: bool = True,
+                         eager: bool = True):
+        """:meth:`batch_call` begun: a function that returns its y. With the kernel the runs
+        start on ``threads - 1`` helper threads now (BatchKernel.start) and the calling thread
+        is free until it calls the function; CasADi's map runs them here, at once."""
         inputs = [np.asarray(a, float).reshape(a.shape[0], -1) if np.ndim(a) == 2
                   else np.asarray(a, float).reshape(-1, 1) for a in inputs]
         if kernel and self.batch_kernel() is not None:
-            return self._batch_kernel(steps, count, threads, inputs)
+            return self._batch_kernel.start(steps, count, threads, inputs, eager)
+        y = self._mapped(steps, count, threads, inputs)
+        return lambda: y
+
+    def _mapped(self, steps, count, threads, inputs):
         key = (steps, count, threads, tuple(a.shape for a in inputs))
         cache = self.__dict__.setdefault("_batch_functions", {})
         if key not in cache:
@@ -539,6 +550,17 @@ class ClosedLoop:
         signals=True also 'signals': {"t" (N,), "x", "pitch" (B x N, as integrated: a fallen
         run is not stopped at the ground), "x_ref" (N,)}, without a Result per run.
         """
+        return self.start_batch(scenario, cp_sets, p_sets, threads, trajectories, noise_sets,
+                                xi_scales, kernel, signals, eager=False)()
+
+    def start_batch(self, scenario: Scenario, cp_sets=None, p_sets=None, threads: int = 2,
+                    trajectories: bool = False, noise_sets=None, xi_scales=None,
+                    kernel: bool = True, signals: bool = False, eager: bool = True,
+                    ranking: bool = False):
+        """:meth:`batch` begun (:meth:`start_batch_call`): a function that waits for the runs
+        and returns batch's dict. The calling thread may do other work between the two.
+        ``ranking``: the dict holds only what tune ranks a run by (:func:`ranking_metrics`:
+        objective, fallen, fall_time, and the verdict as the booleans fell and limit_cycle)."""
         t, ref, xi, noise = self.inputs(scenario)
         cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
         p_sets = np.atleast_2d(self.p0 if p_sets is None else p_sets)
@@ -555,11 +577,17 @@ class ClosedLoop:
             [np.asarray(n, float).reshape(6, steps) for n in np.broadcast_to(noise_sets, (count, 6, steps))])
         xis = [xi] * count if xi_scales is None else [xi * s for s in np.broadcast_to(xi_scales, (count,))]
         xi_in = xi if xi_scales is None else np.hstack(xis)
-        Y = self.batch_call(steps, count, threads, (self.initial_carry(scenario), ref, xi_in,
-                                                   noise_in, cp_sets.T, p_sets.T), kernel)
+        runs = self.start_batch_call(steps, count, threads, (self.initial_carry(scenario), ref,
+                                                             xi_in, noise_in, cp_sets.T, p_sets.T),
+                                     kernel, eager)
+        return lambda: self._batch_out(runs(), scenario, t, ref, xis, count, trajectories, signals,
+                                       ranking)
+
+    def _batch_out(self, Y, scenario, t, ref, xis, count, trajectories, signals, ranking=False):
+        steps = len(t)
         floor = limit_cycle_floor(scenario)
         slot = self._recorded(scenario)
-        out = self.runs_metrics(t, ref, xis, Y, floor, slot)
+        out = self.runs_metrics(t, ref, xis, Y, floor, slot, ranking=ranking)
         if trajectories:
             out["results"] = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
                               for i in range(count)]
@@ -568,10 +596,12 @@ class ClosedLoop:
             out["signals"] = {"t": t, "x": Yr[0], "pitch": Yr[1], "x_ref": ref[0]}
         return out
 
-    def runs_metrics(self, t, ref, xis, Y, floor=LIMIT_CYCLE_FLOOR, slot=None, kind="squared"):
+    def runs_metrics(self, t, ref, xis, Y, floor=LIMIT_CYCLE_FLOOR, slot=None, kind="squared",
+                     ranking=False):
         """The metrics :meth:`result` gives, of the len(xis) runs side by side in Y (6 x N*B, as
         :meth:`batch_call` returns them; xis: each run's disturbance input), computed over the
-        runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``."""
+        runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``;
+        with ``ranking``, only :func:`ranking_metrics`' (the squared objective)."""
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
@@ -588,6 +618,10 @@ class ClosedLoop:
         parts = []
         for r in range(0, max(B, 1), self.RUNS_BLOCK):
             rows = slice(r, r + self.RUNS_BLOCK)
+            if ranking:
+                parts.append(ranking_metrics(t, Yr[0, rows], ref[0], Yr[1, rows], c.fall_limit,
+                                             quiet[rows], floor, self.ground, self.pitch_trim))
+                continue
             part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
                                                           Yr[3, rows], Yr[4, rows], c.period,
                                                           c.fall_limit, quiet[rows], floor,

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .verdicts import LIMIT_CYCLE_FLOOR, classify_magnitudes
+from .verdicts import (LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_FLOOR_POSITION, classify_magnitudes,
+                       first_sample, oscillations)
 
 # The keys of a limit cycle (metrics' "limit_cycle"): each channel's mean peak-to-peak swing
 # (m, rad) and period (s), None for a channel that does not cycle.
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = ["CYCLE_KEYS", "PERTURBATION", "SHOWN_DIGITS", "REPRODUCED", "NOT_REPRODUCED",
            "agreeing_digits", "reproducible_digits", "figure_digits", "printed_figures",
-           "metrics", "batch_metrics", "metrics_and_squares", "objective", "objectives", "upright_samples",
+           "metrics", "batch_metrics", "metrics_and_squares", "ranking_metrics", "objective", "objectives", "upright_samples",
            "flatten_metrics"]
 
 
@@ -98,7 +99,7 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
     |x_ref - x| and the squares serve several figures; -pitch is not formed: its squares and
     magnitudes are pitch's; a robot with a trim forms pitch - trim), the same operations on
     the same values as before, so the same bits. A run that fell counts its upright part only (:func:`metrics`); the objective's sums
-    of such a run are not used (tune.penalised_objective prices a fall by its time)."""
+    of such a run are not used (fitness.penalised_objective prices a fall by its time)."""
     x, pitch, tl, tr = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch, torque_left, torque_right))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
     e_pos = x_ref - x
@@ -135,6 +136,39 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
     out["fall_time"] = np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan)
     return out, squares
 
+
+
+def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=math.inf, trim=0.0):
+    """What tune ranks B runs by, with :func:`metrics_and_squares`' bits and none of its other
+    figures: 'objective' (the squared objective: the row sums of the squared position and angle
+    errors, of the upright part of a run that fell), 'fallen' (0.0 / 1.0), 'fall_time' (s, NaN
+    without a fall), 'fell' (the verdict "fell": a fall or a pitch that is not finite) and
+    'limit_cycle' (the verdict "limit_cycle"). The limit-cycle test runs on the runs that did not
+    fall, its pitch channel on those whose position did not cycle: the verdict is the same."""
+    x, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch))
+    x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
+    B = len(x)
+    quiet = np.broadcast_to(np.asarray(quiet_from, float), (B,)).copy()
+    e_pos = x_ref - x
+    abs_pitch = np.abs(pitch)
+    over = (abs_pitch > fall_limit) | (abs_pitch >= ground)
+    fallen = over.any(axis=1)
+    fell = fallen | ~np.all(np.isfinite(pitch), axis=1)
+    cycle = np.zeros(B, bool)
+    first = first_sample(t, quiet)
+    rows = np.flatnonzero(~fell)
+    for signal, least in ((e_pos, LIMIT_CYCLE_FLOOR_POSITION), (pitch, floor)):
+        if rows.size:
+            cycle[rows] = oscillations(t, signal[rows], quiet[rows], least, first)[0]
+            rows = rows[~cycle[rows]]
+    e_angle = pitch - trim if trim else pitch
+    if fallen.any():
+        upright = ~np.logical_or.accumulate(over, axis=1)
+        e_pos, e_angle = (np.where(upright, a, 0.0) for a in (e_pos, e_angle))
+    return {"objective": np.sum(e_pos ** 2, axis=1) + np.sum(e_angle ** 2, axis=1),
+            "fallen": fallen.astype(float),
+            "fall_time": np.where(fallen, np.asarray(t, float)[np.argmax(over, axis=1)], np.nan),
+            "fell": fell, "limit_cycle": cycle}
 
 
 def agreeing_digits(a, b, most=SHOWN_DIGITS) -> int:

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 __all__ = ["SETTLE_PITCH", "SETTLE_POSITION", "SETTLE_DWELL", "LIMIT_CYCLE_FLOOR",
            "LIMIT_CYCLE_FLOOR_POSITION", "LIMIT_CYCLE_HYSTERESIS", "LIMIT_CYCLE_TURNS",
            "LIMIT_CYCLE_DECAY", "QUIET_FRACTION", "VERDICTS", "CYCLE_CHANNELS", "transient_end",
-           "classify", "classify_magnitudes", "oscillations", "verdict_text", "limit_cycle_floor"]
+           "classify", "classify_magnitudes", "oscillations", "first_sample", "verdict_text", "limit_cycle_floor"]
 
 SETTLE_PITCH = 0.02      # rad: settled when |pitch| stays below this ...
 SETTLE_POSITION = 0.02   # m: ... and |x_ref - x| below this, to the end of the run
@@ -131,10 +131,18 @@ def classify_magnitudes(t, pitch, abs_pitch, e_pos, over, fall_limit, quiet_from
             "transient_end": quiet, "cycle_channel": channel.astype(object), **out}
 
 
-def oscillations(t, signal, start, floor):
+def first_sample(t, start):
+    """The sample no run's tail starts before (start: B times, s): where :func:`oscillations`
+    cuts the tails."""
+    return min(int(np.searchsorted(t, np.min(start))), len(t) - 1)
+
+
+def oscillations(t, signal, start, floor, first=None):
     """The sustained oscillations of B signals (B x N on the time grid t, s) after their times
     ``start`` (B,, s): (found (B,) bool, mean swing (B,), in the signal's unit peak to peak,
-    period (B,) s; NaN where none is found).
+    period (B,) s; NaN where none is found). ``first``: the sample the tails are cut from
+    (default: the earliest start's); a run's figures depend on it and on nothing of the other
+    runs, so a subset of runs cut at the whole set's sample gets the whole set's bits.
 
     Vectorised over the runs: the samples beyond the hysteresis (LIMIT_CYCLE_HYSTERESIS of the
     tail's swing) on either side of the tail's mean, in row-major order, form half-cycles (runs
@@ -150,7 +158,7 @@ def oscillations(t, signal, start, floor):
     """
     B, N = signal.shape
     nothing = np.full(B, np.nan)
-    first_col = min(int(np.searchsorted(t, start.min())), N - 1)     # no tail starts earlier
+    first_col = first_sample(t, start) if first is None else first
     t, y = t[first_col:], signal[:, first_col:]
     tail = (t[None, :] >= start[:, None]) & np.isfinite(y)
     with np.errstate(invalid="ignore", divide="ignore"):
