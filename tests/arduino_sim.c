@@ -155,6 +155,15 @@ static void uart_hook(avr_irq_t *irq, uint32_t value, void *param)
     }
 }
 
+/* simavr's raw sleep callback usleeps as long as the core sleeps, to keep to real time; the
+ * run is paced by its cycles alone, so a sleeping core only moves the cycle count on (which
+ * simavr does after this callback): the same cycles and bytes, without the wall-clock wait. */
+static void twsb_no_sleep(avr_t *avr, avr_cycle_count_t how_long)
+{
+    (void)avr;
+    (void)how_long;
+}
+
 int main(int argc, char **argv)
 {
     static const char *names[2] = {"8>mpu.out", "32<mpu.in"};
@@ -185,6 +194,7 @@ int main(int argc, char **argv)
     }
     avr_load_firmware(avr, &firmware);
     avr->frequency = F_CPU_HZ;
+    avr->sleep = twsb_no_sleep;
 
     memset(&mpu, 0, sizeof mpu);
     mpu.avr = avr;
