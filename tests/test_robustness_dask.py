@@ -182,7 +182,8 @@ def test_a_lost_scheduler_or_every_worker_lost_is_one_line_and_resume_completes(
     process = subprocess.Popen(
         [sys.executable, "-m", "twsbgen.cli", "robustness", str(robot), "--controller", str(gains),
          "--campaign", str(campaign), "--backend", "dask", "--scheduler", address, "--out",
-         str(out), "--no-progress"], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+         str(out), "--no-progress"],
+        env=dict(os.environ, PYTHONPATH=str(ROOT), TWSBGEN_DASK_LOST_AFTER="3"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 600
@@ -195,7 +196,7 @@ def test_a_lost_scheduler_or_every_worker_lost_is_one_line_and_resume_completes(
         else:
             for worker in workers.values():
                 os.killpg(worker.pid, signal.SIGKILL)
-        # a hang guard, not a timing: the line comes LOST_AFTER (20) s after the loss
+        # a hang guard, not a timing: the line comes TWSBGEN_DASK_LOST_AFTER (3) s after the loss
         stdout, err = process.communicate(timeout=300)
     finally:
         if process.poll() is None:
@@ -206,8 +207,30 @@ def test_a_lost_scheduler_or_every_worker_lost_is_one_line_and_resume_completes(
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("twsbgen: error: ") and f"--resume {out}" in lines[0], err
     assert ("lost the Dask scheduler" if lose == "scheduler" else "no workers left") in lines[0]
+    assert " for 3 s; " in lines[0], lines      # the setting's wait, named
     saved = len(list((out / "chunks").glob("chunk-*.npz")))
     assert 0 < saved < 40 and f"{saved} of 40 chunks are saved" in lines[0], (saved, lines)
     status, _, err = run_cli("robustness", "--resume", out, "--no-progress")   # locally
     assert status == 0, err
     assert (out / "samples.csv").read_bytes() == (tmp_path / "local" / "samples.csv").read_bytes()
+
+
+def test_the_wait_for_a_lost_cluster_is_a_setting_and_nonsense_is_refused(monkeypatch):
+    """TWSBGEN_DASK_LOST_AFTER sets how long a campaign waits for a lost scheduler or worker
+    (cluster.LOST_AFTER, 20 s, without it); a value that is not a positive number is one line."""
+    from twsbgen.errors import TwsbError
+    from twsbgen.robustness import cluster
+    monkeypatch.delenv("TWSBGEN_DASK_LOST_AFTER", raising=False)
+    assert cluster.lost_after() == cluster.LOST_AFTER == 20.0
+    monkeypatch.setenv("TWSBGEN_DASK_LOST_AFTER", "2.5")
+    assert cluster.lost_after() == 2.5
+
+    class Gone:
+        status = "closed"
+    watch = cluster.DaskWatch(Gone(), "tcp://x:1")
+    assert watch.patience == 2.5 and watch.problem() and watch.lost() is None    # not yet
+    for bad in ("0", "-1", "nan", "inf", "soon", ""):
+        monkeypatch.setenv("TWSBGEN_DASK_LOST_AFTER", bad)
+        with pytest.raises(TwsbError, match="TWSBGEN_DASK_LOST_AFTER") as info:
+            cluster.lost_after()
+        assert "\n" not in str(info.value)
