@@ -205,20 +205,27 @@ class NumericModel:
     def forward_dynamics(self, x, u=None, xi=None, p=None):
         """x' for one state (numpy, shape (2n,)) or many (shape (N, 2n)); returns the same shape."""
         x = np.asarray(x, dtype=float)
-        single = x.ndim == 1
+        cache = self.__dict__.setdefault("_forward_batches", {})
+        if x.ndim == 1:     # one state, once a period in SIL: through a buffer, a sixth of a
+            if 1 not in cache:      # call's time with numpy arguments, the same bits
+                cache[1] = BufferedFunction(self.dynamics)
+            return cache[1](x, *(np.zeros(size) if a is None else _sized(a, size) for a, size in (
+                (u, self.m), (xi, self.k), (self.p0 if p is None else p, len(self.p0)))))[0].ravel()
         X = np.atleast_2d(x)
         N = X.shape[0]
         U = np.zeros((N, self.m)) if u is None else np.broadcast_to(np.asarray(u, float), (N, self.m))
         XI = np.zeros((N, self.k)) if xi is None else np.broadcast_to(np.asarray(xi, float), (N, self.k))
         P = self.p0 if p is None else np.asarray(p, float)
         P = np.broadcast_to(P, (N, len(self.p0)))
-        if single:
-            out = self.dynamics(X[0], U[0], XI[0], P[0])
-            return np.asarray(out).ravel()
-        cache = self.__dict__.setdefault("_forward_batches", {})
         if N not in cache:
             cache[N] = BufferedFunction(self.batch(self.dynamics, N))
         return cache[N](X.T, U.T, XI.T, P.T)[0].T
+
+
+def _sized(a, size):
+    """``a`` as ``size`` doubles (a scalar broadcast, as forward_dynamics' batches take it)."""
+    a = np.asarray(a, float)
+    return a if a.size == size else np.broadcast_to(a, (size,))
 
 
 class BufferedFunction:

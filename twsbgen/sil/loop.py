@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..numeric import BufferedFunction
 from ..progress import bar
 from ..simulate import (SETTLE_PITCH, SETTLE_POSITION, ClosedLoop, Scenario, limit_cycle_floor,
                        metrics, transient_end)
@@ -151,7 +152,8 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
         k3 = rate(xk + h / 2 * k2)
         k4 = rate(xk + h * k3)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    period = ca.Function("plant_period", [xs, us, xis], [ca.cse(xk)])
+    # called once a period: through a buffer, numpy in and out (a sixth of a call's time)
+    period = BufferedFunction(ca.Function("plant_period", [xs, us, xis], [ca.cse(xk)]))
     state = np.asarray(loop.initial_carry(scenario)[:2 * n], dtype=float)
     u = np.zeros(nm.m)
     dt = loop.controller.period
@@ -212,8 +214,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                 rows[name].append(value)
             if not held:
                 if not down:
-                    state = np.asarray(period(state, u if motor is None else drive,
-                                              xi[:, i])).ravel()
+                    state = period(state, u if motor is None else drive, xi[:, i])[0].ravel()
                 i += 1
                 progress.update(min(dt, progress.total - progress.n))   # no float overshoot
             step += 1

@@ -15,7 +15,7 @@ import sympy as sp
 from ..errors import TwsbError
 # the MPU-6050's noise: the observer (estimator.observer_design) is designed with the same figures
 from ..estimator import ACCEL_NOISE, GYRO_NOISE
-from ..numeric import to_casadi
+from ..numeric import BufferedFunction, to_casadi
 
 __all__ = ["ImuModel", "SensorModel", "Fault", "FAULT_KINDS", "parse_fault", "FaultySensors"]
 
@@ -77,10 +77,11 @@ class ImuModel:
         env.update({s: ps[i] for i, s in enumerate(spec.p)})
         out = ca.vertcat(*[to_casadi(e, env) for e in self.expressions.values()])
         self.function = ca.Function("imu", [xs, qdds, ps], [out], ["x", "qdd", "p"], ["imu"])
+        self._call = BufferedFunction(self.function)     # called once a period
 
     def __call__(self, x, qdd, p):
         """[f_forward, f_up, gyro_pitch] (m/s^2, m/s^2, rad/s) for one state."""
-        return np.asarray(self.function(x, qdd, p)).ravel()
+        return self._call(x, qdd, p)[0].ravel()
 
 
 @dataclass
