@@ -106,7 +106,9 @@ def test_a_sum_of_an_earlier_product_is_fused_through_the_local():
 def test_python_fmaf_rounds_once():
     from fractions import Fraction
     from twsbgen.codegen.render import _render
-    module = {"np": np, "f32": np.float32}
+    import math
+    import struct
+    module = {"np": np, "f32": np.float32, "math": math, "struct": struct}
     exec(_render("python", "python/fmaf.py.j2", {}, ""), module)
     fmaf = module["fmaf"]
     rng = np.random.default_rng(5)
@@ -136,7 +138,9 @@ def test_python_madd_is_fmaf_or_the_avrs_product_and_sum():
     first. x = y = 1 + 2^-12, z = -(1 + 2^-11): x y = 1 + 2^-11 + 2^-24 exactly, whose 2^-24 a
     float32 product rounds away (a tie, to even)."""
     from twsbgen.codegen.render import _render
-    module = {"np": np, "f32": np.float32}
+    import math
+    import struct
+    module = {"np": np, "f32": np.float32, "math": math, "struct": struct}
     exec(_render("python", "python/fmaf.py.j2", {}, ""), module)
     x, z = np.float32(1 + 2.0 ** -12), np.float32(-(1 + 2.0 ** -11))
     assert module["madd"](x, x, z) == module["fmaf"](x, x, z) == np.float32(2.0 ** -24)
@@ -286,11 +290,13 @@ def test_headers_stamp_versions_and_input_hashes_without_a_timestamp():
 
 
 def test_reference_depends_on_numpy_alone():
+    """The reference runs anywhere numpy does: numpy and two modules of Python's own library
+    (fmaf's doubles: math, struct), nothing of twsbgen, CasADi or SymPy."""
     tree = ast.parse(generated().reference["twsb_controller_ref.py"])
     imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
                 for alias in node.names}
     imported |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
-    assert imported == {"numpy"}
+    assert imported == {"numpy", "math", "struct"}
 
 
 def test_reference_guards_and_latch():

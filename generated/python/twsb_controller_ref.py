@@ -7,7 +7,7 @@
 Printed from the same program as the C (same assignments, same expression trees), computing
 in numpy float32 scalars, so every +, -, *, / and sqrt rounds as the C float code does, and
 |x|^a is the C's own twsb_powf, bit for bit; library functions (sin, cos, ...) may differ from
-the C's by an ulp or so. Depends on numpy alone.
+the C's by an ulp or so. Depends on numpy and Python's own math and struct alone.
 
     from twsb_controller_ref import Controller
     controller = Controller()                   # DEFAULT_PARAMS; Controller(params) to re-tune
@@ -17,6 +17,9 @@ measurement: phi_left, phi_right, phi_left_dot, phi_right_dot, pitch, pitch_rate
 reference: position, velocity, acceleration (m, m/s, m/s^2);
 returns {"torque_left", "torque_right" (N m), "status" (STATUS_* bits)}.
 """
+
+import math
+import struct
 
 import numpy as np
 
@@ -73,17 +76,20 @@ def fmaf(x, y, z):
     """x * y + z rounded once to float32, as C99's fmaf (the C's twsb_fmaf): the double
     product of two floats is exact, their double sum with z is made round-to-odd (the last bit
     set when it is inexact, from its exact error), and rounding that to float32 then rounds
-    the exact value (53 bits >= 24 + 2)."""
-    product = np.float64(x) * np.float64(y)
-    addend = np.float64(z)
+    the exact value (53 bits >= 24 + 2). In Python floats (IEEE doubles, as numpy's float64,
+    at a fraction of a numpy scalar's cost: the references call it once per multiply-add)."""
+    product = float(x) * float(y)
+    addend = float(z)
     total = product + addend
-    if np.isfinite(total):
+    if math.isfinite(total):
         back = total - product
         error = (product - (total - back)) + (addend - back)
-        if error != 0 and (int(total.view(np.int64)) & 1) == 0:
-            total = np.nextafter(total, np.inf if error > 0 else -np.inf)
+        if error != 0 and (_DOUBLE.pack(total)[0] & 1) == 0:    # the lowest byte: little-endian
+            total = math.nextafter(total, math.inf if error > 0 else -math.inf)
     return f32(total)
 
+
+_DOUBLE = struct.Struct("<d")
 
 # The C's twsb_madd (templates/c/fmaf.c.j2): fmaf where the target has an FMA unit; on the AVR,
 # which has none, the product rounded to float32, then the sum. A reference of an AVR build

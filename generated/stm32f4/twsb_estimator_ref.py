@@ -13,6 +13,9 @@ twsb_atan2f ported), so the same bits as the C.
 A non-finite sensor field is rejected and its last finite value held, as the C does.
 """
 
+import math
+import struct
+
 import numpy as np
 
 f32 = np.float32
@@ -31,17 +34,20 @@ def fmaf(x, y, z):
     """x * y + z rounded once to float32, as C99's fmaf (the C's twsb_fmaf): the double
     product of two floats is exact, their double sum with z is made round-to-odd (the last bit
     set when it is inexact, from its exact error), and rounding that to float32 then rounds
-    the exact value (53 bits >= 24 + 2)."""
-    product = np.float64(x) * np.float64(y)
-    addend = np.float64(z)
+    the exact value (53 bits >= 24 + 2). In Python floats (IEEE doubles, as numpy's float64,
+    at a fraction of a numpy scalar's cost: the references call it once per multiply-add)."""
+    product = float(x) * float(y)
+    addend = float(z)
     total = product + addend
-    if np.isfinite(total):
+    if math.isfinite(total):
         back = total - product
         error = (product - (total - back)) + (addend - back)
-        if error != 0 and (int(total.view(np.int64)) & 1) == 0:
-            total = np.nextafter(total, np.inf if error > 0 else -np.inf)
+        if error != 0 and (_DOUBLE.pack(total)[0] & 1) == 0:    # the lowest byte: little-endian
+            total = math.nextafter(total, math.inf if error > 0 else -math.inf)
     return f32(total)
 
+
+_DOUBLE = struct.Struct("<d")
 
 # The C's twsb_madd (templates/c/fmaf.c.j2): fmaf where the target has an FMA unit; on the AVR,
 # which has none, the product rounded to float32, then the sum. A reference of an AVR build

@@ -389,7 +389,8 @@ def _fast_source(name, context) -> str:
 def _fast_reference(name, context) -> types.ModuleType:
     """templates/python/``name``.py.j2 after the multiply-adds, run in a module of its own: its
     namespace (for the tests that hold it to the C's bits)."""
-    source = ("import numpy as np\nf32 = np.float32\n" + _render("python", "python/fmaf.py.j2", {}, "")
+    source = ("import math\nimport struct\n\nimport numpy as np\nf32 = np.float32\n"
+              + _render("python", "python/fmaf.py.j2", {}, "")
               + "\n" + _render("python", f"python/{name}.py.j2", context, ""))
     module = types.ModuleType(f"twsb_{name}_ref")
     exec(compile(source, f"twsb_{name}_ref.py", "exec"), module.__dict__)
