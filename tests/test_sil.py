@@ -318,3 +318,22 @@ def test_the_observers_innovations_are_the_same_filter():
     bent[1][0] += 1e-6                        # the position now moves the speed: not factored
     steps, _ = rows(dataclasses.replace(design, Phi=tuple(tuple(r) for r in bent)))
     assert [str(name) for name, _ in steps] == ["gyro_innovation"]
+
+
+def test_the_mpu_registers_scale_back_as_numpys_round_and_clip_would():
+    """SensorModel._mpu (Python's round on one value, once per axis and period) is
+    np.clip(np.round(v / lsb)) in float32 to the bit: ties to even, the range's saturation,
+    the sign of a zero, infinities and NaN."""
+    import math
+    from twsbgen.sil.sensors import SensorModel
+    rng = np.random.default_rng(5)
+    for lsb in (9.80665 / 16384, math.radians(1 / 131)):
+        values = np.concatenate([rng.normal(0, lsb, 20_000), rng.normal(0, 40, 20_000),
+                                 np.arange(-70_000, 70_000, 13) * lsb / 2,
+                                 [0.0, -0.0, -lsb / 4, lsb / 2, -lsb / 2, 1e300, -1e300,
+                                  np.inf, -np.inf, np.nan]])
+        for v in values:
+            want = np.float32(np.clip(np.round(v / lsb), -32768, 32767)) * np.float32(lsb)
+            got = SensorModel._mpu(float(v), lsb)
+            assert np.float64(want).tobytes() == np.float64(got).tobytes() or (
+                math.isnan(got) and np.isnan(want)), (v, lsb)

@@ -106,8 +106,13 @@ class SensorModel:
     @staticmethod
     def _mpu(value, lsb):
         """The int16 register (the range saturates) scaled back as the driver does, in float."""
-        raw = np.clip(np.round(value / lsb), -32768, 32767)
-        return float(np.float32(raw) * np.float32(lsb))
+        q = value / lsb
+        if not math.isfinite(q):
+            return float(np.float32(np.clip(q, -32768, 32767)) * np.float32(lsb))
+        # Python's round is numpy's (half to even) on one value, at a fraction of its cost; a
+        # zero keeps the sign numpy's gives it (np.round(-0.3) is -0.0)
+        raw = min(max(round(q), -32768), 32767)
+        return float(np.float32(raw if raw else math.copysign(0.0, q)) * np.float32(lsb))
 
     def sample(self, x, qdd, p):
         """The sensor sample (twsb_sensors_t fields) for state x with accelerations qdd."""
