@@ -163,13 +163,15 @@ class ControlLaw:
         return out
 
     def evaluate(self, measurement, reference, parameters=None, state=None):
-        """Evaluate the law once in exact-ish SymPy floats (for tests): returns {step name: float}."""
+        """Evaluate the law once in exact-ish SymPy floats (for tests): returns {step name: float}.
+        Each step at 30 digits with the values so far (evalf's subs: mpmath on the expression,
+        without building the substituted one, a third of subs-then-N's time)."""
         values = dict(zip(self.measurement, measurement))
         values.update(zip(self.reference, reference))
         values.update(zip(self.parameter_symbols, parameters or self.parameter_values))
         values.update(zip(self.state_symbols, state or [0] * len(self.state)))
         for s, e in self.derived + self.steps:
-            values[s] = sp.N(e.subs(values), 30)
+            values[s] = e.evalf(30, subs=values)
         return {s.name: float(values[s]) for s, _ in self.steps}
 
 
