@@ -501,6 +501,33 @@ def test_robust_objective_averages_the_drawn_robots(tmp_path, paper_model):
     assert np.array_equal(evaluate(cp[::-1]), got[::-1])
 
 
+def test_the_robust_objectives_lean_figures_and_started_batches_keep_the_bits(tmp_path, paper_model):
+    """tune --robust reads each batch's objective, fall and fall time alone (Batcher.metrics'
+    objective_only: no verdicts, no limit-cycle test) and starts every delay group and case
+    before it reads any (evaluate.start, while the GA ranks the margins): the full metrics'
+    bits, and the objective of the batches run one by one."""
+    from twsbgen.robustness.draws import Batcher
+    from twsbgen.simulate import Scenario
+    controller = load_controller(GAINS)
+    loop = ClosedLoop(paper_model, controller, compile=True)
+    rng = np.random.default_rng(4)
+    cps = np.tile(loop.control_parameters(), (11, 1))
+    cps[:, :4] *= rng.uniform(0.05, 2.0, (11, 4))
+    cps[:3] = [loop.control_parameters(kp2=0.0, kd2=0.0 + i) for i in range(3)]    # they fall
+    batcher = Batcher(loop, Scenario(case="2", duration=2.0, pulse="gravity_23deg"), threads=2)
+    parts = batcher.simulate(cps, np.tile(loop.numeric.p0, (11, 1)))
+    full, lean = batcher.metrics(parts), batcher.metrics(parts, objective_only=True)
+    assert sorted(lean) == ["fall_time", "fallen", "objective"]
+    for key, values in lean.items():
+        assert np.array_equal(values, full[key], equal_nan=True), key
+    assert full["fallen"].any() and not full["fallen"].all()
+    evaluate = rb.robust_evaluator(paper_model, controller, write(tmp_path, VARIED), samples=4,
+                                   seed=11)
+    cp = cps[:5]
+    J, bad = evaluate.start(cp)()
+    assert bad is False and J.tobytes() == evaluate(cp).tobytes()
+
+
 def test_robust_evaluator_rejects_wrong_width(tmp_path, paper_model):
     evaluate = rb.robust_evaluator(paper_model, load_controller(GAINS), write(tmp_path, ZERO),
                                    samples=1, seed=0)

@@ -70,6 +70,11 @@ class Batcher:
     def simulate(self, cp_rows, p_rows, noise_rows=None, xi_scales=None):
         """The batch calls of :meth:`__call__` without the metrics: [(xis, Y)], one per piece
         (no Python runs while the kernel does, so another thread can compute metrics meanwhile)."""
+        return self.start(cp_rows, p_rows, noise_rows, xi_scales, eager=False)()
+
+    def start(self, cp_rows, p_rows, noise_rows=None, xi_scales=None, eager=True):
+        """:meth:`simulate` begun (ClosedLoop.start_batch_call): a function that returns its
+        pieces; the kernel's helper threads run them meanwhile."""
         cp_rows, p_rows = np.atleast_2d(cp_rows), np.atleast_2d(p_rows)
         count = len(cp_rows)
         if len(p_rows) != count:
@@ -82,17 +87,23 @@ class Batcher:
             xis = [self.xi] * size if xi_scales is None else [self.xi * s for s in xi_scales[rows]]
             xi_in = self.xi if xi_scales is None else np.hstack(xis)
             noise_in = self.noise if noise_rows is None else np.hstack(list(noise_rows[rows]))
-            Y = self.loop.batch_call(self.steps, size, self.threads,
-                                     (self.carry0, self.ref, xi_in, noise_in, cp_rows[rows].T,
-                                      p_rows[rows].T))
+            Y = self.loop.start_batch_call(self.steps, size, self.threads,
+                                           (self.carry0, self.ref, xi_in, noise_in,
+                                            cp_rows[rows].T, p_rows[rows].T), eager=eager)
             parts.append((xis, Y))
             start += size
-        return parts
+        return lambda: [(xis, Y()) for xis, Y in parts]
 
-    def metrics(self, parts, kind="squared"):
-        """The metrics of :meth:`simulate`'s pieces, as :meth:`__call__` returns them."""
-        parts = [self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind) for xis, Y in parts]
+    def metrics(self, parts, kind="squared", objective_only=False):
+        """The metrics of :meth:`simulate`'s pieces, as :meth:`__call__` returns them;
+        ``objective_only`` (the squared objective): 'objective', 'fallen' and 'fall_time' alone,
+        the same bits (ClosedLoop.runs_metrics' ranking without the limit-cycle test)."""
+        lean = objective_only and kind == "squared"
+        parts = [self.loop.runs_metrics(self.t, self.ref, xis, Y, kind=kind, ranking=lean,
+                                        cycles=False) for xis, Y in parts]
         out = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+        if objective_only:
+            return {k: out[k] for k in ("objective", "fallen", "fall_time")}
         # the campaign's tables are numeric: the verdict words stay with simulate
         return {k: v for k, v in out.items() if v.dtype != object}
 

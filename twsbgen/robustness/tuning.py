@@ -32,9 +32,11 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     objectives summed over the cases, a fall costs more than any run that stays up, falling
     later costs less); J is the mean over the robots, so a campaign without spread gives the
     nominal tuner's J. One batched call per delay group and case, of B x (robots in the group)
-    closed loops. ``evaluate.runs_per_set`` is the number of closed loops per gain set (samples
-    x cases). It has no ``assess``: a fall on some drawn robot is priced by J (a draw's case 2
-    with a period of delay can be past what the torque limit holds), not a veto.
+    closed loops; ``evaluate.start(cp_sets)`` begins them and returns the function that gives
+    (J, False) (the GA ranks the margins while they run). ``evaluate.runs_per_set`` is the
+    number of closed loops per gain set (samples x cases). It has no ``assess``: a fall on some
+    drawn robot is priced by J (a draw's case 2 with a period of delay can be past what the
+    torque limit holds), not a veto.
     """
     from ..scenarios import load_scenario
     from ..fitness import penalised_objective
@@ -62,14 +64,15 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
              for g, pos in groups.items() for c in cases}
     total_steps = sum(cache.batcher(0, 0, scenarios[c]).steps for c in cases)
 
-    def robust_objective(cp_sets):
+    def start(cp_sets):
+        """The objective's runs begun (every delay group and case on the kernel's helper
+        threads, Batcher.start): a function that takes their figures as they end and returns
+        (J (B,), False), as the GA's Scorer reads an evaluator's start."""
         cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
         if cp_sets.ndim != 2 or cp_sets.shape[1] != len(names):
             raise TwsbError(f"cp_sets must have {len(names)} columns ({', '.join(names)})")
         B, nc = len(cp_sets), len(cases)
-        J = np.zeros((nc, B, samples))
-        fallen = np.zeros((nc, B, samples), bool)
-        fraction = np.zeros((nc, B, samples))
+        pending = []
         for g, pos in groups.items():
             m = len(pos)
             cp_rows = np.repeat(cp_sets, m, axis=0)              # row b*m + j: candidate b, robot j
@@ -79,17 +82,31 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
             for k, c in enumerate(cases):
                 n = noise[(g, c)]
                 noise_rows = None if n is None else np.tile(n, (B, 1, 1))
-                res = cache.batcher(*g, scenarios[c])(cp_rows, p_rows, noise_rows, xi, objective)
+                batcher = cache.batcher(*g, scenarios[c])
+                pending.append((pos, k, c, batcher, batcher.start(cp_rows, p_rows, noise_rows, xi)))
+
+        def finish():
+            J = np.zeros((nc, B, samples))
+            fallen = np.zeros((nc, B, samples), bool)
+            fraction = np.zeros((nc, B, samples))
+            for pos, k, c, batcher, runs in pending:
+                m = len(pos)
+                res = batcher.metrics(runs(), objective, objective_only=True)
                 duration = scenarios[c].duration
                 J[k][:, pos] = res["objective"].reshape(B, m)
                 fallen[k][:, pos] = (res["fallen"] > 0.5).reshape(B, m)
                 fraction[k][:, pos] = (np.nan_to_num(res["fall_time"], nan=duration)
                                        / duration).reshape(B, m)
-        J /= np.asarray(robust_objective.scales, float).reshape(nc, 1, 1)
-        per_robot = penalised_objective(J.reshape(nc, -1), fallen.reshape(nc, -1),
-                                        fraction.reshape(nc, -1), total_steps)
-        return per_robot.reshape(B, samples).mean(axis=1)
+            J /= np.asarray(robust_objective.scales, float).reshape(nc, 1, 1)
+            per_robot = penalised_objective(J.reshape(nc, -1), fallen.reshape(nc, -1),
+                                            fraction.reshape(nc, -1), total_steps)
+            return per_robot.reshape(B, samples).mean(axis=1), False
+        return finish
 
+    def robust_objective(cp_sets):
+        return start(cp_sets)()[0]
+
+    robust_objective.start = start
     robust_objective.control_names = names
     robust_objective.samples, robust_objective.cases = samples, cases
     # each case's J is divided by its scale (tune --normalise sets them: fitness.reference_scales)

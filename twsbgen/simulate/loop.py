@@ -597,11 +597,12 @@ class ClosedLoop:
         return out
 
     def runs_metrics(self, t, ref, xis, Y, floor=LIMIT_CYCLE_FLOOR, slot=None, kind="squared",
-                     ranking=False):
+                     ranking=False, cycles=True):
         """The metrics :meth:`result` gives, of the len(xis) runs side by side in Y (6 x N*B, as
         :meth:`batch_call` returns them; xis: each run's disturbance input), computed over the
         runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``;
-        with ``ranking``, only :func:`ranking_metrics`' (the squared objective)."""
+        with ``ranking``, only :func:`ranking_metrics`' (the squared objective; its limit-cycle
+        test unless ``cycles`` is False)."""
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
@@ -620,7 +621,8 @@ class ClosedLoop:
             rows = slice(r, r + self.RUNS_BLOCK)
             if ranking:
                 parts.append(ranking_metrics(t, Yr[0, rows], ref[0], Yr[1, rows], c.fall_limit,
-                                             quiet[rows], floor, self.ground, self.pitch_trim))
+                                             quiet[rows], floor, self.ground, self.pitch_trim,
+                                             cycles))
                 continue
             part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
                                                           Yr[3, rows], Yr[4, rows], c.period,

@@ -138,13 +138,16 @@ def metrics_and_squares(t, x, x_ref, pitch, torque_left, torque_right, period, f
 
 
 
-def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=math.inf, trim=0.0):
+def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=math.inf, trim=0.0,
+                    cycles=True):
     """What tune ranks B runs by, with :func:`metrics_and_squares`' bits and none of its other
     figures: 'objective' (the squared objective: the row sums of the squared position and angle
     errors, of the upright part of a run that fell), 'fallen' (0.0 / 1.0), 'fall_time' (s, NaN
     without a fall), 'fell' (the verdict "fell": a fall or a pitch that is not finite) and
     'limit_cycle' (the verdict "limit_cycle"). The limit-cycle test runs on the runs that did not
-    fall, its pitch channel on those whose position did not cycle: the verdict is the same."""
+    fall, its pitch channel on those whose position did not cycle: the verdict is the same.
+    ``cycles`` False: no limit-cycle test ('limit_cycle' all False), for an objective that reads
+    none (tune --robust's)."""
     x, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
     B = len(x)
@@ -156,7 +159,7 @@ def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=ma
     fell = fallen | ~np.all(np.isfinite(pitch), axis=1)
     cycle = np.zeros(B, bool)
     first = first_sample(t, quiet)
-    rows = np.flatnonzero(~fell)
+    rows = np.flatnonzero(~fell) if cycles else np.zeros(0, int)
     for signal, least in ((e_pos, LIMIT_CYCLE_FLOOR_POSITION), (pitch, floor)):
         if rows.size:
             cycle[rows] = oscillations(t, signal[rows], quiet[rows], least, first)[0]
