@@ -45,7 +45,8 @@ class BackendLost(TwsbError):
 
 class DaskWatch:
     """What a campaign on a Dask ``client`` (of the scheduler at ``address``) is short of:
-    :meth:`problem` now, :meth:`lost` once it has lasted ``patience`` s (:func:`lost_after`). Read from the client's own
+    :meth:`problem` now, :meth:`lost` (the problem and how long it lasted) once it has lasted
+    ``patience`` s (:func:`lost_after`). Read from the client's own
     state (its connection, and the worker count it refreshes every 2 s), never a call to the
     scheduler, which could block for a connection's timeout when it is gone."""
 
@@ -66,7 +67,8 @@ class DaskWatch:
             self.since.clear()
             return None
         started = self.since.setdefault(problem, time.monotonic())
-        return problem if time.monotonic() - started >= self.patience else None
+        return (f"{problem} for {self.patience:g} s" if time.monotonic() - started >= self.patience
+                else None)
 
 
 def silence(names):

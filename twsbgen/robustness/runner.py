@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import TwsbError
 from .campaign import load_campaign
-from .cluster import BackendLost, DaskWatch, lost_after, silence
+from .cluster import BackendLost, DaskWatch, silence
 from .draws import DrawSet, LoopCache, draw_batches, pipeline
 from .files import (MANIFEST, atomic_write, chunk_hashes, chunk_path, load_chunk, manifest_text,
                     record_chunks, save_chunk)
@@ -551,7 +551,7 @@ def run_campaign(plan: Plan, out, executor=None, *, threads=2, resume=False, win
                           f"{out / 'chunks'}; `twsbgen robustness --resume {out}` completes the "
                           "campaign") from None
     except BackendLost as exc:
-        raise BackendLost(f"{exc} for {lost_after():g} s; {len(done)} of {plan.n_chunks} chunks are "
+        raise BackendLost(f"{exc}; {len(done)} of {plan.n_chunks} chunks are "
                           f"saved in {out / 'chunks'}; `twsbgen robustness --resume {out}` "
                           "completes the campaign") from None
     except BaseException:
