@@ -91,19 +91,16 @@ class QemuFirmware:
         self.pwm_top = recipe.pwm_top
         self.pwm_difference = 0 if recipe.pwm_top else None
         elf = str((folder / recipe.elf).resolve())
+        # a file, not a pipe: an emulator that writes more than a pipe holds would block
+        self.errors = open(self.work / "emulator.err", "w+")
         self.process = subprocess.Popen(recipe.command(folder.resolve(), elf),
                                         cwd=self.work, stdout=subprocess.DEVNULL,
-                                        stderr=self._errors(), text=True)
+                                        stderr=self.errors, text=True)
         # The firmware opens pil_in, then pil_out: open them in the same order.
         self.sensors = open(self.work / "pil_in", "w")
         self.results = open(self.work / "pil_out", "r")
         self.board_status = int(self._line().split()[1])
         self.end = None
-
-    def _errors(self):
-        # a file, not a pipe: an emulator that writes more than a pipe holds would block
-        self.errors = open(self.work / "emulator.err", "w+")
-        return self.errors
 
     def _error_tail(self):
         """The emulator's last 500 characters of stderr."""
