@@ -165,17 +165,17 @@ def _schur_stable(p):
     return ok
 
 
-def _gain_edges(A0, closed_poles):
+def _gain_edges(A0, closed_poles, shared=False):
     """(k_min, k_max) (S,) of the stable interval of k in A0 - k B C around k = 1 (k = 1
     assumed stable; the caller masks the rest): a geometric scan to GAIN_LIMIT and to 1e-4 (24
     steps each), then three rounds that split the bracketing step in 8 (a relative precision of
     about 1e-3). The characteristic polynomial of A0 - k B C is a + k (c - a), a and c those of
     A0 and A0 - B C (C's rank is 1), so each gain is a Schur-Cohn test of a polynomial, not an
-    eigenvalue problem."""
+    eigenvalue problem. ``shared``: every loop has the one plant A0[0] (tune's generations):
+    its polynomial is computed once, the same bits."""
     S = len(closed_poles)
-    # a plant shared by every loop (tune's generations): its polynomial once, the same bits
-    a = (np.broadcast_to(_poly(np.linalg.eigvals(A0[0])), (S, A0.shape[-1] + 1))
-         if S and _shared(A0) else _poly(np.linalg.eigvals(A0)))
+    a = (np.broadcast_to(_poly(np.linalg.eigvals(A0[0])), (S, A0.shape[-1] + 1)) if shared
+         else _poly(np.linalg.eigvals(A0)))
     d = _poly(closed_poles) - a
 
     def stable(k, rows=slice(None)):    # k (loops, P) -> (loops, P): stable at each gain
@@ -233,13 +233,14 @@ def loop_figures(A0, B, C, period: float) -> dict:
     with np.errstate(divide="ignore", invalid="ignore"):
         tau = np.where(stable, -1 / s.real, math.inf)
         damping = np.where(np.abs(s) > 0, -s.real / np.abs(s), 1.0)
-    k_min, k_max = _gain_edges(A0, z)
+    one_plant = S > 0 and _shared(A0)
+    k_min, k_max = _gain_edges(A0, z, one_plant)
     k_min, k_max = np.where(stable, k_min, np.nan), np.where(stable, k_max, np.nan)
 
     # frequency response on a grid up to the Nyquist frequency; (zI - A0)^-1 B once when A0 is shared
     omega = _frequencies(period)
     shared = np.asarray(A0[0] if S else A0).copy()
-    if S > 0 and _shared(A0) and np.all(B == B[0]):
+    if one_plant and np.all(B == B[0]):
         # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
         G = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n, period)
         L = np.einsum("sij,wjk->sw", C, G)
