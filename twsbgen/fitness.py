@@ -11,8 +11,8 @@ import numpy as np
 
 from .errors import TwsbError
 
-__all__ = ["CASE_CHOICES", "FALL_PENALTY_PER_SAMPLE", "fall_penalty", "penalised_objective",
-           "CaseEvaluator", "reference_scales"]
+__all__ = ["CASE_CHOICES", "FALL_PENALTY_PER_SAMPLE", "fall_penalty", "fall_fractions",
+           "penalised_objective", "CaseEvaluator", "reference_scales"]
 
 # tune's --case choices and the scenario cases each runs
 CASE_CHOICES = {"1": ("1",), "2": ("2",), "both": ("1", "2")}
@@ -28,6 +28,12 @@ def fall_penalty(samples):
     31.6 m (squared) or a mean error of 1000 m (absolute).
     """
     return FALL_PENALTY_PER_SAMPLE * samples
+
+
+def fall_fractions(fall_time, duration):
+    """:func:`penalised_objective`'s fall fractions: each run's fall time (s) over the run's
+    ``duration`` (s); 1 for a run that did not fall (NaN), where the fraction is not read."""
+    return np.nan_to_num(fall_time, nan=duration) / duration
 
 
 def penalised_objective(objectives, fallen, fall_fraction, samples):
@@ -99,7 +105,7 @@ class CaseEvaluator:
             J.append(out["objective"] if squared else
                      [objective(r, self.kind, self.closed_loop.pitch_trim) for r in out["results"]])
             fallen.append(out["fallen"] > 0.5)
-            fraction.append(np.nan_to_num(out["fall_time"], nan=scenario.duration) / scenario.duration)
+            fraction.append(fall_fractions(out["fall_time"], scenario.duration))
             verdict.append(out["verdict"])
             outs.append(out)
         return np.array(J), np.array(fallen), np.array(fraction), np.array(verdict), outs
@@ -129,7 +135,7 @@ class CaseEvaluator:
             outs = [runs() for runs in pending]
             return self._assess(
                 np.array([o["objective"] for o in outs]), np.array([o["fallen"] > 0.5 for o in outs]),
-                np.array([np.nan_to_num(o["fall_time"], nan=s.duration) / s.duration
+                np.array([fall_fractions(o["fall_time"], s.duration)
                           for o, s in zip(outs, self.scenarios)]),
                 np.array([o["fell"] | o["limit_cycle"] for o in outs]))
         return finish

@@ -39,7 +39,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     torque limit holds), not a veto.
     """
     from ..scenarios import load_scenario
-    from ..fitness import penalised_objective
+    from ..fitness import fall_fractions, penalised_objective
 
     campaign = load_campaign(campaign_path, model.spec)
     if campaign.scenario_files:
@@ -92,11 +92,10 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
             for pos, k, c, batcher, runs in pending:
                 m = len(pos)
                 res = batcher.metrics(runs(), objective, objective_only=True)
-                duration = scenarios[c].duration
                 J[k][:, pos] = res["objective"].reshape(B, m)
                 fallen[k][:, pos] = (res["fallen"] > 0.5).reshape(B, m)
-                fraction[k][:, pos] = (np.nan_to_num(res["fall_time"], nan=duration)
-                                       / duration).reshape(B, m)
+                fraction[k][:, pos] = fall_fractions(res["fall_time"],
+                                                     scenarios[c].duration).reshape(B, m)
             J /= np.asarray(robust_objective.scales, float).reshape(nc, 1, 1)
             per_robot = penalised_objective(J.reshape(nc, -1), fallen.reshape(nc, -1),
                                             fraction.reshape(nc, -1), total_steps)
