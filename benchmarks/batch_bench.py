@@ -66,8 +66,8 @@ class Interleaved(T.CaseEvaluator):
     def start(self, cp_sets):      # what tune's Scorer calls
         finish = super().start(cp_sets)
 
-        def compared():
-            J, bad = finish()
+        def compared(needed=None):
+            J, bad = finish(needed)
             self.compare(np.atleast_2d(cp_sets))
             return J, bad
         return compared

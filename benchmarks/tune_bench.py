@@ -64,8 +64,8 @@ class LoggingEvaluator(T.CaseEvaluator):
     def start(self, cp_sets):      # what tune's Scorer calls (the runs go on while it ranks)
         finish = super().start(cp_sets)
 
-        def logged():
-            J, bad = finish()
+        def logged(needed=None):
+            J, bad = finish(needed)
             self.log.append((np.array(cp_sets), np.array(J)))
             if self.c_loops is not None:
                 t0 = time.perf_counter()

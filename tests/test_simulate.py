@@ -494,3 +494,11 @@ def test_the_ranking_figures_are_the_full_metrics_bits_on_every_kind_of_run():
     part = oscillations(t, pitch[rows], quiet[rows], 1e-3, first_sample(t, quiet))
     for a, b in zip(whole, part):
         assert np.array_equal(a[rows], b, equal_nan=True)
+    # the runs whose verdict is read (tune: the sets that keep their margins): theirs are the
+    # same, the others' limit_cycle False, and the rest of the figures unchanged
+    read = np.array([True, False, True, True, False, False, False, False, True])
+    some = ranking_metrics(t, x, x_ref, pitch, 0.25, quiet, 1e-3, cycles=read)
+    assert np.array_equal(some["limit_cycle"], lean["limit_cycle"] & read)
+    assert some["limit_cycle"][[0, 8]].all() and lean["limit_cycle"][6] and not some["limit_cycle"][6]
+    for key in ("objective", "fallen", "fall_time", "fell"):
+        assert np.array_equal(some[key], lean[key], equal_nan=True), key

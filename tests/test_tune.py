@@ -82,6 +82,26 @@ def test_sets_met_again_take_their_fitness_from_the_memo(paper_model, anpd):
     assert memo.best_objective == plain.best_objective and memo.evaluations == plain.evaluations
 
 
+def test_a_sets_verdict_is_tested_only_where_the_ranking_reads_it(paper_model, anpd):
+    """CaseEvaluator.start's function given ``needed`` (the Scorer's sets that keep their
+    margins): the same J, and the same bad for the needed sets; False for the others, whose
+    limit-cycle test is skipped."""
+    loop = ClosedLoop(paper_model, anpd, compile=True)
+    evaluator = T.CaseEvaluator(loop, ("1", "2"), pulse="gravity_23deg")
+    base = loop.control_parameters()
+    cp_sets = np.tile(base, (12, 1))
+    names = loop.control_names
+    rng = np.random.default_rng(4)
+    for g, (lo, hi) in T.TABLE1_BOUNDS.items():
+        cp_sets[1:, names.index(g)] = rng.uniform(lo, hi, 11)
+    J, bad = evaluator.assess(cp_sets)
+    assert 0 < bad.sum() < len(bad)
+    needed = np.arange(12) % 3 != 1
+    J_some, bad_some = evaluator.start(cp_sets)(needed)
+    assert J_some.tobytes() == J.tobytes()
+    assert np.array_equal(bad_some, bad & needed) and (bad & ~needed).any()
+
+
 def test_reported_objectives_match_single_runs(paper_model, anpd, small_run):
     """The GA's J (batched, compiled) is the J of ordinary single runs of the same gains."""
     J0, fell0 = objective_of(paper_model, anpd)

@@ -120,9 +120,12 @@ class CaseEvaluator:
         (ClosedLoop.start_batch), and the function returned takes each case's figures as its
         runs end (the next case's go on meanwhile) and returns (J, bad). Only the figures the
         ranking reads are computed (ClosedLoop.start_batch's ``ranking``; :meth:`per_case`'s
-        verdicts, the same bits)."""
+        verdicts, the same bits). The function takes ``needed`` (B,) bool, the sets whose bad
+        the caller reads (None: all): a set's limit-cycle test runs only where it is needed and
+        no earlier case has found it bad; bad is False for the others (the Scorer ranks a set
+        that misses its margins by them, whatever its runs' verdicts)."""
         if self.kind != "squared":      # the absolute objective is of the trajectories
-            def whole():
+            def whole(needed=None):
                 J, fallen, fraction, verdict, _ = self.per_case(np.atleast_2d(cp_sets))
                 return self._assess(J, fallen, fraction,
                                     (verdict == "limit_cycle") | (verdict == "fell"))
@@ -131,8 +134,12 @@ class CaseEvaluator:
                                                 threads=self.threads, ranking=True)
                    for scenario in self.scenarios]
 
-        def finish():
-            outs = [runs() for runs in pending]
+        def finish(needed=None):
+            outs = []
+            tested = True if needed is None else np.array(needed, bool)
+            for runs in pending:
+                outs.append(runs(cycles=tested))
+                tested = tested & ~(outs[-1]["fell"] | outs[-1]["limit_cycle"])
             return self._assess(
                 np.array([o["objective"] for o in outs]), np.array([o["fallen"] > 0.5 for o in outs]),
                 np.array([fall_fractions(o["fall_time"], s.duration)

@@ -365,8 +365,13 @@ class Scorer:
                    if self.requirement is not None else None)
         radius = (figures["radius"] if figures is not None
                   else self.stability.radius(cp_sets, self.space.names))
+        unstable = radius >= 1.0 - STABILITY_TOLERANCE
+        margins = self.requirement.deficit(figures) if figures is not None else None
         t1 = time.perf_counter()
-        values, bad = (runs() if runs is not None else self.evaluator.assess(cp_sets)
+        # a set's runs' verdicts (bad) rank it only where its loop is stable with its margins:
+        # the evaluator skips the limit-cycle test of the others
+        values, bad = (runs(~unstable & (margins <= 0) if margins is not None else None)
+                       if runs is not None else self.evaluator.assess(cp_sets)
                        if hasattr(self.evaluator, "assess") else (self.evaluator(cp_sets), False))
         values = np.asarray(values, dtype=float).reshape(-1)
         self.timing["simulation"] += started - t0 + time.perf_counter() - t1
@@ -374,10 +379,9 @@ class Scorer:
             raise TwsbError(f"the evaluator returned {values.shape[0]} objectives for {len(todo)} "
                             "gain sets")
         values = np.where(np.isfinite(values), values, np.inf)
-        unstable = radius >= 1.0 - STABILITY_TOLERANCE
         bad = np.broadcast_to(np.asarray(bad, bool), values.shape)
         t0 = time.perf_counter()    # the goal runs are simulation time too
-        deficit = (self.requirement.deficit(figures) if figures is not None and self.requirement
+        deficit = (margins if margins is not None
                    else self.goals.deficit(cp_sets) if self.goals else np.zeros(len(todo)))
         self.timing["simulation"] += (time.perf_counter() - t0) * (self.goals is not None)
         fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)

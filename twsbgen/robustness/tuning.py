@@ -67,7 +67,8 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
     def start(cp_sets):
         """The objective's runs begun (every delay group and case on the kernel's helper
         threads, Batcher.start): a function that takes their figures as they end and returns
-        (J (B,), False), as the GA's Scorer reads an evaluator's start."""
+        (J (B,), False), as the GA's Scorer reads an evaluator's start (``needed``, the sets
+        whose verdicts the Scorer reads, is moot: there are none)."""
         cp_sets = np.atleast_2d(np.asarray(cp_sets, float))
         if cp_sets.ndim != 2 or cp_sets.shape[1] != len(names):
             raise TwsbError(f"cp_sets must have {len(names)} columns ({', '.join(names)})")
@@ -85,7 +86,7 @@ def robust_evaluator(model, controller, campaign_path, *, samples, seed, cases=N
                 batcher = cache.batcher(*g, scenarios[c])
                 pending.append((pos, k, c, batcher, batcher.start(cp_rows, p_rows, noise_rows, xi)))
 
-        def finish():
+        def finish(needed=None):
             J = np.zeros((nc, B, samples))
             fallen = np.zeros((nc, B, samples), bool)
             fraction = np.zeros((nc, B, samples))

@@ -560,7 +560,8 @@ class ClosedLoop:
         """:meth:`batch` begun (:meth:`start_batch_call`): a function that waits for the runs
         and returns batch's dict. The calling thread may do other work between the two.
         ``ranking``: the dict holds only what tune ranks a run by (:func:`ranking_metrics`:
-        objective, fallen, fall_time, and the verdict as the booleans fell and limit_cycle)."""
+        objective, fallen, fall_time, and the verdict as the booleans fell and limit_cycle), and
+        the function takes ranking_metrics' ``cycles``: the runs whose limit-cycle test is run."""
         t, ref, xi, noise = self.inputs(scenario)
         cp_sets = np.atleast_2d(self.control_parameters() if cp_sets is None else cp_sets)
         p_sets = np.atleast_2d(self.p0 if p_sets is None else p_sets)
@@ -580,14 +581,15 @@ class ClosedLoop:
         runs = self.start_batch_call(steps, count, threads, (self.initial_carry(scenario), ref,
                                                              xi_in, noise_in, cp_sets.T, p_sets.T),
                                      kernel, eager)
-        return lambda: self._batch_out(runs(), scenario, t, ref, xis, count, trajectories, signals,
-                                       ranking)
+        return lambda cycles=True: self._batch_out(runs(), scenario, t, ref, xis, count,
+                                                   trajectories, signals, ranking, cycles)
 
-    def _batch_out(self, Y, scenario, t, ref, xis, count, trajectories, signals, ranking=False):
+    def _batch_out(self, Y, scenario, t, ref, xis, count, trajectories, signals, ranking=False,
+                   cycles=True):
         steps = len(t)
         floor = limit_cycle_floor(scenario)
         slot = self._recorded(scenario)
-        out = self.runs_metrics(t, ref, xis, Y, floor, slot, ranking=ranking)
+        out = self.runs_metrics(t, ref, xis, Y, floor, slot, ranking=ranking, cycles=cycles)
         if trajectories:
             out["results"] = [self.result(t, ref, xis[i], Y[:, i * steps:(i + 1) * steps], floor, slot)
                               for i in range(count)]
@@ -602,7 +604,7 @@ class ClosedLoop:
         :meth:`batch_call` returns them; xis: each run's disturbance input), computed over the
         runs at once (:func:`batch_metrics`, no Result objects), plus 'objective' of ``kind``;
         with ``ranking``, only :func:`ranking_metrics`' (the squared objective; its limit-cycle
-        test unless ``cycles`` is False)."""
+        test on the runs ``cycles`` names: True all, False none, or a (B,) bool mask)."""
         c = self.controller
         B, N = len(xis), len(t)
         Yr = np.asarray(Y).reshape(6, B, N)
@@ -620,9 +622,10 @@ class ClosedLoop:
         for r in range(0, max(B, 1), self.RUNS_BLOCK):
             rows = slice(r, r + self.RUNS_BLOCK)
             if ranking:
+                tested = cycles if np.ndim(cycles) == 0 else np.asarray(cycles, bool)[rows]
                 parts.append(ranking_metrics(t, Yr[0, rows], ref[0], Yr[1, rows], c.fall_limit,
                                              quiet[rows], floor, self.ground, self.pitch_trim,
-                                             cycles))
+                                             tested))
                 continue
             part, (position, angle) = metrics_and_squares(t, Yr[0, rows], ref[0], Yr[1, rows],
                                                           Yr[3, rows], Yr[4, rows], c.period,

@@ -145,9 +145,11 @@ def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=ma
     errors, of the upright part of a run that fell), 'fallen' (0.0 / 1.0), 'fall_time' (s, NaN
     without a fall), 'fell' (the verdict "fell": a fall or a pitch that is not finite) and
     'limit_cycle' (the verdict "limit_cycle"). The limit-cycle test runs on the runs that did not
-    fall, its pitch channel on those whose position did not cycle: the verdict is the same.
-    ``cycles`` False: no limit-cycle test ('limit_cycle' all False), for an objective that reads
-    none (tune --robust's)."""
+    fall: the verdict is the same.
+    ``cycles``: the runs whose limit-cycle verdict is read, (B,) bool, True for all; the others'
+    'limit_cycle' is False (False: none, for an objective that reads none, tune --robust's; tune
+    reads a set's verdicts only where its margins pass). A run's verdict is its own: the same
+    bits whichever others are tested."""
     x, pitch = (np.atleast_2d(np.asarray(a, float)) for a in (x, pitch))
     x_ref = np.broadcast_to(np.asarray(x_ref, float), x.shape)
     B = len(x)
@@ -158,12 +160,13 @@ def ranking_metrics(t, x, x_ref, pitch, fall_limit, quiet_from, floor, ground=ma
     fallen = over.any(axis=1)
     fell = fallen | ~np.all(np.isfinite(pitch), axis=1)
     cycle = np.zeros(B, bool)
-    first = first_sample(t, quiet)
-    rows = np.flatnonzero(~fell) if cycles else np.zeros(0, int)
-    for signal, least in ((e_pos, LIMIT_CYCLE_FLOOR_POSITION), (pitch, floor)):
-        if rows.size:
-            cycle[rows] = oscillations(t, signal[rows], quiet[rows], least, first)[0]
-            rows = rows[~cycle[rows]]
+    rows = np.flatnonzero(~fell & np.broadcast_to(np.asarray(cycles, bool), (B,)))
+    if rows.size:       # both channels in one call: each row's test is its own
+        R = rows.size
+        found = oscillations(t, np.vstack([e_pos[rows], pitch[rows]]), np.tile(quiet[rows], 2),
+                             np.repeat([LIMIT_CYCLE_FLOOR_POSITION, floor], R),
+                             first_sample(t, quiet))[0]
+        cycle[rows] = found[:R] | found[R:]
     e_angle = pitch - trim if trim else pitch
     if fallen.any():
         upright = ~np.logical_or.accumulate(over, axis=1)
