@@ -190,6 +190,44 @@ def test_a_torque_robot_has_no_compensation_at_upright(paper_model):
                           np.zeros(4))
 
 
+def test_loops_on_one_plant_get_the_bits_of_loops_on_several(paper_model):
+    """loop_figures takes a faster path when every loop has the one plant (tune's
+    generations: the response kept, its gain edges of both directions in one array): the same
+    bits as the general path, that of loops on different plants."""
+    from twsbgen.analysis.requirement import loop_figures
+    from twsbgen.spec import load_controller
+    lin, fb = _linear(EXAMPLES / "paper_sim.toml", load_controller(EXAMPLES / "anpd_gains.toml"))
+    rng = np.random.default_rng(7)
+    K = fb.K.reshape(1, 1, 4) * rng.uniform(0.3, 3.0, (9, 1, 4))      # stable and unstable
+    other = lin.Ard * (1 + 1e-3 * rng.normal(size=lin.Ard.shape))
+    plants = np.stack([lin.Ard if i % 3 else other for i in range(9)])
+    mixed = loop_figures(plants, lin.Brd, -K, lin.period)
+    one = [i for i in range(9) if i % 3]
+    alone = loop_figures(lin.Ard, lin.Brd, -K[one], lin.period)
+    assert 0 < alone["stable"].sum() < len(one)
+    for key, values in alone.items():
+        assert values.tobytes() == mixed[key][one].tobytes(), key
+
+
+def test_a_law_jacobian_is_made_once_per_model_and_controller():
+    """tune's margins and its LQR seed share one LawJacobian (LawJacobian.of), kept while its
+    model lives and no longer."""
+    import gc
+
+    from twsbgen.analysis.feedback import _JACOBIANS, LawJacobian
+    from twsbgen.model import derive
+    from twsbgen.spec import load_controller, load_robot
+    model = derive(load_robot(EXAMPLES / "paper_sim.toml"))
+    c = load_controller(EXAMPLES / "anpd_gains.toml")
+    jac = LawJacobian.of(model, c)
+    assert LawJacobian.of(model, c.replace(law="anpd")) is jac
+    assert LawJacobian.of(model, c.replace(law="pd")) is not jac
+    key = id(model)
+    del model, jac
+    gc.collect()
+    assert key not in _JACOBIANS
+
+
 def test_loop_figures_of_an_unstable_loop_say_so():
     A = np.array([[1.1]])
     f = figures_row(loop_figures(A, np.array([[1.0]]), np.zeros((1, 1, 1)), 0.01))

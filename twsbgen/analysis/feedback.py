@@ -11,6 +11,7 @@ helpers examples/design_gains.py uses (:func:`cascade_gains_from_lqr`,
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,7 @@ def compensation_gains(model: Model, controller):
     if not laws.get(controller.law).compensation:
         return np.zeros(4)
     lin = linear_model(model, controller.period, NumericModel(model))
-    jac = LawJacobian(model, controller)
+    jac = LawJacobian.of(model, controller)
     return linear_feedback(lin, jac, jac.cp(kp1=0.0, kd1=0.0, kp2=0.0, kd2=0.0)).K.ravel()
 
 
@@ -93,6 +94,9 @@ def cascade_form(k):
     return {"kp1": k[0] / k[2], "kd1": k[1] / k[2], "kp2": k[2], "kd2": k[3]}
 
 
+_JACOBIANS = {}     # id(model) -> {controller: LawJacobian}, while the model lives: LawJacobian.of
+
+
 class LawJacobian:
     """d(torques)/d(measurement), split at the pitch reference, of a ControlLaw at upright.
 
@@ -108,6 +112,19 @@ class LawJacobian:
     Unit scales and output_scale are inside the law, so the linear form respects them. The
     Piecewise terms of ANPD select their band branch at zero error.
     """
+
+    @classmethod
+    def of(cls, model: Model, controller) -> "LawJacobian":
+        """The LawJacobian of ``model`` and ``controller``, made once per pair while the model
+        lives (tune's margins and its LQR seed ask for the same law; building it takes SymPy
+        some 0.1 s, and its mapped calls are kept inside it)."""
+        kept = _JACOBIANS.get(id(model))
+        if kept is None:        # (a Model is no dict key: its fields are SymPy matrices)
+            kept = _JACOBIANS[id(model)] = {}
+            weakref.finalize(model, _JACOBIANS.pop, id(model), None)
+        if controller not in kept:
+            kept[controller] = cls(model, controller)
+        return kept[controller]
 
     def __init__(self, model: Model, controller):
         import casadi as ca
@@ -213,7 +230,7 @@ def linear_feedback(lin: Linearisation, jac: LawJacobian, cp=None, name="") -> L
     """The linear form of the law behind ``jac`` with control parameters ``cp`` (see LinearFeedback)."""
     tau0, _, inner, inner_ref, outer = jac.at_upright(cp)
     K_full, k_x, K = _upright_gains(lin, jac, tau0, inner, inner_ref, outer)
-    Cm, Tpinv = measurement_map(lin), np.linalg.pinv(lin.T)
+    Cm, Tpinv = measurement_map(lin), lin.T_pinv
     total = np.ones((1, K_full.shape[0]))
     outer_z = outer @ Cm @ Tpinv
     inner_z = total @ inner @ Cm @ Tpinv
@@ -259,7 +276,7 @@ def _upright_gains(lin: Linearisation, jac: LawJacobian, tau0, inner, inner_ref,
                         "trim is not an equilibrium of the closed loop")
     K_full = (inner + inner_ref @ outer) @ measurement_map(lin)
     k_x = np.ones((1, K_full.shape[-2])) @ K_full
-    return K_full, k_x, k_x @ np.linalg.pinv(lin.T)
+    return K_full, k_x, k_x @ lin.T_pinv
 
 
 def closed_loop_matrices(lin: Linearisation, fb: LinearFeedback):

@@ -124,6 +124,11 @@ class Linearisation:
     numeric: NumericModel | None = field(default=None, repr=False)   # for the check below
 
     @cached_property
+    def T_pinv(self) -> np.ndarray:
+        """pinv(T): z back to x (kept: tune's figures ask for it every generation)."""
+        return np.linalg.pinv(self.T)
+
+    @cached_property
     def _finite_differences(self):
         return finite_difference_linearisation(self.numeric or NumericModel(self.model))
 

@@ -165,6 +165,12 @@ def _schur_stable(p):
     return ok
 
 
+# the gain edges' scans: up to GAIN_LIMIT and down to 1e-4, 24 geometric steps each
+_GAIN_GRIDS = np.stack([np.geomspace(1.0, far, 25) for far in (GAIN_LIMIT, 1e-4)])
+_GAIN_GRIDS.flags.writeable = False
+_FRACTIONS = np.linspace(0, 1, 9)[1:-1]     # each round splits the bracketing step in 8
+
+
 def _gain_edges(A0, closed_poles, shared=False):
     """(k_min, k_max) (S,) of the stable interval of k in A0 - k B C around k = 1 (k = 1
     assumed stable; the caller masks the rest): a geometric scan to GAIN_LIMIT and to 1e-4 (24
@@ -172,39 +178,39 @@ def _gain_edges(A0, closed_poles, shared=False):
     about 1e-3). The characteristic polynomial of A0 - k B C is a + k (c - a), a and c those of
     A0 and A0 - B C (C's rank is 1), so each gain is a Schur-Cohn test of a polynomial, not an
     eigenvalue problem. ``shared``: every loop has the one plant A0[0] (tune's generations):
-    its polynomial is computed once, the same bits."""
+    its polynomial is computed once, the same bits. Both directions are tested in one array
+    at each step (every test is elementwise: the bits of one direction at a time)."""
     S = len(closed_poles)
     a = (np.broadcast_to(_poly(np.linalg.eigvals(A0[0])), (S, A0.shape[-1] + 1)) if shared
          else _poly(np.linalg.eigvals(A0)))
     d = _poly(closed_poles) - a
+    grids, nevers = _GAIN_GRIDS, (math.inf, 0.0)
 
-    def stable(k, rows=slice(None)):    # k (loops, P) -> (loops, P): stable at each gain
+    def stable(k, rows):      # k (len(rows), P) -> (len(rows), P): stable at each gain
         return _schur_stable(a[rows][:, None] + k[..., None] * d[rows][:, None])
 
-    out = []
-    for far, never in ((GAIN_LIMIT, math.inf), (1e-4, 0.0)):
-        grid = np.geomspace(1.0, far, 25)
-        ok = stable(np.broadcast_to(grid, (S, 25)))
-        ok[:, 0] = True
-        first_bad = np.argmax(~ok, axis=1)            # 0 where every gain is stable
-        bounded = ~ok.all(axis=1)
-        edge = np.full(S, never)
-        if bounded.any():
-            rows = np.nonzero(bounded)[0]
-            inside, outside = grid[first_bad[rows] - 1], grid[first_bad[rows]]
-            fractions = np.linspace(0, 1, 9)[1:-1]
-            for _ in range(3):
-                points = inside[:, None] * (outside / inside)[:, None] ** fractions
-                inner = stable(points, rows)
-                count = np.argmin(np.column_stack([inner, np.zeros(len(rows), bool)]), axis=1)
-                at = np.arange(len(rows))
-                lo = np.where(count > 0, points[at, np.maximum(count - 1, 0)], inside)
-                hi = np.where(count < len(fractions),
-                              points[at, np.minimum(count, len(fractions) - 1)], outside)
-                inside, outside = lo, hi
-            edge[rows] = inside
-        out.append(edge)
-    return out[1], out[0]
+    # rows 0..S-1 scan up (to GAIN_LIMIT), S..2S-1 down (to 1e-4)
+    loops = np.r_[np.arange(S), np.arange(S)]
+    ok = stable(np.repeat(grids, S, axis=0), loops)
+    ok[:, 0] = True
+    first_bad = np.argmax(~ok, axis=1)            # 0 where every gain is stable
+    edge = np.repeat(np.array(nevers), S)
+    bracketed = np.nonzero(~ok.all(axis=1))[0]
+    if bracketed.size:
+        grid = grids[bracketed // max(S, 1)]
+        at = np.arange(len(bracketed))
+        inside, outside = grid[at, first_bad[bracketed] - 1], grid[at, first_bad[bracketed]]
+        fractions = _FRACTIONS
+        for _ in range(3):
+            points = inside[:, None] * (outside / inside)[:, None] ** fractions
+            inner = stable(points, loops[bracketed])
+            count = np.argmin(np.column_stack([inner, np.zeros(len(bracketed), bool)]), axis=1)
+            lo = np.where(count > 0, points[at, np.maximum(count - 1, 0)], inside)
+            hi = np.where(count < len(fractions),
+                          points[at, np.minimum(count, len(fractions) - 1)], outside)
+            inside, outside = lo, hi
+        edge[bracketed] = inside
+    return edge[S:], edge[:S]
 
 
 def _shared(A0):
@@ -241,24 +247,22 @@ def loop_figures(A0, B, C, period: float) -> dict:
     omega = _frequencies(period)
     shared = np.asarray(A0[0] if S else A0).copy()
     if one_plant and np.all(B == B[0]):
-        # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation
-        G = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n, period)
-        L = np.einsum("sij,wjk->sw", C, G)
+        # (zI - A0)^-1 B of the one plant: kept, tune asks for it every generation; L = C G
+        # summed term by term in the real and imaginary planes (einsum's sum, its bits, faster)
+        G_re, G_im = _shared_response(shared.tobytes(), np.ascontiguousarray(B[0]).tobytes(), n,
+                                      period)
+        L = np.empty((S, len(omega)), complex)
+        for plane, G in ((L.real, G_re), (L.imag, G_im)):
+            total = C[:, 0, 0, None] * G[0]
+            for j in range(1, n):
+                total = total + C[:, 0, j, None] * G[j]
+            plane[...] = total
     else:
         zs = np.exp(1j * omega * period)
         G = np.linalg.solve(zs[None, :, None, None] * np.eye(n) - A0[:, None],
                             B[:, None].astype(complex))
         L = np.einsum("sij,swjk->sw", C, G)
-    mag = np.log(np.maximum(np.abs(L), 1e-300))
-    phase_deg = np.full(S, math.inf)
-    delay = np.full(S, math.inf)
-    for si, wi in zip(*np.nonzero(np.sign(mag[:, :-1]) * np.sign(mag[:, 1:]) < 0)):
-        f = mag[si, wi] / (mag[si, wi] - mag[si, wi + 1])   # |L| = 1 between the grid points
-        w = omega[wi] * (omega[wi + 1] / omega[wi]) ** f
-        value = L[si, wi] + f * (L[si, wi + 1] - L[si, wi])
-        lag = (math.degrees(np.angle(value)) + 180) % 360
-        phase_deg[si] = min(phase_deg[si], lag, 360 - lag)
-        delay[si] = min(delay[si], math.radians(lag) / (w * period))
+    phase_deg, delay = _crossings(L, omega, period)
     # one extra period of delay, exactly: the command computed from x_k reaches the plant at k + 1
     aug = np.zeros((S, n + 1, n + 1))
     aug[:, :n, :n], aug[:, :n, n:], aug[:, n:, :n] = A0, B, -C
@@ -269,18 +273,50 @@ def loop_figures(A0, B, C, period: float) -> dict:
             "frequency_hz": np.abs(s.imag) / (2 * math.pi)}
 
 
+@functools.lru_cache(maxsize=8)
 def _frequencies(period):
-    """The GRID frequencies (rad/s) of the margins: 1e-3 rad/s to just below Nyquist."""
-    return np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID)
+    """The GRID frequencies (rad/s) of the margins: 1e-3 rad/s to just below Nyquist (kept:
+    read-only, tune asks for them every generation)."""
+    omega = np.geomspace(1e-3, math.pi / period * (1 - 1e-9), GRID)
+    omega.flags.writeable = False
+    return omega
+
+
+def _crossings(L, omega, period):
+    """(phase_deg, delay_periods) (S,) of S loops' responses L (S x len(omega)): at each gain
+    crossover |L| = 1 between two grid points (log|L| interpolated linearly in log frequency,
+    L linearly), the phase lag or lead to -1 and that lag over w T; the smallest of each over
+    a loop's crossovers (inf without one). Elementwise in numpy with the grid's frequency
+    factor through libm's pow, one crossing at a time's bits."""
+    S = len(L)
+    mag = np.log(np.maximum(np.abs(L), 1e-300))
+    phase_deg = np.full(S, math.inf)
+    delay = np.full(S, math.inf)
+    si, wi = np.nonzero(np.sign(mag[:, :-1]) * np.sign(mag[:, 1:]) < 0)
+    if si.size == 0:
+        return phase_deg, delay
+    m0, m1 = mag[si, wi], mag[si, wi + 1]
+    f = m0 / (m0 - m1)
+    w = omega[wi] * np.array([math.pow(r, e) for r, e in zip(
+        (omega[wi + 1] / omega[wi]).tolist(), f.tolist())])
+    L0, L1 = L[si, wi], L[si, wi + 1]
+    re = L0.real + f * (L1.real - L0.real)
+    im = L0.imag + f * (L1.imag - L0.imag)
+    lag = (np.arctan2(im, re) * (180.0 / math.pi) + 180) % 360
+    np.minimum.at(phase_deg, si, np.minimum(lag, 360 - lag))
+    np.minimum.at(delay, si, lag * (math.pi / 180.0) / (w * period))
+    return phase_deg, delay
 
 
 @functools.lru_cache(maxsize=8)
 def _shared_response(A0, B, n, period):
-    """(zI - A0)^-1 B (GRID x n x 1) on the frequency grid, A0 and B as bytes (a cache key)."""
+    """(zI - A0)^-1 B on the frequency grid, A0 and B as bytes (a cache key): its real and
+    imaginary parts, each n x GRID."""
     A0 = np.frombuffer(A0).reshape(n, n)
     B = np.frombuffer(B).reshape(n, 1)
     zs = np.exp(1j * _frequencies(period) * period)
-    return np.linalg.solve(zs[:, None, None] * np.eye(n) - A0, np.broadcast_to(B, (GRID, n, 1)))
+    G = np.linalg.solve(zs[:, None, None] * np.eye(n) - A0, np.broadcast_to(B, (GRID, n, 1)))
+    return np.ascontiguousarray(G[:, :, 0].real.T), np.ascontiguousarray(G[:, :, 0].imag.T)
 
 
 def plant_input_figures(lin, K, period=None) -> dict:

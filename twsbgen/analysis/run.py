@@ -380,7 +380,7 @@ class BandStability:
         self.loop = own_loop(controller.law)
         # a law without a linear form (NPD, PID) has no radius: NaN, ranked by its runs alone
         self.jac = (None if self.loop is None
-                    else LawJacobian(model, controller.replace(law=loop_law(self.loop))))
+                    else LawJacobian.of(model, controller.replace(law=loop_law(self.loop))))
 
     def radius(self, gain_sets, names=None):
         """Spectral radius (B,) of the sampled loop for each gain set (dict, or cp row with
