@@ -181,8 +181,9 @@ def _gain_edges(A0, closed_poles, shared=False):
     its polynomial is computed once, the same bits. Both directions are tested in one array
     at each step (every test is elementwise: the bits of one direction at a time)."""
     S = len(closed_poles)
-    a = (np.broadcast_to(_poly(np.linalg.eigvals(A0[0])), (S, A0.shape[-1] + 1)) if shared
-         else _poly(np.linalg.eigvals(A0)))
+    n = A0.shape[-1]
+    a = (np.broadcast_to(_plant_polynomial(np.ascontiguousarray(A0[0]).tobytes(), n), (S, n + 1))
+         if shared else _poly(np.linalg.eigvals(A0)))
     d = _poly(closed_poles) - a
     grids, nevers = _GAIN_GRIDS, (math.inf, 0.0)
 
@@ -211,6 +212,15 @@ def _gain_edges(A0, closed_poles, shared=False):
             inside, outside = lo, hi
         edge[bracketed] = inside
     return edge[S:], edge[:S]
+
+
+@functools.lru_cache(maxsize=8)
+def _plant_polynomial(A0, n):
+    """_poly of the eigenvalues of the plant A0 (n x n, as bytes: a cache key), kept: tune's
+    generations share one plant. Read-only."""
+    a = _poly(np.linalg.eigvals(np.frombuffer(A0).reshape(n, n)))
+    a.flags.writeable = False
+    return a
 
 
 def _shared(A0):
@@ -289,13 +299,18 @@ def _crossings(L, omega, period):
     a loop's crossovers (inf without one). Elementwise in numpy with the grid's frequency
     factor through libm's pow, one crossing at a time's bits."""
     S = len(L)
-    mag = np.log(np.maximum(np.abs(L), 1e-300))
     phase_deg = np.full(S, math.inf)
     delay = np.full(S, math.inf)
-    si, wi = np.nonzero(np.sign(mag[:, :-1]) * np.sign(mag[:, 1:]) < 0)
+    # |L|^2 clear of 1 on both sides of a step (by far more than its rounding) rules a
+    # crossover out; log|L| is taken on the other steps alone, with its bits on the whole grid
+    square = L.real * L.real + L.imag * L.imag
+    above, below = square > 1 + 1e-9, square < 1 - 1e-9
+    si, wi = np.nonzero(~((above[:, :-1] & above[:, 1:]) | (below[:, :-1] & below[:, 1:])))
+    mag = np.log(np.maximum(np.abs(np.stack([L[si, wi], L[si, wi + 1]])), 1e-300))
+    crossing = np.sign(mag[0]) * np.sign(mag[1]) < 0
+    si, wi, (m0, m1) = si[crossing], wi[crossing], mag[:, crossing]
     if si.size == 0:
         return phase_deg, delay
-    m0, m1 = mag[si, wi], mag[si, wi + 1]
     f = m0 / (m0 - m1)
     w = omega[wi] * np.array([math.pow(r, e) for r, e in zip(
         (omega[wi + 1] / omega[wi]).tolist(), f.tolist())])
