@@ -591,28 +591,43 @@ def _machine_variants():
     return [(plain, "1"), ({}, "2"), ({"TWSBGEN_KERNEL": f"{best}:8"}, "2")]
 
 
-@pytest.mark.slow
-def test_design_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(tmp_path):
-    """The README's design-set tune at a reduced budget, as a user runs it (a fresh process per
-    run), under every machine variant: the same gains.toml and history.csv bytes, and the
-    committed tests/golden/tune_design_small.toml (written on another machine) as well."""
-    import os
+def _tunes_on_every_variant(tmp_path, controller, *args):
+    """The gains.toml and history.csv bytes of `twsbgen tune paper_sim.toml --controller
+    controller args...` under each machine variant, a fresh process each, as a user runs it."""
     import subprocess
     outs = []
     for i, (env, threads) in enumerate(_machine_variants()):
         out = tmp_path / f"run{i}"
         command = [sys.executable, "-m", "twsbgen", "tune", EXAMPLES / "paper_sim.toml",
-                   "--controller", EXAMPLES / "paper_ga_gains.toml", *DESIGN_SMALL,
-                   "--threads", threads, "--out", out]
+                   "--controller", controller, *args, "--threads", threads, "--out", out]
         done = subprocess.run([str(c) for c in command], env={**os.environ, **env},
                               capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         outs.append(out)
     for name in ("gains.toml", "history.csv"):
         assert len({(o / name).read_bytes() for o in outs}) == 1, name
+    return outs
+
+
+@pytest.mark.slow
+def test_design_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(tmp_path):
+    """The README's design-set tune at a reduced budget, as a user runs it (a fresh process per
+    run), under every machine variant: the same gains.toml and history.csv bytes, and the
+    committed tests/golden/tune_design_small.toml (written on another machine) as well."""
+    outs = _tunes_on_every_variant(tmp_path, EXAMPLES / "paper_ga_gains.toml", *DESIGN_SMALL)
     assert (outs[0] / "gains.toml").read_text() == GOLDEN.read_text(), (
         "the reduced design tune no longer gives tests/golden/tune_design_small.toml: if the "
         "tuning changed on purpose, copy the new gains.toml there (and re-tune examples/tuned_*)")
+
+
+@pytest.mark.slow
+def test_table_1s_tune_gives_the_same_bytes_on_every_kernel_blas_and_thread_count(tmp_path):
+    """Table 1's GA (the paper's cases, no design set) at a reduced budget under every machine
+    variant: the same bytes. Its J prices a linearly unstable set by its spectral radius, whose
+    last bits LAPACK takes from the BLAS kernels: unrounded, history.csv's mean and median
+    differed under OPENBLAS_CORETYPE=Prescott from the first generation on."""
+    _tunes_on_every_variant(tmp_path, GAINS, "--generations", "3", "--population", "20",
+                            "--pulse", "gravity_23deg")
 
 
 def test_an_interrupt_while_the_plot_is_drawn_keeps_the_tuned_gains(run_cli, tmp_path,

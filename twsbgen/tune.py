@@ -63,6 +63,10 @@ GENE_MUTATION_PROBABILITY = 0.5
 # above 1 to its J, so that among the sets that rank below every good one the GA is drawn
 # towards stability, not towards unstable sets that stay up.
 INSTABILITY_PENALTY = 10.0
+# The radius that prices it, to this many significant digits: LAPACK's eigenvalues differ in
+# their last bits between BLAS kernels (OPENBLAS_CORETYPE), and J (history.csv's mean and
+# median) would carry them.
+PRICED_RADIUS_DIGITS = 8
 
 
 @dataclass(frozen=True)
@@ -387,8 +391,9 @@ class Scorer:
         fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)
         rank = np.where(unstable, 3.0, np.where(fragile > 0, fragile, bad.astype(float)))
         if self.fall_cost is not None:
+            priced = np.array([float(f"{r:.{PRICED_RADIUS_DIGITS}g}") for r in radius.tolist()])
             values = values + np.where(unstable, INSTABILITY_PENALTY * self.fall_cost
-                                       * (radius - 1.0 + STABILITY_TOLERANCE), 0.0)
+                                       * (priced - 1.0 + STABILITY_TOLERANCE), 0.0)
         return [(float(r), float(value)) for value, r in zip(values, rank)]
 
 
