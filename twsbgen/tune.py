@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TwsbError
+from .jsonable import clean
 # the objective over the cases (its own module; named here too, where tune's callers look)
 from .fitness import (CASE_CHOICES, FALL_PENALTY_PER_SAMPLE, CaseEvaluator, fall_penalty,
                       penalised_objective, reference_scales)
@@ -372,11 +373,14 @@ class Scorer:
         unstable = radius >= 1.0 - STABILITY_TOLERANCE
         margins = self.requirement.deficit(figures) if figures is not None else None
         t1 = time.perf_counter()
-        # a set's runs' verdicts (bad) rank it only where its loop is stable with its margins:
-        # the evaluator skips the limit-cycle test of the others
-        values, bad = (runs(~unstable & (margins <= 0) if margins is not None else None)
-                       if runs is not None else self.evaluator.assess(cp_sets)
-                       if hasattr(self.evaluator, "assess") else (self.evaluator(cp_sets), False))
+        if runs is not None:
+            # a set's runs' verdicts (bad) rank it only where its loop is stable with its
+            # margins: the evaluator skips the limit-cycle test of the others
+            values, bad = runs(None if margins is None else ~unstable & (margins <= 0))
+        elif hasattr(self.evaluator, "assess"):
+            values, bad = self.evaluator.assess(cp_sets)
+        else:
+            values, bad = self.evaluator(cp_sets), False
         values = np.asarray(values, dtype=float).reshape(-1)
         self.timing["simulation"] += started - t0 + time.perf_counter() - t1
         if values.shape != (len(todo),):
@@ -391,7 +395,7 @@ class Scorer:
         fragile = np.where(deficit > 0, 2.0 + deficit / (1.0 + deficit), 0.0)
         rank = np.where(unstable, 3.0, np.where(fragile > 0, fragile, bad.astype(float)))
         if self.fall_cost is not None:
-            priced = np.array([float(f"{r:.{PRICED_RADIUS_DIGITS}g}") for r in radius.tolist()])
+            priced = np.array([clean(r, PRICED_RADIUS_DIGITS) for r in radius.tolist()])
             values = values + np.where(unstable, INSTABILITY_PENALTY * self.fall_cost
                                        * (priced - 1.0 + STABILITY_TOLERANCE), 0.0)
         return [(float(r), float(value)) for value, r in zip(values, rank)]

@@ -198,17 +198,16 @@ def _gain_edges(A0, closed_poles, shared=False):
     edge = np.repeat(np.array(nevers), S)
     bracketed = np.nonzero(~ok.all(axis=1))[0]
     if bracketed.size:
-        grid = grids[bracketed // max(S, 1)]
+        grid = grids[bracketed // S]
         at = np.arange(len(bracketed))
         inside, outside = grid[at, first_bad[bracketed] - 1], grid[at, first_bad[bracketed]]
-        fractions = _FRACTIONS
         for _ in range(3):
-            points = inside[:, None] * (outside / inside)[:, None] ** fractions
+            points = inside[:, None] * (outside / inside)[:, None] ** _FRACTIONS
             inner = stable(points, loops[bracketed])
             count = np.argmin(np.column_stack([inner, np.zeros(len(bracketed), bool)]), axis=1)
             lo = np.where(count > 0, points[at, np.maximum(count - 1, 0)], inside)
-            hi = np.where(count < len(fractions),
-                          points[at, np.minimum(count, len(fractions) - 1)], outside)
+            hi = np.where(count < len(_FRACTIONS),
+                          points[at, np.minimum(count, len(_FRACTIONS) - 1)], outside)
             inside, outside = lo, hi
         edge[bracketed] = inside
     return edge[S:], edge[:S]
