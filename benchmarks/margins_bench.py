@@ -2,7 +2,9 @@
 examples/paper_ga_gains.toml (200 generations x 20, cases 1 and 2 with the gravity_23deg pulse,
 which some sets survive) ranked by the default margins and by the runs alone
 (--require-margins none), in this process, and one generation's margin figures against its
-spectral radii (twsbgen.analysis.BandStability). Prints times and ratios.
+spectral radii (twsbgen.analysis.BandStability), and analyze's disk margins of the cascade loops
+(twsbgen.analysis.disk_margins, the whole grid at once) against python-control's disk_margins
+(point by point). Prints times and ratios.
 
 Run: python benchmarks/margins_bench.py
 """
@@ -10,9 +12,13 @@ Run: python benchmarks/margins_bench.py
 from __future__ import annotations
 
 import time
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import interleaved_best  # noqa: E402  benchmarks/timing.py
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -55,6 +61,26 @@ def main():
     radius, figures = best_of(stability.radius), best_of(stability.figures)
     print(f"one generation (20 sets): spectral radii {radius * 1e3:.2f} ms, margin figures "
           f"{figures * 1e3:.2f} ms ({figures / radius:.1f}x)")
+    disk_margins_against_python_control(model)
+
+
+def disk_margins_against_python_control(model):
+    import control
+
+    from twsbgen import analysis as an
+    from twsbgen.spec import load_controller
+    controller = load_controller(EXAMPLES / "tuned_anpd.toml")
+    result = an.analyse(model, controller, duration=1.0, locus_points=3)
+    lin = an.linear_model(model, controller.period)
+    loops = [L for fb in result.feedback.values() if fb is not None
+             for d in (False, True) for L in an.cascade_loops(lin, fb, d)]
+    best = interleaved_best({
+        "python-control": lambda: [control.disk_margins(L.system(), an.disk_omega(L), skew=0.0)
+                                   for L in loops],
+        "twsbgen": lambda: [an.disk_margins(L) for L in loops]}, rounds=3)
+    print(f"disk margins of analyze's {len(loops)} cascade loops (tuned_anpd, 4000 frequencies): "
+          f"python-control {best['python-control']:.3f} s, twsbgen {best['twsbgen']:.3f} s "
+          f"({best['python-control'] / best['twsbgen']:.0f}x)")
 
 
 if __name__ == "__main__":

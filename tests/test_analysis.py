@@ -359,6 +359,22 @@ def test_margins_cross_check_each_other(result):
             assert an.float_from_json(m["disk"]["pm_deg"]) <= an.float_from_json(fr["pm_deg"]) * (1 + 1e-3)
 
 
+@pytest.mark.parametrize("gain", [1.0, 0.3, 3.0])
+def test_disk_margins_are_python_controls(result, lin, gain):
+    """margins.disk_margins (the whole grid at once) against control.disk_margins (point by
+    point) on every cascade loop, sampled and continuous, and with the loop gain scaled so that
+    some closed loops are unstable."""
+    import control
+    loops = [L for fb in result.feedback.values() if fb is not None
+             for d in (False, True) for L in an.cascade_loops(lin, fb, d)]
+    assert len(loops) >= 12
+    for L in loops:
+        L = an.Loop(L.name, L.where, L.A, L.B, gain * L.C, L.period)
+        want = control.disk_margins(L.system(), an.disk_omega(L), skew=0.0)
+        np.testing.assert_allclose(an.disk_margins(L), [float(v) for v in want], rtol=1e-9,
+                                   err_msg=f"{L.name}, period {L.period}, gain {gain}")
+
+
 def test_lqr_has_the_textbook_margins_at_the_plant_input(result):
     cont = next(m for m in result.margins["lqr"] if not m["discrete"])
     assert an.float_from_json(cont["frequency"]["pm_deg"]) >= 60

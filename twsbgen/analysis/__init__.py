@@ -41,9 +41,9 @@ from .lqr import (LQRDesign, LQRWeights, controller_as, load_lqr_weights, lqr_co
                   lqr_design, parse_weights, state_feedback_loop)
 from .lyapunov import (class_k_conditions, lyapunov_function, lyapunov_summary, lyapunov_trace,
                        positive_intervals, potential_closed_form)
-from .margins import (GAIN_LIMIT, Loop, cascade_loops, float_from_json, frequency_margins,
-                      frequency_response, gain_range, json_float, loop_margins, lqr_loops,
-                      spurious_margins)
+from .margins import (GAIN_LIMIT, Loop, cascade_loops, disk_margins, disk_omega, float_from_json,
+                      frequency_margins, frequency_response, gain_range, json_float, loop_margins,
+                      lqr_loops, spurious_margins)
 from .poles import (STABILITY_TOLERANCE, clean, is_stable, pole_list, pole_table, pole_text,
                     sorted_poles, stability_figure)
 from .report import analysis_dict, analysis_doc, linear_dict, poles_dict, to_json, write_report
@@ -66,7 +66,8 @@ __all__ = [
     "state_feedback_loop", "lqr_controller", "controller_as",
     # margins
     "GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
-    "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins",
+    "frequency_margins", "disk_omega", "disk_margins", "loop_margins", "json_float",
+    "float_from_json", "spurious_margins",
     # goals
     "GOAL_DURATION", "RunGoals", "goal_scenarios", "ranked_by_goals",
     # locus

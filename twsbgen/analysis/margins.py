@@ -2,7 +2,7 @@
 
 python-control ``stability_margins``, the crossings on a dense frequency grid
 (:func:`frequency_margins`), the exact stable range of the loop gain from eigenvalues
-(:func:`gain_range`), ``disk_margins`` and the Nyquist count, combined by :func:`loop_margins`,
+(:func:`gain_range`), the disk margin (:func:`disk_margins`) and the Nyquist count, combined by :func:`loop_margins`,
 which also flags the ``stability_margins`` values no other method confirms
 (:func:`spurious_margins`). Also gives :func:`json_float` (its home is twsbgen.jsonable) and
 :func:`float_from_json`, the JSON form of a float (inf as "inf", nan as null) and back.
@@ -23,7 +23,8 @@ from ..jsonable import json_float
 from .poles import is_stable
 
 __all__ = ["GAIN_LIMIT", "Loop", "cascade_loops", "lqr_loops", "gain_range", "frequency_response",
-           "frequency_margins", "loop_margins", "json_float", "float_from_json", "spurious_margins"]
+           "frequency_margins", "disk_omega", "disk_margins", "loop_margins", "json_float",
+           "float_from_json", "spurious_margins"]
 
 GAIN_LIMIT = 1e6                # loop-gain factors beyond this (120 dB) count as an infinite margin
 
@@ -203,6 +204,30 @@ def frequency_margins(loop: Loop, points=6000):
             "gm_high": json_float(min(above)) if above else "inf"}
 
 
+def disk_omega(loop: Loop):
+    """The disk margin's grid (rad/s): 4000 points from 1e-4 to 1e5, or to just below the
+    Nyquist frequency of a sampled loop."""
+    top = math.pi / loop.period if loop.period is not None else 1e5
+    return np.logspace(-4, math.log10(top) - (1e-9 if loop.period is not None else 0), 4000)
+
+
+def disk_margins(loop: Loop, omega=None):
+    """(alpha, gain margin dB, phase margin deg): python-control's ``disk_margins`` (balanced,
+    skew 0, SISO), its per-frequency formulas applied to |S - 1/2| with S = 1 / (1 + L) over the
+    whole grid at once. python-control evaluates the frequency response point by point in
+    Python (0.12 s a loop, a quarter of an analyze); a test checks the two agree."""
+    omega = disk_omega(loop) if omega is None else np.asarray(omega, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = 1.0 / np.abs(1.0 / (1.0 + frequency_response(loop, omega)) - 0.5)
+        gamma_min, gamma_max = (1 - 0.5 * alpha) / (1 + 0.5 * alpha), (1 + 0.5 * alpha) / (1 - 0.5 * alpha)
+        gm = 20 * np.log10(np.minimum(1 / gamma_min, gamma_max))
+        gm[np.isnan(gm)] = math.inf
+        cos = (1 + gamma_min * gamma_max) / (gamma_min + gamma_max)
+        pm = np.where(np.abs(cos) >= 1.0, math.inf, np.rad2deg(np.arccos(np.clip(cos, -1, 1))))
+        pm[np.isinf(gamma_max)] = 90.0
+    return float(alpha.min()), float(gm.min()), float(pm.min())
+
+
 def loop_margins(loop: Loop) -> dict:
     """Margins of one loop, four ways (docs/analysis.md explains each).
 
@@ -210,7 +235,7 @@ def loop_margins(loop: Loop) -> dict:
     it picks, gm as a ratio (< 1 is a lower margin: the loop goes unstable when the gain drops);
     frequency: the crossings found on a dense grid (:func:`frequency_margins`);
     gain_range: the stable interval of the loop gain from the eigenvalues of A - k B C;
-    disk: python-control disk_margins (balanced, skew 0): alpha, the gain interval and the
+    disk: the balanced disk margin (:func:`disk_margins`): alpha, the gain interval and the
     phase (deg) it guarantees together; nyquist: encirclements N of -1, open-loop unstable poles
     P, Z = N + P closed-loop unstable poles. spurious: the stability_margins values that no
     other method finds (a gain margin at a crossing that is not there, e.g. at omega = 0 where
@@ -241,10 +266,7 @@ def loop_margins(loop: Loop) -> dict:
         out["gain_range"] = None if rng is None else {
             "k_min": json_float(rng[0]), "k_max": json_float(rng[1]),
             "low_db": json_float(_db(rng[0])), "high_db": json_float(_db(rng[1]))}
-        top = math.pi / loop.period if discrete else 1e5
-        omega = np.logspace(-4, math.log10(top) - (1e-9 if discrete else 0), 4000)
-        dm, dgm, dpm = control.disk_margins(sys, omega, skew=0.0)
-        dm = float(dm)
+        dm, dgm, dpm = disk_margins(loop)
         gamma_min = (1 - dm / 2) / (1 + dm / 2)
         gamma_max = (1 + dm / 2) / (1 - dm / 2) if dm < 2 else math.inf
         out["disk"] = {"alpha": json_float(dm), "gain_interval": [json_float(gamma_min), json_float(gamma_max)],
