@@ -107,9 +107,24 @@ def test_the_emitted_c_runs_the_limits_as_its_reference(limited, tmp_path):
     assert len(verify.agree(ta, sa, tb, sb)) == 0
 
 
+BOUND_SCENARIO = dict(case="1", duration=3.0)
+
+
+@pytest.fixture(scope="module")
+def free_bound():
+    """The unlimited robot's bound, once for both derivative backends: it is the same optimum
+    (to 14 digits; 122 ipopt iterations, 16 s through CasADi's virtual machine)."""
+    from twsbgen.bound import optimal_bound
+    from twsbgen.simulate import Scenario
+    free = optimal_bound(derive(load_robot(EXAMPLES / "hobby_12v.toml")), load_controller(GAINS),
+                         Scenario(**BOUND_SCENARIO), max_iter=300)
+    assert free.success, free.status
+    return free
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("derivatives", ["compiled", "casadi"])
-def test_bound_keeps_the_limits(tmp_path, derivatives):
+def test_bound_keeps_the_limits(tmp_path, derivatives, free_bound):
     """The optimal-control bound under a tight speed limit (3 rad/s) and the rate limit: both
     hold at every sample, and the bound is no lower than the unlimited robot's."""
     from twsbgen.bound import optimal_bound
@@ -118,12 +133,10 @@ def test_bound_keeps_the_limits(tmp_path, derivatives):
     path.write_text(_limited(speed=3.0))
     model = derive(load_robot(path))
     controller = load_controller(GAINS)
-    scenario = Scenario(case="1", duration=3.0)
-    b = optimal_bound(model, controller, scenario, derivatives=derivatives, max_iter=300)
+    b = optimal_bound(model, controller, Scenario(**BOUND_SCENARIO), derivatives=derivatives,
+                      max_iter=300)
     assert b.success, b.status
     steps = np.diff(np.hstack([np.zeros((2, 1)), b.U]), axis=1)
     assert np.abs(steps).max() <= RATE * controller.period * (1 + 1e-6)
     assert np.abs(b.X[3:5] - b.X[5]).max() <= 3.0 * (1 + 1e-6)
-    free = optimal_bound(derive(load_robot(EXAMPLES / "hobby_12v.toml")), controller, scenario,
-                         derivatives=derivatives, max_iter=300)
-    assert b.objective >= free.objective * (1 - 1e-6)
+    assert b.objective >= free_bound.objective * (1 - 1e-6)
