@@ -337,3 +337,30 @@ def test_the_mpu_registers_scale_back_as_numpys_round_and_clip_would():
             got = SensorModel._mpu(float(v), lsb)
             assert np.float64(want).tobytes() == np.float64(got).tobytes() or (
                 math.isnan(got) and np.isnan(want)), (v, lsb)
+
+
+def test_the_command_check_reads_the_twins_commands_only_where_its_inputs_are_the_runs(paper):
+    """pil.replay_commands against the references' own run (twin=): the same figure as feeding
+    the references the samples again, which it then skips; a twin whose samples or commands
+    differ is not read."""
+    from dataclasses import replace
+
+    from twsbgen import pil
+    model, ctrl = paper
+    board = F4.load(BOARD)
+    run = sil.run_sil(model, ctrl, board, case="2", duration=1.0, pulse="gravity_23deg",
+                      faults=[sil.parse_fault("gyro-bias=0.0873@0")])
+    files = sil.firmware_files(model, ctrl, board, None)
+    assert run.commanded.shape == (len(run.t), 2) and np.any(run.commanded != 0)
+    off = replace(run, torque_left=run.torque_left + 1e-3)      # the check sees them move
+    replayed = pil.replay_commands(files, board, ctrl, off)
+    assert replayed > 1e-5
+    assert pil.replay_commands(files, board, ctrl, off, twin=run) == replayed
+    assert pil.replay_commands(files, board, ctrl, run) == 0.0
+    # a twin with other samples, or another command line, is replayed, not read
+    wrong = replace(run, commanded=np.zeros_like(run.commanded))
+    assert pil.replay_commands(files, board, ctrl, off, twin=wrong) > 10 * replayed   # read
+    moved = run.sensors.copy()
+    moved[-1, 0] += 1e-3
+    for other in (replace(wrong, sensors=moved), replace(wrong, commands={3: "GO"})):
+        assert pil.replay_commands(files, board, ctrl, off, twin=other) == replayed

@@ -195,22 +195,38 @@ def compare(a: sil.SilRun, b: sil.SilRun):
             float(np.max(np.abs(a.x[:n] - b.x[:n]))))
 
 
-def replay_commands(files, board, controller, run: sil.SilRun) -> float:
+def replay_commands(files, board, controller, run: sil.SilRun, twin: sil.SilRun | None = None) -> float:
     """The largest |firmware command - reference command| / (1 + |reference|) when the
-    references of ``files`` are fed the samples the emulated firmware got in ``run``."""
-    firmware = sil.FirmwareReference(files, board, controller)
-    worst = 0.0
-    for i, row in enumerate(run.sensors):
-        sample = dict(zip(sil.SAMPLE, row))
-        sample["event"] = int(sample["event"])
-        if i in run.commands:
-            sample["command"] = run.commands[i]
-        cmd = firmware.step(sample)
-        if run.safe[i] or (run.stage is not None and run.stage[i] < sil.STAGE_ARMED):
-            continue        # the motors are off: the applied torque is 0 on both sides
-        for got, side in ((run.torque_left[i], "torque_left"), (run.torque_right[i], "torque_right")):
-            worst = max(worst, abs(got - cmd[side]) / (1 + abs(cmd[side])))
-    return worst
+    references of ``files`` are fed the samples the emulated firmware got in ``run``, over the
+    steps that drive the motors. ``twin``: the references' own run (SIL) of the same scenario;
+    where it got the very samples and UART lines ``run`` got, bit for bit, the references'
+    commands on them are the ones it recorded (SilRun.commanded), read instead of computed again
+    (the references are deterministic: the same inputs give the same outputs)."""
+    if twin is not None and _same_inputs(run, twin):
+        reference = twin.commanded
+    else:
+        firmware = sil.FirmwareReference(files, board, controller)
+        reference = np.zeros((len(run.sensors), 2))
+        for i, row in enumerate(run.sensors):
+            sample = dict(zip(sil.SAMPLE, row))
+            sample["event"] = int(sample["event"])
+            if i in run.commands:
+                sample["command"] = run.commands[i]
+            cmd = firmware.step(sample)
+            reference[i] = cmd["torque_left"], cmd["torque_right"]
+    # the motors are off while safe or before arming: the applied torque is 0 on both sides
+    on = run.safe == 0
+    if run.stage is not None:
+        on &= run.stage >= sil.STAGE_ARMED
+    got = np.column_stack([run.torque_left, run.torque_right])[on]
+    return float(np.max(np.abs(got - reference[on]) / (1 + np.abs(reference[on])), initial=0.0))
+
+
+def _same_inputs(run: sil.SilRun, twin: sil.SilRun) -> bool:
+    """True when ``twin`` recorded its commands and its references got ``run``'s samples and
+    UART lines, bit for bit."""
+    return (twin.commanded is not None and run.sensors.shape == twin.sensors.shape
+            and run.sensors.tobytes() == twin.sensors.tobytes() and run.commands == twin.commands)
 
 
 def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None,
@@ -256,7 +272,7 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
                                                    desc="pil", motor=drive, latency=latency)
     pitch, position = compare(emulated, reference)
-    command = replay_commands(files, board, controller, emulated)
+    command = replay_commands(files, board, controller, emulated, twin=reference)
     overruns = int(firmware.end[2]) if firmware.end and len(firmware.end) > 2 else None
     return PilRun(pil=emulated, sil=reference, max_pitch_difference=pitch,
                   max_position_difference=position, max_command_difference=command,

@@ -79,7 +79,8 @@ class SilRun:
     bridge's voltages, V), else None (the input is the command); commands: {sample index: the
     UART line of a drive command sent with it (EVENT_COMMAND)}; delta: the plant's differential
     wheel mode (phi_right - phi_left)/2 (rad) at each period's start (the heading is
-    2 R delta / track)."""
+    2 R delta / track); commanded: the firmware's torque commands (N x 2, N m), before the
+    safe state and the start sequence keep them from the motors."""
     t: np.ndarray
     x: np.ndarray
     x_ref: np.ndarray
@@ -97,6 +98,7 @@ class SilRun:
     applied: np.ndarray | None = None
     commands: dict = field(default_factory=dict)
     delta: np.ndarray | None = None
+    commanded: np.ndarray | None = None
 
 
 def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
@@ -160,7 +162,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     N, most = len(t), int(round(hold / dt))
     rows = {name: [] for name in ("x", "x_ref", "pitch", "pitch_est", "torque_left", "torque_right",
                                   "status", "safe", "stage", "cycles", "sample", "applied",
-                                  "delta", "firmware_ref")}
+                                  "delta", "firmware_ref", "commanded")}
     commands = {}
     drive = np.zeros(4)         # with a motor model: MotorModel.applied, held over the period
     pulse = loop.pulse(scenario, t) if scenario.case == "2" else np.zeros(N)
@@ -210,6 +212,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
                                 ("safe", cmd["safe"]), ("stage", stage),
                                 ("cycles", cmd.get("cycles")),
                                 ("delta", (state[ir] - state[il]) / 2),
+                                ("commanded", (cmd["torque_left"], cmd["torque_right"])),
                                 ("sample", [sample[s] for s in SAMPLE])):
                 rows[name].append(value)
             if not held:
@@ -249,7 +252,7 @@ def closed_loop_through_sensors(loop: ClosedLoop, sensors, firmware,
     return SilRun(t=times, status=status, safe=safe, sensors=np.array(rows["sample"], dtype=float),
                   cycles=cyc, metrics=m, stage=stages, release=release if armed is not None else None,
                   applied=applied, commands=commands, delta=np.array(rows["delta"], dtype=float),
-                  **out)
+                  commanded=np.array(rows["commanded"], dtype=float).reshape(-1, 2), **out)
 
 
 def verdict(run: SilRun) -> str:
