@@ -71,15 +71,19 @@ def test_error_bound_holds_at_every_magnitude_and_angle(request, build):
 @pytest.mark.slow
 def test_error_bound_holds_for_every_ratio(host_atan2, host_atan2_avr):
     """Every float32 ratio in [2^-30, 1], as fastatan2's comment reports (2.47 ulp). In chunks
-    of 4 M (251 M ratios: the whole arrays took 2 GB and 48 s, the chunks 10 s)."""
-    t = ratios(1)
-    for run in (host_atan2, host_atan2_avr):
-        worst = 0.0
-        for start in range(0, len(t), 1 << 22):
-            chunk = t[start:start + (1 << 22)]
-            error = verify.ulps(run(chunk, np.float32(1)), np.arctan2(np.float64(chunk), 1.0))
-            worst = max(worst, float(error.max()))
-        assert worst <= fastatan2.MAX_ULP, worst
+    of 4 M (251 M ratios: the whole arrays took 2 GB and 48 s, the chunks 10 s), each chunk's
+    exact angles and their float32 spacing computed once for both builds."""
+    t, one = ratios(1), np.ones(1 << 22, dtype=np.float32)
+    builds = (host_atan2, host_atan2_avr)
+    worst = [0.0] * len(builds)
+    for start in range(0, len(t), 1 << 22):
+        chunk = t[start:start + (1 << 22)]
+        exact = np.arctan2(np.float64(chunk), 1.0)
+        spacing = np.spacing(exact.astype(np.float32)).astype(np.float64)     # verify.ulps's
+        for k, run in enumerate(builds):
+            error = np.abs(run(chunk, one[:len(chunk)]).astype(np.float64) - exact) / spacing
+            worst[k] = max(worst[k], float(error.max()))
+    assert max(worst) <= fastatan2.MAX_ULP, worst
 
 
 @pytest.mark.parametrize("build", ["host_atan2", "host_atan2_avr"])
