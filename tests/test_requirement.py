@@ -410,12 +410,11 @@ def test_no_summary_line_depends_on_the_duration(paper_model, tmp_path):
     from twsbgen.reports.analyze import summary_lines
     from twsbgen.spec import load_controller
     c = load_controller(EXAMPLES / "tuned_anpd.toml")
-    short, long = (list(summary_lines(analyze(paper_model, c, AnalyzeOptions(duration=d))))
-                   for d in (2.0, 10.0))
+    a, b = (analyze(paper_model, c, AnalyzeOptions(duration=d)) for d in (2.0, 10.0))
+    short, long = (list(summary_lines(r)) for r in (a, b))
     keep = lambda lines: [x for x in lines if "Lyapunov" not in x and "eq. (41)" not in x]  # noqa
     assert keep(short) == keep(long)
     assert all(" over 2 s" in x for x in short if x not in keep(short))
-    a, b = (analyze(paper_model, c, AnalyzeOptions(duration=d)) for d in (2.0, 10.0))
     assert a.max_errors == b.max_errors
     assert ({k: s["first_unstable"] for k, s in a.locus.items()}
             == {k: s["first_unstable"] for k, s in b.locus.items()})
