@@ -1,5 +1,6 @@
 """The notebook API (issue 15, item 5): short reprs, the model in LaTeX, twsbgen.result_figure, Result.arrays /
-to_dict, twsbgen.linearise as python-control systems, and the example notebook script."""
+to_dict, twsbgen.linearise as python-control systems (the example notebook script runs in
+tests/test_packaging.py, from the installed wheel)."""
 
 import json
 import os
@@ -107,26 +108,9 @@ def test_linearise_gives_continuous_and_discrete_state_space(paper_model):
         twsbgen.linearise(paper_model, period=0)
 
 
-@pytest.mark.slow
-def test_the_example_notebook_runs_and_leaves_the_backend_alone(tmp_path):
-    # (python-control imports pyplot itself; what matters is that nobody switches the backend.)
-    script = ROOT / "docs" / "examples" / "notebook.py"
-    code = ("import sys, runpy, matplotlib\n"
-            "matplotlib.use('pdf')\n"
-            f"runpy.run_path({str(script)!r}, run_name='__main__')\n"
-            "assert matplotlib.get_backend() == 'pdf', matplotlib.get_backend()\n"
-            "print('notebook ok')\n")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "notebook ok" in done.stdout and "open-loop poles" in done.stdout
-    assert "\npd Result(" in done.stdout and "\nanpd Result(" in done.stdout   # twsbgen.app
-    assert "stayed up" in done.stdout and "fell" not in done.stdout    # gains that hold up
-    import re          # the python-control closed loop (twsbgen.plant, twsbgen.controller)
-    gap = re.search(r"largest difference from simulate's pitch: (\S+) rad", done.stdout)
-    assert gap and float(gap.group(1)) < 1e-6
-    assert not done.stderr.strip(), done.stderr
+# The example notebook script (docs/examples/notebook.py) runs in
+# tests/test_packaging.py, from the installed wheel as a user runs it: its output and that the
+# backend stays the user's are checked there.
 
 
 def test_the_readme_python_snippet_prints_what_the_readme_says():

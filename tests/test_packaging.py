@@ -113,11 +113,25 @@ def test_the_installed_wheel_derives_emits_and_analyses_outside_the_tree(install
     cli("analyze", "paper_sim.toml", "--controller", "anpd_gains.toml", "--duration", "1",
         "--out", "analysis")
     assert "Lyapunov" in (work / "analysis" / "analysis.md").read_text()
-    # the notebook script ships too, and runs from the installed package's examples
+    # The example notebook script ships too, and runs from the installed package's examples,
+    # as a user runs it (the suite's one run of it: it takes 13-18 s). python-control imports
+    # pyplot itself; what matters is that nobody switches the backend.
     notebook = _run(installed, work, "-c", "import twsbgen.resources as r; "
                     "print(r.folder('docs') / 'examples' / 'notebook.py')").stdout.strip()
-    done = _run(installed, work, notebook)
-    assert done.returncode == 0 and "open-loop poles" in done.stdout, done.stderr[-3000:]
+    assert Path(notebook).read_text() == (ROOT / "docs" / "examples" / "notebook.py").read_text()
+    done = _run(installed, work, "-c", "import sys, runpy, matplotlib\n"
+                "matplotlib.use('pdf')\n"
+                f"runpy.run_path({notebook!r}, run_name='__main__')\n"
+                "assert matplotlib.get_backend() == 'pdf', matplotlib.get_backend()\n"
+                "print('notebook ok')\n")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "notebook ok" in done.stdout and "open-loop poles" in done.stdout
+    assert "\npd Result(" in done.stdout and "\nanpd Result(" in done.stdout   # twsbgen.app
+    assert "stayed up" in done.stdout and "fell" not in done.stdout    # gains that hold up
+    # the python-control closed loop (twsbgen.plant, twsbgen.controller) against simulate
+    gap = re.search(r"largest difference from simulate's pitch: (\S+) rad", done.stdout)
+    assert gap and float(gap.group(1)) < 1e-6
+    assert not done.stderr.strip(), done.stderr
 
 
 def test_the_dask_backend_without_dask_is_one_line(installed, tmp_path):
