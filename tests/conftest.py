@@ -134,6 +134,16 @@ def model_of():
     return _model
 
 
+@pytest.fixture(scope="session")
+def firmware_work(tmp_path_factory):
+    """firmware_work(*names): a ``work`` folder for pil.run_pil, one per name in this test
+    process (name it for the firmware: its robot, gains and board), so the runs of one firmware
+    build it once. run_pil writes and builds afresh (make -B) wherever the files differ, so a
+    name shared by two firmwares costs a build, never a wrong one."""
+    base = tmp_path_factory.mktemp("firmware")
+    return lambda *names: base / "-".join(names)
+
+
 @pytest.fixture
 def run_cli(capsys):
     """Run `twsbgen ARGS...` in-process: returns (exit status, stdout, stderr)."""

@@ -696,11 +696,12 @@ BALANCE_GAINS = {"paper_sim": ("tuned_pd", "tuned_npd", "tuned_anpd", "anpd_gain
                  "experiment": ("experiment_gains", "tuned_experiment")}
 
 
-def balance_row(robot, gains, row, duration=30.0):
+def balance_row(robot, gains, row, duration=30.0, work=None):
     """PIL (the emulated firmware, QEMU) and SIL of one matrix row: robot and gains are example
     file stems, row a BALANCE_ROWS key, on the stm32f4 default board. Returns the PilRun and,
     for "pil" and "sil", the verdict, the pitch's peak to peak over the last 3 s (rad), the
-    largest |x_ref - x| there (m), the largest |pitch| once let go (rad) and the safe bits."""
+    largest |x_ref - x| there (m), the largest |pitch| once let go (rad) and the safe bits.
+    ``work``: run_pil's (a folder kept for the rows of one firmware builds it once)."""
     from twsbgen import boards, pil, sil
     from twsbgen.model import derive
     from twsbgen.spec import load_controller, load_robot
@@ -709,7 +710,7 @@ def balance_row(robot, gains, row, duration=30.0):
     run = pil.run_pil(derive(load_robot(examples / f"{robot}.toml")),
                       load_controller(examples / f"{gains}.toml"),
                       boards.get("stm32f4").default_description(), case=case, duration=duration,
-                      pulse=pulse, faults=[sil.parse_fault(f) for f in faults])
+                      pulse=pulse, faults=[sil.parse_fault(f) for f in faults], work=work)
     figures = {}
     for name, r in (("pil", run.pil), ("sil", run.sil)):
         tail, up = r.t > r.t[-1] - 3.0, r.t >= (r.release or 0.0)

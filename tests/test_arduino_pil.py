@@ -117,7 +117,7 @@ RUNS = [(name, case, pulse) for name in ROBOTS for case, pulse in (("1", "printe
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name, case, pulse", RUNS)
-def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
+def test_pil_in_simavr_balances_for_30_s(firmware_work, name, case, pulse):
     """30 s of case 1, and of case 2 under the gravity_23deg pulse, on the paper robot and the
     hobby robot: the firmware in simavr keeps the robot up with no safe bit and no overrun
     (settled or not: docs/board.md has the verdicts, the same in PIL and SIL); its
@@ -126,7 +126,8 @@ def test_pil_in_simavr_balances_for_30_s(tmp_path, name, case, pulse):
     its compute per step stays within a quarter of the period."""
     require_simavr()
     model, ctrl, board = robot(name)
-    run = pil.run_pil(model, ctrl, board, case=case, duration=30.0, pulse=pulse, work=tmp_path)
+    run = pil.run_pil(model, ctrl, board, case=case, duration=30.0, pulse=pulse,
+                      work=firmware_work("uno", name))
     r, s = run.pil, run.sil
     assert run.max_command_difference <= pil.COMMAND_TOLERANCE
     assert run.max_pwm_difference == 0          # the pins carry the duty map's counts
@@ -161,14 +162,14 @@ FAULTS = [
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fault, duration, bits, period", FAULTS)
-def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
+def test_the_fault_kinds_in_simavr(firmware_work, fault, duration, bits, period):
     """The kinds of `--fault` in simavr PIL: the latch, its period and the commands 0 after;
     PIL's safe bits equal SIL's period by period."""
     require_simavr()
     model, ctrl, board = robot("paper")
     faults = [sil.parse_fault(fault)]
-    run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path,
-                      faults=faults)
+    run = pil.run_pil(model, ctrl, board, case="1", duration=duration,
+                      work=firmware_work("uno", "paper"), faults=faults)
     r = run.pil
     n = min(len(r.safe), len(run.sil.safe))
     assert np.array_equal(r.safe[:n], run.sil.safe[:n])
@@ -177,7 +178,7 @@ def test_the_fault_kinds_in_simavr(tmp_path, fault, duration, bits, period):
 
 
 @pytest.mark.slow
-def test_the_drive_commands_in_simavr(tmp_path):
+def test_the_drive_commands_in_simavr(firmware_work):
     """'V 0.1' and 'W 0.5' every 0.5 s from 3 s to 6.5 s reach the emulated ATmega328P as UART
     bytes into USART0.s receiver: the hobby robot drives and turns as in SIL, bit for bit, and
     stops on the timeout (docs/board.md, "Driving it"); while it drives, the step's compute stays
@@ -186,7 +187,8 @@ def test_the_drive_commands_in_simavr(tmp_path):
     model, ctrl, board = robot("hobby")
     faults = [sil.parse_fault(f"{kind}@{t:g}") for t in np.arange(3.0, 7.0, 0.5)
               for kind in ("speed=0.1", "turn=0.5")]
-    run = pil.run_pil(model, ctrl, board, duration=10.0, work=tmp_path, faults=faults)
+    run = pil.run_pil(model, ctrl, board, duration=10.0, work=firmware_work("uno", "hobby"),
+                      faults=faults)
     r, s = run.pil, run.sil
     assert run.max_command_difference == 0 and run.max_pitch_difference == 0
     assert not r.safe.any() and len(r.commands) == len(faults)
@@ -207,14 +209,14 @@ def test_a_nan_sample_is_refused_in_one_line(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_motor_model_runs_on_the_pins_pwm(tmp_path):
+def test_the_motor_model_runs_on_the_pins_pwm(firmware_work):
     """With --motor the plant takes the bridge's voltage from the PWM the runner reads off
     Timer2 and the direction pins (count / 255), and SIL from the duty map's reference rounded
     to the same counts: the loops agree to the bit, and the pins carry the firmware's counts."""
     require_simavr()
     model, ctrl, board = robot("hobby")
     run = pil.run_pil(model, ctrl, board, case="2", duration=3.0, pulse="gravity_23deg",
-                      work=tmp_path, motor=True)
+                      work=firmware_work("uno", "hobby"), motor=True)
     assert run.max_pwm_difference == 0
     assert run.max_pitch_difference == 0 and run.max_position_difference == 0
     assert run.pil.applied is not None and np.array_equal(run.pil.applied, run.sil.applied)

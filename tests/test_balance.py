@@ -21,10 +21,10 @@ EXPERIMENT = [("experiment", "tuned_experiment", "case 2, gravity_23deg")]
 @pytest.mark.qemu
 @pytest.mark.parametrize("robot, gains, row", PAPER + EXPERIMENT,
                          ids=[f"{r}-{g}-{w}" for r, g, w in PAPER + EXPERIMENT])
-def test_the_committed_gains_balance_as_flashed_for_30_s(robot, gains, row):
+def test_the_committed_gains_balance_as_flashed_for_30_s(robot, gains, row, firmware_work):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         require_tool(tool)
-    run, figures = balance_row(robot, gains, row)
+    run, figures = balance_row(robot, gains, row, work=firmware_work(robot, gains))
     assert run.max_command_difference == 0.0 and run.max_pitch_difference == 0.0
     assert figures["pil"] == figures["sil"]
     f = figures["pil"]

@@ -268,13 +268,14 @@ TABLE = [
 @pytest.mark.slow
 @pytest.mark.qemu
 @pytest.mark.parametrize("fault, duration, bits, period", TABLE)
-def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
+def test_pil_fault_table(paper, firmware_work, fault, duration, bits, period):
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         require_tool(tool)
     from twsbgen import pil
     model, ctrl, board = paper
     faults = [sil.parse_fault(fault)]
-    run = pil.run_pil(model, ctrl, board, case="1", duration=duration, work=tmp_path, faults=faults)
+    run = pil.run_pil(model, ctrl, board, case="1", duration=duration,
+                      work=firmware_work("paper"), faults=faults)
     r = run.pil
     assert np.array_equal(r.safe, run.sil.safe)            # the mirror agrees period by period
     assert np.abs(r.pitch).max() <= model.spec.ground_pitch   # a fallen body lies on the ground
@@ -289,7 +290,7 @@ def test_pil_fault_table(paper, tmp_path, fault, duration, bits, period):
 
 @pytest.mark.slow
 @pytest.mark.qemu
-def test_pil_gyro_bias_from_power_on_balances_like_no_bias(paper, tmp_path):
+def test_pil_gyro_bias_from_power_on_balances_like_no_bias(paper, firmware_work):
     # the brief of issue 26 item 2: 5 deg/s (0.0873 rad/s) of gyro bias from t = 0 in PIL: the
     # robot balances as without it, pitch peak to peak over the last 3 s within 0.01 rad. On this
     # robot an uncalibrated bias shows in the position (0.71 m off, issue 26: 0.81 m) rather than
@@ -300,7 +301,7 @@ def test_pil_gyro_bias_from_power_on_balances_like_no_bias(paper, tmp_path):
     model, ctrl, board = paper
     swing, offset = [], []
     for faults in ([], [sil.parse_fault("gyro-bias=0.0873@0")]):
-        run = pil.run_pil(model, ctrl, board, case="1", duration=6.0, work=tmp_path / str(len(faults)),
+        run = pil.run_pil(model, ctrl, board, case="1", duration=6.0, work=firmware_work("paper"),
                           faults=faults)
         r = run.pil
         assert np.array_equal(r.safe, run.sil.safe) and np.array_equal(r.stage, run.sil.stage)

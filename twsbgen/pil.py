@@ -68,15 +68,18 @@ class QemuFirmware:
     command line starts (PilRecipe.command), as long as it speaks the pipes' protocol.
     step(sensors) has FirmwareReference's interface, plus the step's instruction count
     ("cycles"). ``timeout``: seconds to wait for any one line. With a recipe that reads the
-    PWM from the pins (PilRecipe.pwm_top) the step's duties are the pins' (count / pwm_top),
-    and ``pwm_difference`` keeps the largest |pins - the count of the firmware's own duty| over
+    PWM from the pins (PilRecipe.pwm_top) the step's duties are the pins' (count / pwm_top);
+    ``rebuild``: make every target again (make -B) rather than what is out of date; and
+    ``pwm_difference`` keeps the largest |pins - the count of the firmware's own duty| over
     the steps that drive the motors (0: the drivers write what the duty map computed)."""
 
-    def __init__(self, folder, work, recipe, timeout=120.0):
+    def __init__(self, folder, work, recipe, timeout=120.0, rebuild=False):
         for tool in recipe.tools:
             _tool(tool, recipe)
         folder, self.work = Path(folder), Path(work)
-        build = subprocess.run(["make", "-s", "-C", str(folder), recipe.target],
+        # rebuild: every target made again (make -B), whatever the objects' times say
+        build = subprocess.run(["make", "-s", *(["-B"] if rebuild else []), "-C", str(folder),
+                                recipe.target],
                                capture_output=True, text=True, env=_clean_env())
         if build.returncode:
             raise TwsbError(f"make {recipe.target} failed in {folder}: "
@@ -183,6 +186,14 @@ class PilRun:
     max_pwm_difference: int | None = None
 
 
+def _holds(path: Path, text: str) -> bool:
+    """True when ``path`` is a file of exactly ``text``."""
+    try:
+        return path.read_text() == text
+    except (FileNotFoundError, IsADirectoryError, UnicodeDecodeError):
+        return False
+
+
 def instruction_budget(board, period) -> int:
     """Cycles per control period at the board's SYSCLK."""
     return int(round(board.clock.sysclk_hz * period))
@@ -233,7 +244,10 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
             timeout=120.0, pulse="printed", faults=(), motor=False) -> PilRun:
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
-    temporary folder, removed afterwards); ``pulse``: case 2's reading (sil.board_scenario);
+    temporary folder, removed afterwards); a folder that already holds these very firmware
+    files is not written again and its build is make's (nothing to do after a finished one),
+    any other is written and built from scratch (make -B), so reusing one for the runs of one
+    firmware builds it once; ``pulse``: case 2's reading (sil.board_scenario);
     ``faults``: sil.Fault records injected into the sensor samples and the peripheral model's
     events (sil.FaultySensors; the firmware's I/O layer acts the events out), in both runs;
     ``motor``: the board file's bridge and motors between the duty and the plant in both
@@ -264,10 +278,11 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         root = Path(work) if work is not None else Path(tmp)
         folder = root / "firmware"
         folder.mkdir(parents=True, exist_ok=True)
-        for name, text in files.items():
-            (folder / name).write_text(text)
+        stale = [name for name, text in files.items() if not _holds(folder / name, text)]
+        for name in stale:
+            (folder / name).write_text(files[name])
         note("ran the SIL reference; building the firmware")
-        firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout)
+        firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout, rebuild=bool(stale))
         note("built the firmware; running it in the emulator")
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
                                                    desc="pil", motor=drive, latency=latency)
