@@ -224,7 +224,8 @@ def test_pil_of_npd_equals_its_references_bit_for_bit(paper, tmp_path):
 @pytest.mark.qemu
 def test_a_work_folder_kept_for_one_firmware_builds_it_once(paper, tmp_path):
     """run_pil in the same ``work`` folder: the same firmware files are neither written nor
-    built again; another controller's are, from scratch, and the firmware then runs them."""
+    built again; another controller's are, from scratch, and the firmware then runs them; so
+    is everything where the ELF is missing."""
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         require_tool(tool)
     from twsbgen import pil
@@ -232,15 +233,23 @@ def test_a_work_folder_kept_for_one_firmware_builds_it_once(paper, tmp_path):
     board = F4.load(BOARD)
     elf = tmp_path / "firmware" / F4.pil.elf
     first = pil.run_pil(model, ctrl, board, duration=0.5, work=tmp_path)
-    built = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "firmware").iterdir()}
+    def times():
+        return {p: p.stat().st_mtime_ns for p in (tmp_path / "firmware").rglob("*") if p.is_file()}
+    built = times()
     again = pil.run_pil(model, ctrl, board, duration=0.5, work=tmp_path)
-    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "firmware").iterdir()} == built
+    assert times() == built
     assert np.array_equal(again.pil.torque_left, first.pil.torque_left)
     other = pil.run_pil(model, load_controller(EXAMPLES / "tuned_anpd.toml"), board, duration=0.5,
                         work=tmp_path)
-    assert elf.stat().st_mtime_ns > built[elf.name]
+    assert elf.stat().st_mtime_ns > built[elf]
     assert other.max_command_difference == 0.0 and other.max_pitch_difference == 0.0
     assert not np.array_equal(other.pil.torque_left, first.pil.torque_left)
+    # no ELF (a build cut short): every object is made again
+    objects = {p: p.stat().st_mtime_ns for p in (tmp_path / "firmware").rglob("*.o")}
+    elf.unlink()
+    pil.run_pil(model, load_controller(EXAMPLES / "tuned_anpd.toml"), board, duration=0.2,
+                work=tmp_path)
+    assert objects and all(p.stat().st_mtime_ns > t for p, t in objects.items())
 
 
 def test_pil_bad_board_file_exits_2(run_cli, tmp_path):

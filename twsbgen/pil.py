@@ -190,7 +190,7 @@ def _holds(path: Path, text: str) -> bool:
     """True when ``path`` is a file of exactly ``text``."""
     try:
         return path.read_text() == text
-    except (FileNotFoundError, IsADirectoryError, UnicodeDecodeError):
+    except (OSError, UnicodeDecodeError):
         return False
 
 
@@ -206,7 +206,8 @@ def compare(a: sil.SilRun, b: sil.SilRun):
             float(np.max(np.abs(a.x[:n] - b.x[:n]))))
 
 
-def replay_commands(files, board, controller, run: sil.SilRun, twin: sil.SilRun | None = None) -> float:
+def replay_commands(files, board, controller, run: sil.SilRun,
+                    twin: sil.SilRun | None = None) -> float:
     """The largest |firmware command - reference command| / (1 + |reference|) when the
     references of ``files`` are fed the samples the emulated firmware got in ``run``, over the
     steps that drive the motors. ``twin``: the references' own run (SIL) of the same scenario;
@@ -245,9 +246,9 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
     """PIL of ``case`` over ``duration`` s and the SIL run it is compared with (the same sensor
     model and seed). ``work``: folder for the firmware build and the pipes (default: a
     temporary folder, removed afterwards); a folder that already holds these very firmware
-    files is not written again and its build is make's (nothing to do after a finished one),
-    any other is written and built from scratch (make -B), so reusing one for the runs of one
-    firmware builds it once; ``pulse``: case 2's reading (sil.board_scenario);
+    files and their ELF is not written again and its build is make's (nothing to do after a
+    finished one), any other is written and built from scratch (make -B), so reusing one for
+    the runs of one firmware builds it once; ``pulse``: case 2's reading (sil.board_scenario);
     ``faults``: sil.Fault records injected into the sensor samples and the peripheral model's
     events (sil.FaultySensors; the firmware's I/O layer acts the events out), in both runs;
     ``motor``: the board file's bridge and motors between the duty and the plant in both
@@ -281,8 +282,10 @@ def run_pil(model, controller, board, case="1", duration=10.0, seed=0, work=None
         stale = [name for name, text in files.items() if not _holds(folder / name, text)]
         for name in stale:
             (folder / name).write_text(files[name])
+        # no ELF: no finished build (one cut short may have left an object half written)
+        rebuild = bool(stale) or not (folder / recipe.elf).is_file()
         note("ran the SIL reference; building the firmware")
-        firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout, rebuild=bool(stale))
+        firmware = QemuFirmware(folder, root / "run", recipe, timeout=timeout, rebuild=rebuild)
         note("built the firmware; running it in the emulator")
         emulated = sil.closed_loop_through_sensors(loop, sensors(), firmware, scenario, go, hold,
                                                    desc="pil", motor=drive, latency=latency)

@@ -2,8 +2,8 @@
 
 python-control ``stability_margins``, the crossings on a dense frequency grid
 (:func:`frequency_margins`), the exact stable range of the loop gain from eigenvalues
-(:func:`gain_range`), the disk margin (:func:`disk_margins`) and the Nyquist count, combined by :func:`loop_margins`,
-which also flags the ``stability_margins`` values no other method confirms
+(:func:`gain_range`), the disk margin (:func:`disk_margins`) and the Nyquist count, combined by
+:func:`loop_margins`, which also flags the ``stability_margins`` values no other method confirms
 (:func:`spurious_margins`). Also gives :func:`json_float` (its home is twsbgen.jsonable) and
 :func:`float_from_json`, the JSON form of a float (inf as "inf", nan as null) and back.
 """
@@ -219,7 +219,8 @@ def disk_margins(loop: Loop, omega=None):
     omega = disk_omega(loop) if omega is None else np.asarray(omega, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha = 1.0 / np.abs(1.0 / (1.0 + frequency_response(loop, omega)) - 0.5)
-        gamma_min, gamma_max = (1 - 0.5 * alpha) / (1 + 0.5 * alpha), (1 + 0.5 * alpha) / (1 - 0.5 * alpha)
+        gamma_min = (1 - 0.5 * alpha) / (1 + 0.5 * alpha)
+        gamma_max = (1 + 0.5 * alpha) / (1 - 0.5 * alpha)
         gm = 20 * np.log10(np.minimum(1 / gamma_min, gamma_max))
         gm[np.isnan(gm)] = math.inf
         cos = (1 + gamma_min * gamma_max) / (gamma_min + gamma_max)
