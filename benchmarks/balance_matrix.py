@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,21 +30,24 @@ def main():
     print("| robot, gains | row | PIL (= SIL) | pitch p-p, last 3 s | max abs(x_ref - x), last 3 s "
           "| largest pitch | PIL - SIL | s |")
     print("|---|---|---|---|---|---|---|---|")
-    bad = 0
-    for robot in args.robot or GAINS:
-        for gains in GAINS[robot]:
-            for row in BALANCE_ROWS:
-                t0 = time.perf_counter()
-                run, figures = balance_row(robot, gains, row)
-                f = figures["pil"]
-                same = figures["pil"] == figures["sil"] and run.max_command_difference == 0.0
-                ok = not f["fallen"] and f["safe"] == 0 and f["pp"] <= BALANCE_PP
-                bad += not ok
-                print(f"| {robot}, {gains}.toml | {row} | {f['verdict']} | {f['pp']:.4f} rad "
-                      f"| {f['position'] * 1000:.1f} mm | {f['largest_pitch']:.3f} rad "
-                      f"| {'0 (to the bit)' if same else 'DIFFERS'} "
-                      f"| {time.perf_counter() - t0:.0f} |", flush=True)
+    # a gain file's rows share one firmware build (run_pil's work folder)
+    with tempfile.TemporaryDirectory(prefix="twsb_balance_") as builds:
+        bad = sum(not _row(robot, gains, row, Path(builds) / f"{robot}-{gains}")
+                  for robot in args.robot or GAINS for gains in GAINS[robot] for row in BALANCE_ROWS)
     print(f"\n{bad} row(s) outside the criterion (fall, safe state or p-p > {BALANCE_PP} rad)")
+
+
+def _row(robot, gains, row, work):
+    """Prints one row of the table; True when it meets the criterion."""
+    t0 = time.perf_counter()
+    run, figures = balance_row(robot, gains, row, work=work)
+    f = figures["pil"]
+    same = figures["pil"] == figures["sil"] and run.max_command_difference == 0.0
+    print(f"| {robot}, {gains}.toml | {row} | {f['verdict']} | {f['pp']:.4f} rad "
+          f"| {f['position'] * 1000:.1f} mm | {f['largest_pitch']:.3f} rad "
+          f"| {'0 (to the bit)' if same else 'DIFFERS'} "
+          f"| {time.perf_counter() - t0:.0f} |", flush=True)
+    return not f["fallen"] and f["safe"] == 0 and f["pp"] <= BALANCE_PP
 
 
 if __name__ == "__main__":
