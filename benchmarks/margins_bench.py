@@ -11,8 +11,8 @@ Run: python benchmarks/margins_bench.py
 
 from __future__ import annotations
 
-import time
 import sys
+import time
 from pathlib import Path
 
 import numpy as np

@@ -233,6 +233,7 @@ def test_a_work_folder_kept_for_one_firmware_builds_it_once(paper, tmp_path):
     board = F4.load(BOARD)
     elf = tmp_path / "firmware" / F4.pil.elf
     first = pil.run_pil(model, ctrl, board, duration=0.5, work=tmp_path)
+
     def times():
         return {p: p.stat().st_mtime_ns for p in (tmp_path / "firmware").rglob("*") if p.is_file()}
     built = times()

@@ -139,8 +139,9 @@ def first_sample(t, start):
 
 def oscillations(t, signal, start, floor, first=None):
     """The sustained oscillations of B signals (B x N on the time grid t, s) after their times
-    ``start`` (B,, s), whose mean swing is at least ``floor`` (one, or B of them): (found (B,) bool, mean swing (B,), in the signal's unit peak to peak,
-    period (B,) s; NaN where none is found). ``first``: the sample the tails are cut from
+    ``start`` (B,, s), whose mean swing is at least ``floor`` (one, or B of them): (found (B,)
+    bool, mean swing (B,), in the signal's unit peak to peak, period (B,) s; NaN where none is
+    found). ``first``: the sample the tails are cut from
     (default: the earliest start's); a run's figures depend on it and on nothing of the other
     runs, so a subset of runs cut at the whole set's sample gets the whole set's bits.
 
