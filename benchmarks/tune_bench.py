@@ -274,7 +274,7 @@ def main():
           "them and their ranking figures; the margins are computed while they run)")
     print(f"  (the same runs' batch calls alone, replayed after the GA: {calls:.2f} s, "
           f"{1e3 * calls / runs:.3f} ms per run)")
-    print(f"  GA bookkeeping     {result.ga_seconds:8.2f} s   "
+    print(f"  ranking, breeding  {result.ga_seconds:8.2f} s   "
           f"({100 * result.ga_seconds / wall:.1f} %: varOr, selBest, statistics, progress)")
     print(f"  set-up, checks     {wall - result.simulation_seconds - result.ga_seconds:8.2f} s")
 

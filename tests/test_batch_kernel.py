@@ -180,6 +180,37 @@ def test_batches_started_together_give_the_bytes_of_batches_run_one_by_one(paper
         assert all(got[i].tobytes() == alone[i].tobytes() for i in order)
 
 
+@pytest.mark.parametrize("sets", [3, 11, 16])     # one block for all; a shared block; none shared
+def test_scenarios_ranked_together_give_each_scenarios_own_bytes(paper_model, sets):
+    """ClosedLoop.start_rankings (tune's runs of every case in one kernel call, a block's lanes
+    taking runs of two scenarios) gives each scenario's figures the bytes of its own batch, in
+    either order of reading, for three scenarios of which one falls in some runs; scenarios of
+    other horizons take one batch each. A pick past an input's columns is refused."""
+    require_tool("gcc")
+    loop = ClosedLoop(paper_model, load_controller(EXAMPLES / "anpd_gains.toml"), compile=True)
+    scenarios = [Scenario(case="1", duration=1.0, initial_tilt=0.05),
+                 Scenario(case="2", duration=1.0, pulse_centre=0.3),
+                 Scenario(case="2", duration=1.0, pulse_centre=0.5, pulse="gravity_23deg")]
+    cp = _gain_sets(loop, seed=sets)[-sets:]
+    alone = [loop.start_batch(s, cp, ranking=True)() for s in scenarios]
+    assert any(a["fallen"].any() for a in alone) and not all(a["fallen"].all() for a in alone)
+    for order in ((0, 1, 2), (2, 0, 1)):
+        pending = loop.start_rankings(scenarios, cp)
+        got = {k: pending[k]() for k in order}
+        for k, a in enumerate(alone):
+            assert got[k].keys() == a.keys()
+            assert all(got[k][key].tobytes() == a[key].tobytes() for key in a)
+    other = [scenarios[0], Scenario(case="2", duration=0.5, pulse_centre=0.3)]
+    mixed = [f() for f in loop.start_rankings(other, cp)]
+    assert mixed[1]["objective"].tobytes() == loop.start_batch(other[1], cp, ranking=True)()[
+        "objective"].tobytes()
+    t, ref, xi, noise = loop.inputs(scenarios[0])
+    with pytest.raises(TwsbError, match="picks"):
+        loop.batch_kernel().start(len(t), 2, 1, [loop.initial_carry(scenarios[0]), ref, xi, noise,
+                                                 cp[:2].T, loop.numeric.p0],
+                                  picks=[None, [0, 1], None, None, None, None])
+
+
 def test_without_a_compiler_the_batch_keeps_casadis_path(paper_model, monkeypatch):
     require_tool("gcc")     # for CasADi's JIT, which the fallback uses
 

@@ -384,13 +384,14 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     exported function::
 
         void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
-                            const double *const *in, const long *run_stride,
+                            const double *const *in, const long *const *run_offset,
                             const long *step_stride, double *y)
 
     runs blocks of lanes runs, taking the next block number from ``*next_block`` (atomically:
     every thread of a call shares the counter, so a call from each thread runs all ``blocks``
     blocks between them with no return to Python in between); entry r of input i in period k of
-    run n is in[i][n * run_stride[i] + k * step_stride[i] + r] (a stride 0 shares it); output 1's
+    run n is in[i][run_offset[i][n] + k * step_stride[i] + r] (runs with one offset share it: a
+    block whose lanes all share a per-period input loads each entry once); output 1's
     entry r is y[(r * runs + n) * steps + k] (ny rows of runs x steps, run after run). A block's
     lanes past the last run repeat the last run and are not written.
     """
@@ -469,8 +470,8 @@ def kernel_source(period: ca.Function, target: Target, per_step=(1, 2, 3)) -> st
     # a per-period input that every run shares (the scenario's reference, its disturbance
     # unless scaled run by run) is one broadcast per entry, not W scalar copies
     loads = "\n".join(
-        f"            if (run_stride[{i}] == 0) for (r = 0; r < {in_rows[i]}; r++) "
-        f"a{i}[r] = SPLAT(in[{i}][k * step_stride[{i}] + r]);\n"
+        f"            if (shared[{i}]) for (r = 0; r < {in_rows[i]}; r++) "
+        f"a{i}[r] = SPLAT(in[{i}][base[{i}][0] + k * step_stride[{i}] + r]);\n"
         f"            else for (r = 0; r < {in_rows[i]}; r++) for (j = 0; j < W; j++) "
         f"a{i}[r][j] = in[{i}][base[{i}][j] + k * step_stride[{i}] + r];"
         for i in range(1, n_in) if i in per_step)
@@ -536,17 +537,21 @@ static void period({params})
 }}
 
 void twsb_batch_run(long runs, long steps, long *next_block, long blocks,
-                    const double *const *in, const long *run_stride, const long *step_stride,
-                    double *y)
+                    const double *const *in, const long *const *run_offset,
+                    const long *step_stride, double *y)
 {{
     long b, k, r, base[{n_in}][W];
-    int i, j;
+    int i, j, shared[{n_in}];
     while ((b = __atomic_fetch_add(next_block, 1, __ATOMIC_RELAXED)) < blocks) {{
         v_t carry[{nc}], next[{nc}], out[{ny}], h[{n_h}];
 {arrays}
-        for (i = 0; i < {n_in}; i++)
-            for (j = 0; j < W; j++)
-                base[i][j] = (b * W + j < runs ? b * W + j : runs - 1) * run_stride[i];
+        for (i = 0; i < {n_in}; i++) {{
+            shared[i] = 1;
+            for (j = 0; j < W; j++) {{
+                base[i][j] = run_offset[i][b * W + j < runs ? b * W + j : runs - 1];
+                shared[i] &= base[i][j] == base[i][0];
+            }}
+        }}
         for (r = 0; r < {nc}; r++) for (j = 0; j < W; j++) carry[r][j] = in[0][base[0][j] + r];
 {fixed}
         setup({setup_names});
@@ -595,25 +600,37 @@ class BatchKernel:
         ``count`` runs side by side, as ClosedLoop.batch_call takes them."""
         return self.start(steps, count, threads, inputs, eager=False)()
 
-    def start(self, steps: int, count: int, threads: int, inputs, eager: bool = True):
+    def start(self, steps: int, count: int, threads: int, inputs, eager: bool = True,
+              picks=None):
         """:meth:`__call__` begun: ``threads - 1`` helper threads take blocks now (``eager``;
         else only as many as the calling thread leaves over), and the function returned takes
         the blocks left in the calling thread, waits for the helpers and returns y. Between the
         two the calling thread is free for other work (tune's margins, another case's metrics)
-        while the helpers run; which thread runs a block changes no bit."""
+        while the helpers run; which thread runs a block changes no bit.
+
+        ``picks``: per input, None or (count,) ints: run n reads the picks[i][n]-th group of
+        one run's columns of input i (runs of several scenarios in one call, no copy per run)."""
         n_in = len(self.in_rows)
-        arrays, run_stride, step_stride = [], np.zeros(n_in, np.int64), np.zeros(n_in, np.int64)
-        for i, (a, rows) in enumerate(zip(inputs, self.in_rows)):
+        picks = [None] * n_in if picks is None else list(picks)
+        arrays, offsets, step_stride = [], [], np.zeros(n_in, np.int64)
+        for i, (a, rows, pick) in enumerate(zip(inputs, self.in_rows, picks)):
             a = np.asfortranarray(np.asarray(a, float).reshape(rows, -1, order="F"))
             columns = steps if i in self.per_step else 1
-            if a.shape[1] == columns * count:
-                run_stride[i] = rows * columns
-            elif a.shape[1] != columns:
+            if pick is not None:
+                pick = np.asarray(pick, np.int64)
+                if pick.shape != (count,) or pick.min() < 0 or (pick.max() + 1) * columns > a.shape[1]:
+                    raise TwsbError(f"batch input {i}: its picks name column groups it does not have")
+                offset = pick * (rows * columns)
+            elif a.shape[1] in (columns, columns * count):    # shared, or one group a run
+                offset = np.arange(count, dtype=np.int64) * (rows * columns * (a.shape[1] > columns))
+            else:
                 raise TwsbError(f"batch input {i} has {a.shape[1]} columns; expected {columns} "
                                 f"or {columns * count}")
             step_stride[i] = rows if i in self.per_step else 0
             arrays.append(a if a.size else np.zeros((1, 1)))
+            offsets.append(np.ascontiguousarray(offset))
         pointers = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
+        run_offset = (ctypes.c_void_p * n_in)(*[o.ctypes.data for o in offsets])
         y = np.empty((self.out_rows[1], count * steps))
         blocks = -(-count // self.lanes)
         # Each thread takes blocks from one counter until none is left, inside C: a thread that
@@ -621,9 +638,9 @@ class BatchKernel:
         # blocks (which thread runs a block changes no bit).
         next_block = np.zeros(1, np.int64)
 
-        def work(arrays=arrays):      # (holds the inputs while a helper runs)
+        def work(arrays=arrays, offsets=offsets):   # (holds the inputs while a helper runs)
             self._run(count, steps, next_block.ctypes.data, blocks, ctypes.addressof(pointers),
-                      run_stride.ctypes.data, step_stride.ctypes.data, y.ctypes.data)
+                      ctypes.addressof(run_offset), step_stride.ctypes.data, y.ctypes.data)
         # The calling thread works too when it waits: on a loaded machine a helper may wake
         # late, and the call then costs what one thread costs instead of waiting for it.
         wanted = min(threads - 1, blocks) if eager else min(threads, blocks) - 1

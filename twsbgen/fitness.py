@@ -117,8 +117,9 @@ class CaseEvaluator:
 
     def start(self, cp_sets):
         """:meth:`assess` begun: every case's runs start on the kernel's helper threads now
-        (ClosedLoop.start_batch), and the function returned takes each case's figures as its
-        runs end (the next case's go on meanwhile) and returns (J, bad). Only the figures the
+        (ClosedLoop.start_rankings: the cases' runs share the kernel's blocks), and the function
+        returned takes each case's figures as its runs end (the next case's go on meanwhile)
+        and returns (J, bad). Only the figures the
         ranking reads are computed (ClosedLoop.start_batch's ``ranking``; :meth:`per_case`'s
         verdicts, the same bits). The function takes ``needed`` (B,) bool, the sets whose bad
         the caller reads (None: all): a set's limit-cycle test runs only where it is needed and
@@ -130,9 +131,7 @@ class CaseEvaluator:
                 return self._assess(J, fallen, fraction,
                                     (verdict == "limit_cycle") | (verdict == "fell"))
             return whole
-        pending = [self.closed_loop.start_batch(scenario, np.atleast_2d(cp_sets),
-                                                threads=self.threads, ranking=True)
-                   for scenario in self.scenarios]
+        pending = self.closed_loop.start_rankings(self.scenarios, cp_sets, threads=self.threads)
 
         def finish(needed=None):
             outs = []

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from ..result import Result
 from .ground import contact_index, grounded, grounded_states
-from .loop import IMAGE_SOURCES, ClosedLoop, require_runs, scenario_steps
+from .loop import IMAGE_SOURCES, ClosedLoop
 from .metrics import (CYCLE_KEYS, batch_metrics, flatten_metrics, metrics, metrics_and_squares, objective,
                       objectives, ranking_metrics)
 from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_physics,
@@ -21,7 +21,7 @@ from .pulses import (PulseBound, PulsePhysics, PulseSweep, Stop, loop_pulse_phys
                      sweep_runs)
 from .scenario import (CASES, PRINTED_AMPLITUDE, PULSES, SHAPES, Scenario, disturbance_channel,
                        disturbance_input, measurement_noise, pulse_amplitude, pulse_at,
-                       pulse_impulse, pulse_label, reference_of)
+                       pulse_impulse, pulse_label, reference_of, require_runs, scenario_steps)
 from .verdicts import (LIMIT_CYCLE_DECAY, LIMIT_CYCLE_FLOOR, LIMIT_CYCLE_FLOOR_POSITION,
                        LIMIT_CYCLE_HYSTERESIS, LIMIT_CYCLE_TURNS, QUIET_FRACTION, SETTLE_DWELL,
                        SETTLE_PITCH, SETTLE_POSITION, VERDICTS, classify, classify_magnitudes,

@@ -22,14 +22,14 @@ import numpy as np
 
 from .. import cache
 from ..errors import TwsbError
-from ..limits import require_memory
 from ..result import Result
 from ..spec import ControllerSpec, RobotSpec, for_robot, with_expressions
 from .ground import grounded
 from .metrics import (PERTURBATION, metrics, metrics_and_squares, objectives, ranking_metrics, reproducible_digits,
                       upright_samples)
 from .scenario import (Scenario, disturbance_channel, disturbance_input, measurement_noise,
-                       pulse_amplitude, pulse_at, pulse_label, reference_of)
+                       pulse_amplitude, pulse_at, pulse_label, reference_of, require_runs,
+                       scenario_steps)
 from .verdicts import LIMIT_CYCLE_FLOOR, limit_cycle_floor, transient_end
 
 if TYPE_CHECKING:       # SymPy-built; imported where a loop is built, not where one is loaded
@@ -37,7 +37,7 @@ if TYPE_CHECKING:       # SymPy-built; imported where a loop is built, not where
     from ..model import Model
     from ..numeric import NumericModel
 
-__all__ = ["ClosedLoop", "IMAGE_SOURCES", "require_runs", "scenario_steps"]
+__all__ = ["ClosedLoop", "IMAGE_SOURCES"]
 
 #: the modules whose code builds a loop's period function (this one, the law, the model and
 #: how a description is read): a loop image's cache key holds their source
@@ -584,6 +584,55 @@ class ClosedLoop:
         return lambda cycles=True: self._batch_out(runs(), scenario, t, ref, xis, count,
                                                    trajectories, signals, ranking, cycles)
 
+    def start_rankings(self, scenarios, cp_sets, threads: int = 2):
+        """:meth:`start_batch` with ``ranking`` for each of ``scenarios`` on the gain sets
+        cp_sets, the runs of all of them through the kernel together where it runs and their
+        horizons are equal: a block of lanes takes runs of two scenarios where one's do not fill
+        it (Table 1's GA: 5 blocks a generation, not 6), each run with its own batch's bits.
+        One function per scenario, as start_batch's; one kernel call per scenario, cut at the
+        block of its last run, so a scenario's figures are made while the next ones run."""
+        cp_sets = np.atleast_2d(cp_sets)
+        grouped = self._grouped_inputs(tuple(scenarios))
+        if grouped is None or self.batch_kernel() is None:
+            return [self.start_batch(s, cp_sets, threads=threads, ranking=True) for s in scenarios]
+        feeds, groups = grouped
+        steps, n, m = len(feeds[0][0]), len(cp_sets), len(scenarios)
+        self.require_size(steps, n * m)
+        kernel = self._batch_kernel
+        inputs = groups + [cp_sets.T, np.reshape(self.p0, (-1, 1))]
+        scenario_of, row = np.repeat(np.arange(m), n), np.tile(np.arange(n), m)
+        lanes = kernel.lanes
+        ends = sorted({min(-(-(k + 1) * n // lanes) * lanes, m * n) for k in range(m)})
+        calls = [kernel.start(steps, b - a, threads, inputs,
+                              picks=[scenario_of[a:b]] * 4 + [row[a:b], None])
+                 for a, b in zip([0] + ends, ends)]
+        done = []       # the ended calls' y, as (ny, runs, steps)
+
+        def out(k, cycles=True):
+            while len(done) < len(calls) and (ends[len(done) - 1] if done else 0) < (k + 1) * n:
+                done.append(calls[len(done)]().reshape(kernel.out_rows[1], -1, steps))
+            pieces = [y[:, max(k * n - a, 0):(k + 1) * n - a]
+                      for a, y in zip([0] + ends, done) if a < (k + 1) * n and a + y.shape[1] > k * n]
+            t, ref, xi, _ = feeds[k]
+            return self._batch_out(pieces[0] if len(pieces) == 1 else np.concatenate(pieces, axis=1),
+                                   scenarios[k], t, ref, [xi] * n, n, False, False, True, cycles)
+        return [lambda cycles=True, k=k: out(k, cycles) for k in range(m)]
+
+    def _grouped_inputs(self, scenarios):
+        """(each scenario's inputs, [carry0, ref, xi, noise] of all of them side by side, in
+        the kernel's column order), kept for the last scenario tuple (the GA's every
+        generation); None for scenarios of different horizons."""
+        kept = self.__dict__.setdefault("_grouped", {})
+        if scenarios not in kept:
+            feeds = [self.inputs(s) for s in scenarios]
+            if len(scenarios) < 2 or len({len(f[0]) for f in feeds}) > 1:
+                return None
+            carries = np.column_stack([self.initial_carry(s) for s in scenarios])
+            kept.clear()
+            kept[scenarios] = (feeds, [np.asfortranarray(a) for a in [carries] + [
+                np.hstack([f[i] for f in feeds]) for i in (1, 2, 3)]])
+        return kept[scenarios]
+
     def _batch_out(self, Y, scenario, t, ref, xis, count, trajectories, signals, ranking=False,
                    cycles=True):
         steps = len(t)
@@ -648,24 +697,3 @@ def _all_finite(values):
     for v in values:
         out = ca.logic_and(out, ca.fabs(v) < ca.inf)
     return out
-
-
-def require_runs(spec: RobotSpec, controller: ControllerSpec, steps, runs=1, where=None):
-    """Refuse a run (or a batch of ``runs``) of ``steps`` control periods of ``controller`` on
-    ``spec`` (a description: nothing derived) that has no period, or whose inputs and outputs
-    (disturbance at each substep, reference, noise, outputs, as doubles, twice for the copies)
-    would not fit the memory limit (twsbgen.limits). ``where`` names who set the size (a file
-    and key, an option). The one estimate of a run's memory: simulate, tune and analyze ask it
-    before they derive or allocate, ClosedLoop.batch again before each batch."""
-    if steps < 1:
-        raise TwsbError(f"{where + ': ' if where else ''}the scenario is shorter than one control "
-                        f"period ({controller.period:g} s)")
-    per_period = len(spec.disturbances) * controller.substeps + 3 + 6 + 6 + 1
-    require_memory(2 * 8 * per_period * steps * runs,
-                   f"a batch of {runs} runs of {steps} control periods" if runs > 1 else
-                   f"a run of {steps} control periods", where)
-
-
-def scenario_steps(scenario: Scenario, period) -> int:
-    """Control periods of ``scenario``'s horizon at ``period`` (s)."""
-    return int(round(scenario.duration / period))

@@ -12,16 +12,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..batch_kernel import exp
 from ..errors import TwsbError
+from ..limits import require_memory
 from ..trajectory import jerk_limited_reference, step_reference
+
+if TYPE_CHECKING:
+    from ..spec import ControllerSpec, RobotSpec
 
 __all__ = ["CASES", "PRINTED_AMPLITUDE", "PULSES", "SHAPES", "Scenario", "ScenarioValueError", "reference_of",
            "pulse_amplitude", "pulse_at", "pulse_impulse", "pulse_label", "disturbance_channel",
-           "disturbance_input", "measurement_noise"]
+           "disturbance_input", "measurement_noise", "require_runs", "scenario_steps"]
 
 CASES = ("1", "2", "noise")
 # Case 2's amplitude as printed in Sec. 4.1 (ERRATA 6 form): 23 pi / 180 = 0.4014.
@@ -229,3 +234,24 @@ def measurement_noise(scenario: Scenario, steps: int) -> np.ndarray:
         sigma = np.array([scenario.noise_wheel, scenario.noise_wheel, 0, 0, scenario.noise_pitch, 0])
         noise = rng.standard_normal((6, steps)) * sigma[:, None]
     return noise
+
+
+def require_runs(spec: RobotSpec, controller: ControllerSpec, steps, runs=1, where=None):
+    """Refuse a run (or a batch of ``runs``) of ``steps`` control periods of ``controller`` on
+    ``spec`` (a description: nothing derived) that has no period, or whose inputs and outputs
+    (disturbance at each substep, reference, noise, outputs, as doubles, twice for the copies)
+    would not fit the memory limit (twsbgen.limits). ``where`` names who set the size (a file
+    and key, an option). The one estimate of a run's memory: simulate, tune and analyze ask it
+    before they derive or allocate, ClosedLoop.batch again before each batch."""
+    if steps < 1:
+        raise TwsbError(f"{where + ': ' if where else ''}the scenario is shorter than one control "
+                        f"period ({controller.period:g} s)")
+    per_period = len(spec.disturbances) * controller.substeps + 3 + 6 + 6 + 1
+    require_memory(2 * 8 * per_period * steps * runs,
+                   f"a batch of {runs} runs of {steps} control periods" if runs > 1 else
+                   f"a run of {steps} control periods", where)
+
+
+def scenario_steps(scenario: Scenario, period) -> int:
+    """Control periods of ``scenario``'s horizon at ``period`` (s)."""
+    return int(round(scenario.duration / period))
