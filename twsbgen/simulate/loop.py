@@ -598,11 +598,9 @@ class ClosedLoop:
         feeds, groups = grouped
         steps, n, m = len(feeds[0][0]), len(cp_sets), len(scenarios)
         self.require_size(steps, n * m)
-        kernel = self._batch_kernel
-        inputs = groups + [cp_sets.T, np.reshape(self.p0, (-1, 1))]
+        kernel, inputs = self._batch_kernel, groups + [cp_sets.T, np.reshape(self.p0, (-1, 1))]
         scenario_of, row = np.repeat(np.arange(m), n), np.tile(np.arange(n), m)
-        lanes = kernel.lanes
-        ends = sorted({min(-(-(k + 1) * n // lanes) * lanes, m * n) for k in range(m)})
+        ends = sorted({min(-(-(k + 1) * n // kernel.lanes) * kernel.lanes, m * n) for k in range(m)})
         calls = [kernel.start(steps, b - a, threads, inputs,
                               picks=[scenario_of[a:b]] * 4 + [row[a:b], None])
                  for a, b in zip([0] + ends, ends)]
@@ -619,19 +617,22 @@ class ClosedLoop:
         return [lambda cycles=True, k=k: out(k, cycles) for k in range(m)]
 
     def _grouped_inputs(self, scenarios):
-        """(each scenario's inputs, [carry0, ref, xi, noise] of all of them side by side, in
-        the kernel's column order), kept for the last scenario tuple (the GA's every
-        generation); None for scenarios of different horizons."""
+        """(each scenario's inputs, [carry0, ref, xi, noise] of all side by side), read-only,
+        kept for the last scenarios (the GA's every generation); None for unequal horizons."""
         kept = self.__dict__.setdefault("_grouped", {})
-        if scenarios not in kept:
+        grouped = kept.get(scenarios)
+        if grouped is None:
             feeds = [self.inputs(s) for s in scenarios]
             if len(scenarios) < 2 or len({len(f[0]) for f in feeds}) > 1:
                 return None
             carries = np.column_stack([self.initial_carry(s) for s in scenarios])
-            kept.clear()
-            kept[scenarios] = (feeds, [np.asfortranarray(a) for a in [carries] + [
+            grouped = (feeds, [np.asfortranarray(a) for a in [carries] + [
                 np.hstack([f[i] for f in feeds]) for i in (1, 2, 3)]])
-        return kept[scenarios]
+            for a in [*grouped[1], *(a for f in feeds for a in f)]:
+                a.flags.writeable = False
+            kept.clear()
+            kept[scenarios] = grouped
+        return grouped
 
     def _batch_out(self, Y, scenario, t, ref, xis, count, trajectories, signals, ranking=False,
                    cycles=True):
