@@ -275,7 +275,8 @@ def main():
     print(f"  (the same runs' batch calls alone, replayed after the GA: {calls:.2f} s, "
           f"{1e3 * calls / runs:.3f} ms per run)")
     print(f"  ranking, breeding  {result.ga_seconds:8.2f} s   "
-          f"({100 * result.ga_seconds / wall:.1f} %: varOr, selBest, statistics, progress)")
+          f"({100 * result.ga_seconds / wall:.1f} %: the margins' figures, varOr, selBest, "
+          "statistics, progress)")
     print(f"  set-up, checks     {wall - result.simulation_seconds - result.ga_seconds:8.2f} s")
 
     if c_loops is None:

@@ -25,6 +25,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "avr_extint.h"
 #include "avr_twi.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
@@ -164,6 +165,16 @@ static void twsb_no_sleep(avr_t *avr, avr_cycle_count_t how_long)
     (void)how_long;
 }
 
+/* simavr (up to 1.7, its bug #465) polls INT0 and INT1 every cycle while their pin is low in
+ * the reset's low-level mode, though neither is enabled: D3 is Timer2's OC2B, a PWM pin, so
+ * most of a run's cycles. The chip raises nothing there (EIMSK off): neither does simavr
+ * without the poll. A watchdog reset turns it on again. */
+static void twsb_no_level_poll(avr_t *avr)
+{
+    avr_extint_set_strict_lvl_trig(avr, 0, 0);
+    avr_extint_set_strict_lvl_trig(avr, 1, 0);
+}
+
 int main(int argc, char **argv)
 {
     static const char *names[2] = {"8>mpu.out", "32<mpu.in"};
@@ -195,6 +206,7 @@ int main(int argc, char **argv)
     avr_load_firmware(avr, &firmware);
     avr->frequency = F_CPU_HZ;
     avr->sleep = twsb_no_sleep;
+    twsb_no_level_poll(avr);
 
     memset(&mpu, 0, sizeof mpu);
     mpu.avr = avr;
@@ -224,6 +236,7 @@ int main(int argc, char **argv)
         }
         if (avr->pc == 0u && !was_at_reset) {
             resets++;
+            twsb_no_level_poll(avr);
         }
         was_at_reset = avr->pc == 0u;
         {
