@@ -241,6 +241,8 @@ class BufferedFunction:
         self._buffers = {}
         self._dense = all(function.nnz_out(i) == function.numel_out(i)
                           for i in range(function.n_out()))
+        self._shapes = [(function.size1_out(i), function.size2_out(i))
+                        for i in range(function.n_out())]
 
     def __call__(self, *inputs):
         f = self.function
@@ -258,8 +260,7 @@ class BufferedFunction:
         for i, a in enumerate(keep):
             buffer.set_arg(i, memoryview(a))
         trigger()
-        return [out.reshape((f.size1_out(i), f.size2_out(i)), order="F").copy()
-                for i, out in enumerate(outs)]
+        return [out.reshape(shape, order="F").copy() for out, shape in zip(outs, self._shapes)]
 
 
 _JIT_CACHE = {}
