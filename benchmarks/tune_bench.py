@@ -29,10 +29,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import twsbgen  # noqa: E402,F401  (before numpy, as the CLI: it sets OpenBLAS's threads)
+import numpy as np  # noqa: E402
 
 from twsbgen import tune as T  # noqa: E402
 from twsbgen.reports import tune as R  # noqa: E402

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+import twsbgen  # noqa: F401  (first: it sets OpenBLAS to one thread before numpy loads)
 from harness import MAKE_ENVIRONMENT
 
 # The on-disk caches (twsbgen.cache) of a test session live in a folder of its own, removed at

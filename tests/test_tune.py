@@ -588,7 +588,9 @@ def _machine_variants():
     if "X86_V3" in __cpu_dispatch__:
         plain["NPY_DISABLE_CPU_FEATURES"] = " ".join(f for f in ("X86_V3", "X86_V4")
                                                      if f in __cpu_dispatch__)
-    return [(plain, "1"), ({}, "2"), ({"TWSBGEN_KERNEL": f"{best}:8"}, "2")]
+    # twsbgen's own default is one OpenBLAS thread (twsbgen/__init__.py); a user may set more
+    blas = {"OPENBLAS_NUM_THREADS": "2"}
+    return [(plain, "1"), (blas, "2"), ({**blas, "TWSBGEN_KERNEL": f"{best}:8"}, "2")]
 
 
 def _tunes_on_every_variant(tmp_path, controller, *args):
