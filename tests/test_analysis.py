@@ -363,16 +363,19 @@ def test_margins_cross_check_each_other(result):
 def test_disk_margins_are_python_controls(result, lin, gain):
     """margins.disk_margins (the whole grid at once) against control.disk_margins (point by
     point) on every cascade loop, sampled and continuous, and with the loop gain scaled so that
-    some closed loops are unstable."""
+    some closed loops are unstable: on analyze's whole grid at gain 1, on every 10th of its
+    frequencies at the others (python-control's point-by-point response, 0.05 s a loop, is the
+    test's cost; the formulas are per frequency)."""
     import control
     loops = [L for fb in result.feedback.values() if fb is not None
              for d in (False, True) for L in an.cascade_loops(lin, fb, d)]
     assert len(loops) >= 12
     for L in loops:
         L = an.Loop(L.name, L.where, L.A, L.B, gain * L.C, L.period)
-        want = control.disk_margins(L.system(), an.disk_omega(L), skew=0.0)
-        np.testing.assert_allclose(an.disk_margins(L), [float(v) for v in want], rtol=1e-9,
-                                   err_msg=f"{L.name}, period {L.period}, gain {gain}")
+        omega = an.disk_omega(L)[::1 if gain == 1 else 10]
+        want = control.disk_margins(L.system(), omega, skew=0.0)
+        np.testing.assert_allclose(an.disk_margins(L, omega), [float(v) for v in want],
+                                   rtol=1e-9, err_msg=f"{L.name}, period {L.period}, gain {gain}")
 
 
 def test_lqr_has_the_textbook_margins_at_the_plant_input(result):

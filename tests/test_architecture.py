@@ -2,7 +2,6 @@
 
 import ast
 import dataclasses
-import functools
 import importlib
 import pkgutil
 import re
@@ -201,11 +200,19 @@ def _type_checking_only(tree):
     return skipped
 
 
-@functools.lru_cache(maxsize=None)
+_IMPORTS = {}
+
+
 def _raw_imports(text: str, filename: str) -> tuple:
     """(is_from, level, module, names, line) of each import statement in ``text`` that runs
-    (not under TYPE_CHECKING); cached on the text: several tests read the same package, and a
-    test's copy of it differs in one file."""
+    (not under TYPE_CHECKING); cached on the text alone: several tests read the same package,
+    and a test's copy of it (under another path) differs in one file."""
+    if text not in _IMPORTS:
+        _IMPORTS[text] = _parsed_imports(text, filename)
+    return _IMPORTS[text]
+
+
+def _parsed_imports(text: str, filename: str) -> tuple:
     tree = ast.parse(text, filename)
     skipped = _type_checking_only(tree)
     out = []
