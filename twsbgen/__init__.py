@@ -20,7 +20,7 @@ import os
 
 # twsbgen runs its own work in parallel (the batch kernel's threads, a campaign's processes) and
 # its linear algebra is on small matrices, where OpenBLAS's threads only spin, after each call,
-# on the cores that work needs (Table 1's GA: 0.2-0.3 s of its 2.3-3.0 s of CPU; a test suite on
+# on the cores that work needs (Table 1's GA: 0.15-0.33 s of its 2.3-3.0 s of CPU; a suite on
 # two cores, 4 % of its CPU). One thread unless the user sets another; it takes effect where
 # twsbgen is imported before numpy (the CLI, a script that starts with it).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
