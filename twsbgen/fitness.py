@@ -119,9 +119,8 @@ class CaseEvaluator:
         """:meth:`assess` begun: every case's runs start on the kernel's helper threads now
         (ClosedLoop.start_rankings: the cases' runs share the kernel's blocks), and the function
         returned takes each case's figures as its runs end (the next case's go on meanwhile)
-        and returns (J, bad). Only the figures the
-        ranking reads are computed (ClosedLoop.start_batch's ``ranking``; :meth:`per_case`'s
-        verdicts, the same bits). The function takes ``needed`` (B,) bool, the sets whose bad
+        and returns (J, bad). Only the figures the ranking reads are computed
+        (ClosedLoop.start_batch's ``ranking``; :meth:`per_case`'s verdicts, the same bits). The function takes ``needed`` (B,) bool, the sets whose bad
         the caller reads (None: all): a set's limit-cycle test runs only where it is needed and
         no earlier case has found it bad; bad is False for the others (the Scorer ranks a set
         that misses its margins by them, whatever its runs' verdicts)."""

@@ -585,12 +585,12 @@ class ClosedLoop:
                                                    trajectories, signals, ranking, cycles)
 
     def start_rankings(self, scenarios, cp_sets, threads: int = 2):
-        """:meth:`start_batch` with ``ranking`` for each of ``scenarios`` on the gain sets
-        cp_sets, the runs of all of them through the kernel together where it runs and their
-        horizons are equal: a block of lanes takes runs of two scenarios where one's do not fill
-        it (Table 1's GA: 5 blocks a generation, not 6), each run with its own batch's bits.
-        One function per scenario, as start_batch's; one kernel call per scenario, cut at the
-        block of its last run, so a scenario's figures are made while the next ones run."""
+        """:meth:`start_batch` with ``ranking`` for each of ``scenarios`` on the gain sets cp_sets,
+        their runs through the kernel together where it runs and the horizons are equal: a block's
+        lanes take runs of two scenarios where one's do not fill it (Table 1's GA: 5 blocks a
+        generation, not 6), each run with its own batch's bits. One function per scenario, as
+        start_batch's; one kernel call per scenario, cut at its last run's block, so a
+        scenario's figures are made while the next ones run."""
         cp_sets = np.atleast_2d(cp_sets)
         grouped = self._grouped_inputs(tuple(scenarios))
         if grouped is None or self.batch_kernel() is None:
@@ -600,17 +600,17 @@ class ClosedLoop:
         self.require_size(steps, n * m)
         kernel, inputs = self._batch_kernel, groups + [cp_sets.T, np.reshape(self.p0, (-1, 1))]
         scenario_of, row = np.repeat(np.arange(m), n), np.tile(np.arange(n), m)
-        ends = sorted({min(-(-(k + 1) * n // kernel.lanes) * kernel.lanes, m * n) for k in range(m)})
+        cuts = [0] + sorted({min(-(-(k + 1) * n // kernel.lanes) * kernel.lanes, m * n) for k in range(m)})
         calls = [kernel.start(steps, b - a, threads, inputs,
                               picks=[scenario_of[a:b]] * 4 + [row[a:b], None])
-                 for a, b in zip([0] + ends, ends)]
+                 for a, b in zip(cuts, cuts[1:])]
         done = []       # the ended calls' y, as (ny, runs, steps)
 
         def out(k, cycles=True):
-            while len(done) < len(calls) and (ends[len(done) - 1] if done else 0) < (k + 1) * n:
+            while len(done) < len(calls) and cuts[len(done)] < (k + 1) * n:
                 done.append(calls[len(done)]().reshape(kernel.out_rows[1], -1, steps))
             pieces = [y[:, max(k * n - a, 0):(k + 1) * n - a]
-                      for a, y in zip([0] + ends, done) if a < (k + 1) * n and a + y.shape[1] > k * n]
+                      for a, y in zip(cuts, done) if a < (k + 1) * n and a + y.shape[1] > k * n]
             t, ref, xi, _ = feeds[k]
             return self._batch_out(pieces[0] if len(pieces) == 1 else np.concatenate(pieces, axis=1),
                                    scenarios[k], t, ref, [xi] * n, n, False, False, True, cycles)
